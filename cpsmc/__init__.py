@@ -1,0 +1,68 @@
+"""cpsmc: predictive sliding-mode control of networked control systems.
+
+Implements Zhang, Xie, Ren, Zhang, "A New Predictive Sliding Mode Control Approach for
+Networked Control Systems With Time Delay and Packet Dropout", IEEE Access 7 (2019)
+134280: one Markov chain per link for delay and dropout together (2)-(7), the
+chattering-free vector reaching law (12)-(15), the closed-form PSMC law (23) that sends
+a whole predicted input sequence, and the logic-ZOH compensator (24)-(27).
+
+The names below are the public API; heavy optional packages (matplotlib,
+python-control) are imported only by the functions that need them.
+"""
+
+from __future__ import annotations
+
+from importlib import metadata as _metadata
+
+from .channel import (
+    ChainEstimate,
+    DelayChain,
+    DelayTrace,
+    Network,
+    allowed_transitions,
+    compose_delays,
+    count_free_entries,
+    fit_delay_chain,
+    logic_zoh,
+)
+from .compensator import Compensator, Selection
+from .controller import PAPER_CONTROLLERS, Controller, PSMCLaw, paper_controllers
+from .errors import (
+    BackendNotFound,
+    ChannelError,
+    CPSMCError,
+    CPSMCWarning,
+    ProblemError,
+    ScenarioError,
+    TraceError,
+)
+from .metrics import Metrics
+from .plant import Disturbance, Plant
+from .prediction import PredictionModel, weight_matrix
+from .reaching import (
+    ChatteringFreeReachingLaw,
+    ClassicReachingLaw,
+    ReachingLaw,
+    make_reaching_law,
+    reaching_step_bound,
+)
+from .scenario import Scenario, load_scenario, paper_scenario_path, parse_scenario
+from .simulate import SimulationResult, simulate
+from .sliding import SlidingSurface, design_surface, sliding_dynamics
+
+try:
+    __version__ = _metadata.version("cpsmc")
+except _metadata.PackageNotFoundError:  # running from a source tree
+    __version__ = "0.0.0+unknown"
+
+__all__ = [
+    "BackendNotFound", "CPSMCError", "CPSMCWarning", "ChainEstimate", "ChannelError",
+    "ChatteringFreeReachingLaw", "ClassicReachingLaw", "Compensator", "Controller",
+    "DelayChain", "DelayTrace", "Disturbance", "Metrics", "Network", "PAPER_CONTROLLERS",
+    "PSMCLaw", "Plant", "PredictionModel", "ProblemError", "ReachingLaw", "Scenario",
+    "ScenarioError", "Selection", "SimulationResult", "SlidingSurface", "TraceError",
+    "allowed_transitions", "compose_delays", "count_free_entries", "design_surface",
+    "fit_delay_chain", "load_scenario", "logic_zoh", "make_reaching_law",
+    "paper_controllers", "paper_scenario_path", "parse_scenario", "reaching_step_bound",
+    "simulate", "sliding_dynamics", "weight_matrix",
+]

@@ -1,0 +1,81 @@
+"""Small helpers that turn user input into validated float arrays with exact messages."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .errors import ProblemError
+
+
+def as_matrix(value: Any, name: str, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
+    """Return ``value`` as a finite 2-D float copy, or raise :class:`ProblemError`.
+
+    ``shape`` may hold ``None`` for a free dimension.
+    """
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name} must be a matrix of numbers; got {value!r}") from exc
+    if array.ndim == 1 and shape is not None and shape[1] == 1:
+        array = array.reshape(-1, 1)
+    if array.ndim != 2:
+        raise ProblemError(f"{name} must be 2-D but has shape {array.shape}")
+    if shape is not None:
+        for axis, (want, got) in enumerate(zip(shape, array.shape)):
+            if want is not None and want != got:
+                expected = tuple("?" if s is None else s for s in shape)
+                raise ProblemError(
+                    f"{name} has shape {array.shape} but must be {expected}"
+                    f" (axis {axis} must have length {want})"
+                )
+    check_finite(array, name)
+    return array
+
+
+def as_vector(value: Any, name: str, length: int | None = None) -> np.ndarray:
+    """Return ``value`` as a finite 1-D float copy, or raise :class:`ProblemError`."""
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name} must be a vector of numbers; got {value!r}") from exc
+    if array.ndim == 0:
+        array = array.reshape(1)
+    if array.ndim != 1:
+        raise ProblemError(f"{name} must be 1-D but has shape {array.shape}")
+    if length is not None and array.shape[0] != length:
+        raise ProblemError(f"{name} has length {array.shape[0]} but must have length {length}")
+    check_finite(array, name)
+    return array
+
+
+def check_finite(array: np.ndarray, name: str) -> None:
+    """Raise :class:`ProblemError` naming the first non-finite entry of ``array``."""
+    bad = np.argwhere(~np.isfinite(array))
+    if bad.size:
+        index = tuple(int(i) for i in bad[0])
+        where = ", ".join(map(str, index))
+        raise ProblemError(f"{name}[{where}] = {array[index]} is not finite")
+
+
+def positive_int(value: Any, name: str, minimum: int = 1) -> int:
+    """Return ``value`` as an int >= ``minimum`` (bools are refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ProblemError(f"{name} must be an integer >= {minimum}; got {value!r}")
+    if value < minimum:
+        raise ProblemError(f"{name} = {value} but must be >= {minimum}")
+    return int(value)
+
+
+def positive_float(value: Any, name: str) -> float:
+    """Return ``value`` as a finite float > 0."""
+    if isinstance(value, bool):
+        raise ProblemError(f"{name} must be a positive number; got {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name} must be a positive number; got {value!r}") from exc
+    if not np.isfinite(number) or number <= 0:
+        raise ProblemError(f"{name} = {value} but must be a finite number > 0")
+    return number

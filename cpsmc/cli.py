@@ -1,0 +1,176 @@
+"""The ``cpsmc`` command: ``simulate``, ``reproduce``, ``fit-channel``.
+
+Errors in the input (scenario, delay file, arguments) are reported as one line
+``cpsmc: error: ...`` with exit status 2, before any simulation runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from . import __version__
+from .errors import CPSMCError, TraceError
+
+__all__ = ["main"]
+
+
+def _read_delays(path: str) -> np.ndarray:
+    """One integer per line (blank lines and ``#`` comments ignored)."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise TraceError(f"--delays: cannot read {path}: {exc.strerror}") from exc
+    values = []
+    for number, line in enumerate(lines, start=1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        try:
+            values.append(int(text))
+        except ValueError:
+            raise TraceError(f"--delays: {path}, line {number}: {text!r} is not an integer") from None
+    if not values:
+        raise TraceError(f"--delays: {path} holds no delay")
+    return np.array(values, dtype=np.int64)
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from .channel import DelayTrace
+    from .output import versions, write_json, write_trajectory
+    from .scenario import load_scenario, resolve_seed
+    from .simulate import simulate
+
+    trace = None
+    if args.delays is not None:
+        delays = _read_delays(args.delays)
+        trace = DelayTrace.from_lumped(delays, name=f"--delays {args.delays}")
+        if args.steps is not None and args.steps != trace.steps:
+            raise TraceError(f"--steps {args.steps} but --delays {args.delays} holds {trace.steps} delays")
+        # a scenario given a trace needs no [channel] table
+        scenario = load_scenario(args.scenario, need_channel=False)
+        scenario = scenario.with_overrides(steps=trace.steps)
+    else:
+        scenario = load_scenario(args.scenario)
+        if scenario.network is None:
+            raise CPSMCError(f"{args.scenario}: no [channel] table; add one or pass --delays FILE")
+        if args.steps is not None:
+            scenario = scenario.with_overrides(steps=args.steps)
+    seed = resolve_seed(scenario.seed if args.seed is None else args.seed)
+    scenario = scenario.with_overrides(seed=seed)
+    if args.controller is not None:
+        scenario = scenario.with_overrides(kind=args.controller)
+    if args.law is not None:
+        scenario = scenario.with_overrides(law=args.law)
+    controller = scenario.controller()
+
+    out = Path(args.out)
+    result = simulate(controller, scenario.x0, steps=scenario.steps, trace=trace,
+                      network=scenario.network, plant=scenario.true_plant,
+                      disturbance=scenario.disturbance, rng=seed,
+                      x_tolerance=scenario.x_tolerance)
+    written = write_trajectory(result, out)
+    summary = {
+        "controller": result.controller,
+        "seed": seed,
+        "delays": "file " + args.delays if args.delays else "sampled from [channel]",
+        "metrics": result.metrics.as_dict(),
+        "events": result.events,
+        "scenario": scenario.to_dict(),
+        "versions": versions(),
+    }
+    written.append(write_json(out / "summary.json", summary))
+    for path in written:
+        print(f"wrote {path}", file=sys.stderr)
+    metrics = result.metrics
+    print(f"{result.controller}: settling {metrics.settling_time:.3g} s, reach {metrics.reach_time:.3g} s, "
+          f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+    from .scenario import load_scenario, paper_scenario_path
+
+    scenario = load_scenario(args.scenario or paper_scenario_path())
+    out = Path(args.out)
+    summary = reproduce(out, seed=args.seed, scenario=scenario, steps=args.steps,
+                        report=lambda line: print(line, file=sys.stderr))
+    for verdict in summary["verdicts"]:
+        mark = "holds        " if verdict["holds"] else "does not hold"
+        print(f"[{mark}] {verdict['claim']}: {verdict['measured']}")
+    print(f"results in {out}")
+    return 0
+
+
+def _fit_channel(args: argparse.Namespace) -> int:
+    from .channel import fit_delay_chain
+
+    trace = _read_delays(args.trace)
+    estimate = fit_delay_chain(trace, args.tau_max, args.rho_max, pseudocount=args.pseudocount,
+                               name=f"trace {args.trace}")
+    rows = ",\n     ".join("[" + ", ".join(f"{p:.6g}" for p in row) + "]" for row in estimate.P)
+    print(f"# estimated from {trace.size} samples of {args.trace}")
+    if estimate.unvisited:
+        print(f"# states never visited (rows set uniform over allowed moves): {list(estimate.unvisited)}")
+    print(f"tau_max = {args.tau_max}\nrho_max = {args.rho_max}\nP = [{rows}]")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for the docs and tests)."""
+    parser = argparse.ArgumentParser(
+        prog="cpsmc", description="Predictive sliding-mode control of networked systems "
+        "with delay and packet dropout (Zhang et al., IEEE Access 2019).")
+    parser.add_argument("--version", action="version", version=f"cpsmc {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("simulate", help="simulate one scenario file")
+    sim.add_argument("scenario", help="TOML scenario file (see docs/scenario.md)")
+    sim.add_argument("--controller", choices=["psmc", "hold"], help="compensation (overrides [controller] kind)")
+    sim.add_argument("--law", choices=["chattering-free", "classic"], help="reaching law (overrides [reaching] law)")
+    sim.add_argument("--delays", metavar="FILE", help="lumped delay per step, one integer per line; replaces [channel]")
+    sim.add_argument("--seed", type=int, help="seed of the delay and disturbance draws")
+    sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
+    sim.add_argument("--out", required=True, help="output folder")
+    sim.set_defaults(run=_simulate)
+
+    rep = sub.add_parser("reproduce", help="reproduce the paper's Sec. IV study (Figs. 3-10)")
+    rep.add_argument("--out", default="cpsmc-reproduce", help="output folder (default: %(default)s)")
+    rep.add_argument("--seed", type=int, help="seed of the delay realization (default: the scenario's)")
+    rep.add_argument("--steps", type=int, help="number of steps (default: the scenario's)")
+    rep.add_argument("--scenario", help="another scenario file with a [channel] table")
+    rep.set_defaults(run=_reproduce)
+
+    fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace")
+    fit.add_argument("trace", help="equivalent delay per step, one integer per line")
+    fit.add_argument("--tau-max", type=int, required=True)
+    fit.add_argument("--rho-max", type=int, required=True)
+    fit.add_argument("--pseudocount", type=float, default=0.0, help="Laplace smoothing (default 0: MLE)")
+    fit.set_defaults(run=_fit_channel)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cpsmc`` console script."""
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    for name in ("steps", "seed"):
+        value = getattr(args, name, None)
+        if value is not None and value < (1 if name == "steps" else 0):
+            print(f"cpsmc: error: --{name} {value} must be >= {1 if name == 'steps' else 0}", file=sys.stderr)
+            return 2
+    try:
+        return int(args.run(args))
+    except CPSMCError as exc:
+        print(f"cpsmc: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,199 @@
+"""The closed-form PSMC law (23) and the controllers compared in the paper (Sec. IV).
+
+``U(k) = -(Psi' Q Psi + R)^-1 Psi' Q [Phi x(k) + H_p E(k) - S_r(k+1)]``
+
+The gain ``K = (Psi' Q Psi + R)^-1 Psi' Q`` is obtained once per controller from a
+Cholesky factorization (no inverse is formed), so each step is one matrix-vector
+product after the reference trajectory (15).
+
+A :class:`Controller` pairs the law with a compensation strategy:
+
+============  ===================  =================================================
+paper name    reaching law         compensation
+============  ===================  =================================================
+PSMC          chattering-free      ``"psmc"``: entry ``d(k)`` of the newest sequence
+#1            chattering-free      ``"hold"``: entry 0 only, held by the ZOH, (63)
+#2            classic (11)         ``"psmc"``
+============  ===================  =================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+import scipy.linalg
+
+from .errors import ProblemError
+from .prediction import PredictionModel, weight_matrix
+from .reaching import ReachingLaw, make_reaching_law
+
+__all__ = ["PSMCLaw", "Controller", "paper_controllers", "COMPENSATIONS", "PAPER_CONTROLLERS"]
+
+Compensation = Literal["psmc", "hold"]
+COMPENSATIONS: tuple[str, ...] = ("psmc", "hold")
+
+#: The paper's three controllers: name -> (reaching law, compensation).
+PAPER_CONTROLLERS: dict[str, tuple[str, str]] = {
+    "PSMC": ("chattering-free", "psmc"),
+    "#1": ("chattering-free", "hold"),
+    "#2": ("classic", "psmc"),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class PSMCLaw:
+    """The closed-form predictive sliding-mode law, paper (23).
+
+    Parameters
+    ----------
+    prediction : PredictionModel
+        ``Phi``, ``Psi`` for the model, surface and horizons ``N``, ``M``.
+    reaching : ReachingLaw
+        Reference trajectory generator, paper (15).
+    Q : float or array_like, optional
+        Output weight, ``(mN, mN)`` after expansion by :func:`weight_matrix`; 1 by default
+        (``Q = I_{2N}`` in the paper's example).
+    R : float or array_like, optional
+        Input weight, ``(mM, mM)``; 0 by default (the paper's example).
+    H : float or array_like, optional
+        Error-feedback correction ``H_p`` of (20), ``(mN, mN)``; identity by default.
+
+    Raises
+    ------
+    ProblemError
+        If ``Psi' Q Psi + R`` is not positive definite (e.g. ``R = 0`` with ``N < M``),
+        or a weight has the wrong size or is not positive semidefinite.
+
+    Attributes
+    ----------
+    gain : numpy.ndarray
+        ``K = (Psi' Q Psi + R)^-1 Psi' Q``, ``(mM, mN)``.
+    hessian : numpy.ndarray
+        ``Psi' Q Psi + R``, the Hessian of cost (22) in ``U`` (up to a factor 2).
+    """
+
+    prediction: PredictionModel
+    reaching: ReachingLaw
+    Q: Any = 1.0
+    R: Any = 0.0
+    H: Any = 1.0
+    gain: np.ndarray = field(init=False, repr=False)
+    hessian: np.ndarray = field(init=False, repr=False)
+    _phi_gain: np.ndarray = field(init=False, repr=False)
+    _uses_error_feedback: bool = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        model = self.prediction
+        m, N, M = model.m, model.N, model.M
+        if abs(self.reaching.T - model.plant.T) > 1e-12 * model.plant.T:
+            raise ProblemError(
+                f"the reaching law has T = {self.reaching.T:g} but the model has T = "
+                f"{model.plant.T:g}; they must be equal"
+            )
+        Q = weight_matrix(self.Q, N, m, "Q")
+        R = weight_matrix(self.R, M, m, "R")
+        H = weight_matrix(self.H, N, m, "H", symmetric=False)
+        Psi = model.Psi
+        hessian = Psi.T @ Q @ Psi + R
+        try:
+            factor = scipy.linalg.cho_factor(hessian)
+        except np.linalg.LinAlgError:
+            eigenvalues = np.linalg.eigvalsh(hessian)
+            raise ProblemError(
+                f"Psi' Q Psi + R is not positive definite (smallest eigenvalue "
+                f"{eigenvalues.min():.3g}): with R = 0 it needs N >= M and Q > 0 on the "
+                f"range of Psi (here N = {N}, M = {M}); increase N, decrease M or set R > 0"
+            ) from None
+        gain = scipy.linalg.cho_solve(factor, Psi.T @ Q)
+        for name, value in (("Q", Q), ("R", R), ("H", H), ("hessian", hessian), ("gain", gain)):
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        # K Phi is fixed: precompute it so a step is two small products
+        object.__setattr__(self, "_phi_gain", gain @ model.Phi)
+        object.__setattr__(self, "_uses_error_feedback", bool(np.any(H)))
+
+    @property
+    def uses_error_feedback(self) -> bool:
+        """False when ``H_p = 0``: the simulator then skips computing ``E(k)``."""
+        return self._uses_error_feedback
+
+    def sequence(self, x: np.ndarray, E: np.ndarray | None = None) -> np.ndarray:
+        """The whole predicted input sequence ``U(k)`` of law (23).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            ``(n,)`` state ``x(k)`` the controller holds.
+        E : numpy.ndarray, optional
+            ``(N, m)`` prediction errors of (20); zero when omitted.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(M, m)`` time-major sequence; row ``j`` is ``u(k + j)``.
+        """
+        model = self.prediction
+        x = np.asarray(x, dtype=float)
+        reference = self.reaching.reference(model.C @ x, model.N).reshape(-1)
+        U = self.gain @ reference - self._phi_gain @ x
+        if E is not None and self._uses_error_feedback:
+            U -= self.gain @ (self.H @ np.asarray(E).reshape(-1))
+        return U.reshape(model.M, model.m)
+
+
+@dataclass(frozen=True, eq=False)
+class Controller:
+    """A PSMC law with a compensation strategy, as compared in the paper's Sec. IV.
+
+    Parameters
+    ----------
+    law : PSMCLaw
+        The closed-form law.
+    compensation : {"psmc", "hold"}
+        ``"psmc"``: the compensator (24)-(27) applies entry ``d(k)`` of the newest
+        sequence; ``"hold"``: only entry 0 is used and held while nothing newer arrives
+        (the "#1" controller, (63)).
+    name : str, optional
+        Label in results and figures.
+    """
+
+    law: PSMCLaw
+    compensation: Compensation = "psmc"
+    name: str = "PSMC"
+
+    def __post_init__(self) -> None:
+        if self.compensation not in COMPENSATIONS:
+            raise ProblemError(
+                f"compensation = {self.compensation!r} but must be one of {COMPENSATIONS}"
+            )
+
+    @property
+    def M(self) -> int:
+        """Control horizon."""
+        return self.law.prediction.M
+
+    def with_law(self, reaching: str) -> Controller:
+        """The same controller with another reaching law (same q, eps, T)."""
+        old = self.law.reaching
+        law = replace(self.law, reaching=make_reaching_law(reaching, old.q, old.eps, old.T))
+        return replace(self, law=law)
+
+
+def paper_controllers(law: PSMCLaw) -> dict[str, Controller]:
+    """The three controllers of the paper's Sec. IV built on one law's parameters.
+
+    Returns
+    -------
+    dict
+        ``{"PSMC": .., "#1": .., "#2": ..}`` sharing model, horizons, weights and
+        ``q, eps``; see the table in this module's docstring.
+    """
+    reaching: ReachingLaw = law.reaching
+    out = {}
+    for name, (law_name, compensation) in PAPER_CONTROLLERS.items():
+        new_reaching = make_reaching_law(law_name, reaching.q, reaching.eps, reaching.T)
+        out[name] = Controller(replace(law, reaching=new_reaching), compensation, name)
+    return out

@@ -1,0 +1,111 @@
+"""Scalar measures of a closed-loop run: convergence, chattering, delay invariance.
+
+All times are in seconds (step index times ``T``); a quantity that is never reached is
+NaN, so a table of many runs stays numeric.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+__all__ = ["Metrics", "compute_metrics", "stays_below_from"]
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Metrics of one run.
+
+    Attributes
+    ----------
+    reach_time : float
+        First time from which ``|s_i(k)| <= eta`` for every ``i`` and every later
+        ``k`` (the band of paper (39)); NaN if the run ends outside it.
+    settling_time : float
+        First time from which ``||x(k)||_inf <= x_tolerance`` for every later ``k``.
+    iae_x : float
+        Integral of absolute error, ``T * sum_k ||x(k)||_1``.
+    tv_u : float
+        Total variation of the input, ``sum_k ||u(k+1) - u(k)||_1``: chattering.
+    s_band_amplitude : float
+        ``max ||s(k)||_inf`` over ``k`` from the reach time on (NaN if not reached).
+    s_tail_amplitude : float
+        ``max ||s(k)||_inf`` over the last quarter of the run: the residual band
+        (``~ eps T / (2 - qT)`` for the classic law, -> 0 for the chattering-free one).
+    max_abs_u : float
+        ``max |u_i(k)|``.
+    final_x_norm : float
+        ``||x(end)||_inf``.
+    delay_invariance : float
+        ``max |u(k) - u_free(k)|`` against the same run without delay (NaN when no
+        delay-free run was made). Zero to rounding for a perfect model with ``N = M``
+        and all delays ``<= M - 1`` (paper Sec. III-C); not zero when ``N > M``.
+    """
+
+    reach_time: float
+    settling_time: float
+    iae_x: float
+    tv_u: float
+    s_band_amplitude: float
+    s_tail_amplitude: float
+    max_abs_u: float
+    final_x_norm: float
+    delay_invariance: float
+
+    def as_dict(self) -> dict[str, float]:
+        """Plain ``{name: float}``."""
+        return {key: float(value) for key, value in asdict(self).items()}
+
+
+def stays_below_from(values: np.ndarray, limit: float) -> int | None:
+    """First index from which ``values <= limit`` holds to the end, or None.
+
+    NaN counts as above the limit (a diverged run never settles).
+    """
+    inside = values <= limit
+    if not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    return 0 if outside.size == 0 else int(outside[-1]) + 1
+
+
+def compute_metrics(x: np.ndarray, u: np.ndarray, s: np.ndarray, T: float, eta: float,
+                    x_tolerance: float, u_delay_free: np.ndarray | None = None) -> Metrics:
+    """Compute :class:`Metrics` from time-major arrays.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        ``(steps + 1, n)`` states.
+    u : numpy.ndarray
+        ``(steps, m)`` applied inputs.
+    s : numpy.ndarray
+        ``(steps + 1, m)`` sliding vectors.
+    T : float
+        Sampling time.
+    eta : float
+        Band half-width for ``reach_time``.
+    x_tolerance : float
+        Threshold of ``||x||_inf`` for ``settling_time``.
+    u_delay_free : numpy.ndarray, optional
+        ``(steps, m)`` inputs of the same run without delay.
+    """
+    s_norm = np.max(np.abs(s), axis=1)
+    x_norm = np.max(np.abs(x), axis=1)
+    reach = stays_below_from(s_norm, eta)
+    settle = stays_below_from(x_norm, x_tolerance)
+    tail = s_norm[-max(1, s_norm.size // 4):]
+    with np.errstate(invalid="ignore"):
+        invariance = (float(np.max(np.abs(u - u_delay_free))) if u_delay_free is not None else np.nan)
+        return Metrics(
+            reach_time=np.nan if reach is None else reach * T,
+            settling_time=np.nan if settle is None else settle * T,
+            iae_x=float(T * np.sum(np.abs(x))),
+            tv_u=float(np.sum(np.abs(np.diff(u, axis=0)))),
+            s_band_amplitude=np.nan if reach is None else float(np.max(s_norm[reach:])),
+            s_tail_amplitude=float(np.max(tail)),
+            max_abs_u=float(np.max(np.abs(u))) if u.size else 0.0,
+            final_x_norm=float(x_norm[-1]),
+            delay_invariance=invariance,
+        )

@@ -1,0 +1,191 @@
+"""The prediction model of PSMC, paper (16)-(20): ``Phi``, ``Psi`` and ``E(k)``.
+
+With horizon ``N`` (prediction) and ``M`` (control), the predicted sliding vectors
+stack as ``S_p(k+1) = Phi x(k) + Psi U(k)`` (17), where
+
+- ``Phi = vstack(C A^p, p = 1..N)``, ``(mN, n)``;
+- ``Psi`` is ``(mN, mM)`` with block ``(p, j) = C A^(p-j) B`` for ``j <= p`` and zero
+  otherwise (inputs after the control horizon are zero; the printed Psi of the paper
+  repeats a row, a typo).
+
+Error feedback (18)-(20): ``e_p(k) = s(k) - s_p(k | k-p)``, the p-step prediction of
+``s(k)`` made at ``k - p`` with the model and the inputs applied in between.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ._validation import as_matrix, as_vector, positive_int
+from .errors import ProblemError
+from .plant import Plant
+from .sliding import SlidingSurface
+
+__all__ = ["PredictionModel", "ErrorFeedback", "weight_matrix"]
+
+
+@dataclass(frozen=True, eq=False)
+class PredictionModel:
+    """``Phi`` and ``Psi`` of paper (17) for a model, a surface and two horizons.
+
+    Parameters
+    ----------
+    surface : SlidingSurface
+        ``s = C x`` with the controller's model ``(A, B)``.
+    N : int
+        Prediction horizon.
+    M : int
+        Control horizon, ``1 <= M``; the paper sets ``M = tau_bar + 1``.
+
+    Attributes
+    ----------
+    Phi : numpy.ndarray
+        ``(m N, n)``.
+    Psi : numpy.ndarray
+        ``(m N, m M)``, block lower triangular.
+    """
+
+    surface: SlidingSurface
+    N: int
+    M: int
+    Phi: np.ndarray = field(init=False, repr=False)
+    Psi: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        N = positive_int(self.N, "N")
+        M = positive_int(self.M, "M")
+        object.__setattr__(self, "N", N)
+        object.__setattr__(self, "M", M)
+        plant, C = self.surface.plant, self.surface.C
+        A, B = plant.A, plant.B
+        m, n = C.shape
+        # C A^p for p = 0..N
+        CA_powers = np.empty((N + 1, m, n))
+        CA_powers[0] = C
+        for p in range(1, N + 1):
+            CA_powers[p] = CA_powers[p - 1] @ A
+        markov = CA_powers[:N] @ B  # C A^i B, i = 0..N-1
+        Phi = CA_powers[1:].reshape(m * N, n)
+        Psi = np.zeros((m * N, m * M))
+        for p in range(1, N + 1):
+            for j in range(1, min(p, M) + 1):
+                Psi[(p - 1) * m : p * m, (j - 1) * m : j * m] = markov[p - j]
+        Phi.setflags(write=False)
+        Psi.setflags(write=False)
+        object.__setattr__(self, "Phi", Phi)
+        object.__setattr__(self, "Psi", Psi)
+
+    @property
+    def plant(self) -> Plant:
+        """The controller's model."""
+        return self.surface.plant
+
+    @property
+    def C(self) -> np.ndarray:
+        """The surface matrix."""
+        return self.surface.C
+
+    @property
+    def m(self) -> int:
+        """Number of inputs (and sliding variables)."""
+        return self.surface.C.shape[0]
+
+    def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """``S_p(k+1) = Phi x + Psi U`` as an ``(N, m)`` time-major array.
+
+        ``U`` may be ``(M, m)`` or stacked ``(m M,)``.
+        """
+        stacked = self.Phi @ np.asarray(x) + self.Psi @ np.asarray(U).reshape(-1)
+        return stacked.reshape(self.N, self.m)
+
+
+def weight_matrix(value: Any, blocks: int, block_size: int, name: str, *,
+                  symmetric: bool = True) -> np.ndarray:
+    """Expand a weight given as a scalar, a diagonal or a full matrix.
+
+    Parameters
+    ----------
+    value : float, array_like
+        A scalar ``w`` (``w I``); a vector of length ``blocks`` (one weight per step,
+        ``blockdiag(w_i I_m)`` as ``q_i`` in (21)); a vector of length ``blocks *
+        block_size`` (the diagonal); or a full square matrix of that size.
+    blocks, block_size : int
+        Number of steps and inputs per step: ``(N, m)`` for Q and H, ``(M, m)`` for R.
+    name : str
+        Name in error messages.
+    symmetric : bool
+        Require a symmetric positive semidefinite matrix (Q and R; not H).
+
+    Returns
+    -------
+    numpy.ndarray
+        The ``(blocks * block_size)``-square matrix.
+    """
+    size = blocks * block_size
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name} must be a number, a list or a matrix; got {value!r}") from exc
+    if array.ndim == 0:
+        matrix = float(array) * np.eye(size)
+    elif array.ndim == 1:
+        vector = as_vector(array, name)
+        if vector.size == size:
+            matrix = np.diag(vector)
+        elif vector.size == blocks:
+            matrix = np.kron(np.diag(vector), np.eye(block_size))
+        else:
+            raise ProblemError(
+                f"{name} has {vector.size} entries but a diagonal needs {blocks} (one per "
+                f"step) or {size} (one per entry)"
+            )
+    else:
+        matrix = as_matrix(array, name, (size, size))
+    if not np.all(np.isfinite(matrix)):
+        raise ProblemError(f"{name} must be finite")
+    if symmetric:
+        if not np.allclose(matrix, matrix.T, rtol=0, atol=1e-12 * max(1.0, np.abs(matrix).max())):
+            raise ProblemError(f"{name} must be symmetric")
+        smallest = np.linalg.eigvalsh(matrix).min() if size else 0.0
+        if smallest < -1e-12 * max(1.0, np.abs(matrix).max()):
+            raise ProblemError(f"{name} has eigenvalue {smallest:.3g} < 0; it must be positive semidefinite")
+    matrix.setflags(write=False)
+    return matrix
+
+
+class ErrorFeedback:
+    """Running p-step predictions of the state for ``E(k)``, paper (18)-(20).
+
+    Keeps ``xhat_p = A^p x(k-p) + sum_i A^(i-1) B u(k-i)`` for ``p = 1..N``, updated
+    with one ``(N, n) @ (n, n)`` product per step, so ``E(k)`` costs no re-summation.
+    A prediction whose start lies before time 0 is unavailable and its term is 0.
+
+    Parameters
+    ----------
+    prediction : PredictionModel
+        The controller's model and horizon.
+    """
+
+    def __init__(self, prediction: PredictionModel) -> None:
+        self._A_T = prediction.plant.A.T
+        self._B = prediction.plant.B
+        self._C_T = prediction.C.T
+        self._N = prediction.N
+        self._states = np.zeros((prediction.N, prediction.plant.n_states))
+        self._age = 0  # how many steps of history the predictions hold
+
+    def advance(self, x_prev: np.ndarray, u_prev: np.ndarray) -> None:
+        """Move to the next step, given the state at ``k-1`` and the input applied then."""
+        Bu = self._B @ u_prev
+        self._states[1:] = self._states[:-1] @ self._A_T + Bu
+        self._states[0] = self._A_T.T @ x_prev + Bu
+        self._age += 1
+
+    def errors(self, s: np.ndarray) -> np.ndarray:
+        """``E(k)`` as an ``(N, m)`` array; rows ``p > k`` (no prediction yet) are 0."""
+        E = s - self._states @ self._C_T
+        E[self._age:] = 0.0
+        return E

@@ -1,0 +1,188 @@
+"""Reaching laws (11)-(14) and the reference trajectory (15).
+
+Both laws act on the sliding vector ``s in R^m``:
+
+- classic (Gao 1995), paper (11): ``s+ = (1 - qT) s - eps T sgn(s)``, componentwise;
+  its quasi-sliding band is ``eps T / (2 - qT)`` (equal-amplitude chattering);
+- chattering-free vector law, paper (12)-(14), with ``eta = eps T / (1 - qT)``: the
+  classic step while ``||s||_inf > eta``, else ``s+_i = -eps T |s_i|^2 / eta sgn(s_i)``.
+  The switch looks at the infinity norm of the whole vector (``<= eta`` takes the
+  inner branch); ``sgn(0) = 0``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from ._validation import positive_float
+from .errors import ProblemError
+
+__all__ = [
+    "ReachingLaw",
+    "ClassicReachingLaw",
+    "ChatteringFreeReachingLaw",
+    "make_reaching_law",
+    "reaching_step_bound",
+    "REACHING_LAWS",
+]
+
+
+@dataclass(frozen=True)
+class ReachingLaw:
+    """Common parameters and checks of the reaching laws.
+
+    Parameters
+    ----------
+    q : float
+        Exponential rate, ``q > 0`` with ``0 < 1 - qT < 1``.
+    eps : float
+        Switching gain, ``eps > 0``.
+    T : float
+        Sampling time in seconds.
+    """
+
+    q: float
+    eps: float
+    T: float
+    name: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        q = positive_float(self.q, "q")
+        eps = positive_float(self.eps, "eps")
+        T = positive_float(self.T, "T")
+        if not 0 < 1 - q * T < 1:
+            raise ProblemError(
+                f"1 - q T = {1 - q * T:g} with q = {q:g}, T = {T:g}; the reaching law needs "
+                f"0 < 1 - q T < 1, i.e. 0 < q < 1/T = {1 / T:g}"
+            )
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "eps", eps)
+        object.__setattr__(self, "T", T)
+
+    @property
+    def decay(self) -> float:
+        """The factor ``1 - qT``."""
+        return 1.0 - self.q * self.T
+
+    @property
+    def eta(self) -> float:
+        """Half-width of the band of paper (39), ``eta = eps T / (1 - qT)``."""
+        return self.eps * self.T / self.decay
+
+    @property
+    def classic_band(self) -> float:
+        """Equal-amplitude chattering band of the classic law, ``eps T / (2 - qT)``."""
+        return self.eps * self.T / (2.0 - self.q * self.T)
+
+    def step(self, s: np.ndarray) -> np.ndarray:
+        """Return ``s(k+1)`` from ``s(k)`` (an ``(m,)`` array)."""
+        raise NotImplementedError
+
+    def reference(self, s0: np.ndarray, horizon: int) -> np.ndarray:
+        """Reference trajectory (15): ``s_r(k+1) .. s_r(k+N)`` from ``s_r(k) = s0``.
+
+        Parameters
+        ----------
+        s0 : numpy.ndarray
+            ``(m,)`` current sliding vector ``s(k) = C x(k)``.
+        horizon : int
+            Prediction horizon ``N``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(N, m)`` time-major reference; row ``p - 1`` is ``s_r(k + p)``.
+        """
+        out = np.empty((horizon, np.size(s0)))
+        s = np.asarray(s0, dtype=float)
+        for p in range(horizon):
+            s = self.step(s)
+            out[p] = s
+        return out
+
+
+@dataclass(frozen=True)
+class ClassicReachingLaw(ReachingLaw):
+    """Classic exponential reaching law, paper (11) (Gao, Wang, Homaifa 1995)."""
+
+    name: ClassVar[str] = "classic"
+
+    def step(self, s: np.ndarray) -> np.ndarray:
+        return self.decay * s - self.eps * self.T * np.sign(s)
+
+
+@dataclass(frozen=True)
+class ChatteringFreeReachingLaw(ReachingLaw):
+    """Chattering-free vector reaching law, paper (12)-(14).
+
+    Raises
+    ------
+    ProblemError
+        Besides the conditions of :class:`ReachingLaw`, if not ``0 < eps T < 1``.
+    """
+
+    name: ClassVar[str] = "chattering-free"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.eps * self.T < 1:
+            raise ProblemError(
+                f"eps T = {self.eps * self.T:g} with eps = {self.eps:g}, T = {self.T:g}; "
+                "the chattering-free law needs 0 < eps T < 1"
+            )
+
+    def step(self, s: np.ndarray) -> np.ndarray:
+        if np.max(np.abs(s)) > self.eta:
+            return self.decay * s - self.eps * self.T * np.sign(s)
+        # inner branch (14): -eps T |s_i|^2 / eta sgn(s_i) = -(eps T / eta) |s_i| s_i
+        return -(self.eps * self.T / self.eta) * np.abs(s) * s
+
+
+REACHING_LAWS: dict[str, type[ReachingLaw]] = {
+    ChatteringFreeReachingLaw.name: ChatteringFreeReachingLaw,
+    ClassicReachingLaw.name: ClassicReachingLaw,
+}
+
+
+def make_reaching_law(name: str, q: float, eps: float, T: float) -> ReachingLaw:
+    """Return the reaching law called ``name`` ("chattering-free" or "classic")."""
+    try:
+        cls = REACHING_LAWS[name]
+    except KeyError:
+        raise ProblemError(f"law = {name!r} but must be one of {tuple(REACHING_LAWS)}") from None
+    return cls(q=q, eps=eps, T=T)
+
+
+def reaching_step_bound(s0: np.ndarray, eta: float) -> np.ndarray:
+    """Theorem 1: steps within which ``|s_i| <= eta`` is reached from ``s_i(0)``.
+
+    Parameters
+    ----------
+    s0 : array_like
+        ``(m,)`` initial sliding vector.
+    eta : float
+        Band half-width, ``eps T / (1 - qT)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(m,)`` integers ``m_i* = floor(m_i) + 1`` with ``m_i = (s_i(0)^2 - eta^2) /
+        eta^2`` (paper (40)-(41)); 0 for a component already in the band.
+
+    Notes
+    -----
+    Outside the band ``s_i^2`` drops by at least ``eta^2`` per step (paper (50)), and
+    the band is never left once entered.
+    """
+    eta = positive_float(eta, "eta")
+    s0 = np.atleast_1d(np.asarray(s0, dtype=float))
+    bound = np.zeros(s0.shape, dtype=np.int64)
+    for i, value in enumerate(s0):
+        if abs(value) > eta:
+            bound[i] = math.floor((value**2 - eta**2) / eta**2) + 1
+    return bound
+

@@ -1,0 +1,209 @@
+"""``cpsmc reproduce``: the paper's Sec. IV study end to end.
+
+The three controllers (PSMC, #1, #2) run on one delay realization of the paper's two
+channels; the figures 3-10, a metrics table, a verdict on each claim of Sec. IV for
+this seed and the delay-invariance error for ``N = 12, M = 9`` (the paper's setting)
+and ``N = M = 9`` are written to the output folder as they are produced.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .channel import DelayTrace
+from .output import versions, write_json, write_table, write_trajectory
+from .plotting import PAPER_FIGURES, plot_delays, plot_signal
+from .errors import ScenarioError
+from .scenario import Scenario, load_scenario, paper_scenario_path, resolve_seed
+from .simulate import SimulationResult, simulate
+
+__all__ = ["reproduce", "Verdict", "judge_claims", "invariance_study", "sawtooth_trace",
+           "METRIC_COLUMNS"]
+
+log = logging.getLogger(__name__)
+
+METRIC_COLUMNS = ("reach_time", "settling_time", "iae_x", "tv_u", "s_band_amplitude",
+                  "s_tail_amplitude", "max_abs_u", "final_x_norm", "delay_invariance")
+
+#: "PSMC chatters far less than #2": total variation of u at most this fraction.
+CHATTER_RATIO = 0.5
+#: Delay invariance counts as exact below this (paper Sec. III-C, N = M).
+INVARIANCE_EXACT = 1e-9
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One claim of the paper, checked on one run."""
+
+    claim: str
+    measured: str
+    holds: bool
+
+    def as_row(self) -> list[str]:
+        return [self.claim, self.measured, "holds" if self.holds else "does not hold"]
+
+
+def sawtooth_trace(steps: int, bound: int) -> DelayTrace:
+    """A harsh admissible trace: the delay climbs ``0, 1, .., bound`` and restarts.
+
+    Every delay the compensator can handle (``<= M - 1`` with ``M = bound + 1``) occurs,
+    with the largest ones back to back.
+    """
+    return DelayTrace.from_lumped(np.arange(steps) % (bound + 1), name="sawtooth")
+
+
+def invariance_study(scenario: Scenario, traces: dict[str, DelayTrace],
+                     horizons: tuple[tuple[int, int], ...] = ((12, 9), (9, 9))) -> list[list[Any]]:
+    """Delay-invariance error of PSMC for several ``(N, M)`` and traces.
+
+    Returns
+    -------
+    list of rows
+        ``[N, M, trace, max delay, max |u - u_free|, max |u|]``.
+    """
+    rows = []
+    for N, M in horizons:
+        controller = scenario.with_overrides(N=N, M=M).controller("psmc", "chattering-free", name="PSMC")
+        for label, trace in traces.items():
+            result = simulate(controller, scenario.x0, trace=trace, plant=scenario.true_plant,
+                              x_tolerance=scenario.x_tolerance)
+            rows.append([N, M, label, int(trace.applied.max()), result.metrics.delay_invariance,
+                         result.metrics.max_abs_u])
+    return rows
+
+
+def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
+                 invariance: list[list[Any]]) -> list[Verdict]:
+    """Verdicts on the claims of Sec. IV for one run of the three controllers."""
+    tol = scenario.x_tolerance
+    m = {name: r.metrics for name, r in results.items()}
+    verdicts = []
+    for name in ("PSMC", "#2"):
+        verdicts.append(Verdict(
+            f"{name} drives x to 0 (||x||_inf <= {tol:g} and stays)",
+            f"settling time {m[name].settling_time:.3g} s, final ||x||_inf {m[name].final_x_norm:.3g}",
+            bool(np.isfinite(m[name].settling_time)),
+        ))
+    worse = (not np.isfinite(m["#1"].settling_time)
+             or m["#1"].settling_time > m["PSMC"].settling_time) and m["#1"].iae_x > m["PSMC"].iae_x
+    verdicts.append(Verdict(
+        "#1 (input hold) converges worse than PSMC under delay",
+        f"#1 settling {m['#1'].settling_time:.3g} s vs PSMC {m['PSMC'].settling_time:.3g} s; "
+        f"IAE {m['#1'].iae_x:.4g} vs {m['PSMC'].iae_x:.4g}; diverged at step "
+        f"{results['#1'].events['diverged_at']}",
+        bool(worse),
+    ))
+    ratio = m["PSMC"].tv_u / m["#2"].tv_u
+    verdicts.append(Verdict(
+        f"PSMC chatters far less than #2 (total variation of u at most {CHATTER_RATIO:g}x)",
+        f"TV(u) PSMC {m['PSMC'].tv_u:.4g} vs #2 {m['#2'].tv_u:.4g} (ratio {ratio:.3g})",
+        bool(ratio <= CHATTER_RATIO),
+    ))
+    band = results["#2"].metrics.s_tail_amplitude
+    classic_band = scenario.controller(law="classic").law.reaching.classic_band
+    verdicts.append(Verdict(
+        "#2 keeps a band of about eps T / (2 - qT) in s (within a factor 2)",
+        f"#2 tail |s| {band:.4g} vs eps T/(2-qT) = {classic_band:.4g}; PSMC tail "
+        f"{m['PSMC'].s_tail_amplitude:.3g}",
+        bool(0.5 * classic_band <= band <= 2 * classic_band),
+    ))
+    for N, M, label, max_delay, error, _ in invariance:
+        if N == M:
+            claim = f"PSMC is free from the delay when N = M = {M} ({label} trace)"
+        else:
+            claim = f"PSMC is free from the delay with the paper's N = {N}, M = {M} ({label} trace)"
+        verdicts.append(Verdict(
+            claim, f"max |u - u_free| = {error:.3g} (delays up to {max_delay})",
+            bool(error <= INVARIANCE_EXACT),
+        ))
+    return verdicts
+
+
+def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = None,
+              steps: int | None = None, report: Callable[[str], None] = log.info) -> dict[str, Any]:
+    """Run the paper's study and write every artefact into ``out``.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        Output folder (created).
+    seed : int, optional
+        Seed of the delay realization; the scenario's seed by default.
+    scenario : Scenario, optional
+        The paper's example (shipped) by default.
+    steps : int, optional
+        Number of steps; the scenario's by default.
+    report : callable, optional
+        Receives one line per file written (progress).
+
+    Returns
+    -------
+    dict
+        The content of ``summary.json``.
+    """
+    scenario = scenario or load_scenario(paper_scenario_path())
+    if scenario.network is None:
+        raise ScenarioError(f"{scenario.source}: reproduce needs a [channel] table")
+    seed = resolve_seed(scenario.seed if seed is None else seed)
+    steps = scenario.steps if steps is None else steps
+    out.mkdir(parents=True, exist_ok=True)
+    # the same draws, in the same order, as `cpsmc simulate` with this seed
+    rng = np.random.default_rng(seed)
+    trace = scenario.network.sample(steps, rng)
+    disturbance = (scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
+                   if scenario.disturbance is not None else None)
+
+    results: dict[str, SimulationResult] = {}
+    for name, controller in scenario.paper_controllers().items():
+        results[name] = simulate(controller, scenario.x0, trace=trace, plant=scenario.true_plant,
+                                 disturbance=disturbance, x_tolerance=scenario.x_tolerance)
+        slug = {"PSMC": "psmc", "#1": "controller1", "#2": "controller2"}[name]
+        for path in write_trajectory(results[name], out, f"trajectory_{slug}"):
+            report(f"wrote {path}")
+
+    report(f"wrote {plot_delays(results['PSMC'], scenario.network, out / 'fig03_delays.png')}")
+    for figure, (signal, component, _) in PAPER_FIGURES.items():
+        path = out / f"fig{figure:02d}_{signal}{component + 1}.png"
+        report(f"wrote {plot_signal(results, figure, path)}")
+
+    rows = [[name] + [getattr(r.metrics, c) for c in METRIC_COLUMNS] for name, r in results.items()]
+    for path in write_table(out, "metrics", ["controller", *METRIC_COLUMNS], rows):
+        report(f"wrote {path}")
+
+    traces = {f"sampled, seed {seed}": trace,
+              f"sawtooth 0..{scenario.network.bound}": sawtooth_trace(steps, scenario.network.bound)}
+    invariance = invariance_study(scenario, traces)
+    for path in write_table(out, "delay_invariance",
+                            ["N", "M", "trace", "max delay", "max |u - u_free|", "max |u|"], invariance):
+        report(f"wrote {path}")
+
+    verdicts = judge_claims(results, scenario, invariance)
+    for path in write_table(out, "verdicts", ["claim (paper Sec. IV)", "measured", "verdict"],
+                            [v.as_row() for v in verdicts]):
+        report(f"wrote {path}")
+
+    summary = {
+        "seed": seed,
+        "steps": steps,
+        "delays": {
+            "lumped_histogram": np.bincount(trace.lumped).tolist(),
+            "applied_histogram": np.bincount(trace.applied).tolist(),
+            "max_lumped": int(trace.lumped.max()),
+            "dropouts_ca": trace.dropouts_ca,
+            "dropouts_sc": trace.dropouts_sc,
+        },
+        "metrics": {name: r.metrics.as_dict() for name, r in results.items()},
+        "events": {name: r.events for name, r in results.items()},
+        "delay_invariance": [dict(zip(["N", "M", "trace", "max_delay", "error", "max_abs_u"], row))
+                             for row in invariance],
+        "verdicts": [{"claim": v.claim, "measured": v.measured, "holds": v.holds} for v in verdicts],
+        "scenario": scenario.to_dict(),
+        "versions": versions(),
+    }
+    report(f"wrote {write_json(out / 'summary.json', summary)}")
+    return summary

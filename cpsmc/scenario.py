@@ -1,0 +1,325 @@
+"""TOML scenario files <-> objects.
+
+A scenario holds everything one closed-loop study needs. The keys (all documented in
+``docs/scenario.md``)::
+
+    [plant]       A, B, x0, T; optional A_true, B_true, continuous, disturbance
+    [surface]     C, or poles = [...] to design it
+    [reaching]    law = "chattering-free" | "classic", q, eps
+    [controller]  kind = "psmc" | "hold", N, M, Q, R, H
+    [channel]     compose = "sum" | "timestamp"; [channel.ca], [channel.sc]:
+                  tau_max, rho_max, P
+    [simulation]  steps, seed, x_tolerance
+
+Every key is checked before anything runs: an unknown or missing key, a wrong shape or
+a non-stochastic matrix raises :class:`~cpsmc.errors.ScenarioError` naming the file,
+the table and the key.
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from ._validation import as_vector, positive_float, positive_int
+from .channel import COMPOSITIONS, DelayChain, Network
+from .controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller, PSMCLaw
+from .errors import ProblemError, ScenarioError
+from .plant import Disturbance, Plant
+from .prediction import PredictionModel
+from .reaching import REACHING_LAWS, make_reaching_law
+from .simulate import DEFAULT_X_TOLERANCE
+from .sliding import SlidingSurface, design_surface
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "paper_scenario_path", "resolve_seed",
+           "SCHEMA"]
+
+#: Allowed keys per table: True for required, False for optional.
+SCHEMA: dict[str, dict[str, bool]] = {
+    "plant": {"A": True, "B": True, "x0": True, "T": True, "A_true": False,
+              "B_true": False, "continuous": False, "disturbance": False},
+    "plant.disturbance": {"kind": False, "scale": True},
+    "surface": {"C": False, "poles": False},
+    "reaching": {"law": False, "q": True, "eps": True},
+    "controller": {"kind": False, "N": True, "M": True, "Q": False, "R": False, "H": False},
+    "channel": {"compose": False, "ca": True, "sc": True},
+    "channel.ca": {"tau_max": True, "rho_max": True, "P": True},
+    "channel.sc": {"tau_max": True, "rho_max": True, "P": True},
+    "simulation": {"steps": False, "seed": False, "x_tolerance": False},
+}
+TOP_LEVEL = {"plant": True, "surface": True, "reaching": True, "controller": True,
+             "channel": False, "simulation": False}
+DEFAULT_STEPS = 300
+
+
+def resolve_seed(seed: int | None) -> int:
+    """``seed``, or a fresh one from the OS when None, so that every run records the
+    seed that replays it."""
+    if seed is None:
+        return int(np.random.SeedSequence().entropy % 2**63)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ScenarioError(f"seed = {seed!r} but must be an integer >= 0")
+    return int(seed)
+
+
+def paper_scenario_path(constrained: bool = False) -> Path:
+    """Path of the shipped scenario of the paper's Sec. IV example."""
+    name = "paper_example_constrained.toml" if constrained else "paper_example.toml"
+    return Path(str(resources.files("cpsmc.systems").joinpath(name)))
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario. Build with :func:`load_scenario` or :func:`parse_scenario`.
+
+    Change a field with :meth:`with_overrides` (it re-validates), never by mutation.
+    """
+
+    plant: Plant
+    x0: np.ndarray
+    surface: SlidingSurface
+    law: str
+    q: float
+    eps: float
+    kind: str
+    N: int
+    M: int
+    Q: Any
+    R: Any
+    H: Any
+    network: Network | None
+    steps: int
+    seed: int | None
+    x_tolerance: float = DEFAULT_X_TOLERANCE
+    true_plant: Plant | None = None
+    disturbance: Disturbance | None = None
+    source: str = "<scenario>"
+    _law: PSMCLaw = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        with _context(self.source, "controller"):
+            reaching = make_reaching_law(self.law, self.q, self.eps, self.plant.T)
+            law = PSMCLaw(PredictionModel(self.surface, self.N, self.M), reaching,
+                          Q=self.Q, R=self.R, H=self.H)
+        object.__setattr__(self, "_law", law)
+
+    def controller(self, kind: str | None = None, law: str | None = None, *,
+                   name: str | None = None) -> Controller:
+        """The scenario's controller, optionally with another compensation or law."""
+        kind = self.kind if kind is None else kind
+        with _context(self.source, "controller"):
+            controller = Controller(self._law, kind, name or _label(self.law if law is None else law, kind))
+            if law is not None and law != self.law:
+                controller = controller.with_law(law)
+        return controller
+
+    def paper_controllers(self) -> dict[str, Controller]:
+        """PSMC, #1 and #2 on this scenario's model, surface, horizons and weights."""
+        return {name: self.controller(kind, law, name=name)
+                for name, (law, kind) in PAPER_CONTROLLERS.items()}
+
+    def with_overrides(self, **changes: Any) -> Scenario:
+        """A copy with some fields replaced (e.g. ``N=9, seed=3``), re-validated."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario as plain data (the same keys as the TOML file)."""
+        def matrix(value: Any) -> Any:
+            return np.asarray(value).tolist()
+
+        plant: dict[str, Any] = {"A": matrix(self.plant.A), "B": matrix(self.plant.B),
+                                 "x0": matrix(self.x0), "T": self.plant.T}
+        if self.true_plant is not None:
+            plant["A_true"] = matrix(self.true_plant.A)
+            plant["B_true"] = matrix(self.true_plant.B)
+        if self.disturbance is not None:
+            plant["disturbance"] = {"kind": self.disturbance.kind,
+                                    "scale": matrix(self.disturbance.scale)}
+        data: dict[str, Any] = {
+            "plant": plant,
+            "surface": {"C": matrix(self.surface.C)},
+            "reaching": {"law": self.law, "q": self.q, "eps": self.eps},
+            "controller": {"kind": self.kind, "N": self.N, "M": self.M, "Q": matrix(self.Q),
+                           "R": matrix(self.R), "H": matrix(self.H)},
+            "simulation": {"steps": self.steps, "seed": self.seed, "x_tolerance": self.x_tolerance},
+        }
+        if self.network is not None:
+            data["channel"] = {"compose": self.network.compose}
+            for link in ("ca", "sc"):
+                chain: DelayChain = getattr(self.network, link)
+                data["channel"][link] = {"tau_max": chain.tau_max, "rho_max": chain.rho_max,
+                                         "P": matrix(chain.P)}
+        return data
+
+
+def _label(law: str, kind: str) -> str:
+    for name, pair in PAPER_CONTROLLERS.items():
+        if pair == (law, kind):
+            return name
+    return f"{kind}/{law}"
+
+
+@contextmanager
+def _context(source: str, table: str, key: str | None = None) -> Iterator[None]:
+    """Re-raise a library error as a ScenarioError naming file, table and key."""
+    try:
+        yield
+    except ScenarioError:
+        raise
+    except ProblemError as exc:
+        where = f"[{table}]" + (f" {key}" if key else "")
+        raise ScenarioError(f"{source}: {where}: {exc}") from exc
+
+
+def _check_keys(source: str, table: str, data: Any) -> dict[str, Any]:
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: [{table}] must be a table; got {type(data).__name__}")
+    allowed = SCHEMA[table]
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ScenarioError(
+            f"{source}: unknown key{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(repr(k) for k in unknown)} in [{table}]; allowed: {', '.join(allowed)}"
+        )
+    missing = [key for key, required in allowed.items() if required and key not in data]
+    if missing:
+        raise ScenarioError(f"{source}: [{table}] is missing required key {', '.join(missing)}")
+    return data
+
+
+def load_scenario(path: str | Path, *, need_channel: bool = True) -> Scenario:
+    """Read and validate a TOML scenario file.
+
+    ``need_channel=False`` accepts a file without ``[channel]`` (a delay trace will be
+    given instead).
+
+    Raises
+    ------
+    ScenarioError
+        For a missing file, invalid TOML, or any invalid key, naming file and key.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror}") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML: {exc}") from exc
+    return parse_scenario(data, source=str(path), need_channel=need_channel)
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
+                   need_channel: bool = True) -> Scenario:
+    """Validate a scenario given as nested dicts (parsed TOML).
+
+    Parameters
+    ----------
+    data : dict
+        Tables as in the module docstring.
+    source : str
+        Name of the file in error messages.
+    need_channel : bool
+        If False (a delay trace replaces the channels), ``[channel]`` may be absent.
+    """
+    unknown = sorted(set(data) - set(TOP_LEVEL))
+    if unknown:
+        raise ScenarioError(
+            f"{source}: unknown table{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(f'[{k}]' for k in unknown)}; allowed: "
+            f"{', '.join(f'[{k}]' for k in TOP_LEVEL)}"
+        )
+    for table, required in TOP_LEVEL.items():
+        if table == "channel":
+            required = need_channel
+        if required and table not in data:
+            raise ScenarioError(f"{source}: missing table [{table}]")
+
+    plant_data = _check_keys(source, "plant", data["plant"])
+    with _context(source, "plant", "T"):
+        T = positive_float(plant_data["T"], "T")
+    continuous = plant_data.get("continuous", False)
+    if not isinstance(continuous, bool):
+        raise ScenarioError(f"{source}: [plant] continuous must be true or false; got {continuous!r}")
+    make = Plant.from_continuous if continuous else Plant
+    with _context(source, "plant", "A, B"):
+        plant = make(plant_data["A"], plant_data["B"], T)
+    with _context(source, "plant", "x0"):
+        x0 = as_vector(plant_data["x0"], "x0", plant.n_states)
+    true_plant = None
+    if "A_true" in plant_data or "B_true" in plant_data:
+        with _context(source, "plant", "A_true, B_true"):
+            true_plant = make(plant_data.get("A_true", plant.A), plant_data.get("B_true", plant.B), T)
+            if true_plant.B.shape != plant.B.shape:
+                raise ProblemError(f"B_true has shape {true_plant.B.shape} but B has {plant.B.shape}")
+    disturbance = None
+    if "disturbance" in plant_data:
+        dist = _check_keys(source, "plant.disturbance", plant_data["disturbance"])
+        with _context(source, "plant.disturbance"):
+            disturbance = Disturbance(dist.get("kind", "gaussian"), dist["scale"])
+            if disturbance.scale.size not in (1, plant.n_states):
+                raise ProblemError(f"scale has {disturbance.scale.size} entries but n = {plant.n_states}")
+
+    surface_data = _check_keys(source, "surface", data["surface"])
+    if ("C" in surface_data) == ("poles" in surface_data):
+        raise ScenarioError(f"{source}: [surface] needs exactly one of C or poles")
+    with _context(source, "surface", "C" if "C" in surface_data else "poles"):
+        surface = (SlidingSurface(surface_data["C"], plant) if "C" in surface_data
+                   else design_surface(plant, surface_data["poles"]))
+
+    reaching = _check_keys(source, "reaching", data["reaching"])
+    law = reaching.get("law", "chattering-free")
+    if law not in REACHING_LAWS:
+        raise ScenarioError(f"{source}: [reaching] law = {law!r} but must be one of {tuple(REACHING_LAWS)}")
+    with _context(source, "reaching"):
+        make_reaching_law(law, reaching["q"], reaching["eps"], T)
+
+    controller = _check_keys(source, "controller", data["controller"])
+    kind = controller.get("kind", "psmc")
+    if kind not in COMPENSATIONS:
+        raise ScenarioError(f"{source}: [controller] kind = {kind!r} but must be one of {COMPENSATIONS}")
+    with _context(source, "controller", "N"):
+        N = positive_int(controller["N"], "N")
+    with _context(source, "controller", "M"):
+        M = positive_int(controller["M"], "M")
+
+    network = None
+    if "channel" in data:
+        channel = _check_keys(source, "channel", data["channel"])
+        compose = channel.get("compose", "sum")
+        if compose not in COMPOSITIONS:
+            raise ScenarioError(f"{source}: [channel] compose = {compose!r} but must be one of {COMPOSITIONS}")
+        chains = {}
+        for link in ("ca", "sc"):
+            table = _check_keys(source, f"channel.{link}", channel[link])
+            with _context(source, f"channel.{link}"):
+                chains[link] = DelayChain(table["tau_max"], table["rho_max"], table["P"], name="P")
+        network = Network(chains["ca"], chains["sc"], compose)
+
+    simulation = _check_keys(source, "simulation", data.get("simulation", {}))
+    with _context(source, "simulation", "steps"):
+        steps = positive_int(simulation.get("steps", DEFAULT_STEPS), "steps")
+    seed = simulation.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise ScenarioError(f"{source}: [simulation] seed = {seed!r} but must be an integer >= 0")
+    with _context(source, "simulation", "x_tolerance"):
+        x_tolerance = positive_float(simulation.get("x_tolerance", DEFAULT_X_TOLERANCE), "x_tolerance")
+
+    return Scenario(
+        plant=plant, x0=x0, surface=surface, law=law, q=reaching["q"], eps=reaching["eps"],
+        kind=kind, N=N, M=M, Q=controller.get("Q", 1.0), R=controller.get("R", 0.0),
+        H=controller.get("H", 1.0), network=network, steps=steps, seed=seed,
+        x_tolerance=x_tolerance, true_plant=true_plant, disturbance=disturbance, source=source,
+    )

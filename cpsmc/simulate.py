@@ -1,0 +1,223 @@
+"""The closed loop of Fig. 1: plant, two lossy links, PSMC controller, compensator.
+
+At each step ``k`` the actuator holds the sequence computed from the state stamped
+``k - d_a(k)`` (``d_a`` the applied delay of :class:`~cpsmc.channel.DelayTrace`); the
+compensator picks its entry for ``k``; the simulated plant, which may differ from the
+controller's model and carry an additive disturbance, moves on.
+
+A sequence is computed when it is first needed, from the state and the information the
+controller had at its stamp: error feedback ``E`` only uses predictions whose state and
+input packets all reached the controller (the state packet carries the input applied
+at the previous step, PAPER_NOTES Sec. 1); missing terms are 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ._validation import as_vector, positive_float, positive_int
+from .channel import DelayTrace, Network
+from .compensator import Compensator, Selection
+from .controller import Controller
+from .errors import ProblemError
+from .metrics import Metrics, compute_metrics
+from .plant import Disturbance, Plant
+from .prediction import ErrorFeedback
+
+__all__ = ["simulate", "SimulationResult", "DEFAULT_X_TOLERANCE"]
+
+#: Default threshold of ``||x||_inf`` for the settling time (states in % deviation).
+DEFAULT_X_TOLERANCE = 1e-2
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """Everything one closed-loop run produced.
+
+    Attributes
+    ----------
+    controller : str
+        Controller label.
+    t : numpy.ndarray
+        ``(steps + 1,)`` time in seconds.
+    x : numpy.ndarray
+        ``(steps + 1, n)`` states of the simulated plant.
+    u : numpy.ndarray
+        ``(steps, m)`` inputs applied at the actuator.
+    s : numpy.ndarray
+        ``(steps + 1, m)`` sliding vectors ``C x``.
+    delay_lumped, delay_applied : numpy.ndarray
+        ``(steps,)`` lumped delay and delay after the actuator's logic ZOH.
+    delay_ca, delay_sc : numpy.ndarray or None
+        ``(steps,)`` per-link equivalent delays, when drawn from the two chains.
+    events : dict
+        Counts: ``hold_last`` (delay beyond ``M - 1``), ``zero_input`` (no sequence
+        yet), ``zoh_capped`` (steps where the ZOH held a newer sequence than the lumped
+        delay pointed to), ``sequences_used``, ``dropouts_ca``, ``dropouts_sc``
+        (steps in a dropout state), ``diverged_at`` (first step with a non-finite state,
+        or -1).
+    metrics : Metrics
+    u_delay_free : numpy.ndarray or None
+        ``(steps, m)`` inputs of the same run without delay, if it was made.
+    """
+
+    controller: str
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    s: np.ndarray
+    delay_lumped: np.ndarray
+    delay_applied: np.ndarray
+    delay_ca: np.ndarray | None
+    delay_sc: np.ndarray | None
+    events: dict[str, int]
+    metrics: Metrics
+    u_delay_free: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps."""
+        return int(self.u.shape[0])
+
+
+def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
+             trace: DelayTrace | None = None, network: Network | None = None,
+             plant: Plant | None = None, disturbance: Disturbance | np.ndarray | None = None,
+             rng: np.random.Generator | int | None = None, delay_free_reference: bool = True,
+             x_tolerance: float = DEFAULT_X_TOLERANCE) -> SimulationResult:
+    """Simulate the networked closed loop.
+
+    Parameters
+    ----------
+    controller : Controller
+        Law and compensation; its model is the controller's view of the plant.
+    x0 : array_like
+        ``(n,)`` initial state.
+    steps : int, optional
+        Number of control steps (taken from ``trace`` when given).
+    trace : DelayTrace, optional
+        A given delay realization. Without it, ``network`` is sampled.
+    network : Network, optional
+        The two Markov links; sampled with ``rng`` when ``trace`` is None. With neither,
+        the loop has no delay.
+    plant : Plant, optional
+        The simulated plant (``A_true``, ``B_true``); the controller's model by default.
+    disturbance : Disturbance or numpy.ndarray, optional
+        A random disturbance drawn with ``rng`` after the network, or a given ``(steps,
+        n)`` sequence.
+    rng : numpy.random.Generator, int or None
+        Seed or generator for the network and the disturbance (SPEC 7).
+    delay_free_reference : bool, optional
+        Also run the loop without delay (same plant, same disturbance) to measure
+        delay invariance.
+    x_tolerance : float, optional
+        Threshold of ``||x||_inf`` for the settling time.
+
+    Returns
+    -------
+    SimulationResult
+        A run whose state stops being finite is cut there: later samples are NaN and
+        ``events["diverged_at"]`` gives the step.
+    """
+    model = controller.law.prediction.plant
+    plant = model if plant is None else plant
+    if (plant.n_states, plant.n_inputs) != (model.n_states, model.n_inputs):
+        raise ProblemError(
+            f"plant has (n, m) = ({plant.n_states}, {plant.n_inputs}) but the controller's "
+            f"model has ({model.n_states}, {model.n_inputs})"
+        )
+    if abs(plant.T - model.T) > 1e-12 * model.T:
+        raise ProblemError(f"plant has T = {plant.T:g} but the controller's model has T = {model.T:g}")
+    x0 = as_vector(x0, "x0", plant.n_states)
+    x_tolerance = positive_float(x_tolerance, "x_tolerance")
+    if trace is not None:
+        if steps is not None and steps != trace.steps:
+            raise ProblemError(f"steps = {steps} but the delay trace has {trace.steps} samples")
+        steps = trace.steps
+    else:
+        if steps is None:
+            raise ProblemError("steps is required when no delay trace is given")
+        steps = positive_int(steps, "steps")
+    rng = np.random.default_rng(rng)
+    if trace is None:
+        trace = network.sample(steps, rng) if network is not None else DelayTrace.delay_free(steps)
+    if isinstance(disturbance, Disturbance):
+        w = disturbance.sample(steps, plant.n_states, rng)
+    elif disturbance is None:
+        w = np.zeros((steps, plant.n_states))
+    else:
+        w = np.asarray(disturbance, dtype=float)
+        if w.shape != (steps, plant.n_states):
+            raise ProblemError(f"disturbance has shape {w.shape} but must be (steps, n) = ({steps}, {plant.n_states})")
+
+    x, u, events = _run_loop(controller, plant, x0, trace, w)
+    u_free = None
+    if delay_free_reference:
+        u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w)[1]
+    C = controller.law.prediction.C
+    s = x @ C.T
+    T = plant.T
+    metrics = compute_metrics(x, u, s, T, controller.law.reaching.eta, x_tolerance, u_free)
+    events["zoh_capped"] = int(np.sum(trace.applied < trace.lumped))
+    events["dropouts_ca"] = trace.dropouts_ca
+    events["dropouts_sc"] = trace.dropouts_sc
+    return SimulationResult(
+        controller=controller.name, t=np.arange(steps + 1) * T, x=x, u=u, s=s,
+        delay_lumped=trace.lumped, delay_applied=trace.applied, delay_ca=trace.ca,
+        delay_sc=trace.sc, events=events, metrics=metrics, u_delay_free=u_free,
+    )
+
+
+def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: DelayTrace,
+              w: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """The per-step loop; returns ``x (steps+1, n)``, ``u (steps, m)`` and event counts."""
+    law = controller.law
+    model = law.prediction
+    N, M, m = model.N, model.M, model.m
+    steps = trace.steps
+    A_T, B_T = plant.A.T, plant.B.T
+    x = np.full((steps + 1, plant.n_states), np.nan)
+    u = np.full((steps, m), np.nan)
+    x[0] = x0
+    sequences: dict[int, np.ndarray] = {}
+    compensator = Compensator(M, m, controller.compensation)
+    feedback = ErrorFeedback(model) if law.uses_error_feedback else None
+    if feedback is not None:
+        errors = np.zeros((steps, N, m))
+        # number of consecutive received stamps just before each stamp: E's rows p
+        # need packets k-p .. k-1 (state and the inputs they carry)
+        run_before = np.zeros(steps, dtype=np.int64)
+        for k in range(1, steps):
+            run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
+    diverged_at = -1
+    for k in range(steps):
+        if feedback is not None:
+            if k:
+                feedback.advance(x[k - 1], u[k - 1])
+            errors[k] = feedback.errors(model.C @ x[k])
+        stamp = k - int(trace.applied[k])
+        if stamp >= 0 and stamp not in sequences:
+            E = None
+            if feedback is not None:
+                E = errors[stamp].copy()
+                E[run_before[stamp]:] = 0.0
+            sequences[stamp] = law.sequence(x[stamp], E)
+        if stamp >= 0:
+            compensator.receive(stamp, sequences[stamp])
+        u[k], _ = compensator.output(k)
+        x[k + 1] = x[k] @ A_T + u[k] @ B_T + w[k]
+        if not np.all(np.isfinite(x[k + 1])):
+            diverged_at = k + 1
+            x[k + 1:] = np.nan
+            break
+    counts = compensator.counts
+    events = {
+        "hold_last": counts[Selection.HOLD_LAST],
+        "zero_input": counts[Selection.ZERO],
+        "sequences_used": len(sequences),
+        "diverged_at": diverged_at,
+    }
+    return x, u, events
