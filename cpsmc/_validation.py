@@ -25,9 +25,9 @@ def as_matrix(value: Any, name: str, shape: tuple[int | None, int | None] | None
     if shape is not None:
         for axis, (want, got) in enumerate(zip(shape, array.shape)):
             if want is not None and want != got:
-                expected = tuple("?" if s is None else s for s in shape)
+                expected = ", ".join("?" if s is None else str(s) for s in shape)
                 raise ProblemError(
-                    f"{name} has shape {array.shape} but must be {expected}"
+                    f"{name} has shape {array.shape} but must be ({expected})"
                     f" (axis {axis} must have length {want})"
                 )
     check_finite(array, name)
@@ -59,12 +59,13 @@ def check_finite(array: np.ndarray, name: str) -> None:
         raise ProblemError(f"{name}[{where}] = {array[index]} is not finite")
 
 
-def positive_int(value: Any, name: str, minimum: int = 1) -> int:
+def positive_int(value: Any, name: str, minimum: int = 1,
+                 error: type[ProblemError] = ProblemError) -> int:
     """Return ``value`` as an int >= ``minimum`` (bools are refused)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ProblemError(f"{name} must be an integer >= {minimum}; got {value!r}")
+        raise error(f"{name} must be an integer >= {minimum}; got {value!r}")
     if value < minimum:
-        raise ProblemError(f"{name} = {value} but must be >= {minimum}")
+        raise error(f"{name} = {value} but must be >= {minimum}")
     return int(value)
 
 

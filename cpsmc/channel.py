@@ -67,8 +67,8 @@ def allowed_transitions(tau_max: int, rho_max: int) -> np.ndarray:
     -----
     Paper (2)-(5); the example of Fig. 2 has ``tau_max = rho_max = 2``.
     """
-    tau_max = positive_int(tau_max, "tau_max", minimum=0)
-    rho_max = positive_int(rho_max, "rho_max", minimum=0)
+    tau_max = positive_int(tau_max, "tau_max", minimum=0, error=ChannelError)
+    rho_max = positive_int(rho_max, "rho_max", minimum=0, error=ChannelError)
     n_states = tau_max + rho_max + 1
     mask = np.zeros((n_states, n_states), dtype=bool)
     for i in range(n_states):
@@ -139,8 +139,8 @@ class DelayChain:
     _cumulative: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        tau_max = positive_int(self.tau_max, "tau_max", minimum=0)
-        rho_max = positive_int(self.rho_max, "rho_max", minimum=0)
+        tau_max = positive_int(self.tau_max, "tau_max", minimum=0, error=ChannelError)
+        rho_max = positive_int(self.rho_max, "rho_max", minimum=0, error=ChannelError)
         object.__setattr__(self, "tau_max", tau_max)
         object.__setattr__(self, "rho_max", rho_max)
         n_states = tau_max + rho_max + 1
