@@ -185,34 +185,35 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     sequences: dict[int, np.ndarray] = {}
     compensator = Compensator(M, m, controller.compensation)
     feedback = ErrorFeedback(model) if law.uses_error_feedback else None
-    if feedback is not None:
-        errors = np.zeros((steps, N, m))
-        # number of consecutive received stamps just before each stamp: E's rows p
-        # need packets k-p .. k-1 (state and the inputs they carry)
-        run_before = np.zeros(steps, dtype=np.int64)
-        for k in range(1, steps):
-            run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
+    errors = np.zeros((steps, N, m)) if feedback is not None else None
+    # consecutive received stamps just before each stamp: row p of E needs the packets
+    # k-p .. k-1 (the state, and the inputs they carry)
+    run_before = np.zeros(steps, dtype=np.int64)
+    for k in range(1, steps):
+        run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
     diverged_at = -1
-    for k in range(steps):
-        if feedback is not None:
-            if k:
-                feedback.advance(x[k - 1], u[k - 1])
-            errors[k] = feedback.errors(model.C @ x[k])
-        stamp = k - int(trace.applied[k])
-        if stamp >= 0 and stamp not in sequences:
-            E = None
+    # a diverging run overflows before it is cut; that is reported, not warned about
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(steps):
             if feedback is not None:
-                E = errors[stamp].copy()
-                E[run_before[stamp]:] = 0.0
-            sequences[stamp] = law.sequence(x[stamp], E)
-        if stamp >= 0:
-            compensator.receive(stamp, sequences[stamp])
-        u[k], _ = compensator.output(k)
-        x[k + 1] = x[k] @ A_T + u[k] @ B_T + w[k]
-        if not np.all(np.isfinite(x[k + 1])):
-            diverged_at = k + 1
-            x[k + 1:] = np.nan
-            break
+                if k:
+                    feedback.advance(x[k - 1], u[k - 1])
+                errors[k] = feedback.errors(model.C @ x[k])
+            stamp = k - int(trace.applied[k])
+            if stamp >= 0 and stamp not in sequences:
+                E = None
+                if feedback is not None:
+                    E = errors[stamp].copy()
+                    E[run_before[stamp]:] = 0.0
+                sequences[stamp] = law.sequence(x[stamp], E)
+            if stamp >= 0:
+                compensator.receive(stamp, sequences[stamp])
+            u[k], _ = compensator.output(k)
+            x[k + 1] = x[k] @ A_T + u[k] @ B_T + w[k]
+            if not np.all(np.isfinite(x[k + 1])):
+                diverged_at = k + 1
+                x[k + 1:] = np.nan
+                break
     counts = compensator.counts
     events = {
         "hold_last": counts[Selection.HOLD_LAST],
