@@ -23,7 +23,7 @@ def as_matrix(value: Any, name: str, shape: tuple[int | None, int | None] | None
     if array.ndim != 2:
         raise ProblemError(f"{name} must be 2-D but has shape {array.shape}")
     if shape is not None:
-        for axis, (want, got) in enumerate(zip(shape, array.shape)):
+        for axis, (want, got) in enumerate(zip(shape, array.shape, strict=True)):
             if want is not None and want != got:
                 expected = ", ".join("?" if s is None else str(s) for s in shape)
                 raise ProblemError(

@@ -20,7 +20,7 @@ PSMC          chattering-free      ``"psmc"``: entry ``d(k)`` of the newest sequ
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -31,7 +31,6 @@ from .reaching import ReachingLaw, make_reaching_law
 
 __all__ = ["PSMCLaw", "Controller", "paper_controllers", "COMPENSATIONS", "PAPER_CONTROLLERS"]
 
-Compensation = Literal["psmc", "hold"]
 COMPENSATIONS: tuple[str, ...] = ("psmc", "hold")
 
 #: The paper's three controllers: name -> (reaching law, compensation).
@@ -161,7 +160,7 @@ class Controller:
     """
 
     law: PSMCLaw
-    compensation: Compensation = "psmc"
+    compensation: str = "psmc"
     name: str = "PSMC"
 
     def __post_init__(self) -> None:

@@ -6,9 +6,10 @@ import csv
 import json
 import math
 import platform
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +33,7 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
     """The arrays of ``trajectory.npz``; shapes as in :class:`SimulationResult`."""
     arrays = {"t": result.t, "x": result.x, "u": result.u, "s": result.s,
               "delay_lumped": result.delay_lumped, "delay_applied": result.delay_applied}
-    if result.delay_ca is not None:
+    if result.delay_ca is not None and result.delay_sc is not None:
         arrays["delay_ca"] = result.delay_ca
         arrays["delay_sc"] = result.delay_sc
     if result.u_delay_free is not None:
@@ -45,7 +46,7 @@ def write_trajectory(result: SimulationResult, directory: Path, stem: str = "tra
     the last row has no input or delay)."""
     directory.mkdir(parents=True, exist_ok=True)
     npz = directory / f"{stem}.npz"
-    np.savez_compressed(npz, **trajectory_arrays(result))
+    np.savez_compressed(npz, **trajectory_arrays(result))  # type: ignore[arg-type]
     n, m = result.x.shape[1], result.u.shape[1]
     header = (["k", "t"] + [f"x{i + 1}" for i in range(n)] + [f"s{i + 1}" for i in range(m)]
               + [f"u{i + 1}" for i in range(m)] + ["delay_lumped", "delay_applied"])

@@ -6,8 +6,9 @@ matplotlib is imported here only, with the non-interactive Agg backend, so that
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -44,7 +45,7 @@ def plot_delays(result: SimulationResult, network: Network | None, path: Path) -
     and as empirical distributions (against the chains' stationary distributions)."""
     plt = _pyplot()
     t = result.t[:-1]
-    rows = []
+    rows: list[tuple[str, Any, Any]] = []
     if result.delay_sc is not None:
         rows.append((r"$\hat\tau_{sc}(k)$", result.delay_sc, network.sc if network else None))
         rows.append((r"$\hat\tau_{ca}(k)$", result.delay_ca, network.ca if network else None))
@@ -52,7 +53,7 @@ def plot_delays(result: SimulationResult, network: Network | None, path: Path) -
     rows.append((r"applied (logic ZOH)", result.delay_applied, None))
     fig, axes = plt.subplots(len(rows), 2, figsize=(10, 2.0 * len(rows)), squeeze=False,
                              gridspec_kw={"width_ratios": [3, 1]})
-    for (label, values, chain), (ax_t, ax_h) in zip(rows, axes):
+    for (label, values, chain), (ax_t, ax_h) in zip(rows, axes, strict=True):
         ax_t.step(t, values, where="post", lw=0.8)
         ax_t.set_ylabel(label)
         ax_t.set_ylim(-0.5, max(int(values.max()), 1) + 0.5)

@@ -129,6 +129,7 @@ def weight_matrix(value: Any, blocks: int, block_size: int, name: str, *,
         array = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ProblemError(f"{name} must be a number, a list or a matrix; got {value!r}") from exc
+    matrix: np.ndarray
     if array.ndim == 0:
         matrix = float(array) * np.eye(size)
     elif array.ndim == 1:

@@ -9,16 +9,17 @@ and ``N = M = 9`` are written to the output folder as they are produced.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from .channel import DelayTrace
+from .errors import ScenarioError
 from .output import versions, write_json, write_table, write_trajectory
 from .plotting import PAPER_FIGURES, plot_delays, plot_signal
-from .errors import ScenarioError
 from .scenario import Scenario, load_scenario, paper_scenario_path, resolve_seed
 from .simulate import SimulationResult, simulate
 
@@ -199,7 +200,7 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
         },
         "metrics": {name: r.metrics.as_dict() for name, r in results.items()},
         "events": {name: r.events for name, r in results.items()},
-        "delay_invariance": [dict(zip(["N", "M", "trace", "max_delay", "error", "max_abs_u"], row))
+        "delay_invariance": [dict(zip(["N", "M", "trace", "max_delay", "error", "max_abs_u"], row, strict=True))
                              for row in invariance],
         "verdicts": [{"claim": v.claim, "measured": v.measured, "holds": v.holds} for v in verdicts],
         "scenario": scenario.to_dict(),

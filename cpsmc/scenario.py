@@ -19,11 +19,12 @@ the table and the key.
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +68,7 @@ def resolve_seed(seed: int | None) -> int:
     """``seed``, or a fresh one from the OS when None, so that every run records the
     seed that replays it."""
     if seed is None:
-        return int(np.random.SeedSequence().entropy % 2**63)
+        return int(np.random.default_rng().integers(2**63))
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ScenarioError(f"seed = {seed!r} but must be an integer >= 0")
     return int(seed)
@@ -241,11 +242,11 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
             f"{', '.join(f'[{k}]' for k in unknown)}; allowed: "
             f"{', '.join(f'[{k}]' for k in TOP_LEVEL)}"
         )
-    for table, required in TOP_LEVEL.items():
-        if table == "channel":
+    for name, required in TOP_LEVEL.items():
+        if name == "channel":
             required = need_channel
-        if required and table not in data:
-            raise ScenarioError(f"{source}: missing table [{table}]")
+        if required and name not in data:
+            raise ScenarioError(f"{source}: missing table [{name}]")
 
     plant_data = _check_keys(source, "plant", data["plant"])
     with _context(source, "plant", "T"):

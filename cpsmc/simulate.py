@@ -185,7 +185,7 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     sequences: dict[int, np.ndarray] = {}
     compensator = Compensator(M, m, controller.compensation)
     feedback = ErrorFeedback(model) if law.uses_error_feedback else None
-    errors = np.zeros((steps, N, m)) if feedback is not None else None
+    errors = np.zeros((steps if feedback is not None else 0, N, m))
     # consecutive received stamps just before each stamp: row p of E needs the packets
     # k-p .. k-1 (the state, and the inputs they carry)
     run_before = np.zeros(steps, dtype=np.int64)

@@ -11,7 +11,7 @@ from cpsmc import (
     simulate,
 )
 
-from .conftest import A, B, X0, make_law, random_admissible_trace
+from .conftest import X0, A, B, make_law, random_admissible_trace
 
 
 def test_result_shapes_and_time_axis(law, network):

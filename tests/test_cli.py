@@ -1,0 +1,180 @@
+"""The command line end to end, in temporary folders."""
+
+import csv
+import json
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cpsmc import paper_scenario_path
+from cpsmc.cli import main
+
+SMALL = """
+[plant]
+A = [[-0.8641, 0.1491, -0.01559], [-0.0073, 0.9445, -0.00532], [0.4759, -0.08775, 0.5990]]
+B = [[0.01935, 0.00468], [0.01731, 0.01059], [0.1853, -0.0959]]
+x0 = [1.2, 0.6, -0.8]
+T = 0.01
+[surface]
+C = [[0.5028, 1.0, 0.0], [24.5525, 0.0, 1.0]]
+[reaching]
+q = 8.0
+eps = 0.5
+[controller]
+N = 6
+M = 5
+"""
+CHANNEL = """
+[channel.ca]
+tau_max = 2
+rho_max = 2
+P = [[0.8, 0.2, 0, 0, 0], [0.6, 0.3, 0.1, 0, 0], [0.4, 0.3, 0.2, 0.1, 0], [0.3, 0.3, 0.3, 0, 0.1], [0.5, 0.4, 0.1, 0, 0]]
+[channel.sc]
+tau_max = 1
+rho_max = 1
+P = [[0.7, 0.3, 0], [0.5, 0.4, 0.1], [0.6, 0.4, 0]]
+[simulation]
+steps = 40
+seed = 5
+"""
+
+
+@pytest.fixture
+def small(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL + CHANNEL)
+    return path
+
+
+def test_simulate_writes_npz_csv_and_summary(small, tmp_path):
+    out = tmp_path / "run"
+    assert main(["simulate", str(small), "--out", str(out)]) == 0
+    data = np.load(out / "trajectory.npz")
+    assert data["x"].shape == (41, 3) and data["u"].shape == (40, 2) and data["s"].shape == (41, 2)
+    assert data["t"].shape == (41,) and data["delay_lumped"].shape == data["delay_applied"].shape == (40,)
+    rows = list(csv.reader((out / "trajectory.csv").open()))
+    assert rows[0][:5] == ["k", "t", "x1", "x2", "x3"] and len(rows) == 42
+    np.testing.assert_allclose([float(v) for v in rows[1][2:5]], data["x"][0])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seed"] == 5 and summary["controller"] == "PSMC"
+    assert summary["scenario"]["controller"]["N"] == 6
+    assert set(summary["metrics"]) >= {"settling_time", "iae_x", "tv_u", "delay_invariance"}
+    assert "numpy" in summary["versions"]
+    # the same seed again: the same trajectory, bit for bit
+    assert main(["simulate", str(small), "--out", str(tmp_path / "again")]) == 0
+    np.testing.assert_array_equal(np.load(tmp_path / "again" / "trajectory.npz")["x"], data["x"])
+
+
+def test_overrides(small, tmp_path):
+    out = tmp_path / "hold"
+    assert main(["simulate", str(small), "--controller", "hold", "--law", "classic",
+                 "--seed", "9", "--steps", "25", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seed"] == 9 and summary["scenario"]["controller"]["kind"] == "hold"
+    assert summary["scenario"]["reaching"]["law"] == "classic"
+    assert np.load(out / "trajectory.npz")["u"].shape == (25, 2)
+
+
+def test_delays_file_replaces_the_channel(tmp_path):
+    scenario = tmp_path / "nochannel.toml"
+    scenario.write_text(SMALL)
+    delays = tmp_path / "d.txt"
+    delays.write_text("# lumped delay per step\n0\n1\n2\n3\n4\n0\n1\n\n2\n")
+    out = tmp_path / "trace"
+    assert main(["simulate", str(scenario), "--delays", str(delays), "--out", str(out)]) == 0
+    data = np.load(out / "trajectory.npz")
+    np.testing.assert_array_equal(data["delay_lumped"], [0, 1, 2, 3, 4, 0, 1, 2])
+    assert data["u"].shape == (8, 2)
+    # N = 6, M = 5 and delays <= 4: invariance is not exact (N > M), but finite
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["delays"].startswith("file")
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ("0\n1\n0\n2\n", "delays .*d.txt\\[3\\] = 2 but .*\\[2\\] = 0: the logic ZOH lets the delay grow by at most one"),
+    ("0\n-1\n", "is negative"),
+    ("1\n", "> k = 0"),
+    ("0\nabc\n", "line 2: 'abc' is not an integer"),
+    ("# nothing\n", "holds no delay"),
+])
+def test_bad_delays_file(tmp_path, capsys, content, message):
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(SMALL)
+    delays = tmp_path / "d.txt"
+    delays.write_text(content)
+    out = tmp_path / "never"
+    assert main(["simulate", str(scenario), "--delays", str(delays), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cpsmc: error: ")
+    assert re.search(message, err), err
+    assert not out.exists()  # nothing ran
+
+
+def test_bad_scenario_reports_before_running(tmp_path, capsys):
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(SMALL + CHANNEL + "\n[extra]\n")
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "x")]) == 2
+    assert "unknown table [extra]" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    nochannel = tmp_path / "n.toml"
+    nochannel.write_text(SMALL)
+    assert main(["simulate", str(nochannel), "--out", str(tmp_path / "y")]) == 2
+    assert "missing table [channel]" in capsys.readouterr().err
+
+
+def test_steps_and_delays_must_agree(tmp_path, capsys):
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(SMALL)
+    delays = tmp_path / "d.txt"
+    delays.write_text("0\n1\n")
+    assert main(["simulate", str(scenario), "--delays", str(delays), "--steps", "5", "--out", str(tmp_path / "o")]) == 2
+    assert "--steps 5 but --delays" in capsys.readouterr().err
+
+
+def test_reproduce_small(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--out", str(out), "--steps", "80", "--seed", "3"]) == 0
+    for name in ["fig03_delays.png", "fig04_x1.png", "fig05_x2.png", "fig06_x3.png", "fig07_u1.png",
+                 "fig08_u2.png", "fig09_s1.png", "fig10_s2.png", "metrics.md", "metrics.csv",
+                 "verdicts.md", "delay_invariance.md", "summary.json"]:
+        assert (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seed"] == 3 and set(summary["metrics"]) == {"PSMC", "#1", "#2"}
+    exact = [row for row in summary["delay_invariance"] if row["N"] == row["M"]]
+    assert exact and all(row["error"] < 1e-9 for row in exact)
+    table = (out / "metrics.md").read_text().splitlines()
+    assert table[0].startswith("| controller |") and len(table) == 5
+    assert "verdict" in (out / "verdicts.md").read_text()
+    assert "holds" in capsys.readouterr().out
+
+
+def test_reproduce_matches_simulate_for_the_same_seed(tmp_path):
+    assert main(["reproduce", "--out", str(tmp_path / "r"), "--steps", "50", "--seed", "8"]) == 0
+    assert main(["simulate", str(paper_scenario_path()), "--steps", "50", "--seed", "8",
+                 "--out", str(tmp_path / "s")]) == 0
+    a = np.load(tmp_path / "r" / "trajectory_psmc.npz")
+    b = np.load(tmp_path / "s" / "trajectory.npz")
+    np.testing.assert_array_equal(a["x"], b["x"])
+
+
+def test_fit_channel(tmp_path, capsys):
+    from cpsmc import DelayChain
+
+    from .conftest import PI
+
+    trace = tmp_path / "ca.txt"
+    trace.write_text("\n".join(map(str, DelayChain(2, 2, PI).sample(20000, rng=1))))
+    assert main(["fit-channel", str(trace), "--tau-max", "2", "--rho-max", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "P = [[0.8" in out or "P = [[0.79" in out or "P = [[0.80" in out
+
+
+def test_python_m_and_version():
+    done = subprocess.run([sys.executable, "-m", "cpsmc", "--version"], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.startswith("cpsmc ")
+    bad = subprocess.run([sys.executable, "-m", "cpsmc", "simulate", "nowhere.toml", "--out", "x"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "cannot read scenario file nowhere.toml" in bad.stderr

@@ -1,0 +1,125 @@
+import copy
+import sys
+
+import numpy as np
+import pytest
+
+from cpsmc import ScenarioError, load_scenario, paper_scenario_path, parse_scenario
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:
+    import tomli as tomllib
+
+PAPER = tomllib.loads(paper_scenario_path().read_text())
+
+
+def test_shipped_paper_scenario():
+    scenario = load_scenario(paper_scenario_path())
+    assert (scenario.N, scenario.M, scenario.law, scenario.kind) == (12, 9, "chattering-free", "psmc")
+    assert scenario.network.bound == 8 and scenario.M == scenario.network.bound + 1
+    np.testing.assert_array_equal(scenario.x0, [1.2, 0.6, -0.8])
+    assert list(scenario.paper_controllers()) == ["PSMC", "#1", "#2"]
+
+
+def test_round_trip_through_to_dict():
+    scenario = load_scenario(paper_scenario_path())
+    again = parse_scenario(scenario.to_dict())
+    np.testing.assert_array_equal(again.surface.C, scenario.surface.C)
+    np.testing.assert_array_equal(again.network.ca.P, scenario.network.ca.P)
+    assert again.to_dict() == scenario.to_dict()
+
+
+def edit(path, value):
+    """The paper scenario with one key set (value None deletes it)."""
+    data = copy.deepcopy(PAPER)
+    *tables, key = path.split(".")
+    target = data
+    for table in tables:
+        target = target[table]
+    if value is None:
+        del target[key]
+    else:
+        target[key] = value
+    return data
+
+
+BAD = [
+    ("plant.Ax", [[1.0]], r"unknown key 'Ax' in \[plant\]; allowed: A, B, x0, T"),
+    ("gain", {}, r"unknown table \[gain\]"),
+    ("plant.A", None, r"\[plant\] is missing required key A"),
+    ("surface", None, r"missing table \[surface\]"),
+    ("plant.A", [[1.0, 2.0]], r"\[plant\] A, B: A has shape \(1, 2\) but must be square"),
+    ("plant.x0", [1.0, 2.0], r"\[plant\] x0: x0 has length 2 but must have length 3"),
+    ("plant.T", -1, r"\[plant\] T: T = -1 but must be a finite number > 0"),
+    ("surface.C", [[1.0, 0.0, 0.0]], r"\[surface\] C: C has shape \(1, 3\) but must be \(m, n\) = \(2, 3\)"),
+    ("surface.poles", [-0.5], r"\[surface\] needs exactly one of C or poles"),
+    ("reaching.law", "gao", r"\[reaching\] law = 'gao' but must be one of"),
+    ("reaching.q", 200.0, r"\[reaching\]: 1 - q T = -1"),
+    ("controller.kind", "none", r"\[controller\] kind = 'none' but must be one of \('psmc', 'hold'\)"),
+    ("controller.N", 0, r"\[controller\] N: N = 0 but must be >= 1"),
+    ("controller.Q", [1.0, 2.0], r"\[controller\]: Q has 2 entries but a diagonal needs 12"),
+    ("controller.M", 13, r"\[controller\]: Psi' Q Psi \+ R is not positive definite"),
+    ("channel.compose", "max", r"\[channel\] compose = 'max' but must be one of"),
+    ("channel.ca.P", [[0, 0, 0, 0, 1.0]] * 5,
+     r"\[channel.ca\]: P\[0, 4\] = 1 but the delay grows by at most one step per sample"),
+    ("channel.sc.P", [[0.7, 0.2, 0, 0, 0]] + PAPER["channel"]["sc"]["P"][1:],
+     r"\[channel.sc\]: row 0 of P sums to 0.9; each row must sum to 1"),
+    ("channel.sc.tau_max", 3, r"\[channel.sc\]: P has shape \(5, 5\) but must be \(6, 6\)"),
+    ("channel.ca.foo", 1, r"unknown key 'foo' in \[channel.ca\]"),
+    ("simulation.steps", 0, r"\[simulation\] steps: steps = 0 but must be >= 1"),
+    ("simulation.seed", -3, r"\[simulation\] seed = -3 but must be an integer >= 0"),
+    ("plant.disturbance", {"kind": "gaussian", "scale": [1.0, 2.0]},
+     r"\[plant.disturbance\]: scale has 2 entries but n = 3"),
+    ("plant.disturbance", {"kind": "gaussian"}, r"\[plant.disturbance\] is missing required key scale"),
+    ("plant.B_true", [[1.0, 0.0]], r"\[plant\] A_true, B_true: B has shape \(1, 2\) but must be \(3, \?\)"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "message"), BAD, ids=[b[0] for b in BAD])
+def test_bad_scenarios_name_file_table_and_key(path, value, message):
+    with pytest.raises(ScenarioError, match=message) as info:
+        parse_scenario(edit(path, value), source="my.toml")
+    assert str(info.value).startswith("my.toml: ")
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(ScenarioError, match="cannot read scenario file"):
+        load_scenario(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[plant\nA = 1")
+    with pytest.raises(ScenarioError, match=r"bad.toml: invalid TOML"):
+        load_scenario(bad)
+
+
+def test_channel_optional_when_a_trace_is_given():
+    data = edit("channel", None)
+    with pytest.raises(ScenarioError, match=r"missing table \[channel\]"):
+        parse_scenario(data)
+    assert parse_scenario(data, need_channel=False).network is None
+
+
+def test_defaults_and_designed_surface():
+    data = edit("surface.C", None)
+    data["surface"]["poles"] = [-0.5]
+    del data["simulation"]
+    del data["controller"]["Q"]
+    scenario = parse_scenario(data)
+    np.testing.assert_allclose(scenario.surface.sliding_poles(), [-0.5], atol=1e-10)
+    assert scenario.steps == 300 and scenario.seed is None
+
+
+def test_mismatch_and_continuous_plant():
+    data = edit("plant.A_true", (np.array(PAPER["plant"]["A"]) * 1.01).tolist())
+    scenario = parse_scenario(data)
+    np.testing.assert_allclose(scenario.true_plant.A, np.array(PAPER["plant"]["A"]) * 1.01)
+    np.testing.assert_array_equal(scenario.true_plant.B, scenario.plant.B)
+    cont = edit("plant.continuous", True)
+    assert not np.allclose(parse_scenario(cont).plant.A, scenario.plant.A)
+
+
+def test_overrides_revalidate():
+    scenario = load_scenario(paper_scenario_path())
+    assert scenario.with_overrides(N=9, M=9).controller().law.prediction.Psi.shape == (18, 18)
+    with pytest.raises(ScenarioError, match="not positive definite"):
+        scenario.with_overrides(N=3)
