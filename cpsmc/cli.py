@@ -100,10 +100,12 @@ def _reproduce(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario or paper_scenario_path())
     out = Path(args.out)
     summary = reproduce(out, seed=args.seed, scenario=scenario, steps=args.steps,
-                        report=lambda line: print(line, file=sys.stderr))
+                        report=lambda line: print(line, file=sys.stderr), extra_seeds=args.seeds)
     for verdict in summary["verdicts"]:
         mark = "holds        " if verdict["holds"] else "does not hold"
         print(f"[{mark}] {verdict['claim']}: {verdict['measured']}")
+    for row in summary["verdicts_over_seeds"] or []:
+        print(f"[{row['holds']:4d}/{row['seeds']}] {row['claim']}")
     print(f"results in {out}")
     return 0
 
@@ -145,6 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seed", type=int, help="seed of the delay realization (default: the scenario's)")
     rep.add_argument("--steps", type=int, help="number of steps (default: the scenario's)")
     rep.add_argument("--scenario", help="another scenario file with a [channel] table")
+    rep.add_argument("--seeds", type=int, default=0, metavar="K",
+                     help="also judge the claims on K further seeds (default 0)")
     rep.set_defaults(run=_reproduce)
 
     fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace")
@@ -160,10 +164,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cpsmc`` console script."""
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     args = build_parser().parse_args(argv)
-    for name in ("steps", "seed"):
+    for name in ("steps", "seed", "seeds"):
         value = getattr(args, name, None)
-        if value is not None and value < (1 if name == "steps" else 0):
-            print(f"cpsmc: error: --{name} {value} must be >= {1 if name == 'steps' else 0}", file=sys.stderr)
+        minimum = 1 if name == "steps" else 0
+        if value is not None and value < minimum:
+            print(f"cpsmc: error: --{name} {value} must be >= {minimum}", file=sys.stderr)
             return 2
     try:
         return int(args.run(args))

@@ -89,14 +89,21 @@ def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path
     ax.axhline(0.0, color="k", lw=0.5)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(label)
-    ax.legend()
-    ax.set_title(title or f"Fig. {figure}: {label} for different controllers")
-    # the claims are about the residual band around 0 (chattering): zoom on the tail
-    inset = ax.inset_axes([0.5, 0.45, 0.45, 0.4])
+    ax.legend(ncol=len(results), loc="lower right", bbox_to_anchor=(1.0, 1.0), frameon=False)
+    ax.set_title(title or f"Fig. {figure}: {label} for different controllers", loc="left")
+    # the claims are about the residual band around 0 (chattering): zoom on the tail,
+    # scaled to the compensated controllers (#1 may be far off)
+    inset = ax.inset_axes([0.45, 0.35, 0.52, 0.5])
+    tails = {}
     for name, result in results.items():
         values = getattr(result, signal)[:, component]
         k0 = values.shape[0] // 3
+        tails[name] = values[k0:]
         inset.plot(result.t[k0:k0 + values[k0:].size], values[k0:], **_STYLES.get(name, {}))
+    scaled = [v for name, v in tails.items() if name != "#1"] or list(tails.values())
+    limit = max(float(np.nanmax(np.abs(v))) for v in scaled)
+    if np.isfinite(limit) and limit > 0:
+        inset.set_ylim(-1.3 * limit, 1.3 * limit)
     inset.set_title(f"zoom, t > {result.t[k0]:.1f} s", fontsize=7)
     inset.tick_params(labelsize=6)
     fig.tight_layout()

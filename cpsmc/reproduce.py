@@ -23,7 +23,7 @@ from .plotting import PAPER_FIGURES, plot_delays, plot_signal
 from .scenario import Scenario, load_scenario, paper_scenario_path, resolve_seed
 from .simulate import SimulationResult, simulate
 
-__all__ = ["reproduce", "Verdict", "judge_claims", "invariance_study", "sawtooth_trace",
+__all__ = ["reproduce", "Verdict", "judge_claims", "claims_over_seeds", "invariance_study", "sawtooth_trace",
            "METRIC_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -78,6 +78,10 @@ def invariance_study(scenario: Scenario, traces: dict[str, DelayTrace],
     return rows
 
 
+def _seconds(value: float) -> str:
+    return f"{value:.3g} s" if np.isfinite(value) else "never"
+
+
 def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
                  invariance: list[list[Any]]) -> list[Verdict]:
     """Verdicts on the claims of Sec. IV for one run of the three controllers."""
@@ -87,17 +91,23 @@ def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
     for name in ("PSMC", "#2"):
         verdicts.append(Verdict(
             f"{name} drives x to 0 (||x||_inf <= {tol:g} and stays)",
-            f"settling time {m[name].settling_time:.3g} s, final ||x||_inf {m[name].final_x_norm:.3g}",
+            f"settling time {_seconds(m[name].settling_time)}, final ||x||_inf {m[name].final_x_norm:.3g}",
             bool(np.isfinite(m[name].settling_time)),
         ))
     worse = (not np.isfinite(m["#1"].settling_time)
              or m["#1"].settling_time > m["PSMC"].settling_time) and m["#1"].iae_x > m["PSMC"].iae_x
     verdicts.append(Verdict(
         "#1 (input hold) converges worse than PSMC under delay",
-        f"#1 settling {m['#1'].settling_time:.3g} s vs PSMC {m['PSMC'].settling_time:.3g} s; "
-        f"IAE {m['#1'].iae_x:.4g} vs {m['PSMC'].iae_x:.4g}; diverged at step "
-        f"{results['#1'].events['diverged_at']}",
+        f"#1 settling {_seconds(m['#1'].settling_time)} vs PSMC {_seconds(m['PSMC'].settling_time)}; "
+        f"IAE {m['#1'].iae_x:.4g} vs {m['PSMC'].iae_x:.4g}"
+        + (f"; diverged at step {results['#1'].events['diverged_at']}"
+           if results["#1"].events["diverged_at"] >= 0 else ""),
         bool(worse),
+    ))
+    verdicts.append(Verdict(
+        "#1 cannot guarantee convergence: it does not settle within the run",
+        f"#1 final ||x||_inf {m['#1'].final_x_norm:.3g}, tail |s| {m['#1'].s_tail_amplitude:.3g}",
+        not bool(np.isfinite(m["#1"].settling_time)),
     ))
     ratio = m["PSMC"].tv_u / m["#2"].tv_u
     verdicts.append(Verdict(
@@ -125,8 +135,36 @@ def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
     return verdicts
 
 
+def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> list[list[Any]]:
+    """How often each claim holds over several delay realizations (one per seed).
+
+    The invariance claims are judged on each seed's own trace, for the scenario's
+    ``(N, M)`` and for ``N = M``.
+
+    Returns
+    -------
+    list of rows
+        ``[claim, number of seeds where it holds, number of seeds]``.
+    """
+    tally: dict[str, int] = {}
+    seeds = list(seeds)
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        trace = scenario.network.sample(steps, rng)
+        disturbance = (scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
+                       if scenario.disturbance is not None else None)
+        results = {name: simulate(c, scenario.x0, trace=trace, plant=scenario.true_plant,
+                                  disturbance=disturbance, x_tolerance=scenario.x_tolerance)
+                   for name, c in scenario.paper_controllers().items()}
+        invariance = invariance_study(scenario, {"own": trace}, ((scenario.N, scenario.M), (scenario.M, scenario.M)))
+        for verdict in judge_claims(results, scenario, invariance):
+            tally[verdict.claim] = tally.get(verdict.claim, 0) + int(verdict.holds)
+    return [[claim, held, len(seeds)] for claim, held in tally.items()]
+
+
 def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = None,
-              steps: int | None = None, report: Callable[[str], None] = log.info) -> dict[str, Any]:
+              steps: int | None = None, report: Callable[[str], None] = log.info,
+              extra_seeds: int = 0) -> dict[str, Any]:
     """Run the paper's study and write every artefact into ``out``.
 
     Parameters
@@ -141,6 +179,9 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
         Number of steps; the scenario's by default.
     report : callable, optional
         Receives one line per file written (progress).
+    extra_seeds : int, optional
+        Also judge the claims on this many further seeds (``seed + 1, ..``) and write
+        ``verdicts_over_seeds``.
 
     Returns
     -------
@@ -188,6 +229,13 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
                             [v.as_row() for v in verdicts]):
         report(f"wrote {path}")
 
+    over_seeds = None
+    if extra_seeds:
+        over_seeds = claims_over_seeds(scenario, range(seed + 1, seed + 1 + extra_seeds), steps)
+        for path in write_table(out, "verdicts_over_seeds",
+                                ["claim (paper Sec. IV)", "holds on", "of seeds"], over_seeds):
+            report(f"wrote {path}")
+
     summary = {
         "seed": seed,
         "steps": steps,
@@ -203,6 +251,8 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
         "delay_invariance": [dict(zip(["N", "M", "trace", "max_delay", "error", "max_abs_u"], row, strict=True))
                              for row in invariance],
         "verdicts": [{"claim": v.claim, "measured": v.measured, "holds": v.holds} for v in verdicts],
+        "verdicts_over_seeds": (None if over_seeds is None else
+                                [{"claim": c, "holds": h, "seeds": n} for c, h, n in over_seeds]),
         "scenario": scenario.to_dict(),
         "versions": versions(),
     }
