@@ -96,13 +96,22 @@ class ReachingLaw:
         -------
         numpy.ndarray
             ``(N, m)`` time-major reference; row ``p - 1`` is ``s_r(k + p)``.
+
+        Notes
+        -----
+        The recursion runs on Python floats: for the few components of ``s`` that is
+        several times faster than ``N`` rounds of small numpy calls, and it gives the
+        same numbers as :meth:`step` (the same operations in the same order).
         """
-        out = np.empty((horizon, np.size(s0)))
-        s = np.asarray(s0, dtype=float)
-        for p in range(horizon):
-            s = self.step(s)
-            out[p] = s
-        return out
+        s = [float(v) for v in np.asarray(s0, dtype=float).reshape(-1)]
+        rows = []
+        for _ in range(horizon):
+            s = self._step_floats(s)
+            rows.append(s)
+        return np.array(rows).reshape(horizon, len(s))
+
+    def _step_floats(self, s: list[float]) -> list[float]:
+        raise NotImplementedError
 
 
 @dataclass(frozen=True)
@@ -113,6 +122,10 @@ class ClassicReachingLaw(ReachingLaw):
 
     def step(self, s: np.ndarray) -> np.ndarray:
         return self.decay * s - self.eps * self.T * np.sign(s)
+
+    def _step_floats(self, s: list[float]) -> list[float]:
+        decay, gain = self.decay, self.eps * self.T
+        return [decay * v - gain * _sign(v) for v in s]
 
 
 @dataclass(frozen=True)
@@ -140,6 +153,19 @@ class ChatteringFreeReachingLaw(ReachingLaw):
             return self.decay * s - self.eps * self.T * np.sign(s)
         # inner branch (14): -eps T |s_i|^2 / eta sgn(s_i) = -(eps T / eta) |s_i| s_i
         return -(self.eps * self.T / self.eta) * np.abs(s) * s
+
+    def _step_floats(self, s: list[float]) -> list[float]:
+        gain = self.eps * self.T
+        if max(abs(v) for v in s) > self.eta:
+            decay = self.decay
+            return [decay * v - gain * _sign(v) for v in s]
+        inner = -(gain / self.eta)
+        return [inner * abs(v) * v for v in s]
+
+
+def _sign(value: float) -> float:
+    """``sgn`` with ``sgn(0) = 0``, as :func:`numpy.sign`."""
+    return 1.0 if value > 0 else (-1.0 if value < 0 else 0.0)
 
 
 REACHING_LAWS: dict[str, type[ReachingLaw]] = {

@@ -109,3 +109,18 @@ def test_step_bound_formula():
     eta = 0.1
     assert reaching_step_bound([0.05, 0.35, -1.03], eta).tolist() == [
         0, math.floor((0.35**2 - 0.01) / 0.01) + 1, math.floor((1.03**2 - 0.01) / 0.01) + 1]
+
+
+@pytest.mark.parametrize("name", ["classic", "chattering-free"])
+def test_reference_equals_iterating_step(name):
+    """The float kernel of reference() and the numpy step() agree bit for bit."""
+    law = make_reaching_law(name, 8.0, 0.5, 0.01)
+    rng = np.random.default_rng(5)
+    for scale in (1e-4, 3e-3, 1.0, 30.0):
+        s0 = rng.normal(size=3) * scale
+        s0[rng.integers(3)] = 0.0
+        ref = law.reference(s0, 15)
+        s = s0
+        for p in range(15):
+            s = law.step(s)
+            np.testing.assert_array_equal(ref[p], s)
