@@ -135,7 +135,7 @@ def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
     return verdicts
 
 
-def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> list[list[Any]]:
+def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[list[Any]], list[list[Any]]]:
     """How often each claim holds over several delay realizations (one per seed).
 
     The invariance claims are judged on each seed's own trace, for the scenario's
@@ -143,10 +143,13 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> list[list[A
 
     Returns
     -------
-    list of rows
+    claims : list of rows
         ``[claim, number of seeds where it holds, number of seeds]``.
+    invariance : list of rows
+        ``[N, M, median, 90th percentile, max]`` of the delay-invariance error.
     """
     tally: dict[str, int] = {}
+    errors: dict[tuple[int, int], list[float]] = {}
     seeds = list(seeds)
     for seed in seeds:
         rng = np.random.default_rng(seed)
@@ -159,7 +162,12 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> list[list[A
         invariance = invariance_study(scenario, {"own": trace}, ((scenario.N, scenario.M), (scenario.M, scenario.M)))
         for verdict in judge_claims(results, scenario, invariance):
             tally[verdict.claim] = tally.get(verdict.claim, 0) + int(verdict.holds)
-    return [[claim, held, len(seeds)] for claim, held in tally.items()]
+        for N, M, _, _, error, _ in invariance:
+            errors.setdefault((N, M), []).append(error)
+    claims = [[claim, held, len(seeds)] for claim, held in tally.items()]
+    spread = [[N, M, float(np.median(e)), float(np.percentile(e, 90)), float(np.max(e))]
+              for (N, M), e in errors.items()]
+    return claims, spread
 
 
 def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = None,
@@ -229,11 +237,14 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
                             [v.as_row() for v in verdicts]):
         report(f"wrote {path}")
 
-    over_seeds = None
+    over_seeds = spread = None
     if extra_seeds:
-        over_seeds = claims_over_seeds(scenario, range(seed + 1, seed + 1 + extra_seeds), steps)
+        over_seeds, spread = claims_over_seeds(scenario, range(seed + 1, seed + 1 + extra_seeds), steps)
         for path in write_table(out, "verdicts_over_seeds",
                                 ["claim (paper Sec. IV)", "holds on", "of seeds"], over_seeds):
+            report(f"wrote {path}")
+        for path in write_table(out, "delay_invariance_over_seeds",
+                                ["N", "M", "median |u - u_free|", "p90", "max"], spread):
             report(f"wrote {path}")
 
     summary = {
@@ -253,6 +264,9 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
         "verdicts": [{"claim": v.claim, "measured": v.measured, "holds": v.holds} for v in verdicts],
         "verdicts_over_seeds": (None if over_seeds is None else
                                 [{"claim": c, "holds": h, "seeds": n} for c, h, n in over_seeds]),
+        "delay_invariance_over_seeds": (None if spread is None else
+                                        [dict(zip(["N", "M", "median", "p90", "max"], row, strict=True))
+                                         for row in spread]),
         "scenario": scenario.to_dict(),
         "versions": versions(),
     }

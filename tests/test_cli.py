@@ -178,3 +178,15 @@ def test_python_m_and_version():
     bad = subprocess.run([sys.executable, "-m", "cpsmc", "simulate", "nowhere.toml", "--out", "x"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "cannot read scenario file nowhere.toml" in bad.stderr
+
+
+def test_reproduce_over_seeds(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--out", str(out), "--steps", "60", "--seeds", "3"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    rows = summary["verdicts_over_seeds"]
+    assert rows and all(row["seeds"] == 3 and 0 <= row["holds"] <= 3 for row in rows)
+    exact = [row for row in summary["delay_invariance_over_seeds"] if row["N"] == row["M"]]
+    assert exact[0]["max"] < 1e-9
+    assert (out / "delay_invariance_over_seeds.md").exists()
+    assert "/3]" in capsys.readouterr().out
