@@ -148,6 +148,8 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[
     invariance : list of rows
         ``[N, M, median, 90th percentile, max]`` of the delay-invariance error.
     """
+    if scenario.network is None:
+        raise ScenarioError(f"{scenario.source}: claims over seeds need a [channel] table")
     tally: dict[str, int] = {}
     errors: dict[tuple[int, int], list[float]] = {}
     seeds = list(seeds)
