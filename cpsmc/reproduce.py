@@ -58,6 +58,18 @@ def sawtooth_trace(steps: int, bound: int) -> DelayTrace:
     return DelayTrace.from_lumped(np.arange(steps) % (bound + 1), name="sawtooth")
 
 
+def draw_realization(scenario: Scenario, steps: int, seed: int) -> tuple[DelayTrace, np.ndarray | None]:
+    """The delay trace and disturbance of one seed: the same draws, in the same order,
+    as :func:`~cpsmc.simulate.simulate` (and ``cpsmc simulate``) with that seed."""
+    if scenario.network is None:
+        raise ScenarioError(f"{scenario.source}: a delay realization needs a [channel] table")
+    rng = np.random.default_rng(seed)
+    trace = scenario.network.sample(steps, rng)
+    disturbance = (scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
+                   if scenario.disturbance is not None else None)
+    return trace, disturbance
+
+
 def invariance_study(scenario: Scenario, traces: dict[str, DelayTrace],
                      horizons: tuple[tuple[int, int], ...] = ((12, 9), (9, 9))) -> list[list[Any]]:
     """Delay-invariance error of PSMC for several ``(N, M)`` and traces.
@@ -148,16 +160,11 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[
     invariance : list of rows
         ``[N, M, median, 90th percentile, max]`` of the delay-invariance error.
     """
-    if scenario.network is None:
-        raise ScenarioError(f"{scenario.source}: claims over seeds need a [channel] table")
     tally: dict[str, int] = {}
     errors: dict[tuple[int, int], list[float]] = {}
     seeds = list(seeds)
     for seed in seeds:
-        rng = np.random.default_rng(seed)
-        trace = scenario.network.sample(steps, rng)
-        disturbance = (scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
-                       if scenario.disturbance is not None else None)
+        trace, disturbance = draw_realization(scenario, steps, seed)
         results = {name: simulate(c, scenario.x0, trace=trace, plant=scenario.true_plant,
                                   disturbance=disturbance, x_tolerance=scenario.x_tolerance)
                    for name, c in scenario.paper_controllers().items()}
@@ -204,11 +211,7 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
     seed = resolve_seed(scenario.seed if seed is None else seed)
     steps = scenario.steps if steps is None else steps
     out.mkdir(parents=True, exist_ok=True)
-    # the same draws, in the same order, as `cpsmc simulate` with this seed
-    rng = np.random.default_rng(seed)
-    trace = scenario.network.sample(steps, rng)
-    disturbance = (scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
-                   if scenario.disturbance is not None else None)
+    trace, disturbance = draw_realization(scenario, steps, seed)
 
     results: dict[str, SimulationResult] = {}
     for name, controller in scenario.paper_controllers().items():
