@@ -157,17 +157,36 @@ class Controller:
         (the "#1" controller, (63)).
     name : str, optional
         Label in results and figures.
+    constraints : InputConstraints, optional
+        Input and rate limits the controller plans with (and, in :func:`~cpsmc.simulate.simulate`,
+        the actuator's physical limits unless another ``actuator`` is given).
+    solver : SolverConfig, optional
+        How the constrained problem is solved; the closed form (limits ignored when
+        planning) by default.
     """
 
     law: PSMCLaw
     compensation: str = "psmc"
     name: str = "PSMC"
+    constraints: Any = None
+    solver: Any = None
 
     def __post_init__(self) -> None:
         if self.compensation not in COMPENSATIONS:
             raise ProblemError(
                 f"compensation = {self.compensation!r} but must be one of {COMPENSATIONS}"
             )
+        if self.solver is not None and self.constraints is None:
+            raise ProblemError("solver is set but constraints is None; give the limits to solve against")
+
+    def planner(self) -> Any:
+        """A fresh :class:`~cpsmc.constrained.ConstrainedLaw` for one run, or None for
+        the plain closed form (no constraints)."""
+        if self.constraints is None:
+            return None
+        from .constrained import ConstrainedLaw
+
+        return ConstrainedLaw(self.law, self.constraints, self.solver)
 
     @property
     def M(self) -> int:
@@ -181,18 +200,25 @@ class Controller:
         return replace(self, law=law)
 
 
-def paper_controllers(law: PSMCLaw) -> dict[str, Controller]:
+def paper_controllers(law: PSMCLaw, constraints: Any = None, solver: Any = None) -> dict[str, Controller]:
     """The three controllers of the paper's Sec. IV built on one law's parameters.
+
+    Parameters
+    ----------
+    law : PSMCLaw
+        Model, horizons, weights and ``q, eps`` shared by the three.
+    constraints, solver : optional
+        Limits and solver configuration given to all three (see :class:`Controller`).
 
     Returns
     -------
     dict
-        ``{"PSMC": .., "#1": .., "#2": ..}`` sharing model, horizons, weights and
-        ``q, eps``; see the table in this module's docstring.
+        ``{"PSMC": .., "#1": .., "#2": ..}``; see the table in this module's docstring.
     """
     reaching: ReachingLaw = law.reaching
     out = {}
     for name, (law_name, compensation) in PAPER_CONTROLLERS.items():
         new_reaching = make_reaching_law(law_name, reaching.q, reaching.eps, reaching.T)
-        out[name] = Controller(replace(law, reaching=new_reaching), compensation, name)
+        out[name] = Controller(replace(law, reaching=new_reaching), compensation, name,
+                               constraints=constraints, solver=solver)
     return out

@@ -26,6 +26,7 @@ from .errors import ProblemError
 from .metrics import Metrics, compute_metrics
 from .plant import Disturbance, Plant
 from .prediction import ErrorFeedback
+from .qp import InputConstraints, QPResult, Status
 
 __all__ = ["simulate", "SimulationResult", "DEFAULT_X_TOLERANCE"]
 
@@ -59,9 +60,19 @@ class SimulationResult:
         delay pointed to), ``sequences_used``, ``dropouts_ca``, ``dropouts_sc``
         (steps in a dropout state), ``diverged_at`` (first step with a non-finite state,
         or -1).
+        With an actuator: ``actuator_clipped`` (steps where the planned input was
+        saturated) and ``rate_violations`` (steps where the applied input moved by more
+        than the rate limits, which switching between sequences can cause).
     metrics : Metrics
     u_delay_free : numpy.ndarray or None
         ``(steps, m)`` inputs of the same run without delay, if it was made.
+    solver : dict or None
+        For a constrained controller: backend, counts per status, fast-path solves,
+        fallbacks, and solve-time and iteration statistics.
+    solver_log : dict or None
+        Per stamp ``(steps,)``: ``status`` (index into :class:`~cpsmc.qp.Status`, -1 where no
+        sequence was computed), ``solve_time``, ``iterations`` (-1 if not reported),
+        ``fast_path``, ``fallback``, ``primal_residual``, ``kkt_residual``.
     """
 
     controller: str
@@ -76,6 +87,8 @@ class SimulationResult:
     events: dict[str, int]
     metrics: Metrics
     u_delay_free: np.ndarray | None = field(default=None, repr=False)
+    solver: dict[str, Any] | None = None
+    solver_log: dict[str, np.ndarray] | None = field(default=None, repr=False)
 
     @property
     def steps(self) -> int:
@@ -87,7 +100,8 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
              trace: DelayTrace | None = None, network: Network | None = None,
              plant: Plant | None = None, disturbance: Disturbance | np.ndarray | None = None,
              rng: np.random.Generator | int | None = None, delay_free_reference: bool = True,
-             x_tolerance: float = DEFAULT_X_TOLERANCE) -> SimulationResult:
+             x_tolerance: float = DEFAULT_X_TOLERANCE, actuator: InputConstraints | None = None,
+             u_prev0: Any = None) -> SimulationResult:
     """Simulate the networked closed loop.
 
     Parameters
@@ -115,6 +129,13 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
         delay invariance.
     x_tolerance : float, optional
         Threshold of ``||x||_inf`` for the settling time.
+    actuator : InputConstraints, optional
+        Physical limits of the actuator: whatever the controller planned, the applied
+        input is clipped to ``[u_min, u_max]``, and rate violations are counted. The
+        controller's ``constraints`` by default.
+    u_prev0 : array_like, optional
+        ``(m,)`` input applied before ``k = 0`` (rate limits of the first step); 0 by
+        default.
 
     Returns
     -------
@@ -132,6 +153,10 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
     if abs(plant.T - model.T) > 1e-12 * model.T:
         raise ProblemError(f"plant has T = {plant.T:g} but the controller's model has T = {model.T:g}")
     x0 = as_vector(x0, "x0", plant.n_states)
+    u_prev0 = np.zeros(plant.n_inputs) if u_prev0 is None else as_vector(u_prev0, "u_prev0", plant.n_inputs)
+    actuator = controller.constraints if actuator is None else actuator
+    if actuator is not None and actuator.m != plant.n_inputs:
+        raise ProblemError(f"actuator has m = {actuator.m} but the plant has m = {plant.n_inputs} inputs")
     x_tolerance = positive_float(x_tolerance, "x_tolerance")
     if trace is not None:
         if steps is not None and steps != trace.steps:
@@ -153,10 +178,10 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
         if w.shape != (steps, plant.n_states):
             raise ProblemError(f"disturbance has shape {w.shape} but must be (steps, n) = ({steps}, {plant.n_states})")
 
-    x, u, events = _run_loop(controller, plant, x0, trace, w)
+    x, u, events, log = _run_loop(controller, plant, x0, trace, w, actuator, u_prev0)
     u_free = None
     if delay_free_reference:
-        u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w)[1]
+        u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w, actuator, u_prev0)[1]
     C = controller.law.prediction.C
     s = x @ C.T
     T = plant.T
@@ -168,12 +193,38 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
         controller=controller.name, t=np.arange(steps + 1) * T, x=x, u=u, s=s,
         delay_lumped=trace.lumped, delay_applied=trace.applied, delay_ca=trace.ca,
         delay_sc=trace.sc, events=events, metrics=metrics, u_delay_free=u_free,
+        solver=None if log is None else _solver_summary(controller, log), solver_log=log,
     )
 
 
+def _solver_summary(controller: Controller, log: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Counts and timing of the solves of one run (``summary.json``)."""
+    solved = log["status"] >= 0
+    called = solved & ~log["fast_path"]
+    times = log["solve_time"][called]
+    iterations = log["iterations"][called & (log["iterations"] >= 0)]
+    return {
+        "backend": controller.solver.backend if controller.solver is not None else "closed-form",
+        "sequences": int(solved.sum()),
+        "statuses": {status.value: int(np.sum(log["status"] == i)) for i, status in enumerate(STATUSES)},
+        "fast_path": int(log["fast_path"].sum()),
+        "solver_calls": int(called.sum()),
+        "fallbacks": int(log["fallback"].sum()),
+        "solve_time_median": float(np.median(times)) if times.size else 0.0,
+        "solve_time_max": float(np.max(times)) if times.size else 0.0,
+        "solve_time_total": float(np.sum(times)),
+        "iterations_median": float(np.median(iterations)) if iterations.size else None,
+        "iterations_max": int(np.max(iterations)) if iterations.size else None,
+        "max_primal_residual": float(np.nanmax(log["primal_residual"][solved], initial=0.0)),
+        "max_kkt_residual": float(np.nanmax(log["kkt_residual"][solved], initial=0.0)),
+    }
+
+
 def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: DelayTrace,
-              w: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
-    """The per-step loop; returns ``x (steps+1, n)``, ``u (steps, m)`` and event counts."""
+              w: np.ndarray, actuator: InputConstraints | None, u_prev0: np.ndarray,
+              ) -> tuple[np.ndarray, np.ndarray, dict[str, int], dict[str, np.ndarray] | None]:
+    """The per-step loop; returns ``x (steps+1, n)``, ``u (steps, m)``, event counts and
+    the solver log (None for the plain closed form)."""
     law = controller.law
     model = law.prediction
     N, M, m = model.N, model.M, model.m
@@ -182,8 +233,15 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     x = np.full((steps + 1, plant.n_states), np.nan)
     u = np.full((steps, m), np.nan)
     x[0] = x0
-    sequences: dict[int, np.ndarray] = {}
+    sequences: dict[int, np.ndarray | None] = {}
     compensator = Compensator(M, m, controller.compensation)
+    planner = controller.planner()
+    log = None
+    if planner is not None:
+        log = {"status": np.full(steps, -1, dtype=np.int8), "solve_time": np.zeros(steps),
+               "iterations": np.full(steps, -1, dtype=np.int64), "fast_path": np.zeros(steps, dtype=bool),
+               "fallback": np.zeros(steps, dtype=bool), "primal_residual": np.full(steps, np.nan),
+               "kkt_residual": np.full(steps, np.nan)}
     feedback = ErrorFeedback(model) if law.uses_error_feedback else None
     errors = np.zeros((steps if feedback is not None else 0, N, m))
     # consecutive received stamps just before each stamp: row p of E needs the packets
@@ -191,6 +249,7 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     run_before = np.zeros(steps, dtype=np.int64)
     for k in range(1, steps):
         run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
+    clipped = 0
     diverged_at = -1
     # a diverging run overflows before it is cut; that is reported, not warned about
     with np.errstate(over="ignore", invalid="ignore"):
@@ -205,10 +264,21 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
                 if feedback is not None:
                     E = errors[stamp].copy()
                     E[run_before[stamp]:] = 0.0
-                sequences[stamp] = law.sequence(x[stamp], E)
-            if stamp >= 0:
+                if planner is None:
+                    sequences[stamp] = law.sequence(x[stamp], E)
+                else:
+                    # the state packet carries the input applied just before its stamp
+                    u_before = u[stamp - 1] if stamp > 0 else u_prev0
+                    sequences[stamp], result, fell_back = planner.plan(x[stamp], E, u_before)
+                    _log(log, stamp, result, fell_back)
+            if stamp >= 0 and sequences[stamp] is not None:
                 compensator.receive(stamp, sequences[stamp])
-            u[k], _ = compensator.output(k)
+            planned, _ = compensator.output(k)
+            if actuator is not None:
+                applied = actuator.saturate(planned)
+                clipped += int(np.any(applied != planned))
+                planned = applied
+            u[k] = planned
             x[k + 1] = x[k] @ A_T + u[k] @ B_T + w[k]
             if not np.all(np.isfinite(x[k + 1])):
                 diverged_at = k + 1
@@ -221,4 +291,26 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
         "sequences_used": len(sequences),
         "diverged_at": diverged_at,
     }
-    return x, u, events
+    if actuator is not None:
+        moves = np.diff(np.vstack([u_prev0, u]), axis=0)
+        slack = 1e-9 * np.maximum(1.0, np.abs(u))
+        with np.errstate(invalid="ignore"):
+            violated = np.any((moves < actuator.du_min - slack) | (moves > actuator.du_max + slack), axis=1)
+        events["actuator_clipped"] = clipped
+        events["rate_violations"] = int(np.sum(violated))
+    return x, u, events, log
+
+
+STATUSES = list(Status)
+
+
+def _log(log: dict[str, np.ndarray] | None, stamp: int, result: QPResult, fell_back: bool) -> None:
+    if log is None:
+        return
+    log["status"][stamp] = STATUSES.index(result.status)
+    log["solve_time"][stamp] = result.solve_time
+    log["iterations"][stamp] = -1 if result.iterations is None else result.iterations
+    log["fast_path"][stamp] = result.fast_path
+    log["fallback"][stamp] = fell_back
+    log["primal_residual"][stamp] = result.primal_residual
+    log["kkt_residual"][stamp] = result.kkt_residual

@@ -1,0 +1,174 @@
+"""``casadi:<plugin>`` and ``casadi-opti:<plugin>``: the QP through CasADi.
+
+``casadi:<plugin>`` builds a ``casadi.conic`` once per controller (Hessian and
+constraint sparsity fixed; the input limits are simple bounds, the rate limits linear
+constraints) and calls it every step with the new ``g``, bounds and a warm start.
+
+``casadi-opti:<plugin>`` writes the same problem with ``casadi.Opti`` (decision variable
+``U``, parameters ``q`` and ``u_prev``) and compiles it once with ``Opti.to_function``:
+the form to start from when adding constraints of one's own. The compiled function
+exposes no solver status, so cpsmc derives it from its own checks (a non-finite answer
+is ``ERROR``; residuals and the exact feasibility test do the rest).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..qp import SequenceQP, Status
+from . import daqp_
+from .base import Backend, QPStep, RawSolution, require, silenced_stdout, status_from_text
+
+__all__ = ["CasadiConic", "CasadiOpti", "UNIFIED_STATUS", "PLUGINS", "quiet_options"]
+
+#: CasADi's solver-independent ``unified_return_status`` -> Status.
+UNIFIED_STATUS: dict[str, Status] = {
+    "SOLVER_RET_SUCCESS": Status.SOLVED,
+    "SOLVER_RET_LIMITED": Status.MAX_ITER,
+    "SOLVER_RET_INFEASIBLE": Status.INFEASIBLE,
+    "SOLVER_RET_NAN": Status.ERROR,
+    "SOLVER_RET_EXCEPTION": Status.ERROR,
+    "SOLVER_RET_UNKNOWN": Status.ERROR,
+}
+
+#: Conic plugins listed by ``cpsmc backends``. CasADi's own ``qrqp`` and ``ipqp`` can be
+#: named explicitly but are not listed: on the paper's constrained problem qrqp fails to
+#: find a search direction and ipqp stops at KKT residuals ~1e-4 (measured).
+PLUGINS: tuple[str, ...] = ("qpoases", "osqp", "daqp", "proxqp", "highs")
+
+
+def quiet_options(plugin: str) -> dict[str, Any]:
+    """Options that silence a plugin and make it accurate (overridable)."""
+    return {
+        "qpoases": {"printLevel": "none"},
+        "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-11, "eps_rel": 1e-11, "polish": True,
+                          "polish_refine_iter": 20, "max_iter": 50_000}},
+        "proxqp": {"proxqp": {"eps_abs": 1e-10}},
+        # HiGHS regularizes QPs by 1e-7 by default: KKT residuals ~1e-6
+        "highs": {"highs": {"output_flag": False, "qp_regularization_value": 0.0}},
+        "ipqp": {"print_iter": False, "print_header": False, "print_info": False},
+        "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
+    }.get(plugin, {})
+
+
+def _options(plugin: str, options: dict[str, Any]) -> dict[str, Any]:
+    merged = quiet_options(plugin)
+    for key, value in options.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    merged.setdefault("error_on_fail", False)  # a failed solve is a status, not an exception
+    return merged
+
+
+class CasadiConic(Backend):
+    warm_starts = True
+
+    def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "") -> None:
+        super().__init__(qp, options)
+        ca = require("casadi", "casadi")
+        self.name = f"casadi:{plugin}"
+        self._plugin = plugin
+        self._chatty = plugin == "osqp"
+        n = qp.n_variables
+        self._H = ca.DM(np.array(qp.P))
+        self._A = ca.DM(np.array(qp.A[n:]))
+        try:
+            with silenced_stdout():
+                self._solver = ca.conic("cpsmc_qp", plugin, {"h": self._H.sparsity(), "a": self._A.sparsity()},
+                                        _options(plugin, self.options))
+        except RuntimeError as exc:
+            from ..errors import BackendNotFound
+
+            raise BackendNotFound(
+                f"CasADi cannot load the conic plugin {plugin!r}: {str(exc).splitlines()[-1]}"
+            ) from exc
+
+    def solve(self, step: QPStep) -> RawSolution:
+        n = self.qp.n_variables
+        arguments = dict(h=self._H, a=self._A, g=step.q, lbx=step.lower[:n], ubx=step.upper[:n],
+                         lba=step.lower[n:], uba=step.upper[n:])
+        if step.warm_start is not None:
+            arguments["x0"] = step.warm_start
+        if self._chatty:  # CasADi's bundled OSQP prints a polishing note on every solve
+            with silenced_stdout():
+                result = self._solver(**arguments)
+        else:
+            result = self._solver(**arguments)
+        stats = self._solver.stats()
+        raw = stats.get("return_status")
+        status = UNIFIED_STATUS.get(str(stats.get("unified_return_status")), Status.ERROR)
+        if status is Status.ERROR:
+            # not every plugin fills the unified status: read the plugin's own
+            if self._plugin == "daqp" and isinstance(raw, int):
+                status = daqp_.STATUS_MAP.get(raw, Status.ERROR)
+            else:
+                status = status_from_text(raw) or (Status.SOLVED if stats.get("success") else Status.ERROR)
+        iterations = stats.get("iter_count")
+        x = np.array(result["x"], dtype=float).reshape(-1)
+        return RawSolution(None if status is Status.INFEASIBLE else x, status, raw,
+                           int(iterations) if isinstance(iterations, int) and iterations >= 0 else None)
+
+
+class CasadiOpti(Backend):
+    warm_starts = True
+
+    def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "") -> None:
+        super().__init__(qp, options)
+        ca = require("casadi", "casadi")
+        self.name = f"casadi-opti:{plugin}"
+        self._chatty = plugin == "osqp"
+        c, m, M = qp.constraints, qp.m, qp.M
+        opti = ca.Opti("conic")
+        U = opti.variable(m * M)
+        q = opti.parameter(m * M)
+        u_prev = opti.parameter(m)
+        opti.minimize(0.5 * ca.mtimes([U.T, ca.DM(np.array(qp.P)), U]) + ca.dot(q, U))
+        previous = u_prev
+        for j in range(M):
+            u_j = U[j * m:(j + 1) * m]
+            for i in range(m):
+                _bounded(opti, c.u_min[i], u_j[i], c.u_max[i])
+                _bounded(opti, c.du_min[i], u_j[i] - previous[i], c.du_max[i])
+            previous = u_j
+        try:
+            with silenced_stdout():
+                opti.solver(plugin, _options(plugin, self.options))
+                self._function = opti.to_function("cpsmc_opti", [q, u_prev, U], [U])
+                # the solver is created at the first call: make it here, banner and all
+                try:
+                    self._function(np.zeros(m * M), np.zeros(m), np.zeros(m * M))
+                except RuntimeError:
+                    pass  # a failure on this dummy problem is reported by the real solves
+        except RuntimeError as exc:
+            from ..errors import BackendNotFound
+
+            raise BackendNotFound(
+                f"CasADi cannot build an Opti problem with plugin {plugin!r}: {str(exc).splitlines()[-1]}"
+            ) from exc
+
+    def solve(self, step: QPStep) -> RawSolution:
+        start = step.closed_form if step.warm_start is None else step.warm_start
+        try:
+            if self._chatty:
+                with silenced_stdout():
+                    x = np.array(self._function(step.q, step.u_prev, start), dtype=float).reshape(-1)
+            else:
+                x = np.array(self._function(step.q, step.u_prev, start), dtype=float).reshape(-1)
+        except RuntimeError as exc:
+            return RawSolution(None, Status.ERROR, str(exc).splitlines()[-1])
+        status = Status.SOLVED if np.all(np.isfinite(x)) else Status.ERROR
+        return RawSolution(x, status, "derived by cpsmc")
+
+
+def _bounded(opti: Any, lower: float, expression: Any, upper: float) -> None:
+    """Add only the finite sides of ``lower <= expression <= upper``."""
+    if np.isfinite(lower) and np.isfinite(upper):
+        opti.subject_to(opti.bounded(lower, expression, upper))
+    elif np.isfinite(lower):
+        opti.subject_to(expression >= lower)
+    elif np.isfinite(upper):
+        opti.subject_to(expression <= upper)

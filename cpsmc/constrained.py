@@ -1,0 +1,250 @@
+"""The constrained PSMC law in the loop: backend, fast path, checks and fallback.
+
+:class:`ConstrainedLaw` wraps a :class:`~cpsmc.controller.PSMCLaw` and a backend. Each
+call to :meth:`ConstrainedLaw.solve`:
+
+1. computes the closed-form sequence ``U_cf`` of law (23);
+2. **fast path** (on by default): if ``U_cf`` already meets every limit it is the QP
+   optimum (the QP is convex and ``U_cf`` its unconstrained minimizer) and is returned
+   without calling the solver; counted;
+3. otherwise calls the backend with ``q = -P U_cf``, the step's bounds and a warm start
+   (the previous solution shifted by one step);
+4. checks the answer itself: primal and KKT residuals against the backend's
+   :data:`~cpsmc.backends.TOLERANCES` (a "solved" answer above them is ``INACCURATE``),
+   and the exact feasibility test of the limits (``INFEASIBLE`` exactly when no sequence
+   can meet them, whatever the solver claimed).
+
+:meth:`ConstrainedLaw.plan` adds the fallback used in the loop when a solve does not
+succeed (only ``SOLVED`` counts, unless ``accept_inaccurate``):
+
+- ``"previous"``: send nothing; the actuator keeps executing the sequence it holds
+  (packetized control makes this natural);
+- ``"clip"``: send the clipped closed form (``closed-form-clip``);
+- ``"hold"``: send ``u_prev`` repeated ``M`` times.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .backends import Backend, QPStep, make_backend, parse_backend, tolerance
+from .controller import PSMCLaw
+from .errors import ProblemError
+from .qp import InputConstraints, QPResult, SequenceQP, Status
+
+__all__ = ["SolverConfig", "ConstrainedLaw", "FALLBACKS", "probe_backend"]
+
+FALLBACKS: tuple[str, ...] = ("previous", "clip", "hold")
+#: Backends that compute law (23) directly and solve no QP.
+CLOSED_FORMS = ("closed-form", "closed-form-clip")
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """How the constrained law is solved (the ``[solver]`` table of a scenario).
+
+    Parameters
+    ----------
+    backend : str
+        A backend name (see :mod:`cpsmc.backends`).
+    options : dict
+        Passed through to the solver.
+    fallback : {"previous", "clip", "hold"}
+        What the loop does when a solve does not succeed.
+    fast_path : bool
+        Return ``U_cf`` without solving when it already meets every limit.
+    kkt_check : bool
+        Compute the KKT residual of every answer (the primal residual is always
+        computed); switch off only for timing studies.
+    accept_inaccurate : bool
+        Count ``INACCURATE`` answers as success.
+    """
+
+    backend: str = "closed-form"
+    options: dict[str, Any] = field(default_factory=dict)
+    fallback: str = "previous"
+    fast_path: bool = True
+    kkt_check: bool = True
+    accept_inaccurate: bool = False
+
+    def __post_init__(self) -> None:
+        parse_backend(self.backend)
+        if self.fallback not in FALLBACKS:
+            raise ProblemError(f"fallback = {self.fallback!r} but must be one of {FALLBACKS}")
+        if not isinstance(self.options, dict):
+            raise ProblemError(f"options must be a table of solver settings; got {self.options!r}")
+        for name in ("fast_path", "kkt_check", "accept_inaccurate"):
+            if not isinstance(getattr(self, name), bool):
+                raise ProblemError(f"{name} must be true or false; got {getattr(self, name)!r}")
+
+
+class ConstrainedLaw:
+    """The QP of cost (21)-(22) with input and rate limits, solved at every call.
+
+    Holds a live solver workspace and the previous solution (for warm starts), so each
+    closed-loop run uses its own instance.
+
+    Parameters
+    ----------
+    law : PSMCLaw
+        The closed-form law whose cost is minimized.
+    constraints : InputConstraints
+    config : SolverConfig, optional
+    """
+
+    def __init__(self, law: PSMCLaw, constraints: InputConstraints, config: SolverConfig | None = None) -> None:
+        if constraints.m != law.prediction.m:
+            raise ProblemError(f"constraints have m = {constraints.m} but the law has m = {law.prediction.m}")
+        self.law = law
+        self.constraints = constraints
+        self.config = config or SolverConfig()
+        self.qp = SequenceQP(law.hessian, constraints, law.prediction.M)
+        self.backend: Backend = make_backend(self.config.backend, self.qp, self.config.options)
+        self.tolerance = tolerance(self.config.backend)
+        self._solves_qp = self.config.backend not in CLOSED_FORMS
+        self._previous: np.ndarray | None = None
+        self.counts: dict[str, int] = {"calls": 0, "fast_path": 0, "fallbacks": 0}
+        self.counts.update({status.value: 0 for status in Status})
+
+    def reset(self) -> None:
+        """Forget the warm start and the counts (a new run)."""
+        self._previous = None
+        for key in self.counts:
+            self.counts[key] = 0
+
+    def solve(self, x: np.ndarray, E: np.ndarray | None = None, u_prev: np.ndarray | None = None) -> QPResult:
+        """Solve the constrained problem at state ``x``.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            ``(n,)`` state the controller holds.
+        E : numpy.ndarray, optional
+            ``(N, m)`` prediction errors.
+        u_prev : numpy.ndarray, optional
+            ``(m,)`` input applied at the previous step (carried by the state packet);
+            0 when omitted.
+
+        Returns
+        -------
+        QPResult
+        """
+        qp, m, M = self.qp, self.qp.m, self.qp.M
+        u_prev = np.zeros(m) if u_prev is None else np.asarray(u_prev, dtype=float)
+        closed_form = self.law.sequence(x, E).reshape(-1)
+        lower, upper = qp.bounds(u_prev)
+        q = qp.linear_term(closed_form)
+        self.counts["calls"] += 1
+        if self.config.fast_path and self._solves_qp:
+            Ax = qp.A @ closed_form
+            if np.all(Ax >= lower) and np.all(Ax <= upper):
+                self.counts["fast_path"] += 1
+                self.counts[Status.SOLVED.value] += 1
+                self._previous = closed_form
+                return QPResult(closed_form.reshape(M, m), Status.SOLVED, self.backend.name,
+                                iterations=0, primal_residual=0.0, kkt_residual=0.0, fast_path=True)
+        warm = None
+        if self.backend.warm_starts and self._previous is not None:
+            warm = np.concatenate([self._previous[m:], self._previous[-m:]])
+        start = time.perf_counter()
+        raw = self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm))
+        elapsed = time.perf_counter() - start
+        status = raw.status
+        primal = kkt = np.nan
+        x_solution = raw.x
+        if x_solution is not None and np.all(np.isfinite(x_solution)):
+            primal, kkt = qp.residuals(x_solution, q, lower, upper,
+                                       kkt=self.config.kkt_check and self._solves_qp,
+                                       active=self.tolerance.active)
+            if self._solves_qp and status is Status.SOLVED and (
+                    primal > self.tolerance.primal or (np.isfinite(kkt) and kkt > self.tolerance.kkt)):
+                status = Status.INACCURATE
+        else:
+            x_solution = None
+            if status is Status.SOLVED:
+                status = Status.ERROR
+        if self._solves_qp and status is not Status.SOLVED:
+            feasible = self.constraints.feasible(u_prev, M)
+            if not feasible:
+                status = Status.INFEASIBLE
+            elif status is Status.INFEASIBLE:
+                status = Status.ERROR  # the solver claims infeasible; cpsmc proved otherwise
+        self.counts[status.value] += 1
+        U = np.full((M, m), np.nan) if x_solution is None else x_solution.reshape(M, m)
+        if status is Status.SOLVED:
+            self._previous = x_solution
+        return QPResult(U, status, self.backend.name, iterations=raw.iterations, solve_time=elapsed,
+                        primal_residual=primal, kkt_residual=kkt, raw_status=raw.raw_status)
+
+    def sequence(self, x: np.ndarray, E: np.ndarray | None = None,
+                 u_prev: np.ndarray | None = None) -> np.ndarray | None:
+        """Terse call: the ``(M, m)`` sequence, or None when the solve did not succeed."""
+        result = self.solve(x, E, u_prev)
+        return result.U if self._succeeded(result) else None
+
+    def _succeeded(self, result: QPResult) -> bool:
+        return result.status is Status.SOLVED or (
+            self.config.accept_inaccurate and result.status is Status.INACCURATE)
+
+    def plan(self, x: np.ndarray, E: np.ndarray | None,
+             u_prev: np.ndarray) -> tuple[np.ndarray | None, QPResult, bool]:
+        """The sequence to send, after the fallback; None means "send nothing".
+
+        Returns
+        -------
+        sequence : numpy.ndarray or None
+            ``(M, m)``.
+        result : QPResult
+            The solve, whatever the fallback did.
+        fell_back : bool
+            True when the fallback replaced the solver's answer.
+        """
+        result = self.solve(x, E, u_prev)
+        if self._succeeded(result):
+            return result.U, result, False
+        self.counts["fallbacks"] += 1
+        fallback = self.config.fallback
+        if fallback == "previous":
+            return None, result, True
+        if fallback == "clip":
+            closed_form = self.law.sequence(x, E)
+            return self.constraints.clip_sequence(closed_form, u_prev), result, True
+        return np.tile(u_prev, (self.qp.M, 1)), result, True
+
+
+def probe_backend(name: str) -> str | None:
+    """Solve a small constrained problem with backend ``name``; None if it meets its
+    tolerance, else what went wrong. Raises BackendNotFound if it is not installed."""
+    from .plant import Plant
+    from .prediction import PredictionModel
+    from .reaching import make_reaching_law
+    from .sliding import SlidingSurface
+
+    plant = Plant([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], 0.1)
+    law = PSMCLaw(PredictionModel(SlidingSurface([[1.0, 1.0]], plant), 4, 3),
+                  make_reaching_law("chattering-free", 2.0, 0.5, 0.1), R=1e-3)
+    constraints = InputConstraints(1, -1.0, 1.0, -0.5, 0.5)
+    config = SolverConfig(backend=name, fast_path=False)
+    expected = ConstrainedLaw(law, constraints, SolverConfig(backend="daqp", fast_path=False)) \
+        if name != "daqp" else None
+    try:
+        result = ConstrainedLaw(law, constraints, config).solve(np.array([3.0, 1.0]))
+    except Exception as exc:  # a broken plugin must not break the listing
+        return f"failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    if name in CLOSED_FORMS:
+        return None
+    if result.status is not Status.SOLVED:
+        return f"status {result.status.value} on a test problem (solver said {result.raw_status!r})"
+    if expected is not None:
+        try:
+            reference = expected.solve(np.array([3.0, 1.0])).U
+        except Exception:
+            return None
+        error = float(np.max(np.abs(result.U - reference)))
+        if error > tolerance(name).exact:
+            return f"off by {error:.2g} on a test problem"
+    return None

@@ -1,0 +1,303 @@
+"""The PSMC cost (21)-(22) as a QP with input and rate limits (PAPER_NOTES Sec. 7).
+
+In the stacked sequence ``U = [u(k); ..; u(k+M-1)]`` (``m M`` variables) the cost (22)
+is, up to a constant, ``1/2 U' P U + q' U`` with the Hessian ``P = 2 (Psi' Q Psi + R)``
+fixed per controller; cpsmc uses ``P = Psi' Q Psi + R`` and ``q = -P U_cf``, where
+``U_cf`` is the closed-form sequence (23): the same minimizer, so that with no active
+constraint the QP gives the closed form exactly. The limits, per input channel, are
+
+- ``u_min <= u(k+j) <= u_max``, ``j = 0..M-1``;
+- ``du_min <= u(k+j) - u(k+j-1) <= du_max``, where for ``j = 0`` the previous input is
+  the one applied at the plant at ``k - 1``, which the state packet carries.
+
+Written as ``l <= A U <= u`` with ``A = [I; D]`` (``D`` the first-difference matrix), only
+the first block of the rate bounds changes from step to step.
+
+The result vocabulary is :class:`Status` and :class:`QPResult`; residuals are computed
+by cpsmc (:meth:`SequenceQP.residuals`) and never taken on a solver's word.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+
+from .errors import ProblemError
+
+__all__ = ["Status", "InputConstraints", "SequenceQP", "QPResult"]
+
+
+class Status(Enum):
+    """Outcome of one QP solve. Only ``SOLVED`` counts as success."""
+
+    SOLVED = "solved"
+    INACCURATE = "inaccurate"
+    INFEASIBLE = "infeasible"
+    MAX_ITER = "max_iter"
+    ERROR = "error"
+
+
+def _limits(value: Any, m: int, name: str, default: float) -> np.ndarray:
+    if value is None:
+        return np.full(m, default)
+    if isinstance(value, bool):
+        raise ProblemError(f"{name} must be a number or {m} numbers; got {value!r}")
+    try:
+        array = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{name} must be a number or {m} numbers; got {value!r}") from exc
+    if array.size == 1:
+        array = np.full(m, array[0])
+    if array.size != m:
+        raise ProblemError(f"{name} has {array.size} entries but there are m = {m} inputs")
+    nan = np.flatnonzero(np.isnan(array))
+    if nan.size:
+        raise ProblemError(f"{name}[{nan[0]}] is NaN; use a finite number, or +-inf for no limit")
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class InputConstraints:
+    """Input and rate limits of the actuator, per input channel.
+
+    Parameters
+    ----------
+    m : int
+        Number of inputs.
+    u_min, u_max : float or array_like, optional
+        Input limits (absent: ``-inf``, ``+inf``).
+    du_min, du_max : float or array_like, optional
+        Limits of ``u(k) - u(k-1)`` per step (absent: ``-inf``, ``+inf``).
+
+    Raises
+    ------
+    ProblemError
+        For NaN, wrong lengths, ``u_min > u_max``, ``du_min > du_max``, an infinite limit
+        of the wrong sign, or a rate range that excludes holding the input
+        (``du_min > 0`` or ``du_max < 0``).
+    """
+
+    m: int
+    u_min: Any = None
+    u_max: Any = None
+    du_min: Any = None
+    du_max: Any = None
+
+    def __post_init__(self) -> None:
+        m = self.m
+        values = {
+            "u_min": _limits(self.u_min, m, "u_min", -np.inf),
+            "u_max": _limits(self.u_max, m, "u_max", np.inf),
+            "du_min": _limits(self.du_min, m, "du_min", -np.inf),
+            "du_max": _limits(self.du_max, m, "du_max", np.inf),
+        }
+        for lower, upper in (("u_min", "u_max"), ("du_min", "du_max")):
+            lo, hi = values[lower], values[upper]
+            if np.any(lo == np.inf) or np.any(hi == -np.inf):
+                raise ProblemError(f"{lower} cannot be +inf and {upper} cannot be -inf")
+            bad = np.flatnonzero(lo > hi)
+            if bad.size:
+                i = bad[0]
+                raise ProblemError(
+                    f"{lower}[{i}] = {lo[i]:g} > {upper}[{i}] = {hi[i]:g}; each lower limit "
+                    "must be <= its upper limit"
+                )
+        bad = np.flatnonzero((values["du_min"] > 0) | (values["du_max"] < 0))
+        if bad.size:
+            i = bad[0]
+            raise ProblemError(
+                f"du_min[{i}] = {values['du_min'][i]:g}, du_max[{i}] = {values['du_max'][i]:g}: "
+                "the rate range must contain 0 (an input that is held must be allowed)"
+            )
+        for name, value in values.items():
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def active(self) -> bool:
+        """True if any limit is finite."""
+        return bool(np.any(np.isfinite(np.concatenate([self.u_min, self.u_max, self.du_min, self.du_max]))))
+
+    @property
+    def has_rate_limits(self) -> bool:
+        """True if a rate limit is finite."""
+        return bool(np.any(np.isfinite(self.du_min)) or np.any(np.isfinite(self.du_max)))
+
+    def violation(self, U: np.ndarray, u_prev: np.ndarray) -> float:
+        """Largest violation of any limit by the ``(M, m)`` sequence ``U`` (0 if none)."""
+        steps = np.diff(np.vstack([u_prev, U]), axis=0)
+        worst = max(
+            float(np.max(self.u_min - U)), float(np.max(U - self.u_max)),
+            float(np.max(self.du_min - steps)), float(np.max(steps - self.du_max)),
+        )
+        return max(worst, 0.0)
+
+    def feasible(self, u_prev: np.ndarray, M: int) -> bool:
+        """Whether any sequence of length ``M`` meets the limits after ``u_prev``.
+
+        The limits are separable per channel and chained in time, so forward
+        propagation of the reachable interval decides it exactly.
+        """
+        lo = hi = np.asarray(u_prev, dtype=float)
+        for _ in range(M):
+            lo = np.maximum(self.u_min, lo + self.du_min)
+            hi = np.minimum(self.u_max, hi + self.du_max)
+            if np.any(lo > hi):
+                return False
+        return True
+
+    def clip_sequence(self, U: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+        """The naive baseline: clip each entry in turn to the rate limits around the
+        previous (clipped) entry, then to the input limits."""
+        out = np.empty_like(U)
+        previous = np.asarray(u_prev, dtype=float)
+        for j in range(U.shape[0]):
+            step = np.clip(U[j], previous + self.du_min, previous + self.du_max)
+            previous = out[j] = np.clip(step, self.u_min, self.u_max)
+        return out
+
+    def saturate(self, u: np.ndarray) -> np.ndarray:
+        """The actuator's physical saturation: ``u`` clipped to ``[u_min, u_max]``."""
+        return np.clip(u, self.u_min, self.u_max)
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """One solve of the constrained PSMC problem.
+
+    Attributes
+    ----------
+    U : numpy.ndarray
+        ``(M, m)`` time-major sequence (NaN when the solver returned none).
+    status : Status
+        Mapped from the solver's own code, then checked: a "solved" answer whose
+        residuals exceed the backend's tolerance is ``INACCURATE``.
+    backend : str
+        Backend name.
+    iterations : int or None
+        Iterations, where the solver reports them.
+    solve_time : float
+        Seconds spent in the backend call.
+    primal_residual : float
+        Largest constraint violation, computed by cpsmc.
+    kkt_residual : float
+        Stationarity residual with multipliers estimated by cpsmc (NaN if not computed).
+    fast_path : bool
+        True if the closed-form sequence already met every limit and was returned
+        without calling the solver (it is then the QP optimum).
+    raw_status : Any
+        The solver's own status code or string.
+    """
+
+    U: np.ndarray
+    status: Status
+    backend: str
+    iterations: int | None = None
+    solve_time: float = 0.0
+    primal_residual: float = np.nan
+    kkt_residual: float = np.nan
+    fast_path: bool = False
+    raw_status: Any = None
+
+    @property
+    def success(self) -> bool:
+        """``status is Status.SOLVED``."""
+        return self.status is Status.SOLVED
+
+
+@dataclass(frozen=True, eq=False)
+class SequenceQP:
+    """The QP data fixed per controller: Hessian, constraint matrix, fixed bounds.
+
+    Parameters
+    ----------
+    hessian : numpy.ndarray
+        ``Psi' Q Psi + R`` (``(mM, mM)``, positive definite: :class:`~cpsmc.controller.PSMCLaw`
+        checks it).
+    constraints : InputConstraints
+    M : int
+        Control horizon.
+
+    Attributes
+    ----------
+    P : numpy.ndarray
+        ``(mM, mM)`` Hessian.
+    A : numpy.ndarray
+        ``(2 mM, mM)``: ``[I; D]``; rows ``mM..mM+m-1`` are ``u(k) - u_prev``.
+    """
+
+    hessian: np.ndarray
+    constraints: InputConstraints
+    M: int
+    P: np.ndarray = field(init=False, repr=False)
+    A: np.ndarray = field(init=False, repr=False)
+    _lower: np.ndarray = field(init=False, repr=False)
+    _upper: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        c, M = self.constraints, self.M
+        m = c.m
+        n_var = m * M
+        if self.hessian.shape != (n_var, n_var):
+            raise ProblemError(f"hessian has shape {self.hessian.shape} but must be ({n_var}, {n_var})")
+        D = np.eye(n_var) - np.eye(n_var, k=-m)
+        A = np.vstack([np.eye(n_var), D])
+        lower = np.concatenate([np.tile(c.u_min, M), np.tile(c.du_min, M)])
+        upper = np.concatenate([np.tile(c.u_max, M), np.tile(c.du_max, M)])
+        for name, value in (("P", self.hessian), ("A", A), ("_lower", lower), ("_upper", upper)):
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def m(self) -> int:
+        return self.constraints.m
+
+    @property
+    def n_variables(self) -> int:
+        return self.m * self.M
+
+    def bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(l, u)`` of ``l <= A U <= u`` for this step's previous input."""
+        n_var, m = self.n_variables, self.m
+        lower, upper = self._lower.copy(), self._upper.copy()
+        lower[n_var:n_var + m] += u_prev
+        upper[n_var:n_var + m] += u_prev
+        return lower, upper
+
+    def linear_term(self, U_closed_form: np.ndarray) -> np.ndarray:
+        """``q = -P U_cf``: the linear term whose unconstrained minimizer is ``U_cf``."""
+        return -(self.P @ U_closed_form.reshape(-1))
+
+    def residuals(self, U: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                  kkt: bool = True, active: float = 1e-7) -> tuple[float, float]:
+        """``(primal, kkt)`` residuals of a candidate ``U``, computed independently.
+
+        ``primal`` is the largest violation of ``l <= A U <= u``. ``kkt`` is
+        ``||P U + q + A' y||_inf / max(1, ||q||_inf)`` with nonnegative multipliers ``y``
+        of the constraints active at ``U`` (within ``active`` relative), estimated by
+        nonnegative least squares: a non-optimal ``U`` has a large residual whatever the
+        solver said. NaN for a non-finite ``U``.
+        """
+        x = np.asarray(U, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(x)):
+            return np.nan, np.nan
+        Ax = self.A @ x
+        with np.errstate(invalid="ignore"):
+            primal = float(max(np.max(lower - Ax), np.max(Ax - upper), 0.0))
+        if not kkt:
+            return primal, np.nan
+        gradient = self.P @ x + q
+        scale = max(1.0, float(np.max(np.abs(q))))
+        tol = active * np.maximum(1.0, np.abs(Ax))
+        at_upper = np.isfinite(upper) & (Ax >= upper - tol)
+        at_lower = np.isfinite(lower) & (Ax <= lower + tol)
+        columns = np.vstack([self.A[at_upper], -self.A[at_lower]]).T
+        if columns.shape[1] == 0:
+            return primal, float(np.max(np.abs(gradient))) / scale
+        # min ||columns y + gradient|| over y >= 0
+        y, _ = scipy.optimize.nnls(columns, -gradient)
+        return primal, float(np.max(np.abs(columns @ y + gradient))) / scale
