@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from .backends import Backend, QPStep, make_backend, parse_backend, tolerance
+from .backends import Backend, QPStep, RawSolution, make_backend, parse_backend, tolerance
 from .controller import PSMCLaw
 from .errors import ProblemError
 from .qp import InputConstraints, QPResult, SequenceQP, Status
@@ -151,7 +151,10 @@ class ConstrainedLaw:
         if self.backend.warm_starts and self._previous is not None:
             warm = np.concatenate([self._previous[m:], self._previous[-m:]])
         start = time.perf_counter()
-        raw = self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm))
+        try:
+            raw = self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm))
+        except Exception as exc:  # a solver that raises is a failed solve, not a crash
+            raw = RawSolution(None, Status.ERROR, f"{type(exc).__name__}: {exc}")
         elapsed = time.perf_counter() - start
         status = raw.status
         primal = kkt = np.nan

@@ -43,8 +43,11 @@ def quiet_options(plugin: str) -> dict[str, Any]:
     """Options that silence a plugin and make it accurate (overridable)."""
     return {
         "qpoases": {"printLevel": "none"},
-        "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-11, "eps_rel": 1e-11, "polish": True,
-                          "polish_refine_iter": 20, "max_iter": 50_000}},
+        # without tight infeasibility tolerances CasADi's bundled OSQP calls the
+        # unconstrained problem "dual infeasible" (measured)
+        "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-11, "eps_rel": 1e-11, "eps_prim_inf": 1e-12,
+                          "eps_dual_inf": 1e-12, "polish": True, "polish_refine_iter": 20,
+                          "max_iter": 50_000}},
         "proxqp": {"proxqp": {"eps_abs": 1e-10}},
         # HiGHS regularizes QPs by 1e-7 by default: KKT residuals ~1e-6
         "highs": {"highs": {"output_flag": False, "qp_regularization_value": 0.0}},

@@ -14,6 +14,7 @@ qpsolvers passes it through in ``Solution.extras``, refines it (OSQP's numeric c
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -53,8 +54,11 @@ def status_from_extras(found: bool, extras: Any) -> tuple[Status, Any]:
     return (Status.SOLVED if found else Status.ERROR), raw
 
 
+#: qpsolvers solvers that use ``initvals`` (the others ignore it or warn).
+WARM_STARTING = frozenset({"osqp", "proxqp", "daqp"})
+
+
 class QpsolversBackend(Backend):
-    warm_starts = True
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, solver: str = "") -> None:
         super().__init__(qp, options)
@@ -65,6 +69,7 @@ class QpsolversBackend(Backend):
                 f"{', '.join(qpsolvers.available_solvers) or 'none'}); pip install \"cpsmc[solvers]\""
             )
         self.name = f"qpsolvers:{solver}"
+        self.warm_starts = solver in WARM_STARTING
         self._solver = solver
         self._qpsolvers = qpsolvers
         lower, upper = qp.bounds(np.zeros(qp.m))
@@ -72,25 +77,34 @@ class QpsolversBackend(Backend):
         self._upper_rows = np.isfinite(upper)
         self._lower_rows = np.isfinite(lower)
         G = np.vstack([qp.A[self._upper_rows], -qp.A[self._lower_rows]])
+        self._padded = G.shape[0] == 0
+        if self._padded:
+            # qpsolvers hands constraint-free problems to LSQR, which fails on this
+            # Hessian's conditioning: a row 0 <= 1 keeps the problem with the solver
+            G = np.zeros((1, qp.n_variables))
         sparse = solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
         self._P = scipy.sparse.csc_matrix(qp.P) if sparse else np.array(qp.P)
-        self._G = None if G.shape[0] == 0 else (scipy.sparse.csc_matrix(G) if sparse else G)
+        self._G = scipy.sparse.csc_matrix(G) if sparse else G
         self._settings = {**DEFAULT_OPTIONS.get(solver, {}), **self.options}
 
     def solve(self, step: QPStep) -> RawSolution:
         qpsolvers = self._qpsolvers
-        h = None
-        if self._G is not None:
+        if self._padded:
+            h = np.ones(1)
+        else:
             h = np.concatenate([step.upper[self._upper_rows], -step.lower[self._lower_rows]])
         problem = qpsolvers.Problem(self._P, step.q.copy(), self._G, h)
         initvals = None if step.warm_start is None else step.warm_start.copy()
-        if self._solver in ("highs", "osqp"):  # banners and notes printed whatever the options
-            with silenced_stdout():
+        with warnings.catch_warnings():
+            # qpsolvers warns on every unsuccessful solve: cpsmc reports it as a status
+            warnings.simplefilter("ignore")
+            if self._solver in ("highs", "osqp"):  # banners and notes printed whatever the options
+                with silenced_stdout():
+                    solution = qpsolvers.solve_problem(problem, solver=self._solver, initvals=initvals,
+                                                       **self._settings)
+            else:
                 solution = qpsolvers.solve_problem(problem, solver=self._solver, initvals=initvals,
                                                    **self._settings)
-        else:
-            solution = qpsolvers.solve_problem(problem, solver=self._solver, initvals=initvals,
-                                               **self._settings)
         status, raw = status_from_extras(bool(solution.found), solution.extras)
         x = None if solution.x is None else np.array(solution.x, dtype=float)
         iterations = None
