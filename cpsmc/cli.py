@@ -1,4 +1,4 @@
-"""The ``cpsmc`` command: ``simulate``, ``reproduce``, ``fit-channel``.
+"""The ``cpsmc`` command: ``simulate``, ``reproduce``, ``backends``, ``fit-channel``.
 
 Errors in the input (scenario, delay file, arguments) are reported as one line
 ``cpsmc: error: ...`` with exit status 2, before any simulation runs.
@@ -44,8 +44,6 @@ def _simulate(args: argparse.Namespace) -> int:
     from .channel import DelayTrace
     from .output import versions, write_json, write_trajectory
     from .scenario import load_scenario, resolve_seed
-    from .simulate import simulate
-
     trace = None
     if args.delays is not None:
         delays = _read_delays(args.delays)
@@ -67,13 +65,14 @@ def _simulate(args: argparse.Namespace) -> int:
         scenario = scenario.with_overrides(kind=args.controller)
     if args.law is not None:
         scenario = scenario.with_overrides(law=args.law)
-    controller = scenario.controller()
+    if args.backend is not None:
+        if scenario.constraints is None:
+            raise CPSMCError(f"--backend {args.backend}: {args.scenario} has no [constraints] table to solve against")
+        scenario = scenario.with_backend(args.backend)
+    controller = scenario.controller()  # builds the solver: a missing package is reported here
 
     out = Path(args.out)
-    result = simulate(controller, scenario.x0, steps=scenario.steps, trace=trace,
-                      network=scenario.network, plant=scenario.true_plant,
-                      disturbance=scenario.disturbance, rng=seed,
-                      x_tolerance=scenario.x_tolerance)
+    result = scenario.simulate(controller, trace=trace, rng=seed)
     written = write_trajectory(result, out)
     summary = {
         "controller": result.controller,
@@ -81,6 +80,7 @@ def _simulate(args: argparse.Namespace) -> int:
         "delays": "file " + args.delays if args.delays else "sampled from [channel]",
         "metrics": result.metrics.as_dict(),
         "events": result.events,
+        "solver": result.solver,
         "scenario": scenario.to_dict(),
         "versions": versions(),
     }
@@ -124,6 +124,19 @@ def _fit_channel(args: argparse.Namespace) -> int:
     return 0
 
 
+def _backends(args: argparse.Namespace) -> int:
+    from .backends import installed_backends, tolerance
+
+    rows = installed_backends()
+    width = max(len(row.name) for row in rows)
+    print(f"{'backend':{width}}  usable  exact to  detail")
+    for row in rows:
+        exact = "-" if row.name.endswith(":*") or row.name.startswith("closed-form") \
+            else f"{tolerance(row.name).exact:.0e}"
+        print(f"{row.name:{width}}  {'yes' if row.usable else 'no ':3}     {exact:8}  {row.detail}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and tests)."""
     parser = argparse.ArgumentParser(
@@ -139,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--delays", metavar="FILE", help="lumped delay per step, one integer per line; replaces [channel]")
     sim.add_argument("--seed", type=int, help="seed of the delay and disturbance draws")
     sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
+    sim.add_argument("--backend", help="QP backend (overrides [solver] backend; see cpsmc backends)")
     sim.add_argument("--out", required=True, help="output folder")
     sim.set_defaults(run=_simulate)
 
@@ -150,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seeds", type=int, default=0, metavar="K",
                      help="also judge the claims on K further seeds (default 0)")
     rep.set_defaults(run=_reproduce)
+
+    bk = sub.add_parser("backends", help="list the QP backends, whether they are installed and usable")
+    bk.set_defaults(run=_backends)
 
     fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace")
     fit.add_argument("trace", help="equivalent delay per step, one integer per line")

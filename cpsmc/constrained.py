@@ -227,8 +227,8 @@ def probe_backend(name: str) -> str | None:
     from .reaching import make_reaching_law
     from .sliding import SlidingSurface
 
-    plant = Plant([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], 0.1)
-    law = PSMCLaw(PredictionModel(SlidingSurface([[1.0, 1.0]], plant), 4, 3),
+    plant = Plant(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1)
+    law = PSMCLaw(PredictionModel(SlidingSurface(np.array([[1.0, 1.0]]), plant), 4, 3),
                   make_reaching_law("chattering-free", 2.0, 0.5, 0.1), R=1e-3)
     constraints = InputConstraints(1, -1.0, 1.0, -0.5, 0.5)
     config = SolverConfig(backend=name, fast_path=False)

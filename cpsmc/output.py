@@ -38,6 +38,8 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
         arrays["delay_sc"] = result.delay_sc
     if result.u_delay_free is not None:
         arrays["u_delay_free"] = result.u_delay_free
+    for key, value in (result.solver_log or {}).items():
+        arrays[f"qp_{key}"] = value
     return arrays
 
 

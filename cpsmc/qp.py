@@ -41,7 +41,8 @@ class Status(Enum):
     ERROR = "error"
 
 
-def _limits(value: Any, m: int, name: str, default: float) -> np.ndarray:
+def per_input(value: Any, m: int, name: str, default: float) -> np.ndarray:
+    """A number or ``m`` numbers as an ``(m,)`` float array (None gives ``default``)."""
     if value is None:
         return np.full(m, default)
     if isinstance(value, bool):
@@ -90,10 +91,10 @@ class InputConstraints:
     def __post_init__(self) -> None:
         m = self.m
         values = {
-            "u_min": _limits(self.u_min, m, "u_min", -np.inf),
-            "u_max": _limits(self.u_max, m, "u_max", np.inf),
-            "du_min": _limits(self.du_min, m, "du_min", -np.inf),
-            "du_max": _limits(self.du_max, m, "du_max", np.inf),
+            "u_min": per_input(self.u_min, m, "u_min", -np.inf),
+            "u_max": per_input(self.u_max, m, "u_max", np.inf),
+            "du_min": per_input(self.du_min, m, "du_min", -np.inf),
+            "du_max": per_input(self.du_max, m, "du_max", np.inf),
         }
         for lower, upper in (("u_min", "u_max"), ("du_min", "du_max")):
             lo, hi = values[lower], values[upper]

@@ -21,7 +21,7 @@ from .errors import ScenarioError
 from .output import versions, write_json, write_table, write_trajectory
 from .plotting import PAPER_FIGURES, plot_delays, plot_signal
 from .scenario import Scenario, load_scenario, paper_scenario_path, resolve_seed
-from .simulate import SimulationResult, simulate
+from .simulate import SimulationResult
 
 __all__ = ["reproduce", "Verdict", "judge_claims", "claims_over_seeds", "invariance_study", "sawtooth_trace",
            "METRIC_COLUMNS"]
@@ -83,8 +83,7 @@ def invariance_study(scenario: Scenario, traces: dict[str, DelayTrace],
     for N, M in horizons:
         controller = scenario.with_overrides(N=N, M=M).controller("psmc", "chattering-free", name="PSMC")
         for label, trace in traces.items():
-            result = simulate(controller, scenario.x0, trace=trace, plant=scenario.true_plant,
-                              x_tolerance=scenario.x_tolerance)
+            result = scenario.simulate(controller, trace=trace)
             rows.append([N, M, label, int(trace.applied.max()), result.metrics.delay_invariance,
                          result.metrics.max_abs_u])
     return rows
@@ -165,8 +164,7 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[
     seeds = list(seeds)
     for seed in seeds:
         trace, disturbance = draw_realization(scenario, steps, seed)
-        results = {name: simulate(c, scenario.x0, trace=trace, plant=scenario.true_plant,
-                                  disturbance=disturbance, x_tolerance=scenario.x_tolerance)
+        results = {name: scenario.simulate(c, trace=trace, disturbance=disturbance)
                    for name, c in scenario.paper_controllers().items()}
         invariance = invariance_study(scenario, {"own": trace}, ((scenario.N, scenario.M), (scenario.M, scenario.M)))
         for verdict in judge_claims(results, scenario, invariance):
@@ -215,8 +213,7 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
 
     results: dict[str, SimulationResult] = {}
     for name, controller in scenario.paper_controllers().items():
-        results[name] = simulate(controller, scenario.x0, trace=trace, plant=scenario.true_plant,
-                                 disturbance=disturbance, x_tolerance=scenario.x_tolerance)
+        results[name] = scenario.simulate(controller, trace=trace, disturbance=disturbance)
         slug = {"PSMC": "psmc", "#1": "controller1", "#2": "controller2"}[name]
         for path in write_trajectory(results[name], out, f"trajectory_{slug}"):
             report(f"wrote {path}")

@@ -10,6 +10,8 @@ A scenario holds everything one closed-loop study needs. The keys (all documente
     [channel]     compose = "sum" | "timestamp"; [channel.ca], [channel.sc]:
                   tau_max, rho_max, P
     [simulation]  steps, seed, x_tolerance
+    [constraints] u_min, u_max, du_min, du_max, u_prev0 (optional: input and rate limits)
+    [solver]      backend, options, fallback, fast_path, kkt_check, accept_inaccurate
 
 Every key is checked before anything runs: an unknown or missing key, a wrong shape or
 a non-stochastic matrix raises :class:`~cpsmc.errors.ScenarioError` naming the file,
@@ -29,13 +31,15 @@ from typing import Any
 import numpy as np
 
 from ._validation import as_vector, positive_float, positive_int
-from .channel import COMPOSITIONS, DelayChain, Network
+from .channel import COMPOSITIONS, DelayChain, DelayTrace, Network
+from .constrained import SolverConfig
 from .controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller, PSMCLaw
 from .errors import ProblemError, ScenarioError
 from .plant import Disturbance, Plant
 from .prediction import PredictionModel
+from .qp import InputConstraints, per_input
 from .reaching import REACHING_LAWS, make_reaching_law
-from .simulate import DEFAULT_X_TOLERANCE
+from .simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
 from .sliding import SlidingSurface, design_surface
 
 if sys.version_info >= (3, 11):
@@ -58,9 +62,12 @@ SCHEMA: dict[str, dict[str, bool]] = {
     "channel.ca": {"tau_max": True, "rho_max": True, "P": True},
     "channel.sc": {"tau_max": True, "rho_max": True, "P": True},
     "simulation": {"steps": False, "seed": False, "x_tolerance": False},
+    "constraints": {"u_min": False, "u_max": False, "du_min": False, "du_max": False, "u_prev0": False},
+    "solver": {"backend": False, "options": False, "fallback": False, "fast_path": False,
+               "kkt_check": False, "accept_inaccurate": False},
 }
 TOP_LEVEL = {"plant": True, "surface": True, "reaching": True, "controller": True,
-             "channel": False, "simulation": False}
+             "channel": False, "simulation": False, "constraints": False, "solver": False}
 DEFAULT_STEPS = 300
 
 
@@ -105,6 +112,9 @@ class Scenario:
     x_tolerance: float = DEFAULT_X_TOLERANCE
     true_plant: Plant | None = None
     disturbance: Disturbance | None = None
+    constraints: InputConstraints | None = None
+    u_prev0: np.ndarray | None = None
+    solver: SolverConfig | None = None
     source: str = "<scenario>"
     _law: PSMCLaw = field(init=False, repr=False)
 
@@ -120,7 +130,9 @@ class Scenario:
         """The scenario's controller, optionally with another compensation or law."""
         kind = self.kind if kind is None else kind
         with _context(self.source, "controller"):
-            controller = Controller(self._law, kind, name or _label(self.law if law is None else law, kind))
+            controller = Controller(self._law, kind, name or _label(self.law if law is None else law, kind),
+                                    constraints=self.constraints,
+                                    solver=self.solver if self.constraints is not None else None)
             if law is not None and law != self.law:
                 controller = controller.with_law(law)
         return controller
@@ -130,9 +142,32 @@ class Scenario:
         return {name: self.controller(kind, law, name=name)
                 for name, (law, kind) in PAPER_CONTROLLERS.items()}
 
+    def simulate(self, controller: Controller | None = None, *, trace: DelayTrace | None = None,
+                 rng: Any = None, disturbance: Any = None, delay_free_reference: bool = True) -> SimulationResult:
+        """:func:`~cpsmc.simulate.simulate` with this scenario's initial state, simulated
+        plant, disturbance, limits and tolerance.
+
+        Without ``trace`` the channels are sampled with ``rng`` (the scenario's seed by
+        default); ``disturbance`` (an array) replaces the scenario's random one.
+        """
+        controller = self.controller() if controller is None else controller
+        rng = self.seed if rng is None else rng
+        return simulate(controller, self.x0, steps=None if trace is not None else self.steps, trace=trace,
+                        network=self.network, plant=self.true_plant,
+                        disturbance=self.disturbance if disturbance is None else disturbance,
+                        rng=rng, delay_free_reference=delay_free_reference,
+                        x_tolerance=self.x_tolerance, u_prev0=self.u_prev0)
+
     def with_overrides(self, **changes: Any) -> Scenario:
         """A copy with some fields replaced (e.g. ``N=9, seed=3``), re-validated."""
         return replace(self, **changes)
+
+    def with_backend(self, backend: str, **config: Any) -> Scenario:
+        """A copy solved with another backend (other ``[solver]`` settings kept)."""
+        base = self.solver or SolverConfig()
+        with _context(self.source, "solver", "backend"):
+            solver = replace(base, backend=backend, **config)
+        return replace(self, solver=solver)
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as plain data (the same keys as the TOML file)."""
@@ -155,6 +190,16 @@ class Scenario:
                            "R": matrix(self.R), "H": matrix(self.H)},
             "simulation": {"steps": self.steps, "seed": self.seed, "x_tolerance": self.x_tolerance},
         }
+        if self.constraints is not None:
+            c = self.constraints
+            data["constraints"] = {"u_min": matrix(c.u_min), "u_max": matrix(c.u_max),
+                                   "du_min": matrix(c.du_min), "du_max": matrix(c.du_max),
+                                   "u_prev0": matrix(self.u_prev0 if self.u_prev0 is not None else np.zeros(c.m))}
+        if self.solver is not None:
+            data["solver"] = {"backend": self.solver.backend, "options": dict(self.solver.options),
+                              "fallback": self.solver.fallback, "fast_path": self.solver.fast_path,
+                              "kkt_check": self.solver.kkt_check,
+                              "accept_inaccurate": self.solver.accept_inaccurate}
         if self.network is not None:
             data["channel"] = {"compose": self.network.compose}
             for link in ("ca", "sc"):
@@ -318,9 +363,27 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
     with _context(source, "simulation", "x_tolerance"):
         x_tolerance = positive_float(simulation.get("x_tolerance", DEFAULT_X_TOLERANCE), "x_tolerance")
 
+    constraints = u_prev0 = None
+    if "constraints" in data:
+        table = _check_keys(source, "constraints", data["constraints"])
+        with _context(source, "constraints"):
+            constraints = InputConstraints(plant.n_inputs, table.get("u_min"), table.get("u_max"),
+                                           table.get("du_min"), table.get("du_max"))
+        with _context(source, "constraints", "u_prev0"):
+            u_prev0 = as_vector(per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0),
+                                "u_prev0", plant.n_inputs)
+    solver = None
+    if "solver" in data:
+        table = _check_keys(source, "solver", data["solver"])
+        if constraints is None:
+            raise ScenarioError(f"{source}: [solver] needs a [constraints] table to solve against")
+        with _context(source, "solver"):
+            solver = SolverConfig(**table)
+
     return Scenario(
         plant=plant, x0=x0, surface=surface, law=law, q=reaching["q"], eps=reaching["eps"],
         kind=kind, N=N, M=M, Q=controller.get("Q", 1.0), R=controller.get("R", 0.0),
         H=controller.get("H", 1.0), network=network, steps=steps, seed=seed,
-        x_tolerance=x_tolerance, true_plant=true_plant, disturbance=disturbance, source=source,
+        x_tolerance=x_tolerance, true_plant=true_plant, disturbance=disturbance,
+        constraints=constraints, u_prev0=u_prev0, solver=solver, source=source,
     )

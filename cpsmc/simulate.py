@@ -236,7 +236,7 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     sequences: dict[int, np.ndarray | None] = {}
     compensator = Compensator(M, m, controller.compensation)
     planner = controller.planner()
-    log = None
+    log: dict[str, np.ndarray] | None = None
     if planner is not None:
         log = {"status": np.full(steps, -1, dtype=np.int8), "solve_time": np.zeros(steps),
                "iterations": np.full(steps, -1, dtype=np.int64), "fast_path": np.zeros(steps, dtype=bool),
@@ -271,12 +271,14 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
                     u_before = u[stamp - 1] if stamp > 0 else u_prev0
                     sequences[stamp], result, fell_back = planner.plan(x[stamp], E, u_before)
                     _log(log, stamp, result, fell_back)
-            if stamp >= 0 and sequences[stamp] is not None:
-                compensator.receive(stamp, sequences[stamp])
+            held = sequences.get(stamp)
+            if held is not None:
+                compensator.receive(stamp, held)
             planned, _ = compensator.output(k)
             if actuator is not None:
                 applied = actuator.saturate(planned)
-                clipped += int(np.any(applied != planned))
+                # count real saturation, not a solver's 1e-12 overshoot
+                clipped += int(np.any(np.abs(applied - planned) > 1e-9 * np.maximum(1.0, np.abs(planned))))
                 planned = applied
             u[k] = planned
             x[k + 1] = x[k] @ A_T + u[k] @ B_T + w[k]

@@ -71,10 +71,12 @@ class Tolerance:
 _ACTIVE_SET = Tolerance(primal=1e-9, kkt=1e-9, exact=1e-8)
 _ITERATIVE = Tolerance(primal=1e-7, kkt=1e-6, exact=1e-4, active=1e-5)
 
-#: Per backend (exact name first, then family). Measured on the paper's problems.
+#: Per backend (exact name first, then family). ``exact`` is set about 10x above the
+#: largest error measured on the paper's problems (stored reference and unconstrained
+#: cases; ``docs/constrained.md`` lists the measurements).
 TOLERANCES: dict[str, Tolerance] = {
-    "closed-form": Tolerance(primal=np.inf, kkt=np.inf, exact=1e-12),
-    "closed-form-clip": Tolerance(primal=np.inf, kkt=np.inf, exact=1e-12),
+    "closed-form": Tolerance(primal=np.inf, kkt=np.inf, exact=0.0),
+    "closed-form-clip": Tolerance(primal=np.inf, kkt=np.inf, exact=0.0),
     "daqp": _ACTIVE_SET,
     "qpsolvers:daqp": _ACTIVE_SET,
     "qpsolvers:quadprog": _ACTIVE_SET,
@@ -82,7 +84,14 @@ TOLERANCES: dict[str, Tolerance] = {
     "casadi:daqp": _ACTIVE_SET,
     "casadi-opti:qpoases": _ACTIVE_SET,
     "casadi-opti:daqp": _ACTIVE_SET,
-    "osqp": _ITERATIVE,
+    "osqp": Tolerance(primal=1e-7, kkt=1e-6, exact=1e-7, active=1e-5),  # polished: measured 1.5e-9
+    "qpsolvers:highs": Tolerance(primal=1e-7, kkt=1e-6, exact=1e-7, active=1e-5),
+    "casadi:highs": Tolerance(primal=1e-7, kkt=1e-6, exact=1e-7, active=1e-5),
+    "casadi-opti:highs": Tolerance(primal=1e-7, kkt=1e-6, exact=1e-7, active=1e-5),
+    "qpsolvers:proxqp": Tolerance(primal=1e-7, kkt=1e-6, exact=1e-5, active=1e-5),
+    "casadi:proxqp": Tolerance(primal=1e-7, kkt=1e-6, exact=1e-5, active=1e-5),
+    "casadi-opti:proxqp": Tolerance(primal=1e-7, kkt=1e-6, exact=1e-5, active=1e-5),
+    "qpsolvers:clarabel": Tolerance(primal=1e-7, kkt=1e-6, exact=1e-5, active=1e-5),
     "qpsolvers": _ITERATIVE,
     "casadi": _ITERATIVE,
     "casadi-opti": _ITERATIVE,

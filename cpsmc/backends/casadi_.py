@@ -41,7 +41,7 @@ PLUGINS: tuple[str, ...] = ("qpoases", "osqp", "daqp", "proxqp", "highs")
 
 def quiet_options(plugin: str) -> dict[str, Any]:
     """Options that silence a plugin and make it accurate (overridable)."""
-    return {
+    table: dict[str, dict[str, Any]] = {
         "qpoases": {"printLevel": "none"},
         # without tight infeasibility tolerances CasADi's bundled OSQP calls the
         # unconstrained problem "dual infeasible" (measured)
@@ -53,7 +53,8 @@ def quiet_options(plugin: str) -> dict[str, Any]:
         "highs": {"highs": {"output_flag": False, "qp_regularization_value": 0.0}},
         "ipqp": {"print_iter": False, "print_header": False, "print_info": False},
         "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
-    }.get(plugin, {})
+    }
+    return dict(table.get(plugin, {}))
 
 
 def _options(plugin: str, options: dict[str, Any]) -> dict[str, Any]:
