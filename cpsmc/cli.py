@@ -94,11 +94,20 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from .reproduce import reproduce
+    from .reproduce import reproduce, reproduce_constrained
     from .scenario import load_scenario, paper_scenario_path
 
-    scenario = load_scenario(args.scenario or paper_scenario_path())
+    scenario = load_scenario(args.scenario or paper_scenario_path(constrained=args.constrained))
     out = Path(args.out)
+    if args.constrained:
+        summary = reproduce_constrained(out, seed=args.seed, scenario=scenario, steps=args.steps,
+                                        backend=args.backend, report=lambda line: print(line, file=sys.stderr))
+        print(f"first PSMC input: {summary['first_input_PSMC']}")
+        print((out / "constrained_metrics.md").read_text(), end="")
+        print(f"results in {out}")
+        return 0
+    if args.backend is not None:
+        raise CPSMCError("--backend goes with --constrained")
     summary = reproduce(out, seed=args.seed, scenario=scenario, steps=args.steps,
                         report=lambda line: print(line, file=sys.stderr), extra_seeds=args.seeds)
     for verdict in summary["verdicts"]:
@@ -163,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--scenario", help="another scenario file with a [channel] table")
     rep.add_argument("--seeds", type=int, default=0, metavar="K",
                      help="also judge the claims on K further seeds (default 0)")
+    rep.add_argument("--constrained", action="store_true",
+                     help="the example with |u| <= 40, |du| <= 20: closed form vs clipped vs QP")
+    rep.add_argument("--backend", help="QP backend for --constrained (default: the scenario's)")
     rep.set_defaults(run=_reproduce)
 
     bk = sub.add_parser("backends", help="list the QP backends, whether they are installed and usable")

@@ -15,7 +15,7 @@ import numpy as np
 from .channel import Network
 from .simulate import SimulationResult
 
-__all__ = ["plot_delays", "plot_signal", "PAPER_FIGURES"]
+__all__ = ["plot_delays", "plot_signal", "plot_modes", "PAPER_FIGURES"]
 
 #: Figure number -> (signal, component, y label), as in the paper.
 PAPER_FIGURES: dict[int, tuple[str, int, str]] = {
@@ -106,6 +106,43 @@ def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path
         inset.set_ylim(-1.3 * limit, 1.3 * limit)
     inset.set_title(f"zoom, t > {result.t[k0]:.1f} s", fontsize=7)
     inset.tick_params(labelsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+_MODE_STYLES = {"closed-form": dict(color="C7", lw=1.0, ls="--"),
+                "closed-form-clip": dict(color="C1", lw=1.0, ls="-."),
+                "qp": dict(color="C0", lw=1.5)}
+
+
+def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: str, component: int,
+               path: Path, limits: tuple[float, float] | None = None, title: str = "") -> Path:
+    """One panel per controller, the planning modes overlaid (``reproduce --constrained``).
+
+    ``results[controller][mode]``; ``limits`` draws the input limits on input plots.
+    """
+    plt = _pyplot()
+    names = list(results)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names)), sharex=True, squeeze=False)
+    for ax, name in zip(axes[:, 0], names, strict=True):
+        for mode, result in results[name].items():
+            values = getattr(result, signal)[:, component]
+            t = result.t[:values.size]
+            style = _MODE_STYLES.get(mode if mode.startswith("closed") else "qp", {})
+            if signal == "u":
+                ax.step(t, values, where="post", label=mode, **style)
+            else:
+                ax.plot(t, values, label=mode, **style)
+        if limits is not None and signal == "u":
+            for bound in limits:
+                ax.axhline(bound, color="k", lw=0.6, ls=":")
+        ax.axhline(0.0, color="k", lw=0.4)
+        ax.set_ylabel(f"{name}\n${signal}_{component + 1}$")
+    axes[0, 0].legend(ncol=3, loc="upper right", fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    axes[-1, 0].set_xlabel("t (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

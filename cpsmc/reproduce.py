@@ -19,11 +19,13 @@ import numpy as np
 from .channel import DelayTrace
 from .errors import ScenarioError
 from .output import versions, write_json, write_table, write_trajectory
-from .plotting import PAPER_FIGURES, plot_delays, plot_signal
+from .constrained import SolverConfig
+from .controller import PAPER_CONTROLLERS
+from .plotting import PAPER_FIGURES, plot_delays, plot_modes, plot_signal
 from .scenario import Scenario, load_scenario, paper_scenario_path, resolve_seed
 from .simulate import SimulationResult
 
-__all__ = ["reproduce", "Verdict", "judge_claims", "claims_over_seeds", "invariance_study", "sawtooth_trace",
+__all__ = ["reproduce", "reproduce_constrained", "Verdict", "judge_claims", "claims_over_seeds", "invariance_study", "sawtooth_trace",
            "METRIC_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -273,4 +275,87 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
         "versions": versions(),
     }
     report(f"wrote {write_json(out / 'summary.json', summary)}")
+    return summary
+
+
+#: Columns of the constrained comparison table.
+CONSTRAINED_COLUMNS = ("settling_time", "reach_time", "iae_x", "tv_u", "s_tail_amplitude",
+                       "max_abs_u", "delay_invariance")
+
+
+def _limits_text(c: Any) -> str:
+    def side(lo: np.ndarray, hi: np.ndarray, name: str) -> str:
+        if np.all(lo == -hi) and np.all(hi == hi[0]):
+            return f"|{name}| <= {hi[0]:g}"
+        return ", ".join(f"{name}{j + 1} in [{lo[j]:g}, {hi[j]:g}]" for j in range(lo.size))
+
+    return f"{side(c.u_min, c.u_max, 'u')}, {side(c.du_min, c.du_max, 'du')}"
+
+
+def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario | None = None,
+                          steps: int | None = None, backend: str | None = None,
+                          report: Callable[[str], None] = log.info) -> dict[str, Any]:
+    """The paper's example with actuator limits: closed form vs clipped vs QP.
+
+    For each of PSMC, #1 and #2 and the same delay realization, three ways of planning
+    under ``|u| <= u_max``, ``|du| <= du_max``:
+
+    - ``closed-form``: law (23) ignoring the limits (the actuator saturates);
+    - ``closed-form-clip``: the sequence clipped entry by entry;
+    - the QP with the scenario's backend (or ``backend``).
+
+    Writes figures (``constrained_{x1,..,s2}.png``), ``constrained_metrics.{md,csv}`` and
+    ``constrained_summary.json`` into ``out``, as they are produced.
+    """
+    scenario = scenario or load_scenario(paper_scenario_path(constrained=True))
+    if scenario.constraints is None:
+        raise ScenarioError(f"{scenario.source}: reproduce --constrained needs a [constraints] table")
+    if backend is not None:
+        scenario = scenario.with_backend(backend)
+    qp_backend = (scenario.solver or SolverConfig()).backend
+    seed = resolve_seed(scenario.seed if seed is None else seed)
+    steps = scenario.steps if steps is None else steps
+    out.mkdir(parents=True, exist_ok=True)
+    trace, disturbance = draw_realization(scenario, steps, seed)
+
+    modes = {"closed-form": scenario.with_backend("closed-form"),
+             "closed-form-clip": scenario.with_backend("closed-form-clip"),
+             qp_backend: scenario}
+    results: dict[str, dict[str, SimulationResult]] = {}
+    rows = []
+    for name in PAPER_CONTROLLERS:
+        results[name] = {}
+        for mode, variant in modes.items():
+            controller = variant.paper_controllers()[name]
+            result = variant.simulate(controller, trace=trace, disturbance=disturbance)
+            results[name][mode] = result
+            solver = result.solver or {}
+            rows.append([name, mode] + [getattr(result.metrics, c) for c in CONSTRAINED_COLUMNS]
+                        + [result.events["actuator_clipped"], result.events["rate_violations"],
+                           solver.get("fallbacks", 0), solver.get("fast_path", 0),
+                           solver.get("solve_time_median", 0.0) * 1e6])
+        report(f"simulated {name} in the three modes")
+    header = ["controller", "planning", *CONSTRAINED_COLUMNS, "clipped steps", "rate violations",
+              "fallbacks", "fast path", "median solve (us)"]
+    for path in write_table(out, "constrained_metrics", header, rows):
+        report(f"wrote {path}")
+    c = scenario.constraints
+    for signal, count in (("x", scenario.plant.n_states), ("u", scenario.plant.n_inputs),
+                          ("s", scenario.plant.n_inputs)):
+        for i in range(count):
+            limits = (float(c.u_min[i]), float(c.u_max[i])) if signal == "u" else None
+            path = out / f"constrained_{signal}{i + 1}.png"
+            plot_modes(results, signal, i, path, limits,
+                       title=f"${signal}_{i + 1}(k)$: closed form, clipped closed form and QP under {_limits_text(c)}")
+            report(f"wrote {path}")
+    first = {mode: results["PSMC"][mode].u[0].tolist() for mode in modes}
+    summary = {
+        "seed": seed, "steps": steps, "backend": qp_backend,
+        "first_input_PSMC": first,
+        "metrics": {f"{row[0]} / {row[1]}": dict(zip(header[2:], row[2:], strict=True)) for row in rows},
+        "solver": {name: results[name][qp_backend].solver for name in results},
+        "scenario": scenario.to_dict(),
+        "versions": versions(),
+    }
+    report(f"wrote {write_json(out / 'constrained_summary.json', summary)}")
     return summary
