@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -204,6 +205,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CPSMCError as exc:
         print(f"cpsmc: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `cpsmc backends | head`: the reader left, nothing is wrong
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

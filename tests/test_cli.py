@@ -190,3 +190,46 @@ def test_reproduce_over_seeds(tmp_path, capsys):
     assert exact[0]["max"] < 1e-9
     assert (out / "delay_invariance_over_seeds.md").exists()
     assert "/3]" in capsys.readouterr().out
+
+
+def test_simulate_constrained_with_backend(tmp_path):
+    out = tmp_path / "qp"
+    assert main(["simulate", str(paper_scenario_path(constrained=True)), "--steps", "40",
+                 "--backend", "closed-form-clip", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["solver"]["backend"] == "closed-form-clip"
+    assert summary["scenario"]["solver"]["backend"] == "closed-form-clip"
+    assert set(summary["events"]) >= {"actuator_clipped", "rate_violations"}
+    data = np.load(out / "trajectory.npz")
+    assert data["qp_status"].shape == (40,) and np.all(np.abs(data["u"]) <= 40)
+
+
+def test_backend_errors(tmp_path, capsys):
+    assert main(["simulate", str(paper_scenario_path()), "--backend", "daqp", "--out", str(tmp_path / "a")]) == 2
+    assert "has no [constraints] table to solve against" in capsys.readouterr().err
+    assert main(["simulate", str(paper_scenario_path(constrained=True)), "--backend", "gurobi",
+                 "--out", str(tmp_path / "b")]) == 2
+    assert "unknown family 'gurobi'" in capsys.readouterr().err
+    assert main(["reproduce", "--backend", "daqp", "--out", str(tmp_path / "c")]) == 2
+    assert "--backend goes with --constrained" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_backends_command(capsys):
+    assert main(["backends"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("backend") and "closed-form-clip" in out and "daqp" in out
+
+
+def test_reproduce_constrained_small(tmp_path, capsys):
+    out = tmp_path / "con"
+    assert main(["reproduce", "--constrained", "--out", str(out), "--steps", "60"]) == 0
+    summary = json.loads((out / "constrained_summary.json").read_text())
+    first = summary["first_input_PSMC"]
+    np.testing.assert_allclose(first["daqp"], [20, 20], atol=1e-9)
+    np.testing.assert_allclose(first["closed-form-clip"], [20, -20], atol=1e-12)
+    np.testing.assert_allclose(first["closed-form"], [40, -40])  # planned 77, -83: saturated
+    assert len(summary["metrics"]) == 9
+    for name in ("x1", "x2", "x3", "u1", "u2", "s1", "s2"):
+        assert (out / f"constrained_{name}.png").stat().st_size > 0
+    assert "| PSMC | daqp |" in (out / "constrained_metrics.md").read_text()

@@ -24,3 +24,12 @@ def test_tour_runs():
     text = out.getvalue()
     assert "[ 77.0097" in text and "(26, 36)" in text
     assert text.count("PSMC") == 1 and "#1" in text and "#2" in text
+
+
+def test_constrained_tour_runs():
+    blocks = re.findall(r"```python\n(.*?)```", README, re.S)
+    tour, constrained = blocks[0], blocks[1]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(tour + constrained, "README.md", "exec"), {})
+    assert "[20. 20.]" in out.getvalue()

@@ -123,3 +123,73 @@ def test_overrides_revalidate():
     assert scenario.with_overrides(N=9, M=9).controller().law.prediction.Psi.shape == (18, 18)
     with pytest.raises(ScenarioError, match="not positive definite"):
         scenario.with_overrides(N=3)
+
+
+CONSTRAINED = tomllib.loads(paper_scenario_path(constrained=True).read_text())
+
+
+def edit_constrained(path, value):
+    data = copy.deepcopy(CONSTRAINED)
+    table, key = path.split(".")
+    if value is None:
+        del data[table][key]
+    else:
+        data[table][key] = value
+    return data
+
+
+def test_shipped_constrained_scenario():
+    scenario = load_scenario(paper_scenario_path(constrained=True))
+    np.testing.assert_array_equal(scenario.constraints.u_max, [40, 40])
+    np.testing.assert_array_equal(scenario.constraints.du_min, [-20, -20])
+    np.testing.assert_array_equal(scenario.u_prev0, [0, 0])
+    assert scenario.solver.backend == "daqp" and scenario.solver.fallback == "previous"
+    controller = scenario.controller()
+    assert controller.constraints is scenario.constraints and controller.solver is scenario.solver
+    again = parse_scenario(scenario.to_dict())
+    assert again.solver == scenario.solver
+    np.testing.assert_array_equal(again.constraints.u_min, scenario.constraints.u_min)
+
+
+BAD_CONSTRAINTS = [
+    ("constraints.u_max", -50.0, r"\[constraints\]: u_min\[0\] = -40 > u_max\[0\] = -50"),
+    ("constraints.du_min", [1.0, -1.0], r"\[constraints\]: du_min\[0\] = 1, du_max\[0\] = 20: the rate range must contain 0"),
+    ("constraints.u_min", [1.0, 2.0, 3.0], r"\[constraints\]: u_min has 3 entries but there are m = 2 inputs"),
+    ("constraints.u_prev0", [1.0, 2.0, 3.0], r"\[constraints\] u_prev0: u_prev0 has 3 entries"),
+    ("constraints.u_prev0", float("inf"), r"\[constraints\] u_prev0: u_prev0\[0\] = inf is not finite"),
+    ("constraints.umax", 1.0, r"unknown key 'umax' in \[constraints\]; allowed: u_min, u_max, du_min, du_max, u_prev0"),
+    ("solver.backend", "gurobi", r"\[solver\]: backend = 'gurobi': unknown family"),
+    ("solver.backend", "qpsolvers", r"\[solver\]: backend = 'qpsolvers' needs a solver after the colon"),
+    ("solver.fallback", "retry", r"\[solver\]: fallback = 'retry' but must be one of"),
+    ("solver.options", "tight", r"\[solver\]: options must be a table of solver settings"),
+    ("solver.fast_path", "yes", r"\[solver\]: fast_path must be true or false"),
+    ("solver.tolerance", 1e-3, r"unknown key 'tolerance' in \[solver\]"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "message"), BAD_CONSTRAINTS, ids=[b[0] for b in BAD_CONSTRAINTS])
+def test_bad_constraint_and_solver_keys(path, value, message):
+    with pytest.raises(ScenarioError, match=message) as info:
+        parse_scenario(edit_constrained(path, value), source="c.toml")
+    assert str(info.value).startswith("c.toml: ")
+
+
+def test_solver_needs_constraints():
+    data = copy.deepcopy(CONSTRAINED)
+    del data["constraints"]
+    with pytest.raises(ScenarioError, match=r"\[solver\] needs a \[constraints\] table"):
+        parse_scenario(data)
+
+
+def test_infinite_limits_are_written_as_toml_inf():
+    data = edit_constrained("constraints.du_max", float("inf"))
+    data["constraints"]["du_min"] = -float("inf")
+    scenario = parse_scenario(data)
+    assert not scenario.constraints.has_rate_limits
+
+
+def test_with_backend_keeps_the_other_solver_settings():
+    scenario = load_scenario(paper_scenario_path(constrained=True)).with_backend("osqp")
+    assert scenario.solver.backend == "osqp" and scenario.solver.fallback == "previous"
+    with pytest.raises(ScenarioError, match=r"\[solver\] backend: backend = 'nope'"):
+        scenario.with_backend("nope")

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import io
 import os
 import sys
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stdout
 from dataclasses import dataclass
 from typing import Any
 
@@ -136,16 +137,18 @@ def require(module: str, extra: str) -> Any:
 
 @contextmanager
 def silenced_stdout() -> Iterator[None]:
-    """Silence C-level writes to standard output (solver banners printed at set-up,
-    e.g. qpOASES', which no option turns off)."""
+    """Silence solver banners and notes printed whatever the options (qpOASES at set-up,
+    OSQP's polishing note, HiGHS' banner): C-level writes to file descriptor 1, and
+    Python-level ones (CasADi routes its C++ output through ``sys.stdout``)."""
     sys.stdout.flush()
     try:
         saved = os.dup(1)
-    except OSError:  # no file descriptor 1 (embedded interpreters): nothing to silence
-        yield
+    except OSError:  # no file descriptor 1 (embedded interpreters): Python level only
+        with redirect_stdout(io.StringIO()):
+            yield
         return
     try:
-        with open(os.devnull, "w") as devnull:
+        with open(os.devnull, "w") as devnull, redirect_stdout(io.StringIO()):
             os.dup2(devnull.fileno(), 1)
             yield
     finally:
