@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from .channel import DelayTrace
-from .errors import ScenarioError
-from .output import versions, write_json, write_table, write_trajectory
 from .constrained import SolverConfig
 from .controller import PAPER_CONTROLLERS
+from .errors import ScenarioError
+from .output import versions, write_json, write_table, write_trajectory
 from .plotting import PAPER_FIGURES, plot_delays, plot_modes, plot_signal
 from .scenario import Scenario, load_scenario, paper_scenario_path, resolve_seed
 from .simulate import SimulationResult
@@ -308,7 +308,8 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
     ``constrained_summary.json`` into ``out``, as they are produced.
     """
     scenario = scenario or load_scenario(paper_scenario_path(constrained=True))
-    if scenario.constraints is None:
+    constraints = scenario.constraints
+    if constraints is None:
         raise ScenarioError(f"{scenario.source}: reproduce --constrained needs a [constraints] table")
     if backend is not None:
         scenario = scenario.with_backend(backend)
@@ -339,7 +340,7 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
               "fallbacks", "fast path", "median solve (us)"]
     for path in write_table(out, "constrained_metrics", header, rows):
         report(f"wrote {path}")
-    c = scenario.constraints
+    c = constraints
     for signal, count in (("x", scenario.plant.n_states), ("u", scenario.plant.n_inputs),
                           ("s", scenario.plant.n_inputs)):
         for i in range(count):
