@@ -60,7 +60,8 @@ class Compensator:
         self.M, self.m, self.mode = M, m, mode
         self.stamp = -1
         self._sequence = np.zeros((M, m))
-        self.counts = {selection: 0 for selection in Selection}
+        self._zero_input = np.zeros(m)
+        self._counts = [0, 0, 0]  # ENTRY, HOLD_LAST, ZERO: plain ints on the hot path
 
     def receive(self, stamp: int, sequence: np.ndarray) -> bool:
         """Offer a sequence stamped ``stamp``; keep it only if it is the newest.
@@ -88,16 +89,22 @@ class Compensator:
         selection : Selection
         """
         if self.stamp < 0:
-            selection, u = Selection.ZERO, np.zeros(self.m)
-        elif self.mode == "hold":
-            selection, u = Selection.ENTRY, self._sequence[0]
-        else:
-            index = k - self.stamp
-            if index < 0:
-                raise ProblemError(f"time k = {k} is before the stamp {self.stamp} of the held sequence")
-            if index > self.M - 1:
-                selection, u = Selection.HOLD_LAST, self._sequence[-1]
-            else:
-                selection, u = Selection.ENTRY, self._sequence[index]
-        self.counts[selection] += 1
-        return u, selection
+            self._counts[2] += 1
+            return self._zero_input.copy(), Selection.ZERO
+        if self.mode == "hold":
+            self._counts[0] += 1
+            return self._sequence[0], Selection.ENTRY
+        index = k - self.stamp
+        if index < 0:
+            raise ProblemError(f"time k = {k} is before the stamp {self.stamp} of the held sequence")
+        if index > self.M - 1:
+            self._counts[1] += 1
+            return self._sequence[-1], Selection.HOLD_LAST
+        self._counts[0] += 1
+        return self._sequence[index], Selection.ENTRY
+
+    @property
+    def counts(self) -> dict[Selection, int]:
+        """How often each selection was made."""
+        entry, hold_last, zero = self._counts
+        return {Selection.ENTRY: entry, Selection.HOLD_LAST: hold_last, Selection.ZERO: zero}

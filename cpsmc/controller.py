@@ -80,7 +80,7 @@ class PSMCLaw:
     H: Any = 1.0
     gain: np.ndarray = field(init=False, repr=False)
     hessian: np.ndarray = field(init=False, repr=False)
-    _phi_gain: np.ndarray = field(init=False, repr=False)
+    _stacked_gain: np.ndarray = field(init=False, repr=False)
     _uses_error_feedback: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -110,8 +110,10 @@ class PSMCLaw:
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)
             object.__setattr__(self, name, value)
-        # K Phi is fixed: precompute it so a step is two small products
-        object.__setattr__(self, "_phi_gain", gain @ model.Phi)
+        # U = K S_r - K Phi x = [K, -K Phi] [S_r; x]: one product per step
+        stacked = np.hstack([gain, -(gain @ model.Phi)])
+        stacked.setflags(write=False)
+        object.__setattr__(self, "_stacked_gain", stacked)
         object.__setattr__(self, "_uses_error_feedback", bool(np.any(H)))
 
     @property
@@ -136,11 +138,14 @@ class PSMCLaw:
         """
         model = self.prediction
         x = np.asarray(x, dtype=float)
-        reference = self.reaching.reference(model.C @ x, model.N).reshape(-1)
-        U = self.gain @ reference - self._phi_gain @ x
+        # products by einsum, whose summation order does not depend on how many runs
+        # are stacked: the batched engine (cpsmc.batch) reproduces this bit for bit
+        values = self.reaching._recursion(np.einsum("ij,j->i", model.C, x).tolist(), model.N)
+        values += x.tolist()
+        stacked = np.array(values)
         if E is not None and self._uses_error_feedback:
-            U -= self.gain @ (self.H @ np.asarray(E).reshape(-1))
-        return U.reshape(model.M, model.m)
+            stacked[:model.N * model.m] -= np.einsum("ij,j->i", self.H, np.asarray(E, dtype=float).reshape(-1))
+        return np.einsum("ij,j->i", self._stacked_gain, stacked).reshape(model.M, model.m)
 
 
 @dataclass(frozen=True, eq=False)

@@ -158,35 +158,53 @@ def weight_matrix(value: Any, blocks: int, block_size: int, name: str, *,
 
 
 class ErrorFeedback:
-    """Running p-step predictions of the state for ``E(k)``, paper (18)-(20).
+    """Prediction errors ``E(k)`` of paper (18)-(20) from one-step model residuals.
 
-    Keeps ``xhat_p = A^p x(k-p) + sum_i A^(i-1) B u(k-i)`` for ``p = 1..N``, updated
-    with one ``(N, n) @ (n, n)`` product per step, so ``E(k)`` costs no re-summation.
-    A prediction whose start lies before time 0 is unavailable and its term is 0.
+    With ``delta(j) = x(j) - A x(j-1) - B u(j-1)`` (the model's one-step residual,
+    ``A``, ``B`` the controller's model), unrolling the model gives
+
+        e_p(k) = s(k) - s_p(k | k-p) = sum_{i=0}^{p-1} C A^i delta(k-i),
+
+    so a simulation records one residual per step, and ``E`` costs nothing while the
+    residuals are exactly zero (a perfect model without disturbance: then ``E = 0``
+    exactly, as the paper assumes). A row whose prediction would start before time 0,
+    or needs packets the controller did not receive, is 0.
 
     Parameters
     ----------
     prediction : PredictionModel
         The controller's model and horizon.
+    steps : int
+        Number of steps to record.
     """
 
-    def __init__(self, prediction: PredictionModel) -> None:
-        self._A_T = prediction.plant.A.T
-        self._B = prediction.plant.B
-        self._C_T = prediction.C.T
-        self._N = prediction.N
-        self._states = np.zeros((prediction.N, prediction.plant.n_states))
-        self._age = 0  # how many steps of history the predictions hold
+    def __init__(self, prediction: PredictionModel, steps: int) -> None:
+        N, m, n = prediction.N, prediction.m, prediction.plant.n_states
+        CA = np.empty((N, m, n))
+        CA[0] = prediction.C
+        for i in range(1, N):
+            CA[i] = CA[i - 1] @ prediction.plant.A
+        self._CA = CA
+        self._N = N
+        self._m = m
+        self._residuals = np.zeros((steps + 1, n))
+        self._last_nonzero = -1  # newest step with a nonzero residual
 
-    def advance(self, x_prev: np.ndarray, u_prev: np.ndarray) -> None:
-        """Move to the next step, given the state at ``k-1`` and the input applied then."""
-        Bu = self._B @ u_prev
-        self._states[1:] = self._states[:-1] @ self._A_T + Bu
-        self._states[0] = self._A_T.T @ x_prev + Bu
-        self._age += 1
+    def record(self, k: int, x: np.ndarray, predicted: np.ndarray) -> None:
+        """Record ``delta(k) = x(k) - predicted``, ``predicted = A x(k-1) + B u(k-1)``."""
+        residual = x - predicted
+        if residual.any():
+            self._residuals[k] = residual
+            self._last_nonzero = k
 
-    def errors(self, s: np.ndarray) -> np.ndarray:
-        """``E(k)`` as an ``(N, m)`` array; rows ``p > k`` (no prediction yet) are 0."""
-        E = s - self._states @ self._C_T
-        E[self._age:] = 0.0
+    def errors(self, k: int, rows: int | None = None) -> np.ndarray | None:
+        """``E(k)`` as ``(N, m)``, keeping only its first ``rows`` rows (the others 0);
+        None when every residual it needs is zero (``E = 0``)."""
+        rows = min(self._N, k) if rows is None else min(rows, self._N, k)
+        if rows <= 0 or self._last_nonzero <= k - rows or not self._residuals[k - rows + 1:k + 1].any():
+            return None
+        recent = self._residuals[k - np.arange(rows)]  # delta(k), delta(k-1), ..
+        terms = np.einsum("imn,in->im", self._CA[:rows], recent)
+        E = np.zeros((self._N, self._m))
+        E[:rows] = np.cumsum(terms, axis=0)
         return E

@@ -96,21 +96,23 @@ class ReachingLaw:
         -------
         numpy.ndarray
             ``(N, m)`` time-major reference; row ``p - 1`` is ``s_r(k + p)``.
+        """
+        s = np.asarray(s0, dtype=float).reshape(-1)
+        return self.reference_stacked(s, horizon).reshape(horizon, s.size)
+
+    def reference_stacked(self, s0: np.ndarray, horizon: int) -> np.ndarray:
+        """:meth:`reference` stacked as ``S_r(k+1)``, ``(N m,)``, the form law (23) uses.
 
         Notes
         -----
-        The recursion runs on Python floats: for the few components of ``s`` that is
-        several times faster than ``N`` rounds of small numpy calls, and it gives the
-        same numbers as :meth:`step` (the same operations in the same order).
+        The recursion runs on Python floats with the law's constants bound once: for
+        the few components of ``s`` that is several times faster than ``N`` rounds of
+        small numpy calls, and it gives the same numbers as :meth:`step` bit for bit
+        (the same operations in the same order; tested).
         """
-        s = [float(v) for v in np.asarray(s0, dtype=float).reshape(-1)]
-        rows = []
-        for _ in range(horizon):
-            s = self._step_floats(s)
-            rows.append(s)
-        return np.array(rows).reshape(horizon, len(s))
+        return np.array(self._recursion(s0.tolist(), horizon))
 
-    def _step_floats(self, s: list[float]) -> list[float]:
+    def _recursion(self, s: list[float], horizon: int) -> list[float]:
         raise NotImplementedError
 
 
@@ -123,9 +125,13 @@ class ClassicReachingLaw(ReachingLaw):
     def step(self, s: np.ndarray) -> np.ndarray:
         return self.decay * s - self.eps * self.T * np.sign(s)
 
-    def _step_floats(self, s: list[float]) -> list[float]:
+    def _recursion(self, s: list[float], horizon: int) -> list[float]:
         decay, gain = self.decay, self.eps * self.T
-        return [decay * v - gain * _sign(v) for v in s]
+        out: list[float] = []
+        for _ in range(horizon):
+            s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
+            out += s
+        return out
 
 
 @dataclass(frozen=True)
@@ -154,18 +160,22 @@ class ChatteringFreeReachingLaw(ReachingLaw):
         # inner branch (14): -eps T |s_i|^2 / eta sgn(s_i) = -(eps T / eta) |s_i| s_i
         return -(self.eps * self.T / self.eta) * np.abs(s) * s
 
-    def _step_floats(self, s: list[float]) -> list[float]:
-        gain = self.eps * self.T
-        if max(abs(v) for v in s) > self.eta:
-            decay = self.decay
-            return [decay * v - gain * _sign(v) for v in s]
-        inner = -(gain / self.eta)
-        return [inner * abs(v) * v for v in s]
-
-
-def _sign(value: float) -> float:
-    """``sgn`` with ``sgn(0) = 0``, as :func:`numpy.sign`."""
-    return 1.0 if value > 0 else (-1.0 if value < 0 else 0.0)
+    def _recursion(self, s: list[float], horizon: int) -> list[float]:
+        decay, gain, eta = self.decay, self.eps * self.T, self.eta
+        inner = -(gain / eta)
+        if len(s) == 2:  # two inputs (the paper's example): unrolled, same operations
+            return _recursion_2(s[0], s[1], horizon, decay, gain, eta, inner)
+        out: list[float] = []
+        outside = True
+        for _ in range(horizon):
+            # once inside the band the law never leaves it (Theorem 1): stop testing
+            if outside and max(map(abs, s)) > eta:
+                s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
+            else:
+                outside = False
+                s = [inner * abs(v) * v for v in s]
+            out += s
+        return out
 
 
 REACHING_LAWS: dict[str, type[ReachingLaw]] = {
@@ -212,3 +222,21 @@ def reaching_step_bound(s0: np.ndarray, eta: float) -> np.ndarray:
             bound[i] = math.floor((value**2 - eta**2) / eta**2) + 1
     return bound
 
+
+
+def _recursion_2(a: float, b: float, horizon: int, decay: float, gain: float, eta: float,
+                 inner: float) -> list[float]:
+    """The chattering-free recursion for ``m = 2`` without per-step lists."""
+    out: list[float] = []
+    outside = True
+    for _ in range(horizon):
+        if outside and ((a if a >= 0 else -a) > eta or (b if b >= 0 else -b) > eta):
+            a = decay * a - (gain if a > 0 else -gain if a < 0 else 0.0 * a)
+            b = decay * b - (gain if b > 0 else -gain if b < 0 else 0.0 * b)
+        else:
+            outside = False
+            a = inner * abs(a) * a
+            b = inner * abs(b) * b
+        out.append(a)
+        out.append(b)
+    return out

@@ -13,6 +13,7 @@ at the previous step, PAPER_NOTES Sec. 1); missing terms are 0.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -227,9 +228,8 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     the solver log (None for the plain closed form)."""
     law = controller.law
     model = law.prediction
-    N, M, m = model.N, model.M, model.m
+    M, m = model.M, model.m
     steps = trace.steps
-    A_T, B_T = plant.A.T, plant.B.T
     x = np.full((steps + 1, plant.n_states), np.nan)
     u = np.full((steps, m), np.nan)
     x[0] = x0
@@ -242,28 +242,24 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
                "iterations": np.full(steps, -1, dtype=np.int64), "fast_path": np.zeros(steps, dtype=bool),
                "fallback": np.zeros(steps, dtype=bool), "primal_residual": np.full(steps, np.nan),
                "kkt_residual": np.full(steps, np.nan)}
-    feedback = ErrorFeedback(model) if law.uses_error_feedback else None
-    errors = np.zeros((steps if feedback is not None else 0, N, m))
+    feedback = ErrorFeedback(model, steps) if law.uses_error_feedback else None
     # consecutive received stamps just before each stamp: row p of E needs the packets
     # k-p .. k-1 (the state, and the inputs they carry)
     run_before = np.zeros(steps, dtype=np.int64)
     for k in range(1, steps):
         run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
+    A_model, B_model = model.plant.A, model.plant.B
+    same_plant = plant is model.plant
+    disturbed = bool(np.any(w))
+    applied = trace.applied.tolist()
     clipped = 0
     diverged_at = -1
     # a diverging run overflows before it is cut; that is reported, not warned about
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(steps):
-            if feedback is not None:
-                if k:
-                    feedback.advance(x[k - 1], u[k - 1])
-                errors[k] = feedback.errors(model.C @ x[k])
-            stamp = k - int(trace.applied[k])
+            stamp = k - applied[k]
             if stamp >= 0 and stamp not in sequences:
-                E = None
-                if feedback is not None:
-                    E = errors[stamp].copy()
-                    E[run_before[stamp]:] = 0.0
+                E = None if feedback is None else feedback.errors(stamp, int(run_before[stamp]))
                 if planner is None:
                     sequences[stamp] = law.sequence(x[stamp], E)
                 else:
@@ -276,13 +272,21 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
                 compensator.receive(stamp, held)
             planned, _ = compensator.output(k)
             if actuator is not None:
-                applied = actuator.saturate(planned)
+                saturated = actuator.saturate(planned)
                 # count real saturation, not a solver's 1e-12 overshoot
-                clipped += int(np.any(np.abs(applied - planned) > 1e-9 * np.maximum(1.0, np.abs(planned))))
-                planned = applied
+                clipped += int(np.any(np.abs(saturated - planned) > 1e-9 * np.maximum(1.0, np.abs(planned))))
+                planned = saturated
             u[k] = planned
-            x[k + 1] = x[k] @ A_T + u[k] @ B_T + w[k]
-            if not np.all(np.isfinite(x[k + 1])):
+            # einsum, as in cpsmc.batch (same numbers for one run or many)
+            predicted = np.einsum("ij,j->i", A_model, x[k]) + np.einsum("ij,j->i", B_model, planned)
+            if same_plant:
+                x_next = predicted + w[k] if disturbed else predicted
+            else:
+                x_next = np.einsum("ij,j->i", plant.A, x[k]) + np.einsum("ij,j->i", plant.B, planned) + w[k]
+            x[k + 1] = x_next
+            if feedback is not None and not (same_plant and not disturbed):  # else delta = 0 exactly
+                feedback.record(k + 1, x_next, predicted)
+            if not math.isfinite(x_next.sum()):
                 diverged_at = k + 1
                 x[k + 1:] = np.nan
                 break

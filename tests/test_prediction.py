@@ -59,19 +59,36 @@ def test_bad_weights(value, message):
 def test_error_feedback_matches_formula_18(surface):
     """e_p(k) = s(k) - [C A^p x(k-p) + sum_i C A^(i-1) B u(k-i)] with a mismatched plant."""
     model = PredictionModel(surface, N=5, M=3)
-    feedback = ErrorFeedback(model)
+    feedback = ErrorFeedback(model, steps=10)
     rng = np.random.default_rng(3)
     A_true = A + 0.01 * rng.normal(size=A.shape)
     xs, us = [rng.normal(size=3)], []
-    for k in range(8):
-        E = feedback.errors(C @ xs[k])
+    for k in range(9):
+        E = feedback.errors(k)
+        if k == 0:
+            assert E is None  # no prediction reaches time 0
         for p in range(1, 6):
             if p > k:
-                np.testing.assert_array_equal(E[p - 1], 0.0)
+                if E is not None:
+                    np.testing.assert_array_equal(E[p - 1], 0.0)
                 continue
             pred = C @ np.linalg.matrix_power(A, p) @ xs[k - p]
             pred = pred + sum(C @ np.linalg.matrix_power(A, i - 1) @ B @ us[k - i] for i in range(1, p + 1))
             np.testing.assert_allclose(E[p - 1], C @ xs[k] - pred, atol=1e-12)
+        # only the first rows the controller has packets for
+        if k >= 3:
+            partial = feedback.errors(k, rows=2)
+            np.testing.assert_array_equal(partial[:2], E[:2])
+            np.testing.assert_array_equal(partial[2:], 0.0)
         us.append(rng.normal(size=2))
         xs.append(A_true @ xs[k] + B @ us[k])
-        feedback.advance(xs[k], us[k])
+        feedback.record(k + 1, xs[k + 1], A @ xs[k] + B @ us[k])
+
+
+def test_error_feedback_is_exactly_zero_for_a_perfect_model(surface):
+    model = PredictionModel(surface, N=5, M=3)
+    feedback = ErrorFeedback(model, steps=4)
+    x, u = np.array([1.0, 2.0, 3.0]), np.array([0.5, -0.5])
+    predicted = A @ x + B @ u
+    feedback.record(1, predicted.copy(), predicted)
+    assert feedback.errors(1) is None

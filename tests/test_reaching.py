@@ -116,9 +116,9 @@ def test_reference_equals_iterating_step(name):
     """The float kernel of reference() and the numpy step() agree bit for bit."""
     law = make_reaching_law(name, 8.0, 0.5, 0.01)
     rng = np.random.default_rng(5)
-    for scale in (1e-4, 3e-3, 1.0, 30.0):
-        s0 = rng.normal(size=3) * scale
-        s0[rng.integers(3)] = 0.0
+    for scale, m in ((1e-4, 2), (3e-3, 2), (1.0, 2), (30.0, 2), (1e-4, 3), (3e-3, 3), (1.0, 1), (30.0, 3)):
+        s0 = rng.normal(size=m) * scale
+        s0[rng.integers(m)] = 0.0
         ref = law.reference(s0, 15)
         s = s0
         for p in range(15):
