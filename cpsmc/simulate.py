@@ -184,7 +184,7 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
     if delay_free_reference:
         u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w, actuator, u_prev0)[1]
     C = controller.law.prediction.C
-    s = x @ C.T
+    s = np.einsum("ij,kj->ki", C, x)  # as cpsmc.batch
     T = plant.T
     metrics = compute_metrics(x, u, s, T, controller.law.reaching.eta, x_tolerance, u_free)
     events["zoh_capped"] = int(np.sum(trace.applied < trace.lumped))
