@@ -145,7 +145,7 @@ def _sample(network: Network, steps: int, seeds: Sequence[Any], disturbance: Dis
         rng = np.random.default_rng(seed)
         ca_draws[r] = rng.random(steps - 1)  # DelayChain.sample: C-A first, then S-C
         sc_draws[r] = rng.random(steps - 1)
-        if w is not None:
+        if w is not None and disturbance is not None:
             w[r] = disturbance.sample(steps, n_states, rng)
     ca = sample_chain_batch(network.ca, ca_draws)
     sc = sample_chain_batch(network.sc, sc_draws)
@@ -371,11 +371,12 @@ def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w
             xk = x[live, k]
             predicted = (np.einsum("ij,rj->ri", model.plant.A, xk)
                          + np.einsum("ij,rj->ri", model.plant.B, planned[live]))
+            w_k = w[live, k] if w is not None else 0.0
             if same_plant:
-                x_next = predicted + w[live, k] if disturbed else predicted
+                x_next = predicted + w_k if disturbed else predicted
             else:
                 x_next = (np.einsum("ij,rj->ri", plant.A, xk) + np.einsum("ij,rj->ri", plant.B, planned[live])
-                          + (w[live, k] if w is not None else 0.0))
+                          + w_k)
             x[live, k + 1] = x_next
             if feedback:
                 residuals[live, k + 1] = x_next - predicted

@@ -7,7 +7,7 @@ from cpsmc import Disturbance, Network, Plant, ProblemError, paper_controllers, 
 from cpsmc.batch import sample_chain_batch, simulate_batch
 from cpsmc.qp import InputConstraints
 
-from .conftest import A, B, X0, make_law
+from .conftest import X0, A, B, make_law
 
 SEEDS = list(range(100, 112))
 
