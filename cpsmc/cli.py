@@ -1,4 +1,4 @@
-"""The ``cpsmc`` command: ``simulate``, ``reproduce``, ``backends``, ``fit-channel``.
+"""The ``cpsmc`` command: ``simulate``, ``reproduce``, ``backends``, ``bench``, ``fit-channel``.
 
 Errors in the input (scenario, delay file, arguments) are reported as one line
 ``cpsmc: error: ...`` with exit status 2, before any simulation runs.
@@ -147,6 +147,18 @@ def _backends(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from .bench import run_solver_benchmark
+
+    backends = [name.strip() for name in args.backends.split(",")] if args.backends else None
+    out = Path(args.out)
+    run_solver_benchmark(out, quick=args.quick, backends=backends, peers=not args.no_peers,
+                         report=lambda line: print(line, file=sys.stderr))
+    print((out / "results.md").read_text(), end="")
+    print(f"results in {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and tests)."""
     parser = argparse.ArgumentParser(
@@ -180,6 +192,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     bk = sub.add_parser("backends", help="list the QP backends, whether they are installed and usable")
     bk.set_defaults(run=_backends)
+
+    bench = sub.add_parser("bench", help="benchmarks")
+    bench_sub = bench.add_subparsers(dest="what", required=True)
+    solvers = bench_sub.add_parser("solvers", help="closed-loop QP benchmark of every backend, the loop, and peers")
+    solvers.add_argument("--quick", action="store_true", help="small problems, warm only (a smoke test)")
+    solvers.add_argument("--out", default="cpsmc-bench", help="output folder (default: %(default)s)")
+    solvers.add_argument("--backends", help="comma-separated backends (default: every usable one)")
+    solvers.add_argument("--no-peers", action="store_true", help="skip do-mpc and the rebuilt CasADi Opti")
+    solvers.set_defaults(run=_bench)
 
     fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace")
     fit.add_argument("trace", help="equivalent delay per step, one integer per line")

@@ -25,6 +25,7 @@ succeed (only ``SOLVED`` counts, unless ``accept_inaccurate``):
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -141,7 +142,7 @@ class ConstrainedLaw:
         self.counts["calls"] += 1
         if self.config.fast_path and self._solves_qp:
             Ax = qp.A @ closed_form
-            if np.all(Ax >= lower) and np.all(Ax <= upper):
+            if (Ax >= lower).all() and (Ax <= upper).all():
                 self.counts["fast_path"] += 1
                 self.counts[Status.SOLVED.value] += 1
                 self._previous = closed_form
@@ -159,7 +160,7 @@ class ConstrainedLaw:
         status = raw.status
         primal = kkt = np.nan
         x_solution = raw.x
-        if x_solution is not None and np.all(np.isfinite(x_solution)):
+        if x_solution is not None and math.isfinite(x_solution.sum()):
             primal, kkt = qp.residuals(x_solution, q, lower, upper,
                                        kkt=self.config.kkt_check and self._solves_qp,
                                        active=self.tolerance.active)

@@ -19,6 +19,7 @@ by cpsmc (:meth:`SequenceQP.residuals`) and never taken on a solver's word.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -166,7 +167,7 @@ class InputConstraints:
         return np.clip(u, self.u_min, self.u_max)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class QPResult:
     """One solve of the constrained PSMC problem.
 
@@ -284,11 +285,11 @@ class SequenceQP:
         solver said. NaN for a non-finite ``U``.
         """
         x = np.asarray(U, dtype=float).reshape(-1)
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(x.sum()):
             return np.nan, np.nan
         Ax = self.A @ x
-        with np.errstate(invalid="ignore"):
-            primal = float(max(np.max(lower - Ax), np.max(Ax - upper), 0.0))
+        # with x finite, lower - Ax and Ax - upper are finite or -inf: no NaN
+        primal = max(float(np.maximum(lower - Ax, Ax - upper).max()), 0.0)
         if not kkt:
             return primal, np.nan
         gradient = self.P @ x + q

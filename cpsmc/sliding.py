@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -134,6 +135,15 @@ def design_surface(plant: Plant, poles: Any) -> SlidingSurface:
     A11, A12 = Az[: n - m, : n - m], Az[: n - m, n - m:]
     if np.linalg.matrix_rank(A12) == 0:
         raise ProblemError("the sliding motion is not controllable through the surface (A12 = 0)")
-    K = place_poles(A11, A12, poles).gain_matrix
+    with warnings.catch_warnings():
+        # place_poles warns when its robustness iterations stop early; the poles are
+        # still placed, which is checked below
+        warnings.simplefilter("ignore", UserWarning)
+        K = place_poles(A11, A12, poles).gain_matrix
     C = np.hstack([K, np.eye(m)]) @ T
-    return SlidingSurface(C, plant)
+    surface = SlidingSurface(C, plant)
+    placed = np.sort_complex(surface.sliding_poles())
+    wanted = np.sort_complex(np.asarray(poles, dtype=complex))
+    if not np.allclose(placed, wanted, atol=1e-6 * max(1.0, float(np.abs(wanted).max()))):
+        raise ProblemError(f"pole placement reached {placed.tolist()} instead of {wanted.tolist()}")
+    return surface

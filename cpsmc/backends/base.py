@@ -19,7 +19,7 @@ from ..qp import SequenceQP, Status
 __all__ = ["Backend", "QPStep", "RawSolution", "require", "silenced_stdout", "status_from_text", "KEYWORDS"]
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class QPStep:
     """The data of one step's QP.
 
@@ -45,7 +45,7 @@ class QPStep:
     warm_start: np.ndarray | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class RawSolution:
     """A backend's answer before cpsmc checks it.
 

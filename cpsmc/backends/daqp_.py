@@ -42,14 +42,17 @@ class DAQPBackend(Backend):
         n = qp.n_variables
         self._model = daqp.Model()
         lower, upper = qp.bounds(np.zeros(qp.m))
-        # DAQP keeps views of these buffers: give it writable copies it may own
-        self._model.setup(np.array(qp.P), np.zeros(n), np.array(qp.A[n:]), upper.copy(),
-                          lower.copy(), np.zeros(2 * n, dtype=np.int32))
+        # DAQP works on views of the buffers it is given: keep every one alive here
+        self._buffers: tuple[np.ndarray, ...] = (
+            np.array(qp.P), np.zeros(n), np.array(qp.A[n:]), upper, lower, np.zeros(2 * n, dtype=np.int32))
+        self._model.setup(*self._buffers)
         if self.options:
             self._model.settings = dict(self.options)
 
     def solve(self, step: QPStep) -> RawSolution:
-        self._model.update(f=step.q.copy(), bupper=step.upper.copy(), blower=step.lower.copy())
+        # the step's arrays are fresh and never written to again: no copies needed
+        self._step = step
+        self._model.update(f=step.q, bupper=step.upper, blower=step.lower)
         x, _, flag, info = self._model.solve()
         status = STATUS_MAP.get(int(flag), Status.ERROR)
         solution = np.array(x) if status is not Status.INFEASIBLE else None
