@@ -30,6 +30,7 @@ import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -235,7 +236,8 @@ def loop_benchmark(quick: bool = False) -> dict[str, Any]:
         except BackendNotFound:
             continue
         key = f"constrained_step_{backend}{'' if kkt else '_no_kkt'}_s"
-        rows[key] = float(np.median(_timed(lambda qp=qp: qp.solve(x0, u_prev=np.zeros(2)), repeats // 3)))
+        u_prev = np.zeros(2)
+        rows[key] = float(np.median(_timed(partial(qp.solve, x0, u_prev=u_prev), repeats // 3)))
     runs = 3 if quick else 10
     rows["simulate_300_psmc_s"] = float(np.median(_timed(
         lambda: simulate(controllers["PSMC"], x0, trace=trace, delay_free_reference=False), runs)))
