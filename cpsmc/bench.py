@@ -41,7 +41,7 @@ from .channel import DelayTrace
 from .constrained import ConstrainedLaw, SolverConfig
 from .controller import Controller, PSMCLaw
 from .errors import BackendNotFound, ProblemError
-from .output import versions, write_json
+from .output import SOLVER_PACKAGES, versions, write_json
 from .plant import Plant
 from .prediction import PredictionModel
 from .qp import InputConstraints, Status
@@ -55,8 +55,9 @@ __all__ = ["Family", "families", "run_solver_benchmark", "shifted_geometric_mean
 
 SGM_SHIFT = 10e-6
 FAILURE_TIME = 1.0
-#: Active-set backends usable as the exact reference, first available wins.
-REFERENCE_BACKENDS = ("daqp", "qpsolvers:quadprog", "casadi:qpoases")
+#: Active-set backends usable as the exact reference, first available wins (quadprog, a
+#: dual active-set method independent of the fastest backend, DAQP).
+REFERENCE_BACKENDS = ("qpsolvers:quadprog", "daqp", "casadi:qpoases")
 
 
 def shifted_geometric_mean(times: np.ndarray, shift: float = SGM_SHIFT) -> float:
@@ -291,7 +292,7 @@ def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | N
     results: dict[str, Any] = {
         "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
                     "python": platform.python_version()},
-        "versions": versions(), "quick": quick, "reference_backend": reference,
+        "versions": versions(SOLVER_PACKAGES), "quick": quick, "reference_backend": reference,
         "settings": {"sgm_shift_s": SGM_SHIFT, "failure_time_s": FAILURE_TIME,
                      "success": "status SOLVED and residuals below the backend's tolerance (cpsmc.backends.TOLERANCES)"},
         "families": [], "rows": [],

@@ -43,7 +43,7 @@ def _read_delays(path: str) -> np.ndarray:
 
 def _simulate(args: argparse.Namespace) -> int:
     from .channel import DelayTrace
-    from .output import versions, write_json, write_trajectory
+    from .output import SOLVER_PACKAGES, versions, write_json, write_trajectory
     from .scenario import load_scenario, resolve_seed
     trace = None
     if args.delays is not None:
@@ -83,7 +83,7 @@ def _simulate(args: argparse.Namespace) -> int:
         "events": result.events,
         "solver": result.solver,
         "scenario": scenario.to_dict(),
-        "versions": versions(),
+        "versions": versions(SOLVER_PACKAGES if scenario.constraints is not None else ()),
     }
     written.append(write_json(out / "summary.json", summary))
     for path in written:

@@ -18,10 +18,15 @@ from .simulate import SimulationResult
 __all__ = ["write_trajectory", "write_json", "write_table", "versions", "trajectory_arrays"]
 
 
-def versions() -> dict[str, str]:
-    """Versions of Python, cpsmc and the packages results depend on."""
+#: The QP solver and peer packages whose versions benchmark results record.
+SOLVER_PACKAGES = ("osqp", "daqp", "qpsolvers", "casadi", "quadprog", "proxsuite", "clarabel", "piqp",
+                   "highspy", "do-mpc")
+
+
+def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    """Versions of Python, cpsmc and the packages results depend on (plus ``extra``)."""
     out = {"python": platform.python_version()}
-    for package in ("cpsmc", "numpy", "scipy", "matplotlib"):
+    for package in ("cpsmc", "numpy", "scipy", "matplotlib", *extra):
         try:
             out[package] = metadata.version(package)
         except metadata.PackageNotFoundError:

@@ -20,7 +20,7 @@ from .channel import DelayTrace
 from .constrained import SolverConfig
 from .controller import PAPER_CONTROLLERS
 from .errors import ScenarioError
-from .output import versions, write_json, write_table, write_trajectory
+from .output import SOLVER_PACKAGES, versions, write_json, write_table, write_trajectory
 from .plotting import PAPER_FIGURES, plot_delays, plot_modes, plot_signal
 from .scenario import Scenario, load_scenario, paper_scenario_path, resolve_seed
 from .simulate import SimulationResult
@@ -356,7 +356,7 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
         "metrics": {f"{row[0]} / {row[1]}": dict(zip(header[2:], row[2:], strict=True)) for row in rows},
         "solver": {name: results[name][qp_backend].solver for name in results},
         "scenario": scenario.to_dict(),
-        "versions": versions(),
+        "versions": versions(SOLVER_PACKAGES),
     }
     report(f"wrote {write_json(out / 'constrained_summary.json', summary)}")
     return summary
