@@ -80,7 +80,10 @@ class BatchResult:
     u_delay_free : numpy.ndarray or None
         ``(R, steps, m)``.
     metrics : list of Metrics
-        One per run (computed by the same function as for a single run).
+        One per run (computed by the same function as for a single run); empty when
+        ``simulate_batch(metrics=False)``, and then :meth:`run` computes them.
+    eta, x_tolerance : float
+        Band and state tolerance of the metrics.
     """
 
     controller: str
@@ -95,6 +98,8 @@ class BatchResult:
     events: dict[str, np.ndarray]
     u_delay_free: np.ndarray | None = field(default=None, repr=False)
     metrics: list[Metrics] = field(default_factory=list, repr=False)
+    eta: float = np.nan
+    x_tolerance: float = DEFAULT_X_TOLERANCE
 
     @property
     def runs(self) -> int:
@@ -109,7 +114,8 @@ class BatchResult:
             delay_sc=None if self.delay_sc is None else self.delay_sc[r],
             events={key: int(value[r]) for key, value in self.events.items()},
             metrics=self.metrics[r] if self.metrics else compute_metrics(
-                self.x[r], self.u[r], self.s[r], float(self.t[1] - self.t[0]), np.nan, np.inf),
+                self.x[r], self.u[r], self.s[r], float(self.t[1] - self.t[0]), self.eta, self.x_tolerance,
+                None if self.u_delay_free is None else self.u_delay_free[r]),
             u_delay_free=None if self.u_delay_free is None else self.u_delay_free[r],
         )
 
@@ -270,7 +276,7 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
     return BatchResult(
         controller=controller.name, t=np.arange(steps + 1) * T, x=x, u=u, s=s,
         delay_lumped=data.lumped, delay_applied=data.applied, delay_ca=data.ca, delay_sc=data.sc,
-        events=events, u_delay_free=u_free, metrics=per_run,
+        events=events, u_delay_free=u_free, metrics=per_run, eta=law.reaching.eta, x_tolerance=x_tolerance,
     )
 
 
