@@ -159,6 +159,43 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _campaign(args: argparse.Namespace) -> int:
+    from .campaign import load_spec, run_campaign
+    from .campaign_report import write_report
+
+    if args.spec == "report":
+        if args.directory is None:
+            raise CPSMCError("cpsmc campaign report DIR: give the campaign folder")
+        for path in write_report(Path(args.directory)):
+            print(f"wrote {path}", file=sys.stderr)
+        print((Path(args.directory) / "summary.md").read_text(), end="")
+        return 0
+    if args.out is None:
+        raise CPSMCError("cpsmc campaign SPEC.toml --out DIR: --out is required")
+    if args.workers > 1 and args.dask:
+        raise CPSMCError("--workers and --dask exclude each other: give one")
+    spec = load_spec(args.spec)  # every check before any run
+    out = run_campaign(spec, Path(args.out), workers=args.workers, dask=args.dask, resume=args.resume)
+    print((out / "summary.md").read_text(), end="")
+    print(f"results in {out}")
+    return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    from .campaign import load_spec, run_campaign
+    from .studies import STUDIES, study_path
+
+    if args.name not in STUDIES:
+        raise CPSMCError(f"study {args.name!r} is not one of {', '.join(STUDIES)}")
+    if args.workers > 1 and args.dask:
+        raise CPSMCError("--workers and --dask exclude each other: give one")
+    out = run_campaign(load_spec(study_path(args.name)), Path(args.out), workers=args.workers, dask=args.dask,
+                       resume=args.resume)
+    print((out / "summary.md").read_text(), end="")
+    print(f"results in {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and tests)."""
     parser = argparse.ArgumentParser(
@@ -202,6 +239,24 @@ def build_parser() -> argparse.ArgumentParser:
     solvers.add_argument("--no-peers", action="store_true", help="skip do-mpc and the rebuilt CasADi Opti")
     solvers.set_defaults(run=_bench)
 
+    camp = sub.add_parser("campaign", help="run a Monte Carlo campaign spec, or `campaign report DIR`")
+    camp.add_argument("spec", help="campaign spec (TOML, see docs/campaigns.md), or the word report")
+    camp.add_argument("directory", nargs="?", help="with report: the campaign folder")
+    camp.add_argument("--out", help="output folder")
+    camp.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    camp.add_argument("--dask", metavar="ADDRESS", help="run on a Dask scheduler at ADDRESS instead")
+    camp.add_argument("--resume", action="store_true", help="finish an interrupted campaign in --out")
+    camp.set_defaults(run=_campaign)
+
+    study = sub.add_parser("study", help="run a shipped study (paper-claims, delay-bounds, "
+                                         "constrained-actuators, robustness)")
+    study.add_argument("name")
+    study.add_argument("--out", required=True)
+    study.add_argument("--workers", type=int, default=1)
+    study.add_argument("--dask", metavar="ADDRESS")
+    study.add_argument("--resume", action="store_true")
+    study.set_defaults(run=_study)
+
     fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace")
     fit.add_argument("trace", help="equivalent delay per step, one integer per line")
     fit.add_argument("--tau-max", type=int, required=True)
@@ -215,9 +270,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cpsmc`` console script."""
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     args = build_parser().parse_args(argv)
-    for name in ("steps", "seed", "seeds"):
+    for name in ("steps", "seed", "seeds", "workers"):
         value = getattr(args, name, None)
-        minimum = 1 if name == "steps" else 0
+        minimum = 1 if name in ("steps", "workers") else 0
         if value is not None and value < minimum:
             print(f"cpsmc: error: --{name} {value} must be >= {minimum}", file=sys.stderr)
             return 2

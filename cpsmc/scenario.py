@@ -48,7 +48,7 @@ else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 __all__ = ["Scenario", "load_scenario", "parse_scenario", "paper_scenario_path", "resolve_seed",
-           "SCHEMA"]
+           "to_toml", "SCHEMA"]
 
 #: Allowed keys per table: True for required, False for optional.
 SCHEMA: dict[str, dict[str, bool]] = {
@@ -387,3 +387,45 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
         x_tolerance=x_tolerance, true_plant=true_plant, disturbance=disturbance,
         constraints=constraints, u_prev0=u_prev0, solver=solver, source=source,
     )
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        number = float(value)
+        if np.isnan(number):
+            return "nan"
+        if np.isinf(number):
+            return "inf" if number > 0 else "-inf"
+        return repr(number)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise ScenarioError(f"cannot write {value!r} to TOML")
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """Write scenario data (:meth:`Scenario.to_dict`) as a TOML file :func:`load_scenario`
+    reads back; ``None`` values are left out."""
+    lines: list[str] = []
+
+    def table(name: str, body: dict[str, Any]) -> None:
+        scalars = {k: v for k, v in body.items() if not (isinstance(v, dict) and k in ("ca", "sc"))}
+        lines.append(f"[{name}]")
+        for key, value in scalars.items():
+            if value is not None:
+                lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+        for key, value in body.items():
+            if isinstance(value, dict) and key in ("ca", "sc"):
+                table(f"{name}.{key}", value)
+
+    for name, body in data.items():
+        table(name, body)
+    return "\n".join(lines)
