@@ -69,7 +69,7 @@ def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         for metric in METRIC_COLUMNS:
             for stat, value in _statistics(table[metric][mask].astype(float)).items():
                 record[f"{metric}:{stat}"] = value
-        for column in ("fallbacks", "actuator_clipped", "rate_violations", "solve_time_median"):
+        for column in ("hold_last", "fallbacks", "actuator_clipped", "rate_violations", "solve_time_median"):
             if column in table:
                 record[f"{column}:mean"] = float(np.mean(table[column][mask]))
         out.append(record)
