@@ -42,10 +42,13 @@ def test_serial_processes_and_dask_are_bit_identical(serial, tmp_path):
     _, reference = serial
     run_campaign(parse_spec(SMALL), tmp_path / "processes", workers=2, report=False)
     same_tables(reference, load_table(tmp_path / "processes"))
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
-        run_campaign(parse_spec(SMALL), tmp_path / "dask", dask=client, report=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        # by scheduler address, as `cpsmc campaign --dask ADDRESS` does
+        run_campaign(parse_spec(SMALL), tmp_path / "dask", dask=cluster.scheduler_address, report=False)
+        with Client(cluster) as client:  # or with a client of one's own
+            run_campaign(parse_spec(SMALL), tmp_path / "client", dask=client, report=False)
     same_tables(reference, load_table(tmp_path / "dask"))
+    same_tables(reference, load_table(tmp_path / "client"))
 
 
 def test_resume_after_an_interruption_gives_the_same_table(serial, tmp_path):
@@ -71,6 +74,17 @@ def test_rows_record_seeds_that_replay_with_simulate(serial):
     psmc = table["seed"][(table["controller"] == "PSMC") & (table["point"] == 3)]
     np.testing.assert_array_equal(psmc, table["seed"][(table["controller"] == "#1") & (table["point"] == 3)])
     assert len(set(table["seed"].tolist())) == 4 * 6  # different across points and runs
+
+
+def test_a_row_replays_with_cpsmc_simulate(serial, tmp_path):
+    import json
+
+    out, table = serial
+    row = int(np.flatnonzero((table["controller"] == "#1") & (table["point"] == 1))[2])
+    assert main(["simulate", str(out / "points" / "point_001.toml"), "--controller", "hold",
+                 "--law", "chattering-free", "--seed", str(int(table["seed"][row])), "--out", str(tmp_path / "r")]) == 0
+    metrics = json.loads((tmp_path / "r" / "summary.json").read_text())["metrics"]
+    assert metrics["iae_x"] == table["iae_x"][row] and metrics["tv_u"] == table["tv_u"][row]
 
 
 def test_report_files(serial):
