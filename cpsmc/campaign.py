@@ -287,6 +287,13 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         for backend in backends:
             if backend != "closed-form" and scenario.constraints is None:
                 raise _fail(source, f"backend {backend!r} needs [constraints] in the scenario (point {point})")
+    first = spec.scenario(0)
+    for backend in backends:  # a missing solver package is reported now, not in a worker later
+        if backend != "closed-form":
+            try:
+                first.with_backend(backend).controller().planner()
+            except CPSMCError as exc:
+                raise _fail(source, f"backend {backend!r}: {exc}") from exc
     return spec
 
 

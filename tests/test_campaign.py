@@ -177,3 +177,12 @@ def test_campaign_cli(tmp_path, capsys):
     assert main(["campaign", str(bad), "--out", str(tmp_path / "never")]) == 2
     assert not (tmp_path / "never").exists()
     assert main(["study", "nope", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_a_missing_solver_is_reported_before_any_run(monkeypatch, tmp_path):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "osqp", None)  # as if it were not installed
+    spec = {"campaign": {"scenario": "paper-constrained", "runs": 2, "seed": 1, "backends": ["osqp"]}}
+    with pytest.raises(CampaignError, match=r'backend \'osqp\': the osqp package is not installed: pip install "cpsmc\[osqp\]"'):
+        parse_spec(spec, source="s.toml", root=tmp_path)
