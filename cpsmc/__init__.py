@@ -25,7 +25,9 @@ from .channel import (
     fit_delay_chain,
     logic_zoh,
 )
+from .batch import BatchResult, simulate_batch
 from .compensator import Compensator, Selection
+from .constrained import ConstrainedLaw, SolverConfig
 from .controller import PAPER_CONTROLLERS, Controller, PSMCLaw, paper_controllers
 from .errors import (
     BackendNotFound,
@@ -39,6 +41,7 @@ from .errors import (
 from .metrics import Metrics
 from .plant import Disturbance, Plant
 from .prediction import PredictionModel, weight_matrix
+from .qp import InputConstraints, QPResult, Status
 from .reaching import (
     ChatteringFreeReachingLaw,
     ClassicReachingLaw,
@@ -56,13 +59,14 @@ except _metadata.PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+unknown"
 
 __all__ = [
-    "BackendNotFound", "CPSMCError", "CPSMCWarning", "ChainEstimate", "ChannelError",
-    "ChatteringFreeReachingLaw", "ClassicReachingLaw", "Compensator", "Controller",
-    "DelayChain", "DelayTrace", "Disturbance", "Metrics", "Network", "PAPER_CONTROLLERS",
-    "PSMCLaw", "Plant", "PredictionModel", "ProblemError", "ReachingLaw", "Scenario",
-    "ScenarioError", "Selection", "SimulationResult", "SlidingSurface", "TraceError",
+    "BackendNotFound", "BatchResult", "CPSMCError", "CPSMCWarning", "ChainEstimate", "ChannelError",
+    "ChatteringFreeReachingLaw", "ClassicReachingLaw", "Compensator", "ConstrainedLaw", "Controller",
+    "DelayChain", "DelayTrace", "Disturbance", "InputConstraints", "Metrics", "Network",
+    "PAPER_CONTROLLERS", "PSMCLaw", "Plant", "PredictionModel", "ProblemError", "QPResult",
+    "ReachingLaw", "Scenario", "ScenarioError", "Selection", "SimulationResult", "SlidingSurface",
+    "SolverConfig", "Status", "TraceError",
     "allowed_transitions", "compose_delays", "count_free_entries", "design_surface",
     "fit_delay_chain", "load_scenario", "logic_zoh", "make_reaching_law",
     "paper_controllers", "paper_scenario_path", "parse_scenario", "reaching_step_bound",
-    "simulate", "sliding_dynamics", "weight_matrix",
+    "simulate", "simulate_batch", "sliding_dynamics", "weight_matrix",
 ]

@@ -25,7 +25,6 @@ from enum import Enum
 from typing import Any
 
 import numpy as np
-import scipy.optimize
 
 from .errors import ProblemError
 
@@ -300,6 +299,8 @@ class SequenceQP:
         columns = np.vstack([self.A[at_upper], -self.A[at_lower]]).T
         if columns.shape[1] == 0:
             return primal, float(np.max(np.abs(gradient))) / scale
+        import scipy.optimize  # only here: it costs a quarter of a second to import
+
         # min ||columns y + gradient|| over y >= 0
         y, _ = scipy.optimize.nnls(columns, -gradient)
         return primal, float(np.max(np.abs(columns @ y + gradient))) / scale
