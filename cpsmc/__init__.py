@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from importlib import metadata as _metadata
 
+from .batch import BatchResult, simulate_batch
 from .channel import (
     ChainEstimate,
     DelayChain,
@@ -25,7 +26,6 @@ from .channel import (
     fit_delay_chain,
     logic_zoh,
 )
-from .batch import BatchResult, simulate_batch
 from .compensator import Compensator, Selection
 from .constrained import ConstrainedLaw, SolverConfig
 from .controller import PAPER_CONTROLLERS, Controller, PSMCLaw, paper_controllers
