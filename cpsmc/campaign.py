@@ -271,6 +271,7 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
             for name, value in point.items():
                 _check_axis(source, name, [value])
         points = tuple(tuple(p.values()) for p in listed)
+    points = _uniform_types(points, len(axes))
     link = dict(data.get("link", {}))
     if any(a.startswith("link.") for a in axes) or link:
         link = {"tau_max": 2, "rho_max": 2, "p_arrive": 0.7, **link}
@@ -295,6 +296,17 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
             except CPSMCError as exc:
                 raise _fail(source, f"backend {backend!r}: {exc}") from exc
     return spec
+
+
+def _uniform_types(points: tuple[tuple[Any, ...], ...], count: int) -> tuple[tuple[Any, ...], ...]:
+    """Give every value of an axis one type (``[0, 0.05]`` becomes floats), so that every
+    chunk file stores the axis column with the same type."""
+    columns = [[p[i] for p in points] for i in range(count)]
+    for i, values in enumerate(columns):
+        numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+        if numbers and any(isinstance(v, float) for v in values):
+            columns[i] = [float(v) for v in values]
+    return tuple(zip(*columns, strict=True)) if count else points
 
 
 # ---- running ----------------------------------------------------------------------------
@@ -515,7 +527,7 @@ def load_table(out: Path) -> dict[str, np.ndarray]:
     files = sorted((out / "results").glob("*.parquet"))
     if not files:
         raise CampaignError(f"{out} holds no results (results/*.parquet)")
-    table = pa.concat_tables([pq.read_table(f) for f in files])
+    table = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
     columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
     order = np.lexsort((columns["run"], columns["backend"], columns["controller"], columns["point"]))
     return {name: values[order] for name, values in columns.items()}

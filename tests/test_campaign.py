@@ -186,3 +186,11 @@ def test_a_missing_solver_is_reported_before_any_run(monkeypatch, tmp_path):
     spec = {"campaign": {"scenario": "paper-constrained", "runs": 2, "seed": 1, "backends": ["osqp"]}}
     with pytest.raises(CampaignError, match=r'backend \'osqp\': the osqp package is not installed: pip install "cpsmc\[osqp\]"'):
         parse_spec(spec, source="s.toml", root=tmp_path)
+
+
+def test_mixed_int_and_float_axis_values_share_one_column_type(tmp_path):
+    spec = parse_spec({"campaign": {"scenario": "paper", "runs": 2, "seed": 1, "chunk": 1, "steps": 10},
+                       "sweep": {"axes": {"mismatch": [0, 0.05]}}})
+    assert [type(p[0]) for p in spec.points] == [float, float]
+    run_campaign(spec, tmp_path / "mixed", report=False)
+    assert load_table(tmp_path / "mixed")["axis:mismatch"].tolist() == [0.0, 0.0, 0.05, 0.05]
