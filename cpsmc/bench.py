@@ -96,7 +96,8 @@ def families(quick: bool = False, seed: int = 2019) -> list[Family]:
     scenario = load_scenario(paper_scenario_path())
     steps = 30 if quick else None
     network = scenario.network
-    assert network is not None
+    if network is None:
+        raise ProblemError("the paper's scenario has no [channel] table")
 
     def trace(count: int) -> DelayTrace:
         return network.sample(steps or count, np.random.default_rng(seed))
@@ -142,7 +143,8 @@ def _record(family: Family, reference: str) -> _Instances:
     controller = Controller(family.law, "psmc", "PSMC", constraints=family.constraints,
                             solver=SolverConfig(backend=reference, fast_path=False))
     result = simulate(controller, family.x0, trace=family.trace, delay_free_reference=False)
-    assert result.solver_log is not None
+    if result.solver_log is None:
+        raise ProblemError("the reference run kept no solver log")
     instances = _Instances(x_loop=result.x)
     exact = ConstrainedLaw(family.law, family.constraints, SolverConfig(backend=reference, fast_path=False))
     for stamp in np.flatnonzero(result.solver_log["status"] >= 0):
@@ -193,7 +195,8 @@ def _closed_loop_deviation(family: Family, instances: _Instances, backend: str,
     controller = Controller(family.law, "psmc", "PSMC", constraints=family.constraints,
                             solver=SolverConfig(backend=backend, fast_path=False, options=options))
     result = simulate(controller, family.x0, trace=family.trace, delay_free_reference=False)
-    assert instances.x_loop is not None
+    if instances.x_loop is None:
+        raise ProblemError("no reference closed loop was recorded")
     with np.errstate(invalid="ignore"):
         return float(np.nanmax(np.abs(result.x - instances.x_loop))) if np.all(np.isfinite(result.x)) else math.inf
 
@@ -215,8 +218,9 @@ def loop_benchmark(quick: bool = False) -> dict[str, Any]:
     controllers = scenario.paper_controllers()
     law = controllers["PSMC"].law
     x0 = scenario.x0
-    trace = scenario.network.sample(300, np.random.default_rng(2019)) if scenario.network else None
-    assert trace is not None
+    if scenario.network is None:
+        raise ProblemError("the paper's scenario has no [channel] table")
+    trace = scenario.network.sample(300, np.random.default_rng(2019))
     repeats = 200 if quick else 3000
     gain, vector = law._stacked_gain, np.random.default_rng(0).normal(size=law._stacked_gain.shape[1])
     matvec = float(np.median(_timed(lambda: gain @ vector, repeats)))
@@ -248,7 +252,6 @@ def loop_benchmark(quick: bool = False) -> dict[str, Any]:
         lambda: [simulate(c, x0, trace=trace) for c in controllers.values()], runs)))
     batch_runs = 50 if quick else 1000
     seeds = np.random.SeedSequence(2019).spawn(batch_runs)
-    assert scenario.network is not None
     network = scenario.network
     batch = np.median(_timed(lambda: simulate_batch(controllers["PSMC"], x0, seeds=seeds, network=network,
                                                    steps=300, delay_free_reference=False, metrics=False),
