@@ -163,7 +163,7 @@ def _sample(network: Network, steps: int, seeds: Sequence[Any], disturbance: Dis
     received = np.zeros((runs, steps), dtype=bool)
     np.put_along_axis(received, k - sc, True, axis=1)  # stamps >= 0: chains start at 0
     traces = _Traces(lumped, _logic_zoh(lumped), received, ca, sc,
-                     np.sum(ca > network.ca.tau_max, axis=1), np.sum(sc > network.sc.tau_max, axis=1))
+                     np.sum(network.ca.is_dropout(ca), axis=1), np.sum(network.sc.is_dropout(sc), axis=1))
     return traces, w
 
 

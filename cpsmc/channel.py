@@ -531,6 +531,6 @@ class Network:
         received[stamps[stamps >= 0]] = True
         return DelayTrace(
             lumped=lumped, applied=logic_zoh(lumped), received=received, ca=ca, sc=sc,
-            dropouts_ca=int(np.sum(ca > self.ca.tau_max)),
-            dropouts_sc=int(np.sum(sc > self.sc.tau_max)),
+            dropouts_ca=int(np.sum(self.ca.is_dropout(ca))),
+            dropouts_sc=int(np.sum(self.sc.is_dropout(sc))),
         )

@@ -108,6 +108,7 @@ class ConstrainedLaw:
         self.tolerance = tolerance(self.config.backend)
         self._solves_qp = self.config.backend not in CLOSED_FORMS
         self._previous: np.ndarray | None = None
+        self._closed_form = np.zeros(self.qp.n_variables)
         self.counts: dict[str, int] = {"calls": 0, "fast_path": 0, "fallbacks": 0}
         self.counts.update({status.value: 0 for status in Status})
 
@@ -137,6 +138,7 @@ class ConstrainedLaw:
         qp, m, M = self.qp, self.qp.m, self.qp.M
         u_prev = np.zeros(m) if u_prev is None else np.asarray(u_prev, dtype=float)
         closed_form = self.law.sequence(x, E).reshape(-1)
+        self._closed_form = closed_form  # for the "clip" fallback of plan()
         lower, upper = qp.bounds(u_prev)
         q = qp.linear_term(closed_form)
         self.counts["calls"] += 1
@@ -215,7 +217,7 @@ class ConstrainedLaw:
         if fallback == "previous":
             return None, result, True
         if fallback == "clip":
-            closed_form = self.law.sequence(x, E)
+            closed_form = self._closed_form.reshape(self.qp.M, self.qp.m)
             return self.constraints.clip_sequence(closed_form, u_prev), result, True
         return np.tile(u_prev, (self.qp.M, 1)), result, True
 

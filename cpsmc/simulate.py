@@ -246,8 +246,9 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     # consecutive received stamps just before each stamp: row p of E needs the packets
     # k-p .. k-1 (the state, and the inputs they carry)
     run_before = np.zeros(steps, dtype=np.int64)
-    for k in range(1, steps):
-        run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
+    if feedback is not None:
+        for k in range(1, steps):
+            run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
     A_model, B_model = model.plant.A, model.plant.B
     same_plant = plant is model.plant
     disturbed = bool(np.any(w))

@@ -34,7 +34,8 @@ STATUS_MAP: dict[int, Status] = {
 
 class DAQPBackend(Backend):
     name = "daqp"
-    warm_starts = True  # implicitly, through the reused working set
+    # DAQP warm-starts from its own working set; the shifted previous solution is unused
+    warm_starts = False
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None) -> None:
         super().__init__(qp, options)
