@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 import cpsmc
-from cpsmc.backends import installed_backends, tolerance
+from cpsmc.backends import tolerance
+from cpsmc.probe import installed_backends
 from cpsmc.constrained import ConstrainedLaw, SolverConfig
 from cpsmc.qp import InputConstraints
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -80,3 +81,18 @@ def positive_float(value: Any, name: str) -> float:
     if not np.isfinite(number) or number <= 0:
         raise ProblemError(f"{name} = {value} but must be a finite number > 0")
     return number
+
+
+def read_text(path: Path, what: str, error: type[ProblemError] = ProblemError) -> str:
+    """The UTF-8 text of a user's file, or ``error`` naming ``what``, the path and the fix."""
+    try:
+        raw = Path(path).read_bytes()
+    except IsADirectoryError:
+        raise error(f"cannot read {what} {path}: it is a folder; give a file") from None
+    except OSError as exc:
+        raise error(f"cannot read {what} {path}: {exc.strerror}") from exc
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{what} {path} is not UTF-8 text (byte {exc.start} is 0x{raw[exc.start]:02x}); "
+                    "give a text file") from None

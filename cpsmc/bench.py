@@ -36,7 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from .backends import installed_backends, tolerance
+from .backends import tolerance
+from .probe import installed_backends
 from .channel import DelayTrace
 from .constrained import ConstrainedLaw, SolverConfig
 from .controller import Controller, PSMCLaw

@@ -12,9 +12,12 @@ scenario is written to ``points/``, so any run replays exactly with ``cpsmc simu
 POINT.toml --seed SEED``.
 
 Work is split into chunks of runs; each chunk is a pure function of the spec and its
-index, so serial, multi-process and Dask executions give bit-identical tables. Each
-finished chunk is written at once as one Parquet file: an interrupted campaign loses at
-most the chunks in progress, and ``--resume`` computes only the missing ones.
+index, so serial, multi-process and Dask executions give bit-identical tables. Workers
+return their rows and this process writes each finished chunk at once as one Parquet
+file (:mod:`cpsmc.campaign_data`): an interrupted campaign loses at most the chunks in
+progress, and ``--resume`` computes only the missing ones, after checking that the spec
+is the one the dataset was made with (its fingerprint) and that every chunk on disk is
+whole.
 """
 
 from __future__ import annotations
@@ -23,16 +26,39 @@ import copy
 import itertools
 import json
 import math
+import os
+import signal
 import sys
+import threading
 import time
+import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import CPSMCError, ScenarioError
+from . import __version__
+from .backends import parse_backend
+from .batch import simulate_batch
+from .campaign_data import (
+    KEY_COLUMNS,
+    METRIC_COLUMNS,
+    CampaignError,
+    check_chunk,
+    chunk_path,
+    digest,
+    fingerprint_changes,
+    load_table,
+    write_chunk,
+)
+from .campaign_report import write_report
+from .controller import Controller
+from .errors import BackendNotFound, CPSMCError, CPSMCWarning
+from .output import SOLVER_PACKAGES, atomic_write_text, versions, write_json
+from ._validation import read_text
 from .scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario, to_toml
 
 if sys.version_info >= (3, 11):
@@ -40,21 +66,33 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["CampaignSpec", "load_spec", "parse_spec", "run_campaign", "load_table", "lossy_link",
-           "DERIVED_AXES", "METRIC_COLUMNS"]
+__all__ = ["CampaignSpec", "CampaignError", "CampaignInterrupted", "load_spec", "parse_spec", "run_campaign",
+           "load_table", "lossy_link", "DERIVED_AXES", "METRIC_COLUMNS"]
 
 #: Axes that are not scenario keys (see :func:`apply_axis`).
 DERIVED_AXES = ("mismatch", "disturbance", "dropout_scale", "u_limit", "du_limit",
                 "link.tau_max", "link.rho_max", "link.p_arrive")
-METRIC_COLUMNS = ("reach_time", "settling_time", "iae_x", "tv_u", "s_band_amplitude", "s_tail_amplitude",
-                  "max_abs_u", "final_x_norm", "delay_invariance")
 SPEC_KEYS = {"campaign": {"name", "scenario", "runs", "seed", "chunk", "controllers", "backends", "steps"},
              "sweep": {"mode", "axes", "points"}, "link": {"tau_max", "rho_max", "p_arrive"}}
 CONTROLLER_NAMES = ("PSMC", "#1", "#2")
 
 
-class CampaignError(ScenarioError):
-    """A campaign spec is invalid (raised before any run starts)."""
+class CampaignInterrupted(KeyboardInterrupt):
+    """A campaign stopped by SIGINT (Ctrl-C) or SIGTERM; every finished chunk is on disk.
+
+    Attributes
+    ----------
+    out : pathlib.Path
+        The campaign folder.
+    done, total : int
+        Chunks on disk and chunks in the campaign.
+    signal_number : int
+        The signal that stopped it (the exit status is ``128 + signal_number``).
+    """
+
+    def __init__(self, out: Path, done: int, total: int, signal_number: int) -> None:
+        super().__init__(f"campaign interrupted with {done} of {total} chunks done in {out}")
+        self.out, self.done, self.total, self.signal_number = out, done, total, signal_number
 
 
 def lossy_link(tau_max: int, rho_max: int, p_arrive: float) -> list[list[float]]:
@@ -125,7 +163,12 @@ def apply_axis(data: dict[str, Any], name: str, value: Any, link_defaults: dict[
 
 @dataclass(frozen=True, eq=False)
 class CampaignSpec:
-    """A validated campaign. Build with :func:`load_spec` or :func:`parse_spec`."""
+    """A validated campaign. Build with :func:`load_spec` or :func:`parse_spec`.
+
+    The scenario of every point is validated once, when the spec is read; its data are
+    kept with a designed ``[surface] poles`` replaced by the matrix ``C`` it gave, so a
+    point's pole placement runs once per spec, not once per chunk.
+    """
 
     name: str
     base: dict[str, Any]
@@ -139,9 +182,21 @@ class CampaignSpec:
     link: dict[str, Any] = field(default_factory=dict)
     source: str = "<spec>"
     raw: dict[str, Any] = field(default_factory=dict)
+    resolved: tuple[dict[str, Any], ...] = ()
+    _scenarios: dict[int, Scenario] = field(default_factory=dict, init=False, repr=False)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # workers rebuild scenarios from the resolved data (cheap); Scenario objects
+        # hold solver-free data only, but need not travel with every chunk
+        state = dict(self.__dict__)
+        state["_scenarios"] = {}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
     def scenario_data(self, point: int) -> dict[str, Any]:
-        """The scenario of one sweep point, as data."""
+        """The scenario of one sweep point, as data (the spec's axes applied to the base)."""
         data = copy.deepcopy(self.base)
         link = dict(self.link)
         for name, value in zip(self.axes, self.points[point], strict=True):
@@ -154,7 +209,13 @@ class CampaignSpec:
         return data
 
     def scenario(self, point: int) -> Scenario:
-        return parse_scenario(self.scenario_data(point), source=f"{self.source} point {point}")
+        """The validated scenario of one point (parsed once per process)."""
+        cached = self._scenarios.get(point)
+        if cached is None:
+            data = self.resolved[point] if self.resolved else self.scenario_data(point)
+            cached = parse_scenario(copy.deepcopy(data), source=f"{self.source} point {point}")
+            self._scenarios[point] = cached
+        return cached
 
     def seeds(self, point: int) -> np.ndarray:
         """The integer seed of every run of a point (``uint64`` drawn from the master)."""
@@ -168,30 +229,51 @@ class CampaignSpec:
         return [(p, c, b, i) for p in range(len(self.points)) for c in self.controllers
                 for b in self.backends for i in range(per_point)]
 
+    def chunk_keys(self, key: tuple[int, str, str, int]) -> dict[str, np.ndarray]:
+        """The key columns (:data:`~cpsmc.campaign_data.KEY_COLUMNS`) a chunk must hold."""
+        point, controller, backend, index = key
+        seeds = self.seeds(point)[index * self.chunk:(index + 1) * self.chunk]
+        rows = len(seeds)
+        return {"point": np.full(rows, point), "controller": np.array([controller] * rows),
+                "backend": np.array([backend] * rows),
+                "run": np.arange(index * self.chunk, index * self.chunk + rows), "seed": seeds}
+
+    def fingerprint(self) -> dict[str, Any]:
+        """Everything that determines the rows, as plain data: the package versions, runs,
+        seed, chunk size, controllers, backends, the sweep, the link defaults and a digest
+        of the base scenario's content (the spec's name and file path do not count)."""
+        return {"cpsmc": __version__, "numpy": np.__version__, "runs": self.runs, "seed": self.seed,
+                "chunk": self.chunk, "controllers": list(self.controllers), "backends": list(self.backends),
+                "axes": list(self.axes), "points": [list(map(_cell, p)) for p in self.points],
+                "link": dict(self.link), "base_scenario": digest(self.base)}
+
 
 def _fail(source: str, message: str) -> CampaignError:
     return CampaignError(f"{source}: {message}")
 
 
-def load_spec(path: str | Path) -> CampaignSpec:
+def load_spec(path: str | os.PathLike[str]) -> CampaignSpec:
     """Read and validate a campaign spec (every check before any run)."""
     path = Path(path)
+    text = read_text(path, "campaign spec", CampaignError)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise CampaignError(f"cannot read campaign spec {path}: {exc.strerror}") from exc
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise CampaignError(f"{path}: invalid TOML: {exc}") from exc
     return parse_spec(data, source=str(path), root=path.parent)
 
 
-def _base_scenario(name: str, root: Path, source: str) -> dict[str, Any]:
+def _base_scenario(name: Any, root: Path, source: str) -> dict[str, Any]:
+    if not isinstance(name, str) or not name:
+        raise _fail(source, f"[campaign] scenario = {name!r} but must be a file name or 'paper'")
     shipped = {"paper": paper_scenario_path(), "paper-constrained": paper_scenario_path(constrained=True)}
     path = shipped.get(name) or (root / name)
+    where = f"[campaign] scenario = {name!r}"
+    text = read_text(Path(path), f"{source}: {where}: scenario file", CampaignError)
     try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise _fail(source, f"[campaign] scenario = {name!r}: cannot read {path}: {exc.strerror}") from exc
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise _fail(source, f"{where}: {path} is not valid TOML: {exc}") from exc
 
 
 def _check_axis(source: str, name: str, values: list[Any]) -> None:
@@ -201,14 +283,31 @@ def _check_axis(source: str, name: str, values: list[Any]) -> None:
         for value in values:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise _fail(source, f"sweep axis {name!r} needs numbers; got {value!r}")
-        return
-    table, _, key = name.partition(".")
-    if table not in TOP_LEVEL or not key:
-        raise _fail(source, f"sweep axis {name!r} is not a scenario key (table.key) nor one of {DERIVED_AXES}")
-    schema_table = table if "." not in key else f"{table}.{key.split('.')[0]}"
-    leaf = key.split(".")[-1]
-    if schema_table not in SCHEMA or leaf not in SCHEMA[schema_table]:
-        raise _fail(source, f"sweep axis {name!r}: [{schema_table}] has no key {leaf!r}")
+    else:
+        table, _, key = name.partition(".")
+        if table not in TOP_LEVEL or not key:
+            raise _fail(source, f"sweep axis {name!r} is not a scenario key (table.key) nor one of {DERIVED_AXES}")
+        schema_table = table if "." not in key else f"{table}.{key.split('.')[0]}"
+        leaf = key.split(".")[-1]
+        if schema_table not in SCHEMA or leaf not in SCHEMA[schema_table]:
+            raise _fail(source, f"sweep axis {name!r}: [{schema_table}] has no key {leaf!r}")
+    seen: list[str] = []
+    for value in values:  # a repeated value would run the same point twice
+        text = json.dumps(value, sort_keys=True)
+        if text in seen:
+            raise _fail(source, f"sweep axis {name!r} lists {value!r} twice; give each value once")
+        seen.append(text)
+
+
+def _name_list(source: str, campaign: dict[str, Any], key: str, default: list[str]) -> tuple[str, ...]:
+    value = campaign.get(key, default)
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise _fail(source, f"[campaign] {key} = {value!r} but must be a non-empty list of names, "
+                            f"e.g. {key} = {json.dumps(default)}")
+    duplicates = sorted({v for v in value if value.count(v) > 1})
+    if duplicates:
+        raise _fail(source, f"[campaign] {key} lists {duplicates[0]!r} twice; give each once")
+    return tuple(value)
 
 
 def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None = None) -> CampaignSpec:
@@ -218,6 +317,8 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
     if unknown:
         raise _fail(source, f"unknown table {', '.join(f'[{u}]' for u in unknown)}; allowed: [campaign], [sweep], [link]")
     for table, allowed in SPEC_KEYS.items():
+        if not isinstance(data.get(table, {}), dict):
+            raise _fail(source, f"[{table}] must be a table")
         extra = sorted(set(data.get(table, {})) - allowed)
         if extra:
             raise _fail(source, f"unknown key {', '.join(repr(e) for e in extra)} in [{table}]; "
@@ -229,16 +330,15 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         if key not in campaign:
             raise _fail(source, f"[campaign] is missing required key {key}")
     runs, seed = campaign["runs"], campaign["seed"]
-    for key, value, minimum in (("runs", runs, 1), ("seed", seed, 0), ("chunk", campaign.get("chunk", 250), 1)):
+    for key, value, minimum in (("runs", runs, 1), ("seed", seed, 0), ("chunk", campaign.get("chunk", 250), 1),
+                                ("steps", campaign.get("steps", 1), 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             raise _fail(source, f"[campaign] {key} = {value!r} but must be an integer >= {minimum}")
-    controllers = tuple(campaign.get("controllers", ["PSMC"]))
+    controllers = _name_list(source, campaign, "controllers", ["PSMC"])
     for name in controllers:
         if name not in CONTROLLER_NAMES:
             raise _fail(source, f"[campaign] controllers: {name!r} is not one of {CONTROLLER_NAMES}")
-    backends = tuple(campaign.get("backends", ["closed-form"]))
-    from .backends import parse_backend
-
+    backends = _name_list(source, campaign, "backends", ["closed-form"])
     for name in backends:
         try:
             parse_backend(name)
@@ -264,12 +364,17 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         listed = sweep.get("points")
         if not isinstance(listed, list) or not listed:
             raise _fail(source, "[sweep] mode = 'points' needs a non-empty list points = [{axis = value}, ..]")
-        axes = tuple(listed[0])
+        axes = tuple(listed[0]) if isinstance(listed[0], dict) else ()
+        seen: dict[str, int] = {}
         for i, point in enumerate(listed):
             if not isinstance(point, dict) or tuple(point) != axes:
                 raise _fail(source, f"[sweep] points[{i}] must set the same axes {axes} as points[0]")
             for name, value in point.items():
                 _check_axis(source, name, [value])
+            text = json.dumps(point, sort_keys=True)
+            if text in seen:
+                raise _fail(source, f"[sweep] points[{i}] repeats points[{seen[text]}] {point}; give each point once")
+            seen[text] = i
         points = tuple(tuple(p.values()) for p in listed)
     points = _uniform_types(points, len(axes))
     link = dict(data.get("link", {}))
@@ -278,9 +383,10 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
     spec = CampaignSpec(name=str(campaign.get("name", Path(source).stem)), base=base, runs=runs, seed=seed,
                         chunk=int(campaign.get("chunk", 250)), controllers=controllers, backends=backends,
                         axes=axes, points=points, link=link, source=source, raw=data)
+    resolved = []
     for point in range(len(points)):  # every point must give a valid scenario, before any run
         try:
-            scenario = spec.scenario(point)
+            scenario = parse_scenario(spec.scenario_data(point), source=f"{source} point {point}")
         except CPSMCError as exc:
             raise _fail(source, f"sweep point {point} {dict(zip(axes, points[point], strict=True))}: {exc}") from exc
         if scenario.network is None:
@@ -288,11 +394,13 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         for backend in backends:
             if backend != "closed-form" and scenario.constraints is None:
                 raise _fail(source, f"backend {backend!r} needs [constraints] in the scenario (point {point})")
-    first = spec.scenario(0)
-    for backend in backends:  # a missing solver package is reported now, not in a worker later
+        resolved.append(scenario)
+    spec = replace(spec, resolved=tuple(scenario.to_dict() for scenario in resolved))
+    spec._scenarios.update(enumerate(resolved))
+    for backend in backends:  # a missing solver package or a bad option is reported now, not in a worker later
         if backend != "closed-form":
             try:
-                first.with_backend(backend).controller().planner()
+                spec.scenario(0).with_backend(backend).check_solver()
             except CPSMCError as exc:
                 raise _fail(source, f"backend {backend!r}: {exc}") from exc
     return spec
@@ -311,7 +419,7 @@ def _uniform_types(points: tuple[tuple[Any, ...], ...], count: int) -> tuple[tup
 
 # ---- running ----------------------------------------------------------------------------
 
-def _controller(scenario: Scenario, name: str, backend: str) -> Any:
+def _controller(scenario: Scenario, name: str, backend: str) -> Controller:
     if scenario.constraints is not None:
         scenario = scenario.with_backend(backend)
     return scenario.paper_controllers()[name]
@@ -319,12 +427,9 @@ def _controller(scenario: Scenario, name: str, backend: str) -> Any:
 
 def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str, index: int) -> dict[str, np.ndarray]:
     """The rows of one chunk: a pure function of the spec and the chunk's coordinates."""
-    from .batch import simulate_batch
-
     scenario = spec.scenario(point)
-    seeds = spec.seeds(point)[index * spec.chunk:(index + 1) * spec.chunk]
-    first_run = index * spec.chunk
-    rows: dict[str, list[Any]] = {key: [] for key in ("point", "controller", "backend", "run", "seed")}
+    keys = spec.chunk_keys((point, controller_name, backend, index))
+    seeds = keys["seed"]
     metrics: list[Any] = []
     events: list[dict[str, Any]] = []
     solver: list[dict[str, Any]] = []
@@ -333,8 +438,6 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
         # actuator saturating at the scenario's limits, gives the same runs
         controller = scenario.paper_controllers()[controller_name]
         if controller.constraints is not None:
-            from dataclasses import replace
-
             controller = replace(controller, constraints=None, solver=None)
         batch = simulate_batch(controller, scenario.x0, seeds=[int(s) for s in seeds], network=scenario.network,
                                steps=scenario.steps, plant=scenario.true_plant, disturbance=scenario.disturbance,
@@ -350,14 +453,7 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
             metrics.append(result.metrics)
             events.append(result.events)
             solver.append(result.solver or {})
-    for r, seed in enumerate(seeds):
-        rows["point"].append(point)
-        rows["controller"].append(controller_name)
-        rows["backend"].append(backend)
-        rows["run"].append(first_run + r)
-        rows["seed"].append(int(seed))
-    table: dict[str, Any] = {k: np.array(v) for k, v in rows.items()}
-    table["seed"] = np.array(rows["seed"], dtype=np.uint64)
+    table: dict[str, Any] = dict(keys)
     for i, name in enumerate(spec.axes):
         value = spec.points[point][i]
         table[f"axis:{name}"] = np.array([_cell(value)] * len(seeds))
@@ -376,34 +472,32 @@ def _cell(value: Any) -> Any:
     return json.dumps(value) if isinstance(value, (list, dict)) else value
 
 
-def _chunk_path(out: Path, key: tuple[int, str, str, int]) -> Path:
-    point, controller, backend, index = key
-    slug = controller.replace("#", "c")
-    return out / "results" / f"p{point:03d}-{slug}-{backend.replace(':', '_')}-{index:04d}.parquet"
+def _job(args: tuple[CampaignSpec, tuple[int, str, str, int]]) -> tuple[tuple[int, str, str, int], dict[str, np.ndarray]]:
+    """One chunk in a worker: its rows go back to the process that writes the dataset,
+    so no worker needs the output folder (nor the same working directory)."""
+    spec, key = args
+    return key, run_chunk(spec, *key)
 
 
-def _write_chunk(path: Path, table: dict[str, np.ndarray]) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+def _worker_init(parent: int) -> None:
+    """In a pool worker: leave Ctrl-C to the parent, and exit when the parent is gone
+    (a SIGKILLed parent cannot stop its workers itself)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_suffix(".tmp")
-    pq.write_table(pa.table(table), temporary)
-    temporary.replace(path)  # atomic: a chunk file is complete or absent
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        os._exit(1)
 
-
-def _work(args: tuple[CampaignSpec, tuple[int, str, str, int], str]) -> str:
-    spec, key, out = args
-    path = _chunk_path(Path(out), key)
-    _write_chunk(path, run_chunk(spec, *key))
-    return str(path)
+    threading.Thread(target=watch, name="cpsmc-parent-watch", daemon=True).start()
 
 
 class _Progress:
-    """A tqdm bar on a terminal, plain periodic lines otherwise."""
+    """A tqdm bar on a terminal, plain periodic lines otherwise. The rate counts only the
+    chunks computed in this session (not those found on disk when resuming)."""
 
     def __init__(self, total: int, done: int, stream: Any = None) -> None:
-        self.total, self.done = total, done
+        self.total, self.done, self.initial = total, done, done
         self.stream = stream or sys.stderr
         self.start = time.perf_counter()
         self.last = 0.0
@@ -412,6 +506,7 @@ class _Progress:
             from tqdm import tqdm
 
             self.bar = tqdm(total=total, initial=done, unit="chunk", file=self.stream)
+            self.bar.start_t = self.bar._time()  # tqdm's rate must not count the initial chunks
 
     def step(self) -> None:
         self.done += 1
@@ -421,7 +516,7 @@ class _Progress:
         now = time.perf_counter()
         if now - self.last > 5.0 or self.done == self.total:
             self.last = now
-            rate = self.done / max(now - self.start, 1e-9)
+            rate = (self.done - self.initial) / max(now - self.start, 1e-9)
             eta = (self.total - self.done) / rate if rate > 0 else math.inf
             print(f"campaign: {self.done}/{self.total} chunks, {rate:.2f} chunks/s, eta {eta:.0f} s",
                   file=self.stream, flush=True)
@@ -431,23 +526,128 @@ class _Progress:
             self.bar.close()
 
 
-def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, dask: str | Any | None = None,
-                 resume: bool = False, report: bool = True, stop_after: int | None = None) -> Path:
+@contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """Hold ``out/.lock`` so that two campaigns never write into one folder."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - no flock on Windows: no lock
+        yield
+        return
+    handle = open(out / ".lock", "a+")  # noqa: SIM115 - held for the whole run
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise CampaignError(f"another cpsmc campaign is writing into {out}; wait for it to finish, "
+                                "or choose another --out") from None
+        yield
+    finally:
+        handle.close()
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into KeyboardInterrupt (main thread only), so both stop the campaign
+    the same way: finished chunks kept, workers stopped."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise _Stop(signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class _Stop(KeyboardInterrupt):
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _dask_client(address: str | Any) -> tuple[Any, bool]:
+    """A Dask client (and whether this function made it), connected before anything is
+    written; an unreachable or malformed address is a CampaignError."""
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise BackendNotFound('dask.distributed is not installed: pip install "cpsmc[dask]"') from exc
+    if isinstance(address, Client):
+        return address, False
+    if not isinstance(address, str) or "://" not in address and ":" not in address:
+        raise CampaignError(f"--dask {address!r} is not a scheduler address; give one such as "
+                            "tcp://127.0.0.1:8786 (printed by `dask scheduler`)")
+    try:
+        return Client(address, timeout=10), True
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise CampaignError(f"--dask {address}: cannot connect to a Dask scheduler there "
+                            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); start one "
+                            "with `dask scheduler` and give the address it prints") from None
+
+
+def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str, str, int]]:
+    """Check the folder against the spec, repair it, and return the chunks to compute.
+    Nothing is written before every check has passed."""
+    results = out / "results"
+    existing = sorted(results.glob("*.parquet")) if results.exists() else []
+    if existing and not resume:
+        raise CampaignError(f"{out} already holds {len(existing)} chunk files; pass --resume to finish it, "
+                            "or choose another --out")
+    fingerprint = spec.fingerprint()
+    if existing:
+        try:
+            recorded = json.loads((out / "campaign.json").read_text(encoding="utf-8")).get("fingerprint")
+        except (OSError, ValueError, AttributeError):
+            recorded = None
+        if not isinstance(recorded, dict):
+            raise CampaignError(f"--resume: {out}/campaign.json is missing or holds no fingerprint, so the "
+                                "chunks on disk cannot be matched to this spec; run it into another --out")
+        changes = fingerprint_changes(recorded, fingerprint)
+        if changes:
+            raise CampaignError(f"--resume: {out} was made with another spec: {'; '.join(changes)}. "
+                                "Nothing was written; resume with the spec it was made with, or choose "
+                                "another --out")
+    for stray in results.glob("*.tmp") if results.exists() else []:
+        stray.unlink()  # a chunk cut mid-write by a kill: never renamed, never counted
+    every = spec.chunks()
+    wanted = {chunk_path(out, key): key for key in every}
+    for path in existing:
+        key = wanted.get(path)
+        problem = "is not a chunk of this spec" if key is None else check_chunk(path, spec.chunk_keys(key))
+        if problem is not None:
+            warnings.warn(f"{path.name} {problem}: removed{'' if key is None else ', recomputing it'}",
+                          CPSMCWarning, stacklevel=3)
+            path.unlink()
+    return [key for key in every if not chunk_path(out, key).exists()]
+
+
+def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: int = 1,
+                 dask: str | Any | None = None, resume: bool = False, report: bool = True,
+                 stop_after: int | None = None) -> Path:
     """Run every chunk of a campaign and write the dataset into ``out``.
 
     Parameters
     ----------
     spec : CampaignSpec
-    out : pathlib.Path
-        ``campaign.json`` (spec and versions), ``points/point_NNN.toml`` and
+    out : path-like
+        ``campaign.json`` (spec, versions, fingerprint), ``points/point_NNN.toml`` and
         ``results/*.parquet`` (one file per finished chunk).
     workers : int
-        Processes (1: in this process).
+        Processes (1: in this process). They stop when this process stops, however it
+        stops.
     dask : str or distributed.Client, optional
-        A Dask scheduler address (or a client) to run the chunks on instead.
+        A Dask scheduler address (or a client) to run the chunks on instead; connected
+        before anything is written.
     resume : bool
         Keep the chunks already written and compute only the missing ones; without it
-        an existing dataset is an error (nothing is overwritten by accident).
+        an existing dataset is an error (nothing is overwritten by accident). The spec
+        must have the fingerprint recorded in the dataset; a chunk file that is cut,
+        empty or foreign is removed and recomputed (with a :class:`CPSMCWarning`).
     report : bool
         Write the report (:func:`cpsmc.campaign_report.write_report`) at the end.
     stop_after : int, optional
@@ -456,79 +656,106 @@ def run_campaign(spec: CampaignSpec, out: Path, *, workers: int = 1, dask: str |
     Returns
     -------
     pathlib.Path
-        ``out``.
+        ``out``, made absolute.
+
+    Raises
+    ------
+    CampaignError
+        Before anything is written: an existing dataset without ``resume``, a spec that
+        differs from the dataset's, a folder another campaign is writing into, an
+        unreachable Dask scheduler.
+    CampaignInterrupted
+        On SIGINT or SIGTERM: in-flight chunks are dropped, finished ones are on disk.
     """
-    from .output import SOLVER_PACKAGES, versions, write_json
-
-    results = out / "results"
-    existing = sorted(results.glob("*.parquet")) if results.exists() else []
-    if existing and not resume:
-        raise CampaignError(f"{out} already holds {len(existing)} chunk files; pass --resume to finish it, "
-                            "or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "campaign.json", {"spec": spec.raw, "source": spec.source, "axes": list(spec.axes),
-                                       "points": [list(map(_cell, p)) for p in spec.points],
-                                       "versions": versions(SOLVER_PACKAGES)})
-    (out / "points").mkdir(exist_ok=True)
-    for point in range(len(spec.points)):
-        (out / "points" / f"point_{point:03d}.toml").write_text(to_toml(spec.scenario(point).to_dict()),
-                                                                 encoding="utf-8")
-    every = spec.chunks()
-    todo = [key for key in every if not _chunk_path(out, key).exists()]
-    progress = _Progress(len(every), len(every) - len(todo))
-    if stop_after is not None:
-        todo = todo[:stop_after]
-    jobs = [(spec, key, str(out)) for key in todo]
+    out = Path(out).resolve()
+    if out.exists() and not out.is_dir():
+        raise CampaignError(f"--out {out} is a file; give a folder")
+    client, own_client = _dask_client(dask) if dask is not None else (None, False)
     try:
-        if dask is not None:
-            for _ in _dask_map(dask, jobs):
-                progress.step()
-        elif workers > 1:
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                for future in as_completed([pool.submit(_work, job) for job in jobs]):
-                    future.result()
-                    progress.step()
-        else:
-            for job in jobs:
-                _work(job)
-                progress.step()
+        out.mkdir(parents=True, exist_ok=True)
+        with _locked(out):
+            todo = _prepare(spec, out, resume)
+            write_json(out / "campaign.json", {"spec": spec.raw, "source": Path(spec.source).name,
+                                               "axes": list(spec.axes),
+                                               "points": [list(map(_cell, p)) for p in spec.points],
+                                               "fingerprint": spec.fingerprint(),
+                                               "versions": versions(SOLVER_PACKAGES)})
+            (out / "points").mkdir(exist_ok=True)
+            for point in range(len(spec.points)):
+                atomic_write_text(out / "points" / f"point_{point:03d}.toml", to_toml(spec.resolved[point]))
+            total = len(spec.chunks())
+            progress = _Progress(total, total - len(todo))
+            if stop_after is not None:
+                todo = todo[:stop_after]
+            try:
+                with _sigterm_as_interrupt():
+                    for key, table in _execute(spec, todo, workers, client):
+                        write_chunk(chunk_path(out, key), table)
+                        progress.step()
+            except KeyboardInterrupt as exc:
+                done = sum(chunk_path(out, key).exists() for key in spec.chunks())
+                signum = exc.signum if isinstance(exc, _Stop) else signal.SIGINT
+                raise CampaignInterrupted(out, done, total, int(signum)) from None
+            finally:
+                progress.close()
     finally:
-        progress.close()
+        if own_client:
+            client.close()
     if report and stop_after is None:
-        from .campaign_report import write_report
-
         write_report(out)
     return out
 
 
-def _dask_map(address: str | Any, jobs: list[Any]) -> Iterator[str]:
+def _execute(spec: CampaignSpec, todo: list[tuple[int, str, str, int]], workers: int,
+             client: Any) -> Iterator[tuple[tuple[int, str, str, int], dict[str, np.ndarray]]]:
+    """Compute the chunks, yielding each as it finishes (in any order)."""
+    jobs = [(spec, key) for key in todo]
+    if not jobs:
+        return
+    if client is not None:
+        from distributed import as_completed
+
+        futures = client.map(_job, jobs, pure=False)
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        finally:
+            client.cancel(futures)
+    elif workers > 1:
+        yield from _pool(jobs, workers)
+    else:
+        for job in jobs:
+            yield _job(job)
+
+
+def _pool(jobs: list[Any], workers: int) -> Iterator[Any]:
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_worker_init,
+                               initargs=(os.getpid(),))
     try:
-        from distributed import Client, as_completed
-    except ImportError as exc:
-        from .errors import BackendNotFound
-
-        raise BackendNotFound('dask.distributed is not installed: pip install "cpsmc[dask]"') from exc
-    client = address if isinstance(address, Client) else Client(address)
-    try:
-        for future in as_completed(client.map(_work, jobs, pure=False)):
-            yield future.result()
-    finally:
-        if not isinstance(address, Client):
-            client.close()
+        pending = {pool.submit(_job, job) for job in jobs}
+        while pending:
+            # short waits keep this process responsive to Ctrl-C and SIGTERM
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for future in finished:
+                yield future.result()
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
-def load_table(out: Path) -> dict[str, np.ndarray]:
-    """The whole dataset as columns, sorted by point, controller, backend and run."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    files = sorted((out / "results").glob("*.parquet"))
-    if not files:
-        raise CampaignError(f"{out} holds no results (results/*.parquet)")
-    table = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
-    columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
-    order = np.lexsort((columns["run"], columns["backend"], columns["controller"], columns["point"]))
-    return {name: values[order] for name, values in columns.items()}
+def _stop_pool(pool: Any) -> None:
+    """Cancel what is queued and end the workers now (not after their current chunk)."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        if process.is_alive():
+            process.terminate()
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        process.join(timeout=5)
 

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .campaign import METRIC_COLUMNS, load_table
-from .output import write_table
+from .campaign_data import METRIC_COLUMNS, load_table
+from .output import atomic_write_text, write_table
 
 __all__ = ["aggregate", "wilson_interval", "write_report", "SUMMARY_METRICS"]
 
@@ -80,8 +81,9 @@ def _fmt(value: float, digits: int = 3) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
 
 
-def write_report(out: Path) -> list[Path]:
+def write_report(out: str | os.PathLike[str]) -> list[Path]:
     """Write ``summary.csv``, ``summary.md`` and the plots of a campaign folder."""
+    out = Path(out)
     table = load_table(out)
     records = aggregate(table)
     axes = [name[5:] for name in table if name.startswith("axis:")]
@@ -99,8 +101,8 @@ def write_report(out: Path) -> list[Path]:
         rows.append(row)
     written += write_table(out, "summary", md_header, rows)
     written += _plots(out, records, axes, table)
-    (out / "report.json").write_text(json.dumps({"records": len(records), "files": [p.name for p in written]},
-                                                indent=2) + "\n")
+    atomic_write_text(out / "report.json", json.dumps({"records": len(records),
+                                                      "files": [p.name for p in written]}, indent=2) + "\n")
     return written
 
 

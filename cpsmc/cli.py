@@ -135,7 +135,8 @@ def _fit_channel(args: argparse.Namespace) -> int:
 
 
 def _backends(args: argparse.Namespace) -> int:
-    from .backends import installed_backends, tolerance
+    from .backends import tolerance
+    from .probe import installed_backends
 
     rows = installed_backends()
     width = max(len(row.name) for row in rows)

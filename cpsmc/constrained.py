@@ -33,11 +33,11 @@ from typing import Any
 import numpy as np
 
 from .backends import Backend, QPStep, RawSolution, make_backend, parse_backend, tolerance
-from .controller import PSMCLaw
+from .law import PSMCLaw
 from .errors import ProblemError
 from .qp import InputConstraints, QPResult, SequenceQP, Status
 
-__all__ = ["SolverConfig", "ConstrainedLaw", "FALLBACKS", "probe_backend"]
+__all__ = ["SolverConfig", "ConstrainedLaw", "FALLBACKS", "CLOSED_FORMS"]
 
 FALLBACKS: tuple[str, ...] = ("previous", "clip", "hold")
 #: Backends that compute law (23) directly and solve no QP.
@@ -220,37 +220,3 @@ class ConstrainedLaw:
             closed_form = self._closed_form.reshape(self.qp.M, self.qp.m)
             return self.constraints.clip_sequence(closed_form, u_prev), result, True
         return np.tile(u_prev, (self.qp.M, 1)), result, True
-
-
-def probe_backend(name: str) -> str | None:
-    """Solve a small constrained problem with backend ``name``; None if it meets its
-    tolerance, else what went wrong. Raises BackendNotFound if it is not installed."""
-    from .plant import Plant
-    from .prediction import PredictionModel
-    from .reaching import make_reaching_law
-    from .sliding import SlidingSurface
-
-    plant = Plant(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1)
-    law = PSMCLaw(PredictionModel(SlidingSurface(np.array([[1.0, 1.0]]), plant), 4, 3),
-                  make_reaching_law("chattering-free", 2.0, 0.5, 0.1), R=1e-3)
-    constraints = InputConstraints(1, -1.0, 1.0, -0.5, 0.5)
-    config = SolverConfig(backend=name, fast_path=False)
-    expected = ConstrainedLaw(law, constraints, SolverConfig(backend="daqp", fast_path=False)) \
-        if name != "daqp" else None
-    try:
-        result = ConstrainedLaw(law, constraints, config).solve(np.array([3.0, 1.0]))
-    except Exception as exc:  # a broken plugin must not break the listing
-        return f"failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-    if name in CLOSED_FORMS:
-        return None
-    if result.status is not Status.SOLVED:
-        return f"status {result.status.value} on a test problem (solver said {result.raw_status!r})"
-    if expected is not None:
-        try:
-            reference = expected.solve(np.array([3.0, 1.0])).U
-        except Exception:
-            return None
-        error = float(np.max(np.abs(result.U - reference)))
-        if error > tolerance(name).exact:
-            return f"off by {error:.2g} on a test problem"
-    return None

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 import platform
 from collections.abc import Sequence
 from importlib import metadata
@@ -13,9 +15,11 @@ from typing import Any
 
 import numpy as np
 
+from .errors import CPSMCError
 from .simulate import SimulationResult
 
-__all__ = ["write_trajectory", "write_json", "write_table", "versions", "trajectory_arrays"]
+__all__ = ["write_trajectory", "write_json", "write_table", "versions", "trajectory_arrays", "atomic_write_text",
+           "atomic_write_bytes", "check_out_dir"]
 
 
 #: The QP solver and peer packages whose versions benchmark results record.
@@ -31,6 +35,42 @@ def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
             out[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
             out[package] = "not installed"
+    return out
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename:
+    a kill leaves the old file or the new one, never a cut one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(temporary, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        temporary.replace(path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path: Path, text: str) -> Path:
+    """:func:`atomic_write_bytes` of UTF-8 text."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def check_out_dir(out: Path, option: str = "--out") -> Path:
+    """Refuse an output folder that is an existing file, before any work is done."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CPSMCError(f"{option} {out} is an existing file; give a folder (it is created if missing)")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise CPSMCError(f"{option} {out}: {parent} is a file, so the folder cannot be created")
+            break
     return out
 
 
@@ -53,12 +93,14 @@ def write_trajectory(result: SimulationResult, directory: Path, stem: str = "tra
     the last row has no input or delay)."""
     directory.mkdir(parents=True, exist_ok=True)
     npz = directory / f"{stem}.npz"
-    np.savez_compressed(npz, **trajectory_arrays(result))  # type: ignore[arg-type]
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **trajectory_arrays(result))  # type: ignore[arg-type]
+    atomic_write_bytes(npz, buffer.getvalue())
     n, m = result.x.shape[1], result.u.shape[1]
     header = (["k", "t"] + [f"x{i + 1}" for i in range(n)] + [f"s{i + 1}" for i in range(m)]
               + [f"u{i + 1}" for i in range(m)] + ["delay_lumped", "delay_applied"])
     path = directory / f"{stem}.csv"
-    with path.open("w", newline="") as handle:
+    with io.StringIO(newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(header)
         for k in range(result.steps + 1):
@@ -70,6 +112,7 @@ def write_trajectory(result: SimulationResult, directory: Path, stem: str = "tra
             else:
                 row += [""] * (m + 2)
             writer.writerow(row)
+        atomic_write_text(path, handle.getvalue())
     return [npz, path]
 
 
@@ -90,9 +133,7 @@ def _jsonable(value: Any) -> Any:
 
 def write_json(path: Path, data: dict[str, Any]) -> Path:
     """Write ``data`` as indented JSON (NaN and inf become null)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_jsonable(data), indent=2) + "\n", encoding="utf-8")
-    return path
+    return atomic_write_text(path, json.dumps(_jsonable(data), indent=2) + "\n")
 
 
 def _format(value: Any) -> str:
@@ -108,13 +149,14 @@ def write_table(directory: Path, stem: str, header: Sequence[str],
     """Write ``{stem}.csv`` (full precision) and ``{stem}.md`` (4 significant digits)."""
     directory.mkdir(parents=True, exist_ok=True)
     csv_path = directory / f"{stem}.csv"
-    with csv_path.open("w", newline="") as handle:
+    with io.StringIO(newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(header)
         for row in rows:
             writer.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v for v in row])
+        atomic_write_text(csv_path, handle.getvalue())
     md_path = directory / f"{stem}.md"
     lines = ["| " + " | ".join(_format(h) for h in header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(_format(v) for v in row) + " |" for row in rows]
-    md_path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    atomic_write_text(md_path, "\n".join(lines) + "\n")
     return [csv_path, md_path]

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_vector, positive_float, positive_int
+from ._validation import as_vector, positive_float, positive_int, read_text
 from .channel import COMPOSITIONS, DelayChain, DelayTrace, Network
 from .constrained import SolverConfig
 from .controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller, PSMCLaw
@@ -136,6 +136,22 @@ class Scenario:
             if law is not None and law != self.law:
                 controller = controller.with_law(law)
         return controller
+
+    def check_solver(self) -> None:
+        """Set the solver up once, so that a missing package or an option the solver
+        rejects is reported now, naming ``[solver]``, and not at the first solve.
+
+        Raises
+        ------
+        ScenarioError
+            For options the backend does not take.
+        BackendNotFound
+            If the backend's package is not installed.
+        """
+        if self.constraints is None:
+            return
+        with _context(self.source, "solver"):
+            self.controller().planner()
 
     def paper_controllers(self) -> dict[str, Controller]:
         """PSMC, #1 and #2 on this scenario's model, surface, horizons and weights."""
@@ -256,10 +272,7 @@ def load_scenario(path: str | Path, *, need_channel: bool = True) -> Scenario:
         For a missing file, invalid TOML, or any invalid key, naming file and key.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror}") from exc
+    text = read_text(path, "scenario file", ScenarioError)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from cpsmc import BackendNotFound, ProblemError
-from cpsmc.backends import installed_backends, make_backend, parse_backend, tolerance
+from cpsmc.backends import make_backend, parse_backend, tolerance
+from cpsmc.probe import installed_backends
 from cpsmc.backends.base import KEYWORDS, status_from_text
 from cpsmc.backends.casadi_ import PLUGINS, UNIFIED_STATUS
 from cpsmc.constrained import ConstrainedLaw, SolverConfig

@@ -25,12 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import BackendNotFound, ProblemError
+from ..errors import CPSMCError, ProblemError
 from ..qp import SequenceQP
-from .base import Backend, QPStep, RawSolution
+from .base import Backend, QPStep, RawSolution, first_line
 
 __all__ = ["Backend", "QPStep", "RawSolution", "Tolerance", "TOLERANCES", "FAMILIES",
-           "make_backend", "parse_backend", "tolerance", "installed_backends", "BackendInfo"]
+           "make_backend", "parse_backend", "tolerance"]
 
 #: family -> (module, class, pip extra, needs an argument after ":")
 FAMILIES: dict[str, tuple[str, str, str | None, bool]] = {
@@ -135,57 +135,13 @@ def make_backend(name: str, qp: SequenceQP, options: dict[str, Any] | None = Non
     module = importlib.import_module(f"{__name__}.{module_name}")
     cls = getattr(module, class_name)
     if not needs_argument:
-        return cls(qp, options)
-    keyword = "solver" if family == "qpsolvers" else "plugin"
-    return cls(qp, options, **{keyword: argument})
-
-
-@dataclass(frozen=True)
-class BackendInfo:
-    """One line of ``cpsmc backends``."""
-
-    name: str
-    usable: bool
-    detail: str
-
-
-def _candidates() -> list[str]:
-    names = ["closed-form", "closed-form-clip", "osqp", "daqp"]
+        argument_keywords: dict[str, str] = {}
+    else:
+        argument_keywords = {"solver" if family == "qpsolvers" else "plugin": argument}
     try:
-        import qpsolvers
-
-        names += [f"qpsolvers:{solver}" for solver in sorted(qpsolvers.available_solvers)]
-    except ImportError:
-        names.append("qpsolvers:*")
-    try:
-        import casadi
-
-        from .casadi_ import PLUGINS
-
-        for plugin in PLUGINS:
-            if casadi.has_conic(plugin):
-                names += [f"casadi:{plugin}", f"casadi-opti:{plugin}"]
-    except ImportError:
-        names += ["casadi:*", "casadi-opti:*"]
-    return names
-
-
-def installed_backends() -> list[BackendInfo]:
-    """Every backend cpsmc knows, with whether it is installed and solves a small
-    constrained test problem to its tolerance."""
-    from ..constrained import probe_backend
-
-    out = []
-    for name in _candidates():
-        if name.endswith(":*"):
-            extra = FAMILIES[name.split(":")[0]][2]
-            out.append(BackendInfo(name, False, f"not installed: pip install \"cpsmc[{extra}]\""))
-            continue
-        try:
-            error = probe_backend(name)
-        except BackendNotFound as exc:
-            out.append(BackendInfo(name, False, str(exc)))
-            continue
-        out.append(BackendInfo(name, error is None, "ok" if error is None else error))
-    return out
-
+        return cls(qp, options, **argument_keywords)
+    except CPSMCError:
+        raise
+    except Exception as exc:  # a solver's own error at set-up, reported before any solve
+        raise ProblemError(f"backend {name!r} failed to set up with options {options or {}}: "
+                           f"{type(exc).__name__}: {first_line(exc)}") from exc

@@ -13,10 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import BackendNotFound
+from ..errors import BackendNotFound, ProblemError
 from ..qp import SequenceQP, Status
 
-__all__ = ["Backend", "QPStep", "RawSolution", "require", "silenced_stdout", "status_from_text", "KEYWORDS"]
+__all__ = ["Backend", "QPStep", "RawSolution", "require", "silenced_stdout", "status_from_text", "KEYWORDS",
+           "check_options", "first_line"]
 
 
 @dataclass(eq=False, slots=True)
@@ -120,6 +121,40 @@ def status_from_text(raw: Any) -> Status | None:
         if word in text:
             return status
     return None
+
+
+def first_line(exc: BaseException) -> str:
+    """The first non-empty line of an exception's message (solver errors run long)."""
+    for line in str(exc).splitlines():
+        if line.strip():
+            return line.strip()
+    return type(exc).__name__
+
+
+def check_options(options: dict[str, Any], defaults: dict[str, Any], solver: str) -> None:
+    """Check solver options against the solver's own settings and their defaults' types:
+    an unknown name (with the closest known ones) or a value of the wrong type is a
+    :class:`ProblemError` naming the option, raised before any solve."""
+    import difflib
+
+    for key, value in options.items():
+        if key not in defaults:
+            close = difflib.get_close_matches(key, list(defaults), n=3)
+            hint = f"did you mean {', '.join(repr(c) for c in close)}? " if close else ""
+            raise ProblemError(f"options: {solver} has no setting {key!r}; {hint}its settings are "
+                               f"{', '.join(sorted(defaults))}")
+        default = defaults[key]
+        if isinstance(default, (bool, int, np.integer)) and not isinstance(default, float):
+            ok = isinstance(value, (bool, int, np.integer))
+            kind = "an integer (or true/false)"
+        elif isinstance(default, (float, np.floating)):
+            ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            kind = "a number"
+        else:  # enumerations and strings: the solver checks the word
+            ok = isinstance(value, (str, int)) and not isinstance(value, bool)
+            kind = "a name or a code"
+        if not ok:
+            raise ProblemError(f"options: {solver} setting {key} = {value!r} must be {kind}")
 
 
 def require(module: str, extra: str) -> Any:

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import BackendNotFound, ProblemError
 from ..qp import SequenceQP, Status
 from . import daqp_
 from .base import Backend, QPStep, RawSolution, require, silenced_stdout, status_from_text
@@ -80,16 +81,13 @@ class CasadiConic(Backend):
         n = qp.n_variables
         self._H = ca.DM(np.array(qp.P))
         self._A = ca.DM(np.array(qp.A[n:]))
+        _require_plugin(ca, plugin)
         try:
             with silenced_stdout():
                 self._solver = ca.conic("cpsmc_qp", plugin, {"h": self._H.sparsity(), "a": self._A.sparsity()},
                                         _options(plugin, self.options))
         except RuntimeError as exc:
-            from ..errors import BackendNotFound
-
-            raise BackendNotFound(
-                f"CasADi cannot load the conic plugin {plugin!r}: {str(exc).splitlines()[-1]}"
-            ) from exc
+            raise _set_up_error(plugin, self.options, exc) from None
 
     def solve(self, step: QPStep) -> RawSolution:
         n = self.qp.n_variables
@@ -123,6 +121,7 @@ class CasadiOpti(Backend):
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "") -> None:
         super().__init__(qp, options)
         ca = require("casadi", "casadi")
+        _require_plugin(ca, plugin)
         self.name = f"casadi-opti:{plugin}"
         self._chatty = plugin == "osqp"
         c, m, M = qp.constraints, qp.m, qp.M
@@ -145,14 +144,12 @@ class CasadiOpti(Backend):
                 # the solver is created at the first call: make it here, banner and all
                 try:
                     self._function(np.zeros(m * M), np.zeros(m), np.zeros(m * M))
-                except RuntimeError:
-                    pass  # a failure on this dummy problem is reported by the real solves
+                except RuntimeError as exc:
+                    if _option_problem(exc) is not None:
+                        raise
+                    # any other failure on this dummy problem is reported by the real solves
         except RuntimeError as exc:
-            from ..errors import BackendNotFound
-
-            raise BackendNotFound(
-                f"CasADi cannot build an Opti problem with plugin {plugin!r}: {str(exc).splitlines()[-1]}"
-            ) from exc
+            raise _set_up_error(plugin, self.options, exc) from None
 
     def solve(self, step: QPStep) -> RawSolution:
         start = step.closed_form if step.warm_start is None else step.warm_start
@@ -166,6 +163,27 @@ class CasadiOpti(Backend):
             return RawSolution(None, Status.ERROR, str(exc).splitlines()[-1])
         status = Status.SOLVED if np.all(np.isfinite(x)) else Status.ERROR
         return RawSolution(x, status, "derived by cpsmc")
+
+
+def _require_plugin(ca: Any, plugin: str) -> None:
+    if not ca.has_conic(plugin):
+        raise BackendNotFound(f"CasADi has no conic plugin {plugin!r} in this build (known: "
+                              f"{', '.join(p for p in PLUGINS if ca.has_conic(p))})")
+
+
+def _option_problem(exc: RuntimeError) -> str | None:
+    """The line of a CasADi error that says an option is unknown or of the wrong type."""
+    for line in str(exc).splitlines():
+        if any(word in line for word in ("Unknown option", "Illegal type", "Not recognised", "not recognized")):
+            return line.split(": ", 1)[-1].strip() if ".cpp:" in line else line.strip()
+    return None
+
+
+def _set_up_error(plugin: str, options: dict[str, Any], exc: RuntimeError) -> Exception:
+    problem = _option_problem(exc)
+    if problem is not None:
+        return ProblemError(f"options: CasADi's {plugin} rejected {options}: {problem}")
+    return BackendNotFound(f"CasADi cannot set up the conic plugin {plugin!r}: {str(exc).splitlines()[-1]}")
 
 
 def _bounded(opti: Any, lower: float, expression: Any, upper: float) -> None:

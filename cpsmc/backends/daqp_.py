@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..qp import SequenceQP, Status
-from .base import Backend, QPStep, RawSolution, require
+from .base import Backend, QPStep, RawSolution, check_options, require
 
 __all__ = ["DAQPBackend", "STATUS_MAP"]
 
@@ -42,6 +42,8 @@ class DAQPBackend(Backend):
         daqp = require("daqp", "daqp")
         n = qp.n_variables
         self._model = daqp.Model()
+        # DAQP ignores settings it does not know: check them against its own list
+        check_options(self.options, dict(self._model.settings), "DAQP")
         lower, upper = qp.bounds(np.zeros(qp.m))
         # DAQP works on views of the buffers it is given: keep every one alive here
         self._buffers: tuple[np.ndarray, ...] = (

@@ -16,10 +16,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse
 
+from ..errors import ProblemError
 from ..qp import SequenceQP, Status
-from .base import Backend, QPStep, RawSolution, require, silenced_stdout
+from .base import Backend, QPStep, RawSolution, check_options, first_line, require, silenced_stdout
 
-__all__ = ["OSQPBackend", "STATUS_MAP", "DEFAULT_SETTINGS"]
+__all__ = ["OSQPBackend", "STATUS_MAP", "DEFAULT_SETTINGS", "osqp_settings"]
 
 #: OSQP ``info.status_val`` -> Status (osqp >= 1.0, ``osqp.SolverStatus``).
 STATUS_MAP: dict[int, Status] = {
@@ -48,6 +49,13 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 }
 
 
+def osqp_settings(osqp: Any) -> dict[str, Any]:
+    """OSQP's own settings with their default values (from its C defaults)."""
+    settings = osqp.ext_builtin.OSQPSettings()
+    osqp.ext_builtin.osqp_set_default_settings(settings)
+    return {name: getattr(settings, name) for name in dir(settings) if not name.startswith("_")}
+
+
 class OSQPBackend(Backend):
     name = "osqp"
     warm_starts = True
@@ -55,13 +63,22 @@ class OSQPBackend(Backend):
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None) -> None:
         super().__init__(qp, options)
         osqp = require("osqp", "osqp")
+        try:
+            known = osqp_settings(osqp)
+        except AttributeError:  # another build of osqp: its setup checks the names
+            known = None
+        if known is not None:
+            check_options(self.options, known, "OSQP")
         self._solver = osqp.OSQP()
         n = qp.n_variables
         lower, upper = qp.bounds(np.zeros(qp.m))
-        self._solver.setup(
-            scipy.sparse.csc_matrix(np.triu(qp.P)), np.zeros(n), scipy.sparse.csc_matrix(qp.A),
-            lower, upper, **{**DEFAULT_SETTINGS, **self.options},
-        )
+        try:
+            self._solver.setup(
+                scipy.sparse.csc_matrix(np.triu(qp.P)), np.zeros(n), scipy.sparse.csc_matrix(qp.A),
+                lower, upper, **{**DEFAULT_SETTINGS, **self.options},
+            )
+        except (ValueError, TypeError) as exc:
+            raise ProblemError(f"options: OSQP rejected the settings {self.options}: {first_line(exc)}") from None
 
     def solve(self, step: QPStep) -> RawSolution:
         self._solver.update(q=step.q, l=step.lower, u=step.upper)

@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 import scipy.sparse
 
-from ..errors import BackendNotFound
+from ..errors import BackendNotFound, ProblemError
 from ..qp import SequenceQP, Status
 from . import osqp_
-from .base import Backend, QPStep, RawSolution, require, silenced_stdout, status_from_text
+from .base import Backend, QPStep, RawSolution, first_line, require, silenced_stdout, status_from_text
 
 __all__ = ["QpsolversBackend", "DEFAULT_OPTIONS", "status_from_extras"]
 
@@ -86,6 +86,15 @@ class QpsolversBackend(Backend):
         self._P = scipy.sparse.csc_matrix(qp.P) if sparse else np.array(qp.P)
         self._G = scipy.sparse.csc_matrix(G) if sparse else G
         self._settings = {**DEFAULT_OPTIONS.get(solver, {}), **self.options}
+        if self.options:
+            # qpsolvers hands options to the solver as keywords: a name or type it does not
+            # take raises on the first solve, so make that solve now, on this problem
+            lower, upper = qp.bounds(np.zeros(qp.m))
+            zero = np.zeros(qp.n_variables)
+            try:
+                self.solve(QPStep(zero, lower, upper, np.zeros(qp.m), zero))
+            except (TypeError, ValueError, AttributeError) as exc:
+                raise ProblemError(f"options: qpsolvers' {solver} rejected {self.options}: {first_line(exc)}") from None
 
     def solve(self, step: QPStep) -> RawSolution:
         qpsolvers = self._qpsolvers
