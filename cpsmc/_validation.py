@@ -10,15 +10,29 @@ import numpy as np
 from .errors import ProblemError
 
 
+def float_array(value: Any, name: str, what: str = "an array of numbers", error: type[ProblemError] = ProblemError) -> np.ndarray:
+    """``value`` as a float array copy, refusing what only looks like numbers: strings
+    (``"0.01"``, which numpy would convert), booleans and ragged lists."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be {what}; got {value!r}") from None
+    if array.dtype.kind == "O":  # mixed Python objects: accept real numbers only
+        flat = array.reshape(-1)
+        if not all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+                   for v in flat):
+            raise error(f"{name} must be {what}; got {value!r}")
+    elif array.dtype.kind not in "iuf":
+        raise error(f"{name} must be {what}; got {value!r}")
+    return np.array(array, dtype=float)
+
+
 def as_matrix(value: Any, name: str, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
     """Return ``value`` as a finite 2-D float copy, or raise :class:`ProblemError`.
 
     ``shape`` may hold ``None`` for a free dimension.
     """
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} must be a matrix of numbers; got {value!r}") from exc
+    array = float_array(value, name, "a matrix of numbers")
     if array.ndim == 1 and shape is not None and shape[1] == 1:
         array = array.reshape(-1, 1)
     if array.ndim != 2:
@@ -37,10 +51,7 @@ def as_matrix(value: Any, name: str, shape: tuple[int | None, int | None] | None
 
 def as_vector(value: Any, name: str, length: int | None = None) -> np.ndarray:
     """Return ``value`` as a finite 1-D float copy, or raise :class:`ProblemError`."""
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} must be a vector of numbers; got {value!r}") from exc
+    array = float_array(value, name, "a vector of numbers")
     if array.ndim == 0:
         array = array.reshape(1)
     if array.ndim != 1:
@@ -71,13 +82,10 @@ def positive_int(value: Any, name: str, minimum: int = 1,
 
 
 def positive_float(value: Any, name: str) -> float:
-    """Return ``value`` as a finite float > 0."""
-    if isinstance(value, bool):
+    """Return ``value`` as a finite float > 0 (a string such as ``"0.01"`` is refused)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ProblemError(f"{name} must be a positive number; got {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} must be a positive number; got {value!r}") from exc
+    number = float(value)
     if not np.isfinite(number) or number <= 0:
         raise ProblemError(f"{name} = {value} but must be a finite number > 0")
     return number

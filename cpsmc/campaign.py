@@ -58,6 +58,7 @@ from .campaign_report import write_report
 from .controller import Controller
 from .errors import BackendNotFound, CPSMCError, CPSMCWarning
 from .output import SOLVER_PACKAGES, atomic_write_text, versions, write_json
+from .plotting import check_format
 from ._validation import read_text
 from .scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario, to_toml
 
@@ -628,7 +629,7 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
 
 def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: int = 1,
                  dask: str | Any | None = None, resume: bool = False, report: bool = True,
-                 stop_after: int | None = None) -> Path:
+                 stop_after: int | None = None, fmt: str = "png") -> Path:
     """Run every chunk of a campaign and write the dataset into ``out``.
 
     Parameters
@@ -652,6 +653,8 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
         Write the report (:func:`cpsmc.campaign_report.write_report`) at the end.
     stop_after : int, optional
         Stop after this many chunks (to test interruption and resume).
+    fmt : {"png", "pdf", "svg"}
+        Format of the report's figures.
 
     Returns
     -------
@@ -667,9 +670,10 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
     CampaignInterrupted
         On SIGINT or SIGTERM: in-flight chunks are dropped, finished ones are on disk.
     """
+    check_format(fmt)
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
-        raise CampaignError(f"--out {out} is a file; give a folder")
+        raise CampaignError(f"--out {out} is an existing file; give a folder")
     client, own_client = _dask_client(dask) if dask is not None else (None, False)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -702,7 +706,7 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
         if own_client:
             client.close()
     if report and stop_after is None:
-        write_report(out)
+        write_report(out, fmt)
     return out
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from .campaign_data import METRIC_COLUMNS, load_table
 from .output import atomic_write_text, write_table
+from .plotting import check_format, save_figure
 
 __all__ = ["aggregate", "wilson_interval", "write_report", "SUMMARY_METRICS"]
 
@@ -81,8 +82,10 @@ def _fmt(value: float, digits: int = 3) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
 
 
-def write_report(out: str | os.PathLike[str]) -> list[Path]:
-    """Write ``summary.csv``, ``summary.md`` and the plots of a campaign folder."""
+def write_report(out: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
+    """Write ``summary.csv``, ``summary.md`` and the plots (in format ``fmt``: png, pdf
+    or svg) of a campaign folder."""
+    check_format(fmt)
     out = Path(out)
     table = load_table(out)
     records = aggregate(table)
@@ -100,17 +103,19 @@ def write_report(out: str | os.PathLike[str]) -> list[Path]:
                        + ("" if r[m + ":n"] == r["runs"] else f" (finite in {r[m + ':n']})"))
         rows.append(row)
     written += write_table(out, "summary", md_header, rows)
-    written += _plots(out, records, axes, table)
+    written += _plots(out, records, axes, table, fmt)
     atomic_write_text(out / "report.json", json.dumps({"records": len(records),
                                                       "files": [p.name for p in written]}, indent=2) + "\n")
     return written
 
 
-def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dict[str, np.ndarray]) -> list[Path]:
+def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dict[str, np.ndarray],
+           fmt: str) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     paths = []
     numeric = [a for a in axes if all(isinstance(r[a], (int, float, np.integer, np.floating)) for r in records)]
@@ -126,7 +131,8 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
         for key, group in groups.items():
             group = sorted(group, key=lambda r: r[x_axis])
             xs = np.array([float(r[x_axis]) for r in group])
-            label = " / ".join(str(k) for k in key)
+            # every other axis by name and value, so that each line says which point it is
+            label = ", ".join([str(key[0]), str(key[1])] + [f"{o} = {v}" for o, v in zip(others, key[2:], strict=True)])
             for ax, (metric, title) in zip(axs, panels, strict=True):
                 if metric == "p_nonconvergence":
                     y = np.array([r[metric] for r in group])
@@ -140,14 +146,19 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
                 yerr = [np.maximum(np.nan_to_num(low), 0.0), np.maximum(np.nan_to_num(high), 0.0)]
                 ax.errorbar(xs, y, yerr=yerr, marker="o", capsize=3, label=label)
                 ax.set_ylabel(title, fontsize=8)
-        axs[0].legend(fontsize=6, ncol=2)
+        invariance = np.array([r["delay_invariance:mean"] for r in records], dtype=float)
+        positive = invariance[np.isfinite(invariance)]
+        if positive.size and np.all(positive > 0):
+            axs[-1].set_yscale("log")  # from 1e-11 (exact) to O(1): only a log axis shows both
+        elif positive.size:
+            axs[-1].set_yscale("symlog", linthresh=1e-12)
+        axs[0].legend(fontsize=6, ncol=2, title=f"x axis: {x_axis}", title_fontsize=6)
         axs[-1].set_xlabel(x_axis)
+        if all(isinstance(r[x_axis], (int, np.integer)) for r in records):
+            axs[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
         fig.suptitle("mean with 95% CI (Wilson for the probability)", fontsize=9)
         fig.tight_layout()
-        path = out / "metrics_vs_axis.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, out / f"metrics_vs_axis.{fmt}"))
     # distributions per point and controller
     fig, axs = plt.subplots(1, 2, figsize=(11, 4))
     labels, tv, settle = [], [], []
@@ -165,10 +176,7 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
     for ax in axs:
         ax.tick_params(labelsize=6)
     fig.tight_layout()
-    path = out / "distributions.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    paths.append(save_figure(fig, out / f"distributions.{fmt}"))
     return paths
 
 

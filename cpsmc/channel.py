@@ -24,7 +24,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._validation import positive_int
+from ._validation import float_array, positive_int
 from .errors import ChannelError, TraceError
 
 __all__ = [
@@ -144,10 +144,7 @@ class DelayChain:
         object.__setattr__(self, "tau_max", tau_max)
         object.__setattr__(self, "rho_max", rho_max)
         n_states = tau_max + rho_max + 1
-        try:
-            P = np.array(self.P, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ChannelError(f"{self.name} must be a matrix of numbers; got {self.P!r}") from exc
+        P = float_array(self.P, self.name, "a matrix of numbers", ChannelError)
         if P.shape != (n_states, n_states):
             raise ChannelError(
                 f"{self.name} has shape {P.shape} but must be ({n_states}, {n_states}) "

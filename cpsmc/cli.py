@@ -1,7 +1,10 @@
-"""The ``cpsmc`` command: ``simulate``, ``reproduce``, ``backends``, ``bench``, ``fit-channel``.
+"""The ``cpsmc`` command: ``simulate``, ``reproduce``, ``backends``, ``bench``, ``campaign``,
+``study``, ``fit-channel``.
 
 Errors in the input (scenario, delay file, arguments) are reported as one line
-``cpsmc: error: ...`` with exit status 2, before any simulation runs.
+``cpsmc: error: ...`` with exit status 2, before any simulation runs; warnings as
+``cpsmc: warning: ...`` lines. A campaign stopped by Ctrl-C or SIGTERM keeps its
+finished chunks, says how to resume, and exits with ``128 + signal``.
 """
 
 from __future__ import annotations
@@ -9,42 +12,62 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from . import __version__
-from .errors import CPSMCError, TraceError
+from ._validation import read_text
+from .errors import CPSMCError, CPSMCWarning, TraceError
+from .output import check_out_dir
 
 __all__ = ["main"]
 
 
-def _read_delays(path: str) -> np.ndarray:
-    """One integer per line (blank lines and ``#`` comments ignored)."""
-    try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
-    except OSError as exc:
-        raise TraceError(f"--delays: cannot read {path}: {exc.strerror}") from exc
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+
+
+def _read_delays(path: str, option: str = "--delays") -> np.ndarray:
+    """One integer per line, digits only (blank lines and ``#`` comments ignored);
+    ``option`` names the argument in error messages."""
+    lines = read_text(Path(path), f"{option}: delay file", TraceError).splitlines()
     values = []
     for number, line in enumerate(lines, start=1):
         text = line.split("#", 1)[0].strip()
         if not text:
             continue
-        try:
-            values.append(int(text))
-        except ValueError:
-            raise TraceError(f"--delays: {path}, line {number}: {text!r} is not an integer") from None
+        if not _INTEGER.fullmatch(text):  # int() would also take "1_0" as 10
+            raise TraceError(f"{option}: {path}, line {number}: {text!r} is not an integer (digits only)")
+        values.append(int(text))
     if not values:
-        raise TraceError(f"--delays: {path} holds no delay")
+        raise TraceError(f"{option}: {path} holds no delay")
     return np.array(values, dtype=np.int64)
+
+
+def _solver_warning(solver: dict[str, Any] | None) -> str | None:
+    """A warning line when some solves of a run did not succeed, else None."""
+    if not solver:
+        return None
+    statuses = solver.get("statuses", {})
+    failed = {status: count for status, count in statuses.items() if status != "solved" and count}
+    if not failed:
+        return None
+    counts = ", ".join(f"{count} {status}" for status, count in failed.items())
+    return (f"{sum(failed.values())} of {solver.get('sequences', 0)} solves did not succeed ({counts}); "
+            f"the fallback was taken {solver.get('fallbacks', 0)} times (see summary.json, solver)")
 
 
 def _simulate(args: argparse.Namespace) -> int:
     from .channel import DelayTrace
     from .output import SOLVER_PACKAGES, versions, write_json, write_trajectory
     from .scenario import load_scenario, resolve_seed
+
+    out = check_out_dir(Path(args.out))
     trace = None
     if args.delays is not None:
         delays = _read_delays(args.delays)
@@ -70,11 +93,16 @@ def _simulate(args: argparse.Namespace) -> int:
         if scenario.constraints is None:
             raise CPSMCError(f"--backend {args.backend}: {args.scenario} has no [constraints] table to solve against")
         scenario = scenario.with_backend(args.backend)
-    controller = scenario.controller()  # builds the solver: a missing package is reported here
+    scenario.check_solver()  # a missing package or a rejected option is reported here
+    controller = scenario.controller()
 
-    out = Path(args.out)
     result = scenario.simulate(controller, trace=trace, rng=seed)
     written = write_trajectory(result, out)
+    if args.plot:
+        from .plotting import plot_run
+
+        written.append(plot_run(result, out / f"trajectory.{args.format}",
+                                title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}"))
     summary = {
         "controller": result.controller,
         "seed": seed,
@@ -85,9 +113,13 @@ def _simulate(args: argparse.Namespace) -> int:
         "scenario": scenario.to_dict(),
         "versions": versions(SOLVER_PACKAGES if scenario.constraints is not None else ()),
     }
+    # last: a summary.json that exists means the run's files are complete
     written.append(write_json(out / "summary.json", summary))
     for path in written:
         print(f"wrote {path}", file=sys.stderr)
+    warning = _solver_warning(result.solver)
+    if warning is not None:
+        print(f"cpsmc: warning: {warning}", file=sys.stderr)
     metrics = result.metrics
     print(f"{result.controller}: settling {metrics.settling_time:.3g} s, reach {metrics.reach_time:.3g} s, "
           f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}")
@@ -98,11 +130,14 @@ def _reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce, reproduce_constrained
     from .scenario import load_scenario, paper_scenario_path
 
+    out = check_out_dir(Path(args.out))
     scenario = load_scenario(args.scenario or paper_scenario_path(constrained=args.constrained))
-    out = Path(args.out)
     if args.constrained:
+        if args.backend is not None:
+            scenario = scenario.with_backend(args.backend)
+        scenario.check_solver()
         summary = reproduce_constrained(out, seed=args.seed, scenario=scenario, steps=args.steps,
-                                        backend=args.backend, report=lambda line: print(line, file=sys.stderr))
+                                        report=lambda line: print(line, file=sys.stderr), fmt=args.format)
         print(f"first PSMC input: {summary['first_input_PSMC']}")
         print((out / "constrained_metrics.md").read_text(), end="")
         print(f"results in {out}")
@@ -110,7 +145,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     if args.backend is not None:
         raise CPSMCError("--backend goes with --constrained")
     summary = reproduce(out, seed=args.seed, scenario=scenario, steps=args.steps,
-                        report=lambda line: print(line, file=sys.stderr), extra_seeds=args.seeds)
+                        report=lambda line: print(line, file=sys.stderr), extra_seeds=args.seeds, fmt=args.format)
     for verdict in summary["verdicts"]:
         mark = "holds        " if verdict["holds"] else "does not hold"
         print(f"[{mark}] {verdict['claim']}: {verdict['measured']}")
@@ -123,7 +158,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 def _fit_channel(args: argparse.Namespace) -> int:
     from .channel import fit_delay_chain
 
-    trace = _read_delays(args.trace)
+    trace = _read_delays(args.trace, option="trace")
     estimate = fit_delay_chain(trace, args.tau_max, args.rho_max, pseudocount=args.pseudocount,
                                name=f"trace {args.trace}")
     rows = ",\n     ".join("[" + ", ".join(f"{p:.6g}" for p in row) + "]" for row in estimate.P)
@@ -152,7 +187,7 @@ def _bench(args: argparse.Namespace) -> int:
     from .bench import run_solver_benchmark
 
     backends = [name.strip() for name in args.backends.split(",")] if args.backends else None
-    out = Path(args.out)
+    out = check_out_dir(Path(args.out))
     run_solver_benchmark(out, quick=args.quick, backends=backends, peers=not args.no_peers,
                          report=lambda line: print(line, file=sys.stderr))
     print((out / "results.md").read_text(), end="")
@@ -161,37 +196,43 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    from .campaign import load_spec, run_campaign
+    from .campaign import load_spec
     from .campaign_report import write_report
 
     if args.spec == "report":
         if args.directory is None:
             raise CPSMCError("cpsmc campaign report DIR: give the campaign folder")
-        for path in write_report(Path(args.directory)):
+        for path in write_report(Path(args.directory), args.format):
             print(f"wrote {path}", file=sys.stderr)
         print((Path(args.directory) / "summary.md").read_text(), end="")
         return 0
+    if args.directory is not None:
+        raise CPSMCError(f"cpsmc campaign SPEC.toml --out DIR: unexpected argument {args.directory!r}")
     if args.out is None:
         raise CPSMCError("cpsmc campaign SPEC.toml --out DIR: --out is required")
-    if args.workers > 1 and args.dask:
-        raise CPSMCError("--workers and --dask exclude each other: give one")
-    spec = load_spec(args.spec)  # every check before any run
-    out = run_campaign(spec, Path(args.out), workers=args.workers, dask=args.dask, resume=args.resume)
-    print((out / "summary.md").read_text(), end="")
-    print(f"results in {out}")
-    return 0
+    return _run(load_spec(args.spec), args, f"cpsmc campaign {args.spec}")
 
 
 def _study(args: argparse.Namespace) -> int:
-    from .campaign import load_spec, run_campaign
-    from .studies import STUDIES, study_path
+    from .campaign import load_spec
+    from .studies import study_path
 
-    if args.name not in STUDIES:
-        raise CPSMCError(f"study {args.name!r} is not one of {', '.join(STUDIES)}")
+    return _run(load_spec(study_path(args.name)), args, f"cpsmc study {args.name}")
+
+
+def _run(spec: Any, args: argparse.Namespace, command: str) -> int:
+    """Run a campaign for ``campaign`` and ``study``; an interrupt keeps what is done."""
+    from .campaign import CampaignInterrupted, run_campaign
+
     if args.workers > 1 and args.dask:
         raise CPSMCError("--workers and --dask exclude each other: give one")
-    out = run_campaign(load_spec(study_path(args.name)), Path(args.out), workers=args.workers, dask=args.dask,
-                       resume=args.resume)
+    out = check_out_dir(Path(args.out))
+    try:
+        out = run_campaign(spec, out, workers=args.workers, dask=args.dask, resume=args.resume, fmt=args.format)
+    except CampaignInterrupted as stop:
+        print(f"cpsmc: interrupted: {stop.done} of {stop.total} chunks are done and kept in {stop.out}; "
+              f"finish with: {command} --out {args.out} --resume", file=sys.stderr)
+        return 128 + stop.signal_number
     print((out / "summary.md").read_text(), end="")
     print(f"results in {out}")
     return 0
@@ -199,13 +240,20 @@ def _study(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and tests)."""
+    from .plotting import FORMATS
+    from .studies import STUDIES
+
     parser = argparse.ArgumentParser(
         prog="cpsmc", description="Predictive sliding-mode control of networked systems "
         "with delay and packet dropout (Zhang et al., IEEE Access 2019).")
     parser.add_argument("--version", action="version", version=f"cpsmc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    formats = {"choices": FORMATS, "default": "png", "help": "figure format (default: %(default)s; pdf and svg "
+               "are vector figures)"}
 
-    sim = sub.add_parser("simulate", help="simulate one scenario file")
+    sim = sub.add_parser("simulate", help="simulate one scenario file",
+                         description="Simulate one scenario: writes trajectory.npz, trajectory.csv and, last, "
+                         "summary.json (its presence means the run is complete).")
     sim.add_argument("scenario", help="TOML scenario file (see docs/scenario.md)")
     sim.add_argument("--controller", choices=["psmc", "hold"], help="compensation (overrides [controller] kind)")
     sim.add_argument("--law", choices=["chattering-free", "classic"], help="reaching law (overrides [reaching] law)")
@@ -213,22 +261,29 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, help="seed of the delay and disturbance draws")
     sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
     sim.add_argument("--backend", help="QP backend (overrides [solver] backend; see cpsmc backends)")
-    sim.add_argument("--out", required=True, help="output folder")
+    sim.add_argument("--plot", action="store_true", help="also draw states, inputs, sliding variables and delays")
+    sim.add_argument("--format", **formats)
+    sim.add_argument("--out", required=True, help="output folder (created if missing)")
     sim.set_defaults(run=_simulate)
 
     rep = sub.add_parser("reproduce", help="reproduce the paper's Sec. IV study (Figs. 3-10)")
     rep.add_argument("--out", default="cpsmc-reproduce", help="output folder (default: %(default)s)")
     rep.add_argument("--seed", type=int, help="seed of the delay realization (default: the scenario's)")
     rep.add_argument("--steps", type=int, help="number of steps (default: the scenario's)")
-    rep.add_argument("--scenario", help="another scenario file with a [channel] table")
+    rep.add_argument("--scenario", help="another scenario file with a [channel] table (any n and m)")
     rep.add_argument("--seeds", type=int, default=0, metavar="K",
                      help="also judge the claims on K further seeds (default 0)")
     rep.add_argument("--constrained", action="store_true",
                      help="the example with |u| <= 40, |du| <= 20: closed form vs clipped vs QP")
     rep.add_argument("--backend", help="QP backend for --constrained (default: the scenario's)")
+    rep.add_argument("--format", **formats)
     rep.set_defaults(run=_reproduce)
 
-    bk = sub.add_parser("backends", help="list the QP backends, whether they are installed and usable")
+    bk = sub.add_parser("backends", help="list the QP backends, whether they are installed and usable",
+                        description="List every QP backend cpsmc knows. Each is probed on its own: it solves "
+                        "a small constrained PSMC problem, whose exact answer cpsmc computes by enumerating "
+                        "active sets, and is usable if its answer is within the tolerance in the 'exact to' "
+                        "column. Missing ones say which pip extra installs them.")
     bk.set_defaults(run=_backends)
 
     bench = sub.add_parser("bench", help="benchmarks")
@@ -240,31 +295,49 @@ def build_parser() -> argparse.ArgumentParser:
     solvers.add_argument("--no-peers", action="store_true", help="skip do-mpc and the rebuilt CasADi Opti")
     solvers.set_defaults(run=_bench)
 
+    def campaign_options(p: argparse.ArgumentParser, out_required: bool) -> None:
+        p.add_argument("--out", required=out_required, help="output folder (the dataset)")
+        p.add_argument("--workers", type=int, default=1, help="processes on this machine (default 1)")
+        p.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS instead "
+                       "(e.g. tcp://127.0.0.1:8786)")
+        p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out (the spec "
+                       "must be the one it was made with)")
+        p.add_argument("--format", **formats)
+
     camp = sub.add_parser("campaign", help="run a Monte Carlo campaign spec, or `campaign report DIR`")
     camp.add_argument("spec", help="campaign spec (TOML, see docs/campaigns.md), or the word report")
     camp.add_argument("directory", nargs="?", help="with report: the campaign folder")
-    camp.add_argument("--out", help="output folder")
-    camp.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    camp.add_argument("--dask", metavar="ADDRESS", help="run on a Dask scheduler at ADDRESS instead")
-    camp.add_argument("--resume", action="store_true", help="finish an interrupted campaign in --out")
+    campaign_options(camp, out_required=False)
     camp.set_defaults(run=_campaign)
 
-    study = sub.add_parser("study", help="run a shipped study (paper-claims, delay-bounds, "
-                                         "constrained-actuators, robustness)")
-    study.add_argument("name")
-    study.add_argument("--out", required=True)
-    study.add_argument("--workers", type=int, default=1)
-    study.add_argument("--dask", metavar="ADDRESS")
-    study.add_argument("--resume", action="store_true")
+    listing = "\n".join(f"  {name:23} {question}" for name, question in STUDIES.items())
+    study = sub.add_parser("study", help="run a shipped study (" + ", ".join(STUDIES) + ")",
+                           description=f"Run one of the shipped studies (docs/studies):\n{listing}",
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    study.add_argument("name", metavar="NAME", help="one of: " + ", ".join(STUDIES))
+    campaign_options(study, out_required=True)
     study.set_defaults(run=_study)
 
-    fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace")
+    fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace",
+                         description="Maximum-likelihood estimate of one link's transition matrix (paper (5)) "
+                         "from its observed equivalent delays; prints a [channel.ca]-style table.")
     fit.add_argument("trace", help="equivalent delay per step, one integer per line")
-    fit.add_argument("--tau-max", type=int, required=True)
-    fit.add_argument("--rho-max", type=int, required=True)
+    fit.add_argument("--tau-max", type=int, required=True, metavar="K",
+                     help="largest delay of a packet that arrives (the link's tau_max)")
+    fit.add_argument("--rho-max", type=int, required=True, metavar="K",
+                     help="most consecutive dropouts (the link's rho_max); states above tau_max are dropouts")
     fit.add_argument("--pseudocount", type=float, default=0.0, help="Laplace smoothing (default 0: MLE)")
     fit.set_defaults(run=_fit_channel)
     return parser
+
+
+def _show_warning(message: Any, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    """cpsmc's warnings as one ``cpsmc: warning:`` line (others as Python prints them)."""
+    if issubclass(category, CPSMCWarning):
+        print(f"cpsmc: warning: {message}", file=sys.stderr)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -278,7 +351,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"cpsmc: error: --{name} {value} must be >= {minimum}", file=sys.stderr)
             return 2
     try:
-        return int(args.run(args))
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return int(args.run(args))
     except CPSMCError as exc:
         print(f"cpsmc: error: {exc}", file=sys.stderr)
         return 2

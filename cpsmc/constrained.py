@@ -155,7 +155,8 @@ class ConstrainedLaw:
             warm = np.concatenate([self._previous[m:], self._previous[-m:]])
         start = time.perf_counter()
         try:
-            raw = self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm))
+            raw = _well_formed(self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm)),
+                               qp.n_variables)
         except Exception as exc:  # a solver that raises is a failed solve, not a crash
             raw = RawSolution(None, Status.ERROR, f"{type(exc).__name__}: {exc}")
         elapsed = time.perf_counter() - start
@@ -220,3 +221,22 @@ class ConstrainedLaw:
             closed_form = self._closed_form.reshape(self.qp.M, self.qp.m)
             return self.constraints.clip_sequence(closed_form, u_prev), result, True
         return np.tile(u_prev, (self.qp.M, 1)), result, True
+
+
+def _well_formed(raw: object, n_variables: int) -> RawSolution:
+    """A backend's answer as a RawSolution with a float vector of the right length, or
+    status ERROR saying what was wrong with it (a plug-in backend can return anything)."""
+    if not isinstance(raw, RawSolution):
+        return RawSolution(None, Status.ERROR, f"malformed answer: {type(raw).__name__}, not a RawSolution")
+    if not isinstance(raw.status, Status):
+        return RawSolution(None, Status.ERROR, f"malformed answer: status {raw.status!r} is not a Status")
+    if raw.x is None:
+        return raw
+    try:
+        x = np.asarray(raw.x, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return RawSolution(None, Status.ERROR, f"malformed answer: x = {raw.x!r} is not a vector of numbers")
+    if x.size != n_variables:
+        return RawSolution(None, Status.ERROR,
+                           f"malformed answer: x has {x.size} entries but the QP has {n_variables} variables")
+    return RawSolution(x, raw.status, raw.raw_status, raw.iterations if isinstance(raw.iterations, int) else None)

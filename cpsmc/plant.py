@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_matrix, positive_float
+from ._validation import as_matrix, float_array, positive_float
 from .errors import ProblemError
 
 __all__ = ["Plant", "Disturbance", "DISTURBANCE_KINDS"]
@@ -165,7 +165,7 @@ class Disturbance:
     def __post_init__(self) -> None:
         if self.kind not in DISTURBANCE_KINDS:
             raise ProblemError(f"kind = {self.kind!r} but must be one of {DISTURBANCE_KINDS}")
-        scale = np.atleast_1d(np.array(self.scale, dtype=float))
+        scale = np.atleast_1d(float_array(self.scale, "scale", "a number >= 0 or one per state"))
         if scale.ndim != 1 or not np.all(np.isfinite(scale)) or np.any(scale < 0):
             raise ProblemError(f"scale = {self.scale!r} but must be a number >= 0 or one per state")
         object.__setattr__(self, "scale", scale)

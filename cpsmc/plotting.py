@@ -1,7 +1,9 @@
-"""Figures of the paper's Sec. IV (Figs. 3-10) from simulation results.
+"""Figures of the paper's Sec. IV (Figs. 3-10) and of any run, from simulation results.
 
 matplotlib is imported here only, with the non-interactive Agg backend, so that
-``import cpsmc`` stays light and figures render on machines without a display.
+``import cpsmc`` stays light and figures render on machines without a display. Every
+function writes the format of its path's suffix (:data:`FORMATS`: PNG, or PDF and SVG
+as vector figures for papers).
 """
 
 from __future__ import annotations
@@ -13,22 +15,39 @@ from typing import Any
 import numpy as np
 
 from .channel import Network
+from .errors import ProblemError
 from .simulate import SimulationResult
 
-__all__ = ["plot_delays", "plot_signal", "plot_modes", "PAPER_FIGURES"]
+__all__ = ["plot_delays", "plot_signal", "plot_modes", "plot_run", "signal_figures", "check_format", "save_figure",
+           "FORMATS", "PAPER_FIGURES"]
 
-#: Figure number -> (signal, component, y label), as in the paper.
+#: Figure formats (the path's suffix): PNG, or vector PDF and SVG.
+FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
+
+
+def check_format(value: str) -> str:
+    """``value`` if it is one of :data:`FORMATS`, else a ProblemError naming the option."""
+    if value not in FORMATS:
+        raise ProblemError(f"--format {value!r} is not one of {', '.join(FORMATS)}")
+    return value
+
+
+def signal_figures(n_states: int, n_inputs: int) -> list[tuple[int, str, int, str]]:
+    """``(figure number, signal, component, y label)`` of each signal figure: the states,
+    then the inputs, then the sliding variables, numbered from 4 as in the paper (for its
+    3-state, 2-input example these are its Figs. 4-10)."""
+    rows = [("x", i) for i in range(n_states)] + [("u", i) for i in range(n_inputs)]
+    rows += [("s", i) for i in range(n_inputs)]
+    return [(4 + j, signal, i, f"${signal}_{{{i + 1}}}(k)$") for j, (signal, i) in enumerate(rows)]
+
+
+#: The paper's example: figure number -> (signal, component, y label).
 PAPER_FIGURES: dict[int, tuple[str, int, str]] = {
-    4: ("x", 0, r"$x_1(k)$"),
-    5: ("x", 1, r"$x_2(k)$"),
-    6: ("x", 2, r"$x_3(k)$"),
-    7: ("u", 0, r"$u_1(k)$"),
-    8: ("u", 1, r"$u_2(k)$"),
-    9: ("s", 0, r"$s_1(k)$"),
-    10: ("s", 1, r"$s_2(k)$"),
-}
-_STYLES = {"PSMC": dict(color="C0", lw=1.6), "#1": dict(color="C3", lw=1.0, ls="--"),
-           "#2": dict(color="C2", lw=1.0, ls="-.")}
+    number: (signal, i, label) for number, signal, i, label in signal_figures(3, 2)}
+# PSMC is drawn last and widest, so that it is never hidden under #2 where they agree
+_STYLES = {"PSMC": dict(color="C0", lw=2.0, zorder=3), "#1": dict(color="C3", lw=1.0, ls="--", zorder=1),
+           "#2": dict(color="C2", lw=1.0, ls=(0, (4, 1.5, 1, 1.5)), zorder=2)}
+_DRAW_ORDER = {"#1": 0, "#2": 1, "PSMC": 2}
 
 
 def _pyplot() -> Any:
@@ -67,18 +86,40 @@ def plot_delays(result: SimulationResult, network: Network | None, path: Path) -
     axes[-1, 0].set_xlabel("t (s)")
     fig.suptitle("Fig. 3: equivalent delays of the S-C and C-A links and the lumped delay")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Save in the format of the path's suffix, atomically (a temporary name, renamed)."""
+    import io
+
+    from .output import atomic_write_bytes
+
+    suffix = Path(path).suffix.lstrip(".").lower()
+    check_format(suffix)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=suffix, dpi=120)
+    _pyplot().close(fig)
+    return atomic_write_bytes(Path(path), buffer.getvalue())
 
 
 def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path,
-                title: str | None = None) -> Path:
-    """One of Figs. 4-10: a signal of every controller overlaid."""
+                title: str | None = None, *, signal: str | None = None, component: int | None = None) -> Path:
+    """One of Figs. 4-10 (or, with ``signal`` and ``component``, any signal figure): a
+    signal of every controller overlaid, with a zoom on the tail.
+
+    The zoom is scaled to the compensated controllers; a controller whose tail is far
+    larger (#1 when it does not settle) is named in the zoom as off scale rather than
+    flattening it.
+    """
     plt = _pyplot()
-    signal, component, label = PAPER_FIGURES[figure]
+    if signal is None or component is None:
+        signal, component, label = PAPER_FIGURES[figure]
+    else:
+        label = f"${signal}_{{{component + 1}}}(k)$"
+    ordered = sorted(results.items(), key=lambda item: _DRAW_ORDER.get(item[0], -1))
     fig, ax = plt.subplots(figsize=(8, 3.6))
-    for name, result in results.items():
+    for name, result in ordered:
         values = getattr(result, signal)[:, component]
         t = result.t if signal != "u" else result.t[:-1]
         kwargs = _STYLES.get(name, {})
@@ -89,27 +130,64 @@ def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path
     ax.axhline(0.0, color="k", lw=0.5)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(label)
-    ax.legend(ncol=len(results), loc="lower right", bbox_to_anchor=(1.0, 1.0), frameon=False)
+    handles, labels = ax.get_legend_handles_labels()
+    order = sorted(range(len(labels)), key=lambda i: list(results).index(labels[i]))
+    ax.legend([handles[i] for i in order], [labels[i] for i in order], ncol=len(results), loc="lower right",
+              bbox_to_anchor=(1.0, 1.0), frameon=False)
     ax.set_title(title or f"Fig. {figure}: {label} for different controllers", loc="left")
-    # the claims are about the residual band around 0 (chattering): zoom on the tail,
-    # scaled to the compensated controllers (#1 may be far off)
+    # the claims are about the residual band around 0 (chattering): zoom on the tail
     inset = ax.inset_axes([0.45, 0.35, 0.52, 0.5])
     tails = {}
+    k0 = 0
     for name, result in results.items():
         values = getattr(result, signal)[:, component]
         k0 = values.shape[0] // 3
         tails[name] = values[k0:]
-        inset.plot(result.t[k0:k0 + values[k0:].size], values[k0:], **_STYLES.get(name, {}))
     scaled = [v for name, v in tails.items() if name != "#1"] or list(tails.values())
-    limit = max(float(np.nanmax(np.abs(v))) for v in scaled)
+    limit = max(float(np.nanmax(np.abs(v))) if np.isfinite(v).any() else 0.0 for v in scaled)
+    off_scale = []
+    for name, result in ordered:
+        tail = tails[name]
+        size = float(np.nanmax(np.abs(tail))) if np.isfinite(tail).any() else np.inf
+        if limit > 0 and size > 3.0 * limit:
+            off_scale.append(f"{name} off scale (max {size:.3g})")
+            continue
+        limit = max(limit, size)
+        inset.plot(result.t[k0:k0 + tail.size], tail, **_STYLES.get(name, {}))
     if np.isfinite(limit) and limit > 0:
         inset.set_ylim(-1.3 * limit, 1.3 * limit)
-    inset.set_title(f"zoom, t > {result.t[k0]:.1f} s", fontsize=7)
+    if off_scale:
+        inset.text(0.02, 0.04, "; ".join(off_scale), transform=inset.transAxes, fontsize=6, color="C3")
+    start = next(iter(results.values())).t[k0]
+    inset.set_title(f"zoom, t > {start:.1f} s", fontsize=7)
     inset.tick_params(labelsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
+
+
+def plot_run(result: SimulationResult, path: Path, title: str = "") -> Path:
+    """One run at a glance (``cpsmc simulate --plot``): states, applied inputs, sliding
+    variables and the delays (lumped, and applied after the logic ZOH)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    t = result.t
+    for i in range(result.x.shape[1]):
+        axes[0].plot(t, result.x[:, i], lw=1.2, label=f"$x_{{{i + 1}}}$")
+    for i in range(result.u.shape[1]):
+        axes[1].step(t[:-1], result.u[:, i], where="post", lw=1.2, label=f"$u_{{{i + 1}}}$")
+    for i in range(result.s.shape[1]):
+        axes[2].plot(t, result.s[:, i], lw=1.2, label=f"$s_{{{i + 1}}}$")
+    axes[3].step(t[:-1], result.delay_lumped, where="post", lw=0.8, color="C7", label="lumped")
+    axes[3].step(t[:-1], result.delay_applied, where="post", lw=1.2, color="C0", label="applied (logic ZOH)")
+    axes[3].yaxis.get_major_locator().set_params(integer=True)
+    for ax, name in zip(axes, ("state $x(k)$", "input $u(k)$", "sliding $s(k)$", "delay (samples)"), strict=True):
+        ax.axhline(0.0, color="k", lw=0.4)
+        ax.set_ylabel(name)
+        ax.legend(fontsize=7, ncol=6, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(title or f"{result.controller}: one run", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
 
 
 _MODE_STYLES = {"closed-form": dict(color="C7", lw=1.0, ls="--"),
@@ -144,6 +222,4 @@ def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: st
     fig.suptitle(title, fontsize=10)
     axes[-1, 0].set_xlabel("t (s)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

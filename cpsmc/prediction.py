@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_matrix, as_vector, positive_int
+from ._validation import as_matrix, as_vector, float_array, positive_int
 from .errors import ProblemError
 from .plant import Plant
 from .sliding import SlidingSurface
@@ -125,10 +125,7 @@ def weight_matrix(value: Any, blocks: int, block_size: int, name: str, *,
         The ``(blocks * block_size)``-square matrix.
     """
     size = blocks * block_size
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} must be a number, a list or a matrix; got {value!r}") from exc
+    array = float_array(value, name, "a number, a list or a matrix of numbers")
     matrix: np.ndarray
     if array.ndim == 0:
         matrix = float(array) * np.eye(size)

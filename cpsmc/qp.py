@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ._validation import float_array, positive_int
 from .errors import ProblemError
 
 __all__ = ["Status", "InputConstraints", "SequenceQP", "QPResult"]
@@ -45,12 +46,7 @@ def per_input(value: Any, m: int, name: str, default: float) -> np.ndarray:
     """A number or ``m`` numbers as an ``(m,)`` float array (None gives ``default``)."""
     if value is None:
         return np.full(m, default)
-    if isinstance(value, bool):
-        raise ProblemError(f"{name} must be a number or {m} numbers; got {value!r}")
-    try:
-        array = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{name} must be a number or {m} numbers; got {value!r}") from exc
+    array = float_array(value, name, f"a number or {m} numbers").reshape(-1)
     if array.size == 1:
         array = np.full(m, array[0])
     if array.size != m:
@@ -89,7 +85,8 @@ class InputConstraints:
     du_max: Any = None
 
     def __post_init__(self) -> None:
-        m = self.m
+        m = positive_int(self.m, "m")
+        object.__setattr__(self, "m", m)
         values = {
             "u_min": per_input(self.u_min, m, "u_min", -np.inf),
             "u_max": per_input(self.u_max, m, "u_max", np.inf),

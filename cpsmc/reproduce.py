@@ -21,7 +21,7 @@ from .constrained import SolverConfig
 from .controller import PAPER_CONTROLLERS
 from .errors import ScenarioError
 from .output import SOLVER_PACKAGES, versions, write_json, write_table, write_trajectory
-from .plotting import PAPER_FIGURES, plot_delays, plot_modes, plot_signal
+from .plotting import check_format, plot_delays, plot_modes, plot_signal, signal_figures
 from .scenario import Scenario, load_scenario, paper_scenario_path, resolve_seed
 from .simulate import SimulationResult
 
@@ -73,14 +73,17 @@ def draw_realization(scenario: Scenario, steps: int, seed: int) -> tuple[DelayTr
 
 
 def invariance_study(scenario: Scenario, traces: dict[str, DelayTrace],
-                     horizons: tuple[tuple[int, int], ...] = ((12, 9), (9, 9))) -> list[list[Any]]:
-    """Delay-invariance error of PSMC for several ``(N, M)`` and traces.
+                     horizons: tuple[tuple[int, int], ...] | None = None) -> list[list[Any]]:
+    """Delay-invariance error of PSMC for several ``(N, M)`` and traces: by default the
+    scenario's own horizons and ``N = M`` (for the paper: ``(12, 9)`` and ``(9, 9)``).
 
     Returns
     -------
     list of rows
         ``[N, M, trace, max delay, max |u - u_free|, max |u|]``.
     """
+    if horizons is None:
+        horizons = tuple(dict.fromkeys(((scenario.N, scenario.M), (scenario.M, scenario.M))))
     rows = []
     for N, M in horizons:
         controller = scenario.with_overrides(N=N, M=M).controller("psmc", "chattering-free", name="PSMC")
@@ -168,7 +171,7 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[
         trace, disturbance = draw_realization(scenario, steps, seed)
         results = {name: scenario.simulate(c, trace=trace, disturbance=disturbance)
                    for name, c in scenario.paper_controllers().items()}
-        invariance = invariance_study(scenario, {"own": trace}, ((scenario.N, scenario.M), (scenario.M, scenario.M)))
+        invariance = invariance_study(scenario, {"own": trace})
         for verdict in judge_claims(results, scenario, invariance):
             tally[verdict.claim] = tally.get(verdict.claim, 0) + int(verdict.holds)
         for N, M, _, _, error, _ in invariance:
@@ -181,7 +184,7 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[
 
 def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = None,
               steps: int | None = None, report: Callable[[str], None] = log.info,
-              extra_seeds: int = 0) -> dict[str, Any]:
+              extra_seeds: int = 0, fmt: str = "png") -> dict[str, Any]:
     """Run the paper's study and write every artefact into ``out``.
 
     Parameters
@@ -199,12 +202,16 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
     extra_seeds : int, optional
         Also judge the claims on this many further seeds (``seed + 1, ..``) and write
         ``verdicts_over_seeds``.
+    fmt : {"png", "pdf", "svg"}, optional
+        Format of the figures. There is one per state, input and sliding variable of
+        the scenario (Figs. 4-10 for the paper's 3-state, 2-input example).
 
     Returns
     -------
     dict
         The content of ``summary.json``.
     """
+    check_format(fmt)
     scenario = scenario or load_scenario(paper_scenario_path())
     if scenario.network is None:
         raise ScenarioError(f"{scenario.source}: reproduce needs a [channel] table")
@@ -220,10 +227,10 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
         for path in write_trajectory(results[name], out, f"trajectory_{slug}"):
             report(f"wrote {path}")
 
-    report(f"wrote {plot_delays(results['PSMC'], scenario.network, out / 'fig03_delays.png')}")
-    for figure, (signal, component, _) in PAPER_FIGURES.items():
-        path = out / f"fig{figure:02d}_{signal}{component + 1}.png"
-        report(f"wrote {plot_signal(results, figure, path)}")
+    report(f"wrote {plot_delays(results['PSMC'], scenario.network, out / f'fig03_delays.{fmt}')}")
+    for figure, signal, component, _ in signal_figures(scenario.plant.n_states, scenario.plant.n_inputs):
+        path = out / f"fig{figure:02d}_{signal}{component + 1}.{fmt}"
+        report(f"wrote {plot_signal(results, figure, path, signal=signal, component=component)}")
 
     rows = [[name] + [getattr(r.metrics, c) for c in METRIC_COLUMNS] for name, r in results.items()]
     for path in write_table(out, "metrics", ["controller", *METRIC_COLUMNS], rows):
@@ -294,7 +301,7 @@ def _limits_text(c: Any) -> str:
 
 def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario | None = None,
                           steps: int | None = None, backend: str | None = None,
-                          report: Callable[[str], None] = log.info) -> dict[str, Any]:
+                          report: Callable[[str], None] = log.info, fmt: str = "png") -> dict[str, Any]:
     """The paper's example with actuator limits: closed form vs clipped vs QP.
 
     For each of PSMC, #1 and #2 and the same delay realization, three ways of planning
@@ -304,9 +311,10 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
     - ``closed-form-clip``: the sequence clipped entry by entry;
     - the QP with the scenario's backend (or ``backend``).
 
-    Writes figures (``constrained_{x1,..,s2}.png``), ``constrained_metrics.{md,csv}`` and
+    Writes figures (``constrained_{x1,..,s2}.{fmt}``), ``constrained_metrics.{md,csv}`` and
     ``constrained_summary.json`` into ``out``, as they are produced.
     """
+    check_format(fmt)
     scenario = scenario or load_scenario(paper_scenario_path(constrained=True))
     constraints = scenario.constraints
     if constraints is None:
@@ -345,7 +353,7 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
                           ("s", scenario.plant.n_inputs)):
         for i in range(count):
             limits = (float(c.u_min[i]), float(c.u_max[i])) if signal == "u" else None
-            path = out / f"constrained_{signal}{i + 1}.png"
+            path = out / f"constrained_{signal}{i + 1}.{fmt}"
             plot_modes(results, signal, i, path, limits,
                        title=f"${signal}_{i + 1}(k)$: closed form, clipped closed form and QP under {_limits_text(c)}")
             report(f"wrote {path}")

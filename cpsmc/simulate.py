@@ -201,6 +201,8 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
 def _solver_summary(controller: Controller, log: dict[str, np.ndarray]) -> dict[str, Any]:
     """Counts and timing of the solves of one run (``summary.json``)."""
     solved = log["status"] >= 0
+    accepted = solved & ~log["fallback"]
+    rejected = solved & log["fallback"]
     called = solved & ~log["fast_path"]
     times = log["solve_time"][called]
     iterations = log["iterations"][called & (log["iterations"] >= 0)]
@@ -216,9 +218,18 @@ def _solver_summary(controller: Controller, log: dict[str, np.ndarray]) -> dict[
         "solve_time_total": float(np.sum(times)),
         "iterations_median": float(np.median(iterations)) if iterations.size else None,
         "iterations_max": int(np.max(iterations)) if iterations.size else None,
-        "max_primal_residual": float(np.nanmax(log["primal_residual"][solved], initial=0.0)),
-        "max_kkt_residual": float(np.nanmax(log["kkt_residual"][solved], initial=0.0)),
+        # of the answers the loop used; those it rejected (and fell back from) apart
+        "max_primal_residual": _largest(log["primal_residual"][accepted]),
+        "max_kkt_residual": _largest(log["kkt_residual"][accepted]),
+        "max_primal_residual_rejected": _largest(log["primal_residual"][rejected]),
+        "max_kkt_residual_rejected": _largest(log["kkt_residual"][rejected]),
     }
+
+
+def _largest(values: np.ndarray) -> float | None:
+    """The largest finite value, or None when there is none (JSON null)."""
+    finite = values[np.isfinite(values)]
+    return float(finite.max()) if finite.size else None
 
 
 def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: DelayTrace,
@@ -233,7 +244,10 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     x = np.full((steps + 1, plant.n_states), np.nan)
     u = np.full((steps, m), np.nan)
     x[0] = x0
-    sequences: dict[int, np.ndarray | None] = {}
+    # the applied stamp k - d_a(k) never decreases (logic ZOH), so only the newest
+    # computed sequence can still be used: memory does not grow with the run
+    last_stamp = -1
+    sequences_used = 0
     compensator = Compensator(M, m, controller.compensation)
     planner = controller.planner()
     log: dict[str, np.ndarray] | None = None
@@ -259,18 +273,19 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(steps):
             stamp = k - applied[k]
-            if stamp >= 0 and stamp not in sequences:
+            if stamp > last_stamp:
+                last_stamp = stamp
+                sequences_used += 1
                 E = None if feedback is None else feedback.errors(stamp, int(run_before[stamp]))
                 if planner is None:
-                    sequences[stamp] = law.sequence(x[stamp], E)
+                    sequence = law.sequence(x[stamp], E)
                 else:
                     # the state packet carries the input applied just before its stamp
                     u_before = u[stamp - 1] if stamp > 0 else u_prev0
-                    sequences[stamp], result, fell_back = planner.plan(x[stamp], E, u_before)
+                    sequence, result, fell_back = planner.plan(x[stamp], E, u_before)
                     _log(log, stamp, result, fell_back)
-            held = sequences.get(stamp)
-            if held is not None:
-                compensator.receive(stamp, held)
+                if sequence is not None:  # None: the fallback sends nothing
+                    compensator.receive(stamp, sequence)
             planned, _ = compensator.output(k)
             if actuator is not None:
                 saturated = actuator.saturate(planned)
@@ -295,7 +310,7 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
     events = {
         "hold_last": counts[Selection.HOLD_LAST],
         "zero_input": counts[Selection.ZERO],
-        "sequences_used": len(sequences),
+        "sequences_used": sequences_used,
         "diverged_at": diverged_at,
     }
     if actuator is not None:

@@ -135,11 +135,15 @@ def design_surface(plant: Plant, poles: Any) -> SlidingSurface:
     A11, A12 = Az[: n - m, : n - m], Az[: n - m, n - m:]
     if np.linalg.matrix_rank(A12) == 0:
         raise ProblemError("the sliding motion is not controllable through the surface (A12 = 0)")
+    _check_placeable(poles, int(np.linalg.matrix_rank(A12)))
     with warnings.catch_warnings():
         # place_poles warns when its robustness iterations stop early; the poles are
         # still placed, which is checked below
         warnings.simplefilter("ignore", UserWarning)
-        K = place_poles(A11, A12, poles).gain_matrix
+        try:
+            K = place_poles(A11, A12, poles).gain_matrix
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise ProblemError(f"poles {poles.tolist()} cannot be placed: {exc}") from None
     C = np.hstack([K, np.eye(m)]) @ T
     surface = SlidingSurface(C, plant)
     placed = np.sort_complex(surface.sliding_poles())
@@ -147,3 +151,19 @@ def design_surface(plant: Plant, poles: Any) -> SlidingSurface:
     if not np.allclose(placed, wanted, atol=1e-6 * max(1.0, float(np.abs(wanted).max()))):
         raise ProblemError(f"pole placement reached {placed.tolist()} instead of {wanted.tolist()}")
     return surface
+
+
+def _check_placeable(poles: np.ndarray, rank: int) -> None:
+    """What :func:`scipy.signal.place_poles` refuses, said in the surface's terms."""
+    values = poles.astype(complex)
+    for p in values:
+        if p.imag != 0 and np.sum(np.isclose(values, np.conj(p))) != np.sum(np.isclose(values, p)):
+            raise ProblemError(f"poles: {p} has no conjugate {np.conj(p)}; complex poles come in conjugate "
+                               "pairs (the surface C is real)")
+    for p in values:
+        count = int(np.sum(values == p))
+        if count > rank:
+            raise ProblemError(
+                f"poles: {p.real if p.imag == 0 else p} is repeated {count} times, but the sliding motion is "
+                f"steered through rank(A12) = {rank} direction(s), so a pole can be placed at most {rank} "
+                "time(s); give distinct poles (e.g. 0.5 and 0.51)")

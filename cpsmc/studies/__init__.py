@@ -9,9 +9,19 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-STUDIES = ("paper-claims", "delay-bounds", "constrained-actuators", "robustness")
+from ..errors import CPSMCError
+
+#: Name -> the question it answers (``cpsmc study --help`` lists them).
+STUDIES: dict[str, str] = {
+    "paper-claims": "the paper's Sec. IV claims over 1000 delay realizations, N = 12 and N = M = 9, both compositions",
+    "delay-bounds": "PSMC and #1 as the delay bounds tau_max, rho_max grow past M - 1 (lossy links)",
+    "constrained-actuators": "QP vs clipped closed form under input and rate limits, DAQP and OSQP",
+    "robustness": "model mismatch and disturbance, with and without error feedback",
+}
 
 
 def study_path(name: str) -> Path:
     """Path of a shipped study's campaign spec."""
+    if name not in STUDIES:
+        raise CPSMCError(f"study {name!r} is not one of {', '.join(STUDIES)}")
     return Path(str(resources.files("cpsmc.studies").joinpath(f"{name}.toml")))
