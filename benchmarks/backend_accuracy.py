@@ -17,8 +17,8 @@ import numpy as np
 
 import cpsmc
 from cpsmc.backends import tolerance
-from cpsmc.probe import installed_backends
 from cpsmc.constrained import ConstrainedLaw, SolverConfig
+from cpsmc.probe import installed_backends
 from cpsmc.qp import InputConstraints
 
 REFERENCE = Path(__file__).parents[1] / "tests" / "reference" / "qp_reference.npz"

@@ -37,7 +37,6 @@ from typing import Any
 import numpy as np
 
 from .backends import tolerance
-from .probe import installed_backends
 from .channel import DelayTrace
 from .constrained import ConstrainedLaw, SolverConfig
 from .controller import Controller, PSMCLaw
@@ -45,6 +44,7 @@ from .errors import BackendNotFound, ProblemError
 from .output import SOLVER_PACKAGES, versions, write_json
 from .plant import Plant
 from .prediction import PredictionModel
+from .probe import installed_backends
 from .qp import InputConstraints, Status
 from .reaching import make_reaching_law
 from .scenario import load_scenario, paper_scenario_path

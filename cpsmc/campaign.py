@@ -41,10 +41,10 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from ._validation import read_text
 from .backends import parse_backend
 from .batch import simulate_batch
 from .campaign_data import (
-    KEY_COLUMNS,
     METRIC_COLUMNS,
     CampaignError,
     check_chunk,
@@ -59,7 +59,6 @@ from .controller import Controller
 from .errors import BackendNotFound, CPSMCError, CPSMCWarning
 from .output import SOLVER_PACKAGES, atomic_write_text, versions, write_json
 from .plotting import check_format
-from ._validation import read_text
 from .scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario, to_toml
 
 if sys.version_info >= (3, 11):
@@ -583,12 +582,32 @@ def _dask_client(address: str | Any) -> tuple[Any, bool]:
     if not isinstance(address, str) or "://" not in address and ":" not in address:
         raise CampaignError(f"--dask {address!r} is not a scheduler address; give one such as "
                             "tcp://127.0.0.1:8786 (printed by `dask scheduler`)")
+    _probe_tcp(address)
     try:
         return Client(address, timeout=10), True
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise CampaignError(f"--dask {address}: cannot connect to a Dask scheduler there "
                             f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); start one "
                             "with `dask scheduler` and give the address it prints") from None
+
+
+def _probe_tcp(address: str) -> None:
+    """Fail at once on a TCP address where nothing listens (Dask itself retries for its
+    whole timeout before it gives up)."""
+    import socket
+
+    rest = address[len("tcp://"):] if address.startswith("tcp://") else address
+    if "://" in rest:
+        return  # another transport (tls, ws, inproc): Dask checks it
+    host, _, port = rest.rpartition(":")
+    host = host.strip("[]") or "127.0.0.1"
+    if not port.isdigit():
+        raise CampaignError(f"--dask {address}: the port {port!r} is not a number; give e.g. tcp://127.0.0.1:8786")
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as exc:
+        raise CampaignError(f"--dask {address}: no Dask scheduler answers there ({exc.strerror or exc}); start "
+                            "one with `dask scheduler` and give the address it prints") from None
 
 
 def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str, str, int]]:
@@ -703,7 +722,7 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
             finally:
                 progress.close()
     finally:
-        if own_client:
+        if own_client and client is not None:
             client.close()
     if report and stop_after is None:
         write_report(out, fmt)

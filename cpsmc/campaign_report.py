@@ -21,7 +21,7 @@ from .campaign_data import METRIC_COLUMNS, load_table
 from .output import atomic_write_text, write_table
 from .plotting import check_format, save_figure
 
-__all__ = ["aggregate", "wilson_interval", "write_report", "SUMMARY_METRICS"]
+__all__ = ["aggregate", "wilson_interval", "write_report", "series_label", "SUMMARY_METRICS"]
 
 Z95 = 1.959963984540054
 #: The metrics the Markdown summary shows (the CSV has all).
@@ -78,6 +78,12 @@ def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     return out
 
 
+def series_label(key: tuple[Any, ...], others: list[str]) -> str:
+    """Legend entry of one line of ``metrics_vs_axis``: controller, backend, and every other
+    sweep axis by name and value (``PSMC, closed-form, controller.N = 12``)."""
+    return ", ".join([str(key[0]), str(key[1])] + [f"{o} = {v}" for o, v in zip(others, key[2:], strict=True)])
+
+
 def _fmt(value: float, digits: int = 3) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
 
@@ -131,8 +137,7 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
         for key, group in groups.items():
             group = sorted(group, key=lambda r: r[x_axis])
             xs = np.array([float(r[x_axis]) for r in group])
-            # every other axis by name and value, so that each line says which point it is
-            label = ", ".join([str(key[0]), str(key[1])] + [f"{o} = {v}" for o, v in zip(others, key[2:], strict=True)])
+            label = series_label(key, others)
             for ax, (metric, title) in zip(axs, panels, strict=True):
                 if metric == "p_nonconvergence":
                     y = np.array([r[metric] for r in group])

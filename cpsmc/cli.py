@@ -97,6 +97,8 @@ def _simulate(args: argparse.Namespace) -> int:
     controller = scenario.controller()
 
     result = scenario.simulate(controller, trace=trace, rng=seed)
+    # a summary.json present means a complete run: drop the old one before any new file
+    (out / "summary.json").unlink(missing_ok=True)
     written = write_trajectory(result, out)
     if args.plot:
         from .plotting import plot_run
@@ -248,8 +250,10 @@ def build_parser() -> argparse.ArgumentParser:
         "with delay and packet dropout (Zhang et al., IEEE Access 2019).")
     parser.add_argument("--version", action="version", version=f"cpsmc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    formats = {"choices": FORMATS, "default": "png", "help": "figure format (default: %(default)s; pdf and svg "
-               "are vector figures)"}
+
+    def format_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--format", choices=FORMATS, default="png",
+                       help="figure format (default: %(default)s; pdf and svg are vector figures)")
 
     sim = sub.add_parser("simulate", help="simulate one scenario file",
                          description="Simulate one scenario: writes trajectory.npz, trajectory.csv and, last, "
@@ -262,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
     sim.add_argument("--backend", help="QP backend (overrides [solver] backend; see cpsmc backends)")
     sim.add_argument("--plot", action="store_true", help="also draw states, inputs, sliding variables and delays")
-    sim.add_argument("--format", **formats)
+    format_option(sim)
     sim.add_argument("--out", required=True, help="output folder (created if missing)")
     sim.set_defaults(run=_simulate)
 
@@ -276,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--constrained", action="store_true",
                      help="the example with |u| <= 40, |du| <= 20: closed form vs clipped vs QP")
     rep.add_argument("--backend", help="QP backend for --constrained (default: the scenario's)")
-    rep.add_argument("--format", **formats)
+    format_option(rep)
     rep.set_defaults(run=_reproduce)
 
     bk = sub.add_parser("backends", help="list the QP backends, whether they are installed and usable",
@@ -302,7 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "(e.g. tcp://127.0.0.1:8786)")
         p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out (the spec "
                        "must be the one it was made with)")
-        p.add_argument("--format", **formats)
+        format_option(p)
 
     camp = sub.add_parser("campaign", help="run a Monte Carlo campaign spec, or `campaign report DIR`")
     camp.add_argument("spec", help="campaign spec (TOML, see docs/campaigns.md), or the word report")

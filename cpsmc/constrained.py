@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 
 from .backends import Backend, QPStep, RawSolution, make_backend, parse_backend, tolerance
-from .law import PSMCLaw
 from .errors import ProblemError
+from .law import PSMCLaw
 from .qp import InputConstraints, QPResult, SequenceQP, Status
 
 __all__ = ["SolverConfig", "ConstrainedLaw", "FALLBACKS", "CLOSED_FORMS"]

@@ -122,7 +122,7 @@ def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path
     for name, result in ordered:
         values = getattr(result, signal)[:, component]
         t = result.t if signal != "u" else result.t[:-1]
-        kwargs = _STYLES.get(name, {})
+        kwargs = {**_STYLES.get(name, {}), "gid": f"line-{name.replace('#', 'c')}"}
         if signal == "u":
             ax.step(t, values, where="post", label=name, **kwargs)
         else:

@@ -277,6 +277,7 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
                 last_stamp = stamp
                 sequences_used += 1
                 E = None if feedback is None else feedback.errors(stamp, int(run_before[stamp]))
+                sequence: np.ndarray | None
                 if planner is None:
                     sequence = law.sequence(x[stamp], E)
                 else:

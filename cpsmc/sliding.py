@@ -149,7 +149,11 @@ def design_surface(plant: Plant, poles: Any) -> SlidingSurface:
     placed = np.sort_complex(surface.sliding_poles())
     wanted = np.sort_complex(np.asarray(poles, dtype=complex))
     if not np.allclose(placed, wanted, atol=1e-6 * max(1.0, float(np.abs(wanted).max()))):
-        raise ProblemError(f"pole placement reached {placed.tolist()} instead of {wanted.tolist()}")
+        worst = float(np.max(np.abs(placed - wanted)))
+        raise ProblemError(
+            f"pole placement is inaccurate for these {wanted.size} poles: the placed sliding poles differ "
+            f"from them by up to {worst:.3g} (placing many poles through {m} input(s) is ill-conditioned); "
+            "give fewer or more spread poles, or the matrix C itself")
     return surface
 
 

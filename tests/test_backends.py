@@ -7,10 +7,10 @@ import pytest
 
 from cpsmc import BackendNotFound, ProblemError
 from cpsmc.backends import make_backend, parse_backend, tolerance
-from cpsmc.probe import installed_backends
 from cpsmc.backends.base import KEYWORDS, status_from_text
 from cpsmc.backends.casadi_ import PLUGINS, UNIFIED_STATUS
 from cpsmc.constrained import ConstrainedLaw, SolverConfig
+from cpsmc.probe import installed_backends
 from cpsmc.qp import InputConstraints, SequenceQP, Status
 
 from .conftest import X0

@@ -1,0 +1,78 @@
+"""Result files are complete or absent: atomic writes, summary.json last, bounded memory."""
+
+import json
+import os
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from cpsmc import load_scenario, paper_scenario_path
+from cpsmc.cli import main
+from cpsmc.output import atomic_write_text
+
+
+def test_an_interrupted_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch):
+    path = tmp_path / "summary.json"
+    atomic_write_text(path, "old")
+
+    def killed(self, target):
+        raise KeyboardInterrupt  # as if the process were stopped between write and rename
+
+    monkeypatch.setattr(type(path), "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_text(path, "new")
+    assert path.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_summary_is_written_last_and_an_old_one_is_dropped_first(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    scenario = str(paper_scenario_path())
+    assert main(["simulate", scenario, "--steps", "30", "--out", str(out)]) == 0
+    wrote = [line.split()[-1] for line in capsys.readouterr().err.splitlines() if line.startswith("wrote")]
+    assert os.path.basename(wrote[-1]) == "summary.json"
+    import cpsmc.output
+
+    def cut(*args, **kwargs):
+        raise KeyboardInterrupt  # killed while writing the CSV of the second run
+
+    monkeypatch.setattr(cpsmc.output, "atomic_write_text", cut)
+    with pytest.raises(KeyboardInterrupt):
+        main(["simulate", scenario, "--steps", "40", "--out", str(out)])
+    # the first run's summary would now describe files of the second: it is gone
+    assert not (out / "summary.json").exists()
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_memory_of_a_run_does_not_grow_with_held_sequences():
+    scenario = load_scenario(paper_scenario_path())
+
+    def peak(steps):
+        tracemalloc.start()
+        scenario.with_overrides(steps=steps).simulate(rng=1)
+        value = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        return value
+
+    per_step = (peak(5_000) - peak(2_500)) / 2_500
+    # x, u, s, the delays and the delay-free rerun take ~210 bytes a step; keeping every
+    # sequence of both loops took ~660
+    assert per_step < 320, per_step
+
+
+def test_simulate_plot_in_every_format(tmp_path):
+    for fmt, magic in (("png", b"\x89PNG"), ("pdf", b"%PDF"), ("svg", b"<?xml")):
+        out = tmp_path / fmt
+        assert main(["simulate", str(paper_scenario_path()), "--steps", "40", "--plot", "--format", fmt,
+                     "--out", str(out)]) == 0
+        assert (out / f"trajectory.{fmt}").read_bytes().startswith(magic)
+    assert json.loads((tmp_path / "svg" / "summary.json").read_text())["metrics"]
+
+
+def test_arrays_are_unchanged_by_the_atomic_writer(tmp_path):
+    assert main(["simulate", str(paper_scenario_path()), "--steps", "25", "--seed", "4", "--out", str(tmp_path)]) == 0
+    data = np.load(tmp_path / "trajectory.npz")
+    result = load_scenario(paper_scenario_path()).with_overrides(steps=25).simulate(rng=4)
+    np.testing.assert_array_equal(data["x"], result.x)
+    np.testing.assert_array_equal(data["u"], result.u)
