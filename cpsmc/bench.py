@@ -39,10 +39,12 @@ import numpy as np
 from .backends import tolerance
 from .channel import DelayTrace
 from .constrained import ConstrainedLaw, SolverConfig
-from .controller import Controller, PSMCLaw
+from .controller import Controller
 from .errors import BackendNotFound, ProblemError
+from .law import PSMCLaw
 from .output import SOLVER_PACKAGES, versions, write_json
 from .plant import Plant
+from .plotting import check_format, save_figure
 from .prediction import PredictionModel
 from .probe import installed_backends
 from .qp import InputConstraints, Status
@@ -285,8 +287,11 @@ def peers_benchmark(quick: bool = False) -> dict[str, Any]:
 
 
 def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | None = None,
-                         peers: bool = True, report: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run the whole benchmark and write ``results.json``, ``results.md`` and plots."""
+                         peers: bool = True, report: Callable[[str], None] = print,
+                         fmt: str = "png") -> dict[str, Any]:
+    """Run the whole benchmark and write ``results.json``, ``results.md`` and the plot
+    ``time_vs_variables.{fmt}``."""
+    check_format(fmt)
     out.mkdir(parents=True, exist_ok=True)
     names = backends or [b.name for b in installed_backends() if b.usable and not b.name.startswith("closed-form")]
     usable = [b.name for b in installed_backends() if b.usable]
@@ -324,7 +329,7 @@ def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | N
         results["peers"] = peers_benchmark(quick)
     write_json(out / "results.json", results)
     (out / "results.md").write_text(render_markdown(results), encoding="utf-8")
-    plot_scaling(results, out / "time_vs_variables.png")
+    plot_scaling(results, out / f"time_vs_variables.{fmt}")
     return results
 
 
@@ -416,7 +421,5 @@ def plot_scaling(results: dict[str, Any], path: Path) -> Path:
     ax.legend(fontsize=7, ncol=2)
     ax.grid(True, which="both", lw=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 

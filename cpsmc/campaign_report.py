@@ -78,6 +78,9 @@ def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     return out
 
 
+_MARKERS = ("o", "s", "D", "^", "v", "<", ">", "p", "h", "*")
+
+
 def series_label(key: tuple[Any, ...], others: list[str]) -> str:
     """Legend entry of one line of ``metrics_vs_axis``: controller, backend, and every other
     sweep axis by name and value (``PSMC, closed-form, controller.N = 12``)."""
@@ -134,7 +137,9 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
         groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
         for r in records:
             groups.setdefault((r["controller"], r["backend"], *(r[o] for o in others)), []).append(r)
-        for key, group in groups.items():
+        for index, (key, group) in enumerate(groups.items()):
+            # the color cycle repeats after 10 lines: markers and dashes keep them apart
+            style = {"marker": _MARKERS[index % len(_MARKERS)], "ls": "-" if index < 10 else "--"}
             group = sorted(group, key=lambda r: r[x_axis])
             xs = np.array([float(r[x_axis]) for r in group])
             label = series_label(key, others)
@@ -149,14 +154,19 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
                     high = np.array([r[metric + ":ci_high"] for r in group]) - y
                 # clip rounding (a Wilson bound of 1 - 1e-16 under p = 1) and missing intervals
                 yerr = [np.maximum(np.nan_to_num(low), 0.0), np.maximum(np.nan_to_num(high), 0.0)]
-                ax.errorbar(xs, y, yerr=yerr, marker="o", capsize=3, label=label)
+                ax.errorbar(xs, y, yerr=yerr, capsize=3, label=label, ms=4, **style)
                 ax.set_ylabel(title, fontsize=8)
-        invariance = np.array([r["delay_invariance:mean"] for r in records], dtype=float)
-        positive = invariance[np.isfinite(invariance)]
-        if positive.size and np.all(positive > 0):
-            axs[-1].set_yscale("log")  # from 1e-11 (exact) to O(1): only a log axis shows both
-        elif positive.size:
-            axs[-1].set_yscale("symlog", linthresh=1e-12)
+        for ax, (metric, _) in zip(axs[1:], panels[1:], strict=True):
+            means = np.array([r[metric + ":mean"] for r in records], dtype=float)
+            means = means[np.isfinite(means)]
+            # the invariance error spans 1e-11 (exact) to O(1), and a diverging point can
+            # put the total variation 1e6 above the others: only a log axis shows both
+            if metric == "delay_invariance" or (means.size and np.all(means > 0)
+                                                and means.max() > 1e3 * means.min()):
+                if means.size and np.all(means > 0):
+                    ax.set_yscale("log")
+                elif means.size:
+                    ax.set_yscale("symlog", linthresh=1e-12)
         axs[0].legend(fontsize=6, ncol=2, title=f"x axis: {x_axis}", title_fontsize=6)
         axs[-1].set_xlabel(x_axis)
         if all(isinstance(r[x_axis], (int, np.integer)) for r in records):

@@ -1,4 +1,4 @@
-"""The PSMC cost (21)-(22) as a QP with input and rate limits (PAPER_NOTES Sec. 7).
+"""The PSMC cost (21)-(22) as a QP with input and rate limits (docs/model.md, section 10).
 
 In the stacked sequence ``U = [u(k); ..; u(k+M-1)]`` (``m M`` variables) the cost (22)
 is, up to a constant, ``1/2 U' P U + q' U`` with the Hessian ``P = 2 (Psi' Q Psi + R)``

@@ -8,7 +8,7 @@ controller's model and carry an additive disturbance, moves on.
 A sequence is computed when it is first needed, from the state and the information the
 controller had at its stamp: error feedback ``E`` only uses predictions whose state and
 input packets all reached the controller (the state packet carries the input applied
-at the previous step, PAPER_NOTES Sec. 1); missing terms are 0.
+at the previous step, docs/model.md section 10); missing terms are 0.
 """
 
 from __future__ import annotations
