@@ -28,7 +28,7 @@ from .channel import (
 )
 from .compensator import Compensator, Selection
 from .constrained import ConstrainedLaw, SolverConfig
-from .controller import PAPER_CONTROLLERS, Controller, PSMCLaw, paper_controllers
+from .controller import PAPER_CONTROLLERS, Controller, paper_controllers
 from .errors import (
     BackendNotFound,
     ChannelError,
@@ -38,6 +38,7 @@ from .errors import (
     ScenarioError,
     TraceError,
 )
+from .law import PSMCLaw
 from .metrics import Metrics
 from .plant import Disturbance, Plant
 from .prediction import PredictionModel, weight_matrix

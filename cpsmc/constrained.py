@@ -155,11 +155,11 @@ class ConstrainedLaw:
             warm = np.concatenate([self._previous[m:], self._previous[-m:]])
         start = time.perf_counter()
         try:
-            raw = _well_formed(self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm)),
-                               qp.n_variables)
+            answer: object = self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm))
         except Exception as exc:  # a solver that raises is a failed solve, not a crash
-            raw = RawSolution(None, Status.ERROR, f"{type(exc).__name__}: {exc}")
+            answer = RawSolution(None, Status.ERROR, f"{type(exc).__name__}: {exc}")
         elapsed = time.perf_counter() - start
+        raw = _well_formed(answer, qp.n_variables)
         status = raw.status
         primal = kkt = np.nan
         x_solution = raw.x
@@ -226,6 +226,9 @@ class ConstrainedLaw:
 def _well_formed(raw: object, n_variables: int) -> RawSolution:
     """A backend's answer as a RawSolution with a float vector of the right length, or
     status ERROR saying what was wrong with it (a plug-in backend can return anything)."""
+    if type(raw) is RawSolution and type(raw.status) is Status and (raw.x is None or (
+            type(raw.x) is np.ndarray and raw.x.dtype == np.float64 and raw.x.shape == (n_variables,))):
+        return raw  # the well-formed answer of every shipped backend: no copy
     if not isinstance(raw, RawSolution):
         return RawSolution(None, Status.ERROR, f"malformed answer: {type(raw).__name__}, not a RawSolution")
     if not isinstance(raw.status, Status):

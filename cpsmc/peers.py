@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .backends.base import require, silenced_stdout
-from .controller import PSMCLaw
+from .law import PSMCLaw
 from .qp import InputConstraints, SequenceQP
 
 

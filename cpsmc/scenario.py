@@ -33,8 +33,9 @@ import numpy as np
 from ._validation import as_vector, positive_float, positive_int, read_text
 from .channel import COMPOSITIONS, DelayChain, DelayTrace, Network
 from .constrained import SolverConfig
-from .controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller, PSMCLaw
+from .controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller
 from .errors import ProblemError, ScenarioError
+from .law import PSMCLaw
 from .plant import Disturbance, Plant
 from .prediction import PredictionModel
 from .qp import InputConstraints, per_input
