@@ -479,9 +479,15 @@ def _job(args: tuple[CampaignSpec, tuple[int, str, str, int]]) -> tuple[tuple[in
     return key, run_chunk(spec, *key)
 
 
-def _worker_init(parent: int) -> None:
-    """In a pool worker: leave Ctrl-C to the parent, and exit when the parent is gone
-    (a SIGKILLed parent cannot stop its workers itself)."""
+#: The spec of this pool worker, sent once when the worker starts (see :func:`_pool`).
+_WORKER_SPEC: CampaignSpec | None = None
+
+
+def _worker_init(parent: int, spec: CampaignSpec) -> None:
+    """In a pool worker: keep the spec, leave Ctrl-C to the parent, and exit when the
+    parent is gone (a SIGKILLed parent cannot stop its workers itself)."""
+    global _WORKER_SPEC
+    _WORKER_SPEC = spec
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch() -> None:
@@ -490,6 +496,12 @@ def _worker_init(parent: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="cpsmc-parent-watch", daemon=True).start()
+
+
+def _worker_job(key: tuple[int, str, str, int]) -> tuple[tuple[int, str, str, int], dict[str, np.ndarray]]:
+    if _WORKER_SPEC is None:  # pragma: no cover - only if the initializer did not run
+        raise CampaignError("a campaign worker has no spec")
+    return key, run_chunk(_WORKER_SPEC, *key)
 
 
 class _Progress:
@@ -754,10 +766,14 @@ def _execute(spec: CampaignSpec, todo: list[tuple[int, str, str, int]], workers:
 def _pool(jobs: list[Any], workers: int) -> Iterator[Any]:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    spec = jobs[0][0]
+    # the spec goes to each worker once; a job is its 4-tuple key, so the queue to the
+    # workers never fills a pipe that a stopped worker no longer reads (which would hang
+    # this process at exit)
     pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_worker_init,
-                               initargs=(os.getpid(),))
+                               initargs=(os.getpid(), spec))
     try:
-        pending = {pool.submit(_job, job) for job in jobs}
+        pending = {pool.submit(_worker_job, key) for _, key in jobs}
         while pending:
             # short waits keep this process responsive to Ctrl-C and SIGTERM
             finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
