@@ -27,15 +27,17 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .backends import Backend, QPStep, RawSolution, make_backend, parse_backend, tolerance
+from .backends import STRICTLY_CONVEX, Backend, QPStep, RawSolution, make_backend, parse_backend, tolerance
+from .constraints import ConstraintSet
 from .errors import ProblemError
 from .law import PSMCLaw
-from .qp import InputConstraints, QPResult, SequenceQP, Status
+from .qp import InputConstraints, QPResult, RowBlock, SequenceQP, Status
 
 __all__ = ["SolverConfig", "ConstrainedLaw", "FALLBACKS", "CLOSED_FORMS"]
 
@@ -63,6 +65,15 @@ class SolverConfig:
         computed); switch off only for timing studies.
     accept_inaccurate : bool
         Count ``INACCURATE`` answers as success.
+    hook : callable, optional
+        ``hook(opti, U, X, x, u_prev) -> None`` adds constraints or cost terms (nonlinear
+        ones included) to the ``casadi.Opti`` problem of a ``casadi-opti:<plugin>``
+        backend, once, when it is compiled. ``U`` is the stacked sequence (``m M``; block
+        ``j`` is ``u(k+j)``), ``X`` the stacked predicted states (``n N``; block ``j`` is
+        ``x(k+j+1|k)``), ``x`` and ``u_prev`` the parameters of the step. With a hook the
+        fast path is off (the closed form may break the hook's constraints) and the KKT
+        check is not made (the cost may have changed); the answer must still meet every
+        QP row. Not stored in scenario files.
     """
 
     backend: str = "closed-form"
@@ -71,9 +82,12 @@ class SolverConfig:
     fast_path: bool = True
     kkt_check: bool = True
     accept_inaccurate: bool = False
+    hook: Callable[..., None] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         parse_backend(self.backend)
+        if self.hook is not None and not callable(self.hook):
+            raise ProblemError(f"hook must be a function (opti, U, X, x, u_prev) -> None; got {self.hook!r}")
         if self.fallback not in FALLBACKS:
             raise ProblemError(f"fallback = {self.fallback!r} but must be one of {FALLBACKS}")
         if not isinstance(self.options, dict):
@@ -103,10 +117,27 @@ class ConstrainedLaw:
         self.law = law
         self.constraints = constraints
         self.config = config or SolverConfig()
-        self.qp = SequenceQP(law.hessian, constraints, law.prediction.M)
-        self.backend: Backend = make_backend(self.config.backend, self.qp, self.config.options)
+        rows: tuple[RowBlock, ...] = ()
+        soft_l1 = soft_l2 = 0.0
+        if isinstance(constraints, ConstraintSet):
+            rows = constraints.rows(law.prediction)
+            soft_l1, soft_l2 = constraints.soft_l1, constraints.soft_l2
+        self.qp = SequenceQP(law.hessian, constraints, law.prediction.M, rows, soft_l1, soft_l2,
+                             state_prediction=(law.prediction.Phi_x, law.prediction.Psi_x))
+        if self.qp.n_soft and soft_l2 == 0 and self.config.backend in STRICTLY_CONVEX:
+            raise ProblemError(
+                f"soft_l2 = 0 leaves the QP only semidefinite in its slacks, and backend "
+                f"{self.config.backend!r} needs a strictly convex problem: set soft_l2 > 0, or choose "
+                "osqp or qpsolvers:highs")
+        if self.config.hook is not None and not self.config.backend.startswith("casadi-opti:"):
+            raise ProblemError(f"a hook needs a casadi-opti backend (e.g. 'casadi-opti:ipopt'); got "
+                               f"{self.config.backend!r}")
+        self.backend: Backend = make_backend(self.config.backend, self.qp, self.config.options,
+                                             hook=self.config.hook)
         self.tolerance = tolerance(self.config.backend)
         self._solves_qp = self.config.backend not in CLOSED_FORMS
+        # a hook adds constraints cpsmc cannot see: the closed form may break them
+        self._fast_path = self.config.fast_path and self.config.hook is None
         self._previous: np.ndarray | None = None
         self._closed_form = np.zeros(self.qp.n_variables)
         self.counts: dict[str, int] = {"calls": 0, "fast_path": 0, "fallbacks": 0}
@@ -136,26 +167,30 @@ class ConstrainedLaw:
         QPResult
         """
         qp, m, M = self.qp, self.qp.m, self.qp.M
+        n_u = qp.n_inputs
         u_prev = np.zeros(m) if u_prev is None else np.asarray(u_prev, dtype=float)
-        closed_form = self.law.sequence(x, E).reshape(-1)
-        self._closed_form = closed_form  # for the "clip" fallback of plan()
-        lower, upper = qp.bounds(u_prev)
+        sequence = self.law.sequence(x, E).reshape(-1)
+        self._closed_form = sequence  # for the "clip" fallback of plan()
+        closed_form = qp.lift(sequence)  # every slack zero
+        lower, upper = qp.bounds(u_prev, np.asarray(x, dtype=float) if qp.has_state_rows else None)
         q = qp.linear_term(closed_form)
         self.counts["calls"] += 1
-        if self.config.fast_path and self._solves_qp:
+        if self._fast_path and self._solves_qp:
             Ax = qp.A @ closed_form
             if (Ax >= lower).all() and (Ax <= upper).all():
                 self.counts["fast_path"] += 1
                 self.counts[Status.SOLVED.value] += 1
                 self._previous = closed_form
-                return QPResult(closed_form.reshape(M, m), Status.SOLVED, self.backend.name,
-                                iterations=0, primal_residual=0.0, kkt_residual=0.0, fast_path=True)
+                return QPResult(sequence.reshape(M, m), Status.SOLVED, self.backend.name,
+                                iterations=0, primal_residual=0.0, kkt_residual=0.0, fast_path=True,
+                                slack=closed_form[n_u:])
         warm = None
         if self.backend.warm_starts and self._previous is not None:
-            warm = np.concatenate([self._previous[m:], self._previous[-m:]])
+            previous = self._previous
+            warm = np.concatenate([previous[m:n_u], previous[n_u - m:n_u], previous[n_u:]])
         start = time.perf_counter()
         try:
-            answer: object = self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm))
+            answer: object = self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm, x))
         except Exception as exc:  # a solver that raises is a failed solve, not a crash
             answer = RawSolution(None, Status.ERROR, f"{type(exc).__name__}: {exc}")
         elapsed = time.perf_counter() - start
@@ -165,7 +200,7 @@ class ConstrainedLaw:
         x_solution = raw.x
         if x_solution is not None and math.isfinite(x_solution.sum()):
             primal, kkt = qp.residuals(x_solution, q, lower, upper,
-                                       kkt=self.config.kkt_check and self._solves_qp,
+                                       kkt=self.config.kkt_check and self._solves_qp and self.config.hook is None,
                                        active=self.tolerance.active)
             if self._solves_qp and status is Status.SOLVED and (
                     primal > self.tolerance.primal or (np.isfinite(kkt) and kkt > self.tolerance.kkt)):
@@ -175,17 +210,18 @@ class ConstrainedLaw:
             if status is Status.SOLVED:
                 status = Status.ERROR
         if self._solves_qp and status is not Status.SOLVED:
-            feasible = self.constraints.feasible(u_prev, M)
+            feasible = qp.feasible(u_prev, np.asarray(x, dtype=float))
             if not feasible:
                 status = Status.INFEASIBLE
             elif status is Status.INFEASIBLE:
                 status = Status.ERROR  # the solver claims infeasible; cpsmc proved otherwise
         self.counts[status.value] += 1
-        U = np.full((M, m), np.nan) if x_solution is None else x_solution.reshape(M, m)
+        U = np.full((M, m), np.nan) if x_solution is None else x_solution[:n_u].reshape(M, m)
+        slack = np.full(qp.n_soft, np.nan) if x_solution is None else x_solution[n_u:]
         if status is Status.SOLVED:
             self._previous = x_solution
         return QPResult(U, status, self.backend.name, iterations=raw.iterations, solve_time=elapsed,
-                        primal_residual=primal, kkt_residual=kkt, raw_status=raw.raw_status)
+                        primal_residual=primal, kkt_residual=kkt, raw_status=raw.raw_status, slack=slack)
 
     def sequence(self, x: np.ndarray, E: np.ndarray | None = None,
                  u_prev: np.ndarray | None = None) -> np.ndarray | None:

@@ -46,6 +46,12 @@ class PredictionModel:
         ``(m N, n)``.
     Psi : numpy.ndarray
         ``(m N, m M)``, block lower triangular.
+    Phi_x : numpy.ndarray
+        ``(n N, n)``: the predicted states ``X = Phi_x x + Psi_x U``, block ``j`` is ``A^j``.
+    Psi_x : numpy.ndarray
+        ``(n N, m M)``: block ``(j, i)`` is ``A^(j-1-i) B`` for ``i < min(j, M)``, so
+        ``x(k+j|k) = A^j x(k) + sum_{i=0}^{min(j,M)-1} A^(j-1-i) B u(k+i)``, ``j = 1..N``
+        (inputs beyond the control horizon are zero, as in ``Psi``).
     """
 
     surface: SlidingSurface
@@ -53,6 +59,8 @@ class PredictionModel:
     M: int
     Phi: np.ndarray = field(init=False, repr=False)
     Psi: np.ndarray = field(init=False, repr=False)
+    Phi_x: np.ndarray = field(init=False, repr=False)
+    Psi_x: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         N = positive_int(self.N, "N")
@@ -73,10 +81,19 @@ class PredictionModel:
         for p in range(1, N + 1):
             for j in range(1, min(p, M) + 1):
                 Psi[(p - 1) * m : p * m, (j - 1) * m : j * m] = markov[p - j]
-        Phi.setflags(write=False)
-        Psi.setflags(write=False)
-        object.__setattr__(self, "Phi", Phi)
-        object.__setattr__(self, "Psi", Psi)
+        # the states themselves: A^j and A^(j-1-i) B
+        A_powers = np.empty((N + 1, n, n))
+        A_powers[0] = np.eye(n)
+        for p in range(1, N + 1):
+            A_powers[p] = A_powers[p - 1] @ A
+        Phi_x = A_powers[1:].reshape(n * N, n)
+        Psi_x = np.zeros((n * N, m * M))
+        for j in range(1, N + 1):
+            for i in range(min(j, M)):
+                Psi_x[(j - 1) * n: j * n, i * m: (i + 1) * m] = A_powers[j - 1 - i] @ B
+        for name, value in (("Phi", Phi), ("Psi", Psi), ("Phi_x", Phi_x), ("Psi_x", Psi_x)):
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
 
     @property
     def plant(self) -> Plant:
@@ -92,6 +109,12 @@ class PredictionModel:
     def m(self) -> int:
         """Number of inputs (and sliding variables)."""
         return self.surface.C.shape[0]
+
+    def predict_states(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """``x(k+1|k) .. x(k+N|k) = Phi_x x + Psi_x U`` as an ``(N, n)`` time-major array
+        (the model's prediction, without error feedback)."""
+        stacked = self.Phi_x @ np.asarray(x) + self.Psi_x @ np.asarray(U).reshape(-1)
+        return stacked.reshape(self.N, self.plant.n_states)
 
     def predict(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """``S_p(k+1) = Phi x + Psi U`` as an ``(N, m)`` time-major array.

@@ -29,7 +29,7 @@ import numpy as np
 from ._validation import float_array, positive_int
 from .errors import ProblemError
 
-__all__ = ["Status", "InputConstraints", "SequenceQP", "QPResult"]
+__all__ = ["Status", "InputConstraints", "SequenceQP", "QPResult", "RowBlock"]
 
 
 class Status(Enum):
@@ -189,6 +189,9 @@ class QPResult:
         without calling the solver (it is then the QP optimum).
     raw_status : Any
         The solver's own status code or string.
+    slack : numpy.ndarray
+        ``(n_soft,)`` slacks of the soft bound rows (empty without soft bounds): by how
+        much the plan exceeds each softened bound.
     """
 
     U: np.ndarray
@@ -200,6 +203,7 @@ class QPResult:
     kkt_residual: float = np.nan
     fast_path: bool = False
     raw_status: Any = None
+    slack: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def success(self) -> bool:
@@ -208,67 +212,228 @@ class QPResult:
 
 
 @dataclass(frozen=True, eq=False)
+class RowBlock:
+    """Rows ``lower + L x <= G U <= upper + K x`` of the QP, affine in the state ``x``.
+
+    Built by the constraint objects of :mod:`cpsmc.constraints` from the prediction
+    ``X = Phi_x x + Psi_x U``; ``-inf`` / ``inf`` bounds mean a side is absent.
+
+    Attributes
+    ----------
+    G : numpy.ndarray
+        ``(r, m M)``.
+    lower, upper : numpy.ndarray
+        ``(r,)`` constant parts of the bounds.
+    lower_x, upper_x : numpy.ndarray
+        ``(r, n)`` their dependence on the state the controller holds.
+    soft : bool
+        Each row gets a slack ``e_r >= 0``: ``lower - e_r <= G U <= upper + e_r``.
+    labels : tuple of str
+        One name per row, e.g. ``"x_max[3] at j=2"``.
+    """
+
+    G: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    lower_x: np.ndarray
+    upper_x: np.ndarray
+    soft: bool = False
+    labels: tuple[str, ...] = ()
+
+    @property
+    def size(self) -> int:
+        return int(self.G.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
 class SequenceQP:
     """The QP data fixed per controller: Hessian, constraint matrix, fixed bounds.
+
+    Variables ``z = [U; e]``: the stacked sequence (``m M``) and one slack per soft row
+    (``n_soft``). The cost is cost (22) itself plus the soft penalties, halved (the same
+    minimizer): ``1/2 z' P z + q' z`` with ``P = blockdiag(H, soft_l2 I)`` and ``q =
+    [-H U_cf; soft_l1 / 2]``, ``H = Psi' Q Psi + R``; without soft rows it is the QP of
+    input and rate limits alone.
 
     Parameters
     ----------
     hessian : numpy.ndarray
-        ``Psi' Q Psi + R`` (``(mM, mM)``, positive definite: :class:`~cpsmc.controller.PSMCLaw`
+        ``Psi' Q Psi + R`` (``(mM, mM)``, positive definite: :class:`~cpsmc.law.PSMCLaw`
         checks it).
     constraints : InputConstraints
     M : int
         Control horizon.
+    rows : tuple of RowBlock
+        Bounds on the prediction (state, output, general linear), hard or soft.
+    soft_l1, soft_l2 : float
+        Weights of ``sum(e)`` and ``e' e`` in the cost.
+    state_prediction : tuple of numpy.ndarray, optional
+        ``(Phi_x, Psi_x)`` of the law, for backends that state constraints of their own
+        on the predicted states (the CasADi hook).
 
     Attributes
     ----------
     P : numpy.ndarray
-        ``(mM, mM)`` Hessian.
+        ``(n_z, n_z)`` Hessian.
     A : numpy.ndarray
-        ``(2 mM, mM)``: ``[I; D]``; rows ``mM..mM+m-1`` are ``u(k) - u_prev``.
+        ``(n_rows, n_z)``: ``[I; D 0; G_hard 0; G_soft -I (upper sides); G_soft I (lower
+        sides)]``. The first ``n_z`` rows are the simple bounds of every variable (the
+        input limits, and ``e >= 0``); rows ``n_z .. n_z+m-1`` are ``u(k) - u_prev``.
     """
 
     hessian: np.ndarray
     constraints: InputConstraints
     M: int
+    rows: tuple[RowBlock, ...] = ()
+    soft_l1: float = 0.0
+    soft_l2: float = 0.0
+    state_prediction: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     P: np.ndarray = field(init=False, repr=False)
     A: np.ndarray = field(init=False, repr=False)
+    n_soft: int = field(init=False)
     _lower: np.ndarray = field(init=False, repr=False)
     _upper: np.ndarray = field(init=False, repr=False)
+    _x_rows: np.ndarray = field(init=False, repr=False)
+    _lower_x: np.ndarray = field(init=False, repr=False)
+    _upper_x: np.ndarray = field(init=False, repr=False)
+    _hard_rows: np.ndarray = field(init=False, repr=False)
+    _labels: tuple[str, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         c, M = self.constraints, self.M
         m = c.m
-        n_var = m * M
-        if self.hessian.shape != (n_var, n_var):
-            raise ProblemError(f"hessian has shape {self.hessian.shape} but must be ({n_var}, {n_var})")
-        D = np.eye(n_var) - np.eye(n_var, k=-m)
-        A = np.vstack([np.eye(n_var), D])
-        lower = np.concatenate([np.tile(c.u_min, M), np.tile(c.du_min, M)])
-        upper = np.concatenate([np.tile(c.u_max, M), np.tile(c.du_max, M)])
-        for name, value in (("P", self.hessian), ("A", A), ("_lower", lower), ("_upper", upper)):
+        n_u = m * M
+        if self.hessian.shape != (n_u, n_u):
+            raise ProblemError(f"hessian has shape {self.hessian.shape} but must be ({n_u}, {n_u})")
+        rows = tuple(self.rows)
+        soft = [b for b in rows if b.soft]
+        n_soft = sum(b.size for b in soft)
+        n_z = n_u + n_soft
+        n_x = rows[0].lower_x.shape[1] if rows else 0
+        D = np.eye(n_u) - np.eye(n_u, k=-m)
+        blocks = [np.eye(n_z), np.hstack([D, np.zeros((n_u, n_soft))])]
+        lower = [np.tile(c.u_min, M), np.zeros(n_soft), np.tile(c.du_min, M)]
+        upper = [np.tile(c.u_max, M), np.full(n_soft, np.inf), np.tile(c.du_max, M)]
+        x_blocks, lower_x, upper_x, labels, hard_rows = [], [], [], [], []
+        start = 2 * n_u + n_soft
+        for b in rows:
+            if not b.soft:
+                blocks.append(np.hstack([b.G, np.zeros((b.size, n_soft))]))
+                lower.append(b.lower)
+                upper.append(b.upper)
+                lower_x.append(b.lower_x)
+                upper_x.append(b.upper_x)
+                hard_rows.append(np.arange(start, start + b.size))
+                labels += list(b.labels)
+                start += b.size
+        offset = 0
+        for b in soft:  # upper sides: G U - e <= upper; lower sides: G U + e >= lower
+            E = np.zeros((b.size, n_soft))
+            E[:, offset:offset + b.size] = np.eye(b.size)
+            blocks += [np.hstack([b.G, -E]), np.hstack([b.G, E])]
+            infinite = np.full(b.size, np.inf)
+            lower += [-infinite, b.lower]
+            upper += [b.upper, infinite]
+            zero = np.zeros_like(b.lower_x)
+            lower_x += [zero, b.lower_x]
+            upper_x += [b.upper_x, zero]
+            labels += list(b.labels) * 2
+            offset += b.size
+        A = np.vstack(blocks)
+        P = np.zeros((n_z, n_z))
+        P[:n_u, :n_u] = self.hessian
+        P[n_u:, n_u:] = self.soft_l2 * np.eye(n_soft)
+        x_rows = np.arange(2 * n_u + n_soft, A.shape[0])
+        values = {"P": P, "A": A, "_lower": np.concatenate(lower), "_upper": np.concatenate(upper),
+                  "_x_rows": x_rows,
+                  "_lower_x": np.vstack(lower_x) if lower_x else np.zeros((0, n_x)),
+                  "_upper_x": np.vstack(upper_x) if upper_x else np.zeros((0, n_x)),
+                  "_hard_rows": np.concatenate(hard_rows) if hard_rows else np.zeros(0, dtype=int)}
+        for name, value in values.items():
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "rows", rows)
+        object.__setattr__(self, "n_soft", n_soft)
+        object.__setattr__(self, "_labels", tuple(labels))
 
     @property
     def m(self) -> int:
         return self.constraints.m
 
     @property
-    def n_variables(self) -> int:
+    def n_inputs(self) -> int:
+        """``m M``: the sequence's part of the variables."""
         return self.m * self.M
 
-    def bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(l, u)`` of ``l <= A U <= u`` for this step's previous input."""
-        n_var, m = self.n_variables, self.m
+    @property
+    def n_variables(self) -> int:
+        """``m M + n_soft``."""
+        return self.m * self.M + self.n_soft
+
+    @property
+    def state_dimension(self) -> int:
+        """``n``, the size of the state the bounds depend on (0 if none does)."""
+        if self.state_prediction is not None:
+            return int(self.state_prediction[0].shape[1])
+        return int(self._lower_x.shape[1])
+
+    @property
+    def has_state_rows(self) -> bool:
+        """True when some bound depends on the state (so ``bounds`` needs ``x``)."""
+        return self._x_rows.size > 0
+
+    def bounds(self, u_prev: np.ndarray, x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(l, u)`` of ``l <= A z <= u`` for this step's previous input and state
+        (``x = 0`` when omitted: the pattern of finite bounds is the same for any ``x``)."""
+        n_z, m = self.n_variables, self.m
         lower, upper = self._lower.copy(), self._upper.copy()
-        lower[n_var:n_var + m] += u_prev
-        upper[n_var:n_var + m] += u_prev
+        lower[n_z:n_z + m] += u_prev
+        upper[n_z:n_z + m] += u_prev
+        if x is not None and self._x_rows.size:
+            # -inf + finite stays -inf: an absent side stays absent
+            lower[self._x_rows] += self._lower_x @ x
+            upper[self._x_rows] += self._upper_x @ x
         return lower, upper
 
     def linear_term(self, U_closed_form: np.ndarray) -> np.ndarray:
-        """``q = -P U_cf``: the linear term whose unconstrained minimizer is ``U_cf``."""
-        return -(self.P @ U_closed_form.reshape(-1))
+        """``q = [-H U_cf; soft_l1 / 2]``: the linear term whose unconstrained minimizer in
+        ``U`` is ``U_cf`` (the soft part prices each unit of slack)."""
+        q_u = -(self.hessian @ U_closed_form.reshape(-1)[:self.n_inputs])
+        if not self.n_soft:
+            return q_u
+        return np.concatenate([q_u, np.full(self.n_soft, 0.5 * self.soft_l1)])
+
+    def lift(self, U: np.ndarray) -> np.ndarray:
+        """``z = [U; 0]``: a sequence with every slack zero."""
+        flat = np.asarray(U, dtype=float).reshape(-1)
+        return flat if not self.n_soft else np.concatenate([flat, np.zeros(self.n_soft)])
+
+    def feasible(self, u_prev: np.ndarray, x: np.ndarray | None = None) -> bool:
+        """Whether any sequence meets the hard limits and hard bounds (soft rows always
+        can, with slack). Input and rate limits alone are decided exactly by interval
+        propagation; with hard bounds on the prediction, by a linear program (HiGHS)."""
+        if not self.constraints.feasible(u_prev, self.M):
+            return False
+        if not self._hard_rows.size:
+            return True
+        import scipy.optimize
+
+        lower, upper = self.bounds(u_prev, x)
+        n_u = self.n_inputs
+        rows = np.concatenate([np.arange(self.n_variables, self.n_variables + n_u), self._hard_rows])
+        G = self.A[rows, :n_u]
+        lo, hi = lower[rows], upper[rows]
+        A_ub = np.vstack([G[np.isfinite(hi)], -G[np.isfinite(lo)]])
+        b_ub = np.concatenate([hi[np.isfinite(hi)], -lo[np.isfinite(lo)]])
+        box = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
+               for a, b in zip(lower[:n_u], upper[:n_u], strict=True)]
+        # feasibility within a hair: a bound met to 1e-9 counts (as the residual check)
+        result = scipy.optimize.linprog(np.zeros(n_u), A_ub=A_ub, b_ub=b_ub + 1e-9, bounds=box, method="highs")
+        return bool(result.status == 0)
+
+    def row_labels(self) -> tuple[str, ...]:
+        """Names of the prediction rows (hard rows first, then each soft row twice)."""
+        return self._labels
 
     def residuals(self, U: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                   kkt: bool = True, active: float = 1e-7) -> tuple[float, float]:

@@ -20,6 +20,7 @@ solved, and the agreement with an exact solution that the tests require.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,7 +30,7 @@ from ..errors import CPSMCError, ProblemError
 from ..qp import SequenceQP
 from .base import Backend, QPStep, RawSolution, first_line
 
-__all__ = ["Backend", "QPStep", "RawSolution", "Tolerance", "TOLERANCES", "FAMILIES",
+__all__ = ["Backend", "QPStep", "RawSolution", "Tolerance", "TOLERANCES", "FAMILIES", "STRICTLY_CONVEX",
            "make_backend", "parse_backend", "tolerance"]
 
 #: family -> (module, class, pip extra, needs an argument after ":")
@@ -98,6 +99,10 @@ TOLERANCES: dict[str, Tolerance] = {
 }
 
 
+#: Backends that need a strictly convex QP (soft rows then need ``soft_l2 > 0``).
+STRICTLY_CONVEX = frozenset({"daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "casadi:daqp", "casadi-opti:daqp"})
+
+
 def parse_backend(name: str) -> tuple[str, str]:
     """Split ``"family:argument"`` and check the family; returns ``(family, argument)``."""
     if not isinstance(name, str) or not name:
@@ -120,8 +125,10 @@ def tolerance(name: str) -> Tolerance:
     return TOLERANCES.get(name, TOLERANCES[family])
 
 
-def make_backend(name: str, qp: SequenceQP, options: dict[str, Any] | None = None) -> Backend:
-    """Set up the backend called ``name`` for ``qp``.
+def make_backend(name: str, qp: SequenceQP, options: dict[str, Any] | None = None, *,
+                 hook: Callable[..., None] | None = None) -> Backend:
+    """Set up the backend called ``name`` for ``qp`` (``hook``: see
+    :class:`~cpsmc.constrained.SolverConfig`; ``casadi-opti`` only).
 
     Raises
     ------
@@ -138,8 +145,9 @@ def make_backend(name: str, qp: SequenceQP, options: dict[str, Any] | None = Non
         argument_keywords: dict[str, str] = {}
     else:
         argument_keywords = {"solver" if family == "qpsolvers" else "plugin": argument}
+    extra: dict[str, Any] = {"hook": hook} if family == "casadi-opti" else {}
     try:
-        return cls(qp, options, **argument_keywords)
+        return cls(qp, options, **argument_keywords, **extra)
     except CPSMCError:
         raise
     except Exception as exc:  # a solver's own error at set-up, reported before any solve

@@ -36,6 +36,11 @@ class QPStep:
         ``(m M,)`` unconstrained minimizer ``U_cf`` of law (23).
     warm_start : numpy.ndarray or None
         ``(m M,)`` previous solution shifted by one step, for backends that use it.
+    x : numpy.ndarray or None
+        ``(n,)`` state the controller holds (for backends with constraints of their own
+        on the prediction).
+
+    The vectors have ``n_variables`` entries (``m M`` plus one slack per soft row).
     """
 
     q: np.ndarray
@@ -44,6 +49,7 @@ class QPStep:
     u_prev: np.ndarray
     closed_form: np.ndarray
     warm_start: np.ndarray | None = None
+    x: np.ndarray | None = None
 
 
 @dataclass(slots=True)

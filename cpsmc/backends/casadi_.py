@@ -13,6 +13,7 @@ is ``ERROR``; residuals and the exact feasibility test do the rest).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -55,6 +56,9 @@ def quiet_options(plugin: str) -> dict[str, Any]:
         "ipqp": {"print_iter": False, "print_header": False, "print_info": False},
         "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
     }
+    if plugin == "ipopt":  # the NLP solver of casadi-opti:ipopt (hooks with nonlinear terms)
+        return {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10,
+                                               "acceptable_tol": 1e-9}}
     return dict(table.get(plugin, {}))
 
 
@@ -116,49 +120,83 @@ class CasadiConic(Backend):
 
 
 class CasadiOpti(Backend):
+    """``casadi-opti:<plugin>``: the QP written with ``casadi.Opti`` and compiled once with
+    ``to_function``; ``<plugin>`` is a conic plugin (qpoases, osqp, ..) or an NLP solver
+    (``ipopt``, for a hook that adds nonlinear constraints or costs)."""
+
     warm_starts = True
 
-    def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "") -> None:
+    def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "",
+                 hook: Callable[..., None] | None = None) -> None:
         super().__init__(qp, options)
         ca = require("casadi", "casadi")
-        _require_plugin(ca, plugin)
+        nonlinear = not ca.has_conic(plugin) and ca.has_nlpsol(plugin)
+        if not nonlinear:
+            _require_plugin(ca, plugin)
         self.name = f"casadi-opti:{plugin}"
         self._chatty = plugin == "osqp"
-        c, m, M = qp.constraints, qp.m, qp.M
-        opti = ca.Opti("conic")
-        U = opti.variable(m * M)
-        q = opti.parameter(m * M)
+        n_z, m = qp.n_variables, qp.m
+        lower0, upper0 = qp.bounds(np.zeros(m), np.zeros(qp.state_dimension))
+        finite_lower, finite_upper = np.isfinite(lower0), np.isfinite(upper0)
+        # rows bounded on both sides, below only, above only: one constraint each
+        self._groups = [np.flatnonzero(finite_lower & finite_upper), np.flatnonzero(finite_lower & ~finite_upper),
+                        np.flatnonzero(~finite_lower & finite_upper)]
+        self._lower_rows = np.concatenate(self._groups[:2])
+        self._upper_rows = np.concatenate([self._groups[0], self._groups[2]])
+        opti = ca.Opti() if nonlinear else ca.Opti("conic")
+        z = opti.variable(n_z)
+        q = opti.parameter(n_z)
+        lower = opti.parameter(self._lower_rows.size)
+        upper = opti.parameter(self._upper_rows.size)
+        x = opti.parameter(qp.state_dimension)
         u_prev = opti.parameter(m)
-        opti.minimize(0.5 * ca.mtimes([U.T, ca.DM(np.array(qp.P)), U]) + ca.dot(q, U))
-        previous = u_prev
-        for j in range(M):
-            u_j = U[j * m:(j + 1) * m]
-            for i in range(m):
-                _bounded(opti, c.u_min[i], u_j[i], c.u_max[i])
-                _bounded(opti, c.du_min[i], u_j[i] - previous[i], c.du_max[i])
-            previous = u_j
+        opti.minimize(0.5 * ca.mtimes([z.T, ca.DM(np.array(qp.P)), z]) + ca.dot(q, z))
+        both, below, above = (g.size for g in self._groups)
+        for rows, lo, hi in ((self._groups[0], lower[:both] if both else None, upper[:both] if both else None),
+                             (self._groups[1], lower[both:] if below else None, None),
+                             (self._groups[2], None, upper[both:] if above else None)):
+            if not rows.size:
+                continue
+            expression = ca.mtimes(ca.DM(np.array(qp.A[rows])), z)
+            if lo is not None and hi is not None:
+                opti.subject_to(opti.bounded(lo, expression, hi))
+            elif lo is not None:
+                opti.subject_to(expression >= lo)
+            else:
+                opti.subject_to(expression <= hi)
+        if hook is not None:
+            U = z[:qp.n_inputs]
+            if qp.state_prediction is None:
+                raise ProblemError("a hook needs the state prediction (Phi_x, Psi_x) of the law")
+            Phi_x, Psi_x = qp.state_prediction
+            X = ca.mtimes(ca.DM(np.array(Phi_x)), x) + ca.mtimes(ca.DM(np.array(Psi_x)), U)
+            hook(opti, U, X, x, u_prev)
         try:
             with silenced_stdout():
                 opti.solver(plugin, _options(plugin, self.options))
-                self._function = opti.to_function("cpsmc_opti", [q, u_prev, U], [U])
+                self._function = opti.to_function("cpsmc_opti", [q, lower, upper, x, u_prev, z], [z])
                 # the solver is created at the first call: make it here, banner and all
                 try:
-                    self._function(np.zeros(m * M), np.zeros(m), np.zeros(m * M))
+                    self._function(np.zeros(n_z), lower0[self._lower_rows], upper0[self._upper_rows],
+                                   np.zeros(qp.state_dimension), np.zeros(m), np.zeros(n_z))
                 except RuntimeError as exc:
                     if _option_problem(exc) is not None:
                         raise
                     # any other failure on this dummy problem is reported by the real solves
         except RuntimeError as exc:
             raise _set_up_error(plugin, self.options, exc) from None
+        self._nonlinear = nonlinear
 
     def solve(self, step: QPStep) -> RawSolution:
         start = step.closed_form if step.warm_start is None else step.warm_start
+        state = np.zeros(self.qp.state_dimension) if step.x is None else step.x
+        arguments = (step.q, step.lower[self._lower_rows], step.upper[self._upper_rows], state, step.u_prev, start)
         try:
-            if self._chatty:
+            if self._chatty or self._nonlinear:
                 with silenced_stdout():
-                    x = np.array(self._function(step.q, step.u_prev, start), dtype=float).reshape(-1)
+                    x = np.array(self._function(*arguments), dtype=float).reshape(-1)
             else:
-                x = np.array(self._function(step.q, step.u_prev, start), dtype=float).reshape(-1)
+                x = np.array(self._function(*arguments), dtype=float).reshape(-1)
         except RuntimeError as exc:
             return RawSolution(None, Status.ERROR, str(exc).splitlines()[-1])
         status = Status.SOLVED if np.all(np.isfinite(x)) else Status.ERROR

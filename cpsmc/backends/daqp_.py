@@ -47,7 +47,8 @@ class DAQPBackend(Backend):
         lower, upper = qp.bounds(np.zeros(qp.m))
         # DAQP works on views of the buffers it is given: keep every one alive here
         self._buffers: tuple[np.ndarray, ...] = (
-            np.array(qp.P), np.zeros(n), np.array(qp.A[n:]), upper, lower, np.zeros(2 * n, dtype=np.int32))
+            np.array(qp.P), np.zeros(n), np.array(qp.A[n:]), upper, lower,
+            np.zeros(qp.A.shape[0], dtype=np.int32))
         self._model.setup(*self._buffers)
         if self.options:
             self._model.settings = dict(self.options)
