@@ -55,6 +55,7 @@ from .campaign_data import (
     write_chunk,
 )
 from .campaign_report import write_report
+from .constraints import ConstraintSet, bound_violations
 from .controller import Controller
 from .errors import BackendNotFound, CPSMCError, CPSMCWarning
 from .output import SOLVER_PACKAGES, atomic_write_text, versions, write_json
@@ -433,6 +434,7 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
     metrics: list[Any] = []
     events: list[dict[str, Any]] = []
     solver: list[dict[str, Any]] = []
+    violations: list[dict[str, dict[str, float]]] = []
     if backend == "closed-form":
         # the closed form ignores the limits when planning: the batched engine, with the
         # actuator saturating at the scenario's limits, gives the same runs
@@ -446,6 +448,7 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
         metrics = batch.metrics
         events = [{k: int(v[r]) for k, v in batch.events.items()} for r in range(batch.runs)]
         solver = [{} for _ in range(batch.runs)]
+        violations = [bound_violations(batch.x[r], scenario.constraints) for r in range(batch.runs)]
     else:
         controller = _controller(scenario, controller_name, backend)
         for seed in seeds:
@@ -453,6 +456,7 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
             metrics.append(result.metrics)
             events.append(result.events)
             solver.append(result.solver or {})
+            violations.append(result.violations)
     table: dict[str, Any] = dict(keys)
     for i, name in enumerate(spec.axes):
         value = spec.points[point][i]
@@ -465,6 +469,12 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
     table["fallbacks"] = np.array([s.get("fallbacks", 0) for s in solver], dtype=np.int64)
     table["fast_path"] = np.array([s.get("fast_path", 0) for s in solver], dtype=np.int64)
     table["solve_time_median"] = np.array([s.get("solve_time_median", 0.0) for s in solver], dtype=float)
+    if isinstance(scenario.constraints, ConstraintSet) and scenario.constraints.bounds:
+        # realized violations of the state and output bounds: the largest count and amount
+        table["violation_steps"] = np.array([max((v["steps"] for v in r.values()), default=0) for r in violations],
+                                            dtype=np.int64)
+        table["violation_max"] = np.array([max((v["max"] for v in r.values()), default=0.0) for r in violations],
+                                          dtype=float)
     return table
 
 

@@ -71,9 +71,16 @@ def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         for metric in METRIC_COLUMNS:
             for stat, value in _statistics(table[metric][mask].astype(float)).items():
                 record[f"{metric}:{stat}"] = value
-        for column in ("hold_last", "fallbacks", "actuator_clipped", "rate_violations", "solve_time_median"):
+        for column in ("hold_last", "fallbacks", "actuator_clipped", "rate_violations", "solve_time_median",
+                       "violation_steps", "violation_max"):
             if column in table:
                 record[f"{column}:mean"] = float(np.mean(table[column][mask]))
+        if "violation_steps" in table:  # how often a run leaves a bound at all, with its interval
+            violated = int(np.sum(table["violation_steps"][mask] > 0))
+            low, high = wilson_interval(violated, n)
+            record.update({"p_violation": violated / n, "p_violation_low": low, "p_violation_high": high})
+            for stat, value in _statistics(table["violation_max"][mask].astype(float)).items():
+                record[f"violation_max:{stat}"] = value
         out.append(record)
     return out
 

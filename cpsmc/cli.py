@@ -112,6 +112,7 @@ def _simulate(args: argparse.Namespace) -> int:
         "metrics": result.metrics.as_dict(),
         "events": result.events,
         "solver": result.solver,
+        "violations": result.violations,
         "scenario": scenario.to_dict(),
         "versions": versions(SOLVER_PACKAGES if scenario.constraints is not None else ()),
     }

@@ -314,7 +314,10 @@ class SequenceQP:
         blocks = [np.eye(n_z), np.hstack([D, np.zeros((n_u, n_soft))])]
         lower = [np.tile(c.u_min, M), np.zeros(n_soft), np.tile(c.du_min, M)]
         upper = [np.tile(c.u_max, M), np.full(n_soft, np.inf), np.tile(c.du_max, M)]
-        x_blocks, lower_x, upper_x, labels, hard_rows = [], [], [], [], []
+        lower_x: list[np.ndarray] = []
+        upper_x: list[np.ndarray] = []
+        labels: list[str] = []
+        hard_rows: list[np.ndarray] = []
         start = 2 * n_u + n_soft
         for b in rows:
             if not b.soft:

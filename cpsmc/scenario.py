@@ -10,7 +10,9 @@ A scenario holds everything one closed-loop study needs. The keys (all documente
     [channel]     compose = "sum" | "timestamp"; [channel.ca], [channel.sc]:
                   tau_max, rho_max, P
     [simulation]  steps, seed, x_tolerance
-    [constraints] u_min, u_max, du_min, du_max, u_prev0 (optional: input and rate limits)
+    [constraints] u_min, u_max, du_min, du_max, u_prev0 (input and rate limits), x_min,
+                  x_max, y_C, y_min, y_max (bounds on the predicted states and outputs),
+                  soft, soft_l1, soft_l2 (soften those bounds)
     [solver]      backend, options, fallback, fast_path, kkt_check, accept_inaccurate
 
 Every key is checked before anything runs: an unknown or missing key, a wrong shape or
@@ -31,8 +33,10 @@ from typing import Any
 import numpy as np
 
 from ._validation import as_vector, positive_float, positive_int, read_text
+from .backends import STRICTLY_CONVEX
 from .channel import COMPOSITIONS, DelayChain, DelayTrace, Network
 from .constrained import SolverConfig
+from .constraints import ConstraintSet, OutputBox, StateBox
 from .controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller
 from .errors import ProblemError, ScenarioError
 from .law import PSMCLaw
@@ -63,7 +67,9 @@ SCHEMA: dict[str, dict[str, bool]] = {
     "channel.ca": {"tau_max": True, "rho_max": True, "P": True},
     "channel.sc": {"tau_max": True, "rho_max": True, "P": True},
     "simulation": {"steps": False, "seed": False, "x_tolerance": False},
-    "constraints": {"u_min": False, "u_max": False, "du_min": False, "du_max": False, "u_prev0": False},
+    "constraints": {"u_min": False, "u_max": False, "du_min": False, "du_max": False, "u_prev0": False,
+                    "x_min": False, "x_max": False, "y_C": False, "y_min": False, "y_max": False,
+                    "soft": False, "soft_l1": False, "soft_l2": False},
     "solver": {"backend": False, "options": False, "fallback": False, "fast_path": False,
                "kkt_check": False, "accept_inaccurate": False},
 }
@@ -212,6 +218,8 @@ class Scenario:
             data["constraints"] = {"u_min": matrix(c.u_min), "u_max": matrix(c.u_max),
                                    "du_min": matrix(c.du_min), "du_max": matrix(c.du_max),
                                    "u_prev0": matrix(self.u_prev0 if self.u_prev0 is not None else np.zeros(c.m))}
+            if isinstance(c, ConstraintSet):
+                data["constraints"].update(_bounds_to_dict(c))
         if self.solver is not None:
             data["solver"] = {"backend": self.solver.backend, "options": dict(self.solver.options),
                               "fallback": self.solver.fallback, "fast_path": self.solver.fast_path,
@@ -224,6 +232,23 @@ class Scenario:
                 data["channel"][link] = {"tau_max": chain.tau_max, "rho_max": chain.rho_max,
                                          "P": matrix(chain.P)}
         return data
+
+
+def _bounds_to_dict(c: ConstraintSet) -> dict[str, Any]:
+    """The ``[constraints]`` keys of the state and output boxes (a LinearConstraint has
+    no scenario keys: it is a Python object)."""
+    out: dict[str, Any] = {}
+    soft = False
+    for bound in c.bounds:
+        if isinstance(bound, StateBox):
+            for name in ("x_min", "x_max"):
+                if getattr(bound, name) is not None:
+                    out[name] = getattr(bound, name).tolist()
+        elif isinstance(bound, OutputBox):
+            out.update({"y_C": bound.C.tolist(), "y_min": bound.y_min.tolist(), "y_max": bound.y_max.tolist()})
+        soft = soft or bound.soft
+    out.update({"soft": soft, "soft_l1": c.soft_l1, "soft_l2": c.soft_l2})
+    return out
 
 
 def _label(law: str, kind: str) -> str:
@@ -377,12 +402,20 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
     with _context(source, "simulation", "x_tolerance"):
         x_tolerance = positive_float(simulation.get("x_tolerance", DEFAULT_X_TOLERANCE), "x_tolerance")
 
-    constraints = u_prev0 = None
+    constraints: InputConstraints | None = None
+    u_prev0 = None
     if "constraints" in data:
         table = _check_keys(source, "constraints", data["constraints"])
+        bounds = _prediction_bounds(source, table, plant.n_states)
         with _context(source, "constraints"):
-            constraints = InputConstraints(plant.n_inputs, table.get("u_min"), table.get("u_max"),
-                                           table.get("du_min"), table.get("du_max"))
+            limits = (plant.n_inputs, table.get("u_min"), table.get("u_max"), table.get("du_min"), table.get("du_max"))
+        if bounds or any(key in table for key in ("soft", "soft_l1", "soft_l2")):
+            with _context(source, "constraints", "soft_l1, soft_l2"):
+                constraints = ConstraintSet(*limits, bounds=bounds, soft_l1=table.get("soft_l1", 0.0),
+                                            soft_l2=table.get("soft_l2", 0.0))
+        else:
+            with _context(source, "constraints"):
+                constraints = InputConstraints(*limits)
         with _context(source, "constraints", "u_prev0"):
             u_prev0 = as_vector(per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0),
                                 "u_prev0", plant.n_inputs)
@@ -393,6 +426,10 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
             raise ScenarioError(f"{source}: [solver] needs a [constraints] table to solve against")
         with _context(source, "solver"):
             solver = SolverConfig(**table)
+        if isinstance(constraints, ConstraintSet) and constraints.has_soft and constraints.soft_l2 == 0 \
+                and solver.backend in STRICTLY_CONVEX:
+            raise ScenarioError(f"{source}: [constraints] soft_l2 = 0 but [solver] backend {solver.backend!r} needs "
+                                "a strictly convex QP: set soft_l2 > 0 (e.g. 1000), or choose osqp")
 
     return Scenario(
         plant=plant, x0=x0, surface=surface, law=law, q=reaching["q"], eps=reaching["eps"],
@@ -401,6 +438,34 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
         x_tolerance=x_tolerance, true_plant=true_plant, disturbance=disturbance,
         constraints=constraints, u_prev0=u_prev0, solver=solver, source=source,
     )
+
+
+def _prediction_bounds(source: str, table: dict[str, Any], n: int) -> tuple[StateBox | OutputBox, ...]:
+    """The state and output boxes of a ``[constraints]`` table, checked against ``n``."""
+    soft = table.get("soft", False)
+    if not isinstance(soft, bool):
+        raise ScenarioError(f"{source}: [constraints] soft must be true or false; got {soft!r}")
+    bounds: list[StateBox | OutputBox] = []
+    if "x_min" in table or "x_max" in table:
+        with _context(source, "constraints", "x_min, x_max"):
+            box = StateBox(table.get("x_min"), table.get("x_max"), soft=soft)
+            for name, value in (("x_min", box.x_min), ("x_max", box.x_max)):
+                if value is not None and value.size != n:
+                    raise ProblemError(f"{name} has {value.size} entries but the plant has n = {n} states")
+        bounds.append(box)
+    if "y_C" in table or "y_min" in table or "y_max" in table:
+        if "y_C" not in table:
+            raise ScenarioError(f"{source}: [constraints] y_min / y_max need y_C, the output matrix (p x n)")
+        if "y_min" not in table and "y_max" not in table:
+            raise ScenarioError(f"{source}: [constraints] y_C needs y_min or y_max")
+        with _context(source, "constraints", "y_C, y_min, y_max"):
+            output = OutputBox(table["y_C"], table.get("y_min"), table.get("y_max"), soft=soft)
+            output.bounds_on(n)  # the shape of y_C against n
+        bounds.append(output)
+    if soft and not bounds:
+        raise ScenarioError(f"{source}: [constraints] soft = true but there is no state or output bound to soften "
+                            "(x_min, x_max, y_min, y_max)")
+    return tuple(bounds)
 
 
 def _toml_value(value: Any) -> str:

@@ -22,6 +22,7 @@ import numpy as np
 from ._validation import as_vector, positive_float, positive_int
 from .channel import DelayTrace, Network
 from .compensator import Compensator, Selection
+from .constraints import bound_violations
 from .controller import Controller
 from .errors import ProblemError
 from .metrics import Metrics, compute_metrics
@@ -70,6 +71,10 @@ class SimulationResult:
     solver : dict or None
         For a constrained controller: backend, counts per status, fast-path solves,
         fallbacks, and solve-time and iteration statistics.
+    violations : dict
+        Realized violations of the controller's state and output bounds
+        (:func:`~cpsmc.constraints.bound_violations`): per bound ``{"steps", "max"}``;
+        empty without such bounds.
     solver_log : dict or None
         Per stamp ``(steps,)``: ``status`` (index into :class:`~cpsmc.qp.Status`, -1 where no
         sequence was computed), ``solve_time``, ``iterations`` (-1 if not reported),
@@ -90,6 +95,7 @@ class SimulationResult:
     u_delay_free: np.ndarray | None = field(default=None, repr=False)
     solver: dict[str, Any] | None = None
     solver_log: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    violations: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -195,6 +201,7 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
         delay_lumped=trace.lumped, delay_applied=trace.applied, delay_ca=trace.ca,
         delay_sc=trace.sc, events=events, metrics=metrics, u_delay_free=u_free,
         solver=None if log is None else _solver_summary(controller, log), solver_log=log,
+        violations=bound_violations(x, controller.constraints),
     )
 
 

@@ -57,8 +57,9 @@ def quiet_options(plugin: str) -> dict[str, Any]:
         "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
     }
     if plugin == "ipopt":  # the NLP solver of casadi-opti:ipopt (hooks with nonlinear terms)
-        return {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10,
-                                               "acceptable_tol": 1e-9}}
+        # IPOPT relaxes bounds by 1e-8 by default: its answers then miss the rows by ~1e-7
+        return {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10, "acceptable_tol": 1e-9,
+                                               "constr_viol_tol": 1e-10, "bound_relax_factor": 0.0}}
     return dict(table.get(plugin, {}))
 
 
@@ -138,11 +139,18 @@ class CasadiOpti(Backend):
         n_z, m = qp.n_variables, qp.m
         lower0, upper0 = qp.bounds(np.zeros(m), np.zeros(qp.state_dimension))
         finite_lower, finite_upper = np.isfinite(lower0), np.isfinite(upper0)
-        # rows bounded on both sides, below only, above only: one constraint each
-        self._groups = [np.flatnonzero(finite_lower & finite_upper), np.flatnonzero(finite_lower & ~finite_upper),
-                        np.flatnonzero(~finite_lower & finite_upper)]
-        self._lower_rows = np.concatenate(self._groups[:2])
-        self._upper_rows = np.concatenate([self._groups[0], self._groups[2]])
+        simple = np.arange(lower0.size) < n_z  # the identity block of A: bounds on the variables
+        # one constraint per kind of row (simple or general; bounded on both sides, below
+        # or above): HiGHS misreads the problem when simple bounds come as general rows
+        groups = []
+        for is_simple in (True, False):
+            for has_lower, has_upper in ((True, True), (True, False), (False, True)):
+                rows = np.flatnonzero((simple == is_simple) & (finite_lower == has_lower)
+                                      & (finite_upper == has_upper))
+                if rows.size:
+                    groups.append((rows, is_simple, has_lower, has_upper))
+        self._lower_rows = np.concatenate([g[0] for g in groups if g[2]] or [np.zeros(0, dtype=int)])
+        self._upper_rows = np.concatenate([g[0] for g in groups if g[3]] or [np.zeros(0, dtype=int)])
         opti = ca.Opti() if nonlinear else ca.Opti("conic")
         z = opti.variable(n_z)
         q = opti.parameter(n_z)
@@ -151,13 +159,13 @@ class CasadiOpti(Backend):
         x = opti.parameter(qp.state_dimension)
         u_prev = opti.parameter(m)
         opti.minimize(0.5 * ca.mtimes([z.T, ca.DM(np.array(qp.P)), z]) + ca.dot(q, z))
-        both, below, above = (g.size for g in self._groups)
-        for rows, lo, hi in ((self._groups[0], lower[:both] if both else None, upper[:both] if both else None),
-                             (self._groups[1], lower[both:] if below else None, None),
-                             (self._groups[2], None, upper[both:] if above else None)):
-            if not rows.size:
-                continue
-            expression = ca.mtimes(ca.DM(np.array(qp.A[rows])), z)
+        at_lower = at_upper = 0
+        for rows, is_simple, has_lower, has_upper in groups:
+            expression = z[rows.tolist()] if is_simple else ca.mtimes(ca.DM(np.array(qp.A[rows])), z)
+            lo = lower[at_lower:at_lower + rows.size] if has_lower else None
+            hi = upper[at_upper:at_upper + rows.size] if has_upper else None
+            at_lower += rows.size if has_lower else 0
+            at_upper += rows.size if has_upper else 0
             if lo is not None and hi is not None:
                 opti.subject_to(opti.bounded(lo, expression, hi))
             elif lo is not None:
