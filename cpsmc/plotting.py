@@ -192,14 +192,27 @@ def plot_run(result: SimulationResult, path: Path, title: str = "") -> Path:
 
 _MODE_STYLES = {"closed-form": dict(color="C7", lw=1.0, ls="--"),
                 "closed-form-clip": dict(color="C1", lw=1.0, ls="-."),
-                "qp": dict(color="C0", lw=1.5)}
+                "qp": dict(color="C0", lw=1.5),
+                "hard": dict(color="C3", lw=1.3),
+                "soft": dict(color="C2", lw=1.3, ls=(0, (5, 1.5)))}
+
+
+def _mode_style(mode: str) -> dict[str, Any]:
+    if mode.startswith("closed"):
+        return _MODE_STYLES[mode]
+    for word in ("hard", "soft"):
+        if mode.endswith(word):
+            return _MODE_STYLES[word]
+    return _MODE_STYLES["qp"]
 
 
 def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: str, component: int,
-               path: Path, limits: tuple[float, float] | None = None, title: str = "") -> Path:
+               path: Path, limits: tuple[float, float] | None = None, title: str = "",
+               bound: float | None = None) -> Path:
     """One panel per controller, the planning modes overlaid (``reproduce --constrained``).
 
-    ``results[controller][mode]``; ``limits`` draws the input limits on input plots.
+    ``results[controller][mode]``; ``limits`` draws the input limits on input plots,
+    ``bound`` a state bound.
     """
     plt = _pyplot()
     names = list(results)
@@ -208,17 +221,19 @@ def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: st
         for mode, result in results[name].items():
             values = getattr(result, signal)[:, component]
             t = result.t[:values.size]
-            style = _MODE_STYLES.get(mode if mode.startswith("closed") else "qp", {})
+            style = _mode_style(mode)
             if signal == "u":
                 ax.step(t, values, where="post", label=mode, **style)
             else:
                 ax.plot(t, values, label=mode, **style)
         if limits is not None and signal == "u":
-            for bound in limits:
-                ax.axhline(bound, color="k", lw=0.6, ls=":")
+            for limit in limits:
+                ax.axhline(limit, color="k", lw=0.6, ls=":")
+        if bound is not None:
+            ax.axhline(bound, color="C3", lw=0.8, ls=":")
         ax.axhline(0.0, color="k", lw=0.4)
         ax.set_ylabel(f"{name}\n${signal}_{component + 1}$")
-    axes[0, 0].legend(ncol=3, loc="upper right", fontsize=8)
+    axes[0, 0].legend(ncol=3, loc="upper right", fontsize=7)
     fig.suptitle(title, fontsize=10)
     axes[-1, 0].set_xlabel("t (s)")
     fig.tight_layout()

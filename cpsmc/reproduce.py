@@ -18,6 +18,7 @@ import numpy as np
 
 from .channel import DelayTrace
 from .constrained import SolverConfig
+from .constraints import ConstraintSet, StateBox, bound_violations
 from .controller import PAPER_CONTROLLERS
 from .errors import ScenarioError
 from .output import SOLVER_PACKAGES, versions, write_json, write_table, write_trajectory
@@ -301,15 +302,25 @@ def _limits_text(c: Any) -> str:
 
 def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario | None = None,
                           steps: int | None = None, backend: str | None = None,
-                          report: Callable[[str], None] = log.info, fmt: str = "png") -> dict[str, Any]:
-    """The paper's example with actuator limits: closed form vs clipped vs QP.
+                          report: Callable[[str], None] = log.info, fmt: str = "png",
+                          state_bound: tuple[int, float] | None = (2, 4.0),
+                          soft_weights: tuple[float, float] = (100.0, 1000.0)) -> dict[str, Any]:
+    """The paper's example with actuator limits: closed form vs clipped vs QP, and the QP
+    with a bound on a state, hard and soft.
 
-    For each of PSMC, #1 and #2 and the same delay realization, three ways of planning
+    For each of PSMC, #1 and #2 and the same delay realization, the ways of planning
     under ``|u| <= u_max``, ``|du| <= du_max``:
 
     - ``closed-form``: law (23) ignoring the limits (the actuator saturates);
     - ``closed-form-clip``: the sequence clipped entry by entry;
-    - the QP with the scenario's backend (or ``backend``).
+    - the QP with the scenario's backend (or ``backend``);
+    - with ``state_bound = (i, value)`` (default: ``x3 <= 4``, which the example
+      overshoots to about 11 under the input limits), the QP with the bound
+      ``x_i(k+j|k) <= value`` hard, and soft with ``soft_weights = (soft_l1, soft_l2)``.
+
+    The table reports how often and by how much the realized state broke the bound in
+    each mode (under delay the applied input comes from an older plan, so even a hard
+    predicted bound can be exceeded).
 
     Writes figures (``constrained_{x1,..,s2}.{fmt}``), ``constrained_metrics.{md,csv}`` and
     ``constrained_summary.json`` into ``out``, as they are produced.
@@ -330,6 +341,19 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
     modes = {"closed-form": scenario.with_backend("closed-form"),
              "closed-form-clip": scenario.with_backend("closed-form-clip"),
              qp_backend: scenario}
+    bound_label = None
+    if state_bound is not None and state_bound[0] < scenario.plant.n_states:
+        index, value = state_bound
+        upper = np.full(scenario.plant.n_states, np.inf)
+        upper[index] = value
+        bound_label = f"x{index + 1} <= {value:g}"
+        c = constraints
+        for soft in (False, True):
+            bounded = ConstraintSet(c.m, c.u_min, c.u_max, c.du_min, c.du_max, bounds=[StateBox(x_max=upper, soft=soft)],
+                                    soft_l1=soft_weights[0] if soft else 0.0, soft_l2=soft_weights[1] if soft else 0.0)
+            modes[f"{qp_backend}, {bound_label} {'soft' if soft else 'hard'}"] = scenario.with_overrides(constraints=bounded)
+    # every mode is measured against the bound, the ones that do not plan with it too
+    measure = None if bound_label is None else list(modes.values())[-2].constraints
     results: dict[str, dict[str, SimulationResult]] = {}
     rows = []
     for name in PAPER_CONTROLLERS:
@@ -339,13 +363,20 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
             result = variant.simulate(controller, trace=trace, disturbance=disturbance)
             results[name][mode] = result
             solver = result.solver or {}
+            violations = bound_violations(result.x, measure) if measure is not None else {}
             rows.append([name, mode] + [getattr(result.metrics, c) for c in CONSTRAINED_COLUMNS]
                         + [result.events["actuator_clipped"], result.events["rate_violations"],
                            solver.get("fallbacks", 0), solver.get("fast_path", 0),
-                           solver.get("solve_time_median", 0.0) * 1e6])
-        report(f"simulated {name} in the three modes")
+                           solver.get("solve_time_median", 0.0) * 1e6]
+                        + ([max(result.x[:, state_bound[0]]),
+                            max((v["steps"] for v in violations.values()), default=0),
+                            max((v["max"] for v in violations.values()), default=0.0)]
+                           if measure is not None and state_bound is not None else []))
+        report(f"simulated {name} in the {len(modes)} modes")
     header = ["controller", "planning", *CONSTRAINED_COLUMNS, "clipped steps", "rate violations",
               "fallbacks", "fast path", "median solve (us)"]
+    if bound_label is not None and state_bound is not None:
+        header += [f"max x{state_bound[0] + 1}", f"steps breaking {bound_label}", "largest excess"]
     for path in write_table(out, "constrained_metrics", header, rows):
         report(f"wrote {path}")
     c = constraints
@@ -354,8 +385,11 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
         for i in range(count):
             limits = (float(c.u_min[i]), float(c.u_max[i])) if signal == "u" else None
             path = out / f"constrained_{signal}{i + 1}.{fmt}"
-            plot_modes(results, signal, i, path, limits,
-                       title=f"${signal}_{i + 1}(k)$: closed form, clipped closed form and QP under {_limits_text(c)}")
+            bound = state_bound[1] if (state_bound is not None and bound_label is not None and signal == "x"
+                                       and i == state_bound[0]) else None
+            plot_modes(results, signal, i, path, limits, bound=bound,
+                       title=f"${signal}_{i + 1}(k)$: closed form, clipped closed form and QP under {_limits_text(c)}"
+                       + (f"; QP with {bound_label}, hard and soft" if bound_label else ""))
             report(f"wrote {path}")
     first = {mode: results["PSMC"][mode].u[0].tolist() for mode in modes}
     summary = {
@@ -363,6 +397,7 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
         "first_input_PSMC": first,
         "metrics": {f"{row[0]} / {row[1]}": dict(zip(header[2:], row[2:], strict=True)) for row in rows},
         "solver": {name: results[name][qp_backend].solver for name in results},
+        "state_bound": bound_label,
         "scenario": scenario.to_dict(),
         "versions": versions(SOLVER_PACKAGES),
     }

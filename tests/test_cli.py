@@ -229,7 +229,13 @@ def test_reproduce_constrained_small(tmp_path, capsys):
     np.testing.assert_allclose(first["daqp"], [20, 20], atol=1e-9)
     np.testing.assert_allclose(first["closed-form-clip"], [20, -20], atol=1e-12)
     np.testing.assert_allclose(first["closed-form"], [40, -40])  # planned 77, -83: saturated
-    assert len(summary["metrics"]) == 9
+    assert len(summary["metrics"]) == 15  # 3 controllers x (closed form, clip, QP, QP + x3 bound hard, soft)
+    assert summary["state_bound"] == "x3 <= 4"
+    hard = summary["metrics"]["PSMC / daqp, x3 <= 4 hard"]
+    free = summary["metrics"]["PSMC / closed-form"]
+    assert free["max x3"] > 10 and free["steps breaking x3 <= 4"] > 0
+    assert hard["max x3"] < 4.01  # the bound holds up to the delay's excess
+    assert summary["metrics"]["PSMC / daqp, x3 <= 4 soft"]["steps breaking x3 <= 4"] <= 2
     for name in ("x1", "x2", "x3", "u1", "u2", "s1", "s2"):
         assert (out / f"constrained_{name}.png").stat().st_size > 0
     assert "| PSMC | daqp |" in (out / "constrained_metrics.md").read_text()
