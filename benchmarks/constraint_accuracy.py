@@ -20,7 +20,7 @@ from cpsmc.constrained import ConstrainedLaw, SolverConfig  # noqa: E402
 from cpsmc.constraints import ConstraintSet  # noqa: E402
 from tests.conftest import A, B, C, make_law  # noqa: E402
 from tests.reference import constraint_problems  # noqa: E402
-from tests.test_constraint_layer import LIMITS, M, N, PROBLEMS, SOLVERS, STATES, U_PREV  # noqa: E402
+from tests.test_constraint_layer import LIMITS, PROBLEMS, SOLVERS, STATES, U_PREV, M, N  # noqa: E402
 
 
 def main() -> None:

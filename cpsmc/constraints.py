@@ -21,6 +21,7 @@ itself. Input and rate limits are always hard (they are the actuator's).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -292,7 +293,7 @@ class ConstraintSet(InputConstraints):
     True
     """
 
-    bounds: tuple[PredictionConstraint, ...] = field(default=())
+    bounds: Sequence[PredictionConstraint] = field(default=())
     soft_l1: float = 0.0
     soft_l2: float = 0.0
 

@@ -349,7 +349,7 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
         bound_label = f"x{index + 1} <= {value:g}"
         c = constraints
         for soft in (False, True):
-            bounded = ConstraintSet(c.m, c.u_min, c.u_max, c.du_min, c.du_max, bounds=[StateBox(x_max=upper, soft=soft)],
+            bounded = ConstraintSet(c.m, c.u_min, c.u_max, c.du_min, c.du_max, bounds=(StateBox(x_max=upper, soft=soft),),
                                     soft_l1=soft_weights[0] if soft else 0.0, soft_l2=soft_weights[1] if soft else 0.0)
             modes[f"{qp_backend}, {bound_label} {'soft' if soft else 'hard'}"] = scenario.with_overrides(constraints=bounded)
     # every mode is measured against the bound, the ones that do not plan with it too
