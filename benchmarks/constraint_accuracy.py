@@ -29,7 +29,7 @@ def main() -> None:
     print("|---|" + "---|" * (len(PROBLEMS) + 1))
     for backend in SOLVERS:
         cells = []
-        for name, (ours, reference) in PROBLEMS.items():
+        for ours, reference in PROBLEMS.values():
             try:
                 planner = ConstrainedLaw(law, ConstraintSet(2, -40, 40, -20, 20, **ours),
                                          SolverConfig(backend, fast_path=False))
