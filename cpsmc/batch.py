@@ -227,6 +227,9 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
     law = controller.law
     model = law.prediction
     plant = model.plant if plant is None else plant
+    if not isinstance(plant, Plant):
+        raise ProblemError(f"simulate_batch needs a linear Plant; got {type(plant).__name__} (use simulate, "
+                           "run by run, for a NonlinearPlant)")
     if (plant.n_states, plant.n_inputs) != (model.plant.n_states, model.plant.n_inputs):
         raise ProblemError("plant and the controller's model have different (n, m)")
     x_tolerance = positive_float(x_tolerance, "x_tolerance")

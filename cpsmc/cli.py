@@ -241,6 +241,21 @@ def _run(spec: Any, args: argparse.Namespace, command: str) -> int:
     return 0
 
 
+def _example(args: argparse.Namespace) -> int:
+    from .examples import EXAMPLES
+
+    if args.name not in EXAMPLES:
+        raise CPSMCError(f"example {args.name!r} is not one of {', '.join(EXAMPLES)}")
+    out = check_out_dir(Path(args.out))
+    runner, _ = EXAMPLES[args.name]
+    runner(out, seed=args.seed, steps=args.steps, backend=args.backend, fmt=args.format,
+           report=lambda line: print(line, file=sys.stderr))
+    for path in sorted(out.glob("*_metrics.md")):
+        print(path.read_text(), end="")
+    print(f"results in {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and tests)."""
     from .plotting import FORMATS
@@ -323,6 +338,20 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("name", metavar="NAME", help="one of: " + ", ".join(STUDIES))
     campaign_options(study, out_required=True)
     study.set_defaults(run=_study)
+
+    from .examples import EXAMPLES
+
+    examples = "\n".join(f"  {name:17} {line}" for name, (_, line) in EXAMPLES.items())
+    example = sub.add_parser("example", help="run a worked example beyond the paper (" + ", ".join(EXAMPLES) + ")",
+                             description=f"Worked examples (docs/nonlinear.md):\n{examples}",
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    example.add_argument("name", metavar="NAME", help="one of: " + ", ".join(EXAMPLES))
+    example.add_argument("--out", required=True, help="output folder")
+    example.add_argument("--seed", type=int, default=2019, help="seed of the delay realization (default 2019)")
+    example.add_argument("--steps", type=int, default=240, help="number of steps (default 240)")
+    example.add_argument("--backend", default="daqp", help="QP backend (default daqp)")
+    format_option(example)
+    example.set_defaults(run=_example)
 
     fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace",
                          description="Maximum-likelihood estimate of one link's transition matrix (paper (5)) "

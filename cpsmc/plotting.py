@@ -18,7 +18,7 @@ from .channel import Network
 from .errors import ProblemError
 from .simulate import SimulationResult
 
-__all__ = ["plot_delays", "plot_signal", "plot_modes", "plot_run", "signal_figures", "check_format", "save_figure",
+__all__ = ["plot_delays", "plot_signal", "plot_modes", "plot_run", "plot_components", "signal_figures", "check_format", "save_figure",
            "FORMATS", "PAPER_FIGURES"]
 
 #: Figure formats (the path's suffix): PNG, or vector PDF and SVG.
@@ -236,5 +236,38 @@ def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: st
     axes[0, 0].legend(ncol=3, loc="upper right", fontsize=7)
     fig.suptitle(title, fontsize=10)
     axes[-1, 0].set_xlabel("t (s)")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_components(results: Mapping[str, SimulationResult], signal: str, path: Path, *,
+                    offset: np.ndarray | None = None, names: list[str] | None = None,
+                    lower: np.ndarray | None = None, upper: np.ndarray | None = None, title: str = "",
+                    unit: str = "") -> Path:
+    """One panel per component of ``signal`` (``"x"`` or ``"u"``), the runs overlaid;
+    ``offset`` is added (deviations -> absolute values), ``lower``/``upper`` drawn as
+    dotted bounds (absolute, NaN or inf for none)."""
+    plt = _pyplot()
+    first = next(iter(results.values()))
+    count = getattr(first, signal).shape[1]
+    offset = np.zeros(count) if offset is None else np.asarray(offset, dtype=float)
+    fig, axes = plt.subplots(count, 1, figsize=(8, 2.0 * count + 0.6), sharex=True, squeeze=False)
+    for i, ax in enumerate(axes[:, 0]):
+        for index, (mode, result) in enumerate(results.items()):
+            values = getattr(result, signal)[:, i] + offset[i]
+            t = result.t[:values.size]
+            style = {"lw": 1.6 if index == len(results) - 1 else 1.1, "ls": ("-", "--", "-.", ":", "-")[index % 5],
+                     "color": f"C{index}"}
+            if signal == "u":
+                ax.step(t, values, where="post", label=mode, **style)
+            else:
+                ax.plot(t, values, label=mode, **style)
+        for bound in (lower, upper):
+            if bound is not None and np.isfinite(bound[i]):
+                ax.axhline(bound[i], color="k", lw=0.8, ls=":")
+        ax.set_ylabel(f"{names[i] if names else f'{signal}{i + 1}'}{unit}")
+    axes[0, 0].legend(fontsize=7, ncol=2, loc="best")
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return save_figure(fig, path)

@@ -26,6 +26,7 @@ from .constraints import bound_violations
 from .controller import Controller
 from .errors import ProblemError
 from .metrics import Metrics, compute_metrics
+from .nonlinear import NonlinearPlant
 from .plant import Disturbance, Plant
 from .prediction import ErrorFeedback
 from .qp import InputConstraints, QPResult, Status
@@ -105,7 +106,7 @@ class SimulationResult:
 
 def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
              trace: DelayTrace | None = None, network: Network | None = None,
-             plant: Plant | None = None, disturbance: Disturbance | np.ndarray | None = None,
+             plant: Plant | NonlinearPlant | None = None, disturbance: Disturbance | np.ndarray | None = None,
              rng: np.random.Generator | int | None = None, delay_free_reference: bool = True,
              x_tolerance: float = DEFAULT_X_TOLERANCE, actuator: InputConstraints | None = None,
              u_prev0: Any = None) -> SimulationResult:
@@ -124,8 +125,9 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
     network : Network, optional
         The two Markov links; sampled with ``rng`` when ``trace`` is None. With neither,
         the loop has no delay.
-    plant : Plant, optional
-        The simulated plant (``A_true``, ``B_true``); the controller's model by default.
+    plant : Plant or NonlinearPlant, optional
+        The simulated plant (``A_true``, ``B_true``, or nonlinear dynamics); the
+        controller's model by default.
     disturbance : Disturbance or numpy.ndarray, optional
         A random disturbance drawn with ``rng`` after the network, or a given ``(steps,
         n)`` sequence.
@@ -152,6 +154,8 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
     """
     model = controller.law.prediction.plant
     plant = model if plant is None else plant
+    if not isinstance(plant, (Plant, NonlinearPlant)):
+        raise ProblemError(f"plant must be a Plant or a NonlinearPlant; got {type(plant).__name__}")
     if (plant.n_states, plant.n_inputs) != (model.n_states, model.n_inputs):
         raise ProblemError(
             f"plant has (n, m) = ({plant.n_states}, {plant.n_inputs}) but the controller's "
@@ -239,7 +243,7 @@ def _largest(values: np.ndarray) -> float | None:
     return float(finite.max()) if finite.size else None
 
 
-def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: DelayTrace,
+def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndarray, trace: DelayTrace,
               w: np.ndarray, actuator: InputConstraints | None, u_prev0: np.ndarray,
               ) -> tuple[np.ndarray, np.ndarray, dict[str, int], dict[str, np.ndarray] | None]:
     """The per-step loop; returns ``x (steps+1, n)``, ``u (steps, m)``, event counts and
@@ -272,6 +276,9 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
             run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
     A_model, B_model = model.plant.A, model.plant.B
     same_plant = plant is model.plant
+    nonlinear = plant if isinstance(plant, NonlinearPlant) else None
+    A_true = plant.A if isinstance(plant, Plant) else np.zeros((0, 0))
+    B_true = plant.B if isinstance(plant, Plant) else np.zeros((0, 0))
     disturbed = bool(np.any(w))
     applied = trace.applied.tolist()
     clipped = 0
@@ -305,8 +312,10 @@ def _run_loop(controller: Controller, plant: Plant, x0: np.ndarray, trace: Delay
             predicted = np.einsum("ij,j->i", A_model, x[k]) + np.einsum("ij,j->i", B_model, planned)
             if same_plant:
                 x_next = predicted + w[k] if disturbed else predicted
+            elif nonlinear is not None:
+                x_next = nonlinear.step(x[k], planned) + w[k]
             else:
-                x_next = np.einsum("ij,j->i", plant.A, x[k]) + np.einsum("ij,j->i", plant.B, planned) + w[k]
+                x_next = np.einsum("ij,j->i", A_true, x[k]) + np.einsum("ij,j->i", B_true, planned) + w[k]
             x[k + 1] = x_next
             if feedback is not None and not (same_plant and not disturbed):  # else delta = 0 exactly
                 feedback.record(k + 1, x_next, predicted)
