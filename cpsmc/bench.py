@@ -39,6 +39,7 @@ import numpy as np
 from .backends import tolerance
 from .channel import DelayTrace
 from .constrained import ConstrainedLaw, SolverConfig
+from .constraints import ConstraintSet, StateBox
 from .controller import Controller
 from .errors import BackendNotFound, ProblemError
 from .law import PSMCLaw
@@ -82,7 +83,8 @@ class Family:
 
     @property
     def n_variables(self) -> int:
-        return self.law.prediction.m * self.law.prediction.M
+        """Variables of the QP: ``m M``, plus one slack per soft row."""
+        return ConstrainedLaw(self.law, self.constraints, SolverConfig("closed-form")).qp.n_variables
 
 
 def _large_plant(seed: int = 7) -> tuple[Plant, np.ndarray]:
@@ -117,6 +119,14 @@ def families(quick: bool = False, seed: int = 2019) -> list[Family]:
         Family("paper, |u|<=10 |du|<=0.5", paper_law, most, scenario.x0, trace(80),
                "limits active on most steps (74% of 80 steps)"),
     ]
+    x3_max = [np.inf, np.inf, 4.0]  # x3 overshoots to about 15 under the limits alone
+    for soft in (False, True):
+        bounded = ConstraintSet(2, -40, 40, -20, 20, bounds=[StateBox(x_max=x3_max, soft=soft)],
+                                soft_l1=100.0 if soft else 0.0, soft_l2=1000.0 if soft else 0.0)
+        kind = "soft" if soft else "hard"
+        out.append(Family(f"paper, |u|<=40 |du|<=20, x3<=4 {kind}", paper_law, bounded, scenario.x0, trace(100),
+                          f"the quarter family plus x3(k+j|k) <= 4 on j = 1..12, {kind}"
+                          + (" (12 slacks, 30 variables)" if soft else " (12 more rows)")))
     horizons = ((12, 9), (24, 17)) if quick else ((12, 9), (24, 17), (48, 33), (96, 65))
     for N, M in horizons:
         law = scenario.with_overrides(N=N, M=M).controller().law
@@ -166,9 +176,12 @@ def _replay(family: Family, instances: _Instances, backend: str, warm: bool,
     tol = tolerance(backend)
     solver = ConstrainedLaw(family.law, family.constraints, config) if warm else None
     times, iterations, errors, first, ok = [], [], [], [], 0
+    steps: list[float] = []
     for x, u_prev, U_ref in zip(instances.x, instances.u_prev, instances.reference, strict=True):
         law = solver if solver is not None else ConstrainedLaw(family.law, family.constraints, config)
+        start = time.perf_counter()
         result = law.solve(x, u_prev=u_prev)
+        steps.append(time.perf_counter() - start)  # the whole step: law, bounds, solve, checks
         good = (result.status is Status.SOLVED and result.primal_residual <= tol.primal
                 and result.kkt_residual <= tol.kkt)
         ok += good
@@ -190,6 +203,7 @@ def _replay(family: Family, instances: _Instances, backend: str, warm: bool,
         "time_p99": float(np.percentile(solved_times, 99)) if solved_times.size else math.nan,
         "sgm": shifted_geometric_mean(np.array(times)) if times else math.nan,
         "iterations_median": float(np.median(iterations)) if iterations else None,
+        "step_median": float(np.median(steps)) if steps else math.nan,
     }
 
 
@@ -288,9 +302,9 @@ def peers_benchmark(quick: bool = False) -> dict[str, Any]:
 
 def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | None = None,
                          peers: bool = True, report: Callable[[str], None] = print,
-                         fmt: str = "png") -> dict[str, Any]:
+                         fmt: str = "png", only: str | None = None) -> dict[str, Any]:
     """Run the whole benchmark and write ``results.json``, ``results.md`` and the plot
-    ``time_vs_variables.{fmt}``."""
+    ``time_vs_variables.{fmt}``; ``only`` keeps the families whose name contains it."""
     check_format(fmt)
     out.mkdir(parents=True, exist_ok=True)
     names = backends or [b.name for b in installed_backends() if b.usable and not b.name.startswith("closed-form")]
@@ -306,7 +320,10 @@ def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | N
                      "success": "status SOLVED and residuals below the backend's tolerance (cpsmc.backends.TOLERANCES)"},
         "families": [], "rows": [],
     }
-    for family in families(quick):
+    chosen = [f for f in families(quick) if only is None or only in f.name]
+    if not chosen:
+        raise ProblemError(f"--families {only!r} matches no family; names: {', '.join(f.name for f in families(quick))}")
+    for family in chosen:
         instances = _record(family, reference)
         results["families"].append({"name": family.name, "variables": family.n_variables,
                                     "qps": len(instances.x), "description": family.description})
@@ -356,8 +373,8 @@ def render_markdown(results: dict[str, Any]) -> str:
         lines += [f"### {family['name']} ({family['variables']} variables, {family['qps']} QPs)", "",
                   f"{family['description']}.", "",
                   "| backend | mode | success | max \\|U-U_ref\\| | max \\|u0-u0_ref\\| | median (us) | p90 (us) "
-                  "| p99 (us) | SGM (us) | iterations | closed-loop max \\|dx\\| |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| p99 (us) | SGM (us) | iterations | closed-loop max \\|dx\\| | whole step median (us) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         rows = sorted((r for r in results["rows"] if r["family"] == family["name"]),
                       key=lambda r: (r["sgm"], r["mode"]))
         for r in rows:
@@ -367,7 +384,7 @@ def render_markdown(results: dict[str, Any]) -> str:
             lines.append(
                 f"| {r['backend']} | {r['mode']} | {100 * r['success_rate']:.0f}% | {r['max_error_U']:.1e} | "
                 f"{r['max_error_u0']:.1e} | {_us(r['time_median'])} | {_us(r['time_p90'])} | {_us(r['time_p99'])} | "
-                f"{_us(r['sgm'])} | {iterations} | {deviation} |")
+                f"{_us(r['sgm'])} | {iterations} | {deviation} | {_us(r.get('step_median', math.nan))} |")
         lines.append("")
     loop = results.get("loop")
     if loop:

@@ -110,6 +110,9 @@ def write_report(out: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
     written = write_table(out, "summary_full", header, [[r[h] for h in header] for r in records])
     md_header = ["point", *axes, "controller", "backend", "runs", "P(non-conv.) [95% CI]"]
     md_header += [f"{m} median [q05, q95]" for m in SUMMARY_METRICS]
+    bounded = "p_violation" in records[0]
+    if bounded:  # the state and output bounds: how often a run breaks one, and by how much
+        md_header += ["P(bound broken) [95% CI]", "largest excess median [q05, q95]"]
     rows = []
     for r in records:
         row = [r["point"], *(r[a] for a in axes), r["controller"], r["backend"], r["runs"],
@@ -117,6 +120,10 @@ def write_report(out: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
         for m in SUMMARY_METRICS:
             row.append(f"{_fmt(r[m + ':median'])} [{_fmt(r[m + ':q05'])}, {_fmt(r[m + ':q95'])}]"
                        + ("" if r[m + ":n"] == r["runs"] else f" (finite in {r[m + ':n']})"))
+        if bounded:
+            row.append(f"{r['p_violation']:.3f} [{r['p_violation_low']:.3f}, {r['p_violation_high']:.3f}]")
+            row.append(f"{_fmt(r['violation_max:median'])} [{_fmt(r['violation_max:q05'])}, "
+                       f"{_fmt(r['violation_max:q95'])}]")
         rows.append(row)
     written += write_table(out, "summary", md_header, rows)
     written += _plots(out, records, axes, table, fmt)

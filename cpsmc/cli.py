@@ -192,7 +192,7 @@ def _bench(args: argparse.Namespace) -> int:
     backends = [name.strip() for name in args.backends.split(",")] if args.backends else None
     out = check_out_dir(Path(args.out))
     run_solver_benchmark(out, quick=args.quick, backends=backends, peers=not args.no_peers,
-                         report=lambda line: print(line, file=sys.stderr), fmt=args.format)
+                         report=lambda line: print(line, file=sys.stderr), fmt=args.format, only=args.families)
     print((out / "results.md").read_text(), end="")
     print(f"results in {out}")
     return 0
@@ -313,6 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     solvers.add_argument("--out", default="cpsmc-bench", help="output folder (default: %(default)s)")
     solvers.add_argument("--backends", help="comma-separated backends (default: every usable one)")
     solvers.add_argument("--no-peers", action="store_true", help="skip do-mpc and the rebuilt CasADi Opti")
+    solvers.add_argument("--families", metavar="TEXT", help="only the families whose name contains TEXT")
     format_option(solvers)
     solvers.set_defaults(run=_bench)
 

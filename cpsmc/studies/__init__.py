@@ -17,6 +17,7 @@ STUDIES: dict[str, str] = {
     "delay-bounds": "PSMC and #1 as the delay bounds tau_max, rho_max grow past M - 1 (lossy links)",
     "constrained-actuators": "QP vs clipped closed form under input and rate limits, DAQP and OSQP",
     "robustness": "model mismatch and disturbance, with and without error feedback",
+    "state-bounds": "how often the loop breaks a hard or soft state bound the QP plans with, as the delay grows",
 }
 
 
