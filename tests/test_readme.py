@@ -33,3 +33,12 @@ def test_constrained_tour_runs():
     with contextlib.redirect_stdout(out):
         exec(compile(tour + constrained, "README.md", "exec"), {})
     assert "[20. 20.]" in out.getvalue()
+
+
+def test_constraint_layer_tour_runs():
+    blocks = re.findall(r"```python\n(.*?)```", README, re.S)
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(blocks[0] + blocks[1] + blocks[2], "README.md", "exec"), {})
+    last = out.getvalue().strip().splitlines()[-1]
+    assert last.startswith("4.000") and "x_max[3]" in last
