@@ -147,6 +147,8 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
         others = [a for a in axes if a != x_axis]
         panels = [("p_nonconvergence", "P(non-convergence)"), ("settling_time", "settling time (s)"),
                   ("tv_u", "total variation of u"), ("delay_invariance", "max |u - u_free|")]
+        if "p_violation" in records[0]:
+            panels.append(("p_violation", "P(a state/output bound broken)"))
         fig, axs = plt.subplots(len(panels), 1, figsize=(8, 2.6 * len(panels)), sharex=True)
         groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
         for r in records:
@@ -158,7 +160,7 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
             xs = np.array([float(r[x_axis]) for r in group])
             label = series_label(key, others)
             for ax, (metric, title) in zip(axs, panels, strict=True):
-                if metric == "p_nonconvergence":
+                if metric.startswith("p_"):  # a probability, with its Wilson interval
                     y = np.array([r[metric] for r in group])
                     low = y - np.array([r[metric + "_low"] for r in group])
                     high = np.array([r[metric + "_high"] for r in group]) - y
@@ -171,6 +173,8 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
                 ax.errorbar(xs, y, yerr=yerr, capsize=3, label=label, ms=4, **style)
                 ax.set_ylabel(title, fontsize=8)
         for ax, (metric, _) in zip(axs[1:], panels[1:], strict=True):
+            if metric.startswith("p_"):
+                continue
             means = np.array([r[metric + ":mean"] for r in records], dtype=float)
             means = means[np.isfinite(means)]
             # the invariance error spans 1e-11 (exact) to O(1), and a diverging point can
@@ -183,7 +187,7 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
                     ax.set_yscale("symlog", linthresh=1e-12)
         axs[0].legend(fontsize=6, ncol=2, title=f"x axis: {x_axis}", title_fontsize=6)
         axs[-1].set_xlabel(x_axis)
-        if all(isinstance(r[x_axis], (int, np.integer)) for r in records):
+        if all(isinstance(r[x_axis], (int, np.integer)) and not isinstance(r[x_axis], bool) for r in records):
             axs[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
         fig.suptitle("mean with 95% CI (Wilson for the probability)", fontsize=9)
         fig.tight_layout()
