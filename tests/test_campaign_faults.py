@@ -230,12 +230,31 @@ controllers = ["PSMC", "#1"]
 """
 
 
-def start(tmp_path, *extra):
+@pytest.fixture
+def campaigns():
+    """The campaign processes a test starts, and their workers: killed at the end
+    whatever happened, so that none outlives the test."""
+    started = []
+    yield started
+    for process in started:
+        pids = children(process.pid)
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def start(tmp_path, campaigns, *extra):
     spec = tmp_path / "long.toml"
     spec.write_text(LONG)
     out = tmp_path / "out"
     process = subprocess.Popen([sys.executable, "-m", "cpsmc", "campaign", str(spec), "--out", str(out), *extra],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    campaigns.append(process)
     deadline = time.monotonic() + 60
     while len(list((out / "results").glob("*.parquet"))) < 2:  # let some chunks finish
         if process.poll() is not None or time.monotonic() > deadline:
@@ -280,8 +299,8 @@ def long_reference(tmp_path_factory):
 
 
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(tmp_path, long_reference, sig, code):
-    process, spec, out = start(tmp_path, "--workers", "2")
+def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(tmp_path, long_reference, campaigns, sig, code):
+    process, spec, out = start(tmp_path, campaigns, "--workers", "2")
     workers = children(process.pid)
     assert len(workers) == 2
     sent = time.monotonic()
@@ -303,8 +322,8 @@ def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(tmp_path, long_re
     same_tables(long_reference, load_table(out))
 
 
-def test_killed_parent_takes_its_workers_with_it(tmp_path, long_reference):
-    process, spec, out = start(tmp_path, "--workers", "2")
+def test_killed_parent_takes_its_workers_with_it(tmp_path, long_reference, campaigns):
+    process, spec, out = start(tmp_path, campaigns, "--workers", "2")
     workers = children(process.pid)
     assert len(workers) == 2
     os.kill(process.pid, signal.SIGKILL)
