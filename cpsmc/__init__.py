@@ -28,6 +28,7 @@ from .channel import (
 )
 from .compensator import Compensator, Selection
 from .constrained import ConstrainedLaw, SolverConfig
+from .constraints import ConstraintSet, LinearConstraint, OutputBox, StateBox
 from .controller import PAPER_CONTROLLERS, Controller, paper_controllers
 from .errors import (
     BackendNotFound,
@@ -40,6 +41,7 @@ from .errors import (
 )
 from .law import PSMCLaw
 from .metrics import Metrics
+from .nonlinear import NonlinearPlant
 from .plant import Disturbance, Plant
 from .prediction import PredictionModel, weight_matrix
 from .qp import InputConstraints, QPResult, Status
@@ -61,6 +63,7 @@ except _metadata.PackageNotFoundError:  # running from a source tree
 
 __all__ = [
     "BackendNotFound", "BatchResult", "CPSMCError", "CPSMCWarning", "ChainEstimate", "ChannelError",
+    "ConstraintSet", "LinearConstraint", "NonlinearPlant", "OutputBox", "StateBox",
     "ChatteringFreeReachingLaw", "ClassicReachingLaw", "Compensator", "ConstrainedLaw", "Controller",
     "DelayChain", "DelayTrace", "Disturbance", "InputConstraints", "Metrics", "Network",
     "PAPER_CONTROLLERS", "PSMCLaw", "Plant", "PredictionModel", "ProblemError", "QPResult",
