@@ -527,8 +527,8 @@ class _Progress:
         if getattr(self.stream, "isatty", lambda: False)():
             from tqdm import tqdm
 
+            # tqdm's rate is (n - initial) / elapsed: the chunks found on disk do not count
             self.bar = tqdm(total=total, initial=done, unit="chunk", file=self.stream)
-            self.bar.start_t = self.bar._time()  # tqdm's rate must not count the initial chunks
 
     def step(self) -> None:
         self.done += 1
