@@ -27,12 +27,13 @@ from ._validation import as_vector, positive_float, positive_int
 from .errors import BackendNotFound, CPSMCWarning, ProblemError
 from .plant import Plant
 
-__all__ = ["NonlinearPlant", "INTEGRATORS"]
+__all__ = ["NonlinearPlant", "INTEGRATORS", "require_casadi"]
 
 INTEGRATORS: tuple[str, ...] = ("rk4", "cvodes")
 
 
-def _casadi() -> Any:
+def require_casadi() -> Any:
+    """The casadi module, or :class:`BackendNotFound` saying how to install it."""
     try:
         import casadi
     except ImportError as exc:
@@ -101,7 +102,7 @@ class NonlinearPlant:
     def _try_symbolic(self) -> tuple[Any, Any, Any] | None:
         """``(x, u, f(x, u))`` as CasADi SX, or None if ``f`` does not take symbols."""
         try:
-            ca = _casadi()
+            ca = require_casadi()
         except BackendNotFound:
             if self.continuous:
                 raise
@@ -124,7 +125,7 @@ class NonlinearPlant:
         return x, u, value
 
     def _integrate(self, symbolic: tuple[Any, Any, Any]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-        ca = _casadi()
+        ca = require_casadi()
         x, u, xdot = symbolic
         if self.integrator == "cvodes":
             solver = ca.integrator("cpsmc_plant", "cvodes", {"x": x, "p": u, "ode": xdot}, 0.0, self.T,
@@ -178,7 +179,7 @@ class NonlinearPlant:
         x_eq = as_vector(x_eq, "x_eq", self.n_states)
         u_eq = as_vector(u_eq, "u_eq", self.n_inputs)
         if self._symbolic is not None:
-            ca = _casadi()
+            ca = require_casadi()
             x, u, value = self._symbolic
             jacobians = ca.Function("cpsmc_jac", [x, u], [value, ca.jacobian(value, x), ca.jacobian(value, u)])
             f0, A, B = (np.array(v, dtype=float) for v in jacobians(x_eq, u_eq))

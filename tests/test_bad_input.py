@@ -242,3 +242,11 @@ def test_good_values_still_work():
     design_surface(four_state_plant(), [0.5 + 0.1j, 0.5 - 0.1j, 0.2])  # a conjugate pair
     Plant(np.eye(2, dtype=int), [[1], [0]], 1)  # integers are numbers
     InputConstraints(np.int64(2), [-1, -2], 3)
+
+
+def test_the_nonlinear_example_without_casadi_says_what_to_install(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "casadi", None)  # as in a base install
+    line = run_bad(capsys, ["example", "quadruple-tank", "--out", str(tmp_path / "out")], tmp_path / "out")
+    assert line == 'cpsmc: error: nonlinear plants need CasADi: pip install "cpsmc[casadi]"'

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..nonlinear import NonlinearPlant
+from ..nonlinear import NonlinearPlant, require_casadi
 
 __all__ = ["PARAMETERS", "quadruple_tank", "equilibrium"]
 
@@ -44,7 +44,7 @@ def equilibrium(v: Any = (3.0, 3.0), p: dict[str, float] = PARAMETERS) -> np.nda
 def quadruple_tank(T: float = 1.0, substeps: int = 10, p: dict[str, float] = PARAMETERS) -> NonlinearPlant:
     """The process as a :class:`NonlinearPlant` in absolute levels and voltages (RK4 with
     ``substeps`` steps per sampling period ``T``). A level below 0 drains nothing."""
-    import casadi as ca
+    ca = require_casadi()
 
     def outflow(area: float, level: Any) -> Any:
         return area * ca.sqrt(2 * p["g"] * ca.fmax(level, 0.0))
