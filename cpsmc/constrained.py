@@ -98,7 +98,8 @@ class SolverConfig:
 
 
 class ConstrainedLaw:
-    """The QP of cost (21)-(22) with input and rate limits, solved at every call.
+    """The QP of cost (21)-(22) with input and rate limits (and any bounds on the
+    prediction), solved at every call.
 
     Holds a live solver workspace and the previous solution (for warm starts), so each
     closed-loop run uses its own instance.
@@ -107,7 +108,9 @@ class ConstrainedLaw:
     ----------
     law : PSMCLaw
         The closed-form law whose cost is minimized.
-    constraints : InputConstraints
+    constraints : InputConstraints or ConstraintSet
+        Input and rate limits, and with a :class:`~cpsmc.constraints.ConstraintSet`
+        bounds on the predicted states and outputs, hard or soft.
     config : SolverConfig, optional
     """
 
