@@ -1,0 +1,144 @@
+"""The PSMC loop linearized at the origin as a Markov jump linear system.
+
+Inside the boundary layer the chattering-free reference (15) is O(|s|^2), so to first
+order the law sends ``U(j) = -K Phi x(j)`` (``K`` the gain of law (23)), and the input
+applied at ``k`` is entry ``e(k)`` of ``U(k - a(k))``: ``e = min(a, M - 1)`` for PSMC,
+``e = 0`` for the hold controller (#1). With ``a(k)`` the delay after the actuator's
+logic ZOH, the loop is
+
+    x(k+1) = A x(k) - B G_e(k) x(k - a(k)),   G_e = rows e m .. (e+1) m - 1 of K Phi,
+
+a Markov jump linear system on ``xi(k) = [x(k); x(k-1); ..; x(k-D)]`` (``D`` the largest
+applied delay) whose mode is ``(tau_ca(k), tau_sc(k), a(k))``. Both chains start in
+state 0 and ``a(0) = 0``; for the "sum" composition ``a(k) = min(tau_ca(k) + tau_sc(k),
+a(k-1) + 1)`` (the cap ``a(k) <= k`` then holds by itself). Only the modes reachable
+from ``(0, 0, 0)`` are kept.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..channel import Network
+from ..controller import Controller
+from ..errors import ProblemError
+from ..plant import Plant
+from .mjls import MarkovJumpSystem
+
+__all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze"]
+
+
+@dataclass(frozen=True, eq=False)
+class LoopModel:
+    """The linearized loop: its modes ``(tau_ca, tau_sc, a)``, the system, the state size."""
+
+    system: MarkovJumpSystem
+    modes: tuple[tuple[int, int, int], ...]
+    n_states: int
+    history: int
+
+    def initial_moments(self, x0: np.ndarray) -> np.ndarray:
+        """``X_j(0)``: all mass on mode ``(0, 0, 0)`` with ``xi(0) = [x0; 0; ..; 0]``."""
+        d = self.system.dimension
+        xi = np.zeros(d)
+        xi[:self.n_states] = x0
+        X = np.zeros((len(self.modes), d, d))
+        X[self.modes.index((0, 0, 0))] = np.outer(xi, xi)
+        return X
+
+
+def linearized_loop(controller: Controller, network: Network, plant: Plant | None = None) -> LoopModel:
+    """The MJLS of the loop of ``controller`` over ``network`` (see the module docstring).
+
+    Raises
+    ------
+    ProblemError
+        For the classic reaching law (its sign term has no linearization at the origin),
+        for error feedback with a model that differs from the plant (``E(k)`` would then
+        depend on which packets arrived), and for the "timestamp" composition (its mode
+        needs past link states; not built yet).
+    """
+    law = controller.law
+    model = law.prediction
+    if law.reaching.name == "classic":
+        raise ProblemError("the classic reaching law (11) has no linearization at the origin: its term "
+                           "-eps T sgn(s) does not vanish as s -> 0; analyze the chattering-free law")
+    plant = model.plant if plant is None else plant
+    mismatched = not (np.array_equal(plant.A, model.plant.A) and np.array_equal(plant.B, model.plant.B))
+    if mismatched and law.uses_error_feedback:
+        raise ProblemError("error feedback with a model that differs from the plant makes E(k) depend on which "
+                           "state packets arrived; set H = 0 to analyze the mismatched loop")
+    if network.compose != "sum":
+        raise ProblemError(f"compose = {network.compose!r}: only the 'sum' composition is analyzed so far")
+    n, m, M = model.plant.n_states, model.m, model.M
+    gain = law.gain @ model.Phi  # U = -gain x, (m M, n)
+    Pi, Delta = network.ca.P, network.sc.P
+    start = (0, 0, 0)
+    modes: list[tuple[int, int, int]] = [start]
+    index = {start: 0}
+    transitions: list[tuple[int, int, float]] = []
+    queue = deque([start])
+    while queue:  # the modes reachable from (0, 0, 0)
+        ca, sc, a = queue.popleft()
+        for ca_next in np.flatnonzero(Pi[ca]):
+            for sc_next in np.flatnonzero(Delta[sc]):
+                mode = (int(ca_next), int(sc_next), int(min(ca_next + sc_next, a + 1)))
+                if mode not in index:
+                    index[mode] = len(modes)
+                    modes.append(mode)
+                    queue.append(mode)
+                transitions.append((index[(ca, sc, a)], index[mode], float(Pi[ca, ca_next] * Delta[sc, sc_next])))
+    history = max(a for _, _, a in modes)
+    d = n * (history + 1)
+    P = np.zeros((len(modes), len(modes)))
+    for i, j, p in transitions:
+        P[i, j] += p
+    F = []
+    for _, _, a in modes:
+        entry = 0 if controller.compensation == "hold" else min(a, M - 1)
+        G = gain[entry * m:(entry + 1) * m]
+        block = np.zeros((d, d))
+        block[:n, :n] = plant.A
+        block[:n, a * n:(a + 1) * n] -= plant.B @ G
+        block[n:, :-n] = np.eye(d - n)  # the history shifts by one step
+        F.append(block)
+    return LoopModel(MarkovJumpSystem(F, P), tuple(modes), n, history)
+
+
+@dataclass(frozen=True)
+class MeanSquareAnalysis:
+    """What :func:`analyze` found.
+
+    Attributes
+    ----------
+    second_moment : numpy.ndarray
+        ``(K + 1,)`` exact ``E|x(k)|^2`` of the linearized loop from ``x0``.
+    spectral_radius : float
+        Of the second-moment operator over every reachable mode and every history.
+    mean_square_stable : bool
+        ``spectral_radius < 1``.
+    modes : int
+        Reachable modes ``(tau_ca, tau_sc, a)``.
+    history : int
+        Largest applied delay ``D`` (the state is ``x(k) .. x(k-D)``).
+    """
+
+    second_moment: np.ndarray
+    spectral_radius: float
+    mean_square_stable: bool
+    modes: int
+    history: int
+
+
+def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int,
+            plant: Plant | None = None) -> MeanSquareAnalysis:
+    """Exact second moments and the mean-square stability test of the linearized loop."""
+    loop = linearized_loop(controller, network, plant)
+    moments = loop.system.second_moments(loop.initial_moments(np.asarray(x0, dtype=float)), steps)
+    n = loop.n_states
+    second = np.trace(moments[:, :n, :n], axis1=1, axis2=2)
+    rho = loop.system.spectral_radius()
+    return MeanSquareAnalysis(second, rho, bool(rho < 1.0), len(loop.modes), loop.history)

@@ -1,0 +1,99 @@
+"""The mean-square analysis of the linearized loop (work in progress of the analysis
+issue): the MJLS recursion against enumeration, the loop against the simulator and
+Monte Carlo, stability verdicts."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from cpsmc import DelayChain, Network, Plant, ProblemError, paper_controllers
+from cpsmc.analysis import MarkovJumpSystem, analyze, linearized_loop
+from cpsmc.batch import simulate_batch
+from cpsmc.campaign import lossy_link
+
+from .conftest import DELTA, PI, X0, A, B, make_law
+
+
+def test_the_recursion_equals_the_average_over_every_mode_path():
+    F = [np.array([[0.9, 0.2], [0.0, 0.5]]), np.array([[1.1, 0.0], [0.3, -0.4]])]
+    P = np.array([[0.7, 0.3], [0.4, 0.6]])
+    system = MarkovJumpSystem(F, P)
+    xi0 = np.array([1.0, -2.0])
+    X0 = np.zeros((2, 2, 2))
+    X0[0] = np.outer(xi0, xi0)
+    moments = system.second_moments(X0, 6)
+    for k in range(7):  # every path of k modes after theta(0) = 0, weighted by its probability
+        expected = np.zeros((2, 2))
+        for path in itertools.product((0, 1), repeat=k):
+            modes = (0, *path)
+            weight = np.prod([P[modes[i], modes[i + 1]] for i in range(k)])
+            xi = xi0
+            for i in range(k):
+                xi = F[modes[i]] @ xi
+            expected += weight * np.outer(xi, xi)
+        np.testing.assert_allclose(moments[k], expected, rtol=1e-12, atol=1e-14)
+
+
+def test_the_spectral_radius_decides_mean_square_stability():
+    stable = MarkovJumpSystem([np.array([[0.5]]), np.array([[1.2]])], np.array([[0.5, 0.5], [0.5, 0.5]]))
+    # E x^2 grows by 0.5 (0.25 + 1.44) = 0.845 per step on average from the mixed chain
+    assert stable.spectral_radius() == pytest.approx(0.845, rel=1e-12)
+    unstable = MarkovJumpSystem([np.array([[0.5]]), np.array([[1.2]])], np.array([[0.2, 0.8], [0.2, 0.8]]))
+    assert unstable.spectral_radius() == pytest.approx(0.2 * 0.25 + 0.8 * 1.44, rel=1e-12)
+
+
+def test_a_delay_free_channel_gives_the_nominal_loop(law):
+    free = Network(DelayChain(0, 0, [[1.0]]), DelayChain(0, 0, [[1.0]]))
+    controller = paper_controllers(law)["PSMC"]
+    result = analyze(controller, free, X0, 20)
+    closed = A - B @ (law.gain @ law.prediction.Phi)[:2]
+    x = X0.copy()
+    expected = [x @ x]
+    for _ in range(20):
+        x = closed @ x
+        expected.append(x @ x)
+    np.testing.assert_allclose(result.second_moment, expected, rtol=1e-10, atol=1e-300)
+    assert result.modes == 1 and result.history == 0
+
+
+def test_the_exact_second_moment_matches_monte_carlo_of_the_real_loop(law, network):
+    """From a tiny x0 the loop stays deep in the boundary layer, where the reference is
+    O(|s|^2): the real (nonlinear) loop and the linearized one agree to ~|s| / eta."""
+    x0 = X0 * 1e-6
+    controller = paper_controllers(law)["#1"]
+    exact = analyze(controller, network, x0, 15).second_moment
+    runs = 4000
+    batch = simulate_batch(controller, x0, seeds=np.random.SeedSequence(5).spawn(runs), network=network, steps=15,
+                           delay_free_reference=False, metrics=False)
+    squares = np.sum(batch.x ** 2, axis=2)  # (runs, steps + 1)
+    mean, error = squares.mean(axis=0), squares.std(axis=0, ddof=1) / np.sqrt(runs)
+    assert np.all(np.abs(mean - exact) <= 4 * error + 1e-3 * exact), np.c_[mean, exact, error]
+
+
+def test_the_paper_channels_and_the_known_values(law, network):
+    psmc = analyze(paper_controllers(law)["PSMC"], network, X0, 30)
+    hold = analyze(paper_controllers(law)["#1"], network, X0, 30)
+    assert psmc.mean_square_stable and psmc.spectral_radius == pytest.approx(0.5688, abs=1e-3)
+    assert hold.second_moment[30] == pytest.approx(2.11, rel=0.01)  # Monte Carlo underestimates it
+    assert psmc.modes == 50 and psmc.history == 6
+
+
+def test_an_unstable_loop_is_detected(law):
+    lossy = Network(DelayChain(2, 2, lossy_link(2, 2, 0.6)), DelayChain(2, 2, lossy_link(2, 2, 0.6)))
+    assert analyze(paper_controllers(law)["PSMC"], lossy, X0, 5).mean_square_stable
+    hold = analyze(paper_controllers(law)["#1"], lossy, X0, 5)
+    assert not hold.mean_square_stable and hold.spectral_radius > 1.1
+
+
+def test_what_is_refused(law, surface, network):
+    with pytest.raises(ProblemError, match="the classic reaching law \\(11\\) has no linearization"):
+        linearized_loop(paper_controllers(law)["#2"], network)
+    mismatched = Plant(A * 1.1, B * 0.9, 0.01)
+    with pytest.raises(ProblemError, match="error feedback with a model that differs"):
+        linearized_loop(paper_controllers(law)["PSMC"], network, mismatched)
+    no_feedback = paper_controllers(make_law(surface, H=0.0))["PSMC"]
+    assert linearized_loop(no_feedback, network, mismatched).system.spectral_radius() == pytest.approx(0.70, abs=0.01)
+    timestamp = Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA), "timestamp")
+    with pytest.raises(ProblemError, match="only the 'sum' composition"):
+        linearized_loop(paper_controllers(law)["PSMC"], timestamp)
