@@ -7,9 +7,9 @@ recursion (Costa, Fragoso, Marques, *Discrete-Time Markov Jump Linear Systems*, 
     X_j(k+1) = sum_i P[i, j] F_i X_i(k) F_i',
 
 and ``E[xi xi'] = sum_j X_j``. The system is mean-square stable exactly when the spectral
-radius of that operator is below 1. The operator is applied matrix-free (one product per
-allowed transition), and its spectral radius is computed by ARPACK on that linear
-operator, so it never needs the ``S d^2``-square matrix.
+radius of that operator is below 1. The operator is applied matrix-free (batched
+``F X F'`` products, then the sparse transition matrix), and its spectral radius is
+computed by ARPACK on that linear operator, so it never needs the ``S d^2``-square matrix.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ class MarkovJumpSystem:
 
     F: Sequence[np.ndarray]
     P: np.ndarray
-    _edges: tuple[np.ndarray, np.ndarray, np.ndarray] = field(init=False, repr=False)
+    _stacked: np.ndarray = field(init=False, repr=False)
+    _transposed: scipy.sparse.csr_matrix = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         F = tuple(np.asarray(f, dtype=float) for f in self.F)
@@ -54,10 +55,10 @@ class MarkovJumpSystem:
                 raise ProblemError(f"F[{i}] has shape {f.shape} but must be ({d}, {d})")
         if np.any(P < 0) or not np.allclose(P.sum(axis=1), 1.0, atol=1e-12):
             raise ProblemError("P must be a transition matrix: nonnegative rows summing to 1")
-        source, target = np.nonzero(P)
         object.__setattr__(self, "F", F)
         object.__setattr__(self, "P", P)
-        object.__setattr__(self, "_edges", (source, target, P[source, target]))
+        object.__setattr__(self, "_stacked", np.stack(F))
+        object.__setattr__(self, "_transposed", scipy.sparse.csr_matrix(P.T))
 
     @property
     def modes(self) -> int:
@@ -69,11 +70,10 @@ class MarkovJumpSystem:
 
     def step(self, X: np.ndarray) -> np.ndarray:
         """One step of the recursion on ``(S, d, d)`` second moments."""
-        out = np.zeros_like(X)
-        FXF = np.einsum("sij,sjk,slk->sil", np.asarray(self.F), X, np.asarray(self.F))
-        source, target, weight = self._edges
-        np.add.at(out, target, weight[:, None, None] * FXF[source])
-        return out
+        F = self._stacked
+        FXF = (F @ X) @ F.transpose(0, 2, 1)  # batched products, O(S d^3)
+        S, d = X.shape[0], X.shape[1]
+        return np.asarray(self._transposed @ FXF.reshape(S, d * d)).reshape(S, d, d)  # sum_i P[i, j] ..
 
     def second_moments(self, X0: np.ndarray, steps: int) -> np.ndarray:
         """``E[xi(k) xi(k)']`` for ``k = 0..steps`` (``(steps + 1, d, d)``) from the
