@@ -97,3 +97,25 @@ def test_what_is_refused(law, surface, network):
     timestamp = Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA), "timestamp")
     with pytest.raises(ProblemError, match="only the 'sum' composition"):
         linearized_loop(paper_controllers(law)["PSMC"], timestamp)
+
+
+def test_the_stationary_second_moment_under_a_disturbance(surface, network):
+    from cpsmc import Disturbance
+
+    law = make_law(surface, H=0.0)
+    disturbance = Disturbance("gaussian", 1e-6)
+    controller = paper_controllers(law)["PSMC"]
+    exact = np.trace(analyze(controller, network, X0, 10, disturbance=disturbance).stationary_second_moment)
+    runs = 1000
+    batch = simulate_batch(controller, np.zeros(3), seeds=np.random.SeedSequence(3).spawn(runs), network=network,
+                           steps=300, disturbance=disturbance, delay_free_reference=False, metrics=False)
+    per_run = np.sum(batch.x[:, 100:] ** 2, axis=2).mean(axis=1)  # time average after the transient
+    assert abs(per_run.mean() - exact) <= 4 * per_run.std(ddof=1) / np.sqrt(runs)
+    with pytest.raises(ProblemError, match="with a disturbance, error feedback acts through E\\(k\\)"):
+        analyze(paper_controllers(make_law(surface))["PSMC"], network, X0, 10, disturbance=disturbance)
+
+
+def test_the_decay_from_the_real_start_is_faster_than_the_operator_test(law, network):
+    result = analyze(paper_controllers(law)["PSMC"], network, X0, 40)
+    # the operator also covers histories the loop never produces from (0, 0, 0)
+    assert result.decay_per_step < 0.05 < result.spectral_radius

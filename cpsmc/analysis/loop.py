@@ -19,13 +19,14 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ..channel import Network
 from ..controller import Controller
 from ..errors import ProblemError
-from ..plant import Plant
+from ..plant import Disturbance, Plant
 from .mjls import MarkovJumpSystem
 
 __all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze"]
@@ -124,6 +125,14 @@ class MeanSquareAnalysis:
         Reachable modes ``(tau_ca, tau_sc, a)``.
     history : int
         Largest applied delay ``D`` (the state is ``x(k) .. x(k-D)``).
+    decay_per_step : float
+        The factor by which ``E|x(k)|^2`` falls per step from the real start (geometric
+        mean over the steps where it is above 1e-20 of its start). It can be far below
+        the spectral radius: the operator test also covers mode and history
+        combinations the loop never produces from ``(0, 0, 0)``.
+    stationary_second_moment : numpy.ndarray or None
+        ``(n, n)`` stationary ``E[x x']`` (the covariance: the mean is 0) under an
+        additive disturbance, when one is given and the loop is mean-square stable.
     """
 
     second_moment: np.ndarray
@@ -131,14 +140,49 @@ class MeanSquareAnalysis:
     mean_square_stable: bool
     modes: int
     history: int
+    decay_per_step: float = float("nan")
+    stationary_second_moment: np.ndarray | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The content of ``analysis.json``."""
+        out: dict[str, Any] = {
+            "second_moment": self.second_moment.tolist(), "spectral_radius": self.spectral_radius,
+            "mean_square_stable": self.mean_square_stable, "modes": self.modes, "history": self.history,
+            "decay_per_step": self.decay_per_step}
+        if self.stationary_second_moment is not None:
+            out["stationary_second_moment"] = float(np.trace(self.stationary_second_moment))
+            out["stationary_covariance"] = self.stationary_second_moment.tolist()
+        return out
 
 
 def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int,
-            plant: Plant | None = None) -> MeanSquareAnalysis:
-    """Exact second moments and the mean-square stability test of the linearized loop."""
+            plant: Plant | None = None, disturbance: Disturbance | None = None) -> MeanSquareAnalysis:
+    """Exact second moments and the mean-square stability test of the linearized loop,
+    and with a Gaussian or uniform ``disturbance`` its stationary second moment."""
+    if disturbance is not None and controller.law.uses_error_feedback:
+        raise ProblemError("with a disturbance, error feedback acts through E(k), which depends on which state "
+                           "packets arrived; set H = 0 to analyze the disturbed loop")
     loop = linearized_loop(controller, network, plant)
     moments = loop.system.second_moments(loop.initial_moments(np.asarray(x0, dtype=float)), steps)
     n = loop.n_states
     second = np.trace(moments[:, :n, :n], axis1=1, axis2=2)
     rho = loop.system.spectral_radius()
-    return MeanSquareAnalysis(second, rho, bool(rho < 1.0), len(loop.modes), loop.history)
+    alive = np.flatnonzero(second > 1e-20 * second[0]) if second[0] > 0 else np.zeros(0, dtype=int)
+    last = int(alive[-1]) if alive.size else 0
+    decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
+    stationary = None
+    if disturbance is not None and rho < 1.0:
+        variance = np.broadcast_to(disturbance.scale ** 2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0),
+                                   (n,))
+        d = loop.system.dimension
+        W = np.zeros((d, d))
+        W[:n, :n] = np.diag(variance)
+        pi = _stationary_distribution(loop.system.P)
+        stationary = loop.system.stationary(W, pi).sum(axis=0)[:n, :n]
+    return MeanSquareAnalysis(second, rho, bool(rho < 1.0), len(loop.modes), loop.history, decay, stationary)
+
+
+def _stationary_distribution(P: np.ndarray) -> np.ndarray:
+    values, vectors = np.linalg.eig(P.T)
+    vector = np.real(vectors[:, np.argmin(np.abs(values - 1.0))])
+    return vector / vector.sum()

@@ -101,3 +101,20 @@ class MarkovJumpSystem:
         values = scipy.sparse.linalg.eigs(operator, k=1, which="LM", tol=tol, return_eigenvectors=False,
                                           maxiter=10_000)
         return float(np.max(np.abs(values)))
+
+    def stationary(self, W: np.ndarray, distribution: np.ndarray, tol: float = 1e-12) -> np.ndarray:
+        """The stationary second moments ``X_j = sum_i P[i, j] F_i X_i F_i' + pi_j W`` of
+        ``xi(k+1) = F xi(k) + w(k)`` with ``E[w w'] = W`` independent of the past, for the
+        stationary mode distribution ``pi`` (``(S, d, d)``). Only for a mean-square
+        stable system (else it does not exist)."""
+        S, d = self.modes, self.dimension
+        rhs = (np.asarray(distribution, dtype=float)[:, None, None] * np.asarray(W, dtype=float)).reshape(-1)
+
+        def apply(v: np.ndarray) -> np.ndarray:
+            return v - self.step(v.reshape(S, d, d)).reshape(-1)
+
+        operator = scipy.sparse.linalg.LinearOperator((S * d * d,) * 2, matvec=apply, dtype=float)
+        solution, info = scipy.sparse.linalg.gmres(operator, rhs, rtol=tol, atol=0.0, restart=200, maxiter=2000)
+        if info != 0:
+            raise ProblemError(f"the stationary second moment did not converge (gmres info {info})")
+        return solution.reshape(S, d, d)
