@@ -241,6 +241,21 @@ def _run(spec: Any, args: argparse.Namespace, command: str) -> int:
     return 0
 
 
+def _analyze(args: argparse.Namespace) -> int:
+    from .analysis.report import write_analysis
+    from .scenario import load_scenario
+
+    out = check_out_dir(Path(args.out))
+    scenario = load_scenario(args.scenario)
+    done = write_analysis(scenario, out, kind=args.controller, steps=args.steps, runs=args.runs, fmt=args.format)
+    summary = done["summary"]
+    print(f"{summary['controller']}: spectral radius {summary['spectral_radius']:.6g} "
+          f"({'mean-square stable' if summary['mean_square_stable'] else 'NOT mean-square stable'}), "
+          f"{summary['modes']} modes, E|x|^2 falls by {summary['decay_per_step']:.3g} per step from x0")
+    print(f"wrote {out / 'analysis.json'} and {done['figure']}", file=sys.stderr)
+    return 0
+
+
 def _example(args: argparse.Namespace) -> int:
     from .examples import EXAMPLES
 
@@ -340,6 +355,19 @@ def build_parser() -> argparse.ArgumentParser:
     campaign_options(study, out_required=True)
     study.set_defaults(run=_study)
 
+    analysis = sub.add_parser("analyze", help="exact mean-square analysis of a scenario's linearized loop",
+                              description="The loop linearized at the origin as a Markov jump linear system over "
+                              "the two links: exact E|x(k)|^2, the spectral radius of the second-moment operator "
+                              "(mean-square stable if < 1), the stationary second moment under the scenario's "
+                              "disturbance, and a figure against Monte Carlo of the real loop (docs/analysis.md).")
+    analysis.add_argument("scenario", help="TOML scenario file with a [channel] table")
+    analysis.add_argument("--controller", choices=["psmc", "hold"], help="compensation (default: the scenario's)")
+    analysis.add_argument("--steps", type=int, help="steps of the transient (default: the scenario's)")
+    analysis.add_argument("--runs", type=int, default=1000, help="Monte Carlo runs for the figure (default 1000)")
+    analysis.add_argument("--out", required=True, help="output folder")
+    format_option(analysis)
+    analysis.set_defaults(run=_analyze)
+
     from .examples import EXAMPLES
 
     examples = "\n".join(f"  {name:17} {line}" for name, (_, line) in EXAMPLES.items())
@@ -380,9 +408,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cpsmc`` console script."""
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     args = build_parser().parse_args(argv)
-    for name in ("steps", "seed", "seeds", "workers"):
+    for name in ("steps", "seed", "seeds", "workers", "runs"):
         value = getattr(args, name, None)
-        minimum = 1 if name in ("steps", "workers") else 0
+        minimum = 1 if name in ("steps", "workers") else 2 if name == "runs" else 0
         if value is not None and value < minimum:
             print(f"cpsmc: error: --{name} {value} must be >= {minimum}", file=sys.stderr)
             return 2

@@ -18,7 +18,7 @@ from .channel import Network
 from .errors import ProblemError
 from .simulate import SimulationResult
 
-__all__ = ["plot_delays", "plot_signal", "plot_modes", "plot_run", "plot_components", "signal_figures", "check_format", "save_figure",
+__all__ = ["plot_delays", "plot_signal", "plot_modes", "plot_run", "plot_components", "plot_second_moment", "signal_figures", "check_format", "save_figure",
            "FORMATS", "PAPER_FIGURES"]
 
 #: Figure formats (the path's suffix): PNG, or vector PDF and SVG.
@@ -269,5 +269,26 @@ def plot_components(results: Mapping[str, SimulationResult], signal: str, path: 
     axes[0, 0].legend(fontsize=7, ncol=2, loc="best")
     axes[-1, 0].set_xlabel("t (s)")
     fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_second_moment(t: np.ndarray, exact: np.ndarray, mean: np.ndarray, half: np.ndarray, path: Path,
+                       title: str = "") -> Path:
+    """``E|x(k)|^2``: the exact curve, and a Monte Carlo mean with its 95% band (log axis)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    lower = mean - half
+    # on a log axis a band that reaches 0 has no lower edge: there only its top is drawn
+    ax.fill_between(t, np.where(lower > 0, lower, np.nan), mean + half, where=lower > 0, color="C1", alpha=0.3,
+                    label="Monte Carlo, 95% band")
+    ax.plot(t, mean + half, color="C1", lw=0.6, ls="--", label="top of the 95% band")
+    ax.plot(t, np.where(mean > 0, mean, np.nan), color="C1", lw=1.0, label="Monte Carlo mean")
+    ax.plot(t, np.where(exact > 0, exact, np.nan), color="C0", lw=1.8, label="exact")
+    ax.set_yscale("log")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("E|x(k)|^2")
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=8)
     fig.tight_layout()
     return save_figure(fig, path)

@@ -119,3 +119,20 @@ def test_the_decay_from_the_real_start_is_faster_than_the_operator_test(law, net
     result = analyze(paper_controllers(law)["PSMC"], network, X0, 40)
     # the operator also covers histories the loop never produces from (0, 0, 0)
     assert result.decay_per_step < 0.05 < result.spectral_radius
+
+
+def test_cpsmc_analyze_writes_the_analysis_and_its_figure(tmp_path, capsys):
+    import json
+
+    from cpsmc import paper_scenario_path
+    from cpsmc.cli import main
+
+    out = tmp_path / "an"
+    assert main(["analyze", str(paper_scenario_path()), "--controller", "hold", "--steps", "30", "--runs", "50",
+                 "--out", str(out), "--format", "svg"]) == 0
+    data = json.loads((out / "analysis.json").read_text())
+    assert len(data["second_moment"]) == 31 and data["second_moment"][30] == pytest.approx(2.11, rel=0.01)
+    assert data["mean_square_stable"] and data["modes"] == 50
+    assert len(data["monte_carlo"]["mean"]) == 31 and (out / "second_moment.svg").exists()
+    assert "spectral radius 0.889" in capsys.readouterr().out
+    assert main(["analyze", str(paper_scenario_path()), "--runs", "1", "--out", str(tmp_path / "x")]) == 2
