@@ -11,6 +11,7 @@ from cpsmc import DelayChain, Network, Plant, ProblemError, paper_controllers
 from cpsmc.analysis import MarkovJumpSystem, analyze, linearized_loop
 from cpsmc.batch import simulate_batch
 from cpsmc.campaign import lossy_link
+from cpsmc.errors import CPSMCWarning
 
 from .conftest import DELTA, PI, X0, A, B, make_law
 
@@ -82,7 +83,8 @@ def test_the_paper_channels_and_the_known_values(law, network):
 def test_an_unstable_loop_is_detected(law):
     lossy = Network(DelayChain(2, 2, lossy_link(2, 2, 0.6)), DelayChain(2, 2, lossy_link(2, 2, 0.6)))
     assert analyze(paper_controllers(law)["PSMC"], lossy, X0, 5).mean_square_stable
-    hold = analyze(paper_controllers(law)["#1"], lossy, X0, 5)
+    with pytest.warns(CPSMCWarning, match="spectral radius 1.1.* >= 1"):
+        hold = analyze(paper_controllers(law)["#1"], lossy, X0, 5)
     assert not hold.mean_square_stable and hold.spectral_radius > 1.1
 
 

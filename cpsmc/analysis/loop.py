@@ -17,6 +17,7 @@ from ``(0, 0, 0)`` are kept.
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -25,7 +26,7 @@ import numpy as np
 
 from ..channel import Network
 from ..controller import Controller
-from ..errors import ProblemError
+from ..errors import CPSMCWarning, ProblemError
 from ..plant import Disturbance, Plant
 from .mjls import MarkovJumpSystem
 
@@ -167,6 +168,12 @@ def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int
     n = loop.n_states
     second = np.trace(moments[:, :n, :n], axis1=1, axis2=2)
     rho = loop.system.spectral_radius()
+    if rho >= 1.0:
+        # rounding errors leave the subspace the real start excites and grow like rho^k
+        warnings.warn(f"the second-moment operator has spectral radius {rho:.4g} >= 1: the loop is not mean-square "
+                      "stable for every history, and the transient recursion amplifies rounding errors by up to that "
+                      "factor per step; check it against the simulator (delay_invariance, Monte Carlo) before "
+                      "trusting late steps", CPSMCWarning, stacklevel=2)
     alive = np.flatnonzero(second > 1e-20 * second[0]) if second[0] > 0 else np.zeros(0, dtype=int)
     last = int(alive[-1]) if alive.size else 0
     decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
