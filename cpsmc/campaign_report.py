@@ -72,7 +72,7 @@ def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
             for stat, value in _statistics(table[metric][mask].astype(float)).items():
                 record[f"{metric}:{stat}"] = value
         for column in ("hold_last", "fallbacks", "actuator_clipped", "rate_violations", "solve_time_median",
-                       "violation_steps", "violation_max"):
+                       "violation_steps"):
             if column in table:
                 record[f"{column}:mean"] = float(np.mean(table[column][mask]))
         if "violation_steps" in table:  # how often a run leaves a bound at all, with its interval

@@ -36,7 +36,7 @@ __all__ = ["StateBox", "OutputBox", "LinearConstraint", "ConstraintSet", "Predic
            "bound_violations"]
 
 
-def _bound_vector(value: Any, name: str, default: float) -> np.ndarray | None:
+def _bound_vector(value: Any, name: str) -> np.ndarray | None:
     """A bound as a float vector (``-inf``/``inf`` entries allowed, NaN refused), or None."""
     if value is None:
         return None
@@ -48,8 +48,8 @@ def _bound_vector(value: Any, name: str, default: float) -> np.ndarray | None:
 
 
 def _pair(lower: Any, upper: Any, lower_name: str, upper_name: str) -> tuple[np.ndarray | None, np.ndarray | None]:
-    lo = _bound_vector(lower, lower_name, -np.inf)
-    hi = _bound_vector(upper, upper_name, np.inf)
+    lo = _bound_vector(lower, lower_name)
+    hi = _bound_vector(upper, upper_name)
     if lo is None and hi is None:
         raise ProblemError(f"give {lower_name} or {upper_name} (or both)")
     if lo is not None and hi is not None:
@@ -91,11 +91,10 @@ class PredictionConstraint:
         return None
 
 
-def _box_rows(model: PredictionModel, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, soft: bool,
-              names: list[str]) -> RowBlock:
+def _box_rows(model: PredictionModel, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, soft: bool) -> RowBlock:
     """Rows ``lower <= C x(k+j|k) <= upper`` for ``j = 1..N``, one per finite component."""
     n, N = model.plant.n_states, model.N
-    G, lo, hi, lo_x, hi_x, labels = [], [], [], [], [], []
+    G, lo, hi, lo_x, hi_x = [], [], [], [], []
     for j in range(N):
         Cj_Psi = C @ model.Psi_x[j * n:(j + 1) * n]
         Cj_Phi = C @ model.Phi_x[j * n:(j + 1) * n]
@@ -107,10 +106,9 @@ def _box_rows(model: PredictionModel, C: np.ndarray, lower: np.ndarray, upper: n
             hi.append(upper[i])
             lo_x.append(-Cj_Phi[i])
             hi_x.append(-Cj_Phi[i])
-            labels.append(f"{names[i]} at j={j + 1}")
     m_u = model.m * model.M
     return RowBlock(np.array(G).reshape(-1, m_u), np.array(lo), np.array(hi), np.array(lo_x).reshape(-1, n),
-                    np.array(hi_x).reshape(-1, n), soft, tuple(labels))
+                    np.array(hi_x).reshape(-1, n), soft)
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +142,7 @@ class StateBox(PredictionConstraint):
     def rows(self, model: PredictionModel) -> RowBlock:
         n = model.plant.n_states
         lo, hi = self._vectors(n)
-        return _box_rows(model, np.eye(n), lo, hi, self.soft, [f"x[{i + 1}]" for i in range(n)])
+        return _box_rows(model, np.eye(n), lo, hi, self.soft)
 
     def bounds_on(self, n_states: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
         lo, hi = self._vectors(n_states)
@@ -186,8 +184,7 @@ class OutputBox(PredictionConstraint):
 
     def rows(self, model: PredictionModel) -> RowBlock:
         self._check(model.plant.n_states)
-        names = [f"y[{i + 1}]" for i in range(self.C.shape[0])]
-        return _box_rows(model, self.C, self.y_min, self.y_max, self.soft, names)
+        return _box_rows(model, self.C, self.y_min, self.y_max, self.soft)
 
     def bounds_on(self, n_states: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
         self._check(n_states)
@@ -258,8 +255,7 @@ class LinearConstraint(PredictionConstraint):
             G += self.G_u
         if self.F is not None:
             K += self.F
-        labels = tuple(f"{self.name}[{i + 1}]" for i in range(r))
-        return RowBlock(G, np.full(r, -np.inf), self.h.copy(), np.zeros((r, n)), K, self.soft, labels)
+        return RowBlock(G, np.full(r, -np.inf), self.h.copy(), np.zeros((r, n)), K, self.soft)
 
 
 def _check_soft_flag(value: Any) -> None:

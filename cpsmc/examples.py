@@ -88,8 +88,10 @@ def quadruple_tank_example(out: Path, seed: int = 2019, steps: int = 240, backen
         report(f"simulated {name}")
     linear = simulate(controllers["QP + level bounds, hard"], x0, trace=trace, plant=model, actuator=actuator,
                       x_tolerance=0.05, delay_free_reference=False)
-    for name, result in {**results, "QP + level bounds, hard, on the linearized plant": linear}.items():
-        violations = bound_violations(result.x, bounded[False])
+    runs = {**results, "QP + level bounds, hard, on the linearized plant": linear}
+    violations_of = {name: bound_violations(result.x, bounded[False]) for name, result in runs.items()}
+    for name, result in runs.items():
+        violations = violations_of[name]
         solver = result.solver or {}
         rows.append([name] + [getattr(result.metrics, c) for c in COLUMNS]
                     + [float(np.max(result.x[:, 0] + h_eq[0])), float(np.max(result.x[:, 1] + h_eq[1])),
@@ -114,7 +116,7 @@ def quadruple_tank_example(out: Path, seed: int = 2019, steps: int = 240, backen
         "x0_deviation": x0.tolist(), "sliding_poles": [0.8, 0.85], "C": surface.C.tolist(),
         "model_A": model.A.tolist(), "model_B": model.B.tolist(),
         "metrics": {row[0]: dict(zip(header[1:], row[1:], strict=True)) for row in rows},
-        "violations": {name: bound_violations(r.x, bounded[False]) for name, r in results.items()},
+        "violations": {name: violations_of[name] for name in results},
         "solver": {name: r.solver for name, r in results.items()},
         "max_delay": int(trace.applied.max()),
         "versions": versions(("casadi",)),

@@ -228,8 +228,6 @@ class RowBlock:
         ``(r, n)`` their dependence on the state the controller holds.
     soft : bool
         Each row gets a slack ``e_r >= 0``: ``lower - e_r <= G U <= upper + e_r``.
-    labels : tuple of str
-        One name per row, e.g. ``"x_max[3] at j=2"``.
     """
 
     G: np.ndarray
@@ -238,7 +236,6 @@ class RowBlock:
     lower_x: np.ndarray
     upper_x: np.ndarray
     soft: bool = False
-    labels: tuple[str, ...] = ()
 
     @property
     def size(self) -> int:
@@ -297,7 +294,6 @@ class SequenceQP:
     _lower_x: np.ndarray = field(init=False, repr=False)
     _upper_x: np.ndarray = field(init=False, repr=False)
     _hard_rows: np.ndarray = field(init=False, repr=False)
-    _labels: tuple[str, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         c, M = self.constraints, self.M
@@ -316,7 +312,6 @@ class SequenceQP:
         upper = [np.tile(c.u_max, M), np.full(n_soft, np.inf), np.tile(c.du_max, M)]
         lower_x: list[np.ndarray] = []
         upper_x: list[np.ndarray] = []
-        labels: list[str] = []
         hard_rows: list[np.ndarray] = []
         start = 2 * n_u + n_soft
         for b in rows:
@@ -327,7 +322,6 @@ class SequenceQP:
                 lower_x.append(b.lower_x)
                 upper_x.append(b.upper_x)
                 hard_rows.append(np.arange(start, start + b.size))
-                labels += list(b.labels)
                 start += b.size
         offset = 0
         for b in soft:  # upper sides: G U - e <= upper; lower sides: G U + e >= lower
@@ -340,7 +334,6 @@ class SequenceQP:
             zero = np.zeros_like(b.lower_x)
             lower_x += [zero, b.lower_x]
             upper_x += [b.upper_x, zero]
-            labels += list(b.labels) * 2
             offset += b.size
         A = np.vstack(blocks)
         P = np.zeros((n_z, n_z))
@@ -357,7 +350,6 @@ class SequenceQP:
             object.__setattr__(self, name, value)
         object.__setattr__(self, "rows", rows)
         object.__setattr__(self, "n_soft", n_soft)
-        object.__setattr__(self, "_labels", tuple(labels))
 
     @property
     def m(self) -> int:
@@ -433,10 +425,6 @@ class SequenceQP:
         # feasibility within a hair: a bound met to 1e-9 counts (as the residual check)
         result = scipy.optimize.linprog(np.zeros(n_u), A_ub=A_ub, b_ub=b_ub + 1e-9, bounds=box, method="highs")
         return bool(result.status == 0)
-
-    def row_labels(self) -> tuple[str, ...]:
-        """Names of the prediction rows (hard rows first, then each soft row twice)."""
-        return self._labels
 
     def residuals(self, U: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                   kkt: bool = True, active: float = 1e-7) -> tuple[float, float]:

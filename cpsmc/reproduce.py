@@ -342,6 +342,7 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
              "closed-form-clip": scenario.with_backend("closed-form-clip"),
              qp_backend: scenario}
     bound_label = None
+    measure: ConstraintSet | None = None  # the hard bound: every mode is measured against it
     if state_bound is not None and state_bound[0] < scenario.plant.n_states:
         index, value = state_bound
         upper = np.full(scenario.plant.n_states, np.inf)
@@ -352,8 +353,8 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
             bounded = ConstraintSet(c.m, c.u_min, c.u_max, c.du_min, c.du_max, bounds=(StateBox(x_max=upper, soft=soft),),
                                     soft_l1=soft_weights[0] if soft else 0.0, soft_l2=soft_weights[1] if soft else 0.0)
             modes[f"{qp_backend}, {bound_label} {'soft' if soft else 'hard'}"] = scenario.with_overrides(constraints=bounded)
-    # every mode is measured against the bound, the ones that do not plan with it too
-    measure = None if bound_label is None else list(modes.values())[-2].constraints
+            if not soft:
+                measure = bounded
     results: dict[str, dict[str, SimulationResult]] = {}
     rows = []
     for name in PAPER_CONTROLLERS:
