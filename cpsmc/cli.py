@@ -251,8 +251,36 @@ def _analyze(args: argparse.Namespace) -> int:
     summary = done["summary"]
     print(f"{summary['controller']}: spectral radius {summary['spectral_radius']:.6g} "
           f"({'mean-square stable' if summary['mean_square_stable'] else 'NOT mean-square stable'}), "
+          f"{summary['reachable_spectral_radius']:.6g} on the states reached from the start "
+          f"({'stable' if summary['reachable_mean_square_stable'] else 'NOT stable'}), "
           f"{summary['modes']} modes, E|x|^2 falls by {summary['decay_per_step']:.3g} per step from x0")
     print(f"wrote {out / 'analysis.json'} and {done['figure']}", file=sys.stderr)
+    return 0
+
+
+def _grid(text: str, name: str) -> list[float]:
+    """``start:stop:count`` (``count`` evenly spaced values) or a comma-separated list."""
+    try:
+        if ":" in text:
+            start, stop, count = text.split(":")
+            return [float(v) for v in np.linspace(float(start), float(stop), int(count))]
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise CPSMCError(f"{name} = {text!r}: give start:stop:count (e.g. 0:0.3:16) or a list (0,0.1,0.2)") from None
+
+
+def _stability_map(args: argparse.Namespace) -> int:
+    from .analysis.study import write_stability_study
+    from .scenario import load_scenario
+
+    mismatches, dropouts = _grid(args.mismatch, "--mismatch"), _grid(args.dropout, "--dropout")
+    out = check_out_dir(Path(args.out))
+    scenario = load_scenario(args.scenario)
+    done = write_stability_study(scenario, out, mismatches, dropouts, runs=args.runs, fmt=args.format)
+    for row in done["horizons"]:
+        print(f"N = {row['N']:2d}, M = {row['M']:2d}: invariance residual {row['invariance_residual']:.2e}, "
+              f"spectral radius {row['spectral_radius']:.4f}, reachable {row['reachable_spectral_radius']:.4f}")
+    print(f"wrote {out} ({', '.join(str(f.name) for f in done['figures'])})", file=sys.stderr)
     return 0
 
 
@@ -367,6 +395,20 @@ def build_parser() -> argparse.ArgumentParser:
     analysis.add_argument("--out", required=True, help="output folder")
     format_option(analysis)
     analysis.set_defaults(run=_analyze)
+
+    stability = sub.add_parser("stability-map", help="mean-square stability boundary over mismatch and dropout",
+                               description="The spectral radius of the linearized loop (H = 0) of PSMC and #1 over "
+                               "model mismatch (A (1 + m), B (1 - m)) and dropout probability on both links "
+                               "(tau_max = rho_max = 2), Monte Carlo points of the real loop, the delay invariance as "
+                               "N - M grows, and the reaching phase at 10%% mismatch (docs/studies/mean-square.md).")
+    stability.add_argument("scenario", help="TOML scenario file: plant, surface, law, x0 and [channel]")
+    stability.add_argument("--mismatch", default="0:0.3:16", help="grid of m: start:stop:count or a list "
+                           "(default 0:0.3:16)")
+    stability.add_argument("--dropout", default="0:0.6:13", help="grid of dropout probabilities (default 0:0.6:13)")
+    stability.add_argument("--runs", type=int, default=300, help="Monte Carlo runs per point (default 300)")
+    stability.add_argument("--out", required=True, help="output folder")
+    format_option(stability)
+    stability.set_defaults(run=_stability_map)
 
     from .examples import EXAMPLES
 

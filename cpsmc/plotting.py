@@ -292,3 +292,59 @@ def plot_second_moment(t: np.ndarray, exact: np.ndarray, mean: np.ndarray, half:
     ax.set_title(title, fontsize=8)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def plot_stability_map(grid: list[dict[str, Any]], monte_carlo: list[dict[str, Any]], path: Path) -> Path:
+    """One panel per controller: the spectral radius of the linearized loop over model
+    mismatch and dropout probability, its level 1 (the mean-square stability
+    boundary), and at Monte Carlo points of the real loop its sampled growth of
+    ``E|x|^2`` per step on the same colour scale."""
+    plt = _pyplot()
+    names = list(dict.fromkeys(row["controller"] for row in grid))
+    fig, axes = plt.subplots(1, len(names), figsize=(5.5 * len(names), 4.2), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        rows = [row for row in grid if row["controller"] == name]
+        mismatch = np.unique([row["mismatch"] for row in rows])
+        dropout = np.unique([row["dropout"] for row in rows])
+        radius = np.full((dropout.size, mismatch.size), np.nan)
+        for row in rows:
+            radius[np.searchsorted(dropout, row["dropout"]), np.searchsorted(mismatch, row["mismatch"])] = \
+                row["reachable_spectral_radius"]
+        filled = ax.contourf(mismatch, dropout, radius, levels=np.linspace(0.0, max(1.6, np.nanmax(radius)), 17),
+                             cmap="viridis")
+        ax.contour(mismatch, dropout, radius, levels=[1.0], colors="red", linewidths=2.0)
+        fig.colorbar(filled, ax=ax, label="spectral radius (reachable)")
+        points = [row for row in monte_carlo if row["controller"] == name]
+        if points:  # the sampled growth per step on the same colour scale, edged to stand out
+            ax.scatter([row["mismatch"] for row in points], [row["dropout"] for row in points],
+                       c=[row["growth_per_step"] for row in points], cmap="viridis", norm=filled.norm, s=70,
+                       edgecolors="white", linewidths=1.5, clip_on=False, zorder=3)
+        ax.margins(0.03)
+        ax.set_xlabel("model mismatch m (A (1 + m), B (1 - m))")
+        ax.set_ylabel("dropout probability per link")
+        ax.set_title(f"{name}, H = 0: red = mean-square stability boundary", fontsize=9)
+    fig.suptitle("dots: (mean |x(K)|^2 / |x0|^2)^(1/K) over Monte Carlo runs of the real loop, same colour scale",
+                 fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_reaching_phase(t: np.ndarray, runs: Mapping[str, Mapping[str, np.ndarray]], radii: Mapping[str, float],
+                        mismatch: float, path: Path) -> Path:
+    """``||x||_inf`` (scaled back to ``x0``) and ``||s||_inf / eta`` of one realization
+    started at ``x0`` and deep inside the boundary layer."""
+    plt = _pyplot()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for i, (label, run) in enumerate(runs.items()):
+        top.semilogy(t, run["x_inf"], color=f"C{i}", label=f"from {label} (rescaled to x0)")
+        bottom.semilogy(t, run["s_over_eta"], color=f"C{i}", label=f"from {label}")
+    bottom.axhline(1.0, color="k", lw=0.8, ls="--", label="boundary layer |s| = eta")
+    top.set_ylabel("||x(k)||_inf")
+    bottom.set_ylabel("||s(k)||_inf / eta")
+    bottom.set_xlabel("t (s)")
+    top.legend(fontsize=8)
+    bottom.legend(fontsize=8)
+    top.set_title(f"PSMC, H = 0, mismatch {mismatch:g}: delay-free spectral radius {radii['layer']:.3f} in the "
+                  f"layer, {radii['reaching_phase']:.3f} in the reaching phase", fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from cpsmc import DelayChain, Network, Plant, ProblemError, paper_controllers
-from cpsmc.analysis import MarkovJumpSystem, analyze, linearized_loop
+from cpsmc.analysis import MarkovJumpSystem, analyze, linearized_loop, reachable_subspaces
 from cpsmc.batch import simulate_batch
 from cpsmc.campaign import lossy_link
 from cpsmc.errors import CPSMCWarning
 
-from .conftest import DELTA, PI, X0, A, B, make_law
+from .conftest import X0, A, B, make_law
 
 
 def test_the_recursion_equals_the_average_over_every_mode_path():
@@ -83,9 +83,10 @@ def test_the_paper_channels_and_the_known_values(law, network):
 def test_an_unstable_loop_is_detected(law):
     lossy = Network(DelayChain(2, 2, lossy_link(2, 2, 0.6)), DelayChain(2, 2, lossy_link(2, 2, 0.6)))
     assert analyze(paper_controllers(law)["PSMC"], lossy, X0, 5).mean_square_stable
-    with pytest.warns(CPSMCWarning, match="spectral radius 1.1.* >= 1"):
+    with pytest.warns(CPSMCWarning, match="not mean-square stable from its start.*spectral radius 1.1.* >= 1"):
         hold = analyze(paper_controllers(law)["#1"], lossy, X0, 5)
     assert not hold.mean_square_stable and hold.spectral_radius > 1.1
+    assert not hold.reachable_mean_square_stable
 
 
 def test_what_is_refused(law, surface, network):
@@ -96,9 +97,6 @@ def test_what_is_refused(law, surface, network):
         linearized_loop(paper_controllers(law)["PSMC"], network, mismatched)
     no_feedback = paper_controllers(make_law(surface, H=0.0))["PSMC"]
     assert linearized_loop(no_feedback, network, mismatched).system.spectral_radius() == pytest.approx(0.70, abs=0.01)
-    timestamp = Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA), "timestamp")
-    with pytest.raises(ProblemError, match="only the 'sum' composition"):
-        linearized_loop(paper_controllers(law)["PSMC"], timestamp)
 
 
 def test_the_stationary_second_moment_under_a_disturbance(surface, network):
@@ -121,6 +119,46 @@ def test_the_decay_from_the_real_start_is_faster_than_the_operator_test(law, net
     result = analyze(paper_controllers(law)["PSMC"], network, X0, 40)
     # the operator also covers histories the loop never produces from (0, 0, 0)
     assert result.decay_per_step < 0.05 < result.spectral_radius
+    # from its real start the invariant loop is the delay-free one: restricted to the
+    # states it reaches, the operator's radius is rho(A - B G_0)^2
+    closed = A - B @ (law.gain @ law.prediction.Phi)[:2]
+    nominal = np.max(np.abs(np.linalg.eigvals(closed))) ** 2
+    assert result.reachable_spectral_radius == pytest.approx(nominal, rel=1e-3)
+    hold = analyze(paper_controllers(law)["#1"], network, X0, 5)  # no invariance: every direction is reached
+    assert hold.reachable_spectral_radius == pytest.approx(hold.spectral_radius, rel=1e-6)
+
+
+def test_the_reachable_subspaces_of_a_hand_built_system():
+    # mode 0 maps e1 to e1 + e2 (so it holds e1 and e2), mode 1 gets e1 + e2 and halves
+    # it; e3, which grows in both modes, is never reached from e1
+    F = [np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 0, 2.0]]), np.diag([0.5, 0.5, 3.0])]
+    system = MarkovJumpSystem(F, np.array([[0.5, 0.5], [0.0, 1.0]]))
+    bases = reachable_subspaces(system, {0: np.array([[1.0], [0.0], [0.0]])})
+    assert bases[0].shape[1] == 2 and bases[1].shape[1] == 1
+    assert np.allclose(bases[0][2], 0.0) and np.allclose(np.abs(bases[1][:, 0]), [2 ** -0.5, 2 ** -0.5, 0])
+    assert system.spectral_radius() == pytest.approx(9.0)  # 3^2, from e3 in mode 1
+    restricted = system.restricted(bases)
+    assert restricted.spectral_radius() == pytest.approx(0.5)  # 0.5 * 1^2 in mode 0, 0.25 in mode 1
+    with pytest.raises(ProblemError, match="the relevant masks are not exact"):
+        reachable_subspaces(system, {0: np.eye(3, 1)}, relevant=np.array([[False, True, True]] * 2))
+
+
+def test_the_timestamp_composition_matches_monte_carlo(law, network):
+    """Timestamped, the lumped delay is tau_ca(k) + tau_sc(k - tau_ca(k)): the mode also
+    carries the S-C states back to k - tau_ca(k)."""
+    timestamp = Network(network.ca, network.sc, "timestamp")
+    controller = paper_controllers(law)["#1"]
+    x0 = X0 * 1e-6
+    result = analyze(controller, timestamp, x0, 12)
+    assert result.modes > 50 and result.history == 8  # sum: 50 modes, D = 6
+    runs = 4000
+    batch = simulate_batch(controller, x0, seeds=np.random.SeedSequence(8).spawn(runs), network=timestamp, steps=12,
+                           delay_free_reference=False, metrics=False)
+    squares = np.sum(batch.x ** 2, axis=2)
+    mean, error = squares.mean(axis=0), squares.std(axis=0, ddof=1) / np.sqrt(runs)
+    assert np.all(np.abs(mean - result.second_moment) <= 4 * error + 1e-3 * result.second_moment)
+    summed = analyze(controller, network, x0, 12).second_moment
+    assert np.max(np.abs(summed - result.second_moment) / result.second_moment) > 0.02  # the two differ
 
 
 def test_cpsmc_analyze_writes_the_analysis_and_its_figure(tmp_path, capsys):
@@ -138,3 +176,38 @@ def test_cpsmc_analyze_writes_the_analysis_and_its_figure(tmp_path, capsys):
     assert len(data["monte_carlo"]["mean"]) == 31 and (out / "second_moment.svg").exists()
     assert "spectral radius 0.889" in capsys.readouterr().out
     assert main(["analyze", str(paper_scenario_path()), "--runs", "1", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_the_stability_map_and_the_invariance_sweep(tmp_path):
+    import csv
+
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.analysis.study import write_stability_study
+
+    scenario = load_scenario(paper_scenario_path())
+    done = write_stability_study(scenario, tmp_path, [0.0, 0.3], [0.0, 0.4], runs=20, steps=40,
+                                 horizons=((12, 9), (12, 6)))
+    rows = {(r["controller"], r["mismatch"], r["dropout"]): r for r in csv.DictReader((tmp_path / "stability.csv").open())}
+    assert len(rows) == 8
+    assert float(rows[("PSMC", "0.0", "0.4")]["reachable_spectral_radius"]) < 1.0  # PSMC compensates dropouts
+    assert float(rows[("#1", "0.0", "0.4")]["reachable_spectral_radius"]) > 1.0  # the hold does not
+    assert float(rows[("PSMC", "0.3", "0.4")]["reachable_spectral_radius"]) > 1.0  # mismatch on top breaks it
+    invariant, short = done["horizons"]  # delays up to 6: invariance needs M - 1 >= 6
+    assert invariant["invariance_residual"] < 1e-8 and short["invariance_residual"] > 1e-6
+    assert invariant["reachable_spectral_radius"] == pytest.approx(invariant["nominal_radius"], rel=1e-3)
+    assert short["reachable_spectral_radius"] == pytest.approx(short["spectral_radius"], rel=1e-6)
+    summary = __import__("json").loads((tmp_path / "summary.json").read_text())["reaching_phase"]
+    assert summary["delay_free_radius_of_the_reaching_phase"] > 1.0 > summary["delay_free_radius_in_the_layer"]
+    assert summary["x_inf_at_end_from_x0"] > 10 and summary["x_inf_at_end_from_1e-6_x0"] < 1e-20
+    assert (tmp_path / "boundary.png").exists() and (tmp_path / "reaching_phase.png").exists()
+    assert len(list(csv.DictReader((tmp_path / "monte_carlo.csv").open()))) == 8  # 2 x 2 points, 2 controllers
+
+
+def test_cpsmc_stability_map_rejects_a_bad_grid(tmp_path, capsys):
+    from cpsmc import paper_scenario_path
+    from cpsmc.cli import main
+
+    assert main(["stability-map", str(paper_scenario_path()), "--mismatch", "0:a:3", "--out", str(tmp_path)]) == 2
+    assert "--mismatch = '0:a:3': give start:stop:count" in capsys.readouterr().err
+    assert main(["stability-map", str(paper_scenario_path()), "--dropout", "0,1.2", "--out", str(tmp_path)]) == 2
+    assert "dropouts must hold at least two probabilities in [0, 1)" in capsys.readouterr().err

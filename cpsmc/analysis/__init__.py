@@ -1,8 +1,10 @@
-"""Mean-square analysis of the PSMC loop under the two Markov links (work in progress:
-the linearized loop as a Markov jump linear system, its exact second moments and its
-mean-square stability test)."""
+"""Mean-square analysis of the PSMC loop under the two Markov links: the loop linearized
+in the boundary layer as a Markov jump linear system, its exact second moments, the
+mean-square stability test on the full operator and on the states the loop reaches,
+and the stationary second moment under an additive disturbance."""
 
 from .loop import LoopModel, MeanSquareAnalysis, analyze, linearized_loop
-from .mjls import MarkovJumpSystem
+from .mjls import MarkovJumpSystem, reachable_subspaces
 
-__all__ = ["MarkovJumpSystem", "LoopModel", "MeanSquareAnalysis", "analyze", "linearized_loop"]
+__all__ = ["MarkovJumpSystem", "reachable_subspaces", "LoopModel", "MeanSquareAnalysis", "analyze",
+           "linearized_loop"]

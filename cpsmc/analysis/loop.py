@@ -11,8 +11,10 @@ logic ZOH, the loop is
 a Markov jump linear system on ``xi(k) = [x(k); x(k-1); ..; x(k-D)]`` (``D`` the largest
 applied delay) whose mode is ``(tau_ca(k), tau_sc(k), a(k))``. Both chains start in
 state 0 and ``a(0) = 0``; for the "sum" composition ``a(k) = min(tau_ca(k) + tau_sc(k),
-a(k-1) + 1)`` (the cap ``a(k) <= k`` then holds by itself). Only the modes reachable
-from ``(0, 0, 0)`` are kept.
+a(k-1) + 1)`` (the cap ``a(k) <= k`` then holds by itself). For the "timestamp"
+composition ``a(k) = min(tau_ca(k) + tau_sc(k - tau_ca(k)), a(k-1) + 1)``, and the mode
+also carries the S-C states back to ``k - tau_ca(k)``. Only the modes reachable from
+``(0, 0, 0)`` are kept.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from ..channel import Network
 from ..controller import Controller
 from ..errors import CPSMCWarning, ProblemError
 from ..plant import Disturbance, Plant
-from .mjls import MarkovJumpSystem
+from .mjls import MarkovJumpSystem, reachable_subspaces
 
 __all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze"]
 
@@ -38,7 +40,7 @@ class LoopModel:
     """The linearized loop: its modes ``(tau_ca, tau_sc, a)``, the system, the state size."""
 
     system: MarkovJumpSystem
-    modes: tuple[tuple[int, int, int], ...]
+    modes: tuple[tuple[int, ...], ...]
     n_states: int
     history: int
 
@@ -51,6 +53,22 @@ class LoopModel:
         X[self.modes.index((0, 0, 0))] = np.outer(xi, xi)
         return X
 
+    def reachable(self, disturbed: bool = False, tol: float = 1e-7) -> MarkovJumpSystem:
+        """The recursion restricted to the subspaces the loop reaches from a start
+        ``xi(0) = [x0; 0; ..; 0]`` in mode ``(0, 0, 0)``, any ``x0`` (and, when
+        ``disturbed``, with an additive disturbance on ``x`` at every step).
+
+        In mode ``(.., a)`` only ``x(k) .. x(k - a)`` are kept: the applied delay grows
+        by at most one per step, so older states are never read again. The restriction
+        is exact for such starts, and rounding errors cannot leave it (on the full
+        operator they grow like its spectral radius where that exceeds 1)."""
+        n, d = self.n_states, self.system.dimension
+        x_block = np.eye(d, n)
+        relevant = np.array([np.arange(d) < n * (mode[2] + 1) for mode in self.modes])
+        bases = reachable_subspaces(self.system, {self.modes.index((0, 0, 0)): x_block},
+                                    inject=x_block if disturbed else None, relevant=relevant, tol=tol)
+        return self.system.restricted(bases)
+
 
 def linearized_loop(controller: Controller, network: Network, plant: Plant | None = None) -> LoopModel:
     """The MJLS of the loop of ``controller`` over ``network`` (see the module docstring).
@@ -59,9 +77,8 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
     ------
     ProblemError
         For the classic reaching law (its sign term has no linearization at the origin),
-        for error feedback with a model that differs from the plant (``E(k)`` would then
-        depend on which packets arrived), and for the "timestamp" composition (its mode
-        needs past link states; not built yet).
+        and for error feedback with a model that differs from the plant (``E(k)`` would
+        then depend on which packets arrived).
     """
     law = controller.law
     model = law.prediction
@@ -73,33 +90,16 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
     if mismatched and law.uses_error_feedback:
         raise ProblemError("error feedback with a model that differs from the plant makes E(k) depend on which "
                            "state packets arrived; set H = 0 to analyze the mismatched loop")
-    if network.compose != "sum":
-        raise ProblemError(f"compose = {network.compose!r}: only the 'sum' composition is analyzed so far")
     n, m, M = model.plant.n_states, model.m, model.M
     gain = law.gain @ model.Phi  # U = -gain x, (m M, n)
-    Pi, Delta = network.ca.P, network.sc.P
-    start = (0, 0, 0)
-    modes: list[tuple[int, int, int]] = [start]
-    index = {start: 0}
-    transitions: list[tuple[int, int, float]] = []
-    queue = deque([start])
-    while queue:  # the modes reachable from (0, 0, 0)
-        ca, sc, a = queue.popleft()
-        for ca_next in np.flatnonzero(Pi[ca]):
-            for sc_next in np.flatnonzero(Delta[sc]):
-                mode = (int(ca_next), int(sc_next), int(min(ca_next + sc_next, a + 1)))
-                if mode not in index:
-                    index[mode] = len(modes)
-                    modes.append(mode)
-                    queue.append(mode)
-                transitions.append((index[(ca, sc, a)], index[mode], float(Pi[ca, ca_next] * Delta[sc, sc_next])))
-    history = max(a for _, _, a in modes)
+    modes, transitions = _reachable_modes(network)
+    history = max(mode[2] for mode in modes)
     d = n * (history + 1)
     P = np.zeros((len(modes), len(modes)))
     for i, j, p in transitions:
         P[i, j] += p
     F = []
-    for _, _, a in modes:
+    for a in (mode[2] for mode in modes):
         entry = 0 if controller.compensation == "hold" else min(a, M - 1)
         G = gain[entry * m:(entry + 1) * m]
         block = np.zeros((d, d))
@@ -107,7 +107,46 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
         block[:n, a * n:(a + 1) * n] -= plant.B @ G
         block[n:, :-n] = np.eye(d - n)  # the history shifts by one step
         F.append(block)
-    return LoopModel(MarkovJumpSystem(F, P), tuple(modes), n, history)
+    return LoopModel(MarkovJumpSystem(F, P, shift=n if history else 0), tuple(modes), n, history)
+
+
+Mode = tuple[int, ...]
+
+
+def _reachable_modes(network: Network) -> tuple[list[Mode], list[tuple[int, int, float]]]:
+    """The modes reachable from ``(0, 0, 0)`` and the transitions ``(i, j, probability)``.
+
+    A mode is ``(tau_ca(k), tau_sc(k), a(k))``, and for the "timestamp" composition
+    also ``tau_sc(k-1) .. tau_sc(k - tau_ca(k))``: the lumped delay there is ``tau_ca(k)
+    + tau_sc(k - tau_ca(k))``, and since ``tau_ca`` grows by at most one per step the
+    next step reads no S-C state older than ``k - tau_ca(k)``. Past S-C states before
+    time 0 are never read (``tau_ca(k) <= k``).
+    """
+    Pi, Delta = network.ca.P, network.sc.P
+    timestamp = network.compose == "timestamp"
+    start: Mode = (0, 0, 0)
+    modes: list[Mode] = [start]
+    index = {start: 0}
+    transitions: list[tuple[int, int, float]] = []
+    queue = deque([start])
+    while queue:
+        mode = queue.popleft()
+        ca, sc, a = mode[:3]
+        past_sc = (sc, *mode[3:])  # tau_sc(k), tau_sc(k-1), .., tau_sc(k - tau_ca(k)) when timestamped
+        for ca_next in map(int, np.flatnonzero(Pi[ca])):
+            for sc_next in map(int, np.flatnonzero(Delta[sc])):
+                if timestamp:
+                    older = (sc_next, *past_sc)[:ca_next + 1]  # tau_sc(k+1) .. tau_sc(k+1 - tau_ca(k+1))
+                    lumped = ca_next + older[ca_next]
+                    nxt: Mode = (ca_next, sc_next, min(lumped, a + 1), *older[1:])
+                else:
+                    nxt = (ca_next, sc_next, min(ca_next + sc_next, a + 1))
+                if nxt not in index:
+                    index[nxt] = len(modes)
+                    modes.append(nxt)
+                    queue.append(nxt)
+                transitions.append((index[mode], index[nxt], float(Pi[ca, ca_next] * Delta[sc, sc_next])))
+    return modes, transitions
 
 
 @dataclass(frozen=True)
@@ -119,7 +158,8 @@ class MeanSquareAnalysis:
     second_moment : numpy.ndarray
         ``(K + 1,)`` exact ``E|x(k)|^2`` of the linearized loop from ``x0``.
     spectral_radius : float
-        Of the second-moment operator over every reachable mode and every history.
+        Of the second-moment operator over every reachable mode and every history (the
+        standard test; conservative, see ``reachable_spectral_radius``).
     mean_square_stable : bool
         ``spectral_radius < 1``.
     modes : int
@@ -133,7 +173,15 @@ class MeanSquareAnalysis:
         combinations the loop never produces from ``(0, 0, 0)``.
     stationary_second_moment : numpy.ndarray or None
         ``(n, n)`` stationary ``E[x x']`` (the covariance: the mean is 0) under an
-        additive disturbance, when one is given and the loop is mean-square stable.
+        additive disturbance, when one is given and the loop is mean-square stable from
+        its start.
+    reachable_spectral_radius : float
+        Of the operator restricted to the states the loop reaches from a start
+        ``[x0; 0; ..; 0]`` in mode ``(0, 0, 0)``, any ``x0`` (with the disturbance's
+        directions added at every step when there is one): the mean-square test for
+        the loop as it is started. ``second_moment`` is computed on that restriction.
+    reachable_mean_square_stable : bool
+        ``reachable_spectral_radius < 1``.
     """
 
     second_moment: np.ndarray
@@ -143,13 +191,16 @@ class MeanSquareAnalysis:
     history: int
     decay_per_step: float = float("nan")
     stationary_second_moment: np.ndarray | None = None
+    reachable_spectral_radius: float = float("nan")
+    reachable_mean_square_stable: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         """The content of ``analysis.json``."""
         out: dict[str, Any] = {
             "second_moment": self.second_moment.tolist(), "spectral_radius": self.spectral_radius,
             "mean_square_stable": self.mean_square_stable, "modes": self.modes, "history": self.history,
-            "decay_per_step": self.decay_per_step}
+            "decay_per_step": self.decay_per_step, "reachable_spectral_radius": self.reachable_spectral_radius,
+            "reachable_mean_square_stable": self.reachable_mean_square_stable}
         if self.stationary_second_moment is not None:
             out["stationary_second_moment"] = float(np.trace(self.stationary_second_moment))
             out["stationary_covariance"] = self.stationary_second_moment.tolist()
@@ -164,29 +215,36 @@ def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int
         raise ProblemError("with a disturbance, error feedback acts through E(k), which depends on which state "
                            "packets arrived; set H = 0 to analyze the disturbed loop")
     loop = linearized_loop(controller, network, plant)
-    moments = loop.system.second_moments(loop.initial_moments(np.asarray(x0, dtype=float)), steps)
     n = loop.n_states
-    second = np.trace(moments[:, :n, :n], axis1=1, axis2=2)
+    reachable = loop.reachable(disturbed=disturbance is not None)
     rho = loop.system.spectral_radius()
-    if rho >= 1.0:
-        # rounding errors leave the subspace the real start excites and grow like rho^k
-        warnings.warn(f"the second-moment operator has spectral radius {rho:.4g} >= 1: the loop is not mean-square "
-                      "stable for every history, and the transient recursion amplifies rounding errors by up to that "
-                      "factor per step; check it against the simulator (delay_invariance, Monte Carlo) before "
-                      "trusting late steps", CPSMCWarning, stacklevel=2)
+    rho_reachable = reachable.spectral_radius()
+    if rho_reachable > rho * (1.0 + 1e-6):  # impossible for a true restriction
+        warnings.warn(f"the reachable subspaces are not well determined (their operator has spectral radius "
+                      f"{rho_reachable:.4g} > {rho:.4g}, the full operator's): rounding errors of large transients "
+                      "passed the rank tolerance; the full operator's radius is used", CPSMCWarning, stacklevel=2)
+        rho_reachable, reachable = rho, loop.system
+    # Exact from the real start, and rounding errors cannot leave the reachable subspaces
+    # (on the full operator they grow like its spectral radius where that exceeds 1).
+    moments = reachable.second_moments(loop.initial_moments(np.asarray(x0, dtype=float)), steps)
+    second = np.trace(moments[:, :n, :n], axis1=1, axis2=2)
+    if rho_reachable >= 1.0:
+        warnings.warn(f"the loop is not mean-square stable from its start: the second-moment operator on the "
+                      f"states it reaches has spectral radius {rho_reachable:.4g} >= 1", CPSMCWarning, stacklevel=2)
     alive = np.flatnonzero(second > 1e-20 * second[0]) if second[0] > 0 else np.zeros(0, dtype=int)
     last = int(alive[-1]) if alive.size else 0
     decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
     stationary = None
-    if disturbance is not None and rho < 1.0:
+    if disturbance is not None and rho_reachable < 1.0:
         variance = np.broadcast_to(disturbance.scale ** 2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0),
                                    (n,))
         d = loop.system.dimension
         W = np.zeros((d, d))
         W[:n, :n] = np.diag(variance)
         pi = _stationary_distribution(loop.system.P)
-        stationary = loop.system.stationary(W, pi).sum(axis=0)[:n, :n]
-    return MeanSquareAnalysis(second, rho, bool(rho < 1.0), len(loop.modes), loop.history, decay, stationary)
+        stationary = reachable.stationary(W, pi).sum(axis=0)[:n, :n]
+    return MeanSquareAnalysis(second, rho, bool(rho < 1.0), len(loop.modes), loop.history, decay, stationary,
+                              rho_reachable, bool(rho_reachable < 1.0))
 
 
 def _stationary_distribution(P: np.ndarray) -> np.ndarray:

@@ -10,10 +10,16 @@ and ``E[xi xi'] = sum_j X_j``. The system is mean-square stable exactly when the
 radius of that operator is below 1. The operator is applied matrix-free (batched
 ``F X F'`` products, then the sparse transition matrix), and its spectral radius is
 computed by ARPACK on that linear operator, so it never needs the ``S d^2``-square matrix.
+
+The operator test covers every ``xi`` in every mode. From a given kind of start the
+state only visits a subspace ``V_j`` in mode ``j`` (:func:`reachable_subspaces`); the
+recursion restricted to those subspaces (projection on ``V_j`` after each step) is exact for such starts, its spectral radius is the mean-square test for
+them, and rounding errors can no longer leave the subspaces and grow there.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -23,7 +29,7 @@ import scipy.sparse.linalg
 
 from ..errors import ProblemError
 
-__all__ = ["MarkovJumpSystem"]
+__all__ = ["MarkovJumpSystem", "reachable_subspaces"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,10 +42,21 @@ class MarkovJumpSystem:
         ``S`` matrices ``(d, d)``, one per mode.
     P : array_like
         ``(S, S)`` transition matrix, rows summing to 1.
+    bases : sequence of numpy.ndarray, optional
+        ``S`` matrices ``(d, r_j)`` with orthonormal columns: each mode's second moment
+        is projected on the range of its basis after every step, the recursion
+        restricted to those subspaces (see :meth:`restricted`).
+    shift : int, optional
+        When positive, every ``F_i`` has the form ``[R_i; I 0]``: its rows from
+        ``shift`` on copy ``xi[:-shift]`` down by ``shift`` (a delay line, as in the
+        loop's history), which is checked. A step then costs ``O(S shift d^2)`` instead
+        of ``O(S d^3)``.
     """
 
     F: Sequence[np.ndarray]
     P: np.ndarray
+    bases: Sequence[np.ndarray] | None = None
+    shift: int = 0
     _stacked: np.ndarray = field(init=False, repr=False)
     _transposed: scipy.sparse.csr_matrix = field(init=False, repr=False)
 
@@ -57,7 +74,23 @@ class MarkovJumpSystem:
             raise ProblemError("P must be a transition matrix: nonnegative rows summing to 1")
         object.__setattr__(self, "F", F)
         object.__setattr__(self, "P", P)
-        object.__setattr__(self, "_stacked", np.stack(F))
+        if self.bases is not None:
+            width = max(1, max(np.shape(V)[1] for V in self.bases))
+            padded = np.zeros((S, d, width))  # zero columns: the projector V V' is unchanged
+            for j, V in enumerate(self.bases):
+                V = np.asarray(V, dtype=float)
+                if V.ndim != 2 or V.shape[0] != d:
+                    raise ProblemError(f"bases[{j}] has shape {V.shape} but must be ({d}, r)")
+                padded[j, :, :V.shape[1]] = V
+            object.__setattr__(self, "bases", padded)
+        stacked = np.stack(F)
+        if self.shift:
+            r = int(self.shift)
+            delay_line = np.eye(d - r, d)
+            if not 0 < r < d or any(not np.array_equal(f[r:], delay_line) for f in F):
+                raise ProblemError(f"shift = {self.shift}: the rows of every F from {self.shift} on must be "
+                                   f"[I 0], copying xi[:-{self.shift}] down")
+        object.__setattr__(self, "_stacked", stacked)
         object.__setattr__(self, "_transposed", scipy.sparse.csr_matrix(P.T))
 
     @property
@@ -71,9 +104,32 @@ class MarkovJumpSystem:
     def step(self, X: np.ndarray) -> np.ndarray:
         """One step of the recursion on ``(S, d, d)`` second moments."""
         F = self._stacked
-        FXF = (F @ X) @ F.transpose(0, 2, 1)  # batched products, O(S d^3)
         S, d = X.shape[0], X.shape[1]
-        return np.asarray(self._transposed @ FXF.reshape(S, d * d)).reshape(S, d, d)  # sum_i P[i, j] ..
+        if self.shift:  # F = [R; I 0]: F X F' = [[R X R', (R X)[:, :-r]], [.., X[:-r, :-r]]]
+            r = self.shift
+            RX = F[:, :r] @ X
+            FXF = np.empty_like(X)
+            FXF[:, :r, :r] = RX @ F[:, :r].transpose(0, 2, 1)
+            FXF[:, :r, r:] = RX[:, :, :-r]
+            FXF[:, r:, :r] = RX[:, :, :-r].transpose(0, 2, 1)
+            FXF[:, r:, r:] = X[:, :-r, :-r]
+        else:
+            FXF = (F @ X) @ F.transpose(0, 2, 1)  # batched products, O(S d^3)
+        out = np.asarray(self._transposed @ FXF.reshape(S, d * d)).reshape(S, d, d)  # sum_i P[i, j] ..
+        if self.bases is not None:  # V (V' Y V) V', cheaper than (V V') Y (V V') for r < d
+            V = np.asarray(self.bases)  # stacked and zero-padded in __post_init__
+            Vt = V.transpose(0, 2, 1)
+            out = V @ (Vt @ out @ V) @ Vt
+        return out
+
+    def restricted(self, bases: Sequence[np.ndarray]) -> MarkovJumpSystem:
+        """The recursion restricted to the subspaces spanned by ``bases`` (``S`` matrices
+        ``(d, r_j)`` with orthonormal columns, as :func:`reachable_subspaces` returns).
+
+        Exact for second moments that start in those subspaces when they are invariant
+        (``F_i V_i`` inside ``V_j`` for every transition ``i -> j``); its spectral
+        radius is then the mean-square test for such starts."""
+        return MarkovJumpSystem(self.F, self.P, bases, self.shift)
 
     def second_moments(self, X0: np.ndarray, steps: int) -> np.ndarray:
         """``E[xi(k) xi(k)']`` for ``k = 0..steps`` (``(steps + 1, d, d)``) from the
@@ -118,3 +174,77 @@ class MarkovJumpSystem:
         if info != 0:
             raise ProblemError(f"the stationary second moment did not converge (gmres info {info})")
         return solution.reshape(S, d, d)
+
+
+def reachable_subspaces(system: MarkovJumpSystem, start: dict[int, np.ndarray], inject: np.ndarray | None = None,
+                        relevant: np.ndarray | None = None, tol: float = 1e-7) -> list[np.ndarray]:
+    """Orthonormal bases of the subspaces ``V_j`` in which ``xi(k)`` lies when ``theta(k) = j``.
+
+    Parameters
+    ----------
+    system : MarkovJumpSystem
+    start : dict
+        ``{mode: basis}``: the starts considered, ``xi(0)`` in the range of ``basis``
+        (``(d, r)``) with ``theta(0) = mode``.
+    inject : numpy.ndarray, optional
+        ``(d, r)``: directions an additive disturbance adds to ``xi`` at every step,
+        in every mode.
+    relevant : numpy.ndarray, optional
+        ``(S, d)`` boolean: the coordinates of ``xi`` that still matter in each mode.
+        The others are dropped, which is exact only when they never reach a relevant
+        one later: ``T_j F_i = T_j F_i T_i`` for every transition ``i -> j`` (``T`` the
+        coordinate masks), which is checked.
+    tol : float
+        A new direction is kept when it is larger than ``tol`` times the image it comes
+        from; smaller ones are rounding errors of directions already held.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        ``S`` bases ``(d, r_j)`` (``r_j = 0`` for a mode the starts never reach), the
+        smallest subspaces with ``T_j F_i V_i`` inside ``V_j`` for every transition.
+    """
+    S, d = system.modes, system.dimension
+    keep = np.ones((S, d), dtype=bool) if relevant is None else np.asarray(relevant, dtype=bool)
+    if keep.shape != (S, d):
+        raise ProblemError(f"relevant has shape {keep.shape} but must be ({S}, {d})")
+    successors = [np.flatnonzero(row) for row in system.P]
+    for i in range(S):
+        for j in successors[i]:
+            image = system.F[i][keep[j]]
+            if np.any(image[:, ~keep[i]] != 0):
+                raise ProblemError(f"coordinates dropped in mode {i} reach a relevant one of mode {j}: "
+                                   "the relevant masks are not exact")
+    bases = [np.zeros((d, 0)) for _ in range(S)]
+    pending: deque[int] = deque()
+    queued: set[int] = set()
+
+    def absorb(j: int, W: np.ndarray) -> None:
+        # rounding errors are relative to the whole image, not to the part mode j keeps
+        scale = max(float(np.linalg.norm(W)), np.finfo(float).tiny)  # Frobenius: cheap, within sqrt(r) of 2
+        W = np.where(keep[j][:, None], W, 0.0)
+        V = bases[j]
+        R = W - V @ (V.T @ W)
+        R -= V @ (V.T @ R)  # once more: one Gram-Schmidt pass loses orthogonality
+        if not R.size or np.linalg.norm(R) <= tol * scale:
+            return
+        U, sigma, _ = np.linalg.svd(R, full_matrices=False)
+        new = U[:, sigma > tol * scale]
+        if new.shape[1]:
+            bases[j] = np.hstack([V, new])
+            if j not in queued:
+                queued.add(j)
+                pending.append(j)
+
+    for mode, basis in start.items():
+        absorb(int(mode), np.asarray(basis, dtype=float))
+    if inject is not None:
+        for mode in range(S):
+            absorb(mode, np.asarray(inject, dtype=float))
+    while pending:
+        i = pending.popleft()
+        queued.discard(i)
+        image = system.F[i] @ bases[i]
+        for j in successors[i]:
+            absorb(int(j), image)
+    return bases
