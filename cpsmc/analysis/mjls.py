@@ -154,8 +154,9 @@ class MarkovJumpSystem:
             matrix = np.column_stack([apply(e) for e in np.eye(size)])
             return float(np.max(np.abs(np.linalg.eigvals(matrix))))
         operator = scipy.sparse.linalg.LinearOperator((size, size), matvec=apply, dtype=float)
+        start = np.random.default_rng(0).standard_normal(size)  # a fixed start: the same answer every run
         values = scipy.sparse.linalg.eigs(operator, k=1, which="LM", tol=tol, return_eigenvectors=False,
-                                          maxiter=10_000)
+                                          maxiter=10_000, v0=start)
         return float(np.max(np.abs(values)))
 
     def stationary(self, W: np.ndarray, distribution: np.ndarray, tol: float = 1e-12) -> np.ndarray:
