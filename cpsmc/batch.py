@@ -31,6 +31,9 @@ from .qp import InputConstraints
 from .reaching import ChatteringFreeReachingLaw
 from .simulate import DEFAULT_X_TOLERANCE, SimulationResult
 
+#: The engines of :func:`simulate_batch`.
+ENGINES = ("numpy", "c")
+
 __all__ = ["simulate_batch", "BatchResult", "sample_chain_batch"]
 
 
@@ -184,7 +187,8 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
                    disturbance: Disturbance | np.ndarray | None = None,
                    actuator: InputConstraints | None = None, u_prev0: Any = None,
                    delay_free_reference: bool = True,
-                   x_tolerance: float = DEFAULT_X_TOLERANCE, metrics: bool = True) -> BatchResult:
+                   x_tolerance: float = DEFAULT_X_TOLERANCE, metrics: bool = True,
+                   engine: str = "numpy") -> BatchResult:
     """Simulate ``R`` runs of the unconstrained law together.
 
     Parameters
@@ -216,6 +220,13 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
     x_tolerance : float
     metrics : bool
         Compute the per-run :class:`~cpsmc.metrics.Metrics`.
+    engine : {"numpy", "c"}
+        ``"numpy"``: the runs advance together, one numpy step at a time (bit for bit
+        the per-run loop). ``"c"``: the loop's generated C (:mod:`cpsmc.codegen`),
+        compiled once with the system compiler and cached, runs each whole closed loop
+        in C; equal to the numpy engine to rounding (1e-12 relative). It has no error
+        feedback: ``H != 0`` with a plant that differs from the model, or with a
+        disturbance, is refused.
 
     Returns
     -------
@@ -224,6 +235,8 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
     if controller.constraints is not None:
         raise ProblemError("simulate_batch runs the unconstrained law; use simulate for a controller "
                            "with constraints (a QP per step)")
+    if engine not in ENGINES:
+        raise ProblemError(f"engine = {engine!r} but must be one of {ENGINES}")
     law = controller.law
     model = law.prediction
     plant = model.plant if plant is None else plant
@@ -258,12 +271,13 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
         raise ProblemError(f"x0 has shape {x0.shape} but must be (n,) = ({n},) or (R, n) = ({runs}, {n}), finite")
 
     u_prev0 = np.zeros(m) if u_prev0 is None else as_vector(u_prev0, "u_prev0", m)
-    x, u, events = _loop(controller, plant, X0, data, w, actuator, u_prev0)
+    loop = _loop if engine == "numpy" else _compiled_loop
+    x, u, events = loop(controller, plant, X0, data, w, actuator, u_prev0)
     u_free = None
     if delay_free_reference:
         free = _Traces(np.zeros_like(data.lumped), np.zeros_like(data.applied),
                        np.ones_like(data.received))
-        u_free = _loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
+        u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
     s = np.einsum("ij,rkj->rki", model.C, x)
     T = plant.T
     events["zoh_capped"] = np.sum(data.applied < data.lumped, axis=1)
@@ -314,6 +328,40 @@ def _reference(law: Any, S: np.ndarray, horizon: int) -> np.ndarray:
                 S = np.where(outside[:, None], decay * S - gain * np.sign(S), inner * magnitude * S)
         out[:, p] = S
     return out.reshape(S.shape[0], -1)
+
+
+def _compiled_loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
+                   actuator: InputConstraints | None,
+                   u_prev0: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """:func:`_loop` in generated C (the same events, the same NaN after a divergence)."""
+    from .codegen import UNSUPPORTED_FEEDBACK, generate
+    from .compiled import build
+
+    law = controller.law
+    disturbed = w is not None and bool(np.any(w))
+    if law.uses_error_feedback and (disturbed or not (np.array_equal(plant.A, law.prediction.plant.A)
+                                                      and np.array_equal(plant.B, law.prediction.plant.B))):
+        raise ProblemError("engine='c': " + UNSUPPORTED_FEEDBACK.replace("the Python engine", "engine='numpy'"))
+    compiled = build(generate(controller, plant), plant.n_states, plant.n_inputs)
+    m = plant.n_inputs
+    bounds = (None, None) if actuator is None else (np.broadcast_to(np.asarray(actuator.u_min, dtype=float), (m,)),
+                                                    np.broadcast_to(np.asarray(actuator.u_max, dtype=float), (m,)))
+    x, u, counts = compiled.run(X0, data.applied, w if disturbed else None, *bounds)
+    events = {"hold_last": counts[:, 0], "zero_input": counts[:, 1], "sequences_used": counts[:, 2],
+              "diverged_at": counts[:, 3]}
+    if actuator is not None:
+        events["actuator_clipped"] = counts[:, 4]
+        events["rate_violations"] = _rate_violations(u, u_prev0, actuator)
+    return x, u, events
+
+
+def _rate_violations(u: np.ndarray, u_prev0: np.ndarray, actuator: InputConstraints) -> np.ndarray:
+    """Steps per run whose applied move ``u(k) - u(k-1)`` breaks the rate limits."""
+    u_prev = np.broadcast_to(u_prev0, (u.shape[0], 1, u.shape[2]))
+    moves = np.diff(np.concatenate([u_prev, u], axis=1), axis=1)
+    slack = 1e-9 * np.maximum(1.0, np.abs(u))
+    violated = np.any((moves < actuator.du_min - slack) | (moves > actuator.du_max + slack), axis=2)
+    return np.sum(violated, axis=1)
 
 
 def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
@@ -399,12 +447,8 @@ def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w
     events = {"hold_last": hold_last, "zero_input": zero_input, "sequences_used": used,
               "diverged_at": diverged_at}
     if actuator is not None:
-        u_prev = np.broadcast_to(u_prev0, (runs, 1, m))
-        moves = np.diff(np.concatenate([u_prev, u], axis=1), axis=1)
-        slack = 1e-9 * np.maximum(1.0, np.abs(u))
-        violated = np.any((moves < actuator.du_min - slack) | (moves > actuator.du_max + slack), axis=2)
         events["actuator_clipped"] = clipped
-        events["rate_violations"] = np.sum(violated, axis=1)
+        events["rate_violations"] = _rate_violations(u, u_prev0, actuator)
     return x, u, events
 
 

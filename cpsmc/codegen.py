@@ -70,6 +70,11 @@ def _matrix(name: str, M: np.ndarray) -> str:
     return f"static const double {name}[{M.shape[0]}][{M.shape[1]}] = {{\n{rows}\n}};\n"
 
 
+def _dot(matrix: str, row: int, vector: str, length: int) -> str:
+    """``matrix[row] . vector`` written out, terms added left to right."""
+    return " + ".join(f"{matrix}[{row}][{j}] * {vector}[{j}]" for j in range(length))
+
+
 def generate(controller: Controller, plant: Plant | None = None, prefix: str = "psmc") -> GeneratedCode:
     """Generate the C code of ``controller``'s loop on ``plant`` (the model by default).
 
@@ -112,14 +117,19 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
     header = _HEADER.format(P=P, U=U, n=n, m=m, N=N, M=M, name=controller.name, law=reaching.name,
                             compensation=controller.compensation)
     constants = "".join([
-        _matrix(f"{P}_C", model.C), _matrix(f"{P}_GT", law._stacked_gain.T), _matrix(f"{P}_A", plant.A),
+        _matrix(f"{P}_C", model.C), _matrix(f"{P}_G", law._stacked_gain), _matrix(f"{P}_A", plant.A),
         _matrix(f"{P}_B", plant.B),
         f"static const double {P}_decay = {_literal(reaching.decay)};\n",
         f"static const double {P}_gain = {_literal(reaching.eps * reaching.T)};\n",
-        f"static const double {P}_eta = {_literal(reaching.eta)};\n",
-        f"static const double {P}_inner = {_literal(-(reaching.eps * reaching.T / reaching.eta))};\n"])
+        *([f"static const double {P}_eta = {_literal(reaching.eta)};\n",
+           f"static const double {P}_inner = {_literal(-(reaching.eps * reaching.T / reaching.eta))};\n"]
+          if chattering_free else [])])
     recursion = _CHATTERING_FREE if chattering_free else _CLASSIC
-    source = _SOURCE.format(P=P, U=U, constants=constants, recursion=recursion.format(P=P, U=U),
+    width = law._stacked_gain.shape[1]
+    product = "\n".join(f"    U[{i}] = {_dot(f'{P}_G', i, 'v', width)};" for i in range(M * m))
+    entries = "\n".join(f"    case {e}:\n" + "\n".join(f"        u[{i}] = {_dot(f'{P}_G', e * m + i, 'v', width)};"
+                                                       for i in range(m)) + "\n        break;" for e in range(M))
+    source = _SOURCE.format(P=P, U=U, constants=constants, recursion=recursion.format(P=P, U=U), product=product, entries=entries,
                             entry="0" if hold else f"(age > {U}_M - 1 ? {U}_M - 1 : age)",
                             hold_last="0" if hold else f"age > {U}_M - 1")
     return GeneratedCode(P, header, source)
@@ -223,10 +233,10 @@ static double {P}_signed_gain(double v)
     return v > 0.0 ? {P}_gain : (v < 0.0 ? -{P}_gain : 0.0 * v);
 }}
 
-void {P}_sequence(const double *x, double *U)
+/* v = [S_r(k+1); x(k)]: the reference recursion (15) from s(k) = C x(k), then x(k) */
+static void {P}_values(const double *x, double *v)
 {{
     double s[{U}_N_INPUTS];
-    double v[{U}_VALUES]; /* [S_r(k+1); x(k)] */
     int i, j, p;
     int outside = 1;
     (void)outside;
@@ -236,13 +246,24 @@ void {P}_sequence(const double *x, double *U)
         s[i] = sum;
     }}
 {recursion}    for (j = 0; j < {U}_N_STATES; ++j) v[{U}_N * {U}_N_INPUTS + j] = x[j];
-    /* U = G v column by column: every U[i] adds its terms in the order j = 0, 1, .., as a
-     * row-wise product would, but the M m sums are independent chains the compiler can
-     * interleave or vectorize without reordering any of them */
-    for (i = 0; i < {U}_M * {U}_N_INPUTS; ++i) U[i] = 0.0;
-    for (j = 0; j < {U}_VALUES; ++j) {{
-        const double vj = v[j];
-        for (i = 0; i < {U}_M * {U}_N_INPUTS; ++i) U[i] += {P}_GT[j][i] * vj;
+}}
+
+void {P}_sequence(const double *x, double *U)
+{{
+    double v[{U}_VALUES];
+    {P}_values(x, v);
+    /* U = G v, unrolled: each sum adds its terms left to right, in the order of a
+     * row-wise loop, and the M m independent sums overlap in the pipeline */
+{product}
+}}
+
+/* Entry e of the sequence whose values are v: the same sums as {P}_sequence, bit for bit,
+ * for one row block (the simulated loops compute only the entry they apply). */
+static void {P}_entry(const double *v, int e, double *u)
+{{
+    switch (e) {{
+{entries}
+    default: break;
     }}
 }}
 
@@ -291,10 +312,9 @@ static int {P}_check_trace(const int32_t *d32, const int *d, int steps)
 static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w, const double *u_min,
                     const double *u_max, double *x, double *u, int64_t *events)
 {{
-    {P}_actuator actuator;
-    double U[{U}_M * {U}_N_INPUTS];
+    int64_t held = -1;               /* the logic ZOH's stamp */
+    double v[{U}_VALUES];            /* the values of the held sequence: its entries on demand */
     int k, i, j;
-    {P}_actuator_init(&actuator);
     events[0] = events[1] = events[2] = events[4] = 0;
     events[3] = -1;
     for (k = 0; k < steps; ++k) {{
@@ -302,15 +322,21 @@ static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w
         double *uk = u + (size_t)k * {U}_N_INPUTS;
         const double *xk = x + (size_t)k * {U}_N_STATES;
         double *next = x + (size_t)(k + 1) * {U}_N_STATES;
-        int status, finite = 1;
-        if (stamp > actuator.stamp) {{
-            {P}_sequence(x + (size_t)stamp * {U}_N_STATES, U);
-            {P}_actuator_receive(&actuator, stamp, U);
+        int finite = 1;
+        if (stamp > held) {{ /* a newer sequence: the actuator's logic ZOH takes it */
+            {P}_values(x + (size_t)stamp * {U}_N_STATES, v);
+            held = stamp;
             events[2] += 1;
         }}
-        status = {P}_actuator_output(&actuator, k, uk);
-        events[0] += status == {U}_HOLD_LAST;
-        events[1] += status == {U}_NO_SEQUENCE;
+        if (held < 0) {{
+            for (i = 0; i < {U}_N_INPUTS; ++i) uk[i] = 0.0;
+            events[1] += 1;
+        }} else {{
+            int64_t age = k - held;
+            (void)age;
+            {P}_entry(v, (int)({entry}), uk);
+            events[0] += {hold_last};
+        }}
         if (u_min && u_max) {{
             int clipped = 0;
             for (i = 0; i < {U}_N_INPUTS; ++i) {{

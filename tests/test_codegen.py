@@ -1,0 +1,227 @@
+"""The generated C of the PSMC loop: it compiles cleanly as strict C99 without a heap,
+and the sequence, the closed loop, the actuator and the compiled batch engine equal the
+Python ones."""
+
+import ctypes
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+from cpsmc import (
+    Controller,
+    DelayChain,
+    Disturbance,
+    Network,
+    Plant,
+    PredictionModel,
+    PSMCLaw,
+    design_surface,
+    make_reaching_law,
+    paper_controllers,
+)
+from cpsmc.batch import simulate_batch
+from cpsmc.channel import DelayTrace
+from cpsmc.codegen import generate
+from cpsmc.compensator import Compensator, Selection
+from cpsmc.compiled import build, compiler
+from cpsmc.errors import BackendNotFound, ProblemError
+from cpsmc.qp import InputConstraints
+from cpsmc.simulate import simulate
+
+from .conftest import DELTA, PI, X0, A, B, make_law
+
+RTOL = 1e-12
+
+
+@pytest.fixture(autouse=True)
+def private_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("CPSMC_CACHE", str(tmp_path_factory.getbasetemp() / "cpsmc-cache"))
+
+
+def _controllers():
+    """(name, controller, simulated plant): the paper, a SISO and a 4-state plant, both
+    reaching laws, both compensations, a mismatched plant without error feedback."""
+    out = []
+    paper = Plant(A, B, 0.01)
+    for law_name in ("chattering-free", "classic"):
+        law = make_law(design_surface(paper, [0.6]), law=law_name)
+        for name, controller in paper_controllers(law).items():
+            if name != "#2":
+                out.append((f"paper {law_name} {name}", controller, None))
+    siso = Plant([[1.0, 0.01], [0.0, 0.99]], [[0.0], [0.01]], 0.01)
+    for law_name in ("chattering-free", "classic"):
+        reaching = make_reaching_law(law_name, 5.0, 0.3, 0.01)
+        law = PSMCLaw(PredictionModel(design_surface(siso, [0.7]), 8, 5), reaching, R=1e-4)
+        out.append((f"siso {law_name}", Controller(law, "psmc", "siso"), None))
+    rng = np.random.default_rng(4)
+    A4 = np.eye(4) + 0.01 * rng.standard_normal((4, 4))
+    B4 = 0.1 * rng.standard_normal((4, 2))  # gains of order 1e2 (docs: larger gains, larger rounding)
+    four = Plant(A4, B4, 0.01)
+    law = PSMCLaw(PredictionModel(design_surface(four, [0.5, 0.6]), 10, 6),
+                  make_reaching_law("chattering-free", 6.0, 0.4, 0.01), H=0.0)
+    out.append(("4-state, mismatched plant", Controller(law, "psmc", "four"), Plant(A4 * 1.02, B4 * 0.97, 0.01)))
+    return out
+
+
+CASES = _controllers()
+
+
+def harsh_trace(rng, steps, bound):
+    """Delays that climb one step at a time to ``bound`` (past M - 1) and recover at once."""
+    d = np.zeros(steps, dtype=np.int64)
+    for k in range(1, steps):
+        d[k] = min(d[k - 1] + 1, bound, k) if rng.random() < 0.85 else rng.integers(0, d[k - 1] + 1)
+    return d
+
+
+def _library(controller, plant=None):
+    model = controller.law.prediction
+    return build(generate(controller, plant), model.plant.n_states, model.m)
+
+
+def _double_p(a):
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+def test_the_code_is_strict_c99_without_a_heap(tmp_path):
+    controller = paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))["PSMC"]
+    code = generate(controller, prefix="ctl")
+    code.write(tmp_path)
+    assert set(re.findall(r"#include <([^>]+)>", code.header + code.source)) <= {"math.h", "string.h", "stdint.h",
+                                                                                  "stddef.h"}
+    assert not re.search(r"\b(malloc|calloc|realloc|free)\b", code.source)
+    for name in ("CTL_N_STATES", "CTL_N_INPUTS", "CTL_N", "CTL_M", "ctl_sequence", "ctl_simulate",
+                 "ctl_actuator_init", "ctl_actuator_receive", "ctl_actuator_output"):
+        assert name in code.header
+    done = subprocess.run([compiler(), "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-c",
+                           str(tmp_path / "ctl.c"), "-o", str(tmp_path / "ctl.o")], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert (tmp_path / "README.md").read_text().count("gcc -std=c99") == 1
+
+
+@pytest.mark.parametrize("name, controller, plant", CASES, ids=[c[0] for c in CASES])
+def test_the_sequence_and_the_closed_loop_equal_python(name, controller, plant):
+    library = _library(controller, plant)._library
+    model = controller.law.prediction
+    n, m, M = model.plant.n_states, model.m, model.M
+    rng = np.random.default_rng(7)
+    for scale in (1e-6, 1e-2, 1.0, 30.0):  # inside and outside the band
+        x = scale * rng.standard_normal(n)
+        U = np.empty(M * m)
+        library.psmc_sequence(_double_p(np.ascontiguousarray(x)), _double_p(U))
+        np.testing.assert_allclose(U.reshape(M, m), controller.law.sequence(x), rtol=RTOL, atol=1e-300)
+    x0 = X0 if n == 3 else np.linspace(1.0, -1.0, n)
+    for trial in range(3):  # harsh traces: long delays, beyond M - 1, sudden recoveries
+        delays = harsh_trace(rng, 250, 12 if trial else 3)
+        reference = simulate(controller, x0, trace=DelayTrace.from_lumped(delays), plant=plant,
+                             delay_free_reference=False)
+        x_out, u_out = np.empty((251, n)), np.empty((250, m))
+        code = library.psmc_simulate(_double_p(np.ascontiguousarray(x0, dtype=float)),
+                                     np.ascontiguousarray(delays, dtype=np.intc).ctypes.data_as(
+                                         ctypes.POINTER(ctypes.c_int)), 250, _double_p(x_out), _double_p(u_out))
+        assert code == 0
+        scale_x, scale_u = np.max(np.abs(reference.x)), np.max(np.abs(reference.u))
+        np.testing.assert_allclose(x_out, reference.x, rtol=RTOL, atol=RTOL * scale_x)
+        np.testing.assert_allclose(u_out, reference.u, rtol=RTOL, atol=RTOL * scale_u)
+
+
+def test_an_inadmissible_trace_returns_its_code():
+    controller = CASES[0][1]
+    library = _library(controller)._library
+    x_out, u_out = np.zeros((7, 3)), np.zeros((6, 2))
+    for delays, code in (([0, 1, -1, 0, 0, 0], 1), ([0, 0, 0, 0, 2, 0], 3), ([1, 0, 0, 0, 0, 0], 2),
+                         ([0, 0, 1, 2, 3, 4], 0)):
+        d = np.array(delays, dtype=np.intc)
+        assert library.psmc_simulate(_double_p(np.ascontiguousarray(X0)),
+                                     d.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), 6, _double_p(x_out),
+                                     _double_p(u_out)) == code
+    assert library.psmc_simulate(_double_p(np.ascontiguousarray(X0)), None, 0, _double_p(x_out),
+                                 _double_p(u_out)) == 4
+
+
+@pytest.mark.parametrize("mode", ["psmc", "hold"])
+def test_the_actuator_equals_the_compensator_on_random_packet_orders(mode):
+    controller = paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))["PSMC" if mode == "psmc"
+                                                                                      else "#1"]
+    library = _library(controller)._library
+    M, m = controller.law.prediction.M, controller.law.prediction.m
+
+    class Actuator(ctypes.Structure):
+        _fields_ = [("stamp", ctypes.c_int64), ("U", ctypes.c_double * (M * m))]
+
+    actuator = Actuator()
+    library.psmc_actuator_init(ctypes.byref(actuator))
+    python = Compensator(M, m, mode)
+    rng = np.random.default_rng(11)
+    codes = {Selection.ENTRY: 0, Selection.HOLD_LAST: 1, Selection.ZERO: 2}
+    for k in range(400):
+        for _ in range(rng.integers(0, 3)):  # late, duplicated and reordered packets
+            stamp = int(k - rng.integers(0, 15))
+            if stamp < 0:
+                continue
+            U = rng.standard_normal((M, m))
+            taken = library.psmc_actuator_receive(ctypes.byref(actuator), ctypes.c_int64(stamp), _double_p(U))
+            assert bool(taken) == python.receive(stamp, U.copy())
+        u = np.empty(m)
+        code = library.psmc_actuator_output(ctypes.byref(actuator), ctypes.c_int64(k), _double_p(u))
+        expected, selection = python.output(k)
+        assert code == codes[selection]
+        np.testing.assert_array_equal(u, expected)  # copies: bit for bit
+
+
+@pytest.mark.parametrize("name, controller, plant", CASES, ids=[c[0] for c in CASES])
+def test_the_compiled_engine_equals_the_numpy_engine(name, controller, plant):
+    n, m = controller.law.prediction.plant.n_states, controller.law.prediction.m
+    network = Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA))
+    x0 = X0 if n == 3 else np.linspace(1.0, -1.0, n)
+    saturation = InputConstraints(m, u_min=-5.0, u_max=5.0, du_min=-1.0, du_max=1.0)
+    # the saturated mismatched 4-state loop amplifies rounding differences to 2e-10
+    # (measured; docs/codegen.md): it runs without saturation here
+    options = dict(seeds=list(range(40)), network=network, steps=200, plant=plant,
+                   disturbance=Disturbance("gaussian", 1e-3), actuator=saturation if plant is None else None)
+    if controller.law.uses_error_feedback:
+        with pytest.raises(ProblemError, match="engine='c': \\[controller\\] H: the generated code has no error"):
+            simulate_batch(controller, x0, engine="c", **options)
+        options["disturbance"] = None  # perfect model, no disturbance: E = 0
+    numpy_run = simulate_batch(controller, x0, **options)
+    compiled = simulate_batch(controller, x0, engine="c", **options)
+    for field in ("x", "u", "s", "u_delay_free"):
+        a, b = getattr(compiled, field), getattr(numpy_run, field)
+        np.testing.assert_allclose(a, b, rtol=RTOL, atol=RTOL * np.nanmax(np.abs(b)), err_msg=field)
+    for key, value in numpy_run.events.items():
+        np.testing.assert_array_equal(compiled.events[key], value, err_msg=key)
+    assert [m.settling_time for m in compiled.metrics] == [m.settling_time for m in numpy_run.metrics]
+
+
+def test_a_diverging_run_is_nan_from_there_on_in_both_engines():
+    law = make_law(design_surface(Plant(A, B, 0.01), [0.6]), H=0.0)
+    controller = paper_controllers(law)["#1"]
+    unstable = Plant(A * 1.6, B, 0.01)
+    lossy = Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA))
+    options = dict(seeds=list(range(6)), network=lossy, steps=3000, plant=unstable, delay_free_reference=False,
+                   metrics=False)
+    with np.errstate(over="ignore", invalid="ignore"):
+        numpy_run = simulate_batch(controller, X0, **options)
+        compiled = simulate_batch(controller, X0, engine="c", **options)
+    assert np.all(numpy_run.events["diverged_at"] > 0)
+    np.testing.assert_array_equal(compiled.events["diverged_at"], numpy_run.events["diverged_at"])
+    np.testing.assert_array_equal(np.isnan(compiled.x), np.isnan(numpy_run.x))
+
+
+def test_what_the_generator_and_the_engine_refuse(monkeypatch):
+    law = make_law(design_surface(Plant(A, B, 0.01), [0.6]))
+    controller = paper_controllers(law)["PSMC"]
+    with pytest.raises(ProblemError, match="\\[controller\\] H: the generated code has no error feedback"):
+        generate(controller, Plant(A * 1.1, B, 0.01))
+    with pytest.raises(ProblemError, match="\\[constraints\\]: the generated closed form has no limits"):
+        generate(Controller(law, constraints=InputConstraints(2, u_min=-1.0, u_max=1.0)))
+    with pytest.raises(ProblemError, match="prefix = '1x' is not a C identifier"):
+        generate(controller, prefix="1x")
+    with pytest.raises(ProblemError, match="engine = 'fortran' but must be one of"):
+        simulate_batch(controller, X0, seeds=[1], network=Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA)),
+                       steps=5, engine="fortran")
+    monkeypatch.setenv("CC", "no-such-compiler-cpsmc")
+    with pytest.raises(BackendNotFound, match="needs a C compiler and none was found.*install gcc"):
+        compiler()
