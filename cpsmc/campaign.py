@@ -43,7 +43,7 @@ import numpy as np
 from . import __version__
 from ._validation import read_text
 from .backends import parse_backend
-from .batch import simulate_batch
+from .batch import ENGINES, simulate_batch
 from .campaign_data import (
     METRIC_COLUMNS,
     CampaignError,
@@ -55,6 +55,8 @@ from .campaign_data import (
     write_chunk,
 )
 from .campaign_report import write_report
+from .codegen import UNSUPPORTED_FEEDBACK
+from .compiled import compiler
 from .constraints import ConstraintSet, bound_violations
 from .controller import Controller
 from .errors import BackendNotFound, CPSMCError, CPSMCWarning
@@ -73,7 +75,8 @@ __all__ = ["CampaignSpec", "CampaignError", "CampaignInterrupted", "load_spec", 
 #: Axes that are not scenario keys (see :func:`apply_axis`).
 DERIVED_AXES = ("mismatch", "disturbance", "dropout_scale", "u_limit", "du_limit",
                 "link.tau_max", "link.rho_max", "link.p_arrive")
-SPEC_KEYS = {"campaign": {"name", "scenario", "runs", "seed", "chunk", "controllers", "backends", "steps"},
+SPEC_KEYS = {"campaign": {"name", "scenario", "runs", "seed", "chunk", "controllers", "backends", "steps",
+                          "engine"},
              "sweep": {"mode", "axes", "points"}, "link": {"tau_max", "rho_max", "p_arrive"}}
 CONTROLLER_NAMES = ("PSMC", "#1", "#2")
 
@@ -181,6 +184,7 @@ class CampaignSpec:
     axes: tuple[str, ...]
     points: tuple[tuple[Any, ...], ...]
     link: dict[str, Any] = field(default_factory=dict)
+    engine: str = "numpy"
     source: str = "<spec>"
     raw: dict[str, Any] = field(default_factory=dict)
     resolved: tuple[dict[str, Any], ...] = ()
@@ -241,12 +245,21 @@ class CampaignSpec:
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines the rows, as plain data: the package versions, runs,
-        seed, chunk size, controllers, backends, the sweep, the link defaults and a digest
+        seed, chunk size, controllers, backends, the sweep, the link defaults, the engine
+        of the closed form when it is not numpy (its rows differ by rounding) and a digest
         of the base scenario's content (the spec's name and file path do not count)."""
         return {"cpsmc": __version__, "numpy": np.__version__, "runs": self.runs, "seed": self.seed,
                 "chunk": self.chunk, "controllers": list(self.controllers), "backends": list(self.backends),
                 "axes": list(self.axes), "points": [list(map(_cell, p)) for p in self.points],
-                "link": dict(self.link), "base_scenario": digest(self.base)}
+                "link": dict(self.link), "base_scenario": digest(self.base),
+                **({"engine": self.engine} if self.engine != "numpy" else {})}
+
+
+def _needs_error_feedback(scenario: Scenario) -> bool:
+    """True when the scenario's law feeds a nonzero ``E(k)`` back (what the C engine lacks)."""
+    plant, model = scenario.true_plant, scenario.plant
+    mismatched = plant is not None and not (np.array_equal(plant.A, model.A) and np.array_equal(plant.B, model.B))
+    return bool(np.any(scenario.H)) and (mismatched or scenario.disturbance is not None)
 
 
 def _fail(source: str, message: str) -> CampaignError:
@@ -345,6 +358,12 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
             parse_backend(name)
         except CPSMCError as exc:
             raise _fail(source, f"[campaign] backends: {exc}") from exc
+    engine = campaign.get("engine", "numpy")
+    if engine not in ENGINES:
+        raise _fail(source, f"[campaign] engine = {engine!r} but must be one of {ENGINES} (\"c\": the generated, "
+                            "compiled loop)")
+    if engine == "c":
+        compiler()  # no compiler: say so now, not in the first chunk
     base = _base_scenario(campaign["scenario"], root, source)
     if "steps" in campaign:
         base.setdefault("simulation", {})["steps"] = campaign["steps"]
@@ -383,7 +402,7 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         link = {"tau_max": 2, "rho_max": 2, "p_arrive": 0.7, **link}
     spec = CampaignSpec(name=str(campaign.get("name", Path(source).stem)), base=base, runs=runs, seed=seed,
                         chunk=int(campaign.get("chunk", 250)), controllers=controllers, backends=backends,
-                        axes=axes, points=points, link=link, source=source, raw=data)
+                        axes=axes, points=points, link=link, engine=engine, source=source, raw=data)
     resolved = []
     for point in range(len(points)):  # every point must give a valid scenario, before any run
         try:
@@ -395,6 +414,8 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         for backend in backends:
             if backend != "closed-form" and scenario.constraints is None:
                 raise _fail(source, f"backend {backend!r} needs [constraints] in the scenario (point {point})")
+        if engine == "c" and "closed-form" in backends and _needs_error_feedback(scenario):
+            raise _fail(source, f"[campaign] engine = \"c\", sweep point {point}: {UNSUPPORTED_FEEDBACK}")
         resolved.append(scenario)
     spec = replace(spec, resolved=tuple(scenario.to_dict() for scenario in resolved))
     spec._scenarios.update(enumerate(resolved))
@@ -444,7 +465,7 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
         batch = simulate_batch(controller, scenario.x0, seeds=[int(s) for s in seeds], network=scenario.network,
                                steps=scenario.steps, plant=scenario.true_plant, disturbance=scenario.disturbance,
                                actuator=scenario.constraints, u_prev0=scenario.u_prev0,
-                               x_tolerance=scenario.x_tolerance)
+                               x_tolerance=scenario.x_tolerance, engine=spec.engine)
         metrics = batch.metrics
         events = [{k: int(v[r]) for k, v in batch.events.items()} for r in range(batch.runs)]
         solver = [{} for _ in range(batch.runs)]

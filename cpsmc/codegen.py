@@ -165,6 +165,10 @@ _HEADER = """\
 /* The whole sequence of law (23) with reference (15), E = 0: U is M x m, row j = u(k + j). */
 void {P}_sequence(const double *x, double *U);
 
+/* v = [S_r(k+1); x(k)] (N m + n): the reference (15) from s(k) = C x(k), then x; the
+ * sequence is G v with G = [K, -K Phi] (and the embedded QP's linear term is -H G v). */
+void {P}_values(const double *x, double *v);
+
 /* The actuator: logic ZOH (keeps the newest stamp) and compensator. */
 typedef struct {{
     int64_t stamp;                       /* stamp of the held sequence, -1 before the first */
@@ -234,7 +238,7 @@ static double {P}_signed_gain(double v)
 }}
 
 /* v = [S_r(k+1); x(k)]: the reference recursion (15) from s(k) = C x(k), then x(k) */
-static void {P}_values(const double *x, double *v)
+void {P}_values(const double *x, double *v)
 {{
     double s[{U}_N_INPUTS];
     int i, j, p;

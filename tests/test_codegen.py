@@ -225,3 +225,62 @@ def test_what_the_generator_and_the_engine_refuse(monkeypatch):
     monkeypatch.setenv("CC", "no-such-compiler-cpsmc")
     with pytest.raises(BackendNotFound, match="needs a C compiler and none was found.*install gcc"):
         compiler()
+
+
+@pytest.mark.parametrize("scenario_file", ["paper-constrained", "state-bounds"])
+def test_the_embedded_qp_matches_daqp(scenario_file):
+    """OSQP's generated solver with cpsmc's glue, on the states and previous inputs of a
+    DAQP run of the constrained example (and with the hard state bound x3 <= 4)."""
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.embedded import build_embedded
+    from cpsmc.qp import Status
+    from cpsmc.studies import study_path
+
+    path = (paper_scenario_path(constrained=True) if scenario_file == "paper-constrained"
+            else study_path("state-bounds").with_name("state-bounds-scenario.toml"))
+    scenario = load_scenario(path).with_backend("daqp")
+    controller = scenario.controller()
+    run = scenario.simulate(controller, rng=1)
+    planner = controller.planner()
+    embedded = build_embedded(controller)
+    worst, statuses = 0.0, set()
+    for k in range(run.u.shape[0]):
+        u_prev = run.u[k - 1] if k else np.zeros(2)
+        reference = planner.solve(run.x[k], None, u_prev).U
+        U, status, iterations = embedded.step(run.x[k], u_prev)
+        worst = max(worst, float(np.max(np.abs(U - reference))))
+        statuses.add(status)
+        assert iterations <= 4000
+    assert worst <= 1e-6
+    assert Status.SOLVED in statuses and statuses <= {Status.SOLVED, Status.INACCURATE}
+
+
+def test_the_embedded_glue_is_strict_c99(tmp_path):
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.embedded import write_embedded
+
+    controller = load_scenario(paper_scenario_path(constrained=True)).controller()
+    write_embedded(controller, tmp_path, prefix="ctl")
+    includes = [f"-I{tmp_path / 'osqp'}", f"-I{tmp_path / 'osqp' / 'inc' / 'public'}",
+                f"-I{tmp_path / 'osqp' / 'inc' / 'private'}", f"-I{tmp_path}"]
+    done = subprocess.run([compiler(), "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", *includes, "-c",
+                           str(tmp_path / "ctl_qp.c"), "-o", str(tmp_path / "ctl_qp.o")], capture_output=True,
+                          text=True)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert not re.search(r"\b(malloc|calloc|realloc|free)\b", (tmp_path / "ctl_qp.c").read_text())
+    with pytest.raises(ProblemError, match="the embedded QP needs a controller with constraints"):
+        write_embedded(paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))["PSMC"], tmp_path)
+
+
+def test_cpsmc_codegen_writes_the_code_and_names_what_it_refuses(tmp_path, capsys):
+    from cpsmc import paper_scenario_path
+    from cpsmc.cli import main
+
+    assert main(["codegen", str(paper_scenario_path()), "--out", str(tmp_path / "c"), "--prefix", "plant1"]) == 0
+    assert {p.name for p in (tmp_path / "c").iterdir()} == {"plant1.h", "plant1.c", "README.md"}
+    assert "#define PLANT1_M 9" in (tmp_path / "c" / "plant1.h").read_text()
+    constrained = str(paper_scenario_path(constrained=True))
+    assert main(["codegen", constrained, "--out", str(tmp_path / "d")]) == 2
+    assert "[constraints]: the generated closed form has no limits; pass --qp" in capsys.readouterr().err
+    assert main(["codegen", str(paper_scenario_path()), "--qp", "--out", str(tmp_path / "e")]) == 2
+    assert "--qp: " in capsys.readouterr().err
