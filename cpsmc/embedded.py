@@ -11,8 +11,10 @@ Without adaptive ``rho`` (absent in OSQP's embedded mode 1) it does not converge
 that problem within 20 000 iterations. So the code is generated in embedded mode 2
 ("matrices"), where ``rho`` adapts every 100 iterations (every 25 it converged worse:
 5.6e-6 from DAQP, hitting the cap), with ``eps_abs = eps_rel = 1e-12`` and a fixed cap
-of 4000 iterations. Measured on the paper's constrained example (docs/codegen.md), this
-gives at most 2.4e-7 from DAQP, in at most 3450 iterations (median 25).
+of 4000 iterations. Each solve starts from the last solution shifted by one step (as
+the desktop backend), which halves the worst case. Measured on the paper's constrained
+example (tests/test_codegen.py), this gives at most 1.4e-7 from DAQP in at most 1550
+iterations (median 25), and 2.3e-7 in at most 2600 with the hard bound ``x3 <= 4``.
 
 The step plans with ``E = 0`` (exact for a perfect model without disturbance; the
 error feedback of (18)-(20) is not generated). The glue (``{prefix}_qp.c``) has no heap and uses only standard headers besides OSQP's.
@@ -86,10 +88,13 @@ def _glue(controller: Controller, planner: ConstrainedLaw, prefix: str) -> tuple
 #define {U}_QP_ROWS {rows}
 
 /* Solves the QP of cost (22) with the scenario's limits for state x (n) and previous
- * input u_prev (m), warm-started from the last solve. Writes the sequence U (M x m,
+ * input u_prev (m), warm-started from the last solution shifted by one step. Writes the sequence U (M x m,
  * row j = u(k + j)) and the iteration count; returns OSQP's status_val (1: solved,
  * 2: solved inaccurate, 3-4: infeasible, 7: iteration cap). */
 int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iterations);
+
+/* Forgets the warm start (a new run). */
+void {P}_qp_reset(void);
 
 #endif
 """
@@ -121,6 +126,15 @@ int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iteration
 static const double {P}_qp_lower[{rows}] = {{{", ".join(_literal(v) for v in finite(lower))}}};
 static const double {P}_qp_upper[{rows}] = {{{", ".join(_literal(v) for v in finite(upper))}}};
 {lx}{ux}
+static OSQPFloat previous[{n_z}]; /* the last solution, for the shifted warm start */
+static int solved_before = 0;
+
+void {P}_qp_reset(void)
+{{
+    solved_before = 0;
+    osqp_cold_start(&{P}qp_solver);
+}}
+
 int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iterations)
 {{
     double v[{law._stacked_gain.shape[1]}];
@@ -141,7 +155,15 @@ int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iteration
         if (u[{n_z} + i] < OSQP_INFTY) u[{n_z} + i] += u_prev[i];
     }}
 {state_rows}    osqp_update_data_vec(&{P}qp_solver, q, l, u);
+    if (solved_before) {{ /* warm start from the last solution shifted by one step, its last entry repeated */
+        OSQPFloat start[{n_z}];
+        for (i = 0; i < {n_u}; ++i) start[i] = previous[i + {m} < {n_u} ? i + {m} : i];
+        for (i = {n_u}; i < {n_z}; ++i) start[i] = previous[i];
+        osqp_warm_start(&{P}qp_solver, start, OSQP_NULL);
+    }}
     osqp_solve(&{P}qp_solver);
+    memcpy(previous, {P}qp_solver.solution->x, sizeof previous);
+    solved_before = 1;
     for (i = 0; i < {n_u}; ++i) U[i] = {P}qp_solver.solution->x[i];
     *iterations = (int){P}qp_solver.info->iter;
     return (int){P}qp_solver.info->status_val;
@@ -186,6 +208,10 @@ class EmbeddedQP:
     n: int
     m: int
     M: int
+
+    def reset(self) -> None:
+        """Forget the warm start (a new run)."""
+        getattr(self.library, f"{self.prefix}_qp_reset")()
 
     def step(self, x: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, Status, int]:
         """``(U, status, iterations)`` of one solve (warm-started from the last one)."""

@@ -251,6 +251,8 @@ def test_the_embedded_qp_matches_daqp(scenario_file):
         worst = max(worst, float(np.max(np.abs(U - reference))))
         statuses.add(status)
         assert iterations <= 4000
+    embedded.reset()  # a new run: the first step again, from a cold start
+    assert np.allclose(embedded.step(run.x[0], np.zeros(2))[0], planner.solve(run.x[0], None, np.zeros(2)).U, atol=1e-6)
     assert worst <= 1e-6
     assert Status.SOLVED in statuses and statuses <= {Status.SOLVED, Status.INACCURATE}
 
@@ -284,3 +286,27 @@ def test_cpsmc_codegen_writes_the_code_and_names_what_it_refuses(tmp_path, capsy
     assert "[constraints]: the generated closed form has no limits; pass --qp" in capsys.readouterr().err
     assert main(["codegen", str(paper_scenario_path()), "--qp", "--out", str(tmp_path / "e")]) == 2
     assert "--qp: " in capsys.readouterr().err
+
+
+def test_a_campaign_on_the_compiled_engine(tmp_path):
+    from cpsmc.campaign import CampaignError, load_table, parse_spec, run_campaign
+
+    spec = {"campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],
+                         "steps": 60},
+            "sweep": {"axes": {"controller.N": [9, 12], "disturbance": [0.0, 1e-3]}}}
+    with pytest.raises(CampaignError, match="engine = \"c\", sweep point 1: \\[controller\\] H"):
+        parse_spec({**spec, "campaign": {**spec["campaign"], "engine": "c"}})  # H = 1 with a disturbance
+    with pytest.raises(CampaignError, match="engine = 'fortran' but must be one of"):
+        parse_spec({**spec, "campaign": {**spec["campaign"], "engine": "fortran"}})
+    spec["sweep"]["axes"]["controller.H"] = [0.0]
+    run_campaign(parse_spec(spec), tmp_path / "numpy", report=False)
+    compiled_spec = parse_spec({**spec, "campaign": {**spec["campaign"], "engine": "c"}})
+    assert compiled_spec.fingerprint()["engine"] == "c"  # a resume cannot mix the engines' rows
+    run_campaign(compiled_spec, tmp_path / "c", report=False)
+    a, b = load_table(tmp_path / "numpy"), load_table(tmp_path / "c")
+    assert set(a) == set(b)
+    for key in a:
+        if a[key].dtype.kind == "f":
+            np.testing.assert_allclose(b[key], a[key], rtol=1e-9, atol=1e-12, err_msg=key)
+        else:
+            assert np.array_equal(a[key], b[key]), key

@@ -1,0 +1,226 @@
+"""Speed of the generated C against the Python it replaces, measured in the same run.
+
+- ``psmc_sequence`` (ns per call) against ``PSMCLaw.sequence`` in Python;
+- ``psmc_simulate`` (ns per closed-loop step) against ``simulate`` in Python;
+- the batch engines: 1000 x 300 closed loops with ``engine="numpy"`` and ``engine="c"``
+  (run-steps per second, the numpy engine is the baseline);
+- the constrained step: the embedded QP (OSQP's generated solver, median / p99 / worst
+  per step, from a C harness) against the Python step with DAQP (with its primal check).
+
+The C timings come from a harness compiled here at ``-O2`` that loops in C, so no
+Python call overhead is in them. Run from the repository root:
+
+    python benchmarks/bench_codegen.py [--repeats 5] [--out docs/bench/codegen.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cpsmc import load_scenario, paper_scenario_path
+from cpsmc.batch import _loop, _sample, simulate_batch
+from cpsmc.channel import DelayTrace
+from cpsmc.codegen import generate
+from cpsmc.compiled import build, compiler
+from cpsmc.embedded import write_embedded
+from cpsmc.simulate import simulate
+
+HARNESS = r"""
+#define _POSIX_C_SOURCE 199309L
+#include "psmc.h"
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec + 1e-9 * t.tv_nsec; }
+static int compare(const void *a, const void *b) { double x = *(const double *)a, y = *(const double *)b; return (x > y) - (x < y); }
+int main(int argc, char **argv)
+{
+    int repeats = atoi(argv[1]), steps = atoi(argv[2]), i, r;
+    static double x0[PSMC_N_STATES], xs[4096][PSMC_N_STATES], U[PSMC_M * PSMC_N_INPUTS];
+    int *delays = malloc(sizeof(int) * steps); /* the harness, not the generated code, allocates */
+    double *x_out = malloc(sizeof(double) * (steps + 1) * PSMC_N_STATES), *u_out = malloc(sizeof(double) * steps * PSMC_N_INPUTS);
+    double *per_call = malloc(sizeof(double) * repeats), *per_step = malloc(sizeof(double) * repeats), sink = 0.0;
+    FILE *in = fopen(argv[3], "r");
+    for (i = 0; i < PSMC_N_STATES; ++i) if (fscanf(in, "%lf", &x0[i]) != 1) return 2;
+    for (i = 0; i < steps; ++i) if (fscanf(in, "%d", &delays[i]) != 1) return 2;
+    fclose(in);
+    if (psmc_simulate(x0, delays, steps, x_out, u_out) != 0) return 3;
+    for (i = 0; i < 4096; ++i) for (r = 0; r < PSMC_N_STATES; ++r) xs[i][r] = x_out[(i % steps) * PSMC_N_STATES + r];
+    for (r = 0; r < repeats; ++r) {
+        double t0 = now();
+        for (i = 0; i < 100000; ++i) { psmc_sequence(xs[i & 4095], U); sink += U[0]; }
+        per_call[r] = (now() - t0) / 100000;
+        t0 = now();
+        for (i = 0; i < 200; ++i) { psmc_simulate(x0, delays, steps, x_out, u_out); sink += x_out[PSMC_N_STATES]; }
+        per_step[r] = (now() - t0) / (200.0 * steps);
+    }
+    qsort(per_call, repeats, sizeof(double), compare);
+    qsort(per_step, repeats, sizeof(double), compare);
+    printf("%.6e %.6e %g\n", per_call[repeats / 2], per_step[repeats / 2], sink);
+    return 0;
+}
+"""
+
+QP_HARNESS = r"""
+#define _POSIX_C_SOURCE 199309L
+#include "psmc_qp.h"
+#include "psmc.h"
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec + 1e-9 * t.tv_nsec; }
+int main(int argc, char **argv)
+{
+    int steps = atoi(argv[1]), i, j, iterations, passes = atoi(argv[3]), p;
+    double *x = malloc(sizeof(double) * steps * PSMC_N_STATES), *u = malloc(sizeof(double) * steps * PSMC_N_INPUTS);
+    double U[PSMC_M * PSMC_N_INPUTS];
+    FILE *in = fopen(argv[2], "r");
+    for (i = 0; i < steps; ++i) {
+        for (j = 0; j < PSMC_N_STATES; ++j) if (fscanf(in, "%lf", &x[i * PSMC_N_STATES + j]) != 1) return 2;
+        for (j = 0; j < PSMC_N_INPUTS; ++j) if (fscanf(in, "%lf", &u[i * PSMC_N_INPUTS + j]) != 1) return 2;
+    }
+    fclose(in);
+    for (p = 0; p < passes; ++p) {
+        psmc_qp_reset(); /* every pass is the run from its start */
+        for (i = 0; i < steps; ++i) {
+            double t0 = now();
+            int status = psmc_qp_step(&x[i * PSMC_N_STATES], &u[i * PSMC_N_INPUTS], U, &iterations);
+            printf("%.9e %d %d\n", now() - t0, iterations, status);
+        }
+    }
+    return 0;
+}
+"""
+
+
+def median_seconds(function, repeats: int, inner: int) -> float:
+    out = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(inner):
+            function()
+        out.append((time.perf_counter() - start) / inner)
+    return float(np.median(out))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--out", default="docs/bench/codegen.md")
+    args = parser.parse_args()
+    cc = compiler()
+    scenario = load_scenario(paper_scenario_path())
+    controller = scenario.controller()
+    rng = np.random.default_rng(2019)
+    run = simulate(controller, scenario.x0, network=scenario.network, steps=300, rng=rng, delay_free_reference=False)
+    delays = run.delay_applied
+    results: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        work = Path(scratch)
+        generate(controller).write(work)
+        (work / "bench.c").write_text(HARNESS)
+        (work / "input.txt").write_text(" ".join(repr(float(v)) for v in scenario.x0) + "\n" + " ".join(map(str, delays)))
+        subprocess.run([cc, "-std=c99", "-O2", "-o", str(work / "bench"), str(work / "bench.c"), str(work / "psmc.c"),
+                        "-lm"], check=True)
+        done = subprocess.run([str(work / "bench"), str(args.repeats), str(delays.size), str(work / "input.txt")],
+                              check=True, capture_output=True, text=True)
+        per_call, per_step, _ = done.stdout.split()
+        results["c_sequence_ns"] = float(per_call) * 1e9
+        results["c_simulate_ns_per_step"] = float(per_step) * 1e9
+    law = controller.law
+    states = run.x[:300]
+    index = iter(range(10**9))
+    results["py_sequence_ns"] = median_seconds(lambda: law.sequence(states[next(index) % 300]), args.repeats,
+                                               2000) * 1e9
+    trace = DelayTrace.from_lumped(delays)
+    results["py_simulate_ns_per_step"] = median_seconds(
+        lambda: simulate(controller, scenario.x0, trace=trace, delay_free_reference=False), args.repeats, 3) \
+        / delays.size * 1e9
+
+    seeds = list(range(1000))
+    batch = {}
+    for engine in ("numpy", "c"):
+        simulate_batch(controller, scenario.x0, seeds=seeds[:10], network=scenario.network, steps=300,
+                       delay_free_reference=False, metrics=False, engine=engine)  # build, caches
+        batch[engine] = median_seconds(
+            lambda engine=engine: simulate_batch(controller, scenario.x0, seeds=seeds, network=scenario.network,
+                                                 steps=300, delay_free_reference=False, metrics=False,
+                                                 engine=engine), args.repeats, 1)
+    # the engines alone, on the same sampled traces (the sampling of the links is shared)
+    data, _ = _sample(scenario.network, 300, seeds, None, 3)
+    compiled = build(generate(controller), 3, 2)
+    X0 = np.ascontiguousarray(np.broadcast_to(scenario.x0, (1000, 3)))
+    results["c_engine_loop_s"] = median_seconds(lambda: compiled.run(X0, data.applied), args.repeats, 1)
+    results["numpy_engine_loop_s"] = median_seconds(
+        lambda: _loop(controller, scenario.plant, X0, data, None, None, np.zeros(2)), args.repeats, 1)
+    results["numpy_batch_s"], results["c_batch_s"] = batch["numpy"], batch["c"]
+
+    constrained = load_scenario(paper_scenario_path(constrained=True)).with_backend("daqp")
+    qp_controller = constrained.controller()
+    qp_run = constrained.simulate(qp_controller, rng=1)
+    pairs = [(qp_run.x[k], qp_run.u[k - 1] if k else np.zeros(2)) for k in range(qp_run.u.shape[0])]
+    planner = qp_controller.planner()
+    step_times = []
+    for _ in range(args.repeats):
+        planner.reset()
+        for x, u_prev in pairs:
+            start = time.perf_counter()
+            planner.solve(x, None, u_prev)
+            step_times.append(time.perf_counter() - start)
+    results["daqp_step_us"] = float(np.median(step_times)) * 1e6
+    with tempfile.TemporaryDirectory() as scratch:
+        work = Path(scratch)
+        write_embedded(qp_controller, work)
+        (work / "bench.c").write_text(QP_HARNESS)
+        (work / "pairs.txt").write_text("\n".join(" ".join(repr(float(v)) for v in [*x, *u]) for x, u in pairs))
+        sources = [str(p) for p in sorted((work / "osqp" / "src").glob("*.c"))]
+        sources += [str(work / "osqp" / "psmcqp_workspace.c"), str(work / "psmc.c"), str(work / "psmc_qp.c")]
+        includes = [f"-I{work / 'osqp'}", f"-I{work / 'osqp' / 'inc' / 'public'}",
+                    f"-I{work / 'osqp' / 'inc' / 'private'}", f"-I{work}"]
+        subprocess.run([cc, "-O2", *includes, "-o", str(work / "qpbench"), str(work / "bench.c"), *sources, "-lm"],
+                       check=True)
+        done = subprocess.run([str(work / "qpbench"), str(len(pairs)), str(work / "pairs.txt"), str(args.repeats)],
+                              check=True, capture_output=True, text=True)
+        rows = np.array([line.split() for line in done.stdout.splitlines()], dtype=float)
+    seconds, iterations = rows[:, 0], rows[:, 1]
+    results.update(qp_c_median_us=float(np.median(seconds)) * 1e6, qp_c_p99_us=float(np.quantile(seconds, 0.99)) * 1e6,
+                   qp_c_worst_us=float(seconds.max()) * 1e6, qp_c_iterations_median=float(np.median(iterations)),
+                   qp_c_iterations_max=float(iterations.max()))
+    print(json.dumps(results, indent=1))
+    r = results
+    run_steps = 1000 * 300
+    lines = [
+        "# Generated C against Python, same run", "",
+        f"`python benchmarks/bench_codegen.py --repeats {args.repeats}`; medians; C compiled at `-O2` "
+        "(SSE2, no `-march`), timed by a harness looping in C.", "",
+        "| what | Python (baseline) | C | speed-up | target |", "|---|---|---|---|---|",
+        f"| sequence of law (23), per call | {r['py_sequence_ns'] / 1e3:.2f} us | {r['c_sequence_ns']:.0f} ns | "
+        f"{r['py_sequence_ns'] / r['c_sequence_ns']:.0f}x | <= 200 ns |",
+        f"| closed loop on a delay trace, per step | {r['py_simulate_ns_per_step'] / 1e3:.2f} us | "
+        f"{r['c_simulate_ns_per_step']:.0f} ns | {r['py_simulate_ns_per_step'] / r['c_simulate_ns_per_step']:.0f}x "
+        "| <= 150 ns |",
+        f"| batch 1000 x 300, whole call (sampling included) | numpy {r['numpy_batch_s']:.3f} s | "
+        f"{r['c_batch_s']:.3f} s | {r['numpy_batch_s'] / r['c_batch_s']:.1f}x | |",
+        f"| batch 1000 x 300, the loop alone | numpy {r['numpy_engine_loop_s']:.3f} s "
+        f"({run_steps / r['numpy_engine_loop_s'] / 1e6:.2f} M run-steps/s) | {r['c_engine_loop_s'] * 1e3:.1f} ms "
+        f"({run_steps / r['c_engine_loop_s'] / 1e6:.1f} M run-steps/s) | "
+        f"{r['numpy_engine_loop_s'] / r['c_engine_loop_s']:.0f}x | C <= 15 ms, numpy <= 0.15 s |",
+        f"| constrained step, per step | DAQP in Python {r['daqp_step_us']:.1f} us | embedded OSQP median "
+        f"{r['qp_c_median_us']:.1f} us, p99 {r['qp_c_p99_us']:.0f} us, worst {r['qp_c_worst_us']:.0f} us "
+        f"(iterations median {r['qp_c_iterations_median']:.0f}, max {r['qp_c_iterations_max']:.0f} of 4000) | "
+        f"{r['daqp_step_us'] / r['qp_c_median_us']:.1f}x (median) | DAQP step <= 20 us |", "",
+    ]
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text("\n".join(lines), encoding="utf-8")
+    Path(args.out).with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
