@@ -274,11 +274,7 @@ def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndar
     if feedback is not None:
         for k in range(1, steps):
             run_before[k] = run_before[k - 1] + 1 if trace.received[k - 1] else 0
-    A_model, B_model = model.plant.A, model.plant.B
     same_plant = plant is model.plant
-    nonlinear = plant if isinstance(plant, NonlinearPlant) else None
-    A_true = plant.A if isinstance(plant, Plant) else np.zeros((0, 0))
-    B_true = plant.B if isinstance(plant, Plant) else np.zeros((0, 0))
     disturbed = bool(np.any(w))
     applied = trace.applied.tolist()
     clipped = 0
@@ -308,14 +304,7 @@ def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndar
                 clipped += int(np.any(np.abs(saturated - planned) > 1e-9 * np.maximum(1.0, np.abs(planned))))
                 planned = saturated
             u[k] = planned
-            # einsum, as in cpsmc.batch (same numbers for one run or many)
-            predicted = np.einsum("ij,j->i", A_model, x[k]) + np.einsum("ij,j->i", B_model, planned)
-            if same_plant:
-                x_next = predicted + w[k] if disturbed else predicted
-            elif nonlinear is not None:
-                x_next = nonlinear.step(x[k], planned) + w[k]
-            else:
-                x_next = np.einsum("ij,j->i", A_true, x[k]) + np.einsum("ij,j->i", B_true, planned) + w[k]
+            x_next, predicted = advance(model.plant, plant, x[k], planned, w[k] if disturbed else None)
             x[k + 1] = x_next
             if feedback is not None and not (same_plant and not disturbed):  # else delta = 0 exactly
                 feedback.record(k + 1, x_next, predicted)
@@ -338,6 +327,23 @@ def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndar
         events["actuator_clipped"] = clipped
         events["rate_violations"] = int(np.sum(violated))
     return x, u, events, log
+
+
+def advance(model: Plant, plant: Plant | NonlinearPlant, x: np.ndarray, u: np.ndarray,
+            w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the simulated plant: ``(x(k+1), the model's prediction A x + B u)``.
+
+    The one arithmetic of every loop that advances a plant (:func:`simulate` and the
+    real loop's plant node), in einsum as :mod:`cpsmc.batch`: the same numbers for one
+    run or many.
+    """
+    predicted = np.einsum("ij,j->i", model.A, x) + np.einsum("ij,j->i", model.B, u)
+    if plant is model:
+        return (predicted if w is None else predicted + w), predicted
+    if isinstance(plant, NonlinearPlant):
+        return plant.step(x, u) + (0.0 if w is None else w), predicted
+    x_next = np.einsum("ij,j->i", plant.A, x) + np.einsum("ij,j->i", plant.B, u)
+    return (x_next if w is None else x_next + w), predicted
 
 
 STATUSES = list(Status)

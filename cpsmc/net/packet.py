@@ -1,0 +1,100 @@
+"""The datagram format of the real loop, version 1 (little-endian).
+
+======  =====  ============================================================
+offset  bytes  field
+======  =====  ============================================================
+0       4      magic ``b"CPSM"``
+4       1      version (1)
+5       1      link: 0 state (sensor -> controller), 1 sequence (controller
+               -> actuator), 2 input (actuator -> plant)
+6       1      flags: bit 0 set when a tag follows the payload
+7       1      reserved, 0
+8       4      sequence number (uint32): the sender's step when it sent
+12      4      stamp k (int32): the sample time the payload belongs to
+16      8      send time (int64, ``CLOCK_MONOTONIC`` ns, shared by the nodes)
+24      2      payload length in float64 values (uint16)
+26      2      reserved, 0
+28      8 n    payload, float64
+28+8n   16     tag (with a key): HMAC-SHA256 of bytes 0 .. 28+8n-1, truncated
+======  =====  ============================================================
+
+A state packet carries ``[x(k); u(k-1)]`` (the input is the constrained QP's
+``u_prev``), a sequence packet the ``M x m`` sequence row-major, an input packet
+``u(k)``. :func:`decode` rejects, with a reason from :data:`REASONS`, anything that is
+not exactly such a datagram; it never raises on bad bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Packet", "encode", "decode", "REASONS", "LINKS", "HEADER", "TAG_BYTES", "VERSION"]
+
+MAGIC = b"CPSM"
+VERSION = 1
+HEADER = struct.Struct("<4sBBBBIiqHH")
+TAG_BYTES = 16
+LINKS = ("state", "sequence", "input")
+SIGNED = 0x01
+
+#: Why a datagram was rejected.
+REASONS = ("truncated", "bad_magic", "bad_version", "bad_link", "bad_length", "unsigned", "bad_tag", "not_finite",
+           "wrong_link", "wrong_size", "duplicate", "stale")
+
+
+@dataclass(frozen=True)
+class Packet:
+    """One decoded datagram."""
+
+    link: int
+    seq: int
+    stamp: int
+    sent_ns: int
+    payload: np.ndarray
+
+
+def encode(link: int, seq: int, stamp: int, sent_ns: int, payload: np.ndarray, key: bytes | None = None) -> bytes:
+    """The datagram of one packet, signed when a key is given."""
+    values = np.ascontiguousarray(payload, dtype="<f8")
+    header = HEADER.pack(MAGIC, VERSION, link, SIGNED if key else 0, 0, seq & 0xFFFFFFFF, stamp, sent_ns,
+                         values.size, 0)
+    body = header + values.tobytes()
+    if key:
+        body += hmac.new(key, body, hashlib.sha256).digest()[:TAG_BYTES]
+    return body
+
+
+def decode(data: bytes, key: bytes | None = None) -> Packet | str:
+    """The packet in ``data``, or the reason it is rejected (one of :data:`REASONS`).
+
+    With a key, an unsigned datagram or a wrong tag is rejected; without one, a signed
+    datagram is accepted and its tag ignored.
+    """
+    if len(data) < HEADER.size:
+        return "truncated"
+    magic, version, link, flags, _, seq, stamp, sent_ns, count, _ = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        return "bad_magic"
+    if version != VERSION:
+        return "bad_version"
+    if link >= len(LINKS):
+        return "bad_link"
+    signed = bool(flags & SIGNED)
+    end = HEADER.size + 8 * count
+    if len(data) != end + (TAG_BYTES if signed else 0):
+        return "bad_length"
+    if key:
+        if not signed:
+            return "unsigned"
+        expected = hmac.new(key, data[:end], hashlib.sha256).digest()[:TAG_BYTES]
+        if not hmac.compare_digest(expected, data[end:]):
+            return "bad_tag"
+    payload = np.frombuffer(data, dtype="<f8", count=count, offset=HEADER.size).astype(float)
+    if not np.all(np.isfinite(payload)):
+        return "not_finite"
+    return Packet(int(link), int(seq), int(stamp), int(sent_ns), payload)
