@@ -1,0 +1,389 @@
+"""The processes of the real loop: ``python -m cpsmc.net ROLE CONFIG.json``.
+
+Roles: ``plant`` (the simulated plant and its sensor, advanced at every period),
+``controller`` (the law, closed form or QP, on the newest state it holds), ``actuator``
+(logic ZOH and compensator), and ``relay`` (one per link: delays or drops datagrams).
+They use the simulator's own objects: :func:`cpsmc.simulate.advance`, the
+:class:`~cpsmc.controller.Controller` and its planner, :class:`~cpsmc.prediction.
+ErrorFeedback` and :class:`~cpsmc.compensator.Compensator`.
+
+Start-up: a node binds ``127.0.0.1`` (its configured port, or any free one), prints
+``{"port": P}`` on stdout, then reads one JSON line on stdin: the peers' ports and the
+start time ``t0`` (``CLOCK_MONOTONIC`` ns, shared by all processes). Step ``k`` of a
+node starts at ``t0 + (k + phase) period``: plant 0.0, S-C deliveries 0.05, controller
+0.25, C-A deliveries 0.45, actuator 0.7. On SIGTERM or SIGINT, when its parent dies, or
+past its time bound, a node stops, writes what it recorded (``ROLE.json``) and exits.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .packet import Packet, decode, encode
+
+PHASES = {"plant": 0.0, "sc": 0.05, "controller": 0.25, "ca": 0.45, "actuator": 0.7}
+#: Fraction of the period a node's step may take before it counts as a deadline miss.
+BUDGETS = {"plant": 0.25, "controller": 0.2, "actuator": 0.3}
+LINK_OF = {"sc": 0, "ca": 1}
+#: Names of the links in packets.parquet: sensor -> controller, controller -> actuator,
+#: actuator -> plant (a direct wire, no relay).
+LINK_NAMES = ("sc", "ca", "input")
+#: How long the plant waits for u(k) past its phase before it holds the last input.
+INPUT_GRACE = 0.1
+
+
+class Node:
+    """Socket, signals, the clock and the records every role shares."""
+
+    def __init__(self, role: str, config: dict[str, Any]) -> None:
+        self.role, self.config = role, config
+        self.key = bytes.fromhex(config["key"]) if config.get("key") else None
+        self.period_ns = int(round(config["period"] * 1e9))
+        self.steps = int(config["steps"])
+        self.stop = False
+        self.parent = os.getppid()
+        self.rejected: Counter[str] = Counter()
+        self.rows: list[dict[str, Any]] = []  # rejected datagrams
+        self.seen: set[tuple[int, int]] = set()
+        self.timing: dict[str, list[int]] = {"scheduled": [], "started": [], "finished": []}
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        port = int(config.get("port") or 0)
+        try:
+            self.sock.bind(("127.0.0.1", port))
+        except OSError as exc:
+            print(f"cpsmc loop: the {role} node cannot bind 127.0.0.1:{port}: {exc.strerror}; free the port or "
+                  "choose another --port-base", file=sys.stderr, flush=True)
+            raise SystemExit(3) from None
+        self.sock.setblocking(False)
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+        print(json.dumps({"port": self.sock.getsockname()[1]}), flush=True)
+        line = sys.stdin.readline()
+        if not line:
+            raise SystemExit(4)  # the orchestrator went away during start-up
+        start = json.loads(line)
+        self.peers: dict[str, int] = start["peers"]
+        self.t0 = int(start["t0"])
+        # a hard bound: never outlive the run, whatever happens to the others
+        self.deadline = self.t0 + (self.steps + 5) * self.period_ns + int(5e9)
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self.stop = True
+
+    def alive(self) -> bool:
+        return not self.stop and os.getppid() == self.parent and time.monotonic_ns() < self.deadline
+
+    def wait_until(self, when_ns: int) -> bool:
+        """Sleep until ``when_ns``; False if the node must stop instead."""
+        while True:
+            if not self.alive():
+                return False
+            left = when_ns - time.monotonic_ns()
+            if left <= 0:
+                return True
+            time.sleep(min(left, 50_000_000) / 1e9)
+
+    def scheduled(self, k: int, phase: float) -> int:
+        return self.t0 + int(round((k + phase) * self.period_ns))
+
+    def send(self, peer: str, link: int, seq: int, stamp: int, payload: np.ndarray) -> int:
+        sent = time.monotonic_ns()
+        try:
+            self.sock.sendto(encode(link, seq, stamp, sent, payload, self.key), ("127.0.0.1", self.peers[peer]))
+        except OSError:
+            self.rejected["send_failed"] += 1
+        return sent
+
+    def receive(self, link: int, size: int | None) -> list[Packet]:
+        """Every valid datagram waiting, of ``link`` and ``size`` values; the others are
+        counted by reason and dropped."""
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except BlockingIOError:
+                return out
+            except OSError:
+                return out
+            packet = self.check(decode(data, self.key), link, size)
+            if packet is not None:
+                out.append(packet)
+
+    def check(self, packet: Packet | str, link: int, size: int | None) -> Packet | None:
+        reason = packet if isinstance(packet, str) else None
+        if not isinstance(packet, str):
+            if packet.link != link:
+                reason = "wrong_link"
+            elif size is not None and packet.payload.size != size:
+                reason = "wrong_size"
+            elif (packet.link, packet.seq) in self.seen:
+                reason = "duplicate"
+        if reason is not None:
+            self.reject(reason, packet if isinstance(packet, Packet) else None)
+            return None
+        assert isinstance(packet, Packet)
+        self.seen.add((packet.link, packet.seq))
+        return packet
+
+    def reject(self, reason: str, packet: Packet | None) -> None:
+        self.rejected[reason] += 1
+        if len(self.rows) < 100_000:  # a flood must not fill the memory
+            self.rows.append({"node": self.role, "link": None if packet is None else LINK_NAMES[packet.link],
+                              "seq": None if packet is None else packet.seq,
+                              "stamp": None if packet is None else packet.stamp,
+                              "sent_ns": None if packet is None else packet.sent_ns, "outcome": reason})
+
+    def timed(self, k: int, phase: float) -> bool:
+        when = self.scheduled(k, phase)
+        if not self.wait_until(when):
+            return False
+        self.timing["scheduled"].append(when)
+        self.timing["started"].append(time.monotonic_ns())
+        return True
+
+    def done_step(self) -> None:
+        self.timing["finished"].append(time.monotonic_ns())
+
+    def write(self, results: dict[str, Any]) -> None:
+        out = Path(self.config["results"])
+        payload = {"role": self.role, "rejected": dict(self.rejected), "rejected_rows": self.rows,
+                   "timing": self.timing, "stopped": self.stop, **results}
+        partial = out.with_suffix(".partial")
+        partial.write_text(json.dumps(payload), encoding="utf-8")
+        os.replace(partial, out)
+
+
+def _scenario(config: dict[str, Any]) -> Any:
+    from ..scenario import parse_scenario, tomllib
+
+    scenario = parse_scenario(tomllib.loads(config["scenario"]), source="cpsmc loop", need_channel=False)
+    if config.get("backend"):
+        scenario = scenario.with_backend(config["backend"])
+    return scenario
+
+
+def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
+    from ..simulate import advance
+
+    controller = scenario.controller()
+    model = controller.law.prediction.plant
+    plant = scenario.true_plant if scenario.true_plant is not None else model
+    n, m = model.n_states, model.n_inputs
+    x = np.array(scenario.x0, dtype=float)
+    u_before = np.zeros(m) if scenario.u_prev0 is None else np.array(scenario.u_prev0, dtype=float)
+    xs, us = [x.tolist()], []
+    inputs: dict[int, np.ndarray] = {}
+    late = 0
+    for k in range(node.steps + 1):
+        if not node.timed(k, PHASES["plant"]):
+            break
+        if k > 0:
+            grace = node.scheduled(k, PHASES["plant"] + INPUT_GRACE)
+            while k - 1 not in inputs and node.alive():
+                for packet in node.receive(2, m):
+                    inputs[packet.seq] = packet.payload
+                if k - 1 in inputs or time.monotonic_ns() >= grace:
+                    break
+                time.sleep(0.0002)
+            u = inputs.pop(k - 1, None)
+            if u is None:  # the actuator's input is late or lost: the plant holds the last one
+                late += 1
+                u = u_before
+            x, _ = advance(model, plant, x, u)
+            us.append(u.tolist())
+            xs.append(x.tolist())
+            u_before = u
+            if not np.all(np.isfinite(x)):
+                node.done_step()
+                break
+        if k < node.steps:
+            node.send("sc", 0, k, k, np.concatenate([x, u_before]))
+        node.done_step()
+    return {"x": xs, "u": us, "input_late": late, "n": n, "m": m}
+
+
+def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
+    from ..prediction import ErrorFeedback
+
+    controller = scenario.controller()
+    law = controller.law
+    model = law.prediction
+    n, m, M = model.plant.n_states, model.m, model.M
+    planner = controller.planner()
+    feedback = ErrorFeedback(model, node.steps) if law.uses_error_feedback else None
+    held: dict[int, np.ndarray] = {}
+    newest = -1
+    cached: tuple[int, np.ndarray | None] | None = None
+    computed, sent, stale = 0, 0, 0
+    newest_by_step: list[int] = []
+    for j in range(node.steps):
+        if not node.timed(j, PHASES["controller"]):
+            break
+        for packet in sorted(node.receive(0, n + m), key=lambda p: p.stamp):
+            if packet.stamp in held or packet.stamp < 0 or packet.stamp >= node.steps:
+                stale += 1
+                continue
+            held[packet.stamp] = packet.payload
+            if feedback is not None and packet.stamp - 1 in held:
+                # delta(k) = x(k) - A x(k-1) - B u(k-1): packet k carries u(k-1)
+                before = held[packet.stamp - 1][:n]
+                u_prev = packet.payload[n:]
+                predicted = (np.einsum("ij,j->i", model.plant.A, before)
+                             + np.einsum("ij,j->i", model.plant.B, u_prev))
+                feedback.record(packet.stamp, packet.payload[:n], predicted)
+            newest = max(newest, packet.stamp)
+        newest_by_step.append(newest)
+        if newest >= 0:
+            if cached is None or cached[0] != newest:
+                state = held[newest]
+                x, u_prev = state[:n], state[n:]
+                rows = 0
+                while newest - 1 - rows in held:
+                    rows += 1
+                E = None if feedback is None else feedback.errors(newest, rows)
+                if planner is None:
+                    sequence: np.ndarray | None = law.sequence(x, E)
+                else:
+                    sequence, _, _ = planner.plan(x, E, u_prev)
+                cached = (newest, sequence)
+                computed += 1
+            if cached[1] is not None:
+                node.send("ca", 1, j, cached[0], np.asarray(cached[1]).reshape(-1))
+                sent += 1
+        node.done_step()
+    return {"computed": computed, "sent": sent, "stale_states": stale, "newest_by_step": newest_by_step, "M": M}
+
+
+def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
+    from ..compensator import Compensator, Selection
+
+    controller = scenario.controller()
+    model = controller.law.prediction
+    M, m = model.M, model.m
+    compensator = Compensator(M, m, controller.compensation)
+    actuator = controller.constraints
+    newest_seq, newest_seq_stamp = -1, -1
+    applied, lumped, ca, selections, stale = [], [], [], [], 0
+    for k in range(node.steps):
+        if not node.timed(k, PHASES["actuator"]):
+            break
+        for packet in sorted(node.receive(1, M * m), key=lambda p: p.seq):
+            if packet.seq > newest_seq:
+                newest_seq, newest_seq_stamp = packet.seq, packet.stamp
+            if not compensator.receive(packet.stamp, packet.payload.reshape(M, m)):
+                stale += 1  # the logic ZOH keeps the newest stamp
+        planned, selection = compensator.output(k)
+        u = actuator.saturate(planned) if actuator is not None else planned
+        node.send("plant", 2, k, k, np.asarray(u, dtype=float))
+        applied.append(k - compensator.stamp if compensator.stamp >= 0 else -1)
+        lumped.append(k - newest_seq_stamp if newest_seq_stamp >= 0 else -1)
+        ca.append(k - newest_seq if newest_seq >= 0 else -1)
+        selections.append(selection.value)
+        node.done_step()
+    counts = Counter(selections)
+    return {"applied": applied, "lumped": lumped, "ca": ca, "stale_sequences": stale,
+            "hold_last": counts.get(Selection.HOLD_LAST.value, 0), "zero_input": counts.get(Selection.ZERO.value, 0)}
+
+
+def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
+    link_name = node.config["link"]
+    link = LINK_OF[link_name]
+    receiver = "controller" if link_name == "sc" else "actuator"
+    phase = PHASES[link_name]
+    plan = np.asarray(node.config["plan"], dtype=np.int64) if node.config.get("plan") is not None else None
+    sampler = None
+    if node.config.get("parametric") is not None:
+        from .links import ParametricLink, ParametricSampler
+
+        sampler = ParametricSampler(ParametricLink.from_dict(node.config["parametric"], link_name),
+                                    np.random.default_rng(node.config["seed"]))
+    receive_phase = PHASES["controller" if link_name == "sc" else "actuator"]
+    queue: list[tuple[int, int, bytes]] = []
+    records: list[dict[str, Any]] = []
+    late = 0
+    selector = selectors.DefaultSelector()
+    selector.register(node.sock, selectors.EVENT_READ)
+    end = node.scheduled(node.steps + 1, 0.0)
+    while node.alive() and (time.monotonic_ns() < end or queue):
+        now = time.monotonic_ns()
+        timeout = (queue[0][0] - now) / 1e9 if queue else 0.05
+        if queue and timeout < 0.002:  # epoll rounds its timeout up to whole ms: sleep the rest exactly
+            time.sleep(max(0.0, timeout))
+        elif selector.select(min(timeout - 0.0015, 0.05) if queue else 0.05):
+            while True:
+                try:
+                    data = node.sock.recv(65536)
+                except (BlockingIOError, OSError):
+                    break
+                packet = node.check(decode(data, node.key), link, None)
+                if packet is None:
+                    continue
+                row = {"link": link_name, "seq": packet.seq, "stamp": packet.stamp, "sent_ns": packet.sent_ns,
+                       "delivered_ns": None, "delay_samples": None, "outcome": "dropped"}
+                records.append(row)
+                if plan is not None:
+                    target = int(plan[packet.seq]) if 0 <= packet.seq < plan.size else -1
+                    if target < 0:
+                        continue
+                    when = node.scheduled(target, phase)
+                else:
+                    assert sampler is not None
+                    delay = sampler.draw()
+                    if delay is None:
+                        continue
+                    when = packet.sent_ns + int(delay * 1e9)
+                heapq.heappush(queue, (when, len(records) - 1, data))
+        now = time.monotonic_ns()
+        while queue and queue[0][0] <= now:
+            when, index, data = heapq.heappop(queue)
+            try:
+                node.sock.sendto(data, ("127.0.0.1", node.peers[receiver]))
+            except OSError:
+                records[index]["outcome"] = "send_failed"
+                continue
+            delivered = time.monotonic_ns()
+            row = records[index]
+            row["delivered_ns"], row["outcome"] = delivered, "delivered"
+            if plan is not None:
+                row["delay_samples"] = int(plan[row["seq"]]) - row["seq"]
+                late += delivered > node.scheduled(int(plan[row["seq"]]), receive_phase)
+            else:  # the first step whose receiving phase comes at or after the delivery
+                step = int(np.ceil((delivered - node.t0) / node.period_ns - receive_phase))
+                row["delay_samples"] = max(step, row["seq"]) - row["seq"]
+    return {"packets": records, "late": int(late)}
+
+
+ROLES = {"plant": run_plant, "controller": run_controller, "actuator": run_actuator, "relay": run_relay}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    role, path = argv[0], argv[1]
+    config = json.loads(Path(path).read_text(encoding="utf-8"))
+    # the scenario and the law are built before the start time is set: no step waits on imports
+    scenario = None if role == "relay" else _scenario(config)
+    node = Node(config.get("name", role), config)
+    try:
+        results = ROLES[role](node, scenario)
+    except Exception as exc:  # report, and still leave a result file
+        print(f"cpsmc loop: the {node.role} node failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        node.write({"error": f"{type(exc).__name__}: {exc}"})
+        return 1
+    node.write(results)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
