@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import socket
 import subprocess
@@ -68,7 +69,8 @@ class Faults:
 def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: tuple[Any, Any] | None = None,
              parametric: dict[str, Any] | None = None, steps: int | None = None, seed: int | None = None,
              period: float | None = None, backend: str | None = None, key: bytes | None = None,
-             port_base: int | None = None, faults: Faults | None = None) -> dict[str, Any]:
+             port_base: int | None = None, faults: Faults | None = None,
+             on_start: Any = None) -> dict[str, Any]:
     """Run the real loop and write its outputs into ``out``; returns the summary.
 
     Parameters
@@ -95,6 +97,8 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
     port_base : int, optional
         Bind the nodes to ``port_base .. port_base + 4`` instead of free ports.
     faults : Faults, optional
+    on_start : callable, optional
+        Called with the nodes' ports and the start time once every node is up.
     """
     modes = sum(x is not None for x in (delays, link_delays, parametric))
     if modes > 1:
@@ -133,7 +137,7 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
     elif parametric is not None:
         if set(parametric) != {"ca", "sc"}:
             raise ProblemError("parametric needs exactly the tables [ca] and [sc]")
-        links = {name: ParametricLink.from_dict(parametric[name], f"[{name}]") for name in ("ca", "sc")}
+        parametric = {name: ParametricLink.from_dict(parametric[name], f"[{name}]").as_dict() for name in ("ca", "sc")}
         steps = scenario.steps if steps is None else positive_int(steps, "steps")
         mode = "parametric"
     else:
@@ -171,12 +175,14 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
             handlers[signum] = signal.signal(signum, on_signal)
     try:
         ports = _start(processes, base, plans, parametric, seed, work, port_base)
-        t0 = time.monotonic_ns() + int(max(0.5, 5 * period) * 1e9)
-        for name, process in processes.items():
+        t0 = time.monotonic_ns() + int(max(1.0, 5 * period) * 1e9)  # every node ready and asleep by then
+        for process in processes.values():
             assert process.stdin is not None
             process.stdin.write(json.dumps({"peers": ports, "t0": t0}) + "\n")
             process.stdin.close()
         threads = _inject(faults, processes, ports, t0, period, steps, key)
+        if on_start is not None:
+            on_start(ports, t0)
         end = time.monotonic() + (t0 - time.monotonic_ns()) / 1e9 + (steps + 3) * period + 15.0
         for name, process in processes.items():
             try:
@@ -192,8 +198,8 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
             if process.poll() is None:
                 process.kill()
                 process.wait()
-        for signum, handler in handlers.items():
-            signal.signal(signum, handler)
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
     results = {}
     errors = {}
     for name, process in processes.items():
@@ -204,6 +210,7 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
         text = process.stderr.read().strip()
         if text:
             errors[name] = text
+    shutil.rmtree(work, ignore_errors=True)
     summary = _write(scenario, out, results, stopped, errors, plans, link_traces, mode, period, steps, seed, key,
                      faults, complete=not received_signal)
     if received_signal:
@@ -266,6 +273,7 @@ def _inject(faults: Faults, processes: dict[str, subprocess.Popen[str]], ports: 
             rng = random.Random(12345)
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             stop = t0 + int((steps + 1) * period * 1e9)
+            time.sleep(max(0.0, (t0 - time.monotonic_ns()) / 1e9))  # during the run
             interval = 1.0 / faults.flood_rate
             while time.monotonic_ns() < stop:
                 port = rng.choice(list(ports.values()))
@@ -343,7 +351,7 @@ def _write(scenario: Scenario, out: Path, results: dict[str, Any], stopped: dict
     for name in ("sc", "ca"):
         for row in results.get(name, {}).get("packets", []):
             rows.append({"node": name, **row})
-    for name, data in results.items():
+    for data in results.values():
         for row in data.get("rejected_rows", []):
             rows.append({"delivered_ns": None, "delay_samples": None, **row})
     written.append(_write_packets(out / "packets.parquet", rows))
@@ -356,15 +364,19 @@ def _write(scenario: Scenario, out: Path, results: dict[str, Any], stopped: dict
         count = min(len(t.get("scheduled", [])), len(t.get("finished", [])))
         jitter = t["started"][:count] - t["scheduled"][:count] if count else np.zeros(0)
         compute = t["finished"][:count] - t["started"][:count] if count else np.zeros(0)
-        late = (t["finished"][:count] - t["scheduled"][:count]) > BUDGETS[name] * period * 1e9 if count else []
+        late = (t["finished"][:count] - t["scheduled"][:count]) > BUDGETS[name] * period * 1e9 if count else np.zeros(0, dtype=bool)
         misses[name] = int(np.sum(late)) + (int(data.get("input_late", 0)) if name == "plant" else 0)
         timing[name] = {"jitter": _stats(jitter), "compute": _stats(compute), "steps": int(count)}
     outcomes: dict[str, dict[str, int]] = {}
     for row in rows:
         bucket = outcomes.setdefault(f"{row['node']}:{row.get('link')}", {})
         bucket[row["outcome"]] = bucket.get(row["outcome"], 0) + 1
+    missing = int(plant.get("input_missing", 0))
     summary = {
         "complete": complete and all(code == 0 for code in stopped.values()) and len(known) == steps,
+        # delays.txt replays the run unless the plant had to hold an input that never came
+        "replayable": len(known) == steps and missing == 0 and events["zero_input"] == 0,
+        "inputs_missing": missing,
         "mode": mode, "steps": steps, "period": period, "T": scenario.plant.T, "seed": seed,
         "authenticated": key is not None, "deadline_misses": int(sum(misses.values())),
         "deadline_misses_per_node": misses, "timing": timing, "packets": outcomes,

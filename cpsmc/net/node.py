@@ -40,8 +40,9 @@ LINK_OF = {"sc": 0, "ca": 1}
 #: Names of the links in packets.parquet: sensor -> controller, controller -> actuator,
 #: actuator -> plant (a direct wire, no relay).
 LINK_NAMES = ("sc", "ca", "input")
-#: How long the plant waits for u(k) past its phase before it holds the last input.
-INPUT_GRACE = 0.1
+#: How long (periods) the plant waits for u(k-1) past its phase before it holds the last
+#: input, and past which a waited-for input counts as a deadline miss.
+INPUT_GRACE, INPUT_LATE = 0.9, 0.1
 
 
 class Node:
@@ -67,6 +68,10 @@ class Node:
                   "choose another --port-base", file=sys.stderr, flush=True)
             raise SystemExit(3) from None
         self.sock.setblocking(False)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self._selector = selectors.DefaultSelector()
+        self._selector.register(self.sock, selectors.EVENT_READ)
+        self._pending: list[Packet | str] = []
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
         print(json.dumps({"port": self.sock.getsockname()[1]}), flush=True)
@@ -86,14 +91,27 @@ class Node:
         return not self.stop and os.getppid() == self.parent and time.monotonic_ns() < self.deadline
 
     def wait_until(self, when_ns: int) -> bool:
-        """Sleep until ``when_ns``; False if the node must stop instead."""
+        """Sleep until ``when_ns``, taking in datagrams as they come (a flood must not fill
+        the socket's buffer and push out a real packet); False if the node must stop."""
         while True:
             if not self.alive():
                 return False
             left = when_ns - time.monotonic_ns()
             if left <= 0:
                 return True
-            time.sleep(min(left, 50_000_000) / 1e9)
+            if left > 1_500_000:  # epoll rounds up to whole ms: select for the coarse part
+                if self._selector.select(min(left - 1_500_000, 50_000_000) / 1e9):
+                    self._drain()
+            else:
+                time.sleep(left / 1e9)
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, OSError):
+                return
+            self._pending.append(decode(data, self.key))
 
     def scheduled(self, k: int, phase: float) -> int:
         return self.t0 + int(round((k + phase) * self.period_ns))
@@ -109,17 +127,14 @@ class Node:
     def receive(self, link: int, size: int | None) -> list[Packet]:
         """Every valid datagram waiting, of ``link`` and ``size`` values; the others are
         counted by reason and dropped."""
-        out = []
-        while True:
-            try:
-                data = self.sock.recv(65536)
-            except BlockingIOError:
-                return out
-            except OSError:
-                return out
-            packet = self.check(decode(data, self.key), link, size)
+        self._drain()
+        out: list[Packet] = []
+        for item in self._pending:
+            packet = self.check(item, link, size)
             if packet is not None:
                 out.append(packet)
+        self._pending.clear()
+        return out
 
     def check(self, packet: Packet | str, link: int, size: int | None) -> Packet | None:
         reason = packet if isinstance(packet, str) else None
@@ -185,21 +200,26 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
     u_before = np.zeros(m) if scenario.u_prev0 is None else np.array(scenario.u_prev0, dtype=float)
     xs, us = [x.tolist()], []
     inputs: dict[int, np.ndarray] = {}
-    late = 0
+    late = missing = 0
     for k in range(node.steps + 1):
         if not node.timed(k, PHASES["plant"]):
             break
         if k > 0:
+            # the input u(k-1) left the actuator at phase 0.7 of step k-1: wait for it (a late
+            # one is a deadline miss but still the input applied), hold the last one if it
+            # never comes (the actuator is gone)
             grace = node.scheduled(k, PHASES["plant"] + INPUT_GRACE)
             while k - 1 not in inputs and node.alive():
                 for packet in node.receive(2, m):
                     inputs[packet.seq] = packet.payload
                 if k - 1 in inputs or time.monotonic_ns() >= grace:
                     break
-                time.sleep(0.0002)
-            u = inputs.pop(k - 1, None)
-            if u is None:  # the actuator's input is late or lost: the plant holds the last one
+                time.sleep(0.0001)
+            if time.monotonic_ns() > node.scheduled(k, PHASES["plant"] + INPUT_LATE):
                 late += 1
+            u = inputs.pop(k - 1, None)
+            if u is None:
+                missing += 1
                 u = u_before
             x, _ = advance(model, plant, x, u)
             us.append(u.tolist())
@@ -211,7 +231,7 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
         if k < node.steps:
             node.send("sc", 0, k, k, np.concatenate([x, u_before]))
         node.done_step()
-    return {"x": xs, "u": us, "input_late": late, "n": n, "m": m}
+    return {"x": xs, "u": us, "input_late": late, "input_missing": missing, "n": n, "m": m}
 
 
 def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
@@ -313,8 +333,7 @@ def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
     queue: list[tuple[int, int, bytes]] = []
     records: list[dict[str, Any]] = []
     late = 0
-    selector = selectors.DefaultSelector()
-    selector.register(node.sock, selectors.EVENT_READ)
+    selector = node._selector
     end = node.scheduled(node.steps + 1, 0.0)
     while node.alive() and (time.monotonic_ns() < end or queue):
         now = time.monotonic_ns()
@@ -357,12 +376,29 @@ def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
             row = records[index]
             row["delivered_ns"], row["outcome"] = delivered, "delivered"
             if plan is not None:
-                row["delay_samples"] = int(plan[row["seq"]]) - row["seq"]
+                # measured, not planned: the step whose delivery window [phase, phase + 1)
+                # holds the forwarding time (a relay late by a period shows a longer delay)
+                step = int(np.floor((delivered - node.t0) / node.period_ns - phase))
                 late += delivered > node.scheduled(int(plan[row["seq"]]), receive_phase)
             else:  # the first step whose receiving phase comes at or after the delivery
                 step = int(np.ceil((delivered - node.t0) / node.period_ns - receive_phase))
-                row["delay_samples"] = max(step, row["seq"]) - row["seq"]
+            row["delay_samples"] = max(step, row["seq"]) - row["seq"]
     return {"packets": records, "late": int(late)}
+
+
+def _warm_up(scenario: Any) -> None:
+    """Run each code path once before the start time, so that step 0 is not the one that
+    pays for first calls (lazy imports, numpy's dispatch caches)."""
+    decode(encode(0, 0, 0, 0, np.zeros(4), b"warm-up key 0123"), b"warm-up key 0123")
+    if scenario is None:
+        return
+    from ..simulate import advance
+
+    controller = scenario.controller()
+    model = controller.law.prediction
+    x = np.array(scenario.x0, dtype=float)
+    advance(model.plant, scenario.true_plant or model.plant, x, np.zeros(model.m))
+    controller.law.sequence(x)
 
 
 ROLES = {"plant": run_plant, "controller": run_controller, "actuator": run_actuator, "relay": run_relay}
@@ -374,6 +410,7 @@ def main(argv: list[str] | None = None) -> int:
     config = json.loads(Path(path).read_text(encoding="utf-8"))
     # the scenario and the law are built before the start time is set: no step waits on imports
     scenario = None if role == "relay" else _scenario(config)
+    _warm_up(scenario)
     node = Node(config.get("name", role), config)
     try:
         results = ROLES[role](node, scenario)

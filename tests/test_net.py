@@ -1,0 +1,250 @@
+"""The real loop over UDP on loopback: the packet format, the link plans, and runs of the
+five processes against the simulator, under faults."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from cpsmc import DelayChain, fit_delay_chain, load_scenario, paper_scenario_path
+from cpsmc.channel import DelayTrace, logic_zoh
+from cpsmc.net import Faults, LoopError, decode, encode, plan_from_link, plans_from_lumped, run_loop
+from cpsmc.net.links import GilbertElliott, ParametricLink, ParametricSampler
+from cpsmc.net.packet import HEADER
+
+KEY = bytes(range(32))
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(paper_scenario_path())
+
+
+def _node_processes():
+    """PIDs of live node processes (``python -m cpsmc.net ROLE CONFIG``)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/cmdline", "rb") as handle:
+                    argv = handle.read().split(b"\0")
+            except OSError:
+                continue
+            if b"cpsmc.net" in argv:
+                found.append(int(entry))
+    return found
+
+
+def test_the_packet_format_round_trips_and_rejects_every_bad_datagram():
+    payload = np.array([1.5, -2.0, 3e-300])
+    for key in (None, KEY):
+        data = encode(1, 7, 5, 123456789, payload, key)
+        packet = decode(data, key)
+        assert (packet.link, packet.seq, packet.stamp, packet.sent_ns) == (1, 7, 5, 123456789)
+        np.testing.assert_array_equal(packet.payload, payload)
+    good = encode(0, 1, 1, 1, payload)
+    assert decode(good[:10]) == "truncated"
+    assert decode(b"XXXX" + good[4:]) == "bad_magic"
+    assert decode(good[:4] + bytes([2]) + good[5:]) == "bad_version"
+    assert decode(good[:5] + bytes([9]) + good[6:]) == "bad_link"
+    assert decode(good + b"\0") == "bad_length"
+    assert decode(good, KEY) == "unsigned"
+    signed = bytearray(encode(0, 1, 1, 1, payload, KEY))
+    signed[HEADER.size] ^= 1  # one flipped bit of the payload
+    assert decode(bytes(signed), KEY) == "bad_tag"
+    assert decode(encode(0, 1, 1, 1, payload, b"another key of sixteen"), KEY) == "bad_tag"
+    assert decode(encode(0, 1, 1, 1, np.array([np.nan]))) == "not_finite"
+    assert decode(b"") == "truncated"
+
+
+def test_a_link_plan_realizes_its_trace_and_the_lumped_plans_the_applied_delay():
+    rng = np.random.default_rng(3)
+    chain = DelayChain(2, 2, load_scenario(paper_scenario_path()).network.sc.P)
+    tau = chain.sample(400, rng)
+    target = plan_from_link(tau)
+    for k in range(400):  # the receiver holds the newest packet delivered by step k
+        assert max(j for j in range(400) if 0 <= target[j] <= k) == k - tau[k]
+    lumped = logic_zoh(rng.integers(0, 6, 400))
+    sc, ca = plans_from_lumped(lumped)
+    newest_state = np.maximum.accumulate(np.where(sc >= 0, np.arange(400), -1))  # controller: newest stamp
+    for k in range(400):
+        delivered = [j for j in range(400) if 0 <= ca[j] <= k]
+        assert newest_state[max(delivered)] == k - lumped[k]
+
+
+def test_gilbert_elliott_loss_runs_are_geometric():
+    sampler = ParametricSampler(ParametricLink(0.001, 0.0005, GilbertElliott(0.05, 0.25)), np.random.default_rng(1))
+    lost = np.array([sampler.draw() is None for _ in range(60000)])
+    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], lost.astype(int), [0]]))))[::2]
+    assert runs.mean() == pytest.approx(1 / 0.25, rel=0.05)  # geometric with p = p_bg
+    for length in (1, 2, 3):  # P(run = L) = p (1 - p)^(L - 1)
+        assert np.mean(runs == length) == pytest.approx(0.25 * 0.75 ** (length - 1), abs=0.02)
+    assert lost.mean() == pytest.approx(0.05 / (0.05 + 0.25), abs=0.01)  # stationary share of Bad
+    with pytest.raises(Exception, match="p_gb = 1.5 but must be a probability"):
+        GilbertElliott(1.5, 0.2)
+
+
+@pytest.fixture(scope="module")
+def trace_run(scenario, tmp_path_factory):
+    """A trace-driven run, flooded with noise and forgeries, signed."""
+    delays = scenario.simulate(rng=5, delay_free_reference=False).delay_applied[:150]
+    out = tmp_path_factory.mktemp("trace")
+    summary = run_loop(scenario, out, delays=delays, period=0.01, key=KEY, faults=Faults(flood_rate=1500.0))
+    return delays, out, summary
+
+
+def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
+    delays, out, summary = trace_run
+    data = np.load(out / "trajectory.npz")
+    reference = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
+    assert summary["complete"] and summary["replayable"]
+    for key in ("t", "x", "u", "s", "delay_lumped", "delay_applied"):
+        assert data[key].shape == getattr(reference, key).shape, key
+    if summary["deadline_misses"] == 0:  # a late step may apply another delay: then replay (below)
+        np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(data["u"], reference.u, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(data["delay_applied"], delays)
+    replay = scenario.simulate(trace=DelayTrace.from_lumped(np.loadtxt(out / "delays.txt", dtype=int)),
+                               delay_free_reference=False)
+    np.testing.assert_allclose(data["x"], replay.x, rtol=0, atol=1e-9)
+
+
+def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
+    delays, out, summary = trace_run
+    rejected = summary["rejected"]
+    for node in ("plant", "sc", "controller", "ca", "actuator"):  # every node was hit and counted
+        assert sum(rejected[node].values()) > 0, node
+    reasons = set().union(*(set(r) for r in rejected.values()))
+    assert {"bad_tag"} <= reasons and reasons & {"bad_magic", "truncated", "bad_length", "bad_version", "bad_link"}
+    table = pq.read_table(out / "packets.parquet").to_pylist()
+    assert {row["outcome"] for row in table} >= {"delivered", "dropped", "bad_tag"}
+    assert set(table[0]) == {"node", "link", "seq", "stamp", "sent_ns", "delivered_ns", "delay_samples", "outcome"}
+    dropped = [row for row in table if row["outcome"] == "dropped"]
+    assert all(row["delivered_ns"] is None and row["delay_samples"] is None for row in dropped)
+
+
+def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario, tmp_path):
+    steps = 4000
+    summary = run_loop(scenario, tmp_path, steps=steps, seed=11, period=0.004)
+    data = np.load(tmp_path / "trajectory.npz")
+    # at 4 ms per step a shared machine misses some deadlines: the run is real, the checks
+    # are the replay (when no input went missing) and the links' statistics
+    assert summary["mode"] == "Markov chains" and all(n["exit"] == 0 for n in summary["nodes"].values())
+    if summary["replayable"]:
+        replay = scenario.simulate(trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "delays.txt", dtype=int)),
+                                   delay_free_reference=False)
+        np.testing.assert_allclose(data["x"], replay.x, rtol=0, atol=1e-9)
+    rows = pq.read_table(tmp_path / "packets.parquet").to_pylist()
+    for name, chain in (("ca", scenario.network.ca), ("sc", scenario.network.sc)):
+        arrival = np.full(steps, steps + 10)
+        for row in rows:
+            if row["node"] == name and row["outcome"] == "delivered":
+                arrival[row["seq"]] = row["seq"] + row["delay_samples"]
+        best, newest = -1, np.empty(steps, dtype=int)  # newest packet delivered by step k
+        order = np.argsort(arrival)
+        pointer = 0
+        for k in range(steps):
+            while pointer < steps and arrival[order[pointer]] <= k:
+                best = max(best, order[pointer])
+                pointer += 1
+            newest[k] = best
+        assert newest.min() >= 0
+        tau = np.arange(steps) - newest
+        fitted = fit_delay_chain(np.clip(tau, 0, chain.bound), chain.tau_max, chain.rho_max, pseudocount=0.0).chain
+        distance = 0.5 * np.abs(fitted.stationary_distribution() - chain.stationary_distribution()).sum()
+        assert distance <= 0.02, (name, distance)
+
+
+def test_parametric_links_lose_packets_in_gilbert_elliott_bursts(scenario, tmp_path):
+    model = {"ca": {"delay": 0.0005, "jitter": 0.0003, "p_gb": 0.1, "p_bg": 0.4},
+             "sc": {"delay": 0.0, "jitter": 0.0, "p_gb": 0.0, "p_bg": 1.0}}
+    summary = run_loop(scenario, tmp_path, parametric=model, steps=2500, period=0.002)
+    assert summary["mode"] == "parametric"
+    rows = sorted((r for r in pq.read_table(tmp_path / "packets.parquet").to_pylist()
+                   if r["node"] == "ca" and r["outcome"] in ("delivered", "dropped")), key=lambda r: r["seq"])
+    lost = np.array([r["outcome"] == "dropped" for r in rows])
+    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], lost.astype(int), [0]]))))[::2]
+    assert runs.size > 100
+    assert runs.mean() == pytest.approx(1 / 0.4, rel=0.15)
+    assert np.mean(runs == 1) == pytest.approx(0.4, abs=0.07) and np.mean(runs == 2) == pytest.approx(0.24, abs=0.07)
+    sc_rows = [r for r in pq.read_table(tmp_path / "packets.parquet").to_pylist() if r["node"] == "sc"]
+    assert all(r["outcome"] == "delivered" for r in sc_rows)  # a lossless link
+
+
+def test_killing_the_controller_leaves_the_actuator_on_its_last_sequence(scenario, tmp_path):
+    delays = np.zeros(200, dtype=int)
+    summary = run_loop(scenario, tmp_path, delays=delays, period=0.01, faults=Faults(kill_controller_at=60))
+    data = np.load(tmp_path / "trajectory.npz")
+    assert summary["nodes"]["controller"]["exit"] == -signal.SIGKILL
+    assert not summary["complete"] and summary["nodes"]["actuator"]["exit"] == 0
+    applied = data["delay_applied"]
+    stamps = np.arange(200) - applied
+    last = int(stamps.max())  # the stamp of the last sequence the controller sent
+    assert 55 <= last <= 62
+    after = np.arange(int(np.flatnonzero(stamps == last)[0]), 200)
+    np.testing.assert_array_equal(applied[after], after - last)  # the rest of it, then older and older
+    M = scenario.M
+    assert summary["events"]["hold_last"] == 200 - (last + M)  # entries 0..M-1, then the last one held
+    held = data["u"][last + M - 1:]
+    np.testing.assert_array_equal(held, np.broadcast_to(held[0], held.shape))
+    assert np.all(np.isfinite(data["x"]))
+    assert not _node_processes()
+
+
+def test_a_node_that_cannot_bind_says_so_and_nothing_is_left(scenario, tmp_path):
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    blocker.bind(("127.0.0.1", 0))
+    port = blocker.getsockname()[1]
+    try:
+        with pytest.raises(LoopError, match=f"the controller node cannot bind 127.0.0.1:{port}: .*in use"):
+            run_loop(scenario, tmp_path, delays=np.zeros(20, dtype=int), period=0.01, port_base=port - 2)
+    finally:
+        blocker.close()
+    time.sleep(0.2)
+    assert not _node_processes()
+
+
+def test_sigterm_stops_the_loop_cleanly_and_keeps_what_was_done(tmp_path):
+    out = tmp_path / "run"
+    process = subprocess.Popen([sys.executable, "-m", "cpsmc", "loop", str(paper_scenario_path()), "--steps", "2000",
+                                "--period", "0.005", "--out", str(out)], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    assert process.stderr is not None
+    first = process.stderr.readline()  # blocks until every node is up
+    assert "cpsmc: loop started on 127.0.0.1" in first, first
+    assert len(_node_processes()) == 5
+    time.sleep(3.0)  # 1 s to the start time, then about 400 steps
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 128 + signal.SIGTERM, err
+    assert "interrupted" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False
+    assert 0 < np.isfinite(np.load(out / "trajectory.npz")["u"][:, 0]).sum() < 2000
+    time.sleep(0.2)
+    assert not _node_processes()
+
+
+def test_bad_arguments_are_refused_before_any_process_starts(scenario, tmp_path):
+    from cpsmc.cli import main
+
+    with pytest.raises(Exception, match="give one of delays, link_delays and parametric"):
+        run_loop(scenario, tmp_path, delays=[0, 1], link_delays=([0], [0]))
+    with pytest.raises(Exception, match="key must hold at least 16 bytes"):
+        run_loop(scenario, tmp_path, delays=[0, 1], key=b"short")
+    with pytest.raises(Exception, match="period = -1 but must be a finite number > 0"):
+        run_loop(scenario, tmp_path, delays=[0, 1], period=-1)
+    with pytest.raises(Exception, match=r"--delays\[2\] = 5 > k = 2"):
+        run_loop(scenario, tmp_path, delays=[0, 1, 5])
+    with pytest.raises(Exception, match="kill_controller_at = 9 but the run has steps 0..2"):
+        run_loop(scenario, tmp_path, delays=[0, 1, 2], faults=Faults(kill_controller_at=9))
+    assert main(["loop", str(paper_scenario_path()), "--delays", "x.txt", "--steps", "5", "--out",
+                 str(tmp_path / "o")]) == 2
+    assert not _node_processes() and not any(tmp_path.iterdir())
