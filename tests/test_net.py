@@ -107,10 +107,12 @@ def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
     assert summary["complete"] and summary["replayable"]
     for key in ("t", "x", "u", "s", "delay_lumped", "delay_applied"):
         assert data[key].shape == getattr(reference, key).shape, key
-    if summary["deadline_misses"] == 0:  # a late step may apply another delay: then replay (below)
+    # a late step may make the actuator apply another delay (then only the replay below
+    # holds); whenever the links realized the trace, the run is the simulator
+    if summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], delays):
+        np.testing.assert_array_equal(data["delay_applied"], delays)
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(data["u"], reference.u, rtol=0, atol=1e-9)
-        np.testing.assert_array_equal(data["delay_applied"], delays)
     replay = scenario.simulate(trace=DelayTrace.from_lumped(np.loadtxt(out / "delays.txt", dtype=int)),
                                delay_free_reference=False)
     np.testing.assert_allclose(data["x"], replay.x, rtol=0, atol=1e-9)
@@ -248,3 +250,25 @@ def test_bad_arguments_are_refused_before_any_process_starts(scenario, tmp_path)
     assert main(["loop", str(paper_scenario_path()), "--delays", "x.txt", "--steps", "5", "--out",
                  str(tmp_path / "o")]) == 2
     assert not _node_processes() and not any(tmp_path.iterdir())
+
+
+def test_per_link_traces_and_a_qp_backend(tmp_path):
+    """Given per-link traces, the actuator applies their timestamp composition (with the
+    logic ZOH), and the constrained controller (DAQP) plans as in the simulator."""
+    from cpsmc import Network
+
+    scenario = load_scenario(paper_scenario_path(constrained=True))
+    rng = np.random.default_rng(4)
+    ca, sc = scenario.network.ca.sample(120, rng), scenario.network.sc.sample(120, rng)
+    summary = run_loop(scenario, tmp_path, link_delays=(ca, sc), period=0.01, backend="daqp")
+    data = np.load(tmp_path / "trajectory.npz")
+    assert summary["mode"] == "per-link traces" and summary["complete"]
+    timestamped = Network(scenario.network.ca, scenario.network.sc, "timestamp").trace_from_links(ca, sc)
+    controller = scenario.with_backend("daqp").controller()
+    if summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], timestamped.applied):
+        np.testing.assert_array_equal(data["delay_applied"], timestamped.applied)
+        np.testing.assert_array_equal(data["delay_ca"], ca)
+        np.testing.assert_array_equal(data["delay_sc"], sc)
+        reference = scenario.with_backend("daqp").simulate(controller, trace=timestamped, delay_free_reference=False)
+        np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-9)
+    assert np.all(np.abs(data["u"]) <= 40 + 1e-9)  # the limits of the constrained example

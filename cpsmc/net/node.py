@@ -399,6 +399,9 @@ def _warm_up(scenario: Any) -> None:
     x = np.array(scenario.x0, dtype=float)
     advance(model.plant, scenario.true_plant or model.plant, x, np.zeros(model.m))
     controller.law.sequence(x)
+    planner = controller.planner()
+    if planner is not None:  # the first solve imports and sets up the solver's checks
+        planner.plan(x, None, np.zeros(model.m))
 
 
 ROLES = {"plant": run_plant, "controller": run_controller, "actuator": run_actuator, "relay": run_relay}
