@@ -265,10 +265,11 @@ def test_per_link_traces_and_a_qp_backend(tmp_path):
     assert summary["mode"] == "per-link traces" and summary["complete"]
     timestamped = Network(scenario.network.ca, scenario.network.sc, "timestamp").trace_from_links(ca, sc)
     controller = scenario.with_backend("daqp").controller()
-    if summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], timestamped.applied):
-        np.testing.assert_array_equal(data["delay_applied"], timestamped.applied)
+    if summary["deadline_misses"] == 0:  # every packet on time: the receivers saw the traces
         np.testing.assert_array_equal(data["delay_ca"], ca)
         np.testing.assert_array_equal(data["delay_sc"], sc)
+    if summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], timestamped.applied):
+        np.testing.assert_array_equal(data["delay_applied"], timestamped.applied)
         reference = scenario.with_backend("daqp").simulate(controller, trace=timestamped, delay_free_reference=False)
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-9)
     assert np.all(np.abs(data["u"]) <= 40 + 1e-9)  # the limits of the constrained example
