@@ -236,6 +236,7 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
 
 def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
     from ..prediction import ErrorFeedback
+    from ..simulate import advance
 
     controller = scenario.controller()
     law = controller.law
@@ -258,10 +259,7 @@ def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
             held[packet.stamp] = packet.payload
             if feedback is not None and packet.stamp - 1 in held:
                 # delta(k) = x(k) - A x(k-1) - B u(k-1): packet k carries u(k-1)
-                before = held[packet.stamp - 1][:n]
-                u_prev = packet.payload[n:]
-                predicted = (np.einsum("ij,j->i", model.plant.A, before)
-                             + np.einsum("ij,j->i", model.plant.B, u_prev))
+                _, predicted = advance(model.plant, model.plant, held[packet.stamp - 1][:n], packet.payload[n:])
                 feedback.record(packet.stamp, packet.payload[:n], predicted)
             newest = max(newest, packet.stamp)
         newest_by_step.append(newest)
