@@ -138,7 +138,7 @@ def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario,
     data = np.load(tmp_path / "trajectory.npz")
     # at 4 ms per step a shared machine misses some deadlines: the run is real, the checks
     # are the replay (when no input went missing) and the links' statistics
-    assert summary["mode"] == "Markov chains" and all(n["exit"] == 0 for n in summary["nodes"].values())
+    assert summary["mode"] == "Markov chains" and all(n["exit"] == 0 for n in summary["nodes"].values()), summary["nodes"]
     if summary["replayable"]:
         replay = scenario.simulate(trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "delays.txt", dtype=int)),
                                    delay_free_reference=False)
@@ -262,7 +262,7 @@ def test_per_link_traces_and_a_qp_backend(tmp_path):
     ca, sc = scenario.network.ca.sample(120, rng), scenario.network.sc.sample(120, rng)
     summary = run_loop(scenario, tmp_path, link_delays=(ca, sc), period=0.01, backend="daqp")
     data = np.load(tmp_path / "trajectory.npz")
-    assert summary["mode"] == "per-link traces" and summary["complete"]
+    assert summary["mode"] == "per-link traces" and summary["complete"], (summary["events"], summary["nodes"])
     timestamped = Network(scenario.network.ca, scenario.network.sc, "timestamp").trace_from_links(ca, sc)
     controller = scenario.with_backend("daqp").controller()
     if summary["deadline_misses"] == 0:  # every packet on time: the receivers saw the traces

@@ -249,10 +249,13 @@ def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
     cached: tuple[int, np.ndarray | None] | None = None
     computed, sent, stale = 0, 0, 0
     newest_by_step: list[int] = []
+    early: list[Packet] = []  # states stamped after this step: the controller runs late
     for j in range(node.steps):
         if not node.timed(j, PHASES["controller"]):
             break
-        for packet in sorted(node.receive(0, n + m), key=lambda p: p.stamp):
+        arrived = early + node.receive(0, n + m)
+        early = [p for p in arrived if j < p.stamp < node.steps]
+        for packet in sorted((p for p in arrived if p.stamp <= j or p.stamp >= node.steps), key=lambda p: p.stamp):
             if packet.stamp in held or packet.stamp < 0 or packet.stamp >= node.steps:
                 stale += 1
                 continue
@@ -294,10 +297,13 @@ def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
     actuator = controller.constraints
     newest_seq, newest_seq_stamp = -1, -1
     applied, lumped, ca, selections, stale = [], [], [], [], 0
+    early: list[Packet] = []  # sequences stamped after this step: the actuator runs late
     for k in range(node.steps):
         if not node.timed(k, PHASES["actuator"]):
             break
-        for packet in sorted(node.receive(1, M * m), key=lambda p: p.seq):
+        arrived = early + node.receive(1, M * m)
+        early = [p for p in arrived if p.stamp > k]
+        for packet in sorted((p for p in arrived if p.stamp <= k), key=lambda p: p.seq):
             if packet.seq > newest_seq:
                 newest_seq, newest_seq_stamp = packet.seq, packet.stamp
             if not compensator.receive(packet.stamp, packet.payload.reshape(M, m)):
