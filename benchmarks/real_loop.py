@@ -17,26 +17,10 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from cpsmc import Network, fit_delay_chain, load_scenario, paper_scenario_path
+from cpsmc import Network, load_scenario, paper_scenario_path
 from cpsmc.channel import DelayTrace
 from cpsmc.net import run_loop
-
-
-def measured_link_trace(rows: list[dict], name: str, steps: int) -> np.ndarray:
-    """``tau(k) = k - (newest packet the relay delivered by step k)`` from packets.parquet."""
-    arrival = np.full(steps, np.iinfo(np.int64).max)
-    for row in rows:
-        if row["node"] == name and row["outcome"] == "delivered":
-            arrival[row["seq"]] = row["seq"] + row["delay_samples"]
-    order = np.argsort(arrival, kind="stable")
-    newest, best, pointer = np.empty(steps, dtype=np.int64), -1, 0
-    for k in range(steps):
-        while pointer < steps and arrival[order[pointer]] <= k:
-            best = max(best, int(order[pointer]))
-            pointer += 1
-        newest[k] = best
-    first = int(np.argmax(newest >= 0))
-    return (np.arange(steps) - newest)[first:]
+from cpsmc.net.links import fit_from_packets, measured_link_trace
 
 
 def main() -> None:
@@ -76,13 +60,15 @@ def main() -> None:
         run_loop(scenario, folder, steps=steps, seed=11, period=0.004)
         rows = pq.read_table(folder / "packets.parquet").to_pylist()
         for name, chain in (("ca", scenario.network.ca), ("sc", scenario.network.sc)):
-            trace = measured_link_trace(rows, name, steps)
-            fitted = fit_delay_chain(np.minimum(trace, chain.bound), chain.tau_max, chain.rho_max).chain
+            estimate, forbidden = fit_from_packets(measured_link_trace(rows, name, steps), chain.tau_max,
+                                                   chain.rho_max)
+            fitted = estimate.chain
             report["fit"][name] = {
                 "configured": chain.P.tolist(), "fitted": fitted.P.tolist(),
                 "stationary_configured": chain.stationary_distribution().tolist(),
                 "stationary_fitted": fitted.stationary_distribution().tolist(),
-                "tv": float(0.5 * np.abs(fitted.stationary_distribution() - chain.stationary_distribution()).sum())}
+                "tv": float(0.5 * np.abs(fitted.stationary_distribution() - chain.stationary_distribution()).sum()),
+                "forbidden_transitions": forbidden}
             print(name, report["fit"][name]["tv"], flush=True)
     (out / "results.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
     lines = ["# The real loop on this machine", "", "`python benchmarks/real_loop.py`", "",

@@ -13,10 +13,16 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cpsmc import DelayChain, fit_delay_chain, load_scenario, paper_scenario_path
+from cpsmc import DelayChain, load_scenario, paper_scenario_path
 from cpsmc.channel import DelayTrace, logic_zoh
 from cpsmc.net import Faults, LoopError, decode, encode, plan_from_link, plans_from_lumped, run_loop
-from cpsmc.net.links import GilbertElliott, ParametricLink, ParametricSampler
+from cpsmc.net.links import (
+    GilbertElliott,
+    ParametricLink,
+    ParametricSampler,
+    fit_from_packets,
+    measured_link_trace,
+)
 from cpsmc.net.packet import HEADER
 
 KEY = bytes(range(32))
@@ -145,23 +151,21 @@ def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario,
         np.testing.assert_allclose(data["x"], replay.x, rtol=0, atol=1e-9)
     rows = pq.read_table(tmp_path / "packets.parquet").to_pylist()
     for name, chain in (("ca", scenario.network.ca), ("sc", scenario.network.sc)):
-        arrival = np.full(steps, steps + 10)
-        for row in rows:
-            if row["node"] == name and row["outcome"] == "delivered":
-                arrival[row["seq"]] = row["seq"] + row["delay_samples"]
-        best, newest = -1, np.empty(steps, dtype=int)  # newest packet delivered by step k
-        order = np.argsort(arrival)
-        pointer = 0
-        for k in range(steps):
-            while pointer < steps and arrival[order[pointer]] <= k:
-                best = max(best, order[pointer])
-                pointer += 1
-            newest[k] = best
-        assert newest.min() >= 0
-        tau = np.arange(steps) - newest
-        fitted = fit_delay_chain(np.clip(tau, 0, chain.bound), chain.tau_max, chain.rho_max, pseudocount=0.0).chain
-        distance = 0.5 * np.abs(fitted.stationary_distribution() - chain.stationary_distribution()).sum()
+        trace = measured_link_trace(rows, name, steps)
+        assert trace.size >= steps - 5
+        estimate, forbidden = fit_from_packets(trace, chain.tau_max, chain.rho_max)
+        # a relay late by a whole period shows a transition the chain forbids: rare, and
+        # only where the summary counted late deliveries
+        assert forbidden <= 0.002 * steps and (forbidden == 0 or summary["deadline_misses_per_node"][name] > 0)
+        distance = 0.5 * np.abs(estimate.chain.stationary_distribution() - chain.stationary_distribution()).sum()
         assert distance <= 0.02, (name, distance)
+
+
+def test_the_fit_from_packets_skips_what_the_model_forbids():
+    trace = np.array([0, 1, 2, 3, 3, 0, 1, 0, 0, 1, 2, 0])  # 3 -> 3: a late packet, not a chain move
+    estimate, forbidden = fit_from_packets(trace, 2, 2)
+    assert forbidden == 1 and estimate.counts.sum() == trace.size - 2
+    assert estimate.counts[3, 3] == 0 and estimate.counts[0, 1] == 3 and estimate.counts[3, 0] == 1
 
 
 def test_parametric_links_lose_packets_in_gilbert_elliott_bursts(scenario, tmp_path):

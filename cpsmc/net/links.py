@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from ..channel import check_lumped_trace
+from ..channel import ChainEstimate, DelayChain, allowed_transitions, check_lumped_trace, fit_delay_chain
 from ..errors import ProblemError
 
-__all__ = ["plan_from_link", "plans_from_lumped", "ParametricLink", "GilbertElliott"]
+__all__ = ["plan_from_link", "plans_from_lumped", "ParametricLink", "GilbertElliott", "measured_link_trace",
+           "fit_from_packets"]
 
 
 def plan_from_link(tau: np.ndarray, name: str = "link delays") -> np.ndarray:
@@ -117,3 +118,53 @@ class ParametricSampler:
         if lost:
             return None
         return max(0.0, self.link.delay + self.link.jitter * (2.0 * self.rng.random() - 1.0))
+
+
+def measured_link_trace(rows: list[dict[str, Any]], link: str, steps: int) -> np.ndarray:
+    """A link's equivalent delay as the packets realized it: ``tau(k) = k -`` the newest
+    packet the relay delivered by step ``k`` (rows of ``packets.parquet`` as dicts),
+    from the first step at which the receiver holds a packet."""
+    arrival = np.full(steps, np.iinfo(np.int64).max)
+    for row in rows:
+        if row["node"] == link and row["outcome"] == "delivered" and 0 <= row["seq"] < steps:
+            arrival[row["seq"]] = row["seq"] + row["delay_samples"]
+    order = np.argsort(arrival, kind="stable")
+    newest, best, pointer = np.empty(steps, dtype=np.int64), -1, 0
+    for k in range(steps):
+        while pointer < steps and arrival[order[pointer]] <= k:
+            best = max(best, int(order[pointer]))
+            pointer += 1
+        newest[k] = best
+    return (np.arange(steps) - newest)[int(np.argmax(newest >= 0)):]
+
+
+def fit_from_packets(trace: np.ndarray, tau_max: int, rho_max: int) -> tuple[ChainEstimate, int]:
+    """:func:`~cpsmc.channel.fit_delay_chain` on a measured trace, and the number of
+    transitions the model forbids that the trace holds.
+
+    A real network can do what the chain cannot, e.g. a relay late by a whole period
+    shows a delay beyond ``tau_max``: such transitions (and values past the bound) are
+    not counted; the fit sums the counts of the segments between them.
+    """
+    mask = allowed_transitions(tau_max, rho_max)
+    bound = tau_max + rho_max
+    values = np.asarray(trace, dtype=np.int64)
+    inside = values <= bound
+    ok = inside[:-1] & inside[1:]
+    ok[ok] = mask[values[:-1][ok], values[1:][ok]]
+    forbidden = int(np.sum(~ok))
+    counts = np.zeros(mask.shape)
+    start = 0
+    for cut in [*np.flatnonzero(~ok), values.size - 1]:
+        segment = values[start:cut + 1]
+        if segment.size >= 2 and np.all(segment <= bound):
+            counts += fit_delay_chain(segment, tau_max, rho_max).counts
+        start = cut + 1
+    totals = counts.sum(axis=1, keepdims=True)
+    P = np.where(totals > 0, counts / np.where(totals > 0, totals, 1.0), mask / mask.sum(axis=1, keepdims=True))
+    chain = DelayChain(tau_max, rho_max, P, name="fit from packets")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        stderr = np.sqrt(P * (1 - P) / totals)
+    stderr[totals[:, 0] == 0] = np.nan
+    unvisited = tuple(int(i) for i in np.flatnonzero(totals[:, 0] == 0))
+    return ChainEstimate(counts=counts, P=chain.P, standard_error=stderr, unvisited=unvisited, chain=chain), forbidden

@@ -214,7 +214,7 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
                     inputs[packet.seq] = packet.payload
                 if k - 1 in inputs or time.monotonic_ns() >= grace:
                     break
-                time.sleep(0.0001)
+                node._selector.select(min(grace - time.monotonic_ns(), 1_000_000) / 1e9)  # wake on arrival
             if time.monotonic_ns() > node.scheduled(k, PHASES["plant"] + INPUT_LATE):
                 late += 1
             u = inputs.pop(k - 1, None)
