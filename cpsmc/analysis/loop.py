@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .._validation import as_vector, positive_int
 from ..channel import Network
 from ..controller import Controller
 from ..errors import CPSMCWarning, ProblemError
@@ -214,6 +215,8 @@ def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int
     if disturbance is not None and controller.law.uses_error_feedback:
         raise ProblemError("with a disturbance, error feedback acts through E(k), which depends on which state "
                            "packets arrived; set H = 0 to analyze the disturbed loop")
+    steps = positive_int(steps, "steps", minimum=0)
+    x0 = as_vector(x0, "x0", controller.law.prediction.plant.n_states)
     loop = linearized_loop(controller, network, plant)
     n = loop.n_states
     reachable = loop.reachable(disturbed=disturbance is not None)
@@ -226,7 +229,7 @@ def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int
         rho_reachable, reachable = rho, loop.system
     # Exact from the real start, and rounding errors cannot leave the reachable subspaces
     # (on the full operator they grow like its spectral radius where that exceeds 1).
-    moments = reachable.second_moments(loop.initial_moments(np.asarray(x0, dtype=float)), steps)
+    moments = reachable.second_moments(loop.initial_moments(x0), steps)
     second = np.trace(moments[:, :n, :n], axis1=1, axis2=2)
     if rho_reachable >= 1.0:
         warnings.warn(f"the loop is not mean-square stable from its start: the second-moment operator on the "
