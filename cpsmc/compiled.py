@@ -108,18 +108,17 @@ def build(code: GeneratedCode, n: int, m: int) -> CompiledLoop:
     library = folder / f"lib{code.prefix}.so"
     if not library.exists():
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / f"{code.prefix}.h").write_text(code.header, encoding="utf-8")
-        (folder / f"{code.prefix}.c").write_text(code.source, encoding="utf-8")
-        handle, partial = tempfile.mkstemp(dir=folder, suffix=".so.partial")
-        os.close(handle)
-        try:
-            done = subprocess.run([cc, *FLAGS, "-o", partial, str(folder / f"{code.prefix}.c"), "-lm"],
+        # each build in its own scratch folder: two processes building the same code at
+        # once (campaign workers) never read each other's half-written files
+        with tempfile.TemporaryDirectory(dir=folder) as scratch:
+            work = Path(scratch)
+            (work / f"{code.prefix}.h").write_text(code.header, encoding="utf-8")
+            (work / f"{code.prefix}.c").write_text(code.source, encoding="utf-8")
+            done = subprocess.run([cc, *FLAGS, "-o", str(work / "lib.so"), str(work / f"{code.prefix}.c"), "-lm"],
                                   capture_output=True, text=True, timeout=120)
             if done.returncode != 0:
                 raise ProblemError(f"{cc} could not build the generated code:\n{done.stderr.strip()}")
-            os.replace(partial, library)
-        finally:
-            Path(partial).unlink(missing_ok=True)
+            os.replace(work / "lib.so", library)
     loaded = CompiledLoop(ctypes.CDLL(str(library)), code, n, m)
     _LOADED[digest] = loaded
     return loaded

@@ -302,7 +302,7 @@ def test_a_campaign_on_the_compiled_engine(tmp_path):
     run_campaign(parse_spec(spec), tmp_path / "numpy", report=False)
     compiled_spec = parse_spec({**spec, "campaign": {**spec["campaign"], "engine": "c"}})
     assert compiled_spec.fingerprint()["engine"] == "c"  # a resume cannot mix the engines' rows
-    run_campaign(compiled_spec, tmp_path / "c", report=False)
+    run_campaign(compiled_spec, tmp_path / "c", report=False, workers=2)  # two workers build at once
     a, b = load_table(tmp_path / "numpy"), load_table(tmp_path / "c")
     assert set(a) == set(b)
     for key in a:
