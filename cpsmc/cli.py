@@ -288,8 +288,8 @@ def _loop(args: argparse.Namespace) -> int:
     from .net import LoopInterrupted, run_loop
     from .scenario import load_scenario, tomllib
 
-    if args.delays is not None and (args.steps is not None or args.seed is not None):
-        raise CPSMCError("--delays fixes the run: it goes without --steps and --seed")
+    if args.delays is not None and args.steps is not None:
+        raise CPSMCError("--delays fixes the run's length: it goes without --steps")
     if sum(v is not None for v in (args.delays, args.link_delays, args.parametric)) > 1:
         raise CPSMCError("give one of --delays, --link-delays and --parametric")
     delays = _read_delays(args.delays) if args.delays is not None else None
@@ -416,7 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
     loop.add_argument("--parametric", metavar="FILE", help="TOML with [ca] and [sc]: delay, jitter (s), p_gb, p_bg, "
                       "loss_good, loss_bad (Gilbert-Elliott)")
     loop.add_argument("--steps", type=int, help="number of steps (default: the scenario's)")
-    loop.add_argument("--seed", type=int, help="seed of the links' Markov chains (default: the scenario's)")
+    loop.add_argument("--seed", type=int, help="seed of the links' Markov chains and the disturbance (default: the "
+                      "scenario's)")
     loop.add_argument("--period", type=float, help="wall-clock seconds per step (default: the scenario's T)")
     loop.add_argument("--backend", help="QP backend of a constrained scenario")
     loop.add_argument("--key", metavar="FILE", help="sign every datagram with HMAC-SHA256 under this key")

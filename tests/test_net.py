@@ -277,3 +277,18 @@ def test_per_link_traces_and_a_qp_backend(tmp_path):
         reference = scenario.with_backend("daqp").simulate(controller, trace=timestamped, delay_free_reference=False)
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-9)
     assert np.all(np.abs(data["u"]) <= 40 + 1e-9)  # the limits of the constrained example
+
+
+def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
+    from cpsmc import Disturbance
+
+    disturbed = scenario.with_overrides(disturbance=Disturbance("gaussian", 1e-3))
+    delays = disturbed.simulate(rng=9, delay_free_reference=False).delay_applied[:100]
+    summary = run_loop(disturbed, tmp_path, delays=delays, seed=4, period=0.01)
+    data = np.load(tmp_path / "trajectory.npz")
+    reference = disturbed.simulate(trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "delays.txt", dtype=int)),
+                                   rng=4, delay_free_reference=False)  # cpsmc simulate --delays .. --seed 4
+    assert summary["replayable"] and summary["seed"] == 4
+    np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-12)
+    undisturbed = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
+    assert np.max(np.abs(data["x"][50:] - undisturbed.x[50:])) > 1e-4  # the disturbance is there

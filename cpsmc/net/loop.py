@@ -86,8 +86,10 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
         (delay, jitter in seconds; Gilbert-Elliott ``p_gb``, ``p_bg``, ``loss_good``,
         ``loss_bad``).
     steps, seed : int, optional
-        Without a trace: the run's length (default the scenario's) and the seed of the
-        scenario's chains (default the scenario's).
+        Without a trace: the run's length (default the scenario's). The seed (default
+        the scenario's) draws the scenario's chains and then its disturbance, as
+        :func:`~cpsmc.simulate.simulate` with ``rng=seed`` does; the plant node adds
+        the disturbance.
     period : float, optional
         Wall-clock seconds per step (default the scenario's ``T``; the model keeps ``T``).
     backend : str, optional
@@ -103,8 +105,6 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
     modes = sum(x is not None for x in (delays, link_delays, parametric))
     if modes > 1:
         raise ProblemError("give one of delays, link_delays and parametric")
-    if scenario.disturbance is not None:
-        raise ProblemError("[disturbance]: the real loop has no disturbance model yet; remove the table")
     if backend is not None:
         if scenario.constraints is None:
             raise ProblemError(f"--backend {backend}: the scenario has no [constraints] table to solve against")
@@ -120,6 +120,8 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
     faults = faults or Faults()
     plans: dict[str, Any] = {}
     link_traces: dict[str, np.ndarray] = {}
+    seed = scenario.seed if seed is None else positive_int(seed, "seed", minimum=0)
+    rng = np.random.default_rng(seed)  # as simulate: the links' chains first, then the disturbance
     if delays is not None:
         trace = check_lumped_trace(delays, "--delays")
         steps = trace.size
@@ -144,13 +146,15 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
         if scenario.network is None:
             raise ProblemError("the scenario has no [channel] table; add one or give a delay trace")
         steps = scenario.steps if steps is None else positive_int(steps, "steps")
-        seed = scenario.seed if seed is None else positive_int(seed, "seed", minimum=0)
-        sampled = scenario.network.sample(steps, np.random.default_rng(seed))
+        sampled = scenario.network.sample(steps, rng)
         assert sampled.ca is not None and sampled.sc is not None
         link_traces = {"ca": sampled.ca, "sc": sampled.sc}
         plans = {name: plan_from_link(t) for name, t in link_traces.items()}
         mode = "Markov chains"
     assert steps is not None
+    disturbance = None
+    if scenario.disturbance is not None:  # drawn here, applied by the plant node
+        disturbance = scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
     if faults.kill_controller_at is not None and not 0 <= faults.kill_controller_at < steps:
         raise ProblemError(f"kill_controller_at = {faults.kill_controller_at} but the run has steps 0..{steps - 1}")
 
@@ -174,7 +178,7 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
         for signum in (signal.SIGINT, signal.SIGTERM):
             handlers[signum] = signal.signal(signum, on_signal)
     try:
-        ports = _start(processes, base, plans, parametric, seed, work, port_base)
+        ports = _start(processes, base, plans, parametric, seed, work, port_base, disturbance)
         t0 = time.monotonic_ns() + int(max(1.0, 5 * period) * 1e9)  # every node ready and asleep by then
         for process in processes.values():
             assert process.stdin is not None
@@ -219,11 +223,14 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
 
 
 def _start(processes: dict[str, subprocess.Popen[str]], base: dict[str, Any], plans: dict[str, Any],
-           parametric: dict[str, Any] | None, seed: int | None, work: Path, port_base: int | None) -> dict[str, int]:
+           parametric: dict[str, Any] | None, seed: int | None, work: Path, port_base: int | None,
+           disturbance: np.ndarray | None) -> dict[str, int]:
     """Start the five nodes and collect the ports they bound."""
     for offset, (name, role) in enumerate(NODES.items()):
         config = {**base, "name": name, "results": str(work / f"{name}.json"),
                   "port": None if port_base is None else port_base + offset}
+        if role == "plant":
+            config["disturbance"] = None if disturbance is None else disturbance.tolist()
         if role == "relay":
             config.update(link=name, plan=None if name not in plans else plans[name].tolist(),
                           parametric=None if parametric is None else parametric[name],

@@ -200,6 +200,7 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
     u_before = np.zeros(m) if scenario.u_prev0 is None else np.array(scenario.u_prev0, dtype=float)
     xs, us = [x.tolist()], []
     inputs: dict[int, np.ndarray] = {}
+    disturbance = None if node.config.get("disturbance") is None else np.asarray(node.config["disturbance"])
     late = missing = 0
     for k in range(node.steps + 1):
         if not node.timed(k, PHASES["plant"]):
@@ -221,7 +222,7 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
             if u is None:
                 missing += 1
                 u = u_before
-            x, _ = advance(model, plant, x, u)
+            x, _ = advance(model, plant, x, u, None if disturbance is None else disturbance[k - 1])
             us.append(u.tolist())
             xs.append(x.tolist())
             u_before = u
