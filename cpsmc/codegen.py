@@ -33,9 +33,6 @@ __all__ = ["GeneratedCode", "generate", "UNSUPPORTED_FEEDBACK"]
 UNSUPPORTED_FEEDBACK = ("[controller] H: the generated code has no error feedback, and with a model that differs "
                         "from the plant E(k) is not zero; set H = 0 (or use the Python engine)")
 
-#: Return codes of ``psmc_simulate`` and ``psmc_batch`` (documented in the header).
-TRACE_NEGATIVE, TRACE_BEFORE_START, TRACE_JUMP, BAD_STEPS = 1, 2, 3, 4
-
 
 @dataclass(frozen=True)
 class GeneratedCode:
