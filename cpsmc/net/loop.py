@@ -178,7 +178,11 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
         for signum in (signal.SIGINT, signal.SIGTERM):
             handlers[signum] = signal.signal(signum, on_signal)
     try:
-        ports = _start(processes, base, plans, parametric, seed, work, port_base, disturbance)
+        try:
+            ports = _start(processes, base, plans, parametric, seed, work, port_base, disturbance)
+        except BaseException:
+            shutil.rmtree(work, ignore_errors=True)  # nothing ran: leave nothing behind
+            raise
         t0 = time.monotonic_ns() + int(max(1.0, 5 * period) * 1e9)  # every node ready and asleep by then
         for process in processes.values():
             assert process.stdin is not None
