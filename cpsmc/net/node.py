@@ -42,7 +42,7 @@ LINK_OF = {"sc": 0, "ca": 1}
 LINK_NAMES = ("sc", "ca", "input")
 #: How long (periods) the plant waits for u(k-1) past its phase before it holds the last
 #: input, and past which a waited-for input counts as a deadline miss.
-INPUT_GRACE, INPUT_LATE = 0.9, 0.1
+INPUT_GRACE, INPUT_LATE = 2.0, 0.1
 
 
 class Node:
@@ -206,9 +206,9 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
         if not node.timed(k, PHASES["plant"]):
             break
         if k > 0:
-            # the input u(k-1) left the actuator at phase 0.7 of step k-1: wait for it (a late
-            # one is a deadline miss but still the input applied), hold the last one if it
-            # never comes (the actuator is gone)
+            # the input u(k-1) left the actuator at phase 0.7 of step k-1: wait for it, up to
+            # two periods (a late one is a deadline miss but still the input applied, so the
+            # run stays replayable), and hold the last one if it never comes (no actuator)
             grace = node.scheduled(k, PHASES["plant"] + INPUT_GRACE)
             while k - 1 not in inputs and node.alive():
                 for packet in node.receive(2, m):
