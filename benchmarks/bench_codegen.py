@@ -29,7 +29,7 @@ from cpsmc.batch import _loop, _sample, simulate_batch
 from cpsmc.channel import DelayTrace
 from cpsmc.codegen import generate
 from cpsmc.compiled import build, compiler
-from cpsmc.embedded import write_embedded
+from cpsmc.embedded import build_inputs, write_embedded
 from cpsmc.simulate import simulate
 
 HARNESS = r"""
@@ -180,10 +180,7 @@ def main() -> None:
         write_embedded(qp_controller, work)
         (work / "bench.c").write_text(QP_HARNESS)
         (work / "pairs.txt").write_text("\n".join(" ".join(repr(float(v)) for v in [*x, *u]) for x, u in pairs))
-        sources = [str(p) for p in sorted((work / "osqp" / "src").glob("*.c"))]
-        sources += [str(work / "osqp" / "psmcqp_workspace.c"), str(work / "psmc.c"), str(work / "psmc_qp.c")]
-        includes = [f"-I{work / 'osqp'}", f"-I{work / 'osqp' / 'inc' / 'public'}",
-                    f"-I{work / 'osqp' / 'inc' / 'private'}", f"-I{work}"]
+        sources, includes = build_inputs(work)
         subprocess.run([cc, "-O2", *includes, "-o", str(work / "qpbench"), str(work / "bench.c"), *sources, "-lm"],
                        check=True)
         done = subprocess.run([str(work / "qpbench"), str(len(pairs)), str(work / "pairs.txt"), str(args.repeats)],

@@ -45,7 +45,7 @@ from .errors import ProblemError
 from .output import atomic_write_text
 from .qp import Status
 
-__all__ = ["EMBEDDED_SETTINGS", "EmbeddedQP", "write_embedded", "build_embedded"]
+__all__ = ["EMBEDDED_SETTINGS", "EmbeddedQP", "write_embedded", "build_embedded", "build_inputs"]
 
 #: OSQP settings of the generated solver (see the module docstring).
 EMBEDDED_SETTINGS: dict[str, Any] = {
@@ -199,6 +199,17 @@ def write_embedded(controller: Controller, out: Path, prefix: str = "psmc") -> l
     return written
 
 
+def build_inputs(folder: Path, prefix: str = "psmc") -> tuple[list[str], list[str]]:
+    """The C files and ``-I`` flags of what :func:`write_embedded` wrote into ``folder``
+    (link them with your program's own files, and ``-lm``)."""
+    sources = [str(p) for p in sorted((folder / "osqp" / "src").glob("*.c"))]
+    sources += [str(folder / "osqp" / f"{prefix}qp_workspace.c"), str(folder / f"{prefix}.c"),
+                str(folder / f"{prefix}_qp.c")]
+    includes = [f"-I{folder / 'osqp'}", f"-I{folder / 'osqp' / 'inc' / 'public'}",
+                f"-I{folder / 'osqp' / 'inc' / 'private'}", f"-I{folder}"]
+    return sources, includes
+
+
 @dataclass(frozen=True, eq=False)
 class EmbeddedQP:
     """The compiled embedded step, loaded through ctypes."""
@@ -243,11 +254,7 @@ def build_embedded(controller: Controller, prefix: str = "psmc") -> EmbeddedQP:
         with tempfile.TemporaryDirectory(dir=cache_dir()) as scratch:
             work = Path(scratch)
             write_embedded(controller, work, prefix)
-            sources = [str(p) for p in sorted((work / "osqp" / "src").glob("*.c"))]
-            sources += [str(work / "osqp" / f"{prefix}qp_workspace.c"), str(work / f"{prefix}.c"),
-                        str(work / f"{prefix}_qp.c")]
-            includes = [f"-I{work / 'osqp'}", f"-I{work / 'osqp' / 'inc' / 'public'}",
-                        f"-I{work / 'osqp' / 'inc' / 'private'}", f"-I{work}"]
+            sources, includes = build_inputs(work, prefix)
             partial = work / "lib.so"
             done = subprocess.run([cc, "-O2", "-fPIC", "-shared", *includes, "-o", str(partial), *sources, "-lm"],
                                   capture_output=True, text=True, timeout=300)

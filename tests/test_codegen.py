@@ -259,12 +259,11 @@ def test_the_embedded_qp_matches_daqp(scenario_file):
 
 def test_the_embedded_glue_is_strict_c99(tmp_path):
     from cpsmc import load_scenario, paper_scenario_path
-    from cpsmc.embedded import write_embedded
+    from cpsmc.embedded import build_inputs, write_embedded
 
     controller = load_scenario(paper_scenario_path(constrained=True)).controller()
     write_embedded(controller, tmp_path, prefix="ctl")
-    includes = [f"-I{tmp_path / 'osqp'}", f"-I{tmp_path / 'osqp' / 'inc' / 'public'}",
-                f"-I{tmp_path / 'osqp' / 'inc' / 'private'}", f"-I{tmp_path}"]
+    _, includes = build_inputs(tmp_path, "ctl")
     done = subprocess.run([compiler(), "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", *includes, "-c",
                            str(tmp_path / "ctl_qp.c"), "-o", str(tmp_path / "ctl_qp.o")], capture_output=True,
                           text=True)

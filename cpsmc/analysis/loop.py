@@ -33,7 +33,7 @@ from ..errors import CPSMCWarning, ProblemError
 from ..plant import Disturbance, Plant
 from .mjls import MarkovJumpSystem, reachable_subspaces
 
-__all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze"]
+__all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze", "layer_scale"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -248,6 +248,13 @@ def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int
         stationary = reachable.stationary(W, pi).sum(axis=0)[:n, :n]
     return MeanSquareAnalysis(second, rho, bool(rho < 1.0), len(loop.modes), loop.history, decay, stationary,
                               rho_reachable, bool(rho_reachable < 1.0))
+
+
+def layer_scale(law: Any, x0: np.ndarray, depth: float) -> float:
+    """The factor that puts ``x0`` at ``||C x0||_inf = depth eta``, inside the boundary
+    layer where the real loop and the linearized one agree to about ``depth``."""
+    s0 = float(np.max(np.abs(law.prediction.C @ x0)))
+    return depth * law.reaching.eta / s0 if s0 > 0 else 1.0
 
 
 def _stationary_distribution(P: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from ..errors import ProblemError
 from ..output import versions, write_json
 from ..plotting import check_format, plot_second_moment
 from ..scenario import Scenario
-from .loop import analyze
+from .loop import analyze, layer_scale
 
 __all__ = ["write_analysis"]
 
@@ -34,8 +34,7 @@ def write_analysis(scenario: Scenario, out: Path, kind: str | None = None, steps
     result = analyze(controller, scenario.network, scenario.x0, steps, plant=scenario.true_plant,
                      disturbance=scenario.disturbance)
     law = controller.law
-    s0 = float(np.max(np.abs(law.prediction.C @ scenario.x0)))
-    scale = 1e-3 * law.reaching.eta / s0 if s0 > 0 else 1.0
+    scale = layer_scale(law, scenario.x0, 1e-3)
     batch = simulate_batch(controller, scenario.x0 * scale, seeds=np.random.SeedSequence(seed).spawn(runs),
                            network=scenario.network, steps=steps, plant=scenario.true_plant,
                            delay_free_reference=False, metrics=False)

@@ -32,7 +32,7 @@ from ..prediction import PredictionModel
 from ..reaching import make_reaching_law
 from ..scenario import Scenario
 from ..simulate import simulate
-from .loop import analyze
+from .loop import analyze, layer_scale
 
 __all__ = ["mismatched_plant", "stability_map", "write_stability_study"]
 
@@ -104,8 +104,7 @@ def monte_carlo_growth(controller: Controller, network: Network, plant: Plant, x
     loop started deep inside the boundary layer, with its 95% interval (normal on the
     mean). Rare long delays dominate the second moment, so the estimate is low-biased
     where the loop is unstable: it shows the trend, not the boundary."""
-    s0 = float(np.max(np.abs(controller.law.prediction.C @ x0)))
-    scale = 1e-6 * controller.law.reaching.eta / s0 if s0 > 0 else 1.0
+    scale = layer_scale(controller.law, x0, 1e-6)
     with np.errstate(over="ignore", invalid="ignore"):
         batch = simulate_batch(controller, x0 * scale, seeds=np.random.SeedSequence(seed).spawn(runs),
                                network=network, steps=steps, plant=plant, delay_free_reference=False, metrics=False)

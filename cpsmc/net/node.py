@@ -346,14 +346,7 @@ def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
         if queue and timeout < 0.002:  # epoll rounds its timeout up to whole ms: sleep the rest exactly
             time.sleep(max(0.0, timeout))
         elif selector.select(min(timeout - 0.0015, 0.05) if queue else 0.05):
-            while True:
-                try:
-                    data = node.sock.recv(65536)
-                except (BlockingIOError, OSError):
-                    break
-                packet = node.check(decode(data, node.key), link, None)
-                if packet is None:
-                    continue
+            for packet in node.receive(link, None):
                 row = {"link": link_name, "seq": packet.seq, "stamp": packet.stamp, "sent_ns": packet.sent_ns,
                        "delivered_ns": None, "delay_samples": None, "outcome": "dropped"}
                 records.append(row)
@@ -368,7 +361,7 @@ def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
                     if delay is None:
                         continue
                     when = packet.sent_ns + int(delay * 1e9)
-                heapq.heappush(queue, (when, len(records) - 1, data))
+                heapq.heappush(queue, (when, len(records) - 1, packet.raw))
         now = time.monotonic_ns()
         while queue and queue[0][0] <= now:
             when, index, data = heapq.heappop(queue)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -56,6 +56,7 @@ class Packet:
     stamp: int
     sent_ns: int
     payload: np.ndarray
+    raw: bytes = field(default=b"", repr=False)  #: the datagram as received (a relay forwards it unchanged)
 
 
 def encode(link: int, seq: int, stamp: int, sent_ns: int, payload: np.ndarray, key: bytes | None = None) -> bytes:
@@ -97,4 +98,4 @@ def decode(data: bytes, key: bytes | None = None) -> Packet | str:
     payload = np.frombuffer(data, dtype="<f8", count=count, offset=HEADER.size).astype(float)
     if not np.all(np.isfinite(payload)):
         return "not_finite"
-    return Packet(int(link), int(seq), int(stamp), int(sent_ns), payload)
+    return Packet(int(link), int(seq), int(stamp), int(sent_ns), payload, bytes(data))
