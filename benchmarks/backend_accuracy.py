@@ -3,7 +3,7 @@
 For each backend: the largest ``|U - U_cf|`` against the closed form on problems with no
 active limit (no limits, and limits at 1e4), the largest ``|U - U_ref|`` against the
 stored active-set reference (``tests/reference/qp_reference.npz``), the largest KKT
-residual computed by cpsmc, and the tolerances of ``cpsmc.backends.TOLERANCES``. Run
+residual computed by cpsmc, and the tolerances of ``cpsmc.qp.backends.TOLERANCES``. Run
 from the repository root:
 
     python benchmarks/backend_accuracy.py
@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 import cpsmc
-from cpsmc.backends import tolerance
-from cpsmc.constrained import ConstrainedLaw, SolverConfig
-from cpsmc.probe import installed_backends
-from cpsmc.qp import InputConstraints
+from cpsmc.qp.backends import tolerance
+from cpsmc.qp.constrained import ConstrainedLaw, SolverConfig
+from cpsmc.qp.probe import installed_backends
+from cpsmc.qp.problem import InputConstraints
 
 REFERENCE = Path(__file__).parents[1] / "tests" / "reference" / "qp_reference.npz"
 

@@ -33,8 +33,8 @@ from cpsmc import (
     paper_scenario_path,
 )
 from cpsmc.analysis import MarkovJumpSystem, analyze, linearized_loop
-from cpsmc.campaign import lossy_link
 from cpsmc.errors import CPSMCWarning
+from cpsmc.network import lossy_link
 
 
 def measure(controller, network, x0, repeats):
@@ -72,7 +72,7 @@ def main() -> None:
     for bound in (1, 2, 3, 4):
         link = DelayChain(bound, bound, lossy_link(bound, bound, 0.6))
         cases.append((f"lossy links, tau_max = rho_max = {bound}", psmc, Network(link, link), scenario.x0))
-    from cpsmc.bench import _large_plant
+    from cpsmc.studies.bench import _large_plant
 
     plant, x0 = _large_plant()  # the solver benchmark's 12-state, 4-input plant
     surface: SlidingSurface = design_surface(plant, np.linspace(0.5, 0.8, plant.n_states - plant.n_inputs))

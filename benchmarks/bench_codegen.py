@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 
 from cpsmc import load_scenario, paper_scenario_path
-from cpsmc.batch import _loop, _sample, simulate_batch
-from cpsmc.channel import DelayTrace
-from cpsmc.codegen import generate
-from cpsmc.compiled import build, compiler
-from cpsmc.embedded import build_inputs, write_embedded
-from cpsmc.simulate import simulate
+from cpsmc.codegen.c_loop import generate
+from cpsmc.codegen.compiled import build, compiler
+from cpsmc.codegen.embedded import build_inputs, write_embedded
+from cpsmc.network.channel import DelayTrace
+from cpsmc.sim.batch import _loop, _sample, simulate_batch
+from cpsmc.sim.simulate import simulate
 
 HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L

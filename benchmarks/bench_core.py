@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import cpsmc
-from cpsmc.output import versions
+from cpsmc.io.output import versions
 
 
 def timings(function, repeats: int, inner: int = 1) -> np.ndarray:
@@ -50,10 +50,10 @@ def main() -> None:
         "baseline: K @ v (numpy matvec, 18x24)": (lambda: gain @ vector, args.repeats, 100),
         "law.sequence(x): reference (15) + law (23)": (lambda: law.sequence(x0), args.repeats, 20),
         "simulate 300 steps, PSMC, no delay-free rerun": (
-            lambda: cpsmc.simulate(controllers["PSMC"], x0, trace=trace, delay_free_reference=False),
+            lambda: cpsmc.sim.simulate(controllers["PSMC"], x0, trace=trace, delay_free_reference=False),
             max(20, args.repeats // 100), 1),
         "simulate 300 steps, PSMC + #1 + #2 (with delay-free reruns)": (
-            lambda: [cpsmc.simulate(c, x0, trace=trace) for c in controllers.values()],
+            lambda: [cpsmc.sim.simulate(c, x0, trace=trace) for c in controllers.values()],
             max(10, args.repeats // 200), 1),
     }
     rows = []

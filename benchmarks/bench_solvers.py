@@ -8,7 +8,7 @@ Run from the repository root (the full run takes several minutes):
 
 import sys
 
-from cpsmc.cli import main
+from cpsmc.cli.main import main
 
 if __name__ == "__main__":
     sys.exit(main(["bench", "solvers", *sys.argv[1:]]))

@@ -15,9 +15,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cpsmc import BackendNotFound, Plant, SlidingSurface  # noqa: E402
-from cpsmc.backends import tolerance  # noqa: E402
-from cpsmc.constrained import ConstrainedLaw, SolverConfig  # noqa: E402
-from cpsmc.constraints import ConstraintSet  # noqa: E402
+from cpsmc.qp.backends import tolerance  # noqa: E402
+from cpsmc.qp.constrained import ConstrainedLaw, SolverConfig  # noqa: E402
+from cpsmc.qp.constraints import ConstraintSet  # noqa: E402
 from tests.conftest import A, B, C, make_law  # noqa: E402
 from tests.reference import constraint_problems  # noqa: E402
 from tests.test_constraint_layer import LIMITS, PROBLEMS, SOLVERS, STATES, U_PREV, M, N  # noqa: E402

@@ -18,9 +18,9 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from cpsmc import Network, load_scenario, paper_scenario_path
-from cpsmc.channel import DelayTrace
 from cpsmc.net import run_loop
 from cpsmc.net.links import fit_from_packets, measured_link_trace
+from cpsmc.network.channel import DelayTrace
 
 
 def main() -> None:

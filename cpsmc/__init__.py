@@ -7,15 +7,45 @@ chattering-free vector reaching law (12)-(15), the closed-form PSMC law (23) tha
 a whole predicted input sequence, and the logic-ZOH compensator (24)-(27).
 
 The names below are the public API; heavy optional packages (matplotlib,
-python-control) are imported only by the functions that need them.
+python-control, the QP solvers, CasADi) are imported only by the functions that need
+them. The subpackages are layered (docs/architecture.md): :mod:`cpsmc.model` and
+:mod:`cpsmc.network` at the bottom, then :mod:`cpsmc.qp`, :mod:`cpsmc.control`,
+:mod:`cpsmc.codegen`, :mod:`cpsmc.sim`, :mod:`cpsmc.io`, :mod:`cpsmc.net` and
+:mod:`cpsmc.analysis`, :mod:`cpsmc.studies` and :mod:`cpsmc.cli` at the top.
 """
 
 from __future__ import annotations
 
 from importlib import metadata as _metadata
 
-from .batch import BatchResult, simulate_batch
-from .channel import (
+from .control import PAPER_CONTROLLERS, Compensator, Controller, Selection, paper_controllers
+from .errors import (
+    BackendNotFound,
+    ChannelError,
+    CPSMCError,
+    CPSMCWarning,
+    ProblemError,
+    ScenarioError,
+    TraceError,
+)
+from .io import Scenario, load_scenario, paper_scenario_path, parse_scenario
+from .model import (
+    ChatteringFreeReachingLaw,
+    ClassicReachingLaw,
+    Disturbance,
+    NonlinearPlant,
+    Plant,
+    PredictionModel,
+    PSMCLaw,
+    ReachingLaw,
+    SlidingSurface,
+    design_surface,
+    make_reaching_law,
+    reaching_step_bound,
+    sliding_dynamics,
+    weight_matrix,
+)
+from .network import (
     ChainEstimate,
     DelayChain,
     DelayTrace,
@@ -26,35 +56,18 @@ from .channel import (
     fit_delay_chain,
     logic_zoh,
 )
-from .compensator import Compensator, Selection
-from .constrained import ConstrainedLaw, SolverConfig
-from .constraints import ConstraintSet, LinearConstraint, OutputBox, StateBox
-from .controller import PAPER_CONTROLLERS, Controller, paper_controllers
-from .errors import (
-    BackendNotFound,
-    ChannelError,
-    CPSMCError,
-    CPSMCWarning,
-    ProblemError,
-    ScenarioError,
-    TraceError,
+from .qp import (
+    ConstrainedLaw,
+    ConstraintSet,
+    InputConstraints,
+    LinearConstraint,
+    OutputBox,
+    QPResult,
+    SolverConfig,
+    StateBox,
+    Status,
 )
-from .law import PSMCLaw
-from .metrics import Metrics
-from .nonlinear import NonlinearPlant
-from .plant import Disturbance, Plant
-from .prediction import PredictionModel, weight_matrix
-from .qp import InputConstraints, QPResult, Status
-from .reaching import (
-    ChatteringFreeReachingLaw,
-    ClassicReachingLaw,
-    ReachingLaw,
-    make_reaching_law,
-    reaching_step_bound,
-)
-from .scenario import Scenario, load_scenario, paper_scenario_path, parse_scenario
-from .simulate import SimulationResult, simulate
-from .sliding import SlidingSurface, design_surface, sliding_dynamics
+from .sim import BatchResult, Metrics, SimulationResult, simulate, simulate_batch
 
 try:
     __version__ = _metadata.version("cpsmc")

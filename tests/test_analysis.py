@@ -9,9 +9,9 @@ import pytest
 
 from cpsmc import DelayChain, Network, Plant, ProblemError, paper_controllers
 from cpsmc.analysis import MarkovJumpSystem, analyze, linearized_loop, reachable_subspaces
-from cpsmc.batch import simulate_batch
-from cpsmc.campaign import lossy_link
 from cpsmc.errors import CPSMCWarning
+from cpsmc.network import lossy_link
+from cpsmc.sim.batch import simulate_batch
 
 from .conftest import X0, A, B, make_law
 
@@ -165,7 +165,7 @@ def test_cpsmc_analyze_writes_the_analysis_and_its_figure(tmp_path, capsys):
     import json
 
     from cpsmc import paper_scenario_path
-    from cpsmc.cli import main
+    from cpsmc.cli.main import main
 
     out = tmp_path / "an"
     assert main(["analyze", str(paper_scenario_path()), "--controller", "hold", "--steps", "30", "--runs", "50",
@@ -205,7 +205,7 @@ def test_the_stability_map_and_the_invariance_sweep(tmp_path):
 
 def test_cpsmc_stability_map_rejects_a_bad_grid(tmp_path, capsys):
     from cpsmc import paper_scenario_path
-    from cpsmc.cli import main
+    from cpsmc.cli.main import main
 
     assert main(["stability-map", str(paper_scenario_path()), "--mismatch", "0:a:3", "--out", str(tmp_path)]) == 2
     assert "--mismatch = '0:a:3': give start:stop:count" in capsys.readouterr().err

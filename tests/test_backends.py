@@ -1,4 +1,4 @@
-"""Every QP backend on the same problems, with one tolerance table (cpsmc.backends.TOLERANCES)."""
+"""Every QP backend on the same problems, with one tolerance table (cpsmc.qp.backends.TOLERANCES)."""
 
 from pathlib import Path
 
@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from cpsmc import BackendNotFound, ProblemError
-from cpsmc.backends import make_backend, parse_backend, tolerance
-from cpsmc.backends.base import KEYWORDS, status_from_text
-from cpsmc.backends.casadi_ import PLUGINS, UNIFIED_STATUS
-from cpsmc.constrained import ConstrainedLaw, SolverConfig
-from cpsmc.probe import installed_backends
-from cpsmc.qp import InputConstraints, SequenceQP, Status
+from cpsmc.qp.backends import make_backend, parse_backend, tolerance
+from cpsmc.qp.backends.base import KEYWORDS, status_from_text
+from cpsmc.qp.backends.casadi_ import PLUGINS, UNIFIED_STATUS
+from cpsmc.qp.constrained import ConstrainedLaw, SolverConfig
+from cpsmc.qp.probe import installed_backends
+from cpsmc.qp.problem import InputConstraints, SequenceQP, Status
 
 from .conftest import X0
 
@@ -152,7 +152,7 @@ def test_cpsmc_backends_lists_every_installed_solver():
 
 def test_osqp_table_covers_every_osqp_status():
     osqp = pytest.importorskip("osqp", reason="osqp is an optional dependency")
-    from cpsmc.backends.osqp_ import STATUS_MAP
+    from cpsmc.qp.backends.osqp_ import STATUS_MAP
 
     expected = {
         "OSQP_SOLVED": Status.SOLVED, "OSQP_SOLVED_INACCURATE": Status.INACCURATE,
@@ -166,7 +166,7 @@ def test_osqp_table_covers_every_osqp_status():
 
 
 def test_daqp_table():
-    from cpsmc.backends.daqp_ import STATUS_MAP
+    from cpsmc.qp.backends.daqp_ import STATUS_MAP
 
     assert STATUS_MAP == {2: Status.SOLVED, 1: Status.SOLVED, -1: Status.INFEASIBLE, -2: Status.ERROR,
                           -3: Status.ERROR, -4: Status.MAX_ITER, -5: Status.ERROR, -6: Status.ERROR,
@@ -196,7 +196,7 @@ def test_status_words(text, status):
 def test_qpsolvers_status_from_extras():
     from types import SimpleNamespace
 
-    from cpsmc.backends.qpsolvers_ import status_from_extras
+    from cpsmc.qp.backends.qpsolvers_ import status_from_extras
 
     assert status_from_extras(True, {"info": SimpleNamespace(status_val=1, status="solved")})[0] is Status.SOLVED
     assert status_from_extras(True, {"info": SimpleNamespace(status_val=7)})[0] is Status.MAX_ITER

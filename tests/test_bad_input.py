@@ -19,7 +19,7 @@ from cpsmc import (
     make_reaching_law,
     paper_scenario_path,
 )
-from cpsmc.cli import main
+from cpsmc.cli.main import main
 
 PAPER = paper_scenario_path().read_text()
 
@@ -28,7 +28,7 @@ def scenario_text(constrained=False, **edits):
     """The shipped scenario with ``table__key = value`` edits, as TOML text."""
     import tomllib
 
-    from cpsmc.scenario import to_toml
+    from cpsmc.io.scenario import to_toml
 
     data = tomllib.loads(paper_scenario_path(constrained=constrained).read_text())
     for path, value in edits.items():
@@ -184,11 +184,11 @@ def test_malformed_dask_addresses(tmp_path, capsys):
 
 
 def test_out_naming_a_file_is_refused_before_work(tmp_path, capsys, monkeypatch):
-    import cpsmc.scenario
+    import cpsmc.io.scenario
 
     file = tmp_path / "taken"
     file.write_text("mine")
-    monkeypatch.setattr(cpsmc.scenario, "simulate", lambda *a, **k: pytest.fail("simulated anyway"))
+    monkeypatch.setattr(cpsmc.io.scenario, "simulate", lambda *a, **k: pytest.fail("simulated anyway"))
     for args in (["simulate", str(paper_scenario_path())], ["reproduce"], ["bench", "solvers", "--quick"]):
         assert main([*args, "--out", str(file)]) == 2
         assert f"--out {file} is an existing file" in capsys.readouterr().err

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from cpsmc import Disturbance, Network, Plant, ProblemError, paper_controllers, simulate
-from cpsmc.batch import sample_chain_batch, simulate_batch
-from cpsmc.qp import InputConstraints
+from cpsmc.qp.problem import InputConstraints
+from cpsmc.sim.batch import sample_chain_batch, simulate_batch
 
 from .conftest import X0, A, B, make_law
 

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from cpsmc.bench import render_markdown, run_solver_benchmark, shifted_geometric_mean
-from cpsmc.cli import main
+from cpsmc.cli.main import main
+from cpsmc.studies.bench import render_markdown, run_solver_benchmark, shifted_geometric_mean
 
 
 def test_shifted_geometric_mean():

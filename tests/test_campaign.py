@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from cpsmc import load_scenario, simulate
-from cpsmc.campaign import CampaignError, load_spec, load_table, lossy_link, parse_spec, run_campaign
-from cpsmc.campaign_report import aggregate, wilson_interval
-from cpsmc.channel import DelayChain
-from cpsmc.cli import main
+from cpsmc.cli.main import main
+from cpsmc.network import lossy_link
+from cpsmc.network.channel import DelayChain
 from cpsmc.studies import STUDIES, study_path
+from cpsmc.studies.campaign.report import aggregate, wilson_interval
+from cpsmc.studies.campaign.spec import CampaignError, load_spec, load_table, parse_spec, run_campaign
 
 SMALL = {
     "campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cpsmc.campaign import CampaignError, _Progress, load_table, parse_spec, run_campaign
 from cpsmc.errors import CPSMCWarning
+from cpsmc.studies.campaign.spec import CampaignError, _Progress, load_table, parse_spec, run_campaign
 
 SPEC = {
     "campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],
@@ -178,7 +178,7 @@ def test_two_campaigns_never_write_one_folder(tmp_path):
 def test_progress_rate_counts_only_this_session(monkeypatch):
     import io
 
-    import cpsmc.campaign as campaign
+    import cpsmc.studies.campaign.spec as campaign
 
     clock = iter([100.0, 102.0])
     monkeypatch.setattr(campaign.time, "perf_counter", lambda: next(clock))
@@ -205,7 +205,7 @@ def test_pole_design_runs_once_per_point(tmp_path, monkeypatch):
     import tomllib
 
     from cpsmc import paper_scenario_path
-    from cpsmc import scenario as scenario_module
+    from cpsmc.io import scenario as scenario_module
 
     data = tomllib.loads(paper_scenario_path().read_text())
     data["surface"] = {"poles": [0.5]}
@@ -292,7 +292,7 @@ def long_reference(tmp_path_factory):
         pytest.skip("the process checks read /proc")
     folder = tmp_path_factory.mktemp("long")
     (folder / "long.toml").write_text(LONG)
-    from cpsmc.campaign import load_spec
+    from cpsmc.studies.campaign.spec import load_spec
 
     run_campaign(load_spec(folder / "long.toml"), folder / "out", report=False)
     return load_table(folder / "out")

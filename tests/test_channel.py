@@ -13,7 +13,7 @@ from cpsmc import (
     fit_delay_chain,
     logic_zoh,
 )
-from cpsmc.channel import check_lumped_trace
+from cpsmc.network.channel import check_lumped_trace
 
 from .conftest import DELTA, PI
 

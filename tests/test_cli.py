@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cpsmc import paper_scenario_path
-from cpsmc.cli import main
+from cpsmc.cli.main import main
 
 SMALL = """
 [plant]

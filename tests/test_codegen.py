@@ -21,14 +21,14 @@ from cpsmc import (
     make_reaching_law,
     paper_controllers,
 )
-from cpsmc.batch import simulate_batch
-from cpsmc.channel import DelayTrace
-from cpsmc.codegen import generate
-from cpsmc.compensator import Compensator, Selection
-from cpsmc.compiled import build, compiler
+from cpsmc.codegen.c_loop import generate
+from cpsmc.codegen.compiled import build, compiler
+from cpsmc.control.compensator import Compensator, Selection
 from cpsmc.errors import BackendNotFound, ProblemError
-from cpsmc.qp import InputConstraints
-from cpsmc.simulate import simulate
+from cpsmc.network.channel import DelayTrace
+from cpsmc.qp.problem import InputConstraints
+from cpsmc.sim.batch import simulate_batch
+from cpsmc.sim.simulate import simulate
 
 from .conftest import DELTA, PI, X0, A, B, make_law
 
@@ -232,8 +232,8 @@ def test_the_embedded_qp_matches_daqp(scenario_file):
     """OSQP's generated solver with cpsmc's glue, on the states and previous inputs of a
     DAQP run of the constrained example (and with the hard state bound x3 <= 4)."""
     from cpsmc import load_scenario, paper_scenario_path
-    from cpsmc.embedded import build_embedded
-    from cpsmc.qp import Status
+    from cpsmc.codegen.embedded import build_embedded
+    from cpsmc.qp.problem import Status
     from cpsmc.studies import study_path
 
     path = (paper_scenario_path(constrained=True) if scenario_file == "paper-constrained"
@@ -259,7 +259,7 @@ def test_the_embedded_qp_matches_daqp(scenario_file):
 
 def test_the_embedded_glue_is_strict_c99(tmp_path):
     from cpsmc import load_scenario, paper_scenario_path
-    from cpsmc.embedded import build_inputs, write_embedded
+    from cpsmc.codegen.embedded import build_inputs, write_embedded
 
     controller = load_scenario(paper_scenario_path(constrained=True)).controller()
     write_embedded(controller, tmp_path, prefix="ctl")
@@ -275,7 +275,7 @@ def test_the_embedded_glue_is_strict_c99(tmp_path):
 
 def test_cpsmc_codegen_writes_the_code_and_names_what_it_refuses(tmp_path, capsys):
     from cpsmc import paper_scenario_path
-    from cpsmc.cli import main
+    from cpsmc.cli.main import main
 
     assert main(["codegen", str(paper_scenario_path()), "--out", str(tmp_path / "c"), "--prefix", "plant1"]) == 0
     assert {p.name for p in (tmp_path / "c").iterdir()} == {"plant1.h", "plant1.c", "README.md"}
@@ -288,7 +288,7 @@ def test_cpsmc_codegen_writes_the_code_and_names_what_it_refuses(tmp_path, capsy
 
 
 def test_a_campaign_on_the_compiled_engine(tmp_path):
-    from cpsmc.campaign import CampaignError, load_table, parse_spec, run_campaign
+    from cpsmc.studies.campaign.spec import CampaignError, load_table, parse_spec, run_campaign
 
     spec = {"campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],
                          "steps": 60},

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from cpsmc import Controller, DelayTrace, paper_controllers, simulate
-from cpsmc.constrained import SolverConfig
-from cpsmc.qp import InputConstraints, Status
+from cpsmc.qp.constrained import SolverConfig
+from cpsmc.qp.problem import InputConstraints, Status
 
 from .conftest import X0
 

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from cpsmc import BackendNotFound, ProblemError
-from cpsmc.backends import tolerance
-from cpsmc.backends.casadi_ import PLUGINS
-from cpsmc.constrained import ConstrainedLaw, SolverConfig
-from cpsmc.constraints import ConstraintSet, LinearConstraint, OutputBox, StateBox
-from cpsmc.qp import Status
+from cpsmc.qp.backends import tolerance
+from cpsmc.qp.backends.casadi_ import PLUGINS
+from cpsmc.qp.constrained import ConstrainedLaw, SolverConfig
+from cpsmc.qp.constraints import ConstraintSet, LinearConstraint, OutputBox, StateBox
+from cpsmc.qp.problem import Status
 
 from .conftest import X0, A, B
 from .reference import constraint_problems

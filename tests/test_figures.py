@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from cpsmc.campaign_report import series_label
-from cpsmc.cli import main
-from cpsmc.scenario import to_toml
+from cpsmc.cli.main import main
+from cpsmc.io.scenario import to_toml
+from cpsmc.studies.campaign.report import series_label
 
 CHANNEL = {"ca": {"tau_max": 1, "rho_max": 1, "P": [[0.7, 0.3, 0.0], [0.5, 0.4, 0.1], [0.6, 0.4, 0.0]]},
            "sc": {"tau_max": 1, "rho_max": 0, "P": [[0.8, 0.2], [0.7, 0.3]]}}

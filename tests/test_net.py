@@ -14,16 +14,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from cpsmc import DelayChain, load_scenario, paper_scenario_path
-from cpsmc.channel import DelayTrace, logic_zoh
 from cpsmc.net import Faults, LoopError, decode, encode, plan_from_link, plans_from_lumped, run_loop
-from cpsmc.net.links import (
-    GilbertElliott,
-    ParametricLink,
-    ParametricSampler,
-    fit_from_packets,
-    measured_link_trace,
-)
+from cpsmc.net.links import fit_from_packets, measured_link_trace
 from cpsmc.net.packet import HEADER
+from cpsmc.network.channel import DelayTrace, logic_zoh
+from cpsmc.network.parametric import GilbertElliott, ParametricLink, ParametricSampler
 
 KEY = bytes(range(32))
 
@@ -244,7 +239,7 @@ def test_sigterm_stops_the_loop_cleanly_and_keeps_what_was_done(tmp_path):
 
 
 def test_bad_arguments_are_refused_before_any_process_starts(scenario, tmp_path):
-    from cpsmc.cli import main
+    from cpsmc.cli.main import main
 
     with pytest.raises(Exception, match="give one of delays, link_delays and parametric"):
         run_loop(scenario, tmp_path, delays=[0, 1], link_delays=([0], [0]))

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from cpsmc import DelayTrace, Plant, ProblemError, paper_controllers, simulate
-from cpsmc.batch import simulate_batch
-from cpsmc.cli import main
+from cpsmc.cli.main import main
 from cpsmc.errors import CPSMCWarning
+from cpsmc.sim.batch import simulate_batch
 
 from .conftest import X0, A, B
 
 ca = pytest.importorskip("casadi")
-from cpsmc.nonlinear import NonlinearPlant  # noqa: E402
+from cpsmc.model.nonlinear import NonlinearPlant  # noqa: E402
 
 TRACE = DelayTrace.from_lumped(np.arange(120) % 9)
 
@@ -90,7 +90,7 @@ def test_the_batch_engine_refuses_a_nonlinear_plant(law, network):
 
 
 def test_the_quadruple_tank_example(tmp_path, capsys):
-    from cpsmc.systems.quadruple_tank import equilibrium, quadruple_tank
+    from cpsmc.model.systems.quadruple_tank import equilibrium, quadruple_tank
 
     h_eq = equilibrium()
     np.testing.assert_allclose(quadruple_tank().step(h_eq, np.array([3.0, 3.0])), h_eq, atol=1e-12)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from cpsmc import load_scenario, paper_scenario_path
-from cpsmc.cli import main
-from cpsmc.output import atomic_write_text
+from cpsmc._files import atomic_write_text
+from cpsmc.cli.main import main
 
 
 def test_an_interrupted_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch):
@@ -32,12 +32,12 @@ def test_summary_is_written_last_and_an_old_one_is_dropped_first(tmp_path, monke
     assert main(["simulate", scenario, "--steps", "30", "--out", str(out)]) == 0
     wrote = [line.split()[-1] for line in capsys.readouterr().err.splitlines() if line.startswith("wrote")]
     assert os.path.basename(wrote[-1]) == "summary.json"
-    import cpsmc.output
+    import cpsmc.io.output
 
     def cut(*args, **kwargs):
         raise KeyboardInterrupt  # killed while writing the CSV of the second run
 
-    monkeypatch.setattr(cpsmc.output, "atomic_write_text", cut)
+    monkeypatch.setattr(cpsmc.io.output, "atomic_write_text", cut)
     with pytest.raises(KeyboardInterrupt):
         main(["simulate", scenario, "--steps", "40", "--out", str(out)])
     # the first run's summary would now describe files of the second: it is gone

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from cpsmc import PredictionModel, ProblemError, weight_matrix
-from cpsmc.prediction import ErrorFeedback
+from cpsmc.model.prediction import ErrorFeedback
 
 from .conftest import A, B, C
 

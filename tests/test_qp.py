@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cpsmc import ProblemError
-from cpsmc.qp import InputConstraints, SequenceQP
+from cpsmc.qp.problem import InputConstraints, SequenceQP
 
 INF = np.inf
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from cpsmc import Controller, DelayTrace, paper_scenario_path, simulate
-from cpsmc.backends.base import RawSolution
-from cpsmc.backends.daqp_ import DAQPBackend
-from cpsmc.cli import main
-from cpsmc.constrained import SolverConfig
-from cpsmc.qp import InputConstraints, Status
+from cpsmc.cli.main import main
+from cpsmc.qp.backends.base import RawSolution
+from cpsmc.qp.backends.daqp_ import DAQPBackend
+from cpsmc.qp.constrained import SolverConfig
+from cpsmc.qp.problem import InputConstraints, Status
 
 from .conftest import X0
 
@@ -47,7 +47,7 @@ def test_malformed_answers_are_errors_with_a_fallback(law, answer, raw):
 
 
 def test_the_planner_names_what_was_malformed(law):
-    from cpsmc.constrained import ConstrainedLaw
+    from cpsmc.qp.constrained import ConstrainedLaw
 
     planner = ConstrainedLaw(law, LIMITS, SolverConfig(backend="daqp", fast_path=False))
     planner.backend.solve = lambda step: RawSolution(np.zeros(5), Status.SOLVED)
@@ -80,7 +80,7 @@ def test_a_run_whose_solves_all_fail_says_so(tmp_path, capsys, monkeypatch):
 
 
 def test_backends_are_probed_each_on_its_own(monkeypatch):
-    from cpsmc.probe import installed_backends
+    from cpsmc.qp.probe import installed_backends
 
     monkeypatch.setitem(sys.modules, "daqp", None)  # as in an install without daqp
     rows = {row.name: row for row in installed_backends()}
@@ -90,7 +90,7 @@ def test_backends_are_probed_each_on_its_own(monkeypatch):
 
 
 def test_the_probe_reference_is_the_exact_optimum():
-    from cpsmc.probe import exact_small_qp
+    from cpsmc.qp.probe import exact_small_qp
 
     # min (x - 2)^2 + (y + 1)^2 s.t. 0 <= x <= 1, x + y >= 0: optimum (1, -1) on two bounds
     P = 2 * np.eye(2)

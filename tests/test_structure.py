@@ -61,9 +61,9 @@ def test_no_import_cycles():
 
 
 def test_controller_fields_have_their_real_types():
-    from cpsmc.constrained import ConstrainedLaw, SolverConfig
-    from cpsmc.controller import Controller
-    from cpsmc.qp import InputConstraints
+    from cpsmc.control.controller import Controller
+    from cpsmc.qp.constrained import ConstrainedLaw, SolverConfig
+    from cpsmc.qp.problem import InputConstraints
 
     hints = typing.get_type_hints(Controller)
     assert hints["constraints"] == InputConstraints | None

@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 
 from .._validation import as_vector, positive_int
-from ..channel import Network
-from ..controller import Controller
+from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
-from ..plant import Disturbance, Plant
+from ..model.plant import Disturbance, Plant
+from ..network.channel import Network
 from .mjls import MarkovJumpSystem, reachable_subspaces
 
 __all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze", "layer_scale"]

@@ -8,11 +8,11 @@ from typing import Any
 
 import numpy as np
 
-from ..batch import simulate_batch
 from ..errors import ProblemError
-from ..output import versions, write_json
-from ..plotting import check_format, plot_second_moment
-from ..scenario import Scenario
+from ..io.output import versions, write_json
+from ..io.plotting import check_format, plot_second_moment
+from ..io.scenario import Scenario
+from ..sim.batch import simulate_batch
 from .loop import analyze, layer_scale
 
 __all__ = ["write_analysis"]

@@ -19,19 +19,19 @@ from typing import Any, TextIO
 import numpy as np
 
 from .._validation import positive_int
-from ..batch import simulate_batch
-from ..campaign import lossy_link
-from ..channel import DelayChain, Network
-from ..controller import Controller
+from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
-from ..law import PSMCLaw
-from ..output import versions, write_json
-from ..plant import Plant
-from ..plotting import check_format
-from ..prediction import PredictionModel
-from ..reaching import make_reaching_law
-from ..scenario import Scenario
-from ..simulate import simulate
+from ..io.output import versions, write_json
+from ..io.plotting import check_format
+from ..io.scenario import Scenario
+from ..model.law import PSMCLaw
+from ..model.plant import Plant
+from ..model.prediction import PredictionModel
+from ..model.reaching import make_reaching_law
+from ..network.channel import DelayChain, Network
+from ..network.constructors import lossy_link
+from ..sim.batch import simulate_batch
+from ..sim.simulate import simulate
 from .loop import analyze, layer_scale
 
 __all__ = ["mismatched_plant", "stability_map", "write_stability_study"]
@@ -189,7 +189,7 @@ def write_stability_study(scenario: Scenario, out: Path, mismatches: Sequence[fl
                       "reachable_spectral_radius", "nominal_radius", "E_x2_at_30"]
     with _rows(out / "horizons.csv", horizon_fields) as write:
         sweep = horizon_sweep(scenario, horizons, write)
-    from ..plotting import plot_stability_map
+    from ..io.plotting import plot_stability_map
 
     boundary = plot_stability_map(grid, mc_rows, out / f"boundary.{fmt}")
     reaching = _reaching_phase_figure(scenario, out / f"reaching_phase.{fmt}", seed)
@@ -205,7 +205,7 @@ def _reaching_phase_figure(scenario: Scenario, path: Path, seed: int, mismatch: 
     """PSMC without error feedback at ``mismatch``: the real loop from ``x0`` and from
     ``1e-6 x0`` on one channel realization, and the delay-free linear loop of the
     reaching phase (exponential reference, linear in ``s``) beside the layer's."""
-    from ..plotting import plot_reaching_phase
+    from ..io.plotting import plot_reaching_phase
 
     law = _law(scenario)
     controller = Controller(law, "psmc")

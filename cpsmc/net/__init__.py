@@ -1,8 +1,14 @@
 """The real networked loop: sensor, controller and actuator as processes exchanging UDP
 datagrams on the loopback interface, through one channel relay per link
-(docs/real-loop.md)."""
+(docs/real-loop.md).
 
-from .links import GilbertElliott, ParametricLink, plan_from_link, plans_from_lumped
+May import: :mod:`cpsmc.model`, :mod:`cpsmc.network`, :mod:`cpsmc.qp`,
+:mod:`cpsmc.control`, :mod:`cpsmc.sim` and :mod:`cpsmc.io` (the nodes run the same
+controller, compensator and plant update as :func:`~cpsmc.sim.simulate`).
+"""
+
+from ..network.parametric import GilbertElliott, ParametricLink
+from .links import plan_from_link, plans_from_lumped
 from .loop import NODES, Faults, LoopError, LoopInterrupted, run_loop
 from .packet import REASONS, Packet, decode, encode
 

@@ -28,14 +28,16 @@ from typing import Any
 
 import numpy as np
 
+from .._files import atomic_write_text
 from .._validation import positive_float, positive_int
-from ..channel import check_lumped_trace
 from ..errors import CPSMCError, ProblemError
-from ..metrics import compute_metrics
-from ..output import atomic_write_text, versions, write_json, write_trajectory
-from ..scenario import Scenario, to_toml
-from ..simulate import SimulationResult
-from .links import ParametricLink, plan_from_link, plans_from_lumped
+from ..io.output import versions, write_json, write_trajectory
+from ..io.scenario import Scenario, to_toml
+from ..network.channel import check_lumped_trace
+from ..network.parametric import ParametricLink
+from ..sim.metrics import compute_metrics
+from ..sim.simulate import SimulationResult
+from .links import plan_from_link, plans_from_lumped
 from .node import BUDGETS
 
 __all__ = ["Faults", "LoopInterrupted", "LoopError", "run_loop", "NODES"]

@@ -181,7 +181,7 @@ class Node:
 
 
 def _scenario(config: dict[str, Any]) -> Any:
-    from ..scenario import parse_scenario, tomllib
+    from ..io.scenario import parse_scenario, tomllib
 
     scenario = parse_scenario(tomllib.loads(config["scenario"]), source="cpsmc loop", need_channel=False)
     if config.get("backend"):
@@ -190,7 +190,7 @@ def _scenario(config: dict[str, Any]) -> Any:
 
 
 def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
-    from ..simulate import advance
+    from ..sim.simulate import advance
 
     controller = scenario.controller()
     model = controller.law.prediction.plant
@@ -236,8 +236,8 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
 
 
 def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
-    from ..prediction import ErrorFeedback
-    from ..simulate import advance
+    from ..model.prediction import ErrorFeedback
+    from ..sim.simulate import advance
 
     controller = scenario.controller()
     law = controller.law
@@ -289,7 +289,7 @@ def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
 
 
 def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
-    from ..compensator import Compensator, Selection
+    from ..control.compensator import Compensator, Selection
 
     controller = scenario.controller()
     model = controller.law.prediction
@@ -330,7 +330,7 @@ def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
     plan = np.asarray(node.config["plan"], dtype=np.int64) if node.config.get("plan") is not None else None
     sampler = None
     if node.config.get("parametric") is not None:
-        from .links import ParametricLink, ParametricSampler
+        from ..network.parametric import ParametricLink, ParametricSampler
 
         sampler = ParametricSampler(ParametricLink.from_dict(node.config["parametric"], link_name),
                                     np.random.default_rng(node.config["seed"]))
@@ -390,7 +390,7 @@ def _warm_up(scenario: Any) -> None:
     decode(encode(0, 0, 0, 0, np.zeros(4), b"warm-up key 0123"), b"warm-up key 0123")
     if scenario is None:
         return
-    from ..simulate import advance
+    from ..sim.simulate import advance
 
     controller = scenario.controller()
     model = controller.law.prediction

@@ -1,28 +1,13 @@
-"""The shipped studies: campaign specs run by ``cpsmc study NAME --out DIR``.
+"""Studies built on the library: Monte Carlo campaigns (spec, executors, data, report),
+the paper's reproduction, the worked examples, the solver benchmark with its peers, and
+the shipped study specs.
 
-Each has a page under ``docs/studies/`` with the question, the setting, the figures and
-the answer with its uncertainty, from a full run committed beside it.
+May import: every layer below it (:mod:`cpsmc.model` up to :mod:`cpsmc.io`,
+:mod:`cpsmc.net` and :mod:`cpsmc.analysis`); only :mod:`cpsmc.cli` imports it.
 """
 
 from __future__ import annotations
 
-from importlib import resources
-from pathlib import Path
+from .specs import STUDIES, study_path
 
-from ..errors import CPSMCError
-
-#: Name -> the question it answers (``cpsmc study --help`` lists them).
-STUDIES: dict[str, str] = {
-    "paper-claims": "the paper's Sec. IV claims over 1000 delay realizations, N = 12 and N = M = 9, both compositions",
-    "delay-bounds": "PSMC and #1 as the delay bounds tau_max, rho_max grow past M - 1 (lossy links)",
-    "constrained-actuators": "QP vs clipped closed form under input and rate limits, DAQP and OSQP",
-    "robustness": "model mismatch and disturbance, with and without error feedback",
-    "state-bounds": "how often the loop breaks a hard or soft state bound the QP plans with, as the delay grows",
-}
-
-
-def study_path(name: str) -> Path:
-    """Path of a shipped study's campaign spec."""
-    if name not in STUDIES:
-        raise CPSMCError(f"study {name!r} is not one of {', '.join(STUDIES)}")
-    return Path(str(resources.files("cpsmc.studies").joinpath(f"{name}.toml")))
+__all__ = ["STUDIES", "study_path"]

@@ -1,0 +1,399 @@
+"""Generated C99 of the PSMC loop: the sequence of law (23), the closed loop on a delay
+trace, the actuator's logic ZOH and compensator, and a batch entry point for
+:mod:`cpsmc.compiled`.
+
+The code has no heap, includes only ``math.h``, ``string.h``, ``stdint.h`` and
+``stddef.h``, and folds in every matrix of the scenario as a hexadecimal floating
+constant (exact to the bit). The gain ``[K, -K Phi]`` is factored in Python as for the
+closed form, so ``psmc_sequence`` is the reference recursion (15) followed by one
+matrix-vector product: the same operations as :meth:`cpsmc.law.PSMCLaw.sequence`, up to
+the order of the additions.
+
+Supported: both reaching laws, both compensations (``psmc``, ``hold``), a simulated
+plant that differs from the model. Not supported, with an error naming the key: error
+feedback (``H != 0``) when ``E(k)`` is not zero (a model that differs from the plant),
+and constraints (the QP; see :mod:`cpsmc.embedded`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .._files import atomic_write_text
+from ..control.controller import Controller
+from ..errors import ProblemError
+from ..model.plant import Plant
+from ..model.reaching import ChatteringFreeReachingLaw
+
+__all__ = ["GeneratedCode", "generate", "UNSUPPORTED_FEEDBACK"]
+
+UNSUPPORTED_FEEDBACK = ("[controller] H: the generated code has no error feedback, and with a model that differs "
+                        "from the plant E(k) is not zero; set H = 0 (or use the Python engine)")
+
+
+@dataclass(frozen=True)
+class GeneratedCode:
+    """The header and the source, with the prefix they use."""
+
+    prefix: str
+    header: str
+    source: str
+
+    def write(self, out: Path) -> list[Path]:
+        """Write ``{prefix}.h``, ``{prefix}.c`` and ``README.md`` into ``out``."""
+        out.mkdir(parents=True, exist_ok=True)
+        p = self.prefix
+        readme = (f"# Generated PSMC code ({p})\n\n"
+                  f"C99, no heap, standard headers only. Build and link with your program:\n\n"
+                  f"```\ngcc -std=c99 -O2 -Wall -Wextra -Werror -pedantic -c {p}.c\n```\n\n"
+                  f"`{p}.h` documents every function and the row-major layouts.\n")
+        return [atomic_write_text(out / f"{p}.h", self.header), atomic_write_text(out / f"{p}.c", self.source),
+                atomic_write_text(out / "README.md", readme)]
+
+
+def _literal(value: float) -> str:
+    value = float(value)
+    if not np.isfinite(value):
+        raise ProblemError(f"a constant of the law is {value}: the generated code needs finite matrices")
+    return "0.0" if value == 0.0 and not np.signbit(value) else value.hex()
+
+
+def _matrix(name: str, M: np.ndarray) -> str:
+    M = np.atleast_2d(np.asarray(M, dtype=float))
+    rows = ",\n".join("    {" + ", ".join(_literal(v) for v in row) + "}" for row in M)
+    return f"static const double {name}[{M.shape[0]}][{M.shape[1]}] = {{\n{rows}\n}};\n"
+
+
+def _dot(matrix: str, row: int, vector: str, length: int) -> str:
+    """``matrix[row] . vector`` written out, terms added left to right."""
+    return " + ".join(f"{matrix}[{row}][{j}] * {vector}[{j}]" for j in range(length))
+
+
+def generate(controller: Controller, plant: Plant | None = None, prefix: str = "psmc") -> GeneratedCode:
+    """Generate the C code of ``controller``'s loop on ``plant`` (the model by default).
+
+    Parameters
+    ----------
+    controller : Controller
+        Closed-form law (no ``constraints``) and compensation.
+    plant : Plant, optional
+        The simulated plant of ``psmc_simulate`` and ``psmc_batch``.
+    prefix : str
+        Prefix of every function, type and macro (``psmc`` gives ``psmc_sequence`` and
+        ``PSMC_N``); a C identifier.
+
+    Raises
+    ------
+    ProblemError
+        For constraints, for error feedback with a plant that differs from the model,
+        or a prefix that is not a C identifier.
+    """
+    if not prefix.isidentifier() or not prefix.isascii():
+        raise ProblemError(f"prefix = {prefix!r} is not a C identifier; use letters, digits and _")
+    if controller.constraints is not None:
+        raise ProblemError("[constraints]: the generated closed form has no limits; remove the table, "
+                           "or generate the constrained step (cpsmc.embedded)")
+    law = controller.law
+    model = law.prediction
+    plant = model.plant if plant is None else plant
+    if not isinstance(plant, Plant):
+        raise ProblemError(f"the generated loop needs a linear Plant; got {type(plant).__name__}")
+    if (plant.n_states, plant.n_inputs) != (model.plant.n_states, model.plant.n_inputs):
+        raise ProblemError("plant and the controller's model have different (n, m)")
+    same = np.array_equal(plant.A, model.plant.A) and np.array_equal(plant.B, model.plant.B)
+    if law.uses_error_feedback and not same:
+        raise ProblemError(UNSUPPORTED_FEEDBACK)
+    n, m, N, M = model.plant.n_states, model.m, model.N, model.M
+    P, U = prefix.lower(), prefix.upper()
+    reaching = law.reaching
+    chattering_free = isinstance(reaching, ChatteringFreeReachingLaw)
+    hold = controller.compensation == "hold"
+    header = _HEADER.format(P=P, U=U, n=n, m=m, N=N, M=M, name=controller.name, law=reaching.name,
+                            compensation=controller.compensation)
+    constants = "".join([
+        _matrix(f"{P}_C", model.C), _matrix(f"{P}_G", law._stacked_gain), _matrix(f"{P}_A", plant.A),
+        _matrix(f"{P}_B", plant.B),
+        f"static const double {P}_decay = {_literal(reaching.decay)};\n",
+        f"static const double {P}_gain = {_literal(reaching.eps * reaching.T)};\n",
+        *([f"static const double {P}_eta = {_literal(reaching.eta)};\n",
+           f"static const double {P}_inner = {_literal(-(reaching.eps * reaching.T / reaching.eta))};\n"]
+          if chattering_free else [])])
+    recursion = _CHATTERING_FREE if chattering_free else _CLASSIC
+    width = law._stacked_gain.shape[1]
+    product = "\n".join(f"    U[{i}] = {_dot(f'{P}_G', i, 'v', width)};" for i in range(M * m))
+    entries = "\n".join(f"    case {e}:\n" + "\n".join(f"        u[{i}] = {_dot(f'{P}_G', e * m + i, 'v', width)};"
+                                                       for i in range(m)) + "\n        break;" for e in range(M))
+    source = _SOURCE.format(P=P, U=U, constants=constants, recursion=recursion.format(P=P, U=U), product=product, entries=entries,
+                            entry="0" if hold else f"(age > {U}_M - 1 ? {U}_M - 1 : age)",
+                            hold_last="0" if hold else f"age > {U}_M - 1")
+    return GeneratedCode(P, header, source)
+
+
+_HEADER = """\
+/* Generated by cpsmc: {name} ({law} reaching law, {compensation} compensation).
+ * C99, no heap. Matrices are row-major; k counts samples from 0. */
+#ifndef {U}_H
+#define {U}_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define {U}_N_STATES {n}
+#define {U}_N_INPUTS {m}
+#define {U}_N {N}
+#define {U}_M {M}
+
+/* Return codes of {P}_simulate and {P}_batch. */
+#define {U}_OK 0
+#define {U}_TRACE_NEGATIVE 1     /* a delay d(k) < 0 */
+#define {U}_TRACE_BEFORE_START 2 /* d(k) > k: no sequence was computed before time 0 */
+#define {U}_TRACE_JUMP 3         /* d(k) > d(k-1) + 1: the logic ZOH never goes back */
+#define {U}_BAD_STEPS 4          /* steps < 1 or runs < 1 */
+
+/* Return codes of {P}_actuator_output. */
+#define {U}_ENTRY 0              /* entry k - stamp of the held sequence */
+#define {U}_HOLD_LAST 1          /* k - stamp > M - 1: its last entry, held */
+#define {U}_NO_SEQUENCE 2        /* nothing received yet: u = 0 */
+#define {U}_FUTURE 3             /* k < stamp: u = 0 */
+
+/* The whole sequence of law (23) with reference (15), E = 0: U is M x m, row j = u(k + j). */
+void {P}_sequence(const double *x, double *U);
+
+/* v = [S_r(k+1); x(k)] (N m + n): the reference (15) from s(k) = C x(k), then x; the
+ * sequence is G v with G = [K, -K Phi] (and the embedded QP's linear term is -H G v). */
+void {P}_values(const double *x, double *v);
+
+/* The actuator: logic ZOH (keeps the newest stamp) and compensator. */
+typedef struct {{
+    int64_t stamp;                       /* stamp of the held sequence, -1 before the first */
+    double U[{U}_M * {U}_N_INPUTS];
+}} {P}_actuator;
+
+void {P}_actuator_init({P}_actuator *actuator);
+/* Takes U (M x m) computed from x(stamp) if stamp is newer than the held one: returns 1, else 0. */
+int {P}_actuator_receive({P}_actuator *actuator, int64_t stamp, const double *U);
+/* The input to apply at step k into u (m); returns one of the codes above. */
+int {P}_actuator_output(const {P}_actuator *actuator, int64_t k, double *u);
+
+/* The closed loop on the applied-delay trace delays[0 .. steps-1] (cpsmc simulate --delays):
+ * x_out is (steps + 1) x n, u_out is steps x m. A run whose state stops being finite is
+ * NaN from there on. Returns {U}_OK or a trace code (checked before anything is written). */
+int {P}_simulate(const double *x0, const int *delays, int steps, double *x_out, double *u_out);
+
+/* runs closed loops at once (the compiled engine of cpsmc.batch): x0 is runs x n, delays
+ * runs x steps, w NULL or runs x steps x n (added to x(k+1)), u_min, u_max NULL or m
+ * (saturation of the applied input), x_out runs x (steps + 1) x n, u_out runs x steps x m,
+ * events runs x 5: hold_last, zero_input, sequences_used, diverged_at (-1: never), clipped. */
+int {P}_batch(int runs, int steps, const double *x0, const int32_t *delays, const double *w,
+              const double *u_min, const double *u_max, double *x_out, double *u_out, int64_t *events);
+
+#endif
+"""
+
+_CLASSIC = """\
+    for (p = 0; p < {U}_N; ++p) {{
+        for (i = 0; i < {U}_N_INPUTS; ++i) {{
+            s[i] = {P}_decay * s[i] - {P}_signed_gain(s[i]);
+            v[p * {U}_N_INPUTS + i] = s[i];
+        }}
+    }}
+"""
+
+_CHATTERING_FREE = """\
+    for (p = 0; p < {U}_N; ++p) {{
+        if (outside) {{ /* once inside the band the law never leaves it (Theorem 1) */
+            double widest = 0.0;
+            for (i = 0; i < {U}_N_INPUTS; ++i) {{
+                if (fabs(s[i]) > widest) widest = fabs(s[i]);
+            }}
+            outside = widest > {P}_eta;
+        }}
+        for (i = 0; i < {U}_N_INPUTS; ++i) {{
+            s[i] = outside ? {P}_decay * s[i] - {P}_signed_gain(s[i]) : {P}_inner * fabs(s[i]) * s[i];
+            v[p * {U}_N_INPUTS + i] = s[i];
+        }}
+    }}
+"""
+
+_SOURCE = """\
+/* Generated by cpsmc; see {P}.h. */
+#include "{P}.h"
+
+#include <math.h>
+#include <string.h>
+
+#define {U}_VALUES ({U}_N * {U}_N_INPUTS + {U}_N_STATES)
+
+{constants}
+/* eps T sgn(v), with the sign of a zero kept and NaN passed on */
+static double {P}_signed_gain(double v)
+{{
+    return v > 0.0 ? {P}_gain : (v < 0.0 ? -{P}_gain : 0.0 * v);
+}}
+
+/* v = [S_r(k+1); x(k)]: the reference recursion (15) from s(k) = C x(k), then x(k) */
+void {P}_values(const double *x, double *v)
+{{
+    double s[{U}_N_INPUTS];
+    int i, j, p;
+    int outside = 1;
+    (void)outside;
+    for (i = 0; i < {U}_N_INPUTS; ++i) {{
+        double sum = 0.0;
+        for (j = 0; j < {U}_N_STATES; ++j) sum += {P}_C[i][j] * x[j];
+        s[i] = sum;
+    }}
+{recursion}    for (j = 0; j < {U}_N_STATES; ++j) v[{U}_N * {U}_N_INPUTS + j] = x[j];
+}}
+
+void {P}_sequence(const double *x, double *U)
+{{
+    double v[{U}_VALUES];
+    {P}_values(x, v);
+    /* U = G v, unrolled: each sum adds its terms left to right, in the order of a
+     * row-wise loop, and the M m independent sums overlap in the pipeline */
+{product}
+}}
+
+/* Entry e of the sequence whose values are v: the same sums as {P}_sequence, bit for bit,
+ * for one row block (the simulated loops compute only the entry they apply). */
+static void {P}_entry(const double *v, int e, double *u)
+{{
+    switch (e) {{
+{entries}
+    default: break;
+    }}
+}}
+
+void {P}_actuator_init({P}_actuator *actuator)
+{{
+    actuator->stamp = -1;
+    memset(actuator->U, 0, sizeof actuator->U);
+}}
+
+int {P}_actuator_receive({P}_actuator *actuator, int64_t stamp, const double *U)
+{{
+    if (stamp <= actuator->stamp) return 0;
+    actuator->stamp = stamp;
+    memcpy(actuator->U, U, sizeof actuator->U);
+    return 1;
+}}
+
+int {P}_actuator_output(const {P}_actuator *actuator, int64_t k, double *u)
+{{
+    int64_t age = k - actuator->stamp;
+    int64_t entry;
+    int i;
+    if (actuator->stamp < 0 || age < 0) {{
+        for (i = 0; i < {U}_N_INPUTS; ++i) u[i] = 0.0;
+        return actuator->stamp < 0 ? {U}_NO_SEQUENCE : {U}_FUTURE;
+    }}
+    entry = {entry};
+    for (i = 0; i < {U}_N_INPUTS; ++i) u[i] = actuator->U[entry * {U}_N_INPUTS + i];
+    return ({hold_last}) ? {U}_HOLD_LAST : {U}_ENTRY;
+}}
+
+static int {P}_check_trace(const int32_t *d32, const int *d, int steps)
+{{
+    int k;
+    for (k = 0; k < steps; ++k) {{
+        long now = d32 ? (long)d32[k] : (long)d[k];
+        long before = k ? (d32 ? (long)d32[k - 1] : (long)d[k - 1]) : -1;
+        if (now < 0) return {U}_TRACE_NEGATIVE;
+        if (now > k) return {U}_TRACE_BEFORE_START;
+        if (k && now > before + 1) return {U}_TRACE_JUMP;
+    }}
+    return {U}_OK;
+}}
+
+/* One closed loop; x (steps + 1) x n holds x0 in its first row. */
+static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w, const double *u_min,
+                    const double *u_max, double *x, double *u, int64_t *events)
+{{
+    int64_t held = -1;               /* the logic ZOH's stamp */
+    double v[{U}_VALUES];            /* the values of the held sequence: its entries on demand */
+    int k, i, j;
+    events[0] = events[1] = events[2] = events[4] = 0;
+    events[3] = -1;
+    for (k = 0; k < steps; ++k) {{
+        int64_t stamp = k - (int64_t)(d32 ? d32[k] : d[k]);
+        double *uk = u + (size_t)k * {U}_N_INPUTS;
+        const double *xk = x + (size_t)k * {U}_N_STATES;
+        double *next = x + (size_t)(k + 1) * {U}_N_STATES;
+        int finite = 1;
+        if (stamp > held) {{ /* a newer sequence: the actuator's logic ZOH takes it */
+            {P}_values(x + (size_t)stamp * {U}_N_STATES, v);
+            held = stamp;
+            events[2] += 1;
+        }}
+        if (held < 0) {{
+            for (i = 0; i < {U}_N_INPUTS; ++i) uk[i] = 0.0;
+            events[1] += 1;
+        }} else {{
+            int64_t age = k - held;
+            (void)age;
+            {P}_entry(v, (int)({entry}), uk);
+            events[0] += {hold_last};
+        }}
+        if (u_min && u_max) {{
+            int clipped = 0;
+            for (i = 0; i < {U}_N_INPUTS; ++i) {{
+                double planned = uk[i];
+                double saturated = planned < u_min[i] ? u_min[i] : (planned > u_max[i] ? u_max[i] : planned);
+                double scale = fabs(planned) > 1.0 ? fabs(planned) : 1.0;
+                clipped |= fabs(saturated - planned) > 1e-9 * scale;
+                uk[i] = saturated;
+            }}
+            events[4] += clipped;
+        }}
+        for (i = 0; i < {U}_N_STATES; ++i) {{
+            double sum = 0.0;
+            for (j = 0; j < {U}_N_STATES; ++j) sum += {P}_A[i][j] * xk[j];
+            for (j = 0; j < {U}_N_INPUTS; ++j) sum += {P}_B[i][j] * uk[j];
+            if (w) sum += w[(size_t)k * {U}_N_STATES + i];
+            next[i] = sum;
+            finite &= isfinite(sum) != 0;
+        }}
+        if (!finite) {{ /* diverged: NaN from here on, as the Python engines */
+            size_t r;
+            for (r = (size_t)(k + 1) * {U}_N_STATES; r < (size_t)(steps + 1) * {U}_N_STATES; ++r) x[r] = NAN;
+            for (r = (size_t)(k + 1) * {U}_N_INPUTS; r < (size_t)steps * {U}_N_INPUTS; ++r) u[r] = NAN;
+            events[3] = k + 1;
+            return;
+        }}
+    }}
+}}
+
+int {P}_simulate(const double *x0, const int *delays, int steps, double *x_out, double *u_out)
+{{
+    int64_t events[5];
+    int code;
+    if (steps < 1) return {U}_BAD_STEPS;
+    code = {P}_check_trace(NULL, delays, steps);
+    if (code != {U}_OK) return code;
+    memcpy(x_out, x0, sizeof(double) * {U}_N_STATES);
+    {P}_run(steps, NULL, delays, NULL, NULL, NULL, x_out, u_out, events);
+    return {U}_OK;
+}}
+
+int {P}_batch(int runs, int steps, const double *x0, const int32_t *delays, const double *w,
+              const double *u_min, const double *u_max, double *x_out, double *u_out, int64_t *events)
+{{
+    int r, code;
+    if (steps < 1 || runs < 1) return {U}_BAD_STEPS;
+    for (r = 0; r < runs; ++r) {{
+        code = {P}_check_trace(delays + (size_t)r * steps, NULL, steps);
+        if (code != {U}_OK) return code;
+    }}
+    for (r = 0; r < runs; ++r) {{
+        double *x = x_out + (size_t)r * (steps + 1) * {U}_N_STATES;
+        memcpy(x, x0 + (size_t)r * {U}_N_STATES, sizeof(double) * {U}_N_STATES);
+        {P}_run(steps, delays + (size_t)r * steps, NULL, w ? w + (size_t)r * steps * {U}_N_STATES : NULL,
+                u_min, u_max, x, u_out + (size_t)r * steps * {U}_N_INPUTS, events + (size_t)r * 5);
+    }}
+    return {U}_OK;
+}}
+"""

@@ -1,0 +1,110 @@
+"""The actuator side: logic ZOH and delay compensator, paper (24)-(27).
+
+The logic ZOH keeps the sequence with the newest stamp (an older one arriving late is
+discarded). The compensator then applies, at time ``k``, the entry of that sequence
+meant for ``k``: entry ``d(k) = k - stamp`` (0-based) of ``Ubar(k - d(k))``, paper (25).
+
+Edge cases the paper leaves open, fixed here:
+
+- before any sequence has arrived the input is 0 (the paper starts time when the first
+  sequence arrives, so with its delay model this never happens);
+- if ``d(k) > M - 1`` the sequence has no entry for ``k``: its last entry is held and
+  the event is counted (with ``M = tau_bar + 1`` it never happens).
+
+With ``mode="hold"`` (the "#1" controller, (63)) entry 0 is applied whatever the delay.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+import numpy as np
+
+from ..errors import ProblemError
+
+__all__ = ["Compensator", "Selection"]
+
+
+class Selection(Enum):
+    """What the compensator did at one step."""
+
+    ENTRY = "entry"          #: the entry matching the delay (or entry 0 in hold mode)
+    HOLD_LAST = "hold-last"  #: delay beyond M - 1: the last entry was held
+    ZERO = "zero"            #: no sequence had arrived yet: zero input
+
+
+class Compensator:
+    """Logic ZOH plus entry selection at the actuator.
+
+    Parameters
+    ----------
+    M : int
+        Control horizon: length of the sequences.
+    m : int
+        Number of inputs.
+    mode : {"psmc", "hold"}
+        ``"psmc"``: select entry ``k - stamp``; ``"hold"``: entry 0 (input hold).
+
+    Examples
+    --------
+    >>> comp = Compensator(M=3, m=1)
+    >>> comp.receive(0, np.array([[1.0], [2.0], [3.0]]))
+    True
+    >>> comp.output(2)
+    (array([3.]), <Selection.ENTRY: 'entry'>)
+    """
+
+    def __init__(self, M: int, m: int, mode: str = "psmc") -> None:
+        if mode not in ("psmc", "hold"):
+            raise ProblemError(f"mode = {mode!r} but must be 'psmc' or 'hold'")
+        self.M, self.m, self.mode = M, m, mode
+        self.stamp = -1
+        self._sequence = np.zeros((M, m))
+        self._zero_input = np.zeros(m)
+        self._counts = [0, 0, 0]  # ENTRY, HOLD_LAST, ZERO: plain ints on the hot path
+
+    def receive(self, stamp: int, sequence: np.ndarray) -> bool:
+        """Offer a sequence stamped ``stamp``; keep it only if it is the newest.
+
+        Returns
+        -------
+        bool
+            True if the sequence replaced the one held.
+        """
+        if stamp <= self.stamp:
+            return False
+        if sequence.shape != (self.M, self.m):
+            raise ProblemError(f"sequence has shape {sequence.shape} but must be ({self.M}, {self.m})")
+        self.stamp = stamp
+        self._sequence = sequence
+        return True
+
+    def output(self, k: int) -> tuple[np.ndarray, Selection]:
+        """The input applied at time ``k`` (paper (25)) and what was done.
+
+        Returns
+        -------
+        u : numpy.ndarray
+            ``(m,)`` input.
+        selection : Selection
+        """
+        if self.stamp < 0:
+            self._counts[2] += 1
+            return self._zero_input.copy(), Selection.ZERO
+        if self.mode == "hold":
+            self._counts[0] += 1
+            return self._sequence[0], Selection.ENTRY
+        index = k - self.stamp
+        if index < 0:
+            raise ProblemError(f"time k = {k} is before the stamp {self.stamp} of the held sequence")
+        if index > self.M - 1:
+            self._counts[1] += 1
+            return self._sequence[-1], Selection.HOLD_LAST
+        self._counts[0] += 1
+        return self._sequence[index], Selection.ENTRY
+
+    @property
+    def counts(self) -> dict[Selection, int]:
+        """How often each selection was made."""
+        entry, hold_last, zero = self._counts
+        return {Selection.ENTRY: entry, Selection.HOLD_LAST: hold_last, Selection.ZERO: zero}

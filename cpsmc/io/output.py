@@ -1,0 +1,124 @@
+"""Result files: ``trajectory.npz``, ``trajectory.csv``, ``summary.json``, tables."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import platform
+from collections.abc import Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._files import atomic_write_bytes, atomic_write_text
+from ..sim.simulate import SimulationResult
+
+__all__ = ["write_trajectory", "write_json", "write_table", "versions", "trajectory_arrays"]
+
+
+#: The QP solver and peer packages whose versions benchmark results record.
+SOLVER_PACKAGES = ("osqp", "daqp", "qpsolvers", "casadi", "quadprog", "proxsuite", "clarabel", "piqp",
+                   "highspy", "do-mpc")
+
+
+def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    """Versions of Python, cpsmc and the packages results depend on (plus ``extra``)."""
+    out = {"python": platform.python_version()}
+    for package in ("cpsmc", "numpy", "scipy", "matplotlib", *extra):
+        try:
+            out[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            out[package] = "not installed"
+    return out
+
+
+def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
+    """The arrays of ``trajectory.npz``; shapes as in :class:`SimulationResult`."""
+    arrays = {"t": result.t, "x": result.x, "u": result.u, "s": result.s,
+              "delay_lumped": result.delay_lumped, "delay_applied": result.delay_applied}
+    if result.delay_ca is not None and result.delay_sc is not None:
+        arrays["delay_ca"] = result.delay_ca
+        arrays["delay_sc"] = result.delay_sc
+    if result.u_delay_free is not None:
+        arrays["u_delay_free"] = result.u_delay_free
+    for key, value in (result.solver_log or {}).items():
+        arrays[f"qp_{key}"] = value
+    return arrays
+
+
+def write_trajectory(result: SimulationResult, directory: Path, stem: str = "trajectory") -> list[Path]:
+    """Write ``{stem}.npz`` and ``{stem}.csv`` (one row per sample ``k = 0..steps``;
+    the last row has no input or delay)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    npz = directory / f"{stem}.npz"
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **trajectory_arrays(result))  # type: ignore[arg-type]
+    atomic_write_bytes(npz, buffer.getvalue())
+    n, m = result.x.shape[1], result.u.shape[1]
+    header = (["k", "t"] + [f"x{i + 1}" for i in range(n)] + [f"s{i + 1}" for i in range(m)]
+              + [f"u{i + 1}" for i in range(m)] + ["delay_lumped", "delay_applied"])
+    path = directory / f"{stem}.csv"
+    with io.StringIO(newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        for k in range(result.steps + 1):
+            row: list[Any] = [k, f"{result.t[k]:.10g}"]
+            row += [f"{v:.17g}" for v in result.x[k]] + [f"{v:.17g}" for v in result.s[k]]
+            if k < result.steps:
+                row += [f"{v:.17g}" for v in result.u[k]]
+                row += [int(result.delay_lumped[k]), int(result.delay_applied[k])]
+            else:
+                row += [""] * (m + 2)
+            writer.writerow(row)
+        atomic_write_text(path, handle.getvalue())
+    return [npz, path]
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        # JSON has no NaN: null means "never reached"
+        return None if not math.isfinite(float(value)) else float(value)
+    return value
+
+
+def write_json(path: Path, data: dict[str, Any]) -> Path:
+    """Write ``data`` as indented JSON (NaN and inf become null)."""
+    return atomic_write_text(path, json.dumps(_jsonable(data), indent=2) + "\n")
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, (float, np.floating)):
+        if not math.isfinite(value):
+            return "n/a"
+        return f"{value:.4g}"
+    return str(value).replace("|", "\\|")  # a bare pipe would split the Markdown cell
+
+
+def write_table(directory: Path, stem: str, header: Sequence[str],
+                rows: Sequence[Sequence[Any]]) -> list[Path]:
+    """Write ``{stem}.csv`` (full precision) and ``{stem}.md`` (4 significant digits)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    csv_path = directory / f"{stem}.csv"
+    with io.StringIO(newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        for row in rows:
+            writer.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v for v in row])
+        atomic_write_text(csv_path, handle.getvalue())
+    md_path = directory / f"{stem}.md"
+    lines = ["| " + " | ".join(_format(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_format(v) for v in row) + " |" for row in rows]
+    atomic_write_text(md_path, "\n".join(lines) + "\n")
+    return [csv_path, md_path]

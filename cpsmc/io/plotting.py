@@ -1,0 +1,350 @@
+"""Figures of the paper's Sec. IV (Figs. 3-10) and of any run, from simulation results.
+
+matplotlib is imported here only, with the non-interactive Agg backend, so that
+``import cpsmc`` stays light and figures render on machines without a display. Every
+function writes the format of its path's suffix (:data:`FORMATS`: PNG, or PDF and SVG
+as vector figures for papers).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ProblemError
+from ..network.channel import Network
+from ..sim.simulate import SimulationResult
+
+__all__ = ["plot_delays", "plot_signal", "plot_modes", "plot_run", "plot_components", "plot_second_moment", "signal_figures", "check_format", "save_figure",
+           "FORMATS", "PAPER_FIGURES"]
+
+#: Figure formats (the path's suffix): PNG, or vector PDF and SVG.
+FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
+
+
+def check_format(value: str) -> str:
+    """``value`` if it is one of :data:`FORMATS`, else a ProblemError naming the option."""
+    if value not in FORMATS:
+        raise ProblemError(f"--format {value!r} is not one of {', '.join(FORMATS)}")
+    return value
+
+
+def signal_figures(n_states: int, n_inputs: int) -> list[tuple[int, str, int, str]]:
+    """``(figure number, signal, component, y label)`` of each signal figure: the states,
+    then the inputs, then the sliding variables, numbered from 4 as in the paper (for its
+    3-state, 2-input example these are its Figs. 4-10)."""
+    rows = [("x", i) for i in range(n_states)] + [("u", i) for i in range(n_inputs)]
+    rows += [("s", i) for i in range(n_inputs)]
+    return [(4 + j, signal, i, f"${signal}_{{{i + 1}}}(k)$") for j, (signal, i) in enumerate(rows)]
+
+
+#: The paper's example: figure number -> (signal, component, y label).
+PAPER_FIGURES: dict[int, tuple[str, int, str]] = {
+    number: (signal, i, label) for number, signal, i, label in signal_figures(3, 2)}
+# PSMC is drawn last and widest, so that it is never hidden under #2 where they agree
+_STYLES = {"PSMC": dict(color="C0", lw=2.0, zorder=3), "#1": dict(color="C3", lw=1.0, ls="--", zorder=1),
+           "#2": dict(color="C2", lw=1.0, ls=(0, (4, 1.5, 1, 1.5)), zorder=2)}
+_DRAW_ORDER = {"#1": 0, "#2": 1, "PSMC": 2}
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_delays(result: SimulationResult, network: Network | None, path: Path) -> Path:
+    """Fig. 3: ``tau_sc(k)``, ``tau_ca(k)`` and the lumped ``tau(k)``, as time series
+    and as empirical distributions (against the chains' stationary distributions)."""
+    plt = _pyplot()
+    t = result.t[:-1]
+    rows: list[tuple[str, Any, Any]] = []
+    if result.delay_sc is not None:
+        rows.append((r"$\hat\tau_{sc}(k)$", result.delay_sc, network.sc if network else None))
+        rows.append((r"$\hat\tau_{ca}(k)$", result.delay_ca, network.ca if network else None))
+    rows.append((r"$\hat\tau(k)$ lumped", result.delay_lumped, None))
+    rows.append((r"applied (logic ZOH)", result.delay_applied, None))
+    fig, axes = plt.subplots(len(rows), 2, figsize=(10, 2.0 * len(rows)), squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 1]})
+    for (label, values, chain), (ax_t, ax_h) in zip(rows, axes, strict=True):
+        ax_t.step(t, values, where="post", lw=0.8)
+        ax_t.set_ylabel(label)
+        ax_t.set_ylim(-0.5, max(int(values.max()), 1) + 0.5)
+        counts = np.bincount(values) / values.size
+        ax_h.bar(np.arange(counts.size), counts, color="C0", alpha=0.7, label="observed")
+        if chain is not None:
+            ax_h.plot(np.arange(chain.n_states), chain.stationary_distribution(), "kx",
+                      label="stationary")
+            ax_h.legend(fontsize=7)
+        ax_h.set_xlabel("delay (samples)")
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.suptitle("Fig. 3: equivalent delays of the S-C and C-A links and the lumped delay")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Save in the format of the path's suffix, atomically (a temporary name, renamed)."""
+    import io
+
+    from .._files import atomic_write_bytes
+
+    suffix = Path(path).suffix.lstrip(".").lower()
+    check_format(suffix)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=suffix, dpi=120)
+    _pyplot().close(fig)
+    return atomic_write_bytes(Path(path), buffer.getvalue())
+
+
+def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path,
+                title: str | None = None, *, signal: str | None = None, component: int | None = None) -> Path:
+    """One of Figs. 4-10 (or, with ``signal`` and ``component``, any signal figure): a
+    signal of every controller overlaid, with a zoom on the tail.
+
+    The zoom is scaled to the compensated controllers; a controller whose tail is far
+    larger (#1 when it does not settle) is named in the zoom as off scale rather than
+    flattening it.
+    """
+    plt = _pyplot()
+    if signal is None or component is None:
+        signal, component, label = PAPER_FIGURES[figure]
+    else:
+        label = f"${signal}_{{{component + 1}}}(k)$"
+    ordered = sorted(results.items(), key=lambda item: _DRAW_ORDER.get(item[0], -1))
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    for name, result in ordered:
+        values = getattr(result, signal)[:, component]
+        t = result.t if signal != "u" else result.t[:-1]
+        kwargs = {**_STYLES.get(name, {}), "gid": f"line-{name.replace('#', 'c')}"}
+        if signal == "u":
+            ax.step(t, values, where="post", label=name, **kwargs)
+        else:
+            ax.plot(t, values, label=name, **kwargs)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(label)
+    handles, labels = ax.get_legend_handles_labels()
+    order = sorted(range(len(labels)), key=lambda i: list(results).index(labels[i]))
+    ax.legend([handles[i] for i in order], [labels[i] for i in order], ncol=len(results), loc="lower right",
+              bbox_to_anchor=(1.0, 1.0), frameon=False)
+    ax.set_title(title or f"Fig. {figure}: {label} for different controllers", loc="left")
+    # the claims are about the residual band around 0 (chattering): zoom on the tail
+    inset = ax.inset_axes([0.45, 0.35, 0.52, 0.5])
+    tails = {}
+    k0 = 0
+    for name, result in results.items():
+        values = getattr(result, signal)[:, component]
+        k0 = values.shape[0] // 3
+        tails[name] = values[k0:]
+    scaled = [v for name, v in tails.items() if name != "#1"] or list(tails.values())
+    limit = max(float(np.nanmax(np.abs(v))) if np.isfinite(v).any() else 0.0 for v in scaled)
+    off_scale = []
+    for name, result in ordered:
+        tail = tails[name]
+        size = float(np.nanmax(np.abs(tail))) if np.isfinite(tail).any() else np.inf
+        if limit > 0 and size > 3.0 * limit:
+            off_scale.append(f"{name} off scale (max {size:.3g})")
+            continue
+        limit = max(limit, size)
+        inset.plot(result.t[k0:k0 + tail.size], tail, **_STYLES.get(name, {}))
+    if np.isfinite(limit) and limit > 0:
+        inset.set_ylim(-1.3 * limit, 1.3 * limit)
+    if off_scale:
+        inset.text(0.02, 0.04, "; ".join(off_scale), transform=inset.transAxes, fontsize=6, color="C3")
+    start = next(iter(results.values())).t[k0]
+    inset.set_title(f"zoom, t > {start:.1f} s", fontsize=7)
+    inset.tick_params(labelsize=6)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_run(result: SimulationResult, path: Path, title: str = "") -> Path:
+    """One run at a glance (``cpsmc simulate --plot``): states, applied inputs, sliding
+    variables and the delays (lumped, and applied after the logic ZOH)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    t = result.t
+    for i in range(result.x.shape[1]):
+        axes[0].plot(t, result.x[:, i], lw=1.2, label=f"$x_{{{i + 1}}}$")
+    for i in range(result.u.shape[1]):
+        axes[1].step(t[:-1], result.u[:, i], where="post", lw=1.2, label=f"$u_{{{i + 1}}}$")
+    for i in range(result.s.shape[1]):
+        axes[2].plot(t, result.s[:, i], lw=1.2, label=f"$s_{{{i + 1}}}$")
+    axes[3].step(t[:-1], result.delay_lumped, where="post", lw=0.8, color="C7", label="lumped")
+    axes[3].step(t[:-1], result.delay_applied, where="post", lw=1.2, color="C0", label="applied (logic ZOH)")
+    axes[3].yaxis.get_major_locator().set_params(integer=True)
+    for ax, name in zip(axes, ("state $x(k)$", "input $u(k)$", "sliding $s(k)$", "delay (samples)"), strict=True):
+        ax.axhline(0.0, color="k", lw=0.4)
+        ax.set_ylabel(name)
+        ax.legend(fontsize=7, ncol=6, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(title or f"{result.controller}: one run", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+_MODE_STYLES = {"closed-form": dict(color="C7", lw=1.0, ls="--"),
+                "closed-form-clip": dict(color="C1", lw=1.0, ls="-."),
+                "qp": dict(color="C0", lw=1.5),
+                "hard": dict(color="C3", lw=1.3),
+                "soft": dict(color="C2", lw=1.3, ls=(0, (5, 1.5)))}
+
+
+def _mode_style(mode: str) -> dict[str, Any]:
+    if mode.startswith("closed"):
+        return _MODE_STYLES[mode]
+    for word in ("hard", "soft"):
+        if mode.endswith(word):
+            return _MODE_STYLES[word]
+    return _MODE_STYLES["qp"]
+
+
+def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: str, component: int,
+               path: Path, limits: tuple[float, float] | None = None, title: str = "",
+               bound: float | None = None) -> Path:
+    """One panel per controller, the planning modes overlaid (``reproduce --constrained``).
+
+    ``results[controller][mode]``; ``limits`` draws the input limits on input plots,
+    ``bound`` a state bound.
+    """
+    plt = _pyplot()
+    names = list(results)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names)), sharex=True, squeeze=False)
+    for ax, name in zip(axes[:, 0], names, strict=True):
+        for mode, result in results[name].items():
+            values = getattr(result, signal)[:, component]
+            t = result.t[:values.size]
+            style = _mode_style(mode)
+            if signal == "u":
+                ax.step(t, values, where="post", label=mode, **style)
+            else:
+                ax.plot(t, values, label=mode, **style)
+        if limits is not None and signal == "u":
+            for limit in limits:
+                ax.axhline(limit, color="k", lw=0.6, ls=":")
+        if bound is not None:
+            ax.axhline(bound, color="C3", lw=0.8, ls=":")
+        ax.axhline(0.0, color="k", lw=0.4)
+        ax.set_ylabel(f"{name}\n${signal}_{component + 1}$")
+    axes[0, 0].legend(ncol=3, loc="upper right", fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_components(results: Mapping[str, SimulationResult], signal: str, path: Path, *,
+                    offset: np.ndarray | None = None, names: list[str] | None = None,
+                    lower: np.ndarray | None = None, upper: np.ndarray | None = None, title: str = "",
+                    unit: str = "") -> Path:
+    """One panel per component of ``signal`` (``"x"`` or ``"u"``), the runs overlaid;
+    ``offset`` is added (deviations -> absolute values), ``lower``/``upper`` drawn as
+    dotted bounds (absolute, NaN or inf for none)."""
+    plt = _pyplot()
+    first = next(iter(results.values()))
+    count = getattr(first, signal).shape[1]
+    offset = np.zeros(count) if offset is None else np.asarray(offset, dtype=float)
+    fig, axes = plt.subplots(count, 1, figsize=(8, 2.0 * count + 0.6), sharex=True, squeeze=False)
+    for i, ax in enumerate(axes[:, 0]):
+        for index, (mode, result) in enumerate(results.items()):
+            values = getattr(result, signal)[:, i] + offset[i]
+            t = result.t[:values.size]
+            style = {"lw": 1.6 if index == len(results) - 1 else 1.1, "ls": ("-", "--", "-.", ":", "-")[index % 5],
+                     "color": f"C{index}"}
+            if signal == "u":
+                ax.step(t, values, where="post", label=mode, **style)
+            else:
+                ax.plot(t, values, label=mode, **style)
+        for bound in (lower, upper):
+            if bound is not None and np.isfinite(bound[i]):
+                ax.axhline(bound[i], color="k", lw=0.8, ls=":")
+        ax.set_ylabel(f"{names[i] if names else f'{signal}{i + 1}'}{unit}")
+    axes[0, 0].legend(fontsize=7, ncol=2, loc="best")
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_second_moment(t: np.ndarray, exact: np.ndarray, mean: np.ndarray, half: np.ndarray, path: Path,
+                       title: str = "") -> Path:
+    """``E|x(k)|^2``: the exact curve, and a Monte Carlo mean with its 95% band (log axis)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    lower = mean - half
+    # on a log axis a band that reaches 0 has no lower edge: there only its top is drawn
+    ax.fill_between(t, np.where(lower > 0, lower, np.nan), mean + half, where=lower > 0, color="C1", alpha=0.3,
+                    label="Monte Carlo, 95% band")
+    ax.plot(t, mean + half, color="C1", lw=0.6, ls="--", label="top of the 95% band")
+    ax.plot(t, np.where(mean > 0, mean, np.nan), color="C1", lw=1.0, label="Monte Carlo mean")
+    ax.plot(t, np.where(exact > 0, exact, np.nan), color="C0", lw=1.8, label="exact")
+    ax.set_yscale("log")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("E|x(k)|^2")
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_stability_map(grid: list[dict[str, Any]], monte_carlo: list[dict[str, Any]], path: Path) -> Path:
+    """One panel per controller: the spectral radius of the linearized loop over model
+    mismatch and dropout probability, its level 1 (the mean-square stability
+    boundary), and at Monte Carlo points of the real loop its sampled growth of
+    ``E|x|^2`` per step on the same colour scale."""
+    plt = _pyplot()
+    names = list(dict.fromkeys(row["controller"] for row in grid))
+    fig, axes = plt.subplots(1, len(names), figsize=(5.5 * len(names), 4.2), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        rows = [row for row in grid if row["controller"] == name]
+        mismatch = np.unique([row["mismatch"] for row in rows])
+        dropout = np.unique([row["dropout"] for row in rows])
+        radius = np.full((dropout.size, mismatch.size), np.nan)
+        for row in rows:
+            radius[np.searchsorted(dropout, row["dropout"]), np.searchsorted(mismatch, row["mismatch"])] = \
+                row["reachable_spectral_radius"]
+        filled = ax.contourf(mismatch, dropout, radius, levels=np.linspace(0.0, max(1.6, np.nanmax(radius)), 17),
+                             cmap="viridis")
+        ax.contour(mismatch, dropout, radius, levels=[1.0], colors="red", linewidths=2.0)
+        fig.colorbar(filled, ax=ax, label="spectral radius (reachable)")
+        points = [row for row in monte_carlo if row["controller"] == name]
+        if points:  # the sampled growth per step on the same colour scale, edged to stand out
+            ax.scatter([row["mismatch"] for row in points], [row["dropout"] for row in points],
+                       c=[row["growth_per_step"] for row in points], cmap="viridis", norm=filled.norm, s=70,
+                       edgecolors="white", linewidths=1.5, clip_on=False, zorder=3)
+        ax.margins(0.03)
+        ax.set_xlabel("model mismatch m (A (1 + m), B (1 - m))")
+        ax.set_ylabel("dropout probability per link")
+        ax.set_title(f"{name}, H = 0: red = mean-square stability boundary", fontsize=9)
+    fig.suptitle("dots: (mean |x(K)|^2 / |x0|^2)^(1/K) over Monte Carlo runs of the real loop, same colour scale",
+                 fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_reaching_phase(t: np.ndarray, runs: Mapping[str, Mapping[str, np.ndarray]], radii: Mapping[str, float],
+                        mismatch: float, path: Path) -> Path:
+    """``||x||_inf`` (scaled back to ``x0``) and ``||s||_inf / eta`` of one realization
+    started at ``x0`` and deep inside the boundary layer."""
+    plt = _pyplot()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for i, (label, run) in enumerate(runs.items()):
+        top.semilogy(t, run["x_inf"], color=f"C{i}", label=f"from {label} (rescaled to x0)")
+        bottom.semilogy(t, run["s_over_eta"], color=f"C{i}", label=f"from {label}")
+    bottom.axhline(1.0, color="k", lw=0.8, ls="--", label="boundary layer |s| = eta")
+    top.set_ylabel("||x(k)||_inf")
+    bottom.set_ylabel("||s(k)||_inf / eta")
+    bottom.set_xlabel("t (s)")
+    top.legend(fontsize=8)
+    bottom.legend(fontsize=8)
+    top.set_title(f"PSMC, H = 0, mismatch {mismatch:g}: delay-free spectral radius {radii['layer']:.3f} in the "
+                  f"layer, {radii['reaching_phase']:.3f} in the reaching phase", fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)

@@ -1,0 +1,510 @@
+"""TOML scenario files <-> objects.
+
+A scenario holds everything one closed-loop study needs. The keys (all documented in
+``docs/scenario.md``)::
+
+    [plant]       A, B, x0, T; optional A_true, B_true, continuous, disturbance
+    [surface]     C, or poles = [...] to design it
+    [reaching]    law = "chattering-free" | "classic", q, eps
+    [controller]  kind = "psmc" | "hold", N, M, Q, R, H
+    [channel]     compose = "sum" | "timestamp"; [channel.ca], [channel.sc]:
+                  tau_max, rho_max, P
+    [simulation]  steps, seed, x_tolerance
+    [constraints] u_min, u_max, du_min, du_max, u_prev0 (input and rate limits), x_min,
+                  x_max, y_C, y_min, y_max (bounds on the predicted states and outputs),
+                  soft, soft_l1, soft_l2 (soften those bounds)
+    [solver]      backend, options, fallback, fast_path, kkt_check, accept_inaccurate
+
+Every key is checked before anything runs: an unknown or missing key, a wrong shape or
+a non-stochastic matrix raises :class:`~cpsmc.errors.ScenarioError` naming the file,
+the table and the key.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._validation import as_vector, positive_float, positive_int, read_text
+from ..control.controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller
+from ..errors import ProblemError, ScenarioError
+from ..model.law import PSMCLaw
+from ..model.plant import Disturbance, Plant
+from ..model.prediction import PredictionModel
+from ..model.reaching import REACHING_LAWS, make_reaching_law
+from ..model.sliding import SlidingSurface, design_surface
+from ..network.channel import COMPOSITIONS, DelayChain, DelayTrace, Network
+from ..qp.backends import STRICTLY_CONVEX
+from ..qp.constrained import SolverConfig
+from ..qp.constraints import ConstraintSet, OutputBox, StateBox
+from ..qp.problem import InputConstraints, per_input
+from ..sim.simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "paper_scenario_path", "resolve_seed",
+           "to_toml", "SCHEMA"]
+
+#: Allowed keys per table: True for required, False for optional.
+SCHEMA: dict[str, dict[str, bool]] = {
+    "plant": {"A": True, "B": True, "x0": True, "T": True, "A_true": False,
+              "B_true": False, "continuous": False, "disturbance": False},
+    "plant.disturbance": {"kind": False, "scale": True},
+    "surface": {"C": False, "poles": False},
+    "reaching": {"law": False, "q": True, "eps": True},
+    "controller": {"kind": False, "N": True, "M": True, "Q": False, "R": False, "H": False},
+    "channel": {"compose": False, "ca": True, "sc": True},
+    "channel.ca": {"tau_max": True, "rho_max": True, "P": True},
+    "channel.sc": {"tau_max": True, "rho_max": True, "P": True},
+    "simulation": {"steps": False, "seed": False, "x_tolerance": False},
+    "constraints": {"u_min": False, "u_max": False, "du_min": False, "du_max": False, "u_prev0": False,
+                    "x_min": False, "x_max": False, "y_C": False, "y_min": False, "y_max": False,
+                    "soft": False, "soft_l1": False, "soft_l2": False},
+    "solver": {"backend": False, "options": False, "fallback": False, "fast_path": False,
+               "kkt_check": False, "accept_inaccurate": False},
+}
+TOP_LEVEL = {"plant": True, "surface": True, "reaching": True, "controller": True,
+             "channel": False, "simulation": False, "constraints": False, "solver": False}
+DEFAULT_STEPS = 300
+
+
+def resolve_seed(seed: int | None) -> int:
+    """``seed``, or a fresh one from the OS when None, so that every run records the
+    seed that replays it."""
+    if seed is None:
+        return int(np.random.default_rng().integers(2**63))
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ScenarioError(f"seed = {seed!r} but must be an integer >= 0")
+    return int(seed)
+
+
+def paper_scenario_path(constrained: bool = False) -> Path:
+    """Path of the shipped scenario of the paper's Sec. IV example."""
+    name = "paper_example_constrained.toml" if constrained else "paper_example.toml"
+    return Path(str(resources.files("cpsmc.model.systems").joinpath(name)))
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario. Build with :func:`load_scenario` or :func:`parse_scenario`.
+
+    Change a field with :meth:`with_overrides` (it re-validates), never by mutation.
+    """
+
+    plant: Plant
+    x0: np.ndarray
+    surface: SlidingSurface
+    law: str
+    q: float
+    eps: float
+    kind: str
+    N: int
+    M: int
+    Q: Any
+    R: Any
+    H: Any
+    network: Network | None
+    steps: int
+    seed: int | None
+    x_tolerance: float = DEFAULT_X_TOLERANCE
+    true_plant: Plant | None = None
+    disturbance: Disturbance | None = None
+    constraints: InputConstraints | None = None
+    u_prev0: np.ndarray | None = None
+    solver: SolverConfig | None = None
+    source: str = "<scenario>"
+    _law: PSMCLaw = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        with _context(self.source, "controller"):
+            reaching = make_reaching_law(self.law, self.q, self.eps, self.plant.T)
+            law = PSMCLaw(PredictionModel(self.surface, self.N, self.M), reaching,
+                          Q=self.Q, R=self.R, H=self.H)
+        object.__setattr__(self, "_law", law)
+
+    def controller(self, kind: str | None = None, law: str | None = None, *,
+                   name: str | None = None) -> Controller:
+        """The scenario's controller, optionally with another compensation or law."""
+        kind = self.kind if kind is None else kind
+        with _context(self.source, "controller"):
+            controller = Controller(self._law, kind, name or _label(self.law if law is None else law, kind),
+                                    constraints=self.constraints,
+                                    solver=self.solver if self.constraints is not None else None)
+            if law is not None and law != self.law:
+                controller = controller.with_law(law)
+        return controller
+
+    def check_solver(self) -> None:
+        """Set the solver up once, so that a missing package or an option the solver
+        rejects is reported now, naming ``[solver]``, and not at the first solve.
+
+        Raises
+        ------
+        ScenarioError
+            For options the backend does not take.
+        BackendNotFound
+            If the backend's package is not installed.
+        """
+        if self.constraints is None:
+            return
+        with _context(self.source, "solver"):
+            self.controller().planner()
+
+    def paper_controllers(self) -> dict[str, Controller]:
+        """PSMC, #1 and #2 on this scenario's model, surface, horizons and weights."""
+        return {name: self.controller(kind, law, name=name)
+                for name, (law, kind) in PAPER_CONTROLLERS.items()}
+
+    def simulate(self, controller: Controller | None = None, *, trace: DelayTrace | None = None,
+                 rng: Any = None, disturbance: Any = None, delay_free_reference: bool = True) -> SimulationResult:
+        """:func:`~cpsmc.simulate.simulate` with this scenario's initial state, simulated
+        plant, disturbance, limits and tolerance.
+
+        Without ``trace`` the channels are sampled with ``rng`` (the scenario's seed by
+        default); ``disturbance`` (an array) replaces the scenario's random one.
+        """
+        controller = self.controller() if controller is None else controller
+        rng = self.seed if rng is None else rng
+        return simulate(controller, self.x0, steps=None if trace is not None else self.steps, trace=trace,
+                        network=self.network, plant=self.true_plant,
+                        disturbance=self.disturbance if disturbance is None else disturbance,
+                        rng=rng, delay_free_reference=delay_free_reference,
+                        x_tolerance=self.x_tolerance, u_prev0=self.u_prev0)
+
+    def with_overrides(self, **changes: Any) -> Scenario:
+        """A copy with some fields replaced (e.g. ``N=9, seed=3``), re-validated."""
+        return replace(self, **changes)
+
+    def with_backend(self, backend: str, **config: Any) -> Scenario:
+        """A copy solved with another backend (other ``[solver]`` settings kept)."""
+        base = self.solver or SolverConfig()
+        with _context(self.source, "solver", "backend"):
+            solver = replace(base, backend=backend, **config)
+        return replace(self, solver=solver)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario as plain data (the same keys as the TOML file)."""
+        def matrix(value: Any) -> Any:
+            return np.asarray(value).tolist()
+
+        plant: dict[str, Any] = {"A": matrix(self.plant.A), "B": matrix(self.plant.B),
+                                 "x0": matrix(self.x0), "T": self.plant.T}
+        if self.true_plant is not None:
+            plant["A_true"] = matrix(self.true_plant.A)
+            plant["B_true"] = matrix(self.true_plant.B)
+        if self.disturbance is not None:
+            plant["disturbance"] = {"kind": self.disturbance.kind,
+                                    "scale": matrix(self.disturbance.scale)}
+        data: dict[str, Any] = {
+            "plant": plant,
+            "surface": {"C": matrix(self.surface.C)},
+            "reaching": {"law": self.law, "q": self.q, "eps": self.eps},
+            "controller": {"kind": self.kind, "N": self.N, "M": self.M, "Q": matrix(self.Q),
+                           "R": matrix(self.R), "H": matrix(self.H)},
+            "simulation": {"steps": self.steps, "seed": self.seed, "x_tolerance": self.x_tolerance},
+        }
+        if self.constraints is not None:
+            c = self.constraints
+            data["constraints"] = {"u_min": matrix(c.u_min), "u_max": matrix(c.u_max),
+                                   "du_min": matrix(c.du_min), "du_max": matrix(c.du_max),
+                                   "u_prev0": matrix(self.u_prev0 if self.u_prev0 is not None else np.zeros(c.m))}
+            if isinstance(c, ConstraintSet):
+                data["constraints"].update(_bounds_to_dict(c))
+        if self.solver is not None:
+            data["solver"] = {"backend": self.solver.backend, "options": dict(self.solver.options),
+                              "fallback": self.solver.fallback, "fast_path": self.solver.fast_path,
+                              "kkt_check": self.solver.kkt_check,
+                              "accept_inaccurate": self.solver.accept_inaccurate}
+        if self.network is not None:
+            data["channel"] = {"compose": self.network.compose}
+            for link in ("ca", "sc"):
+                chain: DelayChain = getattr(self.network, link)
+                data["channel"][link] = {"tau_max": chain.tau_max, "rho_max": chain.rho_max,
+                                         "P": matrix(chain.P)}
+        return data
+
+
+def _bounds_to_dict(c: ConstraintSet) -> dict[str, Any]:
+    """The ``[constraints]`` keys of the state and output boxes (a LinearConstraint has
+    no scenario keys: it is a Python object)."""
+    out: dict[str, Any] = {}
+    soft = False
+    for bound in c.bounds:
+        if isinstance(bound, StateBox):
+            for name in ("x_min", "x_max"):
+                if getattr(bound, name) is not None:
+                    out[name] = getattr(bound, name).tolist()
+        elif isinstance(bound, OutputBox):
+            out.update({"y_C": bound.C.tolist(), "y_min": bound.y_min.tolist(), "y_max": bound.y_max.tolist()})
+        soft = soft or bound.soft
+    out.update({"soft": soft, "soft_l1": c.soft_l1, "soft_l2": c.soft_l2})
+    return out
+
+
+def _label(law: str, kind: str) -> str:
+    for name, pair in PAPER_CONTROLLERS.items():
+        if pair == (law, kind):
+            return name
+    return f"{kind}/{law}"
+
+
+@contextmanager
+def _context(source: str, table: str, key: str | None = None) -> Iterator[None]:
+    """Re-raise a library error as a ScenarioError naming file, table and key."""
+    try:
+        yield
+    except ScenarioError:
+        raise
+    except ProblemError as exc:
+        where = f"[{table}]" + (f" {key}" if key else "")
+        raise ScenarioError(f"{source}: {where}: {exc}") from exc
+
+
+def _check_keys(source: str, table: str, data: Any) -> dict[str, Any]:
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: [{table}] must be a table; got {type(data).__name__}")
+    allowed = SCHEMA[table]
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ScenarioError(
+            f"{source}: unknown key{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(repr(k) for k in unknown)} in [{table}]; allowed: {', '.join(allowed)}"
+        )
+    missing = [key for key, required in allowed.items() if required and key not in data]
+    if missing:
+        raise ScenarioError(f"{source}: [{table}] is missing required key {', '.join(missing)}")
+    return data
+
+
+def load_scenario(path: str | Path, *, need_channel: bool = True) -> Scenario:
+    """Read and validate a TOML scenario file.
+
+    ``need_channel=False`` accepts a file without ``[channel]`` (a delay trace will be
+    given instead).
+
+    Raises
+    ------
+    ScenarioError
+        For a missing file, invalid TOML, or any invalid key, naming file and key.
+    """
+    path = Path(path)
+    text = read_text(path, "scenario file", ScenarioError)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML: {exc}") from exc
+    return parse_scenario(data, source=str(path), need_channel=need_channel)
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
+                   need_channel: bool = True) -> Scenario:
+    """Validate a scenario given as nested dicts (parsed TOML).
+
+    Parameters
+    ----------
+    data : dict
+        Tables as in the module docstring.
+    source : str
+        Name of the file in error messages.
+    need_channel : bool
+        If False (a delay trace replaces the channels), ``[channel]`` may be absent.
+    """
+    unknown = sorted(set(data) - set(TOP_LEVEL))
+    if unknown:
+        raise ScenarioError(
+            f"{source}: unknown table{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(f'[{k}]' for k in unknown)}; allowed: "
+            f"{', '.join(f'[{k}]' for k in TOP_LEVEL)}"
+        )
+    for name, required in TOP_LEVEL.items():
+        if name == "channel":
+            required = need_channel
+        if required and name not in data:
+            raise ScenarioError(f"{source}: missing table [{name}]")
+
+    plant_data = _check_keys(source, "plant", data["plant"])
+    with _context(source, "plant", "T"):
+        T = positive_float(plant_data["T"], "T")
+    continuous = plant_data.get("continuous", False)
+    if not isinstance(continuous, bool):
+        raise ScenarioError(f"{source}: [plant] continuous must be true or false; got {continuous!r}")
+    make = Plant.from_continuous if continuous else Plant
+    with _context(source, "plant", "A, B"):
+        plant = make(plant_data["A"], plant_data["B"], T)
+    with _context(source, "plant", "x0"):
+        x0 = as_vector(plant_data["x0"], "x0", plant.n_states)
+    true_plant = None
+    if "A_true" in plant_data or "B_true" in plant_data:
+        with _context(source, "plant", "A_true, B_true"):
+            true_plant = make(plant_data.get("A_true", plant.A), plant_data.get("B_true", plant.B), T)
+            if true_plant.B.shape != plant.B.shape:
+                raise ProblemError(f"B_true has shape {true_plant.B.shape} but B has {plant.B.shape}")
+    disturbance = None
+    if "disturbance" in plant_data:
+        dist = _check_keys(source, "plant.disturbance", plant_data["disturbance"])
+        with _context(source, "plant.disturbance"):
+            disturbance = Disturbance(dist.get("kind", "gaussian"), dist["scale"])
+            if disturbance.scale.size not in (1, plant.n_states):
+                raise ProblemError(f"scale has {disturbance.scale.size} entries but n = {plant.n_states}")
+
+    surface_data = _check_keys(source, "surface", data["surface"])
+    if ("C" in surface_data) == ("poles" in surface_data):
+        raise ScenarioError(f"{source}: [surface] needs exactly one of C or poles")
+    with _context(source, "surface", "C" if "C" in surface_data else "poles"):
+        surface = (SlidingSurface(surface_data["C"], plant) if "C" in surface_data
+                   else design_surface(plant, surface_data["poles"]))
+
+    reaching = _check_keys(source, "reaching", data["reaching"])
+    law = reaching.get("law", "chattering-free")
+    if law not in REACHING_LAWS:
+        raise ScenarioError(f"{source}: [reaching] law = {law!r} but must be one of {tuple(REACHING_LAWS)}")
+    with _context(source, "reaching"):
+        make_reaching_law(law, reaching["q"], reaching["eps"], T)
+
+    controller = _check_keys(source, "controller", data["controller"])
+    kind = controller.get("kind", "psmc")
+    if kind not in COMPENSATIONS:
+        raise ScenarioError(f"{source}: [controller] kind = {kind!r} but must be one of {COMPENSATIONS}")
+    with _context(source, "controller", "N"):
+        N = positive_int(controller["N"], "N")
+    with _context(source, "controller", "M"):
+        M = positive_int(controller["M"], "M")
+
+    network = None
+    if "channel" in data:
+        channel = _check_keys(source, "channel", data["channel"])
+        compose = channel.get("compose", "sum")
+        if compose not in COMPOSITIONS:
+            raise ScenarioError(f"{source}: [channel] compose = {compose!r} but must be one of {COMPOSITIONS}")
+        chains = {}
+        for link in ("ca", "sc"):
+            table = _check_keys(source, f"channel.{link}", channel[link])
+            with _context(source, f"channel.{link}"):
+                chains[link] = DelayChain(table["tau_max"], table["rho_max"], table["P"], name="P")
+        network = Network(chains["ca"], chains["sc"], compose)
+
+    simulation = _check_keys(source, "simulation", data.get("simulation", {}))
+    with _context(source, "simulation", "steps"):
+        steps = positive_int(simulation.get("steps", DEFAULT_STEPS), "steps")
+    seed = simulation.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise ScenarioError(f"{source}: [simulation] seed = {seed!r} but must be an integer >= 0")
+    with _context(source, "simulation", "x_tolerance"):
+        x_tolerance = positive_float(simulation.get("x_tolerance", DEFAULT_X_TOLERANCE), "x_tolerance")
+
+    constraints: InputConstraints | None = None
+    u_prev0 = None
+    if "constraints" in data:
+        table = _check_keys(source, "constraints", data["constraints"])
+        bounds = _prediction_bounds(source, table, plant.n_states)
+        with _context(source, "constraints"):
+            limits = (plant.n_inputs, table.get("u_min"), table.get("u_max"), table.get("du_min"), table.get("du_max"))
+        if bounds or any(key in table for key in ("soft", "soft_l1", "soft_l2")):
+            with _context(source, "constraints", "soft_l1, soft_l2"):
+                constraints = ConstraintSet(*limits, bounds=bounds, soft_l1=table.get("soft_l1", 0.0),
+                                            soft_l2=table.get("soft_l2", 0.0))
+        else:
+            with _context(source, "constraints"):
+                constraints = InputConstraints(*limits)
+        with _context(source, "constraints", "u_prev0"):
+            u_prev0 = as_vector(per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0),
+                                "u_prev0", plant.n_inputs)
+    solver = None
+    if "solver" in data:
+        table = _check_keys(source, "solver", data["solver"])
+        if constraints is None:
+            raise ScenarioError(f"{source}: [solver] needs a [constraints] table to solve against")
+        with _context(source, "solver"):
+            solver = SolverConfig(**table)
+        if isinstance(constraints, ConstraintSet) and constraints.has_soft and constraints.soft_l2 == 0 \
+                and solver.backend in STRICTLY_CONVEX:
+            raise ScenarioError(f"{source}: [constraints] soft_l2 = 0 but [solver] backend {solver.backend!r} needs "
+                                "a strictly convex QP: set soft_l2 > 0 (e.g. 1000), or choose osqp")
+
+    return Scenario(
+        plant=plant, x0=x0, surface=surface, law=law, q=reaching["q"], eps=reaching["eps"],
+        kind=kind, N=N, M=M, Q=controller.get("Q", 1.0), R=controller.get("R", 0.0),
+        H=controller.get("H", 1.0), network=network, steps=steps, seed=seed,
+        x_tolerance=x_tolerance, true_plant=true_plant, disturbance=disturbance,
+        constraints=constraints, u_prev0=u_prev0, solver=solver, source=source,
+    )
+
+
+def _prediction_bounds(source: str, table: dict[str, Any], n: int) -> tuple[StateBox | OutputBox, ...]:
+    """The state and output boxes of a ``[constraints]`` table, checked against ``n``."""
+    soft = table.get("soft", False)
+    if not isinstance(soft, bool):
+        raise ScenarioError(f"{source}: [constraints] soft must be true or false; got {soft!r}")
+    bounds: list[StateBox | OutputBox] = []
+    if "x_min" in table or "x_max" in table:
+        with _context(source, "constraints", "x_min, x_max"):
+            box = StateBox(table.get("x_min"), table.get("x_max"), soft=soft)
+            for name, value in (("x_min", box.x_min), ("x_max", box.x_max)):
+                if value is not None and value.size != n:
+                    raise ProblemError(f"{name} has {value.size} entries but the plant has n = {n} states")
+        bounds.append(box)
+    if "y_C" in table or "y_min" in table or "y_max" in table:
+        if "y_C" not in table:
+            raise ScenarioError(f"{source}: [constraints] y_min / y_max need y_C, the output matrix (p x n)")
+        if "y_min" not in table and "y_max" not in table:
+            raise ScenarioError(f"{source}: [constraints] y_C needs y_min or y_max")
+        with _context(source, "constraints", "y_C, y_min, y_max"):
+            output = OutputBox(table["y_C"], table.get("y_min"), table.get("y_max"), soft=soft)
+            output.bounds_on(n)  # the shape of y_C against n
+        bounds.append(output)
+    if soft and not bounds:
+        raise ScenarioError(f"{source}: [constraints] soft = true but there is no state or output bound to soften "
+                            "(x_min, x_max, y_min, y_max)")
+    return tuple(bounds)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        number = float(value)
+        if np.isnan(number):
+            return "nan"
+        if np.isinf(number):
+            return "inf" if number > 0 else "-inf"
+        return repr(number)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise ScenarioError(f"cannot write {value!r} to TOML")
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """Write scenario data (:meth:`Scenario.to_dict`) as a TOML file :func:`load_scenario`
+    reads back; ``None`` values are left out."""
+    lines: list[str] = []
+
+    def table(name: str, body: dict[str, Any]) -> None:
+        scalars = {k: v for k, v in body.items() if not (isinstance(v, dict) and k in ("ca", "sc"))}
+        lines.append(f"[{name}]")
+        for key, value in scalars.items():
+            if value is not None:
+                lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+        for key, value in body.items():
+            if isinstance(value, dict) and key in ("ca", "sc"):
+                table(f"{name}.{key}", value)
+
+    for name, body in data.items():
+        table(name, body)
+    return "\n".join(lines)

@@ -1,0 +1,30 @@
+"""The plant and the law: what the controller knows and computes, paper (1), (10)-(23).
+
+Holds the linear plant and its disturbance (1), the nonlinear plant, the sliding
+surface (10), the reaching laws and their reference trajectory (11)-(15), the prediction
+model ``Phi``, ``Psi`` and the error feedback (16)-(20), and the closed-form law (23).
+
+May import: the private helpers (``cpsmc._validation``) and ``cpsmc.errors`` only. It is
+the bottom layer beside :mod:`cpsmc.network`.
+"""
+
+from __future__ import annotations
+
+from .law import PSMCLaw
+from .nonlinear import NonlinearPlant
+from .plant import Disturbance, Plant
+from .prediction import ErrorFeedback, PredictionModel, weight_matrix
+from .reaching import (
+    ChatteringFreeReachingLaw,
+    ClassicReachingLaw,
+    ReachingLaw,
+    make_reaching_law,
+    reaching_step_bound,
+)
+from .sliding import SlidingSurface, design_surface, sliding_dynamics
+
+__all__ = [
+    "ChatteringFreeReachingLaw", "ClassicReachingLaw", "Disturbance", "ErrorFeedback", "NonlinearPlant",
+    "PSMCLaw", "Plant", "PredictionModel", "ReachingLaw", "SlidingSurface", "design_surface",
+    "make_reaching_law", "reaching_step_bound", "sliding_dynamics", "weight_matrix",
+]

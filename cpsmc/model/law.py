@@ -1,0 +1,129 @@
+"""The closed-form PSMC law, paper (23).
+
+``U(k) = -(Psi' Q Psi + R)^-1 Psi' Q [Phi x(k) + H_p E(k) - S_r(k+1)]``
+
+The gain ``K = (Psi' Q Psi + R)^-1 Psi' Q`` is obtained once per law from a Cholesky
+factorization (no inverse is formed), so each step is one matrix-vector product after
+the reference trajectory (15).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from ..errors import ProblemError
+from .prediction import PredictionModel, weight_matrix
+from .reaching import ReachingLaw
+
+__all__ = ["PSMCLaw"]
+
+
+@dataclass(frozen=True, eq=False)
+class PSMCLaw:
+    """The closed-form predictive sliding-mode law, paper (23).
+
+    Parameters
+    ----------
+    prediction : PredictionModel
+        ``Phi``, ``Psi`` for the model, surface and horizons ``N``, ``M``.
+    reaching : ReachingLaw
+        Reference trajectory generator, paper (15).
+    Q : float or array_like, optional
+        Output weight, ``(mN, mN)`` after expansion by :func:`weight_matrix`; 1 by default
+        (``Q = I_{2N}`` in the paper's example).
+    R : float or array_like, optional
+        Input weight, ``(mM, mM)``; 0 by default (the paper's example).
+    H : float or array_like, optional
+        Error-feedback correction ``H_p`` of (20), ``(mN, mN)``; identity by default.
+
+    Raises
+    ------
+    ProblemError
+        If ``Psi' Q Psi + R`` is not positive definite (e.g. ``R = 0`` with ``N < M``),
+        or a weight has the wrong size or is not positive semidefinite.
+
+    Attributes
+    ----------
+    gain : numpy.ndarray
+        ``K = (Psi' Q Psi + R)^-1 Psi' Q``, ``(mM, mN)``.
+    hessian : numpy.ndarray
+        ``Psi' Q Psi + R``, the Hessian of cost (22) in ``U`` (up to a factor 2).
+    """
+
+    prediction: PredictionModel
+    reaching: ReachingLaw
+    Q: Any = 1.0
+    R: Any = 0.0
+    H: Any = 1.0
+    gain: np.ndarray = field(init=False, repr=False)
+    hessian: np.ndarray = field(init=False, repr=False)
+    _stacked_gain: np.ndarray = field(init=False, repr=False)
+    _uses_error_feedback: bool = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        model = self.prediction
+        m, N, M = model.m, model.N, model.M
+        if abs(self.reaching.T - model.plant.T) > 1e-12 * model.plant.T:
+            raise ProblemError(
+                f"the reaching law has T = {self.reaching.T:g} but the model has T = "
+                f"{model.plant.T:g}; they must be equal"
+            )
+        Q = weight_matrix(self.Q, N, m, "Q")
+        R = weight_matrix(self.R, M, m, "R")
+        H = weight_matrix(self.H, N, m, "H", symmetric=False)
+        Psi = model.Psi
+        hessian = Psi.T @ Q @ Psi + R
+        try:
+            factor = scipy.linalg.cho_factor(hessian)
+        except np.linalg.LinAlgError:
+            eigenvalues = np.linalg.eigvalsh(hessian)
+            raise ProblemError(
+                f"Psi' Q Psi + R is not positive definite (smallest eigenvalue "
+                f"{eigenvalues.min():.3g}): with R = 0 it needs N >= M and Q > 0 on the "
+                f"range of Psi (here N = {N}, M = {M}); increase N, decrease M or set R > 0"
+            ) from None
+        gain = scipy.linalg.cho_solve(factor, Psi.T @ Q)
+        for name, value in (("Q", Q), ("R", R), ("H", H), ("hessian", hessian), ("gain", gain)):
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        # U = K S_r - K Phi x = [K, -K Phi] [S_r; x]: one product per step
+        stacked = np.hstack([gain, -(gain @ model.Phi)])
+        stacked.setflags(write=False)
+        object.__setattr__(self, "_stacked_gain", stacked)
+        object.__setattr__(self, "_uses_error_feedback", bool(np.any(H)))
+
+    @property
+    def uses_error_feedback(self) -> bool:
+        """False when ``H_p = 0``: the simulator then skips computing ``E(k)``."""
+        return self._uses_error_feedback
+
+    def sequence(self, x: np.ndarray, E: np.ndarray | None = None) -> np.ndarray:
+        """The whole predicted input sequence ``U(k)`` of law (23).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            ``(n,)`` state ``x(k)`` the controller holds.
+        E : numpy.ndarray, optional
+            ``(N, m)`` prediction errors of (20); zero when omitted.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(M, m)`` time-major sequence; row ``j`` is ``u(k + j)``.
+        """
+        model = self.prediction
+        x = np.asarray(x, dtype=float)
+        # products by einsum, whose summation order does not depend on how many runs
+        # are stacked: the batched engine (cpsmc.batch) reproduces this bit for bit
+        values = self.reaching._recursion(np.einsum("ij,j->i", model.C, x).tolist(), model.N)
+        values += x.tolist()
+        stacked = np.array(values)
+        if E is not None and self._uses_error_feedback:
+            stacked[:model.N * model.m] -= np.einsum("ij,j->i", self.H, np.asarray(E, dtype=float).reshape(-1))
+        return np.einsum("ij,j->i", self._stacked_gain, stacked).reshape(model.M, model.m)

@@ -1,0 +1,242 @@
+"""Reaching laws (11)-(14) and the reference trajectory (15).
+
+Both laws act on the sliding vector ``s in R^m``:
+
+- classic (Gao 1995), paper (11): ``s+ = (1 - qT) s - eps T sgn(s)``, componentwise;
+  its quasi-sliding band is ``eps T / (2 - qT)`` (equal-amplitude chattering);
+- chattering-free vector law, paper (12)-(14), with ``eta = eps T / (1 - qT)``: the
+  classic step while ``||s||_inf > eta``, else ``s+_i = -eps T |s_i|^2 / eta sgn(s_i)``.
+  The switch looks at the infinity norm of the whole vector (``<= eta`` takes the
+  inner branch); ``sgn(0) = 0``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from .._validation import positive_float
+from ..errors import ProblemError
+
+__all__ = [
+    "ReachingLaw",
+    "ClassicReachingLaw",
+    "ChatteringFreeReachingLaw",
+    "make_reaching_law",
+    "reaching_step_bound",
+    "REACHING_LAWS",
+]
+
+
+@dataclass(frozen=True)
+class ReachingLaw:
+    """Common parameters and checks of the reaching laws.
+
+    Parameters
+    ----------
+    q : float
+        Exponential rate, ``q > 0`` with ``0 < 1 - qT < 1``.
+    eps : float
+        Switching gain, ``eps > 0``.
+    T : float
+        Sampling time in seconds.
+    """
+
+    q: float
+    eps: float
+    T: float
+    name: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        q = positive_float(self.q, "q")
+        eps = positive_float(self.eps, "eps")
+        T = positive_float(self.T, "T")
+        if not 0 < 1 - q * T < 1:
+            raise ProblemError(
+                f"1 - q T = {1 - q * T:g} with q = {q:g}, T = {T:g}; the reaching law needs "
+                f"0 < 1 - q T < 1, i.e. 0 < q < 1/T = {1 / T:g}"
+            )
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "eps", eps)
+        object.__setattr__(self, "T", T)
+
+    @property
+    def decay(self) -> float:
+        """The factor ``1 - qT``."""
+        return 1.0 - self.q * self.T
+
+    @property
+    def eta(self) -> float:
+        """Half-width of the band of paper (39), ``eta = eps T / (1 - qT)``."""
+        return self.eps * self.T / self.decay
+
+    @property
+    def classic_band(self) -> float:
+        """Equal-amplitude chattering band of the classic law, ``eps T / (2 - qT)``."""
+        return self.eps * self.T / (2.0 - self.q * self.T)
+
+    def step(self, s: np.ndarray) -> np.ndarray:
+        """Return ``s(k+1)`` from ``s(k)`` (an ``(m,)`` array)."""
+        raise NotImplementedError
+
+    def reference(self, s0: np.ndarray, horizon: int) -> np.ndarray:
+        """Reference trajectory (15): ``s_r(k+1) .. s_r(k+N)`` from ``s_r(k) = s0``.
+
+        Parameters
+        ----------
+        s0 : numpy.ndarray
+            ``(m,)`` current sliding vector ``s(k) = C x(k)``.
+        horizon : int
+            Prediction horizon ``N``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(N, m)`` time-major reference; row ``p - 1`` is ``s_r(k + p)``.
+        """
+        s = np.asarray(s0, dtype=float).reshape(-1)
+        return self.reference_stacked(s, horizon).reshape(horizon, s.size)
+
+    def reference_stacked(self, s0: np.ndarray, horizon: int) -> np.ndarray:
+        """:meth:`reference` stacked as ``S_r(k+1)``, ``(N m,)``, the form law (23) uses.
+
+        Notes
+        -----
+        The recursion runs on Python floats with the law's constants bound once: for
+        the few components of ``s`` that is several times faster than ``N`` rounds of
+        small numpy calls, and it gives the same numbers as :meth:`step` bit for bit
+        (the same operations in the same order; tested).
+        """
+        return np.array(self._recursion(s0.tolist(), horizon))
+
+    def _recursion(self, s: list[float], horizon: int) -> list[float]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class ClassicReachingLaw(ReachingLaw):
+    """Classic exponential reaching law, paper (11) (Gao, Wang, Homaifa 1995)."""
+
+    name: ClassVar[str] = "classic"
+
+    def step(self, s: np.ndarray) -> np.ndarray:
+        return self.decay * s - self.eps * self.T * np.sign(s)
+
+    def _recursion(self, s: list[float], horizon: int) -> list[float]:
+        decay, gain = self.decay, self.eps * self.T
+        out: list[float] = []
+        for _ in range(horizon):
+            s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
+            out += s
+        return out
+
+
+@dataclass(frozen=True)
+class ChatteringFreeReachingLaw(ReachingLaw):
+    """Chattering-free vector reaching law, paper (12)-(14).
+
+    Raises
+    ------
+    ProblemError
+        Besides the conditions of :class:`ReachingLaw`, if not ``0 < eps T < 1``.
+    """
+
+    name: ClassVar[str] = "chattering-free"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.eps * self.T < 1:
+            raise ProblemError(
+                f"eps T = {self.eps * self.T:g} with eps = {self.eps:g}, T = {self.T:g}; "
+                "the chattering-free law needs 0 < eps T < 1"
+            )
+
+    def step(self, s: np.ndarray) -> np.ndarray:
+        if np.max(np.abs(s)) > self.eta:
+            return self.decay * s - self.eps * self.T * np.sign(s)
+        # inner branch (14): -eps T |s_i|^2 / eta sgn(s_i) = -(eps T / eta) |s_i| s_i
+        return -(self.eps * self.T / self.eta) * np.abs(s) * s
+
+    def _recursion(self, s: list[float], horizon: int) -> list[float]:
+        decay, gain, eta = self.decay, self.eps * self.T, self.eta
+        inner = -(gain / eta)
+        if len(s) == 2:  # two inputs (the paper's example): unrolled, same operations
+            return _recursion_2(s[0], s[1], horizon, decay, gain, eta, inner)
+        out: list[float] = []
+        outside = True
+        for _ in range(horizon):
+            # once inside the band the law never leaves it (Theorem 1): stop testing
+            if outside and max(map(abs, s)) > eta:
+                s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
+            else:
+                outside = False
+                s = [inner * abs(v) * v for v in s]
+            out += s
+        return out
+
+
+REACHING_LAWS: dict[str, type[ReachingLaw]] = {
+    ChatteringFreeReachingLaw.name: ChatteringFreeReachingLaw,
+    ClassicReachingLaw.name: ClassicReachingLaw,
+}
+
+
+def make_reaching_law(name: str, q: float, eps: float, T: float) -> ReachingLaw:
+    """Return the reaching law called ``name`` ("chattering-free" or "classic")."""
+    try:
+        cls = REACHING_LAWS[name]
+    except KeyError:
+        raise ProblemError(f"law = {name!r} but must be one of {tuple(REACHING_LAWS)}") from None
+    return cls(q=q, eps=eps, T=T)
+
+
+def reaching_step_bound(s0: np.ndarray, eta: float) -> np.ndarray:
+    """Theorem 1: steps within which ``|s_i| <= eta`` is reached from ``s_i(0)``.
+
+    Parameters
+    ----------
+    s0 : array_like
+        ``(m,)`` initial sliding vector.
+    eta : float
+        Band half-width, ``eps T / (1 - qT)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(m,)`` integers ``m_i* = floor(m_i) + 1`` with ``m_i = (s_i(0)^2 - eta^2) /
+        eta^2`` (paper (40)-(41)); 0 for a component already in the band.
+
+    Notes
+    -----
+    Outside the band ``s_i^2`` drops by at least ``eta^2`` per step (paper (50)), and
+    the band is never left once entered.
+    """
+    eta = positive_float(eta, "eta")
+    s0 = np.atleast_1d(np.asarray(s0, dtype=float))
+    bound = np.zeros(s0.shape, dtype=np.int64)
+    for i, value in enumerate(s0):
+        if abs(value) > eta:
+            bound[i] = math.floor((value**2 - eta**2) / eta**2) + 1
+    return bound
+
+
+
+def _recursion_2(a: float, b: float, horizon: int, decay: float, gain: float, eta: float,
+                 inner: float) -> list[float]:
+    """The chattering-free recursion for ``m = 2`` without per-step lists."""
+    out: list[float] = []
+    outside = True
+    for _ in range(horizon):
+        if outside and ((a if a >= 0 else -a) > eta or (b if b >= 0 else -b) > eta):
+            a = decay * a - (gain if a > 0 else -gain if a < 0 else 0.0 * a)
+            b = decay * b - (gain if b > 0 else -gain if b < 0 else 0.0 * b)
+        else:
+            outside = False
+            a = inner * abs(a) * a
+            b = inner * abs(b) * b
+        out.append(a)
+        out.append(b)
+    return out

@@ -1,0 +1,533 @@
+"""Markov equivalent-delay chains of the two network links, paper (2)-(7).
+
+One chain per link describes long delay and consecutive dropouts together: state
+``i`` of the chain is the *equivalent delay* of the newest packet the link's logic ZOH
+holds. States ``0 .. tau_max`` are real delays; states ``tau_max + 1 .. tau_max +
+rho_max`` count consecutive dropouts folded in as delay (paper Sec. II-B, Fig. 2).
+
+From state ``i`` the chain may go to ``j in {0, .., min(i + 1, tau_max)}`` (a newer
+packet arrives, or the held one ages by one step) and to ``j = i + 1`` while ``i + 1 <=
+tau_max + rho_max`` (nothing new arrives). Every other entry of the transition matrix
+is structurally zero, which is what makes the matrix cheaper to identify than the full
+matrix of paper (9): :func:`count_free_entries` gives 26 against 36 for ``tau_max =
+5, rho_max = 0``. :func:`fit_delay_chain` estimates the matrix from an observed trace.
+
+The two links are composed into the lumped delay of the loop by :func:`compose_delays`
+(``"sum"`` as in the paper, ``"timestamp"`` by following the packets) and the
+actuator's logic ZOH, which never returns to an older sequence, by :func:`logic_zoh`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .._validation import float_array, positive_int
+from ..errors import ChannelError, TraceError
+
+__all__ = [
+    "DelayChain",
+    "ChainEstimate",
+    "Network",
+    "DelayTrace",
+    "allowed_transitions",
+    "count_free_entries",
+    "fit_delay_chain",
+    "compose_delays",
+    "logic_zoh",
+    "check_lumped_trace",
+]
+
+Composition = Literal["sum", "timestamp"]
+COMPOSITIONS: tuple[str, ...] = ("sum", "timestamp")
+
+#: Rows of a transition matrix may miss 1 by this much (decimal literals in files).
+ROW_SUM_TOLERANCE = 1e-9
+
+
+def allowed_transitions(tau_max: int, rho_max: int) -> np.ndarray:
+    """Return the boolean mask of transitions allowed by paper (5).
+
+    Parameters
+    ----------
+    tau_max : int
+        Largest delay of the link, in samples (``tau_bar`` in the paper).
+    rho_max : int
+        Largest number of consecutive dropouts of the link (``rho_bar``).
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean ``(tau_max + rho_max + 1, tau_max + rho_max + 1)`` mask; entry ``[i,
+        j]`` is True when ``j in {0, .., min(i + 1, tau_max)} U {i + 1}``.
+
+    Notes
+    -----
+    Paper (2)-(5); the example of Fig. 2 has ``tau_max = rho_max = 2``.
+    """
+    tau_max = positive_int(tau_max, "tau_max", minimum=0, error=ChannelError)
+    rho_max = positive_int(rho_max, "rho_max", minimum=0, error=ChannelError)
+    n_states = tau_max + rho_max + 1
+    mask = np.zeros((n_states, n_states), dtype=bool)
+    for i in range(n_states):
+        mask[i, : min(i + 1, tau_max) + 1] = True
+        if i + 1 < n_states:
+            mask[i, i + 1] = True
+    return mask
+
+
+def count_free_entries(tau_max: int, rho_max: int) -> tuple[int, int]:
+    """Return ``(free, full)``: allowed entries of the matrix against a full matrix.
+
+    Examples
+    --------
+    >>> count_free_entries(5, 0)
+    (26, 36)
+    """
+    mask = allowed_transitions(tau_max, rho_max)
+    return int(mask.sum()), int(mask.size)
+
+
+def _forbidden_reason(i: int, j: int, tau_max: int) -> str:
+    if j > i + 1:
+        return (
+            f"the delay grows by at most one step per sample, so state {i} "
+            f"reaches states <= {i + 1} only"
+        )
+    if j == i:
+        return f"a chain in state {i} (a dropout) cannot stay at {i}"
+    return (
+        f"state {j} > tau_max = {tau_max} counts consecutive dropouts and is reached "
+        f"only from state {j - 1}"
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class DelayChain:
+    """Markov chain of the equivalent delay of one link, paper (5)-(7).
+
+    Parameters
+    ----------
+    tau_max : int
+        Largest delay, in samples.
+    rho_max : int
+        Largest number of consecutive dropouts.
+    P : array_like
+        ``(tau_max + rho_max + 1)``-square transition matrix, ``P[i, j] = Pr(tau(k+1)
+        = j | tau(k) = i)``: ``Pi`` for the C-A link and ``Delta`` for the S-C link in
+        the paper. Validated against the structure of :func:`allowed_transitions`.
+    name : str, optional
+        Name of the matrix in error messages (``"Pi"``, ``"Delta"``, ``"channel.ca.P"``).
+
+    Raises
+    ------
+    ChannelError
+        Naming the row and column of every negative or structurally forbidden entry
+        and every row that does not sum to 1, or the expected size.
+
+    Notes
+    -----
+    Chains start in state 0 (the paper takes the first on-time arrival as time 0).
+    """
+
+    tau_max: int
+    rho_max: int
+    P: np.ndarray
+    name: str = "P"
+    _cumulative: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        tau_max = positive_int(self.tau_max, "tau_max", minimum=0, error=ChannelError)
+        rho_max = positive_int(self.rho_max, "rho_max", minimum=0, error=ChannelError)
+        object.__setattr__(self, "tau_max", tau_max)
+        object.__setattr__(self, "rho_max", rho_max)
+        n_states = tau_max + rho_max + 1
+        P = float_array(self.P, self.name, "a matrix of numbers", ChannelError)
+        if P.shape != (n_states, n_states):
+            raise ChannelError(
+                f"{self.name} has shape {P.shape} but must be ({n_states}, {n_states}) "
+                f"for tau_max = {tau_max}, rho_max = {rho_max} (states 0..{n_states - 1})"
+            )
+        problems = []
+        mask = allowed_transitions(tau_max, rho_max)
+        for i, j in np.argwhere(~np.isfinite(P)):
+            problems.append(f"{self.name}[{i}, {j}] = {P[i, j]} is not finite")
+        for i, j in np.argwhere(P < 0):
+            problems.append(
+                f"{self.name}[{i}, {j}] = {P[i, j]:g} is negative; "
+                "transition probabilities must be >= 0"
+            )
+        for i, j in np.argwhere(~mask & (P != 0)):
+            problems.append(f"{self.name}[{i}, {j}] = {P[i, j]:g} but {_forbidden_reason(i, j, tau_max)}")
+        sums = P.sum(axis=1)
+        for i in np.flatnonzero(~(np.abs(sums - 1.0) <= ROW_SUM_TOLERANCE)):
+            problems.append(f"row {i} of {self.name} sums to {sums[i]:.12g}; each row must sum to 1")
+        if problems:
+            raise ChannelError("; ".join(problems))
+        P.setflags(write=False)
+        object.__setattr__(self, "P", P)
+        cumulative = np.cumsum(P, axis=1)
+        cumulative[:, -1] = 1.0  # rows summing to 1 - 1e-12 must not fall off the end
+        object.__setattr__(self, "_cumulative", cumulative)
+
+    @property
+    def n_states(self) -> int:
+        """Number of states, ``tau_max + rho_max + 1``."""
+        return self.tau_max + self.rho_max + 1
+
+    @property
+    def bound(self) -> int:
+        """Largest equivalent delay, ``tau_max + rho_max``."""
+        return self.tau_max + self.rho_max
+
+    def is_dropout(self, state: int | np.ndarray) -> np.ndarray | bool:
+        """True for the states that stand for consecutive dropouts (``> tau_max``)."""
+        return np.asarray(state) > self.tau_max
+
+    def stationary_distribution(self) -> np.ndarray:
+        """Return a stationary distribution ``pi`` with ``pi P = pi``, ``sum(pi) = 1``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(n_states,)`` probabilities. For a reducible chain the least-norm
+            solution is returned.
+        """
+        n = self.n_states
+        system = np.vstack([self.P.T - np.eye(n), np.ones((1, n))])
+        rhs = np.zeros(n + 1)
+        rhs[-1] = 1.0
+        pi = np.linalg.lstsq(system, rhs, rcond=None)[0]
+        pi = np.clip(pi, 0.0, None)
+        return pi / pi.sum()
+
+    def sample(self, steps: int, rng: np.random.Generator | int | None = None,
+               initial_state: int = 0) -> np.ndarray:
+        """Draw a delay trace of ``steps`` samples, starting at ``initial_state``.
+
+        Parameters
+        ----------
+        steps : int
+            Length of the trace.
+        rng : numpy.random.Generator, int or None
+            Random generator or seed (SPEC 7).
+        initial_state : int, optional
+            State at ``k = 0``; 0 by default, as in the paper.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(steps,)`` integer trace ``tau(0), .., tau(steps - 1)``.
+        """
+        steps = positive_int(steps, "steps")
+        if not 0 <= initial_state < self.n_states:
+            raise ChannelError(
+                f"initial_state = {initial_state} but must be in 0..{self.n_states - 1}"
+            )
+        rng = np.random.default_rng(rng)
+        draws = rng.random(steps - 1)
+        trace = np.empty(steps, dtype=np.int64)
+        state = int(initial_state)
+        trace[0] = state
+        cumulative = self._cumulative
+        for k in range(1, steps):
+            # first state whose cumulative probability exceeds the draw
+            state = int(np.searchsorted(cumulative[state], draws[k - 1], side="right"))
+            trace[k] = state
+        return trace
+
+    def check_trace(self, trace: np.ndarray, name: str = "trace") -> np.ndarray:
+        """Return ``trace`` as an int array, or raise :class:`TraceError` at the first
+        value out of ``0..bound`` or transition forbidden by the structure."""
+        values = np.asarray(trace)
+        if values.ndim != 1 or values.size == 0:
+            raise TraceError(f"{name} must be a non-empty 1-D sequence of integers")
+        if not np.all(np.isfinite(values)) or np.any(values != np.round(values)):
+            raise TraceError(f"{name} must hold integers only")
+        values = values.astype(np.int64)
+        out = np.flatnonzero((values < 0) | (values > self.bound))
+        if out.size:
+            k = int(out[0])
+            raise TraceError(f"{name}[{k}] = {values[k]} but states are 0..{self.bound}")
+        mask = allowed_transitions(self.tau_max, self.rho_max)
+        bad = np.flatnonzero(~mask[values[:-1], values[1:]])
+        if bad.size:
+            k = int(bad[0])
+            raise TraceError(
+                f"{name}[{k}] = {values[k]} -> {name}[{k + 1}] = {values[k + 1]} is not an "
+                f"allowed transition: {_forbidden_reason(values[k], values[k + 1], self.tau_max)}"
+            )
+        return values
+
+
+@dataclass(frozen=True, eq=False)
+class ChainEstimate:
+    """Maximum-likelihood estimate of a transition matrix from a trace.
+
+    Attributes
+    ----------
+    counts : numpy.ndarray
+        ``(n, n)`` observed transition counts ``n_ij``.
+    P : numpy.ndarray
+        ``n_ij / sum_j n_ij`` (with the pseudocount added on allowed entries); rows of
+        never-visited states are filled with the uniform distribution over their
+        allowed transitions and listed in ``unvisited``.
+    standard_error : numpy.ndarray
+        ``sqrt(p (1 - p) / n_i)`` per entry, NaN on unvisited rows.
+    unvisited : tuple of int
+        States never left in the trace: their rows carry no information.
+    chain : DelayChain
+        The estimate as a validated chain, ready to sample or simulate with.
+    """
+
+    counts: np.ndarray
+    P: np.ndarray
+    standard_error: np.ndarray
+    unvisited: tuple[int, ...]
+    chain: DelayChain
+
+
+def fit_delay_chain(trace: np.ndarray, tau_max: int, rho_max: int, *,
+                    pseudocount: float = 0.0, name: str = "trace") -> ChainEstimate:
+    """Estimate the transition matrix of paper (5) from an observed delay trace.
+
+    Parameters
+    ----------
+    trace : array_like of int
+        Observed equivalent delays ``tau(0), tau(1), ..``, e.g. from time stamps.
+    tau_max, rho_max : int
+        Bounds of the link.
+    pseudocount : float, optional
+        Added to every *allowed* count (Laplace smoothing); 0 gives the plain MLE.
+    name : str, optional
+        Name of the trace in error messages.
+
+    Returns
+    -------
+    ChainEstimate
+
+    Raises
+    ------
+    TraceError
+        If the trace holds a value out of range or a transition the structure forbids
+        (such a trace was not produced by a logic-ZOH link with these bounds).
+
+    Notes
+    -----
+    Only the free entries of paper (5) are estimated; the structural zeros are known,
+    which is why fewer samples are needed than for the full matrix of paper (9).
+    """
+    mask = allowed_transitions(tau_max, rho_max)
+    probe = DelayChain(tau_max, rho_max, np.where(mask, 1.0, 0.0) / mask.sum(axis=1, keepdims=True))
+    values = probe.check_trace(trace, name)
+    if values.size < 2:
+        raise TraceError(f"{name} has {values.size} sample; at least 2 are needed to count a transition")
+    if pseudocount < 0 or not np.isfinite(pseudocount):
+        raise ChannelError(f"pseudocount = {pseudocount} but must be a finite number >= 0")
+    n = probe.n_states
+    counts = np.zeros((n, n))
+    np.add.at(counts, (values[:-1], values[1:]), 1.0)
+    smoothed = counts + pseudocount * mask
+    totals = smoothed.sum(axis=1)
+    unvisited = tuple(int(i) for i in np.flatnonzero(counts.sum(axis=1) == 0))
+    P = np.empty_like(smoothed)
+    visited = totals > 0
+    P[visited] = smoothed[visited] / totals[visited, None]
+    P[~visited] = mask[~visited] / mask[~visited].sum(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        stderr = np.sqrt(P * (1 - P) / counts.sum(axis=1, keepdims=True))
+    stderr[~(counts.sum(axis=1) > 0)] = np.nan
+    chain = DelayChain(tau_max, rho_max, P, name="estimate")
+    return ChainEstimate(counts=counts, P=chain.P, standard_error=stderr,
+                         unvisited=unvisited, chain=chain)
+
+
+def compose_delays(tau_ca: np.ndarray, tau_sc: np.ndarray, mode: Composition = "sum") -> np.ndarray:
+    """Compose the two links' equivalent delays into the lumped delay ``d(k)``.
+
+    Parameters
+    ----------
+    tau_ca, tau_sc : array_like of int
+        ``(steps,)`` equivalent delays of the controller-actuator and sensor-controller
+        links.
+    mode : {"sum", "timestamp"}
+        ``"sum"``: ``d(k) = tau_ca(k) + tau_sc(k)``, as the paper writes after its ref.
+        [9]. ``"timestamp"``: ``d(k) = tau_ca(k) + tau_sc(k - tau_ca(k))``, exact: the
+        sequence held at ``k`` was sent at ``k - tau_ca(k)`` and computed from the state
+        the controller held then.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(steps,)`` lumped delay, before the actuator's logic ZOH (:func:`logic_zoh`).
+    """
+    ca = np.asarray(tau_ca, dtype=np.int64)
+    sc = np.asarray(tau_sc, dtype=np.int64)
+    if ca.shape != sc.shape or ca.ndim != 1:
+        raise TraceError(f"tau_ca has shape {ca.shape} and tau_sc {sc.shape}; both must be (steps,)")
+    if mode == "sum":
+        return ca + sc
+    if mode == "timestamp":
+        sent = np.arange(ca.size) - ca
+        if np.any(sent < 0):
+            k = int(np.flatnonzero(sent < 0)[0])
+            raise TraceError(f"tau_ca[{k}] = {ca[k]} > k = {k}: a sequence cannot be sent before time 0")
+        return ca + sc[sent]
+    raise ChannelError(f"compose = {mode!r} but must be one of {COMPOSITIONS}")
+
+
+def logic_zoh(lumped: np.ndarray) -> np.ndarray:
+    """Apply the actuator's logic ZOH: ``d_a(k) = min(d(k), d_a(k-1) + 1, k)``.
+
+    The ZOH keeps the sequence with the newest stamp, so the applied delay grows by at
+    most one step per sample, and no sequence older than time 0 exists.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(steps,)`` applied delay.
+    """
+    lumped = np.asarray(lumped, dtype=np.int64)
+    applied = np.empty_like(lumped)
+    previous = -1
+    for k, d in enumerate(lumped.tolist()):
+        previous = min(d, previous + 1, k)
+        applied[k] = previous
+    return applied
+
+
+def check_lumped_trace(trace: np.ndarray, name: str = "delays") -> np.ndarray:
+    """Return ``trace`` as an int array, or raise :class:`TraceError` at the first
+    sample that is negative, exceeds ``k`` or grows by more than one step."""
+    values = np.asarray(trace)
+    if values.ndim != 1 or values.size == 0:
+        raise TraceError(f"{name} must be a non-empty 1-D sequence of integers; got shape {values.shape}")
+    if not np.all(np.isfinite(values)) or np.any(values != np.round(values)):
+        k = int(np.flatnonzero(~np.isfinite(values) | (values != np.round(values)))[0])
+        raise TraceError(f"{name}[{k}] = {values[k]} is not an integer")
+    values = values.astype(np.int64)
+    for k, d in enumerate(values.tolist()):
+        if d < 0:
+            raise TraceError(f"{name}[{k}] = {d} is negative; delays must be >= 0")
+        if d > k:
+            raise TraceError(f"{name}[{k}] = {d} > k = {k}: no sequence was computed before time 0")
+        if k and d > values[k - 1] + 1:
+            raise TraceError(
+                f"{name}[{k}] = {d} but {name}[{k - 1}] = {values[k - 1]}: the logic ZOH lets "
+                "the delay grow by at most one step per sample"
+            )
+    return values
+
+
+@dataclass(frozen=True, eq=False)
+class DelayTrace:
+    """One realization of the network: what the actuator and the controller received.
+
+    Attributes
+    ----------
+    lumped : numpy.ndarray
+        ``(steps,)`` lumped delay ``d(k)`` (paper's ``tau_hat(k)``).
+    applied : numpy.ndarray
+        ``(steps,)`` delay after the actuator's logic ZOH: the actuator at ``k`` holds
+        the sequence computed from the state stamped ``k - applied[k]``.
+    received : numpy.ndarray
+        ``(steps,)`` booleans: ``received[j]`` when the state packet stamped ``j``
+        reached the controller (used for error feedback, paper (18)-(20)).
+    ca, sc : numpy.ndarray or None
+        Per-link equivalent delays, when the trace was drawn from two chains.
+    dropouts_ca, dropouts_sc : int
+        Samples each link spent in a dropout state (``> tau_max``).
+    """
+
+    lumped: np.ndarray
+    applied: np.ndarray
+    received: np.ndarray
+    ca: np.ndarray | None = None
+    sc: np.ndarray | None = None
+    dropouts_ca: int = 0
+    dropouts_sc: int = 0
+
+    @property
+    def steps(self) -> int:
+        """Number of samples."""
+        return int(self.lumped.size)
+
+    @classmethod
+    def from_lumped(cls, delays: np.ndarray, name: str = "delays") -> DelayTrace:
+        """Build a trace from lumped delays alone (``cpsmc simulate --delays``).
+
+        The trace is checked with :func:`check_lumped_trace`. Without per-link data,
+        the controller is taken to have received exactly the states whose sequences
+        the actuator applied (the least information consistent with the trace).
+        """
+        values = check_lumped_trace(delays, name)
+        received = np.zeros(values.size, dtype=bool)
+        received[np.arange(values.size) - values] = True
+        return cls(lumped=values, applied=values.copy(), received=received)
+
+    @classmethod
+    def delay_free(cls, steps: int) -> DelayTrace:
+        """A trace with no delay and no dropout."""
+        steps = positive_int(steps, "steps")
+        zeros = np.zeros(steps, dtype=np.int64)
+        return cls(lumped=zeros, applied=zeros.copy(), received=np.ones(steps, dtype=bool),
+                   ca=zeros.copy(), sc=zeros.copy())
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """The two links of the loop (Fig. 1) and how their delays compose.
+
+    Parameters
+    ----------
+    ca : DelayChain
+        Controller-actuator link (``Pi`` in the paper).
+    sc : DelayChain
+        Sensor-controller link (``Delta``).
+    compose : {"sum", "timestamp"}
+        See :func:`compose_delays`.
+    """
+
+    ca: DelayChain
+    sc: DelayChain
+    compose: Composition = "sum"
+
+    def __post_init__(self) -> None:
+        if self.compose not in COMPOSITIONS:
+            raise ChannelError(f"compose = {self.compose!r} but must be one of {COMPOSITIONS}")
+
+    @property
+    def bound(self) -> int:
+        """Upper bound of the lumped delay, ``tau_bar = tau_ca + rho_ca + tau_sc + rho_sc``
+        (paper (24)); the paper sets ``M = bound + 1``."""
+        return self.ca.bound + self.sc.bound
+
+    def sample(self, steps: int, rng: np.random.Generator | int | None = None) -> DelayTrace:
+        """Draw both links (C-A first, then S-C, from one generator) and compose them.
+
+        Returns
+        -------
+        DelayTrace
+        """
+        rng = np.random.default_rng(rng)
+        ca = self.ca.sample(steps, rng)
+        sc = self.sc.sample(steps, rng)
+        return self.trace_from_links(ca, sc)
+
+    def trace_from_links(self, tau_ca: np.ndarray, tau_sc: np.ndarray) -> DelayTrace:
+        """Compose observed or sampled per-link traces into a :class:`DelayTrace`."""
+        ca = self.ca.check_trace(tau_ca, "tau_ca")
+        sc = self.sc.check_trace(tau_sc, "tau_sc")
+        if ca.size != sc.size:
+            raise TraceError(f"tau_ca has {ca.size} samples but tau_sc has {sc.size}")
+        lumped = compose_delays(ca, sc, self.compose)
+        received = np.zeros(ca.size, dtype=bool)
+        stamps = np.arange(sc.size) - sc
+        received[stamps[stamps >= 0]] = True
+        return DelayTrace(
+            lumped=lumped, applied=logic_zoh(lumped), received=received, ca=ca, sc=sc,
+            dropouts_ca=int(np.sum(self.ca.is_dropout(ca))),
+            dropouts_sc=int(np.sum(self.sc.is_dropout(sc))),
+        )

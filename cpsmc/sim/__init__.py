@@ -1,0 +1,16 @@
+"""Closed-loop simulation: the step-by-step loop of Fig. 1, the batched engines that run
+many delay realizations at once (numpy, or the generated C), and the metrics of a run.
+
+May import: :mod:`cpsmc.model`, :mod:`cpsmc.network`, :mod:`cpsmc.qp`,
+:mod:`cpsmc.control` and :mod:`cpsmc.codegen` (the compiled engine is one of the
+batched engines).
+"""
+
+from __future__ import annotations
+
+from .batch import ENGINES, BatchResult, simulate_batch
+from .metrics import Metrics, compute_metrics
+from .simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
+
+__all__ = ["BatchResult", "DEFAULT_X_TOLERANCE", "ENGINES", "Metrics", "SimulationResult", "compute_metrics",
+           "simulate", "simulate_batch"]

@@ -1,0 +1,473 @@
+"""Many closed loops of the unconstrained PSMC law at once, as arrays.
+
+:func:`simulate_batch` advances ``R`` independent runs together: each run has its own
+delay realization (both Markov links sampled from its own seed), its own compensator
+state and its own reaching-law branch, all vectorized over runs. It gives the same
+trajectories as :func:`~cpsmc.simulate.simulate` run by run on the same seeds, bit for
+bit: the random draws come from each run's own generator in the same order, every
+product is an ``einsum`` (whose summation order does not depend on how many runs are
+stacked), and every elementwise operation is the one the per-run loop performs.
+
+Scope: the closed-form law (23) with its compensation (``"psmc"`` or ``"hold"``), model
+mismatch, additive disturbance, error feedback and actuator saturation. QP controllers
+run through :func:`~cpsmc.simulate.simulate` (one solver workspace per run).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .._validation import as_vector, positive_float, positive_int
+from ..control.controller import Controller
+from ..errors import ProblemError
+from ..model.plant import Disturbance, Plant
+from ..model.reaching import ChatteringFreeReachingLaw
+from ..network.channel import DelayChain, DelayTrace, Network
+from ..qp.problem import InputConstraints
+from .metrics import Metrics, compute_metrics
+from .simulate import DEFAULT_X_TOLERANCE, SimulationResult
+
+#: The engines of :func:`simulate_batch`.
+ENGINES = ("numpy", "c")
+
+__all__ = ["simulate_batch", "BatchResult", "sample_chain_batch"]
+
+
+def sample_chain_batch(chain: DelayChain, draws: np.ndarray) -> np.ndarray:
+    """Advance ``R`` copies of a chain from state 0 with given uniform draws.
+
+    ``draws`` is ``(R, steps - 1)``; row ``r`` holds what ``chain.sample`` would draw from
+    run ``r``'s generator, so the result equals ``chain.sample`` run by run.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(R, steps)`` integer states.
+    """
+    runs, length = draws.shape
+    states = np.zeros((runs, length + 1), dtype=np.int64)
+    cumulative = chain._cumulative
+    current = states[:, 0]
+    for k in range(length):
+        # the number of cumulative entries <= the draw: searchsorted(side="right")
+        current = np.count_nonzero(cumulative[current] <= draws[:, k, None], axis=1)
+        states[:, k + 1] = current
+    return states
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """``R`` closed-loop runs; arrays are run-major, then time-major.
+
+    Attributes
+    ----------
+    controller : str
+    t : numpy.ndarray
+        ``(steps + 1,)`` seconds.
+    x : numpy.ndarray
+        ``(R, steps + 1, n)``.
+    u : numpy.ndarray
+        ``(R, steps, m)``.
+    s : numpy.ndarray
+        ``(R, steps + 1, m)``.
+    delay_lumped, delay_applied : numpy.ndarray
+        ``(R, steps)``.
+    delay_ca, delay_sc : numpy.ndarray or None
+        ``(R, steps)`` when the links were sampled.
+    events : dict
+        Per-run counts ``(R,)``, with the keys of :class:`~cpsmc.simulate.SimulationResult`.
+    u_delay_free : numpy.ndarray or None
+        ``(R, steps, m)``.
+    metrics : list of Metrics
+        One per run (computed by the same function as for a single run); empty when
+        ``simulate_batch(metrics=False)``, and then :meth:`run` computes them.
+    eta, x_tolerance : float
+        Band and state tolerance of the metrics.
+    """
+
+    controller: str
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    s: np.ndarray
+    delay_lumped: np.ndarray
+    delay_applied: np.ndarray
+    delay_ca: np.ndarray | None
+    delay_sc: np.ndarray | None
+    events: dict[str, np.ndarray]
+    u_delay_free: np.ndarray | None = field(default=None, repr=False)
+    metrics: list[Metrics] = field(default_factory=list, repr=False)
+    eta: float = np.nan
+    x_tolerance: float = DEFAULT_X_TOLERANCE
+
+    @property
+    def runs(self) -> int:
+        return int(self.x.shape[0])
+
+    def run(self, r: int) -> SimulationResult:
+        """Run ``r`` as a :class:`~cpsmc.simulate.SimulationResult`."""
+        return SimulationResult(
+            controller=self.controller, t=self.t, x=self.x[r], u=self.u[r], s=self.s[r],
+            delay_lumped=self.delay_lumped[r], delay_applied=self.delay_applied[r],
+            delay_ca=None if self.delay_ca is None else self.delay_ca[r],
+            delay_sc=None if self.delay_sc is None else self.delay_sc[r],
+            events={key: int(value[r]) for key, value in self.events.items()},
+            metrics=self.metrics[r] if self.metrics else compute_metrics(
+                self.x[r], self.u[r], self.s[r], float(self.t[1] - self.t[0]), self.eta, self.x_tolerance,
+                None if self.u_delay_free is None else self.u_delay_free[r]),
+            u_delay_free=None if self.u_delay_free is None else self.u_delay_free[r],
+        )
+
+
+@dataclass
+class _Traces:
+    lumped: np.ndarray
+    applied: np.ndarray
+    received: np.ndarray
+    ca: np.ndarray | None = None
+    sc: np.ndarray | None = None
+    dropouts_ca: np.ndarray | None = None
+    dropouts_sc: np.ndarray | None = None
+
+
+def _logic_zoh(lumped: np.ndarray) -> np.ndarray:
+    applied = np.empty_like(lumped)
+    previous = np.full(lumped.shape[0], -1, dtype=np.int64)
+    for k in range(lumped.shape[1]):
+        previous = np.minimum(np.minimum(lumped[:, k], previous + 1), k)
+        applied[:, k] = previous
+    return applied
+
+
+def _sample(network: Network, steps: int, seeds: Sequence[Any], disturbance: Disturbance | None,
+            n_states: int) -> tuple[_Traces, np.ndarray | None]:
+    """Both links (and the disturbance) for every run, drawn as simulate draws them."""
+    runs = len(seeds)
+    ca_draws = np.empty((runs, steps - 1))
+    sc_draws = np.empty((runs, steps - 1))
+    w = None if disturbance is None else np.empty((runs, steps, n_states))
+    for r, seed in enumerate(seeds):
+        rng = np.random.default_rng(seed)
+        ca_draws[r] = rng.random(steps - 1)  # DelayChain.sample: C-A first, then S-C
+        sc_draws[r] = rng.random(steps - 1)
+        if w is not None and disturbance is not None:
+            w[r] = disturbance.sample(steps, n_states, rng)
+    ca = sample_chain_batch(network.ca, ca_draws)
+    sc = sample_chain_batch(network.sc, sc_draws)
+    k = np.arange(steps)
+    if network.compose == "sum":
+        lumped = ca + sc
+    else:
+        lumped = ca + np.take_along_axis(sc, k - ca, axis=1)
+    received = np.zeros((runs, steps), dtype=bool)
+    np.put_along_axis(received, k - sc, True, axis=1)  # stamps >= 0: chains start at 0
+    traces = _Traces(lumped, _logic_zoh(lumped), received, ca, sc,
+                     np.sum(network.ca.is_dropout(ca), axis=1), np.sum(network.sc.is_dropout(sc), axis=1))
+    return traces, w
+
+
+def _from_traces(traces: Sequence[DelayTrace]) -> _Traces:
+    steps = {trace.steps for trace in traces}
+    if len(steps) != 1:
+        raise ProblemError(f"traces have different lengths {sorted(steps)}; all runs need the same steps")
+    stack = lambda name: np.stack([getattr(t, name) for t in traces])  # noqa: E731
+    have_links = all(t.ca is not None and t.sc is not None for t in traces)
+    return _Traces(stack("lumped"), stack("applied"), stack("received"),
+                   stack("ca") if have_links else None, stack("sc") if have_links else None,
+                   np.array([t.dropouts_ca for t in traces]), np.array([t.dropouts_sc for t in traces]))
+
+
+def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | None = None,
+                   traces: Sequence[DelayTrace] | None = None, network: Network | None = None,
+                   steps: int | None = None, plant: Plant | None = None,
+                   disturbance: Disturbance | np.ndarray | None = None,
+                   actuator: InputConstraints | None = None, u_prev0: Any = None,
+                   delay_free_reference: bool = True,
+                   x_tolerance: float = DEFAULT_X_TOLERANCE, metrics: bool = True,
+                   engine: str = "numpy") -> BatchResult:
+    """Simulate ``R`` runs of the unconstrained law together.
+
+    Parameters
+    ----------
+    controller : Controller
+        Closed-form law and compensation (no ``constraints``).
+    x0 : array_like
+        ``(n,)`` shared or ``(R, n)`` per-run initial states.
+    seeds : sequence, optional
+        One seed (int, SeedSequence or Generator state source) per run: the links, then
+        the disturbance, are drawn from ``default_rng(seed)`` exactly as
+        :func:`~cpsmc.simulate.simulate` with ``rng=seed`` draws them.
+    traces : sequence of DelayTrace, optional
+        Given realizations instead of ``seeds``.
+    network : Network, optional
+        The links to sample (with ``seeds``).
+    steps : int, optional
+        Number of steps (with ``seeds``).
+    plant : Plant, optional
+        The simulated plant (the model by default).
+    disturbance : Disturbance or numpy.ndarray, optional
+        Drawn per run (with ``seeds``), or a given ``(R, steps, n)`` array.
+    actuator : InputConstraints, optional
+        Physical saturation of the applied input.
+    u_prev0 : array_like, optional
+        ``(m,)`` input before ``k = 0`` (for counting rate violations); 0 by default.
+    delay_free_reference : bool
+        Also run every loop without delay (delay invariance).
+    x_tolerance : float
+    metrics : bool
+        Compute the per-run :class:`~cpsmc.metrics.Metrics`.
+    engine : {"numpy", "c"}
+        ``"numpy"``: the runs advance together, one numpy step at a time (bit for bit
+        the per-run loop). ``"c"``: the loop's generated C (:mod:`cpsmc.codegen`),
+        compiled once with the system compiler and cached, runs each whole closed loop
+        in C; equal to the numpy engine to rounding (1e-12 relative). It has no error
+        feedback: ``H != 0`` with a plant that differs from the model, or with a
+        disturbance, is refused.
+
+    Returns
+    -------
+    BatchResult
+    """
+    if controller.constraints is not None:
+        raise ProblemError("simulate_batch runs the unconstrained law; use simulate for a controller "
+                           "with constraints (a QP per step)")
+    if engine not in ENGINES:
+        raise ProblemError(f"engine = {engine!r} but must be one of {ENGINES}")
+    law = controller.law
+    model = law.prediction
+    plant = model.plant if plant is None else plant
+    if not isinstance(plant, Plant):
+        raise ProblemError(f"simulate_batch needs a linear Plant; got {type(plant).__name__} (use simulate, "
+                           "run by run, for a NonlinearPlant)")
+    if (plant.n_states, plant.n_inputs) != (model.plant.n_states, model.plant.n_inputs):
+        raise ProblemError("plant and the controller's model have different (n, m)")
+    x_tolerance = positive_float(x_tolerance, "x_tolerance")
+    n, m = plant.n_states, plant.n_inputs
+    w: np.ndarray | None
+    if traces is not None:
+        if seeds is not None:
+            raise ProblemError("give seeds or traces, not both")
+        if isinstance(disturbance, Disturbance):
+            raise ProblemError("with given traces pass the disturbance as an (R, steps, n) array")
+        data = _from_traces(traces)
+        w = None if disturbance is None else np.asarray(disturbance, dtype=float)
+    else:
+        if seeds is None or network is None or steps is None:
+            raise ProblemError("simulate_batch needs traces, or seeds with network and steps")
+        steps = positive_int(steps, "steps")
+        if isinstance(disturbance, np.ndarray):
+            raise ProblemError("with seeds give the disturbance as a Disturbance (drawn per run)")
+        data, w = _sample(network, steps, list(seeds), disturbance, n)
+    runs, steps = data.lumped.shape
+    if w is not None and w.shape != (runs, steps, n):
+        raise ProblemError(f"disturbance has shape {w.shape} but must be (R, steps, n) = ({runs}, {steps}, {n})")
+    x0 = np.asarray(x0, dtype=float)
+    X0 = np.broadcast_to(as_vector(x0, "x0", n), (runs, n)) if x0.ndim == 1 else x0
+    if X0.shape != (runs, n) or not np.all(np.isfinite(X0)):
+        raise ProblemError(f"x0 has shape {x0.shape} but must be (n,) = ({n},) or (R, n) = ({runs}, {n}), finite")
+
+    u_prev0 = np.zeros(m) if u_prev0 is None else as_vector(u_prev0, "u_prev0", m)
+    loop = _loop if engine == "numpy" else _compiled_loop
+    x, u, events = loop(controller, plant, X0, data, w, actuator, u_prev0)
+    u_free = None
+    if delay_free_reference:
+        free = _Traces(np.zeros_like(data.lumped), np.zeros_like(data.applied),
+                       np.ones_like(data.received))
+        u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
+    s = np.einsum("ij,rkj->rki", model.C, x)
+    T = plant.T
+    events["zoh_capped"] = np.sum(data.applied < data.lumped, axis=1)
+    zeros = np.zeros(runs, dtype=np.int64)
+    events["dropouts_ca"] = data.dropouts_ca if data.dropouts_ca is not None else zeros
+    events["dropouts_sc"] = data.dropouts_sc if data.dropouts_sc is not None else zeros
+    per_run = []
+    if metrics:
+        eta = law.reaching.eta
+        for r in range(runs):  # the same per-run function as simulate: identical numbers
+            per_run.append(compute_metrics(x[r], u[r], s[r], T, eta, x_tolerance,
+                                           None if u_free is None else u_free[r]))
+    return BatchResult(
+        controller=controller.name, t=np.arange(steps + 1) * T, x=x, u=u, s=s,
+        delay_lumped=data.lumped, delay_applied=data.applied, delay_ca=data.ca, delay_sc=data.sc,
+        events=events, u_delay_free=u_free, metrics=per_run, eta=law.reaching.eta, x_tolerance=x_tolerance,
+    )
+
+
+def _reference(law: Any, S: np.ndarray, horizon: int) -> np.ndarray:
+    """The reaching-law recursion of every run at once: ``(R', N m)``.
+
+    The same operations as the per-run recursion (``ReachingLaw._recursion``), each run
+    on its own branch.
+    """
+    reaching = law.reaching
+    decay, gain = reaching.decay, reaching.eps * reaching.T
+    out = np.empty((S.shape[0], horizon, S.shape[1]))
+    classic = not isinstance(reaching, ChatteringFreeReachingLaw)
+    eta = reaching.eta
+    inner = -(gain / eta)
+    outside = np.ones(S.shape[0], dtype=bool)
+    for p in range(horizon):
+        # gain * sign(v) is the per-run "gain if v > 0 else -gain if v < 0 else 0.0 * v",
+        # signed zeros and NaN included
+        if classic:
+            S = decay * S - gain * np.sign(S)
+        else:
+            magnitude = np.abs(S)
+            if outside.any():
+                widest = magnitude[:, 0] if S.shape[1] == 1 else magnitude.max(axis=1)
+                outside &= widest > eta
+            if outside.all():
+                S = decay * S - gain * np.sign(S)
+            elif not outside.any():  # every run inside the band: it never leaves (Theorem 1)
+                S = inner * magnitude * S
+            else:
+                S = np.where(outside[:, None], decay * S - gain * np.sign(S), inner * magnitude * S)
+        out[:, p] = S
+    return out.reshape(S.shape[0], -1)
+
+
+def _compiled_loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
+                   actuator: InputConstraints | None,
+                   u_prev0: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """:func:`_loop` in generated C (the same events, the same NaN after a divergence)."""
+    from ..codegen.c_loop import UNSUPPORTED_FEEDBACK, generate
+    from ..codegen.compiled import build
+
+    law = controller.law
+    disturbed = w is not None and bool(np.any(w))
+    if law.uses_error_feedback and (disturbed or not (np.array_equal(plant.A, law.prediction.plant.A)
+                                                      and np.array_equal(plant.B, law.prediction.plant.B))):
+        raise ProblemError("engine='c': " + UNSUPPORTED_FEEDBACK.replace("the Python engine", "engine='numpy'"))
+    compiled = build(generate(controller, plant), plant.n_states, plant.n_inputs)
+    m = plant.n_inputs
+    bounds = (None, None) if actuator is None else (np.broadcast_to(np.asarray(actuator.u_min, dtype=float), (m,)),
+                                                    np.broadcast_to(np.asarray(actuator.u_max, dtype=float), (m,)))
+    x, u, counts = compiled.run(X0, data.applied, w if disturbed else None, *bounds)
+    events = {"hold_last": counts[:, 0], "zero_input": counts[:, 1], "sequences_used": counts[:, 2],
+              "diverged_at": counts[:, 3]}
+    if actuator is not None:
+        events["actuator_clipped"] = counts[:, 4]
+        events["rate_violations"] = _rate_violations(u, u_prev0, actuator)
+    return x, u, events
+
+
+def _rate_violations(u: np.ndarray, u_prev0: np.ndarray, actuator: InputConstraints) -> np.ndarray:
+    """Steps per run whose applied move ``u(k) - u(k-1)`` breaks the rate limits."""
+    u_prev = np.broadcast_to(u_prev0, (u.shape[0], 1, u.shape[2]))
+    moves = np.diff(np.concatenate([u_prev, u], axis=1), axis=1)
+    slack = 1e-9 * np.maximum(1.0, np.abs(u))
+    violated = np.any((moves < actuator.du_min - slack) | (moves > actuator.du_max + slack), axis=2)
+    return np.sum(violated, axis=1)
+
+
+def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
+          actuator: InputConstraints | None,
+          u_prev0: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    law = controller.law
+    model = law.prediction
+    N, M, m = model.N, model.M, model.m
+    runs, steps = data.applied.shape
+    n = plant.n_states
+    x = np.full((runs, steps + 1, n), np.nan)
+    u = np.full((runs, steps, m), np.nan)
+    x[:, 0] = X0
+    held_stamp = np.full(runs, -1, dtype=np.int64)
+    held = np.zeros((runs, M, m))
+    hold_mode = controller.compensation == "hold"
+    same_plant = plant is model.plant
+    disturbed = w is not None and bool(np.any(w))
+    feedback = law.uses_error_feedback and not (same_plant and not disturbed)
+    if feedback:
+        CA = np.empty((N, m, n))
+        CA[0] = model.C
+        for i in range(1, N):
+            CA[i] = CA[i - 1] @ model.plant.A
+        residuals = np.zeros((runs, steps + 1, n))
+        run_before = np.zeros((runs, steps), dtype=np.int64)
+        for k in range(1, steps):
+            run_before[:, k] = np.where(data.received[:, k - 1], run_before[:, k - 1] + 1, 0)
+    hold_last = np.zeros(runs, dtype=np.int64)
+    zero_input = np.zeros(runs, dtype=np.int64)
+    used = np.zeros(runs, dtype=np.int64)
+    clipped = np.zeros(runs, dtype=np.int64)
+    alive = np.ones(runs, dtype=bool)
+    diverged_at = np.full(runs, -1, dtype=np.int64)
+    every = np.arange(runs)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(steps):
+            stamp = k - data.applied[:, k]
+            new = np.flatnonzero(alive & (stamp > held_stamp))
+            if new.size:
+                stamps = stamp[new]
+                X = x[new, stamps]
+                values = np.concatenate([_reference(law, np.einsum("ij,rj->ri", model.C, X), N), X], axis=1)
+                if feedback:
+                    _subtract_error_feedback(law, values, CA, residuals, new, stamps, run_before[new, stamps])
+                held[new] = np.einsum("ij,rj->ri", law._stacked_gain, values).reshape(new.size, M, m)
+                held_stamp[new] = stamps
+                used[new] += 1
+            live = np.flatnonzero(alive)
+            index = np.zeros(runs, dtype=np.int64) if hold_mode else np.minimum(k - held_stamp, M - 1)
+            if not hold_mode:
+                hold_last[live] += (k - held_stamp[live]) > M - 1
+            planned = held[every, index]
+            none_yet = held_stamp < 0
+            if none_yet.any():
+                planned[none_yet] = 0.0
+                zero_input[live] += none_yet[live]
+            if actuator is not None:
+                saturated = np.clip(planned, actuator.u_min, actuator.u_max)
+                clipped[live] += np.any(np.abs(saturated - planned) > 1e-9 * np.maximum(1.0, np.abs(planned)),
+                                        axis=1)[live]
+                planned = saturated
+            u[live, k] = planned[live]
+            xk = x[live, k]
+            predicted = (np.einsum("ij,rj->ri", model.plant.A, xk)
+                         + np.einsum("ij,rj->ri", model.plant.B, planned[live]))
+            w_k = w[live, k] if w is not None else 0.0
+            if same_plant:
+                x_next = predicted + w_k if disturbed else predicted
+            else:
+                x_next = (np.einsum("ij,rj->ri", plant.A, xk) + np.einsum("ij,rj->ri", plant.B, planned[live])
+                          + w_k)
+            x[live, k + 1] = x_next
+            if feedback:
+                residuals[live, k + 1] = x_next - predicted
+            bad = ~np.isfinite(x_next.sum(axis=1))
+            if bad.any():
+                dead = live[bad]
+                for r in dead:
+                    x[r, k + 1:] = np.nan
+                diverged_at[dead] = k + 1
+                alive[dead] = False
+    events = {"hold_last": hold_last, "zero_input": zero_input, "sequences_used": used,
+              "diverged_at": diverged_at}
+    if actuator is not None:
+        events["actuator_clipped"] = clipped
+        events["rate_violations"] = _rate_violations(u, u_prev0, actuator)
+    return x, u, events
+
+
+def _subtract_error_feedback(law: Any, values: np.ndarray, CA: np.ndarray, residuals: np.ndarray,
+                             runs: np.ndarray, stamps: np.ndarray, received_before: np.ndarray) -> None:
+    """``S_r - H E`` in place, for the runs whose E is not zero (as ``ErrorFeedback.errors``)."""
+    N, m = law.prediction.N, law.prediction.m
+    rows = np.minimum(np.minimum(received_before, N), stamps)
+    offsets = np.arange(N)
+    index = np.clip(stamps[:, None] - offsets[None, :], 0, None)
+    recent = residuals[runs[:, None], index]                     # (R', N, n): delta(k), delta(k-1), ..
+    within = offsets[None, :] < rows[:, None]
+    recent = np.where(within[:, :, None], recent, 0.0)
+    has_error = np.any(recent != 0.0, axis=(1, 2)) & (rows > 0)
+    if not has_error.any():
+        return
+    pick = np.flatnonzero(has_error)
+    terms = np.einsum("imn,rin->rim", CA, recent[pick])
+    E = np.cumsum(terms, axis=1)
+    E[~within[pick]] = 0.0
+    correction = np.einsum("ij,rj->ri", law.H, E.reshape(pick.size, N * m))
+    values[pick, :N * m] -= correction
