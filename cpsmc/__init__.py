@@ -16,8 +16,7 @@ them. The subpackages are layered (docs/architecture.md): :mod:`cpsmc.model` and
 
 from __future__ import annotations
 
-from importlib import metadata as _metadata
-
+from ._version import __version__
 from .control import PAPER_CONTROLLERS, Compensator, Controller, Selection, paper_controllers
 from .errors import (
     BackendNotFound,
@@ -69,10 +68,6 @@ from .qp import (
 )
 from .sim import BatchResult, Metrics, SimulationResult, simulate, simulate_batch
 
-try:
-    __version__ = _metadata.version("cpsmc")
-except _metadata.PackageNotFoundError:  # running from a source tree
-    __version__ = "0.0.0+unknown"
 
 __all__ = [
     "BackendNotFound", "BatchResult", "CPSMCError", "CPSMCWarning", "ChainEstimate", "ChannelError",

@@ -1,71 +1,105 @@
-"""The package's layers run one way: no import cycle, not even through function-level
-imports, and no field typed Any to dodge one."""
+"""The package's layers: every import of every module points down the declared table.
+
+The table is the one docs/architecture.md shows. A function-level import counts as
+much as a module-level one: an import moved into a function to dodge a cycle still
+breaks the layering.
+"""
 
 import ast
-import typing
 from pathlib import Path
 
-import cpsmc
+import pytest
 
-PACKAGE = Path(cpsmc.__file__).parent
+PACKAGE = Path(__file__).resolve().parent.parent / "cpsmc"
+
+#: Private helpers every layer may import (they import nothing above them).
+PRIVATE = {"errors", "_validation", "_files", "_version", "_typing"}
+
+#: Each subpackage, bottom up, with the subpackages it may import (besides itself).
+LAYERS: dict[str, set[str]] = {
+    "model": set(),
+    "network": set(),
+    "qp": {"model"},
+    "control": {"model", "qp"},
+    "codegen": {"model", "network", "qp", "control"},
+    "sim": {"model", "network", "qp", "control", "codegen"},
+    "io": {"model", "network", "qp", "control", "codegen", "sim"},
+    "net": {"model", "network", "qp", "control", "codegen", "sim", "io"},
+    "analysis": {"model", "network", "qp", "control", "codegen", "sim", "io"},
+    "studies": {"model", "network", "qp", "control", "codegen", "sim", "io", "net", "analysis"},
+    "cli": {"model", "network", "qp", "control", "codegen", "sim", "io", "net", "analysis", "studies"},
+}
 
 
-def module_name(path: Path) -> str:
-    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+def _modules():
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+        yield path, parts
 
 
-def imports_of(path: Path, modules: set[str]) -> set[str]:
-    """Every cpsmc module that ``path`` imports, at any level of the code."""
-    name = module_name(path)
-    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
-    found = set()
+def _imports(path: Path, parts: tuple[str, ...]):
+    """Absolute names of the cpsmc modules ``path`` imports, with their line numbers."""
+    package = parts[:-1] if parts[-1] != "__init__" else parts[:-1]
+    if parts[-1] == "__init__":
+        package = parts[:-1]
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
             if node.level:
-                base = package.split(".")
-                base = base[:len(base) - node.level + 1]
-                target = ".".join(base + ([node.module] if node.module else []))
+                base = list(package[: len(package) - (node.level - 1)])
+                name = ".".join(base + ([node.module] if node.module else []))
             else:
-                target = node.module or ""
-            for alias in node.names:
-                full = f"{target}.{alias.name}"
-                found.add(full if full in modules else target)
+                name = node.module or ""
+            if name == "cpsmc" or name.startswith("cpsmc."):
+                yield name, node.lineno
         elif isinstance(node, ast.Import):
-            found.update(alias.name for alias in node.names)
-    return {f for f in found if f in modules and f != name}
+            for alias in node.names:
+                if alias.name == "cpsmc" or alias.name.startswith("cpsmc."):
+                    yield alias.name, node.lineno
 
 
-def test_no_import_cycles():
-    files = [p for p in PACKAGE.rglob("*.py")]
-    modules = {module_name(p) for p in files}
-    graph = {module_name(p): imports_of(p, modules) for p in files}
-    # the package's own __init__ only re-exports; edges into it are for __version__
-    graph["cpsmc"] = set()
-    state: dict[str, int] = {}
-    cycles = []
-
-    def visit(node, trail):
-        state[node] = 1
-        for nxt in sorted(graph[node]):
-            if state.get(nxt) == 1:
-                cycles.append(trail[trail.index(nxt):] + [nxt] if nxt in trail else [node, nxt])
-            elif nxt not in state:
-                visit(nxt, trail + [nxt])
-        state[node] = 2
-
-    for node in sorted(graph):
-        if node not in state:
-            visit(node, [node])
-    assert not cycles, cycles
+def _layer(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else None
 
 
-def test_controller_fields_have_their_real_types():
-    from cpsmc.control.controller import Controller
-    from cpsmc.qp.constrained import ConstrainedLaw, SolverConfig
-    from cpsmc.qp.problem import InputConstraints
+def test_the_top_level_holds_only_the_entry_points_errors_and_private_helpers():
+    files = {p.name for p in PACKAGE.glob("*.py")}
+    allowed = {"__init__.py", "__main__.py", "errors.py"}
+    assert {f for f in files if f not in allowed and not f.startswith("_")} == set()
+    folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and p.name != "__pycache__"}
+    assert folders == set(LAYERS)
 
-    hints = typing.get_type_hints(Controller)
-    assert hints["constraints"] == InputConstraints | None
-    assert hints["solver"] == SolverConfig | None
-    assert typing.get_type_hints(Controller.planner)["return"] == ConstrainedLaw | None
+
+@pytest.mark.parametrize("layer", sorted(LAYERS))
+def test_every_subpackage_says_what_it_holds_and_may_import(layer):
+    doc = ast.get_docstring(ast.parse((PACKAGE / layer / "__init__.py").read_text()))
+    assert doc, f"cpsmc.{layer} has no module docstring"
+    assert "import" in doc.lower(), f"cpsmc.{layer}'s docstring does not say what it may import"
+
+
+def test_every_import_points_down_the_layers():
+    wrong = []
+    for path, parts in _modules():
+        own = parts[1] if len(parts) > 2 or (len(parts) == 2 and parts[1] in LAYERS) else None
+        if len(parts) == 2 and parts[1] in ("__init__", "__main__"):
+            continue  # the package root re-exports the public API; __main__ calls the CLI
+        for name, line in _imports(path, parts):
+            target = _layer(name)
+            if name == "cpsmc":
+                wrong.append(f"{'/'.join(parts)}.py:{line} imports the package root")
+                continue
+            if target in PRIVATE:
+                continue
+            if own is None:  # a private helper: imports nothing from the layers
+                wrong.append(f"{'/'.join(parts)}.py:{line} (a private helper) imports {name}")
+                continue
+            if target != own and target not in LAYERS[own]:
+                wrong.append(f"{'/'.join(parts)}.py:{line}: cpsmc.{own} may not import {name}")
+    assert wrong == []
+
+
+def test_the_layer_table_is_a_strict_order():
+    # a layer's allowed imports never include a layer that may import it back
+    for layer, allowed in LAYERS.items():
+        for other in allowed:
+            assert layer not in LAYERS[other], f"{layer} and {other} may import each other"

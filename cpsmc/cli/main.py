@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from .._validation import read_text
 from ..errors import CPSMCError, CPSMCWarning, ProblemError, TraceError
 from ..io.run_folder import check_out_dir

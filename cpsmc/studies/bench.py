@@ -284,7 +284,7 @@ def loop_benchmark(quick: bool = False) -> dict[str, Any]:
 
 def peers_benchmark(quick: bool = False) -> dict[str, Any]:
     """do-mpc and a CasADi Opti problem rebuilt every step, on the paper's problem."""
-    from .. import peers
+    from . import peers
 
     scenario = load_scenario(paper_scenario_path())
     law = scenario.controller().law

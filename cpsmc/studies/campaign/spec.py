@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from ... import __version__
+from ..._version import __version__
 from ..._files import atomic_write_text
 from ..._validation import read_text
 from ...codegen.c_loop import UNSUPPORTED_FEEDBACK
