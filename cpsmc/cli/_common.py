@@ -1,0 +1,77 @@
+"""Helpers the command modules share: the delay-file reader, option groups, grids."""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._validation import read_text
+from ..errors import CPSMCError, TraceError
+
+__all__ = ["read_delays", "solver_warning", "grid", "format_option", "campaign_options"]
+
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+
+
+def read_delays(path: str, option: str = "--delays") -> np.ndarray:
+    """One integer per line, digits only (blank lines and ``#`` comments ignored);
+    ``option`` names the argument in error messages."""
+    lines = read_text(Path(path), f"{option}: delay file", TraceError).splitlines()
+    values = []
+    for number, line in enumerate(lines, start=1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        if not _INTEGER.fullmatch(text):  # int() would also take "1_0" as 10
+            raise TraceError(f"{option}: {path}, line {number}: {text!r} is not an integer (digits only)")
+        values.append(int(text))
+    if not values:
+        raise TraceError(f"{option}: {path} holds no delay")
+    return np.array(values, dtype=np.int64)
+
+
+def solver_warning(solver: dict[str, Any] | None) -> str | None:
+    """A warning line when some solves of a run did not succeed, else None."""
+    if not solver:
+        return None
+    statuses = solver.get("statuses", {})
+    failed = {status: count for status, count in statuses.items() if status != "solved" and count}
+    if not failed:
+        return None
+    counts = ", ".join(f"{count} {status}" for status, count in failed.items())
+    return (f"{sum(failed.values())} of {solver.get('sequences', 0)} solves did not succeed ({counts}); "
+            f"the fallback was taken {solver.get('fallbacks', 0)} times (see summary.json, solver)")
+
+
+def grid(text: str, name: str) -> list[float]:
+    """``start:stop:count`` (``count`` evenly spaced values) or a comma-separated list."""
+    try:
+        if ":" in text:
+            start, stop, count = text.split(":")
+            return [float(v) for v in np.linspace(float(start), float(stop), int(count))]
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise CPSMCError(f"{name} = {text!r}: give start:stop:count (e.g. 0:0.3:16) or a list (0,0.1,0.2)") from None
+
+
+def format_option(p: argparse.ArgumentParser) -> None:
+    """``--format`` of every command that draws."""
+    from ..io.plotting import FORMATS
+
+    p.add_argument("--format", choices=FORMATS, default="png",
+                   help="figure format (default: %(default)s; pdf and svg are vector figures)")
+
+
+def campaign_options(p: argparse.ArgumentParser, out_required: bool) -> None:
+    """The options ``campaign`` and ``study`` share."""
+    p.add_argument("--out", required=out_required, help="output folder (the dataset)")
+    p.add_argument("--workers", type=int, default=1, help="processes on this machine (default 1)")
+    p.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS instead "
+                   "(e.g. tcp://127.0.0.1:8786)")
+    p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out (the spec "
+                   "must be the one it was made with)")
+    format_option(p)

@@ -1,0 +1,76 @@
+"""``cpsmc campaign`` and ``cpsmc study``: Monte Carlo campaigns, resumable."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..errors import CPSMCError
+from ..io.run_folder import check_out_dir
+from ._common import campaign_options
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: Any) -> None:
+    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    from ..studies.specs import STUDIES
+
+    camp = sub.add_parser("campaign", help="run a Monte Carlo campaign spec, or `campaign report DIR`")
+    camp.add_argument("spec", help="campaign spec (TOML, see docs/campaigns.md), or the word report")
+    camp.add_argument("directory", nargs="?", help="with report: the campaign folder")
+    campaign_options(camp, out_required=False)
+    camp.set_defaults(run=run)
+
+    listing = "\n".join(f"  {name:23} {question}" for name, question in STUDIES.items())
+    study = sub.add_parser("study", help="run a shipped study (" + ", ".join(STUDIES) + ")",
+                           description=f"Run one of the shipped studies (docs/studies):\n{listing}",
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    study.add_argument("name", metavar="NAME", help="one of: " + ", ".join(STUDIES))
+    campaign_options(study, out_required=True)
+    study.set_defaults(run=run_study)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..studies.campaign.report import write_report
+    from ..studies.campaign.spec import load_spec
+
+    if args.spec == "report":
+        if args.directory is None:
+            raise CPSMCError("cpsmc campaign report DIR: give the campaign folder")
+        for path in write_report(Path(args.directory), args.format):
+            print(f"wrote {path}", file=sys.stderr)
+        print((Path(args.directory) / "summary.md").read_text(), end="")
+        return 0
+    if args.directory is not None:
+        raise CPSMCError(f"cpsmc campaign SPEC.toml --out DIR: unexpected argument {args.directory!r}")
+    if args.out is None:
+        raise CPSMCError("cpsmc campaign SPEC.toml --out DIR: --out is required")
+    return _run(load_spec(args.spec), args, f"cpsmc campaign {args.spec}")
+
+
+def run_study(args: argparse.Namespace) -> int:
+    from ..studies.campaign.spec import load_spec
+    from ..studies.specs import study_path
+
+    return _run(load_spec(study_path(args.name)), args, f"cpsmc study {args.name}")
+
+
+def _run(spec: Any, args: argparse.Namespace, command: str) -> int:
+    """Run a campaign for ``campaign`` and ``study``; an interrupt keeps what is done."""
+    from ..studies.campaign.spec import CampaignInterrupted, run_campaign
+
+    if args.workers > 1 and args.dask:
+        raise CPSMCError("--workers and --dask exclude each other: give one")
+    out = check_out_dir(Path(args.out), "--out")
+    try:
+        out = run_campaign(spec, out, workers=args.workers, dask=args.dask, resume=args.resume, fmt=args.format)
+    except CampaignInterrupted as stop:
+        print(f"cpsmc: interrupted: {stop.done} of {stop.total} chunks are done and kept in {stop.out}; "
+              f"finish with: {command} --out {args.out} --resume", file=sys.stderr)
+        return 128 + stop.signal_number
+    print((out / "summary.md").read_text(), end="")
+    print(f"results in {out}")
+    return 0

@@ -1,0 +1,88 @@
+"""``cpsmc loop``: the loop for real, as processes over UDP on loopback."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from .._validation import read_text
+from ..errors import CPSMCError, ProblemError
+from ..io.run_folder import check_out_dir
+from ._common import read_delays
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: Any) -> None:
+    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    loop = sub.add_parser("loop", help="run the loop for real: processes over UDP on loopback, with channel relays",
+                          description="Plant+sensor, controller and actuator as separate processes exchanging UDP "
+                          "datagrams on 127.0.0.1 through one relay per link, in real time. Writes trajectory.npz "
+                          "(as cpsmc simulate), delays.txt (replay with cpsmc simulate --delays), packets.parquet and "
+                          "summary.json (docs/real-loop.md).")
+    loop.add_argument("scenario", help="TOML scenario file")
+    loop.add_argument("--delays", metavar="FILE", help="lumped delay per step, realized exactly on the links")
+    loop.add_argument("--link-delays", nargs=2, metavar=("CA", "SC"), help="per-link equivalent-delay traces")
+    loop.add_argument("--parametric", metavar="FILE", help="TOML with [ca] and [sc]: delay, jitter (s), p_gb, p_bg, "
+                      "loss_good, loss_bad (Gilbert-Elliott)")
+    loop.add_argument("--steps", type=int, help="number of steps (default: the scenario's)")
+    loop.add_argument("--seed", type=int, help="seed of the links' Markov chains and the disturbance (default: the "
+                      "scenario's)")
+    loop.add_argument("--period", type=float, help="wall-clock seconds per step (default: the scenario's T)")
+    loop.add_argument("--backend", help="QP backend of a constrained scenario")
+    loop.add_argument("--key", metavar="FILE", help="sign every datagram with HMAC-SHA256 under this key")
+    loop.add_argument("--port-base", type=int, help="bind the nodes to PORT..PORT+4 (default: free ports)")
+    loop.add_argument("--out", required=True, help="output folder")
+    loop.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..io.scenario import load_scenario, tomllib
+    from ..net import LoopInterrupted, run_loop
+
+    if args.delays is not None and args.steps is not None:
+        raise CPSMCError("--delays fixes the run's length: it goes without --steps")
+    if sum(v is not None for v in (args.delays, args.link_delays, args.parametric)) > 1:
+        raise CPSMCError("give one of --delays, --link-delays and --parametric")
+    delays = read_delays(args.delays) if args.delays is not None else None
+    link_delays = None
+    if args.link_delays is not None:
+        link_delays = (read_delays(args.link_delays[0], "--link-delays (C-A)"),
+                       read_delays(args.link_delays[1], "--link-delays (S-C)"))
+    parametric = None
+    if args.parametric is not None:
+        text = read_text(Path(args.parametric), "--parametric: link model", ProblemError)
+        try:
+            parametric = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise CPSMCError(f"--parametric {args.parametric}: invalid TOML: {exc}") from None
+    key = None
+    if args.key is not None:
+        try:
+            key = Path(args.key).read_bytes()
+        except OSError as exc:
+            raise CPSMCError(f"--key {args.key}: cannot read the key file: {exc.strerror}") from None
+    out = check_out_dir(Path(args.out), "--out")
+    scenario = load_scenario(args.scenario, need_channel=delays is not None or link_delays is not None
+                             or parametric is not None)
+    try:
+        def started(ports: dict[str, int], t0: int) -> None:
+            listing = ", ".join(f"{name} {port}" for name, port in ports.items())
+            print(f"cpsmc: loop started on 127.0.0.1 ({listing})", file=sys.stderr, flush=True)
+
+        summary = run_loop(scenario, out, delays=delays, link_delays=link_delays, parametric=parametric,
+                           steps=args.steps, seed=args.seed, period=args.period, backend=args.backend, key=key,
+                           port_base=args.port_base, on_start=started)
+    except LoopInterrupted as stop:
+        print(f"cpsmc: interrupted: what the nodes did is in {stop.out} (summary.json: \"complete\": false)",
+              file=sys.stderr)
+        return 128 + stop.signal_number
+    timing = summary["timing"]
+    jitter = ", ".join(f"{name} {t['jitter']['p99_us']:.0f}" for name, t in timing.items())
+    print(f"{summary['controller']} over UDP ({summary['mode']}), {summary['steps']} steps at "
+          f"{summary['period'] * 1e3:g} ms: {summary['deadline_misses']} deadline misses, jitter p99 (us): {jitter}; "
+          f"settling {summary['metrics']['settling_time']:.3g} s")
+    print(f"wrote {out}/trajectory.npz, delays.txt, packets.parquet, summary.json", file=sys.stderr)
+    return 0 if summary["complete"] else 1

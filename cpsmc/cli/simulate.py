@@ -1,0 +1,99 @@
+"""``cpsmc simulate``: one scenario run, its files and summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..errors import CPSMCError, TraceError
+from ..io.run_folder import check_out_dir
+from ._common import format_option, read_delays, solver_warning
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: Any) -> None:
+    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    sim = sub.add_parser("simulate", help="simulate one scenario file",
+                         description="Simulate one scenario: writes trajectory.npz, trajectory.csv and, last, "
+                         "summary.json (its presence means the run is complete).")
+    sim.add_argument("scenario", help="TOML scenario file (see docs/scenario.md)")
+    sim.add_argument("--controller", choices=["psmc", "hold"], help="compensation (overrides [controller] kind)")
+    sim.add_argument("--law", choices=["chattering-free", "classic"], help="reaching law (overrides [reaching] law)")
+    sim.add_argument("--delays", metavar="FILE", help="lumped delay per step, one integer per line; replaces [channel]")
+    sim.add_argument("--seed", type=int, help="seed of the delay and disturbance draws")
+    sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
+    sim.add_argument("--backend", help="QP backend (overrides [solver] backend; see cpsmc backends)")
+    sim.add_argument("--plot", action="store_true", help="also draw states, inputs, sliding variables and delays")
+    format_option(sim)
+    sim.add_argument("--out", required=True, help="output folder (created if missing)")
+    sim.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..io.output import SOLVER_PACKAGES, versions, write_json, write_trajectory
+    from ..io.scenario import load_scenario, resolve_seed
+    from ..network.channel import DelayTrace
+
+    out = check_out_dir(Path(args.out), "--out")
+    trace = None
+    if args.delays is not None:
+        delays = read_delays(args.delays)
+        trace = DelayTrace.from_lumped(delays, name=f"--delays {args.delays}")
+        if args.steps is not None and args.steps != trace.steps:
+            raise TraceError(f"--steps {args.steps} but --delays {args.delays} holds {trace.steps} delays")
+        # a scenario given a trace needs no [channel] table
+        scenario = load_scenario(args.scenario, need_channel=False)
+        scenario = scenario.with_overrides(steps=trace.steps)
+    else:
+        scenario = load_scenario(args.scenario)
+        if scenario.network is None:
+            raise CPSMCError(f"{args.scenario}: no [channel] table; add one or pass --delays FILE")
+        if args.steps is not None:
+            scenario = scenario.with_overrides(steps=args.steps)
+    seed = resolve_seed(scenario.seed if args.seed is None else args.seed)
+    scenario = scenario.with_overrides(seed=seed)
+    if args.controller is not None:
+        scenario = scenario.with_overrides(kind=args.controller)
+    if args.law is not None:
+        scenario = scenario.with_overrides(law=args.law)
+    if args.backend is not None:
+        if scenario.constraints is None:
+            raise CPSMCError(f"--backend {args.backend}: {args.scenario} has no [constraints] table to solve against")
+        scenario = scenario.with_backend(args.backend)
+    scenario.check_solver()  # a missing package or a rejected option is reported here
+    controller = scenario.controller()
+
+    result = scenario.simulate(controller, trace=trace, rng=seed)
+    # a summary.json present means a complete run: drop the old one before any new file
+    (out / "summary.json").unlink(missing_ok=True)
+    written = write_trajectory(result, out)
+    if args.plot:
+        from ..io.plotting import plot_run
+
+        written.append(plot_run(result, out / f"trajectory.{args.format}",
+                                title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}"))
+    summary = {
+        "controller": result.controller,
+        "seed": seed,
+        "delays": "file " + args.delays if args.delays else "sampled from [channel]",
+        "metrics": result.metrics.as_dict(),
+        "events": result.events,
+        "solver": result.solver,
+        "violations": result.violations,
+        "scenario": scenario.to_dict(),
+        "versions": versions(SOLVER_PACKAGES if scenario.constraints is not None else ()),
+    }
+    # last: a summary.json that exists means the run's files are complete
+    written.append(write_json(out / "summary.json", summary))
+    for path in written:
+        print(f"wrote {path}", file=sys.stderr)
+    warning = solver_warning(result.solver)
+    if warning is not None:
+        print(f"cpsmc: warning: {warning}", file=sys.stderr)
+    metrics = result.metrics
+    print(f"{result.controller}: settling {metrics.settling_time:.3g} s, reach {metrics.reach_time:.3g} s, "
+          f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}")
+    return 0
