@@ -16,7 +16,7 @@ them. The subpackages are layered (docs/architecture.md): :mod:`cpsmc.model` and
 
 from __future__ import annotations
 
-from ._version import __version__
+from ._version import __version__ as __version__
 from .control import PAPER_CONTROLLERS, Compensator, Controller, Selection, paper_controllers
 from .errors import (
     BackendNotFound,
@@ -67,7 +67,6 @@ from .qp import (
     Status,
 )
 from .sim import BatchResult, Metrics, SimulationResult, simulate, simulate_batch
-
 
 __all__ = [
     "BackendNotFound", "BatchResult", "CPSMCError", "CPSMCWarning", "ChainEstimate", "ChannelError",

@@ -5,7 +5,7 @@ import pytest
 
 from cpsmc import Disturbance, Network, Plant, ProblemError, paper_controllers, simulate
 from cpsmc.qp.problem import InputConstraints
-from cpsmc.sim.batch import sample_chain_batch, simulate_batch
+from cpsmc.sim.batch import simulate_batch
 
 from .conftest import X0, A, B, make_law
 
@@ -33,7 +33,7 @@ def assert_same(batch, runs):
 
 def test_chain_sampling_equals_per_run_sampling(network):
     draws = np.stack([np.random.default_rng(s).random(299) for s in SEEDS])
-    states = sample_chain_batch(network.ca, draws)
+    states = network.ca.sample_from_draws(draws)
     for r, seed in enumerate(SEEDS):
         np.testing.assert_array_equal(states[r], network.ca.sample(300, np.random.default_rng(seed)))
 

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from .._validation import as_vector, positive_int
+from ..control.compensator import Compensator
 from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
 from ..model.plant import Disturbance, Plant
@@ -83,9 +84,14 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
     """
     law = controller.law
     model = law.prediction
-    if law.reaching.name == "classic":
+    description = law.reaching.recursion()
+    if description is None:
+        raise ProblemError(f"the reaching law {type(law.reaching).__name__} has no recursion() (a "
+                           "ReachingRecursion): the analysis needs the law as a piecewise recursion")
+    if description.band is None:
         raise ProblemError("the classic reaching law (11) has no linearization at the origin: its term "
                            "-eps T sgn(s) does not vanish as s -> 0; analyze the chattering-free law")
+    # inside the band the reference is quadratic in s (14): its linearization at the origin is 0
     plant = model.plant if plant is None else plant
     mismatched = not (np.array_equal(plant.A, model.plant.A) and np.array_equal(plant.B, model.plant.B))
     if mismatched and law.uses_error_feedback:
@@ -100,8 +106,9 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
     for i, j, p in transitions:
         P[i, j] += p
     F = []
+    compensator = Compensator(M, m, controller.compensation)
     for a in (mode[2] for mode in modes):
-        entry = 0 if controller.compensation == "hold" else min(a, M - 1)
+        entry = compensator.entry(a)
         G = gain[entry * m:(entry + 1) * m]
         block = np.zeros((d, d))
         block[:n, :n] = plant.A

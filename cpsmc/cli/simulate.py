@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CPSMCError, TraceError
-from ..io.run_folder import check_out_dir
+from ..io.run_folder import RunFolder
 from ._common import format_option, read_delays, solver_warning
 
 __all__ = ["add_parser", "run"]
@@ -33,11 +33,12 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..io.output import SOLVER_PACKAGES, versions, write_json, write_trajectory
+    from ..io.output import SOLVER_PACKAGES, versions, write_trajectory
     from ..io.scenario import load_scenario, resolve_seed
     from ..network.channel import DelayTrace
 
-    out = check_out_dir(Path(args.out), "--out")
+    folder = RunFolder(args.out, "--out")  # checked before any work
+    out = folder.path
     trace = None
     if args.delays is not None:
         delays = read_delays(args.delays)
@@ -67,14 +68,13 @@ def run(args: argparse.Namespace) -> int:
     controller = scenario.controller()
 
     result = scenario.simulate(controller, trace=trace, rng=seed)
-    # a summary.json present means a complete run: drop the old one before any new file
-    (out / "summary.json").unlink(missing_ok=True)
-    written = write_trajectory(result, out)
+    folder.start()  # drops an old summary.json before any new file
+    folder.add(write_trajectory(result, out))
     if args.plot:
         from ..io.plotting import plot_run
 
-        written.append(plot_run(result, out / f"trajectory.{args.format}",
-                                title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}"))
+        folder.add(plot_run(result, out / f"trajectory.{args.format}",
+                            title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}"))
     summary = {
         "controller": result.controller,
         "seed": seed,
@@ -86,9 +86,8 @@ def run(args: argparse.Namespace) -> int:
         "scenario": scenario.to_dict(),
         "versions": versions(SOLVER_PACKAGES if scenario.constraints is not None else ()),
     }
-    # last: a summary.json that exists means the run's files are complete
-    written.append(write_json(out / "summary.json", summary))
-    for path in written:
+    folder.finish(summary)  # last: a summary.json that exists means the run's files are complete
+    for path in folder.written:
         print(f"wrote {path}", file=sys.stderr)
     warning = solver_warning(result.solver)
     if warning is not None:

@@ -26,7 +26,7 @@ from .._files import atomic_write_text
 from ..control.controller import Controller
 from ..errors import ProblemError
 from ..model.plant import Plant
-from ..model.reaching import ChatteringFreeReachingLaw
+from ..model.reaching import ReachingLaw
 
 __all__ = ["GeneratedCode", "generate", "UNSUPPORTED_FEEDBACK"]
 
@@ -65,6 +65,10 @@ def _matrix(name: str, M: np.ndarray) -> str:
     M = np.atleast_2d(np.asarray(M, dtype=float))
     rows = ",\n".join("    {" + ", ".join(_literal(v) for v in row) + "}" for row in M)
     return f"static const double {name}[{M.shape[0]}][{M.shape[1]}] = {{\n{rows}\n}};\n"
+
+
+def _law_name(reaching: ReachingLaw) -> str:
+    return reaching.name or type(reaching).__name__
 
 
 def _dot(matrix: str, row: int, vector: str, length: int) -> str:
@@ -109,20 +113,25 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
     n, m, N, M = model.plant.n_states, model.m, model.N, model.M
     P, U = prefix.lower(), prefix.upper()
     reaching = law.reaching
-    chattering_free = isinstance(reaching, ChatteringFreeReachingLaw)
+    description = reaching.recursion()
+    if description is None:
+        raise ProblemError(f"the reaching law {type(reaching).__name__} has no recursion() (a ReachingRecursion): "
+                           "the generated code needs the law as a piecewise recursion; define recursion() or use "
+                           "engine='numpy'")
+    chattering_free = description.band is not None
     hold = controller.compensation == "hold"
-    header = _HEADER.format(P=P, U=U, n=n, m=m, N=N, M=M, name=controller.name, law=reaching.name,
+    header = _HEADER.format(P=P, U=U, n=n, m=m, N=N, M=M, name=controller.name, law=_law_name(reaching),
                             compensation=controller.compensation)
     constants = "".join([
-        _matrix(f"{P}_C", model.C), _matrix(f"{P}_G", law._stacked_gain), _matrix(f"{P}_A", plant.A),
+        _matrix(f"{P}_C", model.C), _matrix(f"{P}_G", law.stacked_gain), _matrix(f"{P}_A", plant.A),
         _matrix(f"{P}_B", plant.B),
-        f"static const double {P}_decay = {_literal(reaching.decay)};\n",
-        f"static const double {P}_gain = {_literal(reaching.eps * reaching.T)};\n",
-        *([f"static const double {P}_eta = {_literal(reaching.eta)};\n",
-           f"static const double {P}_inner = {_literal(-(reaching.eps * reaching.T / reaching.eta))};\n"]
-          if chattering_free else [])])
+        f"static const double {P}_decay = {_literal(description.decay)};\n",
+        f"static const double {P}_gain = {_literal(description.switching)};\n",
+        *([f"static const double {P}_eta = {_literal(description.band)};\n",
+           f"static const double {P}_inner = {_literal(description.inner)};\n"]
+          if description.band is not None else [])])
     recursion = _CHATTERING_FREE if chattering_free else _CLASSIC
-    width = law._stacked_gain.shape[1]
+    width = law.stacked_gain.shape[1]
     product = "\n".join(f"    U[{i}] = {_dot(f'{P}_G', i, 'v', width)};" for i in range(M * m))
     entries = "\n".join(f"    case {e}:\n" + "\n".join(f"        u[{i}] = {_dot(f'{P}_G', e * m + i, 'v', width)};"
                                                        for i in range(m)) + "\n        break;" for e in range(M))

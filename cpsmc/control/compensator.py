@@ -17,12 +17,18 @@ With ``mode="hold"`` (the "#1" controller, (63)) entry 0 is applied whatever the
 from __future__ import annotations
 
 from enum import Enum
+from typing import Literal, get_args
 
 import numpy as np
 
 from ..errors import ProblemError
 
-__all__ = ["Compensator", "Selection"]
+__all__ = ["Compensator", "Selection", "SELECTION_CODES", "Compensation", "COMPENSATIONS"]
+
+#: How the actuator uses a sequence: ``"psmc"`` picks the entry matching the delay,
+#: ``"hold"`` applies entry 0 (input hold).
+Compensation = Literal["psmc", "hold"]
+COMPENSATIONS: tuple[Compensation, ...] = get_args(Compensation)
 
 
 class Selection(Enum):
@@ -31,6 +37,10 @@ class Selection(Enum):
     ENTRY = "entry"          #: the entry matching the delay (or entry 0 in hold mode)
     HOLD_LAST = "hold-last"  #: delay beyond M - 1: the last entry was held
     ZERO = "zero"            #: no sequence had arrived yet: zero input
+
+
+#: The integer codes of :meth:`Compensator.select`, in order.
+SELECTION_CODES: tuple[Selection, ...] = (Selection.ENTRY, Selection.HOLD_LAST, Selection.ZERO)
 
 
 class Compensator:
@@ -54,8 +64,8 @@ class Compensator:
     (array([3.]), <Selection.ENTRY: 'entry'>)
     """
 
-    def __init__(self, M: int, m: int, mode: str = "psmc") -> None:
-        if mode not in ("psmc", "hold"):
+    def __init__(self, M: int, m: int, mode: Compensation = "psmc") -> None:
+        if mode not in COMPENSATIONS:
             raise ProblemError(f"mode = {mode!r} but must be 'psmc' or 'hold'")
         self.M, self.m, self.mode = M, m, mode
         self.stamp = -1
@@ -102,6 +112,53 @@ class Compensator:
             return self._sequence[-1], Selection.HOLD_LAST
         self._counts[0] += 1
         return self._sequence[index], Selection.ENTRY
+
+    def entry(self, age: int) -> int:
+        """Entry applied from a sequence ``age = k - stamp`` steps old (paper (25)).
+
+        Parameters
+        ----------
+        age : int
+            Steps since the sequence's stamp, ``>= 0``.
+
+        Returns
+        -------
+        int
+            ``min(age, M - 1)`` (``M - 1`` is the last entry, held past the horizon), or 0
+            in hold mode. The linearized analysis reads its modes' entries here.
+        """
+        return 0 if self.mode == "hold" else min(int(age), self.M - 1)
+
+    def select(self, k: int, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rule of :meth:`output` for many actuators at once (the batched engine).
+
+        Parameters
+        ----------
+        k : int
+            Time step.
+        stamps : numpy.ndarray
+            ``(R,)`` stamp of the sequence each actuator holds, -1 where none arrived.
+
+        Returns
+        -------
+        index : numpy.ndarray
+            ``(R,)`` entry of the held sequence applied at ``k`` (0 where none arrived).
+        selection : numpy.ndarray
+            ``(R,)`` codes: 0 :attr:`Selection.ENTRY`, 1 :attr:`Selection.HOLD_LAST`,
+            2 :attr:`Selection.ZERO` (the input is then 0), the order of :data:`SELECTION_CODES`.
+        """
+        stamps = np.asarray(stamps)
+        age = k - stamps
+        if np.any((stamps >= 0) & (age < 0)):
+            raise ProblemError(f"time k = {k} is before the stamp of a held sequence")
+        none_yet = stamps < 0
+        if self.mode == "hold":
+            index = np.zeros(stamps.shape, dtype=np.int64)
+            selection = np.where(none_yet, 2, 0)
+        else:
+            index = np.where(none_yet, 0, np.minimum(age, self.M - 1))
+            selection = np.where(none_yet, 2, np.where(age > self.M - 1, 1, 0))
+        return index, selection
 
     @property
     def counts(self) -> dict[Selection, int]:

@@ -19,20 +19,16 @@ PSMC          chattering-free      ``"psmc"``: entry ``d(k)`` of the newest sequ
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Literal, get_args
 
 from ..errors import ProblemError
 from ..model.law import PSMCLaw
 from ..model.reaching import ReachingLaw, make_reaching_law
 from ..qp.constrained import ConstrainedLaw, SolverConfig
 from ..qp.problem import InputConstraints
+from .compensator import COMPENSATIONS, Compensation
 
 __all__ = ["Controller", "paper_controllers", "Compensation", "COMPENSATIONS", "PAPER_CONTROLLERS"]
 
-#: How the actuator uses a sequence: ``"psmc"`` picks the entry matching the delay,
-#: ``"hold"`` applies entry 0 (input hold).
-Compensation = Literal["psmc", "hold"]
-COMPENSATIONS: tuple[str, ...] = get_args(Compensation)
 
 #: The paper's three controllers: name -> (reaching law, compensation).
 PAPER_CONTROLLERS: dict[str, tuple[str, Compensation]] = {

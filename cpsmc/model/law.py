@@ -52,6 +52,11 @@ class PSMCLaw:
         ``K = (Psi' Q Psi + R)^-1 Psi' Q``, ``(mM, mN)``.
     hessian : numpy.ndarray
         ``Psi' Q Psi + R``, the Hessian of cost (22) in ``U`` (up to a factor 2).
+    stacked_gain : numpy.ndarray
+        ``G = [K, -K Phi]``, ``(mM, mN + n)``: law (23) without error feedback is
+        ``U = G [S_r(k+1); x(k)]``, one product per step. Every engine (the step loop,
+        the batched engine, the generated C, the real loop's controller) applies this
+        matrix, so they agree by construction.
     """
 
     prediction: PredictionModel
@@ -61,7 +66,7 @@ class PSMCLaw:
     H: Any = 1.0
     gain: np.ndarray = field(init=False, repr=False)
     hessian: np.ndarray = field(init=False, repr=False)
-    _stacked_gain: np.ndarray = field(init=False, repr=False)
+    stacked_gain: np.ndarray = field(init=False, repr=False)
     _uses_error_feedback: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -72,6 +77,7 @@ class PSMCLaw:
                 f"the reaching law has T = {self.reaching.T:g} but the model has T = "
                 f"{model.plant.T:g}; they must be equal"
             )
+        _check_reaching(self.reaching, m)
         Q = weight_matrix(self.Q, N, m, "Q")
         R = weight_matrix(self.R, M, m, "R")
         H = weight_matrix(self.H, N, m, "H", symmetric=False)
@@ -94,7 +100,7 @@ class PSMCLaw:
         # U = K S_r - K Phi x = [K, -K Phi] [S_r; x]: one product per step
         stacked = np.hstack([gain, -(gain @ model.Phi)])
         stacked.setflags(write=False)
-        object.__setattr__(self, "_stacked_gain", stacked)
+        object.__setattr__(self, "stacked_gain", stacked)
         object.__setattr__(self, "_uses_error_feedback", bool(np.any(H)))
 
     @property
@@ -121,9 +127,34 @@ class PSMCLaw:
         x = np.asarray(x, dtype=float)
         # products by einsum, whose summation order does not depend on how many runs
         # are stacked: the batched engine (cpsmc.batch) reproduces this bit for bit
-        values = self.reaching._recursion(np.einsum("ij,j->i", model.C, x).tolist(), model.N)
+        values = self.reaching.reference_values(np.einsum("ij,j->i", model.C, x).tolist(), model.N)
         values += x.tolist()
         stacked = np.array(values)
         if E is not None and self._uses_error_feedback:
             stacked[:model.N * model.m] -= np.einsum("ij,j->i", self.H, np.asarray(E, dtype=float).reshape(-1))
-        return np.einsum("ij,j->i", self._stacked_gain, stacked).reshape(model.M, model.m)
+        return np.einsum("ij,j->i", self.stacked_gain, stacked).reshape(model.M, model.m)
+
+
+def _check_reaching(reaching: ReachingLaw, m: int) -> None:
+    """Refuse a reaching law the engines cannot run: no step, or a step that disagrees
+    with the recursion() the batched and compiled engines run instead."""
+    if not isinstance(reaching, ReachingLaw):
+        raise ProblemError(f"reaching is a {type(reaching).__name__} but must be a ReachingLaw")
+    name = type(reaching).__name__
+    description = reaching.recursion()
+    if type(reaching).step is ReachingLaw.step:
+        if description is None:
+            raise ProblemError(f"the reaching law {name} defines neither step(s) nor recursion(); define step(s)")
+        return
+    if description is None:
+        return
+    band = description.band if description.band is not None else 1.0
+    # outside the band, inside it, and on the switch (the infinity norm decides)
+    probes = [np.full(m, 3.0 * band), np.full(m, 0.5 * band), np.linspace(-2.0 * band, 0.25 * band, m)]
+    for s in probes:
+        expected = np.array(description.values(s.tolist(), 1))
+        got = np.asarray(reaching.step(s), dtype=float).reshape(-1)
+        if got.shape != expected.shape or not np.allclose(got, expected, rtol=1e-12, atol=1e-15):
+            raise ProblemError(f"the reaching law {name}: step(s) and recursion() disagree at s = {s.tolist()} "
+                               f"({got.tolist()} against {expected.tolist()}); the engines run recursion(), so "
+                               "make them agree or return None from recursion()")

@@ -25,6 +25,7 @@ __all__ = [
     "ReachingLaw",
     "ClassicReachingLaw",
     "ChatteringFreeReachingLaw",
+    "ReachingRecursion",
     "make_reaching_law",
     "reaching_step_bound",
     "REACHING_LAWS",
@@ -79,8 +80,36 @@ class ReachingLaw:
         return self.eps * self.T / (2.0 - self.q * self.T)
 
     def step(self, s: np.ndarray) -> np.ndarray:
-        """Return ``s(k+1)`` from ``s(k)`` (an ``(m,)`` array)."""
-        raise NotImplementedError
+        """One step of the law: ``s(k+1)`` from ``s(k)``.
+
+        A law of your own overrides this method (and may override :meth:`recursion`,
+        which the C generator and the analysis read).
+
+        Parameters
+        ----------
+        s : numpy.ndarray
+            ``(m,)`` sliding vector ``s(k)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(m,)`` the next ``s(k+1)``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} does not define step(s)")
+
+    def recursion(self) -> ReachingRecursion | None:
+        """The law as the piecewise recursion every engine can run, or None.
+
+        The closed-form step and the batched engine run any law (through :meth:`step`
+        when this is None); the generated C and the mean-square analysis need this
+        description and refuse a law without one.
+
+        Returns
+        -------
+        ReachingRecursion or None
+            The built-in laws return theirs; the base class returns None.
+        """
+        return None
 
     def reference(self, s0: np.ndarray, horizon: int) -> np.ndarray:
         """Reference trajectory (15): ``s_r(k+1) .. s_r(k+N)`` from ``s_r(k) = s0``.
@@ -103,17 +132,175 @@ class ReachingLaw:
     def reference_stacked(self, s0: np.ndarray, horizon: int) -> np.ndarray:
         """:meth:`reference` stacked as ``S_r(k+1)``, ``(N m,)``, the form law (23) uses.
 
+        Parameters
+        ----------
+        s0 : numpy.ndarray
+            ``(m,)`` current sliding vector.
+        horizon : int
+            Prediction horizon ``N``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(N m,)`` stacked reference.
+        """
+        return np.array(self.reference_values(np.asarray(s0, dtype=float).reshape(-1).tolist(), horizon))
+
+    def reference_values(self, s0: list[float], horizon: int) -> list[float]:
+        """:meth:`reference_stacked` as a list of Python floats: what law (23) calls per step.
+
+        Parameters
+        ----------
+        s0 : list of float
+            ``(m,)`` current sliding vector.
+        horizon : int
+            Prediction horizon ``N``.
+
+        Returns
+        -------
+        list of float
+            ``N m`` values, ``s_r(k+1)`` first.
+
         Notes
         -----
-        The recursion runs on Python floats with the law's constants bound once: for
-        the few components of ``s`` that is several times faster than ``N`` rounds of
-        small numpy calls, and it gives the same numbers as :meth:`step` bit for bit
-        (the same operations in the same order; tested).
+        With a :meth:`recursion` the loop runs on Python floats with the constants bound
+        once: for the few components of ``s`` that is several times faster than ``N``
+        rounds of small numpy calls, and it gives the same numbers as :meth:`step` bit for
+        bit (the same operations in the same order; tested). Without one, ``N`` calls of
+        :meth:`step`.
         """
-        return np.array(self._recursion(s0.tolist(), horizon))
+        description = self.recursion()
+        if description is not None:
+            return description.values(s0, horizon)
+        s = np.array(s0, dtype=float)
+        out: list[float] = []
+        for _ in range(horizon):
+            s = np.asarray(self.step(s), dtype=float)
+            out += s.tolist()
+        return out
 
-    def _recursion(self, s: list[float], horizon: int) -> list[float]:
-        raise NotImplementedError
+    def reference_batch(self, S: np.ndarray, horizon: int) -> np.ndarray:
+        """The reference of many runs at once: row ``r`` is ``reference_stacked(S[r])``.
+
+        Parameters
+        ----------
+        S : numpy.ndarray
+            ``(R, m)`` sliding vectors, one run per row.
+        horizon : int
+            Prediction horizon ``N``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(R, N m)``, equal to the per-run reference bit for bit (vectorized over the
+            runs with a :meth:`recursion`, row by row without one).
+        """
+        S = np.asarray(S, dtype=float)
+        description = self.recursion()
+        if description is not None:
+            return description.batch(S, horizon)
+        out = np.empty((S.shape[0], horizon * S.shape[1]))
+        for r in range(S.shape[0]):
+            out[r] = self.reference_values(S[r].tolist(), horizon)
+        return out
+
+
+@dataclass(frozen=True)
+class ReachingRecursion:
+    """A reaching law as a piecewise recursion, the form the engines share.
+
+    Outside the band (``||s||_inf > band``, or everywhere when ``band`` is None):
+    ``s+ = decay s - switching sgn(s)``; inside: ``s+_i = inner |s_i| s_i``. Once inside,
+    the recursion never leaves (Theorem 1), so the inner branch is kept from then on.
+
+    Parameters
+    ----------
+    decay : float
+        ``1 - qT``.
+    switching : float
+        ``eps T``.
+    band : float or None
+        ``eta = eps T / (1 - qT)`` of the chattering-free law (12)-(14); None for the
+        classic law (11), which has no inner branch.
+    inner : float
+        ``-eps T / eta``, the factor of ``|s_i| s_i`` in (14) (unused without a band).
+
+    Notes
+    -----
+    Near ``s = 0`` the inner branch is quadratic, so a law with a band has a zero
+    linearization at the origin: the analysis of the loop inside the layer reads that.
+    """
+
+    decay: float
+    switching: float
+    band: float | None
+    inner: float = 0.0
+
+    def values(self, s: list[float], horizon: int) -> list[float]:
+        """``N`` steps from ``s`` as a flat list (see :meth:`ReachingLaw.reference_values`).
+
+        Parameters
+        ----------
+        s : list of float
+            ``(m,)`` start.
+        horizon : int
+            Number of steps ``N``.
+
+        Returns
+        -------
+        list of float
+            ``N m`` values.
+        """
+        decay, gain, band, inner = self.decay, self.switching, self.band, self.inner
+        if len(s) == 2:  # two inputs (the paper's example): unrolled, same operations
+            return _recursion_2(s[0], s[1], horizon, decay, gain, band, inner)
+        out: list[float] = []
+        outside = True
+        for _ in range(horizon):
+            if outside and (band is None or max(map(abs, s)) > band):
+                s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
+            else:
+                outside = False
+                s = [inner * abs(v) * v for v in s]
+            out += s
+        return out
+
+    def batch(self, S: np.ndarray, horizon: int) -> np.ndarray:
+        """:meth:`values` of every row of ``S`` at once, each run on its own branch.
+
+        Parameters
+        ----------
+        S : numpy.ndarray
+            ``(R, m)`` starts.
+        horizon : int
+            Number of steps ``N``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(R, N m)``, equal to :meth:`values` row by row bit for bit.
+        """
+        decay, gain, band, inner = self.decay, self.switching, self.band, self.inner
+        out = np.empty((S.shape[0], horizon, S.shape[1]))
+        outside = np.ones(S.shape[0], dtype=bool)
+        for p in range(horizon):
+            # gain * sign(v) is the per-run "gain if v > 0 else -gain if v < 0 else 0.0 * v",
+            # signed zeros and NaN included
+            if band is None:
+                S = decay * S - gain * np.sign(S)
+            else:
+                magnitude = np.abs(S)
+                if outside.any():
+                    widest = magnitude[:, 0] if S.shape[1] == 1 else magnitude.max(axis=1)
+                    outside &= widest > band
+                if outside.all():
+                    S = decay * S - gain * np.sign(S)
+                elif not outside.any():  # every run inside the band: it never leaves (Theorem 1)
+                    S = inner * magnitude * S
+                else:
+                    S = np.where(outside[:, None], decay * S - gain * np.sign(S), inner * magnitude * S)
+            out[:, p] = S
+        return out.reshape(S.shape[0], -1)
 
 
 @dataclass(frozen=True)
@@ -125,13 +312,8 @@ class ClassicReachingLaw(ReachingLaw):
     def step(self, s: np.ndarray) -> np.ndarray:
         return self.decay * s - self.eps * self.T * np.sign(s)
 
-    def _recursion(self, s: list[float], horizon: int) -> list[float]:
-        decay, gain = self.decay, self.eps * self.T
-        out: list[float] = []
-        for _ in range(horizon):
-            s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
-            out += s
-        return out
+    def recursion(self) -> ReachingRecursion:
+        return ReachingRecursion(self.decay, self.eps * self.T, None)
 
 
 @dataclass(frozen=True)
@@ -160,22 +342,8 @@ class ChatteringFreeReachingLaw(ReachingLaw):
         # inner branch (14): -eps T |s_i|^2 / eta sgn(s_i) = -(eps T / eta) |s_i| s_i
         return -(self.eps * self.T / self.eta) * np.abs(s) * s
 
-    def _recursion(self, s: list[float], horizon: int) -> list[float]:
-        decay, gain, eta = self.decay, self.eps * self.T, self.eta
-        inner = -(gain / eta)
-        if len(s) == 2:  # two inputs (the paper's example): unrolled, same operations
-            return _recursion_2(s[0], s[1], horizon, decay, gain, eta, inner)
-        out: list[float] = []
-        outside = True
-        for _ in range(horizon):
-            # once inside the band the law never leaves it (Theorem 1): stop testing
-            if outside and max(map(abs, s)) > eta:
-                s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
-            else:
-                outside = False
-                s = [inner * abs(v) * v for v in s]
-            out += s
-        return out
+    def recursion(self) -> ReachingRecursion:
+        return ReachingRecursion(self.decay, self.eps * self.T, self.eta, -(self.eps * self.T / self.eta))
 
 
 REACHING_LAWS: dict[str, type[ReachingLaw]] = {
@@ -224,13 +392,13 @@ def reaching_step_bound(s0: np.ndarray, eta: float) -> np.ndarray:
 
 
 
-def _recursion_2(a: float, b: float, horizon: int, decay: float, gain: float, eta: float,
+def _recursion_2(a: float, b: float, horizon: int, decay: float, gain: float, band: float | None,
                  inner: float) -> list[float]:
-    """The chattering-free recursion for ``m = 2`` without per-step lists."""
+    """:meth:`ReachingRecursion.values` for ``m = 2`` without per-step lists."""
     out: list[float] = []
     outside = True
     for _ in range(horizon):
-        if outside and ((a if a >= 0 else -a) > eta or (b if b >= 0 else -b) > eta):
+        if outside and (band is None or (a if a >= 0 else -a) > band or (b if b >= 0 else -b) > band):
             a = decay * a - (gain if a > 0 else -gain if a < 0 else 0.0 * a)
             b = decay * b - (gain if b > 0 else -gain if b < 0 else 0.0 * b)
         else:

@@ -238,6 +238,34 @@ class DelayChain:
             trace[k] = state
         return trace
 
+    def sample_from_draws(self, draws: np.ndarray) -> np.ndarray:
+        """Advance ``R`` copies of the chain from state 0 with given uniform draws.
+
+        Parameters
+        ----------
+        draws : numpy.ndarray
+            ``(R, steps - 1)`` uniform numbers in ``[0, 1)``; row ``r`` holds what
+            :meth:`sample` would draw from run ``r``'s generator, so the result equals
+            :meth:`sample` run by run (the batched engines draw this way).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(R, steps)`` integer states.
+        """
+        draws = np.asarray(draws, dtype=float)
+        if draws.ndim != 2:
+            raise ChannelError(f"draws has shape {draws.shape} but must be (R, steps - 1)")
+        runs, length = draws.shape
+        states = np.zeros((runs, length + 1), dtype=np.int64)
+        cumulative = self._cumulative
+        current = states[:, 0]
+        for k in range(length):
+            # the number of cumulative entries <= the draw: searchsorted(side="right")
+            current = np.count_nonzero(cumulative[current] <= draws[:, k, None], axis=1)
+            states[:, k + 1] = current
+        return states
+
     def check_trace(self, trace: np.ndarray, name: str = "trace") -> np.ndarray:
         """Return ``trace`` as an int array, or raise :class:`TraceError` at the first
         value out of ``0..bound`` or transition forbidden by the structure."""

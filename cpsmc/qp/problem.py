@@ -276,6 +276,12 @@ class SequenceQP:
         ``(n_rows, n_z)``: ``[I; D 0; G_hard 0; G_soft -I (upper sides); G_soft I (lower
         sides)]``. The first ``n_z`` rows are the simple bounds of every variable (the
         input limits, and ``e >= 0``); rows ``n_z .. n_z+m-1`` are ``u(k) - u_prev``.
+    state_rows : numpy.ndarray
+        Indices of the rows of ``A`` whose bounds move with the state ``x(k)``.
+    state_lower, state_upper : numpy.ndarray
+        ``(len(state_rows), n)``: at state ``x`` the bounds of those rows are shifted by
+        ``state_lower @ x`` and ``state_upper @ x`` (:meth:`bounds`; the embedded code
+        generator writes the same matrices).
     """
 
     hessian: np.ndarray
@@ -290,9 +296,9 @@ class SequenceQP:
     n_soft: int = field(init=False)
     _lower: np.ndarray = field(init=False, repr=False)
     _upper: np.ndarray = field(init=False, repr=False)
-    _x_rows: np.ndarray = field(init=False, repr=False)
-    _lower_x: np.ndarray = field(init=False, repr=False)
-    _upper_x: np.ndarray = field(init=False, repr=False)
+    state_rows: np.ndarray = field(init=False, repr=False)
+    state_lower: np.ndarray = field(init=False, repr=False)
+    state_upper: np.ndarray = field(init=False, repr=False)
     _hard_rows: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -341,9 +347,9 @@ class SequenceQP:
         P[n_u:, n_u:] = self.soft_l2 * np.eye(n_soft)
         x_rows = np.arange(2 * n_u + n_soft, A.shape[0])
         values = {"P": P, "A": A, "_lower": np.concatenate(lower), "_upper": np.concatenate(upper),
-                  "_x_rows": x_rows,
-                  "_lower_x": np.vstack(lower_x) if lower_x else np.zeros((0, n_x)),
-                  "_upper_x": np.vstack(upper_x) if upper_x else np.zeros((0, n_x)),
+                  "state_rows": x_rows,
+                  "state_lower": np.vstack(lower_x) if lower_x else np.zeros((0, n_x)),
+                  "state_upper": np.vstack(upper_x) if upper_x else np.zeros((0, n_x)),
                   "_hard_rows": np.concatenate(hard_rows) if hard_rows else np.zeros(0, dtype=int)}
         for name, value in values.items():
             value.setflags(write=False)
@@ -370,12 +376,12 @@ class SequenceQP:
         """``n``, the size of the state the bounds depend on (0 if none does)."""
         if self.state_prediction is not None:
             return int(self.state_prediction[0].shape[1])
-        return int(self._lower_x.shape[1])
+        return int(self.state_lower.shape[1])
 
     @property
     def has_state_rows(self) -> bool:
         """True when some bound depends on the state (so ``bounds`` needs ``x``)."""
-        return self._x_rows.size > 0
+        return self.state_rows.size > 0
 
     def bounds(self, u_prev: np.ndarray, x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(l, u)`` of ``l <= A z <= u`` for this step's previous input and state
@@ -384,10 +390,10 @@ class SequenceQP:
         lower, upper = self._lower.copy(), self._upper.copy()
         lower[n_z:n_z + m] += u_prev
         upper[n_z:n_z + m] += u_prev
-        if x is not None and self._x_rows.size:
+        if x is not None and self.state_rows.size:
             # -inf + finite stays -inf: an absent side stays absent
-            lower[self._x_rows] += self._lower_x @ x
-            upper[self._x_rows] += self._upper_x @ x
+            lower[self.state_rows] += self.state_lower @ x
+            upper[self.state_rows] += self.state_upper @ x
         return lower, upper
 
     def linear_term(self, U_closed_form: np.ndarray) -> np.ndarray:

@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 
 from .._validation import as_vector, positive_float, positive_int
+from ..control.compensator import Compensator
 from ..control.controller import Controller
 from ..errors import ProblemError
 from ..model.plant import Disturbance, Plant
-from ..model.reaching import ChatteringFreeReachingLaw
-from ..network.channel import DelayChain, DelayTrace, Network
+from ..network.channel import DelayTrace, Network
 from ..qp.problem import InputConstraints
 from .metrics import Metrics, compute_metrics
 from .simulate import DEFAULT_X_TOLERANCE, SimulationResult
@@ -34,29 +34,7 @@ from .simulate import DEFAULT_X_TOLERANCE, SimulationResult
 #: The engines of :func:`simulate_batch`.
 ENGINES = ("numpy", "c")
 
-__all__ = ["simulate_batch", "BatchResult", "sample_chain_batch"]
-
-
-def sample_chain_batch(chain: DelayChain, draws: np.ndarray) -> np.ndarray:
-    """Advance ``R`` copies of a chain from state 0 with given uniform draws.
-
-    ``draws`` is ``(R, steps - 1)``; row ``r`` holds what ``chain.sample`` would draw from
-    run ``r``'s generator, so the result equals ``chain.sample`` run by run.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(R, steps)`` integer states.
-    """
-    runs, length = draws.shape
-    states = np.zeros((runs, length + 1), dtype=np.int64)
-    cumulative = chain._cumulative
-    current = states[:, 0]
-    for k in range(length):
-        # the number of cumulative entries <= the draw: searchsorted(side="right")
-        current = np.count_nonzero(cumulative[current] <= draws[:, k, None], axis=1)
-        states[:, k + 1] = current
-    return states
+__all__ = ["simulate_batch", "BatchResult"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,8 +134,8 @@ def _sample(network: Network, steps: int, seeds: Sequence[Any], disturbance: Dis
         sc_draws[r] = rng.random(steps - 1)
         if w is not None and disturbance is not None:
             w[r] = disturbance.sample(steps, n_states, rng)
-    ca = sample_chain_batch(network.ca, ca_draws)
-    sc = sample_chain_batch(network.sc, sc_draws)
+    ca = network.ca.sample_from_draws(ca_draws)
+    sc = network.sc.sample_from_draws(sc_draws)
     k = np.arange(steps)
     if network.compose == "sum":
         lumped = ca + sc
@@ -297,39 +275,6 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
     )
 
 
-def _reference(law: Any, S: np.ndarray, horizon: int) -> np.ndarray:
-    """The reaching-law recursion of every run at once: ``(R', N m)``.
-
-    The same operations as the per-run recursion (``ReachingLaw._recursion``), each run
-    on its own branch.
-    """
-    reaching = law.reaching
-    decay, gain = reaching.decay, reaching.eps * reaching.T
-    out = np.empty((S.shape[0], horizon, S.shape[1]))
-    classic = not isinstance(reaching, ChatteringFreeReachingLaw)
-    eta = reaching.eta
-    inner = -(gain / eta)
-    outside = np.ones(S.shape[0], dtype=bool)
-    for p in range(horizon):
-        # gain * sign(v) is the per-run "gain if v > 0 else -gain if v < 0 else 0.0 * v",
-        # signed zeros and NaN included
-        if classic:
-            S = decay * S - gain * np.sign(S)
-        else:
-            magnitude = np.abs(S)
-            if outside.any():
-                widest = magnitude[:, 0] if S.shape[1] == 1 else magnitude.max(axis=1)
-                outside &= widest > eta
-            if outside.all():
-                S = decay * S - gain * np.sign(S)
-            elif not outside.any():  # every run inside the band: it never leaves (Theorem 1)
-                S = inner * magnitude * S
-            else:
-                S = np.where(outside[:, None], decay * S - gain * np.sign(S), inner * magnitude * S)
-        out[:, p] = S
-    return out.reshape(S.shape[0], -1)
-
-
 def _compiled_loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
                    actuator: InputConstraints | None,
                    u_prev0: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -377,7 +322,7 @@ def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w
     x[:, 0] = X0
     held_stamp = np.full(runs, -1, dtype=np.int64)
     held = np.zeros((runs, M, m))
-    hold_mode = controller.compensation == "hold"
+    compensator = Compensator(M, m, controller.compensation)  # its selection rule, vectorized
     same_plant = plant is model.plant
     disturbed = w is not None and bool(np.any(w))
     feedback = law.uses_error_feedback and not (same_plant and not disturbed)
@@ -404,18 +349,17 @@ def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w
             if new.size:
                 stamps = stamp[new]
                 X = x[new, stamps]
-                values = np.concatenate([_reference(law, np.einsum("ij,rj->ri", model.C, X), N), X], axis=1)
+                values = np.concatenate([law.reaching.reference_batch(np.einsum("ij,rj->ri", model.C, X), N), X], axis=1)
                 if feedback:
                     _subtract_error_feedback(law, values, CA, residuals, new, stamps, run_before[new, stamps])
-                held[new] = np.einsum("ij,rj->ri", law._stacked_gain, values).reshape(new.size, M, m)
+                held[new] = np.einsum("ij,rj->ri", law.stacked_gain, values).reshape(new.size, M, m)
                 held_stamp[new] = stamps
                 used[new] += 1
             live = np.flatnonzero(alive)
-            index = np.zeros(runs, dtype=np.int64) if hold_mode else np.minimum(k - held_stamp, M - 1)
-            if not hold_mode:
-                hold_last[live] += (k - held_stamp[live]) > M - 1
+            index, selection = compensator.select(k, held_stamp)
+            hold_last[live] += selection[live] == 1
             planned = held[every, index]
-            none_yet = held_stamp < 0
+            none_yet = selection == 2
             if none_yet.any():
                 planned[none_yet] = 0.0
                 zero_input[live] += none_yet[live]

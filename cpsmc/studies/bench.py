@@ -239,7 +239,7 @@ def loop_benchmark(quick: bool = False) -> dict[str, Any]:
         raise ProblemError("the paper's scenario has no [channel] table")
     trace = scenario.network.sample(300, np.random.default_rng(2019))
     repeats = 200 if quick else 3000
-    gain, vector = law._stacked_gain, np.random.default_rng(0).normal(size=law._stacked_gain.shape[1])
+    gain, vector = law.stacked_gain, np.random.default_rng(0).normal(size=law.stacked_gain.shape[1])
     matvec = float(np.median(_timed(lambda: gain @ vector, repeats)))
     from ..control.compensator import Compensator
 

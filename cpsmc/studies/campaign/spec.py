@@ -40,9 +40,9 @@ from typing import Any
 
 import numpy as np
 
-from ..._version import __version__
 from ..._files import atomic_write_text
 from ..._validation import read_text
+from ..._version import __version__
 from ...codegen.c_loop import UNSUPPORTED_FEEDBACK
 from ...codegen.compiled import compiler
 from ...control.controller import Controller
