@@ -3,7 +3,7 @@
 For each backend: the largest ``|U - U_cf|`` against the closed form on problems with no
 active limit (no limits, and limits at 1e4), the largest ``|U - U_ref|`` against the
 stored active-set reference (``tests/reference/qp_reference.npz``), the largest KKT
-residual computed by cpsmc, and the tolerances of ``cpsmc.qp.backends.TOLERANCES``. Run
+residual computed by cpsmc, and the tolerances of the backend registry (``cpsmc.qp.backends.registry``). Run
 from the repository root:
 
     python benchmarks/backend_accuracy.py

@@ -1,4 +1,4 @@
-"""Every QP backend on the same problems, with one tolerance table (cpsmc.qp.backends.TOLERANCES)."""
+"""Every QP backend on the same problems, with the tolerances of one registry (cpsmc.qp.backends.registry)."""
 
 from pathlib import Path
 
@@ -8,7 +8,8 @@ import pytest
 from cpsmc import BackendNotFound, ProblemError
 from cpsmc.qp.backends import make_backend, parse_backend, tolerance
 from cpsmc.qp.backends.base import KEYWORDS, status_from_text
-from cpsmc.qp.backends.casadi_ import PLUGINS, UNIFIED_STATUS
+from cpsmc.qp.backends.casadi_ import PLUGINS
+from cpsmc.qp.backends.registry import CASADI_STATUS as UNIFIED_STATUS
 from cpsmc.qp.constrained import ConstrainedLaw, SolverConfig
 from cpsmc.qp.probe import installed_backends
 from cpsmc.qp.problem import InputConstraints, SequenceQP, Status
@@ -152,7 +153,7 @@ def test_cpsmc_backends_lists_every_installed_solver():
 
 def test_osqp_table_covers_every_osqp_status():
     osqp = pytest.importorskip("osqp", reason="osqp is an optional dependency")
-    from cpsmc.qp.backends.osqp_ import STATUS_MAP
+    from cpsmc.qp.backends.registry import OSQP_STATUS as STATUS_MAP
 
     expected = {
         "OSQP_SOLVED": Status.SOLVED, "OSQP_SOLVED_INACCURATE": Status.INACCURATE,
@@ -166,7 +167,7 @@ def test_osqp_table_covers_every_osqp_status():
 
 
 def test_daqp_table():
-    from cpsmc.qp.backends.daqp_ import STATUS_MAP
+    from cpsmc.qp.backends.registry import DAQP_STATUS as STATUS_MAP
 
     assert STATUS_MAP == {2: Status.SOLVED, 1: Status.SOLVED, -1: Status.INFEASIBLE, -2: Status.ERROR,
                           -3: Status.ERROR, -4: Status.MAX_ITER, -5: Status.ERROR, -6: Status.ERROR,

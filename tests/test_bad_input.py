@@ -80,7 +80,7 @@ SCENARIOS = [
      r"\[constraints\] soft_l1, soft_l2: soft_l1 = -1.0 but must be a finite number >= 0"),
     ("soft_l2 = 0 with daqp", scenario_text(True, constraints__x_max=[9.0, 9.0, 4.0], constraints__soft=True,
                                             constraints__soft_l1=10.0),
-     r"\[constraints\] soft_l2 = 0 but \[solver\] backend 'daqp' needs a strictly convex QP"),
+     r"\[constraints\]: soft_l2 = 0 but backend 'daqp' needs a strictly convex QP: set soft_l2 > 0"),
     ("soft without a bound", scenario_text(True, constraints__soft=True, constraints__soft_l1=10.0),
      r"\[constraints\] soft = true but there is no state or output bound to soften"),
     ("y_max without y_C", scenario_text(True, constraints__y_max=[1.0]),

@@ -146,7 +146,7 @@ def test_loose_bounds_give_the_closed_form_on_every_backend(law):
 
 def test_soft_l2_zero_is_refused_where_strict_convexity_is_needed(law):
     problem = dict(bounds=[StateBox(x_max=[INF, INF, 2.0], soft=True)], soft_l1=10.0, soft_l2=0.0)
-    with pytest.raises(ProblemError, match=r"soft_l2 = 0 leaves the QP only semidefinite .* 'daqp' needs"):
+    with pytest.raises(ProblemError, match=r"^soft_l2 = 0 but backend 'daqp' needs a strictly convex QP: set soft_l2 > 0"):
         ConstrainedLaw(law, ConstraintSet(2, -40, 40, -20, 20, **problem), SolverConfig("daqp"))
     result = planner(law, problem, "osqp", fast_path=False).solve(X0)  # OSQP takes it
     assert result.status is Status.SOLVED

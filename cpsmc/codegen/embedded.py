@@ -40,6 +40,7 @@ import scipy.sparse
 from .._files import atomic_write_text
 from ..control.controller import Controller
 from ..errors import ProblemError
+from ..qp.backends.registry import OSQP_STATUS
 from ..qp.constrained import ConstrainedLaw
 from ..qp.problem import Status
 from .c_loop import _literal, _matrix, generate
@@ -52,10 +53,6 @@ EMBEDDED_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-12, "eps_rel": 1e-12, "eps_prim_inf": 1e-12, "eps_dual_inf": 1e-12, "max_iter": 4000,
     "polishing": False, "adaptive_rho": 1, "adaptive_rho_interval": 100, "warm_starting": True, "verbose": False,
 }
-
-#: OSQP status_val -> Status (the same table as the desktop backend).
-_STATUS = {1: Status.SOLVED, 2: Status.INACCURATE, 3: Status.INFEASIBLE, 4: Status.INFEASIBLE,
-           7: Status.MAX_ITER}
 
 
 def _planner(controller: Controller) -> ConstrainedLaw:
@@ -233,7 +230,7 @@ class EmbeddedQP:
             np.ascontiguousarray(x, dtype=float).ctypes.data_as(double_p),
             np.ascontiguousarray(u_prev, dtype=float).ctypes.data_as(double_p), U.ctypes.data_as(double_p),
             ctypes.byref(iterations))
-        return U.reshape(self.M, self.m), _STATUS.get(int(code), Status.ERROR), int(iterations.value)
+        return U.reshape(self.M, self.m), OSQP_STATUS.get(int(code), Status.ERROR), int(iterations.value)
 
 
 def build_embedded(controller: Controller, prefix: str = "psmc") -> EmbeddedQP:

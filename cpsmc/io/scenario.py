@@ -41,8 +41,7 @@ from ..model.prediction import PredictionModel
 from ..model.reaching import REACHING_LAWS, make_reaching_law
 from ..model.sliding import SlidingSurface, design_surface
 from ..network.channel import COMPOSITIONS, DelayChain, DelayTrace, Network
-from ..qp.backends import STRICTLY_CONVEX
-from ..qp.constrained import SolverConfig
+from ..qp.constrained import SolverConfig, check_strict_convexity
 from ..qp.constraints import ConstraintSet, OutputBox, StateBox
 from ..qp.problem import InputConstraints, per_input
 from ..sim.simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
@@ -426,10 +425,9 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
             raise ScenarioError(f"{source}: [solver] needs a [constraints] table to solve against")
         with _context(source, "solver"):
             solver = SolverConfig(**table)
-        if isinstance(constraints, ConstraintSet) and constraints.has_soft and constraints.soft_l2 == 0 \
-                and solver.backend in STRICTLY_CONVEX:
-            raise ScenarioError(f"{source}: [constraints] soft_l2 = 0 but [solver] backend {solver.backend!r} needs "
-                                "a strictly convex QP: set soft_l2 > 0 (e.g. 1000), or choose osqp")
+        if isinstance(constraints, ConstraintSet):
+            with _context(source, "constraints"):  # the check the constrained law makes, before any run
+                check_strict_convexity(solver.backend, constraints.has_soft, constraints.soft_l2)
 
     return Scenario(
         plant=plant, x0=x0, surface=surface, law=law, q=reaching["q"], eps=reaching["eps"],

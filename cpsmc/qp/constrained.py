@@ -10,7 +10,7 @@ call to :meth:`ConstrainedLaw.solve`:
 3. otherwise calls the backend with ``q = -P U_cf``, the step's bounds and a warm start
    (the previous solution shifted by one step);
 4. checks the answer itself: primal and KKT residuals against the backend's
-   :data:`~cpsmc.backends.TOLERANCES` (a "solved" answer above them is ``INACCURATE``),
+   its registry record (:mod:`cpsmc.qp.backends.registry`) (a "solved" answer above them is ``INACCURATE``),
    and the exact feasibility test of the limits (``INFEASIBLE`` exactly when no sequence
    can meet them, whatever the solver claimed).
 
@@ -35,15 +35,35 @@ import numpy as np
 
 from ..errors import ProblemError
 from ..model.law import PSMCLaw
-from .backends import STRICTLY_CONVEX, Backend, QPStep, RawSolution, make_backend, parse_backend, tolerance
+from .backends import Backend, QPStep, RawSolution, backend_traits, make_backend, parse_backend
 from .constraints import ConstraintSet
 from .problem import InputConstraints, QPResult, RowBlock, SequenceQP, Status
 
-__all__ = ["SolverConfig", "ConstrainedLaw", "FALLBACKS", "CLOSED_FORMS"]
+__all__ = ["SolverConfig", "ConstrainedLaw", "FALLBACKS", "check_strict_convexity"]
 
 FALLBACKS: tuple[str, ...] = ("previous", "clip", "hold")
-#: Backends that compute law (23) directly and solve no QP.
-CLOSED_FORMS = ("closed-form", "closed-form-clip")
+
+
+def check_strict_convexity(backend: str, has_soft: bool, soft_l2: float) -> None:
+    """Refuse soft rows without ``soft_l2`` for a backend that needs a strictly convex QP.
+
+    Parameters
+    ----------
+    backend : str
+        The backend's name (its registry record says whether it needs strict convexity).
+    has_soft : bool
+        Whether the QP has soft rows (slack variables).
+    soft_l2 : float
+        The weight of ``e' e``: with 0 the QP is only semidefinite in the slacks.
+
+    Raises
+    ------
+    ProblemError
+        Naming ``soft_l2`` and the backend, and what to change.
+    """
+    if has_soft and soft_l2 == 0 and backend_traits(backend).strictly_convex:
+        raise ProblemError(f"soft_l2 = 0 but backend {backend!r} needs a strictly convex QP: set soft_l2 > 0 "
+                           "(e.g. 1000), or choose osqp")
 
 
 @dataclass(frozen=True)
@@ -127,18 +147,16 @@ class ConstrainedLaw:
             soft_l1, soft_l2 = constraints.soft_l1, constraints.soft_l2
         self.qp = SequenceQP(law.hessian, constraints, law.prediction.M, rows, soft_l1, soft_l2,
                              state_prediction=(law.prediction.Phi_x, law.prediction.Psi_x))
-        if self.qp.n_soft and soft_l2 == 0 and self.config.backend in STRICTLY_CONVEX:
-            raise ProblemError(
-                f"soft_l2 = 0 leaves the QP only semidefinite in its slacks, and backend "
-                f"{self.config.backend!r} needs a strictly convex problem: set soft_l2 > 0, or choose "
-                "osqp or qpsolvers:highs")
-        if self.config.hook is not None and not self.config.backend.startswith("casadi-opti:"):
+        check_strict_convexity(self.config.backend, bool(self.qp.n_soft), soft_l2)
+        traits = backend_traits(self.config.backend)
+        if self.config.hook is not None and not traits.record.hooks:
             raise ProblemError(f"a hook needs a casadi-opti backend (e.g. 'casadi-opti:ipopt'); got "
                                f"{self.config.backend!r}")
         self.backend: Backend = make_backend(self.config.backend, self.qp, self.config.options,
                                              hook=self.config.hook)
-        self.tolerance = tolerance(self.config.backend)
-        self._solves_qp = self.config.backend not in CLOSED_FORMS
+        self.tolerance = traits.tolerance
+        self._warm_starts = traits.warm_start
+        self._solves_qp = traits.record.solves_qp
         # a hook adds constraints cpsmc cannot see: the closed form may break them
         self._fast_path = self.config.fast_path and self.config.hook is None
         self._previous: np.ndarray | None = None
@@ -188,7 +206,7 @@ class ConstrainedLaw:
                                 iterations=0, primal_residual=0.0, kkt_residual=0.0, fast_path=True,
                                 slack=closed_form[n_u:])
         warm = None
-        if self.backend.warm_starts and self._previous is not None:
+        if self._warm_starts and self._previous is not None:
             previous = self._previous
             warm = np.concatenate([previous[m:n_u], previous[n_u - m:n_u], previous[n_u:]])
         start = time.perf_counter()

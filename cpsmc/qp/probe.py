@@ -18,8 +18,8 @@ from ..model.plant import Plant
 from ..model.prediction import PredictionModel
 from ..model.reaching import make_reaching_law
 from ..model.sliding import SlidingSurface
-from .backends import FAMILIES, tolerance
-from .constrained import CLOSED_FORMS, ConstrainedLaw, SolverConfig
+from .backends import backend_record, backend_traits, registered_backends, tolerance
+from .constrained import ConstrainedLaw, SolverConfig
 from .problem import InputConstraints, Status
 
 __all__ = ["BackendInfo", "installed_backends", "probe_backend", "exact_small_qp"]
@@ -91,7 +91,7 @@ def probe_backend(name: str) -> str | None:
         result = planner.solve(x)
     except Exception as exc:  # a broken plugin must not break the listing
         return f"failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-    if name in CLOSED_FORMS:
+    if not backend_traits(name).record.solves_qp:
         return None
     if result.status is not Status.SOLVED:
         return f"status {result.status.value} on a test problem (solver said {result.raw_status!r})"
@@ -122,6 +122,11 @@ def _candidates() -> list[str]:
                 names += [f"casadi:{plugin}", f"casadi-opti:{plugin}"]
     except ImportError:
         names += ["casadi:*", "casadi-opti:*"]
+    # backends registered besides the built-in ones, with the solver names they list
+    builtin = {"closed-form", "closed-form-clip", "osqp", "daqp", "qpsolvers", "casadi", "casadi-opti"}
+    for record in registered_backends():
+        if record.family not in builtin:
+            names += [f"{record.family}:{s}" for s in record.solvers] if record.takes_solver else [record.family]
     return names
 
 
@@ -131,7 +136,7 @@ def installed_backends() -> list[BackendInfo]:
     out = []
     for name in _candidates():
         if name.endswith(":*"):
-            extra = FAMILIES[name.split(":")[0]][2]
+            extra = backend_record(name.split(":")[0]).extra
             out.append(BackendInfo(name, False, f"not installed: pip install \"cpsmc[{extra}]\""))
             continue
         try:

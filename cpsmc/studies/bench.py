@@ -317,7 +317,7 @@ def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | N
                     "python": platform.python_version()},
         "versions": versions(SOLVER_PACKAGES), "quick": quick, "reference_backend": reference,
         "settings": {"sgm_shift_s": SGM_SHIFT, "failure_time_s": FAILURE_TIME,
-                     "success": "status SOLVED and residuals below the backend's tolerance (cpsmc.backends.TOLERANCES)"},
+                     "success": "status SOLVED and residuals below the backend's tolerance (its record in cpsmc.qp.backends.registry)"},
         "families": [], "rows": [],
     }
     chosen = [f for f in families(quick) if only is None or only in f.name]

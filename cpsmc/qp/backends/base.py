@@ -78,7 +78,9 @@ class Backend(ABC):
 
     Subclasses set the problem up in ``__init__`` (once per controller) and solve it in
     :meth:`solve` with the step's :class:`QPStep` (linear term and bounds of ``l <= A x <=
-    u``, see :class:`~cpsmc.qp.SequenceQP`).
+    u``, see :class:`~cpsmc.qp.SequenceQP`). What cpsmc needs to know about a backend
+    besides that (warm starts, strict convexity, its status map, its tolerance) is in
+    its :class:`~cpsmc.qp.backends.BackendRecord`.
 
     Parameters
     ----------
@@ -90,8 +92,6 @@ class Backend(ABC):
 
     #: Name as selected in scenarios and on the command line.
     name: str = ""
-    #: Whether :meth:`solve` uses ``warm_start``.
-    warm_starts: bool = False
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None) -> None:
         self.qp = qp

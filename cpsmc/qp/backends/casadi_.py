@@ -20,20 +20,10 @@ import numpy as np
 
 from ...errors import BackendNotFound, ProblemError
 from ..problem import SequenceQP, Status
-from . import daqp_
 from .base import Backend, QPStep, RawSolution, require, silenced_stdout, status_from_text
+from .registry import CASADI_STATUS, DAQP_STATUS
 
-__all__ = ["CasadiConic", "CasadiOpti", "UNIFIED_STATUS", "PLUGINS", "quiet_options"]
-
-#: CasADi's solver-independent ``unified_return_status`` -> Status.
-UNIFIED_STATUS: dict[str, Status] = {
-    "SOLVER_RET_SUCCESS": Status.SOLVED,
-    "SOLVER_RET_LIMITED": Status.MAX_ITER,
-    "SOLVER_RET_INFEASIBLE": Status.INFEASIBLE,
-    "SOLVER_RET_NAN": Status.ERROR,
-    "SOLVER_RET_EXCEPTION": Status.ERROR,
-    "SOLVER_RET_UNKNOWN": Status.ERROR,
-}
+__all__ = ["CasadiConic", "CasadiOpti", "PLUGINS", "quiet_options"]
 
 #: Conic plugins listed by ``cpsmc backends``. CasADi's own ``qrqp`` and ``ipqp`` can be
 #: named explicitly but are not listed: on the paper's constrained problem qrqp fails to
@@ -75,7 +65,6 @@ def _options(plugin: str, options: dict[str, Any]) -> dict[str, Any]:
 
 
 class CasadiConic(Backend):
-    warm_starts = True
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "") -> None:
         super().__init__(qp, options)
@@ -107,11 +96,11 @@ class CasadiConic(Backend):
             result = self._solver(**arguments)
         stats = self._solver.stats()
         raw = stats.get("return_status")
-        status = UNIFIED_STATUS.get(str(stats.get("unified_return_status")), Status.ERROR)
+        status = CASADI_STATUS.get(str(stats.get("unified_return_status")), Status.ERROR)
         if status is Status.ERROR:
             # not every plugin fills the unified status: read the plugin's own
             if self._plugin == "daqp" and isinstance(raw, int):
-                status = daqp_.STATUS_MAP.get(raw, Status.ERROR)
+                status = DAQP_STATUS.get(raw, Status.ERROR)
             else:
                 status = status_from_text(raw) or (Status.SOLVED if stats.get("success") else Status.ERROR)
         iterations = stats.get("iter_count")
@@ -125,7 +114,6 @@ class CasadiOpti(Backend):
     ``to_function``; ``<plugin>`` is a conic plugin (qpoases, osqp, ..) or an NLP solver
     (``ipopt``, for a hook that adds nonlinear constraints or costs)."""
 
-    warm_starts = True
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "",
                  hook: Callable[..., None] | None = None) -> None:

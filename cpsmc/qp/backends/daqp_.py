@@ -14,28 +14,12 @@ import numpy as np
 
 from ..problem import SequenceQP, Status
 from .base import Backend, QPStep, RawSolution, check_options, require
+from .registry import DAQP_STATUS
 
-__all__ = ["DAQPBackend", "STATUS_MAP"]
-
-#: DAQP exit flags -> Status.
-STATUS_MAP: dict[int, Status] = {
-    2: Status.SOLVED,       # DAQP_EXIT_SOFT_OPTIMAL (no soft constraints here)
-    1: Status.SOLVED,       # DAQP_EXIT_OPTIMAL
-    -1: Status.INFEASIBLE,  # DAQP_EXIT_INFEASIBLE
-    -2: Status.ERROR,       # DAQP_EXIT_CYCLE
-    -3: Status.ERROR,       # DAQP_EXIT_UNBOUNDED
-    -4: Status.MAX_ITER,    # DAQP_EXIT_ITERLIMIT
-    -5: Status.ERROR,       # DAQP_EXIT_NONCONVEX
-    -6: Status.ERROR,       # DAQP_EXIT_OVERDETERMINED_INITIAL
-    -7: Status.MAX_ITER,    # DAQP_EXIT_TIMELIMIT
-    -8: Status.ERROR,       # DAQP_EXIT_UNSUPPORTED
-}
-
+__all__ = ["DAQPBackend"]
 
 class DAQPBackend(Backend):
     name = "daqp"
-    # DAQP warm-starts from its own working set; the shifted previous solution is unused
-    warm_starts = False
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None) -> None:
         super().__init__(qp, options)
@@ -55,9 +39,8 @@ class DAQPBackend(Backend):
 
     def solve(self, step: QPStep) -> RawSolution:
         # the step's arrays are fresh and never written to again: no copies needed
-        self._step = step
         self._model.update(f=step.q, bupper=step.upper, blower=step.lower)
         x, _, flag, info = self._model.solve()
-        status = STATUS_MAP.get(int(flag), Status.ERROR)
+        status = DAQP_STATUS.get(int(flag), Status.ERROR)
         solution = np.array(x) if status is not Status.INFEASIBLE else None
         return RawSolution(solution, status, int(flag), int(info["iterations"]))

@@ -19,23 +19,9 @@ import scipy.sparse
 from ...errors import ProblemError
 from ..problem import SequenceQP, Status
 from .base import Backend, QPStep, RawSolution, check_options, first_line, require, silenced_stdout
+from .registry import OSQP_STATUS
 
-__all__ = ["OSQPBackend", "STATUS_MAP", "DEFAULT_SETTINGS", "osqp_settings"]
-
-#: OSQP ``info.status_val`` -> Status (osqp >= 1.0, ``osqp.SolverStatus``).
-STATUS_MAP: dict[int, Status] = {
-    1: Status.SOLVED,        # OSQP_SOLVED
-    2: Status.INACCURATE,    # OSQP_SOLVED_INACCURATE
-    3: Status.INFEASIBLE,    # OSQP_PRIMAL_INFEASIBLE
-    4: Status.INFEASIBLE,    # OSQP_PRIMAL_INFEASIBLE_INACCURATE
-    5: Status.ERROR,         # OSQP_DUAL_INFEASIBLE (cannot happen: P > 0)
-    6: Status.ERROR,         # OSQP_DUAL_INFEASIBLE_INACCURATE
-    7: Status.MAX_ITER,      # OSQP_MAX_ITER_REACHED
-    8: Status.MAX_ITER,      # OSQP_TIME_LIMIT_REACHED
-    9: Status.ERROR,         # OSQP_NON_CVX
-    10: Status.ERROR,        # OSQP_SIGINT
-    11: Status.ERROR,        # OSQP_UNSOLVED
-}
+__all__ = ["OSQPBackend", "DEFAULT_SETTINGS", "osqp_settings"]
 
 DEFAULT_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-9,
@@ -58,7 +44,6 @@ def osqp_settings(osqp: Any) -> dict[str, Any]:
 
 class OSQPBackend(Backend):
     name = "osqp"
-    warm_starts = True
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None) -> None:
         super().__init__(qp, options)
@@ -87,7 +72,7 @@ class OSQPBackend(Backend):
         with silenced_stdout():  # OSQP prints polishing notes even when not verbose
             result = self._solver.solve(raise_error=False)
         code = int(result.info.status_val)
-        status = STATUS_MAP.get(code, Status.ERROR)
+        status = OSQP_STATUS.get(code, Status.ERROR)
         x = result.x if status in (Status.SOLVED, Status.INACCURATE, Status.MAX_ITER) else None
         return RawSolution(None if x is None else np.array(x), status, result.info.status,
                            int(result.info.iter))

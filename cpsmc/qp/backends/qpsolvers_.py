@@ -8,7 +8,7 @@ solvers (:data:`DEFAULT_OPTIONS`) can be overridden one by one.
 
 qpsolvers reports success as a flag (``Solution.found``); the solver's own status, when
 qpsolvers passes it through in ``Solution.extras``, refines it (OSQP's numeric code by
-:data:`cpsmc.backends.osqp_.STATUS_MAP`, other solvers' status words by
+:data:`cpsmc.qp.backends.registry.OSQP_STATUS`, other solvers' status words by
 :data:`cpsmc.backends.base.KEYWORDS`).
 """
 
@@ -22,8 +22,8 @@ import scipy.sparse
 
 from ...errors import BackendNotFound, ProblemError
 from ..problem import SequenceQP, Status
-from . import osqp_
 from .base import Backend, QPStep, RawSolution, first_line, require, silenced_stdout, status_from_text
+from .registry import OSQP_STATUS
 
 __all__ = ["QpsolversBackend", "DEFAULT_OPTIONS", "status_from_extras"]
 
@@ -46,16 +46,12 @@ def status_from_extras(found: bool, extras: Any) -> tuple[Status, Any]:
         info = extras.get("info")
         code = getattr(info, "status_val", None)
         if isinstance(code, (int, np.integer)):  # OSQP: its numeric table is exact
-            return osqp_.STATUS_MAP.get(int(code), Status.ERROR), getattr(info, "status", code)
+            return OSQP_STATUS.get(int(code), Status.ERROR), getattr(info, "status", code)
         raw = extras.get("status", getattr(info, "status", None))
     status = status_from_text(raw)
     if status is not None and not (status is Status.SOLVED and not found):
         return status, raw
     return (Status.SOLVED if found else Status.ERROR), raw
-
-
-#: qpsolvers solvers that use ``initvals`` (the others ignore it or warn).
-WARM_STARTING = frozenset({"osqp", "proxqp", "daqp"})
 
 
 class QpsolversBackend(Backend):
@@ -69,7 +65,6 @@ class QpsolversBackend(Backend):
                 f"{', '.join(qpsolvers.available_solvers) or 'none'}); pip install \"cpsmc[solvers]\""
             )
         self.name = f"qpsolvers:{solver}"
-        self.warm_starts = solver in WARM_STARTING
         self._solver = solver
         self._qpsolvers = qpsolvers
         lower, upper = qp.bounds(np.zeros(qp.m))
