@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from cpsmc import load_scenario, paper_scenario_path
+from cpsmc.codegen.build import compiler
 from cpsmc.codegen.c_loop import generate
-from cpsmc.codegen.compiled import build, compiler
+from cpsmc.codegen.compiled import build
 from cpsmc.codegen.embedded import build_inputs, write_embedded
 from cpsmc.network.channel import DelayTrace
 from cpsmc.sim.batch import _loop, _sample, simulate_batch

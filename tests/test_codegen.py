@@ -21,8 +21,9 @@ from cpsmc import (
     make_reaching_law,
     paper_controllers,
 )
+from cpsmc.codegen.build import compiler
 from cpsmc.codegen.c_loop import generate
-from cpsmc.codegen.compiled import build, compiler
+from cpsmc.codegen.compiled import build
 from cpsmc.control.compensator import Compensator, Selection
 from cpsmc.errors import BackendNotFound, ProblemError
 from cpsmc.network.channel import DelayTrace

@@ -1,28 +1,18 @@
-"""Build generated C with the system compiler and call it through ctypes.
-
-A build is cached by the SHA-256 of its source, compiler and flags, in
-``$CPSMC_CACHE`` or ``$XDG_CACHE_HOME/cpsmc`` (``~/.cache/cpsmc``), so a scenario is
-compiled once per machine. The shared library is written under a temporary name and
-renamed into place, so two processes building the same code at once never load half a
-file.
-"""
+"""The compiled engine: the generated loop built once (:mod:`cpsmc.codegen.build`) and
+called through ctypes by ``simulate_batch(engine="c")``."""
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import BackendNotFound, ProblemError
+from ..errors import ProblemError
+from .build import build_library, cache_key, compiler
 from .c_loop import GeneratedCode
 
-__all__ = ["CompiledLoop", "build", "compiler", "cache_dir", "FLAGS"]
+__all__ = ["CompiledLoop", "build", "FLAGS"]
 
 #: Flags of the engine's build: no -ffast-math, which would reorder the arithmetic.
 FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -30,26 +20,6 @@ FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "
 _TRACE_ERRORS = {1: "a delay is negative", 2: "a delay d(k) exceeds k (no sequence before time 0)",
                  3: "a delay grows by more than one step (the logic ZOH never goes back)",
                  4: "steps and runs must be >= 1"}
-
-
-def compiler() -> str:
-    """The C compiler: ``$CC``, else ``cc`` or ``gcc`` on the PATH."""
-    name = os.environ.get("CC")
-    found = shutil.which(name) if name else (shutil.which("cc") or shutil.which("gcc"))
-    if not found:
-        raise BackendNotFound("the compiled engine needs a C compiler and none was found"
-                              + (f" (CC = {name!r})" if name else "")
-                              + ": install gcc (Debian/Ubuntu: apt install gcc; macOS: xcode-select --install) "
-                              "or set CC, or use engine='numpy'")
-    return found
-
-
-def cache_dir() -> Path:
-    """Where builds are kept (created on first use)."""
-    base = os.environ.get("CPSMC_CACHE")
-    if base:
-        return Path(base)
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "cpsmc"
 
 
 class CompiledLoop:
@@ -99,26 +69,30 @@ _LOADED: dict[str, CompiledLoop] = {}
 
 
 def build(code: GeneratedCode, n: int, m: int) -> CompiledLoop:
-    """Compile ``code`` (or reuse the cached build) and load it."""
-    cc = compiler()
-    digest = hashlib.sha256("\0".join([code.header, code.source, cc, *FLAGS]).encode()).hexdigest()[:24]
-    if digest in _LOADED:
-        return _LOADED[digest]
-    folder = cache_dir() / digest
-    library = folder / f"lib{code.prefix}.so"
-    if not library.exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        # each build in its own scratch folder: two processes building the same code at
-        # once (campaign workers) never read each other's half-written files
-        with tempfile.TemporaryDirectory(dir=folder) as scratch:
-            work = Path(scratch)
-            (work / f"{code.prefix}.h").write_text(code.header, encoding="utf-8")
-            (work / f"{code.prefix}.c").write_text(code.source, encoding="utf-8")
-            done = subprocess.run([cc, *FLAGS, "-o", str(work / "lib.so"), str(work / f"{code.prefix}.c"), "-lm"],
-                                  capture_output=True, text=True, timeout=120)
-            if done.returncode != 0:
-                raise ProblemError(f"{cc} could not build the generated code:\n{done.stderr.strip()}")
-            os.replace(work / "lib.so", library)
+    """Compile ``code`` (or reuse the cached build) and load it.
+
+    Parameters
+    ----------
+    code : GeneratedCode
+        The generated loop.
+    n, m : int
+        States and inputs.
+
+    Returns
+    -------
+    CompiledLoop
+        Its batch entry point.
+    """
+    key = cache_key(code.header, code.source, compiler(), *FLAGS)
+    if key in _LOADED:
+        return _LOADED[key]
+
+    def sources(work: Path) -> list[str]:
+        (work / f"{code.prefix}.h").write_text(code.header, encoding="utf-8")
+        (work / f"{code.prefix}.c").write_text(code.source, encoding="utf-8")
+        return [str(work / f"{code.prefix}.c")]
+
+    library = build_library(f"lib{code.prefix}.so", key, sources, FLAGS, timeout=120)
     loaded = CompiledLoop(ctypes.CDLL(str(library)), code, n, m)
-    _LOADED[digest] = loaded
+    _LOADED[key] = loaded
     return loaded

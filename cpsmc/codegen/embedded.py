@@ -24,10 +24,8 @@ OSQP's own sources are compiled as OSQP ships them.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
 import shutil
-import subprocess
 import tempfile
 from dataclasses import dataclass, replace
 from importlib.metadata import version
@@ -43,8 +41,8 @@ from ..errors import ProblemError
 from ..qp.backends.registry import OSQP_STATUS
 from ..qp.constrained import ConstrainedLaw
 from ..qp.problem import Status
+from .build import build_library, cache_key, compiler
 from .c_loop import _literal, _matrix, generate
-from .compiled import cache_dir, compiler
 
 __all__ = ["EMBEDDED_SETTINGS", "EmbeddedQP", "write_embedded", "build_embedded", "build_inputs"]
 
@@ -238,29 +236,21 @@ def build_embedded(controller: Controller, prefix: str = "psmc") -> EmbeddedQP:
     load the embedded step of ``controller``. Each build is a fresh solver workspace."""
     planner = _planner(controller)
     qp = planner.qp
-    key = hashlib.sha256()
-    for part in (qp.P, qp.A, *qp.bounds(np.zeros(qp.m)), qp.state_lower, qp.state_upper, controller.law.stacked_gain):
-        key.update(np.ascontiguousarray(part, dtype=float).tobytes())
-    key.update(repr((sorted(EMBEDDED_SETTINGS.items()), version("osqp"), prefix, _glue(controller, planner, prefix),
-                     generate(replace(controller, constraints=None, solver=None), prefix=prefix).source)).encode())
-    folder = cache_dir() / f"embedded-{key.hexdigest()[:24]}"
-    library = folder / f"lib{prefix}_qp.so"
-    if not library.exists():
-        cc = compiler()
-        cache_dir().mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=cache_dir()) as scratch:
-            work = Path(scratch)
-            write_embedded(controller, work, prefix)
-            sources, includes = build_inputs(work, prefix)
-            partial = work / "lib.so"
-            done = subprocess.run([cc, "-O2", "-fPIC", "-shared", *includes, "-o", str(partial), *sources, "-lm"],
-                                  capture_output=True, text=True, timeout=300)
-            if done.returncode != 0:
-                raise ProblemError(f"{cc} could not build the embedded QP:\n{done.stderr.strip()[:2000]}")
-            folder.mkdir(parents=True, exist_ok=True)
-            staged = folder / f".lib{os.getpid()}.so"
-            shutil.copyfile(partial, staged)
-            os.replace(staged, library)
+    data = b"".join(np.ascontiguousarray(part, dtype=float).tobytes()
+                    for part in (qp.P, qp.A, *qp.bounds(np.zeros(qp.m)), qp.state_lower, qp.state_upper,
+                                 controller.law.stacked_gain))
+    key = "embedded-" + cache_key(data, repr((sorted(EMBEDDED_SETTINGS.items()), version("osqp"), prefix,
+                                              _glue(controller, planner, prefix),
+                                              generate(replace(controller, constraints=None, solver=None),
+                                                       prefix=prefix).source)), compiler())
+
+    def sources(work: Path) -> list[str]:
+        write_embedded(controller, work, prefix)
+        files, includes = build_inputs(work, prefix)
+        return [*includes, *files]
+
+    library = build_library(f"lib{prefix}_qp.so", key, sources, ("-O2", "-fPIC", "-shared"),
+                            what="the embedded QP")
     # a private copy per build: each loaded library is its own static OSQP workspace
     handle, private = tempfile.mkstemp(suffix=".so")
     os.close(handle)

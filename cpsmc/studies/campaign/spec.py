@@ -43,8 +43,8 @@ import numpy as np
 from ..._files import atomic_write_text
 from ..._validation import read_text
 from ..._version import __version__
+from ...codegen.build import compiler
 from ...codegen.c_loop import UNSUPPORTED_FEEDBACK
-from ...codegen.compiled import compiler
 from ...control.controller import Controller
 from ...errors import BackendNotFound, CPSMCError, CPSMCWarning
 from ...io.output import SOLVER_PACKAGES, versions, write_json
