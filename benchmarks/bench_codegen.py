@@ -30,6 +30,7 @@ from cpsmc.codegen.c_loop import generate
 from cpsmc.codegen.compiled import build
 from cpsmc.codegen.embedded import build_inputs, write_embedded
 from cpsmc.network.channel import DelayTrace
+from cpsmc.sim import LoopOptions
 from cpsmc.sim.batch import _loop, _sample, simulate_batch
 from cpsmc.sim.simulate import simulate
 
@@ -120,7 +121,7 @@ def main() -> None:
     scenario = load_scenario(paper_scenario_path())
     controller = scenario.controller()
     rng = np.random.default_rng(2019)
-    run = simulate(controller, scenario.x0, network=scenario.network, steps=300, rng=rng, delay_free_reference=False)
+    run = simulate(controller, scenario.x0, network=scenario.network, steps=300, rng=rng, options=LoopOptions(delay_free_reference=False))
     delays = run.delay_applied
     results: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as scratch:
@@ -142,18 +143,15 @@ def main() -> None:
                                                2000) * 1e9
     trace = DelayTrace.from_lumped(delays)
     results["py_simulate_ns_per_step"] = median_seconds(
-        lambda: simulate(controller, scenario.x0, trace=trace, delay_free_reference=False), args.repeats, 3) \
+        lambda: simulate(controller, scenario.x0, trace=trace, options=LoopOptions(delay_free_reference=False)), args.repeats, 3) \
         / delays.size * 1e9
 
     seeds = list(range(1000))
     batch = {}
     for engine in ("numpy", "c"):
-        simulate_batch(controller, scenario.x0, seeds=seeds[:10], network=scenario.network, steps=300,
-                       delay_free_reference=False, metrics=False, engine=engine)  # build, caches
+        simulate_batch(controller, scenario.x0, seeds=seeds[:10], network=scenario.network, steps=300, metrics=False, engine=engine, options=LoopOptions(delay_free_reference=False))  # build, caches
         batch[engine] = median_seconds(
-            lambda engine=engine: simulate_batch(controller, scenario.x0, seeds=seeds, network=scenario.network,
-                                                 steps=300, delay_free_reference=False, metrics=False,
-                                                 engine=engine), args.repeats, 1)
+            lambda engine=engine: simulate_batch(controller, scenario.x0, seeds=seeds, network=scenario.network, steps=300, metrics=False, engine=engine, options=LoopOptions(delay_free_reference=False)), args.repeats, 1)
     # the engines alone, on the same sampled traces (the sampling of the links is shared)
     data, _ = _sample(scenario.network, 300, seeds, None, 3)
     compiled = build(generate(controller), 3, 2)

@@ -66,13 +66,13 @@ from .qp import (
     StateBox,
     Status,
 )
-from .sim import BatchResult, Metrics, SimulationResult, simulate, simulate_batch
+from .sim import BatchResult, LoopOptions, Metrics, SimulationResult, simulate, simulate_batch
 
 __all__ = [
     "BackendNotFound", "BatchResult", "CPSMCError", "CPSMCWarning", "ChainEstimate", "ChannelError",
     "ConstraintSet", "LinearConstraint", "NonlinearPlant", "OutputBox", "StateBox",
     "ChatteringFreeReachingLaw", "ClassicReachingLaw", "Compensator", "ConstrainedLaw", "Controller",
-    "DelayChain", "DelayTrace", "Disturbance", "InputConstraints", "Metrics", "Network",
+    "DelayChain", "DelayTrace", "Disturbance", "InputConstraints", "LoopOptions", "Metrics", "Network",
     "PAPER_CONTROLLERS", "PSMCLaw", "Plant", "PredictionModel", "ProblemError", "QPResult",
     "ReachingLaw", "Scenario", "ScenarioError", "Selection", "SimulationResult", "SlidingSurface",
     "SolverConfig", "Status", "TraceError",

@@ -11,6 +11,7 @@ from cpsmc import DelayChain, Network, Plant, ProblemError, paper_controllers
 from cpsmc.analysis import MarkovJumpSystem, analyze, linearized_loop, reachable_subspaces
 from cpsmc.errors import CPSMCWarning
 from cpsmc.network import lossy_link
+from cpsmc.sim import LoopOptions
 from cpsmc.sim.batch import simulate_batch
 
 from .conftest import X0, A, B, make_law
@@ -65,8 +66,7 @@ def test_the_exact_second_moment_matches_monte_carlo_of_the_real_loop(law, netwo
     controller = paper_controllers(law)["#1"]
     exact = analyze(controller, network, x0, 15).second_moment
     runs = 4000
-    batch = simulate_batch(controller, x0, seeds=np.random.SeedSequence(5).spawn(runs), network=network, steps=15,
-                           delay_free_reference=False, metrics=False)
+    batch = simulate_batch(controller, x0, seeds=np.random.SeedSequence(5).spawn(runs), network=network, steps=15, metrics=False, options=LoopOptions(delay_free_reference=False))
     squares = np.sum(batch.x ** 2, axis=2)  # (runs, steps + 1)
     mean, error = squares.mean(axis=0), squares.std(axis=0, ddof=1) / np.sqrt(runs)
     assert np.all(np.abs(mean - exact) <= 4 * error + 1e-3 * exact), np.c_[mean, exact, error]
@@ -107,8 +107,7 @@ def test_the_stationary_second_moment_under_a_disturbance(surface, network):
     controller = paper_controllers(law)["PSMC"]
     exact = np.trace(analyze(controller, network, X0, 10, disturbance=disturbance).stationary_second_moment)
     runs = 1000
-    batch = simulate_batch(controller, np.zeros(3), seeds=np.random.SeedSequence(3).spawn(runs), network=network,
-                           steps=300, disturbance=disturbance, delay_free_reference=False, metrics=False)
+    batch = simulate_batch(controller, np.zeros(3), seeds=np.random.SeedSequence(3).spawn(runs), network=network, steps=300, metrics=False, options=LoopOptions(disturbance=disturbance, delay_free_reference=False))
     per_run = np.sum(batch.x[:, 100:] ** 2, axis=2).mean(axis=1)  # time average after the transient
     assert abs(per_run.mean() - exact) <= 4 * per_run.std(ddof=1) / np.sqrt(runs)
     with pytest.raises(ProblemError, match="with a disturbance, error feedback acts through E\\(k\\)"):
@@ -152,8 +151,7 @@ def test_the_timestamp_composition_matches_monte_carlo(law, network):
     result = analyze(controller, timestamp, x0, 12)
     assert result.modes > 50 and result.history == 8  # sum: 50 modes, D = 6
     runs = 4000
-    batch = simulate_batch(controller, x0, seeds=np.random.SeedSequence(8).spawn(runs), network=timestamp, steps=12,
-                           delay_free_reference=False, metrics=False)
+    batch = simulate_batch(controller, x0, seeds=np.random.SeedSequence(8).spawn(runs), network=timestamp, steps=12, metrics=False, options=LoopOptions(delay_free_reference=False))
     squares = np.sum(batch.x ** 2, axis=2)
     mean, error = squares.mean(axis=0), squares.std(axis=0, ddof=1) / np.sqrt(runs)
     assert np.all(np.abs(mean - result.second_moment) <= 4 * error + 1e-3 * result.second_moment)

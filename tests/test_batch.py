@@ -5,6 +5,7 @@ import pytest
 
 from cpsmc import Disturbance, Network, Plant, ProblemError, paper_controllers, simulate
 from cpsmc.qp.problem import InputConstraints
+from cpsmc.sim import LoopOptions
 from cpsmc.sim.batch import simulate_batch
 
 from .conftest import X0, A, B, make_law
@@ -24,8 +25,7 @@ def assert_same(batch, runs):
         np.testing.assert_array_equal(batch.delay_applied[r], run.delay_applied)
         if run.u_delay_free is not None:
             np.testing.assert_array_equal(batch.u_delay_free[r], run.u_delay_free)
-        for key, value in run.events.items():
-            assert batch.events[key][r] == value, key
+        assert batch.events.run(r) == run.events
         assert batch.metrics[r] == run.metrics or all(
             (a == b) or (np.isnan(a) and np.isnan(b))
             for a, b in zip(batch.metrics[r].as_dict().values(), run.metrics.as_dict().values(), strict=True))
@@ -51,19 +51,19 @@ def test_mismatch_disturbance_timestamp_and_saturation_bit_for_bit(surface, netw
     network = Network(network.ca, network.sc, "timestamp")
     disturbance = Disturbance("gaussian", 1e-3)
     limits = InputConstraints(2, -60, 60, -30, 30)
-    kwargs = dict(network=network, steps=200, plant=true, disturbance=disturbance)
-    batch = simulate_batch(controller, X0, seeds=SEEDS, actuator=limits, **kwargs)
-    runs = per_run(controller, SEEDS, actuator=limits, **kwargs)
+    options = LoopOptions(plant=true, disturbance=disturbance, actuator=limits)
+    batch = simulate_batch(controller, X0, seeds=SEEDS, network=network, steps=200, options=options)
+    runs = per_run(controller, SEEDS, network=network, steps=200, options=options)
     assert_same(batch, runs)
-    assert batch.events["actuator_clipped"].sum() > 0  # the limits were active
+    assert batch.events.actuator_clipped.sum() > 0  # the limits were active
 
 
 def test_divergence_bit_for_bit(surface, network):
     controller = paper_controllers(make_law(surface))["#1"]
     unstable = Plant(A * 40, B, 0.01)
-    batch = simulate_batch(controller, X0, seeds=SEEDS[:4], network=network, steps=200, plant=unstable)
-    runs = per_run(controller, SEEDS[:4], steps=200, network=network, plant=unstable)
-    assert all(run.events["diverged_at"] > 0 for run in runs)
+    batch = simulate_batch(controller, X0, seeds=SEEDS[:4], network=network, steps=200, options=LoopOptions(plant=unstable))
+    runs = per_run(controller, SEEDS[:4], steps=200, network=network, options=LoopOptions(plant=unstable))
+    assert all(run.events.diverged_at > 0 for run in runs)
     assert_same(batch, runs)
 
 

@@ -9,6 +9,7 @@ from cpsmc import load_scenario, simulate
 from cpsmc.cli.main import main
 from cpsmc.network import lossy_link
 from cpsmc.network.channel import DelayChain
+from cpsmc.sim import LoopOptions
 from cpsmc.studies import STUDIES, study_path
 from cpsmc.studies.campaign.report import aggregate, wilson_interval
 from cpsmc.studies.campaign.spec import CampaignError, load_spec, load_table, parse_spec, run_campaign
@@ -67,8 +68,7 @@ def test_rows_record_seeds_that_replay_with_simulate(serial):
     out, table = serial
     row = int(np.flatnonzero((table["controller"] == "#1") & (table["point"] == 3))[4])
     scenario = load_scenario(out / "points" / "point_003.toml")
-    result = simulate(scenario.paper_controllers()["#1"], scenario.x0, steps=scenario.steps,
-                      network=scenario.network, plant=scenario.true_plant, rng=int(table["seed"][row]))
+    result = simulate(scenario.paper_controllers()["#1"], scenario.x0, steps=scenario.steps, network=scenario.network, rng=int(table["seed"][row]), options=LoopOptions(plant=scenario.true_plant))
     assert result.metrics.iae_x == table["iae_x"][row]
     assert result.metrics.tv_u == table["tv_u"][row]
     # the same realizations for every controller of a point (common random numbers)

@@ -5,6 +5,7 @@ Python ones."""
 import ctypes
 import re
 import subprocess
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -28,6 +29,7 @@ from cpsmc.control.compensator import Compensator, Selection
 from cpsmc.errors import BackendNotFound, ProblemError
 from cpsmc.network.channel import DelayTrace
 from cpsmc.qp.problem import InputConstraints
+from cpsmc.sim import LoopOptions
 from cpsmc.sim.batch import simulate_batch
 from cpsmc.sim.simulate import simulate
 
@@ -116,8 +118,7 @@ def test_the_sequence_and_the_closed_loop_equal_python(name, controller, plant):
     x0 = X0 if n == 3 else np.linspace(1.0, -1.0, n)
     for trial in range(3):  # harsh traces: long delays, beyond M - 1, sudden recoveries
         delays = harsh_trace(rng, 250, 12 if trial else 3)
-        reference = simulate(controller, x0, trace=DelayTrace.from_lumped(delays), plant=plant,
-                             delay_free_reference=False)
+        reference = simulate(controller, x0, trace=DelayTrace.from_lumped(delays), options=LoopOptions(plant=plant, delay_free_reference=False))
         x_out, u_out = np.empty((251, n)), np.empty((250, m))
         code = library.psmc_simulate(_double_p(np.ascontiguousarray(x0, dtype=float)),
                                      np.ascontiguousarray(delays, dtype=np.intc).ctypes.data_as(
@@ -180,19 +181,20 @@ def test_the_compiled_engine_equals_the_numpy_engine(name, controller, plant):
     saturation = InputConstraints(m, u_min=-5.0, u_max=5.0, du_min=-1.0, du_max=1.0)
     # the saturated mismatched 4-state loop amplifies rounding differences to 2e-10
     # (measured; docs/codegen.md): it runs without saturation here
-    options = dict(seeds=list(range(40)), network=network, steps=200, plant=plant,
-                   disturbance=Disturbance("gaussian", 1e-3), actuator=saturation if plant is None else None)
+    loop = LoopOptions(plant=plant, disturbance=Disturbance("gaussian", 1e-3),
+                       actuator=saturation if plant is None else None)
+    options = dict(seeds=list(range(40)), network=network, steps=200, options=loop)
     if controller.law.uses_error_feedback:
         with pytest.raises(ProblemError, match="engine='c': \\[controller\\] H: the generated code has no error"):
             simulate_batch(controller, x0, engine="c", **options)
-        options["disturbance"] = None  # perfect model, no disturbance: E = 0
+        options["options"] = replace(loop, disturbance=None)  # perfect model, no disturbance: E = 0
     numpy_run = simulate_batch(controller, x0, **options)
     compiled = simulate_batch(controller, x0, engine="c", **options)
     for field in ("x", "u", "s", "u_delay_free"):
         a, b = getattr(compiled, field), getattr(numpy_run, field)
         np.testing.assert_allclose(a, b, rtol=RTOL, atol=RTOL * np.nanmax(np.abs(b)), err_msg=field)
-    for key, value in numpy_run.events.items():
-        np.testing.assert_array_equal(compiled.events[key], value, err_msg=key)
+    for key, value in numpy_run.events.as_dict().items():
+        np.testing.assert_array_equal(compiled.events.as_dict()[key], value, err_msg=key)
     assert [m.settling_time for m in compiled.metrics] == [m.settling_time for m in numpy_run.metrics]
 
 
@@ -201,13 +203,13 @@ def test_a_diverging_run_is_nan_from_there_on_in_both_engines():
     controller = paper_controllers(law)["#1"]
     unstable = Plant(A * 1.6, B, 0.01)
     lossy = Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA))
-    options = dict(seeds=list(range(6)), network=lossy, steps=3000, plant=unstable, delay_free_reference=False,
-                   metrics=False)
+    options = dict(seeds=list(range(6)), network=lossy, steps=3000, metrics=False,
+                   options=LoopOptions(plant=unstable, delay_free_reference=False))
     with np.errstate(over="ignore", invalid="ignore"):
         numpy_run = simulate_batch(controller, X0, **options)
         compiled = simulate_batch(controller, X0, engine="c", **options)
-    assert np.all(numpy_run.events["diverged_at"] > 0)
-    np.testing.assert_array_equal(compiled.events["diverged_at"], numpy_run.events["diverged_at"])
+    assert np.all(numpy_run.events.diverged_at > 0)
+    np.testing.assert_array_equal(compiled.events.diverged_at, numpy_run.events.diverged_at)
     np.testing.assert_array_equal(np.isnan(compiled.x), np.isnan(numpy_run.x))
 
 

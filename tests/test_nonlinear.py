@@ -14,6 +14,7 @@ from .conftest import X0, A, B
 
 ca = pytest.importorskip("casadi")
 from cpsmc.model.nonlinear import NonlinearPlant  # noqa: E402
+from cpsmc.sim import LoopOptions  # noqa: E402
 
 TRACE = DelayTrace.from_lumped(np.arange(120) % 9)
 
@@ -22,8 +23,8 @@ def test_a_linear_discrete_map_gives_the_plant_run_exactly(law):
     controller = paper_controllers(law)["PSMC"]
     linear = NonlinearPlant(lambda x, u: np.einsum("ij,j->i", A, x) + np.einsum("ij,j->i", B, u), 3, 2, 0.01,
                             continuous=False)
-    reference = simulate(controller, X0, trace=TRACE, plant=Plant(A.copy(), B.copy(), 0.01))
-    result = simulate(controller, X0, trace=TRACE, plant=linear)
+    reference = simulate(controller, X0, trace=TRACE, options=LoopOptions(plant=Plant(A.copy(), B.copy(), 0.01)))
+    result = simulate(controller, X0, trace=TRACE, options=LoopOptions(plant=linear))
     np.testing.assert_array_equal(result.x, reference.x)
     np.testing.assert_array_equal(result.u, reference.u)
 
@@ -36,8 +37,8 @@ def test_linear_continuous_dynamics_match_the_zoh_plant(law, integrator, toleran
     plant = NonlinearPlant(lambda x, u: ca.mtimes(ca.DM(Ac), x) + ca.mtimes(ca.DM(Bc), u), 3, 2, 0.01,
                            integrator=integrator)
     controller = paper_controllers(law)["PSMC"]
-    reference = simulate(controller, X0, trace=TRACE, plant=exact)
-    result = simulate(controller, X0, trace=TRACE, plant=plant)
+    reference = simulate(controller, X0, trace=TRACE, options=LoopOptions(plant=exact))
+    result = simulate(controller, X0, trace=TRACE, options=LoopOptions(plant=plant))
     np.testing.assert_allclose(result.x, reference.x, rtol=tolerance, atol=tolerance)
 
 
@@ -86,7 +87,7 @@ def test_bad_nonlinear_plants():
 def test_the_batch_engine_refuses_a_nonlinear_plant(law, network):
     plant = NonlinearPlant(lambda x, u: A @ x + B @ u, 3, 2, 0.01, continuous=False)
     with pytest.raises(ProblemError, match="simulate_batch needs a linear Plant; got NonlinearPlant"):
-        simulate_batch(paper_controllers(law)["PSMC"], X0, seeds=[1], network=network, steps=10, plant=plant)
+        simulate_batch(paper_controllers(law)["PSMC"], X0, seeds=[1], network=network, steps=10, options=LoopOptions(plant=plant))
 
 
 def test_the_quadruple_tank_example(tmp_path, capsys):

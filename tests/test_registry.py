@@ -78,8 +78,8 @@ def test_a_registered_backend_is_known_by_name_everywhere(toy, law, network):
     controller = Controller(law, "psmc", constraints=ConstraintSet(**LIMITS),
                             solver=SolverConfig("toy:fast", options={"steps": 50}))
     result = simulate(controller, X0, network=network, steps=30, rng=1)
-    assert result.solver["backend"] == "toy:fast"
-    assert result.solver["statuses"]["solved"] + result.solver["fast_path"] > 0
+    assert result.solver.backend == "toy:fast"
+    assert result.solver.statuses["solved"] + result.solver.fast_path > 0
 
 
 def test_the_registry_decides_strict_convexity_for_a_users_backend(toy, law):

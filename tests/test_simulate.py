@@ -10,6 +10,7 @@ from cpsmc import (
     reaching_step_bound,
     simulate,
 )
+from cpsmc.sim import LoopOptions
 
 from .conftest import X0, A, B, make_law, random_admissible_trace
 
@@ -32,10 +33,10 @@ def test_delay_invariance_is_exact_when_N_equals_M(surface, seed):
     trace = DelayTrace.from_lumped(random_admissible_trace(rng, 150, M - 1))
     x0 = rng.normal(size=3)
     result = simulate(controller, x0, trace=trace)
-    free = simulate(controller, x0, trace=DelayTrace.delay_free(150), delay_free_reference=False)
+    free = simulate(controller, x0, trace=DelayTrace.delay_free(150), options=LoopOptions(delay_free_reference=False))
     np.testing.assert_allclose(result.u, free.u, rtol=0, atol=1e-9)
     assert result.metrics.delay_invariance <= 1e-9
-    assert result.events["hold_last"] == 0
+    assert result.events.hold_last == 0
 
 
 def test_delay_invariance_fails_when_N_exceeds_M(surface):
@@ -52,7 +53,7 @@ def test_delay_free_closed_loop_follows_the_reaching_law(surface):
     rng = np.random.default_rng(11)
     for _ in range(10):
         x0 = rng.normal(size=3)
-        result = simulate(controller, x0, steps=200, delay_free_reference=False)
+        result = simulate(controller, x0, steps=200, options=LoopOptions(delay_free_reference=False))
         s = result.s
         for k in range(200):
             np.testing.assert_allclose(s[k + 1], law.reaching.step(s[k]), atol=1e-9)
@@ -77,15 +78,15 @@ def test_hold_controller_uses_the_first_entry(law):
 def test_compensator_running_out_of_entries_is_counted(surface):
     controller = paper_controllers(make_law(surface, N=4, M=2))["PSMC"]
     result = simulate(controller, X0, trace=DelayTrace.from_lumped([0, 1, 2, 3, 0]))
-    assert result.events["hold_last"] == 2
+    assert result.events.hold_last == 2
 
 
 def test_same_seed_same_result_different_seed_differs(law, network):
     controller = paper_controllers(law)["PSMC"]
     dist = Disturbance("gaussian", 1e-3)
-    a = simulate(controller, X0, steps=120, network=network, disturbance=dist, rng=42)
-    b = simulate(controller, X0, steps=120, network=network, disturbance=dist, rng=42)
-    c = simulate(controller, X0, steps=120, network=network, disturbance=dist, rng=43)
+    a = simulate(controller, X0, steps=120, network=network, rng=42, options=LoopOptions(disturbance=dist))
+    b = simulate(controller, X0, steps=120, network=network, rng=42, options=LoopOptions(disturbance=dist))
+    c = simulate(controller, X0, steps=120, network=network, rng=43, options=LoopOptions(disturbance=dist))
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.u, b.u)
     assert not np.array_equal(a.x, c.x)
@@ -96,7 +97,7 @@ def test_mismatch_and_disturbance_reach_the_plant_not_the_model(law):
     true = Plant(A * 1.05, B * 0.9, 0.01)
     w = np.zeros((40, 3))
     w[10] = [0.1, 0.0, 0.0]
-    result = simulate(controller, X0, trace=DelayTrace.delay_free(40), plant=true, disturbance=w)
+    result = simulate(controller, X0, trace=DelayTrace.delay_free(40), options=LoopOptions(plant=true, disturbance=w))
     # the state follows the true plant with the applied inputs
     for k in range(40):
         np.testing.assert_allclose(result.x[k + 1], true.A @ result.x[k] + true.B @ result.u[k] + w[k], atol=1e-12)
@@ -110,8 +111,8 @@ def test_error_feedback_changes_the_inputs_only_under_mismatch(surface):
     without_h = paper_controllers(make_law(surface, H=0.0))["PSMC"]
     # E needs consecutive state packets: here every packet reaches the controller
     trace = DelayTrace.delay_free(60)
-    a = simulate(with_h, X0, trace=trace, plant=true)
-    b = simulate(without_h, X0, trace=trace, plant=true)
+    a = simulate(with_h, X0, trace=trace, options=LoopOptions(plant=true))
+    b = simulate(without_h, X0, trace=trace, options=LoopOptions(plant=true))
     assert np.abs(a.u - b.u).max() > 1e-3
     trace = DelayTrace.from_lumped(np.arange(60) % 4)
     c = simulate(with_h, X0, trace=trace)
@@ -123,16 +124,16 @@ def test_error_feedback_needs_consecutive_packets(surface):
     """Packets 0, 4, 8, .. alone cannot tell the inputs in between: E is 0, as with H = 0."""
     true = Plant(A * 1.05, B, 0.01)
     trace = DelayTrace.from_lumped(np.arange(60) % 4)
-    a = simulate(paper_controllers(make_law(surface, H=1.0))["PSMC"], X0, trace=trace, plant=true)
-    b = simulate(paper_controllers(make_law(surface, H=0.0))["PSMC"], X0, trace=trace, plant=true)
+    a = simulate(paper_controllers(make_law(surface, H=1.0))["PSMC"], X0, trace=trace, options=LoopOptions(plant=true))
+    b = simulate(paper_controllers(make_law(surface, H=0.0))["PSMC"], X0, trace=trace, options=LoopOptions(plant=true))
     np.testing.assert_array_equal(a.u, b.u)
 
 
 def test_divergence_is_cut_and_reported(surface):
     unstable = Plant(A * 40, B, 0.01)
     controller = paper_controllers(make_law(surface))["#1"]
-    result = simulate(controller, X0, trace=DelayTrace.from_lumped(np.arange(400) % 9), plant=unstable)
-    k = result.events["diverged_at"]
+    result = simulate(controller, X0, trace=DelayTrace.from_lumped(np.arange(400) % 9), options=LoopOptions(plant=unstable))
+    k = result.events.diverged_at
     assert k > 0 and np.all(np.isnan(result.x[k:])) and np.all(np.isfinite(result.x[:k]))
     assert np.isnan(result.metrics.settling_time)
 
@@ -144,11 +145,11 @@ def test_bad_arguments(law, network):
     with pytest.raises(ProblemError, match="steps is required"):
         simulate(controller, X0)
     with pytest.raises(ProblemError, match=r"disturbance has shape \(4, 3\) but must be \(steps, n\) = \(5, 3\)"):
-        simulate(controller, X0, steps=5, disturbance=np.zeros((4, 3)))
+        simulate(controller, X0, steps=5, options=LoopOptions(disturbance=np.zeros((4, 3))))
     with pytest.raises(ProblemError, match="steps = 4 but the delay trace has 5 samples"):
         simulate(controller, X0, steps=4, trace=DelayTrace.delay_free(5))
     with pytest.raises(ProblemError, match=r"plant has T = 0.02 but the controller's model has T = 0.01"):
-        simulate(controller, X0, steps=5, plant=Plant(A, B, 0.02))
+        simulate(controller, X0, steps=5, options=LoopOptions(plant=Plant(A, B, 0.02)))
 
 
 def test_metrics_on_the_paper_example(law, network):

@@ -40,10 +40,10 @@ def run(law, answer, fallback="previous"):
 def test_malformed_answers_are_errors_with_a_fallback(law, answer, raw):
     result = run(law, answer)
     solver = result.solver
-    assert solver["statuses"]["error"] == solver["sequences"] > 0
-    assert solver["fallbacks"] == solver["sequences"]
+    assert solver.statuses["error"] == solver.sequences > 0
+    assert solver.fallbacks == solver.sequences
     assert np.all(np.isfinite(result.u))  # "previous": nothing sent, the actuator holds 0
-    assert solver["max_primal_residual"] is None  # no answer was accepted
+    assert solver.max_primal_residual is None  # no answer was accepted
 
 
 def test_the_planner_names_what_was_malformed(law):
@@ -63,9 +63,9 @@ def test_residuals_of_rejected_answers_are_reported_apart(law):
 
     result = run(law, garbage_every_other, fallback="clip")
     solver = result.solver
-    assert solver["fallbacks"] > 0
-    assert solver["max_primal_residual"] < 1e-9  # the answers the loop used
-    assert solver["max_primal_residual_rejected"] > 1e299  # the garbage, named as such
+    assert solver.fallbacks > 0
+    assert solver.max_primal_residual < 1e-9  # the answers the loop used
+    assert solver.max_primal_residual_rejected > 1e299  # the garbage, named as such
 
 
 def test_a_run_whose_solves_all_fail_says_so(tmp_path, capsys, monkeypatch):

@@ -13,6 +13,7 @@ from ..io.output import versions, write_json
 from ..io.plotting import check_format, plot_second_moment
 from ..io.scenario import Scenario
 from ..sim.batch import simulate_batch
+from ..sim.records import LoopOptions
 from .loop import analyze, layer_scale
 
 __all__ = ["write_analysis"]
@@ -35,9 +36,7 @@ def write_analysis(scenario: Scenario, out: Path, kind: str | None = None, steps
                      disturbance=scenario.disturbance)
     law = controller.law
     scale = layer_scale(law, scenario.x0, 1e-3)
-    batch = simulate_batch(controller, scenario.x0 * scale, seeds=np.random.SeedSequence(seed).spawn(runs),
-                           network=scenario.network, steps=steps, plant=scenario.true_plant,
-                           delay_free_reference=False, metrics=False)
+    batch = simulate_batch(controller, scenario.x0 * scale, seeds=np.random.SeedSequence(seed).spawn(runs), network=scenario.network, steps=steps, metrics=False, options=LoopOptions(plant=scenario.true_plant, delay_free_reference=False))
     squares = np.sum(batch.x ** 2, axis=2) / scale ** 2
     mean = np.nanmean(squares, axis=0)
     half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)

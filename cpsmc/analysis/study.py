@@ -31,6 +31,7 @@ from ..model.reaching import make_reaching_law
 from ..network.channel import DelayChain, Network
 from ..network.constructors import lossy_link
 from ..sim.batch import simulate_batch
+from ..sim.records import LoopOptions
 from ..sim.simulate import simulate
 from .loop import analyze, layer_scale
 
@@ -106,8 +107,7 @@ def monte_carlo_growth(controller: Controller, network: Network, plant: Plant, x
     where the loop is unstable: it shows the trend, not the boundary."""
     scale = layer_scale(controller.law, x0, 1e-6)
     with np.errstate(over="ignore", invalid="ignore"):
-        batch = simulate_batch(controller, x0 * scale, seeds=np.random.SeedSequence(seed).spawn(runs),
-                               network=network, steps=steps, plant=plant, delay_free_reference=False, metrics=False)
+        batch = simulate_batch(controller, x0 * scale, seeds=np.random.SeedSequence(seed).spawn(runs), network=network, steps=steps, metrics=False, options=LoopOptions(plant=plant, delay_free_reference=False))
         ratio = np.sum(batch.x[:, -1] ** 2, axis=1) / np.sum((x0 * scale) ** 2)
     ratio = np.where(np.isfinite(ratio), ratio, np.inf)
     mean = float(np.mean(ratio))
@@ -213,8 +213,7 @@ def _reaching_phase_figure(scenario: Scenario, path: Path, seed: int, mismatch: 
     runs = {}
     for label, factor in (("x0", 1.0), ("1e-6 x0", 1e-6)):
         with np.errstate(over="ignore", invalid="ignore"):
-            result = simulate(controller, scenario.x0 * factor, steps=steps, network=scenario.network, plant=plant,
-                              rng=seed, delay_free_reference=False)
+            result = simulate(controller, scenario.x0 * factor, steps=steps, network=scenario.network, rng=seed, options=LoopOptions(plant=plant, delay_free_reference=False))
         runs[label] = {"x_inf": np.max(np.abs(result.x), axis=1) / factor,
                        "s_over_eta": np.max(np.abs(result.s), axis=1) / law.reaching.eta}
     model = law.prediction

@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import re
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from .._validation import read_text
 from ..errors import CPSMCError, TraceError
+from ..sim.records import SolverSummary
 
 __all__ = ["read_delays", "solver_warning", "grid", "format_option", "campaign_options"]
 
@@ -34,17 +34,16 @@ def read_delays(path: str, option: str = "--delays") -> np.ndarray:
     return np.array(values, dtype=np.int64)
 
 
-def solver_warning(solver: dict[str, Any] | None) -> str | None:
+def solver_warning(solver: SolverSummary | None) -> str | None:
     """A warning line when some solves of a run did not succeed, else None."""
-    if not solver:
+    if solver is None:
         return None
-    statuses = solver.get("statuses", {})
-    failed = {status: count for status, count in statuses.items() if status != "solved" and count}
+    failed = solver.failed
     if not failed:
         return None
     counts = ", ".join(f"{count} {status}" for status, count in failed.items())
-    return (f"{sum(failed.values())} of {solver.get('sequences', 0)} solves did not succeed ({counts}); "
-            f"the fallback was taken {solver.get('fallbacks', 0)} times (see summary.json, solver)")
+    return (f"{sum(failed.values())} of {solver.sequences} solves did not succeed ({counts}); "
+            f"the fallback was taken {solver.fallbacks} times (see summary.json, solver)")
 
 
 def grid(text: str, name: str) -> list[float]:

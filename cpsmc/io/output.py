@@ -45,8 +45,9 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
         arrays["delay_sc"] = result.delay_sc
     if result.u_delay_free is not None:
         arrays["u_delay_free"] = result.u_delay_free
-    for key, value in (result.solver_log or {}).items():
-        arrays[f"qp_{key}"] = value
+    if result.solver_log is not None:  # statuses by name (Status.value), not by position
+        for key, value in result.solver_log.arrays().items():
+            arrays[f"qp_{key}"] = value
     return arrays
 
 
@@ -79,6 +80,8 @@ def write_trajectory(result: SimulationResult, directory: Path, stem: str = "tra
 
 
 def _jsonable(value: Any) -> Any:
+    if hasattr(value, "as_dict") and callable(value.as_dict):  # the typed records of a run
+        return _jsonable(value.as_dict())
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

@@ -44,6 +44,7 @@ from ..network.channel import COMPOSITIONS, DelayChain, DelayTrace, Network
 from ..qp.constrained import SolverConfig, check_strict_convexity
 from ..qp.constraints import ConstraintSet, OutputBox, StateBox
 from ..qp.problem import InputConstraints, per_input
+from ..sim.records import LoopOptions
 from ..sim.simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
 
 if sys.version_info >= (3, 11):
@@ -174,11 +175,7 @@ class Scenario:
         """
         controller = self.controller() if controller is None else controller
         rng = self.seed if rng is None else rng
-        return simulate(controller, self.x0, steps=None if trace is not None else self.steps, trace=trace,
-                        network=self.network, plant=self.true_plant,
-                        disturbance=self.disturbance if disturbance is None else disturbance,
-                        rng=rng, delay_free_reference=delay_free_reference,
-                        x_tolerance=self.x_tolerance, u_prev0=self.u_prev0)
+        return simulate(controller, self.x0, steps=None if trace is not None else self.steps, trace=trace, network=self.network, rng=rng, options=LoopOptions(plant=self.true_plant, disturbance=self.disturbance if disturbance is None else disturbance, delay_free_reference=delay_free_reference, x_tolerance=self.x_tolerance, u_prev0=self.u_prev0))
 
     def with_overrides(self, **changes: Any) -> Scenario:
         """A copy with some fields replaced (e.g. ``N=9, seed=3``), re-validated."""

@@ -36,6 +36,7 @@ from ..io.scenario import Scenario, to_toml
 from ..network.channel import check_lumped_trace
 from ..network.parametric import ParametricLink
 from ..sim.metrics import compute_metrics
+from ..sim.records import Events
 from ..sim.simulate import SimulationResult
 from .links import plan_from_link, plans_from_lumped
 from .node import BUDGETS
@@ -346,14 +347,14 @@ def _write(scenario: Scenario, out: Path, results: dict[str, Any], stopped: dict
     s = np.einsum("ij,kj->ki", model.C, x)
     metrics = compute_metrics(x, u, s, scenario.plant.T, controller.law.reaching.eta, scenario.x_tolerance, None)
     finite = np.isfinite(x).all(axis=1)
-    events = {"hold_last": int(actuator.get("hold_last", 0)), "zero_input": int(actuator.get("zero_input", 0)),
-              "sequences_used": int(np.unique(np.arange(steps)[applied >= 0] - applied[applied >= 0]).size),
-              "diverged_at": int(np.argmin(finite)) if not finite.all() else -1,
-              "zoh_capped": int(np.sum((applied < lumped) & (applied >= 0))),
-              "dropouts_ca": int(np.sum(link_traces["ca"] > scenario.network.ca.tau_max))
-              if "ca" in link_traces and scenario.network is not None else 0,
-              "dropouts_sc": int(np.sum(link_traces["sc"] > scenario.network.sc.tau_max))
-              if "sc" in link_traces and scenario.network is not None else 0}
+    events = Events(hold_last=int(actuator.get("hold_last", 0)), zero_input=int(actuator.get("zero_input", 0)),
+                    sequences_used=int(np.unique(np.arange(steps)[applied >= 0] - applied[applied >= 0]).size),
+                    diverged_at=int(np.argmin(finite)) if not finite.all() else -1,
+                    zoh_capped=int(np.sum((applied < lumped) & (applied >= 0))),
+                    dropouts_ca=int(np.sum(link_traces["ca"] > scenario.network.ca.tau_max))
+                    if "ca" in link_traces and scenario.network is not None else 0,
+                    dropouts_sc=int(np.sum(link_traces["sc"] > scenario.network.sc.tau_max))
+                    if "sc" in link_traces and scenario.network is not None else 0)
     result = SimulationResult(controller=controller.name, t=np.arange(steps + 1) * scenario.plant.T, x=x, u=u, s=s,
                               delay_lumped=lumped, delay_applied=applied, delay_ca=delay_ca, delay_sc=delay_sc,
                               events=events, metrics=metrics)
@@ -388,13 +389,13 @@ def _write(scenario: Scenario, out: Path, results: dict[str, Any], stopped: dict
     summary = {
         "complete": complete and all(code == 0 for code in stopped.values()) and len(known) == steps,
         # delays.txt replays the run unless the plant had to hold an input that never came
-        "replayable": len(known) == steps and missing == 0 and events["zero_input"] == 0,
+        "replayable": len(known) == steps and missing == 0 and events.zero_input == 0,
         "inputs_missing": missing,
         "mode": mode, "steps": steps, "period": period, "T": scenario.plant.T, "seed": seed,
         "authenticated": key is not None, "deadline_misses": int(sum(misses.values())),
         "deadline_misses_per_node": misses, "timing": timing, "packets": outcomes,
         "rejected": {name: data.get("rejected", {}) for name, data in results.items()},
-        "events": events, "metrics": metrics.as_dict(), "controller": controller.name,
+        "events": events.as_dict(), "metrics": metrics.as_dict(), "controller": controller.name,
         "nodes": {name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
                   for name in NODES},
         "faults": {"kill_controller_at": faults.kill_controller_at, "flood_rate": faults.flood_rate},

@@ -29,6 +29,6 @@ from .constraints import (
 from .problem import InputConstraints, QPResult, RowBlock, SequenceQP, Status
 
 __all__ = [
-    "ConstrainedLaw", "ConstraintSet", "InputConstraints", "LinearConstraint", "OutputBox", "PredictionConstraint",
+    "BoundViolation", "ConstrainedLaw", "ConstraintSet", "InputConstraints", "LinearConstraint", "OutputBox", "PredictionConstraint",
     "QPResult", "RowBlock", "SequenceQP", "SolverConfig", "StateBox", "Status", "bound_violations",
 ]

@@ -33,7 +33,7 @@ from ..model.prediction import PredictionModel
 from .problem import InputConstraints, RowBlock
 
 __all__ = ["StateBox", "OutputBox", "LinearConstraint", "ConstraintSet", "PredictionConstraint",
-           "bound_violations"]
+           "BoundViolation", "bound_violations"]
 
 
 def _bound_vector(value: Any, name: str) -> np.ndarray | None:
@@ -321,15 +321,55 @@ class ConstraintSet(InputConstraints):
         return tuple(block for block in (b.rows(model) for b in self.bounds) if block.size)
 
 
+@dataclass(frozen=True)
+class BoundViolation:
+    """How often and by how much a run left one bound.
+
+    Parameters
+    ----------
+    steps : int
+        Steps ``k >= 1`` whose state broke the bound.
+    max : float
+        The largest excess (0 when it was never broken).
+    """
+
+    steps: int
+    max: float
+
+    def as_dict(self) -> dict[str, float]:
+        """``{"steps": .., "max": ..}`` for JSON.
+
+        Returns
+        -------
+        dict
+            The two fields.
+        """
+        return {"steps": self.steps, "max": self.max}
+
+
 def bound_violations(x: np.ndarray, constraints: InputConstraints | None,
-                     tolerance: float = 1e-9) -> dict[str, dict[str, float]]:
+                     tolerance: float = 1e-9) -> dict[str, BoundViolation]:
     """How often and by how much the realized states ``x(1) .. x(steps)`` left each box
     bound (states and outputs; the predicted bound is on ``j >= 1``, so ``x(0)`` is not
-    counted). ``{"x_max[3]": {"steps": 12, "max": 0.41}, ..}``, one entry per finite
-    bound; empty without boxes.
+    counted).
 
     Under delay the applied input comes from an older prediction, so a hard bound on
     the prediction can be exceeded in the loop: this measures it.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        ``(steps + 1, n)`` realized states.
+    constraints : InputConstraints or ConstraintSet or None
+        The controller's constraints; only a :class:`ConstraintSet`'s boxes count.
+    tolerance : float
+        Relative slack below which an excess is not counted.
+
+    Returns
+    -------
+    dict
+        ``{"x_max[3]": BoundViolation(steps=12, max=0.41), ..}``, one entry per finite
+        bound; empty without boxes.
     """
     if not isinstance(constraints, ConstraintSet):
         return {}
@@ -337,7 +377,7 @@ def bound_violations(x: np.ndarray, constraints: InputConstraints | None,
     states = x[1:]
     finite = np.all(np.isfinite(states), axis=1)
     states = states[finite]
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, BoundViolation] = {}
     for bound in constraints.bounds:
         box = bound.bounds_on(x.shape[1])
         if box is None:
@@ -351,6 +391,6 @@ def bound_violations(x: np.ndarray, constraints: InputConstraints | None,
                 if not np.isfinite(limit):
                     continue
                 over = excess > tolerance * max(1.0, abs(limit))
-                out[f"{base}_{side}[{index}"] = {"steps": int(over.sum()),
-                                                 "max": float(excess[over].max()) if over.any() else 0.0}
+                out[f"{base}_{side}[{index}"] = BoundViolation(int(over.sum()),
+                                                               float(excess[over].max()) if over.any() else 0.0)
     return out

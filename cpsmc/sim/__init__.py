@@ -8,9 +8,11 @@ batched engines).
 
 from __future__ import annotations
 
-from .batch import ENGINES, BatchResult, simulate_batch
+from .batch import ENGINES, BatchResult, Engine, simulate_batch
 from .metrics import Metrics, compute_metrics
-from .simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
+from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions, SolverLog, SolverSummary
+from .simulate import SimulationResult, Trajectory, advance, simulate
 
-__all__ = ["BatchResult", "DEFAULT_X_TOLERANCE", "ENGINES", "Metrics", "SimulationResult", "compute_metrics",
-           "simulate", "simulate_batch"]
+__all__ = ["BatchResult", "DEFAULT_X_TOLERANCE", "ENGINES", "Engine", "Events", "LoopOptions", "Metrics",
+           "SimulationResult", "SolverLog", "SolverSummary", "Trajectory", "advance", "compute_metrics", "simulate",
+           "simulate_batch"]

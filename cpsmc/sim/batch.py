@@ -16,11 +16,12 @@ run through :func:`~cpsmc.simulate.simulate` (one solver workspace per run).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
 
 import numpy as np
 
+from .._typing import ArrayLike, FloatArray, Seed
 from .._validation import as_vector, positive_float, positive_int
 from ..control.compensator import Compensator
 from ..control.controller import Controller
@@ -29,37 +30,24 @@ from ..model.plant import Disturbance, Plant
 from ..network.channel import DelayTrace, Network
 from ..qp.problem import InputConstraints
 from .metrics import Metrics, compute_metrics
-from .simulate import DEFAULT_X_TOLERANCE, SimulationResult
+from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions
+from .simulate import SimulationResult, Trajectory
 
 #: The engines of :func:`simulate_batch`.
-ENGINES = ("numpy", "c")
+Engine = Literal["numpy", "c"]
+ENGINES: tuple[Engine, ...] = ("numpy", "c")
 
 __all__ = ["simulate_batch", "BatchResult"]
 
 
-@dataclass(frozen=True, eq=False)
-class BatchResult:
-    """``R`` closed-loop runs; arrays are run-major, then time-major.
+@dataclass(frozen=True, eq=False, kw_only=True)
+class BatchResult(Trajectory):
+    """``R`` closed-loop runs: the fields of :class:`~cpsmc.sim.simulate.Trajectory` with a
+    leading run axis (``x`` is ``(R, steps + 1, n)``, ``u`` is ``(R, steps, m)``, the
+    delays ``(R, steps)``, the :class:`~cpsmc.sim.records.Events` counts ``(R,)``), and:
 
     Attributes
     ----------
-    controller : str
-    t : numpy.ndarray
-        ``(steps + 1,)`` seconds.
-    x : numpy.ndarray
-        ``(R, steps + 1, n)``.
-    u : numpy.ndarray
-        ``(R, steps, m)``.
-    s : numpy.ndarray
-        ``(R, steps + 1, m)``.
-    delay_lumped, delay_applied : numpy.ndarray
-        ``(R, steps)``.
-    delay_ca, delay_sc : numpy.ndarray or None
-        ``(R, steps)`` when the links were sampled.
-    events : dict
-        Per-run counts ``(R,)``, with the keys of :class:`~cpsmc.simulate.SimulationResult`.
-    u_delay_free : numpy.ndarray or None
-        ``(R, steps, m)``.
     metrics : list of Metrics
         One per run (computed by the same function as for a single run); empty when
         ``simulate_batch(metrics=False)``, and then :meth:`run` computes them.
@@ -67,23 +55,13 @@ class BatchResult:
         Band and state tolerance of the metrics.
     """
 
-    controller: str
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    s: np.ndarray
-    delay_lumped: np.ndarray
-    delay_applied: np.ndarray
-    delay_ca: np.ndarray | None
-    delay_sc: np.ndarray | None
-    events: dict[str, np.ndarray]
-    u_delay_free: np.ndarray | None = field(default=None, repr=False)
     metrics: list[Metrics] = field(default_factory=list, repr=False)
     eta: float = np.nan
     x_tolerance: float = DEFAULT_X_TOLERANCE
 
     @property
     def runs(self) -> int:
+        """Number of runs ``R``."""
         return int(self.x.shape[0])
 
     def run(self, r: int) -> SimulationResult:
@@ -93,7 +71,7 @@ class BatchResult:
             delay_lumped=self.delay_lumped[r], delay_applied=self.delay_applied[r],
             delay_ca=None if self.delay_ca is None else self.delay_ca[r],
             delay_sc=None if self.delay_sc is None else self.delay_sc[r],
-            events={key: int(value[r]) for key, value in self.events.items()},
+            events=self.events.run(r),
             metrics=self.metrics[r] if self.metrics else compute_metrics(
                 self.x[r], self.u[r], self.s[r], float(self.t[1] - self.t[0]), self.eta, self.x_tolerance,
                 None if self.u_delay_free is None else self.u_delay_free[r]),
@@ -159,14 +137,10 @@ def _from_traces(traces: Sequence[DelayTrace]) -> _Traces:
                    np.array([t.dropouts_ca for t in traces]), np.array([t.dropouts_sc for t in traces]))
 
 
-def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | None = None,
+def simulate_batch(controller: Controller, x0: ArrayLike, *, seeds: Sequence[Seed] | None = None,
                    traces: Sequence[DelayTrace] | None = None, network: Network | None = None,
-                   steps: int | None = None, plant: Plant | None = None,
-                   disturbance: Disturbance | np.ndarray | None = None,
-                   actuator: InputConstraints | None = None, u_prev0: Any = None,
-                   delay_free_reference: bool = True,
-                   x_tolerance: float = DEFAULT_X_TOLERANCE, metrics: bool = True,
-                   engine: str = "numpy") -> BatchResult:
+                   steps: int | None = None, engine: Engine = "numpy", metrics: bool = True,
+                   options: LoopOptions | None = None) -> BatchResult:
     """Simulate ``R`` runs of the unconstrained law together.
 
     Parameters
@@ -185,17 +159,6 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
         The links to sample (with ``seeds``).
     steps : int, optional
         Number of steps (with ``seeds``).
-    plant : Plant, optional
-        The simulated plant (the model by default).
-    disturbance : Disturbance or numpy.ndarray, optional
-        Drawn per run (with ``seeds``), or a given ``(R, steps, n)`` array.
-    actuator : InputConstraints, optional
-        Physical saturation of the applied input.
-    u_prev0 : array_like, optional
-        ``(m,)`` input before ``k = 0`` (for counting rate violations); 0 by default.
-    delay_free_reference : bool
-        Also run every loop without delay (delay invariance).
-    x_tolerance : float
     metrics : bool
         Compute the per-run :class:`~cpsmc.metrics.Metrics`.
     engine : {"numpy", "c"}
@@ -205,25 +168,35 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
         in C; equal to the numpy engine to rounding (1e-12 relative). It has no error
         feedback: ``H != 0`` with a plant that differs from the model, or with a
         disturbance, is refused.
+    options : LoopOptions, optional
+        The simulated plant (linear), the disturbance (a :class:`~cpsmc.Disturbance`
+        drawn per run with ``seeds``, or a given ``(R, steps, n)`` array with
+        ``traces``), the actuator's saturation (none by default), the input before
+        ``k = 0``, the delay-free reference and the settling tolerance.
 
     Returns
     -------
     BatchResult
+        The runs, run-major.
     """
     if controller.constraints is not None:
         raise ProblemError("simulate_batch runs the unconstrained law; use simulate for a controller "
                            "with constraints (a QP per step)")
     if engine not in ENGINES:
         raise ProblemError(f"engine = {engine!r} but must be one of {ENGINES}")
+    options = LoopOptions() if options is None else options
+    if not isinstance(options, LoopOptions):
+        raise ProblemError(f"options must be a LoopOptions; got {type(options).__name__}")
+    disturbance, actuator = options.disturbance, options.actuator
     law = controller.law
     model = law.prediction
-    plant = model.plant if plant is None else plant
+    plant = model.plant if options.plant is None else options.plant
     if not isinstance(plant, Plant):
         raise ProblemError(f"simulate_batch needs a linear Plant; got {type(plant).__name__} (use simulate, "
                            "run by run, for a NonlinearPlant)")
     if (plant.n_states, plant.n_inputs) != (model.plant.n_states, model.plant.n_inputs):
         raise ProblemError("plant and the controller's model have different (n, m)")
-    x_tolerance = positive_float(x_tolerance, "x_tolerance")
+    x_tolerance = positive_float(options.x_tolerance, "x_tolerance")
     n, m = plant.n_states, plant.n_inputs
     w: np.ndarray | None
     if traces is not None:
@@ -248,20 +221,20 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
     if X0.shape != (runs, n) or not np.all(np.isfinite(X0)):
         raise ProblemError(f"x0 has shape {x0.shape} but must be (n,) = ({n},) or (R, n) = ({runs}, {n}), finite")
 
-    u_prev0 = np.zeros(m) if u_prev0 is None else as_vector(u_prev0, "u_prev0", m)
+    u_prev0 = np.zeros(m) if options.u_prev0 is None else as_vector(options.u_prev0, "u_prev0", m)
     loop = _loop if engine == "numpy" else _compiled_loop
     x, u, events = loop(controller, plant, X0, data, w, actuator, u_prev0)
     u_free = None
-    if delay_free_reference:
+    if options.delay_free_reference:
         free = _Traces(np.zeros_like(data.lumped), np.zeros_like(data.applied),
                        np.ones_like(data.received))
         u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
     s = np.einsum("ij,rkj->rki", model.C, x)
     T = plant.T
-    events["zoh_capped"] = np.sum(data.applied < data.lumped, axis=1)
     zeros = np.zeros(runs, dtype=np.int64)
-    events["dropouts_ca"] = data.dropouts_ca if data.dropouts_ca is not None else zeros
-    events["dropouts_sc"] = data.dropouts_sc if data.dropouts_sc is not None else zeros
+    events = replace(events, zoh_capped=np.sum(data.applied < data.lumped, axis=1),
+                     dropouts_ca=data.dropouts_ca if data.dropouts_ca is not None else zeros,
+                     dropouts_sc=data.dropouts_sc if data.dropouts_sc is not None else zeros)
     per_run = []
     if metrics:
         eta = law.reaching.eta
@@ -277,7 +250,7 @@ def simulate_batch(controller: Controller, x0: Any, *, seeds: Sequence[Any] | No
 
 def _compiled_loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
                    actuator: InputConstraints | None,
-                   u_prev0: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+                   u_prev0: np.ndarray) -> tuple[FloatArray, FloatArray, Events]:
     """:func:`_loop` in generated C (the same events, the same NaN after a divergence)."""
     from ..codegen.c_loop import UNSUPPORTED_FEEDBACK, generate
     from ..codegen.compiled import build
@@ -292,11 +265,10 @@ def _compiled_loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _
     bounds = (None, None) if actuator is None else (np.broadcast_to(np.asarray(actuator.u_min, dtype=float), (m,)),
                                                     np.broadcast_to(np.asarray(actuator.u_max, dtype=float), (m,)))
     x, u, counts = compiled.run(X0, data.applied, w if disturbed else None, *bounds)
-    events = {"hold_last": counts[:, 0], "zero_input": counts[:, 1], "sequences_used": counts[:, 2],
-              "diverged_at": counts[:, 3]}
+    events = Events(hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2],
+                    diverged_at=counts[:, 3])
     if actuator is not None:
-        events["actuator_clipped"] = counts[:, 4]
-        events["rate_violations"] = _rate_violations(u, u_prev0, actuator)
+        events = replace(events, actuator_clipped=counts[:, 4], rate_violations=_rate_violations(u, u_prev0, actuator))
     return x, u, events
 
 
@@ -311,7 +283,7 @@ def _rate_violations(u: np.ndarray, u_prev0: np.ndarray, actuator: InputConstrai
 
 def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
           actuator: InputConstraints | None,
-          u_prev0: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+          u_prev0: np.ndarray) -> tuple[FloatArray, FloatArray, Events]:
     law = controller.law
     model = law.prediction
     N, M, m = model.N, model.M, model.m
@@ -388,11 +360,9 @@ def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w
                     x[r, k + 1:] = np.nan
                 diverged_at[dead] = k + 1
                 alive[dead] = False
-    events = {"hold_last": hold_last, "zero_input": zero_input, "sequences_used": used,
-              "diverged_at": diverged_at}
+    events = Events(hold_last=hold_last, zero_input=zero_input, sequences_used=used, diverged_at=diverged_at)
     if actuator is not None:
-        events["actuator_clipped"] = clipped
-        events["rate_violations"] = _rate_violations(u, u_prev0, actuator)
+        events = replace(events, actuator_clipped=clipped, rate_violations=_rate_violations(u, u_prev0, actuator))
     return x, u, events
 
 

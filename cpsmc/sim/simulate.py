@@ -14,11 +14,11 @@ at the previous step, docs/model.md section 10); missing terms are 0.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .._typing import ArrayLike, FloatArray, IntArray, Seed
 from .._validation import as_vector, positive_float, positive_int
 from ..control.compensator import Compensator, Selection
 from ..control.controller import Controller
@@ -27,19 +27,19 @@ from ..model.nonlinear import NonlinearPlant
 from ..model.plant import Disturbance, Plant
 from ..model.prediction import ErrorFeedback
 from ..network.channel import DelayTrace, Network
-from ..qp.constraints import bound_violations
-from ..qp.problem import InputConstraints, QPResult, Status
+from ..qp.constraints import BoundViolation, bound_violations
+from ..qp.problem import InputConstraints, QPResult
 from .metrics import Metrics, compute_metrics
+from .records import DEFAULT_X_TOLERANCE, STATUSES, Events, LoopOptions, SolverLog, SolverSummary
 
-__all__ = ["simulate", "SimulationResult", "DEFAULT_X_TOLERANCE"]
+__all__ = ["simulate", "advance", "SimulationResult", "Trajectory", "DEFAULT_X_TOLERANCE"]
 
-#: Default threshold of ``||x||_inf`` for the settling time (states in % deviation).
-DEFAULT_X_TOLERANCE = 1e-2
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Trajectory:
+    """The fields every result of the closed loop has; arrays time-major.
 
-
-@dataclass(frozen=True, eq=False)
-class SimulationResult:
-    """Everything one closed-loop run produced.
+    For a :class:`SimulationResult` the shapes are as below; a
+    :class:`~cpsmc.sim.BatchResult` adds a leading run axis ``R`` to every array but ``t``.
 
     Attributes
     ----------
@@ -57,59 +57,57 @@ class SimulationResult:
         ``(steps,)`` lumped delay and delay after the actuator's logic ZOH.
     delay_ca, delay_sc : numpy.ndarray or None
         ``(steps,)`` per-link equivalent delays, when drawn from the two chains.
-    events : dict
-        Counts: ``hold_last`` (delay beyond ``M - 1``), ``zero_input`` (no sequence
-        yet), ``zoh_capped`` (steps where the ZOH held a newer sequence than the lumped
-        delay pointed to), ``sequences_used``, ``dropouts_ca``, ``dropouts_sc``
-        (steps in a dropout state), ``diverged_at`` (first step with a non-finite state,
-        or -1).
-        With an actuator: ``actuator_clipped`` (steps where the planned input was
-        saturated) and ``rate_violations`` (steps where the applied input moved by more
-        than the rate limits, which switching between sequences can cause).
-    metrics : Metrics
+    events : Events
+        Counts of what the loop did (:class:`~cpsmc.sim.records.Events`).
     u_delay_free : numpy.ndarray or None
         ``(steps, m)`` inputs of the same run without delay, if it was made.
-    solver : dict or None
-        For a constrained controller: backend, counts per status, fast-path solves,
-        fallbacks, and solve-time and iteration statistics.
-    violations : dict
-        Realized violations of the controller's state and output bounds
-        (:func:`~cpsmc.constraints.bound_violations`): per bound ``{"steps", "max"}``;
-        empty without such bounds.
-    solver_log : dict or None
-        Per stamp ``(steps,)``: ``status`` (index into :class:`~cpsmc.qp.Status`, -1 where no
-        sequence was computed), ``solve_time``, ``iterations`` (-1 if not reported),
-        ``fast_path``, ``fallback``, ``primal_residual``, ``kkt_residual``.
     """
 
     controller: str
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    s: np.ndarray
-    delay_lumped: np.ndarray
-    delay_applied: np.ndarray
-    delay_ca: np.ndarray | None
-    delay_sc: np.ndarray | None
-    events: dict[str, int]
-    metrics: Metrics
-    u_delay_free: np.ndarray | None = field(default=None, repr=False)
-    solver: dict[str, Any] | None = None
-    solver_log: dict[str, np.ndarray] | None = field(default=None, repr=False)
-    violations: dict[str, dict[str, float]] = field(default_factory=dict)
+    t: FloatArray
+    x: FloatArray
+    u: FloatArray
+    s: FloatArray
+    delay_lumped: IntArray
+    delay_applied: IntArray
+    delay_ca: IntArray | None
+    delay_sc: IntArray | None
+    events: Events
+    u_delay_free: FloatArray | None = field(default=None, repr=False)
 
     @property
     def steps(self) -> int:
         """Number of control steps."""
-        return int(self.u.shape[0])
+        return int(self.u.shape[-2])
 
 
-def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
-             trace: DelayTrace | None = None, network: Network | None = None,
-             plant: Plant | NonlinearPlant | None = None, disturbance: Disturbance | np.ndarray | None = None,
-             rng: np.random.Generator | int | None = None, delay_free_reference: bool = True,
-             x_tolerance: float = DEFAULT_X_TOLERANCE, actuator: InputConstraints | None = None,
-             u_prev0: Any = None) -> SimulationResult:
+@dataclass(frozen=True, eq=False, kw_only=True)
+class SimulationResult(Trajectory):
+    """Everything one closed-loop run produced (the fields of :class:`Trajectory`, and):
+
+    Attributes
+    ----------
+    metrics : Metrics
+    solver : SolverSummary or None
+        For a constrained controller: backend, counts per status, fast-path solves,
+        fallbacks, and solve-time and iteration statistics.
+    solver_log : SolverLog or None
+        Per stamp: status, solve time, iterations, fast path, fallback, residuals.
+    violations : dict
+        Realized violations of the controller's state and output bounds
+        (:func:`~cpsmc.qp.bound_violations`): per bound a
+        :class:`~cpsmc.qp.BoundViolation`; empty without such bounds.
+    """
+
+    metrics: Metrics
+    solver: SolverSummary | None = None
+    solver_log: SolverLog | None = field(default=None, repr=False)
+    violations: dict[str, BoundViolation] = field(default_factory=dict)
+
+
+def simulate(controller: Controller, x0: ArrayLike, *, trace: DelayTrace | None = None,
+             network: Network | None = None, steps: int | None = None, rng: Seed = None,
+             options: LoopOptions | None = None) -> SimulationResult:
     """Simulate the networked closed loop.
 
     Parameters
@@ -125,35 +123,25 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
     network : Network, optional
         The two Markov links; sampled with ``rng`` when ``trace`` is None. With neither,
         the loop has no delay.
-    plant : Plant or NonlinearPlant, optional
-        The simulated plant (``A_true``, ``B_true``, or nonlinear dynamics); the
-        controller's model by default.
-    disturbance : Disturbance or numpy.ndarray, optional
-        A random disturbance drawn with ``rng`` after the network, or a given ``(steps,
-        n)`` sequence.
     rng : numpy.random.Generator, int or None
         Seed or generator for the network and the disturbance (SPEC 7).
-    delay_free_reference : bool, optional
-        Also run the loop without delay (same plant, same disturbance) to measure
-        delay invariance.
-    x_tolerance : float, optional
-        Threshold of ``||x||_inf`` for the settling time.
-    actuator : InputConstraints, optional
-        Physical limits of the actuator: whatever the controller planned, the applied
-        input is clipped to ``[u_min, u_max]``, and rate violations are counted. The
-        controller's ``constraints`` by default.
-    u_prev0 : array_like, optional
-        ``(m,)`` input applied before ``k = 0`` (rate limits of the first step); 0 by
-        default.
+    options : LoopOptions, optional
+        The simulated plant, disturbance, actuator limits, input before ``k = 0``,
+        whether to run the delay-free reference, and the settling tolerance
+        (:class:`~cpsmc.sim.LoopOptions`); its defaults otherwise.
 
     Returns
     -------
     SimulationResult
         A run whose state stops being finite is cut there: later samples are NaN and
-        ``events["diverged_at"]`` gives the step.
+        ``events.diverged_at`` gives the step.
     """
+    options = LoopOptions() if options is None else options
+    if not isinstance(options, LoopOptions):
+        raise ProblemError(f"options must be a LoopOptions; got {type(options).__name__}")
     model = controller.law.prediction.plant
-    plant = model if plant is None else plant
+    plant = model if options.plant is None else options.plant
+    disturbance, actuator, u_prev0 = options.disturbance, options.actuator, options.u_prev0
     if not isinstance(plant, (Plant, NonlinearPlant)):
         raise ProblemError(f"plant must be a Plant or a NonlinearPlant; got {type(plant).__name__}")
     if (plant.n_states, plant.n_inputs) != (model.n_states, model.n_inputs):
@@ -168,7 +156,7 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
     actuator = controller.constraints if actuator is None else actuator
     if actuator is not None and actuator.m != plant.n_inputs:
         raise ProblemError(f"actuator has m = {actuator.m} but the plant has m = {plant.n_inputs} inputs")
-    x_tolerance = positive_float(x_tolerance, "x_tolerance")
+    x_tolerance = positive_float(options.x_tolerance, "x_tolerance")
     if trace is not None:
         if steps is not None and steps != trace.steps:
             raise ProblemError(f"steps = {steps} but the delay trace has {trace.steps} samples")
@@ -191,61 +179,27 @@ def simulate(controller: Controller, x0: Any, *, steps: int | None = None,
 
     x, u, events, log = _run_loop(controller, plant, x0, trace, w, actuator, u_prev0)
     u_free = None
-    if delay_free_reference:
+    if options.delay_free_reference:
         u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w, actuator, u_prev0)[1]
     C = controller.law.prediction.C
     s = np.einsum("ij,kj->ki", C, x)  # as cpsmc.batch
     T = plant.T
     metrics = compute_metrics(x, u, s, T, controller.law.reaching.eta, x_tolerance, u_free)
-    events["zoh_capped"] = int(np.sum(trace.applied < trace.lumped))
-    events["dropouts_ca"] = trace.dropouts_ca
-    events["dropouts_sc"] = trace.dropouts_sc
+    events = replace(events, zoh_capped=int(np.sum(trace.applied < trace.lumped)), dropouts_ca=trace.dropouts_ca,
+                     dropouts_sc=trace.dropouts_sc)
+    backend = controller.solver.backend if controller.solver is not None else "closed-form"
     return SimulationResult(
         controller=controller.name, t=np.arange(steps + 1) * T, x=x, u=u, s=s,
         delay_lumped=trace.lumped, delay_applied=trace.applied, delay_ca=trace.ca,
         delay_sc=trace.sc, events=events, metrics=metrics, u_delay_free=u_free,
-        solver=None if log is None else _solver_summary(controller, log), solver_log=log,
+        solver=None if log is None else SolverSummary.of(backend, log), solver_log=log,
         violations=bound_violations(x, controller.constraints),
     )
 
 
-def _solver_summary(controller: Controller, log: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Counts and timing of the solves of one run (``summary.json``)."""
-    solved = log["status"] >= 0
-    accepted = solved & ~log["fallback"]
-    rejected = solved & log["fallback"]
-    called = solved & ~log["fast_path"]
-    times = log["solve_time"][called]
-    iterations = log["iterations"][called & (log["iterations"] >= 0)]
-    return {
-        "backend": controller.solver.backend if controller.solver is not None else "closed-form",
-        "sequences": int(solved.sum()),
-        "statuses": {status.value: int(np.sum(log["status"] == i)) for i, status in enumerate(STATUSES)},
-        "fast_path": int(log["fast_path"].sum()),
-        "solver_calls": int(called.sum()),
-        "fallbacks": int(log["fallback"].sum()),
-        "solve_time_median": float(np.median(times)) if times.size else 0.0,
-        "solve_time_max": float(np.max(times)) if times.size else 0.0,
-        "solve_time_total": float(np.sum(times)),
-        "iterations_median": float(np.median(iterations)) if iterations.size else None,
-        "iterations_max": int(np.max(iterations)) if iterations.size else None,
-        # of the answers the loop used; those it rejected (and fell back from) apart
-        "max_primal_residual": _largest(log["primal_residual"][accepted]),
-        "max_kkt_residual": _largest(log["kkt_residual"][accepted]),
-        "max_primal_residual_rejected": _largest(log["primal_residual"][rejected]),
-        "max_kkt_residual_rejected": _largest(log["kkt_residual"][rejected]),
-    }
-
-
-def _largest(values: np.ndarray) -> float | None:
-    """The largest finite value, or None when there is none (JSON null)."""
-    finite = values[np.isfinite(values)]
-    return float(finite.max()) if finite.size else None
-
-
 def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndarray, trace: DelayTrace,
               w: np.ndarray, actuator: InputConstraints | None, u_prev0: np.ndarray,
-              ) -> tuple[np.ndarray, np.ndarray, dict[str, int], dict[str, np.ndarray] | None]:
+              ) -> tuple[FloatArray, FloatArray, Events, SolverLog | None]:
     """The per-step loop; returns ``x (steps+1, n)``, ``u (steps, m)``, event counts and
     the solver log (None for the plain closed form)."""
     law = controller.law
@@ -261,12 +215,7 @@ def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndar
     sequences_used = 0
     compensator = Compensator(M, m, controller.compensation)
     planner = controller.planner()
-    log: dict[str, np.ndarray] | None = None
-    if planner is not None:
-        log = {"status": np.full(steps, -1, dtype=np.int8), "solve_time": np.zeros(steps),
-               "iterations": np.full(steps, -1, dtype=np.int64), "fast_path": np.zeros(steps, dtype=bool),
-               "fallback": np.zeros(steps, dtype=bool), "primal_residual": np.full(steps, np.nan),
-               "kkt_residual": np.full(steps, np.nan)}
+    log = None if planner is None else SolverLog.empty(steps)
     feedback = ErrorFeedback(model, steps) if law.uses_error_feedback else None
     # consecutive received stamps just before each stamp: row p of E needs the packets
     # k-p .. k-1 (the state, and the inputs they carry)
@@ -313,19 +262,14 @@ def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndar
                 x[k + 1:] = np.nan
                 break
     counts = compensator.counts
-    events = {
-        "hold_last": counts[Selection.HOLD_LAST],
-        "zero_input": counts[Selection.ZERO],
-        "sequences_used": sequences_used,
-        "diverged_at": diverged_at,
-    }
+    events = Events(hold_last=counts[Selection.HOLD_LAST], zero_input=counts[Selection.ZERO],
+                    sequences_used=sequences_used, diverged_at=diverged_at)
     if actuator is not None:
         moves = np.diff(np.vstack([u_prev0, u]), axis=0)
         slack = 1e-9 * np.maximum(1.0, np.abs(u))
         with np.errstate(invalid="ignore"):
             violated = np.any((moves < actuator.du_min - slack) | (moves > actuator.du_max + slack), axis=1)
-        events["actuator_clipped"] = clipped
-        events["rate_violations"] = int(np.sum(violated))
+        events = replace(events, actuator_clipped=clipped, rate_violations=int(np.sum(violated)))
     return x, u, events, log
 
 
@@ -346,16 +290,13 @@ def advance(model: Plant, plant: Plant | NonlinearPlant, x: np.ndarray, u: np.nd
     return (x_next if w is None else x_next + w), predicted
 
 
-STATUSES = list(Status)
-
-
-def _log(log: dict[str, np.ndarray] | None, stamp: int, result: QPResult, fell_back: bool) -> None:
+def _log(log: SolverLog | None, stamp: int, result: QPResult, fell_back: bool) -> None:
     if log is None:
         return
-    log["status"][stamp] = STATUSES.index(result.status)
-    log["solve_time"][stamp] = result.solve_time
-    log["iterations"][stamp] = -1 if result.iterations is None else result.iterations
-    log["fast_path"][stamp] = result.fast_path
-    log["fallback"][stamp] = fell_back
-    log["primal_residual"][stamp] = result.primal_residual
-    log["kkt_residual"][stamp] = result.kkt_residual
+    log.status[stamp] = STATUSES.index(result.status)
+    log.solve_time[stamp] = result.solve_time
+    log.iterations[stamp] = -1 if result.iterations is None else result.iterations
+    log.fast_path[stamp] = result.fast_path
+    log.fallback[stamp] = fell_back
+    log.primal_residual[stamp] = result.primal_residual
+    log.kkt_residual[stamp] = result.kkt_residual

@@ -52,6 +52,7 @@ from ..qp.constrained import ConstrainedLaw, SolverConfig
 from ..qp.constraints import ConstraintSet, StateBox
 from ..qp.probe import installed_backends
 from ..qp.problem import InputConstraints, Status
+from ..sim.records import LoopOptions
 from ..sim.simulate import simulate
 
 __all__ = ["Family", "families", "run_solver_benchmark", "shifted_geometric_mean", "REFERENCE_BACKENDS",
@@ -155,12 +156,12 @@ class _Instances:
 def _record(family: Family, reference: str) -> _Instances:
     controller = Controller(family.law, "psmc", "PSMC", constraints=family.constraints,
                             solver=SolverConfig(backend=reference, fast_path=False))
-    result = simulate(controller, family.x0, trace=family.trace, delay_free_reference=False)
+    result = simulate(controller, family.x0, trace=family.trace, options=LoopOptions(delay_free_reference=False))
     if result.solver_log is None:
         raise ProblemError("the reference run kept no solver log")
     instances = _Instances(x_loop=result.x)
     exact = ConstrainedLaw(family.law, family.constraints, SolverConfig(backend=reference, fast_path=False))
-    for stamp in np.flatnonzero(result.solver_log["status"] >= 0):
+    for stamp in np.flatnonzero(result.solver_log.status >= 0):
         u_prev = result.u[stamp - 1] if stamp > 0 else np.zeros(family.law.prediction.m)
         solved = exact.solve(result.x[stamp], u_prev=u_prev)
         if solved.status is Status.SOLVED:  # keep the feasible QPs: those have a reference
@@ -211,7 +212,7 @@ def _closed_loop_deviation(family: Family, instances: _Instances, backend: str,
                            options: dict[str, Any]) -> float:
     controller = Controller(family.law, "psmc", "PSMC", constraints=family.constraints,
                             solver=SolverConfig(backend=backend, fast_path=False, options=options))
-    result = simulate(controller, family.x0, trace=family.trace, delay_free_reference=False)
+    result = simulate(controller, family.x0, trace=family.trace, options=LoopOptions(delay_free_reference=False))
     if instances.x_loop is None:
         raise ProblemError("no reference closed loop was recorded")
     with np.errstate(invalid="ignore"):
@@ -262,22 +263,20 @@ def loop_benchmark(quick: bool = False) -> dict[str, Any]:
         rows[key] = float(np.median(_timed(partial(qp.solve, x0, u_prev=u_prev), repeats // 3)))
     runs = 3 if quick else 10
     rows["simulate_300_psmc_s"] = float(np.median(_timed(
-        lambda: simulate(controllers["PSMC"], x0, trace=trace, delay_free_reference=False), runs)))
+        lambda: simulate(controllers["PSMC"], x0, trace=trace, options=LoopOptions(delay_free_reference=False)), runs)))
     rows["simulate_300_three_controllers_s"] = float(np.median(_timed(
-        lambda: [simulate(c, x0, trace=trace, delay_free_reference=False) for c in controllers.values()], runs)))
+        lambda: [simulate(c, x0, trace=trace, options=LoopOptions(delay_free_reference=False)) for c in controllers.values()], runs)))
     rows["simulate_300_three_controllers_with_delay_free_s"] = float(np.median(_timed(
         lambda: [simulate(c, x0, trace=trace) for c in controllers.values()], runs)))
     batch_runs = 50 if quick else 1000
     seeds = np.random.SeedSequence(2019).spawn(batch_runs)
     network = scenario.network
-    batch = np.median(_timed(lambda: simulate_batch(controllers["PSMC"], x0, seeds=seeds, network=network,
-                                                   steps=300, delay_free_reference=False, metrics=False),
+    batch = np.median(_timed(lambda: simulate_batch(controllers["PSMC"], x0, seeds=seeds, network=network, steps=300, metrics=False, options=LoopOptions(delay_free_reference=False)),
                              2 if quick else 5))
     rows["batch_runs"] = batch_runs
     rows["batch_300_steps_s"] = float(batch)
     rows["batch_run_steps_per_second"] = batch_runs * 300 / float(batch)
-    per_run = float(np.median(_timed(lambda: [simulate(controllers["PSMC"], x0, rng=s, network=network, steps=300,
-                                                       delay_free_reference=False) for s in seeds[:10]], 2)))
+    per_run = float(np.median(_timed(lambda: [simulate(controllers["PSMC"], x0, rng=s, network=network, steps=300, options=LoopOptions(delay_free_reference=False)) for s in seeds[:10]], 2)))
     rows["per_run_loop_run_steps_per_second"] = 10 * 300 / per_run
     return rows
 

@@ -31,6 +31,7 @@ from ..network.channel import DelayChain, Network
 from ..qp.constrained import SolverConfig
 from ..qp.constraints import ConstraintSet, StateBox, bound_violations
 from ..qp.problem import InputConstraints
+from ..sim.records import LoopOptions
 from ..sim.simulate import SimulationResult, simulate
 
 __all__ = ["EXAMPLES", "quadruple_tank_example"]
@@ -83,21 +84,18 @@ def quadruple_tank_example(out: Path, seed: int = 2019, steps: int = 240, backen
     results: dict[str, SimulationResult] = {}
     rows = []
     for name, controller in controllers.items():
-        results[name] = simulate(controller, x0, trace=trace, plant=deviation_plant, actuator=actuator,
-                                 x_tolerance=0.05, delay_free_reference=False)
+        results[name] = simulate(controller, x0, trace=trace, options=LoopOptions(plant=deviation_plant, actuator=actuator, x_tolerance=0.05, delay_free_reference=False))
         report(f"simulated {name}")
-    linear = simulate(controllers["QP + level bounds, hard"], x0, trace=trace, plant=model, actuator=actuator,
-                      x_tolerance=0.05, delay_free_reference=False)
+    linear = simulate(controllers["QP + level bounds, hard"], x0, trace=trace, options=LoopOptions(plant=model, actuator=actuator, x_tolerance=0.05, delay_free_reference=False))
     runs = {**results, "QP + level bounds, hard, on the linearized plant": linear}
     violations_of = {name: bound_violations(result.x, bounded[False]) for name, result in runs.items()}
     for name, result in runs.items():
         violations = violations_of[name]
-        solver = result.solver or {}
         rows.append([name] + [getattr(result.metrics, c) for c in COLUMNS]
                     + [float(np.max(result.x[:, 0] + h_eq[0])), float(np.max(result.x[:, 1] + h_eq[1])),
                        float(np.min(result.x[:, 2] + h_eq[2])), float(np.min(result.x[:, 3] + h_eq[3])),
-                       max(v["steps"] for v in violations.values()), max(v["max"] for v in violations.values()),
-                       solver.get("fallbacks", 0)])
+                       max(v.steps for v in violations.values()), max(v.max for v in violations.values()),
+                       result.solver.fallbacks if result.solver else 0])
     header = ["planning", *COLUMNS, "max h1 (cm)", "max h2 (cm)", "min h3 (cm)", "min h4 (cm)",
               "steps breaking a level bound", "largest excess (cm)", "fallbacks"]
     for path in write_table(out, "quadruple_tank_metrics", header, rows):

@@ -117,8 +117,8 @@ def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
         "#1 (input hold) converges worse than PSMC under delay",
         f"#1 settling {_seconds(m['#1'].settling_time)} vs PSMC {_seconds(m['PSMC'].settling_time)}; "
         f"IAE {m['#1'].iae_x:.4g} vs {m['PSMC'].iae_x:.4g}"
-        + (f"; diverged at step {results['#1'].events['diverged_at']}"
-           if results["#1"].events["diverged_at"] >= 0 else ""),
+        + (f"; diverged at step {results['#1'].events.diverged_at}"
+           if results["#1"].events.diverged_at >= 0 else ""),
         bool(worse),
     ))
     verdicts.append(Verdict(
@@ -363,15 +363,15 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
             controller = variant.paper_controllers()[name]
             result = variant.simulate(controller, trace=trace, disturbance=disturbance)
             results[name][mode] = result
-            solver = result.solver or {}
+            solver = result.solver
             violations = bound_violations(result.x, measure) if measure is not None else {}
             rows.append([name, mode] + [getattr(result.metrics, c) for c in CONSTRAINED_COLUMNS]
-                        + [result.events["actuator_clipped"], result.events["rate_violations"],
-                           solver.get("fallbacks", 0), solver.get("fast_path", 0),
-                           solver.get("solve_time_median", 0.0) * 1e6]
+                        + [result.events.actuator_clipped, result.events.rate_violations,
+                           solver.fallbacks if solver else 0, solver.fast_path if solver else 0,
+                           (solver.solve_time_median if solver else 0.0) * 1e6]
                         + ([max(result.x[:, state_bound[0]]),
-                            max((v["steps"] for v in violations.values()), default=0),
-                            max((v["max"] for v in violations.values()), default=0.0)]
+                            max((v.steps for v in violations.values()), default=0),
+                            max((v.max for v in violations.values()), default=0.0)]
                            if measure is not None and state_bound is not None else []))
         report(f"simulated {name} in the {len(modes)} modes")
     header = ["controller", "planning", *CONSTRAINED_COLUMNS, "clipped steps", "rate violations",

@@ -52,8 +52,9 @@ from ...io.plotting import check_format
 from ...io.scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario, to_toml
 from ...network.constructors import lossy_link, scale_dropouts
 from ...qp.backends import parse_backend
-from ...qp.constraints import ConstraintSet, bound_violations
+from ...qp.constraints import BoundViolation, ConstraintSet, bound_violations
 from ...sim.batch import ENGINES, simulate_batch
+from ...sim.records import Events, LoopOptions, SolverSummary
 from .data import (
     METRIC_COLUMNS,
     CampaignError,
@@ -426,22 +427,19 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
     keys = spec.chunk_keys((point, controller_name, backend, index))
     seeds = keys["seed"]
     metrics: list[Any] = []
-    events: list[dict[str, Any]] = []
-    solver: list[dict[str, Any]] = []
-    violations: list[dict[str, dict[str, float]]] = []
+    events: list[Events] = []
+    solver: list[SolverSummary | None] = []
+    violations: list[dict[str, BoundViolation]] = []
     if backend == "closed-form":
         # the closed form ignores the limits when planning: the batched engine, with the
         # actuator saturating at the scenario's limits, gives the same runs
         controller = scenario.paper_controllers()[controller_name]
         if controller.constraints is not None:
             controller = replace(controller, constraints=None, solver=None)
-        batch = simulate_batch(controller, scenario.x0, seeds=[int(s) for s in seeds], network=scenario.network,
-                               steps=scenario.steps, plant=scenario.true_plant, disturbance=scenario.disturbance,
-                               actuator=scenario.constraints, u_prev0=scenario.u_prev0,
-                               x_tolerance=scenario.x_tolerance, engine=spec.engine)
+        batch = simulate_batch(controller, scenario.x0, seeds=[int(s) for s in seeds], network=scenario.network, steps=scenario.steps, engine=spec.engine, options=LoopOptions(plant=scenario.true_plant, disturbance=scenario.disturbance, actuator=scenario.constraints, u_prev0=scenario.u_prev0, x_tolerance=scenario.x_tolerance))
         metrics = batch.metrics
-        events = [{k: int(v[r]) for k, v in batch.events.items()} for r in range(batch.runs)]
-        solver = [{} for _ in range(batch.runs)]
+        events = [batch.events.run(r) for r in range(batch.runs)]
+        solver = [None] * batch.runs
         violations = [bound_violations(batch.x[r], scenario.constraints) for r in range(batch.runs)]
     else:
         controller = _controller(scenario, controller_name, backend)
@@ -449,7 +447,7 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
             result = scenario.simulate(controller, rng=int(seed))
             metrics.append(result.metrics)
             events.append(result.events)
-            solver.append(result.solver or {})
+            solver.append(result.solver)
             violations.append(result.violations)
     table: dict[str, Any] = dict(keys)
     for i, name in enumerate(spec.axes):
@@ -459,15 +457,15 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
         table[name] = np.array([getattr(m, name) for m in metrics], dtype=float)
     table["converged"] = np.isfinite(table["settling_time"])
     for key in ("hold_last", "diverged_at", "actuator_clipped", "rate_violations"):
-        table[key] = np.array([e.get(key, 0) for e in events], dtype=np.int64)
-    table["fallbacks"] = np.array([s.get("fallbacks", 0) for s in solver], dtype=np.int64)
-    table["fast_path"] = np.array([s.get("fast_path", 0) for s in solver], dtype=np.int64)
-    table["solve_time_median"] = np.array([s.get("solve_time_median", 0.0) for s in solver], dtype=float)
+        table[key] = np.array([getattr(e, key) or 0 for e in events], dtype=np.int64)
+    table["fallbacks"] = np.array([s.fallbacks if s else 0 for s in solver], dtype=np.int64)
+    table["fast_path"] = np.array([s.fast_path if s else 0 for s in solver], dtype=np.int64)
+    table["solve_time_median"] = np.array([s.solve_time_median if s else 0.0 for s in solver], dtype=float)
     if isinstance(scenario.constraints, ConstraintSet) and scenario.constraints.bounds:
         # realized violations of the state and output bounds: the largest count and amount
-        table["violation_steps"] = np.array([max((v["steps"] for v in r.values()), default=0) for r in violations],
+        table["violation_steps"] = np.array([max((v.steps for v in r.values()), default=0) for r in violations],
                                             dtype=np.int64)
-        table["violation_max"] = np.array([max((v["max"] for v in r.values()), default=0.0) for r in violations],
+        table["violation_max"] = np.array([max((v.max for v in r.values()), default=0.0) for r in violations],
                                           dtype=float)
     return table
 
