@@ -19,7 +19,21 @@ __all__ = [
 
 
 class CPSMCError(Exception):
-    """Base class of every error raised by cpsmc."""
+    """Base class of every error raised by cpsmc.
+
+    Parameters
+    ----------
+    *args
+        The message (as for any exception).
+    parameter : str, optional
+        The argument of the library call the message is about (``"out"``, ``"dask"``,
+        ..); the message then starts with it. The command line puts its own flag there
+        (``--out``), so the library speaks of parameters and the CLI of flags.
+    """
+
+    def __init__(self, *args: object, parameter: str | None = None) -> None:
+        super().__init__(*args)
+        self.parameter = parameter
 
 
 class ProblemError(CPSMCError, ValueError):

@@ -58,7 +58,7 @@ def test_resume_after_an_interruption_gives_the_same_table(serial, tmp_path):
     out = tmp_path / "interrupted"
     run_campaign(parse_spec(SMALL), out, stop_after=5)  # as if killed after 5 chunks
     assert len(list((out / "results").glob("*.parquet"))) == 5
-    with pytest.raises(CampaignError, match="already holds 5 chunk files; pass --resume"):
+    with pytest.raises(CampaignError, match="already holds 5 chunk files; pass resume=True"):
         run_campaign(parse_spec(SMALL), out)
     run_campaign(parse_spec(SMALL), out, resume=True)
     same_tables(reference, load_table(out))

@@ -66,7 +66,7 @@ def test_resume_with_another_spec_is_refused_and_writes_nothing(tmp_path, spec, 
     out = tmp_path / "c"
     run_campaign(parse_spec(SPEC), out, stop_after=3)
     before = snapshot(out)
-    with pytest.raises(CampaignError, match=rf"--resume: .* was made with another spec: .*{message}.*Nothing was written"):
+    with pytest.raises(CampaignError, match=rf"^resume: .* was made with another spec: .*{message}.*Nothing was written"):
         run_campaign(parse_spec(spec), out, resume=True)
     assert snapshot(out) == before
 
@@ -120,7 +120,7 @@ def test_a_cut_chunk_gives_a_clear_error_in_the_report(tmp_path):
     run_campaign(parse_spec(SPEC), out, stop_after=2)
     first = sorted((out / "results").glob("*.parquet"))[0]
     first.write_bytes(first.read_bytes()[:50])
-    with pytest.raises(CampaignError, match=rf"{first.name} cannot be read .* with --resume to recompute it"):
+    with pytest.raises(CampaignError, match=rf"{first.name} cannot be read .* with resume=True to recompute it"):
         load_table(str(out))  # a str path works too
 
 
@@ -157,9 +157,9 @@ def test_unreachable_dask_fails_before_writing(tmp_path):
     with socket.socket() as probe:  # a loopback port where nothing listens
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    with pytest.raises(CampaignError, match=rf"--dask tcp://127.0.0.1:{port}: no Dask scheduler answers there"):
+    with pytest.raises(CampaignError, match=rf"^dask tcp://127.0.0.1:{port}: no Dask scheduler answers there"):
         run_campaign(parse_spec(SPEC), tmp_path / "c", dask=f"tcp://127.0.0.1:{port}")
-    with pytest.raises(CampaignError, match=r"--dask 'somewhere' is not a scheduler address"):
+    with pytest.raises(CampaignError, match=r"^dask 'somewhere' is not a scheduler address"):
         run_campaign(parse_spec(SPEC), tmp_path / "c", dask="somewhere")
     assert not (tmp_path / "c").exists()
 

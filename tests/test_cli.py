@@ -239,3 +239,18 @@ def test_reproduce_constrained_small(tmp_path, capsys):
     for name in ("x1", "x2", "x3", "u1", "u2", "s1", "s2"):
         assert (out / f"constrained_{name}.png").stat().st_size > 0
     assert "| PSMC | daqp |" in (out / "constrained_metrics.md").read_text()
+
+
+def test_library_errors_name_parameters_and_the_cli_names_flags():
+    from cpsmc.cli.main import command_line_message
+    from cpsmc.errors import CPSMCError
+
+    assert command_line_message(CPSMCError("out x is an existing file", parameter="out")) == \
+        "--out x is an existing file"
+    assert command_line_message(CPSMCError("resume: x was made with another spec. Choose another out",
+                                           parameter="resume")) == \
+        "--resume: x was made with another spec. Choose another --out"
+    assert command_line_message(CPSMCError("x holds 5 chunk files; pass resume=True to finish it",
+                                           parameter="resume")) == "x holds 5 chunk files; pass --resume to finish it"
+    # without a parameter the message is the library's, word for word
+    assert command_line_message(CPSMCError("backend = 'x': unknown family")) == "backend = 'x': unknown family"

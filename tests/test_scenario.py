@@ -193,3 +193,22 @@ def test_with_backend_keeps_the_other_solver_settings():
     assert scenario.solver.backend == "osqp" and scenario.solver.fallback == "previous"
     with pytest.raises(ScenarioError, match=r"\[solver\] backend: backend = 'nope'"):
         scenario.with_backend("nope")
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(steps=-5), r"\[simulation\]: steps = -5 but must be >= 1"),
+    (dict(steps=2.5), r"\[simulation\]: steps must be an integer >= 1; got 2.5"),
+    (dict(seed="abc"), r"\[simulation\] seed = 'abc' but must be an integer >= 0"),
+    (dict(seed=-5), r"\[simulation\] seed = -5 but must be an integer >= 0"),
+    (dict(x_tolerance=-1), r"\[simulation\]: x_tolerance = -1 but must be a finite number > 0"),
+    (dict(kind="fast"), r"\[controller\] kind = 'fast' but must be one of \('psmc', 'hold'\)"),
+    (dict(law="smooth"), r"\[reaching\] law = 'smooth' but must be one of"),
+    (dict(x0=[1.0, 2.0]), r"\[plant\] x0: x0 has"),
+    (dict(network="paper"), r"network must be a Network or None; got str"),
+    (dict(N=0), r"\[controller\]"),
+    (dict(bogus=1), r"^'bogus' is not a scenario field; fields: H, M, N"),
+])
+def test_with_overrides_validates_every_change(change, message):
+    scenario = load_scenario(paper_scenario_path())
+    with pytest.raises(ScenarioError, match=message):
+        scenario.with_overrides(**change)

@@ -10,6 +10,7 @@ from typing import Any
 from .._validation import read_text
 from ..errors import CPSMCError, ProblemError
 from ..io.run_folder import check_out_dir
+from ..network.channel import check_lumped_trace
 from ._common import read_delays
 
 __all__ = ["add_parser", "run"]
@@ -47,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
     if sum(v is not None for v in (args.delays, args.link_delays, args.parametric)) > 1:
         raise CPSMCError("give one of --delays, --link-delays and --parametric")
     delays = read_delays(args.delays) if args.delays is not None else None
+    if delays is not None:
+        check_lumped_trace(delays, "--delays")  # named as the flag, before any node starts
     link_delays = None
     if args.link_delays is not None:
         link_delays = (read_delays(args.link_delays[0], "--link-delays (C-A)"),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import sys
 import warnings
 from collections.abc import Sequence
@@ -66,6 +67,35 @@ def _show_warning(message: Any, category: type[Warning], filename: str, lineno: 
         sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
 
 
+#: A library parameter -> the flag that sets it on the command line.
+FLAGS = {"backend": "--backend", "dask": "--dask", "out": "--out", "resume": "--resume", "format": "--format",
+         "families": "--families", "constrained": "reproduce --constrained"}
+
+
+def command_line_message(exc: CPSMCError) -> str:
+    """The library's message with its parameters named as the command line's flags.
+
+    Parameters
+    ----------
+    exc : CPSMCError
+        The error; its ``parameter`` says which argument the message starts with.
+
+    Returns
+    -------
+    str
+        ``"--out X is an existing file"`` for the library's ``"out X is an existing file"``.
+    """
+    message = str(exc)
+    if exc.parameter is None:
+        return message
+    for parameter, flag in FLAGS.items():
+        message = re.sub(rf"(?<![\w-]){parameter}=True", flag, message)
+        message = re.sub(rf"\banother {parameter}\b", f"another {flag}", message)
+    if exc.parameter in FLAGS and re.match(rf"{exc.parameter}[ :]", message):
+        message = FLAGS[exc.parameter] + message[len(exc.parameter):]
+    return message
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cpsmc`` console script."""
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
@@ -81,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             warnings.showwarning = _show_warning
             return int(args.run(args))
     except CPSMCError as exc:
-        print(f"cpsmc: error: {exc}", file=sys.stderr)
+        print(f"cpsmc: error: {command_line_message(exc)}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `cpsmc backends | head`: the reader left, nothing is wrong
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -28,7 +28,7 @@ FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
 def check_format(value: str) -> str:
     """``value`` if it is one of :data:`FORMATS`, else a ProblemError naming the option."""
     if value not in FORMATS:
-        raise ProblemError(f"--format {value!r} is not one of {', '.join(FORMATS)}")
+        raise ProblemError(f"format {value!r} is not one of {', '.join(FORMATS)}", parameter="format")
     return value
 
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -126,6 +126,7 @@ class Scenario:
     _law: PSMCLaw = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        self._check_fields()
         with _context(self.source, "controller"):
             reaching = make_reaching_law(self.law, self.q, self.eps, self.plant.T)
             law = PSMCLaw(PredictionModel(self.surface, self.N, self.M), reaching,
@@ -177,8 +178,65 @@ class Scenario:
         rng = self.seed if rng is None else rng
         return simulate(controller, self.x0, steps=None if trace is not None else self.steps, trace=trace, network=self.network, rng=rng, options=LoopOptions(plant=self.true_plant, disturbance=self.disturbance if disturbance is None else disturbance, delay_free_reference=delay_free_reference, x_tolerance=self.x_tolerance, u_prev0=self.u_prev0))
 
+    def _check_fields(self) -> None:
+        """The checks of every field that the parser's own checks do not repeat, so that
+        :meth:`with_overrides` cannot make an invalid scenario."""
+        where = self.source
+        if not isinstance(self.plant, Plant):
+            raise ScenarioError(f"{where}: plant must be a Plant; got {type(self.plant).__name__}")
+        n, m = self.plant.n_states, self.plant.n_inputs
+        with _context(where, "simulation"):
+            positive_int(self.steps, "steps")
+            positive_float(self.x_tolerance, "x_tolerance")
+        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer))
+                                      or self.seed < 0):
+            raise ScenarioError(f"{where}: [simulation] seed = {self.seed!r} but must be an integer >= 0")
+        with _context(where, "plant", "x0"):
+            x0 = as_vector(self.x0, "x0", n)
+        object.__setattr__(self, "x0", x0)
+        if self.kind not in COMPENSATIONS:
+            raise ScenarioError(f"{where}: [controller] kind = {self.kind!r} but must be one of {COMPENSATIONS}")
+        if self.law not in REACHING_LAWS:
+            raise ScenarioError(f"{where}: [reaching] law = {self.law!r} but must be one of {tuple(REACHING_LAWS)}")
+        for name, value, kind in (("network", self.network, Network), ("true_plant", self.true_plant, Plant),
+                                  ("disturbance", self.disturbance, Disturbance),
+                                  ("constraints", self.constraints, InputConstraints),
+                                  ("solver", self.solver, SolverConfig)):
+            if value is not None and not isinstance(value, kind):
+                raise ScenarioError(f"{where}: {name} must be a {kind.__name__} or None; got {type(value).__name__}")
+        if self.true_plant is not None and (self.true_plant.n_states, self.true_plant.n_inputs) != (n, m):
+            raise ScenarioError(f"{where}: true_plant has (n, m) = ({self.true_plant.n_states}, "
+                                f"{self.true_plant.n_inputs}) but the plant has ({n}, {m})")
+        if self.constraints is not None and self.constraints.m != m:
+            raise ScenarioError(f"{where}: constraints have m = {self.constraints.m} but the plant has m = {m}")
+        if self.solver is not None and self.constraints is None:
+            raise ScenarioError(f"{where}: [solver] needs a [constraints] table to solve against")
+        if self.u_prev0 is not None:
+            with _context(where, "constraints", "u_prev0"):
+                object.__setattr__(self, "u_prev0", as_vector(self.u_prev0, "u_prev0", m))
+
     def with_overrides(self, **changes: Any) -> Scenario:
-        """A copy with some fields replaced (e.g. ``N=9, seed=3``), re-validated."""
+        """A copy with some fields replaced (e.g. ``N=9, seed=3``), re-validated.
+
+        Parameters
+        ----------
+        **changes
+            Fields of :class:`Scenario` and their new values.
+
+        Returns
+        -------
+        Scenario
+            The new scenario; every field is checked again.
+
+        Raises
+        ------
+        ScenarioError
+            For an unknown field, or a value the scenario cannot take.
+        """
+        known = {f.name for f in fields(self) if f.init}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise ScenarioError(f"{unknown[0]!r} is not a scenario field; fields: {', '.join(sorted(known))}")
         return replace(self, **changes)
 
     def with_backend(self, backend: str, **config: Any) -> Scenario:

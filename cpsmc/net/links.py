@@ -36,7 +36,7 @@ def plan_from_link(tau: np.ndarray, name: str = "link delays") -> np.ndarray:
     return target
 
 
-def plans_from_lumped(delays: np.ndarray, name: str = "--delays") -> tuple[np.ndarray, np.ndarray]:
+def plans_from_lumped(delays: np.ndarray, name: str = "delays") -> tuple[np.ndarray, np.ndarray]:
     """Plans of the S-C and C-A relays that make the actuator apply the lumped trace
     ``d`` exactly: the states ``k - d(k)`` reach the controller at once and the others
     are dropped (what ``DelayTrace.from_lumped`` assumes the controller received); the

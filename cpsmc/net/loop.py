@@ -110,7 +110,8 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
         raise ProblemError("give one of delays, link_delays and parametric")
     if backend is not None:
         if scenario.constraints is None:
-            raise ProblemError(f"--backend {backend}: the scenario has no [constraints] table to solve against")
+            raise ProblemError(f"backend {backend}: the scenario has no [constraints] table to solve against",
+                               parameter="backend")
         scenario = scenario.with_backend(backend)
         scenario.check_solver()
     period = scenario.plant.T if period is None else positive_float(period, "period")
@@ -126,7 +127,7 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
     seed = scenario.seed if seed is None else positive_int(seed, "seed", minimum=0)
     rng = np.random.default_rng(seed)  # as simulate: the links' chains first, then the disturbance
     if delays is not None:
-        trace = check_lumped_trace(delays, "--delays")
+        trace = check_lumped_trace(delays, "delays")
         steps = trace.size
         plans["sc"], plans["ca"] = plans_from_lumped(trace)
         mode = "lumped trace"

@@ -321,7 +321,8 @@ def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | N
     }
     chosen = [f for f in families(quick) if only is None or only in f.name]
     if not chosen:
-        raise ProblemError(f"--families {only!r} matches no family; names: {', '.join(f.name for f in families(quick))}")
+        raise ProblemError(f"families {only!r} matches no family; names: {', '.join(f.name for f in families(quick))}",
+                           parameter="families")
     for family in chosen:
         instances = _record(family, reference)
         results["families"].append({"name": family.name, "variables": family.n_variables,

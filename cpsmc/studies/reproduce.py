@@ -329,7 +329,7 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
     scenario = scenario or load_scenario(paper_scenario_path(constrained=True))
     constraints = scenario.constraints
     if constraints is None:
-        raise ScenarioError(f"{scenario.source}: reproduce --constrained needs a [constraints] table")
+        raise ScenarioError(f"{scenario.source}: constrained=True needs a [constraints] table", parameter="constrained")
     if backend is not None:
         scenario = scenario.with_backend(backend)
     qp_backend = (scenario.solver or SolverConfig()).backend

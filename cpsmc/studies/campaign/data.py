@@ -117,7 +117,7 @@ def load_table(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
             tables.append(pq.read_table(file))
         except Exception as exc:
             raise CampaignError(f"{file} cannot be read ({type(exc).__name__}); run the campaign again "
-                                "with --resume to recompute it") from exc
+                                "with resume=True to recompute it", parameter="resume") from exc
     table = pa.concat_tables(tables, promote_options="default")
     columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
     order = np.lexsort((columns["run"], columns["backend"], columns["controller"], columns["point"]))

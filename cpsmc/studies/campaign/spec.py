@@ -554,7 +554,7 @@ def _locked(out: Path) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             raise CampaignError(f"another cpsmc campaign is writing into {out}; wait for it to finish, "
-                                "or choose another --out") from None
+                                "or choose another out", parameter="out") from None
         yield
     finally:
         handle.close()
@@ -594,15 +594,15 @@ def _dask_client(address: str | Any) -> tuple[Any, bool]:
     if isinstance(address, Client):
         return address, False
     if not isinstance(address, str) or "://" not in address and ":" not in address:
-        raise CampaignError(f"--dask {address!r} is not a scheduler address; give one such as "
-                            "tcp://127.0.0.1:8786 (printed by `dask scheduler`)")
+        raise CampaignError(f"dask {address!r} is not a scheduler address; give one such as "
+                            "tcp://127.0.0.1:8786 (printed by `dask scheduler`)", parameter="dask")
     _probe_tcp(address)
     try:
         return Client(address, timeout=10), True
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        raise CampaignError(f"--dask {address}: cannot connect to a Dask scheduler there "
+        raise CampaignError(f"dask {address}: cannot connect to a Dask scheduler there "
                             f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); start one "
-                            "with `dask scheduler` and give the address it prints") from None
+                            "with `dask scheduler` and give the address it prints", parameter="dask") from None
 
 
 def _probe_tcp(address: str) -> None:
@@ -616,12 +616,13 @@ def _probe_tcp(address: str) -> None:
     host, _, port = rest.rpartition(":")
     host = host.strip("[]") or "127.0.0.1"
     if not port.isdigit():
-        raise CampaignError(f"--dask {address}: the port {port!r} is not a number; give e.g. tcp://127.0.0.1:8786")
+        raise CampaignError(f"dask {address}: the port {port!r} is not a number; give e.g. tcp://127.0.0.1:8786",
+                            parameter="dask")
     try:
         socket.create_connection((host, int(port)), timeout=5).close()
     except OSError as exc:
-        raise CampaignError(f"--dask {address}: no Dask scheduler answers there ({exc.strerror or exc}); start "
-                            "one with `dask scheduler` and give the address it prints") from None
+        raise CampaignError(f"dask {address}: no Dask scheduler answers there ({exc.strerror or exc}); start "
+                            "one with `dask scheduler` and give the address it prints", parameter="dask") from None
 
 
 def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str, str, int]]:
@@ -630,8 +631,8 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
     results = out / "results"
     existing = sorted(results.glob("*.parquet")) if results.exists() else []
     if existing and not resume:
-        raise CampaignError(f"{out} already holds {len(existing)} chunk files; pass --resume to finish it, "
-                            "or choose another --out")
+        raise CampaignError(f"{out} already holds {len(existing)} chunk files; pass resume=True to finish it, "
+                            "or choose another out", parameter="resume")
     fingerprint = spec.fingerprint()
     if existing:
         try:
@@ -639,13 +640,14 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
         except (OSError, ValueError, AttributeError):
             recorded = None
         if not isinstance(recorded, dict):
-            raise CampaignError(f"--resume: {out}/campaign.json is missing or holds no fingerprint, so the "
-                                "chunks on disk cannot be matched to this spec; run it into another --out")
+            raise CampaignError(f"resume: {out}/campaign.json is missing or holds no fingerprint, so the "
+                                "chunks on disk cannot be matched to this spec; run it into another out",
+                                parameter="resume")
         changes = fingerprint_changes(recorded, fingerprint)
         if changes:
-            raise CampaignError(f"--resume: {out} was made with another spec: {'; '.join(changes)}. "
+            raise CampaignError(f"resume: {out} was made with another spec: {'; '.join(changes)}. "
                                 "Nothing was written; resume with the spec it was made with, or choose "
-                                "another --out")
+                                "another out", parameter="resume")
     for stray in results.glob("*.tmp") if results.exists() else []:
         stray.unlink()  # a chunk cut mid-write by a kill: never renamed, never counted
     every = spec.chunks()
@@ -706,7 +708,7 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
     check_format(fmt)
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
-        raise CampaignError(f"--out {out} is an existing file; give a folder")
+        raise CampaignError(f"out {out} is an existing file; give a folder", parameter="out")
     client, own_client = _dask_client(dask) if dask is not None else (None, False)
     try:
         out.mkdir(parents=True, exist_ok=True)
