@@ -18,7 +18,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from cpsmc import Network, load_scenario, paper_scenario_path
-from cpsmc.net import run_loop
+from cpsmc.net import LoopSettings, run_loop
 from cpsmc.net.links import fit_from_packets, measured_link_trace
 from cpsmc.network.channel import DelayTrace
 
@@ -35,7 +35,7 @@ def main() -> None:
     report: dict = {"timing": {}, "validation": [], "fit": {}}
     with tempfile.TemporaryDirectory() as scratch:
         for period, steps in ((0.01, 300), (0.001, 1000)):
-            summary = run_loop(scenario, Path(scratch) / f"t{period}", steps=steps, seed=1, period=period)
+            summary = run_loop(scenario, Path(scratch) / f"t{period}", steps=steps, seed=1, settings=LoopSettings(period=period))
             report["timing"][f"{period * 1e3:g} ms"] = {
                 "steps": steps, "deadline_misses": summary["deadline_misses"],
                 "per_node": summary["deadline_misses_per_node"], "timing": summary["timing"],
@@ -43,7 +43,7 @@ def main() -> None:
             print(period, summary["deadline_misses"], flush=True)
         for seed in range(1, args.seeds + 1):
             folder = Path(scratch) / f"seed{seed}"
-            summary = run_loop(scenario, folder, steps=300, seed=seed, period=0.01)
+            summary = run_loop(scenario, folder, steps=300, seed=seed, settings=LoopSettings(period=0.01))
             data = np.load(folder / "trajectory.npz")
             simulated = timestamped.simulate(rng=seed, delay_free_reference=False)
             replay = scenario.simulate(trace=DelayTrace.from_lumped(np.loadtxt(folder / "delays.txt", dtype=int)),
@@ -57,7 +57,7 @@ def main() -> None:
             print(json.dumps(row), flush=True)
         steps = 6000
         folder = Path(scratch) / "fit"
-        run_loop(scenario, folder, steps=steps, seed=11, period=0.004)
+        run_loop(scenario, folder, steps=steps, seed=11, settings=LoopSettings(period=0.004))
         rows = pq.read_table(folder / "packets.parquet").to_pylist()
         for name, chain in (("ca", scenario.network.ca), ("sc", scenario.network.sc)):
             estimate, forbidden = fit_from_packets(measured_link_trace(rows, name, steps), chain.tau_max,

@@ -14,7 +14,16 @@ import pyarrow.parquet as pq
 import pytest
 
 from cpsmc import DelayChain, load_scenario, paper_scenario_path
-from cpsmc.net import Faults, LoopError, decode, encode, plan_from_link, plans_from_lumped, run_loop
+from cpsmc.net import (
+    Faults,
+    LoopError,
+    LoopSettings,
+    decode,
+    encode,
+    plan_from_link,
+    plans_from_lumped,
+    run_loop,
+)
 from cpsmc.net.links import fit_from_packets, measured_link_trace
 from cpsmc.net.packet import HEADER
 from cpsmc.network.channel import DelayTrace, logic_zoh
@@ -97,7 +106,7 @@ def trace_run(scenario, tmp_path_factory):
     """A trace-driven run, flooded with noise and forgeries, signed."""
     delays = scenario.simulate(rng=5, delay_free_reference=False).delay_applied[:150]
     out = tmp_path_factory.mktemp("trace")
-    summary = run_loop(scenario, out, delays=delays, period=0.01, key=KEY, faults=Faults(flood_rate=1500.0))
+    summary = run_loop(scenario, out, delays=delays, settings=LoopSettings(period=0.01, key=KEY, faults=Faults(flood_rate=1500.0)))
     return delays, out, summary
 
 
@@ -140,7 +149,7 @@ def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
 
 def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario, tmp_path):
     steps = 4000
-    summary = run_loop(scenario, tmp_path, steps=steps, seed=11, period=0.004)
+    summary = run_loop(scenario, tmp_path, steps=steps, seed=11, settings=LoopSettings(period=0.004))
     data = np.load(tmp_path / "trajectory.npz")
     # at 4 ms per step a shared machine misses some deadlines: the run is real, the checks
     # are the replay (when no input went missing) and the links' statistics
@@ -171,7 +180,7 @@ def test_the_fit_from_packets_skips_what_the_model_forbids():
 def test_parametric_links_lose_packets_in_gilbert_elliott_bursts(scenario, tmp_path):
     model = {"ca": {"delay": 0.0005, "jitter": 0.0003, "p_gb": 0.1, "p_bg": 0.4},
              "sc": {"delay": 0.0, "jitter": 0.0, "p_gb": 0.0, "p_bg": 1.0}}
-    summary = run_loop(scenario, tmp_path, parametric=model, steps=2500, period=0.002)
+    summary = run_loop(scenario, tmp_path, parametric=model, steps=2500, settings=LoopSettings(period=0.002))
     assert summary["mode"] == "parametric"
     rows = sorted((r for r in pq.read_table(tmp_path / "packets.parquet").to_pylist()
                    if r["node"] == "ca" and r["outcome"] in ("delivered", "dropped")), key=lambda r: r["seq"])
@@ -186,7 +195,7 @@ def test_parametric_links_lose_packets_in_gilbert_elliott_bursts(scenario, tmp_p
 
 def test_killing_the_controller_leaves_the_actuator_on_its_last_sequence(scenario, tmp_path):
     delays = np.zeros(200, dtype=int)
-    summary = run_loop(scenario, tmp_path, delays=delays, period=0.01, faults=Faults(kill_controller_at=60))
+    summary = run_loop(scenario, tmp_path, delays=delays, settings=LoopSettings(period=0.01, faults=Faults(kill_controller_at=60)))
     data = np.load(tmp_path / "trajectory.npz")
     assert summary["nodes"]["controller"]["exit"] == -signal.SIGKILL
     assert not summary["complete"] and summary["nodes"]["actuator"]["exit"] == 0
@@ -210,7 +219,7 @@ def test_a_node_that_cannot_bind_says_so_and_nothing_is_left(scenario, tmp_path)
     port = blocker.getsockname()[1]
     try:
         with pytest.raises(LoopError, match=f"the controller node cannot bind 127.0.0.1:{port}: .*in use"):
-            run_loop(scenario, tmp_path, delays=np.zeros(20, dtype=int), period=0.01, port_base=port - 2)
+            run_loop(scenario, tmp_path, delays=np.zeros(20, dtype=int), settings=LoopSettings(period=0.01, port_base=port - 2))
     finally:
         blocker.close()
     time.sleep(0.2)
@@ -244,13 +253,13 @@ def test_bad_arguments_are_refused_before_any_process_starts(scenario, tmp_path)
     with pytest.raises(Exception, match="give one of delays, link_delays and parametric"):
         run_loop(scenario, tmp_path, delays=[0, 1], link_delays=([0], [0]))
     with pytest.raises(Exception, match="key must hold at least 16 bytes"):
-        run_loop(scenario, tmp_path, delays=[0, 1], key=b"short")
+        run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(key=b"short"))
     with pytest.raises(Exception, match="period = -1 but must be a finite number > 0"):
-        run_loop(scenario, tmp_path, delays=[0, 1], period=-1)
-    with pytest.raises(Exception, match=r"--delays\[2\] = 5 > k = 2"):
+        run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(period=-1))
+    with pytest.raises(Exception, match=r"^delays\[2\] = 5 > k = 2"):
         run_loop(scenario, tmp_path, delays=[0, 1, 5])
     with pytest.raises(Exception, match="kill_controller_at = 9 but the run has steps 0..2"):
-        run_loop(scenario, tmp_path, delays=[0, 1, 2], faults=Faults(kill_controller_at=9))
+        run_loop(scenario, tmp_path, delays=[0, 1, 2], settings=LoopSettings(faults=Faults(kill_controller_at=9)))
     assert main(["loop", str(paper_scenario_path()), "--delays", "x.txt", "--steps", "5", "--out",
                  str(tmp_path / "o")]) == 2
     assert not _node_processes() and not any(tmp_path.iterdir())
@@ -264,7 +273,7 @@ def test_per_link_traces_and_a_qp_backend(tmp_path):
     scenario = load_scenario(paper_scenario_path(constrained=True))
     rng = np.random.default_rng(4)
     ca, sc = scenario.network.ca.sample(120, rng), scenario.network.sc.sample(120, rng)
-    summary = run_loop(scenario, tmp_path, link_delays=(ca, sc), period=0.01, backend="daqp")
+    summary = run_loop(scenario, tmp_path, link_delays=(ca, sc), settings=LoopSettings(period=0.01, backend="daqp"))
     data = np.load(tmp_path / "trajectory.npz")
     assert summary["mode"] == "per-link traces" and all(node["exit"] == 0 for node in summary["nodes"].values())
     assert summary["complete"] or summary["deadline_misses"] > 0, (summary["events"], summary["nodes"])
@@ -285,7 +294,7 @@ def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
 
     disturbed = scenario.with_overrides(disturbance=Disturbance("gaussian", 1e-3))
     delays = disturbed.simulate(rng=9, delay_free_reference=False).delay_applied[:100]
-    summary = run_loop(disturbed, tmp_path, delays=delays, seed=4, period=0.01)
+    summary = run_loop(disturbed, tmp_path, delays=delays, seed=4, settings=LoopSettings(period=0.01))
     data = np.load(tmp_path / "trajectory.npz")
     reference = disturbed.simulate(trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "delays.txt", dtype=int)),
                                    rng=4, delay_free_reference=False)  # cpsmc simulate --delays .. --seed 4

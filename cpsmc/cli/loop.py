@@ -41,7 +41,7 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..io.scenario import load_scenario, tomllib
-    from ..net import LoopInterrupted, run_loop
+    from ..net import LoopInterrupted, LoopSettings, run_loop
 
     if args.delays is not None and args.steps is not None:
         raise CPSMCError("--delays fixes the run's length: it goes without --steps")
@@ -75,9 +75,7 @@ def run(args: argparse.Namespace) -> int:
             listing = ", ".join(f"{name} {port}" for name, port in ports.items())
             print(f"cpsmc: loop started on 127.0.0.1 ({listing})", file=sys.stderr, flush=True)
 
-        summary = run_loop(scenario, out, delays=delays, link_delays=link_delays, parametric=parametric,
-                           steps=args.steps, seed=args.seed, period=args.period, backend=args.backend, key=key,
-                           port_base=args.port_base, on_start=started)
+        summary = run_loop(scenario, out, delays=delays, link_delays=link_delays, parametric=parametric, steps=args.steps, seed=args.seed, settings=LoopSettings(period=args.period, backend=args.backend, key=key, port_base=args.port_base, on_start=started))
     except LoopInterrupted as stop:
         print(f"cpsmc: interrupted: what the nodes did is in {stop.out} (summary.json: \"complete\": false)",
               file=sys.stderr)

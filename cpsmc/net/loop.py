@@ -22,13 +22,15 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .._files import atomic_write_text
+from .._typing import ArrayLike
 from .._validation import positive_float, positive_int
 from ..errors import CPSMCError, ProblemError
 from ..io.output import versions, write_json, write_trajectory
@@ -41,7 +43,7 @@ from ..sim.simulate import SimulationResult
 from .links import plan_from_link, plans_from_lumped
 from .node import BUDGETS
 
-__all__ = ["Faults", "LoopInterrupted", "LoopError", "run_loop", "NODES"]
+__all__ = ["Faults", "LoopSettings", "LoopInterrupted", "LoopError", "run_loop", "NODES"]
 
 #: The five processes: name -> role.
 NODES = {"plant": "plant", "sc": "relay", "controller": "controller", "ca": "relay", "actuator": "actuator"}
@@ -69,11 +71,54 @@ class Faults:
     flood_rate: float = 0.0
 
 
-def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: tuple[Any, Any] | None = None,
-             parametric: dict[str, Any] | None = None, steps: int | None = None, seed: int | None = None,
-             period: float | None = None, backend: str | None = None, key: bytes | None = None,
-             port_base: int | None = None, faults: Faults | None = None,
-             on_start: Any = None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class LoopSettings:
+    """How the real loop runs, besides its scenario and its links.
+
+    Parameters
+    ----------
+    period : float, optional
+        Wall-clock seconds per step (default the scenario's ``T``; the model keeps ``T``).
+    backend : str, optional
+        QP backend of a constrained scenario.
+    key : bytes, optional
+        HMAC-SHA256 key: every datagram is signed and checked.
+    port_base : int, optional
+        Bind the nodes to ``port_base .. port_base + 4`` instead of free ports.
+    faults : Faults
+        Faults to inject (none by default).
+    on_start : callable, optional
+        Called with the nodes' ports and the start time once every node is up.
+    """
+
+    period: float | None = None
+    backend: str | None = None
+    key: bytes | None = None
+    port_base: int | None = None
+    faults: Faults = field(default_factory=Faults)
+    on_start: Callable[[dict[str, int], int], None] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """What the orchestrator decided before any node started."""
+
+    scenario: Scenario
+    out: Path
+    mode: str
+    steps: int
+    seed: int
+    period: float
+    key: bytes | None
+    faults: Faults
+    plans: dict[str, np.ndarray]
+    link_traces: dict[str, np.ndarray]
+
+
+def run_loop(scenario: Scenario, out: Path, *, delays: ArrayLike | None = None,
+             link_delays: tuple[ArrayLike, ArrayLike] | None = None, parametric: dict[str, Any] | None = None,
+             steps: int | None = None, seed: int | None = None,
+             settings: LoopSettings | None = None) -> dict[str, Any]:
     """Run the real loop and write its outputs into ``out``; returns the summary.
 
     Parameters
@@ -93,18 +138,18 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
         the scenario's) draws the scenario's chains and then its disturbance, as
         :func:`~cpsmc.simulate.simulate` with ``rng=seed`` does; the plant node adds
         the disturbance.
-    period : float, optional
-        Wall-clock seconds per step (default the scenario's ``T``; the model keeps ``T``).
-    backend : str, optional
-        QP backend of a constrained scenario.
-    key : bytes, optional
-        HMAC-SHA256 key: every datagram is signed and checked.
-    port_base : int, optional
-        Bind the nodes to ``port_base .. port_base + 4`` instead of free ports.
-    faults : Faults, optional
-    on_start : callable, optional
-        Called with the nodes' ports and the start time once every node is up.
+    settings : LoopSettings, optional
+        Period, backend, key, ports, faults and the start callback (:class:`LoopSettings`).
+
+    Returns
+    -------
+    dict
+        The content of ``summary.json``.
     """
+    settings = LoopSettings() if settings is None else settings
+    if not isinstance(settings, LoopSettings):
+        raise ProblemError(f"settings must be a LoopSettings; got {type(settings).__name__}")
+    backend, key, port_base, faults = settings.backend, settings.key, settings.port_base, settings.faults
     modes = sum(x is not None for x in (delays, link_delays, parametric))
     if modes > 1:
         raise ProblemError("give one of delays, link_delays and parametric")
@@ -114,14 +159,15 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
                                parameter="backend")
         scenario = scenario.with_backend(backend)
         scenario.check_solver()
-    period = scenario.plant.T if period is None else positive_float(period, "period")
+    period = scenario.plant.T if settings.period is None else positive_float(settings.period, "period")
     if key is not None and (not isinstance(key, bytes) or len(key) < 16):
         raise ProblemError("key must hold at least 16 bytes (a file of random bytes: head -c 32 /dev/urandom > key)")
     if port_base is not None:
         port_base = positive_int(port_base, "port_base", minimum=1024)
         if port_base + len(NODES) > 65535:
             raise ProblemError(f"port_base = {port_base}: the five nodes need ports up to {port_base + 4} <= 65535")
-    faults = faults or Faults()
+    if not isinstance(faults, Faults):
+        raise ProblemError(f"faults must be a Faults; got {type(faults).__name__}")
     plans: dict[str, Any] = {}
     link_traces: dict[str, np.ndarray] = {}
     seed = scenario.seed if seed is None else positive_int(seed, "seed", minimum=0)
@@ -193,8 +239,8 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
             process.stdin.write(json.dumps({"peers": ports, "t0": t0}) + "\n")
             process.stdin.close()
         threads = _inject(faults, processes, ports, t0, period, steps, key)
-        if on_start is not None:
-            on_start(ports, t0)
+        if settings.on_start is not None:
+            settings.on_start(ports, t0)
         end = time.monotonic() + (t0 - time.monotonic_ns()) / 1e9 + (steps + 3) * period + 15.0
         for name, process in processes.items():
             try:
@@ -223,8 +269,8 @@ def run_loop(scenario: Scenario, out: Path, *, delays: Any = None, link_delays: 
         if text:
             errors[name] = text
     shutil.rmtree(work, ignore_errors=True)
-    summary = _write(scenario, out, results, stopped, errors, plans, link_traces, mode, period, steps, seed, key,
-                     faults, complete=not received_signal)
+    plan = _Plan(scenario, out, mode, steps, seed, period, key, faults, plans, link_traces)
+    summary = _write(plan, results, stopped, errors, complete=not received_signal)
     if received_signal:
         raise LoopInterrupted(out, received_signal[0])
     return summary
@@ -320,9 +366,10 @@ def _stats(values_ns: np.ndarray) -> dict[str, float]:
             "max_us": float(values_ns.max()) / 1e3}
 
 
-def _write(scenario: Scenario, out: Path, results: dict[str, Any], stopped: dict[str, int], errors: dict[str, str],
-           plans: dict[str, Any], link_traces: dict[str, np.ndarray], mode: str, period: float, steps: int,
-           seed: int | None, key: bytes | None, faults: Faults, complete: bool) -> dict[str, Any]:
+def _write(plan: _Plan, results: dict[str, Any], stopped: dict[str, int], errors: dict[str, str],
+           complete: bool) -> dict[str, Any]:
+    scenario, out, mode, steps, seed = plan.scenario, plan.out, plan.mode, plan.steps, plan.seed
+    period, key, faults, link_traces = plan.period, plan.key, plan.faults, plan.link_traces
     controller = scenario.controller()
     model = controller.law.prediction
     n, m = model.plant.n_states, model.m
