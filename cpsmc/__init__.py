@@ -6,9 +6,10 @@ Networked Control Systems With Time Delay and Packet Dropout", IEEE Access 7 (20
 chattering-free vector reaching law (12)-(15), the closed-form PSMC law (23) that sends
 a whole predicted input sequence, and the logic-ZOH compensator (24)-(27).
 
-The names below are the public API; heavy optional packages (matplotlib,
-python-control, the QP solvers, CasADi) are imported only by the functions that need
-them. The subpackages are layered (docs/architecture.md): :mod:`cpsmc.model` and
+The names below are the public API. matplotlib (figures), pyarrow (campaign and
+packet tables) and tqdm (progress bars) are required but imported only by the
+functions that need them, as are the optional packages (python-control, the QP
+solvers, CasADi, Dask), so ``import cpsmc`` stays fast. The subpackages are layered (docs/architecture.md): :mod:`cpsmc.model` and
 :mod:`cpsmc.network` at the bottom, then :mod:`cpsmc.qp`, :mod:`cpsmc.control`,
 :mod:`cpsmc.codegen`, :mod:`cpsmc.sim`, :mod:`cpsmc.io`, :mod:`cpsmc.net` and
 :mod:`cpsmc.analysis`, :mod:`cpsmc.studies` and :mod:`cpsmc.cli` at the top.

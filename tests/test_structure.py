@@ -103,3 +103,17 @@ def test_the_layer_table_is_a_strict_order():
     for layer, allowed in LAYERS.items():
         for other in allowed:
             assert layer not in LAYERS[other], f"{layer} and {other} may import each other"
+
+
+def test_import_cpsmc_loads_no_optional_or_heavy_package():
+    import subprocess
+    import sys
+
+    code = ("import sys, cpsmc; print(sorted({m.split('.')[0] for m in sys.modules} & "
+            "{'matplotlib', 'pyarrow', 'tqdm', 'osqp', 'daqp', 'qpsolvers', 'casadi', 'control', 'distributed'}))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert loaded.stdout.strip() == "[]"
+
+
+def test_the_package_ships_its_type_marker():
+    assert (PACKAGE / "py.typed").exists()

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 
 from ..errors import ProblemError
 from ..model.law import PSMCLaw
-from ..model.reaching import ReachingLaw, make_reaching_law
+from ..model.reaching import ReachingLaw, ReachingLawName, make_reaching_law
 from ..qp.constrained import ConstrainedLaw, SolverConfig
 from ..qp.problem import InputConstraints
 from .compensator import COMPENSATIONS, Compensation
@@ -31,7 +31,7 @@ __all__ = ["Controller", "paper_controllers", "Compensation", "COMPENSATIONS", "
 
 
 #: The paper's three controllers: name -> (reaching law, compensation).
-PAPER_CONTROLLERS: dict[str, tuple[str, Compensation]] = {
+PAPER_CONTROLLERS: dict[str, tuple[ReachingLawName, Compensation]] = {
     "PSMC": ("chattering-free", "psmc"),
     "#1": ("chattering-free", "hold"),
     "#2": ("classic", "psmc"),
@@ -86,8 +86,19 @@ class Controller:
         """Control horizon."""
         return self.law.prediction.M
 
-    def with_law(self, reaching: str) -> Controller:
-        """The same controller with another reaching law (same q, eps, T)."""
+    def with_law(self, reaching: ReachingLawName) -> Controller:
+        """The same controller with another built-in reaching law (same q, eps, T).
+
+        Parameters
+        ----------
+        reaching : {"chattering-free", "classic"}
+            The law's name.
+
+        Returns
+        -------
+        Controller
+            A copy with that law.
+        """
         old = self.law.reaching
         law = replace(self.law, reaching=make_reaching_law(reaching, old.q, old.eps, old.T))
         return replace(self, law=law)

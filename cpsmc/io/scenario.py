@@ -33,12 +33,13 @@ from typing import Any
 import numpy as np
 
 from .._validation import as_vector, positive_float, positive_int, read_text
+from ..control.compensator import Compensation
 from ..control.controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller
 from ..errors import ProblemError, ScenarioError
 from ..model.law import PSMCLaw
 from ..model.plant import Disturbance, Plant
 from ..model.prediction import PredictionModel
-from ..model.reaching import REACHING_LAWS, make_reaching_law
+from ..model.reaching import REACHING_LAWS, ReachingLawName, make_reaching_law
 from ..model.sliding import SlidingSurface, design_surface
 from ..network.channel import COMPOSITIONS, DelayChain, DelayTrace, Network
 from ..qp.constrained import SolverConfig, check_strict_convexity
@@ -104,10 +105,10 @@ class Scenario:
     plant: Plant
     x0: np.ndarray
     surface: SlidingSurface
-    law: str
+    law: ReachingLawName
     q: float
     eps: float
-    kind: str
+    kind: Compensation
     N: int
     M: int
     Q: Any
@@ -133,7 +134,7 @@ class Scenario:
                           Q=self.Q, R=self.R, H=self.H)
         object.__setattr__(self, "_law", law)
 
-    def controller(self, kind: str | None = None, law: str | None = None, *,
+    def controller(self, kind: Compensation | None = None, law: ReachingLawName | None = None, *,
                    name: str | None = None) -> Controller:
         """The scenario's controller, optionally with another compensation or law."""
         kind = self.kind if kind is None else kind

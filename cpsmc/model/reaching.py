@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -26,6 +26,7 @@ __all__ = [
     "ClassicReachingLaw",
     "ChatteringFreeReachingLaw",
     "ReachingRecursion",
+    "ReachingLawName",
     "make_reaching_law",
     "reaching_step_bound",
     "REACHING_LAWS",
@@ -346,14 +347,32 @@ class ChatteringFreeReachingLaw(ReachingLaw):
         return ReachingRecursion(self.decay, self.eps * self.T, self.eta, -(self.eps * self.T / self.eta))
 
 
+#: The names of the built-in reaching laws (scenario files, ``make_reaching_law``).
+ReachingLawName = Literal["chattering-free", "classic"]
+
 REACHING_LAWS: dict[str, type[ReachingLaw]] = {
     ChatteringFreeReachingLaw.name: ChatteringFreeReachingLaw,
     ClassicReachingLaw.name: ClassicReachingLaw,
 }
 
 
-def make_reaching_law(name: str, q: float, eps: float, T: float) -> ReachingLaw:
-    """Return the reaching law called ``name`` ("chattering-free" or "classic")."""
+def make_reaching_law(name: ReachingLawName, q: float, eps: float, T: float) -> ReachingLaw:
+    """Return the built-in reaching law called ``name``.
+
+    Parameters
+    ----------
+    name : {"chattering-free", "classic"}
+        The law: (12)-(14) or (11).
+    q, eps : float
+        Exponential rate and switching gain.
+    T : float
+        Sampling time in seconds.
+
+    Returns
+    -------
+    ReachingLaw
+        The law, validated.
+    """
     try:
         cls = REACHING_LAWS[name]
     except KeyError:

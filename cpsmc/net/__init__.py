@@ -10,7 +10,7 @@ controller, compensator and plant update as :func:`~cpsmc.sim.simulate`).
 from ..network.parametric import GilbertElliott, ParametricLink
 from .links import plan_from_link, plans_from_lumped
 from .loop import NODES, Faults, LoopError, LoopInterrupted, LoopSettings, run_loop
-from .packet import REASONS, Packet, decode, encode
+from .packet import REASONS, Link, Packet, Reason, decode, encode
 
-__all__ = ["run_loop", "LoopSettings", "Faults", "LoopError", "LoopInterrupted", "NODES", "Packet", "encode", "decode", "REASONS",
+__all__ = ["run_loop", "LoopSettings", "Faults", "LoopError", "LoopInterrupted", "NODES", "Packet", "Link", "Reason", "encode", "decode", "REASONS",
            "ParametricLink", "GilbertElliott", "plan_from_link", "plans_from_lumped"]

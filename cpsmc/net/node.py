@@ -31,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from .packet import Packet, decode, encode
+from .packet import Link, Packet, Reason, decode, encode
 
 PHASES = {"plant": 0.0, "sc": 0.05, "controller": 0.25, "ca": 0.45, "actuator": 0.7}
 #: Fraction of the period a node's step may take before it counts as a deadline miss.
 BUDGETS = {"plant": 0.25, "controller": 0.2, "actuator": 0.3}
-LINK_OF = {"sc": 0, "ca": 1}
+LINK_OF = {"sc": Link.STATE, "ca": Link.SEQUENCE}
 #: Names of the links in packets.parquet: sensor -> controller, controller -> actuator,
 #: actuator -> plant (a direct wire, no relay).
 LINK_NAMES = ("sc", "ca", "input")
@@ -116,7 +116,7 @@ class Node:
     def scheduled(self, k: int, phase: float) -> int:
         return self.t0 + int(round((k + phase) * self.period_ns))
 
-    def send(self, peer: str, link: int, seq: int, stamp: int, payload: np.ndarray) -> int:
+    def send(self, peer: str, link: Link, seq: int, stamp: int, payload: np.ndarray) -> int:
         sent = time.monotonic_ns()
         try:
             self.sock.sendto(encode(link, seq, stamp, sent, payload, self.key), ("127.0.0.1", self.peers[peer]))
@@ -124,7 +124,7 @@ class Node:
             self.rejected["send_failed"] += 1
         return sent
 
-    def receive(self, link: int, size: int | None) -> list[Packet]:
+    def receive(self, link: Link, size: int | None) -> list[Packet]:
         """Every valid datagram waiting, of ``link`` and ``size`` values; the others are
         counted by reason and dropped."""
         self._drain()
@@ -136,23 +136,25 @@ class Node:
         self._pending.clear()
         return out
 
-    def check(self, packet: Packet | str, link: int, size: int | None) -> Packet | None:
-        reason = packet if isinstance(packet, str) else None
-        if not isinstance(packet, str):
-            if packet.link != link:
-                reason = "wrong_link"
-            elif size is not None and packet.payload.size != size:
-                reason = "wrong_size"
-            elif (packet.link, packet.seq) in self.seen:
-                reason = "duplicate"
-        if reason is not None:
-            self.reject(reason, packet if isinstance(packet, Packet) else None)
+    def check(self, packet: Packet | Reason, link: Link, size: int | None) -> Packet | None:
+        if isinstance(packet, Reason):
+            self.reject(packet, None)
             return None
-        assert isinstance(packet, Packet)
+        reason = None
+        if packet.link != link:
+            reason = Reason.WRONG_LINK
+        elif size is not None and packet.payload.size != size:
+            reason = Reason.WRONG_SIZE
+        elif (packet.link, packet.seq) in self.seen:
+            reason = Reason.DUPLICATE
+        if reason is not None:
+            self.reject(reason, packet)
+            return None
         self.seen.add((packet.link, packet.seq))
         return packet
 
-    def reject(self, reason: str, packet: Packet | None) -> None:
+    def reject(self, reason: Reason | str, packet: Packet | None) -> None:
+        reason = reason.value if isinstance(reason, Reason) else reason
         self.rejected[reason] += 1
         if len(self.rows) < 100_000:  # a flood must not fill the memory
             self.rows.append({"node": self.role, "link": None if packet is None else LINK_NAMES[packet.link],
@@ -211,7 +213,7 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
             # run stays replayable), and hold the last one if it never comes (no actuator)
             grace = node.scheduled(k, PHASES["plant"] + INPUT_GRACE)
             while k - 1 not in inputs and node.alive():
-                for packet in node.receive(2, m):
+                for packet in node.receive(Link.INPUT, m):
                     inputs[packet.seq] = packet.payload
                 if k - 1 in inputs or time.monotonic_ns() >= grace:
                     break
@@ -230,7 +232,7 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
                 node.done_step()
                 break
         if k < node.steps:
-            node.send("sc", 0, k, k, np.concatenate([x, u_before]))
+            node.send("sc", Link.STATE, k, k, np.concatenate([x, u_before]))
         node.done_step()
     return {"x": xs, "u": us, "input_late": late, "input_missing": missing, "n": n, "m": m}
 
@@ -254,7 +256,7 @@ def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
     for j in range(node.steps):
         if not node.timed(j, PHASES["controller"]):
             break
-        arrived = early + node.receive(0, n + m)
+        arrived = early + node.receive(Link.STATE, n + m)
         early = [p for p in arrived if j < p.stamp < node.steps]
         for packet in sorted((p for p in arrived if p.stamp <= j or p.stamp >= node.steps), key=lambda p: p.stamp):
             if packet.stamp in held or packet.stamp < 0 or packet.stamp >= node.steps:
@@ -282,7 +284,7 @@ def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
                 cached = (newest, sequence)
                 computed += 1
             if cached[1] is not None:
-                node.send("ca", 1, j, cached[0], np.asarray(cached[1]).reshape(-1))
+                node.send("ca", Link.SEQUENCE, j, cached[0], np.asarray(cached[1]).reshape(-1))
                 sent += 1
         node.done_step()
     return {"computed": computed, "sent": sent, "stale_states": stale, "newest_by_step": newest_by_step, "M": M}
@@ -302,7 +304,7 @@ def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
     for k in range(node.steps):
         if not node.timed(k, PHASES["actuator"]):
             break
-        arrived = early + node.receive(1, M * m)
+        arrived = early + node.receive(Link.SEQUENCE, M * m)
         early = [p for p in arrived if p.stamp > k]
         for packet in sorted((p for p in arrived if p.stamp <= k), key=lambda p: p.seq):
             if packet.seq > newest_seq:
@@ -311,7 +313,7 @@ def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
                 stale += 1  # the logic ZOH keeps the newest stamp
         planned, selection = compensator.output(k)
         u = actuator.saturate(planned) if actuator is not None else planned
-        node.send("plant", 2, k, k, np.asarray(u, dtype=float))
+        node.send("plant", Link.INPUT, k, k, np.asarray(u, dtype=float))
         applied.append(k - compensator.stamp if compensator.stamp >= 0 else -1)
         lumped.append(k - newest_seq_stamp if newest_seq_stamp >= 0 else -1)
         ca.append(k - newest_seq if newest_seq >= 0 else -1)

@@ -30,28 +30,54 @@ import hashlib
 import hmac
 import struct
 from dataclasses import dataclass, field
+from enum import Enum, IntEnum
 
 import numpy as np
 
-__all__ = ["Packet", "encode", "decode", "REASONS", "LINKS", "HEADER", "TAG_BYTES", "VERSION"]
+__all__ = ["Packet", "Link", "Reason", "encode", "decode", "REASONS", "LINKS", "HEADER", "TAG_BYTES", "VERSION"]
 
 MAGIC = b"CPSM"
 VERSION = 1
 HEADER = struct.Struct("<4sBBBBIiqHH")
 TAG_BYTES = 16
-LINKS = ("state", "sequence", "input")
 SIGNED = 0x01
 
-#: Why a datagram was rejected.
-REASONS = ("truncated", "bad_magic", "bad_version", "bad_link", "bad_length", "unsigned", "bad_tag", "not_finite",
-           "wrong_link", "wrong_size", "duplicate", "stale")
+
+class Link(IntEnum):
+    """The link byte of a datagram: what it carries."""
+
+    STATE = 0     #: sensor -> controller: ``[x(k); u(k-1)]``
+    SEQUENCE = 1  #: controller -> actuator: the ``M x m`` sequence
+    INPUT = 2     #: actuator -> plant: ``u(k)``
+
+
+class Reason(str, Enum):
+    """Why a datagram was rejected (the value is what counts and logs record)."""
+
+    TRUNCATED = "truncated"
+    BAD_MAGIC = "bad_magic"
+    BAD_VERSION = "bad_version"
+    BAD_LINK = "bad_link"
+    BAD_LENGTH = "bad_length"
+    UNSIGNED = "unsigned"
+    BAD_TAG = "bad_tag"
+    NOT_FINITE = "not_finite"
+    WRONG_LINK = "wrong_link"
+    WRONG_SIZE = "wrong_size"
+    DUPLICATE = "duplicate"
+    STALE = "stale"
+
+
+LINKS = tuple(link.name.lower() for link in Link)
+#: Every reason's value, in order.
+REASONS = tuple(reason.value for reason in Reason)
 
 
 @dataclass(frozen=True)
 class Packet:
     """One decoded datagram."""
 
-    link: int
+    link: Link
     seq: int
     stamp: int
     sent_ns: int
@@ -60,7 +86,28 @@ class Packet:
 
 
 def encode(link: int, seq: int, stamp: int, sent_ns: int, payload: np.ndarray, key: bytes | None = None) -> bytes:
-    """The datagram of one packet, signed when a key is given."""
+    """The datagram of one packet, signed when a key is given.
+
+    Parameters
+    ----------
+    link : Link or int
+        What it carries (a forger may pass any byte).
+    seq : int
+        Sequence number (the sender's step).
+    stamp : int
+        The sample time of the payload.
+    sent_ns : int
+        Send time, ``CLOCK_MONOTONIC`` nanoseconds.
+    payload : numpy.ndarray
+        The values.
+    key : bytes, optional
+        HMAC-SHA256 key.
+
+    Returns
+    -------
+    bytes
+        The datagram.
+    """
     values = np.ascontiguousarray(payload, dtype="<f8")
     header = HEADER.pack(MAGIC, VERSION, link, SIGNED if key else 0, 0, seq & 0xFFFFFFFF, stamp, sent_ns,
                          values.size, 0)
@@ -70,32 +117,44 @@ def encode(link: int, seq: int, stamp: int, sent_ns: int, payload: np.ndarray, k
     return body
 
 
-def decode(data: bytes, key: bytes | None = None) -> Packet | str:
-    """The packet in ``data``, or the reason it is rejected (one of :data:`REASONS`).
+def decode(data: bytes, key: bytes | None = None) -> Packet | Reason:
+    """The packet in ``data``, or the reason it is rejected.
 
     With a key, an unsigned datagram or a wrong tag is rejected; without one, a signed
     datagram is accepted and its tag ignored.
+
+    Parameters
+    ----------
+    data : bytes
+        A datagram as received.
+    key : bytes, optional
+        HMAC-SHA256 key.
+
+    Returns
+    -------
+    Packet or Reason
+        Never raises on bad bytes.
     """
     if len(data) < HEADER.size:
-        return "truncated"
+        return Reason.TRUNCATED
     magic, version, link, flags, _, seq, stamp, sent_ns, count, _ = HEADER.unpack_from(data)
     if magic != MAGIC:
-        return "bad_magic"
+        return Reason.BAD_MAGIC
     if version != VERSION:
-        return "bad_version"
-    if link >= len(LINKS):
-        return "bad_link"
+        return Reason.BAD_VERSION
+    if link >= len(Link):
+        return Reason.BAD_LINK
     signed = bool(flags & SIGNED)
     end = HEADER.size + 8 * count
     if len(data) != end + (TAG_BYTES if signed else 0):
-        return "bad_length"
+        return Reason.BAD_LENGTH
     if key:
         if not signed:
-            return "unsigned"
+            return Reason.UNSIGNED
         expected = hmac.new(key, data[:end], hashlib.sha256).digest()[:TAG_BYTES]
         if not hmac.compare_digest(expected, data[end:]):
-            return "bad_tag"
+            return Reason.BAD_TAG
     payload = np.frombuffer(data, dtype="<f8", count=count, offset=HEADER.size).astype(float)
     if not np.all(np.isfinite(payload)):
-        return "not_finite"
-    return Packet(int(link), int(seq), int(stamp), int(sent_ns), payload, bytes(data))
+        return Reason.NOT_FINITE
+    return Packet(Link(link), int(seq), int(stamp), int(sent_ns), payload, bytes(data))

@@ -218,13 +218,3 @@ def _set_up_error(plugin: str, options: dict[str, Any], exc: RuntimeError) -> Ex
     if problem is not None:
         return ProblemError(f"options: CasADi's {plugin} rejected {options}: {problem}")
     return BackendNotFound(f"CasADi cannot set up the conic plugin {plugin!r}: {str(exc).splitlines()[-1]}")
-
-
-def _bounded(opti: Any, lower: float, expression: Any, upper: float) -> None:
-    """Add only the finite sides of ``lower <= expression <= upper``."""
-    if np.isfinite(lower) and np.isfinite(upper):
-        opti.subject_to(opti.bounded(lower, expression, upper))
-    elif np.isfinite(lower):
-        opti.subject_to(expression >= lower)
-    elif np.isfinite(upper):
-        opti.subject_to(expression <= upper)
