@@ -11,8 +11,8 @@ from cpsmc.network import lossy_link
 from cpsmc.network.channel import DelayChain
 from cpsmc.sim import LoopOptions
 from cpsmc.studies import STUDIES, study_path
+from cpsmc.studies.campaign import CampaignError, load_spec, load_table, parse_spec, run_campaign
 from cpsmc.studies.campaign.report import aggregate, wilson_interval
-from cpsmc.studies.campaign.spec import CampaignError, load_spec, load_table, parse_spec, run_campaign
 
 SMALL = {
     "campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],

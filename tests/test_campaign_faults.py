@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from cpsmc.errors import CPSMCWarning
-from cpsmc.studies.campaign.spec import CampaignError, _Progress, load_table, parse_spec, run_campaign
+from cpsmc.studies.campaign import CampaignError, load_table, parse_spec, run_campaign
+from cpsmc.studies.campaign.executors import Progress
 
 SPEC = {
     "campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],
@@ -178,12 +179,12 @@ def test_two_campaigns_never_write_one_folder(tmp_path):
 def test_progress_rate_counts_only_this_session(monkeypatch):
     import io
 
-    import cpsmc.studies.campaign.spec as campaign
+    import cpsmc.studies.campaign.executors as campaign
 
     clock = iter([100.0, 102.0])
     monkeypatch.setattr(campaign.time, "perf_counter", lambda: next(clock))
     stream = io.StringIO()
-    progress = _Progress(total=10, done=9, stream=stream)  # 9 chunks found on disk
+    progress = Progress(total=10, done=9, stream=stream)  # 9 chunks found on disk
     progress.step()  # one computed now, in 2 s
     assert "10/10 chunks, 0.50 chunks/s" in stream.getvalue()
 

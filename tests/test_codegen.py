@@ -291,7 +291,7 @@ def test_cpsmc_codegen_writes_the_code_and_names_what_it_refuses(tmp_path, capsy
 
 
 def test_a_campaign_on_the_compiled_engine(tmp_path):
-    from cpsmc.studies.campaign.spec import CampaignError, load_table, parse_spec, run_campaign
+    from cpsmc.studies.campaign import CampaignError, load_table, parse_spec, run_campaign
 
     spec = {"campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],
                          "steps": 60},

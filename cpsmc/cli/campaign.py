@@ -60,7 +60,7 @@ def run_study(args: argparse.Namespace) -> int:
 
 def _run(spec: Any, args: argparse.Namespace, command: str) -> int:
     """Run a campaign for ``campaign`` and ``study``; an interrupt keeps what is done."""
-    from ..studies.campaign.spec import CampaignInterrupted, run_campaign
+    from ..studies.campaign.runner import CampaignInterrupted, run_campaign
 
     if args.workers > 1 and args.dask:
         raise CPSMCError("--workers and --dask exclude each other: give one")

@@ -1,4 +1,4 @@
-"""Monte Carlo campaigns: many delay realizations per sweep point, on one machine or Dask.
+"""Campaign specs: what a Monte Carlo campaign runs, parsed and checked before any work.
 
 A campaign spec (TOML, ``docs/campaigns.md``) names a base scenario, the controllers and
 backends to compare, the runs per point, a master seed, and sweep axes over scenario keys
@@ -9,15 +9,9 @@ Every run has its own seed, an integer drawn from ``SeedSequence(master)`` (one 
 per point, one grandchild per run; the same for every controller and backend, so they
 meet the same delay realizations). The seed is recorded in each row, and the point's
 scenario is written to ``points/``, so any run replays exactly with ``cpsmc simulate
-POINT.toml --seed SEED``.
-
-Work is split into chunks of runs; each chunk is a pure function of the spec and its
-index, so serial, multi-process and Dask executions give bit-identical tables. Workers
-return their rows and this process writes each finished chunk at once as one Parquet
-file (:mod:`cpsmc.campaign_data`): an interrupted campaign loses at most the chunks in
-progress, and ``--resume`` computes only the missing ones, after checking that the spec
-is the one the dataset was made with (its fingerprint) and that every chunk on disk is
-whole.
+POINT.toml --seed SEED``. Work is split into chunks of runs, each a pure function of
+the spec and its index (:mod:`.chunks`); :mod:`.runner` runs them through
+:mod:`.executors` and stores them with :mod:`.data`.
 """
 
 from __future__ import annotations
@@ -27,53 +21,34 @@ import itertools
 import json
 import math
 import os
-import signal
 import sys
-import threading
-import time
-import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..._files import atomic_write_text
 from ..._validation import read_text
 from ..._version import __version__
 from ...codegen.build import compiler
 from ...codegen.c_loop import UNSUPPORTED_FEEDBACK
-from ...control.controller import Controller
-from ...errors import BackendNotFound, CPSMCError, CPSMCWarning
-from ...io.output import SOLVER_PACKAGES, versions, write_json
-from ...io.plotting import check_format
-from ...io.scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario, to_toml
+from ...errors import CPSMCError
+from ...io.scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario
 from ...network.constructors import lossy_link, scale_dropouts
 from ...qp.backends import parse_backend
-from ...qp.constraints import BoundViolation, ConstraintSet, bound_violations
-from ...sim.batch import ENGINES, simulate_batch
-from ...sim.records import Events, LoopOptions, SolverSummary
+from ...sim.batch import ENGINES
 from .data import (
-    METRIC_COLUMNS,
     CampaignError,
-    check_chunk,
-    chunk_path,
     digest,
-    fingerprint_changes,
-    load_table,
-    write_chunk,
 )
-from .report import write_report
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["CampaignSpec", "CampaignError", "CampaignInterrupted", "load_spec", "parse_spec", "run_campaign",
-           "load_table", "lossy_link", "DERIVED_AXES", "METRIC_COLUMNS"]
+__all__ = ["CampaignSpec", "load_spec", "parse_spec", "apply_axis", "DERIVED_AXES", "SPEC_KEYS",
+           "CONTROLLER_NAMES"]
 
 #: Axes that are not scenario keys (see :func:`apply_axis`).
 DERIVED_AXES = ("mismatch", "disturbance", "dropout_scale", "u_limit", "du_limit",
@@ -82,24 +57,6 @@ SPEC_KEYS = {"campaign": {"name", "scenario", "runs", "seed", "chunk", "controll
                           "engine"},
              "sweep": {"mode", "axes", "points"}, "link": {"tau_max", "rho_max", "p_arrive"}}
 CONTROLLER_NAMES = ("PSMC", "#1", "#2")
-
-
-class CampaignInterrupted(KeyboardInterrupt):
-    """A campaign stopped by SIGINT (Ctrl-C) or SIGTERM; every finished chunk is on disk.
-
-    Attributes
-    ----------
-    out : pathlib.Path
-        The campaign folder.
-    done, total : int
-        Chunks on disk and chunks in the campaign.
-    signal_number : int
-        The signal that stopped it (the exit status is ``128 + signal_number``).
-    """
-
-    def __init__(self, out: Path, done: int, total: int, signal_number: int) -> None:
-        super().__init__(f"campaign interrupted with {done} of {total} chunks done in {out}")
-        self.out, self.done, self.total, self.signal_number = out, done, total, signal_number
 
 
 def apply_axis(data: dict[str, Any], name: str, value: Any, link_defaults: dict[str, Any]) -> None:
@@ -224,7 +181,7 @@ class CampaignSpec:
         of the base scenario's content (the spec's name and file path do not count)."""
         return {"cpsmc": __version__, "numpy": np.__version__, "runs": self.runs, "seed": self.seed,
                 "chunk": self.chunk, "controllers": list(self.controllers), "backends": list(self.backends),
-                "axes": list(self.axes), "points": [list(map(_cell, p)) for p in self.points],
+                "axes": list(self.axes), "points": [list(map(cell, p)) for p in self.points],
                 "link": dict(self.link), "base_scenario": digest(self.base),
                 **({"engine": self.engine} if self.engine != "numpy" else {})}
 
@@ -415,390 +372,9 @@ def _uniform_types(points: tuple[tuple[Any, ...], ...], count: int) -> tuple[tup
 
 # ---- running ----------------------------------------------------------------------------
 
-def _controller(scenario: Scenario, name: str, backend: str) -> Controller:
-    if scenario.constraints is not None:
-        scenario = scenario.with_backend(backend)
-    return scenario.paper_controllers()[name]
 
-
-def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str, index: int) -> dict[str, np.ndarray]:
-    """The rows of one chunk: a pure function of the spec and the chunk's coordinates."""
-    scenario = spec.scenario(point)
-    keys = spec.chunk_keys((point, controller_name, backend, index))
-    seeds = keys["seed"]
-    metrics: list[Any] = []
-    events: list[Events] = []
-    solver: list[SolverSummary | None] = []
-    violations: list[dict[str, BoundViolation]] = []
-    if backend == "closed-form":
-        # the closed form ignores the limits when planning: the batched engine, with the
-        # actuator saturating at the scenario's limits, gives the same runs
-        controller = scenario.paper_controllers()[controller_name]
-        if controller.constraints is not None:
-            controller = replace(controller, constraints=None, solver=None)
-        batch = simulate_batch(controller, scenario.x0, seeds=[int(s) for s in seeds], network=scenario.network, steps=scenario.steps, engine=spec.engine, options=LoopOptions(plant=scenario.true_plant, disturbance=scenario.disturbance, actuator=scenario.constraints, u_prev0=scenario.u_prev0, x_tolerance=scenario.x_tolerance))
-        metrics = batch.metrics
-        events = [batch.events.run(r) for r in range(batch.runs)]
-        solver = [None] * batch.runs
-        violations = [bound_violations(batch.x[r], scenario.constraints) for r in range(batch.runs)]
-    else:
-        controller = _controller(scenario, controller_name, backend)
-        for seed in seeds:
-            result = scenario.simulate(controller, rng=int(seed))
-            metrics.append(result.metrics)
-            events.append(result.events)
-            solver.append(result.solver)
-            violations.append(result.violations)
-    table: dict[str, Any] = dict(keys)
-    for i, name in enumerate(spec.axes):
-        value = spec.points[point][i]
-        table[f"axis:{name}"] = np.array([_cell(value)] * len(seeds))
-    for name in METRIC_COLUMNS:
-        table[name] = np.array([getattr(m, name) for m in metrics], dtype=float)
-    table["converged"] = np.isfinite(table["settling_time"])
-    for key in ("hold_last", "diverged_at", "actuator_clipped", "rate_violations"):
-        table[key] = np.array([getattr(e, key) or 0 for e in events], dtype=np.int64)
-    table["fallbacks"] = np.array([s.fallbacks if s else 0 for s in solver], dtype=np.int64)
-    table["fast_path"] = np.array([s.fast_path if s else 0 for s in solver], dtype=np.int64)
-    table["solve_time_median"] = np.array([s.solve_time_median if s else 0.0 for s in solver], dtype=float)
-    if isinstance(scenario.constraints, ConstraintSet) and scenario.constraints.bounds:
-        # realized violations of the state and output bounds: the largest count and amount
-        table["violation_steps"] = np.array([max((v.steps for v in r.values()), default=0) for r in violations],
-                                            dtype=np.int64)
-        table["violation_max"] = np.array([max((v.max for v in r.values()), default=0.0) for r in violations],
-                                          dtype=float)
-    return table
-
-
-def _cell(value: Any) -> Any:
+def cell(value: Any) -> Any:
+    """A sweep value as a table cell (lists and tables as JSON)."""
     return json.dumps(value) if isinstance(value, (list, dict)) else value
 
-
-def _job(args: tuple[CampaignSpec, tuple[int, str, str, int]]) -> tuple[tuple[int, str, str, int], dict[str, np.ndarray]]:
-    """One chunk in a worker: its rows go back to the process that writes the dataset,
-    so no worker needs the output folder (nor the same working directory)."""
-    spec, key = args
-    return key, run_chunk(spec, *key)
-
-
-#: The spec of this pool worker, sent once when the worker starts (see :func:`_pool`).
-_WORKER_SPEC: CampaignSpec | None = None
-
-
-def _worker_init(parent: int, spec: CampaignSpec) -> None:
-    """In a pool worker: keep the spec, leave Ctrl-C to the parent, and exit when the
-    parent is gone (a SIGKILLed parent cannot stop its workers itself)."""
-    global _WORKER_SPEC
-    _WORKER_SPEC = spec
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.2)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="cpsmc-parent-watch", daemon=True).start()
-
-
-def _worker_job(key: tuple[int, str, str, int]) -> tuple[tuple[int, str, str, int], dict[str, np.ndarray]]:
-    if _WORKER_SPEC is None:  # pragma: no cover - only if the initializer did not run
-        raise CampaignError("a campaign worker has no spec")
-    return key, run_chunk(_WORKER_SPEC, *key)
-
-
-class _Progress:
-    """A tqdm bar on a terminal, plain periodic lines otherwise. The rate counts only the
-    chunks computed in this session (not those found on disk when resuming)."""
-
-    def __init__(self, total: int, done: int, stream: Any = None) -> None:
-        self.total, self.done, self.initial = total, done, done
-        self.stream = stream or sys.stderr
-        self.start = time.perf_counter()
-        self.last = 0.0
-        self.bar = None
-        if getattr(self.stream, "isatty", lambda: False)():
-            from tqdm import tqdm
-
-            # tqdm's rate is (n - initial) / elapsed: the chunks found on disk do not count
-            self.bar = tqdm(total=total, initial=done, unit="chunk", file=self.stream)
-
-    def step(self) -> None:
-        self.done += 1
-        if self.bar is not None:
-            self.bar.update(1)
-            return
-        now = time.perf_counter()
-        if now - self.last > 5.0 or self.done == self.total:
-            self.last = now
-            rate = (self.done - self.initial) / max(now - self.start, 1e-9)
-            eta = (self.total - self.done) / rate if rate > 0 else math.inf
-            print(f"campaign: {self.done}/{self.total} chunks, {rate:.2f} chunks/s, eta {eta:.0f} s",
-                  file=self.stream, flush=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-@contextmanager
-def _locked(out: Path) -> Iterator[None]:
-    """Hold ``out/.lock`` so that two campaigns never write into one folder."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - no flock on Windows: no lock
-        yield
-        return
-    handle = open(out / ".lock", "a+")  # noqa: SIM115 - held for the whole run
-    try:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise CampaignError(f"another cpsmc campaign is writing into {out}; wait for it to finish, "
-                                "or choose another out", parameter="out") from None
-        yield
-    finally:
-        handle.close()
-
-
-@contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into KeyboardInterrupt (main thread only), so both stop the campaign
-    the same way: finished chunks kept, workers stopped."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        raise _Stop(signum)
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-class _Stop(KeyboardInterrupt):
-    def __init__(self, signum: int = signal.SIGINT) -> None:
-        super().__init__(signum)
-        self.signum = signum
-
-
-def _dask_client(address: str | Any) -> tuple[Any, bool]:
-    """A Dask client (and whether this function made it), connected before anything is
-    written; an unreachable or malformed address is a CampaignError."""
-    try:
-        from distributed import Client
-    except ImportError as exc:
-        raise BackendNotFound('dask.distributed is not installed: pip install "cpsmc[dask]"') from exc
-    if isinstance(address, Client):
-        return address, False
-    if not isinstance(address, str) or "://" not in address and ":" not in address:
-        raise CampaignError(f"dask {address!r} is not a scheduler address; give one such as "
-                            "tcp://127.0.0.1:8786 (printed by `dask scheduler`)", parameter="dask")
-    _probe_tcp(address)
-    try:
-        return Client(address, timeout=10), True
-    except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        raise CampaignError(f"dask {address}: cannot connect to a Dask scheduler there "
-                            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); start one "
-                            "with `dask scheduler` and give the address it prints", parameter="dask") from None
-
-
-def _probe_tcp(address: str) -> None:
-    """Fail at once on a TCP address where nothing listens (Dask itself retries for its
-    whole timeout before it gives up)."""
-    import socket
-
-    rest = address[len("tcp://"):] if address.startswith("tcp://") else address
-    if "://" in rest:
-        return  # another transport (tls, ws, inproc): Dask checks it
-    host, _, port = rest.rpartition(":")
-    host = host.strip("[]") or "127.0.0.1"
-    if not port.isdigit():
-        raise CampaignError(f"dask {address}: the port {port!r} is not a number; give e.g. tcp://127.0.0.1:8786",
-                            parameter="dask")
-    try:
-        socket.create_connection((host, int(port)), timeout=5).close()
-    except OSError as exc:
-        raise CampaignError(f"dask {address}: no Dask scheduler answers there ({exc.strerror or exc}); start "
-                            "one with `dask scheduler` and give the address it prints", parameter="dask") from None
-
-
-def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str, str, int]]:
-    """Check the folder against the spec, repair it, and return the chunks to compute.
-    Nothing is written before every check has passed."""
-    results = out / "results"
-    existing = sorted(results.glob("*.parquet")) if results.exists() else []
-    if existing and not resume:
-        raise CampaignError(f"{out} already holds {len(existing)} chunk files; pass resume=True to finish it, "
-                            "or choose another out", parameter="resume")
-    fingerprint = spec.fingerprint()
-    if existing:
-        try:
-            recorded = json.loads((out / "campaign.json").read_text(encoding="utf-8")).get("fingerprint")
-        except (OSError, ValueError, AttributeError):
-            recorded = None
-        if not isinstance(recorded, dict):
-            raise CampaignError(f"resume: {out}/campaign.json is missing or holds no fingerprint, so the "
-                                "chunks on disk cannot be matched to this spec; run it into another out",
-                                parameter="resume")
-        changes = fingerprint_changes(recorded, fingerprint)
-        if changes:
-            raise CampaignError(f"resume: {out} was made with another spec: {'; '.join(changes)}. "
-                                "Nothing was written; resume with the spec it was made with, or choose "
-                                "another out", parameter="resume")
-    for stray in results.glob("*.tmp") if results.exists() else []:
-        stray.unlink()  # a chunk cut mid-write by a kill: never renamed, never counted
-    every = spec.chunks()
-    wanted = {chunk_path(out, key): key for key in every}
-    for path in existing:
-        key = wanted.get(path)
-        problem = "is not a chunk of this spec" if key is None else check_chunk(path, spec.chunk_keys(key))
-        if problem is not None:
-            warnings.warn(f"{path.name} {problem}: removed{'' if key is None else ', recomputing it'}",
-                          CPSMCWarning, stacklevel=3)
-            path.unlink()
-    return [key for key in every if not chunk_path(out, key).exists()]
-
-
-def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: int = 1,
-                 dask: str | Any | None = None, resume: bool = False, report: bool = True,
-                 stop_after: int | None = None, fmt: str = "png") -> Path:
-    """Run every chunk of a campaign and write the dataset into ``out``.
-
-    Parameters
-    ----------
-    spec : CampaignSpec
-    out : path-like
-        ``campaign.json`` (spec, versions, fingerprint), ``points/point_NNN.toml`` and
-        ``results/*.parquet`` (one file per finished chunk).
-    workers : int
-        Processes (1: in this process). They stop when this process stops, however it
-        stops.
-    dask : str or distributed.Client, optional
-        A Dask scheduler address (or a client) to run the chunks on instead; connected
-        before anything is written.
-    resume : bool
-        Keep the chunks already written and compute only the missing ones; without it
-        an existing dataset is an error (nothing is overwritten by accident). The spec
-        must have the fingerprint recorded in the dataset; a chunk file that is cut,
-        empty or foreign is removed and recomputed (with a :class:`CPSMCWarning`).
-    report : bool
-        Write the report (:func:`cpsmc.campaign_report.write_report`) at the end.
-    stop_after : int, optional
-        Stop after this many chunks (to test interruption and resume).
-    fmt : {"png", "pdf", "svg"}
-        Format of the report's figures.
-
-    Returns
-    -------
-    pathlib.Path
-        ``out``, made absolute.
-
-    Raises
-    ------
-    CampaignError
-        Before anything is written: an existing dataset without ``resume``, a spec that
-        differs from the dataset's, a folder another campaign is writing into, an
-        unreachable Dask scheduler.
-    CampaignInterrupted
-        On SIGINT or SIGTERM: in-flight chunks are dropped, finished ones are on disk.
-    """
-    check_format(fmt)
-    out = Path(out).resolve()
-    if out.exists() and not out.is_dir():
-        raise CampaignError(f"out {out} is an existing file; give a folder", parameter="out")
-    client, own_client = _dask_client(dask) if dask is not None else (None, False)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with _locked(out):
-            todo = _prepare(spec, out, resume)
-            write_json(out / "campaign.json", {"spec": spec.raw, "source": Path(spec.source).name,
-                                               "axes": list(spec.axes),
-                                               "points": [list(map(_cell, p)) for p in spec.points],
-                                               "fingerprint": spec.fingerprint(),
-                                               "versions": versions(SOLVER_PACKAGES)})
-            (out / "points").mkdir(exist_ok=True)
-            for point in range(len(spec.points)):
-                atomic_write_text(out / "points" / f"point_{point:03d}.toml", to_toml(spec.resolved[point]))
-            total = len(spec.chunks())
-            progress = _Progress(total, total - len(todo))
-            if stop_after is not None:
-                todo = todo[:stop_after]
-            try:
-                with _sigterm_as_interrupt():
-                    for key, table in _execute(spec, todo, workers, client):
-                        write_chunk(chunk_path(out, key), table)
-                        progress.step()
-            except KeyboardInterrupt as exc:
-                done = sum(chunk_path(out, key).exists() for key in spec.chunks())
-                signum = exc.signum if isinstance(exc, _Stop) else signal.SIGINT
-                raise CampaignInterrupted(out, done, total, int(signum)) from None
-            finally:
-                progress.close()
-    finally:
-        if own_client and client is not None:
-            client.close()
-    if report and stop_after is None:
-        write_report(out, fmt)
-    return out
-
-
-def _execute(spec: CampaignSpec, todo: list[tuple[int, str, str, int]], workers: int,
-             client: Any) -> Iterator[tuple[tuple[int, str, str, int], dict[str, np.ndarray]]]:
-    """Compute the chunks, yielding each as it finishes (in any order)."""
-    jobs = [(spec, key) for key in todo]
-    if not jobs:
-        return
-    if client is not None:
-        from distributed import as_completed
-
-        futures = client.map(_job, jobs, pure=False)
-        try:
-            for future in as_completed(futures):
-                yield future.result()
-        finally:
-            client.cancel(futures)
-    elif workers > 1:
-        yield from _pool(jobs, workers)
-    else:
-        for job in jobs:
-            yield _job(job)
-
-
-def _pool(jobs: list[Any], workers: int) -> Iterator[Any]:
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    spec = jobs[0][0]
-    # the spec goes to each worker once; a job is its 4-tuple key, so the queue to the
-    # workers never fills a pipe that a stopped worker no longer reads (which would hang
-    # this process at exit)
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_worker_init,
-                               initargs=(os.getpid(), spec))
-    try:
-        pending = {pool.submit(_worker_job, key) for _, key in jobs}
-        while pending:
-            # short waits keep this process responsive to Ctrl-C and SIGTERM
-            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            for future in finished:
-                yield future.result()
-    except BaseException:
-        _stop_pool(pool)
-        raise
-    pool.shutdown(wait=True)
-
-
-def _stop_pool(pool: Any) -> None:
-    """Cancel what is queued and end the workers now (not after their current chunk)."""
-    pool.shutdown(wait=False, cancel_futures=True)
-    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
-    if terminate is not None:
-        terminate()
-        return
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
-        if process.is_alive():
-            process.terminate()
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
-        process.join(timeout=5)
 
