@@ -39,7 +39,19 @@ __all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze", "lay
 
 @dataclass(frozen=True, eq=False)
 class LoopModel:
-    """The linearized loop: its modes ``(tau_ca, tau_sc, a)``, the system, the state size."""
+    """The linearized loop: its modes ``(tau_ca, tau_sc, a)``, the system, the state size.
+
+    Parameters
+    ----------
+    system : MarkovJumpSystem
+        The jump system on ``xi(k) = [x(k); ..; x(k - D)]``.
+    modes : tuple of tuple of int
+        The reachable modes, ``(tau_ca, tau_sc, a, ..)``.
+    n_states : int
+        ``n``, the plant's state size.
+    history : int
+        ``D``, the largest applied delay of a reachable mode.
+    """
 
     system: MarkovJumpSystem
     modes: tuple[tuple[int, ...], ...]
@@ -74,6 +86,15 @@ class LoopModel:
 
 def linearized_loop(controller: Controller, network: Network, plant: Plant | None = None) -> LoopModel:
     """The MJLS of the loop of ``controller`` over ``network`` (see the module docstring).
+
+    Parameters
+    ----------
+    controller : Controller
+        The closed-form controller and its compensation.
+    network : Network
+        The two Markov links.
+    plant : Plant, optional
+        The simulated plant (the controller's model by default).
 
     Raises
     ------
@@ -218,7 +239,23 @@ class MeanSquareAnalysis:
 def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int,
             plant: Plant | None = None, disturbance: Disturbance | None = None) -> MeanSquareAnalysis:
     """Exact second moments and the mean-square stability test of the linearized loop,
-    and with a Gaussian or uniform ``disturbance`` its stationary second moment."""
+    and with a Gaussian or uniform ``disturbance`` its stationary second moment.
+
+    Parameters
+    ----------
+    controller : Controller
+        The closed-form controller (no constraints) and its compensation.
+    network : Network
+        The two Markov links.
+    x0 : array_like
+        ``(n,)`` initial state.
+    steps : int
+        Number of steps of the transient, ``>= 1``.
+    plant : Plant, optional
+        The simulated plant (the controller's model by default).
+    disturbance : Disturbance, optional
+        An additive white disturbance: the stationary second moment is then computed too.
+    """
     if disturbance is not None and controller.law.uses_error_feedback:
         raise ProblemError("with a disturbance, error feedback acts through E(k), which depends on which state "
                            "packets arrived; set H = 0 to analyze the disturbed loop")
@@ -259,7 +296,17 @@ def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int
 
 def layer_scale(law: Any, x0: np.ndarray, depth: float) -> float:
     """The factor that puts ``x0`` at ``||C x0||_inf = depth eta``, inside the boundary
-    layer where the real loop and the linearized one agree to about ``depth``."""
+    layer where the real loop and the linearized one agree to about ``depth``.
+
+    Parameters
+    ----------
+    law : PSMCLaw
+        The law whose band ``eta`` and surface ``C`` are used.
+    x0 : numpy.ndarray
+        ``(n,)`` the start to scale.
+    depth : float
+        The fraction of ``eta`` at which the scaled start lies.
+    """
     s0 = float(np.max(np.abs(law.prediction.C @ x0)))
     return depth * law.reaching.eta / s0 if s0 > 0 else 1.0
 

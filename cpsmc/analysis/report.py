@@ -26,6 +26,23 @@ def write_analysis(scenario: Scenario, out: Path, kind: str | None = None, steps
     The Monte Carlo runs start from ``x0`` scaled so that ``||C x0||_inf = 1e-3 eta``,
     deep inside the boundary layer, where the real loop and the linearized one agree to
     about ``|s| / eta``; the figure shows both, rescaled back to ``x0``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with a ``[channel]`` table.
+    out : pathlib.Path
+        The output folder.
+    kind : {"psmc", "hold"}, optional
+        The compensation (the scenario's by default).
+    steps : int, optional
+        Steps of the transient (the scenario's by default).
+    runs : int
+        Monte Carlo runs for the figure.
+    seed : int
+        Seed of the Monte Carlo runs.
+    fmt : {"png", "pdf", "svg"}
+        Format of the figure.
     """
     check_format(fmt)
     if scenario.network is None:

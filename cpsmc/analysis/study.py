@@ -41,7 +41,15 @@ CONTROLLERS = {"PSMC": "psmc", "#1": "hold"}
 
 
 def mismatched_plant(plant: Plant, mismatch: float) -> Plant:
-    """The simulated plant of the robustness study: ``A (1 + m)``, ``B (1 - m)``."""
+    """The simulated plant of the robustness study: ``A (1 + m)``, ``B (1 - m)``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The nominal plant.
+    mismatch : float
+        ``m``: ``A (1 + m)``, ``B (1 - m)``.
+    """
     return Plant(plant.A * (1.0 + mismatch), plant.B * (1.0 - mismatch), plant.T)
 
 
@@ -78,6 +86,17 @@ def stability_map(scenario: Scenario, mismatches: Sequence[float], dropouts: Seq
 
     Rows: ``controller, mismatch, dropout, spectral_radius, reachable_spectral_radius,
     modes``; ``write`` (optional) receives each row as it is computed.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The plant, surface, law, ``x0`` and links.
+    mismatches : sequence of float
+        The mismatch values ``m``.
+    dropouts : sequence of float
+        The dropout probabilities of both links.
+    write : callable, optional
+        Called with each row as it is computed (so that a long map is written as it goes).
     """
     law = _law(scenario)
     rows = []
@@ -156,7 +175,29 @@ def write_stability_study(scenario: Scenario, out: Path, mismatches: Sequence[fl
                                                                  (9, 6), (9, 3), (6, 6), (6, 3))) -> dict[str, Any]:
     """Run the study and write ``stability.csv``, ``monte_carlo.csv``,
     ``horizons.csv``, ``summary.json`` and the figures ``boundary.{fmt}`` and
-    ``reaching_phase.{fmt}`` into ``out``."""
+    ``reaching_phase.{fmt}`` into ``out``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The plant, surface, law, ``x0`` and links.
+    out : pathlib.Path
+        The output folder.
+    mismatches : sequence of float
+        The mismatch values ``m``.
+    dropouts : sequence of float
+        The dropout probabilities of both links.
+    runs : int
+        Monte Carlo runs per point.
+    steps : int
+        Steps of each run.
+    seed : int
+        Master seed of the Monte Carlo runs.
+    fmt : {"png", "pdf", "svg"}
+        Format of the figures.
+    horizons : sequence of (int, int)
+        The ``(N, M)`` pairs of the invariance sweep.
+    """
     check_format(fmt)
     runs = positive_int(runs, "runs", minimum=2)
     steps = positive_int(steps, "steps")

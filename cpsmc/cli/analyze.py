@@ -14,7 +14,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     analysis = sub.add_parser("analyze", help="exact mean-square analysis of a scenario's linearized loop",
                               description="The loop linearized at the origin as a Markov jump linear system over "
                               "the two links: exact E|x(k)|^2, the spectral radius of the second-moment operator "
@@ -30,6 +36,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..analysis.report import write_analysis
     from ..io.scenario import load_scenario
 

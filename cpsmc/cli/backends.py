@@ -9,7 +9,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     bk = sub.add_parser("backends", help="list the QP backends, whether they are installed and usable",
                         description="List every QP backend cpsmc knows. Each is probed on its own: it solves "
                         "a small constrained PSMC problem, whose exact answer cpsmc computes by enumerating "
@@ -19,6 +25,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..qp.backends import tolerance
     from ..qp.probe import installed_backends
 

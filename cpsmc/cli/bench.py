@@ -14,7 +14,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     bench = sub.add_parser("bench", help="benchmarks")
     bench_sub = bench.add_subparsers(dest="what", required=True)
     solvers = bench_sub.add_parser("solvers", help="closed-loop QP benchmark of every backend, the loop, and peers")
@@ -28,6 +34,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..studies.bench import run_solver_benchmark
 
     backends = [name.strip() for name in args.backends.split(",")] if args.backends else None

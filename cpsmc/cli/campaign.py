@@ -15,7 +15,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     from ..studies.specs import STUDIES
 
     camp = sub.add_parser("campaign", help="run a Monte Carlo campaign spec, or `campaign report DIR`")
@@ -34,6 +40,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..studies.campaign.report import write_report
     from ..studies.campaign.spec import load_spec
 
@@ -52,6 +70,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_study(args: argparse.Namespace) -> int:
+    """Run ``cpsmc study NAME``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..studies.campaign.spec import load_spec
     from ..studies.specs import study_path
 

@@ -14,7 +14,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     codegen = sub.add_parser("codegen", help="generate C99 of the scenario's PSMC loop",
                              description="Writes PREFIX.h, PREFIX.c and a README into DIR: the sequence of law (23), "
                              "the closed loop on a delay trace, the actuator's logic ZOH and compensator, and a batch "
@@ -28,6 +34,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..codegen.c_loop import generate
     from ..io.scenario import load_scenario
 

@@ -11,7 +11,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace",
                          description="Maximum-likelihood estimate of one link's transition matrix (paper (5)) "
                          "from its observed equivalent delays; prints a [channel.ca]-style table.")
@@ -25,6 +31,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..network.channel import fit_delay_chain
 
     trace = read_delays(args.trace, option="trace")

@@ -17,7 +17,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     loop = sub.add_parser("loop", help="run the loop for real: processes over UDP on loopback, with channel relays",
                           description="Plant+sensor, controller and actuator as separate processes exchanging UDP "
                           "datagrams on 127.0.0.1 through one relay per link, in real time. Writes trajectory.npz "
@@ -40,6 +46,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..io.scenario import load_scenario, tomllib
     from ..net import LoopInterrupted, LoopSettings, run_loop
 

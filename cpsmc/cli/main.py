@@ -97,7 +97,13 @@ def command_line_message(exc: CPSMCError) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``cpsmc`` console script."""
+    """Entry point of the ``cpsmc`` console script.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments (``sys.argv[1:]`` by default).
+    """
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     args = build_parser().parse_args(argv)
     for name in ("steps", "seed", "seeds", "workers", "runs"):

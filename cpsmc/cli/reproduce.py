@@ -15,7 +15,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     rep = sub.add_parser("reproduce", help="reproduce the paper's Sec. IV study (Figs. 3-10)")
     rep.add_argument("--out", default="cpsmc-reproduce", help="output folder (default: %(default)s)")
     rep.add_argument("--seed", type=int, help="seed of the delay realization (default: the scenario's)")
@@ -31,6 +37,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..io.scenario import load_scenario, paper_scenario_path
     from ..studies.reproduce import reproduce, reproduce_constrained
 

@@ -15,7 +15,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     sim = sub.add_parser("simulate", help="simulate one scenario file",
                          description="Simulate one scenario: writes trajectory.npz, trajectory.csv and, last, "
                          "summary.json (its presence means the run is complete).")
@@ -33,6 +39,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..io.output import SOLVER_PACKAGES, versions, write_trajectory
     from ..io.scenario import load_scenario, resolve_seed
     from ..network.channel import DelayTrace

@@ -14,7 +14,13 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: Any) -> None:
-    """Add the command to the subparsers ``sub`` of ``cpsmc``."""
+    """Add the command to the subparsers of ``cpsmc``.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+    """
     stability = sub.add_parser("stability-map", help="mean-square stability boundary over mismatch and dropout",
                                description="The spectral radius of the linearized loop (H = 0) of PSMC and #1 over "
                                "model mismatch (A (1 + m), B (1 - m)) and dropout probability on both links "
@@ -31,6 +37,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ..analysis.study import write_stability_study
     from ..io.scenario import load_scenario
 

@@ -36,7 +36,17 @@ UNSUPPORTED_FEEDBACK = ("[controller] H: the generated code has no error feedbac
 
 @dataclass(frozen=True)
 class GeneratedCode:
-    """The header and the source, with the prefix they use."""
+    """The header and the source, with the prefix they use.
+
+    Parameters
+    ----------
+    prefix : str
+        The prefix of every C name.
+    header : str
+        The text of ``{prefix}.h``.
+    source : str
+        The text of ``{prefix}.c``.
+    """
 
     prefix: str
     header: str

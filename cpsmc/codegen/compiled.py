@@ -23,7 +23,17 @@ _TRACE_ERRORS = {1: "a delay is negative", 2: "a delay d(k) exceeds k (no sequen
 
 
 class CompiledLoop:
-    """The compiled batch entry point of one generated loop."""
+    """The compiled batch entry point of one generated loop.
+
+    Parameters
+    ----------
+    library : ctypes.CDLL
+        The loaded shared library.
+    code : GeneratedCode
+        The code it was built from.
+    n, m : int
+        States and inputs.
+    """
 
     def __init__(self, library: ctypes.CDLL, code: GeneratedCode, n: int, m: int) -> None:
         self._library = library

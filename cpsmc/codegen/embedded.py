@@ -170,7 +170,17 @@ int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iteration
 def write_embedded(controller: Controller, out: Path, prefix: str = "psmc") -> list[Path]:
     """Write the embedded constrained step into ``out``: ``{prefix}.h/.c`` (the
     reference and the closed form), ``{prefix}_qp.h/.c`` (the glue) and OSQP's
-    generated solver under ``osqp/``, with a README and a Makefile-free build line."""
+    generated solver under ``osqp/``, with a README and a Makefile-free build line.
+
+    Parameters
+    ----------
+    controller : Controller
+        A controller with ``constraints``.
+    out : pathlib.Path
+        The output folder.
+    prefix : str
+        The prefix of every C name.
+    """
     planner = _planner(controller)
     qp = planner.qp
     import osqp
@@ -196,7 +206,15 @@ def write_embedded(controller: Controller, out: Path, prefix: str = "psmc") -> l
 
 def build_inputs(folder: Path, prefix: str = "psmc") -> tuple[list[str], list[str]]:
     """The C files and ``-I`` flags of what :func:`write_embedded` wrote into ``folder``
-    (link them with your program's own files, and ``-lm``)."""
+    (link them with your program's own files, and ``-lm``).
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        Where :func:`write_embedded` wrote.
+    prefix : str
+        The prefix it used.
+    """
     sources = [str(p) for p in sorted((folder / "osqp" / "src").glob("*.c"))]
     sources += [str(folder / "osqp" / f"{prefix}qp_workspace.c"), str(folder / f"{prefix}.c"),
                 str(folder / f"{prefix}_qp.c")]
@@ -207,7 +225,19 @@ def build_inputs(folder: Path, prefix: str = "psmc") -> tuple[list[str], list[st
 
 @dataclass(frozen=True, eq=False)
 class EmbeddedQP:
-    """The compiled embedded step, loaded through ctypes."""
+    """The compiled embedded step, loaded through ctypes.
+
+    Parameters
+    ----------
+    library : ctypes.CDLL
+        The loaded shared library (a private copy: its own static workspace).
+    prefix : str
+        The prefix of its C names.
+    n, m : int
+        States and inputs.
+    M : int
+        Control horizon.
+    """
 
     library: Any
     prefix: str
@@ -233,7 +263,15 @@ class EmbeddedQP:
 
 def build_embedded(controller: Controller, prefix: str = "psmc") -> EmbeddedQP:
     """Generate, compile (cached by the QP data, the settings and the OSQP version) and
-    load the embedded step of ``controller``. Each build is a fresh solver workspace."""
+    load the embedded step of ``controller``. Each build is a fresh solver workspace.
+
+    Parameters
+    ----------
+    controller : Controller
+        A controller with ``constraints`` (the QP to generate).
+    prefix : str
+        The prefix of every C name.
+    """
     planner = _planner(controller)
     qp = planner.qp
     data = b"".join(np.ascontiguousarray(part, dtype=float).tobytes()

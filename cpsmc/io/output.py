@@ -26,7 +26,13 @@ SOLVER_PACKAGES = ("osqp", "daqp", "qpsolvers", "casadi", "quadprog", "proxsuite
 
 
 def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
-    """Versions of Python, cpsmc and the packages results depend on (plus ``extra``)."""
+    """Versions of Python, cpsmc and the packages results depend on (plus ``extra``).
+
+    Parameters
+    ----------
+    extra : tuple of str
+        Further packages to record.
+    """
     out = {"python": platform.python_version()}
     for package in ("cpsmc", "numpy", "scipy", "matplotlib", *extra):
         try:
@@ -37,7 +43,13 @@ def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
 
 
 def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
-    """The arrays of ``trajectory.npz``; shapes as in :class:`SimulationResult`."""
+    """The arrays of ``trajectory.npz``; shapes as in :class:`SimulationResult`.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        One run.
+    """
     arrays = {"t": result.t, "x": result.x, "u": result.u, "s": result.s,
               "delay_lumped": result.delay_lumped, "delay_applied": result.delay_applied}
     if result.delay_ca is not None and result.delay_sc is not None:
@@ -53,7 +65,17 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
 
 def write_trajectory(result: SimulationResult, directory: Path, stem: str = "trajectory") -> list[Path]:
     """Write ``{stem}.npz`` and ``{stem}.csv`` (one row per sample ``k = 0..steps``;
-    the last row has no input or delay)."""
+    the last row has no input or delay).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        One run.
+    directory : pathlib.Path
+        The folder.
+    stem : str
+        The files' name without suffix.
+    """
     directory.mkdir(parents=True, exist_ok=True)
     npz = directory / f"{stem}.npz"
     buffer = io.BytesIO()
@@ -97,7 +119,15 @@ def _jsonable(value: Any) -> Any:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> Path:
-    """Write ``data`` as indented JSON (NaN and inf become null)."""
+    """Write ``data`` as indented JSON (NaN and inf become null).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file.
+    data : dict
+        JSON-able data (numpy values and typed records with ``as_dict()`` are converted).
+    """
     return atomic_write_text(path, json.dumps(_jsonable(data), indent=2) + "\n")
 
 
@@ -111,7 +141,19 @@ def _format(value: Any) -> str:
 
 def write_table(directory: Path, stem: str, header: Sequence[str],
                 rows: Sequence[Sequence[Any]]) -> list[Path]:
-    """Write ``{stem}.csv`` (full precision) and ``{stem}.md`` (4 significant digits)."""
+    """Write ``{stem}.csv`` (full precision) and ``{stem}.md`` (4 significant digits).
+
+    Parameters
+    ----------
+    directory : pathlib.Path
+        The folder.
+    stem : str
+        The files' name without suffix.
+    header : sequence of str
+        Column names.
+    rows : sequence of sequence
+        The rows.
+    """
     directory.mkdir(parents=True, exist_ok=True)
     csv_path = directory / f"{stem}.csv"
     with io.StringIO(newline="") as handle:

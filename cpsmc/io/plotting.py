@@ -26,7 +26,13 @@ FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
 
 
 def check_format(value: str) -> str:
-    """``value`` if it is one of :data:`FORMATS`, else a ProblemError naming the option."""
+    """``value`` if it is one of :data:`FORMATS`, else a ProblemError naming the option.
+
+    Parameters
+    ----------
+    value : str
+        A figure format.
+    """
     if value not in FORMATS:
         raise ProblemError(f"format {value!r} is not one of {', '.join(FORMATS)}", parameter="format")
     return value
@@ -35,7 +41,15 @@ def check_format(value: str) -> str:
 def signal_figures(n_states: int, n_inputs: int) -> list[tuple[int, str, int, str]]:
     """``(figure number, signal, component, y label)`` of each signal figure: the states,
     then the inputs, then the sliding variables, numbered from 4 as in the paper (for its
-    3-state, 2-input example these are its Figs. 4-10)."""
+    3-state, 2-input example these are its Figs. 4-10).
+
+    Parameters
+    ----------
+    n_states : int
+        ``n``.
+    n_inputs : int
+        ``m``.
+    """
     rows = [("x", i) for i in range(n_states)] + [("u", i) for i in range(n_inputs)]
     rows += [("s", i) for i in range(n_inputs)]
     return [(4 + j, signal, i, f"${signal}_{{{i + 1}}}(k)$") for j, (signal, i) in enumerate(rows)]
@@ -61,7 +75,17 @@ def _pyplot() -> Any:
 
 def plot_delays(result: SimulationResult, network: Network | None, path: Path) -> Path:
     """Fig. 3: ``tau_sc(k)``, ``tau_ca(k)`` and the lumped ``tau(k)``, as time series
-    and as empirical distributions (against the chains' stationary distributions)."""
+    and as empirical distributions (against the chains' stationary distributions).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run with its delays.
+    network : Network or None
+        The links (their distributions are drawn beside the traces).
+    path : pathlib.Path
+        The figure file.
+    """
     plt = _pyplot()
     t = result.t[:-1]
     rows: list[tuple[str, Any, Any]] = []
@@ -90,7 +114,15 @@ def plot_delays(result: SimulationResult, network: Network | None, path: Path) -
 
 
 def save_figure(fig: Any, path: Path) -> Path:
-    """Save in the format of the path's suffix, atomically (a temporary name, renamed)."""
+    """Save in the format of the path's suffix, atomically (a temporary name, renamed).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (closed afterwards).
+    path : pathlib.Path
+        The file.
+    """
     import io
 
     from .._files import atomic_write_bytes
@@ -111,6 +143,21 @@ def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path
     The zoom is scaled to the compensated controllers; a controller whose tail is far
     larger (#1 when it does not settle) is named in the zoom as off scale rather than
     flattening it.
+
+    Parameters
+    ----------
+    results : mapping of str to SimulationResult
+        The runs, by controller.
+    figure : int
+        The paper's figure number (4-10).
+    path : pathlib.Path
+        The figure file.
+    title : str, optional
+        Figure title.
+    signal : {"x", "u", "s"}, optional
+        With ``component``: any signal instead of the paper's figure.
+    component : int, optional
+        Which component of ``signal``.
     """
     plt = _pyplot()
     if signal is None or component is None:
@@ -167,7 +214,17 @@ def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path
 
 def plot_run(result: SimulationResult, path: Path, title: str = "") -> Path:
     """One run at a glance (``cpsmc simulate --plot``): states, applied inputs, sliding
-    variables and the delays (lumped, and applied after the logic ZOH)."""
+    variables and the delays (lumped, and applied after the logic ZOH).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        One run.
+    path : pathlib.Path
+        The figure file.
+    title : str
+        Figure title.
+    """
     plt = _pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     t = result.t
@@ -213,6 +270,23 @@ def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: st
 
     ``results[controller][mode]``; ``limits`` draws the input limits on input plots,
     ``bound`` a state bound.
+
+    Parameters
+    ----------
+    results : mapping of str to mapping of str to SimulationResult
+        Controller -> planning mode -> run.
+    signal : {"x", "u", "s"}
+        What to draw.
+    component : int
+        Which component.
+    path : pathlib.Path
+        The figure file.
+    limits : (float, float), optional
+        Input limits drawn dotted.
+    title : str
+        Figure title.
+    bound : float, optional
+        A state bound drawn dotted.
     """
     plt = _pyplot()
     names = list(results)
@@ -246,7 +320,27 @@ def plot_components(results: Mapping[str, SimulationResult], signal: str, path: 
                     unit: str = "") -> Path:
     """One panel per component of ``signal`` (``"x"`` or ``"u"``), the runs overlaid;
     ``offset`` is added (deviations -> absolute values), ``lower``/``upper`` drawn as
-    dotted bounds (absolute, NaN or inf for none)."""
+    dotted bounds (absolute, NaN or inf for none).
+
+    Parameters
+    ----------
+    results : mapping of str to SimulationResult
+        The runs, by label.
+    signal : {"x", "u"}
+        What to draw.
+    path : pathlib.Path
+        The figure file (its suffix is the format).
+    offset : numpy.ndarray, optional
+        Added to every component (deviation variables to absolute ones).
+    names : list of str, optional
+        Component names.
+    lower, upper : numpy.ndarray, optional
+        Bounds drawn dotted.
+    title : str
+        Figure title.
+    unit : str
+        Appended to each axis label.
+    """
     plt = _pyplot()
     first = next(iter(results.values()))
     count = getattr(first, signal).shape[1]
@@ -275,7 +369,23 @@ def plot_components(results: Mapping[str, SimulationResult], signal: str, path: 
 
 def plot_second_moment(t: np.ndarray, exact: np.ndarray, mean: np.ndarray, half: np.ndarray, path: Path,
                        title: str = "") -> Path:
-    """``E|x(k)|^2``: the exact curve, and a Monte Carlo mean with its 95% band (log axis)."""
+    """``E|x(k)|^2``: the exact curve, and a Monte Carlo mean with its 95% band (log axis).
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        ``(K + 1,)`` time in seconds.
+    exact : numpy.ndarray
+        ``(K + 1,)`` exact ``E|x(k)|^2``.
+    mean : numpy.ndarray
+        ``(K + 1,)`` Monte Carlo mean.
+    half : numpy.ndarray
+        ``(K + 1,)`` half-width of its 95% band.
+    path : pathlib.Path
+        The figure file.
+    title : str
+        Figure title.
+    """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     lower = mean - half

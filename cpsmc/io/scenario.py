@@ -81,7 +81,13 @@ DEFAULT_STEPS = 300
 
 def resolve_seed(seed: int | None) -> int:
     """``seed``, or a fresh one from the OS when None, so that every run records the
-    seed that replays it."""
+    seed that replays it.
+
+    Parameters
+    ----------
+    seed : int or None
+        A seed, or None for a fresh one.
+    """
     if seed is None:
         return int(np.random.default_rng().integers(2**63))
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -90,7 +96,13 @@ def resolve_seed(seed: int | None) -> int:
 
 
 def paper_scenario_path(constrained: bool = False) -> Path:
-    """Path of the shipped scenario of the paper's Sec. IV example."""
+    """Path of the shipped scenario of the paper's Sec. IV example.
+
+    Parameters
+    ----------
+    constrained : bool
+        The variant with the input and rate limits.
+    """
     name = "paper_example_constrained.toml" if constrained else "paper_example.toml"
     return Path(str(resources.files("cpsmc.model.systems").joinpath(name)))
 
@@ -100,6 +112,45 @@ class Scenario:
     """A validated scenario. Build with :func:`load_scenario` or :func:`parse_scenario`.
 
     Change a field with :meth:`with_overrides` (it re-validates), never by mutation.
+
+    Parameters
+    ----------
+    plant : Plant
+        The controller's model.
+    x0 : numpy.ndarray
+        ``(n,)`` initial state.
+    surface : SlidingSurface
+        ``C`` of (10).
+    law : {"chattering-free", "classic"}
+        The reaching law.
+    q, eps : float
+        Its parameters.
+    kind : {"psmc", "hold"}
+        The compensation.
+    N, M : int
+        Prediction and control horizons.
+    Q, R, H : float or array_like
+        Weights of (22) and the error-feedback correction of (20).
+    network : Network or None
+        The two links.
+    steps : int
+        Steps of a run.
+    seed : int or None
+        Seed of a run (None: a fresh one, recorded).
+    x_tolerance : float
+        Threshold of ``||x||_inf`` for the settling time.
+    true_plant : Plant, optional
+        The simulated plant when it differs from the model.
+    disturbance : Disturbance, optional
+        An additive disturbance.
+    constraints : InputConstraints or ConstraintSet, optional
+        The QP's limits and bounds.
+    u_prev0 : numpy.ndarray, optional
+        ``(m,)`` input before ``k = 0``.
+    solver : SolverConfig, optional
+        How the QP is solved.
+    source : str
+        Where it came from (error messages name it).
     """
 
     plant: Plant
@@ -347,6 +398,13 @@ def load_scenario(path: str | Path, *, need_channel: bool = True) -> Scenario:
     ``need_channel=False`` accepts a file without ``[channel]`` (a delay trace will be
     given instead).
 
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The TOML file.
+    need_channel : bool
+        Require a ``[channel]`` table (False when a delay trace is given instead).
+
     Raises
     ------
     ScenarioError
@@ -545,7 +603,13 @@ def _toml_value(value: Any) -> str:
 
 def to_toml(data: dict[str, Any]) -> str:
     """Write scenario data (:meth:`Scenario.to_dict`) as a TOML file :func:`load_scenario`
-    reads back; ``None`` values are left out."""
+    reads back; ``None`` values are left out.
+
+    Parameters
+    ----------
+    data : dict
+        Scenario data.
+    """
     lines: list[str] = []
 
     def table(name: str, body: dict[str, Any]) -> None:

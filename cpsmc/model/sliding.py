@@ -81,6 +81,13 @@ def sliding_dynamics(plant: Plant, C: Any) -> np.ndarray:
 
     Its spectrum is ``m`` zeros (``s`` is sent to 0 in one step) and the ``n - m`` poles
     of the motion on the surface.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+    C : array_like
+        ``(m, n)`` surface matrix.
     """
     C = as_matrix(C, "C", (plant.n_inputs, plant.n_states))
     A, B = plant.A, plant.B

@@ -26,7 +26,15 @@ __all__ = ["plan_from_link", "plans_from_lumped", "measured_link_trace",
 
 
 def plan_from_link(tau: np.ndarray, name: str = "link delays") -> np.ndarray:
-    """``target[j]``: the step at which packet ``j`` is delivered, or -1 (dropped)."""
+    """``target[j]``: the step at which packet ``j`` is delivered, or -1 (dropped).
+
+    Parameters
+    ----------
+    tau : numpy.ndarray
+        A link's equivalent delay per step.
+    name : str
+        Its name in error messages.
+    """
     tau = check_lumped_trace(tau, name)
     target = np.full(tau.size, -1, dtype=np.int64)
     for k, d in enumerate(tau.tolist()):
@@ -41,7 +49,15 @@ def plans_from_lumped(delays: np.ndarray, name: str = "delays") -> tuple[np.ndar
     ``d`` exactly: the states ``k - d(k)`` reach the controller at once and the others
     are dropped (what ``DelayTrace.from_lumped`` assumes the controller received); the
     sequence the controller sends at step ``j`` carries the newest state, ``j`` itself
-    when ``j`` is used, and is delivered at the first step that applies it."""
+    when ``j`` is used, and is delivered at the first step that applies it.
+
+    Parameters
+    ----------
+    delays : numpy.ndarray
+        The lumped applied delay per step.
+    name : str
+        Its name in error messages.
+    """
     d = check_lumped_trace(delays, name)
     stamps = np.arange(d.size) - d
     used = np.zeros(d.size, dtype=bool)
@@ -57,7 +73,17 @@ def plans_from_lumped(delays: np.ndarray, name: str = "delays") -> tuple[np.ndar
 def measured_link_trace(rows: list[dict[str, Any]], link: str, steps: int) -> np.ndarray:
     """A link's equivalent delay as the packets realized it: ``tau(k) = k -`` the newest
     packet the relay delivered by step ``k`` (rows of ``packets.parquet`` as dicts),
-    from the first step at which the receiver holds a packet."""
+    from the first step at which the receiver holds a packet.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The rows of ``packets.parquet``.
+    link : {"sc", "ca"}
+        The relay.
+    steps : int
+        The run's length.
+    """
     arrival = np.full(steps, np.iinfo(np.int64).max)
     for row in rows:
         if row["node"] == link and row["outcome"] == "delivered" and 0 <= row["seq"] < steps:
@@ -79,6 +105,13 @@ def fit_from_packets(trace: np.ndarray, tau_max: int, rho_max: int) -> tuple[Cha
     A real network can do what the chain cannot, e.g. a relay late by a whole period
     shows a delay beyond ``tau_max``: such transitions (and values past the bound) are
     not counted; the fit sums the counts of the segments between them.
+
+    Parameters
+    ----------
+    trace : numpy.ndarray
+        A link's measured equivalent delay per step.
+    tau_max, rho_max : int
+        The chain's bounds.
     """
     mask = allowed_transitions(tau_max, rho_max)
     bound = tau_max + rho_max

@@ -65,7 +65,15 @@ class LoopInterrupted(KeyboardInterrupt):
 @dataclass(frozen=True)
 class Faults:
     """Faults to inject (tests and studies): kill the controller with SIGKILL at a step,
-    and flood every node's port with random datagrams (per second) during the run."""
+    and flood every node's port with random datagrams (per second) during the run.
+
+    Parameters
+    ----------
+    kill_controller_at : int, optional
+        Step at which the controller is killed with SIGKILL.
+    flood_rate : float
+        Random datagrams per second sent to every node during the run.
+    """
 
     kill_controller_at: int | None = None
     flood_rate: float = 0.0

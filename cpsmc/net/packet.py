@@ -75,7 +75,23 @@ REASONS = tuple(reason.value for reason in Reason)
 
 @dataclass(frozen=True)
 class Packet:
-    """One decoded datagram."""
+    """One decoded datagram.
+
+    Parameters
+    ----------
+    link : Link
+        What it carries.
+    seq : int
+        The sender's step.
+    stamp : int
+        The sample time of the payload.
+    sent_ns : int
+        Send time, ``CLOCK_MONOTONIC`` nanoseconds.
+    payload : numpy.ndarray
+        The values.
+    raw : bytes
+        The datagram as received (a relay forwards it unchanged).
+    """
 
     link: Link
     seq: int

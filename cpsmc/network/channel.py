@@ -81,6 +81,11 @@ def allowed_transitions(tau_max: int, rho_max: int) -> np.ndarray:
 def count_free_entries(tau_max: int, rho_max: int) -> tuple[int, int]:
     """Return ``(free, full)``: allowed entries of the matrix against a full matrix.
 
+    Parameters
+    ----------
+    tau_max, rho_max : int
+        The link's bounds.
+
     Examples
     --------
     >>> count_free_entries(5, 0)
@@ -412,6 +417,11 @@ def logic_zoh(lumped: np.ndarray) -> np.ndarray:
     The ZOH keeps the sequence with the newest stamp, so the applied delay grows by at
     most one step per sample, and no sequence older than time 0 exists.
 
+    Parameters
+    ----------
+    lumped : numpy.ndarray
+        ``(steps,)`` lumped delays.
+
     Returns
     -------
     numpy.ndarray
@@ -428,7 +438,15 @@ def logic_zoh(lumped: np.ndarray) -> np.ndarray:
 
 def check_lumped_trace(trace: np.ndarray, name: str = "delays") -> np.ndarray:
     """Return ``trace`` as an int array, or raise :class:`TraceError` at the first
-    sample that is negative, exceeds ``k`` or grows by more than one step."""
+    sample that is negative, exceeds ``k`` or grows by more than one step.
+
+    Parameters
+    ----------
+    trace : array_like
+        Delays per step.
+    name : str
+        Its name in error messages.
+    """
     values = np.asarray(trace)
     if values.ndim != 1 or values.size == 0:
         raise TraceError(f"{name} must be a non-empty 1-D sequence of integers; got shape {values.shape}")

@@ -17,6 +17,13 @@ def lossy_link(tau_max: int, rho_max: int, p_arrive: float) -> list[list[float]]
     (``i + 1``), and from the last state a delayed packet arrives (``tau_max``).
 
     The matrix has the structure of paper (5) for any bounds.
+
+    Parameters
+    ----------
+    tau_max, rho_max : int
+        The link's bounds.
+    p_arrive : float
+        Probability that a fresh packet arrives on time.
     """
     n = tau_max + rho_max + 1
     P = np.zeros((n, n))
@@ -28,7 +35,17 @@ def lossy_link(tau_max: int, rho_max: int, p_arrive: float) -> list[list[float]]
 
 def scale_dropouts(P: list[list[float]], tau_max: int, factor: float) -> list[list[float]]:
     """Multiply the probabilities of entering a dropout state (``i -> i+1 > tau_max``) by
-    ``factor`` (capped at 1) and rescale the rest of each row to keep it stochastic."""
+    ``factor`` (capped at 1) and rescale the rest of each row to keep it stochastic.
+
+    Parameters
+    ----------
+    P : list of list of float
+        A transition matrix of paper (5).
+    tau_max : int
+        Its delay bound (states above it are dropouts).
+    factor : float
+        The factor, ``>= 0``.
+    """
     M = np.array(P, dtype=float)
     for i in range(M.shape[0] - 1):
         if i + 1 > tau_max and M[i, i + 1] > 0:

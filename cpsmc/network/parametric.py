@@ -21,7 +21,17 @@ class GilbertElliott:
     """Two-state burst loss: Good -> Bad with ``p_gb``, Bad -> Good with ``p_bg`` per
     packet; a packet is lost with ``loss_good`` or ``loss_bad`` in each state. With
     ``loss_good = 0`` and ``loss_bad = 1`` a loss run has a geometric length of mean
-    ``1 / p_bg``."""
+    ``1 / p_bg``.
+
+    Parameters
+    ----------
+    p_gb : float
+        Good -> Bad probability per packet.
+    p_bg : float
+        Bad -> Good probability per packet.
+    loss_good, loss_bad : float
+        Loss probability in each state.
+    """
 
     p_gb: float
     p_bg: float
@@ -40,7 +50,17 @@ class GilbertElliott:
 @dataclass(frozen=True)
 class ParametricLink:
     """A link of the parametric model: delay ``delay + U(-jitter, jitter)`` seconds
-    (clipped at 0), and Gilbert-Elliott loss."""
+    (clipped at 0), and Gilbert-Elliott loss.
+
+    Parameters
+    ----------
+    delay : float
+        Mean delay in seconds.
+    jitter : float
+        Half-width of the uniform jitter in seconds.
+    loss : GilbertElliott
+        The burst-loss model.
+    """
 
     delay: float
     jitter: float
@@ -71,7 +91,15 @@ class ParametricLink:
 
 
 class ParametricSampler:
-    """The per-packet draws of a :class:`ParametricLink` (state of the loss chain kept)."""
+    """The per-packet draws of a :class:`ParametricLink` (state of the loss chain kept).
+
+    Parameters
+    ----------
+    link : ParametricLink
+        The model.
+    rng : numpy.random.Generator
+        The generator of the draws.
+    """
 
     def __init__(self, link: ParametricLink, rng: np.random.Generator) -> None:
         self.link, self.rng, self.bad = link, rng, False

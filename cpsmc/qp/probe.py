@@ -27,7 +27,17 @@ __all__ = ["BackendInfo", "installed_backends", "probe_backend", "exact_small_qp
 
 @dataclass(frozen=True)
 class BackendInfo:
-    """One line of ``cpsmc backends``."""
+    """One line of ``cpsmc backends``.
+
+    Parameters
+    ----------
+    name : str
+        The backend's name.
+    usable : bool
+        Whether it solved the probe's problem to its tolerance.
+    detail : str
+        ``ok``, or what went wrong.
+    """
 
     name: str
     usable: bool
@@ -43,6 +53,17 @@ def exact_small_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, lower: np.ndarra
     The optimum of a strictly convex QP is the equality-constrained minimizer of its own
     active set, and it is feasible; every other feasible candidate costs at least as
     much, so the feasible candidate of least cost is the optimum.
+
+    Parameters
+    ----------
+    P : numpy.ndarray
+        Positive definite Hessian.
+    q : numpy.ndarray
+        Linear term.
+    A : numpy.ndarray
+        Constraint matrix.
+    lower, upper : numpy.ndarray
+        Bounds of ``A x``.
     """
     n, rows = P.shape[0], A.shape[0]
     best, best_cost = None, np.inf
@@ -79,6 +100,11 @@ def _test_problem() -> tuple[PSMCLaw, InputConstraints, np.ndarray]:
 def probe_backend(name: str) -> str | None:
     """Solve a small constrained problem with backend ``name``; None if it meets its
     tolerance against the exact answer, else what went wrong.
+
+    Parameters
+    ----------
+    name : str
+        A backend name.
 
     Raises
     ------

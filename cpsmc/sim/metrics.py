@@ -62,6 +62,13 @@ def stays_below_from(values: np.ndarray, limit: float) -> int | None:
     """First index from which ``values <= limit`` holds to the end, or None.
 
     NaN counts as above the limit (a diverged run never settles).
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        A signal.
+    limit : float
+        The threshold.
     """
     inside = values <= limit
     if not inside[-1]:

@@ -280,6 +280,19 @@ def advance(model: Plant, plant: Plant | NonlinearPlant, x: np.ndarray, u: np.nd
     The one arithmetic of every loop that advances a plant (:func:`simulate` and the
     real loop's plant node), in einsum as :mod:`cpsmc.batch`: the same numbers for one
     run or many.
+
+    Parameters
+    ----------
+    model : Plant
+        The controller's model.
+    plant : Plant or NonlinearPlant
+        The simulated plant (``model`` itself when they are the same).
+    x : numpy.ndarray
+        ``(n,)`` state ``x(k)``.
+    u : numpy.ndarray
+        ``(m,)`` applied input ``u(k)``.
+    w : numpy.ndarray, optional
+        ``(n,)`` additive disturbance ``w(k)``.
     """
     predicted = np.einsum("ij,j->i", model.A, x) + np.einsum("ij,j->i", model.B, u)
     if plant is model:

@@ -66,14 +66,38 @@ REFERENCE_BACKENDS = ("qpsolvers:quadprog", "daqp", "casadi:qpoases")
 
 
 def shifted_geometric_mean(times: np.ndarray, shift: float = SGM_SHIFT) -> float:
-    """``exp(mean(log(t + shift))) - shift``."""
+    """``exp(mean(log(t + shift))) - shift``.
+
+    Parameters
+    ----------
+    times : numpy.ndarray
+        Solve times in seconds.
+    shift : float
+        The shift in seconds.
+    """
     times = np.asarray(times, dtype=float)
     return float(np.exp(np.mean(np.log(times + shift))) - shift)
 
 
 @dataclass(frozen=True, eq=False)
 class Family:
-    """A problem family: a law, limits and one delay realization of a closed loop."""
+    """A problem family: a law, limits and one delay realization of a closed loop.
+
+    Parameters
+    ----------
+    name : str
+        The family's name.
+    law : PSMCLaw
+        Its law.
+    constraints : InputConstraints
+        Its limits.
+    x0 : numpy.ndarray
+        The closed loop's start.
+    trace : DelayTrace
+        The delay realization.
+    description : str
+        One line for the report.
+    """
 
     name: str
     law: PSMCLaw
@@ -98,7 +122,15 @@ def _large_plant(seed: int = 7) -> tuple[Plant, np.ndarray]:
 
 
 def families(quick: bool = False, seed: int = 2019) -> list[Family]:
-    """The benchmark's problem families (see ``docs/benchmarks.md``)."""
+    """The benchmark's problem families (see ``docs/benchmarks.md``).
+
+    Parameters
+    ----------
+    quick : bool
+        The small problems only.
+    seed : int
+        Seed of the delay realizations.
+    """
     scenario = load_scenario(paper_scenario_path())
     steps = 30 if quick else None
     network = scenario.network
@@ -303,7 +335,25 @@ def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | N
                          peers: bool = True, report: Callable[[str], None] = print,
                          fmt: str = "png", only: str | None = None) -> dict[str, Any]:
     """Run the whole benchmark and write ``results.json``, ``results.md`` and the plot
-    ``time_vs_variables.{fmt}``; ``only`` keeps the families whose name contains it."""
+    ``time_vs_variables.{fmt}``; ``only`` keeps the families whose name contains it.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The output folder.
+    quick : bool
+        Small problems, warm only (a smoke test).
+    backends : list of str, optional
+        The backends (every usable one by default).
+    peers : bool
+        Also time do-mpc and a CasADi Opti problem rebuilt every step.
+    report : callable
+        Called with each progress line.
+    fmt : {"png", "pdf", "svg"}
+        Format of the plot.
+    only : str, optional
+        Only the families whose name contains this text.
+    """
     check_format(fmt)
     out.mkdir(parents=True, exist_ok=True)
     names = backends or [b.name for b in installed_backends() if b.usable and not b.name.startswith("closed-form")]

@@ -48,6 +48,21 @@ def quadruple_tank_example(out: Path, seed: int = 2019, steps: int = 240, backen
                            fmt: str = "png", report: Callable[[str], None] = log.info) -> dict[str, Any]:
     """Run the quadruple-tank example and write its figures, table and summary into ``out``.
 
+    Parameters
+    ----------
+    out : pathlib.Path
+        The output folder.
+    seed : int
+        Seed of the delay realization.
+    steps : int
+        Steps of each run.
+    backend : str
+        The QP backend.
+    fmt : {"png", "pdf", "svg"}
+        Format of the figures.
+    report : callable
+        Called with each progress line.
+
     Returns
     -------
     dict

@@ -42,7 +42,17 @@ INVARIANCE_EXACT = 1e-9
 
 @dataclass(frozen=True)
 class Verdict:
-    """One claim of the paper, checked on one run."""
+    """One claim of the paper, checked on one run.
+
+    Parameters
+    ----------
+    claim : str
+        The claim, in words.
+    measured : str
+        What was measured.
+    holds : bool
+        Whether it holds.
+    """
 
     claim: str
     measured: str
@@ -57,6 +67,13 @@ def sawtooth_trace(steps: int, bound: int) -> DelayTrace:
 
     Every delay the compensator can handle (``<= M - 1`` with ``M = bound + 1``) occurs,
     with the largest ones back to back.
+
+    Parameters
+    ----------
+    steps : int
+        Length.
+    bound : int
+        The largest delay.
     """
     return DelayTrace.from_lumped(np.arange(steps) % (bound + 1), name="sawtooth")
 
@@ -77,6 +94,15 @@ def invariance_study(scenario: Scenario, traces: dict[str, DelayTrace],
                      horizons: tuple[tuple[int, int], ...] | None = None) -> list[list[Any]]:
     """Delay-invariance error of PSMC for several ``(N, M)`` and traces: by default the
     scenario's own horizons and ``N = M`` (for the paper: ``(12, 9)`` and ``(9, 9)``).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    traces : dict of str to DelayTrace
+        The traces, by name.
+    horizons : tuple of (int, int), optional
+        The ``(N, M)`` pairs.
 
     Returns
     -------
@@ -101,7 +127,17 @@ def _seconds(value: float) -> str:
 
 def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
                  invariance: list[list[Any]]) -> list[Verdict]:
-    """Verdicts on the claims of Sec. IV for one run of the three controllers."""
+    """Verdicts on the claims of Sec. IV for one run of the three controllers.
+
+    Parameters
+    ----------
+    results : dict of str to SimulationResult
+        The three controllers' runs.
+    scenario : Scenario
+        The scenario they ran.
+    invariance : list of list
+        The rows of :func:`invariance_study`.
+    """
     tol = scenario.x_tolerance
     m = {name: r.metrics for name, r in results.items()}
     verdicts = []
@@ -157,6 +193,15 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[
 
     The invariance claims are judged on each seed's own trace, for the scenario's
     ``(N, M)`` and for ``N = M``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The paper's scenario (or another with a ``[channel]``).
+    seeds : iterable of int
+        The seeds of the realizations.
+    steps : int
+        Steps of each run.
 
     Returns
     -------
@@ -324,6 +369,27 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
 
     Writes figures (``constrained_{x1,..,s2}.{fmt}``), ``constrained_metrics.{md,csv}`` and
     ``constrained_summary.json`` into ``out``, as they are produced.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The output folder.
+    seed : int, optional
+        Seed of the delay realization (the scenario's by default).
+    scenario : Scenario, optional
+        A constrained scenario (the paper's by default).
+    steps : int, optional
+        Steps of each run.
+    backend : str, optional
+        The QP backend (the scenario's by default).
+    report : callable
+        Called with each progress line.
+    fmt : {"png", "pdf", "svg"}
+        Format of the figures.
+    state_bound : (int, float), optional
+        ``(state index, upper bound)`` of the state-bounded QP.
+    soft_weights : (float, float)
+        ``(soft_l1, soft_l2)`` of its soft variant.
     """
     check_format(fmt)
     scenario = scenario or load_scenario(paper_scenario_path(constrained=True))

@@ -31,7 +31,15 @@ PARAMETERS: dict[str, float] = {
 
 
 def equilibrium(v: Any = (3.0, 3.0), p: dict[str, float] = PARAMETERS) -> np.ndarray:
-    """The levels at which the pump voltages ``v`` hold the tanks still (``f = 0``)."""
+    """The levels at which the pump voltages ``v`` hold the tanks still (``f = 0``).
+
+    Parameters
+    ----------
+    v : array_like
+        ``(2,)`` pump voltages.
+    p : dict
+        The process parameters.
+    """
     v1, v2 = (float(x) for x in v)
     root = np.sqrt(2 * p["g"])
     h3 = ((1 - p["gamma2"]) * p["k2"] * v2 / (p["a3"] * root)) ** 2
@@ -43,7 +51,17 @@ def equilibrium(v: Any = (3.0, 3.0), p: dict[str, float] = PARAMETERS) -> np.nda
 
 def quadruple_tank(T: float = 1.0, substeps: int = 10, p: dict[str, float] = PARAMETERS) -> NonlinearPlant:
     """The process as a :class:`NonlinearPlant` in absolute levels and voltages (RK4 with
-    ``substeps`` steps per sampling period ``T``). A level below 0 drains nothing."""
+    ``substeps`` steps per sampling period ``T``). A level below 0 drains nothing.
+
+    Parameters
+    ----------
+    T : float
+        Sampling time in seconds.
+    substeps : int
+        RK4 steps per sample.
+    p : dict
+        The process parameters.
+    """
     ca = require_casadi()
 
     def outflow(area: float, level: Any) -> Any:

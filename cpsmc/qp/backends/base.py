@@ -119,7 +119,13 @@ KEYWORDS: tuple[tuple[str, Status], ...] = (
 
 def status_from_text(raw: Any) -> Status | None:
     """Map a solver's status word (``"MaxIterations"``, ``"PROXQP_PRIMAL_INFEASIBLE"``,
-    ``"Solved"``, ..) to a Status by :data:`KEYWORDS`; None if no word matches."""
+    ``"Solved"``, ..) to a Status by :data:`KEYWORDS`; None if no word matches.
+
+    Parameters
+    ----------
+    raw : object
+        A solver's status word (or None).
+    """
     if raw is None:
         return None
     text = str(raw).lower()
@@ -130,7 +136,13 @@ def status_from_text(raw: Any) -> Status | None:
 
 
 def first_line(exc: BaseException) -> str:
-    """The first non-empty line of an exception's message (solver errors run long)."""
+    """The first non-empty line of an exception's message (solver errors run long).
+
+    Parameters
+    ----------
+    exc : BaseException
+        The error.
+    """
     for line in str(exc).splitlines():
         if line.strip():
             return line.strip()
@@ -140,7 +152,17 @@ def first_line(exc: BaseException) -> str:
 def check_options(options: dict[str, Any], defaults: dict[str, Any], solver: str) -> None:
     """Check solver options against the solver's own settings and their defaults' types:
     an unknown name (with the closest known ones) or a value of the wrong type is a
-    :class:`ProblemError` naming the option, raised before any solve."""
+    :class:`ProblemError` naming the option, raised before any solve.
+
+    Parameters
+    ----------
+    options : dict
+        The user's options.
+    defaults : dict
+        The solver's own settings with their defaults.
+    solver : str
+        The solver's name in error messages.
+    """
     import difflib
 
     for key, value in options.items():
@@ -165,7 +187,15 @@ def check_options(options: dict[str, Any], defaults: dict[str, Any], solver: str
 
 def require(module: str, extra: str) -> Any:
     """Import an optional solver package or raise :class:`BackendNotFound` naming the
-    pip extra that installs it."""
+    pip extra that installs it.
+
+    Parameters
+    ----------
+    module : str
+        The package to import.
+    extra : str
+        The pip extra that installs it.
+    """
     import importlib
 
     try:

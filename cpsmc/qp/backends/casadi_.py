@@ -32,7 +32,13 @@ PLUGINS: tuple[str, ...] = ("qpoases", "osqp", "daqp", "proxqp", "highs")
 
 
 def quiet_options(plugin: str) -> dict[str, Any]:
-    """Options that silence a plugin and make it accurate (overridable)."""
+    """Options that silence a plugin and make it accurate (overridable).
+
+    Parameters
+    ----------
+    plugin : str
+        The plugin.
+    """
     table: dict[str, dict[str, Any]] = {
         "qpoases": {"printLevel": "none"},
         # without tight infeasibility tolerances CasADi's bundled OSQP calls the
@@ -65,6 +71,18 @@ def _options(plugin: str, options: dict[str, Any]) -> dict[str, Any]:
 
 
 class CasadiConic(Backend):
+    """``casadi:<plugin>``: the QP as a ``casadi.conic`` solver built once per controller.
+
+    Parameters
+    ----------
+    qp : SequenceQP
+        The fixed problem data.
+    options : dict, optional
+        Plugin options (they override cpsmc's quiet defaults).
+    plugin : str
+        The ``casadi.conic`` plugin.
+    """
+
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "") -> None:
         super().__init__(qp, options)
@@ -112,7 +130,19 @@ class CasadiConic(Backend):
 class CasadiOpti(Backend):
     """``casadi-opti:<plugin>``: the QP written with ``casadi.Opti`` and compiled once with
     ``to_function``; ``<plugin>`` is a conic plugin (qpoases, osqp, ..) or an NLP solver
-    (``ipopt``, for a hook that adds nonlinear constraints or costs)."""
+    (``ipopt``, for a hook that adds nonlinear constraints or costs).
+
+    Parameters
+    ----------
+    qp : SequenceQP
+        The fixed problem data.
+    options : dict, optional
+        Plugin options.
+    plugin : str
+        The plugin (``ipopt`` for hooks with nonlinear terms).
+    hook : callable, optional
+        See :class:`~cpsmc.qp.SolverConfig`.
+    """
 
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "",

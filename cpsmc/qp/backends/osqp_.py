@@ -36,7 +36,13 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 
 
 def osqp_settings(osqp: Any) -> dict[str, Any]:
-    """OSQP's own settings with their default values (from its C defaults)."""
+    """OSQP's own settings with their default values (from its C defaults).
+
+    Parameters
+    ----------
+    osqp : module
+        The imported ``osqp`` package.
+    """
     settings = osqp.ext_builtin.OSQPSettings()
     osqp.ext_builtin.osqp_set_default_settings(settings)
     return {name: getattr(settings, name) for name in dir(settings) if not name.startswith("_")}

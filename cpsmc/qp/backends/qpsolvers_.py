@@ -40,7 +40,15 @@ DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
 
 
 def status_from_extras(found: bool, extras: Any) -> tuple[Status, Any]:
-    """Map ``Solution.found`` and the solver's status in ``extras`` to a Status."""
+    """Map ``Solution.found`` and the solver's status in ``extras`` to a Status.
+
+    Parameters
+    ----------
+    found : bool
+        ``Solution.found``.
+    extras : object
+        ``Solution.extras``.
+    """
     raw: Any = None
     if isinstance(extras, dict):
         info = extras.get("info")
@@ -55,6 +63,17 @@ def status_from_extras(found: bool, extras: Any) -> tuple[Status, Any]:
 
 
 class QpsolversBackend(Backend):
+    """``qpsolvers:<solver>``: any solver qpsolvers has installed, called every step.
+
+    Parameters
+    ----------
+    qp : SequenceQP
+        The fixed problem data.
+    options : dict, optional
+        Passed to ``qpsolvers.solve_qp``.
+    solver : str
+        The qpsolvers solver.
+    """
 
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, solver: str = "") -> None:
         super().__init__(qp, options)

@@ -29,7 +29,21 @@ def _controller(scenario: Scenario, name: str, backend: str) -> Controller:
 
 
 def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str, index: int) -> dict[str, np.ndarray]:
-    """The rows of one chunk: a pure function of the spec and the chunk's coordinates."""
+    """The rows of one chunk: a pure function of the spec and the chunk's coordinates.
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+        The campaign.
+    point : int
+        The sweep point.
+    controller_name : {"PSMC", "#1", "#2"}
+        The controller.
+    backend : str
+        The QP backend.
+    index : int
+        The chunk's index at that point.
+    """
     scenario = spec.scenario(point)
     keys = spec.chunk_keys((point, controller_name, backend, index))
     seeds = keys["seed"]

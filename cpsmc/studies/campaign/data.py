@@ -32,13 +32,25 @@ class CampaignError(ScenarioError):
 
 
 def digest(data: Any) -> str:
-    """SHA-256 of ``data`` as canonical JSON (sorted keys): equal data, equal digest."""
+    """SHA-256 of ``data`` as canonical JSON (sorted keys): equal data, equal digest.
+
+    Parameters
+    ----------
+    data : object
+        JSON-able data.
+    """
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def fingerprint_changes(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """What differs between two fingerprints, one phrase per entry (empty: the same)."""
+    """What differs between two fingerprints, one phrase per entry (empty: the same).
+
+    Parameters
+    ----------
+    old, new : dict
+        Two fingerprints.
+    """
     changes = []
     for key in sorted(set(old) | set(new)):
         before, after = old.get(key, "<absent>"), new.get(key, "<absent>")
@@ -57,14 +69,30 @@ def _short(value: Any) -> str:
 
 
 def chunk_path(out: Path, key: tuple[int, str, str, int]) -> Path:
-    """``results/pPPP-CONTROLLER-BACKEND-IIII.parquet`` of one chunk."""
+    """``results/pPPP-CONTROLLER-BACKEND-IIII.parquet`` of one chunk.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The campaign folder.
+    key : (int, str, str, int)
+        ``(point, controller, backend, index)``.
+    """
     point, controller, backend, index = key
     slug = controller.replace("#", "c")
     return out / "results" / f"p{point:03d}-{slug}-{backend.replace(':', '_')}-{index:04d}.parquet"
 
 
 def write_chunk(path: Path, table: dict[str, np.ndarray]) -> None:
-    """Write one chunk atomically: a temporary file, flushed, then renamed."""
+    """Write one chunk atomically: a temporary file, flushed, then renamed.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The chunk file.
+    table : dict
+        Its columns.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -78,7 +106,15 @@ def write_chunk(path: Path, table: dict[str, np.ndarray]) -> None:
 
 def check_chunk(path: Path, expected: dict[str, np.ndarray]) -> str | None:
     """None if the chunk file holds exactly the expected rows (key columns equal to
-    ``expected``), else why not."""
+    ``expected``), else why not.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A chunk file.
+    expected : dict
+        The key columns it must hold.
+    """
     import pyarrow.parquet as pq
 
     try:
@@ -97,6 +133,11 @@ def check_chunk(path: Path, expected: dict[str, np.ndarray]) -> str | None:
 
 def load_table(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     """The whole dataset as columns, sorted by point, controller, backend and run.
+
+    Parameters
+    ----------
+    out : path-like
+        The campaign folder.
 
     Raises
     ------

@@ -65,7 +65,17 @@ def _worker_job(key: tuple[int, str, str, int]) -> tuple[tuple[int, str, str, in
 
 class Progress:
     """A tqdm bar on a terminal, plain periodic lines otherwise. The rate counts only the
-    chunks computed in this session (not those found on disk when resuming)."""
+    chunks computed in this session (not those found on disk when resuming).
+
+    Parameters
+    ----------
+    total : int
+        Chunks in the campaign.
+    done : int
+        Chunks already on disk.
+    stream : file-like, optional
+        Where to write (standard error by default).
+    """
 
     def __init__(self, total: int, done: int, stream: Any = None) -> None:
         self.total, self.done, self.initial = total, done, done
@@ -99,7 +109,13 @@ class Progress:
 
 @contextmanager
 def locked(out: Path) -> Iterator[None]:
-    """Hold ``out/.lock`` so that two campaigns never write into one folder."""
+    """Hold ``out/.lock`` so that two campaigns never write into one folder.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The campaign folder.
+    """
     try:
         import fcntl
     except ImportError:  # pragma: no cover - no flock on Windows: no lock
@@ -143,7 +159,13 @@ class Stop(KeyboardInterrupt):
 
 def dask_client(address: str | Any) -> tuple[Any, bool]:
     """A Dask client (and whether this function made it), connected before anything is
-    written; an unreachable or malformed address is a CampaignError."""
+    written; an unreachable or malformed address is a CampaignError.
+
+    Parameters
+    ----------
+    address : str or distributed.Client
+        A scheduler address, or a client.
+    """
     try:
         from distributed import Client
     except ImportError as exc:
@@ -184,7 +206,19 @@ def _probe_tcp(address: str) -> None:
 
 def execute(spec: CampaignSpec, todo: list[tuple[int, str, str, int]], workers: int,
              client: Any) -> Iterator[tuple[tuple[int, str, str, int], dict[str, np.ndarray]]]:
-    """Compute the chunks, yielding each as it finishes (in any order)."""
+    """Compute the chunks, yielding each as it finishes (in any order).
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+        The campaign.
+    todo : list of (int, str, str, int)
+        The chunks to compute.
+    workers : int
+        Processes on this machine (1: in this process).
+    client : distributed.Client or None
+        A Dask client to run on instead.
+    """
     jobs = [(spec, key) for key in todo]
     if not jobs:
         return

@@ -30,7 +30,17 @@ SUMMARY_METRICS = ("settling_time", "tv_u", "s_tail_amplitude", "delay_invarianc
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """95% Wilson score interval of a proportion ``successes / n``."""
+    """95% Wilson score interval of a proportion ``successes / n``.
+
+    Parameters
+    ----------
+    successes : int
+        Successes.
+    n : int
+        Trials.
+    z : float
+        The normal quantile (95% by default).
+    """
     if n == 0:
         return math.nan, math.nan
     p = successes / n
@@ -54,7 +64,13 @@ def _statistics(values: np.ndarray) -> dict[str, float]:
 
 
 def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
-    """One record per (point, controller, backend) with the statistics above."""
+    """One record per (point, controller, backend) with the statistics above.
+
+    Parameters
+    ----------
+    table : dict
+        The dataset's columns (:func:`~cpsmc.studies.campaign.load_table`).
+    """
     axes = [name for name in table if name.startswith("axis:")]
     keys = sorted({(int(p), str(c), str(b)) for p, c, b in zip(table["point"], table["controller"],
                                                                  table["backend"], strict=True)})
@@ -91,7 +107,15 @@ _MARKERS = ("o", "s", "D", "^", "v", "<", ">", "p", "h", "*")
 
 def series_label(key: tuple[Any, ...], others: list[str]) -> str:
     """Legend entry of one line of ``metrics_vs_axis``: controller, backend, and every other
-    sweep axis by name and value (``PSMC, closed-form, controller.N = 12``)."""
+    sweep axis by name and value (``PSMC, closed-form, controller.N = 12``).
+
+    Parameters
+    ----------
+    key : tuple
+        ``(controller, backend, axis values..)``.
+    others : list of str
+        The names of the other axes.
+    """
     return ", ".join([str(key[0]), str(key[1])] + [f"{o} = {v}" for o, v in zip(others, key[2:], strict=True)])
 
 
@@ -101,7 +125,15 @@ def _fmt(value: float, digits: int = 3) -> str:
 
 def write_report(out: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
     """Write ``summary.csv``, ``summary.md`` and the plots (in format ``fmt``: png, pdf
-    or svg) of a campaign folder."""
+    or svg) of a campaign folder.
+
+    Parameters
+    ----------
+    out : path-like
+        The campaign folder.
+    fmt : {"png", "pdf", "svg"}
+        Format of the plots.
+    """
     check_format(fmt)
     out = Path(out)
     table = load_table(out)

@@ -68,6 +68,17 @@ def apply_axis(data: dict[str, Any], name: str, value: Any, link_defaults: dict[
     ``u_limit`` / ``du_limit`` (symmetric input / rate limits), ``link.tau_max``,
     ``link.rho_max``, ``link.p_arrive`` (both links replaced by :func:`lossy_link`).
     Any other name is a scenario key ``table.key`` (or ``table.sub.key``).
+
+    Parameters
+    ----------
+    data : dict
+        Scenario data, changed in place.
+    name : str
+        The axis.
+    value : object
+        Its value at this point.
+    link_defaults : dict
+        Defaults of the ``link.*`` axes.
     """
     if name == "mismatch":
         data["plant"]["A_true"] = (np.array(data["plant"]["A"]) * (1.0 + value)).tolist()
@@ -103,6 +114,37 @@ class CampaignSpec:
     The scenario of every point is validated once, when the spec is read; its data are
     kept with a designed ``[surface] poles`` replaced by the matrix ``C`` it gave, so a
     point's pole placement runs once per spec, not once per chunk.
+
+    Parameters
+    ----------
+    name : str
+        The campaign's name.
+    base : dict
+        The base scenario's data.
+    runs : int
+        Runs per point.
+    seed : int
+        Master seed.
+    chunk : int
+        Runs per chunk.
+    controllers : tuple of str
+        The paper controllers to run.
+    backends : tuple of str
+        The QP backends to run.
+    axes : tuple of str
+        The sweep axes.
+    points : tuple of tuple
+        One value per axis at each point.
+    link : dict
+        Defaults of the ``link.*`` axes.
+    engine : {"numpy", "c"}
+        The batched engine of the closed-form runs.
+    source : str
+        Where it came from.
+    raw : dict
+        The spec as given (recorded in ``campaign.json``).
+    resolved : tuple of dict
+        Each point's scenario data.
     """
 
     name: str
@@ -198,7 +240,13 @@ def _fail(source: str, message: str) -> CampaignError:
 
 
 def load_spec(path: str | os.PathLike[str]) -> CampaignSpec:
-    """Read and validate a campaign spec (every check before any run)."""
+    """Read and validate a campaign spec (every check before any run).
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML spec.
+    """
     path = Path(path)
     text = read_text(path, "campaign spec", CampaignError)
     try:
@@ -256,7 +304,17 @@ def _name_list(source: str, campaign: dict[str, Any], key: str, default: list[st
 
 
 def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None = None) -> CampaignSpec:
-    """Validate a campaign spec given as nested dicts; see :func:`load_spec`."""
+    """Validate a campaign spec given as nested dicts; see :func:`load_spec`.
+
+    Parameters
+    ----------
+    data : dict
+        The spec.
+    source : str
+        Its name in error messages.
+    root : pathlib.Path, optional
+        The folder a relative base scenario is read from.
+    """
     root = root or Path.cwd()
     unknown = sorted(set(data) - set(SPEC_KEYS))
     if unknown:

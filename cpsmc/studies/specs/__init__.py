@@ -22,7 +22,13 @@ STUDIES: dict[str, str] = {
 
 
 def study_path(name: str) -> Path:
-    """Path of a shipped study's campaign spec."""
+    """Path of a shipped study's campaign spec.
+
+    Parameters
+    ----------
+    name : str
+        A shipped study's name.
+    """
     if name not in STUDIES:
         raise CPSMCError(f"study {name!r} is not one of {', '.join(STUDIES)}")
     return Path(str(resources.files("cpsmc.studies.specs").joinpath(f"{name}.toml")))

@@ -1,0 +1,45 @@
+"""Every python block of README.md and docs/ runs verbatim, in order within its file.
+
+Each file's blocks share one namespace (a page may build on its earlier blocks) and run
+in a scratch folder, so the docs cannot drift from the code.
+"""
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+
+
+def _pages_with_code():
+    return [page for page in PAGES if BLOCK.search(page.read_text(encoding="utf-8"))]
+
+
+@pytest.mark.parametrize("page", _pages_with_code(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_python_block_runs(page, tmp_path, monkeypatch):
+    from cpsmc.qp.backends import registry
+
+    # a page may register a backend of its own: the registry is restored afterwards
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    namespace: dict = {"__name__": "__docs__"}
+    for number, match in enumerate(BLOCK.finditer(page.read_text(encoding="utf-8")), start=1):
+        code = match.group(1)
+        line = page.read_text(encoding="utf-8")[:match.start()].count("\n") + 2
+        with contextlib.redirect_stdout(io.StringIO()):
+            try:
+                exec(compile("\n" * (line - 1) + code, str(page), "exec"), namespace)
+            except Exception as exc:
+                raise AssertionError(f"{page.relative_to(ROOT)}, block {number} (line {line}): "
+                                     f"{type(exc).__name__}: {exc}") from exc
+
+
+def test_the_docs_have_code_to_run():
+    # README, analysis, codegen, constrained, nonlinear, real-loop, scenario, architecture
+    assert len(_pages_with_code()) >= 8
