@@ -30,8 +30,10 @@ def main() -> None:
     law = scenario.controller().law
     rng = np.random.default_rng(0)
     states = [scenario.x0] + [scenario.x0 * rng.uniform(-1, 1, 3) for _ in range(3)]
-    print("| backend | max \\|U - U_cf\\| (no active limit) | max \\|U - U_ref\\| (constrained) | "
-          "max KKT | exact tol. | KKT tol. |")
+    print(
+        "| backend | max \\|U - U_cf\\| (no active limit) | max \\|U - U_ref\\| (constrained) | "
+        "max KKT | exact tol. | KKT tol. |"
+    )
     print("|---|---|---|---|---|---|")
     for info in installed_backends():
         name = info.name
@@ -46,7 +48,8 @@ def main() -> None:
         for i in range(reference["x"].shape[0]):
             limits = InputConstraints(2, *(reference[k][i] for k in ("u_min", "u_max", "du_min", "du_max")))
             result = ConstrainedLaw(law, limits, SolverConfig(backend=name, fast_path=False)).solve(
-                reference["x"][i], u_prev=reference["u_prev"][i])
+                reference["x"][i], u_prev=reference["u_prev"][i]
+            )
             constrained = max(constrained, float(np.abs(result.U - reference["U"][i]).max()))
             kkt = max(kkt, result.kkt_residual)
         tol = tolerance(name)
@@ -56,10 +59,13 @@ def main() -> None:
     limits = InputConstraints(2, *(reference[k][0] for k in ("u_min", "u_max", "du_min", "du_max")))
     loose = {"eps_abs": 1e-3, "eps_rel": 1e-3, "polishing": False}
     result = ConstrainedLaw(law, limits, SolverConfig(backend="osqp", fast_path=False, options=loose)).solve(
-        reference["x"][0], u_prev=reference["u_prev"][0])
-    print(f"\nOSQP at its default eps = 1e-3, no polishing, at x0: status {result.status.value}, "
-          f"max |U - U_ref| = {np.abs(result.U - reference['U'][0]).max():.3g}, "
-          f"first input {np.round(result.U[0], 3).tolist()} vs exact {reference['U'][0][0].tolist()}")
+        reference["x"][0], u_prev=reference["u_prev"][0]
+    )
+    print(
+        f"\nOSQP at its default eps = 1e-3, no polishing, at x0: status {result.status.value}, "
+        f"max |U - U_ref| = {np.abs(result.U - reference['U'][0]).max():.3g}, "
+        f"first input {np.round(result.U[0], 3).tolist()} vs exact {reference['U'][0][0].tolist()}"
+    )
 
 
 if __name__ == "__main__":

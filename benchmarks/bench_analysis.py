@@ -50,12 +50,21 @@ def measure(controller, network, x0, repeats):
         times.append(time.perf_counter() - start)
         loop = linearized_loop(controller, network)
         X0 = loop.initial_moments(x0)
-        for system, store in ((loop.system, structured), (MarkovJumpSystem(loop.system.F, loop.system.P), dense)):
+        for system, store in (
+            (loop.system, structured),
+            (MarkovJumpSystem(loop.system.F, loop.system.P), dense),
+        ):
             start = time.perf_counter()
             system.second_moments(X0, 300)
             store.append(time.perf_counter() - start)
-    return (float(np.median(times)), float(np.median(structured)), float(np.median(dense)), len(loop.modes),
-            loop.system.dimension, result)
+    return (
+        float(np.median(times)),
+        float(np.median(structured)),
+        float(np.median(dense)),
+        len(loop.modes),
+        loop.system.dimension,
+        result,
+    )
 
 
 def main() -> None:
@@ -65,10 +74,16 @@ def main() -> None:
     args = parser.parse_args()
     scenario = load_scenario(paper_scenario_path())
     psmc = scenario.controller()
-    cases = [("paper's channels (baseline)", psmc, scenario.network, scenario.x0),
-             ("paper's channels, #1", scenario.controller("hold"), scenario.network, scenario.x0),
-             ("paper's channels, timestamp composition",
-              psmc, Network(scenario.network.ca, scenario.network.sc, "timestamp"), scenario.x0)]
+    cases = [
+        ("paper's channels (baseline)", psmc, scenario.network, scenario.x0),
+        ("paper's channels, #1", scenario.controller("hold"), scenario.network, scenario.x0),
+        (
+            "paper's channels, timestamp composition",
+            psmc,
+            Network(scenario.network.ca, scenario.network.sc, "timestamp"),
+            scenario.x0,
+        ),
+    ]
     for bound in (1, 2, 3, 4):
         link = DelayChain(bound, bound, lossy_link(bound, bound, 0.6))
         cases.append((f"lossy links, tau_max = rho_max = {bound}", psmc, Network(link, link), scenario.x0))
@@ -82,20 +97,28 @@ def main() -> None:
     for name, controller, network, x0 in cases:
         seconds, structured, dense, modes, dimension, result = measure(controller, network, x0, args.repeats)
         base = base or seconds
-        rows.append(f"| {name} | {modes} | {dimension} | {modes * dimension ** 2} | {result.spectral_radius:.4f} | "
-                    f"{result.reachable_spectral_radius:.4f} | {seconds:.3f} | {seconds / base:.1f}x | "
-                    f"{structured:.3f} | {dense:.3f} | {dense / structured:.1f}x |")
+        rows.append(
+            f"| {name} | {modes} | {dimension} | {modes * dimension**2} | {result.spectral_radius:.4f} | "
+            f"{result.reachable_spectral_radius:.4f} | {seconds:.3f} | {seconds / base:.1f}x | "
+            f"{structured:.3f} | {dense:.3f} | {dense / structured:.1f}x |"
+        )
         print(rows[-1], flush=True)
-    text = ["# Mean-square analysis: time as modes and states grow", "",
-            f"`python benchmarks/bench_analysis.py --repeats {args.repeats}`: `analyze` (build the linearized "
-            "loop, its reachable subspaces, the spectral radius of the full and of the restricted operator by "
-            "ARPACK, matrix-free, and 300 steps of the second-moment recursion); median of "
-            f"{args.repeats} repeats, ratio to the first row measured in the same run. The last three columns "
-            "time 300 steps of the recursion alone with the delay-line step (`O(S n d^2)`) and with the dense "
-            "`F X F'` step (`O(S d^3)`) on the same operator, in the same run.", "",
-            "| case | modes | state (n (D+1)) | operator size | spectral radius | reachable | seconds | ratio | "
-            "300 steps, delay line | dense | speed-up |",
-            "|---|---|---|---|---|---|---|---|---|---|---|", *rows, ""]
+    text = [
+        "# Mean-square analysis: time as modes and states grow",
+        "",
+        f"`python benchmarks/bench_analysis.py --repeats {args.repeats}`: `analyze` (build the linearized "
+        "loop, its reachable subspaces, the spectral radius of the full and of the restricted operator by "
+        "ARPACK, matrix-free, and 300 steps of the second-moment recursion); median of "
+        f"{args.repeats} repeats, ratio to the first row measured in the same run. The last three columns "
+        "time 300 steps of the recursion alone with the delay-line step (`O(S n d^2)`) and with the dense "
+        "`F X F'` step (`O(S d^3)`) on the same operator, in the same run.",
+        "",
+        "| case | modes | state (n (D+1)) | operator size | spectral radius | reachable | seconds | ratio | "
+        "300 steps, delay line | dense | speed-up |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(text), encoding="utf-8")
 

@@ -121,44 +121,99 @@ def main() -> None:
     scenario = load_scenario(paper_scenario_path())
     controller = scenario.controller()
     rng = np.random.default_rng(2019)
-    run = simulate(controller, scenario.x0, network=scenario.network, steps=300, rng=rng, options=LoopOptions(delay_free_reference=False))
+    run = simulate(
+        controller,
+        scenario.x0,
+        network=scenario.network,
+        steps=300,
+        rng=rng,
+        options=LoopOptions(delay_free_reference=False),
+    )
     delays = run.delay_applied
     results: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as scratch:
         work = Path(scratch)
         generate(controller).write(work)
         (work / "bench.c").write_text(HARNESS)
-        (work / "input.txt").write_text(" ".join(repr(float(v)) for v in scenario.x0) + "\n" + " ".join(map(str, delays)))
-        subprocess.run([cc, "-std=c99", "-O2", "-o", str(work / "bench"), str(work / "bench.c"), str(work / "psmc.c"),
-                        "-lm"], check=True)
-        done = subprocess.run([str(work / "bench"), str(args.repeats), str(delays.size), str(work / "input.txt")],
-                              check=True, capture_output=True, text=True)
+        (work / "input.txt").write_text(
+            " ".join(repr(float(v)) for v in scenario.x0) + "\n" + " ".join(map(str, delays))
+        )
+        subprocess.run(
+            [
+                cc,
+                "-std=c99",
+                "-O2",
+                "-o",
+                str(work / "bench"),
+                str(work / "bench.c"),
+                str(work / "psmc.c"),
+                "-lm",
+            ],
+            check=True,
+        )
+        done = subprocess.run(
+            [str(work / "bench"), str(args.repeats), str(delays.size), str(work / "input.txt")],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         per_call, per_step, _ = done.stdout.split()
         results["c_sequence_ns"] = float(per_call) * 1e9
         results["c_simulate_ns_per_step"] = float(per_step) * 1e9
     law = controller.law
     states = run.x[:300]
     index = iter(range(10**9))
-    results["py_sequence_ns"] = median_seconds(lambda: law.sequence(states[next(index) % 300]), args.repeats,
-                                               2000) * 1e9
+    results["py_sequence_ns"] = (
+        median_seconds(lambda: law.sequence(states[next(index) % 300]), args.repeats, 2000) * 1e9
+    )
     trace = DelayTrace.from_lumped(delays)
-    results["py_simulate_ns_per_step"] = median_seconds(
-        lambda: simulate(controller, scenario.x0, trace=trace, options=LoopOptions(delay_free_reference=False)), args.repeats, 3) \
-        / delays.size * 1e9
+    results["py_simulate_ns_per_step"] = (
+        median_seconds(
+            lambda: simulate(
+                controller, scenario.x0, trace=trace, options=LoopOptions(delay_free_reference=False)
+            ),
+            args.repeats,
+            3,
+        )
+        / delays.size
+        * 1e9
+    )
 
     seeds = list(range(1000))
     batch = {}
     for engine in ("numpy", "c"):
-        simulate_batch(controller, scenario.x0, seeds=seeds[:10], network=scenario.network, steps=300, metrics=False, engine=engine, options=LoopOptions(delay_free_reference=False))  # build, caches
+        simulate_batch(
+            controller,
+            scenario.x0,
+            seeds=seeds[:10],
+            network=scenario.network,
+            steps=300,
+            metrics=False,
+            engine=engine,
+            options=LoopOptions(delay_free_reference=False),
+        )  # build, caches
         batch[engine] = median_seconds(
-            lambda engine=engine: simulate_batch(controller, scenario.x0, seeds=seeds, network=scenario.network, steps=300, metrics=False, engine=engine, options=LoopOptions(delay_free_reference=False)), args.repeats, 1)
+            lambda engine=engine: simulate_batch(
+                controller,
+                scenario.x0,
+                seeds=seeds,
+                network=scenario.network,
+                steps=300,
+                metrics=False,
+                engine=engine,
+                options=LoopOptions(delay_free_reference=False),
+            ),
+            args.repeats,
+            1,
+        )
     # the engines alone, on the same sampled traces (the sampling of the links is shared)
     data, _ = _sample(scenario.network, 300, seeds, None, 3)
     compiled = build(generate(controller), 3, 2)
     X0 = np.ascontiguousarray(np.broadcast_to(scenario.x0, (1000, 3)))
     results["c_engine_loop_s"] = median_seconds(lambda: compiled.run(X0, data.applied), args.repeats, 1)
     results["numpy_engine_loop_s"] = median_seconds(
-        lambda: _loop(controller, scenario.plant, X0, data, None, None, np.zeros(2)), args.repeats, 1)
+        lambda: _loop(controller, scenario.plant, X0, data, None, None, np.zeros(2)), args.repeats, 1
+    )
     results["numpy_batch_s"], results["c_batch_s"] = batch["numpy"], batch["c"]
 
     constrained = load_scenario(paper_scenario_path(constrained=True)).with_backend("daqp")
@@ -178,25 +233,40 @@ def main() -> None:
         work = Path(scratch)
         write_embedded(qp_controller, work)
         (work / "bench.c").write_text(QP_HARNESS)
-        (work / "pairs.txt").write_text("\n".join(" ".join(repr(float(v)) for v in [*x, *u]) for x, u in pairs))
+        (work / "pairs.txt").write_text(
+            "\n".join(" ".join(repr(float(v)) for v in [*x, *u]) for x, u in pairs)
+        )
         sources, includes = build_inputs(work)
-        subprocess.run([cc, "-O2", *includes, "-o", str(work / "qpbench"), str(work / "bench.c"), *sources, "-lm"],
-                       check=True)
-        done = subprocess.run([str(work / "qpbench"), str(len(pairs)), str(work / "pairs.txt"), str(args.repeats)],
-                              check=True, capture_output=True, text=True)
+        subprocess.run(
+            [cc, "-O2", *includes, "-o", str(work / "qpbench"), str(work / "bench.c"), *sources, "-lm"],
+            check=True,
+        )
+        done = subprocess.run(
+            [str(work / "qpbench"), str(len(pairs)), str(work / "pairs.txt"), str(args.repeats)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         rows = np.array([line.split() for line in done.stdout.splitlines()], dtype=float)
     seconds, iterations = rows[:, 0], rows[:, 1]
-    results.update(qp_c_median_us=float(np.median(seconds)) * 1e6, qp_c_p99_us=float(np.quantile(seconds, 0.99)) * 1e6,
-                   qp_c_worst_us=float(seconds.max()) * 1e6, qp_c_iterations_median=float(np.median(iterations)),
-                   qp_c_iterations_max=float(iterations.max()))
+    results.update(
+        qp_c_median_us=float(np.median(seconds)) * 1e6,
+        qp_c_p99_us=float(np.quantile(seconds, 0.99)) * 1e6,
+        qp_c_worst_us=float(seconds.max()) * 1e6,
+        qp_c_iterations_median=float(np.median(iterations)),
+        qp_c_iterations_max=float(iterations.max()),
+    )
     print(json.dumps(results, indent=1))
     r = results
     run_steps = 1000 * 300
     lines = [
-        "# Generated C against Python, same run", "",
+        "# Generated C against Python, same run",
+        "",
         f"`python benchmarks/bench_codegen.py --repeats {args.repeats}`; medians; C compiled at `-O2` "
-        "(SSE2, no `-march`), timed by a harness looping in C.", "",
-        "| what | Python (baseline) | C | speed-up | target |", "|---|---|---|---|---|",
+        "(SSE2, no `-march`), timed by a harness looping in C.",
+        "",
+        "| what | Python (baseline) | C | speed-up | target |",
+        "|---|---|---|---|---|",
         f"| sequence of law (23), per call | {r['py_sequence_ns'] / 1e3:.2f} us | {r['c_sequence_ns']:.0f} ns | "
         f"{r['py_sequence_ns'] / r['c_sequence_ns']:.0f}x | <= 200 ns |",
         f"| closed loop on a delay trace, per step | {r['py_simulate_ns_per_step'] / 1e3:.2f} us | "
@@ -211,7 +281,8 @@ def main() -> None:
         f"| constrained step, per step | DAQP in Python {r['daqp_step_us']:.1f} us | embedded OSQP median "
         f"{r['qp_c_median_us']:.1f} us, p99 {r['qp_c_p99_us']:.0f} us, worst {r['qp_c_worst_us']:.0f} us "
         f"(iterations median {r['qp_c_iterations_median']:.0f}, max {r['qp_c_iterations_max']:.0f} of 4000) | "
-        f"{r['daqp_step_us'] / r['qp_c_median_us']:.1f}x (median) | DAQP step <= 20 us |", "",
+        f"{r['daqp_step_us'] / r['qp_c_median_us']:.1f}x (median) | DAQP step <= 20 us |",
+        "",
     ]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines), encoding="utf-8")

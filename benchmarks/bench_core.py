@@ -51,10 +51,14 @@ def main() -> None:
         "law.sequence(x): reference (15) + law (23)": (lambda: law.sequence(x0), args.repeats, 20),
         "simulate 300 steps, PSMC, no delay-free rerun": (
             lambda: cpsmc.sim.simulate(controllers["PSMC"], x0, trace=trace, delay_free_reference=False),
-            max(20, args.repeats // 100), 1),
+            max(20, args.repeats // 100),
+            1,
+        ),
         "simulate 300 steps, PSMC + #1 + #2 (with delay-free reruns)": (
             lambda: [cpsmc.sim.simulate(c, x0, trace=trace) for c in controllers.values()],
-            max(10, args.repeats // 200), 1),
+            max(10, args.repeats // 200),
+            1,
+        ),
     }
     rows = []
     baseline = None
@@ -62,18 +66,32 @@ def main() -> None:
         t = timings(function, repeats, inner)
         median = float(np.median(t))
         baseline = baseline or median
-        rows.append({"case": name, "median_s": median, "p90_s": float(np.percentile(t, 90)),
-                     "repeats": repeats, "ratio_to_baseline": median / baseline})
-    result = {"machine": {"processor": platform.processor() or platform.machine(),
-                          "python": platform.python_version()},
-              "versions": versions(), "rows": rows}
+        rows.append(
+            {
+                "case": name,
+                "median_s": median,
+                "p90_s": float(np.percentile(t, 90)),
+                "repeats": repeats,
+                "ratio_to_baseline": median / baseline,
+            }
+        )
+    result = {
+        "machine": {
+            "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+        },
+        "versions": versions(),
+        "rows": rows,
+    }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print("| case | median | p90 | ratio to baseline |\n|---|---|---|---|")
     for row in rows:
-        print(f"| {row['case']} | {row['median_s'] * 1e6:.2f} us | {row['p90_s'] * 1e6:.2f} us | "
-              f"{row['ratio_to_baseline']:.1f} |")
+        print(
+            f"| {row['case']} | {row['median_s'] * 1e6:.2f} us | {row['p90_s'] * 1e6:.2f} us | "
+            f"{row['ratio_to_baseline']:.1f} |"
+        )
 
 
 if __name__ == "__main__":

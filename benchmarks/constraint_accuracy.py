@@ -31,15 +31,17 @@ def main() -> None:
         cells = []
         for ours, reference in PROBLEMS.values():
             try:
-                planner = ConstrainedLaw(law, ConstraintSet(2, -40, 40, -20, 20, **ours),
-                                         SolverConfig(backend, fast_path=False))
+                planner = ConstrainedLaw(
+                    law, ConstraintSet(2, -40, 40, -20, 20, **ours), SolverConfig(backend, fast_path=False)
+                )
             except BackendNotFound:
                 cells.append("not installed")
                 continue
             worst = 0.0
             for x, u_prev in zip(STATES, U_PREV, strict=True):
-                U_ref, _ = constraint_problems.solve({**LIMITS, **reference}, law.hessian, law.sequence(x), x, u_prev,
-                                                     A, B, N, M)
+                U_ref, _ = constraint_problems.solve(
+                    {**LIMITS, **reference}, law.hessian, law.sequence(x), x, u_prev, A, B, N, M
+                )
                 result = planner.solve(x, u_prev=u_prev)
                 error = np.inf if result.status.value != "solved" else float(np.max(np.abs(result.U - U_ref)))
                 worst = max(worst, error / max(1.0, float(np.max(np.abs(U_ref)))))

@@ -31,28 +31,50 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(paper_scenario_path())
-    timestamped = scenario.with_overrides(network=Network(scenario.network.ca, scenario.network.sc, "timestamp"))
+    timestamped = scenario.with_overrides(
+        network=Network(scenario.network.ca, scenario.network.sc, "timestamp")
+    )
     report: dict = {"timing": {}, "validation": [], "fit": {}}
     with tempfile.TemporaryDirectory() as scratch:
         for period, steps in ((0.01, 300), (0.001, 1000)):
-            summary = run_loop(scenario, Path(scratch) / f"t{period}", steps=steps, seed=1, settings=LoopSettings(period=period))
+            summary = run_loop(
+                scenario,
+                Path(scratch) / f"t{period}",
+                steps=steps,
+                seed=1,
+                settings=LoopSettings(period=period),
+            )
             report["timing"][f"{period * 1e3:g} ms"] = {
-                "steps": steps, "deadline_misses": summary["deadline_misses"],
-                "per_node": summary["deadline_misses_per_node"], "timing": summary["timing"],
-                "replayable": summary["replayable"]}
+                "steps": steps,
+                "deadline_misses": summary["deadline_misses"],
+                "per_node": summary["deadline_misses_per_node"],
+                "timing": summary["timing"],
+                "replayable": summary["replayable"],
+            }
             print(period, summary["deadline_misses"], flush=True)
         for seed in range(1, args.seeds + 1):
             folder = Path(scratch) / f"seed{seed}"
             summary = run_loop(scenario, folder, steps=300, seed=seed, settings=LoopSettings(period=0.01))
             data = np.load(folder / "trajectory.npz")
             simulated = timestamped.simulate(rng=seed, delay_free_reference=False)
-            replay = scenario.simulate(trace=DelayTrace.from_lumped(np.loadtxt(folder / "delays.txt", dtype=int)),
-                                       delay_free_reference=False) if summary["replayable"] else None
-            row = {"seed": seed, "deadline_misses": summary["deadline_misses"],
-                   "real": {k: summary["metrics"][k] for k in ("settling_time", "iae_x", "tv_u")},
-                   "simulated": {k: simulated.metrics.as_dict()[k] for k in ("settling_time", "iae_x", "tv_u")},
-                   "max_x_gap_to_simulation": float(np.nanmax(np.abs(data["x"] - simulated.x))),
-                   "max_x_gap_to_replay": None if replay is None else float(np.nanmax(np.abs(data["x"] - replay.x)))}
+            replay = (
+                scenario.simulate(
+                    trace=DelayTrace.from_lumped(np.loadtxt(folder / "delays.txt", dtype=int)),
+                    delay_free_reference=False,
+                )
+                if summary["replayable"]
+                else None
+            )
+            row = {
+                "seed": seed,
+                "deadline_misses": summary["deadline_misses"],
+                "real": {k: summary["metrics"][k] for k in ("settling_time", "iae_x", "tv_u")},
+                "simulated": {k: simulated.metrics.as_dict()[k] for k in ("settling_time", "iae_x", "tv_u")},
+                "max_x_gap_to_simulation": float(np.nanmax(np.abs(data["x"] - simulated.x))),
+                "max_x_gap_to_replay": None
+                if replay is None
+                else float(np.nanmax(np.abs(data["x"] - replay.x))),
+            }
             report["validation"].append(row)
             print(json.dumps(row), flush=True)
         steps = 6000
@@ -60,39 +82,65 @@ def main() -> None:
         run_loop(scenario, folder, steps=steps, seed=11, settings=LoopSettings(period=0.004))
         rows = pq.read_table(folder / "packets.parquet").to_pylist()
         for name, chain in (("ca", scenario.network.ca), ("sc", scenario.network.sc)):
-            estimate, forbidden = fit_from_packets(measured_link_trace(rows, name, steps), chain.tau_max,
-                                                   chain.rho_max)
+            estimate, forbidden = fit_from_packets(
+                measured_link_trace(rows, name, steps), chain.tau_max, chain.rho_max
+            )
             fitted = estimate.chain
             report["fit"][name] = {
-                "configured": chain.P.tolist(), "fitted": fitted.P.tolist(),
+                "configured": chain.P.tolist(),
+                "fitted": fitted.P.tolist(),
                 "stationary_configured": chain.stationary_distribution().tolist(),
                 "stationary_fitted": fitted.stationary_distribution().tolist(),
-                "tv": float(0.5 * np.abs(fitted.stationary_distribution() - chain.stationary_distribution()).sum()),
-                "forbidden_transitions": forbidden}
+                "tv": float(
+                    0.5 * np.abs(fitted.stationary_distribution() - chain.stationary_distribution()).sum()
+                ),
+                "forbidden_transitions": forbidden,
+            }
             print(name, report["fit"][name]["tv"], flush=True)
     (out / "results.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
-    lines = ["# The real loop on this machine", "", "`python benchmarks/real_loop.py`", "",
-             "| period | steps | deadline misses (plant, S-C, controller, C-A, actuator) | jitter p50 / p99 / max "
-             "(us): plant, controller, actuator |", "|---|---|---|---|"]
+    lines = [
+        "# The real loop on this machine",
+        "",
+        "`python benchmarks/real_loop.py`",
+        "",
+        "| period | steps | deadline misses (plant, S-C, controller, C-A, actuator) | jitter p50 / p99 / max "
+        "(us): plant, controller, actuator |",
+        "|---|---|---|---|",
+    ]
     for name, t in report["timing"].items():
         per = t["per_node"]
-        jitter = "; ".join(f"{node} {v['jitter']['p50_us']:.0f} / {v['jitter']['p99_us']:.0f} / "
-                           f"{v['jitter']['max_us']:.0f}" for node, v in t["timing"].items())
-        lines.append(f"| {name} | {t['steps']} | {t['deadline_misses']} ({per.get('plant')}, {per.get('sc')}, "
-                     f"{per.get('controller')}, {per.get('ca')}, {per.get('actuator')}) | {jitter} |")
-    lines += ["", "| seed | deadline misses | settling (s) real / sim | IAE real / sim | TV(u) real / sim | "
-              "max abs x gap to sim (timestamp) | to replay |", "|---|---|---|---|---|---|---|"]
+        jitter = "; ".join(
+            f"{node} {v['jitter']['p50_us']:.0f} / {v['jitter']['p99_us']:.0f} / {v['jitter']['max_us']:.0f}"
+            for node, v in t["timing"].items()
+        )
+        lines.append(
+            f"| {name} | {t['steps']} | {t['deadline_misses']} ({per.get('plant')}, {per.get('sc')}, "
+            f"{per.get('controller')}, {per.get('ca')}, {per.get('actuator')}) | {jitter} |"
+        )
+    lines += [
+        "",
+        "| seed | deadline misses | settling (s) real / sim | IAE real / sim | TV(u) real / sim | "
+        "max abs x gap to sim (timestamp) | to replay |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for row in report["validation"]:
         r, s = row["real"], row["simulated"]
         gap = "n/a" if row["max_x_gap_to_replay"] is None else f"{row['max_x_gap_to_replay']:.1e}"
-        lines.append(f"| {row['seed']} | {row['deadline_misses']} | {r['settling_time']:.3f} / {s['settling_time']:.3f}"
-                     f" | {r['iae_x']:.4f} / {s['iae_x']:.4f} | {r['tv_u']:.1f} / {s['tv_u']:.1f} | "
-                     f"{row['max_x_gap_to_simulation']:.1e} | {gap} |")
-    lines += ["", "| link | stationary distribution, configured | fitted from packets.parquet (6000 steps) | TV |",
-              "|---|---|---|---|"]
+        lines.append(
+            f"| {row['seed']} | {row['deadline_misses']} | {r['settling_time']:.3f} / {s['settling_time']:.3f}"
+            f" | {r['iae_x']:.4f} / {s['iae_x']:.4f} | {r['tv_u']:.1f} / {s['tv_u']:.1f} | "
+            f"{row['max_x_gap_to_simulation']:.1e} | {gap} |"
+        )
+    lines += [
+        "",
+        "| link | stationary distribution, configured | fitted from packets.parquet (6000 steps) | TV |",
+        "|---|---|---|---|",
+    ]
     for name, f in report["fit"].items():
-        lines.append(f"| {name} | {', '.join(f'{v:.4f}' for v in f['stationary_configured'])} | "
-                     f"{', '.join(f'{v:.4f}' for v in f['stationary_fitted'])} | {f['tv']:.4f} |")
+        lines.append(
+            f"| {name} | {', '.join(f'{v:.4f}' for v in f['stationary_configured'])} | "
+            f"{', '.join(f'{v:.4f}' for v in f['stationary_fitted'])} | {f['tv']:.4f} |"
+        )
     (out / "results.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

@@ -14,7 +14,7 @@ import numpy.typing as npt
 __all__ = ["ArrayLike", "FloatArray", "IntArray", "BoolArray", "Seed"]
 
 ArrayLike: TypeAlias = npt.ArrayLike
-FloatArray: TypeAlias = npt.NDArray[np.float64]
+FloatArray: TypeAlias = npt.NDArray[np.floating]
 IntArray: TypeAlias = npt.NDArray[np.integer]
 BoolArray: TypeAlias = npt.NDArray[np.bool_]
 #: What a function that draws random numbers takes (SPEC 7).

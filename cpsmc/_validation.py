@@ -10,7 +10,9 @@ import numpy as np
 from .errors import ProblemError
 
 
-def float_array(value: Any, name: str, what: str = "an array of numbers", error: type[ProblemError] = ProblemError) -> np.ndarray:
+def float_array(
+    value: Any, name: str, what: str = "an array of numbers", error: type[ProblemError] = ProblemError
+) -> np.ndarray:
     """``value`` as a float array copy, refusing what only looks like numbers: strings
     (``"0.01"``, which numpy would convert), booleans and ragged lists."""
     try:
@@ -19,8 +21,10 @@ def float_array(value: Any, name: str, what: str = "an array of numbers", error:
         raise error(f"{name} must be {what}; got {value!r}") from None
     if array.dtype.kind == "O":  # mixed Python objects: accept real numbers only
         flat = array.reshape(-1)
-        if not all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
-                   for v in flat):
+        if not all(
+            isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+            for v in flat
+        ):
             raise error(f"{name} must be {what}; got {value!r}")
     elif array.dtype.kind not in "iuf":
         raise error(f"{name} must be {what}; got {value!r}")
@@ -71,8 +75,7 @@ def check_finite(array: np.ndarray, name: str) -> None:
         raise ProblemError(f"{name}[{where}] = {array[index]} is not finite")
 
 
-def positive_int(value: Any, name: str, minimum: int = 1,
-                 error: type[ProblemError] = ProblemError) -> int:
+def positive_int(value: Any, name: str, minimum: int = 1, error: type[ProblemError] = ProblemError) -> int:
     """Return ``value`` as an int >= ``minimum`` (bools are refused)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise error(f"{name} must be an integer >= {minimum}; got {value!r}")
@@ -102,5 +105,6 @@ def read_text(path: Path, what: str, error: type[ProblemError] = ProblemError) -
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise error(f"{what} {path} is not UTF-8 text (byte {exc.start} is 0x{raw[exc.start]:02x}); "
-                    "give a text file") from None
+        raise error(
+            f"{what} {path} is not UTF-8 text (byte {exc.start} is 0x{raw[exc.start]:02x}); give a text file"
+        ) from None

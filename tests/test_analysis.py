@@ -66,8 +66,16 @@ def test_the_exact_second_moment_matches_monte_carlo_of_the_real_loop(law, netwo
     controller = paper_controllers(law)["#1"]
     exact = analyze(controller, network, x0, 15).second_moment
     runs = 4000
-    batch = simulate_batch(controller, x0, seeds=np.random.SeedSequence(5).spawn(runs), network=network, steps=15, metrics=False, options=LoopOptions(delay_free_reference=False))
-    squares = np.sum(batch.x ** 2, axis=2)  # (runs, steps + 1)
+    batch = simulate_batch(
+        controller,
+        x0,
+        seeds=np.random.SeedSequence(5).spawn(runs),
+        network=network,
+        steps=15,
+        metrics=False,
+        options=LoopOptions(delay_free_reference=False),
+    )
+    squares = np.sum(batch.x**2, axis=2)  # (runs, steps + 1)
     mean, error = squares.mean(axis=0), squares.std(axis=0, ddof=1) / np.sqrt(runs)
     assert np.all(np.abs(mean - exact) <= 4 * error + 1e-3 * exact), np.c_[mean, exact, error]
 
@@ -83,7 +91,9 @@ def test_the_paper_channels_and_the_known_values(law, network):
 def test_an_unstable_loop_is_detected(law):
     lossy = Network(DelayChain(2, 2, lossy_link(2, 2, 0.6)), DelayChain(2, 2, lossy_link(2, 2, 0.6)))
     assert analyze(paper_controllers(law)["PSMC"], lossy, X0, 5).mean_square_stable
-    with pytest.warns(CPSMCWarning, match="not mean-square stable from its start.*spectral radius 1.1.* >= 1"):
+    with pytest.warns(
+        CPSMCWarning, match="not mean-square stable from its start.*spectral radius 1.1.* >= 1"
+    ):
         hold = analyze(paper_controllers(law)["#1"], lossy, X0, 5)
     assert not hold.mean_square_stable and hold.spectral_radius > 1.1
     assert not hold.reachable_mean_square_stable
@@ -96,7 +106,9 @@ def test_what_is_refused(law, surface, network):
     with pytest.raises(ProblemError, match="error feedback with a model that differs"):
         linearized_loop(paper_controllers(law)["PSMC"], network, mismatched)
     no_feedback = paper_controllers(make_law(surface, H=0.0))["PSMC"]
-    assert linearized_loop(no_feedback, network, mismatched).system.spectral_radius() == pytest.approx(0.70, abs=0.01)
+    assert linearized_loop(no_feedback, network, mismatched).system.spectral_radius() == pytest.approx(
+        0.70, abs=0.01
+    )
 
 
 def test_the_stationary_second_moment_under_a_disturbance(surface, network):
@@ -107,7 +119,15 @@ def test_the_stationary_second_moment_under_a_disturbance(surface, network):
     controller = paper_controllers(law)["PSMC"]
     exact = np.trace(analyze(controller, network, X0, 10, disturbance=disturbance).stationary_second_moment)
     runs = 1000
-    batch = simulate_batch(controller, np.zeros(3), seeds=np.random.SeedSequence(3).spawn(runs), network=network, steps=300, metrics=False, options=LoopOptions(disturbance=disturbance, delay_free_reference=False))
+    batch = simulate_batch(
+        controller,
+        np.zeros(3),
+        seeds=np.random.SeedSequence(3).spawn(runs),
+        network=network,
+        steps=300,
+        metrics=False,
+        options=LoopOptions(disturbance=disturbance, delay_free_reference=False),
+    )
     per_run = np.sum(batch.x[:, 100:] ** 2, axis=2).mean(axis=1)  # time average after the transient
     assert abs(per_run.mean() - exact) <= 4 * per_run.std(ddof=1) / np.sqrt(runs)
     with pytest.raises(ProblemError, match="with a disturbance, error feedback acts through E\\(k\\)"):
@@ -134,7 +154,7 @@ def test_the_reachable_subspaces_of_a_hand_built_system():
     system = MarkovJumpSystem(F, np.array([[0.5, 0.5], [0.0, 1.0]]))
     bases = reachable_subspaces(system, {0: np.array([[1.0], [0.0], [0.0]])})
     assert bases[0].shape[1] == 2 and bases[1].shape[1] == 1
-    assert np.allclose(bases[0][2], 0.0) and np.allclose(np.abs(bases[1][:, 0]), [2 ** -0.5, 2 ** -0.5, 0])
+    assert np.allclose(bases[0][2], 0.0) and np.allclose(np.abs(bases[1][:, 0]), [2**-0.5, 2**-0.5, 0])
     assert system.spectral_radius() == pytest.approx(9.0)  # 3^2, from e3 in mode 1
     restricted = system.restricted(bases)
     assert restricted.spectral_radius() == pytest.approx(0.5)  # 0.5 * 1^2 in mode 0, 0.25 in mode 1
@@ -151,8 +171,16 @@ def test_the_timestamp_composition_matches_monte_carlo(law, network):
     result = analyze(controller, timestamp, x0, 12)
     assert result.modes > 50 and result.history == 8  # sum: 50 modes, D = 6
     runs = 4000
-    batch = simulate_batch(controller, x0, seeds=np.random.SeedSequence(8).spawn(runs), network=timestamp, steps=12, metrics=False, options=LoopOptions(delay_free_reference=False))
-    squares = np.sum(batch.x ** 2, axis=2)
+    batch = simulate_batch(
+        controller,
+        x0,
+        seeds=np.random.SeedSequence(8).spawn(runs),
+        network=timestamp,
+        steps=12,
+        metrics=False,
+        options=LoopOptions(delay_free_reference=False),
+    )
+    squares = np.sum(batch.x**2, axis=2)
     mean, error = squares.mean(axis=0), squares.std(axis=0, ddof=1) / np.sqrt(runs)
     assert np.all(np.abs(mean - result.second_moment) <= 4 * error + 1e-3 * result.second_moment)
     summed = analyze(controller, network, x0, 12).second_moment
@@ -166,8 +194,25 @@ def test_cpsmc_analyze_writes_the_analysis_and_its_figure(tmp_path, capsys):
     from cpsmc.cli.main import main
 
     out = tmp_path / "an"
-    assert main(["analyze", str(paper_scenario_path()), "--controller", "hold", "--steps", "30", "--runs", "50",
-                 "--out", str(out), "--format", "svg"]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(paper_scenario_path()),
+                "--controller",
+                "hold",
+                "--steps",
+                "30",
+                "--runs",
+                "50",
+                "--out",
+                str(out),
+                "--format",
+                "svg",
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "analysis.json").read_text())
     assert len(data["second_moment"]) == 31 and data["second_moment"][30] == pytest.approx(2.11, rel=0.01)
     assert data["mean_square_stable"] and data["modes"] == 50
@@ -183,9 +228,13 @@ def test_the_stability_map_and_the_invariance_sweep(tmp_path):
     from cpsmc.analysis.study import write_stability_study
 
     scenario = load_scenario(paper_scenario_path())
-    done = write_stability_study(scenario, tmp_path, [0.0, 0.3], [0.0, 0.4], runs=20, steps=40,
-                                 horizons=((12, 9), (12, 6)))
-    rows = {(r["controller"], r["mismatch"], r["dropout"]): r for r in csv.DictReader((tmp_path / "stability.csv").open())}
+    done = write_stability_study(
+        scenario, tmp_path, [0.0, 0.3], [0.0, 0.4], runs=20, steps=40, horizons=((12, 9), (12, 6))
+    )
+    rows = {
+        (r["controller"], r["mismatch"], r["dropout"]): r
+        for r in csv.DictReader((tmp_path / "stability.csv").open())
+    }
     assert len(rows) == 8
     assert float(rows[("PSMC", "0.0", "0.4")]["reachable_spectral_radius"]) < 1.0  # PSMC compensates dropouts
     assert float(rows[("#1", "0.0", "0.4")]["reachable_spectral_radius"]) > 1.0  # the hold does not
@@ -195,17 +244,26 @@ def test_the_stability_map_and_the_invariance_sweep(tmp_path):
     assert invariant["reachable_spectral_radius"] == pytest.approx(invariant["nominal_radius"], rel=1e-3)
     assert short["reachable_spectral_radius"] == pytest.approx(short["spectral_radius"], rel=1e-6)
     summary = __import__("json").loads((tmp_path / "summary.json").read_text())["reaching_phase"]
-    assert summary["delay_free_radius_of_the_reaching_phase"] > 1.0 > summary["delay_free_radius_in_the_layer"]
+    assert (
+        summary["delay_free_radius_of_the_reaching_phase"] > 1.0 > summary["delay_free_radius_in_the_layer"]
+    )
     assert summary["x_inf_at_end_from_x0"] > 10 and summary["x_inf_at_end_from_1e-6_x0"] < 1e-20
     assert (tmp_path / "boundary.png").exists() and (tmp_path / "reaching_phase.png").exists()
-    assert len(list(csv.DictReader((tmp_path / "monte_carlo.csv").open()))) == 8  # 2 x 2 points, 2 controllers
+    assert (
+        len(list(csv.DictReader((tmp_path / "monte_carlo.csv").open()))) == 8
+    )  # 2 x 2 points, 2 controllers
 
 
 def test_cpsmc_stability_map_rejects_a_bad_grid(tmp_path, capsys):
     from cpsmc import paper_scenario_path
     from cpsmc.cli.main import main
 
-    assert main(["stability-map", str(paper_scenario_path()), "--mismatch", "0:a:3", "--out", str(tmp_path)]) == 2
+    assert (
+        main(["stability-map", str(paper_scenario_path()), "--mismatch", "0:a:3", "--out", str(tmp_path)])
+        == 2
+    )
     assert "--mismatch = '0:a:3': give start:stop:count" in capsys.readouterr().err
-    assert main(["stability-map", str(paper_scenario_path()), "--dropout", "0,1.2", "--out", str(tmp_path)]) == 2
+    assert (
+        main(["stability-map", str(paper_scenario_path()), "--dropout", "0,1.2", "--out", str(tmp_path)]) == 2
+    )
     assert "dropouts must hold at least two probabilities in [0, 1)" in capsys.readouterr().err

@@ -18,8 +18,12 @@ from .conftest import X0
 
 REFERENCE = np.load(Path(__file__).parent / "reference" / "qp_reference.npz")
 QPSOLVERS = ("clarabel", "daqp", "highs", "osqp", "piqp", "proxqp", "quadprog")
-SOLVERS = (["osqp", "daqp"] + [f"qpsolvers:{s}" for s in QPSOLVERS]
-           + [f"casadi:{p}" for p in PLUGINS] + [f"casadi-opti:{p}" for p in PLUGINS])
+SOLVERS = (
+    ["osqp", "daqp"]
+    + [f"qpsolvers:{s}" for s in QPSOLVERS]
+    + [f"casadi:{p}" for p in PLUGINS]
+    + [f"casadi-opti:{p}" for p in PLUGINS]
+)
 PAPER_LIMITS = InputConstraints(2, -40, 40, -20, 20)
 
 
@@ -151,16 +155,23 @@ def test_cpsmc_backends_lists_every_installed_solver():
 
 # ---- status tables -------------------------------------------------------------------
 
+
 def test_osqp_table_covers_every_osqp_status():
     osqp = pytest.importorskip("osqp", reason="osqp is an optional dependency")
     from cpsmc.qp.backends.registry import OSQP_STATUS as STATUS_MAP
 
     expected = {
-        "OSQP_SOLVED": Status.SOLVED, "OSQP_SOLVED_INACCURATE": Status.INACCURATE,
-        "OSQP_PRIMAL_INFEASIBLE": Status.INFEASIBLE, "OSQP_PRIMAL_INFEASIBLE_INACCURATE": Status.INFEASIBLE,
-        "OSQP_DUAL_INFEASIBLE": Status.ERROR, "OSQP_DUAL_INFEASIBLE_INACCURATE": Status.ERROR,
-        "OSQP_MAX_ITER_REACHED": Status.MAX_ITER, "OSQP_TIME_LIMIT_REACHED": Status.MAX_ITER,
-        "OSQP_NON_CVX": Status.ERROR, "OSQP_SIGINT": Status.ERROR, "OSQP_UNSOLVED": Status.ERROR,
+        "OSQP_SOLVED": Status.SOLVED,
+        "OSQP_SOLVED_INACCURATE": Status.INACCURATE,
+        "OSQP_PRIMAL_INFEASIBLE": Status.INFEASIBLE,
+        "OSQP_PRIMAL_INFEASIBLE_INACCURATE": Status.INFEASIBLE,
+        "OSQP_DUAL_INFEASIBLE": Status.ERROR,
+        "OSQP_DUAL_INFEASIBLE_INACCURATE": Status.ERROR,
+        "OSQP_MAX_ITER_REACHED": Status.MAX_ITER,
+        "OSQP_TIME_LIMIT_REACHED": Status.MAX_ITER,
+        "OSQP_NON_CVX": Status.ERROR,
+        "OSQP_SIGINT": Status.ERROR,
+        "OSQP_UNSOLVED": Status.ERROR,
     }
     for member in osqp.SolverStatus:
         assert STATUS_MAP[int(member.value)] is expected[member.name], member
@@ -169,9 +180,18 @@ def test_osqp_table_covers_every_osqp_status():
 def test_daqp_table():
     from cpsmc.qp.backends.registry import DAQP_STATUS as STATUS_MAP
 
-    assert STATUS_MAP == {2: Status.SOLVED, 1: Status.SOLVED, -1: Status.INFEASIBLE, -2: Status.ERROR,
-                          -3: Status.ERROR, -4: Status.MAX_ITER, -5: Status.ERROR, -6: Status.ERROR,
-                          -7: Status.MAX_ITER, -8: Status.ERROR}
+    assert STATUS_MAP == {
+        2: Status.SOLVED,
+        1: Status.SOLVED,
+        -1: Status.INFEASIBLE,
+        -2: Status.ERROR,
+        -3: Status.ERROR,
+        -4: Status.MAX_ITER,
+        -5: Status.ERROR,
+        -6: Status.ERROR,
+        -7: Status.MAX_ITER,
+        -8: Status.ERROR,
+    }
 
 
 def test_casadi_unified_table():
@@ -181,14 +201,24 @@ def test_casadi_unified_table():
     assert UNIFIED_STATUS["SOLVER_RET_NAN"] is Status.ERROR
 
 
-@pytest.mark.parametrize(("text", "status"), [
-    ("Solved", Status.SOLVED), ("PIQP_SOLVED", Status.SOLVED), ("Optimal", Status.SOLVED),
-    ("MaxIterations", Status.MAX_ITER), ("QPSolverOutput.PROXQP_MAX_ITER_REACHED", Status.MAX_ITER),
-    ("Iteration limit reached", Status.MAX_ITER), ("MaxTime", Status.MAX_ITER),
-    ("PrimalInfeasible", Status.INFEASIBLE), ("PROXQP_PRIMAL_INFEASIBLE", Status.INFEASIBLE),
-    ("AlmostSolved", Status.INACCURATE), ("solved inaccurate", Status.INACCURATE),
-    ("InsufficientProgress", None), (None, None),
-])
+@pytest.mark.parametrize(
+    ("text", "status"),
+    [
+        ("Solved", Status.SOLVED),
+        ("PIQP_SOLVED", Status.SOLVED),
+        ("Optimal", Status.SOLVED),
+        ("MaxIterations", Status.MAX_ITER),
+        ("QPSolverOutput.PROXQP_MAX_ITER_REACHED", Status.MAX_ITER),
+        ("Iteration limit reached", Status.MAX_ITER),
+        ("MaxTime", Status.MAX_ITER),
+        ("PrimalInfeasible", Status.INFEASIBLE),
+        ("PROXQP_PRIMAL_INFEASIBLE", Status.INFEASIBLE),
+        ("AlmostSolved", Status.INACCURATE),
+        ("solved inaccurate", Status.INACCURATE),
+        ("InsufficientProgress", None),
+        (None, None),
+    ],
+)
 def test_status_words(text, status):
     assert status_from_text(text) is status
     assert all(isinstance(word, str) for word, _ in KEYWORDS)
@@ -199,7 +229,9 @@ def test_qpsolvers_status_from_extras():
 
     from cpsmc.qp.backends.qpsolvers_ import status_from_extras
 
-    assert status_from_extras(True, {"info": SimpleNamespace(status_val=1, status="solved")})[0] is Status.SOLVED
+    assert (
+        status_from_extras(True, {"info": SimpleNamespace(status_val=1, status="solved")})[0] is Status.SOLVED
+    )
     assert status_from_extras(True, {"info": SimpleNamespace(status_val=7)})[0] is Status.MAX_ITER
     assert status_from_extras(False, {"status": "MaxIterations"})[0] is Status.MAX_ITER
     assert status_from_extras(False, {"status": "Solved"})[0] is Status.ERROR  # not found: never solved
@@ -209,13 +241,21 @@ def test_qpsolvers_status_from_extras():
 
 # ---- names and configuration -----------------------------------------------------------
 
-@pytest.mark.parametrize(("name", "error", "message"), [
-    ("gurobi", ProblemError, r"backend = 'gurobi': unknown family 'gurobi'; known: closed-form"),
-    ("qpsolvers", ProblemError, r"backend = 'qpsolvers' needs a solver after the colon, e.g. 'qpsolvers:daqp'"),
-    ("casadi", ProblemError, r"needs a solver after the colon, e.g. 'casadi:qpoases'"),
-    ("osqp:fast", ProblemError, r"backend = 'osqp:fast': 'osqp' takes no ':fast'"),
-    ("", ProblemError, r"backend must be a name such as 'osqp'"),
-])
+
+@pytest.mark.parametrize(
+    ("name", "error", "message"),
+    [
+        ("gurobi", ProblemError, r"backend = 'gurobi': unknown family 'gurobi'; known: closed-form"),
+        (
+            "qpsolvers",
+            ProblemError,
+            r"backend = 'qpsolvers' needs a solver after the colon, e.g. 'qpsolvers:daqp'",
+        ),
+        ("casadi", ProblemError, r"needs a solver after the colon, e.g. 'casadi:qpoases'"),
+        ("osqp:fast", ProblemError, r"backend = 'osqp:fast': 'osqp' takes no ':fast'"),
+        ("", ProblemError, r"backend must be a name such as 'osqp'"),
+    ],
+)
 def test_bad_backend_names(name, error, message):
     with pytest.raises(error, match=message):
         parse_backend(name)
@@ -226,7 +266,9 @@ def test_a_missing_solver_names_the_extra(monkeypatch, law):
 
     monkeypatch.setitem(sys.modules, "osqp", None)  # as if it were not installed
     qp = SequenceQP(law.hessian, PAPER_LIMITS, 9)
-    with pytest.raises(BackendNotFound, match=r'the osqp package is not installed: pip install "cpsmc\[osqp\]"'):
+    with pytest.raises(
+        BackendNotFound, match=r'the osqp package is not installed: pip install "cpsmc\[osqp\]"'
+    ):
         make_backend("osqp", qp)
 
 
@@ -237,12 +279,15 @@ def test_unknown_qpsolvers_solver(law):
         make_backend("qpsolvers:nosuch", qp)
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [
-    (dict(fallback="retry"), r"fallback = 'retry' but must be one of \('previous', 'clip', 'hold'\)"),
-    (dict(options=[1, 2]), r"options must be a table of solver settings"),
-    (dict(fast_path="yes"), r"fast_path must be true or false"),
-    (dict(backend="cvxpy"), r"unknown family 'cvxpy'"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(fallback="retry"), r"fallback = 'retry' but must be one of \('previous', 'clip', 'hold'\)"),
+        (dict(options=[1, 2]), r"options must be a table of solver settings"),
+        (dict(fast_path="yes"), r"fast_path must be true or false"),
+        (dict(backend="cvxpy"), r"unknown family 'cvxpy'"),
+    ],
+)
 def test_bad_solver_config(kwargs, message):
     with pytest.raises(ProblemError, match=message):
         SolverConfig(**kwargs)

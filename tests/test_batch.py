@@ -28,7 +28,8 @@ def assert_same(batch, runs):
         assert batch.events.run(r) == run.events
         assert batch.metrics[r] == run.metrics or all(
             (a == b) or (np.isnan(a) and np.isnan(b))
-            for a, b in zip(batch.metrics[r].as_dict().values(), run.metrics.as_dict().values(), strict=True))
+            for a, b in zip(batch.metrics[r].as_dict().values(), run.metrics.as_dict().values(), strict=True)
+        )
 
 
 def test_chain_sampling_equals_per_run_sampling(network):
@@ -61,7 +62,9 @@ def test_mismatch_disturbance_timestamp_and_saturation_bit_for_bit(surface, netw
 def test_divergence_bit_for_bit(surface, network):
     controller = paper_controllers(make_law(surface))["#1"]
     unstable = Plant(A * 40, B, 0.01)
-    batch = simulate_batch(controller, X0, seeds=SEEDS[:4], network=network, steps=200, options=LoopOptions(plant=unstable))
+    batch = simulate_batch(
+        controller, X0, seeds=SEEDS[:4], network=network, steps=200, options=LoopOptions(plant=unstable)
+    )
     runs = per_run(controller, SEEDS[:4], steps=200, network=network, options=LoopOptions(plant=unstable))
     assert all(run.events.diverged_at > 0 for run in runs)
     assert_same(batch, runs)

@@ -19,8 +19,9 @@ def test_shifted_geometric_mean():
 
 def test_quick_benchmark_output_is_well_formed(tmp_path):
     out = tmp_path / "bench"
-    results = run_solver_benchmark(out, quick=True, backends=["daqp", "osqp", "closed-form-clip"],
-                                   peers=False, report=lambda line: None)
+    results = run_solver_benchmark(
+        out, quick=True, backends=["daqp", "osqp", "closed-form-clip"], peers=False, report=lambda line: None
+    )
     data = json.loads((out / "results.json").read_text())
     assert data["reference_backend"] in ("daqp", "qpsolvers:quadprog", "casadi:qpoases")
     assert {"machine", "versions", "settings", "families", "rows", "loop"} <= set(data)
@@ -41,6 +42,10 @@ def test_quick_benchmark_output_is_well_formed(tmp_path):
 
 
 def test_bench_command(tmp_path, capsys):
-    assert main(["bench", "solvers", "--quick", "--no-peers", "--backends", "daqp",
-                 "--out", str(tmp_path / "b")]) == 0
+    assert (
+        main(
+            ["bench", "solvers", "--quick", "--no-peers", "--backends", "daqp", "--out", str(tmp_path / "b")]
+        )
+        == 0
+    )
     assert "results in" in capsys.readouterr().out

@@ -15,8 +15,14 @@ from cpsmc.studies.campaign import CampaignError, load_spec, load_table, parse_s
 from cpsmc.studies.campaign.report import aggregate, wilson_interval
 
 SMALL = {
-    "campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],
-                 "steps": 40},
+    "campaign": {
+        "scenario": "paper",
+        "runs": 6,
+        "seed": 7,
+        "chunk": 3,
+        "controllers": ["PSMC", "#1"],
+        "steps": 40,
+    },
     "sweep": {"axes": {"controller.N": [9, 12], "mismatch": [0.0, 0.02]}},
 }
 
@@ -68,7 +74,14 @@ def test_rows_record_seeds_that_replay_with_simulate(serial):
     out, table = serial
     row = int(np.flatnonzero((table["controller"] == "#1") & (table["point"] == 3))[4])
     scenario = load_scenario(out / "points" / "point_003.toml")
-    result = simulate(scenario.paper_controllers()["#1"], scenario.x0, steps=scenario.steps, network=scenario.network, rng=int(table["seed"][row]), options=LoopOptions(plant=scenario.true_plant))
+    result = simulate(
+        scenario.paper_controllers()["#1"],
+        scenario.x0,
+        steps=scenario.steps,
+        network=scenario.network,
+        rng=int(table["seed"][row]),
+        options=LoopOptions(plant=scenario.true_plant),
+    )
     assert result.metrics.iae_x == table["iae_x"][row]
     assert result.metrics.tv_u == table["tv_u"][row]
     # the same realizations for every controller of a point (common random numbers)
@@ -82,8 +95,23 @@ def test_a_row_replays_with_cpsmc_simulate(serial, tmp_path):
 
     out, table = serial
     row = int(np.flatnonzero((table["controller"] == "#1") & (table["point"] == 1))[2])
-    assert main(["simulate", str(out / "points" / "point_001.toml"), "--controller", "hold",
-                 "--law", "chattering-free", "--seed", str(int(table["seed"][row])), "--out", str(tmp_path / "r")]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(out / "points" / "point_001.toml"),
+                "--controller",
+                "hold",
+                "--law",
+                "chattering-free",
+                "--seed",
+                str(int(table["seed"][row])),
+                "--out",
+                str(tmp_path / "r"),
+            ]
+        )
+        == 0
+    )
     metrics = json.loads((tmp_path / "r" / "summary.json").read_text())["metrics"]
     assert metrics["iae_x"] == table["iae_x"][row] and metrics["tv_u"] == table["tv_u"][row]
 
@@ -96,24 +124,47 @@ def test_report_files(serial):
 
 
 BAD = [
-    ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1, "color": "red"}}, r"unknown key 'color' in \[campaign\]"),
-    ({"campaign": {"scenario": "paper", "runs": 0, "seed": 1}}, r"\[campaign\] runs = 0 but must be an integer >= 1"),
+    (
+        {"campaign": {"scenario": "paper", "runs": 5, "seed": 1, "color": "red"}},
+        r"unknown key 'color' in \[campaign\]",
+    ),
+    (
+        {"campaign": {"scenario": "paper", "runs": 0, "seed": 1}},
+        r"\[campaign\] runs = 0 but must be an integer >= 1",
+    ),
     ({"campaign": {"scenario": "paper", "seed": 1}}, r"\[campaign\] is missing required key runs"),
-    ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"axes": {"controller.N": []}}},
-     r"sweep axis 'controller.N' has no values"),
-    ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"axes": {"mismatch": ["big"]}}},
-     r"sweep axis 'mismatch' needs numbers; got 'big'"),
-    ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"axes": {"controller.X": [1]}}},
-     r"sweep axis 'controller.X': \[controller\] has no key 'X'"),
-    ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"axes": {"controller.N": ["twelve"]}}},
-     r"sweep point 0 \{'controller.N': 'twelve'\}: .*N must be an integer"),
-    ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1, "controllers": ["MPC"]}},
-     r"controllers: 'MPC' is not one of"),
-    ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1, "backends": ["daqp"]}},
-     r"backend 'daqp' needs \[constraints\] in the scenario"),
+    (
+        {"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"axes": {"controller.N": []}}},
+        r"sweep axis 'controller.N' has no values",
+    ),
+    (
+        {"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"axes": {"mismatch": ["big"]}}},
+        r"sweep axis 'mismatch' needs numbers; got 'big'",
+    ),
+    (
+        {"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"axes": {"controller.X": [1]}}},
+        r"sweep axis 'controller.X': \[controller\] has no key 'X'",
+    ),
+    (
+        {
+            "campaign": {"scenario": "paper", "runs": 5, "seed": 1},
+            "sweep": {"axes": {"controller.N": ["twelve"]}},
+        },
+        r"sweep point 0 \{'controller.N': 'twelve'\}: .*N must be an integer",
+    ),
+    (
+        {"campaign": {"scenario": "paper", "runs": 5, "seed": 1, "controllers": ["MPC"]}},
+        r"controllers: 'MPC' is not one of",
+    ),
+    (
+        {"campaign": {"scenario": "paper", "runs": 5, "seed": 1, "backends": ["daqp"]}},
+        r"backend 'daqp' needs \[constraints\] in the scenario",
+    ),
     ({"campaign": {"scenario": "nowhere.toml", "runs": 5, "seed": 1}}, r"cannot read"),
-    ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"mode": "points", "points": []}},
-     r"needs a non-empty list points"),
+    (
+        {"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"mode": "points", "points": []}},
+        r"needs a non-empty list points",
+    ),
     ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "sweep": {"mode": "cube"}}, r"mode = 'cube'"),
     ({"campaign": {"scenario": "paper", "runs": 5, "seed": 1}, "grid": {}}, r"unknown table \[grid\]"),
 ]
@@ -129,19 +180,34 @@ def test_bad_specs_fail_before_any_run(spec, message, tmp_path):
 def test_aggregation_on_a_hand_made_table():
     settle = np.array([1.0, 2.0, 3.0, 4.0, np.nan])
     table = {
-        "point": np.zeros(5, dtype=int), "controller": np.array(["PSMC"] * 5), "backend": np.array(["x"] * 5),
-        "run": np.arange(5), "axis:mismatch": np.full(5, 0.1), "converged": np.isfinite(settle),
+        "point": np.zeros(5, dtype=int),
+        "controller": np.array(["PSMC"] * 5),
+        "backend": np.array(["x"] * 5),
+        "run": np.arange(5),
+        "axis:mismatch": np.full(5, 0.1),
+        "converged": np.isfinite(settle),
         "settling_time": settle,
     }
-    for name in ("reach_time", "iae_x", "tv_u", "s_band_amplitude", "s_tail_amplitude", "max_abs_u",
-                 "final_x_norm", "delay_invariance"):
+    for name in (
+        "reach_time",
+        "iae_x",
+        "tv_u",
+        "s_band_amplitude",
+        "s_tail_amplitude",
+        "max_abs_u",
+        "final_x_norm",
+        "delay_invariance",
+    ):
         table[name] = np.array([2.0, 4.0, 4.0, 4.0, 6.0])
     (record,) = aggregate(table)
     assert record["runs"] == 5 and record["mismatch"] == 0.1
     assert record["p_nonconvergence"] == pytest.approx(0.2)
     # Wilson 95% for 1 of 5, by hand: (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)
     z, n, p = 1.959963984540054, 5, 0.2
-    centre, half = (p + z * z / (2 * n)) / (1 + z * z / n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    centre, half = (
+        (p + z * z / (2 * n)) / (1 + z * z / n),
+        z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n),
+    )
     assert record["p_nonconvergence_low"] == pytest.approx(centre - half)
     assert record["p_nonconvergence_high"] == pytest.approx(centre + half)
     assert record["settling_time:n"] == 4 and record["settling_time:mean"] == pytest.approx(2.5)
@@ -166,8 +232,10 @@ def test_shipped_studies_are_valid():
 
 def test_campaign_cli(tmp_path, capsys):
     spec = tmp_path / "c.toml"
-    spec.write_text('[campaign]\nscenario = "paper"\nruns = 2\nseed = 3\nsteps = 20\n'
-                    '[sweep]\naxes = { dropout_scale = [1.0, 2.0] }\n')
+    spec.write_text(
+        '[campaign]\nscenario = "paper"\nruns = 2\nseed = 3\nsteps = 20\n'
+        "[sweep]\naxes = { dropout_scale = [1.0, 2.0] }\n"
+    )
     assert main(["campaign", str(spec), "--out", str(tmp_path / "run")]) == 0
     assert "results in" in capsys.readouterr().out
     assert main(["campaign", "report", str(tmp_path / "run")]) == 0
@@ -185,13 +253,20 @@ def test_a_missing_solver_is_reported_before_any_run(monkeypatch, tmp_path):
 
     monkeypatch.setitem(sys.modules, "osqp", None)  # as if it were not installed
     spec = {"campaign": {"scenario": "paper-constrained", "runs": 2, "seed": 1, "backends": ["osqp"]}}
-    with pytest.raises(CampaignError, match=r'backend \'osqp\': the osqp package is not installed: pip install "cpsmc\[osqp\]"'):
+    with pytest.raises(
+        CampaignError,
+        match=r'backend \'osqp\': the osqp package is not installed: pip install "cpsmc\[osqp\]"',
+    ):
         parse_spec(spec, source="s.toml", root=tmp_path)
 
 
 def test_mixed_int_and_float_axis_values_share_one_column_type(tmp_path):
-    spec = parse_spec({"campaign": {"scenario": "paper", "runs": 2, "seed": 1, "chunk": 1, "steps": 10},
-                       "sweep": {"axes": {"mismatch": [0, 0.05]}}})
+    spec = parse_spec(
+        {
+            "campaign": {"scenario": "paper", "runs": 2, "seed": 1, "chunk": 1, "steps": 10},
+            "sweep": {"axes": {"mismatch": [0, 0.05]}},
+        }
+    )
     assert [type(p[0]) for p in spec.points] == [float, float]
     run_campaign(spec, tmp_path / "mixed", report=False)
     assert load_table(tmp_path / "mixed")["axis:mismatch"].tolist() == [0.0, 0.0, 0.05, 0.05]

@@ -21,8 +21,14 @@ from cpsmc.studies.campaign import CampaignError, load_table, parse_spec, run_ca
 from cpsmc.studies.campaign.executors import Progress
 
 SPEC = {
-    "campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],
-                 "steps": 30},
+    "campaign": {
+        "scenario": "paper",
+        "runs": 6,
+        "seed": 7,
+        "chunk": 3,
+        "controllers": ["PSMC", "#1"],
+        "steps": 30,
+    },
     "sweep": {"axes": {"controller.N": [9, 12]}},
 }
 
@@ -55,19 +61,24 @@ def changed(**edits):
     return spec
 
 
-@pytest.mark.parametrize(("spec", "message"), [
-    (changed(campaign__chunk=2), r"chunk 3 -> 2"),
-    (changed(campaign__seed=8), r"seed 7 -> 8"),
-    (changed(campaign__runs=9), r"runs 6 -> 9"),
-    (changed(sweep__axes={"controller.N": [9, 13]}), r"points \[\[9\], \[12\]\] -> \[\[9\], \[13\]\]"),
-    (changed(campaign__steps=31), r"the base scenario's content \(digest"),
-    (changed(campaign__controllers=["PSMC"]), r'controllers \["PSMC", "#1"\] -> \["PSMC"\]'),
-])
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        (changed(campaign__chunk=2), r"chunk 3 -> 2"),
+        (changed(campaign__seed=8), r"seed 7 -> 8"),
+        (changed(campaign__runs=9), r"runs 6 -> 9"),
+        (changed(sweep__axes={"controller.N": [9, 13]}), r"points \[\[9\], \[12\]\] -> \[\[9\], \[13\]\]"),
+        (changed(campaign__steps=31), r"the base scenario's content \(digest"),
+        (changed(campaign__controllers=["PSMC"]), r'controllers \["PSMC", "#1"\] -> \["PSMC"\]'),
+    ],
+)
 def test_resume_with_another_spec_is_refused_and_writes_nothing(tmp_path, spec, message):
     out = tmp_path / "c"
     run_campaign(parse_spec(SPEC), out, stop_after=3)
     before = snapshot(out)
-    with pytest.raises(CampaignError, match=rf"^resume: .* was made with another spec: .*{message}.*Nothing was written"):
+    with pytest.raises(
+        CampaignError, match=rf"^resume: .* was made with another spec: .*{message}.*Nothing was written"
+    ):
         run_campaign(parse_spec(spec), out, resume=True)
     assert snapshot(out) == before
 
@@ -102,9 +113,9 @@ def test_damaged_chunks_are_recomputed_on_resume(tmp_path, reference):
     other = tmp_path / "other"
     run_campaign(parse_spec(changed(campaign__seed=8)), other, stop_after=1)
     foreign = other / "results" / files[0].name
-    files[0].write_bytes(foreign.read_bytes())                    # the same chunk of another seed
-    files[1].write_bytes(files[1].read_bytes()[:100])            # cut by a kill
-    files[2].write_bytes(b"")                                     # empty
+    files[0].write_bytes(foreign.read_bytes())  # the same chunk of another seed
+    files[1].write_bytes(files[1].read_bytes()[:100])  # cut by a kill
+    files[2].write_bytes(b"")  # empty
     (out / "results" / (files[3].name + ".tmp")).write_bytes(b"partial")  # a write that never finished
     with pytest.warns(CPSMCWarning) as caught:
         run_campaign(parse_spec(SPEC), out, resume=True, report=False)
@@ -121,7 +132,9 @@ def test_a_cut_chunk_gives_a_clear_error_in_the_report(tmp_path):
     run_campaign(parse_spec(SPEC), out, stop_after=2)
     first = sorted((out / "results").glob("*.parquet"))[0]
     first.write_bytes(first.read_bytes()[:50])
-    with pytest.raises(CampaignError, match=rf"{first.name} cannot be read .* with resume=True to recompute it"):
+    with pytest.raises(
+        CampaignError, match=rf"{first.name} cannot be read .* with resume=True to recompute it"
+    ):
         load_table(str(out))  # a str path works too
 
 
@@ -158,7 +171,9 @@ def test_unreachable_dask_fails_before_writing(tmp_path):
     with socket.socket() as probe:  # a loopback port where nothing listens
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    with pytest.raises(CampaignError, match=rf"^dask tcp://127.0.0.1:{port}: no Dask scheduler answers there"):
+    with pytest.raises(
+        CampaignError, match=rf"^dask tcp://127.0.0.1:{port}: no Dask scheduler answers there"
+    ):
         run_campaign(parse_spec(SPEC), tmp_path / "c", dask=f"tcp://127.0.0.1:{port}")
     with pytest.raises(CampaignError, match=r"^dask 'somewhere' is not a scheduler address"):
         run_campaign(parse_spec(SPEC), tmp_path / "c", dask="somewhere")
@@ -189,14 +204,25 @@ def test_progress_rate_counts_only_this_session(monkeypatch):
     assert "10/10 chunks, 0.50 chunks/s" in stream.getvalue()
 
 
-@pytest.mark.parametrize(("spec", "message"), [
-    (changed(sweep__axes={"controller.N": [12, 12]}), r"sweep axis 'controller.N' lists 12 twice"),
-    ({"campaign": SPEC["campaign"], "sweep": {"mode": "points", "points": [{"mismatch": 0.1}, {"mismatch": 0.1}]}},
-     r"\[sweep\] points\[1\] repeats points\[0\]"),
-    (changed(campaign__controllers="PSMC"), r"\[campaign\] controllers = 'PSMC' but must be a non-empty list of names"),
-    (changed(campaign__controllers=["PSMC", "PSMC"]), r"\[campaign\] controllers lists 'PSMC' twice"),
-    (changed(campaign__backends="daqp"), r"\[campaign\] backends = 'daqp' but must be a non-empty list"),
-])
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        (changed(sweep__axes={"controller.N": [12, 12]}), r"sweep axis 'controller.N' lists 12 twice"),
+        (
+            {
+                "campaign": SPEC["campaign"],
+                "sweep": {"mode": "points", "points": [{"mismatch": 0.1}, {"mismatch": 0.1}]},
+            },
+            r"\[sweep\] points\[1\] repeats points\[0\]",
+        ),
+        (
+            changed(campaign__controllers="PSMC"),
+            r"\[campaign\] controllers = 'PSMC' but must be a non-empty list of names",
+        ),
+        (changed(campaign__controllers=["PSMC", "PSMC"]), r"\[campaign\] controllers lists 'PSMC' twice"),
+        (changed(campaign__backends="daqp"), r"\[campaign\] backends = 'daqp' but must be a non-empty list"),
+    ],
+)
 def test_repeated_and_mistyped_lists_are_refused(spec, message, tmp_path):
     with pytest.raises(CampaignError, match=message):
         parse_spec(spec, source="s.toml", root=tmp_path)
@@ -253,8 +279,12 @@ def start(tmp_path, campaigns, *extra):
     spec = tmp_path / "long.toml"
     spec.write_text(LONG)
     out = tmp_path / "out"
-    process = subprocess.Popen([sys.executable, "-m", "cpsmc", "campaign", str(spec), "--out", str(out), *extra],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "cpsmc", "campaign", str(spec), "--out", str(out), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     campaigns.append(process)
     deadline = time.monotonic() + 60
     while len(list((out / "results").glob("*.parquet"))) < 2:  # let some chunks finish
@@ -300,7 +330,9 @@ def long_reference(tmp_path_factory):
 
 
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(tmp_path, long_reference, campaigns, sig, code):
+def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(
+    tmp_path, long_reference, campaigns, sig, code
+):
     process, spec, out = start(tmp_path, campaigns, "--workers", "2")
     workers = children(process.pid)
     assert len(workers) == 2
@@ -316,9 +348,23 @@ def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(tmp_path, long_re
     assert elapsed < 20  # not the minutes the queued chunks would take (not a timing test)
     done = len(list((out / "results").glob("*.parquet")))
     assert 0 < done < 80  # of 80 chunks
-    result = subprocess.run([sys.executable, "-m", "cpsmc", "campaign", str(spec), "--out", str(out), "--resume",
-                             "--workers", "2"],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cpsmc",
+            "campaign",
+            str(spec),
+            "--out",
+            str(out),
+            "--resume",
+            "--workers",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     same_tables(long_reference, load_table(out))
 
@@ -330,8 +376,22 @@ def test_killed_parent_takes_its_workers_with_it(tmp_path, long_reference, campa
     os.kill(process.pid, signal.SIGKILL)
     process.communicate(timeout=30)
     assert not wait_gone(workers), "pool workers survived a SIGKILL of their parent"
-    result = subprocess.run([sys.executable, "-m", "cpsmc", "campaign", str(spec), "--out", str(out), "--resume",
-                             "--workers", "2"],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cpsmc",
+            "campaign",
+            str(spec),
+            "--out",
+            str(out),
+            "--resume",
+            "--workers",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     same_tables(long_reference, load_table(out))

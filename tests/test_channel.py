@@ -26,8 +26,9 @@ def test_free_entries_match_the_paper():
 
 def test_allowed_structure_of_fig2_example():
     mask = allowed_transitions(2, 2)
-    expected = np.array([[1, 1, 0, 0, 0], [1, 1, 1, 0, 0], [1, 1, 1, 1, 0],
-                         [1, 1, 1, 0, 1], [1, 1, 1, 0, 0]], dtype=bool)
+    expected = np.array(
+        [[1, 1, 0, 0, 0], [1, 1, 1, 0, 0], [1, 1, 1, 1, 0], [1, 1, 1, 0, 1], [1, 1, 1, 0, 0]], dtype=bool
+    )
     np.testing.assert_array_equal(mask, expected)
 
 
@@ -47,13 +48,22 @@ def _with(P, i, j, value, fix=None):
 
 BAD_MATRICES = [
     (_with(PI, 3, 3, 0.2, fix=0), r"P\[3, 3\] = 0.2 but a chain in state 3 \(a dropout\) cannot stay at 3"),
-    (_with(PI, 0, 2, 0.1, fix=0), r"P\[0, 2\] = 0.1 but the delay grows by at most one step per sample, "
-                                  r"so state 0 reaches states <= 1 only"),
-    (_with(PI, 4, 3, 0.1, fix=0), r"P\[4, 3\] = 0.1 but state 3 > tau_max = 2 counts consecutive dropouts "
-                                  r"and is reached only from state 2"),
+    (
+        _with(PI, 0, 2, 0.1, fix=0),
+        r"P\[0, 2\] = 0.1 but the delay grows by at most one step per sample, "
+        r"so state 0 reaches states <= 1 only",
+    ),
+    (
+        _with(PI, 4, 3, 0.1, fix=0),
+        r"P\[4, 3\] = 0.1 but state 3 > tau_max = 2 counts consecutive dropouts "
+        r"and is reached only from state 2",
+    ),
     (_with(PI, 1, 0, -0.1, fix=1), r"P\[1, 0\] = -0.1 is negative; transition probabilities must be >= 0"),
     (_with(PI, 2, 0, 0.3), r"row 2 of P sums to 0.9; each row must sum to 1"),
-    (np.array(PI)[:4], r"P has shape \(4, 5\) but must be \(5, 5\) for tau_max = 2, rho_max = 2 \(states 0..4\)"),
+    (
+        np.array(PI)[:4],
+        r"P has shape \(4, 5\) but must be \(5, 5\) for tau_max = 2, rho_max = 2 \(states 0..4\)",
+    ),
     (_with(PI, 0, 0, np.nan), r"P\[0, 0\] = nan is not finite"),
 ]
 
@@ -101,7 +111,9 @@ def test_empirical_frequencies_and_stationary_distribution_match_the_matrix():
 
 
 def test_fit_recovers_a_known_matrix_and_reports_unvisited_states():
-    chain = DelayChain(5, 0, np.array(allowed_transitions(5, 0), float) / allowed_transitions(5, 0).sum(1, keepdims=True))
+    chain = DelayChain(
+        5, 0, np.array(allowed_transitions(5, 0), float) / allowed_transitions(5, 0).sum(1, keepdims=True)
+    )
     fit = fit_delay_chain(chain.sample(100_000, rng=3), 5, 0)
     np.testing.assert_allclose(fit.P, chain.P, atol=0.02)
     assert fit.unvisited == ()
@@ -160,13 +172,19 @@ def test_logic_zoh_rule():
     np.testing.assert_array_equal(logic_zoh([0, 3, 3, 0, 5, 5, 5]), [0, 1, 2, 0, 1, 2, 3])
 
 
-@pytest.mark.parametrize(("trace", "message"), [
-    ([0, -1], r"delays\[1\] = -1 is negative"),
-    ([1, 0], r"delays\[0\] = 1 > k = 0"),
-    ([0, 1, 0, 2], r"delays\[3\] = 2 but delays\[2\] = 0: the logic ZOH lets the delay grow by at most one step"),
-    ([0, 0.5], r"delays\[1\] = 0.5 is not an integer"),
-    ([], r"delays must be a non-empty 1-D sequence"),
-])
+@pytest.mark.parametrize(
+    ("trace", "message"),
+    [
+        ([0, -1], r"delays\[1\] = -1 is negative"),
+        ([1, 0], r"delays\[0\] = 1 > k = 0"),
+        (
+            [0, 1, 0, 2],
+            r"delays\[3\] = 2 but delays\[2\] = 0: the logic ZOH lets the delay grow by at most one step",
+        ),
+        ([0, 0.5], r"delays\[1\] = 0.5 is not an integer"),
+        ([], r"delays must be a non-empty 1-D sequence"),
+    ],
+)
 def test_lumped_trace_checks(trace, message):
     with pytest.raises(TraceError, match=message):
         check_lumped_trace(np.array(trace))

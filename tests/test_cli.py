@@ -70,8 +70,25 @@ def test_simulate_writes_npz_csv_and_summary(small, tmp_path):
 
 def test_overrides(small, tmp_path):
     out = tmp_path / "hold"
-    assert main(["simulate", str(small), "--controller", "hold", "--law", "classic",
-                 "--seed", "9", "--steps", "25", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(small),
+                "--controller",
+                "hold",
+                "--law",
+                "classic",
+                "--seed",
+                "9",
+                "--steps",
+                "25",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["seed"] == 9 and summary["scenario"]["controller"]["kind"] == "hold"
     assert summary["scenario"]["reaching"]["law"] == "classic"
@@ -93,13 +110,19 @@ def test_delays_file_replaces_the_channel(tmp_path):
     assert summary["delays"].startswith("file")
 
 
-@pytest.mark.parametrize(("content", "message"), [
-    ("0\n1\n0\n2\n", "delays .*d.txt\\[3\\] = 2 but .*\\[2\\] = 0: the logic ZOH lets the delay grow by at most one"),
-    ("0\n-1\n", "is negative"),
-    ("1\n", "> k = 0"),
-    ("0\nabc\n", "line 2: 'abc' is not an integer"),
-    ("# nothing\n", "holds no delay"),
-])
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (
+            "0\n1\n0\n2\n",
+            "delays .*d.txt\\[3\\] = 2 but .*\\[2\\] = 0: the logic ZOH lets the delay grow by at most one",
+        ),
+        ("0\n-1\n", "is negative"),
+        ("1\n", "> k = 0"),
+        ("0\nabc\n", "line 2: 'abc' is not an integer"),
+        ("# nothing\n", "holds no delay"),
+    ],
+)
 def test_bad_delays_file(tmp_path, capsys, content, message):
     scenario = tmp_path / "s.toml"
     scenario.write_text(SMALL)
@@ -130,16 +153,33 @@ def test_steps_and_delays_must_agree(tmp_path, capsys):
     scenario.write_text(SMALL)
     delays = tmp_path / "d.txt"
     delays.write_text("0\n1\n")
-    assert main(["simulate", str(scenario), "--delays", str(delays), "--steps", "5", "--out", str(tmp_path / "o")]) == 2
+    assert (
+        main(
+            ["simulate", str(scenario), "--delays", str(delays), "--steps", "5", "--out", str(tmp_path / "o")]
+        )
+        == 2
+    )
     assert "--steps 5 but --delays" in capsys.readouterr().err
 
 
 def test_reproduce_small(tmp_path, capsys):
     out = tmp_path / "rep"
     assert main(["reproduce", "--out", str(out), "--steps", "80", "--seed", "3"]) == 0
-    for name in ["fig03_delays.png", "fig04_x1.png", "fig05_x2.png", "fig06_x3.png", "fig07_u1.png",
-                 "fig08_u2.png", "fig09_s1.png", "fig10_s2.png", "metrics.md", "metrics.csv",
-                 "verdicts.md", "delay_invariance.md", "summary.json"]:
+    for name in [
+        "fig03_delays.png",
+        "fig04_x1.png",
+        "fig05_x2.png",
+        "fig06_x3.png",
+        "fig07_u1.png",
+        "fig08_u2.png",
+        "fig09_s1.png",
+        "fig10_s2.png",
+        "metrics.md",
+        "metrics.csv",
+        "verdicts.md",
+        "delay_invariance.md",
+        "summary.json",
+    ]:
         assert (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
     assert summary["seed"] == 3 and set(summary["metrics"]) == {"PSMC", "#1", "#2"}
@@ -153,8 +193,21 @@ def test_reproduce_small(tmp_path, capsys):
 
 def test_reproduce_matches_simulate_for_the_same_seed(tmp_path):
     assert main(["reproduce", "--out", str(tmp_path / "r"), "--steps", "50", "--seed", "8"]) == 0
-    assert main(["simulate", str(paper_scenario_path()), "--steps", "50", "--seed", "8",
-                 "--out", str(tmp_path / "s")]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(paper_scenario_path()),
+                "--steps",
+                "50",
+                "--seed",
+                "8",
+                "--out",
+                str(tmp_path / "s"),
+            ]
+        )
+        == 0
+    )
     a = np.load(tmp_path / "r" / "trajectory_psmc.npz")
     b = np.load(tmp_path / "s" / "trajectory.npz")
     np.testing.assert_array_equal(a["x"], b["x"])
@@ -175,8 +228,11 @@ def test_fit_channel(tmp_path, capsys):
 def test_python_m_and_version():
     done = subprocess.run([sys.executable, "-m", "cpsmc", "--version"], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.startswith("cpsmc ")
-    bad = subprocess.run([sys.executable, "-m", "cpsmc", "simulate", "nowhere.toml", "--out", "x"],
-                         capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "cpsmc", "simulate", "nowhere.toml", "--out", "x"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "cannot read scenario file nowhere.toml" in bad.stderr
 
 
@@ -194,8 +250,21 @@ def test_reproduce_over_seeds(tmp_path, capsys):
 
 def test_simulate_constrained_with_backend(tmp_path):
     out = tmp_path / "qp"
-    assert main(["simulate", str(paper_scenario_path(constrained=True)), "--steps", "40",
-                 "--backend", "closed-form-clip", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(paper_scenario_path(constrained=True)),
+                "--steps",
+                "40",
+                "--backend",
+                "closed-form-clip",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["solver"]["backend"] == "closed-form-clip"
     assert summary["scenario"]["solver"]["backend"] == "closed-form-clip"
@@ -205,10 +274,23 @@ def test_simulate_constrained_with_backend(tmp_path):
 
 
 def test_backend_errors(tmp_path, capsys):
-    assert main(["simulate", str(paper_scenario_path()), "--backend", "daqp", "--out", str(tmp_path / "a")]) == 2
+    assert (
+        main(["simulate", str(paper_scenario_path()), "--backend", "daqp", "--out", str(tmp_path / "a")]) == 2
+    )
     assert "has no [constraints] table to solve against" in capsys.readouterr().err
-    assert main(["simulate", str(paper_scenario_path(constrained=True)), "--backend", "gurobi",
-                 "--out", str(tmp_path / "b")]) == 2
+    assert (
+        main(
+            [
+                "simulate",
+                str(paper_scenario_path(constrained=True)),
+                "--backend",
+                "gurobi",
+                "--out",
+                str(tmp_path / "b"),
+            ]
+        )
+        == 2
+    )
     assert "unknown family 'gurobi'" in capsys.readouterr().err
     assert main(["reproduce", "--backend", "daqp", "--out", str(tmp_path / "c")]) == 2
     assert "--backend goes with --constrained" in capsys.readouterr().err
@@ -245,12 +327,23 @@ def test_library_errors_name_parameters_and_the_cli_names_flags():
     from cpsmc.cli.main import command_line_message
     from cpsmc.errors import CPSMCError
 
-    assert command_line_message(CPSMCError("out x is an existing file", parameter="out")) == \
-        "--out x is an existing file"
-    assert command_line_message(CPSMCError("resume: x was made with another spec. Choose another out",
-                                           parameter="resume")) == \
-        "--resume: x was made with another spec. Choose another --out"
-    assert command_line_message(CPSMCError("x holds 5 chunk files; pass resume=True to finish it",
-                                           parameter="resume")) == "x holds 5 chunk files; pass --resume to finish it"
+    assert (
+        command_line_message(CPSMCError("out x is an existing file", parameter="out"))
+        == "--out x is an existing file"
+    )
+    assert (
+        command_line_message(
+            CPSMCError("resume: x was made with another spec. Choose another out", parameter="resume")
+        )
+        == "--resume: x was made with another spec. Choose another --out"
+    )
+    assert (
+        command_line_message(
+            CPSMCError("x holds 5 chunk files; pass resume=True to finish it", parameter="resume")
+        )
+        == "x holds 5 chunk files; pass --resume to finish it"
+    )
     # without a parameter the message is the library's, word for word
-    assert command_line_message(CPSMCError("backend = 'x': unknown family")) == "backend = 'x': unknown family"
+    assert (
+        command_line_message(CPSMCError("backend = 'x': unknown family")) == "backend = 'x': unknown family"
+    )

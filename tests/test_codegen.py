@@ -62,9 +62,14 @@ def _controllers():
     A4 = np.eye(4) + 0.01 * rng.standard_normal((4, 4))
     B4 = 0.1 * rng.standard_normal((4, 2))  # gains of order 1e2 (docs: larger gains, larger rounding)
     four = Plant(A4, B4, 0.01)
-    law = PSMCLaw(PredictionModel(design_surface(four, [0.5, 0.6]), 10, 6),
-                  make_reaching_law("chattering-free", 6.0, 0.4, 0.01), H=0.0)
-    out.append(("4-state, mismatched plant", Controller(law, "psmc", "four"), Plant(A4 * 1.02, B4 * 0.97, 0.01)))
+    law = PSMCLaw(
+        PredictionModel(design_surface(four, [0.5, 0.6]), 10, 6),
+        make_reaching_law("chattering-free", 6.0, 0.4, 0.01),
+        H=0.0,
+    )
+    out.append(
+        ("4-state, mismatched plant", Controller(law, "psmc", "four"), Plant(A4 * 1.02, B4 * 0.97, 0.01))
+    )
     return out
 
 
@@ -92,14 +97,42 @@ def test_the_code_is_strict_c99_without_a_heap(tmp_path):
     controller = paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))["PSMC"]
     code = generate(controller, prefix="ctl")
     code.write(tmp_path)
-    assert set(re.findall(r"#include <([^>]+)>", code.header + code.source)) <= {"math.h", "string.h", "stdint.h",
-                                                                                  "stddef.h"}
+    assert set(re.findall(r"#include <([^>]+)>", code.header + code.source)) <= {
+        "math.h",
+        "string.h",
+        "stdint.h",
+        "stddef.h",
+    }
     assert not re.search(r"\b(malloc|calloc|realloc|free)\b", code.source)
-    for name in ("CTL_N_STATES", "CTL_N_INPUTS", "CTL_N", "CTL_M", "ctl_sequence", "ctl_simulate",
-                 "ctl_actuator_init", "ctl_actuator_receive", "ctl_actuator_output"):
+    for name in (
+        "CTL_N_STATES",
+        "CTL_N_INPUTS",
+        "CTL_N",
+        "CTL_M",
+        "ctl_sequence",
+        "ctl_simulate",
+        "ctl_actuator_init",
+        "ctl_actuator_receive",
+        "ctl_actuator_output",
+    ):
         assert name in code.header
-    done = subprocess.run([compiler(), "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-c",
-                           str(tmp_path / "ctl.c"), "-o", str(tmp_path / "ctl.o")], capture_output=True, text=True)
+    done = subprocess.run(
+        [
+            compiler(),
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-pedantic",
+            "-O2",
+            "-c",
+            str(tmp_path / "ctl.c"),
+            "-o",
+            str(tmp_path / "ctl.o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 0 and done.stderr == "", done.stderr
     assert (tmp_path / "README.md").read_text().count("gcc -std=c99") == 1
 
@@ -118,11 +151,20 @@ def test_the_sequence_and_the_closed_loop_equal_python(name, controller, plant):
     x0 = X0 if n == 3 else np.linspace(1.0, -1.0, n)
     for trial in range(3):  # harsh traces: long delays, beyond M - 1, sudden recoveries
         delays = harsh_trace(rng, 250, 12 if trial else 3)
-        reference = simulate(controller, x0, trace=DelayTrace.from_lumped(delays), options=LoopOptions(plant=plant, delay_free_reference=False))
+        reference = simulate(
+            controller,
+            x0,
+            trace=DelayTrace.from_lumped(delays),
+            options=LoopOptions(plant=plant, delay_free_reference=False),
+        )
         x_out, u_out = np.empty((251, n)), np.empty((250, m))
-        code = library.psmc_simulate(_double_p(np.ascontiguousarray(x0, dtype=float)),
-                                     np.ascontiguousarray(delays, dtype=np.intc).ctypes.data_as(
-                                         ctypes.POINTER(ctypes.c_int)), 250, _double_p(x_out), _double_p(u_out))
+        code = library.psmc_simulate(
+            _double_p(np.ascontiguousarray(x0, dtype=float)),
+            np.ascontiguousarray(delays, dtype=np.intc).ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+            250,
+            _double_p(x_out),
+            _double_p(u_out),
+        )
         assert code == 0
         scale_x, scale_u = np.max(np.abs(reference.x)), np.max(np.abs(reference.u))
         np.testing.assert_allclose(x_out, reference.x, rtol=RTOL, atol=RTOL * scale_x)
@@ -133,20 +175,36 @@ def test_an_inadmissible_trace_returns_its_code():
     controller = CASES[0][1]
     library = _library(controller)._library
     x_out, u_out = np.zeros((7, 3)), np.zeros((6, 2))
-    for delays, code in (([0, 1, -1, 0, 0, 0], 1), ([0, 0, 0, 0, 2, 0], 3), ([1, 0, 0, 0, 0, 0], 2),
-                         ([0, 0, 1, 2, 3, 4], 0)):
+    for delays, code in (
+        ([0, 1, -1, 0, 0, 0], 1),
+        ([0, 0, 0, 0, 2, 0], 3),
+        ([1, 0, 0, 0, 0, 0], 2),
+        ([0, 0, 1, 2, 3, 4], 0),
+    ):
         d = np.array(delays, dtype=np.intc)
-        assert library.psmc_simulate(_double_p(np.ascontiguousarray(X0)),
-                                     d.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), 6, _double_p(x_out),
-                                     _double_p(u_out)) == code
-    assert library.psmc_simulate(_double_p(np.ascontiguousarray(X0)), None, 0, _double_p(x_out),
-                                 _double_p(u_out)) == 4
+        assert (
+            library.psmc_simulate(
+                _double_p(np.ascontiguousarray(X0)),
+                d.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                6,
+                _double_p(x_out),
+                _double_p(u_out),
+            )
+            == code
+        )
+    assert (
+        library.psmc_simulate(
+            _double_p(np.ascontiguousarray(X0)), None, 0, _double_p(x_out), _double_p(u_out)
+        )
+        == 4
+    )
 
 
 @pytest.mark.parametrize("mode", ["psmc", "hold"])
 def test_the_actuator_equals_the_compensator_on_random_packet_orders(mode):
-    controller = paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))["PSMC" if mode == "psmc"
-                                                                                      else "#1"]
+    controller = paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))[
+        "PSMC" if mode == "psmc" else "#1"
+    ]
     library = _library(controller)._library
     M, m = controller.law.prediction.M, controller.law.prediction.m
 
@@ -181,11 +239,14 @@ def test_the_compiled_engine_equals_the_numpy_engine(name, controller, plant):
     saturation = InputConstraints(m, u_min=-5.0, u_max=5.0, du_min=-1.0, du_max=1.0)
     # the saturated mismatched 4-state loop amplifies rounding differences to 2e-10
     # (measured; docs/codegen.md): it runs without saturation here
-    loop = LoopOptions(plant=plant, disturbance=Disturbance("gaussian", 1e-3),
-                       actuator=saturation if plant is None else None)
+    loop = LoopOptions(
+        plant=plant, disturbance=Disturbance("gaussian", 1e-3), actuator=saturation if plant is None else None
+    )
     options = dict(seeds=list(range(40)), network=network, steps=200, options=loop)
     if controller.law.uses_error_feedback:
-        with pytest.raises(ProblemError, match="engine='c': \\[controller\\] H: the generated code has no error"):
+        with pytest.raises(
+            ProblemError, match="engine='c': \\[controller\\] H: the generated code has no error"
+        ):
             simulate_batch(controller, x0, engine="c", **options)
         options["options"] = replace(loop, disturbance=None)  # perfect model, no disturbance: E = 0
     numpy_run = simulate_batch(controller, x0, **options)
@@ -203,8 +264,13 @@ def test_a_diverging_run_is_nan_from_there_on_in_both_engines():
     controller = paper_controllers(law)["#1"]
     unstable = Plant(A * 1.6, B, 0.01)
     lossy = Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA))
-    options = dict(seeds=list(range(6)), network=lossy, steps=3000, metrics=False,
-                   options=LoopOptions(plant=unstable, delay_free_reference=False))
+    options = dict(
+        seeds=list(range(6)),
+        network=lossy,
+        steps=3000,
+        metrics=False,
+        options=LoopOptions(plant=unstable, delay_free_reference=False),
+    )
     with np.errstate(over="ignore", invalid="ignore"):
         numpy_run = simulate_batch(controller, X0, **options)
         compiled = simulate_batch(controller, X0, engine="c", **options)
@@ -223,8 +289,14 @@ def test_what_the_generator_and_the_engine_refuse(monkeypatch):
     with pytest.raises(ProblemError, match="prefix = '1x' is not a C identifier"):
         generate(controller, prefix="1x")
     with pytest.raises(ProblemError, match="engine = 'fortran' but must be one of"):
-        simulate_batch(controller, X0, seeds=[1], network=Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA)),
-                       steps=5, engine="fortran")
+        simulate_batch(
+            controller,
+            X0,
+            seeds=[1],
+            network=Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA)),
+            steps=5,
+            engine="fortran",
+        )
     monkeypatch.setenv("CC", "no-such-compiler-cpsmc")
     with pytest.raises(BackendNotFound, match="needs a C compiler and none was found.*install gcc"):
         compiler()
@@ -239,8 +311,11 @@ def test_the_embedded_qp_matches_daqp(scenario_file):
     from cpsmc.qp.problem import Status
     from cpsmc.studies import study_path
 
-    path = (paper_scenario_path(constrained=True) if scenario_file == "paper-constrained"
-            else study_path("state-bounds").with_name("state-bounds-scenario.toml"))
+    path = (
+        paper_scenario_path(constrained=True)
+        if scenario_file == "paper-constrained"
+        else study_path("state-bounds").with_name("state-bounds-scenario.toml")
+    )
     scenario = load_scenario(path).with_backend("daqp")
     controller = scenario.controller()
     run = scenario.simulate(controller, rng=1)
@@ -255,7 +330,9 @@ def test_the_embedded_qp_matches_daqp(scenario_file):
         statuses.add(status)
         assert iterations <= 4000
     embedded.reset()  # a new run: the first step again, from a cold start
-    assert np.allclose(embedded.step(run.x[0], np.zeros(2))[0], planner.solve(run.x[0], None, np.zeros(2)).U, atol=1e-6)
+    assert np.allclose(
+        embedded.step(run.x[0], np.zeros(2))[0], planner.solve(run.x[0], None, np.zeros(2)).U, atol=1e-6
+    )
     assert worst <= 1e-6
     assert Status.SOLVED in statuses and statuses <= {Status.SOLVED, Status.INACCURATE}
 
@@ -267,20 +344,39 @@ def test_the_embedded_glue_is_strict_c99(tmp_path):
     controller = load_scenario(paper_scenario_path(constrained=True)).controller()
     write_embedded(controller, tmp_path, prefix="ctl")
     _, includes = build_inputs(tmp_path, "ctl")
-    done = subprocess.run([compiler(), "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", *includes, "-c",
-                           str(tmp_path / "ctl_qp.c"), "-o", str(tmp_path / "ctl_qp.o")], capture_output=True,
-                          text=True)
+    done = subprocess.run(
+        [
+            compiler(),
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-pedantic",
+            "-O2",
+            *includes,
+            "-c",
+            str(tmp_path / "ctl_qp.c"),
+            "-o",
+            str(tmp_path / "ctl_qp.o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 0 and done.stderr == "", done.stderr
     assert not re.search(r"\b(malloc|calloc|realloc|free)\b", (tmp_path / "ctl_qp.c").read_text())
     with pytest.raises(ProblemError, match="the embedded QP needs a controller with constraints"):
-        write_embedded(paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))["PSMC"], tmp_path)
+        write_embedded(
+            paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))["PSMC"], tmp_path
+        )
 
 
 def test_cpsmc_codegen_writes_the_code_and_names_what_it_refuses(tmp_path, capsys):
     from cpsmc import paper_scenario_path
     from cpsmc.cli.main import main
 
-    assert main(["codegen", str(paper_scenario_path()), "--out", str(tmp_path / "c"), "--prefix", "plant1"]) == 0
+    assert (
+        main(["codegen", str(paper_scenario_path()), "--out", str(tmp_path / "c"), "--prefix", "plant1"]) == 0
+    )
     assert {p.name for p in (tmp_path / "c").iterdir()} == {"plant1.h", "plant1.c", "README.md"}
     assert "#define PLANT1_M 9" in (tmp_path / "c" / "plant1.h").read_text()
     constrained = str(paper_scenario_path(constrained=True))
@@ -293,10 +389,18 @@ def test_cpsmc_codegen_writes_the_code_and_names_what_it_refuses(tmp_path, capsy
 def test_a_campaign_on_the_compiled_engine(tmp_path):
     from cpsmc.studies.campaign import CampaignError, load_table, parse_spec, run_campaign
 
-    spec = {"campaign": {"scenario": "paper", "runs": 6, "seed": 7, "chunk": 3, "controllers": ["PSMC", "#1"],
-                         "steps": 60},
-            "sweep": {"axes": {"controller.N": [9, 12], "disturbance": [0.0, 1e-3]}}}
-    with pytest.raises(CampaignError, match="engine = \"c\", sweep point 1: \\[controller\\] H"):
+    spec = {
+        "campaign": {
+            "scenario": "paper",
+            "runs": 6,
+            "seed": 7,
+            "chunk": 3,
+            "controllers": ["PSMC", "#1"],
+            "steps": 60,
+        },
+        "sweep": {"axes": {"controller.N": [9, 12], "disturbance": [0.0, 1e-3]}},
+    }
+    with pytest.raises(CampaignError, match='engine = "c", sweep point 1: \\[controller\\] H'):
         parse_spec({**spec, "campaign": {**spec["campaign"], "engine": "c"}})  # H = 1 with a disturbance
     with pytest.raises(CampaignError, match="engine = 'fortran' but must be one of"):
         parse_spec({**spec, "campaign": {**spec["campaign"], "engine": "fortran"}})

@@ -55,7 +55,12 @@ def test_infeasibility_is_handled_by_the_fallback(law, fallback):
     """u_prev0 = 100 lies outside |u| <= 40 and may move by 5 per step: the first
     problems are infeasible; the loop goes on with the fallback and counts it."""
     tight = InputConstraints(2, -40, 40, -5, 5)
-    result = simulate(controller(law, limits=tight, fallback=fallback), X0, trace=DelayTrace.delay_free(60), options=LoopOptions(u_prev0=[100.0, 0.0]))
+    result = simulate(
+        controller(law, limits=tight, fallback=fallback),
+        X0,
+        trace=DelayTrace.delay_free(60),
+        options=LoopOptions(u_prev0=[100.0, 0.0]),
+    )
     log = result.solver_log
     infeasible = log.status == list(Status).index(Status.INFEASIBLE)
     assert infeasible[0] and result.solver.statuses["infeasible"] == int(infeasible.sum())
@@ -69,9 +74,13 @@ def test_infeasibility_is_handled_by_the_fallback(law, fallback):
 
 
 def test_a_forced_iteration_limit_falls_back_in_the_loop(law):
-    result = simulate(controller(law, "osqp", options={"max_iter": 1, "polishing": False},
-                                 fast_path=False, fallback="clip"),
-                      X0, trace=DelayTrace.delay_free(30))
+    result = simulate(
+        controller(
+            law, "osqp", options={"max_iter": 1, "polishing": False}, fast_path=False, fallback="clip"
+        ),
+        X0,
+        trace=DelayTrace.delay_free(30),
+    )
     assert result.solver.statuses["max_iter"] == result.solver.fallbacks > 0
     assert np.all(np.isfinite(result.u)) and np.all(np.abs(result.u) <= 40)
 

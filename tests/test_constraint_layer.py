@@ -15,8 +15,12 @@ from .conftest import X0, A, B
 from .reference import constraint_problems
 
 INF = np.inf
-LIMITS = {"u_min": np.full(2, -40.0), "u_max": np.full(2, 40.0), "du_min": np.full(2, -20.0),
-          "du_max": np.full(2, 20.0)}
+LIMITS = {
+    "u_min": np.full(2, -40.0),
+    "u_max": np.full(2, 40.0),
+    "du_min": np.full(2, -20.0),
+    "du_max": np.full(2, 20.0),
+}
 N, M = 12, 9
 SELECT_X3_AT_4 = np.zeros((1, 3 * N))
 SELECT_X3_AT_4[0, 3 * 3 + 2] = 1.0
@@ -27,43 +31,91 @@ SUM_U1[0, ::2] = 1.0
 PROBLEMS = {
     "hard state box": (
         dict(bounds=[StateBox(x_min=[-INF, -INF, -1.0], x_max=[INF, INF, 2.0])]),
-        dict(bounds=[("state", dict(lower=[-INF, -INF, -1.0], upper=[INF, INF, 2.0], soft=False))])),
+        dict(bounds=[("state", dict(lower=[-INF, -INF, -1.0], upper=[INF, INF, 2.0], soft=False))]),
+    ),
     "soft box that must be violated": (
         dict(bounds=[StateBox(x_max=[INF, INF, -6.0], soft=True)], soft_l1=10.0, soft_l2=100.0),
-        dict(bounds=[("state", dict(lower=[-INF] * 3, upper=[INF, INF, -6.0], soft=True))], soft_l1=10.0,
-             soft_l2=100.0)),
+        dict(
+            bounds=[("state", dict(lower=[-INF] * 3, upper=[INF, INF, -6.0], soft=True))],
+            soft_l1=10.0,
+            soft_l2=100.0,
+        ),
+    ),
     "output box": (
         dict(bounds=[OutputBox([[1.0, 1.0, 0.0]], y_min=-1.0, y_max=1.0)]),
-        dict(bounds=[("output", dict(C=[[1.0, 1.0, 0.0]], lower=[-1.0], upper=[1.0], soft=False))])),
+        dict(bounds=[("output", dict(C=[[1.0, 1.0, 0.0]], lower=[-1.0], upper=[1.0], soft=False))]),
+    ),
     "linear constraint": (
-        dict(bounds=[LinearConstraint(h=[3.0], G_x=SELECT_X3_AT_4),
-                     LinearConstraint(h=[100.0], G_u=SUM_U1, name="sum_u1")]),
-        dict(bounds=[("linear", dict(G_x=SELECT_X3_AT_4, G_u=np.zeros((1, 2 * M)), F=np.zeros((1, 3)),
-                                     h=np.array([3.0]), soft=False)),
-                     ("linear", dict(G_x=np.zeros((1, 3 * N)), G_u=SUM_U1, F=np.zeros((1, 3)),
-                                     h=np.array([100.0]), soft=False))])),
+        dict(
+            bounds=[
+                LinearConstraint(h=[3.0], G_x=SELECT_X3_AT_4),
+                LinearConstraint(h=[100.0], G_u=SUM_U1, name="sum_u1"),
+            ]
+        ),
+        dict(
+            bounds=[
+                (
+                    "linear",
+                    dict(
+                        G_x=SELECT_X3_AT_4,
+                        G_u=np.zeros((1, 2 * M)),
+                        F=np.zeros((1, 3)),
+                        h=np.array([3.0]),
+                        soft=False,
+                    ),
+                ),
+                (
+                    "linear",
+                    dict(
+                        G_x=np.zeros((1, 3 * N)),
+                        G_u=SUM_U1,
+                        F=np.zeros((1, 3)),
+                        h=np.array([100.0]),
+                        soft=False,
+                    ),
+                ),
+            ]
+        ),
+    ),
     "soft and hard together": (
-        dict(bounds=[StateBox(x_max=[INF, INF, 2.0]), OutputBox([[1.0, 1.0, 0.0]], y_max=0.5, soft=True)],
-             soft_l1=50.0, soft_l2=500.0),
-        dict(bounds=[("state", dict(lower=[-INF] * 3, upper=[INF, INF, 2.0], soft=False)),
-                     ("output", dict(C=[[1.0, 1.0, 0.0]], lower=[-INF], upper=[0.5], soft=True))],
-             soft_l1=50.0, soft_l2=500.0)),
+        dict(
+            bounds=[StateBox(x_max=[INF, INF, 2.0]), OutputBox([[1.0, 1.0, 0.0]], y_max=0.5, soft=True)],
+            soft_l1=50.0,
+            soft_l2=500.0,
+        ),
+        dict(
+            bounds=[
+                ("state", dict(lower=[-INF] * 3, upper=[INF, INF, 2.0], soft=False)),
+                ("output", dict(C=[[1.0, 1.0, 0.0]], lower=[-INF], upper=[0.5], soft=True)),
+            ],
+            soft_l1=50.0,
+            soft_l2=500.0,
+        ),
+    ),
 }
 QPSOLVERS = ("clarabel", "daqp", "highs", "osqp", "piqp", "proxqp", "quadprog")
-SOLVERS = (["osqp", "daqp"] + [f"qpsolvers:{s}" for s in QPSOLVERS]
-           + [f"casadi:{p}" for p in PLUGINS] + [f"casadi-opti:{p}" for p in PLUGINS])
+SOLVERS = (
+    ["osqp", "daqp"]
+    + [f"qpsolvers:{s}" for s in QPSOLVERS]
+    + [f"casadi:{p}" for p in PLUGINS]
+    + [f"casadi-opti:{p}" for p in PLUGINS]
+)
 STATES = (X0, np.array([0.4, -0.2, 0.9]))
 #: measured: cpsmc reports these as status error (no crash, the fallback runs)
 KNOWN_FAILURES = {
-    ("casadi-opti:highs", "soft and hard together"):
-        "HiGHS called through CasADi Opti answers 'Unbounded' on this QP (casadi:highs solves it)",
+    (
+        "casadi-opti:highs",
+        "soft and hard together",
+    ): "HiGHS called through CasADi Opti answers 'Unbounded' on this QP (casadi:highs solves it)",
 }
 U_PREV = (np.zeros(2), np.array([5.0, -3.0]))
 
 
 def planner(law, problem, backend, **config):
     try:
-        return ConstrainedLaw(law, ConstraintSet(2, -40, 40, -20, 20, **problem), SolverConfig(backend, **config))
+        return ConstrainedLaw(
+            law, ConstraintSet(2, -40, 40, -20, 20, **problem), SolverConfig(backend, **config)
+        )
     except BackendNotFound as exc:
         pytest.skip(f"{backend} not installed: {exc}")
 
@@ -82,7 +134,9 @@ def references():
     for name, (_, reference) in PROBLEMS.items():
         for i, (x, u_prev) in enumerate(zip(STATES, U_PREV, strict=True)):
             problem = {**LIMITS, **reference}
-            out[name, i] = constraint_problems.solve(problem, law.hessian, law.sequence(x), x, u_prev, A, B, N, M)
+            out[name, i] = constraint_problems.solve(
+                problem, law.hessian, law.sequence(x), x, u_prev, A, B, N, M
+            )
     return out
 
 
@@ -99,7 +153,9 @@ def test_every_backend_solves_every_constraint_type(law, references, backend, na
         assert result.status is Status.SOLVED, (name, i, result.status, result.raw_status)
         assert result.primal_residual <= tol.primal
         scale = max(1.0, float(np.max(np.abs(U_ref))))
-        np.testing.assert_allclose(result.U, U_ref, rtol=0, atol=tol.exact * scale, err_msg=f"{name}, state {i}")
+        np.testing.assert_allclose(
+            result.U, U_ref, rtol=0, atol=tol.exact * scale, err_msg=f"{name}, state {i}"
+        )
         if slack_ref.size:
             np.testing.assert_allclose(result.slack, slack_ref, rtol=0, atol=tol.exact * scale)
 
@@ -114,8 +170,16 @@ def test_the_reference_problems_have_active_bounds(law, references):
 
 def test_soft_with_huge_weights_equals_hard_when_hard_is_feasible(law):
     hard = planner(law, PROBLEMS["hard state box"][0], "daqp", fast_path=False).solve(X0)
-    soft = planner(law, dict(bounds=[StateBox(x_min=[-INF, -INF, -1.0], x_max=[INF, INF, 2.0], soft=True)],
-                             soft_l1=1e6, soft_l2=1e3), "daqp", fast_path=False).solve(X0)
+    soft = planner(
+        law,
+        dict(
+            bounds=[StateBox(x_min=[-INF, -INF, -1.0], x_max=[INF, INF, 2.0], soft=True)],
+            soft_l1=1e6,
+            soft_l2=1e3,
+        ),
+        "daqp",
+        fast_path=False,
+    ).solve(X0)
     assert soft.status is Status.SOLVED
     np.testing.assert_allclose(soft.U, hard.U, rtol=0, atol=1e-6)
     assert np.max(soft.slack) < 1e-9  # an exact penalty: no slack is used
@@ -134,8 +198,11 @@ def test_infeasible_hard_bounds_are_a_status_and_soft_removes_it(law):
 
 
 def test_loose_bounds_give_the_closed_form_on_every_backend(law):
-    loose = dict(bounds=[StateBox(x_min=-1e4, x_max=1e4), OutputBox([[1.0, 0.0, 0.0]], y_max=1e4, soft=True)],
-                 soft_l1=1.0, soft_l2=1.0)
+    loose = dict(
+        bounds=[StateBox(x_min=-1e4, x_max=1e4), OutputBox([[1.0, 0.0, 0.0]], y_max=1e4, soft=True)],
+        soft_l1=1.0,
+        soft_l2=1.0,
+    )
     loose_limits = ConstraintSet(2, -1e4, 1e4, -1e4, 1e4, **loose)
     for backend in ("daqp", "osqp", "qpsolvers:proxqp", "casadi:qpoases"):
         result = ConstrainedLaw(law, loose_limits, SolverConfig(backend, fast_path=False)).solve(X0)
@@ -146,7 +213,9 @@ def test_loose_bounds_give_the_closed_form_on_every_backend(law):
 
 def test_soft_l2_zero_is_refused_where_strict_convexity_is_needed(law):
     problem = dict(bounds=[StateBox(x_max=[INF, INF, 2.0], soft=True)], soft_l1=10.0, soft_l2=0.0)
-    with pytest.raises(ProblemError, match=r"^soft_l2 = 0 but backend 'daqp' needs a strictly convex QP: set soft_l2 > 0"):
+    with pytest.raises(
+        ProblemError, match=r"^soft_l2 = 0 but backend 'daqp' needs a strictly convex QP: set soft_l2 > 0"
+    ):
         ConstrainedLaw(law, ConstraintSet(2, -40, 40, -20, 20, **problem), SolverConfig("daqp"))
     result = planner(law, problem, "osqp", fast_path=False).solve(X0)  # OSQP takes it
     assert result.status is Status.SOLVED
@@ -158,7 +227,7 @@ def test_a_casadi_hook_adds_a_nonlinear_constraint(law):
 
     def disk(opti, U, X, x, u_prev):  # |u(k+j)|_2 <= 25: a round limit no box can state
         for j in range(M):
-            opti.subject_to(U[2 * j] ** 2 + U[2 * j + 1] ** 2 <= radius ** 2)
+            opti.subject_to(U[2 * j] ** 2 + U[2 * j + 1] ** 2 <= radius**2)
 
     boxed = planner(law, {}, "daqp", fast_path=False).solve(X0)
     assert np.max(np.hypot(boxed.U[:, 0], boxed.U[:, 1])) > radius + 1  # the box alone breaks the disk
@@ -177,8 +246,12 @@ def test_the_hook_sees_the_predicted_states(law):
         opti.subject_to(X[2::3] <= 2.0)  # the same as StateBox(x_max=[inf, inf, 2])
 
     hooked = planner(law, {}, "casadi-opti:ipopt", hook=cap_x3).solve(X0)
-    boxed = planner(law, PROBLEMS["hard state box"][0] | {"bounds": [StateBox(x_max=[INF, INF, 2.0])]},
-                    "daqp", fast_path=False).solve(X0)
+    boxed = planner(
+        law,
+        PROBLEMS["hard state box"][0] | {"bounds": [StateBox(x_max=[INF, INF, 2.0])]},
+        "daqp",
+        fast_path=False,
+    ).solve(X0)
     np.testing.assert_allclose(hooked.U, boxed.U, rtol=0, atol=1e-5)
 
 
@@ -192,8 +265,14 @@ BAD = [
     (lambda: OutputBox(y_max=1), r"y_C \(the output matrix\) is required"),
     (lambda: LinearConstraint(h=[1.0]), r"needs G_x or G_u"),
     (lambda: LinearConstraint(h=[1.0, 2.0], G_u=np.ones((1, 18))), r"G_u has 1 rows but h has 2 entries"),
-    (lambda: ConstraintSet(2, bounds=[StateBox(x_max=1, soft=True)]), r"soft bounds need soft_l1 > 0 or soft_l2 > 0"),
-    (lambda: ConstraintSet(2, bounds=[StateBox(x_max=1)], soft_l1=-1.0), r"soft_l1 = -1.0 but must be a finite number >= 0"),
+    (
+        lambda: ConstraintSet(2, bounds=[StateBox(x_max=1, soft=True)]),
+        r"soft bounds need soft_l1 > 0 or soft_l2 > 0",
+    ),
+    (
+        lambda: ConstraintSet(2, bounds=[StateBox(x_max=1)], soft_l1=-1.0),
+        r"soft_l1 = -1.0 but must be a finite number >= 0",
+    ),
     (lambda: ConstraintSet(2, bounds=[(1, 2)]), r"bounds\[0\] is a tuple"),
 ]
 

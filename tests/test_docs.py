@@ -31,13 +31,14 @@ def test_every_python_block_runs(page, tmp_path, monkeypatch):
     namespace: dict = {"__name__": "__docs__"}
     for number, match in enumerate(BLOCK.finditer(page.read_text(encoding="utf-8")), start=1):
         code = match.group(1)
-        line = page.read_text(encoding="utf-8")[:match.start()].count("\n") + 2
+        line = page.read_text(encoding="utf-8")[: match.start()].count("\n") + 2
         with contextlib.redirect_stdout(io.StringIO()):
             try:
                 exec(compile("\n" * (line - 1) + code, str(page), "exec"), namespace)
             except Exception as exc:
-                raise AssertionError(f"{page.relative_to(ROOT)}, block {number} (line {line}): "
-                                     f"{type(exc).__name__}: {exc}") from exc
+                raise AssertionError(
+                    f"{page.relative_to(ROOT)}, block {number} (line {line}): {type(exc).__name__}: {exc}"
+                ) from exc
 
 
 def test_the_docs_have_code_to_run():

@@ -37,7 +37,9 @@ def _public_objects():
 def _documented(obj) -> set[str]:
     """Names in the Parameters and Attributes sections (of the class and its bases: a
     subclass documents what it adds)."""
-    owners = [obj] if inspect.isfunction(obj) else [c for c in obj.__mro__ if c.__module__.startswith("cpsmc")]
+    owners = (
+        [obj] if inspect.isfunction(obj) else [c for c in obj.__mro__ if c.__module__.startswith("cpsmc")]
+    )
     names = set()
     for owner in owners:
         doc = numpydoc.FunctionDoc(owner) if inspect.isfunction(owner) else numpydoc.ClassDoc(owner)

@@ -21,8 +21,9 @@ from cpsmc.sim import simulate_batch
 from .conftest import X0
 
 SEEDS = [3, 4, 5, 6]
-needs_compiler = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                                    reason="no C compiler")
+needs_compiler = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
 
 
 @pytest.fixture(autouse=True)
@@ -47,7 +48,9 @@ class DescribedSoftenedLaw(SoftenedLaw):
     """The same law, described as a recursion: the C generator and the analysis read it."""
 
     def recursion(self):
-        return ReachingRecursion(self.decay, self.eps * self.T, self.eta, -0.5 * (self.eps * self.T / self.eta))
+        return ReachingRecursion(
+            self.decay, self.eps * self.T, self.eta, -0.5 * (self.eps * self.T / self.eta)
+        )
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,8 @@ def controller(surface, network, reaching_class, compensation="psmc"):
 @pytest.mark.parametrize("reaching_class", [SoftenedLaw, DescribedSoftenedLaw])
 @pytest.mark.parametrize("compensation", ["psmc", "hold"])
 def test_a_users_law_gives_the_same_loop_in_the_step_loop_and_the_batched_engine(
-        surface, network, reaching_class, compensation):
+    surface, network, reaching_class, compensation
+):
     ctrl = controller(surface, network, reaching_class, compensation)
     batch = simulate_batch(ctrl, X0, seeds=SEEDS, network=network, steps=200)
     for r, seed in enumerate(SEEDS):
@@ -79,8 +83,15 @@ def test_a_users_law_gives_the_same_loop_in_the_step_loop_and_the_batched_engine
         np.testing.assert_allclose(batch.x[r], run.x, rtol=0, atol=1e-12)
         np.testing.assert_allclose(batch.u[r], run.u, rtol=0, atol=1e-12)
     # the law is really another one: it changes the inputs inside the band
-    reference = simulate(Controller(PSMCLaw(PredictionModel(surface, 12, 9), ChatteringFreeReachingLaw(8.0, 0.5, 0.01)),
-                                    compensation), X0, network=network, steps=200, rng=SEEDS[0])
+    reference = simulate(
+        Controller(
+            PSMCLaw(PredictionModel(surface, 12, 9), ChatteringFreeReachingLaw(8.0, 0.5, 0.01)), compensation
+        ),
+        X0,
+        network=network,
+        steps=200,
+        rng=SEEDS[0],
+    )
     run = simulate(ctrl, X0, network=network, steps=200, rng=SEEDS[0])
     assert np.max(np.abs(run.u - reference.u)) > 1e-6
 
@@ -92,16 +103,24 @@ def test_a_described_law_runs_in_generated_c_as_in_numpy(surface, network):
     compiled = simulate_batch(ctrl, X0, seeds=SEEDS, network=network, steps=200, engine="c")
     scale = np.max(np.abs(numpy_engine.u))
     np.testing.assert_allclose(compiled.u, numpy_engine.u, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(compiled.x, numpy_engine.x, rtol=0, atol=1e-12 * np.max(np.abs(numpy_engine.x)))
+    np.testing.assert_allclose(
+        compiled.x, numpy_engine.x, rtol=0, atol=1e-12 * np.max(np.abs(numpy_engine.x))
+    )
 
 
 def test_an_undescribed_law_is_refused_by_the_compiled_engine_and_the_analysis(surface, network):
     ctrl = controller(surface, network, SoftenedLaw)
-    with pytest.raises(ProblemError, match=r"^the reaching law SoftenedLaw has no recursion\(\) \(a ReachingRecursion\): "
-                       "the generated code needs"):
+    with pytest.raises(
+        ProblemError,
+        match=r"^the reaching law SoftenedLaw has no recursion\(\) \(a ReachingRecursion\): "
+        "the generated code needs",
+    ):
         simulate_batch(ctrl, X0, seeds=SEEDS, network=network, steps=20, engine="c")
-    with pytest.raises(ProblemError, match=r"^the reaching law SoftenedLaw has no recursion\(\) \(a ReachingRecursion\): "
-                       "the analysis needs"):
+    with pytest.raises(
+        ProblemError,
+        match=r"^the reaching law SoftenedLaw has no recursion\(\) \(a ReachingRecursion\): "
+        "the analysis needs",
+    ):
         analyze(ctrl, network, X0, steps=10)
 
 
@@ -113,12 +132,16 @@ def test_a_described_law_is_analysed_by_its_linearization(surface, network):
 
 
 def test_a_law_whose_recursion_disagrees_with_its_step_is_refused(surface):
-    with pytest.raises(ProblemError, match=r"^the reaching law WrongDescription: step\(s\) and recursion\(\) disagree"):
+    with pytest.raises(
+        ProblemError, match=r"^the reaching law WrongDescription: step\(s\) and recursion\(\) disagree"
+    ):
         PSMCLaw(PredictionModel(surface, 12, 9), WrongDescription(8.0, 0.5, 0.01))
 
 
 def test_a_law_without_step_is_refused_when_the_law_is_built(surface):
-    with pytest.raises(ProblemError, match=r"^the reaching law NoStep defines neither step\(s\) nor recursion\(\)"):
+    with pytest.raises(
+        ProblemError, match=r"^the reaching law NoStep defines neither step\(s\) nor recursion\(\)"
+    ):
         PSMCLaw(PredictionModel(surface, 12, 9), NoStep(8.0, 0.5, 0.01))
 
 

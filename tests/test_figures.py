@@ -6,15 +6,22 @@ from cpsmc.cli.main import main
 from cpsmc.io.scenario import to_toml
 from cpsmc.studies.campaign.report import series_label
 
-CHANNEL = {"ca": {"tau_max": 1, "rho_max": 1, "P": [[0.7, 0.3, 0.0], [0.5, 0.4, 0.1], [0.6, 0.4, 0.0]]},
-           "sc": {"tau_max": 1, "rho_max": 0, "P": [[0.8, 0.2], [0.7, 0.3]]}}
+CHANNEL = {
+    "ca": {"tau_max": 1, "rho_max": 1, "P": [[0.7, 0.3, 0.0], [0.5, 0.4, 0.1], [0.6, 0.4, 0.0]]},
+    "sc": {"tau_max": 1, "rho_max": 0, "P": [[0.8, 0.2], [0.7, 0.3]]},
+}
 
 
 def four_state_scenario(path):
     A = np.eye(4) * 0.95 + np.diag([0.05] * 3, 1)
-    data = {"plant": {"A": A.tolist(), "B": [[0.0], [0.0], [0.0], [0.1]], "x0": [1.0, 0.0, -0.5, 0.2], "T": 0.01},
-            "surface": {"poles": [0.5, 0.4, 0.3]}, "reaching": {"q": 8.0, "eps": 0.5},
-            "controller": {"N": 4, "M": 4}, "channel": CHANNEL, "simulation": {"steps": 60, "seed": 1}}
+    data = {
+        "plant": {"A": A.tolist(), "B": [[0.0], [0.0], [0.0], [0.1]], "x0": [1.0, 0.0, -0.5, 0.2], "T": 0.01},
+        "surface": {"poles": [0.5, 0.4, 0.3]},
+        "reaching": {"q": 8.0, "eps": 0.5},
+        "controller": {"N": 4, "M": 4},
+        "channel": CHANNEL,
+        "simulation": {"steps": 60, "seed": 1},
+    }
     path.write_text(to_toml(data))
     return path
 
@@ -24,8 +31,15 @@ def test_reproduce_draws_every_signal_of_any_plant(tmp_path):
     out = tmp_path / "out"
     assert main(["reproduce", "--scenario", str(scenario), "--out", str(out), "--format", "svg"]) == 0
     names = sorted(p.name for p in out.glob("fig*.svg"))
-    assert names == ["fig03_delays.svg", "fig04_x1.svg", "fig05_x2.svg", "fig06_x3.svg", "fig07_x4.svg",
-                     "fig08_u1.svg", "fig09_s1.svg"]
+    assert names == [
+        "fig03_delays.svg",
+        "fig04_x1.svg",
+        "fig05_x2.svg",
+        "fig06_x3.svg",
+        "fig07_x4.svg",
+        "fig08_u1.svg",
+        "fig09_s1.svg",
+    ]
     assert (out / "summary.json").exists()
 
 
@@ -41,14 +55,18 @@ def test_reproduce_in_pdf_and_psmc_drawn_on_top(tmp_path):
 
 
 def test_campaign_legends_name_every_axis():
-    assert series_label(("PSMC", "closed-form", 12, 0.05), ["controller.N", "mismatch"]) == \
-        "PSMC, closed-form, controller.N = 12, mismatch = 0.05"
+    assert (
+        series_label(("PSMC", "closed-form", 12, 0.05), ["controller.N", "mismatch"])
+        == "PSMC, closed-form, controller.N = 12, mismatch = 0.05"
+    )
 
 
 def test_campaign_report_in_svg(tmp_path):
     spec = tmp_path / "c.toml"
-    spec.write_text('[campaign]\nscenario = "paper"\nruns = 2\nseed = 3\nsteps = 20\n'
-                    '[sweep]\naxes = { "controller.N" = [9, 12], mismatch = [0.0, 0.01] }\n')
+    spec.write_text(
+        '[campaign]\nscenario = "paper"\nruns = 2\nseed = 3\nsteps = 20\n'
+        '[sweep]\naxes = { "controller.N" = [9, 12], mismatch = [0.0, 0.01] }\n'
+    )
     assert main(["campaign", str(spec), "--out", str(tmp_path / "run"), "--format", "svg"]) == 0
     text = (tmp_path / "run" / "metrics_vs_axis.svg").read_text()
     assert "mismatch = 0.01" in text and "x axis: controller.N" in text

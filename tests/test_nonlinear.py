@@ -21,9 +21,12 @@ TRACE = DelayTrace.from_lumped(np.arange(120) % 9)
 
 def test_a_linear_discrete_map_gives_the_plant_run_exactly(law):
     controller = paper_controllers(law)["PSMC"]
-    linear = NonlinearPlant(lambda x, u: np.einsum("ij,j->i", A, x) + np.einsum("ij,j->i", B, u), 3, 2, 0.01,
-                            continuous=False)
-    reference = simulate(controller, X0, trace=TRACE, options=LoopOptions(plant=Plant(A.copy(), B.copy(), 0.01)))
+    linear = NonlinearPlant(
+        lambda x, u: np.einsum("ij,j->i", A, x) + np.einsum("ij,j->i", B, u), 3, 2, 0.01, continuous=False
+    )
+    reference = simulate(
+        controller, X0, trace=TRACE, options=LoopOptions(plant=Plant(A.copy(), B.copy(), 0.01))
+    )
     result = simulate(controller, X0, trace=TRACE, options=LoopOptions(plant=linear))
     np.testing.assert_array_equal(result.x, reference.x)
     np.testing.assert_array_equal(result.u, reference.u)
@@ -34,8 +37,9 @@ def test_linear_continuous_dynamics_match_the_zoh_plant(law, integrator, toleran
     Ac = np.array([[0.0, 1.0, 0.0], [-2.0, -0.5, 0.3], [0.1, 0.0, -1.0]])
     Bc = np.array([[0.0, 0.0], [1.0, 0.2], [0.0, 1.0]])
     exact = Plant.from_continuous(Ac, Bc, 0.01)
-    plant = NonlinearPlant(lambda x, u: ca.mtimes(ca.DM(Ac), x) + ca.mtimes(ca.DM(Bc), u), 3, 2, 0.01,
-                           integrator=integrator)
+    plant = NonlinearPlant(
+        lambda x, u: ca.mtimes(ca.DM(Ac), x) + ca.mtimes(ca.DM(Bc), u), 3, 2, 0.01, integrator=integrator
+    )
     controller = paper_controllers(law)["PSMC"]
     reference = simulate(controller, X0, trace=TRACE, options=LoopOptions(plant=exact))
     result = simulate(controller, X0, trace=TRACE, options=LoopOptions(plant=plant))
@@ -55,8 +59,13 @@ def test_linearize_gives_the_analytic_jacobians():
         expected = Plant.from_continuous(Ac, [[0.0], [1.0]], 0.02)
         np.testing.assert_allclose(model.A, expected.A, rtol=0, atol=1e-14)
         np.testing.assert_allclose(model.B, expected.B, rtol=0, atol=1e-14)
-    discrete = NonlinearPlant(lambda x, u: np.array([x[0] + 0.1 * np.sin(x[1]), 0.9 * x[1] + u[0] ** 3]), 2, 1, 0.1,
-                              continuous=False)  # numpy only: central differences
+    discrete = NonlinearPlant(
+        lambda x, u: np.array([x[0] + 0.1 * np.sin(x[1]), 0.9 * x[1] + u[0] ** 3]),
+        2,
+        1,
+        0.1,
+        continuous=False,
+    )  # numpy only: central differences
     with pytest.warns(CPSMCWarning, match="is not an equilibrium"):  # x1 drifts by 0.1 sin(1.25)
         model = discrete.linearize([0.0, 1.25], [0.5])
     np.testing.assert_allclose(model.A, [[1.0, 0.1 * np.cos(1.25)], [0.0, 0.9]], atol=1e-9)
@@ -69,8 +78,11 @@ def test_about_shifts_to_the_operating_point():
     plant = NonlinearPlant(lambda x, u: ca.vertcat(-x[0] + u[0] ** 2), 1, 1, 0.1)
     shifted = plant.about([4.0], [2.0])  # -4 + 2^2 = 0: an equilibrium
     np.testing.assert_allclose(shifted.step(np.zeros(1), np.zeros(1)), [0.0], atol=1e-15)
-    np.testing.assert_allclose(shifted.step(np.array([0.5]), np.zeros(1)) + 4.0,
-                               plant.step(np.array([4.5]), np.array([2.0])), atol=1e-14)
+    np.testing.assert_allclose(
+        shifted.step(np.array([0.5]), np.zeros(1)) + 4.0,
+        plant.step(np.array([4.5]), np.array([2.0])),
+        atol=1e-14,
+    )
 
 
 def test_bad_nonlinear_plants():
@@ -87,7 +99,14 @@ def test_bad_nonlinear_plants():
 def test_the_batch_engine_refuses_a_nonlinear_plant(law, network):
     plant = NonlinearPlant(lambda x, u: A @ x + B @ u, 3, 2, 0.01, continuous=False)
     with pytest.raises(ProblemError, match="simulate_batch needs a linear Plant; got NonlinearPlant"):
-        simulate_batch(paper_controllers(law)["PSMC"], X0, seeds=[1], network=network, steps=10, options=LoopOptions(plant=plant))
+        simulate_batch(
+            paper_controllers(law)["PSMC"],
+            X0,
+            seeds=[1],
+            network=network,
+            steps=10,
+            options=LoopOptions(plant=plant),
+        )
 
 
 def test_the_quadruple_tank_example(tmp_path, capsys):

@@ -64,14 +64,31 @@ def test_memory_of_a_run_does_not_grow_with_held_sequences():
 def test_simulate_plot_in_every_format(tmp_path):
     for fmt, magic in (("png", b"\x89PNG"), ("pdf", b"%PDF"), ("svg", b"<?xml")):
         out = tmp_path / fmt
-        assert main(["simulate", str(paper_scenario_path()), "--steps", "40", "--plot", "--format", fmt,
-                     "--out", str(out)]) == 0
+        assert (
+            main(
+                [
+                    "simulate",
+                    str(paper_scenario_path()),
+                    "--steps",
+                    "40",
+                    "--plot",
+                    "--format",
+                    fmt,
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
         assert (out / f"trajectory.{fmt}").read_bytes().startswith(magic)
     assert json.loads((tmp_path / "svg" / "summary.json").read_text())["metrics"]
 
 
 def test_arrays_are_unchanged_by_the_atomic_writer(tmp_path):
-    assert main(["simulate", str(paper_scenario_path()), "--steps", "25", "--seed", "4", "--out", str(tmp_path)]) == 0
+    assert (
+        main(["simulate", str(paper_scenario_path()), "--steps", "25", "--seed", "4", "--out", str(tmp_path)])
+        == 0
+    )
     data = np.load(tmp_path / "trajectory.npz")
     result = load_scenario(paper_scenario_path()).with_overrides(steps=25).simulate(rng=4)
     np.testing.assert_array_equal(data["x"], result.x)

@@ -8,14 +8,20 @@ from cpsmc import Disturbance, Plant, ProblemError
 from .conftest import A, B
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [
-    (dict(A=np.ones((3, 2)), B=B, T=0.01), r"A has shape \(3, 2\) but must be square"),
-    (dict(A=A, B=np.ones((2, 2)), T=0.01), r"B has shape \(2, 2\) but must be \(3, \?\) \(axis 0 must have length 3\)"),
-    (dict(A=A, B=B, T=0.0), r"T = 0.0 but must be a finite number > 0"),
-    (dict(A=np.where(np.eye(3) > 0, np.inf, A), B=B, T=0.01), r"A\[0, 0\] = inf is not finite"),
-    (dict(A=A, B=np.full((3, 2), np.nan), T=0.01), r"B\[0, 0\] = nan is not finite"),
-    (dict(A="abc", B=B, T=0.01), r"A must be a matrix of numbers"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(A=np.ones((3, 2)), B=B, T=0.01), r"A has shape \(3, 2\) but must be square"),
+        (
+            dict(A=A, B=np.ones((2, 2)), T=0.01),
+            r"B has shape \(2, 2\) but must be \(3, \?\) \(axis 0 must have length 3\)",
+        ),
+        (dict(A=A, B=B, T=0.0), r"T = 0.0 but must be a finite number > 0"),
+        (dict(A=np.where(np.eye(3) > 0, np.inf, A), B=B, T=0.01), r"A\[0, 0\] = inf is not finite"),
+        (dict(A=A, B=np.full((3, 2), np.nan), T=0.01), r"B\[0, 0\] = nan is not finite"),
+        (dict(A="abc", B=B, T=0.01), r"A must be a matrix of numbers"),
+    ],
+)
 def test_bad_plants(kwargs, message):
     with pytest.raises(ProblemError, match=message):
         Plant(**kwargs)
@@ -55,7 +61,9 @@ def test_from_control():
     plant = Plant.from_control(control.ss(A, B, np.eye(3), np.zeros((3, 2)), 0.01))
     np.testing.assert_array_equal(plant.B, B)
     assert Plant.from_any(control.ss(A, B, np.eye(3), np.zeros((3, 2)), 0.01)).T == 0.01
-    with pytest.raises(ProblemError, match=r"system has dt = 0; a discrete plant with a numeric sampling time"):
+    with pytest.raises(
+        ProblemError, match=r"system has dt = 0; a discrete plant with a numeric sampling time"
+    ):
         Plant.from_control(control.ss(A, B, np.eye(3), np.zeros((3, 2))))
 
 

@@ -44,13 +44,16 @@ def test_weight_forms():
     np.testing.assert_array_equal(weight_matrix(full, 1, 2, "R"), full)
 
 
-@pytest.mark.parametrize(("value", "message"), [
-    ([1, 2], r"Q has 2 entries but a diagonal needs 3 \(one per step\) or 6 \(one per entry\)"),
-    (np.ones((5, 5)), r"Q has shape \(5, 5\) but must be \(6, 6\)"),
-    (np.diag([1, 1, 1, 1, 1, -1.0]), r"Q has eigenvalue -1 < 0; it must be positive semidefinite"),
-    (np.triu(np.ones((6, 6))), r"Q must be symmetric"),
-    ("x", r"Q must be a number, a list or a matrix"),
-])
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ([1, 2], r"Q has 2 entries but a diagonal needs 3 \(one per step\) or 6 \(one per entry\)"),
+        (np.ones((5, 5)), r"Q has shape \(5, 5\) but must be \(6, 6\)"),
+        (np.diag([1, 1, 1, 1, 1, -1.0]), r"Q has eigenvalue -1 < 0; it must be positive semidefinite"),
+        (np.triu(np.ones((6, 6))), r"Q must be symmetric"),
+        ("x", r"Q must be a number, a list or a matrix"),
+    ],
+)
 def test_bad_weights(value, message):
     with pytest.raises(ProblemError, match=message):
         weight_matrix(value, 3, 2, "Q")

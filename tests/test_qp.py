@@ -9,17 +9,23 @@ from cpsmc.qp.problem import InputConstraints, SequenceQP
 INF = np.inf
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [
-    (dict(u_min=5, u_max=3), r"u_min\[0\] = 5 > u_max\[0\] = 3; each lower limit must be <= its upper limit"),
-    (dict(du_min=[-1, 2], du_max=[1, 1]), r"du_min\[1\] = 2 > du_max\[1\] = 1"),
-    (dict(u_min=[0, 1, 2]), r"u_min has 3 entries but there are m = 2 inputs"),
-    (dict(u_max=[1, np.nan]), r"u_max\[1\] is NaN; use a finite number, or \+-inf for no limit"),
-    (dict(u_min=INF), r"u_min cannot be \+inf and u_max cannot be -inf"),
-    (dict(du_max=-INF), r"du_min cannot be \+inf and du_max cannot be -inf"),
-    (dict(du_min=0.5, du_max=1.0), r"the rate range must contain 0"),
-    (dict(u_max="big"), r"u_max must be a number or 2 numbers"),
-    (dict(u_max=True), r"u_max must be a number or 2 numbers"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (
+            dict(u_min=5, u_max=3),
+            r"u_min\[0\] = 5 > u_max\[0\] = 3; each lower limit must be <= its upper limit",
+        ),
+        (dict(du_min=[-1, 2], du_max=[1, 1]), r"du_min\[1\] = 2 > du_max\[1\] = 1"),
+        (dict(u_min=[0, 1, 2]), r"u_min has 3 entries but there are m = 2 inputs"),
+        (dict(u_max=[1, np.nan]), r"u_max\[1\] is NaN; use a finite number, or \+-inf for no limit"),
+        (dict(u_min=INF), r"u_min cannot be \+inf and u_max cannot be -inf"),
+        (dict(du_max=-INF), r"du_min cannot be \+inf and du_max cannot be -inf"),
+        (dict(du_min=0.5, du_max=1.0), r"the rate range must contain 0"),
+        (dict(u_max="big"), r"u_max must be a number or 2 numbers"),
+        (dict(u_max=True), r"u_max must be a number or 2 numbers"),
+    ],
+)
 def test_bad_constraints(kwargs, message):
     with pytest.raises(ProblemError, match=message):
         InputConstraints(2, **kwargs)

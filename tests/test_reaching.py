@@ -18,13 +18,28 @@ def test_paper_eta():
     assert law.classic_band == pytest.approx(0.005 / 1.92, rel=1e-15)
 
 
-@pytest.mark.parametrize(("cls", "q", "eps", "T", "message"), [
-    (ClassicReachingLaw, 200.0, 0.5, 0.01, r"1 - q T = -1 .* needs 0 < 1 - q T < 1, i.e. 0 < q < 1/T = 100"),
-    (ClassicReachingLaw, 100.0, 0.5, 0.01, r"1 - q T = 0 "),
-    (ClassicReachingLaw, -1.0, 0.5, 0.01, r"q = -1.0 but must be a finite number > 0"),
-    (ClassicReachingLaw, 8.0, 0.0, 0.01, r"eps = 0.0 but must be a finite number > 0"),
-    (ChatteringFreeReachingLaw, 8.0, 150.0, 0.01, r"eps T = 1.5 .* the chattering-free law needs 0 < eps T < 1"),
-])
+@pytest.mark.parametrize(
+    ("cls", "q", "eps", "T", "message"),
+    [
+        (
+            ClassicReachingLaw,
+            200.0,
+            0.5,
+            0.01,
+            r"1 - q T = -1 .* needs 0 < 1 - q T < 1, i.e. 0 < q < 1/T = 100",
+        ),
+        (ClassicReachingLaw, 100.0, 0.5, 0.01, r"1 - q T = 0 "),
+        (ClassicReachingLaw, -1.0, 0.5, 0.01, r"q = -1.0 but must be a finite number > 0"),
+        (ClassicReachingLaw, 8.0, 0.0, 0.01, r"eps = 0.0 but must be a finite number > 0"),
+        (
+            ChatteringFreeReachingLaw,
+            8.0,
+            150.0,
+            0.01,
+            r"eps T = 1.5 .* the chattering-free law needs 0 < eps T < 1",
+        ),
+    ],
+)
 def test_parameter_conditions(cls, q, eps, T, message):
     with pytest.raises(ProblemError, match=message):
         cls(q, eps, T)
@@ -81,7 +96,7 @@ def test_theorem1_step_bound_and_invariance_over_random_parameters():
             s = law.step(s)
             outside = np.abs(previous) > law.eta
             # outside the band s_i^2 drops by at least eta^2 per step, paper (50)
-            assert np.all(s[outside] ** 2 - previous[outside] ** 2 <= -law.eta**2 * (1 - 1e-9))
+            assert np.all(s[outside] ** 2 - previous[outside] ** 2 <= -(law.eta**2) * (1 - 1e-9))
         assert np.all(inside_since >= 0)
         assert np.all(inside_since <= bound), (inside_since, bound)
 
@@ -108,7 +123,10 @@ def test_classic_law_chatters_at_its_band():
 def test_step_bound_formula():
     eta = 0.1
     assert reaching_step_bound([0.05, 0.35, -1.03], eta).tolist() == [
-        0, math.floor((0.35**2 - 0.01) / 0.01) + 1, math.floor((1.03**2 - 0.01) / 0.01) + 1]
+        0,
+        math.floor((0.35**2 - 0.01) / 0.01) + 1,
+        math.floor((1.03**2 - 0.01) / 0.01) + 1,
+    ]
 
 
 @pytest.mark.parametrize("name", ["classic", "chattering-free"])

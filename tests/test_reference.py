@@ -23,10 +23,10 @@ def test_eta(law):
 
 
 def test_first_sequences_and_short_closed_loop(law):
-    result = simulate(paper_controllers(law)["PSMC"], X0,
-                      trace=DelayTrace.from_lumped(REFERENCE["delays"]))
+    result = simulate(paper_controllers(law)["PSMC"], X0, trace=DelayTrace.from_lumped(REFERENCE["delays"]))
     np.testing.assert_allclose(result.x, REFERENCE["x"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(result.u, REFERENCE["u"], rtol=0, atol=1e-10)
     for k in range(3):
-        np.testing.assert_allclose(law.sequence(REFERENCE["x"][k]), REFERENCE["first_sequences"][k],
-                                   rtol=0, atol=1e-10)
+        np.testing.assert_allclose(
+            law.sequence(REFERENCE["x"][k]), REFERENCE["first_sequences"][k], rtol=0, atol=1e-10
+        )

@@ -53,11 +53,18 @@ class ProjectedGradient(Backend):
 
 @pytest.fixture
 def toy():
-    record = register_backend(BackendRecord(
-        "toy", ProjectedGradient, takes_solver=True, strictly_convex=True, warm_start=False,
-        tolerance=Tolerance(primal=1e-6, kkt=1e-3, exact=1e-6),
-        solvers={"fast": SolverTraits(tolerance=Tolerance(primal=1.0, kkt=1.0, exact=1.0))},
-        description="projected gradient (a test)"))
+    record = register_backend(
+        BackendRecord(
+            "toy",
+            ProjectedGradient,
+            takes_solver=True,
+            strictly_convex=True,
+            warm_start=False,
+            tolerance=Tolerance(primal=1e-6, kkt=1e-3, exact=1e-6),
+            solvers={"fast": SolverTraits(tolerance=Tolerance(primal=1.0, kkt=1.0, exact=1.0))},
+            description="projected gradient (a test)",
+        )
+    )
     yield record
     unregister_backend("toy")
 
@@ -75,8 +82,12 @@ def test_a_registered_backend_is_known_by_name_everywhere(toy, law, network):
     assert solved.status is Status.SOLVED
     np.testing.assert_allclose(solved.U, law.sequence(x), atol=1e-6)
     # and the closed loop runs it, counting its solves like any backend's
-    controller = Controller(law, "psmc", constraints=ConstraintSet(**LIMITS),
-                            solver=SolverConfig("toy:fast", options={"steps": 50}))
+    controller = Controller(
+        law,
+        "psmc",
+        constraints=ConstraintSet(**LIMITS),
+        solver=SolverConfig("toy:fast", options={"steps": 50}),
+    )
     result = simulate(controller, X0, network=network, steps=30, rng=1)
     assert result.solver.backend == "toy:fast"
     assert result.solver.statuses["solved"] + result.solver.fast_path > 0
@@ -84,7 +95,9 @@ def test_a_registered_backend_is_known_by_name_everywhere(toy, law, network):
 
 def test_the_registry_decides_strict_convexity_for_a_users_backend(toy, law):
     soft = ConstraintSet(**LIMITS, bounds=[StateBox(x_max=[np.inf, np.inf, 2.0], soft=True)], soft_l1=10.0)
-    with pytest.raises(ProblemError, match=r"^soft_l2 = 0 but backend 'toy:fixed' needs a strictly convex QP"):
+    with pytest.raises(
+        ProblemError, match=r"^soft_l2 = 0 but backend 'toy:fixed' needs a strictly convex QP"
+    ):
         ConstrainedLaw(law, soft, SolverConfig("toy:fixed"))
 
 
@@ -123,7 +136,9 @@ def test_a_factory_that_returns_no_backend_is_refused(law):
     register_backend(BackendRecord("broken", lambda qp, options: object()))
     try:
         planner_qp = ConstrainedLaw(law, ConstraintSet(**LIMITS), SolverConfig("osqp")).qp
-        with pytest.raises(ProblemError, match=r"^backend 'broken': its factory returned a object, not a Backend"):
+        with pytest.raises(
+            ProblemError, match=r"^backend 'broken': its factory returned a object, not a Backend"
+        ):
             make_backend("broken", planner_qp)
     finally:
         unregister_backend("broken")
@@ -131,15 +146,52 @@ def test_a_factory_that_returns_no_backend_is_refused(law):
 
 def test_the_builtin_records_carry_what_the_code_used_to_spread_out():
     families = {record.family: record for record in registered_backends()}
-    assert list(families)[:7] == ["closed-form", "closed-form-clip", "osqp", "daqp", "qpsolvers", "casadi",
-                                  "casadi-opti"]
-    strict = {name for name in ("daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "casadi:daqp", "casadi-opti:daqp",
-                                "osqp", "qpsolvers:highs", "casadi:qpoases") if backend_traits(name).strictly_convex}
+    assert list(families)[:7] == [
+        "closed-form",
+        "closed-form-clip",
+        "osqp",
+        "daqp",
+        "qpsolvers",
+        "casadi",
+        "casadi-opti",
+    ]
+    strict = {
+        name
+        for name in (
+            "daqp",
+            "qpsolvers:daqp",
+            "qpsolvers:quadprog",
+            "casadi:daqp",
+            "casadi-opti:daqp",
+            "osqp",
+            "qpsolvers:highs",
+            "casadi:qpoases",
+        )
+        if backend_traits(name).strictly_convex
+    }
     assert strict == {"daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "casadi:daqp", "casadi-opti:daqp"}
-    warm = {name for name in ("osqp", "daqp", "qpsolvers:osqp", "qpsolvers:proxqp", "qpsolvers:daqp",
-                              "qpsolvers:quadprog", "casadi:qpoases", "casadi-opti:osqp") if backend_traits(name).warm_start}
-    assert warm == {"osqp", "qpsolvers:osqp", "qpsolvers:proxqp", "qpsolvers:daqp", "casadi:qpoases",
-                    "casadi-opti:osqp"}
+    warm = {
+        name
+        for name in (
+            "osqp",
+            "daqp",
+            "qpsolvers:osqp",
+            "qpsolvers:proxqp",
+            "qpsolvers:daqp",
+            "qpsolvers:quadprog",
+            "casadi:qpoases",
+            "casadi-opti:osqp",
+        )
+        if backend_traits(name).warm_start
+    }
+    assert warm == {
+        "osqp",
+        "qpsolvers:osqp",
+        "qpsolvers:proxqp",
+        "qpsolvers:daqp",
+        "casadi:qpoases",
+        "casadi-opti:osqp",
+    }
     assert [r.family for r in registered_backends() if r.hooks] == ["casadi-opti"]
     assert not families["closed-form"].solves_qp and families["osqp"].solves_qp
     assert families["osqp"].status_map[7] is Status.MAX_ITER

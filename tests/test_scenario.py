@@ -61,16 +61,25 @@ BAD = [
     ("controller.Q", [1.0, 2.0], r"\[controller\]: Q has 2 entries but a diagonal needs 12"),
     ("controller.M", 13, r"\[controller\]: Psi' Q Psi \+ R is not positive definite"),
     ("channel.compose", "max", r"\[channel\] compose = 'max' but must be one of"),
-    ("channel.ca.P", [[0, 0, 0, 0, 1.0]] * 5,
-     r"\[channel.ca\]: P\[0, 4\] = 1 but the delay grows by at most one step per sample"),
-    ("channel.sc.P", [[0.7, 0.2, 0, 0, 0]] + PAPER["channel"]["sc"]["P"][1:],
-     r"\[channel.sc\]: row 0 of P sums to 0.9; each row must sum to 1"),
+    (
+        "channel.ca.P",
+        [[0, 0, 0, 0, 1.0]] * 5,
+        r"\[channel.ca\]: P\[0, 4\] = 1 but the delay grows by at most one step per sample",
+    ),
+    (
+        "channel.sc.P",
+        [[0.7, 0.2, 0, 0, 0]] + PAPER["channel"]["sc"]["P"][1:],
+        r"\[channel.sc\]: row 0 of P sums to 0.9; each row must sum to 1",
+    ),
     ("channel.sc.tau_max", 3, r"\[channel.sc\]: P has shape \(5, 5\) but must be \(6, 6\)"),
     ("channel.ca.foo", 1, r"unknown key 'foo' in \[channel.ca\]"),
     ("simulation.steps", 0, r"\[simulation\] steps: steps = 0 but must be >= 1"),
     ("simulation.seed", -3, r"\[simulation\] seed = -3 but must be an integer >= 0"),
-    ("plant.disturbance", {"kind": "gaussian", "scale": [1.0, 2.0]},
-     r"\[plant.disturbance\]: scale has 2 entries but n = 3"),
+    (
+        "plant.disturbance",
+        {"kind": "gaussian", "scale": [1.0, 2.0]},
+        r"\[plant.disturbance\]: scale has 2 entries but n = 3",
+    ),
     ("plant.disturbance", {"kind": "gaussian"}, r"\[plant.disturbance\] is missing required key scale"),
     ("plant.B_true", [[1.0, 0.0]], r"\[plant\] A_true, B_true: B has shape \(1, 2\) but must be \(3, \?\)"),
 ]
@@ -153,11 +162,23 @@ def test_shipped_constrained_scenario():
 
 BAD_CONSTRAINTS = [
     ("constraints.u_max", -50.0, r"\[constraints\]: u_min\[0\] = -40 > u_max\[0\] = -50"),
-    ("constraints.du_min", [1.0, -1.0], r"\[constraints\]: du_min\[0\] = 1, du_max\[0\] = 20: the rate range must contain 0"),
-    ("constraints.u_min", [1.0, 2.0, 3.0], r"\[constraints\]: u_min has 3 entries but there are m = 2 inputs"),
+    (
+        "constraints.du_min",
+        [1.0, -1.0],
+        r"\[constraints\]: du_min\[0\] = 1, du_max\[0\] = 20: the rate range must contain 0",
+    ),
+    (
+        "constraints.u_min",
+        [1.0, 2.0, 3.0],
+        r"\[constraints\]: u_min has 3 entries but there are m = 2 inputs",
+    ),
     ("constraints.u_prev0", [1.0, 2.0, 3.0], r"\[constraints\] u_prev0: u_prev0 has 3 entries"),
     ("constraints.u_prev0", float("inf"), r"\[constraints\] u_prev0: u_prev0\[0\] = inf is not finite"),
-    ("constraints.umax", 1.0, r"unknown key 'umax' in \[constraints\]; allowed: u_min, u_max, du_min, du_max, u_prev0"),
+    (
+        "constraints.umax",
+        1.0,
+        r"unknown key 'umax' in \[constraints\]; allowed: u_min, u_max, du_min, du_max, u_prev0",
+    ),
     ("solver.backend", "gurobi", r"\[solver\]: backend = 'gurobi': unknown family"),
     ("solver.backend", "qpsolvers", r"\[solver\]: backend = 'qpsolvers' needs a solver after the colon"),
     ("solver.fallback", "retry", r"\[solver\]: fallback = 'retry' but must be one of"),
@@ -195,19 +216,22 @@ def test_with_backend_keeps_the_other_solver_settings():
         scenario.with_backend("nope")
 
 
-@pytest.mark.parametrize("change, message", [
-    (dict(steps=-5), r"\[simulation\]: steps = -5 but must be >= 1"),
-    (dict(steps=2.5), r"\[simulation\]: steps must be an integer >= 1; got 2.5"),
-    (dict(seed="abc"), r"\[simulation\] seed = 'abc' but must be an integer >= 0"),
-    (dict(seed=-5), r"\[simulation\] seed = -5 but must be an integer >= 0"),
-    (dict(x_tolerance=-1), r"\[simulation\]: x_tolerance = -1 but must be a finite number > 0"),
-    (dict(kind="fast"), r"\[controller\] kind = 'fast' but must be one of \('psmc', 'hold'\)"),
-    (dict(law="smooth"), r"\[reaching\] law = 'smooth' but must be one of"),
-    (dict(x0=[1.0, 2.0]), r"\[plant\] x0: x0 has"),
-    (dict(network="paper"), r"network must be a Network or None; got str"),
-    (dict(N=0), r"\[controller\]"),
-    (dict(bogus=1), r"^'bogus' is not a scenario field; fields: H, M, N"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(steps=-5), r"\[simulation\]: steps = -5 but must be >= 1"),
+        (dict(steps=2.5), r"\[simulation\]: steps must be an integer >= 1; got 2.5"),
+        (dict(seed="abc"), r"\[simulation\] seed = 'abc' but must be an integer >= 0"),
+        (dict(seed=-5), r"\[simulation\] seed = -5 but must be an integer >= 0"),
+        (dict(x_tolerance=-1), r"\[simulation\]: x_tolerance = -1 but must be a finite number > 0"),
+        (dict(kind="fast"), r"\[controller\] kind = 'fast' but must be one of \('psmc', 'hold'\)"),
+        (dict(law="smooth"), r"\[reaching\] law = 'smooth' but must be one of"),
+        (dict(x0=[1.0, 2.0]), r"\[plant\] x0: x0 has"),
+        (dict(network="paper"), r"network must be a Network or None; got str"),
+        (dict(N=0), r"\[controller\]"),
+        (dict(bogus=1), r"^'bogus' is not a scenario field; fields: H, M, N"),
+    ],
+)
 def test_with_overrides_validates_every_change(change, message):
     scenario = load_scenario(paper_scenario_path())
     with pytest.raises(ScenarioError, match=message):

@@ -33,7 +33,9 @@ def test_delay_invariance_is_exact_when_N_equals_M(surface, seed):
     trace = DelayTrace.from_lumped(random_admissible_trace(rng, 150, M - 1))
     x0 = rng.normal(size=3)
     result = simulate(controller, x0, trace=trace)
-    free = simulate(controller, x0, trace=DelayTrace.delay_free(150), options=LoopOptions(delay_free_reference=False))
+    free = simulate(
+        controller, x0, trace=DelayTrace.delay_free(150), options=LoopOptions(delay_free_reference=False)
+    )
     np.testing.assert_allclose(result.u, free.u, rtol=0, atol=1e-9)
     assert result.metrics.delay_invariance <= 1e-9
     assert result.events.hold_last == 0
@@ -97,10 +99,14 @@ def test_mismatch_and_disturbance_reach_the_plant_not_the_model(law):
     true = Plant(A * 1.05, B * 0.9, 0.01)
     w = np.zeros((40, 3))
     w[10] = [0.1, 0.0, 0.0]
-    result = simulate(controller, X0, trace=DelayTrace.delay_free(40), options=LoopOptions(plant=true, disturbance=w))
+    result = simulate(
+        controller, X0, trace=DelayTrace.delay_free(40), options=LoopOptions(plant=true, disturbance=w)
+    )
     # the state follows the true plant with the applied inputs
     for k in range(40):
-        np.testing.assert_allclose(result.x[k + 1], true.A @ result.x[k] + true.B @ result.u[k] + w[k], atol=1e-12)
+        np.testing.assert_allclose(
+            result.x[k + 1], true.A @ result.x[k] + true.B @ result.u[k] + w[k], atol=1e-12
+        )
     nominal = simulate(controller, X0, trace=DelayTrace.delay_free(40))
     assert not np.allclose(result.u, nominal.u)
 
@@ -124,15 +130,21 @@ def test_error_feedback_needs_consecutive_packets(surface):
     """Packets 0, 4, 8, .. alone cannot tell the inputs in between: E is 0, as with H = 0."""
     true = Plant(A * 1.05, B, 0.01)
     trace = DelayTrace.from_lumped(np.arange(60) % 4)
-    a = simulate(paper_controllers(make_law(surface, H=1.0))["PSMC"], X0, trace=trace, options=LoopOptions(plant=true))
-    b = simulate(paper_controllers(make_law(surface, H=0.0))["PSMC"], X0, trace=trace, options=LoopOptions(plant=true))
+    a = simulate(
+        paper_controllers(make_law(surface, H=1.0))["PSMC"], X0, trace=trace, options=LoopOptions(plant=true)
+    )
+    b = simulate(
+        paper_controllers(make_law(surface, H=0.0))["PSMC"], X0, trace=trace, options=LoopOptions(plant=true)
+    )
     np.testing.assert_array_equal(a.u, b.u)
 
 
 def test_divergence_is_cut_and_reported(surface):
     unstable = Plant(A * 40, B, 0.01)
     controller = paper_controllers(make_law(surface))["#1"]
-    result = simulate(controller, X0, trace=DelayTrace.from_lumped(np.arange(400) % 9), options=LoopOptions(plant=unstable))
+    result = simulate(
+        controller, X0, trace=DelayTrace.from_lumped(np.arange(400) % 9), options=LoopOptions(plant=unstable)
+    )
     k = result.events.diverged_at
     assert k > 0 and np.all(np.isnan(result.x[k:])) and np.all(np.isfinite(result.x[:k]))
     assert np.isnan(result.metrics.settling_time)
@@ -144,7 +156,9 @@ def test_bad_arguments(law, network):
         simulate(controller, [1, 2], steps=5)
     with pytest.raises(ProblemError, match="steps is required"):
         simulate(controller, X0)
-    with pytest.raises(ProblemError, match=r"disturbance has shape \(4, 3\) but must be \(steps, n\) = \(5, 3\)"):
+    with pytest.raises(
+        ProblemError, match=r"disturbance has shape \(4, 3\) but must be \(steps, n\) = \(5, 3\)"
+    ):
         simulate(controller, X0, steps=5, options=LoopOptions(disturbance=np.zeros((4, 3))))
     with pytest.raises(ProblemError, match="steps = 4 but the delay trace has 5 samples"):
         simulate(controller, X0, steps=4, trace=DelayTrace.delay_free(5))
@@ -153,8 +167,10 @@ def test_bad_arguments(law, network):
 
 
 def test_metrics_on_the_paper_example(law, network):
-    results = {name: simulate(c, X0, steps=300, network=network, rng=2019)
-               for name, c in paper_controllers(law).items()}
+    results = {
+        name: simulate(c, X0, steps=300, network=network, rng=2019)
+        for name, c in paper_controllers(law).items()
+    }
     psmc, c2 = results["PSMC"].metrics, results["#2"].metrics
     assert psmc.settling_time < 1.0 and psmc.final_x_norm < 1e-6
     assert psmc.tv_u < c2.tv_u

@@ -20,8 +20,13 @@ TRACE = DelayTrace.from_lumped(np.arange(60) % 9)
 
 
 def run(law, answer, fallback="previous"):
-    controller = Controller(law, "psmc", "PSMC", constraints=LIMITS,
-                            solver=SolverConfig(backend="daqp", fast_path=False, fallback=fallback))
+    controller = Controller(
+        law,
+        "psmc",
+        "PSMC",
+        constraints=LIMITS,
+        solver=SolverConfig(backend="daqp", fast_path=False, fallback=fallback),
+    )
     original = DAQPBackend.solve
     DAQPBackend.solve = lambda self, step: answer(self, step, original)
     try:
@@ -30,13 +35,19 @@ def run(law, answer, fallback="previous"):
         DAQPBackend.solve = original
 
 
-@pytest.mark.parametrize(("answer", "raw"), [
-    (lambda self, step, solve: None, "malformed answer: NoneType, not a RawSolution"),
-    (lambda self, step, solve: RawSolution(np.zeros(5), Status.SOLVED), "x has 5 entries but the QP has 18"),
-    (lambda self, step, solve: RawSolution(["a"] * 18, Status.SOLVED), "is not a vector of numbers"),
-    (lambda self, step, solve: RawSolution(np.zeros(18), "solved"), "status 'solved' is not a Status"),
-    (lambda self, step, solve: [0.0] * 18, "malformed answer: list, not a RawSolution"),
-])
+@pytest.mark.parametrize(
+    ("answer", "raw"),
+    [
+        (lambda self, step, solve: None, "malformed answer: NoneType, not a RawSolution"),
+        (
+            lambda self, step, solve: RawSolution(np.zeros(5), Status.SOLVED),
+            "x has 5 entries but the QP has 18",
+        ),
+        (lambda self, step, solve: RawSolution(["a"] * 18, Status.SOLVED), "is not a vector of numbers"),
+        (lambda self, step, solve: RawSolution(np.zeros(18), "solved"), "status 'solved' is not a Status"),
+        (lambda self, step, solve: [0.0] * 18, "malformed answer: list, not a RawSolution"),
+    ],
+)
 def test_malformed_answers_are_errors_with_a_fallback(law, answer, raw):
     result = run(law, answer)
     solver = result.solver
@@ -71,7 +82,10 @@ def test_residuals_of_rejected_answers_are_reported_apart(law):
 def test_a_run_whose_solves_all_fail_says_so(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(DAQPBackend, "solve", lambda self, step: RawSolution(None, Status.ERROR, "broken"))
     out = tmp_path / "run"
-    assert main(["simulate", str(paper_scenario_path(constrained=True)), "--steps", "40", "--out", str(out)]) == 0
+    assert (
+        main(["simulate", str(paper_scenario_path(constrained=True)), "--steps", "40", "--out", str(out)])
+        == 0
+    )
     err = capsys.readouterr().err
     warnings = [line for line in err.splitlines() if line.startswith("cpsmc: warning: ")]
     assert len(warnings) == 1, err

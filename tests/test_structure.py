@@ -109,9 +109,13 @@ def test_import_cpsmc_loads_no_optional_or_heavy_package():
     import subprocess
     import sys
 
-    code = ("import sys, cpsmc; print(sorted({m.split('.')[0] for m in sys.modules} & "
-            "{'matplotlib', 'pyarrow', 'tqdm', 'osqp', 'daqp', 'qpsolvers', 'casadi', 'control', 'distributed'}))")
-    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    code = (
+        "import sys, cpsmc; print(sorted({m.split('.')[0] for m in sys.modules} & "
+        "{'matplotlib', 'pyarrow', 'tqdm', 'osqp', 'daqp', 'qpsolvers', 'casadi', 'control', 'distributed'}))"
+    )
+    loaded = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
     assert loaded.stdout.strip() == "[]"
 
 

@@ -11,5 +11,11 @@ May import: :mod:`cpsmc.model`, :mod:`cpsmc.network`, :mod:`cpsmc.qp`,
 from .loop import LoopModel, MeanSquareAnalysis, analyze, linearized_loop
 from .mjls import MarkovJumpSystem, reachable_subspaces
 
-__all__ = ["MarkovJumpSystem", "reachable_subspaces", "LoopModel", "MeanSquareAnalysis", "analyze",
-           "linearized_loop"]
+__all__ = [
+    "MarkovJumpSystem",
+    "reachable_subspaces",
+    "LoopModel",
+    "MeanSquareAnalysis",
+    "analyze",
+    "linearized_loop",
+]

@@ -62,7 +62,7 @@ class LoopModel:
         """``X_j(0)``: all mass on mode ``(0, 0, 0)`` with ``xi(0) = [x0; 0; ..; 0]``."""
         d = self.system.dimension
         xi = np.zeros(d)
-        xi[:self.n_states] = x0
+        xi[: self.n_states] = x0
         X = np.zeros((len(self.modes), d, d))
         X[self.modes.index((0, 0, 0))] = np.outer(xi, xi)
         return X
@@ -79,8 +79,13 @@ class LoopModel:
         n, d = self.n_states, self.system.dimension
         x_block = np.eye(d, n)
         relevant = np.array([np.arange(d) < n * (mode[2] + 1) for mode in self.modes])
-        bases = reachable_subspaces(self.system, {self.modes.index((0, 0, 0)): x_block},
-                                    inject=x_block if disturbed else None, relevant=relevant, tol=tol)
+        bases = reachable_subspaces(
+            self.system,
+            {self.modes.index((0, 0, 0)): x_block},
+            inject=x_block if disturbed else None,
+            relevant=relevant,
+            tol=tol,
+        )
         return self.system.restricted(bases)
 
 
@@ -107,17 +112,23 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
     model = law.prediction
     description = law.reaching.recursion()
     if description is None:
-        raise ProblemError(f"the reaching law {type(law.reaching).__name__} has no recursion() (a "
-                           "ReachingRecursion): the analysis needs the law as a piecewise recursion")
+        raise ProblemError(
+            f"the reaching law {type(law.reaching).__name__} has no recursion() (a "
+            "ReachingRecursion): the analysis needs the law as a piecewise recursion"
+        )
     if description.band is None:
-        raise ProblemError("the classic reaching law (11) has no linearization at the origin: its term "
-                           "-eps T sgn(s) does not vanish as s -> 0; analyze the chattering-free law")
+        raise ProblemError(
+            "the classic reaching law (11) has no linearization at the origin: its term "
+            "-eps T sgn(s) does not vanish as s -> 0; analyze the chattering-free law"
+        )
     # inside the band the reference is quadratic in s (14): its linearization at the origin is 0
     plant = model.plant if plant is None else plant
     mismatched = not (np.array_equal(plant.A, model.plant.A) and np.array_equal(plant.B, model.plant.B))
     if mismatched and law.uses_error_feedback:
-        raise ProblemError("error feedback with a model that differs from the plant makes E(k) depend on which "
-                           "state packets arrived; set H = 0 to analyze the mismatched loop")
+        raise ProblemError(
+            "error feedback with a model that differs from the plant makes E(k) depend on which "
+            "state packets arrived; set H = 0 to analyze the mismatched loop"
+        )
     n, m, M = model.plant.n_states, model.m, model.M
     gain = law.gain @ model.Phi  # U = -gain x, (m M, n)
     modes, transitions = _reachable_modes(network)
@@ -130,10 +141,10 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
     compensator = Compensator(M, m, controller.compensation)
     for a in (mode[2] for mode in modes):
         entry = compensator.entry(a)
-        G = gain[entry * m:(entry + 1) * m]
+        G = gain[entry * m : (entry + 1) * m]
         block = np.zeros((d, d))
         block[:n, :n] = plant.A
-        block[:n, a * n:(a + 1) * n] -= plant.B @ G
+        block[:n, a * n : (a + 1) * n] -= plant.B @ G
         block[n:, :-n] = np.eye(d - n)  # the history shifts by one step
         F.append(block)
     return LoopModel(MarkovJumpSystem(F, P, shift=n if history else 0), tuple(modes), n, history)
@@ -165,7 +176,7 @@ def _reachable_modes(network: Network) -> tuple[list[Mode], list[tuple[int, int,
         for ca_next in map(int, np.flatnonzero(Pi[ca])):
             for sc_next in map(int, np.flatnonzero(Delta[sc])):
                 if timestamp:
-                    older = (sc_next, *past_sc)[:ca_next + 1]  # tau_sc(k+1) .. tau_sc(k+1 - tau_ca(k+1))
+                    older = (sc_next, *past_sc)[: ca_next + 1]  # tau_sc(k+1) .. tau_sc(k+1 - tau_ca(k+1))
                     lumped = ca_next + older[ca_next]
                     nxt: Mode = (ca_next, sc_next, min(lumped, a + 1), *older[1:])
                 else:
@@ -226,18 +237,29 @@ class MeanSquareAnalysis:
     def as_dict(self) -> dict[str, Any]:
         """The content of ``analysis.json``."""
         out: dict[str, Any] = {
-            "second_moment": self.second_moment.tolist(), "spectral_radius": self.spectral_radius,
-            "mean_square_stable": self.mean_square_stable, "modes": self.modes, "history": self.history,
-            "decay_per_step": self.decay_per_step, "reachable_spectral_radius": self.reachable_spectral_radius,
-            "reachable_mean_square_stable": self.reachable_mean_square_stable}
+            "second_moment": self.second_moment.tolist(),
+            "spectral_radius": self.spectral_radius,
+            "mean_square_stable": self.mean_square_stable,
+            "modes": self.modes,
+            "history": self.history,
+            "decay_per_step": self.decay_per_step,
+            "reachable_spectral_radius": self.reachable_spectral_radius,
+            "reachable_mean_square_stable": self.reachable_mean_square_stable,
+        }
         if self.stationary_second_moment is not None:
             out["stationary_second_moment"] = float(np.trace(self.stationary_second_moment))
             out["stationary_covariance"] = self.stationary_second_moment.tolist()
         return out
 
 
-def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int,
-            plant: Plant | None = None, disturbance: Disturbance | None = None) -> MeanSquareAnalysis:
+def analyze(
+    controller: Controller,
+    network: Network,
+    x0: np.ndarray,
+    steps: int,
+    plant: Plant | None = None,
+    disturbance: Disturbance | None = None,
+) -> MeanSquareAnalysis:
     """Exact second moments and the mean-square stability test of the linearized loop,
     and with a Gaussian or uniform ``disturbance`` its stationary second moment.
 
@@ -257,8 +279,10 @@ def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int
         An additive white disturbance: the stationary second moment is then computed too.
     """
     if disturbance is not None and controller.law.uses_error_feedback:
-        raise ProblemError("with a disturbance, error feedback acts through E(k), which depends on which state "
-                           "packets arrived; set H = 0 to analyze the disturbed loop")
+        raise ProblemError(
+            "with a disturbance, error feedback acts through E(k), which depends on which state "
+            "packets arrived; set H = 0 to analyze the disturbed loop"
+        )
     steps = positive_int(steps, "steps", minimum=0)
     x0 = as_vector(x0, "x0", controller.law.prediction.plant.n_states)
     loop = linearized_loop(controller, network, plant)
@@ -267,31 +291,49 @@ def analyze(controller: Controller, network: Network, x0: np.ndarray, steps: int
     rho = loop.system.spectral_radius()
     rho_reachable = reachable.spectral_radius()
     if rho_reachable > rho * (1.0 + 1e-6):  # impossible for a true restriction
-        warnings.warn(f"the reachable subspaces are not well determined (their operator has spectral radius "
-                      f"{rho_reachable:.4g} > {rho:.4g}, the full operator's): rounding errors of large transients "
-                      "passed the rank tolerance; the full operator's radius is used", CPSMCWarning, stacklevel=2)
+        warnings.warn(
+            f"the reachable subspaces are not well determined (their operator has spectral radius "
+            f"{rho_reachable:.4g} > {rho:.4g}, the full operator's): rounding errors of large transients "
+            "passed the rank tolerance; the full operator's radius is used",
+            CPSMCWarning,
+            stacklevel=2,
+        )
         rho_reachable, reachable = rho, loop.system
     # Exact from the real start, and rounding errors cannot leave the reachable subspaces
     # (on the full operator they grow like its spectral radius where that exceeds 1).
     moments = reachable.second_moments(loop.initial_moments(x0), steps)
     second = np.trace(moments[:, :n, :n], axis1=1, axis2=2)
     if rho_reachable >= 1.0:
-        warnings.warn(f"the loop is not mean-square stable from its start: the second-moment operator on the "
-                      f"states it reaches has spectral radius {rho_reachable:.4g} >= 1", CPSMCWarning, stacklevel=2)
+        warnings.warn(
+            f"the loop is not mean-square stable from its start: the second-moment operator on the "
+            f"states it reaches has spectral radius {rho_reachable:.4g} >= 1",
+            CPSMCWarning,
+            stacklevel=2,
+        )
     alive = np.flatnonzero(second > 1e-20 * second[0]) if second[0] > 0 else np.zeros(0, dtype=int)
     last = int(alive[-1]) if alive.size else 0
     decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
     stationary = None
     if disturbance is not None and rho_reachable < 1.0:
-        variance = np.broadcast_to(disturbance.scale ** 2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0),
-                                   (n,))
+        variance = np.broadcast_to(
+            disturbance.scale**2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0), (n,)
+        )
         d = loop.system.dimension
         W = np.zeros((d, d))
         W[:n, :n] = np.diag(variance)
         pi = _stationary_distribution(loop.system.P)
         stationary = reachable.stationary(W, pi).sum(axis=0)[:n, :n]
-    return MeanSquareAnalysis(second, rho, bool(rho < 1.0), len(loop.modes), loop.history, decay, stationary,
-                              rho_reachable, bool(rho_reachable < 1.0))
+    return MeanSquareAnalysis(
+        second,
+        rho,
+        bool(rho < 1.0),
+        len(loop.modes),
+        loop.history,
+        decay,
+        stationary,
+        rho_reachable,
+        bool(rho_reachable < 1.0),
+    )
 
 
 def layer_scale(law: Any, x0: np.ndarray, depth: float) -> float:

@@ -81,15 +81,17 @@ class MarkovJumpSystem:
                 V = np.asarray(V, dtype=float)
                 if V.ndim != 2 or V.shape[0] != d:
                     raise ProblemError(f"bases[{j}] has shape {V.shape} but must be ({d}, r)")
-                padded[j, :, :V.shape[1]] = V
+                padded[j, :, : V.shape[1]] = V
             object.__setattr__(self, "bases", padded)
         stacked = np.stack(F)
         if self.shift:
             r = int(self.shift)
             delay_line = np.eye(d - r, d)
             if not 0 < r < d or any(not np.array_equal(f[r:], delay_line) for f in F):
-                raise ProblemError(f"shift = {self.shift}: the rows of every F from {self.shift} on must be "
-                                   f"[I 0], copying xi[:-{self.shift}] down")
+                raise ProblemError(
+                    f"shift = {self.shift}: the rows of every F from {self.shift} on must be "
+                    f"[I 0], copying xi[:-{self.shift}] down"
+                )
         object.__setattr__(self, "_stacked", stacked)
         object.__setattr__(self, "_transposed", scipy.sparse.csr_matrix(P.T))
 
@@ -155,8 +157,9 @@ class MarkovJumpSystem:
             return float(np.max(np.abs(np.linalg.eigvals(matrix))))
         operator = scipy.sparse.linalg.LinearOperator((size, size), matvec=apply, dtype=float)
         start = np.random.default_rng(0).standard_normal(size)  # a fixed start: the same answer every run
-        values = scipy.sparse.linalg.eigs(operator, k=1, which="LM", tol=tol, return_eigenvectors=False,
-                                          maxiter=10_000, v0=start)
+        values = scipy.sparse.linalg.eigs(
+            operator, k=1, which="LM", tol=tol, return_eigenvectors=False, maxiter=10_000, v0=start
+        )
         return float(np.max(np.abs(values)))
 
     def stationary(self, W: np.ndarray, distribution: np.ndarray, tol: float = 1e-12) -> np.ndarray:
@@ -171,14 +174,21 @@ class MarkovJumpSystem:
             return v - self.step(v.reshape(S, d, d)).reshape(-1)
 
         operator = scipy.sparse.linalg.LinearOperator((S * d * d,) * 2, matvec=apply, dtype=float)
-        solution, info = scipy.sparse.linalg.gmres(operator, rhs, rtol=tol, atol=0.0, restart=200, maxiter=2000)
+        solution, info = scipy.sparse.linalg.gmres(
+            operator, rhs, rtol=tol, atol=0.0, restart=200, maxiter=2000
+        )
         if info != 0:
             raise ProblemError(f"the stationary second moment did not converge (gmres info {info})")
         return solution.reshape(S, d, d)
 
 
-def reachable_subspaces(system: MarkovJumpSystem, start: dict[int, np.ndarray], inject: np.ndarray | None = None,
-                        relevant: np.ndarray | None = None, tol: float = 1e-7) -> list[np.ndarray]:
+def reachable_subspaces(
+    system: MarkovJumpSystem,
+    start: dict[int, np.ndarray],
+    inject: np.ndarray | None = None,
+    relevant: np.ndarray | None = None,
+    tol: float = 1e-7,
+) -> list[np.ndarray]:
     """Orthonormal bases of the subspaces ``V_j`` in which ``xi(k)`` lies when ``theta(k) = j``.
 
     Parameters
@@ -214,8 +224,10 @@ def reachable_subspaces(system: MarkovJumpSystem, start: dict[int, np.ndarray], 
         for j in successors[i]:
             image = system.F[i][keep[j]]
             if np.any(image[:, ~keep[i]] != 0):
-                raise ProblemError(f"coordinates dropped in mode {i} reach a relevant one of mode {j}: "
-                                   "the relevant masks are not exact")
+                raise ProblemError(
+                    f"coordinates dropped in mode {i} reach a relevant one of mode {j}: "
+                    "the relevant masks are not exact"
+                )
     bases = [np.zeros((d, 0)) for _ in range(S)]
     pending: deque[int] = deque()
     queued: set[int] = set()

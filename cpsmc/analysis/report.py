@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from ..control.compensator import Compensation
 from ..errors import ProblemError
 from ..io.output import versions, write_json
 from ..io.plotting import check_format, plot_second_moment
@@ -19,8 +20,15 @@ from .loop import analyze, layer_scale
 __all__ = ["write_analysis"]
 
 
-def write_analysis(scenario: Scenario, out: Path, kind: str | None = None, steps: int | None = None,
-                   runs: int = 1000, seed: int = 2019, fmt: str = "png") -> dict[str, Any]:
+def write_analysis(
+    scenario: Scenario,
+    out: Path,
+    kind: Compensation | None = None,
+    steps: int | None = None,
+    runs: int = 1000,
+    seed: int = 2019,
+    fmt: str = "png",
+) -> dict[str, Any]:
     """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
 
     The Monte Carlo runs start from ``x0`` scaled so that ``||C x0||_inf = 1e-3 eta``,
@@ -49,22 +57,51 @@ def write_analysis(scenario: Scenario, out: Path, kind: str | None = None, steps
         raise ProblemError(f"{scenario.source}: the analysis needs a [channel] table")
     controller = scenario.controller(kind)
     steps = scenario.steps if steps is None else steps
-    result = analyze(controller, scenario.network, scenario.x0, steps, plant=scenario.true_plant,
-                     disturbance=scenario.disturbance)
+    result = analyze(
+        controller,
+        scenario.network,
+        scenario.x0,
+        steps,
+        plant=scenario.true_plant,
+        disturbance=scenario.disturbance,
+    )
     law = controller.law
     scale = layer_scale(law, scenario.x0, 1e-3)
-    batch = simulate_batch(controller, scenario.x0 * scale, seeds=np.random.SeedSequence(seed).spawn(runs), network=scenario.network, steps=steps, metrics=False, options=LoopOptions(plant=scenario.true_plant, delay_free_reference=False))
-    squares = np.sum(batch.x ** 2, axis=2) / scale ** 2
+    batch = simulate_batch(
+        controller,
+        scenario.x0 * scale,
+        seeds=np.random.SeedSequence(seed).spawn(runs),
+        network=scenario.network,
+        steps=steps,
+        metrics=False,
+        options=LoopOptions(plant=scenario.true_plant, delay_free_reference=False),
+    )
+    squares = np.sum(batch.x**2, axis=2) / scale**2
     mean = np.nanmean(squares, axis=0)
     half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
     out.mkdir(parents=True, exist_ok=True)
-    figure = plot_second_moment(scenario.plant.T * np.arange(steps + 1), result.second_moment, mean, half,
-                                out / f"second_moment.{fmt}",
-                                title=f"{controller.name}: E|x(k)|^2, exact (linearized loop) and {runs} runs "
-                                      f"of the real loop; spectral radius {result.spectral_radius:.4g}")
-    summary = {**result.as_dict(), "controller": controller.name, "steps": steps,
-               "monte_carlo": {"runs": runs, "seed": seed, "x0_scale": scale, "mean": mean.tolist(),
-                               "ci95_half_width": half.tolist()},
-               "scenario": scenario.to_dict(), "versions": versions()}
+    figure = plot_second_moment(
+        scenario.plant.T * np.arange(steps + 1),
+        result.second_moment,
+        mean,
+        half,
+        out / f"second_moment.{fmt}",
+        title=f"{controller.name}: E|x(k)|^2, exact (linearized loop) and {runs} runs "
+        f"of the real loop; spectral radius {result.spectral_radius:.4g}",
+    )
+    summary = {
+        **result.as_dict(),
+        "controller": controller.name,
+        "steps": steps,
+        "monte_carlo": {
+            "runs": runs,
+            "seed": seed,
+            "x0_scale": scale,
+            "mean": mean.tolist(),
+            "ci95_half_width": half.tolist(),
+        },
+        "scenario": scenario.to_dict(),
+        "versions": versions(),
+    }
     write_json(out / "analysis.json", summary)
     return {"summary": summary, "figure": figure}

@@ -19,6 +19,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from .._validation import positive_int
+from ..control.compensator import Compensation
 from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
 from ..io.output import versions, write_json
@@ -37,7 +38,7 @@ from .loop import analyze, layer_scale
 
 __all__ = ["mismatched_plant", "stability_map", "write_stability_study"]
 
-CONTROLLERS = {"PSMC": "psmc", "#1": "hold"}
+CONTROLLERS: dict[str, Compensation] = {"PSMC": "psmc", "#1": "hold"}
 
 
 def mismatched_plant(plant: Plant, mismatch: float) -> Plant:
@@ -56,14 +57,25 @@ def mismatched_plant(plant: Plant, mismatch: float) -> Plant:
 def lossy_network(dropout: float, tau_max: int = 2, rho_max: int = 2) -> Network:
     """Both links lossy: a fresh packet arrives with probability ``1 - dropout``."""
     P = np.asarray(lossy_link(tau_max, rho_max, 1.0 - dropout))
-    return Network(DelayChain(tau_max, rho_max, P, "channel.ca.P"), DelayChain(tau_max, rho_max, P, "channel.sc.P"))
+    return Network(
+        DelayChain(tau_max, rho_max, P, "channel.ca.P"), DelayChain(tau_max, rho_max, P, "channel.sc.P")
+    )
 
 
 def _law(scenario: Scenario, N: int | None = None, M: int | None = None, H: Any = 0.0) -> PSMCLaw:
-    reaching = make_reaching_law(scenario.law if scenario.law != "classic" else "chattering-free", scenario.q,
-                                 scenario.eps, scenario.plant.T)
-    return PSMCLaw(PredictionModel(scenario.surface, scenario.N if N is None else N, scenario.M if M is None else M),
-                   reaching, Q=scenario.Q, R=scenario.R, H=H)
+    reaching = make_reaching_law(
+        scenario.law if scenario.law != "classic" else "chattering-free",
+        scenario.q,
+        scenario.eps,
+        scenario.plant.T,
+    )
+    return PSMCLaw(
+        PredictionModel(scenario.surface, scenario.N if N is None else N, scenario.M if M is None else M),
+        reaching,
+        Q=scenario.Q,
+        R=scenario.R,
+        H=H,
+    )
 
 
 @contextmanager
@@ -80,8 +92,9 @@ def _rows(path: Path, fields: Sequence[str]) -> Iterator[Any]:
         yield write
 
 
-def stability_map(scenario: Scenario, mismatches: Sequence[float], dropouts: Sequence[float],
-                  write: Any = None) -> list[dict[str, Any]]:
+def stability_map(
+    scenario: Scenario, mismatches: Sequence[float], dropouts: Sequence[float], write: Any = None
+) -> list[dict[str, Any]]:
     """Spectral radii of the linearized loop (``H = 0``) of PSMC and #1 on the grid.
 
     Rows: ``controller, mismatch, dropout, spectral_radius, reachable_spectral_radius,
@@ -107,36 +120,61 @@ def stability_map(scenario: Scenario, mismatches: Sequence[float], dropouts: Seq
             for mismatch in mismatches:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", CPSMCWarning)  # an unstable point is an answer here
-                    result = analyze(controller, network, scenario.x0, 1, plant=mismatched_plant(scenario.plant,
-                                                                                              mismatch))
-                row = {"controller": name, "mismatch": float(mismatch), "dropout": float(dropout),
-                       "spectral_radius": result.spectral_radius,
-                       "reachable_spectral_radius": result.reachable_spectral_radius, "modes": result.modes}
+                    result = analyze(
+                        controller, network, scenario.x0, 1, plant=mismatched_plant(scenario.plant, mismatch)
+                    )
+                row = {
+                    "controller": name,
+                    "mismatch": float(mismatch),
+                    "dropout": float(dropout),
+                    "spectral_radius": result.spectral_radius,
+                    "reachable_spectral_radius": result.reachable_spectral_radius,
+                    "modes": result.modes,
+                }
                 rows.append(row)
                 if write is not None:
                     write(row)
     return rows
 
 
-def monte_carlo_growth(controller: Controller, network: Network, plant: Plant, x0: np.ndarray, runs: int,
-                       steps: int, seed: int) -> dict[str, float]:
+def monte_carlo_growth(
+    controller: Controller, network: Network, plant: Plant, x0: np.ndarray, runs: int, steps: int, seed: int
+) -> dict[str, float]:
     """``E|x(K)|^2 / |x(0)|^2`` per step, ``(.)^(1/K)``, from ``runs`` runs of the real
     loop started deep inside the boundary layer, with its 95% interval (normal on the
     mean). Rare long delays dominate the second moment, so the estimate is low-biased
     where the loop is unstable: it shows the trend, not the boundary."""
     scale = layer_scale(controller.law, x0, 1e-6)
     with np.errstate(over="ignore", invalid="ignore"):
-        batch = simulate_batch(controller, x0 * scale, seeds=np.random.SeedSequence(seed).spawn(runs), network=network, steps=steps, metrics=False, options=LoopOptions(plant=plant, delay_free_reference=False))
+        batch = simulate_batch(
+            controller,
+            x0 * scale,
+            seeds=np.random.SeedSequence(seed).spawn(runs),
+            network=network,
+            steps=steps,
+            metrics=False,
+            options=LoopOptions(plant=plant, delay_free_reference=False),
+        )
         ratio = np.sum(batch.x[:, -1] ** 2, axis=1) / np.sum((x0 * scale) ** 2)
     ratio = np.where(np.isfinite(ratio), ratio, np.inf)
     mean = float(np.mean(ratio))
-    half = float(1.959963984540054 * np.std(ratio, ddof=1) / np.sqrt(runs)) if np.all(np.isfinite(ratio)) else np.inf
+    half = (
+        float(1.959963984540054 * np.std(ratio, ddof=1) / np.sqrt(runs))
+        if np.all(np.isfinite(ratio))
+        else np.inf
+    )
     root = 1.0 / steps
-    return {"growth_per_step": mean ** root, "growth_low": max(mean - half, 0.0) ** root,
-            "growth_high": (mean + half) ** root, "median_growth_per_step": float(np.median(ratio)) ** root}
+    return {
+        "growth_per_step": mean**root,
+        "growth_low": max(mean - half, 0.0) ** root,
+        "growth_high": (mean + half) ** root,
+        "median_growth_per_step": float(np.median(ratio)) ** root,
+    }
 
 
-def horizon_sweep(scenario: Scenario, horizons: Sequence[tuple[int, int]], write: Any = None) -> list[dict[str, Any]]:
+def horizon_sweep(
+    scenario: Scenario, horizons: Sequence[tuple[int, int]], write: Any = None
+) -> list[dict[str, Any]]:
     """The delay invariance as ``N - M`` grows, perfect model, scenario's channels.
 
     ``invariance_residual`` is ``max_a |G_a - G_0 (A - B G_0)^a| / |G_0|`` over the
@@ -155,24 +193,52 @@ def horizon_sweep(scenario: Scenario, horizons: Sequence[tuple[int, int]], write
             result = analyze(controller, scenario.network, scenario.x0, 60)
         gain, m = law.gain @ law.prediction.Phi, law.prediction.m
         closed = plant.A - plant.B @ gain[:m]
-        residual = max(float(np.linalg.norm(gain[min(a, M - 1) * m:(min(a, M - 1) + 1) * m]
-                                            - gain[:m] @ np.linalg.matrix_power(closed, a)))
-                       for a in range(result.history + 1)) / float(np.linalg.norm(gain[:m]))
-        row = {"N": N, "M": M, "largest_applied_delay": result.history, "invariance_residual": residual,
-               "spectral_radius": result.spectral_radius,
-               "reachable_spectral_radius": result.reachable_spectral_radius,
-               "nominal_radius": float(np.max(np.abs(np.linalg.eigvals(closed)))) ** 2,
-               "E_x2_at_30": float(result.second_moment[30])}
+        residual = max(
+            float(
+                np.linalg.norm(
+                    gain[min(a, M - 1) * m : (min(a, M - 1) + 1) * m]
+                    - gain[:m] @ np.linalg.matrix_power(closed, a)
+                )
+            )
+            for a in range(result.history + 1)
+        ) / float(np.linalg.norm(gain[:m]))
+        row = {
+            "N": N,
+            "M": M,
+            "largest_applied_delay": result.history,
+            "invariance_residual": residual,
+            "spectral_radius": result.spectral_radius,
+            "reachable_spectral_radius": result.reachable_spectral_radius,
+            "nominal_radius": float(np.max(np.abs(np.linalg.eigvals(closed)))) ** 2,
+            "E_x2_at_30": float(result.second_moment[30]),
+        }
         rows.append(row)
         if write is not None:
             write(row)
     return rows
 
 
-def write_stability_study(scenario: Scenario, out: Path, mismatches: Sequence[float], dropouts: Sequence[float],
-                          runs: int = 300, steps: int = 100, seed: int = 2019, fmt: str = "png",
-                          horizons: Sequence[tuple[int, int]] = ((12, 12), (12, 9), (12, 6), (12, 3), (9, 9),
-                                                                 (9, 6), (9, 3), (6, 6), (6, 3))) -> dict[str, Any]:
+def write_stability_study(
+    scenario: Scenario,
+    out: Path,
+    mismatches: Sequence[float],
+    dropouts: Sequence[float],
+    runs: int = 300,
+    steps: int = 100,
+    seed: int = 2019,
+    fmt: str = "png",
+    horizons: Sequence[tuple[int, int]] = (
+        (12, 12),
+        (12, 9),
+        (12, 6),
+        (12, 3),
+        (9, 9),
+        (9, 6),
+        (9, 3),
+        (6, 6),
+        (6, 3),
+    ),
+) -> dict[str, Any]:
     """Run the study and write ``stability.csv``, ``monte_carlo.csv``,
     ``horizons.csv``, ``summary.json`` and the figures ``boundary.{fmt}`` and
     ``reaching_phase.{fmt}`` into ``out``.
@@ -202,7 +268,9 @@ def write_stability_study(scenario: Scenario, out: Path, mismatches: Sequence[fl
     runs = positive_int(runs, "runs", minimum=2)
     steps = positive_int(steps, "steps")
     if scenario.network is None:
-        raise ProblemError(f"{scenario.source}: the study needs a [channel] table (the horizon sweep's channels)")
+        raise ProblemError(
+            f"{scenario.source}: the study needs a [channel] table (the horizon sweep's channels)"
+        )
     grid_m, grid_q = np.asarray(mismatches, dtype=float), np.asarray(dropouts, dtype=float)
     if grid_m.ndim != 1 or grid_m.size < 2 or np.any(grid_m <= -1) or np.any(grid_m >= 1):
         raise ProblemError("mismatches must hold at least two values in (-1, 1)")
@@ -213,36 +281,79 @@ def write_stability_study(scenario: Scenario, out: Path, mismatches: Sequence[fl
     with _rows(out / "stability.csv", fields) as write:
         grid = stability_map(scenario, grid_m.tolist(), grid_q.tolist(), write)
     law = _law(scenario)
-    points = [(m, q) for q in grid_q[:: max(1, grid_q.size // 3)] for m in grid_m[:: max(1, grid_m.size // 4)]]
+    points = [
+        (m, q) for q in grid_q[:: max(1, grid_q.size // 3)] for m in grid_m[:: max(1, grid_m.size // 4)]
+    ]
     mc_rows = []
-    mc_fields = ["controller", "mismatch", "dropout", "runs", "steps", "growth_per_step", "growth_low",
-                 "growth_high", "median_growth_per_step"]
+    mc_fields = [
+        "controller",
+        "mismatch",
+        "dropout",
+        "runs",
+        "steps",
+        "growth_per_step",
+        "growth_low",
+        "growth_high",
+        "median_growth_per_step",
+    ]
     with _rows(out / "monte_carlo.csv", mc_fields) as write:
         for name, kind in CONTROLLERS.items():
             for mismatch, dropout in points:
-                row = {"controller": name, "mismatch": float(mismatch), "dropout": float(dropout), "runs": runs,
-                       "steps": steps, **monte_carlo_growth(Controller(law, kind, name), lossy_network(dropout),
-                                                            mismatched_plant(scenario.plant, mismatch), scenario.x0,
-                                                            runs, steps, seed)}
+                row = {
+                    "controller": name,
+                    "mismatch": float(mismatch),
+                    "dropout": float(dropout),
+                    "runs": runs,
+                    "steps": steps,
+                    **monte_carlo_growth(
+                        Controller(law, kind, name),
+                        lossy_network(dropout),
+                        mismatched_plant(scenario.plant, mismatch),
+                        scenario.x0,
+                        runs,
+                        steps,
+                        seed,
+                    ),
+                }
                 mc_rows.append(row)
                 write(row)
-    horizon_fields = ["N", "M", "largest_applied_delay", "invariance_residual", "spectral_radius",
-                      "reachable_spectral_radius", "nominal_radius", "E_x2_at_30"]
+    horizon_fields = [
+        "N",
+        "M",
+        "largest_applied_delay",
+        "invariance_residual",
+        "spectral_radius",
+        "reachable_spectral_radius",
+        "nominal_radius",
+        "E_x2_at_30",
+    ]
     with _rows(out / "horizons.csv", horizon_fields) as write:
         sweep = horizon_sweep(scenario, horizons, write)
     from ..io.plotting import plot_stability_map
 
     boundary = plot_stability_map(grid, mc_rows, out / f"boundary.{fmt}")
     reaching = _reaching_phase_figure(scenario, out / f"reaching_phase.{fmt}", seed)
-    summary = {"mismatches": grid_m.tolist(), "dropouts": grid_q.tolist(), "monte_carlo": {"runs": runs,
-               "steps": steps, "seed": seed}, "horizons": sweep, "scenario": scenario.to_dict(),
-               "versions": versions(), **reaching["summary"]}
+    summary = {
+        "mismatches": grid_m.tolist(),
+        "dropouts": grid_q.tolist(),
+        "monte_carlo": {"runs": runs, "steps": steps, "seed": seed},
+        "horizons": sweep,
+        "scenario": scenario.to_dict(),
+        "versions": versions(),
+        **reaching["summary"],
+    }
     write_json(out / "summary.json", summary)
-    return {"grid": grid, "monte_carlo": mc_rows, "horizons": sweep, "figures": [boundary, reaching["figure"]]}
+    return {
+        "grid": grid,
+        "monte_carlo": mc_rows,
+        "horizons": sweep,
+        "figures": [boundary, reaching["figure"]],
+    }
 
 
-def _reaching_phase_figure(scenario: Scenario, path: Path, seed: int, mismatch: float = 0.1,
-                           steps: int = 300) -> dict[str, Any]:
+def _reaching_phase_figure(
+    scenario: Scenario, path: Path, seed: int, mismatch: float = 0.1, steps: int = 300
+) -> dict[str, Any]:
     """PSMC without error feedback at ``mismatch``: the real loop from ``x0`` and from
     ``1e-6 x0`` on one channel realization, and the delay-free linear loop of the
     reaching phase (exponential reference, linear in ``s``) beside the layer's."""
@@ -254,9 +365,18 @@ def _reaching_phase_figure(scenario: Scenario, path: Path, seed: int, mismatch: 
     runs = {}
     for label, factor in (("x0", 1.0), ("1e-6 x0", 1e-6)):
         with np.errstate(over="ignore", invalid="ignore"):
-            result = simulate(controller, scenario.x0 * factor, steps=steps, network=scenario.network, rng=seed, options=LoopOptions(plant=plant, delay_free_reference=False))
-        runs[label] = {"x_inf": np.max(np.abs(result.x), axis=1) / factor,
-                       "s_over_eta": np.max(np.abs(result.s), axis=1) / law.reaching.eta}
+            result = simulate(
+                controller,
+                scenario.x0 * factor,
+                steps=steps,
+                network=scenario.network,
+                rng=seed,
+                options=LoopOptions(plant=plant, delay_free_reference=False),
+            )
+        runs[label] = {
+            "x_inf": np.max(np.abs(result.x), axis=1) / factor,
+            "s_over_eta": np.max(np.abs(result.s), axis=1) / law.reaching.eta,
+        }
     model = law.prediction
     N, p = model.N, model.C.shape[0]
     decay = 1.0 - law.reaching.q * scenario.plant.T
@@ -264,12 +384,21 @@ def _reaching_phase_figure(scenario: Scenario, path: Path, seed: int, mismatch: 
     m = model.m
     layer_gain = (law.gain @ model.Phi)[:m]
     reaching_gain = (law.gain @ (model.Phi - Lam @ model.C))[:m]
-    radii = {name: float(np.max(np.abs(np.linalg.eigvals(plant.A - plant.B @ g))))
-             for name, g in (("layer", layer_gain), ("reaching_phase", reaching_gain))}
+    radii = {
+        name: float(np.max(np.abs(np.linalg.eigvals(plant.A - plant.B @ g))))
+        for name, g in (("layer", layer_gain), ("reaching_phase", reaching_gain))
+    }
     figure = plot_reaching_phase(scenario.plant.T * np.arange(steps + 1), runs, radii, mismatch, path)
-    return {"figure": figure, "summary": {"reaching_phase": {
-        "mismatch": mismatch, "delay_free_radius_in_the_layer": radii["layer"],
-        "delay_free_radius_of_the_reaching_phase": radii["reaching_phase"],
-        "x_inf_at_end_from_x0": float(runs["x0"]["x_inf"][-1]),
-        "x_inf_at_end_from_1e-6_x0": float(runs["1e-6 x0"]["x_inf"][-1]),
-        "smallest_s_over_eta_from_x0": float(np.min(runs["x0"]["s_over_eta"]))}}}
+    return {
+        "figure": figure,
+        "summary": {
+            "reaching_phase": {
+                "mismatch": mismatch,
+                "delay_free_radius_in_the_layer": radii["layer"],
+                "delay_free_radius_of_the_reaching_phase": radii["reaching_phase"],
+                "x_inf_at_end_from_x0": float(runs["x0"]["x_inf"][-1]),
+                "x_inf_at_end_from_1e-6_x0": float(runs["1e-6 x0"]["x_inf"][-1]),
+                "smallest_s_over_eta_from_x0": float(np.min(runs["x0"]["s_over_eta"])),
+            }
+        },
+    }

@@ -42,8 +42,10 @@ def solver_warning(solver: SolverSummary | None) -> str | None:
     if not failed:
         return None
     counts = ", ".join(f"{count} {status}" for status, count in failed.items())
-    return (f"{sum(failed.values())} of {solver.sequences} solves did not succeed ({counts}); "
-            f"the fallback was taken {solver.fallbacks} times (see summary.json, solver)")
+    return (
+        f"{sum(failed.values())} of {solver.sequences} solves did not succeed ({counts}); "
+        f"the fallback was taken {solver.fallbacks} times (see summary.json, solver)"
+    )
 
 
 def grid(text: str, name: str) -> list[float]:
@@ -54,23 +56,35 @@ def grid(text: str, name: str) -> list[float]:
             return [float(v) for v in np.linspace(float(start), float(stop), int(count))]
         return [float(v) for v in text.split(",")]
     except ValueError:
-        raise CPSMCError(f"{name} = {text!r}: give start:stop:count (e.g. 0:0.3:16) or a list (0,0.1,0.2)") from None
+        raise CPSMCError(
+            f"{name} = {text!r}: give start:stop:count (e.g. 0:0.3:16) or a list (0,0.1,0.2)"
+        ) from None
 
 
 def format_option(p: argparse.ArgumentParser) -> None:
     """``--format`` of every command that draws."""
     from ..io.plotting import FORMATS
 
-    p.add_argument("--format", choices=FORMATS, default="png",
-                   help="figure format (default: %(default)s; pdf and svg are vector figures)")
+    p.add_argument(
+        "--format",
+        choices=FORMATS,
+        default="png",
+        help="figure format (default: %(default)s; pdf and svg are vector figures)",
+    )
 
 
 def campaign_options(p: argparse.ArgumentParser, out_required: bool) -> None:
     """The options ``campaign`` and ``study`` share."""
     p.add_argument("--out", required=out_required, help="output folder (the dataset)")
     p.add_argument("--workers", type=int, default=1, help="processes on this machine (default 1)")
-    p.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS instead "
-                   "(e.g. tcp://127.0.0.1:8786)")
-    p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out (the spec "
-                   "must be the one it was made with)")
+    p.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        help="run on the Dask scheduler at ADDRESS instead (e.g. tcp://127.0.0.1:8786)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="finish an interrupted run in --out (the spec must be the one it was made with)",
+    )
     format_option(p)

@@ -21,15 +21,22 @@ def add_parser(sub: Any) -> None:
     sub : argparse._SubParsersAction
         What ``ArgumentParser.add_subparsers`` returned.
     """
-    analysis = sub.add_parser("analyze", help="exact mean-square analysis of a scenario's linearized loop",
-                              description="The loop linearized at the origin as a Markov jump linear system over "
-                              "the two links: exact E|x(k)|^2, the spectral radius of the second-moment operator "
-                              "(mean-square stable if < 1), the stationary second moment under the scenario's "
-                              "disturbance, and a figure against Monte Carlo of the real loop (docs/analysis.md).")
+    analysis = sub.add_parser(
+        "analyze",
+        help="exact mean-square analysis of a scenario's linearized loop",
+        description="The loop linearized at the origin as a Markov jump linear system over "
+        "the two links: exact E|x(k)|^2, the spectral radius of the second-moment operator "
+        "(mean-square stable if < 1), the stationary second moment under the scenario's "
+        "disturbance, and a figure against Monte Carlo of the real loop (docs/analysis.md).",
+    )
     analysis.add_argument("scenario", help="TOML scenario file with a [channel] table")
-    analysis.add_argument("--controller", choices=["psmc", "hold"], help="compensation (default: the scenario's)")
+    analysis.add_argument(
+        "--controller", choices=["psmc", "hold"], help="compensation (default: the scenario's)"
+    )
     analysis.add_argument("--steps", type=int, help="steps of the transient (default: the scenario's)")
-    analysis.add_argument("--runs", type=int, default=1000, help="Monte Carlo runs for the figure (default 1000)")
+    analysis.add_argument(
+        "--runs", type=int, default=1000, help="Monte Carlo runs for the figure (default 1000)"
+    )
     analysis.add_argument("--out", required=True, help="output folder")
     format_option(analysis)
     analysis.set_defaults(run=run)
@@ -53,12 +60,16 @@ def run(args: argparse.Namespace) -> int:
 
     out = check_out_dir(Path(args.out), "--out")
     scenario = load_scenario(args.scenario)
-    done = write_analysis(scenario, out, kind=args.controller, steps=args.steps, runs=args.runs, fmt=args.format)
+    done = write_analysis(
+        scenario, out, kind=args.controller, steps=args.steps, runs=args.runs, fmt=args.format
+    )
     summary = done["summary"]
-    print(f"{summary['controller']}: spectral radius {summary['spectral_radius']:.6g} "
-          f"({'mean-square stable' if summary['mean_square_stable'] else 'NOT mean-square stable'}), "
-          f"{summary['reachable_spectral_radius']:.6g} on the states reached from the start "
-          f"({'stable' if summary['reachable_mean_square_stable'] else 'NOT stable'}), "
-          f"{summary['modes']} modes, E|x|^2 falls by {summary['decay_per_step']:.3g} per step from x0")
+    print(
+        f"{summary['controller']}: spectral radius {summary['spectral_radius']:.6g} "
+        f"({'mean-square stable' if summary['mean_square_stable'] else 'NOT mean-square stable'}), "
+        f"{summary['reachable_spectral_radius']:.6g} on the states reached from the start "
+        f"({'stable' if summary['reachable_mean_square_stable'] else 'NOT stable'}), "
+        f"{summary['modes']} modes, E|x|^2 falls by {summary['decay_per_step']:.3g} per step from x0"
+    )
     print(f"wrote {out / 'analysis.json'} and {done['figure']}", file=sys.stderr)
     return 0

@@ -16,11 +16,14 @@ def add_parser(sub: Any) -> None:
     sub : argparse._SubParsersAction
         What ``ArgumentParser.add_subparsers`` returned.
     """
-    bk = sub.add_parser("backends", help="list the QP backends, whether they are installed and usable",
-                        description="List every QP backend cpsmc knows. Each is probed on its own: it solves "
-                        "a small constrained PSMC problem, whose exact answer cpsmc computes by enumerating "
-                        "active sets, and is usable if its answer is within the tolerance in the 'exact to' "
-                        "column. Missing ones say which pip extra installs them.")
+    bk = sub.add_parser(
+        "backends",
+        help="list the QP backends, whether they are installed and usable",
+        description="List every QP backend cpsmc knows. Each is probed on its own: it solves "
+        "a small constrained PSMC problem, whose exact answer cpsmc computes by enumerating "
+        "active sets, and is usable if its answer is within the tolerance in the 'exact to' "
+        "column. Missing ones say which pip extra installs them.",
+    )
     bk.set_defaults(run=run)
 
 
@@ -44,7 +47,10 @@ def run(args: argparse.Namespace) -> int:
     width = max(len(row.name) for row in rows)
     print(f"{'backend':{width}}  usable  exact to  detail")
     for row in rows:
-        exact = "-" if row.name.endswith(":*") or row.name.startswith("closed-form") \
+        exact = (
+            "-"
+            if row.name.endswith(":*") or row.name.startswith("closed-form")
             else f"{tolerance(row.name).exact:.0e}"
+        )
         print(f"{row.name:{width}}  {'yes' if row.usable else 'no ':3}     {exact:8}  {row.detail}")
     return 0

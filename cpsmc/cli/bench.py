@@ -23,7 +23,9 @@ def add_parser(sub: Any) -> None:
     """
     bench = sub.add_parser("bench", help="benchmarks")
     bench_sub = bench.add_subparsers(dest="what", required=True)
-    solvers = bench_sub.add_parser("solvers", help="closed-loop QP benchmark of every backend, the loop, and peers")
+    solvers = bench_sub.add_parser(
+        "solvers", help="closed-loop QP benchmark of every backend, the loop, and peers"
+    )
     solvers.add_argument("--quick", action="store_true", help="small problems, warm only (a smoke test)")
     solvers.add_argument("--out", default="cpsmc-bench", help="output folder (default: %(default)s)")
     solvers.add_argument("--backends", help="comma-separated backends (default: every usable one)")
@@ -50,8 +52,15 @@ def run(args: argparse.Namespace) -> int:
 
     backends = [name.strip() for name in args.backends.split(",")] if args.backends else None
     out = check_out_dir(Path(args.out), "--out")
-    run_solver_benchmark(out, quick=args.quick, backends=backends, peers=not args.no_peers,
-                         report=lambda line: print(line, file=sys.stderr), fmt=args.format, only=args.families)
+    run_solver_benchmark(
+        out,
+        quick=args.quick,
+        backends=backends,
+        peers=not args.no_peers,
+        report=lambda line: print(line, file=sys.stderr),
+        fmt=args.format,
+        only=args.families,
+    )
     print((out / "results.md").read_text(), end="")
     print(f"results in {out}")
     return 0

@@ -31,9 +31,12 @@ def add_parser(sub: Any) -> None:
     camp.set_defaults(run=run)
 
     listing = "\n".join(f"  {name:23} {question}" for name, question in STUDIES.items())
-    study = sub.add_parser("study", help="run a shipped study (" + ", ".join(STUDIES) + ")",
-                           description=f"Run one of the shipped studies (docs/studies):\n{listing}",
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    study = sub.add_parser(
+        "study",
+        help="run a shipped study (" + ", ".join(STUDIES) + ")",
+        description=f"Run one of the shipped studies (docs/studies):\n{listing}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     study.add_argument("name", metavar="NAME", help="one of: " + ", ".join(STUDIES))
     campaign_options(study, out_required=True)
     study.set_defaults(run=run_study)
@@ -96,10 +99,15 @@ def _run(spec: Any, args: argparse.Namespace, command: str) -> int:
         raise CPSMCError("--workers and --dask exclude each other: give one")
     out = check_out_dir(Path(args.out), "--out")
     try:
-        out = run_campaign(spec, out, workers=args.workers, dask=args.dask, resume=args.resume, fmt=args.format)
+        out = run_campaign(
+            spec, out, workers=args.workers, dask=args.dask, resume=args.resume, fmt=args.format
+        )
     except CampaignInterrupted as stop:
-        print(f"cpsmc: interrupted: {stop.done} of {stop.total} chunks are done and kept in {stop.out}; "
-              f"finish with: {command} --out {args.out} --resume", file=sys.stderr)
+        print(
+            f"cpsmc: interrupted: {stop.done} of {stop.total} chunks are done and kept in {stop.out}; "
+            f"finish with: {command} --out {args.out} --resume",
+            file=sys.stderr,
+        )
         return 128 + stop.signal_number
     print((out / "summary.md").read_text(), end="")
     print(f"results in {out}")

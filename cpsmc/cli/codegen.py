@@ -21,15 +21,22 @@ def add_parser(sub: Any) -> None:
     sub : argparse._SubParsersAction
         What ``ArgumentParser.add_subparsers`` returned.
     """
-    codegen = sub.add_parser("codegen", help="generate C99 of the scenario's PSMC loop",
-                             description="Writes PREFIX.h, PREFIX.c and a README into DIR: the sequence of law (23), "
-                             "the closed loop on a delay trace, the actuator's logic ZOH and compensator, and a batch "
-                             "entry point; C99, no heap, standard headers only (docs/codegen.md).")
+    codegen = sub.add_parser(
+        "codegen",
+        help="generate C99 of the scenario's PSMC loop",
+        description="Writes PREFIX.h, PREFIX.c and a README into DIR: the sequence of law (23), "
+        "the closed loop on a delay trace, the actuator's logic ZOH and compensator, and a batch "
+        "entry point; C99, no heap, standard headers only (docs/codegen.md).",
+    )
     codegen.add_argument("scenario", help="TOML scenario file")
     codegen.add_argument("--out", required=True, help="output folder")
     codegen.add_argument("--prefix", default="psmc", help="prefix of every C name (default psmc)")
-    codegen.add_argument("--qp", action="store_true", help="the constrained step instead: OSQP's generated solver "
-                         "of the scenario's QP with cpsmc's glue (needs [constraints])")
+    codegen.add_argument(
+        "--qp",
+        action="store_true",
+        help="the constrained step instead: OSQP's generated solver "
+        "of the scenario's QP with cpsmc's glue (needs [constraints])",
+    )
     codegen.set_defaults(run=run)
 
 
@@ -53,19 +60,26 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, need_channel=False)
     if args.qp:
         if scenario.constraints is None:
-            raise CPSMCError(f"--qp: {args.scenario} has no [constraints] table: the embedded QP needs limits")
+            raise CPSMCError(
+                f"--qp: {args.scenario} has no [constraints] table: the embedded QP needs limits"
+            )
         from ..codegen.embedded import write_embedded
 
         for path in write_embedded(scenario.controller(), out, prefix=args.prefix):
             print(f"wrote {path}", file=sys.stderr)
         return 0
     if scenario.constraints is not None:
-        raise CPSMCError(f"{args.scenario}: [constraints]: the generated closed form has no limits; pass --qp for "
-                         "the embedded constrained step, or remove the table")
+        raise CPSMCError(
+            f"{args.scenario}: [constraints]: the generated closed form has no limits; pass --qp for "
+            "the embedded constrained step, or remove the table"
+        )
     code = generate(scenario.controller(), scenario.true_plant, prefix=args.prefix)
     if scenario.disturbance is not None:
-        print(f"cpsmc: warning: {args.scenario}: [disturbance] is not part of the generated code: "
-              f"{code.prefix}_simulate runs without it ({code.prefix}_batch takes one as an array)", file=sys.stderr)
+        print(
+            f"cpsmc: warning: {args.scenario}: [disturbance] is not part of the generated code: "
+            f"{code.prefix}_simulate runs without it ({code.prefix}_batch takes one as an array)",
+            file=sys.stderr,
+        )
     for path in code.write(out):
         print(f"wrote {path}", file=sys.stderr)
     return 0

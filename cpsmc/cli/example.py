@@ -25,12 +25,17 @@ def add_parser(sub: Any) -> None:
     from ..studies.examples import EXAMPLES
 
     examples = "\n".join(f"  {name:17} {line}" for name, (_, line) in EXAMPLES.items())
-    example = sub.add_parser("example", help="run a worked example beyond the paper (" + ", ".join(EXAMPLES) + ")",
-                             description=f"Worked examples (docs/nonlinear.md):\n{examples}",
-                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    example = sub.add_parser(
+        "example",
+        help="run a worked example beyond the paper (" + ", ".join(EXAMPLES) + ")",
+        description=f"Worked examples (docs/nonlinear.md):\n{examples}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     example.add_argument("name", metavar="NAME", help="one of: " + ", ".join(EXAMPLES))
     example.add_argument("--out", required=True, help="output folder")
-    example.add_argument("--seed", type=int, default=2019, help="seed of the delay realization (default 2019)")
+    example.add_argument(
+        "--seed", type=int, default=2019, help="seed of the delay realization (default 2019)"
+    )
     example.add_argument("--steps", type=int, default=240, help="number of steps (default 240)")
     example.add_argument("--backend", default="daqp", help="QP backend (default daqp)")
     format_option(example)
@@ -56,8 +61,14 @@ def run(args: argparse.Namespace) -> int:
         raise CPSMCError(f"example {args.name!r} is not one of {', '.join(EXAMPLES)}")
     out = check_out_dir(Path(args.out), "--out")
     runner, _ = EXAMPLES[args.name]
-    runner(out, seed=args.seed, steps=args.steps, backend=args.backend, fmt=args.format,
-           report=lambda line: print(line, file=sys.stderr))
+    runner(
+        out,
+        seed=args.seed,
+        steps=args.steps,
+        backend=args.backend,
+        fmt=args.format,
+        report=lambda line: print(line, file=sys.stderr),
+    )
     for path in sorted(out.glob("*_metrics.md")):
         print(path.read_text(), end="")
     print(f"results in {out}")

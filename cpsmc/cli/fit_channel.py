@@ -18,14 +18,27 @@ def add_parser(sub: Any) -> None:
     sub : argparse._SubParsersAction
         What ``ArgumentParser.add_subparsers`` returned.
     """
-    fit = sub.add_parser("fit-channel", help="estimate a link's transition matrix from a delay trace",
-                         description="Maximum-likelihood estimate of one link's transition matrix (paper (5)) "
-                         "from its observed equivalent delays; prints a [channel.ca]-style table.")
+    fit = sub.add_parser(
+        "fit-channel",
+        help="estimate a link's transition matrix from a delay trace",
+        description="Maximum-likelihood estimate of one link's transition matrix (paper (5)) "
+        "from its observed equivalent delays; prints a [channel.ca]-style table.",
+    )
     fit.add_argument("trace", help="equivalent delay per step, one integer per line")
-    fit.add_argument("--tau-max", type=int, required=True, metavar="K",
-                     help="largest delay of a packet that arrives (the link's tau_max)")
-    fit.add_argument("--rho-max", type=int, required=True, metavar="K",
-                     help="most consecutive dropouts (the link's rho_max); states above tau_max are dropouts")
+    fit.add_argument(
+        "--tau-max",
+        type=int,
+        required=True,
+        metavar="K",
+        help="largest delay of a packet that arrives (the link's tau_max)",
+    )
+    fit.add_argument(
+        "--rho-max",
+        type=int,
+        required=True,
+        metavar="K",
+        help="most consecutive dropouts (the link's rho_max); states above tau_max are dropouts",
+    )
     fit.add_argument("--pseudocount", type=float, default=0.0, help="Laplace smoothing (default 0: MLE)")
     fit.set_defaults(run=run)
 
@@ -46,8 +59,9 @@ def run(args: argparse.Namespace) -> int:
     from ..network.channel import fit_delay_chain
 
     trace = read_delays(args.trace, option="trace")
-    estimate = fit_delay_chain(trace, args.tau_max, args.rho_max, pseudocount=args.pseudocount,
-                               name=f"trace {args.trace}")
+    estimate = fit_delay_chain(
+        trace, args.tau_max, args.rho_max, pseudocount=args.pseudocount, name=f"trace {args.trace}"
+    )
     rows = ",\n     ".join("[" + ", ".join(f"{p:.6g}" for p in row) + "]" for row in estimate.P)
     print(f"# estimated from {trace.size} samples of {args.trace}")
     if estimate.unvisited:

@@ -24,19 +24,28 @@ def add_parser(sub: Any) -> None:
     sub : argparse._SubParsersAction
         What ``ArgumentParser.add_subparsers`` returned.
     """
-    loop = sub.add_parser("loop", help="run the loop for real: processes over UDP on loopback, with channel relays",
-                          description="Plant+sensor, controller and actuator as separate processes exchanging UDP "
-                          "datagrams on 127.0.0.1 through one relay per link, in real time. Writes trajectory.npz "
-                          "(as cpsmc simulate), delays.txt (replay with cpsmc simulate --delays), packets.parquet and "
-                          "summary.json (docs/real-loop.md).")
+    loop = sub.add_parser(
+        "loop",
+        help="run the loop for real: processes over UDP on loopback, with channel relays",
+        description="Plant+sensor, controller and actuator as separate processes exchanging UDP "
+        "datagrams on 127.0.0.1 through one relay per link, in real time. Writes trajectory.npz "
+        "(as cpsmc simulate), delays.txt (replay with cpsmc simulate --delays), packets.parquet and "
+        "summary.json (docs/real-loop.md).",
+    )
     loop.add_argument("scenario", help="TOML scenario file")
     loop.add_argument("--delays", metavar="FILE", help="lumped delay per step, realized exactly on the links")
     loop.add_argument("--link-delays", nargs=2, metavar=("CA", "SC"), help="per-link equivalent-delay traces")
-    loop.add_argument("--parametric", metavar="FILE", help="TOML with [ca] and [sc]: delay, jitter (s), p_gb, p_bg, "
-                      "loss_good, loss_bad (Gilbert-Elliott)")
+    loop.add_argument(
+        "--parametric",
+        metavar="FILE",
+        help="TOML with [ca] and [sc]: delay, jitter (s), p_gb, p_bg, loss_good, loss_bad (Gilbert-Elliott)",
+    )
     loop.add_argument("--steps", type=int, help="number of steps (default: the scenario's)")
-    loop.add_argument("--seed", type=int, help="seed of the links' Markov chains and the disturbance (default: the "
-                      "scenario's)")
+    loop.add_argument(
+        "--seed",
+        type=int,
+        help="seed of the links' Markov chains and the disturbance (default: the scenario's)",
+    )
     loop.add_argument("--period", type=float, help="wall-clock seconds per step (default: the scenario's T)")
     loop.add_argument("--backend", help="QP backend of a constrained scenario")
     loop.add_argument("--key", metavar="FILE", help="sign every datagram with HMAC-SHA256 under this key")
@@ -70,8 +79,10 @@ def run(args: argparse.Namespace) -> int:
         check_lumped_trace(delays, "--delays")  # named as the flag, before any node starts
     link_delays = None
     if args.link_delays is not None:
-        link_delays = (read_delays(args.link_delays[0], "--link-delays (C-A)"),
-                       read_delays(args.link_delays[1], "--link-delays (S-C)"))
+        link_delays = (
+            read_delays(args.link_delays[0], "--link-delays (C-A)"),
+            read_delays(args.link_delays[1], "--link-delays (S-C)"),
+        )
     parametric = None
     if args.parametric is not None:
         text = read_text(Path(args.parametric), "--parametric: link model", ProblemError)
@@ -86,22 +97,39 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise CPSMCError(f"--key {args.key}: cannot read the key file: {exc.strerror}") from None
     out = check_out_dir(Path(args.out), "--out")
-    scenario = load_scenario(args.scenario, need_channel=delays is not None or link_delays is not None
-                             or parametric is not None)
+    scenario = load_scenario(
+        args.scenario, need_channel=delays is not None or link_delays is not None or parametric is not None
+    )
     try:
+
         def started(ports: dict[str, int], t0: int) -> None:
             listing = ", ".join(f"{name} {port}" for name, port in ports.items())
             print(f"cpsmc: loop started on 127.0.0.1 ({listing})", file=sys.stderr, flush=True)
 
-        summary = run_loop(scenario, out, delays=delays, link_delays=link_delays, parametric=parametric, steps=args.steps, seed=args.seed, settings=LoopSettings(period=args.period, backend=args.backend, key=key, port_base=args.port_base, on_start=started))
+        summary = run_loop(
+            scenario,
+            out,
+            delays=delays,
+            link_delays=link_delays,
+            parametric=parametric,
+            steps=args.steps,
+            seed=args.seed,
+            settings=LoopSettings(
+                period=args.period, backend=args.backend, key=key, port_base=args.port_base, on_start=started
+            ),
+        )
     except LoopInterrupted as stop:
-        print(f"cpsmc: interrupted: what the nodes did is in {stop.out} (summary.json: \"complete\": false)",
-              file=sys.stderr)
+        print(
+            f'cpsmc: interrupted: what the nodes did is in {stop.out} (summary.json: "complete": false)',
+            file=sys.stderr,
+        )
         return 128 + stop.signal_number
     timing = summary["timing"]
     jitter = ", ".join(f"{name} {t['jitter']['p99_us']:.0f}" for name, t in timing.items())
-    print(f"{summary['controller']} over UDP ({summary['mode']}), {summary['steps']} steps at "
-          f"{summary['period'] * 1e3:g} ms: {summary['deadline_misses']} deadline misses, jitter p99 (us): {jitter}; "
-          f"settling {summary['metrics']['settling_time']:.3g} s")
+    print(
+        f"{summary['controller']} over UDP ({summary['mode']}), {summary['steps']} steps at "
+        f"{summary['period'] * 1e3:g} ms: {summary['deadline_misses']} deadline misses, jitter p99 (us): {jitter}; "
+        f"settling {summary['metrics']['settling_time']:.3g} s"
+    )
     print(f"wrote {out}/trajectory.npz, delays.txt, packets.parquet, summary.json", file=sys.stderr)
     return 0 if summary["complete"] else 1

@@ -37,7 +37,19 @@ from . import (
 __all__ = ["main", "build_parser"]
 
 #: The commands in the order ``cpsmc --help`` lists them (``campaign`` adds ``study``).
-COMMANDS = (simulate, loop, reproduce, backends, bench, campaign, analyze, codegen, stability_map, example, fit_channel)
+COMMANDS = (
+    simulate,
+    loop,
+    reproduce,
+    backends,
+    bench,
+    campaign,
+    analyze,
+    codegen,
+    stability_map,
+    example,
+    fit_channel,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,8 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
         ``cpsmc`` with one subparser per command.
     """
     parser = argparse.ArgumentParser(
-        prog="cpsmc", description="Predictive sliding-mode control of networked systems "
-        "with delay and packet dropout (Zhang et al., IEEE Access 2019).")
+        prog="cpsmc",
+        description="Predictive sliding-mode control of networked systems "
+        "with delay and packet dropout (Zhang et al., IEEE Access 2019).",
+    )
     parser.add_argument("--version", action="version", version=f"cpsmc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
@@ -58,8 +72,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _show_warning(message: Any, category: type[Warning], filename: str, lineno: int,
-                  file: Any = None, line: str | None = None) -> None:
+def _show_warning(
+    message: Any,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: Any = None,
+    line: str | None = None,
+) -> None:
     """cpsmc's warnings as one ``cpsmc: warning:`` line (others as Python prints them)."""
     if issubclass(category, CPSMCWarning):
         print(f"cpsmc: warning: {message}", file=sys.stderr)
@@ -68,8 +88,15 @@ def _show_warning(message: Any, category: type[Warning], filename: str, lineno: 
 
 
 #: A library parameter -> the flag that sets it on the command line.
-FLAGS = {"backend": "--backend", "dask": "--dask", "out": "--out", "resume": "--resume", "format": "--format",
-         "families": "--families", "constrained": "reproduce --constrained"}
+FLAGS = {
+    "backend": "--backend",
+    "dask": "--dask",
+    "out": "--out",
+    "resume": "--resume",
+    "format": "--format",
+    "families": "--families",
+    "constrained": "reproduce --constrained",
+}
 
 
 def command_line_message(exc: CPSMCError) -> str:
@@ -92,7 +119,7 @@ def command_line_message(exc: CPSMCError) -> str:
         message = re.sub(rf"(?<![\w-]){parameter}=True", flag, message)
         message = re.sub(rf"\banother {parameter}\b", f"another {flag}", message)
     if exc.parameter in FLAGS and re.match(rf"{exc.parameter}[ :]", message):
-        message = FLAGS[exc.parameter] + message[len(exc.parameter):]
+        message = FLAGS[exc.parameter] + message[len(exc.parameter) :]
     return message
 
 

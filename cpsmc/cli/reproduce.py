@@ -27,10 +27,18 @@ def add_parser(sub: Any) -> None:
     rep.add_argument("--seed", type=int, help="seed of the delay realization (default: the scenario's)")
     rep.add_argument("--steps", type=int, help="number of steps (default: the scenario's)")
     rep.add_argument("--scenario", help="another scenario file with a [channel] table (any n and m)")
-    rep.add_argument("--seeds", type=int, default=0, metavar="K",
-                     help="also judge the claims on K further seeds (default 0)")
-    rep.add_argument("--constrained", action="store_true",
-                     help="the example with |u| <= 40, |du| <= 20: closed form vs clipped vs QP")
+    rep.add_argument(
+        "--seeds",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also judge the claims on K further seeds (default 0)",
+    )
+    rep.add_argument(
+        "--constrained",
+        action="store_true",
+        help="the example with |u| <= 40, |du| <= 20: closed form vs clipped vs QP",
+    )
     rep.add_argument("--backend", help="QP backend for --constrained (default: the scenario's)")
     format_option(rep)
     rep.set_defaults(run=run)
@@ -58,16 +66,29 @@ def run(args: argparse.Namespace) -> int:
         if args.backend is not None:
             scenario = scenario.with_backend(args.backend)
         scenario.check_solver()
-        summary = reproduce_constrained(out, seed=args.seed, scenario=scenario, steps=args.steps,
-                                        report=lambda line: print(line, file=sys.stderr), fmt=args.format)
+        summary = reproduce_constrained(
+            out,
+            seed=args.seed,
+            scenario=scenario,
+            steps=args.steps,
+            report=lambda line: print(line, file=sys.stderr),
+            fmt=args.format,
+        )
         print(f"first PSMC input: {summary['first_input_PSMC']}")
         print((out / "constrained_metrics.md").read_text(), end="")
         print(f"results in {out}")
         return 0
     if args.backend is not None:
         raise CPSMCError("--backend goes with --constrained")
-    summary = reproduce(out, seed=args.seed, scenario=scenario, steps=args.steps,
-                        report=lambda line: print(line, file=sys.stderr), extra_seeds=args.seeds, fmt=args.format)
+    summary = reproduce(
+        out,
+        seed=args.seed,
+        scenario=scenario,
+        steps=args.steps,
+        report=lambda line: print(line, file=sys.stderr),
+        extra_seeds=args.seeds,
+        fmt=args.format,
+    )
     for verdict in summary["verdicts"]:
         mark = "holds        " if verdict["holds"] else "does not hold"
         print(f"[{mark}] {verdict['claim']}: {verdict['measured']}")

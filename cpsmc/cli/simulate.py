@@ -22,17 +22,28 @@ def add_parser(sub: Any) -> None:
     sub : argparse._SubParsersAction
         What ``ArgumentParser.add_subparsers`` returned.
     """
-    sim = sub.add_parser("simulate", help="simulate one scenario file",
-                         description="Simulate one scenario: writes trajectory.npz, trajectory.csv and, last, "
-                         "summary.json (its presence means the run is complete).")
+    sim = sub.add_parser(
+        "simulate",
+        help="simulate one scenario file",
+        description="Simulate one scenario: writes trajectory.npz, trajectory.csv and, last, "
+        "summary.json (its presence means the run is complete).",
+    )
     sim.add_argument("scenario", help="TOML scenario file (see docs/scenario.md)")
-    sim.add_argument("--controller", choices=["psmc", "hold"], help="compensation (overrides [controller] kind)")
-    sim.add_argument("--law", choices=["chattering-free", "classic"], help="reaching law (overrides [reaching] law)")
-    sim.add_argument("--delays", metavar="FILE", help="lumped delay per step, one integer per line; replaces [channel]")
+    sim.add_argument(
+        "--controller", choices=["psmc", "hold"], help="compensation (overrides [controller] kind)"
+    )
+    sim.add_argument(
+        "--law", choices=["chattering-free", "classic"], help="reaching law (overrides [reaching] law)"
+    )
+    sim.add_argument(
+        "--delays", metavar="FILE", help="lumped delay per step, one integer per line; replaces [channel]"
+    )
     sim.add_argument("--seed", type=int, help="seed of the delay and disturbance draws")
     sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
     sim.add_argument("--backend", help="QP backend (overrides [solver] backend; see cpsmc backends)")
-    sim.add_argument("--plot", action="store_true", help="also draw states, inputs, sliding variables and delays")
+    sim.add_argument(
+        "--plot", action="store_true", help="also draw states, inputs, sliding variables and delays"
+    )
     format_option(sim)
     sim.add_argument("--out", required=True, help="output folder (created if missing)")
     sim.set_defaults(run=run)
@@ -80,7 +91,9 @@ def run(args: argparse.Namespace) -> int:
         scenario = scenario.with_overrides(law=args.law)
     if args.backend is not None:
         if scenario.constraints is None:
-            raise CPSMCError(f"--backend {args.backend}: {args.scenario} has no [constraints] table to solve against")
+            raise CPSMCError(
+                f"--backend {args.backend}: {args.scenario} has no [constraints] table to solve against"
+            )
         scenario = scenario.with_backend(args.backend)
     scenario.check_solver()  # a missing package or a rejected option is reported here
     controller = scenario.controller()
@@ -91,8 +104,13 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from ..io.plotting import plot_run
 
-        folder.add(plot_run(result, out / f"trajectory.{args.format}",
-                            title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}"))
+        folder.add(
+            plot_run(
+                result,
+                out / f"trajectory.{args.format}",
+                title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}",
+            )
+        )
     summary = {
         "controller": result.controller,
         "seed": seed,
@@ -111,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
     if warning is not None:
         print(f"cpsmc: warning: {warning}", file=sys.stderr)
     metrics = result.metrics
-    print(f"{result.controller}: settling {metrics.settling_time:.3g} s, reach {metrics.reach_time:.3g} s, "
-          f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}")
+    print(
+        f"{result.controller}: settling {metrics.settling_time:.3g} s, reach {metrics.reach_time:.3g} s, "
+        f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}"
+    )
     return 0

@@ -39,10 +39,12 @@ def compiler() -> str:
     name = os.environ.get("CC")
     found = shutil.which(name) if name else (shutil.which("cc") or shutil.which("gcc"))
     if not found:
-        raise BackendNotFound("the compiled engine needs a C compiler and none was found"
-                              + (f" (CC = {name!r})" if name else "")
-                              + ": install gcc (Debian/Ubuntu: apt install gcc; macOS: xcode-select --install) "
-                              "or set CC, or use engine='numpy'")
+        raise BackendNotFound(
+            "the compiled engine needs a C compiler and none was found"
+            + (f" (CC = {name!r})" if name else "")
+            + ": install gcc (Debian/Ubuntu: apt install gcc; macOS: xcode-select --install) "
+            "or set CC, or use engine='numpy'"
+        )
     return found
 
 
@@ -80,8 +82,15 @@ def cache_key(*parts: str | bytes) -> str:
     return digest.hexdigest()[:24]
 
 
-def build_library(name: str, key: str, write_sources: Callable[[Path], Sequence[str]], flags: Sequence[str],
-                  *, what: str = "the generated code", timeout: float = 300.0) -> Path:
+def build_library(
+    name: str,
+    key: str,
+    write_sources: Callable[[Path], Sequence[str]],
+    flags: Sequence[str],
+    *,
+    what: str = "the generated code",
+    timeout: float = 300.0,
+) -> Path:
     """Compile a shared library once per ``key``, or return the cached one.
 
     Parameters
@@ -119,8 +128,12 @@ def build_library(name: str, key: str, write_sources: Callable[[Path], Sequence[
     with tempfile.TemporaryDirectory(dir=folder) as scratch:
         work = Path(scratch)
         arguments = list(write_sources(work))
-        done = subprocess.run([cc, *flags, "-o", str(work / "lib.so"), *arguments, "-lm"],
-                              capture_output=True, text=True, timeout=timeout)
+        done = subprocess.run(
+            [cc, *flags, "-o", str(work / "lib.so"), *arguments, "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
         if done.returncode != 0:
             raise ProblemError(f"{cc} could not build {what}:\n{done.stderr.strip()[:2000]}")
         os.replace(work / "lib.so", library)

@@ -30,8 +30,10 @@ from ..model.reaching import ReachingLaw
 
 __all__ = ["GeneratedCode", "generate", "UNSUPPORTED_FEEDBACK"]
 
-UNSUPPORTED_FEEDBACK = ("[controller] H: the generated code has no error feedback, and with a model that differs "
-                        "from the plant E(k) is not zero; set H = 0 (or use the Python engine)")
+UNSUPPORTED_FEEDBACK = (
+    "[controller] H: the generated code has no error feedback, and with a model that differs "
+    "from the plant E(k) is not zero; set H = 0 (or use the Python engine)"
+)
 
 
 @dataclass(frozen=True)
@@ -56,12 +58,17 @@ class GeneratedCode:
         """Write ``{prefix}.h``, ``{prefix}.c`` and ``README.md`` into ``out``."""
         out.mkdir(parents=True, exist_ok=True)
         p = self.prefix
-        readme = (f"# Generated PSMC code ({p})\n\n"
-                  f"C99, no heap, standard headers only. Build and link with your program:\n\n"
-                  f"```\ngcc -std=c99 -O2 -Wall -Wextra -Werror -pedantic -c {p}.c\n```\n\n"
-                  f"`{p}.h` documents every function and the row-major layouts.\n")
-        return [atomic_write_text(out / f"{p}.h", self.header), atomic_write_text(out / f"{p}.c", self.source),
-                atomic_write_text(out / "README.md", readme)]
+        readme = (
+            f"# Generated PSMC code ({p})\n\n"
+            f"C99, no heap, standard headers only. Build and link with your program:\n\n"
+            f"```\ngcc -std=c99 -O2 -Wall -Wextra -Werror -pedantic -c {p}.c\n```\n\n"
+            f"`{p}.h` documents every function and the row-major layouts.\n"
+        )
+        return [
+            atomic_write_text(out / f"{p}.h", self.header),
+            atomic_write_text(out / f"{p}.c", self.source),
+            atomic_write_text(out / "README.md", readme),
+        ]
 
 
 def _literal(value: float) -> str:
@@ -108,8 +115,10 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
     if not prefix.isidentifier() or not prefix.isascii():
         raise ProblemError(f"prefix = {prefix!r} is not a C identifier; use letters, digits and _")
     if controller.constraints is not None:
-        raise ProblemError("[constraints]: the generated closed form has no limits; remove the table, "
-                           "or generate the constrained step (cpsmc.embedded)")
+        raise ProblemError(
+            "[constraints]: the generated closed form has no limits; remove the table, "
+            "or generate the constrained step (cpsmc.embedded)"
+        )
     law = controller.law
     model = law.prediction
     plant = model.plant if plant is None else plant
@@ -125,29 +134,61 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
     reaching = law.reaching
     description = reaching.recursion()
     if description is None:
-        raise ProblemError(f"the reaching law {type(reaching).__name__} has no recursion() (a ReachingRecursion): "
-                           "the generated code needs the law as a piecewise recursion; define recursion() or use "
-                           "engine='numpy'")
+        raise ProblemError(
+            f"the reaching law {type(reaching).__name__} has no recursion() (a ReachingRecursion): "
+            "the generated code needs the law as a piecewise recursion; define recursion() or use "
+            "engine='numpy'"
+        )
     chattering_free = description.band is not None
     hold = controller.compensation == "hold"
-    header = _HEADER.format(P=P, U=U, n=n, m=m, N=N, M=M, name=controller.name, law=_law_name(reaching),
-                            compensation=controller.compensation)
-    constants = "".join([
-        _matrix(f"{P}_C", model.C), _matrix(f"{P}_G", law.stacked_gain), _matrix(f"{P}_A", plant.A),
-        _matrix(f"{P}_B", plant.B),
-        f"static const double {P}_decay = {_literal(description.decay)};\n",
-        f"static const double {P}_gain = {_literal(description.switching)};\n",
-        *([f"static const double {P}_eta = {_literal(description.band)};\n",
-           f"static const double {P}_inner = {_literal(description.inner)};\n"]
-          if description.band is not None else [])])
+    header = _HEADER.format(
+        P=P,
+        U=U,
+        n=n,
+        m=m,
+        N=N,
+        M=M,
+        name=controller.name,
+        law=_law_name(reaching),
+        compensation=controller.compensation,
+    )
+    constants = "".join(
+        [
+            _matrix(f"{P}_C", model.C),
+            _matrix(f"{P}_G", law.stacked_gain),
+            _matrix(f"{P}_A", plant.A),
+            _matrix(f"{P}_B", plant.B),
+            f"static const double {P}_decay = {_literal(description.decay)};\n",
+            f"static const double {P}_gain = {_literal(description.switching)};\n",
+            *(
+                [
+                    f"static const double {P}_eta = {_literal(description.band)};\n",
+                    f"static const double {P}_inner = {_literal(description.inner)};\n",
+                ]
+                if description.band is not None
+                else []
+            ),
+        ]
+    )
     recursion = _CHATTERING_FREE if chattering_free else _CLASSIC
     width = law.stacked_gain.shape[1]
     product = "\n".join(f"    U[{i}] = {_dot(f'{P}_G', i, 'v', width)};" for i in range(M * m))
-    entries = "\n".join(f"    case {e}:\n" + "\n".join(f"        u[{i}] = {_dot(f'{P}_G', e * m + i, 'v', width)};"
-                                                       for i in range(m)) + "\n        break;" for e in range(M))
-    source = _SOURCE.format(P=P, U=U, constants=constants, recursion=recursion.format(P=P, U=U), product=product, entries=entries,
-                            entry="0" if hold else f"(age > {U}_M - 1 ? {U}_M - 1 : age)",
-                            hold_last="0" if hold else f"age > {U}_M - 1")
+    entries = "\n".join(
+        f"    case {e}:\n"
+        + "\n".join(f"        u[{i}] = {_dot(f'{P}_G', e * m + i, 'v', width)};" for i in range(m))
+        + "\n        break;"
+        for e in range(M)
+    )
+    source = _SOURCE.format(
+        P=P,
+        U=U,
+        constants=constants,
+        recursion=recursion.format(P=P, U=U),
+        product=product,
+        entries=entries,
+        entry="0" if hold else f"(age > {U}_M - 1 ? {U}_M - 1 : age)",
+        hold_last="0" if hold else f"age > {U}_M - 1",
+    )
     return GeneratedCode(P, header, source)
 
 

@@ -17,9 +17,12 @@ __all__ = ["CompiledLoop", "build", "FLAGS"]
 #: Flags of the engine's build: no -ffast-math, which would reorder the arithmetic.
 FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
-_TRACE_ERRORS = {1: "a delay is negative", 2: "a delay d(k) exceeds k (no sequence before time 0)",
-                 3: "a delay grows by more than one step (the logic ZOH never goes back)",
-                 4: "steps and runs must be >= 1"}
+_TRACE_ERRORS = {
+    1: "a delay is negative",
+    2: "a delay d(k) exceeds k (no sequence before time 0)",
+    3: "a delay grows by more than one step (the logic ZOH never goes back)",
+    4: "steps and runs must be >= 1",
+}
 
 
 class CompiledLoop:
@@ -41,14 +44,29 @@ class CompiledLoop:
         self.n, self.m = n, m
         batch = getattr(library, f"{code.prefix}_batch")
         double_p = ctypes.POINTER(ctypes.c_double)
-        batch.argtypes = [ctypes.c_int, ctypes.c_int, double_p, ctypes.POINTER(ctypes.c_int32), double_p,
-                          double_p, double_p, double_p, double_p, ctypes.POINTER(ctypes.c_int64)]
+        batch.argtypes = [
+            ctypes.c_int,
+            ctypes.c_int,
+            double_p,
+            ctypes.POINTER(ctypes.c_int32),
+            double_p,
+            double_p,
+            double_p,
+            double_p,
+            double_p,
+            ctypes.POINTER(ctypes.c_int64),
+        ]
         batch.restype = ctypes.c_int
         self._batch = batch
 
-    def run(self, x0: np.ndarray, delays: np.ndarray, w: np.ndarray | None = None,
-            u_min: np.ndarray | None = None,
-            u_max: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def run(
+        self,
+        x0: np.ndarray,
+        delays: np.ndarray,
+        w: np.ndarray | None = None,
+        u_min: np.ndarray | None = None,
+        u_max: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``runs`` closed loops on applied-delay traces ``delays`` ``(R, steps)`` from
         ``x0`` ``(R, n)``: returns ``x`` ``(R, steps + 1, n)``, ``u`` ``(R, steps, m)``
         and the events ``(R, 5)`` (hold_last, zero_input, sequences_used, diverged_at,
@@ -67,11 +85,22 @@ class CompiledLoop:
         if w_c is not None and w_c.shape != (runs, steps, n):
             raise ProblemError(f"w has shape {w_c.shape} but must be ({runs}, {steps}, {n})")
         bounds = [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
-        code = self._batch(runs, steps, pointer(x0), d.ctypes.data_as(ctypes.POINTER(ctypes.c_int32)), pointer(w_c),
-                           pointer(bounds[0]), pointer(bounds[1]), pointer(x), pointer(u),
-                           events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)))
+        code = self._batch(
+            runs,
+            steps,
+            pointer(x0),
+            d.ctypes.data_as(ctypes.POINTER(ctypes.c_int32)),
+            pointer(w_c),
+            pointer(bounds[0]),
+            pointer(bounds[1]),
+            pointer(x),
+            pointer(u),
+            events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+        )
         if code != 0:
-            raise ProblemError(f"the compiled loop rejected the delay traces: {_TRACE_ERRORS.get(code, code)}")
+            raise ProblemError(
+                f"the compiled loop rejected the delay traces: {_TRACE_ERRORS.get(code, code)}"
+            )
         return x, u, events
 
 

@@ -48,18 +48,30 @@ __all__ = ["EMBEDDED_SETTINGS", "EmbeddedQP", "write_embedded", "build_embedded"
 
 #: OSQP settings of the generated solver (see the module docstring).
 EMBEDDED_SETTINGS: dict[str, Any] = {
-    "eps_abs": 1e-12, "eps_rel": 1e-12, "eps_prim_inf": 1e-12, "eps_dual_inf": 1e-12, "max_iter": 4000,
-    "polishing": False, "adaptive_rho": 1, "adaptive_rho_interval": 100, "warm_starting": True, "verbose": False,
+    "eps_abs": 1e-12,
+    "eps_rel": 1e-12,
+    "eps_prim_inf": 1e-12,
+    "eps_dual_inf": 1e-12,
+    "max_iter": 4000,
+    "polishing": False,
+    "adaptive_rho": 1,
+    "adaptive_rho_interval": 100,
+    "warm_starting": True,
+    "verbose": False,
 }
 
 
 def _planner(controller: Controller) -> ConstrainedLaw:
     planner = controller.planner()
     if planner is None:
-        raise ProblemError("the embedded QP needs a controller with constraints ([constraints] in a scenario)")
+        raise ProblemError(
+            "the embedded QP needs a controller with constraints ([constraints] in a scenario)"
+        )
     if planner.config.hook is not None:
-        raise ProblemError("[solver] hook: a CasADi hook has no C counterpart; the embedded QP takes the "
-                           "constraint layer's bounds only")
+        raise ProblemError(
+            "[solver] hook: a CasADi hook has no C counterpart; the embedded QP takes the "
+            "constraint layer's bounds only"
+        )
     return planner
 
 
@@ -188,18 +200,31 @@ def write_embedded(controller: Controller, out: Path, prefix: str = "psmc") -> l
     out.mkdir(parents=True, exist_ok=True)
     written = generate(replace(controller, constraints=None, solver=None), prefix=prefix).write(out)
     header, source = _glue(controller, planner, prefix)
-    written += [atomic_write_text(out / f"{prefix}_qp.h", header), atomic_write_text(out / f"{prefix}_qp.c", source)]
+    written += [
+        atomic_write_text(out / f"{prefix}_qp.h", header),
+        atomic_write_text(out / f"{prefix}_qp.c", source),
+    ]
     solver = osqp.OSQP()
     lower, upper = qp.bounds(np.zeros(qp.m))
-    solver.setup(scipy.sparse.csc_matrix(np.triu(qp.P)), np.zeros(qp.n_variables), scipy.sparse.csc_matrix(qp.A),
-                 lower, upper, **EMBEDDED_SETTINGS)
+    solver.setup(
+        scipy.sparse.csc_matrix(np.triu(qp.P)),
+        np.zeros(qp.n_variables),
+        scipy.sparse.csc_matrix(qp.A),
+        lower,
+        upper,
+        **EMBEDDED_SETTINGS,
+    )
     target = out / "osqp"
-    solver.codegen(str(target), parameters="matrices", prefix=f"{prefix}qp_", force_rewrite=True, compile=False)
+    solver.codegen(
+        str(target), parameters="matrices", prefix=f"{prefix}qp_", force_rewrite=True, compile=False
+    )
     includes = "-Iosqp -Iosqp/inc/public -Iosqp/inc/private -I."
-    readme = (f"# Embedded constrained PSMC step ({prefix}_qp)\n\n"
-              f"OSQP {version('osqp')} generated solver (embedded mode 2, static workspace) and cpsmc's glue.\n"
-              f"Build:\n\n```\ngcc -O2 {includes} -c osqp/src/*.c osqp/{prefix}qp_workspace.c {prefix}.c "
-              f"{prefix}_qp.c\n```\n\n`{prefix}_qp.h` documents `{prefix}_qp_step`.\n")
+    readme = (
+        f"# Embedded constrained PSMC step ({prefix}_qp)\n\n"
+        f"OSQP {version('osqp')} generated solver (embedded mode 2, static workspace) and cpsmc's glue.\n"
+        f"Build:\n\n```\ngcc -O2 {includes} -c osqp/src/*.c osqp/{prefix}qp_workspace.c {prefix}.c "
+        f"{prefix}_qp.c\n```\n\n`{prefix}_qp.h` documents `{prefix}_qp_step`.\n"
+    )
     written.append(atomic_write_text(out / "README.md", readme))
     return written
 
@@ -216,10 +241,17 @@ def build_inputs(folder: Path, prefix: str = "psmc") -> tuple[list[str], list[st
         The prefix it used.
     """
     sources = [str(p) for p in sorted((folder / "osqp" / "src").glob("*.c"))]
-    sources += [str(folder / "osqp" / f"{prefix}qp_workspace.c"), str(folder / f"{prefix}.c"),
-                str(folder / f"{prefix}_qp.c")]
-    includes = [f"-I{folder / 'osqp'}", f"-I{folder / 'osqp' / 'inc' / 'public'}",
-                f"-I{folder / 'osqp' / 'inc' / 'private'}", f"-I{folder}"]
+    sources += [
+        str(folder / "osqp" / f"{prefix}qp_workspace.c"),
+        str(folder / f"{prefix}.c"),
+        str(folder / f"{prefix}_qp.c"),
+    ]
+    includes = [
+        f"-I{folder / 'osqp'}",
+        f"-I{folder / 'osqp' / 'inc' / 'public'}",
+        f"-I{folder / 'osqp' / 'inc' / 'private'}",
+        f"-I{folder}",
+    ]
     return sources, includes
 
 
@@ -256,8 +288,10 @@ class EmbeddedQP:
         double_p = ctypes.POINTER(ctypes.c_double)
         code = getattr(self.library, f"{self.prefix}_qp_step")(
             np.ascontiguousarray(x, dtype=float).ctypes.data_as(double_p),
-            np.ascontiguousarray(u_prev, dtype=float).ctypes.data_as(double_p), U.ctypes.data_as(double_p),
-            ctypes.byref(iterations))
+            np.ascontiguousarray(u_prev, dtype=float).ctypes.data_as(double_p),
+            U.ctypes.data_as(double_p),
+            ctypes.byref(iterations),
+        )
         return U.reshape(self.M, self.m), OSQP_STATUS.get(int(code), Status.ERROR), int(iterations.value)
 
 
@@ -274,21 +308,39 @@ def build_embedded(controller: Controller, prefix: str = "psmc") -> EmbeddedQP:
     """
     planner = _planner(controller)
     qp = planner.qp
-    data = b"".join(np.ascontiguousarray(part, dtype=float).tobytes()
-                    for part in (qp.P, qp.A, *qp.bounds(np.zeros(qp.m)), qp.state_lower, qp.state_upper,
-                                 controller.law.stacked_gain))
-    key = "embedded-" + cache_key(data, repr((sorted(EMBEDDED_SETTINGS.items()), version("osqp"), prefix,
-                                              _glue(controller, planner, prefix),
-                                              generate(replace(controller, constraints=None, solver=None),
-                                                       prefix=prefix).source)), compiler())
+    data = b"".join(
+        np.ascontiguousarray(part, dtype=float).tobytes()
+        for part in (
+            qp.P,
+            qp.A,
+            *qp.bounds(np.zeros(qp.m)),
+            qp.state_lower,
+            qp.state_upper,
+            controller.law.stacked_gain,
+        )
+    )
+    key = "embedded-" + cache_key(
+        data,
+        repr(
+            (
+                sorted(EMBEDDED_SETTINGS.items()),
+                version("osqp"),
+                prefix,
+                _glue(controller, planner, prefix),
+                generate(replace(controller, constraints=None, solver=None), prefix=prefix).source,
+            )
+        ),
+        compiler(),
+    )
 
     def sources(work: Path) -> list[str]:
         write_embedded(controller, work, prefix)
         files, includes = build_inputs(work, prefix)
         return [*includes, *files]
 
-    library = build_library(f"lib{prefix}_qp.so", key, sources, ("-O2", "-fPIC", "-shared"),
-                            what="the embedded QP")
+    library = build_library(
+        f"lib{prefix}_qp.so", key, sources, ("-O2", "-fPIC", "-shared"), what="the embedded QP"
+    )
     # a private copy per build: each loaded library is its own static OSQP workspace
     handle, private = tempfile.mkstemp(suffix=".so")
     os.close(handle)

@@ -10,5 +10,12 @@ from __future__ import annotations
 from .compensator import Compensator, Selection
 from .controller import COMPENSATIONS, PAPER_CONTROLLERS, Compensation, Controller, paper_controllers
 
-__all__ = ["COMPENSATIONS", "Compensation", "Compensator", "Controller", "PAPER_CONTROLLERS", "Selection",
-           "paper_controllers"]
+__all__ = [
+    "COMPENSATIONS",
+    "Compensation",
+    "Compensator",
+    "Controller",
+    "PAPER_CONTROLLERS",
+    "Selection",
+    "paper_controllers",
+]

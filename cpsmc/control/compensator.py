@@ -34,9 +34,9 @@ COMPENSATIONS: tuple[Compensation, ...] = get_args(Compensation)
 class Selection(Enum):
     """What the compensator did at one step."""
 
-    ENTRY = "entry"          #: the entry matching the delay (or entry 0 in hold mode)
+    ENTRY = "entry"  #: the entry matching the delay (or entry 0 in hold mode)
     HOLD_LAST = "hold-last"  #: delay beyond M - 1: the last entry was held
-    ZERO = "zero"            #: no sequence had arrived yet: zero input
+    ZERO = "zero"  #: no sequence had arrived yet: zero input
 
 
 #: The integer codes of :meth:`Compensator.select`, in order.

@@ -68,9 +68,7 @@ class Controller:
 
     def __post_init__(self) -> None:
         if self.compensation not in COMPENSATIONS:
-            raise ProblemError(
-                f"compensation = {self.compensation!r} but must be one of {COMPENSATIONS}"
-            )
+            raise ProblemError(f"compensation = {self.compensation!r} but must be one of {COMPENSATIONS}")
         if self.solver is not None and self.constraints is None:
             raise ProblemError("solver is set but constraints is None; give the limits to solve against")
 
@@ -104,8 +102,9 @@ class Controller:
         return replace(self, law=law)
 
 
-def paper_controllers(law: PSMCLaw, constraints: InputConstraints | None = None,
-                      solver: SolverConfig | None = None) -> dict[str, Controller]:
+def paper_controllers(
+    law: PSMCLaw, constraints: InputConstraints | None = None, solver: SolverConfig | None = None
+) -> dict[str, Controller]:
     """The three controllers of the paper's Sec. IV built on one law's parameters.
 
     Parameters
@@ -124,6 +123,7 @@ def paper_controllers(law: PSMCLaw, constraints: InputConstraints | None = None,
     out = {}
     for name, (law_name, compensation) in PAPER_CONTROLLERS.items():
         new_reaching = make_reaching_law(law_name, reaching.q, reaching.eps, reaching.T)
-        out[name] = Controller(replace(law, reaching=new_reaching), compensation, name,
-                               constraints=constraints, solver=solver)
+        out[name] = Controller(
+            replace(law, reaching=new_reaching), compensation, name, constraints=constraints, solver=solver
+        )
     return out

@@ -21,8 +21,18 @@ __all__ = ["write_trajectory", "write_json", "write_table", "versions", "traject
 
 
 #: The QP solver and peer packages whose versions benchmark results record.
-SOLVER_PACKAGES = ("osqp", "daqp", "qpsolvers", "casadi", "quadprog", "proxsuite", "clarabel", "piqp",
-                   "highspy", "do-mpc")
+SOLVER_PACKAGES = (
+    "osqp",
+    "daqp",
+    "qpsolvers",
+    "casadi",
+    "quadprog",
+    "proxsuite",
+    "clarabel",
+    "piqp",
+    "highspy",
+    "do-mpc",
+)
 
 
 def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
@@ -50,8 +60,14 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
     result : SimulationResult
         One run.
     """
-    arrays = {"t": result.t, "x": result.x, "u": result.u, "s": result.s,
-              "delay_lumped": result.delay_lumped, "delay_applied": result.delay_applied}
+    arrays = {
+        "t": result.t,
+        "x": result.x,
+        "u": result.u,
+        "s": result.s,
+        "delay_lumped": result.delay_lumped,
+        "delay_applied": result.delay_applied,
+    }
     if result.delay_ca is not None and result.delay_sc is not None:
         arrays["delay_ca"] = result.delay_ca
         arrays["delay_sc"] = result.delay_sc
@@ -82,8 +98,13 @@ def write_trajectory(result: SimulationResult, directory: Path, stem: str = "tra
     np.savez_compressed(buffer, **trajectory_arrays(result))  # type: ignore[arg-type]
     atomic_write_bytes(npz, buffer.getvalue())
     n, m = result.x.shape[1], result.u.shape[1]
-    header = (["k", "t"] + [f"x{i + 1}" for i in range(n)] + [f"s{i + 1}" for i in range(m)]
-              + [f"u{i + 1}" for i in range(m)] + ["delay_lumped", "delay_applied"])
+    header = (
+        ["k", "t"]
+        + [f"x{i + 1}" for i in range(n)]
+        + [f"s{i + 1}" for i in range(m)]
+        + [f"u{i + 1}" for i in range(m)]
+        + ["delay_lumped", "delay_applied"]
+    )
     path = directory / f"{stem}.csv"
     with io.StringIO(newline="") as handle:
         writer = csv.writer(handle)
@@ -139,8 +160,9 @@ def _format(value: Any) -> str:
     return str(value).replace("|", "\\|")  # a bare pipe would split the Markdown cell
 
 
-def write_table(directory: Path, stem: str, header: Sequence[str],
-                rows: Sequence[Sequence[Any]]) -> list[Path]:
+def write_table(
+    directory: Path, stem: str, header: Sequence[str], rows: Sequence[Sequence[Any]]
+) -> list[Path]:
     """Write ``{stem}.csv`` (full precision) and ``{stem}.md`` (4 significant digits).
 
     Parameters

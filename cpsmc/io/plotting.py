@@ -18,8 +18,19 @@ from ..errors import ProblemError
 from ..network.channel import Network
 from ..sim.simulate import SimulationResult
 
-__all__ = ["plot_delays", "plot_signal", "plot_modes", "plot_run", "plot_components", "plot_second_moment", "signal_figures", "check_format", "save_figure",
-           "FORMATS", "PAPER_FIGURES"]
+__all__ = [
+    "plot_delays",
+    "plot_signal",
+    "plot_modes",
+    "plot_run",
+    "plot_components",
+    "plot_second_moment",
+    "signal_figures",
+    "check_format",
+    "save_figure",
+    "FORMATS",
+    "PAPER_FIGURES",
+]
 
 #: Figure formats (the path's suffix): PNG, or vector PDF and SVG.
 FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
@@ -57,10 +68,14 @@ def signal_figures(n_states: int, n_inputs: int) -> list[tuple[int, str, int, st
 
 #: The paper's example: figure number -> (signal, component, y label).
 PAPER_FIGURES: dict[int, tuple[str, int, str]] = {
-    number: (signal, i, label) for number, signal, i, label in signal_figures(3, 2)}
+    number: (signal, i, label) for number, signal, i, label in signal_figures(3, 2)
+}
 # PSMC is drawn last and widest, so that it is never hidden under #2 where they agree
-_STYLES = {"PSMC": dict(color="C0", lw=2.0, zorder=3), "#1": dict(color="C3", lw=1.0, ls="--", zorder=1),
-           "#2": dict(color="C2", lw=1.0, ls=(0, (4, 1.5, 1, 1.5)), zorder=2)}
+_STYLES = {
+    "PSMC": dict(color="C0", lw=2.0, zorder=3),
+    "#1": dict(color="C3", lw=1.0, ls="--", zorder=1),
+    "#2": dict(color="C2", lw=1.0, ls=(0, (4, 1.5, 1, 1.5)), zorder=2),
+}
 _DRAW_ORDER = {"#1": 0, "#2": 1, "PSMC": 2}
 
 
@@ -94,8 +109,9 @@ def plot_delays(result: SimulationResult, network: Network | None, path: Path) -
         rows.append((r"$\hat\tau_{ca}(k)$", result.delay_ca, network.ca if network else None))
     rows.append((r"$\hat\tau(k)$ lumped", result.delay_lumped, None))
     rows.append((r"applied (logic ZOH)", result.delay_applied, None))
-    fig, axes = plt.subplots(len(rows), 2, figsize=(10, 2.0 * len(rows)), squeeze=False,
-                             gridspec_kw={"width_ratios": [3, 1]})
+    fig, axes = plt.subplots(
+        len(rows), 2, figsize=(10, 2.0 * len(rows)), squeeze=False, gridspec_kw={"width_ratios": [3, 1]}
+    )
     for (label, values, chain), (ax_t, ax_h) in zip(rows, axes, strict=True):
         ax_t.step(t, values, where="post", lw=0.8)
         ax_t.set_ylabel(label)
@@ -103,8 +119,7 @@ def plot_delays(result: SimulationResult, network: Network | None, path: Path) -
         counts = np.bincount(values) / values.size
         ax_h.bar(np.arange(counts.size), counts, color="C0", alpha=0.7, label="observed")
         if chain is not None:
-            ax_h.plot(np.arange(chain.n_states), chain.stationary_distribution(), "kx",
-                      label="stationary")
+            ax_h.plot(np.arange(chain.n_states), chain.stationary_distribution(), "kx", label="stationary")
             ax_h.legend(fontsize=7)
         ax_h.set_xlabel("delay (samples)")
     axes[-1, 0].set_xlabel("t (s)")
@@ -135,8 +150,15 @@ def save_figure(fig: Any, path: Path) -> Path:
     return atomic_write_bytes(Path(path), buffer.getvalue())
 
 
-def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path,
-                title: str | None = None, *, signal: str | None = None, component: int | None = None) -> Path:
+def plot_signal(
+    results: Mapping[str, SimulationResult],
+    figure: int,
+    path: Path,
+    title: str | None = None,
+    *,
+    signal: str | None = None,
+    component: int | None = None,
+) -> Path:
     """One of Figs. 4-10 (or, with ``signal`` and ``component``, any signal figure): a
     signal of every controller overlaid, with a zoom on the tail.
 
@@ -179,8 +201,14 @@ def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path
     ax.set_ylabel(label)
     handles, labels = ax.get_legend_handles_labels()
     order = sorted(range(len(labels)), key=lambda i: list(results).index(labels[i]))
-    ax.legend([handles[i] for i in order], [labels[i] for i in order], ncol=len(results), loc="lower right",
-              bbox_to_anchor=(1.0, 1.0), frameon=False)
+    ax.legend(
+        [handles[i] for i in order],
+        [labels[i] for i in order],
+        ncol=len(results),
+        loc="lower right",
+        bbox_to_anchor=(1.0, 1.0),
+        frameon=False,
+    )
     ax.set_title(title or f"Fig. {figure}: {label} for different controllers", loc="left")
     # the claims are about the residual band around 0 (chattering): zoom on the tail
     inset = ax.inset_axes([0.45, 0.35, 0.52, 0.5])
@@ -200,7 +228,7 @@ def plot_signal(results: Mapping[str, SimulationResult], figure: int, path: Path
             off_scale.append(f"{name} off scale (max {size:.3g})")
             continue
         limit = max(limit, size)
-        inset.plot(result.t[k0:k0 + tail.size], tail, **_STYLES.get(name, {}))
+        inset.plot(result.t[k0 : k0 + tail.size], tail, **_STYLES.get(name, {}))
     if np.isfinite(limit) and limit > 0:
         inset.set_ylim(-1.3 * limit, 1.3 * limit)
     if off_scale:
@@ -237,7 +265,9 @@ def plot_run(result: SimulationResult, path: Path, title: str = "") -> Path:
     axes[3].step(t[:-1], result.delay_lumped, where="post", lw=0.8, color="C7", label="lumped")
     axes[3].step(t[:-1], result.delay_applied, where="post", lw=1.2, color="C0", label="applied (logic ZOH)")
     axes[3].yaxis.get_major_locator().set_params(integer=True)
-    for ax, name in zip(axes, ("state $x(k)$", "input $u(k)$", "sliding $s(k)$", "delay (samples)"), strict=True):
+    for ax, name in zip(
+        axes, ("state $x(k)$", "input $u(k)$", "sliding $s(k)$", "delay (samples)"), strict=True
+    ):
         ax.axhline(0.0, color="k", lw=0.4)
         ax.set_ylabel(name)
         ax.legend(fontsize=7, ncol=6, loc="upper right")
@@ -247,11 +277,13 @@ def plot_run(result: SimulationResult, path: Path, title: str = "") -> Path:
     return save_figure(fig, path)
 
 
-_MODE_STYLES = {"closed-form": dict(color="C7", lw=1.0, ls="--"),
-                "closed-form-clip": dict(color="C1", lw=1.0, ls="-."),
-                "qp": dict(color="C0", lw=1.5),
-                "hard": dict(color="C3", lw=1.3),
-                "soft": dict(color="C2", lw=1.3, ls=(0, (5, 1.5)))}
+_MODE_STYLES = {
+    "closed-form": dict(color="C7", lw=1.0, ls="--"),
+    "closed-form-clip": dict(color="C1", lw=1.0, ls="-."),
+    "qp": dict(color="C0", lw=1.5),
+    "hard": dict(color="C3", lw=1.3),
+    "soft": dict(color="C2", lw=1.3, ls=(0, (5, 1.5))),
+}
 
 
 def _mode_style(mode: str) -> dict[str, Any]:
@@ -263,9 +295,15 @@ def _mode_style(mode: str) -> dict[str, Any]:
     return _MODE_STYLES["qp"]
 
 
-def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: str, component: int,
-               path: Path, limits: tuple[float, float] | None = None, title: str = "",
-               bound: float | None = None) -> Path:
+def plot_modes(
+    results: Mapping[str, Mapping[str, SimulationResult]],
+    signal: str,
+    component: int,
+    path: Path,
+    limits: tuple[float, float] | None = None,
+    title: str = "",
+    bound: float | None = None,
+) -> Path:
     """One panel per controller, the planning modes overlaid (``reproduce --constrained``).
 
     ``results[controller][mode]``; ``limits`` draws the input limits on input plots,
@@ -294,7 +332,7 @@ def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: st
     for ax, name in zip(axes[:, 0], names, strict=True):
         for mode, result in results[name].items():
             values = getattr(result, signal)[:, component]
-            t = result.t[:values.size]
+            t = result.t[: values.size]
             style = _mode_style(mode)
             if signal == "u":
                 ax.step(t, values, where="post", label=mode, **style)
@@ -314,10 +352,18 @@ def plot_modes(results: Mapping[str, Mapping[str, SimulationResult]], signal: st
     return save_figure(fig, path)
 
 
-def plot_components(results: Mapping[str, SimulationResult], signal: str, path: Path, *,
-                    offset: np.ndarray | None = None, names: list[str] | None = None,
-                    lower: np.ndarray | None = None, upper: np.ndarray | None = None, title: str = "",
-                    unit: str = "") -> Path:
+def plot_components(
+    results: Mapping[str, SimulationResult],
+    signal: str,
+    path: Path,
+    *,
+    offset: np.ndarray | None = None,
+    names: list[str] | None = None,
+    lower: np.ndarray | None = None,
+    upper: np.ndarray | None = None,
+    title: str = "",
+    unit: str = "",
+) -> Path:
     """One panel per component of ``signal`` (``"x"`` or ``"u"``), the runs overlaid;
     ``offset`` is added (deviations -> absolute values), ``lower``/``upper`` drawn as
     dotted bounds (absolute, NaN or inf for none).
@@ -349,9 +395,12 @@ def plot_components(results: Mapping[str, SimulationResult], signal: str, path: 
     for i, ax in enumerate(axes[:, 0]):
         for index, (mode, result) in enumerate(results.items()):
             values = getattr(result, signal)[:, i] + offset[i]
-            t = result.t[:values.size]
-            style = {"lw": 1.6 if index == len(results) - 1 else 1.1, "ls": ("-", "--", "-.", ":", "-")[index % 5],
-                     "color": f"C{index}"}
+            t = result.t[: values.size]
+            style = {
+                "lw": 1.6 if index == len(results) - 1 else 1.1,
+                "ls": ("-", "--", "-.", ":", "-")[index % 5],
+                "color": f"C{index}",
+            }
             if signal == "u":
                 ax.step(t, values, where="post", label=mode, **style)
             else:
@@ -367,8 +416,9 @@ def plot_components(results: Mapping[str, SimulationResult], signal: str, path: 
     return save_figure(fig, path)
 
 
-def plot_second_moment(t: np.ndarray, exact: np.ndarray, mean: np.ndarray, half: np.ndarray, path: Path,
-                       title: str = "") -> Path:
+def plot_second_moment(
+    t: np.ndarray, exact: np.ndarray, mean: np.ndarray, half: np.ndarray, path: Path, title: str = ""
+) -> Path:
     """``E|x(k)|^2``: the exact curve, and a Monte Carlo mean with its 95% band (log axis).
 
     Parameters
@@ -390,8 +440,15 @@ def plot_second_moment(t: np.ndarray, exact: np.ndarray, mean: np.ndarray, half:
     fig, ax = plt.subplots(figsize=(8, 4))
     lower = mean - half
     # on a log axis a band that reaches 0 has no lower edge: there only its top is drawn
-    ax.fill_between(t, np.where(lower > 0, lower, np.nan), mean + half, where=lower > 0, color="C1", alpha=0.3,
-                    label="Monte Carlo, 95% band")
+    ax.fill_between(
+        t,
+        np.where(lower > 0, lower, np.nan),
+        mean + half,
+        where=lower > 0,
+        color="C1",
+        alpha=0.3,
+        label="Monte Carlo, 95% band",
+    )
     ax.plot(t, mean + half, color="C1", lw=0.6, ls="--", label="top of the 95% band")
     ax.plot(t, np.where(mean > 0, mean, np.nan), color="C1", lw=1.0, label="Monte Carlo mean")
     ax.plot(t, np.where(exact > 0, exact, np.nan), color="C0", lw=1.8, label="exact")
@@ -418,29 +475,51 @@ def plot_stability_map(grid: list[dict[str, Any]], monte_carlo: list[dict[str, A
         dropout = np.unique([row["dropout"] for row in rows])
         radius = np.full((dropout.size, mismatch.size), np.nan)
         for row in rows:
-            radius[np.searchsorted(dropout, row["dropout"]), np.searchsorted(mismatch, row["mismatch"])] = \
+            radius[np.searchsorted(dropout, row["dropout"]), np.searchsorted(mismatch, row["mismatch"])] = (
                 row["reachable_spectral_radius"]
-        filled = ax.contourf(mismatch, dropout, radius, levels=np.linspace(0.0, max(1.6, np.nanmax(radius)), 17),
-                             cmap="viridis")
+            )
+        filled = ax.contourf(
+            mismatch,
+            dropout,
+            radius,
+            levels=np.linspace(0.0, max(1.6, np.nanmax(radius)), 17),
+            cmap="viridis",
+        )
         ax.contour(mismatch, dropout, radius, levels=[1.0], colors="red", linewidths=2.0)
         fig.colorbar(filled, ax=ax, label="spectral radius (reachable)")
         points = [row for row in monte_carlo if row["controller"] == name]
         if points:  # the sampled growth per step on the same colour scale, edged to stand out
-            ax.scatter([row["mismatch"] for row in points], [row["dropout"] for row in points],
-                       c=[row["growth_per_step"] for row in points], cmap="viridis", norm=filled.norm, s=70,
-                       edgecolors="white", linewidths=1.5, clip_on=False, zorder=3)
+            ax.scatter(
+                [row["mismatch"] for row in points],
+                [row["dropout"] for row in points],
+                c=[row["growth_per_step"] for row in points],
+                cmap="viridis",
+                norm=filled.norm,
+                s=70,
+                edgecolors="white",
+                linewidths=1.5,
+                clip_on=False,
+                zorder=3,
+            )
         ax.margins(0.03)
         ax.set_xlabel("model mismatch m (A (1 + m), B (1 - m))")
         ax.set_ylabel("dropout probability per link")
         ax.set_title(f"{name}, H = 0: red = mean-square stability boundary", fontsize=9)
-    fig.suptitle("dots: (mean |x(K)|^2 / |x0|^2)^(1/K) over Monte Carlo runs of the real loop, same colour scale",
-                 fontsize=8)
+    fig.suptitle(
+        "dots: (mean |x(K)|^2 / |x0|^2)^(1/K) over Monte Carlo runs of the real loop, same colour scale",
+        fontsize=8,
+    )
     fig.tight_layout()
     return save_figure(fig, path)
 
 
-def plot_reaching_phase(t: np.ndarray, runs: Mapping[str, Mapping[str, np.ndarray]], radii: Mapping[str, float],
-                        mismatch: float, path: Path) -> Path:
+def plot_reaching_phase(
+    t: np.ndarray,
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    radii: Mapping[str, float],
+    mismatch: float,
+    path: Path,
+) -> Path:
     """``||x||_inf`` (scaled back to ``x0``) and ``||s||_inf / eta`` of one realization
     started at ``x0`` and deep inside the boundary layer."""
     plt = _pyplot()
@@ -454,7 +533,10 @@ def plot_reaching_phase(t: np.ndarray, runs: Mapping[str, Mapping[str, np.ndarra
     bottom.set_xlabel("t (s)")
     top.legend(fontsize=8)
     bottom.legend(fontsize=8)
-    top.set_title(f"PSMC, H = 0, mismatch {mismatch:g}: delay-free spectral radius {radii['layer']:.3f} in the "
-                  f"layer, {radii['reaching_phase']:.3f} in the reaching phase", fontsize=9)
+    top.set_title(
+        f"PSMC, H = 0, mismatch {mismatch:g}: delay-free spectral radius {radii['layer']:.3f} in the "
+        f"layer, {radii['reaching_phase']:.3f} in the reaching phase",
+        fontsize=9,
+    )
     fig.tight_layout()
     return save_figure(fig, path)

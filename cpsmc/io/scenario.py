@@ -53,13 +53,28 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "paper_scenario_path", "resolve_seed",
-           "to_toml", "SCHEMA"]
+__all__ = [
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+    "paper_scenario_path",
+    "resolve_seed",
+    "to_toml",
+    "SCHEMA",
+]
 
 #: Allowed keys per table: True for required, False for optional.
 SCHEMA: dict[str, dict[str, bool]] = {
-    "plant": {"A": True, "B": True, "x0": True, "T": True, "A_true": False,
-              "B_true": False, "continuous": False, "disturbance": False},
+    "plant": {
+        "A": True,
+        "B": True,
+        "x0": True,
+        "T": True,
+        "A_true": False,
+        "B_true": False,
+        "continuous": False,
+        "disturbance": False,
+    },
     "plant.disturbance": {"kind": False, "scale": True},
     "surface": {"C": False, "poles": False},
     "reaching": {"law": False, "q": True, "eps": True},
@@ -68,14 +83,40 @@ SCHEMA: dict[str, dict[str, bool]] = {
     "channel.ca": {"tau_max": True, "rho_max": True, "P": True},
     "channel.sc": {"tau_max": True, "rho_max": True, "P": True},
     "simulation": {"steps": False, "seed": False, "x_tolerance": False},
-    "constraints": {"u_min": False, "u_max": False, "du_min": False, "du_max": False, "u_prev0": False,
-                    "x_min": False, "x_max": False, "y_C": False, "y_min": False, "y_max": False,
-                    "soft": False, "soft_l1": False, "soft_l2": False},
-    "solver": {"backend": False, "options": False, "fallback": False, "fast_path": False,
-               "kkt_check": False, "accept_inaccurate": False},
+    "constraints": {
+        "u_min": False,
+        "u_max": False,
+        "du_min": False,
+        "du_max": False,
+        "u_prev0": False,
+        "x_min": False,
+        "x_max": False,
+        "y_C": False,
+        "y_min": False,
+        "y_max": False,
+        "soft": False,
+        "soft_l1": False,
+        "soft_l2": False,
+    },
+    "solver": {
+        "backend": False,
+        "options": False,
+        "fallback": False,
+        "fast_path": False,
+        "kkt_check": False,
+        "accept_inaccurate": False,
+    },
 }
-TOP_LEVEL = {"plant": True, "surface": True, "reaching": True, "controller": True,
-             "channel": False, "simulation": False, "constraints": False, "solver": False}
+TOP_LEVEL = {
+    "plant": True,
+    "surface": True,
+    "reaching": True,
+    "controller": True,
+    "channel": False,
+    "simulation": False,
+    "constraints": False,
+    "solver": False,
+}
 DEFAULT_STEPS = 300
 
 
@@ -181,18 +222,24 @@ class Scenario:
         self._check_fields()
         with _context(self.source, "controller"):
             reaching = make_reaching_law(self.law, self.q, self.eps, self.plant.T)
-            law = PSMCLaw(PredictionModel(self.surface, self.N, self.M), reaching,
-                          Q=self.Q, R=self.R, H=self.H)
+            law = PSMCLaw(
+                PredictionModel(self.surface, self.N, self.M), reaching, Q=self.Q, R=self.R, H=self.H
+            )
         object.__setattr__(self, "_law", law)
 
-    def controller(self, kind: Compensation | None = None, law: ReachingLawName | None = None, *,
-                   name: str | None = None) -> Controller:
+    def controller(
+        self, kind: Compensation | None = None, law: ReachingLawName | None = None, *, name: str | None = None
+    ) -> Controller:
         """The scenario's controller, optionally with another compensation or law."""
         kind = self.kind if kind is None else kind
         with _context(self.source, "controller"):
-            controller = Controller(self._law, kind, name or _label(self.law if law is None else law, kind),
-                                    constraints=self.constraints,
-                                    solver=self.solver if self.constraints is not None else None)
+            controller = Controller(
+                self._law,
+                kind,
+                name or _label(self.law if law is None else law, kind),
+                constraints=self.constraints,
+                solver=self.solver if self.constraints is not None else None,
+            )
             if law is not None and law != self.law:
                 controller = controller.with_law(law)
         return controller
@@ -215,11 +262,19 @@ class Scenario:
 
     def paper_controllers(self) -> dict[str, Controller]:
         """PSMC, #1 and #2 on this scenario's model, surface, horizons and weights."""
-        return {name: self.controller(kind, law, name=name)
-                for name, (law, kind) in PAPER_CONTROLLERS.items()}
+        return {
+            name: self.controller(kind, law, name=name) for name, (law, kind) in PAPER_CONTROLLERS.items()
+        }
 
-    def simulate(self, controller: Controller | None = None, *, trace: DelayTrace | None = None,
-                 rng: Any = None, disturbance: Any = None, delay_free_reference: bool = True) -> SimulationResult:
+    def simulate(
+        self,
+        controller: Controller | None = None,
+        *,
+        trace: DelayTrace | None = None,
+        rng: Any = None,
+        disturbance: Any = None,
+        delay_free_reference: bool = True,
+    ) -> SimulationResult:
         """:func:`~cpsmc.simulate.simulate` with this scenario's initial state, simulated
         plant, disturbance, limits and tolerance.
 
@@ -228,7 +283,21 @@ class Scenario:
         """
         controller = self.controller() if controller is None else controller
         rng = self.seed if rng is None else rng
-        return simulate(controller, self.x0, steps=None if trace is not None else self.steps, trace=trace, network=self.network, rng=rng, options=LoopOptions(plant=self.true_plant, disturbance=self.disturbance if disturbance is None else disturbance, delay_free_reference=delay_free_reference, x_tolerance=self.x_tolerance, u_prev0=self.u_prev0))
+        return simulate(
+            controller,
+            self.x0,
+            steps=None if trace is not None else self.steps,
+            trace=trace,
+            network=self.network,
+            rng=rng,
+            options=LoopOptions(
+                plant=self.true_plant,
+                disturbance=self.disturbance if disturbance is None else disturbance,
+                delay_free_reference=delay_free_reference,
+                x_tolerance=self.x_tolerance,
+                u_prev0=self.u_prev0,
+            ),
+        )
 
     def _check_fields(self) -> None:
         """The checks of every field that the parser's own checks do not repeat, so that
@@ -240,27 +309,41 @@ class Scenario:
         with _context(where, "simulation"):
             positive_int(self.steps, "steps")
             positive_float(self.x_tolerance, "x_tolerance")
-        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer))
-                                      or self.seed < 0):
+        if self.seed is not None and (
+            isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0
+        ):
             raise ScenarioError(f"{where}: [simulation] seed = {self.seed!r} but must be an integer >= 0")
         with _context(where, "plant", "x0"):
             x0 = as_vector(self.x0, "x0", n)
         object.__setattr__(self, "x0", x0)
         if self.kind not in COMPENSATIONS:
-            raise ScenarioError(f"{where}: [controller] kind = {self.kind!r} but must be one of {COMPENSATIONS}")
+            raise ScenarioError(
+                f"{where}: [controller] kind = {self.kind!r} but must be one of {COMPENSATIONS}"
+            )
         if self.law not in REACHING_LAWS:
-            raise ScenarioError(f"{where}: [reaching] law = {self.law!r} but must be one of {tuple(REACHING_LAWS)}")
-        for name, value, kind in (("network", self.network, Network), ("true_plant", self.true_plant, Plant),
-                                  ("disturbance", self.disturbance, Disturbance),
-                                  ("constraints", self.constraints, InputConstraints),
-                                  ("solver", self.solver, SolverConfig)):
+            raise ScenarioError(
+                f"{where}: [reaching] law = {self.law!r} but must be one of {tuple(REACHING_LAWS)}"
+            )
+        for name, value, kind in (
+            ("network", self.network, Network),
+            ("true_plant", self.true_plant, Plant),
+            ("disturbance", self.disturbance, Disturbance),
+            ("constraints", self.constraints, InputConstraints),
+            ("solver", self.solver, SolverConfig),
+        ):
             if value is not None and not isinstance(value, kind):
-                raise ScenarioError(f"{where}: {name} must be a {kind.__name__} or None; got {type(value).__name__}")
+                raise ScenarioError(
+                    f"{where}: {name} must be a {kind.__name__} or None; got {type(value).__name__}"
+                )
         if self.true_plant is not None and (self.true_plant.n_states, self.true_plant.n_inputs) != (n, m):
-            raise ScenarioError(f"{where}: true_plant has (n, m) = ({self.true_plant.n_states}, "
-                                f"{self.true_plant.n_inputs}) but the plant has ({n}, {m})")
+            raise ScenarioError(
+                f"{where}: true_plant has (n, m) = ({self.true_plant.n_states}, "
+                f"{self.true_plant.n_inputs}) but the plant has ({n}, {m})"
+            )
         if self.constraints is not None and self.constraints.m != m:
-            raise ScenarioError(f"{where}: constraints have m = {self.constraints.m} but the plant has m = {m}")
+            raise ScenarioError(
+                f"{where}: constraints have m = {self.constraints.m} but the plant has m = {m}"
+            )
         if self.solver is not None and self.constraints is None:
             raise ScenarioError(f"{where}: [solver] needs a [constraints] table to solve against")
         if self.u_prev0 is not None:
@@ -300,43 +383,64 @@ class Scenario:
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as plain data (the same keys as the TOML file)."""
+
         def matrix(value: Any) -> Any:
             return np.asarray(value).tolist()
 
-        plant: dict[str, Any] = {"A": matrix(self.plant.A), "B": matrix(self.plant.B),
-                                 "x0": matrix(self.x0), "T": self.plant.T}
+        plant: dict[str, Any] = {
+            "A": matrix(self.plant.A),
+            "B": matrix(self.plant.B),
+            "x0": matrix(self.x0),
+            "T": self.plant.T,
+        }
         if self.true_plant is not None:
             plant["A_true"] = matrix(self.true_plant.A)
             plant["B_true"] = matrix(self.true_plant.B)
         if self.disturbance is not None:
-            plant["disturbance"] = {"kind": self.disturbance.kind,
-                                    "scale": matrix(self.disturbance.scale)}
+            plant["disturbance"] = {"kind": self.disturbance.kind, "scale": matrix(self.disturbance.scale)}
         data: dict[str, Any] = {
             "plant": plant,
             "surface": {"C": matrix(self.surface.C)},
             "reaching": {"law": self.law, "q": self.q, "eps": self.eps},
-            "controller": {"kind": self.kind, "N": self.N, "M": self.M, "Q": matrix(self.Q),
-                           "R": matrix(self.R), "H": matrix(self.H)},
+            "controller": {
+                "kind": self.kind,
+                "N": self.N,
+                "M": self.M,
+                "Q": matrix(self.Q),
+                "R": matrix(self.R),
+                "H": matrix(self.H),
+            },
             "simulation": {"steps": self.steps, "seed": self.seed, "x_tolerance": self.x_tolerance},
         }
         if self.constraints is not None:
             c = self.constraints
-            data["constraints"] = {"u_min": matrix(c.u_min), "u_max": matrix(c.u_max),
-                                   "du_min": matrix(c.du_min), "du_max": matrix(c.du_max),
-                                   "u_prev0": matrix(self.u_prev0 if self.u_prev0 is not None else np.zeros(c.m))}
+            data["constraints"] = {
+                "u_min": matrix(c.u_min),
+                "u_max": matrix(c.u_max),
+                "du_min": matrix(c.du_min),
+                "du_max": matrix(c.du_max),
+                "u_prev0": matrix(self.u_prev0 if self.u_prev0 is not None else np.zeros(c.m)),
+            }
             if isinstance(c, ConstraintSet):
                 data["constraints"].update(_bounds_to_dict(c))
         if self.solver is not None:
-            data["solver"] = {"backend": self.solver.backend, "options": dict(self.solver.options),
-                              "fallback": self.solver.fallback, "fast_path": self.solver.fast_path,
-                              "kkt_check": self.solver.kkt_check,
-                              "accept_inaccurate": self.solver.accept_inaccurate}
+            data["solver"] = {
+                "backend": self.solver.backend,
+                "options": dict(self.solver.options),
+                "fallback": self.solver.fallback,
+                "fast_path": self.solver.fast_path,
+                "kkt_check": self.solver.kkt_check,
+                "accept_inaccurate": self.solver.accept_inaccurate,
+            }
         if self.network is not None:
             data["channel"] = {"compose": self.network.compose}
             for link in ("ca", "sc"):
                 chain: DelayChain = getattr(self.network, link)
-                data["channel"][link] = {"tau_max": chain.tau_max, "rho_max": chain.rho_max,
-                                         "P": matrix(chain.P)}
+                data["channel"][link] = {
+                    "tau_max": chain.tau_max,
+                    "rho_max": chain.rho_max,
+                    "P": matrix(chain.P),
+                }
         return data
 
 
@@ -351,7 +455,9 @@ def _bounds_to_dict(c: ConstraintSet) -> dict[str, Any]:
                 if getattr(bound, name) is not None:
                     out[name] = getattr(bound, name).tolist()
         elif isinstance(bound, OutputBox):
-            out.update({"y_C": bound.C.tolist(), "y_min": bound.y_min.tolist(), "y_max": bound.y_max.tolist()})
+            out.update(
+                {"y_C": bound.C.tolist(), "y_min": bound.y_min.tolist(), "y_max": bound.y_max.tolist()}
+            )
         soft = soft or bound.soft
     out.update({"soft": soft, "soft_l1": c.soft_l1, "soft_l2": c.soft_l2})
     return out
@@ -419,8 +525,9 @@ def load_scenario(path: str | Path, *, need_channel: bool = True) -> Scenario:
     return parse_scenario(data, source=str(path), need_channel=need_channel)
 
 
-def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
-                   need_channel: bool = True) -> Scenario:
+def parse_scenario(
+    data: dict[str, Any], source: str = "<scenario>", *, need_channel: bool = True
+) -> Scenario:
     """Validate a scenario given as nested dicts (parsed TOML).
 
     Parameters
@@ -474,8 +581,11 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
     if ("C" in surface_data) == ("poles" in surface_data):
         raise ScenarioError(f"{source}: [surface] needs exactly one of C or poles")
     with _context(source, "surface", "C" if "C" in surface_data else "poles"):
-        surface = (SlidingSurface(surface_data["C"], plant) if "C" in surface_data
-                   else design_surface(plant, surface_data["poles"]))
+        surface = (
+            SlidingSurface(surface_data["C"], plant)
+            if "C" in surface_data
+            else design_surface(plant, surface_data["poles"])
+        )
 
     reaching = _check_keys(source, "reaching", data["reaching"])
     law = reaching.get("law", "chattering-free")
@@ -498,7 +608,9 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
         channel = _check_keys(source, "channel", data["channel"])
         compose = channel.get("compose", "sum")
         if compose not in COMPOSITIONS:
-            raise ScenarioError(f"{source}: [channel] compose = {compose!r} but must be one of {COMPOSITIONS}")
+            raise ScenarioError(
+                f"{source}: [channel] compose = {compose!r} but must be one of {COMPOSITIONS}"
+            )
         chains = {}
         for link in ("ca", "sc"):
             table = _check_keys(source, f"channel.{link}", channel[link])
@@ -521,17 +633,28 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
         table = _check_keys(source, "constraints", data["constraints"])
         bounds = _prediction_bounds(source, table, plant.n_states)
         with _context(source, "constraints"):
-            limits = (plant.n_inputs, table.get("u_min"), table.get("u_max"), table.get("du_min"), table.get("du_max"))
+            limits = (
+                plant.n_inputs,
+                table.get("u_min"),
+                table.get("u_max"),
+                table.get("du_min"),
+                table.get("du_max"),
+            )
         if bounds or any(key in table for key in ("soft", "soft_l1", "soft_l2")):
             with _context(source, "constraints", "soft_l1, soft_l2"):
-                constraints = ConstraintSet(*limits, bounds=bounds, soft_l1=table.get("soft_l1", 0.0),
-                                            soft_l2=table.get("soft_l2", 0.0))
+                constraints = ConstraintSet(
+                    *limits,
+                    bounds=bounds,
+                    soft_l1=table.get("soft_l1", 0.0),
+                    soft_l2=table.get("soft_l2", 0.0),
+                )
         else:
             with _context(source, "constraints"):
                 constraints = InputConstraints(*limits)
         with _context(source, "constraints", "u_prev0"):
-            u_prev0 = as_vector(per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0),
-                                "u_prev0", plant.n_inputs)
+            u_prev0 = as_vector(
+                per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0), "u_prev0", plant.n_inputs
+            )
     solver = None
     if "solver" in data:
         table = _check_keys(source, "solver", data["solver"])
@@ -544,11 +667,28 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *,
                 check_strict_convexity(solver.backend, constraints.has_soft, constraints.soft_l2)
 
     return Scenario(
-        plant=plant, x0=x0, surface=surface, law=law, q=reaching["q"], eps=reaching["eps"],
-        kind=kind, N=N, M=M, Q=controller.get("Q", 1.0), R=controller.get("R", 0.0),
-        H=controller.get("H", 1.0), network=network, steps=steps, seed=seed,
-        x_tolerance=x_tolerance, true_plant=true_plant, disturbance=disturbance,
-        constraints=constraints, u_prev0=u_prev0, solver=solver, source=source,
+        plant=plant,
+        x0=x0,
+        surface=surface,
+        law=law,
+        q=reaching["q"],
+        eps=reaching["eps"],
+        kind=kind,
+        N=N,
+        M=M,
+        Q=controller.get("Q", 1.0),
+        R=controller.get("R", 0.0),
+        H=controller.get("H", 1.0),
+        network=network,
+        steps=steps,
+        seed=seed,
+        x_tolerance=x_tolerance,
+        true_plant=true_plant,
+        disturbance=disturbance,
+        constraints=constraints,
+        u_prev0=u_prev0,
+        solver=solver,
+        source=source,
     )
 
 
@@ -575,8 +715,10 @@ def _prediction_bounds(source: str, table: dict[str, Any], n: int) -> tuple[Stat
             output.bounds_on(n)  # the shape of y_C against n
         bounds.append(output)
     if soft and not bounds:
-        raise ScenarioError(f"{source}: [constraints] soft = true but there is no state or output bound to soften "
-                            "(x_min, x_max, y_min, y_max)")
+        raise ScenarioError(
+            f"{source}: [constraints] soft = true but there is no state or output bound to soften "
+            "(x_min, x_max, y_min, y_max)"
+        )
     return tuple(bounds)
 
 

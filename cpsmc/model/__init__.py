@@ -24,7 +24,19 @@ from .reaching import (
 from .sliding import SlidingSurface, design_surface, sliding_dynamics
 
 __all__ = [
-    "ChatteringFreeReachingLaw", "ClassicReachingLaw", "Disturbance", "ErrorFeedback", "NonlinearPlant",
-    "PSMCLaw", "Plant", "PredictionModel", "ReachingLaw", "SlidingSurface", "design_surface",
-    "make_reaching_law", "reaching_step_bound", "sliding_dynamics", "weight_matrix",
+    "ChatteringFreeReachingLaw",
+    "ClassicReachingLaw",
+    "Disturbance",
+    "ErrorFeedback",
+    "NonlinearPlant",
+    "PSMCLaw",
+    "Plant",
+    "PredictionModel",
+    "ReachingLaw",
+    "SlidingSurface",
+    "design_surface",
+    "make_reaching_law",
+    "reaching_step_bound",
+    "sliding_dynamics",
+    "weight_matrix",
 ]

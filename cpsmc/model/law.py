@@ -131,7 +131,9 @@ class PSMCLaw:
         values += x.tolist()
         stacked = np.array(values)
         if E is not None and self._uses_error_feedback:
-            stacked[:model.N * model.m] -= np.einsum("ij,j->i", self.H, np.asarray(E, dtype=float).reshape(-1))
+            stacked[: model.N * model.m] -= np.einsum(
+                "ij,j->i", self.H, np.asarray(E, dtype=float).reshape(-1)
+            )
         return np.einsum("ij,j->i", self.stacked_gain, stacked).reshape(model.M, model.m)
 
 
@@ -144,7 +146,9 @@ def _check_reaching(reaching: ReachingLaw, m: int) -> None:
     description = reaching.recursion()
     if type(reaching).step is ReachingLaw.step:
         if description is None:
-            raise ProblemError(f"the reaching law {name} defines neither step(s) nor recursion(); define step(s)")
+            raise ProblemError(
+                f"the reaching law {name} defines neither step(s) nor recursion(); define step(s)"
+            )
         return
     if description is None:
         return
@@ -155,6 +159,8 @@ def _check_reaching(reaching: ReachingLaw, m: int) -> None:
         expected = np.array(description.values(s.tolist(), 1))
         got = np.asarray(reaching.step(s), dtype=float).reshape(-1)
         if got.shape != expected.shape or not np.allclose(got, expected, rtol=1e-12, atol=1e-15):
-            raise ProblemError(f"the reaching law {name}: step(s) and recursion() disagree at s = {s.tolist()} "
-                               f"({got.tolist()} against {expected.tolist()}); the engines run recursion(), so "
-                               "make them agree or return None from recursion()")
+            raise ProblemError(
+                f"the reaching law {name}: step(s) and recursion() disagree at s = {s.tolist()} "
+                f"({got.tolist()} against {expected.tolist()}); the engines run recursion(), so "
+                "make them agree or return None from recursion()"
+            )

@@ -92,8 +92,10 @@ class NonlinearPlant:
         object.__setattr__(self, "_symbolic", symbolic)
         if self.continuous:
             if symbolic is None:
-                raise ProblemError("continuous dynamics f(x, u) must accept CasADi symbols (use casadi.sqrt, "
-                                   "casadi.sin, ... instead of numpy's) so that they can be integrated")
+                raise ProblemError(
+                    "continuous dynamics f(x, u) must accept CasADi symbols (use casadi.sqrt, "
+                    "casadi.sin, ... instead of numpy's) so that they can be integrated"
+                )
             step = self._integrate(symbolic)
         else:
             step = self._discrete_map()
@@ -128,8 +130,14 @@ class NonlinearPlant:
         ca = require_casadi()
         x, u, xdot = symbolic
         if self.integrator == "cvodes":
-            solver = ca.integrator("cpsmc_plant", "cvodes", {"x": x, "p": u, "ode": xdot}, 0.0, self.T,
-                                   {"abstol": 1e-10, "reltol": 1e-10})
+            solver = ca.integrator(
+                "cpsmc_plant",
+                "cvodes",
+                {"x": x, "p": u, "ode": xdot},
+                0.0,
+                self.T,
+                {"abstol": 1e-10, "reltol": 1e-10},
+            )
 
             def step(state: np.ndarray, held: np.ndarray) -> np.ndarray:
                 return np.array(solver(x0=state, p=held)["xf"], dtype=float).reshape(-1)
@@ -181,7 +189,9 @@ class NonlinearPlant:
         if self._symbolic is not None:
             ca = require_casadi()
             x, u, value = self._symbolic
-            jacobians = ca.Function("cpsmc_jac", [x, u], [value, ca.jacobian(value, x), ca.jacobian(value, u)])
+            jacobians = ca.Function(
+                "cpsmc_jac", [x, u], [value, ca.jacobian(value, x), ca.jacobian(value, u)]
+            )
             f0, A, B = (np.array(v, dtype=float) for v in jacobians(x_eq, u_eq))
             f0 = f0.reshape(-1)
         else:
@@ -200,9 +210,12 @@ class NonlinearPlant:
                 B[:, i] = (self.step(x_eq, u_eq + e) - self.step(x_eq, u_eq - e)) / (2 * d)
         drift = f0 if self.continuous else f0 - x_eq
         if np.max(np.abs(drift)) > 1e-8 * max(1.0, float(np.max(np.abs(x_eq)))):
-            warnings.warn(f"({x_eq.tolist()}, {u_eq.tolist()}) is not an equilibrium: |f| = "
-                          f"{float(np.max(np.abs(drift))):.3g}; the linear model ignores that drift",
-                          CPSMCWarning, stacklevel=2)
+            warnings.warn(
+                f"({x_eq.tolist()}, {u_eq.tolist()}) is not an equilibrium: |f| = "
+                f"{float(np.max(np.abs(drift))):.3g}; the linear model ignores that drift",
+                CPSMCWarning,
+                stacklevel=2,
+            )
         if self.continuous:
             return Plant.from_continuous(A, B, self.T)
         return Plant(A, B, self.T)
@@ -214,10 +227,14 @@ class NonlinearPlant:
         u_eq = as_vector(u_eq, "u_eq", self.n_inputs)
         f = self.f
         if self.continuous:
+
             def shifted(x: Any, u: Any) -> Any:
                 return f(x + x_eq, u + u_eq)
         else:
+
             def shifted(x: Any, u: Any) -> Any:
                 return f(x + x_eq, u + u_eq) - x_eq
-        return NonlinearPlant(shifted, self.n_states, self.n_inputs, self.T, self.continuous, self.substeps,
-                              self.integrator)
+
+        return NonlinearPlant(
+            shifted, self.n_states, self.n_inputs, self.T, self.continuous, self.substeps, self.integrator
+        )

@@ -173,9 +173,7 @@ class Disturbance:
     def sample(self, steps: int, n_states: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
         """Draw ``(steps, n)`` time-major disturbances."""
         if self.scale.size not in (1, n_states):
-            raise ProblemError(
-                f"scale has {self.scale.size} entries but the plant has n = {n_states} states"
-            )
+            raise ProblemError(f"scale has {self.scale.size} entries but the plant has n = {n_states} states")
         rng = np.random.default_rng(rng)
         if self.kind == "gaussian":
             draws = rng.standard_normal((steps, n_states))

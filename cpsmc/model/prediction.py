@@ -90,7 +90,7 @@ class PredictionModel:
         Psi_x = np.zeros((n * N, m * M))
         for j in range(1, N + 1):
             for i in range(min(j, M)):
-                Psi_x[(j - 1) * n: j * n, i * m: (i + 1) * m] = A_powers[j - 1 - i] @ B
+                Psi_x[(j - 1) * n : j * n, i * m : (i + 1) * m] = A_powers[j - 1 - i] @ B
         for name, value in (("Phi", Phi), ("Psi", Psi), ("Phi_x", Phi_x), ("Psi_x", Psi_x)):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
@@ -125,8 +125,9 @@ class PredictionModel:
         return stacked.reshape(self.N, self.m)
 
 
-def weight_matrix(value: Any, blocks: int, block_size: int, name: str, *,
-                  symmetric: bool = True) -> np.ndarray:
+def weight_matrix(
+    value: Any, blocks: int, block_size: int, name: str, *, symmetric: bool = True
+) -> np.ndarray:
     """Expand a weight given as a scalar, a diagonal or a full matrix.
 
     Parameters
@@ -221,7 +222,7 @@ class ErrorFeedback:
         """``E(k)`` as ``(N, m)``, keeping only its first ``rows`` rows (the others 0);
         None when every residual it needs is zero (``E = 0``)."""
         rows = min(self._N, k) if rows is None else min(rows, self._N, k)
-        if rows <= 0 or self._last_nonzero <= k - rows or not self._residuals[k - rows + 1:k + 1].any():
+        if rows <= 0 or self._last_nonzero <= k - rows or not self._residuals[k - rows + 1 : k + 1].any():
             return None
         recent = self._residuals[k - np.arange(rows)]  # delta(k), delta(k-1), ..
         terms = np.einsum("imn,in->im", self._CA[:rows], recent)

@@ -410,9 +410,9 @@ def reaching_step_bound(s0: np.ndarray, eta: float) -> np.ndarray:
     return bound
 
 
-
-def _recursion_2(a: float, b: float, horizon: int, decay: float, gain: float, band: float | None,
-                 inner: float) -> list[float]:
+def _recursion_2(
+    a: float, b: float, horizon: int, decay: float, gain: float, band: float | None, inner: float
+) -> list[float]:
     """:meth:`ReachingRecursion.values` for ``m = 2`` without per-step lists."""
     out: list[float] = []
     outside = True

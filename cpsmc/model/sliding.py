@@ -43,8 +43,7 @@ class SlidingSurface:
         C = as_matrix(self.C, "C")
         if C.shape != (m, n):
             raise ProblemError(
-                f"C has shape {C.shape} but must be (m, n) = ({m}, {n}) for B of shape "
-                f"{self.plant.B.shape}"
+                f"C has shape {C.shape} but must be (m, n) = ({m}, {n}) for B of shape {self.plant.B.shape}"
             )
         CB = C @ self.plant.B
         condition = np.linalg.cond(CB)
@@ -73,7 +72,7 @@ class SlidingSurface:
         """
         eigenvalues = np.linalg.eigvals(sliding_dynamics(self.plant, self.C))
         order = np.argsort(np.abs(eigenvalues))
-        return np.sort_complex(eigenvalues[order[self.plant.n_inputs:]])
+        return np.sort_complex(eigenvalues[order[self.plant.n_inputs :]])
 
 
 def sliding_dynamics(plant: Plant, C: Any) -> np.ndarray:
@@ -134,12 +133,14 @@ def design_surface(plant: Plant, poles: Any) -> SlidingSurface:
     if n == m:
         return SlidingSurface(np.linalg.inv(plant.B), plant)
     if np.linalg.matrix_rank(plant.B) < m:
-        raise ProblemError(f"B has rank {np.linalg.matrix_rank(plant.B)} < m = {m}; no surface with C B invertible exists")
+        raise ProblemError(
+            f"B has rank {np.linalg.matrix_rank(plant.B)} < m = {m}; no surface with C B invertible exists"
+        )
     Q, _ = np.linalg.qr(plant.B, mode="complete")
     # rows of T: first the n - m directions orthogonal to range(B), then range(B)
     T = np.vstack([Q[:, m:].T, Q[:, :m].T])
     Az = T @ plant.A @ T.T
-    A11, A12 = Az[: n - m, : n - m], Az[: n - m, n - m:]
+    A11, A12 = Az[: n - m, : n - m], Az[: n - m, n - m :]
     if np.linalg.matrix_rank(A12) == 0:
         raise ProblemError("the sliding motion is not controllable through the surface (A12 = 0)")
     _check_placeable(poles, int(np.linalg.matrix_rank(A12)))
@@ -160,7 +161,8 @@ def design_surface(plant: Plant, poles: Any) -> SlidingSurface:
         raise ProblemError(
             f"pole placement is inaccurate for these {wanted.size} poles: the placed sliding poles differ "
             f"from them by up to {worst:.3g} (placing many poles through {m} input(s) is ill-conditioned); "
-            "give fewer or more spread poles, or the matrix C itself")
+            "give fewer or more spread poles, or the matrix C itself"
+        )
     return surface
 
 
@@ -169,12 +171,15 @@ def _check_placeable(poles: np.ndarray, rank: int) -> None:
     values = poles.astype(complex)
     for p in values:
         if p.imag != 0 and np.sum(np.isclose(values, np.conj(p))) != np.sum(np.isclose(values, p)):
-            raise ProblemError(f"poles: {p} has no conjugate {np.conj(p)}; complex poles come in conjugate "
-                               "pairs (the surface C is real)")
+            raise ProblemError(
+                f"poles: {p} has no conjugate {np.conj(p)}; complex poles come in conjugate "
+                "pairs (the surface C is real)"
+            )
     for p in values:
         count = int(np.sum(values == p))
         if count > rank:
             raise ProblemError(
                 f"poles: {p.real if p.imag == 0 else p} is repeated {count} times, but the sliding motion is "
                 f"steered through rank(A12) = {rank} direction(s), so a pole can be placed at most {rank} "
-                "time(s); give distinct poles (e.g. 0.5 and 0.51)")
+                "time(s); give distinct poles (e.g. 0.5 and 0.51)"
+            )

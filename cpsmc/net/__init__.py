@@ -12,5 +12,21 @@ from .links import plan_from_link, plans_from_lumped
 from .loop import NODES, Faults, LoopError, LoopInterrupted, LoopSettings, run_loop
 from .packet import REASONS, Link, Packet, Reason, decode, encode
 
-__all__ = ["run_loop", "LoopSettings", "Faults", "LoopError", "LoopInterrupted", "NODES", "Packet", "Link", "Reason", "encode", "decode", "REASONS",
-           "ParametricLink", "GilbertElliott", "plan_from_link", "plans_from_lumped"]
+__all__ = [
+    "run_loop",
+    "LoopSettings",
+    "Faults",
+    "LoopError",
+    "LoopInterrupted",
+    "NODES",
+    "Packet",
+    "Link",
+    "Reason",
+    "encode",
+    "decode",
+    "REASONS",
+    "ParametricLink",
+    "GilbertElliott",
+    "plan_from_link",
+    "plans_from_lumped",
+]

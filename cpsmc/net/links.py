@@ -21,8 +21,7 @@ from ..network.channel import (
     fit_delay_chain,
 )
 
-__all__ = ["plan_from_link", "plans_from_lumped", "measured_link_trace",
-           "fit_from_packets"]
+__all__ = ["plan_from_link", "plans_from_lumped", "measured_link_trace", "fit_from_packets"]
 
 
 def plan_from_link(tau: np.ndarray, name: str = "link delays") -> np.ndarray:
@@ -95,7 +94,7 @@ def measured_link_trace(rows: list[dict[str, Any]], link: str, steps: int) -> np
             best = max(best, int(order[pointer]))
             pointer += 1
         newest[k] = best
-    return (np.arange(steps) - newest)[int(np.argmax(newest >= 0)):]
+    return (np.arange(steps) - newest)[int(np.argmax(newest >= 0)) :]
 
 
 def fit_from_packets(trace: np.ndarray, tau_max: int, rho_max: int) -> tuple[ChainEstimate, int]:
@@ -123,15 +122,19 @@ def fit_from_packets(trace: np.ndarray, tau_max: int, rho_max: int) -> tuple[Cha
     counts = np.zeros(mask.shape)
     start = 0
     for cut in [*np.flatnonzero(~ok), values.size - 1]:
-        segment = values[start:cut + 1]
+        segment = values[start : cut + 1]
         if segment.size >= 2 and np.all(segment <= bound):
             counts += fit_delay_chain(segment, tau_max, rho_max).counts
         start = cut + 1
     totals = counts.sum(axis=1, keepdims=True)
-    P = np.where(totals > 0, counts / np.where(totals > 0, totals, 1.0), mask / mask.sum(axis=1, keepdims=True))
+    P = np.where(
+        totals > 0, counts / np.where(totals > 0, totals, 1.0), mask / mask.sum(axis=1, keepdims=True)
+    )
     chain = DelayChain(tau_max, rho_max, P, name="fit from packets")
     with np.errstate(invalid="ignore", divide="ignore"):
         stderr = np.sqrt(P * (1 - P) / totals)
     stderr[totals[:, 0] == 0] = np.nan
     unvisited = tuple(int(i) for i in np.flatnonzero(totals[:, 0] == 0))
-    return ChainEstimate(counts=counts, P=chain.P, standard_error=stderr, unvisited=unvisited, chain=chain), forbidden
+    return ChainEstimate(
+        counts=counts, P=chain.P, standard_error=stderr, unvisited=unvisited, chain=chain
+    ), forbidden

@@ -115,7 +115,7 @@ class _Plan:
     out: Path
     mode: str
     steps: int
-    seed: int
+    seed: int | None
     period: float
     key: bytes | None
     faults: Faults
@@ -123,10 +123,17 @@ class _Plan:
     link_traces: dict[str, np.ndarray]
 
 
-def run_loop(scenario: Scenario, out: Path, *, delays: ArrayLike | None = None,
-             link_delays: tuple[ArrayLike, ArrayLike] | None = None, parametric: dict[str, Any] | None = None,
-             steps: int | None = None, seed: int | None = None,
-             settings: LoopSettings | None = None) -> dict[str, Any]:
+def run_loop(
+    scenario: Scenario,
+    out: Path,
+    *,
+    delays: ArrayLike | None = None,
+    link_delays: tuple[ArrayLike, ArrayLike] | None = None,
+    parametric: dict[str, Any] | None = None,
+    steps: int | None = None,
+    seed: int | None = None,
+    settings: LoopSettings | None = None,
+) -> dict[str, Any]:
     """Run the real loop and write its outputs into ``out``; returns the summary.
 
     Parameters
@@ -163,17 +170,23 @@ def run_loop(scenario: Scenario, out: Path, *, delays: ArrayLike | None = None,
         raise ProblemError("give one of delays, link_delays and parametric")
     if backend is not None:
         if scenario.constraints is None:
-            raise ProblemError(f"backend {backend}: the scenario has no [constraints] table to solve against",
-                               parameter="backend")
+            raise ProblemError(
+                f"backend {backend}: the scenario has no [constraints] table to solve against",
+                parameter="backend",
+            )
         scenario = scenario.with_backend(backend)
         scenario.check_solver()
     period = scenario.plant.T if settings.period is None else positive_float(settings.period, "period")
     if key is not None and (not isinstance(key, bytes) or len(key) < 16):
-        raise ProblemError("key must hold at least 16 bytes (a file of random bytes: head -c 32 /dev/urandom > key)")
+        raise ProblemError(
+            "key must hold at least 16 bytes (a file of random bytes: head -c 32 /dev/urandom > key)"
+        )
     if port_base is not None:
         port_base = positive_int(port_base, "port_base", minimum=1024)
         if port_base + len(NODES) > 65535:
-            raise ProblemError(f"port_base = {port_base}: the five nodes need ports up to {port_base + 4} <= 65535")
+            raise ProblemError(
+                f"port_base = {port_base}: the five nodes need ports up to {port_base + 4} <= 65535"
+            )
     if not isinstance(faults, Faults):
         raise ProblemError(f"faults must be a Faults; got {type(faults).__name__}")
     plans: dict[str, Any] = {}
@@ -189,7 +202,9 @@ def run_loop(scenario: Scenario, out: Path, *, delays: ArrayLike | None = None,
         ca = check_lumped_trace(link_delays[0], "C-A link delays")
         sc = check_lumped_trace(link_delays[1], "S-C link delays")
         if ca.size != sc.size:
-            raise ProblemError(f"the C-A trace has {ca.size} samples and the S-C trace {sc.size}; give equal lengths")
+            raise ProblemError(
+                f"the C-A trace has {ca.size} samples and the S-C trace {sc.size}; give equal lengths"
+            )
         steps = ca.size
         link_traces = {"ca": ca, "sc": sc}
         plans = {name: plan_from_link(t, f"{name} link delays") for name, t in link_traces.items()}
@@ -197,7 +212,9 @@ def run_loop(scenario: Scenario, out: Path, *, delays: ArrayLike | None = None,
     elif parametric is not None:
         if set(parametric) != {"ca", "sc"}:
             raise ProblemError("parametric needs exactly the tables [ca] and [sc]")
-        parametric = {name: ParametricLink.from_dict(parametric[name], f"[{name}]").as_dict() for name in ("ca", "sc")}
+        parametric = {
+            name: ParametricLink.from_dict(parametric[name], f"[{name}]").as_dict() for name in ("ca", "sc")
+        }
         steps = scenario.steps if steps is None else positive_int(steps, "steps")
         mode = "parametric"
     else:
@@ -214,13 +231,20 @@ def run_loop(scenario: Scenario, out: Path, *, delays: ArrayLike | None = None,
     if scenario.disturbance is not None:  # drawn here, applied by the plant node
         disturbance = scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
     if faults.kill_controller_at is not None and not 0 <= faults.kill_controller_at < steps:
-        raise ProblemError(f"kill_controller_at = {faults.kill_controller_at} but the run has steps 0..{steps - 1}")
+        raise ProblemError(
+            f"kill_controller_at = {faults.kill_controller_at} but the run has steps 0..{steps - 1}"
+        )
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").unlink(missing_ok=True)  # present means complete
     work = Path(tempfile.mkdtemp(prefix="cpsmc-loop-"))
-    base = {"scenario": to_toml(scenario.to_dict()), "backend": backend, "period": period, "steps": steps,
-            "key": key.hex() if key else None}
+    base = {
+        "scenario": to_toml(scenario.to_dict()),
+        "backend": backend,
+        "period": period,
+        "steps": steps,
+        "key": key.hex() if key else None,
+    }
     processes: dict[str, subprocess.Popen[str]] = {}
     stopped: dict[str, int] = {}
     received_signal: list[int] = []
@@ -284,24 +308,42 @@ def run_loop(scenario: Scenario, out: Path, *, delays: ArrayLike | None = None,
     return summary
 
 
-def _start(processes: dict[str, subprocess.Popen[str]], base: dict[str, Any], plans: dict[str, Any],
-           parametric: dict[str, Any] | None, seed: int | None, work: Path, port_base: int | None,
-           disturbance: np.ndarray | None) -> dict[str, int]:
+def _start(
+    processes: dict[str, subprocess.Popen[str]],
+    base: dict[str, Any],
+    plans: dict[str, Any],
+    parametric: dict[str, Any] | None,
+    seed: int | None,
+    work: Path,
+    port_base: int | None,
+    disturbance: np.ndarray | None,
+) -> dict[str, int]:
     """Start the five nodes and collect the ports they bound."""
     for offset, (name, role) in enumerate(NODES.items()):
-        config = {**base, "name": name, "results": str(work / f"{name}.json"),
-                  "port": None if port_base is None else port_base + offset}
+        config = {
+            **base,
+            "name": name,
+            "results": str(work / f"{name}.json"),
+            "port": None if port_base is None else port_base + offset,
+        }
         if role == "plant":
             config["disturbance"] = None if disturbance is None else disturbance.tolist()
         if role == "relay":
-            config.update(link=name, plan=None if name not in plans else plans[name].tolist(),
-                          parametric=None if parametric is None else parametric[name],
-                          seed=[0 if seed is None else seed, offset])
+            config.update(
+                link=name,
+                plan=None if name not in plans else plans[name].tolist(),
+                parametric=None if parametric is None else parametric[name],
+                seed=[0 if seed is None else seed, offset],
+            )
         path = work / f"{name}.config.json"
         path.write_text(json.dumps(config), encoding="utf-8")
-        processes[name] = subprocess.Popen([sys.executable, "-m", "cpsmc.net", role, str(path)],
-                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                           text=True)
+        processes[name] = subprocess.Popen(
+            [sys.executable, "-m", "cpsmc.net", role, str(path)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
     ports: dict[str, int] = {}
     deadline = time.monotonic() + START_TIMEOUT
     for name, process in processes.items():
@@ -325,17 +367,27 @@ def _read_line(process: subprocess.Popen[str], deadline: float) -> str:
     return result[0] if result else ""
 
 
-def _inject(faults: Faults, processes: dict[str, subprocess.Popen[str]], ports: dict[str, int], t0: int,
-            period: float, steps: int, key: bytes | None) -> list[threading.Thread]:
+def _inject(
+    faults: Faults,
+    processes: dict[str, subprocess.Popen[str]],
+    ports: dict[str, int],
+    t0: int,
+    period: float,
+    steps: int,
+    key: bytes | None,
+) -> list[threading.Thread]:
     threads = []
     if faults.kill_controller_at is not None:
+
         def kill() -> None:
             when = t0 + int((faults.kill_controller_at + 0.4) * period * 1e9)  # type: ignore[operator]
             time.sleep(max(0.0, (when - time.monotonic_ns()) / 1e9))
             if processes["controller"].poll() is None:
                 processes["controller"].kill()
+
         threads.append(threading.Thread(target=kill, daemon=True))
     if faults.flood_rate > 0:
+
         def flood() -> None:
             from .packet import encode
 
@@ -350,9 +402,14 @@ def _inject(faults: Faults, processes: dict[str, subprocess.Popen[str]], ports: 
                 if kind < 0.5:  # noise
                     data = bytes(rng.getrandbits(8) for _ in range(rng.randrange(0, 120)))
                 else:  # well-formed but wrong: unsigned, or forged values for real links and stamps
-                    data = encode(rng.randrange(0, 3), rng.randrange(0, 2**31), rng.randrange(-5, steps + 5),
-                                  time.monotonic_ns(), np.array([rng.uniform(-1e3, 1e3) for _ in range(rng.choice(
-                                      [2, 5, 18]))]), b"not the key, forged" if key else None)
+                    data = encode(
+                        rng.randrange(0, 3),
+                        rng.randrange(0, 2**31),
+                        rng.randrange(-5, steps + 5),
+                        time.monotonic_ns(),
+                        np.array([rng.uniform(-1e3, 1e3) for _ in range(rng.choice([2, 5, 18]))]),
+                        b"not the key, forged" if key else None,
+                    )
                     if not key:  # without a key a forgery is indistinguishable: corrupt its magic
                         data = b"XXXX" + data[4:]
                 try:
@@ -361,6 +418,7 @@ def _inject(faults: Faults, processes: dict[str, subprocess.Popen[str]], ports: 
                     pass
                 time.sleep(interval)
             sock.close()
+
         threads.append(threading.Thread(target=flood, daemon=True))
     for thread in threads:
         thread.start()
@@ -370,12 +428,16 @@ def _inject(faults: Faults, processes: dict[str, subprocess.Popen[str]], ports: 
 def _stats(values_ns: np.ndarray) -> dict[str, float]:
     if values_ns.size == 0:
         return {"p50_us": float("nan"), "p99_us": float("nan"), "max_us": float("nan")}
-    return {"p50_us": float(np.median(values_ns)) / 1e3, "p99_us": float(np.quantile(values_ns, 0.99)) / 1e3,
-            "max_us": float(values_ns.max()) / 1e3}
+    return {
+        "p50_us": float(np.median(values_ns)) / 1e3,
+        "p99_us": float(np.quantile(values_ns, 0.99)) / 1e3,
+        "max_us": float(values_ns.max()) / 1e3,
+    }
 
 
-def _write(plan: _Plan, results: dict[str, Any], stopped: dict[str, int], errors: dict[str, str],
-           complete: bool) -> dict[str, Any]:
+def _write(
+    plan: _Plan, results: dict[str, Any], stopped: dict[str, int], errors: dict[str, str], complete: bool
+) -> dict[str, Any]:
     scenario, out, mode, steps, seed = plan.scenario, plan.out, plan.mode, plan.steps, plan.seed
     period, key, faults, link_traces = plan.period, plan.key, plan.faults, plan.link_traces
     controller = scenario.controller()
@@ -386,34 +448,53 @@ def _write(plan: _Plan, results: dict[str, Any], stopped: dict[str, int], errors
     x = np.full((steps + 1, n), np.nan)
     u = np.full((steps, m), np.nan)
     if plant.get("x"):
-        xs = np.asarray(plant["x"], dtype=float)[:steps + 1]
-        x[:len(xs)] = xs
+        xs = np.asarray(plant["x"], dtype=float)[: steps + 1]
+        x[: len(xs)] = xs
     if plant.get("u"):
         us = np.asarray(plant["u"], dtype=float)[:steps]
-        u[:len(us)] = us
+        u[: len(us)] = us
+
     def padded(values: list[int] | None) -> np.ndarray:
         array = np.full(steps, -1, dtype=np.int64)
         if values:
-            array[:min(steps, len(values))] = values[:steps]
+            array[: min(steps, len(values))] = values[:steps]
         return array
+
     applied, lumped = padded(actuator.get("applied")), padded(actuator.get("lumped"))
     delay_ca = padded(actuator.get("ca"))
     newest = padded(results.get("controller", {}).get("newest_by_step"))
     delay_sc = np.where(newest >= 0, np.arange(steps) - newest, -1)
     s = np.einsum("ij,kj->ki", model.C, x)
-    metrics = compute_metrics(x, u, s, scenario.plant.T, controller.law.reaching.eta, scenario.x_tolerance, None)
+    metrics = compute_metrics(
+        x, u, s, scenario.plant.T, controller.law.reaching.eta, scenario.x_tolerance, None
+    )
     finite = np.isfinite(x).all(axis=1)
-    events = Events(hold_last=int(actuator.get("hold_last", 0)), zero_input=int(actuator.get("zero_input", 0)),
-                    sequences_used=int(np.unique(np.arange(steps)[applied >= 0] - applied[applied >= 0]).size),
-                    diverged_at=int(np.argmin(finite)) if not finite.all() else -1,
-                    zoh_capped=int(np.sum((applied < lumped) & (applied >= 0))),
-                    dropouts_ca=int(np.sum(link_traces["ca"] > scenario.network.ca.tau_max))
-                    if "ca" in link_traces and scenario.network is not None else 0,
-                    dropouts_sc=int(np.sum(link_traces["sc"] > scenario.network.sc.tau_max))
-                    if "sc" in link_traces and scenario.network is not None else 0)
-    result = SimulationResult(controller=controller.name, t=np.arange(steps + 1) * scenario.plant.T, x=x, u=u, s=s,
-                              delay_lumped=lumped, delay_applied=applied, delay_ca=delay_ca, delay_sc=delay_sc,
-                              events=events, metrics=metrics)
+    events = Events(
+        hold_last=int(actuator.get("hold_last", 0)),
+        zero_input=int(actuator.get("zero_input", 0)),
+        sequences_used=int(np.unique(np.arange(steps)[applied >= 0] - applied[applied >= 0]).size),
+        diverged_at=int(np.argmin(finite)) if not finite.all() else -1,
+        zoh_capped=int(np.sum((applied < lumped) & (applied >= 0))),
+        dropouts_ca=int(np.sum(link_traces["ca"] > scenario.network.ca.tau_max))
+        if "ca" in link_traces and scenario.network is not None
+        else 0,
+        dropouts_sc=int(np.sum(link_traces["sc"] > scenario.network.sc.tau_max))
+        if "sc" in link_traces and scenario.network is not None
+        else 0,
+    )
+    result = SimulationResult(
+        controller=controller.name,
+        t=np.arange(steps + 1) * scenario.plant.T,
+        x=x,
+        u=u,
+        s=s,
+        delay_lumped=lumped,
+        delay_applied=applied,
+        delay_ca=delay_ca,
+        delay_sc=delay_sc,
+        events=events,
+        metrics=metrics,
+    )
     written = write_trajectory(result, out)
     known = applied[applied >= 0]
     written.append(atomic_write_text(out / "delays.txt", "".join(f"{int(d)}\n" for d in known)))
@@ -434,7 +515,11 @@ def _write(plan: _Plan, results: dict[str, Any], stopped: dict[str, int], errors
         count = min(len(t.get("scheduled", [])), len(t.get("finished", [])))
         jitter = t["started"][:count] - t["scheduled"][:count] if count else np.zeros(0)
         compute = t["finished"][:count] - t["started"][:count] if count else np.zeros(0)
-        late = (t["finished"][:count] - t["scheduled"][:count]) > BUDGETS[name] * period * 1e9 if count else np.zeros(0, dtype=bool)
+        late = (
+            (t["finished"][:count] - t["scheduled"][:count]) > BUDGETS[name] * period * 1e9
+            if count
+            else np.zeros(0, dtype=bool)
+        )
         misses[name] = int(np.sum(late)) + (int(data.get("input_late", 0)) if name == "plant" else 0)
         timing[name] = {"jitter": _stats(jitter), "compute": _stats(compute), "steps": int(count)}
     outcomes: dict[str, dict[str, int]] = {}
@@ -447,15 +532,27 @@ def _write(plan: _Plan, results: dict[str, Any], stopped: dict[str, int], errors
         # delays.txt replays the run unless the plant had to hold an input that never came
         "replayable": len(known) == steps and missing == 0 and events.zero_input == 0,
         "inputs_missing": missing,
-        "mode": mode, "steps": steps, "period": period, "T": scenario.plant.T, "seed": seed,
-        "authenticated": key is not None, "deadline_misses": int(sum(misses.values())),
-        "deadline_misses_per_node": misses, "timing": timing, "packets": outcomes,
+        "mode": mode,
+        "steps": steps,
+        "period": period,
+        "T": scenario.plant.T,
+        "seed": seed,
+        "authenticated": key is not None,
+        "deadline_misses": int(sum(misses.values())),
+        "deadline_misses_per_node": misses,
+        "timing": timing,
+        "packets": outcomes,
         "rejected": {name: data.get("rejected", {}) for name, data in results.items()},
-        "events": events.as_dict(), "metrics": metrics.as_dict(), "controller": controller.name,
-        "nodes": {name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
-                  for name in NODES},
+        "events": events.as_dict(),
+        "metrics": metrics.as_dict(),
+        "controller": controller.name,
+        "nodes": {
+            name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
+            for name in NODES
+        },
         "faults": {"kill_controller_at": faults.kill_controller_at, "flood_rate": faults.flood_rate},
-        "scenario": scenario.to_dict(), "versions": versions(),
+        "scenario": scenario.to_dict(),
+        "versions": versions(),
     }
     written.append(write_json(out / "summary.json", summary))  # last: present means written
     return summary
@@ -465,10 +562,21 @@ def _write_packets(path: Path, rows: list[dict[str, Any]]) -> Path:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    schema = pa.schema([("node", pa.string()), ("link", pa.string()), ("seq", pa.int64()), ("stamp", pa.int64()),
-                        ("sent_ns", pa.int64()), ("delivered_ns", pa.int64()), ("delay_samples", pa.int64()),
-                        ("outcome", pa.string())])
-    table = pa.Table.from_pylist([{name: row.get(name) for name in schema.names} for row in rows], schema=schema)
+    schema = pa.schema(
+        [
+            ("node", pa.string()),
+            ("link", pa.string()),
+            ("seq", pa.int64()),
+            ("stamp", pa.int64()),
+            ("sent_ns", pa.int64()),
+            ("delivered_ns", pa.int64()),
+            ("delay_samples", pa.int64()),
+            ("outcome", pa.string()),
+        ]
+    )
+    table = pa.Table.from_pylist(
+        [{name: row.get(name) for name in schema.names} for row in rows], schema=schema
+    )
     partial = path.with_suffix(".partial")
     pq.write_table(table, partial)
     os.replace(partial, path)

@@ -64,14 +64,18 @@ class Node:
         try:
             self.sock.bind(("127.0.0.1", port))
         except OSError as exc:
-            print(f"cpsmc loop: the {role} node cannot bind 127.0.0.1:{port}: {exc.strerror}; free the port or "
-                  "choose another --port-base", file=sys.stderr, flush=True)
+            print(
+                f"cpsmc loop: the {role} node cannot bind 127.0.0.1:{port}: {exc.strerror}; free the port or "
+                "choose another --port-base",
+                file=sys.stderr,
+                flush=True,
+            )
             raise SystemExit(3) from None
         self.sock.setblocking(False)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self._selector = selectors.DefaultSelector()
         self._selector.register(self.sock, selectors.EVENT_READ)
-        self._pending: list[Packet | str] = []
+        self._pending: list[Packet | Reason] = []
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
         print(json.dumps({"port": self.sock.getsockname()[1]}), flush=True)
@@ -119,7 +123,9 @@ class Node:
     def send(self, peer: str, link: Link, seq: int, stamp: int, payload: np.ndarray) -> int:
         sent = time.monotonic_ns()
         try:
-            self.sock.sendto(encode(link, seq, stamp, sent, payload, self.key), ("127.0.0.1", self.peers[peer]))
+            self.sock.sendto(
+                encode(link, seq, stamp, sent, payload, self.key), ("127.0.0.1", self.peers[peer])
+            )
         except OSError:
             self.rejected["send_failed"] += 1
         return sent
@@ -157,10 +163,16 @@ class Node:
         reason = reason.value if isinstance(reason, Reason) else reason
         self.rejected[reason] += 1
         if len(self.rows) < 100_000:  # a flood must not fill the memory
-            self.rows.append({"node": self.role, "link": None if packet is None else LINK_NAMES[packet.link],
-                              "seq": None if packet is None else packet.seq,
-                              "stamp": None if packet is None else packet.stamp,
-                              "sent_ns": None if packet is None else packet.sent_ns, "outcome": reason})
+            self.rows.append(
+                {
+                    "node": self.role,
+                    "link": None if packet is None else LINK_NAMES[packet.link],
+                    "seq": None if packet is None else packet.seq,
+                    "stamp": None if packet is None else packet.stamp,
+                    "sent_ns": None if packet is None else packet.sent_ns,
+                    "outcome": reason,
+                }
+            )
 
     def timed(self, k: int, phase: float) -> bool:
         when = self.scheduled(k, phase)
@@ -175,8 +187,14 @@ class Node:
 
     def write(self, results: dict[str, Any]) -> None:
         out = Path(self.config["results"])
-        payload = {"role": self.role, "rejected": dict(self.rejected), "rejected_rows": self.rows,
-                   "timing": self.timing, "stopped": self.stop, **results}
+        payload = {
+            "role": self.role,
+            "rejected": dict(self.rejected),
+            "rejected_rows": self.rows,
+            "timing": self.timing,
+            "stopped": self.stop,
+            **results,
+        }
         partial = out.with_suffix(".partial")
         partial.write_text(json.dumps(payload), encoding="utf-8")
         os.replace(partial, out)
@@ -258,14 +276,18 @@ def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
             break
         arrived = early + node.receive(Link.STATE, n + m)
         early = [p for p in arrived if j < p.stamp < node.steps]
-        for packet in sorted((p for p in arrived if p.stamp <= j or p.stamp >= node.steps), key=lambda p: p.stamp):
+        for packet in sorted(
+            (p for p in arrived if p.stamp <= j or p.stamp >= node.steps), key=lambda p: p.stamp
+        ):
             if packet.stamp in held or packet.stamp < 0 or packet.stamp >= node.steps:
                 stale += 1
                 continue
             held[packet.stamp] = packet.payload
             if feedback is not None and packet.stamp - 1 in held:
                 # delta(k) = x(k) - A x(k-1) - B u(k-1): packet k carries u(k-1)
-                _, predicted = advance(model.plant, model.plant, held[packet.stamp - 1][:n], packet.payload[n:])
+                _, predicted = advance(
+                    model.plant, model.plant, held[packet.stamp - 1][:n], packet.payload[n:]
+                )
                 feedback.record(packet.stamp, packet.payload[:n], predicted)
             newest = max(newest, packet.stamp)
         newest_by_step.append(newest)
@@ -287,7 +309,13 @@ def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
                 node.send("ca", Link.SEQUENCE, j, cached[0], np.asarray(cached[1]).reshape(-1))
                 sent += 1
         node.done_step()
-    return {"computed": computed, "sent": sent, "stale_states": stale, "newest_by_step": newest_by_step, "M": M}
+    return {
+        "computed": computed,
+        "sent": sent,
+        "stale_states": stale,
+        "newest_by_step": newest_by_step,
+        "M": M,
+    }
 
 
 def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
@@ -320,8 +348,14 @@ def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
         selections.append(selection.value)
         node.done_step()
     counts = Counter(selections)
-    return {"applied": applied, "lumped": lumped, "ca": ca, "stale_sequences": stale,
-            "hold_last": counts.get(Selection.HOLD_LAST.value, 0), "zero_input": counts.get(Selection.ZERO.value, 0)}
+    return {
+        "applied": applied,
+        "lumped": lumped,
+        "ca": ca,
+        "stale_sequences": stale,
+        "hold_last": counts.get(Selection.HOLD_LAST.value, 0),
+        "zero_input": counts.get(Selection.ZERO.value, 0),
+    }
 
 
 def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
@@ -334,8 +368,10 @@ def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
     if node.config.get("parametric") is not None:
         from ..network.parametric import ParametricLink, ParametricSampler
 
-        sampler = ParametricSampler(ParametricLink.from_dict(node.config["parametric"], link_name),
-                                    np.random.default_rng(node.config["seed"]))
+        sampler = ParametricSampler(
+            ParametricLink.from_dict(node.config["parametric"], link_name),
+            np.random.default_rng(node.config["seed"]),
+        )
     receive_phase = PHASES["controller" if link_name == "sc" else "actuator"]
     queue: list[tuple[int, int, bytes]] = []
     records: list[dict[str, Any]] = []
@@ -349,8 +385,15 @@ def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
             time.sleep(max(0.0, timeout))
         elif selector.select(min(timeout - 0.0015, 0.05) if queue else 0.05):
             for packet in node.receive(link, None):
-                row = {"link": link_name, "seq": packet.seq, "stamp": packet.stamp, "sent_ns": packet.sent_ns,
-                       "delivered_ns": None, "delay_samples": None, "outcome": "dropped"}
+                row = {
+                    "link": link_name,
+                    "seq": packet.seq,
+                    "stamp": packet.stamp,
+                    "sent_ns": packet.sent_ns,
+                    "delivered_ns": None,
+                    "delay_samples": None,
+                    "outcome": "dropped",
+                }
                 records.append(row)
                 if plan is not None:
                     target = int(plan[packet.seq]) if 0 <= packet.seq < plan.size else -1
@@ -418,7 +461,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         results = ROLES[role](node, scenario)
     except Exception as exc:  # report, and still leave a result file
-        print(f"cpsmc loop: the {node.role} node failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        print(
+            f"cpsmc loop: the {node.role} node failed: {type(exc).__name__}: {exc}",
+            file=sys.stderr,
+            flush=True,
+        )
         node.write({"error": f"{type(exc).__name__}: {exc}"})
         return 1
     node.write(results)

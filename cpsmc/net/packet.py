@@ -34,7 +34,18 @@ from enum import Enum, IntEnum
 
 import numpy as np
 
-__all__ = ["Packet", "Link", "Reason", "encode", "decode", "REASONS", "LINKS", "HEADER", "TAG_BYTES", "VERSION"]
+__all__ = [
+    "Packet",
+    "Link",
+    "Reason",
+    "encode",
+    "decode",
+    "REASONS",
+    "LINKS",
+    "HEADER",
+    "TAG_BYTES",
+    "VERSION",
+]
 
 MAGIC = b"CPSM"
 VERSION = 1
@@ -46,9 +57,9 @@ SIGNED = 0x01
 class Link(IntEnum):
     """The link byte of a datagram: what it carries."""
 
-    STATE = 0     #: sensor -> controller: ``[x(k); u(k-1)]``
+    STATE = 0  #: sensor -> controller: ``[x(k); u(k-1)]``
     SEQUENCE = 1  #: controller -> actuator: the ``M x m`` sequence
-    INPUT = 2     #: actuator -> plant: ``u(k)``
+    INPUT = 2  #: actuator -> plant: ``u(k)``
 
 
 class Reason(str, Enum):
@@ -101,7 +112,9 @@ class Packet:
     raw: bytes = field(default=b"", repr=False)  #: the datagram as received (a relay forwards it unchanged)
 
 
-def encode(link: int, seq: int, stamp: int, sent_ns: int, payload: np.ndarray, key: bytes | None = None) -> bytes:
+def encode(
+    link: int, seq: int, stamp: int, sent_ns: int, payload: np.ndarray, key: bytes | None = None
+) -> bytes:
     """The datagram of one packet, signed when a key is given.
 
     Parameters
@@ -125,8 +138,9 @@ def encode(link: int, seq: int, stamp: int, sent_ns: int, payload: np.ndarray, k
         The datagram.
     """
     values = np.ascontiguousarray(payload, dtype="<f8")
-    header = HEADER.pack(MAGIC, VERSION, link, SIGNED if key else 0, 0, seq & 0xFFFFFFFF, stamp, sent_ns,
-                         values.size, 0)
+    header = HEADER.pack(
+        MAGIC, VERSION, link, SIGNED if key else 0, 0, seq & 0xFFFFFFFF, stamp, sent_ns, values.size, 0
+    )
     body = header + values.tobytes()
     if key:
         body += hmac.new(key, body, hashlib.sha256).digest()[:TAG_BYTES]

@@ -27,7 +27,18 @@ from .constructors import lossy_link, scale_dropouts
 from .parametric import GilbertElliott, ParametricLink
 
 __all__ = [
-    "ChainEstimate", "DelayChain", "DelayTrace", "GilbertElliott", "Network", "ParametricLink",
-    "allowed_transitions", "check_lumped_trace", "compose_delays", "count_free_entries", "fit_delay_chain",
-    "logic_zoh", "lossy_link", "scale_dropouts",
+    "ChainEstimate",
+    "DelayChain",
+    "DelayTrace",
+    "GilbertElliott",
+    "Network",
+    "ParametricLink",
+    "allowed_transitions",
+    "check_lumped_trace",
+    "compose_delays",
+    "count_free_entries",
+    "fit_delay_chain",
+    "logic_zoh",
+    "lossy_link",
+    "scale_dropouts",
 ]

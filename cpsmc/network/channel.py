@@ -24,6 +24,7 @@ from typing import Literal
 
 import numpy as np
 
+from .._typing import ArrayLike
 from .._validation import float_array, positive_int
 from ..errors import ChannelError, TraceError
 
@@ -97,15 +98,11 @@ def count_free_entries(tau_max: int, rho_max: int) -> tuple[int, int]:
 
 def _forbidden_reason(i: int, j: int, tau_max: int) -> str:
     if j > i + 1:
-        return (
-            f"the delay grows by at most one step per sample, so state {i} "
-            f"reaches states <= {i + 1} only"
-        )
+        return f"the delay grows by at most one step per sample, so state {i} reaches states <= {i + 1} only"
     if j == i:
         return f"a chain in state {i} (a dropout) cannot stay at {i}"
     return (
-        f"state {j} > tau_max = {tau_max} counts consecutive dropouts and is reached "
-        f"only from state {j - 1}"
+        f"state {j} > tau_max = {tau_max} counts consecutive dropouts and is reached only from state {j - 1}"
     )
 
 
@@ -161,8 +158,7 @@ class DelayChain:
             problems.append(f"{self.name}[{i}, {j}] = {P[i, j]} is not finite")
         for i, j in np.argwhere(P < 0):
             problems.append(
-                f"{self.name}[{i}, {j}] = {P[i, j]:g} is negative; "
-                "transition probabilities must be >= 0"
+                f"{self.name}[{i}, {j}] = {P[i, j]:g} is negative; transition probabilities must be >= 0"
             )
         for i, j in np.argwhere(~mask & (P != 0)):
             problems.append(f"{self.name}[{i}, {j}] = {P[i, j]:g} but {_forbidden_reason(i, j, tau_max)}")
@@ -208,8 +204,9 @@ class DelayChain:
         pi = np.clip(pi, 0.0, None)
         return pi / pi.sum()
 
-    def sample(self, steps: int, rng: np.random.Generator | int | None = None,
-               initial_state: int = 0) -> np.ndarray:
+    def sample(
+        self, steps: int, rng: np.random.Generator | int | None = None, initial_state: int = 0
+    ) -> np.ndarray:
         """Draw a delay trace of ``steps`` samples, starting at ``initial_state``.
 
         Parameters
@@ -228,9 +225,7 @@ class DelayChain:
         """
         steps = positive_int(steps, "steps")
         if not 0 <= initial_state < self.n_states:
-            raise ChannelError(
-                f"initial_state = {initial_state} but must be in 0..{self.n_states - 1}"
-            )
+            raise ChannelError(f"initial_state = {initial_state} but must be in 0..{self.n_states - 1}")
         rng = np.random.default_rng(rng)
         draws = rng.random(steps - 1)
         trace = np.empty(steps, dtype=np.int64)
@@ -322,8 +317,9 @@ class ChainEstimate:
     chain: DelayChain
 
 
-def fit_delay_chain(trace: np.ndarray, tau_max: int, rho_max: int, *,
-                    pseudocount: float = 0.0, name: str = "trace") -> ChainEstimate:
+def fit_delay_chain(
+    trace: np.ndarray, tau_max: int, rho_max: int, *, pseudocount: float = 0.0, name: str = "trace"
+) -> ChainEstimate:
     """Estimate the transition matrix of paper (5) from an observed delay trace.
 
     Parameters
@@ -373,8 +369,7 @@ def fit_delay_chain(trace: np.ndarray, tau_max: int, rho_max: int, *,
         stderr = np.sqrt(P * (1 - P) / counts.sum(axis=1, keepdims=True))
     stderr[~(counts.sum(axis=1) > 0)] = np.nan
     chain = DelayChain(tau_max, rho_max, P, name="estimate")
-    return ChainEstimate(counts=counts, P=chain.P, standard_error=stderr,
-                         unvisited=unvisited, chain=chain)
+    return ChainEstimate(counts=counts, P=chain.P, standard_error=stderr, unvisited=unvisited, chain=chain)
 
 
 def compose_delays(tau_ca: np.ndarray, tau_sc: np.ndarray, mode: Composition = "sum") -> np.ndarray:
@@ -436,7 +431,7 @@ def logic_zoh(lumped: np.ndarray) -> np.ndarray:
     return applied
 
 
-def check_lumped_trace(trace: np.ndarray, name: str = "delays") -> np.ndarray:
+def check_lumped_trace(trace: ArrayLike, name: str = "delays") -> np.ndarray:
     """Return ``trace`` as an int array, or raise :class:`TraceError` at the first
     sample that is negative, exceeds ``k`` or grows by more than one step.
 
@@ -518,8 +513,13 @@ class DelayTrace:
         """A trace with no delay and no dropout."""
         steps = positive_int(steps, "steps")
         zeros = np.zeros(steps, dtype=np.int64)
-        return cls(lumped=zeros, applied=zeros.copy(), received=np.ones(steps, dtype=bool),
-                   ca=zeros.copy(), sc=zeros.copy())
+        return cls(
+            lumped=zeros,
+            applied=zeros.copy(),
+            received=np.ones(steps, dtype=bool),
+            ca=zeros.copy(),
+            sc=zeros.copy(),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -573,7 +573,11 @@ class Network:
         stamps = np.arange(sc.size) - sc
         received[stamps[stamps >= 0]] = True
         return DelayTrace(
-            lumped=lumped, applied=logic_zoh(lumped), received=received, ca=ca, sc=sc,
+            lumped=lumped,
+            applied=logic_zoh(lumped),
+            received=received,
+            ca=ca,
+            sc=sc,
             dropouts_ca=int(np.sum(self.ca.is_dropout(ca))),
             dropouts_sc=int(np.sum(self.sc.is_dropout(sc))),
         )

@@ -44,7 +44,9 @@ class GilbertElliott:
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 <= value <= 1.0:
                 raise ProblemError(f"{name} = {value!r} but must be a probability in [0, 1]")
         if self.p_bg == 0.0 and self.p_gb > 0.0:
-            raise ProblemError("p_bg = 0 makes the Bad state absorbing: every packet after the first burst is lost")
+            raise ProblemError(
+                "p_bg = 0 makes the Bad state absorbing: every packet after the first burst is lost"
+            )
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,11 @@ class ParametricLink:
     def __post_init__(self) -> None:
         for name in ("delay", "jitter"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 <= value < float("inf"):
+            if (
+                not isinstance(value, (int, float))
+                or isinstance(value, bool)
+                or not 0.0 <= value < float("inf")
+            ):
                 raise ProblemError(f"{name} = {value!r} seconds but must be a finite number >= 0")
 
     @classmethod
@@ -79,15 +85,28 @@ class ParametricLink:
         if extra:
             raise ProblemError(f"{where}: unknown key {extra[0]!r}; allowed: {', '.join(sorted(allowed))}")
         try:
-            return cls(float(data.get("delay", 0.0)), float(data.get("jitter", 0.0)),
-                       GilbertElliott(float(data.get("p_gb", 0.0)), float(data.get("p_bg", 1.0)),
-                                      float(data.get("loss_good", 0.0)), float(data.get("loss_bad", 1.0))))
+            return cls(
+                float(data.get("delay", 0.0)),
+                float(data.get("jitter", 0.0)),
+                GilbertElliott(
+                    float(data.get("p_gb", 0.0)),
+                    float(data.get("p_bg", 1.0)),
+                    float(data.get("loss_good", 0.0)),
+                    float(data.get("loss_bad", 1.0)),
+                ),
+            )
         except (ProblemError, TypeError, ValueError) as exc:
             raise ProblemError(f"{where}: {exc}") from None
 
     def as_dict(self) -> dict[str, float]:
-        return {"delay": self.delay, "jitter": self.jitter, "p_gb": self.loss.p_gb, "p_bg": self.loss.p_bg,
-                "loss_good": self.loss.loss_good, "loss_bad": self.loss.loss_bad}
+        return {
+            "delay": self.delay,
+            "jitter": self.jitter,
+            "p_gb": self.loss.p_gb,
+            "p_bg": self.loss.p_bg,
+            "loss_good": self.loss.loss_good,
+            "loss_bad": self.loss.loss_bad,
+        }
 
 
 class ParametricSampler:

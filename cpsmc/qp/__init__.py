@@ -29,6 +29,18 @@ from .constraints import (
 from .problem import InputConstraints, QPResult, RowBlock, SequenceQP, Status
 
 __all__ = [
-    "BoundViolation", "ConstrainedLaw", "ConstraintSet", "InputConstraints", "LinearConstraint", "OutputBox", "PredictionConstraint",
-    "QPResult", "RowBlock", "SequenceQP", "SolverConfig", "StateBox", "Status", "bound_violations",
+    "BoundViolation",
+    "ConstrainedLaw",
+    "ConstraintSet",
+    "InputConstraints",
+    "LinearConstraint",
+    "OutputBox",
+    "PredictionConstraint",
+    "QPResult",
+    "RowBlock",
+    "SequenceQP",
+    "SolverConfig",
+    "StateBox",
+    "Status",
+    "bound_violations",
 ]

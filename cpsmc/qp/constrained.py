@@ -62,8 +62,10 @@ def check_strict_convexity(backend: str, has_soft: bool, soft_l2: float) -> None
         Naming ``soft_l2`` and the backend, and what to change.
     """
     if has_soft and soft_l2 == 0 and backend_traits(backend).strictly_convex:
-        raise ProblemError(f"soft_l2 = 0 but backend {backend!r} needs a strictly convex QP: set soft_l2 > 0 "
-                           "(e.g. 1000), or choose osqp")
+        raise ProblemError(
+            f"soft_l2 = 0 but backend {backend!r} needs a strictly convex QP: set soft_l2 > 0 "
+            "(e.g. 1000), or choose osqp"
+        )
 
 
 @dataclass(frozen=True)
@@ -134,7 +136,9 @@ class ConstrainedLaw:
     config : SolverConfig, optional
     """
 
-    def __init__(self, law: PSMCLaw, constraints: InputConstraints, config: SolverConfig | None = None) -> None:
+    def __init__(
+        self, law: PSMCLaw, constraints: InputConstraints, config: SolverConfig | None = None
+    ) -> None:
         if constraints.m != law.prediction.m:
             raise ProblemError(f"constraints have m = {constraints.m} but the law has m = {law.prediction.m}")
         self.law = law
@@ -145,15 +149,24 @@ class ConstrainedLaw:
         if isinstance(constraints, ConstraintSet):
             rows = constraints.rows(law.prediction)
             soft_l1, soft_l2 = constraints.soft_l1, constraints.soft_l2
-        self.qp = SequenceQP(law.hessian, constraints, law.prediction.M, rows, soft_l1, soft_l2,
-                             state_prediction=(law.prediction.Phi_x, law.prediction.Psi_x))
+        self.qp = SequenceQP(
+            law.hessian,
+            constraints,
+            law.prediction.M,
+            rows,
+            soft_l1,
+            soft_l2,
+            state_prediction=(law.prediction.Phi_x, law.prediction.Psi_x),
+        )
         check_strict_convexity(self.config.backend, bool(self.qp.n_soft), soft_l2)
         traits = backend_traits(self.config.backend)
         if self.config.hook is not None and not traits.record.hooks:
-            raise ProblemError(f"a hook needs a casadi-opti backend (e.g. 'casadi-opti:ipopt'); got "
-                               f"{self.config.backend!r}")
-        self.backend: Backend = make_backend(self.config.backend, self.qp, self.config.options,
-                                             hook=self.config.hook)
+            raise ProblemError(
+                f"a hook needs a casadi-opti backend (e.g. 'casadi-opti:ipopt'); got {self.config.backend!r}"
+            )
+        self.backend: Backend = make_backend(
+            self.config.backend, self.qp, self.config.options, hook=self.config.hook
+        )
         self.tolerance = traits.tolerance
         self._warm_starts = traits.warm_start
         self._solves_qp = traits.record.solves_qp
@@ -202,13 +215,20 @@ class ConstrainedLaw:
                 self.counts["fast_path"] += 1
                 self.counts[Status.SOLVED.value] += 1
                 self._previous = closed_form
-                return QPResult(sequence.reshape(M, m), Status.SOLVED, self.backend.name,
-                                iterations=0, primal_residual=0.0, kkt_residual=0.0, fast_path=True,
-                                slack=closed_form[n_u:])
+                return QPResult(
+                    sequence.reshape(M, m),
+                    Status.SOLVED,
+                    self.backend.name,
+                    iterations=0,
+                    primal_residual=0.0,
+                    kkt_residual=0.0,
+                    fast_path=True,
+                    slack=closed_form[n_u:],
+                )
         warm = None
         if self._warm_starts and self._previous is not None:
             previous = self._previous
-            warm = np.concatenate([previous[m:n_u], previous[n_u - m:n_u], previous[n_u:]])
+            warm = np.concatenate([previous[m:n_u], previous[n_u - m : n_u], previous[n_u:]])
         start = time.perf_counter()
         try:
             answer: object = self.backend.solve(QPStep(q, lower, upper, u_prev, closed_form, warm, x))
@@ -220,11 +240,19 @@ class ConstrainedLaw:
         primal = kkt = np.nan
         x_solution = raw.x
         if x_solution is not None and math.isfinite(x_solution.sum()):
-            primal, kkt = qp.residuals(x_solution, q, lower, upper,
-                                       kkt=self.config.kkt_check and self._solves_qp and self.config.hook is None,
-                                       active=self.tolerance.active)
-            if self._solves_qp and status is Status.SOLVED and (
-                    primal > self.tolerance.primal or (np.isfinite(kkt) and kkt > self.tolerance.kkt)):
+            primal, kkt = qp.residuals(
+                x_solution,
+                q,
+                lower,
+                upper,
+                kkt=self.config.kkt_check and self._solves_qp and self.config.hook is None,
+                active=self.tolerance.active,
+            )
+            if (
+                self._solves_qp
+                and status is Status.SOLVED
+                and (primal > self.tolerance.primal or (np.isfinite(kkt) and kkt > self.tolerance.kkt))
+            ):
                 status = Status.INACCURATE
         else:
             x_solution = None
@@ -241,21 +269,33 @@ class ConstrainedLaw:
         slack = np.full(qp.n_soft, np.nan) if x_solution is None else x_solution[n_u:]
         if status is Status.SOLVED:
             self._previous = x_solution
-        return QPResult(U, status, self.backend.name, iterations=raw.iterations, solve_time=elapsed,
-                        primal_residual=primal, kkt_residual=kkt, raw_status=raw.raw_status, slack=slack)
+        return QPResult(
+            U,
+            status,
+            self.backend.name,
+            iterations=raw.iterations,
+            solve_time=elapsed,
+            primal_residual=primal,
+            kkt_residual=kkt,
+            raw_status=raw.raw_status,
+            slack=slack,
+        )
 
-    def sequence(self, x: np.ndarray, E: np.ndarray | None = None,
-                 u_prev: np.ndarray | None = None) -> np.ndarray | None:
+    def sequence(
+        self, x: np.ndarray, E: np.ndarray | None = None, u_prev: np.ndarray | None = None
+    ) -> np.ndarray | None:
         """Terse call: the ``(M, m)`` sequence, or None when the solve did not succeed."""
         result = self.solve(x, E, u_prev)
         return result.U if self._succeeded(result) else None
 
     def _succeeded(self, result: QPResult) -> bool:
         return result.status is Status.SOLVED or (
-            self.config.accept_inaccurate and result.status is Status.INACCURATE)
+            self.config.accept_inaccurate and result.status is Status.INACCURATE
+        )
 
-    def plan(self, x: np.ndarray, E: np.ndarray | None,
-             u_prev: np.ndarray) -> tuple[np.ndarray | None, QPResult, bool]:
+    def plan(
+        self, x: np.ndarray, E: np.ndarray | None, u_prev: np.ndarray
+    ) -> tuple[np.ndarray | None, QPResult, bool]:
         """The sequence to send, after the fallback; None means "send nothing".
 
         Returns
@@ -283,8 +323,14 @@ class ConstrainedLaw:
 def _well_formed(raw: object, n_variables: int) -> RawSolution:
     """A backend's answer as a RawSolution with a float vector of the right length, or
     status ERROR saying what was wrong with it (a plug-in backend can return anything)."""
-    if type(raw) is RawSolution and type(raw.status) is Status and (raw.x is None or (
-            type(raw.x) is np.ndarray and raw.x.dtype == np.float64 and raw.x.shape == (n_variables,))):
+    if (
+        type(raw) is RawSolution
+        and type(raw.status) is Status
+        and (
+            raw.x is None
+            or (type(raw.x) is np.ndarray and raw.x.dtype == np.float64 and raw.x.shape == (n_variables,))
+        )
+    ):
         return raw  # the well-formed answer of every shipped backend: no copy
     if not isinstance(raw, RawSolution):
         return RawSolution(None, Status.ERROR, f"malformed answer: {type(raw).__name__}, not a RawSolution")
@@ -297,6 +343,11 @@ def _well_formed(raw: object, n_variables: int) -> RawSolution:
     except (TypeError, ValueError):
         return RawSolution(None, Status.ERROR, f"malformed answer: x = {raw.x!r} is not a vector of numbers")
     if x.size != n_variables:
-        return RawSolution(None, Status.ERROR,
-                           f"malformed answer: x has {x.size} entries but the QP has {n_variables} variables")
-    return RawSolution(x, raw.status, raw.raw_status, raw.iterations if isinstance(raw.iterations, int) else None)
+        return RawSolution(
+            None,
+            Status.ERROR,
+            f"malformed answer: x has {x.size} entries but the QP has {n_variables} variables",
+        )
+    return RawSolution(
+        x, raw.status, raw.raw_status, raw.iterations if isinstance(raw.iterations, int) else None
+    )

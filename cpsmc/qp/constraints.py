@@ -32,8 +32,15 @@ from ..errors import ProblemError
 from ..model.prediction import PredictionModel
 from .problem import InputConstraints, RowBlock
 
-__all__ = ["StateBox", "OutputBox", "LinearConstraint", "ConstraintSet", "PredictionConstraint",
-           "BoundViolation", "bound_violations"]
+__all__ = [
+    "StateBox",
+    "OutputBox",
+    "LinearConstraint",
+    "ConstraintSet",
+    "PredictionConstraint",
+    "BoundViolation",
+    "bound_violations",
+]
 
 
 def _bound_vector(value: Any, name: str) -> np.ndarray | None:
@@ -47,7 +54,9 @@ def _bound_vector(value: Any, name: str) -> np.ndarray | None:
     return array
 
 
-def _pair(lower: Any, upper: Any, lower_name: str, upper_name: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _pair(
+    lower: Any, upper: Any, lower_name: str, upper_name: str
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     lo = _bound_vector(lower, lower_name)
     hi = _bound_vector(upper, upper_name)
     if lo is None and hi is None:
@@ -58,8 +67,10 @@ def _pair(lower: Any, upper: Any, lower_name: str, upper_name: str) -> tuple[np.
         bad = np.flatnonzero(lo > hi)
         if bad.size:
             i = bad[0]
-            raise ProblemError(f"{lower_name}[{i}] = {lo[i]:g} > {upper_name}[{i}] = {hi[i]:g}; each lower "
-                               "bound must be <= its upper bound")
+            raise ProblemError(
+                f"{lower_name}[{i}] = {lo[i]:g} > {upper_name}[{i}] = {hi[i]:g}; each lower "
+                "bound must be <= its upper bound"
+            )
     for name, value, wrong in ((lower_name, lo, np.inf), (upper_name, hi, -np.inf)):
         if value is not None and np.any(value == wrong):
             raise ProblemError(f"{name} cannot hold {wrong}: that bound could never be met")
@@ -91,13 +102,15 @@ class PredictionConstraint:
         return None
 
 
-def _box_rows(model: PredictionModel, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, soft: bool) -> RowBlock:
+def _box_rows(
+    model: PredictionModel, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, soft: bool
+) -> RowBlock:
     """Rows ``lower <= C x(k+j|k) <= upper`` for ``j = 1..N``, one per finite component."""
     n, N = model.plant.n_states, model.N
     G, lo, hi, lo_x, hi_x = [], [], [], [], []
     for j in range(N):
-        Cj_Psi = C @ model.Psi_x[j * n:(j + 1) * n]
-        Cj_Phi = C @ model.Phi_x[j * n:(j + 1) * n]
+        Cj_Psi = C @ model.Psi_x[j * n : (j + 1) * n]
+        Cj_Phi = C @ model.Phi_x[j * n : (j + 1) * n]
         for i in range(C.shape[0]):
             if not (np.isfinite(lower[i]) or np.isfinite(upper[i])):
                 continue
@@ -107,8 +120,14 @@ def _box_rows(model: PredictionModel, C: np.ndarray, lower: np.ndarray, upper: n
             lo_x.append(-Cj_Phi[i])
             hi_x.append(-Cj_Phi[i])
     m_u = model.m * model.M
-    return RowBlock(np.array(G).reshape(-1, m_u), np.array(lo), np.array(hi), np.array(lo_x).reshape(-1, n),
-                    np.array(hi_x).reshape(-1, n), soft)
+    return RowBlock(
+        np.array(G).reshape(-1, m_u),
+        np.array(lo),
+        np.array(hi),
+        np.array(lo_x).reshape(-1, n),
+        np.array(hi_x).reshape(-1, n),
+        soft,
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -246,8 +265,9 @@ class LinearConstraint(PredictionConstraint):
         for key, shape in (("G_x", (r, n * N)), ("G_u", (r, m_u)), ("F", (r, n))):
             value = getattr(self, key)
             if value is not None and value.shape != shape:
-                raise ProblemError(f"{key} has shape {value.shape} but must be {shape} here "
-                                   f"(n = {n}, N = {N}, m M = {m_u})")
+                raise ProblemError(
+                    f"{key} has shape {value.shape} but must be {shape} here (n = {n}, N = {N}, m M = {m_u})"
+                )
         if self.G_x is not None:
             G += self.G_x @ model.Psi_x
             K -= self.G_x @ model.Phi_x
@@ -298,18 +318,26 @@ class ConstraintSet(InputConstraints):
         bounds = tuple(self.bounds)
         for i, bound in enumerate(bounds):
             if not isinstance(bound, PredictionConstraint):
-                raise ProblemError(f"bounds[{i}] is a {type(bound).__name__}; give StateBox, OutputBox or "
-                                   "LinearConstraint objects")
+                raise ProblemError(
+                    f"bounds[{i}] is a {type(bound).__name__}; give StateBox, OutputBox or "
+                    "LinearConstraint objects"
+                )
         object.__setattr__(self, "bounds", bounds)
         for name in ("soft_l1", "soft_l2"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or not np.isfinite(value) or value < 0:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.integer, np.floating))
+                or not np.isfinite(value)
+                or value < 0
+            ):
                 raise ProblemError(f"{name} = {value!r} but must be a finite number >= 0")
             object.__setattr__(self, name, float(value))
         if self.has_soft and self.soft_l1 == 0 and self.soft_l2 == 0:
-            raise ProblemError("soft bounds need soft_l1 > 0 or soft_l2 > 0 (e.g. soft_l1 = 100, soft_l2 = 1000); "
-                               "with both 0 a softened bound costs nothing and constrains nothing")
+            raise ProblemError(
+                "soft bounds need soft_l1 > 0 or soft_l2 > 0 (e.g. soft_l1 = 100, soft_l2 = 1000); "
+                "with both 0 a softened bound costs nothing and constrains nothing"
+            )
 
     @property
     def has_soft(self) -> bool:
@@ -347,8 +375,9 @@ class BoundViolation:
         return {"steps": self.steps, "max": self.max}
 
 
-def bound_violations(x: np.ndarray, constraints: InputConstraints | None,
-                     tolerance: float = 1e-9) -> dict[str, BoundViolation]:
+def bound_violations(
+    x: np.ndarray, constraints: InputConstraints | None, tolerance: float = 1e-9
+) -> dict[str, BoundViolation]:
     """How often and by how much the realized states ``x(1) .. x(steps)`` left each box
     bound (states and outputs; the predicted bound is on ``j >= 1``, so ``x(0)`` is not
     counted).
@@ -386,11 +415,14 @@ def bound_violations(x: np.ndarray, constraints: InputConstraints | None,
         values = states @ C.T
         for i, name in enumerate(names):
             base, index = name.split("[")
-            for side, limit, excess in (("min", lower[i], lower[i] - values[:, i]),
-                                        ("max", upper[i], values[:, i] - upper[i])):
+            for side, limit, excess in (
+                ("min", lower[i], lower[i] - values[:, i]),
+                ("max", upper[i], values[:, i] - upper[i]),
+            ):
                 if not np.isfinite(limit):
                     continue
                 over = excess > tolerance * max(1.0, abs(limit))
-                out[f"{base}_{side}[{index}"] = BoundViolation(int(over.sum()),
-                                                               float(excess[over].max()) if over.any() else 0.0)
+                out[f"{base}_{side}[{index}"] = BoundViolation(
+                    int(over.sum()), float(excess[over].max()) if over.any() else 0.0
+                )
     return out

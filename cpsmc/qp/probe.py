@@ -44,8 +44,9 @@ class BackendInfo:
     detail: str
 
 
-def exact_small_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, lower: np.ndarray,
-                   upper: np.ndarray) -> np.ndarray:
+def exact_small_qp(
+    P: np.ndarray, q: np.ndarray, A: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
     """The minimizer of ``1/2 x' P x + q' x`` s.t. ``lower <= A x <= upper``, ``P > 0``,
     by enumerating every active set (each row inactive, at its lower or at its upper
     bound): exact, and only for a handful of variables and rows.
@@ -92,8 +93,11 @@ def exact_small_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, lower: np.ndarra
 
 def _test_problem() -> tuple[PSMCLaw, InputConstraints, np.ndarray]:
     plant = Plant(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), 0.1)
-    law = PSMCLaw(PredictionModel(SlidingSurface(np.array([[1.0, 1.0]]), plant), 4, 3),
-                  make_reaching_law("chattering-free", 2.0, 0.5, 0.1), R=1e-3)
+    law = PSMCLaw(
+        PredictionModel(SlidingSurface(np.array([[1.0, 1.0]]), plant), 4, 3),
+        make_reaching_law("chattering-free", 2.0, 0.5, 0.1),
+        R=1e-3,
+    )
     return law, InputConstraints(1, -1.0, 1.0, -0.5, 0.5), np.array([3.0, 1.0])
 
 
@@ -152,7 +156,9 @@ def _candidates() -> list[str]:
     builtin = {"closed-form", "closed-form-clip", "osqp", "daqp", "qpsolvers", "casadi", "casadi-opti"}
     for record in registered_backends():
         if record.family not in builtin:
-            names += [f"{record.family}:{s}" for s in record.solvers] if record.takes_solver else [record.family]
+            names += (
+                [f"{record.family}:{s}" for s in record.solvers] if record.takes_solver else [record.family]
+            )
     return names
 
 
@@ -163,7 +169,7 @@ def installed_backends() -> list[BackendInfo]:
     for name in _candidates():
         if name.endswith(":*"):
             extra = backend_record(name.split(":")[0]).extra
-            out.append(BackendInfo(name, False, f"not installed: pip install \"cpsmc[{extra}]\""))
+            out.append(BackendInfo(name, False, f'not installed: pip install "cpsmc[{extra}]"'))
             continue
         try:
             error = probe_backend(name)

@@ -129,8 +129,10 @@ class InputConstraints:
         """Largest violation of any limit by the ``(M, m)`` sequence ``U`` (0 if none)."""
         steps = np.diff(np.vstack([u_prev, U]), axis=0)
         worst = max(
-            float(np.max(self.u_min - U)), float(np.max(U - self.u_max)),
-            float(np.max(self.du_min - steps)), float(np.max(steps - self.du_max)),
+            float(np.max(self.u_min - U)),
+            float(np.max(U - self.u_max)),
+            float(np.max(self.du_min - steps)),
+            float(np.max(steps - self.du_max)),
         )
         return max(worst, 0.0)
 
@@ -332,7 +334,7 @@ class SequenceQP:
         offset = 0
         for b in soft:  # upper sides: G U - e <= upper; lower sides: G U + e >= lower
             E = np.zeros((b.size, n_soft))
-            E[:, offset:offset + b.size] = np.eye(b.size)
+            E[:, offset : offset + b.size] = np.eye(b.size)
             blocks += [np.hstack([b.G, -E]), np.hstack([b.G, E])]
             infinite = np.full(b.size, np.inf)
             lower += [-infinite, b.lower]
@@ -346,11 +348,16 @@ class SequenceQP:
         P[:n_u, :n_u] = self.hessian
         P[n_u:, n_u:] = self.soft_l2 * np.eye(n_soft)
         x_rows = np.arange(2 * n_u + n_soft, A.shape[0])
-        values = {"P": P, "A": A, "_lower": np.concatenate(lower), "_upper": np.concatenate(upper),
-                  "state_rows": x_rows,
-                  "state_lower": np.vstack(lower_x) if lower_x else np.zeros((0, n_x)),
-                  "state_upper": np.vstack(upper_x) if upper_x else np.zeros((0, n_x)),
-                  "_hard_rows": np.concatenate(hard_rows) if hard_rows else np.zeros(0, dtype=int)}
+        values = {
+            "P": P,
+            "A": A,
+            "_lower": np.concatenate(lower),
+            "_upper": np.concatenate(upper),
+            "state_rows": x_rows,
+            "state_lower": np.vstack(lower_x) if lower_x else np.zeros((0, n_x)),
+            "state_upper": np.vstack(upper_x) if upper_x else np.zeros((0, n_x)),
+            "_hard_rows": np.concatenate(hard_rows) if hard_rows else np.zeros(0, dtype=int),
+        }
         for name, value in values.items():
             value.setflags(write=False)
             object.__setattr__(self, name, value)
@@ -388,8 +395,8 @@ class SequenceQP:
         (``x = 0`` when omitted: the pattern of finite bounds is the same for any ``x``)."""
         n_z, m = self.n_variables, self.m
         lower, upper = self._lower.copy(), self._upper.copy()
-        lower[n_z:n_z + m] += u_prev
-        upper[n_z:n_z + m] += u_prev
+        lower[n_z : n_z + m] += u_prev
+        upper[n_z : n_z + m] += u_prev
         if x is not None and self.state_rows.size:
             # -inf + finite stays -inf: an absent side stays absent
             lower[self.state_rows] += self.state_lower @ x
@@ -399,7 +406,7 @@ class SequenceQP:
     def linear_term(self, U_closed_form: np.ndarray) -> np.ndarray:
         """``q = [-H U_cf; soft_l1 / 2]``: the linear term whose unconstrained minimizer in
         ``U`` is ``U_cf`` (the soft part prices each unit of slack)."""
-        q_u = -(self.hessian @ U_closed_form.reshape(-1)[:self.n_inputs])
+        q_u = -(self.hessian @ U_closed_form.reshape(-1)[: self.n_inputs])
         if not self.n_soft:
             return q_u
         return np.concatenate([q_u, np.full(self.n_soft, 0.5 * self.soft_l1)])
@@ -426,14 +433,25 @@ class SequenceQP:
         lo, hi = lower[rows], upper[rows]
         A_ub = np.vstack([G[np.isfinite(hi)], -G[np.isfinite(lo)]])
         b_ub = np.concatenate([hi[np.isfinite(hi)], -lo[np.isfinite(lo)]])
-        box = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
-               for a, b in zip(lower[:n_u], upper[:n_u], strict=True)]
+        box = [
+            (None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
+            for a, b in zip(lower[:n_u], upper[:n_u], strict=True)
+        ]
         # feasibility within a hair: a bound met to 1e-9 counts (as the residual check)
-        result = scipy.optimize.linprog(np.zeros(n_u), A_ub=A_ub, b_ub=b_ub + 1e-9, bounds=box, method="highs")
+        result = scipy.optimize.linprog(
+            np.zeros(n_u), A_ub=A_ub, b_ub=b_ub + 1e-9, bounds=box, method="highs"
+        )
         return bool(result.status == 0)
 
-    def residuals(self, U: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                  kkt: bool = True, active: float = 1e-7) -> tuple[float, float]:
+    def residuals(
+        self,
+        U: np.ndarray,
+        q: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        kkt: bool = True,
+        active: float = 1e-7,
+    ) -> tuple[float, float]:
         """``(primal, kkt)`` residuals of a candidate ``U``, computed independently.
 
         ``primal`` is the largest violation of ``l <= A U <= u``. ``kkt`` is

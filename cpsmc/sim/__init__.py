@@ -13,6 +13,20 @@ from .metrics import Metrics, compute_metrics
 from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions, SolverLog, SolverSummary
 from .simulate import SimulationResult, Trajectory, advance, simulate
 
-__all__ = ["BatchResult", "DEFAULT_X_TOLERANCE", "ENGINES", "Engine", "Events", "LoopOptions", "Metrics",
-           "SimulationResult", "SolverLog", "SolverSummary", "Trajectory", "advance", "compute_metrics", "simulate",
-           "simulate_batch"]
+__all__ = [
+    "BatchResult",
+    "DEFAULT_X_TOLERANCE",
+    "ENGINES",
+    "Engine",
+    "Events",
+    "LoopOptions",
+    "Metrics",
+    "SimulationResult",
+    "SolverLog",
+    "SolverSummary",
+    "Trajectory",
+    "advance",
+    "compute_metrics",
+    "simulate",
+    "simulate_batch",
+]

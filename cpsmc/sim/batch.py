@@ -67,14 +67,27 @@ class BatchResult(Trajectory):
     def run(self, r: int) -> SimulationResult:
         """Run ``r`` as a :class:`~cpsmc.simulate.SimulationResult`."""
         return SimulationResult(
-            controller=self.controller, t=self.t, x=self.x[r], u=self.u[r], s=self.s[r],
-            delay_lumped=self.delay_lumped[r], delay_applied=self.delay_applied[r],
+            controller=self.controller,
+            t=self.t,
+            x=self.x[r],
+            u=self.u[r],
+            s=self.s[r],
+            delay_lumped=self.delay_lumped[r],
+            delay_applied=self.delay_applied[r],
             delay_ca=None if self.delay_ca is None else self.delay_ca[r],
             delay_sc=None if self.delay_sc is None else self.delay_sc[r],
             events=self.events.run(r),
-            metrics=self.metrics[r] if self.metrics else compute_metrics(
-                self.x[r], self.u[r], self.s[r], float(self.t[1] - self.t[0]), self.eta, self.x_tolerance,
-                None if self.u_delay_free is None else self.u_delay_free[r]),
+            metrics=self.metrics[r]
+            if self.metrics
+            else compute_metrics(
+                self.x[r],
+                self.u[r],
+                self.s[r],
+                float(self.t[1] - self.t[0]),
+                self.eta,
+                self.x_tolerance,
+                None if self.u_delay_free is None else self.u_delay_free[r],
+            ),
             u_delay_free=None if self.u_delay_free is None else self.u_delay_free[r],
         )
 
@@ -99,8 +112,9 @@ def _logic_zoh(lumped: np.ndarray) -> np.ndarray:
     return applied
 
 
-def _sample(network: Network, steps: int, seeds: Sequence[Any], disturbance: Disturbance | None,
-            n_states: int) -> tuple[_Traces, np.ndarray | None]:
+def _sample(
+    network: Network, steps: int, seeds: Sequence[Any], disturbance: Disturbance | None, n_states: int
+) -> tuple[_Traces, np.ndarray | None]:
     """Both links (and the disturbance) for every run, drawn as simulate draws them."""
     runs = len(seeds)
     ca_draws = np.empty((runs, steps - 1))
@@ -121,8 +135,15 @@ def _sample(network: Network, steps: int, seeds: Sequence[Any], disturbance: Dis
         lumped = ca + np.take_along_axis(sc, k - ca, axis=1)
     received = np.zeros((runs, steps), dtype=bool)
     np.put_along_axis(received, k - sc, True, axis=1)  # stamps >= 0: chains start at 0
-    traces = _Traces(lumped, _logic_zoh(lumped), received, ca, sc,
-                     np.sum(network.ca.is_dropout(ca), axis=1), np.sum(network.sc.is_dropout(sc), axis=1))
+    traces = _Traces(
+        lumped,
+        _logic_zoh(lumped),
+        received,
+        ca,
+        sc,
+        np.sum(network.ca.is_dropout(ca), axis=1),
+        np.sum(network.sc.is_dropout(sc), axis=1),
+    )
     return traces, w
 
 
@@ -132,15 +153,29 @@ def _from_traces(traces: Sequence[DelayTrace]) -> _Traces:
         raise ProblemError(f"traces have different lengths {sorted(steps)}; all runs need the same steps")
     stack = lambda name: np.stack([getattr(t, name) for t in traces])  # noqa: E731
     have_links = all(t.ca is not None and t.sc is not None for t in traces)
-    return _Traces(stack("lumped"), stack("applied"), stack("received"),
-                   stack("ca") if have_links else None, stack("sc") if have_links else None,
-                   np.array([t.dropouts_ca for t in traces]), np.array([t.dropouts_sc for t in traces]))
+    return _Traces(
+        stack("lumped"),
+        stack("applied"),
+        stack("received"),
+        stack("ca") if have_links else None,
+        stack("sc") if have_links else None,
+        np.array([t.dropouts_ca for t in traces]),
+        np.array([t.dropouts_sc for t in traces]),
+    )
 
 
-def simulate_batch(controller: Controller, x0: ArrayLike, *, seeds: Sequence[Seed] | None = None,
-                   traces: Sequence[DelayTrace] | None = None, network: Network | None = None,
-                   steps: int | None = None, engine: Engine = "numpy", metrics: bool = True,
-                   options: LoopOptions | None = None) -> BatchResult:
+def simulate_batch(
+    controller: Controller,
+    x0: ArrayLike,
+    *,
+    seeds: Sequence[Seed] | None = None,
+    traces: Sequence[DelayTrace] | None = None,
+    network: Network | None = None,
+    steps: int | None = None,
+    engine: Engine = "numpy",
+    metrics: bool = True,
+    options: LoopOptions | None = None,
+) -> BatchResult:
     """Simulate ``R`` runs of the unconstrained law together.
 
     Parameters
@@ -180,8 +215,10 @@ def simulate_batch(controller: Controller, x0: ArrayLike, *, seeds: Sequence[See
         The runs, run-major.
     """
     if controller.constraints is not None:
-        raise ProblemError("simulate_batch runs the unconstrained law; use simulate for a controller "
-                           "with constraints (a QP per step)")
+        raise ProblemError(
+            "simulate_batch runs the unconstrained law; use simulate for a controller "
+            "with constraints (a QP per step)"
+        )
     if engine not in ENGINES:
         raise ProblemError(f"engine = {engine!r} but must be one of {ENGINES}")
     options = LoopOptions() if options is None else options
@@ -192,8 +229,10 @@ def simulate_batch(controller: Controller, x0: ArrayLike, *, seeds: Sequence[See
     model = law.prediction
     plant = model.plant if options.plant is None else options.plant
     if not isinstance(plant, Plant):
-        raise ProblemError(f"simulate_batch needs a linear Plant; got {type(plant).__name__} (use simulate, "
-                           "run by run, for a NonlinearPlant)")
+        raise ProblemError(
+            f"simulate_batch needs a linear Plant; got {type(plant).__name__} (use simulate, "
+            "run by run, for a NonlinearPlant)"
+        )
     if (plant.n_states, plant.n_inputs) != (model.plant.n_states, model.plant.n_inputs):
         raise ProblemError("plant and the controller's model have different (n, m)")
     x_tolerance = positive_float(options.x_tolerance, "x_tolerance")
@@ -215,60 +254,100 @@ def simulate_batch(controller: Controller, x0: ArrayLike, *, seeds: Sequence[See
         data, w = _sample(network, steps, list(seeds), disturbance, n)
     runs, steps = data.lumped.shape
     if w is not None and w.shape != (runs, steps, n):
-        raise ProblemError(f"disturbance has shape {w.shape} but must be (R, steps, n) = ({runs}, {steps}, {n})")
+        raise ProblemError(
+            f"disturbance has shape {w.shape} but must be (R, steps, n) = ({runs}, {steps}, {n})"
+        )
     x0 = np.asarray(x0, dtype=float)
     X0 = np.broadcast_to(as_vector(x0, "x0", n), (runs, n)) if x0.ndim == 1 else x0
     if X0.shape != (runs, n) or not np.all(np.isfinite(X0)):
-        raise ProblemError(f"x0 has shape {x0.shape} but must be (n,) = ({n},) or (R, n) = ({runs}, {n}), finite")
+        raise ProblemError(
+            f"x0 has shape {x0.shape} but must be (n,) = ({n},) or (R, n) = ({runs}, {n}), finite"
+        )
 
     u_prev0 = np.zeros(m) if options.u_prev0 is None else as_vector(options.u_prev0, "u_prev0", m)
     loop = _loop if engine == "numpy" else _compiled_loop
     x, u, events = loop(controller, plant, X0, data, w, actuator, u_prev0)
     u_free = None
     if options.delay_free_reference:
-        free = _Traces(np.zeros_like(data.lumped), np.zeros_like(data.applied),
-                       np.ones_like(data.received))
+        free = _Traces(np.zeros_like(data.lumped), np.zeros_like(data.applied), np.ones_like(data.received))
         u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
     s = np.einsum("ij,rkj->rki", model.C, x)
     T = plant.T
     zeros = np.zeros(runs, dtype=np.int64)
-    events = replace(events, zoh_capped=np.sum(data.applied < data.lumped, axis=1),
-                     dropouts_ca=data.dropouts_ca if data.dropouts_ca is not None else zeros,
-                     dropouts_sc=data.dropouts_sc if data.dropouts_sc is not None else zeros)
+    events = replace(
+        events,
+        zoh_capped=np.sum(data.applied < data.lumped, axis=1),
+        dropouts_ca=data.dropouts_ca if data.dropouts_ca is not None else zeros,
+        dropouts_sc=data.dropouts_sc if data.dropouts_sc is not None else zeros,
+    )
     per_run = []
     if metrics:
         eta = law.reaching.eta
         for r in range(runs):  # the same per-run function as simulate: identical numbers
-            per_run.append(compute_metrics(x[r], u[r], s[r], T, eta, x_tolerance,
-                                           None if u_free is None else u_free[r]))
+            per_run.append(
+                compute_metrics(x[r], u[r], s[r], T, eta, x_tolerance, None if u_free is None else u_free[r])
+            )
     return BatchResult(
-        controller=controller.name, t=np.arange(steps + 1) * T, x=x, u=u, s=s,
-        delay_lumped=data.lumped, delay_applied=data.applied, delay_ca=data.ca, delay_sc=data.sc,
-        events=events, u_delay_free=u_free, metrics=per_run, eta=law.reaching.eta, x_tolerance=x_tolerance,
+        controller=controller.name,
+        t=np.arange(steps + 1) * T,
+        x=x,
+        u=u,
+        s=s,
+        delay_lumped=data.lumped,
+        delay_applied=data.applied,
+        delay_ca=data.ca,
+        delay_sc=data.sc,
+        events=events,
+        u_delay_free=u_free,
+        metrics=per_run,
+        eta=law.reaching.eta,
+        x_tolerance=x_tolerance,
     )
 
 
-def _compiled_loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
-                   actuator: InputConstraints | None,
-                   u_prev0: np.ndarray) -> tuple[FloatArray, FloatArray, Events]:
+def _compiled_loop(
+    controller: Controller,
+    plant: Plant,
+    X0: np.ndarray,
+    data: _Traces,
+    w: np.ndarray | None,
+    actuator: InputConstraints | None,
+    u_prev0: np.ndarray,
+) -> tuple[FloatArray, FloatArray, Events]:
     """:func:`_loop` in generated C (the same events, the same NaN after a divergence)."""
     from ..codegen.c_loop import UNSUPPORTED_FEEDBACK, generate
     from ..codegen.compiled import build
 
     law = controller.law
     disturbed = w is not None and bool(np.any(w))
-    if law.uses_error_feedback and (disturbed or not (np.array_equal(plant.A, law.prediction.plant.A)
-                                                      and np.array_equal(plant.B, law.prediction.plant.B))):
-        raise ProblemError("engine='c': " + UNSUPPORTED_FEEDBACK.replace("the Python engine", "engine='numpy'"))
+    if law.uses_error_feedback and (
+        disturbed
+        or not (
+            np.array_equal(plant.A, law.prediction.plant.A)
+            and np.array_equal(plant.B, law.prediction.plant.B)
+        )
+    ):
+        raise ProblemError(
+            "engine='c': " + UNSUPPORTED_FEEDBACK.replace("the Python engine", "engine='numpy'")
+        )
     compiled = build(generate(controller, plant), plant.n_states, plant.n_inputs)
     m = plant.n_inputs
-    bounds = (None, None) if actuator is None else (np.broadcast_to(np.asarray(actuator.u_min, dtype=float), (m,)),
-                                                    np.broadcast_to(np.asarray(actuator.u_max, dtype=float), (m,)))
+    bounds = (
+        (None, None)
+        if actuator is None
+        else (
+            np.broadcast_to(np.asarray(actuator.u_min, dtype=float), (m,)),
+            np.broadcast_to(np.asarray(actuator.u_max, dtype=float), (m,)),
+        )
+    )
     x, u, counts = compiled.run(X0, data.applied, w if disturbed else None, *bounds)
-    events = Events(hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2],
-                    diverged_at=counts[:, 3])
+    events = Events(
+        hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2], diverged_at=counts[:, 3]
+    )
     if actuator is not None:
-        events = replace(events, actuator_clipped=counts[:, 4], rate_violations=_rate_violations(u, u_prev0, actuator))
+        events = replace(
+            events, actuator_clipped=counts[:, 4], rate_violations=_rate_violations(u, u_prev0, actuator)
+        )
     return x, u, events
 
 
@@ -281,9 +360,15 @@ def _rate_violations(u: np.ndarray, u_prev0: np.ndarray, actuator: InputConstrai
     return np.sum(violated, axis=1)
 
 
-def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w: np.ndarray | None,
-          actuator: InputConstraints | None,
-          u_prev0: np.ndarray) -> tuple[FloatArray, FloatArray, Events]:
+def _loop(
+    controller: Controller,
+    plant: Plant,
+    X0: np.ndarray,
+    data: _Traces,
+    w: np.ndarray | None,
+    actuator: InputConstraints | None,
+    u_prev0: np.ndarray,
+) -> tuple[FloatArray, FloatArray, Events]:
     law = controller.law
     model = law.prediction
     N, M, m = model.N, model.M, model.m
@@ -321,7 +406,9 @@ def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w
             if new.size:
                 stamps = stamp[new]
                 X = x[new, stamps]
-                values = np.concatenate([law.reaching.reference_batch(np.einsum("ij,rj->ri", model.C, X), N), X], axis=1)
+                values = np.concatenate(
+                    [law.reaching.reference_batch(np.einsum("ij,rj->ri", model.C, X), N), X], axis=1
+                )
                 if feedback:
                     _subtract_error_feedback(law, values, CA, residuals, new, stamps, run_before[new, stamps])
                 held[new] = np.einsum("ij,rj->ri", law.stacked_gain, values).reshape(new.size, M, m)
@@ -337,19 +424,22 @@ def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w
                 zero_input[live] += none_yet[live]
             if actuator is not None:
                 saturated = np.clip(planned, actuator.u_min, actuator.u_max)
-                clipped[live] += np.any(np.abs(saturated - planned) > 1e-9 * np.maximum(1.0, np.abs(planned)),
-                                        axis=1)[live]
+                clipped[live] += np.any(
+                    np.abs(saturated - planned) > 1e-9 * np.maximum(1.0, np.abs(planned)), axis=1
+                )[live]
                 planned = saturated
             u[live, k] = planned[live]
             xk = x[live, k]
-            predicted = (np.einsum("ij,rj->ri", model.plant.A, xk)
-                         + np.einsum("ij,rj->ri", model.plant.B, planned[live]))
+            predicted = np.einsum("ij,rj->ri", model.plant.A, xk) + np.einsum(
+                "ij,rj->ri", model.plant.B, planned[live]
+            )
             w_k = w[live, k] if w is not None else 0.0
             if same_plant:
                 x_next = predicted + w_k if disturbed else predicted
             else:
-                x_next = (np.einsum("ij,rj->ri", plant.A, xk) + np.einsum("ij,rj->ri", plant.B, planned[live])
-                          + w_k)
+                x_next = (
+                    np.einsum("ij,rj->ri", plant.A, xk) + np.einsum("ij,rj->ri", plant.B, planned[live]) + w_k
+                )
             x[live, k + 1] = x_next
             if feedback:
                 residuals[live, k + 1] = x_next - predicted
@@ -357,23 +447,32 @@ def _loop(controller: Controller, plant: Plant, X0: np.ndarray, data: _Traces, w
             if bad.any():
                 dead = live[bad]
                 for r in dead:
-                    x[r, k + 1:] = np.nan
+                    x[r, k + 1 :] = np.nan
                 diverged_at[dead] = k + 1
                 alive[dead] = False
     events = Events(hold_last=hold_last, zero_input=zero_input, sequences_used=used, diverged_at=diverged_at)
     if actuator is not None:
-        events = replace(events, actuator_clipped=clipped, rate_violations=_rate_violations(u, u_prev0, actuator))
+        events = replace(
+            events, actuator_clipped=clipped, rate_violations=_rate_violations(u, u_prev0, actuator)
+        )
     return x, u, events
 
 
-def _subtract_error_feedback(law: Any, values: np.ndarray, CA: np.ndarray, residuals: np.ndarray,
-                             runs: np.ndarray, stamps: np.ndarray, received_before: np.ndarray) -> None:
+def _subtract_error_feedback(
+    law: Any,
+    values: np.ndarray,
+    CA: np.ndarray,
+    residuals: np.ndarray,
+    runs: np.ndarray,
+    stamps: np.ndarray,
+    received_before: np.ndarray,
+) -> None:
     """``S_r - H E`` in place, for the runs whose E is not zero (as ``ErrorFeedback.errors``)."""
     N, m = law.prediction.N, law.prediction.m
     rows = np.minimum(np.minimum(received_before, N), stamps)
     offsets = np.arange(N)
     index = np.clip(stamps[:, None] - offsets[None, :], 0, None)
-    recent = residuals[runs[:, None], index]                     # (R', N, n): delta(k), delta(k-1), ..
+    recent = residuals[runs[:, None], index]  # (R', N, n): delta(k), delta(k-1), ..
     within = offsets[None, :] < rows[:, None]
     recent = np.where(within[:, :, None], recent, 0.0)
     has_error = np.any(recent != 0.0, axis=(1, 2)) & (rows > 0)
@@ -384,4 +483,4 @@ def _subtract_error_feedback(law: Any, values: np.ndarray, CA: np.ndarray, resid
     E = np.cumsum(terms, axis=1)
     E[~within[pick]] = 0.0
     correction = np.einsum("ij,rj->ri", law.H, E.reshape(pick.size, N * m))
-    values[pick, :N * m] -= correction
+    values[pick, : N * m] -= correction

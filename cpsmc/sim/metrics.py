@@ -77,8 +77,15 @@ def stays_below_from(values: np.ndarray, limit: float) -> int | None:
     return 0 if outside.size == 0 else int(outside[-1]) + 1
 
 
-def compute_metrics(x: np.ndarray, u: np.ndarray, s: np.ndarray, T: float, eta: float,
-                    x_tolerance: float, u_delay_free: np.ndarray | None = None) -> Metrics:
+def compute_metrics(
+    x: np.ndarray,
+    u: np.ndarray,
+    s: np.ndarray,
+    T: float,
+    eta: float,
+    x_tolerance: float,
+    u_delay_free: np.ndarray | None = None,
+) -> Metrics:
     """Compute :class:`Metrics` from time-major arrays.
 
     Parameters
@@ -102,9 +109,9 @@ def compute_metrics(x: np.ndarray, u: np.ndarray, s: np.ndarray, T: float, eta: 
     x_norm = np.max(np.abs(x), axis=1)
     reach = stays_below_from(s_norm, eta)
     settle = stays_below_from(x_norm, x_tolerance)
-    tail = s_norm[-max(1, s_norm.size // 4):]
+    tail = s_norm[-max(1, s_norm.size // 4) :]
     with np.errstate(invalid="ignore"):
-        invariance = (float(np.max(np.abs(u - u_delay_free))) if u_delay_free is not None else np.nan)
+        invariance = float(np.max(np.abs(u - u_delay_free))) if u_delay_free is not None else np.nan
         return Metrics(
             reach_time=np.nan if reach is None else reach * T,
             settling_time=np.nan if settle is None else settle * T,

@@ -96,8 +96,17 @@ class Events:
     actuator_clipped: int | IntArray | None = None
     rate_violations: int | IntArray | None = None
 
-    _ORDER = ("hold_last", "zero_input", "sequences_used", "diverged_at", "actuator_clipped", "rate_violations",
-              "zoh_capped", "dropouts_ca", "dropouts_sc")
+    _ORDER = (
+        "hold_last",
+        "zero_input",
+        "sequences_used",
+        "diverged_at",
+        "actuator_clipped",
+        "rate_violations",
+        "zoh_capped",
+        "dropouts_ca",
+        "dropouts_sc",
+    )
 
     def as_dict(self) -> dict[str, Any]:
         """The counts as a dict (without the actuator's when there was none).
@@ -122,8 +131,11 @@ class Events:
         Events
             One run's counts.
         """
-        values = {f.name: getattr(self, f.name) for f in fields(self)}
-        return Events(**{name: None if value is None else int(np.asarray(value)[r]) for name, value in values.items()})
+        values: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            values[f.name] = None if value is None else int(np.asarray(value)[r])
+        return Events(**values)
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,9 +178,15 @@ class SolverLog:
         SolverLog
             All codes -1, times 0, residuals NaN.
         """
-        return cls(np.full(steps, -1, dtype=np.int8), np.zeros(steps), np.full(steps, -1, dtype=np.int64),
-                   np.zeros(steps, dtype=bool), np.zeros(steps, dtype=bool), np.full(steps, np.nan),
-                   np.full(steps, np.nan))
+        return cls(
+            np.full(steps, -1, dtype=np.int8),
+            np.zeros(steps),
+            np.full(steps, -1, dtype=np.int64),
+            np.zeros(steps, dtype=bool),
+            np.zeros(steps, dtype=bool),
+            np.full(steps, np.nan),
+            np.full(steps, np.nan),
+        )
 
     def status_values(self) -> np.ndarray:
         """The statuses as their names (``"solved"``, ..), ``""`` where none was computed.

@@ -34,6 +34,7 @@ from .records import DEFAULT_X_TOLERANCE, STATUSES, Events, LoopOptions, SolverL
 
 __all__ = ["simulate", "advance", "SimulationResult", "Trajectory", "DEFAULT_X_TOLERANCE"]
 
+
 @dataclass(frozen=True, eq=False, kw_only=True)
 class Trajectory:
     """The fields every result of the closed loop has; arrays time-major.
@@ -105,9 +106,16 @@ class SimulationResult(Trajectory):
     violations: dict[str, BoundViolation] = field(default_factory=dict)
 
 
-def simulate(controller: Controller, x0: ArrayLike, *, trace: DelayTrace | None = None,
-             network: Network | None = None, steps: int | None = None, rng: Seed = None,
-             options: LoopOptions | None = None) -> SimulationResult:
+def simulate(
+    controller: Controller,
+    x0: ArrayLike,
+    *,
+    trace: DelayTrace | None = None,
+    network: Network | None = None,
+    steps: int | None = None,
+    rng: Seed = None,
+    options: LoopOptions | None = None,
+) -> SimulationResult:
     """Simulate the networked closed loop.
 
     Parameters
@@ -175,7 +183,9 @@ def simulate(controller: Controller, x0: ArrayLike, *, trace: DelayTrace | None 
     else:
         w = np.asarray(disturbance, dtype=float)
         if w.shape != (steps, plant.n_states):
-            raise ProblemError(f"disturbance has shape {w.shape} but must be (steps, n) = ({steps}, {plant.n_states})")
+            raise ProblemError(
+                f"disturbance has shape {w.shape} but must be (steps, n) = ({steps}, {plant.n_states})"
+            )
 
     x, u, events, log = _run_loop(controller, plant, x0, trace, w, actuator, u_prev0)
     u_free = None
@@ -185,21 +195,41 @@ def simulate(controller: Controller, x0: ArrayLike, *, trace: DelayTrace | None 
     s = np.einsum("ij,kj->ki", C, x)  # as cpsmc.batch
     T = plant.T
     metrics = compute_metrics(x, u, s, T, controller.law.reaching.eta, x_tolerance, u_free)
-    events = replace(events, zoh_capped=int(np.sum(trace.applied < trace.lumped)), dropouts_ca=trace.dropouts_ca,
-                     dropouts_sc=trace.dropouts_sc)
+    events = replace(
+        events,
+        zoh_capped=int(np.sum(trace.applied < trace.lumped)),
+        dropouts_ca=trace.dropouts_ca,
+        dropouts_sc=trace.dropouts_sc,
+    )
     backend = controller.solver.backend if controller.solver is not None else "closed-form"
     return SimulationResult(
-        controller=controller.name, t=np.arange(steps + 1) * T, x=x, u=u, s=s,
-        delay_lumped=trace.lumped, delay_applied=trace.applied, delay_ca=trace.ca,
-        delay_sc=trace.sc, events=events, metrics=metrics, u_delay_free=u_free,
-        solver=None if log is None else SolverSummary.of(backend, log), solver_log=log,
+        controller=controller.name,
+        t=np.arange(steps + 1) * T,
+        x=x,
+        u=u,
+        s=s,
+        delay_lumped=trace.lumped,
+        delay_applied=trace.applied,
+        delay_ca=trace.ca,
+        delay_sc=trace.sc,
+        events=events,
+        metrics=metrics,
+        u_delay_free=u_free,
+        solver=None if log is None else SolverSummary.of(backend, log),
+        solver_log=log,
         violations=bound_violations(x, controller.constraints),
     )
 
 
-def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndarray, trace: DelayTrace,
-              w: np.ndarray, actuator: InputConstraints | None, u_prev0: np.ndarray,
-              ) -> tuple[FloatArray, FloatArray, Events, SolverLog | None]:
+def _run_loop(
+    controller: Controller,
+    plant: Plant | NonlinearPlant,
+    x0: np.ndarray,
+    trace: DelayTrace,
+    w: np.ndarray,
+    actuator: InputConstraints | None,
+    u_prev0: np.ndarray,
+) -> tuple[FloatArray, FloatArray, Events, SolverLog | None]:
     """The per-step loop; returns ``x (steps+1, n)``, ``u (steps, m)``, event counts and
     the solver log (None for the plain closed form)."""
     law = controller.law
@@ -259,11 +289,15 @@ def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndar
                 feedback.record(k + 1, x_next, predicted)
             if not math.isfinite(x_next.sum()):
                 diverged_at = k + 1
-                x[k + 1:] = np.nan
+                x[k + 1 :] = np.nan
                 break
     counts = compensator.counts
-    events = Events(hold_last=counts[Selection.HOLD_LAST], zero_input=counts[Selection.ZERO],
-                    sequences_used=sequences_used, diverged_at=diverged_at)
+    events = Events(
+        hold_last=counts[Selection.HOLD_LAST],
+        zero_input=counts[Selection.ZERO],
+        sequences_used=sequences_used,
+        diverged_at=diverged_at,
+    )
     if actuator is not None:
         moves = np.diff(np.vstack([u_prev0, u]), axis=0)
         slack = 1e-9 * np.maximum(1.0, np.abs(u))
@@ -273,8 +307,9 @@ def _run_loop(controller: Controller, plant: Plant | NonlinearPlant, x0: np.ndar
     return x, u, events, log
 
 
-def advance(model: Plant, plant: Plant | NonlinearPlant, x: np.ndarray, u: np.ndarray,
-            w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def advance(
+    model: Plant, plant: Plant | NonlinearPlant, x: np.ndarray, u: np.ndarray, w: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """One step of the simulated plant: ``(x(k+1), the model's prediction A x + B u)``.
 
     The one arithmetic of every loop that advances a plant (:func:`simulate` and the

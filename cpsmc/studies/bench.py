@@ -55,8 +55,15 @@ from ..qp.problem import InputConstraints, Status
 from ..sim.records import LoopOptions
 from ..sim.simulate import simulate
 
-__all__ = ["Family", "families", "run_solver_benchmark", "shifted_geometric_mean", "REFERENCE_BACKENDS",
-           "SGM_SHIFT", "FAILURE_TIME"]
+__all__ = [
+    "Family",
+    "families",
+    "run_solver_benchmark",
+    "shifted_geometric_mean",
+    "REFERENCE_BACKENDS",
+    "SGM_SHIFT",
+    "FAILURE_TIME",
+]
 
 SGM_SHIFT = 10e-6
 FAILURE_TIME = 1.0
@@ -145,33 +152,83 @@ def families(quick: bool = False, seed: int = 2019) -> list[Family]:
     quarter = InputConstraints(2, -40, 40, -20, 20)
     most = InputConstraints(2, -10, 10, -0.5, 0.5)
     out = [
-        Family("paper, unconstrained", paper_law, inf, scenario.x0, trace(100),
-               "the paper's example, no limits (N = 12, M = 9, 18 variables)"),
-        Family("paper, |u|<=40 |du|<=20", paper_law, quarter, scenario.x0, trace(100),
-               "limits active on about a quarter of the steps (22% of 100 steps)"),
-        Family("paper, |u|<=10 |du|<=0.5", paper_law, most, scenario.x0, trace(80),
-               "limits active on most steps (74% of 80 steps)"),
+        Family(
+            "paper, unconstrained",
+            paper_law,
+            inf,
+            scenario.x0,
+            trace(100),
+            "the paper's example, no limits (N = 12, M = 9, 18 variables)",
+        ),
+        Family(
+            "paper, |u|<=40 |du|<=20",
+            paper_law,
+            quarter,
+            scenario.x0,
+            trace(100),
+            "limits active on about a quarter of the steps (22% of 100 steps)",
+        ),
+        Family(
+            "paper, |u|<=10 |du|<=0.5",
+            paper_law,
+            most,
+            scenario.x0,
+            trace(80),
+            "limits active on most steps (74% of 80 steps)",
+        ),
     ]
     x3_max = [np.inf, np.inf, 4.0]  # x3 overshoots to about 15 under the limits alone
     for soft in (False, True):
-        bounded = ConstraintSet(2, -40, 40, -20, 20, bounds=[StateBox(x_max=x3_max, soft=soft)],
-                                soft_l1=100.0 if soft else 0.0, soft_l2=1000.0 if soft else 0.0)
+        bounded = ConstraintSet(
+            2,
+            -40,
+            40,
+            -20,
+            20,
+            bounds=[StateBox(x_max=x3_max, soft=soft)],
+            soft_l1=100.0 if soft else 0.0,
+            soft_l2=1000.0 if soft else 0.0,
+        )
         kind = "soft" if soft else "hard"
-        out.append(Family(f"paper, |u|<=40 |du|<=20, x3<=4 {kind}", paper_law, bounded, scenario.x0, trace(100),
-                          f"the quarter family plus x3(k+j|k) <= 4 on j = 1..12, {kind}"
-                          + (" (12 slacks, 30 variables)" if soft else " (12 more rows)")))
+        out.append(
+            Family(
+                f"paper, |u|<=40 |du|<=20, x3<=4 {kind}",
+                paper_law,
+                bounded,
+                scenario.x0,
+                trace(100),
+                f"the quarter family plus x3(k+j|k) <= 4 on j = 1..12, {kind}"
+                + (" (12 slacks, 30 variables)" if soft else " (12 more rows)"),
+            )
+        )
     horizons = ((12, 9), (24, 17)) if quick else ((12, 9), (24, 17), (48, 33), (96, 65))
     for N, M in horizons:
         law = scenario.with_overrides(N=N, M=M).controller().law
-        out.append(Family(f"horizon N={N}, M={M}", law, quarter, scenario.x0, trace(100),
-                          f"the paper's plant with |u|<=40, |du|<=20, {2 * M} variables"))
+        out.append(
+            Family(
+                f"horizon N={N}, M={M}",
+                law,
+                quarter,
+                scenario.x0,
+                trace(100),
+                f"the paper's plant with |u|<=40, |du|<=20, {2 * M} variables",
+            )
+        )
     plant, x0 = _large_plant()
     surface = design_surface(plant, np.linspace(0.5, 0.8, plant.n_states - plant.n_inputs))
     large = PSMCLaw(PredictionModel(surface, 12, 9), make_reaching_law("chattering-free", 8.0, 0.5, plant.T))
     peak = float(np.abs(large.sequence(x0)).max())
     limits = InputConstraints(plant.n_inputs, -0.5 * peak, 0.5 * peak, -0.1 * peak, 0.1 * peak)
-    out.append(Family("large plant n=12, m=4", large, limits, x0, trace(100),
-                      "random plant (seed 7), |u| <= half the unconstrained peak, |du| <= a tenth, 36 variables"))
+    out.append(
+        Family(
+            "large plant n=12, m=4",
+            large,
+            limits,
+            x0,
+            trace(100),
+            "random plant (seed 7), |u| <= half the unconstrained peak, |du| <= a tenth, 36 variables",
+        )
+    )
     return out
 
 
@@ -186,9 +243,16 @@ class _Instances:
 
 
 def _record(family: Family, reference: str) -> _Instances:
-    controller = Controller(family.law, "psmc", "PSMC", constraints=family.constraints,
-                            solver=SolverConfig(backend=reference, fast_path=False))
-    result = simulate(controller, family.x0, trace=family.trace, options=LoopOptions(delay_free_reference=False))
+    controller = Controller(
+        family.law,
+        "psmc",
+        "PSMC",
+        constraints=family.constraints,
+        solver=SolverConfig(backend=reference, fast_path=False),
+    )
+    result = simulate(
+        controller, family.x0, trace=family.trace, options=LoopOptions(delay_free_reference=False)
+    )
     if result.solver_log is None:
         raise ProblemError("the reference run kept no solver log")
     instances = _Instances(x_loop=result.x)
@@ -203,8 +267,9 @@ def _record(family: Family, reference: str) -> _Instances:
     return instances
 
 
-def _replay(family: Family, instances: _Instances, backend: str, warm: bool,
-            options: dict[str, Any]) -> dict[str, Any]:
+def _replay(
+    family: Family, instances: _Instances, backend: str, warm: bool, options: dict[str, Any]
+) -> dict[str, Any]:
     config = SolverConfig(backend=backend, fast_path=False, options=options)
     tol = tolerance(backend)
     solver = ConstrainedLaw(family.law, family.constraints, config) if warm else None
@@ -215,8 +280,11 @@ def _replay(family: Family, instances: _Instances, backend: str, warm: bool,
         start = time.perf_counter()
         result = law.solve(x, u_prev=u_prev)
         steps.append(time.perf_counter() - start)  # the whole step: law, bounds, solve, checks
-        good = (result.status is Status.SOLVED and result.primal_residual <= tol.primal
-                and result.kkt_residual <= tol.kkt)
+        good = (
+            result.status is Status.SOLVED
+            and result.primal_residual <= tol.primal
+            and result.kkt_residual <= tol.kkt
+        )
         ok += good
         times.append(result.solve_time if good else FAILURE_TIME)
         if result.iterations is not None:
@@ -240,15 +308,27 @@ def _replay(family: Family, instances: _Instances, backend: str, warm: bool,
     }
 
 
-def _closed_loop_deviation(family: Family, instances: _Instances, backend: str,
-                           options: dict[str, Any]) -> float:
-    controller = Controller(family.law, "psmc", "PSMC", constraints=family.constraints,
-                            solver=SolverConfig(backend=backend, fast_path=False, options=options))
-    result = simulate(controller, family.x0, trace=family.trace, options=LoopOptions(delay_free_reference=False))
+def _closed_loop_deviation(
+    family: Family, instances: _Instances, backend: str, options: dict[str, Any]
+) -> float:
+    controller = Controller(
+        family.law,
+        "psmc",
+        "PSMC",
+        constraints=family.constraints,
+        solver=SolverConfig(backend=backend, fast_path=False, options=options),
+    )
+    result = simulate(
+        controller, family.x0, trace=family.trace, options=LoopOptions(delay_free_reference=False)
+    )
     if instances.x_loop is None:
         raise ProblemError("no reference closed loop was recorded")
     with np.errstate(invalid="ignore"):
-        return float(np.nanmax(np.abs(result.x - instances.x_loop))) if np.all(np.isfinite(result.x)) else math.inf
+        return (
+            float(np.nanmax(np.abs(result.x - instances.x_loop)))
+            if np.all(np.isfinite(result.x))
+            else math.inf
+        )
 
 
 def _timed(function: Callable[[], Any], repeats: int) -> np.ndarray:
@@ -294,21 +374,68 @@ def loop_benchmark(quick: bool = False) -> dict[str, Any]:
         u_prev = np.zeros(2)
         rows[key] = float(np.median(_timed(partial(qp.solve, x0, u_prev=u_prev), repeats // 3)))
     runs = 3 if quick else 10
-    rows["simulate_300_psmc_s"] = float(np.median(_timed(
-        lambda: simulate(controllers["PSMC"], x0, trace=trace, options=LoopOptions(delay_free_reference=False)), runs)))
-    rows["simulate_300_three_controllers_s"] = float(np.median(_timed(
-        lambda: [simulate(c, x0, trace=trace, options=LoopOptions(delay_free_reference=False)) for c in controllers.values()], runs)))
-    rows["simulate_300_three_controllers_with_delay_free_s"] = float(np.median(_timed(
-        lambda: [simulate(c, x0, trace=trace) for c in controllers.values()], runs)))
+    rows["simulate_300_psmc_s"] = float(
+        np.median(
+            _timed(
+                lambda: simulate(
+                    controllers["PSMC"], x0, trace=trace, options=LoopOptions(delay_free_reference=False)
+                ),
+                runs,
+            )
+        )
+    )
+    rows["simulate_300_three_controllers_s"] = float(
+        np.median(
+            _timed(
+                lambda: [
+                    simulate(c, x0, trace=trace, options=LoopOptions(delay_free_reference=False))
+                    for c in controllers.values()
+                ],
+                runs,
+            )
+        )
+    )
+    rows["simulate_300_three_controllers_with_delay_free_s"] = float(
+        np.median(_timed(lambda: [simulate(c, x0, trace=trace) for c in controllers.values()], runs))
+    )
     batch_runs = 50 if quick else 1000
     seeds = np.random.SeedSequence(2019).spawn(batch_runs)
     network = scenario.network
-    batch = np.median(_timed(lambda: simulate_batch(controllers["PSMC"], x0, seeds=seeds, network=network, steps=300, metrics=False, options=LoopOptions(delay_free_reference=False)),
-                             2 if quick else 5))
+    batch = np.median(
+        _timed(
+            lambda: simulate_batch(
+                controllers["PSMC"],
+                x0,
+                seeds=seeds,
+                network=network,
+                steps=300,
+                metrics=False,
+                options=LoopOptions(delay_free_reference=False),
+            ),
+            2 if quick else 5,
+        )
+    )
     rows["batch_runs"] = batch_runs
     rows["batch_300_steps_s"] = float(batch)
     rows["batch_run_steps_per_second"] = batch_runs * 300 / float(batch)
-    per_run = float(np.median(_timed(lambda: [simulate(controllers["PSMC"], x0, rng=s, network=network, steps=300, options=LoopOptions(delay_free_reference=False)) for s in seeds[:10]], 2)))
+    per_run = float(
+        np.median(
+            _timed(
+                lambda: [
+                    simulate(
+                        controllers["PSMC"],
+                        x0,
+                        rng=s,
+                        network=network,
+                        steps=300,
+                        options=LoopOptions(delay_free_reference=False),
+                    )
+                    for s in seeds[:10]
+                ],
+                2,
+            )
+        )
+    )
     rows["per_run_loop_run_steps_per_second"] = 10 * 300 / per_run
     return rows
 
@@ -322,8 +449,10 @@ def peers_benchmark(quick: bool = False) -> dict[str, Any]:
     limits = InputConstraints(2, -40, 40, -20, 20)
     steps = 5 if quick else 40
     out: dict[str, Any] = {}
-    for name, function in (("do-mpc make_step", peers.do_mpc_steps),
-                           ("CasADi Opti rebuilt every step", peers.opti_rebuilt_steps)):
+    for name, function in (
+        ("do-mpc make_step", peers.do_mpc_steps),
+        ("CasADi Opti rebuilt every step", peers.opti_rebuilt_steps),
+    ):
         try:
             out[name] = function(law, limits, scenario.x0, steps)
         except BackendNotFound as exc:
@@ -331,9 +460,15 @@ def peers_benchmark(quick: bool = False) -> dict[str, Any]:
     return out
 
 
-def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | None = None,
-                         peers: bool = True, report: Callable[[str], None] = print,
-                         fmt: str = "png", only: str | None = None) -> dict[str, Any]:
+def run_solver_benchmark(
+    out: Path,
+    quick: bool = False,
+    backends: list[str] | None = None,
+    peers: bool = True,
+    report: Callable[[str], None] = print,
+    fmt: str = "png",
+    only: str | None = None,
+) -> dict[str, Any]:
     """Run the whole benchmark and write ``results.json``, ``results.md`` and the plot
     ``time_vs_variables.{fmt}``; ``only`` keeps the families whose name contains it.
 
@@ -356,34 +491,57 @@ def run_solver_benchmark(out: Path, quick: bool = False, backends: list[str] | N
     """
     check_format(fmt)
     out.mkdir(parents=True, exist_ok=True)
-    names = backends or [b.name for b in installed_backends() if b.usable and not b.name.startswith("closed-form")]
+    names = backends or [
+        b.name for b in installed_backends() if b.usable and not b.name.startswith("closed-form")
+    ]
     usable = [b.name for b in installed_backends() if b.usable]
     reference = next((b for b in REFERENCE_BACKENDS if b in usable), None)
     if reference is None:
         raise ProblemError(f"no active-set reference backend installed; install one of {REFERENCE_BACKENDS}")
     results: dict[str, Any] = {
-        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                    "python": platform.python_version()},
-        "versions": versions(SOLVER_PACKAGES), "quick": quick, "reference_backend": reference,
-        "settings": {"sgm_shift_s": SGM_SHIFT, "failure_time_s": FAILURE_TIME,
-                     "success": "status SOLVED and residuals below the backend's tolerance (its record in cpsmc.qp.backends.registry)"},
-        "families": [], "rows": [],
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+        },
+        "versions": versions(SOLVER_PACKAGES),
+        "quick": quick,
+        "reference_backend": reference,
+        "settings": {
+            "sgm_shift_s": SGM_SHIFT,
+            "failure_time_s": FAILURE_TIME,
+            "success": "status SOLVED and residuals below the backend's tolerance (its record in cpsmc.qp.backends.registry)",
+        },
+        "families": [],
+        "rows": [],
     }
     chosen = [f for f in families(quick) if only is None or only in f.name]
     if not chosen:
-        raise ProblemError(f"families {only!r} matches no family; names: {', '.join(f.name for f in families(quick))}",
-                           parameter="families")
+        raise ProblemError(
+            f"families {only!r} matches no family; names: {', '.join(f.name for f in families(quick))}",
+            parameter="families",
+        )
     for family in chosen:
         instances = _record(family, reference)
-        results["families"].append({"name": family.name, "variables": family.n_variables,
-                                    "qps": len(instances.x), "description": family.description})
+        results["families"].append(
+            {
+                "name": family.name,
+                "variables": family.n_variables,
+                "qps": len(instances.x),
+                "description": family.description,
+            }
+        )
         report(f"{family.name}: {len(instances.x)} QPs")
         for backend in names:
             for warm in (True, False):
                 if quick and not warm:
                     continue
-                row = {"family": family.name, "variables": family.n_variables, "backend": backend,
-                       "mode": "warm" if warm else "cold"}
+                row = {
+                    "family": family.name,
+                    "variables": family.n_variables,
+                    "backend": backend,
+                    "mode": "warm" if warm else "cold",
+                }
                 row.update(_replay(family, instances, backend, warm, {}))
                 if warm:
                     row["closed_loop_max_dx"] = _closed_loop_deviation(family, instances, backend, {})
@@ -420,13 +578,18 @@ def render_markdown(results: dict[str, Any]) -> str:
     """The tables of ``docs/benchmarks.md`` from ``results.json``."""
     lines = ["## Backends per family (warm start, time of the backend call)", ""]
     for family in results["families"]:
-        lines += [f"### {family['name']} ({family['variables']} variables, {family['qps']} QPs)", "",
-                  f"{family['description']}.", "",
-                  "| backend | mode | success | max \\|U-U_ref\\| | max \\|u0-u0_ref\\| | median (us) | p90 (us) "
-                  "| p99 (us) | SGM (us) | iterations | closed-loop max \\|dx\\| | whole step median (us) |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        rows = sorted((r for r in results["rows"] if r["family"] == family["name"]),
-                      key=lambda r: (r["sgm"], r["mode"]))
+        lines += [
+            f"### {family['name']} ({family['variables']} variables, {family['qps']} QPs)",
+            "",
+            f"{family['description']}.",
+            "",
+            "| backend | mode | success | max \\|U-U_ref\\| | max \\|u0-u0_ref\\| | median (us) | p90 (us) "
+            "| p99 (us) | SGM (us) | iterations | closed-loop max \\|dx\\| | whole step median (us) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        rows = sorted(
+            (r for r in results["rows"] if r["family"] == family["name"]), key=lambda r: (r["sgm"], r["mode"])
+        )
         for r in rows:
             dx = r.get("closed_loop_max_dx")
             iterations = "-" if r["iterations_median"] is None else f"{r['iterations_median']:g}"
@@ -434,22 +597,36 @@ def render_markdown(results: dict[str, Any]) -> str:
             lines.append(
                 f"| {r['backend']} | {r['mode']} | {100 * r['success_rate']:.0f}% | {r['max_error_U']:.1e} | "
                 f"{r['max_error_u0']:.1e} | {_us(r['time_median'])} | {_us(r['time_p90'])} | {_us(r['time_p99'])} | "
-                f"{_us(r['sgm'])} | {iterations} | {deviation} | {_us(r.get('step_median', math.nan))} |")
+                f"{_us(r['sgm'])} | {iterations} | {deviation} | {_us(r.get('step_median', math.nan))} |"
+            )
         lines.append("")
     loop = results.get("loop")
     if loop:
         base = loop["matvec_baseline_s"]
-        lines += ["## The control loop (paper's example)", "",
-                  "| measurement | median | ratio to the numpy matvec baseline |", "|---|---|---|"]
+        lines += [
+            "## The control loop (paper's example)",
+            "",
+            "| measurement | median | ratio to the numpy matvec baseline |",
+            "|---|---|---|",
+        ]
         for key, value in loop.items():
             if key.endswith("_s"):
                 lines.append(f"| {LOOP_LABELS.get(key, key)} | {_us(value)} us | {value / base:.1f} |")
-        lines += ["", f"Batched engine: {loop['batch_runs']} runs x 300 steps in "
-                      f"{loop['batch_300_steps_s']:.3f} s, {loop['batch_run_steps_per_second'] / 1e6:.2f} M run-steps/s; "
-                      f"per-run loop {loop['per_run_loop_run_steps_per_second'] / 1e6:.3f} M run-steps/s.", ""]
+        lines += [
+            "",
+            f"Batched engine: {loop['batch_runs']} runs x 300 steps in "
+            f"{loop['batch_300_steps_s']:.3f} s, {loop['batch_run_steps_per_second'] / 1e6:.2f} M run-steps/s; "
+            f"per-run loop {loop['per_run_loop_run_steps_per_second'] / 1e6:.3f} M run-steps/s.",
+            "",
+        ]
     peers = results.get("peers")
     if peers:
-        lines += ["## Peers, same problem, same run", "", "| peer | median per step | note |", "|---|---|---|"]
+        lines += [
+            "## Peers, same problem, same run",
+            "",
+            "| peer | median per step | note |",
+            "|---|---|---|",
+        ]
         for name, value in peers.items():
             if "error" in value:
                 lines.append(f"| {name} | not run | {value['error']} |")
@@ -459,9 +636,11 @@ def render_markdown(results: dict[str, Any]) -> str:
         lines.append("")
         do_mpc = peers.get("do-mpc make_step", {}).get("time_median")
         if loop and do_mpc:
-            for key, label in (("constrained_step_daqp_s", "constrained step (DAQP, KKT check)"),
-                               ("constrained_step_daqp_no_kkt_s", "constrained step (DAQP, primal check)"),
-                               ("controller_step_s", "closed-form controller step")):
+            for key, label in (
+                ("constrained_step_daqp_s", "constrained step (DAQP, KKT check)"),
+                ("constrained_step_daqp_no_kkt_s", "constrained step (DAQP, primal check)"),
+                ("controller_step_s", "closed-form controller step"),
+            ):
                 if key in loop:
                     lines.append(f"- {label}: {do_mpc / loop[key]:.0f}x faster than do-mpc's make_step")
             lines.append("")
@@ -478,8 +657,11 @@ def plot_scaling(results: dict[str, Any], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 5))
     rows = [r for r in results["rows"] if r["family"].startswith("horizon") and r["mode"] == "warm"]
     for backend in sorted({r["backend"] for r in rows}):
-        points = sorted((r["variables"], r["time_median"]) for r in rows
-                        if r["backend"] == backend and math.isfinite(r["time_median"]))
+        points = sorted(
+            (r["variables"], r["time_median"])
+            for r in rows
+            if r["backend"] == backend and math.isfinite(r["time_median"])
+        )
         if points:
             ax.loglog(*zip(*points, strict=True), marker="o", label=backend)
     ax.set_xlabel("number of variables (2 M)")
@@ -489,4 +671,3 @@ def plot_scaling(results: dict[str, Any], path: Path) -> Path:
     ax.grid(True, which="both", lw=0.3)
     fig.tight_layout()
     return save_figure(fig, path)
-

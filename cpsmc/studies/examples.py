@@ -39,13 +39,31 @@ __all__ = ["EXAMPLES", "quadruple_tank_example"]
 log = logging.getLogger(__name__)
 
 #: The paper's links (Sec. IV).
-PI = [[.8, .2, 0, 0, 0], [.6, .3, .1, 0, 0], [.4, .3, .2, .1, 0], [.3, .3, .3, 0, .1], [.5, .4, .1, 0, 0]]
-DELTA = [[.7, .3, 0, 0, 0], [.5, .4, .1, 0, 0], [.3, .3, .2, .2, 0], [.4, .2, .2, 0, .2], [.4, .4, .2, 0, 0]]
+PI = [
+    [0.8, 0.2, 0, 0, 0],
+    [0.6, 0.3, 0.1, 0, 0],
+    [0.4, 0.3, 0.2, 0.1, 0],
+    [0.3, 0.3, 0.3, 0, 0.1],
+    [0.5, 0.4, 0.1, 0, 0],
+]
+DELTA = [
+    [0.7, 0.3, 0, 0, 0],
+    [0.5, 0.4, 0.1, 0, 0],
+    [0.3, 0.3, 0.2, 0.2, 0],
+    [0.4, 0.2, 0.2, 0, 0.2],
+    [0.4, 0.4, 0.2, 0, 0],
+]
 COLUMNS = ("settling_time", "iae_x", "tv_u", "max_abs_u")
 
 
-def quadruple_tank_example(out: Path, seed: int = 2019, steps: int = 240, backend: str = "daqp",
-                           fmt: str = "png", report: Callable[[str], None] = log.info) -> dict[str, Any]:
+def quadruple_tank_example(
+    out: Path,
+    seed: int = 2019,
+    steps: int = 240,
+    backend: str = "daqp",
+    fmt: str = "png",
+    report: Callable[[str], None] = log.info,
+) -> dict[str, Any]:
     """Run the quadruple-tank example and write its figures, table and summary into ``out``.
 
     Parameters
@@ -83,51 +101,112 @@ def quadruple_tank_example(out: Path, seed: int = 2019, steps: int = 240, backen
     limits = (2, -v_eq, 10.0 - v_eq, -1.0, 1.0)
     lower = np.array([-np.inf, -np.inf, 0.5 - h_eq[2], 0.5 - h_eq[3]])
     upper = np.array([2.0, 2.0, np.inf, np.inf])
-    bounded = {soft: ConstraintSet(*limits, bounds=[StateBox(lower, upper, soft=soft)],
-                                   soft_l1=100.0 if soft else 0.0, soft_l2=1000.0 if soft else 0.0)
-               for soft in (False, True)}
+    bounded = {
+        soft: ConstraintSet(
+            *limits,
+            bounds=[StateBox(lower, upper, soft=soft)],
+            soft_l1=100.0 if soft else 0.0,
+            soft_l2=1000.0 if soft else 0.0,
+        )
+        for soft in (False, True)
+    }
     x0 = np.array([-6.0, -6.0, 1.5, 1.5])  # bottom tanks low, top tanks high
     actuator = InputConstraints(*limits)
     controllers = {
         "closed form, saturated": Controller(law, "psmc", "closed form"),
         "QP of the limits": Controller(law, "psmc", "QP", constraints=actuator, solver=SolverConfig(backend)),
-        "QP + level bounds, hard": Controller(law, "psmc", "hard", constraints=bounded[False],
-                                              solver=SolverConfig(backend)),
-        "QP + level bounds, soft": Controller(law, "psmc", "soft", constraints=bounded[True],
-                                              solver=SolverConfig(backend)),
+        "QP + level bounds, hard": Controller(
+            law, "psmc", "hard", constraints=bounded[False], solver=SolverConfig(backend)
+        ),
+        "QP + level bounds, soft": Controller(
+            law, "psmc", "soft", constraints=bounded[True], solver=SolverConfig(backend)
+        ),
     }
     results: dict[str, SimulationResult] = {}
     rows = []
     for name, controller in controllers.items():
-        results[name] = simulate(controller, x0, trace=trace, options=LoopOptions(plant=deviation_plant, actuator=actuator, x_tolerance=0.05, delay_free_reference=False))
+        results[name] = simulate(
+            controller,
+            x0,
+            trace=trace,
+            options=LoopOptions(
+                plant=deviation_plant, actuator=actuator, x_tolerance=0.05, delay_free_reference=False
+            ),
+        )
         report(f"simulated {name}")
-    linear = simulate(controllers["QP + level bounds, hard"], x0, trace=trace, options=LoopOptions(plant=model, actuator=actuator, x_tolerance=0.05, delay_free_reference=False))
+    linear = simulate(
+        controllers["QP + level bounds, hard"],
+        x0,
+        trace=trace,
+        options=LoopOptions(plant=model, actuator=actuator, x_tolerance=0.05, delay_free_reference=False),
+    )
     runs = {**results, "QP + level bounds, hard, on the linearized plant": linear}
     violations_of = {name: bound_violations(result.x, bounded[False]) for name, result in runs.items()}
     for name, result in runs.items():
         violations = violations_of[name]
-        rows.append([name] + [getattr(result.metrics, c) for c in COLUMNS]
-                    + [float(np.max(result.x[:, 0] + h_eq[0])), float(np.max(result.x[:, 1] + h_eq[1])),
-                       float(np.min(result.x[:, 2] + h_eq[2])), float(np.min(result.x[:, 3] + h_eq[3])),
-                       max(v.steps for v in violations.values()), max(v.max for v in violations.values()),
-                       result.solver.fallbacks if result.solver else 0])
-    header = ["planning", *COLUMNS, "max h1 (cm)", "max h2 (cm)", "min h3 (cm)", "min h4 (cm)",
-              "steps breaking a level bound", "largest excess (cm)", "fallbacks"]
+        rows.append(
+            [name]
+            + [getattr(result.metrics, c) for c in COLUMNS]
+            + [
+                float(np.max(result.x[:, 0] + h_eq[0])),
+                float(np.max(result.x[:, 1] + h_eq[1])),
+                float(np.min(result.x[:, 2] + h_eq[2])),
+                float(np.min(result.x[:, 3] + h_eq[3])),
+                max(v.steps for v in violations.values()),
+                max(v.max for v in violations.values()),
+                result.solver.fallbacks if result.solver else 0,
+            ]
+        )
+    header = [
+        "planning",
+        *COLUMNS,
+        "max h1 (cm)",
+        "max h2 (cm)",
+        "min h3 (cm)",
+        "min h4 (cm)",
+        "steps breaking a level bound",
+        "largest excess (cm)",
+        "fallbacks",
+    ]
     for path in write_table(out, "quadruple_tank_metrics", header, rows):
         report(f"wrote {path}")
     names = ["h1", "h2", "h3", "h4"]
-    path = plot_components({**results, "hard, linearized plant": linear}, "x", out / f"quadruple_tank_levels.{fmt}",
-                           offset=h_eq, names=names, lower=lower + h_eq, upper=upper + h_eq, unit=" (cm)",
-                           title="Quadruple tank under the paper's channels: levels (dotted: the bounds)")
+    path = plot_components(
+        {**results, "hard, linearized plant": linear},
+        "x",
+        out / f"quadruple_tank_levels.{fmt}",
+        offset=h_eq,
+        names=names,
+        lower=lower + h_eq,
+        upper=upper + h_eq,
+        unit=" (cm)",
+        title="Quadruple tank under the paper's channels: levels (dotted: the bounds)",
+    )
     report(f"wrote {path}")
-    path = plot_components(results, "u", out / f"quadruple_tank_inputs.{fmt}", offset=v_eq, names=["v1", "v2"],
-                           lower=np.zeros(2), upper=np.full(2, 10.0), unit=" (V)",
-                           title="Quadruple tank: pump voltages (dotted: 0 and 10 V)")
+    path = plot_components(
+        results,
+        "u",
+        out / f"quadruple_tank_inputs.{fmt}",
+        offset=v_eq,
+        names=["v1", "v2"],
+        lower=np.zeros(2),
+        upper=np.full(2, 10.0),
+        unit=" (V)",
+        title="Quadruple tank: pump voltages (dotted: 0 and 10 V)",
+    )
     report(f"wrote {path}")
     summary = {
-        "seed": seed, "steps": steps, "T": T, "backend": backend, "h_eq": h_eq.tolist(), "v_eq": v_eq.tolist(),
-        "x0_deviation": x0.tolist(), "sliding_poles": [0.8, 0.85], "C": surface.C.tolist(),
-        "model_A": model.A.tolist(), "model_B": model.B.tolist(),
+        "seed": seed,
+        "steps": steps,
+        "T": T,
+        "backend": backend,
+        "h_eq": h_eq.tolist(),
+        "v_eq": v_eq.tolist(),
+        "x0_deviation": x0.tolist(),
+        "sliding_poles": [0.8, 0.85],
+        "C": surface.C.tolist(),
+        "model_A": model.A.tolist(),
+        "model_B": model.B.tolist(),
         "metrics": {row[0]: dict(zip(header[1:], row[1:], strict=True)) for row in rows},
         "violations": {name: violations_of[name] for name in results},
         "solver": {name: r.solver for name, r in results.items()},
@@ -140,6 +219,8 @@ def quadruple_tank_example(out: Path, seed: int = 2019, steps: int = 240, backen
 
 #: name -> (runner, one line)
 EXAMPLES: dict[str, tuple[Callable[..., dict[str, Any]], str]] = {
-    "quadruple-tank": (quadruple_tank_example,
-                       "PSMC on the nonlinear quadruple-tank process with level bounds, hard and soft"),
+    "quadruple-tank": (
+        quadruple_tank_example,
+        "PSMC on the nonlinear quadruple-tank process with level bounds, hard and soft",
+    ),
 }

@@ -35,7 +35,9 @@ def do_mpc_steps(law: PSMCLaw, limits: InputConstraints, x0: np.ndarray, steps: 
         return _do_mpc_steps(do_mpc, law, limits, x0, steps)
 
 
-def _do_mpc_steps(do_mpc: Any, law: PSMCLaw, limits: InputConstraints, x0: np.ndarray, steps: int) -> dict[str, Any]:
+def _do_mpc_steps(
+    do_mpc: Any, law: PSMCLaw, limits: InputConstraints, x0: np.ndarray, steps: int
+) -> dict[str, Any]:
     import casadi as ca
 
     plant = law.prediction.plant
@@ -50,8 +52,12 @@ def _do_mpc_steps(do_mpc: Any, law: PSMCLaw, limits: InputConstraints, x0: np.nd
     model.set_expression("cost", ca.sumsqr(error))
     model.setup()
     mpc = do_mpc.controller.MPC(model)
-    mpc.set_param(n_horizon=N, t_step=plant.T, store_full_solution=False,
-                  nlpsol_opts={"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0})
+    mpc.set_param(
+        n_horizon=N,
+        t_step=plant.T,
+        store_full_solution=False,
+        nlpsol_opts={"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0},
+    )
     mpc.set_objective(lterm=model.aux["cost"], mterm=model.aux["cost"])
     mpc.set_rterm(u=0.0)
     mpc.bounds["lower", "_u", "u"] = limits.u_min
@@ -75,9 +81,12 @@ def _do_mpc_steps(do_mpc: Any, law: PSMCLaw, limits: InputConstraints, x0: np.nd
         u_k = np.asarray(mpc.make_step(state["x"].reshape(-1, 1))).reshape(-1)
         times.append(time.perf_counter() - start)
         state["x"] = plant.A @ state["x"] + plant.B @ u_k
-    return {"time_median": float(np.median(times)), "steps": steps,
-            "note": f"IPOPT; N = {N} with all {N} inputs free (no control horizon M), |u| limits, "
-                    "no hard rate limits (do-mpc has only a rate penalty)"}
+    return {
+        "time_median": float(np.median(times)),
+        "steps": steps,
+        "note": f"IPOPT; N = {N} with all {N} inputs free (no control horizon M), |u| limits, "
+        "no hard rate limits (do-mpc has only a rate penalty)",
+    }
 
 
 def opti_rebuilt_steps(law: PSMCLaw, limits: InputConstraints, x0: np.ndarray, steps: int) -> dict[str, Any]:
@@ -96,7 +105,7 @@ def opti_rebuilt_steps(law: PSMCLaw, limits: InputConstraints, x0: np.ndarray, s
         opti.minimize(0.5 * ca.mtimes([U.T, ca.DM(np.array(qp.P)), U]) + ca.dot(ca.DM(q), U))
         previous = ca.DM(u_prev)
         for j in range(M):
-            u_j = U[j * m:(j + 1) * m]
+            u_j = U[j * m : (j + 1) * m]
             opti.subject_to(opti.bounded(ca.DM(limits.u_min), u_j, ca.DM(limits.u_max)))
             opti.subject_to(opti.bounded(ca.DM(limits.du_min), u_j - previous, ca.DM(limits.du_max)))
             previous = u_j
@@ -106,5 +115,8 @@ def opti_rebuilt_steps(law: PSMCLaw, limits: InputConstraints, x0: np.ndarray, s
         times.append(time.perf_counter() - start)
         u_prev = solution[:m]
         x = plant.A @ x + plant.B @ u_prev
-    return {"time_median": float(np.median(times)), "steps": steps,
-            "note": "the same QP (18 variables, |u| and |du| limits), Opti built and solved with qpOASES every step"}
+    return {
+        "time_median": float(np.median(times)),
+        "steps": steps,
+        "note": "the same QP (18 variables, |u| and |du| limits), Opti built and solved with qpOASES every step",
+    }

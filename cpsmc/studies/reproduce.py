@@ -26,13 +26,30 @@ from ..qp.constrained import SolverConfig
 from ..qp.constraints import ConstraintSet, StateBox, bound_violations
 from ..sim.simulate import SimulationResult
 
-__all__ = ["reproduce", "reproduce_constrained", "Verdict", "judge_claims", "claims_over_seeds", "invariance_study", "sawtooth_trace",
-           "METRIC_COLUMNS"]
+__all__ = [
+    "reproduce",
+    "reproduce_constrained",
+    "Verdict",
+    "judge_claims",
+    "claims_over_seeds",
+    "invariance_study",
+    "sawtooth_trace",
+    "METRIC_COLUMNS",
+]
 
 log = logging.getLogger(__name__)
 
-METRIC_COLUMNS = ("reach_time", "settling_time", "iae_x", "tv_u", "s_band_amplitude",
-                  "s_tail_amplitude", "max_abs_u", "final_x_norm", "delay_invariance")
+METRIC_COLUMNS = (
+    "reach_time",
+    "settling_time",
+    "iae_x",
+    "tv_u",
+    "s_band_amplitude",
+    "s_tail_amplitude",
+    "max_abs_u",
+    "final_x_norm",
+    "delay_invariance",
+)
 
 #: "PSMC chatters far less than #2": total variation of u at most this fraction.
 CHATTER_RATIO = 0.5
@@ -85,13 +102,17 @@ def draw_realization(scenario: Scenario, steps: int, seed: int) -> tuple[DelayTr
         raise ScenarioError(f"{scenario.source}: a delay realization needs a [channel] table")
     rng = np.random.default_rng(seed)
     trace = scenario.network.sample(steps, rng)
-    disturbance = (scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
-                   if scenario.disturbance is not None else None)
+    disturbance = (
+        scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
+        if scenario.disturbance is not None
+        else None
+    )
     return trace, disturbance
 
 
-def invariance_study(scenario: Scenario, traces: dict[str, DelayTrace],
-                     horizons: tuple[tuple[int, int], ...] | None = None) -> list[list[Any]]:
+def invariance_study(
+    scenario: Scenario, traces: dict[str, DelayTrace], horizons: tuple[tuple[int, int], ...] | None = None
+) -> list[list[Any]]:
     """Delay-invariance error of PSMC for several ``(N, M)`` and traces: by default the
     scenario's own horizons and ``N = M`` (for the paper: ``(12, 9)`` and ``(9, 9)``).
 
@@ -116,8 +137,16 @@ def invariance_study(scenario: Scenario, traces: dict[str, DelayTrace],
         controller = scenario.with_overrides(N=N, M=M).controller("psmc", "chattering-free", name="PSMC")
         for label, trace in traces.items():
             result = scenario.simulate(controller, trace=trace)
-            rows.append([N, M, label, int(trace.applied.max()), result.metrics.delay_invariance,
-                         result.metrics.max_abs_u])
+            rows.append(
+                [
+                    N,
+                    M,
+                    label,
+                    int(trace.applied.max()),
+                    result.metrics.delay_invariance,
+                    result.metrics.max_abs_u,
+                ]
+            )
     return rows
 
 
@@ -125,8 +154,9 @@ def _seconds(value: float) -> str:
     return f"{value:.3g} s" if np.isfinite(value) else "never"
 
 
-def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
-                 invariance: list[list[Any]]) -> list[Verdict]:
+def judge_claims(
+    results: dict[str, SimulationResult], scenario: Scenario, invariance: list[list[Any]]
+) -> list[Verdict]:
     """Verdicts on the claims of Sec. IV for one run of the three controllers.
 
     Parameters
@@ -142,49 +172,66 @@ def judge_claims(results: dict[str, SimulationResult], scenario: Scenario,
     m = {name: r.metrics for name, r in results.items()}
     verdicts = []
     for name in ("PSMC", "#2"):
-        verdicts.append(Verdict(
-            f"{name} drives x to 0 (||x||_inf <= {tol:g} and stays)",
-            f"settling time {_seconds(m[name].settling_time)}, final ||x||_inf {m[name].final_x_norm:.3g}",
-            bool(np.isfinite(m[name].settling_time)),
-        ))
-    worse = (not np.isfinite(m["#1"].settling_time)
-             or m["#1"].settling_time > m["PSMC"].settling_time) and m["#1"].iae_x > m["PSMC"].iae_x
-    verdicts.append(Verdict(
-        "#1 (input hold) converges worse than PSMC under delay",
-        f"#1 settling {_seconds(m['#1'].settling_time)} vs PSMC {_seconds(m['PSMC'].settling_time)}; "
-        f"IAE {m['#1'].iae_x:.4g} vs {m['PSMC'].iae_x:.4g}"
-        + (f"; diverged at step {results['#1'].events.diverged_at}"
-           if results["#1"].events.diverged_at >= 0 else ""),
-        bool(worse),
-    ))
-    verdicts.append(Verdict(
-        "#1 cannot guarantee convergence: it does not settle within the run",
-        f"#1 final ||x||_inf {m['#1'].final_x_norm:.3g}, tail |s| {m['#1'].s_tail_amplitude:.3g}",
-        not bool(np.isfinite(m["#1"].settling_time)),
-    ))
+        verdicts.append(
+            Verdict(
+                f"{name} drives x to 0 (||x||_inf <= {tol:g} and stays)",
+                f"settling time {_seconds(m[name].settling_time)}, final ||x||_inf {m[name].final_x_norm:.3g}",
+                bool(np.isfinite(m[name].settling_time)),
+            )
+        )
+    worse = (not np.isfinite(m["#1"].settling_time) or m["#1"].settling_time > m["PSMC"].settling_time) and m[
+        "#1"
+    ].iae_x > m["PSMC"].iae_x
+    verdicts.append(
+        Verdict(
+            "#1 (input hold) converges worse than PSMC under delay",
+            f"#1 settling {_seconds(m['#1'].settling_time)} vs PSMC {_seconds(m['PSMC'].settling_time)}; "
+            f"IAE {m['#1'].iae_x:.4g} vs {m['PSMC'].iae_x:.4g}"
+            + (
+                f"; diverged at step {results['#1'].events.diverged_at}"
+                if results["#1"].events.diverged_at >= 0
+                else ""
+            ),
+            bool(worse),
+        )
+    )
+    verdicts.append(
+        Verdict(
+            "#1 cannot guarantee convergence: it does not settle within the run",
+            f"#1 final ||x||_inf {m['#1'].final_x_norm:.3g}, tail |s| {m['#1'].s_tail_amplitude:.3g}",
+            not bool(np.isfinite(m["#1"].settling_time)),
+        )
+    )
     ratio = m["PSMC"].tv_u / m["#2"].tv_u
-    verdicts.append(Verdict(
-        f"PSMC chatters far less than #2 (total variation of u at most {CHATTER_RATIO:g}x)",
-        f"TV(u) PSMC {m['PSMC'].tv_u:.4g} vs #2 {m['#2'].tv_u:.4g} (ratio {ratio:.3g})",
-        bool(ratio <= CHATTER_RATIO),
-    ))
+    verdicts.append(
+        Verdict(
+            f"PSMC chatters far less than #2 (total variation of u at most {CHATTER_RATIO:g}x)",
+            f"TV(u) PSMC {m['PSMC'].tv_u:.4g} vs #2 {m['#2'].tv_u:.4g} (ratio {ratio:.3g})",
+            bool(ratio <= CHATTER_RATIO),
+        )
+    )
     band = results["#2"].metrics.s_tail_amplitude
     classic_band = scenario.controller(law="classic").law.reaching.classic_band
-    verdicts.append(Verdict(
-        "#2 keeps a band of about eps T / (2 - qT) in s (within a factor 2)",
-        f"#2 tail |s| {band:.4g} vs eps T/(2-qT) = {classic_band:.4g}; PSMC tail "
-        f"{m['PSMC'].s_tail_amplitude:.3g}",
-        bool(0.5 * classic_band <= band <= 2 * classic_band),
-    ))
+    verdicts.append(
+        Verdict(
+            "#2 keeps a band of about eps T / (2 - qT) in s (within a factor 2)",
+            f"#2 tail |s| {band:.4g} vs eps T/(2-qT) = {classic_band:.4g}; PSMC tail "
+            f"{m['PSMC'].s_tail_amplitude:.3g}",
+            bool(0.5 * classic_band <= band <= 2 * classic_band),
+        )
+    )
     for N, M, label, max_delay, error, _ in invariance:
         if N == M:
             claim = f"PSMC is free from the delay when N = M = {M} ({label} trace)"
         else:
             claim = f"PSMC is free from the delay with the paper's N = {N}, M = {M} ({label} trace)"
-        verdicts.append(Verdict(
-            claim, f"max |u - u_free| = {error:.3g} (delays up to {max_delay})",
-            bool(error <= INVARIANCE_EXACT),
-        ))
+        verdicts.append(
+            Verdict(
+                claim,
+                f"max |u - u_free| = {error:.3g} (delays up to {max_delay})",
+                bool(error <= INVARIANCE_EXACT),
+            )
+        )
     return verdicts
 
 
@@ -215,22 +262,32 @@ def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[
     seeds = list(seeds)
     for seed in seeds:
         trace, disturbance = draw_realization(scenario, steps, seed)
-        results = {name: scenario.simulate(c, trace=trace, disturbance=disturbance)
-                   for name, c in scenario.paper_controllers().items()}
+        results = {
+            name: scenario.simulate(c, trace=trace, disturbance=disturbance)
+            for name, c in scenario.paper_controllers().items()
+        }
         invariance = invariance_study(scenario, {"own": trace})
         for verdict in judge_claims(results, scenario, invariance):
             tally[verdict.claim] = tally.get(verdict.claim, 0) + int(verdict.holds)
         for N, M, _, _, error, _ in invariance:
             errors.setdefault((N, M), []).append(error)
     claims = [[claim, held, len(seeds)] for claim, held in tally.items()]
-    spread = [[N, M, float(np.median(e)), float(np.percentile(e, 90)), float(np.max(e))]
-              for (N, M), e in errors.items()]
+    spread = [
+        [N, M, float(np.median(e)), float(np.percentile(e, 90)), float(np.max(e))]
+        for (N, M), e in errors.items()
+    ]
     return claims, spread
 
 
-def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = None,
-              steps: int | None = None, report: Callable[[str], None] = log.info,
-              extra_seeds: int = 0, fmt: str = "png") -> dict[str, Any]:
+def reproduce(
+    out: Path,
+    seed: int | None = None,
+    scenario: Scenario | None = None,
+    steps: int | None = None,
+    report: Callable[[str], None] = log.info,
+    extra_seeds: int = 0,
+    fmt: str = "png",
+) -> dict[str, Any]:
     """Run the paper's study and write every artefact into ``out``.
 
     Parameters
@@ -282,26 +339,32 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
     for path in write_table(out, "metrics", ["controller", *METRIC_COLUMNS], rows):
         report(f"wrote {path}")
 
-    traces = {f"sampled, seed {seed}": trace,
-              f"sawtooth 0..{scenario.network.bound}": sawtooth_trace(steps, scenario.network.bound)}
+    traces = {
+        f"sampled, seed {seed}": trace,
+        f"sawtooth 0..{scenario.network.bound}": sawtooth_trace(steps, scenario.network.bound),
+    }
     invariance = invariance_study(scenario, traces)
-    for path in write_table(out, "delay_invariance",
-                            ["N", "M", "trace", "max delay", "max |u - u_free|", "max |u|"], invariance):
+    for path in write_table(
+        out, "delay_invariance", ["N", "M", "trace", "max delay", "max |u - u_free|", "max |u|"], invariance
+    ):
         report(f"wrote {path}")
 
     verdicts = judge_claims(results, scenario, invariance)
-    for path in write_table(out, "verdicts", ["claim (paper Sec. IV)", "measured", "verdict"],
-                            [v.as_row() for v in verdicts]):
+    for path in write_table(
+        out, "verdicts", ["claim (paper Sec. IV)", "measured", "verdict"], [v.as_row() for v in verdicts]
+    ):
         report(f"wrote {path}")
 
     over_seeds = spread = None
     if extra_seeds:
         over_seeds, spread = claims_over_seeds(scenario, range(seed + 1, seed + 1 + extra_seeds), steps)
-        for path in write_table(out, "verdicts_over_seeds",
-                                ["claim (paper Sec. IV)", "holds on", "of seeds"], over_seeds):
+        for path in write_table(
+            out, "verdicts_over_seeds", ["claim (paper Sec. IV)", "holds on", "of seeds"], over_seeds
+        ):
             report(f"wrote {path}")
-        for path in write_table(out, "delay_invariance_over_seeds",
-                                ["N", "M", "median |u - u_free|", "p90", "max"], spread):
+        for path in write_table(
+            out, "delay_invariance_over_seeds", ["N", "M", "median |u - u_free|", "p90", "max"], spread
+        ):
             report(f"wrote {path}")
 
     summary = {
@@ -316,14 +379,19 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
         },
         "metrics": {name: r.metrics.as_dict() for name, r in results.items()},
         "events": {name: r.events for name, r in results.items()},
-        "delay_invariance": [dict(zip(["N", "M", "trace", "max_delay", "error", "max_abs_u"], row, strict=True))
-                             for row in invariance],
+        "delay_invariance": [
+            dict(zip(["N", "M", "trace", "max_delay", "error", "max_abs_u"], row, strict=True))
+            for row in invariance
+        ],
         "verdicts": [{"claim": v.claim, "measured": v.measured, "holds": v.holds} for v in verdicts],
-        "verdicts_over_seeds": (None if over_seeds is None else
-                                [{"claim": c, "holds": h, "seeds": n} for c, h, n in over_seeds]),
-        "delay_invariance_over_seeds": (None if spread is None else
-                                        [dict(zip(["N", "M", "median", "p90", "max"], row, strict=True))
-                                         for row in spread]),
+        "verdicts_over_seeds": (
+            None if over_seeds is None else [{"claim": c, "holds": h, "seeds": n} for c, h, n in over_seeds]
+        ),
+        "delay_invariance_over_seeds": (
+            None
+            if spread is None
+            else [dict(zip(["N", "M", "median", "p90", "max"], row, strict=True)) for row in spread]
+        ),
         "scenario": scenario.to_dict(),
         "versions": versions(),
     }
@@ -332,8 +400,15 @@ def reproduce(out: Path, seed: int | None = None, scenario: Scenario | None = No
 
 
 #: Columns of the constrained comparison table.
-CONSTRAINED_COLUMNS = ("settling_time", "reach_time", "iae_x", "tv_u", "s_tail_amplitude",
-                       "max_abs_u", "delay_invariance")
+CONSTRAINED_COLUMNS = (
+    "settling_time",
+    "reach_time",
+    "iae_x",
+    "tv_u",
+    "s_tail_amplitude",
+    "max_abs_u",
+    "delay_invariance",
+)
 
 
 def _limits_text(c: Any) -> str:
@@ -345,11 +420,17 @@ def _limits_text(c: Any) -> str:
     return f"{side(c.u_min, c.u_max, 'u')}, {side(c.du_min, c.du_max, 'du')}"
 
 
-def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario | None = None,
-                          steps: int | None = None, backend: str | None = None,
-                          report: Callable[[str], None] = log.info, fmt: str = "png",
-                          state_bound: tuple[int, float] | None = (2, 4.0),
-                          soft_weights: tuple[float, float] = (100.0, 1000.0)) -> dict[str, Any]:
+def reproduce_constrained(
+    out: Path,
+    seed: int | None = None,
+    scenario: Scenario | None = None,
+    steps: int | None = None,
+    backend: str | None = None,
+    report: Callable[[str], None] = log.info,
+    fmt: str = "png",
+    state_bound: tuple[int, float] | None = (2, 4.0),
+    soft_weights: tuple[float, float] = (100.0, 1000.0),
+) -> dict[str, Any]:
     """The paper's example with actuator limits: closed form vs clipped vs QP, and the QP
     with a bound on a state, hard and soft.
 
@@ -395,7 +476,9 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
     scenario = scenario or load_scenario(paper_scenario_path(constrained=True))
     constraints = scenario.constraints
     if constraints is None:
-        raise ScenarioError(f"{scenario.source}: constrained=True needs a [constraints] table", parameter="constrained")
+        raise ScenarioError(
+            f"{scenario.source}: constrained=True needs a [constraints] table", parameter="constrained"
+        )
     if backend is not None:
         scenario = scenario.with_backend(backend)
     qp_backend = (scenario.solver or SolverConfig()).backend
@@ -404,9 +487,11 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
     out.mkdir(parents=True, exist_ok=True)
     trace, disturbance = draw_realization(scenario, steps, seed)
 
-    modes = {"closed-form": scenario.with_backend("closed-form"),
-             "closed-form-clip": scenario.with_backend("closed-form-clip"),
-             qp_backend: scenario}
+    modes = {
+        "closed-form": scenario.with_backend("closed-form"),
+        "closed-form-clip": scenario.with_backend("closed-form-clip"),
+        qp_backend: scenario,
+    }
     bound_label = None
     measure: ConstraintSet | None = None  # the hard bound: every mode is measured against it
     if state_bound is not None and state_bound[0] < scenario.plant.n_states:
@@ -416,9 +501,19 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
         bound_label = f"x{index + 1} <= {value:g}"
         c = constraints
         for soft in (False, True):
-            bounded = ConstraintSet(c.m, c.u_min, c.u_max, c.du_min, c.du_max, bounds=(StateBox(x_max=upper, soft=soft),),
-                                    soft_l1=soft_weights[0] if soft else 0.0, soft_l2=soft_weights[1] if soft else 0.0)
-            modes[f"{qp_backend}, {bound_label} {'soft' if soft else 'hard'}"] = scenario.with_overrides(constraints=bounded)
+            bounded = ConstraintSet(
+                c.m,
+                c.u_min,
+                c.u_max,
+                c.du_min,
+                c.du_max,
+                bounds=(StateBox(x_max=upper, soft=soft),),
+                soft_l1=soft_weights[0] if soft else 0.0,
+                soft_l2=soft_weights[1] if soft else 0.0,
+            )
+            modes[f"{qp_backend}, {bound_label} {'soft' if soft else 'hard'}"] = scenario.with_overrides(
+                constraints=bounded
+            )
             if not soft:
                 measure = bounded
     results: dict[str, dict[str, SimulationResult]] = {}
@@ -431,36 +526,76 @@ def reproduce_constrained(out: Path, seed: int | None = None, scenario: Scenario
             results[name][mode] = result
             solver = result.solver
             violations = bound_violations(result.x, measure) if measure is not None else {}
-            rows.append([name, mode] + [getattr(result.metrics, c) for c in CONSTRAINED_COLUMNS]
-                        + [result.events.actuator_clipped, result.events.rate_violations,
-                           solver.fallbacks if solver else 0, solver.fast_path if solver else 0,
-                           (solver.solve_time_median if solver else 0.0) * 1e6]
-                        + ([max(result.x[:, state_bound[0]]),
-                            max((v.steps for v in violations.values()), default=0),
-                            max((v.max for v in violations.values()), default=0.0)]
-                           if measure is not None and state_bound is not None else []))
+            rows.append(
+                [name, mode]
+                + [getattr(result.metrics, c) for c in CONSTRAINED_COLUMNS]
+                + [
+                    result.events.actuator_clipped,
+                    result.events.rate_violations,
+                    solver.fallbacks if solver else 0,
+                    solver.fast_path if solver else 0,
+                    (solver.solve_time_median if solver else 0.0) * 1e6,
+                ]
+                + (
+                    [
+                        max(result.x[:, state_bound[0]]),
+                        max((v.steps for v in violations.values()), default=0),
+                        max((v.max for v in violations.values()), default=0.0),
+                    ]
+                    if measure is not None and state_bound is not None
+                    else []
+                )
+            )
         report(f"simulated {name} in the {len(modes)} modes")
-    header = ["controller", "planning", *CONSTRAINED_COLUMNS, "clipped steps", "rate violations",
-              "fallbacks", "fast path", "median solve (us)"]
+    header = [
+        "controller",
+        "planning",
+        *CONSTRAINED_COLUMNS,
+        "clipped steps",
+        "rate violations",
+        "fallbacks",
+        "fast path",
+        "median solve (us)",
+    ]
     if bound_label is not None and state_bound is not None:
         header += [f"max x{state_bound[0] + 1}", f"steps breaking {bound_label}", "largest excess"]
     for path in write_table(out, "constrained_metrics", header, rows):
         report(f"wrote {path}")
     c = constraints
-    for signal, count in (("x", scenario.plant.n_states), ("u", scenario.plant.n_inputs),
-                          ("s", scenario.plant.n_inputs)):
+    for signal, count in (
+        ("x", scenario.plant.n_states),
+        ("u", scenario.plant.n_inputs),
+        ("s", scenario.plant.n_inputs),
+    ):
         for i in range(count):
             limits = (float(c.u_min[i]), float(c.u_max[i])) if signal == "u" else None
             path = out / f"constrained_{signal}{i + 1}.{fmt}"
-            bound = state_bound[1] if (state_bound is not None and bound_label is not None and signal == "x"
-                                       and i == state_bound[0]) else None
-            plot_modes(results, signal, i, path, limits, bound=bound,
-                       title=f"${signal}_{i + 1}(k)$: closed form, clipped closed form and QP under {_limits_text(c)}"
-                       + (f"; QP with {bound_label}, hard and soft" if bound_label else ""))
+            bound = (
+                state_bound[1]
+                if (
+                    state_bound is not None
+                    and bound_label is not None
+                    and signal == "x"
+                    and i == state_bound[0]
+                )
+                else None
+            )
+            plot_modes(
+                results,
+                signal,
+                i,
+                path,
+                limits,
+                bound=bound,
+                title=f"${signal}_{i + 1}(k)$: closed form, clipped closed form and QP under {_limits_text(c)}"
+                + (f"; QP with {bound_label}, hard and soft" if bound_label else ""),
+            )
             report(f"wrote {path}")
     first = {mode: results["PSMC"][mode].u[0].tolist() for mode in modes}
     summary = {
-        "seed": seed, "steps": steps, "backend": qp_backend,
+        "seed": seed,
+        "steps": steps,
+        "backend": qp_backend,
         "first_input_PSMC": first,
         "metrics": {f"{row[0]} / {row[1]}": dict(zip(header[2:], row[2:], strict=True)) for row in rows},
         "solver": {name: results[name][qp_backend].solver for name in results},

@@ -26,7 +26,9 @@ def feasible_start(G, h, n):
     c = np.zeros(n + 1)
     c[-1] = -1.0
     A_ub = np.hstack([G, np.ones((G.shape[0], 1))])
-    result = scipy.optimize.linprog(c, A_ub=A_ub, b_ub=h, bounds=[(None, None)] * n + [(None, 1.0)], method="highs")
+    result = scipy.optimize.linprog(
+        c, A_ub=A_ub, b_ub=h, bounds=[(None, None)] * n + [(None, 1.0)], method="highs"
+    )
     if result.status != 0 or result.x[-1] < 0:
         raise ValueError("infeasible")
     return result.x[:n]

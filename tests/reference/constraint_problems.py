@@ -20,14 +20,14 @@ def state_prediction(A, B, N, M):
         x = np.eye(n)[i]
         for j in range(N):
             x = A @ x
-            Phi[j * n:(j + 1) * n, i] = x
+            Phi[j * n : (j + 1) * n, i] = x
     for column in range(m * M):
         U = np.zeros((M, m))
         U.reshape(-1)[column] = 1.0
         x = np.zeros(n)
         for j in range(N):
             x = A @ x + B @ (U[j] if j < M else np.zeros(m))
-            Psi[j * n:(j + 1) * n, column] = x
+            Psi[j * n : (j + 1) * n, column] = x
     return Phi, Psi
 
 
@@ -43,15 +43,21 @@ def rows(problem, Phi, Psi, x, n, N, m, M):
             lo, hi = np.asarray(data["lower"], dtype=float), np.asarray(data["upper"], dtype=float)
         else:  # linear: G_x X + G_u U <= h + F x
             G = data["G_x"] @ Psi + data["G_u"]
-            out.append((G, np.full(G.shape[0], -np.inf), data["h"] + (data["F"] - data["G_x"] @ Phi) @ x,
-                        data["soft"]))
+            out.append(
+                (
+                    G,
+                    np.full(G.shape[0], -np.inf),
+                    data["h"] + (data["F"] - data["G_x"] @ Phi) @ x,
+                    data["soft"],
+                )
+            )
             continue
         G, lower, upper = [], [], []
         for j in range(N):
             for i in range(C.shape[0]):
                 if np.isfinite(lo[i]) or np.isfinite(hi[i]):
-                    G.append(C[i] @ Psi[j * n:(j + 1) * n])
-                    predicted_free = C[i] @ Phi[j * n:(j + 1) * n] @ x
+                    G.append(C[i] @ Psi[j * n : (j + 1) * n])
+                    predicted_free = C[i] @ Phi[j * n : (j + 1) * n] @ x
                     lower.append(lo[i] - predicted_free)
                     upper.append(hi[i] - predicted_free)
         out.append((np.array(G), np.array(lower), np.array(upper), data["soft"]))
@@ -94,7 +100,7 @@ def solve(problem, hessian, U_cf, x, u_prev, A_model, B_model, N, M):
             upper.append(hi)
             continue
         E = np.zeros((r, n_soft))
-        E[:, offset:offset + r] = np.eye(r)
+        E[:, offset : offset + r] = np.eye(r)
         A_rows += [np.hstack([G, -E]), np.hstack([G, E])]
         lower += [np.full(r, -np.inf), lo]
         upper += [hi, np.full(r, np.inf)]

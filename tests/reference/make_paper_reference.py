@@ -12,8 +12,50 @@ import numpy as np
 from paper_model import A, B, M, Phi, Psi, eta, m, n, sequence, x0
 
 # a fixed admissible lumped delay trace (d(k) <= k, grows by at most 1)
-delays = np.array([0, 1, 2, 0, 1, 1, 2, 3, 4, 0, 0, 1, 2, 3, 4, 5, 6, 0, 1, 0,
-                   1, 2, 3, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2, 0, 0, 1, 0, 1, 2])
+delays = np.array(
+    [
+        0,
+        1,
+        2,
+        0,
+        1,
+        1,
+        2,
+        3,
+        4,
+        0,
+        0,
+        1,
+        2,
+        3,
+        4,
+        5,
+        6,
+        0,
+        1,
+        0,
+        1,
+        2,
+        3,
+        1,
+        2,
+        3,
+        4,
+        5,
+        6,
+        7,
+        8,
+        0,
+        1,
+        2,
+        0,
+        0,
+        1,
+        0,
+        1,
+        2,
+    ]
+)
 assert delays.max() <= M - 1
 steps = delays.size
 x = np.zeros((steps + 1, n))
@@ -28,6 +70,14 @@ for k in range(steps):
     x[k + 1] = A @ x[k] + B @ u[k]
 
 first_sequences = np.stack([sequence(x[k]) for k in range(3)])
-np.savez(Path(__file__).with_name("paper_reference.npz"), Phi=Phi, Psi=Psi, eta=eta,
-         first_sequences=first_sequences, delays=delays, x=x, u=u)
+np.savez(
+    Path(__file__).with_name("paper_reference.npz"),
+    Phi=Phi,
+    Psi=Psi,
+    eta=eta,
+    first_sequences=first_sequences,
+    delays=delays,
+    x=x,
+    u=u,
+)
 print("first input at x0:", first_sequences[0, 0])

@@ -25,8 +25,9 @@ cases = [  # (x, u_prev, u_min, u_max, du_min, du_max)
     (x0, [0, 0], [-1000, -1000], [1000, 1000], [-1000, -1000], [1000, 1000]),  # nothing active
 ]
 for _ in range(4):
-    cases.append((x0 * rng.uniform(-1, 1, 3), rng.uniform(-30, 30, 2), [-40, -40], [40, 40],
-                  [-20, -20], [20, 20]))
+    cases.append(
+        (x0 * rng.uniform(-1, 1, 3), rng.uniform(-30, 30, 2), [-40, -40], [40, 40], [-20, -20], [20, 20])
+    )
 
 P = Psi.T @ Psi
 D = np.eye(m * M) - np.eye(m * M, k=-m)
@@ -37,8 +38,8 @@ for x, u_prev, u_min, u_max, du_min, du_max in cases:
     q = Psi.T @ (Phi @ x - reference(x))
     lower = np.concatenate([np.tile(u_min, M), np.tile(du_min, M)]).astype(float)
     upper = np.concatenate([np.tile(u_max, M), np.tile(du_max, M)]).astype(float)
-    lower[m * M:m * M + m] += u_prev
-    upper[m * M:m * M + m] += u_prev
+    lower[m * M : m * M + m] += u_prev
+    upper[m * M : m * M + m] += u_prev
     fu, fl = np.isfinite(upper), np.isfinite(lower)
     # quadprog: min 1/2 x'Gx - a'x  s.t.  C'x >= b
     Cmat = np.vstack([-A[fu], A[fl]]).T
@@ -50,8 +51,16 @@ for x, u_prev, u_min, u_max, du_min, du_max in cases:
     active = bool(np.any(np.abs(Cmat.T @ U - b) < 1e-9))
     if not active:
         np.testing.assert_allclose(U, sequence(x).reshape(-1), atol=1e-8)
-    for key, value in (("x", x), ("u_prev", u_prev), ("u_min", u_min), ("u_max", u_max),
-                       ("du_min", du_min), ("du_max", du_max), ("U", U.reshape(M, m)), ("active", active)):
+    for key, value in (
+        ("x", x),
+        ("u_prev", u_prev),
+        ("u_min", u_min),
+        ("u_max", u_max),
+        ("du_min", du_min),
+        ("du_max", du_max),
+        ("U", U.reshape(M, m)),
+        ("active", active),
+    ):
         records[key].append(np.asarray(value, dtype=float))
 
 np.savez(Path(__file__).with_name("qp_reference.npz"), **{k: np.stack(v) for k, v in records.items()})

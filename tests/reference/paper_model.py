@@ -19,7 +19,7 @@ Phi = np.vstack([C @ np.linalg.matrix_power(A, p) for p in range(1, N + 1)])
 Psi = np.zeros((m * N, m * M))
 for p in range(1, N + 1):
     for j in range(1, min(p, M) + 1):
-        Psi[(p - 1) * m:p * m, (j - 1) * m:j * m] = C @ np.linalg.matrix_power(A, p - j) @ B
+        Psi[(p - 1) * m : p * m, (j - 1) * m : j * m] = C @ np.linalg.matrix_power(A, p - j) @ B
 
 
 def chattering_free(s):

@@ -42,13 +42,32 @@ from .registry import (
     unregister_backend,
 )
 
-__all__ = ["Backend", "BackendRecord", "BackendTraits", "QPStep", "RawSolution", "SolverTraits", "Tolerance",
-           "backend_record", "backend_traits", "make_backend", "parse_backend", "register_backend",
-           "registered_backends", "tolerance", "unregister_backend"]
+__all__ = [
+    "Backend",
+    "BackendRecord",
+    "BackendTraits",
+    "QPStep",
+    "RawSolution",
+    "SolverTraits",
+    "Tolerance",
+    "backend_record",
+    "backend_traits",
+    "make_backend",
+    "parse_backend",
+    "register_backend",
+    "registered_backends",
+    "tolerance",
+    "unregister_backend",
+]
 
 
-def make_backend(name: str, qp: SequenceQP, options: dict[str, Any] | None = None, *,
-                 hook: Callable[..., None] | None = None) -> Backend:
+def make_backend(
+    name: str,
+    qp: SequenceQP,
+    options: dict[str, Any] | None = None,
+    *,
+    hook: Callable[..., None] | None = None,
+) -> Backend:
     """Set up the backend called ``name`` for ``qp``.
 
     Parameters
@@ -78,8 +97,10 @@ def make_backend(name: str, qp: SequenceQP, options: dict[str, Any] | None = Non
     traits = backend_traits(name)
     record = traits.record
     if hook is not None and not record.hooks:
-        raise ProblemError(f"backend {name!r} takes no hook; hooks go with: "
-                           f"{', '.join(r.family for r in registered_backends() if r.hooks)}")
+        raise ProblemError(
+            f"backend {name!r} takes no hook; hooks go with: "
+            f"{', '.join(r.family for r in registered_backends() if r.hooks)}"
+        )
     keywords: dict[str, Any] = {record.argument: traits.solver} if record.takes_solver else {}
     if record.hooks:
         keywords["hook"] = hook
@@ -89,8 +110,12 @@ def make_backend(name: str, qp: SequenceQP, options: dict[str, Any] | None = Non
     except CPSMCError:
         raise
     except Exception as exc:  # a solver's own error at set-up, reported before any solve
-        raise ProblemError(f"backend {name!r} failed to set up with options {options or {}}: "
-                           f"{type(exc).__name__}: {first_line(exc)}") from exc
+        raise ProblemError(
+            f"backend {name!r} failed to set up with options {options or {}}: "
+            f"{type(exc).__name__}: {first_line(exc)}"
+        ) from exc
     if not isinstance(backend, Backend):
-        raise ProblemError(f"backend {name!r}: its factory returned a {type(backend).__name__}, not a Backend")
+        raise ProblemError(
+            f"backend {name!r}: its factory returned a {type(backend).__name__}, not a Backend"
+        )
     return backend

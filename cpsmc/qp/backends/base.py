@@ -16,8 +16,17 @@ import numpy as np
 from ...errors import BackendNotFound, ProblemError
 from ..problem import SequenceQP, Status
 
-__all__ = ["Backend", "QPStep", "RawSolution", "require", "silenced_stdout", "status_from_text", "KEYWORDS",
-           "check_options", "first_line"]
+__all__ = [
+    "Backend",
+    "QPStep",
+    "RawSolution",
+    "require",
+    "silenced_stdout",
+    "status_from_text",
+    "KEYWORDS",
+    "check_options",
+    "first_line",
+]
 
 
 @dataclass(eq=False, slots=True)
@@ -169,8 +178,10 @@ def check_options(options: dict[str, Any], defaults: dict[str, Any], solver: str
         if key not in defaults:
             close = difflib.get_close_matches(key, list(defaults), n=3)
             hint = f"did you mean {', '.join(repr(c) for c in close)}? " if close else ""
-            raise ProblemError(f"options: {solver} has no setting {key!r}; {hint}its settings are "
-                               f"{', '.join(sorted(defaults))}")
+            raise ProblemError(
+                f"options: {solver} has no setting {key!r}; {hint}its settings are "
+                f"{', '.join(sorted(defaults))}"
+            )
         default = defaults[key]
         if isinstance(default, (bool, int, np.integer)) and not isinstance(default, float):
             ok = isinstance(value, (bool, int, np.integer))
@@ -201,9 +212,7 @@ def require(module: str, extra: str) -> Any:
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        raise BackendNotFound(
-            f"the {module} package is not installed: pip install \"cpsmc[{extra}]\""
-        ) from exc
+        raise BackendNotFound(f'the {module} package is not installed: pip install "cpsmc[{extra}]"') from exc
 
 
 @contextmanager

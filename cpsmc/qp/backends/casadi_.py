@@ -43,9 +43,18 @@ def quiet_options(plugin: str) -> dict[str, Any]:
         "qpoases": {"printLevel": "none"},
         # without tight infeasibility tolerances CasADi's bundled OSQP calls the
         # unconstrained problem "dual infeasible" (measured)
-        "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-11, "eps_rel": 1e-11, "eps_prim_inf": 1e-12,
-                          "eps_dual_inf": 1e-12, "polish": True, "polish_refine_iter": 20,
-                          "max_iter": 50_000}},
+        "osqp": {
+            "osqp": {
+                "verbose": False,
+                "eps_abs": 1e-11,
+                "eps_rel": 1e-11,
+                "eps_prim_inf": 1e-12,
+                "eps_dual_inf": 1e-12,
+                "polish": True,
+                "polish_refine_iter": 20,
+                "max_iter": 50_000,
+            }
+        },
         "proxqp": {"proxqp": {"eps_abs": 1e-10}},
         # HiGHS regularizes QPs by 1e-7 by default: KKT residuals ~1e-6
         "highs": {"highs": {"output_flag": False, "qp_regularization_value": 0.0}},
@@ -54,8 +63,17 @@ def quiet_options(plugin: str) -> dict[str, Any]:
     }
     if plugin == "ipopt":  # the NLP solver of casadi-opti:ipopt (hooks with nonlinear terms)
         # IPOPT relaxes bounds by 1e-8 by default: its answers then miss the rows by ~1e-7
-        return {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10, "acceptable_tol": 1e-9,
-                                               "constr_viol_tol": 1e-10, "bound_relax_factor": 0.0}}
+        return {
+            "print_time": False,
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "tol": 1e-10,
+                "acceptable_tol": 1e-9,
+                "constr_viol_tol": 1e-10,
+                "bound_relax_factor": 0.0,
+            },
+        }
     return dict(table.get(plugin, {}))
 
 
@@ -83,7 +101,6 @@ class CasadiConic(Backend):
         The ``casadi.conic`` plugin.
     """
 
-
     def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "") -> None:
         super().__init__(qp, options)
         ca = require("casadi", "casadi")
@@ -96,15 +113,26 @@ class CasadiConic(Backend):
         _require_plugin(ca, plugin)
         try:
             with silenced_stdout():
-                self._solver = ca.conic("cpsmc_qp", plugin, {"h": self._H.sparsity(), "a": self._A.sparsity()},
-                                        _options(plugin, self.options))
+                self._solver = ca.conic(
+                    "cpsmc_qp",
+                    plugin,
+                    {"h": self._H.sparsity(), "a": self._A.sparsity()},
+                    _options(plugin, self.options),
+                )
         except RuntimeError as exc:
             raise _set_up_error(plugin, self.options, exc) from None
 
     def solve(self, step: QPStep) -> RawSolution:
         n = self.qp.n_variables
-        arguments = dict(h=self._H, a=self._A, g=step.q, lbx=step.lower[:n], ubx=step.upper[:n],
-                         lba=step.lower[n:], uba=step.upper[n:])
+        arguments = dict(
+            h=self._H,
+            a=self._A,
+            g=step.q,
+            lbx=step.lower[:n],
+            ubx=step.upper[:n],
+            lba=step.lower[n:],
+            uba=step.upper[n:],
+        )
         if step.warm_start is not None:
             arguments["x0"] = step.warm_start
         if self._chatty:  # CasADi's bundled OSQP prints a polishing note on every solve
@@ -123,8 +151,12 @@ class CasadiConic(Backend):
                 status = status_from_text(raw) or (Status.SOLVED if stats.get("success") else Status.ERROR)
         iterations = stats.get("iter_count")
         x = np.array(result["x"], dtype=float).reshape(-1)
-        return RawSolution(None if status is Status.INFEASIBLE else x, status, raw,
-                           int(iterations) if isinstance(iterations, int) and iterations >= 0 else None)
+        return RawSolution(
+            None if status is Status.INFEASIBLE else x,
+            status,
+            raw,
+            int(iterations) if isinstance(iterations, int) and iterations >= 0 else None,
+        )
 
 
 class CasadiOpti(Backend):
@@ -144,9 +176,14 @@ class CasadiOpti(Backend):
         See :class:`~cpsmc.qp.SolverConfig`.
     """
 
-
-    def __init__(self, qp: SequenceQP, options: dict[str, Any] | None = None, *, plugin: str = "",
-                 hook: Callable[..., None] | None = None) -> None:
+    def __init__(
+        self,
+        qp: SequenceQP,
+        options: dict[str, Any] | None = None,
+        *,
+        plugin: str = "",
+        hook: Callable[..., None] | None = None,
+    ) -> None:
         super().__init__(qp, options)
         ca = require("casadi", "casadi")
         nonlinear = not ca.has_conic(plugin) and ca.has_nlpsol(plugin)
@@ -163,8 +200,9 @@ class CasadiOpti(Backend):
         groups = []
         for is_simple in (True, False):
             for has_lower, has_upper in ((True, True), (True, False), (False, True)):
-                rows = np.flatnonzero((simple == is_simple) & (finite_lower == has_lower)
-                                      & (finite_upper == has_upper))
+                rows = np.flatnonzero(
+                    (simple == is_simple) & (finite_lower == has_lower) & (finite_upper == has_upper)
+                )
                 if rows.size:
                     groups.append((rows, is_simple, has_lower, has_upper))
         self._lower_rows = np.concatenate([g[0] for g in groups if g[2]] or [np.zeros(0, dtype=int)])
@@ -180,8 +218,8 @@ class CasadiOpti(Backend):
         at_lower = at_upper = 0
         for rows, is_simple, has_lower, has_upper in groups:
             expression = z[rows.tolist()] if is_simple else ca.mtimes(ca.DM(np.array(qp.A[rows])), z)
-            lo = lower[at_lower:at_lower + rows.size] if has_lower else None
-            hi = upper[at_upper:at_upper + rows.size] if has_upper else None
+            lo = lower[at_lower : at_lower + rows.size] if has_lower else None
+            hi = upper[at_upper : at_upper + rows.size] if has_upper else None
             at_lower += rows.size if has_lower else 0
             at_upper += rows.size if has_upper else 0
             if lo is not None and hi is not None:
@@ -191,7 +229,7 @@ class CasadiOpti(Backend):
             else:
                 opti.subject_to(expression <= hi)
         if hook is not None:
-            U = z[:qp.n_inputs]
+            U = z[: qp.n_inputs]
             if qp.state_prediction is None:
                 raise ProblemError("a hook needs the state prediction (Phi_x, Psi_x) of the law")
             Phi_x, Psi_x = qp.state_prediction
@@ -203,8 +241,14 @@ class CasadiOpti(Backend):
                 self._function = opti.to_function("cpsmc_opti", [q, lower, upper, x, u_prev, z], [z])
                 # the solver is created at the first call: make it here, banner and all
                 try:
-                    self._function(np.zeros(n_z), lower0[self._lower_rows], upper0[self._upper_rows],
-                                   np.zeros(qp.state_dimension), np.zeros(m), np.zeros(n_z))
+                    self._function(
+                        np.zeros(n_z),
+                        lower0[self._lower_rows],
+                        upper0[self._upper_rows],
+                        np.zeros(qp.state_dimension),
+                        np.zeros(m),
+                        np.zeros(n_z),
+                    )
                 except RuntimeError as exc:
                     if _option_problem(exc) is not None:
                         raise
@@ -216,7 +260,14 @@ class CasadiOpti(Backend):
     def solve(self, step: QPStep) -> RawSolution:
         start = step.closed_form if step.warm_start is None else step.warm_start
         state = np.zeros(self.qp.state_dimension) if step.x is None else step.x
-        arguments = (step.q, step.lower[self._lower_rows], step.upper[self._upper_rows], state, step.u_prev, start)
+        arguments = (
+            step.q,
+            step.lower[self._lower_rows],
+            step.upper[self._upper_rows],
+            state,
+            step.u_prev,
+            start,
+        )
         try:
             if self._chatty or self._nonlinear:
                 with silenced_stdout():
@@ -231,14 +282,18 @@ class CasadiOpti(Backend):
 
 def _require_plugin(ca: Any, plugin: str) -> None:
     if not ca.has_conic(plugin):
-        raise BackendNotFound(f"CasADi has no conic plugin {plugin!r} in this build (known: "
-                              f"{', '.join(p for p in PLUGINS if ca.has_conic(p))})")
+        raise BackendNotFound(
+            f"CasADi has no conic plugin {plugin!r} in this build (known: "
+            f"{', '.join(p for p in PLUGINS if ca.has_conic(p))})"
+        )
 
 
 def _option_problem(exc: RuntimeError) -> str | None:
     """The line of a CasADi error that says an option is unknown or of the wrong type."""
     for line in str(exc).splitlines():
-        if any(word in line for word in ("Unknown option", "Illegal type", "Not recognised", "not recognized")):
+        if any(
+            word in line for word in ("Unknown option", "Illegal type", "Not recognised", "not recognized")
+        ):
             return line.split(": ", 1)[-1].strip() if ".cpp:" in line else line.strip()
     return None
 

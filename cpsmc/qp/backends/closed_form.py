@@ -27,7 +27,7 @@ class ClosedFormClip(Backend):
 
     def solve(self, step: QPStep) -> RawSolution:
         qp = self.qp
-        U = step.closed_form[:qp.n_inputs].reshape(qp.M, qp.m)
+        U = step.closed_form[: qp.n_inputs].reshape(qp.M, qp.m)
         clipped = qp.constraints.clip_sequence(U, step.u_prev)
         # bounds on the prediction are not looked at: the naive baseline clips inputs only
         return RawSolution(qp.lift(clipped), Status.SOLVED, "clipped closed form")

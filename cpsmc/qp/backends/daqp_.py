@@ -18,6 +18,7 @@ from .registry import DAQP_STATUS
 
 __all__ = ["DAQPBackend"]
 
+
 class DAQPBackend(Backend):
     name = "daqp"
 
@@ -31,8 +32,13 @@ class DAQPBackend(Backend):
         lower, upper = qp.bounds(np.zeros(qp.m))
         # DAQP works on views of the buffers it is given: keep every one alive here
         self._buffers: tuple[np.ndarray, ...] = (
-            np.array(qp.P), np.zeros(n), np.array(qp.A[n:]), upper, lower,
-            np.zeros(qp.A.shape[0], dtype=np.int32))
+            np.array(qp.P),
+            np.zeros(n),
+            np.array(qp.A[n:]),
+            upper,
+            lower,
+            np.zeros(qp.A.shape[0], dtype=np.int32),
+        )
         self._model.setup(*self._buffers)
         if self.options:
             self._model.settings = dict(self.options)

@@ -65,11 +65,17 @@ class OSQPBackend(Backend):
         lower, upper = qp.bounds(np.zeros(qp.m))
         try:
             self._solver.setup(
-                scipy.sparse.csc_matrix(np.triu(qp.P)), np.zeros(n), scipy.sparse.csc_matrix(qp.A),
-                lower, upper, **{**DEFAULT_SETTINGS, **self.options},
+                scipy.sparse.csc_matrix(np.triu(qp.P)),
+                np.zeros(n),
+                scipy.sparse.csc_matrix(qp.A),
+                lower,
+                upper,
+                **{**DEFAULT_SETTINGS, **self.options},
             )
         except (ValueError, TypeError) as exc:
-            raise ProblemError(f"options: OSQP rejected the settings {self.options}: {first_line(exc)}") from None
+            raise ProblemError(
+                f"options: OSQP rejected the settings {self.options}: {first_line(exc)}"
+            ) from None
 
     def solve(self, step: QPStep) -> RawSolution:
         self._solver.update(q=step.q, l=step.lower, u=step.upper)
@@ -80,5 +86,6 @@ class OSQPBackend(Backend):
         code = int(result.info.status_val)
         status = OSQP_STATUS.get(code, Status.ERROR)
         x = result.x if status in (Status.SOLVED, Status.INACCURATE, Status.MAX_ITER) else None
-        return RawSolution(None if x is None else np.array(x), status, result.info.status,
-                           int(result.info.iter))
+        return RawSolution(
+            None if x is None else np.array(x), status, result.info.status, int(result.info.iter)
+        )

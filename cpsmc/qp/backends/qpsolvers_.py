@@ -29,8 +29,13 @@ __all__ = ["QpsolversBackend", "DEFAULT_OPTIONS", "status_from_extras"]
 
 #: Accurate defaults per solver (their own defaults stop far from the optimum here).
 DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
-    "osqp": {"eps_abs": 1e-11, "eps_rel": 1e-11, "polishing": True, "polish_refine_iter": 20,
-             "max_iter": 50_000},
+    "osqp": {
+        "eps_abs": 1e-11,
+        "eps_rel": 1e-11,
+        "polishing": True,
+        "polish_refine_iter": 20,
+        "max_iter": 50_000,
+    },
     "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
     "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "eps_duality_gap_abs": 1e-12, "eps_duality_gap_rel": 1e-12},
     "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "max_iter": 500},
@@ -81,7 +86,7 @@ class QpsolversBackend(Backend):
         if solver not in qpsolvers.available_solvers:
             raise BackendNotFound(
                 f"qpsolvers has no solver {solver!r} installed (installed: "
-                f"{', '.join(qpsolvers.available_solvers) or 'none'}); pip install \"cpsmc[solvers]\""
+                f'{", ".join(qpsolvers.available_solvers) or "none"}); pip install "cpsmc[solvers]"'
             )
         self.name = f"qpsolvers:{solver}"
         self._solver = solver
@@ -108,7 +113,9 @@ class QpsolversBackend(Backend):
             try:
                 self.solve(QPStep(zero, lower, upper, np.zeros(qp.m), zero))
             except (TypeError, ValueError, AttributeError) as exc:
-                raise ProblemError(f"options: qpsolvers' {solver} rejected {self.options}: {first_line(exc)}") from None
+                raise ProblemError(
+                    f"options: qpsolvers' {solver} rejected {self.options}: {first_line(exc)}"
+                ) from None
 
     def solve(self, step: QPStep) -> RawSolution:
         qpsolvers = self._qpsolvers
@@ -123,11 +130,13 @@ class QpsolversBackend(Backend):
             warnings.simplefilter("ignore")
             if self._solver in ("highs", "osqp"):  # banners and notes printed whatever the options
                 with silenced_stdout():
-                    solution = qpsolvers.solve_problem(problem, solver=self._solver, initvals=initvals,
-                                                       **self._settings)
+                    solution = qpsolvers.solve_problem(
+                        problem, solver=self._solver, initvals=initvals, **self._settings
+                    )
             else:
-                solution = qpsolvers.solve_problem(problem, solver=self._solver, initvals=initvals,
-                                                   **self._settings)
+                solution = qpsolvers.solve_problem(
+                    problem, solver=self._solver, initvals=initvals, **self._settings
+                )
         status, raw = status_from_extras(bool(solution.found), solution.extras)
         x = None if solution.x is None else np.array(solution.x, dtype=float)
         iterations = None

@@ -10,5 +10,14 @@ from .report import write_report
 from .runner import CampaignInterrupted, run_campaign
 from .spec import CampaignSpec, load_spec, parse_spec
 
-__all__ = ["CampaignError", "CampaignInterrupted", "CampaignSpec", "load_spec", "load_table", "parse_spec",
-           "run_campaign", "run_chunk", "write_report"]
+__all__ = [
+    "CampaignError",
+    "CampaignInterrupted",
+    "CampaignSpec",
+    "load_spec",
+    "load_table",
+    "parse_spec",
+    "run_campaign",
+    "run_chunk",
+    "write_report",
+]

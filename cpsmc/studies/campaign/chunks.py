@@ -28,7 +28,9 @@ def _controller(scenario: Scenario, name: str, backend: str) -> Controller:
     return scenario.paper_controllers()[name]
 
 
-def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str, index: int) -> dict[str, np.ndarray]:
+def run_chunk(
+    spec: CampaignSpec, point: int, controller_name: str, backend: str, index: int
+) -> dict[str, np.ndarray]:
     """The rows of one chunk: a pure function of the spec and the chunk's coordinates.
 
     Parameters
@@ -57,7 +59,21 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
         controller = scenario.paper_controllers()[controller_name]
         if controller.constraints is not None:
             controller = replace(controller, constraints=None, solver=None)
-        batch = simulate_batch(controller, scenario.x0, seeds=[int(s) for s in seeds], network=scenario.network, steps=scenario.steps, engine=spec.engine, options=LoopOptions(plant=scenario.true_plant, disturbance=scenario.disturbance, actuator=scenario.constraints, u_prev0=scenario.u_prev0, x_tolerance=scenario.x_tolerance))
+        batch = simulate_batch(
+            controller,
+            scenario.x0,
+            seeds=[int(s) for s in seeds],
+            network=scenario.network,
+            steps=scenario.steps,
+            engine=spec.engine,
+            options=LoopOptions(
+                plant=scenario.true_plant,
+                disturbance=scenario.disturbance,
+                actuator=scenario.constraints,
+                u_prev0=scenario.u_prev0,
+                x_tolerance=scenario.x_tolerance,
+            ),
+        )
         metrics = batch.metrics
         events = [batch.events.run(r) for r in range(batch.runs)]
         solver = [None] * batch.runs
@@ -84,8 +100,10 @@ def run_chunk(spec: CampaignSpec, point: int, controller_name: str, backend: str
     table["solve_time_median"] = np.array([s.solve_time_median if s else 0.0 for s in solver], dtype=float)
     if isinstance(scenario.constraints, ConstraintSet) and scenario.constraints.bounds:
         # realized violations of the state and output bounds: the largest count and amount
-        table["violation_steps"] = np.array([max((v.steps for v in r.values()), default=0) for r in violations],
-                                            dtype=np.int64)
-        table["violation_max"] = np.array([max((v.max for v in r.values()), default=0.0) for r in violations],
-                                          dtype=float)
+        table["violation_steps"] = np.array(
+            [max((v.steps for v in r.values()), default=0) for r in violations], dtype=np.int64
+        )
+        table["violation_max"] = np.array(
+            [max((v.max for v in r.values()), default=0.0) for r in violations], dtype=float
+        )
     return table

@@ -18,11 +18,29 @@ import numpy as np
 
 from ...errors import ScenarioError
 
-__all__ = ["CampaignError", "METRIC_COLUMNS", "KEY_COLUMNS", "load_table", "chunk_path", "write_chunk",
-           "check_chunk", "digest", "fingerprint_changes"]
+__all__ = [
+    "CampaignError",
+    "METRIC_COLUMNS",
+    "KEY_COLUMNS",
+    "load_table",
+    "chunk_path",
+    "write_chunk",
+    "check_chunk",
+    "digest",
+    "fingerprint_changes",
+]
 
-METRIC_COLUMNS = ("reach_time", "settling_time", "iae_x", "tv_u", "s_band_amplitude", "s_tail_amplitude",
-                  "max_abs_u", "final_x_norm", "delay_invariance")
+METRIC_COLUMNS = (
+    "reach_time",
+    "settling_time",
+    "iae_x",
+    "tv_u",
+    "s_band_amplitude",
+    "s_tail_amplitude",
+    "max_abs_u",
+    "final_x_norm",
+    "delay_invariance",
+)
 #: The columns that say which run a row is.
 KEY_COLUMNS = ("point", "controller", "backend", "run", "seed")
 
@@ -157,8 +175,11 @@ def load_table(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
         try:
             tables.append(pq.read_table(file))
         except Exception as exc:
-            raise CampaignError(f"{file} cannot be read ({type(exc).__name__}); run the campaign again "
-                                "with resume=True to recompute it", parameter="resume") from exc
+            raise CampaignError(
+                f"{file} cannot be read ({type(exc).__name__}); run the campaign again "
+                "with resume=True to recompute it",
+                parameter="resume",
+            ) from exc
     table = pa.concat_tables(tables, promote_options="default")
     columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
     order = np.lexsort((columns["run"], columns["backend"], columns["controller"], columns["point"]))

@@ -31,7 +31,9 @@ from .spec import CampaignSpec
 __all__ = ["execute", "Progress", "locked", "sigterm_as_interrupt", "Stop", "dask_client"]
 
 
-def _job(args: tuple[CampaignSpec, tuple[int, str, str, int]]) -> tuple[tuple[int, str, str, int], dict[str, np.ndarray]]:
+def _job(
+    args: tuple[CampaignSpec, tuple[int, str, str, int]],
+) -> tuple[tuple[int, str, str, int], dict[str, np.ndarray]]:
     """One chunk in a worker: its rows go back to the process that writes the dataset,
     so no worker needs the output folder (nor the same working directory)."""
     spec, key = args
@@ -99,8 +101,11 @@ class Progress:
             self.last = now
             rate = (self.done - self.initial) / max(now - self.start, 1e-9)
             eta = (self.total - self.done) / rate if rate > 0 else math.inf
-            print(f"campaign: {self.done}/{self.total} chunks, {rate:.2f} chunks/s, eta {eta:.0f} s",
-                  file=self.stream, flush=True)
+            print(
+                f"campaign: {self.done}/{self.total} chunks, {rate:.2f} chunks/s, eta {eta:.0f} s",
+                file=self.stream,
+                flush=True,
+            )
 
     def close(self) -> None:
         if self.bar is not None:
@@ -126,8 +131,10 @@ def locked(out: Path) -> Iterator[None]:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            raise CampaignError(f"another cpsmc campaign is writing into {out}; wait for it to finish, "
-                                "or choose another out", parameter="out") from None
+            raise CampaignError(
+                f"another cpsmc campaign is writing into {out}; wait for it to finish, or choose another out",
+                parameter="out",
+            ) from None
         yield
     finally:
         handle.close()
@@ -173,15 +180,21 @@ def dask_client(address: str | Any) -> tuple[Any, bool]:
     if isinstance(address, Client):
         return address, False
     if not isinstance(address, str) or "://" not in address and ":" not in address:
-        raise CampaignError(f"dask {address!r} is not a scheduler address; give one such as "
-                            "tcp://127.0.0.1:8786 (printed by `dask scheduler`)", parameter="dask")
+        raise CampaignError(
+            f"dask {address!r} is not a scheduler address; give one such as "
+            "tcp://127.0.0.1:8786 (printed by `dask scheduler`)",
+            parameter="dask",
+        )
     _probe_tcp(address)
     try:
         return Client(address, timeout=10), True
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        raise CampaignError(f"dask {address}: cannot connect to a Dask scheduler there "
-                            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); start one "
-                            "with `dask scheduler` and give the address it prints", parameter="dask") from None
+        raise CampaignError(
+            f"dask {address}: cannot connect to a Dask scheduler there "
+            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); start one "
+            "with `dask scheduler` and give the address it prints",
+            parameter="dask",
+        ) from None
 
 
 def _probe_tcp(address: str) -> None:
@@ -189,23 +202,29 @@ def _probe_tcp(address: str) -> None:
     whole timeout before it gives up)."""
     import socket
 
-    rest = address[len("tcp://"):] if address.startswith("tcp://") else address
+    rest = address[len("tcp://") :] if address.startswith("tcp://") else address
     if "://" in rest:
         return  # another transport (tls, ws, inproc): Dask checks it
     host, _, port = rest.rpartition(":")
     host = host.strip("[]") or "127.0.0.1"
     if not port.isdigit():
-        raise CampaignError(f"dask {address}: the port {port!r} is not a number; give e.g. tcp://127.0.0.1:8786",
-                            parameter="dask")
+        raise CampaignError(
+            f"dask {address}: the port {port!r} is not a number; give e.g. tcp://127.0.0.1:8786",
+            parameter="dask",
+        )
     try:
         socket.create_connection((host, int(port)), timeout=5).close()
     except OSError as exc:
-        raise CampaignError(f"dask {address}: no Dask scheduler answers there ({exc.strerror or exc}); start "
-                            "one with `dask scheduler` and give the address it prints", parameter="dask") from None
+        raise CampaignError(
+            f"dask {address}: no Dask scheduler answers there ({exc.strerror or exc}); start "
+            "one with `dask scheduler` and give the address it prints",
+            parameter="dask",
+        ) from None
 
 
-def execute(spec: CampaignSpec, todo: list[tuple[int, str, str, int]], workers: int,
-             client: Any) -> Iterator[tuple[tuple[int, str, str, int], dict[str, np.ndarray]]]:
+def execute(
+    spec: CampaignSpec, todo: list[tuple[int, str, str, int]], workers: int, client: Any
+) -> Iterator[tuple[tuple[int, str, str, int], dict[str, np.ndarray]]]:
     """Compute the chunks, yielding each as it finishes (in any order).
 
     Parameters
@@ -245,8 +264,9 @@ def _pool(jobs: list[Any], workers: int) -> Iterator[Any]:
     # the spec goes to each worker once; a job is its 4-tuple key, so the queue to the
     # workers never fills a pipe that a stopped worker no longer reads (which would hang
     # this process at exit)
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_worker_init,
-                               initargs=(os.getpid(), spec))
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)), initializer=_worker_init, initargs=(os.getpid(), spec)
+    )
     try:
         pending = {pool.submit(_worker_job, key) for _, key in jobs}
         while pending:

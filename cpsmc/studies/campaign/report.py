@@ -54,13 +54,31 @@ def _statistics(values: np.ndarray) -> dict[str, float]:
     finite = values[np.isfinite(values)]
     n = finite.size
     if n == 0:
-        return {"n": 0, "mean": math.nan, "median": math.nan, "q05": math.nan, "q25": math.nan,
-                "q75": math.nan, "q95": math.nan, "ci_low": math.nan, "ci_high": math.nan}
+        return {
+            "n": 0,
+            "mean": math.nan,
+            "median": math.nan,
+            "q05": math.nan,
+            "q25": math.nan,
+            "q75": math.nan,
+            "q95": math.nan,
+            "ci_low": math.nan,
+            "ci_high": math.nan,
+        }
     mean = float(finite.mean())
     half = Z95 * float(finite.std(ddof=1)) / math.sqrt(n) if n > 1 else math.nan
     q05, q25, median, q75, q95 = (float(v) for v in np.quantile(finite, [0.05, 0.25, 0.5, 0.75, 0.95]))
-    return {"n": n, "mean": mean, "median": median, "q05": q05, "q25": q25, "q75": q75, "q95": q95,
-            "ci_low": mean - half, "ci_high": mean + half}
+    return {
+        "n": n,
+        "mean": mean,
+        "median": median,
+        "q05": q05,
+        "q25": q25,
+        "q75": q75,
+        "q95": q95,
+        "ci_low": mean - half,
+        "ci_high": mean + half,
+    }
 
 
 def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
@@ -72,8 +90,12 @@ def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         The dataset's columns (:func:`~cpsmc.studies.campaign.load_table`).
     """
     axes = [name for name in table if name.startswith("axis:")]
-    keys = sorted({(int(p), str(c), str(b)) for p, c, b in zip(table["point"], table["controller"],
-                                                                 table["backend"], strict=True)})
+    keys = sorted(
+        {
+            (int(p), str(c), str(b))
+            for p, c, b in zip(table["point"], table["controller"], table["backend"], strict=True)
+        }
+    )
     out = []
     for point, controller, backend in keys:
         mask = (table["point"] == point) & (table["controller"] == controller) & (table["backend"] == backend)
@@ -83,13 +105,20 @@ def aggregate(table: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         record: dict[str, Any] = {"point": point, "controller": controller, "backend": backend, "runs": n}
         for axis in axes:
             record[axis[5:]] = table[axis][mask][0]
-        record.update({"p_nonconvergence": failures / n, "p_nonconvergence_low": low,
-                       "p_nonconvergence_high": high})
+        record.update(
+            {"p_nonconvergence": failures / n, "p_nonconvergence_low": low, "p_nonconvergence_high": high}
+        )
         for metric in METRIC_COLUMNS:
             for stat, value in _statistics(table[metric][mask].astype(float)).items():
                 record[f"{metric}:{stat}"] = value
-        for column in ("hold_last", "fallbacks", "actuator_clipped", "rate_violations", "solve_time_median",
-                       "violation_steps"):
+        for column in (
+            "hold_last",
+            "fallbacks",
+            "actuator_clipped",
+            "rate_violations",
+            "solve_time_median",
+            "violation_steps",
+        ):
             if column in table:
                 record[f"{column}:mean"] = float(np.mean(table[column][mask]))
         if "violation_steps" in table:  # how often a run leaves a bound at all, with its interval
@@ -116,7 +145,9 @@ def series_label(key: tuple[Any, ...], others: list[str]) -> str:
     others : list of str
         The names of the other axes.
     """
-    return ", ".join([str(key[0]), str(key[1])] + [f"{o} = {v}" for o, v in zip(others, key[2:], strict=True)])
+    return ", ".join(
+        [str(key[0]), str(key[1])] + [f"{o} = {v}" for o, v in zip(others, key[2:], strict=True)]
+    )
 
 
 def _fmt(value: float, digits: int = 3) -> str:
@@ -148,25 +179,38 @@ def write_report(out: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
         md_header += ["P(bound broken) [95% CI]", "largest excess median [q05, q95]"]
     rows = []
     for r in records:
-        row = [r["point"], *(r[a] for a in axes), r["controller"], r["backend"], r["runs"],
-               f"{r['p_nonconvergence']:.3f} [{r['p_nonconvergence_low']:.3f}, {r['p_nonconvergence_high']:.3f}]"]
+        row = [
+            r["point"],
+            *(r[a] for a in axes),
+            r["controller"],
+            r["backend"],
+            r["runs"],
+            f"{r['p_nonconvergence']:.3f} [{r['p_nonconvergence_low']:.3f}, {r['p_nonconvergence_high']:.3f}]",
+        ]
         for m in SUMMARY_METRICS:
-            row.append(f"{_fmt(r[m + ':median'])} [{_fmt(r[m + ':q05'])}, {_fmt(r[m + ':q95'])}]"
-                       + ("" if r[m + ":n"] == r["runs"] else f" (finite in {r[m + ':n']})"))
+            row.append(
+                f"{_fmt(r[m + ':median'])} [{_fmt(r[m + ':q05'])}, {_fmt(r[m + ':q95'])}]"
+                + ("" if r[m + ":n"] == r["runs"] else f" (finite in {r[m + ':n']})")
+            )
         if bounded:
             row.append(f"{r['p_violation']:.3f} [{r['p_violation_low']:.3f}, {r['p_violation_high']:.3f}]")
-            row.append(f"{_fmt(r['violation_max:median'])} [{_fmt(r['violation_max:q05'])}, "
-                       f"{_fmt(r['violation_max:q95'])}]")
+            row.append(
+                f"{_fmt(r['violation_max:median'])} [{_fmt(r['violation_max:q05'])}, "
+                f"{_fmt(r['violation_max:q95'])}]"
+            )
         rows.append(row)
     written += write_table(out, "summary", md_header, rows)
     written += _plots(out, records, axes, table, fmt)
-    atomic_write_text(out / "report.json", json.dumps({"records": len(records),
-                                                      "files": [p.name for p in written]}, indent=2) + "\n")
+    atomic_write_text(
+        out / "report.json",
+        json.dumps({"records": len(records), "files": [p.name for p in written]}, indent=2) + "\n",
+    )
     return written
 
 
-def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dict[str, np.ndarray],
-           fmt: str) -> list[Path]:
+def _plots(
+    out: Path, records: list[dict[str, Any]], axes: list[str], table: dict[str, np.ndarray], fmt: str
+) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -174,12 +218,18 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
     from matplotlib.ticker import MaxNLocator
 
     paths = []
-    numeric = [a for a in axes if all(isinstance(r[a], (int, float, np.integer, np.floating)) for r in records)]
+    numeric = [
+        a for a in axes if all(isinstance(r[a], (int, float, np.integer, np.floating)) for r in records)
+    ]
     if numeric:
         x_axis = numeric[0]
         others = [a for a in axes if a != x_axis]
-        panels = [("p_nonconvergence", "P(non-convergence)"), ("settling_time", "settling time (s)"),
-                  ("tv_u", "total variation of u"), ("delay_invariance", "max |u - u_free|")]
+        panels = [
+            ("p_nonconvergence", "P(non-convergence)"),
+            ("settling_time", "settling time (s)"),
+            ("tv_u", "total variation of u"),
+            ("delay_invariance", "max |u - u_free|"),
+        ]
         if "p_violation" in records[0]:
             panels.append(("p_violation", "P(a state/output bound broken)"))
         fig, axs = plt.subplots(len(panels), 1, figsize=(8, 2.6 * len(panels)), sharex=True)
@@ -212,8 +262,9 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
             means = means[np.isfinite(means)]
             # the invariance error spans 1e-11 (exact) to O(1), and a diverging point can
             # put the total variation 1e6 above the others: only a log axis shows both
-            if metric == "delay_invariance" or (means.size and np.all(means > 0)
-                                                and means.max() > 1e3 * means.min()):
+            if metric == "delay_invariance" or (
+                means.size and np.all(means > 0) and means.max() > 1e3 * means.min()
+            ):
                 if means.size and np.all(means > 0):
                     ax.set_yscale("log")
                 elif means.size:
@@ -229,8 +280,11 @@ def _plots(out: Path, records: list[dict[str, Any]], axes: list[str], table: dic
     fig, axs = plt.subplots(1, 2, figsize=(11, 4))
     labels, tv, settle = [], [], []
     for r in records:
-        mask = ((table["point"] == r["point"]) & (table["controller"] == r["controller"])
-                & (table["backend"] == r["backend"]))
+        mask = (
+            (table["point"] == r["point"])
+            & (table["controller"] == r["controller"])
+            & (table["backend"] == r["backend"])
+        )
         labels.append(f"p{r['point']} {r['controller']} {r['backend']}")
         tv.append(table["tv_u"][mask].astype(float))
         values = table["settling_time"][mask].astype(float)

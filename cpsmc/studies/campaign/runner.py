@@ -55,8 +55,11 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
     results = out / "results"
     existing = sorted(results.glob("*.parquet")) if results.exists() else []
     if existing and not resume:
-        raise CampaignError(f"{out} already holds {len(existing)} chunk files; pass resume=True to finish it, "
-                            "or choose another out", parameter="resume")
+        raise CampaignError(
+            f"{out} already holds {len(existing)} chunk files; pass resume=True to finish it, "
+            "or choose another out",
+            parameter="resume",
+        )
     fingerprint = spec.fingerprint()
     if existing:
         try:
@@ -64,14 +67,19 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
         except (OSError, ValueError, AttributeError):
             recorded = None
         if not isinstance(recorded, dict):
-            raise CampaignError(f"resume: {out}/campaign.json is missing or holds no fingerprint, so the "
-                                "chunks on disk cannot be matched to this spec; run it into another out",
-                                parameter="resume")
+            raise CampaignError(
+                f"resume: {out}/campaign.json is missing or holds no fingerprint, so the "
+                "chunks on disk cannot be matched to this spec; run it into another out",
+                parameter="resume",
+            )
         changes = fingerprint_changes(recorded, fingerprint)
         if changes:
-            raise CampaignError(f"resume: {out} was made with another spec: {'; '.join(changes)}. "
-                                "Nothing was written; resume with the spec it was made with, or choose "
-                                "another out", parameter="resume")
+            raise CampaignError(
+                f"resume: {out} was made with another spec: {'; '.join(changes)}. "
+                "Nothing was written; resume with the spec it was made with, or choose "
+                "another out",
+                parameter="resume",
+            )
     for stray in results.glob("*.tmp") if results.exists() else []:
         stray.unlink()  # a chunk cut mid-write by a kill: never renamed, never counted
     every = spec.chunks()
@@ -80,15 +88,26 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
         key = wanted.get(path)
         problem = "is not a chunk of this spec" if key is None else check_chunk(path, spec.chunk_keys(key))
         if problem is not None:
-            warnings.warn(f"{path.name} {problem}: removed{'' if key is None else ', recomputing it'}",
-                          CPSMCWarning, stacklevel=3)
+            warnings.warn(
+                f"{path.name} {problem}: removed{'' if key is None else ', recomputing it'}",
+                CPSMCWarning,
+                stacklevel=3,
+            )
             path.unlink()
     return [key for key in every if not chunk_path(out, key).exists()]
 
 
-def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: int = 1,
-                 dask: str | Any | None = None, resume: bool = False, report: bool = True,
-                 stop_after: int | None = None, fmt: str = "png") -> Path:
+def run_campaign(
+    spec: CampaignSpec,
+    out: str | os.PathLike[str],
+    *,
+    workers: int = 1,
+    dask: str | Any | None = None,
+    resume: bool = False,
+    report: bool = True,
+    stop_after: int | None = None,
+    fmt: str = "png",
+) -> Path:
     """Run every chunk of a campaign and write the dataset into ``out``.
 
     Parameters
@@ -138,11 +157,17 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
         out.mkdir(parents=True, exist_ok=True)
         with locked(out):
             todo = _prepare(spec, out, resume)
-            write_json(out / "campaign.json", {"spec": spec.raw, "source": Path(spec.source).name,
-                                               "axes": list(spec.axes),
-                                               "points": [list(map(cell, p)) for p in spec.points],
-                                               "fingerprint": spec.fingerprint(),
-                                               "versions": versions(SOLVER_PACKAGES)})
+            write_json(
+                out / "campaign.json",
+                {
+                    "spec": spec.raw,
+                    "source": Path(spec.source).name,
+                    "axes": list(spec.axes),
+                    "points": [list(map(cell, p)) for p in spec.points],
+                    "fingerprint": spec.fingerprint(),
+                    "versions": versions(SOLVER_PACKAGES),
+                },
+            )
             (out / "points").mkdir(exist_ok=True)
             for point in range(len(spec.points)):
                 atomic_write_text(out / "points" / f"point_{point:03d}.toml", to_toml(spec.resolved[point]))

@@ -36,7 +36,7 @@ from ...errors import CPSMCError
 from ...io.scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario
 from ...network.constructors import lossy_link, scale_dropouts
 from ...qp.backends import parse_backend
-from ...sim.batch import ENGINES
+from ...sim.batch import ENGINES, Engine
 from .data import (
     CampaignError,
     digest,
@@ -47,15 +47,32 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["CampaignSpec", "load_spec", "parse_spec", "apply_axis", "DERIVED_AXES", "SPEC_KEYS",
-           "CONTROLLER_NAMES"]
+__all__ = [
+    "CampaignSpec",
+    "load_spec",
+    "parse_spec",
+    "apply_axis",
+    "DERIVED_AXES",
+    "SPEC_KEYS",
+    "CONTROLLER_NAMES",
+]
 
 #: Axes that are not scenario keys (see :func:`apply_axis`).
-DERIVED_AXES = ("mismatch", "disturbance", "dropout_scale", "u_limit", "du_limit",
-                "link.tau_max", "link.rho_max", "link.p_arrive")
-SPEC_KEYS = {"campaign": {"name", "scenario", "runs", "seed", "chunk", "controllers", "backends", "steps",
-                          "engine"},
-             "sweep": {"mode", "axes", "points"}, "link": {"tau_max", "rho_max", "p_arrive"}}
+DERIVED_AXES = (
+    "mismatch",
+    "disturbance",
+    "dropout_scale",
+    "u_limit",
+    "du_limit",
+    "link.tau_max",
+    "link.rho_max",
+    "link.p_arrive",
+)
+SPEC_KEYS = {
+    "campaign": {"name", "scenario", "runs", "seed", "chunk", "controllers", "backends", "steps", "engine"},
+    "sweep": {"mode", "axes", "points"},
+    "link": {"tau_max", "rho_max", "p_arrive"},
+}
 CONTROLLER_NAMES = ("PSMC", "#1", "#2")
 
 
@@ -157,7 +174,7 @@ class CampaignSpec:
     axes: tuple[str, ...]
     points: tuple[tuple[Any, ...], ...]
     link: dict[str, Any] = field(default_factory=dict)
-    engine: str = "numpy"
+    engine: Engine = "numpy"
     source: str = "<spec>"
     raw: dict[str, Any] = field(default_factory=dict)
     resolved: tuple[dict[str, Any], ...] = ()
@@ -182,8 +199,10 @@ class CampaignSpec:
         if link:
             for side in ("ca", "sc"):
                 data.setdefault("channel", {})[side] = {
-                    "tau_max": int(link["tau_max"]), "rho_max": int(link["rho_max"]),
-                    "P": lossy_link(int(link["tau_max"]), int(link["rho_max"]), float(link["p_arrive"]))}
+                    "tau_max": int(link["tau_max"]),
+                    "rho_max": int(link["rho_max"]),
+                    "P": lossy_link(int(link["tau_max"]), int(link["rho_max"]), float(link["p_arrive"])),
+                }
         return data
 
     def scenario(self, point: int) -> Scenario:
@@ -198,40 +217,61 @@ class CampaignSpec:
     def seeds(self, point: int) -> np.ndarray:
         """The integer seed of every run of a point (``uint64`` drawn from the master)."""
         child = np.random.SeedSequence(self.seed).spawn(len(self.points))[point]
-        return np.array([c.generate_state(1, dtype=np.uint64)[0] for c in child.spawn(self.runs)],
-                        dtype=np.uint64)
+        return np.array(
+            [c.generate_state(1, dtype=np.uint64)[0] for c in child.spawn(self.runs)], dtype=np.uint64
+        )
 
     def chunks(self) -> list[tuple[int, str, str, int]]:
         """Every unit of work: ``(point, controller, backend, chunk index)``."""
         per_point = math.ceil(self.runs / self.chunk)
-        return [(p, c, b, i) for p in range(len(self.points)) for c in self.controllers
-                for b in self.backends for i in range(per_point)]
+        return [
+            (p, c, b, i)
+            for p in range(len(self.points))
+            for c in self.controllers
+            for b in self.backends
+            for i in range(per_point)
+        ]
 
     def chunk_keys(self, key: tuple[int, str, str, int]) -> dict[str, np.ndarray]:
         """The key columns (:data:`~cpsmc.campaign_data.KEY_COLUMNS`) a chunk must hold."""
         point, controller, backend, index = key
-        seeds = self.seeds(point)[index * self.chunk:(index + 1) * self.chunk]
+        seeds = self.seeds(point)[index * self.chunk : (index + 1) * self.chunk]
         rows = len(seeds)
-        return {"point": np.full(rows, point), "controller": np.array([controller] * rows),
-                "backend": np.array([backend] * rows),
-                "run": np.arange(index * self.chunk, index * self.chunk + rows), "seed": seeds}
+        return {
+            "point": np.full(rows, point),
+            "controller": np.array([controller] * rows),
+            "backend": np.array([backend] * rows),
+            "run": np.arange(index * self.chunk, index * self.chunk + rows),
+            "seed": seeds,
+        }
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines the rows, as plain data: the package versions, runs,
         seed, chunk size, controllers, backends, the sweep, the link defaults, the engine
         of the closed form when it is not numpy (its rows differ by rounding) and a digest
         of the base scenario's content (the spec's name and file path do not count)."""
-        return {"cpsmc": __version__, "numpy": np.__version__, "runs": self.runs, "seed": self.seed,
-                "chunk": self.chunk, "controllers": list(self.controllers), "backends": list(self.backends),
-                "axes": list(self.axes), "points": [list(map(cell, p)) for p in self.points],
-                "link": dict(self.link), "base_scenario": digest(self.base),
-                **({"engine": self.engine} if self.engine != "numpy" else {})}
+        return {
+            "cpsmc": __version__,
+            "numpy": np.__version__,
+            "runs": self.runs,
+            "seed": self.seed,
+            "chunk": self.chunk,
+            "controllers": list(self.controllers),
+            "backends": list(self.backends),
+            "axes": list(self.axes),
+            "points": [list(map(cell, p)) for p in self.points],
+            "link": dict(self.link),
+            "base_scenario": digest(self.base),
+            **({"engine": self.engine} if self.engine != "numpy" else {}),
+        }
 
 
 def _needs_error_feedback(scenario: Scenario) -> bool:
     """True when the scenario's law feeds a nonzero ``E(k)`` back (what the C engine lacks)."""
     plant, model = scenario.true_plant, scenario.plant
-    mismatched = plant is not None and not (np.array_equal(plant.A, model.A) and np.array_equal(plant.B, model.B))
+    mismatched = plant is not None and not (
+        np.array_equal(plant.A, model.A) and np.array_equal(plant.B, model.B)
+    )
     return bool(np.any(scenario.H)) and (mismatched or scenario.disturbance is not None)
 
 
@@ -279,7 +319,9 @@ def _check_axis(source: str, name: str, values: list[Any]) -> None:
     else:
         table, _, key = name.partition(".")
         if table not in TOP_LEVEL or not key:
-            raise _fail(source, f"sweep axis {name!r} is not a scenario key (table.key) nor one of {DERIVED_AXES}")
+            raise _fail(
+                source, f"sweep axis {name!r} is not a scenario key (table.key) nor one of {DERIVED_AXES}"
+            )
         schema_table = table if "." not in key else f"{table}.{key.split('.')[0]}"
         leaf = key.split(".")[-1]
         if schema_table not in SCHEMA or leaf not in SCHEMA[schema_table]:
@@ -295,8 +337,11 @@ def _check_axis(source: str, name: str, values: list[Any]) -> None:
 def _name_list(source: str, campaign: dict[str, Any], key: str, default: list[str]) -> tuple[str, ...]:
     value = campaign.get(key, default)
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
-        raise _fail(source, f"[campaign] {key} = {value!r} but must be a non-empty list of names, "
-                            f"e.g. {key} = {json.dumps(default)}")
+        raise _fail(
+            source,
+            f"[campaign] {key} = {value!r} but must be a non-empty list of names, "
+            f"e.g. {key} = {json.dumps(default)}",
+        )
     duplicates = sorted({v for v in value if value.count(v) > 1})
     if duplicates:
         raise _fail(source, f"[campaign] {key} lists {duplicates[0]!r} twice; give each once")
@@ -318,14 +363,20 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
     root = root or Path.cwd()
     unknown = sorted(set(data) - set(SPEC_KEYS))
     if unknown:
-        raise _fail(source, f"unknown table {', '.join(f'[{u}]' for u in unknown)}; allowed: [campaign], [sweep], [link]")
+        raise _fail(
+            source,
+            f"unknown table {', '.join(f'[{u}]' for u in unknown)}; allowed: [campaign], [sweep], [link]",
+        )
     for table, allowed in SPEC_KEYS.items():
         if not isinstance(data.get(table, {}), dict):
             raise _fail(source, f"[{table}] must be a table")
         extra = sorted(set(data.get(table, {})) - allowed)
         if extra:
-            raise _fail(source, f"unknown key {', '.join(repr(e) for e in extra)} in [{table}]; "
-                                f"allowed: {', '.join(sorted(allowed))}")
+            raise _fail(
+                source,
+                f"unknown key {', '.join(repr(e) for e in extra)} in [{table}]; "
+                f"allowed: {', '.join(sorted(allowed))}",
+            )
     campaign = data.get("campaign")
     if campaign is None:
         raise _fail(source, "missing table [campaign]")
@@ -333,8 +384,12 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         if key not in campaign:
             raise _fail(source, f"[campaign] is missing required key {key}")
     runs, seed = campaign["runs"], campaign["seed"]
-    for key, value, minimum in (("runs", runs, 1), ("seed", seed, 0), ("chunk", campaign.get("chunk", 250), 1),
-                                ("steps", campaign.get("steps", 1), 1)):
+    for key, value, minimum in (
+        ("runs", runs, 1),
+        ("seed", seed, 0),
+        ("chunk", campaign.get("chunk", 250), 1),
+        ("steps", campaign.get("steps", 1), 1),
+    ):
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             raise _fail(source, f"[campaign] {key} = {value!r} but must be an integer >= {minimum}")
     controllers = _name_list(source, campaign, "controllers", ["PSMC"])
@@ -349,8 +404,11 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
             raise _fail(source, f"[campaign] backends: {exc}") from exc
     engine = campaign.get("engine", "numpy")
     if engine not in ENGINES:
-        raise _fail(source, f"[campaign] engine = {engine!r} but must be one of {ENGINES} (\"c\": the generated, "
-                            "compiled loop)")
+        raise _fail(
+            source,
+            f'[campaign] engine = {engine!r} but must be one of {ENGINES} ("c": the generated, '
+            "compiled loop)",
+        )
     if engine == "c":
         compiler()  # no compiler: say so now, not in the first chunk
     base = _base_scenario(campaign["scenario"], root, source)
@@ -372,7 +430,9 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
     else:
         listed = sweep.get("points")
         if not isinstance(listed, list) or not listed:
-            raise _fail(source, "[sweep] mode = 'points' needs a non-empty list points = [{axis = value}, ..]")
+            raise _fail(
+                source, "[sweep] mode = 'points' needs a non-empty list points = [{axis = value}, ..]"
+            )
         axes = tuple(listed[0]) if isinstance(listed[0], dict) else ()
         seen: dict[str, int] = {}
         for i, point in enumerate(listed):
@@ -382,33 +442,55 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
                 _check_axis(source, name, [value])
             text = json.dumps(point, sort_keys=True)
             if text in seen:
-                raise _fail(source, f"[sweep] points[{i}] repeats points[{seen[text]}] {point}; give each point once")
+                raise _fail(
+                    source, f"[sweep] points[{i}] repeats points[{seen[text]}] {point}; give each point once"
+                )
             seen[text] = i
         points = tuple(tuple(p.values()) for p in listed)
     points = _uniform_types(points, len(axes))
     link = dict(data.get("link", {}))
     if any(a.startswith("link.") for a in axes) or link:
         link = {"tau_max": 2, "rho_max": 2, "p_arrive": 0.7, **link}
-    spec = CampaignSpec(name=str(campaign.get("name", Path(source).stem)), base=base, runs=runs, seed=seed,
-                        chunk=int(campaign.get("chunk", 250)), controllers=controllers, backends=backends,
-                        axes=axes, points=points, link=link, engine=engine, source=source, raw=data)
+    spec = CampaignSpec(
+        name=str(campaign.get("name", Path(source).stem)),
+        base=base,
+        runs=runs,
+        seed=seed,
+        chunk=int(campaign.get("chunk", 250)),
+        controllers=controllers,
+        backends=backends,
+        axes=axes,
+        points=points,
+        link=link,
+        engine=engine,
+        source=source,
+        raw=data,
+    )
     resolved = []
     for point in range(len(points)):  # every point must give a valid scenario, before any run
         try:
             scenario = parse_scenario(spec.scenario_data(point), source=f"{source} point {point}")
         except CPSMCError as exc:
-            raise _fail(source, f"sweep point {point} {dict(zip(axes, points[point], strict=True))}: {exc}") from exc
+            raise _fail(
+                source, f"sweep point {point} {dict(zip(axes, points[point], strict=True))}: {exc}"
+            ) from exc
         if scenario.network is None:
-            raise _fail(source, f"sweep point {point}: the scenario has no [channel] table to sample delays from")
+            raise _fail(
+                source, f"sweep point {point}: the scenario has no [channel] table to sample delays from"
+            )
         for backend in backends:
             if backend != "closed-form" and scenario.constraints is None:
-                raise _fail(source, f"backend {backend!r} needs [constraints] in the scenario (point {point})")
+                raise _fail(
+                    source, f"backend {backend!r} needs [constraints] in the scenario (point {point})"
+                )
         if engine == "c" and "closed-form" in backends and _needs_error_feedback(scenario):
-            raise _fail(source, f"[campaign] engine = \"c\", sweep point {point}: {UNSUPPORTED_FEEDBACK}")
+            raise _fail(source, f'[campaign] engine = "c", sweep point {point}: {UNSUPPORTED_FEEDBACK}')
         resolved.append(scenario)
     spec = replace(spec, resolved=tuple(scenario.to_dict() for scenario in resolved))
     spec._scenarios.update(enumerate(resolved))
-    for backend in backends:  # a missing solver package or a bad option is reported now, not in a worker later
+    for (
+        backend
+    ) in backends:  # a missing solver package or a bad option is reported now, not in a worker later
         if backend != "closed-form":
             try:
                 spec.scenario(0).with_backend(backend).check_solver()
@@ -434,5 +516,3 @@ def _uniform_types(points: tuple[tuple[Any, ...], ...], count: int) -> tuple[tup
 def cell(value: Any) -> Any:
     """A sweep value as a table cell (lists and tables as JSON)."""
     return json.dumps(value) if isinstance(value, (list, dict)) else value
-
-
