@@ -1,18 +1,18 @@
 """Generated C99 of the PSMC loop: the sequence of law (23), the closed loop on a delay
 trace, the actuator's logic ZOH and compensator, and a batch entry point for
-:mod:`cpsmc.compiled`.
+:mod:`cpsmc.codegen.compiled`.
 
 The code has no heap, includes only ``math.h``, ``string.h``, ``stdint.h`` and
 ``stddef.h``, and folds in every matrix of the scenario as a hexadecimal floating
 constant (exact to the bit). The gain ``[K, -K Phi]`` is factored in Python as for the
 closed form, so ``psmc_sequence`` is the reference recursion (15) followed by one
-matrix-vector product: the same operations as :meth:`cpsmc.law.PSMCLaw.sequence`, up to
+matrix-vector product: the same operations as :meth:`cpsmc.model.law.PSMCLaw.sequence`, up to
 the order of the additions.
 
 Supported: both reaching laws, both compensations (``psmc``, ``hold``), a simulated
 plant that differs from the model. Not supported, with an error naming the key: error
 feedback (``H != 0``) when ``E(k)`` is not zero (a model that differs from the plant),
-and constraints (the QP; see :mod:`cpsmc.embedded`).
+and constraints (the QP; see :mod:`cpsmc.codegen.embedded`).
 """
 
 from __future__ import annotations
@@ -117,7 +117,7 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
     if controller.constraints is not None:
         raise ProblemError(
             "[constraints]: the generated closed form has no limits; remove the table, "
-            "or generate the constrained step (cpsmc.embedded)"
+            "or generate the constrained step (cpsmc.codegen.embedded)"
         )
     law = controller.law
     model = law.prediction
@@ -243,7 +243,7 @@ int {P}_actuator_output(const {P}_actuator *actuator, int64_t k, double *u);
  * NaN from there on. Returns {U}_OK or a trace code (checked before anything is written). */
 int {P}_simulate(const double *x0, const int *delays, int steps, double *x_out, double *u_out);
 
-/* runs closed loops at once (the compiled engine of cpsmc.batch): x0 is runs x n, delays
+/* runs closed loops at once (the compiled engine of cpsmc.sim.batch): x0 is runs x n, delays
  * runs x steps, w NULL or runs x steps x n (added to x(k+1)), u_min, u_max NULL or m
  * (saturation of the applied input), x_out runs x (steps + 1) x n, u_out runs x steps x m,
  * events runs x 5: hold_last, zero_input, sequences_used, diverged_at (-1: never), clipped. */

@@ -2,7 +2,7 @@
 
 ``U(k) = -(Psi' Q Psi + R)^-1 Psi' Q [Phi x(k) + H_p E(k) - S_r(k+1)]``
 
-The law itself is :class:`~cpsmc.law.PSMCLaw`; this module pairs it with the limits,
+The law itself is :class:`~cpsmc.model.law.PSMCLaw`; this module pairs it with the limits,
 the solver and the compensation strategy.
 
 A :class:`Controller` pairs the law with a compensation strategy:
@@ -53,7 +53,7 @@ class Controller:
     name : str, optional
         Label in results and figures.
     constraints : InputConstraints, optional
-        Input and rate limits the controller plans with (and, in :func:`~cpsmc.simulate.simulate`,
+        Input and rate limits the controller plans with (and, in :func:`~cpsmc.sim.simulate.simulate`,
         the actuator's physical limits unless another ``actuator`` is given).
     solver : SolverConfig, optional
         How the constrained problem is solved; the closed form (limits ignored when
@@ -73,7 +73,7 @@ class Controller:
             raise ProblemError("solver is set but constraints is None; give the limits to solve against")
 
     def planner(self) -> ConstrainedLaw | None:
-        """A fresh :class:`~cpsmc.constrained.ConstrainedLaw` for one run, or None for
+        """A fresh :class:`~cpsmc.qp.constrained.ConstrainedLaw` for one run, or None for
         the plain closed form (no constraints)."""
         if self.constraints is None:
             return None

@@ -275,7 +275,7 @@ class Scenario:
         disturbance: Any = None,
         delay_free_reference: bool = True,
     ) -> SimulationResult:
-        """:func:`~cpsmc.simulate.simulate` with this scenario's initial state, simulated
+        """:func:`~cpsmc.sim.simulate.simulate` with this scenario's initial state, simulated
         plant, disturbance, limits and tolerance.
 
         Without ``trace`` the channels are sampled with ``rng`` (the scenario's seed by
@@ -552,41 +552,9 @@ def parse_scenario(
         if required and name not in data:
             raise ScenarioError(f"{source}: missing table [{name}]")
 
-    plant_data = _check_keys(source, "plant", data["plant"])
-    with _context(source, "plant", "T"):
-        T = positive_float(plant_data["T"], "T")
-    continuous = plant_data.get("continuous", False)
-    if not isinstance(continuous, bool):
-        raise ScenarioError(f"{source}: [plant] continuous must be true or false; got {continuous!r}")
-    make = Plant.from_continuous if continuous else Plant
-    with _context(source, "plant", "A, B"):
-        plant = make(plant_data["A"], plant_data["B"], T)
-    with _context(source, "plant", "x0"):
-        x0 = as_vector(plant_data["x0"], "x0", plant.n_states)
-    true_plant = None
-    if "A_true" in plant_data or "B_true" in plant_data:
-        with _context(source, "plant", "A_true, B_true"):
-            true_plant = make(plant_data.get("A_true", plant.A), plant_data.get("B_true", plant.B), T)
-            if true_plant.B.shape != plant.B.shape:
-                raise ProblemError(f"B_true has shape {true_plant.B.shape} but B has {plant.B.shape}")
-    disturbance = None
-    if "disturbance" in plant_data:
-        dist = _check_keys(source, "plant.disturbance", plant_data["disturbance"])
-        with _context(source, "plant.disturbance"):
-            disturbance = Disturbance(dist.get("kind", "gaussian"), dist["scale"])
-            if disturbance.scale.size not in (1, plant.n_states):
-                raise ProblemError(f"scale has {disturbance.scale.size} entries but n = {plant.n_states}")
-
-    surface_data = _check_keys(source, "surface", data["surface"])
-    if ("C" in surface_data) == ("poles" in surface_data):
-        raise ScenarioError(f"{source}: [surface] needs exactly one of C or poles")
-    with _context(source, "surface", "C" if "C" in surface_data else "poles"):
-        surface = (
-            SlidingSurface(surface_data["C"], plant)
-            if "C" in surface_data
-            else design_surface(plant, surface_data["poles"])
-        )
-
+    plant, x0, true_plant, disturbance = _parse_plant(source, data["plant"])
+    T = plant.T
+    surface = _parse_surface(source, data["surface"], plant)
     reaching = _check_keys(source, "reaching", data["reaching"])
     law = reaching.get("law", "chattering-free")
     if law not in REACHING_LAWS:
@@ -603,68 +571,12 @@ def parse_scenario(
     with _context(source, "controller", "M"):
         M = positive_int(controller["M"], "M")
 
-    network = None
-    if "channel" in data:
-        channel = _check_keys(source, "channel", data["channel"])
-        compose = channel.get("compose", "sum")
-        if compose not in COMPOSITIONS:
-            raise ScenarioError(
-                f"{source}: [channel] compose = {compose!r} but must be one of {COMPOSITIONS}"
-            )
-        chains = {}
-        for link in ("ca", "sc"):
-            table = _check_keys(source, f"channel.{link}", channel[link])
-            with _context(source, f"channel.{link}"):
-                chains[link] = DelayChain(table["tau_max"], table["rho_max"], table["P"], name="P")
-        network = Network(chains["ca"], chains["sc"], compose)
-
-    simulation = _check_keys(source, "simulation", data.get("simulation", {}))
-    with _context(source, "simulation", "steps"):
-        steps = positive_int(simulation.get("steps", DEFAULT_STEPS), "steps")
-    seed = simulation.get("seed")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-        raise ScenarioError(f"{source}: [simulation] seed = {seed!r} but must be an integer >= 0")
-    with _context(source, "simulation", "x_tolerance"):
-        x_tolerance = positive_float(simulation.get("x_tolerance", DEFAULT_X_TOLERANCE), "x_tolerance")
-
-    constraints: InputConstraints | None = None
-    u_prev0 = None
+    network = _parse_channel(source, data["channel"]) if "channel" in data else None
+    steps, seed, x_tolerance = _parse_simulation(source, data.get("simulation", {}))
+    constraints, u_prev0 = (None, None)
     if "constraints" in data:
-        table = _check_keys(source, "constraints", data["constraints"])
-        bounds = _prediction_bounds(source, table, plant.n_states)
-        with _context(source, "constraints"):
-            limits = (
-                plant.n_inputs,
-                table.get("u_min"),
-                table.get("u_max"),
-                table.get("du_min"),
-                table.get("du_max"),
-            )
-        if bounds or any(key in table for key in ("soft", "soft_l1", "soft_l2")):
-            with _context(source, "constraints", "soft_l1, soft_l2"):
-                constraints = ConstraintSet(
-                    *limits,
-                    bounds=bounds,
-                    soft_l1=table.get("soft_l1", 0.0),
-                    soft_l2=table.get("soft_l2", 0.0),
-                )
-        else:
-            with _context(source, "constraints"):
-                constraints = InputConstraints(*limits)
-        with _context(source, "constraints", "u_prev0"):
-            u_prev0 = as_vector(
-                per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0), "u_prev0", plant.n_inputs
-            )
-    solver = None
-    if "solver" in data:
-        table = _check_keys(source, "solver", data["solver"])
-        if constraints is None:
-            raise ScenarioError(f"{source}: [solver] needs a [constraints] table to solve against")
-        with _context(source, "solver"):
-            solver = SolverConfig(**table)
-        if isinstance(constraints, ConstraintSet):
-            with _context(source, "constraints"):  # the check the constrained law makes, before any run
-                check_strict_convexity(solver.backend, constraints.has_soft, constraints.soft_l2)
+        constraints, u_prev0 = _parse_constraints(source, data["constraints"], plant)
+    solver = _parse_solver(source, data["solver"], constraints) if "solver" in data else None
 
     return Scenario(
         plant=plant,
@@ -690,6 +602,126 @@ def parse_scenario(
         solver=solver,
         source=source,
     )
+
+
+def _parse_plant(source: str, plant_data: Any) -> tuple[Plant, np.ndarray, Plant | None, Disturbance | None]:
+    """``[plant]``: the model, ``x0``, the simulated plant and the disturbance."""
+    plant_data = _check_keys(source, "plant", plant_data)
+    with _context(source, "plant", "T"):
+        T = positive_float(plant_data["T"], "T")
+    continuous = plant_data.get("continuous", False)
+    if not isinstance(continuous, bool):
+        raise ScenarioError(f"{source}: [plant] continuous must be true or false; got {continuous!r}")
+    make = Plant.from_continuous if continuous else Plant
+    with _context(source, "plant", "A, B"):
+        plant = make(plant_data["A"], plant_data["B"], T)
+    with _context(source, "plant", "x0"):
+        x0 = as_vector(plant_data["x0"], "x0", plant.n_states)
+    true_plant = None
+    if "A_true" in plant_data or "B_true" in plant_data:
+        with _context(source, "plant", "A_true, B_true"):
+            true_plant = make(plant_data.get("A_true", plant.A), plant_data.get("B_true", plant.B), T)
+            if true_plant.B.shape != plant.B.shape:
+                raise ProblemError(f"B_true has shape {true_plant.B.shape} but B has {plant.B.shape}")
+    disturbance = None
+    if "disturbance" in plant_data:
+        dist = _check_keys(source, "plant.disturbance", plant_data["disturbance"])
+        with _context(source, "plant.disturbance"):
+            disturbance = Disturbance(dist.get("kind", "gaussian"), dist["scale"])
+            if disturbance.scale.size not in (1, plant.n_states):
+                raise ProblemError(f"scale has {disturbance.scale.size} entries but n = {plant.n_states}")
+
+    return plant, x0, true_plant, disturbance
+
+
+def _parse_surface(source: str, surface_data: Any, plant: Plant) -> SlidingSurface:
+    """``[surface]``: ``C`` given, or designed from z-plane poles."""
+    surface_data = _check_keys(source, "surface", surface_data)
+    if ("C" in surface_data) == ("poles" in surface_data):
+        raise ScenarioError(f"{source}: [surface] needs exactly one of C or poles")
+    with _context(source, "surface", "C" if "C" in surface_data else "poles"):
+        surface = (
+            SlidingSurface(surface_data["C"], plant)
+            if "C" in surface_data
+            else design_surface(plant, surface_data["poles"])
+        )
+
+    return surface
+
+
+def _parse_channel(source: str, channel: Any) -> Network:
+    """``[channel]``: the two links and their composition."""
+    channel = _check_keys(source, "channel", channel)
+    compose = channel.get("compose", "sum")
+    if compose not in COMPOSITIONS:
+        raise ScenarioError(f"{source}: [channel] compose = {compose!r} but must be one of {COMPOSITIONS}")
+    chains = {}
+    for link in ("ca", "sc"):
+        table = _check_keys(source, f"channel.{link}", channel[link])
+        with _context(source, f"channel.{link}"):
+            chains[link] = DelayChain(table["tau_max"], table["rho_max"], table["P"], name="P")
+    network = Network(chains["ca"], chains["sc"], compose)
+
+    return network
+
+
+def _parse_simulation(source: str, simulation: Any) -> tuple[int, int | None, float]:
+    """``[simulation]``: steps, seed and the settling tolerance."""
+    simulation = _check_keys(source, "simulation", simulation)
+    with _context(source, "simulation", "steps"):
+        steps = positive_int(simulation.get("steps", DEFAULT_STEPS), "steps")
+    seed = simulation.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise ScenarioError(f"{source}: [simulation] seed = {seed!r} but must be an integer >= 0")
+    with _context(source, "simulation", "x_tolerance"):
+        x_tolerance = positive_float(simulation.get("x_tolerance", DEFAULT_X_TOLERANCE), "x_tolerance")
+
+    return steps, seed, x_tolerance
+
+
+def _parse_constraints(source: str, table: Any, plant: Plant) -> tuple[InputConstraints, np.ndarray]:
+    """``[constraints]``: the limits (and the bounds on the prediction) and ``u_prev0``."""
+    table = _check_keys(source, "constraints", table)
+    constraints: InputConstraints
+    bounds = _prediction_bounds(source, table, plant.n_states)
+    with _context(source, "constraints"):
+        limits = (
+            plant.n_inputs,
+            table.get("u_min"),
+            table.get("u_max"),
+            table.get("du_min"),
+            table.get("du_max"),
+        )
+    if bounds or any(key in table for key in ("soft", "soft_l1", "soft_l2")):
+        with _context(source, "constraints", "soft_l1, soft_l2"):
+            constraints = ConstraintSet(
+                *limits,
+                bounds=bounds,
+                soft_l1=table.get("soft_l1", 0.0),
+                soft_l2=table.get("soft_l2", 0.0),
+            )
+    else:
+        with _context(source, "constraints"):
+            constraints = InputConstraints(*limits)
+    with _context(source, "constraints", "u_prev0"):
+        u_prev0 = as_vector(
+            per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0), "u_prev0", plant.n_inputs
+        )
+    return constraints, u_prev0
+
+
+def _parse_solver(source: str, table: Any, constraints: InputConstraints | None) -> SolverConfig:
+    """``[solver]``: the backend and its settings, checked against the constraints."""
+    table = _check_keys(source, "solver", table)
+    if constraints is None:
+        raise ScenarioError(f"{source}: [solver] needs a [constraints] table to solve against")
+    with _context(source, "solver"):
+        solver = SolverConfig(**table)
+    if isinstance(constraints, ConstraintSet):
+        with _context(source, "constraints"):  # the check the constrained law makes, before any run
+            check_strict_convexity(solver.backend, constraints.has_soft, constraints.soft_l2)
+
+    return solver
 
 
 def _prediction_bounds(source: str, table: dict[str, Any], n: int) -> tuple[StateBox | OutputBox, ...]:

@@ -126,7 +126,7 @@ class PSMCLaw:
         model = self.prediction
         x = np.asarray(x, dtype=float)
         # products by einsum, whose summation order does not depend on how many runs
-        # are stacked: the batched engine (cpsmc.batch) reproduces this bit for bit
+        # are stacked: the batched engine (cpsmc.sim.batch) reproduces this bit for bit
         values = self.reaching.reference_values(np.einsum("ij,j->i", model.C, x).tolist(), model.N)
         values += x.tolist()
         stacked = np.array(values)

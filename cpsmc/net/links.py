@@ -98,7 +98,7 @@ def measured_link_trace(rows: list[dict[str, Any]], link: str, steps: int) -> np
 
 
 def fit_from_packets(trace: np.ndarray, tau_max: int, rho_max: int) -> tuple[ChainEstimate, int]:
-    """:func:`~cpsmc.channel.fit_delay_chain` on a measured trace, and the number of
+    """:func:`~cpsmc.network.channel.fit_delay_chain` on a measured trace, and the number of
     transitions the model forbids that the trace holds.
 
     A real network can do what the chain cannot, e.g. a relay late by a whole period

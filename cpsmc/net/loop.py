@@ -151,7 +151,7 @@ def run_loop(
     steps, seed : int, optional
         Without a trace: the run's length (default the scenario's). The seed (default
         the scenario's) draws the scenario's chains and then its disturbance, as
-        :func:`~cpsmc.simulate.simulate` with ``rng=seed`` does; the plant node adds
+        :func:`~cpsmc.sim.simulate.simulate` with ``rng=seed`` does; the plant node adds
         the disturbance.
     settings : LoopSettings, optional
         Period, backend, key, ports, faults and the start callback (:class:`LoopSettings`).
@@ -189,44 +189,11 @@ def run_loop(
             )
     if not isinstance(faults, Faults):
         raise ProblemError(f"faults must be a Faults; got {type(faults).__name__}")
-    plans: dict[str, Any] = {}
-    link_traces: dict[str, np.ndarray] = {}
     seed = scenario.seed if seed is None else positive_int(seed, "seed", minimum=0)
     rng = np.random.default_rng(seed)  # as simulate: the links' chains first, then the disturbance
-    if delays is not None:
-        trace = check_lumped_trace(delays, "delays")
-        steps = trace.size
-        plans["sc"], plans["ca"] = plans_from_lumped(trace)
-        mode = "lumped trace"
-    elif link_delays is not None:
-        ca = check_lumped_trace(link_delays[0], "C-A link delays")
-        sc = check_lumped_trace(link_delays[1], "S-C link delays")
-        if ca.size != sc.size:
-            raise ProblemError(
-                f"the C-A trace has {ca.size} samples and the S-C trace {sc.size}; give equal lengths"
-            )
-        steps = ca.size
-        link_traces = {"ca": ca, "sc": sc}
-        plans = {name: plan_from_link(t, f"{name} link delays") for name, t in link_traces.items()}
-        mode = "per-link traces"
-    elif parametric is not None:
-        if set(parametric) != {"ca", "sc"}:
-            raise ProblemError("parametric needs exactly the tables [ca] and [sc]")
-        parametric = {
-            name: ParametricLink.from_dict(parametric[name], f"[{name}]").as_dict() for name in ("ca", "sc")
-        }
-        steps = scenario.steps if steps is None else positive_int(steps, "steps")
-        mode = "parametric"
-    else:
-        if scenario.network is None:
-            raise ProblemError("the scenario has no [channel] table; add one or give a delay trace")
-        steps = scenario.steps if steps is None else positive_int(steps, "steps")
-        sampled = scenario.network.sample(steps, rng)
-        assert sampled.ca is not None and sampled.sc is not None
-        link_traces = {"ca": sampled.ca, "sc": sampled.sc}
-        plans = {name: plan_from_link(t) for name, t in link_traces.items()}
-        mode = "Markov chains"
-    assert steps is not None
+    mode, steps, plans, link_traces, parametric = _plan_links(
+        scenario, rng, delays, link_delays, parametric, steps
+    )
     disturbance = None
     if scenario.disturbance is not None:  # drawn here, applied by the plant node
         disturbance = scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
@@ -306,6 +273,57 @@ def run_loop(
     if received_signal:
         raise LoopInterrupted(out, received_signal[0])
     return summary
+
+
+def _plan_links(
+    scenario: Scenario,
+    rng: np.random.Generator,
+    delays: ArrayLike | None,
+    link_delays: tuple[ArrayLike, ArrayLike] | None,
+    parametric: dict[str, Any] | None,
+    steps: int | None,
+) -> tuple[str, int, dict[str, np.ndarray], dict[str, np.ndarray], dict[str, Any] | None]:
+    """What the relays do: ``(mode, steps, plans, link traces, parametric links)``.
+
+    A lumped trace, per-link traces or the scenario's chains (drawn from ``rng``) become
+    delivery plans; the parametric model is checked and left to the relays' own draws.
+    """
+    plans: dict[str, Any] = {}
+    link_traces: dict[str, np.ndarray] = {}
+    if delays is not None:
+        trace = check_lumped_trace(delays, "delays")
+        steps = trace.size
+        plans["sc"], plans["ca"] = plans_from_lumped(trace)
+        mode = "lumped trace"
+    elif link_delays is not None:
+        ca = check_lumped_trace(link_delays[0], "C-A link delays")
+        sc = check_lumped_trace(link_delays[1], "S-C link delays")
+        if ca.size != sc.size:
+            raise ProblemError(
+                f"the C-A trace has {ca.size} samples and the S-C trace {sc.size}; give equal lengths"
+            )
+        steps = ca.size
+        link_traces = {"ca": ca, "sc": sc}
+        plans = {name: plan_from_link(t, f"{name} link delays") for name, t in link_traces.items()}
+        mode = "per-link traces"
+    elif parametric is not None:
+        if set(parametric) != {"ca", "sc"}:
+            raise ProblemError("parametric needs exactly the tables [ca] and [sc]")
+        parametric = {
+            name: ParametricLink.from_dict(parametric[name], f"[{name}]").as_dict() for name in ("ca", "sc")
+        }
+        steps = scenario.steps if steps is None else positive_int(steps, "steps")
+        mode = "parametric"
+    else:
+        if scenario.network is None:
+            raise ProblemError("the scenario has no [channel] table; add one or give a delay trace")
+        steps = scenario.steps if steps is None else positive_int(steps, "steps")
+        sampled = scenario.network.sample(steps, rng)
+        assert sampled.ca is not None and sampled.sc is not None
+        link_traces = {"ca": sampled.ca, "sc": sampled.sc}
+        plans = {name: plan_from_link(t) for name, t in link_traces.items()}
+        mode = "Markov chains"
+    return mode, steps, plans, link_traces, parametric
 
 
 def _start(

@@ -3,9 +3,9 @@
 Roles: ``plant`` (the simulated plant and its sensor, advanced at every period),
 ``controller`` (the law, closed form or QP, on the newest state it holds), ``actuator``
 (logic ZOH and compensator), and ``relay`` (one per link: delays or drops datagrams).
-They use the simulator's own objects: :func:`cpsmc.simulate.advance`, the
-:class:`~cpsmc.controller.Controller` and its planner, :class:`~cpsmc.prediction.
-ErrorFeedback` and :class:`~cpsmc.compensator.Compensator`.
+They use the simulator's own objects: :func:`cpsmc.sim.simulate.advance`, the
+:class:`~cpsmc.control.controller.Controller` and its planner, :class:`~cpsmc.model.prediction.
+ErrorFeedback` and :class:`~cpsmc.control.compensator.Compensator`.
 
 Start-up: a node binds ``127.0.0.1`` (its configured port, or any free one), prints
 ``{"port": P}`` on stdout, then reads one JSON line on stdin: the peers' ports and the

@@ -1,6 +1,6 @@
 """The constrained PSMC law in the loop: backend, fast path, checks and fallback.
 
-:class:`ConstrainedLaw` wraps a :class:`~cpsmc.controller.PSMCLaw` and a backend. Each
+:class:`ConstrainedLaw` wraps a :class:`~cpsmc.control.controller.PSMCLaw` and a backend. Each
 call to :meth:`ConstrainedLaw.solve`:
 
 1. computes the closed-form sequence ``U_cf`` of law (23);
@@ -75,7 +75,7 @@ class SolverConfig:
     Parameters
     ----------
     backend : str
-        A backend name (see :mod:`cpsmc.backends`).
+        A backend name (see :mod:`cpsmc.qp.backends`).
     options : dict
         Passed through to the solver.
     fallback : {"previous", "clip", "hold"}
@@ -131,7 +131,7 @@ class ConstrainedLaw:
     law : PSMCLaw
         The closed-form law whose cost is minimized.
     constraints : InputConstraints or ConstraintSet
-        Input and rate limits, and with a :class:`~cpsmc.constraints.ConstraintSet`
+        Input and rate limits, and with a :class:`~cpsmc.qp.constraints.ConstraintSet`
         bounds on the predicted states and outputs, hard or soft.
     config : SolverConfig, optional
     """

@@ -7,7 +7,7 @@ without the error-feedback correction),
 
     x(k+j|k) = A^j x(k) + sum_{i=0}^{min(j,M)-1} A^(j-1-i) B u(k+i),   j = 1..N,
 
-stacked as ``X = Phi_x x + Psi_x U`` (:class:`~cpsmc.prediction.PredictionModel`). Each
+stacked as ``X = Phi_x x + Psi_x U`` (:class:`~cpsmc.model.prediction.PredictionModel`). Each
 constraint below turns into rows ``lower + L x <= G U <= upper + K x``
 (:class:`~cpsmc.qp.RowBlock`); :class:`ConstraintSet` holds them with the input and rate
 limits, and :class:`~cpsmc.qp.SequenceQP` assembles the QP once per controller (only the

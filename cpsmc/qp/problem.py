@@ -217,7 +217,7 @@ class QPResult:
 class RowBlock:
     """Rows ``lower + L x <= G U <= upper + K x`` of the QP, affine in the state ``x``.
 
-    Built by the constraint objects of :mod:`cpsmc.constraints` from the prediction
+    Built by the constraint objects of :mod:`cpsmc.qp.constraints` from the prediction
     ``X = Phi_x x + Psi_x U``; ``-inf`` / ``inf`` bounds mean a side is absent.
 
     Attributes
@@ -257,7 +257,7 @@ class SequenceQP:
     Parameters
     ----------
     hessian : numpy.ndarray
-        ``Psi' Q Psi + R`` (``(mM, mM)``, positive definite: :class:`~cpsmc.law.PSMCLaw`
+        ``Psi' Q Psi + R`` (``(mM, mM)``, positive definite: :class:`~cpsmc.model.law.PSMCLaw`
         checks it).
     constraints : InputConstraints
     M : int

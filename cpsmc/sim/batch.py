@@ -3,14 +3,14 @@
 :func:`simulate_batch` advances ``R`` independent runs together: each run has its own
 delay realization (both Markov links sampled from its own seed), its own compensator
 state and its own reaching-law branch, all vectorized over runs. It gives the same
-trajectories as :func:`~cpsmc.simulate.simulate` run by run on the same seeds, bit for
+trajectories as :func:`~cpsmc.sim.simulate.simulate` run by run on the same seeds, bit for
 bit: the random draws come from each run's own generator in the same order, every
 product is an ``einsum`` (whose summation order does not depend on how many runs are
 stacked), and every elementwise operation is the one the per-run loop performs.
 
 Scope: the closed-form law (23) with its compensation (``"psmc"`` or ``"hold"``), model
 mismatch, additive disturbance, error feedback and actuator saturation. QP controllers
-run through :func:`~cpsmc.simulate.simulate` (one solver workspace per run).
+run through :func:`~cpsmc.sim.simulate.simulate` (one solver workspace per run).
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ class BatchResult(Trajectory):
         return int(self.x.shape[0])
 
     def run(self, r: int) -> SimulationResult:
-        """Run ``r`` as a :class:`~cpsmc.simulate.SimulationResult`."""
+        """Run ``r`` as a :class:`~cpsmc.sim.simulate.SimulationResult`."""
         return SimulationResult(
             controller=self.controller,
             t=self.t,
@@ -187,7 +187,7 @@ def simulate_batch(
     seeds : sequence, optional
         One seed (int, SeedSequence or Generator state source) per run: the links, then
         the disturbance, are drawn from ``default_rng(seed)`` exactly as
-        :func:`~cpsmc.simulate.simulate` with ``rng=seed`` draws them.
+        :func:`~cpsmc.sim.simulate.simulate` with ``rng=seed`` draws them.
     traces : sequence of DelayTrace, optional
         Given realizations instead of ``seeds``.
     network : Network, optional
@@ -195,7 +195,7 @@ def simulate_batch(
     steps : int, optional
         Number of steps (with ``seeds``).
     metrics : bool
-        Compute the per-run :class:`~cpsmc.metrics.Metrics`.
+        Compute the per-run :class:`~cpsmc.sim.metrics.Metrics`.
     engine : {"numpy", "c"}
         ``"numpy"``: the runs advance together, one numpy step at a time (bit for bit
         the per-run loop). ``"c"``: the loop's generated C (:mod:`cpsmc.codegen`),

@@ -1,7 +1,7 @@
 """The closed loop of Fig. 1: plant, two lossy links, PSMC controller, compensator.
 
 At each step ``k`` the actuator holds the sequence computed from the state stamped
-``k - d_a(k)`` (``d_a`` the applied delay of :class:`~cpsmc.channel.DelayTrace`); the
+``k - d_a(k)`` (``d_a`` the applied delay of :class:`~cpsmc.network.channel.DelayTrace`); the
 compensator picks its entry for ``k``; the simulated plant, which may differ from the
 controller's model and carry an additive disturbance, moves on.
 
@@ -192,7 +192,7 @@ def simulate(
     if options.delay_free_reference:
         u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w, actuator, u_prev0)[1]
     C = controller.law.prediction.C
-    s = np.einsum("ij,kj->ki", C, x)  # as cpsmc.batch
+    s = np.einsum("ij,kj->ki", C, x)  # as cpsmc.sim.batch
     T = plant.T
     metrics = compute_metrics(x, u, s, T, controller.law.reaching.eta, x_tolerance, u_free)
     events = replace(
@@ -313,7 +313,7 @@ def advance(
     """One step of the simulated plant: ``(x(k+1), the model's prediction A x + B u)``.
 
     The one arithmetic of every loop that advances a plant (:func:`simulate` and the
-    real loop's plant node), in einsum as :mod:`cpsmc.batch`: the same numbers for one
+    real loop's plant node), in einsum as :mod:`cpsmc.sim.batch`: the same numbers for one
     run or many.
 
     Parameters

@@ -1,7 +1,7 @@
 """Worked examples beyond the paper: ``cpsmc example NAME --out DIR``.
 
 ``quadruple-tank``: PSMC on the nonlinear quadruple-tank process
-(:mod:`cpsmc.systems.quadruple_tank`) over the paper's two Markov links, with the
+(:mod:`cpsmc.model.systems.quadruple_tank`) over the paper's two Markov links, with the
 controller's model linearized at the operating point (the mismatch is the plant's own).
 Pump voltages are limited to ``[0, 10]`` V and ``1`` V per sampling period. Four ways
 of planning share one delay realization: the closed form saturated by the pumps, the QP

@@ -97,7 +97,7 @@ def sawtooth_trace(steps: int, bound: int) -> DelayTrace:
 
 def draw_realization(scenario: Scenario, steps: int, seed: int) -> tuple[DelayTrace, np.ndarray | None]:
     """The delay trace and disturbance of one seed: the same draws, in the same order,
-    as :func:`~cpsmc.simulate.simulate` (and ``cpsmc simulate``) with that seed."""
+    as :func:`~cpsmc.sim.simulate.simulate` (and ``cpsmc simulate``) with that seed."""
     if scenario.network is None:
         raise ScenarioError(f"{scenario.source}: a delay realization needs a [channel] table")
     rng = np.random.default_rng(seed)

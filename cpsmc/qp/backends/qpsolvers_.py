@@ -9,7 +9,7 @@ solvers (:data:`DEFAULT_OPTIONS`) can be overridden one by one.
 qpsolvers reports success as a flag (``Solution.found``); the solver's own status, when
 qpsolvers passes it through in ``Solution.extras``, refines it (OSQP's numeric code by
 :data:`cpsmc.qp.backends.registry.OSQP_STATUS`, other solvers' status words by
-:data:`cpsmc.backends.base.KEYWORDS`).
+:data:`cpsmc.qp.backends.base.KEYWORDS`).
 """
 
 from __future__ import annotations

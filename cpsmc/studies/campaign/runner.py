@@ -128,7 +128,7 @@ def run_campaign(
         must have the fingerprint recorded in the dataset; a chunk file that is cut,
         empty or foreign is removed and recomputed (with a :class:`CPSMCWarning`).
     report : bool
-        Write the report (:func:`cpsmc.campaign_report.write_report`) at the end.
+        Write the report (:func:`cpsmc.studies.campaign.report.write_report`) at the end.
     stop_after : int, optional
         Stop after this many chunks (to test interruption and resume).
     fmt : {"png", "pdf", "svg"}

@@ -233,7 +233,7 @@ class CampaignSpec:
         ]
 
     def chunk_keys(self, key: tuple[int, str, str, int]) -> dict[str, np.ndarray]:
-        """The key columns (:data:`~cpsmc.campaign_data.KEY_COLUMNS`) a chunk must hold."""
+        """The key columns (:data:`~cpsmc.studies.campaign.data.KEY_COLUMNS`) a chunk must hold."""
         point, controller, backend, index = key
         seeds = self.seeds(point)[index * self.chunk : (index + 1) * self.chunk]
         rows = len(seeds)
