@@ -44,3 +44,28 @@ def test_every_python_block_runs(page, tmp_path, monkeypatch):
 def test_the_docs_have_code_to_run():
     # README, analysis, codegen, constrained, nonlinear, real-loop, scenario, architecture
     assert len(_pages_with_code()) >= 8
+
+
+def _resolves(name: str) -> bool:
+    import importlib
+
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        try:
+            for part in parts[i:]:
+                obj = getattr(obj, part)
+        except AttributeError:
+            return False
+        return True
+    return False
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_cpsmc_name_the_docs_mention_exists(page):
+    names = set(re.findall(r"\bcpsmc(?:\.[A-Za-z_][A-Za-z_0-9]*)+", page.read_text(encoding="utf-8")))
+    missing = sorted(name for name in names if not _resolves(name))
+    assert not missing, f"{page.relative_to(ROOT)} names what does not exist: {missing}"
