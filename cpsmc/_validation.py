@@ -31,7 +31,7 @@ def float_array(
     return np.array(array, dtype=float)
 
 
-def as_matrix(value: Any, name: str, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
+def as_matrix(value: object, name: str, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
     """Return ``value`` as a finite 2-D float copy, or raise :class:`ProblemError`.
 
     ``shape`` may hold ``None`` for a free dimension.
@@ -53,7 +53,7 @@ def as_matrix(value: Any, name: str, shape: tuple[int | None, int | None] | None
     return array
 
 
-def as_vector(value: Any, name: str, length: int | None = None) -> np.ndarray:
+def as_vector(value: object, name: str, length: int | None = None) -> np.ndarray:
     """Return ``value`` as a finite 1-D float copy, or raise :class:`ProblemError`."""
     array = float_array(value, name, "a vector of numbers")
     if array.ndim == 0:
@@ -75,7 +75,7 @@ def check_finite(array: np.ndarray, name: str) -> None:
         raise ProblemError(f"{name}[{where}] = {array[index]} is not finite")
 
 
-def positive_int(value: Any, name: str, minimum: int = 1, error: type[ProblemError] = ProblemError) -> int:
+def positive_int(value: object, name: str, minimum: int = 1, error: type[ProblemError] = ProblemError) -> int:
     """Return ``value`` as an int >= ``minimum`` (bools are refused)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise error(f"{name} must be an integer >= {minimum}; got {value!r}")
@@ -84,7 +84,7 @@ def positive_int(value: Any, name: str, minimum: int = 1, error: type[ProblemErr
     return int(value)
 
 
-def positive_float(value: Any, name: str) -> float:
+def positive_float(value: object, name: str) -> float:
     """Return ``value`` as a finite float > 0 (a string such as ``"0.01"`` is refused)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ProblemError(f"{name} must be a positive number; got {value!r}")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from ..errors import CPSMCError
 from ..io.run_folder import check_out_dir
@@ -13,7 +12,7 @@ from ..io.run_folder import check_out_dir
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to the subparsers of ``cpsmc``.
 
     Parameters

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from .._validation import read_text
 from ..errors import CPSMCError, ProblemError
@@ -16,7 +15,7 @@ from ._common import read_delays
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to the subparsers of ``cpsmc``.
 
     Parameters

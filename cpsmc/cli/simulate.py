@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from ..errors import CPSMCError, TraceError
 from ..io.run_folder import RunFolder
@@ -14,7 +13,7 @@ from ._common import format_option, read_delays, solver_warning
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to the subparsers of ``cpsmc``.
 
     Parameters

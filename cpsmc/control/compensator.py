@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import ProblemError
 
-__all__ = ["Compensator", "Selection", "SELECTION_CODES", "Compensation", "COMPENSATIONS"]
+__all__ = ["Compensator", "Selection", "Compensation", "COMPENSATIONS"]
 
 #: How the actuator uses a sequence: ``"psmc"`` picks the entry matching the delay,
 #: ``"hold"`` applies entry 0 (input hold).
@@ -37,10 +37,6 @@ class Selection(Enum):
     ENTRY = "entry"  #: the entry matching the delay (or entry 0 in hold mode)
     HOLD_LAST = "hold-last"  #: delay beyond M - 1: the last entry was held
     ZERO = "zero"  #: no sequence had arrived yet: zero input
-
-
-#: The integer codes of :meth:`Compensator.select`, in order.
-SELECTION_CODES: tuple[Selection, ...] = (Selection.ENTRY, Selection.HOLD_LAST, Selection.ZERO)
 
 
 class Compensator:
@@ -129,7 +125,7 @@ class Compensator:
         """
         return 0 if self.mode == "hold" else min(int(age), self.M - 1)
 
-    def select(self, k: int, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def select(self, k: int, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rule of :meth:`output` for many actuators at once (the batched engine).
 
         Parameters
@@ -137,28 +133,25 @@ class Compensator:
         k : int
             Time step.
         stamps : numpy.ndarray
-            ``(R,)`` stamp of the sequence each actuator holds, -1 where none arrived.
+            ``(R,)`` stamp of the sequence each actuator holds (``<= k``), -1 where none
+            arrived.
 
         Returns
         -------
         index : numpy.ndarray
-            ``(R,)`` entry of the held sequence applied at ``k`` (0 where none arrived).
-        selection : numpy.ndarray
-            ``(R,)`` codes: 0 :attr:`Selection.ENTRY`, 1 :attr:`Selection.HOLD_LAST`,
-            2 :attr:`Selection.ZERO` (the input is then 0), the order of :data:`SELECTION_CODES`.
+            ``(R,)`` entry of the held sequence applied at ``k``: ``min(k - stamp, M - 1)``,
+            or 0 in hold mode (meaningless where none arrived).
+        hold_last : numpy.ndarray
+            ``(R,)`` bool: :attr:`Selection.HOLD_LAST`, the delay is beyond ``M - 1``.
+        zero : numpy.ndarray
+            ``(R,)`` bool: :attr:`Selection.ZERO`, no sequence yet (the input is 0).
         """
-        stamps = np.asarray(stamps)
-        age = k - stamps
-        if np.any((stamps >= 0) & (age < 0)):
-            raise ProblemError(f"time k = {k} is before the stamp of a held sequence")
-        none_yet = stamps < 0
+        zero = stamps < 0
         if self.mode == "hold":
-            index = np.zeros(stamps.shape, dtype=np.int64)
-            selection = np.where(none_yet, 2, 0)
-        else:
-            index = np.where(none_yet, 0, np.minimum(age, self.M - 1))
-            selection = np.where(none_yet, 2, np.where(age > self.M - 1, 1, 0))
-        return index, selection
+            return np.zeros(stamps.shape, dtype=np.int64), np.zeros(stamps.shape, dtype=bool), zero
+        age = k - stamps
+        # no stamp lies ahead of k: the batched engine only holds sequences of past stamps
+        return np.minimum(age, self.M - 1), (age > self.M - 1) & ~zero, zero
 
     @property
     def counts(self) -> dict[Selection, int]:

@@ -9,6 +9,7 @@ the reference trajectory (15).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -61,13 +62,14 @@ class PSMCLaw:
 
     prediction: PredictionModel
     reaching: ReachingLaw
-    Q: Any = 1.0
-    R: Any = 0.0
-    H: Any = 1.0
+    Q: Any = 1.0  # a float or an array; stored as the (mN, mN) matrix
+    R: Any = 0.0  # stored as the (mM, mM) matrix
+    H: Any = 1.0  # stored as the (mN, mN) matrix
     gain: np.ndarray = field(init=False, repr=False)
     hessian: np.ndarray = field(init=False, repr=False)
     stacked_gain: np.ndarray = field(init=False, repr=False)
     _uses_error_feedback: bool = field(init=False, repr=False)
+    _reference: Callable[[list[float], int], list[float]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         model = self.prediction
@@ -102,6 +104,14 @@ class PSMCLaw:
         stacked.setflags(write=False)
         object.__setattr__(self, "stacked_gain", stacked)
         object.__setattr__(self, "_uses_error_feedback", bool(np.any(H)))
+        # the reference (15) of every step: the law's recursion, bound once (what
+        # ReachingLaw.reference_values runs, without looking it up at each step)
+        description = self.reaching.recursion()
+        own = type(self.reaching).reference_values is not ReachingLaw.reference_values
+        reference = (
+            description.values if description is not None and not own else self.reaching.reference_values
+        )
+        object.__setattr__(self, "_reference", reference)
 
     @property
     def uses_error_feedback(self) -> bool:
@@ -127,7 +137,7 @@ class PSMCLaw:
         x = np.asarray(x, dtype=float)
         # products by einsum, whose summation order does not depend on how many runs
         # are stacked: the batched engine (cpsmc.sim.batch) reproduces this bit for bit
-        values = self.reaching.reference_values(np.einsum("ij,j->i", model.C, x).tolist(), model.N)
+        values = self._reference(np.einsum("ij,j->i", model.C, x).tolist(), model.N)
         values += x.tolist()
         stacked = np.array(values)
         if E is not None and self._uses_error_feedback:

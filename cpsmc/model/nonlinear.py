@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from .._typing import ArrayLike
 from .._validation import as_vector, positive_float, positive_int
 from ..errors import BackendNotFound, CPSMCWarning, ProblemError
 from .plant import Plant
@@ -175,7 +176,7 @@ class NonlinearPlant:
         """``x(k+1)`` from ``x(k)`` and the input held over the period."""
         return self._step(x, u)
 
-    def linearize(self, x_eq: Any, u_eq: Any) -> Plant:
+    def linearize(self, x_eq: ArrayLike, u_eq: ArrayLike) -> Plant:
         """The linear model at ``(x_eq, u_eq)``, in deviations from it.
 
         Continuous dynamics: ``A_c = df/dx``, ``B_c = df/du`` by CasADi's automatic
@@ -220,7 +221,7 @@ class NonlinearPlant:
             return Plant.from_continuous(A, B, self.T)
         return Plant(A, B, self.T)
 
-    def about(self, x_eq: Any, u_eq: Any) -> NonlinearPlant:
+    def about(self, x_eq: ArrayLike, u_eq: ArrayLike) -> NonlinearPlant:
         """The same plant in deviations ``(x - x_eq, u - u_eq)``, the coordinates of the
         controller's linear model (so the origin is the operating point)."""
         x_eq = as_vector(x_eq, "x_eq", self.n_states)

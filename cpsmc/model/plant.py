@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from .._typing import ArrayLike
 from .._validation import as_matrix, float_array, positive_float
 from ..errors import ProblemError
 
@@ -65,7 +66,7 @@ class Plant:
         return self.B.shape[1]
 
     @classmethod
-    def from_continuous(cls, A: Any, B: Any, T: float) -> Plant:
+    def from_continuous(cls, A: ArrayLike, B: ArrayLike, T: float) -> Plant:
         """Discretize ``dx/dt = A x + B u`` by zero-order hold with sampling time ``T``.
 
         Uses :func:`scipy.signal.cont2discrete` (method ``"zoh"``).
@@ -160,7 +161,7 @@ class Disturbance:
     """
 
     kind: str = "gaussian"
-    scale: Any = 0.0
+    scale: Any = 0.0  # a float or (n,) values; stored as an array
 
     def __post_init__(self) -> None:
         if self.kind not in DISTURBANCE_KINDS:

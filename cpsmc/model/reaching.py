@@ -13,6 +13,7 @@ Both laws act on the sliding vector ``s in R^m``:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -253,12 +254,18 @@ class ReachingRecursion:
             ``N m`` values.
         """
         decay, gain, band, inner = self.decay, self.switching, self.band, self.inner
+        out: list[float] = []
+        if band is None:  # the classic law: one branch
+            for _ in range(horizon):
+                s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
+                out += s
+            return out
         if len(s) == 2:  # two inputs (the paper's example): unrolled, same operations
             return _recursion_2(s[0], s[1], horizon, decay, gain, band, inner)
-        out: list[float] = []
         outside = True
         for _ in range(horizon):
-            if outside and (band is None or max(map(abs, s)) > band):
+            # once inside the band the law never leaves it (Theorem 1): stop testing
+            if outside and max(map(abs, s)) > band:
                 s = [decay * v - (gain if v > 0 else -gain if v < 0 else 0.0 * v) for v in s]
             else:
                 outside = False
@@ -314,7 +321,7 @@ class ClassicReachingLaw(ReachingLaw):
         return self.decay * s - self.eps * self.T * np.sign(s)
 
     def recursion(self) -> ReachingRecursion:
-        return ReachingRecursion(self.decay, self.eps * self.T, None)
+        return _cached(self, lambda: ReachingRecursion(self.decay, self.eps * self.T, None))
 
 
 @dataclass(frozen=True)
@@ -344,7 +351,12 @@ class ChatteringFreeReachingLaw(ReachingLaw):
         return -(self.eps * self.T / self.eta) * np.abs(s) * s
 
     def recursion(self) -> ReachingRecursion:
-        return ReachingRecursion(self.decay, self.eps * self.T, self.eta, -(self.eps * self.T / self.eta))
+        return _cached(
+            self,
+            lambda: ReachingRecursion(
+                self.decay, self.eps * self.T, self.eta, -(self.eps * self.T / self.eta)
+            ),
+        )
 
 
 #: The names of the built-in reaching laws (scenario files, ``make_reaching_law``).
@@ -410,14 +422,23 @@ def reaching_step_bound(s0: np.ndarray, eta: float) -> np.ndarray:
     return bound
 
 
+def _cached(law: ReachingLaw, build: Callable[[], ReachingRecursion]) -> ReachingRecursion:
+    """The law's recursion, built once per (immutable) law."""
+    cached = law.__dict__.get("_recursion")
+    if cached is None:
+        cached = build()
+        object.__setattr__(law, "_recursion", cached)
+    return cached
+
+
 def _recursion_2(
-    a: float, b: float, horizon: int, decay: float, gain: float, band: float | None, inner: float
+    a: float, b: float, horizon: int, decay: float, gain: float, eta: float, inner: float
 ) -> list[float]:
-    """:meth:`ReachingRecursion.values` for ``m = 2`` without per-step lists."""
+    """The chattering-free recursion for ``m = 2`` without per-step lists."""
     out: list[float] = []
     outside = True
     for _ in range(horizon):
-        if outside and (band is None or (a if a >= 0 else -a) > band or (b if b >= 0 else -b) > band):
+        if outside and ((a if a >= 0 else -a) > eta or (b if b >= 0 else -b) > eta):
             a = decay * a - (gain if a > 0 else -gain if a < 0 else 0.0 * a)
             b = decay * b - (gain if b > 0 else -gain if b < 0 else 0.0 * b)
         else:

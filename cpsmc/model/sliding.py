@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from .._typing import ArrayLike
 from .._validation import as_matrix
 from ..errors import ProblemError
 from .plant import Plant
@@ -75,7 +75,7 @@ class SlidingSurface:
         return np.sort_complex(eigenvalues[order[self.plant.n_inputs :]])
 
 
-def sliding_dynamics(plant: Plant, C: Any) -> np.ndarray:
+def sliding_dynamics(plant: Plant, C: ArrayLike) -> np.ndarray:
     """Return ``A - B (CB)^-1 C A``: the closed loop under the equivalent control.
 
     Its spectrum is ``m`` zeros (``s`` is sent to 0 in one step) and the ``n - m`` poles
@@ -93,7 +93,7 @@ def sliding_dynamics(plant: Plant, C: Any) -> np.ndarray:
     return A - B @ np.linalg.solve(C @ B, C @ A)
 
 
-def design_surface(plant: Plant, poles: Any) -> SlidingSurface:
+def design_surface(plant: Plant, poles: ArrayLike) -> SlidingSurface:
     """Design ``C`` so that the motion on ``s = 0`` has the given poles.
 
     Parameters

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ..io.scenario import Scenario
 from .packet import Link, Packet, Reason, decode, encode
 
 PHASES = {"plant": 0.0, "sc": 0.05, "controller": 0.25, "ca": 0.45, "actuator": 0.7}
@@ -209,7 +210,7 @@ def _scenario(config: dict[str, Any]) -> Any:
     return scenario
 
 
-def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
+def run_plant(node: Node, scenario: Scenario) -> dict[str, Any]:
     from ..sim.simulate import advance
 
     controller = scenario.controller()
@@ -255,7 +256,7 @@ def run_plant(node: Node, scenario: Any) -> dict[str, Any]:
     return {"x": xs, "u": us, "input_late": late, "input_missing": missing, "n": n, "m": m}
 
 
-def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
+def run_controller(node: Node, scenario: Scenario) -> dict[str, Any]:
     from ..model.prediction import ErrorFeedback
     from ..sim.simulate import advance
 
@@ -318,7 +319,7 @@ def run_controller(node: Node, scenario: Any) -> dict[str, Any]:
     }
 
 
-def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
+def run_actuator(node: Node, scenario: Scenario) -> dict[str, Any]:
     from ..control.compensator import Compensator, Selection
 
     controller = scenario.controller()
@@ -358,7 +359,7 @@ def run_actuator(node: Node, scenario: Any) -> dict[str, Any]:
     }
 
 
-def run_relay(node: Node, scenario: Any) -> dict[str, Any]:
+def run_relay(node: Node, scenario: Scenario | None) -> dict[str, Any]:
     link_name = node.config["link"]
     link = LINK_OF[link_name]
     receiver = "controller" if link_name == "sc" else "actuator"
@@ -447,7 +448,7 @@ def _warm_up(scenario: Any) -> None:
         planner.plan(x, None, np.zeros(model.m))
 
 
-ROLES = {"plant": run_plant, "controller": run_controller, "actuator": run_actuator, "relay": run_relay}
+ROLES = {"plant": run_plant, "controller": run_controller, "actuator": run_actuator}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -459,7 +460,11 @@ def main(argv: list[str] | None = None) -> int:
     _warm_up(scenario)
     node = Node(config.get("name", role), config)
     try:
-        results = ROLES[role](node, scenario)
+        if role == "relay":  # a relay needs no scenario
+            results = run_relay(node, None)
+        else:
+            assert scenario is not None
+            results = ROLES[role](node, scenario)
     except Exception as exc:  # report, and still leave a result file
         print(
             f"cpsmc loop: the {node.role} node failed: {type(exc).__name__}: {exc}",

@@ -26,6 +26,7 @@ from .._validation import as_vector, positive_float, positive_int
 from ..control.compensator import Compensator
 from ..control.controller import Controller
 from ..errors import ProblemError
+from ..model.law import PSMCLaw
 from ..model.plant import Disturbance, Plant
 from ..network.channel import DelayTrace, Network
 from ..qp.problem import InputConstraints
@@ -415,10 +416,9 @@ def _loop(
                 held_stamp[new] = stamps
                 used[new] += 1
             live = np.flatnonzero(alive)
-            index, selection = compensator.select(k, held_stamp)
-            hold_last[live] += selection[live] == 1
+            index, beyond, none_yet = compensator.select(k, held_stamp)
+            hold_last[live] += beyond[live]
             planned = held[every, index]
-            none_yet = selection == 2
             if none_yet.any():
                 planned[none_yet] = 0.0
                 zero_input[live] += none_yet[live]
@@ -459,7 +459,7 @@ def _loop(
 
 
 def _subtract_error_feedback(
-    law: Any,
+    law: PSMCLaw,
     values: np.ndarray,
     CA: np.ndarray,
     residuals: np.ndarray,

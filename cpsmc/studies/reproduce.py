@@ -9,7 +9,7 @@ and ``N = M = 9`` are written to the output folder as they are produced.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -235,7 +235,9 @@ def judge_claims(
     return verdicts
 
 
-def claims_over_seeds(scenario: Scenario, seeds: Any, steps: int) -> tuple[list[list[Any]], list[list[Any]]]:
+def claims_over_seeds(
+    scenario: Scenario, seeds: Iterable[int], steps: int
+) -> tuple[list[list[Any]], list[list[Any]]]:
     """How often each claim holds over several delay realizations (one per seed).
 
     The invariance claims are judged on each seed's own trace, for the scenario's

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._typing import ArrayLike
 from ..nonlinear import NonlinearPlant, require_casadi
 
 __all__ = ["PARAMETERS", "quadruple_tank", "equilibrium"]
@@ -40,7 +41,7 @@ PARAMETERS: dict[str, float] = {
 }
 
 
-def equilibrium(v: Any = (3.0, 3.0), p: dict[str, float] = PARAMETERS) -> np.ndarray:
+def equilibrium(v: ArrayLike = (3.0, 3.0), p: dict[str, float] = PARAMETERS) -> np.ndarray:
     """The levels at which the pump voltages ``v`` hold the tanks still (``f = 0``).
 
     Parameters
@@ -50,7 +51,7 @@ def equilibrium(v: Any = (3.0, 3.0), p: dict[str, float] = PARAMETERS) -> np.nda
     p : dict
         The process parameters.
     """
-    v1, v2 = (float(x) for x in v)
+    v1, v2 = (float(x) for x in np.asarray(v, dtype=float).reshape(2))
     root = np.sqrt(2 * p["g"])
     h3 = ((1 - p["gamma2"]) * p["k2"] * v2 / (p["a3"] * root)) ** 2
     h4 = ((1 - p["gamma1"]) * p["k1"] * v1 / (p["a4"] * root)) ** 2
