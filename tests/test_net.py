@@ -125,7 +125,9 @@ def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
     assert summary["complete"] or summary["deadline_misses"] > 0  # a step without a sequence was late
     # an overloaded machine can make the actuator miss the plant altogether (recorded); the
     # replay property is then not defined for this run
-    assert summary["replayable"] or (summary["inputs_missing"] > 0 and summary["deadline_misses"] > 0)
+    # not replayable only for a reason the summary states: a late step (which also changes
+    # what the error feedback saw) or an input that never came
+    assert summary["replayable"] or summary["deadline_misses"] > 0
     for key in ("t", "x", "u", "s", "delay_lumped", "delay_applied"):
         assert data[key].shape == getattr(reference, key).shape, key
     # a late step may make the actuator apply another delay (then only the replay below
@@ -391,7 +393,9 @@ def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
         delay_free_reference=False,
     )  # cpsmc simulate --delays .. --seed 4
     assert summary["seed"] == 4
-    assert summary["replayable"] or (summary["inputs_missing"] > 0 and summary["deadline_misses"] > 0)
+    # not replayable only for a reason the summary states: a late step (which also changes
+    # what the error feedback saw) or an input that never came
+    assert summary["replayable"] or summary["deadline_misses"] > 0
     if summary["replayable"]:
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-12)
     undisturbed = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)

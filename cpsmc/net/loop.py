@@ -545,10 +545,22 @@ def _write(
         bucket = outcomes.setdefault(f"{row['node']}:{row.get('link')}", {})
         bucket[row["outcome"]] = bucket.get(row["outcome"], 0) + 1
     missing = int(plant.get("input_missing", 0))
+    # with error feedback that is not zero (a disturbance or a mismatched plant), E(k)
+    # depends on which state packets reached the controller and when, which delays.txt
+    # does not record: it replays only a lumped-trace run (the relays then deliver just
+    # the applied states) in which no step was late
+    feedback_depends_on_packets = controller.law.uses_error_feedback and (
+        scenario.disturbance is not None or scenario.true_plant is not None
+    )
+    late = sum(misses.values()) > 0
     summary = {
         "complete": complete and all(code == 0 for code in stopped.values()) and len(known) == steps,
-        # delays.txt replays the run unless the plant had to hold an input that never came
-        "replayable": len(known) == steps and missing == 0 and events.zero_input == 0,
+        # delays.txt replays the run unless the plant had to hold an input that never came,
+        # or a late step changed what the error feedback saw
+        "replayable": len(known) == steps
+        and missing == 0
+        and events.zero_input == 0
+        and not (feedback_depends_on_packets and (mode != "lumped trace" or late)),
         "inputs_missing": missing,
         "mode": mode,
         "steps": steps,
