@@ -271,7 +271,7 @@ class EmbeddedQP:
         Control horizon.
     """
 
-    library: Any
+    library: ctypes.CDLL
     prefix: str
     n: int
     m: int

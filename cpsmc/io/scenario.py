@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from .._typing import FloatArray, Seed
 from .._validation import as_vector, positive_float, positive_int, read_text
 from ..control.compensator import Compensation
 from ..control.controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller
@@ -271,15 +272,30 @@ class Scenario:
         controller: Controller | None = None,
         *,
         trace: DelayTrace | None = None,
-        rng: Any = None,
-        disturbance: Any = None,
+        rng: Seed = None,
+        disturbance: FloatArray | None = None,
         delay_free_reference: bool = True,
     ) -> SimulationResult:
         """:func:`~cpsmc.sim.simulate.simulate` with this scenario's initial state, simulated
         plant, disturbance, limits and tolerance.
 
-        Without ``trace`` the channels are sampled with ``rng`` (the scenario's seed by
-        default); ``disturbance`` (an array) replaces the scenario's random one.
+        Parameters
+        ----------
+        controller : Controller, optional
+            The scenario's own by default.
+        trace : DelayTrace, optional
+            A given delay realization; without it the channels are sampled with ``rng``.
+        rng : int, numpy.random.Generator or None
+            Seed of the channels and the disturbance (the scenario's seed by default).
+        disturbance : numpy.ndarray, optional
+            ``(steps, n)``: replaces the scenario's random disturbance.
+        delay_free_reference : bool
+            Also run the loop without delay.
+
+        Returns
+        -------
+        SimulationResult
+            The run.
         """
         controller = self.controller() if controller is None else controller
         rng = self.seed if rng is None else rng

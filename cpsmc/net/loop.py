@@ -552,7 +552,7 @@ def _write(
     feedback_depends_on_packets = controller.law.uses_error_feedback and (
         scenario.disturbance is not None or scenario.true_plant is not None
     )
-    late = sum(misses.values()) > 0
+    any_late = sum(misses.values()) > 0
     summary = {
         "complete": complete and all(code == 0 for code in stopped.values()) and len(known) == steps,
         # delays.txt replays the run unless the plant had to hold an input that never came,
@@ -560,7 +560,7 @@ def _write(
         "replayable": len(known) == steps
         and missing == 0
         and events.zero_input == 0
-        and not (feedback_depends_on_packets and (mode != "lumped trace" or late)),
+        and not (feedback_depends_on_packets and (mode != "lumped trace" or any_late)),
         "inputs_missing": missing,
         "mode": mode,
         "steps": steps,
