@@ -6,8 +6,8 @@ rounds and the per-round ratios ``new / base``. With ``--callgrind`` the measure
 instead the instructions counted by valgrind (repeatable on a noisy machine): each case
 minus the same interpreter doing nothing but the set-up.
 
-    git worktree add /tmp/base <commit>
-    python benchmarks/compare_trees.py /tmp/base . [--rounds 5] [--callgrind]
+    git worktree add ../cpsmc-base <commit>
+    python benchmarks/compare_trees.py ../cpsmc-base . [--rounds 5] [--callgrind]
 
 Cases: the closed-form step ``PSMCLaw.sequence`` on the paper's example, ``simulate`` of
 300 steps (with the delay-free rerun), and ``simulate_batch`` of 1000 x 300 on the numpy
