@@ -28,6 +28,7 @@ def test_every_python_block_runs(page, tmp_path, monkeypatch):
     monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.setenv("CPSMC_CACHE", str(tmp_path / "cache"))  # compiled code stays in the test's folder
     namespace: dict = {"__name__": "__docs__"}
     for number, match in enumerate(BLOCK.finditer(page.read_text(encoding="utf-8")), start=1):
         code = match.group(1)
