@@ -39,9 +39,7 @@ def _modules():
 
 def _imports(path: Path, parts: tuple[str, ...]):
     """Absolute names of the cpsmc modules ``path`` imports, with their line numbers."""
-    package = parts[:-1] if parts[-1] != "__init__" else parts[:-1]
-    if parts[-1] == "__init__":
-        package = parts[:-1]
+    package = parts[:-1]  # the package a relative import starts from (for __init__ too)
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
             if node.level:

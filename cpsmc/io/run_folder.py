@@ -1,4 +1,6 @@
-"""The run-folder protocol every command that writes a result folder follows.
+"""The run-folder protocol: how a result folder is written so that it is complete or
+says it is not. ``cpsmc simulate`` writes through :class:`RunFolder`; every command checks
+its folder with :func:`check_out_dir` before any work.
 
 1. The folder is checked before any work (an existing file, or a path below a file, is
    refused), so a bad ``out`` costs nothing.
