@@ -151,3 +151,8 @@ def test_the_batched_reference_of_a_users_law_equals_the_per_run_one():
     batched = law.reference_batch(S, 12)
     for r in range(S.shape[0]):
         np.testing.assert_array_equal(batched[r], law.reference_stacked(S[r], 12))
+
+
+def test_what_is_not_a_reaching_law_is_refused_by_name(surface):
+    with pytest.raises(ProblemError, match=r"^reaching is a str but must be a ReachingLaw"):
+        PSMCLaw(PredictionModel(surface, 12, 9), "chattering-free")

@@ -73,13 +73,15 @@ class PSMCLaw:
 
     def __post_init__(self) -> None:
         model = self.prediction
+        if not isinstance(model, PredictionModel):
+            raise ProblemError(f"prediction is a {type(model).__name__} but must be a PredictionModel")
         m, N, M = model.m, model.N, model.M
+        _check_reaching(self.reaching, m)
         if abs(self.reaching.T - model.plant.T) > 1e-12 * model.plant.T:
             raise ProblemError(
                 f"the reaching law has T = {self.reaching.T:g} but the model has T = "
                 f"{model.plant.T:g}; they must be equal"
             )
-        _check_reaching(self.reaching, m)
         Q = weight_matrix(self.Q, N, m, "Q")
         R = weight_matrix(self.R, M, m, "R")
         H = weight_matrix(self.H, N, m, "H", symmetric=False)
