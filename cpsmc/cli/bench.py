@@ -9,17 +9,11 @@ from pathlib import Path
 from ..io.run_folder import check_out_dir
 from ._common import format_option
 
-__all__ = ["add_parser", "run"]
+__all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the command to the subparsers of ``cpsmc``.
-
-    Parameters
-    ----------
-    sub : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
-    """
+    """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
     bench = sub.add_parser("bench", help="benchmarks")
     bench_sub = bench.add_subparsers(dest="what", required=True)
     solvers = bench_sub.add_parser(
@@ -35,18 +29,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the command.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed command line.
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
     from ..studies.bench import run_solver_benchmark
 
     backends = [name.strip() for name in args.backends.split(",")] if args.backends else None

@@ -11,17 +11,11 @@ from ..errors import CPSMCError
 from ..io.run_folder import check_out_dir
 from ._common import campaign_options
 
-__all__ = ["add_parser", "run"]
+__all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the command to the subparsers of ``cpsmc``.
-
-    Parameters
-    ----------
-    sub : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
-    """
+    """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
     from ..studies.specs import STUDIES
 
     camp = sub.add_parser("campaign", help="run a Monte Carlo campaign spec, or `campaign report DIR`")
@@ -43,18 +37,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the command.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed command line.
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
     from ..studies.campaign.report import write_report
     from ..studies.campaign.spec import load_spec
 
@@ -73,18 +56,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_study(args: argparse.Namespace) -> int:
-    """Run ``cpsmc study NAME``.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed command line.
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """Run ``cpsmc study NAME`` on the parsed ``args``; the exit status."""
     from ..studies.campaign.spec import load_spec
     from ..studies.specs import study_path
 

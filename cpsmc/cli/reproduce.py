@@ -10,17 +10,11 @@ from ..errors import CPSMCError
 from ..io.run_folder import check_out_dir
 from ._common import format_option
 
-__all__ = ["add_parser", "run"]
+__all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the command to the subparsers of ``cpsmc``.
-
-    Parameters
-    ----------
-    sub : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
-    """
+    """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
     rep = sub.add_parser("reproduce", help="reproduce the paper's Sec. IV study (Figs. 3-10)")
     rep.add_argument("--out", default="cpsmc-reproduce", help="output folder (default: %(default)s)")
     rep.add_argument("--seed", type=int, help="seed of the delay realization (default: the scenario's)")
@@ -44,18 +38,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the command.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed command line.
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
     from ..io.scenario import load_scenario, paper_scenario_path
     from ..studies.reproduce import reproduce, reproduce_constrained
 

@@ -10,17 +10,11 @@ from ..errors import CPSMCError, TraceError
 from ..io.run_folder import RunFolder
 from ._common import format_option, read_delays, solver_warning
 
-__all__ = ["add_parser", "run"]
+__all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the command to the subparsers of ``cpsmc``.
-
-    Parameters
-    ----------
-    sub : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
-    """
+    """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
     sim = sub.add_parser(
         "simulate",
         help="simulate one scenario file",
@@ -49,18 +43,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the command.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed command line.
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
     from ..io.output import SOLVER_PACKAGES, versions, write_trajectory
     from ..io.scenario import load_scenario, resolve_seed
     from ..network.channel import DelayTrace

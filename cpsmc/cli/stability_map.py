@@ -9,17 +9,11 @@ from pathlib import Path
 from ..io.run_folder import check_out_dir
 from ._common import format_option, grid
 
-__all__ = ["add_parser", "run"]
+__all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the command to the subparsers of ``cpsmc``.
-
-    Parameters
-    ----------
-    sub : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
-    """
+    """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
     stability = sub.add_parser(
         "stability-map",
         help="mean-square stability boundary over mismatch and dropout",
@@ -42,18 +36,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the command.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        The parsed command line.
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
     from ..analysis.study import write_stability_study
     from ..io.scenario import load_scenario
 

@@ -325,21 +325,12 @@ class Scenario:
         with _context(where, "simulation"):
             positive_int(self.steps, "steps")
             positive_float(self.x_tolerance, "x_tolerance")
-        if self.seed is not None and (
-            isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0
-        ):
-            raise ScenarioError(f"{where}: [simulation] seed = {self.seed!r} but must be an integer >= 0")
+        _check_seed(where, self.seed)
         with _context(where, "plant", "x0"):
             x0 = as_vector(self.x0, "x0", n)
         object.__setattr__(self, "x0", x0)
-        if self.kind not in COMPENSATIONS:
-            raise ScenarioError(
-                f"{where}: [controller] kind = {self.kind!r} but must be one of {COMPENSATIONS}"
-            )
-        if self.law not in REACHING_LAWS:
-            raise ScenarioError(
-                f"{where}: [reaching] law = {self.law!r} but must be one of {tuple(REACHING_LAWS)}"
-            )
+        _check_choice(where, "controller", "kind", self.kind, COMPENSATIONS)
+        _check_choice(where, "reaching", "law", self.law, tuple(REACHING_LAWS))
         for name, value, kind in (
             ("network", self.network, Network),
             ("true_plant", self.true_plant, Plant),
@@ -498,6 +489,19 @@ def _context(source: str, table: str, key: str | None = None) -> Iterator[None]:
         raise ScenarioError(f"{source}: {where}: {exc}") from exc
 
 
+def _check_seed(source: str, seed: object) -> int | None:
+    """``[simulation] seed``: None or an integer >= 0 (the parser and the dataclass share it)."""
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise ScenarioError(f"{source}: [simulation] seed = {seed!r} but must be an integer >= 0")
+    return None if seed is None else int(seed)
+
+
+def _check_choice(source: str, table: str, key: str, value: object, choices: tuple[str, ...]) -> None:
+    """A key that takes one of a few words (``[controller] kind``, ``[reaching] law``)."""
+    if value not in choices:
+        raise ScenarioError(f"{source}: [{table}] {key} = {value!r} but must be one of {choices}")
+
+
 def _check_keys(source: str, table: str, data: Any) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: [{table}] must be a table; got {type(data).__name__}")
@@ -573,15 +577,13 @@ def parse_scenario(
     surface = _parse_surface(source, data["surface"], plant)
     reaching = _check_keys(source, "reaching", data["reaching"])
     law = reaching.get("law", "chattering-free")
-    if law not in REACHING_LAWS:
-        raise ScenarioError(f"{source}: [reaching] law = {law!r} but must be one of {tuple(REACHING_LAWS)}")
+    _check_choice(source, "reaching", "law", law, tuple(REACHING_LAWS))
     with _context(source, "reaching"):
         make_reaching_law(law, reaching["q"], reaching["eps"], T)
 
     controller = _check_keys(source, "controller", data["controller"])
     kind = controller.get("kind", "psmc")
-    if kind not in COMPENSATIONS:
-        raise ScenarioError(f"{source}: [controller] kind = {kind!r} but must be one of {COMPENSATIONS}")
+    _check_choice(source, "controller", "kind", kind, COMPENSATIONS)
     with _context(source, "controller", "N"):
         N = positive_int(controller["N"], "N")
     with _context(source, "controller", "M"):
@@ -686,9 +688,7 @@ def _parse_simulation(source: str, simulation: Any) -> tuple[int, int | None, fl
     simulation = _check_keys(source, "simulation", simulation)
     with _context(source, "simulation", "steps"):
         steps = positive_int(simulation.get("steps", DEFAULT_STEPS), "steps")
-    seed = simulation.get("seed")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-        raise ScenarioError(f"{source}: [simulation] seed = {seed!r} but must be an integer >= 0")
+    seed = _check_seed(source, simulation.get("seed"))
     with _context(source, "simulation", "x_tolerance"):
         x_tolerance = positive_float(simulation.get("x_tolerance", DEFAULT_X_TOLERANCE), "x_tolerance")
 

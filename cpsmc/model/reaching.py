@@ -13,7 +13,6 @@ Both laws act on the sliding vector ``s in R^m``:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -321,7 +320,7 @@ class ClassicReachingLaw(ReachingLaw):
         return self.decay * s - self.eps * self.T * np.sign(s)
 
     def recursion(self) -> ReachingRecursion:
-        return _cached(self, lambda: ReachingRecursion(self.decay, self.eps * self.T, None))
+        return ReachingRecursion(self.decay, self.eps * self.T, None)
 
 
 @dataclass(frozen=True)
@@ -351,12 +350,7 @@ class ChatteringFreeReachingLaw(ReachingLaw):
         return -(self.eps * self.T / self.eta) * np.abs(s) * s
 
     def recursion(self) -> ReachingRecursion:
-        return _cached(
-            self,
-            lambda: ReachingRecursion(
-                self.decay, self.eps * self.T, self.eta, -(self.eps * self.T / self.eta)
-            ),
-        )
+        return ReachingRecursion(self.decay, self.eps * self.T, self.eta, -(self.eps * self.T / self.eta))
 
 
 #: The names of the built-in reaching laws (scenario files, ``make_reaching_law``).
@@ -420,15 +414,6 @@ def reaching_step_bound(s0: np.ndarray, eta: float) -> np.ndarray:
         if abs(value) > eta:
             bound[i] = math.floor((value**2 - eta**2) / eta**2) + 1
     return bound
-
-
-def _cached(law: ReachingLaw, build: Callable[[], ReachingRecursion]) -> ReachingRecursion:
-    """The law's recursion, built once per (immutable) law."""
-    cached = law.__dict__.get("_recursion")
-    if cached is None:
-        cached = build()
-        object.__setattr__(law, "_recursion", cached)
-    return cached
 
 
 def _recursion_2(

@@ -25,6 +25,7 @@ from ..network.channel import DelayTrace
 from ..qp.constrained import SolverConfig
 from ..qp.constraints import ConstraintSet, StateBox, bound_violations
 from ..sim.simulate import SimulationResult
+from .campaign.data import METRIC_COLUMNS
 
 __all__ = [
     "reproduce",
@@ -39,17 +40,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-METRIC_COLUMNS = (
-    "reach_time",
-    "settling_time",
-    "iae_x",
-    "tv_u",
-    "s_band_amplitude",
-    "s_tail_amplitude",
-    "max_abs_u",
-    "final_x_norm",
-    "delay_invariance",
-)
 
 #: "PSMC chatters far less than #2": total variation of u at most this fraction.
 CHATTER_RATIO = 0.5

@@ -243,16 +243,6 @@ class BackendTraits:
     strictly_convex: bool
     warm_start: bool
 
-    @property
-    def extra(self) -> str | None:
-        """The pip extra that installs it."""
-        return self.record.extra
-
-    @property
-    def status_map(self) -> Mapping[Any, Status]:
-        """The solver's codes -> Status."""
-        return self.record.status_map
-
 
 _REGISTRY: dict[str, BackendRecord] = {}
 
@@ -417,6 +407,15 @@ def tolerance(name: str) -> Tolerance:
     return backend_traits(name).tolerance
 
 
+#: The CasADi plugins whose tolerances differ from the family's (``casadi`` and ``casadi-opti``).
+_CASADI_PLUGINS: Mapping[str, SolverTraits] = {
+    "qpoases": SolverTraits(ACTIVE_SET),
+    "daqp": SolverTraits(ACTIVE_SET, strictly_convex=True),
+    "highs": SolverTraits(_TIGHT),
+    "proxqp": SolverTraits(_MEDIUM),
+}
+
+
 def _builtin() -> None:
     """The backends cpsmc ships (tolerances: about 10x the largest error measured on the
     paper's problems, docs/constrained.md)."""
@@ -481,12 +480,7 @@ def _builtin() -> None:
             tolerance=ITERATIVE,
             status_map=CASADI_STATUS,
             description="casadi.conic built once",
-            solvers={
-                "qpoases": SolverTraits(ACTIVE_SET),
-                "daqp": SolverTraits(ACTIVE_SET, strictly_convex=True),
-                "highs": SolverTraits(_TIGHT),
-                "proxqp": SolverTraits(_MEDIUM),
-            },
+            solvers=_CASADI_PLUGINS,
         ),
         BackendRecord(
             "casadi-opti",
@@ -499,12 +493,7 @@ def _builtin() -> None:
             tolerance=ITERATIVE,
             status_map=CASADI_STATUS,
             description="casadi.Opti compiled with to_function",
-            solvers={
-                "qpoases": SolverTraits(ACTIVE_SET),
-                "daqp": SolverTraits(ACTIVE_SET, strictly_convex=True),
-                "highs": SolverTraits(_TIGHT),
-                "proxqp": SolverTraits(_MEDIUM),
-            },
+            solvers=_CASADI_PLUGINS,
         ),
     ):
         register_backend(record)
