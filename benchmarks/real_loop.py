@@ -2,9 +2,15 @@
 against the simulator (the chains fitted from its own packets, closed-loop metrics of
 simulation and real loop over many seeds).
 
-Run from the repository root (about 3 minutes):
+It also floods the loop at T = 10 ms: from an address that is no node's peer (which
+the connected sockets drop in the kernel), and with forgeries, replays of another run
+and misroutes sent from each peer's own socket; the baseline is the same run without a
+flood, measured in the same session.
 
-    python benchmarks/real_loop.py [--seeds 10] [--out docs/real-loop]
+Run from the repository root (about 4 minutes; ``--part floods`` about 1 minute, which
+updates that part of results.json and rewrites results.md):
+
+    python benchmarks/real_loop.py [--seeds 10] [--out docs/real-loop] [--part all|floods]
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from cpsmc import Network, load_scenario, paper_scenario_path
-from cpsmc.net import LoopSettings, run_loop
+from cpsmc.net import Faults, LoopSettings, run_loop
 from cpsmc.net.links import fit_from_packets, measured_link_trace
 from cpsmc.network.channel import DelayTrace
 
@@ -27,10 +33,61 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--out", default="docs/real-loop")
+    parser.add_argument("--part", choices=("all", "floods"), default="all")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(paper_scenario_path())
+    previous = out / "results.json"
+    if args.part == "floods" and previous.exists():
+        report = json.loads(previous.read_text(encoding="utf-8"))
+        report["floods"] = floods(scenario)
+        write(out, report)
+        return
+    report = {"timing": {}, "validation": [], "fit": {}}
+    report.update(measure(scenario, args.seeds), floods=floods(scenario))
+    write(out, report)
+
+
+#: (label, faults): the flood rates are datagrams per second over the whole loop.
+FLOODS = (
+    ("none (baseline)", Faults()),
+    ("foreign address, 20 k/s", Faults(flood_rate=20_000)),
+    ("foreign address, 200 k/s", Faults(flood_rate=200_000)),
+    ("peer's address, 2 k/s", Faults(forge_rate=2_000)),
+    ("peer's address, 20 k/s", Faults(forge_rate=20_000)),
+    ("peer's address, 100 k/s", Faults(forge_rate=100_000)),
+)
+
+
+def floods(scenario) -> list[dict]:
+    """300 steps at 10 ms under each flood of :data:`FLOODS`, signed, seed 1."""
+    rows = []
+    with tempfile.TemporaryDirectory() as scratch:
+        for label, faults in FLOODS:
+            summary = run_loop(
+                scenario,
+                Path(scratch) / "run",
+                steps=300,
+                seed=1,
+                settings=LoopSettings(period=0.01, key=bytes(range(32)), faults=faults),
+            )
+            row = {
+                "flood": label,
+                "sent": summary["faults"]["flood_sent"] + summary["faults"]["forge_sent"],
+                "counted": int(sum(sum(r.values()) for r in summary["rejected"].values())),
+                "deadline_misses": summary["deadline_misses"],
+                "per_node": summary["deadline_misses_per_node"],
+                "inputs_missing": summary["inputs_missing"],
+                "replayable": summary["replayable"],
+                "compute_p50_us": {name: t["compute"]["p50_us"] for name, t in summary["timing"].items()},
+            }
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
+
+
+def measure(scenario, seeds: int) -> dict:
     timestamped = scenario.with_overrides(
         network=Network(scenario.network.ca, scenario.network.sc, "timestamp")
     )
@@ -52,7 +109,7 @@ def main() -> None:
                 "replayable": summary["replayable"],
             }
             print(period, summary["deadline_misses"], flush=True)
-        for seed in range(1, args.seeds + 1):
+        for seed in range(1, seeds + 1):
             folder = Path(scratch) / f"seed{seed}"
             summary = run_loop(scenario, folder, steps=300, seed=seed, settings=LoopSettings(period=0.01))
             data = np.load(folder / "trajectory.npz")
@@ -97,6 +154,10 @@ def main() -> None:
                 "forbidden_transitions": forbidden,
             }
             print(name, report["fit"][name]["tv"], flush=True)
+    return report
+
+
+def write(out: Path, report: dict) -> None:
     (out / "results.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
     lines = [
         "# The real loop on this machine",
@@ -140,6 +201,19 @@ def main() -> None:
         lines.append(
             f"| {name} | {', '.join(f'{v:.4f}' for v in f['stationary_configured'])} | "
             f"{', '.join(f'{v:.4f}' for v in f['stationary_fitted'])} | {f['tv']:.4f} |"
+        )
+    lines += [
+        "",
+        "| flood at 10 ms, 300 steps, signed | datagrams sent | counted by the nodes | deadline misses "
+        "(plant, S-C, controller, C-A, actuator) | inputs missing | replayable |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in report.get("floods", []):
+        per = row["per_node"]
+        lines.append(
+            f"| {row['flood']} | {row['sent']} | {row['counted']} | {row['deadline_misses']} ({per['plant']}, "
+            f"{per['sc']}, {per['controller']}, {per['ca']}, {per['actuator']}) | {row['inputs_missing']} | "
+            f"{row['replayable']} |"
         )
     (out / "results.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 

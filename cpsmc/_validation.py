@@ -78,30 +78,59 @@ def check_finite(array: np.ndarray, name: str) -> None:
 def positive_int(value: object, name: str, minimum: int = 1, error: type[ProblemError] = ProblemError) -> int:
     """Return ``value`` as an int >= ``minimum`` (bools are refused)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise error(f"{name} must be an integer >= {minimum}; got {value!r}")
+        raise error(f"{name} must be an integer >= {minimum}; got {value!r}", parameter=name)
     if value < minimum:
-        raise error(f"{name} = {value} but must be >= {minimum}")
+        raise error(f"{name} = {value} but must be >= {minimum}", parameter=name)
     return int(value)
 
 
 def positive_float(value: object, name: str) -> float:
     """Return ``value`` as a finite float > 0 (a string such as ``"0.01"`` is refused)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ProblemError(f"{name} must be a positive number; got {value!r}")
+        raise ProblemError(f"{name} must be a positive number; got {value!r}", parameter=name)
     number = float(value)
-    if not np.isfinite(number) or number <= 0:
-        raise ProblemError(f"{name} = {value} but must be a finite number > 0")
+    if not np.isfinite(number):
+        raise ProblemError(f"{name} = {value} but must be a finite number > 0", parameter=name)
+    if number <= 0:
+        raise ProblemError(f"{name} = {value} but must be a finite number > 0", parameter=name)
     return number
+
+
+def finite_float(value: object, name: str) -> float:
+    """Return ``value`` as a finite float (strings, bools and NaN are refused)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ProblemError(f"{name} must be a number; got {value!r}", parameter=name)
+    number = float(value)
+    if not np.isfinite(number):
+        raise ProblemError(f"{name} = {value} but must be a finite number", parameter=name)
+    return number
+
+
+#: The largest user file cpsmc reads (a scenario, a trace, a key): ``/dev/zero`` or a
+#: runaway file is refused at this size instead of filling the memory.
+MAX_FILE_BYTES = 64 * 2**20
+
+
+def read_bytes(
+    path: Path, what: str, error: type[ProblemError] = ProblemError, limit: int = MAX_FILE_BYTES
+) -> bytes:
+    """The bytes of a user's file, read with a size limit (a file that never ends is
+    refused), or ``error`` naming ``what``, the path and the fix."""
+    try:
+        with open(path, "rb") as handle:
+            raw = handle.read(limit + 1)
+    except IsADirectoryError:
+        raise error(f"cannot read {what} {path}: it is a folder; give a file") from None
+    except OSError as exc:
+        raise error(f"cannot read {what} {path}: {exc.strerror}") from None
+    if len(raw) > limit:
+        raise error(f"{what} {path} is larger than {limit // 2**20} MiB (or never ends); give a regular file")
+    return raw
 
 
 def read_text(path: Path, what: str, error: type[ProblemError] = ProblemError) -> str:
     """The UTF-8 text of a user's file, or ``error`` naming ``what``, the path and the fix."""
-    try:
-        raw = Path(path).read_bytes()
-    except IsADirectoryError:
-        raise error(f"cannot read {what} {path}: it is a folder; give a file") from None
-    except OSError as exc:
-        raise error(f"cannot read {what} {path}: {exc.strerror}") from exc
+    raw = read_bytes(path, what, error)
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -25,7 +25,7 @@ from cpsmc.net import (
     run_loop,
 )
 from cpsmc.net.links import fit_from_packets, measured_link_trace
-from cpsmc.net.packet import HEADER
+from cpsmc.net.packet import HEADER, Role
 from cpsmc.network.channel import DelayTrace, logic_zoh
 from cpsmc.network.parametric import GilbertElliott, ParametricLink, ParametricSampler
 
@@ -54,15 +54,30 @@ def _node_processes():
 
 def test_the_packet_format_round_trips_and_rejects_every_bad_datagram():
     payload = np.array([1.5, -2.0, 3e-300])
+    run, hop = bytes(range(16)), (Role.CONTROLLER, Role.CA)
     for key in (None, KEY):
-        data = encode(1, 7, 5, 123456789, payload, key)
-        packet = decode(data, key)
+        data = encode(1, 7, 5, 123456789, payload, key, run=run, hop=hop)
+        packet = decode(data, key, run=run, hop=hop, size=3)
         assert (packet.link, packet.seq, packet.stamp, packet.sent_ns) == (1, 7, 5, 123456789)
+        assert (packet.source, packet.destination) == hop
         np.testing.assert_array_equal(packet.payload, payload)
+        # the run and the hop are checked (and, with a key, authenticated)
+        assert decode(data, key, run=bytes(16), hop=hop) == "wrong_run"
+        assert decode(data, key, run=run, hop=(Role.CA, Role.ACTUATOR)) == "wrong_hop"
+        assert decode(data, key, run=run, hop=hop, size=4) == "wrong_size"
+    # a genuine state datagram forwarded straight to the controller is another hop's
+    state = encode(0, 3, 3, 0, payload, KEY, run=run, hop=(Role.PLANT, Role.SC))
+    assert decode(state, KEY, run=run, hop=(Role.SC, Role.CONTROLLER)) == "wrong_hop"
+    # a hop that does not carry the link it claims
+    assert decode(encode(2, 0, 0, 0, payload, KEY, run=run, hop=hop), KEY) == "wrong_link"
+    # with a key, the run and hop bytes are under the tag: rewriting them breaks it
+    rewritten = bytearray(encode(1, 7, 5, 0, payload, KEY, run=run, hop=hop))
+    rewritten[12:28] = bytes(16)
+    assert decode(bytes(rewritten), KEY, run=bytes(16), hop=hop) == "bad_tag"
     good = encode(0, 1, 1, 1, payload)
     assert decode(good[:10]) == "truncated"
     assert decode(b"XXXX" + good[4:]) == "bad_magic"
-    assert decode(good[:4] + bytes([2]) + good[5:]) == "bad_version"
+    assert decode(good[:4] + bytes([1]) + good[5:]) == "bad_version"
     assert decode(good[:5] + bytes([9]) + good[6:]) == "bad_link"
     assert decode(good + b"\0") == "bad_length"
     assert decode(good, KEY) == "unsigned"
@@ -105,14 +120,16 @@ def test_gilbert_elliott_loss_runs_are_geometric():
 
 @pytest.fixture(scope="module")
 def trace_run(scenario, tmp_path_factory):
-    """A trace-driven run, flooded with noise and forgeries, signed."""
+    """A trace-driven run, signed, flooded from a foreign address with datagrams that would
+    pass every check, and sent forgeries, replays and misroutes from each peer's own
+    address."""
     delays = scenario.simulate(rng=5, delay_free_reference=False).delay_applied[:150]
     out = tmp_path_factory.mktemp("trace")
     summary = run_loop(
         scenario,
         out,
         delays=delays,
-        settings=LoopSettings(period=0.01, key=KEY, faults=Faults(flood_rate=1500.0)),
+        settings=LoopSettings(period=0.01, key=KEY, faults=Faults(flood_rate=1500.0, forge_rate=1500.0)),
     )
     return delays, out, summary
 
@@ -147,18 +164,17 @@ def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
 def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
     delays, out, summary = trace_run
     rejected = summary["rejected"]
-    for node in ("plant", "sc", "controller", "ca", "actuator"):  # every node was hit and counted
-        assert sum(rejected[node].values()) > 0, node
-    reasons = set().union(*(set(r) for r in rejected.values()))
-    assert {"bad_tag"} <= reasons and reasons & {
-        "bad_magic",
-        "truncated",
-        "bad_length",
-        "bad_version",
-        "bad_link",
-    }
+    for node in ("plant", "sc", "controller", "ca", "actuator"):
+        # every node was sent forged tags, replays of another run and misroutes by its peer's
+        # socket, and counted each by reason
+        assert set(rejected[node]) == {"bad_tag", "wrong_run", "wrong_hop"}, (node, rejected[node])
+        assert min(rejected[node].values()) > 0
+    # the flood from a foreign address held this run's nonce, real hops and the key's tag:
+    # had one reached a node it would have been accepted or counted as replayed; the
+    # connected sockets dropped them all in the kernel
+    assert summary["faults"]["flood_rate"] == 1500.0
     table = pq.read_table(out / "packets.parquet").to_pylist()
-    assert {row["outcome"] for row in table} >= {"delivered", "dropped", "bad_tag"}
+    assert {row["outcome"] for row in table} >= {"delivered", "dropped", "bad_tag", "wrong_run", "wrong_hop"}
     assert set(table[0]) == {
         "node",
         "link",
@@ -171,6 +187,10 @@ def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
     }
     dropped = [row for row in table if row["outcome"] == "dropped"]
     assert all(row["delivered_ns"] is None and row["delay_samples"] is None for row in dropped)
+    # every rejected datagram is a row, or counted as omitted from the log
+    for node, counts in rejected.items():
+        rows = sum(1 for row in table if row["node"] == node and row["outcome"] in counts)
+        assert rows + summary["rejected_rows_omitted"][node] == sum(counts.values()), node
 
 
 def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario, tmp_path):
@@ -244,7 +264,7 @@ def test_killing_the_controller_leaves_the_actuator_on_its_last_sequence(scenari
         scenario,
         tmp_path,
         delays=delays,
-        settings=LoopSettings(period=0.01, faults=Faults(kill_controller_at=60)),
+        settings=LoopSettings(period=0.01, faults=Faults(kill_at=60)),
     )
     data = np.load(tmp_path / "trajectory.npz")
     assert summary["nodes"]["controller"]["exit"] == -signal.SIGKILL
@@ -328,10 +348,16 @@ def test_bad_arguments_are_refused_before_any_process_starts(scenario, tmp_path)
         run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(period=-1))
     with pytest.raises(Exception, match=r"^delays\[2\] = 5 > k = 2"):
         run_loop(scenario, tmp_path, delays=[0, 1, 5])
-    with pytest.raises(Exception, match="kill_controller_at = 9 but the run has steps 0..2"):
-        run_loop(
-            scenario, tmp_path, delays=[0, 1, 2], settings=LoopSettings(faults=Faults(kill_controller_at=9))
-        )
+    with pytest.raises(Exception, match="kill_at = 9 but the run has steps 0..2"):
+        run_loop(scenario, tmp_path, delays=[0, 1, 2], settings=LoopSettings(faults=Faults(kill_at=9)))
+    with pytest.raises(Exception, match="period = 1e[+]06 s but the real loop takes at most 10 s per step"):
+        run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(period=1e6))
+    with pytest.raises(Exception, match="kill_node = 'sensor'; choose one of plant, sc, controller"):
+        Faults(kill_at=1, kill_node="sensor")
+    with pytest.raises(Exception, match="flood_rate = nan but must be a finite number"):
+        Faults(flood_rate=float("nan"))
+    with pytest.raises(Exception, match="port_base = 65532: the five nodes need ports up to 65536"):
+        run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(port_base=65532))
     assert (
         main(
             [
@@ -400,3 +426,125 @@ def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-12)
     undisturbed = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
     assert np.max(np.abs(data["x"][50:] - undisturbed.x[50:])) > 1e-4  # the disturbance is there
+
+
+def test_killed_nodes_leave_the_steps_they_completed(scenario, tmp_path):
+    """The nodes stream every step: SIGKILL of the plant keeps its 60 steps, which replay
+    through delays.txt; SIGKILL of the actuator keeps the delays it applied."""
+    delays = np.zeros(120, dtype=int)
+    summary = run_loop(
+        scenario,
+        tmp_path / "plant",
+        delays=delays,
+        settings=LoopSettings(period=0.01, faults=Faults(kill_at=60, kill_node="plant")),
+    )
+    data = np.load(tmp_path / "plant" / "trajectory.npz")
+    assert summary["nodes"]["plant"]["exit"] == -signal.SIGKILL and not summary["complete"]
+    done = int(np.isfinite(data["x"]).all(axis=1).sum())
+    assert 55 <= done <= 62 and np.isfinite(data["x"][:done]).all() and np.isnan(data["x"][done:]).all()
+    # the replay covers the completed steps, and says so
+    assert summary["replay"]["steps"] == done - 1
+    if summary["replayable"]:
+        replay = scenario.simulate(
+            trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "plant" / "delays.txt", dtype=int)),
+            delay_free_reference=False,
+        )
+        np.testing.assert_allclose(data["x"][:done], replay.x[:done], rtol=0, atol=1e-9)
+    summary = run_loop(
+        scenario,
+        tmp_path / "actuator",
+        delays=delays,
+        settings=LoopSettings(period=0.01, faults=Faults(kill_at=60, kill_node="actuator")),
+    )
+    assert summary["nodes"]["actuator"]["exit"] == -signal.SIGKILL
+    written = np.loadtxt(tmp_path / "actuator" / "delays.txt", dtype=int)
+    assert 55 <= written.size <= 62  # the steps it applied before it died
+    if summary["deadline_misses"] == 0:
+        np.testing.assert_array_equal(written, delays[: written.size])
+    assert not _node_processes()
+
+
+def test_the_key_and_the_run_nonce_never_touch_the_disk(scenario, tmp_path):
+    """Nothing of the run goes to the system's temp folder, the key is on no node's
+    command line, and each run draws a fresh nonce (two runs of one seed differ in it)."""
+    import tempfile
+
+    key = os.urandom(32)
+    before = set(os.listdir(tempfile.gettempdir()))
+    seen: dict[str, bytes] = {}
+
+    def inspect(ports, t0):
+        for pid in _node_processes():
+            with open(f"/proc/{pid}/cmdline", "rb") as handle:
+                seen[str(pid)] = handle.read()
+
+    run_loop(
+        scenario,
+        tmp_path / "run",
+        delays=np.zeros(10, dtype=int),
+        settings=LoopSettings(period=0.01, key=key, on_start=inspect),
+    )
+    assert len(seen) == 5 and not any(key.hex().encode() in line for line in seen.values())
+    assert not [name for name in set(os.listdir(tempfile.gettempdir())) - before if "cpsmc" in name]
+    for path in (tmp_path / "run").rglob("*"):
+        if path.is_file():
+            assert key.hex().encode() not in path.read_bytes() and key not in path.read_bytes(), path
+
+
+def test_the_port_range_ends_at_65535_and_a_scenario_without_chains_runs_a_trace(tmp_path):
+    from cpsmc.cli.main import main
+
+    scenario = load_scenario(paper_scenario_path())
+    try:  # the five ports 65531..65535 are valid (a taken one is a clean error)
+        summary = run_loop(
+            scenario,
+            tmp_path / "ports",
+            delays=np.zeros(5, dtype=int),
+            settings=LoopSettings(period=0.01, port_base=65531),
+        )
+        assert summary["nodes"]["actuator"]["exit"] == 0
+    except LoopError as exc:
+        assert "cannot bind" in str(exc)
+    text = paper_scenario_path().read_text()
+    bare = tmp_path / "bare.toml"  # the example without its [channel] tables
+    bare.write_text(text[: text.index("[channel]")] + text[text.index("[simulation]") :])
+    trace = tmp_path / "d.txt"
+    trace.write_text("0\n1\n1\n0\n0\n")
+    assert (
+        main(["loop", str(bare), "--delays", str(trace), "--period", "0.01", "--out", str(tmp_path / "a")])
+        == 0
+    )
+    assert main(["loop", str(bare), "--period", "0.01", "--out", str(tmp_path / "b")]) == 2
+    assert not (tmp_path / "b").exists()
+
+
+def test_sigint_during_start_up_exits_130_and_writes_nothing(tmp_path):
+    out = tmp_path / "run"
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cpsmc",
+            "loop",
+            str(paper_scenario_path()),
+            "--steps",
+            "50",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while len(_node_processes()) < 5 and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.02)  # the nodes exist and are importing: start-up
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=60)
+    if "loop started" in err:  # the start came first on a fast machine: then it is a stop
+        assert process.returncode == 130
+    else:
+        assert process.returncode == 130, err
+        assert "interrupted during start-up" in err and not out.exists()
+    time.sleep(0.2)
+    assert not _node_processes()

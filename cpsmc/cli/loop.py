@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .._validation import read_text
+from .._validation import read_bytes, read_text
 from ..errors import CPSMCError, ProblemError
 from ..io.run_folder import check_out_dir
 from ..network.channel import check_lumped_trace
@@ -74,14 +74,11 @@ def run(args: argparse.Namespace) -> int:
             raise CPSMCError(f"--parametric {args.parametric}: invalid TOML: {exc}") from None
     key = None
     if args.key is not None:
-        try:
-            key = Path(args.key).read_bytes()
-        except OSError as exc:
-            raise CPSMCError(f"--key {args.key}: cannot read the key file: {exc.strerror}") from None
+        key = read_bytes(Path(args.key), "--key: the key file", ProblemError, limit=1 << 16)
     out = check_out_dir(Path(args.out), "--out")
-    scenario = load_scenario(
-        args.scenario, need_channel=delays is not None or link_delays is not None or parametric is not None
-    )
+    # the scenario's chains drive the links only when no trace and no link model is given
+    given = delays is not None or link_delays is not None or parametric is not None
+    scenario = load_scenario(args.scenario, need_channel=not given)
     try:
 
         def started(ports: dict[str, int], t0: int) -> None:
@@ -101,10 +98,13 @@ def run(args: argparse.Namespace) -> int:
             ),
         )
     except LoopInterrupted as stop:
-        print(
-            f'cpsmc: interrupted: what the nodes did is in {stop.out} (summary.json: "complete": false)',
-            file=sys.stderr,
-        )
+        if stop.started:
+            print(
+                f'cpsmc: interrupted: what the nodes did is in {stop.out} (summary.json: "complete": false)',
+                file=sys.stderr,
+            )
+        else:
+            print("cpsmc: interrupted during start-up: nothing ran, nothing was written", file=sys.stderr)
         return 128 + stop.signal_number
     timing = summary["timing"]
     jitter = ", ".join(f"{name} {t['jitter']['p99_us']:.0f}" for name, t in timing.items())
@@ -114,4 +114,15 @@ def run(args: argparse.Namespace) -> int:
         f"settling {summary['metrics']['settling_time']:.3g} s"
     )
     print(f"wrote {out}/trajectory.npz, delays.txt, packets.parquet, summary.json", file=sys.stderr)
+    if not summary["replay"]["replayable"]:
+        print(f"cpsmc: delays.txt does not replay this run: {summary['replay']['why']}", file=sys.stderr)
+    if not summary["complete"]:
+        failed = [
+            f"{name} (exit {node['exit']})" for name, node in summary["nodes"].items() if node["exit"] != 0
+        ]
+        print(
+            "cpsmc: the run is not complete: "
+            + (f"node {', '.join(failed)}" if failed else "the plant did not run every step"),
+            file=sys.stderr,
+        )
     return 0 if summary["complete"] else 1

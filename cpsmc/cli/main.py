@@ -96,6 +96,9 @@ FLAGS = {
     "format": "--format",
     "families": "--families",
     "constrained": "reproduce --constrained",
+    "port_base": "--port-base",
+    "period": "--period",
+    "key": "--key",
 }
 
 

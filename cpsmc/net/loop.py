@@ -1,12 +1,14 @@
 """``cpsmc loop``: the loop of the paper's Fig. 1 as five OS processes over UDP on the
 loopback interface, with the outputs of ``cpsmc simulate`` plus what the network did.
 
-The orchestrator validates everything, plans the links, starts the nodes
-(:mod:`cpsmc.net.node`), hands them their peers and a common start time, waits for the
-run (killing any node that outlives it) and writes ``trajectory.npz``, ``delays.txt``,
+The orchestrator validates everything, plans the links, binds and connects every
+node's two sockets (so a taken port is refused before any process starts), starts the
+nodes (:mod:`cpsmc.net.node`) with their configuration, key and a fresh run nonce on a
+pipe, hands them a common start time, collects what they stream, waits for the run
+(killing any node that outlives it) and writes ``trajectory.npz``, ``delays.txt``,
 ``packets.parquet`` and ``summary.json``. On SIGINT or SIGTERM it stops the nodes,
 writes what they recorded with ``"complete": false`` and raises
-:class:`LoopInterrupted`.
+:class:`LoopInterrupted`. Nothing is written to disk but the outputs.
 """
 
 from __future__ import annotations
@@ -14,12 +16,10 @@ from __future__ import annotations
 import json
 import os
 import random
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -32,8 +32,10 @@ import numpy as np
 from .._files import atomic_write_text
 from .._typing import ArrayLike
 from .._validation import positive_float, positive_int
+from ..control.compensator import Selection
 from ..errors import CPSMCError, ProblemError
 from ..io.output import versions, write_json, write_trajectory
+from ..io.run_folder import check_out_dir
 from ..io.scenario import Scenario, to_toml
 from ..network.channel import check_lumped_trace
 from ..network.parametric import ParametricLink
@@ -41,13 +43,18 @@ from ..sim.metrics import compute_metrics
 from ..sim.records import Events
 from ..sim.simulate import SimulationResult
 from .links import plan_from_link, plans_from_lumped
-from .node import BUDGETS
+from .node import BUDGETS, DOWNSTREAM, ROLE_OF, UPSTREAM
+from .packet import HOPS, NONCE_BYTES, TAG_BYTES, encode
 
 __all__ = ["Faults", "LoopSettings", "LoopInterrupted", "LoopError", "run_loop", "NODES"]
 
 #: The five processes: name -> role.
 NODES = {"plant": "plant", "sc": "relay", "controller": "controller", "ca": "relay", "actuator": "actuator"}
 START_TIMEOUT = 60.0
+#: The longest period the loop takes (seconds): a real-time loop, not a batch job.
+MAX_PERIOD = 10.0
+#: Replay tolerance on x: the loop and its replay run the same arithmetic.
+REPLAY_ATOL = 1e-9
 
 
 class LoopError(CPSMCError):
@@ -57,26 +64,55 @@ class LoopError(CPSMCError):
 class LoopInterrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM stopped the loop; what the nodes recorded is written."""
 
-    def __init__(self, out: Path, signal_number: int) -> None:
-        super().__init__(f"the loop was interrupted; what was done is in {out}")
-        self.out, self.signal_number = out, signal_number
+    def __init__(self, out: Path, signal_number: int, started: bool = True) -> None:
+        super().__init__(
+            f"the loop was interrupted; what was done is in {out}"
+            if started
+            else "the loop was interrupted during start-up; nothing was written"
+        )
+        self.out, self.signal_number, self.started = out, signal_number, started
 
 
 @dataclass(frozen=True)
 class Faults:
-    """Faults to inject (tests and studies): kill the controller with SIGKILL at a step,
-    and flood every node's port with random datagrams (per second) during the run.
+    """Faults to inject (tests, studies and benchmarks).
 
     Parameters
     ----------
-    kill_controller_at : int, optional
-        Step at which the controller is killed with SIGKILL.
+    kill_at : int, optional
+        Step at which ``kill_node`` is killed with SIGKILL.
+    kill_node : str
+        The node to kill: ``"plant"``, ``"sc"``, ``"controller"``, ``"ca"`` or
+        ``"actuator"``.
     flood_rate : float
-        Random datagrams per second sent to every node during the run.
+        Random datagrams per second sent to every node's port from an address that is
+        not its peer (the kernel drops them at the connected socket).
+    forge_rate : float
+        Datagrams per second sent to every node from its peer's own socket: forged tags,
+        correctly signed datagrams of another run (a replay) and of another hop (a
+        misroute). Without a key, only those of another run.
     """
 
-    kill_controller_at: int | None = None
+    kill_at: int | None = None
+    kill_node: str = "controller"
     flood_rate: float = 0.0
+    forge_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        from .._validation import finite_float
+
+        if self.kill_node not in NODES:
+            raise ProblemError(
+                f"kill_node = {self.kill_node!r}; choose one of {', '.join(NODES)}", parameter="kill_node"
+            )
+        if self.kill_at is not None:
+            positive_int(self.kill_at, "kill_at", minimum=0)
+        for name in ("flood_rate", "forge_rate"):
+            value = finite_float(getattr(self, name), name)
+            if value < 0 or value > 1e7:
+                raise ProblemError(
+                    f"{name} = {value:g} but must be between 0 and 1e7 datagrams per second", parameter=name
+                )
 
 
 @dataclass(frozen=True)
@@ -121,6 +157,7 @@ class _Plan:
     faults: Faults
     plans: dict[str, np.ndarray]
     link_traces: dict[str, np.ndarray]
+    fault_counts: dict[str, int]
 
 
 def run_loop(
@@ -163,7 +200,9 @@ def run_loop(
     """
     settings = LoopSettings() if settings is None else settings
     if not isinstance(settings, LoopSettings):
-        raise ProblemError(f"settings must be a LoopSettings; got {type(settings).__name__}")
+        raise ProblemError(
+            f"settings must be a LoopSettings; got {type(settings).__name__}", parameter="settings"
+        )
     backend, key, port_base, faults = settings.backend, settings.key, settings.port_base, settings.faults
     modes = sum(x is not None for x in (delays, link_delays, parametric))
     if modes > 1:
@@ -177,18 +216,26 @@ def run_loop(
         scenario = scenario.with_backend(backend)
         scenario.check_solver()
     period = scenario.plant.T if settings.period is None else positive_float(settings.period, "period")
+    if period > MAX_PERIOD:
+        raise ProblemError(
+            f"period = {period:g} s but the real loop takes at most {MAX_PERIOD:g} s per step; "
+            "the model keeps the scenario's T whatever the wall-clock period",
+            parameter="period",
+        )
     if key is not None and (not isinstance(key, bytes) or len(key) < 16):
         raise ProblemError(
-            "key must hold at least 16 bytes (a file of random bytes: head -c 32 /dev/urandom > key)"
+            "key must hold at least 16 bytes (a file of random bytes: head -c 32 /dev/urandom > key)",
+            parameter="key",
         )
     if port_base is not None:
         port_base = positive_int(port_base, "port_base", minimum=1024)
-        if port_base + len(NODES) > 65535:
+        if port_base + len(NODES) - 1 > 65535:
             raise ProblemError(
-                f"port_base = {port_base}: the five nodes need ports up to {port_base + 4} <= 65535"
+                f"port_base = {port_base}: the five nodes need ports up to {port_base + 4} <= 65535",
+                parameter="port_base",
             )
     if not isinstance(faults, Faults):
-        raise ProblemError(f"faults must be a Faults; got {type(faults).__name__}")
+        raise ProblemError(f"faults must be a Faults; got {type(faults).__name__}", parameter="faults")
     seed = scenario.seed if seed is None else positive_int(seed, "seed", minimum=0)
     rng = np.random.default_rng(seed)  # as simulate: the links' chains first, then the disturbance
     mode, steps, plans, link_traces, parametric = _plan_links(
@@ -197,22 +244,25 @@ def run_loop(
     disturbance = None
     if scenario.disturbance is not None:  # drawn here, applied by the plant node
         disturbance = scenario.disturbance.sample(steps, scenario.plant.n_states, rng)
-    if faults.kill_controller_at is not None and not 0 <= faults.kill_controller_at < steps:
+    if faults.kill_at is not None and not 0 <= faults.kill_at < steps:
         raise ProblemError(
-            f"kill_controller_at = {faults.kill_controller_at} but the run has steps 0..{steps - 1}"
+            f"kill_at = {faults.kill_at} but the run has steps 0..{steps - 1}", parameter="faults"
         )
+    out = check_out_dir(Path(out), "out")
 
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").unlink(missing_ok=True)  # present means complete
-    work = Path(tempfile.mkdtemp(prefix="cpsmc-loop-"))
+    run = os.urandom(NONCE_BYTES)  # this run's nonce: never derived from the seed
     base = {
         "scenario": to_toml(scenario.to_dict()),
         "backend": backend,
         "period": period,
         "steps": steps,
         "key": key.hex() if key else None,
+        "run": run.hex(),
     }
+    sockets = _bind(port_base)  # a taken port is refused here, before any process
+    ports = {name: rx.getsockname()[1] for name, (rx, _) in sockets.items()}
     processes: dict[str, subprocess.Popen[str]] = {}
+    streams: dict[str, _Stream] = {}
     stopped: dict[str, int] = {}
     received_signal: list[int] = []
     handlers: dict[int, Any] = {}
@@ -226,18 +276,26 @@ def run_loop(
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             handlers[signum] = signal.signal(signum, on_signal)
+    threads: list[threading.Thread] = []
+    sent: dict[str, int] = {}  # datagrams the flood and forge faults sent
     try:
         try:
-            ports = _start(processes, base, plans, parametric, seed, work, port_base, disturbance)
-        except BaseException:
-            shutil.rmtree(work, ignore_errors=True)  # nothing ran: leave nothing behind
-            raise
-        t0 = time.monotonic_ns() + int(max(1.0, 5 * period) * 1e9)  # every node ready and asleep by then
+            _start(processes, streams, sockets, base, plans, parametric, seed, disturbance, received_signal)
+        except _StartInterrupted:
+            raise LoopInterrupted(out, received_signal[0], started=False) from None
+        finally:
+            for rx, tx in sockets.values():
+                rx.close()  # the nodes hold their own copies
+                if not faults.forge_rate:
+                    tx.close()
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").unlink(missing_ok=True)  # present means complete
+        t0 = time.monotonic_ns() + int(max(0.5, 2 * period) * 1e9)  # every node is ready and waiting
         for process in processes.values():
             assert process.stdin is not None
-            process.stdin.write(json.dumps({"peers": ports, "t0": t0}) + "\n")
+            process.stdin.write(json.dumps({"t0": t0}) + "\n")
             process.stdin.close()
-        threads = _inject(faults, processes, ports, t0, period, steps, key)
+        threads = _inject(faults, processes, sockets, ports, (t0, period, steps), key, run, sent)
         if settings.on_start is not None:
             settings.on_start(ports, t0)
         end = time.monotonic() + (t0 - time.monotonic_ns()) / 1e9 + (steps + 3) * period + 15.0
@@ -255,20 +313,15 @@ def run_loop(
             if process.poll() is None:
                 process.kill()
                 process.wait()
+        for stream in streams.values():
+            stream.join()
+        for _, tx in sockets.values():
+            tx.close()
         for number, handler in handlers.items():
             signal.signal(number, handler)
-    results = {}
-    errors = {}
-    for name, process in processes.items():
-        path = work / f"{name}.json"
-        if path.exists():
-            results[name] = json.loads(path.read_text(encoding="utf-8"))
-        assert process.stderr is not None
-        text = process.stderr.read().strip()
-        if text:
-            errors[name] = text
-    shutil.rmtree(work, ignore_errors=True)
-    plan = _Plan(scenario, out, mode, steps, seed, period, key, faults, plans, link_traces)
+    results = {name: stream.collect() for name, stream in streams.items()}
+    errors = {name: stream.stderr_text() for name, stream in streams.items() if stream.stderr_text()}
+    plan = _Plan(scenario, out, mode, steps, seed, period, key, faults, plans, link_traces, sent)
     summary = _write(plan, results, stopped, errors, complete=not received_signal)
     if received_signal:
         raise LoopInterrupted(out, received_signal[0])
@@ -326,121 +379,273 @@ def _plan_links(
     return mode, steps, plans, link_traces, parametric
 
 
+def _bind(port_base: int | None) -> dict[str, tuple[socket.socket, socket.socket]]:
+    """Each node's receiving and sending socket on 127.0.0.1, connected to its one
+    upstream and downstream peer (the kernel then drops datagrams from any other
+    address)."""
+    sockets: dict[str, tuple[socket.socket, socket.socket]] = {}
+    try:
+        for offset, name in enumerate(NODES):
+            rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sockets[name] = (rx, tx)
+            port = 0 if port_base is None else port_base + offset
+            try:
+                rx.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise LoopError(
+                    f"the {name} node cannot bind 127.0.0.1:{port}: {exc.strerror}; free the port or "
+                    "choose another port_base",
+                    parameter="port_base",
+                ) from None
+            rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            tx.bind(("127.0.0.1", 0))
+        for name, (rx, tx) in sockets.items():
+            rx.connect(sockets[UPSTREAM[name]][1].getsockname())
+            tx.connect(sockets[DOWNSTREAM[name]][0].getsockname())
+    except BaseException:
+        for rx, tx in sockets.values():
+            rx.close()
+            tx.close()
+        raise
+    return sockets
+
+
+class _StartInterrupted(Exception):
+    """A signal came while the nodes were starting."""
+
+
+class _Stream:
+    """What one node streams on its stdout (and says on stderr), read by two threads so
+    that a node never waits on the orchestrator."""
+
+    def __init__(self, name: str, process: subprocess.Popen[str]) -> None:
+        self.name, self.ready = name, threading.Event()
+        self.lines: list[str] = []
+        self._errors: list[str] = []
+        stdout, stderr = process.stdout, process.stderr
+        assert stdout is not None and stderr is not None
+        self._threads = [
+            threading.Thread(target=self._read, args=(stdout,), daemon=True),
+            threading.Thread(target=lambda: self._errors.extend(stderr), daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def _read(self, stdout: Any) -> None:
+        for line in stdout:
+            self.lines.append(line)
+            if not self.ready.is_set():
+                self.ready.set()
+        self.ready.set()  # at the end of the stream too: the node is gone
+
+    def join(self) -> None:
+        for thread in self._threads:
+            thread.join(timeout=10)
+
+    def stderr_text(self) -> str:
+        return "".join(self._errors).strip()
+
+    def collect(self) -> dict[str, Any]:
+        """The node's records, as the lists and counts :func:`_write` reads (a node killed
+        mid-run leaves the steps it streamed; its last counts are those of its last step)."""
+        steps: list[dict[str, Any]] = []
+        packets: list[dict[str, Any]] = []
+        rejected_rows: list[dict[str, Any]] = []
+        end: dict[str, Any] | None = None
+        for line in self.lines:
+            try:
+                record = json.loads(line)
+            except ValueError:
+                continue  # a line cut by SIGKILL
+            event = record.pop("event", None)
+            if event == "step":
+                steps.append(record)
+            elif event == "packet":
+                packets.append({**record, "delivered_ns": None, "delay_samples": None, "outcome": "dropped"})
+            elif event == "delivered" and 0 <= record["index"] < len(packets):
+                row = packets[record["index"]]
+                row.update(delivered_ns=record["delivered_ns"], delay_samples=record["delay_samples"])
+                row["outcome"], row["late"] = "delivered", record["late"]
+            elif event == "rejected":
+                rejected_rows.append({"delivered_ns": None, "delay_samples": None, **record})
+            elif event == "end":
+                end = record
+        counts = (end or (steps[-1] if steps else {})).get("rejected", {})
+        results: dict[str, Any] = {
+            "steps": steps,
+            "packets": [{k: v for k, v in row.items() if k not in ("index", "late")} for row in packets],
+            "late": sum(bool(row.get("late")) for row in packets),
+            "rejected": counts,
+            "rejected_rows": rejected_rows,
+            "rows_omitted": max(0, sum(counts.values()) - counts.get("send_failed", 0) - len(rejected_rows)),
+            "ended": end is not None,
+            "timing": {key: [row[key] for row in steps] for key in ("scheduled", "started", "finished")},
+        }
+        if end is not None:
+            results.update({k: v for k, v in end.items() if k not in ("rejected", "rows_omitted")})
+        return results
+
+
 def _start(
     processes: dict[str, subprocess.Popen[str]],
+    streams: dict[str, _Stream],
+    sockets: dict[str, tuple[socket.socket, socket.socket]],
     base: dict[str, Any],
     plans: dict[str, Any],
     parametric: dict[str, Any] | None,
     seed: int | None,
-    work: Path,
-    port_base: int | None,
     disturbance: np.ndarray | None,
-) -> dict[str, int]:
-    """Start the five nodes and collect the ports they bound."""
+    received_signal: list[int],
+) -> None:
+    """Start the five nodes, hand each its sockets and configuration, and wait until each
+    is ready."""
     for offset, (name, role) in enumerate(NODES.items()):
-        config = {
-            **base,
-            "name": name,
-            "results": str(work / f"{name}.json"),
-            "port": None if port_base is None else port_base + offset,
-        }
+        rx, tx = sockets[name]
+        config = {**base, "name": name, "rx_fd": rx.fileno(), "tx_fd": tx.fileno()}
         if role == "plant":
             config["disturbance"] = None if disturbance is None else disturbance.tolist()
         if role == "relay":
             config.update(
-                link=name,
                 plan=None if name not in plans else plans[name].tolist(),
                 parametric=None if parametric is None else parametric[name],
                 seed=[0 if seed is None else seed, offset],
             )
-        path = work / f"{name}.config.json"
-        path.write_text(json.dumps(config), encoding="utf-8")
-        processes[name] = subprocess.Popen(
-            [sys.executable, "-m", "cpsmc.net", role, str(path)],
+        process = subprocess.Popen(
+            [sys.executable, "-m", "cpsmc.net", role],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            pass_fds=(rx.fileno(), tx.fileno()),
         )
-    ports: dict[str, int] = {}
+        processes[name] = process
+        streams[name] = _Stream(name, process)
+        assert process.stdin is not None
+        try:  # the key and the nonce travel on the pipe, never through a file
+            process.stdin.write(json.dumps(config) + "\n")
+            process.stdin.flush()
+        except OSError:
+            pass  # it died at once: said below
     deadline = time.monotonic() + START_TIMEOUT
     for name, process in processes.items():
-        assert process.stdout is not None
-        line = _read_line(process, deadline)
-        if not line:
+        stream = streams[name]
+        while not stream.ready.wait(0.05):
+            if received_signal:
+                raise _StartInterrupted
+            if time.monotonic() > deadline:
+                raise LoopError(f"the {name} node did not start within {START_TIMEOUT:g} s")
+        if received_signal:
+            raise _StartInterrupted
+        if not stream.lines:
             process.wait(timeout=5)
-            assert process.stderr is not None
-            message = process.stderr.read().strip() or f"exited with status {process.returncode}"
-            raise LoopError(message.splitlines()[-1] if message else f"the {name} node did not start")
-        ports[name] = int(json.loads(line)["port"])
-    return ports
-
-
-def _read_line(process: subprocess.Popen[str], deadline: float) -> str:
-    assert process.stdout is not None
-    result: list[str] = []
-    reader = threading.Thread(target=lambda: result.append(process.stdout.readline()), daemon=True)  # type: ignore
-    reader.start()
-    reader.join(max(0.0, deadline - time.monotonic()))
-    return result[0] if result else ""
+            stream.join()
+            message = stream.stderr_text() or f"the {name} node exited with status {process.returncode}"
+            raise LoopError(message.splitlines()[-1])
 
 
 def _inject(
     faults: Faults,
     processes: dict[str, subprocess.Popen[str]],
+    sockets: dict[str, tuple[socket.socket, socket.socket]],
     ports: dict[str, int],
-    t0: int,
-    period: float,
-    steps: int,
+    timing: tuple[int, float, int],
     key: bytes | None,
+    run: bytes,
+    sent: dict[str, int],
 ) -> list[threading.Thread]:
+    """Start the threads of the faults; they count what they send into ``sent``."""
+    t0, period, steps = timing
     threads = []
-    if faults.kill_controller_at is not None:
+    stop = t0 + int((steps + 1) * period * 1e9)
+    if faults.kill_at is not None:
 
         def kill() -> None:
-            when = t0 + int((faults.kill_controller_at + 0.4) * period * 1e9)  # type: ignore[operator]
+            when = t0 + int((faults.kill_at + 0.4) * period * 1e9)  # type: ignore[operator]
             time.sleep(max(0.0, (when - time.monotonic_ns()) / 1e9))
-            if processes["controller"].poll() is None:
-                processes["controller"].kill()
+            if processes[faults.kill_node].poll() is None:
+                processes[faults.kill_node].kill()
 
         threads.append(threading.Thread(target=kill, daemon=True))
     if faults.flood_rate > 0:
+        rng = random.Random(12345)
+        flood_pool = [_flood_datagram(rng, steps, key, run) for _ in range(512)]
 
-        def flood() -> None:
-            from .packet import encode
-
-            rng = random.Random(12345)
+        def flood() -> None:  # from an address that is no node's peer
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            stop = t0 + int((steps + 1) * period * 1e9)
-            time.sleep(max(0.0, (t0 - time.monotonic_ns()) / 1e9))  # during the run
-            interval = 1.0 / faults.flood_rate
-            while time.monotonic_ns() < stop:
-                port = rng.choice(list(ports.values()))
-                kind = rng.random()
-                if kind < 0.5:  # noise
-                    data = bytes(rng.getrandbits(8) for _ in range(rng.randrange(0, 120)))
-                else:  # well-formed but wrong: unsigned, or forged values for real links and stamps
-                    data = encode(
-                        rng.randrange(0, 3),
-                        rng.randrange(0, 2**31),
-                        rng.randrange(-5, steps + 5),
-                        time.monotonic_ns(),
-                        np.array([rng.uniform(-1e3, 1e3) for _ in range(rng.choice([2, 5, 18]))]),
-                        b"not the key, forged" if key else None,
-                    )
-                    if not key:  # without a key a forgery is indistinguishable: corrupt its magic
-                        data = b"XXXX" + data[4:]
-                try:
-                    sock.sendto(data, ("127.0.0.1", port))
-                except OSError:
-                    pass
-                time.sleep(interval)
+            targets = [("127.0.0.1", port) for port in ports.values()]
+
+            def one(i: int) -> None:
+                sock.sendto(flood_pool[i % len(flood_pool)], targets[i % len(targets)])
+
+            sent["flood"] = _paced(faults.flood_rate, t0, stop, one)
             sock.close()
 
         threads.append(threading.Thread(target=flood, daemon=True))
+    if faults.forge_rate > 0:
+        rng = random.Random(54321)
+        names = list(NODES)
+        forge_pool = {
+            name: [_forged_datagram(rng, name, steps, key, run) for _ in range(128)] for name in names
+        }
+
+        def forge() -> None:  # from every node's own sending socket: the receiver's one peer
+
+            def one(i: int) -> None:
+                name = names[i % len(names)]
+                sockets[name][1].send(forge_pool[name][(i // len(names)) % 128])
+
+            sent["forge"] = _paced(faults.forge_rate, t0, stop, one)
+
+        threads.append(threading.Thread(target=forge, daemon=True))
     for thread in threads:
         thread.start()
     return threads
+
+
+def _paced(rate: float, t0: int, stop: int, send: Callable[[int], None]) -> int:
+    """Call ``send(i)`` ``rate`` times per second from ``t0`` to ``stop`` (ns), in bursts of
+    up to a millisecond's worth (a sleep per datagram cannot keep high rates); the number
+    sent (a busy machine may fall behind the rate)."""
+    time.sleep(max(0.0, (t0 - time.monotonic_ns()) / 1e9))
+    sent, start = 0, time.monotonic_ns()
+    while (now := time.monotonic_ns()) < stop:
+        due = min(int((now - start) * rate / 1e9) + 1, sent + int(rate / 100) + 1)
+        while sent < due:
+            try:
+                send(sent)
+            except OSError:
+                pass  # a full buffer: that datagram is lost, as on a real network
+            sent += 1
+        time.sleep(0.0005)
+    return sent
+
+
+def _flood_datagram(rng: random.Random, steps: int, key: bytes | None, run: bytes) -> bytes:
+    """Noise, or a datagram that would pass every check: this run, a real hop, the key."""
+    if rng.random() < 0.5:
+        return rng.randbytes(rng.randrange(0, 120))
+    hop = rng.choice(list(HOPS))
+    seq = rng.randrange(0, steps)
+    return encode(HOPS[hop], seq, seq, 0, np.zeros(5), key, run=run, hop=hop)
+
+
+def _forged_datagram(rng: random.Random, sender: str, steps: int, key: bytes | None, run: bytes) -> bytes:
+    """What a process holding the sender's address (but not the key) or a recorder of
+    earlier runs could send: a wrong tag, another run's datagram, or another hop's."""
+    hop = (ROLE_OF[sender], ROLE_OF[DOWNSTREAM[sender]])
+    link = HOPS[hop]
+    kind = rng.randrange(3) if key else 1
+    seq = rng.randrange(0, steps)
+    payload = np.array([rng.uniform(-1e3, 1e3) for _ in range(rng.choice([2, 5, 18]))])
+    if kind == 0:  # this run and hop, a tag made without the key
+        data = bytearray(encode(link, seq, seq, 0, payload, key, run=run, hop=hop))
+        data[-TAG_BYTES:] = rng.randbytes(TAG_BYTES)
+        return bytes(data)
+    if kind == 1:  # a datagram of another run (signed with the same key): a replay
+        return encode(link, seq, seq, 0, payload, key, run=rng.randbytes(NONCE_BYTES), hop=hop)
+    other = rng.choice([h for h in HOPS if h != hop])  # this run, signed, another hop: a misroute
+    return encode(HOPS[other], seq, seq, 0, payload, key, run=run, hop=other)
 
 
 def _stats(values_ns: np.ndarray) -> dict[str, float]:
@@ -463,14 +668,15 @@ def _write(
     n, m = model.plant.n_states, model.m
     plant = results.get("plant", {})
     actuator = results.get("actuator", {})
+    plant_steps = plant.get("steps", [])
+    actuator_steps = actuator.get("steps", [])
     x = np.full((steps + 1, n), np.nan)
     u = np.full((steps, m), np.nan)
-    if plant.get("x"):
-        xs = np.asarray(plant["x"], dtype=float)[: steps + 1]
-        x[: len(xs)] = xs
-    if plant.get("u"):
-        us = np.asarray(plant["u"], dtype=float)[:steps]
-        u[: len(us)] = us
+    for row in plant_steps[: steps + 1]:  # what the plant streamed, up to its last step
+        x[row["k"]] = row["x"]
+        if row["u"] is not None:
+            u[row["k"] - 1] = row["u"]
+    selections = [row["selection"] for row in actuator_steps]
 
     def padded(values: list[int] | None) -> np.ndarray:
         array = np.full(steps, -1, dtype=np.int64)
@@ -478,9 +684,10 @@ def _write(
             array[: min(steps, len(values))] = values[:steps]
         return array
 
-    applied, lumped = padded(actuator.get("applied")), padded(actuator.get("lumped"))
-    delay_ca = padded(actuator.get("ca"))
-    newest = padded(results.get("controller", {}).get("newest_by_step"))
+    applied = padded([row["applied"] for row in actuator_steps])
+    lumped = padded([row["lumped"] for row in actuator_steps])
+    delay_ca = padded([row["ca"] for row in actuator_steps])
+    newest = padded([row["newest"] for row in results.get("controller", {}).get("steps", [])])
     delay_sc = np.where(newest >= 0, np.arange(steps) - newest, -1)
     s = np.einsum("ij,kj->ki", model.C, x)
     metrics = compute_metrics(
@@ -488,8 +695,8 @@ def _write(
     )
     finite = np.isfinite(x).all(axis=1)
     events = Events(
-        hold_last=int(actuator.get("hold_last", 0)),
-        zero_input=int(actuator.get("zero_input", 0)),
+        hold_last=selections.count(Selection.HOLD_LAST.value),
+        zero_input=selections.count(Selection.ZERO.value),
         sequences_used=int(np.unique(np.arange(steps)[applied >= 0] - applied[applied >= 0]).size),
         diverged_at=int(np.argmin(finite)) if not finite.all() else -1,
         zoh_capped=int(np.sum((applied < lumped) & (applied >= 0))),
@@ -514,15 +721,18 @@ def _write(
         metrics=metrics,
     )
     written = write_trajectory(result, out)
-    known = applied[applied >= 0]
+    # delays.txt: the applied delays up to the first step without a sequence (a lumped
+    # trace cannot say "nothing arrived yet"), for the steps the actuator ran
+    ran = len(actuator_steps)
+    usable = applied[:ran]
+    known = usable[: int(np.argmax(usable < 0))] if np.any(usable < 0) else usable
     written.append(atomic_write_text(out / "delays.txt", "".join(f"{int(d)}\n" for d in known)))
     rows = []
     for name in ("sc", "ca"):
         for row in results.get(name, {}).get("packets", []):
             rows.append({"node": name, **row})
     for data in results.values():
-        for row in data.get("rejected_rows", []):
-            rows.append({"delivered_ns": None, "delay_samples": None, **row})
+        rows.extend(data.get("rejected_rows", []))
     written.append(_write_packets(out / "packets.parquet", rows))
     timing, misses = {}, {}
     for name, data in results.items():
@@ -538,29 +748,20 @@ def _write(
             if count
             else np.zeros(0, dtype=bool)
         )
-        misses[name] = int(np.sum(late)) + (int(data.get("input_late", 0)) if name == "plant" else 0)
+        misses[name] = int(np.sum(late))
         timing[name] = {"jitter": _stats(jitter), "compute": _stats(compute), "steps": int(count)}
     outcomes: dict[str, dict[str, int]] = {}
     for row in rows:
         bucket = outcomes.setdefault(f"{row['node']}:{row.get('link')}", {})
         bucket[row["outcome"]] = bucket.get(row["outcome"], 0) + 1
-    missing = int(plant.get("input_missing", 0))
-    # with error feedback that is not zero (a disturbance or a mismatched plant), E(k)
-    # depends on which state packets reached the controller and when, which delays.txt
-    # does not record: it replays only a lumped-trace run (the relays then deliver just
-    # the applied states) in which no step was late
-    feedback_depends_on_packets = controller.law.uses_error_feedback and (
-        scenario.disturbance is not None or scenario.true_plant is not None
-    )
-    any_late = sum(misses.values()) > 0
+    missing = sum(bool(row["missing"]) for row in plant_steps)
+    misses["plant"] = misses.get("plant", 0) + sum(bool(row["late"]) for row in plant_steps)
+    replay = _replay(scenario, x, known, seed)
+    plant_done = len(plant_steps) == steps + 1
     summary = {
-        "complete": complete and all(code == 0 for code in stopped.values()) and len(known) == steps,
-        # delays.txt replays the run unless the plant had to hold an input that never came,
-        # or a late step changed what the error feedback saw
-        "replayable": len(known) == steps
-        and missing == 0
-        and events.zero_input == 0
-        and not (feedback_depends_on_packets and (mode != "lumped trace" or any_late)),
+        "complete": complete and all(code == 0 for code in stopped.values()) and plant_done and ran == steps,
+        "replayable": replay["replayable"],
+        "replay": replay,
         "inputs_missing": missing,
         "mode": mode,
         "steps": steps,
@@ -573,6 +774,8 @@ def _write(
         "timing": timing,
         "packets": outcomes,
         "rejected": {name: data.get("rejected", {}) for name, data in results.items()},
+        # rejected datagrams counted but not logged row by row in packets.parquet
+        "rejected_rows_omitted": {name: int(data.get("rows_omitted", 0)) for name, data in results.items()},
         "events": events.as_dict(),
         "metrics": metrics.as_dict(),
         "controller": controller.name,
@@ -580,12 +783,47 @@ def _write(
             name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
             for name in NODES
         },
-        "faults": {"kill_controller_at": faults.kill_controller_at, "flood_rate": faults.flood_rate},
+        "faults": {
+            "kill_at": faults.kill_at,
+            "kill_node": faults.kill_node,
+            "flood_rate": faults.flood_rate,
+            "forge_rate": faults.forge_rate,
+            "flood_sent": plan.fault_counts.get("flood", 0),
+            "forge_sent": plan.fault_counts.get("forge", 0),
+        },
         "scenario": scenario.to_dict(),
         "versions": versions(),
     }
     written.append(write_json(out / "summary.json", summary))  # last: present means written
     return summary
+
+
+def _replay(scenario: Scenario, x: np.ndarray, known: np.ndarray, seed: int | None) -> dict[str, Any]:
+    """Replay the run as ``cpsmc simulate --delays delays.txt --seed SEED`` does, and say
+    whether it gives the trajectory the plant streamed (over the steps it completed)."""
+    from ..network.channel import DelayTrace
+
+    done = int(np.sum(np.isfinite(x).all(axis=1))) - 1  # steps the plant completed
+    if known.size == 0 or done < 1:
+        return {"replayable": False, "steps": 0, "max_x_gap": None, "why": "no step has an applied delay"}
+    try:
+        replayed = scenario.simulate(
+            trace=DelayTrace.from_lumped(known), rng=seed, delay_free_reference=False
+        )
+    except CPSMCError as exc:
+        return {"replayable": False, "steps": 0, "max_x_gap": None, "why": str(exc)}
+    count = min(done, known.size)
+    gap = float(np.max(np.abs(x[: count + 1] - replayed.x[: count + 1])))
+    replayable = bool(gap <= REPLAY_ATOL)
+    return {
+        "replayable": replayable,
+        "steps": count,
+        "max_x_gap": gap,
+        "why": "the replay gives the streamed trajectory"
+        if replayable
+        else "the replay departs from the run: a late step or lost input changed what the "
+        "controller saw, which delays.txt does not record",
+    }
 
 
 def _write_packets(path: Path, rows: list[dict[str, Any]]) -> Path:

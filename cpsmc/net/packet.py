@@ -1,27 +1,33 @@
-"""The datagram format of the real loop, version 1 (little-endian).
+"""The datagram format of the real loop, version 2 (little-endian).
 
 ======  =====  ============================================================
 offset  bytes  field
 ======  =====  ============================================================
 0       4      magic ``b"CPSM"``
-4       1      version (1)
+4       1      version (2)
 5       1      link: 0 state (sensor -> controller), 1 sequence (controller
                -> actuator), 2 input (actuator -> plant)
 6       1      flags: bit 0 set when a tag follows the payload
-7       1      reserved, 0
-8       4      sequence number (uint32): the sender's step when it sent
-12      4      stamp k (int32): the sample time the payload belongs to
-16      8      send time (int64, ``CLOCK_MONOTONIC`` ns, shared by the nodes)
-24      2      payload length in float64 values (uint16)
-26      2      reserved, 0
-28      8 n    payload, float64
-28+8n   16     tag (with a key): HMAC-SHA256 of bytes 0 .. 28+8n-1, truncated
+7       1      source role (:class:`Role`)
+8       1      destination role
+9       3      reserved, 0
+12      16     run nonce: fresh random bytes of this run
+28      4      sequence number (uint32): the sender's step when it sent
+32      4      stamp k (int32): the sample time the payload belongs to
+36      8      send time (int64, ``CLOCK_MONOTONIC`` ns, shared by the nodes)
+44      2      payload length in float64 values (uint16)
+46      2      reserved, 0
+48      8 n    payload, float64
+48+8n   16     tag (with a key): HMAC-SHA256 of bytes 0 .. 48+8n-1, truncated
 ======  =====  ============================================================
 
 A state packet carries ``[x(k); u(k-1)]`` (the input is the constrained QP's
 ``u_prev``), a sequence packet the ``M x m`` sequence row-major, an input packet
-``u(k)``. :func:`decode` rejects, with a reason from :data:`REASONS`, anything that is
-not exactly such a datagram; it never raises on bad bytes.
+``u(k)``. The tag covers the run nonce and the hop (source and destination), so with a
+key a datagram of another run, or one sent on another hop, cannot pass for a genuine
+one. :func:`decode` rejects, with a reason from :class:`Reason`, anything that is not
+exactly the datagram expected; the cheap checks come before the tag, and it never
+raises on bad bytes.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum, IntEnum
 
 import numpy as np
@@ -37,6 +43,8 @@ import numpy as np
 __all__ = [
     "Packet",
     "Link",
+    "Role",
+    "HOPS",
     "Reason",
     "encode",
     "decode",
@@ -44,14 +52,36 @@ __all__ = [
     "LINKS",
     "HEADER",
     "TAG_BYTES",
+    "NONCE_BYTES",
     "VERSION",
 ]
 
 MAGIC = b"CPSM"
-VERSION = 1
-HEADER = struct.Struct("<4sBBBBIiqHH")
+VERSION = 2
+HEADER = struct.Struct("<4sBBBBB3x16sIiqH2x")
 TAG_BYTES = 16
+NONCE_BYTES = 16
 SIGNED = 0x01
+
+
+class Role(IntEnum):
+    """Who sends or receives a datagram: the five processes of the loop."""
+
+    PLANT = 0  #: the plant and its sensor
+    SC = 1  #: the sensor-to-controller relay
+    CONTROLLER = 2
+    CA = 3  #: the controller-to-actuator relay
+    ACTUATOR = 4
+
+
+#: The hops of the loop: (source, destination) -> the link it carries.
+HOPS = {
+    (Role.PLANT, Role.SC): 0,
+    (Role.SC, Role.CONTROLLER): 0,
+    (Role.CONTROLLER, Role.CA): 1,
+    (Role.CA, Role.ACTUATOR): 1,
+    (Role.ACTUATOR, Role.PLANT): 2,
+}
 
 
 class Link(IntEnum):
@@ -72,11 +102,13 @@ class Reason(str, Enum):
     BAD_LENGTH = "bad_length"
     UNSIGNED = "unsigned"
     BAD_TAG = "bad_tag"
+    WRONG_RUN = "wrong_run"  #: another run's nonce: a datagram recorded earlier and replayed
+    WRONG_HOP = "wrong_hop"  #: sent on another hop: misrouted, or forwarded past a relay
     NOT_FINITE = "not_finite"
     WRONG_LINK = "wrong_link"
     WRONG_SIZE = "wrong_size"
-    DUPLICATE = "duplicate"
-    STALE = "stale"
+    REPLAYED = "replayed"  #: a sequence number this receiver already accepted in this run
+    OUT_OF_RANGE = "out_of_range"  #: a sequence number outside the run's steps
 
 
 LINKS = tuple(link.name.lower() for link in Link)
@@ -100,8 +132,8 @@ class Packet:
         Send time, ``CLOCK_MONOTONIC`` nanoseconds.
     payload : numpy.ndarray
         The values.
-    raw : bytes
-        The datagram as received (a relay forwards it unchanged).
+    source, destination : Role
+        The hop it was sent on.
     """
 
     link: Link
@@ -109,11 +141,20 @@ class Packet:
     stamp: int
     sent_ns: int
     payload: np.ndarray
-    raw: bytes = field(default=b"", repr=False)  #: the datagram as received (a relay forwards it unchanged)
+    source: Role = Role.PLANT
+    destination: Role = Role.SC
 
 
 def encode(
-    link: int, seq: int, stamp: int, sent_ns: int, payload: np.ndarray, key: bytes | None = None
+    link: int,
+    seq: int,
+    stamp: int,
+    sent_ns: int,
+    payload: np.ndarray,
+    key: bytes | None = None,
+    *,
+    run: bytes = bytes(NONCE_BYTES),
+    hop: tuple[int, int] = (Role.PLANT, Role.SC),
 ) -> bytes:
     """The datagram of one packet, signed when a key is given.
 
@@ -131,6 +172,10 @@ def encode(
         The values.
     key : bytes, optional
         HMAC-SHA256 key.
+    run : bytes
+        The run nonce (:data:`NONCE_BYTES` bytes).
+    hop : (Role, Role)
+        Source and destination.
 
     Returns
     -------
@@ -139,7 +184,17 @@ def encode(
     """
     values = np.ascontiguousarray(payload, dtype="<f8")
     header = HEADER.pack(
-        MAGIC, VERSION, link, SIGNED if key else 0, 0, seq & 0xFFFFFFFF, stamp, sent_ns, values.size, 0
+        MAGIC,
+        VERSION,
+        link,
+        SIGNED if key else 0,
+        hop[0],
+        hop[1],
+        run,
+        seq & 0xFFFFFFFF,
+        stamp,
+        sent_ns,
+        values.size,
     )
     body = header + values.tobytes()
     if key:
@@ -147,11 +202,21 @@ def encode(
     return body
 
 
-def decode(data: bytes, key: bytes | None = None) -> Packet | Reason:
+def decode(
+    data: bytes,
+    key: bytes | None = None,
+    *,
+    run: bytes | None = None,
+    hop: tuple[int, int] | None = None,
+    size: int | None = None,
+) -> Packet | Reason:
     """The packet in ``data``, or the reason it is rejected.
 
-    With a key, an unsigned datagram or a wrong tag is rejected; without one, a signed
-    datagram is accepted and its tag ignored.
+    The checks that cost nothing come first (length, magic, version, run, hop, payload
+    size), the tag last, so a flood of junk costs no HMAC. With a key, an unsigned
+    datagram or a wrong tag is rejected; without one, a signed datagram is accepted and
+    its tag ignored (nothing is authenticated then: the run and hop only filter
+    accidents).
 
     Parameters
     ----------
@@ -159,6 +224,12 @@ def decode(data: bytes, key: bytes | None = None) -> Packet | Reason:
         A datagram as received.
     key : bytes, optional
         HMAC-SHA256 key.
+    run : bytes, optional
+        The expected run nonce (any, if not given).
+    hop : (Role, Role), optional
+        The expected source and destination (any, if not given).
+    size : int, optional
+        The expected number of payload values (any, if not given).
 
     Returns
     -------
@@ -167,7 +238,9 @@ def decode(data: bytes, key: bytes | None = None) -> Packet | Reason:
     """
     if len(data) < HEADER.size:
         return Reason.TRUNCATED
-    magic, version, link, flags, _, seq, stamp, sent_ns, count, _ = HEADER.unpack_from(data)
+    magic, version, link, flags, source, destination, nonce, seq, stamp, sent_ns, count = HEADER.unpack_from(
+        data
+    )
     if magic != MAGIC:
         return Reason.BAD_MAGIC
     if version != VERSION:
@@ -178,13 +251,21 @@ def decode(data: bytes, key: bytes | None = None) -> Packet | Reason:
     end = HEADER.size + 8 * count
     if len(data) != end + (TAG_BYTES if signed else 0):
         return Reason.BAD_LENGTH
+    if key and not signed:
+        return Reason.UNSIGNED
+    if run is not None and nonce != run:
+        return Reason.WRONG_RUN
+    if hop is not None and (source, destination) != tuple(hop):
+        return Reason.WRONG_HOP
+    if (source, destination) not in HOPS or HOPS[(source, destination)] != link:
+        return Reason.WRONG_LINK
+    if size is not None and count != size:
+        return Reason.WRONG_SIZE
     if key:
-        if not signed:
-            return Reason.UNSIGNED
         expected = hmac.new(key, data[:end], hashlib.sha256).digest()[:TAG_BYTES]
         if not hmac.compare_digest(expected, data[end:]):
             return Reason.BAD_TAG
     payload = np.frombuffer(data, dtype="<f8", count=count, offset=HEADER.size).astype(float)
     if not np.all(np.isfinite(payload)):
         return Reason.NOT_FINITE
-    return Packet(Link(link), int(seq), int(stamp), int(sent_ns), payload, bytes(data))
+    return Packet(Link(link), int(seq), int(stamp), int(sent_ns), payload, Role(source), Role(destination))
