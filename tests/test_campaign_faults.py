@@ -120,8 +120,8 @@ def test_damaged_chunks_are_recomputed_on_resume(tmp_path, reference):
     with pytest.warns(CPSMCWarning) as caught:
         run_campaign(parse_spec(SPEC), out, resume=True, report=False)
     text = " | ".join(str(w.message) for w in caught)
-    assert f"{files[1].name} unreadable" in text and f"{files[2].name} unreadable" in text
-    assert f"{files[0].name} its seed column differs from the spec's" in text
+    assert f"{files[1].name} is unreadable" in text and f"{files[2].name} is unreadable" in text
+    assert f"{files[0].name} was written for another spec" in text
     assert "recomputing it" in text
     assert not list((out / "results").glob("*.tmp"))
     same_tables(reference, load_table(out))
@@ -133,9 +133,93 @@ def test_a_cut_chunk_gives_a_clear_error_in_the_report(tmp_path):
     first = sorted((out / "results").glob("*.parquet"))[0]
     first.write_bytes(first.read_bytes()[:50])
     with pytest.raises(
-        CampaignError, match=rf"{first.name} cannot be read .* with resume=True to recompute it"
+        CampaignError, match=rf"{first.name} is unreadable .* with resume=True to recompute it"
     ):
         load_table(str(out))  # a str path works too
+
+
+def test_every_bit_flip_of_a_chunk_is_caught_or_harmless(tmp_path):
+    """400 single-bit flips over one chunk file: each either leaves the same table or is
+    refused by the check (Parquet page checksums, the record, the content checksum);
+    none crashes a resume or a report, and a resume recomputes the chunk."""
+    from cpsmc.studies.campaign.data import read_chunk
+
+    spec = parse_spec(SPEC)
+    out = tmp_path / "c"
+    run_campaign(spec, out, report=False)
+    path = sorted((out / "results").glob("*.parquet"))[0]
+    key = next(k for k in spec.chunks() if path.name.startswith(f"p{k[0]:03d}"))
+    record = spec.chunk_record(key)
+    original = path.read_bytes()
+    good, problem = read_chunk(path, record)
+    assert problem is None
+    rng = np.random.default_rng(0)
+    caught = 0
+    for bit in rng.choice(len(original) * 8, size=400, replace=False):
+        data = bytearray(original)
+        data[bit // 8] ^= 1 << (bit % 8)
+        path.write_bytes(bytes(data))
+        table, problem = read_chunk(path, record)
+        if problem is None:  # accepted: then it is the same table (a flip in padding or stats)
+            assert table.schema.equals(good.schema), bit
+            for name in good.column_names:  # NaN-aware: the metrics hold NaN
+                np.testing.assert_array_equal(
+                    table.column(name).to_numpy(zero_copy_only=False),
+                    good.column(name).to_numpy(zero_copy_only=False),
+                )
+        else:
+            caught += 1
+            assert problem.split()[0] in ("is", "was", "does", "carries"), problem
+    assert caught >= 200  # 247 at this seed: the rest fell in statistics and padding, harmless
+    path.write_bytes(bytes(b ^ 0xFF if i == len(original) // 2 else b for i, b in enumerate(original)))
+    with pytest.raises(CampaignError, match=rf"{path.name} (is|was|does)"):
+        load_table(out)  # the report refuses, naming the file
+    with pytest.warns(CPSMCWarning, match=rf"{path.name} .*recomputing it"):
+        run_campaign(spec, out, resume=True, report=False)
+    assert read_chunk(path, record)[1] is None
+
+
+def test_chunks_of_another_base_scenario_or_point_are_refused(tmp_path):
+    """A valid chunk of a spec with another base scenario, or of another point, passes no
+    check; an extra file the spec does not name is refused by the report."""
+    spec = parse_spec(SPEC)
+    out = tmp_path / "c"
+    run_campaign(spec, out, report=False)
+    files = sorted((out / "results").glob("*.parquet"))
+    points = sorted({f.name[:4] for f in files})
+    if len(points) > 1:  # a chunk copied over the same chunk of another point
+        same = [f for f in files if f.name[4:] == files[0].name[4:] and f.name[:4] != files[0].name[:4]][0]
+        same.write_bytes(files[0].read_bytes())
+        with pytest.raises(CampaignError, match=rf"{same.name} was written for another (point|chunk)"):
+            load_table(out)
+        with pytest.warns(CPSMCWarning, match=rf"{same.name} was written for another"):
+            run_campaign(spec, out, resume=True, report=False)
+    extra = out / "results" / "p000-PSMC-closed-form-9999.parquet"
+    extra.write_bytes(files[0].read_bytes())
+    with pytest.raises(CampaignError, match=rf"{extra.name} is not a chunk of this campaign"):
+        load_table(out)
+    extra.unlink()
+    from cpsmc import paper_scenario_path
+
+    base = tmp_path / "base.toml"  # the paper's example with another initial state
+    text = paper_scenario_path().read_text()
+    assert "x0 = [" in text
+    base.write_text(text.replace("x0 = [", "x0 = [0.5 + ", 1).replace("0.5 + ", "", 0))
+    base.write_text(text.replace("x0 = [", "x0 = [-", 1))
+    other = tmp_path / "other"
+    run_campaign(
+        parse_spec(changed(campaign__scenario=str(base)), source=str(tmp_path / "s.toml")),
+        other,
+        stop_after=1,
+    )
+    foreign = sorted((other / "results").glob("*.parquet"))[0]
+    (out / "results" / foreign.name).write_bytes(foreign.read_bytes())
+    with pytest.raises(CampaignError, match=rf"{foreign.name} was written for another spec"):
+        load_table(out)
+    with pytest.warns(
+        CPSMCWarning, match=rf"{foreign.name} was written for another spec: removed, recomputing it"
+    ):
+        run_campaign(spec, out, resume=True, report=False)
 
 
 def test_rows_a_point_does_not_own_are_removed(tmp_path, reference):
@@ -275,7 +359,7 @@ def campaigns():
                 pass
 
 
-def start(tmp_path, campaigns, *extra):
+def start(tmp_path, campaigns, *extra, ignore_sigint=False):
     spec = tmp_path / "long.toml"
     spec.write_text(LONG)
     out = tmp_path / "out"
@@ -284,6 +368,8 @@ def start(tmp_path, campaigns, *extra):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # as under nohup or `cmd &` in a script: SIGINT ignored from the start
+        preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignore_sigint else None,
     )
     campaigns.append(process)
     deadline = time.monotonic() + 60
@@ -329,11 +415,14 @@ def long_reference(tmp_path_factory):
     return load_table(folder / "out")
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize(
+    ("sig", "code", "ignore_sigint"),
+    [(signal.SIGINT, 130, False), (signal.SIGTERM, 143, False), (signal.SIGTERM, 143, True)],
+)
 def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(
-    tmp_path, long_reference, campaigns, sig, code
+    tmp_path, long_reference, campaigns, sig, code, ignore_sigint
 ):
-    process, spec, out = start(tmp_path, campaigns, "--workers", "2")
+    process, spec, out = start(tmp_path, campaigns, "--workers", "2", ignore_sigint=ignore_sigint)
     workers = children(process.pid)
     assert len(workers) == 2
     sent = time.monotonic()

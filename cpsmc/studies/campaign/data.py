@@ -4,6 +4,13 @@ A campaign folder holds ``campaign.json`` (spec, versions and the fingerprint of
 everything that determines the rows), ``points/point_NNN.toml`` and ``results/*.parquet``,
 one file per finished chunk, each written to a temporary name and renamed, so that a
 chunk file is complete or absent.
+
+Each chunk file says what it is in its Parquet metadata (key ``cpsmc``): the digests of
+the spec's fingerprint and of its point's scenario, its coordinates, the digest of its
+key columns and a SHA-256 of its content; it is written with Parquet page checksums.
+:func:`read_chunk` verifies all of it (page checksums included) and never raises on a
+bad file: it says what is wrong. ``campaign.json`` records what every chunk must say,
+so a report can check a dataset without the spec's files.
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ __all__ = [
     "chunk_path",
     "write_chunk",
     "check_chunk",
+    "read_chunk",
+    "content_checksum",
     "digest",
     "fingerprint_changes",
 ]
@@ -101,8 +110,33 @@ def chunk_path(out: Path, key: tuple[int, str, str, int]) -> Path:
     return out / "results" / f"p{point:03d}-{slug}-{backend.replace(':', '_')}-{index:04d}.parquet"
 
 
-def write_chunk(path: Path, table: dict[str, np.ndarray]) -> None:
-    """Write one chunk atomically: a temporary file, flushed, then renamed.
+#: The Parquet metadata key of a chunk's record.
+METADATA_KEY = b"cpsmc"
+
+
+def content_checksum(table: Any) -> str:
+    """SHA-256 of a chunk's columns: names, Arrow types and values, in name order.
+
+    Parameters
+    ----------
+    table : pyarrow.Table
+        The columns.
+    """
+    hasher = hashlib.sha256()
+    for name in sorted(table.column_names):
+        field = table.schema.field(name)
+        values = table.column(name).to_numpy(zero_copy_only=False)
+        hasher.update(f"{name}\0{field.type}\0{field.nullable}\0".encode())
+        if values.dtype.kind in "OUS":  # text: its UTF-8, each value ended by a NUL
+            hasher.update(b"text\0" + b"".join(str(v).encode("utf-8") + b"\0" for v in values.tolist()))
+        else:
+            hasher.update(values.dtype.str.encode() + b"\0" + np.ascontiguousarray(values).tobytes())
+    return hasher.hexdigest()
+
+
+def write_chunk(path: Path, table: dict[str, np.ndarray], record: dict[str, str]) -> None:
+    """Write one chunk atomically (a temporary file, flushed, then renamed), with its
+    record and content checksum in the metadata and Parquet page checksums.
 
     Parameters
     ----------
@@ -110,43 +144,71 @@ def write_chunk(path: Path, table: dict[str, np.ndarray]) -> None:
         The chunk file.
     table : dict
         Its columns.
+    record : dict
+        What the chunk must say of itself (:meth:`CampaignSpec.chunk_record`).
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(path.name + ".tmp")
-    pq.write_table(pa.table(table), temporary)
+    arrow = pa.table(table)
+    metadata = {METADATA_KEY: json.dumps({**record, "content": content_checksum(arrow)}).encode("utf-8")}
+    pq.write_table(arrow.replace_schema_metadata(metadata), temporary, write_page_checksum=True)
     with open(temporary, "rb") as handle:
         os.fsync(handle.fileno())
     temporary.replace(path)
 
 
-def check_chunk(path: Path, expected: dict[str, np.ndarray]) -> str | None:
-    """None if the chunk file holds exactly the expected rows (key columns equal to
-    ``expected``), else why not.
+def read_chunk(path: Path, record: dict[str, str]) -> tuple[Any, str | None]:
+    """A chunk file's table if it is the chunk ``record`` describes, intact; else
+    ``(None, why not)``. Never raises on a bad file.
+
+    Checked: the Parquet page checksums, the record in the metadata (spec, point,
+    coordinates, key columns) and the content checksum.
 
     Parameters
     ----------
     path : pathlib.Path
         A chunk file.
-    expected : dict
-        The key columns it must hold.
+    record : dict
+        What it must say (:meth:`CampaignSpec.chunk_record`, or ``campaign.json``).
     """
     import pyarrow.parquet as pq
 
     try:
-        table = pq.read_table(path, columns=list(expected))
-    except Exception as exc:  # pyarrow raises several types for a cut or foreign file
-        return f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
-    rows = len(next(iter(expected.values())))
-    if table.num_rows != rows:
-        return f"holds {table.num_rows} rows but the chunk has {rows}"
-    for name, values in expected.items():
-        got = table.column(name).to_numpy(zero_copy_only=False)
-        if not np.array_equal(got.astype(values.dtype), values):
-            return f"its {name} column differs from the spec's"
-    return None
+        table = pq.read_table(path, page_checksum_verification=True)
+        stored = json.loads((table.schema.metadata or {}).get(METADATA_KEY, b"{}").decode("utf-8"))
+        if not isinstance(stored, dict) or "content" not in stored:
+            return None, "carries no cpsmc record (not written by this version of cpsmc)"
+        for field, what in (
+            ("spec", "another spec"),
+            ("point", "another point's scenario"),
+            ("chunk", "another chunk"),
+            ("keys", "other runs or seeds"),
+        ):
+            if stored.get(field) != record.get(field):
+                return None, f"was written for {what}"
+        if content_checksum(table) != stored["content"]:
+            return None, "does not match its content checksum (the file was changed)"
+    except Exception as exc:  # pyarrow, JSON and UTF-8 raise many types for a damaged file
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        return None, f"is unreadable ({type(exc).__name__}: {first[:120]})"
+    return table, None
+
+
+def check_chunk(path: Path, record: dict[str, str]) -> str | None:
+    """None if the chunk file is the chunk ``record`` describes, intact, else why not
+    (:func:`read_chunk`).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A chunk file.
+    record : dict
+        What it must say.
+    """
+    return read_chunk(path, record)[1]
 
 
 def load_table(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -164,22 +226,33 @@ def load_table(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
         how to repair it: ``--resume`` recomputes bad chunks).
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     out = Path(out)
     files = sorted((out / "results").glob("*.parquet"))
     if not files:
         raise CampaignError(f"{out} holds no results (results/*.parquet)")
+    try:
+        records = json.loads((out / "campaign.json").read_text(encoding="utf-8"))["chunks"]
+        assert isinstance(records, dict)
+    except Exception:
+        raise CampaignError(
+            f"{out}/campaign.json is missing, damaged or from an older cpsmc: it does not say what "
+            "each chunk must hold; run the campaign again into a new folder"
+        ) from None
     tables = []
     for file in files:
-        try:
-            tables.append(pq.read_table(file))
-        except Exception as exc:
+        record = records.get(file.name)
+        if record is None:
             raise CampaignError(
-                f"{file} cannot be read ({type(exc).__name__}); run the campaign again "
-                "with resume=True to recompute it",
+                f"{file} is not a chunk of this campaign (its name is not in campaign.json); remove it",
+            )
+        table, problem = read_chunk(file, record)
+        if problem is not None:
+            raise CampaignError(
+                f"{file} {problem}; run the campaign again with resume=True to recompute it",
                 parameter="resume",
-            ) from exc
+            )
+        tables.append(table.replace_schema_metadata(None))
     table = pa.concat_tables(tables, promote_options="default")
     columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
     order = np.lexsort((columns["run"], columns["backend"], columns["controller"], columns["point"]))

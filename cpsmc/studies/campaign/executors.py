@@ -45,11 +45,14 @@ _WORKER_SPEC: CampaignSpec | None = None
 
 
 def _worker_init(parent: int, spec: CampaignSpec) -> None:
-    """In a pool worker: keep the spec, leave Ctrl-C to the parent, and exit when the
-    parent is gone (a SIGKILLed parent cannot stop its workers itself)."""
+    """In a pool worker: keep the spec, leave Ctrl-C to the parent, die at once on SIGTERM
+    (the parent's handler, inherited through fork, would turn it into an exception the
+    pool catches and the worker would go on to its next chunk), and exit when the parent
+    is gone (a SIGKILLed parent cannot stop its workers itself)."""
     global _WORKER_SPEC
     _WORKER_SPEC = spec
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -282,13 +285,17 @@ def _pool(jobs: list[Any], workers: int) -> Iterator[Any]:
 
 def _stop_pool(pool: Any) -> None:
     """Cancel what is queued and end the workers now (not after their current chunk)."""
-    pool.shutdown(wait=False, cancel_futures=True)
     terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
     if terminate is not None:
         terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
         return
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
+    # before shutdown, which forgets them: the interpreter's exit would then wait for
+    # every queued chunk
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
         if process.is_alive():
             process.terminate()
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
+    for process in processes:
         process.join(timeout=5)

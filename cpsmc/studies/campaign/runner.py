@@ -86,7 +86,7 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
     wanted = {chunk_path(out, key): key for key in every}
     for path in existing:
         key = wanted.get(path)
-        problem = "is not a chunk of this spec" if key is None else check_chunk(path, spec.chunk_keys(key))
+        problem = "is not a chunk of this spec" if key is None else check_chunk(path, spec.chunk_record(key))
         if problem is not None:
             warnings.warn(
                 f"{path.name} {problem}: removed{'' if key is None else ', recomputing it'}",
@@ -166,6 +166,8 @@ def run_campaign(
                     "points": [list(map(cell, p)) for p in spec.points],
                     "fingerprint": spec.fingerprint(),
                     "versions": versions(SOLVER_PACKAGES),
+                    # what each chunk file must say of itself (campaign report checks it)
+                    "chunks": {chunk_path(out, key).name: spec.chunk_record(key) for key in spec.chunks()},
                 },
             )
             (out / "points").mkdir(exist_ok=True)
@@ -178,7 +180,7 @@ def run_campaign(
             try:
                 with sigterm_as_interrupt():
                     for key, table in execute(spec, todo, workers, client):
-                        write_chunk(chunk_path(out, key), table)
+                        write_chunk(chunk_path(out, key), table, spec.chunk_record(key))
                         progress.step()
             except KeyboardInterrupt as exc:
                 done = sum(chunk_path(out, key).exists() for key in spec.chunks())

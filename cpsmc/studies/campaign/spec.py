@@ -179,12 +179,14 @@ class CampaignSpec:
     raw: dict[str, Any] = field(default_factory=dict)
     resolved: tuple[dict[str, Any], ...] = ()
     _scenarios: dict[int, Scenario] = field(default_factory=dict, init=False, repr=False)
+    _seeds: dict[int, np.ndarray] = field(default_factory=dict, init=False, repr=False)
 
     def __getstate__(self) -> dict[str, Any]:
         # workers rebuild scenarios from the resolved data (cheap); Scenario objects
         # hold solver-free data only, but need not travel with every chunk
         state = dict(self.__dict__)
         state["_scenarios"] = {}
+        state["_seeds"] = {}
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -215,11 +217,17 @@ class CampaignSpec:
         return cached
 
     def seeds(self, point: int) -> np.ndarray:
-        """The integer seed of every run of a point (``uint64`` drawn from the master)."""
-        child = np.random.SeedSequence(self.seed).spawn(len(self.points))[point]
-        return np.array(
-            [c.generate_state(1, dtype=np.uint64)[0] for c in child.spawn(self.runs)], dtype=np.uint64
-        )
+        """The integer seed of every run of a point (``uint64`` drawn from the master;
+        computed once per point and process)."""
+        cached = self._seeds.get(point)
+        if cached is None:
+            child = np.random.SeedSequence(self.seed).spawn(len(self.points))[point]
+            cached = np.array(
+                [c.generate_state(1, dtype=np.uint64)[0] for c in child.spawn(self.runs)], dtype=np.uint64
+            )
+            cached.setflags(write=False)
+            self._seeds[point] = cached
+        return cached
 
     def chunks(self) -> list[tuple[int, str, str, int]]:
         """Every unit of work: ``(point, controller, backend, chunk index)``."""
@@ -243,6 +251,20 @@ class CampaignSpec:
             "backend": np.array([backend] * rows),
             "run": np.arange(index * self.chunk, index * self.chunk + rows),
             "seed": seeds,
+        }
+
+    def chunk_record(self, key: tuple[int, str, str, int]) -> dict[str, str]:
+        """What a chunk's file must say of itself (its Parquet metadata): the digest of the
+        spec's fingerprint, of its point's resolved scenario, its coordinates and the
+        digest of its key columns."""
+        from .data import digest
+
+        point, controller, backend, index = key
+        return {
+            "spec": digest(self.fingerprint()),
+            "point": digest(self.resolved[point] if self.resolved else self.scenario_data(point)),
+            "chunk": f"{point}/{controller}/{backend}/{index}",
+            "keys": digest({name: values.tolist() for name, values in self.chunk_keys(key).items()}),
         }
 
     def fingerprint(self) -> dict[str, Any]:
