@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -137,3 +138,57 @@ def read_text(path: Path, what: str, error: type[ProblemError] = ProblemError) -
         raise error(
             f"{what} {path} is not UTF-8 text (byte {exc.start} is 0x{raw[exc.start]:02x}); give a text file"
         ) from None
+
+
+def parse_toml(text: str, what: str, error: type[ProblemError] = ProblemError) -> dict[str, Any]:
+    """The TOML document ``text``, or ``error`` naming ``what``: invalid TOML, or nesting
+    so deep that the parser would exhaust Python's stack."""
+    import tomllib
+
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{what}: its arrays or tables are nested too deeply to read; flatten them") from None
+
+
+def memory_limit() -> int:
+    """Bytes cpsmc lets one computation allocate: half this machine's physical memory."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+    except (ValueError, OSError, AttributeError):  # not POSIX: assume 8 GiB
+        return 4 * 2**30
+
+
+def check_memory(nbytes: float, what: str, fix: str, parameter: str | None = None) -> None:
+    """Refuse, before allocating, a computation whose arrays need more than
+    :func:`memory_limit`: the message gives the estimate and the fix."""
+    limit = memory_limit()
+    if nbytes > limit:
+        raise ProblemError(
+            f"{what} would take about {_size(nbytes)} of memory, more than the {_size(limit)} "
+            f"cpsmc allows itself here (half of this machine's); {fix}",
+            parameter=parameter,
+        )
+
+
+def _size(nbytes: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if nbytes < 1024 or unit == "PiB":
+            return f"{nbytes:.3g} {unit}"
+        nbytes /= 1024
+    return f"{nbytes:.3g} PiB"
+
+
+def check_run_memory(steps: int, n: int, m: int, runs: int = 1, parameter: str = "steps") -> None:
+    """Refuse ``runs`` closed loops of ``steps`` steps whose arrays (state, reference,
+    sliding variable, input, disturbance, delay traces and channel draws) would not fit
+    in memory (:func:`check_memory`)."""
+    per_step = 8 * (6 * n + 3 * m + 16)
+    check_memory(
+        float(steps) * runs * per_step,
+        f"{runs} run(s) of {steps} steps" if runs > 1 else f"a run of steps = {steps}",
+        "use fewer steps" + (" or runs" if runs > 1 else ""),
+        parameter,
+    )

@@ -1,6 +1,7 @@
 """Bad input of every kind gets one clean error line (exit 2) before any work, through the
 command line and through the Python API: a table of input -> exact message."""
 
+import os
 import re
 
 import numpy as np
@@ -360,3 +361,181 @@ def test_the_nonlinear_example_without_casadi_says_what_to_install(tmp_path, cap
     monkeypatch.setitem(sys.modules, "casadi", None)  # as in a base install
     line = run_bad(capsys, ["example", "quadruple-tank", "--out", str(tmp_path / "out")], tmp_path / "out")
     assert line == 'cpsmc: error: nonlinear plants need CasADi: pip install "cpsmc[casadi]"'
+
+
+# ---- sizes, endless files, overflow, nesting, prefixes, unwritable folders ----------------
+
+MEMORY = r"would take about .* of memory, more than the .* cpsmc allows itself here"
+
+
+def _edited(tmp_path, pattern, replacement):
+    path = tmp_path / "s.toml"
+    path.write_text(re.sub(pattern, replacement, PAPER, count=1, flags=re.M))
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("make_args", "message"),
+    [
+        (
+            lambda t: ["simulate", str(paper_scenario_path()), "--steps", "10000000000"],
+            MEMORY + ".*fewer steps",
+        ),
+        (lambda t: ["simulate", _edited(t, r"^N = .*$", "N = 1000000000")], MEMORY + ".*shorter horizon"),
+        (
+            lambda t: ["simulate", _edited2(t, ("^N = .*$", "N = 50000"), ("^M = .*$", "M = 50000"))],
+            MEMORY,
+        ),
+        (lambda t: ["simulate", _edited(t, r"^steps = .*$", "steps = 1000000000000")], MEMORY),
+        (lambda t: ["loop", str(paper_scenario_path()), "--steps", "1000000000"], MEMORY),
+        (lambda t: ["analyze", str(paper_scenario_path()), "--steps", "1000000000"], MEMORY),
+        (lambda t: ["analyze", str(paper_scenario_path()), "--runs", "1000000000"], MEMORY + ".*or runs"),
+        (
+            lambda t: ["simulate", "/dev/zero"],
+            r"scenario file /dev/zero is larger than 64 MiB \(or never ends\)",
+        ),
+        (
+            lambda t: ["simulate", str(paper_scenario_path()), "--delays", "/dev/zero"],
+            r"--delays: delay file /dev/zero is larger than 64 MiB",
+        ),
+        (
+            lambda t: ["loop", str(paper_scenario_path()), "--key", "/dev/zero", "--steps", "5"],
+            r"--key: the key file /dev/zero is larger than",
+        ),
+        (lambda t: ["simulate", _deep(t)], r"nested too deeply to read; flatten them"),
+        (
+            lambda t: ["codegen", str(paper_scenario_path()), "--prefix", "a" * 300],
+            r"--prefix has 300 characters",
+        ),
+        (
+            lambda t: ["codegen", str(paper_scenario_path()), "--prefix", "_Bool"],
+            r"starts with _, which C reserves",
+        ),
+        (lambda t: ["codegen", str(paper_scenario_path()), "--prefix", "while"], r"'while' is a C keyword"),
+        (
+            lambda t: ["stability-map", str(paper_scenario_path()), "--dropout", "nan,0.1"],
+            r"--dropout = 'nan,0.1': give .* a list of finite numbers",
+        ),
+        (lambda t: ["simulate", _edited(t, r"^Q = .*$", "Q = inf")], r"Q\[0\] = inf is not finite"),
+        (
+            lambda t: ["loop", str(paper_scenario_path()), "--period", "1e6"],
+            r"--period = 1e\+06 s but the real loop",
+        ),
+    ],
+    ids=[
+        "steps 1e10",
+        "N 1e9",
+        "N M 5e4",
+        "[simulation] steps 1e12",
+        "loop steps 1e9",
+        "analyze steps 1e9",
+        "analyze runs 1e9",
+        "scenario /dev/zero",
+        "delays /dev/zero",
+        "key /dev/zero",
+        "deep TOML",
+        "long prefix",
+        "reserved prefix",
+        "keyword prefix",
+        "NaN grid",
+        "Q inf",
+        "period 1e6",
+    ],
+)
+def test_sizes_and_files_that_cannot_be_handled(tmp_path, capsys, make_args, message):
+    import warnings
+
+    out = tmp_path / "out"
+    args = make_args(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning may come before the error line
+        line = run_bad(capsys, [*args, "--out", str(out)], out)
+    assert re.search(message, line), line
+
+
+def _edited2(tmp_path, *edits):
+    text = PAPER
+    for pattern, replacement in edits:
+        text = re.sub(pattern, replacement, text, count=1, flags=re.M)
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def _deep(tmp_path):
+    path = tmp_path / "deep.toml"
+    path.write_text("a = " + "[" * 3000 + "]" * 3000 + "\n")
+    return str(path)
+
+
+def test_delay_files_past_int64_and_a_huge_chain(tmp_path, capsys):
+    delays = tmp_path / "d.txt"
+    delays.write_text("0\n99999999999999999999999\n")
+    line = run_bad(
+        capsys,
+        ["simulate", str(paper_scenario_path()), "--delays", str(delays), "--out", str(tmp_path / "o")],
+        tmp_path / "o",
+    )
+    assert "line 2: '99999999999999999999999' is too large for a delay" in line
+    trace = tmp_path / "t.txt"
+    trace.write_text("0\n1\n")
+    assert main(["fit-channel", str(trace), "--tau-max", "200000", "--rho-max", "2"]) == 2
+    assert re.search(r"200003 states would take about .* use smaller bounds", capsys.readouterr().err)
+
+
+@pytest.mark.parametrize(
+    ("axis", "message"),
+    [
+        ('"link.tau_max" = [2.5]', r"link.tau_max = 2.5 but must be an integer \(it is never rounded\)"),
+        ('"link.rho_max" = [1.7]', r"link.rho_max = 1.7 but must be an integer"),
+        ('"dropout_scale" = [nan]', r"dropout_scale = nan but must be a finite number"),
+    ],
+)
+def test_campaign_axes_are_never_truncated(tmp_path, capsys, axis, message):
+    path = tmp_path / "c.toml"
+    path.write_text(f'[campaign]\nscenario = "paper"\nruns = 2\nseed = 1\n[sweep]\naxes = {{ {axis} }}\n')
+    line = run_bad(capsys, ["campaign", str(path), "--out", str(tmp_path / "out")], tmp_path / "out")
+    assert re.search(message, line), line
+
+
+def test_campaigns_too_big_for_memory_write_nothing(tmp_path, capsys):
+    path = tmp_path / "c.toml"
+    for body, message in (
+        ("runs = 1000000000000\nseed = 1\n", r"runs = 1000000000000 over 1 point\(s\) would take about"),
+        ("runs = 10\nseed = 1\nsteps = 1000000000\n", r"a run of steps = 1000000000 would take about"),
+        (
+            'runs = 2\nseed = 1\n[link]\ntau_max = "2"\n[sweep]\naxes = { "link.p_arrive" = [0.9] }\n',
+            "link.tau_max = '2'",
+        ),
+    ):
+        path.write_text(f'[campaign]\nscenario = "paper"\n{body}')
+        line = run_bad(capsys, ["campaign", str(path), "--out", str(tmp_path / "out")], tmp_path / "out")
+        assert re.search(message, line), line
+        assert not list(tmp_path.glob("*.lock")) and not list(tmp_path.glob("out*"))
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["simulate", str(paper_scenario_path())],
+        ["simulate", str(paper_scenario_path()), "--plot"],
+        ["reproduce"],
+        ["analyze", str(paper_scenario_path())],
+        ["stability-map", str(paper_scenario_path())],
+        ["codegen", str(paper_scenario_path())],
+        ["loop", str(paper_scenario_path()), "--steps", "5"],
+        ["bench", "solvers", "--quick"],
+        ["example", "quadruple-tank"],
+    ],
+    ids=lambda a: " ".join(a[:1] + a[2:3]),
+)
+def test_an_out_that_cannot_be_written_is_refused_before_work(tmp_path, capsys, args):
+    """Below a file, and under /proc (read-only folders are only read-only for non-root)."""
+    file = tmp_path / "file"
+    file.write_text("mine")
+    for out in (file / "sub", "/proc/cpsmc-out"):
+        code = main([*args, "--out", str(out)])
+        err = capsys.readouterr().err
+        assert code == 2, err
+        assert "Traceback" not in err and err.startswith("cpsmc: error: --out"), err
+    assert file.read_text() == "mine" and not os.path.exists("/proc/cpsmc-out")

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_vector, positive_int
+from .._validation import as_vector, check_memory, positive_int
 from ..control.compensator import Compensator
 from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
@@ -283,10 +283,13 @@ def analyze(
             "with a disturbance, error feedback acts through E(k), which depends on which state "
             "packets arrived; set H = 0 to analyze the disturbed loop"
         )
-    steps = positive_int(steps, "steps", minimum=0)
+    steps = positive_int(steps, "steps", minimum=1)
     x0 = as_vector(x0, "x0", controller.law.prediction.plant.n_states)
     loop = linearized_loop(controller, network, plant)
     n = loop.n_states
+    check_memory(
+        8.0 * 3 * (steps + 1) * n * n, f"the second moments of steps = {steps}", "use fewer steps", "steps"
+    )
     reachable = loop.reachable(disturbed=disturbance is not None)
     rho = loop.system.spectral_radius()
     rho_reachable = reachable.spectral_radius()

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from .._validation import check_run_memory
 from ..control.compensator import Compensation
 from ..errors import ProblemError
 from ..io.output import versions, write_json
@@ -66,6 +67,7 @@ def write_analysis(
         disturbance=scenario.disturbance,
     )
     law = controller.law
+    check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=runs, parameter="runs")
     scale = layer_scale(law, scenario.x0, 1e-3)
     batch = simulate_batch(
         controller,

@@ -28,7 +28,10 @@ def read_delays(path: str, option: str = "--delays") -> np.ndarray:
             continue
         if not _INTEGER.fullmatch(text):  # int() would also take "1_0" as 10
             raise TraceError(f"{option}: {path}, line {number}: {text!r} is not an integer (digits only)")
-        values.append(int(text))
+        value = int(text)
+        if abs(value) > 2**62:  # past int64: no delay is that long
+            raise TraceError(f"{option}: {path}, line {number}: {text[:24]!r} is too large for a delay")
+        values.append(value)
     if not values:
         raise TraceError(f"{option}: {path} holds no delay")
     return np.array(values, dtype=np.int64)
@@ -53,11 +56,15 @@ def grid(text: str, name: str) -> list[float]:
     try:
         if ":" in text:
             start, stop, count = text.split(":")
-            return [float(v) for v in np.linspace(float(start), float(stop), int(count))]
-        return [float(v) for v in text.split(",")]
+            values = [float(v) for v in np.linspace(float(start), float(stop), int(count))]
+        else:
+            values = [float(v) for v in text.split(",")]
+        if not values or not all(np.isfinite(values)):
+            raise ValueError
+        return values
     except ValueError:
         raise CPSMCError(
-            f"{name} = {text!r}: give start:stop:count (e.g. 0:0.3:16) or a list (0,0.1,0.2)"
+            f"{name} = {text!r}: give start:stop:count (e.g. 0:0.3:16) or a list of finite numbers (0,0.1,0.2)"
         ) from None
 
 

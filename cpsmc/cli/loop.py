@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .._validation import read_bytes, read_text
+from .._validation import parse_toml, read_bytes, read_text
 from ..errors import CPSMCError, ProblemError
 from ..io.run_folder import check_out_dir
 from ..network.channel import check_lumped_trace
@@ -49,7 +49,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 def run(args: argparse.Namespace) -> int:
     """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
-    from ..io.scenario import load_scenario, tomllib
+    from ..io.scenario import load_scenario
     from ..net import LoopInterrupted, LoopSettings, run_loop
 
     if args.delays is not None and args.steps is not None:
@@ -68,10 +68,7 @@ def run(args: argparse.Namespace) -> int:
     parametric = None
     if args.parametric is not None:
         text = read_text(Path(args.parametric), "--parametric: link model", ProblemError)
-        try:
-            parametric = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise CPSMCError(f"--parametric {args.parametric}: invalid TOML: {exc}") from None
+        parametric = parse_toml(text, f"--parametric {args.parametric}", ProblemError)
     key = None
     if args.key is not None:
         key = read_bytes(Path(args.key), "--key: the key file", ProblemError, limit=1 << 16)

@@ -99,6 +99,8 @@ FLAGS = {
     "port_base": "--port-base",
     "period": "--period",
     "key": "--key",
+    "prefix": "--prefix",
+    "runs": "--runs",
 }
 
 

@@ -93,6 +93,47 @@ def _dot(matrix: str, row: int, vector: str, length: int) -> str:
     return " + ".join(f"{matrix}[{row}][{j}] * {vector}[{j}]" for j in range(length))
 
 
+#: C11's keywords and the names the generated code cannot take as its prefix.
+C_KEYWORDS = frozenset(
+    """auto break case char const continue default do double else enum extern float for goto if
+    inline int long register restrict return short signed sizeof static struct switch typedef
+    union unsigned void volatile while bool true false alignas alignof atomic noreturn
+    static_assert thread_local main""".split()
+)
+#: The longest prefix: file names ``PREFIX.h`` stay far below any file system's limit.
+MAX_PREFIX = 64
+
+
+def check_prefix(prefix: object) -> str:
+    """Refuse a prefix that cannot name the generated C: not an ASCII identifier, longer
+    than :data:`MAX_PREFIX`, a C keyword, or reserved to the implementation (a leading
+    underscore: ``_Bool`` would make the guard ``_BOOL_H``).
+
+    Parameters
+    ----------
+    prefix : str
+        The prefix of every C name.
+    """
+    if not isinstance(prefix, str):
+        raise ProblemError(f"prefix must be a string such as 'psmc'; got {prefix!r}", parameter="prefix")
+    if not prefix.isidentifier() or not prefix.isascii():
+        raise ProblemError(
+            f"prefix = {prefix[:40]!r} is not a C identifier; use letters, digits and _", parameter="prefix"
+        )
+    if len(prefix) > MAX_PREFIX:
+        raise ProblemError(
+            f"prefix has {len(prefix)} characters; give at most {MAX_PREFIX}", parameter="prefix"
+        )
+    if prefix.startswith("_"):
+        raise ProblemError(
+            f"prefix = {prefix!r} starts with _, which C reserves to the compiler; start with a letter",
+            parameter="prefix",
+        )
+    if prefix.lower() in C_KEYWORDS:
+        raise ProblemError(f"prefix = {prefix!r} is a C keyword; choose another name", parameter="prefix")
+    return prefix
+
+
 def generate(controller: Controller, plant: Plant | None = None, prefix: str = "psmc") -> GeneratedCode:
     """Generate the C code of ``controller``'s loop on ``plant`` (the model by default).
 
@@ -112,8 +153,7 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
         For constraints, for error feedback with a plant that differs from the model,
         or a prefix that is not a C identifier.
     """
-    if not prefix.isidentifier() or not prefix.isascii():
-        raise ProblemError(f"prefix = {prefix!r} is not a C identifier; use letters, digits and _")
+    check_prefix(prefix)
     if controller.constraints is not None:
         raise ProblemError(
             "[constraints]: the generated closed form has no limits; remove the table, "

@@ -13,6 +13,7 @@ its folder with :func:`check_out_dir` before any work.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -47,13 +48,44 @@ def check_out_dir(out: Path, parameter: str = "out") -> Path:
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise CPSMCError(f"{parameter} {out} is an existing file; give a folder (it is created if missing)")
+        raise CPSMCError(
+            f"{parameter} {out} is an existing file; give a folder (it is created if missing)",
+            parameter="out",
+        )
     for parent in out.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise CPSMCError(f"{parameter} {out}: {parent} is a file, so the folder cannot be created")
+                raise CPSMCError(
+                    f"{parameter} {out}: {parent} is a file, so the folder cannot be created", parameter="out"
+                )
             break
+    _probe(out, parameter)
     return out
+
+
+def _probe(out: Path, parameter: str) -> None:
+    """Create ``out`` and a file in it, then remove what was created: a folder that cannot
+    be written (read-only, under /proc, a full disk) is refused before any work."""
+    created = []
+    try:
+        for folder in [*reversed(out.parents), out]:
+            if not folder.exists():
+                folder.mkdir()
+                created.append(folder)
+        probe = out / f".cpsmc-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise CPSMCError(
+            f"{parameter} {out} cannot be written ({exc.strerror}); give a folder you can write to",
+            parameter="out",
+        ) from None
+    finally:
+        for folder in reversed(created):
+            try:
+                folder.rmdir()
+            except OSError:
+                pass
 
 
 class RunFolder:

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from .._typing import FloatArray, Seed
-from .._validation import as_vector, positive_float, positive_int, read_text
+from .._validation import as_vector, check_run_memory, parse_toml, positive_float, positive_int, read_text
 from ..control.compensator import Compensation
 from ..control.controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller
 from ..errors import ProblemError, ScenarioError
@@ -50,9 +50,9 @@ from ..sim.records import LoopOptions
 from ..sim.simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
 
 if sys.version_info >= (3, 11):
-    import tomllib
+    pass
 else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
+    pass
 
 __all__ = [
     "Scenario",
@@ -323,7 +323,7 @@ class Scenario:
             raise ScenarioError(f"{where}: plant must be a Plant; got {type(self.plant).__name__}")
         n, m = self.plant.n_states, self.plant.n_inputs
         with _context(where, "simulation"):
-            positive_int(self.steps, "steps")
+            check_run_memory(positive_int(self.steps, "steps"), n, m)
             positive_float(self.x_tolerance, "x_tolerance")
         _check_seed(where, self.seed)
         with _context(where, "plant", "x0"):
@@ -538,10 +538,7 @@ def load_scenario(path: str | Path, *, need_channel: bool = True) -> Scenario:
     """
     path = Path(path)
     text = read_text(path, "scenario file", ScenarioError)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: invalid TOML: {exc}") from exc
+    data = parse_toml(text, str(path), ScenarioError)
     return parse_scenario(data, source=str(path), need_channel=need_channel)
 
 

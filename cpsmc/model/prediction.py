@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_matrix, as_vector, float_array, positive_int
+from .._validation import as_matrix, as_vector, check_finite, check_memory, float_array, positive_int
 from ..errors import ProblemError
 from .plant import Plant
 from .sliding import SlidingSurface
@@ -65,6 +65,15 @@ class PredictionModel:
     def __post_init__(self) -> None:
         N = positive_int(self.N, "N")
         M = positive_int(self.M, "M")
+        rows, states = self.surface.C.shape
+        inputs = self.surface.plant.n_inputs
+        # Phi, Psi, their state forms and the law's gains: a few (N p) x (M m) and N p x n
+        check_memory(
+            8.0 * (6 * N * rows * M * inputs + 4 * (N + 1) * rows * states),
+            f"the prediction matrices of N = {N}, M = {M}",
+            "use a shorter horizon",
+            "N",
+        )
         object.__setattr__(self, "N", N)
         object.__setattr__(self, "M", M)
         plant, C = self.surface.plant, self.surface.C
@@ -152,6 +161,7 @@ def weight_matrix(
     array = float_array(value, name, "a number, a list or a matrix of numbers")
     matrix: np.ndarray
     if array.ndim == 0:
+        check_finite(array.reshape(1), name)  # inf * eye would warn (0 * inf) before the error
         matrix = float(array) * np.eye(size)
     elif array.ndim == 1:
         vector = as_vector(array, name)

@@ -31,7 +31,7 @@ import numpy as np
 
 from .._files import atomic_write_text
 from .._typing import ArrayLike
-from .._validation import positive_float, positive_int
+from .._validation import check_run_memory, positive_float, positive_int
 from ..control.compensator import Selection
 from ..errors import CPSMCError, ProblemError
 from ..io.output import versions, write_json, write_trajectory
@@ -366,11 +366,13 @@ def _plan_links(
             name: ParametricLink.from_dict(parametric[name], f"[{name}]").as_dict() for name in ("ca", "sc")
         }
         steps = scenario.steps if steps is None else positive_int(steps, "steps")
+        check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs)
         mode = "parametric"
     else:
         if scenario.network is None:
             raise ProblemError("the scenario has no [channel] table; add one or give a delay trace")
         steps = scenario.steps if steps is None else positive_int(steps, "steps")
+        check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs)
         sampled = scenario.network.sample(steps, rng)
         assert sampled.ca is not None and sampled.sc is not None
         link_traces = {"ca": sampled.ca, "sc": sampled.sc}

@@ -253,7 +253,9 @@ class Node:
 
 
 def _scenario(config: dict[str, Any]) -> Any:
-    from ..io.scenario import parse_scenario, tomllib
+    import tomllib
+
+    from ..io.scenario import parse_scenario
 
     scenario = parse_scenario(tomllib.loads(config["scenario"]), source="cpsmc loop", need_channel=False)
     if config.get("backend"):

@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 
 from .._typing import ArrayLike
-from .._validation import float_array, positive_int
+from .._validation import check_memory, float_array, positive_int
 from ..errors import ChannelError, TraceError
 
 __all__ = [
@@ -71,6 +71,12 @@ def allowed_transitions(tau_max: int, rho_max: int) -> np.ndarray:
     tau_max = positive_int(tau_max, "tau_max", minimum=0, error=ChannelError)
     rho_max = positive_int(rho_max, "rho_max", minimum=0, error=ChannelError)
     n_states = tau_max + rho_max + 1
+    # the mask, the transition matrix, its counts and estimates: a few K x K arrays
+    check_memory(
+        32.0 * n_states * n_states,
+        f"a chain of tau_max + rho_max + 1 = {n_states} states",
+        "use smaller bounds",
+    )
     mask = np.zeros((n_states, n_states), dtype=bool)
     for i in range(n_states):
         mask[i, : min(i + 1, tau_max) + 1] = True

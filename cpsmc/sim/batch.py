@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .._typing import ArrayLike, FloatArray, Seed
-from .._validation import as_vector, positive_float, positive_int
+from .._validation import as_vector, check_run_memory, positive_float, positive_int
 from ..control.compensator import Compensator
 from ..control.controller import Controller
 from ..errors import ProblemError
@@ -250,6 +250,10 @@ def simulate_batch(
         if seeds is None or network is None or steps is None:
             raise ProblemError("simulate_batch needs traces, or seeds with network and steps")
         steps = positive_int(steps, "steps")
+        seeds = list(seeds)
+        if not seeds:
+            raise ProblemError("seeds is empty; give at least one seed", parameter="seeds")
+        check_run_memory(steps, n, controller.law.prediction.m, runs=len(seeds))
         if isinstance(disturbance, np.ndarray):
             raise ProblemError("with seeds give the disturbance as a Disturbance (drawn per run)")
         data, w = _sample(network, steps, list(seeds), disturbance, n)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .._typing import ArrayLike, FloatArray, IntArray, Seed
-from .._validation import as_vector, positive_float, positive_int
+from .._validation import as_vector, check_run_memory, positive_float, positive_int
 from ..control.compensator import Compensator, Selection
 from ..control.controller import Controller
 from ..errors import ProblemError
@@ -173,6 +173,7 @@ def simulate(
         if steps is None:
             raise ProblemError("steps is required when no delay trace is given")
         steps = positive_int(steps, "steps")
+    check_run_memory(steps, plant.n_states, plant.n_inputs)
     rng = np.random.default_rng(rng)
     if trace is None:
         trace = network.sample(steps, rng) if network is not None else DelayTrace.delay_free(steps)

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..._validation import read_text
+from ..._validation import check_memory, check_run_memory, parse_toml, read_text
 from ..._version import __version__
 from ...codegen.build import compiler
 from ...codegen.c_loop import UNSUPPORTED_FEEDBACK
@@ -76,6 +76,22 @@ SPEC_KEYS = {
 CONTROLLER_NAMES = ("PSMC", "#1", "#2")
 
 
+def _exact_int(value: Any, name: str) -> int:
+    """An integer axis value as given: 2.5, 1.7 or "2" are refused, never truncated."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise CampaignError(f"{name} = {value!r} but must be an integer (it is never rounded)")
+    return int(value)
+
+
+def _number(value: Any, name: str) -> float:
+    """A finite numeric axis value (NaN and text are refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise CampaignError(f"{name} = {value!r} but must be a number")
+    if not np.isfinite(value):
+        raise CampaignError(f"{name} = {value!r} but must be a finite number")
+    return float(value)
+
+
 def apply_axis(data: dict[str, Any], name: str, value: Any, link_defaults: dict[str, Any]) -> None:
     """Set one sweep axis on scenario data (in place).
 
@@ -97,6 +113,8 @@ def apply_axis(data: dict[str, Any], name: str, value: Any, link_defaults: dict[
     link_defaults : dict
         Defaults of the ``link.*`` axes.
     """
+    if name in ("mismatch", "disturbance", "u_limit", "du_limit", "dropout_scale", "link.p_arrive"):
+        value = _number(value, name)
     if name == "mismatch":
         data["plant"]["A_true"] = (np.array(data["plant"]["A"]) * (1.0 + value)).tolist()
         data["plant"]["B_true"] = (np.array(data["plant"]["B"]) * (1.0 - value)).tolist()
@@ -199,11 +217,16 @@ class CampaignSpec:
         for name, value in zip(self.axes, self.points[point], strict=True):
             apply_axis(data, name, value, link)
         if link:
+            tau_max, rho_max = (
+                _exact_int(link["tau_max"], "link.tau_max"),
+                _exact_int(link["rho_max"], "link.rho_max"),
+            )
+            p_arrive = _number(link["p_arrive"], "link.p_arrive")
             for side in ("ca", "sc"):
                 data.setdefault("channel", {})[side] = {
-                    "tau_max": int(link["tau_max"]),
-                    "rho_max": int(link["rho_max"]),
-                    "P": lossy_link(int(link["tau_max"]), int(link["rho_max"]), float(link["p_arrive"])),
+                    "tau_max": tau_max,
+                    "rho_max": rho_max,
+                    "P": lossy_link(tau_max, rho_max, p_arrive),
                 }
         return data
 
@@ -311,10 +334,7 @@ def load_spec(path: str | os.PathLike[str]) -> CampaignSpec:
     """
     path = Path(path)
     text = read_text(path, "campaign spec", CampaignError)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(f"{path}: invalid TOML: {exc}") from exc
+    data = parse_toml(text, str(path), CampaignError)
     return parse_spec(data, source=str(path), root=path.parent)
 
 
@@ -329,6 +349,8 @@ def _base_scenario(name: Any, root: Path, source: str) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise _fail(source, f"{where}: {path} is not valid TOML: {exc}") from exc
+    except RecursionError:
+        raise _fail(source, f"{where}: {path} is nested too deeply to read; flatten it") from None
 
 
 def _check_axis(source: str, name: str, values: list[Any]) -> None:
@@ -478,7 +500,7 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         base=base,
         runs=runs,
         seed=seed,
-        chunk=int(campaign.get("chunk", 250)),
+        chunk=_exact_int(campaign.get("chunk", 250), "[campaign] chunk"),
         controllers=controllers,
         backends=backends,
         axes=axes,
@@ -488,6 +510,14 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         source=source,
         raw=data,
     )
+    if spec.chunk < 1:
+        raise _fail(source, f"[campaign] chunk = {spec.chunk} but must be >= 1")
+    try:  # the seeds of every run, and one chunk of runs at a time, must fit in memory
+        check_memory(
+            16.0 * runs * len(points), f"runs = {runs} over {len(points)} point(s)", "use fewer runs"
+        )
+    except CPSMCError as exc:
+        raise _fail(source, str(exc)) from None
     resolved = []
     for point in range(len(points)):  # every point must give a valid scenario, before any run
         try:
@@ -500,6 +530,14 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
             raise _fail(
                 source, f"sweep point {point}: the scenario has no [channel] table to sample delays from"
             )
+        try:
+            check_run_memory(
+                scenario.steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=min(spec.chunk, runs)
+            )
+        except CPSMCError as exc:
+            raise _fail(
+                source, f"sweep point {point}: {exc} (a chunk runs {min(spec.chunk, runs)} at once)"
+            ) from None
         for backend in backends:
             if backend != "closed-form" and scenario.constraints is None:
                 raise _fail(
