@@ -192,3 +192,17 @@ def check_run_memory(steps: int, n: int, m: int, runs: int = 1, parameter: str =
         "use fewer steps" + (" or runs" if runs > 1 else ""),
         parameter,
     )
+
+
+def check_rng(rng: object, name: str = "rng") -> None:
+    """Refuse a seed numpy would reject with its own error: anything but None, an int >= 0,
+    a SeedSequence or a Generator (bools and strings included)."""
+    if rng is None or isinstance(rng, (np.random.Generator, np.random.SeedSequence)):
+        return
+    if isinstance(rng, (bool, np.bool_)) or not isinstance(rng, (int, np.integer)):
+        raise ProblemError(
+            f"{name} must be None, an integer >= 0, a SeedSequence or a numpy Generator; got {rng!r}",
+            parameter=name,
+        )
+    if rng < 0:
+        raise ProblemError(f"{name} = {rng} but a seed must be >= 0", parameter=name)

@@ -343,6 +343,94 @@ API = [
 ]
 
 
+def _paper():
+    from cpsmc import load_scenario
+
+    return load_scenario(paper_scenario_path())
+
+
+def _constrained():
+    from cpsmc import load_scenario
+
+    return load_scenario(paper_scenario_path(constrained=True))
+
+
+def _batch(**kwargs):
+    from cpsmc import simulate_batch
+
+    scenario = _paper()
+    return simulate_batch(scenario.controller(), scenario.x0, network=scenario.network, steps=10, **kwargs)
+
+
+def _analyze(scenario, steps):
+    from cpsmc.analysis.loop import analyze
+
+    return analyze(scenario.controller(), scenario.network, scenario.x0, steps)
+
+
+API += [
+    (
+        lambda: _paper().simulate(disturbance=np.full((300, 3), np.nan)),
+        r"disturbance\[0, 0\] = nan is not finite",
+    ),
+    (
+        lambda: __import__("cpsmc").Network(None, _paper().network.sc),
+        r"ca must be a DelayChain; got NoneType",
+    ),
+    (lambda: _paper().with_overrides(steps=-1), r"steps = -1 but must be >= 1"),
+    (lambda: _paper().with_overrides(seed=-5), r"seed = -5 but must be an integer >= 0"),
+    (lambda: _analyze(_paper(), 0), r"steps = 0 but must be >= 1"),
+    (lambda: _analyze(_constrained(), 10), r"analyze takes the unconstrained law.*\[constraints\]"),
+    (lambda: _batch(seeds=[]), r"seeds is empty; give at least one seed"),
+    (lambda: _batch(seeds=[-1]), r"seeds\[0\] = -1 but a seed must be >= 0"),
+    (
+        lambda: _paper().simulate(rng="abc"),
+        r"rng must be None, an integer >= 0, a SeedSequence or a numpy Generator",
+    ),
+    (lambda: _paper().simulate(rng=-1), r"rng = -1 but a seed must be >= 0"),
+    (lambda: Plant(np.zeros((0, 0)), np.zeros((0, 0)), 0.1), r"must have at least one"),
+    (lambda: __import__("cpsmc.qp.constraints").qp.constraints.StateBox(x_max=[]), r"x_max is empty"),
+    (
+        lambda: __import__("cpsmc.qp.constraints").qp.constraints.OutputBox(np.zeros((0, 3)), y_max=[1.0]),
+        r"y_C has shape \(0, 3\); give at least one output row",
+    ),
+    (
+        lambda: __import__("cpsmc.qp.constraints").qp.constraints.ConstraintSet(2, bounds=None),
+        r"bounds must be a sequence of StateBox, OutputBox or LinearConstraint",
+    ),
+    (
+        lambda: __import__("cpsmc.network.channel").network.channel.DelayTrace.from_lumped(["0"]),
+        r"must hold integers; got '0'",
+    ),
+    (
+        lambda: _paper().controller().law.sequence(np.zeros(2)),
+        r"x has shape \(2,\) but the plant has n = 3 states",
+    ),
+    (
+        lambda: __import__("cpsmc.codegen.c_loop").codegen.c_loop.generate(
+            _paper().controller(), prefix=None
+        ),
+        r"prefix must be a string such as 'psmc'; got None",
+    ),
+    (
+        lambda: __import__("cpsmc.io.scenario").io.scenario.parse_scenario(None),
+        r"a scenario is a dict of tables \(parsed TOML\); got NoneType",
+    ),
+    (
+        lambda: __import__("cpsmc.net").net.Faults(flood_rate=float("nan")),
+        r"flood_rate = nan but must be a finite",
+    ),
+]
+
+
+def test_a_nonlinear_plant_checks_the_state_it_is_stepped_from():
+    pytest.importorskip("casadi")
+    from cpsmc.model.systems.quadruple_tank import quadruple_tank
+
+    with pytest.raises(ProblemError, match=r"x has shape \(2,\) but the plant has n = 4 states"):
+        quadruple_tank().step([1.0, 2.0], [1.0, 1.0])
+
+
 @pytest.mark.parametrize(("call", "message"), API)
 def test_python_api_refuses_bad_values(call, message):
     with pytest.raises(ProblemError, match=message):

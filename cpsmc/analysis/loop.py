@@ -283,6 +283,13 @@ def analyze(
             "with a disturbance, error feedback acts through E(k), which depends on which state "
             "packets arrived; set H = 0 to analyze the disturbed loop"
         )
+    if controller.constraints is not None:
+        raise ProblemError(
+            "analyze takes the unconstrained law: the controller has limits or a QP ([constraints]), "
+            "under which the loop is not the linear jump system the analysis solves; analyze the "
+            "scenario without [constraints], or study the limits with simulate",
+            parameter="controller",
+        )
     steps = positive_int(steps, "steps", minimum=1)
     x0 = as_vector(x0, "x0", controller.law.prediction.plant.n_states)
     loop = linearized_loop(controller, network, plant)

@@ -556,6 +556,10 @@ def parse_scenario(
     need_channel : bool
         If False (a delay trace replaces the channels), ``[channel]`` may be absent.
     """
+    if not isinstance(data, dict):
+        raise ScenarioError(
+            f"{source}: a scenario is a dict of tables (parsed TOML); got {type(data).__name__}"
+        )
     unknown = sorted(set(data) - set(TOP_LEVEL))
     if unknown:
         raise ScenarioError(

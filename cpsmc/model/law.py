@@ -137,6 +137,10 @@ class PSMCLaw:
         """
         model = self.prediction
         x = np.asarray(x, dtype=float)
+        if x.shape != (model.plant.n_states,):
+            raise ProblemError(
+                f"x has shape {x.shape} but the plant has n = {model.plant.n_states} states", parameter="x"
+            )
         # products by einsum, whose summation order does not depend on how many runs
         # are stacked: the batched engine (cpsmc.sim.batch) reproduces this bit for bit
         values = self._reference(np.einsum("ij,j->i", model.C, x).tolist(), model.N)

@@ -173,7 +173,24 @@ class NonlinearPlant:
         return step
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``x(k+1)`` from ``x(k)`` and the input held over the period."""
+        """``x(k+1)`` from ``x(k)`` and the input held over the period.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            ``(n_states,)`` state.
+        u : numpy.ndarray
+            ``(n_inputs,)`` input.
+        """
+        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+        if x.shape != (self.n_states,):
+            raise ProblemError(
+                f"x has shape {x.shape} but the plant has n = {self.n_states} states", parameter="x"
+            )
+        if u.shape != (self.n_inputs,):
+            raise ProblemError(
+                f"u has shape {u.shape} but the plant has m = {self.n_inputs} inputs", parameter="u"
+            )
         return self._step(x, u)
 
     def linearize(self, x_eq: ArrayLike, u_eq: ArrayLike) -> Plant:

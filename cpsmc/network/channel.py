@@ -451,6 +451,8 @@ def check_lumped_trace(trace: ArrayLike, name: str = "delays") -> np.ndarray:
     values = np.asarray(trace)
     if values.ndim != 1 or values.size == 0:
         raise TraceError(f"{name} must be a non-empty 1-D sequence of integers; got shape {values.shape}")
+    if values.dtype.kind not in "iuf":  # text, objects, booleans
+        raise TraceError(f"{name} must hold integers; got {values[:1].tolist()[0]!r} ({values.dtype})")
     if not np.all(np.isfinite(values)) or np.any(values != np.round(values)):
         k = int(np.flatnonzero(~np.isfinite(values) | (values != np.round(values)))[0])
         raise TraceError(f"{name}[{k}] = {values[k]} is not an integer")
@@ -547,6 +549,11 @@ class Network:
     compose: Composition = "sum"
 
     def __post_init__(self) -> None:
+        for name in ("ca", "sc"):
+            if not isinstance(getattr(self, name), DelayChain):
+                raise ChannelError(
+                    f"{name} must be a DelayChain; got {type(getattr(self, name)).__name__}", parameter=name
+                )
         if self.compose not in COMPOSITIONS:
             raise ChannelError(f"compose = {self.compose!r} but must be one of {COMPOSITIONS}")
 

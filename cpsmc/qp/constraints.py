@@ -48,6 +48,8 @@ def _bound_vector(value: Any, name: str) -> np.ndarray | None:
     if value is None:
         return None
     array = float_array(value, name, "a number or a list of numbers").reshape(-1)
+    if array.size == 0:
+        raise ProblemError(f"{name} is empty; give a number, or one per entry", parameter=name)
     nan = np.flatnonzero(np.isnan(array))
     if nan.size:
         raise ProblemError(f"{name}[{nan[0]}] is NaN; use a number, or -inf/inf for no bound")
@@ -190,6 +192,8 @@ class OutputBox(PredictionConstraint):
         if self.C is None:
             raise ProblemError("y_C (the output matrix) is required with y_min or y_max")
         C = as_matrix(self.C, "y_C")
+        if C.size == 0:
+            raise ProblemError(f"y_C has shape {C.shape}; give at least one output row", parameter="y_C")
         lo, hi = _pair(self.y_min, self.y_max, "y_min", "y_max")
         p = C.shape[0]
         object.__setattr__(self, "C", C)
@@ -315,6 +319,16 @@ class ConstraintSet(InputConstraints):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if (
+            self.bounds is None
+            or isinstance(self.bounds, (str, bytes))
+            or not hasattr(self.bounds, "__iter__")
+        ):
+            raise ProblemError(
+                f"bounds must be a sequence of StateBox, OutputBox or LinearConstraint (() for none); "
+                f"got {self.bounds!r}",
+                parameter="bounds",
+            )
         bounds = tuple(self.bounds)
         for i, bound in enumerate(bounds):
             if not isinstance(bound, PredictionConstraint):

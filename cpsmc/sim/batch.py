@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .._typing import ArrayLike, FloatArray, Seed
-from .._validation import as_vector, check_run_memory, positive_float, positive_int
+from .._validation import as_vector, check_finite, check_rng, check_run_memory, positive_float, positive_int
 from ..control.compensator import Compensator
 from ..control.controller import Controller
 from ..errors import ProblemError
@@ -218,7 +218,8 @@ def simulate_batch(
     if controller.constraints is not None:
         raise ProblemError(
             "simulate_batch runs the unconstrained law; use simulate for a controller "
-            "with constraints (a QP per step)"
+            "with constraints (a QP per step)",
+            parameter="controller",
         )
     if engine not in ENGINES:
         raise ProblemError(f"engine = {engine!r} but must be one of {ENGINES}")
@@ -246,6 +247,8 @@ def simulate_batch(
             raise ProblemError("with given traces pass the disturbance as an (R, steps, n) array")
         data = _from_traces(traces)
         w = None if disturbance is None else np.asarray(disturbance, dtype=float)
+        if w is not None:
+            check_finite(w, "disturbance")
     else:
         if seeds is None or network is None or steps is None:
             raise ProblemError("simulate_batch needs traces, or seeds with network and steps")
@@ -253,6 +256,8 @@ def simulate_batch(
         seeds = list(seeds)
         if not seeds:
             raise ProblemError("seeds is empty; give at least one seed", parameter="seeds")
+        for i, seed in enumerate(seeds):
+            check_rng(seed, f"seeds[{i}]")
         check_run_memory(steps, n, controller.law.prediction.m, runs=len(seeds))
         if isinstance(disturbance, np.ndarray):
             raise ProblemError("with seeds give the disturbance as a Disturbance (drawn per run)")

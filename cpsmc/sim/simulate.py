@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .._typing import ArrayLike, FloatArray, IntArray, Seed
-from .._validation import as_vector, check_run_memory, positive_float, positive_int
+from .._validation import as_vector, check_finite, check_rng, check_run_memory, positive_float, positive_int
 from ..control.compensator import Compensator, Selection
 from ..control.controller import Controller
 from ..errors import ProblemError
@@ -174,6 +174,7 @@ def simulate(
             raise ProblemError("steps is required when no delay trace is given")
         steps = positive_int(steps, "steps")
     check_run_memory(steps, plant.n_states, plant.n_inputs)
+    check_rng(rng)
     rng = np.random.default_rng(rng)
     if trace is None:
         trace = network.sample(steps, rng) if network is not None else DelayTrace.delay_free(steps)
@@ -187,6 +188,7 @@ def simulate(
             raise ProblemError(
                 f"disturbance has shape {w.shape} but must be (steps, n) = ({steps}, {plant.n_states})"
             )
+        check_finite(w, "disturbance")
 
     x, u, events, log = _run_loop(controller, plant, x0, trace, w, actuator, u_prev0)
     u_free = None
