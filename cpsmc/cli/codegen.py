@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     code = generate(scenario.controller(), scenario.true_plant, prefix=args.prefix)
     if scenario.disturbance is not None:
         print(
-            f"cpsmc: warning: {args.scenario}: [disturbance] is not part of the generated code: "
+            f"cpsmc: warning: {args.scenario}: [plant] disturbance is not part of the generated code: "
             f"{code.prefix}_simulate runs without it ({code.prefix}_batch takes one as an array)",
             file=sys.stderr,
         )

@@ -252,6 +252,7 @@ _HEADER = """\
 #define {U}_TRACE_BEFORE_START 2 /* d(k) > k: no sequence was computed before time 0 */
 #define {U}_TRACE_JUMP 3         /* d(k) > d(k-1) + 1: the logic ZOH never goes back */
 #define {U}_BAD_STEPS 4          /* steps < 1 or runs < 1 */
+#define {U}_BAD_LIMITS 5         /* u_min[i] > u_max[i], or a NaN limit */
 
 /* Return codes of {P}_actuator_output. */
 #define {U}_ENTRY 0              /* entry k - stamp of the held sequence */
@@ -275,7 +276,7 @@ typedef struct {{
 void {P}_actuator_init({P}_actuator *actuator);
 /* Takes U (M x m) computed from x(stamp) if stamp is newer than the held one: returns 1, else 0. */
 int {P}_actuator_receive({P}_actuator *actuator, int64_t stamp, const double *U);
-/* The input to apply at step k into u (m); returns one of the codes above. */
+/* The input to apply at step k into u (m); returns one of the codes above (any int64 k). */
 int {P}_actuator_output(const {P}_actuator *actuator, int64_t k, double *u);
 
 /* The closed loop on the applied-delay trace delays[0 .. steps-1] (cpsmc simulate --delays):
@@ -284,8 +285,8 @@ int {P}_actuator_output(const {P}_actuator *actuator, int64_t k, double *u);
 int {P}_simulate(const double *x0, const int *delays, int steps, double *x_out, double *u_out);
 
 /* runs closed loops at once (the compiled engine of cpsmc.sim.batch): x0 is runs x n, delays
- * runs x steps, w NULL or runs x steps x n (added to x(k+1)), u_min, u_max NULL or m
- * (saturation of the applied input), x_out runs x (steps + 1) x n, u_out runs x steps x m,
+ * runs x steps, w NULL or runs x steps x n (added to x(k+1)), u_min, u_max NULL (no bound on
+ * that side) or m (saturation of the applied input), x_out runs x (steps + 1) x n, u_out runs x steps x m,
  * events runs x 5: hold_last, zero_input, sequences_used, diverged_at (-1: never), clipped. */
 int {P}_batch(int runs, int steps, const double *x0, const int32_t *delays, const double *w,
               const double *u_min, const double *u_max, double *x_out, double *u_out, int64_t *events);
@@ -384,13 +385,15 @@ int {P}_actuator_receive({P}_actuator *actuator, int64_t stamp, const double *U)
 
 int {P}_actuator_output(const {P}_actuator *actuator, int64_t k, double *u)
 {{
-    int64_t age = k - actuator->stamp;
-    int64_t entry;
+    int64_t age, entry;
     int i;
-    if (actuator->stamp < 0 || age < 0) {{
+    /* compared before subtracting: k - stamp cannot overflow once 0 <= stamp <= k */
+    if (actuator->stamp < 0 || k < actuator->stamp) {{
         for (i = 0; i < {U}_N_INPUTS; ++i) u[i] = 0.0;
         return actuator->stamp < 0 ? {U}_NO_SEQUENCE : {U}_FUTURE;
     }}
+    age = k - actuator->stamp;
+    (void)age; /* unused when the compensation holds entry 0 */
     entry = {entry};
     for (i = 0; i < {U}_N_INPUTS; ++i) u[i] = actuator->U[entry * {U}_N_INPUTS + i];
     return ({hold_last}) ? {U}_HOLD_LAST : {U}_ENTRY;
@@ -438,11 +441,12 @@ static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w
             {P}_entry(v, (int)({entry}), uk);
             events[0] += {hold_last};
         }}
-        if (u_min && u_max) {{
+        if (u_min || u_max) {{ /* a NULL side is unbounded */
             int clipped = 0;
             for (i = 0; i < {U}_N_INPUTS; ++i) {{
                 double planned = uk[i];
-                double saturated = planned < u_min[i] ? u_min[i] : (planned > u_max[i] ? u_max[i] : planned);
+                double lo = u_min ? u_min[i] : -INFINITY, hi = u_max ? u_max[i] : INFINITY;
+                double saturated = planned < lo ? lo : (planned > hi ? hi : planned);
                 double scale = fabs(planned) > 1.0 ? fabs(planned) : 1.0;
                 clipped |= fabs(saturated - planned) > 1e-9 * scale;
                 uk[i] = saturated;
@@ -482,8 +486,12 @@ int {P}_simulate(const double *x0, const int *delays, int steps, double *x_out, 
 int {P}_batch(int runs, int steps, const double *x0, const int32_t *delays, const double *w,
               const double *u_min, const double *u_max, double *x_out, double *u_out, int64_t *events)
 {{
-    int r, code;
+    int r, code, i;
     if (steps < 1 || runs < 1) return {U}_BAD_STEPS;
+    for (i = 0; i < {U}_N_INPUTS; ++i) {{
+        if ((u_min && isnan(u_min[i])) || (u_max && isnan(u_max[i]))) return {U}_BAD_LIMITS;
+        if (u_min && u_max && u_min[i] > u_max[i]) return {U}_BAD_LIMITS;
+    }}
     for (r = 0; r < runs; ++r) {{
         code = {P}_check_trace(delays + (size_t)r * steps, NULL, steps);
         if (code != {U}_OK) return code;

@@ -22,6 +22,7 @@ _TRACE_ERRORS = {
     2: "a delay d(k) exceeds k (no sequence before time 0)",
     3: "a delay grows by more than one step (the logic ZOH never goes back)",
     4: "steps and runs must be >= 1",
+    5: "u_min > u_max, or a NaN limit",
 }
 
 
@@ -98,9 +99,7 @@ class CompiledLoop:
             events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
         )
         if code != 0:
-            raise ProblemError(
-                f"the compiled loop rejected the delay traces: {_TRACE_ERRORS.get(code, code)}"
-            )
+            raise ProblemError(f"the compiled loop rejected its input: {_TRACE_ERRORS.get(code, code)}")
         return x, u, events
 
 

@@ -94,10 +94,18 @@ def _glue(controller: Controller, planner: ConstrainedLaw, prefix: str) -> tuple
 #define {U}_QP_VARIABLES {n_z}
 #define {U}_QP_ROWS {rows}
 
+/* Returned by {P}_qp_step when x or u_prev holds a NaN or an infinity: nothing is solved,
+ * U is NaN, and the warm start is left as it was (the next finite step is unaffected). */
+#define {U}_QP_NOT_FINITE (-1)
+
 /* Solves the QP of cost (22) with the scenario's limits for state x (n) and previous
- * input u_prev (m), warm-started from the last solution shifted by one step. Writes the sequence U (M x m,
- * row j = u(k + j)) and the iteration count; returns OSQP's status_val (1: solved,
- * 2: solved inaccurate, 3-4: infeasible, 7: iteration cap). */
+ * input u_prev (m), warm-started from the last solved step shifted by one step. Writes the
+ * sequence U (M x m, row j = u(k + j)) and the iteration count; returns {U}_QP_NOT_FINITE or
+ * OSQP's status_val: 1 solved, 2 solved inaccurate, 3 primal infeasible, 4 primal infeasible
+ * inaccurate, 5 and 6 dual infeasible (not with P > 0), 7 iteration cap, 8 time limit,
+ * 9 non-convex (data so large, e.g. x = 1e300, that the problem is no longer numerically
+ * convex), 10 interrupted, 11 unsolved. Only a step that returns 1 or 2 with a finite
+ * solution warm-starts the next; any other outcome cold-starts it. */
 int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iterations);
 
 /* Forgets the warm start (a new run). */
@@ -127,6 +135,7 @@ void {P}_qp_reset(void);
 #include "osqp.h"
 #include "{P}qp_workspace.h"
 
+#include <math.h>
 #include <string.h>
 
 {_matrix(f"{P}_qp_Q", linear)}\
@@ -146,8 +155,15 @@ int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iteration
 {{
     double v[{law.stacked_gain.shape[1]}];
     OSQPFloat q[{n_z}], l[{rows}], u[{rows}];
-    int i, j, r;
+    int i, j, r, status, finite = 1;
     (void)r;
+    for (i = 0; i < {n}; ++i) finite &= isfinite(x[i]) != 0;
+    for (i = 0; i < {m}; ++i) finite &= isfinite(u_prev[i]) != 0;
+    if (!finite) {{ /* refused before it reaches the solver's state */
+        for (i = 0; i < {n_u}; ++i) U[i] = NAN;
+        *iterations = 0;
+        return {U}_QP_NOT_FINITE;
+    }}
     {P}_values(x, v);
     for (i = 0; i < {n_u}; ++i) {{
         double sum = 0.0;
@@ -169,11 +185,19 @@ int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iteration
         osqp_warm_start(&{P}qp_solver, start, OSQP_NULL);
     }}
     osqp_solve(&{P}qp_solver);
-    memcpy(previous, {P}qp_solver.solution->x, sizeof previous);
-    solved_before = 1;
+    status = (int){P}qp_solver.info->status_val;
     for (i = 0; i < {n_u}; ++i) U[i] = {P}qp_solver.solution->x[i];
     *iterations = (int){P}qp_solver.info->iter;
-    return (int){P}qp_solver.info->status_val;
+    finite = status == 1 || status == 2;
+    for (i = 0; i < {n_z}; ++i) finite &= isfinite({P}qp_solver.solution->x[i]) != 0;
+    if (finite) {{
+        memcpy(previous, {P}qp_solver.solution->x, sizeof previous);
+        solved_before = 1;
+    }} else {{ /* never warm-start from a failed solve: the next step starts cold */
+        solved_before = 0;
+        osqp_cold_start(&{P}qp_solver);
+    }}
+    return status;
 }}
 """
     return header, source
@@ -292,6 +316,8 @@ class EmbeddedQP:
             U.ctypes.data_as(double_p),
             ctypes.byref(iterations),
         )
+        if code == -1:  # QP_NOT_FINITE: x or u_prev not finite, nothing solved
+            return U.reshape(self.M, self.m), Status.ERROR, 0
         return U.reshape(self.M, self.m), OSQP_STATUS.get(int(code), Status.ERROR), int(iterations.value)
 
 
