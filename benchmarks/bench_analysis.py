@@ -8,7 +8,7 @@ paper's example (PSMC, #1, the timestamp composition), its plant over lossy link
 growing bounds (more modes, a longer history), and a 12-state, 4-input plant.
 Run from the repository root:
 
-    python benchmarks/bench_analysis.py [--repeats 3] [--out docs/bench/analysis.md]
+    python benchmarks/bench_analysis.py [--repeats 3] --out docs/bench
 """
 
 from __future__ import annotations
@@ -70,7 +70,9 @@ def measure(controller, network, x0, repeats):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--out", default="docs/bench/analysis.md")
+    parser.add_argument(
+        "--out", required=True, help="folder to write analysis.md into (docs/bench for the docs' figures)"
+    )
     args = parser.parse_args()
     scenario = load_scenario(paper_scenario_path())
     psmc = scenario.controller()
@@ -119,8 +121,8 @@ def main() -> None:
         *rows,
         "",
     ]
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text("\n".join(text), encoding="utf-8")
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "analysis.md").write_text("\n".join(text), encoding="utf-8")
 
 
 if __name__ == "__main__":

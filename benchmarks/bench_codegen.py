@@ -10,7 +10,7 @@
 The C timings come from a harness compiled here at ``-O2`` that loops in C, so no
 Python call overhead is in them. Run from the repository root:
 
-    python benchmarks/bench_codegen.py [--repeats 5] [--out docs/bench/codegen.md]
+    python benchmarks/bench_codegen.py [--repeats 5] --out docs/bench
 """
 
 from __future__ import annotations
@@ -115,7 +115,9 @@ def median_seconds(function, repeats: int, inner: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--out", default="docs/bench/codegen.md")
+    parser.add_argument(
+        "--out", required=True, help="folder to write codegen.md into (docs/bench for the docs' figures)"
+    )
     args = parser.parse_args()
     cc = compiler()
     scenario = load_scenario(paper_scenario_path())
@@ -284,9 +286,9 @@ def main() -> None:
         f"{r['daqp_step_us'] / r['qp_c_median_us']:.1f}x (median) | DAQP step <= 20 us |",
         "",
     ]
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text("\n".join(lines), encoding="utf-8")
-    Path(args.out).with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "codegen.md").write_text("\n".join(lines), encoding="utf-8")
+    (Path(args.out) / "codegen.json").write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

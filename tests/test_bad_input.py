@@ -627,3 +627,23 @@ def test_an_out_that_cannot_be_written_is_refused_before_work(tmp_path, capsys, 
         assert code == 2, err
         assert "Traceback" not in err and err.startswith("cpsmc: error: --out"), err
     assert file.read_text() == "mine" and not os.path.exists("/proc/cpsmc-out")
+
+
+def test_fit_channel_prints_a_table_the_loader_takes_as_printed(tmp_path, capsys):
+    """The printed [channel.ca] table replaces the example's and loads unchanged."""
+    from cpsmc import load_scenario
+
+    scenario = load_scenario(paper_scenario_path())
+    trace = scenario.network.ca.sample(3000, np.random.default_rng(2))
+    path = tmp_path / "t.txt"
+    path.write_text("".join(f"{d}\n" for d in trace))
+    assert main(["fit-channel", str(path), "--tau-max", "2", "--rho-max", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("[channel.ca]\n")
+    start, end = PAPER.index("[channel.ca]"), PAPER.index("[channel.sc]")
+    edited = tmp_path / "fitted.toml"
+    edited.write_text(PAPER[:start] + printed + "\n" + PAPER[end:])
+    fitted = load_scenario(edited).network.ca.P
+    assert np.allclose(fitted.sum(axis=1), 1.0, atol=1e-12)
+    # the often-visited states (0 and 1) of 3000 samples of the same chain
+    assert np.abs(fitted[:2] - scenario.network.ca.P[:2]).max() < 0.05

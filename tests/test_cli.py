@@ -347,3 +347,14 @@ def test_library_errors_name_parameters_and_the_cli_names_flags():
     assert (
         command_line_message(CPSMCError("backend = 'x': unknown family")) == "backend = 'x': unknown family"
     )
+
+
+def test_every_command_has_a_description_and_no_doubled_percent(capsys):
+    """--help of each command describes it, and prints 10%, never 10%%."""
+    from cpsmc.cli.main import build_parser
+
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices  # argparse keeps them here
+    for name, sub in commands.items():
+        assert sub.description, f"cpsmc {name} --help has no description"
+        assert "%%" not in sub.format_help(), name

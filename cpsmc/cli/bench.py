@@ -14,7 +14,13 @@ __all__: list[str] = []  # a command module: add_parser and run, the protocol of
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
-    bench = sub.add_parser("bench", help="benchmarks")
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks",
+        description="Benchmarks of cpsmc on this machine: `cpsmc bench solvers` times every installed "
+        "QP backend on the constrained example against a baseline measured in the same run "
+        "(docs/benchmarks.md).",
+    )
     bench_sub = bench.add_subparsers(dest="what", required=True)
     solvers = bench_sub.add_parser(
         "solvers", help="closed-loop QP benchmark of every backend, the loop, and peers"

@@ -18,7 +18,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
     from ..studies.specs import STUDIES
 
-    camp = sub.add_parser("campaign", help="run a Monte Carlo campaign spec, or `campaign report DIR`")
+    camp = sub.add_parser(
+        "campaign",
+        help="run a Monte Carlo campaign spec, or `campaign report DIR`",
+        description="Run every closed loop of a campaign spec (sweep points x controllers x backends x "
+        "runs) into --out, one checksummed Parquet chunk at a time, resumable with --resume; "
+        "`cpsmc campaign report DIR` redraws the report of a finished folder (docs/campaigns.md).",
+    )
     camp.add_argument("spec", help="campaign spec (TOML, see docs/campaigns.md), or the word report")
     camp.add_argument("directory", nargs="?", help="with report: the campaign folder")
     campaign_options(camp, out_required=False)

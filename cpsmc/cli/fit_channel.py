@@ -15,7 +15,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "fit-channel",
         help="estimate a link's transition matrix from a delay trace",
         description="Maximum-likelihood estimate of one link's transition matrix (paper (5)) "
-        "from its observed equivalent delays; prints a [channel.ca]-style table.",
+        "from its observed equivalent delays; prints the [channel.ca] (or --link sc) table, in full "
+        "precision, ready to paste into a scenario.",
     )
     fit.add_argument("trace", help="equivalent delay per step, one integer per line")
     fit.add_argument(
@@ -33,6 +34,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="most consecutive dropouts (the link's rho_max); states above tau_max are dropouts",
     )
     fit.add_argument("--pseudocount", type=float, default=0.0, help="Laplace smoothing (default 0: MLE)")
+    fit.add_argument(
+        "--link",
+        choices=("ca", "sc"),
+        default="ca",
+        help="the table to print: [channel.ca] (default) or [channel.sc]",
+    )
     fit.set_defaults(run=run)
 
 
@@ -44,7 +51,9 @@ def run(args: argparse.Namespace) -> int:
     estimate = fit_delay_chain(
         trace, args.tau_max, args.rho_max, pseudocount=args.pseudocount, name=f"trace {args.trace}"
     )
-    rows = ",\n     ".join("[" + ", ".join(f"{p:.6g}" for p in row) + "]" for row in estimate.P)
+    # every digit (repr): rounded rows would no longer sum to 1 and the loader would refuse them
+    rows = ",\n     ".join("[" + ", ".join(repr(float(p)) for p in row) + "]" for row in estimate.P)
+    print(f"[channel.{args.link}]")
     print(f"# estimated from {trace.size} samples of {args.trace}")
     if estimate.unvisited:
         print(f"# states never visited (rows set uniform over allowed moves): {list(estimate.unvisited)}")

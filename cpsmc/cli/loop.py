@@ -10,6 +10,7 @@ from .._validation import parse_toml, read_bytes, read_text
 from ..errors import CPSMCError, ProblemError
 from ..io.run_folder import check_out_dir
 from ..network.channel import check_lumped_trace
+from ..sim.metrics import format_time
 from ._common import read_delays
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{summary['controller']} over UDP ({summary['mode']}), {summary['steps']} steps at "
         f"{summary['period'] * 1e3:g} ms: {summary['deadline_misses']} deadline misses, jitter p99 (us): {jitter}; "
-        f"settling {summary['metrics']['settling_time']:.3g} s"
+        f"settling {format_time(summary['metrics']['settling_time'])}"
     )
     print(f"wrote {out}/trajectory.npz, delays.txt, packets.parquet, summary.json", file=sys.stderr)
     if not summary["replay"]["replayable"]:

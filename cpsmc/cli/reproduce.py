@@ -15,7 +15,14 @@ __all__: list[str] = []  # a command module: add_parser and run, the protocol of
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
-    rep = sub.add_parser("reproduce", help="reproduce the paper's Sec. IV study (Figs. 3-10)")
+    rep = sub.add_parser(
+        "reproduce",
+        help="reproduce the paper's Sec. IV study (Figs. 3-10)",
+        description="Run the paper's example (or --scenario) under PSMC and the comparison "
+        "controllers #1 and #2 on one delay realization, and write the figures of Sec. IV "
+        "(states, inputs, sliding variables, delays), metrics.csv and summary.json with a "
+        "verdict on each of the paper's claims (docs/reproduction.md).",
+    )
     rep.add_argument("--out", default="cpsmc-reproduce", help="output folder (default: %(default)s)")
     rep.add_argument("--seed", type=int, help="seed of the delay realization (default: the scenario's)")
     rep.add_argument("--steps", type=int, help="number of steps (default: the scenario's)")

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..errors import CPSMCError, TraceError
 from ..io.run_folder import RunFolder
+from ..sim.metrics import format_time
 from ._common import format_option, read_delays, solver_warning
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
@@ -112,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"cpsmc: warning: {warning}", file=sys.stderr)
     metrics = result.metrics
     print(
-        f"{result.controller}: settling {metrics.settling_time:.3g} s, reach {metrics.reach_time:.3g} s, "
+        f"{result.controller}: settling {format_time(metrics.settling_time)}, "
+        f"reach {format_time(metrics.reach_time)}, "
         f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}"
     )
     return 0

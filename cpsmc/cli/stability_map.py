@@ -20,7 +20,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         description="The spectral radius of the linearized loop (H = 0) of PSMC and #1 over "
         "model mismatch (A (1 + m), B (1 - m)) and dropout probability on both links "
         "(tau_max = rho_max = 2), Monte Carlo points of the real loop, the delay invariance as "
-        "N - M grows, and the reaching phase at 10%% mismatch (docs/studies/mean-square.md).",
+        "N - M grows, and the reaching phase at 10% mismatch (docs/studies/mean-square.md).",
     )
     stability.add_argument("scenario", help="TOML scenario file: plant, surface, law, x0 and [channel]")
     stability.add_argument(

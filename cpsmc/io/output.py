@@ -185,7 +185,16 @@ def write_table(
             writer.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v for v in row])
         atomic_write_text(csv_path, handle.getvalue())
     md_path = directory / f"{stem}.md"
+    from ..sim.metrics import NEVER, TIME_METRICS
+
+    times = [str(h) in TIME_METRICS for h in header]
+
+    def cell(value: Any, is_time: bool) -> str:
+        if is_time and isinstance(value, (float, np.floating)) and not math.isfinite(value):
+            return NEVER  # a time that never came, as every other output says it
+        return _format(value)
+
     lines = ["| " + " | ".join(_format(h) for h in header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_format(v) for v in row) + " |" for row in rows]
+    lines += ["| " + " | ".join(cell(v, t) for v, t in zip(row, times, strict=False)) + " |" for row in rows]
     atomic_write_text(md_path, "\n".join(lines) + "\n")
     return [csv_path, md_path]

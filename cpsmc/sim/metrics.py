@@ -10,7 +10,25 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["Metrics", "compute_metrics", "stays_below_from"]
+__all__ = ["Metrics", "compute_metrics", "stays_below_from", "format_time", "TIME_METRICS", "NEVER"]
+
+#: The metrics that are times, NaN when the event never happened.
+TIME_METRICS = ("settling_time", "reach_time")
+#: How every output says that a time never came (a run that never settled).
+NEVER = "never"
+
+
+def format_time(value: float, digits: int = 3) -> str:
+    """``"0.75 s"``, or :data:`NEVER` for a time that never came (NaN).
+
+    Parameters
+    ----------
+    value : float
+        Seconds, NaN if never.
+    digits : int
+        Significant digits.
+    """
+    return f"{value:.{digits}g} s" if value is not None and np.isfinite(value) else NEVER
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from ..io.scenario import Scenario, load_scenario, paper_scenario_path, resolve_
 from ..network.channel import DelayTrace
 from ..qp.constrained import SolverConfig
 from ..qp.constraints import ConstraintSet, StateBox, bound_violations
+from ..sim.metrics import format_time
 from ..sim.simulate import SimulationResult
 from .campaign.data import METRIC_COLUMNS
 
@@ -141,7 +142,7 @@ def invariance_study(
 
 
 def _seconds(value: float) -> str:
-    return f"{value:.3g} s" if np.isfinite(value) else "never"
+    return format_time(value)
 
 
 def judge_claims(
