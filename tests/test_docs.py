@@ -70,3 +70,19 @@ def test_every_cpsmc_name_the_docs_mention_exists(page):
     names = set(re.findall(r"\bcpsmc(?:\.[A-Za-z_][A-Za-z_0-9]*)+", page.read_text(encoding="utf-8")))
     missing = sorted(name for name in names if not _resolves(name))
     assert not missing, f"{page.relative_to(ROOT)} names what does not exist: {missing}"
+
+
+def test_every_repository_path_in_the_docs_exists():
+    """A file of the repository named in README.md or docs/ (cpsmc/..., benchmarks/...,
+    tests/...) exists: a moved module leaves no stale command behind."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    pattern = re.compile(r"(?<![\w/.-])((?:cpsmc|benchmarks|tests)/[\w./-]+\.(?:py|toml|c))\b")
+    missing = []
+    for page in [root / "README.md", *sorted((root / "docs").rglob("*.md"))]:
+        for path in pattern.findall(page.read_text(encoding="utf-8")):
+            if not (root / path).exists():
+                missing.append(f"{page.relative_to(root)}: {path}")
+    assert not missing, missing

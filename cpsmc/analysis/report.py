@@ -21,6 +21,19 @@ from .loop import analyze, layer_scale
 __all__ = ["write_analysis"]
 
 
+def _agreement(exact: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
+    """The first step at which the Monte Carlo mean is off the exact curve by more than a
+    factor 10 (None if never), and the largest gap in orders of magnitude."""
+    both = (exact > 0) & (mean > 0) & np.isfinite(mean)
+    gap = np.full(exact.shape, np.nan)
+    gap[both] = np.log10(mean[both] / exact[both])
+    off = np.flatnonzero(np.abs(np.nan_to_num(gap)) > 1.0)
+    return {
+        "departs_at_step": int(off[0]) if off.size else None,
+        "max_log10_gap": float(np.nanmax(np.abs(gap))) if both.any() else None,
+    }
+
+
 def write_analysis(
     scenario: Scenario,
     out: Path,
@@ -81,6 +94,7 @@ def write_analysis(
     squares = np.sum(batch.x**2, axis=2) / scale**2
     mean = np.nanmean(squares, axis=0)
     half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
+    agreement = _agreement(result.second_moment, mean)
     out.mkdir(parents=True, exist_ok=True)
     figure = plot_second_moment(
         scenario.plant.T * np.arange(steps + 1),
@@ -90,6 +104,8 @@ def write_analysis(
         out / f"second_moment.{fmt}",
         title=f"{controller.name}: E|x(k)|^2, exact (linearized loop) and {runs} runs "
         f"of the real loop; spectral radius {result.spectral_radius:.4g}",
+        departure=agreement,
+        T=scenario.plant.T,
     )
     summary = {
         **result.as_dict(),
@@ -101,6 +117,9 @@ def write_analysis(
             "x0_scale": scale,
             "mean": mean.tolist(),
             "ci95_half_width": half.tolist(),
+            # where the Monte Carlo mean first leaves a factor 10 of the exact curve, and
+            # the largest gap (log10 of mean / exact), over the steps where both are > 0
+            **agreement,
         },
         "scenario": scenario.to_dict(),
         "versions": versions(),

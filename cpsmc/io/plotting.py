@@ -417,7 +417,15 @@ def plot_components(
 
 
 def plot_second_moment(
-    t: np.ndarray, exact: np.ndarray, mean: np.ndarray, half: np.ndarray, path: Path, title: str = ""
+    t: np.ndarray,
+    exact: np.ndarray,
+    mean: np.ndarray,
+    half: np.ndarray,
+    path: Path,
+    title: str = "",
+    *,
+    departure: Mapping[str, Any] | None = None,
+    T: float = 1.0,
 ) -> Path:
     """``E|x(k)|^2``: the exact curve, and a Monte Carlo mean with its 95% band (log axis).
 
@@ -435,6 +443,10 @@ def plot_second_moment(
         The figure file.
     title : str
         Figure title.
+    departure : mapping, optional
+        ``departs_at_step`` and ``max_log10_gap``: marked and said on the figure.
+    T : float
+        Sampling period (s), to place the departure.
     """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -455,6 +467,20 @@ def plot_second_moment(
     ax.set_yscale("log")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("E|x(k)|^2")
+    if departure and departure.get("departs_at_step") is not None:
+        k = int(departure["departs_at_step"])
+        ax.axvline(k * T, color="0.4", lw=0.8, ls=":")
+        ax.text(
+            0.99,
+            0.02,
+            f"Monte Carlo within a factor 10 of exact up to step {k - 1}; beyond, up to "
+            f"1e{departure['max_log10_gap']:.0f} above it:\nrare runs decay slower than the "
+            "linearized loop (the gap grows with the number of runs; docs/analysis.md)",
+            transform=ax.transAxes,
+            ha="right",
+            va="bottom",
+            fontsize=7,
+        )
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=8)
     fig.tight_layout()
