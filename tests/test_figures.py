@@ -70,3 +70,42 @@ def test_campaign_report_in_svg(tmp_path):
     assert main(["campaign", str(spec), "--out", str(tmp_path / "run"), "--format", "svg"]) == 0
     text = (tmp_path / "run" / "metrics_vs_axis.svg").read_text()
     assert "mismatch = 0.01" in text and "x axis: controller.N" in text
+
+
+def test_dpi_sets_the_resolution_of_png_figures(tmp_path, capsys):
+    import struct
+
+    def width(path):
+        with open(path, "rb") as handle:
+            return struct.unpack(">I", handle.read(24)[16:20])[0]  # the PNG header's width
+
+    from cpsmc import paper_scenario_path
+
+    sizes = {}
+    for dpi in (60, 240):
+        out = tmp_path / f"d{dpi}"
+        args = ["simulate", str(paper_scenario_path()), "--steps", "30", "--plot", "--dpi", str(dpi)]
+        assert main([*args, "--out", str(out)]) == 0
+        sizes[dpi] = width(next(out.glob("*.png")))
+    assert sizes[240] == 4 * sizes[60]
+    assert (
+        main(["simulate", str(paper_scenario_path()), "--plot", "--dpi", "5", "--out", str(tmp_path / "x")])
+        == 2
+    )
+    assert "--dpi = 5 but must be an integer from 30 to 1200" in capsys.readouterr().err
+
+
+def test_campaign_distributions_are_labelled_by_axis_values_and_intervals_stay_positive(tmp_path):
+    from cpsmc.studies.campaign.report import _statistics
+
+    # a skewed positive sample: the normal interval of its mean would reach below 0
+    stats = _statistics(np.array([0.0] * 9 + [1000.0]))
+    assert stats["ci_low"] == 0.0 and stats["ci_high"] > stats["mean"]
+    assert _statistics(np.array([-5.0, 1.0, 2.0]))["ci_low"] < 0  # signed values keep theirs
+    spec = tmp_path / "c.toml"
+    spec.write_text(
+        '[campaign]\nscenario = "paper"\nruns = 2\nseed = 3\nsteps = 20\n[sweep]\naxes = { "controller.N" = [9, 12] }\n'
+    )
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "run"), "--format", "svg"]) == 0
+    text = (tmp_path / "run" / "distributions.svg").read_text()
+    assert "controller.N = 12: PSMC closed-form" in text and "p1 PSMC" not in text

@@ -78,6 +78,12 @@ def format_option(p: argparse.ArgumentParser) -> None:
         default="png",
         help="figure format (default: %(default)s; pdf and svg are vector figures)",
     )
+    p.add_argument(
+        "--dpi",
+        type=int,
+        default=None,
+        help="resolution of PNG figures, dots per inch (default 120; 30 to 1200)",
+    )
 
 
 def campaign_options(p: argparse.ArgumentParser, out_required: bool) -> None:

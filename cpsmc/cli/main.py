@@ -101,6 +101,7 @@ FLAGS = {
     "key": "--key",
     "prefix": "--prefix",
     "runs": "--runs",
+    "dpi": "--dpi",
 }
 
 
@@ -145,7 +146,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"cpsmc: error: --{name} {value} must be >= {minimum}", file=sys.stderr)
             return 2
     try:
-        with warnings.catch_warnings():
+        from ..io.plotting import figure_dpi
+
+        with warnings.catch_warnings(), figure_dpi(getattr(args, "dpi", None)):
             warnings.showwarning = _show_warning
             return int(args.run(args))
     except CPSMCError as exc:

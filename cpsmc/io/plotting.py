@@ -8,7 +8,9 @@ as vector figures for papers).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+import contextvars
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,8 @@ __all__ = [
     "signal_figures",
     "check_format",
     "save_figure",
+    "figure_dpi",
+    "DEFAULT_DPI",
     "FORMATS",
     "PAPER_FIGURES",
 ]
@@ -128,6 +132,32 @@ def plot_delays(result: SimulationResult, network: Network | None, path: Path) -
     return save_figure(fig, path)
 
 
+#: Resolution of raster figures (PNG), dots per inch; vector formats ignore it.
+DEFAULT_DPI = 120
+_DPI: contextvars.ContextVar[int] = contextvars.ContextVar("cpsmc_figure_dpi", default=DEFAULT_DPI)
+
+
+@contextlib.contextmanager
+def figure_dpi(dpi: int | None) -> Iterator[None]:
+    """Within the block, raster figures are written at ``dpi`` (``cpsmc ... --dpi``).
+
+    Parameters
+    ----------
+    dpi : int, optional
+        Dots per inch, 30 to 1200 (None: the default, 120).
+    """
+    if dpi is None:
+        yield
+        return
+    if isinstance(dpi, bool) or not isinstance(dpi, int) or not 30 <= dpi <= 1200:
+        raise ProblemError(f"dpi = {dpi!r} but must be an integer from 30 to 1200", parameter="dpi")
+    token = _DPI.set(dpi)
+    try:
+        yield
+    finally:
+        _DPI.reset(token)
+
+
 def save_figure(fig: Any, path: Path) -> Path:
     """Save in the format of the path's suffix, atomically (a temporary name, renamed).
 
@@ -145,7 +175,7 @@ def save_figure(fig: Any, path: Path) -> Path:
     suffix = Path(path).suffix.lstrip(".").lower()
     check_format(suffix)
     buffer = io.BytesIO()
-    fig.savefig(buffer, format=suffix, dpi=120)
+    fig.savefig(buffer, format=suffix, dpi=_DPI.get())
     _pyplot().close(fig)
     return atomic_write_bytes(Path(path), buffer.getvalue())
 
@@ -232,10 +262,10 @@ def plot_signal(
     if np.isfinite(limit) and limit > 0:
         inset.set_ylim(-1.3 * limit, 1.3 * limit)
     if off_scale:
-        inset.text(0.02, 0.04, "; ".join(off_scale), transform=inset.transAxes, fontsize=6, color="C3")
+        inset.text(0.02, 0.04, "; ".join(off_scale), transform=inset.transAxes, fontsize=7, color="C3")
     start = next(iter(results.values())).t[k0]
-    inset.set_title(f"zoom, t > {start:.1f} s", fontsize=7)
-    inset.tick_params(labelsize=6)
+    inset.set_title(f"zoom, t > {start:.1f} s", fontsize=8)
+    inset.tick_params(labelsize=8)
     fig.tight_layout()
     return save_figure(fig, path)
 

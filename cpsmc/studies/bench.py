@@ -654,20 +654,31 @@ def plot_scaling(results: dict[str, Any], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, ax = plt.subplots(figsize=(11, 5))
     rows = [r for r in results["rows"] if r["family"].startswith("horizon") and r["mode"] == "warm"]
-    for backend in sorted({r["backend"] for r in rows}):
+    backends = sorted({r["backend"] for r in rows})
+    # one colour per solver and one line style per interface: daqp and casadi-opti:daqp
+    # share a colour and differ in dashes, so 19 backends stay apart with 10 colours
+    solvers = sorted({b.split(":")[-1] for b in backends})
+    styles = {"": ("-", "o"), "qpsolvers": ("--", "s"), "casadi": ("-.", "^"), "casadi-opti": (":", "v")}
+    for backend in backends:
         points = sorted(
             (r["variables"], r["time_median"])
             for r in rows
             if r["backend"] == backend and math.isfinite(r["time_median"])
         )
+        interface = backend.split(":")[0] if ":" in backend else ""
+        line, marker = styles.get(interface, ("-", "o"))
+        color = plt.get_cmap("tab10" if len(solvers) <= 10 else "tab20")(
+            solvers.index(backend.split(":")[-1])
+        )
         if points:
-            ax.loglog(*zip(*points, strict=True), marker="o", label=backend)
+            ax.loglog(*zip(*points, strict=True), ls=line, marker=marker, color=color, label=backend)
     ax.set_xlabel("number of variables (2 M)")
     ax.set_ylabel("median time of the backend call (s)")
     ax.set_title("Warm-started per-step QP time vs problem size (paper's plant, |u|<=40, |du|<=20)")
-    ax.legend(fontsize=7, ncol=2)
+    # outside the axes: a quick run's few points must not hide under it
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="backend (colour: solver)")
     ax.grid(True, which="both", lw=0.3)
     fig.tight_layout()
     return save_figure(fig, path)

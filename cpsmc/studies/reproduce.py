@@ -215,7 +215,13 @@ def judge_claims(
         if N == M:
             claim = f"PSMC is free from the delay when N = M = {M} ({label} trace)"
         else:
-            claim = f"PSMC is free from the delay with the paper's N = {N}, M = {M} ({label} trace)"
+            # the paper's own horizons only on the paper's example; a user's are the scenario's
+            whose = (
+                "the paper's"
+                if Path(scenario.source).resolve() == paper_scenario_path().resolve()
+                else "the scenario's"
+            )
+            claim = f"PSMC is free from the delay with {whose} N = {N}, M = {M} ({label} trace)"
         verdicts.append(
             Verdict(
                 claim,

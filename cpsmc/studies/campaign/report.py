@@ -76,7 +76,9 @@ def _statistics(values: np.ndarray) -> dict[str, float]:
         "q25": q25,
         "q75": q75,
         "q95": q95,
-        "ci_low": mean - half,
+        # the mean of values that are all >= 0 (times, variations, errors) is >= 0: so is its
+        # interval's lower end (the normal approximation would reach below 0 for a skewed sample)
+        "ci_low": max(mean - half, 0.0) if float(finite.min()) >= 0 else mean - half,
         "ci_high": mean + half,
     }
 
@@ -285,7 +287,8 @@ def _plots(
             & (table["controller"] == r["controller"])
             & (table["backend"] == r["backend"])
         )
-        labels.append(f"p{r['point']} {r['controller']} {r['backend']}")
+        where = ", ".join(f"{a} = {r[a]}" for a in axes) or "base"
+        labels.append(f"{where}: {r['controller']} {r['backend']}")
         tv.append(table["tv_u"][mask].astype(float))
         values = table["settling_time"][mask].astype(float)
         settle.append(values[np.isfinite(values)])
