@@ -378,7 +378,15 @@ def plot_modes(
     axes[0, 0].legend(ncol=3, loc="upper right", fontsize=7)
     fig.suptitle(title, fontsize=10)
     axes[-1, 0].set_xlabel("t (s)")
-    fig.tight_layout()
+    # fixed margins: tight_layout measured every label of the seven figures again and
+    # took a third of the constrained study's time; these panels' labels never change size
+    fig.subplots_adjust(
+        left=0.11,
+        right=0.98,
+        bottom=0.55 / fig.get_figheight(),
+        top=1 - 0.45 / fig.get_figheight(),
+        hspace=0.12,
+    )
     return save_figure(fig, path)
 
 
