@@ -548,3 +548,30 @@ def test_sigint_during_start_up_exits_130_and_writes_nothing(tmp_path):
         assert "interrupted during start-up" in err and not out.exists()
     time.sleep(0.2)
     assert not _node_processes()
+
+
+def test_a_c_a_delay_above_a_period_completes_and_says_why_it_does_not_replay(tmp_path, capsys):
+    """The first sequence reaches the actuator after step 0 whatever the load: the run is
+    complete (exit 0), delays.txt holds nothing a replay would misread, and one line says
+    why it does not replay."""
+    from cpsmc.cli.main import main
+
+    model = tmp_path / "links.toml"
+    model.write_text("[ca]\ndelay = 0.015\njitter = 0.0\n[sc]\ndelay = 0.0\njitter = 0.0\n")
+    out = tmp_path / "run"
+    args = [
+        "loop",
+        str(paper_scenario_path()),
+        "--parametric",
+        str(model),
+        "--steps",
+        "40",
+        "--period",
+        "0.01",
+    ]
+    assert main([*args, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "delays.txt does not replay this run: no sequence had reached the actuator at step 0" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] and not summary["replayable"] and summary["events"]["zero_input"] >= 1
+    assert (out / "delays.txt").read_text() == ""

@@ -759,6 +759,13 @@ def _write(
     missing = sum(bool(row["missing"]) for row in plant_steps)
     misses["plant"] = misses.get("plant", 0) + sum(bool(row["late"]) for row in plant_steps)
     replay = _replay(scenario, x, known, seed)
+    if ran and usable[0] < 0:  # the actuator started without a sequence: say when the first came
+        first = int(np.argmax(usable >= 0)) if np.any(usable >= 0) else None
+        replay["why"] = (
+            "no sequence had reached the actuator at step 0 (it applied u = 0 until "
+            + (f"step {first}" if first is not None else "the end")
+            + "): a lumped trace cannot say that, so delays.txt is empty and the run does not replay"
+        )
     plant_done = len(plant_steps) == steps + 1
     summary = {
         "complete": complete and all(code == 0 for code in stopped.values()) and plant_done and ran == steps,
