@@ -647,3 +647,22 @@ def test_fit_channel_prints_a_table_the_loader_takes_as_printed(tmp_path, capsys
     assert np.allclose(fitted.sum(axis=1), 1.0, atol=1e-12)
     # the often-visited states (0 and 1) of 3000 samples of the same chain
     assert np.abs(fitted[:2] - scenario.network.ca.P[:2]).max() < 0.05
+
+
+def test_an_out_that_fails_during_the_run_is_one_error_line(tmp_path, capsys, monkeypatch):
+    """A write that fails mid-run (a full disk, a folder made read-only): no traceback."""
+    import cpsmc._files
+
+    def full(path, *args, **kwargs):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(cpsmc._files, "atomic_write_bytes", full)
+    monkeypatch.setattr(cpsmc._files, "atomic_write_text", full)
+    import cpsmc.io.output
+
+    monkeypatch.setattr(cpsmc.io.output, "atomic_write_text", full, raising=False)
+    code = main(["simulate", str(paper_scenario_path()), "--steps", "20", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert lines[-1].startswith("cpsmc: error: ") and "No space left on device" in lines[-1], err

@@ -157,6 +157,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # `cpsmc backends | head`: the reader left, nothing is wrong
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:  # an --out that became unwritable during the run, a full disk
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(
+            f"cpsmc: error: {where}{exc.strerror or exc}; every file written before it is complete "
+            "(written whole, then renamed)",
+            file=sys.stderr,
+        )
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

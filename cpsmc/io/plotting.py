@@ -76,7 +76,7 @@ PAPER_FIGURES: dict[int, tuple[str, int, str]] = {
 }
 # PSMC is drawn last and widest, so that it is never hidden under #2 where they agree
 _STYLES = {
-    "PSMC": dict(color="C0", lw=2.0, zorder=3),
+    "PSMC": dict(color="C0", lw=2.2, alpha=0.55, zorder=3),  # translucent: #2 shows where they coincide
     "#1": dict(color="C3", lw=1.0, ls="--", zorder=1),
     "#2": dict(color="C2", lw=1.0, ls=(0, (4, 1.5, 1, 1.5)), zorder=2),
 }
