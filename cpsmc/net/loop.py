@@ -267,8 +267,11 @@ def run_loop(
     received_signal: list[int] = []
     handlers: dict[int, Any] = {}
 
+    halt = threading.Event()  # stops the fault threads early (a signal, or the run ended)
+
     def on_signal(signum: int, frame: Any) -> None:
         received_signal.append(signum)
+        halt.set()
         for process in processes.values():
             if process.poll() is None:
                 process.send_signal(signal.SIGTERM)
@@ -293,9 +296,12 @@ def run_loop(
         t0 = time.monotonic_ns() + int(max(0.5, 2 * period) * 1e9)  # every node is ready and waiting
         for process in processes.values():
             assert process.stdin is not None
-            process.stdin.write(json.dumps({"t0": t0}) + "\n")
-            process.stdin.close()
-        threads = _inject(faults, processes, sockets, ports, (t0, period, steps), key, run, sent)
+            try:
+                process.stdin.write(json.dumps({"t0": t0}) + "\n")
+                process.stdin.close()
+            except OSError:
+                pass  # the node died after it was ready: its exit status says so
+        threads = _inject(faults, processes, sockets, ports, (t0, period, steps), key, run, sent, halt)
         if settings.on_start is not None:
             settings.on_start(ports, t0)
         end = time.monotonic() + (t0 - time.monotonic_ns()) / 1e9 + (steps + 3) * period + 15.0
@@ -306,6 +312,7 @@ def run_loop(
                 process.kill()
                 process.wait()
             stopped[name] = process.returncode
+        halt.set()
         for thread in threads:
             thread.join()
     finally:
@@ -555,8 +562,10 @@ def _inject(
     key: bytes | None,
     run: bytes,
     sent: dict[str, int],
+    halt: threading.Event,
 ) -> list[threading.Thread]:
-    """Start the threads of the faults; they count what they send into ``sent``."""
+    """Start the threads of the faults; they count what they send into ``sent`` and stop
+    when ``halt`` is set."""
     t0, period, steps = timing
     threads = []
     stop = t0 + int((steps + 1) * period * 1e9)
@@ -564,7 +573,8 @@ def _inject(
 
         def kill() -> None:
             when = t0 + int((faults.kill_at + 0.4) * period * 1e9)  # type: ignore[operator]
-            time.sleep(max(0.0, (when - time.monotonic_ns()) / 1e9))
+            if halt.wait(max(0.0, (when - time.monotonic_ns()) / 1e9)):
+                return
             if processes[faults.kill_node].poll() is None:
                 processes[faults.kill_node].kill()
 
@@ -580,7 +590,7 @@ def _inject(
             def one(i: int) -> None:
                 sock.sendto(flood_pool[i % len(flood_pool)], targets[i % len(targets)])
 
-            sent["flood"] = _paced(faults.flood_rate, t0, stop, one)
+            sent["flood"] = _paced(faults.flood_rate, t0, stop, one, halt)
             sock.close()
 
         threads.append(threading.Thread(target=flood, daemon=True))
@@ -597,7 +607,7 @@ def _inject(
                 name = names[i % len(names)]
                 sockets[name][1].send(forge_pool[name][(i // len(names)) % 128])
 
-            sent["forge"] = _paced(faults.forge_rate, t0, stop, one)
+            sent["forge"] = _paced(faults.forge_rate, t0, stop, one, halt)
 
         threads.append(threading.Thread(target=forge, daemon=True))
     for thread in threads:
@@ -605,13 +615,14 @@ def _inject(
     return threads
 
 
-def _paced(rate: float, t0: int, stop: int, send: Callable[[int], None]) -> int:
+def _paced(rate: float, t0: int, stop: int, send: Callable[[int], None], halt: threading.Event) -> int:
     """Call ``send(i)`` ``rate`` times per second from ``t0`` to ``stop`` (ns), in bursts of
     up to a millisecond's worth (a sleep per datagram cannot keep high rates); the number
     sent (a busy machine may fall behind the rate)."""
-    time.sleep(max(0.0, (t0 - time.monotonic_ns()) / 1e9))
+    if halt.wait(max(0.0, (t0 - time.monotonic_ns()) / 1e9)):
+        return 0
     sent, start = 0, time.monotonic_ns()
-    while (now := time.monotonic_ns()) < stop:
+    while (now := time.monotonic_ns()) < stop and not halt.is_set():
         due = min(int((now - start) * rate / 1e9) + 1, sent + int(rate / 100) + 1)
         while sent < due:
             try:
