@@ -134,15 +134,36 @@ def test_the_stationary_second_moment_under_a_disturbance(surface, network):
         analyze(paper_controllers(make_law(surface))["PSMC"], network, X0, 10, disturbance=disturbance)
 
 
-def test_the_decay_from_the_real_start_is_faster_than_the_operator_test(law, network):
-    result = analyze(paper_controllers(law)["PSMC"], network, X0, 40)
-    # the operator also covers histories the loop never produces from (0, 0, 0)
-    assert result.decay_per_step < 0.05 < result.spectral_radius
-    # from its real start the invariant loop is the delay-free one: restricted to the
-    # states it reaches, the operator's radius is rho(A - B G_0)^2
-    closed = A - B @ (law.gain @ law.prediction.Phi)[:2]
+def test_the_loop_from_its_real_start_needs_no_rank_tolerance(surface, law, network):
+    """With N = M the invariance is exact (every residual exactly 0 in rational arithmetic):
+    the loop is its delay-free trajectory and the reachable radius is rho(A - B G_0)^2.
+    With the paper's N = 12 > M = 9 the residuals are small but real, the deviation they
+    drive decays at the full operator's rate, and E|x(30)|^2 is about 9.2e-29 (an
+    independent computation), not the 7.7e-60 a rank tolerance of 1e-7 gave."""
+    from cpsmc.analysis.invariance import invariance_residuals
+
+    exact = make_law(surface, N=9, M=9)
+    closed = A - B @ (exact.gain @ exact.prediction.Phi)[:2]
     nominal = np.max(np.abs(np.linalg.eigvals(closed))) ** 2
-    assert result.reachable_spectral_radius == pytest.approx(nominal, rel=1e-3)
+    result = analyze(paper_controllers(exact)["PSMC"], network, X0, 40)
+    assert set(result.invariance_residuals.values()) == {0.0}
+    assert result.reachable_spectral_radius == pytest.approx(nominal, rel=1e-12)
+    free = [X0]
+    for _ in range(40):
+        free.append(closed @ free[-1])
+    np.testing.assert_allclose(result.second_moment, [x @ x for x in free], rtol=1e-12, atol=0)
+
+    paper = analyze(paper_controllers(law)["PSMC"], network, X0, 40)
+    residuals = paper.invariance_residuals
+    assert residuals[0] == 0.0 and residuals[1] == pytest.approx(1.77e-13, rel=0.02)
+    assert residuals[6] == pytest.approx(3.23e-8, rel=0.01)
+    assert all(residuals[a] < residuals[a + 1] for a in range(1, 6))  # growing with the delay
+    assert residuals == invariance_residuals(paper_controllers(law)["PSMC"], list(range(7)))
+    assert paper.reachable_spectral_radius == pytest.approx(paper.spectral_radius, rel=1e-6)
+    assert paper.second_moment[30] == pytest.approx(9.21e-29, rel=0.01)
+    late = paper.second_moment[31:41] / paper.second_moment[30:40]
+    assert np.all((late > 0.4) & (late < paper.spectral_radius * 1.01))  # towards 0.569 per step
+    # the operator also covers histories the loop never produces from (0, 0, 0)
     hold = analyze(paper_controllers(law)["#1"], network, X0, 5)  # no invariance: every direction is reached
     assert hold.reachable_spectral_radius == pytest.approx(hold.spectral_radius, rel=1e-6)
 
@@ -229,7 +250,7 @@ def test_the_stability_map_and_the_invariance_sweep(tmp_path):
 
     scenario = load_scenario(paper_scenario_path())
     done = write_stability_study(
-        scenario, tmp_path, [0.0, 0.3], [0.0, 0.4], runs=20, steps=40, horizons=((12, 9), (12, 6))
+        scenario, tmp_path, [0.0, 0.3], [0.0, 0.4], runs=20, steps=40, horizons=((9, 9), (12, 9), (12, 6))
     )
     rows = {
         (r["controller"], r["mismatch"], r["dropout"]): r
@@ -239,10 +260,13 @@ def test_the_stability_map_and_the_invariance_sweep(tmp_path):
     assert float(rows[("PSMC", "0.0", "0.4")]["reachable_spectral_radius"]) < 1.0  # PSMC compensates dropouts
     assert float(rows[("#1", "0.0", "0.4")]["reachable_spectral_radius"]) > 1.0  # the hold does not
     assert float(rows[("PSMC", "0.3", "0.4")]["reachable_spectral_radius"]) > 1.0  # mismatch on top breaks it
-    invariant, short = done["horizons"]  # delays up to 6: invariance needs M - 1 >= 6
-    assert invariant["invariance_residual"] < 1e-8 and short["invariance_residual"] > 1e-6
-    assert invariant["reachable_spectral_radius"] == pytest.approx(invariant["nominal_radius"], rel=1e-3)
-    assert short["reachable_spectral_radius"] == pytest.approx(short["spectral_radius"], rel=1e-6)
+    # delays up to 6: N = M >= 7 is exactly invariant; N > M is not, however small the residual
+    invariant, longer, short = done["horizons"]
+    assert invariant["invariance_residual"] == 0.0 and 0 < longer["invariance_residual"] < 1e-8
+    assert short["invariance_residual"] > 1e-6
+    assert invariant["reachable_spectral_radius"] == pytest.approx(invariant["nominal_radius"], rel=1e-12)
+    for row in (longer, short):
+        assert row["reachable_spectral_radius"] == pytest.approx(row["spectral_radius"], rel=1e-6)
     summary = __import__("json").loads((tmp_path / "summary.json").read_text())["reaching_phase"]
     assert (
         summary["delay_free_radius_of_the_reaching_phase"] > 1.0 > summary["delay_free_radius_in_the_layer"]

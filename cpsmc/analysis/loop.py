@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import warnings
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,7 @@ from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
 from ..model.plant import Disturbance, Plant
 from ..network.channel import Network
+from .invariance import start_moments
 from .mjls import MarkovJumpSystem, reachable_subspaces
 
 __all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze", "layer_scale"]
@@ -216,12 +217,16 @@ class MeanSquareAnalysis:
         additive disturbance, when one is given and the loop is mean-square stable from
         its start.
     reachable_spectral_radius : float
-        Of the operator restricted to the states the loop reaches from a start
-        ``[x0; 0; ..; 0]`` in mode ``(0, 0, 0)``, any ``x0`` (with the disturbance's
-        directions added at every step when there is one): the mean-square test for
-        the loop as it is started. ``second_moment`` is computed on that restriction.
+        The mean-square test for the loop as it is started (``[x0; 0; ..; 0]`` in mode
+        ``(0, 0, 0)``): ``rho(A - B G_0)^2`` when every invariance residual is exactly
+        zero and there is no disturbance (the loop is then its delay-free trajectory),
+        else the radius of the operator on the states reached by inputs on ``x`` in
+        every mode (what the residuals and a disturbance drive).
     reachable_mean_square_stable : bool
         ``reachable_spectral_radius < 1``.
+    invariance_residuals : dict
+        Applied delay ``a`` -> the largest ``|entry|`` of ``G_e(a) - G_0 (A - B G_0)^a``,
+        computed in exact rational arithmetic (:mod:`cpsmc.analysis.invariance`).
     """
 
     second_moment: np.ndarray
@@ -233,6 +238,7 @@ class MeanSquareAnalysis:
     stationary_second_moment: np.ndarray | None = None
     reachable_spectral_radius: float = float("nan")
     reachable_mean_square_stable: bool = False
+    invariance_residuals: dict[int, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """The content of ``analysis.json``."""
@@ -245,6 +251,9 @@ class MeanSquareAnalysis:
             "decay_per_step": self.decay_per_step,
             "reachable_spectral_radius": self.reachable_spectral_radius,
             "reachable_mean_square_stable": self.reachable_mean_square_stable,
+            # E|x(k)|^2 from x0 without a rank tolerance: second_moment is this same curve
+            "reachable_second_moment": self.second_moment.tolist(),
+            "invariance_residuals": {str(a): r for a, r in self.invariance_residuals.items()},
         }
         if self.stationary_second_moment is not None:
             out["stationary_second_moment"] = float(np.trace(self.stationary_second_moment))
@@ -297,22 +306,35 @@ def analyze(
     check_memory(
         8.0 * 3 * (steps + 1) * n * n, f"the second moments of steps = {steps}", "use fewer steps", "steps"
     )
-    reachable = loop.reachable(disturbed=disturbance is not None)
-    rho = loop.system.spectral_radius()
-    rho_reachable = reachable.spectral_radius()
-    if rho_reachable > rho * (1.0 + 1e-6):  # impossible for a true restriction
-        warnings.warn(
-            f"the reachable subspaces are not well determined (their operator has spectral radius "
-            f"{rho_reachable:.4g} > {rho:.4g}, the full operator's): rounding errors of large transients "
-            "passed the rank tolerance; the full operator's radius is used",
-            CPSMCWarning,
-            stacklevel=2,
+    W = None
+    if disturbance is not None:
+        variance = np.broadcast_to(
+            disturbance.scale**2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0), (n,)
         )
-        rho_reachable, reachable = rho, loop.system
-    # Exact from the real start, and rounding errors cannot leave the reachable subspaces
-    # (on the full operator they grow like its spectral radius where that exceeds 1).
-    moments = reachable.second_moments(loop.initial_moments(x0), steps)
-    second = np.trace(moments[:, :n, :n], axis1=1, axis2=2)
+        W = np.diag(variance)
+    # from the real start, no rank decision: the delay-free trajectory plus the deviation
+    # the exact invariance residuals (and the disturbance) drive
+    second, residuals = start_moments(loop, controller, x0, steps, plant, W)
+    rho = loop.system.spectral_radius()
+    driven = W is not None or any(r != 0.0 for r in residuals.values())
+    model = controller.law.prediction
+    true_plant = model.plant if plant is None else plant
+    G0 = (controller.law.gain @ model.Phi)[: model.m]
+    # the states inputs on x reach in every mode: what a residual or a disturbance drives
+    reachable = loop.reachable(disturbed=True)
+    if driven:
+        rho_reachable = reachable.spectral_radius()
+        if rho_reachable > rho * (1.0 + 1e-6):  # impossible for a true restriction
+            warnings.warn(
+                f"the reachable subspaces are not well determined (their operator has spectral "
+                f"radius {rho_reachable:.4g} > {rho:.4g}, the full operator's); the full operator's "
+                "radius is used",
+                CPSMCWarning,
+                stacklevel=2,
+            )
+            rho_reachable, reachable = rho, loop.system
+    else:  # the loop is exactly its delay-free trajectory x_f(k) = (A - B G_0)^k x0
+        rho_reachable = float(np.max(np.abs(np.linalg.eigvals(true_plant.A - true_plant.B @ G0)))) ** 2
     if rho_reachable >= 1.0:
         warnings.warn(
             f"the loop is not mean-square stable from its start: the second-moment operator on the "
@@ -324,15 +346,12 @@ def analyze(
     last = int(alive[-1]) if alive.size else 0
     decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
     stationary = None
-    if disturbance is not None and rho_reachable < 1.0:
-        variance = np.broadcast_to(
-            disturbance.scale**2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0), (n,)
-        )
+    if W is not None and rho_reachable < 1.0:
         d = loop.system.dimension
-        W = np.zeros((d, d))
-        W[:n, :n] = np.diag(variance)
+        noise = np.zeros((d, d))
+        noise[:n, :n] = W
         pi = _stationary_distribution(loop.system.P)
-        stationary = reachable.stationary(W, pi).sum(axis=0)[:n, :n]
+        stationary = reachable.stationary(noise, pi).sum(axis=0)[:n, :n]
     return MeanSquareAnalysis(
         second,
         rho,
@@ -343,6 +362,7 @@ def analyze(
         stationary,
         rho_reachable,
         bool(rho_reachable < 1.0),
+        residuals,
     )
 
 

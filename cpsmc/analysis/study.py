@@ -177,9 +177,9 @@ def horizon_sweep(
 ) -> list[dict[str, Any]]:
     """The delay invariance as ``N - M`` grows, perfect model, scenario's channels.
 
-    ``invariance_residual`` is ``max_a |G_a - G_0 (A - B G_0)^a| / |G_0|`` over the
-    applied delays ``a`` of the channels: zero when entry ``a`` of a sequence is the
-    input the delay-free loop applies ``a`` steps later.
+    ``invariance_residual`` is ``max_a max|G_a - G_0 (A - B G_0)^a| / max|G_0|`` over the
+    applied delays ``a`` of the channels, in exact rational arithmetic: zero exactly when
+    entry ``a`` of a sequence is the input the delay-free loop applies ``a`` steps later.
     """
     if scenario.network is None:
         raise ProblemError(f"{scenario.source}: the horizon sweep needs a [channel] table")
@@ -193,15 +193,8 @@ def horizon_sweep(
             result = analyze(controller, scenario.network, scenario.x0, 60)
         gain, m = law.gain @ law.prediction.Phi, law.prediction.m
         closed = plant.A - plant.B @ gain[:m]
-        residual = max(
-            float(
-                np.linalg.norm(
-                    gain[min(a, M - 1) * m : (min(a, M - 1) + 1) * m]
-                    - gain[:m] @ np.linalg.matrix_power(closed, a)
-                )
-            )
-            for a in range(result.history + 1)
-        ) / float(np.linalg.norm(gain[:m]))
+        # exact (rational) residuals, relative to |G_0|: 0 exactly where the invariance holds
+        residual = max(result.invariance_residuals.values()) / float(np.abs(gain[:m]).max())
         row = {
             "N": N,
             "M": M,

@@ -511,9 +511,9 @@ def plot_second_moment(
         ax.text(
             0.99,
             0.02,
-            f"Monte Carlo within a factor 10 of the curve up to step {k - 1}; beyond, up to "
-            f"1e{departure['max_log10_gap']:.0f} above it: the curve's rank tolerance\ndrops the "
-            "invariance residuals when N > M and under-estimates from there (docs/analysis.md)",
+            f"Monte Carlo within a factor 10 of the exact curve up to step {k - 1}; beyond, up to "
+            f"1e{departure['max_log10_gap']:.0f} off: the mean is carried by rare long-delay paths\n"
+            "that a finite sample does not draw (the gap shrinks as the runs grow; docs/analysis.md)",
             transform=ax.transAxes,
             ha="right",
             va="bottom",

@@ -1,0 +1,221 @@
+"""The loop from its real start without a rank decision: the delay-free trajectory plus
+the deviation that the exact invariance residuals drive.
+
+In mode ``(.., a)`` the actuator applies ``-G_e x(k - a)`` (``e`` the compensator's
+entry for the applied delay ``a``). The delay-free loop applies ``-G_0 x(k)``; call its
+trajectory ``x_f(k) = A_cl^k x0`` with ``A_cl = A - B G_0`` (the simulated plant's ``A``,
+``B``). With ``x = x_f + eta``,
+
+    eta(k+1) = A eta(k) - B G_e eta(k - a) - B R_a x_f(k - a),   R_a = G_e - G_0 A_cl^a,
+
+a jump linear system started at ``eta(0) = 0`` and driven by the known ``x_f``. The
+residuals ``R_a`` are computed in exact rational arithmetic from the floating-point data
+of the plant, surface and weights (Sec. III-C's invariance makes them exactly zero when
+``N = M``; with ``N > M`` they are small but not zero), so no tolerance decides whether
+the deviation exists. The first and second moments of ``eta`` per mode follow exact
+linear recursions, and ``E|x(k)|^2 = |x_f(k)|^2 + 2 x_f(k)' E[eta(k)] + E|eta(k)|^2``.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+
+from ..control.compensator import Compensator
+from ..control.controller import Controller
+from ..model.plant import Plant
+
+__all__ = ["exact_gain", "invariance_residuals", "start_moments"]
+
+
+def _exact(array: Any) -> Any:
+    """The float matrix as an exact rational matrix (every float is a rational)."""
+    import flint
+
+    values = np.atleast_2d(np.asarray(array, dtype=float))
+    rows, columns = values.shape
+    entries = []
+    for value in values.flat:
+        fraction = Fraction(float(value))
+        entries.append(flint.fmpq(fraction.numerator, fraction.denominator))
+    return flint.fmpq_mat(rows, columns, entries)
+
+
+def _blocks(blocks: list[list[Any]]) -> Any:
+    """A block matrix of exact matrices (rows of blocks of equal heights and widths)."""
+    import flint
+
+    heights = [row[0].nrows() for row in blocks]
+    widths = [block.ncols() for block in blocks[0]]
+    out = flint.fmpq_mat(sum(heights), sum(widths))
+    top = 0
+    for row, height in zip(blocks, heights, strict=True):
+        left = 0
+        for block, width in zip(row, widths, strict=True):
+            for i in range(height):
+                for j in range(width):
+                    out[top + i, left + j] = block[i, j]
+            left += width
+        top += height
+    return out
+
+
+def _rows(matrix: Any, start: int, stop: int) -> Any:
+    import flint
+
+    out = flint.fmpq_mat(stop - start, matrix.ncols())
+    for i in range(start, stop):
+        for j in range(matrix.ncols()):
+            out[i - start, j] = matrix[i, j]
+    return out
+
+
+def _to_float(matrix: Any) -> np.ndarray:
+    return np.array(
+        [[float(matrix[i, j]) for j in range(matrix.ncols())] for i in range(matrix.nrows())], dtype=float
+    )
+
+
+def exact_gain(controller: Controller) -> Any:
+    """``K Phi`` of law (23) in exact rational arithmetic (an ``(M m, n)`` FLINT rational
+    matrix): ``K = (Psi' Q Psi + R)^-1 Psi' Q`` with ``Psi``, ``Phi`` built as
+    :class:`~cpsmc.model.prediction.PredictionModel` builds them, from the exact values
+    of the model's floating-point ``A``, ``B``, ``C``, ``Q`` and ``R``.
+
+    Parameters
+    ----------
+    controller : Controller
+        The closed-form controller.
+    """
+    import flint
+
+    law = controller.law
+    model = law.prediction
+    A, B, C = _exact(model.plant.A), _exact(model.plant.B), _exact(model.C)
+    m = C.nrows()
+    N, M = model.N, model.M
+    powers = [C]
+    for _ in range(N):
+        powers.append(powers[-1] * A)
+    markov = [power * B for power in powers[:N]]
+    zero = flint.fmpq_mat(m, m)
+    Phi = _blocks([[power] for power in powers[1:]])
+    Psi = _blocks(
+        [[markov[p - j] if j <= min(p, M) else zero for j in range(1, M + 1)] for p in range(1, N + 1)]
+    )
+    Q, R = _exact(law.Q), _exact(law.R)
+    hessian = Psi.transpose() * Q * Psi + R
+    return hessian.solve(Psi.transpose() * Q * Phi)  # K Phi = H^-1 Psi' Q Phi, exactly
+
+
+def invariance_residuals(
+    controller: Controller, delays: list[int], plant: Plant | None = None
+) -> dict[int, float]:
+    """The largest ``|entry|`` of ``R_a = G_e(a) - G_0 A_cl^a`` for each applied delay
+    ``a``, computed exactly and rounded once (0.0 exactly where the invariance holds).
+
+    Parameters
+    ----------
+    controller : Controller
+        The closed-form controller and its compensation.
+    delays : list of int
+        The applied delays.
+    plant : Plant, optional
+        The simulated plant (the model by default): ``A_cl = A - B G_0`` is its.
+    """
+    return {a: float(np.abs(matrix).max()) for a, matrix in _residuals(controller, delays, plant).items()}
+
+
+def _residuals(controller: Controller, delays: list[int], plant: Plant | None) -> dict[int, np.ndarray]:
+    import flint
+
+    model = controller.law.prediction
+    plant = model.plant if plant is None else plant
+    m, n = model.m, plant.n_states
+    gain = exact_gain(controller)
+    compensator = Compensator(model.M, m, controller.compensation)
+    G0 = _rows(gain, 0, m)
+    closed = _exact(plant.A) - _exact(plant.B) * G0
+    powers = [flint.fmpq_mat(n, n, [1 if i == j else 0 for i in range(n) for j in range(n)])]
+    for _ in range(max(delays, default=0)):
+        powers.append(powers[-1] * closed)
+    out = {}
+    for a in sorted(set(delays)):
+        entry = compensator.entry(a)
+        residual = _rows(gain, entry * m, (entry + 1) * m) - G0 * powers[a]
+        out[a] = _to_float(residual)  # exact, rounded once
+    return out
+
+
+def start_moments(
+    loop: Any,
+    controller: Controller,
+    x0: np.ndarray,
+    steps: int,
+    plant: Plant | None = None,
+    W: np.ndarray | None = None,
+) -> tuple[np.ndarray, dict[int, float]]:
+    """``E|x(k)|^2`` for ``k = 0..steps`` from ``x0`` in mode ``(0, 0, 0)``, and the
+    residual norm of every applied delay (see the module docstring).
+
+    Parameters
+    ----------
+    loop : LoopModel
+        The linearized loop (its modes, jump system and history).
+    controller : Controller
+        Its controller.
+    x0 : numpy.ndarray
+        ``(n,)`` start.
+    steps : int
+        Steps of the transient.
+    plant : Plant, optional
+        The simulated plant (the model by default).
+    W : numpy.ndarray, optional
+        ``(n, n)`` covariance of an additive white disturbance on ``x(k+1)``.
+    """
+    model = controller.law.prediction
+    plant = model.plant if plant is None else plant
+    n, m, D = loop.n_states, model.m, loop.history
+    system = loop.system
+    S, d = system.modes, system.dimension
+    delays = [mode[2] for mode in loop.modes]
+    residuals = _residuals(controller, delays, plant)
+    G0 = np.asarray(controller.law.gain @ model.Phi)[:m]
+    closed = plant.A - plant.B @ G0
+    # x_f(k) for k = -D .. steps: zero before time 0 (the loop's history starts empty)
+    free = np.zeros((steps + 1 + D, n))
+    free[D] = x0
+    for k in range(steps):
+        free[D + k + 1] = closed @ free[D + k]
+    F = np.stack(system.F)
+    transposed = system._transposed  # sum_i P[i, j] (..)_i, sparse
+    BR = np.stack([-plant.B @ residuals[a] for a in delays])  # (S, n, n)
+    any_drive = any(np.any(r) for r in residuals.values()) or W is not None
+    p = np.zeros(S)
+    p[loop.modes.index((0, 0, 0))] = 1.0
+    mean = np.zeros((S, d))
+    second = np.zeros((S, d, d))
+    noise = np.zeros((d, d))
+    if W is not None:
+        noise[:n, :n] = W
+    out = np.empty(steps + 1)
+    for k in range(steps + 1):
+        history = free[D + k - np.arange(D + 1)].reshape(-1)  # xi_f(k) = [x_f(k); ..; x_f(k-D)]
+        x_f = history[:n]
+        total_mean = mean.sum(axis=0)[:n]
+        out[k] = float(x_f @ x_f + 2.0 * x_f @ total_mean + np.trace(second.sum(axis=0)[:n, :n]))
+        if k == steps or not any_drive:
+            continue
+        # the drive of mode i at time k: beta_i = [-B R_a x_f(k - a_i); 0 ..]
+        beta = np.zeros((S, d))
+        beta[:, :n] = np.einsum("sij,sj->si", BR, free[D + k - np.array(delays)])
+        Fm = np.einsum("sij,sj->si", F, mean)
+        cross = np.einsum("si,sj->sij", Fm, beta)
+        terms = F @ second @ F.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
+        terms += p[:, None, None] * (np.einsum("si,sj->sij", beta, beta) + noise)
+        second = np.asarray(transposed @ terms.reshape(S, d * d)).reshape(S, d, d)
+        mean = np.asarray(transposed @ (Fm + p[:, None] * beta))
+        p = np.asarray(transposed @ p)
+    return out, {a: float(np.abs(r).max()) for a, r in residuals.items()}
