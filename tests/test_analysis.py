@@ -291,3 +291,82 @@ def test_cpsmc_stability_map_rejects_a_bad_grid(tmp_path, capsys):
         main(["stability-map", str(paper_scenario_path()), "--dropout", "0,1.2", "--out", str(tmp_path)]) == 2
     )
     assert "dropouts must hold at least two probabilities in [0, 1)" in capsys.readouterr().err
+
+
+def test_the_exact_expected_cost_matches_monte_carlo_and_the_delay_free_sum(law, network):
+    """E sum_k x'Q_x x + u'R_u u by the moment recursions: against 4000 runs of the real
+    loop from a start in the boundary layer, against the delay-free loop's own sum, and
+    per step under a disturbance against the time average of 1000 runs."""
+    from cpsmc import Disturbance
+    from cpsmc.analysis.loop import layer_scale
+    from cpsmc.sim import simulate_batch
+    from cpsmc.sim.records import LoopOptions
+
+    controller = paper_controllers(law)["PSMC"]
+    Q_x, R_u = np.diag([1.0, 2.0, 0.5]), 0.01 * np.eye(2)
+    steps = 30
+    cost = analyze(controller, network, X0, steps, weights=(Q_x, R_u)).expected_cost
+    assert cost["steps"] == steps and cost["stationary_per_step"] is None
+    scale = layer_scale(law, X0, 1e-3)
+    runs = 4000
+    batch = simulate_batch(
+        controller,
+        X0 * scale,
+        seeds=np.random.SeedSequence(5).spawn(runs),
+        network=network,
+        steps=steps,
+        metrics=False,
+        options=LoopOptions(delay_free_reference=False),
+    )
+    x, u = batch.x[:, :steps] / scale, batch.u / scale
+    sampled = np.einsum("rki,ij,rkj->r", x, Q_x, x) + np.einsum("rki,ij,rkj->r", u, R_u, u)
+    # the real loop's reference adds O(|s| / eta) = 1e-3 of the layer to u: about 1e-5 here
+    assert cost["horizon"] == pytest.approx(sampled.mean(), rel=1e-4)
+
+    free_network = Network(DelayChain(0, 0, [[1.0]]), DelayChain(0, 0, [[1.0]]))
+    G0 = (law.gain @ law.prediction.Phi)[:2]
+    xk, total = X0.copy(), 0.0
+    for _ in range(steps):
+        uk = -G0 @ xk
+        total += xk @ Q_x @ xk + uk @ R_u @ uk
+        xk = A @ xk + B @ uk
+    free = analyze(controller, free_network, X0, steps, weights=(Q_x, R_u)).expected_cost
+    assert free["horizon"] == pytest.approx(total, rel=1e-12)
+
+    unweighted = make_law(law.prediction.surface, H=0.0)
+    disturbance = Disturbance("gaussian", 1e-6)
+    held = paper_controllers(unweighted)["PSMC"]
+    stationary = analyze(held, network, np.zeros(3), 10, disturbance=disturbance, weights=(Q_x, R_u))
+    per_step = stationary.expected_cost["stationary_per_step"]
+    batch = simulate_batch(
+        held,
+        np.zeros(3),
+        seeds=np.random.SeedSequence(3).spawn(1000),
+        network=network,
+        steps=300,
+        metrics=False,
+        options=LoopOptions(disturbance=disturbance, delay_free_reference=False),
+    )
+    xs, us = batch.x[:, 100:300], batch.u[:, 100:]
+    sampled = (np.einsum("rki,ij,rkj->rk", xs, Q_x, xs) + np.einsum("rki,ij,rkj->rk", us, R_u, us)).mean(
+        axis=1
+    )
+    assert abs(sampled.mean() - per_step) <= 4 * sampled.std(ddof=1) / np.sqrt(sampled.size)
+
+
+def test_the_analysis_table_of_a_scenario(tmp_path):
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.errors import ScenarioError
+
+    text = paper_scenario_path().read_text()
+    path = tmp_path / "s.toml"
+    path.write_text(text + "\n[analysis]\nQ_x = 2.0\nR_u = [[0.1, 0.0], [0.0, 0.2]]\n")
+    Q_x, R_u = load_scenario(path).analysis_weights
+    np.testing.assert_array_equal(Q_x, 2.0 * np.eye(3))
+    np.testing.assert_array_equal(R_u, np.diag([0.1, 0.2]))
+    path.write_text(text + "\n[analysis]\nR_u = [[0.1, 0.0], [0.0, -0.2]]\n")
+    with pytest.raises(ScenarioError, match=r"\[analysis\] R_u: R_u must be symmetric positive semidefinite"):
+        load_scenario(path)
+    path.write_text(text + "\n[analysis]\nQ_x = [[1.0, 0.0], [0.0, 1.0]]\n")
+    with pytest.raises(ScenarioError, match=r"\[analysis\] Q_x"):
+        load_scenario(path)

@@ -156,9 +156,11 @@ def start_moments(
     steps: int,
     plant: Plant | None = None,
     W: np.ndarray | None = None,
-) -> tuple[np.ndarray, dict[int, float]]:
-    """``E|x(k)|^2`` for ``k = 0..steps`` from ``x0`` in mode ``(0, 0, 0)``, and the
-    residual norm of every applied delay (see the module docstring).
+    weights: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, dict[int, float], np.ndarray]:
+    """``E|x(k)|^2`` for ``k = 0..steps`` from ``x0`` in mode ``(0, 0, 0)``, the residual
+    norm of every applied delay (see the module docstring), and the expected stage cost
+    ``E[x(k)' Q_x x(k) + u(k)' R_u u(k)]`` for ``k = 0..steps - 1``.
 
     Parameters
     ----------
@@ -174,6 +176,8 @@ def start_moments(
         The simulated plant (the model by default).
     W : numpy.ndarray, optional
         ``(n, n)`` covariance of an additive white disturbance on ``x(k+1)``.
+    weights : (numpy.ndarray, numpy.ndarray), optional
+        ``(Q_x, R_u)``, ``(n, n)`` and ``(m, m)``: identity and zero by default.
     """
     model = controller.law.prediction
     plant = model.plant if plant is None else plant
@@ -193,6 +197,14 @@ def start_moments(
     transposed = system._transposed  # sum_i P[i, j] (..)_i, sparse
     BR = np.stack([-plant.B @ residuals[a] for a in delays])  # (S, n, n)
     any_drive = any(np.any(r) for r in residuals.values()) or W is not None
+    Q_x, R_u = weights if weights is not None else (np.eye(n), np.zeros((m, m)))
+    compensator = Compensator(model.M, m, controller.compensation)
+    gain = np.asarray(controller.law.gain @ model.Phi)
+    entries = [compensator.entry(a) for a in delays]
+    # u(k) = -G_e x(k - a) in mode (.., a): its weight on x(k - a), per mode
+    input_weight = np.stack([gain[e * m : (e + 1) * m].T @ R_u @ gain[e * m : (e + 1) * m] for e in entries])
+    blocks = [slice(a * n, (a + 1) * n) for a in delays]
+    cost = np.empty(steps)
     p = np.zeros(S)
     p[loop.modes.index((0, 0, 0))] = 1.0
     mean = np.zeros((S, d))
@@ -205,8 +217,23 @@ def start_moments(
         history = free[D + k - np.arange(D + 1)].reshape(-1)  # xi_f(k) = [x_f(k); ..; x_f(k-D)]
         x_f = history[:n]
         total_mean = mean.sum(axis=0)[:n]
-        out[k] = float(x_f @ x_f + 2.0 * x_f @ total_mean + np.trace(second.sum(axis=0)[:n, :n]))
-        if k == steps or not any_drive:
+        total_second = second.sum(axis=0)[:n, :n]
+        out[k] = float(x_f @ x_f + 2.0 * x_f @ total_mean + np.trace(total_second))
+        if k == steps:
+            break
+        stage = float(x_f @ Q_x @ x_f + 2.0 * x_f @ Q_x @ total_mean + np.sum(Q_x * total_second))
+        for j, (block, weight) in enumerate(zip(blocks, input_weight, strict=True)):
+            if p[j] == 0.0 or not np.any(weight):
+                continue
+            z = history[block]  # x_f(k - a_j)
+            stage += float(
+                p[j] * z @ weight @ z
+                + 2.0 * z @ weight @ mean[j, block]
+                + np.sum(weight * second[j][block, block])
+            )
+        cost[k] = stage
+        if not any_drive:  # the loop is its delay-free trajectory; only the modes' probabilities move
+            p = np.asarray(transposed @ p)
             continue
         # the drive of mode i at time k: beta_i = [-B R_a x_f(k - a_i); 0 ..]
         beta = np.zeros((S, d))
@@ -218,4 +245,4 @@ def start_moments(
         second = np.asarray(transposed @ terms.reshape(S, d * d)).reshape(S, d, d)
         mean = np.asarray(transposed @ (Fm + p[:, None] * beta))
         p = np.asarray(transposed @ p)
-    return out, {a: float(np.abs(r).max()) for a, r in residuals.items()}
+    return out, {a: float(np.abs(r).max()) for a, r in residuals.items()}, cost

@@ -227,6 +227,10 @@ class MeanSquareAnalysis:
     invariance_residuals : dict
         Applied delay ``a`` -> the largest ``|entry|`` of ``G_e(a) - G_0 (A - B G_0)^a``,
         computed in exact rational arithmetic (:mod:`cpsmc.analysis.invariance`).
+    expected_cost : dict
+        ``horizon``: ``E sum_{k=0}^{steps-1} x(k)' Q_x x(k) + u(k)' R_u u(k)`` from ``x0``
+        (exact, by the moment recursions); ``steps``; ``stationary_per_step``: the cost per
+        step under the stationary distribution when a disturbance makes it finite, else None.
     """
 
     second_moment: np.ndarray
@@ -239,6 +243,7 @@ class MeanSquareAnalysis:
     reachable_spectral_radius: float = float("nan")
     reachable_mean_square_stable: bool = False
     invariance_residuals: dict[int, float] = field(default_factory=dict)
+    expected_cost: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """The content of ``analysis.json``."""
@@ -254,6 +259,7 @@ class MeanSquareAnalysis:
             # E|x(k)|^2 from x0 without a rank tolerance: second_moment is this same curve
             "reachable_second_moment": self.second_moment.tolist(),
             "invariance_residuals": {str(a): r for a, r in self.invariance_residuals.items()},
+            "expected_cost": self.expected_cost,
         }
         if self.stationary_second_moment is not None:
             out["stationary_second_moment"] = float(np.trace(self.stationary_second_moment))
@@ -268,6 +274,7 @@ def analyze(
     steps: int,
     plant: Plant | None = None,
     disturbance: Disturbance | None = None,
+    weights: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> MeanSquareAnalysis:
     """Exact second moments and the mean-square stability test of the linearized loop,
     and with a Gaussian or uniform ``disturbance`` its stationary second moment.
@@ -286,6 +293,9 @@ def analyze(
         The simulated plant (the controller's model by default).
     disturbance : Disturbance, optional
         An additive white disturbance: the stationary second moment is then computed too.
+    weights : (numpy.ndarray, numpy.ndarray), optional
+        ``(Q_x, R_u)`` of the expected cost ``E sum_k x' Q_x x + u' R_u u`` (a scenario's
+        ``[analysis]`` table): the identity and zero by default.
     """
     if disturbance is not None and controller.law.uses_error_feedback:
         raise ProblemError(
@@ -314,7 +324,17 @@ def analyze(
         W = np.diag(variance)
     # from the real start, no rank decision: the delay-free trajectory plus the deviation
     # the exact invariance residuals (and the disturbance) drive
-    second, residuals = start_moments(loop, controller, x0, steps, plant, W)
+    m = controller.law.prediction.m
+    if weights is None:
+        weights = (np.eye(n), np.zeros((m, m)))
+    Q_x = np.asarray(weights[0], dtype=float)
+    R_u = np.asarray(weights[1], dtype=float)
+    if Q_x.shape != (n, n) or R_u.shape != (m, m):
+        raise ProblemError(
+            f"weights must be (Q_x, R_u) of shapes ({n}, {n}) and ({m}, {m}); got {Q_x.shape} and {R_u.shape}",
+            parameter="weights",
+        )
+    second, residuals, stage = start_moments(loop, controller, x0, steps, plant, W, (Q_x, R_u))
     rho = loop.system.spectral_radius()
     driven = W is not None or any(r != 0.0 for r in residuals.values())
     model = controller.law.prediction
@@ -346,12 +366,15 @@ def analyze(
     last = int(alive[-1]) if alive.size else 0
     decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
     stationary = None
+    stationary_cost = None
     if W is not None and rho_reachable < 1.0:
         d = loop.system.dimension
         noise = np.zeros((d, d))
         noise[:n, :n] = W
         pi = _stationary_distribution(loop.system.P)
-        stationary = reachable.stationary(noise, pi).sum(axis=0)[:n, :n]
+        per_mode = reachable.stationary(noise, pi)
+        stationary = per_mode.sum(axis=0)[:n, :n]
+        stationary_cost = _stationary_cost(loop, controller, per_mode, Q_x, R_u)
     return MeanSquareAnalysis(
         second,
         rho,
@@ -363,7 +386,25 @@ def analyze(
         rho_reachable,
         bool(rho_reachable < 1.0),
         residuals,
+        {"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
     )
+
+
+def _stationary_cost(
+    loop: LoopModel, controller: Controller, per_mode: np.ndarray, Q_x: np.ndarray, R_u: np.ndarray
+) -> float:
+    """``E[x' Q_x x + u' R_u u]`` per step under the stationary mode-wise second moments
+    (the stationary mean is 0): ``u = -G_e x(k - a)`` in mode ``(.., a)``."""
+    model = controller.law.prediction
+    n, m = loop.n_states, model.m
+    gain = controller.law.gain @ model.Phi
+    compensator = Compensator(model.M, m, controller.compensation)
+    total = float(np.sum(Q_x * per_mode.sum(axis=0)[:n, :n]))
+    for j, mode in enumerate(loop.modes):
+        a, e = mode[2], compensator.entry(mode[2])
+        G = gain[e * m : (e + 1) * m]
+        total += float(np.sum((G.T @ R_u @ G) * per_mode[j][a * n : (a + 1) * n, a * n : (a + 1) * n]))
+    return total
 
 
 def layer_scale(law: Any, x0: np.ndarray, depth: float) -> float:

@@ -78,6 +78,7 @@ def write_analysis(
         steps,
         plant=scenario.true_plant,
         disturbance=scenario.disturbance,
+        weights=scenario.analysis_weights,
     )
     law = controller.law
     check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=runs, parameter="runs")

@@ -51,7 +51,13 @@ def run(args: argparse.Namespace) -> int:
         f"({'mean-square stable' if summary['mean_square_stable'] else 'NOT mean-square stable'}), "
         f"{summary['reachable_spectral_radius']:.6g} on the states reached from the start "
         f"({'stable' if summary['reachable_mean_square_stable'] else 'NOT stable'}), "
-        f"{summary['modes']} modes, E|x|^2 falls by {summary['decay_per_step']:.3g} per step from x0"
+        f"{summary['modes']} modes, E|x|^2 falls by {summary['decay_per_step']:.3g} per step from x0; "
+        f"expected cost over {summary['expected_cost']['steps']} steps {summary['expected_cost']['horizon']:.6g}"
+        + (
+            f", {summary['expected_cost']['stationary_per_step']:.6g} per step when stationary"
+            if summary["expected_cost"]["stationary_per_step"] is not None
+            else ""
+        )
     )
     print(f"wrote {out / 'analysis.json'} and {done['figure']}", file=sys.stderr)
     return 0

@@ -33,7 +33,17 @@ from typing import Any
 import numpy as np
 
 from .._typing import FloatArray, Seed
-from .._validation import as_vector, check_run_memory, parse_toml, positive_float, positive_int, read_text
+from .._validation import (
+    as_matrix,
+    as_vector,
+    check_finite,
+    check_run_memory,
+    float_array,
+    parse_toml,
+    positive_float,
+    positive_int,
+    read_text,
+)
 from ..control.compensator import Compensation
 from ..control.controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller
 from ..errors import ProblemError, ScenarioError
@@ -107,6 +117,7 @@ SCHEMA: dict[str, dict[str, bool]] = {
         "kkt_check": False,
         "accept_inaccurate": False,
     },
+    "analysis": {"Q_x": False, "R_u": False},
 }
 TOP_LEVEL = {
     "plant": True,
@@ -117,6 +128,7 @@ TOP_LEVEL = {
     "simulation": False,
     "constraints": False,
     "solver": False,
+    "analysis": False,
 }
 DEFAULT_STEPS = 300
 
@@ -216,6 +228,7 @@ class Scenario:
     constraints: InputConstraints | None = None
     u_prev0: np.ndarray | None = None
     solver: SolverConfig | None = None
+    analysis_weights: tuple[np.ndarray, np.ndarray] | None = None
     source: str = "<scenario>"
     _law: PSMCLaw = field(init=False, repr=False)
 
@@ -439,6 +452,11 @@ class Scenario:
                 "kkt_check": self.solver.kkt_check,
                 "accept_inaccurate": self.solver.accept_inaccurate,
             }
+        if self.analysis_weights is not None:
+            data["analysis"] = {
+                "Q_x": matrix(self.analysis_weights[0]),
+                "R_u": matrix(self.analysis_weights[1]),
+            }
         if self.network is not None:
             data["channel"] = {"compose": self.network.compose}
             for link in ("ca", "sc"):
@@ -596,6 +614,7 @@ def parse_scenario(
     if "constraints" in data:
         constraints, u_prev0 = _parse_constraints(source, data["constraints"], plant)
     solver = _parse_solver(source, data["solver"], constraints) if "solver" in data else None
+    weights = _parse_analysis(source, data["analysis"], plant) if "analysis" in data else None
 
     return Scenario(
         plant=plant,
@@ -619,6 +638,7 @@ def parse_scenario(
         constraints=constraints,
         u_prev0=u_prev0,
         solver=solver,
+        analysis_weights=weights,
         source=source,
     )
 
@@ -725,6 +745,27 @@ def _parse_constraints(source: str, table: Any, plant: Plant) -> tuple[InputCons
             per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0), "u_prev0", plant.n_inputs
         )
     return constraints, u_prev0
+
+
+def _parse_analysis(source: str, table: Any, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """``[analysis]``: the weights ``Q_x`` (``n x n``) and ``R_u`` (``m x m``) of the expected
+    cost, each a number (that times the identity) or a matrix; identity and zero by default."""
+    table = _check_keys(source, "analysis", table)
+    n, m = plant.n_states, plant.n_inputs
+    out = []
+    for key, size, default in (("Q_x", n, 1.0), ("R_u", m, 0.0)):
+        with _context(source, "analysis", key):
+            value = table.get(key, default)
+            array = float_array(value, key, "a number or a square matrix of numbers")
+            matrix = float(array) * np.eye(size) if array.ndim == 0 else as_matrix(array, key, (size, size))
+            check_finite(matrix, key)
+            if (
+                not np.allclose(matrix, matrix.T)
+                or np.linalg.eigvalsh((matrix + matrix.T) / 2).min() < -1e-12
+            ):
+                raise ProblemError(f"{key} must be symmetric positive semidefinite", parameter=key)
+        out.append(matrix)
+    return out[0], out[1]
 
 
 def _parse_solver(source: str, table: Any, constraints: InputConstraints | None) -> SolverConfig:
