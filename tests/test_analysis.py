@@ -370,3 +370,32 @@ def test_the_analysis_table_of_a_scenario(tmp_path):
     path.write_text(text + "\n[analysis]\nQ_x = [[1.0, 0.0], [0.0, 1.0]]\n")
     with pytest.raises(ScenarioError, match=r"\[analysis\] Q_x"):
         load_scenario(path)
+
+
+def test_the_reaching_phase_decides_at_ten_percent_mismatch():
+    """Outside the boundary layer the law is another jump system; its mean-square radius
+    is 0.846 (= (1 - qT)^2), 0.940 and 1.037 at 0, 5 and 10 % mismatch with H = 0 (an
+    independent computation), and at 10 % it is the phase that decides."""
+    import warnings
+
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.analysis.study import mismatched_plant
+
+    scenario = load_scenario(paper_scenario_path()).with_overrides(H=0.0)
+    controller = scenario.controller()
+    radii = []
+    for mismatch in (0.0, 0.05, 0.1):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", CPSMCWarning)
+            result = analyze(
+                controller,
+                scenario.network,
+                scenario.x0,
+                10,
+                plant=mismatched_plant(scenario.plant, mismatch),
+            )
+        radii.append(result.reaching_phase["spectral_radius"])
+        assert result.reaching_phase["decides"] == ("reaching" if mismatch == 0.1 else "layer")
+        assert result.spectral_radius < 1.0  # the layer's loop is stable at every one
+    assert radii == pytest.approx([0.8464, 0.9397, 1.0374], abs=5e-4)
+    assert radii[0] == pytest.approx((1 - 8.0 * 0.01) ** 2, rel=1e-9)

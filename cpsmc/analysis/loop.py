@@ -90,7 +90,9 @@ class LoopModel:
         return self.system.restricted(bases)
 
 
-def linearized_loop(controller: Controller, network: Network, plant: Plant | None = None) -> LoopModel:
+def linearized_loop(
+    controller: Controller, network: Network, plant: Plant | None = None, phase: str = "layer"
+) -> LoopModel:
     """The MJLS of the loop of ``controller`` over ``network`` (see the module docstring).
 
     Parameters
@@ -101,6 +103,11 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
         The two Markov links.
     plant : Plant, optional
         The simulated plant (the controller's model by default).
+    phase : {"layer", "reaching"}
+        ``"layer"``: inside the boundary layer, where the reference (15) is O(|s|^2) and
+        the law sends ``-K Phi x``. ``"reaching"``: outside it, where the reference is the
+        exponential part of the reaching law, ``s_r(k + p) = (1 - qT)^p s(k)``, so the law
+        sends ``-K (Phi - Lambda C) x`` with ``Lambda`` the stacked ``(1 - qT)^p I``.
 
     Raises
     ------
@@ -131,7 +138,14 @@ def linearized_loop(controller: Controller, network: Network, plant: Plant | Non
             "state packets arrived; set H = 0 to analyze the mismatched loop"
         )
     n, m, M = model.plant.n_states, model.m, model.M
-    gain = law.gain @ model.Phi  # U = -gain x, (m M, n)
+    if phase == "layer":
+        gain = law.gain @ model.Phi  # U = -gain x, (m M, n)
+    elif phase == "reaching":
+        decay = 1.0 - law.reaching.q * model.plant.T
+        Lam = np.vstack([decay ** (p + 1) * np.eye(m) for p in range(model.N)])
+        gain = law.gain @ (model.Phi - Lam @ model.C)
+    else:
+        raise ProblemError(f"phase = {phase!r} but must be 'layer' or 'reaching'", parameter="phase")
     modes, transitions = _reachable_modes(network)
     history = max(mode[2] for mode in modes)
     d = n * (history + 1)
@@ -231,6 +245,12 @@ class MeanSquareAnalysis:
         ``horizon``: ``E sum_{k=0}^{steps-1} x(k)' Q_x x(k) + u(k)' R_u u(k)`` from ``x0``
         (exact, by the moment recursions); ``steps``; ``stationary_per_step``: the cost per
         step under the stationary distribution when a disturbance makes it finite, else None.
+    reaching_phase : dict
+        ``spectral_radius`` and ``mean_square_stable`` of the loop outside the boundary
+        layer (:func:`linearized_loop` with ``phase="reaching"``), and ``decides``:
+        ``"reaching"`` when that phase is mean-square unstable while the layer is stable
+        from the start (a start outside the layer may then never reach it), else
+        ``"layer"``.
     """
 
     second_moment: np.ndarray
@@ -244,6 +264,7 @@ class MeanSquareAnalysis:
     reachable_mean_square_stable: bool = False
     invariance_residuals: dict[int, float] = field(default_factory=dict)
     expected_cost: dict[str, Any] = field(default_factory=dict)
+    reaching_phase: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """The content of ``analysis.json``."""
@@ -260,6 +281,7 @@ class MeanSquareAnalysis:
             "reachable_second_moment": self.second_moment.tolist(),
             "invariance_residuals": {str(a): r for a, r in self.invariance_residuals.items()},
             "expected_cost": self.expected_cost,
+            "reaching_phase": self.reaching_phase,
         }
         if self.stationary_second_moment is not None:
             out["stationary_second_moment"] = float(np.trace(self.stationary_second_moment))
@@ -336,6 +358,10 @@ def analyze(
         )
     second, residuals, stage = start_moments(loop, controller, x0, steps, plant, W, (Q_x, R_u))
     rho = loop.system.spectral_radius()
+    # outside the boundary layer the law is another linear jump system: the loop must get
+    # through that phase first, so its radius decides whether the layer is ever reached
+    reaching_loop = linearized_loop(controller, network, plant, phase="reaching")
+    rho_reaching = reaching_loop.system.spectral_radius()
     driven = W is not None or any(r != 0.0 for r in residuals.values())
     model = controller.law.prediction
     true_plant = model.plant if plant is None else plant
@@ -387,6 +413,13 @@ def analyze(
         bool(rho_reachable < 1.0),
         residuals,
         {"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
+        {
+            "spectral_radius": rho_reaching,
+            "mean_square_stable": bool(rho_reaching < 1.0),
+            # the reaching phase decides when it is the unstable one (the loop may then never
+            # reach the layer); with both stable, the layer's radius is the asymptotic rate
+            "decides": "reaching" if rho_reaching >= 1.0 > rho_reachable else "layer",
+        },
     )
 
 
