@@ -399,3 +399,37 @@ def test_the_reaching_phase_decides_at_ten_percent_mismatch():
         assert result.spectral_radius < 1.0  # the layer's loop is stable at every one
     assert radii == pytest.approx([0.8464, 0.9397, 1.0374], abs=5e-4)
     assert radii[0] == pytest.approx((1 - 8.0 * 0.01) ** 2, rel=1e-9)
+
+
+def test_a_lyapunov_certificate_proves_what_the_radius_says(law, network, tmp_path):
+    """Coupled Lyapunov matrices for gamma between the radius and 1 are built and pass an
+    eigenvalue check written apart from their construction; the same matrices fail it
+    below the radius (no matrices can pass there); an unstable loop has none."""
+    from cpsmc.analysis.certificate import certify, check
+
+    loop = linearized_loop(paper_controllers(law)["PSMC"], network)
+    radius = loop.system.spectral_radius()
+    proof = certify(loop.system, radius=radius)
+    assert proof.verified and radius < proof.gamma < 1.0 and proof.margin == pytest.approx(1 - proof.gamma)
+    assert proof.smallest_P >= 1.0 - 1e-9
+    proof.write(tmp_path / "certificate.npz")
+    saved = np.load(tmp_path / "certificate.npz")
+    # an independent check of the written matrices: every P_i > 0 and every decrease >= 0
+    F, P = loop.system.F, loop.system.P
+    for i in range(len(F)):
+        Pi = saved["P"][i]
+        E = sum(P[i, j] * saved["P"][j] for j in range(len(F)))
+        assert np.linalg.eigvalsh(Pi).min() > 0
+        assert (
+            np.linalg.eigvalsh(float(saved["gamma"]) * Pi - F[i].T @ E @ F[i]).min()
+            > -1e-9 * np.abs(Pi).max()
+        )
+    assert check(loop.system, saved["P"], 0.99 * radius)[1] < 0  # below the radius: no certificate
+    tight = certify(loop.system, gamma=1.05 * radius, radius=radius)
+    assert tight.verified
+    with pytest.raises(ProblemError, match="must lie between the spectral radius"):
+        certify(loop.system, gamma=0.5 * radius, radius=radius)
+    lossy = Network(*(DelayChain(2, 2, lossy_link(2, 2, 0.6)) for _ in range(2)))
+    unstable = linearized_loop(paper_controllers(law)["#1"], lossy)
+    with pytest.raises(ProblemError, match=r"not mean-square stable \(spectral radius 1.1"):
+        certify(unstable.system)

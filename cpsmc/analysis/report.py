@@ -42,6 +42,7 @@ def write_analysis(
     runs: int = 1000,
     seed: int = 2019,
     fmt: str = "png",
+    certificate: bool = False,
 ) -> dict[str, Any]:
     """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
 
@@ -65,6 +66,10 @@ def write_analysis(
         Seed of the Monte Carlo runs.
     fmt : {"png", "pdf", "svg"}
         Format of the figure.
+    certificate : bool
+        Also build and check the coupled Lyapunov certificate
+        (:func:`~cpsmc.analysis.certificate.certify`): ``certificate.npz`` and a
+        ``certificate`` entry in ``analysis.json``.
     """
     check_format(fmt)
     if scenario.network is None:
@@ -108,8 +113,17 @@ def write_analysis(
         departure=agreement,
         T=scenario.plant.T,
     )
+    proof = None
+    if certificate:
+        from .certificate import certify
+        from .loop import linearized_loop
+
+        loop = linearized_loop(controller, scenario.network, scenario.true_plant)
+        proof = certify(loop.system, radius=result.spectral_radius)
+        proof.write(out / "certificate.npz")
     summary = {
         **result.as_dict(),
+        **({"certificate": proof.as_dict()} if proof is not None else {}),
         "controller": controller.name,
         "steps": steps,
         "monte_carlo": {

@@ -30,6 +30,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     analysis.add_argument(
         "--runs", type=int, default=1000, help="Monte Carlo runs for the figure (default 1000)"
     )
+    analysis.add_argument(
+        "--certificate",
+        action="store_true",
+        help="also build and check coupled Lyapunov matrices proving mean-square stability "
+        "(certificate.npz; docs/analysis.md)",
+    )
     analysis.add_argument("--out", required=True, help="output folder")
     format_option(analysis)
     analysis.set_defaults(run=run)
@@ -43,7 +49,13 @@ def run(args: argparse.Namespace) -> int:
     out = check_out_dir(Path(args.out), "--out")
     scenario = load_scenario(args.scenario)
     done = write_analysis(
-        scenario, out, kind=args.controller, steps=args.steps, runs=args.runs, fmt=args.format
+        scenario,
+        out,
+        kind=args.controller,
+        steps=args.steps,
+        runs=args.runs,
+        fmt=args.format,
+        certificate=args.certificate,
     )
     summary = done["summary"]
     print(
@@ -59,5 +71,11 @@ def run(args: argparse.Namespace) -> int:
             else ""
         )
     )
+    if "certificate" in summary:
+        proof = summary["certificate"]
+        print(
+            f"certificate: coupled Lyapunov matrices prove E|x(k)|^2 = O(gamma^k), gamma = {proof['gamma']:.6g} "
+            f"(margin {proof['margin']:.3g}), {'checked' if proof['verified'] else 'NOT verified'}"
+        )
     print(f"wrote {out / 'analysis.json'} and {done['figure']}", file=sys.stderr)
     return 0
