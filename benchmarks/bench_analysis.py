@@ -110,8 +110,8 @@ def main() -> None:
         "",
         f"`python benchmarks/bench_analysis.py --repeats {args.repeats} --out docs/bench`: `analyze` (build "
         "the linearized loop, the exact invariance residuals, the subspaces inputs on x reach, the spectral "
-        "radius of the full and of the restricted operator by ARPACK, matrix-free, and 300 steps of the "
-        "moments from the real start); median of "
+        "radius of the full and of the restricted operator and of the reaching phase's by ARPACK, "
+        "matrix-free, and 300 steps of the moments from the real start); median of "
         f"{args.repeats} repeats, ratio to the first row measured in the same run. The last three columns "
         "time 300 steps of the recursion alone with the delay-line step (`O(S n d^2)`) and with the dense "
         "`F X F'` step (`O(S d^3)`) on the same operator, in the same run.",
