@@ -143,7 +143,10 @@ def read_text(path: Path, what: str, error: type[ProblemError] = ProblemError) -
 def parse_toml(text: str, what: str, error: type[ProblemError] = ProblemError) -> dict[str, Any]:
     """The TOML document ``text``, or ``error`` naming ``what``: invalid TOML, or nesting
     so deep that the parser would exhaust Python's stack."""
-    import tomllib
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10: the same parser as a package
+        import tomli as tomllib
 
     try:
         return tomllib.loads(text)

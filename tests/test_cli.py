@@ -358,3 +358,64 @@ def test_every_command_has_a_description_and_no_doubled_percent(capsys):
     for name, sub in commands.items():
         assert sub.description, f"cpsmc {name} --help has no description"
         assert "%%" not in sub.format_help(), name
+
+
+def test_init_writes_starters_that_load_and_check_prints_their_design(tmp_path, capsys):
+    import json
+
+    from cpsmc import load_scenario
+    from cpsmc._validation import parse_toml
+    from cpsmc.cli.main import main
+
+    plants = ["paper", "double-integrator"]
+    try:
+        import casadi  # noqa: F401
+
+        plants.append("quadruple-tank")
+    except ImportError:
+        pass
+    for plant in plants:
+        path = tmp_path / f"{plant}.toml"
+        assert main(["init", str(path), "--plant", plant]) == 0
+        text = path.read_text()
+        assert "z-plane" in text and "# [constraints]" in text and "# [analysis]" in text
+        scenario = load_scenario(path)  # loads as written
+        # every optional table is there, commented: uncommented it loads too
+        opened = (
+            text.replace("# [constraints]", "[constraints]")
+            .replace("# u_min", "u_min")
+            .replace("# u_max", "u_max")
+        )
+        parse_toml(opened, "opened")
+        capsys.readouterr()
+        assert main(["check", str(path), "--json"]) == 0
+        design = json.loads(capsys.readouterr().out)
+        assert design["plant"]["n"] == scenario.plant.n_states
+        assert design["sliding_pole_radius"] < 1.0 and design["mean_square"]["spectral_radius"] > 0
+    assert main(["init", str(tmp_path / "paper.toml")]) == 2
+    assert "exists; give another file, or --force" in capsys.readouterr().err
+    assert main(["init", str(tmp_path / "paper.toml"), "--force", "--plant", "double-integrator"]) == 0
+    assert "A = [[1.0, 0.01]" in (tmp_path / "paper.toml").read_text()
+
+
+def test_check_agrees_with_the_analysis_and_refuses_bad_files(tmp_path, capsys):
+    import json
+
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.analysis import analyze
+    from cpsmc.cli.main import main
+
+    assert main(["check", str(paper_scenario_path()), "--json"]) == 0
+    design = json.loads(capsys.readouterr().out)
+    scenario = load_scenario(paper_scenario_path())
+    result = analyze(scenario.controller(), scenario.network, scenario.x0, 1)
+    assert design["mean_square"]["spectral_radius"] == result.spectral_radius
+    assert design["invariance_exact"] is False and design["invariance_residuals"]["0"] == 0.0
+    assert design["reaching"]["band"] == scenario.controller().law.reaching.eta
+    assert main(["check", str(paper_scenario_path())]) == 0
+    text = capsys.readouterr().out
+    assert "sliding poles (z-plane): 0.08714" in text and "spectral radius 0.568768" in text
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[plant]\nA = 1\n")
+    assert main(["check", str(bad)]) == 2
+    assert capsys.readouterr().err.startswith("cpsmc: error: ")

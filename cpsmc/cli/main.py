@@ -25,9 +25,11 @@ from . import (
     backends,
     bench,
     campaign,
+    check,
     codegen,
     example,
     fit_channel,
+    init,
     loop,
     reproduce,
     simulate,
@@ -49,6 +51,8 @@ COMMANDS = (
     stability_map,
     example,
     fit_channel,
+    init,
+    check,
 )
 
 

@@ -253,11 +253,12 @@ class Node:
 
 
 def _scenario(config: dict[str, Any]) -> Any:
-    import tomllib
-
+    from .._validation import parse_toml
     from ..io.scenario import parse_scenario
 
-    scenario = parse_scenario(tomllib.loads(config["scenario"]), source="cpsmc loop", need_channel=False)
+    scenario = parse_scenario(
+        parse_toml(config["scenario"], "cpsmc loop"), source="cpsmc loop", need_channel=False
+    )
     if config.get("backend"):
         scenario = scenario.with_backend(config["backend"])
     return scenario

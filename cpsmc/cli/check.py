@@ -1,0 +1,67 @@
+"""``cpsmc check``: validate a scenario and print its design, without running the loop."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+__all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
+    check = sub.add_parser(
+        "check",
+        help="validate a scenario and print its design without running it",
+        description="Validate a scenario and print its design: the sliding poles and their radius, "
+        "the reaching law and its band, the gains' norms, the invariance residual of every "
+        "applied delay for the given N and M (exact), the mean-square spectral radii under the "
+        "channel (in and outside the boundary layer) and the QP's size. Nothing is run or written.",
+    )
+    check.add_argument("scenario", help="TOML scenario file")
+    check.add_argument("--json", action="store_true", help="print the design as JSON on stdout")
+    check.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
+    from ..analysis.summary import design_summary
+    from ..io.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, need_channel=False)
+    design = design_summary(scenario)
+    if args.json:
+        print(json.dumps(design, indent=2))
+        return 0
+    plant, reaching = design["plant"], design["reaching"]
+    poles = ", ".join(f"{re:.4g}{im:+.4g}j" if im else f"{re:.4g}" for re, im in design["sliding_poles"])
+    lines = [
+        f"{args.scenario}: valid; n = {plant['n']}, m = {plant['m']}, T = {plant['T']:g} s",
+        f"sliding poles (z-plane): {poles or 'none (n = m)'}; largest |z| {design['sliding_pole_radius']:.4g}",
+        f"reaching law: {reaching['law']}, q = {reaching['q']:g}, eps = {reaching['eps']:g}, "
+        f"1 - qT = {reaching['1 - qT']:.4g}, band {reaching['band']:.4g}",
+        f"horizons N = {design['horizons']['N']}, M = {design['horizons']['M']}; gains |K| = "
+        f"{design['gains']['K_norm']:.4g}, |K Phi| = {design['gains']['K_Phi_norm']:.4g}",
+    ]
+    if "channel" in design:
+        worst = max(design["invariance_residuals"].values())
+        lines.append(
+            f"channel: lumped delays up to {design['channel']['largest_lumped_delay']}; invariance "
+            + ("exact (every residual 0)" if design["invariance_exact"] else f"residual up to {worst:.3g}")
+        )
+        ms = design["mean_square"]
+        if "not_analyzed" in ms:
+            lines.append(f"mean square: not analyzed ({ms['not_analyzed']})")
+        else:
+            lines.append(
+                f"mean square ({ms['of']}): spectral radius {ms['spectral_radius']:.6g}, from the start "
+                f"{ms['reachable_spectral_radius']:.6g}, reaching phase {ms['reaching_phase_spectral_radius']:.6g}"
+                f" ({'stable' if max(ms['spectral_radius'], ms['reaching_phase_spectral_radius']) < 1 else 'NOT stable'})"
+            )
+    else:
+        lines.append("channel: none ([channel] absent: simulate needs --delays)")
+    if "qp" in design:
+        qp = design["qp"]
+        lines.append(f"QP: backend {qp['backend']}, {qp['variables']} variables, {qp['rows']} rows")
+    print("\n".join(lines))
+    return 0
