@@ -419,3 +419,23 @@ def test_check_agrees_with_the_analysis_and_refuses_bad_files(tmp_path, capsys):
     bad.write_text("[plant]\nA = 1\n")
     assert main(["check", str(bad)]) == 2
     assert capsys.readouterr().err.startswith("cpsmc: error: ")
+
+
+def test_json_prints_the_summary_on_stdout_and_messages_on_stderr(tmp_path, capsys):
+    import json
+
+    from cpsmc import paper_scenario_path
+    from cpsmc.cli.main import main
+
+    scenario = str(paper_scenario_path())
+    for args, name in (
+        (["simulate", scenario, "--steps", "20"], "summary.json"),
+        (["analyze", scenario, "--steps", "5", "--runs", "20"], "analysis.json"),
+        (["loop", scenario, "--steps", "5", "--period", "0.01"], "summary.json"),
+    ):
+        out = tmp_path / args[0]
+        capsys.readouterr()
+        assert main([*args, "--json", "--out", str(out)]) == 0
+        captured = capsys.readouterr()
+        assert json.loads(captured.out) == json.loads((out / name).read_text())  # stdout is the JSON alone
+        assert "wrote" in captured.err

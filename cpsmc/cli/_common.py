@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +67,24 @@ def grid(text: str, name: str) -> list[float]:
         raise CPSMCError(
             f"{name} = {text!r}: give start:stop:count (e.g. 0:0.3:16) or a list of finite numbers (0,0.1,0.2)"
         ) from None
+
+
+def json_option(p: argparse.ArgumentParser, what: str) -> None:
+    """``--json``: print ``what`` (the command's summary file) as JSON on stdout; every
+    other message then goes to stderr."""
+    p.add_argument(
+        "--json", action="store_true", help=f"print {what} as JSON on stdout (messages go to stderr)"
+    )
+
+
+def emit(args: argparse.Namespace, line: str, summary_file: Path) -> None:
+    """The command's one-line result on stdout, or with ``--json`` its summary file there
+    and the line on stderr."""
+    if getattr(args, "json", False):
+        print(line, file=sys.stderr)
+        print(summary_file.read_text(encoding="utf-8"), end="")
+    else:
+        print(line)
 
 
 def format_option(p: argparse.ArgumentParser) -> None:

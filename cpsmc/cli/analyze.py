@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from ..io.run_folder import check_out_dir
-from ._common import format_option
+from ._common import emit, format_option, json_option
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
@@ -38,6 +38,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     analysis.add_argument("--out", required=True, help="output folder")
     format_option(analysis)
+    json_option(analysis, "analysis.json")
     analysis.set_defaults(run=run)
 
 
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         certificate=args.certificate,
     )
     summary = done["summary"]
-    print(
+    line = (
         f"{summary['controller']}: spectral radius {summary['spectral_radius']:.6g} "
         f"({'mean-square stable' if summary['mean_square_stable'] else 'NOT mean-square stable'}), "
         f"{summary['reachable_spectral_radius']:.6g} on the states reached from the start "
@@ -73,9 +74,10 @@ def run(args: argparse.Namespace) -> int:
     )
     if "certificate" in summary:
         proof = summary["certificate"]
-        print(
+        line += "\n" + (
             f"certificate: coupled Lyapunov matrices prove E|x(k)|^2 = O(gamma^k), gamma = {proof['gamma']:.6g} "
             f"(margin {proof['margin']:.3g}), {'checked' if proof['verified'] else 'NOT verified'}"
         )
+    emit(args, line, out / "analysis.json")
     print(f"wrote {out / 'analysis.json'} and {done['figure']}", file=sys.stderr)
     return 0

@@ -11,7 +11,7 @@ from ..errors import CPSMCError, ProblemError
 from ..io.run_folder import check_out_dir
 from ..network.channel import check_lumped_trace
 from ..sim.metrics import format_time
-from ._common import read_delays
+from ._common import emit, json_option, read_delays
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
@@ -45,6 +45,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     loop.add_argument("--key", metavar="FILE", help="sign every datagram with HMAC-SHA256 under this key")
     loop.add_argument("--port-base", type=int, help="bind the nodes to PORT..PORT+4 (default: free ports)")
     loop.add_argument("--out", required=True, help="output folder")
+    json_option(loop, "summary.json")
     loop.set_defaults(run=run)
 
 
@@ -106,10 +107,12 @@ def run(args: argparse.Namespace) -> int:
         return 128 + stop.signal_number
     timing = summary["timing"]
     jitter = ", ".join(f"{name} {t['jitter']['p99_us']:.0f}" for name, t in timing.items())
-    print(
+    emit(
+        args,
         f"{summary['controller']} over UDP ({summary['mode']}), {summary['steps']} steps at "
         f"{summary['period'] * 1e3:g} ms: {summary['deadline_misses']} deadline misses, jitter p99 (us): {jitter}; "
-        f"settling {format_time(summary['metrics']['settling_time'])}"
+        f"settling {format_time(summary['metrics']['settling_time'])}",
+        out / "summary.json",
     )
     print(f"wrote {out}/trajectory.npz, delays.txt, packets.parquet, summary.json", file=sys.stderr)
     if not summary["replay"]["replayable"]:

@@ -9,7 +9,7 @@ from pathlib import Path
 from ..errors import CPSMCError, TraceError
 from ..io.run_folder import RunFolder
 from ..sim.metrics import format_time
-from ._common import format_option, read_delays, solver_warning
+from ._common import emit, format_option, json_option, read_delays, solver_warning
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
@@ -39,6 +39,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--plot", action="store_true", help="also draw states, inputs, sliding variables and delays"
     )
     format_option(sim)
+    json_option(sim, "summary.json")
     sim.add_argument("--out", required=True, help="output folder (created if missing)")
     sim.set_defaults(run=run)
 
@@ -112,9 +113,11 @@ def run(args: argparse.Namespace) -> int:
     if warning is not None:
         print(f"cpsmc: warning: {warning}", file=sys.stderr)
     metrics = result.metrics
-    print(
+    emit(
+        args,
         f"{result.controller}: settling {format_time(metrics.settling_time)}, "
         f"reach {format_time(metrics.reach_time)}, "
-        f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}"
+        f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}",
+        out / "summary.json",
     )
     return 0
