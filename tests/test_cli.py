@@ -439,3 +439,25 @@ def test_json_prints_the_summary_on_stdout_and_messages_on_stderr(tmp_path, caps
         captured = capsys.readouterr()
         assert json.loads(captured.out) == json.loads((out / name).read_text())  # stdout is the JSON alone
         assert "wrote" in captured.err
+
+
+def test_progress_draws_only_on_a_terminal_and_not_when_quiet(monkeypatch, capsys):
+    import io
+
+    from cpsmc._progress import progress, quiet
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    terminal = Terminal()
+    monkeypatch.setattr("sys.stderr", terminal)
+    assert list(progress(range(5), what="work")) == list(range(5))
+    assert "work" in terminal.getvalue()  # a bar on a terminal
+    drawn = terminal.getvalue()
+    with quiet():
+        assert list(progress(range(5), what="again")) == list(range(5))
+    assert terminal.getvalue() == drawn  # --quiet: nothing more
+    monkeypatch.setattr("sys.stderr", io.StringIO())  # a pipe or a log
+    items = [1, 2]
+    assert progress(items) is items

@@ -18,6 +18,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from .._progress import progress
 from .._validation import positive_int
 from ..control.compensator import Compensation
 from ..control.controller import Controller
@@ -113,27 +114,27 @@ def stability_map(
     """
     law = _law(scenario)
     rows = []
-    for name, kind in CONTROLLERS.items():
+    grid = [(name, kind, dropout) for name, kind in CONTROLLERS.items() for dropout in dropouts]
+    for name, kind, dropout in progress(grid, what="stability map (rows of the grid)"):
         controller = Controller(law, kind, name)
-        for dropout in dropouts:
-            network = lossy_network(dropout)
-            for mismatch in mismatches:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", CPSMCWarning)  # an unstable point is an answer here
-                    result = analyze(
-                        controller, network, scenario.x0, 1, plant=mismatched_plant(scenario.plant, mismatch)
-                    )
-                row = {
-                    "controller": name,
-                    "mismatch": float(mismatch),
-                    "dropout": float(dropout),
-                    "spectral_radius": result.spectral_radius,
-                    "reachable_spectral_radius": result.reachable_spectral_radius,
-                    "modes": result.modes,
-                }
-                rows.append(row)
-                if write is not None:
-                    write(row)
+        network = lossy_network(dropout)
+        for mismatch in mismatches:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", CPSMCWarning)  # an unstable point is an answer here
+                result = analyze(
+                    controller, network, scenario.x0, 1, plant=mismatched_plant(scenario.plant, mismatch)
+                )
+            row = {
+                "controller": name,
+                "mismatch": float(mismatch),
+                "dropout": float(dropout),
+                "spectral_radius": result.spectral_radius,
+                "reachable_spectral_radius": result.reachable_spectral_radius,
+                "modes": result.modes,
+            }
+            rows.append(row)
+            if write is not None:
+                write(row)
     return rows
 
 
@@ -291,7 +292,7 @@ def write_stability_study(
     ]
     with _rows(out / "monte_carlo.csv", mc_fields) as write:
         for name, kind in CONTROLLERS.items():
-            for mismatch, dropout in points:
+            for mismatch, dropout in progress(points, what=f"Monte Carlo near the boundary ({name})"):
                 row = {
                     "controller": name,
                     "mismatch": float(mismatch),

@@ -98,6 +98,9 @@ def format_option(p: argparse.ArgumentParser) -> None:
         help="figure format (default: %(default)s; pdf and svg are vector figures)",
     )
     p.add_argument(
+        "--quiet", action="store_true", help="no progress bar (there is none when stderr is not a terminal)"
+    )
+    p.add_argument(
         "--dpi",
         type=int,
         default=None,

@@ -150,9 +150,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"cpsmc: error: --{name} {value} must be >= {minimum}", file=sys.stderr)
             return 2
     try:
+        from .._progress import quiet
         from ..io.plotting import figure_dpi
 
-        with warnings.catch_warnings(), figure_dpi(getattr(args, "dpi", None)):
+        with (
+            warnings.catch_warnings(),
+            figure_dpi(getattr(args, "dpi", None)),
+            quiet(getattr(args, "quiet", False)),
+        ):
             warnings.showwarning = _show_warning
             return int(args.run(args))
     except CPSMCError as exc:

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .._progress import progress
 from ..control.controller import PAPER_CONTROLLERS
 from ..errors import ScenarioError
 from ..io.output import SOLVER_PACKAGES, versions, write_json, write_table, write_trajectory
@@ -259,7 +260,7 @@ def claims_over_seeds(
     tally: dict[str, int] = {}
     errors: dict[tuple[int, int], list[float]] = {}
     seeds = list(seeds)
-    for seed in seeds:
+    for seed in progress(seeds, what="delay realizations"):
         trace, disturbance = draw_realization(scenario, steps, seed)
         results = {
             name: scenario.simulate(c, trace=trace, disturbance=disturbance)
