@@ -86,3 +86,43 @@ def test_every_repository_path_in_the_docs_exists():
             if not (root / path).exists():
                 missing.append(f"{page.relative_to(root)}: {path}")
     assert not missing, missing
+
+
+def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_path):
+    """mkdocs build --strict (the API reference from the docstrings included) passes with
+    no warning; the same site with one broken link does not."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pytest
+
+    pytest.importorskip("mkdocs")
+    pytest.importorskip("mkdocstrings")
+    root = Path(__file__).parents[1]
+    env = {**__import__("os").environ, "NO_MKDOCS_2_WARNING": "1"}
+    build = [sys.executable, "-m", "mkdocs", "build", "--strict"]
+    done = subprocess.run(
+        [*build, "-f", str(root / "mkdocs.yml"), "-d", str(tmp_path / "site")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert (tmp_path / "site" / "api" / "index.html").read_text().count("PSMCLaw") > 0
+    broken = tmp_path / "broken"
+    shutil.copytree(root / "docs", broken / "docs")
+    shutil.copy(root / "mkdocs.yml", broken / "mkdocs.yml")
+    page = broken / "docs" / "security.md"
+    page.write_text(page.read_text() + "\nSee [nowhere](no-such-page.md).\n")
+    failed = subprocess.run(
+        [*build, "-f", str(broken / "mkdocs.yml"), "-d", str(tmp_path / "site2")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        cwd=root,
+    )
+    assert failed.returncode != 0 and "no-such-page.md" in failed.stderr

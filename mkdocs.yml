@@ -1,0 +1,46 @@
+site_name: cpsmc
+site_description: Predictive sliding-mode control of networked control systems with delay and packet dropout
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+nav:
+  - Overview: README.md
+  - Model: model.md
+  - Scenario files: scenario.md
+  - Command line: cli.md
+  - Reproduction of the paper: reproduction.md
+  - Constrained actuators: constrained.md
+  - Nonlinear plants: nonlinear.md
+  - Mean-square analysis: analysis.md
+  - The real loop: real-loop.md
+  - Security: security.md
+  - Generated C: codegen.md
+  - Campaigns: campaigns.md
+  - Studies:
+      - Paper claims: studies/paper-claims.md
+      - Delay bounds: studies/delay-bounds.md
+      - Constrained actuators: studies/constrained-actuators.md
+      - Robustness: studies/robustness.md
+      - State bounds: studies/state-bounds.md
+      - Mean-square stability map: studies/mean-square.md
+  - Benchmarks: benchmarks.md
+  - Architecture: architecture.md
+  - API reference: api.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+validation:
+  links:
+    not_found: warn
+    absolute_links: warn
+    unrecognized_links: warn
