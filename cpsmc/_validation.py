@@ -125,7 +125,7 @@ def read_bytes(
     except OSError as exc:
         raise error(f"cannot read {what} {path}: {exc.strerror}") from None
     if len(raw) > limit:
-        raise error(f"{what} {path} is larger than {limit // 2**20} MiB (or never ends); give a regular file")
+        raise error(f"{what} {path} is larger than {_size(limit)} (or never ends); give a regular file")
     return raw
 
 

@@ -168,7 +168,7 @@ x_tolerance = 0.01       # ||x||_inf below which the run counts as settled
 # du_min = {-p["u_limit"] / 2!r}
 # du_max = {p["u_limit"] / 2!r}
 # u_prev0 = {_vector(np.zeros(m))}
-# x_max = {_vector(np.full(n, np.inf)).replace("inf", "inf")}   # state bounds on the prediction (inf: none)
+# x_max = {_vector(np.full(n, np.inf))}   # state bounds on the prediction (inf: none)
 # soft = false
 
 # [solver]               # needs [constraints]

@@ -830,8 +830,8 @@ def _replay(scenario: Scenario, x: np.ndarray, known: np.ndarray, seed: int | No
         replayed = scenario.simulate(
             trace=DelayTrace.from_lumped(known), rng=seed, delay_free_reference=False
         )
-    except CPSMCError as exc:
-        return {"replayable": False, "steps": 0, "max_x_gap": None, "why": str(exc)}
+    except Exception as exc:  # a replay that cannot run must not lose the run's outputs
+        return {"replayable": False, "steps": 0, "max_x_gap": None, "why": f"the replay failed: {exc}"}
     count = min(done, known.size)
     gap = float(np.max(np.abs(x[: count + 1] - replayed.x[: count + 1])))
     replayable = bool(gap <= REPLAY_ATOL)
