@@ -236,3 +236,52 @@ def test_with_overrides_validates_every_change(change, message):
     scenario = load_scenario(paper_scenario_path())
     with pytest.raises(ScenarioError, match=message):
         scenario.with_overrides(**change)
+
+
+def test_state_and_input_names_label_the_files_and_round_trip(tmp_path, capsys):
+    import json
+
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.cli.main import main
+
+    text = (
+        paper_scenario_path()
+        .read_text()
+        .replace(
+            "T = 0.01\n",
+            'T = 0.01\nstate_names = ["n_L", "n_H", "p_3"]\nstate_units = ["%", "%", "%"]\ninput_names = ["m_f", "A_8"]\n',
+            1,
+        )
+    )
+    path = tmp_path / "named.toml"
+    path.write_text(text)
+    scenario = load_scenario(path)
+    assert scenario.signal_names.state_label(0) == "n_L (%)" and scenario.signal_names.input_label(1) == "A_8"
+    assert (
+        main(
+            [
+                "simulate",
+                str(path),
+                "--steps",
+                "20",
+                "--plot",
+                "--log",
+                "--format",
+                "svg",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        == 0
+    )
+    header = (tmp_path / "o" / "trajectory.csv").read_text().splitlines()[0]
+    assert header == "k,t,n_L,n_H,p_3,s1,s2,m_f,A_8,delay_lumped,delay_applied"
+    figure = (tmp_path / "o" / "trajectory.svg").read_text()
+    assert "n_L (%)" in figure and "m_f" in figure
+    recorded = json.loads((tmp_path / "o" / "summary.json").read_text())["scenario"]["plant"]
+    assert recorded["state_names"] == ["n_L", "n_H", "p_3"] and recorded["input_units"] == ["", ""]
+    # a scenario without names keeps x1 .. and u1 ..
+    assert load_scenario(paper_scenario_path()).signal_names.states == ("x1", "x2", "x3")
+    path.write_text(text.replace('input_names = ["m_f", "A_8"]', 'input_names = ["m_f"]'))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "bad")]) == 2
+    assert "input_names has 1 entries but must have 2" in capsys.readouterr().err

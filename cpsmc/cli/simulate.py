@@ -36,8 +36,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
     sim.add_argument("--backend", help="QP backend (overrides [solver] backend; see cpsmc backends)")
     sim.add_argument(
-        "--plot", action="store_true", help="also draw states, inputs, sliding variables and delays"
+        "--plot",
+        action="store_true",
+        help="also draw one panel per state and per input (named from [plant] state_names ..), "
+        "the sliding variables and the delays",
     )
+    sim.add_argument("--log", action="store_true", help="with --plot: |x| and |s| on a log axis")
     format_option(sim)
     json_option(sim, "summary.json")
     sim.add_argument("--out", required=True, help="output folder (created if missing)")
@@ -84,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
 
     result = scenario.simulate(controller, trace=trace, rng=seed)
     folder.start()  # drops an old summary.json before any new file
-    folder.add(write_trajectory(result, out))
+    folder.add(write_trajectory(result, out, names=scenario.signal_names))
     if args.plot:
         from ..io.plotting import plot_run
 
@@ -93,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
                 result,
                 out / f"trajectory.{args.format}",
                 title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}",
+                names=scenario.signal_names,
+                log=args.log,
             )
         )
     summary = {

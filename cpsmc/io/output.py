@@ -16,6 +16,7 @@ import numpy as np
 
 from .._files import atomic_write_bytes, atomic_write_text
 from ..sim.simulate import SimulationResult
+from .names import SignalNames
 
 __all__ = ["write_trajectory", "write_json", "write_table", "versions", "trajectory_arrays"]
 
@@ -79,7 +80,9 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
     return arrays
 
 
-def write_trajectory(result: SimulationResult, directory: Path, stem: str = "trajectory") -> list[Path]:
+def write_trajectory(
+    result: SimulationResult, directory: Path, stem: str = "trajectory", names: SignalNames | None = None
+) -> list[Path]:
     """Write ``{stem}.npz`` and ``{stem}.csv`` (one row per sample ``k = 0..steps``;
     the last row has no input or delay).
 
@@ -91,6 +94,8 @@ def write_trajectory(result: SimulationResult, directory: Path, stem: str = "tra
         The folder.
     stem : str
         The files' name without suffix.
+    names : SignalNames, optional
+        The states' and inputs' names for the CSV header (``x1 ..``, ``u1 ..`` by default).
     """
     directory.mkdir(parents=True, exist_ok=True)
     npz = directory / f"{stem}.npz"
@@ -98,11 +103,12 @@ def write_trajectory(result: SimulationResult, directory: Path, stem: str = "tra
     np.savez_compressed(buffer, **trajectory_arrays(result))  # type: ignore[arg-type]
     atomic_write_bytes(npz, buffer.getvalue())
     n, m = result.x.shape[1], result.u.shape[1]
+    names = names or SignalNames.default(n, m)
     header = (
         ["k", "t"]
-        + [f"x{i + 1}" for i in range(n)]
+        + list(names.states)
         + [f"s{i + 1}" for i in range(m)]
-        + [f"u{i + 1}" for i in range(m)]
+        + list(names.inputs)
         + ["delay_lumped", "delay_applied"]
     )
     path = directory / f"{stem}.csv"

@@ -19,6 +19,7 @@ import numpy as np
 from ..errors import ProblemError
 from ..network.channel import Network
 from ..sim.simulate import SimulationResult
+from .names import SignalNames
 
 __all__ = [
     "plot_delays",
@@ -270,9 +271,17 @@ def plot_signal(
     return save_figure(fig, path)
 
 
-def plot_run(result: SimulationResult, path: Path, title: str = "") -> Path:
-    """One run at a glance (``cpsmc simulate --plot``): states, applied inputs, sliding
-    variables and the delays (lumped, and applied after the logic ZOH).
+def plot_run(
+    result: SimulationResult,
+    path: Path,
+    title: str = "",
+    *,
+    names: SignalNames | None = None,
+    log: bool = False,
+) -> Path:
+    """One run at a glance (``cpsmc simulate --plot``): one panel per state and per applied
+    input, named with their units, then the sliding variables and the delays (lumped, and
+    applied after the logic ZOH).
 
     Parameters
     ----------
@@ -282,26 +291,44 @@ def plot_run(result: SimulationResult, path: Path, title: str = "") -> Path:
         The figure file.
     title : str
         Figure title.
+    names : SignalNames, optional
+        Names and units of the states and inputs (``x1 ..``, ``u1 ..`` by default).
+    log : bool
+        Draw ``|x_i|`` and ``|s_i|`` on a log axis (a decay over orders of magnitude).
     """
     plt = _pyplot()
-    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    n, m = result.x.shape[1], result.u.shape[1]
+    names = names or SignalNames.default(n, m)
+    rows = n + m + 2
+    fig, axes = plt.subplots(rows, 1, figsize=(8, 1.45 * rows + 0.8), sharex=True)
     t = result.t
-    for i in range(result.x.shape[1]):
-        axes[0].plot(t, result.x[:, i], lw=1.2, label=f"$x_{{{i + 1}}}$")
-    for i in range(result.u.shape[1]):
-        axes[1].step(t[:-1], result.u[:, i], where="post", lw=1.2, label=f"$u_{{{i + 1}}}$")
+    for i in range(n):
+        values = np.abs(result.x[:, i]) if log else result.x[:, i]
+        axes[i].plot(t, values, lw=1.2, color="C0")
+        axes[i].set_ylabel(("|" + names.state_label(i) + "|") if log else names.state_label(i), fontsize=8)
+    for i in range(m):
+        ax = axes[n + i]
+        ax.step(t[:-1], result.u[:, i], where="post", lw=1.2, color="C1")
+        ax.set_ylabel(names.input_label(i), fontsize=8)
+    sliding = axes[n + m]
     for i in range(result.s.shape[1]):
-        axes[2].plot(t, result.s[:, i], lw=1.2, label=f"$s_{{{i + 1}}}$")
-    axes[3].step(t[:-1], result.delay_lumped, where="post", lw=0.8, color="C7", label="lumped")
-    axes[3].step(t[:-1], result.delay_applied, where="post", lw=1.2, color="C0", label="applied (logic ZOH)")
-    axes[3].yaxis.get_major_locator().set_params(integer=True)
-    for ax, name in zip(
-        axes, ("state $x(k)$", "input $u(k)$", "sliding $s(k)$", "delay (samples)"), strict=True
-    ):
-        ax.axhline(0.0, color="k", lw=0.4)
-        ax.set_ylabel(name)
-        ax.legend(fontsize=7, ncol=6, loc="upper right")
-    axes[-1].set_xlabel("t (s)")
+        values = np.abs(result.s[:, i]) if log else result.s[:, i]
+        sliding.plot(t, values, lw=1.2, label=f"$s_{{{i + 1}}}$")
+    sliding.set_ylabel("|s(k)|" if log else "sliding s(k)", fontsize=8)
+    sliding.legend(fontsize=7, ncol=6, loc="upper right")
+    delays = axes[-1]
+    delays.step(t[:-1], result.delay_lumped, where="post", lw=0.8, color="C7", label="lumped")
+    delays.step(t[:-1], result.delay_applied, where="post", lw=1.2, color="C0", label="applied (logic ZOH)")
+    delays.yaxis.get_major_locator().set_params(integer=True)
+    delays.set_ylabel("delay (samples)", fontsize=8)
+    delays.legend(fontsize=7, ncol=2, loc="upper right")
+    for k, ax in enumerate(axes):
+        if log and (k < n or k == n + m):
+            ax.set_yscale("log")
+        elif k < n + m + 1:
+            ax.axhline(0.0, color="k", lw=0.4)
+        ax.tick_params(labelsize=7)
+    delays.set_xlabel("t (s)")
     fig.suptitle(title or f"{result.controller}: one run", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)

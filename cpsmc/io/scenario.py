@@ -58,6 +58,7 @@ from ..qp.constraints import ConstraintSet, OutputBox, StateBox
 from ..qp.problem import InputConstraints, per_input
 from ..sim.records import LoopOptions
 from ..sim.simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
+from .names import SignalNames
 
 if sys.version_info >= (3, 11):
     pass
@@ -85,6 +86,10 @@ SCHEMA: dict[str, dict[str, bool]] = {
         "B_true": False,
         "continuous": False,
         "disturbance": False,
+        "state_names": False,
+        "state_units": False,
+        "input_names": False,
+        "input_units": False,
     },
     "plant.disturbance": {"kind": False, "scale": True},
     "surface": {"C": False, "poles": False},
@@ -229,6 +234,7 @@ class Scenario:
     u_prev0: np.ndarray | None = None
     solver: SolverConfig | None = None
     analysis_weights: tuple[np.ndarray, np.ndarray] | None = None
+    names: SignalNames | None = None
     source: str = "<scenario>"
     _law: PSMCLaw = field(init=False, repr=False)
 
@@ -240,6 +246,11 @@ class Scenario:
                 PredictionModel(self.surface, self.N, self.M), reaching, Q=self.Q, R=self.R, H=self.H
             )
         object.__setattr__(self, "_law", law)
+
+    @property
+    def signal_names(self) -> SignalNames:
+        """The names and units of the states and inputs (``x1 ..``, ``u1 ..`` by default)."""
+        return self.names or SignalNames.default(self.plant.n_states, self.plant.n_inputs)
 
     def controller(
         self, kind: Compensation | None = None, law: ReachingLawName | None = None, *, name: str | None = None
@@ -355,6 +366,11 @@ class Scenario:
                 raise ScenarioError(
                     f"{where}: {name} must be a {kind.__name__} or None; got {type(value).__name__}"
                 )
+        if self.names is not None and (
+            not isinstance(self.names, SignalNames)
+            or (len(self.names.states), len(self.names.inputs)) != (n, m)
+        ):
+            raise ScenarioError(f"{where}: names must be a SignalNames of {n} states and {m} inputs")
         if self.true_plant is not None and (self.true_plant.n_states, self.true_plant.n_inputs) != (n, m):
             raise ScenarioError(
                 f"{where}: true_plant has (n, m) = ({self.true_plant.n_states}, "
@@ -418,6 +434,8 @@ class Scenario:
             plant["B_true"] = matrix(self.true_plant.B)
         if self.disturbance is not None:
             plant["disturbance"] = {"kind": self.disturbance.kind, "scale": matrix(self.disturbance.scale)}
+        if self.names is not None:
+            plant.update(self.names.as_dict())
         data: dict[str, Any] = {
             "plant": plant,
             "surface": {"C": matrix(self.surface.C)},
@@ -592,6 +610,13 @@ def parse_scenario(
             raise ScenarioError(f"{source}: missing table [{name}]")
 
     plant, x0, true_plant, disturbance = _parse_plant(source, data["plant"])
+    labelled = any(
+        key in data["plant"] for key in ("state_names", "state_units", "input_names", "input_units")
+    )
+    names = None
+    if labelled:
+        with _context(source, "plant"):
+            names = SignalNames.from_table(data["plant"], plant.n_states, plant.n_inputs)
     T = plant.T
     surface = _parse_surface(source, data["surface"], plant)
     reaching = _check_keys(source, "reaching", data["reaching"])
@@ -639,6 +664,7 @@ def parse_scenario(
         u_prev0=u_prev0,
         solver=solver,
         analysis_weights=weights,
+        names=names,
         source=source,
     )
 

@@ -38,6 +38,10 @@ def _matrix(value: Any, indent: int = 5) -> str:
     return f"[{body}]"
 
 
+def _names(prefix: str, count: int) -> str:
+    return "[" + ", ".join(f'"{prefix}{i + 1}"' if prefix else '""' for i in range(count)) + "]"
+
+
 def _vector(value: Any) -> str:
     return "[" + ", ".join(repr(float(v)) for v in np.asarray(value, dtype=float).ravel()) + "]"
 
@@ -123,6 +127,10 @@ T = {p["T"]!r}                 # sampling period, s (> 0)
 # A_true = ...           # the simulated plant when it differs from the model (n x n)
 # B_true = ...           # (n x m); each defaults to the model's
 # disturbance = {{ kind = "gaussian", scale = 1e-3 }}   # additive w(k) on x(k+1): "gaussian" (std) or "uniform" (bound)
+# state_names = {_names("x", n)}   # used by the figures and the CSV headers
+# state_units = {_names("", n)}
+# input_names = {_names("u", m)}
+# input_units = {_names("", m)}
 
 [surface]
 # The sliding surface s = C x, designed from its poles: the n - m = {n - m} eigenvalues of the
