@@ -189,6 +189,7 @@ def plot_signal(
     *,
     signal: str | None = None,
     component: int | None = None,
+    label: str | None = None,
 ) -> Path:
     """One of Figs. 4-10 (or, with ``signal`` and ``component``, any signal figure): a
     signal of every controller overlaid, with a zoom on the tail.
@@ -211,12 +212,15 @@ def plot_signal(
         With ``component``: any signal instead of the paper's figure.
     component : int, optional
         Which component of ``signal``.
+    label : str, optional
+        The y label (the scenario's name and unit of the signal; ``$x_i(k)$`` by default).
     """
     plt = _pyplot()
     if signal is None or component is None:
-        signal, component, label = PAPER_FIGURES[figure]
+        signal, component, default = PAPER_FIGURES[figure]
     else:
-        label = f"${signal}_{{{component + 1}}}(k)$"
+        default = f"${signal}_{{{component + 1}}}(k)$"
+    label = default if label is None else label
     ordered = sorted(results.items(), key=lambda item: _DRAW_ORDER.get(item[0], -1))
     fig, ax = plt.subplots(figsize=(8, 3.6))
     for name, result in ordered:

@@ -327,13 +327,18 @@ def reproduce(
     for name, controller in scenario.paper_controllers().items():
         results[name] = scenario.simulate(controller, trace=trace, disturbance=disturbance)
         slug = {"PSMC": "psmc", "#1": "controller1", "#2": "controller2"}[name]
-        for path in write_trajectory(results[name], out, f"trajectory_{slug}"):
+        for path in write_trajectory(results[name], out, f"trajectory_{slug}", names=scenario.signal_names):
             report(f"wrote {path}")
 
     report(f"wrote {plot_delays(results['PSMC'], scenario.network, out / f'fig03_delays.{fmt}')}")
+    names = scenario.names  # a scenario's own names and units label its figures
     for figure, signal, component, _ in signal_figures(scenario.plant.n_states, scenario.plant.n_inputs):
         path = out / f"fig{figure:02d}_{signal}{component + 1}.{fmt}"
-        report(f"wrote {plot_signal(results, figure, path, signal=signal, component=component)}")
+        label = None
+        if names is not None and signal in ("x", "u"):
+            label = names.state_label(component) if signal == "x" else names.input_label(component)
+        drawn = plot_signal(results, figure, path, signal=signal, component=component, label=label)
+        report(f"wrote {drawn}")
 
     rows = [[name] + [getattr(r.metrics, c) for c in METRIC_COLUMNS] for name, r in results.items()]
     for path in write_table(out, "metrics", ["controller", *METRIC_COLUMNS], rows):
