@@ -109,3 +109,17 @@ def test_campaign_distributions_are_labelled_by_axis_values_and_intervals_stay_p
     assert main(["campaign", str(spec), "--out", str(tmp_path / "run"), "--format", "svg"]) == 0
     text = (tmp_path / "run" / "distributions.svg").read_text()
     assert "controller.N = 12: PSMC closed-form" in text and "p1 PSMC" not in text
+
+
+def test_simulate_plot_draws_the_limits_and_state_bounds(tmp_path):
+    """The dotted limits are there: the same run drawn with the scenario's limits has more
+    lines than without (two per input, one for the x3 <= 4 box)."""
+    from cpsmc import load_scenario
+    from cpsmc.io.plotting import plot_run
+    from cpsmc.studies import study_path
+
+    scenario = load_scenario(study_path("state-bounds").with_name("state-bounds-scenario.toml"))
+    result = scenario.with_overrides(steps=30).simulate(rng=1, delay_free_reference=False)
+    bare = plot_run(result, tmp_path / "bare.svg").read_text()
+    bounded = plot_run(result, tmp_path / "bounded.svg", limits=scenario.constraints).read_text()
+    assert bounded.count("<path") - bare.count("<path") >= 2 * 2 + 1

@@ -99,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
                 title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}",
                 names=scenario.signal_names,
                 log=args.log,
+                limits=scenario.constraints,
             )
         )
     summary = {

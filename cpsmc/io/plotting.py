@@ -282,6 +282,7 @@ def plot_run(
     *,
     names: SignalNames | None = None,
     log: bool = False,
+    limits: Any = None,
 ) -> Path:
     """One run at a glance (``cpsmc simulate --plot``): one panel per state and per applied
     input, named with their units, then the sliding variables and the delays (lumped, and
@@ -299,6 +300,8 @@ def plot_run(
         Names and units of the states and inputs (``x1 ..``, ``u1 ..`` by default).
     log : bool
         Draw ``|x_i|`` and ``|s_i|`` on a log axis (a decay over orders of magnitude).
+    limits : InputConstraints, optional
+        The scenario's limits: input limits and state boxes are drawn dotted.
     """
     plt = _pyplot()
     n, m = result.x.shape[1], result.u.shape[1]
@@ -314,6 +317,21 @@ def plot_run(
         ax = axes[n + i]
         ax.step(t[:-1], result.u[:, i], where="post", lw=1.2, color="C1")
         ax.set_ylabel(names.input_label(i), fontsize=8)
+    if limits is not None:
+        for i in range(m):  # the input limits
+            for bound in (limits.u_min[i], limits.u_max[i]):
+                if np.isfinite(bound):
+                    axes[n + i].axhline(bound, color="k", lw=0.7, ls=":")
+        for box in getattr(limits, "bounds", ()):  # state boxes on the prediction
+            lows, highs = getattr(box, "x_min", None), getattr(box, "x_max", None)
+            if lows is None and highs is None or not hasattr(box, "x_max"):
+                continue
+            for side in (lows, highs):
+                if side is None:
+                    continue
+                for i, bound in enumerate(np.broadcast_to(np.asarray(side, dtype=float), (n,))):
+                    if np.isfinite(bound) and not (log and bound <= 0):
+                        axes[i].axhline(abs(bound) if log else bound, color="C3", lw=0.8, ls=":")
     sliding = axes[n + m]
     for i in range(result.s.shape[1]):
         values = np.abs(result.s[:, i]) if log else result.s[:, i]
