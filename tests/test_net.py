@@ -144,7 +144,7 @@ def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
     # replay property is then not defined for this run
     # not replayable only for a reason the summary states: a late step (which also changes
     # what the error feedback saw) or an input that never came
-    assert summary["replayable"] or summary["deadline_misses"] > 0
+    assert summary["replayable"] or summary["deadline_misses"] > 0 or summary["events"]["zero_input"] > 0
     for key in ("t", "x", "u", "s", "delay_lumped", "delay_applied"):
         assert data[key].shape == getattr(reference, key).shape, key
     # a late step may make the actuator apply another delay (then only the replay below
@@ -413,16 +413,17 @@ def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
     delays = disturbed.simulate(rng=9, delay_free_reference=False).delay_applied[:100]
     summary = run_loop(disturbed, tmp_path, delays=delays, seed=4, settings=LoopSettings(period=0.01))
     data = np.load(tmp_path / "trajectory.npz")
-    reference = disturbed.simulate(
-        trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "delays.txt", dtype=int)),
-        rng=4,
-        delay_free_reference=False,
-    )  # cpsmc simulate --delays .. --seed 4
     assert summary["seed"] == 4
     # not replayable only for a reason the summary states: a late step (which also changes
-    # what the error feedback saw) or an input that never came
-    assert summary["replayable"] or summary["deadline_misses"] > 0
+    # what the error feedback saw, or let the first sequence come after step 0) or an input
+    # that never came
+    assert summary["replayable"] or summary["deadline_misses"] > 0 or summary["events"]["zero_input"] > 0
     if summary["replayable"]:
+        reference = disturbed.simulate(
+            trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "delays.txt", dtype=int)),
+            rng=4,
+            delay_free_reference=False,
+        )  # cpsmc simulate --delays .. --seed 4
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-12)
     undisturbed = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
     assert np.max(np.abs(data["x"][50:] - undisturbed.x[50:])) > 1e-4  # the disturbance is there
@@ -459,8 +460,11 @@ def test_killed_nodes_leave_the_steps_they_completed(scenario, tmp_path):
         settings=LoopSettings(period=0.01, faults=Faults(kill_at=60, kill_node="actuator")),
     )
     assert summary["nodes"]["actuator"]["exit"] == -signal.SIGKILL
-    written = np.loadtxt(tmp_path / "actuator" / "delays.txt", dtype=int)
-    assert 0 < written.size <= 62  # the steps it applied before it died
+    written = np.atleast_1d(np.loadtxt(tmp_path / "actuator" / "delays.txt", dtype=int, ndmin=1))
+    assert written.size <= 62  # the steps it applied before it died, and none after
+    # every step it ran is written, unless the first sequence came after step 0 on a loaded
+    # machine (a lumped trace cannot say "no sequence yet": delays.txt is then empty)
+    assert written.size > 0 or summary["events"]["zero_input"] > 0
     if summary["deadline_misses"] == 0:
         np.testing.assert_array_equal(written, delays[: written.size])
     assert not _node_processes()
