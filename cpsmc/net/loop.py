@@ -733,7 +733,7 @@ def _write(
         events=events,
         metrics=metrics,
     )
-    written = write_trajectory(result, out)
+    written = write_trajectory(result, out, names=scenario.signal_names)
     # delays.txt: the applied delays up to the first step without a sequence (a lumped
     # trace cannot say "nothing arrived yet"), for the steps the actuator ran
     ran = len(actuator_steps)
