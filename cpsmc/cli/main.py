@@ -27,6 +27,7 @@ from . import (
     campaign,
     check,
     codegen,
+    design,
     example,
     fit_channel,
     init,
@@ -53,6 +54,7 @@ COMMANDS = (
     fit_channel,
     init,
     check,
+    design,
 )
 
 
