@@ -87,23 +87,20 @@ def positive_int(value: object, name: str, minimum: int = 1, error: type[Problem
 
 def positive_float(value: object, name: str) -> float:
     """Return ``value`` as a finite float > 0 (a string such as ``"0.01"`` is refused)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ProblemError(f"{name} must be a positive number; got {value!r}", parameter=name)
-    number = float(value)
-    if not np.isfinite(number):
-        raise ProblemError(f"{name} = {value} but must be a finite number > 0", parameter=name)
+    number = finite_float(value, name, "a positive number", "a finite number > 0")
     if number <= 0:
         raise ProblemError(f"{name} = {value} but must be a finite number > 0", parameter=name)
     return number
 
 
-def finite_float(value: object, name: str) -> float:
-    """Return ``value`` as a finite float (strings, bools and NaN are refused)."""
+def finite_float(value: object, name: str, kind: str = "a number", finite: str = "a finite number") -> float:
+    """Return ``value`` as a finite float (strings, bools and NaN are refused); ``kind`` and
+    ``finite`` word the two messages."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ProblemError(f"{name} must be a number; got {value!r}", parameter=name)
+        raise ProblemError(f"{name} must be {kind}; got {value!r}", parameter=name)
     number = float(value)
     if not np.isfinite(number):
-        raise ProblemError(f"{name} = {value} but must be a finite number", parameter=name)
+        raise ProblemError(f"{name} = {value} but must be {finite}", parameter=name)
     return number
 
 

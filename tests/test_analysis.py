@@ -451,7 +451,7 @@ def test_design_is_certified_and_not_above_a_finer_grid(tmp_path, capsys):
     assert chosen.spectral_radius <= 0.9 and chosen.reaching_radius <= 0.9 and chosen.verified
     assert chosen.certificate_margin == pytest.approx(0.1)
     grid = [
-        _candidate(scenario.with_overrides(M=chosen.M), r, N, 40, 0.9)
+        _candidate(scenario.with_overrides(M=chosen.M), r, N, 40)
         for N in (chosen.M, chosen.M + 1)
         for r in np.linspace(0.80, 0.96, 9)
     ]

@@ -94,37 +94,45 @@ def _poles(radius: float, count: int) -> list[float]:
     return [radius * (1.0 - 0.1 * i) for i in range(count)]
 
 
-def _candidate(base: Scenario, radius: float, N: int, steps: int, limit: float) -> dict[str, Any]:
-    """The candidate at ``(radius, N)``, with the ``q`` among the scenario's times 1/4 .. 8
-    (below ``1/T``) whose reaching phase has the smallest radius: the layer's cost does not
-    depend on ``q``, so only that radius is computed for each."""
-    T = base.plant.T
-    count = base.plant.n_states - base.plant.n_inputs
-    best_q, best_radius = base.q, math.inf
-    for factor in (0.25, 0.5, 1.0, 2.0, 4.0, 8.0):
-        q = base.q * factor
-        if not 0.0 < q * T < 1.0:
-            continue
-        try:
-            surface = design_surface(base.plant, _poles(radius, count)) if count else base.surface
-            trial = base.with_overrides(surface=surface, N=N, q=q)
-            assert trial.network is not None
-            phase = linearized_loop(trial.controller(), trial.network, trial.true_plant, phase="reaching")
-            value = phase.system.spectral_radius()
-        except (ProblemError, np.linalg.LinAlgError):
-            continue
-        if value < best_radius:
-            best_q, best_radius = q, value
-    return _evaluate(base, radius, N, best_q, steps)
+def _candidate(base: Scenario, radius: float, N: int, steps: int) -> dict[str, Any]:
+    """The candidate at ``(radius, N)``: its scenario, cost and radii (cost inf when it cannot
+    be built or analyzed), with the ``q`` among the scenario's times 1/4 .. 8 (below ``1/T``)
+    whose reaching phase has the smallest radius: the layer's cost does not depend on ``q``,
+    so only that radius is computed for each, and the cost once."""
 
+    def failed(q: float, why: object) -> dict[str, Any]:
+        return {
+            "pole_radius": radius,
+            "N": N,
+            "q": q,
+            "cost": math.inf,
+            "rho": math.inf,
+            "reaching": math.inf,
+            "why": str(why),
+        }
 
-def _evaluate(base: Scenario, radius: float, N: int, q: float, steps: int) -> dict[str, Any]:
-    """One candidate: its scenario, cost and radii (inadmissible designs get cost inf)."""
     count = base.plant.n_states - base.plant.n_inputs
     try:
         surface = design_surface(base.plant, _poles(radius, count)) if count else base.surface
-        scenario = base.with_overrides(surface=surface, N=N, q=q)
-        assert scenario.network is not None
+    except (ProblemError, np.linalg.LinAlgError) as exc:  # e.g. C B singular at this radius
+        return failed(base.q, exc)
+    trials = []
+    for factor in (0.25, 0.5, 1.0, 2.0, 4.0, 8.0):
+        q = base.q * factor
+        if not 0.0 < q * base.plant.T < 1.0:
+            continue
+        try:
+            trial = base.with_overrides(surface=surface, N=N, q=q)
+            assert trial.network is not None
+            phase = linearized_loop(trial.controller(), trial.network, trial.true_plant, phase="reaching")
+            trials.append((phase.system.spectral_radius(), q, trial))
+        except (ProblemError, np.linalg.LinAlgError):
+            continue
+    if not trials:
+        return failed(base.q, "no q gives a valid reaching law")
+    _, q, scenario = min(trials, key=lambda t: t[0])
+    assert scenario.network is not None
+    try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CPSMCWarning)
             result = analyze(
@@ -135,16 +143,8 @@ def _evaluate(base: Scenario, radius: float, N: int, q: float, steps: int) -> di
                 plant=scenario.true_plant,
                 weights=scenario.analysis_weights,
             )
-    except (ProblemError, np.linalg.LinAlgError) as exc:  # e.g. C B singular at this radius
-        return {
-            "pole_radius": radius,
-            "N": N,
-            "q": q,
-            "cost": math.inf,
-            "rho": math.inf,
-            "reaching": math.inf,
-            "why": str(exc),
-        }
+    except (ProblemError, np.linalg.LinAlgError) as exc:
+        return failed(q, exc)
     return {
         "pole_radius": radius,
         "N": N,
@@ -189,7 +189,7 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
     horizons = list(range(M, M + 7))
     for N in horizons:
         for radius in radii:
-            candidates.append(_candidate(base, radius, N, steps, limit))
+            candidates.append(_candidate(base, radius, N, steps))
 
     def admissible(c: dict[str, Any]) -> bool:
         return math.isfinite(c["cost"]) and c["rho"] <= limit and c["reaching"] <= limit
@@ -210,8 +210,8 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
     for _ in range(12):
         left, right = b - ratio * (b - a), a + ratio * (b - a)
         cl, cr = (
-            _candidate(base, left, best["N"], steps, limit),
-            _candidate(base, right, best["N"], steps, limit),
+            _candidate(base, left, best["N"], steps),
+            _candidate(base, right, best["N"], steps),
         )
         candidates += [cl, cr]
         value_l = cl["cost"] if admissible(cl) else math.inf
@@ -271,7 +271,7 @@ def tradeoffs(chosen: Design, path: Any, steps: int | None = None) -> tuple[Any,
     (pathlib.Path, list of dict)
         The figure, and the dropout rows (``scale``, ``cost``, ``spectral_radius``).
     """
-    from ..io.plotting import _pyplot, save_figure
+    from ..io.plotting import plot_cost_curves
     from ..network.channel import DelayChain, Network
     from ..network.constructors import scale_dropouts
 
@@ -304,27 +304,15 @@ def tradeoffs(chosen: Design, path: Any, steps: int | None = None) -> tuple[Any,
                 "spectral_radius": result.spectral_radius,
             }
         )
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     admissible = [c for c in chosen.candidates if c["admissible"]]
     at_N = sorted((c["pole_radius"], c["cost"]) for c in admissible if c["N"] == chosen.N)
     grid = sorted({c["pole_radius"] for c in admissible if c["N"] != chosen.N} or {chosen.pole_radius})
     nearest = min(grid, key=lambda r: abs(r - chosen.pole_radius))  # the N sweep ran on the grid
     at_r = sorted((c["N"], c["cost"]) for c in admissible if c["pole_radius"] == nearest)
-    if at_N:
-        axes[0].plot(*zip(*at_N, strict=True), "o-", ms=3)
-    axes[0].set_xlabel(f"sliding pole radius (N = {chosen.N})")
-    if at_r:
-        axes[1].plot(*zip(*at_r, strict=True), "o-", ms=3)
-    axes[1].set_xlabel(f"N (pole radius {nearest:.3g})")
-    axes[2].plot([r["scale"] for r in rows], [r["cost"] for r in rows], "o-", ms=3)
-    axes[2].set_xlabel("dropout entry probabilities, times")
-    for ax in axes:
-        ax.set_ylabel("exact expected cost")
-        ax.set_yscale("log")
-        ax.grid(True, which="both", lw=0.3)
-    for ax, x in ((axes[0], chosen.pole_radius), (axes[1], chosen.N), (axes[2], 1.0)):
-        ax.axvline(x, color="C3", lw=0.8, ls=":")
-    fig.suptitle(f"design: expected cost {chosen.cost:.4g} (dotted: the choice)", fontsize=9)
-    fig.tight_layout()
-    return save_figure(fig, path), rows
+    panels = [
+        (at_N, f"sliding pole radius (N = {chosen.N})", chosen.pole_radius),
+        (at_r, f"N (pole radius {nearest:.3g})", chosen.N),
+        ([(r["scale"], r["cost"]) for r in rows], "dropout entry probabilities, times", 1.0),
+    ]
+    title = f"design: expected cost {chosen.cost:.4g} (dotted: the choice)"
+    return plot_cost_curves(panels, path, title), rows

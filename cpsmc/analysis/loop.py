@@ -366,9 +366,10 @@ def analyze(
     model = controller.law.prediction
     true_plant = model.plant if plant is None else plant
     G0 = (controller.law.gain @ model.Phi)[: model.m]
-    # the states inputs on x reach in every mode: what a residual or a disturbance drives
-    reachable = loop.reachable(disturbed=True)
+    reachable = loop.system
     if driven:
+        # the states inputs on x reach in every mode: what a residual or a disturbance drives
+        reachable = loop.reachable(disturbed=True)
         rho_reachable = reachable.spectral_radius()
         if rho_reachable > rho * (1.0 + 1e-6):  # impossible for a true restriction
             warnings.warn(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ __all__ = [
     "plot_run",
     "plot_components",
     "plot_second_moment",
+    "plot_cost_curves",
     "signal_figures",
     "check_format",
     "save_figure",
@@ -651,5 +652,35 @@ def plot_reaching_phase(
         f"layer, {radii['reaching_phase']:.3f} in the reaching phase",
         fontsize=9,
     )
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_cost_curves(
+    panels: Sequence[tuple[Sequence[tuple[float, float]], str, float]], path: Path, title: str = ""
+) -> Path:
+    """Side-by-side panels of a cost against a parameter, on a log axis, each with its
+    chosen value dotted (``cpsmc design``'s trade-offs).
+
+    Parameters
+    ----------
+    panels : sequence of (points, x label, chosen x)
+        ``points`` are ``(x, cost)`` pairs.
+    path : pathlib.Path
+        The figure file.
+    title : str
+        Figure title.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6), squeeze=False)
+    for ax, (points, label, chosen) in zip(axes[0], panels, strict=True):
+        if points:
+            ax.plot(*zip(*points, strict=True), "o-", ms=3)
+        ax.axvline(chosen, color="C3", lw=0.8, ls=":")
+        ax.set_xlabel(label)
+        ax.set_ylabel("exact expected cost")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", lw=0.3)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return save_figure(fig, path)

@@ -15,21 +15,14 @@ __all__ = ["STARTERS", "starter_scenario"]
 #: The plants a starter can be written for.
 STARTERS = ("paper", "double-integrator", "quadruple-tank")
 
-# the paper's two chains (Sec. IV): tau_max = rho_max = 2, states 3 and 4 are dropouts
-_PI = [
-    [0.8, 0.2, 0.0, 0.0, 0.0],
-    [0.6, 0.3, 0.1, 0.0, 0.0],
-    [0.4, 0.3, 0.2, 0.1, 0.0],
-    [0.3, 0.3, 0.3, 0.0, 0.1],
-    [0.5, 0.4, 0.1, 0.0, 0.0],
-]
-_DELTA = [
-    [0.7, 0.3, 0.0, 0.0, 0.0],
-    [0.5, 0.4, 0.1, 0.0, 0.0],
-    [0.3, 0.3, 0.2, 0.2, 0.0],
-    [0.4, 0.2, 0.2, 0.0, 0.2],
-    [0.4, 0.4, 0.2, 0.0, 0.0],
-]
+
+def _paper() -> dict[str, Any]:
+    """The shipped example's tables (its plant and its two chains), as data."""
+    from .._validation import parse_toml, read_text
+    from .scenario import paper_scenario_path
+
+    path = paper_scenario_path()
+    return parse_toml(read_text(path, "the shipped example"), str(path))
 
 
 def _matrix(value: Any, indent: int = 5) -> str:
@@ -48,13 +41,14 @@ def _vector(value: Any) -> str:
 
 def _plant(name: str) -> dict[str, Any]:
     if name == "paper":
+        plant = _paper()["plant"]
         return {
             "about": "the paper's aero-engine example (Sec. IV): x = [n_L, n_H, p_3] deviations (%), "
             "u = [m_f, A_8]",
-            "A": [[-0.8641, 0.1491, -0.01559], [-0.0073, 0.9445, -0.00532], [0.4759, -0.08775, 0.5990]],
-            "B": [[0.01935, 0.00468], [0.01731, 0.01059], [0.1853, -0.0959]],
-            "x0": [1.2, 0.6, -0.8],
-            "T": 0.01,
+            "A": plant["A"],
+            "B": plant["B"],
+            "x0": plant["x0"],
+            "T": plant["T"],
             "poles": [0.087],
             "u_limit": 40.0,
             "q": 8.0,
@@ -113,6 +107,7 @@ def starter_scenario(plant: str = "paper") -> str:
     """
     p = _plant(plant)
     n, m = np.shape(p["B"])
+    channel = _paper()["channel"]  # the paper's two chains (Sec. IV) for every starter
     return f"""\
 # A cpsmc scenario (docs/scenario.md lists every key). Written by `cpsmc init --plant {plant}`.
 # {p["about"]}.
@@ -158,12 +153,12 @@ compose = "sum"          # "sum": d = tau_ca + tau_sc (the paper); "timestamp": 
 [channel.ca]             # controller -> actuator (Pi); states above tau_max are dropouts
 tau_max = 2              # largest delay of a packet that arrives, steps
 rho_max = 2              # most consecutive dropouts
-P = {_matrix(_PI)}
+P = {_matrix(channel["ca"]["P"])}
 
 [channel.sc]             # sensor -> controller (Delta)
 tau_max = 2
 rho_max = 2
-P = {_matrix(_DELTA)}
+P = {_matrix(channel["sc"]["P"])}
 
 [simulation]
 steps = 300

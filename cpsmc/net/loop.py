@@ -738,7 +738,7 @@ def _write(
     # trace cannot say "nothing arrived yet"), for the steps the actuator ran
     ran = len(actuator_steps)
     usable = applied[:ran]
-    known = usable[: int(np.argmax(usable < 0))] if np.any(usable < 0) else usable
+    known = _lumped_prefix(usable)
     written.append(atomic_write_text(out / "delays.txt", "".join(f"{int(d)}\n" for d in known)))
     rows = []
     for name in ("sc", "ca"):
@@ -769,14 +769,7 @@ def _write(
         bucket[row["outcome"]] = bucket.get(row["outcome"], 0) + 1
     missing = sum(bool(row["missing"]) for row in plant_steps)
     misses["plant"] = misses.get("plant", 0) + sum(bool(row["late"]) for row in plant_steps)
-    replay = _replay(scenario, x, known, seed)
-    if ran and usable[0] < 0:  # the actuator started without a sequence: say when the first came
-        first = int(np.argmax(usable >= 0)) if np.any(usable >= 0) else None
-        replay["why"] = (
-            "no sequence had reached the actuator at step 0 (it applied u = 0 until "
-            + (f"step {first}" if first is not None else "the end")
-            + "): a lumped trace cannot say that, so delays.txt is empty and the run does not replay"
-        )
+    replay = _replay(scenario, x, usable, seed)
     plant_done = len(plant_steps) == steps + 1
     summary = {
         "complete": complete and all(code == 0 for code in stopped.values()) and plant_done and ran == steps,
@@ -818,11 +811,27 @@ def _write(
     return summary
 
 
-def _replay(scenario: Scenario, x: np.ndarray, known: np.ndarray, seed: int | None) -> dict[str, Any]:
+def _lumped_prefix(applied: np.ndarray) -> np.ndarray:
+    """What ``delays.txt`` holds: the applied delays up to the first step without a sequence
+    (``-1``; a lumped trace cannot say "nothing arrived yet")."""
+    return applied[: int(np.argmax(applied < 0))] if np.any(applied < 0) else applied
+
+
+def _replay(scenario: Scenario, x: np.ndarray, applied: np.ndarray, seed: int | None) -> dict[str, Any]:
     """Replay the run as ``cpsmc simulate --delays delays.txt --seed SEED`` does, and say
-    whether it gives the trajectory the plant streamed (over the steps it completed)."""
+    whether it gives the trajectory the plant streamed (over the steps it completed).
+    ``applied``: the actuator's applied delay of every step it ran (-1: no sequence)."""
     from ..network.channel import DelayTrace
 
+    known = _lumped_prefix(applied)
+    if applied.size and applied[0] < 0:  # the actuator started without a sequence
+        first = int(np.argmax(applied >= 0)) if np.any(applied >= 0) else None
+        why = (
+            "no sequence had reached the actuator at step 0 (it applied u = 0 until "
+            + (f"step {first}" if first is not None else "the end")
+            + "): a lumped trace cannot say that, so delays.txt is empty and the run does not replay"
+        )
+        return {"replayable": False, "steps": 0, "max_x_gap": None, "why": why}
     done = int(np.sum(np.isfinite(x).all(axis=1))) - 1  # steps the plant completed
     if known.size == 0 or done < 1:
         return {"replayable": False, "steps": 0, "max_x_gap": None, "why": "no step has an applied delay"}

@@ -275,7 +275,6 @@ def run_plant(node: Node, scenario: Scenario) -> dict[str, Any]:
     u_before = np.zeros(m) if scenario.u_prev0 is None else np.array(scenario.u_prev0, dtype=float)
     inputs: dict[int, np.ndarray] = {}
     disturbance = None if node.config.get("disturbance") is None else np.asarray(node.config["disturbance"])
-    late = missing = 0
     for k in range(node.steps + 1):
         times = node.timed(k, PHASES["plant"])
         if times is None:
@@ -298,8 +297,6 @@ def run_plant(node: Node, scenario: Scenario) -> dict[str, Any]:
             if u is None:
                 is_missing = True
                 u = u_before
-            late += is_late
-            missing += is_missing
             x, _ = advance(model, plant, x, u, None if disturbance is None else disturbance[k - 1])
             u_before = u
         if k < node.steps and np.all(np.isfinite(x)):
@@ -314,7 +311,7 @@ def run_plant(node: Node, scenario: Scenario) -> dict[str, Any]:
         )
         if not np.all(np.isfinite(x)):
             break
-    return {"input_late": late, "input_missing": missing}
+    return {}  # late and missing inputs are in every step record
 
 
 def run_controller(node: Node, scenario: Scenario) -> dict[str, Any]:
@@ -424,7 +421,7 @@ def run_relay(node: Node, scenario: Scenario | None) -> dict[str, Any]:
         )
     receive_phase = PHASES["controller" if link_name == "sc" else "actuator"]
     queue: list[tuple[int, int, Packet]] = []
-    count = late = 0
+    count = 0
     selector = node._selector
     end = node.scheduled(node.steps + 1, 0.0)
     period = -1
@@ -480,7 +477,6 @@ def run_relay(node: Node, scenario: Scenario | None) -> dict[str, Any]:
             else:  # the first step whose receiving phase comes at or after the delivery
                 step = int(np.ceil((delivered - node.t0) / node.period_ns - receive_phase))
                 is_late = False
-            late += is_late
             node.emit(
                 {
                     "event": "delivered",
@@ -490,7 +486,7 @@ def run_relay(node: Node, scenario: Scenario | None) -> dict[str, Any]:
                     "late": bool(is_late),
                 }
             )
-    return {"late": int(late)}
+    return {}  # late deliveries are counted by the orchestrator from the "delivered" records
 
 
 def _warm_up(scenario: Any) -> None:

@@ -22,12 +22,12 @@ import numpy as np
 from ..control.controller import Controller
 from ..io.output import versions, write_json, write_table
 from ..io.plotting import check_format, plot_components
+from ..io.scenario import load_scenario, paper_scenario_path
 from ..model.law import PSMCLaw
 from ..model.prediction import PredictionModel
 from ..model.reaching import make_reaching_law
 from ..model.sliding import design_surface
 from ..model.systems.quadruple_tank import equilibrium, quadruple_tank
-from ..network.channel import DelayChain, Network
 from ..qp.constrained import SolverConfig
 from ..qp.constraints import ConstraintSet, StateBox, bound_violations
 from ..qp.problem import InputConstraints
@@ -38,21 +38,6 @@ __all__ = ["EXAMPLES", "quadruple_tank_example"]
 
 log = logging.getLogger(__name__)
 
-#: The paper's links (Sec. IV).
-PI = [
-    [0.8, 0.2, 0, 0, 0],
-    [0.6, 0.3, 0.1, 0, 0],
-    [0.4, 0.3, 0.2, 0.1, 0],
-    [0.3, 0.3, 0.3, 0, 0.1],
-    [0.5, 0.4, 0.1, 0, 0],
-]
-DELTA = [
-    [0.7, 0.3, 0, 0, 0],
-    [0.5, 0.4, 0.1, 0, 0],
-    [0.3, 0.3, 0.2, 0.2, 0],
-    [0.4, 0.2, 0.2, 0, 0.2],
-    [0.4, 0.4, 0.2, 0, 0],
-]
 COLUMNS = ("settling_time", "iae_x", "tv_u", "max_abs_u")
 
 
@@ -95,7 +80,8 @@ def quadruple_tank_example(
     deviation_plant = plant.about(h_eq, v_eq)
     surface = design_surface(model, [0.8, 0.85])
     law = PSMCLaw(PredictionModel(surface, 12, 9), make_reaching_law("chattering-free", 0.3, 0.05, T))
-    network = Network(DelayChain(2, 2, np.array(PI), "Pi"), DelayChain(2, 2, np.array(DELTA), "Delta"))
+    network = load_scenario(paper_scenario_path()).network  # the paper's links (Sec. IV)
+    assert network is not None
     trace = network.sample(steps, seed)
     # deviations: v in [0, 10] V, |dv| <= 1 V per period; h1, h2 <= h_eq + 2; h3, h4 >= 0.5
     limits = (2, -v_eq, 10.0 - v_eq, -1.0, 1.0)
