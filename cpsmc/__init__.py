@@ -38,8 +38,10 @@ from .model import (
     PredictionModel,
     PSMCLaw,
     ReachingLaw,
+    Reference,
     SlidingSurface,
     design_surface,
+    integral_augmentation,
     make_reaching_law,
     reaching_step_bound,
     sliding_dynamics,
@@ -67,7 +69,15 @@ from .qp import (
     StateBox,
     Status,
 )
-from .sim import BatchResult, LoopOptions, Metrics, SimulationResult, simulate, simulate_batch
+from .sim import (
+    BatchResult,
+    LoopOptions,
+    Metrics,
+    SimulationResult,
+    StepResponse,
+    simulate,
+    simulate_batch,
+)
 
 __all__ = [
     "BackendNotFound",
@@ -100,6 +110,7 @@ __all__ = [
     "ProblemError",
     "QPResult",
     "ReachingLaw",
+    "Reference",
     "Scenario",
     "ScenarioError",
     "Selection",
@@ -107,12 +118,14 @@ __all__ = [
     "SlidingSurface",
     "SolverConfig",
     "Status",
+    "StepResponse",
     "TraceError",
     "allowed_transitions",
     "compose_delays",
     "count_free_entries",
     "design_surface",
     "fit_delay_chain",
+    "integral_augmentation",
     "load_scenario",
     "logic_zoh",
     "make_reaching_law",

@@ -191,6 +191,9 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
         name=controller.name,
         law=_law_name(reaching),
         compensation=controller.compensation,
+        reference_api=""
+        if controller.reference is None
+        else _REFERENCE_API.format(P=P, U=U, p=controller.reference.n_outputs),
     )
     constants = "".join(
         [
@@ -207,6 +210,14 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
                 ]
                 if description.band is not None
                 else []
+            ),
+            *(
+                []
+                if controller.reference is None
+                else [
+                    _matrix(f"{P}_Sx", controller.reference.steady_map[:n]),
+                    _matrix(f"{P}_Su", controller.reference.steady_map[n:]),
+                ]
             ),
         ]
     )
@@ -228,6 +239,7 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
         entries=entries,
         entry="0" if hold else f"(age > {U}_M - 1 ? {U}_M - 1 : age)",
         hold_last="0" if hold else f"age > {U}_M - 1",
+        reference_source="" if controller.reference is None else _REFERENCE_SOURCE.format(P=P, U=U),
     )
     return GeneratedCode(P, header, source)
 
@@ -291,7 +303,53 @@ int {P}_simulate(const double *x0, const int *delays, int steps, double *x_out, 
 int {P}_batch(int runs, int steps, const double *x0, const int32_t *delays, const double *w,
               const double *u_min, const double *u_max, double *x_out, double *u_out, int64_t *events);
 
+/* {P}_batch about a moving equilibrium: xs (steps x n) and us (steps x m) are the steady
+ * state of the reference in force at each stamp, shared by the runs (NULL, NULL: the origin).
+ * The sequence computed from x(stamp) is us[stamp] + the law's on x(stamp) - xs[stamp]. */
+int {P}_batch_about(int runs, int steps, const double *x0, const int32_t *delays, const double *w,
+                    const double *u_min, const double *u_max, const double *xs, const double *us,
+                    double *x_out, double *u_out, int64_t *events);
+{reference_api}
 #endif
+"""
+
+_REFERENCE_API = """
+#define {U}_N_REFERENCE {p}
+
+/* The steady state of a reference r (p = {U}_N_REFERENCE values of y_r = C_r x):
+ * [A - I, B; C_r, 0] [xs; us] = [0; r] in the least-squares sense, xs n, us m. */
+void {P}_steady_state(const double *r, double *xs, double *us);
+
+/* {P}_sequence about the steady state of r: U = us + the law's sequence on x - xs. */
+void {P}_sequence_ref(const double *x, const double *r, double *U);
+"""
+
+_REFERENCE_SOURCE = """
+void {P}_steady_state(const double *r, double *xs, double *us)
+{{
+    int i, j;
+    for (i = 0; i < {U}_N_STATES; ++i) {{
+        double sum = 0.0;
+        for (j = 0; j < {U}_N_REFERENCE; ++j) sum += {P}_Sx[i][j] * r[j];
+        xs[i] = sum;
+    }}
+    for (i = 0; i < {U}_N_INPUTS; ++i) {{
+        double sum = 0.0;
+        for (j = 0; j < {U}_N_REFERENCE; ++j) sum += {P}_Su[i][j] * r[j];
+        us[i] = sum;
+    }}
+}}
+
+void {P}_sequence_ref(const double *x, const double *r, double *U)
+{{
+    double xs[{U}_N_STATES], us[{U}_N_INPUTS], dx[{U}_N_STATES];
+    int i, j;
+    {P}_steady_state(r, xs, us);
+    for (i = 0; i < {U}_N_STATES; ++i) dx[i] = x[i] - xs[i];
+    {P}_sequence(dx, U);
+    for (j = 0; j < {U}_M; ++j)
+        for (i = 0; i < {U}_N_INPUTS; ++i) U[j * {U}_N_INPUTS + i] += us[i];
+}}
 """
 
 _CLASSIC = """\
@@ -414,10 +472,12 @@ static int {P}_check_trace(const int32_t *d32, const int *d, int steps)
 
 /* One closed loop; x (steps + 1) x n holds x0 in its first row. */
 static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w, const double *u_min,
-                    const double *u_max, double *x, double *u, int64_t *events)
+                    const double *u_max, const double *xs, const double *us, double *x, double *u,
+                    int64_t *events)
 {{
     int64_t held = -1;               /* the logic ZOH's stamp */
     double v[{U}_VALUES];            /* the values of the held sequence: its entries on demand */
+    const double *held_us = NULL;    /* u_s of the held sequence's reference (NULL: the origin) */
     int k, i, j;
     events[0] = events[1] = events[2] = events[4] = 0;
     events[3] = -1;
@@ -428,7 +488,15 @@ static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w
         double *next = x + (size_t)(k + 1) * {U}_N_STATES;
         int finite = 1;
         if (stamp > held) {{ /* a newer sequence: the actuator's logic ZOH takes it */
-            {P}_values(x + (size_t)stamp * {U}_N_STATES, v);
+            const double *xj = x + (size_t)stamp * {U}_N_STATES;
+            if (xs) {{ /* about the steady state of the reference in force at the stamp */
+                double dx[{U}_N_STATES];
+                for (i = 0; i < {U}_N_STATES; ++i) dx[i] = xj[i] - xs[(size_t)stamp * {U}_N_STATES + i];
+                {P}_values(dx, v);
+                held_us = us + (size_t)stamp * {U}_N_INPUTS;
+            }} else {{
+                {P}_values(xj, v);
+            }}
             held = stamp;
             events[2] += 1;
         }}
@@ -439,6 +507,8 @@ static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w
             int64_t age = k - held;
             (void)age;
             {P}_entry(v, (int)({entry}), uk);
+            if (held_us)
+                for (i = 0; i < {U}_N_INPUTS; ++i) uk[i] += held_us[i];
             events[0] += {hold_last};
         }}
         if (u_min || u_max) {{ /* a NULL side is unbounded */
@@ -479,12 +549,19 @@ int {P}_simulate(const double *x0, const int *delays, int steps, double *x_out, 
     code = {P}_check_trace(NULL, delays, steps);
     if (code != {U}_OK) return code;
     memcpy(x_out, x0, sizeof(double) * {U}_N_STATES);
-    {P}_run(steps, NULL, delays, NULL, NULL, NULL, x_out, u_out, events);
+    {P}_run(steps, NULL, delays, NULL, NULL, NULL, NULL, NULL, x_out, u_out, events);
     return {U}_OK;
 }}
 
 int {P}_batch(int runs, int steps, const double *x0, const int32_t *delays, const double *w,
               const double *u_min, const double *u_max, double *x_out, double *u_out, int64_t *events)
+{{
+    return {P}_batch_about(runs, steps, x0, delays, w, u_min, u_max, NULL, NULL, x_out, u_out, events);
+}}
+
+int {P}_batch_about(int runs, int steps, const double *x0, const int32_t *delays, const double *w,
+                    const double *u_min, const double *u_max, const double *xs, const double *us,
+                    double *x_out, double *u_out, int64_t *events)
 {{
     int r, code, i;
     if (steps < 1 || runs < 1) return {U}_BAD_STEPS;
@@ -500,8 +577,8 @@ int {P}_batch(int runs, int steps, const double *x0, const int32_t *delays, cons
         double *x = x_out + (size_t)r * (steps + 1) * {U}_N_STATES;
         memcpy(x, x0 + (size_t)r * {U}_N_STATES, sizeof(double) * {U}_N_STATES);
         {P}_run(steps, delays + (size_t)r * steps, NULL, w ? w + (size_t)r * steps * {U}_N_STATES : NULL,
-                u_min, u_max, x, u_out + (size_t)r * steps * {U}_N_INPUTS, events + (size_t)r * 5);
+                u_min, u_max, xs, us, x, u_out + (size_t)r * steps * {U}_N_INPUTS, events + (size_t)r * 5);
     }}
     return {U}_OK;
 }}
-"""
+{reference_source}"""

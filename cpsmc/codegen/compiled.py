@@ -43,13 +43,15 @@ class CompiledLoop:
         self._library = library
         self.code = code
         self.n, self.m = n, m
-        batch = getattr(library, f"{code.prefix}_batch")
+        batch = getattr(library, f"{code.prefix}_batch_about")
         double_p = ctypes.POINTER(ctypes.c_double)
         batch.argtypes = [
             ctypes.c_int,
             ctypes.c_int,
             double_p,
             ctypes.POINTER(ctypes.c_int32),
+            double_p,
+            double_p,
             double_p,
             double_p,
             double_p,
@@ -67,11 +69,13 @@ class CompiledLoop:
         w: np.ndarray | None = None,
         u_min: np.ndarray | None = None,
         u_max: np.ndarray | None = None,
+        equilibria: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``runs`` closed loops on applied-delay traces ``delays`` ``(R, steps)`` from
         ``x0`` ``(R, n)``: returns ``x`` ``(R, steps + 1, n)``, ``u`` ``(R, steps, m)``
         and the events ``(R, 5)`` (hold_last, zero_input, sequences_used, diverged_at,
-        clipped)."""
+        clipped). ``equilibria`` ``(x_s, u_s)``, ``(steps, n)`` and ``(steps, m)``: the
+        steady state of the reference in force at each stamp (the origin when None)."""
         runs, steps = delays.shape
         n, m = self.n, self.m
         x0 = np.ascontiguousarray(x0, dtype=np.float64)
@@ -86,6 +90,11 @@ class CompiledLoop:
         if w_c is not None and w_c.shape != (runs, steps, n):
             raise ProblemError(f"w has shape {w_c.shape} but must be ({runs}, {steps}, {n})")
         bounds = [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
+        about: list[np.ndarray | None] = [None, None]
+        if equilibria is not None:
+            about = [np.ascontiguousarray(a, dtype=np.float64) for a in equilibria]
+            if about[0].shape != (steps, n) or about[1].shape != (steps, m):
+                raise ProblemError(f"equilibria must be ({steps}, {n}) and ({steps}, {m}) arrays")
         code = self._batch(
             runs,
             steps,
@@ -94,6 +103,8 @@ class CompiledLoop:
             pointer(w_c),
             pointer(bounds[0]),
             pointer(bounds[1]),
+            pointer(about[0]),
+            pointer(about[1]),
             pointer(x),
             pointer(u),
             events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),

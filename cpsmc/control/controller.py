@@ -20,9 +20,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from ..errors import ProblemError
 from ..model.law import PSMCLaw
 from ..model.reaching import ReachingLaw, ReachingLawName, make_reaching_law
+from ..model.reference import Reference
 from ..qp.constrained import ConstrainedLaw, SolverConfig
 from ..qp.problem import InputConstraints
 from .compensator import COMPENSATIONS, Compensation
@@ -58,6 +61,11 @@ class Controller:
     solver : SolverConfig, optional
         How the constrained problem is solved; the closed form (limits ignored when
         planning) by default.
+    reference : Reference, optional
+        A setpoint or schedule of the tracked outputs
+        (:class:`~cpsmc.model.reference.Reference`, on this law's model): a sequence
+        computed from the state stamped ``k`` regulates about the steady state of the
+        reference in force at ``k T``. Regulation to the origin when omitted.
     """
 
     law: PSMCLaw
@@ -65,12 +73,37 @@ class Controller:
     name: str = "PSMC"
     constraints: InputConstraints | None = None
     solver: SolverConfig | None = None
+    reference: Reference | None = None
 
     def __post_init__(self) -> None:
         if self.compensation not in COMPENSATIONS:
             raise ProblemError(f"compensation = {self.compensation!r} but must be one of {COMPENSATIONS}")
         if self.solver is not None and self.constraints is None:
             raise ProblemError("solver is set but constraints is None; give the limits to solve against")
+        if self.reference is not None:
+            model = self.law.prediction.plant
+            if not isinstance(self.reference, Reference):
+                raise ProblemError(
+                    f"reference is a {type(self.reference).__name__} but must be a Reference",
+                    parameter="reference",
+                )
+            plant = self.reference.plant
+            if plant is not model and not (
+                np.array_equal(plant.A, model.A) and np.array_equal(plant.B, model.B) and plant.T == model.T
+            ):
+                raise ProblemError(
+                    "the reference's plant is not the law's model; build it with "
+                    "Reference(law.prediction.plant, ...)",
+                    parameter="reference",
+                )
+
+    def equilibria(self, steps: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(x_s, u_s)`` of every stamp ``0 .. steps - 1`` (``(steps, n)``, ``(steps, m)``),
+        or None without a reference (regulation to the origin)."""
+        if self.reference is None:
+            return None
+        _, x_s, u_s = self.reference.per_step(steps)
+        return x_s, u_s
 
     def planner(self) -> ConstrainedLaw | None:
         """A fresh :class:`~cpsmc.qp.constrained.ConstrainedLaw` for one run, or None for

@@ -14,6 +14,8 @@ A scenario holds everything one closed-loop study needs. The keys (all documente
                   x_max, y_C, y_min, y_max (bounds on the predicted states and outputs),
                   soft, soft_l1, soft_l2 (soften those bounds)
     [solver]      backend, options, fallback, fast_path, kkt_check, accept_inaccurate
+    [analysis]    Q_x, R_u (weights of the expected cost)
+    [reference]   C_r (what is tracked), and one of value, schedule, file
 
 Every key is checked before anything runs: an unknown or missing key, a wrong shape or
 a non-stochastic matrix raises :class:`~cpsmc.errors.ScenarioError` naming the file,
@@ -51,6 +53,7 @@ from ..model.law import PSMCLaw
 from ..model.plant import Disturbance, Plant
 from ..model.prediction import PredictionModel
 from ..model.reaching import REACHING_LAWS, ReachingLawName, make_reaching_law
+from ..model.reference import Reference
 from ..model.sliding import SlidingSurface, design_surface
 from ..network.channel import COMPOSITIONS, DelayChain, DelayTrace, Network
 from ..qp.constrained import SolverConfig, check_strict_convexity
@@ -123,6 +126,7 @@ SCHEMA: dict[str, dict[str, bool]] = {
         "accept_inaccurate": False,
     },
     "analysis": {"Q_x": False, "R_u": False},
+    "reference": {"C_r": False, "value": False, "schedule": False, "file": False},
 }
 TOP_LEVEL = {
     "plant": True,
@@ -134,6 +138,7 @@ TOP_LEVEL = {
     "constraints": False,
     "solver": False,
     "analysis": False,
+    "reference": False,
 }
 DEFAULT_STEPS = 300
 
@@ -208,6 +213,12 @@ class Scenario:
         ``(m,)`` input before ``k = 0``.
     solver : SolverConfig, optional
         How the QP is solved.
+    analysis_weights : tuple of numpy.ndarray, optional
+        ``(Q_x, R_u)`` of the expected cost (``[analysis]``).
+    names : SignalNames, optional
+        Names and units of the states and inputs.
+    reference : Reference, optional
+        The setpoint or schedule the loop tracks (``[reference]``), on ``plant``.
     source : str
         Where it came from (error messages name it).
     """
@@ -235,6 +246,7 @@ class Scenario:
     solver: SolverConfig | None = None
     analysis_weights: tuple[np.ndarray, np.ndarray] | None = None
     names: SignalNames | None = None
+    reference: Reference | None = None
     source: str = "<scenario>"
     _law: PSMCLaw = field(init=False, repr=False)
 
@@ -264,6 +276,7 @@ class Scenario:
                 name or _label(self.law if law is None else law, kind),
                 constraints=self.constraints,
                 solver=self.solver if self.constraints is not None else None,
+                reference=self.reference,
             )
             if law is not None and law != self.law:
                 controller = controller.with_law(law)
@@ -361,6 +374,7 @@ class Scenario:
             ("disturbance", self.disturbance, Disturbance),
             ("constraints", self.constraints, InputConstraints),
             ("solver", self.solver, SolverConfig),
+            ("reference", self.reference, Reference),
         ):
             if value is not None and not isinstance(value, kind):
                 raise ScenarioError(
@@ -382,6 +396,11 @@ class Scenario:
             )
         if self.solver is not None and self.constraints is None:
             raise ScenarioError(f"{where}: [solver] needs a [constraints] table to solve against")
+        if self.reference is not None and not (
+            np.array_equal(self.reference.plant.A, self.plant.A)
+            and np.array_equal(self.reference.plant.B, self.plant.B)
+        ):
+            raise ScenarioError(f"{where}: [reference] was built on another plant; rebuild it on plant")
         if self.u_prev0 is not None:
             with _context(where, "constraints", "u_prev0"):
                 object.__setattr__(self, "u_prev0", as_vector(self.u_prev0, "u_prev0", m))
@@ -470,6 +489,13 @@ class Scenario:
                 "kkt_check": self.solver.kkt_check,
                 "accept_inaccurate": self.solver.accept_inaccurate,
             }
+        if self.reference is not None:
+            ref = self.reference
+            data["reference"] = {"C_r": matrix(ref.C_r)}
+            if ref.changes == 1:
+                data["reference"]["value"] = matrix(ref.values[0])
+            else:
+                data["reference"]["schedule"] = matrix(np.column_stack([ref.times, ref.values]))
         if self.analysis_weights is not None:
             data["analysis"] = {
                 "Q_x": matrix(self.analysis_weights[0]),
@@ -575,11 +601,15 @@ def load_scenario(path: str | Path, *, need_channel: bool = True) -> Scenario:
     path = Path(path)
     text = read_text(path, "scenario file", ScenarioError)
     data = parse_toml(text, str(path), ScenarioError)
-    return parse_scenario(data, source=str(path), need_channel=need_channel)
+    return parse_scenario(data, source=str(path), need_channel=need_channel, folder=path.parent)
 
 
 def parse_scenario(
-    data: dict[str, Any], source: str = "<scenario>", *, need_channel: bool = True
+    data: dict[str, Any],
+    source: str = "<scenario>",
+    *,
+    need_channel: bool = True,
+    folder: str | Path | None = None,
 ) -> Scenario:
     """Validate a scenario given as nested dicts (parsed TOML).
 
@@ -591,6 +621,9 @@ def parse_scenario(
         Name of the file in error messages.
     need_channel : bool
         If False (a delay trace replaces the channels), ``[channel]`` may be absent.
+    folder : str or pathlib.Path, optional
+        Where a relative ``[reference] file`` is found (the scenario file's folder when
+        loaded from a file; the working directory by default).
     """
     if not isinstance(data, dict):
         raise ScenarioError(
@@ -640,6 +673,9 @@ def parse_scenario(
         constraints, u_prev0 = _parse_constraints(source, data["constraints"], plant)
     solver = _parse_solver(source, data["solver"], constraints) if "solver" in data else None
     weights = _parse_analysis(source, data["analysis"], plant) if "analysis" in data else None
+    reference = None
+    if "reference" in data:
+        reference = _parse_reference(source, data["reference"], plant, Path(folder or "."))
 
     return Scenario(
         plant=plant,
@@ -665,8 +701,68 @@ def parse_scenario(
         solver=solver,
         analysis_weights=weights,
         names=names,
+        reference=reference,
         source=source,
     )
+
+
+def _parse_reference(source: str, table: Any, plant: Plant, folder: Path) -> Reference:
+    """``[reference]``: ``C_r`` and one of ``value`` (a setpoint), ``schedule`` (rows of
+    time in seconds then the values) or ``file`` (the same rows as CSV)."""
+    table = _check_keys(source, "reference", table)
+    given = [key for key in ("value", "schedule", "file") if key in table]
+    if len(given) != 1:
+        raise ScenarioError(
+            f"{source}: [reference] needs exactly one of value, schedule or file; got "
+            f"{', '.join(given) or 'none'}"
+        )
+    key = given[0]
+    if key == "value":
+        times: Any = (0.0,)
+        values: Any = table["value"]
+    else:
+        if key == "schedule":
+            with _context(source, "reference", "schedule"):
+                rows = float_array(table["schedule"], "schedule", "rows of (time in s, value, ...)")
+        else:
+            rows = _reference_file(source, table["file"], folder)
+        if rows.ndim != 2 or rows.shape[1] < 2 or rows.shape[0] < 1:
+            raise ScenarioError(
+                f"{source}: [reference] {key} must be rows of (time in s, value, ...), at least one row "
+                f"of two numbers; got shape {rows.shape}"
+            )
+        times, values = rows[:, 0], rows[:, 1:]
+    with _context(source, "reference", key):
+        return Reference(plant, values, times, table.get("C_r"))
+
+
+def _reference_file(source: str, name: Any, folder: Path) -> np.ndarray:
+    """The rows of a ``[reference] file``: CSV of time then values, ``#`` comments and a
+    header line allowed, relative to the scenario's folder."""
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"{source}: [reference] file must be a file name such as 'ref.csv'; got {name!r}")
+    path = Path(name) if Path(name).is_absolute() else folder / name
+    text = read_text(path, "[reference] file", ScenarioError)
+    rows = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        cells = [cell.strip() for cell in line.split(",")]
+        try:
+            rows.append([float(cell) for cell in cells])
+        except ValueError:
+            if not rows and number == 1:
+                continue  # a header line
+            raise ScenarioError(
+                f"{source}: [reference] file {path} line {number} is not numbers: {line[:60]!r}"
+            ) from None
+    if not rows or len({len(r) for r in rows}) != 1:
+        raise ScenarioError(
+            f"{source}: [reference] file {path} needs rows of equal length (time, value, ...); "
+            f"got {len(rows)} rows"
+        )
+    return np.array(rows)
 
 
 def _parse_plant(source: str, plant_data: Any) -> tuple[Plant, np.ndarray, Plant | None, Disturbance | None]:

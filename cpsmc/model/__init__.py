@@ -2,7 +2,8 @@
 
 Holds the linear plant and its disturbance (1), the nonlinear plant, the sliding
 surface (10), the reaching laws and their reference trajectory (11)-(15), the prediction
-model ``Phi``, ``Psi`` and the error feedback (16)-(20), and the closed-form law (23).
+model ``Phi``, ``Psi`` and the error feedback (16)-(20), the closed-form law (23), and
+the setpoints and schedules the law can regulate about (:mod:`cpsmc.model.reference`).
 
 May import: the private helpers (``cpsmc._validation``) and ``cpsmc.errors`` only. It is
 the bottom layer beside :mod:`cpsmc.network`.
@@ -14,6 +15,7 @@ from .law import PSMCLaw
 from .nonlinear import NonlinearPlant
 from .plant import Disturbance, Plant
 from .prediction import ErrorFeedback, PredictionModel, weight_matrix
+from .reference import Reference, integral_augmentation
 from .reaching import (
     ChatteringFreeReachingLaw,
     ClassicReachingLaw,
@@ -33,8 +35,10 @@ __all__ = [
     "Plant",
     "PredictionModel",
     "ReachingLaw",
+    "Reference",
     "SlidingSurface",
     "design_surface",
+    "integral_augmentation",
     "make_reaching_law",
     "reaching_step_bound",
     "sliding_dynamics",

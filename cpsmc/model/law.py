@@ -120,7 +120,12 @@ class PSMCLaw:
         """False when ``H_p = 0``: the simulator then skips computing ``E(k)``."""
         return self._uses_error_feedback
 
-    def sequence(self, x: np.ndarray, E: np.ndarray | None = None) -> np.ndarray:
+    def sequence(
+        self,
+        x: np.ndarray,
+        E: np.ndarray | None = None,
+        equilibrium: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
         """The whole predicted input sequence ``U(k)`` of law (23).
 
         Parameters
@@ -129,6 +134,10 @@ class PSMCLaw:
             ``(n,)`` state ``x(k)`` the controller holds.
         E : numpy.ndarray, optional
             ``(N, m)`` prediction errors of (20); zero when omitted.
+        equilibrium : tuple of numpy.ndarray, optional
+            ``(x_s, u_s)``, the steady state of a reference
+            (:class:`~cpsmc.model.reference.Reference`): the law runs on ``x - x_s``
+            and returns ``u_s + U``. The origin when omitted.
 
         Returns
         -------
@@ -141,6 +150,9 @@ class PSMCLaw:
             raise ProblemError(
                 f"x has shape {x.shape} but the plant has n = {model.plant.n_states} states", parameter="x"
             )
+        if equilibrium is not None:
+            x_s, u_s = equilibrium
+            return self.sequence(x - x_s, E) + u_s
         # products by einsum, whose summation order does not depend on how many runs
         # are stacked: the batched engine (cpsmc.sim.batch) reproduces this bit for bit
         values = self._reference(np.einsum("ij,j->i", model.C, x).tolist(), model.N)

@@ -183,7 +183,13 @@ class ConstrainedLaw:
         for key in self.counts:
             self.counts[key] = 0
 
-    def solve(self, x: np.ndarray, E: np.ndarray | None = None, u_prev: np.ndarray | None = None) -> QPResult:
+    def solve(
+        self,
+        x: np.ndarray,
+        E: np.ndarray | None = None,
+        u_prev: np.ndarray | None = None,
+        equilibrium: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> QPResult:
         """Solve the constrained problem at state ``x``.
 
         Parameters
@@ -195,6 +201,10 @@ class ConstrainedLaw:
         u_prev : numpy.ndarray, optional
             ``(m,)`` input applied at the previous step (carried by the state packet);
             0 when omitted.
+        equilibrium : tuple of numpy.ndarray, optional
+            ``(x_s, u_s)`` of a reference: the cost is centred on the closed form about
+            it, ``u_s + U(x - x_s)``, while every bound stays in absolute units (the
+            model's prediction of the absolute state is the same matrices' product).
 
         Returns
         -------
@@ -203,7 +213,7 @@ class ConstrainedLaw:
         qp, m, M = self.qp, self.qp.m, self.qp.M
         n_u = qp.n_inputs
         u_prev = np.zeros(m) if u_prev is None else np.asarray(u_prev, dtype=float)
-        sequence = self.law.sequence(x, E).reshape(-1)
+        sequence = self.law.sequence(x, E, equilibrium).reshape(-1)
         self._closed_form = sequence  # for the "clip" fallback of plan()
         closed_form = qp.lift(sequence)  # every slack zero
         lower, upper = qp.bounds(u_prev, np.asarray(x, dtype=float) if qp.has_state_rows else None)
@@ -282,10 +292,14 @@ class ConstrainedLaw:
         )
 
     def sequence(
-        self, x: np.ndarray, E: np.ndarray | None = None, u_prev: np.ndarray | None = None
+        self,
+        x: np.ndarray,
+        E: np.ndarray | None = None,
+        u_prev: np.ndarray | None = None,
+        equilibrium: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray | None:
         """Terse call: the ``(M, m)`` sequence, or None when the solve did not succeed."""
-        result = self.solve(x, E, u_prev)
+        result = self.solve(x, E, u_prev, equilibrium)
         return result.U if self._succeeded(result) else None
 
     def _succeeded(self, result: QPResult) -> bool:
@@ -294,9 +308,14 @@ class ConstrainedLaw:
         )
 
     def plan(
-        self, x: np.ndarray, E: np.ndarray | None, u_prev: np.ndarray
+        self,
+        x: np.ndarray,
+        E: np.ndarray | None,
+        u_prev: np.ndarray,
+        equilibrium: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray | None, QPResult, bool]:
-        """The sequence to send, after the fallback; None means "send nothing".
+        """The sequence to send, after the fallback; None means "send nothing" (the
+        arguments as :meth:`solve`).
 
         Returns
         -------
@@ -307,7 +326,7 @@ class ConstrainedLaw:
         fell_back : bool
             True when the fallback replaced the solver's answer.
         """
-        result = self.solve(x, E, u_prev)
+        result = self.solve(x, E, u_prev, equilibrium)
         if self._succeeded(result):
             return result.U, result, False
         self.counts["fallbacks"] += 1

@@ -11,7 +11,8 @@ from __future__ import annotations
 from .batch import ENGINES, BatchResult, Engine, simulate_batch
 from .metrics import Metrics, compute_metrics
 from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions, SolverLog, SolverSummary
-from .simulate import SimulationResult, Trajectory, advance, simulate
+from .simulate import SimulationResult, Trajectory, about_reference, advance, simulate
+from .tracking import StepResponse, tracking_metrics
 
 __all__ = [
     "BatchResult",
@@ -24,9 +25,12 @@ __all__ = [
     "SimulationResult",
     "SolverLog",
     "SolverSummary",
+    "StepResponse",
     "Trajectory",
+    "about_reference",
     "advance",
     "compute_metrics",
     "simulate",
     "simulate_batch",
+    "tracking_metrics",
 ]

@@ -28,11 +28,13 @@ from ..control.controller import Controller
 from ..errors import ProblemError
 from ..model.law import PSMCLaw
 from ..model.plant import Disturbance, Plant
+from ..model.reference import Reference
 from ..network.channel import DelayTrace, Network
 from ..qp.problem import InputConstraints
 from .metrics import Metrics, compute_metrics
 from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions
-from .simulate import SimulationResult, Trajectory
+from .simulate import SimulationResult, Trajectory, about_reference
+from .tracking import tracking_metrics
 
 #: The engines of :func:`simulate_batch`.
 Engine = Literal["numpy", "c"]
@@ -54,11 +56,15 @@ class BatchResult(Trajectory):
         ``simulate_batch(metrics=False)``, and then :meth:`run` computes them.
     eta, x_tolerance : float
         Band and state tolerance of the metrics.
+    reference : Reference or None
+        The controller's reference (``s`` and the metrics are then about its steady
+        state, as for one run).
     """
 
     metrics: list[Metrics] = field(default_factory=list, repr=False)
     eta: float = np.nan
     x_tolerance: float = DEFAULT_X_TOLERANCE
+    reference: Reference | None = field(default=None, repr=False)
 
     @property
     def runs(self) -> int:
@@ -67,6 +73,9 @@ class BatchResult(Trajectory):
 
     def run(self, r: int) -> SimulationResult:
         """Run ``r`` as a :class:`~cpsmc.sim.simulate.SimulationResult`."""
+        deviation = self.x[r]
+        if self.reference is not None:
+            deviation = deviation - self.reference.per_step(self.x.shape[1])[1]
         return SimulationResult(
             controller=self.controller,
             t=self.t,
@@ -81,7 +90,7 @@ class BatchResult(Trajectory):
             metrics=self.metrics[r]
             if self.metrics
             else compute_metrics(
-                self.x[r],
+                deviation,
                 self.u[r],
                 self.s[r],
                 float(self.t[1] - self.t[0]),
@@ -90,6 +99,8 @@ class BatchResult(Trajectory):
                 None if self.u_delay_free is None else self.u_delay_free[r],
             ),
             u_delay_free=None if self.u_delay_free is None else self.u_delay_free[r],
+            r=self.r,
+            tracking=() if self.reference is None else tracking_metrics(self.reference, self.x[r]),
         )
 
 
@@ -281,7 +292,8 @@ def simulate_batch(
     if options.delay_free_reference:
         free = _Traces(np.zeros_like(data.lumped), np.zeros_like(data.applied), np.ones_like(data.received))
         u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
-    s = np.einsum("ij,rkj->rki", model.C, x)
+    deviation, r_per_step = about_reference(controller, x)
+    s = np.einsum("ij,rkj->rki", model.C, deviation)
     T = plant.T
     zeros = np.zeros(runs, dtype=np.int64)
     events = replace(
@@ -295,7 +307,9 @@ def simulate_batch(
         eta = law.reaching.eta
         for r in range(runs):  # the same per-run function as simulate: identical numbers
             per_run.append(
-                compute_metrics(x[r], u[r], s[r], T, eta, x_tolerance, None if u_free is None else u_free[r])
+                compute_metrics(
+                    deviation[r], u[r], s[r], T, eta, x_tolerance, None if u_free is None else u_free[r]
+                )
             )
     return BatchResult(
         controller=controller.name,
@@ -312,6 +326,8 @@ def simulate_batch(
         metrics=per_run,
         eta=law.reaching.eta,
         x_tolerance=x_tolerance,
+        r=r_per_step,
+        reference=controller.reference,
     )
 
 
@@ -350,7 +366,9 @@ def _compiled_loop(
             np.broadcast_to(np.asarray(actuator.u_max, dtype=float), (m,)),
         )
     )
-    x, u, counts = compiled.run(X0, data.applied, w if disturbed else None, *bounds)
+    x, u, counts = compiled.run(
+        X0, data.applied, w if disturbed else None, *bounds, equilibria=controller.equilibria(data.applied.shape[1])
+    )
     events = Events(
         hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2], diverged_at=counts[:, 3]
     )
@@ -409,6 +427,7 @@ def _loop(
     alive = np.ones(runs, dtype=bool)
     diverged_at = np.full(runs, -1, dtype=np.int64)
     every = np.arange(runs)
+    offsets = controller.equilibria(steps)
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(steps):
             stamp = k - data.applied[:, k]
@@ -416,12 +435,16 @@ def _loop(
             if new.size:
                 stamps = stamp[new]
                 X = x[new, stamps]
+                if offsets is not None:  # about the reference's steady state, as PSMCLaw.sequence
+                    X = X - offsets[0][stamps]
                 values = np.concatenate(
                     [law.reaching.reference_batch(np.einsum("ij,rj->ri", model.C, X), N), X], axis=1
                 )
                 if feedback:
                     _subtract_error_feedback(law, values, CA, residuals, new, stamps, run_before[new, stamps])
                 held[new] = np.einsum("ij,rj->ri", law.stacked_gain, values).reshape(new.size, M, m)
+                if offsets is not None:
+                    held[new] += offsets[1][stamps][:, None, :]
                 held_stamp[new] = stamps
                 used[new] += 1
             live = np.flatnonzero(alive)

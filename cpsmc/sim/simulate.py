@@ -31,8 +31,9 @@ from ..qp.constraints import BoundViolation, bound_violations
 from ..qp.problem import InputConstraints, QPResult
 from .metrics import Metrics, compute_metrics
 from .records import DEFAULT_X_TOLERANCE, STATUSES, Events, LoopOptions, SolverLog, SolverSummary
+from .tracking import StepResponse, tracking_metrics
 
-__all__ = ["simulate", "advance", "SimulationResult", "Trajectory", "DEFAULT_X_TOLERANCE"]
+__all__ = ["simulate", "advance", "about_reference", "SimulationResult", "Trajectory", "DEFAULT_X_TOLERANCE"]
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -53,7 +54,7 @@ class Trajectory:
     u : numpy.ndarray
         ``(steps, m)`` inputs applied at the actuator.
     s : numpy.ndarray
-        ``(steps + 1, m)`` sliding vectors ``C x``.
+        ``(steps + 1, m)`` sliding vectors ``C x`` (``C (x - x_s)`` with a reference).
     delay_lumped, delay_applied : numpy.ndarray
         ``(steps,)`` lumped delay and delay after the actuator's logic ZOH.
     delay_ca, delay_sc : numpy.ndarray or None
@@ -62,6 +63,9 @@ class Trajectory:
         Counts of what the loop did (:class:`~cpsmc.sim.records.Events`).
     u_delay_free : numpy.ndarray or None
         ``(steps, m)`` inputs of the same run without delay, if it was made.
+    r : numpy.ndarray or None
+        ``(steps + 1, p)`` the reference in force at each step (shared by every run of a
+        batch), None when the controller regulates to the origin.
     """
 
     controller: str
@@ -75,6 +79,7 @@ class Trajectory:
     delay_sc: IntArray | None
     events: Events
     u_delay_free: FloatArray | None = field(default=None, repr=False)
+    r: FloatArray | None = field(default=None, repr=False)
 
     @property
     def steps(self) -> int:
@@ -98,12 +103,16 @@ class SimulationResult(Trajectory):
         Realized violations of the controller's state and output bounds
         (:func:`~cpsmc.qp.bound_violations`): per bound a
         :class:`~cpsmc.qp.BoundViolation`; empty without such bounds.
+    tracking : tuple of StepResponse
+        With a reference: per schedule row and tracked output, the tracking error,
+        overshoot and settling time (:func:`~cpsmc.sim.tracking.tracking_metrics`).
     """
 
     metrics: Metrics
     solver: SolverSummary | None = None
     solver_log: SolverLog | None = field(default=None, repr=False)
     violations: dict[str, BoundViolation] = field(default_factory=dict)
+    tracking: tuple[StepResponse, ...] = ()
 
 
 def simulate(
@@ -142,7 +151,9 @@ def simulate(
     -------
     SimulationResult
         A run whose state stops being finite is cut there: later samples are NaN and
-        ``events.diverged_at`` gives the step.
+        ``events.diverged_at`` gives the step. With the controller's reference, ``s``
+        and the metrics are about the steady state in force at each step (``x - x_s``)
+        and ``tracking`` says how each reference row was followed.
     """
     options = LoopOptions() if options is None else options
     if not isinstance(options, LoopOptions):
@@ -195,9 +206,10 @@ def simulate(
     if options.delay_free_reference:
         u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w, actuator, u_prev0)[1]
     C = controller.law.prediction.C
-    s = np.einsum("ij,kj->ki", C, x)  # as cpsmc.sim.batch
+    deviation, r = about_reference(controller, x)
+    s = np.einsum("ij,kj->ki", C, deviation)  # as cpsmc.sim.batch
     T = plant.T
-    metrics = compute_metrics(x, u, s, T, controller.law.reaching.eta, x_tolerance, u_free)
+    metrics = compute_metrics(deviation, u, s, T, controller.law.reaching.eta, x_tolerance, u_free)
     events = replace(
         events,
         zoh_capped=int(np.sum(trace.applied < trace.lumped)),
@@ -221,7 +233,26 @@ def simulate(
         solver=None if log is None else SolverSummary.of(backend, log),
         solver_log=log,
         violations=bound_violations(x, controller.constraints),
+        r=r,
+        tracking=() if controller.reference is None else tracking_metrics(controller.reference, x),
     )
+
+
+def about_reference(controller: Controller, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(x - x_s(k), r(k))``: the deviation from the steady state in force at each step
+    and the reference itself; ``(x, None)`` without a reference.
+
+    Parameters
+    ----------
+    controller : Controller
+        Its ``reference`` (if any) gives the schedule.
+    x : numpy.ndarray
+        ``(..., steps + 1, n)`` time-major states (a leading run axis allowed).
+    """
+    if controller.reference is None:
+        return x, None
+    r, x_s, _ = controller.reference.per_step(x.shape[-2])
+    return x - x_s, r
 
 
 def _run_loop(
@@ -250,6 +281,7 @@ def _run_loop(
     planner = controller.planner()
     log = None if planner is None else SolverLog.empty(steps)
     feedback = ErrorFeedback(model, steps) if law.uses_error_feedback else None
+    offsets = controller.equilibria(steps)
     # consecutive received stamps just before each stamp: row p of E needs the packets
     # k-p .. k-1 (the state, and the inputs they carry)
     run_before = np.zeros(steps, dtype=np.int64)
@@ -269,13 +301,14 @@ def _run_loop(
                 last_stamp = stamp
                 sequences_used += 1
                 E = None if feedback is None else feedback.errors(stamp, int(run_before[stamp]))
+                about = None if offsets is None else (offsets[0][stamp], offsets[1][stamp])
                 sequence: np.ndarray | None
                 if planner is None:
-                    sequence = law.sequence(x[stamp], E)
+                    sequence = law.sequence(x[stamp], E, about)
                 else:
                     # the state packet carries the input applied just before its stamp
                     u_before = u[stamp - 1] if stamp > 0 else u_prev0
-                    sequence, result, fell_back = planner.plan(x[stamp], E, u_before)
+                    sequence, result, fell_back = planner.plan(x[stamp], E, u_before, about)
                     _log(log, stamp, result, fell_back)
                 if sequence is not None:  # None: the fallback sends nothing
                     compensator.receive(stamp, sequence)
