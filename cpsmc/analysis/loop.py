@@ -251,6 +251,10 @@ class MeanSquareAnalysis:
         ``"reaching"`` when that phase is mean-square unstable while the layer is stable
         from the start (a start outside the layer may then never reach it), else
         ``"layer"``.
+    reference : dict
+        With the controller's reference: ``x_s``, ``u_s`` of its first row, about which
+        every moment and cost is (``x - x_s``, ``u - u_s``), and ``until_s``, the time of
+        the schedule's next row (None for a setpoint), up to which the moments hold.
     """
 
     second_moment: np.ndarray
@@ -265,6 +269,7 @@ class MeanSquareAnalysis:
     invariance_residuals: dict[int, float] = field(default_factory=dict)
     expected_cost: dict[str, Any] = field(default_factory=dict)
     reaching_phase: dict[str, Any] = field(default_factory=dict)
+    reference: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """The content of ``analysis.json``."""
@@ -283,6 +288,8 @@ class MeanSquareAnalysis:
             "expected_cost": self.expected_cost,
             "reaching_phase": self.reaching_phase,
         }
+        if self.reference:
+            out["reference"] = self.reference
         if self.stationary_second_moment is not None:
             out["stationary_second_moment"] = float(np.trace(self.stationary_second_moment))
             out["stationary_covariance"] = self.stationary_second_moment.tolist()
@@ -314,11 +321,25 @@ def analyze(
     plant : Plant, optional
         The simulated plant (the controller's model by default).
     disturbance : Disturbance, optional
-        An additive white disturbance: the stationary second moment is then computed too.
+        An additive white disturbance (gaussian or uniform): the stationary second moment
+        is then computed too.
     weights : (numpy.ndarray, numpy.ndarray), optional
         ``(Q_x, R_u)`` of the expected cost ``E sum_k x' Q_x x + u' R_u u`` (a scenario's
         ``[analysis]`` table): the identity and zero by default.
+
+    Notes
+    -----
+    With the controller's reference the loop is analysed about the steady state
+    ``(x_s, u_s)`` of its first row, from ``x0 - x_s``: an exact change of coordinates,
+    since ``(x_s, u_s)`` is an equilibrium of the model (so a simulated plant that differs
+    from the model is refused: about the model's steady state it is driven by a constant).
     """
+    if disturbance is not None and disturbance.kind == "constant":
+        raise ProblemError(
+            "a constant disturbance is not white noise: it moves the loop's equilibrium (an offset) "
+            "instead of spreading it; analyze without it and measure the offset with simulate",
+            parameter="disturbance",
+        )
     if disturbance is not None and controller.law.uses_error_feedback:
         raise ProblemError(
             "with a disturbance, error feedback acts through E(k), which depends on which state "
@@ -333,6 +354,9 @@ def analyze(
         )
     steps = positive_int(steps, "steps", minimum=1)
     x0 = as_vector(x0, "x0", controller.law.prediction.plant.n_states)
+    about: dict[str, Any] = {}
+    if controller.reference is not None:
+        x0, about = _about_reference(controller, x0, plant)
     loop = linearized_loop(controller, network, plant)
     n = loop.n_states
     check_memory(
@@ -421,7 +445,31 @@ def analyze(
             # reach the layer); with both stable, the layer's radius is the asymptotic rate
             "decides": "reaching" if rho_reaching >= 1.0 > rho_reachable else "layer",
         },
+        about,
     )
+
+
+def _about_reference(
+    controller: Controller, x0: np.ndarray, plant: Plant | None
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """The start ``x0 - x_s`` about the reference's first row, and what the result says
+    about it; a simulated plant other than the model is refused (see :func:`analyze`)."""
+    reference = controller.reference
+    assert reference is not None
+    model = controller.law.prediction.plant
+    if plant is not None and not (np.array_equal(plant.A, model.A) and np.array_equal(plant.B, model.B)):
+        raise ProblemError(
+            "with a reference, a simulated plant that differs from the model is not at rest at the "
+            "model's steady state (a constant drives the deviation); analyze the model (drop "
+            "A_true/B_true) or study the mismatch with simulate",
+            parameter="plant",
+        )
+    until = float(reference.times[1]) if reference.changes > 1 else None
+    return x0 - reference.x_s[0], {
+        "x_s": reference.x_s[0].tolist(),
+        "u_s": reference.u_s[0].tolist(),
+        "until_s": until,
+    }
 
 
 def _stationary_cost(

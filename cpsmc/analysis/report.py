@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ from ..errors import ProblemError
 from ..io.output import versions, write_json
 from ..io.plotting import check_format, plot_second_moment
 from ..io.scenario import Scenario
+from ..model.reference import Reference
 from ..sim.batch import simulate_batch
 from ..sim.records import LoopOptions
 from .loop import analyze, layer_scale
@@ -87,17 +89,24 @@ def write_analysis(
     )
     law = controller.law
     check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=runs, parameter="runs")
-    scale = layer_scale(law, scenario.x0, 1e-3)
+    x_s = np.zeros(scenario.plant.n_states)
+    if controller.reference is not None:  # the runs follow the analysed row only
+        reference = controller.reference
+        x_s = reference.x_s[0]
+        controller = replace(
+            controller, reference=Reference(reference.plant, reference.values[0], C_r=reference.C_r)
+        )
+    scale = layer_scale(law, scenario.x0 - x_s, 1e-3)
     batch = simulate_batch(
         controller,
-        scenario.x0 * scale,
+        x_s + (scenario.x0 - x_s) * scale,
         seeds=np.random.SeedSequence(seed).spawn(runs),
         network=scenario.network,
         steps=steps,
         metrics=False,
         options=LoopOptions(plant=scenario.true_plant, delay_free_reference=False),
     )
-    squares = np.sum(batch.x**2, axis=2) / scale**2
+    squares = np.sum((batch.x - x_s) ** 2, axis=2) / scale**2
     mean = np.nanmean(squares, axis=0)
     half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
     agreement = _agreement(result.second_moment, mean)

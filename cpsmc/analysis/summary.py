@@ -57,6 +57,15 @@ def design_summary(scenario: Scenario) -> dict[str, Any]:
             "G0_norm": float(np.linalg.norm((law.gain @ model.Phi)[: model.m], 2)),
         },
     }
+    if scenario.reference is not None:
+        ref = scenario.reference
+        out["reference"] = {
+            "tracked_outputs": ref.n_outputs,
+            "rows": [
+                {"t": float(t), "r": r.tolist(), "x_s": xs.tolist(), "u_s": us.tolist()}
+                for t, r, xs, us in zip(ref.times, ref.values, ref.x_s, ref.u_s, strict=True)
+            ],
+        }
     unconstrained = (
         replace(controller, constraints=None, solver=None) if controller.constraints else controller
     )
@@ -76,7 +85,11 @@ def design_summary(scenario: Scenario) -> dict[str, Any]:
                     scenario.x0,
                     1,
                     plant=scenario.true_plant,
-                    disturbance=scenario.disturbance if not law.uses_error_feedback else None,
+                    disturbance=scenario.disturbance
+                    if not law.uses_error_feedback
+                    and scenario.disturbance is not None
+                    and scenario.disturbance.kind != "constant"
+                    else None,
                 )
             out["mean_square"] = {
                 "of": "the law without its limits" if controller.constraints is not None else "the law",

@@ -63,5 +63,14 @@ def run(args: argparse.Namespace) -> int:
     if "qp" in design:
         qp = design["qp"]
         lines.append(f"QP: backend {qp['backend']}, {qp['variables']} variables, {qp['rows']} rows")
+    for row in design.get("reference", {}).get("rows", []):
+        lines.append(
+            f"reference from t = {row['t']:g} s: r = {_short(row['r'])}, steady state x_s = "
+            f"{_short(row['x_s'])}, u_s = {_short(row['u_s'])}"
+        )
     print("\n".join(lines))
     return 0
+
+
+def _short(values: list[float]) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"

@@ -100,8 +100,15 @@ def run(args: argparse.Namespace) -> int:
                 names=scenario.signal_names,
                 log=args.log,
                 limits=scenario.constraints,
+                reference=scenario.reference,
             )
         )
+    if result.tracking:
+        from ..io.output import write_table
+
+        header = list(result.tracking[0].as_dict())
+        rows = [list(t.as_dict().values()) for t in result.tracking]
+        folder.add(write_table(out, "tracking", header, rows))
     summary = {
         "controller": result.controller,
         "seed": seed,
@@ -110,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         "events": result.events,
         "solver": result.solver,
         "violations": result.violations,
+        **({"tracking": list(result.tracking)} if result.tracking else {}),
         "scenario": scenario.to_dict(),
         "versions": versions(SOLVER_PACKAGES if scenario.constraints is not None else ()),
     }
@@ -120,11 +128,16 @@ def run(args: argparse.Namespace) -> int:
     if warning is not None:
         print(f"cpsmc: warning: {warning}", file=sys.stderr)
     metrics = result.metrics
-    emit(
-        args,
+    line = (
         f"{result.controller}: settling {format_time(metrics.settling_time)}, "
         f"reach {format_time(metrics.reach_time)}, "
-        f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}",
-        out / "summary.json",
+        f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}"
     )
+    for t in result.tracking:
+        line += (
+            f"\n  reference row {t.row} (t = {t.start:g} s) output {t.output + 1} -> {t.value:g}: "
+            f"settling {format_time(t.settling_time)}, overshoot {t.overshoot:.3g} %, "
+            f"final error {t.final_error:.3g}"
+        )
+    emit(args, line, out / "summary.json")
     return 0

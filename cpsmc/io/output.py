@@ -74,6 +74,8 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
         arrays["delay_sc"] = result.delay_sc
     if result.u_delay_free is not None:
         arrays["u_delay_free"] = result.u_delay_free
+    if result.r is not None:
+        arrays["r"] = result.r
     if result.solver_log is not None:  # statuses by name (Status.value), not by position
         for key, value in result.solver_log.arrays().items():
             arrays[f"qp_{key}"] = value
@@ -84,7 +86,8 @@ def write_trajectory(
     result: SimulationResult, directory: Path, stem: str = "trajectory", names: SignalNames | None = None
 ) -> list[Path]:
     """Write ``{stem}.npz`` and ``{stem}.csv`` (one row per sample ``k = 0..steps``;
-    the last row has no input or delay).
+    the last row has no input or delay). With a reference, ``s`` is ``C (x - x_s)`` and
+    the last columns ``r1 ..`` are the reference in force at each step.
 
     Parameters
     ----------
@@ -110,6 +113,7 @@ def write_trajectory(
         + [f"s{i + 1}" for i in range(m)]
         + list(names.inputs)
         + ["delay_lumped", "delay_applied"]
+        + ([] if result.r is None else [f"r{i + 1}" for i in range(result.r.shape[1])])
     )
     path = directory / f"{stem}.csv"
     with io.StringIO(newline="") as handle:
@@ -123,6 +127,8 @@ def write_trajectory(
                 row += [int(result.delay_lumped[k]), int(result.delay_applied[k])]
             else:
                 row += [""] * (m + 2)
+            if result.r is not None:
+                row += [f"{v:.17g}" for v in result.r[k]]
             writer.writerow(row)
         atomic_write_text(path, handle.getvalue())
     return [npz, path]

@@ -284,6 +284,7 @@ def plot_run(
     names: SignalNames | None = None,
     log: bool = False,
     limits: Any = None,
+    reference: Any = None,
 ) -> Path:
     """One run at a glance (``cpsmc simulate --plot``): one panel per state and per applied
     input, named with their units, then the sliding variables and the delays (lumped, and
@@ -303,17 +304,33 @@ def plot_run(
         Draw ``|x_i|`` and ``|s_i|`` on a log axis (a decay over orders of magnitude).
     limits : InputConstraints, optional
         The scenario's limits: input limits and state boxes are drawn dotted.
+    reference : Reference, optional
+        The run's reference (``result.r`` holds its values): a tracked output that is a
+        state is drawn dashed on that state's panel, any other gets a panel of its own.
     """
     plt = _pyplot()
     n, m = result.x.shape[1], result.u.shape[1]
     names = names or SignalNames.default(n, m)
-    rows = n + m + 2
+    on_state, outputs = _tracked(reference)
+    rows = n + len(outputs) + m + 2
     fig, axes = plt.subplots(rows, 1, figsize=(8, 1.45 * rows + 0.8), sharex=True)
     t = result.t
     for i in range(n):
         values = np.abs(result.x[:, i]) if log else result.x[:, i]
         axes[i].plot(t, values, lw=1.2, color="C0")
         axes[i].set_ylabel(("|" + names.state_label(i) + "|") if log else names.state_label(i), fontsize=8)
+    if reference is not None and result.r is not None:
+        for j, i in on_state.items():
+            axes[i].step(t, result.r[:, j], where="post", lw=1.0, ls="--", color="C3", label="reference")
+            axes[i].legend(fontsize=7, loc="upper right")
+        for row, j in enumerate(outputs):
+            ax = axes[n + row]
+            ax.plot(t, reference.outputs(result.x)[:, j], lw=1.2, color="C0")
+            ax.step(t, result.r[:, j], where="post", lw=1.0, ls="--", color="C3", label="reference")
+            ax.set_ylabel(f"y_r{j + 1} = C_r x", fontsize=8)
+            ax.legend(fontsize=7, loc="upper right")
+            ax.tick_params(labelsize=7)
+    axes = list(axes[:n]) + list(axes[n + len(outputs) :])  # the rest as without outputs
     for i in range(m):
         ax = axes[n + i]
         ax.step(t[:-1], result.u[:, i], where="post", lw=1.2, color="C1")
@@ -355,6 +372,21 @@ def plot_run(
     fig.suptitle(title or f"{result.controller}: one run", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def _tracked(reference: Any) -> tuple[dict[int, int], list[int]]:
+    """Which tracked outputs are states (``{output: state}``) and which are not."""
+    if reference is None:
+        return {}, []
+    on_state: dict[int, int] = {}
+    outputs: list[int] = []
+    for j, row in enumerate(np.asarray(reference.C_r)):
+        nonzero = np.flatnonzero(row)
+        if nonzero.size == 1 and row[nonzero[0]] == 1.0:
+            on_state[j] = int(nonzero[0])
+        else:
+            outputs.append(j)
+    return on_state, outputs
 
 
 _MODE_STYLES = {

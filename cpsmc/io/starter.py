@@ -121,7 +121,7 @@ T = {p["T"]!r}                 # sampling period, s (> 0)
 # continuous = false     # true: A and B are continuous-time, discretized by ZOH with T
 # A_true = ...           # the simulated plant when it differs from the model (n x n)
 # B_true = ...           # (n x m); each defaults to the model's
-# disturbance = {{ kind = "gaussian", scale = 1e-3 }}   # additive w(k) on x(k+1): "gaussian" (std) or "uniform" (bound)
+# disturbance = {{ kind = "gaussian", scale = 1e-3 }}   # additive w(k) on x(k+1): "gaussian" (std), "uniform" (bound) or "constant"
 # state_names = {_names("x", n)}   # used by the figures and the CSV headers
 # state_units = {_names("", n)}
 # input_names = {_names("u", m)}
@@ -181,4 +181,10 @@ x_tolerance = 0.01       # ||x||_inf below which the run counts as settled
 # [analysis]             # weights of the exact expected cost of `cpsmc analyze`
 # Q_x = 1.0              # number (times I) or n x n
 # R_u = 0.0              # number (times I) or m x m
+
+# [reference]            # track a setpoint or a schedule instead of the origin (docs/reference.md)
+# C_r = [{_vector(np.eye(n)[0])}]      # what is tracked, y_r = C_r x (p x n); omit to track every state
+# value = [1.0]          # a constant setpoint, p values (in the units of y_r)
+# schedule = [[0.0, 1.0], [{150 * p["T"]!r}, -1.0]]   # or rows of (time in s, p values), the first at 0
+# file = "reference.csv" # or the same rows as CSV, relative to this file
 """

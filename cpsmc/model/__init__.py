@@ -15,7 +15,6 @@ from .law import PSMCLaw
 from .nonlinear import NonlinearPlant
 from .plant import Disturbance, Plant
 from .prediction import ErrorFeedback, PredictionModel, weight_matrix
-from .reference import Reference, integral_augmentation
 from .reaching import (
     ChatteringFreeReachingLaw,
     ClassicReachingLaw,
@@ -23,6 +22,7 @@ from .reaching import (
     make_reaching_law,
     reaching_step_bound,
 )
+from .reference import Reference, integral_augmentation
 from .sliding import SlidingSurface, design_surface, sliding_dynamics
 
 __all__ = [

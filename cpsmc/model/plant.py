@@ -142,22 +142,25 @@ class Plant:
         )
 
 
-DISTURBANCE_KINDS: tuple[str, ...] = ("gaussian", "uniform")
+DISTURBANCE_KINDS: tuple[str, ...] = ("gaussian", "uniform", "constant")
 
 
 @dataclass(frozen=True, eq=False)
 class Disturbance:
-    """A random additive disturbance ``w(k)`` on the simulated plant.
+    """An additive disturbance ``w(k)`` on the simulated plant.
 
-    ``x(k+1) = A x(k) + B u(k) + w(k)``, with ``w(k)`` independent across ``k``.
+    ``x(k+1) = A x(k) + B u(k) + w(k)``, with ``w(k)`` independent across ``k`` (or the
+    same at every ``k``).
 
     Parameters
     ----------
-    kind : {"gaussian", "uniform"}
+    kind : {"gaussian", "uniform", "constant"}
         ``"gaussian"``: ``w_i ~ N(0, scale_i^2)``; ``"uniform"``: ``w_i ~ U(-scale_i,
-        scale_i)`` (a bounded disturbance).
+        scale_i)`` (a bounded disturbance); ``"constant"``: ``w_i = scale_i`` at every
+        step (a load, or a bias: what leaves an offset; nothing is drawn).
     scale : float or array_like
-        Standard deviation or bound, scalar or one per state.
+        Standard deviation, bound or value, scalar or one per state (a constant may
+        be negative).
     """
 
     kind: str = "gaussian"
@@ -167,14 +170,20 @@ class Disturbance:
         if self.kind not in DISTURBANCE_KINDS:
             raise ProblemError(f"kind = {self.kind!r} but must be one of {DISTURBANCE_KINDS}")
         scale = np.atleast_1d(float_array(self.scale, "scale", "a number >= 0 or one per state"))
-        if scale.ndim != 1 or not np.all(np.isfinite(scale)) or np.any(scale < 0):
-            raise ProblemError(f"scale = {self.scale!r} but must be a number >= 0 or one per state")
+        signed = self.kind == "constant"
+        if scale.ndim != 1 or not np.all(np.isfinite(scale)) or (not signed and np.any(scale < 0)):
+            raise ProblemError(
+                f"scale = {self.scale!r} but must be a {'finite number' if signed else 'number >= 0'} "
+                "or one per state"
+            )
         object.__setattr__(self, "scale", scale)
 
     def sample(self, steps: int, n_states: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
         """Draw ``(steps, n)`` time-major disturbances."""
         if self.scale.size not in (1, n_states):
             raise ProblemError(f"scale has {self.scale.size} entries but the plant has n = {n_states} states")
+        if self.kind == "constant":  # draws nothing: the stream of the links is unchanged
+            return np.broadcast_to(self.scale, (steps, n_states)).copy()
         rng = np.random.default_rng(rng)
         if self.kind == "gaussian":
             draws = rng.standard_normal((steps, n_states))

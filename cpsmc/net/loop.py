@@ -41,7 +41,8 @@ from ..network.channel import check_lumped_trace
 from ..network.parametric import ParametricLink
 from ..sim.metrics import compute_metrics
 from ..sim.records import Events
-from ..sim.simulate import SimulationResult
+from ..sim.simulate import SimulationResult, about_reference
+from ..sim.tracking import tracking_metrics
 from .links import plan_from_link, plans_from_lumped
 from .node import BUDGETS, DOWNSTREAM, ROLE_OF, UPSTREAM
 from .packet import HOPS, NONCE_BYTES, TAG_BYTES, encode
@@ -702,9 +703,10 @@ def _write(
     delay_ca = padded([row["ca"] for row in actuator_steps])
     newest = padded([row["newest"] for row in results.get("controller", {}).get("steps", [])])
     delay_sc = np.where(newest >= 0, np.arange(steps) - newest, -1)
-    s = np.einsum("ij,kj->ki", model.C, x)
+    deviation, r = about_reference(controller, x)
+    s = np.einsum("ij,kj->ki", model.C, deviation)
     metrics = compute_metrics(
-        x, u, s, scenario.plant.T, controller.law.reaching.eta, scenario.x_tolerance, None
+        deviation, u, s, scenario.plant.T, controller.law.reaching.eta, scenario.x_tolerance, None
     )
     finite = np.isfinite(x).all(axis=1)
     events = Events(
@@ -732,6 +734,8 @@ def _write(
         delay_sc=delay_sc,
         events=events,
         metrics=metrics,
+        r=r,
+        tracking=() if controller.reference is None else tracking_metrics(controller.reference, x),
     )
     written = write_trajectory(result, out, names=scenario.signal_names)
     # delays.txt: the applied delays up to the first step without a sequence (a lumped
@@ -791,6 +795,7 @@ def _write(
         "rejected_rows_omitted": {name: int(data.get("rows_omitted", 0)) for name, data in results.items()},
         "events": events.as_dict(),
         "metrics": metrics.as_dict(),
+        **({"tracking": [t.as_dict() for t in result.tracking]} if result.tracking else {}),
         "controller": controller.name,
         "nodes": {
             name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}

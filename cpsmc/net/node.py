@@ -324,6 +324,9 @@ def run_controller(node: Node, scenario: Scenario) -> dict[str, Any]:
     n, m = model.plant.n_states, model.m
     planner = controller.planner()
     feedback = ErrorFeedback(model, node.steps) if law.uses_error_feedback else None
+    # the reference is scheduled here: a sequence regulates about the steady state in force
+    # at its stamp, and carries that steady state's inputs to the actuator
+    offsets = controller.equilibria(node.steps)
     held: dict[int, np.ndarray] = {}
     newest = -1
     cached: tuple[int, np.ndarray | None] | None = None
@@ -357,10 +360,11 @@ def run_controller(node: Node, scenario: Scenario) -> dict[str, Any]:
                 while newest - 1 - rows in held:
                     rows += 1
                 E = None if feedback is None else feedback.errors(newest, rows)
+                about = None if offsets is None else (offsets[0][newest], offsets[1][newest])
                 if planner is None:
-                    sequence: np.ndarray | None = law.sequence(x, E)
+                    sequence: np.ndarray | None = law.sequence(x, E, about)
                 else:
-                    sequence, _, _ = planner.plan(x, E, u_prev)
+                    sequence, _, _ = planner.plan(x, E, u_prev, about)
                 cached = (newest, sequence)
                 computed += 1
             if cached[1] is not None:

@@ -367,7 +367,11 @@ def _compiled_loop(
         )
     )
     x, u, counts = compiled.run(
-        X0, data.applied, w if disturbed else None, *bounds, equilibria=controller.equilibria(data.applied.shape[1])
+        X0,
+        data.applied,
+        w if disturbed else None,
+        *bounds,
+        equilibria=controller.equilibria(data.applied.shape[1]),
     )
     events = Events(
         hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2], diverged_at=counts[:, 3]
