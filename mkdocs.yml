@@ -13,6 +13,7 @@ nav:
   - Reproduction of the paper: reproduction.md
   - Constrained actuators: constrained.md
   - Nonlinear plants: nonlinear.md
+  - References and setpoints: reference.md
   - Mean-square analysis: analysis.md
   - The real loop: real-loop.md
   - Security: security.md
@@ -27,9 +28,15 @@ nav:
       - Mean-square stability map: studies/mean-square.md
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
+  - Gallery: generated/gallery
   - API reference: api.md
 plugins:
   - search
+  - gallery:
+      examples_dirs: docs/examples
+      gallery_dirs: docs/generated/gallery
+      filename_pattern: /plot_
+      within_subsection_order: FileNameSortKey
   - mkdocstrings:
       handlers:
         python:

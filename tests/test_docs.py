@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+# docs/generated is what the site build writes (the executed gallery), not a source page
+SOURCES = sorted(p for p in (ROOT / "docs").rglob("*.md") if "generated" not in p.relative_to(ROOT).parts)
+PAGES = [ROOT / "README.md", *SOURCES]
 BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
 
 
@@ -81,7 +83,7 @@ def test_every_repository_path_in_the_docs_exists():
     root = Path(__file__).parents[1]
     pattern = re.compile(r"(?<![\w/.-])((?:cpsmc|benchmarks|tests)/[\w./-]+\.(?:py|toml|c))\b")
     missing = []
-    for page in [root / "README.md", *sorted((root / "docs").rglob("*.md"))]:
+    for page in PAGES:
         for path in pattern.findall(page.read_text(encoding="utf-8")):
             if not (root / path).exists():
                 missing.append(f"{page.relative_to(root)}: {path}")
@@ -109,9 +111,16 @@ def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_p
         text=True,
         timeout=300,
         env=env,
+        cwd=root,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert (tmp_path / "site" / "api" / "index.html").read_text().count("PSMCLaw") > 0
+    # the gallery ran: every example has its page with its own printed numbers and figure
+    gallery = tmp_path / "site" / "generated" / "gallery"
+    for script in sorted((root / "docs" / "examples").glob("plot_*.py")):
+        page = (gallery / script.stem / "index.html").read_text()
+        assert "mkd-glr-script-out" in page, script.name  # its printed output
+        assert list((gallery / "images").glob(f"mkd_glr_{script.stem}_*.png")), script.name
     broken = tmp_path / "broken"
     shutil.copytree(root / "docs", broken / "docs")
     shutil.copy(root / "mkdocs.yml", broken / "mkdocs.yml")
@@ -123,6 +132,6 @@ def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_p
         text=True,
         timeout=300,
         env=env,
-        cwd=root,
+        cwd=broken,  # the gallery's folders are relative to the configuration's
     )
     assert failed.returncode != 0 and "no-such-page.md" in failed.stderr

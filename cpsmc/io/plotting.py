@@ -483,6 +483,7 @@ def plot_components(
     upper: np.ndarray | None = None,
     title: str = "",
     unit: str = "",
+    references: Mapping[int, np.ndarray] | None = None,
 ) -> Path:
     """One panel per component of ``signal`` (``"x"`` or ``"u"``), the runs overlaid;
     ``offset`` is added (deviations -> absolute values), ``lower``/``upper`` drawn as
@@ -506,6 +507,9 @@ def plot_components(
         Figure title.
     unit : str
         Appended to each axis label.
+    references : mapping of int to numpy.ndarray, optional
+        Component -> its reference at each sample (``(steps + 1,)``, ``offset`` added),
+        drawn dashed as steps.
     """
     plt = _pyplot()
     first = next(iter(results.values()))
@@ -528,6 +532,9 @@ def plot_components(
         for bound in (lower, upper):
             if bound is not None and np.isfinite(bound[i]):
                 ax.axhline(bound[i], color="k", lw=0.8, ls=":")
+        if references is not None and i in references:
+            r = np.asarray(references[i], dtype=float) + offset[i]
+            ax.step(first.t[: r.size], r, where="post", color="C3", lw=1.0, ls="--", label="reference")
         ax.set_ylabel(f"{names[i] if names else f'{signal}{i + 1}'}{unit}")
     axes[0, 0].legend(fontsize=7, ncol=2, loc="best")
     axes[-1, 0].set_xlabel("t (s)")

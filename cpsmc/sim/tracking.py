@@ -8,7 +8,8 @@ make:
 - ``overshoot``: how far ``y_j`` goes past ``r_j`` in the direction of the step, in per
   cent of ``|Delta|`` (0 when it never passes);
 - ``settling_time``: seconds from ``t_i`` until ``|e|`` stays within ``settle`` of
-  ``|Delta|`` (2 % by default) up to the end of the row, NaN if it does not;
+  ``|Delta|`` (2 % by default; ``1e-9 max(1, |r_j|)`` at least, so that a row the output
+  already holds settles at once) up to the end of the row, NaN if it does not;
 - ``final_error``: ``e`` at the row's last step.
 """
 
@@ -90,7 +91,8 @@ def tracking_metrics(
             direction = np.sign(step) if step != 0 else 1.0
             past = float(np.max(direction * e)) if np.all(np.isfinite(e)) else np.nan
             overshoot = 100.0 * max(past, 0.0) / abs(step) if step != 0 and np.isfinite(past) else 0.0
-            outside = np.flatnonzero(~(np.abs(e) <= settle * abs(step)))
+            band = max(settle * abs(step), 1e-9 * max(1.0, abs(r)))
+            outside = np.flatnonzero(~(np.abs(e) <= band))
             if not outside.size:
                 settling = 0.0
             elif outside[-1] == e.size - 1:

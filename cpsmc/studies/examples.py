@@ -26,6 +26,7 @@ from ..io.scenario import load_scenario, paper_scenario_path
 from ..model.law import PSMCLaw
 from ..model.prediction import PredictionModel
 from ..model.reaching import make_reaching_law
+from ..model.reference import Reference
 from ..model.sliding import design_surface
 from ..model.systems.quadruple_tank import equilibrium, quadruple_tank
 from ..qp.constrained import SolverConfig
@@ -181,6 +182,7 @@ def quadruple_tank_example(
         title="Quadruple tank: pump voltages (dotted: 0 and 10 V)",
     )
     report(f"wrote {path}")
+    tracking = _follow_schedule(out, law, model, deviation_plant, trace, actuator, backend, h_eq, fmt, report)
     summary = {
         "seed": seed,
         "steps": steps,
@@ -197,10 +199,73 @@ def quadruple_tank_example(
         "violations": {name: violations_of[name] for name in results},
         "solver": {name: r.solver for name, r in results.items()},
         "max_delay": int(trace.applied.max()),
+        "schedule": tracking,
         "versions": versions(("casadi",)),
     }
     report(f"wrote {write_json(out / 'quadruple_tank_summary.json', summary)}")
     return summary
+
+
+#: The levels the bottom tanks follow, as deviations from their operating levels (cm):
+#: rows of (time in s, h1 - h1_eq, h2 - h2_eq).
+LEVEL_SCHEDULE = ((0.0, 0.0, 0.0), (80.0, 1.5, 1.0), (160.0, -1.0, 0.5))
+
+
+def _follow_schedule(
+    out: Path,
+    law: PSMCLaw,
+    model: Any,
+    plant: Any,
+    trace: Any,
+    actuator: InputConstraints,
+    backend: str,
+    h_eq: np.ndarray,
+    fmt: str,
+    report: Callable[[str], None],
+) -> dict[str, Any]:
+    """The closed form and the QP of the limits on :data:`LEVEL_SCHEDULE`; writes the
+    tracking table and the levels figure, returns what the summary says about them."""
+    rows = np.array(LEVEL_SCHEDULE)
+    schedule = Reference(model, rows[:, 1:], rows[:, 0], C_r=np.eye(4)[:2])
+    controllers = {
+        "closed form, saturated": Controller(law, "psmc", "closed form", reference=schedule),
+        "QP of the limits": Controller(
+            law, "psmc", "QP", constraints=actuator, solver=SolverConfig(backend), reference=schedule
+        ),
+    }
+    x0 = np.zeros(4)  # at the operating point
+    results = {}
+    table = []
+    for name, controller in controllers.items():
+        result = simulate(
+            controller,
+            x0,
+            trace=trace,
+            options=LoopOptions(plant=plant, actuator=actuator, x_tolerance=0.05, delay_free_reference=False),
+        )
+        results[name] = result
+        table += [[name, *t.as_dict().values()] for t in result.tracking]
+        report(f"simulated {name} on the level schedule")
+    header = ["planning", *results[name].tracking[0].as_dict()]
+    for path in write_table(out, "quadruple_tank_tracking", header, table):
+        report(f"wrote {path}")
+    first = next(iter(results.values()))
+    path = plot_components(
+        results,
+        "x",
+        out / f"quadruple_tank_schedule.{fmt}",
+        offset=h_eq,
+        names=["h1", "h2", "h3", "h4"],
+        unit=" (cm)",
+        references={0: first.r[:, 0], 1: first.r[:, 1]} if first.r is not None else None,
+        title="Quadruple tank following a schedule of bottom levels (dashed) under the paper's channels",
+    )
+    report(f"wrote {path}")
+    return {
+        "rows_s_cm": [list(row) for row in LEVEL_SCHEDULE],
+        "steady_inputs_V": (schedule.u_s + 3.0).tolist(),
+        "tracking": {name: [t.as_dict() for t in r.tracking] for name, r in results.items()},
+    }
 
 
 #: name -> (runner, one line)
