@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .._progress import progress
 from .._validation import check_run_memory
 from ..control.compensator import Compensation
 from ..errors import ProblemError
@@ -21,6 +22,9 @@ from ..sim.records import LoopOptions
 from .loop import analyze, layer_scale
 
 __all__ = ["write_analysis"]
+
+#: Runs per call of the batched engine in the Monte Carlo (one step of the progress bar).
+MONTE_CARLO_BLOCK = 500
 
 
 def _agreement(exact: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
@@ -97,16 +101,23 @@ def write_analysis(
             controller, reference=Reference(reference.plant, reference.values[0], C_r=reference.C_r)
         )
     scale = layer_scale(law, scenario.x0 - x_s, 1e-3)
-    batch = simulate_batch(
-        controller,
-        x_s + (scenario.x0 - x_s) * scale,
-        seeds=np.random.SeedSequence(seed).spawn(runs),
-        network=scenario.network,
-        steps=steps,
-        metrics=False,
-        options=LoopOptions(plant=scenario.true_plant, delay_free_reference=False),
-    )
-    squares = np.sum((batch.x - x_s) ** 2, axis=2) / scale**2
+    seeds = np.random.SeedSequence(seed).spawn(runs)
+    blocks = [seeds[i : i + MONTE_CARLO_BLOCK] for i in range(0, runs, MONTE_CARLO_BLOCK)]
+    squares = np.empty((runs, steps + 1))
+    done = 0
+    # in blocks of runs, each run from its own seed: the same numbers as one call, with a bar
+    for block in progress(blocks, what=f"Monte Carlo ({runs} runs)"):
+        batch = simulate_batch(
+            controller,
+            x_s + (scenario.x0 - x_s) * scale,
+            seeds=block,
+            network=scenario.network,
+            steps=steps,
+            metrics=False,
+            options=LoopOptions(plant=scenario.true_plant, delay_free_reference=False),
+        )
+        squares[done : done + len(block)] = np.sum((batch.x - x_s) ** 2, axis=2) / scale**2
+        done += len(block)
     mean = np.nanmean(squares, axis=0)
     half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
     agreement = _agreement(result.second_moment, mean)

@@ -92,9 +92,10 @@ class CompiledLoop:
         bounds = [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
         about: list[np.ndarray | None] = [None, None]
         if equilibria is not None:
-            about = [np.ascontiguousarray(a, dtype=np.float64) for a in equilibria]
-            if about[0].shape != (steps, n) or about[1].shape != (steps, m):
+            x_s, u_s = (np.ascontiguousarray(a, dtype=np.float64) for a in equilibria)
+            if x_s.shape != (steps, n) or u_s.shape != (steps, m):
                 raise ProblemError(f"equilibria must be ({steps}, {n}) and ({steps}, {m}) arrays")
+            about = [x_s, u_s]
         code = self._batch(
             runs,
             steps,

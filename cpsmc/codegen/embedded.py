@@ -346,6 +346,7 @@ class EmbeddedQP:
         iterations = ctypes.c_int(0)
         double_p = ctypes.POINTER(ctypes.c_double)
         pointer = lambda a: np.ascontiguousarray(a, dtype=float).ctypes.data_as(double_p)  # noqa: E731
+        arguments: tuple[Any, ...]
         if r is None:
             arguments = (pointer(x), pointer(u_prev))
             function = getattr(self.library, f"{self.prefix}_qp_step")

@@ -370,7 +370,8 @@ def _compiled_loop(
         X0,
         data.applied,
         w if disturbed else None,
-        *bounds,
+        u_min=bounds[0],
+        u_max=bounds[1],
         equilibria=controller.equilibria(data.applied.shape[1]),
     )
     events = Events(

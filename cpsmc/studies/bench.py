@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from .._progress import progress
 from ..control.controller import Controller
 from ..errors import BackendNotFound, ProblemError
 from ..io.output import SOLVER_PACKAGES, versions, write_json
@@ -532,20 +533,18 @@ def run_solver_benchmark(
             }
         )
         report(f"{family.name}: {len(instances.x)} QPs")
-        for backend in names:
-            for warm in (True, False):
-                if quick and not warm:
-                    continue
-                row = {
-                    "family": family.name,
-                    "variables": family.n_variables,
-                    "backend": backend,
-                    "mode": "warm" if warm else "cold",
-                }
-                row.update(_replay(family, instances, backend, warm, {}))
-                if warm:
-                    row["closed_loop_max_dx"] = _closed_loop_deviation(family, instances, backend, {})
-                results["rows"].append(row)
+        runs = [(backend, warm) for backend in names for warm in (True, False) if warm or not quick]
+        for backend, warm in progress(runs, what=f"{family.name}: backends"):
+            row = {
+                "family": family.name,
+                "variables": family.n_variables,
+                "backend": backend,
+                "mode": "warm" if warm else "cold",
+            }
+            row.update(_replay(family, instances, backend, warm, {}))
+            if warm:
+                row["closed_loop_max_dx"] = _closed_loop_deviation(family, instances, backend, {})
+            results["rows"].append(row)
         write_json(out / "results.json", results)  # written as it goes
     report("timing the control loop")
     results["loop"] = loop_benchmark(quick)
