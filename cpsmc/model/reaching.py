@@ -288,26 +288,35 @@ class ReachingRecursion:
             ``(R, N m)``, equal to :meth:`values` row by row bit for bit.
         """
         decay, gain, band, inner = self.decay, self.switching, self.band, self.inner
-        out = np.empty((S.shape[0], horizon, S.shape[1]))
+        steps: list[np.ndarray] = []
+        # gain * sign(v) is the per-run "gain if v > 0 else -gain if v < 0 else 0.0 * v",
+        # signed zeros and NaN included
+        if band is None:
+            for _ in range(horizon):
+                S = decay * S - gain * np.sign(S)
+                steps.append(S)
+            return np.stack(steps, axis=1).reshape(S.shape[0], -1)
         outside = np.ones(S.shape[0], dtype=bool)
-        for p in range(horizon):
-            # gain * sign(v) is the per-run "gain if v > 0 else -gain if v < 0 else 0.0 * v",
-            # signed zeros and NaN included
-            if band is None:
+        p = 0
+        while p < horizon:
+            magnitude = np.abs(S)
+            # ||s||_inf per run, column by column (a reduction over axis 1 is slow for few columns)
+            widest = magnitude[:, 0]
+            for i in range(1, S.shape[1]):
+                widest = np.maximum(widest, magnitude[:, i])
+            outside &= widest > band
+            if not outside.any():  # every run inside the band: it never leaves (Theorem 1)
+                break
+            if outside.all():
                 S = decay * S - gain * np.sign(S)
             else:
-                magnitude = np.abs(S)
-                if outside.any():
-                    widest = magnitude[:, 0] if S.shape[1] == 1 else magnitude.max(axis=1)
-                    outside &= widest > band
-                if outside.all():
-                    S = decay * S - gain * np.sign(S)
-                elif not outside.any():  # every run inside the band: it never leaves (Theorem 1)
-                    S = inner * magnitude * S
-                else:
-                    S = np.where(outside[:, None], decay * S - gain * np.sign(S), inner * magnitude * S)
-            out[:, p] = S
-        return out.reshape(S.shape[0], -1)
+                S = np.where(outside[:, None], decay * S - gain * np.sign(S), inner * magnitude * S)
+            steps.append(S)
+            p += 1
+        for _ in range(p, horizon):  # inside the band from here on: no test
+            S = inner * np.abs(S) * S
+            steps.append(S)
+        return np.stack(steps, axis=1).reshape(S.shape[0], -1)
 
 
 @dataclass(frozen=True)

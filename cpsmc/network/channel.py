@@ -263,14 +263,19 @@ class DelayChain:
         if draws.ndim != 2:
             raise ChannelError(f"draws has shape {draws.shape} but must be (R, steps - 1)")
         runs, length = draws.shape
-        states = np.zeros((runs, length + 1), dtype=np.int64)
+        by_step = np.ascontiguousarray(draws.T)  # one contiguous row of draws per step
+        states = np.zeros((length + 1, runs), dtype=np.int64)
         cumulative = self._cumulative
-        current = states[:, 0]
+        current = states[0]
         for k in range(length):
-            # the number of cumulative entries <= the draw: searchsorted(side="right")
-            current = np.count_nonzero(cumulative[current] <= draws[:, k, None], axis=1)
-            states[:, k + 1] = current
-        return states
+            # the number of cumulative entries <= the draw: searchsorted(side="right"),
+            # counted column by column (cheaper than a reduction over a short axis)
+            rows, u = cumulative[current], by_step[k]
+            current = (rows[:, 0] <= u).astype(np.int64)
+            for j in range(1, rows.shape[1]):
+                current += rows[:, j] <= u
+            states[k + 1] = current
+        return np.ascontiguousarray(states.T)
 
     def check_trace(self, trace: np.ndarray, name: str = "trace") -> np.ndarray:
         """Return ``trace`` as an int array, or raise :class:`TraceError` at the first

@@ -134,8 +134,9 @@ def _sample(
     w = None if disturbance is None else np.empty((runs, steps, n_states))
     for r, seed in enumerate(seeds):
         rng = np.random.default_rng(seed)
-        ca_draws[r] = rng.random(steps - 1)  # DelayChain.sample: C-A first, then S-C
-        sc_draws[r] = rng.random(steps - 1)
+        # DelayChain.sample: C-A first, then S-C; one call draws the same stream as two
+        both = rng.random(2 * (steps - 1))
+        ca_draws[r], sc_draws[r] = both[: steps - 1], both[steps - 1 :]
         if w is not None and disturbance is not None:
             w[r] = disturbance.sample(steps, n_states, rng)
     ca = network.ca.sample_from_draws(ca_draws)
@@ -407,11 +408,18 @@ def _loop(
     N, M, m = model.N, model.M, model.m
     runs, steps = data.applied.shape
     n = plant.n_states
-    x = np.full((runs, steps + 1, n), np.nan)
-    u = np.full((runs, steps, m), np.nan)
-    x[:, 0] = X0
+    # time-major inside the loop (each step reads and writes contiguous rows), run-major out
+    x = np.full((steps + 1, runs, n), np.nan)
+    u = np.full((steps, runs, m), np.nan)
+    x[0] = X0
+    applied_by_step = np.ascontiguousarray(data.applied.T)
     held_stamp = np.full(runs, -1, dtype=np.int64)
-    held = np.zeros((runs, M, m))
+    # the held sequence is kept as its values v = [S_r; x] (or S_r - H E): each step computes
+    # only the entry it applies, G_e v, as the generated C does (the same sums as the
+    # whole product G v, row by row)
+    width = law.stacked_gain.shape[1]
+    blocks = np.ascontiguousarray(law.stacked_gain.reshape(M, m, width))
+    held = np.zeros((runs, width))
     compensator = Compensator(M, m, controller.compensation)  # its selection rule, vectorized
     same_plant = plant is model.plant
     disturbed = w is not None and bool(np.any(w))
@@ -431,31 +439,37 @@ def _loop(
     clipped = np.zeros(runs, dtype=np.int64)
     alive = np.ones(runs, dtype=bool)
     diverged_at = np.full(runs, -1, dtype=np.int64)
-    every = np.arange(runs)
     offsets = controller.equilibria(steps)
+    held_us = None if offsets is None else np.zeros((runs, m))
+    recursion = law.reaching.recursion()  # what reference_batch runs, looked up once
+    reference = law.reaching.reference_batch if recursion is None else recursion.batch
+    # every run alive (the usual case): whole slices instead of index arrays
+    live: slice | np.ndarray = slice(None)
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(steps):
-            stamp = k - data.applied[:, k]
-            new = np.flatnonzero(alive & (stamp > held_stamp))
+            stamp = k - applied_by_step[k]
+            fresh = stamp > held_stamp
+            if not isinstance(live, slice):
+                fresh &= alive
+            new = np.flatnonzero(fresh)
             if new.size:
                 stamps = stamp[new]
-                X = x[new, stamps]
+                X = x[stamps, new]
                 if offsets is not None:  # about the reference's steady state, as PSMCLaw.sequence
                     X = X - offsets[0][stamps]
-                values = np.concatenate(
-                    [law.reaching.reference_batch(np.einsum("ij,rj->ri", model.C, X), N), X], axis=1
-                )
+                values = np.concatenate([reference(np.einsum("ij,rj->ri", model.C, X), N), X], axis=1)
                 if feedback:
                     _subtract_error_feedback(law, values, CA, residuals, new, stamps, run_before[new, stamps])
-                held[new] = np.einsum("ij,rj->ri", law.stacked_gain, values).reshape(new.size, M, m)
-                if offsets is not None:
-                    held[new] += offsets[1][stamps][:, None, :]
+                held[new] = values
+                if held_us is not None and offsets is not None:
+                    held_us[new] = offsets[1][stamps]
                 held_stamp[new] = stamps
                 used[new] += 1
-            live = np.flatnonzero(alive)
             index, beyond, none_yet = compensator.select(k, held_stamp)
             hold_last[live] += beyond[live]
-            planned = held[every, index]
+            planned = np.einsum("rij,rj->ri", blocks[index], held)
+            if held_us is not None:
+                planned += held_us
             if none_yet.any():
                 planned[none_yet] = 0.0
                 zero_input[live] += none_yet[live]
@@ -465,28 +479,29 @@ def _loop(
                     np.abs(saturated - planned) > 1e-9 * np.maximum(1.0, np.abs(planned)), axis=1
                 )[live]
                 planned = saturated
-            u[live, k] = planned[live]
-            xk = x[live, k]
+            applied = planned[live]
+            u[k, live] = applied
+            xk = x[k, live]
             predicted = np.einsum("ij,rj->ri", model.plant.A, xk) + np.einsum(
-                "ij,rj->ri", model.plant.B, planned[live]
+                "ij,rj->ri", model.plant.B, applied
             )
-            w_k = w[live, k] if w is not None else 0.0
+            w_k = w[live, k] if w is not None else 0.0  # w stays run-major (given by the caller)
             if same_plant:
                 x_next = predicted + w_k if disturbed else predicted
             else:
-                x_next = (
-                    np.einsum("ij,rj->ri", plant.A, xk) + np.einsum("ij,rj->ri", plant.B, planned[live]) + w_k
-                )
-            x[live, k + 1] = x_next
+                x_next = np.einsum("ij,rj->ri", plant.A, xk) + np.einsum("ij,rj->ri", plant.B, applied) + w_k
+            x[k + 1, live] = x_next
             if feedback:
                 residuals[live, k + 1] = x_next - predicted
-            bad = ~np.isfinite(x_next.sum(axis=1))
-            if bad.any():
-                dead = live[bad]
-                for r in dead:
-                    x[r, k + 1 :] = np.nan
+            if not np.isfinite(x_next.sum()):  # one reduction; per run only when one diverged
+                bad = ~np.isfinite(x_next.sum(axis=1))
+                dead = np.flatnonzero(bad) if isinstance(live, slice) else live[bad]
+                x[k + 1 :, dead] = np.nan
                 diverged_at[dead] = k + 1
                 alive[dead] = False
+                live = np.flatnonzero(alive)
+    x = np.ascontiguousarray(x.transpose(1, 0, 2))
+    u = np.ascontiguousarray(u.transpose(1, 0, 2))
     events = Events(hold_last=hold_last, zero_input=zero_input, sequences_used=used, diverged_at=diverged_at)
     if actuator is not None:
         events = replace(
