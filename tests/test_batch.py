@@ -88,3 +88,54 @@ def test_bad_batch_arguments(law, network):
     constrained = paper_controllers(law, constraints=InputConstraints(2, -1, 1))["PSMC"]
     with pytest.raises(ProblemError, match="runs the unconstrained law"):
         simulate_batch(constrained, X0, seeds=[1], network=network, steps=5)
+
+
+def test_links_sampled_in_c_follow_the_chains_and_the_numpy_engine_replays_them():
+    import cpsmc
+    from cpsmc import DelayTrace, load_scenario, paper_scenario_path, simulate_batch
+    from cpsmc.errors import ProblemError
+
+    scenario = load_scenario(paper_scenario_path())
+    controller = scenario.controller()
+    seeds = list(range(400))
+    options = cpsmc.LoopOptions(delay_free_reference=False)
+    run = lambda seeds, network=scenario.network: simulate_batch(  # noqa: E731
+        controller, scenario.x0, seeds=seeds, network=network, steps=300, engine="c", sampling="c",
+        options=options,
+    )  # fmt: skip
+    batch = run(seeds)
+    np.testing.assert_array_equal(run(seeds).x, batch.x)  # the same seeds, the same runs
+    assert not np.array_equal(run(list(range(400, 800))).delay_ca, batch.delay_ca)
+    for link, chain in (("delay_ca", scenario.network.ca), ("delay_sc", scenario.network.sc)):
+        states = getattr(batch, link)
+        for row in states[:20]:
+            chain.check_trace(row)  # only allowed transitions, from state 0
+        counts = np.zeros_like(chain.P)
+        np.add.at(counts, (states[:, :-1].ravel(), states[:, 1:].ravel()), 1)
+        visits = counts.sum(axis=1)
+        for i in np.flatnonzero(visits >= 2000):  # each row's frequencies within 5 sigma
+            sigma = np.sqrt(chain.P[i] * (1 - chain.P[i]) / visits[i])
+            assert np.all(np.abs(counts[i] / visits[i] - chain.P[i]) <= 5 * sigma + 1e-12), (link, i)
+    np.testing.assert_array_equal(batch.events.dropouts_ca, np.sum(batch.delay_ca > 2, axis=1))
+    # the numpy engine on the same traces gives the same loops
+    for r in range(50):  # the actuator's logic ZOH, as the Python side computes it
+        np.testing.assert_array_equal(cpsmc.logic_zoh(batch.delay_lumped[r]), batch.delay_applied[r])
+    traces = [DelayTrace.from_lumped(batch.delay_applied[r]) for r in range(50)]
+    numpy = simulate_batch(controller, scenario.x0, traces=traces, options=options)
+    scale = np.abs(batch.x[:50]).max()
+    np.testing.assert_allclose(numpy.x, batch.x[:50], rtol=0, atol=1e-12 * scale)
+    assert np.array_equal(numpy.events.sequences_used, batch.events.sequences_used[:50])
+    # the timestamp composition: d = tau_ca(k) + tau_sc(k - tau_ca(k))
+    stamped = run(seeds[:30], cpsmc.Network(scenario.network.ca, scenario.network.sc, "timestamp"))
+    k = np.arange(300)
+    expected = stamped.delay_ca + np.take_along_axis(stamped.delay_sc, k - stamped.delay_ca, axis=1)
+    np.testing.assert_array_equal(stamped.delay_lumped, expected)
+    with pytest.raises(ProblemError, match="sampling='c' draws the links in the generated C"):
+        simulate_batch(controller, scenario.x0, seeds=seeds, network=scenario.network, steps=10, sampling="c")
+    with pytest.raises(ProblemError, match="sampling='c' draws no disturbance"):
+        simulate_batch(
+            controller, scenario.x0, seeds=seeds, network=scenario.network, steps=10, engine="c", sampling="c",
+            options=cpsmc.LoopOptions(disturbance=cpsmc.Disturbance("gaussian", 0.1)),
+        )  # fmt: skip
+    with pytest.raises(ProblemError, match=r"seeds\[0\] is a Generator"):
+        run([np.random.default_rng(1)])

@@ -27,6 +27,7 @@ from ..control.controller import Controller
 from ..errors import ProblemError
 from ..model.plant import Plant
 from ..model.reaching import ReachingLaw
+from ..network.channel import Network
 
 __all__ = ["GeneratedCode", "generate", "UNSUPPORTED_FEEDBACK"]
 
@@ -134,7 +135,9 @@ def check_prefix(prefix: object) -> str:
     return prefix
 
 
-def generate(controller: Controller, plant: Plant | None = None, prefix: str = "psmc") -> GeneratedCode:
+def generate(
+    controller: Controller, plant: Plant | None = None, prefix: str = "psmc", network: Network | None = None
+) -> GeneratedCode:
     """Generate the C code of ``controller``'s loop on ``plant`` (the model by default).
 
     Parameters
@@ -146,6 +149,9 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
     prefix : str
         Prefix of every function, type and macro (``psmc`` gives ``psmc_sequence`` and
         ``PSMC_N``); a C identifier.
+    network : Network, optional
+        The two links: adds ``psmc_batch_sampled``, which draws both chains in C
+        (xoshiro256** seeded by splitmix64, one seed per run) and runs the loops on them.
 
     Raises
     ------
@@ -191,9 +197,12 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
         name=controller.name,
         law=_law_name(reaching),
         compensation=controller.compensation,
-        reference_api=""
-        if controller.reference is None
-        else _REFERENCE_API.format(P=P, U=U, p=controller.reference.n_outputs),
+        reference_api=(
+            ""
+            if controller.reference is None
+            else _REFERENCE_API.format(P=P, U=U, p=controller.reference.n_outputs)
+        )
+        + ("" if network is None else _SAMPLED_API.format(P=P, U=U)),
     )
     constants = "".join(
         [
@@ -239,9 +248,26 @@ def generate(controller: Controller, plant: Plant | None = None, prefix: str = "
         entries=entries,
         entry="0" if hold else f"(age > {U}_M - 1 ? {U}_M - 1 : age)",
         hold_last="0" if hold else f"age > {U}_M - 1",
-        reference_source="" if controller.reference is None else _REFERENCE_SOURCE.format(P=P, U=U),
+        reference_source=("" if controller.reference is None else _REFERENCE_SOURCE.format(P=P, U=U))
+        + ("" if network is None else _sampled_source(network, P, U)),
     )
     return GeneratedCode(P, header, source)
+
+
+def _sampled_source(network: Network, P: str, U: str) -> str:
+    """The chains' cumulative rows and the sampled batch (see :data:`_SAMPLED_SOURCE`)."""
+    constants = "".join(
+        [
+            _matrix(f"{P}_cum_ca", network.ca.cumulative),
+            _matrix(f"{P}_cum_sc", network.sc.cumulative),
+            f"#define {U}_STATES_CA {network.ca.P.shape[0]}\n",
+            f"#define {U}_STATES_SC {network.sc.P.shape[0]}\n",
+            f"#define {U}_TAU_MAX_CA {network.ca.tau_max}\n",
+            f"#define {U}_TAU_MAX_SC {network.sc.tau_max}\n",
+            f"#define {U}_TIMESTAMP {int(network.compose == 'timestamp')}\n",
+        ]
+    )
+    return constants + _SAMPLED_SOURCE.format(P=P, U=U)
 
 
 _HEADER = """\
@@ -349,6 +375,104 @@ void {P}_sequence_ref(const double *x, const double *r, double *U)
     {P}_sequence(dx, U);
     for (j = 0; j < {U}_M; ++j)
         for (i = 0; i < {U}_N_INPUTS; ++i) U[j * {U}_N_INPUTS + i] += us[i];
+}}
+"""
+
+_SAMPLED_API = """
+/* runs closed loops on links sampled in C: each run r draws its C-A chain, then its S-C
+ * chain, from xoshiro256** seeded by splitmix64 from seeds[r] (both chains start in state
+ * 0; a state's successor is the number of its cumulative probabilities <= a uniform draw
+ * in [0, 1) of 53 bits). The lumped delay composes them as the scenario says, the logic
+ * ZOH gives the applied delay, and the loops run as {P}_batch_about. Writes the delays
+ * (runs x steps each: lumped, applied, tau_ca, tau_sc) and events runs x 7: those of
+ * {P}_batch, then the C-A and S-C dropouts. */
+int {P}_batch_sampled(int runs, int steps, const double *x0, const uint64_t *seeds, const double *u_min,
+                      const double *u_max, const double *xs, const double *us, double *x_out, double *u_out,
+                      int64_t *lumped, int64_t *applied, int64_t *tau_ca, int64_t *tau_sc, int64_t *events);
+"""
+
+_SAMPLED_SOURCE = """
+/* xoshiro256** 1.0 (Blackman and Vigna, 2018), its state filled by splitmix64 */
+typedef struct {{
+    uint64_t s[4];
+}} {P}_rng;
+
+static uint64_t {P}_rotl(uint64_t v, int k)
+{{
+    return (v << k) | (v >> (64 - k));
+}}
+
+static void {P}_rng_seed({P}_rng *g, uint64_t seed)
+{{
+    int i;
+    for (i = 0; i < 4; ++i) {{
+        uint64_t z = (seed += UINT64_C(0x9E3779B97F4A7C15));
+        z = (z ^ (z >> 30)) * UINT64_C(0xBF58476D1CE4E5B9);
+        z = (z ^ (z >> 27)) * UINT64_C(0x94D049BB133111EB);
+        g->s[i] = z ^ (z >> 31);
+    }}
+}}
+
+static double {P}_uniform({P}_rng *g)
+{{
+    uint64_t *s = g->s;
+    uint64_t result = {P}_rotl(s[1] * 5, 7) * 9, t = s[1] << 17;
+    s[2] ^= s[0];
+    s[3] ^= s[1];
+    s[1] ^= s[2];
+    s[0] ^= s[3];
+    s[2] ^= t;
+    s[3] = {P}_rotl(s[3], 45);
+    return (double)(result >> 11) * 0x1.0p-53;
+}}
+
+int {P}_batch_sampled(int runs, int steps, const double *x0, const uint64_t *seeds, const double *u_min,
+                      const double *u_max, const double *xs, const double *us, double *x_out, double *u_out,
+                      int64_t *lumped, int64_t *applied, int64_t *tau_ca, int64_t *tau_sc, int64_t *events)
+{{
+    int r, k, j, i;
+    if (steps < 1 || runs < 1) return {U}_BAD_STEPS;
+    for (i = 0; i < {U}_N_INPUTS; ++i) {{
+        if ((u_min && isnan(u_min[i])) || (u_max && isnan(u_max[i]))) return {U}_BAD_LIMITS;
+        if (u_min && u_max && u_min[i] > u_max[i]) return {U}_BAD_LIMITS;
+    }}
+    for (r = 0; r < runs; ++r) {{
+        {P}_rng g;
+        size_t row = (size_t)r * steps;
+        int64_t *ca = tau_ca + row, *sc = tau_sc + row, *lu = lumped + row, *ap = applied + row;
+        int64_t *ev = events + (size_t)r * 7;
+        int64_t drop_ca = 0, drop_sc = 0;
+        double *x = x_out + (size_t)r * (steps + 1) * {U}_N_STATES;
+        {P}_rng_seed(&g, seeds[r]);
+        ca[0] = 0;
+        sc[0] = 0;
+        for (k = 1; k < steps; ++k) {{ /* C-A first, then S-C, as DelayChain.sample */
+            double draw = {P}_uniform(&g);
+            int next = 0;
+            for (j = 0; j < {U}_STATES_CA; ++j) next += {P}_cum_ca[ca[k - 1]][j] <= draw;
+            ca[k] = next;
+        }}
+        for (k = 1; k < steps; ++k) {{
+            double draw = {P}_uniform(&g);
+            int next = 0;
+            for (j = 0; j < {U}_STATES_SC; ++j) next += {P}_cum_sc[sc[k - 1]][j] <= draw;
+            sc[k] = next;
+        }}
+        for (k = 0; k < steps; ++k) {{
+            int64_t d = ca[k] + ({U}_TIMESTAMP ? sc[k - ca[k] >= 0 ? k - ca[k] : 0] : sc[k]);
+            int64_t before = k ? ap[k - 1] : -1;
+            lu[k] = d;
+            d = d < before + 1 ? d : before + 1; /* the logic ZOH never goes back */
+            ap[k] = d < k ? d : k;
+            drop_ca += ca[k] > {U}_TAU_MAX_CA;
+            drop_sc += sc[k] > {U}_TAU_MAX_SC;
+        }}
+        memcpy(x, x0 + (size_t)r * {U}_N_STATES, sizeof(double) * {U}_N_STATES);
+        {P}_run(steps, ap, NULL, NULL, NULL, u_min, u_max, xs, us, x, u_out + (size_t)r * steps * {U}_N_INPUTS, ev);
+        ev[5] = drop_ca;
+        ev[6] = drop_sc;
+    }}
+    return {U}_OK;
 }}
 """
 
@@ -471,7 +595,7 @@ static int {P}_check_trace(const int32_t *d32, const int *d, int steps)
 }}
 
 /* One closed loop; x (steps + 1) x n holds x0 in its first row. */
-static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w, const double *u_min,
+static void {P}_run(int steps, const int64_t *d64, const int32_t *d32, const int *d, const double *w, const double *u_min,
                     const double *u_max, const double *xs, const double *us, double *x, double *u,
                     int64_t *events)
 {{
@@ -482,7 +606,7 @@ static void {P}_run(int steps, const int32_t *d32, const int *d, const double *w
     events[0] = events[1] = events[2] = events[4] = 0;
     events[3] = -1;
     for (k = 0; k < steps; ++k) {{
-        int64_t stamp = k - (int64_t)(d32 ? d32[k] : d[k]);
+        int64_t stamp = k - (d64 ? d64[k] : (int64_t)(d32 ? d32[k] : d[k]));
         double *uk = u + (size_t)k * {U}_N_INPUTS;
         const double *xk = x + (size_t)k * {U}_N_STATES;
         double *next = x + (size_t)(k + 1) * {U}_N_STATES;
@@ -549,7 +673,7 @@ int {P}_simulate(const double *x0, const int *delays, int steps, double *x_out, 
     code = {P}_check_trace(NULL, delays, steps);
     if (code != {U}_OK) return code;
     memcpy(x_out, x0, sizeof(double) * {U}_N_STATES);
-    {P}_run(steps, NULL, delays, NULL, NULL, NULL, NULL, NULL, x_out, u_out, events);
+    {P}_run(steps, NULL, NULL, delays, NULL, NULL, NULL, NULL, NULL, x_out, u_out, events);
     return {U}_OK;
 }}
 
@@ -576,7 +700,7 @@ int {P}_batch_about(int runs, int steps, const double *x0, const int32_t *delays
     for (r = 0; r < runs; ++r) {{
         double *x = x_out + (size_t)r * (steps + 1) * {U}_N_STATES;
         memcpy(x, x0 + (size_t)r * {U}_N_STATES, sizeof(double) * {U}_N_STATES);
-        {P}_run(steps, delays + (size_t)r * steps, NULL, w ? w + (size_t)r * steps * {U}_N_STATES : NULL,
+        {P}_run(steps, NULL, delays + (size_t)r * steps, NULL, w ? w + (size_t)r * steps * {U}_N_STATES : NULL,
                 u_min, u_max, xs, us, x, u_out + (size_t)r * steps * {U}_N_INPUTS, events + (size_t)r * 5);
     }}
     return {U}_OK;

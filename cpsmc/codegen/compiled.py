@@ -61,6 +61,19 @@ class CompiledLoop:
         ]
         batch.restype = ctypes.c_int
         self._batch = batch
+        self._sampled = getattr(library, f"{code.prefix}_batch_sampled", None)
+        if self._sampled is not None:
+            int64_p = ctypes.POINTER(ctypes.c_int64)
+            self._sampled.argtypes = [
+                ctypes.c_int,
+                ctypes.c_int,
+                double_p,
+                ctypes.POINTER(ctypes.c_uint64),
+                *[double_p] * 6,
+                *[int64_p] * 4,
+                ctypes.POINTER(ctypes.c_int64),
+            ]
+            self._sampled.restype = ctypes.c_int
 
     def run(
         self,
@@ -90,12 +103,7 @@ class CompiledLoop:
         if w_c is not None and w_c.shape != (runs, steps, n):
             raise ProblemError(f"w has shape {w_c.shape} but must be ({runs}, {steps}, {n})")
         bounds = [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
-        about: list[np.ndarray | None] = [None, None]
-        if equilibria is not None:
-            x_s, u_s = (np.ascontiguousarray(a, dtype=np.float64) for a in equilibria)
-            if x_s.shape != (steps, n) or u_s.shape != (steps, m):
-                raise ProblemError(f"equilibria must be ({steps}, {n}) and ({steps}, {m}) arrays")
-            about = [x_s, u_s]
+        about = _equilibria(equilibria, steps, n, m)
         code = self._batch(
             runs,
             steps,
@@ -113,6 +121,64 @@ class CompiledLoop:
         if code != 0:
             raise ProblemError(f"the compiled loop rejected its input: {_TRACE_ERRORS.get(code, code)}")
         return x, u, events
+
+    def run_sampled(
+        self,
+        x0: np.ndarray,
+        seeds: np.ndarray,
+        steps: int,
+        u_min: np.ndarray | None = None,
+        u_max: np.ndarray | None = None,
+        equilibria: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """``runs`` closed loops whose links the C draws (``{prefix}_batch_sampled``; the
+        code must be generated with the network): ``seeds`` ``(R,)`` uint64, one per run.
+        Returns ``x``, ``u``, the events ``(R, 7)`` (those of :meth:`run`, then the C-A and
+        S-C dropouts) and the delays ``(lumped, applied, tau_ca, tau_sc)``, each ``(R,
+        steps)`` int64."""
+        if self._sampled is None:
+            raise ProblemError("this loop was generated without a network: no sampled batch")
+        runs, n, m = len(seeds), self.n, self.m
+        x0 = np.ascontiguousarray(x0, dtype=np.float64)
+        keys = np.ascontiguousarray(seeds, dtype=np.uint64)
+        if x0.shape != (runs, n):
+            raise ProblemError(f"x0 has shape {x0.shape} but must be ({runs}, {n})")
+        x = np.empty((runs, steps + 1, n))
+        u = np.full((runs, steps, m), np.nan)
+        events = np.zeros((runs, 7), dtype=np.int64)
+        delays = [np.empty((runs, steps), dtype=np.int64) for _ in range(4)]
+        about = _equilibria(equilibria, steps, n, m)
+        pointer = lambda a: None if a is None else a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+        bounds = [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
+        code = self._sampled(
+            runs,
+            steps,
+            pointer(x0),
+            keys.ctypes.data_as(ctypes.POINTER(ctypes.c_uint64)),
+            pointer(bounds[0]),
+            pointer(bounds[1]),
+            pointer(about[0]),
+            pointer(about[1]),
+            pointer(x),
+            pointer(u),
+            *[d.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)) for d in delays],
+            events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+        )
+        if code != 0:
+            raise ProblemError(f"the compiled loop rejected its input: {_TRACE_ERRORS.get(code, code)}")
+        return x, u, events, tuple(delays)
+
+
+def _equilibria(
+    equilibria: tuple[np.ndarray, np.ndarray] | None, steps: int, n: int, m: int
+) -> list[np.ndarray | None]:
+    """``(x_s, u_s)`` as contiguous ``(steps, n)``, ``(steps, m)`` arrays, or two None."""
+    if equilibria is None:
+        return [None, None]
+    x_s, u_s = (np.ascontiguousarray(a, dtype=np.float64) for a in equilibria)
+    if x_s.shape != (steps, n) or u_s.shape != (steps, m):
+        raise ProblemError(f"equilibria must be ({steps}, {n}) and ({steps}, {m}) arrays")
+    return [x_s, u_s]
 
 
 _LOADED: dict[str, CompiledLoop] = {}

@@ -180,6 +180,15 @@ class DelayChain:
         object.__setattr__(self, "_cumulative", cumulative)
 
     @property
+    def cumulative(self) -> np.ndarray:
+        """Row-wise cumulative transition probabilities (the last column exactly 1): the
+        successor of state ``i`` for a uniform draw ``v`` is the number of entries of row
+        ``i`` that are ``<= v`` (what :meth:`sample` and the generated C compute)."""
+        view = self._cumulative.view()
+        view.setflags(write=False)
+        return view
+
+    @property
     def n_states(self) -> int:
         """Number of states, ``tau_max + rho_max + 1``."""
         return self.tau_max + self.rho_max + 1

@@ -39,6 +39,9 @@ from .tracking import tracking_metrics
 #: The engines of :func:`simulate_batch`.
 Engine = Literal["numpy", "c"]
 ENGINES: tuple[Engine, ...] = ("numpy", "c")
+#: Who draws the links in :func:`simulate_batch`.
+Sampling = Literal["numpy", "c"]
+SAMPLINGS: tuple[Sampling, ...] = ("numpy", "c")
 
 __all__ = ["simulate_batch", "BatchResult"]
 
@@ -188,6 +191,7 @@ def simulate_batch(
     engine: Engine = "numpy",
     metrics: bool = True,
     options: LoopOptions | None = None,
+    sampling: Sampling = "numpy",
 ) -> BatchResult:
     """Simulate ``R`` runs of the unconstrained law together.
 
@@ -221,6 +225,13 @@ def simulate_batch(
         drawn per run with ``seeds``, or a given ``(R, steps, n)`` array with
         ``traces``), the actuator's saturation (none by default), the input before
         ``k = 0``, the delay-free reference and the settling tolerance.
+    sampling : {"numpy", "c"}
+        Who draws the links from ``seeds``. ``"numpy"``: each run's ``default_rng(seed)``,
+        exactly as :func:`~cpsmc.sim.simulate.simulate` (every engine gives the same
+        runs). ``"c"`` (with ``engine="c"``): the generated C draws both chains with
+        xoshiro256**, seeded per run from ``SeedSequence(seed)``: other draws of the
+        same chains (the same statistics, a different realization), with the whole
+        batch in C. No random disturbance then.
 
     Returns
     -------
@@ -235,6 +246,13 @@ def simulate_batch(
         )
     if engine not in ENGINES:
         raise ProblemError(f"engine = {engine!r} but must be one of {ENGINES}")
+    if sampling not in SAMPLINGS:
+        raise ProblemError(f"sampling = {sampling!r} but must be one of {SAMPLINGS}", parameter="sampling")
+    if sampling == "c" and (engine != "c" or seeds is None or network is None):
+        raise ProblemError(
+            "sampling='c' draws the links in the generated C: it needs engine='c' and seeds with a network",
+            parameter="sampling",
+        )
     options = LoopOptions() if options is None else options
     if not isinstance(options, LoopOptions):
         raise ProblemError(f"options must be a LoopOptions; got {type(options).__name__}")
@@ -273,7 +291,16 @@ def simulate_batch(
         check_run_memory(steps, n, controller.law.prediction.m, runs=len(seeds))
         if isinstance(disturbance, np.ndarray):
             raise ProblemError("with seeds give the disturbance as a Disturbance (drawn per run)")
-        data, w = _sample(network, steps, list(seeds), disturbance, n)
+        if sampling == "c":
+            if disturbance is not None:
+                raise ProblemError(
+                    "sampling='c' draws no disturbance; use sampling='numpy' for a random disturbance",
+                    parameter="sampling",
+                )
+            # the links are drawn with the loops, below; this only gives the batch its size
+            data, w = _Traces(*(np.zeros((len(seeds), steps), dtype=np.int64),) * 3), None
+        else:
+            data, w = _sample(network, steps, list(seeds), disturbance, n)
     runs, steps = data.lumped.shape
     if w is not None and w.shape != (runs, steps, n):
         raise ProblemError(
@@ -288,10 +315,18 @@ def simulate_batch(
 
     u_prev0 = np.zeros(m) if options.u_prev0 is None else as_vector(options.u_prev0, "u_prev0", m)
     loop = _loop if engine == "numpy" else _compiled_loop
-    x, u, events = loop(controller, plant, X0, data, w, actuator, u_prev0)
+    if sampling == "c":
+        assert seeds is not None and network is not None
+        x, u, events, data = _sampled_loop(
+            controller, plant, X0, list(seeds), steps, network, actuator, u_prev0
+        )
+    else:
+        x, u, events = loop(controller, plant, X0, data, w, actuator, u_prev0)
     u_free = None
     if options.delay_free_reference:
-        free = _Traces(np.zeros_like(data.lumped), np.zeros_like(data.applied), np.ones_like(data.received))
+        free = _Traces(
+            np.zeros_like(data.lumped), np.zeros_like(data.applied), np.ones_like(data.lumped, bool)
+        )
         u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
     deviation, r_per_step = about_reference(controller, x)
     s = np.einsum("ij,rkj->rki", model.C, deviation)
@@ -342,31 +377,13 @@ def _compiled_loop(
     u_prev0: np.ndarray,
 ) -> tuple[FloatArray, FloatArray, Events]:
     """:func:`_loop` in generated C (the same events, the same NaN after a divergence)."""
-    from ..codegen.c_loop import UNSUPPORTED_FEEDBACK, generate
+    from ..codegen.c_loop import generate
     from ..codegen.compiled import build
 
-    law = controller.law
     disturbed = w is not None and bool(np.any(w))
-    if law.uses_error_feedback and (
-        disturbed
-        or not (
-            np.array_equal(plant.A, law.prediction.plant.A)
-            and np.array_equal(plant.B, law.prediction.plant.B)
-        )
-    ):
-        raise ProblemError(
-            "engine='c': " + UNSUPPORTED_FEEDBACK.replace("the Python engine", "engine='numpy'")
-        )
+    _check_compiled_feedback(controller, plant, disturbed)
     compiled = build(generate(controller, plant), plant.n_states, plant.n_inputs)
-    m = plant.n_inputs
-    bounds = (
-        (None, None)
-        if actuator is None
-        else (
-            np.broadcast_to(np.asarray(actuator.u_min, dtype=float), (m,)),
-            np.broadcast_to(np.asarray(actuator.u_max, dtype=float), (m,)),
-        )
-    )
+    bounds = _bounds(actuator, plant.n_inputs)
     x, u, counts = compiled.run(
         X0,
         data.applied,
@@ -383,6 +400,74 @@ def _compiled_loop(
             events, actuator_clipped=counts[:, 4], rate_violations=_rate_violations(u, u_prev0, actuator)
         )
     return x, u, events
+
+
+def _sampled_loop(
+    controller: Controller,
+    plant: Plant,
+    X0: np.ndarray,
+    seeds: list[Any],
+    steps: int,
+    network: Network,
+    actuator: InputConstraints | None,
+    u_prev0: np.ndarray,
+) -> tuple[FloatArray, FloatArray, Events, _Traces]:
+    """The links drawn and the loops run in generated C (``sampling="c"``)."""
+    from ..codegen.c_loop import generate
+    from ..codegen.compiled import build
+
+    _check_compiled_feedback(controller, plant, disturbed=False)
+    keys = np.empty(len(seeds), dtype=np.uint64)
+    for r, seed in enumerate(seeds):
+        if isinstance(seed, (np.random.Generator, np.random.BitGenerator)):
+            raise ProblemError(
+                f"seeds[{r}] is a {type(seed).__name__}; sampling='c' takes integers or SeedSequences",
+                parameter="seeds",
+            )
+        sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        keys[r] = sequence.generate_state(1, np.uint64)[0]
+    compiled = build(generate(controller, plant, network=network), plant.n_states, plant.n_inputs)
+    x, u, counts, delays = compiled.run_sampled(
+        X0, keys, steps, *_bounds(actuator, plant.n_inputs), equilibria=controller.equilibria(steps)
+    )
+    lumped, applied, ca, sc = delays
+    events = Events(
+        hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2], diverged_at=counts[:, 3]
+    )
+    if actuator is not None:
+        events = replace(
+            events, actuator_clipped=counts[:, 4], rate_violations=_rate_violations(u, u_prev0, actuator)
+        )
+    # the C engine has no error feedback, so which state packets arrived is not needed
+    traces = _Traces(lumped, applied, np.ones_like(lumped, dtype=bool), ca, sc, counts[:, 5], counts[:, 6])
+    return x, u, events, traces
+
+
+def _check_compiled_feedback(controller: Controller, plant: Plant, disturbed: bool) -> None:
+    """Refuse error feedback that the generated C cannot compute (E(k) not zero)."""
+    from ..codegen.c_loop import UNSUPPORTED_FEEDBACK
+
+    law = controller.law
+    if law.uses_error_feedback and (
+        disturbed
+        or not (
+            np.array_equal(plant.A, law.prediction.plant.A)
+            and np.array_equal(plant.B, law.prediction.plant.B)
+        )
+    ):
+        raise ProblemError(
+            "engine='c': " + UNSUPPORTED_FEEDBACK.replace("the Python engine", "engine='numpy'")
+        )
+
+
+def _bounds(actuator: InputConstraints | None, m: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The actuator's saturation as the compiled engine takes it ((None, None): none)."""
+    if actuator is None:
+        return None, None
+    return (
+        np.broadcast_to(np.asarray(actuator.u_min, dtype=float), (m,)),
+        np.broadcast_to(np.asarray(actuator.u_max, dtype=float), (m,)),
+    )
 
 
 def _rate_violations(u: np.ndarray, u_prev0: np.ndarray, actuator: InputConstraints) -> np.ndarray:
