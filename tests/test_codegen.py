@@ -302,11 +302,15 @@ def test_what_the_generator_and_the_engine_refuse(monkeypatch):
         compiler()
 
 
+@pytest.mark.parametrize("solver", ["active-set", "osqp"])
 @pytest.mark.parametrize("scenario_file", ["paper-constrained", "state-bounds"])
-def test_the_embedded_qp_matches_daqp(scenario_file):
-    """OSQP's generated solver with cpsmc's glue, on the states and previous inputs of a
-    DAQP run of the constrained example (and with the hard state bound x3 <= 4)."""
+def test_the_embedded_qp_matches_daqp(scenario_file, solver):
+    """The generated step (the dual active-set method, or OSQP's generated solver with
+    cpsmc's glue) on the states and previous inputs of a DAQP run of the constrained
+    example (and with the hard state bound x3 <= 4): the active-set step is exact, OSQP's
+    within its tolerance."""
     from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.codegen.active_set import ITERATION_FACTOR
     from cpsmc.codegen.embedded import build_embedded
     from cpsmc.qp.problem import Status
     from cpsmc.studies import study_path
@@ -320,29 +324,56 @@ def test_the_embedded_qp_matches_daqp(scenario_file):
     controller = scenario.controller()
     run = scenario.simulate(controller, rng=1)
     planner = controller.planner()
-    embedded = build_embedded(controller)
-    worst, statuses = 0.0, set()
+    embedded = build_embedded(controller, solver=solver)
+    qp = planner.qp
+    cap = ITERATION_FACTOR * (qp.n_variables + qp.A.shape[0]) if solver == "active-set" else 4000
+    worst, statuses, most = 0.0, set(), 0
     for k in range(run.u.shape[0]):
         u_prev = run.u[k - 1] if k else np.zeros(2)
         reference = planner.solve(run.x[k], None, u_prev).U
         U, status, iterations = embedded.step(run.x[k], u_prev)
         worst = max(worst, float(np.max(np.abs(U - reference))))
         statuses.add(status)
-        assert iterations <= 4000
+        most = max(most, iterations)
+    assert most <= cap
     embedded.reset()  # a new run: the first step again, from a cold start
     assert np.allclose(
         embedded.step(run.x[0], np.zeros(2))[0], planner.solve(run.x[0], None, np.zeros(2)).U, atol=1e-6
     )
-    assert worst <= 1e-6
-    assert Status.SOLVED in statuses and statuses <= {Status.SOLVED, Status.INACCURATE}
+    if solver == "active-set":
+        assert worst <= 1e-9 and statuses == {Status.SOLVED} and most > 0  # constraints were active
+        U, status, _ = embedded.step(np.array([np.nan, 0.0, 0.0]), np.zeros(2))
+        assert status is Status.ERROR and np.isnan(U).all()
+        assert np.array_equal(embedded.step(run.x[5], run.u[4])[0], embedded.step(run.x[5], run.u[4])[0])
+    else:
+        assert worst <= 1e-6
+        assert Status.SOLVED in statuses and statuses <= {Status.SOLVED, Status.INACCURATE}
 
 
-def test_the_embedded_glue_is_strict_c99(tmp_path):
+def test_the_active_set_step_says_when_the_limits_cannot_be_met():
+    from cpsmc import InputConstraints, SolverConfig, load_scenario, paper_scenario_path
+    from cpsmc.codegen.embedded import build_embedded
+    from cpsmc.qp.problem import Status
+
+    scenario = load_scenario(paper_scenario_path(constrained=True))
+    limits = InputConstraints(2, -40.0, 40.0, -1.0, 1.0)  # from u_prev = 50 no input reaches 40
+    controller = scenario.with_overrides(constraints=limits, solver=SolverConfig("daqp")).controller()
+    embedded = build_embedded(controller)
+    U, status, _ = embedded.step(scenario.x0, np.full(2, 50.0))
+    assert status is Status.INFEASIBLE and np.isnan(U).all()
+    assert not controller.planner().qp.feasible(np.full(2, 50.0))
+    U, status, _ = embedded.step(scenario.x0, np.zeros(2))  # the next step is unaffected
+    assert status is Status.SOLVED
+    np.testing.assert_allclose(U, controller.planner().solve(scenario.x0, None, np.zeros(2)).U, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["active-set", "osqp"])
+def test_the_embedded_glue_is_strict_c99(tmp_path, solver):
     from cpsmc import load_scenario, paper_scenario_path
     from cpsmc.codegen.embedded import build_inputs, write_embedded
 
     controller = load_scenario(paper_scenario_path(constrained=True)).controller()
-    write_embedded(controller, tmp_path, prefix="ctl")
+    write_embedded(controller, tmp_path, prefix="ctl", solver=solver)
     _, includes = build_inputs(tmp_path, "ctl")
     done = subprocess.run(
         [

@@ -14,14 +14,16 @@ from cpsmc.codegen.embedded import build_inputs, write_embedded
 DRIVER = Path(__file__).parent / "c" / "drive_generated.c"
 
 
-def test_every_public_function_is_clean_under_the_sanitizers(tmp_path):
-    pytest.importorskip("osqp")
+@pytest.mark.parametrize("solver", ["active-set", "osqp"])
+def test_every_public_function_is_clean_under_the_sanitizers(tmp_path, solver):
+    if solver == "osqp":
+        pytest.importorskip("osqp")
     cc = compiler()
     if shutil.which(cc) is None:
         pytest.skip("no C compiler")
     scenario = load_scenario(paper_scenario_path(constrained=True))
     controller = scenario.controller()
-    write_embedded(controller, tmp_path, prefix="ctl")
+    write_embedded(controller, tmp_path, prefix="ctl", solver=solver)
     run = scenario.simulate(controller, rng=1, delay_free_reference=False)  # states the QP meets
 
     def rows(array):

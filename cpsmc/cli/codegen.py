@@ -27,8 +27,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     codegen.add_argument(
         "--qp",
         action="store_true",
-        help="the constrained step instead: OSQP's generated solver "
-        "of the scenario's QP with cpsmc's glue (needs [constraints])",
+        help="the constrained step instead: the scenario's QP solved in C at every step "
+        "(needs [constraints]; see --qp-solver)",
+    )
+    codegen.add_argument(
+        "--qp-solver",
+        choices=["active-set", "osqp"],
+        default="active-set",
+        help="with --qp: an exact dual active-set method, no library (default), or OSQP's generated solver",
     )
     codegen.set_defaults(run=run)
 
@@ -47,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
             )
         from ..codegen.embedded import write_embedded
 
-        for path in write_embedded(scenario.controller(), out, prefix=args.prefix):
+        for path in write_embedded(scenario.controller(), out, prefix=args.prefix, solver=args.qp_solver):
             print(f"wrote {path}", file=sys.stderr)
         return 0
     if scenario.constraints is not None:

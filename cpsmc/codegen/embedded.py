@@ -1,7 +1,11 @@
-"""The constrained PSMC step in C: OSQP's code generation of the QP of
-:class:`~cpsmc.qp.SequenceQP` (input and rate limits, and bounds on the prediction),
-with generated glue that builds ``q(x)`` and the bounds from ``x`` and ``u_prev`` at
-every step.
+"""The constrained PSMC step in C: the QP of :class:`~cpsmc.qp.SequenceQP` (input and
+rate limits, and bounds on the prediction) solved at every step by generated code.
+
+Two solvers, one API (``{prefix}_qp_step``, ``{prefix}_qp_reset``): ``"active-set"``
+(the default; :mod:`cpsmc.codegen.active_set`), an exact dual active-set method with a
+bounded number of iterations and no library; and ``"osqp"``, OSQP's code generation with
+generated glue that builds ``q(x)`` and the bounds from ``x`` and ``u_prev``, kept as an
+option. What follows is about the OSQP variant.
 
 Why OSQP with these settings: it is the QP solver with a maintained C code generator
 (``osqp >= 1.0``), and its generated workspace is static (no heap). The paper's
@@ -44,7 +48,19 @@ from ..qp.problem import Status
 from .build import build_library, cache_key, compiler
 from .c_loop import _literal, _matrix, generate
 
-__all__ = ["EMBEDDED_SETTINGS", "EmbeddedQP", "write_embedded", "build_embedded", "build_inputs"]
+__all__ = [
+    "EMBEDDED_SETTINGS",
+    "EMBEDDED_SOLVERS",
+    "EmbeddedQP",
+    "write_embedded",
+    "build_embedded",
+    "build_inputs",
+]
+
+#: The generated solvers of the constrained step.
+EMBEDDED_SOLVERS: tuple[str, ...] = ("active-set", "osqp")
+#: Return codes of the active-set step -> status (-1, not finite, is ERROR).
+ACTIVE_SET_STATUS = {1: Status.SOLVED, 3: Status.INFEASIBLE, 7: Status.MAX_ITER}
 
 #: OSQP settings of the generated solver (see the module docstring).
 EMBEDDED_SETTINGS: dict[str, Any] = {
@@ -234,10 +250,18 @@ int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iteration
     return header, source
 
 
-def write_embedded(controller: Controller, out: Path, prefix: str = "psmc") -> list[Path]:
+def _check_solver(solver: str) -> None:
+    if solver not in EMBEDDED_SOLVERS:
+        raise ProblemError(f"solver = {solver!r} but must be one of {EMBEDDED_SOLVERS}", parameter="solver")
+
+
+def write_embedded(
+    controller: Controller, out: Path, prefix: str = "psmc", solver: str = "active-set"
+) -> list[Path]:
     """Write the embedded constrained step into ``out``: ``{prefix}.h/.c`` (the
-    reference and the closed form), ``{prefix}_qp.h/.c`` (the glue) and OSQP's
-    generated solver under ``osqp/``, with a README and a Makefile-free build line.
+    reference and the closed form) and ``{prefix}_qp.h/.c``: the active-set step, or
+    the glue with OSQP's generated solver under ``osqp/``; with a README and a
+    Makefile-free build line.
 
     Parameters
     ----------
@@ -247,7 +271,14 @@ def write_embedded(controller: Controller, out: Path, prefix: str = "psmc") -> l
         The output folder.
     prefix : str
         The prefix of every C name.
+    solver : {"active-set", "osqp"}
+        The generated solver.
     """
+    _check_solver(solver)
+    if solver == "active-set":
+        from .active_set import write_active_set
+
+        return write_active_set(controller, out, prefix)
     planner = _planner(controller)
     qp = planner.qp
     import osqp
@@ -259,9 +290,9 @@ def write_embedded(controller: Controller, out: Path, prefix: str = "psmc") -> l
         atomic_write_text(out / f"{prefix}_qp.h", header),
         atomic_write_text(out / f"{prefix}_qp.c", source),
     ]
-    solver = osqp.OSQP()
+    workspace = osqp.OSQP()
     lower, upper = qp.bounds(np.zeros(qp.m))
-    solver.setup(
+    workspace.setup(
         scipy.sparse.csc_matrix(np.triu(qp.P)),
         np.zeros(qp.n_variables),
         scipy.sparse.csc_matrix(qp.A),
@@ -270,7 +301,7 @@ def write_embedded(controller: Controller, out: Path, prefix: str = "psmc") -> l
         **EMBEDDED_SETTINGS,
     )
     target = out / "osqp"
-    solver.codegen(
+    workspace.codegen(
         str(target), parameters="matrices", prefix=f"{prefix}qp_", force_rewrite=True, compile=False
     )
     includes = "-Iosqp -Iosqp/inc/public -Iosqp/inc/private -I."
@@ -295,6 +326,8 @@ def build_inputs(folder: Path, prefix: str = "psmc") -> tuple[list[str], list[st
     prefix : str
         The prefix it used.
     """
+    if not (folder / "osqp").is_dir():  # the active-set step: two files, standard headers
+        return [str(folder / f"{prefix}.c"), str(folder / f"{prefix}_qp.c")], [f"-I{folder}"]
     sources = [str(p) for p in sorted((folder / "osqp" / "src").glob("*.c"))]
     sources += [
         str(folder / "osqp" / f"{prefix}qp_workspace.c"),
@@ -331,6 +364,7 @@ class EmbeddedQP:
     n: int
     m: int
     M: int
+    solver: str = "osqp"
 
     def reset(self) -> None:
         """Forget the warm start (a new run)."""
@@ -356,12 +390,13 @@ class EmbeddedQP:
         code = function(*arguments, U.ctypes.data_as(double_p), ctypes.byref(iterations))
         if code == -1:  # QP_NOT_FINITE: x or u_prev not finite, nothing solved
             return U.reshape(self.M, self.m), Status.ERROR, 0
-        return U.reshape(self.M, self.m), OSQP_STATUS.get(int(code), Status.ERROR), int(iterations.value)
+        statuses = ACTIVE_SET_STATUS if self.solver == "active-set" else OSQP_STATUS
+        return U.reshape(self.M, self.m), statuses.get(int(code), Status.ERROR), int(iterations.value)
 
 
-def build_embedded(controller: Controller, prefix: str = "psmc") -> EmbeddedQP:
-    """Generate, compile (cached by the QP data, the settings and the OSQP version) and
-    load the embedded step of ``controller``. Each build is a fresh solver workspace.
+def build_embedded(controller: Controller, prefix: str = "psmc", solver: str = "active-set") -> EmbeddedQP:
+    """Generate, compile (cached by the QP data, the solver, its settings and version)
+    and load the embedded step of ``controller``. Each build is a fresh solver workspace.
 
     Parameters
     ----------
@@ -369,7 +404,12 @@ def build_embedded(controller: Controller, prefix: str = "psmc") -> EmbeddedQP:
         A controller with ``constraints`` (the QP to generate).
     prefix : str
         The prefix of every C name.
+    solver : {"active-set", "osqp"}
+        The generated solver.
     """
+    _check_solver(solver)
+    if solver == "active-set":
+        return _build_active_set(controller, prefix)
     planner = _planner(controller)
     qp = planner.qp
     data = b"".join(
@@ -412,4 +452,26 @@ def build_embedded(controller: Controller, prefix: str = "psmc") -> EmbeddedQP:
     loaded = ctypes.CDLL(private)
     os.unlink(private)  # the mapping stays valid; nothing is left on disk
     model = controller.law.prediction
-    return EmbeddedQP(loaded, prefix, model.plant.n_states, model.m, model.M)
+    return EmbeddedQP(loaded, prefix, model.plant.n_states, model.m, model.M, "osqp")
+
+
+def _build_active_set(controller: Controller, prefix: str) -> EmbeddedQP:
+    """The active-set step, compiled (cached by its sources) and loaded (it holds no
+    state, so the cached library is loaded as it is)."""
+    from .active_set import active_set_sources
+
+    header, source = active_set_sources(controller, prefix)
+    closed_form = generate(replace(controller, constraints=None, solver=None), prefix=prefix)
+    flags = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-pedantic")
+    key = "active-set-" + cache_key(
+        header, source, closed_form.header, closed_form.source, compiler(), *flags
+    )
+
+    def sources(work: Path) -> list[str]:
+        write_embedded(controller, work, prefix, "active-set")
+        files, _ = build_inputs(work, prefix)
+        return files
+
+    library = build_library(f"lib{prefix}_qpas.so", key, sources, flags, what="the embedded QP")
+    model = controller.law.prediction
+    return EmbeddedQP(ctypes.CDLL(str(library)), prefix, model.plant.n_states, model.m, model.M, "active-set")
