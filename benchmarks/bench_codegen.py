@@ -2,10 +2,12 @@
 
 - ``psmc_sequence`` (ns per call) against ``PSMCLaw.sequence`` in Python;
 - ``psmc_simulate`` (ns per closed-loop step) against ``simulate`` in Python;
-- the batch engines: 1000 x 300 closed loops with ``engine="numpy"`` and ``engine="c"``
-  (run-steps per second, the numpy engine is the baseline);
-- the constrained step: the embedded QP (OSQP's generated solver, median / p99 / worst
-  per step, from a C harness) against the Python step with DAQP (with its primal check).
+- the batch engines: 1000 x 300 closed loops with ``engine="numpy"`` and ``engine="c"``,
+  the links drawn in numpy or (``sampling="c"``) in C (run-steps per second, the numpy
+  engine is the baseline);
+- the constrained step: the embedded QP, the dual active-set step and OSQP's generated
+  solver (median / p99 / worst per step, from a C harness, on the constrained example
+  and on the state-bounded one) against the Python step with DAQP (primal check).
 
 The C timings come from a harness compiled here at ``-O2`` that loops in C, so no
 Python call overhead is in them. Run from the repository root:
@@ -24,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cpsmc import load_scenario, paper_scenario_path
+from cpsmc import Controller, load_scenario, paper_scenario_path
 from cpsmc.codegen.build import compiler
 from cpsmc.codegen.c_loop import generate
 from cpsmc.codegen.compiled import build
@@ -33,6 +35,7 @@ from cpsmc.network.channel import DelayTrace
 from cpsmc.sim import LoopOptions
 from cpsmc.sim.batch import _loop, _sample, simulate_batch
 from cpsmc.sim.simulate import simulate
+from cpsmc.studies import study_path
 
 HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -100,6 +103,41 @@ int main(int argc, char **argv)
     return 0;
 }
 """
+
+
+def qp_timings(cc: str, controller: Controller, pairs: list, solver: str, repeats: int) -> dict[str, float]:
+    """Per-step times of the embedded step of ``solver`` on ``pairs`` of (x, u_prev), from
+    the C harness (``repeats`` passes over the run)."""
+    with tempfile.TemporaryDirectory() as scratch:
+        work = Path(scratch)
+        write_embedded(controller, work, solver=solver)
+        (work / "bench.c").write_text(QP_HARNESS)
+        (work / "pairs.txt").write_text(
+            "\n".join(" ".join(repr(float(v)) for v in [*x, *u]) for x, u in pairs)
+        )
+        sources, includes = build_inputs(work)
+        subprocess.run(
+            [cc, "-O2", *includes, "-o", str(work / "qpbench"), str(work / "bench.c"), *sources, "-lm"],
+            check=True,
+        )
+        done = subprocess.run(
+            [str(work / "qpbench"), str(len(pairs)), str(work / "pairs.txt"), str(repeats)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+        rows = np.array([line.split() for line in done.stdout.splitlines()], dtype=float)
+    seconds, iterations = rows[:, 0], rows[:, 1]
+    # the cost of each step without the machine's interruptions: its median over the passes
+    per_step = np.median(seconds.reshape(repeats, len(pairs)), axis=0)
+    return {
+        "worst_step_us": float(per_step.max()) * 1e6,
+        "median_us": float(np.median(seconds)) * 1e6,
+        "p99_us": float(np.quantile(seconds, 0.99)) * 1e6,
+        "worst_us": float(seconds.max()) * 1e6,
+        "iterations_median": float(np.median(iterations)),
+        "iterations_max": float(iterations.max()),
+    }
 
 
 def median_seconds(function, repeats: int, inner: int) -> float:
@@ -218,46 +256,45 @@ def main() -> None:
     )
     results["numpy_batch_s"], results["c_batch_s"] = batch["numpy"], batch["c"]
 
-    constrained = load_scenario(paper_scenario_path(constrained=True)).with_backend("daqp")
-    qp_controller = constrained.controller()
-    qp_run = constrained.simulate(qp_controller, rng=1)
-    pairs = [(qp_run.x[k], qp_run.u[k - 1] if k else np.zeros(2)) for k in range(qp_run.u.shape[0])]
-    planner = qp_controller.planner()
-    step_times = []
-    for _ in range(args.repeats):
-        planner.reset()
-        for x, u_prev in pairs:
-            start = time.perf_counter()
-            planner.solve(x, None, u_prev)
-            step_times.append(time.perf_counter() - start)
-    results["daqp_step_us"] = float(np.median(step_times)) * 1e6
-    with tempfile.TemporaryDirectory() as scratch:
-        work = Path(scratch)
-        write_embedded(qp_controller, work)
-        (work / "bench.c").write_text(QP_HARNESS)
-        (work / "pairs.txt").write_text(
-            "\n".join(" ".join(repr(float(v)) for v in [*x, *u]) for x, u in pairs)
-        )
-        sources, includes = build_inputs(work)
-        subprocess.run(
-            [cc, "-O2", *includes, "-o", str(work / "qpbench"), str(work / "bench.c"), *sources, "-lm"],
-            check=True,
-        )
-        done = subprocess.run(
-            [str(work / "qpbench"), str(len(pairs)), str(work / "pairs.txt"), str(args.repeats)],
-            check=True,
-            capture_output=True,
-            text=True,
-        )
-        rows = np.array([line.split() for line in done.stdout.splitlines()], dtype=float)
-    seconds, iterations = rows[:, 0], rows[:, 1]
-    results.update(
-        qp_c_median_us=float(np.median(seconds)) * 1e6,
-        qp_c_p99_us=float(np.quantile(seconds, 0.99)) * 1e6,
-        qp_c_worst_us=float(seconds.max()) * 1e6,
-        qp_c_iterations_median=float(np.median(iterations)),
-        qp_c_iterations_max=float(iterations.max()),
+    results["c_sampled_batch_s"] = median_seconds(
+        lambda: simulate_batch(
+            controller,
+            scenario.x0,
+            seeds=seeds,
+            network=scenario.network,
+            steps=300,
+            metrics=False,
+            engine="c",
+            sampling="c",
+            options=LoopOptions(delay_free_reference=False),
+        ),
+        args.repeats,
+        1,
     )
+    sampled = build(generate(controller, network=scenario.network), 3, 2)
+    keys = np.arange(1000, dtype=np.uint64)
+    results["c_sampled_call_s"] = median_seconds(lambda: sampled.run_sampled(X0, keys, 300), args.repeats, 1)
+
+    examples = {
+        "constrained": load_scenario(paper_scenario_path(constrained=True)),
+        "state-bounded": load_scenario(study_path("state-bounds").with_name("state-bounds-scenario.toml")),
+    }
+    for name, example in examples.items():
+        qp_controller = example.with_backend("daqp").controller()
+        qp_run = example.simulate(qp_controller, rng=1)
+        pairs = [(qp_run.x[k], qp_run.u[k - 1] if k else np.zeros(2)) for k in range(qp_run.u.shape[0])]
+        planner = qp_controller.planner()
+        step_times = []
+        for _ in range(args.repeats):
+            planner.reset()
+            for x, u_prev in pairs:
+                start = time.perf_counter()
+                planner.solve(x, None, u_prev)
+                step_times.append(time.perf_counter() - start)
+        results[f"{name}_daqp_step_us"] = float(np.median(step_times)) * 1e6
+        for solver in ("active-set", "osqp"):
+            timing = qp_timings(cc, qp_controller, pairs, solver, args.repeats)
+            results.update({f"{name}_{solver}_{key}": value for key, value in timing.items()})
     print(json.dumps(results, indent=1))
     r = results
     run_steps = 1000 * 300
@@ -280,10 +317,22 @@ def main() -> None:
         f"({run_steps / r['numpy_engine_loop_s'] / 1e6:.2f} M run-steps/s) | {r['c_engine_loop_s'] * 1e3:.1f} ms "
         f"({run_steps / r['c_engine_loop_s'] / 1e6:.1f} M run-steps/s) | "
         f"{r['numpy_engine_loop_s'] / r['c_engine_loop_s']:.0f}x | C <= 15 ms, numpy <= 0.15 s |",
-        f"| constrained step, per step | DAQP in Python {r['daqp_step_us']:.1f} us | embedded OSQP median "
-        f"{r['qp_c_median_us']:.1f} us, p99 {r['qp_c_p99_us']:.0f} us, worst {r['qp_c_worst_us']:.0f} us "
-        f"(iterations median {r['qp_c_iterations_median']:.0f}, max {r['qp_c_iterations_max']:.0f} of 4000) | "
-        f"{r['daqp_step_us'] / r['qp_c_median_us']:.1f}x (median) | DAQP step <= 20 us |",
+        f"| batch 1000 x 300, links drawn in C (`sampling='c'`), whole call | | "
+        f"{r['c_sampled_batch_s'] * 1e3:.1f} ms ({run_steps / r['c_sampled_batch_s'] / 1e6:.1f} M run-steps/s) | "
+        f"{r['numpy_batch_s'] / r['c_sampled_batch_s']:.1f}x | >= 20 M run-steps/s |",
+        f"| the same, the C call alone | | {r['c_sampled_call_s'] * 1e3:.1f} ms, "
+        f"{r['c_sampled_call_s'] / r['c_engine_loop_s']:.2f}x the loop alone | | <= 1.5x the loop |",
+        *[
+            f"| constrained step ({name}), {solver} | DAQP in Python {r[f'{name}_daqp_step_us']:.1f} us | "
+            f"median {r[f'{name}_{solver}_median_us']:.1f} us, p99 {r[f'{name}_{solver}_p99_us']:.1f} us, "
+            f"worst {r[f'{name}_{solver}_worst_us']:.1f} us, worst step (median of the passes) "
+            f"{r[f'{name}_{solver}_worst_step_us']:.1f} us (iterations median "
+            f"{r[f'{name}_{solver}_iterations_median']:.0f}, max {r[f'{name}_{solver}_iterations_max']:.0f}) | "
+            f"{r[f'{name}_daqp_step_us'] / r[f'{name}_{solver}_median_us']:.1f}x (median) | "
+            + ("median <= 10 us, worst <= 50 us |" if solver == "active-set" else "|")
+            for name in ("constrained", "state-bounded")
+            for solver in ("active-set", "osqp")
+        ],
         "",
     ]
     Path(args.out).mkdir(parents=True, exist_ok=True)

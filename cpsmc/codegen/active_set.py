@@ -109,6 +109,8 @@ def active_set_sources(controller: Controller, prefix: str = "psmc") -> tuple[st
         [
             _matrix(f"{P}_qp_Y", Y),
             _matrix(f"{P}_qp_M", M),
+            f"static const double {P}_qp_scale[{rows}] = "
+            f"{{{', '.join(_literal(1.0 / np.sqrt(v)) for v in np.diag(M))}}};\n",
             f"static const double {P}_qp_lower[{rows}] = {{{', '.join(_literal(v) for v in clip(lower))}}};\n",
             f"static const double {P}_qp_upper[{rows}] = {{{', '.join(_literal(v) for v in clip(upper))}}};\n",
             _matrix(f"{P}_qp_A", A),
@@ -258,7 +260,7 @@ static int {P}_qp_factor(const int *row, const double *sign, int count, double L
 /* r NULL: about the origin; else about the steady state of r */
 static int {P}_qp_solve(const double *x, const double *r, const double *u_prev, double *U, int *iterations)
 {{
-    double z[NZ], Az[ROWS], lo[ROWS], hi[ROWS], xs[{n}], us[{m}], dx[{n}];
+    double z[NZ], Az[ROWS], lo[ROWS], hi[ROWS], step[ROWS], xs[{n}], us[{m}], dx[{n}];
     double L[NZ][NZ], mu[NZ], b[NZ], d[NZ], sign[NZ];
     int row[NZ], active[ROWS];
     int count = 0, iteration = 0, i, j, k, finite = 1;
@@ -301,11 +303,20 @@ static int {P}_qp_solve(const double *x, const double *r, const double *u_prev, 
             above = hi[i] < INFINITE ? Az[i] - hi[i] : -1.0;
             below = lo[i] > -INFINITE ? lo[i] - Az[i] : -1.0;
             tol = 1e-11 * (1.0 + fabs(Az[i]));
-            if (above > tol && above > worst) {{ worst = above; add = i; add_sign = 1.0; }}
-            if (below > tol && below > worst) {{ worst = below; add = i; add_sign = -1.0; }}
+            /* ranked by the violation over |a_i| in the metric of P^-1: the distance to the row */
+            if (above > tol && above * {P}_qp_scale[i] > worst) {{
+                worst = above * {P}_qp_scale[i];
+                add = i;
+                add_sign = 1.0;
+            }}
+            if (below > tol && below * {P}_qp_scale[i] > worst) {{
+                worst = below * {P}_qp_scale[i];
+                add = i;
+                add_sign = -1.0;
+            }}
         }}
         if (add < 0) break; /* primal feasible and dual feasible: the optimum */
-        residual = worst;
+        residual = add_sign > 0.0 ? Az[add] - hi[add] : lo[add] - Az[add];
         for (;;) {{ /* raise the multiplier of row add until it is met or an active one reaches 0 */
             double den, full, part = INFINITY, t;
             int block = -1;
@@ -341,20 +352,17 @@ static int {P}_qp_solve(const double *x, const double *r, const double *u_prev, 
                 return {U}_QP_INFEASIBLE;
             }}
             t = full < part ? full : part;
-            /* z -= t P^-1 (sum_k sign_k a_k dmu_k + add_sign a_add), and A z with it */
+            /* A z -= t A P^-1 (sum_k sign_k a_k dmu_k + add_sign a_add); z itself at the end */
             for (k = 0; k < count; ++k) mu[k] -= t * b[k];
             mu_add += t;
             residual -= t * den;
-            for (j = 0; j < NZ; ++j) {{
-                double step = add_sign * {P}_qp_Y[j][add];
-                for (k = 0; k < count; ++k) step -= sign[k] * b[k] * {P}_qp_Y[j][row[k]];
-                z[j] -= t * step;
+            /* M is symmetric: row by row, so the inner loops run over contiguous memory */
+            for (i = 0; i < ROWS; ++i) step[i] = add_sign * {P}_qp_M[add][i];
+            for (k = 0; k < count; ++k) {{
+                const double c = sign[k] * b[k], *Mk = {P}_qp_M[row[k]];
+                for (i = 0; i < ROWS; ++i) step[i] -= c * Mk[i];
             }}
-            for (i = 0; i < ROWS; ++i) {{
-                double step = add_sign * {P}_qp_M[i][add];
-                for (k = 0; k < count; ++k) step -= sign[k] * b[k] * {P}_qp_M[i][row[k]];
-                Az[i] -= t * step;
-            }}
+            for (i = 0; i < ROWS; ++i) Az[i] -= t * step[i];
             if (full <= part) {{ /* row add is met: it joins the active set */
                 /* the factor grows by one row: [L 0; d' sqrt(den)] (den > 0: full is finite) */
                 for (k = 0; k < count; ++k) L[count][k] = d[k];
@@ -381,7 +389,12 @@ static int {P}_qp_solve(const double *x, const double *r, const double *u_prev, 
             }}
         }}
     }}
-    for (i = 0; i < {n_u}; ++i) U[i] = z[i];
+    /* z = z0 - P^-1 sum_k sign_k mu_k a_k: the optimum from its multipliers */
+    for (i = 0; i < {n_u}; ++i) {{
+        double sum = z[i];
+        for (k = 0; k < count; ++k) sum -= sign[k] * mu[k] * {P}_qp_Y[i][row[k]];
+        U[i] = sum;
+    }}
     *iterations = iteration;
     return {U}_QP_SOLVED;
 }}
