@@ -295,7 +295,7 @@ class ReachingRecursion:
             for _ in range(horizon):
                 S = decay * S - gain * np.sign(S)
                 steps.append(S)
-            return np.stack(steps, axis=1).reshape(S.shape[0], -1)
+            return np.concatenate(steps, axis=1)  # (R, N m): the steps side by side
         outside = np.ones(S.shape[0], dtype=bool)
         p = 0
         while p < horizon:
@@ -316,7 +316,7 @@ class ReachingRecursion:
         for _ in range(p, horizon):  # inside the band from here on: no test
             S = inner * np.abs(S) * S
             steps.append(S)
-        return np.stack(steps, axis=1).reshape(S.shape[0], -1)
+        return np.concatenate(steps, axis=1)  # (R, N m): the steps side by side
 
 
 @dataclass(frozen=True)

@@ -494,8 +494,9 @@ def _loop(
     runs, steps = data.applied.shape
     n = plant.n_states
     # time-major inside the loop (each step reads and writes contiguous rows), run-major out
-    x = np.full((steps + 1, runs, n), np.nan)
-    u = np.full((steps, runs, m), np.nan)
+    # every row is written while its run lives; a diverged run's later rows are set NaN
+    x = np.empty((steps + 1, runs, n))
+    u = np.empty((steps, runs, m))
     x[0] = X0
     applied_by_step = np.ascontiguousarray(data.applied.T)
     held_stamp = np.full(runs, -1, dtype=np.int64)
@@ -542,10 +543,13 @@ def _loop(
                 X = x[stamps, new]
                 if offsets is not None:  # about the reference's steady state, as PSMCLaw.sequence
                     X = X - offsets[0][stamps]
-                values = np.concatenate([reference(np.einsum("ij,rj->ri", model.C, X), N), X], axis=1)
                 if feedback:
+                    values = np.concatenate([reference(np.einsum("ij,rj->ri", model.C, X), N), X], axis=1)
                     _subtract_error_feedback(law, values, CA, residuals, new, stamps, run_before[new, stamps])
-                held[new] = values
+                    held[new] = values
+                else:  # v = [S_r; x] written in place
+                    held[new, : N * m] = reference(np.einsum("ij,rj->ri", model.C, X), N)
+                    held[new, N * m :] = X
                 if held_us is not None and offsets is not None:
                     held_us[new] = offsets[1][stamps]
                 held_stamp[new] = stamps
@@ -582,6 +586,7 @@ def _loop(
                 bad = ~np.isfinite(x_next.sum(axis=1))
                 dead = np.flatnonzero(bad) if isinstance(live, slice) else live[bad]
                 x[k + 1 :, dead] = np.nan
+                u[k + 1 :, dead] = np.nan
                 diverged_at[dead] = k + 1
                 alive[dead] = False
                 live = np.flatnonzero(alive)
