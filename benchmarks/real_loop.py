@@ -7,10 +7,15 @@ the connected sockets drop in the kernel), and with forgeries, replays of anothe
 and misroutes sent from each peer's own socket; the baseline is the same run without a
 flood, measured in the same session.
 
-Run from the repository root (about 4 minutes; ``--part floods`` about 1 minute, which
-updates that part of results.json and rewrites results.md):
+And it runs the same loop with the Python controller and actuator and with the C ones
+(``--nodes c``) at 10 ms, 1 ms and 250 us, in the same session: deadline misses and the
+jitter of each node, and how far the two runs' states are from each other.
 
-    python benchmarks/real_loop.py [--seeds 10] [--out docs/real-loop] [--part all|floods]
+Run from the repository root (about 4 minutes; ``--part floods`` about 1 minute and
+``--part nodes`` about 30 s, which update that part of results.json and rewrite
+results.md):
+
+    python benchmarks/real_loop.py [--seeds 10] [--out docs/real-loop] [--part all|floods|nodes]
 """
 
 from __future__ import annotations
@@ -33,19 +38,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--out", default="docs/real-loop")
-    parser.add_argument("--part", choices=("all", "floods"), default="all")
+    parser.add_argument("--part", choices=("all", "floods", "nodes"), default="all")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(paper_scenario_path())
     previous = out / "results.json"
-    if args.part == "floods" and previous.exists():
+    if args.part in ("floods", "nodes") and previous.exists():
         report = json.loads(previous.read_text(encoding="utf-8"))
-        report["floods"] = floods(scenario)
+        report[args.part] = floods(scenario) if args.part == "floods" else nodes(scenario)
         write(out, report)
         return
     report = {"timing": {}, "validation": [], "fit": {}}
-    report.update(measure(scenario, args.seeds), floods=floods(scenario))
+    report.update(measure(scenario, args.seeds), floods=floods(scenario), nodes=nodes(scenario))
     write(out, report)
 
 
@@ -84,6 +89,39 @@ def floods(scenario) -> list[dict]:
             }
             rows.append(row)
             print(json.dumps(row), flush=True)
+    return rows
+
+
+#: (period in s, steps) of the node comparison.
+NODE_PERIODS = ((0.01, 300), (0.001, 10_000), (0.00025, 4000))
+
+
+def nodes(scenario) -> list[dict]:
+    """The same chain-driven run (seed 1) with Python and with C controller and actuator."""
+    rows = []
+    with tempfile.TemporaryDirectory() as scratch:
+        for period, steps in NODE_PERIODS:
+            runs = {}
+            for program in ("python", "c"):
+                folder = Path(scratch) / f"{program}{period}"
+                summary = run_loop(
+                    scenario, folder, steps=steps, seed=1, settings=LoopSettings(period=period, nodes=program)
+                )
+                runs[program] = np.load(folder / "trajectory.npz")["x"]
+                row = {
+                    "period_us": period * 1e6,
+                    "steps": steps,
+                    "nodes": program,
+                    "deadline_misses": summary["deadline_misses"],
+                    "per_node": summary["deadline_misses_per_node"],
+                    "jitter": {name: t["jitter"] for name, t in summary["timing"].items()},
+                    "compute": {name: t["compute"] for name, t in summary["timing"].items()},
+                    "replayable": summary["replayable"],
+                }
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+            both = np.isfinite(runs["python"]) & np.isfinite(runs["c"])
+            rows[-1]["max_x_gap_to_python_nodes"] = float(np.max(np.abs(runs["python"] - runs["c"])[both]))
     return rows
 
 
@@ -214,6 +252,27 @@ def write(out: Path, report: dict) -> None:
             f"| {row['flood']} | {row['sent']} | {row['counted']} | {row['deadline_misses']} ({per['plant']}, "
             f"{per['sc']}, {per['controller']}, {per['ca']}, {per['actuator']}) | {row['inputs_missing']} | "
             f"{row['replayable']} |"
+        )
+    lines += [
+        "",
+        "| period | steps | controller and actuator | deadline misses (plant, S-C, controller, C-A, actuator) "
+        "| jitter p50 / p99 / max (us): controller; actuator | compute p50 (us): controller; actuator "
+        "| replayable | max abs x gap, C to Python nodes |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in report.get("nodes", []):
+        per, j, c = row["per_node"], row["jitter"], row["compute"]
+        gap = row.get("max_x_gap_to_python_nodes")
+        lines.append(
+            f"| {row['period_us']:g} us | {row['steps']} | {row['nodes']} | {row['deadline_misses']} "
+            f"({per['plant']}, {per['sc']}, {per['controller']}, {per['ca']}, {per['actuator']}) | "
+            + "; ".join(
+                f"{j[n]['p50_us']:.0f} / {j[n]['p99_us']:.0f} / {j[n]['max_us']:.0f}"
+                for n in ("controller", "actuator")
+            )
+            + " | "
+            + "; ".join(f"{c[n]['p50_us']:.1f}" for n in ("controller", "actuator"))
+            + f" | {row['replayable']} | {'' if gap is None else f'{gap:.1e}'} |"
         )
     (out / "results.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 

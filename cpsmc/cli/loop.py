@@ -44,6 +44,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     loop.add_argument("--backend", help="QP backend of a constrained scenario")
     loop.add_argument("--key", metavar="FILE", help="sign every datagram with HMAC-SHA256 under this key")
     loop.add_argument("--port-base", type=int, help="bind the nodes to PORT..PORT+4 (default: free ports)")
+    loop.add_argument(
+        "--nodes",
+        choices=["python", "c"],
+        default="python",
+        help="who runs the controller and the actuator: the Python nodes (default) or the C program "
+        "built from the scenario's generated loop (closed form only; needs libcrypto)",
+    )
     loop.add_argument("--out", required=True, help="output folder")
     json_option(loop, "summary.json")
     loop.set_defaults(run=run)
@@ -93,7 +100,12 @@ def run(args: argparse.Namespace) -> int:
             steps=args.steps,
             seed=args.seed,
             settings=LoopSettings(
-                period=args.period, backend=args.backend, key=key, port_base=args.port_base, on_start=started
+                period=args.period,
+                backend=args.backend,
+                key=key,
+                port_base=args.port_base,
+                on_start=started,
+                nodes=args.nodes,
             ),
         )
     except LoopInterrupted as stop:

@@ -134,6 +134,9 @@ class LoopSettings:
         Faults to inject (none by default).
     on_start : callable, optional
         Called with the nodes' ports and the start time once every node is up.
+    nodes : {"python", "c"}
+        Who runs the controller and the actuator: the Python nodes, or the C program
+        built from the scenario's generated loop (:mod:`cpsmc.net.c_nodes`).
     """
 
     period: float | None = None
@@ -142,6 +145,7 @@ class LoopSettings:
     port_base: int | None = None
     faults: Faults = field(default_factory=Faults)
     on_start: Callable[[dict[str, int], int], None] | None = None
+    nodes: str = "python"
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,6 +163,7 @@ class _Plan:
     plans: dict[str, np.ndarray]
     link_traces: dict[str, np.ndarray]
     fault_counts: dict[str, int]
+    nodes: str = "python"
 
 
 def run_loop(
@@ -260,6 +265,13 @@ def run_loop(
         "key": key.hex() if key else None,
         "run": run.hex(),
     }
+    if settings.nodes not in ("python", "c"):
+        raise ProblemError(f"nodes = {settings.nodes!r} but must be 'python' or 'c'", parameter="nodes")
+    program = None
+    if settings.nodes == "c":  # checked and built before any socket or process
+        from .c_nodes import build_c_nodes
+
+        program = build_c_nodes(scenario)
     sockets = _bind(port_base)  # a taken port is refused here, before any process
     ports = {name: rx.getsockname()[1] for name, (rx, _) in sockets.items()}
     processes: dict[str, subprocess.Popen[str]] = {}
@@ -284,7 +296,18 @@ def run_loop(
     sent: dict[str, int] = {}  # datagrams the flood and forge faults sent
     try:
         try:
-            _start(processes, streams, sockets, base, plans, parametric, seed, disturbance, received_signal)
+            _start(
+                processes,
+                streams,
+                sockets,
+                base,
+                plans,
+                parametric,
+                seed,
+                disturbance,
+                received_signal,
+                program,
+            )
         except _StartInterrupted:
             raise LoopInterrupted(out, received_signal[0], started=False) from None
         finally:
@@ -329,7 +352,9 @@ def run_loop(
             signal.signal(number, handler)
     results = {name: stream.collect() for name, stream in streams.items()}
     errors = {name: stream.stderr_text() for name, stream in streams.items() if stream.stderr_text()}
-    plan = _Plan(scenario, out, mode, steps, seed, period, key, faults, plans, link_traces, sent)
+    plan = _Plan(
+        scenario, out, mode, steps, seed, period, key, faults, plans, link_traces, sent, settings.nodes
+    )
     summary = _write(plan, results, stopped, errors, complete=not received_signal)
     if received_signal:
         raise LoopInterrupted(out, received_signal[0])
@@ -507,11 +532,32 @@ def _start(
     seed: int | None,
     disturbance: np.ndarray | None,
     received_signal: list[int],
+    program: Path | None = None,
 ) -> None:
-    """Start the five nodes, hand each its sockets and configuration, and wait until each
-    is ready."""
+    """Start the five nodes (the controller and the actuator from ``program`` when it is
+    given), hand each its sockets and configuration, and wait until each is ready."""
+    from .c_nodes import C_NODES, c_node_line
+
     for offset, (name, role) in enumerate(NODES.items()):
         rx, tx = sockets[name]
+        if program is not None and name in C_NODES:
+            process = subprocess.Popen(
+                [str(program), name],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                pass_fds=(rx.fileno(), tx.fileno()),
+            )
+            processes[name] = process
+            streams[name] = _Stream(name, process)
+            assert process.stdin is not None
+            try:  # the key and the nonce travel on the pipe, never through a file
+                process.stdin.write(c_node_line(name, rx.fileno(), tx.fileno(), base, None))
+                process.stdin.flush()
+            except OSError:
+                pass  # it died at once: said below
+            continue
         config = {**base, "name": name, "rx_fd": rx.fileno(), "tx_fd": tx.fileno()}
         if role == "plant":
             config["disturbance"] = None if disturbance is None else disturbance.tolist()
@@ -797,6 +843,11 @@ def _write(
         "metrics": metrics.as_dict(),
         **({"tracking": [t.as_dict() for t in result.tracking]} if result.tracking else {}),
         "controller": controller.name,
+        # which program ran each node: the C controller and actuator with --nodes c
+        "node_programs": {
+            name: "c" if plan.nodes == "c" and name in ("controller", "actuator") else "python"
+            for name in NODES
+        },
         "nodes": {
             name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
             for name in NODES
