@@ -7,8 +7,9 @@ the connected sockets drop in the kernel), and with forgeries, replays of anothe
 and misroutes sent from each peer's own socket; the baseline is the same run without a
 flood, measured in the same session.
 
-And it runs the same loop with the Python controller and actuator and with the C ones
-(``--nodes c``) at 10 ms, 1 ms and 250 us, in the same session: deadline misses and the
+And it runs the same loop with Python nodes, with the C controller and actuator
+(``--nodes c``) and with every node in C (``--nodes all-c``) at 10 ms, 1 ms and 250 us,
+in the same session: deadline misses and the
 jitter of each node, and how far the two runs' states are from each other.
 
 Run from the repository root (about 4 minutes; ``--part floods`` about 1 minute and
@@ -102,7 +103,7 @@ def nodes(scenario) -> list[dict]:
     with tempfile.TemporaryDirectory() as scratch:
         for period, steps in NODE_PERIODS:
             runs = {}
-            for program in ("python", "c"):
+            for program in ("python", "c", "all-c"):
                 folder = Path(scratch) / f"{program}{period}"
                 summary = run_loop(
                     scenario, folder, steps=steps, seed=1, settings=LoopSettings(period=period, nodes=program)
@@ -120,8 +121,11 @@ def nodes(scenario) -> list[dict]:
                 }
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-            both = np.isfinite(runs["python"]) & np.isfinite(runs["c"])
-            rows[-1]["max_x_gap_to_python_nodes"] = float(np.max(np.abs(runs["python"] - runs["c"])[both]))
+            for index, program in ((-2, "c"), (-1, "all-c")):
+                both = np.isfinite(runs["python"]) & np.isfinite(runs[program])
+                rows[index]["max_x_gap_to_python_nodes"] = float(
+                    np.max(np.abs(runs["python"] - runs[program])[both])
+                )
     return rows
 
 
@@ -255,7 +259,7 @@ def write(out: Path, report: dict) -> None:
         )
     lines += [
         "",
-        "| period | steps | controller and actuator | deadline misses (plant, S-C, controller, C-A, actuator) "
+        "| period | steps | nodes in C | deadline misses (plant, S-C, controller, C-A, actuator) "
         "| jitter p50 / p99 / max (us): controller; actuator | compute p50 (us): controller; actuator "
         "| replayable | max abs x gap, C to Python nodes |",
         "|---|---|---|---|---|---|---|---|",
@@ -264,7 +268,8 @@ def write(out: Path, report: dict) -> None:
         per, j, c = row["per_node"], row["jitter"], row["compute"]
         gap = row.get("max_x_gap_to_python_nodes")
         lines.append(
-            f"| {row['period_us']:g} us | {row['steps']} | {row['nodes']} | {row['deadline_misses']} "
+            f"| {row['period_us']:g} us | {row['steps']} | "
+            f"{ {'python': 'none', 'c': 'controller, actuator', 'all-c': 'all'}[row['nodes']] } | {row['deadline_misses']} "
             f"({per['plant']}, {per['sc']}, {per['controller']}, {per['ca']}, {per['actuator']}) | "
             + "; ".join(
                 f"{j[n]['p50_us']:.0f} / {j[n]['p99_us']:.0f} / {j[n]['max_us']:.0f}"

@@ -585,21 +585,26 @@ def test_a_c_a_delay_above_a_period_completes_and_says_why_it_does_not_replay(tm
     assert (out / "delays.txt").read_text() == ""
 
 
-def test_c_nodes_run_the_loop_as_the_python_nodes_and_reject_what_they_reject(scenario, tmp_path):
-    """The controller and the actuator in C (``--nodes c``), signed, sent forgeries, replays
-    of another run and misroutes from their peers' sockets: the same run as the simulator
-    (to the rounding of the generated sums) whenever the links realized the trace, each
-    forgery counted by reason, the run replayable or not for a reason it states."""
+@pytest.mark.parametrize("nodes", ["c", "all-c"])
+def test_c_nodes_run_the_loop_as_the_python_nodes_and_reject_what_they_reject(scenario, tmp_path, nodes):
+    """The controller and the actuator in C (``--nodes c``; every node with ``all-c``),
+    signed, sent forgeries, replays of another run and misroutes from their peers'
+    sockets: the same run as the simulator (to the rounding of the generated sums)
+    whenever the links realized the trace, each forgery counted by reason, the run
+    replayable or not for a reason it states."""
     delays = scenario.simulate(rng=5, delay_free_reference=False).delay_applied[:120]
     summary = run_loop(
         scenario,
         tmp_path,
         delays=delays,
-        settings=LoopSettings(period=0.01, key=KEY, nodes="c", faults=Faults(forge_rate=1000.0)),
+        settings=LoopSettings(period=0.01, key=KEY, nodes=nodes, faults=Faults(forge_rate=1000.0)),
     )
-    assert summary["node_programs"]["controller"] == "c" and summary["node_programs"]["actuator"] == "c"
+    in_c = [name for name, program in summary["node_programs"].items() if program == "c"]
+    assert in_c == (
+        ["controller", "actuator"] if nodes == "c" else ["plant", "sc", "controller", "ca", "actuator"]
+    )
     assert all(node["exit"] == 0 for node in summary["nodes"].values())
-    for node in ("controller", "actuator"):
+    for node in in_c:
         assert set(summary["rejected"][node]) == {"bad_tag", "wrong_run", "wrong_hop"}, summary["rejected"][
             node
         ]
@@ -625,6 +630,6 @@ def test_c_nodes_refuse_what_they_do_not_run_before_any_process(scenario, tmp_pa
     limited = scenario.with_overrides(constraints=InputConstraints(2, -40.0, 40.0))
     with pytest.raises(Exception, match=r"--nodes c runs the closed form: \[constraints\]"):
         run_loop(limited, tmp_path / "a", delays=[0, 1], settings=LoopSettings(nodes="c"))
-    with pytest.raises(Exception, match="nodes = 'rust' but must be 'python' or 'c'"):
+    with pytest.raises(Exception, match="nodes = 'rust' but must be 'python', 'c' or 'all-c'"):
         run_loop(scenario, tmp_path / "b", delays=[0, 1], settings=LoopSettings(nodes="rust"))
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").iterdir())

@@ -46,10 +46,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     loop.add_argument("--port-base", type=int, help="bind the nodes to PORT..PORT+4 (default: free ports)")
     loop.add_argument(
         "--nodes",
-        choices=["python", "c"],
+        choices=["python", "c", "all-c"],
         default="python",
-        help="who runs the controller and the actuator: the Python nodes (default) or the C program "
-        "built from the scenario's generated loop (closed form only; needs libcrypto)",
+        help="who runs the nodes: Python (default), or the C program built from the scenario's "
+        "generated loop for the controller and the actuator (c) or every node (all-c); closed form only",
     )
     loop.add_argument("--out", required=True, help="output folder")
     json_option(loop, "summary.json")

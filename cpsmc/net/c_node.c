@@ -1,21 +1,27 @@
-/* The controller and the actuator of cpsmc's real loop in C (cpsmc loop --nodes c).
+/* The nodes of cpsmc's real loop in C (cpsmc loop --nodes c, --nodes all-c).
  *
- * Built by cpsmc.net.c_nodes with the scenario's generated loop (psmc.h, psmc.c) and
- * libcrypto. One program, two roles: `node controller` or `node actuator`. It speaks the
- * protocol of the Python nodes (cpsmc/net/node.py) with the orchestrator and the datagram
- * of docs/real-loop.md with its peers:
+ * Built by cpsmc.net.c_nodes with the scenario's generated loop (psmc.h, psmc.c), the
+ * simulated plant's constants (node_plant.h) and libcrypto. One program, four roles:
+ * `node controller`, `node actuator`, `node plant` or `node relay`. It speaks the protocol
+ * of the Python nodes (cpsmc/net/node.py) with the orchestrator and the datagram of
+ * docs/real-loop.md with its peers:
  *
- * - stdin, line 1: "ROLE RX_FD TX_FD STEPS PERIOD_NS KEY_HEX|- RUN_HEX" (the sockets are
- *   bound and connected by the orchestrator; the key and the run nonce never touch disk);
- *   it then prints {"event":"ready"}; line 2: {"t0": NS}, the shared start time;
- * - step k starts at t0 + (k + phase) period (controller 0.25, actuator 0.7);
- * - stdout: one JSON line per step and per rejected datagram, a last "end" line.
+ * - stdin: "ROLE RX_FD TX_FD STEPS PERIOD_NS KEY_HEX|- RUN_HEX", then the role's numbers
+ *   (the actuator's limits; the plant's disturbance; a relay's link and plan); the
+ *   sockets are bound and connected by the orchestrator, and the key and the run nonce
+ *   never touch disk; it then prints {"event":"ready"} and reads {"t0": NS}, the shared
+ *   start time;
+ * - step k starts at t0 + (k + phase) period (plant 0, S-C 0.05, controller 0.25, C-A
+ *   0.45, actuator 0.7);
+ * - stdout: one JSON line per step, packet and rejected datagram, a last "end" line.
  *
  * Memory is allocated before t0 and never after; every datagram is checked (length, magic,
  * version, link, run nonce, hop, size, HMAC-SHA256 tag, finite values, sequence number in
  * range and not seen before) before its payload is used. */
 #define _POSIX_C_SOURCE 200809L
+#include <sys/select.h>
 #include "psmc.h"
+#include "node_plant.h"
 
 #include <errno.h>
 #include <math.h>
@@ -108,7 +114,8 @@ static void emit_rejected(node *n, int reason, const packet *p)
     if (p)
         printf("{\"event\":\"rejected\",\"node\":\"%s\",\"link\":\"%s\",\"seq\":%lld,\"stamp\":%lld,"
                "\"sent_ns\":%lld,\"outcome\":\"%s\"}\n",
-               n->role, n->in_link == LINK_STATE ? "sc" : "ca", (long long)p->seq, (long long)p->stamp,
+               n->role, n->in_link == LINK_STATE ? "sc" : n->in_link == LINK_SEQUENCE ? "ca" : "input",
+               (long long)p->seq, (long long)p->stamp,
                (long long)p->sent, REASONS[reason]);
     else
         printf("{\"event\":\"rejected\",\"node\":\"%s\",\"link\":null,\"seq\":null,\"stamp\":null,"
@@ -175,7 +182,14 @@ static int decode(node *n, const unsigned char *data, size_t length, packet *p)
     return 0;
 }
 
+static void send_packet_at(node *n, int64_t seq, int64_t stamp, const double *values, int count, int64_t sent);
+
 static void send_packet(node *n, int64_t seq, int64_t stamp, const double *values, int count)
+{
+    send_packet_at(n, seq, stamp, values, count, now_ns());
+}
+
+static void send_packet_at(node *n, int64_t seq, int64_t stamp, const double *values, int count, int64_t sent)
 {
     static unsigned char data[MAX_DATAGRAM];
     size_t end = HEADER + 8 * (size_t)count, length = end;
@@ -190,7 +204,7 @@ static void send_packet(node *n, int64_t seq, int64_t stamp, const double *value
     memcpy(data + 12, n->run, NONCE);
     put32(data + 28, (uint32_t)seq);
     put32(data + 32, (uint32_t)(int32_t)stamp);
-    put64(data + 36, (uint64_t)now_ns());
+    put64(data + 36, (uint64_t)sent);
     data[44] = (unsigned char)(count & 0xff);
     data[45] = (unsigned char)(count >> 8);
     for (i = 0; i < count; ++i) {
@@ -388,6 +402,164 @@ static void run_actuator(node *n, const double *u_min, const double *u_max)
     fflush(stdout);
 }
 
+/* wait for a datagram until when (ns), at most; 1 if one is waiting */
+static int readable_until(const node *n, int64_t when)
+{
+    fd_set set;
+    struct timespec t;
+    int64_t left = when - now_ns();
+    if (left < 0) left = 0;
+    if (left > 50000000) left = 50000000;
+    t.tv_sec = (time_t)(left / 1000000000);
+    t.tv_nsec = (long)(left % 1000000000);
+    FD_ZERO(&set);
+    FD_SET(n->rx, &set);
+    return pselect(n->rx + 1, &set, NULL, NULL, &t, NULL) > 0;
+}
+
+static void print_vector(const char *name, const double *v, int count)
+{
+    int i;
+    printf("\"%s\":[", name);
+    for (i = 0; i < count; ++i) printf("%s%.17g", i ? "," : "", v[i]);
+    printf("],");
+}
+
+/* the simulated plant and its sensor: x(k+1) = A x(k) + B u(k) + w(k), the input u(k)
+ * awaited up to two periods, the last one held when it never comes */
+static void run_plant(node *n, const double *w)
+{
+    double x[PSMC_N_STATES], u_before[PSMC_N_INPUTS], payload[PSMC_N_STATES + PSMC_N_INPUTS];
+    double *inputs = malloc(sizeof(double) * ((size_t)n->steps + 1) * PSMC_N_INPUTS);
+    unsigned char *have = calloc((size_t)n->steps + 1, 1);
+    packet *arrived = malloc(sizeof(packet) * 1024);
+    int k, i, j;
+    if (!inputs || !have || !arrived) exit(5);
+    memcpy(x, NODE_X0, sizeof x);
+    memcpy(u_before, NODE_U_PREV0, sizeof u_before);
+    for (k = 0; k <= n->steps; ++k) {
+        int64_t when = scheduled(n, k, 0.0), started;
+        int late = 0, missing = 0, finite = 1;
+        const double *u = NULL;
+        if (!wait_until(n, when)) break;
+        started = now_ns();
+        if (k > 0) {
+            int64_t grace = scheduled(n, k, 2.0);
+            for (;;) { /* u(k-1) left the actuator at phase 0.7 of step k-1 */
+                int got = receive(n, arrived, 1024);
+                for (i = 0; i < got; ++i) {
+                    if (arrived[i].seq < 0 || arrived[i].seq > n->steps) continue;
+                    memcpy(inputs + (size_t)arrived[i].seq * PSMC_N_INPUTS, arrived[i].values,
+                           sizeof(double) * PSMC_N_INPUTS);
+                    have[arrived[i].seq] = 1;
+                }
+                if (have[k - 1] || now_ns() >= grace || !alive(n)) break;
+                readable_until(n, grace);
+            }
+            late = now_ns() > scheduled(n, k, 0.1);
+            if (have[k - 1]) {
+                u = inputs + (size_t)(k - 1) * PSMC_N_INPUTS;
+            } else {
+                missing = 1;
+                u = u_before;
+            }
+            {
+                double next[PSMC_N_STATES];
+                for (i = 0; i < PSMC_N_STATES; ++i) {
+                    double a = 0.0, b = 0.0;
+                    for (j = 0; j < PSMC_N_STATES; ++j) a += NODE_A[i][j] * x[j];
+                    for (j = 0; j < PSMC_N_INPUTS; ++j) b += NODE_B[i][j] * u[j];
+                    next[i] = a + b + (w ? w[(size_t)(k - 1) * PSMC_N_STATES + i] : 0.0);
+                }
+                memcpy(x, next, sizeof x);
+            }
+            memmove(u_before, u, sizeof u_before);
+        }
+        for (i = 0; i < PSMC_N_STATES; ++i) finite &= isfinite(x[i]) != 0;
+        if (k < n->steps && finite) {
+            memcpy(payload, x, sizeof x);
+            memcpy(payload + PSMC_N_STATES, u_before, sizeof u_before);
+            send_packet(n, k, k, payload, PSMC_N_STATES + PSMC_N_INPUTS);
+        }
+        emit_step_start(when, started);
+        printf("\"k\":%d,", k);
+        print_vector("x", x, PSMC_N_STATES);
+        if (u)
+            print_vector("u", u_before, PSMC_N_INPUTS);
+        else
+            printf("\"u\":null,");
+        printf("\"late\":%s,\"missing\":%s,", late ? "true" : "false", missing ? "true" : "false");
+        emit_step_end(n);
+        if (!finite) break;
+    }
+    printf("{\"event\":\"end\",\"stopped\":%s,\"rejected\":", stop_requested ? "true" : "false");
+    print_rejected(n);
+    printf(",\"rows_omitted\":0}\n");
+    fflush(stdout);
+}
+
+typedef struct {
+    int64_t when, index;
+    packet p;
+} delivery;
+
+/* a link: each packet forwarded, re-signed for the next hop, at the phase of the step its
+ * plan gives (target[seq] < 0: dropped) */
+static void run_relay(node *n, const char *link, const int64_t *target, double phase, double receive_phase)
+{
+    delivery *queue = malloc(sizeof(delivery) * ((size_t)n->steps + 2));
+    packet *arrived = malloc(sizeof(packet) * 1024);
+    int queued = 0, count = 0, i;
+    int64_t end = scheduled(n, n->steps + 1, 0.0);
+    if (!queue || !arrived) exit(5);
+    while (alive(n) && (now_ns() < end || queued)) {
+        int64_t next = queued ? queue[0].when : now_ns() + 50000000;
+        if (readable_until(n, next)) {
+            int got = receive(n, arrived, 1024);
+            for (i = 0; i < got; ++i) {
+                packet *p = &arrived[i];
+                int index = count++, slot;
+                printf("{\"event\":\"packet\",\"index\":%d,\"link\":\"%s\",\"seq\":%lld,\"stamp\":%lld,"
+                       "\"sent_ns\":%lld}\n", index, link, (long long)p->seq, (long long)p->stamp,
+                       (long long)p->sent);
+                fflush(stdout);
+                if (p->seq > n->steps - 1 || target[p->seq] < 0 || queued > n->steps) continue;
+                /* into the queue, ordered by (when, index) */
+                slot = queued++;
+                queue[slot].when = scheduled(n, (int)target[p->seq], phase);
+                queue[slot].index = index;
+                queue[slot].p = *p;
+                while (slot > 0 && (queue[slot - 1].when > queue[slot].when)) {
+                    delivery tmp = queue[slot - 1];
+                    queue[slot - 1] = queue[slot];
+                    queue[slot] = tmp;
+                    --slot;
+                }
+            }
+        } else if (queued && queue[0].when > now_ns()) {
+            wait_until(n, queue[0].when); /* the rest of the wait, exactly */
+        }
+        while (queued && queue[0].when <= now_ns()) {
+            delivery d = queue[0];
+            int64_t delivered, step;
+            memmove(queue, queue + 1, sizeof(delivery) * (size_t)(queued - 1));
+            --queued;
+            send_packet_at(n, d.p.seq, d.p.stamp, d.p.values, d.p.count, d.p.sent);
+            delivered = now_ns();
+            step = (int64_t)floor((double)(delivered - n->t0) / (double)n->period - phase);
+            printf("{\"event\":\"delivered\",\"index\":%lld,\"delivered_ns\":%lld,\"delay_samples\":%lld,"
+                   "\"late\":%s}\n", (long long)d.index, (long long)delivered,
+                   (long long)((step > d.p.seq ? step : d.p.seq) - d.p.seq),
+                   delivered > scheduled(n, (int)target[d.p.seq], receive_phase) ? "true" : "false");
+            fflush(stdout);
+        }
+    }
+    printf("{\"event\":\"end\",\"stopped\":%s,\"rejected\":", stop_requested ? "true" : "false");
+    print_rejected(n);
+    printf(",\"rows_omitted\":0}\n");
+    fflush(stdout);
+}
+
 static int hex(const char *text, unsigned char *out, size_t room, size_t *length)
 {
     size_t i, n = strlen(text);
@@ -404,32 +576,67 @@ static int hex(const char *text, unsigned char *out, size_t room, size_t *length
 int main(int argc, char **argv)
 {
     node n;
-    char role[32], key[600], run[64], line[256];
+    char role[32], key[600], run[64], line[256], link[8] = "";
     long long period;
     size_t run_length;
-    double u_min[PSMC_N_INPUTS], u_max[PSMC_N_INPUTS];
-    int limits = 0, i;
+    double u_min[PSMC_N_INPUTS], u_max[PSMC_N_INPUTS], *w = NULL;
+    int64_t *target = NULL;
+    int limits = 0, has_w = 0, i;
     const char *t0_text;
     (void)argc;
     (void)argv;
     memset(&n, 0, sizeof n);
     n.parent = getppid();
     if (scanf("%31s %d %d %d %lld %599s %63s", role, &n.rx, &n.tx, &n.steps, &period, key, run) != 7) return 4;
-    if (scanf("%d", &limits) == 1 && limits) /* the actuator's saturation: m lows, then m highs */
-        for (i = 0; i < 2 * PSMC_N_INPUTS; ++i)
-            if (scanf("%lf", i < PSMC_N_INPUTS ? &u_min[i] : &u_max[i - PSMC_N_INPUTS]) != 1) return 4;
+    if (n.steps < 1 || n.steps > 100000000) return 4;
+    if (strcmp(role, "actuator") == 0) {
+        if (scanf("%d", &limits) != 1) return 4;
+        if (limits) /* the actuator's saturation: m lows, then m highs */
+            for (i = 0; i < 2 * PSMC_N_INPUTS; ++i)
+                if (scanf("%lf", i < PSMC_N_INPUTS ? &u_min[i] : &u_max[i - PSMC_N_INPUTS]) != 1) return 4;
+    } else if (strcmp(role, "plant") == 0) {
+        if (scanf("%d", &has_w) != 1) return 4;
+        if (has_w) { /* the disturbance, steps x n, drawn by the orchestrator */
+            w = malloc(sizeof(double) * (size_t)n.steps * PSMC_N_STATES);
+            if (!w) return 5;
+            for (i = 0; i < n.steps * PSMC_N_STATES; ++i)
+                if (scanf("%lf", &w[i]) != 1) return 4;
+        }
+    } else if (strcmp(role, "relay") == 0) { /* "sc" or "ca", then the plan: steps targets */
+        if (scanf("%7s", link) != 1 || (strcmp(link, "sc") != 0 && strcmp(link, "ca") != 0)) return 4;
+        target = malloc(sizeof(int64_t) * (size_t)n.steps);
+        if (!target) return 5;
+        for (i = 0; i < n.steps; ++i) {
+            long long value;
+            if (scanf("%lld", &value) != 1) return 4;
+            target[i] = value;
+        }
+    } else if (strcmp(role, "controller") != 0) {
+        return 4;
+    }
     if (!fgets(line, sizeof line, stdin)) return 4; /* the end of the configuration line */
     n.period = period;
-    n.role = strcmp(role, "controller") == 0 ? "controller" : "actuator";
+    n.role = strcmp(role, "relay") == 0 ? (strcmp(link, "sc") == 0 ? "sc" : "ca")
+             : strcmp(role, "controller") == 0 ? "controller"
+             : strcmp(role, "plant") == 0 ? "plant" : "actuator";
     n.signed_key = strcmp(key, "-") != 0;
     if (n.signed_key && !hex(key, n.key, sizeof n.key, &n.key_length)) return 4;
-    if (!hex(run, n.run, NONCE, &run_length) || run_length != NONCE || n.steps < 1) return 4;
+    if (!hex(run, n.run, NONCE, &run_length) || run_length != NONCE) return 4;
     if (strcmp(n.role, "controller") == 0) {
         n.in_src = SC, n.in_dst = CONTROLLER, n.out_src = CONTROLLER, n.out_dst = CA;
         n.in_link = LINK_STATE, n.out_link = LINK_SEQUENCE, n.size = PSMC_N_STATES + PSMC_N_INPUTS;
-    } else {
+    } else if (strcmp(n.role, "actuator") == 0) {
         n.in_src = CA, n.in_dst = ACTUATOR, n.out_src = ACTUATOR, n.out_dst = PLANT;
         n.in_link = LINK_SEQUENCE, n.out_link = LINK_INPUT, n.size = PSMC_M * PSMC_N_INPUTS;
+    } else if (strcmp(n.role, "plant") == 0) {
+        n.in_src = ACTUATOR, n.in_dst = PLANT, n.out_src = PLANT, n.out_dst = SC;
+        n.in_link = LINK_INPUT, n.out_link = LINK_STATE, n.size = PSMC_N_INPUTS;
+    } else if (strcmp(n.role, "sc") == 0) {
+        n.in_src = PLANT, n.in_dst = SC, n.out_src = SC, n.out_dst = CONTROLLER;
+        n.in_link = LINK_STATE, n.out_link = LINK_STATE, n.size = PSMC_N_STATES + PSMC_N_INPUTS;
+    } else {
+        n.in_src = CONTROLLER, n.in_dst = CA, n.out_src = CA, n.out_dst = ACTUATOR;
+        n.in_link = LINK_SEQUENCE, n.out_link = LINK_SEQUENCE, n.size = PSMC_M * PSMC_N_INPUTS;
     }
     n.seen = calloc((size_t)n.steps + 1, 1);
     if (!n.seen) return 5;
@@ -448,7 +655,12 @@ int main(int argc, char **argv)
     n.deadline = n.t0 + ((int64_t)n.steps + 5) * n.period + 5000000000LL;
     if (strcmp(n.role, "controller") == 0)
         run_controller(&n);
-    else
+    else if (strcmp(n.role, "actuator") == 0)
         run_actuator(&n, limits ? u_min : NULL, limits ? u_max : NULL);
+    else if (strcmp(n.role, "plant") == 0)
+        run_plant(&n, w);
+    else
+        run_relay(&n, n.role, target, strcmp(n.role, "sc") == 0 ? 0.05 : 0.45,
+                  strcmp(n.role, "sc") == 0 ? 0.25 : 0.7);
     return 0;
 }

@@ -43,6 +43,7 @@ from ..sim.metrics import compute_metrics
 from ..sim.records import Events
 from ..sim.simulate import SimulationResult, about_reference
 from ..sim.tracking import tracking_metrics
+from .c_nodes import C_NODES
 from .links import plan_from_link, plans_from_lumped
 from .node import BUDGETS, DOWNSTREAM, ROLE_OF, UPSTREAM
 from .packet import HOPS, NONCE_BYTES, TAG_BYTES, encode
@@ -134,9 +135,10 @@ class LoopSettings:
         Faults to inject (none by default).
     on_start : callable, optional
         Called with the nodes' ports and the start time once every node is up.
-    nodes : {"python", "c"}
-        Who runs the controller and the actuator: the Python nodes, or the C program
-        built from the scenario's generated loop (:mod:`cpsmc.net.c_nodes`).
+    nodes : {"python", "c", "all-c"}
+        Who runs the nodes: Python, or the C program built from the scenario's generated
+        loop (:mod:`cpsmc.net.c_nodes`) for the controller and the actuator (``"c"``) or
+        for every node (``"all-c"``: the relays then need plans, not parametric links).
     """
 
     period: float | None = None
@@ -265,12 +267,20 @@ def run_loop(
         "key": key.hex() if key else None,
         "run": run.hex(),
     }
-    if settings.nodes not in ("python", "c"):
-        raise ProblemError(f"nodes = {settings.nodes!r} but must be 'python' or 'c'", parameter="nodes")
+    if settings.nodes not in ("python", "c", "all-c"):
+        raise ProblemError(
+            f"nodes = {settings.nodes!r} but must be 'python', 'c' or 'all-c'", parameter="nodes"
+        )
     program = None
-    if settings.nodes == "c":  # checked and built before any socket or process
+    if settings.nodes != "python":  # checked and built before any socket or process
         from .c_nodes import build_c_nodes
 
+        if settings.nodes == "all-c" and parametric is not None:
+            raise ProblemError(
+                "nodes = 'all-c': the C relays follow plans; parametric links need the Python relays "
+                "(use nodes = 'c')",
+                parameter="nodes",
+            )
         program = build_c_nodes(scenario)
     sockets = _bind(port_base)  # a taken port is refused here, before any process
     ports = {name: rx.getsockname()[1] for name, (rx, _) in sockets.items()}
@@ -307,6 +317,7 @@ def run_loop(
                 disturbance,
                 received_signal,
                 program,
+                settings.nodes,
             )
         except _StartInterrupted:
             raise LoopInterrupted(out, received_signal[0], started=False) from None
@@ -533,14 +544,15 @@ def _start(
     disturbance: np.ndarray | None,
     received_signal: list[int],
     program: Path | None = None,
+    nodes: str = "python",
 ) -> None:
-    """Start the five nodes (the controller and the actuator from ``program`` when it is
-    given), hand each its sockets and configuration, and wait until each is ready."""
-    from .c_nodes import C_NODES, c_node_line
+    """Start the five nodes (those of ``C_NODES[nodes]`` from ``program``), hand each its
+    sockets and configuration, and wait until each is ready."""
+    from .c_nodes import c_node_line
 
     for offset, (name, role) in enumerate(NODES.items()):
         rx, tx = sockets[name]
-        if program is not None and name in C_NODES:
+        if program is not None and name in C_NODES[nodes]:
             process = subprocess.Popen(
                 [str(program), name],
                 stdin=subprocess.PIPE,
@@ -553,7 +565,11 @@ def _start(
             streams[name] = _Stream(name, process)
             assert process.stdin is not None
             try:  # the key and the nonce travel on the pipe, never through a file
-                process.stdin.write(c_node_line(name, rx.fileno(), tx.fileno(), base, None))
+                process.stdin.write(
+                    c_node_line(
+                        name, rx.fileno(), tx.fileno(), base, plan=plans.get(name), disturbance=disturbance
+                    )
+                )
                 process.stdin.flush()
             except OSError:
                 pass  # it died at once: said below
@@ -843,11 +859,8 @@ def _write(
         "metrics": metrics.as_dict(),
         **({"tracking": [t.as_dict() for t in result.tracking]} if result.tracking else {}),
         "controller": controller.name,
-        # which program ran each node: the C controller and actuator with --nodes c
-        "node_programs": {
-            name: "c" if plan.nodes == "c" and name in ("controller", "actuator") else "python"
-            for name in NODES
-        },
+        # which program ran each node (LoopSettings.nodes)
+        "node_programs": {name: "c" if name in C_NODES[plan.nodes] else "python" for name in NODES},
         "nodes": {
             name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
             for name in NODES
