@@ -357,6 +357,8 @@ class EmbeddedQP:
         States and inputs.
     M : int
         Control horizon.
+    solver : {"osqp", "active-set"}
+        Which generated solver it is (its return codes differ).
     """
 
     library: ctypes.CDLL
