@@ -447,3 +447,26 @@ def test_a_campaign_on_the_compiled_engine(tmp_path):
             np.testing.assert_allclose(b[key], a[key], rtol=1e-9, atol=1e-12, err_msg=key)
         else:
             assert np.array_equal(a[key], b[key]), key
+
+
+def test_cpsmc_codegen_writes_the_real_loops_c_nodes(tmp_path, capsys):
+    from cpsmc import paper_scenario_path
+    from cpsmc.cli.main import main
+
+    out = tmp_path / "nodes"
+    assert main(["codegen", str(paper_scenario_path()), "--nodes", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == {"psmc.h", "psmc.c", "node_plant.h", "c_node.c", "README.md"}
+    built = subprocess.run(
+        [compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-o", str(out / "node"),
+         str(out / "c_node.c"), str(out / "psmc.c"), "-lcrypto", "-lm"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert built.returncode == 0, built.stderr
+    # a configuration it cannot take is refused with status 4, before it prints "ready"
+    refused = subprocess.run(
+        [str(out / "node")], input="garbage\n", capture_output=True, text=True, timeout=10
+    )
+    assert refused.returncode == 4 and refused.stdout == ""
+    constrained = paper_scenario_path(constrained=True)
+    assert main(["codegen", str(constrained), "--nodes", "--out", str(tmp_path / "refused")]) == 2
+    assert "--nodes c runs the closed form" in capsys.readouterr().err

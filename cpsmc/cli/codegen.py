@@ -36,6 +36,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         default="active-set",
         help="with --qp: an exact dual active-set method, no library (default), or OSQP's generated solver",
     )
+    codegen.add_argument(
+        "--nodes",
+        action="store_true",
+        help="the real loop's nodes instead: the C program of cpsmc loop --nodes c (c_node.c with "
+        "the generated loop and the plant's constants; closed form only)",
+    )
     codegen.set_defaults(run=run)
 
 
@@ -46,6 +52,14 @@ def run(args: argparse.Namespace) -> int:
 
     out = check_out_dir(Path(args.out), "--out")
     scenario = load_scenario(args.scenario, need_channel=False)
+    if args.nodes:
+        if args.qp:
+            raise CPSMCError("--nodes and --qp: the C nodes run the closed form; choose one")
+        from ..net.c_nodes import write_c_nodes
+
+        for path in write_c_nodes(scenario, out):
+            print(f"wrote {path}", file=sys.stderr)
+        return 0
     if args.qp:
         if scenario.constraints is None:
             raise CPSMCError(

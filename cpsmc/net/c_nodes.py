@@ -27,7 +27,7 @@ from ..codegen.c_loop import UNSUPPORTED_FEEDBACK, generate
 from ..errors import ProblemError
 from ..io.scenario import Scenario
 
-__all__ = ["C_NODES", "build_c_nodes", "check_c_nodes", "c_node_line"]
+__all__ = ["C_NODES", "build_c_nodes", "check_c_nodes", "c_node_line", "write_c_nodes"]
 
 #: The nodes that run in C for each ``nodes`` setting.
 C_NODES = {
@@ -63,6 +63,44 @@ def check_c_nodes(scenario: Scenario) -> None:
         )
 
 
+def _sources(scenario: Scenario) -> dict[str, str]:
+    """The node program's files: the generated loop, the plant's constants, the node."""
+    code = generate(scenario.controller(), prefix="psmc")
+    return {
+        "psmc.h": code.header,
+        "psmc.c": code.source,
+        "node_plant.h": _plant_header(scenario),
+        "c_node.c": resources.files("cpsmc.net").joinpath("c_node.c").read_text(encoding="utf-8"),
+    }
+
+
+def write_c_nodes(scenario: Scenario, out: Path) -> list[Path]:
+    """Write the node program's sources and a README with its build line into ``out``
+    (``cpsmc codegen SCENARIO --nodes``).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The loop's scenario (checked by :func:`check_c_nodes`).
+    out : pathlib.Path
+        The output folder.
+    """
+    from .._files import atomic_write_text
+
+    check_c_nodes(scenario)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [atomic_write_text(out / name, text) for name, text in _sources(scenario).items()]
+    readme = (
+        "# The real loop's nodes in C (cpsmc loop --nodes c | all-c)\n\n"
+        "One program, four roles (`node controller`, `node actuator`, `node plant`, `node relay`),\n"
+        "speaking the protocol of `cpsmc.net.node` (configuration on stdin, JSON lines on stdout).\n"
+        "Build (C99, POSIX, libcrypto):\n\n"
+        f"```\ngcc {' '.join(FLAGS)} -o node c_node.c psmc.c -lcrypto -lm\n```\n"
+    )
+    written.append(atomic_write_text(out / "README.md", readme))
+    return written
+
+
 def build_c_nodes(scenario: Scenario) -> Path:
     """The node program for ``scenario`` (compiled on first use, then cached).
 
@@ -77,16 +115,12 @@ def build_c_nodes(scenario: Scenario) -> Path:
         The executable: ``PROGRAM controller`` or ``PROGRAM actuator``.
     """
     check_c_nodes(scenario)
-    code = generate(scenario.controller(), prefix="psmc")
-    node_source = resources.files("cpsmc.net").joinpath("c_node.c").read_text(encoding="utf-8")
-    plant = _plant_header(scenario)
-    key = "node-" + cache_key(code.header, code.source, node_source, plant, compiler(), *FLAGS)
+    files = _sources(scenario)
+    key = "node-" + cache_key(*files.values(), compiler(), *FLAGS)
 
     def sources(work: Path) -> list[str]:
-        (work / "psmc.h").write_text(code.header, encoding="utf-8")
-        (work / "psmc.c").write_text(code.source, encoding="utf-8")
-        (work / "node_plant.h").write_text(plant, encoding="utf-8")
-        (work / "c_node.c").write_text(node_source, encoding="utf-8")
+        for name, text in files.items():
+            (work / name).write_text(text, encoding="utf-8")
         return [f"-I{work}", str(work / "c_node.c"), str(work / "psmc.c"), "-lcrypto"]
 
     return build_library("cpsmc-node", key, sources, FLAGS, what="the C nodes (needs libssl-dev)")
