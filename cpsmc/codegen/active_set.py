@@ -32,14 +32,37 @@ import scipy.linalg
 from .._files import atomic_write_text
 from ..control.controller import Controller
 from ..errors import ProblemError
+from ..qp.constrained import ConstrainedLaw
 from .c_loop import _literal, _matrix, generate
 
-__all__ = ["write_active_set", "active_set_sources", "ITERATION_FACTOR", "INFINITE_BOUND"]
+__all__ = ["write_active_set", "active_set_sources", "embedded_planner", "ITERATION_FACTOR", "INFINITE_BOUND"]
 
 #: The cap on iterations is this factor times ``n_z + rows``.
 ITERATION_FACTOR = 4
 #: A bound at or beyond this magnitude is absent.
 INFINITE_BOUND = 1e30
+
+
+def embedded_planner(controller: Controller) -> ConstrainedLaw:
+    """The controller's :class:`~cpsmc.qp.ConstrainedLaw`, refused when there is nothing
+    to generate (no constraints) or something C cannot hold (a CasADi hook).
+
+    Parameters
+    ----------
+    controller : Controller
+        A controller with ``constraints``.
+    """
+    planner = controller.planner()
+    if planner is None:
+        raise ProblemError(
+            "the embedded QP needs a controller with constraints ([constraints] in a scenario)"
+        )
+    if planner.config.hook is not None:
+        raise ProblemError(
+            "[solver] hook: a CasADi hook has no C counterpart; the embedded QP takes the "
+            "constraint layer's bounds only"
+        )
+    return planner
 
 
 def active_set_sources(controller: Controller, prefix: str = "psmc") -> tuple[str, str]:
@@ -57,16 +80,7 @@ def active_set_sources(controller: Controller, prefix: str = "psmc") -> tuple[st
     ProblemError
         Without constraints, for a CasADi hook, or a QP that is not strictly convex.
     """
-    planner = controller.planner()
-    if planner is None:
-        raise ProblemError(
-            "the embedded QP needs a controller with constraints ([constraints] in a scenario)"
-        )
-    if planner.config.hook is not None:
-        raise ProblemError(
-            "[solver] hook: a CasADi hook has no C counterpart; the embedded QP takes the "
-            "constraint layer's bounds only"
-        )
+    planner = embedded_planner(controller)
     qp = planner.qp
     P, U = prefix.lower(), prefix.upper()
     law = controller.law

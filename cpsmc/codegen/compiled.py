@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -98,7 +99,7 @@ class CompiledLoop:
         x = np.empty((runs, steps + 1, n))
         u = np.full((runs, steps, m), np.nan)
         events = np.zeros((runs, 5), dtype=np.int64)
-        pointer = lambda a: None if a is None else a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+        pointer = _double_pointer
         w_c = None if w is None else np.ascontiguousarray(w, dtype=np.float64)
         if w_c is not None and w_c.shape != (runs, steps, n):
             raise ProblemError(f"w has shape {w_c.shape} but must be ({runs}, {steps}, {n})")
@@ -148,7 +149,7 @@ class CompiledLoop:
         events = np.zeros((runs, 7), dtype=np.int64)
         delays = [np.empty((runs, steps), dtype=np.int64) for _ in range(4)]
         about = _equilibria(equilibria, steps, n, m)
-        pointer = lambda a: None if a is None else a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+        pointer = _double_pointer
         bounds = [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
         code = self._sampled(
             runs,
@@ -167,6 +168,11 @@ class CompiledLoop:
         if code != 0:
             raise ProblemError(f"the compiled loop rejected its input: {_TRACE_ERRORS.get(code, code)}")
         return x, u, events, tuple(delays)
+
+
+def _double_pointer(array: np.ndarray | None) -> Any:
+    """A ``double *`` to a contiguous float64 array, or NULL for None."""
+    return None if array is None else array.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
 def _equilibria(

@@ -45,6 +45,7 @@ from ..errors import ProblemError
 from ..qp.backends.registry import OSQP_STATUS
 from ..qp.constrained import ConstrainedLaw
 from ..qp.problem import Status
+from .active_set import embedded_planner
 from .build import build_library, cache_key, compiler
 from .c_loop import _literal, _matrix, generate
 
@@ -75,20 +76,6 @@ EMBEDDED_SETTINGS: dict[str, Any] = {
     "warm_starting": True,
     "verbose": False,
 }
-
-
-def _planner(controller: Controller) -> ConstrainedLaw:
-    planner = controller.planner()
-    if planner is None:
-        raise ProblemError(
-            "the embedded QP needs a controller with constraints ([constraints] in a scenario)"
-        )
-    if planner.config.hook is not None:
-        raise ProblemError(
-            "[solver] hook: a CasADi hook has no C counterpart; the embedded QP takes the "
-            "constraint layer's bounds only"
-        )
-    return planner
 
 
 def _glue(controller: Controller, planner: ConstrainedLaw, prefix: str) -> tuple[str, str]:
@@ -279,7 +266,7 @@ def write_embedded(
         from .active_set import write_active_set
 
         return write_active_set(controller, out, prefix)
-    planner = _planner(controller)
+    planner = embedded_planner(controller)
     qp = planner.qp
     import osqp
 
@@ -412,7 +399,7 @@ def build_embedded(controller: Controller, prefix: str = "psmc", solver: str = "
     _check_solver(solver)
     if solver == "active-set":
         return _build_active_set(controller, prefix)
-    planner = _planner(controller)
+    planner = embedded_planner(controller)
     qp = planner.qp
     data = b"".join(
         np.ascontiguousarray(part, dtype=float).tobytes()

@@ -553,38 +553,23 @@ def _start(
     for offset, (name, role) in enumerate(NODES.items()):
         rx, tx = sockets[name]
         if program is not None and name in C_NODES[nodes]:
-            process = subprocess.Popen(
-                [str(program), name],
-                stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-                pass_fds=(rx.fileno(), tx.fileno()),
+            command = [str(program), name]
+            line = c_node_line(
+                name, rx.fileno(), tx.fileno(), base, plan=plans.get(name), disturbance=disturbance
             )
-            processes[name] = process
-            streams[name] = _Stream(name, process)
-            assert process.stdin is not None
-            try:  # the key and the nonce travel on the pipe, never through a file
-                process.stdin.write(
-                    c_node_line(
-                        name, rx.fileno(), tx.fileno(), base, plan=plans.get(name), disturbance=disturbance
-                    )
+        else:
+            config = {**base, "name": name, "rx_fd": rx.fileno(), "tx_fd": tx.fileno()}
+            if role == "plant":
+                config["disturbance"] = None if disturbance is None else disturbance.tolist()
+            if role == "relay":
+                config.update(
+                    plan=None if name not in plans else plans[name].tolist(),
+                    parametric=None if parametric is None else parametric[name],
+                    seed=[0 if seed is None else seed, offset],
                 )
-                process.stdin.flush()
-            except OSError:
-                pass  # it died at once: said below
-            continue
-        config = {**base, "name": name, "rx_fd": rx.fileno(), "tx_fd": tx.fileno()}
-        if role == "plant":
-            config["disturbance"] = None if disturbance is None else disturbance.tolist()
-        if role == "relay":
-            config.update(
-                plan=None if name not in plans else plans[name].tolist(),
-                parametric=None if parametric is None else parametric[name],
-                seed=[0 if seed is None else seed, offset],
-            )
+            command, line = [sys.executable, "-m", "cpsmc.net", role], json.dumps(config) + "\n"
         process = subprocess.Popen(
-            [sys.executable, "-m", "cpsmc.net", role],
+            command,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -595,7 +580,7 @@ def _start(
         streams[name] = _Stream(name, process)
         assert process.stdin is not None
         try:  # the key and the nonce travel on the pipe, never through a file
-            process.stdin.write(json.dumps(config) + "\n")
+            process.stdin.write(line)
             process.stdin.flush()
         except OSError:
             pass  # it died at once: said below
