@@ -103,29 +103,35 @@ def nodes(scenario) -> list[dict]:
     with tempfile.TemporaryDirectory() as scratch:
         for period, steps in NODE_PERIODS:
             runs = {}
-            for program in ("python", "c", "all-c"):
-                folder = Path(scratch) / f"{program}{period}"
+            for program, realtime in (("python", False), ("c", False), ("all-c", False), ("all-c", True)):
+                folder = Path(scratch) / f"{program}{realtime}{period}"
                 summary = run_loop(
-                    scenario, folder, steps=steps, seed=1, settings=LoopSettings(period=period, nodes=program)
+                    scenario,
+                    folder,
+                    steps=steps,
+                    seed=1,
+                    settings=LoopSettings(period=period, nodes=program, realtime=realtime),
                 )
-                runs[program] = np.load(folder / "trajectory.npz")["x"]
+                x = np.load(folder / "trajectory.npz")["x"]
+                if program == "python":
+                    runs = x
                 row = {
                     "period_us": period * 1e6,
                     "steps": steps,
                     "nodes": program,
+                    "realtime": realtime,
+                    "realtime_granted": all(summary["realtime"].values()) if realtime else False,
                     "deadline_misses": summary["deadline_misses"],
                     "per_node": summary["deadline_misses_per_node"],
                     "jitter": {name: t["jitter"] for name, t in summary["timing"].items()},
                     "compute": {name: t["compute"] for name, t in summary["timing"].items()},
                     "replayable": summary["replayable"],
                 }
+                if program != "python":
+                    both = np.isfinite(runs) & np.isfinite(x)
+                    row["max_x_gap_to_python_nodes"] = float(np.max(np.abs(runs - x)[both]))
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-            for index, program in ((-2, "c"), (-1, "all-c")):
-                both = np.isfinite(runs["python"]) & np.isfinite(runs[program])
-                rows[index]["max_x_gap_to_python_nodes"] = float(
-                    np.max(np.abs(runs["python"] - runs[program])[both])
-                )
     return rows
 
 

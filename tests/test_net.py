@@ -633,3 +633,18 @@ def test_c_nodes_refuse_what_they_do_not_run_before_any_process(scenario, tmp_pa
     with pytest.raises(Exception, match="nodes = 'rust' but must be 'python', 'c' or 'all-c'"):
         run_loop(scenario, tmp_path / "b", delays=[0, 1], settings=LoopSettings(nodes="rust"))
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").iterdir())
+
+
+def test_realtime_c_nodes_say_whether_they_were_granted_sched_fifo(scenario, tmp_path):
+    summary = run_loop(
+        scenario,
+        tmp_path,
+        delays=[0, 1, 1, 0, 0, 1],
+        settings=LoopSettings(period=0.01, nodes="c", realtime=True),
+    )
+    # granted to root or with CAP_SYS_NICE, refused otherwise: either way said, and the run is the run
+    assert set(summary["realtime"]) == {"controller", "actuator"}
+    assert all(isinstance(v, bool) for v in summary["realtime"].values())
+    assert all(node["exit"] == 0 for node in summary["nodes"].values())
+    with pytest.raises(Exception, match="realtime asks the C nodes for SCHED_FIFO"):
+        run_loop(scenario, tmp_path / "p", delays=[0, 1], settings=LoopSettings(realtime=True))

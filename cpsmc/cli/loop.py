@@ -45,6 +45,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     loop.add_argument("--key", metavar="FILE", help="sign every datagram with HMAC-SHA256 under this key")
     loop.add_argument("--port-base", type=int, help="bind the nodes to PORT..PORT+4 (default: free ports)")
     loop.add_argument(
+        "--realtime",
+        action="store_true",
+        help="with --nodes c or all-c: ask for SCHED_FIFO (root or CAP_SYS_NICE; summary.json says "
+        "whether it was granted)",
+    )
+    loop.add_argument(
         "--nodes",
         choices=["python", "c", "all-c"],
         default="python",
@@ -106,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
                 port_base=args.port_base,
                 on_start=started,
                 nodes=args.nodes,
+                realtime=args.realtime,
             ),
         )
     except LoopInterrupted as stop:

@@ -37,6 +37,7 @@
 #include <time.h>
 #include <unistd.h>
 #ifdef __linux__
+#include <sched.h>
 #include <sys/prctl.h>
 #endif
 
@@ -52,6 +53,7 @@ enum { PLANT = 0, SC = 1, CONTROLLER = 2, CA = 3, ACTUATOR = 4 };
 enum { LINK_STATE = 0, LINK_SEQUENCE = 1, LINK_INPUT = 2 };
 
 static volatile sig_atomic_t stop_requested = 0;
+static int realtime = 0; /* SCHED_FIFO was granted */
 static void on_signal(int signum) { (void)signum; stop_requested = 1; }
 
 typedef struct {
@@ -344,7 +346,8 @@ static void run_controller(node *n)
         printf("\"j\":%d,\"newest\":%lld,", j, (long long)newest);
         emit_step_end(n);
     }
-    printf("{\"event\":\"end\",\"stopped\":%s,\"rejected\":", stop_requested ? "true" : "false");
+    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
+           realtime ? "true" : "false");
     print_rejected(n);
     printf(",\"rows_omitted\":%ld,\"computed\":%ld,\"sent\":%ld,\"stale_states\":%ld,\"M\":%d}\n",
            0L, computed, sent, stale, PSMC_M);
@@ -396,7 +399,8 @@ static void run_actuator(node *n, const double *u_min, const double *u_max)
                (long long)(newest_seq >= 0 ? k - newest_seq : -1), SELECTIONS[code & 3]);
         emit_step_end(n);
     }
-    printf("{\"event\":\"end\",\"stopped\":%s,\"rejected\":", stop_requested ? "true" : "false");
+    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
+           realtime ? "true" : "false");
     print_rejected(n);
     printf(",\"rows_omitted\":0,\"stale_sequences\":%ld}\n", stale);
     fflush(stdout);
@@ -492,7 +496,8 @@ static void run_plant(node *n, const double *w)
         emit_step_end(n);
         if (!finite) break;
     }
-    printf("{\"event\":\"end\",\"stopped\":%s,\"rejected\":", stop_requested ? "true" : "false");
+    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
+           realtime ? "true" : "false");
     print_rejected(n);
     printf(",\"rows_omitted\":0}\n");
     fflush(stdout);
@@ -554,7 +559,8 @@ static void run_relay(node *n, const char *link, const int64_t *target, double p
             fflush(stdout);
         }
     }
-    printf("{\"event\":\"end\",\"stopped\":%s,\"rejected\":", stop_requested ? "true" : "false");
+    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
+           realtime ? "true" : "false");
     print_rejected(n);
     printf(",\"rows_omitted\":0}\n");
     fflush(stdout);
@@ -645,6 +651,11 @@ int main(int argc, char **argv)
     signal(SIGPIPE, SIG_IGN);
 #ifdef __linux__
     prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL); /* wake within 1 ns of the deadline, not 50 us */
+    if (getenv("CPSMC_NODE_REALTIME")) { /* LoopSettings(realtime=True): preempt the rest */
+        struct sched_param sp;
+        sp.sched_priority = 10;
+        realtime = sched_setscheduler(0, SCHED_FIFO, &sp) == 0;
+    }
 #endif
     printf("{\"event\":\"ready\"}\n");
     fflush(stdout);

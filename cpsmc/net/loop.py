@@ -135,6 +135,9 @@ class LoopSettings:
         Faults to inject (none by default).
     on_start : callable, optional
         Called with the nodes' ports and the start time once every node is up.
+    realtime : bool
+        Ask for ``SCHED_FIFO`` for the C nodes (granted to root or with
+        ``CAP_SYS_NICE``; ``summary.json`` says per node whether it was).
     nodes : {"python", "c", "all-c"}
         Who runs the nodes: Python, or the C program built from the scenario's generated
         loop (:mod:`cpsmc.net.c_nodes`) for the controller and the actuator (``"c"``) or
@@ -148,6 +151,7 @@ class LoopSettings:
     faults: Faults = field(default_factory=Faults)
     on_start: Callable[[dict[str, int], int], None] | None = None
     nodes: str = "python"
+    realtime: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,6 +275,10 @@ def run_loop(
         raise ProblemError(
             f"nodes = {settings.nodes!r} but must be 'python', 'c' or 'all-c'", parameter="nodes"
         )
+    if settings.realtime and settings.nodes == "python":
+        raise ProblemError(
+            "realtime asks the C nodes for SCHED_FIFO: set nodes = 'c' or 'all-c'", parameter="realtime"
+        )
     program = None
     if settings.nodes != "python":  # checked and built before any socket or process
         from .c_nodes import build_c_nodes
@@ -318,6 +326,7 @@ def run_loop(
                 received_signal,
                 program,
                 settings.nodes,
+                settings.realtime,
             )
         except _StartInterrupted:
             raise LoopInterrupted(out, received_signal[0], started=False) from None
@@ -545,6 +554,7 @@ def _start(
     received_signal: list[int],
     program: Path | None = None,
     nodes: str = "python",
+    realtime: bool = False,
 ) -> None:
     """Start the five nodes (those of ``C_NODES[nodes]`` from ``program``), hand each its
     sockets and configuration, and wait until each is ready."""
@@ -552,8 +562,11 @@ def _start(
 
     for offset, (name, role) in enumerate(NODES.items()):
         rx, tx = sockets[name]
+        environment = None
         if program is not None and name in C_NODES[nodes]:
             command = [str(program), name]
+            if realtime:
+                environment = {**os.environ, "CPSMC_NODE_REALTIME": "1"}
             line = c_node_line(
                 name, rx.fileno(), tx.fileno(), base, plan=plans.get(name), disturbance=disturbance
             )
@@ -570,6 +583,7 @@ def _start(
             command, line = [sys.executable, "-m", "cpsmc.net", role], json.dumps(config) + "\n"
         process = subprocess.Popen(
             command,
+            env=environment,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -846,6 +860,8 @@ def _write(
         "controller": controller.name,
         # which program ran each node (LoopSettings.nodes)
         "node_programs": {name: "c" if name in C_NODES[plan.nodes] else "python" for name in NODES},
+        # per C node: whether SCHED_FIFO was asked for and granted (LoopSettings.realtime)
+        "realtime": {name: bool(results.get(name, {}).get("realtime")) for name in C_NODES[plan.nodes]},
         "nodes": {
             name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
             for name in NODES
