@@ -273,9 +273,11 @@ def write(out: Path, report: dict) -> None:
     for row in report.get("nodes", []):
         per, j, c = row["per_node"], row["jitter"], row["compute"]
         gap = row.get("max_x_gap_to_python_nodes")
+        which = {"python": "none", "c": "controller, actuator", "all-c": "all"}[row["nodes"]]
+        if row.get("realtime"):
+            which += ", SCHED_FIFO" + ("" if row.get("realtime_granted") else " (not granted)")
         lines.append(
-            f"| {row['period_us']:g} us | {row['steps']} | "
-            f"{ {'python': 'none', 'c': 'controller, actuator', 'all-c': 'all'}[row['nodes']] } | {row['deadline_misses']} "
+            f"| {row['period_us']:g} us | {row['steps']} | {which} | {row['deadline_misses']} "
             f"({per['plant']}, {per['sc']}, {per['controller']}, {per['ca']}, {per['actuator']}) | "
             + "; ".join(
                 f"{j[n]['p50_us']:.0f} / {j[n]['p99_us']:.0f} / {j[n]['max_us']:.0f}"
