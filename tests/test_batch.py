@@ -132,7 +132,7 @@ def test_links_sampled_in_c_follow_the_chains_and_the_numpy_engine_replays_them(
     np.testing.assert_array_equal(stamped.delay_lumped, expected)
     with pytest.raises(ProblemError, match="sampling='c' draws the links in the generated C"):
         simulate_batch(controller, scenario.x0, seeds=seeds, network=scenario.network, steps=10, sampling="c")
-    with pytest.raises(ProblemError, match="sampling='c' draws no disturbance"):
+    with pytest.raises(ProblemError, match="sampling=.c. takes no disturbance"):
         simulate_batch(
             controller, scenario.x0, seeds=seeds, network=scenario.network, steps=10, engine="c", sampling="c",
             options=cpsmc.LoopOptions(disturbance=cpsmc.Disturbance("gaussian", 0.1)),

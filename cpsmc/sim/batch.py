@@ -294,7 +294,7 @@ def simulate_batch(
         if sampling == "c":
             if disturbance is not None:
                 raise ProblemError(
-                    "sampling='c' draws no disturbance; use sampling='numpy' for a random disturbance",
+                    "sampling='c' takes no disturbance (the C draws only the links); use sampling='numpy'",
                     parameter="sampling",
                 )
             # the links are drawn with the loops, below; this only gives the batch its size
