@@ -327,3 +327,18 @@ def test_the_real_loop_schedules_the_reference_at_the_controller(paper, tmp_path
         )
         np.testing.assert_allclose(run["x"], replay.x, rtol=0, atol=1e-9)
         assert abs(run["x"][-1, 0] - (-0.5)) < 0.05  # the second row was followed
+
+
+def test_the_c_nodes_take_the_reference(paper, tmp_path):
+    from cpsmc.net import LoopSettings, run_loop
+
+    data = paper.to_dict()
+    data["reference"] = {"C_r": [[1, 0, 0]], "schedule": [[0.0, 0.5], [0.4, -0.5]]}
+    scenario = parse_scenario(data)
+    delays = scenario.simulate(rng=5, delay_free_reference=False).delay_applied[:80]
+    summary = run_loop(scenario, tmp_path, delays=delays, settings=LoopSettings(period=0.01, nodes="c"))
+    run = np.load(tmp_path / "trajectory.npz")
+    assert summary["node_programs"]["controller"] == "c" and len(summary["tracking"]) == 2
+    if summary["deadline_misses"] == 0 or np.array_equal(run["delay_applied"], delays):
+        simulated = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
+        np.testing.assert_allclose(run["x"], simulated.x, rtol=0, atol=1e-12)

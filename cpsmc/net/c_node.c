@@ -7,7 +7,8 @@
  * docs/real-loop.md with its peers:
  *
  * - stdin: "ROLE RX_FD TX_FD STEPS PERIOD_NS KEY_HEX|- RUN_HEX", then the role's numbers
- *   (the actuator's limits; the plant's disturbance; a relay's link and plan); the
+ *   (the controller's steady states of a reference; the actuator's limits; the plant's
+ *   disturbance; a relay's link and plan); the
  *   sockets are bound and connected by the orchestrator, and the key and the run nonce
  *   never touch disk; it then prints {"event":"ready"} and reads {"t0": NS}, the shared
  *   start time;
@@ -299,7 +300,8 @@ static int by_seq(const void *a, const void *b)
     return (x->seq > y->seq) - (x->seq < y->seq);
 }
 
-static void run_controller(node *n)
+/* about: NULL (the origin) or steps x (n + m): x_s, then u_s, of the reference at each stamp */
+static void run_controller(node *n, const double *about)
 {
     int n_values = PSMC_N_STATES + PSMC_N_INPUTS, j, i;
     double *held = malloc(sizeof(double) * (size_t)n->steps * (size_t)n_values);
@@ -335,7 +337,18 @@ static void run_controller(node *n)
         n_early = kept;
         if (newest >= 0) {
             if (cached != newest) { /* law (23) on the newest state: x(stamp) */
-                psmc_sequence(held + (size_t)newest * n_values, U);
+                const double *state = held + (size_t)newest * n_values;
+                if (about) { /* about the steady state in force at the stamp: u_s + U(x - x_s) */
+                    const double *xs = about + (size_t)newest * n_values, *us = xs + PSMC_N_STATES;
+                    double dx[PSMC_N_STATES];
+                    int e;
+                    for (i = 0; i < PSMC_N_STATES; ++i) dx[i] = state[i] - xs[i];
+                    psmc_sequence(dx, U);
+                    for (e = 0; e < PSMC_M; ++e)
+                        for (i = 0; i < PSMC_N_INPUTS; ++i) U[e * PSMC_N_INPUTS + i] += us[i];
+                } else {
+                    psmc_sequence(state, U);
+                }
                 cached = (int)newest;
                 computed += 1;
             }
@@ -585,9 +598,9 @@ int main(int argc, char **argv)
     char role[32], key[600], run[64], line[256], link[8] = "";
     long long period;
     size_t run_length;
-    double u_min[PSMC_N_INPUTS], u_max[PSMC_N_INPUTS], *w = NULL;
+    double u_min[PSMC_N_INPUTS], u_max[PSMC_N_INPUTS], *w = NULL, *about = NULL;
     int64_t *target = NULL;
-    int limits = 0, has_w = 0, i;
+    int limits = 0, has_w = 0, has_about = 0, i;
     const char *t0_text;
     (void)argc;
     (void)argv;
@@ -617,7 +630,15 @@ int main(int argc, char **argv)
             if (scanf("%lld", &value) != 1) return 4;
             target[i] = value;
         }
-    } else if (strcmp(role, "controller") != 0) {
+    } else if (strcmp(role, "controller") == 0) {
+        if (scanf("%d", &has_about) != 1) return 4;
+        if (has_about) { /* the steady states of the reference, steps x (n + m) */
+            about = malloc(sizeof(double) * (size_t)n.steps * (PSMC_N_STATES + PSMC_N_INPUTS));
+            if (!about) return 5;
+            for (i = 0; i < n.steps * (PSMC_N_STATES + PSMC_N_INPUTS); ++i)
+                if (scanf("%lf", &about[i]) != 1) return 4;
+        }
+    } else {
         return 4;
     }
     if (!fgets(line, sizeof line, stdin)) return 4; /* the end of the configuration line */
@@ -665,7 +686,7 @@ int main(int argc, char **argv)
     n.t0 = strtoll(t0_text + 1, NULL, 10);
     n.deadline = n.t0 + ((int64_t)n.steps + 5) * n.period + 5000000000LL;
     if (strcmp(n.role, "controller") == 0)
-        run_controller(&n);
+        run_controller(&n, about);
     else if (strcmp(n.role, "actuator") == 0)
         run_actuator(&n, limits ? u_min : NULL, limits ? u_max : NULL);
     else if (strcmp(n.role, "plant") == 0)

@@ -10,9 +10,10 @@ the start time, never after. ``"c"`` runs the controller and the actuator in C;
 ``"all-c"`` the plant and the two relays too (relays driven by plans: not parametric
 links).
 
-Scope: the closed form (the law without ``[constraints]``) regulating to the origin; no
-error feedback that the generated code cannot compute (``H`` with a model that differs
-from the plant, or a disturbance).
+Scope: the closed form (the law without ``[constraints]``), about the origin or a
+``[reference]`` (the controller is given the steady state of each stamp, scheduled as
+the Python controller schedules it); no error feedback that the generated code cannot
+compute (``H`` with a model that differs from the plant, or a disturbance).
 """
 
 from __future__ import annotations
@@ -51,10 +52,6 @@ def check_c_nodes(scenario: Scenario) -> None:
             "--nodes c runs the closed form: [constraints] (the QP) needs the Python nodes; "
             "drop --nodes c or the table",
             parameter="nodes",
-        )
-    if scenario.reference is not None:
-        raise ProblemError(
-            "--nodes c regulates to the origin: a [reference] needs the Python nodes", parameter="nodes"
         )
     law = scenario.controller().law
     if law.uses_error_feedback and (scenario.true_plant is not None or scenario.disturbance is not None):
@@ -153,6 +150,7 @@ def c_node_line(
     *,
     plan: np.ndarray | None = None,
     disturbance: np.ndarray | None = None,
+    about: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> str:
     """The configuration of a C node (see ``c_node.c``): role, sockets, steps, period in
     ns, key (``-`` for none), run nonce, then the role's numbers: the actuator's limits
@@ -171,6 +169,8 @@ def c_node_line(
         A relay's delivery step of each packet (-1: dropped).
     disturbance : numpy.ndarray, optional
         The plant's ``(steps, n)`` disturbance.
+    about : tuple of numpy.ndarray, optional
+        The controller's ``(x_s, u_s)`` of each stamp (``(steps, n)``, ``(steps, m)``).
     """
     period_ns = int(round(base["period"] * 1e9))
     role = "relay" if name in ("sc", "ca") else name
@@ -183,7 +183,11 @@ def c_node_line(
         base["key"] or "-",
         base["run"],
     ]
-    if name == "actuator":
+    if name == "controller":
+        words.append("0" if about is None else "1")
+        if about is not None:
+            words += [repr(float(v)) for v in np.hstack(about).reshape(-1)]
+    elif name == "actuator":
         words.append("0")  # no limits: the C nodes run the closed form
     elif name == "plant":
         words.append("0" if disturbance is None else "1")

@@ -327,6 +327,8 @@ def run_loop(
                 program,
                 settings.nodes,
                 settings.realtime,
+                # the steady states of a reference, for the C controller
+                None if program is None else scenario.controller().equilibria(steps),
             )
         except _StartInterrupted:
             raise LoopInterrupted(out, received_signal[0], started=False) from None
@@ -555,6 +557,7 @@ def _start(
     program: Path | None = None,
     nodes: str = "python",
     realtime: bool = False,
+    about: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> None:
     """Start the five nodes (those of ``C_NODES[nodes]`` from ``program``), hand each its
     sockets and configuration, and wait until each is ready."""
@@ -568,7 +571,13 @@ def _start(
             if realtime:
                 environment = {**os.environ, "CPSMC_NODE_REALTIME": "1"}
             line = c_node_line(
-                name, rx.fileno(), tx.fileno(), base, plan=plans.get(name), disturbance=disturbance
+                name,
+                rx.fileno(),
+                tx.fileno(),
+                base,
+                plan=plans.get(name),
+                disturbance=disturbance,
+                about=about,
             )
         else:
             config = {**base, "name": name, "rx_fd": rx.fileno(), "tx_fd": tx.fileno()}
