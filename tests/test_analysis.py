@@ -462,3 +462,98 @@ def test_design_is_certified_and_not_above_a_finer_grid(tmp_path, capsys):
     recorded = json.loads(capsys.readouterr().out)
     assert recorded["certificate"]["verified"] and (out / "tradeoffs.png").exists()
     assert main(["simulate", str(out / "design.toml"), "--out", str(tmp_path / "sim")]) == 0
+
+
+def test_a_robust_certificate_holds_for_every_plant_of_the_polytope(tmp_path):
+    """Coupled Lyapunov matrices common to the two vertices of a mismatch segment: checked
+    at the vertices and, by convexity, valid inside (checked at interior plants too); none
+    for a segment with an unstable vertex, and none for a decay below a vertex's radius."""
+    pytest.importorskip("cvxpy")
+    import cpsmc
+    from cpsmc.analysis.certificate import certify_robust, check
+    from cpsmc.analysis.loop import linearized_loop
+    from cpsmc.analysis.study import mismatched_plant
+
+    T = 0.01
+    plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
+    law = cpsmc.PSMCLaw(
+        cpsmc.PredictionModel(cpsmc.design_surface(plant, [0.9]), 6, 4),
+        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
+        H=0.0,
+    )
+    chain = [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]]
+    network = cpsmc.Network(cpsmc.DelayChain(1, 1, chain), cpsmc.DelayChain(1, 1, chain))
+    controller = cpsmc.Controller(law)
+    loop = lambda t: linearized_loop(controller, network, mismatched_plant(plant, t)).system  # noqa: E731
+    vertices = [loop(-0.05), loop(0.05)]
+    proof = certify_robust(vertices)
+    assert proof.verified and proof.vertices == 2
+    assert proof.gamma > max(v.spectral_radius() for v in vertices)
+    for t in (-0.05, -0.02, 0.0, 0.03, 0.05):  # every plant of the segment, by convexity
+        smallest_P, smallest_decrease = check(loop(t), proof.P, proof.gamma)
+        assert smallest_P > 0 and smallest_decrease >= -1e-9, t
+        assert loop(t).spectral_radius() <= proof.gamma
+    with pytest.raises(ProblemError, match=r"vertex 1 is not mean-square stable"):
+        certify_robust([loop(-0.2), loop(0.2)])
+    with pytest.raises(ProblemError, match="must lie between the largest vertex radius"):
+        certify_robust(vertices, gamma=0.5)
+
+
+def test_cpsmc_analyze_writes_the_robust_certificate_or_says_why_not(tmp_path, capsys):
+    pytest.importorskip("cvxpy")
+    import json
+
+    import cpsmc
+    from cpsmc.cli.main import main
+    from cpsmc.io.scenario import to_toml
+
+    data = cpsmc.load_scenario(cpsmc.paper_scenario_path()).to_dict()
+    data["plant"] = {"A": [[1.0, 0.01], [0.0, 1.0]], "B": [[5e-5], [0.01]], "x0": [1.0, 0.0], "T": 0.01}
+    data["surface"] = {"poles": [0.9]}
+    data["reaching"] = {"law": "chattering-free", "q": 8.0, "eps": 0.5}
+    data["controller"] = {"kind": "psmc", "N": 6, "M": 4, "H": 0.0}
+    chain = {"tau_max": 1, "rho_max": 1, "P": [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]]}
+    data["channel"] = {"compose": "sum", "ca": chain, "sc": chain}
+    path = tmp_path / "small.toml"
+    path.write_text(to_toml(data))
+    out = tmp_path / "ok"
+    assert (
+        main(
+            [
+                "analyze",
+                str(path),
+                "--robust-mismatch",
+                "0.05",
+                "--steps",
+                "20",
+                "--runs",
+                "50",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    robust = json.loads((out / "analysis.json").read_text())["robust_certificate"]
+    assert robust["certified"] and robust["vertices"] == 2 and (out / "robust_certificate.npz").exists()
+    assert "robust certificate for |mismatch| <= 0.05: gamma =" in capsys.readouterr().out
+    out = tmp_path / "none"
+    assert (
+        main(
+            [
+                "analyze",
+                str(path),
+                "--robust-mismatch",
+                "0.2",
+                "--steps",
+                "20",
+                "--runs",
+                "50",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    robust = json.loads((out / "analysis.json").read_text())["robust_certificate"]
+    assert not robust["certified"] and "not mean-square stable" in robust["why"]

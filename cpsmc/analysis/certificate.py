@@ -26,7 +26,7 @@ from .._files import atomic_write_bytes
 from ..errors import ProblemError
 from .mjls import MarkovJumpSystem
 
-__all__ = ["Certificate", "certify"]
+__all__ = ["Certificate", "certify", "certify_robust"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,6 +46,9 @@ class Certificate:
         largest of ``P_i``: nonnegative for a valid certificate.
     verified : bool
         Both checks hold (``smallest_P > 0`` and ``smallest_decrease >= -1e-9``).
+    vertices : int
+        The jump systems it holds for at once (1, or the vertices of a polytope of
+        plants: :func:`certify_robust`).
     """
 
     P: np.ndarray
@@ -53,6 +56,7 @@ class Certificate:
     smallest_P: float
     smallest_decrease: float
     verified: bool
+    vertices: int = 1
 
     @property
     def margin(self) -> float:
@@ -69,6 +73,7 @@ class Certificate:
             "smallest_decrease_eigenvalue": self.smallest_decrease,
             "modes": int(self.P.shape[0]),
             "dimension": int(self.P.shape[1]),
+            "vertices": self.vertices,
         }
 
     def write(self, path: Path) -> Path:
@@ -161,3 +166,86 @@ def certify(system: MarkovJumpSystem, gamma: float | None = None, radius: float 
     smallest_P, smallest_decrease = check(system, Pm, gamma)
     verified = smallest_P > 0.0 and smallest_decrease >= -1e-9
     return Certificate(Pm, gamma, smallest_P, smallest_decrease, verified)
+
+
+def certify_robust(
+    systems: list[MarkovJumpSystem], gamma: float | None = None, *, solver: str = "CLARABEL"
+) -> Certificate:
+    """One certificate for every jump system of a polytope: robust mean-square stability.
+
+    ``systems`` are the loop at the vertices of a polytope of plants (the same modes and
+    transition matrix, mode matrices ``F_{v,i}``). Each ``F_i`` is affine in the plant,
+    and ``F' E F`` is matrix-convex in ``F``, so matrices ``P_i >= I`` with
+    ``gamma P_i - F_{v,i}' E_i F_{v,i} >= 0`` at every vertex ``v`` hold for every plant
+    of the polytope: the second moment decays at least as ``gamma^k`` for all of them.
+    The matrices are found by a semidefinite program (cvxpy; Clarabel by default), with a
+    margin of ``1e-6`` so that the solver's tolerance cannot break them, and checked
+    afterwards vertex by vertex by eigenvalues alone (:func:`check`).
+
+    Parameters
+    ----------
+    systems : list of MarkovJumpSystem
+        The vertices (:func:`~cpsmc.analysis.loop.linearized_loop` of each vertex plant).
+    gamma : float, optional
+        The decay to certify; half-way between the largest vertex radius and 1 by default.
+    solver : str
+        A cvxpy solver name (``"CLARABEL"`` or ``"SCS"``).
+
+    Raises
+    ------
+    ProblemError
+        For vertices with other modes, a vertex that is not mean-square stable, a
+        ``gamma`` not above every vertex radius, or an infeasible program.
+    BackendNotFound
+        Without cvxpy: ``pip install "cpsmc[analysis]"``.
+    """
+    from ..qp.backends.base import require
+
+    if not systems:
+        raise ProblemError("systems is empty: give the jump system of every vertex", parameter="systems")
+    first = systems[0]
+    S, d = first.modes, first.dimension
+    for v, system in enumerate(systems):
+        if system.modes != S or system.dimension != d or not np.array_equal(system.P, first.P):
+            raise ProblemError(
+                f"systems[{v}] has other modes than systems[0]: the vertices must share the links",
+                parameter="systems",
+            )
+    radii = [system.spectral_radius() for system in systems]
+    worst = max(radii)
+    if worst >= 1.0:
+        raise ProblemError(
+            f"vertex {int(np.argmax(radii))} is not mean-square stable (spectral radius {worst:.6g} >= 1): "
+            "no certificate exists for the polytope"
+        )
+    gamma = (worst + 1.0) / 2.0 if gamma is None else float(gamma)
+    if not worst < gamma < 1.0:
+        raise ProblemError(
+            f"gamma = {gamma:g} but must lie between the largest vertex radius {worst:.6g} and 1",
+            parameter="gamma",
+        )
+    cp = require("cvxpy", "analysis")
+    X = [cp.Variable((d, d), symmetric=True) for _ in range(S)]
+    margin = 1e-6
+    constraints = [x >> np.eye(d) for x in X]
+    for system in systems:
+        for i, F in enumerate(system.F):
+            expected = sum(system.P[i, j] * X[j] for j in np.flatnonzero(system.P[i]))
+            decrease = gamma * X[i] - F.T @ expected @ F
+            constraints.append((decrease + decrease.T) / 2 >> margin * np.eye(d))
+    problem = cp.Problem(cp.Minimize(sum(cp.trace(x) for x in X)), constraints)
+    try:
+        problem.solve(solver=solver)
+    except cp.error.SolverError as exc:
+        raise ProblemError(f"the semidefinite program failed in {solver}: {exc}") from None
+    if problem.status not in ("optimal", "optimal_inaccurate") or X[0].value is None:
+        raise ProblemError(
+            f"no common coupled Lyapunov matrices for gamma = {gamma:g} ({solver}: {problem.status}); "
+            "a larger gamma or a smaller polytope may have them"
+        )
+    Pm = np.stack([(x.value + x.value.T) / 2 for x in X])
+    checks = [check(system, Pm, gamma) for system in systems]
+    smallest_P = min(c[0] for c in checks)
+    smallest_decrease = min(c[1] for c in checks)
+    verified = smallest_P > 0.0 and smallest_decrease >= -1e-9
+    return Certificate(Pm, gamma, smallest_P, smallest_decrease, verified, len(systems))

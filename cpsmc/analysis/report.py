@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from .._progress import progress
-from .._validation import check_run_memory
+from .._validation import check_run_memory, positive_float
 from ..control.compensator import Compensation
 from ..errors import ProblemError
 from ..io.output import versions, write_json
@@ -49,6 +49,7 @@ def write_analysis(
     seed: int = 2019,
     fmt: str = "png",
     certificate: bool = False,
+    robust_mismatch: float | None = None,
 ) -> dict[str, Any]:
     """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
 
@@ -76,7 +77,14 @@ def write_analysis(
         Also build and check the coupled Lyapunov certificate
         (:func:`~cpsmc.analysis.certificate.certify`): ``certificate.npz`` and a
         ``certificate`` entry in ``analysis.json``.
+    robust_mismatch : float, optional
+        ``m``: also one certificate for every plant ``A (1 + t)``, ``B (1 - t)`` with
+        ``|t| <= m`` about the simulated plant (:func:`~cpsmc.analysis.certificate.certify_robust`
+        at the two vertices): ``robust_certificate.npz`` and ``robust_certificate`` in
+        ``analysis.json``, or why none was found.
     """
+    if robust_mismatch is not None:
+        robust_mismatch = positive_float(robust_mismatch, "robust_mismatch")
     check_format(fmt)
     if scenario.network is None:
         raise ProblemError(f"{scenario.source}: the analysis needs a [channel] table")
@@ -141,9 +149,13 @@ def write_analysis(
         loop = linearized_loop(controller, scenario.network, scenario.true_plant)
         proof = certify(loop.system, radius=result.spectral_radius)
         proof.write(out / "certificate.npz")
+    robust: dict[str, Any] | None = None
+    if robust_mismatch is not None:
+        robust = _robust_certificate(controller, scenario, robust_mismatch, out)
     summary = {
         **result.as_dict(),
         **({"certificate": proof.as_dict()} if proof is not None else {}),
+        **({"robust_certificate": robust} if robust is not None else {}),
         "controller": controller.name,
         "steps": steps,
         "monte_carlo": {
@@ -161,3 +173,23 @@ def write_analysis(
     }
     write_json(out / "analysis.json", summary)
     return {"summary": summary, "figure": figure}
+
+
+def _robust_certificate(controller: Any, scenario: Scenario, mismatch: float, out: Path) -> dict[str, Any]:
+    """The robust certificate over ``|t| <= mismatch`` (written to disk), or why none."""
+    from .certificate import certify_robust
+    from .loop import linearized_loop
+    from .study import mismatched_plant
+
+    center = scenario.true_plant or scenario.plant
+    assert scenario.network is not None  # write_analysis refuses a scenario without one
+    try:  # a loop the analysis does not cover is a result too: said, with the rest kept
+        systems = [
+            linearized_loop(controller, scenario.network, mismatched_plant(center, t)).system
+            for t in (-mismatch, mismatch)
+        ]
+        proof = certify_robust(systems)
+    except ProblemError as exc:
+        return {"mismatch": mismatch, "certified": False, "why": str(exc)}
+    proof.write(out / "robust_certificate.npz")
+    return {"mismatch": mismatch, "certified": proof.verified, **proof.as_dict()}

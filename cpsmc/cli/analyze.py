@@ -37,6 +37,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "(certificate.npz; docs/analysis.md)",
     )
     analysis.add_argument("--out", required=True, help="output folder")
+    analysis.add_argument(
+        "--robust-mismatch",
+        type=float,
+        metavar="M",
+        help="also certify every plant A (1 + t), B (1 - t) with |t| <= M at once (a semidefinite "
+        'program; pip install "cpsmc[analysis]")',
+    )
     format_option(analysis)
     json_option(analysis, "analysis.json")
     analysis.set_defaults(run=run)
@@ -57,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
         runs=args.runs,
         fmt=args.format,
         certificate=args.certificate,
+        robust_mismatch=args.robust_mismatch,
     )
     summary = done["summary"]
     line = (
@@ -72,6 +80,11 @@ def run(args: argparse.Namespace) -> int:
             else ""
         )
     )
+    if "robust_certificate" in summary:
+        robust = summary["robust_certificate"]
+        line += f"\nrobust certificate for |mismatch| <= {robust['mismatch']:g}: " + (
+            f"gamma = {robust['gamma']:.6g}, verified" if robust["certified"] else f"none ({robust['why']})"
+        )
     if "certificate" in summary:
         proof = summary["certificate"]
         line += "\n" + (
