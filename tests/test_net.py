@@ -37,17 +37,21 @@ def scenario():
     return load_scenario(paper_scenario_path())
 
 
-def _node_processes():
-    """PIDs of live node processes (``python -m cpsmc.net ROLE CONFIG``)."""
+def _node_processes(parent=None):
+    """PIDs of live node processes (``python -m cpsmc.net ROLE CONFIG``), of ``parent``
+    only when given (to wait for one loop's start while another suite may run loops on
+    the same machine; "none left" checks look at every node, orphans included)."""
     found = []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
             try:
                 with open(f"/proc/{entry}/cmdline", "rb") as handle:
                     argv = handle.read().split(b"\0")
-            except OSError:
+                with open(f"/proc/{entry}/stat", "rb") as handle:
+                    ppid = int(handle.read().rsplit(b")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
                 continue
-            if b"cpsmc.net" in argv:
+            if b"cpsmc.net" in argv and (parent is None or ppid == parent):
                 found.append(int(entry))
     return found
 
@@ -545,8 +549,8 @@ def test_sigint_during_start_up_exits_130_and_writes_nothing(tmp_path):
         text=True,
     )
     deadline = time.monotonic() + 60
-    while len(_node_processes()) < 5 and time.monotonic() < deadline and process.poll() is None:
-        time.sleep(0.02)  # the nodes exist and are importing: start-up
+    while len(_node_processes(process.pid)) < 5 and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.02)  # this loop's nodes exist and are importing: start-up
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
     if "loop started" in err:  # the start came first on a fast machine: then it is a stop
@@ -555,7 +559,7 @@ def test_sigint_during_start_up_exits_130_and_writes_nothing(tmp_path):
         assert process.returncode == 130, err
         assert "interrupted during start-up" in err and not out.exists()
     time.sleep(0.2)
-    assert not _node_processes()
+    assert not _node_processes()  # every node, orphans too: none outlived the loop
 
 
 def test_a_c_a_delay_above_a_period_completes_and_says_why_it_does_not_replay(tmp_path, capsys):

@@ -103,7 +103,7 @@ class CompiledLoop:
         w_c = None if w is None else np.ascontiguousarray(w, dtype=np.float64)
         if w_c is not None and w_c.shape != (runs, steps, n):
             raise ProblemError(f"w has shape {w_c.shape} but must be ({runs}, {steps}, {n})")
-        bounds = [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
+        bounds = _limits(u_min, u_max)
         about = _equilibria(equilibria, steps, n, m)
         code = self._batch(
             runs,
@@ -119,8 +119,7 @@ class CompiledLoop:
             pointer(u),
             events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
         )
-        if code != 0:
-            raise ProblemError(f"the compiled loop rejected its input: {_TRACE_ERRORS.get(code, code)}")
+        _check_code(code)
         return x, u, events
 
     def run_sampled(
@@ -150,7 +149,7 @@ class CompiledLoop:
         delays = [np.empty((runs, steps), dtype=np.int64) for _ in range(4)]
         about = _equilibria(equilibria, steps, n, m)
         pointer = _double_pointer
-        bounds = [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
+        bounds = _limits(u_min, u_max)
         code = self._sampled(
             runs,
             steps,
@@ -165,9 +164,19 @@ class CompiledLoop:
             *[d.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)) for d in delays],
             events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
         )
-        if code != 0:
-            raise ProblemError(f"the compiled loop rejected its input: {_TRACE_ERRORS.get(code, code)}")
+        _check_code(code)
         return x, u, events, tuple(delays)
+
+
+def _limits(u_min: np.ndarray | None, u_max: np.ndarray | None) -> list[np.ndarray | None]:
+    """The actuator's limits as contiguous float64 arrays (None: that side is unbounded)."""
+    return [None if b is None else np.ascontiguousarray(b, dtype=np.float64) for b in (u_min, u_max)]
+
+
+def _check_code(code: int) -> None:
+    """Raise for a return code of the batch entry points other than ``PSMC_OK``."""
+    if code != 0:
+        raise ProblemError(f"the compiled loop rejected its input: {_TRACE_ERRORS.get(code, code)}")
 
 
 def _double_pointer(array: np.ndarray | None) -> Any:

@@ -451,7 +451,8 @@ def _build_active_set(controller: Controller, prefix: str) -> EmbeddedQP:
 
     header, source = active_set_sources(controller, prefix)
     closed_form = generate(replace(controller, constraints=None, solver=None), prefix=prefix)
-    flags = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-pedantic")
+    from .compiled import FLAGS as flags  # the strict C99 shared-library build of the engine
+
     key = "active-set-" + cache_key(
         header, source, closed_form.header, closed_form.source, compiler(), *flags
     )

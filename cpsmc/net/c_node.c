@@ -288,6 +288,14 @@ static void emit_step_end(const node *n)
     fflush(stdout);
 }
 
+/* the start of the last line, up to the role's totals */
+static void emit_end_start(const node *n)
+{
+    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
+           realtime ? "true" : "false");
+    print_rejected(n);
+}
+
 static int by_stamp(const void *a, const void *b)
 {
     const packet *x = a, *y = b;
@@ -359,9 +367,7 @@ static void run_controller(node *n, const double *about)
         printf("\"j\":%d,\"newest\":%lld,", j, (long long)newest);
         emit_step_end(n);
     }
-    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
-           realtime ? "true" : "false");
-    print_rejected(n);
+    emit_end_start(n);
     printf(",\"rows_omitted\":%ld,\"computed\":%ld,\"sent\":%ld,\"stale_states\":%ld,\"M\":%d}\n",
            0L, computed, sent, stale, PSMC_M);
     fflush(stdout);
@@ -412,9 +418,7 @@ static void run_actuator(node *n, const double *u_min, const double *u_max)
                (long long)(newest_seq >= 0 ? k - newest_seq : -1), SELECTIONS[code & 3]);
         emit_step_end(n);
     }
-    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
-           realtime ? "true" : "false");
-    print_rejected(n);
+    emit_end_start(n);
     printf(",\"rows_omitted\":0,\"stale_sequences\":%ld}\n", stale);
     fflush(stdout);
 }
@@ -509,9 +513,7 @@ static void run_plant(node *n, const double *w)
         emit_step_end(n);
         if (!finite) break;
     }
-    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
-           realtime ? "true" : "false");
-    print_rejected(n);
+    emit_end_start(n);
     printf(",\"rows_omitted\":0}\n");
     fflush(stdout);
 }
@@ -572,9 +574,7 @@ static void run_relay(node *n, const char *link, const int64_t *target, double p
             fflush(stdout);
         }
     }
-    printf("{\"event\":\"end\",\"stopped\":%s,\"realtime\":%s,\"rejected\":", stop_requested ? "true" : "false",
-           realtime ? "true" : "false");
-    print_rejected(n);
+    emit_end_start(n);
     printf(",\"rows_omitted\":0}\n");
     fflush(stdout);
 }

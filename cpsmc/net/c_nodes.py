@@ -25,6 +25,7 @@ import numpy as np
 
 from ..codegen.build import build_library, cache_key, compiler
 from ..codegen.c_loop import UNSUPPORTED_FEEDBACK, generate
+from ..codegen.compiled import FLAGS as ENGINE_FLAGS
 from ..errors import ProblemError
 from ..io.scenario import Scenario
 
@@ -36,7 +37,8 @@ C_NODES = {
     "c": ("controller", "actuator"),
     "all-c": ("plant", "sc", "controller", "ca", "actuator"),
 }
-FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
+#: The engine's strict C99 build, as an executable.
+FLAGS = tuple(flag for flag in ENGINE_FLAGS if flag not in ("-fPIC", "-shared"))
 
 
 def check_c_nodes(scenario: Scenario) -> None:

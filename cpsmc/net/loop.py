@@ -43,7 +43,7 @@ from ..sim.metrics import compute_metrics
 from ..sim.records import Events
 from ..sim.simulate import SimulationResult, about_reference
 from ..sim.tracking import tracking_metrics
-from .c_nodes import C_NODES
+from .c_nodes import C_NODES, c_node_line
 from .links import plan_from_link, plans_from_lumped
 from .node import BUDGETS, DOWNSTREAM, ROLE_OF, UPSTREAM
 from .packet import HOPS, NONCE_BYTES, TAG_BYTES, encode
@@ -561,8 +561,6 @@ def _start(
 ) -> None:
     """Start the five nodes (those of ``C_NODES[nodes]`` from ``program``), hand each its
     sockets and configuration, and wait until each is ready."""
-    from .c_nodes import c_node_line
-
     for offset, (name, role) in enumerate(NODES.items()):
         rx, tx = sockets[name]
         environment = None

@@ -392,13 +392,7 @@ def _compiled_loop(
         u_max=bounds[1],
         equilibria=controller.equilibria(data.applied.shape[1]),
     )
-    events = Events(
-        hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2], diverged_at=counts[:, 3]
-    )
-    if actuator is not None:
-        events = replace(
-            events, actuator_clipped=counts[:, 4], rate_violations=_rate_violations(u, u_prev0, actuator)
-        )
+    events = _compiled_events(counts, u, u_prev0, actuator)
     return x, u, events
 
 
@@ -431,16 +425,25 @@ def _sampled_loop(
         X0, keys, steps, *_bounds(actuator, plant.n_inputs), equilibria=controller.equilibria(steps)
     )
     lumped, applied, ca, sc = delays
-    events = Events(
-        hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2], diverged_at=counts[:, 3]
-    )
-    if actuator is not None:
-        events = replace(
-            events, actuator_clipped=counts[:, 4], rate_violations=_rate_violations(u, u_prev0, actuator)
-        )
+    events = _compiled_events(counts, u, u_prev0, actuator)
     # the C engine has no error feedback, so which state packets arrived is not needed
     traces = _Traces(lumped, applied, np.ones_like(lumped, dtype=bool), ca, sc, counts[:, 5], counts[:, 6])
     return x, u, events, traces
+
+
+def _compiled_events(
+    counts: np.ndarray, u: np.ndarray, u_prev0: np.ndarray, actuator: InputConstraints | None
+) -> Events:
+    """The events of the compiled loops from their counts (hold_last, zero_input,
+    sequences_used, diverged_at, clipped, ..), as :func:`_loop` records them."""
+    events = Events(
+        hold_last=counts[:, 0], zero_input=counts[:, 1], sequences_used=counts[:, 2], diverged_at=counts[:, 3]
+    )
+    if actuator is None:
+        return events
+    return replace(
+        events, actuator_clipped=counts[:, 4], rate_violations=_rate_violations(u, u_prev0, actuator)
+    )
 
 
 def _check_compiled_feedback(controller: Controller, plant: Plant, disturbed: bool) -> None:
