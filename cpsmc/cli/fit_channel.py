@@ -16,7 +16,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="estimate a link's transition matrix from a delay trace",
         description="Maximum-likelihood estimate of one link's transition matrix (paper (5)) "
         "from its observed equivalent delays; prints the [channel.ca] (or --link sc) table, in full "
-        "precision, ready to paste into a scenario.",
+        "precision, ready to paste into a scenario, with each row's visits and each entry's credible "
+        "interval (Dirichlet posterior) as comments.",
     )
     fit.add_argument("trace", help="equivalent delay per step, one integer per line")
     fit.add_argument(
@@ -35,6 +36,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     fit.add_argument("--pseudocount", type=float, default=0.0, help="Laplace smoothing (default 0: MLE)")
     fit.add_argument(
+        "--level",
+        type=float,
+        default=0.95,
+        help="probability of the credible intervals printed as comments (default 0.95)",
+    )
+    fit.add_argument(
         "--link",
         choices=("ca", "sc"),
         default="ca",
@@ -45,17 +52,17 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 def run(args: argparse.Namespace) -> int:
     """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
+    from ..io.channel_table import chain_table
     from ..network.channel import fit_delay_chain
 
     trace = read_delays(args.trace, option="trace")
     estimate = fit_delay_chain(
-        trace, args.tau_max, args.rho_max, pseudocount=args.pseudocount, name=f"trace {args.trace}"
+        trace,
+        args.tau_max,
+        args.rho_max,
+        pseudocount=args.pseudocount,
+        name=f"trace {args.trace}",
+        level=args.level,
     )
-    # every digit (repr): rounded rows would no longer sum to 1 and the loader would refuse them
-    rows = ",\n     ".join("[" + ", ".join(repr(float(p)) for p in row) + "]" for row in estimate.P)
-    print(f"[channel.{args.link}]")
-    print(f"# estimated from {trace.size} samples of {args.trace}")
-    if estimate.unvisited:
-        print(f"# states never visited (rows set uniform over allowed moves): {list(estimate.unvisited)}")
-    print(f"tau_max = {args.tau_max}\nrho_max = {args.rho_max}\nP = [{rows}]")
+    print(chain_table(args.link, estimate, args.trace), end="")
     return 0

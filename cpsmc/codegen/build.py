@@ -90,6 +90,7 @@ def build_library(
     *,
     what: str = "the generated code",
     timeout: float = 300.0,
+    cc: str | None = None,
 ) -> Path:
     """Compile a shared library once per ``key``, or return the cached one.
 
@@ -108,6 +109,9 @@ def build_library(
         What is built, for the error message.
     timeout : float
         Seconds the compiler may take.
+    cc : str, optional
+        The compiler; :func:`compiler` (C) by default. The output is named by ``name``
+        whatever it is (a library, or a program when ``flags`` hold no ``-shared``).
 
     Returns
     -------
@@ -119,7 +123,7 @@ def build_library(
     ProblemError
         If the compiler fails, with its message.
     """
-    cc = compiler()
+    cc = cc or compiler()
     folder = cache_dir() / key
     library = folder / name
     if library.exists():
@@ -129,12 +133,12 @@ def build_library(
         work = Path(scratch)
         arguments = list(write_sources(work))
         done = subprocess.run(
-            [cc, *flags, "-o", str(work / "lib.so"), *arguments, "-lm"],
+            [cc, *flags, "-o", str(work / "output"), *arguments, "-lm"],
             capture_output=True,
             text=True,
             timeout=timeout,
         )
         if done.returncode != 0:
             raise ProblemError(f"{cc} could not build {what}:\n{done.stderr.strip()[:2000]}")
-        os.replace(work / "lib.so", library)
+        os.replace(work / "output", library)
     return library

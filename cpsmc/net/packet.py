@@ -54,6 +54,7 @@ __all__ = [
     "TAG_BYTES",
     "NONCE_BYTES",
     "VERSION",
+    "datagram_bytes",
 ]
 
 MAGIC = b"CPSM"
@@ -143,6 +144,19 @@ class Packet:
     payload: np.ndarray
     source: Role = Role.PLANT
     destination: Role = Role.SC
+
+
+def datagram_bytes(values: int, signed: bool = True) -> int:
+    """The size of a datagram that carries ``values`` float64 values.
+
+    Parameters
+    ----------
+    values : int
+        Payload length: ``n + m`` for a state packet, ``M m`` for a sequence.
+    signed : bool
+        Whether the tag follows (the loop runs with a key).
+    """
+    return HEADER.size + 8 * values + (TAG_BYTES if signed else 0)
 
 
 def encode(

@@ -328,6 +328,22 @@ class ChainEstimate:
         States never left in the trace: their rows carry no information.
     chain : DelayChain
         The estimate as a validated chain, ready to sample or simulate with.
+    prior : float
+        The Dirichlet prior's weight on every allowed entry of a row (1/2: Jeffreys').
+    level : float
+        Probability of the credible intervals ``lower`` .. ``upper``.
+    few : int
+        Rows left fewer times than this are listed in ``few_visits``.
+
+    Notes
+    -----
+    The uncertainty is the Bayesian posterior of each row: with the prior
+    ``Dirichlet(prior)`` on the row's allowed entries and multinomial counts, row ``i``
+    is ``Dirichlet(n_i. + prior)`` over its allowed entries, independently of the other
+    rows. Each entry's marginal is a Beta distribution, whose central ``level`` interval
+    gives ``lower`` and ``upper``; :meth:`sample_posterior` draws whole matrices from it,
+    so that a result can be stated over the chains the trace admits and not only at the
+    point estimate. Structural zeros stay zero in every draw.
     """
 
     counts: np.ndarray
@@ -335,10 +351,85 @@ class ChainEstimate:
     standard_error: np.ndarray
     unvisited: tuple[int, ...]
     chain: DelayChain
+    prior: float = 0.5
+    level: float = 0.95
+    few: int = 20
+
+    @property
+    def visits(self) -> np.ndarray:
+        """How many times each state was left in the trace: ``sum_j n_ij``."""
+        return self.counts.sum(axis=1)
+
+    @property
+    def few_visits(self) -> tuple[int, ...]:
+        """States left fewer than ``few`` times (their rows are poorly known)."""
+        return tuple(int(i) for i in np.flatnonzero(self.visits < self.few))
+
+    @property
+    def posterior(self) -> np.ndarray:
+        """The posterior's Dirichlet parameters, row by row (0 on structural zeros)."""
+        mask = allowed_transitions(self.chain.tau_max, self.chain.rho_max)
+        return np.where(mask, self.counts + self.prior, 0.0)
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower ends of the entries' credible intervals."""
+        return self._interval((1 - self.level) / 2)
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper ends of the entries' credible intervals."""
+        return self._interval((1 + self.level) / 2)
+
+    def _interval(self, q: float) -> np.ndarray:
+        from scipy.stats import beta
+
+        alpha = self.posterior
+        rest = alpha.sum(axis=1, keepdims=True) - alpha
+        out = np.zeros_like(alpha)
+        free = (alpha > 0) & (rest > 0)
+        out[free] = beta.ppf(q, alpha[free], rest[free])
+        out[(alpha > 0) & (rest == 0)] = 1.0  # the only allowed move of its row
+        return out
+
+    def sample_posterior(self, count: int, rng: np.random.Generator | int | None = None) -> list[DelayChain]:
+        """Draw ``count`` transition matrices from the posterior, as chains.
+
+        Parameters
+        ----------
+        count : int
+            How many.
+        rng : numpy.random.Generator, int or None
+            Random generator or seed (SPEC 7).
+
+        Returns
+        -------
+        list of DelayChain
+        """
+        count = positive_int(count, "count")
+        rng = np.random.default_rng(rng)
+        alpha = self.posterior
+        chains = []
+        for number in range(count):
+            P = np.zeros_like(alpha)
+            for i, row in enumerate(alpha):
+                allowed = row > 0
+                P[i, allowed] = rng.dirichlet(row[allowed])
+            chains.append(
+                DelayChain(self.chain.tau_max, self.chain.rho_max, P, name=f"posterior draw {number}")
+            )
+        return chains
 
 
 def fit_delay_chain(
-    trace: np.ndarray, tau_max: int, rho_max: int, *, pseudocount: float = 0.0, name: str = "trace"
+    trace: np.ndarray,
+    tau_max: int,
+    rho_max: int,
+    *,
+    pseudocount: float = 0.0,
+    name: str = "trace",
+    prior: float = 0.5,
+    level: float = 0.95,
 ) -> ChainEstimate:
     """Estimate the transition matrix of paper (5) from an observed delay trace.
 
@@ -352,6 +443,12 @@ def fit_delay_chain(
         Added to every *allowed* count (Laplace smoothing); 0 gives the plain MLE.
     name : str, optional
         Name of the trace in error messages.
+    prior : float, optional
+        Weight of the Dirichlet prior on each allowed entry, for the credible intervals
+        and posterior draws (1/2, Jeffreys' prior, by default); the point estimate ``P``
+        does not depend on it.
+    level : float, optional
+        Probability of the credible intervals (0.95).
 
     Returns
     -------
@@ -375,6 +472,10 @@ def fit_delay_chain(
         raise TraceError(f"{name} has {values.size} sample; at least 2 are needed to count a transition")
     if pseudocount < 0 or not np.isfinite(pseudocount):
         raise ChannelError(f"pseudocount = {pseudocount} but must be a finite number >= 0")
+    if not (np.isfinite(prior) and prior > 0):
+        raise ChannelError(f"prior = {prior} but must be a finite number > 0", parameter="prior")
+    if not 0 < level < 1:
+        raise ChannelError(f"level = {level} but must be in (0, 1)", parameter="level")
     n = probe.n_states
     counts = np.zeros((n, n))
     np.add.at(counts, (values[:-1], values[1:]), 1.0)
@@ -389,7 +490,15 @@ def fit_delay_chain(
         stderr = np.sqrt(P * (1 - P) / counts.sum(axis=1, keepdims=True))
     stderr[~(counts.sum(axis=1) > 0)] = np.nan
     chain = DelayChain(tau_max, rho_max, P, name="estimate")
-    return ChainEstimate(counts=counts, P=chain.P, standard_error=stderr, unvisited=unvisited, chain=chain)
+    return ChainEstimate(
+        counts=counts,
+        P=chain.P,
+        standard_error=stderr,
+        unvisited=unvisited,
+        chain=chain,
+        prior=prior,
+        level=level,
+    )
 
 
 def compose_delays(tau_ca: np.ndarray, tau_sc: np.ndarray, mode: Composition = "sum") -> np.ndarray:
