@@ -32,6 +32,19 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     sim.add_argument(
         "--delays", metavar="FILE", help="lumped delay per step, one integer per line; replaces [channel]"
     )
+    sim.add_argument(
+        "--link-delays",
+        nargs=2,
+        metavar=("CA", "SC"),
+        help="each link's equivalent delay per step (delays_ca.txt, delays_sc.txt of cpsmc network); "
+        "replaces [channel]",
+    )
+    sim.add_argument(
+        "--compose",
+        choices=["timestamp", "sum"],
+        default="timestamp",
+        help="with --link-delays: how the links compose (default timestamp, as the packets do)",
+    )
     sim.add_argument("--seed", type=int, help="seed of the delay and disturbance draws")
     sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
     sim.add_argument("--backend", help="QP backend (overrides [solver] backend; see cpsmc backends)")
@@ -57,11 +70,22 @@ def run(args: argparse.Namespace) -> int:
     folder = RunFolder(args.out, "--out")  # checked before any work
     out = folder.path
     trace = None
-    if args.delays is not None:
-        delays = read_delays(args.delays)
-        trace = DelayTrace.from_lumped(delays, name=f"--delays {args.delays}")
+    if args.delays is not None and args.link_delays is not None:
+        raise CPSMCError("give one of --delays and --link-delays")
+    if args.delays is not None or args.link_delays is not None:
+        if args.delays is not None:
+            given = f"--delays {args.delays}"
+            trace = DelayTrace.from_lumped(read_delays(args.delays), name=given)
+        else:
+            given = f"--link-delays {' '.join(args.link_delays)}"
+            ca = read_delays(args.link_delays[0], "--link-delays (C-A)")
+            sc = read_delays(args.link_delays[1], "--link-delays (S-C)")
+            try:
+                trace = DelayTrace.from_links(ca, sc, args.compose)
+            except TraceError as error:
+                raise TraceError(f"--link-delays: {error}") from None
         if args.steps is not None and args.steps != trace.steps:
-            raise TraceError(f"--steps {args.steps} but --delays {args.delays} holds {trace.steps} delays")
+            raise TraceError(f"--steps {args.steps} but {given} holds {trace.steps} delays")
         # a scenario given a trace needs no [channel] table
         scenario = load_scenario(args.scenario, need_channel=False)
         scenario = scenario.with_overrides(steps=trace.steps)
@@ -112,7 +136,13 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "controller": result.controller,
         "seed": seed,
-        "delays": "file " + args.delays if args.delays else "sampled from [channel]",
+        "delays": "file " + args.delays
+        if args.delays
+        else (
+            f"link files {' '.join(args.link_delays)}, composed by {args.compose}"
+            if args.link_delays
+            else "sampled from [channel]"
+        ),
         "metrics": result.metrics.as_dict(),
         "events": result.events,
         "solver": result.solver,

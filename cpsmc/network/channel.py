@@ -640,6 +640,49 @@ class DelayTrace:
         return cls(lumped=values, applied=values.copy(), received=received)
 
     @classmethod
+    def from_links(
+        cls,
+        tau_ca: ArrayLike,
+        tau_sc: ArrayLike,
+        compose: Composition = "timestamp",
+        tau_max: tuple[int, int] | None = None,
+    ) -> DelayTrace:
+        """Build a trace from the two links' observed equivalent delays, without chains
+        (``cpsmc simulate --link-delays``, traces from ``cpsmc network``).
+
+        Each link's trace is checked as a logic-ZOH trace (:func:`check_lumped_trace`:
+        ``0 <= tau(k) <= k``, growing by at most one step); they are composed by
+        :func:`compose_delays` and the actuator's :func:`logic_zoh`, and the controller
+        received the states ``k - tau_sc(k)``.
+
+        Parameters
+        ----------
+        tau_ca, tau_sc : array_like of int
+            ``(steps,)`` equivalent delays of the controller-actuator and
+            sensor-controller links.
+        compose : {"sum", "timestamp"}
+            How they compose (``"timestamp"``: as the packets do).
+        tau_max : (int, int), optional
+            ``(tau_max_ca, tau_max_sc)``, to count each link's dropout steps.
+        """
+        ca = check_lumped_trace(tau_ca, "tau_ca")
+        sc = check_lumped_trace(tau_sc, "tau_sc")
+        if ca.size != sc.size:
+            raise TraceError(f"tau_ca has {ca.size} samples but tau_sc has {sc.size}; give equal lengths")
+        lumped = compose_delays(ca, sc, compose)
+        received = np.zeros(ca.size, dtype=bool)
+        received[np.arange(sc.size) - sc] = True
+        return cls(
+            lumped=lumped,
+            applied=logic_zoh(lumped),
+            received=received,
+            ca=ca,
+            sc=sc,
+            dropouts_ca=int(np.sum(ca > tau_max[0])) if tau_max else 0,
+            dropouts_sc=int(np.sum(sc > tau_max[1])) if tau_max else 0,
+        )
+
+    @classmethod
     def delay_free(cls, steps: int) -> DelayTrace:
         """A trace with no delay and no dropout."""
         steps = positive_int(steps, "steps")

@@ -1,0 +1,285 @@
+"""cpsmc network: the loop's traffic through ns-3, the delay rule, the fits, and the loop on
+the generated traces against an independent implementation."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cpsmc.cli.main import main
+from cpsmc.errors import BackendNotFound, ScenarioError
+from cpsmc.io.scenario import load_scenario, paper_scenario_path, parse_scenario
+from cpsmc.net.ns3 import (
+    NetSpec,
+    equivalent_delays,
+    find_ns3,
+    load_netspec,
+    packet_delays,
+    parse_netspec,
+    simulate_network,
+)
+from cpsmc.network.channel import DelayTrace, allowed_transitions
+
+try:
+    find_ns3()
+    HAVE_NS3 = True
+except BackendNotFound:
+    HAVE_NS3 = False
+
+needs_ns3 = pytest.mark.skipif(not HAVE_NS3, reason='ns-3 is not installed (pip install "cpsmc[ns3]")')
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_scenario(paper_scenario_path())
+
+
+def _read_links(path):
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path).to_pydict()
+
+
+# -- the NETSPEC, checked before ns-3 runs -------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"kind": "p2p", "p2p": {"rate": 1e6}}, "[p2p] has an unknown key 'rate'"),
+        ({"kind": "p2p", "p2p": {"rate_bps": -1e6}}, "rate_bps = -1000000.0 but must be > 0.0"),
+        ({"kind": "csma", "csma": {"nodes": 1}}, "nodes = 1 but must be >= 2"),
+        ({"kind": "wifi", "wifi": {"standard": "g"}}, "standard = 'g' but must be one of 'a', 'n', 'ac'"),
+        ({"kind": "ethernet"}, "kind = 'ethernet' but must be one of"),
+        ({"kind": "p2p", "bluetooth": {}}, "unknown table [bluetooth]"),
+        ({"kind": "p2p", "phase_c": 0.8, "phase_a": 0.5}, "phase_a = 0.5 must come after phase_c = 0.8"),
+        ({"kind": "lrwpan", "lrwpan": {"min_be": 6, "max_be": 4}}, "min_be = 6 is above max_be = 4"),
+        ({"kind": "p2p", "wifi": {"stations": -2}}, "stations = -2 but must be >= 0"),
+        ({"kind": "p2p", "p2p": {"queue_packets": 2.5}}, "queue_packets = 2.5 must be an integer"),
+        (
+            {"kind": "wifi", "wifi": {"loss_model": "range", "max_range_m": 5.0, "distance_m": 10.0}},
+            "no frame would reach the access point",
+        ),
+    ],
+)
+def test_a_bad_netspec_is_one_line_naming_the_key(data, message):
+    with pytest.raises(ScenarioError) as error:
+        parse_netspec(data)
+    assert message in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_the_issues_example_spec_loads_with_every_default_filled_in(tmp_path):
+    path = tmp_path / "net.toml"
+    path.write_text(
+        'kind = "p2p"\nseed = 1\n[p2p]\nrate_bps = 1e6\ndelay_s = 0.002\nqueue_packets = 100\n'
+        'cross_load = 0.0\n[wifi]\nstandard = "n"\nstations = 5\ndistance_m = 10.0\n'
+        "background_pps = 100\n[lrwpan]\nnodes = 2\ndistance_m = 10.0\n"
+    )
+    spec = load_netspec(path)
+    assert spec.kind == "p2p" and spec.seed == 1
+    assert spec.options["rate_bps"] == 1e6 and spec.options["cross_kind"] == "poisson"
+    assert spec.top["tau_quantile"] == 0.99
+    assert spec.with_seed(7).seed == 7 and spec.with_options(cross_load=0.5).options["cross_load"] == 0.5
+
+
+def test_the_cli_refuses_a_bad_netspec_before_running(tmp_path, capsys):
+    net = tmp_path / "net.toml"
+    net.write_text('kind = "p2p"\n[p2p]\nrate_bps = -5\n')
+    out = tmp_path / "out"
+    assert main(["network", str(paper_scenario_path()), "--net", str(net), "--out", str(out)]) == 2
+    assert "rate_bps = -5 but must be > 0" in capsys.readouterr().err
+    assert not out.exists()
+
+
+# -- the delay rule ---------------------------------------------------------------------
+
+
+def test_packet_delays_count_the_reading_instants_after_the_arrival():
+    T, read = 10_000_000, 2_500_000  # the controller reads at 0.25 T
+    step = np.array([0, 1, 2, 3, 4])
+    recv = np.array([2_000_000, 10_000_000 + 2_500_000, 20_000_000 + 2_500_001, 0, 40_000_000 + 25_000_000])
+    lost = np.array([False, False, False, True, False])
+    # on time; exactly at the reading instant; 1 ns after it; lost; 2.25 T after its reading
+    assert packet_delays(step, recv, lost, T, read).tolist() == [0, 0, 1, -1, 3]
+
+
+def test_equivalent_delays_age_the_newest_usable_packet():
+    # stamps -1 .. 5; packet 1 lost, packet 2 three periods late (a dropout at tau_max 2)
+    step = np.array([-1, 0, 1, 2, 3, 4, 5])
+    delta = np.array([0, 1, -1, 3, 0, 2, 0])
+    trace = equivalent_delays(step, delta, steps=6, tau_max=2)
+    # k=0: holds -1 (age 1, clipped to 0); k=1: packet 0 (1); k=2: still 0 (2);
+    # k=3: packet 3 on time (0); k=4: 3 (1); k=5: packet 5 (0), packet 4 is older
+    assert trace.tolist() == [0, 1, 2, 0, 1, 0]
+    mask = allowed_transitions(2, 1)
+    assert all(mask[a, b] for a, b in zip(trace[:-1], trace[1:], strict=True))
+
+
+def _independent_trace(steps_, delta, steps, tau_max):
+    """The rule of docs/network.md, one step at a time."""
+    out = []
+    for k in range(steps):
+        held = [j for j, d in zip(steps_, delta, strict=True) if 0 <= d <= tau_max and j + d <= k]
+        out.append(min(k - max(held), k) if held else k)
+    return out
+
+
+# -- ns-3 runs --------------------------------------------------------------------------
+
+
+@needs_ns3
+def test_a_point_to_point_link_without_cross_traffic_is_propagation_plus_transmission(paper, tmp_path):
+    net = tmp_path / "p2p.toml"
+    net.write_text('kind = "p2p"\n[p2p]\nrate_bps = 2e6\ndelay_s = 0.0031\n')
+    out = tmp_path / "out"
+    assert (
+        main(["network", str(paper_scenario_path()), "--net", str(net), "--steps", "150", "--out", str(out)])
+        == 0
+    )
+    links = _read_links(out / "links.parquet")
+    assert set(links) >= {"link", "step", "send_s", "recv_s", "lost", "bytes"}
+    sizes = {"sc": 48 + 8 * (3 + 2) + 16, "ca": 48 + 8 * 9 * 2 + 16}
+    for i, link in enumerate(links["link"]):
+        assert not links["lost"][i]
+        assert links["bytes"][i] == sizes[link]
+        assert links["wire_bytes"][i] == sizes[link] + 8 + 20 + 2  # UDP, IPv4, PPP
+        # integer nanoseconds: exact
+        assert links["recv_ns"][i] - links["send_ns"][i] == 3_100_000 + links["wire_bytes"][i] * 8 * 1e9 / 2e6
+        assert math.isclose(
+            links["recv_s"][i] - links["send_s"][i], 0.0031 + links["wire_bytes"][i] * 8 / 2e6
+        )
+    # the lumped delays follow from the rule: S-C arrives 3.664 ms after k T, after the
+    # controller's reading at 2.5 ms; C-A 4.82 ms after 2.5 ms, before the actuator's 7 ms
+    assert set(np.loadtxt(out / "delays_sc.txt", dtype=int)[1:]) == {1}
+    assert set(np.loadtxt(out / "delays_ca.txt", dtype=int)) == {0}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["links"]["sc"]["tau_max"] == 1 and summary["links"]["ca"]["tau_max"] == 0
+    assert summary["links"]["sc"]["loss_rate"] == 0.0 and summary["ns3_seconds"] > 0
+
+
+@needs_ns3
+def test_the_same_seed_gives_byte_identical_output_and_another_seed_another_trace(tmp_path):
+    net = tmp_path / "csma.toml"
+    net.write_text('kind = "csma"\n[csma]\nnodes = 4\ncross_load = 0.7\nrate_bps = 2e6\n')
+    runs = {}
+    for name, seed in (("a", "3"), ("b", "3"), ("c", "4")):
+        out = tmp_path / name
+        argv = ["network", str(paper_scenario_path()), "--net", str(net), "--steps", "200", "--seed", seed]
+        assert main([*argv, "--out", str(out)]) == 0
+        runs[name] = out
+    for name in ("links.parquet", "delays_ca.txt", "delays_sc.txt", "channel.toml"):
+        assert (runs["a"] / name).read_bytes() == (runs["b"] / name).read_bytes()
+    assert (runs["a"] / "links.parquet").read_bytes() != (runs["c"] / "links.parquet").read_bytes()
+
+
+@needs_ns3
+def test_traces_follow_the_rule_and_fit_a_chain_the_scenario_loads(paper, tmp_path):
+    spec = parse_netspec({"kind": "csma", "csma": {"nodes": 3, "cross_load": 0.8, "rate_bps": 1.5e6}})
+    run = simulate_network(paper, spec, steps=300)
+    period = run.period_ns
+    for link, read in (("sc", 0.25), ("ca", 0.7)):
+        p = run.packets[link]
+        for j, recv, lost, d in zip(p["step"], p["recv_ns"], p["lost"], p["delay_periods"], strict=True):
+            assert d == (-1 if lost else max(0, math.ceil((recv - (j + read) * period) / period)))
+        tau_max, rho_max = run.bounds[link]
+        assert run.delays[link].tolist() == _independent_trace(
+            p["step"].tolist(), p["delay_periods"].tolist(), 300, tau_max
+        )
+        assert rho_max == max(0, run.delays[link].max() - tau_max)  # the longest dropout run
+    # the written [channel] tables load into the paper's scenario as they are
+    from cpsmc.net.ns3 import write_network
+
+    write_network(run, tmp_path)
+    data = load_scenario(paper_scenario_path()).to_dict()
+    from cpsmc._validation import parse_toml
+
+    data["channel"] = parse_toml((tmp_path / "channel.toml").read_text(), "channel.toml")["channel"]
+    scenario = parse_scenario(data)
+    assert scenario.network.compose == "timestamp"
+    assert np.allclose(scenario.network.ca.P, run.fits["ca"].P)
+
+
+@needs_ns3
+def test_wifi_delay_grows_with_the_station_count(paper):
+    means = []
+    for stations in (1, 12):
+        spec = parse_netspec({"kind": "wifi", "wifi": {"stations": stations, "background_pps": 150}})
+        run = simulate_network(paper, spec, steps=150)
+        delays = []
+        for link in ("sc", "ca"):
+            p = run.packets[link]
+            delays += (p["recv_ns"] - p["send_ns"])[~p["lost"]].tolist()
+        means.append(np.mean(delays))
+    assert means[1] > 1.5 * means[0]
+
+
+@needs_ns3
+@pytest.mark.parametrize(
+    "data",
+    [
+        {"kind": "lrwpan", "lrwpan": {"nodes": 3, "background_pps": 1.0}},
+        {"kind": "lte", "lte": {"stations": 1, "background_pps": 20.0}},
+    ],
+)
+def test_the_radio_kinds_run(data, tmp_path):
+    # 802.15.4 cannot carry the paper's 10 ms loop: a slower one (T = 0.1 s)
+    scenario_data = load_scenario(paper_scenario_path()).to_dict()
+    scenario_data["plant"]["T"] = 0.1
+    scenario = parse_scenario(scenario_data)
+    run = simulate_network(scenario, parse_netspec(data), steps=60)
+    for link in ("sc", "ca"):
+        p = run.packets[link]
+        arrived = ~p["lost"]
+        assert arrived.mean() > 0.5
+        assert np.all(p["recv_ns"][arrived] > p["send_ns"][arrived])
+        assert run.delays[link].size == 60
+
+
+@needs_ns3
+def test_the_loop_on_the_generated_traces_equals_an_independent_loop(tmp_path, capsys):
+    from tests.reference import paper_model as ref
+
+    net = tmp_path / "net.toml"
+    net.write_text('kind = "csma"\n[csma]\nnodes = 3\ncross_load = 0.9\nrate_bps = 1.2e6\n')
+    out = tmp_path / "net"
+    assert (
+        main(["network", str(paper_scenario_path()), "--net", str(net), "--steps", "150", "--out", str(out)])
+        == 0
+    )
+    ca = np.loadtxt(out / "delays_ca.txt", dtype=int)
+    sc = np.loadtxt(out / "delays_sc.txt", dtype=int)
+    assert ca.max() + sc.max() > 0  # the network delayed something
+    sim = tmp_path / "sim"
+    argv = ["simulate", str(paper_scenario_path()), "--link-delays", str(out / "delays_ca.txt")]
+    assert main([*argv, str(out / "delays_sc.txt"), "--out", str(sim)]) == 0
+    x_cpsmc = np.load(sim / "trajectory.npz")["x"]
+    # the loop written from the paper: timestamp composition, logic ZOH, entry d of the sequence
+    x = [ref.x0]
+    applied = -1
+    sequences = {}
+    for k in range(ca.size):
+        d = ca[k] + sc[k - ca[k]]
+        applied = min(d, applied + 1, k)
+        stamp = k - applied
+        if stamp not in sequences:
+            sequences[stamp] = ref.sequence(x[stamp])
+        u = sequences[stamp][min(applied, ref.M - 1)]
+        x.append(ref.A @ x[k] + ref.B @ u)
+    np.testing.assert_allclose(x_cpsmc, np.array(x), rtol=1e-9, atol=1e-9)
+
+
+def test_delay_trace_from_links_refuses_what_a_logic_zoh_cannot_hold():
+    with pytest.raises(Exception, match=r"tau_ca\[0\] = 1 > k = 0"):
+        DelayTrace.from_links([1, 1], [0, 0])
+    trace = DelayTrace.from_links([0, 1, 0], [0, 0, 1], tau_max=(0, 0))
+    assert trace.lumped.tolist() == [0, 1, 1] and trace.dropouts_ca == 1 and trace.dropouts_sc == 1
+
+
+def test_netspec_is_frozen():
+    spec = NetSpec("p2p")
+    with pytest.raises(AttributeError):
+        spec.kind = "wifi"  # type: ignore[misc]
