@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -283,3 +284,93 @@ def test_netspec_is_frozen():
     spec = NetSpec("p2p")
     with pytest.raises(AttributeError):
         spec.kind = "wifi"  # type: ignore[misc]
+
+
+# -- campaigns over networks --------------------------------------------------------------
+
+
+@needs_ns3
+def test_a_network_campaign_runs_ns3_per_run_and_each_row_replays(tmp_path):
+    from cpsmc.studies.campaign import parse_spec, run_chunk
+    from cpsmc.studies.campaign.network_source import NS3_SEEDS
+
+    (tmp_path / "csma.toml").write_text('kind = "csma"\n[csma]\nnodes = 3\nrate_bps = 1.2e6\n')
+    data = {
+        "campaign": {"scenario": "paper", "runs": 3, "seed": 11, "steps": 120, "controllers": ["PSMC", "#1"]},
+        "network": {"source": "ns3", "netspec": "csma.toml"},
+        "sweep": {"axes": {"network.cross_load": [0.2, 0.9]}},
+    }
+    spec = parse_spec(data, root=tmp_path)
+    assert spec.netspec(1).options["cross_load"] == 0.9
+    rows = run_chunk(spec, 1, "#1", "closed-form", 0)
+    scenario = spec.scenario(1)
+    for seed, iae in zip(rows["seed"], rows["iae_x"], strict=True):
+        run = simulate_network(scenario, spec.netspec(1).with_seed(int(seed) % NS3_SEEDS), steps=120)
+        replay = scenario.simulate(scenario.paper_controllers()["#1"], trace=run.trace(), rng=int(seed))
+        assert replay.metrics.iae_x == pytest.approx(iae, rel=1e-12)
+    # the heavy point delays more than the light one
+    light = run_chunk(spec, 0, "#1", "closed-form", 0)
+    assert np.mean(rows["iae_x"]) > np.mean(light["iae_x"])
+
+
+def test_a_posterior_campaign_draws_other_chains_per_run(tmp_path):
+    from cpsmc.studies.campaign import parse_spec, run_chunk
+
+    folder = tmp_path / "fit"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    chain = load_scenario(paper_scenario_path()).network
+    for link in ("ca", "sc"):
+        (folder / f"delays_{link}.txt").write_text("\n".join(map(str, getattr(chain, link).sample(400, rng))))
+    (folder / "channel.toml").write_text(
+        "[channel.ca]\ntau_max = 2\nrho_max = 2\n[channel.sc]\ntau_max = 2\nrho_max = 2\n"
+    )
+    data = {
+        "campaign": {"scenario": "paper", "runs": 6, "seed": 3, "controllers": ["#1"]},
+        "network": {"source": "posterior", "traces": "fit"},
+    }
+    spec = parse_spec(data, root=tmp_path)
+    first = run_chunk(spec, 0, "#1", "closed-form", 0)
+    again = run_chunk(parse_spec(data, root=tmp_path), 0, "#1", "closed-form", 0)
+    np.testing.assert_array_equal(first["iae_x"], again["iae_x"])
+    assert np.unique(first["iae_x"]).size == 6
+    # each run's chains are posterior draws: not the point estimate's realization
+    seed = int(first["seed"][0])
+    draw = np.random.default_rng(seed)
+    ca = spec.network.fits["ca"].sample_posterior(1, draw)[0]
+    assert not np.allclose(ca.P, spec.network.fits["ca"].P)
+
+
+@pytest.mark.parametrize(
+    ("network", "axes", "message"),
+    [
+        ({"source": "posterior"}, {}, "needs traces"),
+        ({"source": "radio"}, {}, "source = 'radio' but must be one of"),
+        (None, {"network.stations": [1, 2]}, "needs a [network] table"),
+    ],
+)
+def test_a_bad_network_table_is_refused_when_the_spec_is_read(tmp_path, network, axes, message):
+    from cpsmc.studies.campaign import CampaignError, parse_spec
+
+    data = {"campaign": {"scenario": "paper", "runs": 2, "seed": 1}, "sweep": {"axes": axes}}
+    if network is not None:
+        data["network"] = network
+    with pytest.raises(CampaignError, match=re.escape(message)):
+        parse_spec(data, root=tmp_path)
+
+
+@needs_ns3
+def test_a_network_axis_must_be_a_key_of_the_netspec(tmp_path):
+    from cpsmc.studies.campaign import CampaignError, parse_spec
+
+    (tmp_path / "wifi.toml").write_text('kind = "wifi"\n')
+    data = {
+        "campaign": {"scenario": "paper", "runs": 2, "seed": 1},
+        "network": {"source": "ns3", "netspec": "wifi.toml"},
+        "sweep": {"axes": {"network.cross_load": [0.1]}},
+    }
+    with pytest.raises(CampaignError, match="the wifi NETSPEC has no key 'cross_load'"):
+        parse_spec(data, root=tmp_path)
+    data["sweep"]["axes"] = {"network.stations": [-1]}
+    with pytest.raises(CampaignError, match="stations = -1 but must be >= 0"):
+        parse_spec(data, root=tmp_path)

@@ -78,9 +78,16 @@ class NetworkRun:
         packets do)."""
         return Network(ca=self.fits["ca"].chain, sc=self.fits["sc"].chain, compose="timestamp")
 
-    def trace(self) -> DelayTrace:
-        """The run's delays as the trace a simulation replays (composed by timestamp)."""
-        return self.network().trace_from_links(self.delays["ca"], self.delays["sc"])
+    def trace(self, compose: str = "timestamp") -> DelayTrace:
+        """The run's delays as the trace a simulation replays.
+
+        Parameters
+        ----------
+        compose : {"timestamp", "sum"}
+            How the links compose (``"timestamp"``: as the packets do).
+        """
+        bounds = (self.bounds["ca"][0], self.bounds["sc"][0])
+        return DelayTrace.from_links(self.delays["ca"], self.delays["sc"], compose, tau_max=bounds)  # type: ignore[arg-type]
 
 
 def _config(spec: NetSpec, scenario: Scenario, steps: int, period_ns: int) -> dict[str, Any]:

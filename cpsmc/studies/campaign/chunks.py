@@ -53,22 +53,32 @@ def run_chunk(
     events: list[Events] = []
     solver: list[SolverSummary | None] = []
     violations: list[dict[str, BoundViolation]] = []
+    traces = None
+    if spec.network is not None:  # ns-3 runs, or posterior draws: one trace per run
+        traces = spec.network.traces(scenario, spec.netspec(point), seeds)
     if backend == "closed-form":
         # the closed form ignores the limits when planning: the batched engine, with the
         # actuator saturating at the scenario's limits, gives the same runs
         controller = scenario.paper_controllers()[controller_name]
         if controller.constraints is not None:
             controller = replace(controller, constraints=None, solver=None)
+        given = None
+        if traces is not None and scenario.disturbance is not None:  # drawn as simulate draws it
+            n = scenario.plant.n_states
+            given = np.stack(
+                [scenario.disturbance.sample(scenario.steps, n, np.random.default_rng(int(s))) for s in seeds]
+            )
         batch = simulate_batch(
             controller,
             scenario.x0,
-            seeds=[int(s) for s in seeds],
-            network=scenario.network,
-            steps=scenario.steps,
+            seeds=None if traces is not None else [int(s) for s in seeds],
+            traces=traces,
+            network=None if traces is not None else scenario.network,
+            steps=None if traces is not None else scenario.steps,
             engine=spec.engine,
             options=LoopOptions(
                 plant=scenario.true_plant,
-                disturbance=scenario.disturbance,
+                disturbance=given if traces is not None else scenario.disturbance,
                 actuator=scenario.constraints,
                 u_prev0=scenario.u_prev0,
                 x_tolerance=scenario.x_tolerance,
@@ -80,8 +90,9 @@ def run_chunk(
         violations = [bound_violations(batch.x[r], scenario.constraints) for r in range(batch.runs)]
     else:
         controller = _controller(scenario, controller_name, backend)
-        for seed in seeds:
-            result = scenario.simulate(controller, rng=int(seed))
+        for i, seed in enumerate(seeds):
+            trace = None if traces is None else traces[i]
+            result = scenario.simulate(controller, trace=trace, rng=int(seed))
             metrics.append(result.metrics)
             events.append(result.events)
             solver.append(result.solver)

@@ -34,6 +34,7 @@ from ...codegen.build import compiler
 from ...codegen.c_loop import UNSUPPORTED_FEEDBACK
 from ...errors import CPSMCError
 from ...io.scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario
+from ...net.ns3.spec import NetSpec
 from ...network.constructors import lossy_link, scale_dropouts
 from ...qp.backends import parse_backend
 from ...sim.batch import ENGINES, Engine
@@ -41,6 +42,7 @@ from .data import (
     CampaignError,
     digest,
 )
+from .network_source import NETWORK_KEYS, NetworkSource, parse_network
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -72,6 +74,7 @@ SPEC_KEYS = {
     "campaign": {"name", "scenario", "runs", "seed", "chunk", "controllers", "backends", "steps", "engine"},
     "sweep": {"mode", "axes", "points"},
     "link": {"tau_max", "rho_max", "p_arrive"},
+    "network": NETWORK_KEYS,
 }
 CONTROLLER_NAMES = ("PSMC", "#1", "#2")
 
@@ -100,7 +103,8 @@ def apply_axis(data: dict[str, Any], name: str, value: Any, link_defaults: dict[
     (both links' probabilities of entering a dropout state multiplied by it),
     ``u_limit`` / ``du_limit`` (symmetric input / rate limits), ``link.tau_max``,
     ``link.rho_max``, ``link.p_arrive`` (both links replaced by :func:`lossy_link`).
-    Any other name is a scenario key ``table.key`` (or ``table.sub.key``).
+    ``network.KEY`` axes change the ``[network]`` NETSPEC, not the scenario. Any other
+    name is a scenario key ``table.key`` (or ``table.sub.key``).
 
     Parameters
     ----------
@@ -133,6 +137,8 @@ def apply_axis(data: dict[str, Any], name: str, value: Any, link_defaults: dict[
             table["P"] = scale_dropouts(table["P"], table["tau_max"], float(value))
     elif name.startswith("link."):
         link_defaults[name.split(".", 1)[1]] = value
+    elif name.startswith("network."):
+        pass  # a key of the campaign's NETSPEC, not of the scenario (CampaignSpec.netspec)
     else:
         table, key = name.split(".", 1)
         target = data.setdefault(table, {})
@@ -174,6 +180,9 @@ class CampaignSpec:
         Defaults of the ``link.*`` axes.
     engine : {"numpy", "c"}
         The batched engine of the closed-form runs.
+    network : NetworkSource, optional
+        Where each run's delays come from instead of the scenario's chains
+        (``[network]``: ns-3, or the posterior of fitted chains).
     source : str
         Where it came from.
     raw : dict
@@ -193,6 +202,7 @@ class CampaignSpec:
     points: tuple[tuple[Any, ...], ...]
     link: dict[str, Any] = field(default_factory=dict)
     engine: Engine = "numpy"
+    network: NetworkSource | None = None
     source: str = "<spec>"
     raw: dict[str, Any] = field(default_factory=dict)
     resolved: tuple[dict[str, Any], ...] = ()
@@ -235,9 +245,17 @@ class CampaignSpec:
         cached = self._scenarios.get(point)
         if cached is None:
             data = self.resolved[point] if self.resolved else self.scenario_data(point)
-            cached = parse_scenario(copy.deepcopy(data), source=f"{self.source} point {point}")
+            cached = parse_scenario(
+                copy.deepcopy(data), source=f"{self.source} point {point}", need_channel=self.network is None
+            )
             self._scenarios[point] = cached
         return cached
+
+    def netspec(self, point: int) -> NetSpec | None:
+        """The NETSPEC of one point (``[network] source = "ns3"``), its axes applied."""
+        if self.network is None:
+            return None
+        return self.network.netspec_at(self.axes, self.points[point])
 
     def seeds(self, point: int) -> np.ndarray:
         """The integer seed of every run of a point (``uint64`` drawn from the master;
@@ -307,6 +325,7 @@ class CampaignSpec:
             "points": [list(map(cell, p)) for p in self.points],
             "link": dict(self.link),
             "base_scenario": digest(self.base),
+            **({"network": self.network.record} if self.network is not None else {}),
             **({"engine": self.engine} if self.engine != "numpy" else {}),
         }
 
@@ -356,7 +375,9 @@ def _base_scenario(name: Any, root: Path, source: str) -> dict[str, Any]:
 def _check_axis(source: str, name: str, values: list[Any]) -> None:
     if not isinstance(values, list) or not values:
         raise _fail(source, f"sweep axis {name!r} has no values; give a non-empty list")
-    if name in DERIVED_AXES:
+    if name.startswith("network."):
+        pass  # checked against the NETSPEC's keys once [network] is read
+    elif name in DERIVED_AXES:
         for value in values:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise _fail(source, f"sweep axis {name!r} needs numbers; got {value!r}")
@@ -409,7 +430,8 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
     if unknown:
         raise _fail(
             source,
-            f"unknown table {', '.join(f'[{u}]' for u in unknown)}; allowed: [campaign], [sweep], [link]",
+            f"unknown table {', '.join(f'[{u}]' for u in unknown)}; allowed: [campaign], [sweep], [link], "
+            "[network]",
         )
     for table, allowed in SPEC_KEYS.items():
         if not isinstance(data.get(table, {}), dict):
@@ -495,6 +517,15 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
     link = dict(data.get("link", {}))
     if any(a.startswith("link.") for a in axes) or link:
         link = {"tau_max": 2, "rho_max": 2, "p_arrive": 0.7, **link}
+    network = parse_network(data["network"], root, source) if "network" in data else None
+    for name in axes:
+        if name.startswith("network."):
+            if network is None:
+                raise _fail(source, f"sweep axis {name!r} needs a [network] table with a netspec")
+            try:
+                network.check_axis(name)
+            except CampaignError as exc:
+                raise _fail(source, str(exc)) from None
     spec = CampaignSpec(
         name=str(campaign.get("name", Path(source).stem)),
         base=base,
@@ -507,6 +538,7 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         points=points,
         link=link,
         engine=engine,
+        network=network,
         source=source,
         raw=data,
     )
@@ -521,12 +553,15 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
     resolved = []
     for point in range(len(points)):  # every point must give a valid scenario, before any run
         try:
-            scenario = parse_scenario(spec.scenario_data(point), source=f"{source} point {point}")
+            scenario = parse_scenario(
+                spec.scenario_data(point), source=f"{source} point {point}", need_channel=network is None
+            )
+            spec.netspec(point)  # every point's NETSPEC is valid too
         except CPSMCError as exc:
             raise _fail(
                 source, f"sweep point {point} {dict(zip(axes, points[point], strict=True))}: {exc}"
             ) from exc
-        if scenario.network is None:
+        if scenario.network is None and network is None:
             raise _fail(
                 source, f"sweep point {point}: the scenario has no [channel] table to sample delays from"
             )
