@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 
 from .._progress import progress
-from .._validation import check_run_memory, positive_float
+from .._validation import check_run_memory, positive_float, positive_int
 from ..control.compensator import Compensation
 from ..errors import ProblemError
-from ..io.output import versions, write_json
+from ..io.output import versions, write_json, write_table
 from ..io.plotting import check_format, plot_second_moment
 from ..io.scenario import Scenario
 from ..model.reference import Reference
@@ -50,6 +50,8 @@ def write_analysis(
     fmt: str = "png",
     certificate: bool = False,
     robust_mismatch: float | None = None,
+    posterior: Path | None = None,
+    draws: int = 100,
 ) -> dict[str, Any]:
     """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
 
@@ -82,9 +84,22 @@ def write_analysis(
         ``|t| <= m`` about the simulated plant (:func:`~cpsmc.analysis.certificate.certify_robust`
         at the two vertices): ``robust_certificate.npz`` and ``robust_certificate`` in
         ``analysis.json``, or why none was found.
+    posterior : pathlib.Path, optional
+        A folder of measured traces (``cpsmc network`` writes one): the spectral radii for
+        ``draws`` pairs of chains from the posterior of their fit
+        (:func:`~cpsmc.analysis.posterior.posterior_radii`), in ``posterior.csv`` and as
+        ``posterior`` in ``analysis.json``.
+    draws : int
+        Posterior draws.
     """
     if robust_mismatch is not None:
         robust_mismatch = positive_float(robust_mismatch, "robust_mismatch")
+    fits = None
+    if posterior is not None:  # read and fitted before any work
+        from ..io.channel_table import load_fits
+
+        draws = positive_int(draws, "draws")
+        fits, _ = load_fits(Path(posterior), "posterior")
     check_format(fmt)
     if scenario.network is None:
         raise ProblemError(f"{scenario.source}: the analysis needs a [channel] table")
@@ -152,10 +167,27 @@ def write_analysis(
     robust: dict[str, Any] | None = None
     if robust_mismatch is not None:
         robust = _robust_certificate(controller, scenario, robust_mismatch, out)
+    over_posterior: dict[str, Any] | None = None
+    if fits is not None:
+        from .posterior import posterior_radii
+
+        radii = posterior_radii(
+            controller,
+            fits,
+            draws,
+            seed,
+            compose=scenario.network.compose,
+            plant=scenario.true_plant,
+            progress=lambda items: progress(items, what=f"posterior draws ({draws})"),
+        )
+        rows = [[i, r, q] for i, (r, q) in enumerate(zip(radii.radii, radii.reaching, strict=True))]
+        write_table(out, "posterior", ["draw", "spectral_radius", "reaching_radius"], rows)
+        over_posterior = {**radii.as_dict(), "traces": str(posterior), "seed": seed}
     summary = {
         **result.as_dict(),
         **({"certificate": proof.as_dict()} if proof is not None else {}),
         **({"robust_certificate": robust} if robust is not None else {}),
+        **({"posterior": over_posterior} if over_posterior is not None else {}),
         "controller": controller.name,
         "steps": steps,
         "monte_carlo": {

@@ -44,6 +44,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="also certify every plant A (1 + t), B (1 - t) with |t| <= M at once (a semidefinite "
         'program; pip install "cpsmc[analysis]")',
     )
+    analysis.add_argument(
+        "--posterior",
+        metavar="FOLDER",
+        help="also the spectral radii for chains drawn from the posterior of chains fitted to "
+        "FOLDER's delays_ca.txt and delays_sc.txt with the bounds of its channel.toml (what "
+        "cpsmc network writes): posterior.csv and the share of stable draws",
+    )
+    analysis.add_argument("--draws", type=int, default=100, help="posterior draws (default 100)")
     format_option(analysis)
     json_option(analysis, "analysis.json")
     analysis.set_defaults(run=run)
@@ -65,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
         fmt=args.format,
         certificate=args.certificate,
         robust_mismatch=args.robust_mismatch,
+        posterior=None if args.posterior is None else Path(args.posterior),
+        draws=args.draws,
     )
     summary = done["summary"]
     line = (
@@ -84,6 +94,15 @@ def run(args: argparse.Namespace) -> int:
         robust = summary["robust_certificate"]
         line += f"\nrobust certificate for |mismatch| <= {robust['mismatch']:g}: " + (
             f"gamma = {robust['gamma']:.6g}, verified" if robust["certified"] else f"none ({robust['why']})"
+        )
+    if "posterior" in summary:
+        over = summary["posterior"]
+        q = over["spectral_radius_quantiles"]
+        low, high = over["stable_fraction_interval"]
+        line += (
+            f"\nover {over['draws']} posterior draws of the chains: spectral radius {q['0.5']:.4g} "
+            f"[{q['0.025']:.4g}, {q['0.975']:.4g}], stable in {over['stable_fraction']:.1%} "
+            f"[{low:.1%}, {high:.1%}] of them"
         )
     if "certificate" in summary:
         proof = summary["certificate"]

@@ -3,11 +3,15 @@ its uncertainty as TOML comments (so the text still loads)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from ..network.channel import ChainEstimate, allowed_transitions
+from .._validation import parse_toml, read_text
+from ..errors import ProblemError
+from ..network.channel import ChainEstimate, allowed_transitions, fit_segments
 
-__all__ = ["chain_table"]
+__all__ = ["chain_table", "load_fits"]
 
 
 def chain_table(link: str, estimate: ChainEstimate, source: str) -> str:
@@ -51,3 +55,46 @@ def chain_table(link: str, estimate: ChainEstimate, source: str) -> str:
     rows = ",\n     ".join("[" + ", ".join(repr(float(p)) for p in row) + "]" for row in estimate.P)
     lines.append(f"tau_max = {chain.tau_max}\nrho_max = {chain.rho_max}\nP = [{rows}]")
     return "\n".join(lines) + "\n"
+
+
+def load_fits(
+    folder: Path, what: str, error: type[ProblemError] = ProblemError
+) -> tuple[dict[str, ChainEstimate], dict[str, tuple[int, int]]]:
+    """Both links' chains fitted to a folder's traces (what ``cpsmc network`` writes):
+    ``delays_ca.txt``, ``delays_sc.txt`` and the bounds of ``channel.toml``.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        The folder.
+    what : str
+        Its name in error messages (``--posterior``, ``[network] traces``).
+    error : type
+        The error raised.
+
+    Returns
+    -------
+    dict
+        ``{"ca": ChainEstimate, "sc": ChainEstimate}``; transitions beyond the bounds
+        are not counted (:func:`~cpsmc.network.channel.fit_segments`).
+    dict
+        ``{"ca": (tau_max, rho_max), "sc": ..}``.
+    """
+    toml = folder / "channel.toml"
+    channel = parse_toml(read_text(toml, f"{what}: the bounds file", error), f"{what}: {toml}", error)
+    fits, bounds = {}, {}
+    for link in ("ca", "sc"):
+        table = channel.get("channel", {}).get(link)
+        if not isinstance(table, dict) or not all(
+            isinstance(table.get(key), int) and not isinstance(table.get(key), bool)
+            for key in ("tau_max", "rho_max")
+        ):
+            raise error(f"{what}: {toml} has no [channel.{link}] with integer tau_max and rho_max")
+        path = folder / f"delays_{link}.txt"
+        words = read_text(path, f"{what}: the trace", error).split()
+        if not all(word.isdigit() for word in words) or len(words) < 2:
+            raise error(f"{what}: {path} must hold at least 2 delays, one integer >= 0 per line")
+        trace = np.array([int(word) for word in words], dtype=np.int64)
+        bounds[link] = (int(table["tau_max"]), int(table["rho_max"]))
+        fits[link], _ = fit_segments(trace, *bounds[link])
+    return fits, bounds

@@ -13,13 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ..network.channel import (
-    ChainEstimate,
-    DelayChain,
-    allowed_transitions,
-    check_lumped_trace,
-    fit_delay_chain,
-)
+from ..network.channel import check_lumped_trace, fit_segments
+
+#: The fit of a trace measured from packets (:func:`~cpsmc.network.channel.fit_segments`).
+fit_from_packets = fit_segments
 
 __all__ = ["plan_from_link", "plans_from_lumped", "measured_link_trace", "fit_from_packets"]
 
@@ -95,46 +92,3 @@ def measured_link_trace(rows: list[dict[str, Any]], link: str, steps: int) -> np
             pointer += 1
         newest[k] = best
     return (np.arange(steps) - newest)[int(np.argmax(newest >= 0)) :]
-
-
-def fit_from_packets(trace: np.ndarray, tau_max: int, rho_max: int) -> tuple[ChainEstimate, int]:
-    """:func:`~cpsmc.network.channel.fit_delay_chain` on a measured trace, and the number of
-    transitions the model forbids that the trace holds.
-
-    A real network can do what the chain cannot, e.g. a relay late by a whole period
-    shows a delay beyond ``tau_max``: such transitions (and values past the bound) are
-    not counted; the fit sums the counts of the segments between them.
-
-    Parameters
-    ----------
-    trace : numpy.ndarray
-        A link's measured equivalent delay per step.
-    tau_max, rho_max : int
-        The chain's bounds.
-    """
-    mask = allowed_transitions(tau_max, rho_max)
-    bound = tau_max + rho_max
-    values = np.asarray(trace, dtype=np.int64)
-    inside = values <= bound
-    ok = inside[:-1] & inside[1:]
-    ok[ok] = mask[values[:-1][ok], values[1:][ok]]
-    forbidden = int(np.sum(~ok))
-    counts = np.zeros(mask.shape)
-    start = 0
-    for cut in [*np.flatnonzero(~ok), values.size - 1]:
-        segment = values[start : cut + 1]
-        if segment.size >= 2 and np.all(segment <= bound):
-            counts += fit_delay_chain(segment, tau_max, rho_max).counts
-        start = cut + 1
-    totals = counts.sum(axis=1, keepdims=True)
-    P = np.where(
-        totals > 0, counts / np.where(totals > 0, totals, 1.0), mask / mask.sum(axis=1, keepdims=True)
-    )
-    chain = DelayChain(tau_max, rho_max, P, name="fit from packets")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        stderr = np.sqrt(P * (1 - P) / totals)
-    stderr[totals[:, 0] == 0] = np.nan
-    unvisited = tuple(int(i) for i in np.flatnonzero(totals[:, 0] == 0))
-    return ChainEstimate(
-        counts=counts, P=chain.P, standard_error=stderr, unvisited=unvisited, chain=chain
-    ), forbidden

@@ -6,11 +6,24 @@ NaN, so a table of many runs stays numeric.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["Metrics", "compute_metrics", "stays_below_from", "format_time", "TIME_METRICS", "NEVER"]
+__all__ = [
+    "Metrics",
+    "compute_metrics",
+    "stays_below_from",
+    "format_time",
+    "wilson_interval",
+    "TIME_METRICS",
+    "NEVER",
+    "Z95",
+]
+
+#: The standard normal quantile of a two-sided 95 % interval.
+Z95 = 1.959963984540054
 
 #: The metrics that are times, NaN when the event never happened.
 TIME_METRICS = ("settling_time", "reach_time")
@@ -141,3 +154,24 @@ def compute_metrics(
             final_x_norm=float(x_norm[-1]),
             delay_invariance=invariance,
         )
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """95% Wilson score interval of a proportion ``successes / n``.
+
+    Parameters
+    ----------
+    successes : int
+        Successes.
+    n : int
+        Trials.
+    z : float
+        The normal quantile (95% by default).
+    """
+    if n == 0:
+        return math.nan, math.nan
+    p = successes / n
+    denominator = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return max(0.0, centre - half), min(1.0, centre + half)

@@ -18,8 +18,7 @@ from ..._validation import positive_int
 from ...errors import ProblemError
 from ...io.output import versions, write_json
 from ...io.scenario import Scenario
-from ...network.channel import ChainEstimate, DelayTrace, Network
-from ..links import fit_from_packets
+from ...network.channel import ChainEstimate, DelayTrace, Network, fit_segments
 from ..packet import datagram_bytes
 from .build import build_program, find_ns3
 from .spec import NetSpec
@@ -224,7 +223,7 @@ def _derive(
         rho_max = top["rho_max"] if top["rho_max"] >= 0 else longest_run(trace, tau_max)
         delays[link], bounds[link] = trace, (tau_max, rho_max)
         if trace.size >= 2:
-            fits[link], forbidden[link] = fit_from_packets(trace, tau_max, rho_max)
+            fits[link], forbidden[link] = fit_segments(trace, tau_max, rho_max)
         else:
             raise ProblemError("a trace of one step has no transition to fit; simulate at least 2 steps")
     return NetworkRun(

@@ -27,10 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from ..._validation import parse_toml, read_text
 from ...errors import CPSMCError
+from ...io.channel_table import load_fits
 from ...io.scenario import Scenario
-from ...net.links import fit_from_packets
 from ...net.ns3.spec import KEYS, TOP_KEYS, NetSpec, load_netspec
 from ...network.channel import COMPOSITIONS, ChainEstimate, DelayTrace, Network
 from .data import CampaignError, digest
@@ -134,36 +133,6 @@ class NetworkSource:
         return traces
 
 
-def _fit_folder(folder: Path, where: str) -> tuple[dict[str, ChainEstimate], dict[str, Any]]:
-    text = read_text(folder / "channel.toml", f"{where}: channel.toml", CampaignError)
-    channel = parse_toml(text, f"{where}: {folder / 'channel.toml'}", CampaignError).get("channel", {})
-    fits, record = {}, {}
-    for link in ("ca", "sc"):
-        table = channel.get(link)
-        if not isinstance(table, dict) or "tau_max" not in table or "rho_max" not in table:
-            raise CampaignError(
-                f"{where}: {folder / 'channel.toml'} has no [channel.{link}] tau_max and rho_max"
-            )
-        lines = read_text(folder / f"delays_{link}.txt", f"{where}: delays_{link}.txt", CampaignError).split()
-        try:
-            trace = np.array([int(v) for v in lines], dtype=np.int64)
-        except ValueError:
-            raise CampaignError(
-                f"{where}: {folder / f'delays_{link}.txt'} must hold one integer per line"
-            ) from None
-        if trace.size < 2:
-            raise CampaignError(
-                f"{where}: {folder / f'delays_{link}.txt'} needs at least 2 delays to fit a chain"
-            )
-        fits[link], _ = fit_from_packets(trace, int(table["tau_max"]), int(table["rho_max"]))
-        record[link] = {
-            "tau_max": int(table["tau_max"]),
-            "rho_max": int(table["rho_max"]),
-            "trace": digest(trace.tolist()),
-        }
-    return fits, record
-
-
 def parse_network(table: dict[str, Any], root: Path, source: str) -> NetworkSource:
     """Validate ``[network]`` (its files are read now, before any run).
 
@@ -197,5 +166,9 @@ def parse_network(table: dict[str, Any], root: Path, source: str) -> NetworkSour
         return NetworkSource(kind, compose, netspec=netspec, record=record)
     if "traces" not in table or "netspec" in table:
         raise CampaignError(f"{where} source = 'posterior' needs traces = \"FOLDER\" (and no netspec)")
-    fits, fitted = _fit_folder(root / str(table["traces"]), where)
+    folder = root / str(table["traces"])
+    fits, bounds = load_fits(folder, f"{where} traces", CampaignError)
+    fitted = {
+        link: {"bounds": list(bounds[link]), "counts": digest(fits[link].counts.tolist())} for link in fits
+    }
     return NetworkSource(kind, compose, fits=fits, record={"source": kind, "compose": compose, **fitted})

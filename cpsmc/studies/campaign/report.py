@@ -20,34 +20,13 @@ import numpy as np
 from ..._files import atomic_write_text
 from ...io.output import write_table
 from ...io.plotting import check_format, save_figure
+from ...sim.metrics import Z95, wilson_interval
 from .data import METRIC_COLUMNS, load_table
 
 __all__ = ["aggregate", "wilson_interval", "write_report", "series_label", "SUMMARY_METRICS"]
 
-Z95 = 1.959963984540054
 #: The metrics the Markdown summary shows (the CSV has all).
 SUMMARY_METRICS = ("settling_time", "tv_u", "s_tail_amplitude", "delay_invariance")
-
-
-def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """95% Wilson score interval of a proportion ``successes / n``.
-
-    Parameters
-    ----------
-    successes : int
-        Successes.
-    n : int
-        Trials.
-    z : float
-        The normal quantile (95% by default).
-    """
-    if n == 0:
-        return math.nan, math.nan
-    p = successes / n
-    denominator = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denominator
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def _statistics(values: np.ndarray) -> dict[str, float]:
