@@ -16,8 +16,9 @@ __all__: list[str] = []  # a command module: add_parser and run, the protocol of
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
-    from ..studies.specs import STUDIES
+    from ..studies.specs import PROGRAM_STUDIES, STUDIES
 
+    every = {**STUDIES, **PROGRAM_STUDIES}
     camp = sub.add_parser(
         "campaign",
         help="run a Monte Carlo campaign spec, or `campaign report DIR`",
@@ -30,15 +31,17 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     campaign_options(camp, out_required=False)
     camp.set_defaults(run=run)
 
-    listing = "\n".join(f"  {name:23} {question}" for name, question in STUDIES.items())
+    listing = "\n".join(f"  {name:23} {question}" for name, question in every.items())
     study = sub.add_parser(
         "study",
-        help="run a shipped study (" + ", ".join(STUDIES) + ")",
+        help="run a shipped study (" + ", ".join(every) + ")",
         description=f"Run one of the shipped studies (docs/studies):\n{listing}",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    study.add_argument("name", metavar="NAME", help="one of: " + ", ".join(STUDIES))
+    study.add_argument("name", metavar="NAME", help="one of: " + ", ".join(every))
     campaign_options(study, out_required=True)
+    study.add_argument("--runs", type=int, help="markov-validity: ns-3 runs per network (default 20)")
+    study.add_argument("--steps", type=int, help="markov-validity: steps of each run (default 500)")
     study.set_defaults(run=run_study)
 
 
@@ -64,9 +67,39 @@ def run(args: argparse.Namespace) -> int:
 def run_study(args: argparse.Namespace) -> int:
     """Run ``cpsmc study NAME`` on the parsed ``args``; the exit status."""
     from ..studies.campaign.spec import load_spec
-    from ..studies.specs import study_path
+    from ..studies.specs import PROGRAM_STUDIES, study_path
 
+    if args.name in PROGRAM_STUDIES:
+        return _run_markov_validity(args)
+    if args.runs is not None or args.steps is not None:
+        raise CPSMCError(f"--runs and --steps belong to markov-validity; {args.name} sets them in its spec")
     return _run(load_spec(study_path(args.name)), args, f"cpsmc study {args.name}")
+
+
+def _run_markov_validity(args: argparse.Namespace) -> int:
+    from .._validation import positive_int
+    from ..net.ns3.build import find_ns3
+    from ..studies.markov_validity import run_markov_validity
+
+    if args.dask:
+        raise CPSMCError("markov-validity runs on this machine: use --workers, not --dask")
+    out = check_out_dir(Path(args.out), "--out")
+    runs = positive_int(20 if args.runs is None else args.runs, "--runs", minimum=2)
+    steps = positive_int(500 if args.steps is None else args.steps, "--steps", minimum=2)
+    workers = positive_int(args.workers, "--workers")
+    find_ns3()
+    summary = run_markov_validity(
+        out,
+        runs=runs,
+        steps=steps,
+        workers=workers,
+        resume=args.resume,
+        fmt=args.format,
+        say=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    print((out / "README.md").read_text(), end="")
+    print(f"results in {out} ({len(summary['verdicts'])} networks)")
+    return 0
 
 
 def _run(spec: Any, args: argparse.Namespace, command: str) -> int:

@@ -502,35 +502,41 @@ def fit_delay_chain(
     )
 
 
-def fit_segments(trace: np.ndarray, tau_max: int, rho_max: int) -> tuple[ChainEstimate, int]:
-    """:func:`fit_delay_chain` on a measured trace, and the number of transitions the
-    model forbids that the trace holds.
+def fit_segments(
+    trace: np.ndarray | list[np.ndarray], tau_max: int, rho_max: int
+) -> tuple[ChainEstimate, int]:
+    """:func:`fit_delay_chain` on measured traces, and the number of transitions the
+    model forbids that they hold.
 
     A real network can do what the chain cannot, e.g. a relay late by a whole period
     shows a delay beyond ``tau_max``: such transitions (and values past the bound) are
-    not counted; the fit sums the counts of the segments between them.
+    not counted; the fit sums the counts of the segments between them, and of every
+    trace when several are given (independent runs of the same link).
 
     Parameters
     ----------
-    trace : numpy.ndarray
-        A link's measured equivalent delay per step.
+    trace : numpy.ndarray or list of numpy.ndarray
+        A link's measured equivalent delay per step, or several such traces.
     tau_max, rho_max : int
         The chain's bounds.
     """
     mask = allowed_transitions(tau_max, rho_max)
     bound = tau_max + rho_max
-    values = np.asarray(trace, dtype=np.int64)
-    inside = values <= bound
-    ok = inside[:-1] & inside[1:]
-    ok[ok] = mask[values[:-1][ok], values[1:][ok]]
-    forbidden = int(np.sum(~ok))
+    traces = trace if isinstance(trace, list) else [trace]
     counts = np.zeros(mask.shape)
-    start = 0
-    for cut in [*np.flatnonzero(~ok), values.size - 1]:
-        segment = values[start : cut + 1]
-        if segment.size >= 2 and np.all(segment <= bound):
-            counts += fit_delay_chain(segment, tau_max, rho_max).counts
-        start = cut + 1
+    forbidden = 0
+    for one in traces:
+        values = np.asarray(one, dtype=np.int64)
+        inside = values <= bound
+        ok = inside[:-1] & inside[1:]
+        ok[ok] = mask[values[:-1][ok], values[1:][ok]]
+        forbidden += int(np.sum(~ok))
+        start = 0
+        for cut in [*np.flatnonzero(~ok), values.size - 1]:
+            segment = values[start : cut + 1]
+            if segment.size >= 2 and np.all(segment <= bound):
+                counts += fit_delay_chain(segment, tau_max, rho_max).counts
+            start = cut + 1
     totals = counts.sum(axis=1, keepdims=True)
     P = np.where(
         totals > 0, counts / np.where(totals > 0, totals, 1.0), mask / mask.sum(axis=1, keepdims=True)

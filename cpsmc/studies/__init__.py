@@ -8,6 +8,6 @@ May import: every layer below it (:mod:`cpsmc.model` up to :mod:`cpsmc.io`,
 
 from __future__ import annotations
 
-from .specs import STUDIES, study_path
+from .specs import PROGRAM_STUDIES, STUDIES, study_path
 
-__all__ = ["STUDIES", "study_path"]
+__all__ = ["PROGRAM_STUDIES", "STUDIES", "study_path"]

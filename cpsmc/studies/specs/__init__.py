@@ -21,6 +21,13 @@ STUDIES: dict[str, str] = {
 }
 
 
+#: Studies that are programs rather than campaign specs (``cpsmc study NAME`` runs them).
+PROGRAM_STUDIES: dict[str, str] = {
+    "markov-validity": "the loop on raw ns-3 traces against the loop on traces drawn from the chains fitted "
+    "to them, over Ethernet, Wi-Fi and 802.15.4 networks",
+}
+
+
 def study_path(name: str) -> Path:
     """Path of a shipped study's campaign spec.
 
@@ -30,5 +37,5 @@ def study_path(name: str) -> Path:
         A shipped study's name.
     """
     if name not in STUDIES:
-        raise CPSMCError(f"study {name!r} is not one of {', '.join(STUDIES)}")
+        raise CPSMCError(f"study {name!r} is not one of {', '.join([*STUDIES, *PROGRAM_STUDIES])}")
     return Path(str(resources.files("cpsmc.studies.specs").joinpath(f"{name}.toml")))
