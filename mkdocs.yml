@@ -16,6 +16,7 @@ nav:
   - References and setpoints: reference.md
   - Mean-square analysis: analysis.md
   - The real loop: real-loop.md
+  - Real networks (ns-3): network.md
   - Security: security.md
   - Generated C: codegen.md
   - Campaigns: campaigns.md
@@ -26,6 +27,7 @@ nav:
       - Robustness: studies/robustness.md
       - State bounds: studies/state-bounds.md
       - Mean-square stability map: studies/mean-square.md
+      - Markov validity: studies/markov-validity.md
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
   - Gallery: generated/gallery

@@ -374,3 +374,46 @@ def test_a_network_axis_must_be_a_key_of_the_netspec(tmp_path):
     data["sweep"]["axes"] = {"network.stations": [-1]}
     with pytest.raises(CampaignError, match="stations = -1 but must be >= 0"):
         parse_spec(data, root=tmp_path)
+
+
+# -- the Markov-validity study and the docs -------------------------------------------------
+
+
+@needs_ns3
+def test_the_markov_validity_study_writes_each_network_and_resumes(tmp_path):
+    from cpsmc.studies.markov_validity import run_markov_validity
+
+    lines = []
+    summary = run_markov_validity(
+        tmp_path, runs=3, steps=120, networks=("ethernet-light", "lrwpan-2"), say=lines.append
+    )
+    assert set(summary["verdicts"]) == {"ethernet-light", "lrwpan-2"} and len(lines) == 2
+    result = json.loads((tmp_path / "ethernet-light.json").read_text())
+    assert set(result["loops"]) == {f"{c}, {s}" for c in ("PSMC", "#1", "#2") for s in ("closed form", "QP")}
+    for metrics in result["loops"].values():
+        assert set(metrics) == {"p_not_settling", "iae_x", "tv_u", "settling_time"}
+        for entry in metrics.values():
+            low, high = entry["raw"]["interval"]
+            assert low <= entry["raw"]["estimate"] <= high and 0.0 <= entry["p_value"] <= 1.0
+    link = result["links"]["sc"]
+    assert math.isclose(sum(link["delay_distribution"]["raw"]), 1.0)
+    assert 0.0 <= link["delay_tv_distance"] <= 1.0 and len(link["autocorrelation"]["raw"]) == 20
+    assert result["T"] == 0.01 and json.loads((tmp_path / "lrwpan-2.json").read_text())["T"] == 0.05
+    assert (tmp_path / "ethernet-light.png").exists() and (tmp_path / "markov_validity.md").exists()
+    # resume keeps what is written: nothing is recomputed
+    before = (tmp_path / "ethernet-light.json").stat().st_mtime_ns
+    lines.clear()
+    run_markov_validity(
+        tmp_path, runs=3, steps=120, networks=("ethernet-light", "lrwpan-2"), resume=True, say=lines.append
+    )
+    assert lines == [] and (tmp_path / "ethernet-light.json").stat().st_mtime_ns == before
+
+
+def test_the_network_page_documents_every_netspec_key():
+    from pathlib import Path
+
+    from cpsmc.net.ns3 import KEYS, TOP_KEYS
+
+    page = (Path(__file__).parents[1] / "docs" / "network.md").read_text()
+    for key in {*TOP_KEYS, *(k for table in KEYS.values() for k in table)}:
+        assert f"`{key}`" in page, key

@@ -324,7 +324,7 @@ def _plot(result: dict[str, Any], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(2, 3, figsize=(13, 6.5))
+    figure, axes = plt.subplots(2, 3, figsize=(13, 7), layout="constrained")
     for row, link in enumerate(("sc", "ca")):
         stats = result["links"][link]
         dist = stats["delay_distribution"]
