@@ -393,8 +393,13 @@ def test_the_markov_validity_study_writes_each_network_and_resumes(tmp_path):
     for metrics in result["loops"].values():
         assert set(metrics) == {"p_not_settling", "iae_x", "tv_u", "settling_time"}
         for entry in metrics.values():
-            low, high = entry["raw"]["interval"]
-            assert low <= entry["raw"]["estimate"] <= high and 0.0 <= entry["p_value"] <= 1.0
+            # JSON has no infinity: a run that never settles is null; the Wilson
+            # interval's ends are rounded (5.6e-17 for 0 of 20)
+            low, high, estimate = (
+                math.inf if v is None else v for v in (*entry["raw"]["interval"], entry["raw"]["estimate"])
+            )
+            assert low - 1e-12 <= estimate <= high + 1e-12
+            assert 0.0 <= entry["p_value"] <= 1.0
     link = result["links"]["sc"]
     assert math.isclose(sum(link["delay_distribution"]["raw"]), 1.0)
     assert 0.0 <= link["delay_tv_distance"] <= 1.0 and len(link["autocorrelation"]["raw"]) == 20
