@@ -15,6 +15,7 @@ nav:
   - Nonlinear plants: nonlinear.md
   - References and setpoints: reference.md
   - Mean-square analysis: analysis.md
+  - NCS baselines: baselines.md
   - The real loop: real-loop.md
   - Real networks (ns-3): network.md
   - Security: security.md
@@ -28,6 +29,7 @@ nav:
       - State bounds: studies/state-bounds.md
       - Mean-square stability map: studies/mean-square.md
       - Markov validity: studies/markov-validity.md
+      - NCS baselines: studies/baselines.md
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
   - Gallery: generated/gallery

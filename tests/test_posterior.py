@@ -77,3 +77,90 @@ def test_the_verdict_over_the_posterior_brackets_the_true_chains(paper):
     assert radii.radii.min() < true + 0.01 and radii.radii.max() > true - 0.01
     assert radii.stable_fraction == 1.0
     assert radii.as_dict()["stable_fraction_interval"][0] > 0.7
+
+
+def test_row_vertices_are_the_corners_of_a_box_on_the_simplex():
+    from cpsmc.analysis.certificate import row_vertices
+
+    assert sorted(map(tuple, row_vertices(np.zeros(2), np.ones(2)).tolist())) == [(0.0, 1.0), (1.0, 0.0)]
+    lower, upper = np.array([0.1, 0.2, 0.0, 0.0]), np.array([0.5, 0.6, 0.3, 0.0])
+    vertices = row_vertices(lower, upper)
+    assert len(vertices) >= 3
+    for v in vertices:
+        assert np.isclose(v.sum(), 1.0) and np.all(v >= lower - 1e-12) and np.all(v <= upper + 1e-12)
+        assert np.sum((v > lower + 1e-12) & (v < upper - 1e-12)) <= 1  # a corner: at most one free
+    # a point of the polytope is a convex combination of them: the middle of the box's slice
+    assert np.all(vertices.min(axis=0) <= [0.3, 0.45, 0.25, 0.0])
+
+
+def _small_loop():
+    import cpsmc
+
+    T = 0.01
+    plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
+    law = cpsmc.PSMCLaw(
+        cpsmc.PredictionModel(cpsmc.design_surface(plant, [0.9]), 6, 4),
+        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
+        H=0.0,
+    )
+    chain = cpsmc.DelayChain(1, 1, [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]])
+    return cpsmc.Controller(law), chain
+
+
+def test_a_certificate_over_the_credible_boxes_holds_at_every_pair_inside_them():
+    pytest.importorskip("cvxpy")
+    from cpsmc import DelayChain, Network
+    from cpsmc.analysis.certificate import certify_links, check, row_vertices
+    from cpsmc.analysis.loop import linearized_loop
+
+    controller, chain = _small_loop()
+    fits = {link: fit_delay_chain(chain.sample(3000, i), 1, 1) for i, link in enumerate(("ca", "sc"))}
+    proof = certify_links(controller, fits, "sum", samples=5)
+    assert proof.verified and proof.sampled_radius < proof.certificate.gamma < 1.0
+    assert proof.certificate.vertices > 13  # several vertex pairs per mode
+    rng = np.random.default_rng(9)
+    for _ in range(4):  # physical pairs of matrices in the boxes, drawn here
+        rows = {}
+        for link in ("ca", "sc"):
+            fit = fits[link]
+            corners = [row_vertices(fit.lower[i], fit.upper[i]) for i in range(3)]
+            rows[link] = DelayChain(1, 1, np.array([rng.dirichlet(np.ones(len(c))) @ c for c in corners]))
+        system = linearized_loop(controller, Network(rows["ca"], rows["sc"], "sum")).system
+        smallest_P, smallest_decrease = check(system, proof.certificate.P, proof.certificate.gamma)
+        assert smallest_P > 0 and smallest_decrease >= -1e-9
+        assert system.spectral_radius() < proof.certificate.gamma
+
+
+def test_analyze_certifies_the_confidence_set_of_fitted_chains(tmp_path, capsys, paper):
+    pytest.importorskip("cvxpy")
+    import json
+
+    from cpsmc.io.scenario import to_toml
+
+    _, chain = _small_loop()
+    folder = tmp_path / "traces"
+    folder.mkdir()
+    for i, link in enumerate(("ca", "sc")):
+        (folder / f"delays_{link}.txt").write_text("\n".join(map(str, chain.sample(2000, i))))
+    (folder / "channel.toml").write_text(
+        "[channel.ca]\ntau_max = 1\nrho_max = 1\n[channel.sc]\ntau_max = 1\nrho_max = 1\n"
+    )
+    data = paper.to_dict()
+    data["plant"] = {"A": [[1.0, 0.01], [0.0, 1.0]], "B": [[5e-5], [0.01]], "x0": [1.0, 0.0], "T": 0.01}
+    data["surface"] = {"poles": [0.9]}
+    data["controller"] = {"kind": "psmc", "N": 6, "M": 4, "H": 0.0}
+    table = {"tau_max": 1, "rho_max": 1, "P": chain.P.tolist()}
+    data["channel"] = {"compose": "sum", "ca": table, "sc": table}
+    path = tmp_path / "small.toml"
+    path.write_text(to_toml(data))
+    out = tmp_path / "out"
+    argv = ["analyze", str(path), "--posterior", str(folder), "--draws", "5", "--robust-links"]
+    assert main([*argv, "--steps", "20", "--runs", "20", "--out", str(out)]) == 0
+    summary = json.loads((out / "analysis.json").read_text())
+    assert (
+        summary["robust_links_certificate"]["certified"] and (out / "robust_links_certificate.npz").exists()
+    )
+    assert summary["posterior"]["draws"] == 5 and (out / "posterior.csv").exists()
+    assert "robust certificate over the chains' credible boxes: gamma =" in capsys.readouterr().out
+    assert main(["analyze", str(path), "--robust-links", "--out", str(tmp_path / "bad")]) == 2
+    assert "give posterior" in capsys.readouterr().err

@@ -26,7 +26,7 @@ from .._files import atomic_write_bytes
 from ..errors import ProblemError
 from .mjls import MarkovJumpSystem
 
-__all__ = ["Certificate", "certify", "certify_robust"]
+__all__ = ["Certificate", "LinkCertificate", "certify", "certify_robust", "certify_links", "row_vertices"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -249,3 +249,230 @@ def certify_robust(
     smallest_decrease = min(c[1] for c in checks)
     verified = smallest_P > 0.0 and smallest_decrease >= -1e-9
     return Certificate(Pm, gamma, smallest_P, smallest_decrease, verified, len(systems))
+
+
+def row_vertices(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The vertices of ``{p : lower <= p <= upper, sum(p) = 1}`` (one row of a transition
+    matrix known within a box), one per row of the result.
+
+    A vertex has every coordinate but at most one at a bound; the free one is then fixed
+    by the sum. Coordinates with ``lower = upper`` are fixed.
+
+    Parameters
+    ----------
+    lower, upper : numpy.ndarray
+        ``(n,)`` bounds of each entry.
+    """
+    lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    free = np.flatnonzero(upper > lower)
+    fixed = np.where(upper > lower, 0.0, lower)
+    found: list[np.ndarray] = []
+    if free.size == 0:
+        return fixed[None, :] if np.isclose(fixed.sum(), 1.0) else np.zeros((0, lower.size))
+    for k in free:
+        others = free[free != k]
+        for bits in range(1 << others.size):
+            p = fixed.copy()
+            for b, j in enumerate(others):
+                p[j] = upper[j] if bits >> b & 1 else lower[j]
+            p[k] = 1.0 - p.sum()
+            if lower[k] - 1e-12 <= p[k] <= upper[k] + 1e-12:
+                p[k] = min(max(p[k], lower[k]), upper[k])
+                if not any(np.allclose(p, q, atol=1e-12) for q in found):
+                    found.append(p)
+    return np.array(found) if found else np.zeros((0, lower.size))
+
+
+@dataclass(frozen=True, eq=False)
+class LinkCertificate:
+    """Coupled Lyapunov matrices for every pair of transition matrices within the links'
+    boxes: robust mean-square stability over the confidence set of a fit.
+
+    Parameters
+    ----------
+    certificate : Certificate
+        The matrices and decay (``vertices``: the number of matrix inequalities).
+    level : float
+        The credible level of the boxes.
+    sampled_radius : float
+        The largest spectral radius over the sampled matrices of the boxes (below
+        ``gamma`` for a valid certificate).
+    samples : int
+        How many pairs of matrices were sampled.
+    """
+
+    certificate: Certificate
+    level: float
+    sampled_radius: float
+    samples: int
+
+    @property
+    def verified(self) -> bool:
+        """The inequalities hold to rounding and no sampled pair has a radius above ``gamma``."""
+        return self.certificate.verified and self.sampled_radius < self.certificate.gamma
+
+    def as_dict(self) -> dict[str, Any]:
+        """What ``analysis.json`` records of it."""
+        return {
+            **self.certificate.as_dict(),
+            "verified": self.verified,
+            "level": self.level,
+            "sampled_radius": self.sampled_radius,
+            "samples": self.samples,
+        }
+
+
+def certify_links(
+    controller: Any,
+    fits: dict[str, Any],
+    compose: str = "timestamp",
+    plant: Any = None,
+    gamma: float | None = None,
+    *,
+    samples: int = 20,
+    rng: int = 0,
+    solver: str = "CLARABEL",
+) -> LinkCertificate:
+    """One certificate for every pair of transition matrices within the credible boxes of
+    two fitted links: mean-square stability over the confidence set, not only at the fit.
+
+    Each row ``a`` of the C-A matrix lies in the polytope ``{p : lower <= p <= upper,
+    sum p = 1}`` of its box (``ChainEstimate.lower``, ``.upper``), and so does each row
+    ``b`` of the S-C matrix. In mode ``i`` (link states ``a``, ``b``) the row of the jump
+    system is the product ``Pi[a, .] Delta[b, .]``, and the decrease condition
+    ``gamma X_i - F_i' (sum_j p_ij X_j) F_i >= 0`` is affine in each factor, so it holds
+    for every pair of rows when it holds for every pair of their polytopes' vertices
+    (:func:`row_vertices`). Matrices ``X_i >= I`` meeting it at every vertex pair of every
+    mode are found by a semidefinite program (cvxpy, Clarabel by default). The rows of
+    different modes are allowed to vary independently, so the certificate covers more
+    than the physical matrices (it is sufficient, and may be conservative). It is checked
+    afterwards inequality by inequality by eigenvalues, and against the spectral radius
+    of ``samples`` pairs of matrices drawn inside the boxes (random convex combinations of
+    each row's vertices), which must all be below ``gamma``.
+
+    Parameters
+    ----------
+    controller : Controller
+        The closed-form controller.
+    fits : dict
+        ``{"ca": ChainEstimate, "sc": ChainEstimate}``; their ``level`` sets the boxes.
+    compose : {"timestamp", "sum"}
+        How the links compose.
+    plant : Plant, optional
+        The simulated plant.
+    gamma : float, optional
+        The decay to certify; by default half-way between the radius at the fit and 1,
+        then, if that fails, ``1 - 1e-4`` (stability alone).
+    samples : int
+        Pairs of matrices sampled for the check.
+    rng : int
+        Seed of the samples.
+    solver : str
+        A cvxpy solver name.
+
+    Raises
+    ------
+    ProblemError
+        When the loop at the fit is not mean-square stable, or no matrices are found.
+    BackendNotFound
+        Without cvxpy: ``pip install "cpsmc[analysis]"``.
+    """
+    from ..network.channel import DelayChain, Network, allowed_transitions
+    from ..qp.backends.base import require
+    from .loop import linearized_loop, mode_transitions
+
+    chains, boxes = {}, {}
+    for link in ("ca", "sc"):
+        fit = fits[link]
+        tau_max, rho_max = fit.chain.tau_max, fit.chain.rho_max
+        mask = allowed_transitions(tau_max, rho_max)
+        lower, upper = np.where(mask, fit.lower, 0.0), np.where(mask, fit.upper, 0.0)
+        support = mask & (upper > 0)
+        chains[link] = DelayChain(tau_max, rho_max, support / support.sum(axis=1, keepdims=True))
+        boxes[link] = [row_vertices(lower[i], upper[i]) for i in range(mask.shape[0])]
+    # every mode any matrix of the boxes reaches: the support's modes
+    support_network = Network(chains["ca"], chains["sc"], compose)  # type: ignore[arg-type]
+    loop = linearized_loop(controller, support_network, plant)
+    modes, moves = mode_transitions(support_network)
+    F = loop.system.F
+    S, d = len(modes), loop.system.dimension
+    successors: list[list[tuple[int, int, int]]] = [[] for _ in range(S)]
+    for i, j, _, ca_next, _, sc_next in moves:
+        successors[i].append((j, ca_next, sc_next))
+    fitted = Network(fits["ca"].chain, fits["sc"].chain, compose)  # type: ignore[arg-type]
+    radius = linearized_loop(controller, fitted, plant).system.spectral_radius()
+    if radius >= 1.0:
+        raise ProblemError(
+            f"the loop at the fitted chains is not mean-square stable (spectral radius {radius:.6g} >= 1): "
+            "no certificate exists over their confidence set"
+        )
+    cp = require("cvxpy", "analysis")
+
+    def attempt(g: float) -> np.ndarray | None:
+        X = [cp.Variable((d, d), symmetric=True) for _ in range(S)]
+        constraints = [x >> np.eye(d) for x in X]
+        for i in range(S):
+            a, b = modes[i][0], modes[i][1]
+            for v in boxes["ca"][a]:
+                for w in boxes["sc"][b]:
+                    expected = sum(v[c] * w[e] * X[j] for j, c, e in successors[i] if v[c] * w[e] > 0)
+                    decrease = g * X[i] - F[i].T @ expected @ F[i]
+                    constraints.append((decrease + decrease.T) / 2 >> 1e-6 * np.eye(d))
+        problem = cp.Problem(cp.Minimize(sum(cp.trace(x) for x in X)), constraints)
+        try:
+            problem.solve(solver=solver)
+        except cp.error.SolverError:
+            return None
+        if problem.status not in ("optimal", "optimal_inaccurate") or X[0].value is None:
+            return None
+        return np.stack([(x.value + x.value.T) / 2 for x in X])
+
+    tries = [float(gamma)] if gamma is not None else [(radius + 1.0) / 2.0, 1.0 - 1e-4]
+    Pm, g = None, tries[-1]
+    for g in tries:
+        Pm = attempt(g)
+        if Pm is not None:
+            break
+    if Pm is None:
+        raise ProblemError(
+            f"no common coupled Lyapunov matrices over the links' {fits['ca'].level:.0%} boxes for gamma = "
+            f"{g:g} ({solver}); the confidence set may hold an unstable pair of chains (more data narrows it)"
+        )
+    # the check: every inequality by eigenvalues, written apart from the program above
+    scale = max(float(np.linalg.eigvalsh(p).max()) for p in Pm)
+    smallest_P = min(float(np.linalg.eigvalsh(p).min()) for p in Pm)
+    smallest_decrease, count = np.inf, 0
+    for i in range(S):
+        a, b = modes[i][0], modes[i][1]
+        for v in boxes["ca"][a]:
+            for w in boxes["sc"][b]:
+                expected = np.zeros((d, d))
+                for j, c, e in successors[i]:
+                    expected += v[c] * w[e] * Pm[j]
+                decrease = g * Pm[i] - F[i].T @ expected @ F[i]
+                smallest_decrease = min(
+                    smallest_decrease, float(np.linalg.eigvalsh((decrease + decrease.T) / 2).min())
+                )
+                count += 1
+    certificate = Certificate(
+        Pm,
+        g,
+        smallest_P,
+        smallest_decrease / scale,
+        smallest_P > 0 and smallest_decrease / scale >= -1e-9,
+        count,
+    )
+    draws = np.random.default_rng(rng)
+    worst = 0.0
+    for _ in range(samples):
+        sampled = {}
+        for link in ("ca", "sc"):
+            rows = []
+            for vertices in boxes[link]:
+                weights = draws.dirichlet(np.ones(len(vertices)))
+                rows.append(weights @ vertices)
+            fit = fits[link]
+            sampled[link] = DelayChain(fit.chain.tau_max, fit.chain.rho_max, np.array(rows))
+        network = Network(sampled["ca"], sampled["sc"], compose)  # type: ignore[arg-type]
+        worst = max(worst, linearized_loop(controller, network, plant).system.spectral_radius())
+    return LinkCertificate(certificate, float(fits["ca"].level), worst, samples)

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..control.compensator import Compensator
 from ..control.controller import Controller
+from ..model.baselines import BaselineLaw
 from ..model.plant import Plant
 
 __all__ = ["exact_gain", "invariance_residuals", "start_moments"]
@@ -92,6 +93,8 @@ def exact_gain(controller: Controller) -> Any:
     import flint
 
     law = controller.law
+    if isinstance(law, BaselineLaw):  # its gain is the matrix it applies: exact as stored
+        return _exact(law.state_gain)
     model = law.prediction
     A, B, C = _exact(model.plant.A), _exact(model.plant.B), _exact(model.C)
     m = C.nrows()
@@ -186,7 +189,7 @@ def start_moments(
     S, d = system.modes, system.dimension
     delays = [mode[2] for mode in loop.modes]
     residuals = _residuals(controller, delays, plant)
-    G0 = np.asarray(controller.law.gain @ model.Phi)[:m]
+    G0 = np.asarray(controller.law.state_gain)[:m]
     closed = plant.A - plant.B @ G0
     # x_f(k) for k = -D .. steps: zero before time 0 (the loop's history starts empty)
     free = np.zeros((steps + 1 + D, n))
@@ -199,7 +202,7 @@ def start_moments(
     any_drive = any(np.any(r) for r in residuals.values()) or W is not None
     Q_x, R_u = weights if weights is not None else (np.eye(n), np.zeros((m, m)))
     compensator = Compensator(model.M, m, controller.compensation)
-    gain = np.asarray(controller.law.gain @ model.Phi)
+    gain = np.asarray(controller.law.state_gain)
     entries = [compensator.entry(a) for a in delays]
     # u(k) = -G_e x(k - a) in mode (.., a): its weight on x(k - a), per mode
     input_weight = np.stack([gain[e * m : (e + 1) * m].T @ R_u @ gain[e * m : (e + 1) * m] for e in entries])

@@ -35,7 +35,7 @@ from ..network.channel import Network
 from .invariance import start_moments
 from .mjls import MarkovJumpSystem, reachable_subspaces
 
-__all__ = ["LoopModel", "linearized_loop", "MeanSquareAnalysis", "analyze", "layer_scale"]
+__all__ = ["LoopModel", "linearized_loop", "mode_transitions", "MeanSquareAnalysis", "analyze", "layer_scale"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,11 +139,9 @@ def linearized_loop(
         )
     n, m, M = model.plant.n_states, model.m, model.M
     if phase == "layer":
-        gain = law.gain @ model.Phi  # U = -gain x, (m M, n)
+        gain = law.state_gain  # U = -gain x, (m M, n)
     elif phase == "reaching":
-        decay = 1.0 - law.reaching.q * model.plant.T
-        Lam = np.vstack([decay ** (p + 1) * np.eye(m) for p in range(model.N)])
-        gain = law.gain @ (model.Phi - Lam @ model.C)
+        gain = law.reaching_gain(1.0 - law.reaching.q * model.plant.T)
     else:
         raise ProblemError(f"phase = {phase!r} but must be 'layer' or 'reaching'", parameter="phase")
     modes, transitions = _reachable_modes(network)
@@ -169,7 +167,19 @@ Mode = tuple[int, ...]
 
 
 def _reachable_modes(network: Network) -> tuple[list[Mode], list[tuple[int, int, float]]]:
-    """The modes reachable from ``(0, 0, 0)`` and the transitions ``(i, j, probability)``.
+    """The modes reachable from ``(0, 0, 0)`` and the transitions ``(i, j, probability)``."""
+    modes, moves = mode_transitions(network)
+    Pi, Delta = network.ca.P, network.sc.P
+    return modes, [
+        (i, j, float(Pi[ca, ca_next] * Delta[sc, sc_next])) for i, j, ca, ca_next, sc, sc_next in moves
+    ]
+
+
+def mode_transitions(network: Network) -> tuple[list[Mode], list[tuple[int, int, int, int, int, int]]]:
+    """The modes reachable from ``(0, 0, 0)`` through the links' nonzero entries, and each
+    transition ``(i, j, ca, ca_next, sc, sc_next)``: from mode ``i`` to mode ``j`` when the
+    C-A link goes from ``ca`` to ``ca_next`` and the S-C link from ``sc`` to ``sc_next``
+    (its probability is ``Pi[ca, ca_next] Delta[sc, sc_next]``).
 
     A mode is ``(tau_ca(k), tau_sc(k), a(k))``, and for the "timestamp" composition
     also ``tau_sc(k-1) .. tau_sc(k - tau_ca(k))``: the lumped delay there is ``tau_ca(k)
@@ -182,7 +192,7 @@ def _reachable_modes(network: Network) -> tuple[list[Mode], list[tuple[int, int,
     start: Mode = (0, 0, 0)
     modes: list[Mode] = [start]
     index = {start: 0}
-    transitions: list[tuple[int, int, float]] = []
+    transitions: list[tuple[int, int, int, int, int, int]] = []
     queue = deque([start])
     while queue:
         mode = queue.popleft()
@@ -200,7 +210,7 @@ def _reachable_modes(network: Network) -> tuple[list[Mode], list[tuple[int, int,
                     index[nxt] = len(modes)
                     modes.append(nxt)
                     queue.append(nxt)
-                transitions.append((index[mode], index[nxt], float(Pi[ca, ca_next] * Delta[sc, sc_next])))
+                transitions.append((index[mode], index[nxt], ca, ca_next, sc, sc_next))
     return modes, transitions
 
 
@@ -389,7 +399,7 @@ def analyze(
     driven = W is not None or any(r != 0.0 for r in residuals.values())
     model = controller.law.prediction
     true_plant = model.plant if plant is None else plant
-    G0 = (controller.law.gain @ model.Phi)[: model.m]
+    G0 = controller.law.state_gain[: model.m]
     reachable = loop.system
     if driven:
         # the states inputs on x reach in every mode: what a residual or a disturbance drives
@@ -479,7 +489,7 @@ def _stationary_cost(
     (the stationary mean is 0): ``u = -G_e x(k - a)`` in mode ``(.., a)``."""
     model = controller.law.prediction
     n, m = loop.n_states, model.m
-    gain = controller.law.gain @ model.Phi
+    gain = controller.law.state_gain
     compensator = Compensator(model.M, m, controller.compensation)
     total = float(np.sum(Q_x * per_mode.sum(axis=0)[:n, :n]))
     for j, mode in enumerate(loop.modes):

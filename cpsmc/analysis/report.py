@@ -52,6 +52,8 @@ def write_analysis(
     robust_mismatch: float | None = None,
     posterior: Path | None = None,
     draws: int = 100,
+    robust_links: bool = False,
+    baseline: str | None = None,
 ) -> dict[str, Any]:
     """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
 
@@ -91,7 +93,17 @@ def write_analysis(
         ``posterior`` in ``analysis.json``.
     draws : int
         Posterior draws.
+    robust_links : bool
+        With ``posterior``: also one certificate for every pair of transition matrices
+        within the fits' 95 % credible boxes (:func:`~cpsmc.analysis.certificate.certify_links`):
+        ``robust_links_certificate.npz`` and ``robust_links_certificate`` in
+        ``analysis.json``, or why none was found.
+    baseline : {"PPC", "NPC"}, optional
+        Analyze that NCS baseline (:meth:`~cpsmc.io.scenario.Scenario.baseline_controllers`)
+        instead of the scenario's controller.
     """
+    if baseline is not None and kind is not None:
+        raise ProblemError("baseline replaces the controller: give it without kind", parameter="baseline")
     if robust_mismatch is not None:
         robust_mismatch = positive_float(robust_mismatch, "robust_mismatch")
     fits = None
@@ -100,10 +112,24 @@ def write_analysis(
 
         draws = positive_int(draws, "draws")
         fits, _ = load_fits(Path(posterior), "posterior")
+    if robust_links and fits is None:
+        raise ProblemError(
+            "robust_links certifies the confidence set of fitted chains: give posterior, the folder "
+            "of the traces they are fitted to",
+            parameter="robust_links",
+        )
     check_format(fmt)
     if scenario.network is None:
         raise ProblemError(f"{scenario.source}: the analysis needs a [channel] table")
-    controller = scenario.controller(kind)
+    if baseline is not None:
+        baselines = scenario.baseline_controllers()
+        if baseline not in baselines:
+            raise ProblemError(
+                f"baseline = {baseline!r} but must be one of {sorted(baselines)}", parameter="baseline"
+            )
+        controller = baselines[baseline]
+    else:
+        controller = scenario.controller(kind)
     steps = scenario.steps if steps is None else steps
     result = analyze(
         controller,
@@ -183,11 +209,24 @@ def write_analysis(
         rows = [[i, r, q] for i, (r, q) in enumerate(zip(radii.radii, radii.reaching, strict=True))]
         write_table(out, "posterior", ["draw", "spectral_radius", "reaching_radius"], rows)
         over_posterior = {**radii.as_dict(), "traces": str(posterior), "seed": seed}
+    over_box: dict[str, Any] | None = None
+    if robust_links and fits is not None:
+        from .certificate import certify_links
+
+        assert scenario.network is not None
+        try:  # none found is an answer too: said, with the rest kept
+            proof_links = certify_links(controller, fits, scenario.network.compose, scenario.true_plant)
+        except ProblemError as exc:
+            over_box = {"certified": False, "why": str(exc)}
+        else:
+            proof_links.certificate.write(out / "robust_links_certificate.npz")
+            over_box = {"certified": proof_links.verified, **proof_links.as_dict()}
     summary = {
         **result.as_dict(),
         **({"certificate": proof.as_dict()} if proof is not None else {}),
         **({"robust_certificate": robust} if robust is not None else {}),
         **({"posterior": over_posterior} if over_posterior is not None else {}),
+        **({"robust_links_certificate": over_box} if over_box is not None else {}),
         "controller": controller.name,
         "steps": steps,
         "monte_carlo": {

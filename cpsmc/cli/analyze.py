@@ -26,6 +26,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     analysis.add_argument(
         "--controller", choices=["psmc", "hold"], help="compensation (default: the scenario's)"
     )
+    analysis.add_argument(
+        "--baseline", choices=["PPC", "NPC"], help="analyze an NCS baseline instead (docs/baselines.md)"
+    )
     analysis.add_argument("--steps", type=int, help="steps of the transient (default: the scenario's)")
     analysis.add_argument(
         "--runs", type=int, default=1000, help="Monte Carlo runs for the figure (default 1000)"
@@ -52,6 +55,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "cpsmc network writes): posterior.csv and the share of stable draws",
     )
     analysis.add_argument("--draws", type=int, default=100, help="posterior draws (default 100)")
+    analysis.add_argument(
+        "--robust-links",
+        action="store_true",
+        help="with --posterior: also one certificate for every pair of transition matrices within "
+        'the fits\' 95%% credible boxes (a semidefinite program; pip install "cpsmc[analysis]")',
+    )
     format_option(analysis)
     json_option(analysis, "analysis.json")
     analysis.set_defaults(run=run)
@@ -68,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         scenario,
         out,
         kind=args.controller,
+        baseline=args.baseline,
         steps=args.steps,
         runs=args.runs,
         fmt=args.format,
@@ -75,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         robust_mismatch=args.robust_mismatch,
         posterior=None if args.posterior is None else Path(args.posterior),
         draws=args.draws,
+        robust_links=args.robust_links,
     )
     summary = done["summary"]
     line = (
@@ -103,6 +114,14 @@ def run(args: argparse.Namespace) -> int:
             f"\nover {over['draws']} posterior draws of the chains: spectral radius {q['0.5']:.4g} "
             f"[{q['0.025']:.4g}, {q['0.975']:.4g}], stable in {over['stable_fraction']:.1%} "
             f"[{low:.1%}, {high:.1%}] of them"
+        )
+    if "robust_links_certificate" in summary:
+        box = summary["robust_links_certificate"]
+        line += "\nrobust certificate over the chains' credible boxes: " + (
+            f"gamma = {box['gamma']:.6g} ({box['vertices']} inequalities), "
+            + ("verified" if box["certified"] else "NOT verified")
+            if "gamma" in box
+            else f"none ({box['why']})"
         )
     if "certificate" in summary:
         proof = summary["certificate"]

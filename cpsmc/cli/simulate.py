@@ -30,6 +30,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--law", choices=["chattering-free", "classic"], help="reaching law (overrides [reaching] law)"
     )
     sim.add_argument(
+        "--baseline",
+        choices=["PPC", "NPC"],
+        help="run an NCS baseline instead of the scenario's controller: packetized or networked "
+        "predictive control, with the same compensator and limits (docs/baselines.md)",
+    )
+    sim.add_argument(
         "--delays", metavar="FILE", help="lumped delay per step, one integer per line; replaces [channel]"
     )
     sim.add_argument(
@@ -108,7 +114,12 @@ def run(args: argparse.Namespace) -> int:
             )
         scenario = scenario.with_backend(args.backend)
     scenario.check_solver()  # a missing package or a rejected option is reported here
-    controller = scenario.controller()
+    if args.baseline is not None:
+        if args.controller is not None or args.law is not None:
+            raise CPSMCError("--baseline replaces the controller: it goes without --controller and --law")
+        controller = scenario.baseline_controllers()[args.baseline]
+    else:
+        controller = scenario.controller()
 
     result = scenario.simulate(controller, trace=trace, rng=seed)
     folder.start()  # drops an old summary.json before any new file

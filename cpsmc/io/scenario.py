@@ -304,6 +304,43 @@ class Scenario:
             name: self.controller(kind, law, name=name) for name, (law, kind) in PAPER_CONTROLLERS.items()
         }
 
+    def baseline_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(Q_x, R_u)`` the baselines are designed with: the ``[analysis]`` weights of the
+        expected cost, with ``R_u = 1e-4 I`` where they leave it zero (the LQR needs it
+        positive definite), and ``Q_x = I`` without the table."""
+        n, m = self.plant.n_states, self.plant.n_inputs
+        Q_x, R_u = (
+            self.analysis_weights if self.analysis_weights is not None else (np.eye(n), np.zeros((m, m)))
+        )
+        if np.linalg.eigvalsh((R_u + R_u.T) / 2).min() <= 0:
+            R_u = 1e-4 * np.eye(m)
+        return np.asarray(Q_x, dtype=float), np.asarray(R_u, dtype=float)
+
+    def baseline_controllers(self) -> dict[str, Controller]:
+        """The NCS baselines on this scenario's model, horizons, channels and limits:
+        packetized predictive control (``"PPC"``) and networked predictive control
+        (``"NPC"``), both with PSMC's compensator (:mod:`cpsmc.model.baselines`)."""
+        from ..model.baselines import networked_predictive_law, packetized_predictive_law
+
+        Q_x, R_u = self.baseline_weights()
+        law = self._law
+        out = {}
+        for name, build in (("PPC", packetized_predictive_law), ("NPC", networked_predictive_law)):
+            with _context(self.source, "controller"):
+                out[name] = Controller(
+                    build(law.prediction, law.reaching, Q_x, R_u),
+                    "psmc",
+                    name,
+                    constraints=self.constraints,
+                    solver=self.solver if self.constraints is not None else None,
+                    reference=self.reference,
+                )
+        return out
+
+    def named_controllers(self) -> dict[str, Controller]:
+        """PSMC, #1, #2 and the baselines PPC and NPC, by name."""
+        return {**self.paper_controllers(), **self.baseline_controllers()}
+
     def simulate(
         self,
         controller: Controller | None = None,

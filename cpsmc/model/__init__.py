@@ -11,6 +11,7 @@ the bottom layer beside :mod:`cpsmc.network`.
 
 from __future__ import annotations
 
+from .baselines import BASELINES, BaselineLaw, networked_predictive_law, packetized_predictive_law
 from .law import PSMCLaw
 from .nonlinear import NonlinearPlant
 from .plant import Disturbance, Plant
@@ -26,6 +27,8 @@ from .reference import Reference, integral_augmentation
 from .sliding import SlidingSurface, design_surface, sliding_dynamics
 
 __all__ = [
+    "BASELINES",
+    "BaselineLaw",
     "ChatteringFreeReachingLaw",
     "ClassicReachingLaw",
     "Disturbance",
@@ -40,6 +43,8 @@ __all__ = [
     "design_surface",
     "integral_augmentation",
     "make_reaching_law",
+    "networked_predictive_law",
+    "packetized_predictive_law",
     "reaching_step_bound",
     "sliding_dynamics",
     "weight_matrix",

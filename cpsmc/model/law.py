@@ -116,6 +116,26 @@ class PSMCLaw:
         object.__setattr__(self, "_reference", reference)
 
     @property
+    def state_gain(self) -> np.ndarray:
+        """``K Phi``, ``(mM, n)``: inside the boundary layer, where the reference (15) is
+        O(|s|^2), the law sends ``U = -K Phi x`` to first order (the mean-square analysis)."""
+        return self.gain @ self.prediction.Phi
+
+    def reaching_gain(self, decay: float) -> np.ndarray:
+        """``K (Phi - Lambda C)``: outside the boundary layer the reference is
+        ``s_r(k + p) = decay^p s(k)``, so the law sends ``U = -K (Phi - Lambda C) x``
+        with ``Lambda`` the stacked ``decay^p I``.
+
+        Parameters
+        ----------
+        decay : float
+            ``1 - q T``.
+        """
+        model = self.prediction
+        Lam = np.vstack([decay ** (p + 1) * np.eye(model.m) for p in range(model.N)])
+        return self.gain @ (model.Phi - Lam @ model.C)
+
+    @property
     def uses_error_feedback(self) -> bool:
         """False when ``H_p = 0``: the simulator then skips computing ``E(k)``."""
         return self._uses_error_feedback

@@ -25,7 +25,7 @@ __all__ = ["run_chunk"]
 def _controller(scenario: Scenario, name: str, backend: str) -> Controller:
     if scenario.constraints is not None:
         scenario = scenario.with_backend(backend)
-    return scenario.paper_controllers()[name]
+    return scenario.named_controllers()[name]
 
 
 def run_chunk(
@@ -59,7 +59,7 @@ def run_chunk(
     if backend == "closed-form":
         # the closed form ignores the limits when planning: the batched engine, with the
         # actuator saturating at the scenario's limits, gives the same runs
-        controller = scenario.paper_controllers()[controller_name]
+        controller = scenario.named_controllers()[controller_name]
         if controller.constraints is not None:
             controller = replace(controller, constraints=None, solver=None)
         given = None

@@ -76,7 +76,7 @@ SPEC_KEYS = {
     "link": {"tau_max", "rho_max", "p_arrive"},
     "network": NETWORK_KEYS,
 }
-CONTROLLER_NAMES = ("PSMC", "#1", "#2")
+CONTROLLER_NAMES = ("PSMC", "#1", "#2", "PPC", "NPC")  # the paper's three and the NCS baselines
 
 
 def _exact_int(value: Any, name: str) -> int:

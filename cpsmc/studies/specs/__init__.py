@@ -18,6 +18,7 @@ STUDIES: dict[str, str] = {
     "constrained-actuators": "QP vs clipped closed form under input and rate limits, DAQP and OSQP",
     "robustness": "model mismatch and disturbance, with and without error feedback",
     "state-bounds": "how often the loop breaks a hard or soft state bound the QP plans with, as the delay grows",
+    "baselines": "PSMC, #1 and #2 against packetized and networked predictive control, lossy links and mismatch",
 }
 
 
