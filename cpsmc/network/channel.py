@@ -792,21 +792,8 @@ class Network:
         return self.trace_from_links(ca, sc)
 
     def trace_from_links(self, tau_ca: np.ndarray, tau_sc: np.ndarray) -> DelayTrace:
-        """Compose observed or sampled per-link traces into a :class:`DelayTrace`."""
+        """Compose observed or sampled per-link traces into a :class:`DelayTrace`: each
+        checked against its chain's structure, then :meth:`DelayTrace.from_links`."""
         ca = self.ca.check_trace(tau_ca, "tau_ca")
         sc = self.sc.check_trace(tau_sc, "tau_sc")
-        if ca.size != sc.size:
-            raise TraceError(f"tau_ca has {ca.size} samples but tau_sc has {sc.size}")
-        lumped = compose_delays(ca, sc, self.compose)
-        received = np.zeros(ca.size, dtype=bool)
-        stamps = np.arange(sc.size) - sc
-        received[stamps[stamps >= 0]] = True
-        return DelayTrace(
-            lumped=lumped,
-            applied=logic_zoh(lumped),
-            received=received,
-            ca=ca,
-            sc=sc,
-            dropouts_ca=int(np.sum(self.ca.is_dropout(ca))),
-            dropouts_sc=int(np.sum(self.sc.is_dropout(sc))),
-        )
+        return DelayTrace.from_links(ca, sc, self.compose, tau_max=(self.ca.tau_max, self.sc.tau_max))
