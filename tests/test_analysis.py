@@ -130,7 +130,10 @@ def test_the_stationary_second_moment_under_a_disturbance(surface, network):
     )
     per_run = np.sum(batch.x[:, 100:] ** 2, axis=2).mean(axis=1)  # time average after the transient
     assert abs(per_run.mean() - exact) <= 4 * per_run.std(ddof=1) / np.sqrt(runs)
-    with pytest.raises(ProblemError, match="with a disturbance, error feedback acts through E\\(k\\)"):
+    with pytest.raises(
+        ProblemError,
+        match='error feedback under mismatch or a disturbance is analyzed for compose = "timestamp" only',
+    ):
         analyze(paper_controllers(make_law(surface))["PSMC"], network, X0, 10, disturbance=disturbance)
 
 

@@ -33,7 +33,7 @@ from ..errors import CPSMCWarning, ProblemError
 from ..model.plant import Disturbance, Plant
 from ..network.channel import Network
 from .invariance import start_moments
-from .mjls import MarkovJumpSystem, reachable_subspaces
+from .mjls import MarkovJumpSystem, reachable_subspaces, stationary_by_iteration
 
 __all__ = ["LoopModel", "linearized_loop", "mode_transitions", "MeanSquareAnalysis", "analyze", "layer_scale"]
 
@@ -339,6 +339,13 @@ def analyze(
 
     Notes
     -----
+    With error feedback (``H != 0``) and a plant that differs from the model, or a
+    disturbance, the prediction errors ``E(k)`` are not zero: the loop is then the jump
+    system of :mod:`cpsmc.analysis.feedback`, over the lagged states and inputs ``E``
+    needs and modes that carry the received runs ("timestamp" composition only). Its
+    moments are the exact recursion from the start and its radii those of the full
+    operators (``invariance_residuals`` is empty: the invariance argument does not apply).
+
     With the controller's reference the loop is analysed about the steady state
     ``(x_s, u_s)`` of its first row, from ``x0 - x_s``: an exact change of coordinates,
     since ``(x_s, u_s)`` is an equilibrium of the model (so a simulated plant that differs
@@ -349,11 +356,6 @@ def analyze(
             "a constant disturbance is not white noise: it moves the loop's equilibrium (an offset) "
             "instead of spreading it; analyze without it and measure the offset with simulate",
             parameter="disturbance",
-        )
-    if disturbance is not None and controller.law.uses_error_feedback:
-        raise ProblemError(
-            "with a disturbance, error feedback acts through E(k), which depends on which state "
-            "packets arrived; set H = 0 to analyze the disturbed loop"
         )
     if controller.constraints is not None:
         raise ProblemError(
@@ -367,6 +369,13 @@ def analyze(
     about: dict[str, Any] = {}
     if controller.reference is not None:
         x0, about = _about_reference(controller, x0, plant)
+    model_plant = controller.law.prediction.plant
+    mismatched = plant is not None and not (
+        np.array_equal(plant.A, model_plant.A) and np.array_equal(plant.B, model_plant.B)
+    )
+    if controller.law.uses_error_feedback and (mismatched or disturbance is not None):
+        # E(k) is not zero: the loop with the prediction errors in its state
+        return _analyze_feedback(controller, network, x0, steps, plant, disturbance, weights, about)
     loop = linearized_loop(controller, network, plant)
     n = loop.n_states
     check_memory(
@@ -454,6 +463,96 @@ def analyze(
             # the reaching phase decides when it is the unstable one (the loop may then never
             # reach the layer); with both stable, the layer's radius is the asymptotic rate
             "decides": "reaching" if rho_reaching >= 1.0 > rho_reachable else "layer",
+        },
+        about,
+    )
+
+
+def _analyze_feedback(
+    controller: Controller,
+    network: Network,
+    x0: np.ndarray,
+    steps: int,
+    plant: Plant | None,
+    disturbance: Disturbance | None,
+    weights: tuple[np.ndarray, np.ndarray] | None,
+    about: dict[str, Any],
+) -> MeanSquareAnalysis:
+    """:func:`analyze` for error feedback with mismatch or a disturbance
+    (:mod:`cpsmc.analysis.feedback`): the moments by the exact recursion from the start,
+    the radii of the full operators (no reduction: the prediction errors reach every
+    direction of the lagged states)."""
+    from .feedback import feedback_loop
+
+    loop = feedback_loop(controller, network, plant)
+    system = loop.system
+    n, m = loop.n_states, controller.law.prediction.m
+    S, d = system.modes, system.dimension
+    # the moments, and the eigensolver's 20 Krylov vectors of the same size
+    check_memory(
+        8.0 * 24 * S * d * d, f"the moments of {S} modes of dimension {d}", "use a smaller N or M", "steps"
+    )
+    Q_x, R_u = weights if weights is not None else (np.eye(n), np.zeros((m, m)))
+    Q_x, R_u = np.asarray(Q_x, dtype=float), np.asarray(R_u, dtype=float)
+    if Q_x.shape != (n, n) or R_u.shape != (m, m):
+        raise ProblemError(
+            f"weights must be (Q_x, R_u) of shapes ({n}, {n}) and ({m}, {m}); got {Q_x.shape} and {R_u.shape}",
+            parameter="weights",
+        )
+    noise = np.zeros((d, d))
+    if disturbance is not None:
+        scale = disturbance.scale**2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0)
+        noise[:n, :n] = np.diag(np.broadcast_to(scale, (n,)))
+    input_weight = np.einsum("sma,mn,snb->sab", loop.inputs, R_u, loop.inputs)  # u' R u = xi' W_s xi
+    xi0 = np.zeros(d)
+    xi0[:n] = x0
+    X = np.zeros((S, d, d))
+    X[0] = np.outer(xi0, xi0)
+    p = np.zeros(S)
+    p[0] = 1.0
+    second = np.empty(steps + 1)
+    stage = np.empty(steps)
+    for k in range(steps + 1):
+        total = X.sum(axis=0)
+        second[k] = float(np.trace(total[:n, :n]))
+        if k == steps:
+            break
+        stage[k] = float(np.sum(Q_x * total[:n, :n]) + np.sum(input_weight * X))
+        p_next = np.asarray(system._transposed @ p)
+        X = system.step(X) + p_next[:, None, None] * noise
+        p = p_next
+    rho = system.spectral_radius()
+    rho_reaching = feedback_loop(controller, network, plant, phase="reaching").system.spectral_radius()
+    if rho >= 1.0:
+        warnings.warn(
+            f"the loop with error feedback is not mean-square stable: spectral radius {rho:.4g} >= 1",
+            CPSMCWarning,
+            stacklevel=3,
+        )
+    alive = np.flatnonzero(second > 1e-20 * second[0]) if second[0] > 0 else np.zeros(0, dtype=int)
+    last = int(alive[-1]) if alive.size else 0
+    decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
+    stationary, stationary_cost = None, None
+    if disturbance is not None and rho < 1.0:
+        per_mode = stationary_by_iteration(system, noise, _stationary_distribution(system.P))
+        stationary = per_mode.sum(axis=0)[:n, :n]
+        stationary_cost = float(np.sum(Q_x * stationary) + np.sum(input_weight * per_mode))
+    return MeanSquareAnalysis(
+        second,
+        rho,
+        bool(rho < 1.0),
+        S,
+        max(mode[2] for mode in loop.modes),
+        decay,
+        stationary,
+        rho,
+        bool(rho < 1.0),
+        {},
+        {"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
+        {
+            "spectral_radius": rho_reaching,
+            "mean_square_stable": bool(rho_reaching < 1.0),
+            "decides": "reaching" if rho_reaching >= 1.0 > rho else "layer",
         },
         about,
     )

@@ -29,7 +29,7 @@ import scipy.sparse.linalg
 
 from ..errors import ProblemError
 
-__all__ = ["MarkovJumpSystem", "reachable_subspaces"]
+__all__ = ["MarkovJumpSystem", "reachable_subspaces", "stationary_by_iteration"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,6 +180,41 @@ class MarkovJumpSystem:
         if info != 0:
             raise ProblemError(f"the stationary second moment did not converge (gmres info {info})")
         return solution.reshape(S, d, d)
+
+
+def stationary_by_iteration(
+    system: MarkovJumpSystem,
+    W: np.ndarray,
+    distribution: np.ndarray,
+    tol: float = 1e-13,
+    max_steps: int = 1_000_000,
+) -> np.ndarray:
+    """:meth:`MarkovJumpSystem.stationary` by the fixed-point iteration ``X <- L(X) + pi W``
+    from 0, which converges at the spectral radius: cheaper than GMRES when the system is
+    large (each step is one application of the operator, no Krylov basis).
+
+    Parameters
+    ----------
+    system : MarkovJumpSystem
+        A mean-square stable system.
+    W : numpy.ndarray
+        ``(d, d)`` covariance of the additive noise.
+    distribution : numpy.ndarray
+        ``(S,)`` stationary mode distribution.
+    tol : float
+        Stop when a step changes the moments by less than ``tol`` of their size.
+    max_steps : int
+        Give up after this many steps.
+    """
+    drive = np.asarray(distribution, dtype=float)[:, None, None] * np.asarray(W, dtype=float)
+    X = drive.copy()
+    for _ in range(max_steps):
+        nxt = system.step(X) + drive
+        change = float(np.max(np.abs(nxt - X)))
+        X = nxt
+        if change <= tol * float(np.max(np.abs(X))):
+            return X
+    raise ProblemError(f"the stationary second moment did not converge in {max_steps} steps")
 
 
 def reachable_subspaces(

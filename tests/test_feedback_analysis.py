@@ -1,0 +1,103 @@
+"""The mean-square analysis with error feedback under mismatch and a disturbance, against
+Monte Carlo of the real loop inside the boundary layer."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import cpsmc
+from cpsmc.analysis.feedback import feedback_loop
+from cpsmc.analysis.loop import analyze, layer_scale, linearized_loop
+from cpsmc.analysis.study import mismatched_plant
+from cpsmc.errors import CPSMCWarning, ProblemError
+from cpsmc.sim.batch import simulate_batch
+from cpsmc.sim.records import LoopOptions
+
+T = 0.01
+PLANT = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
+CHAIN = cpsmc.DelayChain(1, 1, [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]])
+NETWORK = cpsmc.Network(CHAIN, CHAIN, "timestamp")
+
+
+def _controller(H):
+    law = cpsmc.PSMCLaw(
+        cpsmc.PredictionModel(cpsmc.design_surface(PLANT, [0.9]), 6, 4),
+        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
+        H=H,
+    )
+    return cpsmc.Controller(law)
+
+
+def _monte_carlo(controller, x0, plant, steps, runs, disturbance=None):
+    batch = simulate_batch(
+        controller,
+        x0,
+        seeds=range(runs),
+        network=NETWORK,
+        steps=steps,
+        metrics=False,
+        options=LoopOptions(plant=plant, disturbance=disturbance, delay_free_reference=False),
+    )
+    squares = np.sum(batch.x**2, axis=2)
+    return squares.mean(axis=0), 1.959963984540054 * squares.std(axis=0, ddof=1) / np.sqrt(runs), batch
+
+
+@pytest.mark.parametrize(("H", "mismatch"), [(1.0, 0.3), (0.5, 0.05), (np.diag([1.0, 0.5] * 3), 0.1)])
+def test_error_feedback_under_mismatch_matches_monte_carlo(H, mismatch):
+    controller = _controller(H)
+    plant = mismatched_plant(PLANT, mismatch)
+    x0 = np.array([1.0, 0.0]) * layer_scale(controller.law, np.array([1.0, 0.0]), 1e-4)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = analyze(controller, NETWORK, x0, 40, plant=plant)
+    unstable = result.spectral_radius >= 1.0
+    assert unstable == (mismatch == 0.3)
+    assert unstable == any(issubclass(w.category, CPSMCWarning) for w in caught)  # said when unstable
+    mean, half, _ = _monte_carlo(controller, x0, plant, 40, 6000)
+    # sampling error, and the real loop's departure from the linearized one (~ |s| / eta = 1e-4)
+    gap = np.abs(result.second_moment[1:] - mean[1:])
+    assert np.all(gap <= 4 * half[1:] + 1e-3 * mean[1:]), np.max(gap / (half[1:] + 1e-3 * mean[1:]))
+    assert result.invariance_residuals == {} and result.modes > 13
+
+
+def test_error_feedback_with_a_disturbance_gives_the_stationary_moment_and_cost():
+    controller = _controller(1.0)
+    plant = mismatched_plant(PLANT, 0.05)
+    disturbance = cpsmc.Disturbance("gaussian", 1e-6)
+    x0 = np.array([1.0, 0.0]) * layer_scale(controller.law, np.array([1.0, 0.0]), 1e-4)
+    result = analyze(controller, NETWORK, x0, 200, plant=plant, disturbance=disturbance)
+    mean, half, batch = _monte_carlo(controller, x0, plant, 200, 4000, disturbance)
+    assert np.all(np.abs(result.second_moment[1:] - mean[1:]) <= 4 * half[1:] + 1e-3 * mean[1:])
+    # long after the start, E|x|^2 is the stationary moment
+    stationary = float(np.trace(result.stationary_second_moment))
+    assert result.second_moment[-1] == pytest.approx(stationary, rel=0.02)
+    # the expected cost with Q_x = I, R_u = 0: E sum_k |x(k)|^2 over the horizon
+    cost = np.sum(np.sum(batch.x[:, :200] ** 2, axis=2), axis=1)
+    assert result.expected_cost["horizon"] == pytest.approx(
+        cost.mean(), rel=4 * cost.std() / cost.mean() / 63
+    )
+    assert result.expected_cost["stationary_per_step"] == pytest.approx(stationary)
+
+
+def test_without_error_feedback_the_augmented_loop_is_the_plain_one():
+    controller = _controller(0.0)
+    for mismatch in (0.0, 0.1):
+        plant = mismatched_plant(PLANT, mismatch)
+        plain = linearized_loop(controller, NETWORK, plant).system.spectral_radius()
+        augmented = feedback_loop(controller, NETWORK, plant).system.spectral_radius()
+        assert augmented == pytest.approx(plain, rel=1e-9)
+
+
+def test_the_sum_composition_is_refused_with_the_reason():
+    controller = _controller(1.0)
+    with pytest.raises(ProblemError, match='compose = "timestamp" only'):
+        analyze(
+            controller,
+            cpsmc.Network(CHAIN, CHAIN, "sum"),
+            np.array([1.0, 0.0]),
+            5,
+            plant=mismatched_plant(PLANT, 0.05),
+        )
