@@ -101,3 +101,25 @@ def test_the_sum_composition_is_refused_with_the_reason():
             5,
             plant=mismatched_plant(PLANT, 0.05),
         )
+
+
+def test_design_chooses_the_error_feedback_gain_under_a_declared_mismatch(tmp_path):
+    from cpsmc.analysis.design import design
+    from cpsmc.cli.main import main
+    from cpsmc.io.scenario import load_scenario, parse_scenario
+
+    path = tmp_path / "di.toml"
+    assert main(["init", str(path), "--plant", "double-integrator"]) == 0
+    data = load_scenario(path).to_dict()
+    chain = {"tau_max": 1, "rho_max": 1, "P": CHAIN.P.tolist()}
+    data["channel"] = {"compose": "timestamp", "ca": chain, "sc": dict(chain)}
+    data["plant"]["A_true"] = data["plant"]["A"]
+    data["plant"]["B_true"] = (np.array(data["plant"]["B"]) * 0.8).tolist()
+    chosen = design(parse_scenario(data), margin=0.1, steps=40)
+    tried = [c for c in chosen.candidates if "H" in c]
+    assert sorted(c["H"] for c in tried) == [0.5, 1.0]  # E(k) analysed at the chosen point
+    assert chosen.H in (0.0, 0.5, 1.0) and float(np.max(chosen.scenario.H)) == chosen.H
+    assert all(chosen.cost <= c["cost"] for c in tried if c["admissible"]) and chosen.verified
+    data["channel"]["compose"] = "sum"  # not analysed there: no error feedback is chosen
+    plain = design(parse_scenario(data), margin=0.1, steps=40)
+    assert plain.H == 0.0 and not [c for c in plain.candidates if "H" in c]

@@ -14,6 +14,12 @@ The expected cost ``E sum_k x' Q_x x + u' R_u u`` from the scenario's ``x0`` is 
 A candidate is admissible when the full operator's spectral radius and the reaching
 phase's are at most ``1 - margin``; the chosen one is certified
 (:func:`~cpsmc.analysis.certificate.certify` at ``gamma = 1 - margin``).
+
+Where the scenario declares a mismatch (a simulated plant other than the model), the
+search runs without error feedback, and at the chosen point the error-feedback gain
+``H_p = h I`` with ``h`` in 0, 0.5, 1 of least cost among the admissible ones is kept:
+with the "timestamp" composition the loop with ``E(k)`` is analysed exactly
+(:mod:`cpsmc.analysis.feedback`); with "sum" it is not, and ``H_p = 0`` stays.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
 from ..model.sliding import design_surface
 from .certificate import certify
+from .feedback import feedback_loop
 from .loop import analyze, linearized_loop
 
 __all__ = ["Design", "design", "tradeoffs"]
@@ -58,6 +65,8 @@ class Design:
         The certificate passed its check.
     candidates : list of dict
         Every candidate evaluated: ``pole_radius``, ``N``, ``cost``, ``admissible``.
+    H : float
+        The error-feedback gain ``H_p = H I`` of the design.
     """
 
     scenario: Scenario
@@ -71,6 +80,7 @@ class Design:
     certificate_margin: float
     verified: bool
     candidates: list[dict[str, Any]] = field(default_factory=list)
+    H: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         """What ``design.json`` records."""
@@ -82,6 +92,7 @@ class Design:
             "N": self.N,
             "M": self.M,
             "q": self.q,
+            "H": self.H,
             "expected_cost": self.cost,
             "spectral_radius": self.spectral_radius,
             "reaching_phase_spectral_radius": self.reaching_radius,
@@ -92,6 +103,15 @@ class Design:
 
 def _poles(radius: float, count: int) -> list[float]:
     return [radius * (1.0 - 0.1 * i) for i in range(count)]
+
+
+def _system(scenario: Scenario, phase: str = "layer") -> Any:
+    """The loop's jump system: with error feedback under a mismatch, the augmented one."""
+    controller = scenario.controller()
+    assert scenario.network is not None
+    if scenario.true_plant is not None and controller.law.uses_error_feedback:
+        return feedback_loop(controller, scenario.network, scenario.true_plant, phase).system
+    return linearized_loop(controller, scenario.network, scenario.true_plant, phase=phase).system
 
 
 def _candidate(base: Scenario, radius: float, N: int, steps: int) -> dict[str, Any]:
@@ -124,8 +144,7 @@ def _candidate(base: Scenario, radius: float, N: int, steps: int) -> dict[str, A
         try:
             trial = base.with_overrides(surface=surface, N=N, q=q)
             assert trial.network is not None
-            phase = linearized_loop(trial.controller(), trial.network, trial.true_plant, phase="reaching")
-            trials.append((phase.system.spectral_radius(), q, trial))
+            trials.append((_system(trial, "reaching").spectral_radius(), q, trial))
         except (ProblemError, np.linalg.LinAlgError):
             continue
     if not trials:
@@ -171,8 +190,7 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
     Raises
     ------
     ProblemError
-        Without a channel, with error feedback under a mismatch (set ``H = 0``), or when no
-        candidate meets the margin.
+        Without a channel, or when no candidate meets the margin.
     """
     if not (isinstance(margin, (int, float)) and 0.0 < margin < 1.0):
         raise ProblemError(f"margin = {margin!r} but must lie in (0, 1)", parameter="margin")
@@ -182,8 +200,9 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
     limit = 1.0 - margin
     M = scenario.network.bound + 1
     base = scenario.with_overrides(M=M)
-    if base.true_plant is not None and base.controller().law.uses_error_feedback:
-        base = base.with_overrides(H=0.0)  # the analysis takes no error feedback under a mismatch
+    mismatched = base.true_plant is not None
+    if mismatched:
+        base = base.with_overrides(H=0.0)  # the search without error feedback; H is chosen last
     candidates: list[dict[str, Any]] = []
     radii = [0.1, 0.3, 0.5, 0.7, 0.85, 0.95]
     horizons = list(range(M, M + 7))
@@ -225,9 +244,47 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
                 best = c
     chosen: Scenario = best["scenario"]
     assert chosen.network is not None
-    proof = certify(
-        linearized_loop(chosen.controller(), chosen.network, chosen.true_plant).system, gamma=limit
-    )
+    gain = 0.0
+    if mismatched and chosen.network.compose == "timestamp":
+        for h in (0.5, 1.0):  # error feedback at the chosen point: E(k) under the mismatch
+            trial = chosen.with_overrides(H=h)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", CPSMCWarning)
+                    result = analyze(
+                        trial.controller(),
+                        trial.network,  # type: ignore[arg-type]
+                        trial.x0,
+                        steps,
+                        plant=trial.true_plant,
+                        weights=trial.analysis_weights,
+                    )
+            except ProblemError as exc:
+                candidates.append(
+                    {
+                        "pole_radius": best["pole_radius"],
+                        "N": best["N"],
+                        "H": h,
+                        "cost": math.inf,
+                        "why": str(exc),
+                    }
+                )
+                continue
+            entry = {
+                "pole_radius": best["pole_radius"],
+                "N": best["N"],
+                "q": best["q"],
+                "H": h,
+                "cost": float(result.expected_cost["horizon"]),
+                "rho": float(result.spectral_radius),
+                "reaching": float(result.reaching_phase["spectral_radius"]),
+                "scenario": trial,
+            }
+            candidates.append(entry)
+            if admissible(entry) and entry["cost"] < best["cost"]:
+                best, gain = entry, h
+        chosen = best["scenario"]
+    proof = certify(_system(chosen), gamma=limit)
     table = [
         {
             k: (None if isinstance(v, float) and not math.isfinite(v) else v)
@@ -249,6 +306,7 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
         certificate_margin=proof.margin,
         verified=proof.verified,
         candidates=table,
+        H=gain,
     )
 
 
