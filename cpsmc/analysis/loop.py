@@ -186,6 +186,11 @@ def mode_transitions(network: Network) -> tuple[list[Mode], list[tuple[int, int,
     + tau_sc(k - tau_ca(k))``, and since ``tau_ca`` grows by at most one per step the
     next step reads no S-C state older than ``k - tau_ca(k)``. Past S-C states before
     time 0 are never read (``tau_ca(k) <= k``).
+
+    Parameters
+    ----------
+    network : Network
+        The two links (their nonzero entries decide what is reachable).
     """
     Pi, Delta = network.ca.P, network.sc.P
     timestamp = network.compose == "timestamp"
