@@ -149,7 +149,8 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
     ProblemError
         If the program fails or runs past its time limit.
     """
-    steps = positive_int(scenario.steps if steps is None else steps, "steps")
+    # two steps at least: a chain is fitted to the transitions (checked before ns-3 runs)
+    steps = positive_int(scenario.steps if steps is None else steps, "steps", minimum=2)
     period_ns = round(scenario.plant.T * 1e9)
     if period_ns < 1000:
         raise ProblemError(
@@ -222,10 +223,7 @@ def _derive(
         trace = equivalent_delays(packets[link]["step"], delta, steps, tau_max)
         rho_max = top["rho_max"] if top["rho_max"] >= 0 else longest_run(trace, tau_max)
         delays[link], bounds[link] = trace, (tau_max, rho_max)
-        if trace.size >= 2:
-            fits[link], forbidden[link] = fit_segments(trace, tau_max, rho_max)
-        else:
-            raise ProblemError("a trace of one step has no transition to fit; simulate at least 2 steps")
+        fits[link], forbidden[link] = fit_segments(trace, tau_max, rho_max)
     return NetworkRun(
         spec=spec,
         steps=steps,
