@@ -24,6 +24,7 @@ import numpy as np
 
 from .._files import atomic_write_bytes
 from ..errors import ProblemError
+from ..network.channel import Composition
 from .mjls import MarkovJumpSystem
 
 __all__ = ["Certificate", "LinkCertificate", "certify", "certify_robust", "certify_links", "row_vertices"]
@@ -325,7 +326,7 @@ class LinkCertificate:
 def certify_links(
     controller: Any,
     fits: dict[str, Any],
-    compose: str = "timestamp",
+    compose: Composition = "timestamp",
     plant: Any = None,
     gamma: float | None = None,
     *,
@@ -391,7 +392,7 @@ def certify_links(
         chains[link] = DelayChain(tau_max, rho_max, support / support.sum(axis=1, keepdims=True))
         boxes[link] = [row_vertices(lower[i], upper[i]) for i in range(mask.shape[0])]
     # every mode any matrix of the boxes reaches: the support's modes
-    support_network = Network(chains["ca"], chains["sc"], compose)  # type: ignore[arg-type]
+    support_network = Network(chains["ca"], chains["sc"], compose)
     loop = linearized_loop(controller, support_network, plant)
     modes, moves = mode_transitions(support_network)
     F = loop.system.F
@@ -399,7 +400,7 @@ def certify_links(
     successors: list[list[tuple[int, int, int]]] = [[] for _ in range(S)]
     for i, j, _, ca_next, _, sc_next in moves:
         successors[i].append((j, ca_next, sc_next))
-    fitted = Network(fits["ca"].chain, fits["sc"].chain, compose)  # type: ignore[arg-type]
+    fitted = Network(fits["ca"].chain, fits["sc"].chain, compose)
     radius = linearized_loop(controller, fitted, plant).system.spectral_radius()
     if radius >= 1.0:
         raise ProblemError(
@@ -473,6 +474,6 @@ def certify_links(
                 rows.append(weights @ vertices)
             fit = fits[link]
             sampled[link] = DelayChain(fit.chain.tau_max, fit.chain.rho_max, np.array(rows))
-        network = Network(sampled["ca"], sampled["sc"], compose)  # type: ignore[arg-type]
+        network = Network(sampled["ca"], sampled["sc"], compose)
         worst = max(worst, linearized_loop(controller, network, plant).system.spectral_radius())
     return LinkCertificate(certificate, float(fits["ca"].level), worst, samples)

@@ -14,7 +14,7 @@ from .._validation import positive_int
 from ..control.controller import Controller
 from ..errors import CPSMCWarning
 from ..model.plant import Plant
-from ..network.channel import ChainEstimate, Network
+from ..network.channel import ChainEstimate, Composition, Network
 from ..sim.metrics import wilson_interval
 from .loop import linearized_loop
 
@@ -82,7 +82,7 @@ def posterior_radii(
     draws: int = 100,
     rng: np.random.Generator | int | None = None,
     *,
-    compose: str = "timestamp",
+    compose: Composition = "timestamp",
     plant: Plant | None = None,
     progress: Any = None,
 ) -> PosteriorRadii:
@@ -111,13 +111,13 @@ def posterior_radii(
     """
     draws = positive_int(draws, "draws")
     rng = np.random.default_rng(rng)
-    point, _ = _radii(controller, Network(fits["ca"].chain, fits["sc"].chain, compose), plant)  # type: ignore[arg-type]
+    point, _ = _radii(controller, Network(fits["ca"].chain, fits["sc"].chain, compose), plant)
     ca = fits["ca"].sample_posterior(draws, rng)
     sc = fits["sc"].sample_posterior(draws, rng)
     pairs = list(zip(ca, sc, strict=True))
     layer, reaching = [], []
     for a, b in progress(pairs) if progress is not None else pairs:
-        r, q = _radii(controller, Network(a, b, compose), plant)  # type: ignore[arg-type]
+        r, q = _radii(controller, Network(a, b, compose), plant)
         layer.append(r)
         reaching.append(q)
     return PosteriorRadii(point, np.array(layer), np.array(reaching), fits["ca"].level)

@@ -18,7 +18,7 @@ from ..._validation import positive_int
 from ...errors import ProblemError
 from ...io.output import versions, write_json
 from ...io.scenario import Scenario
-from ...network.channel import ChainEstimate, DelayTrace, Network, fit_segments
+from ...network.channel import ChainEstimate, Composition, DelayTrace, Network, fit_segments
 from ..packet import datagram_bytes
 from .build import build_program, find_ns3
 from .spec import NetSpec
@@ -77,7 +77,7 @@ class NetworkRun:
         packets do)."""
         return Network(ca=self.fits["ca"].chain, sc=self.fits["sc"].chain, compose="timestamp")
 
-    def trace(self, compose: str = "timestamp") -> DelayTrace:
+    def trace(self, compose: Composition = "timestamp") -> DelayTrace:
         """The run's delays as the trace a simulation replays.
 
         Parameters
@@ -86,7 +86,7 @@ class NetworkRun:
             How the links compose (``"timestamp"``: as the packets do).
         """
         bounds = (self.bounds["ca"][0], self.bounds["sc"][0])
-        return DelayTrace.from_links(self.delays["ca"], self.delays["sc"], compose, tau_max=bounds)  # type: ignore[arg-type]
+        return DelayTrace.from_links(self.delays["ca"], self.delays["sc"], compose, tau_max=bounds)
 
 
 def _config(spec: NetSpec, scenario: Scenario, steps: int, period_ns: int) -> dict[str, Any]:

@@ -31,7 +31,7 @@ from ...errors import CPSMCError
 from ...io.channel_table import load_fits
 from ...io.scenario import Scenario
 from ...net.ns3.spec import KEYS, TOP_KEYS, NetSpec, load_netspec
-from ...network.channel import COMPOSITIONS, ChainEstimate, DelayTrace, Network
+from ...network.channel import COMPOSITIONS, ChainEstimate, Composition, DelayTrace, Network
 from .data import CampaignError, digest
 
 __all__ = ["NetworkSource", "NETWORK_KEYS", "SOURCES", "parse_network"]
@@ -62,7 +62,7 @@ class NetworkSource:
     """
 
     source: str
-    compose: str
+    compose: Composition
     netspec: NetSpec | None = None
     fits: dict[str, ChainEstimate] | None = None
     record: dict[str, Any] | None = None
@@ -129,7 +129,7 @@ class NetworkSource:
                 rng = np.random.default_rng(int(seed))
                 ca = self.fits["ca"].sample_posterior(1, rng)[0]
                 sc = self.fits["sc"].sample_posterior(1, rng)[0]
-                traces.append(Network(ca=ca, sc=sc, compose=self.compose).sample(scenario.steps, rng))  # type: ignore[arg-type]
+                traces.append(Network(ca=ca, sc=sc, compose=self.compose).sample(scenario.steps, rng))
         return traces
 
 
