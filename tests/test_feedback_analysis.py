@@ -123,3 +123,29 @@ def test_design_chooses_the_error_feedback_gain_under_a_declared_mismatch(tmp_pa
     data["channel"]["compose"] = "sum"  # not analysed there: no error feedback is chosen
     plain = design(parse_scenario(data), margin=0.1, steps=40)
     assert plain.H == 0.0 and not [c for c in plain.candidates if "H" in c]
+
+
+def test_a_robust_certificate_falls_back_to_any_feasible_point_when_the_solver_fails(monkeypatch):
+    """The least-trace program can defeat the interior-point solver on long delay lines
+    (it did on the loop with error feedback) while the feasibility one solves: the
+    certificate then comes from the latter, and is checked all the same."""
+    cp = pytest.importorskip("cvxpy")
+    from cpsmc.analysis.certificate import certify_robust, check
+
+    controller = _controller(0.0)
+    systems = [linearized_loop(controller, NETWORK, mismatched_plant(PLANT, t)).system for t in (-0.05, 0.05)]
+    real_solve = cp.Problem.solve
+    calls = []
+
+    def failing_first(problem, *args, **kwargs):
+        calls.append(problem.objective.args[0].is_constant())
+        if not calls[-1]:  # the least-trace objective: fail as the solver did
+            raise cp.error.SolverError("numerical trouble")
+        return real_solve(problem, *args, **kwargs)
+
+    monkeypatch.setattr(cp.Problem, "solve", failing_first)
+    proof = certify_robust(systems)
+    assert calls == [False, True] and proof.verified
+    for system in systems:
+        smallest_P, smallest_decrease = check(system, proof.P, proof.gamma)
+        assert smallest_P > 0 and smallest_decrease >= -1e-9

@@ -169,6 +169,21 @@ def certify(system: MarkovJumpSystem, gamma: float | None = None, radius: float 
     return Certificate(Pm, gamma, smallest_P, smallest_decrease, verified)
 
 
+def _solve(cp: Any, X: list[Any], constraints: list[Any], solver: str) -> str | None:
+    """Solve for matrices meeting ``constraints``: least total trace first (the best
+    conditioned certificate), then, if the solver fails on that, any feasible point (a
+    long delay line can make the trace's scale defeat the interior-point method while
+    the feasibility problem solves). The status, or None when both fail."""
+    for objective in (cp.Minimize(sum(cp.trace(x) for x in X)), cp.Minimize(0)):
+        try:
+            problem = cp.Problem(objective, constraints)
+            problem.solve(solver=solver)
+        except cp.error.SolverError:
+            continue  # a numerical failure, not a verdict: try the other objective
+        return str(problem.status)
+    return None
+
+
 def certify_robust(
     systems: list[MarkovJumpSystem], gamma: float | None = None, *, solver: str = "CLARABEL"
 ) -> Certificate:
@@ -234,14 +249,12 @@ def certify_robust(
             expected = sum(system.P[i, j] * X[j] for j in np.flatnonzero(system.P[i]))
             decrease = gamma * X[i] - F.T @ expected @ F
             constraints.append((decrease + decrease.T) / 2 >> margin * np.eye(d))
-    problem = cp.Problem(cp.Minimize(sum(cp.trace(x) for x in X)), constraints)
-    try:
-        problem.solve(solver=solver)
-    except cp.error.SolverError as exc:
-        raise ProblemError(f"the semidefinite program failed in {solver}: {exc}") from None
-    if problem.status not in ("optimal", "optimal_inaccurate") or X[0].value is None:
+    status = _solve(cp, X, constraints, solver)
+    if status is None:
+        raise ProblemError(f"the semidefinite program failed in {solver} (with either objective)")
+    if status not in ("optimal", "optimal_inaccurate") or X[0].value is None:
         raise ProblemError(
-            f"no common coupled Lyapunov matrices for gamma = {gamma:g} ({solver}: {problem.status}); "
+            f"no common coupled Lyapunov matrices for gamma = {gamma:g} ({solver}: {status}); "
             "a larger gamma or a smaller polytope may have them"
         )
     Pm = np.stack([(x.value + x.value.T) / 2 for x in X])
@@ -419,12 +432,8 @@ def certify_links(
                     expected = sum(v[c] * w[e] * X[j] for j, c, e in successors[i] if v[c] * w[e] > 0)
                     decrease = g * X[i] - F[i].T @ expected @ F[i]
                     constraints.append((decrease + decrease.T) / 2 >> 1e-6 * np.eye(d))
-        problem = cp.Problem(cp.Minimize(sum(cp.trace(x) for x in X)), constraints)
-        try:
-            problem.solve(solver=solver)
-        except cp.error.SolverError:
-            return None
-        if problem.status not in ("optimal", "optimal_inaccurate") or X[0].value is None:
+        status = _solve(cp, X, constraints, solver)
+        if status not in ("optimal", "optimal_inaccurate") or X[0].value is None:
             return None
         return np.stack([(x.value + x.value.T) / 2 for x in X])
 
