@@ -21,7 +21,7 @@ from pathlib import Path
 
 from cpsmc import load_scenario, paper_scenario_path
 from cpsmc.net.ns3 import build_program, parse_netspec, simulate_network
-from cpsmc.studies.markov_validity import NETWORKS, _scenario_for
+from cpsmc.studies.markov_validity import NETWORKS, network_scenario
 
 BASELINE = {"kind": "p2p", "p2p": {"rate_bps": 1e6, "delay_s": 0.002}}
 
@@ -42,7 +42,7 @@ def compile_seconds() -> float:
 
 
 def measure(name: str, spec_data: dict, steps: int, repeats: int) -> dict:
-    scenario = _scenario_for(name, load_scenario(paper_scenario_path()))
+    scenario = network_scenario(name, load_scenario(paper_scenario_path()))
     spec = parse_netspec(spec_data, name)
     seconds = []
     for seed in range(repeats):

@@ -35,8 +35,7 @@ from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
 from ..model.sliding import design_surface
 from .certificate import certify
-from .feedback import feedback_loop
-from .loop import analyze, linearized_loop
+from .loop import analyze, loop_system
 
 __all__ = ["Design", "design", "tradeoffs"]
 
@@ -106,12 +105,9 @@ def _poles(radius: float, count: int) -> list[float]:
 
 
 def _system(scenario: Scenario, phase: str = "layer") -> Any:
-    """The loop's jump system: with error feedback under a mismatch, the augmented one."""
-    controller = scenario.controller()
+    """The scenario's loop as a jump system (:func:`~cpsmc.analysis.loop.loop_system`)."""
     assert scenario.network is not None
-    if scenario.true_plant is not None and controller.law.uses_error_feedback:
-        return feedback_loop(controller, scenario.network, scenario.true_plant, phase).system
-    return linearized_loop(controller, scenario.network, scenario.true_plant, phase=phase).system
+    return loop_system(scenario.controller(), scenario.network, scenario.true_plant, phase)
 
 
 def _candidate(base: Scenario, radius: float, N: int, steps: int) -> dict[str, Any]:

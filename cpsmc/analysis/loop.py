@@ -32,10 +32,20 @@ from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
 from ..model.plant import Disturbance, Plant
 from ..network.channel import Network
+from .feedback import feedback_loop
 from .invariance import start_moments
 from .mjls import MarkovJumpSystem, reachable_subspaces, stationary_by_iteration
 
-__all__ = ["LoopModel", "linearized_loop", "mode_transitions", "MeanSquareAnalysis", "analyze", "layer_scale"]
+__all__ = [
+    "LoopModel",
+    "linearized_loop",
+    "loop_system",
+    "mismatched",
+    "mode_transitions",
+    "MeanSquareAnalysis",
+    "analyze",
+    "layer_scale",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,13 +140,12 @@ def linearized_loop(
             "-eps T sgn(s) does not vanish as s -> 0; analyze the chattering-free law"
         )
     # inside the band the reference is quadratic in s (14): its linearization at the origin is 0
-    plant = model.plant if plant is None else plant
-    mismatched = not (np.array_equal(plant.A, model.plant.A) and np.array_equal(plant.B, model.plant.B))
-    if mismatched and law.uses_error_feedback:
+    if mismatched(controller, plant) and law.uses_error_feedback:
         raise ProblemError(
             "error feedback with a model that differs from the plant makes E(k) depend on which "
             "state packets arrived; set H = 0 to analyze the mismatched loop"
         )
+    plant = model.plant if plant is None else plant
     n, m, M = model.plant.n_states, model.m, model.M
     if phase == "layer":
         gain = law.state_gain  # U = -gain x, (m M, n)
@@ -374,11 +383,7 @@ def analyze(
     about: dict[str, Any] = {}
     if controller.reference is not None:
         x0, about = _about_reference(controller, x0, plant)
-    model_plant = controller.law.prediction.plant
-    mismatched = plant is not None and not (
-        np.array_equal(plant.A, model_plant.A) and np.array_equal(plant.B, model_plant.B)
-    )
-    if controller.law.uses_error_feedback and (mismatched or disturbance is not None):
+    if controller.law.uses_error_feedback and (mismatched(controller, plant) or disturbance is not None):
         # E(k) is not zero: the loop with the prediction errors in its state
         return _analyze_feedback(controller, network, x0, steps, plant, disturbance, weights, about)
     loop = linearized_loop(controller, network, plant)
@@ -386,24 +391,11 @@ def analyze(
     check_memory(
         8.0 * 3 * (steps + 1) * n * n, f"the second moments of steps = {steps}", "use fewer steps", "steps"
     )
-    W = None
-    if disturbance is not None:
-        variance = np.broadcast_to(
-            disturbance.scale**2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0), (n,)
-        )
-        W = np.diag(variance)
+    W = None if disturbance is None else _covariance(disturbance, n)
     # from the real start, no rank decision: the delay-free trajectory plus the deviation
     # the exact invariance residuals (and the disturbance) drive
     m = controller.law.prediction.m
-    if weights is None:
-        weights = (np.eye(n), np.zeros((m, m)))
-    Q_x = np.asarray(weights[0], dtype=float)
-    R_u = np.asarray(weights[1], dtype=float)
-    if Q_x.shape != (n, n) or R_u.shape != (m, m):
-        raise ProblemError(
-            f"weights must be (Q_x, R_u) of shapes ({n}, {n}) and ({m}, {m}); got {Q_x.shape} and {R_u.shape}",
-            parameter="weights",
-        )
+    Q_x, R_u = _weights(weights, n, m)
     second, residuals, stage = start_moments(loop, controller, x0, steps, plant, W, (Q_x, R_u))
     rho = loop.system.spectral_radius()
     # outside the boundary layer the law is another linear jump system: the loop must get
@@ -437,9 +429,7 @@ def analyze(
             CPSMCWarning,
             stacklevel=2,
         )
-    alive = np.flatnonzero(second > 1e-20 * second[0]) if second[0] > 0 else np.zeros(0, dtype=int)
-    last = int(alive[-1]) if alive.size else 0
-    decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
+    decay = _decay(second)
     stationary = None
     stationary_cost = None
     if W is not None and rho_reachable < 1.0:
@@ -462,15 +452,82 @@ def analyze(
         bool(rho_reachable < 1.0),
         residuals,
         {"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
-        {
-            "spectral_radius": rho_reaching,
-            "mean_square_stable": bool(rho_reaching < 1.0),
-            # the reaching phase decides when it is the unstable one (the loop may then never
-            # reach the layer); with both stable, the layer's radius is the asymptotic rate
-            "decides": "reaching" if rho_reaching >= 1.0 > rho_reachable else "layer",
-        },
+        _reaching_phase(rho_reaching, rho_reachable),
         about,
     )
+
+
+def _weights(weights: tuple[np.ndarray, np.ndarray] | None, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q_x, R_u)`` as float arrays, the identity and zero by default; wrong shapes refused."""
+    Q_x, R_u = weights if weights is not None else (np.eye(n), np.zeros((m, m)))
+    Q_x, R_u = np.asarray(Q_x, dtype=float), np.asarray(R_u, dtype=float)
+    if Q_x.shape != (n, n) or R_u.shape != (m, m):
+        raise ProblemError(
+            f"weights must be (Q_x, R_u) of shapes ({n}, {n}) and ({m}, {m}); got {Q_x.shape} and {R_u.shape}",
+            parameter="weights",
+        )
+    return Q_x, R_u
+
+
+def _covariance(disturbance: Disturbance, n: int) -> np.ndarray:
+    """``E[w w']`` of a white Gaussian or uniform disturbance (uniform on ``[-s, s]``: s^2 / 3)."""
+    variance = disturbance.scale**2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0)
+    return np.diag(np.broadcast_to(variance, (n,)))
+
+
+def _decay(second: np.ndarray) -> float:
+    """The geometric mean fall of ``E|x(k)|^2`` per step over the steps where it is above
+    1e-20 of its start."""
+    alive = np.flatnonzero(second > 1e-20 * second[0]) if second[0] > 0 else np.zeros(0, dtype=int)
+    last = int(alive[-1]) if alive.size else 0
+    return float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
+
+
+def _reaching_phase(rho_reaching: float, rho_layer: float) -> dict[str, Any]:
+    """The reaching phase's entry of the result: its radius, and which phase decides."""
+    return {
+        "spectral_radius": rho_reaching,
+        "mean_square_stable": bool(rho_reaching < 1.0),
+        # the reaching phase decides when it is the unstable one (the loop may then never
+        # reach the layer); with both stable, the layer's radius is the asymptotic rate
+        "decides": "reaching" if rho_reaching >= 1.0 > rho_layer else "layer",
+    }
+
+
+def mismatched(controller: Controller, plant: Plant | None) -> bool:
+    """True when ``plant`` is given and differs from the controller's model.
+
+    Parameters
+    ----------
+    controller : Controller
+        Its law's model is compared.
+    plant : Plant or None
+        The simulated plant.
+    """
+    model = controller.law.prediction.plant
+    return plant is not None and not (np.array_equal(plant.A, model.A) and np.array_equal(plant.B, model.B))
+
+
+def loop_system(
+    controller: Controller, network: Network, plant: Plant | None = None, phase: str = "layer"
+) -> MarkovJumpSystem:
+    """The loop's jump system: :func:`linearized_loop`'s, or, with error feedback under a
+    mismatch (``E(k) != 0``), the augmented one of :func:`~cpsmc.analysis.feedback.feedback_loop`.
+
+    Parameters
+    ----------
+    controller : Controller
+        The closed-form controller.
+    network : Network
+        The two links.
+    plant : Plant, optional
+        The simulated plant (the model by default).
+    phase : {"layer", "reaching"}
+        Inside the boundary layer or outside it.
+    """
+    if controller.law.uses_error_feedback and mismatched(controller, plant):
+        return feedback_loop(controller, network, plant, phase).system
+    return linearized_loop(controller, network, plant, phase=phase).system
 
 
 def _analyze_feedback(
@@ -487,8 +544,6 @@ def _analyze_feedback(
     (:mod:`cpsmc.analysis.feedback`): the moments by the exact recursion from the start,
     the radii of the full operators (no reduction: the prediction errors reach every
     direction of the lagged states)."""
-    from .feedback import feedback_loop
-
     loop = feedback_loop(controller, network, plant)
     system = loop.system
     n, m = loop.n_states, controller.law.prediction.m
@@ -497,17 +552,10 @@ def _analyze_feedback(
     check_memory(
         8.0 * 24 * S * d * d, f"the moments of {S} modes of dimension {d}", "use a smaller N or M", "steps"
     )
-    Q_x, R_u = weights if weights is not None else (np.eye(n), np.zeros((m, m)))
-    Q_x, R_u = np.asarray(Q_x, dtype=float), np.asarray(R_u, dtype=float)
-    if Q_x.shape != (n, n) or R_u.shape != (m, m):
-        raise ProblemError(
-            f"weights must be (Q_x, R_u) of shapes ({n}, {n}) and ({m}, {m}); got {Q_x.shape} and {R_u.shape}",
-            parameter="weights",
-        )
+    Q_x, R_u = _weights(weights, n, m)
     noise = np.zeros((d, d))
     if disturbance is not None:
-        scale = disturbance.scale**2 * (1.0 if disturbance.kind == "gaussian" else 1.0 / 3.0)
-        noise[:n, :n] = np.diag(np.broadcast_to(scale, (n,)))
+        noise[:n, :n] = _covariance(disturbance, n)
     input_weight = np.einsum("sma,mn,snb->sab", loop.inputs, R_u, loop.inputs)  # u' R u = xi' W_s xi
     xi0 = np.zeros(d)
     xi0[:n] = x0
@@ -534,9 +582,7 @@ def _analyze_feedback(
             CPSMCWarning,
             stacklevel=3,
         )
-    alive = np.flatnonzero(second > 1e-20 * second[0]) if second[0] > 0 else np.zeros(0, dtype=int)
-    last = int(alive[-1]) if alive.size else 0
-    decay = float((second[last] / second[0]) ** (1.0 / last)) if last > 0 else float("nan")
+    decay = _decay(second)
     stationary, stationary_cost = None, None
     if disturbance is not None and rho < 1.0:
         per_mode = stationary_by_iteration(system, noise, _stationary_distribution(system.P))
@@ -554,11 +600,7 @@ def _analyze_feedback(
         bool(rho < 1.0),
         {},
         {"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
-        {
-            "spectral_radius": rho_reaching,
-            "mean_square_stable": bool(rho_reaching < 1.0),
-            "decides": "reaching" if rho_reaching >= 1.0 > rho else "layer",
-        },
+        _reaching_phase(rho_reaching, rho),
         about,
     )
 

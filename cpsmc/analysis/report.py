@@ -249,25 +249,18 @@ def write_analysis(
 def _robust_certificate(controller: Any, scenario: Scenario, mismatch: float, out: Path) -> dict[str, Any]:
     """The robust certificate over ``|t| <= mismatch`` (written to disk), or why none."""
     from .certificate import certify_robust
-    from .loop import linearized_loop
+    from .loop import loop_system
     from .study import mismatched_plant
 
     center = scenario.true_plant or scenario.plant
     assert scenario.network is not None  # write_analysis refuses a scenario without one
-    # with error feedback the mismatch makes E(k) nonzero: the augmented loop (its modes
-    # do not depend on the plant, so the vertices share them)
-    from .feedback import feedback_loop
-
     network = scenario.network
-
-    def system(t: float) -> Any:
-        plant = mismatched_plant(center, t)
-        if controller.law.uses_error_feedback:
-            return feedback_loop(controller, network, plant).system
-        return linearized_loop(controller, network, plant).system
-
     try:  # a loop the analysis does not cover is a result too: said, with the rest kept
-        systems = [system(-mismatch), system(mismatch)]
+        # with error feedback the mismatch makes E(k) nonzero: the augmented loop (its modes
+        # do not depend on the plant, so the vertices share them)
+        systems = [
+            loop_system(controller, network, mismatched_plant(center, t)) for t in (-mismatch, mismatch)
+        ]
         proof = certify_robust(systems)
     except ProblemError as exc:
         return {"mismatch": mismatch, "certified": False, "why": str(exc)}

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from ..errors import BackendNotFound, ProblemError
 
-__all__ = ["compiler", "cache_dir", "cache_key", "build_library"]
+__all__ = ["compiler", "find_compiler", "cache_dir", "cache_key", "build_library"]
 
 
 def compiler() -> str:
@@ -36,14 +36,39 @@ def compiler() -> str:
     BackendNotFound
         If none is found, saying how to install one.
     """
-    name = os.environ.get("CC")
-    found = shutil.which(name) if name else (shutil.which("cc") or shutil.which("gcc"))
+    return find_compiler(
+        "CC",
+        ("cc", "gcc"),
+        "the compiled engine needs a C compiler",
+        "install gcc (Debian/Ubuntu: apt install gcc; macOS: xcode-select --install) or set CC, "
+        "or use engine='numpy'",
+    )
+
+
+def find_compiler(variable: str, names: Sequence[str], needed: str, fix: str) -> str:
+    """``$variable``, else the first of ``names`` on the PATH.
+
+    Parameters
+    ----------
+    variable : str
+        The environment variable that names the compiler (``CC``, ``CXX``).
+    names : sequence of str
+        The programs to look for without it.
+    needed : str
+        Who needs it, for the message (``"the compiled engine needs a C compiler"``).
+    fix : str
+        How to install one.
+
+    Raises
+    ------
+    BackendNotFound
+        If none is found, with ``needed`` and ``fix``.
+    """
+    name = os.environ.get(variable)
+    found = shutil.which(name) if name else next(filter(None, map(shutil.which, names)), None)
     if not found:
         raise BackendNotFound(
-            "the compiled engine needs a C compiler and none was found"
-            + (f" (CC = {name!r})" if name else "")
-            + ": install gcc (Debian/Ubuntu: apt install gcc; macOS: xcode-select --install) "
-            "or set CC, or use engine='numpy'"
+            f"{needed} and none was found" + (f" ({variable} = {name!r})" if name else "") + f": {fix}"
         )
     return found
 

@@ -106,7 +106,17 @@ class NetworkTraces:
     ns3_seconds: float
 
 
-def _scenario_for(name: str, scenario: Scenario) -> Scenario:
+def network_scenario(name: str, scenario: Scenario) -> Scenario:
+    """``scenario`` at the period the shipped network ``name`` runs the loop at
+    (:data:`PERIODS`; the scenario itself elsewhere).
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`NETWORKS`.
+    scenario : Scenario
+        The loop.
+    """
     if name not in PERIODS:
         return scenario
     data = scenario.to_dict()
@@ -299,7 +309,7 @@ def compare_network(
         The first ns-3 seed and the draws' seed.
     """
     spec = parse_netspec(NETWORKS[name], f"network {name}")
-    scenario, constrained = _scenario_for(name, scenario), _scenario_for(name, constrained)
+    scenario, constrained = network_scenario(name, scenario), network_scenario(name, constrained)
     data = network_traces(scenario, spec, runs, steps, seed)
     raw = _loops(scenario, constrained, data.raw)
     drawn = _loops(scenario, constrained, data.drawn)
@@ -479,23 +489,24 @@ def run_markov_validity(
         "p_value",
     ]
     write_table(out, "markov_validity", header, rows)
-    links = [
-        [
+
+    def link_row(name: str, link: str) -> list[Any]:
+        stats = results[name]["links"][link]
+        return [
             name,
             link,
-            results[name]["links"][link]["tau_max"],
-            results[name]["links"][link]["rho_max"],
-            results[name]["links"][link]["mean_delay"]["raw"],
-            results[name]["links"][link]["mean_delay"]["chain"],
-            results[name]["links"][link]["delay_tv_distance"],
-            results[name]["links"][link]["dropout_run_tv_distance"],
-            results[name]["links"][link]["autocorrelation"]["raw"][0],
-            results[name]["links"][link]["autocorrelation"]["chain"][0],
-            results[name]["links"][link]["autocorrelation_max_gap"],
+            stats["tau_max"],
+            stats["rho_max"],
+            stats["mean_delay"]["raw"],
+            stats["mean_delay"]["chain"],
+            stats["delay_tv_distance"],
+            stats["dropout_run_tv_distance"],
+            stats["autocorrelation"]["raw"][0],
+            stats["autocorrelation"]["chain"][0],
+            stats["autocorrelation_max_gap"],
         ]
-        for name in networks
-        for link in ("sc", "ca")
-    ]
+
+    links = [link_row(name, link) for name in networks for link in ("sc", "ca")]
     write_table(
         out,
         "traces",

@@ -10,15 +10,13 @@ are loaded.
 
 from __future__ import annotations
 
-import os
-import shutil
 import time
 from dataclasses import dataclass
 from importlib import metadata
 from importlib.resources import files
 from pathlib import Path
 
-from ...codegen.build import build_library, cache_dir, cache_key
+from ...codegen.build import build_library, cache_dir, cache_key, find_compiler
 from ...errors import BackendNotFound
 
 __all__ = ["Ns3", "find_ns3", "build_program", "SOURCE", "MODULES"]
@@ -75,18 +73,6 @@ def find_ns3() -> Ns3:
     return Ns3(version=dist.version, root=root, prefix=prefix)
 
 
-def _compiler() -> str:
-    name = os.environ.get("CXX")
-    found = shutil.which(name) if name else (shutil.which("g++") or shutil.which("c++"))
-    if not found:
-        raise BackendNotFound(
-            "cpsmc network compiles its ns-3 program with a C++ compiler and none was found"
-            + (f" (CXX = {name!r})" if name else "")
-            + ": install g++ (Debian/Ubuntu: apt install g++) or set CXX"
-        )
-    return found
-
-
 def build_program() -> tuple[Path, float]:
     """The compiled program, built on first use.
 
@@ -98,7 +84,12 @@ def build_program() -> tuple[Path, float]:
         Seconds spent compiling (0 when it was cached).
     """
     ns3 = find_ns3()
-    cxx = _compiler()
+    cxx = find_compiler(
+        "CXX",
+        ("g++", "c++"),
+        "cpsmc network compiles its ns-3 program with a C++ compiler",
+        "install g++ (Debian/Ubuntu: apt install g++) or set CXX",
+    )
     source = files(__package__).joinpath(SOURCE).read_text()
     lib = ns3.root / "lib64"
     # the wheel's config-store refers to GTK symbols it never calls here: allow them unresolved

@@ -292,6 +292,21 @@ QueueSize()
     return std::to_string(Integer("queue_packets")) + "p";
 }
 
+// IPv4 on a wired network (node 0 the plant, node 1 the controller) whose only buffer is
+// the devices' drop-tail queue: the queue disc that address assignment installs is removed.
+Topology
+Wired(NodeContainer nodes, NetDeviceContainer devices, Ipv4InterfaceContainer& interfaces)
+{
+    InternetStackHelper().Install(nodes);
+    Ipv4AddressHelper addresses("10.1.1.0", "255.255.255.0");
+    interfaces = addresses.Assign(devices);
+    TrafficControlHelper().Uninstall(devices);
+    Topology topology{nodes.Get(0), nodes.Get(1)};
+    topology.controller_sc = InetSocketAddress(interfaces.GetAddress(1), SC_PORT);
+    topology.plant_ca = InetSocketAddress(interfaces.GetAddress(0), CA_PORT);
+    return topology;
+}
+
 Topology
 PointToPoint(Time start, Time stop)
 {
@@ -301,13 +316,8 @@ PointToPoint(Time start, Time stop)
     link.SetChannelAttribute("Delay", TimeValue(NanoSeconds(Integer("delay_ns"))));
     link.SetQueue("ns3::DropTailQueue<Packet>", "MaxSize", QueueSizeValue(QueueSize()));
     NetDeviceContainer devices = link.Install(nodes);
-    InternetStackHelper().Install(nodes);
-    Ipv4AddressHelper addresses("10.1.1.0", "255.255.255.0");
-    Ipv4InterfaceContainer interfaces = addresses.Assign(devices);
-    TrafficControlHelper().Uninstall(devices); // the device queue is the link's only buffer
-    Topology topology{nodes.Get(0), nodes.Get(1)};
-    topology.controller_sc = InetSocketAddress(interfaces.GetAddress(1), SC_PORT);
-    topology.plant_ca = InetSocketAddress(interfaces.GetAddress(0), CA_PORT);
+    Ipv4InterfaceContainer interfaces;
+    Topology topology = Wired(nodes, devices, interfaces);
     double cross = Number("cross_load") * Number("rate_bps");
     uint32_t bytes = Integer("cross_bytes");
     for (int side = 0; side < 2; ++side)
@@ -331,14 +341,9 @@ Csma(Time start, Time stop)
     bus.SetChannelAttribute("Delay", TimeValue(NanoSeconds(Integer("delay_ns"))));
     bus.SetQueue("ns3::DropTailQueue<Packet>", "MaxSize", QueueSizeValue(QueueSize()));
     NetDeviceContainer devices = bus.Install(nodes);
-    InternetStackHelper().Install(nodes);
-    Ipv4AddressHelper addresses("10.1.1.0", "255.255.255.0");
-    Ipv4InterfaceContainer interfaces = addresses.Assign(devices);
-    TrafficControlHelper().Uninstall(devices);
+    Ipv4InterfaceContainer interfaces;
+    Topology topology = Wired(nodes, devices, interfaces);
     NeighborCacheHelper().PopulateNeighborCache(); // no ARP exchange in the loop's timing
-    Topology topology{nodes.Get(0), nodes.Get(1)};
-    topology.controller_sc = InetSocketAddress(interfaces.GetAddress(1), SC_PORT);
-    topology.plant_ca = InetSocketAddress(interfaces.GetAddress(0), CA_PORT);
     double cross = Number("cross_load") * Number("rate_bps");
     uint32_t bytes = Integer("cross_bytes");
     for (uint32_t i = 0; i < count; ++i)
