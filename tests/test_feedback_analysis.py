@@ -149,3 +149,32 @@ def test_a_robust_certificate_falls_back_to_any_feasible_point_when_the_solver_f
     for system in systems:
         smallest_P, smallest_decrease = check(system, proof.P, proof.gamma)
         assert smallest_P > 0 and smallest_decrease >= -1e-9
+
+
+def test_analyze_certifies_the_loop_with_error_feedback_under_a_mismatch(tmp_path, capsys):
+    import json
+
+    from cpsmc.cli.main import main
+    from cpsmc.io.scenario import load_scenario, paper_scenario_path, to_toml
+
+    data = load_scenario(paper_scenario_path()).to_dict()
+    data["plant"] = {
+        "A": PLANT.A.tolist(),
+        "B": PLANT.B.tolist(),
+        "A_true": PLANT.A.tolist(),
+        "B_true": (PLANT.B * 0.95).tolist(),
+        "x0": [1.0, 0.0],
+        "T": T,
+    }
+    data["surface"] = {"poles": [0.9]}
+    data["controller"] = {"kind": "psmc", "N": 6, "M": 4, "H": 1.0}
+    chain = {"tau_max": 1, "rho_max": 1, "P": CHAIN.P.tolist()}
+    data["channel"] = {"compose": "timestamp", "ca": chain, "sc": dict(chain)}
+    path = tmp_path / "ef.toml"
+    path.write_text(to_toml(data))
+    out = tmp_path / "out"
+    argv = ["analyze", str(path), "--certificate", "--steps", "20", "--runs", "20", "--out", str(out)]
+    assert main(argv) == 0
+    summary = json.loads((out / "analysis.json").read_text())
+    assert summary["modes"] == 189 and summary["certificate"]["verified"]
+    assert summary["certificate"]["gamma"] > summary["spectral_radius"]

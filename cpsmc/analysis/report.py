@@ -185,10 +185,11 @@ def write_analysis(
     proof = None
     if certificate:
         from .certificate import certify
-        from .loop import linearized_loop
+        from .loop import loop_system
 
-        loop = linearized_loop(controller, scenario.network, scenario.true_plant)
-        proof = certify(loop.system, radius=result.spectral_radius)
+        # the loop the moments were computed on: with error feedback under a mismatch, E(k) is in it
+        system = loop_system(controller, scenario.network, scenario.true_plant)
+        proof = certify(system, radius=result.spectral_radius)
         proof.write(out / "certificate.npz")
     robust: dict[str, Any] | None = None
     if robust_mismatch is not None:
