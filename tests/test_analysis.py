@@ -413,12 +413,19 @@ def test_a_lyapunov_certificate_proves_what_the_radius_says(law, network, tmp_pa
     loop = linearized_loop(paper_controllers(law)["PSMC"], network)
     radius = loop.system.spectral_radius()
     proof = certify(loop.system, radius=radius)
-    assert proof.verified and radius < proof.gamma < 1.0 and proof.margin == pytest.approx(1 - proof.gamma)
+    assert (
+        proof.verified
+        and radius < proof.gamma < 1.0
+        and proof.margin == pytest.approx(1 - proof.proven_decay)
+    )
+    # the decay the matrices prove lies between the radius (no matrices prove less) and gamma
+    assert radius * (1 - 1e-9) <= proof.proven_decay <= proof.gamma
     assert proof.smallest_P >= 1.0 - 1e-9
     proof.write(tmp_path / "certificate.npz")
     saved = np.load(tmp_path / "certificate.npz")
     # an independent check of the written matrices: every P_i > 0 and every decrease >= 0
     F, P = loop.system.F, loop.system.P
+    decays = []
     for i in range(len(F)):
         Pi = saved["P"][i]
         E = sum(P[i, j] * saved["P"][j] for j in range(len(F)))
@@ -427,6 +434,12 @@ def test_a_lyapunov_certificate_proves_what_the_radius_says(law, network, tmp_pa
             np.linalg.eigvalsh(float(saved["gamma"]) * Pi - F[i].T @ E @ F[i]).min()
             > -1e-9 * np.abs(Pi).max()
         )
+        # the proven decay: the largest generalized eigenvalue of (F' E F, P_i) over the modes
+        L = np.linalg.cholesky(Pi)
+        decays.append(
+            np.linalg.eigvalsh(np.linalg.solve(L, np.linalg.solve(L, (F[i].T @ E @ F[i]).T).T)).max()
+        )
+    assert max(decays) == pytest.approx(float(saved["proven_decay"]), rel=1e-9)
     assert check(loop.system, saved["P"], 0.99 * radius)[1] < 0  # below the radius: no certificate
     tight = certify(loop.system, gamma=1.05 * radius, radius=radius)
     assert tight.verified
@@ -452,7 +465,7 @@ def test_design_is_certified_and_not_above_a_finer_grid(tmp_path, capsys):
     scenario = load_scenario(path)
     chosen = design(scenario, margin=0.1, steps=40)
     assert chosen.spectral_radius <= 0.9 and chosen.reaching_radius <= 0.9 and chosen.verified
-    assert chosen.certificate_margin == pytest.approx(0.1)
+    assert chosen.certificate_margin >= 0.1  # the proven decay is at most the gamma = 1 - margin asked
     grid = [
         _candidate(scenario.with_overrides(M=chosen.M), r, N, 40)
         for N in (chosen.M, chosen.M + 1)
@@ -467,15 +480,8 @@ def test_design_is_certified_and_not_above_a_finer_grid(tmp_path, capsys):
     assert main(["simulate", str(out / "design.toml"), "--out", str(tmp_path / "sim")]) == 0
 
 
-def test_a_robust_certificate_holds_for_every_plant_of_the_polytope(tmp_path):
-    """Coupled Lyapunov matrices common to the two vertices of a mismatch segment: checked
-    at the vertices and, by convexity, valid inside (checked at interior plants too); none
-    for a segment with an unstable vertex, and none for a decay below a vertex's radius."""
-    pytest.importorskip("cvxpy")
+def _small_loop():
     import cpsmc
-    from cpsmc.analysis.certificate import certify_robust, check
-    from cpsmc.analysis.loop import linearized_loop
-    from cpsmc.analysis.study import mismatched_plant
 
     T = 0.01
     plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
@@ -486,24 +492,65 @@ def test_a_robust_certificate_holds_for_every_plant_of_the_polytope(tmp_path):
     )
     chain = [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]]
     network = cpsmc.Network(cpsmc.DelayChain(1, 1, chain), cpsmc.DelayChain(1, 1, chain))
-    controller = cpsmc.Controller(law)
-    loop = lambda t: linearized_loop(controller, network, mismatched_plant(plant, t)).system  # noqa: E731
-    vertices = [loop(-0.05), loop(0.05)]
-    proof = certify_robust(vertices)
-    assert proof.verified and proof.vertices == 2
-    assert proof.gamma > max(v.spectral_radius() for v in vertices)
-    for t in (-0.05, -0.02, 0.0, 0.03, 0.05):  # every plant of the segment, by convexity
-        smallest_P, smallest_decrease = check(loop(t), proof.P, proof.gamma)
-        assert smallest_P > 0 and smallest_decrease >= -1e-9, t
-        assert loop(t).spectral_radius() <= proof.gamma
-    with pytest.raises(ProblemError, match=r"vertex 1 is not mean-square stable"):
-        certify_robust([loop(-0.2), loop(0.2)])
+    return plant, cpsmc.Controller(law), network
+
+
+def _decay_of(system, P):
+    """The decay ``P`` proves for ``system``, computed here apart from the package: the
+    largest eigenvalue of ``L^-1 F' E F L^-T`` (``P_i = L L'``) over the modes."""
+    F = [np.asarray(f) for f in system.F]
+    Pm = np.asarray(system.P.toarray() if hasattr(system.P, "toarray") else system.P)
+    worst = 0.0
+    for i in range(len(F)):
+        E = sum(Pm[i, j] * P[j] for j in range(len(F)))
+        L = np.linalg.cholesky(P[i])
+        image = np.linalg.solve(L, np.linalg.solve(L, (F[i].T @ E @ F[i]).T).T)
+        worst = max(worst, np.linalg.eigvalsh((image + image.T) / 2).max())
+    return worst
+
+
+@pytest.mark.parametrize("method", ["iteration", "sdp"])
+@pytest.mark.parametrize("phase", ["layer", "reaching"])
+def test_a_robust_certificate_holds_for_every_plant_of_the_box(method, phase):
+    """Coupled Lyapunov matrices common to the four vertices of a box of independent errors
+    of A and B: their proven decay, computed here apart, is below 1 at the vertices and,
+    by convexity, at plants inside the box (checked at random ones); none for a box with
+    an unstable vertex, and none for a decay below a vertex's radius."""
+    if method == "sdp":
+        pytest.importorskip("cvxpy")
+    from cpsmc import Plant
+    from cpsmc.analysis.certificate import certify_robust, plant_box
+    from cpsmc.analysis.loop import linearized_loop
+
+    plant, controller, network = _small_loop()
+
+    def loop(vertex):
+        return linearized_loop(controller, network, vertex, phase).system
+
+    vertices = [loop(vertex) for vertex in plant_box(plant, 0.03, 0.02)]
+    assert len(vertices) == 4
+    proof = certify_robust(vertices, method=method)
+    assert proof.verified and proof.vertices == 4 and proof.method == method
+    radii = [v.spectral_radius() for v in vertices]
+    assert max(radii) <= proof.proven_decay < 1.0
+    assert max(_decay_of(v, proof.P) for v in vertices) == pytest.approx(proof.proven_decay, rel=1e-7)
+    rng = np.random.default_rng(4)
+    for s, t in rng.uniform(-1, 1, size=(4, 2)):  # inside the box: below the vertices' proven decay
+        inside = loop(Plant(plant.A * (1 + 0.03 * s), plant.B * (1 + 0.02 * t), plant.T))
+        assert _decay_of(inside, proof.P) <= proof.proven_decay * (1 + 1e-9)
+        assert inside.spectral_radius() <= proof.proven_decay
+    with pytest.raises(ProblemError, match=r"vertex \d is not mean-square stable"):
+        certify_robust([loop(vertex) for vertex in plant_box(plant, 0.5)], method=method)
     with pytest.raises(ProblemError, match="must lie between the largest vertex radius"):
-        certify_robust(vertices, gamma=0.5)
+        certify_robust(vertices, gamma=0.5, method=method)
+    with pytest.raises(ProblemError, match="a relative error must lie in"):
+        plant_box(plant, 1e300)
 
 
 def test_cpsmc_analyze_writes_the_robust_certificate_or_says_why_not(tmp_path, capsys):
-    pytest.importorskip("cvxpy")
+    """--robust-mismatch M[,MB]: one certificate per phase over the box (four vertices),
+    written and recorded, or why not; --robust-plants: over the scenario's
+    [[analysis.plants]]; a bad polytope is refused before any work."""
     import json
 
     import cpsmc
@@ -519,44 +566,47 @@ def test_cpsmc_analyze_writes_the_robust_certificate_or_says_why_not(tmp_path, c
     data["channel"] = {"compose": "sum", "ca": chain, "sc": chain}
     path = tmp_path / "small.toml"
     path.write_text(to_toml(data))
+    base = ["analyze", str(path), "--steps", "20", "--runs", "50"]
     out = tmp_path / "ok"
-    assert (
-        main(
-            [
-                "analyze",
-                str(path),
-                "--robust-mismatch",
-                "0.05",
-                "--steps",
-                "20",
-                "--runs",
-                "50",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert main([*base, "--robust-mismatch", "0.03,0.02", "--out", str(out)]) == 0
     robust = json.loads((out / "analysis.json").read_text())["robust_certificate"]
-    assert robust["certified"] and robust["vertices"] == 2 and (out / "robust_certificate.npz").exists()
-    assert "robust certificate for |mismatch| <= 0.05: gamma =" in capsys.readouterr().out
+    assert robust["certified"] and robust["polytope"] == {
+        "kind": "box",
+        "A_error": 0.03,
+        "B_error": 0.02,
+        "vertices": 4,
+    }
+    for phase in ("layer", "reaching"):
+        assert robust[phase]["verified"] and robust[phase]["proven_decay"] < 1.0
+        assert (out / f"robust_certificate_{phase}.npz").exists()
+    printed = capsys.readouterr().out
+    assert "robust certificate (reaching) for |A error| <= 0.03, |B error| <= 0.02: proven decay" in printed
     out = tmp_path / "none"
-    assert (
-        main(
-            [
-                "analyze",
-                str(path),
-                "--robust-mismatch",
-                "0.2",
-                "--steps",
-                "20",
-                "--runs",
-                "50",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert main([*base, "--robust-mismatch", "0.3", "--out", str(out)]) == 0
     robust = json.loads((out / "analysis.json").read_text())["robust_certificate"]
-    assert not robust["certified"] and "not mean-square stable" in robust["why"]
+    assert not robust["certified"] and "not mean-square stable" in robust["layer"]["why"]
+    for bad, message in (
+        ("1e300", "robust_mismatch = 1e+300 but must be a relative error m"),
+        ("0,0", "not both 0"),
+        ("a", "--robust-mismatch = 'a': give M or M,MB"),
+    ):
+        assert main([*base, "--robust-mismatch", bad, "--out", str(tmp_path / "bad")]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad" / "analysis.json").exists()
+    assert main([*base, "--robust-plants", "--out", str(tmp_path / "bad")]) == 2
+    assert "robust_plants needs [[analysis.plants]]" in capsys.readouterr().err
+    # the scenario's own vertices: a triangle of plants
+    A, B = np.array(data["plant"]["A"]), np.array(data["plant"]["B"])
+    data["analysis"] = {
+        "plants": [
+            {"A": (A * f).tolist(), "B": (B * g).tolist()}
+            for f, g in ((1.0, 1.0), (1.01, 0.98), (0.99, 1.02))
+        ]
+    }
+    path.write_text(to_toml(data))
+    out = tmp_path / "plants"
+    assert main([*base, "--robust-plants", "--out", str(out)]) == 0
+    robust = json.loads((out / "analysis.json").read_text())["robust_certificate"]
+    assert (
+        robust["polytope"]["kind"] == "plants" and robust["polytope"]["vertices"] == 3 and robust["certified"]
+    )

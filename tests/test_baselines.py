@@ -127,7 +127,7 @@ def test_the_command_line_runs_the_baselines(tmp_path, capsys):
         main(["analyze", scenario, "--baseline", "PPC", "--runs", "20", "--steps", "20", "--out", str(out)])
         == 0
     )
-    assert capsys.readouterr().out.startswith("PPC: spectral radius 0.551")
+    assert capsys.readouterr().out.startswith("PPC: spectral radius 0.415584")
 
 
 def test_a_campaign_runs_the_baselines(tmp_path):

@@ -144,7 +144,7 @@ def test_a_robust_certificate_falls_back_to_any_feasible_point_when_the_solver_f
         return real_solve(problem, *args, **kwargs)
 
     monkeypatch.setattr(cp.Problem, "solve", failing_first)
-    proof = certify_robust(systems)
+    proof = certify_robust(systems, method="sdp")
     assert calls == [False, True] and proof.verified
     for system in systems:
         smallest_P, smallest_decrease = check(system, proof.P, proof.gamma)

@@ -33,6 +33,36 @@ def test_credible_intervals_cover_the_true_matrix_and_shrink_with_data(paper):
     assert widths[1] < widths[0] / 5  # ~ 1 / sqrt(n): 100x the data, a tenth the width
 
 
+def _inside(lower, upper, P):
+    return bool(np.all((lower <= P + 1e-12) & (P <= upper + 1e-12)))
+
+
+def test_the_joint_credible_set_holds_both_true_chains_at_its_level(paper):
+    """200 refits of the paper's two chains on fresh traces of 3000 steps each: both true
+    matrices lie in the joint 95 % set (Bonferroni over the free entries of both) in at
+    least 95 % of them, to the binomial error of 200 refits; the product of each entry's
+    own 95 % interval, what the boxes were before, holds them far less often."""
+    from cpsmc.network.channel import joint_boxes
+
+    refits, joint, marginal, mass = 200, 0, 0, []
+    for number, seed in enumerate(np.random.SeedSequence(11).spawn(refits)):
+        a, b = (np.random.default_rng(child) for child in seed.spawn(2))
+        fits = {"ca": fit_delay_chain(paper.network.ca.sample(3000, a), 2, 2),
+                "sc": fit_delay_chain(paper.network.sc.sample(3000, b), 2, 2)}  # fmt: skip
+        boxes = joint_boxes(fits, 0.95)
+        truth = {"ca": paper.network.ca.P, "sc": paper.network.sc.P}
+        joint += all(_inside(*boxes[link], truth[link]) for link in truth)
+        marginal += all(_inside(*fits[link].marginal_interval(0.95), truth[link]) for link in truth)
+        if number < 5:  # the set's posterior mass, estimated: at least its level
+            mass.append(
+                fits["ca"].joint_mass(*boxes["ca"], 2000, 1) * fits["sc"].joint_mass(*boxes["sc"], 2000, 2)
+            )
+    assert joint / refits >= 0.95 - 2 * np.sqrt(0.95 * 0.05 / refits)
+    assert marginal / refits < 0.8
+    assert min(mass) >= 0.95 - 0.01
+    assert fits["ca"].free_entries == 16 and fits["ca"].entry_level == pytest.approx(1 - 0.05 / 16)
+
+
 def test_posterior_draws_keep_the_structure_and_centre_on_the_posterior_mean(paper):
     trace = paper.network.sc.sample(2000, np.random.default_rng(1))
     fit = fit_delay_chain(trace, 2, 2)
@@ -58,7 +88,8 @@ def test_fit_channel_prints_the_intervals_as_comments_and_the_table_still_loads(
     path.write_text("\n".join(map(str, paper.network.ca.sample(500, np.random.default_rng(3)))))
     assert main(["fit-channel", str(path), "--tau-max", "2", "--rho-max", "2", "--level", "0.9"]) == 0
     text = capsys.readouterr().out
-    assert "90% credible interval" in text and "#   row 0 (" in text
+    assert "a simultaneous 90% credible set" in text and "#   row 0 (" in text
+    assert "with posterior probability >= 0.9 (Bonferroni over its 16 free entries, each at 0.9938)" in text
     from cpsmc._validation import parse_toml
 
     table = parse_toml(text, "printed")["channel"]["ca"]
@@ -161,6 +192,6 @@ def test_analyze_certifies_the_confidence_set_of_fitted_chains(tmp_path, capsys,
         summary["robust_links_certificate"]["certified"] and (out / "robust_links_certificate.npz").exists()
     )
     assert summary["posterior"]["draws"] == 5 and (out / "posterior.csv").exists()
-    assert "robust certificate over the chains' credible boxes: gamma =" in capsys.readouterr().out
+    assert "robust certificate over the chains' joint credible set: proven decay" in capsys.readouterr().out
     assert main(["analyze", str(path), "--robust-links", "--out", str(tmp_path / "bad")]) == 2
     assert "give posterior" in capsys.readouterr().err

@@ -1,55 +1,91 @@
 """A mean-square stability certificate of the linearized loop: coupled Lyapunov matrices.
 
 For the jump system ``xi(k+1) = F_i xi(k)`` in mode ``i`` (transition matrix ``P``),
-matrices ``P_i >= I`` with
+matrices ``P_i > 0`` with
 
-    F_i' (sum_j P[i, j] P_j) F_i <= gamma P_i   for every mode i
+    F_i' (sum_j P[i, j] P_j) F_i <= delta P_i   for every mode i
 
-prove that ``V(k) = sum_i tr(P_i X_i(k))`` falls by ``gamma`` per step, so the spectral
-radius of the second-moment operator is at most ``gamma``: with ``gamma < 1`` the loop is
-mean-square stable. For ``gamma`` above the radius the matrices are built, not searched
-for: ``P = I + L*(P) / gamma`` (``L*`` the adjoint of the second-moment operator) has a
-solution ``P >= I`` by a convergent fixed-point iteration, and then ``gamma P_i - F_i'
-E_i F_i = gamma I`` exactly. The certificate is checked afterwards by eigenvalues alone,
-independently of the spectral radius that chose ``gamma``.
+prove that ``V(k) = sum_i tr(P_i X_i(k))`` falls by ``delta`` per step, so the spectral
+radius of the second-moment operator is at most ``delta``: with ``delta < 1`` the loop is
+mean-square stable. The smallest such ``delta`` for given matrices is their **proven
+decay**, ``max_i lambda_max(F_i' E_i F_i, P_i)`` (generalized eigenvalues, ``E_i = sum_j
+P[i, j] P_j``): every certificate here is checked by computing it, mode by mode, in code
+apart from the construction (:func:`proven_decay`), and is verified when every ``P_i`` is
+positive definite and the proven decay is below 1.
+
+For ``gamma`` above the radius the matrices are built, not searched for: ``P = I + L*(P) /
+gamma`` (``L*`` the adjoint of the second-moment operator) has a solution ``P >= I`` by a
+convergent fixed-point iteration, and then ``gamma P_i - F_i' E_i F_i = gamma I``, so the
+proven decay is below ``gamma`` (:func:`certify`).
+
+Over a polytope of plants (:func:`certify_robust`) every ``F_i`` is affine in the plant
+and ``F' E F`` is matrix-convex in ``F``: matrices whose proven decay is below 1 at every
+vertex hold for every plant in between. They are built by the same convergent iteration
+on the centre's operator and on each vertex's, and checked jointly at every vertex
+(cheap at any size), with a semidefinite program (cvxpy) as the fallback for small loops.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 
 from .._files import atomic_write_bytes
 from ..errors import ProblemError
+from ..model.plant import Plant
 from ..network.channel import Composition
-from .mjls import MarkovJumpSystem
+from .mjls import DelayLine, MarkovJumpSystem
+from .spectral import power_radius
 
-__all__ = ["Certificate", "LinkCertificate", "certify", "certify_robust", "certify_links", "row_vertices"]
+__all__ = [
+    "Certificate",
+    "LinkCertificate",
+    "certify",
+    "certify_links",
+    "certify_robust",
+    "check",
+    "plant_box",
+    "proven_decay",
+    "row_vertices",
+]
+
+#: Robust certificates try the semidefinite program only up to this many unknowns.
+SDP_UNKNOWNS = 20_000
 
 
 @dataclass(frozen=True, eq=False)
 class Certificate:
-    """Coupled Lyapunov matrices that prove mean-square stability with decay ``gamma``.
+    """Coupled Lyapunov matrices that prove mean-square stability.
 
     Parameters
     ----------
     P : numpy.ndarray
         ``(S, d, d)`` the matrices ``P_i``, one per mode.
     gamma : float
-        The certified decay of ``V`` per step (an upper bound of the spectral radius).
+        The decay the matrices were built for.
     smallest_P : float
-        The smallest eigenvalue over every ``P_i`` (at least 1 by construction).
+        The smallest eigenvalue over every ``P_i`` (at least 1 for built matrices).
     smallest_decrease : float
         The smallest eigenvalue over every ``gamma P_i - F_i' E_i F_i`` divided by the
-        largest of ``P_i``: nonnegative for a valid certificate.
+        largest of ``P_i`` (over every vertex): nonnegative when ``gamma`` holds.
     verified : bool
-        Both checks hold (``smallest_P > 0`` and ``smallest_decrease >= -1e-9``).
+        Every ``P_i`` is positive definite and the proven decay is below 1.
     vertices : int
         The jump systems it holds for at once (1, or the vertices of a polytope of
         plants: :func:`certify_robust`).
+    proven_decay : float
+        ``max_i lambda_max(F_i' E_i F_i, P_i)`` over every mode and vertex: the decay of
+        ``V`` per step these matrices prove (:func:`proven_decay`), at most ``gamma``
+        when ``gamma`` holds.
+    method : str
+        How the matrices were found: ``"fixed point"`` (nominal), ``"iteration"``
+        (robust: the fixed points of the centre and of the vertices, checked jointly) or
+        ``"sdp"``.
     """
 
     P: np.ndarray
@@ -58,18 +94,22 @@ class Certificate:
     smallest_decrease: float
     verified: bool
     vertices: int = 1
+    proven_decay: float = math.nan
+    method: str = "fixed point"
 
     @property
     def margin(self) -> float:
-        """``1 - gamma``: how far the certified decay is from instability."""
-        return 1.0 - self.gamma
+        """``1 - proven_decay``: how far the proven decay is from instability."""
+        return 1.0 - self.proven_decay
 
     def as_dict(self) -> dict[str, Any]:
         """What ``analysis.json`` records of it (the matrices go to ``certificate.npz``)."""
         return {
             "gamma": self.gamma,
+            "proven_decay": self.proven_decay,
             "margin": self.margin,
             "verified": self.verified,
+            "method": self.method,
             "smallest_P_eigenvalue": self.smallest_P,
             "smallest_decrease_eigenvalue": self.smallest_decrease,
             "modes": int(self.P.shape[0]),
@@ -78,25 +118,59 @@ class Certificate:
         }
 
     def write(self, path: Path) -> Path:
-        """Write ``P`` and ``gamma`` to ``path`` (``.npz``), atomically."""
+        """Write ``P``, ``gamma`` and the proven decay to ``path`` (``.npz``), atomically.
+
+        Parameters
+        ----------
+        path : pathlib.Path
+            The file.
+        """
         import io
 
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, P=self.P, gamma=np.array(self.gamma))
+        np.savez_compressed(
+            buffer, P=self.P, gamma=np.array(self.gamma), proven_decay=np.array(self.proven_decay)
+        )
         return atomic_write_bytes(Path(path), buffer.getvalue())
 
 
-def _adjoint(system: MarkovJumpSystem, Pm: np.ndarray) -> np.ndarray:
-    """``L*(P)_i = F_i' (sum_j P[i, j] P_j) F_i`` on ``(S, d, d)``."""
-    F = np.stack(system.F)
-    expected = np.einsum("ij,jab->iab", system.P, Pm)
-    return F.transpose(0, 2, 1) @ expected @ F
+def _expected(system: MarkovJumpSystem, symmetric: list[np.ndarray], i: int) -> np.ndarray:
+    """``E_i = sum_j P[i, j] P_j``, transition by transition."""
+    out = np.zeros_like(symmetric[i])
+    for j, probability in zip(*system.successors(i), strict=True):
+        out += probability * symmetric[j]
+    return out
+
+
+def proven_decay(system: MarkovJumpSystem, Pm: np.ndarray) -> float:
+    """The decay per step that ``Pm`` proves for ``system``: ``max_i lambda_max(F_i' E_i
+    F_i, P_i)``, the generalized eigenvalues mode by mode (``inf`` when a ``P_i`` is not
+    positive definite). Written apart from every construction: the mode matrices one by
+    one, the successors transition by transition.
+
+    Parameters
+    ----------
+    system : MarkovJumpSystem
+        The jump system.
+    Pm : numpy.ndarray
+        ``(S, d, d)`` candidate matrices.
+    """
+    symmetric = [(p + p.T) / 2 for p in np.asarray(Pm, dtype=float)]
+    worst = 0.0
+    for i, F in enumerate(system.F):
+        image = F.T @ _expected(system, symmetric, i) @ F
+        try:
+            values = scipy.linalg.eigh((image + image.T) / 2, symmetric[i], eigvals_only=True)
+        except np.linalg.LinAlgError:  # P_i is not positive definite
+            return math.inf
+        worst = max(worst, float(values.max()))
+    return worst
 
 
 def check(system: MarkovJumpSystem, Pm: np.ndarray, gamma: float) -> tuple[float, float]:
     """``(smallest eigenvalue of every P_i, smallest of every gamma P_i - F_i' E_i F_i
-    relative to the largest P_i)``: the certificate holds when the first is > 0 and the
-    second >= 0 (to rounding).
+    relative to the largest P_i)``: ``gamma`` holds when the first is > 0 and the second
+    >= 0 (to rounding). :func:`proven_decay` gives the smallest ``gamma`` that holds.
 
     Parameters
     ----------
@@ -114,19 +188,48 @@ def check(system: MarkovJumpSystem, Pm: np.ndarray, gamma: float) -> tuple[float
     smallest_P = min(float(np.linalg.eigvalsh(p).min()) for p in symmetric)
     smallest_decrease = np.inf
     for i, F in enumerate(system.F):
-        expected = np.zeros_like(symmetric[i])
-        for j in np.flatnonzero(system.P[i]):
-            expected += system.P[i, j] * symmetric[j]
-        decrease = gamma * symmetric[i] - F.T @ expected @ F
+        decrease = gamma * symmetric[i] - F.T @ _expected(system, symmetric, i) @ F
         smallest_decrease = min(
             smallest_decrease, float(np.linalg.eigvalsh((decrease + decrease.T) / 2).min())
         )
     return smallest_P, smallest_decrease / scale
 
 
+def _fixed_point(system: MarkovJumpSystem, gamma: float, max_steps: int = 100_000) -> np.ndarray:
+    """``P = I + L*(P) / gamma`` by iteration from ``I``: it converges at the rate
+    ``radius / gamma`` when ``gamma`` is above the radius."""
+    S, d = system.modes, system.dimension
+    identity = np.broadcast_to(np.eye(d), (S, d, d))
+    Pm = identity.copy()
+    for _ in range(max_steps):
+        nxt = identity + system.adjoint_step(Pm) / gamma
+        done = np.max(np.abs(nxt - Pm)) <= 1e-15 * np.max(np.abs(nxt))
+        Pm = nxt
+        if done:
+            break
+    return Pm
+
+
+def _certificate(systems: list[MarkovJumpSystem], Pm: np.ndarray, gamma: float, method: str) -> Certificate:
+    """The certificate of ``Pm`` for every system, checked at each (:func:`proven_decay`)."""
+    checks = [check(system, Pm, gamma) for system in systems]
+    smallest_P = min(c[0] for c in checks)
+    decay = max(proven_decay(system, Pm) for system in systems)
+    return Certificate(
+        Pm,
+        gamma,
+        smallest_P,
+        min(c[1] for c in checks),
+        bool(smallest_P > 0.0 and decay < 1.0),
+        len(systems),
+        decay,
+        method,
+    )
+
+
 def certify(system: MarkovJumpSystem, gamma: float | None = None, radius: float | None = None) -> Certificate:
     """The certificate of ``system`` for decay ``gamma`` (by default half-way between its
-    spectral radius and 1).
+    spectral radius and 1), built by the fixed point ``P = I + L*(P) / gamma``.
 
     Parameters
     ----------
@@ -154,19 +257,43 @@ def certify(system: MarkovJumpSystem, gamma: float | None = None, radius: float 
             f"gamma = {gamma:g} but must lie between the spectral radius {radius:.6g} and 1",
             parameter="gamma",
         )
-    S, d = system.modes, system.dimension
-    identity = np.broadcast_to(np.eye(d), (S, d, d))
-    Pm = identity.copy()
-    # P = I + L*(P) / gamma: converges at the rate radius / gamma < 1
-    for _ in range(100_000):
-        nxt = identity + _adjoint(system, Pm) / gamma
-        if np.max(np.abs(nxt - Pm)) <= 1e-15 * np.max(np.abs(nxt)):
-            Pm = nxt
-            break
-        Pm = nxt
-    smallest_P, smallest_decrease = check(system, Pm, gamma)
-    verified = smallest_P > 0.0 and smallest_decrease >= -1e-9
-    return Certificate(Pm, gamma, smallest_P, smallest_decrease, verified)
+    return _certificate([system], _fixed_point(system, gamma), gamma, "fixed point")
+
+
+def plant_box(plant: Plant, a: float, b: float | None = None) -> list[Plant]:
+    """The four vertex plants ``A (1 + s a)``, ``B (1 + t b)`` with ``s, t`` in ``{-1, 1}``:
+    independent relative errors of ``A`` up to ``a`` and of ``B`` up to ``b`` (``a`` by
+    default).
+
+    Parameters
+    ----------
+    plant : Plant
+        The centre.
+    a : float
+        Largest relative error of ``A``, ``>= 0``.
+    b : float, optional
+        Largest relative error of ``B``, ``>= 0``.
+    """
+    b = a if b is None else b
+    for name, value in (("a", a), ("b", b)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value < 1.0):
+            raise ProblemError(f"{name} = {value!r} but a relative error must lie in [0, 1)", parameter=name)
+    return [
+        Plant(plant.A * (1.0 + s * a), plant.B * (1.0 + t * b), plant.T)
+        for s in (-1.0, 1.0)
+        for t in (-1.0, 1.0)
+    ]
+
+
+def _centre(systems: list[MarkovJumpSystem]) -> MarkovJumpSystem:
+    """The jump system at the polytope's centre: every ``F_i`` is affine in the plant, so
+    the mean of the vertices' matrices."""
+    first = systems[0]
+    if all(isinstance(system.F, DelayLine) for system in systems):
+        top = np.mean([system.F.top for system in systems if isinstance(system.F, DelayLine)], axis=0)
+        return MarkovJumpSystem(DelayLine(top), first.P)
+    F = [np.mean([np.asarray(system.F[i]) for system in systems], axis=0) for i in range(first.modes)]
+    return MarkovJumpSystem(F, first.P, shift=first.shift)
 
 
 def _solve(cp: Any, X: list[Any], constraints: list[Any], solver: str) -> str | None:
@@ -184,28 +311,141 @@ def _solve(cp: Any, X: list[Any], constraints: list[Any], solver: str) -> str | 
     return None
 
 
+def _bound(systems: list[MarkovJumpSystem], centre: MarkovJumpSystem, mu: float) -> Any:
+    """``U(P)_i = (1 + mu) F_c' E_i F_c + (1 + 1/mu) sum_v D_v' E_i D_v`` with ``D_v = F_v -
+    F_c``: an upper bound, in the Loewner order, of ``F' E_i F`` for every ``F`` of the
+    polytope (``(F_c + D)' E (F_c + D) <= (1 + mu) F_c' E F_c + (1 + 1/mu) D' E D``, and
+    ``D' E D`` is convex in ``D``, so at most its sum over the vertices). A positive linear
+    map: matrices with ``P = I + U(P) / gamma`` prove the decay ``gamma`` at every plant."""
+    delay_line = all(isinstance(system.F, DelayLine) for system in (centre, *systems))
+    if delay_line:  # D_v is zero below the top rows: D' E D = dR' E_11 dR
+        r = centre.shift
+        top = np.asarray(centre.F.top)  # type: ignore[attr-defined]
+        deltas = [np.asarray(system.F.top) - top for system in systems]  # type: ignore[attr-defined]
+    else:
+        F_c = np.stack([np.asarray(f) for f in centre.F])
+        deltas = [np.stack([np.asarray(f) for f in system.F]) - F_c for system in systems]
+
+    def apply(Pm: np.ndarray) -> np.ndarray:
+        out = (1.0 + mu) * centre.adjoint_step(Pm)
+        S, d = centre.modes, centre.dimension
+        expected = np.asarray(centre._forward @ Pm.reshape(S, d * d)).reshape(S, d, d)
+        block = expected[:, :r, :r] if delay_line else expected
+        for D in deltas:
+            out += (1.0 + 1.0 / mu) * (D.transpose(0, 2, 1) @ block @ D)
+        return out
+
+    return apply
+
+
+def _by_iteration(systems: list[MarkovJumpSystem], radii: list[float]) -> Certificate:
+    """Candidate matrices by convergent fixed points, checked jointly at every vertex; the
+    one of least proven decay. The candidates: ``P = I + U(P) / gamma`` for the upper
+    bound ``U`` of :func:`_bound` over a range of ``mu`` (each proves ``gamma`` at every
+    plant of the polytope by construction, whenever ``U``'s radius is below ``gamma``), and
+    ``P = I + L*(P) / gamma`` of the centre's and of each vertex's operator (no guarantee
+    off their own plant, often less conservative near it), for ``gamma`` a quarter, half
+    and three quarters of the way from the radius to 1."""
+    centre = _centre(systems)
+    S, d = centre.modes, centre.dimension
+    identity = np.broadcast_to(np.eye(d), (S, d, d))
+    trace = identity.reshape(-1)
+    best: Certificate | None = None
+
+    def consider(Pm: np.ndarray, gamma: float) -> None:
+        nonlocal best
+        candidate = _certificate(systems, Pm, gamma, "iteration")
+        if best is None or candidate.proven_decay < best.proven_decay:
+            best = candidate
+
+    for mu in np.geomspace(1e-3, 10.0, 13):
+        bound = _bound(systems, centre, float(mu))
+
+        def flat(v: np.ndarray, bound: Any = bound) -> np.ndarray:
+            return np.asarray(bound(v.reshape(S, d, d))).reshape(-1)
+
+        radius = power_radius(flat, identity.reshape(-1).copy(), trace, 1e-6, 5000).value
+        if radius >= 1.0:
+            continue
+        gamma = radius + 0.5 * (1.0 - radius)
+        Pm = identity.copy()
+        for _ in range(100_000):  # converges at radius / gamma
+            nxt = identity + bound(Pm) / gamma
+            done = np.max(np.abs(nxt - Pm)) <= 1e-13 * np.max(np.abs(nxt))
+            Pm = nxt
+            if done:
+                break
+        consider(Pm, gamma)
+    for system, radius in [(centre, centre.spectral_radius()), *zip(systems, radii, strict=True)]:
+        if radius < 1.0:
+            for fraction in (0.25, 0.5, 0.75):
+                gamma = radius + fraction * (1.0 - radius)
+                consider(_fixed_point(system, gamma), gamma)
+    assert best is not None  # the vertices are stable, so is one candidate at least
+    return _certificate(systems, best.P, best.proven_decay, "iteration")  # gamma: what it proves
+
+
+def _by_sdp(systems: list[MarkovJumpSystem], gamma: float, solver: str) -> Certificate:
+    """Matrices ``P_i >= I`` with ``gamma P_i - F_{v,i}' E_i F_{v,i} >= 1e-6 I`` at every
+    vertex, by a semidefinite program (cvxpy)."""
+    from ..qp.backends.base import require
+
+    cp = require("cvxpy", "analysis")
+    S, d = systems[0].modes, systems[0].dimension
+    X = [cp.Variable((d, d), symmetric=True) for _ in range(S)]
+    constraints = [x >> np.eye(d) for x in X]
+    for system in systems:
+        for i, F in enumerate(system.F):
+            expected = sum(probability * X[j] for j, probability in zip(*system.successors(i), strict=True))
+            decrease = gamma * X[i] - F.T @ expected @ F
+            constraints.append((decrease + decrease.T) / 2 >> 1e-6 * np.eye(d))  # the solver's tolerance
+    status = _solve(cp, X, constraints, solver)
+    if status is None:
+        raise ProblemError(f"the semidefinite program failed in {solver} (with either objective)")
+    if status not in ("optimal", "optimal_inaccurate") or X[0].value is None:
+        raise ProblemError(
+            f"no common coupled Lyapunov matrices for gamma = {gamma:g} ({solver}: {status}); "
+            "a larger gamma or a smaller polytope may have them"
+        )
+    return _certificate(systems, np.stack([(x.value + x.value.T) / 2 for x in X]), gamma, "sdp")
+
+
 def certify_robust(
-    systems: list[MarkovJumpSystem], gamma: float | None = None, *, solver: str = "CLARABEL"
+    systems: list[MarkovJumpSystem],
+    gamma: float | None = None,
+    *,
+    solver: str = "CLARABEL",
+    method: str = "auto",
 ) -> Certificate:
     """One certificate for every jump system of a polytope: robust mean-square stability.
 
     ``systems`` are the loop at the vertices of a polytope of plants (the same modes and
     transition matrix, mode matrices ``F_{v,i}``). Each ``F_i`` is affine in the plant,
-    and ``F' E F`` is matrix-convex in ``F``, so matrices ``P_i >= I`` with
-    ``gamma P_i - F_{v,i}' E_i F_{v,i} >= 0`` at every vertex ``v`` hold for every plant
-    of the polytope: the second moment decays at least as ``gamma^k`` for all of them.
-    The matrices are found by a semidefinite program (cvxpy; Clarabel by default), with a
-    margin of ``1e-6`` so that the solver's tolerance cannot break them, and checked
-    afterwards vertex by vertex by eigenvalues alone (:func:`check`).
+    and ``F' E F`` is matrix-convex in ``F``, so matrices ``P_i > 0`` whose proven decay
+    (:func:`proven_decay`) is below 1 at every vertex hold for every plant of the polytope:
+    the second moment decays at least as ``delta^k`` for all of them, ``delta`` the
+    largest proven decay.
+
+    ``method="iteration"`` builds candidates by the convergent fixed point ``P = I +
+    L*(P) / gamma`` of the centre's operator and of each vertex's and keeps the one of
+    least proven decay over the vertices: a few operator applications per candidate, at
+    any size, and conservative when the polytope is wide. ``method="sdp"`` searches by a
+    semidefinite program (cvxpy; Clarabel by default) at ``gamma``, with a margin of
+    ``1e-6`` so that the solver's tolerance cannot break the matrices: the least
+    conservative, for loops of at most :data:`SDP_UNKNOWNS` unknowns. ``"auto"`` iterates,
+    and if that proves no decay below 1, tries the program where it is small enough.
 
     Parameters
     ----------
     systems : list of MarkovJumpSystem
-        The vertices (:func:`~cpsmc.analysis.loop.linearized_loop` of each vertex plant).
+        The vertices (:func:`~cpsmc.analysis.loop.loop_system` of each vertex plant).
     gamma : float, optional
-        The decay to certify; half-way between the largest vertex radius and 1 by default.
+        The decay the program asks for; half-way between the largest vertex radius and 1
+        by default.
     solver : str
         A cvxpy solver name (``"CLARABEL"`` or ``"SCS"``).
+    method : {"auto", "iteration", "sdp"}
+        How the matrices are found.
 
     Raises
     ------
@@ -213,16 +453,18 @@ def certify_robust(
         For vertices with other modes, a vertex that is not mean-square stable, a
         ``gamma`` not above every vertex radius, or an infeasible program.
     BackendNotFound
-        Without cvxpy: ``pip install "cpsmc[analysis]"``.
+        For the program without cvxpy: ``pip install "cpsmc[analysis]"``.
     """
-    from ..qp.backends.base import require
-
+    if method not in ("auto", "iteration", "sdp"):
+        raise ProblemError(
+            f"method = {method!r} but must be 'auto', 'iteration' or 'sdp'", parameter="method"
+        )
     if not systems:
         raise ProblemError("systems is empty: give the jump system of every vertex", parameter="systems")
     first = systems[0]
     S, d = first.modes, first.dimension
     for v, system in enumerate(systems):
-        if system.modes != S or system.dimension != d or not np.array_equal(system.P, first.P):
+        if system.modes != S or system.dimension != d or not system.same_chain(first):
             raise ProblemError(
                 f"systems[{v}] has other modes than systems[0]: the vertices must share the links",
                 parameter="systems",
@@ -240,29 +482,12 @@ def certify_robust(
             f"gamma = {gamma:g} but must lie between the largest vertex radius {worst:.6g} and 1",
             parameter="gamma",
         )
-    cp = require("cvxpy", "analysis")
-    X = [cp.Variable((d, d), symmetric=True) for _ in range(S)]
-    margin = 1e-6
-    constraints = [x >> np.eye(d) for x in X]
-    for system in systems:
-        for i, F in enumerate(system.F):
-            expected = sum(system.P[i, j] * X[j] for j in np.flatnonzero(system.P[i]))
-            decrease = gamma * X[i] - F.T @ expected @ F
-            constraints.append((decrease + decrease.T) / 2 >> margin * np.eye(d))
-    status = _solve(cp, X, constraints, solver)
-    if status is None:
-        raise ProblemError(f"the semidefinite program failed in {solver} (with either objective)")
-    if status not in ("optimal", "optimal_inaccurate") or X[0].value is None:
-        raise ProblemError(
-            f"no common coupled Lyapunov matrices for gamma = {gamma:g} ({solver}: {status}); "
-            "a larger gamma or a smaller polytope may have them"
-        )
-    Pm = np.stack([(x.value + x.value.T) / 2 for x in X])
-    checks = [check(system, Pm, gamma) for system in systems]
-    smallest_P = min(c[0] for c in checks)
-    smallest_decrease = min(c[1] for c in checks)
-    verified = smallest_P > 0.0 and smallest_decrease >= -1e-9
-    return Certificate(Pm, gamma, smallest_P, smallest_decrease, verified, len(systems))
+    if method != "sdp":
+        found = _by_iteration(systems, radii)
+        small = S * d * (d + 1) // 2 <= SDP_UNKNOWNS
+        if method == "iteration" or found.verified or not small:
+            return found
+    return _by_sdp(systems, gamma, solver)
 
 
 def row_vertices(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -299,31 +524,42 @@ def row_vertices(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class LinkCertificate:
-    """Coupled Lyapunov matrices for every pair of transition matrices within the links'
-    boxes: robust mean-square stability over the confidence set of a fit.
+    """Coupled Lyapunov matrices for every pair of transition matrices within a joint
+    credible set of the two fitted links: robust mean-square stability over it.
 
     Parameters
     ----------
     certificate : Certificate
         The matrices and decay (``vertices``: the number of matrix inequalities).
     level : float
-        The credible level of the boxes.
+        The joint credible level of the set: both chains lie in it at once with at least
+        this posterior probability.
     sampled_radius : float
-        The largest spectral radius over the sampled matrices of the boxes (below
-        ``gamma`` for a valid certificate).
+        The largest spectral radius over the sampled matrices of the boxes (below the
+        proven decay for a valid certificate).
     samples : int
         How many pairs of matrices were sampled.
+    entry_level : float
+        The level of each free entry's interval (Bonferroni: ``1 - (1 - level) / K``).
+    free_entries : int
+        ``K``, the free entries of both chains.
+    joint_mass : float
+        The set's posterior probability, estimated from posterior draws of both chains
+        (at least ``level`` by construction, up to the estimate's error).
     """
 
     certificate: Certificate
     level: float
     sampled_radius: float
     samples: int
+    entry_level: float = math.nan
+    free_entries: int = 0
+    joint_mass: float = math.nan
 
     @property
     def verified(self) -> bool:
-        """The inequalities hold to rounding and no sampled pair has a radius above ``gamma``."""
-        return self.certificate.verified and self.sampled_radius < self.certificate.gamma
+        """The matrices prove a decay below 1, and no sampled pair has a radius above it."""
+        return self.certificate.verified and self.sampled_radius <= self.certificate.proven_decay
 
     def as_dict(self) -> dict[str, Any]:
         """What ``analysis.json`` records of it."""
@@ -331,6 +567,14 @@ class LinkCertificate:
             **self.certificate.as_dict(),
             "verified": self.verified,
             "level": self.level,
+            "joint_level": {
+                "level": self.level,
+                "method": "Bonferroni over the free entries of both chains: each entry's central "
+                "interval of the Dirichlet posterior at 1 - (1 - level) / K",
+                "free_entries": self.free_entries,
+                "entry_level": self.entry_level,
+                "posterior_mass_of_the_set": self.joint_mass,
+            },
             "sampled_radius": self.sampled_radius,
             "samples": self.samples,
         }
@@ -391,22 +635,24 @@ def certify_links(
     BackendNotFound
         Without cvxpy: ``pip install "cpsmc[analysis]"``.
     """
-    from ..network.channel import DelayChain, Network, allowed_transitions
+    from ..network.channel import DelayChain, Network, allowed_transitions, joint_boxes
     from ..qp.backends.base import require
     from .loop import linearized_loop, mode_transitions
 
+    level = float(fits["ca"].level)
+    joint = joint_boxes({"ca": fits["ca"], "sc": fits["sc"]}, level)
     chains, boxes = {}, {}
     for link in ("ca", "sc"):
         fit = fits[link]
         tau_max, rho_max = fit.chain.tau_max, fit.chain.rho_max
         mask = allowed_transitions(tau_max, rho_max)
-        lower, upper = np.where(mask, fit.lower, 0.0), np.where(mask, fit.upper, 0.0)
+        lower, upper = np.where(mask, joint[link][0], 0.0), np.where(mask, joint[link][1], 0.0)
         support = mask & (upper > 0)
         chains[link] = DelayChain(tau_max, rho_max, support / support.sum(axis=1, keepdims=True))
         boxes[link] = [row_vertices(lower[i], upper[i]) for i in range(mask.shape[0])]
     # every mode any matrix of the boxes reaches: the support's modes
     support_network = Network(chains["ca"], chains["sc"], compose)
-    loop = linearized_loop(controller, support_network, plant)
+    loop = linearized_loop(controller, support_network, plant, lumped=False)  # its modes vary apart
     modes, moves = mode_transitions(support_network)
     F = loop.system.F
     S, d = len(modes), loop.system.dimension
@@ -445,13 +691,14 @@ def certify_links(
             break
     if Pm is None:
         raise ProblemError(
-            f"no common coupled Lyapunov matrices over the links' {fits['ca'].level:.0%} boxes for gamma = "
+            f"no common coupled Lyapunov matrices over the links' joint {level:.0%} credible set for gamma = "
             f"{g:g} ({solver}); the confidence set may hold an unstable pair of chains (more data narrows it)"
         )
-    # the check: every inequality by eigenvalues, written apart from the program above
+    # the check: every inequality by eigenvalues, written apart from the program above, and
+    # the decay the matrices prove (generalized eigenvalues) at every vertex pair
     scale = max(float(np.linalg.eigvalsh(p).max()) for p in Pm)
     smallest_P = min(float(np.linalg.eigvalsh(p).min()) for p in Pm)
-    smallest_decrease, count = np.inf, 0
+    smallest_decrease, count, decay = np.inf, 0, 0.0
     for i in range(S):
         a, b = modes[i][0], modes[i][1]
         for v in boxes["ca"][a]:
@@ -459,18 +706,26 @@ def certify_links(
                 expected = np.zeros((d, d))
                 for j, c, e in successors[i]:
                     expected += v[c] * w[e] * Pm[j]
-                decrease = g * Pm[i] - F[i].T @ expected @ F[i]
+                image = F[i].T @ expected @ F[i]
+                decrease = g * Pm[i] - image
                 smallest_decrease = min(
                     smallest_decrease, float(np.linalg.eigvalsh((decrease + decrease.T) / 2).min())
                 )
+                try:
+                    values = scipy.linalg.eigh((image + image.T) / 2, Pm[i], eigvals_only=True)
+                    decay = max(decay, float(values.max()))
+                except np.linalg.LinAlgError:
+                    decay = math.inf
                 count += 1
     certificate = Certificate(
         Pm,
         g,
         smallest_P,
         smallest_decrease / scale,
-        smallest_P > 0 and smallest_decrease / scale >= -1e-9,
+        bool(smallest_P > 0 and decay < 1.0),
         count,
+        decay,
+        "sdp",
     )
     draws = np.random.default_rng(rng)
     worst = 0.0
@@ -485,4 +740,15 @@ def certify_links(
             sampled[link] = DelayChain(fit.chain.tau_max, fit.chain.rho_max, np.array(rows))
         network = Network(sampled["ca"], sampled["sc"], compose)
         worst = max(worst, linearized_loop(controller, network, plant).system.spectral_radius())
-    return LinkCertificate(certificate, float(fits["ca"].level), worst, samples)
+    count_free = fits["ca"].free_entries + fits["sc"].free_entries
+    return LinkCertificate(
+        certificate,
+        level,
+        worst,
+        samples,
+        1.0 - (1.0 - level) / max(count_free, 1),
+        count_free,
+        # the two chains' posteriors are independent: the set's mass is the product
+        fits["ca"].joint_mass(*joint["ca"], draws=4000, rng=rng)
+        * fits["sc"].joint_mass(*joint["sc"], draws=4000, rng=rng + 1),
+    )

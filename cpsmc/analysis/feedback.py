@@ -32,7 +32,9 @@ from ..control.controller import Controller
 from ..errors import ProblemError
 from ..model.plant import Plant
 from ..network.channel import Network
-from .mjls import MarkovJumpSystem
+from .lumping import kept_modes
+from .mjls import DelayLine, MarkovJumpSystem, stationary_distribution
+from .prefix import PrefixOperator
 
 __all__ = ["FeedbackLoop", "feedback_loop"]
 
@@ -44,15 +46,19 @@ class FeedbackLoop:
     Attributes
     ----------
     system : MarkovJumpSystem
-        On ``xi = [z(k); ..; z(k-L)]``, ``z = [x; u(k-1)]``.
+        On ``xi = [z(k); ..; z(k-L)]``, ``z = [x; u(k-1)]``, one mode per class of the
+        exact lumping of the reachable modes (:func:`~cpsmc.analysis.mjls.lump`).
     modes : tuple of tuple
-        ``(tau_ca, tau_sc, a, q, ..)`` per mode, the start ``(0, 0, 0, 0, ..)`` first.
+        For each of the system's modes a reachable mode ``(tau_ca, tau_sc, a, q, ..)`` of
+        its class (the first; the start ``(0, 0, 0, 0, ..)`` is mode 0).
     inputs : numpy.ndarray
         ``(S, m, d)``: ``u(k) = inputs[i] xi(k)`` in mode ``i``.
     n_states : int
         ``n``.
     lags : int
         ``L``.
+    reachable_modes : int
+        The reachable modes before lumping.
     """
 
     system: MarkovJumpSystem
@@ -60,6 +66,107 @@ class FeedbackLoop:
     inputs: np.ndarray
     n_states: int
     lags: int
+    reachable_modes: int = 0
+
+    @property
+    def prefix(self) -> PrefixOperator:
+        """The operator on each mode's relevant prefix (:mod:`cpsmc.analysis.prefix`)."""
+        prefix = self.system.prefix_operator()
+        assert prefix is not None  # a delay line without bases
+        return prefix
+
+    def memory_bytes(self, method: str) -> float:
+        """What the analysis holds at once: the moments, their image and a step's stacked
+        images, or the spectral radius's vectors (``method``), whichever is larger, beside
+        the mode matrices and the input rows.
+
+        Parameters
+        ----------
+        method : {"dense", "arnoldi", "power"}
+            The spectral radius's method.
+        """
+        prefix = self.prefix
+        moments = 3 * 8.0 * prefix.size + prefix.step_bytes
+        return max(moments, self.system.radius_memory(method)) + 3 * self.inputs.nbytes
+
+    def moments(
+        self, x0: np.ndarray, steps: int, weights: tuple[np.ndarray, np.ndarray], W: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``E|x(k)|^2`` for ``k = 0..steps`` from ``xi(0) = [x0; 0; ..]`` in the start mode,
+        and the expected stage cost ``E[x' Q_x x + u' R_u u]`` for ``k = 0..steps - 1``: the
+        exact recursion on the prefixes, with ``W`` (the disturbance's covariance) added to
+        ``x(k+1)`` in every mode.
+
+        Parameters
+        ----------
+        x0 : numpy.ndarray
+            ``(n,)`` the start.
+        steps : int
+            Steps.
+        weights : (numpy.ndarray, numpy.ndarray)
+            ``(Q_x, R_u)``.
+        W : numpy.ndarray, optional
+            ``(n, n)`` covariance of an additive white disturbance.
+        """
+        prefix, system, n = self.prefix, self.system, self.n_states
+        Q_x, R_u = weights
+        xi0 = np.zeros(system.dimension)
+        xi0[:n] = x0
+        X = prefix.point(0, np.outer(xi0, xi0))
+        spare = np.empty_like(X)
+        p = np.zeros(system.modes)
+        p[0] = 1.0
+        second, stage = np.empty(steps + 1), np.empty(steps)
+        for k in range(steps + 1):
+            total = prefix.total(X, n)
+            second[k] = float(np.trace(total))
+            if k == steps:
+                break
+            stage[k] = float(np.sum(Q_x * total)) + (
+                prefix.quadratic(X, self.inputs, R_u) if np.any(R_u) else 0.0
+            )
+            p = system.propagate(p)
+            X, spare = prefix.step(X, spare), X
+            if W is not None:
+                prefix.add_leading(X, p, W)
+        return second, stage
+
+    def stationary(
+        self,
+        W: np.ndarray,
+        weights: tuple[np.ndarray, np.ndarray],
+        tol: float = 1e-13,
+        max_steps: int = 1_000_000,
+    ) -> tuple[np.ndarray, float]:
+        """The stationary covariance of ``x`` under an additive white disturbance of
+        covariance ``W`` and the expected stage cost per step then: the fixed point of
+        ``X <- L(X) + pi W`` from 0 on the prefixes (it converges at the spectral radius).
+
+        Parameters
+        ----------
+        W : numpy.ndarray
+            ``(n, n)`` the disturbance's covariance.
+        weights : (numpy.ndarray, numpy.ndarray)
+            ``(Q_x, R_u)``.
+        tol : float
+            Stop when a step changes the moments by less than ``tol`` of their size.
+        max_steps : int
+            Give up after this many steps.
+        """
+        prefix, n = self.prefix, self.n_states
+        Q_x, R_u = weights
+        distribution = stationary_distribution(self.system)
+        X = np.zeros(prefix.size)
+        prefix.add_leading(X, distribution, W)
+        for _ in range(max_steps):
+            nxt = prefix.step(X)
+            prefix.add_leading(nxt, distribution, W)
+            change = float(np.max(np.abs(nxt - X)))
+            X = nxt
+            if change <= tol * float(np.max(np.abs(X))):
+                covariance = prefix.total(X, n)
+                return covariance, float(np.sum(Q_x * covariance)) + prefix.quadratic(X, self.inputs, R_u)
+        raise ProblemError(f"the stationary second moment did not converge in {max_steps} steps")
 
 
 def _modes(network: Network, N: int) -> tuple[list[tuple[int, ...]], list[tuple[int, int, float]]]:
@@ -101,7 +208,12 @@ def _modes(network: Network, N: int) -> tuple[list[tuple[int, ...]], list[tuple[
 
 
 def feedback_loop(
-    controller: Controller, network: Network, plant: Plant | None = None, phase: str = "layer"
+    controller: Controller,
+    network: Network,
+    plant: Plant | None = None,
+    phase: str = "layer",
+    *,
+    lumped: bool = True,
 ) -> FeedbackLoop:
     """The jump system of the loop with error feedback (see the module docstring).
 
@@ -116,6 +228,8 @@ def feedback_loop(
     phase : {"layer", "reaching"}
         The gain on ``x(j)``: ``K Phi`` inside the boundary layer, ``K (Phi - Lambda C)``
         outside it (:func:`~cpsmc.analysis.loop.linearized_loop`).
+    lumped : bool
+        Merge the exactly lumpable modes (the default), or keep every reachable mode.
 
     Raises
     ------
@@ -140,15 +254,14 @@ def feedback_loop(
     L = D + N
     z = n + m
     d = z * (L + 1)
-    S = len(modes)
-    P = np.zeros((S, S))
-    for i, j, p in transitions:
-        P[i, j] += p
+    kept, P = kept_modes(modes, transitions, [mode[2:4] for mode in modes], lumped)  # F depends on (a, q)
+    S = len(kept)
     CA = [C]
     for _ in range(N):
         CA.append(CA[-1] @ A)
     compensator = Compensator(model.M, m, controller.compensation)
-    F, inputs = [], np.zeros((S, m, d))
+    inputs = np.zeros((S, m, d))
+    top = np.zeros((S, z, d))
 
     def x_block(lag: int) -> slice:
         return slice(lag * z, lag * z + n)
@@ -156,10 +269,10 @@ def feedback_loop(
     def u_block(lag: int) -> slice:  # u(k - 1 - lag) is the input part of z(k - lag)
         return slice(lag * z + n, (lag + 1) * z)
 
-    for i, mode in enumerate(modes):
+    for i, mode in enumerate(kept):
         a, q = mode[2], mode[3]
         e = compensator.entry(a)
-        row = np.zeros((m, d))
+        row = inputs[i]
         row[:, x_block(a)] -= gain[e * m : (e + 1) * m]
         KHe = KH[e * m : (e + 1) * m]
         for lag in range(q):  # delta(k - a - lag), weighted by the rows p > lag it enters
@@ -167,11 +280,7 @@ def feedback_loop(
             row[:, x_block(a + lag)] -= weight @ CA[lag]
             row[:, x_block(a + lag + 1)] += weight @ CA[lag + 1]
             row[:, u_block(a + lag)] += weight @ CA[lag] @ B
-        inputs[i] = row
-        block = np.zeros((d, d))
-        block[:n] = plant.B @ row
-        block[:n, :n] += plant.A
-        block[n:z] = row  # u(k) becomes the input part of z(k+1)
-        block[z:, :-z] = np.eye(d - z)  # the delay line
-        F.append(block)
-    return FeedbackLoop(MarkovJumpSystem(F, P, shift=z), tuple(modes), inputs, n, L)
+        top[i, :n] = plant.B @ row
+        top[i, :n, :n] += plant.A
+        top[i, n:z] = row  # u(k) becomes the input part of z(k+1); below, the delay line
+    return FeedbackLoop(MarkovJumpSystem(DelayLine(top), P), tuple(kept), inputs, n, L, len(modes))

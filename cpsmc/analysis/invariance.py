@@ -196,8 +196,6 @@ def start_moments(
     free[D] = x0
     for k in range(steps):
         free[D + k + 1] = closed @ free[D + k]
-    F = np.stack(system.F)
-    transposed = system._transposed  # sum_i P[i, j] (..)_i, sparse
     BR = np.stack([-plant.B @ residuals[a] for a in delays])  # (S, n, n)
     any_drive = any(np.any(r) for r in residuals.values()) or W is not None
     Q_x, R_u = weights if weights is not None else (np.eye(n), np.zeros((m, m)))
@@ -212,9 +210,7 @@ def start_moments(
     p[loop.modes.index((0, 0, 0))] = 1.0
     mean = np.zeros((S, d))
     second = np.zeros((S, d, d))
-    noise = np.zeros((d, d))
-    if W is not None:
-        noise[:n, :n] = W
+    noise = np.zeros((n, n)) if W is None else np.asarray(W, dtype=float)
     out = np.empty(steps + 1)
     for k in range(steps + 1):
         history = free[D + k - np.arange(D + 1)].reshape(-1)  # xi_f(k) = [x_f(k); ..; x_f(k-D)]
@@ -236,16 +232,22 @@ def start_moments(
             )
         cost[k] = stage
         if not any_drive:  # the loop is its delay-free trajectory; only the modes' probabilities move
-            p = np.asarray(transposed @ p)
+            p = system.propagate(p)
             continue
-        # the drive of mode i at time k: beta_i = [-B R_a x_f(k - a_i); 0 ..]
-        beta = np.zeros((S, d))
-        beta[:, :n] = np.einsum("sij,sj->si", BR, free[D + k - np.array(delays)])
-        Fm = np.einsum("sij,sj->si", F, mean)
-        cross = np.einsum("si,sj->sij", Fm, beta)
-        terms = F @ second @ F.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
-        terms += p[:, None, None] * (np.einsum("si,sj->sij", beta, beta) + noise)
-        second = np.asarray(transposed @ terms.reshape(S, d * d)).reshape(S, d, d)
-        mean = np.asarray(transposed @ (Fm + p[:, None] * beta))
-        p = np.asarray(transposed @ p)
+        # the drive of mode i at time k: beta_i = [-B R_a x_f(k - a_i); 0 ..], nonzero in x(k+1)
+        # only, so its terms F m beta' + beta (F m)' + p (beta beta' + W) sit in the first n
+        # rows and columns
+        beta = np.einsum("sij,sj->si", BR, free[D + k - np.array(delays)])  # (S, n)
+        Fm = system.apply_modes(mean)  # (S, d)
+        cross = np.einsum("si,sj->sij", Fm, beta)  # (S, d, n)
+        corner = p[:, None, None] * (np.einsum("si,sj->sij", beta, beta) + noise)
+        second = system.step(second)
+        moved = system.propagate_images(cross)
+        second[:, :, :n] += moved
+        second[:, :n, :] += moved.transpose(0, 2, 1)
+        second[:, :n, :n] += system.propagate_images(corner)
+        lifted = Fm.copy()
+        lifted[:, :n] += p[:, None] * beta
+        mean = system.propagate_images(lifted)
+        p = system.propagate(p)
     return out, {a: float(np.abs(r).max()) for a, r in residuals.items()}, cost

@@ -34,7 +34,15 @@ from ..model.plant import Disturbance, Plant
 from ..network.channel import Network
 from .feedback import feedback_loop
 from .invariance import start_moments
-from .mjls import MarkovJumpSystem, reachable_subspaces, stationary_by_iteration
+from .lumping import kept_modes
+from .mjls import (
+    DelayLine,
+    MarkovJumpSystem,
+    reachable_subspaces,
+    stationary_distribution,
+)
+
+Mode = tuple[int, ...]
 
 __all__ = [
     "LoopModel",
@@ -55,19 +63,28 @@ class LoopModel:
     Parameters
     ----------
     system : MarkovJumpSystem
-        The jump system on ``xi(k) = [x(k); ..; x(k - D)]``.
+        The jump system on ``xi(k) = [x(k); ..; x(k - D)]``, one mode per class of the
+        exact lumping of the reachable modes (:func:`~cpsmc.analysis.mjls.lump`).
     modes : tuple of tuple of int
-        The reachable modes, ``(tau_ca, tau_sc, a, ..)``.
+        The system's modes: for each, a reachable mode ``(tau_ca, tau_sc, a, ..)`` of its
+        class (the first; the start ``(0, 0, 0)`` is mode 0).
     n_states : int
         ``n``, the plant's state size.
     history : int
         ``D``, the largest applied delay of a reachable mode.
+    reachable_modes : int
+        The reachable modes before lumping (0: as many as ``modes``).
     """
 
     system: MarkovJumpSystem
     modes: tuple[tuple[int, ...], ...]
     n_states: int
     history: int
+    reachable_modes: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.reachable_modes:
+            object.__setattr__(self, "reachable_modes", len(self.modes))
 
     def initial_moments(self, x0: np.ndarray) -> np.ndarray:
         """``X_j(0)``: all mass on mode ``(0, 0, 0)`` with ``xi(0) = [x0; 0; ..; 0]``."""
@@ -101,7 +118,12 @@ class LoopModel:
 
 
 def linearized_loop(
-    controller: Controller, network: Network, plant: Plant | None = None, phase: str = "layer"
+    controller: Controller,
+    network: Network,
+    plant: Plant | None = None,
+    phase: str = "layer",
+    *,
+    lumped: bool = True,
 ) -> LoopModel:
     """The MJLS of the loop of ``controller`` over ``network`` (see the module docstring).
 
@@ -118,6 +140,10 @@ def linearized_loop(
         the law sends ``-K Phi x``. ``"reaching"``: outside it, where the reference is the
         exponential part of the reaching law, ``s_r(k + p) = (1 - qT)^p s(k)``, so the law
         sends ``-K (Phi - Lambda C) x`` with ``Lambda`` the stacked ``(1 - qT)^p I``.
+    lumped : bool
+        Merge the modes that are exactly lumpable (:func:`~cpsmc.analysis.mjls.lump`):
+        the same moments and radius from fewer modes. ``False`` keeps one mode per
+        reachable mode (a certificate over varying transition matrices needs them).
 
     Raises
     ------
@@ -156,23 +182,15 @@ def linearized_loop(
     modes, transitions = _reachable_modes(network)
     history = max(mode[2] for mode in modes)
     d = n * (history + 1)
-    P = np.zeros((len(modes), len(modes)))
-    for i, j, p in transitions:
-        P[i, j] += p
-    F = []
+    kept, P = kept_modes(modes, transitions, [mode[2] for mode in modes], lumped)
     compensator = Compensator(M, m, controller.compensation)
-    for a in (mode[2] for mode in modes):
+    top = np.zeros((len(kept), n, d))  # x(k+1) = A x(k) - B G_e x(k - a); the history shifts
+    for i, a in enumerate(mode[2] for mode in kept):
         entry = compensator.entry(a)
-        G = gain[entry * m : (entry + 1) * m]
-        block = np.zeros((d, d))
-        block[:n, :n] = plant.A
-        block[:n, a * n : (a + 1) * n] -= plant.B @ G
-        block[n:, :-n] = np.eye(d - n)  # the history shifts by one step
-        F.append(block)
-    return LoopModel(MarkovJumpSystem(F, P, shift=n if history else 0), tuple(modes), n, history)
-
-
-Mode = tuple[int, ...]
+        top[i, :, :n] = plant.A
+        top[i, :, a * n : (a + 1) * n] -= plant.B @ gain[entry * m : (entry + 1) * m]
+    system = MarkovJumpSystem(DelayLine(top), P) if history else MarkovJumpSystem(list(top), P)
+    return LoopModel(system, tuple(kept), n, history, len(modes))
 
 
 def _reachable_modes(network: Network) -> tuple[list[Mode], list[tuple[int, int, float]]]:
@@ -242,7 +260,7 @@ class MeanSquareAnalysis:
     mean_square_stable : bool
         ``spectral_radius < 1``.
     modes : int
-        Reachable modes ``(tau_ca, tau_sc, a)``.
+        Reachable modes ``(tau_ca, tau_sc, a, ..)``.
     history : int
         Largest applied delay ``D`` (the state is ``x(k) .. x(k-D)``).
     decay_per_step : float
@@ -279,6 +297,13 @@ class MeanSquareAnalysis:
         With the controller's reference: ``x_s``, ``u_s`` of its first row, about which
         every moment and cost is (``x - x_s``, ``u - u_s``), and ``until_s``, the time of
         the schedule's next row (None for a setpoint), up to which the moments hold.
+    lumped_modes : int
+        The modes of the exactly lumped system every number is computed on
+        (:func:`~cpsmc.analysis.mjls.lump`).
+    methods : dict
+        How each number was computed: ``layer``, ``reaching`` and ``reachable`` hold the
+        :class:`~cpsmc.analysis.mjls.SpectralRadius` of each radius (method, convergence,
+        last ratios, residual, memory), ``moments`` the recursion's description.
     """
 
     second_moment: np.ndarray
@@ -294,6 +319,8 @@ class MeanSquareAnalysis:
     expected_cost: dict[str, Any] = field(default_factory=dict)
     reaching_phase: dict[str, Any] = field(default_factory=dict)
     reference: dict[str, Any] = field(default_factory=dict)
+    lumped_modes: int = 0
+    methods: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """The content of ``analysis.json``."""
@@ -302,6 +329,7 @@ class MeanSquareAnalysis:
             "spectral_radius": self.spectral_radius,
             "mean_square_stable": self.mean_square_stable,
             "modes": self.modes,
+            "lumped_modes": self.lumped_modes,
             "history": self.history,
             "decay_per_step": self.decay_per_step,
             "reachable_spectral_radius": self.reachable_spectral_radius,
@@ -311,6 +339,7 @@ class MeanSquareAnalysis:
             "invariance_residuals": {str(a): r for a, r in self.invariance_residuals.items()},
             "expected_cost": self.expected_cost,
             "reaching_phase": self.reaching_phase,
+            "methods": self.methods,
         }
         if self.reference:
             out["reference"] = self.reference
@@ -388,8 +417,15 @@ def analyze(
         return _analyze_feedback(controller, network, x0, steps, plant, disturbance, weights, about)
     loop = linearized_loop(controller, network, plant)
     n = loop.n_states
+    system = loop.system
+    # what the computation holds at once: the moments, their image and the drive's terms
+    # (start_moments), or the spectral radius's arrays, whichever is larger
     check_memory(
-        8.0 * 3 * (steps + 1) * n * n, f"the second moments of steps = {steps}", "use fewer steps", "steps"
+        8.0 * 3 * (steps + 1) * n * n
+        + max(4 * system.moment_bytes, system.radius_memory(system.choose_method())),
+        f"the analysis of {system.modes} modes of dimension {system.dimension} over {steps} steps",
+        "use fewer steps, or a smaller N or M",
+        "steps",
     )
     W = None if disturbance is None else _covariance(disturbance, n)
     # from the real start, no rank decision: the delay-free trajectory plus the deviation
@@ -397,20 +433,22 @@ def analyze(
     m = controller.law.prediction.m
     Q_x, R_u = _weights(weights, n, m)
     second, residuals, stage = start_moments(loop, controller, x0, steps, plant, W, (Q_x, R_u))
-    rho = loop.system.spectral_radius()
+    layer = system.radius()
+    rho = layer.value
     # outside the boundary layer the law is another linear jump system: the loop must get
     # through that phase first, so its radius decides whether the layer is ever reached
-    reaching_loop = linearized_loop(controller, network, plant, phase="reaching")
-    rho_reaching = reaching_loop.system.spectral_radius()
+    reaching = linearized_loop(controller, network, plant, phase="reaching").system.radius()
     driven = W is not None or any(r != 0.0 for r in residuals.values())
     model = controller.law.prediction
     true_plant = model.plant if plant is None else plant
     G0 = controller.law.state_gain[: model.m]
-    reachable = loop.system
+    reachable = system
     if driven:
         # the states inputs on x reach in every mode: what a residual or a disturbance drives
         reachable = loop.reachable(disturbed=True)
-        rho_reachable = reachable.spectral_radius()
+        restricted = reachable.radius()
+        rho_reachable = restricted.value
+        reachable_method: dict[str, Any] = restricted.as_dict()
         if rho_reachable > rho * (1.0 + 1e-6):  # impossible for a true restriction
             warnings.warn(
                 f"the reachable subspaces are not well determined (their operator has spectral "
@@ -419,9 +457,17 @@ def analyze(
                 CPSMCWarning,
                 stacklevel=2,
             )
-            rho_reachable, reachable = rho, loop.system
+            rho_reachable, reachable = rho, system
+            reachable_method = {
+                **layer.as_dict(),
+                "note": "the full operator's (the subspaces were not well determined)",
+            }
     else:  # the loop is exactly its delay-free trajectory x_f(k) = (A - B G_0)^k x0
         rho_reachable = float(np.max(np.abs(np.linalg.eigvals(true_plant.A - true_plant.B @ G0)))) ** 2
+        reachable_method = {
+            "value": rho_reachable,
+            "method": "delay-free: every invariance residual is exactly 0, so rho(A - B G_0)^2",
+        }
     if rho_reachable >= 1.0:
         warnings.warn(
             f"the loop is not mean-square stable from its start: the second-moment operator on the "
@@ -429,32 +475,44 @@ def analyze(
             CPSMCWarning,
             stacklevel=2,
         )
-    decay = _decay(second)
     stationary = None
     stationary_cost = None
     if W is not None and rho_reachable < 1.0:
-        d = loop.system.dimension
+        d = system.dimension
         noise = np.zeros((d, d))
         noise[:n, :n] = W
-        pi = _stationary_distribution(loop.system.P)
-        per_mode = reachable.stationary(noise, pi)
+        per_mode = reachable.stationary(noise, stationary_distribution(system))
         stationary = per_mode.sum(axis=0)[:n, :n]
         stationary_cost = _stationary_cost(loop, controller, per_mode, Q_x, R_u)
     return MeanSquareAnalysis(
-        second,
-        rho,
-        bool(rho < 1.0),
-        len(loop.modes),
-        loop.history,
-        decay,
-        stationary,
-        rho_reachable,
-        bool(rho_reachable < 1.0),
-        residuals,
-        {"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
-        _reaching_phase(rho_reaching, rho_reachable),
-        about,
+        second_moment=second,
+        spectral_radius=rho,
+        mean_square_stable=bool(rho < 1.0),
+        modes=loop.reachable_modes,
+        history=loop.history,
+        decay_per_step=_decay(second),
+        stationary_second_moment=stationary,
+        reachable_spectral_radius=rho_reachable,
+        reachable_mean_square_stable=bool(rho_reachable < 1.0),
+        invariance_residuals=residuals,
+        expected_cost={"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
+        reaching_phase=_reaching_phase(reaching.value, rho_reachable),
+        reference=about,
+        lumped_modes=system.modes,
+        methods={
+            "moments": _MOMENTS_METHOD,
+            "layer": layer.as_dict(),
+            "reaching": reaching.as_dict(),
+            "reachable": reachable_method,
+        },
     )
+
+
+#: How the moments and the expected cost are computed (``methods`` of the result).
+_MOMENTS_METHOD = (
+    "the exact second-moment recursion from the start, over the exactly lumped modes "
+    "(no Monte Carlo, no truncation)"
+)
 
 
 def _weights(weights: tuple[np.ndarray, np.ndarray] | None, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -547,61 +605,50 @@ def _analyze_feedback(
     loop = feedback_loop(controller, network, plant)
     system = loop.system
     n, m = loop.n_states, controller.law.prediction.m
-    S, d = system.modes, system.dimension
-    # the moments, and the eigensolver's 20 Krylov vectors of the same size
+    method = system.choose_method()
     check_memory(
-        8.0 * 24 * S * d * d, f"the moments of {S} modes of dimension {d}", "use a smaller N or M", "steps"
+        loop.memory_bytes(method),
+        f"the analysis of {system.modes} modes of dimension {system.dimension} ({loop.reachable_modes} "
+        f"before lumping) by {method}",
+        "use a smaller N or M",
+        "steps",
     )
     Q_x, R_u = _weights(weights, n, m)
-    noise = np.zeros((d, d))
-    if disturbance is not None:
-        noise[:n, :n] = _covariance(disturbance, n)
-    input_weight = np.einsum("sma,mn,snb->sab", loop.inputs, R_u, loop.inputs)  # u' R u = xi' W_s xi
-    xi0 = np.zeros(d)
-    xi0[:n] = x0
-    X = np.zeros((S, d, d))
-    X[0] = np.outer(xi0, xi0)
-    p = np.zeros(S)
-    p[0] = 1.0
-    second = np.empty(steps + 1)
-    stage = np.empty(steps)
-    for k in range(steps + 1):
-        total = X.sum(axis=0)
-        second[k] = float(np.trace(total[:n, :n]))
-        if k == steps:
-            break
-        stage[k] = float(np.sum(Q_x * total[:n, :n]) + np.sum(input_weight * X))
-        p_next = np.asarray(system._transposed @ p)
-        X = system.step(X) + p_next[:, None, None] * noise
-        p = p_next
-    rho = system.spectral_radius()
-    rho_reaching = feedback_loop(controller, network, plant, phase="reaching").system.spectral_radius()
+    W = None if disturbance is None else _covariance(disturbance, n)
+    second, stage = loop.moments(x0, steps, (Q_x, R_u), W)
+    layer = system.radius(method=method)
+    rho = layer.value
+    reaching = feedback_loop(controller, network, plant, phase="reaching").system.radius()
     if rho >= 1.0:
         warnings.warn(
             f"the loop with error feedback is not mean-square stable: spectral radius {rho:.4g} >= 1",
             CPSMCWarning,
             stacklevel=3,
         )
-    decay = _decay(second)
     stationary, stationary_cost = None, None
-    if disturbance is not None and rho < 1.0:
-        per_mode = stationary_by_iteration(system, noise, _stationary_distribution(system.P))
-        stationary = per_mode.sum(axis=0)[:n, :n]
-        stationary_cost = float(np.sum(Q_x * stationary) + np.sum(input_weight * per_mode))
+    if W is not None and rho < 1.0:
+        stationary, stationary_cost = loop.stationary(W, (Q_x, R_u))
     return MeanSquareAnalysis(
-        second,
-        rho,
-        bool(rho < 1.0),
-        S,
-        max(mode[2] for mode in loop.modes),
-        decay,
-        stationary,
-        rho,
-        bool(rho < 1.0),
-        {},
-        {"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
-        _reaching_phase(rho_reaching, rho),
-        about,
+        second_moment=second,
+        spectral_radius=rho,
+        mean_square_stable=bool(rho < 1.0),
+        modes=loop.reachable_modes,
+        history=max(mode[2] for mode in loop.modes),
+        decay_per_step=_decay(second),
+        stationary_second_moment=stationary,
+        reachable_spectral_radius=rho,
+        reachable_mean_square_stable=bool(rho < 1.0),
+        invariance_residuals={},
+        expected_cost={"horizon": float(stage.sum()), "steps": steps, "stationary_per_step": stationary_cost},
+        reaching_phase=_reaching_phase(reaching.value, rho),
+        reference=about,
+        lumped_modes=system.modes,
+        methods={
+            "moments": _MOMENTS_METHOD,
+            "layer": layer.as_dict(),
+            "reaching": reaching.as_dict(),
+            "reachable": {**layer.as_dict(), "note": "the full operator's: E(k) reaches every direction"},
+        },
     )
 
 
@@ -660,9 +707,3 @@ def layer_scale(law: Any, x0: np.ndarray, depth: float) -> float:
     """
     s0 = float(np.max(np.abs(law.prediction.C @ x0)))
     return depth * law.reaching.eta / s0 if s0 > 0 else 1.0
-
-
-def _stationary_distribution(P: np.ndarray) -> np.ndarray:
-    values, vectors = np.linalg.eig(P.T)
-    vector = np.real(vectors[:, np.argmin(np.abs(values - 1.0))])
-    return vector / vector.sum()

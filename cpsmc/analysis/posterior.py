@@ -56,6 +56,12 @@ class PosteriorRadii:
         return {
             "draws": draws,
             "method": "Dirichlet posterior of each row of both fitted chains (Jeffreys prior)",
+            "joint_level": {
+                "level": 0.95,
+                "method": "each draw is a whole pair of chains from the joint posterior (rows independent "
+                "Dirichlet), so the 2.5 and 97.5 % quantiles of a radius over the draws are a 95 % credible "
+                "interval of that radius itself, with no correction for many entries",
+            },
             "spectral_radius_at_fit": self.point,
             "spectral_radius_quantiles": {
                 q: float(np.quantile(self.radii, float(q))) for q in ("0.025", "0.5", "0.975")

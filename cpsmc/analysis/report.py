@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -10,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from .._progress import progress
-from .._validation import check_run_memory, positive_float, positive_int
+from .._validation import check_run_memory, positive_int
 from ..control.compensator import Compensation
 from ..errors import ProblemError
 from ..io.output import versions, write_json, write_table
@@ -49,11 +50,12 @@ def write_analysis(
     seed: int = 2019,
     fmt: str = "png",
     certificate: bool = False,
-    robust_mismatch: float | None = None,
+    robust_mismatch: float | tuple[float, float] | None = None,
     posterior: Path | None = None,
     draws: int = 100,
     robust_links: bool = False,
     baseline: str | None = None,
+    robust_plants: bool = False,
 ) -> dict[str, Any]:
     """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
 
@@ -81,11 +83,15 @@ def write_analysis(
         Also build and check the coupled Lyapunov certificate
         (:func:`~cpsmc.analysis.certificate.certify`): ``certificate.npz`` and a
         ``certificate`` entry in ``analysis.json``.
-    robust_mismatch : float, optional
-        ``m``: also one certificate for every plant ``A (1 + t)``, ``B (1 - t)`` with
-        ``|t| <= m`` about the simulated plant (:func:`~cpsmc.analysis.certificate.certify_robust`
-        at the two vertices): ``robust_certificate.npz`` and ``robust_certificate`` in
+    robust_mismatch : float or (float, float), optional
+        ``m`` or ``(a, b)``: also one certificate per phase (the boundary layer and the
+        reaching phase) for every plant ``A (1 + s)``, ``B (1 + t)`` with ``|s| <= a``,
+        ``|t| <= b`` about the simulated plant (``a = b = m``), by
+        :func:`~cpsmc.analysis.certificate.certify_robust` at the four vertices:
+        ``robust_certificate_{layer,reaching}.npz`` and ``robust_certificate`` in
         ``analysis.json``, or why none was found.
+    robust_plants : bool
+        The same over the scenario's ``[[analysis.plants]]`` instead of a box.
     posterior : pathlib.Path, optional
         A folder of measured traces (``cpsmc network`` writes one): the spectral radii for
         ``draws`` pairs of chains from the posterior of their fit
@@ -104,8 +110,17 @@ def write_analysis(
     """
     if baseline is not None and kind is not None:
         raise ProblemError("baseline replaces the controller: give it without kind", parameter="baseline")
-    if robust_mismatch is not None:
-        robust_mismatch = positive_float(robust_mismatch, "robust_mismatch")
+    errors = None if robust_mismatch is None else _relative_errors(robust_mismatch)
+    if robust_plants and errors is not None:
+        raise ProblemError(
+            "robust_plants and robust_mismatch are two polytopes: give one of them", parameter="robust_plants"
+        )
+    if robust_plants and not scenario.analysis_plants:
+        raise ProblemError(
+            f"{scenario.source}: robust_plants needs [[analysis.plants]] tables (each with A and B) in the "
+            "scenario, the vertices of the polytope to certify",
+            parameter="robust_plants",
+        )
     fits = None
     if posterior is not None:  # read and fitted before any work
         from ..io.channel_table import load_fits
@@ -192,8 +207,8 @@ def write_analysis(
         proof = certify(system, radius=result.spectral_radius)
         proof.write(out / "certificate.npz")
     robust: dict[str, Any] | None = None
-    if robust_mismatch is not None:
-        robust = _robust_certificate(controller, scenario, robust_mismatch, out)
+    if errors is not None or robust_plants:
+        robust = _robust_certificate(controller, scenario, errors, out)
     over_posterior: dict[str, Any] | None = None
     if fits is not None:
         from .posterior import posterior_radii
@@ -247,23 +262,66 @@ def write_analysis(
     return {"summary": summary, "figure": figure}
 
 
-def _robust_certificate(controller: Any, scenario: Scenario, mismatch: float, out: Path) -> dict[str, Any]:
-    """The robust certificate over ``|t| <= mismatch`` (written to disk), or why none."""
-    from .certificate import certify_robust
-    from .loop import loop_system
-    from .study import mismatched_plant
+def _relative_errors(value: float | tuple[float, float]) -> tuple[float, float]:
+    """``(a, b)`` from ``m`` or ``(a, b)``, each a relative error in ``[0, 1)``, not both 0."""
+    pair = (value, value) if isinstance(value, (int, float)) else tuple(value)
+    if (
+        len(pair) != 2
+        or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v < 1.0
+            for v in pair
+        )
+        or not any(pair)
+    ):
+        raise ProblemError(
+            f"robust_mismatch = {value!r} but must be a relative error m, or (a, b) for A and B, each in [0, 1) "
+            "and not both 0 (0.05 is 5 %)",
+            parameter="robust_mismatch",
+        )
+    return float(pair[0]), float(pair[1])
 
-    center = scenario.true_plant or scenario.plant
+
+def _robust_certificate(
+    controller: Any, scenario: Scenario, errors: tuple[float, float] | None, out: Path
+) -> dict[str, Any]:
+    """One certificate per phase (the boundary layer and the reaching phase) for every
+    plant of a polytope, written to disk, or why there is none: the box of relative errors
+    ``errors = (a, b)`` of ``A`` and ``B`` about the simulated plant
+    (:func:`~cpsmc.analysis.certificate.plant_box`), or the scenario's
+    ``[[analysis.plants]]`` when ``errors`` is None."""
+    from .certificate import certify_robust, plant_box
+    from .feedback import feedback_loop
+    from .loop import linearized_loop, mismatched
+
+    centre = scenario.true_plant or scenario.plant
     assert scenario.network is not None  # write_analysis refuses a scenario without one
     network = scenario.network
-    try:  # a loop the analysis does not cover is a result too: said, with the rest kept
-        # with error feedback the mismatch makes E(k) nonzero: the augmented loop (its modes
-        # do not depend on the plant, so the vertices share them)
-        systems = [
-            loop_system(controller, network, mismatched_plant(center, t)) for t in (-mismatch, mismatch)
-        ]
-        proof = certify_robust(systems)
-    except ProblemError as exc:
-        return {"mismatch": mismatch, "certified": False, "why": str(exc)}
-    proof.write(out / "robust_certificate.npz")
-    return {"mismatch": mismatch, "certified": proof.verified, **proof.as_dict()}
+    if errors is not None:
+        plants = plant_box(centre, *errors)
+        polytope: dict[str, Any] = {"kind": "box", "A_error": errors[0], "B_error": errors[1]}
+    else:
+        plants = list(scenario.analysis_plants)
+        polytope = {"kind": "plants", "source": "[[analysis.plants]]"}
+    polytope["vertices"] = len(plants)
+    # with error feedback a mismatch makes E(k) nonzero: every vertex on the augmented loop
+    # (its modes do not depend on the plant, so the vertices share them)
+    augmented = controller.law.uses_error_feedback and any(mismatched(controller, plant) for plant in plants)
+    record: dict[str, Any] = {"polytope": polytope}
+    if errors is not None:
+        record["mismatch"] = max(errors)
+    for phase in ("layer", "reaching"):
+        try:  # a loop the analysis does not cover is a result too: said, with the rest kept
+            systems = [
+                feedback_loop(controller, network, plant, phase).system
+                if augmented
+                else linearized_loop(controller, network, plant, phase).system
+                for plant in plants
+            ]
+            proof = certify_robust(systems)
+        except ProblemError as exc:
+            record[phase] = {"certified": False, "why": str(exc)}
+            continue
+        proof.write(out / f"robust_certificate_{phase}.npz")
+        record[phase] = {"certified": proof.verified, **proof.as_dict()}
+    record["certified"] = all(record[phase]["certified"] for phase in ("layer", "reaching"))
+    return record

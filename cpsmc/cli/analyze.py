@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..errors import ProblemError
 from ..io.run_folder import check_out_dir
 from ._common import emit, format_option, json_option
 
@@ -42,10 +43,15 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     analysis.add_argument("--out", required=True, help="output folder")
     analysis.add_argument(
         "--robust-mismatch",
-        type=float,
-        metavar="M",
-        help="also certify every plant A (1 + t), B (1 - t) with |t| <= M at once (a semidefinite "
-        'program; pip install "cpsmc[analysis]")',
+        metavar="M[,MB]",
+        help="also certify, in the boundary layer and in the reaching phase, every plant A (1 + s), "
+        "B (1 + t) with |s| <= M and |t| <= MB (MB = M by default) at once (docs/analysis.md)",
+    )
+    analysis.add_argument(
+        "--robust-plants",
+        action="store_true",
+        help="also certify, in both phases, every plant of the polytope whose vertices the scenario's "
+        "[[analysis.plants]] tables give",
     )
     analysis.add_argument(
         "--posterior",
@@ -59,11 +65,28 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--robust-links",
         action="store_true",
         help="with --posterior: also one certificate for every pair of transition matrices within "
-        'the fits\' 95%% credible boxes (a semidefinite program; pip install "cpsmc[analysis]")',
+        "a joint 95%% credible set of both fits (Bonferroni over their free entries; a semidefinite "
+        'program; pip install "cpsmc[analysis]")',
     )
     format_option(analysis)
     json_option(analysis, "analysis.json")
     analysis.set_defaults(run=run)
+
+
+def _errors(text: str | None) -> float | tuple[float, float] | None:
+    """``--robust-mismatch M`` or ``M,MB`` as numbers (their range is checked by the analysis)."""
+    if text is None:
+        return None
+    try:
+        values = [float(part) for part in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2):
+        raise ProblemError(
+            f"--robust-mismatch = {text!r}: give M or M,MB, relative errors of A and B (0.05 is 5 %)",
+            parameter="--robust-mismatch",
+        )
+    return values[0] if len(values) == 1 else (values[0], values[1])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
         runs=args.runs,
         fmt=args.format,
         certificate=args.certificate,
-        robust_mismatch=args.robust_mismatch,
+        robust_mismatch=_errors(args.robust_mismatch),
+        robust_plants=args.robust_plants,
         posterior=None if args.posterior is None else Path(args.posterior),
         draws=args.draws,
         robust_links=args.robust_links,
@@ -103,9 +127,19 @@ def run(args: argparse.Namespace) -> int:
     )
     if "robust_certificate" in summary:
         robust = summary["robust_certificate"]
-        line += f"\nrobust certificate for |mismatch| <= {robust['mismatch']:g}: " + (
-            f"gamma = {robust['gamma']:.6g}, verified" if robust["certified"] else f"none ({robust['why']})"
+        polytope = robust["polytope"]
+        over = (
+            f"|A error| <= {polytope['A_error']:g}, |B error| <= {polytope['B_error']:g}"
+            if polytope["kind"] == "box"
+            else f"the {polytope['vertices']} plants of [[analysis.plants]]"
         )
+        for phase in ("layer", "reaching"):
+            proof = robust[phase]
+            line += f"\nrobust certificate ({phase}) for {over}: " + (
+                f"proven decay {proof['proven_decay']:.6g} ({proof['method']}), verified"
+                if proof["certified"]
+                else f"none ({proof.get('why', 'proven decay ' + format(proof.get('proven_decay', float('nan')), '.6g'))})"
+            )
     if "posterior" in summary:
         over = summary["posterior"]
         q = over["spectral_radius_quantiles"]
@@ -117,17 +151,18 @@ def run(args: argparse.Namespace) -> int:
         )
     if "robust_links_certificate" in summary:
         box = summary["robust_links_certificate"]
-        line += "\nrobust certificate over the chains' credible boxes: " + (
-            f"gamma = {box['gamma']:.6g} ({box['vertices']} inequalities), "
-            + ("verified" if box["certified"] else "NOT verified")
+        line += "\nrobust certificate over the chains' joint credible set: " + (
+            f"proven decay {box['proven_decay']:.6g} at joint level {box['level']:g} "
+            f"({box['vertices']} inequalities), " + ("verified" if box["certified"] else "NOT verified")
             if "gamma" in box
             else f"none ({box['why']})"
         )
     if "certificate" in summary:
         proof = summary["certificate"]
         line += "\n" + (
-            f"certificate: coupled Lyapunov matrices prove E|x(k)|^2 = O(gamma^k), gamma = {proof['gamma']:.6g} "
-            f"(margin {proof['margin']:.3g}), {'checked' if proof['verified'] else 'NOT verified'}"
+            f"certificate: coupled Lyapunov matrices prove E|x(k)|^2 = O(delta^k), proven decay delta = "
+            f"{proof['proven_decay']:.6g} (built for {proof['gamma']:.6g}; margin {proof['margin']:.3g}), "
+            f"{'checked' if proof['verified'] else 'NOT verified'}"
         )
     emit(args, line, out / "analysis.json")
     print(f"wrote {out / 'analysis.json'} and {done['figure']}", file=sys.stderr)

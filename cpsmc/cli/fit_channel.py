@@ -16,8 +16,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="estimate a link's transition matrix from a delay trace",
         description="Maximum-likelihood estimate of one link's transition matrix (paper (5)) "
         "from its observed equivalent delays; prints the [channel.ca] (or --link sc) table, in full "
-        "precision, ready to paste into a scenario, with each row's visits and each entry's credible "
-        "interval (Dirichlet posterior) as comments.",
+        "precision, ready to paste into a scenario, with each row's visits and each entry's interval "
+        "in a simultaneous credible set of the whole matrix (Dirichlet posterior) as comments.",
     )
     fit.add_argument("trace", help="equivalent delay per step, one integer per line")
     fit.add_argument(
@@ -39,7 +39,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--level",
         type=float,
         default=0.95,
-        help="probability of the credible intervals printed as comments (default 0.95)",
+        help="joint probability of the credible set printed as comments: the whole matrix lies in "
+        "all its intervals at once with at least this posterior probability (default 0.95)",
     )
     fit.add_argument(
         "--link",

@@ -16,7 +16,8 @@ __all__ = ["chain_table", "load_fits"]
 
 def chain_table(link: str, estimate: ChainEstimate, source: str) -> str:
     """The TOML table of a fitted chain, in full precision, with comments that give each
-    row's visits and each allowed entry's credible interval.
+    row's visits and each allowed entry's interval in the chain's simultaneous credible
+    set (:attr:`~cpsmc.network.channel.ChainEstimate.lower`).
 
     Parameters
     ----------
@@ -37,8 +38,12 @@ def chain_table(link: str, estimate: ChainEstimate, source: str) -> str:
     lower, upper, visits = estimate.lower, estimate.upper, estimate.visits
     lines = [f"[channel.{link}]", f"# estimated from {int(visits.sum()) + 1} samples of {source}"]
     lines.append(
-        f"# uncertainty: Dirichlet posterior of each row (prior {estimate.prior:g} on each allowed "
-        f"entry); {estimate.level:.0%} credible interval of each allowed entry j"
+        f"# uncertainty: Dirichlet posterior of each row (prior {estimate.prior:g} on each allowed entry)"
+    )
+    lines.append(
+        f"# a simultaneous {estimate.level:.0%} credible set: the whole matrix lies in these intervals at once "
+        f"with posterior probability >= {estimate.level:g} (Bonferroni over its {estimate.free_entries} free "
+        f"entries, each at {estimate.entry_level:.4g})"
     )
     for i in range(chain.n_states):
         entries = "  ".join(f"{j}: {lower[i, j]:.3f}-{upper[i, j]:.3f}" for j in np.flatnonzero(mask[i]))

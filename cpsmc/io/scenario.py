@@ -125,7 +125,7 @@ SCHEMA: dict[str, dict[str, bool]] = {
         "kkt_check": False,
         "accept_inaccurate": False,
     },
-    "analysis": {"Q_x": False, "R_u": False},
+    "analysis": {"Q_x": False, "R_u": False, "plants": False},
     "reference": {"C_r": False, "value": False, "schedule": False, "file": False},
 }
 TOP_LEVEL = {
@@ -215,6 +215,9 @@ class Scenario:
         How the QP is solved.
     analysis_weights : tuple of numpy.ndarray, optional
         ``(Q_x, R_u)`` of the expected cost (``[analysis]``).
+    analysis_plants : tuple of Plant
+        The vertices of a polytope of plants a robust certificate covers
+        (``[[analysis.plants]]``, each with ``A`` and ``B``; empty without).
     names : SignalNames, optional
         Names and units of the states and inputs.
     reference : Reference, optional
@@ -245,6 +248,7 @@ class Scenario:
     u_prev0: np.ndarray | None = None
     solver: SolverConfig | None = None
     analysis_weights: tuple[np.ndarray, np.ndarray] | None = None
+    analysis_plants: tuple[Plant, ...] = ()
     names: SignalNames | None = None
     reference: Reference | None = None
     source: str = "<scenario>"
@@ -427,6 +431,12 @@ class Scenario:
                 f"{where}: true_plant has (n, m) = ({self.true_plant.n_states}, "
                 f"{self.true_plant.n_inputs}) but the plant has ({n}, {m})"
             )
+        for number, vertex in enumerate(self.analysis_plants):
+            if not isinstance(vertex, Plant) or (vertex.n_states, vertex.n_inputs) != (n, m):
+                raise ScenarioError(
+                    f"{where}: analysis_plants[{number}] must be a Plant of {n} states and {m} inputs"
+                )
+        object.__setattr__(self, "analysis_plants", tuple(self.analysis_plants))
         if self.constraints is not None and self.constraints.m != m:
             raise ScenarioError(
                 f"{where}: constraints have m = {self.constraints.m} but the plant has m = {m}"
@@ -538,6 +548,10 @@ class Scenario:
                 "Q_x": matrix(self.analysis_weights[0]),
                 "R_u": matrix(self.analysis_weights[1]),
             }
+        if self.analysis_plants:
+            data.setdefault("analysis", {})["plants"] = [
+                {"A": matrix(vertex.A), "B": matrix(vertex.B)} for vertex in self.analysis_plants
+            ]
         if self.network is not None:
             data["channel"] = {"compose": self.network.compose}
             for link in ("ca", "sc"):
@@ -709,7 +723,7 @@ def parse_scenario(
     if "constraints" in data:
         constraints, u_prev0 = _parse_constraints(source, data["constraints"], plant)
     solver = _parse_solver(source, data["solver"], constraints) if "solver" in data else None
-    weights = _parse_analysis(source, data["analysis"], plant) if "analysis" in data else None
+    weights, vertices = _parse_analysis(source, data["analysis"], plant) if "analysis" in data else (None, ())
     reference = None
     if "reference" in data:
         reference = _parse_reference(source, data["reference"], plant, Path(folder or "."))
@@ -737,6 +751,7 @@ def parse_scenario(
         u_prev0=u_prev0,
         solver=solver,
         analysis_weights=weights,
+        analysis_plants=vertices,
         names=names,
         reference=reference,
         source=source,
@@ -906,9 +921,13 @@ def _parse_constraints(source: str, table: Any, plant: Plant) -> tuple[InputCons
     return constraints, u_prev0
 
 
-def _parse_analysis(source: str, table: Any, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+def _parse_analysis(
+    source: str, table: Any, plant: Plant
+) -> tuple[tuple[np.ndarray, np.ndarray] | None, tuple[Plant, ...]]:
     """``[analysis]``: the weights ``Q_x`` (``n x n``) and ``R_u`` (``m x m``) of the expected
-    cost, each a number (that times the identity) or a matrix; identity and zero by default."""
+    cost, each a number (that times the identity) or a matrix; identity and zero by default
+    (None when the table only lists plants); and ``[[analysis.plants]]``, the vertices of a
+    polytope of plants, each with ``A`` (``n x n``) and ``B`` (``n x m``)."""
     table = _check_keys(source, "analysis", table)
     n, m = plant.n_states, plant.n_inputs
     out = []
@@ -924,7 +943,23 @@ def _parse_analysis(source: str, table: Any, plant: Plant) -> tuple[np.ndarray, 
             ):
                 raise ProblemError(f"{key} must be symmetric positive semidefinite", parameter=key)
         out.append(matrix)
-    return out[0], out[1]
+    vertices = []
+    entries = table.get("plants", [])
+    if not isinstance(entries, list) or not all(isinstance(entry, dict) for entry in entries):
+        raise ScenarioError(f"{source}: [analysis] plants must be an array of tables [[analysis.plants]]")
+    for number, entry in enumerate(entries):
+        where = f"plants[{number}]"
+        unknown = sorted(set(entry) - {"A", "B"})
+        if unknown or not {"A", "B"} <= set(entry):
+            raise ScenarioError(
+                f"{source}: [analysis] {where} must have exactly the keys A and B; got {sorted(entry)}"
+            )
+        with _context(source, "analysis", where):
+            A = as_matrix(float_array(entry["A"], "A", "a matrix of numbers"), "A", (n, n))
+            B = as_matrix(float_array(entry["B"], "B", "a matrix of numbers"), "B", (n, m))
+            vertices.append(Plant(A, B, plant.T))
+    weighted = "Q_x" in table or "R_u" in table or not vertices
+    return ((out[0], out[1]) if weighted else None), tuple(vertices)
 
 
 def _parse_solver(source: str, table: Any, constraints: InputConstraints | None) -> SolverConfig:

@@ -21,6 +21,7 @@ from .channel import (
     compose_delays,
     count_free_entries,
     fit_delay_chain,
+    joint_boxes,
     logic_zoh,
 )
 from .constructors import lossy_link, scale_dropouts
@@ -38,6 +39,7 @@ __all__ = [
     "compose_delays",
     "count_free_entries",
     "fit_delay_chain",
+    "joint_boxes",
     "logic_zoh",
     "lossy_link",
     "scale_dropouts",

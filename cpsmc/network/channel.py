@@ -37,6 +37,7 @@ __all__ = [
     "count_free_entries",
     "fit_delay_chain",
     "fit_segments",
+    "joint_boxes",
     "compose_delays",
     "logic_zoh",
     "check_lumped_trace",
@@ -332,7 +333,9 @@ class ChainEstimate:
     prior : float
         The Dirichlet prior's weight on every allowed entry of a row (1/2: Jeffreys').
     level : float
-        Probability of the credible intervals ``lower`` .. ``upper``.
+        The joint probability of the credible set ``lower`` .. ``upper``: every entry of
+        the whole matrix lies in its interval at once with at least this posterior
+        probability.
     few : int
         Rows left fewer times than this are listed in ``few_visits``.
 
@@ -341,10 +344,16 @@ class ChainEstimate:
     The uncertainty is the Bayesian posterior of each row: with the prior
     ``Dirichlet(prior)`` on the row's allowed entries and multinomial counts, row ``i``
     is ``Dirichlet(n_i. + prior)`` over its allowed entries, independently of the other
-    rows. Each entry's marginal is a Beta distribution, whose central ``level`` interval
-    gives ``lower`` and ``upper``; :meth:`sample_posterior` draws whole matrices from it,
-    so that a result can be stated over the chains the trace admits and not only at the
-    point estimate. Structural zeros stay zero in every draw.
+    rows. Each entry's marginal is a Beta distribution. ``lower`` and ``upper`` are a
+    simultaneous set: each of the ``K`` free entries (:attr:`free_entries`) gets its
+    central interval at ``1 - (1 - level) / K`` (Bonferroni), so that the whole matrix
+    lies in the box with posterior probability at least ``level``. The per-entry
+    intervals at ``level`` (:meth:`marginal_interval`) hold each entry alone: their box
+    has a far smaller joint probability (about 0.64 on the paper's chains at 0.95).
+    :func:`joint_boxes` splits the level over several chains at once;
+    :meth:`sample_posterior` draws whole matrices, so that a result can be stated over
+    the chains the trace admits and not only at the point estimate. Structural zeros
+    stay zero in every draw.
     """
 
     counts: np.ndarray
@@ -373,14 +382,66 @@ class ChainEstimate:
         return np.where(mask, self.counts + self.prior, 0.0)
 
     @property
+    def free_entries(self) -> int:
+        """The entries the posterior leaves uncertain: allowed, in a row with another
+        allowed entry."""
+        alpha = self.posterior
+        rest = alpha.sum(axis=1, keepdims=True) - alpha
+        return int(np.sum((alpha > 0) & (rest > 0)))
+
+    @property
+    def entry_level(self) -> float:
+        """The level of each entry's interval in the simultaneous set at :attr:`level`."""
+        return 1.0 - (1.0 - self.level) / max(self.free_entries, 1)
+
+    @property
     def lower(self) -> np.ndarray:
-        """Lower ends of the entries' credible intervals."""
-        return self._interval((1 - self.level) / 2)
+        """Lower ends of the simultaneous credible set at :attr:`level`."""
+        return self.marginal_interval(self.entry_level)[0]
 
     @property
     def upper(self) -> np.ndarray:
-        """Upper ends of the entries' credible intervals."""
-        return self._interval((1 + self.level) / 2)
+        """Upper ends of the simultaneous credible set at :attr:`level`."""
+        return self.marginal_interval(self.entry_level)[1]
+
+    def marginal_interval(self, level: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)``: each entry's own central credible interval at ``level``
+        (structural zeros 0, an entry that is its row's only move 1).
+
+        Parameters
+        ----------
+        level : float
+            In ``(0, 1)``.
+        """
+        if not 0 < level < 1:
+            raise ChannelError(f"level = {level} but must be in (0, 1)", parameter="level")
+        return self._interval((1 - level) / 2), self._interval((1 + level) / 2)
+
+    def joint_mass(self, lower: np.ndarray, upper: np.ndarray, draws: int = 4000, rng: int = 0) -> float:
+        """The posterior probability that the whole matrix lies in ``lower .. upper``,
+        estimated from ``draws`` posterior draws.
+
+        Parameters
+        ----------
+        lower, upper : numpy.ndarray
+            ``(n, n)`` the box.
+        draws : int
+            Posterior draws.
+        rng : int
+            Seed of the draws.
+        """
+        generator = np.random.default_rng(rng)
+        alpha = self.posterior
+        inside = np.ones(draws, dtype=bool)
+        for i, row in enumerate(alpha):
+            allowed = row > 0
+            sample = (
+                generator.dirichlet(row[allowed], size=draws) if allowed.sum() > 1 else np.ones((draws, 1))
+            )
+            inside &= np.all(
+                (sample >= lower[i, allowed] - 1e-15) & (sample <= upper[i, allowed] + 1e-15), axis=1
+            )
+        return float(inside.mean())
 
     def _interval(self, q: float) -> np.ndarray:
         from scipy.stats import beta
@@ -420,6 +481,36 @@ class ChainEstimate:
                 DelayChain(self.chain.tau_max, self.chain.rho_max, P, name=f"posterior draw {number}")
             )
         return chains
+
+
+def joint_boxes(
+    fits: dict[str, ChainEstimate], level: float | None = None
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """A simultaneous credible set over several fitted chains at once: each of the ``K``
+    free entries of all of them (:attr:`ChainEstimate.free_entries`) gets its central
+    interval at ``1 - (1 - level) / K`` (Bonferroni), so that every chain lies in its box
+    at once with posterior probability at least ``level``.
+
+    Parameters
+    ----------
+    fits : dict
+        ``{name: ChainEstimate}``.
+    level : float, optional
+        The joint level (the first fit's ``level`` by default).
+
+    Returns
+    -------
+    dict
+        ``{name: (lower, upper)}``.
+    """
+    if not fits:
+        raise ChannelError("fits is empty: give at least one fitted chain", parameter="fits")
+    level = next(iter(fits.values())).level if level is None else float(level)
+    if not 0 < level < 1:
+        raise ChannelError(f"level = {level} but must be in (0, 1)", parameter="level")
+    count = max(sum(fit.free_entries for fit in fits.values()), 1)
+    entry = 1.0 - (1.0 - level) / count
+    return {name: fit.marginal_interval(entry) for name, fit in fits.items()}
 
 
 def fit_delay_chain(
