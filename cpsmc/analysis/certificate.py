@@ -338,14 +338,55 @@ def _bound(systems: list[MarkovJumpSystem], centre: MarkovJumpSystem, mu: float)
     return apply
 
 
-def _by_iteration(systems: list[MarkovJumpSystem], radii: list[float]) -> Certificate:
-    """Candidate matrices by convergent fixed points, checked jointly at every vertex; the
-    one of least proven decay. The candidates: ``P = I + U(P) / gamma`` for the upper
-    bound ``U`` of :func:`_bound` over a range of ``mu`` (each proves ``gamma`` at every
-    plant of the polytope by construction, whenever ``U``'s radius is below ``gamma``), and
-    ``P = I + L*(P) / gamma`` of the centre's and of each vertex's operator (no guarantee
-    off their own plant, often less conservative near it), for ``gamma`` a quarter, half
-    and three quarters of the way from the radius to 1."""
+def _upper(images: list[np.ndarray]) -> np.ndarray:
+    """An upper bound in the Loewner order of every ``images[v]_i``, mode by mode: the
+    spectral maximum ``max(A, B) = (A + B + |A - B|) / 2`` (``|X|`` the matrix absolute
+    value, so ``max(A, B) - A = (|A - B| - (A - B)) / 2 >= 0``), folded over the vertices."""
+    out = images[0]
+    for image in images[1:]:
+        gap = out - image
+        values, vectors = np.linalg.eigh((gap + gap.transpose(0, 2, 1)) / 2)
+        out = (out + image + (vectors * np.abs(values)[:, None, :]) @ vectors.transpose(0, 2, 1)) / 2
+    return out
+
+
+def _worst_case_fixed_point(
+    systems: list[MarkovJumpSystem], gamma: float, max_steps: int, consider: Any
+) -> bool:
+    """``P = I + W(P) / gamma`` by iteration from ``I``, with ``W(P)`` the spectral maximum of
+    the vertices' ``F_v' E(P) F_v`` (:func:`_upper`): at a fixed point ``gamma P - F_v' E F_v
+    >= gamma I`` at every vertex. ``W`` is not linear, so convergence is not guaranteed:
+    the iterates are offered to ``consider`` now and then (their proven decay is what
+    counts), and the iteration stops when it settles (True) or grows without bound."""
+    S, d = systems[0].modes, systems[0].dimension
+    identity = np.broadcast_to(np.eye(d), (S, d, d))
+    Pm = identity.copy()
+    for step in range(1, max_steps + 1):
+        nxt = identity + _upper([system.adjoint_step(Pm) for system in systems]) / gamma
+        change = float(np.max(np.abs(nxt - Pm)) / np.max(np.abs(nxt)))
+        Pm = nxt
+        if not np.isfinite(change) or np.max(np.abs(Pm)) > 1e12:
+            return False
+        if change <= 1e-9:  # settled: the check, not the iteration, decides what it proves
+            consider(Pm, gamma)
+            return True
+        if step % 200 == 0:
+            consider(Pm, gamma)
+    consider(Pm, gamma)
+    return False
+
+
+def _by_iteration(systems: list[MarkovJumpSystem], radii: list[float], max_steps: int = 1500) -> Certificate:
+    """Candidate matrices by fixed-point iterations, checked jointly at every vertex; the
+    one of least proven decay (what counts is the check, :func:`proven_decay`).
+
+    - ``P = I + U(P) / gamma`` for the linear upper bound ``U`` of :func:`_bound` at a few
+      ``mu``: each proves ``gamma`` at every plant of the polytope by construction when
+      ``U``'s radius is below ``gamma``; cheap, conservative for wide polytopes;
+    - ``P = I + W(P) / gamma`` with the spectral maximum ``W`` over the vertices
+      (:func:`_worst_case_fixed_point`), ``gamma`` found by bisection between the largest
+      vertex radius and 1: near the least decay common matrices can prove;
+    - ``P = I + L*(P) / gamma`` of the centre's operator (no guarantee off its plant)."""
     centre = _centre(systems)
     S, d = centre.modes, centre.dimension
     identity = np.broadcast_to(np.eye(d), (S, d, d))
@@ -358,30 +399,33 @@ def _by_iteration(systems: list[MarkovJumpSystem], radii: list[float]) -> Certif
         if best is None or candidate.proven_decay < best.proven_decay:
             best = candidate
 
-    for mu in np.geomspace(1e-3, 10.0, 13):
-        bound = _bound(systems, centre, float(mu))
+    for mu in (0.01, 0.03, 0.1, 0.3, 1.0):
+        bound = _bound(systems, centre, mu)
 
         def flat(v: np.ndarray, bound: Any = bound) -> np.ndarray:
             return np.asarray(bound(v.reshape(S, d, d))).reshape(-1)
 
         radius = power_radius(flat, identity.reshape(-1).copy(), trace, 1e-6, 5000).value
-        if radius >= 1.0:
-            continue
-        gamma = radius + 0.5 * (1.0 - radius)
-        Pm = identity.copy()
-        for _ in range(100_000):  # converges at radius / gamma
-            nxt = identity + bound(Pm) / gamma
-            done = np.max(np.abs(nxt - Pm)) <= 1e-13 * np.max(np.abs(nxt))
-            Pm = nxt
-            if done:
-                break
-        consider(Pm, gamma)
-    for system, radius in [(centre, centre.spectral_radius()), *zip(systems, radii, strict=True)]:
         if radius < 1.0:
-            for fraction in (0.25, 0.5, 0.75):
-                gamma = radius + fraction * (1.0 - radius)
-                consider(_fixed_point(system, gamma), gamma)
-    assert best is not None  # the vertices are stable, so is one candidate at least
+            gamma = radius + 0.5 * (1.0 - radius)
+            Pm = identity.copy()
+            for _ in range(100_000):  # converges at radius / gamma
+                nxt = identity + bound(Pm) / gamma
+                done = np.max(np.abs(nxt - Pm)) <= 1e-13 * np.max(np.abs(nxt))
+                Pm = nxt
+                if done:
+                    break
+            consider(Pm, gamma)
+    radius = centre.spectral_radius()
+    consider(_fixed_point(centre, radius + 0.5 * (1.0 - radius)), radius + 0.5 * (1.0 - radius))
+    low, high = max(radii), 1.0
+    for _ in range(4):  # bisection on the decay the worst-case iteration reaches
+        gamma = (low + high) / 2
+        if _worst_case_fixed_point(systems, gamma, max_steps, consider):
+            high = gamma
+        else:
+            low = gamma
+    assert best is not None
     return _certificate(systems, best.P, best.proven_decay, "iteration")  # gamma: what it proves
 
 
