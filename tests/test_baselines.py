@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import cpsmc
 from cpsmc.cli.main import main
 from cpsmc.errors import ProblemError
 from cpsmc.io.scenario import load_scenario, paper_scenario_path
@@ -138,6 +139,44 @@ def test_a_campaign_runs_the_baselines(tmp_path):
     )
     rows = run_chunk(spec, 0, "NPC", "closed-form", 0)
     assert np.all(rows["converged"]) and np.all(rows["delay_invariance"] < 1e-12)
+
+
+def test_a_campaign_writes_each_points_mean_square_radii(tmp_path):
+    """[campaign] analysis = true: analysis.csv holds, for every point and controller, the
+    radii of analyze on the point's scenario, or why the loop is not analysed."""
+    import csv
+
+    from cpsmc.analysis import analyze
+    from cpsmc.studies.campaign import parse_spec, run_campaign
+
+    data = {
+        "campaign": {
+            "scenario": "paper",
+            "runs": 2,
+            "seed": 2,
+            "steps": 20,
+            "controllers": ["PSMC", "#2", "PPC"],
+            "analysis": True,
+        },
+        "sweep": {"mode": "grid", "axes": {"controller.H": [0.0], "mismatch": [0.0, 0.05]}},
+    }
+    spec = parse_spec(data)
+    run_campaign(spec, tmp_path / "c", workers=1)
+    rows = list(csv.DictReader((tmp_path / "c" / "analysis.csv").open()))
+    assert len(rows) == 6
+    for row in rows:
+        if row["controller"] == "#2":
+            assert "classic reaching law (11) has no linearization" in row["why_not"]
+            continue
+        scenario = spec.scenario(int(row["point"]))
+        result = analyze(scenario.named_controllers()[row["controller"]], scenario.network, scenario.x0, 1,
+                         plant=scenario.true_plant)  # fmt: skip
+        assert float(row["spectral_radius"]) == pytest.approx(result.spectral_radius, rel=1e-12)
+        assert float(row["reaching_radius"]) == pytest.approx(
+            result.reaching_phase["spectral_radius"], rel=1e-12
+        )
+    with pytest.raises(cpsmc.CPSMCError, match="analysis = 'yes' but must be true or false"):
+        parse_spec({**data, "campaign": {**data["campaign"], "analysis": "yes"}})
 
 
 def test_a_baseline_law_refuses_bad_weights(paper):

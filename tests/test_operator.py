@@ -175,3 +175,35 @@ def test_a_delay_line_is_checked():
         DelayLine(np.zeros((2, 3, 3)))
     with pytest.raises(cpsmc.ProblemError, match="the rows of every F from 1 on must be"):
         MarkovJumpSystem([np.eye(2)], [[1.0]], shift=1)
+
+
+@pytest.mark.parametrize("method", ["arnoldi", "power"])
+def test_the_memory_estimate_covers_what_the_radius_allocates(method):
+    """numpy's allocations are traced by tracemalloc: the peak of a radius's computation is
+    within its estimate (and the estimate is not wildly above it)."""
+    import tracemalloc
+
+    system = _feedback("layer", sc=((0.8, 0.2), (0.5, 0.5)), N=4, M=3)
+    estimate = system.radius_memory(method)
+    system.prefix_operator()  # built once, outside the measurement
+    tracemalloc.start()
+    try:
+        system.radius(tol=1e-10, method=method)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak <= estimate and peak >= estimate / 8, (peak, estimate)
+
+
+def test_the_analysis_says_how_each_number_was_computed():
+    scenario = cpsmc.load_scenario(cpsmc.paper_scenario_path())
+    result = cpsmc.analysis.analyze(scenario.controller(), scenario.network, scenario.x0, 5)
+    data = result.as_dict()
+    assert data["modes"] == 50 and data["lumped_modes"] == 50
+    for phase in ("layer", "reaching", "reachable"):
+        method = data["methods"][phase]
+        assert method["method"] in ("dense", "arnoldi", "power") and method["converged"]
+        assert method["residual"] < 1e-8 and method["value"] == pytest.approx(
+            data["spectral_radius"] if phase != "reaching" else data["reaching_phase"]["spectral_radius"]
+        )
+    assert "lumped modes" in data["methods"]["moments"]

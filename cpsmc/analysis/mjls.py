@@ -55,7 +55,9 @@ __all__ = [
 #: Operators of at most this many entries (``S d^2``) get a dense eigendecomposition.
 DENSE_SIZE = 400
 #: ARPACK is chosen only while its vectors stay below this many bytes (else power iteration).
-ARNOLDI_BUDGET = 2 * 1024**3
+ARNOLDI_BUDGET = 3 * 1024**3
+#: What a matrix-free radius holds whatever the operator's size (ARPACK's small arrays).
+FIXED_BYTES = 1024**2
 #: Rows of the ``d x d`` moments built at once in a delay-line step (bounds its temporaries).
 CHUNK_BYTES = 64 * 1024**2
 
@@ -396,16 +398,24 @@ class MarkovJumpSystem:
         if method == "dense":
             size = self.modes * self.dimension**2
             return 16.0 * size * size
-        return 8.0 * (arrays_held(method, self.arnoldi_basis() or 20) + 2) * self.operator_size()
+        vectors = 8.0 * arrays_held(method, self.arnoldi_basis() or 20) * self.operator_size()
+        return vectors + self._step_bytes() + FIXED_BYTES
+
+    def _step_bytes(self) -> float:
+        """What one step holds beside its input and output."""
+        prefix = self.prefix_operator()
+        if prefix is not None:
+            return prefix.step_bytes
+        return 3.0 * self.moment_bytes  # the batched products and their transition sum
 
     def arnoldi_basis(self) -> int:
         """ARPACK's Krylov basis size for this operator: 20, or fewer (down to 8) so that
         its vectors stay below :data:`ARNOLDI_BUDGET` and half the machine's memory; 0
         when even 8 do not fit."""
-        budget = min(ARNOLDI_BUDGET, memory_limit())
         vector = 8.0 * self.operator_size()
+        budget = min(ARNOLDI_BUDGET, memory_limit()) - self._step_bytes() - FIXED_BYTES
         for basis in range(20, 7, -1):
-            if (arrays_held("arnoldi", basis) + 2) * vector <= budget:
+            if arrays_held("arnoldi", basis) * vector <= budget:
                 return basis
         return 0
 

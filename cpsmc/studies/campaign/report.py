@@ -12,12 +12,15 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..._files import atomic_write_text
+from ...analysis.loop import analyze
+from ...errors import CPSMCError, CPSMCWarning
 from ...io.output import write_table
 from ...io.plotting import check_format, save_figure
 from ...sim.metrics import Z95, wilson_interval
@@ -288,3 +291,45 @@ def _horizontal_boxes(ax: Any, data: list[np.ndarray], labels: list[str]) -> Non
     except TypeError:
         ax.boxplot(data, vert=False)
     ax.set_yticks(range(1, len(labels) + 1), labels)
+
+
+def write_analysis_table(spec: Any, out: str | os.PathLike[str]) -> list[Path]:
+    """Write ``analysis.csv``: for every point and controller of the campaign, the
+    mean-square spectral radius of its linearized loop in the boundary layer and in the
+    reaching phase (:func:`~cpsmc.analysis.loop.analyze`, exact, on the point's simulated
+    plant), with the method of each, or why the loop is not analysed (the classic law, a
+    QP, error feedback under mismatch with the "sum" composition).
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+        The campaign.
+    out : path-like
+        The campaign folder.
+    """
+    header = ["point", *spec.axes, "controller", "spectral_radius", "reaching_radius", "method", "why_not"]
+    rows = []
+    for point in range(len(spec.points)):
+        scenario = spec.scenario(point)
+        controllers = scenario.named_controllers()
+        for name in spec.controllers:
+            row: list[Any] = [point, *spec.points[point], name]
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", CPSMCWarning)
+                    result = analyze(
+                        controllers[name], scenario.network, scenario.x0, 1, plant=scenario.true_plant
+                    )
+            except CPSMCError as exc:
+                rows.append([*row, "", "", "", str(exc)])
+                continue
+            rows.append(
+                [
+                    *row,
+                    result.spectral_radius,
+                    result.reaching_phase["spectral_radius"],
+                    f"{result.methods['layer']['method']}, {result.methods['reaching']['method']}",
+                    "",
+                ]
+            )
+    return write_table(Path(out), "analysis", header, rows)

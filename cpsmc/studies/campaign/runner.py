@@ -25,7 +25,7 @@ from .data import (
     write_chunk,
 )
 from .executors import Progress, Stop, dask_client, execute, locked, sigterm_as_interrupt
-from .report import write_report
+from .report import write_analysis_table, write_report
 from .spec import CampaignSpec, cell
 
 __all__ = ["run_campaign", "CampaignInterrupted"]
@@ -193,4 +193,6 @@ def run_campaign(
             client.close()
     if report and stop_after is None:
         write_report(out, fmt)
+        if spec.analysis:
+            write_analysis_table(spec, out)
     return out

@@ -71,7 +71,18 @@ DERIVED_AXES = (
     "link.p_arrive",
 )
 SPEC_KEYS = {
-    "campaign": {"name", "scenario", "runs", "seed", "chunk", "controllers", "backends", "steps", "engine"},
+    "campaign": {
+        "name",
+        "scenario",
+        "runs",
+        "seed",
+        "chunk",
+        "controllers",
+        "backends",
+        "steps",
+        "engine",
+        "analysis",
+    },
     "sweep": {"mode", "axes", "points"},
     "link": {"tau_max", "rho_max", "p_arrive"},
     "network": NETWORK_KEYS,
@@ -84,6 +95,12 @@ def _exact_int(value: Any, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise CampaignError(f"{name} = {value!r} but must be an integer (it is never rounded)")
     return int(value)
+
+
+def _flag(value: Any, source: str, name: str) -> bool:
+    if not isinstance(value, bool):
+        raise _fail(source, f"{name} = {value!r} but must be true or false")
+    return value
 
 
 def _number(value: Any, name: str) -> float:
@@ -183,6 +200,9 @@ class CampaignSpec:
     network : NetworkSource, optional
         Where each run's delays come from instead of the scenario's chains
         (``[network]``: ns-3, or the posterior of fitted chains).
+    analysis : bool
+        Also write ``analysis.csv``: the mean-square radii of every point's controllers
+        (:func:`~cpsmc.studies.campaign.report.write_analysis_table`).
     source : str
         Where it came from.
     raw : dict
@@ -205,6 +225,7 @@ class CampaignSpec:
     network: NetworkSource | None = None
     source: str = "<spec>"
     raw: dict[str, Any] = field(default_factory=dict)
+    analysis: bool = False
     resolved: tuple[dict[str, Any], ...] = ()
     _scenarios: dict[int, Scenario] = field(default_factory=dict, init=False, repr=False)
     _seeds: dict[int, np.ndarray] = field(default_factory=dict, init=False, repr=False)
@@ -541,6 +562,7 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
         network=network,
         source=source,
         raw=data,
+        analysis=_flag(campaign.get("analysis", False), source, "[campaign] analysis"),
     )
     if spec.chunk < 1:
         raise _fail(source, f"[campaign] chunk = {spec.chunk} but must be >= 1")

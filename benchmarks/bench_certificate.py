@@ -1,0 +1,163 @@
+"""Time of the robust mean-square certificates, and where the time of the semidefinite
+program goes on the paper's loop.
+
+For each loop and each box of relative errors ``|A error| <= m``, ``|B error| <= m``
+(four vertex plants), both phases (the boundary layer and the reaching phase):
+
+- ``iteration``: :func:`cpsmc.analysis.certificate.certify_robust` with
+  ``method="iteration"``, its time and the decay its matrices prove (checked at every
+  vertex by generalized eigenvalues);
+- ``sdp``: the semidefinite program of the same inequalities, timed in parts: building the
+  cvxpy expressions, cvxpy's compilation to the solver's form (with the sizes it
+  produces), and the solver itself under a time limit (Clarabel and SCS), with its status.
+
+The loops: a double integrator over two 3-state links (the small loop of the tests, the
+baseline of the ratios) and the paper's example with ``H = 0`` and its "sum" composition
+(50 modes of dimension 21). Run from the repository root::
+
+    python benchmarks/bench_certificate.py --time-limit 120 --out docs/bench
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import cpsmc
+from cpsmc.analysis.certificate import certify_robust, plant_box, proven_decay
+from cpsmc.analysis.loop import linearized_loop
+
+
+def _loops():
+    T = 0.01
+    plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
+    law = cpsmc.PSMCLaw(
+        cpsmc.PredictionModel(cpsmc.design_surface(plant, [0.9]), 6, 4),
+        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
+        H=0.0,
+    )
+    chain = [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]]
+    small = cpsmc.Network(cpsmc.DelayChain(1, 1, chain), cpsmc.DelayChain(1, 1, chain))
+    paper = cpsmc.load_scenario(cpsmc.paper_scenario_path()).with_overrides(H=0.0)
+    return [
+        ("double integrator, two 3-state links (baseline)", cpsmc.Controller(law), small, plant),
+        ("paper's example, H = 0, sum", paper.controller(), paper.network, paper.plant),
+    ]
+
+
+def _sdp_parts(systems, gamma: float, solver: str, limit: float) -> dict:
+    import cvxpy as cp
+
+    S, d = systems[0].modes, systems[0].dimension
+    start = time.perf_counter()
+    X = [cp.Variable((d, d), symmetric=True) for _ in range(S)]
+    constraints = [x >> np.eye(d) for x in X]
+    for system in systems:
+        for i, F in enumerate(system.F):
+            expected = sum(p * X[j] for j, p in zip(*system.successors(i), strict=True))
+            decrease = gamma * X[i] - F.T @ expected @ F
+            constraints.append((decrease + decrease.T) / 2 >> 1e-6 * np.eye(d))
+    problem = cp.Problem(cp.Minimize(sum(cp.trace(x) for x in X)), constraints)
+    built = time.perf_counter() - start
+    start = time.perf_counter()
+    data, _, _ = problem.get_problem_data(getattr(cp, solver))
+    compiled = time.perf_counter() - start
+    options = {"time_limit": limit} if solver == "CLARABEL" else {"time_limit_secs": limit}
+    start = time.perf_counter()
+    try:
+        problem.solve(solver=solver, **options)
+        status = str(problem.status)
+    except cp.error.SolverError as exc:
+        status = f"solver error: {exc}"
+    solved = time.perf_counter() - start
+    out = {
+        "solver": solver,
+        "build_s": built,
+        "compile_s": compiled,
+        "solve_s": solved,
+        "time_limit_s": limit,
+        "status": status,
+        "unknowns": S * d * (d + 1) // 2,
+        "constraint_rows": int(data["A"].shape[0]),
+        "constraint_nonzeros": int(data["A"].nnz),
+        "psd_cones": len(constraints),
+    }
+    if X[0].value is not None and status.startswith("optimal"):
+        Pm = np.stack([(x.value + x.value.T) / 2 for x in X])
+        out["proven_decay"] = max(proven_decay(system, Pm) for system in systems)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--time-limit", type=float, default=120.0, help="seconds per solver run")
+    parser.add_argument("--out", required=True, help="folder for certificate.json and certificate.md")
+    args = parser.parse_args()
+    rows = []
+    base = None
+    for name, controller, network, plant in _loops():
+        for m in (0.02, 0.05):
+            for phase in ("layer", "reaching"):
+                systems = [linearized_loop(controller, network, v, phase).system for v in plant_box(plant, m)]
+                radii = [s.spectral_radius() for s in systems]
+                start = time.perf_counter()
+                proof = certify_robust(systems, method="iteration")
+                seconds = time.perf_counter() - start
+                base = base or seconds
+                row = {
+                    "loop": name,
+                    "box": m,
+                    "phase": phase,
+                    "modes": systems[0].modes,
+                    "dimension": systems[0].dimension,
+                    "largest_vertex_radius": max(radii),
+                    "iteration": {
+                        "seconds": seconds,
+                        "ratio": seconds / base,
+                        "proven_decay": proof.proven_decay,
+                        "verified": proof.verified,
+                    },
+                    "sdp": [
+                        _sdp_parts(systems, (max(radii) + 1) / 2, solver, args.time_limit)
+                        for solver in ("CLARABEL", "SCS")
+                    ],
+                }
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "certificate.json").write_text(
+        json.dumps({"time_limit_s": args.time_limit, "rows": rows}, indent=1) + "\n", encoding="utf-8"
+    )
+    text = [
+        "# Robust certificates: time, and where the semidefinite program's time goes",
+        "",
+        f"Written by `python benchmarks/bench_certificate.py --time-limit {args.time_limit:g} --out docs/bench` "
+        "(numbers: [certificate.json](certificate.json)). A box of relative errors of A and B (four vertex "
+        "plants), both phases; the iteration's decay is the one its matrices prove at every vertex; the "
+        "program (gamma half-way between the largest vertex radius and 1) in parts, each solver under "
+        f"a limit of {args.time_limit:g} s.",
+        "",
+        "| loop | box | phase | modes x dimension | largest vertex radius | iteration s | ratio | proven decay | "
+        "program: build s | compile s | rows, nonzeros | Clarabel s, status | SCS s, status |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        clarabel, scs = row["sdp"]
+        text.append(
+            f"| {row['loop']} | {row['box']:g} | {row['phase']} | {row['modes']} x {row['dimension']} | "
+            f"{row['largest_vertex_radius']:.4f} | {row['iteration']['seconds']:.1f} | "
+            f"{row['iteration']['ratio']:.1f}x | {row['iteration']['proven_decay']:.4f} | "
+            f"{clarabel['build_s']:.1f} | {clarabel['compile_s']:.1f} | "
+            f"{clarabel['constraint_rows']}, {clarabel['constraint_nonzeros']} | "
+            f"{clarabel['solve_s']:.1f}, {clarabel['status']} | {scs['solve_s']:.1f}, {scs['status']} |"
+        )
+    (out / "certificate.md").write_text("\n".join(text) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
