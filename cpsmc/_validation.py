@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -112,17 +113,32 @@ MAX_FILE_BYTES = 64 * 2**20
 def read_bytes(
     path: Path, what: str, error: type[ProblemError] = ProblemError, limit: int = MAX_FILE_BYTES
 ) -> bytes:
-    """The bytes of a user's file, read with a size limit (a file that never ends is
-    refused), or ``error`` naming ``what``, the path and the fix."""
+    """The bytes of a user's file, read with a size limit, or ``error`` naming ``what``, the
+    path and the fix. Only a regular file is read: a named pipe nobody writes, a socket or
+    a device (``/dev/zero``) would block or never end, so they are refused before reading
+    (the pipe is opened without blocking to find out what it is)."""
     try:
-        with open(path, "rb") as handle:
-            raw = handle.read(limit + 1)
+        descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except IsADirectoryError:
         raise error(f"cannot read {what} {path}: it is a folder; give a file") from None
     except OSError as exc:
         raise error(f"cannot read {what} {path}: {exc.strerror}") from None
+    with os.fdopen(descriptor, "rb") as handle:
+        mode = os.fstat(descriptor).st_mode
+        if stat.S_ISDIR(mode):
+            raise error(f"cannot read {what} {path}: it is a folder; give a file")
+        if not stat.S_ISREG(mode):
+            raise error(
+                f"cannot read {what} {path}: it is not a regular file (a pipe, a socket or a device); "
+                "give a regular file"
+            )
+        os.set_blocking(descriptor, True)
+        try:
+            raw = handle.read(limit + 1)
+        except OSError as exc:
+            raise error(f"cannot read {what} {path}: {exc.strerror}") from None
     if len(raw) > limit:
-        raise error(f"{what} {path} is larger than {_size(limit)} (or never ends); give a regular file")
+        raise error(f"{what} {path} is larger than {_size(limit)}; give a smaller file")
     return raw
 
 

@@ -480,15 +480,15 @@ def _edited(tmp_path, pattern, replacement):
         (lambda t: ["analyze", str(paper_scenario_path()), "--runs", "1000000000"], MEMORY + ".*or runs"),
         (
             lambda t: ["simulate", "/dev/zero"],
-            r"scenario file /dev/zero is larger than 64 MiB \(or never ends\)",
+            r"cannot read scenario file /dev/zero: it is not a regular file \(a pipe, a socket or a device\)",
         ),
         (
             lambda t: ["simulate", str(paper_scenario_path()), "--delays", "/dev/zero"],
-            r"--delays: delay file /dev/zero is larger than 64 MiB",
+            r"--delays: delay file /dev/zero: it is not a regular file",
         ),
         (
             lambda t: ["loop", str(paper_scenario_path()), "--key", "/dev/zero", "--steps", "5"],
-            r"--key: the key file /dev/zero is larger than",
+            r"--key: the key file /dev/zero: it is not a regular file",
         ),
         (lambda t: ["simulate", _deep(t)], r"nested too deeply to read; flatten them"),
         (
@@ -666,3 +666,71 @@ def test_an_out_that_fails_during_the_run_is_one_error_line(tmp_path, capsys, mo
     assert code == 2 and "Traceback" not in err
     lines = err.strip().splitlines()
     assert lines[-1].startswith("cpsmc: error: ") and "No space left on device" in lines[-1], err
+
+
+def test_a_named_pipe_is_refused_instead_of_read(tmp_path):
+    """A named pipe nobody writes, given where cpsmc reads a file, is refused at once (one
+    line, exit 2) instead of blocking forever: the scenario, a NETSPEC, a [reference]
+    file, a --link-delays trace, a posterior folder's channel.toml, a campaign spec and a
+    campaign folder's campaign.json. Each command runs in its own process, bounded in time."""
+    import os
+    import subprocess
+    import sys
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    paper = str(paper_scenario_path())
+    with_reference = tmp_path / "ref.toml"
+    with_reference.write_text(
+        paper_scenario_path().read_text() + '\n[reference]\nC_r = [[1.0, 0.0, 0.0]]\nfile = "pipe"\n'
+    )
+    posterior = tmp_path / "posterior"
+    posterior.mkdir()
+    for link in ("ca", "sc"):
+        (posterior / f"delays_{link}.txt").write_text("0\n1\n0\n")
+    os.symlink(fifo, posterior / "channel.toml")
+    campaign = tmp_path / "campaign"
+    (campaign / "results").mkdir(parents=True)
+    (campaign / "results" / "p000-PSMC-closed-form-0000.parquet").write_bytes(b"")
+    os.symlink(fifo, campaign / "campaign.json")
+    cases = [
+        (["check", str(fifo)], "scenario file"),
+        (["network", paper, "--net", str(fifo), "--out", str(tmp_path / "n")], "NETSPEC"),
+        (["check", str(with_reference)], "[reference] file"),
+        (
+            ["simulate", paper, "--link-delays", str(fifo), str(fifo), "--out", str(tmp_path / "s")],
+            "delay file",
+        ),
+        (["analyze", paper, "--posterior", str(posterior), "--out", str(tmp_path / "a")], "the bounds file"),
+        (["campaign", str(fifo), "--out", str(tmp_path / "c")], "campaign spec"),
+        (["campaign", "report", str(campaign)], "campaign.json"),
+    ]
+    for argv, what in cases:
+        done = subprocess.run(
+            [sys.executable, "-m", "cpsmc", *argv], capture_output=True, text=True, timeout=120, cwd=tmp_path
+        )
+        assert done.returncode == 2, (argv, done.stderr)
+        assert what in done.stderr and "it is not a regular file" in done.stderr, (argv, done.stderr)
+        assert len(done.stderr.strip().splitlines()) == 1, (argv, done.stderr)
+
+
+@pytest.mark.parametrize("word", ["²", "٣", "1" * 30, "-1", "1.5"])
+def test_a_posterior_trace_takes_ascii_digits_only(tmp_path, capsys, word):
+    """str.isdigit takes "²" (then int() raises) and "٣" (read as 3): a trace holds
+    integers of ASCII digits only, short enough for int64."""
+    from cpsmc.cli.main import main
+
+    folder = tmp_path / "traces"
+    folder.mkdir()
+    (folder / "channel.toml").write_text(
+        "[channel.ca]\ntau_max = 1\nrho_max = 1\n[channel.sc]\ntau_max = 1\nrho_max = 1\n"
+    )
+    (folder / "delays_ca.txt").write_text(f"0\n1\n{word}\n0\n")
+    (folder / "delays_sc.txt").write_text("0\n1\n0\n")
+    argv = ["analyze", str(paper_scenario_path()), "--posterior", str(folder), "--out", str(tmp_path / "out")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert (
+        "one integer >= 0 of at most 18 ASCII digits per line" in err and len(err.strip().splitlines()) == 1
+    )
+    assert not (tmp_path / "out" / "analysis.json").exists()

@@ -32,6 +32,7 @@ from ..control.controller import Controller
 from ..errors import ProblemError
 from ..model.plant import Plant
 from ..network.channel import Network
+from .budget import mode_budget, too_many_modes
 from .lumping import kept_modes
 from .mjls import DelayLine, MarkovJumpSystem, stationary_distribution
 from .prefix import PrefixOperator
@@ -169,7 +170,9 @@ class FeedbackLoop:
         raise ProblemError(f"the stationary second moment did not converge in {max_steps} steps")
 
 
-def _modes(network: Network, N: int) -> tuple[list[tuple[int, ...]], list[tuple[int, int, float]]]:
+def _modes(
+    network: Network, N: int, max_modes: int | None = None, per_step: int = 1
+) -> tuple[list[tuple[int, ...]], list[tuple[int, int, float]]]:
     """Reachable modes ``(ca, sc, a, q, sc(k-1)..sc(k-ca), r(k)..r(k-ca))`` and transitions."""
     Pi, Delta = network.ca.P, network.sc.P
     start: tuple[int, ...] = (0, 0, 0, 0, 1)  # r(0) = 1: packet 0 is held, no run before it
@@ -200,6 +203,8 @@ def _modes(network: Network, N: int) -> tuple[list[tuple[int, ...]], list[tuple[
                     a_next, q_next = a + 1, mode[3]
                 nxt: tuple[int, ...] = (ca_next, sc_next, a_next, q_next, *sc_all[1:], *r_all)
                 if nxt not in index:
+                    if max_modes is not None and len(modes) >= max_modes:
+                        raise too_many_modes(max_modes, network, per_step)
                     index[nxt] = len(modes)
                     modes.append(nxt)
                     queue.append(nxt)
@@ -249,7 +254,7 @@ def feedback_loop(
     A, B, C = model.plant.A, model.plant.B, model.C
     gain = law.state_gain if phase == "layer" else law.reaching_gain(1.0 - law.reaching.q * model.plant.T)
     KH = law.gain @ law.H  # (mM, mN): U = -K Phi x - K H E
-    modes, transitions = _modes(network, N)
+    modes, transitions = _modes(network, N, mode_budget(network, n + m), n + m)
     D = max(mode[2] for mode in modes)
     L = D + N
     z = n + m

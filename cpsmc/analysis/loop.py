@@ -32,6 +32,7 @@ from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
 from ..model.plant import Disturbance, Plant
 from ..network.channel import Network
+from .budget import mode_budget, too_many_modes
 from .feedback import feedback_loop
 from .invariance import start_moments
 from .lumping import kept_modes
@@ -179,7 +180,7 @@ def linearized_loop(
         gain = law.reaching_gain(1.0 - law.reaching.q * model.plant.T)
     else:
         raise ProblemError(f"phase = {phase!r} but must be 'layer' or 'reaching'", parameter="phase")
-    modes, transitions = _reachable_modes(network)
+    modes, transitions = _reachable_modes(network, n)
     history = max(mode[2] for mode in modes)
     d = n * (history + 1)
     kept, P = kept_modes(modes, transitions, [mode[2] for mode in modes], lumped)
@@ -193,16 +194,19 @@ def linearized_loop(
     return LoopModel(system, tuple(kept), n, history, len(modes))
 
 
-def _reachable_modes(network: Network) -> tuple[list[Mode], list[tuple[int, int, float]]]:
-    """The modes reachable from ``(0, 0, 0)`` and the transitions ``(i, j, probability)``."""
-    modes, moves = mode_transitions(network)
+def _reachable_modes(network: Network, n: int) -> tuple[list[Mode], list[tuple[int, int, float]]]:
+    """The modes reachable from ``(0, 0, 0)`` and the transitions ``(i, j, probability)``,
+    refused past what an analysis of an ``n``-state plant can hold."""
+    modes, moves = mode_transitions(network, mode_budget(network, n), n)
     Pi, Delta = network.ca.P, network.sc.P
     return modes, [
         (i, j, float(Pi[ca, ca_next] * Delta[sc, sc_next])) for i, j, ca, ca_next, sc, sc_next in moves
     ]
 
 
-def mode_transitions(network: Network) -> tuple[list[Mode], list[tuple[int, int, int, int, int, int]]]:
+def mode_transitions(
+    network: Network, max_modes: int | None = None, per_step: int = 1
+) -> tuple[list[Mode], list[tuple[int, int, int, int, int, int]]]:
     """The modes reachable from ``(0, 0, 0)`` through the links' nonzero entries, and each
     transition ``(i, j, ca, ca_next, sc, sc_next)``: from mode ``i`` to mode ``j`` when the
     C-A link goes from ``ca`` to ``ca_next`` and the S-C link from ``sc`` to ``sc_next``
@@ -218,6 +222,10 @@ def mode_transitions(network: Network) -> tuple[list[Mode], list[tuple[int, int,
     ----------
     network : Network
         The two links (their nonzero entries decide what is reachable).
+    max_modes : int, optional
+        Refuse (:func:`too_many_modes`) past this many modes.
+    per_step : int
+        The state's width per step of history, for that error's estimate.
     """
     Pi, Delta = network.ca.P, network.sc.P
     timestamp = network.compose == "timestamp"
@@ -239,6 +247,8 @@ def mode_transitions(network: Network) -> tuple[list[Mode], list[tuple[int, int,
                 else:
                     nxt = (ca_next, sc_next, min(ca_next + sc_next, a + 1))
                 if nxt not in index:
+                    if max_modes is not None and len(modes) >= max_modes:
+                        raise too_many_modes(max_modes, network, per_step)
                     index[nxt] = len(modes)
                     modes.append(nxt)
                     queue.append(nxt)

@@ -3,6 +3,7 @@ its uncertainty as TOML comments (so the text still loads)."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,8 @@ from ..errors import ProblemError
 from ..network.channel import ChainEstimate, allowed_transitions, fit_segments
 
 __all__ = ["chain_table", "load_fits"]
+
+_DELAY = re.compile(r"[0-9]{1,18}")
 
 
 def chain_table(link: str, estimate: ChainEstimate, source: str) -> str:
@@ -97,8 +100,11 @@ def load_fits(
             raise error(f"{what}: {toml} has no [channel.{link}] with integer tau_max and rho_max")
         path = folder / f"delays_{link}.txt"
         words = read_text(path, f"{what}: the trace", error).split()
-        if not all(word.isdigit() for word in words) or len(words) < 2:
-            raise error(f"{what}: {path} must hold at least 2 delays, one integer >= 0 per line")
+        # ASCII digits only (str.isdigit takes "²" and "٣"), and no delay past int64
+        if len(words) < 2 or not all(_DELAY.fullmatch(word) for word in words):
+            raise error(
+                f"{what}: {path} must hold at least 2 delays, one integer >= 0 of at most 18 ASCII digits per line"
+            )
         trace = np.array([int(word) for word in words], dtype=np.int64)
         bounds[link] = (int(table["tau_max"]), int(table["rho_max"]))
         fits[link], _ = fit_segments(trace, *bounds[link])

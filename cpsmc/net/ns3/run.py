@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..._files import atomic_write_text
-from ..._validation import positive_int
+from ..._validation import check_memory, positive_int
 from ...errors import ProblemError
 from ...io.output import versions, write_json
 from ...io.scenario import Scenario
@@ -31,6 +31,11 @@ LINKS: tuple[str, ...] = ("sc", "ca")
 
 #: Seconds ns-3 may take per simulated second before the run is stopped.
 TIMEOUT_FACTOR = 600.0
+#: The longest a run may take, whatever it simulates (a week: a wait the OS can still time).
+MAX_WAIT_S = 7 * 86400.0
+#: Bytes per packet of what a run holds: the program's text output, its parsed table, the
+#: packet arrays and the Parquet table written from them.
+PACKET_BYTES = 400
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,11 +162,13 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
             f"the scenario's T = {scenario.plant.T} s is below 1 us; ns-3 times the loop in ns"
         )
     find_ns3()  # before any work: say what to install
+    _check_memory(spec, steps)
     program, compile_seconds = build_program()
     config = _config(spec, scenario, steps, period_ns)
     simulated = (
         config["settle_ns"] + (spec.top["warmup_steps"] + steps) * period_ns + config["drain_ns"]
     ) / 1e9
+    wait = min(max(60.0, TIMEOUT_FACTOR * simulated), MAX_WAIT_S)
     with tempfile.TemporaryDirectory(prefix="cpsmc-ns3-") as scratch:
         work = Path(scratch)
         (work / "config.txt").write_text("".join(f"{key} {value}\n" for key, value in config.items()))
@@ -171,12 +178,12 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
                 [str(program), str(work / "config.txt"), str(work / "packets.txt")],
                 capture_output=True,
                 text=True,
-                timeout=max(60.0, TIMEOUT_FACTOR * simulated),
+                timeout=wait,
                 env={**os.environ, "NS_LOG": ""},
             )
         except subprocess.TimeoutExpired:
             raise ProblemError(
-                f"ns-3 ran past {max(60.0, TIMEOUT_FACTOR * simulated):.0f} s on {spec.kind}; "
+                f"ns-3 ran past {wait:.0f} s on {spec.kind}; "
                 "simulate fewer steps (--steps) or a lighter network"
             ) from None
         ns3_seconds = time.perf_counter() - start
@@ -184,6 +191,22 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
             raise ProblemError(f"ns-3 failed on the {spec.kind} network:\n{done.stderr.strip()[-2000:]}")
         origin, table = _read_output(work / "packets.txt")
     return _derive(spec, steps, period_ns, origin, table, ns3_seconds, compile_seconds)
+
+
+def _check_memory(spec: NetSpec, steps: int) -> None:
+    """Refuse, before ns-3 runs, a run whose packets or fitted chains would not fit in
+    memory: two packets a step (and the warm-up's), and with bounds given in the NETSPEC
+    the chains' ``(tau_max + rho_max + 1)^2`` matrices (about eight of them per link)."""
+    top = spec.top
+    packets = 2.0 * (top["warmup_steps"] + steps)
+    states = top["tau_max"] + top["rho_max"] + 1 if top["tau_max"] >= 0 and top["rho_max"] >= 0 else 0
+    check_memory(
+        packets * PACKET_BYTES + 2 * 8 * 8.0 * states**2,
+        f"the ns-3 run of {steps} steps"
+        + (f" with chains of {states} states (tau_max + rho_max + 1)" if states else ""),
+        "simulate fewer steps (--steps)" + (" or give smaller tau_max and rho_max" if states else ""),
+        "steps",
+    )
 
 
 def _derive(

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._validation import read_text
 from ...errors import ScenarioError
 
 __all__ = [
@@ -232,9 +233,16 @@ def load_table(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     if not files:
         raise CampaignError(f"{out} holds no results (results/*.parquet)")
     try:
-        records = json.loads((out / "campaign.json").read_text(encoding="utf-8"))["chunks"]
-        assert isinstance(records, dict)
-    except Exception:
+        text = read_text(out / "campaign.json", "the campaign's record", CampaignError)
+    except CampaignError:
+        if (out / "campaign.json").exists():  # there but unreadable (a pipe, a folder): say so
+            raise
+        text = ""
+    try:
+        records = json.loads(text)["chunks"]
+        if not isinstance(records, dict):
+            raise TypeError("chunks is not a table")
+    except (ValueError, KeyError, TypeError):
         raise CampaignError(
             f"{out}/campaign.json is missing, damaged or from an older cpsmc: it does not say what "
             "each chunk must hold; run the campaign again into a new folder"

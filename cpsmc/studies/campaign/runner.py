@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..._files import atomic_write_text
+from ..._validation import read_text
 from ...errors import CPSMCWarning
 from ...io.output import SOLVER_PACKAGES, versions, write_json
 from ...io.plotting import check_format
@@ -62,9 +63,11 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
         )
     fingerprint = spec.fingerprint()
     if existing:
-        try:
-            recorded = json.loads((out / "campaign.json").read_text(encoding="utf-8")).get("fingerprint")
-        except (OSError, ValueError, AttributeError):
+        try:  # a regular file only: a pipe put in its place must not hang the resume
+            recorded = json.loads(read_text(out / "campaign.json", "campaign.json", CampaignError)).get(
+                "fingerprint"
+            )
+        except (CampaignError, ValueError, AttributeError):
             recorded = None
         if not isinstance(recorded, dict):
             raise CampaignError(
