@@ -734,3 +734,37 @@ def test_a_posterior_trace_takes_ascii_digits_only(tmp_path, capsys, word):
         "one integer >= 0 of at most 18 ASCII digits per line" in err and len(err.strip().splitlines()) == 1
     )
     assert not (tmp_path / "out" / "analysis.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("netspec", "steps", "message"),
+    [
+        (
+            'kind = "p2p"\ntau_max = 1000\nrho_max = 10000\n',
+            "200",
+            r"with chains of 11001 states \(tau_max \+ rho_max \+ 1\)",
+        ),
+        ('kind = "p2p"\n', "1000000000", r"the ns-3 run of 1000000000 steps would take about"),
+    ],
+    ids=["huge chains", "steps 1e9"],
+)
+def test_a_network_run_too_big_for_memory_is_refused_before_ns3(tmp_path, capsys, netspec, steps, message):
+    pytest.importorskip("ns3")
+    from cpsmc.cli.main import main
+
+    net = tmp_path / "net.toml"
+    net.write_text(netspec)
+    argv = [
+        "network",
+        str(paper_scenario_path()),
+        "--net",
+        str(net),
+        "--steps",
+        steps,
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o" / "links.parquet").exists()
