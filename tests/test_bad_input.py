@@ -768,3 +768,16 @@ def test_a_network_run_too_big_for_memory_is_refused_before_ns3(tmp_path, capsys
     err = capsys.readouterr().err
     assert re.search(message, err) and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o" / "links.parquet").exists()
+
+
+def test_design_says_why_no_candidate_was_analysed(tmp_path, capsys):
+    """design --steps 1e9 names the memory its analyses would need, before the search (it
+    said "no candidate has both spectral radii <= 0.9", hiding that none was analysed)."""
+    from cpsmc.cli.main import main
+
+    path = tmp_path / "di.toml"
+    assert main(["init", str(path), "--plant", "double-integrator"]) == 0
+    capsys.readouterr()
+    assert main(["design", str(path), "--steps", "1000000000", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err
+    assert "the expected cost over steps = 1000000000 would take about" in err and "use fewer steps" in err

@@ -20,6 +20,10 @@ from .conftest import A, B
         (dict(A=np.where(np.eye(3) > 0, np.inf, A), B=B, T=0.01), r"A\[0, 0\] = inf is not finite"),
         (dict(A=A, B=np.full((3, 2), np.nan), T=0.01), r"B\[0, 0\] = nan is not finite"),
         (dict(A="abc", B=B, T=0.01), r"A must be a matrix of numbers"),
+        (
+            dict(A=np.zeros((0, 0)), B=np.zeros((0, 1)), T=0.01),
+            r"A has shape \(0, 0\) but a plant needs at least one state",
+        ),
     ],
 )
 def test_bad_plants(kwargs, message):

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .._validation import check_memory, positive_int
 from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
 from ..model.sliding import design_surface
@@ -192,7 +193,11 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
         raise ProblemError(f"margin = {margin!r} but must lie in (0, 1)", parameter="margin")
     if scenario.network is None:
         raise ProblemError(f"{scenario.source}: a design needs a [channel] table")
-    steps = scenario.steps if steps is None else int(steps)
+    steps = positive_int(scenario.steps if steps is None else steps, "steps")
+    n = scenario.plant.n_states
+    check_memory(  # what every candidate's analysis holds: refused once, before the search
+        8.0 * 3 * (steps + 1) * n * n, f"the expected cost over steps = {steps}", "use fewer steps", "steps"
+    )
     limit = 1.0 - margin
     M = scenario.network.bound + 1
     base = scenario.with_overrides(M=M)
@@ -211,9 +216,13 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
 
     feasible = [c for c in candidates if admissible(c)]
     if not feasible:
+        reasons = sorted({c["why"] for c in candidates if "why" in c})
+        if len(reasons) == 1 and all("why" in c for c in candidates):  # one cause refused them all: it
+            raise ProblemError(f"no candidate could be analysed: {reasons[0]}")
         raise ProblemError(
             f"no candidate has both spectral radii <= {limit:g} (margin {margin:g}); lower the margin, "
             "or change the channel or M"
+            + (f" ({len(reasons)} other causes refused some candidates, e.g. {reasons[0]})" if reasons else "")
         )
     best = min(feasible, key=lambda c: c["cost"])
     # refine the radius around the best grid point, at its N (golden-section search)

@@ -46,6 +46,8 @@ class Plant:
         if A.shape[0] != A.shape[1]:
             raise ProblemError(f"A has shape {A.shape} but must be square (n, n)")
         n = A.shape[0]
+        if n == 0:
+            raise ProblemError(f"A has shape {A.shape} but a plant needs at least one state")
         B = as_matrix(self.B, "B", (n, None))
         if B.shape[1] == 0:
             raise ProblemError(f"B has shape {B.shape} but must have at least one column")
