@@ -139,3 +139,25 @@ def test_links_sampled_in_c_follow_the_chains_and_the_numpy_engine_replays_them(
         )  # fmt: skip
     with pytest.raises(ProblemError, match=r"seeds\[0\] is a Generator"):
         run([np.random.default_rng(1)])
+
+
+@pytest.mark.parametrize("engine", ["simulate", "numpy", "c"])
+def test_every_engine_refuses_a_plant_with_another_sampling_time(engine):
+    """simulate_batch ran such a plant at the model's T and returned t[-1] = 0.4; every
+    engine now refuses it with simulate's message."""
+    import cpsmc
+    from cpsmc.sim import LoopOptions, simulate, simulate_batch
+
+    scenario = cpsmc.load_scenario(cpsmc.paper_scenario_path())
+    other = cpsmc.Plant(scenario.plant.A, scenario.plant.B, 0.02)
+    options = LoopOptions(plant=other)
+    with pytest.raises(
+        cpsmc.ProblemError, match=r"plant has T = 0.02 but the controller's model has T = 0.01"
+    ):
+        if engine == "simulate":
+            simulate(
+                scenario.controller(), scenario.x0, network=scenario.network, steps=40, rng=1, options=options
+            )
+        else:
+            simulate_batch(scenario.controller(), scenario.x0, seeds=[1, 2], network=scenario.network, steps=40,
+                           engine=engine, options=options)  # fmt: skip

@@ -461,3 +461,46 @@ def test_progress_draws_only_on_a_terminal_and_not_when_quiet(monkeypatch, capsy
     monkeypatch.setattr("sys.stderr", io.StringIO())  # a pipe or a log
     items = [1, 2]
     assert progress(items) is items
+
+
+def test_simulate_link_delays_composes_as_the_scenario_says_and_counts_what_the_links_held(tmp_path):
+    """--link-delays composes by the scenario's [channel] compose unless --compose says
+    otherwise, and summary.json counts each link's steps without a new packet, its dropout
+    steps (above the scenario's tau_max) and the steps the actuator held an older entry."""
+    import json
+
+    import numpy as np
+
+    from cpsmc import paper_scenario_path
+    from cpsmc.cli.main import main
+
+    rng = np.random.default_rng(3)
+    traces = {}
+    for link in ("ca", "sc"):  # a logic-ZOH trace: 0 <= tau(k) <= k, growing by at most one
+        tau = [0]
+        for _ in range(199):
+            tau.append(
+                tau[-1] + 1
+                if rng.random() < 0.4 and tau[-1] < 4
+                else int(rng.integers(0, min(tau[-1] + 1, 2) + 1))
+            )
+        traces[link] = np.array(tau)
+        (tmp_path / f"{link}.txt").write_text("\n".join(map(str, tau)) + "\n")
+    base = [
+        "simulate",
+        str(paper_scenario_path()),
+        "--link-delays",
+        str(tmp_path / "ca.txt"),
+        str(tmp_path / "sc.txt"),
+    ]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    links = summary["links"]
+    assert links["compose"] == "sum" and "composed by sum" in summary["delays"]  # the paper's [channel]
+    for link in ("ca", "sc"):
+        tau = traces[link]
+        assert links[link]["steps_without_a_new_packet"] == int(np.sum(np.diff(tau) == 1))
+        assert links[link]["tau_max"] == 2 and links[link]["dropout_steps"] == int(np.sum(tau > 2))
+    assert links["actuator_held_steps"] > 0
+    assert main([*base, "--compose", "timestamp", "--out", str(tmp_path / "b")]) == 0
+    assert json.loads((tmp_path / "b" / "summary.json").read_text())["links"]["compose"] == "timestamp"

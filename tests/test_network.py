@@ -64,6 +64,13 @@ def _read_links(path):
             {"kind": "wifi", "wifi": {"loss_model": "range", "max_range_m": 5.0, "distance_m": 10.0}},
             "no frame would reach the access point",
         ),
+        # data_mode goes into the program's key-value configuration: only a mode of the standard
+        (
+            {"kind": "wifi", "wifi": {"data_mode": "HtMcs0 seed 7"}},
+            "data_mode = 'HtMcs0 seed 7' is not a mode of 802.11n",
+        ),
+        ({"kind": "wifi", "wifi": {"data_mode": "HtMcs0\nsteps 100000000"}}, "is not a mode of 802.11n"),
+        ({"kind": "wifi", "wifi": {"standard": "a", "data_mode": "HtMcs0"}}, "give one of OfdmRate6Mbps"),
     ],
 )
 def test_a_bad_netspec_is_one_line_naming_the_key(data, message):
@@ -465,3 +472,37 @@ def test_without_ns3_the_command_says_what_to_install(tmp_path, capsys, monkeypa
     out = tmp_path / "out"
     assert main(["network", str(paper_scenario_path()), "--net", str(net), "--out", str(out)]) == 2
     assert 'pip install "cpsmc[ns3]"' in capsys.readouterr().err and not out.exists()
+
+
+@needs_ns3
+def test_the_program_refuses_unknown_and_repeated_configuration_keys(tmp_path, paper):
+    """The configuration the program reads is what cpsmc wrote: a repeated key (a value
+    smuggled in after a validated one), an unknown key or a line that is not `key value`
+    stops it before it simulates anything."""
+    import subprocess
+
+    from cpsmc.net.ns3.build import build_program
+    from cpsmc.net.ns3.run import _config
+
+    program, _ = build_program()
+    good = "".join(
+        f"{k} {v}\n"
+        for k, v in _config(load_netspec_text('kind = "p2p"\n', tmp_path), paper, 5, 10_000_000).items()
+    )
+    for extra, message in (
+        ("seed 7\n", "configuration repeats the key seed"),
+        ("volume 11\n", "configuration has an unknown key volume"),
+        ("steps 5 more\n", "configuration line is not `key value`"),
+    ):
+        config = tmp_path / "config.txt"
+        config.write_text(good + extra)
+        done = subprocess.run(
+            [str(program), str(config), str(tmp_path / "out.txt")], capture_output=True, text=True, timeout=60
+        )
+        assert done.returncode == 1 and message in done.stderr, done.stderr
+
+
+def load_netspec_text(text, folder):
+    path = folder / "net.toml"
+    path.write_text(text)
+    return load_netspec(path)

@@ -222,7 +222,11 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
         raise ProblemError(
             f"no candidate has both spectral radii <= {limit:g} (margin {margin:g}); lower the margin, "
             "or change the channel or M"
-            + (f" ({len(reasons)} other causes refused some candidates, e.g. {reasons[0]})" if reasons else "")
+            + (
+                f" ({len(reasons)} other causes refused some candidates, e.g. {reasons[0]})"
+                if reasons
+                else ""
+            )
         )
     best = min(feasible, key=lambda c: c["cost"])
     # refine the radius around the best grid point, at its N (golden-section search)

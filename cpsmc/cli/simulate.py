@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from ..errors import CPSMCError, TraceError
 from ..io.run_folder import RunFolder
@@ -48,8 +51,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     sim.add_argument(
         "--compose",
         choices=["timestamp", "sum"],
-        default="timestamp",
-        help="with --link-delays: how the links compose (default timestamp, as the packets do)",
+        help="with --link-delays: how the links compose (default: the scenario's [channel] compose, "
+        "else timestamp, as the packets do)",
     )
     sim.add_argument("--seed", type=int, help="seed of the delay and disturbance draws")
     sim.add_argument("--steps", type=int, help="number of steps (overrides [simulation] steps)")
@@ -76,25 +79,31 @@ def run(args: argparse.Namespace) -> int:
     folder = RunFolder(args.out, "--out")  # checked before any work
     out = folder.path
     trace = None
+    links: dict[str, Any] | None = None
     if args.delays is not None and args.link_delays is not None:
         raise CPSMCError("give one of --delays and --link-delays")
     if args.delays is not None or args.link_delays is not None:
+        # a scenario given a trace needs no [channel] table (with one, its bounds and composition apply)
+        scenario = load_scenario(args.scenario, need_channel=False)
         if args.delays is not None:
             given = f"--delays {args.delays}"
-            trace = DelayTrace.from_lumped(read_delays(args.delays), name=given)
+            given_trace = DelayTrace.from_lumped(read_delays(args.delays), name=given)
         else:
             given = f"--link-delays {' '.join(args.link_delays)}"
             ca = read_delays(args.link_delays[0], "--link-delays (C-A)")
             sc = read_delays(args.link_delays[1], "--link-delays (S-C)")
+            channel = scenario.network
+            compose = args.compose or (channel.compose if channel is not None else "timestamp")
+            bounds = (channel.ca.tau_max, channel.sc.tau_max) if channel is not None else None
             try:
-                trace = DelayTrace.from_links(ca, sc, args.compose)
+                given_trace = DelayTrace.from_links(ca, sc, compose, tau_max=bounds)
             except TraceError as error:
                 raise TraceError(f"--link-delays: {error}") from None
-        if args.steps is not None and args.steps != trace.steps:
-            raise TraceError(f"--steps {args.steps} but {given} holds {trace.steps} delays")
-        # a scenario given a trace needs no [channel] table
-        scenario = load_scenario(args.scenario, need_channel=False)
-        scenario = scenario.with_overrides(steps=trace.steps)
+            links = _link_counts(given_trace, compose, bounds)
+        if args.steps is not None and args.steps != given_trace.steps:
+            raise TraceError(f"--steps {args.steps} but {given} holds {given_trace.steps} delays")
+        scenario = scenario.with_overrides(steps=given_trace.steps)
+        trace = given_trace
     else:
         scenario = load_scenario(args.scenario)
         if scenario.network is None:
@@ -131,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
             plot_run(
                 result,
                 out / f"trajectory.{args.format}",
-                title=f"{result.controller} on {Path(args.scenario).name}, seed {seed}",
+                title=f"{result.controller} on {Path(args.scenario).name}, "
+                + (f"delays from {given}" if trace is not None else f"seed {seed}"),
                 names=scenario.signal_names,
                 log=args.log,
                 limits=scenario.constraints,
@@ -150,10 +160,11 @@ def run(args: argparse.Namespace) -> int:
         "delays": "file " + args.delays
         if args.delays
         else (
-            f"link files {' '.join(args.link_delays)}, composed by {args.compose}"
-            if args.link_delays
+            f"link files {' '.join(args.link_delays)}, composed by {links['compose']}"
+            if links is not None
             else "sampled from [channel]"
         ),
+        **({"links": links} if links is not None else {}),
         "metrics": result.metrics.as_dict(),
         "events": result.events,
         "solver": result.solver,
@@ -182,3 +193,24 @@ def run(args: argparse.Namespace) -> int:
         )
     emit(args, line, out / "summary.json")
     return 0
+
+
+def _link_counts(trace: Any, compose: str, bounds: tuple[int, int] | None) -> dict[str, Any]:
+    """What the two link traces hold, for summary.json: the composition used, each link's
+    steps without a new packet (its delay grew by one) and, with the scenario's bounds, its
+    dropout steps (states above tau_max), and the steps the actuator held an older entry."""
+
+    def held(delays: Any) -> int:
+        return int(np.sum(np.diff(delays) == 1))
+
+    out: dict[str, Any] = {"compose": compose}
+    for link in ("ca", "sc"):
+        delays = getattr(trace, link)
+        tau_max = None if bounds is None else bounds[0 if link == "ca" else 1]
+        out[link] = {
+            "steps_without_a_new_packet": held(delays),
+            "dropout_steps": None if tau_max is None else int(np.sum(delays > tau_max)),
+            "tau_max": tau_max,
+        }
+    out["actuator_held_steps"] = held(trace.applied)
+    return out

@@ -32,7 +32,7 @@ from ..model.reference import Reference
 from ..network.channel import DelayTrace, Network
 from ..qp.problem import InputConstraints
 from .metrics import Metrics, compute_metrics
-from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions
+from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions, check_plant_against_model
 from .simulate import SimulationResult, Trajectory, about_reference
 from .tracking import tracking_metrics
 
@@ -265,8 +265,7 @@ def simulate_batch(
             f"simulate_batch needs a linear Plant; got {type(plant).__name__} (use simulate, "
             "run by run, for a NonlinearPlant)"
         )
-    if (plant.n_states, plant.n_inputs) != (model.plant.n_states, model.plant.n_inputs):
-        raise ProblemError("plant and the controller's model have different (n, m)")
+    check_plant_against_model(plant, model.plant)
     x_tolerance = positive_float(options.x_tolerance, "x_tolerance")
     n, m = plant.n_states, plant.n_inputs
     w: np.ndarray | None

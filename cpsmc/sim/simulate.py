@@ -30,7 +30,15 @@ from ..network.channel import DelayTrace, Network
 from ..qp.constraints import BoundViolation, bound_violations
 from ..qp.problem import InputConstraints, QPResult
 from .metrics import Metrics, compute_metrics
-from .records import DEFAULT_X_TOLERANCE, STATUSES, Events, LoopOptions, SolverLog, SolverSummary
+from .records import (
+    DEFAULT_X_TOLERANCE,
+    STATUSES,
+    Events,
+    LoopOptions,
+    SolverLog,
+    SolverSummary,
+    check_plant_against_model,
+)
 from .tracking import StepResponse, tracking_metrics
 
 __all__ = ["simulate", "advance", "about_reference", "SimulationResult", "Trajectory", "DEFAULT_X_TOLERANCE"]
@@ -163,13 +171,7 @@ def simulate(
     disturbance, actuator, u_prev0 = options.disturbance, options.actuator, options.u_prev0
     if not isinstance(plant, (Plant, NonlinearPlant)):
         raise ProblemError(f"plant must be a Plant or a NonlinearPlant; got {type(plant).__name__}")
-    if (plant.n_states, plant.n_inputs) != (model.n_states, model.n_inputs):
-        raise ProblemError(
-            f"plant has (n, m) = ({plant.n_states}, {plant.n_inputs}) but the controller's "
-            f"model has ({model.n_states}, {model.n_inputs})"
-        )
-    if abs(plant.T - model.T) > 1e-12 * model.T:
-        raise ProblemError(f"plant has T = {plant.T:g} but the controller's model has T = {model.T:g}")
+    check_plant_against_model(plant, model)
     x0 = as_vector(x0, "x0", plant.n_states)
     u_prev0 = np.zeros(plant.n_inputs) if u_prev0 is None else as_vector(u_prev0, "u_prev0", plant.n_inputs)
     actuator = controller.constraints if actuator is None else actuator

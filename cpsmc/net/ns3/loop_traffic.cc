@@ -34,7 +34,9 @@
 #include <cstdio>
 #include <cstring>
 #include <memory>
+#include <set>
 #include <fstream>
+#include <sstream>
 #include <map>
 #include <stdexcept>
 #include <string>
@@ -50,6 +52,44 @@ const uint16_t CA_PORT = 9002;   // controller -> actuator
 const uint16_t CROSS_PORT = 9100; // cross and background traffic (discarded)
 
 std::map<std::string, std::string> g_config;
+
+// every key the program reads: a line with any other key is refused
+const std::set<std::string> kKeys = {
+    "background_bytes",
+    "background_pps",
+    "ca_bytes",
+    "core_delay_ns",
+    "cross_bytes",
+    "cross_kind",
+    "cross_load",
+    "cross_off_s",
+    "cross_on_s",
+    "data_mode",
+    "delay_ns",
+    "distance_m",
+    "drain_ns",
+    "kind",
+    "loss_exponent",
+    "loss_model",
+    "max_backoffs",
+    "max_be",
+    "max_frame_retries",
+    "max_range_m",
+    "min_be",
+    "nodes",
+    "period_ns",
+    "phase_c_ns",
+    "queue_packets",
+    "rate_bps",
+    "rate_manager",
+    "sc_bytes",
+    "seed",
+    "settle_ns",
+    "standard",
+    "stations",
+    "steps",
+    "warmup_steps",
+};
 
 std::string
 Text(const std::string& key)
@@ -603,11 +643,26 @@ main(int argc, char* argv[])
     try
     {
         std::ifstream config(argv[1]);
-        std::string key;
-        std::string value;
-        while (config >> key >> value)
+        std::string line;
+        while (std::getline(config, line))
         {
-            g_config[key] = value;
+            // one `key value` pair a line, each key once: anything else is not what cpsmc wrote
+            std::istringstream words(line);
+            std::string key;
+            std::string value;
+            std::string extra;
+            if (!(words >> key >> value) || (words >> extra))
+            {
+                throw std::runtime_error("configuration line is not `key value`: " + line);
+            }
+            if (kKeys.count(key) == 0)
+            {
+                throw std::runtime_error("configuration has an unknown key " + key);
+            }
+            if (!g_config.emplace(key, value).second)
+            {
+                throw std::runtime_error("configuration repeats the key " + key);
+            }
         }
         RngSeedManager::SetSeed(1);
         RngSeedManager::SetRun(static_cast<uint64_t>(Integer("seed")) + 1);

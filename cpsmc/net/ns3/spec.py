@@ -215,6 +215,14 @@ def _check_table(kind: str, table: dict[str, Any], where: str) -> dict[str, Any]
     return {key: _check_value(key, table[key], defaults[key], where) for key in defaults}
 
 
+#: The rates ``rate_manager = "constant"`` may fix, per standard (one spatial stream).
+DATA_MODES = {
+    "a": tuple(f"OfdmRate{rate}Mbps" for rate in (6, 9, 12, 18, 24, 36, 48, 54)),
+    "n": tuple(f"HtMcs{index}" for index in range(8)),
+    "ac": tuple(f"VhtMcs{index}" for index in range(10)),
+}
+
+
 def _check_topology(kind: str, options: dict[str, Any], top: dict[str, Any]) -> None:
     if not top["phase_c"] < top["phase_a"]:
         raise ScenarioError(
@@ -227,6 +235,16 @@ def _check_topology(kind: str, options: dict[str, Any], top: dict[str, Any]) -> 
         raise ScenarioError(
             f"[lrwpan] min_be = {options['min_be']} is above max_be = {options['max_be']}; "
             "the backoff exponent starts at min_be and grows to max_be"
+        )
+    if (
+        kind == "wifi"
+        and options["data_mode"]
+        and options["data_mode"] not in DATA_MODES[options["standard"]]
+    ):
+        # written into the program's key-value configuration: only a mode of the standard
+        raise ScenarioError(
+            f"[wifi] data_mode = {options['data_mode']!r} is not a mode of 802.11{options['standard']}; "
+            f"give one of {', '.join(DATA_MODES[options['standard']])}, or leave it empty"
         )
     if kind == "wifi" and options["loss_model"] == "range" and options["distance_m"] > options["max_range_m"]:
         raise ScenarioError(
