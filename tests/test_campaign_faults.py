@@ -484,3 +484,24 @@ def test_killed_parent_takes_its_workers_with_it(tmp_path, long_reference, campa
     )
     assert result.returncode == 0, result.stderr
     same_tables(long_reference, load_table(out))
+
+
+def test_a_report_needs_every_chunk_and_a_folder_in_a_chunks_place_is_recomputed(tmp_path, reference):
+    """campaign report on a folder with a chunk deleted is refused (it rewrote summary.csv
+    from fewer rows); a folder put where a chunk was is removed and the chunk recomputed
+    on resume (it stopped the resume)."""
+    out = tmp_path / "c"
+    run_campaign(parse_spec(SPEC), out, report=False)
+    files = sorted((out / "results").glob("*.parquet"))
+    files[0].unlink()
+    with pytest.raises(
+        CampaignError, match=rf"lacks 1 of its {len(files)} chunks \(first: results/{files[0].name}\)"
+    ):
+        load_table(out)
+    files[0].mkdir()  # a folder in the chunk's place
+    (files[0] / "inside").write_text("x")
+    with pytest.raises(CampaignError, match=rf"{files[0].name} is not a regular file"):
+        load_table(out)
+    with pytest.warns(CPSMCWarning, match=rf"{files[0].name} is not a regular file: removed, recomputing it"):
+        run_campaign(parse_spec(SPEC), out, resume=True, report=False)
+    same_tables(reference, load_table(out))

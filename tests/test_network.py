@@ -506,3 +506,40 @@ def load_netspec_text(text, folder):
     path = folder / "net.toml"
     path.write_text(text)
     return load_netspec(path)
+
+
+@needs_ns3
+def test_a_network_campaigns_fingerprint_holds_the_simulator(tmp_path, monkeypatch):
+    """The ns-3 version and the program's digest are part of what determines the rows: a
+    resume after an upgrade of either is refused instead of mixing two simulators."""
+    import hashlib
+
+    from cpsmc.net.ns3 import build
+    from cpsmc.studies.campaign import parse_spec, run_campaign
+    from cpsmc.studies.campaign.data import CampaignError
+
+    (tmp_path / "p2p.toml").write_text('kind = "p2p"\n')
+    data = {
+        "campaign": {
+            "scenario": "paper",
+            "runs": 2,
+            "seed": 3,
+            "steps": 30,
+            "chunk": 1,
+            "controllers": ["PSMC"],
+        },
+        "network": {"source": "ns3", "netspec": "p2p.toml"},
+    }
+    spec = parse_spec(data, root=tmp_path)
+    simulator = spec.fingerprint()["network"]["simulator"]
+    source = build.files(build.__package__).joinpath(build.SOURCE).read_text()
+    assert simulator == {
+        "ns3": build.find_ns3().version,
+        "program_sha256": hashlib.sha256(source.encode()).hexdigest(),
+    }
+    run_campaign(spec, tmp_path / "c", stop_after=1)
+    monkeypatch.setattr(build, "program_digest", lambda: {**simulator, "ns3": "9.99"})
+    with pytest.raises(
+        CampaignError, match=r"made with another spec: network.simulator.ns3 \"[^\"]+\" -> \"9.99\""
+    ):
+        run_campaign(parse_spec(data, root=tmp_path), tmp_path / "c", resume=True)

@@ -19,7 +19,7 @@ from pathlib import Path
 from ...codegen.build import build_library, cache_dir, cache_key, find_compiler
 from ...errors import BackendNotFound
 
-__all__ = ["Ns3", "find_ns3", "build_program", "SOURCE", "MODULES"]
+__all__ = ["Ns3", "find_ns3", "build_program", "program_digest", "SOURCE", "MODULES"]
 
 #: The ns-3 modules the program links (the kinds' stacks and what they need).
 MODULES: tuple[str, ...] = (
@@ -71,6 +71,16 @@ def find_ns3() -> Ns3:
         raise BackendNotFound(f"the ns3 wheel at {root} holds no C++ headers and libraries; {install}")
     prefix = core[-1].name[len("lib") : -len("-core.so")]
     return Ns3(version=dist.version, root=root, prefix=prefix)
+
+
+def program_digest() -> dict[str, str]:
+    """What decides the simulator a run used: the ns-3 wheel's version and a SHA-256 of the
+    program's source (a campaign's fingerprint holds it, so a resume after an upgrade of
+    either does not mix two simulators in one dataset)."""
+    import hashlib
+
+    source = files(__package__).joinpath(SOURCE).read_text()
+    return {"ns3": find_ns3().version, "program_sha256": hashlib.sha256(source.encode("utf-8")).hexdigest()}
 
 
 def build_program() -> tuple[Path, float]:

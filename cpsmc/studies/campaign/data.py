@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +87,8 @@ def fingerprint_changes(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
             continue
         if key == "base_scenario":
             changes.append(f"the base scenario's content (digest {str(before)[:12]} -> {str(after)[:12]})")
+        elif isinstance(before, dict) and isinstance(after, dict):  # name the entries that differ
+            changes += [f"{key}.{change}" for change in fingerprint_changes(before, after)]
         else:
             changes.append(f"{key} {_short(before)} -> {_short(after)}")
     return changes
@@ -178,6 +181,8 @@ def read_chunk(path: Path, record: dict[str, str]) -> tuple[Any, str | None]:
     import pyarrow.parquet as pq
 
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):  # a folder or a pipe in a chunk's place: never read
+            return None, "is not a regular file"
         table = pq.read_table(path, page_checksum_verification=True)
         stored = json.loads((table.schema.metadata or {}).get(METADATA_KEY, b"{}").decode("utf-8"))
         if not isinstance(stored, dict) or "content" not in stored:
@@ -261,6 +266,13 @@ def load_table(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
                 parameter="resume",
             )
         tables.append(table.replace_schema_metadata(None))
+    missing = sorted(set(records) - {file.name for file in files})
+    if missing:  # the report is of every chunk the spec defines, or of none
+        raise CampaignError(
+            f"{out} lacks {len(missing)} of its {len(records)} chunks (first: results/{missing[0]}); "
+            "run the campaign again with resume=True to compute them",
+            parameter="resume",
+        )
     table = pa.concat_tables(tables, promote_options="default")
     columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
     order = np.lexsort((columns["run"], columns["backend"], columns["controller"], columns["point"]))

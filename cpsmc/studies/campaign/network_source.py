@@ -159,10 +159,16 @@ def parse_network(table: dict[str, Any], root: Path, source: str) -> NetworkSour
             netspec = load_netspec(root / str(table["netspec"]))
         except CPSMCError as exc:
             raise CampaignError(f"{where}: {exc}") from None
-        from ...net.ns3.build import find_ns3
+        from ...net.ns3.build import program_digest
 
-        find_ns3()  # without ns-3, say what to install now, not in the first chunk
-        record = {"source": kind, "compose": compose, "netspec": netspec.as_dict()}
+        # without ns-3, say what to install now, not in the first chunk; the simulator's
+        # version and program are part of what determines the rows
+        record = {
+            "source": kind,
+            "compose": compose,
+            "netspec": netspec.as_dict(),
+            "simulator": program_digest(),
+        }
         return NetworkSource(kind, compose, netspec=netspec, record=record)
     if "traces" not in table or "netspec" in table:
         raise CampaignError(f"{where} source = 'posterior' needs traces = \"FOLDER\" (and no netspec)")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import warnings
 from pathlib import Path
@@ -96,7 +97,10 @@ def _prepare(spec: CampaignSpec, out: Path, resume: bool) -> list[tuple[int, str
                 CPSMCWarning,
                 stacklevel=3,
             )
-            path.unlink()
+            if path.is_dir() and not path.is_symlink():  # a folder in a chunk's place
+                shutil.rmtree(path)
+            else:
+                path.unlink()
     return [key for key in every if not chunk_path(out, key).exists()]
 
 
