@@ -64,3 +64,17 @@ def random_admissible_trace(rng, steps, bound):
     for k in range(1, steps):
         d[k] = rng.integers(0, min(d[k - 1] + 1, bound) + 1)
     return d
+
+
+def skip_unless_checked(summary, checked, what):
+    """The end of a real-loop test whose strict property (``what``) holds only when the run
+    itself says so (every deadline kept, or replayable): when this run did not let any of
+    it be checked, skip with the run's own reason, so that the test never passes without
+    checking it. The weaker properties the test asserted before still hold."""
+    if not checked:
+        replay = summary.get("replay") or {}
+        pytest.skip(
+            f"{what} not checked: this run missed {summary.get('deadline_misses')} deadlines, "
+            f"{(summary.get('events') or {}).get('zero_input')} steps had no input yet, and it is "
+            f"{'' if summary.get('replayable') else 'not '}replayable ({replay.get('why', 'no reason recorded')})"
+        )

@@ -350,6 +350,62 @@ def test_the_embedded_qp_matches_daqp(scenario_file, solver):
         assert Status.SOLVED in statuses and statuses <= {Status.SOLVED, Status.INACCURATE}
 
 
+@pytest.mark.parametrize("solver", ["active-set", "osqp"])
+def test_an_extreme_step_is_refused_and_changes_nothing_after_it(solver):
+    """x = +-DBL_MAX (and r = +-DBL_MAX about a reference) overflows the problem data: the
+    step is refused (never "solved" with a NaN sequence); a failed step (infeasible from
+    u_prev = -1e6, the iteration cap from x = 1e15) restores the whole solver, so the
+    finite steps after it, and after a reset, are bit for bit those of a fresh solver."""
+    import cpsmc
+    from cpsmc import Reference, load_scenario, paper_scenario_path
+    from cpsmc.codegen.embedded import build_embedded
+    from cpsmc.qp.problem import Status
+
+    if solver == "osqp":
+        pytest.importorskip("osqp")
+    scenario = load_scenario(paper_scenario_path(constrained=True))
+    controller = scenario.controller()
+    ref = Reference(controller.law.prediction.plant, [0.5, -0.2], C_r=np.eye(3)[:2])
+    controller = replace(controller, reference=ref, solver=cpsmc.SolverConfig("osqp"))
+    embedded = build_embedded(controller, solver=solver)
+    rng = np.random.default_rng(7)
+    states = [(rng.uniform(-0.5, 0.5, 3), rng.uniform(-1.0, 1.0, 2)) for _ in range(12)]
+
+    def run():
+        return [embedded.step(x, u_prev) for x, u_prev in states]
+
+    def assert_same(a, b):
+        for (U, status, iterations), (V, other, count) in zip(a, b, strict=True):
+            assert status is other and iterations == count
+            np.testing.assert_array_equal(U, V)
+
+    embedded.reset()
+    fresh = run()
+    assert Status.SOLVED in {status for _, status, _ in fresh}
+    big = np.finfo(float).max
+    extremes = [
+        (np.array([big, 0.0, 0.0]), np.zeros(2), None),
+        (np.array([-big, 0.0, 0.0]), np.zeros(2), None),
+        (scenario.x0, np.zeros(2), np.array([big, 0.0])),
+        (scenario.x0, np.zeros(2), np.array([0.0, -big])),
+        (scenario.x0, np.full(2, 1e25), None),  # a shifted rate bound past the data limit
+        (scenario.x0, np.full(2, -1e6), None),  # infeasible: no input reaches the limits
+        (np.array([1e15, 0.0, 0.0]), np.zeros(2), None),
+    ]
+    outcomes = []
+    for x, u_prev, r in extremes:
+        embedded.reset()
+        U, status, _ = embedded.step(x, u_prev, r)
+        outcomes.append(status)
+        assert status is not Status.SOLVED and np.isnan(U).all()
+        assert_same(run(), fresh)  # no reset: a refused or failed step leaves nothing behind
+        embedded.step(x, u_prev, r)
+        embedded.reset()
+        assert_same(run(), fresh)
+    assert outcomes[:5] == [Status.ERROR] * 5  # refused before any iteration
+    assert outcomes[5] is Status.INFEASIBLE
+
+
 def test_the_active_set_step_says_when_the_limits_cannot_be_met():
     from cpsmc import InputConstraints, SolverConfig, load_scenario, paper_scenario_path
     from cpsmc.codegen.embedded import build_embedded

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cpsmc import DelayChain, load_scenario, paper_scenario_path
+from cpsmc import DelayChain, ProblemError, load_scenario, paper_scenario_path
 from cpsmc.net import (
     Faults,
     LoopError,
@@ -29,6 +29,8 @@ from cpsmc.net.packet import HEADER, Role
 from cpsmc.network.channel import DelayTrace, logic_zoh
 from cpsmc.network.parametric import GilbertElliott, ParametricLink, ParametricSampler
 
+from .conftest import skip_unless_checked
+
 KEY = bytes(range(32))
 
 
@@ -37,10 +39,20 @@ def scenario():
     return load_scenario(paper_scenario_path())
 
 
+#: Every process this module's loops start inherits it: "none left" checks count this
+#: run's nodes, orphans included, and not those of another suite on the same machine.
+TAG = f"CPSMC_TEST_RUN=test_net-{os.getpid()}-{time.monotonic_ns()}".encode()
+
+
+@pytest.fixture(autouse=True)
+def _tag_the_nodes(monkeypatch):
+    name, value = TAG.decode().split("=", 1)
+    monkeypatch.setenv(name, value)
+
+
 def _node_processes(parent=None):
-    """PIDs of live node processes (``python -m cpsmc.net ROLE CONFIG``), of ``parent``
-    only when given (to wait for one loop's start while another suite may run loops on
-    the same machine; "none left" checks look at every node, orphans included)."""
+    """PIDs of live node processes of this module's loops (``python -m cpsmc.net ROLE``, or
+    a C node), found by the tag in their environment, of ``parent`` only when given."""
     found = []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -49,9 +61,12 @@ def _node_processes(parent=None):
                     argv = handle.read().split(b"\0")
                 with open(f"/proc/{entry}/stat", "rb") as handle:
                     ppid = int(handle.read().rsplit(b")", 1)[1].split()[1])
+                with open(f"/proc/{entry}/environ", "rb") as handle:
+                    tagged = TAG in handle.read().split(b"\0")
             except (OSError, ValueError, IndexError):
                 continue
-            if b"cpsmc.net" in argv and (parent is None or ppid == parent):
+            node = b"cpsmc.net" in argv or any(b"c_node" in word for word in argv[:1])
+            if tagged and node and (parent is None or ppid == parent):
                 found.append(int(entry))
     return found
 
@@ -153,7 +168,8 @@ def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
         assert data[key].shape == getattr(reference, key).shape, key
     # a late step may make the actuator apply another delay (then only the replay below
     # holds); whenever the links realized the trace, the run is the simulator
-    if summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], delays):
+    exact = summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], delays)
+    if exact:
         np.testing.assert_array_equal(data["delay_applied"], delays)
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(data["u"], reference.u, rtol=0, atol=1e-9)
@@ -163,6 +179,7 @@ def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
             delay_free_reference=False,
         )
         np.testing.assert_allclose(data["x"], replay.x, rtol=0, atol=1e-9)
+    skip_unless_checked(summary, exact or summary["replayable"], "equality with the simulator or its replay")
 
 
 def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
@@ -227,6 +244,7 @@ def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario,
         )
         if late == 0:
             assert forbidden == 0 and distance <= 0.02, (name, forbidden, distance)
+    skip_unless_checked(summary, summary["replayable"], "the replay equality")
 
 
 def test_the_fit_from_packets_skips_what_the_model_forbids():
@@ -236,29 +254,34 @@ def test_the_fit_from_packets_skips_what_the_model_forbids():
     assert estimate.counts[3, 3] == 0 and estimate.counts[0, 1] == 3 and estimate.counts[3, 0] == 1
 
 
-def test_parametric_links_lose_packets_in_gilbert_elliott_bursts(scenario, tmp_path):
+def test_parametric_links_lose_packets_as_their_gilbert_elliott_draws_say(scenario, tmp_path):
+    """The relay draws one loss decision per packet it receives, from its own seeded
+    generator: the outcomes in packets.parquet are those draws, replayed here from the same
+    seed, whatever the machine's load (which packets were sent can change under load; what
+    the relay does with each does not). The draws' burst statistics are the sampler's,
+    checked on 60 000 draws above."""
+    from cpsmc.net.loop import NODES
+
     model = {
         "ca": {"delay": 0.0005, "jitter": 0.0003, "p_gb": 0.1, "p_bg": 0.4},
         "sc": {"delay": 0.0, "jitter": 0.0, "p_gb": 0.0, "p_bg": 1.0},
     }
     summary = run_loop(scenario, tmp_path, parametric=model, steps=2500, settings=LoopSettings(period=0.002))
     assert summary["mode"] == "parametric"
-    rows = sorted(
-        (
-            r
-            for r in pq.read_table(tmp_path / "packets.parquet").to_pylist()
-            if r["node"] == "ca" and r["outcome"] in ("delivered", "dropped")
-        ),
-        key=lambda r: r["seq"],
+    rows = pq.read_table(tmp_path / "packets.parquet").to_pylist()
+    ca = [r for r in rows if r["node"] == "ca"]  # in the order the relay received them
+    sampler = ParametricSampler(
+        ParametricLink.from_dict(model["ca"], "ca"),
+        np.random.default_rng([summary["seed"], list(NODES).index("ca")]),
     )
-    lost = np.array([r["outcome"] == "dropped" for r in rows])
-    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], lost.astype(int), [0]]))))[::2]
-    assert runs.size > 100
-    assert runs.mean() == pytest.approx(1 / 0.4, rel=0.15)
-    assert np.mean(runs == 1) == pytest.approx(0.4, abs=0.07) and np.mean(runs == 2) == pytest.approx(
-        0.24, abs=0.07
-    )
-    sc_rows = [r for r in pq.read_table(tmp_path / "packets.parquet").to_pylist() if r["node"] == "sc"]
+    drawn = np.array([sampler.draw() is None for _ in ca])
+    dropped = np.array([r["outcome"] == "dropped" for r in ca])
+    assert drawn.sum() > 100  # bursts happened
+    assert np.all(dropped[drawn])  # every drawn loss is a dropped packet
+    # a drawn delivery is delivered, but for packets still queued when the relay stopped
+    late = np.flatnonzero(dropped & ~drawn)
+    assert late.size <= 3 and np.all(late >= len(ca) - 3), late
+    sc_rows = [r for r in rows if r["node"] == "sc"]
     assert all(r["outcome"] == "delivered" for r in sc_rows)  # a lossless link
 
 
@@ -401,13 +424,15 @@ def test_per_link_traces_and_a_qp_backend(tmp_path):
     if summary["deadline_misses"] == 0:  # every packet on time: the receivers saw the traces
         np.testing.assert_array_equal(data["delay_ca"], ca)
         np.testing.assert_array_equal(data["delay_sc"], sc)
-    if summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], timestamped.applied):
+    exact = summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], timestamped.applied)
+    if exact:
         np.testing.assert_array_equal(data["delay_applied"], timestamped.applied)
         reference = scenario.with_backend("daqp").simulate(
             controller, trace=timestamped, delay_free_reference=False
         )
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-9)
     assert np.all(np.abs(data["u"]) <= 40 + 1e-9)  # the limits of the constrained example
+    skip_unless_checked(summary, exact, "equality with the simulator on the traces")
 
 
 def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
@@ -431,6 +456,7 @@ def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-12)
     undisturbed = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
     assert np.max(np.abs(data["x"][50:] - undisturbed.x[50:])) > 1e-4  # the disturbance is there
+    skip_unless_checked(summary, summary["replayable"], "the replay equality")
 
 
 def test_killed_nodes_leave_the_steps_they_completed(scenario, tmp_path):
@@ -453,7 +479,8 @@ def test_killed_nodes_leave_the_steps_they_completed(scenario, tmp_path):
     assert (
         summary["replay"]["steps"] == done - 1 or summary["events"]["zero_input"] > 0
     )  # a late first sequence: no replay
-    if summary["replayable"]:
+    plant_replayed = summary["replayable"]
+    if plant_replayed:
         replay = scenario.simulate(
             trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "plant" / "delays.txt", dtype=int)),
             delay_free_reference=False,
@@ -474,6 +501,11 @@ def test_killed_nodes_leave_the_steps_they_completed(scenario, tmp_path):
     if summary["deadline_misses"] == 0:
         np.testing.assert_array_equal(written, delays[: written.size])
     assert not _node_processes()
+    skip_unless_checked(
+        summary,
+        plant_replayed and summary["deadline_misses"] == 0,
+        "the plant's replay and the actuator's delays",
+    )
 
 
 def test_the_key_and_the_run_nonce_never_touch_the_disk(scenario, tmp_path):
@@ -614,7 +646,8 @@ def test_c_nodes_run_the_loop_as_the_python_nodes_and_reject_what_they_reject(sc
         ]
     data = np.load(tmp_path / "trajectory.npz")
     simulated = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
-    if summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], delays):
+    exact = summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], delays)
+    if exact:
         np.testing.assert_array_equal(data["delay_applied"], delays)
         np.testing.assert_allclose(data["x"], simulated.x, rtol=0, atol=1e-12)
     assert summary["replayable"] or summary["deadline_misses"] > 0 or summary["events"]["zero_input"] > 0
@@ -626,17 +659,32 @@ def test_c_nodes_run_the_loop_as_the_python_nodes_and_reject_what_they_reject(sc
         np.testing.assert_allclose(data["x"], replay.x, rtol=0, atol=1e-12)
     table = pq.read_table(tmp_path / "packets.parquet").to_pylist()
     assert {row["outcome"] for row in table if row["node"] == "controller"} >= {"bad_tag", "wrong_run"}
+    skip_unless_checked(summary, exact or summary["replayable"], "equality with the simulator or its replay")
 
 
 def test_c_nodes_refuse_what_they_do_not_run_before_any_process(scenario, tmp_path):
     from cpsmc import InputConstraints
 
     limited = scenario.with_overrides(constraints=InputConstraints(2, -40.0, 40.0))
-    with pytest.raises(Exception, match=r"--nodes c runs the closed form: \[constraints\]"):
+    with pytest.raises(ProblemError, match=r"--nodes c runs the closed form: \[constraints\]"):
         run_loop(limited, tmp_path / "a", delays=[0, 1], settings=LoopSettings(nodes="c"))
-    with pytest.raises(Exception, match="nodes = 'rust' but must be 'python', 'c' or 'all-c'"):
+    with pytest.raises(ProblemError, match="nodes = 'rust' but must be 'python', 'c' or 'all-c'"):
         run_loop(scenario, tmp_path / "b", delays=[0, 1], settings=LoopSettings(nodes="rust"))
+    # a key longer than the C nodes take was accepted and the nodes exited with status 4
+    with pytest.raises(ProblemError, match="--key has 300 bytes but the C nodes take at most 256"):
+        run_loop(scenario, tmp_path / "c", delays=[0, 1], settings=LoopSettings(nodes="c", key=bytes(300)))
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").iterdir())
+
+
+def test_a_c_node_refuses_a_period_that_would_overflow_its_clock(scenario, tmp_path):
+    """A configuration with a period of 9e18 ns made the node's deadline overflow (UBSan)
+    and hang; it is refused with a message, before the node waits for anything."""
+    from cpsmc.net.c_nodes import build_c_nodes
+
+    program = build_c_nodes(scenario)
+    line = f"controller 0 1 10 9000000000000000000 - {'00' * 16} 0\n"
+    done = subprocess.run([str(program)], input=line, capture_output=True, text=True, timeout=30)
+    assert done.returncode == 4 and "period 9000000000000000000 ns must be in (0, 10000000000]" in done.stderr
 
 
 def test_realtime_c_nodes_say_whether_they_were_granted_sched_fifo(scenario, tmp_path):

@@ -450,10 +450,14 @@ def test_the_real_loop_replays_an_ns3_trace_through_its_relays(paper, tmp_path):
     if summary["deadline_misses"] == 0:
         np.testing.assert_array_equal(data["delay_ca"], ca)
         np.testing.assert_array_equal(data["delay_sc"], sc)
-    if summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], trace.applied):
+    exact = summary["deadline_misses"] == 0 or np.array_equal(data["delay_applied"], trace.applied)
+    if exact:
         np.testing.assert_array_equal(data["delay_applied"], trace.applied)
         reference = paper.simulate(trace=trace, delay_free_reference=False)
         np.testing.assert_allclose(data["x"], reference.x, rtol=0, atol=1e-9)
+    from .conftest import skip_unless_checked
+
+    skip_unless_checked(summary, exact, "equality with the simulator on the ns-3 traces")
 
 
 def test_without_ns3_the_command_says_what_to_install(tmp_path, capsys, monkeypatch):

@@ -17,6 +17,8 @@ from cpsmc.errors import ProblemError, ScenarioError
 from cpsmc.io.scenario import parse_scenario
 from cpsmc.sim.tracking import tracking_metrics
 
+from .conftest import skip_unless_checked
+
 
 @pytest.fixture(scope="module")
 def paper():
@@ -327,6 +329,7 @@ def test_the_real_loop_schedules_the_reference_at_the_controller(paper, tmp_path
         )
         np.testing.assert_allclose(run["x"], replay.x, rtol=0, atol=1e-9)
         assert abs(run["x"][-1, 0] - (-0.5)) < 0.05  # the second row was followed
+    skip_unless_checked(summary, summary["replayable"], "the replay equality")
 
 
 def test_the_c_nodes_take_the_reference(paper, tmp_path):
@@ -339,6 +342,8 @@ def test_the_c_nodes_take_the_reference(paper, tmp_path):
     summary = run_loop(scenario, tmp_path, delays=delays, settings=LoopSettings(period=0.01, nodes="c"))
     run = np.load(tmp_path / "trajectory.npz")
     assert summary["node_programs"]["controller"] == "c" and len(summary["tracking"]) == 2
-    if summary["deadline_misses"] == 0 or np.array_equal(run["delay_applied"], delays):
+    exact = summary["deadline_misses"] == 0 or np.array_equal(run["delay_applied"], delays)
+    if exact:
         simulated = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
         np.testing.assert_allclose(run["x"], simulated.x, rtol=0, atol=1e-12)
+    skip_unless_checked(summary, exact, "equality with the simulator")

@@ -35,12 +35,24 @@ from ..errors import ProblemError
 from ..qp.constrained import ConstrainedLaw
 from .c_loop import _literal, _matrix, generate
 
-__all__ = ["write_active_set", "active_set_sources", "embedded_planner", "ITERATION_FACTOR", "INFINITE_BOUND"]
+__all__ = [
+    "write_active_set",
+    "active_set_sources",
+    "embedded_planner",
+    "ITERATION_FACTOR",
+    "INFINITE_BOUND",
+    "DATA_LIMIT",
+]
 
 #: The cap on iterations is this factor times ``n_z + rows``.
 ITERATION_FACTOR = 4
 #: A bound at or beyond this magnitude is absent.
 INFINITE_BOUND = 1e30
+#: The largest magnitude of problem data (the closed form, ``q``, a shifted finite bound)
+#: that a generated step accepts: ten orders below :data:`INFINITE_BOUND`, so that no
+#: shift by ``x`` or ``u_prev`` turns a limit into "no limit" (OSQP's scaling factors are
+#: at most 1e4), and far from overflow in every product of the iterations.
+DATA_LIMIT = 1e20
 
 
 def embedded_planner(controller: Controller) -> ConstrainedLaw:
@@ -62,6 +74,17 @@ def embedded_planner(controller: Controller) -> ConstrainedLaw:
             "[solver] hook: a CasADi hook has no C counterpart; the embedded QP takes the "
             "constraint layer's bounds only"
         )
+    qp = planner.qp
+    lower, upper = qp.bounds(np.zeros(qp.m))
+    for side, values in (("lower", lower), ("upper", upper)):
+        large = np.flatnonzero(np.isfinite(values) & (np.abs(values) > DATA_LIMIT))
+        if large.size:
+            raise ProblemError(
+                f"the embedded QP takes finite limits and bounds up to {DATA_LIMIT:g} in magnitude "
+                f"but the {side} bound of QP row {int(large[0])} is {values[large[0]]:g}; use inf "
+                "for no limit",
+                parameter="constraints",
+            )
     return planner
 
 
@@ -114,6 +137,7 @@ def active_set_sources(controller: Controller, prefix: str = "psmc") -> tuple[st
         n_z=n_z,
         rows=rows,
         cap=cap,
+        limit=_literal(DATA_LIMIT),
         reference_api="" if reference is None else _REFERENCE_API.format(P=P, p=p),
     )
     state_rows = ""
@@ -146,6 +170,7 @@ def active_set_sources(controller: Controller, prefix: str = "psmc") -> tuple[st
         state_rows=state_rows,
         slack_start=_literal(slack_start),
         infinite=_literal(INFINITE_BOUND),
+        limit=_literal(DATA_LIMIT),
         steady=f"    if (r) {P}_steady_state(r, xs, us);\n" if reference is not None else "    (void)r;\n",
         reference_entry="" if reference is None else _REFERENCE_ENTRY.format(P=P),
     )
@@ -194,6 +219,10 @@ _HEADER = """\
 
 /* Return codes of {P}_qp_step (the statuses of OSQP's variant where they mean the same). */
 #define {U}_QP_NOT_FINITE (-1)   /* x, u_prev (or r) holds a NaN or an infinity: nothing solved, U is NaN */
+#define {U}_QP_OUT_OF_RANGE (-2) /* x, u_prev (or r) so large that the problem data (the closed form,
+                                  * a shifted bound) overflow or exceed {U}_QP_DATA_LIMIT: nothing
+                                  * solved, U is NaN; a step never returns SOLVED with a non-finite U */
+#define {U}_QP_DATA_LIMIT {limit}
 #define {U}_QP_SOLVED 1
 #define {U}_QP_INFEASIBLE 3      /* no sequence meets the hard limits and bounds: U is NaN */
 #define {U}_QP_ITERATION_CAP 7   /* {U}_QP_MAX_ITERATIONS reached (not seen in the tests): U is NaN */
@@ -245,6 +274,7 @@ _SOURCE = """\
 #define NZ {n_z}
 #define ROWS {rows}
 #define INFINITE {infinite}
+#define LIMIT {limit}
 
 /* Y = P^-1 A' (NZ x ROWS) and M = A P^-1 A' (ROWS x ROWS), folded in at generation */
 {constants}
@@ -301,7 +331,16 @@ static int {P}_qp_solve(const double *x, const double *r, const double *u_prev, 
         if (lo[NZ + i] > -INFINITE) lo[NZ + i] += u_prev[i];
         if (hi[NZ + i] < INFINITE) hi[NZ + i] += u_prev[i];
     }}
-{state_rows}    for (i = 0; i < ROWS; ++i) {{
+{state_rows}    for (i = 0; i < NZ; ++i) finite &= fabs(z[i]) <= LIMIT; /* false for NaN too */
+    for (i = 0; i < ROWS; ++i) {{
+        if ({P}_qp_lower[i] > -INFINITE) finite &= fabs(lo[i]) <= LIMIT;
+        if ({P}_qp_upper[i] < INFINITE) finite &= fabs(hi[i]) <= LIMIT;
+    }}
+    if (!finite) {{ /* the data overflow: refused before the iterations */
+        for (i = 0; i < {n_u}; ++i) U[i] = NAN;
+        return {U}_QP_OUT_OF_RANGE;
+    }}
+    for (i = 0; i < ROWS; ++i) {{
         double sum = 0.0;
         for (j = 0; j < NZ; ++j) sum += {P}_qp_A[i][j] * z[j];
         Az[i] = sum;
@@ -408,8 +447,13 @@ static int {P}_qp_solve(const double *x, const double *r, const double *u_prev, 
         double sum = z[i];
         for (k = 0; k < count; ++k) sum -= sign[k] * mu[k] * {P}_qp_Y[i][row[k]];
         U[i] = sum;
+        finite &= isfinite(sum) != 0;
     }}
     *iterations = iteration;
+    if (!finite) {{ /* never SOLVED with a non-finite sequence */
+        for (i = 0; i < {n_u}; ++i) U[i] = NAN;
+        return {U}_QP_OUT_OF_RANGE;
+    }}
     return {U}_QP_SOLVED;
 }}
 

@@ -291,6 +291,7 @@ _HEADER = """\
 #define {U}_TRACE_JUMP 3         /* d(k) > d(k-1) + 1: the logic ZOH never goes back */
 #define {U}_BAD_STEPS 4          /* steps < 1 or runs < 1 */
 #define {U}_BAD_LIMITS 5         /* u_min[i] > u_max[i], or a NaN limit */
+#define {U}_BAD_STEADY_STATE 6   /* one of xs, us NULL and not the other, or a non-finite entry */
 
 /* Return codes of {P}_actuator_output. */
 #define {U}_ENTRY 0              /* entry k - stamp of the held sequence */
@@ -430,12 +431,8 @@ int {P}_batch_sampled(int runs, int steps, const double *x0, const uint64_t *see
                       const double *u_max, const double *xs, const double *us, double *x_out, double *u_out,
                       int64_t *lumped, int64_t *applied, int64_t *tau_ca, int64_t *tau_sc, int64_t *events)
 {{
-    int r, k, j, i;
-    if (steps < 1 || runs < 1) return {U}_BAD_STEPS;
-    for (i = 0; i < {U}_N_INPUTS; ++i) {{
-        if ((u_min && isnan(u_min[i])) || (u_max && isnan(u_max[i]))) return {U}_BAD_LIMITS;
-        if (u_min && u_max && u_min[i] > u_max[i]) return {U}_BAD_LIMITS;
-    }}
+    int r, k, j, i, code = {P}_check_batch(runs, steps, u_min, u_max, xs, us);
+    if (code != {U}_OK) return code;
     for (r = 0; r < runs; ++r) {{
         {P}_rng g;
         size_t row = (size_t)r * steps;
@@ -581,6 +578,24 @@ int {P}_actuator_output(const {P}_actuator *actuator, int64_t k, double *u)
     return ({hold_last}) ? {U}_HOLD_LAST : {U}_ENTRY;
 }}
 
+/* The arguments every batch checks before it writes anything. */
+static int {P}_check_batch(int runs, int steps, const double *u_min, const double *u_max, const double *xs,
+                           const double *us)
+{{
+    size_t i;
+    if (steps < 1 || runs < 1) return {U}_BAD_STEPS;
+    for (i = 0; i < {U}_N_INPUTS; ++i) {{
+        if ((u_min && isnan(u_min[i])) || (u_max && isnan(u_max[i]))) return {U}_BAD_LIMITS;
+        if (u_min && u_max && u_min[i] > u_max[i]) return {U}_BAD_LIMITS;
+    }}
+    if ((xs == NULL) != (us == NULL)) return {U}_BAD_STEADY_STATE;
+    for (i = 0; xs && i < (size_t)steps * {U}_N_STATES; ++i)
+        if (!isfinite(xs[i])) return {U}_BAD_STEADY_STATE;
+    for (i = 0; us && i < (size_t)steps * {U}_N_INPUTS; ++i)
+        if (!isfinite(us[i])) return {U}_BAD_STEADY_STATE;
+    return {U}_OK;
+}}
+
 static int {P}_check_trace(const int32_t *d32, const int *d, int steps)
 {{
     int k;
@@ -687,12 +702,8 @@ int {P}_batch_about(int runs, int steps, const double *x0, const int32_t *delays
                     const double *u_min, const double *u_max, const double *xs, const double *us,
                     double *x_out, double *u_out, int64_t *events)
 {{
-    int r, code, i;
-    if (steps < 1 || runs < 1) return {U}_BAD_STEPS;
-    for (i = 0; i < {U}_N_INPUTS; ++i) {{
-        if ((u_min && isnan(u_min[i])) || (u_max && isnan(u_max[i]))) return {U}_BAD_LIMITS;
-        if (u_min && u_max && u_min[i] > u_max[i]) return {U}_BAD_LIMITS;
-    }}
+    int r, code = {P}_check_batch(runs, steps, u_min, u_max, xs, us);
+    if (code != {U}_OK) return code;
     for (r = 0; r < runs; ++r) {{
         code = {P}_check_trace(delays + (size_t)r * steps, NULL, steps);
         if (code != {U}_OK) return code;

@@ -24,6 +24,7 @@ _TRACE_ERRORS = {
     3: "a delay grows by more than one step (the logic ZOH never goes back)",
     4: "steps and runs must be >= 1",
     5: "u_min > u_max, or a NaN limit",
+    6: "the steady state: xs and us both NULL or both given, every entry finite",
 }
 
 

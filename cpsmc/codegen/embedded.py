@@ -45,7 +45,7 @@ from ..errors import ProblemError
 from ..qp.backends.registry import OSQP_STATUS
 from ..qp.constrained import ConstrainedLaw
 from ..qp.problem import Status
-from .active_set import embedded_planner
+from .active_set import DATA_LIMIT, embedded_planner
 from .build import build_library, cache_key, compiler
 from .c_loop import _literal, _matrix, generate
 
@@ -72,6 +72,7 @@ EMBEDDED_SETTINGS: dict[str, Any] = {
     "max_iter": 4000,
     "polishing": False,
     "adaptive_rho": 1,
+    "rho": 0.1,  # OSQP's default; a failed step and a reset restore it
     "adaptive_rho_interval": 100,
     "warm_starting": True,
     "verbose": False,
@@ -118,17 +119,27 @@ int {P}_qp_step_ref(const double *x, const double *r, const double *u_prev, doub
  * U is NaN, and the warm start is left as it was (the next finite step is unaffected). */
 #define {U}_QP_NOT_FINITE (-1)
 
+/* Returned when x, u_prev (or r) are so large that the problem data (q, a shifted finite
+ * bound) overflow or exceed {U}_QP_DATA_LIMIT (OSQP reads a bound beyond 1e30 as no bound):
+ * nothing is solved, U is NaN, and the warm start is left as it was. */
+#define {U}_QP_OUT_OF_RANGE (-2)
+#define {U}_QP_DATA_LIMIT {_literal(DATA_LIMIT)}
+
 /* Solves the QP of cost (22) with the scenario's limits for state x (n) and previous
  * input u_prev (m), warm-started from the last solved step shifted by one step. Writes the
- * sequence U (M x m, row j = u(k + j)) and the iteration count; returns {U}_QP_NOT_FINITE or
- * OSQP's status_val: 1 solved, 2 solved inaccurate, 3 primal infeasible, 4 primal infeasible
- * inaccurate, 5 and 6 dual infeasible (not with P > 0), 7 iteration cap, 8 time limit,
- * 9 non-convex (data so large, e.g. x = 1e300, that the problem is no longer numerically
- * convex), 10 interrupted, 11 unsolved. Only a step that returns 1 or 2 with a finite
- * solution warm-starts the next; any other outcome cold-starts it. */
+ * sequence U (M x m, row j = u(k + j)) and the iteration count; returns {U}_QP_NOT_FINITE,
+ * {U}_QP_OUT_OF_RANGE or OSQP's status_val: 1 solved, 2 solved inaccurate, 3 primal
+ * infeasible, 4 primal infeasible inaccurate, 5 and 6 dual infeasible (not with P > 0),
+ * 7 iteration cap, 8 time limit, 9 non-convex, 10 interrupted, 11 unsolved. A 1 or 2 always
+ * comes with a finite U (a non-finite solution returns {U}_QP_OUT_OF_RANGE); with any other
+ * code U is NaN. Only a solved
+ * step warm-starts the next (its solution and its adapted rho); after any other outcome the
+ * whole solver state is restored (rho = {_literal(EMBEDDED_SETTINGS["rho"])}, cold start), as
+ * after {P}_qp_reset, so one bad step never changes the ones after it. */
 int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iterations);
 {reference_api}
-/* Forgets the warm start (a new run). */
+/* A new run: forgets the warm start and restores rho, so the steps that follow are those
+ * of a fresh workspace. */
 void {P}_qp_reset(void);
 
 #endif
@@ -170,6 +181,8 @@ static int solved_before = 0;
 void {P}_qp_reset(void)
 {{
     solved_before = 0;
+    /* adaptive rho leaves the last solve's rho (a failed one: its clip, 1e-6): restore it */
+    osqp_update_rho(&{P}qp_solver, {_literal(EMBEDDED_SETTINGS["rho"])});
     osqp_cold_start(&{P}qp_solver);
 }}
 
@@ -206,7 +219,17 @@ static int {P}_qp_solve(const double *x, const double *r, const double *u_prev, 
         if (l[{n_z} + i] > -OSQP_INFTY) l[{n_z} + i] += u_prev[i];
         if (u[{n_z} + i] < OSQP_INFTY) u[{n_z} + i] += u_prev[i];
     }}
-{state_rows}    osqp_update_data_vec(&{P}qp_solver, q, l, u);
+{state_rows}    for (i = 0; i < {n_z}; ++i) finite &= fabs(q[i]) <= {U}_QP_DATA_LIMIT; /* false for NaN too */
+    for (i = 0; i < {rows}; ++i) {{
+        if ({P}_qp_lower[i] > -OSQP_INFTY) finite &= fabs(l[i]) <= {U}_QP_DATA_LIMIT;
+        if ({P}_qp_upper[i] < OSQP_INFTY) finite &= fabs(u[i]) <= {U}_QP_DATA_LIMIT;
+    }}
+    if (!finite) {{ /* the data overflow: refused before it reaches the solver's state */
+        for (i = 0; i < {n_u}; ++i) U[i] = NAN;
+        *iterations = 0;
+        return {U}_QP_OUT_OF_RANGE;
+    }}
+    osqp_update_data_vec(&{P}qp_solver, q, l, u);
     if (solved_before) {{ /* warm start from the last solution shifted by one step, its last entry repeated */
         OSQPFloat start[{n_z}];
         for (i = 0; i < {n_u}; ++i) start[i] = previous[i + {m} < {n_u} ? i + {m} : i];
@@ -217,16 +240,15 @@ static int {P}_qp_solve(const double *x, const double *r, const double *u_prev, 
     status = (int){P}qp_solver.info->status_val;
     for (i = 0; i < {n_u}; ++i) U[i] = {P}qp_solver.solution->x[i];
     *iterations = (int){P}qp_solver.info->iter;
-    finite = status == 1 || status == 2;
     for (i = 0; i < {n_z}; ++i) finite &= isfinite({P}qp_solver.solution->x[i]) != 0;
-    if (finite) {{
+    if ((status == 1 || status == 2) && finite) {{
         memcpy(previous, {P}qp_solver.solution->x, sizeof previous);
         solved_before = 1;
-    }} else {{ /* never warm-start from a failed solve: the next step starts cold */
-        solved_before = 0;
-        osqp_cold_start(&{P}qp_solver);
+        return status;
     }}
-    return status;
+    {P}_qp_reset(); /* never carry a failed solve's iterates or rho into the next step */
+    for (i = 0; i < {n_u}; ++i) U[i] = NAN; /* nothing unsolved is ever applied */
+    return status == 1 || status == 2 ? {U}_QP_OUT_OF_RANGE : status; /* 1, 2: not finite */
 }}
 
 int {P}_qp_step(const double *x, const double *u_prev, double *U, int *iterations)
@@ -377,7 +399,7 @@ class EmbeddedQP:
             arguments = (pointer(x), pointer(r), pointer(u_prev))
             function = getattr(self.library, f"{self.prefix}_qp_step_ref")
         code = function(*arguments, U.ctypes.data_as(double_p), ctypes.byref(iterations))
-        if code == -1:  # QP_NOT_FINITE: x or u_prev not finite, nothing solved
+        if code in (-1, -2):  # QP_NOT_FINITE, QP_OUT_OF_RANGE: nothing solved
             return U.reshape(self.M, self.m), Status.ERROR, 0
         statuses = ACTIVE_SET_STATUS if self.solver == "active-set" else OSQP_STATUS
         return U.reshape(self.M, self.m), statuses.get(int(code), Status.ERROR), int(iterations.value)

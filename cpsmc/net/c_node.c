@@ -48,6 +48,8 @@
 #define MAX_VALUES 4096
 #define MAX_DATAGRAM (HEADER + 8 * MAX_VALUES + TAG)
 #define EARLY 256 /* packets stamped after the current step, kept for later */
+#define MAX_KEY_BYTES 256 /* the longest key (cpsmc.net.c_nodes.MAX_KEY_BYTES) */
+#define MAX_PERIOD_NS 10000000000LL /* 10 s, the real loop's longest period */
 #define MAX_REJECTED_ROWS 20000
 
 enum { PLANT = 0, SC = 1, CONTROLLER = 2, CA = 3, ACTUATOR = 4 };
@@ -68,7 +70,7 @@ typedef struct {
     const char *role;
     int rx, tx, steps, signed_key, in_src, in_dst, out_src, out_dst, in_link, out_link, size;
     int64_t period, t0, deadline;
-    unsigned char key[256], run[NONCE];
+    unsigned char key[MAX_KEY_BYTES], run[NONCE];
     size_t key_length;
     unsigned char *seen;           /* seen[seq]: accepted once in this run */
     long rejected[16];             /* by reason */
@@ -595,7 +597,7 @@ static int hex(const char *text, unsigned char *out, size_t room, size_t *length
 int main(int argc, char **argv)
 {
     node n;
-    char role[32], key[600], run[64], line[256], link[8] = "";
+    char role[32], key[2 * MAX_KEY_BYTES + 2], run[64], line[256], link[8] = "";
     long long period;
     size_t run_length;
     double u_min[PSMC_N_INPUTS], u_max[PSMC_N_INPUTS], *w = NULL, *about = NULL;
@@ -606,8 +608,16 @@ int main(int argc, char **argv)
     (void)argv;
     memset(&n, 0, sizeof n);
     n.parent = getppid();
-    if (scanf("%31s %d %d %d %lld %599s %63s", role, &n.rx, &n.tx, &n.steps, &period, key, run) != 7) return 4;
+    if (scanf("%31s %d %d %d %lld %513s %63s", role, &n.rx, &n.tx, &n.steps, &period, key, run) != 7) return 4;
     if (n.steps < 1 || n.steps > 100000000) return 4;
+    if (period <= 0 || period > MAX_PERIOD_NS) { /* (steps + 5) periods must fit in int64 ns */
+        fprintf(stderr, "c_node: period %lld ns must be in (0, %lld]\n", period, (long long)MAX_PERIOD_NS);
+        return 4;
+    }
+    if (strcmp(key, "-") != 0 && strlen(key) > 2 * MAX_KEY_BYTES) {
+        fprintf(stderr, "c_node: the key is longer than %d bytes, the most the C nodes take\n", MAX_KEY_BYTES);
+        return 4;
+    }
     if (strcmp(role, "actuator") == 0) {
         if (scanf("%d", &limits) != 1) return 4;
         if (limits) /* the actuator's saturation: m lows, then m highs */

@@ -41,14 +41,27 @@ C_NODES = {
 FLAGS = tuple(flag for flag in ENGINE_FLAGS if flag not in ("-fPIC", "-shared"))
 
 
-def check_c_nodes(scenario: Scenario) -> None:
+#: The longest key the C nodes take (``MAX_KEY_BYTES`` in ``c_node.c``); HMAC-SHA256 hashes
+#: any key longer than its 64-byte block, so a longer one adds nothing.
+MAX_KEY_BYTES = 256
+
+
+def check_c_nodes(scenario: Scenario, key: bytes | None = None) -> None:
     """Refuse what the C nodes do not run, naming the key and the fix.
 
     Parameters
     ----------
     scenario : Scenario
         The loop's scenario.
+    key : bytes, optional
+        The run's HMAC key.
     """
+    if key is not None and len(key) > MAX_KEY_BYTES:
+        raise ProblemError(
+            f"--key has {len(key)} bytes but the C nodes take at most {MAX_KEY_BYTES} (HMAC-SHA256 hashes "
+            "any key longer than 64 bytes anyway); give a shorter key, or run the Python nodes",
+            parameter="key",
+        )
     if scenario.constraints is not None:
         raise ProblemError(
             "--nodes c runs the closed form: [constraints] (the QP) needs the Python nodes; "

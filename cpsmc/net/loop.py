@@ -281,8 +281,9 @@ def run_loop(
         )
     program = None
     if settings.nodes != "python":  # checked and built before any socket or process
-        from .c_nodes import build_c_nodes
+        from .c_nodes import build_c_nodes, check_c_nodes
 
+        check_c_nodes(scenario, key)
         if settings.nodes == "all-c" and parametric is not None:
             raise ProblemError(
                 "nodes = 'all-c': the C relays follow plans; parametric links need the Python relays "

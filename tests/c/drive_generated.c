@@ -83,7 +83,7 @@ static void loops(void)
     int delays[STEPS];
     int32_t batch_delays[RUNS * STEPS];
     double x0[RUNS * CTL_N_STATES], x[RUNS * (STEPS + 1) * CTL_N_STATES], u[RUNS * STEPS * CTL_N_INPUTS];
-    double lo[CTL_N_INPUTS], hi[CTL_N_INPUTS];
+    double lo[CTL_N_INPUTS], hi[CTL_N_INPUTS], xs[STEPS * CTL_N_STATES], us[STEPS * CTL_N_INPUTS];
     int64_t events[RUNS * 5];
     int trial, k, i, code;
     for (trial = 0; trial < 300; ++trial) {
@@ -97,7 +97,7 @@ static void loops(void)
         if (trial % 10 == 2) delays[STEPS - 1] = STEPS + 5;
         for (i = 0; i < CTL_N_STATES; ++i) x0[i] = trial % 4 == 3 ? extreme() : uniform(-2.0, 2.0);
         code = ctl_simulate(x0, delays, STEPS, x, u);
-        if (code < CTL_OK || code > CTL_BAD_LIMITS) FAIL("simulate: undocumented code %d", code);
+        if (code < CTL_OK || code > CTL_BAD_STEADY_STATE) FAIL("simulate: undocumented code %d", code);
         if (code == CTL_OK && trial % 10 == 1) FAIL("simulate: a negative delay was accepted");
         for (i = 0; i < RUNS * STEPS; ++i) batch_delays[i] = delays[i % STEPS] < 0 ? 0 : delays[i % STEPS];
         for (i = 0; i < RUNS * STEPS; ++i)
@@ -135,71 +135,87 @@ static void loops(void)
         }
         if (ctl_batch(0, STEPS, x0, batch_delays, NULL, NULL, NULL, x, u, events) != CTL_BAD_STEPS)
             FAIL("batch: runs = 0 accepted");
+        for (i = 0; i < STEPS * CTL_N_STATES; ++i) xs[i] = uniform(-1.0, 1.0);
+        for (i = 0; i < STEPS * CTL_N_INPUTS; ++i) us[i] = uniform(-1.0, 1.0);
+        if (ctl_batch_about(RUNS, STEPS, x0, batch_delays, NULL, NULL, NULL, xs, NULL, x, u, events) !=
+            CTL_BAD_STEADY_STATE)
+            FAIL("batch_about: xs without us accepted");
+        if (ctl_batch_about(RUNS, STEPS, x0, batch_delays, NULL, NULL, NULL, NULL, us, x, u, events) !=
+            CTL_BAD_STEADY_STATE)
+            FAIL("batch_about: us without xs accepted");
+        xs[next() % (STEPS * CTL_N_STATES)] = trial % 2 ? NAN : INFINITY;
+        if (ctl_batch_about(RUNS, STEPS, x0, batch_delays, NULL, NULL, NULL, xs, us, x, u, events) !=
+            CTL_BAD_STEADY_STATE)
+            FAIL("batch_about: a non-finite steady state accepted");
     }
 }
 
 static int solve(const double *x, const double *u_prev, double *U)
 {
-    int iterations;
-    return ctl_qp_step(x, u_prev, U, &iterations);
+    int iterations, code, i, finite = 1;
+    code = ctl_qp_step(x, u_prev, U, &iterations);
+    if (code != CTL_QP_NOT_FINITE && code != CTL_QP_OUT_OF_RANGE && (code < 1 || code > 11))
+        FAIL("qp: undocumented status %d", code);
+    for (i = 0; i < CTL_M * CTL_N_INPUTS; ++i) finite &= isfinite(U[i]) != 0;
+    if ((code == 1 || code == 2) && !finite) FAIL("qp: status %d with a non-finite U", code);
+    for (i = 0; code != 1 && code != 2 && i < CTL_M * CTL_N_INPUTS; ++i)
+        if (!isnan(U[i])) FAIL("qp: status %d wrote U[%d] = %g", code, i, U[i]);
+    return code;
 }
 
-/* Equal to the solver's accuracy: OSQP adapts its step size rho across solves, so two
- * identical sequences of steps agree to its tolerance, not bit for bit. */
-static double worst = 0.0;
-
-static int close(const double *a, const double *b)
-{
-    int i;
-    for (i = 0; i < CTL_M * CTL_N_INPUTS; ++i)
-        if (fabs(a[i] - b[i]) / (1.0 + fabs(a[i])) > worst) worst = fabs(a[i] - b[i]) / (1.0 + fabs(a[i]));
-    for (i = 0; i < CTL_M * CTL_N_INPUTS; ++i)
-        if (!(fabs(a[i] - b[i]) <= 1e-6 * (1.0 + fabs(a[i])))) return 0;
-    return 1;
-}
+/* Bit for bit: a restored solver (rho included) repeats itself exactly. */
+static int same(const double *a, const double *b) { return memcmp(a, b, sizeof(double) * CTL_M * CTL_N_INPUTS) == 0; }
 
 static void qp(void)
 {
-    double x0[CTL_N_STATES], x1[CTL_N_STATES], bad[CTL_N_STATES], up[CTL_N_INPUTS];
+    double x0[CTL_N_STATES], x1[CTL_N_STATES], bad[CTL_N_STATES], up[CTL_N_INPUTS], bad_up[CTL_N_INPUTS];
     double a[CTL_M * CTL_N_INPUTS], b[CTL_M * CTL_N_INPUTS];
-    int trial, i, code;
+    double fresh[RUN_STEPS][CTL_M * CTL_N_INPUTS];
+    int fresh_code[RUN_STEPS];
+    int trial, i, k, code;
+    for (k = 1; k < RUN_STEPS; ++k) { /* each run state from a fresh solver */
+        ctl_qp_reset();
+        fresh_code[k] = solve(RUN_X[k], RUN_U[k - 1], fresh[k]);
+    }
     for (trial = 0; trial < 200; ++trial) {
-        int k = 1 + (int)(next() % (RUN_STEPS - 2)); /* consecutive states of a real run */
+        k = 1 + (int)(next() % (RUN_STEPS - 2)); /* consecutive states of a real run */
         for (i = 0; i < CTL_N_STATES; ++i) {
             x0[i] = RUN_X[k][i];
             x1[i] = RUN_X[k + 1][i];
             bad[i] = extreme();
         }
-        for (i = 0; i < CTL_N_INPUTS; ++i) up[i] = RUN_U[k - 1][i];
+        for (i = 0; i < CTL_N_INPUTS; ++i) {
+            up[i] = RUN_U[k - 1][i];
+            bad_up[i] = trial % 3 == 0 ? extreme() : up[i];
+        }
         if (trial % 2) bad[next() % CTL_N_STATES] = NAN;
-        /* the next finite step after a bad one is the step it would have been */
+        if (trial % 4 == 2) bad[next() % CTL_N_STATES] = next() % 2 ? DBL_MAX : -DBL_MAX;
         ctl_qp_reset();
         solve(x0, up, a);
-        code = solve(bad, up, b);
-        if (code != CTL_QP_NOT_FINITE && (code < 1 || code > 11)) FAIL("qp: undocumented status %d", code);
-        if (code == CTL_QP_NOT_FINITE) {
-            int after, alone;
-            for (i = 0; i < CTL_M * CTL_N_INPUTS; ++i)
-                if (!isnan(b[i])) FAIL("qp: a refused step wrote U[%d] = %g", i, b[i]);
-            after = solve(x1, up, b);
+        code = solve(bad, bad_up, b);
+        if (code == CTL_QP_NOT_FINITE || code == CTL_QP_OUT_OF_RANGE) {
+            /* refused: the next step is the one it would have been without it */
+            int after = solve(x1, up, b), alone;
             ctl_qp_reset();
             solve(x0, up, a);
             alone = solve(x1, up, a);
-            if (after == 1 && alone == 1 && !close(a, b)) FAIL("qp: a refused step changed the next one");
-            if (alone == 1 && after != 1 && after != 2)
-                FAIL("qp: the step after a refused one has status %d, without it 1", after);
-        } else if (code != 1 && code != 2) { /* a failed solve: the next step starts cold */
+            if (after != alone || !same(a, b)) FAIL("qp: a refused step (code %d) changed the next one", code);
+        } else if (code != 1 && code != 2) { /* failed: the next step is that of a fresh solver */
             int after = solve(x1, up, b), alone;
             ctl_qp_reset();
             alone = solve(x1, up, a);
-            if (after == 1 && alone == 1 && !close(a, b))
-                FAIL("qp: a failed step (status %d) poisoned the next one", code);
-            if (alone == 1 && after != 1 && after != 2)
-                FAIL("qp: after a failed step (status %d) the next has status %d, cold 1", code, after);
+            if (after != alone || !same(a, b)) FAIL("qp: a failed step (status %d) changed the next one", code);
         }
-        for (i = 0; i < CTL_N_INPUTS; ++i) up[i] = extreme();
-        code = solve(x0, up, b);
-        if (code != CTL_QP_NOT_FINITE && (code < 1 || code > 11)) FAIL("qp: undocumented status %d", code);
+        for (i = 0; i < CTL_N_STATES; ++i)
+            if (bad[i] == DBL_MAX || bad[i] == -DBL_MAX) {
+                if (code != CTL_QP_OUT_OF_RANGE && code != CTL_QP_NOT_FINITE)
+                    FAIL("qp: x = +-DBL_MAX gave status %d, not CTL_QP_OUT_OF_RANGE", code);
+                break;
+            }
+        /* whatever happened, a reset gives back the fresh solver exactly */
+        ctl_qp_reset();
+        code = solve(x1, RUN_U[k], b);
+        if (code != fresh_code[k + 1] || !same(b, fresh[k + 1])) FAIL("qp: after a reset, a step differs from a fresh one");
     }
 }
 
@@ -209,7 +225,6 @@ int main(void)
     actuator();
     loops();
     qp();
-    printf("qp: largest relative gap between equivalent steps %g\n", worst);
     printf("%d failures\n", failures);
     return failures ? 1 : 0;
 }
