@@ -547,6 +547,38 @@ def test_a_robust_certificate_holds_for_every_plant_of_the_box(method, phase):
         plant_box(plant, 1e300)
 
 
+@pytest.mark.parametrize("method", ["iteration", "sdp"])
+def test_the_robust_memory_estimate_covers_what_the_certificate_allocates(method, monkeypatch):
+    """numpy's and the solver's Python-side allocations, traced: the peak of a robust
+    certificate is within :func:`robust_memory` (and not far below it); the program is
+    refused before any work when its estimate exceeds the memory cpsmc allows itself."""
+    import tracemalloc
+
+    if method == "sdp":
+        pytest.importorskip("cvxpy")
+    from cpsmc.analysis import certificate
+    from cpsmc.analysis.certificate import certify_robust, plant_box, robust_memory
+    from cpsmc.analysis.loop import linearized_loop
+
+    plant, controller, network = _small_loop()
+    vertices = [linearized_loop(controller, network, v).system for v in plant_box(plant, 0.03, 0.02)]
+    estimate = robust_memory(vertices, method)
+    for system in vertices:
+        system.prefix_operator()  # built once, outside the measurement
+    tracemalloc.start()
+    try:
+        certify_robust(vertices, method=method)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak <= estimate and peak >= estimate / 40, (peak, estimate)
+    import cpsmc._validation
+
+    monkeypatch.setattr(cpsmc._validation, "memory_limit", lambda: int(certificate._sdp_memory(vertices) / 2))
+    with pytest.raises(ProblemError, match='the semidefinite program of .* use method="iteration"'):
+        certify_robust(vertices, method="sdp")
+
+
 def test_cpsmc_analyze_writes_the_robust_certificate_or_says_why_not(tmp_path, capsys):
     """--robust-mismatch M[,MB]: one certificate per phase over the box (four vertices),
     written and recorded, or why not; --robust-plants: over the scenario's

@@ -700,3 +700,37 @@ def test_realtime_c_nodes_say_whether_they_were_granted_sched_fifo(scenario, tmp
     assert all(node["exit"] == 0 for node in summary["nodes"].values())
     with pytest.raises(Exception, match="realtime asks the C nodes for SCHED_FIFO"):
         run_loop(scenario, tmp_path / "p", delays=[0, 1], settings=LoopSettings(realtime=True))
+
+
+def test_a_burst_of_recorded_datagrams_holds_back_no_genuine_state(scenario, tmp_path):
+    """2000 datagrams of another run sent at once at t0 from the S-C relay's own socket:
+    every one the kernel let through is counted as ``wrong_run``, most of them past the
+    junk budget (compared, counted, not logged); when no step was late the links realized
+    the trace, so no genuine state waited behind the junk."""
+    delays = scenario.simulate(rng=5, delay_free_reference=False).delay_applied[:120]
+    summary = run_loop(
+        scenario, tmp_path, delays=delays, settings=LoopSettings(period=0.01, faults=Faults(burst=2000))
+    )
+    assert summary["faults"]["burst_sent"] == 2000 and summary["faults"]["burst_node"] == "controller"
+    counted = summary["rejected"]["controller"]
+    assert set(counted) == {"wrong_run"} and 0 < counted["wrong_run"] <= 2000
+    logged = [
+        row
+        for row in pq.read_table(tmp_path / "packets.parquet").to_pylist()
+        if row["node"] == "controller" and row["outcome"] == "wrong_run"
+    ]
+    assert len(logged) + summary["rejected_rows_omitted"]["controller"] == counted["wrong_run"]
+    data = np.load(tmp_path / "trajectory.npz")
+    exact = summary["deadline_misses"] == 0
+    if exact:
+        np.testing.assert_array_equal(data["delay_applied"], delays)
+        simulated = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
+        np.testing.assert_allclose(data["x"], simulated.x, rtol=0, atol=1e-9)
+    skip_unless_checked(summary, exact, "that the links realized the trace")
+
+
+def test_a_burst_is_refused_when_it_names_no_node():
+    with pytest.raises(ProblemError, match="burst_node = 'router'; choose one of plant, sc, controller"):
+        Faults(burst=10, burst_node="router")
+    with pytest.raises(ProblemError, match="burst = 2000000 but must be at most 1000000"):
+        Faults(burst=2_000_000)

@@ -262,8 +262,9 @@ def test_the_loop_on_the_generated_traces_equals_an_independent_loop(tmp_path, c
     sc = np.loadtxt(out / "delays_sc.txt", dtype=int)
     assert ca.max() + sc.max() > 0  # the network delayed something
     sim = tmp_path / "sim"
-    argv = ["simulate", str(paper_scenario_path()), "--link-delays", str(out / "delays_ca.txt")]
-    assert main([*argv, str(out / "delays_sc.txt"), "--out", str(sim)]) == 0
+    # the reference below composes by timestamp; the paper's scenario says "sum"
+    argv = ["simulate", str(paper_scenario_path()), "--compose", "timestamp", "--link-delays"]
+    assert main([*argv, str(out / "delays_ca.txt"), str(out / "delays_sc.txt"), "--out", str(sim)]) == 0
     x_cpsmc = np.load(sim / "trajectory.npz")["x"]
     # the loop written from the paper: timestamp composition, logic ZOH, entry d of the sequence
     x = [ref.x0]
@@ -547,3 +548,152 @@ def test_a_network_campaigns_fingerprint_holds_the_simulator(tmp_path, monkeypat
         CampaignError, match=r"made with another spec: network.simulator.ns3 \"[^\"]+\" -> \"9.99\""
     ):
         run_campaign(parse_spec(data, root=tmp_path), tmp_path / "c", resume=True)
+
+
+# -- processes and scratch folders never outlive cpsmc ----------------------------------
+
+
+def _children(pid):
+    """The pids whose parent is ``pid`` (from /proc)."""
+    from pathlib import Path
+
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _gone(pid, seconds=20.0):
+    """Whether ``pid`` exits (or is only a zombie) within ``seconds``."""
+    import time
+    from pathlib import Path
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return True
+        if state == "Z":
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _start_a_long_ns3_run(tmp_path):
+    """``cpsmc network`` on 200000 steps of a CSMA bus, with its own temp folder; the
+    process and the ns-3 program's pid once it runs."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    (tmp_path / "tmp").mkdir()
+    net = tmp_path / "csma.toml"
+    net.write_text('kind = "csma"\n[csma]\nnodes = 6\n')
+    process = subprocess.Popen(
+        [sys.executable, "-m", "cpsmc", "network", str(paper_scenario_path()), "--net", str(net)]
+        + ["--steps", "200000", "--out", str(tmp_path / "out")],
+        env={**os.environ, "TMPDIR": str(tmp_path / "tmp")},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    end = time.monotonic() + 600  # the first run compiles the program
+    while time.monotonic() < end and process.poll() is None:
+        children = _children(process.pid)
+        if children and list((tmp_path / "tmp").glob("cpsmc-ns3-*")):
+            return process, children[0]
+        time.sleep(0.1)
+    process.kill()
+    pytest.fail(f"ns-3 never started: {process.communicate()[1][-2000:]}")
+
+
+@needs_ns3
+def test_sigterm_stops_the_ns3_program_and_removes_its_scratch_folder(tmp_path):
+    """SIGTERM to ``cpsmc network`` while ns-3 runs: exit 143 with one line, the program
+    gone with it, no scratch folder left."""
+    import signal
+
+    process, program = _start_a_long_ns3_run(tmp_path)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143, stderr
+    assert stderr.strip().splitlines()[-1].startswith("cpsmc: stopped by SIGTERM")
+    assert _gone(program), "the ns-3 program outlived cpsmc"
+    assert not list((tmp_path / "tmp").iterdir())
+
+
+@needs_ns3
+def test_after_a_kill_9_the_program_dies_and_the_next_run_removes_the_folder(tmp_path, monkeypatch):
+    """SIGKILL runs no clean-up: the program dies with its parent (PR_SET_PDEATHSIG), and
+    the scratch folder named after the dead process is removed by the next scratch folder
+    of that kind; a folder of a live process is kept."""
+    import os
+    import tempfile
+
+    from cpsmc._process import scratch_folder
+
+    process, program = _start_a_long_ns3_run(tmp_path)
+    process.kill()
+    process.wait(timeout=60)
+    assert _gone(program), "the ns-3 program outlived a kill -9 of cpsmc"
+    left = list((tmp_path / "tmp").glob("cpsmc-ns3-*"))
+    assert [folder.name.split("-")[2] for folder in left] == [str(process.pid)]
+    live = tmp_path / "tmp" / f"cpsmc-ns3-{os.getppid()}-kept"
+    live.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    with scratch_folder("cpsmc-ns3-") as mine:
+        assert sorted(p.name for p in (tmp_path / "tmp").iterdir()) == sorted([live.name, mine.name])
+    assert [p.name for p in (tmp_path / "tmp").iterdir()] == [live.name]
+
+
+@needs_ns3
+def test_sigterm_to_an_ns3_campaign_leaves_no_program_and_no_scratch_folder(tmp_path):
+    """Two workers each running ns-3 when the campaign gets SIGTERM: it stops with what is
+    done, its workers' programs die with them, and their scratch folders are removed."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    (tmp_path / "tmp").mkdir()
+    (tmp_path / "csma.toml").write_text('kind = "csma"\n[csma]\nnodes = 6\n')
+    (tmp_path / "spec.toml").write_text(
+        '[campaign]\nscenario = "paper"\nruns = 4\nseed = 11\nsteps = 100000\ncontrollers = ["PSMC"]\n'
+        '[network]\nsource = "ns3"\nnetspec = "csma.toml"\n'
+        '[sweep]\naxes = { "network.cross_load" = [0.2, 0.9] }\n'
+    )
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cpsmc",
+            "campaign",
+            str(tmp_path / "spec.toml"),
+            "--out",
+            str(tmp_path / "out"),
+        ]
+        + ["--workers", "2"],
+        env={**os.environ, "TMPDIR": str(tmp_path / "tmp")},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    end, programs = time.monotonic() + 600, []
+    while time.monotonic() < end and process.poll() is None and len(programs) < 2:
+        programs = [child for worker in _children(process.pid) for child in _children(worker)]
+        time.sleep(0.1)
+    assert programs, process.communicate()[1][-2000:]
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 143, stderr
+    assert "chunks are done and kept" in stderr
+    assert all(_gone(program) for program in programs)
+    assert not list((tmp_path / "tmp").glob("cpsmc-ns3-*"))

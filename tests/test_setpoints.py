@@ -347,3 +347,74 @@ def test_the_c_nodes_take_the_reference(paper, tmp_path):
         simulated = scenario.simulate(trace=DelayTrace.from_lumped(delays), delay_free_reference=False)
         np.testing.assert_allclose(run["x"], simulated.x, rtol=0, atol=1e-12)
     skip_unless_checked(summary, exact, "equality with the simulator")
+
+
+MOTOR = """
+[plant]
+A = [[0.0, 1.0], [0.0, -10.0]]
+B = [[0.0], [20.0]]
+continuous = true
+x0 = [0.0, 0.0]
+T = 0.01
+[surface]
+poles = [0.9]
+[reaching]
+q = 8.0
+eps = 0.5
+[controller]
+N = 12
+M = 9
+[channel]
+compose = "sum"
+[channel.ca]
+tau_max = 2
+rho_max = 2
+P = [[0.8, 0.2, 0.0, 0.0, 0.0], [0.6, 0.3, 0.1, 0.0, 0.0], [0.4, 0.3, 0.2, 0.1, 0.0],
+     [0.3, 0.3, 0.3, 0.0, 0.1], [0.5, 0.4, 0.1, 0.0, 0.0]]
+[channel.sc]
+tau_max = 2
+rho_max = 2
+P = [[0.7, 0.3, 0.0, 0.0, 0.0], [0.5, 0.4, 0.1, 0.0, 0.0], [0.3, 0.3, 0.2, 0.2, 0.0],
+     [0.4, 0.2, 0.2, 0.0, 0.2], [0.4, 0.4, 0.2, 0.0, 0.0]]
+[simulation]
+steps = 200
+seed = 2019
+[constraints]
+u_min = -12.0
+u_max = 12.0
+du_min = -6.0
+du_max = 6.0
+[solver]
+backend = "osqp"
+[reference]
+C_r = [[1.0, 0.0]]
+schedule = [[0.0, 1.0], [1.0, -0.5]]
+"""
+
+
+def test_a_qp_controller_meets_a_reference_change_without_importing_anything(tmp_path):
+    """A DC motor with voltage and rate limits tracking a step change: the controller's
+    first solve with an active limit comes after the change. Every node imports nothing
+    once its step 0 began (the one-time costs are paid before the start time), whatever
+    the machine's load; real QP solves happened; and when the run is replayable its
+    trajectory is the simulator's and follows the second row."""
+    pytest.importorskip("osqp")
+    from cpsmc.net import LoopSettings, run_loop
+
+    path = tmp_path / "motor.toml"
+    path.write_text(MOTOR)
+    scenario = load_scenario(path)
+    delays = scenario.simulate(rng=3, delay_free_reference=False).delay_applied
+    summary = run_loop(scenario, tmp_path / "run", delays=delays, settings=LoopSettings(period=0.01))
+    assert summary["late_imports"] == {name: [] for name in summary["late_imports"]}
+    counts = summary["qp_counts"]
+    assert counts["calls"] > counts["fast_path"] > 0  # the limits were active at some solves
+    if summary["replayable"]:
+        run = np.load(tmp_path / "run" / "trajectory.npz")
+        replay = scenario.simulate(
+            trace=DelayTrace.from_lumped(np.loadtxt(tmp_path / "run" / "delays.txt", dtype=int)),
+            delay_free_reference=False,
+        )
+        np.testing.assert_allclose(run["x"], replay.x, rtol=0, atol=1e-9)
+        assert abs(run["x"][-1, 0] - (-0.5)) < 0.02
+    skip_unless_checked(summary, summary["replayable"], "the replay equality")

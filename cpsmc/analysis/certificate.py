@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg
 
 from .._files import atomic_write_bytes
+from .._validation import check_memory, memory_limit
 from ..errors import ProblemError
 from ..model.plant import Plant
 from ..network.channel import Composition
@@ -52,10 +53,62 @@ __all__ = [
     "plant_box",
     "proven_decay",
     "row_vertices",
+    "sdp_size",
+    "robust_memory",
 ]
 
 #: Robust certificates try the semidefinite program only up to this many unknowns.
 SDP_UNKNOWNS = 20_000
+#: Bytes the conic solver allocates per nonzero coefficient of the program's matrix
+#: inequalities: Clarabel asked for 10.3 GB at once on 122 million (bench/certificate.json).
+SDP_BYTES_PER_NONZERO = 100.0
+
+
+def sdp_size(systems: list[MarkovJumpSystem]) -> dict[str, int]:
+    """The robust program's size without building it: unknowns ``S d (d + 1) / 2``, the
+    rows of its matrix inequalities (lower triangles), and the nonzeros of their
+    coefficients (every entry of ``F_i' P_j F_i`` depends on every unknown of ``P_j``).
+
+    Parameters
+    ----------
+    systems : list of MarkovJumpSystem
+        The vertices.
+    """
+    S, d = systems[0].modes, systems[0].dimension
+    tri = d * (d + 1) // 2
+    successors = sum(len(s.successors(i)[0]) for s in systems for i in range(S))
+    return {
+        "unknowns": S * tri,
+        "inequality_rows": (len(systems) + 1) * S * tri,
+        "coefficient_nonzeros": successors * tri * tri + len(systems) * S * tri,
+    }
+
+
+def _sdp_memory(systems: list[MarkovJumpSystem]) -> float:
+    return SDP_BYTES_PER_NONZERO * sdp_size(systems)["coefficient_nonzeros"]
+
+
+def robust_memory(systems: list[MarkovJumpSystem], method: str = "iteration") -> float:
+    """Bytes :func:`certify_robust` holds at its peak beside the vertices themselves: one
+    vertex's spectral radius at a time, the iteration's candidates and the vertices'
+    images (about ``2 V + 10`` arrays of mode-wise moments), and with ``"sdp"`` (or
+    ``"auto"`` on a program small enough to be tried) the conic solver's matrices.
+
+    Parameters
+    ----------
+    systems : list of MarkovJumpSystem
+        The vertices.
+    method : {"iteration", "auto", "sdp"}
+        As :func:`certify_robust`.
+    """
+    first = systems[0]
+    iteration = first.radius_memory(first.choose_method()) + (2 * len(systems) + 10) * first.moment_bytes
+    if method == "iteration":
+        return iteration
+    S, d = first.modes, first.dimension
+    if method == "auto" and S * d * (d + 1) // 2 > SDP_UNKNOWNS:
+        return iteration
+    return iteration + _sdp_memory(systems)
 
 
 @dataclass(frozen=True, eq=False)
@@ -513,6 +566,13 @@ def certify_robust(
                 f"systems[{v}] has other modes than systems[0]: the vertices must share the links",
                 parameter="systems",
             )
+    if method == "sdp":  # before any radius: the solver's matrices must fit
+        check_memory(
+            _sdp_memory(systems),
+            f"the semidefinite program of {S} modes of dimension {d} ({len(systems)} vertices)",
+            'use method="iteration"',
+            "method",
+        )
     radii = [system.spectral_radius() for system in systems]
     worst = max(radii)
     if worst >= 1.0:
@@ -528,7 +588,8 @@ def certify_robust(
         )
     if method != "sdp":
         found = _by_iteration(systems, radii)
-        small = S * d * (d + 1) // 2 <= SDP_UNKNOWNS
+        # the program only where it is small and its solver's matrices fit in memory
+        small = S * d * (d + 1) // 2 <= SDP_UNKNOWNS and _sdp_memory(systems) <= memory_limit()
         if method == "iteration" or found.verified or not small:
             return found
     return _by_sdp(systems, gamma, solver)

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import positive_int
+from .._validation import check_memory, positive_int
 from ..control.controller import Controller
 from ..errors import CPSMCWarning
 from ..model.plant import Plant
@@ -82,6 +82,27 @@ def _radii(controller: Controller, network: Network, plant: Plant | None) -> tup
     return layer, reaching
 
 
+def check_posterior_memory(fits: dict[str, ChainEstimate], draws: int) -> None:
+    """Refuse, before any work, ``draws`` posterior draws that would not fit in memory:
+    every draw's two chains are held (their matrices and the objects, measured at about
+    ``16 S^2 + 600`` bytes a chain of ``S`` states) and its two radii.
+
+    Parameters
+    ----------
+    fits : dict
+        ``{"ca": ChainEstimate, "sc": ChainEstimate}``.
+    draws : int
+        How many pairs of chains.
+    """
+    sizes = [fits[link].chain.n_states for link in ("ca", "sc")]
+    check_memory(
+        float(draws) * (sum(24.0 * size**2 + 1024 for size in sizes) + 16),
+        f"{draws} posterior draws of chains with {sizes[0]} and {sizes[1]} states",
+        "use fewer draws (--draws)",
+        "draws",
+    )
+
+
 def posterior_radii(
     controller: Controller,
     fits: dict[str, ChainEstimate],
@@ -116,6 +137,7 @@ def posterior_radii(
     PosteriorRadii
     """
     draws = positive_int(draws, "draws")
+    check_posterior_memory(fits, draws)
     rng = np.random.default_rng(rng)
     point, _ = _radii(controller, Network(fits["ca"].chain, fits["sc"].chain, compose), plant)
     ca = fits["ca"].sample_posterior(draws, rng)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -11,16 +12,18 @@ from typing import Any
 import numpy as np
 
 from .._progress import progress
-from .._validation import check_run_memory, positive_int
+from .._validation import check_memory, check_run_memory, positive_int
 from ..control.compensator import Compensation
 from ..errors import ProblemError
 from ..io.output import versions, write_json, write_table
 from ..io.plotting import check_format, plot_second_moment
 from ..io.scenario import Scenario
+from ..model.plant import Plant
 from ..model.reference import Reference
 from ..sim.batch import simulate_batch
 from ..sim.records import LoopOptions
 from .loop import analyze, layer_scale
+from .mjls import MarkovJumpSystem
 
 __all__ = ["write_analysis"]
 
@@ -127,6 +130,9 @@ def write_analysis(
 
         draws = positive_int(draws, "draws")
         fits, _ = load_fits(Path(posterior), "posterior")
+        from .posterior import check_posterior_memory
+
+        check_posterior_memory(fits, draws)
     if robust_links and fits is None:
         raise ProblemError(
             "robust_links certifies the confidence set of fitted chains: give posterior, the folder "
@@ -146,6 +152,9 @@ def write_analysis(
     else:
         controller = scenario.controller(kind)
     steps = scenario.steps if steps is None else steps
+    check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=runs, parameter="runs")
+    if errors is not None or robust_plants:  # measured before the analysis and the runs
+        _check_robust_memory(controller, scenario, errors)
     result = analyze(
         controller,
         scenario.network,
@@ -156,7 +165,6 @@ def write_analysis(
         weights=scenario.analysis_weights,
     )
     law = controller.law
-    check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=runs, parameter="runs")
     x_s = np.zeros(scenario.plant.n_states)
     if controller.reference is not None:  # the runs follow the analysed row only
         reference = controller.reference
@@ -281,15 +289,11 @@ def _relative_errors(value: float | tuple[float, float]) -> tuple[float, float]:
     return float(pair[0]), float(pair[1])
 
 
-def _robust_certificate(
-    controller: Any, scenario: Scenario, errors: tuple[float, float] | None, out: Path
-) -> dict[str, Any]:
-    """One certificate per phase (the boundary layer and the reaching phase) for every
-    plant of a polytope, written to disk, or why there is none: the box of relative errors
-    ``errors = (a, b)`` of ``A`` and ``B`` about the simulated plant
-    (:func:`~cpsmc.analysis.certificate.plant_box`), or the scenario's
-    ``[[analysis.plants]]`` when ``errors`` is None."""
-    from .certificate import certify_robust, plant_box
+def _robust_vertices(
+    controller: Any, scenario: Scenario, errors: tuple[float, float] | None
+) -> tuple[list[Plant], dict[str, Any], Callable[[Plant, str], MarkovJumpSystem]]:
+    """The polytope's plants, its record, and the jump system of a vertex plant in a phase."""
+    from .certificate import plant_box
     from .feedback import feedback_loop
     from .loop import linearized_loop, mismatched
 
@@ -306,17 +310,49 @@ def _robust_certificate(
     # with error feedback a mismatch makes E(k) nonzero: every vertex on the augmented loop
     # (its modes do not depend on the plant, so the vertices share them)
     augmented = controller.law.uses_error_feedback and any(mismatched(controller, plant) for plant in plants)
+
+    def vertex(plant: Plant, phase: str) -> MarkovJumpSystem:
+        if augmented:
+            return feedback_loop(controller, network, plant, phase).system
+        return linearized_loop(controller, network, plant, phase).system
+
+    return plants, polytope, vertex
+
+
+def _check_robust_memory(controller: Any, scenario: Scenario, errors: tuple[float, float] | None) -> None:
+    """Refuse, before the analysis and its Monte Carlo, a robust certificate whose vertices
+    and computation (:func:`~cpsmc.analysis.certificate.robust_memory`) would not fit in
+    memory. The vertices share their modes: one is built to measure them."""
+    from .certificate import robust_memory
+
+    plants, polytope, vertex = _robust_vertices(controller, scenario, errors)
+    first = vertex(plants[0], "layer")
+    systems = [first] * len(plants)
+    check_memory(
+        len(plants) * first.moment_bytes + robust_memory(systems, "auto"),
+        f"the robust certificate over {len(plants)} plants of {first.modes} modes of dimension {first.dimension}",
+        "use a smaller N or M, or fewer [[analysis.plants]]",
+        "robust_mismatch" if errors is not None else "robust_plants",
+    )
+
+
+def _robust_certificate(
+    controller: Any, scenario: Scenario, errors: tuple[float, float] | None, out: Path
+) -> dict[str, Any]:
+    """One certificate per phase (the boundary layer and the reaching phase) for every
+    plant of a polytope, written to disk, or why there is none: the box of relative errors
+    ``errors = (a, b)`` of ``A`` and ``B`` about the simulated plant
+    (:func:`~cpsmc.analysis.certificate.plant_box`), or the scenario's
+    ``[[analysis.plants]]`` when ``errors`` is None."""
+    from .certificate import certify_robust
+
+    plants, polytope, vertex = _robust_vertices(controller, scenario, errors)
     record: dict[str, Any] = {"polytope": polytope}
     if errors is not None:
         record["mismatch"] = max(errors)
     for phase in ("layer", "reaching"):
         try:  # a loop the analysis does not cover is a result too: said, with the rest kept
-            systems = [
-                feedback_loop(controller, network, plant, phase).system
-                if augmented
-                else linearized_loop(controller, network, plant, phase).system
-                for plant in plants
-            ]
+            systems = [vertex(plant, phase) for plant in plants]
             proof = certify_robust(systems)
         except ProblemError as exc:
             record[phase] = {"certified": False, "why": str(exc)}

@@ -13,6 +13,7 @@ import argparse
 import logging
 import os
 import re
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
@@ -154,6 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"cpsmc: error: --{name} {value} must be >= {minimum}", file=sys.stderr)
             return 2
     try:
+        from .._process import sigterm_raises
         from .._progress import quiet
         from ..io.plotting import figure_dpi
 
@@ -161,9 +163,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             warnings.catch_warnings(),
             figure_dpi(getattr(args, "dpi", None)),
             quiet(getattr(args, "quiet", False)),
+            sigterm_raises(),  # clean-up runs on SIGTERM as on Ctrl-C: no orphan, no scratch left
         ):
             warnings.showwarning = _show_warning
             return int(args.run(args))
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM outside a command that keeps partial work
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(
+            f"cpsmc: stopped by {signal.Signals(signum).name}; every file written before it is complete "
+            "(written whole, then renamed)",
+            file=sys.stderr,
+        )
+        return 128 + signum
     except CPSMCError as exc:
         print(f"cpsmc: error: {command_line_message(exc)}", file=sys.stderr)
         return 2

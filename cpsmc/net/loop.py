@@ -93,19 +93,32 @@ class Faults:
         Datagrams per second sent to every node from its peer's own socket: forged tags,
         correctly signed datagrams of another run (a replay) and of another hop (a
         misroute). Without a key, only those of another run.
+    burst : int
+        Datagrams of another run (a recording replayed, signed with the key), sent all at
+        once at the start time to ``burst_node`` from its peer's own socket.
+    burst_node : str
+        The node the burst is sent to.
     """
 
     kill_at: int | None = None
     kill_node: str = "controller"
     flood_rate: float = 0.0
     forge_rate: float = 0.0
+    burst: int = 0
+    burst_node: str = "controller"
 
     def __post_init__(self) -> None:
         from .._validation import finite_float
 
-        if self.kill_node not in NODES:
+        for name in ("kill_node", "burst_node"):
+            if getattr(self, name) not in NODES:
+                raise ProblemError(
+                    f"{name} = {getattr(self, name)!r}; choose one of {', '.join(NODES)}", parameter=name
+                )
+        positive_int(self.burst, "burst", minimum=0)
+        if self.burst > 1_000_000:
             raise ProblemError(
-                f"kill_node = {self.kill_node!r}; choose one of {', '.join(NODES)}", parameter="kill_node"
+                f"burst = {self.burst} but must be at most 1000000 datagrams", parameter="burst"
             )
         if self.kill_at is not None:
             positive_int(self.kill_at, "kill_at", minimum=0)
@@ -336,7 +349,7 @@ def run_loop(
         finally:
             for rx, tx in sockets.values():
                 rx.close()  # the nodes hold their own copies
-                if not faults.forge_rate:
+                if not (faults.forge_rate or faults.burst):
                     tx.close()
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").unlink(missing_ok=True)  # present means complete
@@ -680,6 +693,25 @@ def _inject(
             sent["forge"] = _paced(faults.forge_rate, t0, stop, one, halt)
 
         threads.append(threading.Thread(target=forge, daemon=True))
+    if faults.burst:
+        rng = random.Random(271828)
+        target = faults.burst_node
+        peer = UPSTREAM[target]
+        recorded = [_recorded_datagram(rng, peer, target, steps, key) for _ in range(faults.burst)]
+
+        def burst() -> None:  # a recording of another run, replayed at once from the peer's socket
+            if halt.wait(max(0.0, (t0 - time.monotonic_ns()) / 1e9)):
+                return
+            count = 0
+            for data in recorded:
+                try:
+                    sockets[peer][1].send(data)
+                    count += 1
+                except OSError:
+                    pass  # the receiver's buffer is full: the kernel drops it
+            sent["burst"] = count
+
+        threads.append(threading.Thread(target=burst, daemon=True))
     for thread in threads:
         thread.start()
     return threads
@@ -729,6 +761,17 @@ def _forged_datagram(rng: random.Random, sender: str, steps: int, key: bytes | N
         return encode(link, seq, seq, 0, payload, key, run=rng.randbytes(NONCE_BYTES), hop=hop)
     other = rng.choice([h for h in HOPS if h != hop])  # this run, signed, another hop: a misroute
     return encode(HOPS[other], seq, seq, 0, payload, key, run=run, hop=other)
+
+
+def _recorded_datagram(
+    rng: random.Random, sender: str, receiver: str, steps: int, key: bytes | None
+) -> bytes:
+    """A datagram ``sender`` sent ``receiver`` in another run: right hop, link, size and
+    tag, another nonce."""
+    hop = (ROLE_OF[sender], ROLE_OF[receiver])
+    seq = rng.randrange(0, steps)
+    payload = np.array([rng.uniform(-1.0, 1.0) for _ in range(4)])
+    return encode(HOPS[hop], seq, seq, 0, payload, key, run=rng.randbytes(NONCE_BYTES), hop=hop)
 
 
 def _stats(values_ns: np.ndarray) -> dict[str, float]:
@@ -866,6 +909,8 @@ def _write(
         "metrics": metrics.as_dict(),
         **({"tracking": [t.as_dict() for t in result.tracking]} if result.tracking else {}),
         "controller": controller.name,
+        # the Python controller's QP outcomes (ConstrainedLaw.counts); None for the closed form
+        "qp_counts": results.get("controller", {}).get("qp"),
         # which program ran each node (LoopSettings.nodes)
         "node_programs": {name: "c" if name in C_NODES[plan.nodes] else "python" for name in NODES},
         # per C node: whether SCHED_FIFO was asked for and granted (LoopSettings.realtime)
@@ -874,6 +919,8 @@ def _write(
             name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
             for name in NODES
         },
+        # per Python node: the modules a timed step imported (each such step stalled)
+        "late_imports": {name: list(results.get(name, {}).get("late_imports", [])) for name in NODES},
         "faults": {
             "kill_at": faults.kill_at,
             "kill_node": faults.kill_node,
@@ -881,6 +928,9 @@ def _write(
             "forge_rate": faults.forge_rate,
             "flood_sent": plan.fault_counts.get("flood", 0),
             "forge_sent": plan.fault_counts.get("forge", 0),
+            "burst": faults.burst,
+            "burst_node": faults.burst_node,
+            "burst_sent": plan.fault_counts.get("burst", 0),
         },
         "scenario": scenario.to_dict(),
         "versions": versions(),

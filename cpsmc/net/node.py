@@ -41,13 +41,13 @@ from typing import IO, Any
 import numpy as np
 
 from ..io.scenario import Scenario
-from .packet import Link, Packet, Reason, Role, decode, encode
+from .packet import Link, Packet, Reason, Role, decode, encode, quick_reason
 
 PHASES = {"plant": 0.0, "sc": 0.05, "controller": 0.25, "ca": 0.45, "actuator": 0.7}
 #: Fraction of the period a node's step may take before it counts as a deadline miss.
 BUDGETS = {"plant": 0.25, "controller": 0.2, "actuator": 0.3}
-#: Fraction of each period a node may spend on datagrams it rejects; past it, it leaves
-#: the socket alone until its next step (a flood then costs datagrams, not deadlines).
+#: Fraction of each period a node may spend on decoding and logging datagrams it rejects;
+#: past it, junk is only compared with the run's nonce and hop, counted and dropped.
 REJECT_BUDGET = 0.1
 #: Rejected datagrams a node logs row by row (all are counted; the summary says how many
 #: rows were left out).
@@ -96,8 +96,16 @@ class Node:
         self._selector.register(self.rx, selectors.EVENT_READ)
         self._pending: list[Packet] = []
         self._spent_ns = 0  # on rejected datagrams since the last step
+        # the modules loaded when step 0 starts: an import after it stalls a step
+        self._modules_at_start: set[str] | None = None
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
+        self.t0 = self.deadline = 0
+
+    def start(self) -> None:
+        """Say "ready" and take the start time. A role calls it once everything it builds
+        is built (the law, the QP, the reference's steady states): the orchestrator sets
+        ``t0`` a fixed lead after the last node is ready, so no step waits on set-up."""
         self.emit({"event": "ready"})
         line = sys.stdin.readline()
         if not line:
@@ -127,35 +135,45 @@ class Node:
 
     def wait_until(self, when_ns: int) -> bool:
         """Sleep until ``when_ns``, taking in datagrams as they come (a flood must not fill
-        the socket's buffer and push out a real packet); False if the node must stop.
-
-        Junk is read at most every twentieth of a period, and not at all once the
-        period's budget for it is spent: a flood then costs the datagrams the kernel drops,
-        not the node's deadlines."""
+        the socket's buffer and push out, or hold back, a real packet); False if the node
+        must stop. After a read that rejected something it sleeps a twentieth of a period,
+        so a flood is read in batches, not one wake-up per datagram."""
         while True:
             if not self.alive():
                 return False
             left = when_ns - time.monotonic_ns()
             if left <= 0:
                 return True
-            if left > 1_500_000 and not self.over_budget():
+            if left > 1_500_000:
                 # epoll rounds up to whole ms: select for the coarse part
-                if self._selector.select(min(left - 1_500_000, 50_000_000) / 1e9) and self._drain(True):
+                if self._selector.select(min(left - 1_500_000, 50_000_000) / 1e9) and self._drain():
                     time.sleep(min(left - 1_500_000, self.period_ns // 20) / 1e9)
             else:
                 time.sleep(min(left, 50_000_000) / 1e9)
 
-    def _drain(self, bounded: bool) -> int:
-        """Read what waits; the number of datagrams rejected. ``bounded``: stop when the
-        period's budget for junk is spent (a step reads everything: the socket's buffer
-        bounds it)."""
+    def _drain(self) -> int:
+        """Read everything that waits; the number of datagrams rejected.
+
+        Within the period's budget for junk, each datagram is decoded and a rejected one
+        is counted and logged. Past it, a datagram is first compared with this run's
+        nonce and hop at their fixed offsets (:func:`~cpsmc.net.packet.quick_reason`):
+        one that differs is counted by that reason, not decoded and not logged, so junk
+        costs little more than the read and never holds back the genuine datagrams
+        behind it; one that matches is decoded as before."""
         rejected = 0
-        while not (bounded and self.over_budget()):
+        while True:
             try:
                 data = self.rx.recv(65536)
             except (BlockingIOError, OSError):
                 break
             started = time.monotonic_ns()
+            if self.over_budget():
+                reason = quick_reason(data, self.run, self.in_hop)
+                if reason is not None:
+                    self.rejected[reason.value] += 1
+                    rejected += 1
+                    self._spent_ns += time.monotonic_ns() - started
+                    continue
             item = decode(data, self.key, run=self.run, hop=self.in_hop)
             if isinstance(item, Reason):
                 self.reject(item, None)
@@ -176,11 +194,10 @@ class Node:
             self.rejected["send_failed"] += 1
         return sent
 
-    def receive(self, link: Link, size: int | None, bounded: bool = False) -> list[Packet]:
+    def receive(self, link: Link, size: int | None) -> list[Packet]:
         """Every genuine datagram waiting, of ``link`` and ``size`` values, each sequence
-        number once; the others are counted by reason and dropped (``bounded``: within
-        the period's budget for junk)."""
-        self._drain(bounded)
+        number once; the others are counted by reason and dropped."""
+        self._drain()
         out: list[Packet] = []
         for packet in self._pending:
             reason = None
@@ -221,6 +238,8 @@ class Node:
     def timed(self, k: int, phase: float) -> tuple[int, int] | None:
         """Wait for step ``k``; its scheduled and actual start (ns), or None to stop."""
         when = self.scheduled(k, phase)
+        if self._modules_at_start is None:
+            self._modules_at_start = set(sys.modules)
         if not self.wait_until(when):
             return None
         self._spent_ns = 0
@@ -247,6 +266,8 @@ class Node:
                 "stopped": self.stop,
                 "rejected": dict(self.rejected),
                 "rows_omitted": max(0, rows_omitted - self.rejected.get("send_failed", 0)),
+                # what a step imported (a one-time cost paid inside the timed loop)
+                "late_imports": sorted(set(sys.modules) - (self._modules_at_start or set(sys.modules))),
                 **totals,
             }
         )
@@ -275,6 +296,7 @@ def run_plant(node: Node, scenario: Scenario) -> dict[str, Any]:
     u_before = np.zeros(m) if scenario.u_prev0 is None else np.array(scenario.u_prev0, dtype=float)
     inputs: dict[int, np.ndarray] = {}
     disturbance = None if node.config.get("disturbance") is None else np.asarray(node.config["disturbance"])
+    node.start()
     for k in range(node.steps + 1):
         times = node.timed(k, PHASES["plant"])
         if times is None:
@@ -324,6 +346,8 @@ def run_controller(node: Node, scenario: Scenario) -> dict[str, Any]:
     n, m = model.plant.n_states, model.m
     planner = controller.planner()
     feedback = ErrorFeedback(model, node.steps) if law.uses_error_feedback else None
+    if planner is not None:
+        planner.prepare()  # before t0: the first solve with an active limit must not import
     # the reference is scheduled here: a sequence regulates about the steady state in force
     # at its stamp, and carries that steady state's inputs to the actuator
     offsets = controller.equilibria(node.steps)
@@ -332,6 +356,7 @@ def run_controller(node: Node, scenario: Scenario) -> dict[str, Any]:
     cached: tuple[int, np.ndarray | None] | None = None
     computed, sent, stale = 0, 0, 0
     early: list[Packet] = []  # states stamped after this step: the controller runs late
+    node.start()
     for j in range(node.steps):
         times = node.timed(j, PHASES["controller"])
         if times is None:
@@ -371,7 +396,8 @@ def run_controller(node: Node, scenario: Scenario) -> dict[str, Any]:
                 node.send(Link.SEQUENCE, j, cached[0], np.asarray(cached[1]).reshape(-1))
                 sent += 1
         node.step(times, j=j, newest=newest)
-    return {"computed": computed, "sent": sent, "stale_states": stale, "M": model.M}
+    qp = None if planner is None else dict(planner.counts)
+    return {"computed": computed, "sent": sent, "stale_states": stale, "M": model.M, "qp": qp}
 
 
 def run_actuator(node: Node, scenario: Scenario) -> dict[str, Any]:
@@ -385,6 +411,7 @@ def run_actuator(node: Node, scenario: Scenario) -> dict[str, Any]:
     newest_seq, newest_seq_stamp = -1, -1
     stale = 0
     early: list[Packet] = []  # sequences stamped after this step: the actuator runs late
+    node.start()
     for k in range(node.steps):
         times = node.timed(k, PHASES["actuator"])
         if times is None:
@@ -424,6 +451,7 @@ def run_relay(node: Node, scenario: Scenario | None) -> dict[str, Any]:
             np.random.default_rng(node.config["seed"]),
         )
     receive_phase = PHASES["controller" if link_name == "sc" else "actuator"]
+    node.start()
     queue: list[tuple[int, int, Packet]] = []
     count = 0
     selector = node._selector
@@ -434,15 +462,10 @@ def run_relay(node: Node, scenario: Scenario | None) -> dict[str, Any]:
         if (now - node.t0) // node.period_ns != period:  # a fresh budget every period
             period, node._spent_ns = (now - node.t0) // node.period_ns, 0
         timeout = (queue[0][0] - now) / 1e9 if queue else 0.05
-        if node.over_budget():  # leave the socket alone until the next period or delivery
-            next_period = node.t0 + (period + 1) * node.period_ns
-            time.sleep(
-                max(0.0, min(next_period - now, queue[0][0] - now if queue else next_period - now)) / 1e9
-            )
-        elif queue and timeout < 0.002:  # epoll rounds its timeout up to whole ms: sleep the rest exactly
+        if queue and timeout < 0.002:  # epoll rounds its timeout up to whole ms: sleep the rest exactly
             time.sleep(max(0.0, timeout))
         elif selector.select(min(timeout - 0.0015, 0.05) if queue else 0.05):
-            for packet in node.receive(link, None, bounded=True):
+            for packet in node.receive(link, None):
                 index, count = count, count + 1
                 node.emit(
                     {
@@ -507,8 +530,10 @@ def _warm_up(scenario: Any) -> None:
     advance(model.plant, scenario.true_plant or model.plant, x, np.zeros(model.m))
     controller.law.sequence(x)
     planner = controller.planner()
-    if planner is not None:  # the first solve imports and sets up the solver's checks
+    if planner is not None:  # the first solve sets up the solver; prepare() what it may import
         planner.plan(x, None, np.zeros(model.m))
+        planner.prepare()
+    controller.equilibria(2)  # the reference's steady states
 
 
 ROLES = {"plant": run_plant, "controller": run_controller, "actuator": run_actuator}

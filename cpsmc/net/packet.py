@@ -48,6 +48,7 @@ __all__ = [
     "Reason",
     "encode",
     "decode",
+    "quick_reason",
     "REASONS",
     "LINKS",
     "HEADER",
@@ -214,6 +215,42 @@ def encode(
     if key:
         body += hmac.new(key, body, hashlib.sha256).digest()[:TAG_BYTES]
     return body
+
+
+#: Byte ranges of the header fields :func:`quick_reason` compares (HEADER's layout).
+_MAGIC_AND_VERSION = slice(0, 5)
+_HOP = slice(7, 9)
+_NONCE = slice(12, 12 + NONCE_BYTES)
+
+
+def quick_reason(data: bytes, run: bytes, hop: tuple[int, int]) -> Reason | None:
+    """Whether ``data`` can be this run's datagram on ``hop``, by comparing the bytes of
+    the magic and version, the run nonce and the hop at their fixed offsets: a compare of
+    23 bytes, no unpacking. None if they match (then only :func:`decode` can tell); else
+    the first of those checks that fails, in :func:`decode`'s order (which may name
+    another reason first for a datagram wrong in several ways).
+
+    Parameters
+    ----------
+    data : bytes
+        A datagram as received.
+    run : bytes
+        The run nonce.
+    hop : (int, int)
+        The expected source and destination roles.
+    """
+    if len(data) < HEADER.size:
+        return Reason.TRUNCATED
+    head = data[_MAGIC_AND_VERSION]
+    if head[:4] != MAGIC:
+        return Reason.BAD_MAGIC
+    if head[4] != VERSION:
+        return Reason.BAD_VERSION
+    if data[_NONCE] != run:
+        return Reason.WRONG_RUN
+    if data[_HOP] != bytes(hop):
+        return Reason.WRONG_HOP
+    return None
 
 
 def decode(

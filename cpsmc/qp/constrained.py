@@ -177,6 +177,20 @@ class ConstrainedLaw:
         self.counts: dict[str, int] = {"calls": 0, "fast_path": 0, "fallbacks": 0}
         self.counts.update({status.value: 0 for status in Status})
 
+    def prepare(self) -> None:
+        """Pay now the one-time costs a solve may meet later: the import of
+        :mod:`scipy.optimize` (the KKT check of an answer with active rows, the
+        feasibility LP of a failed solve) and the first calls into it. In a real-time loop
+        the first solve with an active limit would otherwise stall a step for a quarter
+        of a second or more. Changes no state of the solver and no count."""
+        import scipy.optimize
+
+        scipy.optimize.nnls(np.eye(2), np.ones(2))
+        if self.qp.has_state_rows:
+            scipy.optimize.linprog(
+                np.zeros(1), A_ub=np.ones((1, 1)), b_ub=[1.0], bounds=[(0, 1)], method="highs"
+            )
+
     def reset(self) -> None:
         """Forget the warm start and the counts (a new run)."""
         self._previous = None

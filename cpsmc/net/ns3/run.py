@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..._files import atomic_write_text
+from ..._process import NS3_SCRATCH, die_with_parent, scratch_folder
 from ..._validation import check_memory, positive_int
 from ...errors import ProblemError
 from ...io.output import versions, write_json
@@ -169,8 +169,8 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
         config["settle_ns"] + (spec.top["warmup_steps"] + steps) * period_ns + config["drain_ns"]
     ) / 1e9
     wait = min(max(60.0, TIMEOUT_FACTOR * simulated), MAX_WAIT_S)
-    with tempfile.TemporaryDirectory(prefix="cpsmc-ns3-") as scratch:
-        work = Path(scratch)
+    # named after this process, swept when it is gone; the program dies with it
+    with scratch_folder(NS3_SCRATCH) as work:
         (work / "config.txt").write_text("".join(f"{key} {value}\n" for key, value in config.items()))
         start = time.perf_counter()
         try:
@@ -180,6 +180,7 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
                 text=True,
                 timeout=wait,
                 env={**os.environ, "NS_LOG": ""},
+                preexec_fn=die_with_parent(),
             )
         except subprocess.TimeoutExpired:
             raise ProblemError(

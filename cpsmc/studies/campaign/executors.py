@@ -14,7 +14,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -227,7 +227,7 @@ def _probe_tcp(address: str) -> None:
 
 def execute(
     spec: CampaignSpec, todo: list[tuple[int, str, str, int]], workers: int, client: Any
-) -> Iterator[tuple[tuple[int, str, str, int], dict[str, np.ndarray]]]:
+) -> Generator[tuple[tuple[int, str, str, int], dict[str, np.ndarray]], None, None]:
     """Compute the chunks, yielding each as it finishes (in any order).
 
     Parameters

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..._files import atomic_write_text
+from ..._process import NS3_SCRATCH, remove_orphaned_scratch
 from ..._validation import read_text
 from ...errors import CPSMCWarning
 from ...io.output import SOLVER_PACKAGES, versions, write_json
@@ -184,17 +185,21 @@ def run_campaign(
             progress = Progress(total, total - len(todo))
             if stop_after is not None:
                 todo = todo[:stop_after]
+            results = execute(spec, todo, workers, client)
             try:
                 with sigterm_as_interrupt():
-                    for key, table in execute(spec, todo, workers, client):
+                    for key, table in results:
                         write_chunk(chunk_path(out, key), table, spec.chunk_record(key))
                         progress.step()
             except KeyboardInterrupt as exc:
+                results.close()  # stops the workers now, wherever the interrupt came
                 done = sum(chunk_path(out, key).exists() for key in spec.chunks())
                 signum = exc.signum if isinstance(exc, Stop) else signal.SIGINT
                 raise CampaignInterrupted(out, done, total, int(signum)) from None
             finally:
                 progress.close()
+                # a worker stopped mid-chunk ran no clean-up: remove its ns-3 scratch folder
+                remove_orphaned_scratch(NS3_SCRATCH)
     finally:
         if own_client and client is not None:
             client.close()
