@@ -28,7 +28,18 @@ def mode_budget(network: Network, per_step: int) -> int:
 
 
 def too_many_modes(count: int, network: Network, per_step: int) -> ProblemError:
-    """The error for a loop with more than ``count`` reachable modes (:func:`mode_budget`)."""
+    """The error for a loop with more than ``count`` reachable modes (:func:`mode_budget`).
+
+    Parameters
+    ----------
+    count : int
+        The budget of modes the loop exceeded.
+    network : Network
+        The two links; their ``bound`` (``tau_bar``) sets the largest mode's dimension.
+    per_step : int
+        The state's width per step of history: the largest mode has ``per_step * (tau_bar + 1)``
+        entries.
+    """
     d = per_step * (network.bound + 1)
     return ProblemError(
         f"the loop has more than {count} reachable modes of dimension up to {d} (channels with "

@@ -431,7 +431,7 @@ int {P}_batch_sampled(int runs, int steps, const double *x0, const uint64_t *see
                       const double *u_max, const double *xs, const double *us, double *x_out, double *u_out,
                       int64_t *lumped, int64_t *applied, int64_t *tau_ca, int64_t *tau_sc, int64_t *events)
 {{
-    int r, k, j, i, code = {P}_check_batch(runs, steps, u_min, u_max, xs, us);
+    int r, k, j, code = {P}_check_batch(runs, steps, u_min, u_max, xs, us);
     if (code != {U}_OK) return code;
     for (r = 0; r < runs; ++r) {{
         {P}_rng g;
