@@ -3,6 +3,7 @@ issue): the MJLS recursion against enumeration, the loop against the simulator a
 Monte Carlo, stability verdicts."""
 
 import itertools
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -169,6 +170,54 @@ def test_the_loop_from_its_real_start_needs_no_rank_tolerance(surface, law, netw
     # the operator also covers histories the loop never produces from (0, 0, 0)
     hold = analyze(paper_controllers(law)["#1"], network, X0, 5)  # no invariance: every direction is reached
     assert hold.reachable_spectral_radius == pytest.approx(hold.spectral_radius, rel=1e-6)
+
+
+def test_the_integer_powers_give_the_rational_residuals_rounded_once(law):
+    """R_a = G_e(a) - G_0 A_cl^a through integer powers Z^a / d^a equals, bit for bit, the
+    same residual in rational arithmetic (FLINT fmpq products, rounded by Python's
+    Fraction), for every delay up to 30 of the paper's law."""
+    import flint
+
+    from cpsmc.analysis.invariance import _exact, _rows, exact_gain, invariance_residuals
+
+    controller = paper_controllers(law)["PSMC"]
+    m, M = 2, law.prediction.M
+    gain = exact_gain(controller)
+    G0 = _rows(gain, 0, m)
+    closed = _exact(A) - _exact(B) * G0
+    power = flint.fmpq_mat(3, 3, [1 if i == j else 0 for i in range(3) for j in range(3)])
+    expected = {}
+    for a in range(31):
+        entry = min(a, M - 1)  # the logic ZOH applies entry a of the sequence, its last past M
+        residual = _rows(gain, entry * m, (entry + 1) * m) - G0 * power
+        values = [
+            float(Fraction(int(residual[i, j].p), int(residual[i, j].q))) for i in range(m) for j in range(3)
+        ]
+        expected[a] = max(abs(v) for v in values)
+        power = power * closed
+    assert invariance_residuals(controller, list(range(31))) == expected
+    assert expected[0] == 0.0 and expected[30] > 0.0
+
+
+def test_exact_residuals_too_long_to_compute_are_refused_with_the_estimate(law, monkeypatch):
+    from cpsmc.analysis import invariance
+
+    controller = paper_controllers(law)["PSMC"]
+    cost = invariance.exact_cost(controller, list(range(401)))
+    assert "powers A_cl^a up to the largest applied delay a = 400" in cost["what"]
+    monkeypatch.setattr(invariance, "EXACT_SECONDS", cost["seconds"] / 2)
+    monkeypatch.setattr(invariance, "exact_gain", lambda _: pytest.fail("computed before the estimate"))
+    with pytest.raises(
+        ProblemError,
+        match=r"a = 400, for the exact invariance residuals, would take about .* s of "
+        r"rational arithmetic, more than the .* s cpsmc allows itself; analyze shorter delay",
+    ):
+        invariance.invariance_residuals(controller, list(range(401)))
+    long = make_law(law.prediction.surface, N=400, M=400)
+    assert (
+        "the exact gain K Phi of N = 400, M = 400"
+        in invariance.exact_cost(paper_controllers(long)["PSMC"], [0])["what"]
+    )
 
 
 def test_the_reachable_subspaces_of_a_hand_built_system():

@@ -421,6 +421,31 @@ def test_check_agrees_with_the_analysis_and_refuses_bad_files(tmp_path, capsys):
     assert capsys.readouterr().err.startswith("cpsmc: error: ")
 
 
+def test_check_says_when_the_exact_residuals_are_too_long_and_keeps_the_rest(monkeypatch, capsys):
+    from cpsmc.analysis import invariance
+
+    monkeypatch.setattr(invariance, "EXACT_SECONDS", 0.0)
+    assert main(["check", str(paper_scenario_path())]) == 0
+    text = capsys.readouterr().out
+    assert "sliding poles (z-plane): 0.08714" in text  # the rest of the design is there
+    assert "invariance not computed (the exact powers A_cl^a up to the largest applied delay a = 8" in text
+    assert "more than the 0 s cpsmc allows itself; analyze shorter delay and dropout bounds" in text
+    assert "mean square: not analyzed (the exact powers" in text
+
+
+def test_an_allocation_that_fails_is_one_line(monkeypatch, capsys):
+    from cpsmc.cli import check
+
+    def exhausted(args):
+        raise MemoryError
+
+    monkeypatch.setattr(check, "run", exhausted)
+    assert main(["check", str(paper_scenario_path())]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cpsmc: error: out of memory; every file written before it is complete")
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
 def test_json_prints_the_summary_on_stdout_and_messages_on_stderr(tmp_path, capsys):
     import json
 

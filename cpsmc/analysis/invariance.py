@@ -25,10 +25,19 @@ import numpy as np
 
 from ..control.compensator import Compensator
 from ..control.controller import Controller
+from ..errors import ProblemError
 from ..model.baselines import BaselineLaw
 from ..model.plant import Plant
 
-__all__ = ["exact_gain", "invariance_residuals", "start_moments"]
+__all__ = ["exact_cost", "exact_gain", "invariance_residuals", "start_moments"]
+
+#: Seconds cpsmc lets the exact residuals take before it refuses them with the estimate.
+EXACT_SECONDS = 120.0
+# Seconds per bit operation of the exact gain's solve and of the integer powers of A_cl,
+# fitted on a 2-core x86-64 machine (N = M = 12..144 and delays up to 160 of the paper's
+# plant; within 1.5x of the measured times above 1 s)
+_GAIN_SECONDS_PER_BIT = 7.2e-10
+_POWER_SECONDS_PER_BIT = 2.1e-9
 
 
 def _exact(array: Any) -> Any:
@@ -73,10 +82,12 @@ def _rows(matrix: Any, start: int, stop: int) -> Any:
     return out
 
 
-def _to_float(matrix: Any) -> np.ndarray:
-    return np.array(
-        [[float(matrix[i, j]) for j in range(matrix.ncols())] for i in range(matrix.nrows())], dtype=float
-    )
+def _quotient(numerator: int, denominator: int) -> float:
+    """``numerator / denominator`` rounded once; +-inf past the float range."""
+    try:
+        return numerator / denominator  # CPython rounds an int quotient correctly (once)
+    except OverflowError:
+        return float(np.copysign(np.inf, numerator * denominator))
 
 
 def exact_gain(controller: Controller) -> Any:
@@ -136,19 +147,35 @@ def _residuals(controller: Controller, delays: list[int], plant: Plant | None) -
 
     model = controller.law.prediction
     plant = model.plant if plant is None else plant
-    m, n = model.m, plant.n_states
+    m = model.m
+    _check_cost(exact_cost(controller, delays, plant))
     gain = exact_gain(controller)
     compensator = Compensator(model.M, m, controller.compensation)
     G0 = _rows(gain, 0, m)
-    closed = _exact(plant.A) - _exact(plant.B) * G0
-    powers = [flint.fmpq_mat(n, n, [1 if i == j else 0 for i in range(n) for j in range(n)])]
-    for _ in range(max(delays, default=0)):
-        powers.append(powers[-1] * closed)
+    # A_cl = Z / d with Z an integer matrix: its powers Z^a / d^a need no gcd per product,
+    # which made the rational powers of long delays minutes slower
+    Z, d = (_exact(plant.A) - _exact(plant.B) * G0).numer_denom()
+    Y, e = G0.numer_denom()
+    _check_cost(exact_cost(controller, delays, plant, int(d).bit_length()))  # now with the real size
+    power, scale, done = None, flint.fmpz(1), 0  # Z^done (None: the identity), d^done
     out = {}
     for a in sorted(set(delays)):
-        entry = compensator.entry(a)
-        residual = _rows(gain, entry * m, (entry + 1) * m) - G0 * powers[a]
-        out[a] = _to_float(residual)  # exact, rounded once
+        for _ in range(a - done):
+            power = Z if power is None else power * Z
+            scale *= d
+        done = a
+        X, f = _rows(gain, compensator.entry(a) * m, (compensator.entry(a) + 1) * m).numer_denom()
+        driven = Y if power is None else Y * power  # G_0 A_cl^a = driven / (e d^a)
+        # R_a = X / f - driven / (e d^a), each entry rounded once
+        e_scale = e * scale
+        denominator = int(f * e_scale)
+        out[a] = np.array(
+            [
+                [_quotient(int(X[i, j] * e_scale - f * driven[i, j]), denominator) for j in range(X.ncols())]
+                for i in range(X.nrows())
+            ],
+            dtype=float,
+        )
     return out
 
 
@@ -251,3 +278,94 @@ def start_moments(
         mean = system.propagate_images(lifted)
         p = system.propagate(p)
     return out, {a: float(np.abs(r).max()) for a, r in residuals.items()}, cost
+
+
+def _data_bits(controller: Controller) -> int:
+    """The largest bit size (numerator and denominator) of an exact entry of the model's
+    ``A``, ``B``, ``C`` and weights: what every exact product starts from."""
+    law = controller.law
+    if isinstance(law, BaselineLaw):
+        arrays = [law.state_gain]
+    else:
+        model = law.prediction
+        arrays = [model.plant.A, model.plant.B, model.C, law.Q, law.R]
+    bits = 1
+    for array in arrays:
+        for value in np.unique(np.asarray(array, dtype=float)):  # weights are mostly 0 and 1
+            fraction = Fraction(float(value))
+            bits = max(bits, fraction.numerator.bit_length() + fraction.denominator.bit_length())
+    return bits
+
+
+def exact_cost(
+    controller: Controller, delays: list[int], plant: Plant | None = None, power_bits: int | None = None
+) -> dict[str, Any]:
+    """Estimate the time and memory of :func:`invariance_residuals`, before doing it.
+
+    The exact gain ``K Phi`` solves ``M m`` rational unknowns whose entries grow to about
+    ``4 N b`` bits (``b`` the bits of the data's exact entries): about ``(M m)^3 N b`` bit
+    operations. The powers ``A_cl^a`` up to the largest delay ``a`` grow by the bits of
+    ``A_cl``'s denominator per power: about ``(n^3 + m n^2) b_cl a^2 / 2``.
+
+    Parameters
+    ----------
+    controller : Controller
+        The closed-form controller.
+    delays : list of int
+        The applied delays.
+    plant : Plant, optional
+        The simulated plant (the model by default).
+    power_bits : int, optional
+        The bits of ``A_cl``'s common denominator, once known (``4 N b`` before).
+
+    Returns
+    -------
+    dict
+        ``seconds`` and ``bytes`` (estimates), ``what`` (the part that dominates) and
+        ``fix`` (what makes it smaller).
+    """
+    law, model = controller.law, controller.law.prediction
+    n, m, N, M = (model.plant if plant is None else plant).n_states, model.m, model.N, model.M
+    b = _data_bits(controller)
+    if isinstance(law, BaselineLaw):  # its gain is stored: nothing to solve
+        gain_seconds = gain_bytes = 0.0
+    else:
+        unknowns = M * m
+        gain_seconds = _GAIN_SECONDS_PER_BIT * float(unknowns) ** 3 * N * b
+        gain_bytes = 3.0 * (N * m) * unknowns * (4 * N * b) / 8  # Psi, Psi' Q and the solve
+    largest = max(delays, default=0)
+    bits = power_bits if power_bits is not None else 4 * N * b
+    power_seconds = _POWER_SECONDS_PER_BIT * (n**3 + m * n * n) * float(bits) * largest**2 / 2
+    power_bytes = 3.0 * n * n * bits * largest / 8  # the power, its product and the drive
+    if gain_seconds >= power_seconds:
+        what = f"the exact gain K Phi of N = {N}, M = {M} (about {(M * m) ** 3 * N * b:.3g} bit operations)"
+        fix = "use shorter horizons N and M"
+    else:
+        what = f"the exact powers A_cl^a up to the largest applied delay a = {largest}"
+        fix = "analyze shorter delay and dropout bounds (tau_max and rho_max of each link)"
+    return {
+        "seconds": gain_seconds + power_seconds,
+        "bytes": max(gain_bytes, power_bytes),
+        "what": what,
+        "fix": fix,
+    }
+
+
+def _check_cost(cost: dict[str, Any]) -> None:
+    from .._validation import check_memory
+
+    what = f"{cost['what']}, for the exact invariance residuals,"
+    check_memory(cost["bytes"], what, cost["fix"], parameter="controller")
+    if cost["seconds"] > EXACT_SECONDS:
+        raise ProblemError(
+            f"{what} would take about {_duration(cost['seconds'])} of rational arithmetic, more "
+            f"than the {EXACT_SECONDS:g} s cpsmc allows itself; {cost['fix']}",
+            parameter="controller",
+        )
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.3g} s"

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CPSMCWarning
+from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
 from .invariance import invariance_residuals
 from .loop import analyze
@@ -72,10 +72,14 @@ def design_summary(scenario: Scenario) -> dict[str, Any]:
     if scenario.network is not None:
         bound = scenario.network.bound
         delays = list(range(min(bound, 10_000) + 1))
-        residuals = invariance_residuals(unconstrained, delays, scenario.true_plant)
         out["channel"] = {"largest_lumped_delay": bound, "compose": scenario.network.compose}
-        out["invariance_residuals"] = {str(a): r for a, r in residuals.items()}
-        out["invariance_exact"] = all(r == 0.0 for r in residuals.values())
+        try:
+            residuals = invariance_residuals(unconstrained, delays, scenario.true_plant)
+        except ProblemError as exc:  # too long or too big to compute exactly: say so, keep the rest
+            out["invariance_not_computed"] = str(exc)
+        else:
+            out["invariance_residuals"] = {str(a): r for a, r in residuals.items()}
+            out["invariance_exact"] = all(r == 0.0 for r in residuals.values())
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", CPSMCWarning)

@@ -44,10 +44,14 @@ def run(args: argparse.Namespace) -> int:
         f"{design['gains']['K_norm']:.4g}, |K Phi| = {design['gains']['K_Phi_norm']:.4g}",
     ]
     if "channel" in design:
-        worst = max(design["invariance_residuals"].values())
+        if "invariance_not_computed" in design:
+            invariance = f"not computed ({design['invariance_not_computed']})"
+        elif design["invariance_exact"]:
+            invariance = "exact (every residual 0)"
+        else:
+            invariance = f"residual up to {max(design['invariance_residuals'].values()):.3g}"
         lines.append(
-            f"channel: lumped delays up to {design['channel']['largest_lumped_delay']}; invariance "
-            + ("exact (every residual 0)" if design["invariance_exact"] else f"residual up to {worst:.3g}")
+            f"channel: lumped delays up to {design['channel']['largest_lumped_delay']}; invariance {invariance}"
         )
         ms = design["mean_square"]
         if "not_analyzed" in ms:

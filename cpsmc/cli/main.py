@@ -178,6 +178,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CPSMCError as exc:
         print(f"cpsmc: error: {command_line_message(exc)}", file=sys.stderr)
         return 2
+    except MemoryError:  # an allocation past what the estimates before the work foresaw
+        print(
+            "cpsmc: error: out of memory; every file written before it is complete (written whole, then "
+            "renamed); give smaller delay bounds, fewer steps or fewer runs",
+            file=sys.stderr,
+        )
+        return 2
     except BrokenPipeError:  # `cpsmc backends | head`: the reader left, nothing is wrong
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
