@@ -770,6 +770,70 @@ def test_a_network_run_too_big_for_memory_is_refused_before_ns3(tmp_path, capsys
     assert not (tmp_path / "o" / "links.parquet").exists()
 
 
+@pytest.mark.parametrize(
+    ("netspec", "what"),
+    [
+        (
+            'kind = "wifi"\n[wifi]\nstations = 1000\nbackground_pps = 1e5\n',
+            "1e\\+08 background datagrams a second, 1000 stations",
+        ),
+        ('kind = "lte"\n[lte]\nstations = 1000\nbackground_pps = 1e5\n', "1000 stations"),
+        (
+            'kind = "lrwpan"\n[lrwpan]\nnodes = 1000\nbackground_pps = 1e5\n',
+            "9.98e\\+07 background datagrams a second, 1000 nodes",
+        ),
+        (
+            'kind = "p2p"\n[p2p]\nrate_bps = 1e12\ncross_load = 10\n',
+            "1.25e\\+09 background datagrams a second",
+        ),
+    ],
+    ids=["wifi", "lte", "lrwpan", "p2p"],
+)
+def test_a_network_run_that_would_take_hours_is_refused_with_the_estimate(
+    tmp_path, capsys, monkeypatch, netspec, what
+):
+    """The NETSPEC maxima ran for days; now the estimate refuses them before ns-3 is built or run."""
+    pytest.importorskip("ns3")
+    from cpsmc.cli.main import main
+    from cpsmc.net.ns3 import run
+
+    monkeypatch.setattr(run, "build_program", lambda: pytest.fail("ns-3 built before the estimate"))
+    net = tmp_path / "net.toml"
+    net.write_text(netspec)
+    argv = [
+        "network",
+        str(paper_scenario_path()),
+        "--net",
+        str(net),
+        "--steps",
+        "200",
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert re.search(
+        r"the ns-3 run of 200 steps on \w+ would take about [0-9.]+ (h|days) \(an estimate: ", err
+    ), err
+    assert re.search(what, err) and "more than the 1 h cpsmc allows one run; simulate fewer steps" in err, err
+
+
+def test_the_time_estimate_grows_with_what_ns3_simulates():
+    from cpsmc.net.ns3.run import estimate_seconds
+    from cpsmc.net.ns3.spec import parse_netspec
+
+    def wifi(stations, pps):
+        return estimate_seconds(
+            parse_netspec({"kind": "wifi", "wifi": {"stations": stations, "background_pps": pps}}), 200, 0.01
+        )
+
+    assert wifi(10, 100) < wifi(20, 100) < wifi(20, 1000)
+    assert estimate_seconds(parse_netspec({"kind": "p2p"}), 400, 0.01) > estimate_seconds(
+        parse_netspec({"kind": "p2p"}), 200, 0.01
+    )
+
+
 def test_design_says_why_no_candidate_was_analysed(tmp_path, capsys):
     """design --steps 1e9 names the memory its analyses would need, before the search (it
     said "no candidate has both spectral radii <= 0.9", hiding that none was analysed)."""

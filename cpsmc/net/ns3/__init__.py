@@ -7,7 +7,7 @@ May import what :mod:`cpsmc.net` may import (this is part of that layer).
 from __future__ import annotations
 
 from .build import build_program, find_ns3
-from .run import COLUMNS, LINKS, NetworkRun, simulate_network, write_network
+from .run import COLUMNS, LINKS, NetworkRun, estimate_seconds, simulate_network, write_network
 from .spec import KEYS, KINDS, TOP_KEYS, NetSpec, load_netspec, parse_netspec
 from .trace import choose_tau_max, equivalent_delays, longest_run, packet_delays
 
@@ -22,6 +22,7 @@ __all__ = [
     "build_program",
     "choose_tau_max",
     "equivalent_delays",
+    "estimate_seconds",
     "find_ns3",
     "load_netspec",
     "longest_run",

@@ -24,7 +24,7 @@ from .build import build_program, find_ns3
 from .spec import NetSpec
 from .trace import choose_tau_max, equivalent_delays, longest_run, packet_delays
 
-__all__ = ["NetworkRun", "LINKS", "COLUMNS", "simulate_network", "write_network"]
+__all__ = ["NetworkRun", "LINKS", "COLUMNS", "estimate_seconds", "simulate_network", "write_network"]
 
 #: The loop's two links, in the program's order.
 LINKS: tuple[str, ...] = ("sc", "ca")
@@ -33,6 +33,8 @@ LINKS: tuple[str, ...] = ("sc", "ca")
 TIMEOUT_FACTOR = 600.0
 #: The longest a run may take, whatever it simulates (a week: a wait the OS can still time).
 MAX_WAIT_S = 7 * 86400.0
+#: The longest a run may be estimated to take (:func:`estimate_seconds`) before it is refused.
+NS3_BUDGET_S = 3600.0
 #: Bytes per packet of what a run holds: the program's text output, its parsed table, the
 #: packet arrays and the Parquet table written from them.
 PACKET_BYTES = 400
@@ -163,6 +165,7 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
         )
     find_ns3()  # before any work: say what to install
     _check_memory(spec, steps)
+    _check_time(spec, steps, scenario.plant.T)
     program, compile_seconds = build_program()
     config = _config(spec, scenario, steps, period_ns)
     simulated = (
@@ -208,6 +211,72 @@ def _check_memory(spec: NetSpec, steps: int) -> None:
         "simulate fewer steps (--steps)" + (" or give smaller tau_max and rho_max" if states else ""),
         "steps",
     )
+
+
+def _background(spec: NetSpec) -> tuple[float, float]:
+    """Background datagrams generated per second, and the seconds of ns-3 each costs."""
+    options = spec.options
+    if spec.kind in ("p2p", "csma"):
+        generated = options["cross_load"] * options["rate_bps"] / (8.0 * options["cross_bytes"])
+        return generated, 5.5e-5 if spec.kind == "p2p" else 8.5e-6 * options["nodes"]
+    if spec.kind == "lrwpan":
+        return (options["nodes"] - 2) * options["background_pps"], 2.8e-5
+    return options["stations"] * options["background_pps"], 1.1e-5 if spec.kind == "wifi" else 2e-5
+
+
+def estimate_seconds(spec: NetSpec, steps: int, period_s: float) -> float:
+    """Estimate the wall-clock seconds of one ns-3 run, before it runs.
+
+    A model fitted to runs of every kind on a 2-core x86-64 machine: per simulated second,
+    each Wi-Fi station costs 0.2 s and each LTE user 0.17 s; each 802.15.4 frame costs
+    6e-5 s per node that hears it (up to the channel's 700 frames a second); each
+    generated background or cross datagram 1.1e-5 to 5.5e-5 s (queued or dropped, it is
+    an event); each loop datagram 3e-5 s. ``benchmarks/ns3_estimate.py`` compares it with
+    measured runs (docs/network.md).
+
+    Parameters
+    ----------
+    spec : NetSpec
+        The network.
+    steps : int
+        Steps of loop traffic after the warm-up.
+    period_s : float
+        The loop's period ``T``.
+    """
+    top, options = spec.top, spec.options
+    simulated = top["settle_s"] + (top["warmup_steps"] + steps) * period_s + top["drain_s"]
+    generated, per_datagram = _background(spec)
+    per_second = generated * per_datagram + 2.0 / period_s * 3e-5
+    if spec.kind == "wifi":
+        per_second += 0.2 * (options["stations"] + 2)
+    elif spec.kind == "lte":
+        per_second += 0.17 * (options["stations"] + 1)
+    elif spec.kind == "lrwpan":
+        per_second += 6e-5 * options["nodes"] * min(generated + 2.0 / period_s, 700.0)
+    return 0.3 + simulated * per_second
+
+
+def _check_time(spec: NetSpec, steps: int, period_s: float) -> None:
+    """Refuse, before ns-3 runs, a run estimated past :data:`NS3_BUDGET_S`."""
+    seconds = estimate_seconds(spec, steps, period_s)
+    if seconds > NS3_BUDGET_S:
+        generated, _ = _background(spec)
+        raise ProblemError(
+            f"the ns-3 run of {steps} steps on {spec.kind} would take about {_duration(seconds)} "
+            f"(an estimate: {generated:.3g} background datagrams a second"
+            + (f", {spec.options['stations']} stations" if "stations" in spec.options else "")
+            + (f", {spec.options['nodes']} nodes" if "nodes" in spec.options else "")
+            + f"), more than the {_duration(NS3_BUDGET_S)} cpsmc allows one run; simulate fewer steps "
+            "(--steps), fewer stations or nodes, or less background traffic",
+            parameter="steps",
+        )
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.3g} s"
 
 
 def _derive(
