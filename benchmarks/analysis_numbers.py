@@ -88,20 +88,13 @@ def paper_loops(scenario) -> dict:
     # is |x_f(k)|^2 with the float gain; the simulator's own rounding leaves a floor
     exact = scenario.with_overrides(N=12, M=12)
     result = analyze(exact.controller(), scenario.network, scenario.x0, 30)
-    batch = simulate_batch(
-        exact.controller(),
-        scenario.x0,
-        seeds=np.random.SeedSequence(3).spawn(200),
-        network=scenario.network,
-        steps=30,
-        metrics=False,
-        options=LoopOptions(delay_free_reference=False),
-    )
+    # the real loop started inside the boundary layer (the linearization's domain), rescaled
+    squares, *_ = _squares(exact.controller(), scenario.network, scenario.x0, 30, 200, 3)
     out["N=M=12"] = {
         "all_residuals_zero": all(r == 0.0 for r in result.invariance_residuals.values()),
         "E_x2_at_30_exact": float(result.second_moment[30]),
         "reachable_spectral_radius": result.reachable_spectral_radius,
-        "simulated_mean_x2_at_30": float(np.mean(np.sum(batch.x[:, 30] ** 2, axis=1))),
+        "simulated_mean_x2_at_30": float(squares[:, 30].mean()),
         "runs": 200,
     }
     return out
@@ -259,22 +252,30 @@ def stationary_moments(scenario) -> dict:
 
 def monte_carlo_agreement(scenario) -> dict:
     """The exact moment against 4000 runs from ``1e-6 x0`` (#1): the largest gap in standard
-    errors over steps 0..15; and a delay-free channel against the nominal loop."""
+    errors over the steps where the runs differ (steps 0 and 1 are the same in every run:
+    their relative difference instead, the reaching law's ``O(|s| / eta)`` term, also from
+    ``1e-8 x0``); and a delay-free channel against the nominal loop."""
     controller = scenario.controller("hold")
-    x0 = scenario.x0 * 1e-6
-    exact = analyze(controller, scenario.network, x0, 15).second_moment
-    batch = simulate_batch(
-        controller,
-        x0,
-        seeds=np.random.SeedSequence(5).spawn(4000),
-        network=scenario.network,
-        steps=15,
-        metrics=False,
-        options=LoopOptions(delay_free_reference=False),
-    )
-    squares = np.sum(batch.x**2, axis=2)
-    error = squares.std(axis=0, ddof=1)[1:] / np.sqrt(4000)
-    gaps = np.abs(squares.mean(axis=0)[1:] - exact[1:]) / error
+    relative = {}
+    for scale, runs in ((1e-6, 4000), (1e-8, 10)):
+        x0 = scenario.x0 * scale
+        exact = analyze(controller, scenario.network, x0, 15).second_moment
+        batch = simulate_batch(
+            controller,
+            x0,
+            seeds=np.random.SeedSequence(5).spawn(runs),
+            network=scenario.network,
+            steps=15,
+            metrics=False,
+            options=LoopOptions(delay_free_reference=False),
+        )
+        squares = np.sum(batch.x**2, axis=2)
+        relative[scale] = float(abs(squares[:, 1].mean() - exact[1]) / exact[1])
+        if scale == 1e-6:
+            error = squares.std(axis=0, ddof=1) / np.sqrt(runs)
+            random = error > 1e-6 * exact  # the steps whose runs differ
+            gaps = np.abs(squares.mean(axis=0) - exact)[random] / error[random]
+            first_random = int(np.argmax(random))
     free = cpsmc.Network(cpsmc.DelayChain(0, 0, [[1.0]]), cpsmc.DelayChain(0, 0, [[1.0]]))
     psmc = scenario.controller()
     result = analyze(psmc, free, scenario.x0, 20).second_moment
@@ -285,6 +286,9 @@ def monte_carlo_agreement(scenario) -> dict:
         nominal.append(x @ x)
     return {
         "largest_gap_in_standard_errors": float(gaps.max()),
+        "first_step_that_differs_between_runs": first_random,
+        "step_1_relative_difference": relative[1e-6],
+        "step_1_relative_difference_from_1e-8_x0": relative[1e-8],
         "delay_free_relative_difference": float(np.max(np.abs(result - nominal) / np.array(nominal))),
     }
 
@@ -435,6 +439,7 @@ def baselines(scenario) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="folder for numbers.json (docs/analysis)")
+    parser.add_argument("--only", nargs="+", help="recompute these parts only, keeping the others' numbers")
     args = parser.parse_args()
     scenario = cpsmc.load_scenario(cpsmc.paper_scenario_path())
     parts = {
@@ -453,8 +458,10 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "numbers.json"
-    data: dict = {}
+    data: dict = json.loads(path.read_text(encoding="utf-8")) if args.only and path.exists() else {}
     for name, part in parts.items():
+        if args.only and name not in args.only:
+            continue
         start = time.perf_counter()
         data[name] = part()
         print(f"{name}: {time.perf_counter() - start:.1f} s", flush=True)

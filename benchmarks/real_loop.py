@@ -2,17 +2,18 @@
 against the simulator (the chains fitted from its own packets, closed-loop metrics of
 simulation and real loop over many seeds).
 
-It also floods the loop at T = 10 ms: from an address that is no node's peer (which
-the connected sockets drop in the kernel), and with forgeries, replays of another run
-and misroutes sent from each peer's own socket; the baseline is the same run without a
-flood, measured in the same session.
+It also floods the loop at T = 10 ms, with Python nodes, the C controller and actuator
+and every node in C: from an address that is no node's peer (which the connected
+sockets drop in the kernel), with forgeries, replays of another run and misroutes sent
+from each peer's own socket, and with a recording of another run sent to the controller
+at once; the baseline is the same run without a flood, measured in the same session.
 
 And it runs the same loop with Python nodes, with the C controller and actuator
 (``--nodes c``) and with every node in C (``--nodes all-c``) at 10 ms, 1 ms and 250 us,
 in the same session: deadline misses and the
 jitter of each node, and how far the two runs' states are from each other.
 
-Run from the repository root (about 4 minutes; ``--part floods`` about 1 minute and
+Run from the repository root (about 6 minutes; ``--part floods`` about 3 minutes and
 ``--part nodes`` about 30 s, which update that part of results.json and rewrite
 results.md):
 
@@ -62,34 +63,44 @@ FLOODS = (
     ("foreign address, 200 k/s", Faults(flood_rate=200_000)),
     ("peer's address, 2 k/s", Faults(forge_rate=2_000)),
     ("peer's address, 20 k/s", Faults(forge_rate=20_000)),
+    ("peer's address, 40 k/s", Faults(forge_rate=40_000)),
     ("peer's address, 100 k/s", Faults(forge_rate=100_000)),
+    ("recording of 2000 at t0, to the controller", Faults(burst=2000, burst_node="controller")),
 )
+
+#: The node programs each flood is run with: Python nodes, the C controller and actuator,
+#: every node in C.
+FLOOD_NODES = ("python", "c", "all-c")
 
 
 def floods(scenario) -> list[dict]:
-    """300 steps at 10 ms under each flood of :data:`FLOODS`, signed, seed 1."""
+    """300 steps at 10 ms under each flood of :data:`FLOODS` with each of
+    :data:`FLOOD_NODES`, signed, seed 1."""
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
-        for label, faults in FLOODS:
-            summary = run_loop(
-                scenario,
-                Path(scratch) / "run",
-                steps=300,
-                seed=1,
-                settings=LoopSettings(period=0.01, key=bytes(range(32)), faults=faults),
-            )
-            row = {
-                "flood": label,
-                "sent": summary["faults"]["flood_sent"] + summary["faults"]["forge_sent"],
-                "counted": int(sum(sum(r.values()) for r in summary["rejected"].values())),
-                "deadline_misses": summary["deadline_misses"],
-                "per_node": summary["deadline_misses_per_node"],
-                "inputs_missing": summary["inputs_missing"],
-                "replayable": summary["replayable"],
-                "compute_p50_us": {name: t["compute"]["p50_us"] for name, t in summary["timing"].items()},
-            }
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+        for program in FLOOD_NODES:
+            for label, faults in FLOODS:
+                summary = run_loop(
+                    scenario,
+                    Path(scratch) / "run",
+                    steps=300,
+                    seed=1,
+                    settings=LoopSettings(period=0.01, key=bytes(range(32)), faults=faults, nodes=program),
+                )
+                sent = summary["faults"]
+                row = {
+                    "nodes": program,
+                    "flood": label,
+                    "sent": sent["flood_sent"] + sent["forge_sent"] + sent.get("burst_sent", 0),
+                    "counted": int(sum(sum(r.values()) for r in summary["rejected"].values())),
+                    "deadline_misses": summary["deadline_misses"],
+                    "per_node": summary["deadline_misses_per_node"],
+                    "inputs_missing": summary["inputs_missing"],
+                    "replayable": summary["replayable"],
+                    "compute_p50_us": {name: t["compute"]["p50_us"] for name, t in summary["timing"].items()},
+                }
+                rows.append(row)
+                print(json.dumps(row), flush=True)
     return rows
 
 
@@ -252,14 +263,15 @@ def write(out: Path, report: dict) -> None:
         )
     lines += [
         "",
-        "| flood at 10 ms, 300 steps, signed | datagrams sent | counted by the nodes | deadline misses "
+        "| nodes in C | flood at 10 ms, 300 steps, signed | datagrams sent | counted by the nodes | deadline misses "
         "(plant, S-C, controller, C-A, actuator) | inputs missing | replayable |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|",
     ]
     for row in report.get("floods", []):
         per = row["per_node"]
+        which = {"python": "none", "c": "controller, actuator", "all-c": "all"}[row.get("nodes", "python")]
         lines.append(
-            f"| {row['flood']} | {row['sent']} | {row['counted']} | {row['deadline_misses']} ({per['plant']}, "
+            f"| {which} | {row['flood']} | {row['sent']} | {row['counted']} | {row['deadline_misses']} ({per['plant']}, "
             f"{per['sc']}, {per['controller']}, {per['ca']}, {per['actuator']}) | {row['inputs_missing']} | "
             f"{row['replayable']} |"
         )
