@@ -688,6 +688,11 @@ int main(int argc, char **argv)
         realtime = sched_setscheduler(0, SCHED_FIFO, &sp) == 0;
     }
 #endif
+    if (n.signed_key) { /* OpenSSL fetches SHA-256 at its first use: before t0, not at step 0 */
+        unsigned char tag[EVP_MAX_MD_SIZE], dummy[HEADER] = {0};
+        unsigned int tag_length = 0;
+        if (!HMAC(EVP_sha256(), n.key, (int)n.key_length, dummy, sizeof dummy, tag, &tag_length)) return 5;
+    }
     printf("{\"event\":\"ready\"}\n");
     fflush(stdout);
     if (!fgets(line, sizeof line, stdin)) return 4; /* the orchestrator went away */
