@@ -388,7 +388,7 @@ API += [
         r"rng must be None, an integer >= 0, a SeedSequence or a numpy Generator",
     ),
     (lambda: _paper().simulate(rng=-1), r"rng = -1 but a seed must be >= 0"),
-    (lambda: Plant(np.zeros((0, 0)), np.zeros((0, 0)), 0.1), r"must have at least one"),
+    (lambda: Plant(np.zeros((0, 0)), np.zeros((0, 0)), 0.1), r"a plant needs at least one state"),
     (lambda: __import__("cpsmc.qp.constraints").qp.constraints.StateBox(x_max=[]), r"x_max is empty"),
     (
         lambda: __import__("cpsmc.qp.constraints").qp.constraints.OutputBox(np.zeros((0, 3)), y_max=[1.0]),
