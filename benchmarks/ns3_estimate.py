@@ -62,7 +62,12 @@ def main() -> None:
         )
         print(json.dumps(rows[-1]), flush=True)
     ratios = [row["ratio"] for row in rows]
-    data = {"runs": rows, "runs_count": len(rows), "smallest_ratio": min(ratios), "largest_ratio": max(ratios)}
+    data = {
+        "runs": rows,
+        "runs_count": len(rows),
+        "smallest_ratio": min(ratios),
+        "largest_ratio": max(ratios),
+    }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "ns3_estimate.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
