@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -28,6 +29,9 @@ from cpsmc.analysis.study import mismatched_plant
 from cpsmc.errors import CPSMCWarning
 from cpsmc.network import fit_delay_chain, lossy_link
 from cpsmc.sim import LoopOptions, simulate, simulate_batch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the shared small loop of tests/reference
+from tests.reference.small_loop import small_loop  # noqa: E402
 
 
 def _quiet(function, *args, **kwargs):
@@ -328,24 +332,16 @@ def posterior(scenario) -> dict:
 
 def links_certificate() -> dict:
     """``certify_links`` on the small loop of the tests (both links fitted to 3000 steps)."""
-    T = 0.01
-    plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
-    law = cpsmc.PSMCLaw(
-        cpsmc.PredictionModel(cpsmc.design_surface(plant, [0.9]), 6, 4),
-        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
-        H=0.0,
-    )
-    chain = cpsmc.DelayChain(1, 1, [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]])
+    _, controller, network = small_loop()
+    chain = network.ca
     fits = {link: fit_delay_chain(chain.sample(3000, i), 1, 1) for i, link in enumerate(("ca", "sc"))}
     out = {}
     for compose in ("sum", "timestamp"):
         start = time.perf_counter()
-        proof = certify_links(cpsmc.Controller(law), fits, compose, samples=20)
+        proof = certify_links(controller, fits, compose, samples=20)
         out[compose] = {**proof.as_dict(), "seconds": time.perf_counter() - start}
         del out[compose]["joint_level"]["method"]
-    out["true_radius"] = linearized_loop(
-        cpsmc.Controller(law), cpsmc.Network(chain, chain)
-    ).system.spectral_radius()
+    out["true_radius"] = linearized_loop(controller, network).system.spectral_radius()
     return out
 
 

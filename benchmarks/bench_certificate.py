@@ -34,23 +34,18 @@ from pathlib import Path
 import numpy as np
 
 import cpsmc
-from cpsmc.analysis.certificate import certify_robust, plant_box, proven_decay, sdp_size
+from cpsmc.analysis.certificate import certify_robust, plant_box, proven_decay, sdp_inequalities, sdp_size
 from cpsmc.analysis.loop import linearized_loop
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the shared small loop of tests/reference
+from tests.reference.small_loop import small_loop  # noqa: E402
 
 
 def _loops():
-    T = 0.01
-    plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
-    law = cpsmc.PSMCLaw(
-        cpsmc.PredictionModel(cpsmc.design_surface(plant, [0.9]), 6, 4),
-        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
-        H=0.0,
-    )
-    chain = [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]]
-    small = cpsmc.Network(cpsmc.DelayChain(1, 1, chain), cpsmc.DelayChain(1, 1, chain))
+    plant, controller, small = small_loop()
     paper = cpsmc.load_scenario(cpsmc.paper_scenario_path()).with_overrides(H=0.0)
     return [
-        ("double integrator, two 3-state links (baseline)", cpsmc.Controller(law), small, plant),
+        ("double integrator, two 3-state links (baseline)", controller, small, plant),
         ("paper's example, H = 0, sum", paper.controller(), paper.network, paper.plant),
     ]
 
@@ -58,15 +53,8 @@ def _loops():
 def _sdp_parts(systems, gamma: float, solver: str, limit: float) -> dict:
     import cvxpy as cp
 
-    S, d = systems[0].modes, systems[0].dimension
     start = time.perf_counter()
-    X = [cp.Variable((d, d), symmetric=True) for _ in range(S)]
-    constraints = [x >> np.eye(d) for x in X]
-    for system in systems:
-        for i, F in enumerate(system.F):
-            expected = sum(p * X[j] for j, p in zip(*system.successors(i), strict=True))
-            decrease = gamma * X[i] - F.T @ expected @ F
-            constraints.append((decrease + decrease.T) / 2 >> 1e-6 * np.eye(d))
+    X, constraints = sdp_inequalities(cp, systems, gamma)  # the program certify_robust solves
     problem = cp.Problem(cp.Minimize(sum(cp.trace(x) for x in X)), constraints)
     built = time.perf_counter() - start
     start = time.perf_counter()
@@ -87,7 +75,7 @@ def _sdp_parts(systems, gamma: float, solver: str, limit: float) -> dict:
         "solve_s": solved,
         "time_limit_s": limit,
         "status": status,
-        "unknowns": S * d * (d + 1) // 2,
+        "unknowns": sdp_size(systems)["unknowns"],
         "constraint_rows": int(data["A"].shape[0]),
         "constraint_nonzeros": int(data["A"].nnz),
         "psd_cones": len(constraints),

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,9 @@ from cpsmc.analysis.loop import linearized_loop
 from cpsmc.analysis.posterior import posterior_radii
 from cpsmc.network import fit_delay_chain, joint_boxes
 from cpsmc.sim.metrics import wilson_interval
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the shared small loop of tests/reference
+from tests.reference.small_loop import small_loop  # noqa: E402
 
 
 def _inside(lower, upper, P) -> bool:
@@ -59,16 +63,8 @@ def chain_coverage(network, steps: int, refits: int, seed: int) -> dict:
 
 
 def radius_coverage(steps: int, refits: int, draws: int, seed: int) -> dict:
-    T = 0.01
-    plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
-    law = cpsmc.PSMCLaw(
-        cpsmc.PredictionModel(cpsmc.design_surface(plant, [0.9]), 6, 4),
-        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
-        H=0.0,
-    )
-    controller = cpsmc.Controller(law)
-    chain = cpsmc.DelayChain(1, 1, [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]])
-    network = cpsmc.Network(chain, chain)
+    _, controller, network = small_loop()
+    chain = network.ca
     true = linearized_loop(controller, network).system.spectral_radius()
     inside = 0
     for child in np.random.SeedSequence([seed, 7]).spawn(refits):

@@ -197,6 +197,14 @@ def _size(nbytes: float) -> str:
     return f"{nbytes:.3g} PiB"
 
 
+def format_duration(seconds: float) -> str:
+    """``seconds`` in the largest unit of days, h, min or s, to three digits."""
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.3g} s"
+
+
 def check_run_memory(steps: int, n: int, m: int, runs: int = 1, parameter: str = "steps") -> None:
     """Refuse ``runs`` closed loops of ``steps`` steps whose arrays (state, reference,
     sliding variable, input, disturbance, delay traces and channel draws) would not fit

@@ -16,6 +16,7 @@ from cpsmc.sim import LoopOptions
 from cpsmc.sim.batch import simulate_batch
 
 from .conftest import X0, A, B, make_law
+from .reference.small_loop import small_loop
 
 
 def test_the_recursion_equals_the_average_over_every_mode_path():
@@ -529,21 +530,6 @@ def test_design_is_certified_and_not_above_a_finer_grid(tmp_path, capsys):
     assert main(["simulate", str(out / "design.toml"), "--out", str(tmp_path / "sim")]) == 0
 
 
-def _small_loop():
-    import cpsmc
-
-    T = 0.01
-    plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
-    law = cpsmc.PSMCLaw(
-        cpsmc.PredictionModel(cpsmc.design_surface(plant, [0.9]), 6, 4),
-        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
-        H=0.0,
-    )
-    chain = [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]]
-    network = cpsmc.Network(cpsmc.DelayChain(1, 1, chain), cpsmc.DelayChain(1, 1, chain))
-    return plant, cpsmc.Controller(law), network
-
-
 def _decay_of(system, P):
     """The decay ``P`` proves for ``system``, computed here apart from the package: the
     largest eigenvalue of ``L^-1 F' E F L^-T`` (``P_i = L L'``) over the modes."""
@@ -571,7 +557,7 @@ def test_a_robust_certificate_holds_for_every_plant_of_the_box(method, phase):
     from cpsmc.analysis.certificate import certify_robust, plant_box
     from cpsmc.analysis.loop import linearized_loop
 
-    plant, controller, network = _small_loop()
+    plant, controller, network = small_loop()
 
     def loop(vertex):
         return linearized_loop(controller, network, vertex, phase).system
@@ -609,7 +595,7 @@ def test_the_robust_memory_estimate_covers_what_the_certificate_allocates(method
     from cpsmc.analysis.certificate import certify_robust, plant_box, robust_memory
     from cpsmc.analysis.loop import linearized_loop
 
-    plant, controller, network = _small_loop()
+    plant, controller, network = small_loop()
     vertices = [linearized_loop(controller, network, v).system for v in plant_box(plant, 0.03, 0.02)]
     estimate = robust_memory(vertices, method)
     for system in vertices:

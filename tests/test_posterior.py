@@ -11,6 +11,8 @@ from cpsmc.cli.main import main
 from cpsmc.io.scenario import load_scenario, paper_scenario_path
 from cpsmc.network.channel import allowed_transitions, fit_delay_chain
 
+from .reference.small_loop import small_loop
+
 
 @pytest.fixture(scope="module")
 def paper():
@@ -124,27 +126,14 @@ def test_row_vertices_are_the_corners_of_a_box_on_the_simplex():
     assert np.all(vertices.min(axis=0) <= [0.3, 0.45, 0.25, 0.0])
 
 
-def _small_loop():
-    import cpsmc
-
-    T = 0.01
-    plant = cpsmc.Plant.from_continuous([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], T)
-    law = cpsmc.PSMCLaw(
-        cpsmc.PredictionModel(cpsmc.design_surface(plant, [0.9]), 6, 4),
-        cpsmc.make_reaching_law("chattering-free", 8.0, 0.5, T),
-        H=0.0,
-    )
-    chain = cpsmc.DelayChain(1, 1, [[0.7, 0.3, 0.0], [0.6, 0.3, 0.1], [0.8, 0.2, 0.0]])
-    return cpsmc.Controller(law), chain
-
-
 def test_a_certificate_over_the_credible_boxes_holds_at_every_pair_inside_them():
     pytest.importorskip("cvxpy")
     from cpsmc import DelayChain, Network
     from cpsmc.analysis.certificate import certify_links, check, row_vertices
     from cpsmc.analysis.loop import linearized_loop
 
-    controller, chain = _small_loop()
+    _, controller, network = small_loop()
+    chain = network.ca
     fits = {link: fit_delay_chain(chain.sample(3000, i), 1, 1) for i, link in enumerate(("ca", "sc"))}
     proof = certify_links(controller, fits, "sum", samples=5)
     assert proof.verified and proof.sampled_radius < proof.certificate.gamma < 1.0
@@ -168,7 +157,7 @@ def test_analyze_certifies_the_confidence_set_of_fitted_chains(tmp_path, capsys,
 
     from cpsmc.io.scenario import to_toml
 
-    _, chain = _small_loop()
+    chain = small_loop()[2].ca
     folder = tmp_path / "traces"
     folder.mkdir()
     for i, link in enumerate(("ca", "sc")):

@@ -52,6 +52,7 @@ __all__ = [
     "check",
     "plant_box",
     "proven_decay",
+    "sdp_inequalities",
     "row_vertices",
     "sdp_size",
     "robust_memory",
@@ -482,12 +483,19 @@ def _by_iteration(systems: list[MarkovJumpSystem], radii: list[float], max_steps
     return _certificate(systems, best.P, best.proven_decay, "iteration")  # gamma: what it proves
 
 
-def _by_sdp(systems: list[MarkovJumpSystem], gamma: float, solver: str) -> Certificate:
-    """Matrices ``P_i >= I`` with ``gamma P_i - F_{v,i}' E_i F_{v,i} >= 1e-6 I`` at every
-    vertex, by a semidefinite program (cvxpy)."""
-    from ..qp.backends.base import require
+def sdp_inequalities(cp: Any, systems: list[MarkovJumpSystem], gamma: float) -> tuple[list[Any], list[Any]]:
+    """The semidefinite program's unknowns ``P_i`` (cvxpy variables) and its inequalities:
+    ``P_i >= I`` and ``gamma P_i - F_{v,i}' E_i F_{v,i} >= 1e-6 I`` at every vertex ``v``.
 
-    cp = require("cvxpy", "analysis")
+    Parameters
+    ----------
+    cp : module
+        cvxpy.
+    systems : list of MarkovJumpSystem
+        The vertices (one system for a nominal certificate), with the same modes.
+    gamma : float
+        The decay to prove.
+    """
     S, d = systems[0].modes, systems[0].dimension
     X = [cp.Variable((d, d), symmetric=True) for _ in range(S)]
     constraints = [x >> np.eye(d) for x in X]
@@ -496,6 +504,16 @@ def _by_sdp(systems: list[MarkovJumpSystem], gamma: float, solver: str) -> Certi
             expected = sum(probability * X[j] for j, probability in zip(*system.successors(i), strict=True))
             decrease = gamma * X[i] - F.T @ expected @ F
             constraints.append((decrease + decrease.T) / 2 >> 1e-6 * np.eye(d))  # the solver's tolerance
+    return X, constraints
+
+
+def _by_sdp(systems: list[MarkovJumpSystem], gamma: float, solver: str) -> Certificate:
+    """Matrices ``P_i >= I`` with ``gamma P_i - F_{v,i}' E_i F_{v,i} >= 1e-6 I`` at every
+    vertex, by a semidefinite program (cvxpy)."""
+    from ..qp.backends.base import require
+
+    cp = require("cvxpy", "analysis")
+    X, constraints = sdp_inequalities(cp, systems, gamma)
     status = _solve(cp, X, constraints, solver)
     if status is None:
         raise ProblemError(f"the semidefinite program failed in {solver} (with either objective)")

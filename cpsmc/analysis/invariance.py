@@ -352,20 +352,13 @@ def exact_cost(
 
 
 def _check_cost(cost: dict[str, Any]) -> None:
-    from .._validation import check_memory
+    from .._validation import check_memory, format_duration
 
     what = f"{cost['what']}, for the exact invariance residuals,"
     check_memory(cost["bytes"], what, cost["fix"], parameter="controller")
     if cost["seconds"] > EXACT_SECONDS:
         raise ProblemError(
-            f"{what} would take about {_duration(cost['seconds'])} of rational arithmetic, more "
+            f"{what} would take about {format_duration(cost['seconds'])} of rational arithmetic, more "
             f"than the {EXACT_SECONDS:g} s cpsmc allows itself; {cost['fix']}",
             parameter="controller",
         )
-
-
-def _duration(seconds: float) -> str:
-    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
-        if seconds >= size:
-            return f"{seconds / size:.3g} {unit}"
-    return f"{seconds:.3g} s"

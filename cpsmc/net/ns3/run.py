@@ -14,7 +14,7 @@ import numpy as np
 
 from ..._files import atomic_write_text
 from ..._process import NS3_SCRATCH, die_with_parent, scratch_folder
-from ..._validation import check_memory, positive_int
+from ..._validation import check_memory, format_duration, positive_int
 from ...errors import ProblemError
 from ...io.output import versions, write_json
 from ...io.scenario import Scenario
@@ -262,21 +262,14 @@ def _check_time(spec: NetSpec, steps: int, period_s: float) -> None:
     if seconds > NS3_BUDGET_S:
         generated, _ = _background(spec)
         raise ProblemError(
-            f"the ns-3 run of {steps} steps on {spec.kind} would take about {_duration(seconds)} "
+            f"the ns-3 run of {steps} steps on {spec.kind} would take about {format_duration(seconds)} "
             f"(an estimate: {generated:.3g} background datagrams a second"
             + (f", {spec.options['stations']} stations" if "stations" in spec.options else "")
             + (f", {spec.options['nodes']} nodes" if "nodes" in spec.options else "")
-            + f"), more than the {_duration(NS3_BUDGET_S)} cpsmc allows one run; simulate fewer steps "
+            + f"), more than the {format_duration(NS3_BUDGET_S)} cpsmc allows one run; simulate fewer steps "
             "(--steps), fewer stations or nodes, or less background traffic",
             parameter="steps",
         )
-
-
-def _duration(seconds: float) -> str:
-    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
-        if seconds >= size:
-            return f"{seconds / size:.3g} {unit}"
-    return f"{seconds:.3g} s"
 
 
 def _derive(

@@ -28,7 +28,7 @@ from .data import (
 )
 from .spec import CampaignSpec
 
-__all__ = ["execute", "Progress", "locked", "sigterm_as_interrupt", "Stop", "dask_client"]
+__all__ = ["execute", "Progress", "locked", "dask_client"]
 
 
 def _job(
@@ -141,30 +141,6 @@ def locked(out: Path) -> Iterator[None]:
         yield
     finally:
         handle.close()
-
-
-@contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into KeyboardInterrupt (main thread only), so both stop the campaign
-    the same way: finished chunks kept, workers stopped."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        raise Stop(signum)
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-class Stop(KeyboardInterrupt):
-    def __init__(self, signum: int = signal.SIGINT) -> None:
-        super().__init__(signum)
-        self.signum = signum
 
 
 def dask_client(address: str | Any) -> tuple[Any, bool]:

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..._files import atomic_write_text
-from ..._process import NS3_SCRATCH, remove_orphaned_scratch
+from ..._process import NS3_SCRATCH, Terminated, remove_orphaned_scratch, sigterm_raises
 from ..._validation import read_text
 from ...errors import CPSMCWarning
 from ...io.output import SOLVER_PACKAGES, versions, write_json
@@ -27,7 +27,7 @@ from .data import (
     fingerprint_changes,
     write_chunk,
 )
-from .executors import Progress, Stop, dask_client, execute, locked, sigterm_as_interrupt
+from .executors import Progress, dask_client, execute, locked
 from .report import write_analysis_table, write_report
 from .spec import CampaignSpec, cell
 
@@ -187,14 +187,14 @@ def run_campaign(
                 todo = todo[:stop_after]
             results = execute(spec, todo, workers, client)
             try:
-                with sigterm_as_interrupt():
+                with sigterm_raises():  # SIGTERM stops it as Ctrl-C does
                     for key, table in results:
                         write_chunk(chunk_path(out, key), table, spec.chunk_record(key))
                         progress.step()
             except KeyboardInterrupt as exc:
                 results.close()  # stops the workers now, wherever the interrupt came
                 done = sum(chunk_path(out, key).exists() for key in spec.chunks())
-                signum = exc.signum if isinstance(exc, Stop) else signal.SIGINT
+                signum = exc.signum if isinstance(exc, Terminated) else signal.SIGINT
                 raise CampaignInterrupted(out, done, total, int(signum)) from None
             finally:
                 progress.close()
