@@ -96,7 +96,7 @@ class Node:
         self._selector.register(self.rx, selectors.EVENT_READ)
         self._pending: list[Packet] = []
         self._spent_ns = 0  # on rejected datagrams since the last step
-        # the modules loaded when step 0 starts: an import after it stalls a step
+        # the modules loaded when the node is ready: an import after it stalls a step
         self._modules_at_start: set[str] | None = None
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
@@ -106,6 +106,7 @@ class Node:
         """Say "ready" and take the start time. A role calls it once everything it builds
         is built (the law, the QP, the reference's steady states): the orchestrator sets
         ``t0`` a fixed lead after the last node is ready, so no step waits on set-up."""
+        self._modules_at_start = set(sys.modules)
         self.emit({"event": "ready"})
         line = sys.stdin.readline()
         if not line:
@@ -238,8 +239,6 @@ class Node:
     def timed(self, k: int, phase: float) -> tuple[int, int] | None:
         """Wait for step ``k``; its scheduled and actual start (ns), or None to stop."""
         when = self.scheduled(k, phase)
-        if self._modules_at_start is None:
-            self._modules_at_start = set(sys.modules)
         if not self.wait_until(when):
             return None
         self._spent_ns = 0
