@@ -38,8 +38,9 @@ def test_summary_is_written_last_and_an_old_one_is_dropped_first(tmp_path, monke
         raise KeyboardInterrupt  # killed while writing the CSV of the second run
 
     monkeypatch.setattr(cpsmc.io.output, "atomic_write_text", cut)
-    with pytest.raises(KeyboardInterrupt):
-        main(["simulate", scenario, "--steps", "40", "--out", str(out)])
+    # the command stops as on Ctrl-C: exit 130 and one line, no traceback
+    assert main(["simulate", scenario, "--steps", "40", "--out", str(out)]) == 130
+    assert capsys.readouterr().err.strip().endswith("(written whole, then renamed)")
     # the first run's summary would now describe files of the second: it is gone
     assert not (out / "summary.json").exists()
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
