@@ -20,7 +20,7 @@ import tempfile
 from pathlib import Path
 
 from cpsmc import load_scenario, paper_scenario_path
-from cpsmc.net.ns3 import build_program, parse_netspec, simulate_network
+from cpsmc.realloop.ns3 import build_program, parse_netspec, simulate_network
 from cpsmc.studies.markov_validity import NETWORKS, network_scenario
 
 BASELINE = {"kind": "p2p", "p2p": {"rate_bps": 1e6, "delay_s": 0.002}}

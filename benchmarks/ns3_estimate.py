@@ -1,6 +1,6 @@
 """How close ``cpsmc network``'s time estimate is to the ns-3 runs it guards.
 
-``simulate_network`` refuses a run whose estimate (:func:`cpsmc.net.ns3.estimate_seconds`)
+``simulate_network`` refuses a run whose estimate (:func:`cpsmc.realloop.ns3.estimate_seconds`)
 passes one hour, before ns-3 is built or run. This runs each network below once and
 writes the measured wall-clock seconds beside the estimate, and their ratio: a ratio
 below 1 is an estimate that lets a run take longer than it says. Run from the repository
@@ -17,8 +17,8 @@ from pathlib import Path
 
 from cpsmc import load_scenario, paper_scenario_path
 from cpsmc.io.scenario import parse_scenario
-from cpsmc.net.ns3 import estimate_seconds, simulate_network
-from cpsmc.net.ns3.spec import parse_netspec
+from cpsmc.realloop.ns3 import estimate_seconds, simulate_network
+from cpsmc.realloop.ns3.spec import parse_netspec
 
 # (kind, T, steps, the kind's table): each kind, loaded and light, its stations or nodes
 # and its background traffic varied

@@ -11,7 +11,7 @@ packet tables) and tqdm (progress bars) are required but imported only by the
 functions that need them, as are the optional packages (python-control, the QP
 solvers, CasADi, Dask), so ``import cpsmc`` stays fast. The subpackages are layered (docs/architecture.md): :mod:`cpsmc.model` and
 :mod:`cpsmc.network` at the bottom, then :mod:`cpsmc.qp`, :mod:`cpsmc.control`,
-:mod:`cpsmc.codegen`, :mod:`cpsmc.sim`, :mod:`cpsmc.io`, :mod:`cpsmc.net` and
+:mod:`cpsmc.codegen`, :mod:`cpsmc.sim`, :mod:`cpsmc.io`, :mod:`cpsmc.realloop` and
 :mod:`cpsmc.analysis`, :mod:`cpsmc.studies` and :mod:`cpsmc.cli` at the top.
 """
 

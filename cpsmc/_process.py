@@ -33,7 +33,7 @@ __all__ = [
     "NS3_SCRATCH",
 ]
 
-#: The prefix of the ns-3 runs' scratch folders (:func:`cpsmc.net.ns3.simulate_network`).
+#: The prefix of the ns-3 runs' scratch folders (:func:`cpsmc.realloop.ns3.simulate_network`).
 NS3_SCRATCH = "cpsmc-ns3-"
 
 #: ``PR_SET_PDEATHSIG`` of ``<linux/prctl.h>``.

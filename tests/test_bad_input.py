@@ -417,7 +417,7 @@ API += [
         r"a scenario is a dict of tables \(parsed TOML\); got NoneType",
     ),
     (
-        lambda: __import__("cpsmc.net").net.Faults(flood_rate=float("nan")),
+        lambda: __import__("cpsmc.realloop").realloop.Faults(flood_rate=float("nan")),
         r"flood_rate = nan but must be a finite",
     ),
 ]
@@ -795,7 +795,7 @@ def test_a_network_run_that_would_take_hours_is_refused_with_the_estimate(
     """The NETSPEC maxima ran for days; now the estimate refuses them before ns-3 is built or run."""
     pytest.importorskip("ns3")
     from cpsmc.cli.main import main
-    from cpsmc.net.ns3 import run
+    from cpsmc.realloop.ns3 import run
 
     monkeypatch.setattr(run, "build_program", lambda: pytest.fail("ns-3 built before the estimate"))
     net = tmp_path / "net.toml"
@@ -820,8 +820,8 @@ def test_a_network_run_that_would_take_hours_is_refused_with_the_estimate(
 
 
 def test_the_time_estimate_grows_with_what_ns3_simulates():
-    from cpsmc.net.ns3.run import estimate_seconds
-    from cpsmc.net.ns3.spec import parse_netspec
+    from cpsmc.realloop.ns3.run import estimate_seconds
+    from cpsmc.realloop.ns3.spec import parse_netspec
 
     def wifi(stations, pps):
         return estimate_seconds(

@@ -156,3 +156,97 @@ def test_the_batched_reference_of_a_users_law_equals_the_per_run_one():
 def test_what_is_not_a_reaching_law_is_refused_by_name(surface):
     with pytest.raises(ProblemError, match=r"^reaching is a str but must be a ReachingLaw"):
         PSMCLaw(PredictionModel(surface, 12, 9), "chattering-free")
+
+
+# ---- every engine refuses the same bad inputs with the same message -------------------
+
+BAD_INPUTS = {
+    # name: (what is changed, the message every engine gives)
+    "sampling time": ({"plant_T": 0.02}, "plant has T = 0.02 but the controller's model has T = 0.01"),
+    "plant size": ({"plant_n": 2}, r"plant has \(n, m\) = \(2, 2\) but the controller's model has \(3, 2\)"),
+    "x0 length": ({"x0": [1.0, 2.0]}, "x0 has length 2 but must have length 3"),
+    "x0 not finite": ({"x0": [1.0, np.nan, 0.0]}, "x0"),
+    "steps": ({"steps": 0}, "steps = 0"),
+    "steps against the trace": ({"steps": 7, "trace": 5}, "steps = 7 but the delay trace has 5 samples"),
+    "actuator size": ({"actuator_m": 1}, "actuator has m = 1 but the plant has m = 2 inputs"),
+    "settling tolerance": ({"x_tolerance": -1.0}, "x_tolerance = -1"),
+    "options": ({"options": "fast"}, "options must be a LoopOptions; got str"),
+}
+
+#: Where an engine cannot take the input at all (its API has no such argument), and why.
+NOT_AN_INPUT = {
+    ("analyze", "actuator size"): "the analysis takes the unconstrained law: no actuator",
+    ("analyze", "settling tolerance"): "the analysis computes moments, not settling",
+    ("analyze", "options"): "the analysis takes the plant as an argument",
+    ("analyze", "steps against the trace"): "the analysis takes no trace",
+    ("real loop", "sampling time"): "the real loop's plant is the scenario's",
+    ("real loop", "plant size"): "the real loop's plant is the scenario's",
+    ("real loop", "x0 length"): "the real loop's x0 is the scenario's (checked by the parser)",
+    ("real loop", "x0 not finite"): "the real loop's x0 is the scenario's (checked by the parser)",
+    ("real loop", "actuator size"): "the real loop's limits are the scenario's",
+    ("real loop", "settling tolerance"): "the real loop's tolerance is the scenario's",
+    ("real loop", "options"): "the real loop takes a scenario, not LoopOptions",
+}
+
+ENGINE_NAMES = ["simulate", "batch numpy", "batch c", "analyze", "real loop"]
+
+
+def test_the_table_of_inputs_an_engine_lacks_names_real_engines_and_inputs():
+    assert {engine for engine, _ in NOT_AN_INPUT} <= set(ENGINE_NAMES)
+    assert {bad for _, bad in NOT_AN_INPUT} <= set(BAD_INPUTS)
+
+
+def _call(engine, law, network, change, tmp_path):
+    from cpsmc import InputConstraints, LoopOptions, Plant
+    from cpsmc.network.channel import DelayTrace
+
+    model = law.prediction.plant
+    plant = None
+    if "plant_T" in change:
+        plant = Plant(model.A, model.B, T=change["plant_T"])
+    if "plant_n" in change:
+        plant = Plant(model.A[:2, :2], model.B[:2], T=model.T)
+    actuator = None
+    if "actuator_m" in change:
+        actuator = InputConstraints(change["actuator_m"], u_min=-1.0, u_max=1.0)
+    options = change.get(
+        "options", LoopOptions(plant=plant, actuator=actuator, x_tolerance=change.get("x_tolerance", 1e-3))
+    )
+    x0 = np.array(change.get("x0", X0), dtype=float)
+    steps = change.get("steps", 5)
+    trace = DelayTrace.delay_free(change["trace"]) if "trace" in change else None
+    controller = Controller(law, "psmc")
+    if engine == "simulate":
+        if trace is None:
+            return simulate(controller, x0, network=network, steps=steps, rng=1, options=options)
+        return simulate(controller, x0, trace=trace, steps=steps, options=options)
+    if engine.startswith("batch"):
+        kind = engine.split()[1]
+        if trace is None:
+            return simulate_batch(
+                controller, x0, seeds=[1, 2], network=network, steps=steps, engine=kind, options=options
+            )
+        return simulate_batch(
+            controller, x0, traces=[trace, trace], steps=steps, engine=kind, options=options
+        )
+    if engine == "analyze":
+        return analyze(controller, network, x0, steps, plant=plant)
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.realloop import run_loop
+
+    scenario = load_scenario(paper_scenario_path())
+    delays = None if trace is None else np.zeros(change["trace"], dtype=int)
+    return run_loop(scenario, tmp_path / "loop", delays=delays, steps=steps)
+
+
+@pytest.mark.parametrize(
+    "engine, bad", [(e, b) for e in ENGINE_NAMES for b in sorted(BAD_INPUTS) if (e, b) not in NOT_AN_INPUT]
+)
+def test_every_engine_refuses_the_same_bad_input_with_the_same_message(engine, bad, law, network, tmp_path):
+    """One table for all engines: a bad input is refused before any work, with the message
+    of :mod:`cpsmc.sim.inputs`, whichever engine gets it (the sampling time included:
+    the batch once ran such a plant at the model's T)."""
+    change, message = BAD_INPUTS[bad]
+    with pytest.raises(ProblemError, match=message):
+        _call(engine, law, network, change, tmp_path)
+    assert not (tmp_path / "loop").exists()  # refused before anything was written

@@ -14,7 +14,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from cpsmc import DelayChain, ProblemError, load_scenario, paper_scenario_path
-from cpsmc.net import (
+from cpsmc.errors import TraceError
+from cpsmc.realloop import (
     Faults,
     LoopError,
     LoopSettings,
@@ -24,8 +25,8 @@ from cpsmc.net import (
     plans_from_lumped,
     run_loop,
 )
-from cpsmc.net.links import fit_from_packets, measured_link_trace
-from cpsmc.net.packet import HEADER, Role
+from cpsmc.realloop.links import fit_from_packets, measured_link_trace
+from cpsmc.realloop.packet import HEADER, Role
 from cpsmc.network.channel import DelayTrace, logic_zoh
 from cpsmc.network.parametric import GilbertElliott, ParametricLink, ParametricSampler
 
@@ -51,7 +52,7 @@ def _tag_the_nodes(monkeypatch):
 
 
 def _node_processes(parent=None):
-    """PIDs of live node processes of this module's loops (``python -m cpsmc.net ROLE``, or
+    """PIDs of live node processes of this module's loops (``python -m cpsmc.realloop ROLE``, or
     a C node), found by the tag in their environment, of ``parent`` only when given."""
     found = []
     for entry in os.listdir("/proc"):
@@ -65,7 +66,7 @@ def _node_processes(parent=None):
                     tagged = TAG in handle.read().split(b"\0")
             except (OSError, ValueError, IndexError):
                 continue
-            node = b"cpsmc.net" in argv or any(b"c_node" in word for word in argv[:1])
+            node = b"cpsmc.realloop" in argv or any(b"c_node" in word for word in argv[:1])
             if tagged and node and (parent is None or ppid == parent):
                 found.append(int(entry))
     return found
@@ -133,7 +134,7 @@ def test_gilbert_elliott_loss_runs_are_geometric():
     for length in (1, 2, 3):  # P(run = L) = p (1 - p)^(L - 1)
         assert np.mean(runs == length) == pytest.approx(0.25 * 0.75 ** (length - 1), abs=0.02)
     assert lost.mean() == pytest.approx(0.05 / (0.05 + 0.25), abs=0.01)  # stationary share of Bad
-    with pytest.raises(Exception, match="p_gb = 1.5 but must be a probability"):
+    with pytest.raises(ProblemError, match="p_gb = 1.5 but must be a probability"):
         GilbertElliott(1.5, 0.2)
 
 
@@ -260,7 +261,7 @@ def test_parametric_links_lose_packets_as_their_gilbert_elliott_draws_say(scenar
     seed, whatever the machine's load (which packets were sent can change under load; what
     the relay does with each does not). The draws' burst statistics are the sampler's,
     checked on 60 000 draws above."""
-    from cpsmc.net.loop import NODES
+    from cpsmc.realloop.loop import NODES
 
     model = {
         "ca": {"delay": 0.0005, "jitter": 0.0003, "p_gb": 0.1, "p_bg": 0.4},
@@ -367,23 +368,25 @@ def test_sigterm_stops_the_loop_cleanly_and_keeps_what_was_done(tmp_path):
 def test_bad_arguments_are_refused_before_any_process_starts(scenario, tmp_path):
     from cpsmc.cli.main import main
 
-    with pytest.raises(Exception, match="give one of delays, link_delays and parametric"):
+    with pytest.raises(ProblemError, match="give one of delays, link_delays and parametric"):
         run_loop(scenario, tmp_path, delays=[0, 1], link_delays=([0], [0]))
-    with pytest.raises(Exception, match="key must hold at least 16 bytes"):
+    with pytest.raises(ProblemError, match="key must hold at least 16 bytes"):
         run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(key=b"short"))
-    with pytest.raises(Exception, match="period = -1 but must be a finite number > 0"):
+    with pytest.raises(ProblemError, match="period = -1 but must be a finite number > 0"):
         run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(period=-1))
-    with pytest.raises(Exception, match=r"^delays\[2\] = 5 > k = 2"):
+    with pytest.raises(TraceError, match=r"^delays\[2\] = 5 > k = 2"):
         run_loop(scenario, tmp_path, delays=[0, 1, 5])
-    with pytest.raises(Exception, match="kill_at = 9 but the run has steps 0..2"):
+    with pytest.raises(ProblemError, match="kill_at = 9 but the run has steps 0..2"):
         run_loop(scenario, tmp_path, delays=[0, 1, 2], settings=LoopSettings(faults=Faults(kill_at=9)))
-    with pytest.raises(Exception, match="period = 1e[+]06 s but the real loop takes at most 10 s per step"):
+    with pytest.raises(
+        ProblemError, match="period = 1e[+]06 s but the real loop takes at most 10 s per step"
+    ):
         run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(period=1e6))
-    with pytest.raises(Exception, match="kill_node = 'sensor'; choose one of plant, sc, controller"):
+    with pytest.raises(ProblemError, match="kill_node = 'sensor'; choose one of plant, sc, controller"):
         Faults(kill_at=1, kill_node="sensor")
-    with pytest.raises(Exception, match="flood_rate = nan but must be a finite number"):
+    with pytest.raises(ProblemError, match="flood_rate = nan but must be a finite number"):
         Faults(flood_rate=float("nan"))
-    with pytest.raises(Exception, match="port_base = 65532: the five nodes need ports up to 65536"):
+    with pytest.raises(ProblemError, match="port_base = 65532: the five nodes need ports up to 65536"):
         run_loop(scenario, tmp_path, delays=[0, 1], settings=LoopSettings(port_base=65532))
     assert (
         main(
@@ -679,7 +682,7 @@ def test_c_nodes_refuse_what_they_do_not_run_before_any_process(scenario, tmp_pa
 def test_a_c_node_refuses_a_period_that_would_overflow_its_clock(scenario, tmp_path):
     """A configuration with a period of 9e18 ns made the node's deadline overflow (UBSan)
     and hang; it is refused with a message, before the node waits for anything."""
-    from cpsmc.net.c_nodes import build_c_nodes
+    from cpsmc.realloop.c_nodes import build_c_nodes
 
     program = build_c_nodes(scenario)
     line = f"controller 0 1 10 9000000000000000000 - {'00' * 16} 0\n"
@@ -698,7 +701,7 @@ def test_realtime_c_nodes_say_whether_they_were_granted_sched_fifo(scenario, tmp
     assert set(summary["realtime"]) == {"controller", "actuator"}
     assert all(isinstance(v, bool) for v in summary["realtime"].values())
     assert all(node["exit"] == 0 for node in summary["nodes"].values())
-    with pytest.raises(Exception, match="realtime asks the C nodes for SCHED_FIFO"):
+    with pytest.raises(ProblemError, match="realtime asks the C nodes for SCHED_FIFO"):
         run_loop(scenario, tmp_path / "p", delays=[0, 1], settings=LoopSettings(realtime=True))
 
 

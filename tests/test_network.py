@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from cpsmc.cli.main import main
-from cpsmc.errors import BackendNotFound, ScenarioError
+from cpsmc.errors import BackendNotFound, ScenarioError, TraceError
 from cpsmc.io.scenario import load_scenario, paper_scenario_path, parse_scenario
-from cpsmc.net.ns3 import (
+from cpsmc.realloop.ns3 import (
     NetSpec,
     equivalent_delays,
     find_ns3,
@@ -199,7 +199,7 @@ def test_traces_follow_the_rule_and_fit_a_chain_the_scenario_loads(paper, tmp_pa
         )
         assert rho_max == max(0, run.delays[link].max() - tau_max)  # the longest dropout run
     # the written [channel] tables load into the paper's scenario as they are
-    from cpsmc.net.ns3 import write_network
+    from cpsmc.realloop.ns3 import write_network
 
     write_network(run, tmp_path)
     data = load_scenario(paper_scenario_path()).to_dict()
@@ -282,7 +282,7 @@ def test_the_loop_on_the_generated_traces_equals_an_independent_loop(tmp_path, c
 
 
 def test_delay_trace_from_links_refuses_what_a_logic_zoh_cannot_hold():
-    with pytest.raises(Exception, match=r"tau_ca\[0\] = 1 > k = 0"):
+    with pytest.raises(TraceError, match=r"tau_ca\[0\] = 1 > k = 0"):
         DelayTrace.from_links([1, 1], [0, 0])
     trace = DelayTrace.from_links([0, 1, 0], [0, 0, 1], tau_max=(0, 0))
     assert trace.lumped.tolist() == [0, 1, 1] and trace.dropouts_ca == 1 and trace.dropouts_sc == 1
@@ -425,7 +425,7 @@ def test_the_markov_validity_study_writes_each_network_and_resumes(tmp_path):
 def test_the_network_page_documents_every_netspec_key():
     from pathlib import Path
 
-    from cpsmc.net.ns3 import KEYS, TOP_KEYS
+    from cpsmc.realloop.ns3 import KEYS, TOP_KEYS
 
     page = (Path(__file__).parents[1] / "docs" / "network.md").read_text()
     for key in {*TOP_KEYS, *(k for table in KEYS.values() for k in table)}:
@@ -437,7 +437,7 @@ def test_the_real_loop_replays_an_ns3_trace_through_its_relays(paper, tmp_path):
     """The relays deliver each packet at the step the ns-3 trace says; when every node kept
     its deadlines the receivers saw exactly the traces, and the run is the simulator's on
     them (whatever the timing, the applied delays are checked against the composition)."""
-    from cpsmc.net import LoopSettings, run_loop
+    from cpsmc.realloop import LoopSettings, run_loop
 
     spec = parse_netspec({"kind": "csma", "csma": {"nodes": 3, "cross_load": 0.9, "rate_bps": 1.2e6}})
     run = simulate_network(paper, spec, steps=120)
@@ -486,8 +486,8 @@ def test_the_program_refuses_unknown_and_repeated_configuration_keys(tmp_path, p
     stops it before it simulates anything."""
     import subprocess
 
-    from cpsmc.net.ns3.build import build_program
-    from cpsmc.net.ns3.run import _config
+    from cpsmc.realloop.ns3.build import build_program
+    from cpsmc.realloop.ns3.run import _config
 
     program, _ = build_program()
     good = "".join(
@@ -519,7 +519,7 @@ def test_a_network_campaigns_fingerprint_holds_the_simulator(tmp_path, monkeypat
     resume after an upgrade of either is refused instead of mixing two simulators."""
     import hashlib
 
-    from cpsmc.net.ns3 import build
+    from cpsmc.realloop.ns3 import build
     from cpsmc.studies.campaign import parse_spec, run_campaign
     from cpsmc.studies.campaign.data import CampaignError
 

@@ -195,3 +195,33 @@ def test_the_builtin_records_carry_what_the_code_used_to_spread_out():
     assert [r.family for r in registered_backends() if r.hooks] == ["casadi-opti"]
     assert not families["closed-form"].solves_qp and families["osqp"].solves_qp
     assert families["osqp"].status_map[7] is Status.MAX_ITER
+
+
+@pytest.mark.parametrize("family", ["osqp", "daqp"])
+def test_the_backends_read_their_codes_through_the_registered_status_map(law, family):
+    """Replace a built-in family's record with one whose map says every code is
+    MAX_ITER: the backend reports what the registry says, not a constant of its own."""
+    pytest.importorskip(family)
+    import dataclasses
+
+    from cpsmc.qp.backends import backend_record
+
+    original = backend_record(family)
+    x = np.array([1.2, 0.6, -0.8])  # far out: the limits bind, so the solver runs
+    planner = ConstrainedLaw(law, ConstraintSet(**LIMITS), SolverConfig(family, fast_path=False))
+    assert planner.solve(x).status is Status.SOLVED
+    register_backend(dataclasses.replace(original, status_map={}), replace=True)
+    try:
+        planner = ConstrainedLaw(law, ConstraintSet(**LIMITS), SolverConfig(family, fast_path=False))
+        assert planner.solve(x).status is Status.ERROR  # an unknown code is an error, by the map
+    finally:
+        register_backend(original, replace=True)
+
+
+def test_the_backend_registry_is_exported_from_cpsmc_qp():
+    import cpsmc.qp
+    import cpsmc.qp.backends
+
+    for name in ("register_backend", "unregister_backend", "BackendRecord", "registered_backends"):
+        assert getattr(cpsmc.qp, name) is getattr(cpsmc.qp.backends, name)
+    assert set(cpsmc.qp.__all__) <= set(dir(cpsmc.qp))  # every listed name is there

@@ -311,7 +311,7 @@ def test_simulate_and_check_on_the_command_line(tmp_path, capsys):
 
 
 def test_the_real_loop_schedules_the_reference_at_the_controller(paper, tmp_path):
-    from cpsmc.net import LoopSettings, run_loop
+    from cpsmc.realloop import LoopSettings, run_loop
 
     data = paper.to_dict()
     data["reference"] = {"C_r": [[1, 0, 0]], "schedule": [[0.0, 0.5], [0.4, -0.5]]}
@@ -333,7 +333,7 @@ def test_the_real_loop_schedules_the_reference_at_the_controller(paper, tmp_path
 
 
 def test_the_c_nodes_take_the_reference(paper, tmp_path):
-    from cpsmc.net import LoopSettings, run_loop
+    from cpsmc.realloop import LoopSettings, run_loop
 
     data = paper.to_dict()
     data["reference"] = {"C_r": [[1, 0, 0]], "schedule": [[0.0, 0.5], [0.4, -0.5]]}
@@ -399,7 +399,7 @@ def test_a_qp_controller_meets_a_reference_change_without_importing_anything(tmp
     the machine's load; real QP solves happened; and when the run is replayable its
     trajectory is the simulator's and follows the second row."""
     pytest.importorskip("osqp")
-    from cpsmc.net import LoopSettings, run_loop
+    from cpsmc.realloop import LoopSettings, run_loop
 
     path = tmp_path / "motor.toml"
     path.write_text(MOTOR)

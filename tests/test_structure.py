@@ -24,11 +24,14 @@ LAYERS: dict[str, set[str]] = {
     "codegen": {"model", "network", "qp", "control"},
     "sim": {"model", "network", "qp", "control", "codegen"},
     "io": {"model", "network", "qp", "control", "codegen", "sim"},
-    "net": {"model", "network", "qp", "control", "codegen", "sim", "io"},
+    "realloop": {"model", "network", "qp", "control", "codegen", "sim", "io"},
     "analysis": {"model", "network", "qp", "control", "codegen", "sim", "io"},
-    "studies": {"model", "network", "qp", "control", "codegen", "sim", "io", "net", "analysis"},
-    "cli": {"model", "network", "qp", "control", "codegen", "sim", "io", "net", "analysis", "studies"},
+    "studies": {"model", "network", "qp", "control", "codegen", "sim", "io", "realloop", "analysis"},
+    "cli": {"model", "network", "qp", "control", "codegen", "sim", "io", "realloop", "analysis", "studies"},
 }
+
+#: Old names kept for one release: a package holding only an ``__init__`` that imports its new name.
+ALIASES = {"net": "realloop"}
 
 
 def _modules():
@@ -65,10 +68,29 @@ def test_the_top_level_holds_only_the_entry_points_errors_and_private_helpers():
     allowed = {"__init__.py", "__main__.py", "errors.py"}
     assert {f for f in files if f not in allowed and not f.startswith("_")} == set()
     folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and p.name != "__pycache__"}
-    assert folders == set(LAYERS)
+    assert folders == set(LAYERS) | set(ALIASES)
 
 
-@pytest.mark.parametrize("layer", sorted(LAYERS))
+@pytest.mark.parametrize("old, new", sorted(ALIASES.items()))
+def test_an_old_name_is_only_an_alias_of_its_new_one(old, new):
+    import importlib
+    import warnings
+
+    assert [p.name for p in (PACKAGE / old).glob("*.py")] == ["__init__.py"]
+    imported = {name for name, _ in _imports(PACKAGE / old / "__init__.py", ("cpsmc", old, "__init__"))}
+    assert imported == {f"cpsmc.{new}"}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        alias = importlib.reload(importlib.import_module(f"cpsmc.{old}"))
+        sub = importlib.import_module(f"cpsmc.{old}.loop")
+    assert any(
+        issubclass(w.category, DeprecationWarning) and f"cpsmc.{new}" in str(w.message) for w in caught
+    )
+    assert sub is importlib.import_module(f"cpsmc.{new}.loop")  # the same module, not a copy
+    assert set(alias.__all__) == set(importlib.import_module(f"cpsmc.{new}").__all__)
+
+
+@pytest.mark.parametrize("layer", sorted(LAYERS | {a: set() for a in ALIASES}))
 def test_every_subpackage_says_what_it_holds_and_may_import(layer):
     doc = ast.get_docstring(ast.parse((PACKAGE / layer / "__init__.py").read_text()))
     assert doc, f"cpsmc.{layer} has no module docstring"
@@ -79,6 +101,8 @@ def test_every_import_points_down_the_layers():
     wrong = []
     for path, parts in _modules():
         own = parts[1] if len(parts) > 2 or (len(parts) == 2 and parts[1] in LAYERS) else None
+        if own in ALIASES:
+            continue  # held by test_an_old_name_is_only_an_alias_of_its_new_one
         if len(parts) == 2 and parts[1] in ("__init__", "__main__"):
             continue  # the package root re-exports the public API; __main__ calls the CLI
         for name, line in _imports(path, parts):
@@ -119,3 +143,24 @@ def test_import_cpsmc_loads_no_optional_or_heavy_package():
 
 def test_the_package_ships_its_type_marker():
     assert (PACKAGE / "py.typed").exists()
+
+
+def test_the_repository_root_holds_only_documented_entries():
+    """Every tracked top-level entry is listed under "The repository" in
+    docs/architecture.md (scratch outputs committed by mistake fail here)."""
+    import re
+    import shutil
+    import subprocess
+
+    root = PACKAGE.parent
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout: the tracked files are unknown")
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=root, capture_output=True, text=True, timeout=60, check=True
+    ).stdout.split()
+    entries = {path.split("/")[0] for path in tracked}
+    page = (root / "docs" / "architecture.md").read_text()
+    section = page.split("## The repository", 1)[1].split("\n## ", 1)[0]
+    documented = {name.rstrip("/") for name in re.findall(r"^\| `([^`]+)` \|", section, flags=re.M)}
+    assert entries - documented == set(), "undocumented entries at the repository root"
+    assert documented - entries == set(), "docs/architecture.md lists entries the repository lacks"

@@ -7,7 +7,7 @@ additive disturbance.
 
 May import: :mod:`cpsmc.model`, :mod:`cpsmc.network`, :mod:`cpsmc.qp`,
 :mod:`cpsmc.control`, :mod:`cpsmc.codegen`, :mod:`cpsmc.sim` and :mod:`cpsmc.io`
-(a peer of :mod:`cpsmc.net`: neither imports the other).
+(a peer of :mod:`cpsmc.realloop`: neither imports the other).
 """
 
 from .loop import LoopModel, MeanSquareAnalysis, analyze, linearized_loop

@@ -26,12 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_vector, check_memory, positive_int
+from .._validation import check_memory
 from ..control.compensator import Compensator
 from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
 from ..model.plant import Disturbance, Plant
 from ..network.channel import Network
+from ..sim import inputs
 from .budget import mode_budget, too_many_modes
 from .feedback import feedback_loop
 from .invariance import start_moments
@@ -417,8 +418,10 @@ def analyze(
             "scenario without [constraints], or study the limits with simulate",
             parameter="controller",
         )
-    steps = positive_int(steps, "steps", minimum=1)
-    x0 = as_vector(x0, "x0", controller.law.prediction.plant.n_states)
+    if plant is not None:  # the same checks as every engine of the loop
+        plant = inputs.linear_plant(controller, plant, "analyze")
+    steps = inputs.run_length(steps, None)
+    x0 = inputs.initial_states(x0, controller.law.prediction.plant.n_states)
     about: dict[str, Any] = {}
     if controller.reference is not None:
         x0, about = _about_reference(controller, x0, plant)

@@ -78,7 +78,7 @@ def run_study(args: argparse.Namespace) -> int:
 
 def _run_markov_validity(args: argparse.Namespace) -> int:
     from .._validation import positive_int
-    from ..net.ns3.build import find_ns3
+    from ..realloop.ns3.build import find_ns3
     from ..studies.markov_validity import run_markov_validity
 
     if args.dask:

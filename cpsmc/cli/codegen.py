@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     if args.nodes:
         if args.qp:
             raise CPSMCError("--nodes and --qp: the C nodes run the closed form; choose one")
-        from ..net.c_nodes import write_c_nodes
+        from ..realloop.c_nodes import write_c_nodes
 
         for path in write_c_nodes(scenario, out):
             print(f"wrote {path}", file=sys.stderr)

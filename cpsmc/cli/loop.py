@@ -65,7 +65,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 def run(args: argparse.Namespace) -> int:
     """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
     from ..io.scenario import load_scenario
-    from ..net import LoopInterrupted, LoopSettings, run_loop
+    from ..realloop import LoopInterrupted, LoopSettings, run_loop
 
     if args.delays is not None and args.steps is not None:
         raise CPSMCError("--delays fixes the run's length: it goes without --steps")

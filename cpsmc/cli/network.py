@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 from ..io.run_folder import check_out_dir
 
 if TYPE_CHECKING:
-    from ..net.ns3 import NetworkRun
+    from ..realloop.ns3 import NetworkRun
 from ._common import emit, json_option
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from .._validation import positive_int
     from ..errors import ScenarioError
     from ..io.scenario import load_scenario
-    from ..net.ns3 import find_ns3, load_netspec, simulate_network, write_network
+    from ..realloop.ns3 import find_ns3, load_netspec, simulate_network, write_network
 
     out = check_out_dir(Path(args.out), "--out")
     scenario = load_scenario(args.scenario, need_channel=False)

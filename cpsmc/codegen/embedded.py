@@ -42,7 +42,7 @@ import scipy.sparse
 from .._files import atomic_write_text
 from ..control.controller import Controller
 from ..errors import ProblemError
-from ..qp.backends.registry import OSQP_STATUS
+from ..qp.backends.registry import mapped_status
 from ..qp.constrained import ConstrainedLaw
 from ..qp.problem import Status
 from .active_set import DATA_LIMIT, embedded_planner
@@ -401,8 +401,11 @@ class EmbeddedQP:
         code = function(*arguments, U.ctypes.data_as(double_p), ctypes.byref(iterations))
         if code in (-1, -2):  # QP_NOT_FINITE, QP_OUT_OF_RANGE: nothing solved
             return U.reshape(self.M, self.m), Status.ERROR, 0
-        statuses = ACTIVE_SET_STATUS if self.solver == "active-set" else OSQP_STATUS
-        return U.reshape(self.M, self.m), statuses.get(int(code), Status.ERROR), int(iterations.value)
+        if self.solver == "active-set":
+            status = ACTIVE_SET_STATUS.get(int(code), Status.ERROR)
+        else:  # the generated OSQP returns OSQP's own codes
+            status = mapped_status("osqp", int(code))
+        return U.reshape(self.M, self.m), status, int(iterations.value)
 
 
 def build_embedded(controller: Controller, prefix: str = "psmc", solver: str = "active-set") -> EmbeddedQP:

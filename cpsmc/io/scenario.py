@@ -24,7 +24,6 @@ the table and the key.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields, replace
@@ -62,11 +61,6 @@ from ..qp.problem import InputConstraints, per_input
 from ..sim.records import LoopOptions
 from ..sim.simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
 from .names import SignalNames
-
-if sys.version_info >= (3, 11):
-    pass
-else:  # pragma: no cover - exercised on Python 3.10 only
-    pass
 
 __all__ = [
     "Scenario",

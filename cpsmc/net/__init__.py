@@ -1,32 +1,50 @@
-"""The real networked loop: sensor, controller and actuator as processes exchanging UDP
-datagrams on the loopback interface, through one channel relay per link
-(docs/real-loop.md).
+"""The old name of :mod:`cpsmc.realloop`, kept for one release (it was too close to
+:mod:`cpsmc.network`, the Markov channels).
 
-May import: :mod:`cpsmc.model`, :mod:`cpsmc.network`, :mod:`cpsmc.qp`,
-:mod:`cpsmc.control`, :mod:`cpsmc.sim` and :mod:`cpsmc.io` (the nodes run the same
-controller, compensator and plant update as :func:`~cpsmc.sim.simulate`).
+``import cpsmc.net`` and ``import cpsmc.net.<module>`` give the very modules of
+:mod:`cpsmc.realloop` (the same objects, so ``isinstance`` and registries agree) with a
+:class:`DeprecationWarning`.
+
+May import: :mod:`cpsmc.realloop` only.
 """
 
-from ..network.parametric import GilbertElliott, ParametricLink
-from .links import plan_from_link, plans_from_lumped
-from .loop import NODES, Faults, LoopError, LoopInterrupted, LoopSettings, run_loop
-from .packet import REASONS, Link, Packet, Reason, decode, encode
+from __future__ import annotations
 
-__all__ = [
-    "run_loop",
-    "LoopSettings",
-    "Faults",
-    "LoopError",
-    "LoopInterrupted",
-    "NODES",
-    "Packet",
-    "Link",
-    "Reason",
-    "encode",
-    "decode",
-    "REASONS",
-    "ParametricLink",
-    "GilbertElliott",
-    "plan_from_link",
-    "plans_from_lumped",
-]
+import importlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import sys
+import warnings
+from types import ModuleType
+from typing import Any
+
+from ..realloop import *  # noqa: F403 - the alias re-exports the whole public API
+from ..realloop import __all__  # noqa: F401
+
+OLD, NEW = __name__, __name__.rsplit(".", 1)[0] + ".realloop"
+
+warnings.warn(
+    f"{OLD} is renamed {NEW}; the old name goes in the next release", DeprecationWarning, stacklevel=2
+)
+
+
+class _Alias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Resolves ``cpsmc.net.X`` to the already imported (or now imported) ``cpsmc.realloop.X``."""
+
+    def find_spec(
+        self, name: str, path: Any = None, target: Any = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        if not name.startswith(OLD + "."):
+            return None
+        return importlib.util.spec_from_loader(name, self)
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType:
+        return importlib.import_module(NEW + spec.name[len(OLD) :])
+
+    def exec_module(self, module: ModuleType) -> None:
+        pass  # the module ran under its own name
+
+
+if not any(isinstance(finder, _Alias) for finder in sys.meta_path):
+    sys.meta_path.insert(0, _Alias())

@@ -1,6 +1,6 @@
 """The parametric link model: a delay with jitter in seconds and Gilbert-Elliott burst loss.
 
-The real loop's relays (:mod:`cpsmc.net`) draw each datagram's fate from it; the
+The real loop's relays (:mod:`cpsmc.realloop`) draw each datagram's fate from it; the
 per-step equivalent delay it produces is fitted with :func:`~cpsmc.network.fit_delay_chain`.
 """
 

@@ -18,7 +18,15 @@ May import: :mod:`cpsmc.model` (the QP is built from the law's prediction model)
 from __future__ import annotations
 
 from .constrained import ConstrainedLaw, SolverConfig
+from .backends import (
+    BackendRecord,
+    make_backend,
+    register_backend,
+    registered_backends,
+    unregister_backend,
+)
 from .constraints import (
+    BoundViolation,
     ConstraintSet,
     LinearConstraint,
     OutputBox,
@@ -29,6 +37,7 @@ from .constraints import (
 from .problem import InputConstraints, QPResult, RowBlock, SequenceQP, Status
 
 __all__ = [
+    "BackendRecord",
     "BoundViolation",
     "ConstrainedLaw",
     "ConstraintSet",
@@ -43,4 +52,8 @@ __all__ = [
     "StateBox",
     "Status",
     "bound_violations",
+    "make_backend",
+    "register_backend",
+    "registered_backends",
+    "unregister_backend",
 ]

@@ -15,14 +15,14 @@ run through :func:`~cpsmc.sim.simulate.simulate` (one solver workspace per run).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
 
 from .._typing import ArrayLike, FloatArray, Seed
-from .._validation import as_vector, check_finite, check_rng, check_run_memory, positive_float, positive_int
+from .._validation import check_run_memory
 from ..control.compensator import Compensator
 from ..control.controller import Controller
 from ..errors import ProblemError
@@ -31,14 +31,14 @@ from ..model.plant import Disturbance, Plant
 from ..model.reference import Reference
 from ..network.channel import DelayTrace, Network
 from ..qp.problem import InputConstraints
+from . import inputs
 from .metrics import Metrics, compute_metrics
-from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions, check_plant_against_model
-from .simulate import SimulationResult, Trajectory, about_reference
+from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions
+from .simulate import SimulationResult, Trajectory
 from .tracking import tracking_metrics
 
-#: The engines of :func:`simulate_batch`.
+#: The names of the engines of :func:`simulate_batch` (:data:`ENGINES` maps each to its loop).
 Engine = Literal["numpy", "c"]
-ENGINES: tuple[Engine, ...] = ("numpy", "c")
 #: Who draws the links in :func:`simulate_batch`.
 Sampling = Literal["numpy", "c"]
 SAMPLINGS: tuple[Sampling, ...] = ("numpy", "c")
@@ -210,7 +210,7 @@ def simulate_batch(
     network : Network, optional
         The links to sample (with ``seeds``).
     steps : int, optional
-        Number of steps (with ``seeds``).
+        Number of steps (with ``seeds``; with ``traces`` it may be given and must be theirs).
     metrics : bool
         Compute the per-run :class:`~cpsmc.sim.metrics.Metrics`.
     engine : {"numpy", "c"}
@@ -245,7 +245,7 @@ def simulate_batch(
             parameter="controller",
         )
     if engine not in ENGINES:
-        raise ProblemError(f"engine = {engine!r} but must be one of {ENGINES}")
+        raise ProblemError(f"engine = {engine!r} but must be one of {tuple(ENGINES)}")
     if sampling not in SAMPLINGS:
         raise ProblemError(f"sampling = {sampling!r} but must be one of {SAMPLINGS}", parameter="sampling")
     if sampling == "c" and (engine != "c" or seeds is None or network is None):
@@ -253,20 +253,14 @@ def simulate_batch(
             "sampling='c' draws the links in the generated C: it needs engine='c' and seeds with a network",
             parameter="sampling",
         )
-    options = LoopOptions() if options is None else options
-    if not isinstance(options, LoopOptions):
-        raise ProblemError(f"options must be a LoopOptions; got {type(options).__name__}")
-    disturbance, actuator = options.disturbance, options.actuator
+    options = inputs.loop_options(options)
+    disturbance = options.disturbance
     law = controller.law
-    model = law.prediction
-    plant = model.plant if options.plant is None else options.plant
-    if not isinstance(plant, Plant):
-        raise ProblemError(
-            f"simulate_batch needs a linear Plant; got {type(plant).__name__} (use simulate, "
-            "run by run, for a NonlinearPlant)"
-        )
-    check_plant_against_model(plant, model.plant)
-    x_tolerance = positive_float(options.x_tolerance, "x_tolerance")
+    plant = inputs.linear_plant(controller, options.plant, "simulate_batch")
+    actuator = inputs.actuator_limits(
+        options.actuator, controller, plant.n_inputs, default_to_controller=False
+    )
+    x_tolerance = inputs.settling_tolerance(options)
     n, m = plant.n_states, plant.n_inputs
     w: np.ndarray | None
     if traces is not None:
@@ -275,18 +269,16 @@ def simulate_batch(
         if isinstance(disturbance, Disturbance):
             raise ProblemError("with given traces pass the disturbance as an (R, steps, n) array")
         data = _from_traces(traces)
-        w = None if disturbance is None else np.asarray(disturbance, dtype=float)
-        if w is not None:
-            check_finite(w, "disturbance")
+        inputs.run_length(steps, data.lumped.shape[1])
+        if disturbance is None:
+            w = None
+        else:
+            w = inputs.disturbance_array(disturbance, (*data.lumped.shape, n))
     else:
         if seeds is None or network is None or steps is None:
             raise ProblemError("simulate_batch needs traces, or seeds with network and steps")
-        steps = positive_int(steps, "steps")
-        seeds = list(seeds)
-        if not seeds:
-            raise ProblemError("seeds is empty; give at least one seed", parameter="seeds")
-        for i, seed in enumerate(seeds):
-            check_rng(seed, f"seeds[{i}]")
+        steps = inputs.run_length(steps, None)
+        seeds = inputs.seed_list(seeds)
         check_run_memory(steps, n, controller.law.prediction.m, runs=len(seeds))
         if isinstance(disturbance, np.ndarray):
             raise ProblemError("with seeds give the disturbance as a Disturbance (drawn per run)")
@@ -301,19 +293,9 @@ def simulate_batch(
         else:
             data, w = _sample(network, steps, list(seeds), disturbance, n)
     runs, steps = data.lumped.shape
-    if w is not None and w.shape != (runs, steps, n):
-        raise ProblemError(
-            f"disturbance has shape {w.shape} but must be (R, steps, n) = ({runs}, {steps}, {n})"
-        )
-    x0 = np.asarray(x0, dtype=float)
-    X0 = np.broadcast_to(as_vector(x0, "x0", n), (runs, n)) if x0.ndim == 1 else x0
-    if X0.shape != (runs, n) or not np.all(np.isfinite(X0)):
-        raise ProblemError(
-            f"x0 has shape {x0.shape} but must be (n,) = ({n},) or (R, n) = ({runs}, {n}), finite"
-        )
-
-    u_prev0 = np.zeros(m) if options.u_prev0 is None else as_vector(options.u_prev0, "u_prev0", m)
-    loop = _loop if engine == "numpy" else _compiled_loop
+    X0 = inputs.initial_states(x0, n, runs)
+    u_prev0 = inputs.previous_input(options.u_prev0, m)
+    loop = ENGINES[engine]
     if sampling == "c":
         assert seeds is not None and network is not None
         x, u, events, data = _sampled_loop(
@@ -327,16 +309,17 @@ def simulate_batch(
             np.zeros_like(data.lumped), np.zeros_like(data.applied), np.ones_like(data.lumped, bool)
         )
         u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
-    deviation, r_per_step = about_reference(controller, x)
-    s = np.einsum("ij,rkj->rki", model.C, deviation)
-    T = plant.T
     zeros = np.zeros(runs, dtype=np.int64)
-    events = replace(
-        events,
-        zoh_capped=np.sum(data.applied < data.lumped, axis=1),
+    delays = dict(
+        lumped=data.lumped,
+        applied=data.applied,
+        ca=data.ca,
+        sc=data.sc,
         dropouts_ca=data.dropouts_ca if data.dropouts_ca is not None else zeros,
         dropouts_sc=data.dropouts_sc if data.dropouts_sc is not None else zeros,
     )
+    fields, deviation = inputs.trajectory_fields(controller, plant, x, u, delays, events, u_free)
+    s, T = fields["s"], plant.T
     per_run = []
     if metrics:
         eta = law.reaching.eta
@@ -347,21 +330,10 @@ def simulate_batch(
                 )
             )
     return BatchResult(
-        controller=controller.name,
-        t=np.arange(steps + 1) * T,
-        x=x,
-        u=u,
-        s=s,
-        delay_lumped=data.lumped,
-        delay_applied=data.applied,
-        delay_ca=data.ca,
-        delay_sc=data.sc,
-        events=events,
-        u_delay_free=u_free,
+        **fields,
         metrics=per_run,
         eta=law.reaching.eta,
         x_tolerance=x_tolerance,
-        r=r_per_step,
         reference=controller.reference,
     )
 
@@ -628,3 +600,12 @@ def _subtract_error_feedback(
     E[~within[pick]] = 0.0
     correction = np.einsum("ij,rj->ri", law.H, E.reshape(pick.size, N * m))
     values[pick, : N * m] -= correction
+
+
+#: The engines of :func:`simulate_batch`, by name: the dispatch itself, so an engine added
+#: here is the one that runs (each loop takes ``(controller, plant, X0, traces, w, actuator,
+#: u_prev0)`` and returns ``(x, u, events)``).
+ENGINES: dict[str, Callable[..., tuple[FloatArray, FloatArray, Events]]] = {
+    "numpy": _loop,
+    "c": _compiled_loop,
+}

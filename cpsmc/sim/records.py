@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 
 from .._typing import ArrayLike, BoolArray, FloatArray, IntArray
-from ..errors import ProblemError
 from ..model.nonlinear import NonlinearPlant
 from ..model.plant import Disturbance, Plant
 from ..qp.problem import InputConstraints, Status
@@ -24,7 +23,6 @@ __all__ = [
     "SolverSummary",
     "SolverLog",
     "STATUSES",
-    "check_plant_against_model",
 ]
 
 #: Default threshold of ``||x||_inf`` for the settling time (states in % deviation).
@@ -322,24 +320,3 @@ def _largest(values: np.ndarray) -> float | None:
     """The largest finite value, or None when there is none (JSON null)."""
     finite = values[np.isfinite(values)]
     return float(finite.max()) if finite.size else None
-
-
-def check_plant_against_model(plant: Plant | NonlinearPlant, model: Plant) -> None:
-    """Refuse a simulated plant the controller's model cannot drive: other ``(n, m)``, or
-    another sampling time (the loop would step it at the model's ``T`` while its
-    discretization assumes its own). Every engine calls it.
-
-    Parameters
-    ----------
-    plant : Plant or NonlinearPlant
-        The simulated plant.
-    model : Plant
-        The controller's model.
-    """
-    if (plant.n_states, plant.n_inputs) != (model.n_states, model.n_inputs):
-        raise ProblemError(
-            f"plant has (n, m) = ({plant.n_states}, {plant.n_inputs}) but the controller's "
-            f"model has ({model.n_states}, {model.n_inputs})"
-        )
-    if abs(plant.T - model.T) > 1e-12 * model.T:
-        raise ProblemError(f"plant has T = {plant.T:g} but the controller's model has T = {model.T:g}")

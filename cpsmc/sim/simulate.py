@@ -19,26 +19,19 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .._typing import ArrayLike, FloatArray, IntArray, Seed
-from .._validation import as_vector, check_finite, check_rng, check_run_memory, positive_float, positive_int
+from .._validation import check_rng, check_run_memory
 from ..control.compensator import Compensator, Selection
 from ..control.controller import Controller
-from ..errors import ProblemError
 from ..model.nonlinear import NonlinearPlant
 from ..model.plant import Disturbance, Plant
 from ..model.prediction import ErrorFeedback
 from ..network.channel import DelayTrace, Network
 from ..qp.constraints import BoundViolation, bound_violations
 from ..qp.problem import InputConstraints, QPResult
+from . import inputs
+from .inputs import about_reference
 from .metrics import Metrics, compute_metrics
-from .records import (
-    DEFAULT_X_TOLERANCE,
-    STATUSES,
-    Events,
-    LoopOptions,
-    SolverLog,
-    SolverSummary,
-    check_plant_against_model,
-)
+from .records import DEFAULT_X_TOLERANCE, STATUSES, Events, LoopOptions, SolverLog, SolverSummary
 from .tracking import StepResponse, tracking_metrics
 
 __all__ = ["simulate", "advance", "about_reference", "SimulationResult", "Trajectory", "DEFAULT_X_TOLERANCE"]
@@ -163,98 +156,51 @@ def simulate(
         and the metrics are about the steady state in force at each step (``x - x_s``)
         and ``tracking`` says how each reference row was followed.
     """
-    options = LoopOptions() if options is None else options
-    if not isinstance(options, LoopOptions):
-        raise ProblemError(f"options must be a LoopOptions; got {type(options).__name__}")
-    model = controller.law.prediction.plant
-    plant = model if options.plant is None else options.plant
-    disturbance, actuator, u_prev0 = options.disturbance, options.actuator, options.u_prev0
-    if not isinstance(plant, (Plant, NonlinearPlant)):
-        raise ProblemError(f"plant must be a Plant or a NonlinearPlant; got {type(plant).__name__}")
-    check_plant_against_model(plant, model)
-    x0 = as_vector(x0, "x0", plant.n_states)
-    u_prev0 = np.zeros(plant.n_inputs) if u_prev0 is None else as_vector(u_prev0, "u_prev0", plant.n_inputs)
-    actuator = controller.constraints if actuator is None else actuator
-    if actuator is not None and actuator.m != plant.n_inputs:
-        raise ProblemError(f"actuator has m = {actuator.m} but the plant has m = {plant.n_inputs} inputs")
-    x_tolerance = positive_float(options.x_tolerance, "x_tolerance")
-    if trace is not None:
-        if steps is not None and steps != trace.steps:
-            raise ProblemError(f"steps = {steps} but the delay trace has {trace.steps} samples")
-        steps = trace.steps
-    else:
-        if steps is None:
-            raise ProblemError("steps is required when no delay trace is given")
-        steps = positive_int(steps, "steps")
+    options = inputs.loop_options(options)
+    plant = inputs.simulated_plant(controller, options.plant)
+    x0 = inputs.initial_states(x0, plant.n_states)
+    u_prev0 = inputs.previous_input(options.u_prev0, plant.n_inputs)
+    actuator = inputs.actuator_limits(options.actuator, controller, plant.n_inputs)
+    x_tolerance = inputs.settling_tolerance(options)
+    steps = inputs.run_length(steps, None if trace is None else trace.steps)
     check_run_memory(steps, plant.n_states, plant.n_inputs)
     check_rng(rng)
     rng = np.random.default_rng(rng)
     if trace is None:
         trace = network.sample(steps, rng) if network is not None else DelayTrace.delay_free(steps)
+    disturbance = options.disturbance
     if isinstance(disturbance, Disturbance):
         w = disturbance.sample(steps, plant.n_states, rng)
     elif disturbance is None:
         w = np.zeros((steps, plant.n_states))
     else:
-        w = np.asarray(disturbance, dtype=float)
-        if w.shape != (steps, plant.n_states):
-            raise ProblemError(
-                f"disturbance has shape {w.shape} but must be (steps, n) = ({steps}, {plant.n_states})"
-            )
-        check_finite(w, "disturbance")
+        w = inputs.disturbance_array(disturbance, (steps, plant.n_states))
 
     x, u, events, log = _run_loop(controller, plant, x0, trace, w, actuator, u_prev0)
     u_free = None
     if options.delay_free_reference:
         u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w, actuator, u_prev0)[1]
-    C = controller.law.prediction.C
-    deviation, r = about_reference(controller, x)
-    s = np.einsum("ij,kj->ki", C, deviation)  # as cpsmc.sim.batch
-    T = plant.T
-    metrics = compute_metrics(deviation, u, s, T, controller.law.reaching.eta, x_tolerance, u_free)
-    events = replace(
-        events,
-        zoh_capped=int(np.sum(trace.applied < trace.lumped)),
+    delays = dict(
+        lumped=trace.lumped,
+        applied=trace.applied,
+        ca=trace.ca,
+        sc=trace.sc,
         dropouts_ca=trace.dropouts_ca,
         dropouts_sc=trace.dropouts_sc,
     )
+    fields, deviation = inputs.trajectory_fields(controller, plant, x, u, delays, events, u_free)
+    metrics = compute_metrics(
+        deviation, u, fields["s"], plant.T, controller.law.reaching.eta, x_tolerance, u_free
+    )
     backend = controller.solver.backend if controller.solver is not None else "closed-form"
     return SimulationResult(
-        controller=controller.name,
-        t=np.arange(steps + 1) * T,
-        x=x,
-        u=u,
-        s=s,
-        delay_lumped=trace.lumped,
-        delay_applied=trace.applied,
-        delay_ca=trace.ca,
-        delay_sc=trace.sc,
-        events=events,
+        **fields,
         metrics=metrics,
-        u_delay_free=u_free,
         solver=None if log is None else SolverSummary.of(backend, log),
         solver_log=log,
         violations=bound_violations(x, controller.constraints),
-        r=r,
         tracking=() if controller.reference is None else tracking_metrics(controller.reference, x),
     )
-
-
-def about_reference(controller: Controller, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(x - x_s(k), r(k))``: the deviation from the steady state in force at each step
-    and the reference itself; ``(x, None)`` without a reference.
-
-    Parameters
-    ----------
-    controller : Controller
-        Its ``reference`` (if any) gives the schedule.
-    x : numpy.ndarray
-        ``(..., steps + 1, n)`` time-major states (a leading run axis allowed).
-    """
-    if controller.reference is None:
-        return x, None
-    r, x_s, _ = controller.reference.per_step(x.shape[-2])
-    return x - x_s, r
 
 
 def _run_loop(

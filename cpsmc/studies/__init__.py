@@ -3,7 +3,7 @@ the paper's reproduction, the worked examples, the solver benchmark with its pee
 the shipped study specs.
 
 May import: every layer below it (:mod:`cpsmc.model` up to :mod:`cpsmc.io`,
-:mod:`cpsmc.net` and :mod:`cpsmc.analysis`); only :mod:`cpsmc.cli` imports it.
+:mod:`cpsmc.realloop` and :mod:`cpsmc.analysis`); only :mod:`cpsmc.cli` imports it.
 """
 
 from __future__ import annotations

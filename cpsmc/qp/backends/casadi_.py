@@ -21,7 +21,7 @@ import numpy as np
 from ...errors import BackendNotFound, ProblemError
 from ..problem import SequenceQP, Status
 from .base import Backend, QPStep, RawSolution, require, silenced_stdout, status_from_text
-from .registry import CASADI_STATUS, DAQP_STATUS
+from .registry import mapped_status
 
 __all__ = ["CasadiConic", "CasadiOpti", "PLUGINS", "quiet_options"]
 
@@ -142,11 +142,11 @@ class CasadiConic(Backend):
             result = self._solver(**arguments)
         stats = self._solver.stats()
         raw = stats.get("return_status")
-        status = CASADI_STATUS.get(str(stats.get("unified_return_status")), Status.ERROR)
+        status = mapped_status("casadi", str(stats.get("unified_return_status")))
         if status is Status.ERROR:
             # not every plugin fills the unified status: read the plugin's own
             if self._plugin == "daqp" and isinstance(raw, int):
-                status = DAQP_STATUS.get(raw, Status.ERROR)
+                status = mapped_status("daqp", raw)
             else:
                 status = status_from_text(raw) or (Status.SOLVED if stats.get("success") else Status.ERROR)
         iterations = stats.get("iter_count")

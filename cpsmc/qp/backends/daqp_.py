@@ -14,7 +14,7 @@ import numpy as np
 
 from ..problem import SequenceQP, Status
 from .base import Backend, QPStep, RawSolution, check_options, require
-from .registry import DAQP_STATUS
+from .registry import mapped_status
 
 __all__ = ["DAQPBackend"]
 
@@ -47,6 +47,6 @@ class DAQPBackend(Backend):
         # the step's arrays are fresh and never written to again: no copies needed
         self._model.update(f=step.q, bupper=step.upper, blower=step.lower)
         x, _, flag, info = self._model.solve()
-        status = DAQP_STATUS.get(int(flag), Status.ERROR)
+        status = mapped_status("daqp", int(flag))
         solution = np.array(x) if status is not Status.INFEASIBLE else None
         return RawSolution(solution, status, int(flag), int(info["iterations"]))

@@ -19,7 +19,7 @@ import scipy.sparse
 from ...errors import ProblemError
 from ..problem import SequenceQP, Status
 from .base import Backend, QPStep, RawSolution, check_options, first_line, require, silenced_stdout
-from .registry import OSQP_STATUS
+from .registry import mapped_status
 
 __all__ = ["OSQPBackend", "DEFAULT_SETTINGS", "osqp_settings"]
 
@@ -84,7 +84,7 @@ class OSQPBackend(Backend):
         with silenced_stdout():  # OSQP prints polishing notes even when not verbose
             result = self._solver.solve(raise_error=False)
         code = int(result.info.status_val)
-        status = OSQP_STATUS.get(code, Status.ERROR)
+        status = mapped_status("osqp", code)
         x = result.x if status in (Status.SOLVED, Status.INACCURATE, Status.MAX_ITER) else None
         return RawSolution(
             None if x is None else np.array(x), status, result.info.status, int(result.info.iter)

@@ -8,7 +8,7 @@ solvers (:data:`DEFAULT_OPTIONS`) can be overridden one by one.
 
 qpsolvers reports success as a flag (``Solution.found``); the solver's own status, when
 qpsolvers passes it through in ``Solution.extras``, refines it (OSQP's numeric code by
-:data:`cpsmc.qp.backends.registry.OSQP_STATUS`, other solvers' status words by
+the ``osqp`` record's status map, other solvers' status words by
 :data:`cpsmc.qp.backends.base.KEYWORDS`).
 """
 
@@ -23,7 +23,7 @@ import scipy.sparse
 from ...errors import BackendNotFound, ProblemError
 from ..problem import SequenceQP, Status
 from .base import Backend, QPStep, RawSolution, first_line, require, silenced_stdout, status_from_text
-from .registry import OSQP_STATUS
+from .registry import mapped_status
 
 __all__ = ["QpsolversBackend", "DEFAULT_OPTIONS", "status_from_extras"]
 
@@ -59,7 +59,7 @@ def status_from_extras(found: bool, extras: Any) -> tuple[Status, Any]:
         info = extras.get("info")
         code = getattr(info, "status_val", None)
         if isinstance(code, (int, np.integer)):  # OSQP: its numeric table is exact
-            return OSQP_STATUS.get(int(code), Status.ERROR), getattr(info, "status", code)
+            return mapped_status("osqp", int(code)), getattr(info, "status", code)
         raw = extras.get("status", getattr(info, "status", None))
     status = status_from_text(raw)
     if status is not None and not (status is Status.SOLVED and not found):

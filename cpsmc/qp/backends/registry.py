@@ -34,6 +34,7 @@ __all__ = [
     "registered_backends",
     "backend_record",
     "backend_traits",
+    "mapped_status",
     "parse_backend",
     "tolerance",
     "OSQP_STATUS",
@@ -361,6 +362,27 @@ def parse_backend(name: str) -> tuple[str, str]:
     if argument and not needs_argument:
         raise ProblemError(f"backend = {name!r}: {family!r} takes no ':{argument}'")
     return family, argument
+
+
+def mapped_status(family: str, code: Any) -> Status:
+    """A solver's own status ``code`` through its registered family's ``status_map``.
+
+    The backends read their codes through this, so the registry is the one place a
+    code's meaning is written (a family registered again with ``replace=True`` changes it).
+
+    Parameters
+    ----------
+    family : str
+        The family whose map is read (``"osqp"``, ``"daqp"``, ``"casadi"``).
+    code : object
+        The solver's code.
+
+    Returns
+    -------
+    Status
+        The mapped status; :attr:`Status.ERROR` for a code the map does not hold.
+    """
+    return backend_record(family).status_map.get(code, Status.ERROR)
 
 
 def backend_traits(name: str) -> BackendTraits:

@@ -30,7 +30,7 @@ import numpy as np
 from ...errors import CPSMCError
 from ...io.channel_table import load_fits
 from ...io.scenario import Scenario
-from ...net.ns3.spec import KEYS, TOP_KEYS, NetSpec, load_netspec
+from ...realloop.ns3.spec import KEYS, TOP_KEYS, NetSpec, load_netspec
 from ...network.channel import COMPOSITIONS, ChainEstimate, Composition, DelayTrace, Network
 from .data import CampaignError, digest
 
@@ -119,7 +119,7 @@ class NetworkSource:
         traces = []
         for seed in seeds.tolist():
             if self.source == "ns3":
-                from ...net.ns3.run import simulate_network
+                from ...realloop.ns3.run import simulate_network
 
                 assert netspec is not None
                 run = simulate_network(scenario, netspec.with_seed(int(seed) % NS3_SEEDS), scenario.steps)
@@ -159,7 +159,7 @@ def parse_network(table: dict[str, Any], root: Path, source: str) -> NetworkSour
             netspec = load_netspec(root / str(table["netspec"]))
         except CPSMCError as exc:
             raise CampaignError(f"{where}: {exc}") from None
-        from ...net.ns3.build import program_digest
+        from ...realloop.ns3.build import program_digest
 
         # without ns-3, say what to install now, not in the first chunk; the simulator's
         # version and program are part of what determines the rows

@@ -34,7 +34,7 @@ from ...codegen.build import compiler
 from ...codegen.c_loop import UNSUPPORTED_FEEDBACK
 from ...errors import CPSMCError
 from ...io.scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario
-from ...net.ns3.spec import NetSpec
+from ...realloop.ns3.spec import NetSpec
 from ...network.constructors import lossy_link, scale_dropouts
 from ...qp.backends import parse_backend
 from ...sim.batch import ENGINES, Engine
@@ -493,7 +493,7 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>", root: Path | None =
     if engine not in ENGINES:
         raise _fail(
             source,
-            f'[campaign] engine = {engine!r} but must be one of {ENGINES} ("c": the generated, '
+            f'[campaign] engine = {engine!r} but must be one of {tuple(ENGINES)} ("c": the generated, '
             "compiled loop)",
         )
     if engine == "c":

@@ -5,7 +5,7 @@
 and compensator), the simulated plant's constants (``node_plant.h``) and the system's
 libcrypto (HMAC-SHA256), into one program cached by its sources
 (:func:`~cpsmc.codegen.build.build_library`). It speaks the nodes' protocol
-(:mod:`cpsmc.net.node`) and the datagram of :mod:`cpsmc.net.packet`, and allocates before
+(:mod:`cpsmc.realloop.node`) and the datagram of :mod:`cpsmc.realloop.packet`, and allocates before
 the start time, never after. ``"c"`` runs the controller and the actuator in C;
 ``"all-c"`` the plant and the two relays too (relays driven by plans: not parametric
 links).
@@ -82,7 +82,7 @@ def _sources(scenario: Scenario) -> dict[str, str]:
         "psmc.h": code.header,
         "psmc.c": code.source,
         "node_plant.h": _plant_header(scenario),
-        "c_node.c": resources.files("cpsmc.net").joinpath("c_node.c").read_text(encoding="utf-8"),
+        "c_node.c": resources.files("cpsmc.realloop").joinpath("c_node.c").read_text(encoding="utf-8"),
     }
 
 
@@ -105,7 +105,7 @@ def write_c_nodes(scenario: Scenario, out: Path) -> list[Path]:
     readme = (
         "# The real loop's nodes in C (cpsmc loop --nodes c | all-c)\n\n"
         "One program, four roles (`node controller`, `node actuator`, `node plant`, `node relay`),\n"
-        "speaking the protocol of `cpsmc.net.node` (configuration on stdin, JSON lines on stdout).\n"
+        "speaking the protocol of `cpsmc.realloop.node` (configuration on stdin, JSON lines on stdout).\n"
         "Build (C99, POSIX, libcrypto):\n\n"
         f"```\ngcc {' '.join(FLAGS)} -o node c_node.c psmc.c -lcrypto -lm\n```\n"
     )

@@ -57,7 +57,7 @@ class NetworkRun:
         ``recv_ns``, ``wire_bytes``, ``bytes``, ``delay_periods``: times in ns after step
         0's sensor send, -1 where the packet never arrived or was never transmitted.
     delays : dict
-        Per link, the equivalent delay per step (:mod:`cpsmc.net.ns3.trace`).
+        Per link, the equivalent delay per step (:mod:`cpsmc.realloop.ns3.trace`).
     bounds : dict
         Per link, ``(tau_max, rho_max)``.
     fits : dict
@@ -141,7 +141,7 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
         Gives the period ``T``, the datagram sizes (``n + m`` and ``M m`` values) and,
         by default, the number of steps.
     spec : NetSpec
-        The network (:func:`~cpsmc.net.ns3.spec.load_netspec`).
+        The network (:func:`~cpsmc.realloop.ns3.spec.load_netspec`).
     steps : int, optional
         Steps of loop traffic after the warm-up (the scenario's ``steps`` by default).
 

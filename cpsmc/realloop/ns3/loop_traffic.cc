@@ -10,7 +10,7 @@
 // first hop (-1 where the device does not report it) and datagram bytes.
 //
 // The configuration is a file of `key value` lines written and validated by
-// cpsmc.net.ns3.spec; every key the kind needs must be there (no defaults here, so
+// cpsmc.realloop.ns3.spec; every key the kind needs must be there (no defaults here, so
 // that one place, the Python spec, documents them).
 //
 // Usage: loop_traffic CONFIG OUTPUT

@@ -1,7 +1,7 @@
 """The loop's traffic through ns-3: a network simulated packet by packet, its per-packet
 trace, the links' equivalent delays and the chains fitted to them (``cpsmc network``).
 
-May import what :mod:`cpsmc.net` may import (this is part of that layer).
+May import what :mod:`cpsmc.realloop` may import (this is part of that layer).
 """
 
 from __future__ import annotations

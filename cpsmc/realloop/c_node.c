@@ -1,9 +1,9 @@
 /* The nodes of cpsmc's real loop in C (cpsmc loop --nodes c, --nodes all-c).
  *
- * Built by cpsmc.net.c_nodes with the scenario's generated loop (psmc.h, psmc.c), the
+ * Built by cpsmc.realloop.c_nodes with the scenario's generated loop (psmc.h, psmc.c), the
  * simulated plant's constants (node_plant.h) and libcrypto. One program, four roles:
  * `node controller`, `node actuator`, `node plant` or `node relay`. It speaks the protocol
- * of the Python nodes (cpsmc/net/node.py) with the orchestrator and the datagram of
+ * of the Python nodes (cpsmc/realloop/node.py) with the orchestrator and the datagram of
  * docs/real-loop.md with its peers:
  *
  * - stdin: "ROLE RX_FD TX_FD STEPS PERIOD_NS KEY_HEX|- RUN_HEX", then the role's numbers
@@ -48,7 +48,7 @@
 #define MAX_VALUES 4096
 #define MAX_DATAGRAM (HEADER + 8 * MAX_VALUES + TAG)
 #define EARLY 256 /* packets stamped after the current step, kept for later */
-#define MAX_KEY_BYTES 256 /* the longest key (cpsmc.net.c_nodes.MAX_KEY_BYTES) */
+#define MAX_KEY_BYTES 256 /* the longest key (cpsmc.realloop.c_nodes.MAX_KEY_BYTES) */
 #define MAX_PERIOD_NS 10000000000LL /* 10 s, the real loop's longest period */
 #define MAX_REJECTED_ROWS 20000
 

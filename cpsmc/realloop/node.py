@@ -1,4 +1,4 @@
-"""The processes of the real loop: ``python -m cpsmc.net ROLE`` (the orchestrator starts
+"""The processes of the real loop: ``python -m cpsmc.realloop ROLE`` (the orchestrator starts
 them; nothing else should).
 
 Roles: ``plant`` (the simulated plant and its sensor, advanced at every period),
@@ -157,7 +157,7 @@ class Node:
 
         Within the period's budget for junk, each datagram is decoded and a rejected one
         is counted and logged. Past it, a datagram is first compared with this run's
-        nonce and hop at their fixed offsets (:func:`~cpsmc.net.packet.quick_reason`):
+        nonce and hop at their fixed offsets (:func:`~cpsmc.realloop.packet.quick_reason`):
         one that differs is counted by that reason, not decoded and not logged, so junk
         costs little more than the read and never holds back the genuine datagrams
         behind it; one that matches is decoded as before."""

@@ -3,7 +3,7 @@ loopback interface, with the outputs of ``cpsmc simulate`` plus what the network
 
 The orchestrator validates everything, plans the links, binds and connects every
 node's two sockets (so a taken port is refused before any process starts), starts the
-nodes (:mod:`cpsmc.net.node`) with their configuration, key and a fresh run nonce on a
+nodes (:mod:`cpsmc.realloop.node`) with their configuration, key and a fresh run nonce on a
 pipe, hands them a common start time, collects what they stream, waits for the run
 (killing any node that outlives it) and writes ``trajectory.npz``, ``delays.txt``,
 ``packets.parquet`` and ``summary.json``. On SIGINT or SIGTERM it stops the nodes,
@@ -39,6 +39,7 @@ from ..io.run_folder import check_out_dir
 from ..io.scenario import Scenario, to_toml
 from ..network.channel import check_lumped_trace
 from ..network.parametric import ParametricLink
+from ..sim import inputs
 from ..sim.metrics import compute_metrics
 from ..sim.records import Events
 from ..sim.simulate import SimulationResult, about_reference
@@ -153,7 +154,7 @@ class LoopSettings:
         ``CAP_SYS_NICE``; ``summary.json`` says per node whether it was).
     nodes : {"python", "c", "all-c"}
         Who runs the nodes: Python, or the C program built from the scenario's generated
-        loop (:mod:`cpsmc.net.c_nodes`) for the controller and the actuator (``"c"``) or
+        loop (:mod:`cpsmc.realloop.c_nodes`) for the controller and the actuator (``"c"``) or
         for every node (``"all-c"``: the relays then need plans, not parametric links).
     """
 
@@ -207,7 +208,7 @@ def run_loop(
     link_delays : (array_like, array_like), optional
         Equivalent-delay traces of the C-A and the S-C link.
     parametric : dict, optional
-        ``{"ca": {...}, "sc": {...}}``: :class:`~cpsmc.net.links.ParametricLink` keys
+        ``{"ca": {...}, "sc": {...}}``: :class:`~cpsmc.realloop.links.ParametricLink` keys
         (delay, jitter in seconds; Gilbert-Elliott ``p_gb``, ``p_bg``, ``loss_good``,
         ``loss_bad``).
     steps, seed : int, optional
@@ -414,7 +415,7 @@ def _plan_links(
     link_traces: dict[str, np.ndarray] = {}
     if delays is not None:
         trace = check_lumped_trace(delays, "delays")
-        steps = trace.size
+        steps = inputs.run_length(steps, trace.size)
         plans["sc"], plans["ca"] = plans_from_lumped(trace)
         mode = "lumped trace"
     elif link_delays is not None:
@@ -424,7 +425,7 @@ def _plan_links(
             raise ProblemError(
                 f"the C-A trace has {ca.size} samples and the S-C trace {sc.size}; give equal lengths"
             )
-        steps = ca.size
+        steps = inputs.run_length(steps, ca.size)
         link_traces = {"ca": ca, "sc": sc}
         plans = {name: plan_from_link(t, f"{name} link delays") for name, t in link_traces.items()}
         mode = "per-link traces"
@@ -434,13 +435,13 @@ def _plan_links(
         parametric = {
             name: ParametricLink.from_dict(parametric[name], f"[{name}]").as_dict() for name in ("ca", "sc")
         }
-        steps = scenario.steps if steps is None else positive_int(steps, "steps")
+        steps = inputs.run_length(scenario.steps if steps is None else steps, None)
         check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs)
         mode = "parametric"
     else:
         if scenario.network is None:
             raise ProblemError("the scenario has no [channel] table; add one or give a delay trace")
-        steps = scenario.steps if steps is None else positive_int(steps, "steps")
+        steps = inputs.run_length(scenario.steps if steps is None else steps, None)
         check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs)
         sampled = scenario.network.sample(steps, rng)
         assert sampled.ca is not None and sampled.sc is not None
@@ -601,7 +602,7 @@ def _start(
                     parametric=None if parametric is None else parametric[name],
                     seed=[0 if seed is None else seed, offset],
                 )
-            command, line = [sys.executable, "-m", "cpsmc.net", role], json.dumps(config) + "\n"
+            command, line = [sys.executable, "-m", "cpsmc.realloop", role], json.dumps(config) + "\n"
         process = subprocess.Popen(
             command,
             env=environment,

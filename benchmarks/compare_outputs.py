@@ -1,0 +1,172 @@
+"""The files two source trees of cpsmc write, compared byte for byte (a refactoring's check).
+
+The same commands run in a fresh interpreter per tree (``PYTHONPATH`` set to the tree,
+``PYTHONHASHSEED=0``) in an empty folder each; then every file written is compared.
+Figures (PNG) and the fields that measure time or name the tree (``*seconds*``,
+``*_ms``, ``*_s``, ``elapsed``, ``version``, ``fingerprint``) are compared after
+those fields are dropped: the rest must be identical.
+
+    git worktree add ../cpsmc-base <commit>
+    python benchmarks/compare_outputs.py ../cpsmc-base . [--skip-network] [--work DIR]
+
+Prints one line per file (``same``, ``differs``, ``only in base``/``only in new``) and
+exits 1 when any file differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+#: The commands, run in order in each tree's folder (``{paper}`` is the shipped paper file).
+COMMANDS = [
+    ["init", "--plant", "paper", "paper.toml"],
+    ["init", "--plant", "double-integrator", "di.toml"],
+    ["init", "--plant", "quadruple-tank", "tank.toml"],
+    ["check", "--json", "{paper}"],
+    ["check", "--json", "di.toml"],
+    ["check", "--json", "{constrained}"],
+    ["simulate", "{paper}", "--out", "sim", "--log", "--quiet"],
+    ["simulate", "{paper}", "--controller", "hold", "--out", "sim_hold", "--quiet"],
+    ["simulate", "{paper}", "--baseline", "NPC", "--out", "sim_npc", "--quiet"],
+    ["simulate", "{constrained}", "--out", "sim_qp", "--log", "--quiet"],
+    ["simulate", "di.toml", "--out", "sim_di", "--quiet"],
+    ["reproduce", "--out", "rep", "--quiet"],
+    ["analyze", "{paper}", "--out", "an", "--steps", "40", "--runs", "200", "--quiet"],
+    ["analyze", "{paper}", "--controller", "hold", "--out", "an_hold", "--steps", "40", "--quiet"],
+    ["analyze", "di.toml", "--out", "an_di", "--steps", "40", "--certificate", "--quiet"],
+    ["codegen", "{paper}", "--out", "cg"],
+    ["codegen", "{constrained}", "--qp", "--out", "cg_qp"],
+    ["codegen", "{constrained}", "--qp", "--qp-solver", "osqp", "--out", "cg_osqp"],
+    ["codegen", "{paper}", "--nodes", "--out", "cg_nodes"],
+    ["design", "di.toml", "--out", "design", "--steps", "30", "--quiet"],
+    ["loop", "{paper}", "--steps", "60", "--seed", "3", "--out", "loop", "--nodes", "all-c"],
+]
+NETWORK = [
+    ["network", "{paper}", "--net", "{netspec}", "--steps", "200", "--out", "net"],
+    ["fit-channel", "net/delays_ca.txt", "--tau-max", "2", "--rho-max", "2"],
+]
+
+#: Fields whose values measure time or name the tree: dropped before JSON is compared.
+VOLATILE = re.compile(
+    r"(seconds|_ms$|_s$|_us$|time|^elapsed|^version$|fingerprint|^wall|duration|started|finished)"
+)
+#: Folders of the real loop: its timing decides deadline misses and late packets, so only
+#: the layout of what it writes (file names, JSON keys, CSV header) is compared.
+TIMED = ("loop",)
+
+
+def run_tree(tree: Path, folder: Path, commands: list[list[str]]) -> list[str]:
+    """Run ``commands`` with ``tree`` on the path, in ``folder``; the log of each."""
+    env = {**os.environ, "PYTHONPATH": str(tree.resolve()), "PYTHONHASHSEED": "0", "MPLBACKEND": "Agg"}
+    systems = tree.resolve() / "cpsmc" / "model" / "systems"
+    names = {
+        "paper": str(systems / "paper_example.toml"),
+        "constrained": str(systems / "paper_example_constrained.toml"),
+        "netspec": str(tree.resolve() / "docs" / "network" / "p2p.toml"),
+    }
+    logs = []
+    for command in commands:
+        argv = [part.format(**names) for part in command]
+        done = subprocess.run(
+            [sys.executable, "-m", "cpsmc", *argv],
+            cwd=folder,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=1800,
+        )
+        # stdout of check --json is an output too: keep it as a file
+        (folder / f"stdout_{len(logs):02d}_{command[0]}.txt").write_text(
+            done.stdout.replace(str(tree.resolve()), "TREE")
+        )
+        last = done.stderr.strip().splitlines()[-1:] if done.returncode else []
+        logs.append(f"{done.returncode} {' '.join(command)}" + "".join(f" | {line}" for line in last))
+    (folder / "returncodes.txt").write_text("\n".join(logs) + "\n")
+    return logs
+
+
+def _drop_volatile(value):
+    if isinstance(value, dict):
+        return {k: _drop_volatile(v) for k, v in value.items() if not VOLATILE.search(str(k))}
+    if isinstance(value, list):
+        return [_drop_volatile(v) for v in value]
+    return value
+
+
+def _keys(value):
+    if isinstance(value, dict):
+        return {k: _keys(v) for k, v in value.items()}
+    return None
+
+
+def comparable(path: Path) -> bytes:
+    """The bytes of ``path`` that must not change (figures and times left out)."""
+    if path.suffix in {".png", ".pdf", ".svg", ".so", ".o", ".parquet"}:
+        return b""  # figures: drawn from the compared numbers; binaries: from the compared sources
+    data = path.read_bytes()
+    if path.parent.name in TIMED or path.name.endswith("_loop.txt"):
+        if path.suffix in {".json", ".txt"} and data.startswith(b"{"):
+            return json.dumps(_keys(json.loads(data)), sort_keys=True).encode()
+        return data.splitlines()[0] if path.suffix == ".csv" else b""
+    if path.suffix == ".npz":
+        import numpy as np
+
+        with np.load(path) as arrays:
+            return b"".join(
+                k.encode() + arrays[k].tobytes() for k in sorted(arrays) if not VOLATILE.search(k)
+            )
+    if b"autogenerated by OSQP on" in data[:300]:
+        return re.sub(rb"autogenerated by OSQP on [^\n]*", b"", data)
+    if path.suffix == ".json":
+        try:
+            return json.dumps(_drop_volatile(json.loads(data)), sort_keys=True).encode()
+        except ValueError:
+            return data
+    if path.name.startswith("stdout_"):
+        text = data.decode()
+        try:
+            return json.dumps(_drop_volatile(json.loads(text)), sort_keys=True).encode()
+        except ValueError:
+            return re.sub(rb"\d+(\.\d+)? ?(ms|s)\b", b"T", data)
+    return data
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("base", type=Path)
+    parser.add_argument("new", type=Path)
+    parser.add_argument("--skip-network", action="store_true", help="leave out cpsmc network (ns-3)")
+    parser.add_argument("--work", type=Path, default=None, help="keep the outputs here")
+    args = parser.parse_args(argv)
+    commands = COMMANDS + ([] if args.skip_network else NETWORK)
+    work = args.work or Path(tempfile.mkdtemp(prefix="cpsmc-compare-"))
+    folders = {}
+    for name, tree in (("base", args.base), ("new", args.new)):
+        folder = work / name
+        folder.mkdir(parents=True, exist_ok=True)
+        print(f"running {len(commands)} commands in {name} ({tree})", file=sys.stderr, flush=True)
+        run_tree(tree, folder, commands)
+        folders[name] = folder
+    files = {name: {p.relative_to(f) for p in f.rglob("*") if p.is_file()} for name, f in folders.items()}
+    bad = 0
+    for rel in sorted(files["base"] | files["new"]):
+        if rel not in files["new"] or rel not in files["base"]:
+            print(f"only in {'base' if rel in files['base'] else 'new'}: {rel}")
+            bad += 1
+            continue
+        same = comparable(folders["base"] / rel) == comparable(folders["new"] / rel)
+        bad += not same
+        print(f"{'same' if same else 'differs'}: {rel}")
+    print(f"{len(files['base'] | files['new'])} files, {bad} differ", file=sys.stderr)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
