@@ -31,9 +31,9 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from cpsmc import Network, load_scenario, paper_scenario_path
+from cpsmc.network.channel import DelayTrace
 from cpsmc.realloop import Faults, LoopSettings, run_loop
 from cpsmc.realloop.links import fit_from_packets, measured_link_trace
-from cpsmc.network.channel import DelayTrace
 
 
 def main() -> None:

@@ -15,6 +15,8 @@ import pytest
 
 from cpsmc import DelayChain, ProblemError, load_scenario, paper_scenario_path
 from cpsmc.errors import TraceError
+from cpsmc.network.channel import DelayTrace, logic_zoh
+from cpsmc.network.parametric import GilbertElliott, ParametricLink, ParametricSampler
 from cpsmc.realloop import (
     Faults,
     LoopError,
@@ -27,8 +29,6 @@ from cpsmc.realloop import (
 )
 from cpsmc.realloop.links import fit_from_packets, measured_link_trace
 from cpsmc.realloop.packet import HEADER, Role
-from cpsmc.network.channel import DelayTrace, logic_zoh
-from cpsmc.network.parametric import GilbertElliott, ParametricLink, ParametricSampler
 
 from .conftest import skip_unless_checked
 

@@ -13,6 +13,7 @@ import pytest
 from cpsmc.cli.main import main
 from cpsmc.errors import BackendNotFound, ScenarioError, TraceError
 from cpsmc.io.scenario import load_scenario, paper_scenario_path, parse_scenario
+from cpsmc.network.channel import DelayTrace, allowed_transitions
 from cpsmc.realloop.ns3 import (
     NetSpec,
     equivalent_delays,
@@ -22,7 +23,6 @@ from cpsmc.realloop.ns3 import (
     parse_netspec,
     simulate_network,
 )
-from cpsmc.network.channel import DelayTrace, allowed_transitions
 
 try:
     find_ns3()

@@ -17,7 +17,6 @@ May import: :mod:`cpsmc.model` (the QP is built from the law's prediction model)
 
 from __future__ import annotations
 
-from .constrained import ConstrainedLaw, SolverConfig
 from .backends import (
     BackendRecord,
     make_backend,
@@ -25,6 +24,7 @@ from .backends import (
     registered_backends,
     unregister_backend,
 )
+from .constrained import ConstrainedLaw, SolverConfig
 from .constraints import (
     BoundViolation,
     ConstraintSet,

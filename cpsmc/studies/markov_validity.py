@@ -29,10 +29,10 @@ import numpy as np
 from .._files import atomic_write_text
 from ..io.output import versions, write_json, write_table
 from ..io.scenario import Scenario, load_scenario, paper_scenario_path, parse_scenario
+from ..network.channel import ChainEstimate, DelayTrace, Network, fit_segments
 from ..realloop.ns3.run import simulate_network
 from ..realloop.ns3.spec import NetSpec, parse_netspec
 from ..realloop.ns3.trace import equivalent_delays, longest_run
-from ..network.channel import ChainEstimate, DelayTrace, Network, fit_segments
 from ..sim.metrics import Z95, wilson_interval
 
 __all__ = [

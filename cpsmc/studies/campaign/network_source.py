@@ -30,8 +30,8 @@ import numpy as np
 from ...errors import CPSMCError
 from ...io.channel_table import load_fits
 from ...io.scenario import Scenario
-from ...realloop.ns3.spec import KEYS, TOP_KEYS, NetSpec, load_netspec
 from ...network.channel import COMPOSITIONS, ChainEstimate, Composition, DelayTrace, Network
+from ...realloop.ns3.spec import KEYS, TOP_KEYS, NetSpec, load_netspec
 from .data import CampaignError, digest
 
 __all__ = ["NetworkSource", "NETWORK_KEYS", "SOURCES", "parse_network"]

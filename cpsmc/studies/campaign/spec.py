@@ -34,9 +34,9 @@ from ...codegen.build import compiler
 from ...codegen.c_loop import UNSUPPORTED_FEEDBACK
 from ...errors import CPSMCError
 from ...io.scenario import SCHEMA, TOP_LEVEL, Scenario, paper_scenario_path, parse_scenario
-from ...realloop.ns3.spec import NetSpec
 from ...network.constructors import lossy_link, scale_dropouts
 from ...qp.backends import parse_backend
+from ...realloop.ns3.spec import NetSpec
 from ...sim.batch import ENGINES, Engine
 from .data import (
     CampaignError,
