@@ -526,3 +526,28 @@ def test_cpsmc_codegen_writes_the_real_loops_c_nodes(tmp_path, capsys):
     constrained = paper_scenario_path(constrained=True)
     assert main(["codegen", str(constrained), "--nodes", "--out", str(tmp_path / "refused")]) == 2
     assert "--nodes c runs the closed form" in capsys.readouterr().err
+
+
+def test_the_c_templates_hold_exactly_the_placeholders_the_generator_fills():
+    """The C lives in .c/.h files under cpsmc/codegen/templates: every file is declared,
+    and each declares the placeholders it really holds (read from the file)."""
+    from pathlib import Path
+
+    from cpsmc.codegen import template
+
+    folder = Path(template.__file__).parent / "templates"
+    assert {p.name for p in folder.iterdir() if p.suffix in {".c", ".h"}} == set(template.TEMPLATES)
+    for name, declared in template.TEMPLATES.items():
+        assert template.placeholders(name) == declared, name
+        text = (folder / name).read_text()
+        assert "{{" not in text.replace("{{0", "")  # no leftover str.format escapes
+
+
+def test_a_template_refuses_a_missing_or_an_unexpected_value():
+    from cpsmc.codegen.template import render
+
+    with pytest.raises(KeyError, match=r"missing \['U', 'p'\]"):
+        render("loop_reference.h", P="psmc")
+    with pytest.raises(KeyError, match=r"unexpected \['Q'\]"):
+        render("loop_sampled.h", P="psmc", Q=1)
+    assert "psmc_batch_sampled" in render("loop_sampled.h", P="psmc")
