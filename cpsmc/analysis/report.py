@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from ..sim.records import LoopOptions
 from .loop import analyze, layer_scale
 from .mjls import MarkovJumpSystem
 
-__all__ = ["write_analysis"]
+__all__ = ["AnalysisOptions", "write_analysis"]
 
 #: Runs per call of the batched engine in the Monte Carlo (one step of the progress bar).
 MONTE_CARLO_BLOCK = 500
@@ -44,34 +44,13 @@ def _agreement(exact: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
     }
 
 
-def write_analysis(
-    scenario: Scenario,
-    out: Path,
-    kind: Compensation | None = None,
-    steps: int | None = None,
-    runs: int = 1000,
-    seed: int = 2019,
-    fmt: str = "png",
-    certificate: bool = False,
-    robust_mismatch: float | tuple[float, float] | None = None,
-    posterior: Path | None = None,
-    draws: int = 100,
-    robust_links: bool = False,
-    baseline: str | None = None,
-    robust_plants: bool = False,
-) -> dict[str, Any]:
-    """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
-
-    The Monte Carlo runs start from ``x0`` scaled so that ``||C x0||_inf = 1e-3 eta``,
-    deep inside the boundary layer, where the real loop and the linearized one agree to
-    about ``|s| / eta``; the figure shows both, rescaled back to ``x0``.
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """What :func:`write_analysis` computes besides the exact moments and radii (the
+    options of ``cpsmc analyze``).
 
     Parameters
     ----------
-    scenario : Scenario
-        A scenario with a ``[channel]`` table.
-    out : pathlib.Path
-        The output folder.
     kind : {"psmc", "hold"}, optional
         The compensation (the scenario's by default).
     steps : int, optional
@@ -111,13 +90,66 @@ def write_analysis(
         Analyze that NCS baseline (:meth:`~cpsmc.io.scenario.Scenario.baseline_controllers`)
         instead of the scenario's controller.
     """
-    if baseline is not None and kind is not None:
-        raise ProblemError("baseline replaces the controller: give it without kind", parameter="baseline")
+
+    kind: Compensation | None = None
+    baseline: str | None = None
+    steps: int | None = None
+    runs: int = 1000
+    seed: int = 2019
+    fmt: str = "png"
+    certificate: bool = False
+    robust_mismatch: float | tuple[float, float] | None = None
+    robust_plants: bool = False
+    posterior: Path | None = None
+    draws: int = 100
+    robust_links: bool = False
+
+    def __post_init__(self) -> None:
+        if self.baseline is not None and self.kind is not None:
+            raise ProblemError("baseline replaces the controller: give it without kind", parameter="baseline")
+        if self.robust_plants and self.robust_mismatch is not None:
+            _relative_errors(self.robust_mismatch)  # a bad value is reported first, as it is
+            raise ProblemError(
+                "robust_plants and robust_mismatch are two polytopes: give one of them",
+                parameter="robust_plants",
+            )
+
+
+def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | None = None) -> dict[str, Any]:
+    """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
+
+    The Monte Carlo runs start from ``x0`` scaled so that ``||C x0||_inf = 1e-3 eta``,
+    deep inside the boundary layer, where the real loop and the linearized one agree to
+    about ``|s| / eta``; the figure shows both, rescaled back to ``x0``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with a ``[channel]`` table.
+    out : pathlib.Path
+        The output folder.
+    options : AnalysisOptions, optional
+        The compensation or baseline, the horizon, the Monte Carlo runs, the figure's
+        format and the certificates and posterior to add (:class:`AnalysisOptions`).
+    """
+    options = AnalysisOptions() if options is None else options
+    if not isinstance(options, AnalysisOptions):
+        raise ProblemError(f"options must be an AnalysisOptions; got {type(options).__name__}")
+    kind, baseline, steps, runs, seed = (
+        options.kind,
+        options.baseline,
+        options.steps,
+        options.runs,
+        options.seed,
+    )
+    fmt, certificate, robust_mismatch = options.fmt, options.certificate, options.robust_mismatch
+    robust_plants, posterior, draws, robust_links = (
+        options.robust_plants,
+        options.posterior,
+        options.draws,
+        options.robust_links,
+    )
     errors = None if robust_mismatch is None else _relative_errors(robust_mismatch)
-    if robust_plants and errors is not None:
-        raise ProblemError(
-            "robust_plants and robust_mismatch are two polytopes: give one of them", parameter="robust_plants"
-        )
     if robust_plants and not scenario.analysis_plants:
         raise ProblemError(
             f"{scenario.source}: robust_plants needs [[analysis.plants]] tables (each with A and B) in the "

@@ -91,14 +91,12 @@ def _errors(text: str | None) -> float | tuple[float, float] | None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
-    from ..analysis.report import write_analysis
+    from ..analysis.report import AnalysisOptions, write_analysis
     from ..io.scenario import load_scenario
 
     out = check_out_dir(Path(args.out), "--out")
     scenario = load_scenario(args.scenario)
-    done = write_analysis(
-        scenario,
-        out,
+    options = AnalysisOptions(
         kind=args.controller,
         baseline=args.baseline,
         steps=args.steps,
@@ -111,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         draws=args.draws,
         robust_links=args.robust_links,
     )
+    done = write_analysis(scenario, out, options)
     summary = done["summary"]
     line = (
         f"{summary['controller']}: spectral radius {summary['spectral_radius']:.6g} "
