@@ -285,3 +285,113 @@ def test_state_and_input_names_label_the_files_and_round_trip(tmp_path, capsys):
     path.write_text(text.replace('input_names = ["m_f", "A_8"]', 'input_names = ["m_f"]'))
     assert main(["simulate", str(path), "--out", str(tmp_path / "bad")]) == 2
     assert "input_names has 1 entries but must have 2" in capsys.readouterr().err
+
+
+# ---- the one declaration of the keys (cpsmc.io.schema) ---------------------------------
+
+
+def test_docs_scenario_key_tables_are_generated_from_the_declaration():
+    """docs/scenario.md's key tables are what cpsmc.io.schema renders (regenerate with
+    ``python -c "import cpsmc.io.schema as s; s.write_page('docs/scenario.md')"``)."""
+    from pathlib import Path
+
+    from cpsmc.io import schema
+
+    page = (Path(__file__).resolve().parent.parent / "docs" / "scenario.md").read_text()
+    assert schema.update_page(page) == page, "docs/scenario.md is stale: regenerate its key tables"
+    shown = schema.page_tables(page)
+    assert sorted(shown) == sorted(t.name for t in schema.TABLES if t.name != "channel.sc")
+    assert schema.table("channel.ca").keys == schema.table("channel.sc").keys  # one block shows both
+
+
+def test_the_parser_takes_its_defaults_from_the_declaration(tmp_path):
+    """A file that leaves every optional key out gets the declared defaults."""
+    import dataclasses
+
+    from cpsmc.io import schema
+    from cpsmc.qp import SolverConfig
+    from cpsmc.sim import DEFAULT_X_TOLERANCE
+
+    data = {
+        "plant": {"A": [[1.0, 0.01], [0.0, 1.0]], "B": [[5e-5], [0.01]], "x0": [1.0, 0.0], "T": 0.01},
+        "surface": {"poles": [0.9]},
+        "reaching": {"q": 8.0, "eps": 0.5},
+        "controller": {"N": 12, "M": 9},
+        "simulation": {},
+        "constraints": {"u_max": 10.0},
+        "solver": {},
+    }
+    scenario = parse_scenario(data, need_channel=False)
+    d = schema.default
+    assert (scenario.law, scenario.kind) == (d("reaching", "law"), d("controller", "kind"))
+    assert (scenario.Q, scenario.R, scenario.H) == (
+        d("controller", "Q"),
+        d("controller", "R"),
+        d("controller", "H"),
+    )
+    assert (scenario.steps, scenario.x_tolerance) == (
+        d("simulation", "steps"),
+        d("simulation", "x_tolerance"),
+    )
+    assert d("simulation", "x_tolerance") == DEFAULT_X_TOLERANCE
+    assert scenario.u_prev0.tolist() == [d("constraints", "u_prev0")]
+    solver = scenario.solver
+    for field in dataclasses.fields(SolverConfig):
+        if field.name in schema.SCHEMA["solver"]:
+            assert getattr(solver, field.name) == d("solver", field.name), field.name
+    with_channel = {**data, "channel": {"ca": {"tau_max": 0, "rho_max": 0, "P": [[1.0]]},
+                                        "sc": {"tau_max": 0, "rho_max": 0, "P": [[1.0]]}}}  # fmt: skip
+    assert parse_scenario(with_channel).network.compose == d("channel", "compose")
+
+
+@pytest.mark.parametrize("plant", ["paper", "double-integrator"])
+def test_the_starter_writes_every_declared_key_with_its_description(plant):
+    import re
+
+    from cpsmc.io import schema
+    from cpsmc.io.starter import starter_scenario
+
+    text = starter_scenario(plant)
+    for declared in schema.TABLES:
+        if declared.name == "plant.disturbance":
+            continue  # inline: the value of [plant] disturbance
+        section = re.search(rf"^(# )?\[{re.escape(declared.name)}\]\n(.*?)(?=^(# )?\[|\Z)", text, re.M | re.S)
+        assert section, declared.name
+        for key in declared.keys:
+            if f"{declared.name}.{key.name}" in {t.name for t in schema.TABLES}:
+                continue  # a sub-table
+            if declared.name == "constraints" and key.name in {
+                "x_min",
+                "y_C",
+                "y_min",
+                "y_max",
+                "soft_l1",
+                "soft_l2",
+            }:
+                continue  # left to docs/constrained.md: the starter shows one bound of each kind
+            if declared.name == "solver" and key.name not in {"backend", "fallback"}:
+                continue
+            line = re.search(rf"^(# )?{re.escape(key.name)} = [^#]*?# (.*)$", section.group(2), re.M)
+            assert line, f"[{declared.name}] {key.name}"
+            assert line.group(2).startswith(key.doc), f"[{declared.name}] {key.name}"
+    assert load_scenario_text(text)
+
+
+def load_scenario_text(text):
+    import tomllib
+
+    return parse_scenario(tomllib.loads(text))
+
+
+def test_check_lists_the_keys_a_file_leaves_to_their_defaults(tmp_path, capsys):
+    import json
+
+    from cpsmc.cli.main import main
+
+    path = tmp_path / "s.toml"
+    text = paper_scenario_path().read_text().replace('law = "chattering-free"\n', "")
+    path.write_text(text)
+    assert main(["check", "--json", str(path)]) == 0
+    defaults = json.loads(capsys.readouterr().out)["defaults"]
+    assert defaults["reaching"] == {"law": '"chattering-free"'}
+    assert defaults["plant"] == {"continuous": "false"}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
@@ -25,11 +26,19 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 def run(args: argparse.Namespace) -> int:
     """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
+    from .._validation import parse_toml, read_text
     from ..analysis.summary import design_summary
+    from ..errors import ScenarioError
     from ..io.scenario import load_scenario
+    from ..io.schema import defaults_used
 
     scenario = load_scenario(args.scenario, need_channel=False)
     design = design_summary(scenario)
+    # the keys the file leaves to their declared defaults (cpsmc.io.schema)
+    data = parse_toml(
+        read_text(Path(args.scenario), "scenario file", ScenarioError), args.scenario, ScenarioError
+    )
+    design["defaults"] = defaults_used(data)
     if args.json:
         print(json.dumps(design, indent=2))
         return 0
@@ -71,6 +80,14 @@ def run(args: argparse.Namespace) -> int:
         lines.append(
             f"reference from t = {row['t']:g} s: r = {_short(row['r'])}, steady state x_s = "
             f"{_short(row['x_s'])}, u_s = {_short(row['u_s'])}"
+        )
+    if design["defaults"]:
+        lines.append(
+            "defaults: "
+            + "; ".join(
+                f"[{table}] " + ", ".join(f"{key} = {value}" for key, value in keys.items())
+                for table, keys in design["defaults"].items()
+            )
         )
     print("\n".join(lines))
     return 0

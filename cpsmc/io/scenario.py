@@ -61,6 +61,7 @@ from ..qp.problem import InputConstraints, per_input
 from ..sim.records import LoopOptions
 from ..sim.simulate import DEFAULT_X_TOLERANCE, SimulationResult, simulate
 from .names import SignalNames
+from .schema import SCHEMA, TOP_LEVEL, default
 
 __all__ = [
     "Scenario",
@@ -72,69 +73,7 @@ __all__ = [
     "SCHEMA",
 ]
 
-#: Allowed keys per table: True for required, False for optional.
-SCHEMA: dict[str, dict[str, bool]] = {
-    "plant": {
-        "A": True,
-        "B": True,
-        "x0": True,
-        "T": True,
-        "A_true": False,
-        "B_true": False,
-        "continuous": False,
-        "disturbance": False,
-        "state_names": False,
-        "state_units": False,
-        "input_names": False,
-        "input_units": False,
-    },
-    "plant.disturbance": {"kind": False, "scale": True},
-    "surface": {"C": False, "poles": False},
-    "reaching": {"law": False, "q": True, "eps": True},
-    "controller": {"kind": False, "N": True, "M": True, "Q": False, "R": False, "H": False},
-    "channel": {"compose": False, "ca": True, "sc": True},
-    "channel.ca": {"tau_max": True, "rho_max": True, "P": True},
-    "channel.sc": {"tau_max": True, "rho_max": True, "P": True},
-    "simulation": {"steps": False, "seed": False, "x_tolerance": False},
-    "constraints": {
-        "u_min": False,
-        "u_max": False,
-        "du_min": False,
-        "du_max": False,
-        "u_prev0": False,
-        "x_min": False,
-        "x_max": False,
-        "y_C": False,
-        "y_min": False,
-        "y_max": False,
-        "soft": False,
-        "soft_l1": False,
-        "soft_l2": False,
-    },
-    "solver": {
-        "backend": False,
-        "options": False,
-        "fallback": False,
-        "fast_path": False,
-        "kkt_check": False,
-        "accept_inaccurate": False,
-    },
-    "analysis": {"Q_x": False, "R_u": False, "plants": False},
-    "reference": {"C_r": False, "value": False, "schedule": False, "file": False},
-}
-TOP_LEVEL = {
-    "plant": True,
-    "surface": True,
-    "reaching": True,
-    "controller": True,
-    "channel": False,
-    "simulation": False,
-    "constraints": False,
-    "solver": False,
-    "analysis": False,
-    "reference": False,
-}
-DEFAULT_STEPS = 300
+DEFAULT_STEPS: int = default("simulation", "steps")
 
 
 def resolve_seed(seed: int | None) -> int:
@@ -698,13 +637,13 @@ def parse_scenario(
     T = plant.T
     surface = _parse_surface(source, data["surface"], plant)
     reaching = _check_keys(source, "reaching", data["reaching"])
-    law = reaching.get("law", "chattering-free")
+    law = reaching.get("law", default("reaching", "law"))
     _check_choice(source, "reaching", "law", law, tuple(REACHING_LAWS))
     with _context(source, "reaching"):
         make_reaching_law(law, reaching["q"], reaching["eps"], T)
 
     controller = _check_keys(source, "controller", data["controller"])
-    kind = controller.get("kind", "psmc")
+    kind = controller.get("kind", default("controller", "kind"))
     _check_choice(source, "controller", "kind", kind, COMPENSATIONS)
     with _context(source, "controller", "N"):
         N = positive_int(controller["N"], "N")
@@ -732,9 +671,9 @@ def parse_scenario(
         kind=kind,
         N=N,
         M=M,
-        Q=controller.get("Q", 1.0),
-        R=controller.get("R", 0.0),
-        H=controller.get("H", 1.0),
+        Q=controller.get("Q", default("controller", "Q")),
+        R=controller.get("R", default("controller", "R")),
+        H=controller.get("H", default("controller", "H")),
         network=network,
         steps=steps,
         seed=seed,
@@ -816,7 +755,7 @@ def _parse_plant(source: str, plant_data: Any) -> tuple[Plant, np.ndarray, Plant
     plant_data = _check_keys(source, "plant", plant_data)
     with _context(source, "plant", "T"):
         T = positive_float(plant_data["T"], "T")
-    continuous = plant_data.get("continuous", False)
+    continuous = plant_data.get("continuous", default("plant", "continuous"))
     if not isinstance(continuous, bool):
         raise ScenarioError(f"{source}: [plant] continuous must be true or false; got {continuous!r}")
     make = Plant.from_continuous if continuous else Plant
@@ -834,7 +773,7 @@ def _parse_plant(source: str, plant_data: Any) -> tuple[Plant, np.ndarray, Plant
     if "disturbance" in plant_data:
         dist = _check_keys(source, "plant.disturbance", plant_data["disturbance"])
         with _context(source, "plant.disturbance"):
-            disturbance = Disturbance(dist.get("kind", "gaussian"), dist["scale"])
+            disturbance = Disturbance(dist.get("kind", default("plant.disturbance", "kind")), dist["scale"])
             if disturbance.scale.size not in (1, plant.n_states):
                 raise ProblemError(f"scale has {disturbance.scale.size} entries but n = {plant.n_states}")
 
@@ -859,7 +798,7 @@ def _parse_surface(source: str, surface_data: Any, plant: Plant) -> SlidingSurfa
 def _parse_channel(source: str, channel: Any) -> Network:
     """``[channel]``: the two links and their composition."""
     channel = _check_keys(source, "channel", channel)
-    compose = channel.get("compose", "sum")
+    compose = channel.get("compose", default("channel", "compose"))
     if compose not in COMPOSITIONS:
         raise ScenarioError(f"{source}: [channel] compose = {compose!r} but must be one of {COMPOSITIONS}")
     chains = {}
@@ -879,7 +818,9 @@ def _parse_simulation(source: str, simulation: Any) -> tuple[int, int | None, fl
         steps = positive_int(simulation.get("steps", DEFAULT_STEPS), "steps")
     seed = _check_seed(source, simulation.get("seed"))
     with _context(source, "simulation", "x_tolerance"):
-        x_tolerance = positive_float(simulation.get("x_tolerance", DEFAULT_X_TOLERANCE), "x_tolerance")
+        x_tolerance = positive_float(
+            simulation.get("x_tolerance", default("simulation", "x_tolerance")), "x_tolerance"
+        )
 
     return steps, seed, x_tolerance
 
@@ -902,15 +843,17 @@ def _parse_constraints(source: str, table: Any, plant: Plant) -> tuple[InputCons
             constraints = ConstraintSet(
                 *limits,
                 bounds=bounds,
-                soft_l1=table.get("soft_l1", 0.0),
-                soft_l2=table.get("soft_l2", 0.0),
+                soft_l1=table.get("soft_l1", default("constraints", "soft_l1")),
+                soft_l2=table.get("soft_l2", default("constraints", "soft_l2")),
             )
     else:
         with _context(source, "constraints"):
             constraints = InputConstraints(*limits)
     with _context(source, "constraints", "u_prev0"):
         u_prev0 = as_vector(
-            per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", 0.0), "u_prev0", plant.n_inputs
+            per_input(table.get("u_prev0"), plant.n_inputs, "u_prev0", default("constraints", "u_prev0")),
+            "u_prev0",
+            plant.n_inputs,
         )
     return constraints, u_prev0
 
@@ -925,9 +868,9 @@ def _parse_analysis(
     table = _check_keys(source, "analysis", table)
     n, m = plant.n_states, plant.n_inputs
     out = []
-    for key, size, default in (("Q_x", n, 1.0), ("R_u", m, 0.0)):
+    for key, size in (("Q_x", n), ("R_u", m)):
         with _context(source, "analysis", key):
-            value = table.get(key, default)
+            value = table.get(key, default("analysis", key))
             array = float_array(value, key, "a number or a square matrix of numbers")
             matrix = float(array) * np.eye(size) if array.ndim == 0 else as_matrix(array, key, (size, size))
             check_finite(matrix, key)
@@ -972,7 +915,7 @@ def _parse_solver(source: str, table: Any, constraints: InputConstraints | None)
 
 def _prediction_bounds(source: str, table: dict[str, Any], n: int) -> tuple[StateBox | OutputBox, ...]:
     """The state and output boxes of a ``[constraints]`` table, checked against ``n``."""
-    soft = table.get("soft", False)
+    soft = table.get("soft", default("constraints", "soft"))
     if not isinstance(soft, bool):
         raise ScenarioError(f"{source}: [constraints] soft must be true or false; got {soft!r}")
     bounds: list[StateBox | OutputBox] = []

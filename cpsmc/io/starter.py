@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ProblemError
+from .schema import TABLES, Key
 
 __all__ = ["STARTERS", "starter_scenario"]
 
@@ -91,8 +92,107 @@ def _plant(name: str) -> dict[str, Any]:
     raise ProblemError(f"plant {name!r} is not one of {', '.join(STARTERS)}", parameter="plant")
 
 
+def _starter_values(plant: str) -> tuple[dict[str, Any], dict[str, dict[str, tuple[str, bool]]]]:
+    """The plant's description and, per table, the value text of each key the starter
+    writes and whether it is set (True) or shown commented out at an example (False)."""
+    p = _plant(plant)
+    n, m = np.shape(p["B"])
+    channel = _paper()["channel"]  # the paper's two chains (Sec. IV) for every starter
+    u = p["u_limit"]
+    chain = lambda link: {  # noqa: E731
+        "tau_max": ("2", True),
+        "rho_max": ("2", True),
+        "P": (_matrix(channel[link]["P"]), True),
+    }
+    values: dict[str, dict[str, tuple[str, bool]]] = {
+        "plant": {
+            "A": (_matrix(p["A"]), True),
+            "B": (_matrix(p["B"]), True),
+            "x0": (_vector(p["x0"]), True),
+            "T": (repr(p["T"]), True),
+            "continuous": ("false", False),
+            "A_true": ("...", False),
+            "B_true": ("...", False),
+            "disturbance": ('{ kind = "gaussian", scale = 1e-3 }', False),
+            "state_names": (_names("x", n), False),
+            "state_units": (_names("", n), False),
+            "input_names": (_names("u", m), False),
+            "input_units": (_names("", m), False),
+        },
+        "surface": {"poles": (_vector(p["poles"]), True), "C": ("[[...]]", False)},
+        "reaching": {
+            "law": ('"chattering-free"', True),
+            "q": (repr(p["q"]), True),
+            "eps": (repr(p["eps"]), True),
+        },
+        "controller": {
+            "kind": ('"psmc"', True),
+            "N": ("12", True),
+            "M": ("9", True),
+            "Q": ("1.0", True),
+            "R": ("0.0", True),
+            "H": ("1.0", True),
+        },
+        "channel": {"compose": ('"sum"', True)},
+        "channel.ca": chain("ca"),
+        "channel.sc": chain("sc"),
+        "simulation": {"steps": ("300", True), "seed": ("2019", True), "x_tolerance": ("0.01", True)},
+        "constraints": {
+            "u_min": (repr(-u), False),
+            "u_max": (repr(u), False),
+            "du_min": (repr(-u / 2), False),
+            "du_max": (repr(u / 2), False),
+            "u_prev0": (_vector(np.zeros(m)), False),
+            "x_max": (_vector(np.full(n, np.inf)), False),
+            "soft": ("false", False),
+        },
+        "solver": {"backend": ('"daqp"', False), "fallback": ('"previous"', False)},
+        "analysis": {
+            "Q_x": ("1.0", False),
+            "R_u": ("0.0", False),
+            "plants": ("[{ A = [[...]], B = [[...]] }]", False),
+        },
+        "reference": {
+            "C_r": (f"[{_vector(np.eye(n)[0])}]", False),
+            "value": ("[1.0]", False),
+            "schedule": (f"[[0.0, 1.0], [{150 * p['T']!r}, -1.0]]", False),
+            "file": ('"reference.csv"', False),
+        },
+    }
+    return p, values
+
+
+#: What the starter says at the head of a table, besides its keys' descriptions.
+_NOTES = {
+    "surface": "# The sliding surface s = C x, designed from its poles: the n - m eigenvalues of the\n"
+    "# sliding motion, in the z-plane (discrete time: inside the unit circle |z| < 1; 0 is\n"
+    "# deadbeat, closer to 1 is slower; complex poles in conjugate pairs).",
+    "channel.ca": "# controller -> actuator (Pi)",
+    "channel.sc": "# sensor -> controller (Delta)",
+    "constraints": "# input and rate limits: the QP of the same cost (docs/constrained.md)",
+    "solver": "# needs [constraints]",
+    "analysis": "# weights of the exact expected cost of `cpsmc analyze`",
+    "reference": "# track a setpoint or a schedule instead of the origin (docs/reference.md)",
+}
+
+
+def _key_line(key: Key, text: str, active: bool) -> str:
+    """``key = value`` (commented out when not active) with the declared description."""
+    line = f"{'' if active else '# '}{key.name} = {text}"
+    about = key.doc
+    extras = [part for part in (key.shape, key.range, key.unit) if part]
+    if extras:
+        about += f" [{'; '.join(extras)}]"
+    if not key.required and not active:
+        about += f" (default: {key.default_text()})"
+    width = 24 if "\n" not in text else 0
+    return f"{line:<{width}} # {about}" if width and len(line) < width else f"{line}   # {about}"
+
+
 def starter_scenario(plant: str = "paper") -> str:
-    """The TOML text of a starter scenario for ``plant`` (one of :data:`STARTERS`).
+    """The TOML text of a starter scenario for ``plant`` (one of :data:`STARTERS`): every
+    declared table and key (:mod:`cpsmc.io.schema`) with its description, the optional
+    ones commented out.
 
     Parameters
     ----------
@@ -105,86 +205,26 @@ def starter_scenario(plant: str = "paper") -> str:
     str
         A scenario that :func:`~cpsmc.io.scenario.load_scenario` loads as written.
     """
-    p = _plant(plant)
-    n, m = np.shape(p["B"])
-    channel = _paper()["channel"]  # the paper's two chains (Sec. IV) for every starter
-    return f"""\
-# A cpsmc scenario (docs/scenario.md lists every key). Written by `cpsmc init --plant {plant}`.
-# {p["about"]}.
-# Lines starting with # are optional keys at their defaults: remove the # to set one.
-
-[plant]
-A = {_matrix(p["A"])}        # n x n = {n} x {n}, discrete time (unless continuous = true)
-B = {_matrix(p["B"])}        # n x m = {n} x {m}
-x0 = {_vector(p["x0"])}      # initial state, n values
-T = {p["T"]!r}                 # sampling period, s (> 0)
-# continuous = false     # true: A and B are continuous-time, discretized by ZOH with T
-# A_true = ...           # the simulated plant when it differs from the model (n x n)
-# B_true = ...           # (n x m); each defaults to the model's
-# disturbance = {{ kind = "gaussian", scale = 1e-3 }}   # additive w(k) on x(k+1): "gaussian" (std), "uniform" (bound) or "constant"
-# state_names = {_names("x", n)}   # used by the figures and the CSV headers
-# state_units = {_names("", n)}
-# input_names = {_names("u", m)}
-# input_units = {_names("", m)}
-
-[surface]
-# The sliding surface s = C x, designed from its poles: the n - m = {n - m} eigenvalues of the
-# sliding motion, in the z-plane (discrete time: inside the unit circle |z| < 1; 0 is
-# deadbeat, closer to 1 is slower; complex poles in conjugate pairs).
-poles = {_vector(p["poles"])}
-# C = [[...]]            # or give the m x n surface matrix itself (C B must be invertible)
-
-[reaching]
-law = "chattering-free"  # "chattering-free" (paper (12)-(14)) or "classic" (11)
-q = {p["q"]!r}                  # exponential rate, 1/s: 0 < 1 - q T < 1
-eps = {p["eps"]!r}                # switching gain: eps > 0, eps T < 1; band eta = eps T / (1 - q T)
-
-[controller]
-kind = "psmc"            # "psmc": the compensator picks entry d(k); "hold": entry 0 (#1)
-N = 12                   # prediction horizon, steps
-M = 9                    # control horizon: the channels' largest lumped delay + 1 (here 2 + 2 + 2 + 2 + 1)
-Q = 1.0                  # output weight: number, N or m N numbers, or an m N x m N matrix
-R = 0.0                  # input weight, the same forms with M
-H = 1.0                  # error-feedback correction H_p (0 turns it off)
-
-[channel]
-compose = "sum"          # "sum": d = tau_ca + tau_sc (the paper); "timestamp": exact composition
-
-[channel.ca]             # controller -> actuator (Pi); states above tau_max are dropouts
-tau_max = 2              # largest delay of a packet that arrives, steps
-rho_max = 2              # most consecutive dropouts
-P = {_matrix(channel["ca"]["P"])}
-
-[channel.sc]             # sensor -> controller (Delta)
-tau_max = 2
-rho_max = 2
-P = {_matrix(channel["sc"]["P"])}
-
-[simulation]
-steps = 300
-seed = 2019              # remove for a fresh seed per run (recorded in summary.json)
-x_tolerance = 0.01       # ||x||_inf below which the run counts as settled
-
-# [constraints]          # input and rate limits: the QP of the same cost (docs/constrained.md)
-# u_min = {-p["u_limit"]!r}
-# u_max = {p["u_limit"]!r}
-# du_min = {-p["u_limit"] / 2!r}
-# du_max = {p["u_limit"] / 2!r}
-# u_prev0 = {_vector(np.zeros(m))}
-# x_max = {_vector(np.full(n, np.inf))}   # state bounds on the prediction (inf: none)
-# soft = false
-
-# [solver]               # needs [constraints]
-# backend = "daqp"       # `cpsmc backends` lists them; "closed-form" clips nothing
-# fallback = "previous"  # when a solve fails: "previous", "clip" or "hold"
-
-# [analysis]             # weights of the exact expected cost of `cpsmc analyze`
-# Q_x = 1.0              # number (times I) or n x n
-# R_u = 0.0              # number (times I) or m x m
-
-# [reference]            # track a setpoint or a schedule instead of the origin (docs/reference.md)
-# C_r = [{_vector(np.eye(n)[0])}]      # what is tracked, y_r = C_r x (p x n); omit to track every state
-# value = [1.0]          # a constant setpoint, p values (in the units of y_r)
-# schedule = [[0.0, 1.0], [{150 * p["T"]!r}, -1.0]]   # or rows of (time in s, p values), the first at 0
-# file = "reference.csv" # or the same rows as CSV, relative to this file
-"""
+    p, values = _starter_values(plant)
+    parts = [
+        "# A cpsmc scenario (docs/scenario.md lists every key). Written by "
+        f"`cpsmc init --plant {plant}`.\n# {p['about']}.\n"
+        "# Lines starting with # are optional keys at an example value: remove the # to set one.\n"
+    ]
+    for table in TABLES:
+        if table.name == "plant.disturbance":
+            continue  # written inline, as the value of [plant] disturbance
+        chosen = values.get(table.name, {})
+        active = any(on for _, on in chosen.values())
+        lines = [f"{'' if active else '# '}[{table.name}]"]
+        if table.name in _NOTES:
+            lines.append(_NOTES[table.name])
+        for key in table.keys:
+            if any(t.name == f"{table.name}.{key.name}" for t in TABLES) and key.name not in chosen:
+                continue  # a sub-table, written as its own [table.key] section
+            if key.name in chosen:
+                lines.append(_key_line(key, *chosen[key.name]))
+            elif key.required:
+                raise ProblemError(f"starter {plant!r}: [{table.name}] {key.name} has no value")  # a defect
+        parts.append("\n".join(lines) + "\n")
+    return "\n".join(parts)
