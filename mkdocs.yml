@@ -10,6 +10,7 @@ nav:
   - Model: model.md
   - Scenario files: scenario.md
   - Command line: cli.md
+  - Output files: outputs.md
   - Reproduction of the paper: reproduction.md
   - Constrained actuators: constrained.md
   - Nonlinear plants: nonlinear.md

@@ -321,7 +321,7 @@ def posterior(scenario) -> dict:
     }
     radii = posterior_radii(scenario.controller(), fits, 100, 3, compose="sum")
     true = linearized_loop(scenario.controller(), scenario.network).system.spectral_radius()
-    data = radii.as_dict()
+    data = radii.to_dict()
     return {
         "true_radius": true,
         "radius_at_fit": radii.point,
@@ -339,7 +339,7 @@ def links_certificate() -> dict:
     for compose in ("sum", "timestamp"):
         start = time.perf_counter()
         proof = certify_links(controller, fits, compose, samples=20)
-        out[compose] = {**proof.as_dict(), "seconds": time.perf_counter() - start}
+        out[compose] = {**proof.to_dict(), "seconds": time.perf_counter() - start}
         del out[compose]["joint_level"]["method"]
     out["true_radius"] = linearized_loop(controller, network).system.spectral_radius()
     return out

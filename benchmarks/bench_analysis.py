@@ -152,11 +152,11 @@ def feedback_analysis(mismatch: float) -> dict:
     out["second_moment_30"] = float(second[30])
     out["expected_cost_30"] = float(stage.sum())
     start = time.perf_counter()
-    out["layer"] = system.radius().as_dict()
+    out["layer"] = system.radius().to_dict()
     out["layer_s"] = time.perf_counter() - start
     start = time.perf_counter()
     reaching = feedback_loop(controller, network, plant, phase="reaching").system
-    out["reaching"] = reaching.radius().as_dict()
+    out["reaching"] = reaching.radius().to_dict()
     out["reaching_s"] = time.perf_counter() - start
     out["peak_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0
     return out

@@ -185,7 +185,7 @@ def measure(scenario, seeds: int) -> dict:
                 "seed": seed,
                 "deadline_misses": summary["deadline_misses"],
                 "real": {k: summary["metrics"][k] for k in ("settling_time", "iae_x", "tv_u")},
-                "simulated": {k: simulated.metrics.as_dict()[k] for k in ("settling_time", "iae_x", "tv_u")},
+                "simulated": {k: simulated.metrics.to_dict()[k] for k in ("settling_time", "iae_x", "tv_u")},
                 "max_x_gap_to_simulation": float(np.nanmax(np.abs(data["x"] - simulated.x))),
                 "max_x_gap_to_replay": None
                 if replay is None

@@ -78,3 +78,92 @@ def skip_unless_checked(summary, checked, what):
             f"{(summary.get('events') or {}).get('zero_input')} steps had no input yet, and it is "
             f"{'' if summary.get('replayable') else 'not '}replayable ({replay.get('why', 'no reason recorded')})"
         )
+
+
+# ---- optional packages: a test that needs one that is absent skips, saying which -------
+
+
+def _absent(name):
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(name) is None
+    except (ImportError, ValueError):
+        return True
+
+
+def _missing_package(error):
+    """The optional package whose absence raised ``error`` (None when it is not that)."""
+    import re
+
+    from cpsmc.errors import BackendNotFound
+
+    chain, seen = error, set()
+    while chain is not None and id(chain) not in seen:  # the error and its causes
+        seen.add(id(chain))
+        if isinstance(chain, ModuleNotFoundError) and chain.name:
+            top = chain.name.split(".")[0]
+            if top != "cpsmc" and _absent(top):
+                return top
+        if isinstance(chain, BackendNotFound):
+            found = re.search(r"the (\S+) package is not installed", str(chain))
+            if found and _absent(found.group(1)):
+                return found.group(1)
+        chain = chain.__cause__ or chain.__context__
+    return None
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test that fails because an optional package is not installed (a cpsmc
+    BackendNotFound or an import of it) is reported as skipped, naming the package: only
+    when that package is really absent, so a wrong BackendNotFound still fails."""
+    report = yield
+    if report.failed and call.excinfo is not None:
+        package = _missing_package(call.excinfo.value)
+        if package is not None:
+            report.outcome = "skipped"
+            report.longrepr = (
+                str(item.path),
+                item.location[1] or 0,
+                f"Skipped: needs {package}, which is not installed",
+            )
+    return report
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "requires(*packages): skip, naming them, unless these optional packages are installed"
+    )
+
+
+def installed(*packages):
+    """Whether every one of ``packages`` can be imported."""
+    return not any(_absent(name) for name in packages)
+
+
+def skip_unless_installed(*packages):
+    """Skip the calling test, naming them, unless ``packages`` are installed."""
+    absent = [name for name in packages if _absent(name)]
+    if absent:
+        pytest.skip(f"needs {', '.join(absent)}, which {'is' if len(absent) == 1 else 'are'} not installed")
+
+
+def pytest_runtest_setup(item):
+    for marker in item.iter_markers("requires"):
+        skip_unless_installed(*marker.args)
+
+
+def assert_written_as(data, record_path):
+    """``data`` (a written JSON file) has exactly the keys of the record at ``record_path``
+    (``module.Class``), in its order; fields the record omits when empty may be absent."""
+    import dataclasses
+    import importlib
+
+    module, _, name = record_path.rpartition(".")
+    fields = dataclasses.fields(getattr(importlib.import_module(module), name))
+    required = [f.name for f in fields if not f.metadata.get("omit_empty")]
+    assert [k for k in data if k in required] == required, f"{record_path}: keys or their order differ"
+    assert set(data) <= {f.name for f in fields}, (
+        f"{record_path}: unknown keys {set(data) - {f.name for f in fields}}"
+    )

@@ -146,10 +146,15 @@ def test_fast_path_equals_the_solver(law, backend):
 
 
 def test_cpsmc_backends_lists_every_installed_solver():
+    from .conftest import installed
+
     rows = {info.name: info for info in installed_backends()}
     assert rows["closed-form"].usable and rows["closed-form-clip"].usable
+    packages = {"proxqp": "proxsuite", "highs": "highspy"}
     for name in SOLVERS:
-        if name in rows:
+        family, _, solver = name.partition(":")
+        needed = [family.split("-")[0]] + ([packages.get(solver, solver)] if family == "qpsolvers" else [])
+        if name in rows and installed(*needed):  # every solver whose packages are there works
             assert rows[name].usable, rows[name]
 
 

@@ -186,6 +186,12 @@ def run_bad(capsys, args, out):
 
 @pytest.mark.parametrize(("name", "text", "message"), SCENARIOS, ids=[s[0] for s in SCENARIOS])
 def test_bad_scenario_files(tmp_path, capsys, name, text, message):
+    from .conftest import skip_unless_installed
+
+    needs = {"osqp": "osqp", "daqp": "daqp", "qpsolvers": "quadprog", "casadi": "casadi"}
+    first = name.split()[0]
+    if name.endswith(("option", "option type")) and first in needs:
+        skip_unless_installed(needs[first], *(["qpsolvers"] if first == "qpsolvers" else []))
     path = tmp_path / "s.toml"
     path.write_text(text)
     line = run_bad(capsys, ["simulate", str(path), "--out", str(tmp_path / "out")], tmp_path / "out")
@@ -264,6 +270,7 @@ def test_bad_campaign_specs(tmp_path, capsys, spec, message):
     assert re.search(message, line), line
 
 
+@pytest.mark.requires("distributed")
 def test_malformed_dask_addresses(tmp_path, capsys):
     path = tmp_path / "c.toml"
     path.write_text('[campaign]\nscenario = "paper"\nruns = 2\nseed = 1\n')

@@ -28,7 +28,7 @@ def assert_same(batch, runs):
         assert batch.events.run(r) == run.events
         assert batch.metrics[r] == run.metrics or all(
             (a == b) or (np.isnan(a) and np.isnan(b))
-            for a, b in zip(batch.metrics[r].as_dict().values(), run.metrics.as_dict().values(), strict=True)
+            for a, b in zip(batch.metrics[r].to_dict().values(), run.metrics.to_dict().values(), strict=True)
         )
 
 

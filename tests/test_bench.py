@@ -17,6 +17,7 @@ def test_shifted_geometric_mean():
     assert value == pytest.approx(math.sqrt(11e-6 * 110e-6) - 10e-6)
 
 
+@pytest.mark.requires("daqp")
 def test_quick_benchmark_output_is_well_formed(tmp_path):
     out = tmp_path / "bench"
     results = run_solver_benchmark(
@@ -41,6 +42,7 @@ def test_quick_benchmark_output_is_well_formed(tmp_path):
     assert (out / "time_vs_variables.png").stat().st_size > 0
 
 
+@pytest.mark.requires("daqp")
 def test_bench_command(tmp_path, capsys):
     assert (
         main(

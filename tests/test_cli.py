@@ -303,6 +303,7 @@ def test_backends_command(capsys):
     assert out.startswith("backend") and "closed-form-clip" in out and "daqp" in out
 
 
+@pytest.mark.requires("daqp")
 def test_reproduce_constrained_small(tmp_path, capsys):
     out = tmp_path / "con"
     assert main(["reproduce", "--constrained", "--out", str(out), "--steps", "60"]) == 0

@@ -254,8 +254,8 @@ def test_the_compiled_engine_equals_the_numpy_engine(name, controller, plant):
     for field in ("x", "u", "s", "u_delay_free"):
         a, b = getattr(compiled, field), getattr(numpy_run, field)
         np.testing.assert_allclose(a, b, rtol=RTOL, atol=RTOL * np.nanmax(np.abs(b)), err_msg=field)
-    for key, value in numpy_run.events.as_dict().items():
-        np.testing.assert_array_equal(compiled.events.as_dict()[key], value, err_msg=key)
+    for key, value in numpy_run.events.to_dict().items():
+        np.testing.assert_array_equal(compiled.events.to_dict()[key], value, err_msg=key)
     assert [m.settling_time for m in compiled.metrics] == [m.settling_time for m in numpy_run.metrics]
 
 

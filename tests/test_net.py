@@ -30,7 +30,7 @@ from cpsmc.realloop import (
 from cpsmc.realloop.links import fit_from_packets, measured_link_trace
 from cpsmc.realloop.packet import HEADER, Role
 
-from .conftest import skip_unless_checked
+from .conftest import assert_written_as, skip_unless_checked
 
 KEY = bytes(range(32))
 
@@ -218,6 +218,9 @@ def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
 def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario, tmp_path):
     steps = 4000
     summary = run_loop(scenario, tmp_path, steps=steps, seed=11, settings=LoopSettings(period=0.004))
+    assert_written_as(
+        json.loads((tmp_path / "summary.json").read_text()), "cpsmc.realloop.record.LoopSummary"
+    )
     data = np.load(tmp_path / "trajectory.npz")
     # at 4 ms per step a shared machine misses some deadlines: the run is real, the checks
     # are the replay (when no input went missing) and the links' statistics

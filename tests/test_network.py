@@ -24,6 +24,8 @@ from cpsmc.realloop.ns3 import (
     simulate_network,
 )
 
+from .conftest import assert_written_as
+
 try:
     find_ns3()
     HAVE_NS3 = True
@@ -165,6 +167,7 @@ def test_a_point_to_point_link_without_cross_traffic_is_propagation_plus_transmi
     assert set(np.loadtxt(out / "delays_sc.txt", dtype=int)[1:]) == {1}
     assert set(np.loadtxt(out / "delays_ca.txt", dtype=int)) == {0}
     summary = json.loads((out / "summary.json").read_text())
+    assert_written_as(summary, "cpsmc.realloop.ns3.run.NetworkSummary")
     assert summary["links"]["sc"]["tau_max"] == 1 and summary["links"]["ca"]["tau_max"] == 0
     assert summary["links"]["sc"]["loss_rate"] == 0.0 and summary["ns3_seconds"] > 0
 

@@ -198,7 +198,7 @@ def test_the_memory_estimate_covers_what_the_radius_allocates(method):
 def test_the_analysis_says_how_each_number_was_computed():
     scenario = cpsmc.load_scenario(cpsmc.paper_scenario_path())
     result = cpsmc.analysis.analyze(scenario.controller(), scenario.network, scenario.x0, 5)
-    data = result.as_dict()
+    data = result.to_dict()
     assert data["modes"] == 50 and data["lumped_modes"] == 50
     for phase in ("layer", "reaching", "reachable"):
         method = data["methods"][phase]

@@ -109,7 +109,7 @@ def test_the_verdict_over_the_posterior_brackets_the_true_chains(paper):
     assert abs(radii.point - true) < 0.01
     assert radii.radii.min() < true + 0.01 and radii.radii.max() > true - 0.01
     assert radii.stable_fraction == 1.0
-    assert radii.as_dict()["stable_fraction_interval"][0] > 0.7
+    assert radii.to_dict()["stable_fraction_interval"][0] > 0.7
 
 
 def test_row_vertices_are_the_corners_of_a_box_on_the_simplex():

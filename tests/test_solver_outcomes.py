@@ -79,6 +79,7 @@ def test_residuals_of_rejected_answers_are_reported_apart(law):
     assert solver.max_primal_residual_rejected > 1e299  # the garbage, named as such
 
 
+@pytest.mark.requires("daqp")
 def test_a_run_whose_solves_all_fail_says_so(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(DAQPBackend, "solve", lambda self, step: RawSolution(None, Status.ERROR, "broken"))
     out = tmp_path / "run"
@@ -93,6 +94,7 @@ def test_a_run_whose_solves_all_fail_says_so(tmp_path, capsys, monkeypatch):
     assert "the fallback was taken" in warnings[0]
 
 
+@pytest.mark.requires("osqp")
 def test_backends_are_probed_each_on_its_own(monkeypatch):
     from cpsmc.qp.probe import installed_backends
 

@@ -13,7 +13,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "cpsmc"
 
 #: Private helpers every layer may import (they import nothing above them).
-PRIVATE = {"errors", "_validation", "_files", "_version", "_typing", "_progress", "_process"}
+PRIVATE = {"errors", "_validation", "_files", "_version", "_typing", "_progress", "_process", "_records"}
 
 #: Each subpackage, bottom up, with the subpackages it may import (besides itself).
 LAYERS: dict[str, set[str]] = {

@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg
 
 from .._files import atomic_write_bytes
+from .._records import Record
 from .._validation import check_memory, memory_limit
 from ..errors import ProblemError
 from ..model.plant import Plant
@@ -113,7 +114,7 @@ def robust_memory(systems: list[MarkovJumpSystem], method: str = "iteration") ->
 
 
 @dataclass(frozen=True, eq=False)
-class Certificate:
+class Certificate(Record):
     """Coupled Lyapunov matrices that prove mean-square stability.
 
     Parameters
@@ -156,7 +157,7 @@ class Certificate:
         """``1 - proven_decay``: how far the proven decay is from instability."""
         return 1.0 - self.proven_decay
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """What ``analysis.json`` records of it (the matrices go to ``certificate.npz``)."""
         return {
             "gamma": self.gamma,
@@ -646,7 +647,7 @@ def row_vertices(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class LinkCertificate:
+class LinkCertificate(Record):
     """Coupled Lyapunov matrices for every pair of transition matrices within a joint
     credible set of the two fitted links: robust mean-square stability over it.
 
@@ -684,10 +685,10 @@ class LinkCertificate:
         """The matrices prove a decay below 1, and no sampled pair has a radius above it."""
         return self.certificate.verified and self.sampled_radius <= self.certificate.proven_decay
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """What ``analysis.json`` records of it."""
         return {
-            **self.certificate.as_dict(),
+            **self.certificate.to_dict(),
             "verified": self.verified,
             "level": self.level,
             "joint_level": {

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from .._validation import check_memory, positive_int
 from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
@@ -42,7 +43,7 @@ __all__ = ["Design", "design", "tradeoffs"]
 
 
 @dataclass(frozen=True, eq=False)
-class Design:
+class Design(Record):
     """The chosen design and the search that found it.
 
     Parameters
@@ -82,7 +83,7 @@ class Design:
     candidates: list[dict[str, Any]] = field(default_factory=list)
     H: float = 0.0
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """What ``design.json`` records."""
         return {
             "pole_radius": self.pole_radius,
@@ -338,9 +339,9 @@ def tradeoffs(chosen: Design, path: Any, steps: int | None = None) -> tuple[Any,
     (pathlib.Path, list of dict)
         The figure, and the dropout rows (``scale``, ``cost``, ``spectral_radius``).
     """
-    from ..io.plotting import plot_cost_curves
     from ..network.channel import DelayChain, Network
     from ..network.constructors import scale_dropouts
+    from .figures import plot_cost_curves
 
     scenario = chosen.scenario
     network = scenario.network

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from .._validation import check_memory
 from ..control.compensator import Compensator
 from ..control.controller import Controller
@@ -258,7 +259,7 @@ def mode_transitions(
 
 
 @dataclass(frozen=True)
-class MeanSquareAnalysis:
+class MeanSquareAnalysis(Record):
     """What :func:`analyze` found.
 
     Attributes
@@ -333,7 +334,7 @@ class MeanSquareAnalysis:
     lumped_modes: int = 0
     methods: dict[str, Any] = field(default_factory=dict)
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """The content of ``analysis.json``."""
         out: dict[str, Any] = {
             "second_moment": self.second_moment.tolist(),
@@ -461,7 +462,7 @@ def analyze(
         reachable = loop.reachable(disturbed=True)
         restricted = reachable.radius()
         rho_reachable = restricted.value
-        reachable_method: dict[str, Any] = restricted.as_dict()
+        reachable_method: dict[str, Any] = restricted.to_dict()
         if rho_reachable > rho * (1.0 + 1e-6):  # impossible for a true restriction
             warnings.warn(
                 f"the reachable subspaces are not well determined (their operator has spectral "
@@ -472,7 +473,7 @@ def analyze(
             )
             rho_reachable, reachable = rho, system
             reachable_method = {
-                **layer.as_dict(),
+                **layer.to_dict(),
                 "note": "the full operator's (the subspaces were not well determined)",
             }
     else:  # the loop is exactly its delay-free trajectory x_f(k) = (A - B G_0)^k x0
@@ -514,8 +515,8 @@ def analyze(
         lumped_modes=system.modes,
         methods={
             "moments": _MOMENTS_METHOD,
-            "layer": layer.as_dict(),
-            "reaching": reaching.as_dict(),
+            "layer": layer.to_dict(),
+            "reaching": reaching.to_dict(),
             "reachable": reachable_method,
         },
     )
@@ -658,9 +659,9 @@ def _analyze_feedback(
         lumped_modes=system.modes,
         methods={
             "moments": _MOMENTS_METHOD,
-            "layer": layer.as_dict(),
-            "reaching": reaching.as_dict(),
-            "reachable": {**layer.as_dict(), "note": "the full operator's: E(k) reaches every direction"},
+            "layer": layer.to_dict(),
+            "reaching": reaching.to_dict(),
+            "reachable": {**layer.to_dict(), "note": "the full operator's: E(k) reaches every direction"},
         },
     )
 

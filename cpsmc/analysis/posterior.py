@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from .._validation import check_memory, positive_int
 from ..control.controller import Controller
 from ..errors import CPSMCWarning
@@ -22,7 +23,7 @@ __all__ = ["PosteriorRadii", "posterior_radii"]
 
 
 @dataclass(frozen=True, eq=False)
-class PosteriorRadii:
+class PosteriorRadii(Record):
     """The loop's mean-square spectral radius at the fit and over posterior draws.
 
     Attributes
@@ -48,7 +49,7 @@ class PosteriorRadii:
         """Share of the draws under which both phases are mean-square stable."""
         return float(np.mean((self.radii < 1.0) & (self.reaching < 1.0)))
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """Plain data for ``analysis.json``."""
         draws = self.radii.size
         stable = int(round(self.stable_fraction * draws))

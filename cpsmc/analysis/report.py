@@ -5,43 +5,85 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._progress import progress
+from .._records import OMIT_EMPTY, Record
 from .._validation import check_memory, check_run_memory, positive_int
 from ..control.compensator import Compensation
 from ..errors import ProblemError
 from ..io.output import versions, write_json, write_table
-from ..io.plotting import check_format, plot_second_moment
+from ..io.plotting import check_format
 from ..io.scenario import Scenario
 from ..model.plant import Plant
 from ..model.reference import Reference
 from ..sim.batch import simulate_batch
 from ..sim.records import LoopOptions
-from .loop import analyze, layer_scale
+from .figures import MonteCarloMoment, plot_second_moment
+from .loop import MeanSquareAnalysis, analyze, layer_scale
 from .mjls import MarkovJumpSystem
 
-__all__ = ["AnalysisOptions", "write_analysis"]
+if TYPE_CHECKING:
+    from .certificate import Certificate
+
+__all__ = ["AnalysisOptions", "AnalysisReport", "write_analysis"]
 
 #: Runs per call of the batched engine in the Monte Carlo (one step of the progress bar).
 MONTE_CARLO_BLOCK = 500
 
 
-def _agreement(exact: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
-    """The first step at which the Monte Carlo mean is off the exact curve by more than a
-    factor 10 (None if never), and the largest gap in orders of magnitude."""
-    both = (exact > 0) & (mean > 0) & np.isfinite(mean)
-    gap = np.full(exact.shape, np.nan)
-    gap[both] = np.log10(mean[both] / exact[both])
-    off = np.flatnonzero(np.abs(np.nan_to_num(gap)) > 1.0)
-    return {
-        "departs_at_step": int(off[0]) if off.size else None,
-        "max_log10_gap": float(np.nanmax(np.abs(gap))) if both.any() else None,
-    }
+@dataclass(frozen=True)
+class AnalysisReport(Record):
+    """``analysis.json`` of ``cpsmc analyze``: the fields of
+    :class:`~cpsmc.analysis.loop.MeanSquareAnalysis` (``analysis``, flattened at the top),
+    then these.
+
+    Attributes
+    ----------
+    analysis : MeanSquareAnalysis
+        The exact moments, the radii of both phases, the expected cost and the methods.
+    certificate : Certificate or None
+        The coupled Lyapunov certificate (``--certificate``); omitted without.
+    robust_certificate : dict or None
+        Per phase, the certificate over a box or a list of plants, or why none was found;
+        omitted without.
+    posterior : dict or None
+        The radii over draws of the fitted chains' posterior (``--posterior``); omitted
+        without.
+    robust_links_certificate : dict or None
+        The certificate over the fits' credible boxes (``--robust-links``); omitted without.
+    controller : str
+        The analysed controller's label.
+    steps : int
+        The transient's length.
+    monte_carlo : MonteCarloMoment
+        The runs of the real loop from inside the layer: runs, seed, start scale, mean and
+        95 % half width of ``|x(k)|^2`` per step, and where they agree with the exact curve.
+    scenario : dict
+        The scenario as analysed.
+    versions : dict
+        Python, cpsmc and the packages that computed it.
+    """
+
+    analysis: MeanSquareAnalysis
+    certificate: Certificate | None = field(metadata=OMIT_EMPTY)
+    robust_certificate: dict[str, Any] | None = field(metadata=OMIT_EMPTY)
+    posterior: dict[str, Any] | None = field(metadata=OMIT_EMPTY)
+    robust_links_certificate: dict[str, Any] | None = field(metadata=OMIT_EMPTY)
+    controller: str
+    steps: int
+    monte_carlo: MonteCarloMoment
+    scenario: dict[str, Any]
+    versions: dict[str, str]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The content of ``analysis.json``: the analysis's fields first, then the rest."""
+        rest = super().to_dict()
+        return {**rest.pop("analysis"), **rest}
 
 
 @dataclass(frozen=True)
@@ -222,20 +264,15 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
         )
         squares[done : done + len(block)] = np.sum((batch.x - x_s) ** 2, axis=2) / scale**2
         done += len(block)
-    mean = np.nanmean(squares, axis=0)
-    half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
-    agreement = _agreement(result.second_moment, mean)
+    monte_carlo = MonteCarloMoment.of(result.second_moment, squares, seed, scale)
     out.mkdir(parents=True, exist_ok=True)
     figure = plot_second_moment(
-        scenario.plant.T * np.arange(steps + 1),
-        result.second_moment,
-        mean,
-        half,
+        result,
+        monte_carlo,
+        scenario.plant.T,
         out / f"second_moment.{fmt}",
         title=f"{controller.name}: E|x(k)|^2, exact (linearized loop) and {runs} runs "
         f"of the real loop; spectral radius {result.spectral_radius:.4g}",
-        departure=agreement,
-        T=scenario.plant.T,
     )
     proof = None
     if certificate:
@@ -264,7 +301,7 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
         )
         rows = [[i, r, q] for i, (r, q) in enumerate(zip(radii.radii, radii.reaching, strict=True))]
         write_table(out, "posterior", ["draw", "spectral_radius", "reaching_radius"], rows)
-        over_posterior = {**radii.as_dict(), "traces": str(posterior), "seed": seed}
+        over_posterior = {**radii.to_dict(), "traces": str(posterior), "seed": seed}
     over_box: dict[str, Any] | None = None
     if robust_links and fits is not None:
         from .certificate import certify_links
@@ -276,28 +313,20 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
             over_box = {"certified": False, "why": str(exc)}
         else:
             proof_links.certificate.write(out / "robust_links_certificate.npz")
-            over_box = {"certified": proof_links.verified, **proof_links.as_dict()}
-    summary = {
-        **result.as_dict(),
-        **({"certificate": proof.as_dict()} if proof is not None else {}),
-        **({"robust_certificate": robust} if robust is not None else {}),
-        **({"posterior": over_posterior} if over_posterior is not None else {}),
-        **({"robust_links_certificate": over_box} if over_box is not None else {}),
-        "controller": controller.name,
-        "steps": steps,
-        "monte_carlo": {
-            "runs": runs,
-            "seed": seed,
-            "x0_scale": scale,
-            "mean": mean.tolist(),
-            "ci95_half_width": half.tolist(),
-            # where the Monte Carlo mean first leaves a factor 10 of the exact curve, and
-            # the largest gap (log10 of mean / exact), over the steps where both are > 0
-            **agreement,
-        },
-        "scenario": scenario.to_dict(),
-        "versions": versions(),
-    }
+            over_box = {"certified": proof_links.verified, **proof_links.to_dict()}
+    report = AnalysisReport(
+        analysis=result,
+        certificate=proof,
+        robust_certificate=robust,
+        posterior=over_posterior,
+        robust_links_certificate=over_box,
+        controller=controller.name,
+        steps=steps,
+        monte_carlo=monte_carlo,
+        scenario=scenario.to_dict(),
+        versions=versions(),
+    )
+    summary = report.to_dict()
     write_json(out / "analysis.json", summary)
     return {"summary": summary, "figure": figure}
 
@@ -390,6 +419,6 @@ def _robust_certificate(
             record[phase] = {"certified": False, "why": str(exc)}
             continue
         proof.write(out / f"robust_certificate_{phase}.npz")
-        record[phase] = {"certified": proof.verified, **proof.as_dict()}
+        record[phase] = {"certified": proof.verified, **proof.to_dict()}
     record["certified"] = all(record[phase]["certified"] for phase in ("layer", "reaching"))
     return record

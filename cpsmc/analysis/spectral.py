@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse.linalg
 
+from .._records import Record
 from ..errors import ProblemError
 
 __all__ = ["METHODS", "SpectralRadius", "arnoldi_radius", "dense_radius", "power_radius"]
@@ -36,7 +37,7 @@ Apply = Callable[[np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
-class SpectralRadius:
+class SpectralRadius(Record):
     """The spectral radius of a second-moment operator and how it was found.
 
     Attributes
@@ -73,7 +74,7 @@ class SpectralRadius:
     size: int = 0
     memory_bytes: float = 0.0
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """Plain data for ``analysis.json``."""
         return {
             "value": self.value,

@@ -323,7 +323,7 @@ def write_stability_study(
     ]
     with _rows(out / "horizons.csv", horizon_fields) as write:
         sweep = horizon_sweep(scenario, horizons, write)
-    from ..io.plotting import plot_stability_map
+    from .figures import plot_stability_map
 
     boundary = plot_stability_map(grid, mc_rows, out / f"boundary.{fmt}")
     reaching = _reaching_phase_figure(scenario, out / f"reaching_phase.{fmt}", seed)
@@ -351,7 +351,7 @@ def _reaching_phase_figure(
     """PSMC without error feedback at ``mismatch``: the real loop from ``x0`` and from
     ``1e-6 x0`` on one channel realization, and the delay-free linear loop of the
     reaching phase (exponential reference, linear in ``s``) beside the layer's."""
-    from ..io.plotting import plot_reaching_phase
+    from .figures import plot_reaching_phase
 
     law = _law(scenario)
     controller = Controller(law, "psmc")

@@ -49,11 +49,11 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(out / "design.toml", to_toml(chosen.scenario.to_dict()))
     figure, dropout_rows = tradeoffs(chosen, out / f"tradeoffs.{args.format}", steps=args.steps)
     write_json(
-        out / "design.json", {**chosen.as_dict(), "dropout_tradeoff": dropout_rows, "versions": versions()}
+        out / "design.json", {**chosen.to_dict(), "dropout_tradeoff": dropout_rows, "versions": versions()}
     )
     emit(
         args,
-        f"design: sliding poles {', '.join(f'{p:.4g}' for p in chosen.as_dict()['sliding_poles'])}, "
+        f"design: sliding poles {', '.join(f'{p:.4g}' for p in chosen.to_dict()['sliding_poles'])}, "
         f"N = {chosen.N}, M = {chosen.M}, q = {chosen.q:g}: expected cost {chosen.cost:.6g}, spectral radius "
         f"{chosen.spectral_radius:.4g}, reaching phase {chosen.reaching_radius:.4g}, certificate margin "
         f"{chosen.certificate_margin:.3g} ({'verified' if chosen.verified else 'NOT verified'})",

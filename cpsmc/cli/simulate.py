@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
     from ..io.output import SOLVER_PACKAGES, versions, write_trajectory
     from ..io.scenario import load_scenario, resolve_seed
+    from ..io.summaries import RunSummary
     from ..network.channel import DelayTrace
 
     folder = RunFolder(args.out, "--out")  # checked before any work
@@ -151,28 +152,28 @@ def run(args: argparse.Namespace) -> int:
     if result.tracking:
         from ..io.output import write_table
 
-        header = list(result.tracking[0].as_dict())
-        rows = [list(t.as_dict().values()) for t in result.tracking]
+        header = list(result.tracking[0].to_dict())
+        rows = [list(t.to_dict().values()) for t in result.tracking]
         folder.add(write_table(out, "tracking", header, rows))
-    summary = {
-        "controller": result.controller,
-        "seed": seed,
-        "delays": "file " + args.delays
+    summary = RunSummary(
+        controller=result.controller,
+        seed=seed,
+        delays="file " + args.delays
         if args.delays
         else (
             f"link files {' '.join(args.link_delays)}, composed by {links['compose']}"
             if links is not None
             else "sampled from [channel]"
         ),
-        **({"links": links} if links is not None else {}),
-        "metrics": result.metrics.as_dict(),
-        "events": result.events,
-        "solver": result.solver,
-        "violations": result.violations,
-        **({"tracking": list(result.tracking)} if result.tracking else {}),
-        "scenario": scenario.to_dict(),
-        "versions": versions(SOLVER_PACKAGES if scenario.constraints is not None else ()),
-    }
+        links=links,
+        metrics=result.metrics,
+        events=result.events,
+        solver=result.solver,
+        violations=result.violations,
+        tracking=result.tracking,
+        scenario=scenario.to_dict(),
+        versions=versions(SOLVER_PACKAGES if scenario.constraints is not None else ()),
+    ).to_dict()
     folder.finish(summary)  # last: a summary.json that exists means the run's files are complete
     for path in folder.written:
         print(f"wrote {path}", file=sys.stderr)

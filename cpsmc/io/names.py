@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from .._records import Record
 from ..errors import ProblemError
 
 __all__ = ["SignalNames"]
@@ -20,7 +21,7 @@ def _strings(value: Any, name: str, size: int) -> tuple[str, ...]:
 
 
 @dataclass(frozen=True)
-class SignalNames:
+class SignalNames(Record):
     """What the ``n`` states and ``m`` inputs are called, and their units.
 
     Parameters
@@ -75,7 +76,7 @@ class SignalNames:
         """``"name (unit)"`` of input ``i``."""
         return f"{self.inputs[i]} ({self.input_units[i]})" if self.input_units[i] else self.inputs[i]
 
-    def as_dict(self) -> dict[str, list[str]]:
+    def to_dict(self) -> dict[str, list[str]]:
         """The ``[plant]`` keys that give these names back."""
         return {
             "state_names": list(self.states),

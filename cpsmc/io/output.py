@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from .._files import atomic_write_bytes, atomic_write_text
+from .._records import jsonable
 from ..sim.simulate import SimulationResult
 from .names import SignalNames
 
@@ -134,23 +135,6 @@ def write_trajectory(
     return [npz, path]
 
 
-def _jsonable(value: Any) -> Any:
-    if hasattr(value, "as_dict") and callable(value.as_dict):  # the typed records of a run
-        return _jsonable(value.as_dict())
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        # JSON has no NaN: null means "never reached"
-        return None if not math.isfinite(float(value)) else float(value)
-    return value
-
-
 def write_json(path: Path, data: dict[str, Any]) -> Path:
     """Write ``data`` as indented JSON (NaN and inf become null).
 
@@ -159,9 +143,9 @@ def write_json(path: Path, data: dict[str, Any]) -> Path:
     path : pathlib.Path
         The file.
     data : dict
-        JSON-able data (numpy values and typed records with ``as_dict()`` are converted).
+        JSON-able data (numpy values and typed records, :class:`~cpsmc._records.Record`, are converted).
     """
-    return atomic_write_text(path, json.dumps(_jsonable(data), indent=2) + "\n")
+    return atomic_write_text(path, json.dumps(jsonable(data), indent=2) + "\n")
 
 
 def _format(value: Any) -> str:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -27,11 +27,10 @@ __all__ = [
     "plot_modes",
     "plot_run",
     "plot_components",
-    "plot_second_moment",
-    "plot_cost_curves",
     "signal_figures",
     "check_format",
     "save_figure",
+    "pyplot",
     "figure_dpi",
     "DEFAULT_DPI",
     "FORMATS",
@@ -85,7 +84,7 @@ _STYLES = {
 _DRAW_ORDER = {"#1": 0, "#2": 1, "PSMC": 2}
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -107,7 +106,7 @@ def plot_delays(result: SimulationResult, network: Network | None, path: Path) -
     path : pathlib.Path
         The figure file.
     """
-    plt = _pyplot()
+    plt = pyplot()
     t = result.t[:-1]
     rows: list[tuple[str, Any, Any]] = []
     if result.delay_sc is not None:
@@ -178,7 +177,7 @@ def save_figure(fig: Any, path: Path) -> Path:
     check_format(suffix)
     buffer = io.BytesIO()
     fig.savefig(buffer, format=suffix, dpi=_DPI.get())
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return atomic_write_bytes(Path(path), buffer.getvalue())
 
 
@@ -216,7 +215,7 @@ def plot_signal(
     label : str, optional
         The y label (the scenario's name and unit of the signal; ``$x_i(k)$`` by default).
     """
-    plt = _pyplot()
+    plt = pyplot()
     if signal is None or component is None:
         signal, component, default = PAPER_FIGURES[figure]
     else:
@@ -308,7 +307,7 @@ def plot_run(
         The run's reference (``result.r`` holds its values): a tracked output that is a
         state is drawn dashed on that state's panel, any other gets a panel of its own.
     """
-    plt = _pyplot()
+    plt = pyplot()
     n, m = result.x.shape[1], result.u.shape[1]
     names = names or SignalNames.default(n, m)
     on_state, outputs = _tracked(reference)
@@ -438,7 +437,7 @@ def plot_modes(
     bound : float, optional
         A state bound drawn dotted.
     """
-    plt = _pyplot()
+    plt = pyplot()
     names = list(results)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.4 * len(names)), sharex=True, squeeze=False)
     for ax, name in zip(axes[:, 0], names, strict=True):
@@ -511,7 +510,7 @@ def plot_components(
         Component -> its reference at each sample (``(steps + 1,)``, ``offset`` added),
         drawn dashed as steps.
     """
-    plt = _pyplot()
+    plt = pyplot()
     first = next(iter(results.values()))
     count = getattr(first, signal).shape[1]
     offset = np.zeros(count) if offset is None else np.asarray(offset, dtype=float)
@@ -538,188 +537,6 @@ def plot_components(
         ax.set_ylabel(f"{names[i] if names else f'{signal}{i + 1}'}{unit}")
     axes[0, 0].legend(fontsize=7, ncol=2, loc="best")
     axes[-1, 0].set_xlabel("t (s)")
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
-def plot_second_moment(
-    t: np.ndarray,
-    exact: np.ndarray,
-    mean: np.ndarray,
-    half: np.ndarray,
-    path: Path,
-    title: str = "",
-    *,
-    departure: Mapping[str, Any] | None = None,
-    T: float = 1.0,
-) -> Path:
-    """``E|x(k)|^2``: the exact curve, and a Monte Carlo mean with its 95% band (log axis).
-
-    Parameters
-    ----------
-    t : numpy.ndarray
-        ``(K + 1,)`` time in seconds.
-    exact : numpy.ndarray
-        ``(K + 1,)`` exact ``E|x(k)|^2``.
-    mean : numpy.ndarray
-        ``(K + 1,)`` Monte Carlo mean.
-    half : numpy.ndarray
-        ``(K + 1,)`` half-width of its 95% band.
-    path : pathlib.Path
-        The figure file.
-    title : str
-        Figure title.
-    departure : mapping, optional
-        ``departs_at_step`` and ``max_log10_gap``: marked and said on the figure.
-    T : float
-        Sampling period (s), to place the departure.
-    """
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4))
-    lower = mean - half
-    # on a log axis a band that reaches 0 has no lower edge: there only its top is drawn
-    ax.fill_between(
-        t,
-        np.where(lower > 0, lower, np.nan),
-        mean + half,
-        where=lower > 0,
-        color="C1",
-        alpha=0.3,
-        label="Monte Carlo, 95% band",
-    )
-    ax.plot(t, mean + half, color="C1", lw=0.6, ls="--", label="top of the 95% band")
-    ax.plot(t, np.where(mean > 0, mean, np.nan), color="C1", lw=1.0, label="Monte Carlo mean")
-    ax.plot(t, np.where(exact > 0, exact, np.nan), color="C0", lw=1.8, label="exact")
-    ax.set_yscale("log")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("E|x(k)|^2")
-    if departure and departure.get("departs_at_step") is not None:
-        k = int(departure["departs_at_step"])
-        ax.axvline(k * T, color="0.4", lw=0.8, ls=":")
-        ax.text(
-            0.99,
-            0.02,
-            f"Monte Carlo within a factor 10 of the exact curve up to step {k - 1}; beyond, up to "
-            f"1e{departure['max_log10_gap']:.0f} off: the mean is carried by rare long-delay paths\n"
-            "that a finite sample does not draw (the gap shrinks as the runs grow; docs/analysis.md)",
-            transform=ax.transAxes,
-            ha="right",
-            va="bottom",
-            fontsize=7,
-        )
-    ax.legend(fontsize=8)
-    ax.set_title(title, fontsize=8)
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
-def plot_stability_map(grid: list[dict[str, Any]], monte_carlo: list[dict[str, Any]], path: Path) -> Path:
-    """One panel per controller: the spectral radius of the linearized loop over model
-    mismatch and dropout probability, its level 1 (the mean-square stability
-    boundary), and at Monte Carlo points of the real loop its sampled growth of
-    ``E|x|^2`` per step on the same colour scale."""
-    plt = _pyplot()
-    names = list(dict.fromkeys(row["controller"] for row in grid))
-    fig, axes = plt.subplots(1, len(names), figsize=(5.5 * len(names), 4.2), squeeze=False)
-    for ax, name in zip(axes[0], names, strict=True):
-        rows = [row for row in grid if row["controller"] == name]
-        mismatch = np.unique([row["mismatch"] for row in rows])
-        dropout = np.unique([row["dropout"] for row in rows])
-        radius = np.full((dropout.size, mismatch.size), np.nan)
-        for row in rows:
-            radius[np.searchsorted(dropout, row["dropout"]), np.searchsorted(mismatch, row["mismatch"])] = (
-                row["reachable_spectral_radius"]
-            )
-        filled = ax.contourf(
-            mismatch,
-            dropout,
-            radius,
-            levels=np.linspace(0.0, max(1.6, np.nanmax(radius)), 17),
-            cmap="viridis",
-        )
-        ax.contour(mismatch, dropout, radius, levels=[1.0], colors="red", linewidths=2.0)
-        fig.colorbar(filled, ax=ax, label="spectral radius (reachable)")
-        points = [row for row in monte_carlo if row["controller"] == name]
-        if points:  # the sampled growth per step on the same colour scale, edged to stand out
-            ax.scatter(
-                [row["mismatch"] for row in points],
-                [row["dropout"] for row in points],
-                c=[row["growth_per_step"] for row in points],
-                cmap="viridis",
-                norm=filled.norm,
-                s=70,
-                edgecolors="white",
-                linewidths=1.5,
-                clip_on=False,
-                zorder=3,
-            )
-        ax.margins(0.03)
-        ax.set_xlabel("model mismatch m (A (1 + m), B (1 - m))")
-        ax.set_ylabel("dropout probability per link")
-        ax.set_title(f"{name}, H = 0: red = mean-square stability boundary", fontsize=9)
-    fig.suptitle(
-        "dots: (mean |x(K)|^2 / |x0|^2)^(1/K) over Monte Carlo runs of the real loop, same colour scale",
-        fontsize=8,
-    )
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
-def plot_reaching_phase(
-    t: np.ndarray,
-    runs: Mapping[str, Mapping[str, np.ndarray]],
-    radii: Mapping[str, float],
-    mismatch: float,
-    path: Path,
-) -> Path:
-    """``||x||_inf`` (scaled back to ``x0``) and ``||s||_inf / eta`` of one realization
-    started at ``x0`` and deep inside the boundary layer."""
-    plt = _pyplot()
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for i, (label, run) in enumerate(runs.items()):
-        top.semilogy(t, run["x_inf"], color=f"C{i}", label=f"from {label} (rescaled to x0)")
-        bottom.semilogy(t, run["s_over_eta"], color=f"C{i}", label=f"from {label}")
-    bottom.axhline(1.0, color="k", lw=0.8, ls="--", label="boundary layer |s| = eta")
-    top.set_ylabel("||x(k)||_inf")
-    bottom.set_ylabel("||s(k)||_inf / eta")
-    bottom.set_xlabel("t (s)")
-    top.legend(fontsize=8)
-    bottom.legend(fontsize=8)
-    top.set_title(
-        f"PSMC, H = 0, mismatch {mismatch:g}: delay-free spectral radius {radii['layer']:.3f} in the "
-        f"layer, {radii['reaching_phase']:.3f} in the reaching phase",
-        fontsize=9,
-    )
-    fig.tight_layout()
-    return save_figure(fig, path)
-
-
-def plot_cost_curves(
-    panels: Sequence[tuple[Sequence[tuple[float, float]], str, float]], path: Path, title: str = ""
-) -> Path:
-    """Side-by-side panels of a cost against a parameter, on a log axis, each with its
-    chosen value dotted (``cpsmc design``'s trade-offs).
-
-    Parameters
-    ----------
-    panels : sequence of (points, x label, chosen x)
-        ``points`` are ``(x, cost)`` pairs.
-    path : pathlib.Path
-        The figure file.
-    title : str
-        Figure title.
-    """
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6), squeeze=False)
-    for ax, (points, label, chosen) in zip(axes[0], panels, strict=True):
-        if points:
-            ax.plot(*zip(*points, strict=True), "o-", ms=3)
-        ax.axvline(chosen, color="C3", lw=0.8, ls=":")
-        ax.set_xlabel(label)
-        ax.set_ylabel("exact expected cost")
-        ax.set_yscale("log")
-        ax.grid(True, which="both", lw=0.3)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return save_figure(fig, path)

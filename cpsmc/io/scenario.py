@@ -434,7 +434,7 @@ class Scenario:
         if self.disturbance is not None:
             plant["disturbance"] = {"kind": self.disturbance.kind, "scale": matrix(self.disturbance.scale)}
         if self.names is not None:
-            plant.update(self.names.as_dict())
+            plant.update(self.names.to_dict())
         data: dict[str, Any] = {
             "plant": plant,
             "surface": {"C": matrix(self.surface.C)},

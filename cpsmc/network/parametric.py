@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from ..errors import ProblemError
 
 __all__ = ["GilbertElliott", "ParametricLink", "ParametricSampler"]
@@ -50,7 +51,7 @@ class GilbertElliott:
 
 
 @dataclass(frozen=True)
-class ParametricLink:
+class ParametricLink(Record):
     """A link of the parametric model: delay ``delay + U(-jitter, jitter)`` seconds
     (clipped at 0), and Gilbert-Elliott loss.
 
@@ -98,7 +99,7 @@ class ParametricLink:
         except (ProblemError, TypeError, ValueError) as exc:
             raise ProblemError(f"{where}: {exc}") from None
 
-    def as_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, float]:
         return {
             "delay": self.delay,
             "jitter": self.jitter,

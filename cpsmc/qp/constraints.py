@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from .._validation import as_matrix, check_finite, float_array
 from ..errors import ProblemError
 from ..model.prediction import PredictionModel
@@ -364,7 +365,7 @@ class ConstraintSet(InputConstraints):
 
 
 @dataclass(frozen=True)
-class BoundViolation:
+class BoundViolation(Record):
     """How often and by how much a run left one bound.
 
     Parameters
@@ -378,7 +379,7 @@ class BoundViolation:
     steps: int
     max: float
 
-    def as_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, float]:
         """``{"steps": .., "max": ..}`` for JSON.
 
         Returns

@@ -352,7 +352,7 @@ def _plan_links(
         if set(parametric) != {"ca", "sc"}:
             raise ProblemError("parametric needs exactly the tables [ca] and [sc]")
         parametric = {
-            name: ParametricLink.from_dict(parametric[name], f"[{name}]").as_dict() for name in ("ca", "sc")
+            name: ParametricLink.from_dict(parametric[name], f"[{name}]").to_dict() for name in ("ca", "sc")
         }
         steps = inputs.run_length(scenario.steps if steps is None else steps, None)
         check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs)

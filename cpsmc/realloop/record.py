@@ -6,27 +6,124 @@ nodes streamed, with the replay of the run in :func:`~cpsmc.sim.simulate`.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .._files import atomic_write_text
+from .._records import OMIT_EMPTY, Record
 from ..control.compensator import Selection
 from ..io.output import versions, write_json, write_trajectory
 from ..io.scenario import Scenario
-from ..sim.metrics import compute_metrics
+from ..sim.metrics import Metrics, compute_metrics
 from ..sim.records import Events
 from ..sim.simulate import SimulationResult, about_reference
-from ..sim.tracking import tracking_metrics
+from ..sim.tracking import StepResponse, tracking_metrics
 from .c_nodes import C_NODES
 from .node import BUDGETS
 from .plan import NODES, LoopPlan
 
-__all__ = ["write_run", "REPLAY_ATOL"]
+__all__ = ["write_run", "LoopSummary", "REPLAY_ATOL"]
 
 #: Replay tolerance on x: the loop and its replay run the same arithmetic.
 REPLAY_ATOL = 1e-9
+
+
+@dataclass(frozen=True)
+class LoopSummary(Record):
+    """``summary.json`` of ``cpsmc loop`` (written last: present means complete).
+
+    Attributes
+    ----------
+    complete : bool
+        Every node ran every step and exited 0, and no signal stopped the run.
+    replayable : bool
+        ``cpsmc simulate --delays delays.txt --seed SEED`` gives the streamed trajectory.
+    replay : dict
+        The replay's steps, its largest state gap and why it does or does not replay.
+    inputs_missing : int
+        Plant steps that had no input from the actuator in time.
+    mode : str
+        Where the delays came from: a lumped trace, per-link traces, parametric links or
+        the scenario's chains.
+    steps : int
+        The run's length.
+    period : float
+        Wall-clock seconds per step.
+    T : float
+        The model's sampling time (seconds).
+    seed : int or None
+        The seed of the chains and the disturbance.
+    authenticated : bool
+        Whether the datagrams were signed (HMAC-SHA256).
+    deadline_misses : int
+        Steps, over every node, that finished past their budget.
+    deadline_misses_per_node : dict
+        The same, per node (the relays count late deliveries).
+    timing : dict
+        Per node, the median, 99th percentile and largest jitter and compute time (us).
+    packets : dict
+        Per relay and link, the datagrams delivered, dropped and late.
+    rejected : dict
+        Per node and reason, the datagrams it refused.
+    rejected_rows_omitted : dict
+        Per node, refused datagrams counted but not logged in packets.parquet.
+    events : Events
+        What the loop did, as in ``cpsmc simulate``.
+    metrics : Metrics
+        The run's metrics, as in ``cpsmc simulate``.
+    tracking : tuple of StepResponse
+        With a reference, per row and output; omitted without one.
+    controller : str
+        The controller's label.
+    qp_counts : dict or None
+        The Python controller's QP outcomes; None for the closed form.
+    node_programs : dict
+        Which program ran each node (python or c).
+    realtime : dict
+        Per C node, whether SCHED_FIFO was asked for and granted.
+    nodes : dict
+        Per node, its exit status (and what it said on stderr).
+    late_imports : dict
+        Per Python node, the modules a timed step imported (each such step stalled).
+    faults : dict
+        The injected faults and the datagrams they sent.
+    scenario : dict
+        The scenario as run.
+    versions : dict
+        Python, cpsmc and the packages that computed the run.
+    """
+
+    complete: bool
+    replayable: bool
+    replay: dict[str, Any]
+    inputs_missing: int
+    mode: str
+    steps: int
+    period: float
+    T: float
+    seed: int | None
+    authenticated: bool
+    deadline_misses: int
+    deadline_misses_per_node: dict[str, int]
+    timing: dict[str, Any]
+    packets: dict[str, dict[str, int]]
+    rejected: dict[str, Any]
+    rejected_rows_omitted: dict[str, int]
+    events: Events
+    metrics: Metrics
+    tracking: tuple[StepResponse, ...] = field(metadata=OMIT_EMPTY)
+    controller: str
+    qp_counts: dict[str, int] | None
+    node_programs: dict[str, str]
+    realtime: dict[str, bool]
+    nodes: dict[str, dict[str, Any]]
+    late_imports: dict[str, list[str]]
+    faults: dict[str, Any]
+    scenario: dict[str, Any]
+    versions: dict[str, str]
 
 
 def _stats(values_ns: np.ndarray) -> dict[str, float]:
@@ -164,41 +261,36 @@ def write_run(
     misses["plant"] = misses.get("plant", 0) + sum(bool(row["late"]) for row in plant_steps)
     replay = _replay(scenario, x, usable, seed)
     plant_done = len(plant_steps) == steps + 1
-    summary = {
-        "complete": complete and all(code == 0 for code in stopped.values()) and plant_done and ran == steps,
-        "replayable": replay["replayable"],
-        "replay": replay,
-        "inputs_missing": missing,
-        "mode": mode,
-        "steps": steps,
-        "period": period,
-        "T": scenario.plant.T,
-        "seed": seed,
-        "authenticated": key is not None,
-        "deadline_misses": int(sum(misses.values())),
-        "deadline_misses_per_node": misses,
-        "timing": timing,
-        "packets": outcomes,
-        "rejected": {name: data.get("rejected", {}) for name, data in results.items()},
-        # rejected datagrams counted but not logged row by row in packets.parquet
-        "rejected_rows_omitted": {name: int(data.get("rows_omitted", 0)) for name, data in results.items()},
-        "events": events.as_dict(),
-        "metrics": metrics.as_dict(),
-        **({"tracking": [t.as_dict() for t in result.tracking]} if result.tracking else {}),
-        "controller": controller.name,
-        # the Python controller's QP outcomes (ConstrainedLaw.counts); None for the closed form
-        "qp_counts": results.get("controller", {}).get("qp"),
-        # which program ran each node (LoopSettings.nodes)
-        "node_programs": {name: "c" if name in C_NODES[plan.nodes] else "python" for name in NODES},
-        # per C node: whether SCHED_FIFO was asked for and granted (LoopSettings.realtime)
-        "realtime": {name: bool(results.get(name, {}).get("realtime")) for name in C_NODES[plan.nodes]},
-        "nodes": {
+    summary = LoopSummary(
+        complete=complete and all(code == 0 for code in stopped.values()) and plant_done and ran == steps,
+        replayable=replay["replayable"],
+        replay=replay,
+        inputs_missing=missing,
+        mode=mode,
+        steps=steps,
+        period=period,
+        T=scenario.plant.T,
+        seed=seed,
+        authenticated=key is not None,
+        deadline_misses=int(sum(misses.values())),
+        deadline_misses_per_node=misses,
+        timing=timing,
+        packets=outcomes,
+        rejected={name: data.get("rejected", {}) for name, data in results.items()},
+        rejected_rows_omitted={name: int(data.get("rows_omitted", 0)) for name, data in results.items()},
+        events=events,
+        metrics=metrics,
+        tracking=result.tracking,
+        controller=controller.name,
+        qp_counts=results.get("controller", {}).get("qp"),
+        node_programs={name: "c" if name in C_NODES[plan.nodes] else "python" for name in NODES},
+        realtime={name: bool(results.get(name, {}).get("realtime")) for name in C_NODES[plan.nodes]},
+        nodes={
             name: {"exit": stopped.get(name), **({"stderr": errors[name]} if name in errors else {})}
             for name in NODES
         },
-        # per Python node: the modules a timed step imported (each such step stalled)
-        "late_imports": {name: list(results.get(name, {}).get("late_imports", [])) for name in NODES},
-        "faults": {
+        late_imports={name: list(results.get(name, {}).get("late_imports", [])) for name in NODES},
+        faults={
             "kill_at": faults.kill_at,
             "kill_node": faults.kill_node,
             "flood_rate": faults.flood_rate,
@@ -209,9 +301,9 @@ def write_run(
             "burst_node": faults.burst_node,
             "burst_sent": sent.get("burst", 0),
         },
-        "scenario": scenario.to_dict(),
-        "versions": versions(),
-    }
+        scenario=scenario.to_dict(),
+        versions=versions(),
+    ).to_dict()
     written.append(write_json(out / "summary.json", summary))  # last: present means written
     return summary
 

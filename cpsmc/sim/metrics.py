@@ -11,6 +11,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from .._records import Record
+
 __all__ = [
     "Metrics",
     "compute_metrics",
@@ -45,7 +47,7 @@ def format_time(value: float, digits: int = 3) -> str:
 
 
 @dataclass(frozen=True)
-class Metrics:
+class Metrics(Record):
     """Metrics of one run.
 
     Attributes
@@ -84,7 +86,7 @@ class Metrics:
     final_x_norm: float
     delay_invariance: float
 
-    def as_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, float]:
         """Plain ``{name: float}``."""
         return {key: float(value) for key, value in asdict(self).items()}
 

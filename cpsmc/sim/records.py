@@ -1,6 +1,6 @@
 """The typed records of a closed-loop run: what the loop is (:class:`LoopOptions`), what
 happened (:class:`Events`) and how the solver did (:class:`SolverSummary`,
-:class:`SolverLog`). Each has ``as_dict()`` for JSON, in the key order ``summary.json``
+:class:`SolverLog`). Events and SolverSummary are :class:`~cpsmc._records.Record` objects (``to_dict()``, ``to_json()``), in the key order ``summary.json``
 has always used.
 """
 
@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from .._typing import ArrayLike, BoolArray, FloatArray, IntArray
 from ..model.nonlinear import NonlinearPlant
 from ..model.plant import Disturbance, Plant
@@ -69,7 +70,7 @@ class LoopOptions:
 
 
 @dataclass(frozen=True)
-class Events:
+class Events(Record):
     """Counts of what the loop did; ints for one run, ``(R,)`` arrays in a batch.
 
     Parameters
@@ -115,7 +116,7 @@ class Events:
         "dropouts_sc",
     )
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """The counts as a dict (without the actuator's when there was none).
 
         Returns
@@ -220,7 +221,7 @@ class SolverLog:
 
 
 @dataclass(frozen=True)
-class SolverSummary:
+class SolverSummary(Record):
     """Counts and timing of the solves of one run (``summary.json``, ``solver``).
 
     Parameters
@@ -305,7 +306,7 @@ class SolverSummary:
         """The statuses other than ``solved`` that occurred, with their counts."""
         return {status: count for status, count in self.statuses.items() if status != "solved" and count}
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """The summary as a dict.
 
         Returns

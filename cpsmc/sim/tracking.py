@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from ..model.reference import Reference
 
 __all__ = ["StepResponse", "tracking_metrics", "SETTLE_BAND"]
@@ -29,7 +30,7 @@ SETTLE_BAND = 0.02
 
 
 @dataclass(frozen=True)
-class StepResponse:
+class StepResponse(Record):
     """The response of one tracked output to one reference row (see the module docstring).
 
     Attributes
@@ -54,7 +55,7 @@ class StepResponse:
     settling_time: float
     final_error: float
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """Plain data for JSON and CSV."""
         return asdict(self)
 

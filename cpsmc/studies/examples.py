@@ -244,9 +244,9 @@ def _follow_schedule(
             options=LoopOptions(plant=plant, actuator=actuator, x_tolerance=0.05, delay_free_reference=False),
         )
         results[name] = result
-        table += [[name, *t.as_dict().values()] for t in result.tracking]
+        table += [[name, *t.to_dict().values()] for t in result.tracking]
         report(f"simulated {name} on the level schedule")
-    header = ["planning", *results[name].tracking[0].as_dict()]
+    header = ["planning", *results[name].tracking[0].to_dict()]
     for path in write_table(out, "quadruple_tank_tracking", header, table):
         report(f"wrote {path}")
     first = next(iter(results.values()))
@@ -264,7 +264,7 @@ def _follow_schedule(
     return {
         "rows_s_cm": [list(row) for row in LEVEL_SCHEDULE],
         "steady_inputs_V": (schedule.u_s + 3.0).tolist(),
-        "tracking": {name: [t.as_dict() for t in r.tracking] for name, r in results.items()},
+        "tracking": {name: [t.to_dict() for t in r.tracking] for name, r in results.items()},
     }
 
 

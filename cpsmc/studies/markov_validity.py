@@ -315,7 +315,7 @@ def compare_network(
     drawn = _loops(scenario, constrained, data.drawn)
     return {
         "network": name,
-        "netspec": spec.as_dict(),
+        "netspec": spec.to_dict(),
         "T": scenario.plant.T,
         "runs": runs,
         "steps": steps,

@@ -382,7 +382,7 @@ def reproduce(
             "dropouts_ca": trace.dropouts_ca,
             "dropouts_sc": trace.dropouts_sc,
         },
-        "metrics": {name: r.metrics.as_dict() for name, r in results.items()},
+        "metrics": {name: r.metrics.to_dict() for name, r in results.items()},
         "events": {name: r.events for name, r in results.items()},
         "delay_invariance": [
             dict(zip(["N", "M", "trace", "max_delay", "error", "max_abs_u"], row, strict=True))

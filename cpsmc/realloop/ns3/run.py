@@ -14,6 +14,7 @@ import numpy as np
 
 from ..._files import atomic_write_text
 from ..._process import NS3_SCRATCH, die_with_parent, scratch_folder
+from ..._records import Record
 from ..._validation import check_memory, format_duration, positive_int
 from ...errors import ProblemError
 from ...io.output import versions, write_json
@@ -24,7 +25,15 @@ from .build import build_program, find_ns3
 from .spec import NetSpec
 from .trace import choose_tau_max, equivalent_delays, longest_run, packet_delays
 
-__all__ = ["NetworkRun", "LINKS", "COLUMNS", "estimate_seconds", "simulate_network", "write_network"]
+__all__ = [
+    "NetworkRun",
+    "NetworkSummary",
+    "LINKS",
+    "COLUMNS",
+    "estimate_seconds",
+    "simulate_network",
+    "write_network",
+]
 
 #: The loop's two links, in the program's order.
 LINKS: tuple[str, ...] = ("sc", "ca")
@@ -400,6 +409,52 @@ def _link_summary(run: NetworkRun, link: str) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class NetworkSummary(Record):
+    """``summary.json`` of ``cpsmc network``.
+
+    Attributes
+    ----------
+    kind : str
+        The network (p2p, csma, wifi, lrwpan, lte).
+    seed : int
+        ns-3's seed.
+    steps : int
+        Control periods simulated.
+    T : float
+        The period (seconds).
+    scenario : str
+        The scenario file the datagram sizes and the period came from.
+    netspec : dict
+        The NETSPEC as run (every key, defaults filled in).
+    links : dict
+        Per link: packets, losses and the longest loss run, the delay's statistics
+        (seconds) and histogram (periods), the bounds, dropout steps and the longest
+        dropout run, transitions beyond the bounds, and the fitted chain's rows with few
+        visits.
+    ns3_seconds : float
+        Wall-clock seconds of the ns-3 run.
+    compile_seconds : float
+        Seconds spent compiling the ns-3 program (0 when it was cached).
+    ns3_seconds_per_simulated_second : float
+        Wall-clock seconds per simulated second.
+    versions : dict
+        Python, cpsmc, ns-3 and pyarrow.
+    """
+
+    kind: str
+    seed: int
+    steps: int
+    T: float
+    scenario: str
+    netspec: dict[str, Any]
+    links: dict[str, Any]
+    ns3_seconds: float
+    compile_seconds: float
+    ns3_seconds_per_simulated_second: float
+    versions: dict[str, str]
+
+
 def write_network(run: NetworkRun, out: Path, *, scenario_source: str = "") -> dict[str, Path]:
     """Write ``links.parquet``, ``delays_ca.txt``, ``delays_sc.txt``, ``channel.toml``
     and ``summary.json`` into ``out``.
@@ -440,18 +495,18 @@ def write_network(run: NetworkRun, out: Path, *, scenario_source: str = "") -> d
     tables = "\n".join(chain_table(link, run.fits[link], f"delays_{link}.txt") for link in ("ca", "sc"))
     written["channel"] = atomic_write_text(out / "channel.toml", header + tables)
     simulated = run.steps * run.period_ns / 1e9
-    summary = {
-        "kind": run.spec.kind,
-        "seed": run.spec.seed,
-        "steps": run.steps,
-        "T": run.period_ns / 1e9,
-        "scenario": scenario_source,
-        "netspec": run.spec.as_dict(),
-        "links": {link: _link_summary(run, link) for link in LINKS},
-        "ns3_seconds": run.ns3_seconds,
-        "compile_seconds": run.compile_seconds,
-        "ns3_seconds_per_simulated_second": run.ns3_seconds / simulated,
-        "versions": versions(("ns3", "pyarrow")),
-    }
+    summary = NetworkSummary(
+        kind=run.spec.kind,
+        seed=run.spec.seed,
+        steps=run.steps,
+        T=run.period_ns / 1e9,
+        scenario=scenario_source,
+        netspec=run.spec.to_dict(),
+        links={link: _link_summary(run, link) for link in LINKS},
+        ns3_seconds=run.ns3_seconds,
+        compile_seconds=run.compile_seconds,
+        ns3_seconds_per_simulated_second=run.ns3_seconds / simulated,
+        versions=versions(("ns3", "pyarrow")),
+    ).to_dict()
     written["summary"] = write_json(out / "summary.json", summary)
     return written

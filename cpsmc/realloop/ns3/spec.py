@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..._records import Record
 from ..._validation import parse_toml, read_text
 from ...errors import ScenarioError
 
@@ -125,7 +126,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
 
 
 @dataclass(frozen=True)
-class NetSpec:
+class NetSpec(Record):
     """A validated NETSPEC.
 
     Parameters
@@ -174,7 +175,7 @@ class NetSpec:
         """
         return NetSpec(self.kind, {**self.options, **changes}, dict(self.top))
 
-    def as_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """The spec as the TOML it came from, every default filled in."""
         return {**self.top, self.kind: dict(self.options)}
 

@@ -166,7 +166,7 @@ def parse_network(table: dict[str, Any], root: Path, source: str) -> NetworkSour
         record = {
             "source": kind,
             "compose": compose,
-            "netspec": netspec.as_dict(),
+            "netspec": netspec.to_dict(),
             "simulator": program_digest(),
         }
         return NetworkSource(kind, compose, netspec=netspec, record=record)

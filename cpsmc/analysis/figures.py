@@ -1,0 +1,254 @@
+"""The analysis's figures: the exact second moment against Monte Carlo, the stability
+map, the reaching phase and the design's trade-offs, drawn from the analysis's typed
+results (matplotlib is imported only when one is drawn)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._records import Record
+from ..io.plotting import pyplot, save_figure
+from .loop import MeanSquareAnalysis
+
+__all__ = [
+    "MonteCarloMoment",
+    "plot_second_moment",
+    "plot_stability_map",
+    "plot_reaching_phase",
+    "plot_cost_curves",
+]
+
+
+@dataclass(frozen=True)
+class MonteCarloMoment(Record):
+    """``E|x(k)|^2`` of the real loop over Monte Carlo runs (``monte_carlo`` in
+    ``analysis.json``).
+
+    Attributes
+    ----------
+    runs : int
+        The number of runs.
+    seed : int
+        The seed their SeedSequence spawns from.
+    x0_scale : float
+        The factor the start was scaled by (deep inside the boundary layer); the curves
+        are scaled back to ``x0``.
+    mean : numpy.ndarray
+        ``(K + 1,)`` the runs' mean of ``|x(k)|^2``.
+    ci95_half_width : numpy.ndarray
+        ``(K + 1,)`` the half width of its 95 % confidence interval.
+    departs_at_step : int or None
+        The first step at which the mean is off the exact curve by more than a factor 10.
+    max_log10_gap : float or None
+        The largest gap, in orders of magnitude, over the steps where both are positive.
+    """
+
+    runs: int
+    seed: int
+    x0_scale: float
+    mean: np.ndarray
+    ci95_half_width: np.ndarray
+    departs_at_step: int | None
+    max_log10_gap: float | None
+
+    @classmethod
+    def of(cls, exact: np.ndarray, squares: np.ndarray, seed: int, x0_scale: float) -> MonteCarloMoment:
+        """The mean, band and agreement of ``squares`` (``(runs, K + 1)``) with ``exact``."""
+        runs = squares.shape[0]
+        mean = np.nanmean(squares, axis=0)
+        half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
+        both = (exact > 0) & (mean > 0) & np.isfinite(mean)
+        gap = np.full(exact.shape, np.nan)
+        gap[both] = np.log10(mean[both] / exact[both])
+        off = np.flatnonzero(np.abs(np.nan_to_num(gap)) > 1.0)
+        return cls(
+            runs=runs,
+            seed=seed,
+            x0_scale=x0_scale,
+            mean=mean,
+            ci95_half_width=half,
+            departs_at_step=int(off[0]) if off.size else None,
+            max_log10_gap=float(np.nanmax(np.abs(gap))) if both.any() else None,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record with its arrays as lists."""
+        data = super().to_dict()
+        data["mean"], data["ci95_half_width"] = self.mean.tolist(), self.ci95_half_width.tolist()
+        return data
+
+
+def plot_second_moment(
+    analysis: MeanSquareAnalysis, monte_carlo: MonteCarloMoment, T: float, path: Path, title: str = ""
+) -> Path:
+    """``E|x(k)|^2``: the exact curve of ``analysis``, and the Monte Carlo mean of the real
+    loop with its 95% band (log axis), the step where they part marked.
+
+    Parameters
+    ----------
+    analysis : MeanSquareAnalysis
+        Its ``second_moment`` is the exact curve.
+    monte_carlo : MonteCarloMoment
+        The runs' mean, band and agreement.
+    T : float
+        Sampling period (s).
+    path : pathlib.Path
+        The figure file.
+    title : str
+        Figure title.
+    """
+    plt = pyplot()
+    exact, mean, half = analysis.second_moment, monte_carlo.mean, monte_carlo.ci95_half_width
+    t = T * np.arange(exact.size)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    lower = mean - half
+    # on a log axis a band that reaches 0 has no lower edge: there only its top is drawn
+    ax.fill_between(
+        t,
+        np.where(lower > 0, lower, np.nan),
+        mean + half,
+        where=lower > 0,
+        color="C1",
+        alpha=0.3,
+        label="Monte Carlo, 95% band",
+    )
+    ax.plot(t, mean + half, color="C1", lw=0.6, ls="--", label="top of the 95% band")
+    ax.plot(t, np.where(mean > 0, mean, np.nan), color="C1", lw=1.0, label="Monte Carlo mean")
+    ax.plot(t, np.where(exact > 0, exact, np.nan), color="C0", lw=1.8, label="exact")
+    ax.set_yscale("log")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("E|x(k)|^2")
+    if monte_carlo.departs_at_step is not None:
+        k = monte_carlo.departs_at_step
+        ax.axvline(k * T, color="0.4", lw=0.8, ls=":")
+        ax.text(
+            0.99,
+            0.02,
+            f"Monte Carlo within a factor 10 of the exact curve up to step {k - 1}; beyond, up to "
+            f"1e{monte_carlo.max_log10_gap:.0f} off: the mean is carried by rare long-delay paths\n"
+            "that a finite sample does not draw (the gap shrinks as the runs grow; docs/analysis.md)",
+            transform=ax.transAxes,
+            ha="right",
+            va="bottom",
+            fontsize=7,
+        )
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_stability_map(grid: list[dict[str, Any]], monte_carlo: list[dict[str, Any]], path: Path) -> Path:
+    """One panel per controller: the spectral radius of the linearized loop over model
+    mismatch and dropout probability, its level 1 (the mean-square stability
+    boundary), and at Monte Carlo points of the real loop its sampled growth of
+    ``E|x|^2`` per step on the same colour scale."""
+    plt = pyplot()
+    names = list(dict.fromkeys(row["controller"] for row in grid))
+    fig, axes = plt.subplots(1, len(names), figsize=(5.5 * len(names), 4.2), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        rows = [row for row in grid if row["controller"] == name]
+        mismatch = np.unique([row["mismatch"] for row in rows])
+        dropout = np.unique([row["dropout"] for row in rows])
+        radius = np.full((dropout.size, mismatch.size), np.nan)
+        for row in rows:
+            radius[np.searchsorted(dropout, row["dropout"]), np.searchsorted(mismatch, row["mismatch"])] = (
+                row["reachable_spectral_radius"]
+            )
+        filled = ax.contourf(
+            mismatch,
+            dropout,
+            radius,
+            levels=np.linspace(0.0, max(1.6, np.nanmax(radius)), 17),
+            cmap="viridis",
+        )
+        ax.contour(mismatch, dropout, radius, levels=[1.0], colors="red", linewidths=2.0)
+        fig.colorbar(filled, ax=ax, label="spectral radius (reachable)")
+        points = [row for row in monte_carlo if row["controller"] == name]
+        if points:  # the sampled growth per step on the same colour scale, edged to stand out
+            ax.scatter(
+                [row["mismatch"] for row in points],
+                [row["dropout"] for row in points],
+                c=[row["growth_per_step"] for row in points],
+                cmap="viridis",
+                norm=filled.norm,
+                s=70,
+                edgecolors="white",
+                linewidths=1.5,
+                clip_on=False,
+                zorder=3,
+            )
+        ax.margins(0.03)
+        ax.set_xlabel("model mismatch m (A (1 + m), B (1 - m))")
+        ax.set_ylabel("dropout probability per link")
+        ax.set_title(f"{name}, H = 0: red = mean-square stability boundary", fontsize=9)
+    fig.suptitle(
+        "dots: (mean |x(K)|^2 / |x0|^2)^(1/K) over Monte Carlo runs of the real loop, same colour scale",
+        fontsize=8,
+    )
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_reaching_phase(
+    t: np.ndarray,
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    radii: Mapping[str, float],
+    mismatch: float,
+    path: Path,
+) -> Path:
+    """``||x||_inf`` (scaled back to ``x0``) and ``||s||_inf / eta`` of one realization
+    started at ``x0`` and deep inside the boundary layer."""
+    plt = pyplot()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for i, (label, run) in enumerate(runs.items()):
+        top.semilogy(t, run["x_inf"], color=f"C{i}", label=f"from {label} (rescaled to x0)")
+        bottom.semilogy(t, run["s_over_eta"], color=f"C{i}", label=f"from {label}")
+    bottom.axhline(1.0, color="k", lw=0.8, ls="--", label="boundary layer |s| = eta")
+    top.set_ylabel("||x(k)||_inf")
+    bottom.set_ylabel("||s(k)||_inf / eta")
+    bottom.set_xlabel("t (s)")
+    top.legend(fontsize=8)
+    bottom.legend(fontsize=8)
+    top.set_title(
+        f"PSMC, H = 0, mismatch {mismatch:g}: delay-free spectral radius {radii['layer']:.3f} in the "
+        f"layer, {radii['reaching_phase']:.3f} in the reaching phase",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_cost_curves(
+    panels: Sequence[tuple[Sequence[tuple[float, float]], str, float]], path: Path, title: str = ""
+) -> Path:
+    """Side-by-side panels of a cost against a parameter, on a log axis, each with its
+    chosen value dotted (``cpsmc design``'s trade-offs).
+
+    Parameters
+    ----------
+    panels : sequence of (points, x label, chosen x)
+        ``points`` are ``(x, cost)`` pairs.
+    path : pathlib.Path
+        The figure file.
+    title : str
+        Figure title.
+    """
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6), squeeze=False)
+    for ax, (points, label, chosen) in zip(axes[0], panels, strict=True):
+        if points:
+            ax.plot(*zip(*points, strict=True), "o-", ms=3)
+        ax.axvline(chosen, color="C3", lw=0.8, ls=":")
+        ax.set_xlabel(label)
+        ax.set_ylabel("exact expected cost")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", lw=0.3)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)
