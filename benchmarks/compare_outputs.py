@@ -144,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("new", type=Path)
     parser.add_argument("--skip-network", action="store_true", help="leave out cpsmc network (ns-3)")
     parser.add_argument("--work", type=Path, default=None, help="keep the outputs here")
+    parser.add_argument("--out", type=Path, default=None, help="also write the verdicts as JSON here")
     args = parser.parse_args(argv)
     commands = COMMANDS + ([] if args.skip_network else NETWORK)
     work = args.work or Path(tempfile.mkdtemp(prefix="cpsmc-compare-"))
@@ -156,14 +157,18 @@ def main(argv: list[str] | None = None) -> int:
         folders[name] = folder
     files = {name: {p.relative_to(f) for p in f.rglob("*") if p.is_file()} for name, f in folders.items()}
     bad = 0
+    verdicts = {}
     for rel in sorted(files["base"] | files["new"]):
         if rel not in files["new"] or rel not in files["base"]:
-            print(f"only in {'base' if rel in files['base'] else 'new'}: {rel}")
-            bad += 1
-            continue
-        same = comparable(folders["base"] / rel) == comparable(folders["new"] / rel)
-        bad += not same
-        print(f"{'same' if same else 'differs'}: {rel}")
+            verdicts[str(rel)] = f"only in {'base' if rel in files['base'] else 'new'}"
+        else:
+            same = comparable(folders["base"] / rel) == comparable(folders["new"] / rel)
+            verdicts[str(rel)] = "same" if same else "differs"
+        bad += verdicts[str(rel)] != "same"
+        print(f"{verdicts[str(rel)]}: {rel}")
+    if args.out is not None:
+        returncodes = {name: (folders[name] / "returncodes.txt").read_text().splitlines() for name in folders}
+        args.out.write_text(json.dumps({"files": verdicts, "exit_codes": returncodes}, indent=2) + "\n")
     print(f"{len(files['base'] | files['new'])} files, {bad} differ", file=sys.stderr)
     return 1 if bad else 0
 

@@ -234,6 +234,7 @@ def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario,
         )
         np.testing.assert_allclose(data["x"], replay.x, rtol=0, atol=1e-9)
     rows = pq.read_table(tmp_path / "packets.parquet").to_pylist()
+    late_relays = []
     for name, chain in (("ca", scenario.network.ca), ("sc", scenario.network.sc)):
         trace = measured_link_trace(rows, name, steps)
         assert trace.size >= steps - 5
@@ -248,7 +249,14 @@ def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario,
         )
         if late == 0:
             assert forbidden == 0 and distance <= 0.02, (name, forbidden, distance)
-    skip_unless_checked(summary, summary["replayable"], "the replay equality")
+        else:
+            late_relays.append(name)
+    skip_unless_checked(
+        summary,
+        summary["replayable"] and not late_relays,
+        "the replay equality and the statistics of every link"
+        + (f" (relays {', '.join(late_relays)} were late)" if late_relays else ""),
+    )
 
 
 def test_the_fit_from_packets_skips_what_the_model_forbids():

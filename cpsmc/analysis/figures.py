@@ -7,13 +7,16 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._records import Record
 from ..io.plotting import pyplot, save_figure
 from .loop import MeanSquareAnalysis
+
+if TYPE_CHECKING:
+    from .study import GrowthPoint, StabilityPoint
 
 __all__ = [
     "MonteCarloMoment",
@@ -143,22 +146,34 @@ def plot_second_moment(
     return save_figure(fig, path)
 
 
-def plot_stability_map(grid: list[dict[str, Any]], monte_carlo: list[dict[str, Any]], path: Path) -> Path:
+def plot_stability_map(
+    grid: Sequence[StabilityPoint], monte_carlo: Sequence[GrowthPoint], path: Path
+) -> Path:
     """One panel per controller: the spectral radius of the linearized loop over model
     mismatch and dropout probability, its level 1 (the mean-square stability
     boundary), and at Monte Carlo points of the real loop its sampled growth of
-    ``E|x|^2`` per step on the same colour scale."""
+    ``E|x|^2`` per step on the same colour scale.
+
+    Parameters
+    ----------
+    grid : sequence of StabilityPoint
+        The map (:func:`~cpsmc.analysis.study.stability_map`).
+    monte_carlo : sequence of GrowthPoint
+        The sampled growth at some of its points.
+    path : pathlib.Path
+        The figure file.
+    """
     plt = pyplot()
-    names = list(dict.fromkeys(row["controller"] for row in grid))
+    names = list(dict.fromkeys(point.controller for point in grid))
     fig, axes = plt.subplots(1, len(names), figsize=(5.5 * len(names), 4.2), squeeze=False)
     for ax, name in zip(axes[0], names, strict=True):
-        rows = [row for row in grid if row["controller"] == name]
-        mismatch = np.unique([row["mismatch"] for row in rows])
-        dropout = np.unique([row["dropout"] for row in rows])
+        rows = [point for point in grid if point.controller == name]
+        mismatch = np.unique([point.mismatch for point in rows])
+        dropout = np.unique([point.dropout for point in rows])
         radius = np.full((dropout.size, mismatch.size), np.nan)
-        for row in rows:
-            radius[np.searchsorted(dropout, row["dropout"]), np.searchsorted(mismatch, row["mismatch"])] = (
-                row["reachable_spectral_radius"]
+        for point in rows:
+            radius[np.searchsorted(dropout, point.dropout), np.searchsorted(mismatch, point.mismatch)] = (
+                point.reachable_spectral_radius
             )
         filled = ax.contourf(
             mismatch,
@@ -169,12 +184,12 @@ def plot_stability_map(grid: list[dict[str, Any]], monte_carlo: list[dict[str, A
         )
         ax.contour(mismatch, dropout, radius, levels=[1.0], colors="red", linewidths=2.0)
         fig.colorbar(filled, ax=ax, label="spectral radius (reachable)")
-        points = [row for row in monte_carlo if row["controller"] == name]
+        points = [point for point in monte_carlo if point.controller == name]
         if points:  # the sampled growth per step on the same colour scale, edged to stand out
             ax.scatter(
-                [row["mismatch"] for row in points],
-                [row["dropout"] for row in points],
-                c=[row["growth_per_step"] for row in points],
+                [point.mismatch for point in points],
+                [point.dropout for point in points],
+                c=[point.growth_per_step for point in points],
                 cmap="viridis",
                 norm=filled.norm,
                 s=70,
@@ -203,7 +218,21 @@ def plot_reaching_phase(
     path: Path,
 ) -> Path:
     """``||x||_inf`` (scaled back to ``x0``) and ``||s||_inf / eta`` of one realization
-    started at ``x0`` and deep inside the boundary layer."""
+    started at ``x0`` and deep inside the boundary layer.
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        ``(K + 1,)`` time in seconds.
+    runs : mapping
+        Per start's label, ``x_inf`` and ``s_over_eta``, ``(K + 1,)`` each.
+    radii : mapping
+        The delay-free spectral radii ``layer`` and ``reaching_phase``.
+    mismatch : float
+        The plant's relative error, for the title.
+    path : pathlib.Path
+        The figure file.
+    """
     plt = pyplot()
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for i, (label, run) in enumerate(runs.items()):

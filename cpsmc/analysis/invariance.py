@@ -288,7 +288,7 @@ def _data_bits(controller: Controller) -> int:
         arrays = [law.state_gain]
     else:
         model = law.prediction
-        arrays = [model.plant.A, model.plant.B, model.C, law.Q, law.R]
+        arrays = [model.plant.A, model.plant.B, model.C, np.asarray(law.Q), np.asarray(law.R)]
     bits = 1
     for array in arrays:
         for value in np.unique(np.asarray(array, dtype=float)):  # weights are mostly 0 and 1

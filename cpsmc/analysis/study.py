@@ -13,12 +13,15 @@ import csv
 import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
 from .._progress import progress
+from .._records import Record
 from .._validation import positive_int
 from ..control.compensator import Compensation
 from ..control.controller import Controller
@@ -37,7 +40,7 @@ from ..sim.records import LoopOptions
 from ..sim.simulate import simulate
 from .loop import analyze, layer_scale
 
-__all__ = ["mismatched_plant", "stability_map", "write_stability_study"]
+__all__ = ["mismatched_plant", "stability_map", "write_stability_study", "StabilityPoint", "GrowthPoint"]
 
 CONTROLLERS: dict[str, Compensation] = {"PSMC": "psmc", "#1": "hold"}
 
@@ -93,13 +96,75 @@ def _rows(path: Path, fields: Sequence[str]) -> Iterator[Any]:
         yield write
 
 
+@dataclass(frozen=True)
+class StabilityPoint(Record):
+    """One point of the stability map (a row of ``stability.csv``).
+
+    Attributes
+    ----------
+    controller : str
+        PSMC or #1.
+    mismatch : float
+        The plant's relative error ``m``: ``A (1 + m)``, ``B (1 - m)``.
+    dropout : float
+        The dropout probability of each link.
+    spectral_radius : float
+        Of the second-moment operator of the linearized loop.
+    reachable_spectral_radius : float
+        The same on the states reached from the start.
+    modes : int
+        The reachable modes.
+    """
+
+    controller: str
+    mismatch: float
+    dropout: float
+    spectral_radius: float
+    reachable_spectral_radius: float
+    modes: int
+
+
+@dataclass(frozen=True)
+class GrowthPoint(Record):
+    """The Monte Carlo growth of ``E|x|^2`` at one point (a row of ``monte_carlo.csv``).
+
+    Attributes
+    ----------
+    controller : str
+        PSMC or #1.
+    mismatch : float
+        The plant's relative error.
+    dropout : float
+        The dropout probability of each link.
+    runs : int
+        Monte Carlo runs.
+    steps : int
+        Steps of each run.
+    growth_per_step : float
+        ``(mean |x(K)|^2 / |x(0)|^2)^(1/K)``.
+    growth_low, growth_high : float
+        The same at the ends of the mean's 95 % interval.
+    median_growth_per_step : float
+        The same for the median run.
+    """
+
+    controller: str
+    mismatch: float
+    dropout: float
+    runs: int
+    steps: int
+    growth_per_step: float
+    growth_low: float
+    growth_high: float
+    median_growth_per_step: float
+
+
 def stability_map(
     scenario: Scenario, mismatches: Sequence[float], dropouts: Sequence[float], write: Any = None
-) -> list[dict[str, Any]]:
+) -> list[StabilityPoint]:
     """Spectral radii of the linearized loop (``H = 0``) of PSMC and #1 on the grid.
 
-    Rows: ``controller, mismatch, dropout, spectral_radius, reachable_spectral_radius,
-    modes``; ``write`` (optional) receives each row as it is computed.
+    ``write`` (optional) receives each point's row (a dict) as it is computed.
 
     Parameters
     ----------
@@ -124,17 +189,17 @@ def stability_map(
                 result = analyze(
                     controller, network, scenario.x0, 1, plant=mismatched_plant(scenario.plant, mismatch)
                 )
-            row = {
-                "controller": name,
-                "mismatch": float(mismatch),
-                "dropout": float(dropout),
-                "spectral_radius": result.spectral_radius,
-                "reachable_spectral_radius": result.reachable_spectral_radius,
-                "modes": result.modes,
-            }
-            rows.append(row)
+            point = StabilityPoint(
+                controller=name,
+                mismatch=float(mismatch),
+                dropout=float(dropout),
+                spectral_radius=result.spectral_radius,
+                reachable_spectral_radius=result.reachable_spectral_radius,
+                modes=result.modes,
+            )
+            rows.append(point)
             if write is not None:
-                write(row)
+                write(point.to_dict())
     return rows
 
 
@@ -271,7 +336,7 @@ def write_stability_study(
     if grid_q.ndim != 1 or grid_q.size < 2 or np.any(grid_q < 0) or np.any(grid_q >= 1):
         raise ProblemError("dropouts must hold at least two probabilities in [0, 1)")
     out.mkdir(parents=True, exist_ok=True)
-    fields = ["controller", "mismatch", "dropout", "spectral_radius", "reachable_spectral_radius", "modes"]
+    fields = [f.name for f in dataclass_fields(StabilityPoint)]
     with _rows(out / "stability.csv", fields) as write:
         grid = stability_map(scenario, grid_m.tolist(), grid_q.tolist(), write)
     law = _law(scenario)
@@ -279,26 +344,16 @@ def write_stability_study(
         (m, q) for q in grid_q[:: max(1, grid_q.size // 3)] for m in grid_m[:: max(1, grid_m.size // 4)]
     ]
     mc_rows = []
-    mc_fields = [
-        "controller",
-        "mismatch",
-        "dropout",
-        "runs",
-        "steps",
-        "growth_per_step",
-        "growth_low",
-        "growth_high",
-        "median_growth_per_step",
-    ]
+    mc_fields = [f.name for f in dataclass_fields(GrowthPoint)]
     with _rows(out / "monte_carlo.csv", mc_fields) as write:
         for name, kind in CONTROLLERS.items():
             for mismatch, dropout in progress(points, what=f"Monte Carlo near the boundary ({name})"):
-                row = {
-                    "controller": name,
-                    "mismatch": float(mismatch),
-                    "dropout": float(dropout),
-                    "runs": runs,
-                    "steps": steps,
+                point = GrowthPoint(
+                    controller=name,
+                    mismatch=float(mismatch),
+                    dropout=float(dropout),
+                    runs=runs,
+                    steps=steps,
                     **monte_carlo_growth(
                         Controller(law, kind, name),
                         lossy_network(dropout),
@@ -308,9 +363,9 @@ def write_stability_study(
                         steps,
                         seed,
                     ),
-                }
-                mc_rows.append(row)
-                write(row)
+                )
+                mc_rows.append(point)
+                write(point.to_dict())
     horizon_fields = [
         "N",
         "M",

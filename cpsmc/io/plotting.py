@@ -85,6 +85,7 @@ _DRAW_ORDER = {"#1": 0, "#2": 1, "PSMC": 2}
 
 
 def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend, imported when the first figure is drawn."""
     import matplotlib
 
     matplotlib.use("Agg")

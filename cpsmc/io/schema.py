@@ -318,12 +318,26 @@ TOP_LEVEL: dict[str, bool] = {t.name: t.required for t in TABLES if "." not in t
 
 
 def table(name: str) -> Table:
-    """The declared table ``name`` (``"plant"``, ``"channel.ca"``)."""
+    """The declared table ``name``.
+
+    Parameters
+    ----------
+    name : str
+        Its dotted name (``"plant"``, ``"channel.ca"``).
+    """
     return _BY_NAME[name]
 
 
 def default(table_name: str, key: str) -> Any:
-    """The declared default of ``[table_name] key`` (what the parser uses when it is absent)."""
+    """The declared default of ``[table_name] key`` (what the parser uses when it is absent).
+
+    Parameters
+    ----------
+    table_name : str
+        The table's dotted name.
+    key : str
+        The key.
+    """
     value = _BY_NAME[table_name].key(key).default
     return dict(value) if isinstance(value, dict) else value
 
@@ -355,7 +369,13 @@ def defaults_used(data: dict[str, Any]) -> dict[str, dict[str, str]]:
 
 
 def markdown(table_name: str) -> str:
-    """The key table of ``[table_name]`` as docs/scenario.md shows it."""
+    """The key table of ``[table_name]`` as docs/scenario.md shows it.
+
+    Parameters
+    ----------
+    table_name : str
+        The table's dotted name.
+    """
     rows = ["| key | required | default | shape | range | unit | meaning |", "|---|---|---|---|---|---|---|"]
     for key in _BY_NAME[table_name].keys:
         cells = [
@@ -379,16 +399,34 @@ _BLOCK = re.compile(r"(<!-- keys: (?P<name>[\w.]+) -->\n)(?P<body>.*?)(<!-- /key
 
 
 def update_page(text: str) -> str:
-    """``text`` (docs/scenario.md) with every ``<!-- keys: TABLE -->`` block regenerated."""
+    """``text`` with every ``<!-- keys: TABLE -->`` block regenerated.
+
+    Parameters
+    ----------
+    text : str
+        A page (docs/scenario.md).
+    """
     return _BLOCK.sub(lambda m: m.group(1) + markdown(m.group("name")) + m.group(4), text)
 
 
 def page_tables(text: str) -> list[str]:
-    """The tables whose key blocks ``text`` holds, in order."""
+    """The tables whose key blocks ``text`` holds, in order.
+
+    Parameters
+    ----------
+    text : str
+        A page.
+    """
     return [m.group("name") for m in _BLOCK.finditer(text)]
 
 
 def write_page(path: str | Path) -> None:
-    """Regenerate the key blocks of the page at ``path`` in place (docs/scenario.md)."""
+    """Regenerate the key blocks of the page at ``path`` in place.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The page (docs/scenario.md).
+    """
     page = Path(path)
     page.write_text(update_page(page.read_text()))

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import scipy.linalg
 
+from .._typing import ArrayLike
 from ..errors import ProblemError
 from .prediction import PredictionModel, weight_matrix
 from .reaching import ReachingLaw
@@ -62,9 +62,10 @@ class PSMCLaw:
 
     prediction: PredictionModel
     reaching: ReachingLaw
-    Q: Any = 1.0  # a float or an array; stored as the (mN, mN) matrix
-    R: Any = 0.0  # stored as the (mM, mM) matrix
-    H: Any = 1.0  # stored as the (mN, mN) matrix
+    # given as a number or an array; stored as the matrices (mN, mN), (mM, mM), (mN, mN)
+    Q: ArrayLike = 1.0
+    R: ArrayLike = 0.0
+    H: ArrayLike = 1.0
     gain: np.ndarray = field(init=False, repr=False)
     hessian: np.ndarray = field(init=False, repr=False)
     stacked_gain: np.ndarray = field(init=False, repr=False)
@@ -180,7 +181,7 @@ class PSMCLaw:
         stacked = np.array(values)
         if E is not None and self._uses_error_feedback:
             stacked[: model.N * model.m] -= np.einsum(
-                "ij,j->i", self.H, np.asarray(E, dtype=float).reshape(-1)
+                "ij,j->i", np.asarray(self.H), np.asarray(E, dtype=float).reshape(-1)
             )
         return np.einsum("ij,j->i", self.stacked_gain, stacked).reshape(model.M, model.m)
 

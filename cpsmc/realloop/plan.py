@@ -208,8 +208,24 @@ def plan_loop(
     seed: int | None = None,
     settings: LoopSettings | None = None,
 ) -> LoopPlan:
-    """Check every argument of :func:`~cpsmc.realloop.run_loop` and plan the run (its
-    parameters are those of :func:`~cpsmc.realloop.run_loop`).
+    """Check every argument of :func:`~cpsmc.realloop.run_loop` and plan the run.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    out : pathlib.Path
+        The run folder (checked here, created when the nodes are up).
+    delays : array_like, optional
+        A lumped applied-delay trace the links realize exactly.
+    link_delays : (array_like, array_like), optional
+        Equivalent-delay traces of the C-A and the S-C link.
+    parametric : dict, optional
+        ``{"ca": {...}, "sc": {...}}``: parametric links the Python relays draw from.
+    steps, seed : int, optional
+        The run's length and seed (the scenario's by default).
+    settings : LoopSettings, optional
+        Period, backend, key, ports, faults, nodes.
 
     Returns
     -------

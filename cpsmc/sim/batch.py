@@ -598,7 +598,7 @@ def _subtract_error_feedback(
     terms = np.einsum("imn,rin->rim", CA, recent[pick])
     E = np.cumsum(terms, axis=1)
     E[~within[pick]] = 0.0
-    correction = np.einsum("ij,rj->ri", law.H, E.reshape(pick.size, N * m))
+    correction = np.einsum("ij,rj->ri", np.asarray(law.H), E.reshape(pick.size, N * m))
     values[pick, : N * m] -= correction
 
 

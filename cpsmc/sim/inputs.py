@@ -45,7 +45,13 @@ __all__ = [
 
 
 def loop_options(options: LoopOptions | None) -> LoopOptions:
-    """``options``, or the defaults; anything but a :class:`~cpsmc.sim.LoopOptions` is refused."""
+    """``options``, or the defaults; anything but a :class:`~cpsmc.sim.LoopOptions` is refused.
+
+    Parameters
+    ----------
+    options : LoopOptions or None
+        What the caller gave.
+    """
     options = LoopOptions() if options is None else options
     if not isinstance(options, LoopOptions):
         raise ProblemError(f"options must be a LoopOptions; got {type(options).__name__}")
@@ -139,7 +145,15 @@ def initial_states(x0: ArrayLike, n: int, runs: int | None = None) -> FloatArray
 
 
 def previous_input(u_prev0: ArrayLike | None, m: int) -> FloatArray:
-    """The input applied before ``k = 0`` (zero by default), ``(m,)``."""
+    """The input applied before ``k = 0`` (zero by default), ``(m,)``.
+
+    Parameters
+    ----------
+    u_prev0 : array_like or None
+        :attr:`~cpsmc.sim.LoopOptions.u_prev0`.
+    m : int
+        The plant's number of inputs.
+    """
     return np.zeros(m) if u_prev0 is None else as_vector(u_prev0, "u_prev0", m)
 
 
@@ -168,7 +182,13 @@ def actuator_limits(
 
 
 def settling_tolerance(options: LoopOptions) -> float:
-    """The state tolerance of the metrics' settling time, ``> 0``."""
+    """The state tolerance of the metrics' settling time, ``> 0``.
+
+    Parameters
+    ----------
+    options : LoopOptions
+        Its ``x_tolerance``.
+    """
     return positive_float(options.x_tolerance, "x_tolerance")
 
 
@@ -193,7 +213,13 @@ def run_length(steps: int | None, trace_steps: int | None) -> int:
 
 
 def seed_list(seeds: Sequence[Seed]) -> list[Any]:
-    """``seeds`` as a list of valid SPEC 7 seeds (one per run), not empty."""
+    """``seeds`` as a list of valid SPEC 7 seeds (one per run), not empty.
+
+    Parameters
+    ----------
+    seeds : sequence
+        One seed per run.
+    """
     seeds = list(seeds)
     if not seeds:
         raise ProblemError("seeds is empty; give at least one seed", parameter="seeds")
@@ -204,7 +230,15 @@ def seed_list(seeds: Sequence[Seed]) -> list[Any]:
 
 def disturbance_array(w: ArrayLike, shape: tuple[int, ...]) -> FloatArray:
     """A given disturbance as a finite array of ``shape`` (``(steps, n)`` for one run,
-    ``(R, steps, n)`` for a batch)."""
+    ``(R, steps, n)`` for a batch).
+
+    Parameters
+    ----------
+    w : array_like
+        The disturbance.
+    shape : tuple of int
+        The shape it must have.
+    """
     w = np.asarray(w, dtype=float)
     if w.shape != shape:
         what = "(steps, n)" if len(shape) == 2 else "(R, steps, n)"
