@@ -173,6 +173,7 @@ def test_the_loop_from_its_real_start_needs_no_rank_tolerance(surface, law, netw
     assert hold.reachable_spectral_radius == pytest.approx(hold.spectral_radius, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_the_integer_powers_give_the_rational_residuals_rounded_once(law):
     """R_a = G_e(a) - G_0 A_cl^a through integer powers Z^a / d^a equals, bit for bit, the
     same residual in rational arithmetic (FLINT fmpq products, rounded by Python's
@@ -200,6 +201,7 @@ def test_the_integer_powers_give_the_rational_residuals_rounded_once(law):
     assert expected[0] == 0.0 and expected[30] > 0.0
 
 
+@pytest.mark.slow
 def test_exact_residuals_too_long_to_compute_are_refused_with_the_estimate(law, monkeypatch):
     from cpsmc.analysis import invariance
 
@@ -236,6 +238,7 @@ def test_the_reachable_subspaces_of_a_hand_built_system():
         reachable_subspaces(system, {0: np.eye(3, 1)}, relevant=np.array([[False, True, True]] * 2))
 
 
+@pytest.mark.slow
 def test_the_timestamp_composition_matches_monte_carlo(law, network):
     """Timestamped, the lumped delay is tau_ca(k) + tau_sc(k - tau_ca(k)): the mode also
     carries the S-C states back to k - tau_ca(k)."""
@@ -261,6 +264,7 @@ def test_the_timestamp_composition_matches_monte_carlo(law, network):
     assert np.max(np.abs(summed - result.second_moment) / result.second_moment) > 0.02  # the two differ
 
 
+@pytest.mark.slow
 def test_cpsmc_analyze_writes_the_analysis_and_its_figure(tmp_path, capsys):
     import json
 
@@ -295,6 +299,7 @@ def test_cpsmc_analyze_writes_the_analysis_and_its_figure(tmp_path, capsys):
     assert main(["analyze", str(paper_scenario_path()), "--runs", "1", "--out", str(tmp_path / "x")]) == 2
 
 
+@pytest.mark.slow
 def test_the_stability_map_and_the_invariance_sweep(tmp_path):
     import csv
 
@@ -346,6 +351,7 @@ def test_cpsmc_stability_map_rejects_a_bad_grid(tmp_path, capsys):
     assert "dropouts must hold at least two probabilities in [0, 1)" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_exact_expected_cost_matches_monte_carlo_and_the_delay_free_sum(law, network):
     """E sum_k x'Q_x x + u'R_u u by the moment recursions: against 4000 runs of the real
     loop from a start in the boundary layer, against the delay-free loop's own sum, and
@@ -425,6 +431,7 @@ def test_the_analysis_table_of_a_scenario(tmp_path):
         load_scenario(path)
 
 
+@pytest.mark.slow
 def test_the_reaching_phase_decides_at_ten_percent_mismatch():
     """Outside the boundary layer the law is another jump system; its mean-square radius
     is 0.846 (= (1 - qT)^2), 0.940 and 1.037 at 0, 5 and 10 % mismatch with H = 0 (an
@@ -454,6 +461,7 @@ def test_the_reaching_phase_decides_at_ten_percent_mismatch():
     assert radii[0] == pytest.approx((1 - 8.0 * 0.01) ** 2, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_a_lyapunov_certificate_proves_what_the_radius_says(law, network, tmp_path):
     """Coupled Lyapunov matrices for gamma between the radius and 1 are built and pass an
     eigenvalue check written apart from their construction; the same matrices fail it
@@ -501,6 +509,7 @@ def test_a_lyapunov_certificate_proves_what_the_radius_says(law, network, tmp_pa
         certify(unstable.system)
 
 
+@pytest.mark.slow
 def test_design_is_certified_and_not_above_a_finer_grid(tmp_path, capsys):
     """cpsmc design on a double integrator: both radii within the margin, the certificate
     verified, design.toml runs, and no admissible point of a finer grid around it costs less."""
@@ -546,6 +555,7 @@ def _decay_of(system, P):
 
 @pytest.mark.parametrize("method", ["iteration", "sdp"])
 @pytest.mark.parametrize("phase", ["layer", "reaching"])
+@pytest.mark.slow
 def test_a_robust_certificate_holds_for_every_plant_of_the_box(method, phase):
     """Coupled Lyapunov matrices common to the four vertices of a box of independent errors
     of A and B: their proven decay, computed here apart, is below 1 at the vertices and,
@@ -583,6 +593,7 @@ def test_a_robust_certificate_holds_for_every_plant_of_the_box(method, phase):
 
 
 @pytest.mark.parametrize("method", ["iteration", "sdp"])
+@pytest.mark.slow
 def test_the_robust_memory_estimate_covers_what_the_certificate_allocates(method, monkeypatch):
     """numpy's and the solver's Python-side allocations, traced: the peak of a robust
     certificate is within :func:`robust_memory` (and not far below it); the program is
@@ -614,6 +625,7 @@ def test_the_robust_memory_estimate_covers_what_the_certificate_allocates(method
         certify_robust(vertices, method="sdp")
 
 
+@pytest.mark.slow
 def test_cpsmc_analyze_writes_the_robust_certificate_or_says_why_not(tmp_path, capsys):
     """--robust-mismatch M[,MB]: one certificate per phase over the box (four vertices),
     written and recorded, or why not; --robust-plants: over the scenario's

@@ -117,6 +117,7 @@ def test_infeasible_gives_infeasible(law, backend):
 
 
 @pytest.mark.parametrize("backend", SOLVERS)
+@pytest.mark.slow
 def test_warm_start_never_changes_the_answer(law, backend):
     tol = tolerance(backend)
     warm = constrained(law, PAPER_LIMITS, backend, fast_path=False)

@@ -675,6 +675,7 @@ def test_an_out_that_fails_during_the_run_is_one_error_line(tmp_path, capsys, mo
     assert lines[-1].startswith("cpsmc: error: ") and "No space left on device" in lines[-1], err
 
 
+@pytest.mark.slow
 def test_a_named_pipe_is_refused_instead_of_read(tmp_path):
     """A named pipe nobody writes, given where cpsmc reads a file, is refused at once (one
     line, exit 2) instead of blocking forever: the scenario, a NETSPEC, a [reference]

@@ -112,6 +112,7 @@ def test_ppc_under_limits_is_the_qp_of_its_cost(tmp_path):
     np.testing.assert_allclose(planned, closed, rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_command_line_runs_the_baselines(tmp_path, capsys):
     scenario = str(paper_scenario_path())
     assert main(["simulate", scenario, "--baseline", "NPC", "--out", str(tmp_path / "sim")]) == 0
@@ -141,6 +142,7 @@ def test_a_campaign_runs_the_baselines(tmp_path):
     assert np.all(rows["converged"]) and np.all(rows["delay_invariance"] < 1e-12)
 
 
+@pytest.mark.slow
 def test_a_campaign_writes_each_points_mean_square_radii(tmp_path):
     """[campaign] analysis = true: analysis.csv holds, for every point and controller, the
     radii of analyze on the point's scenario, or why the loop is not analysed."""

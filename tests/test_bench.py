@@ -18,6 +18,7 @@ def test_shifted_geometric_mean():
 
 
 @pytest.mark.requires("daqp")
+@pytest.mark.slow
 def test_quick_benchmark_output_is_well_formed(tmp_path):
     out = tmp_path / "bench"
     results = run_solver_benchmark(
@@ -43,6 +44,7 @@ def test_quick_benchmark_output_is_well_formed(tmp_path):
 
 
 @pytest.mark.requires("daqp")
+@pytest.mark.slow
 def test_bench_command(tmp_path, capsys):
     assert (
         main(

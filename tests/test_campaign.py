@@ -43,6 +43,7 @@ def serial(tmp_path_factory):
     return out, load_table(out)
 
 
+@pytest.mark.slow
 def test_serial_processes_and_dask_are_bit_identical(serial, tmp_path):
     pytest.importorskip("distributed", reason="dask.distributed is an optional dependency")
     from distributed import Client, LocalCluster
@@ -59,6 +60,7 @@ def test_serial_processes_and_dask_are_bit_identical(serial, tmp_path):
     same_tables(reference, load_table(tmp_path / "client"))
 
 
+@pytest.mark.slow
 def test_resume_after_an_interruption_gives_the_same_table(serial, tmp_path):
     _, reference = serial
     out = tmp_path / "interrupted"
@@ -70,6 +72,7 @@ def test_resume_after_an_interruption_gives_the_same_table(serial, tmp_path):
     same_tables(reference, load_table(out))
 
 
+@pytest.mark.slow
 def test_rows_record_seeds_that_replay_with_simulate(serial):
     out, table = serial
     row = int(np.flatnonzero((table["controller"] == "#1") & (table["point"] == 3))[4])
@@ -230,6 +233,7 @@ def test_shipped_studies_are_valid():
         assert spec.runs >= 100 and spec.points
 
 
+@pytest.mark.slow
 def test_campaign_cli(tmp_path, capsys):
     spec = tmp_path / "c.toml"
     spec.write_text(

@@ -138,6 +138,7 @@ def test_a_cut_chunk_gives_a_clear_error_in_the_report(tmp_path):
         load_table(str(out))  # a str path works too
 
 
+@pytest.mark.slow
 def test_every_bit_flip_of_a_chunk_is_caught_or_harmless(tmp_path):
     """400 single-bit flips over one chunk file: each either leaves the same table or is
     refused by the check (Parquet page checksums, the record, the content checksum);
@@ -233,6 +234,7 @@ def test_rows_a_point_does_not_own_are_removed(tmp_path, reference):
     same_tables(reference, load_table(out))
 
 
+@pytest.mark.slow
 def test_dask_workers_need_no_output_folder(tmp_path, reference, monkeypatch):
     pytest.importorskip("distributed")
     from distributed import LocalCluster
@@ -419,6 +421,7 @@ def long_reference(tmp_path_factory):
     ("sig", "code", "ignore_sigint"),
     [(signal.SIGINT, 130, False), (signal.SIGTERM, 143, False), (signal.SIGTERM, 143, True)],
 )
+@pytest.mark.slow
 def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(
     tmp_path, long_reference, campaigns, sig, code, ignore_sigint
 ):
@@ -458,6 +461,7 @@ def test_interrupt_stops_soon_keeps_chunks_and_resumes_exactly(
     same_tables(long_reference, load_table(out))
 
 
+@pytest.mark.slow
 def test_killed_parent_takes_its_workers_with_it(tmp_path, long_reference, campaigns):
     process, spec, out = start(tmp_path, campaigns, "--workers", "2")
     workers = children(process.pid)

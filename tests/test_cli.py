@@ -162,6 +162,7 @@ def test_steps_and_delays_must_agree(tmp_path, capsys):
     assert "--steps 5 but --delays" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reproduce_small(tmp_path, capsys):
     out = tmp_path / "rep"
     assert main(["reproduce", "--out", str(out), "--steps", "80", "--seed", "3"]) == 0
@@ -191,6 +192,7 @@ def test_reproduce_small(tmp_path, capsys):
     assert "holds" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_reproduce_matches_simulate_for_the_same_seed(tmp_path):
     assert main(["reproduce", "--out", str(tmp_path / "r"), "--steps", "50", "--seed", "8"]) == 0
     assert (
@@ -225,6 +227,7 @@ def test_fit_channel(tmp_path, capsys):
     assert "P = [[0.8" in out or "P = [[0.79" in out or "P = [[0.80" in out
 
 
+@pytest.mark.slow
 def test_python_m_and_version():
     done = subprocess.run([sys.executable, "-m", "cpsmc", "--version"], capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.startswith("cpsmc ")
@@ -236,6 +239,7 @@ def test_python_m_and_version():
     assert bad.returncode == 2 and "cannot read scenario file nowhere.toml" in bad.stderr
 
 
+@pytest.mark.slow
 def test_reproduce_over_seeds(tmp_path, capsys):
     out = tmp_path / "rep"
     assert main(["reproduce", "--out", str(out), "--steps", "60", "--seeds", "3"]) == 0
@@ -304,6 +308,7 @@ def test_backends_command(capsys):
 
 
 @pytest.mark.requires("daqp")
+@pytest.mark.slow
 def test_reproduce_constrained_small(tmp_path, capsys):
     out = tmp_path / "con"
     assert main(["reproduce", "--constrained", "--out", str(out), "--steps", "60"]) == 0
@@ -361,6 +366,7 @@ def test_every_command_has_a_description_and_no_doubled_percent(capsys):
         assert "%%" not in sub.format_help(), name
 
 
+@pytest.mark.slow
 def test_init_writes_starters_that_load_and_check_prints_their_design(tmp_path, capsys):
     import json
 
@@ -399,6 +405,7 @@ def test_init_writes_starters_that_load_and_check_prints_their_design(tmp_path, 
     assert "A = [[1.0, 0.01]" in (tmp_path / "paper.toml").read_text()
 
 
+@pytest.mark.slow
 def test_check_agrees_with_the_analysis_and_refuses_bad_files(tmp_path, capsys):
     import json
 
@@ -447,6 +454,7 @@ def test_an_allocation_that_fails_is_one_line(monkeypatch, capsys):
     assert err.count("\n") == 1 and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_json_prints_the_summary_on_stdout_and_messages_on_stderr(tmp_path, capsys):
     import json
 

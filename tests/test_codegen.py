@@ -138,6 +138,7 @@ def test_the_code_is_strict_c99_without_a_heap(tmp_path):
 
 
 @pytest.mark.parametrize("name, controller, plant", CASES, ids=[c[0] for c in CASES])
+@pytest.mark.slow
 def test_the_sequence_and_the_closed_loop_equal_python(name, controller, plant):
     library = _library(controller, plant)._library
     model = controller.law.prediction
@@ -259,6 +260,7 @@ def test_the_compiled_engine_equals_the_numpy_engine(name, controller, plant):
     assert [m.settling_time for m in compiled.metrics] == [m.settling_time for m in numpy_run.metrics]
 
 
+@pytest.mark.slow
 def test_a_diverging_run_is_nan_from_there_on_in_both_engines():
     law = make_law(design_surface(Plant(A, B, 0.01), [0.6]), H=0.0)
     controller = paper_controllers(law)["#1"]
@@ -304,6 +306,7 @@ def test_what_the_generator_and_the_engine_refuse(monkeypatch):
 
 @pytest.mark.parametrize("solver", ["active-set", "osqp"])
 @pytest.mark.parametrize("scenario_file", ["paper-constrained", "state-bounds"])
+@pytest.mark.slow
 def test_the_embedded_qp_matches_daqp(scenario_file, solver):
     """The generated step (the dual active-set method, or OSQP's generated solver with
     cpsmc's glue) on the states and previous inputs of a DAQP run of the constrained
@@ -473,6 +476,7 @@ def test_cpsmc_codegen_writes_the_code_and_names_what_it_refuses(tmp_path, capsy
     assert "--qp: " in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_campaign_on_the_compiled_engine(tmp_path):
     from cpsmc.studies.campaign import CampaignError, load_table, parse_spec, run_campaign
 
@@ -505,6 +509,7 @@ def test_a_campaign_on_the_compiled_engine(tmp_path):
             assert np.array_equal(a[key], b[key]), key
 
 
+@pytest.mark.slow
 def test_cpsmc_codegen_writes_the_real_loops_c_nodes(tmp_path, capsys):
     from cpsmc import paper_scenario_path
     from cpsmc.cli.main import main

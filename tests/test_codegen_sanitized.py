@@ -15,6 +15,7 @@ DRIVER = Path(__file__).parent / "c" / "drive_generated.c"
 
 
 @pytest.mark.parametrize("solver", ["active-set", "osqp"])
+@pytest.mark.slow
 def test_every_public_function_is_clean_under_the_sanitizers(tmp_path, solver):
     if solver == "osqp":
         pytest.importorskip("osqp")

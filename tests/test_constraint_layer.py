@@ -142,6 +142,7 @@ def references():
 
 @pytest.mark.parametrize("backend", SOLVERS)
 @pytest.mark.parametrize("name", list(PROBLEMS))
+@pytest.mark.slow
 def test_every_backend_solves_every_constraint_type(law, references, backend, name):
     if (backend, name) in KNOWN_FAILURES:
         pytest.xfail(KNOWN_FAILURES[backend, name])

@@ -23,6 +23,7 @@ def _pages_with_code():
 
 
 @pytest.mark.parametrize("page", _pages_with_code(), ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.slow
 def test_every_python_block_runs(page, tmp_path, monkeypatch):
     from cpsmc.qp.backends import registry
 
@@ -90,6 +91,7 @@ def test_every_repository_path_in_the_docs_exists():
     assert not missing, missing
 
 
+@pytest.mark.slow
 def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_path):
     """mkdocs build --strict (the API reference from the docstrings included) passes with
     no warning; the same site with one broken link does not."""

@@ -73,6 +73,7 @@ def controller(surface, network, reaching_class, compensation="psmc"):
 
 @pytest.mark.parametrize("reaching_class", [SoftenedLaw, DescribedSoftenedLaw])
 @pytest.mark.parametrize("compensation", ["psmc", "hold"])
+@pytest.mark.slow
 def test_a_users_law_gives_the_same_loop_in_the_step_loop_and_the_batched_engine(
     surface, network, reaching_class, compensation
 ):
@@ -124,6 +125,7 @@ def test_an_undescribed_law_is_refused_by_the_compiled_engine_and_the_analysis(s
         analyze(ctrl, network, X0, steps=10)
 
 
+@pytest.mark.slow
 def test_a_described_law_is_analysed_by_its_linearization(surface, network):
     # inside the band both laws are quadratic in s: the same linearized loop
     mine = analyze(controller(surface, network, DescribedSoftenedLaw), network, X0, steps=20)

@@ -46,6 +46,7 @@ def _monte_carlo(controller, x0, plant, steps, runs, disturbance=None):
 
 
 @pytest.mark.parametrize(("H", "mismatch"), [(1.0, 0.3), (0.5, 0.05), (np.diag([1.0, 0.5] * 3), 0.1)])
+@pytest.mark.slow
 def test_error_feedback_under_mismatch_matches_monte_carlo(H, mismatch):
     controller = _controller(H)
     plant = mismatched_plant(PLANT, mismatch)
@@ -63,6 +64,7 @@ def test_error_feedback_under_mismatch_matches_monte_carlo(H, mismatch):
     assert result.invariance_residuals == {} and result.modes > 13
 
 
+@pytest.mark.slow
 def test_error_feedback_with_a_disturbance_gives_the_stationary_moment_and_cost():
     controller = _controller(1.0)
     plant = mismatched_plant(PLANT, 0.05)
@@ -103,6 +105,7 @@ def test_the_sum_composition_is_refused_with_the_reason():
         )
 
 
+@pytest.mark.slow
 def test_design_chooses_the_error_feedback_gain_under_a_declared_mismatch(tmp_path):
     from cpsmc.analysis.design import design
     from cpsmc.cli.main import main
@@ -125,6 +128,7 @@ def test_design_chooses_the_error_feedback_gain_under_a_declared_mismatch(tmp_pa
     assert plain.H == 0.0 and not [c for c in plain.candidates if "H" in c]
 
 
+@pytest.mark.slow
 def test_a_robust_certificate_falls_back_to_any_feasible_point_when_the_solver_fails(monkeypatch):
     """The least-trace program can defeat the interior-point solver on long delay lines
     (it did on the loop with error feedback) while the feasibility one solves: the
@@ -151,6 +155,7 @@ def test_a_robust_certificate_falls_back_to_any_feasible_point_when_the_solver_f
         assert smallest_P > 0 and smallest_decrease >= -1e-9
 
 
+@pytest.mark.slow
 def test_analyze_certifies_the_loop_with_error_feedback_under_a_mismatch(tmp_path, capsys):
     import json
 

@@ -1,6 +1,7 @@
 """Figures follow the scenario's dimensions, come in vector formats, and are readable."""
 
 import numpy as np
+import pytest
 
 from cpsmc.cli.main import main
 from cpsmc.io.scenario import to_toml
@@ -26,6 +27,7 @@ def four_state_scenario(path):
     return path
 
 
+@pytest.mark.slow
 def test_reproduce_draws_every_signal_of_any_plant(tmp_path):
     scenario = four_state_scenario(tmp_path / "four.toml")
     out = tmp_path / "out"
@@ -43,6 +45,7 @@ def test_reproduce_draws_every_signal_of_any_plant(tmp_path):
     assert (out / "summary.json").exists()
 
 
+@pytest.mark.slow
 def test_reproduce_in_pdf_and_psmc_drawn_on_top(tmp_path):
     out = tmp_path / "paper"
     assert main(["reproduce", "--out", str(out), "--steps", "60", "--format", "pdf"]) == 0
@@ -61,6 +64,7 @@ def test_campaign_legends_name_every_axis():
     )
 
 
+@pytest.mark.slow
 def test_campaign_report_in_svg(tmp_path):
     spec = tmp_path / "c.toml"
     spec.write_text(
@@ -72,6 +76,7 @@ def test_campaign_report_in_svg(tmp_path):
     assert "mismatch = 0.01" in text and "x axis: controller.N" in text
 
 
+@pytest.mark.slow
 def test_dpi_sets_the_resolution_of_png_figures(tmp_path, capsys):
     import struct
 
@@ -95,6 +100,7 @@ def test_dpi_sets_the_resolution_of_png_figures(tmp_path, capsys):
     assert "--dpi = 5 but must be an integer from 30 to 1200" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_campaign_distributions_are_labelled_by_axis_values_and_intervals_stay_positive(tmp_path):
     from cpsmc.studies.campaign.report import _statistics
 
@@ -111,6 +117,7 @@ def test_campaign_distributions_are_labelled_by_axis_values_and_intervals_stay_p
     assert "controller.N = 12: PSMC closed-form" in text and "p1 PSMC" not in text
 
 
+@pytest.mark.slow
 def test_simulate_plot_draws_the_limits_and_state_bounds(tmp_path):
     """The dotted limits are there: the same run drawn with the scenario's limits has more
     lines than without (two per input, one for the x3 <= 4 box)."""

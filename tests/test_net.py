@@ -154,6 +154,7 @@ def trace_run(scenario, tmp_path_factory):
     return delays, out, summary
 
 
+@pytest.mark.slow
 def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
     delays, out, summary = trace_run
     data = np.load(out / "trajectory.npz")
@@ -183,6 +184,7 @@ def test_a_trace_driven_run_is_the_simulator(scenario, trace_run):
     skip_unless_checked(summary, exact or summary["replayable"], "equality with the simulator or its replay")
 
 
+@pytest.mark.slow
 def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
     delays, out, summary = trace_run
     rejected = summary["rejected"]
@@ -215,6 +217,7 @@ def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
         assert rows + summary["rejected_rows_omitted"][node] == sum(counts.values()), node
 
 
+@pytest.mark.slow
 def test_a_chain_driven_run_replays_and_its_packets_recover_the_chains(scenario, tmp_path):
     steps = 4000
     summary = run_loop(scenario, tmp_path, steps=steps, seed=11, settings=LoopSettings(period=0.004))
@@ -266,6 +269,7 @@ def test_the_fit_from_packets_skips_what_the_model_forbids():
     assert estimate.counts[3, 3] == 0 and estimate.counts[0, 1] == 3 and estimate.counts[3, 0] == 1
 
 
+@pytest.mark.slow
 def test_parametric_links_lose_packets_as_their_gilbert_elliott_draws_say(scenario, tmp_path):
     """The relay draws one loss decision per packet it receives, from its own seeded
     generator: the outcomes in packets.parquet are those draws, replayed here from the same
@@ -297,6 +301,7 @@ def test_parametric_links_lose_packets_as_their_gilbert_elliott_draws_say(scenar
     assert all(r["outcome"] == "delivered" for r in sc_rows)  # a lossless link
 
 
+@pytest.mark.slow
 def test_killing_the_controller_leaves_the_actuator_on_its_last_sequence(scenario, tmp_path):
     delays = np.zeros(200, dtype=int)
     summary = run_loop(
@@ -340,6 +345,7 @@ def test_a_node_that_cannot_bind_says_so_and_nothing_is_left(scenario, tmp_path)
     assert not _node_processes()
 
 
+@pytest.mark.slow
 def test_sigterm_stops_the_loop_cleanly_and_keeps_what_was_done(tmp_path):
     out = tmp_path / "run"
     process = subprocess.Popen(
@@ -417,6 +423,7 @@ def test_bad_arguments_are_refused_before_any_process_starts(scenario, tmp_path)
     assert not _node_processes() and not any(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_per_link_traces_and_a_qp_backend(tmp_path):
     """Given per-link traces, the actuator applies their timestamp composition (with the
     logic ZOH), and the constrained controller (DAQP) plans as in the simulator."""
@@ -449,6 +456,7 @@ def test_per_link_traces_and_a_qp_backend(tmp_path):
     skip_unless_checked(summary, exact, "equality with the simulator on the traces")
 
 
+@pytest.mark.slow
 def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
     from cpsmc import Disturbance
 
@@ -473,6 +481,7 @@ def test_a_disturbed_run_draws_the_simulators_disturbance(scenario, tmp_path):
     skip_unless_checked(summary, summary["replayable"], "the replay equality")
 
 
+@pytest.mark.slow
 def test_killed_nodes_leave_the_steps_they_completed(scenario, tmp_path):
     """The nodes stream every step: SIGKILL of the plant keeps its 60 steps, which replay
     through delays.txt; SIGKILL of the actuator keeps the delays it applied."""
@@ -522,6 +531,7 @@ def test_killed_nodes_leave_the_steps_they_completed(scenario, tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_the_key_and_the_run_nonce_never_touch_the_disk(scenario, tmp_path):
     """Nothing of the run goes to the system's temp folder, the key is on no node's
     command line, and each run draws a fresh nonce (two runs of one seed differ in it)."""
@@ -549,6 +559,7 @@ def test_the_key_and_the_run_nonce_never_touch_the_disk(scenario, tmp_path):
             assert key.hex().encode() not in path.read_bytes() and key not in path.read_bytes(), path
 
 
+@pytest.mark.slow
 def test_the_port_range_ends_at_65535_and_a_scenario_without_chains_runs_a_trace(tmp_path):
     from cpsmc.cli.main import main
 
@@ -608,6 +619,7 @@ def test_sigint_during_start_up_exits_130_and_writes_nothing(tmp_path):
     assert not _node_processes()  # every node, orphans too: none outlived the loop
 
 
+@pytest.mark.slow
 def test_a_c_a_delay_above_a_period_completes_and_says_why_it_does_not_replay(tmp_path, capsys):
     """The first sequence reaches the actuator after step 0 whatever the load: the run is
     complete (exit 0), delays.txt holds nothing a replay would misread, and one line says
@@ -636,6 +648,7 @@ def test_a_c_a_delay_above_a_period_completes_and_says_why_it_does_not_replay(tm
 
 
 @pytest.mark.parametrize("nodes", ["c", "all-c"])
+@pytest.mark.slow
 def test_c_nodes_run_the_loop_as_the_python_nodes_and_reject_what_they_reject(scenario, tmp_path, nodes):
     """The controller and the actuator in C (``--nodes c``; every node with ``all-c``),
     signed, sent forgeries, replays of another run and misroutes from their peers'
@@ -701,6 +714,7 @@ def test_a_c_node_refuses_a_period_that_would_overflow_its_clock(scenario, tmp_p
     assert done.returncode == 4 and "period 9000000000000000000 ns must be in (0, 10000000000]" in done.stderr
 
 
+@pytest.mark.slow
 def test_realtime_c_nodes_say_whether_they_were_granted_sched_fifo(scenario, tmp_path):
     summary = run_loop(
         scenario,
@@ -716,6 +730,7 @@ def test_realtime_c_nodes_say_whether_they_were_granted_sched_fifo(scenario, tmp
         run_loop(scenario, tmp_path / "p", delays=[0, 1], settings=LoopSettings(realtime=True))
 
 
+@pytest.mark.slow
 def test_a_burst_of_recorded_datagrams_holds_back_no_genuine_state(scenario, tmp_path):
     """2000 datagrams of another run sent at once at t0 from the S-C relay's own socket:
     every one the kernel let through is counted as ``wrong_run``, most of them past the

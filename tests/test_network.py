@@ -215,6 +215,7 @@ def test_traces_follow_the_rule_and_fit_a_chain_the_scenario_loads(paper, tmp_pa
 
 
 @needs_ns3
+@pytest.mark.slow
 def test_wifi_delay_grows_with_the_station_count(paper):
     means = []
     for stations in (1, 12):
@@ -236,6 +237,7 @@ def test_wifi_delay_grows_with_the_station_count(paper):
         {"kind": "lte", "lte": {"stations": 1, "background_pps": 20.0}},
     ],
 )
+@pytest.mark.slow
 def test_the_radio_kinds_run(data, tmp_path):
     # 802.15.4 cannot carry the paper's 10 ms loop: a slower one (T = 0.1 s)
     scenario_data = load_scenario(paper_scenario_path()).to_dict()
@@ -301,6 +303,7 @@ def test_netspec_is_frozen():
 
 
 @needs_ns3
+@pytest.mark.slow
 def test_a_network_campaign_runs_ns3_per_run_and_each_row_replays(tmp_path):
     from cpsmc.studies.campaign import parse_spec, run_chunk
     from cpsmc.studies.campaign.network_source import NS3_SEEDS
@@ -391,6 +394,7 @@ def test_a_network_axis_must_be_a_key_of_the_netspec(tmp_path):
 
 
 @needs_ns3
+@pytest.mark.slow
 def test_the_markov_validity_study_writes_each_network_and_resumes(tmp_path):
     from cpsmc.studies.markov_validity import run_markov_validity
 
@@ -436,6 +440,7 @@ def test_the_network_page_documents_every_netspec_key():
 
 
 @needs_ns3
+@pytest.mark.slow
 def test_the_real_loop_replays_an_ns3_trace_through_its_relays(paper, tmp_path):
     """The relays deliver each packet at the step the ns-3 trace says; when every node kept
     its deadlines the receivers saw exactly the traces, and the run is the simulator's on
@@ -618,6 +623,7 @@ def _start_a_long_ns3_run(tmp_path):
 
 
 @needs_ns3
+@pytest.mark.slow
 def test_sigterm_stops_the_ns3_program_and_removes_its_scratch_folder(tmp_path):
     """SIGTERM to ``cpsmc network`` while ns-3 runs: exit 143 with one line, the program
     gone with it, no scratch folder left."""
@@ -657,6 +663,7 @@ def test_after_a_kill_9_the_program_dies_and_the_next_run_removes_the_folder(tmp
 
 
 @needs_ns3
+@pytest.mark.slow
 def test_sigterm_to_an_ns3_campaign_leaves_no_program_and_no_scratch_folder(tmp_path):
     """Two workers each running ns-3 when the campaign gets SIGTERM: it stops with what is
     done, its workers' programs die with them, and their scratch folders are removed."""

@@ -109,6 +109,7 @@ def test_the_batch_engine_refuses_a_nonlinear_plant(law, network):
         )
 
 
+@pytest.mark.slow
 def test_the_quadruple_tank_example(tmp_path, capsys):
     from cpsmc.model.systems.quadruple_tank import equilibrium, quadruple_tank
 

@@ -102,6 +102,7 @@ def test_the_prefix_restriction_is_exact_on_what_it_keeps(name):
 
 
 @pytest.mark.parametrize("name", list(LOOPS))
+@pytest.mark.slow
 def test_every_radius_equals_the_dense_eigendecomposition_of_the_full_operator(name):
     full = LOOPS[name](lumped=False)
     expected = float(np.max(np.abs(np.linalg.eigvals(dense_operator(full)))))
@@ -116,6 +117,7 @@ def test_every_radius_equals_the_dense_eigendecomposition_of_the_full_operator(n
         assert system.radius(method="power", tol=1e-12).residual < 1e-4
 
 
+@pytest.mark.slow
 def test_the_double_integrators_reaching_phase_radius():
     """`cpsmc init --plant double-integrator` (pole 0.9, N = 12, M = 9, q = 8, the paper's
     channels): the reaching phase's radius is 0.843467; the step that transposed the
@@ -161,6 +163,7 @@ def test_lumping_merges_only_what_is_exactly_lumpable():
     assert lump(["a", "b", "b"], tiny, 3).count == 3
 
 
+@pytest.mark.slow
 def test_the_papers_loop_with_error_feedback_lumps_to_4303_modes():
     scenario = cpsmc.load_scenario(cpsmc.paper_scenario_path())
     network = cpsmc.Network(scenario.network.ca, scenario.network.sc, "timestamp")

@@ -46,6 +46,7 @@ def test_summary_is_written_last_and_an_old_one_is_dropped_first(tmp_path, monke
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
+@pytest.mark.slow
 def test_memory_of_a_run_does_not_grow_with_held_sequences():
     scenario = load_scenario(paper_scenario_path())
 
@@ -62,6 +63,7 @@ def test_memory_of_a_run_does_not_grow_with_held_sequences():
     assert per_step < 320, per_step
 
 
+@pytest.mark.slow
 def test_simulate_plot_in_every_format(tmp_path):
     for fmt, magic in (("png", b"\x89PNG"), ("pdf", b"%PDF"), ("svg", b"<?xml")):
         out = tmp_path / fmt

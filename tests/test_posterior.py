@@ -39,6 +39,7 @@ def _inside(lower, upper, P):
     return bool(np.all((lower <= P + 1e-12) & (P <= upper + 1e-12)))
 
 
+@pytest.mark.slow
 def test_the_joint_credible_set_holds_both_true_chains_at_its_level(paper):
     """200 refits of the paper's two chains on fresh traces of 3000 steps each: both true
     matrices lie in the joint 95 % set (Bonferroni over the free entries of both) in at
@@ -98,6 +99,7 @@ def test_fit_channel_prints_the_intervals_as_comments_and_the_table_still_loads(
     assert table["tau_max"] == 2 and np.allclose(np.sum(table["P"], axis=1), 1)
 
 
+@pytest.mark.slow
 def test_the_verdict_over_the_posterior_brackets_the_true_chains(paper):
     controller = paper.controller()
     fits = {
@@ -126,6 +128,7 @@ def test_row_vertices_are_the_corners_of_a_box_on_the_simplex():
     assert np.all(vertices.min(axis=0) <= [0.3, 0.45, 0.25, 0.0])
 
 
+@pytest.mark.slow
 def test_a_certificate_over_the_credible_boxes_holds_at_every_pair_inside_them():
     pytest.importorskip("cvxpy")
     from cpsmc import DelayChain, Network
@@ -151,6 +154,7 @@ def test_a_certificate_over_the_credible_boxes_holds_at_every_pair_inside_them()
         assert system.spectral_radius() < proof.certificate.gamma
 
 
+@pytest.mark.slow
 def test_analyze_certifies_the_confidence_set_of_fitted_chains(tmp_path, capsys, paper):
     pytest.importorskip("cvxpy")
     import json

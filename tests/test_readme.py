@@ -5,6 +5,8 @@ import io
 import re
 from pathlib import Path
 
+import pytest
+
 README = (Path(__file__).parents[1] / "README.md").read_text()
 
 
@@ -26,6 +28,7 @@ def test_tour_runs():
     assert text.count("PSMC") == 1 and "#1" in text and "#2" in text
 
 
+@pytest.mark.slow
 def test_constrained_tour_runs():
     blocks = re.findall(r"```python\n(.*?)```", README, re.S)
     tour, constrained = blocks[0], blocks[1]
@@ -35,6 +38,7 @@ def test_constrained_tour_runs():
     assert "[20. 20.]" in out.getvalue()
 
 
+@pytest.mark.slow
 def test_constraint_layer_tour_runs():
     blocks = re.findall(r"```python\n(.*?)```", README, re.S)
     out = io.StringIO()

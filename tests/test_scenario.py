@@ -238,6 +238,7 @@ def test_with_overrides_validates_every_change(change, message):
         scenario.with_overrides(**change)
 
 
+@pytest.mark.slow
 def test_state_and_input_names_label_the_files_and_round_trip(tmp_path, capsys):
     import json
 

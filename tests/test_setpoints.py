@@ -285,6 +285,7 @@ def test_a_constant_disturbance_draws_nothing(paper):
         cpsmc.Disturbance("gaussian", -1.0)
 
 
+@pytest.mark.slow
 def test_simulate_and_check_on_the_command_line(tmp_path, capsys):
     from cpsmc.cli.main import main
     from cpsmc.io.scenario import to_toml
@@ -310,6 +311,7 @@ def test_simulate_and_check_on_the_command_line(tmp_path, capsys):
     assert len(design["reference"]["rows"]) == 2
 
 
+@pytest.mark.slow
 def test_the_real_loop_schedules_the_reference_at_the_controller(paper, tmp_path):
     from cpsmc.realloop import LoopSettings, run_loop
 
@@ -332,6 +334,7 @@ def test_the_real_loop_schedules_the_reference_at_the_controller(paper, tmp_path
     skip_unless_checked(summary, summary["replayable"], "the replay equality")
 
 
+@pytest.mark.slow
 def test_the_c_nodes_take_the_reference(paper, tmp_path):
     from cpsmc.realloop import LoopSettings, run_loop
 
@@ -392,6 +395,7 @@ schedule = [[0.0, 1.0], [1.0, -0.5]]
 """
 
 
+@pytest.mark.slow
 def test_a_qp_controller_meets_a_reference_change_without_importing_anything(tmp_path):
     """A DC motor with voltage and rate limits tracking a step change: the controller's
     first solve with an active limit comes after the change. Every node imports nothing
