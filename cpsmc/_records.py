@@ -56,6 +56,8 @@ def _plain(value: Any) -> Any:
         return value.to_dict()
     if isinstance(value, (tuple, list)) and value and all(isinstance(v, Record) for v in value):
         return [v.to_dict() for v in value]
+    if isinstance(value, dict) and value and all(isinstance(v, Record) for v in value.values()):
+        return {k: v.to_dict() for k, v in value.items()}
     return value
 
 

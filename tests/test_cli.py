@@ -183,6 +183,9 @@ def test_reproduce_small(tmp_path, capsys):
     ]:
         assert (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
+    from .conftest import assert_written_as
+
+    assert_written_as(summary, "cpsmc.studies.reproduce.ReproductionSummary")
     assert summary["seed"] == 3 and set(summary["metrics"]) == {"PSMC", "#1", "#2"}
     exact = [row for row in summary["delay_invariance"] if row["N"] == row["M"]]
     assert exact and all(row["error"] < 1e-9 for row in exact)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from .._progress import progress
+from .._records import Record
 from ..control.controller import PAPER_CONTROLLERS
 from ..errors import ScenarioError
 from ..io.output import SOLVER_PACKAGES, versions, write_json, write_table, write_trajectory
@@ -25,13 +26,15 @@ from ..io.scenario import Scenario, load_scenario, paper_scenario_path, resolve_
 from ..network.channel import DelayTrace
 from ..qp.constrained import SolverConfig
 from ..qp.constraints import ConstraintSet, StateBox, bound_violations
-from ..sim.metrics import format_time
+from ..sim.metrics import Metrics, format_time
+from ..sim.records import Events
 from ..sim.simulate import SimulationResult
 from .campaign.data import METRIC_COLUMNS
 
 __all__ = [
     "reproduce",
     "reproduce_constrained",
+    "ReproductionSummary",
     "Verdict",
     "judge_claims",
     "claims_over_seeds",
@@ -69,6 +72,51 @@ class Verdict:
 
     def as_row(self) -> list[str]:
         return [self.claim, self.measured, "holds" if self.holds else "does not hold"]
+
+
+@dataclass(frozen=True)
+class ReproductionSummary(Record):
+    """``summary.json`` of ``cpsmc reproduce``.
+
+    Attributes
+    ----------
+    seed : int
+        The seed of the delay realization every controller runs on.
+    steps : int
+        The run's length.
+    delays : dict
+        That realization: histograms of the lumped and applied delays, the largest lumped
+        delay and each link's dropout steps.
+    metrics : dict
+        Per controller, its :class:`~cpsmc.sim.metrics.Metrics`.
+    events : dict
+        Per controller, its :class:`~cpsmc.sim.records.Events`.
+    delay_invariance : list of dict
+        Per horizon pair and trace: ``N``, ``M``, the trace, its largest delay, the largest
+        difference to the delay-free input and the largest input.
+    verdicts : list of dict
+        Per claim of the paper: what was measured and whether it holds.
+    verdicts_over_seeds : list of dict or None
+        With ``--seeds K``: per claim, whether it holds on every seed.
+    delay_invariance_over_seeds : list of dict or None
+        With ``--seeds K``: per horizon pair, the median, 90th percentile and largest error.
+    scenario : dict
+        The scenario as run.
+    versions : dict
+        Python, cpsmc and the packages that computed it.
+    """
+
+    seed: int
+    steps: int
+    delays: dict[str, Any]
+    metrics: dict[str, Metrics]
+    events: dict[str, Events]
+    delay_invariance: list[dict[str, Any]]
+    verdicts: list[dict[str, Any]]
+    verdicts_over_seeds: list[dict[str, Any]] | None
+    delay_invariance_over_seeds: list[dict[str, Any]] | None
+    scenario: dict[str, Any]
+    versions: dict[str, str]
 
 
 def sawtooth_trace(steps: int, bound: int) -> DelayTrace:
@@ -372,34 +420,34 @@ def reproduce(
         ):
             report(f"wrote {path}")
 
-    summary = {
-        "seed": seed,
-        "steps": steps,
-        "delays": {
+    summary = ReproductionSummary(
+        seed=seed,
+        steps=steps,
+        delays={
             "lumped_histogram": np.bincount(trace.lumped).tolist(),
             "applied_histogram": np.bincount(trace.applied).tolist(),
             "max_lumped": int(trace.lumped.max()),
             "dropouts_ca": trace.dropouts_ca,
             "dropouts_sc": trace.dropouts_sc,
         },
-        "metrics": {name: r.metrics.to_dict() for name, r in results.items()},
-        "events": {name: r.events for name, r in results.items()},
-        "delay_invariance": [
+        metrics={name: r.metrics for name, r in results.items()},
+        events={name: r.events for name, r in results.items()},
+        delay_invariance=[
             dict(zip(["N", "M", "trace", "max_delay", "error", "max_abs_u"], row, strict=True))
             for row in invariance
         ],
-        "verdicts": [{"claim": v.claim, "measured": v.measured, "holds": v.holds} for v in verdicts],
-        "verdicts_over_seeds": (
+        verdicts=[{"claim": v.claim, "measured": v.measured, "holds": v.holds} for v in verdicts],
+        verdicts_over_seeds=(
             None if over_seeds is None else [{"claim": c, "holds": h, "seeds": n} for c, h, n in over_seeds]
         ),
-        "delay_invariance_over_seeds": (
+        delay_invariance_over_seeds=(
             None
             if spread is None
             else [dict(zip(["N", "M", "median", "p90", "max"], row, strict=True)) for row in spread]
         ),
-        "scenario": scenario.to_dict(),
-        "versions": versions(),
-    }
+        scenario=scenario.to_dict(),
+        versions=versions(),
+    ).to_dict()
     report(f"wrote {write_json(out / 'summary.json', summary)}")
     return summary
 
