@@ -106,11 +106,12 @@ def _keys(value):
     return None
 
 
-def comparable(path: Path) -> bytes:
-    """The bytes of ``path`` that must not change (figures and times left out)."""
+def comparable(path: Path, tree: Path) -> bytes:
+    """The bytes of ``path`` that must not change (figures, times and the tree's own path
+    left out)."""
     if path.suffix in {".png", ".pdf", ".svg", ".so", ".o", ".parquet"}:
         return b""  # figures: drawn from the compared numbers; binaries: from the compared sources
-    data = path.read_bytes()
+    data = path.read_bytes().replace(str(tree.resolve()).encode(), b"TREE")
     if path.parent.name in TIMED or path.name.endswith("_loop.txt"):
         if path.suffix in {".json", ".txt"} and data.startswith(b"{"):
             return json.dumps(_keys(json.loads(data)), sort_keys=True).encode()
@@ -145,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-network", action="store_true", help="leave out cpsmc network (ns-3)")
     parser.add_argument("--work", type=Path, default=None, help="keep the outputs here")
     parser.add_argument("--out", type=Path, default=None, help="also write the verdicts as JSON here")
+    parser.add_argument(
+        "--reuse", action="store_true", help="compare the outputs already in --work without running again"
+    )
     args = parser.parse_args(argv)
     commands = COMMANDS + ([] if args.skip_network else NETWORK)
     work = args.work or Path(tempfile.mkdtemp(prefix="cpsmc-compare-"))
@@ -152,8 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, tree in (("base", args.base), ("new", args.new)):
         folder = work / name
         folder.mkdir(parents=True, exist_ok=True)
-        print(f"running {len(commands)} commands in {name} ({tree})", file=sys.stderr, flush=True)
-        run_tree(tree, folder, commands)
+        if not args.reuse:
+            print(f"running {len(commands)} commands in {name} ({tree})", file=sys.stderr, flush=True)
+            run_tree(tree, folder, commands)
         folders[name] = folder
     files = {name: {p.relative_to(f) for p in f.rglob("*") if p.is_file()} for name, f in folders.items()}
     bad = 0
@@ -162,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         if rel not in files["new"] or rel not in files["base"]:
             verdicts[str(rel)] = f"only in {'base' if rel in files['base'] else 'new'}"
         else:
-            same = comparable(folders["base"] / rel) == comparable(folders["new"] / rel)
+            same = comparable(folders["base"] / rel, args.base) == comparable(folders["new"] / rel, args.new)
             verdicts[str(rel)] = "same" if same else "differs"
         bad += verdicts[str(rel)] != "same"
         print(f"{verdicts[str(rel)]}: {rel}")
