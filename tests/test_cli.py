@@ -316,6 +316,9 @@ def test_reproduce_constrained_small(tmp_path, capsys):
     out = tmp_path / "con"
     assert main(["reproduce", "--constrained", "--out", str(out), "--steps", "60"]) == 0
     summary = json.loads((out / "constrained_summary.json").read_text())
+    from .conftest import assert_written_as
+
+    assert_written_as(summary, "cpsmc.studies.reproduce.ConstrainedSummary")
     first = summary["first_input_PSMC"]
     np.testing.assert_allclose(first["daqp"], [20, 20], atol=1e-9)
     np.testing.assert_allclose(first["closed-form-clip"], [20, -20], atol=1e-12)

@@ -40,7 +40,14 @@ from ..sim.records import LoopOptions
 from ..sim.simulate import simulate
 from .loop import analyze, layer_scale
 
-__all__ = ["mismatched_plant", "stability_map", "write_stability_study", "StabilityPoint", "GrowthPoint"]
+__all__ = [
+    "mismatched_plant",
+    "stability_map",
+    "write_stability_study",
+    "StabilityPoint",
+    "GrowthPoint",
+    "StabilitySummary",
+]
 
 CONTROLLERS: dict[str, Compensation] = {"PSMC": "psmc", "#1": "hold"}
 
@@ -157,6 +164,38 @@ class GrowthPoint(Record):
     growth_low: float
     growth_high: float
     median_growth_per_step: float
+
+
+@dataclass(frozen=True)
+class StabilitySummary(Record):
+    """``summary.json`` of ``cpsmc stability-map``.
+
+    Attributes
+    ----------
+    mismatches : list of float
+        The grid's model mismatches.
+    dropouts : list of float
+        The grid's dropout probabilities.
+    monte_carlo : dict
+        Runs, steps and seed of the Monte Carlo points.
+    horizons : list of dict
+        The horizon sweep: per ``(N, M)``, the invariance residual and the radii.
+    scenario : dict
+        The scenario.
+    versions : dict
+        Python, cpsmc and the packages that computed it.
+    reaching_phase : dict
+        PSMC without error feedback at a mismatch: the delay-free radii in the layer and
+        the reaching phase, and the real loop from ``x0`` and from deep inside the layer.
+    """
+
+    mismatches: list[float]
+    dropouts: list[float]
+    monte_carlo: dict[str, int]
+    horizons: list[dict[str, Any]]
+    scenario: dict[str, Any]
+    versions: dict[str, str]
+    reaching_phase: dict[str, float]
 
 
 def stability_map(
@@ -382,16 +421,16 @@ def write_stability_study(
 
     boundary = plot_stability_map(grid, mc_rows, out / f"boundary.{fmt}")
     reaching = _reaching_phase_figure(scenario, out / f"reaching_phase.{fmt}", seed)
-    summary = {
-        "mismatches": grid_m.tolist(),
-        "dropouts": grid_q.tolist(),
-        "monte_carlo": {"runs": runs, "steps": steps, "seed": seed},
-        "horizons": sweep,
-        "scenario": scenario.to_dict(),
-        "versions": versions(),
-        **reaching["summary"],
-    }
-    write_json(out / "summary.json", summary)
+    summary = StabilitySummary(
+        mismatches=grid_m.tolist(),
+        dropouts=grid_q.tolist(),
+        monte_carlo={"runs": runs, "steps": steps, "seed": seed},
+        horizons=sweep,
+        scenario=scenario.to_dict(),
+        versions=versions(),
+        reaching_phase=reaching["summary"]["reaching_phase"],
+    )
+    write_json(out / "summary.json", summary.to_dict())
     return {
         "grid": grid,
         "monte_carlo": mc_rows,

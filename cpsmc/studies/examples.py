@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from ..control.controller import Controller
 from ..io.output import versions, write_json, write_table
 from ..io.plotting import check_format, plot_components
@@ -35,11 +37,68 @@ from ..qp.problem import InputConstraints
 from ..sim.records import LoopOptions
 from ..sim.simulate import SimulationResult, simulate
 
-__all__ = ["EXAMPLES", "quadruple_tank_example"]
+__all__ = ["EXAMPLES", "quadruple_tank_example", "QuadrupleTankSummary"]
 
 log = logging.getLogger(__name__)
 
 COLUMNS = ("settling_time", "iae_x", "tv_u", "max_abs_u")
+
+
+@dataclass(frozen=True)
+class QuadrupleTankSummary(Record):
+    """``quadruple_tank_summary.json`` of ``cpsmc example quadruple-tank``.
+
+    Attributes
+    ----------
+    seed : int
+        The seed of the delay realization.
+    steps : int
+        The run's length.
+    T : float
+        The sampling time (seconds).
+    backend : str
+        The QP backend.
+    h_eq, v_eq : list of float
+        The operating point: levels (cm) and pump voltages (V).
+    x0_deviation : list of float
+        The start, as a deviation from the operating point.
+    sliding_poles : list of float
+        The sliding poles the surface is designed from.
+    C : list of list of float
+        The surface matrix.
+    model_A, model_B : list of list of float
+        The linearized model the controller uses.
+    metrics : dict
+        Per controller, its metrics.
+    violations : dict
+        Per controller, the realized violations of the level bounds.
+    solver : dict
+        Per controller, its :class:`~cpsmc.sim.records.SolverSummary`.
+    max_delay : int
+        The largest applied delay of the realization.
+    schedule : list
+        How each row of the level schedule was followed.
+    versions : dict
+        Python, cpsmc and CasADi.
+    """
+
+    seed: int
+    steps: int
+    T: float
+    backend: str
+    h_eq: list[float]
+    v_eq: list[float]
+    x0_deviation: list[float]
+    sliding_poles: list[float]
+    C: list[list[float]]
+    model_A: list[list[float]]
+    model_B: list[list[float]]
+    metrics: dict[str, Any]
+    violations: dict[str, Any]
+    solver: dict[str, Any]
+    max_delay: int
+    schedule: Any
+    versions: dict[str, str]
 
 
 def quadruple_tank_example(
@@ -183,25 +242,25 @@ def quadruple_tank_example(
     )
     report(f"wrote {path}")
     tracking = _follow_schedule(out, law, model, deviation_plant, trace, actuator, backend, h_eq, fmt, report)
-    summary = {
-        "seed": seed,
-        "steps": steps,
-        "T": T,
-        "backend": backend,
-        "h_eq": h_eq.tolist(),
-        "v_eq": v_eq.tolist(),
-        "x0_deviation": x0.tolist(),
-        "sliding_poles": [0.8, 0.85],
-        "C": surface.C.tolist(),
-        "model_A": model.A.tolist(),
-        "model_B": model.B.tolist(),
-        "metrics": {row[0]: dict(zip(header[1:], row[1:], strict=True)) for row in rows},
-        "violations": {name: violations_of[name] for name in results},
-        "solver": {name: r.solver for name, r in results.items()},
-        "max_delay": int(trace.applied.max()),
-        "schedule": tracking,
-        "versions": versions(("casadi",)),
-    }
+    summary = QuadrupleTankSummary(
+        seed=seed,
+        steps=steps,
+        T=T,
+        backend=backend,
+        h_eq=h_eq.tolist(),
+        v_eq=v_eq.tolist(),
+        x0_deviation=x0.tolist(),
+        sliding_poles=[0.8, 0.85],
+        C=surface.C.tolist(),
+        model_A=model.A.tolist(),
+        model_B=model.B.tolist(),
+        metrics={row[0]: dict(zip(header[1:], row[1:], strict=True)) for row in rows},
+        violations={name: violations_of[name] for name in results},
+        solver={name: r.solver for name, r in results.items()},
+        max_delay=int(trace.applied.max()),
+        schedule=tracking,
+        versions=versions(("casadi",)),
+    ).to_dict()
     report(f"wrote {write_json(out / 'quadruple_tank_summary.json', summary)}")
     return summary
 

@@ -35,6 +35,7 @@ __all__ = [
     "reproduce",
     "reproduce_constrained",
     "ReproductionSummary",
+    "ConstrainedSummary",
     "Verdict",
     "judge_claims",
     "claims_over_seeds",
@@ -72,6 +73,43 @@ class Verdict:
 
     def as_row(self) -> list[str]:
         return [self.claim, self.measured, "holds" if self.holds else "does not hold"]
+
+
+@dataclass(frozen=True)
+class ConstrainedSummary(Record):
+    """``constrained_summary.json`` of ``cpsmc reproduce --constrained``.
+
+    Attributes
+    ----------
+    seed : int
+        The seed of the delay realization.
+    steps : int
+        The run's length.
+    backend : str
+        The QP backend of the constrained runs.
+    first_input_PSMC : dict
+        PSMC's first input per mode (unconstrained, clipped, QP, ..).
+    metrics : dict
+        Per controller and mode, its metrics.
+    solver : dict
+        Per controller, the QP runs' :class:`~cpsmc.sim.records.SolverSummary`.
+    state_bound : str or None
+        The state bound of the runs with one, in words (None without).
+    scenario : dict
+        The scenario as run.
+    versions : dict
+        Python, cpsmc and the solver packages.
+    """
+
+    seed: int
+    steps: int
+    backend: str
+    first_input_PSMC: dict[str, Any]
+    metrics: dict[str, dict[str, Any]]
+    solver: dict[str, Any]
+    state_bound: str | None
+    scenario: dict[str, Any]
+    versions: dict[str, str]
 
 
 @dataclass(frozen=True)
@@ -645,16 +683,16 @@ def reproduce_constrained(
             )
             report(f"wrote {path}")
     first = {mode: results["PSMC"][mode].u[0].tolist() for mode in modes}
-    summary = {
-        "seed": seed,
-        "steps": steps,
-        "backend": qp_backend,
-        "first_input_PSMC": first,
-        "metrics": {f"{row[0]} / {row[1]}": dict(zip(header[2:], row[2:], strict=True)) for row in rows},
-        "solver": {name: results[name][qp_backend].solver for name in results},
-        "state_bound": bound_label,
-        "scenario": scenario.to_dict(),
-        "versions": versions(SOLVER_PACKAGES),
-    }
+    summary = ConstrainedSummary(
+        seed=seed,
+        steps=steps,
+        backend=qp_backend,
+        first_input_PSMC=first,
+        metrics={f"{row[0]} / {row[1]}": dict(zip(header[2:], row[2:], strict=True)) for row in rows},
+        solver={name: results[name][qp_backend].solver for name in results},
+        state_bound=bound_label,
+        scenario=scenario.to_dict(),
+        versions=versions(SOLVER_PACKAGES),
+    ).to_dict()
     report(f"wrote {write_json(out / 'constrained_summary.json', summary)}")
     return summary
