@@ -369,26 +369,37 @@ def defaults_used(data: dict[str, Any]) -> dict[str, dict[str, str]]:
 
 
 def markdown(table_name: str) -> str:
-    """The key table of ``[table_name]`` as docs/scenario.md shows it.
+    """The key table of ``[table_name]`` as docs/scenario.md shows it: the key, its default
+    ("required" for a required key), its values (shape, range, unit) and its meaning.
 
     Parameters
     ----------
     table_name : str
         The table's dotted name.
     """
-    rows = ["| key | required | default | shape | range | unit | meaning |", "|---|---|---|---|---|---|---|"]
+    rows = ["| key | default | values | meaning |", "|---|---|---|---|"]
     for key in _BY_NAME[table_name].keys:
-        cells = [
-            f"`{key.name}`",
-            "yes" if key.required else "no",
-            key.default_text() if key.default_doc or key.default is ABSENT else _code(key.default_text()),
-            _code(key.shape),
-            _code(key.range),
-            key.unit,
-            key.doc,
-        ]
-        rows.append("| " + " | ".join(cell.replace("|", "&#124;") for cell in cells) + " |")
+        if key.required:
+            shown = "**required**"
+        elif key.default_doc or key.default is ABSENT:
+            shown = key.default_text()
+        else:
+            shown = _code(key.default_text())
+        values = "; ".join(
+            part
+            for part in (_code(key.shape), _code(key.range), f"in {key.unit}" if key.unit else "")
+            if part
+        )
+        rows.append(f"| `{key.name}` | {shown} | {values} | {_prose(key.doc)} |")
     return "\n".join(rows) + "\n"
+
+
+def _prose(text: str) -> str:
+    """A description as a Markdown cell: TOML inline tables as code (braces would be read
+    as attributes), pipes escaped."""
+    text = re.sub(r"(\{[^}]*\})", r"`\1`", text)
+    parts = re.split(r"(`[^`]*`)", text)
+    return "".join(part if part.startswith("`") else part.replace("|", "&#124;") for part in parts)
 
 
 def _code(text: str) -> str:
