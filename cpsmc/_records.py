@@ -11,11 +11,23 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Record", "jsonable", "OMIT_EMPTY", "documented_fields", "fields_markdown", "update_record_blocks"]
+__all__ = [
+    "Record",
+    "jsonable",
+    "OMIT_EMPTY",
+    "documented_fields",
+    "fields_markdown",
+    "update_record_blocks",
+    "markdown_cell",
+    "regenerate_blocks",
+    "generated_blocks",
+]
 
 
 class Record:
@@ -114,9 +126,17 @@ def fields_markdown(record: type) -> str:
     return "\n".join(rows) + "\n"
 
 
+def markdown_cell(text: str) -> str:
+    """Text as a Markdown table cell: a pipe outside a code span escaped (inside one the
+    table reads it as text)."""
+    import re
+
+    parts = re.split(r"(`[^`]*`)", text)
+    return "".join(part if part.startswith("`") else part.replace("|", "&#124;") for part in parts)
+
+
 def _markdown(text: str) -> str:
-    """numpydoc text as Markdown in a table cell: roles and ````code```` as code spans, a
-    pipe outside code escaped (inside a code span the table reads it as text)."""
+    """numpydoc text as a Markdown table cell: roles and ````code```` as code spans."""
     import re
 
     text = re.sub(
@@ -124,20 +144,27 @@ def _markdown(text: str) -> str:
         lambda m: f"`{m.group(1).split('.')[-1] if '~' in m.group(0) else m.group(1)}`",
         text,
     )
-    text = re.sub(r"``([^`]+)``", r"`\1`", text)
-    parts = re.split(r"(`[^`]*`)", text)
-    return "".join(part if part.startswith("`") else part.replace("|", "&#124;") for part in parts)
+    return markdown_cell(re.sub(r"``([^`]+)``", r"`\1`", text))
+
+
+def generated_blocks(tag: str) -> re.Pattern[str]:
+    """The pattern of a page's generated blocks ``<!-- TAG: NAME -->`` .. ``<!-- /TAG -->``
+    (group ``name``)."""
+    return re.compile(rf"(<!-- {tag}: (?P<name>[\w.]+) -->\n)(?P<body>.*?)(<!-- /{tag} -->)", re.S)
+
+
+def regenerate_blocks(text: str, tag: str, render: Callable[[str], str]) -> str:
+    """``text`` with the body of every ``<!-- TAG: NAME -->`` block replaced by
+    ``render(NAME)``."""
+    return generated_blocks(tag).sub(lambda m: m.group(1) + render(m.group("name")) + m.group(4), text)
 
 
 def update_record_blocks(text: str) -> str:
     """``text`` with every ``<!-- record: module.Class -->`` block regenerated."""
     import importlib
-    import re
 
-    def table(match: re.Match[str]) -> str:
-        module, _, name = match.group("path").rpartition(".")
-        record = getattr(importlib.import_module(module), name)
-        return match.group(1) + fields_markdown(record) + match.group(4)
+    def table(path: str) -> str:
+        module, _, name = path.rpartition(".")
+        return fields_markdown(getattr(importlib.import_module(module), name))
 
-    pattern = re.compile(r"(<!-- record: (?P<path>[\w.]+) -->\n)(?P<body>.*?)(<!-- /record -->)", re.S)
-    return pattern.sub(table, text)
+    return regenerate_blocks(text, "record", table)

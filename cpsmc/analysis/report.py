@@ -145,12 +145,15 @@ class AnalysisOptions:
     posterior: Path | None = None
     draws: int = 100
     robust_links: bool = False
+    #: ``robust_mismatch`` as ``(a, b)``, checked once here (None without it).
+    relative_errors: tuple[float, float] | None = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.baseline is not None and self.kind is not None:
             raise ProblemError("baseline replaces the controller: give it without kind", parameter="baseline")
-        if self.robust_plants and self.robust_mismatch is not None:
-            _relative_errors(self.robust_mismatch)  # a bad value is reported first, as it is
+        errors = None if self.robust_mismatch is None else _relative_errors(self.robust_mismatch)
+        object.__setattr__(self, "relative_errors", errors)
+        if self.robust_plants and errors is not None:
             raise ProblemError(
                 "robust_plants and robust_mismatch are two polytopes: give one of them",
                 parameter="robust_plants",
@@ -184,14 +187,14 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
         options.runs,
         options.seed,
     )
-    fmt, certificate, robust_mismatch = options.fmt, options.certificate, options.robust_mismatch
+    fmt, certificate = options.fmt, options.certificate
     robust_plants, posterior, draws, robust_links = (
         options.robust_plants,
         options.posterior,
         options.draws,
         options.robust_links,
     )
-    errors = None if robust_mismatch is None else _relative_errors(robust_mismatch)
+    errors = options.relative_errors
     if robust_plants and not scenario.analysis_plants:
         raise ProblemError(
             f"{scenario.source}: robust_plants needs [[analysis.plants]] tables (each with A and B) in the "

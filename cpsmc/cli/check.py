@@ -29,15 +29,13 @@ def run(args: argparse.Namespace) -> int:
     from .._validation import parse_toml, read_text
     from ..analysis.summary import design_summary
     from ..errors import ScenarioError
-    from ..io.scenario import load_scenario
+    from ..io.scenario import parse_scenario
     from ..io.schema import defaults_used
 
-    scenario = load_scenario(args.scenario, need_channel=False)
+    path = Path(args.scenario)  # read once: the scenario, and the keys it leaves to their defaults
+    data = parse_toml(read_text(path, "scenario file", ScenarioError), str(path), ScenarioError)
+    scenario = parse_scenario(data, source=str(path), need_channel=False, folder=path.parent)
     design = design_summary(scenario)
-    # the keys the file leaves to their declared defaults (cpsmc.io.schema)
-    data = parse_toml(
-        read_text(Path(args.scenario), "scenario file", ScenarioError), args.scenario, ScenarioError
-    )
     design["defaults"] = defaults_used(data)
     if args.json:
         print(json.dumps(design, indent=2))

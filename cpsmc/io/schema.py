@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .._records import generated_blocks, markdown_cell, regenerate_blocks
+
 __all__ = [
     "ABSENT",
     "Key",
@@ -397,16 +399,11 @@ def markdown(table_name: str) -> str:
 def _prose(text: str) -> str:
     """A description as a Markdown cell: TOML inline tables as code (braces would be read
     as attributes), pipes escaped."""
-    text = re.sub(r"(\{[^}]*\})", r"`\1`", text)
-    parts = re.split(r"(`[^`]*`)", text)
-    return "".join(part if part.startswith("`") else part.replace("|", "&#124;") for part in parts)
+    return markdown_cell(re.sub(r"(\{[^}]*\})", r"`\1`", text))
 
 
 def _code(text: str) -> str:
     return f"`{text}`" if text else ""
-
-
-_BLOCK = re.compile(r"(<!-- keys: (?P<name>[\w.]+) -->\n)(?P<body>.*?)(<!-- /keys -->)", re.S)
 
 
 def update_page(text: str) -> str:
@@ -417,7 +414,7 @@ def update_page(text: str) -> str:
     text : str
         A page (docs/scenario.md).
     """
-    return _BLOCK.sub(lambda m: m.group(1) + markdown(m.group("name")) + m.group(4), text)
+    return regenerate_blocks(text, "keys", markdown)
 
 
 def page_tables(text: str) -> list[str]:
@@ -428,7 +425,7 @@ def page_tables(text: str) -> list[str]:
     text : str
         A page.
     """
-    return [m.group("name") for m in _BLOCK.finditer(text)]
+    return [m.group("name") for m in generated_blocks("keys").finditer(text)]
 
 
 def write_page(path: str | Path) -> None:

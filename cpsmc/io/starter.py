@@ -185,8 +185,9 @@ def _key_line(key: Key, text: str, active: bool) -> str:
         about += f" [{'; '.join(extras)}]"
     if not key.required and not active:
         about += f" (default: {key.default_text()})"
-    width = 24 if "\n" not in text else 0
-    return f"{line:<{width}} # {about}" if width and len(line) < width else f"{line}   # {about}"
+    if "\n" not in text and len(line) < 24:  # short lines: the comments in one column
+        return f"{line:<24} # {about}"
+    return f"{line}   # {about}"
 
 
 def starter_scenario(plant: str = "paper") -> str:

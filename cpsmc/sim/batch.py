@@ -309,16 +309,7 @@ def simulate_batch(
             np.zeros_like(data.lumped), np.zeros_like(data.applied), np.ones_like(data.lumped, bool)
         )
         u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
-    zeros = np.zeros(runs, dtype=np.int64)
-    delays = dict(
-        lumped=data.lumped,
-        applied=data.applied,
-        ca=data.ca,
-        sc=data.sc,
-        dropouts_ca=data.dropouts_ca if data.dropouts_ca is not None else zeros,
-        dropouts_sc=data.dropouts_sc if data.dropouts_sc is not None else zeros,
-    )
-    fields, deviation = inputs.trajectory_fields(controller, plant, x, u, delays, events, u_free)
+    fields, deviation = inputs.trajectory_fields(controller, plant, x, u, data, events, u_free)
     s, T = fields["s"], plant.T
     per_run = []
     if metrics:

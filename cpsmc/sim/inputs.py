@@ -271,7 +271,7 @@ def trajectory_fields(
     plant: Plant | NonlinearPlant,
     x: FloatArray,
     u: FloatArray,
-    delays: dict[str, Any],
+    delays: Any,
     events: Events,
     u_delay_free: FloatArray | None,
 ) -> tuple[dict[str, Any], FloatArray]:
@@ -287,9 +287,9 @@ def trajectory_fields(
     x, u : numpy.ndarray
         ``(..., steps + 1, n)`` states and ``(..., steps, m)`` inputs (a leading run axis
         for a batch).
-    delays : dict
-        ``lumped``, ``applied`` (``(..., steps)``), ``ca``, ``sc`` (or None) and the
-        dropout counts ``dropouts_ca``, ``dropouts_sc`` of each run.
+    delays : DelayTrace or the batch's traces
+        Its ``lumped``, ``applied`` (``(..., steps)``), ``ca``, ``sc`` (or None) and the
+        dropout counts ``dropouts_ca``, ``dropouts_sc`` of each run (None: none counted).
     events : Events
         The engine's counts; the ZOH caps and dropouts are filled in here.
     u_delay_free : numpy.ndarray or None
@@ -306,13 +306,15 @@ def trajectory_fields(
     deviation, r = about_reference(controller, x)
     # one contraction per run, in the same order for one run and for a batch
     s = np.einsum("ij,kj->ki" if x.ndim == 2 else "ij,rkj->rki", controller.law.prediction.C, deviation)
-    lumped: IntArray = delays["lumped"]
-    applied: IntArray = delays["applied"]
+    lumped: IntArray = delays.lumped
+    applied: IntArray = delays.applied
+    batch = applied.ndim > 1
+    none = np.zeros(applied.shape[0], dtype=np.int64) if batch else 0
     events = replace(
         events,
-        zoh_capped=np.sum(applied < lumped, axis=-1) if applied.ndim > 1 else int(np.sum(applied < lumped)),
-        dropouts_ca=delays["dropouts_ca"],
-        dropouts_sc=delays["dropouts_sc"],
+        zoh_capped=np.sum(applied < lumped, axis=-1) if batch else int(np.sum(applied < lumped)),
+        dropouts_ca=none if delays.dropouts_ca is None else delays.dropouts_ca,
+        dropouts_sc=none if delays.dropouts_sc is None else delays.dropouts_sc,
     )
     steps = u.shape[-2]
     fields = dict(
@@ -323,8 +325,8 @@ def trajectory_fields(
         s=s,
         delay_lumped=lumped,
         delay_applied=applied,
-        delay_ca=delays["ca"],
-        delay_sc=delays["sc"],
+        delay_ca=delays.ca,
+        delay_sc=delays.sc,
         events=events,
         u_delay_free=u_delay_free,
         r=r,

@@ -180,15 +180,7 @@ def simulate(
     u_free = None
     if options.delay_free_reference:
         u_free = _run_loop(controller, plant, x0, DelayTrace.delay_free(steps), w, actuator, u_prev0)[1]
-    delays = dict(
-        lumped=trace.lumped,
-        applied=trace.applied,
-        ca=trace.ca,
-        sc=trace.sc,
-        dropouts_ca=trace.dropouts_ca,
-        dropouts_sc=trace.dropouts_sc,
-    )
-    fields, deviation = inputs.trajectory_fields(controller, plant, x, u, delays, events, u_free)
+    fields, deviation = inputs.trajectory_fields(controller, plant, x, u, trace, events, u_free)
     metrics = compute_metrics(
         deviation, u, fields["s"], plant.T, controller.law.reaching.eta, x_tolerance, u_free
     )
