@@ -396,3 +396,19 @@ def test_check_lists_the_keys_a_file_leaves_to_their_defaults(tmp_path, capsys):
     defaults = json.loads(capsys.readouterr().out)["defaults"]
     assert defaults["reaching"] == {"law": '"chattering-free"'}
     assert defaults["plant"] == {"continuous": "false"}
+
+
+def test_the_paper_starter_is_the_paper_example():
+    """`cpsmc init --plant paper` is the shipped example: the paper's surface matrix C
+    (not a pole design that would give another C), hence the paper's gains and loop."""
+    from cpsmc.io.starter import starter_scenario
+
+    starter = load_scenario_text(starter_scenario("paper"))
+    paper = load_scenario(paper_scenario_path())
+    np.testing.assert_array_equal(starter.surface.C, [[0.5028, 1, 0], [24.5525, 0, 1]])
+    gain = starter.controller().law.stacked_gain
+    np.testing.assert_array_equal(gain, paper.controller().law.stacked_gain)
+    np.testing.assert_array_equal(starter.plant.A, paper.plant.A)
+    for link in ("ca", "sc"):
+        np.testing.assert_array_equal(getattr(starter.network, link).P, getattr(paper.network, link).P)
+    assert starter.network.compose == paper.network.compose

@@ -50,6 +50,7 @@ def _plant(name: str) -> dict[str, Any]:
             "B": plant["B"],
             "x0": plant["x0"],
             "T": plant["T"],
+            "C": _paper()["surface"]["C"],  # the paper's surface matrix, not a pole design
             "poles": [0.087],
             "u_limit": 40.0,
             "q": 8.0,
@@ -119,7 +120,11 @@ def _starter_values(plant: str) -> tuple[dict[str, Any], dict[str, dict[str, tup
             "input_names": (_names("u", m), False),
             "input_units": (_names("", m), False),
         },
-        "surface": {"poles": (_vector(p["poles"]), True), "C": ("[[...]]", False)},
+        "surface": (
+            {"C": (_matrix(p["C"]), True), "poles": (_vector(p["poles"]), False)}
+            if "C" in p
+            else {"poles": (_vector(p["poles"]), True), "C": ("[[...]]", False)}
+        ),
         "reaching": {
             "law": ('"chattering-free"', True),
             "q": (repr(p["q"]), True),
@@ -161,6 +166,12 @@ def _starter_values(plant: str) -> tuple[dict[str, Any], dict[str, dict[str, tup
     }
     return p, values
 
+
+#: The paper's starter keeps the paper's surface matrix (Sec. IV); its sliding pole is 0.087.
+_PAPER_SURFACE = (
+    "# The paper's sliding surface s = C x (Sec. IV), as printed; its sliding pole is 0.087.\n"
+    "# Or design C from the n - m z-plane poles of the sliding motion (|z| < 1): set poles, remove C."
+)
 
 #: What the starter says at the head of a table, besides its keys' descriptions.
 _NOTES = {
@@ -218,7 +229,9 @@ def starter_scenario(plant: str = "paper") -> str:
         chosen = values.get(table.name, {})
         active = any(on for _, on in chosen.values())
         lines = [f"{'' if active else '# '}[{table.name}]"]
-        if table.name in _NOTES:
+        if table.name == "surface" and "C" in p:
+            lines.append(_PAPER_SURFACE)
+        elif table.name in _NOTES:
             lines.append(_NOTES[table.name])
         for key in table.keys:
             if any(t.name == f"{table.name}.{key.name}" for t in TABLES) and key.name not in chosen:
