@@ -454,6 +454,11 @@ def test_the_embedded_glue_is_strict_c99(tmp_path, solver):
     )
     assert done.returncode == 0 and done.stderr == "", done.stderr
     assert not re.search(r"\b(malloc|calloc|realloc|free)\b", (tmp_path / "ctl_qp.c").read_text())
+    # one README, for both files, with the strict builds (the closed form's is not written over it)
+    readme = (tmp_path / "README.md").read_text()
+    assert "ctl_qp_step" in readme
+    assert readme.count("gcc -std=c99 -Wall -Wextra -Werror -pedantic") == 1
+    assert readme.count("clang -std=c99 -Weverything") == 1 and "ctl.c ctl_qp.c" in readme
     with pytest.raises(ProblemError, match="the embedded QP needs a controller with constraints"):
         write_embedded(
             paper_controllers(make_law(design_surface(Plant(A, B, 0.01), [0.6])))["PSMC"], tmp_path

@@ -33,7 +33,7 @@ from .._files import atomic_write_text
 from ..control.controller import Controller
 from ..errors import ProblemError
 from ..qp.constrained import ConstrainedLaw
-from .c_loop import _literal, _matrix, generate
+from .c_loop import _literal, _matrix, build_lines, generate
 from .template import render
 
 __all__ = [
@@ -195,7 +195,8 @@ def write_active_set(controller: Controller, out: Path, prefix: str = "psmc") ->
     """
     header, source = active_set_sources(controller, prefix)
     out.mkdir(parents=True, exist_ok=True)
-    written = generate(replace(controller, constraints=None, solver=None), prefix=prefix).write(out)
+    closed_form = generate(replace(controller, constraints=None, solver=None), prefix=prefix)
+    written = closed_form.write(out, readme=False)
     written += [
         atomic_write_text(out / f"{prefix}_qp.h", header),
         atomic_write_text(out / f"{prefix}_qp.c", source),
@@ -203,8 +204,9 @@ def write_active_set(controller: Controller, out: Path, prefix: str = "psmc") ->
     readme = (
         f"# Embedded constrained PSMC step ({prefix}_qp), dual active-set method\n\n"
         "C99, no heap, standard headers only. Build and link with your program:\n\n"
-        f"```\ngcc -std=c99 -O2 -c {prefix}.c {prefix}_qp.c\n```\n\n"
-        f"`{prefix}_qp.h` documents `{prefix}_qp_step` and its return codes.\n"
+        f"{build_lines(f'{prefix}.c {prefix}_qp.c')}\n"
+        f"`{prefix}_qp.h` documents `{prefix}_qp_step` and its return codes; `{prefix}.h` the "
+        "closed form (23) and the reference it falls back to.\n"
     )
     written.append(atomic_write_text(out / "README.md", readme))
     return written

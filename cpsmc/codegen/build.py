@@ -20,7 +20,27 @@ from pathlib import Path
 
 from ..errors import BackendNotFound, ProblemError
 
-__all__ = ["compiler", "find_compiler", "cache_dir", "cache_key", "build_library"]
+__all__ = [
+    "compiler",
+    "find_compiler",
+    "cache_dir",
+    "cache_key",
+    "build_library",
+    "GCC_STRICT",
+    "CLANG_STRICT",
+    "CLANG_EXCEPTIONS",
+]
+
+#: The strict gcc build every generated file passes without a warning.
+GCC_STRICT = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+
+#: What ``clang -Weverything`` checks that the generated C does not follow, and why:
+#: ``-Wpadded`` reports the compiler's own alignment of the C nodes' structs (there is
+#: nothing to fix, and reordering the fields for it would hide the packet layout).
+CLANG_EXCEPTIONS = ("-Wno-padded",)
+
+#: The clang build every generated file passes without a warning.
+CLANG_STRICT = ("-std=c99", "-Weverything", *CLANG_EXCEPTIONS)
 
 
 def compiler() -> str:

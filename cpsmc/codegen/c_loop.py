@@ -28,6 +28,7 @@ from ..errors import ProblemError
 from ..model.plant import Plant
 from ..model.reaching import ReachingLaw
 from ..network.channel import Network
+from .build import CLANG_STRICT, GCC_STRICT
 from .template import render
 
 __all__ = ["GeneratedCode", "generate", "UNSUPPORTED_FEEDBACK"]
@@ -56,21 +57,34 @@ class GeneratedCode:
     header: str
     source: str
 
-    def write(self, out: Path) -> list[Path]:
-        """Write ``{prefix}.h``, ``{prefix}.c`` and ``README.md`` into ``out``."""
+    def write(self, out: Path, readme: bool = True) -> list[Path]:
+        """Write ``{prefix}.h``, ``{prefix}.c`` and (unless ``readme`` is false, for a
+        writer that adds files and writes its own) ``README.md`` into ``out``."""
         out.mkdir(parents=True, exist_ok=True)
         p = self.prefix
-        readme = (
-            f"# Generated PSMC code ({p})\n\n"
-            f"C99, no heap, standard headers only. Build and link with your program:\n\n"
-            f"```\ngcc -std=c99 -O2 -Wall -Wextra -Werror -pedantic -c {p}.c\n```\n\n"
-            f"`{p}.h` documents every function and the row-major layouts.\n"
-        )
-        return [
+        written = [
             atomic_write_text(out / f"{p}.h", self.header),
             atomic_write_text(out / f"{p}.c", self.source),
-            atomic_write_text(out / "README.md", readme),
         ]
+        if readme:
+            text = (
+                f"# Generated PSMC code ({p})\n\n"
+                f"C99, no heap, standard headers only. Build and link with your program:\n\n"
+                f"{build_lines(f'{p}.c')}\n"
+                f"`{p}.h` documents every function and the row-major layouts.\n"
+            )
+            written.append(atomic_write_text(out / "README.md", text))
+        return written
+
+
+def build_lines(sources: str, includes: str = "") -> str:
+    """The README's build commands of ``sources``: the strict gcc build and the clang one
+    (``-Weverything`` minus :data:`~cpsmc.codegen.build.CLANG_EXCEPTIONS`), both clean."""
+    flags = f" {includes}" if includes else ""
+    return (
+        f"```\ngcc {' '.join(GCC_STRICT)} -O2{flags} -c {sources}\n"
+        f"clang {' '.join(CLANG_STRICT)} -Werror -O2{flags} -c {sources}\n```\n"
+    )
 
 
 def _literal(value: float) -> str:

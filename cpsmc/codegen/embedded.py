@@ -47,7 +47,7 @@ from ..qp.constrained import ConstrainedLaw
 from ..qp.problem import Status
 from .active_set import DATA_LIMIT, embedded_planner
 from .build import build_library, cache_key, compiler
-from .c_loop import _literal, _matrix, generate
+from .c_loop import _literal, _matrix, build_lines, generate
 from .template import render
 
 __all__ = [
@@ -174,7 +174,7 @@ def write_embedded(
     import osqp
 
     out.mkdir(parents=True, exist_ok=True)
-    written = generate(replace(controller, constraints=None, solver=None), prefix=prefix).write(out)
+    written = generate(replace(controller, constraints=None, solver=None), prefix=prefix).write(out, readme=False)
     header, source = _glue(controller, planner, prefix)
     written += [
         atomic_write_text(out / f"{prefix}_qp.h", header),
@@ -198,8 +198,10 @@ def write_embedded(
     readme = (
         f"# Embedded constrained PSMC step ({prefix}_qp)\n\n"
         f"OSQP {version('osqp')} generated solver (embedded mode 2, static workspace) and cpsmc's glue.\n"
-        f"Build:\n\n```\ngcc -O2 {includes} -c osqp/src/*.c osqp/{prefix}qp_workspace.c {prefix}.c "
-        f"{prefix}_qp.c\n```\n\n`{prefix}_qp.h` documents `{prefix}_qp_step`.\n"
+        f"Build OSQP's files:\n\n```\ngcc -O2 {includes} -c osqp/src/*.c osqp/{prefix}qp_workspace.c\n```\n\n"
+        "and cpsmc's, strictly (OSQP's headers read as system headers):\n\n"
+        f"{build_lines(f'{prefix}.c {prefix}_qp.c', '-isystem osqp -isystem osqp/inc/public -I.')}\n"
+        f"`{prefix}_qp.h` documents `{prefix}_qp_step`; `{prefix}.h` the closed form (23).\n"
     )
     written.append(atomic_write_text(out / "README.md", readme))
     return written

@@ -340,16 +340,16 @@ static void run_controller(node *n, const double *about)
                 stale += 1;
                 continue;
             }
-            memcpy(held + (size_t)p->stamp * n_values, p->values, sizeof(double) * (size_t)n_values);
+            memcpy(held + (size_t)p->stamp * (size_t)n_values, p->values, sizeof(double) * (size_t)n_values);
             have[p->stamp] = 1;
             if (p->stamp > newest) newest = p->stamp;
         }
         n_early = kept;
         if (newest >= 0) {
             if (cached != newest) { /* law (23) on the newest state: x(stamp) */
-                const double *state = held + (size_t)newest * n_values;
+                const double *state = held + (size_t)newest * (size_t)n_values;
                 if (about) { /* about the steady state in force at the stamp: u_s + U(x - x_s) */
-                    const double *xs = about + (size_t)newest * n_values, *us = xs + PSMC_N_STATES;
+                    const double *xs = about + (size_t)newest * (size_t)n_values, *us = xs + PSMC_N_STATES;
                     double dx[PSMC_N_STATES];
                     int e;
                     for (i = 0; i < PSMC_N_STATES; ++i) dx[i] = state[i] - xs[i];
@@ -492,7 +492,7 @@ static void run_plant(node *n, const double *w)
                     double a = 0.0, b = 0.0;
                     for (j = 0; j < PSMC_N_STATES; ++j) a += NODE_A[i][j] * x[j];
                     for (j = 0; j < PSMC_N_INPUTS; ++j) b += NODE_B[i][j] * u[j];
-                    next[i] = a + b + (w ? w[(size_t)(k - 1) * PSMC_N_STATES + i] : 0.0);
+                    next[i] = a + b + (w ? w[(size_t)(k - 1) * PSMC_N_STATES + (size_t)i] : 0.0);
                 }
                 memcpy(x, next, sizeof x);
             }
@@ -564,11 +564,13 @@ static void run_relay(node *n, const char *link, const int64_t *target, double p
         while (queued && queue[0].when <= now_ns()) {
             delivery d = queue[0];
             int64_t delivered, step;
+            double slot;
             memmove(queue, queue + 1, sizeof(delivery) * (size_t)(queued - 1));
             --queued;
             send_packet_at(n, d.p.seq, d.p.stamp, d.p.values, d.p.count, d.p.sent);
             delivered = now_ns();
-            step = (int64_t)floor((double)(delivered - n->t0) / (double)n->period - phase);
+            slot = floor((double)(delivered - n->t0) / (double)n->period - phase);
+            step = (int64_t)slot;
             printf("{\"event\":\"delivered\",\"index\":%lld,\"delivered_ns\":%lld,\"delay_samples\":%lld,"
                    "\"late\":%s}\n", (long long)d.index, (long long)delivered,
                    (long long)((step > d.p.seq ? step : d.p.seq) - d.p.seq),
@@ -660,20 +662,20 @@ int main(int argc, char **argv)
     if (n.signed_key && !hex(key, n.key, sizeof n.key, &n.key_length)) return 4;
     if (!hex(run, n.run, NONCE, &run_length) || run_length != NONCE) return 4;
     if (strcmp(n.role, "controller") == 0) {
-        n.in_src = SC, n.in_dst = CONTROLLER, n.out_src = CONTROLLER, n.out_dst = CA;
-        n.in_link = LINK_STATE, n.out_link = LINK_SEQUENCE, n.size = PSMC_N_STATES + PSMC_N_INPUTS;
+        n.in_src = SC; n.in_dst = CONTROLLER; n.out_src = CONTROLLER; n.out_dst = CA;
+        n.in_link = LINK_STATE; n.out_link = LINK_SEQUENCE; n.size = PSMC_N_STATES + PSMC_N_INPUTS;
     } else if (strcmp(n.role, "actuator") == 0) {
-        n.in_src = CA, n.in_dst = ACTUATOR, n.out_src = ACTUATOR, n.out_dst = PLANT;
-        n.in_link = LINK_SEQUENCE, n.out_link = LINK_INPUT, n.size = PSMC_M * PSMC_N_INPUTS;
+        n.in_src = CA; n.in_dst = ACTUATOR; n.out_src = ACTUATOR; n.out_dst = PLANT;
+        n.in_link = LINK_SEQUENCE; n.out_link = LINK_INPUT; n.size = PSMC_M * PSMC_N_INPUTS;
     } else if (strcmp(n.role, "plant") == 0) {
-        n.in_src = ACTUATOR, n.in_dst = PLANT, n.out_src = PLANT, n.out_dst = SC;
-        n.in_link = LINK_INPUT, n.out_link = LINK_STATE, n.size = PSMC_N_INPUTS;
+        n.in_src = ACTUATOR; n.in_dst = PLANT; n.out_src = PLANT; n.out_dst = SC;
+        n.in_link = LINK_INPUT; n.out_link = LINK_STATE; n.size = PSMC_N_INPUTS;
     } else if (strcmp(n.role, "sc") == 0) {
-        n.in_src = PLANT, n.in_dst = SC, n.out_src = SC, n.out_dst = CONTROLLER;
-        n.in_link = LINK_STATE, n.out_link = LINK_STATE, n.size = PSMC_N_STATES + PSMC_N_INPUTS;
+        n.in_src = PLANT; n.in_dst = SC; n.out_src = SC; n.out_dst = CONTROLLER;
+        n.in_link = LINK_STATE; n.out_link = LINK_STATE; n.size = PSMC_N_STATES + PSMC_N_INPUTS;
     } else {
-        n.in_src = CONTROLLER, n.in_dst = CA, n.out_src = CA, n.out_dst = ACTUATOR;
-        n.in_link = LINK_SEQUENCE, n.out_link = LINK_SEQUENCE, n.size = PSMC_M * PSMC_N_INPUTS;
+        n.in_src = CONTROLLER; n.in_dst = CA; n.out_src = CA; n.out_dst = ACTUATOR;
+        n.in_link = LINK_SEQUENCE; n.out_link = LINK_SEQUENCE; n.size = PSMC_M * PSMC_N_INPUTS;
     }
     n.seen = calloc((size_t)n.steps + 1, 1);
     if (!n.seen) return 5;

@@ -98,6 +98,7 @@ def write_c_nodes(scenario: Scenario, out: Path) -> list[Path]:
         The output folder.
     """
     from .._files import atomic_write_text
+    from ..codegen.build import CLANG_STRICT
 
     check_c_nodes(scenario)
     out.mkdir(parents=True, exist_ok=True)
@@ -107,7 +108,8 @@ def write_c_nodes(scenario: Scenario, out: Path) -> list[Path]:
         "One program, four roles (`node controller`, `node actuator`, `node plant`, `node relay`),\n"
         "speaking the protocol of `cpsmc.realloop.node` (configuration on stdin, JSON lines on stdout).\n"
         "Build (C99, POSIX, libcrypto):\n\n"
-        f"```\ngcc {' '.join(FLAGS)} -o node c_node.c psmc.c -lcrypto -lm\n```\n"
+        f"```\ngcc {' '.join(FLAGS)} -o node c_node.c psmc.c -lcrypto -lm\n"
+        f"clang {' '.join(CLANG_STRICT)} -Werror -O2 -o node c_node.c psmc.c -lcrypto -lm\n```\n"
     )
     written.append(atomic_write_text(out / "README.md", readme))
     return written

@@ -48,7 +48,7 @@ static int ${P}_qp_solve(const double *x, const double *r, const double *u_prev,
         for (i = 0; i < ${p}; ++i) finite &= isfinite(r[i]) != 0;
     *iterations = 0;
     if (!finite) { /* refused before anything is computed */
-        for (i = 0; i < ${n_u}; ++i) U[i] = NAN;
+        for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN;
         return ${U}_QP_NOT_FINITE;
     }
     for (i = 0; i < ${n}; ++i) xs[i] = 0.0;
@@ -71,7 +71,7 @@ ${state_rows}    for (i = 0; i < NZ; ++i) finite &= fabs(z[i]) <= LIMIT; /* fals
         if (${P}_qp_upper[i] < INFINITE) finite &= fabs(hi[i]) <= LIMIT;
     }
     if (!finite) { /* the data overflow: refused before the iterations */
-        for (i = 0; i < ${n_u}; ++i) U[i] = NAN;
+        for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN;
         return ${U}_QP_OUT_OF_RANGE;
     }
     for (i = 0; i < ROWS; ++i) {
@@ -105,10 +105,10 @@ ${state_rows}    for (i = 0; i < NZ; ++i) finite &= fabs(z[i]) <= LIMIT; /* fals
         if (add < 0) break; /* primal feasible and dual feasible: the optimum */
         residual = add_sign > 0.0 ? Az[add] - hi[add] : lo[add] - Az[add];
         for (;;) { /* raise the multiplier of row add until it is met or an active one reaches 0 */
-            double den, full, part = INFINITY, t;
+            double den, full, part = HUGE_VAL, t;
             int block = -1;
             if (++iteration > ${cap}) {
-                for (i = 0; i < ${n_u}; ++i) U[i] = NAN;
+                for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN;
                 *iterations = iteration - 1;
                 return ${U}_QP_ITERATION_CAP;
             }
@@ -126,15 +126,15 @@ ${state_rows}    for (i = 0; i < NZ; ++i) finite &= fabs(z[i]) <= LIMIT; /* fals
                 for (j = k + 1; j < count; ++j) sum -= L[j][k] * b[j];
                 b[k] = sum / L[k][k]; /* b now holds -dmu */
             }
-            full = den > 1e-14 * ${P}_qp_M[add][add] ? residual / den : INFINITY;
+            full = den > 1e-14 * ${P}_qp_M[add][add] ? residual / den : HUGE_VAL;
             for (k = 0; k < count; ++k) {
                 if (b[k] > 0.0 && mu[k] / b[k] < part) {
                     part = mu[k] / b[k];
                     block = k;
                 }
             }
-            if (full == INFINITY && block < 0) { /* row add cannot be met with the active ones */
-                for (i = 0; i < ${n_u}; ++i) U[i] = NAN;
+            if (full == HUGE_VAL && block < 0) { /* row add cannot be met with the active ones */
+                for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN;
                 *iterations = iteration;
                 return ${U}_QP_INFEASIBLE;
             }
@@ -170,7 +170,7 @@ ${state_rows}    for (i = 0; i < NZ; ++i) finite &= fabs(z[i]) <= LIMIT; /* fals
             }
             --count;
             if (!${P}_qp_factor(row, sign, count, L)) { /* cannot happen for independent rows */
-                for (i = 0; i < ${n_u}; ++i) U[i] = NAN;
+                for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN;
                 *iterations = iteration;
                 return ${U}_QP_INFEASIBLE;
             }
@@ -185,7 +185,7 @@ ${state_rows}    for (i = 0; i < NZ; ++i) finite &= fabs(z[i]) <= LIMIT; /* fals
     }
     *iterations = iteration;
     if (!finite) { /* never SOLVED with a non-finite sequence */
-        for (i = 0; i < ${n_u}; ++i) U[i] = NAN;
+        for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN;
         return ${U}_QP_OUT_OF_RANGE;
     }
     return ${U}_QP_SOLVED;

@@ -33,7 +33,7 @@ static int ${P}_qp_solve(const double *x, const double *r, const double *u_prev,
     if (r)
         for (i = 0; i < ${p}; ++i) finite &= isfinite(r[i]) != 0;
     if (!finite) { /* refused before it reaches the solver's state */
-        for (i = 0; i < ${n_u}; ++i) U[i] = NAN;
+        for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN;
         *iterations = 0;
         return ${U}_QP_NOT_FINITE;
     }
@@ -60,7 +60,7 @@ ${state_rows}    for (i = 0; i < ${n_z}; ++i) finite &= fabs(q[i]) <= ${U}_QP_DA
         if (${P}_qp_upper[i] < OSQP_INFTY) finite &= fabs(u[i]) <= ${U}_QP_DATA_LIMIT;
     }
     if (!finite) { /* the data overflow: refused before it reaches the solver's state */
-        for (i = 0; i < ${n_u}; ++i) U[i] = NAN;
+        for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN;
         *iterations = 0;
         return ${U}_QP_OUT_OF_RANGE;
     }
@@ -82,7 +82,7 @@ ${state_rows}    for (i = 0; i < ${n_z}; ++i) finite &= fabs(q[i]) <= ${U}_QP_DA
         return status;
     }
     ${P}_qp_reset(); /* never carry a failed solve's iterates or rho into the next step */
-    for (i = 0; i < ${n_u}; ++i) U[i] = NAN; /* nothing unsolved is ever applied */
+    for (i = 0; i < ${n_u}; ++i) U[i] = (double)NAN; /* nothing unsolved is ever applied */
     return status == 1 || status == 2 ? ${U}_QP_OUT_OF_RANGE : status; /* 1, 2: not finite */
 }
 

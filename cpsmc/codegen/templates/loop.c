@@ -129,7 +129,7 @@ static void ${P}_run(int steps, const int64_t *d64, const int32_t *d32, const in
             const double *xj = x + (size_t)stamp * ${U}_N_STATES;
             if (xs) { /* about the steady state of the reference in force at the stamp */
                 double dx[${U}_N_STATES];
-                for (i = 0; i < ${U}_N_STATES; ++i) dx[i] = xj[i] - xs[(size_t)stamp * ${U}_N_STATES + i];
+                for (i = 0; i < ${U}_N_STATES; ++i) dx[i] = xj[i] - xs[(size_t)stamp * ${U}_N_STATES + (size_t)i];
                 ${P}_values(dx, v);
                 held_us = us + (size_t)stamp * ${U}_N_INPUTS;
             } else {
@@ -153,7 +153,7 @@ static void ${P}_run(int steps, const int64_t *d64, const int32_t *d32, const in
             int clipped = 0;
             for (i = 0; i < ${U}_N_INPUTS; ++i) {
                 double planned = uk[i];
-                double lo = u_min ? u_min[i] : -INFINITY, hi = u_max ? u_max[i] : INFINITY;
+                double lo = u_min ? u_min[i] : -HUGE_VAL, hi = u_max ? u_max[i] : HUGE_VAL;
                 double saturated = planned < lo ? lo : (planned > hi ? hi : planned);
                 double scale = fabs(planned) > 1.0 ? fabs(planned) : 1.0;
                 clipped |= fabs(saturated - planned) > 1e-9 * scale;
@@ -165,14 +165,14 @@ static void ${P}_run(int steps, const int64_t *d64, const int32_t *d32, const in
             double sum = 0.0;
             for (j = 0; j < ${U}_N_STATES; ++j) sum += ${P}_A[i][j] * xk[j];
             for (j = 0; j < ${U}_N_INPUTS; ++j) sum += ${P}_B[i][j] * uk[j];
-            if (w) sum += w[(size_t)k * ${U}_N_STATES + i];
+            if (w) sum += w[(size_t)k * ${U}_N_STATES + (size_t)i];
             next[i] = sum;
             finite &= isfinite(sum) != 0;
         }
         if (!finite) { /* diverged: NaN from here on, as the Python engines */
             size_t r;
-            for (r = (size_t)(k + 1) * ${U}_N_STATES; r < (size_t)(steps + 1) * ${U}_N_STATES; ++r) x[r] = NAN;
-            for (r = (size_t)(k + 1) * ${U}_N_INPUTS; r < (size_t)steps * ${U}_N_INPUTS; ++r) u[r] = NAN;
+            for (r = (size_t)(k + 1) * ${U}_N_STATES; r < (size_t)(steps + 1) * ${U}_N_STATES; ++r) x[r] = (double)NAN;
+            for (r = (size_t)(k + 1) * ${U}_N_INPUTS; r < (size_t)steps * ${U}_N_INPUTS; ++r) u[r] = (double)NAN;
             events[3] = k + 1;
             return;
         }
@@ -204,14 +204,14 @@ int ${P}_batch_about(int runs, int steps, const double *x0, const int32_t *delay
     int r, code = ${P}_check_batch(runs, steps, u_min, u_max, xs, us);
     if (code != ${U}_OK) return code;
     for (r = 0; r < runs; ++r) {
-        code = ${P}_check_trace(delays + (size_t)r * steps, NULL, steps);
+        code = ${P}_check_trace(delays + (size_t)r * (size_t)steps, NULL, steps);
         if (code != ${U}_OK) return code;
     }
     for (r = 0; r < runs; ++r) {
-        double *x = x_out + (size_t)r * (steps + 1) * ${U}_N_STATES;
+        double *x = x_out + (size_t)r * (size_t)(steps + 1) * ${U}_N_STATES;
         memcpy(x, x0 + (size_t)r * ${U}_N_STATES, sizeof(double) * ${U}_N_STATES);
-        ${P}_run(steps, NULL, delays + (size_t)r * steps, NULL, w ? w + (size_t)r * steps * ${U}_N_STATES : NULL,
-                u_min, u_max, xs, us, x, u_out + (size_t)r * steps * ${U}_N_INPUTS, events + (size_t)r * 5);
+        ${P}_run(steps, NULL, delays + (size_t)r * (size_t)steps, NULL, w ? w + (size_t)r * (size_t)steps * ${U}_N_STATES : NULL,
+                u_min, u_max, xs, us, x, u_out + (size_t)r * (size_t)steps * ${U}_N_INPUTS, events + (size_t)r * 5);
     }
     return ${U}_OK;
 }

@@ -41,11 +41,11 @@ int ${P}_batch_sampled(int runs, int steps, const double *x0, const uint64_t *se
     if (code != ${U}_OK) return code;
     for (r = 0; r < runs; ++r) {
         ${P}_rng g;
-        size_t row = (size_t)r * steps;
+        size_t row = (size_t)r * (size_t)steps;
         int64_t *ca = tau_ca + row, *sc = tau_sc + row, *lu = lumped + row, *ap = applied + row;
         int64_t *ev = events + (size_t)r * 7;
         int64_t drop_ca = 0, drop_sc = 0;
-        double *x = x_out + (size_t)r * (steps + 1) * ${U}_N_STATES;
+        double *x = x_out + (size_t)r * (size_t)(steps + 1) * ${U}_N_STATES;
         ${P}_rng_seed(&g, seeds[r]);
         ca[0] = 0;
         sc[0] = 0;
@@ -71,7 +71,7 @@ int ${P}_batch_sampled(int runs, int steps, const double *x0, const uint64_t *se
             drop_sc += sc[k] > ${U}_TAU_MAX_SC;
         }
         memcpy(x, x0 + (size_t)r * ${U}_N_STATES, sizeof(double) * ${U}_N_STATES);
-        ${P}_run(steps, ap, NULL, NULL, NULL, u_min, u_max, xs, us, x, u_out + (size_t)r * steps * ${U}_N_INPUTS, ev);
+        ${P}_run(steps, ap, NULL, NULL, NULL, u_min, u_max, xs, us, x, u_out + (size_t)r * (size_t)steps * ${U}_N_INPUTS, ev);
         ev[5] = drop_ca;
         ev[6] = drop_sc;
     }
