@@ -503,7 +503,7 @@ def test_progress_draws_only_on_a_terminal_and_not_when_quiet(monkeypatch, capsy
     assert progress(items) is items
 
 
-def test_simulate_link_delays_composes_as_the_scenario_says_and_counts_what_the_links_held(tmp_path):
+def test_simulate_link_delays_composes_as_the_scenario_says_and_counts_what_the_links_held(tmp_path, capsys):
     """--link-delays composes by the scenario's [channel] compose unless --compose says
     otherwise, and summary.json counts each link's steps without a new packet, its dropout
     steps (above the scenario's tau_max) and the steps the actuator held an older entry."""
@@ -541,6 +541,15 @@ def test_simulate_link_delays_composes_as_the_scenario_says_and_counts_what_the_
         tau = traces[link]
         assert links[link]["steps_without_a_new_packet"] == int(np.sum(np.diff(tau) == 1))
         assert links[link]["tau_max"] == 2 and links[link]["dropout_steps"] == int(np.sum(tau > 2))
+        assert links[link]["fraction_without_a_new_packet"] == pytest.approx(np.sum(np.diff(tau) == 1) / 200)
+        runs = "".join("1" if grew else "0" for grew in np.diff(tau) == 1).split("0")
+        assert links[link]["longest_run_without_a_new_packet"] == max(map(len, runs))
     assert links["actuator_held_steps"] > 0
+    assert links["hold_last_steps"] == summary["events"]["hold_last"]
+    assert summary["seed"] is None  # the files gave the delays and no disturbance was drawn
+    line = capsys.readouterr().out.splitlines()[1]
+    ca = links["ca"]
+    assert line.startswith(f"  C-A {ca['steps_without_a_new_packet']} of 200 steps without a new packet, ")
+    assert f"the last entry held on {summary['events']['hold_last']} of 200 steps" in line
     assert main([*base, "--compose", "timestamp", "--out", str(tmp_path / "b")]) == 0
     assert json.loads((tmp_path / "b" / "summary.json").read_text())["links"]["compose"] == "timestamp"

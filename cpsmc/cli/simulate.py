@@ -132,6 +132,11 @@ def run(args: argparse.Namespace) -> int:
         controller = scenario.controller()
 
     result = scenario.simulate(controller, trace=trace, rng=seed)
+    # with a given trace the seed only draws a random disturbance: say none when it drew nothing
+    random_disturbance = scenario.disturbance is not None and scenario.disturbance.kind != "constant"
+    seed_used = seed if trace is None or random_disturbance else None
+    if links is not None:
+        links["hold_last_steps"] = int(result.events.hold_last)
     folder.start()  # drops an old summary.json before any new file
     folder.add(write_trajectory(result, out, names=scenario.signal_names))
     if args.plot:
@@ -141,8 +146,7 @@ def run(args: argparse.Namespace) -> int:
             plot_run(
                 result,
                 out / f"trajectory.{args.format}",
-                title=f"{result.controller} on {Path(args.scenario).name}, "
-                + (f"delays from {given}" if trace is not None else f"seed {seed}"),
+                title=f"{result.controller} on {Path(args.scenario).name}, " + _what_ran(args, links, seed_used),
                 names=scenario.signal_names,
                 log=args.log,
                 limits=scenario.constraints,
@@ -157,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         folder.add(write_table(out, "tracking", header, rows))
     summary = RunSummary(
         controller=result.controller,
-        seed=seed,
+        seed=seed_used,
         delays="file " + args.delays
         if args.delays
         else (
@@ -186,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
         f"reach {format_time(metrics.reach_time)}, "
         f"IAE {metrics.iae_x:.4g}, TV(u) {metrics.tv_u:.4g}, delay invariance {metrics.delay_invariance:.3g}"
     )
+    line += "\n  " + _events_line(result.events, scenario.steps, links)
     for t in result.tracking:
         line += (
             f"\n  reference row {t.row} (t = {t.start:g} s) output {t.output + 1} -> {t.value:g}: "
@@ -196,22 +201,78 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _link_counts(trace: Any, compose: str, bounds: tuple[int, int] | None) -> dict[str, Any]:
-    """What the two link traces hold, for summary.json: the composition used, each link's
-    steps without a new packet (its delay grew by one) and, with the scenario's bounds, its
-    dropout steps (states above tau_max), and the steps the actuator held an older entry."""
+def _what_ran(args: argparse.Namespace, links: dict[str, Any] | None, seed: int | None) -> str:
+    """The figure's account of the delays: the files (with each link's share of steps
+    without a new packet), or the seed of the chains; a seed only where it drew something."""
+    if args.delays is not None:
+        what = f"delays from {Path(args.delays).name}"
+    elif links is not None:
+        shares = ", ".join(
+            f"{name} {100 * links[link]['fraction_without_a_new_packet']:.0f} % lost"
+            for link, name in (("ca", "C-A"), ("sc", "S-C"))
+        )
+        what = (
+            f"links from {Path(args.link_delays[0]).name} and {Path(args.link_delays[1]).name} "
+            f"({shares}; {links['compose']})"
+        )
+    else:
+        return f"chains sampled with seed {seed}"
+    return what if seed is None else f"{what}, disturbance seed {seed}"
 
-    def held(delays: Any) -> int:
-        return int(np.sum(np.diff(delays) == 1))
+
+def _events_line(events: Any, steps: int, links: dict[str, Any] | None) -> str:
+    """What the links and the actuator did, in one line of the command's output."""
+    parts = []
+    if links is not None:
+        for link, name in (("ca", "C-A"), ("sc", "S-C")):
+            count = links[link]
+            above = (
+                f", {count['dropout_steps']} above tau_max = {count['tau_max']}"
+                if count["tau_max"] is not None
+                else ""
+            )
+            parts.append(
+                f"{name} {count['steps_without_a_new_packet']} of {steps} steps without a new packet{above}"
+            )
+        actuator = f"actuator: {links['actuator_held_steps']} steps on an older sequence, "
+    else:
+        parts.append(f"dropout steps C-A {int(events.dropouts_ca)}, S-C {int(events.dropouts_sc)}")
+        actuator = "actuator: "
+    parts.append(
+        f"{actuator}the last entry held on {int(events.hold_last)} of {steps} steps, "
+        f"zero input on {int(events.zero_input)}"
+    )
+    return "; ".join(parts)
+
+
+def _link_counts(trace: Any, compose: str, bounds: tuple[int, int] | None) -> dict[str, Any]:
+    """What the two link traces hold, for summary.json: the composition used, and per link
+    the steps without a new packet (its delay grew by one: the packet of that step was
+    lost or is late), their share and longest run, and, with the scenario's bounds, the
+    dropout steps of the chain model (delays above tau_max; isolated losses are not), and
+    the steps the actuator ran on an older sequence."""
+
+    def held(delays: Any) -> Any:
+        return np.diff(delays) == 1
+
+    def longest(flags: Any) -> int:
+        run = best = 0
+        for flag in flags:
+            run = run + 1 if flag else 0
+            best = max(best, run)
+        return best
 
     out: dict[str, Any] = {"compose": compose}
     for link in ("ca", "sc"):
         delays = getattr(trace, link)
         tau_max = None if bounds is None else bounds[0 if link == "ca" else 1]
+        flags = held(delays)
         out[link] = {
-            "steps_without_a_new_packet": held(delays),
+            "steps_without_a_new_packet": int(flags.sum()),
+            "fraction_without_a_new_packet": float(flags.sum() / delays.size),
+            "longest_run_without_a_new_packet": longest(flags),
             "dropout_steps": None if tau_max is None else int(np.sum(delays > tau_max)),
             "tau_max": tau_max,
         }
-    out["actuator_held_steps"] = held(trace.applied)
+    out["actuator_held_steps"] = int(held(trace.applied).sum())
     return out

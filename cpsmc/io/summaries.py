@@ -27,12 +27,15 @@ class RunSummary(Record):
     controller : str
         The controller's label.
     seed : int or None
-        The seed of the links and the disturbance (the one drawn when the file has none).
+        The seed of the links and the disturbance (the one drawn when the file has none);
+        None when the delays came from files and no random disturbance was drawn.
     delays : str
         Where the delays came from: a delay file, per-link files, or the scenario's chains.
     links : dict or None
-        With per-link files: the composition, and per link the steps without a new packet
-        and its dropouts; omitted otherwise.
+        With per-link files: the composition; per link the steps without a new packet
+        (lost or late), their fraction and longest run, and the dropout steps of the chain
+        model (delays above tau_max); the steps the actuator ran on an older sequence and
+        held its last entry. Omitted otherwise.
     metrics : Metrics
         Settling and reaching times, IAE, total variation of u, delay invariance.
     events : Events
