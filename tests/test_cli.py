@@ -553,3 +553,51 @@ def test_simulate_link_delays_composes_as_the_scenario_says_and_counts_what_the_
     assert f"the last entry held on {summary['events']['hold_last']} of 200 steps" in line
     assert main([*base, "--compose", "timestamp", "--out", str(tmp_path / "b")]) == 0
     assert json.loads((tmp_path / "b" / "summary.json").read_text())["links"]["compose"] == "timestamp"
+
+
+def test_check_separates_a_well_formed_file_from_a_sound_design(tmp_path, capsys):
+    """A well-formed scenario whose design is not sound exits 1 with its findings first
+    (and as a list in --json); each finding is made exactly when its condition holds."""
+    import json
+
+    from cpsmc.analysis.summary import FINDINGS
+    from cpsmc.io.starter import starter_scenario
+
+    def check(text, *extra):
+        path = tmp_path / "s.toml"
+        path.write_text(text)
+        status = main(["check", str(path), *extra])
+        return status, capsys.readouterr().out
+
+    base = starter_scenario("double-integrator")
+    assert check(base) == (0, check(base)[1]) and "no finding on the design" in check(base)[1]
+    status, out = check(base, "--json")
+    assert status == 0 and json.loads(out)["findings"] == []
+
+    unstable = base.replace("poles = [0.9]", "poles = [1.2]")
+    status, out = check(unstable)
+    assert status == 1
+    assert out.splitlines()[0].endswith("well-formed, but the design is NOT sound (3 findings):")
+    assert out.splitlines()[1].startswith("  sliding-motion-unstable: the largest sliding pole has |z| = 1.2 >= 1")
+    status, out = check(unstable, "--json")
+    design = json.loads(out)
+    codes = [f["code"] for f in design["findings"]]
+    assert status == 1 and set(codes) <= set(FINDINGS)
+    ms = design["mean_square"]
+    # one mean-square finding per phase whose radius is >= 1, computed independently here
+    assert codes.count("mean-square-unstable") == (ms["spectral_radius"] >= 1) + (
+        ms["reaching_phase_spectral_radius"] >= 1
+    )
+
+    short = base.replace("N = 12", "N = 6").replace("R = 0.0 ", "R = 0.01")
+    status, out = check(short, "--json")
+    assert status == 1 and [f["code"] for f in json.loads(out)["findings"]] == ["horizon-shorter-than-control"]
+
+    limited = base.replace("# [constraints]", "[constraints]").replace("# u_min = -50.0", "u_min = 1.0")
+    limited = limited.replace("# u_max = 50.0", "u_max = 50.0")
+    status, out = check(limited, "--json")
+    findings = json.loads(out)["findings"]
+    assert status == 1 and [f["code"] for f in findings] == ["limits-cannot-hold-steady-state"]
+    assert "u_s = [0.0], outside [u_min, u_max] at u1" in findings[0]["message"]
+    status, out = check(limited.replace("u_min = 1.0", "u_min = -1.0"), "--json")
+    assert status == 0 and json.loads(out)["mean_square"]["of"] == "the law without its limits"

@@ -25,6 +25,7 @@ from ..sim.batch import simulate_batch
 from ..sim.records import LoopOptions
 from .figures import MonteCarloMoment, plot_second_moment
 from .loop import MeanSquareAnalysis, analyze, layer_scale
+from .summary import LAW, LAW_WITHOUT_LIMITS
 from .mjls import MarkovJumpSystem
 
 if TYPE_CHECKING:
@@ -58,6 +59,10 @@ class AnalysisReport(Record):
         The certificate over the fits' credible boxes (``--robust-links``); omitted without.
     controller : str
         The analysed controller's label.
+    analysed : str
+        What the exact analysis and the runs are of: ``"the law"``, or for a scenario
+        with ``[constraints]`` ``"the law without its limits"`` (the loop under a QP is not
+        a linear jump system; :func:`~cpsmc.sim.simulate.simulate` runs it with them).
     steps : int
         The transient's length.
     monte_carlo : MonteCarloMoment
@@ -75,6 +80,7 @@ class AnalysisReport(Record):
     posterior: dict[str, Any] | None = field(metadata=OMIT_EMPTY)
     robust_links_certificate: dict[str, Any] | None = field(metadata=OMIT_EMPTY)
     controller: str
+    analysed: str
     steps: int
     monte_carlo: MonteCarloMoment
     scenario: dict[str, Any]
@@ -163,6 +169,9 @@ class AnalysisOptions:
 def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | None = None) -> dict[str, Any]:
     """Analyze the scenario's loop and write ``analysis.json`` and ``second_moment.{fmt}``.
 
+    A scenario with ``[constraints]`` is analysed without them (the limits make the loop
+    nonlinear), and the report says so (``analysed``); the runs then drop them too.
+
     The Monte Carlo runs start from ``x0`` scaled so that ``||C x0||_inf = 1e-3 eta``,
     deep inside the boundary layer, where the real loop and the linearized one agree to
     about ``|s| / eta``; the figure shows both, rescaled back to ``x0``.
@@ -228,6 +237,10 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
         controller = baselines[baseline]
     else:
         controller = scenario.controller(kind)
+    analysed = LAW
+    if controller.constraints is not None:  # as `cpsmc check` does, and said in both
+        controller = replace(controller, constraints=None, solver=None)
+        analysed = LAW_WITHOUT_LIMITS
     steps = scenario.steps if steps is None else steps
     check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=runs, parameter="runs")
     if errors is not None or robust_plants:  # measured before the analysis and the runs
@@ -324,6 +337,7 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
         posterior=over_posterior,
         robust_links_certificate=over_box,
         controller=controller.name,
+        analysed=analysed,
         steps=steps,
         monte_carlo=monte_carlo,
         scenario=scenario.to_dict(),

@@ -10,10 +10,23 @@ import numpy as np
 
 from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
+from ..qp.constraints import StateBox
 from .invariance import invariance_residuals
 from .loop import analyze
 
-__all__ = ["design_summary"]
+__all__ = ["design_summary", "design_findings", "FINDINGS", "LAW", "LAW_WITHOUT_LIMITS"]
+
+#: The findings of :func:`design_findings`: what makes a well-formed scenario's design unsound.
+FINDINGS = {
+    "sliding-motion-unstable": "a sliding pole on or outside the unit circle: the sliding motion diverges",
+    "mean-square-unstable": "a mean-square spectral radius >= 1 in the boundary layer or the reaching phase",
+    "horizon-shorter-than-control": "N < M: inputs past the prediction horizon act on no predicted output",
+    "limits-cannot-hold-steady-state": "the steady state's input (or state) lies outside the limits",
+}
+
+#: What an analysis is of (``of`` in ``cpsmc check --json``, ``analysed`` in analysis.json).
+LAW = "the law"
+LAW_WITHOUT_LIMITS = "the law without its limits"
 
 
 def design_summary(scenario: Scenario) -> dict[str, Any]:
@@ -96,7 +109,7 @@ def design_summary(scenario: Scenario) -> dict[str, Any]:
                     else None,
                 )
             out["mean_square"] = {
-                "of": "the law without its limits" if controller.constraints is not None else "the law",
+                "of": LAW_WITHOUT_LIMITS if controller.constraints is not None else LAW,
                 "spectral_radius": result.spectral_radius,
                 "reachable_spectral_radius": result.reachable_spectral_radius,
                 "reaching_phase_spectral_radius": result.reaching_phase["spectral_radius"],
@@ -105,6 +118,7 @@ def design_summary(scenario: Scenario) -> dict[str, Any]:
             }
         except Exception as exc:  # a design the analysis does not cover: say why, keep the rest
             out["mean_square"] = {"not_analyzed": str(exc)}
+    out["findings"] = design_findings(scenario, out)
     if controller.constraints is not None:
         planner = controller.planner()
         qp = planner.qp if planner is not None else None
@@ -115,3 +129,81 @@ def design_summary(scenario: Scenario) -> dict[str, Any]:
             "soft_slacks": int(qp.n_soft) if qp is not None else None,
         }
     return out
+
+
+def design_findings(scenario: Scenario, design: dict[str, Any]) -> list[dict[str, str]]:
+    """What makes the design of a well-formed scenario unsound, each as ``{"code",
+    "message"}`` (codes: :data:`FINDINGS`); empty when none is found.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    design : dict
+        Its :func:`design_summary` so far (poles, horizons, mean square).
+    """
+    found = []
+    radius = design["sliding_pole_radius"]
+    if radius >= 1.0:
+        found.append(
+            {
+                "code": "sliding-motion-unstable",
+                "message": f"the largest sliding pole has |z| = {radius:.6g} >= 1: on the surface s = 0 "
+                "the state diverges; choose [surface] poles inside the unit circle",
+            }
+        )
+    ms = design.get("mean_square", {})
+    for phase, key in (("boundary layer", "spectral_radius"), ("reaching phase", "reaching_phase_spectral_radius")):
+        if key in ms and not ms[key] < 1.0:
+            found.append(
+                {
+                    "code": "mean-square-unstable",
+                    "message": f"the mean-square spectral radius in the {phase} is {ms[key]:.6g} >= 1 under "
+                    "the channel: E|x(k)|^2 grows; `cpsmc design` searches the poles, q and eps for a "
+                    "stable design",
+                }
+            )
+    N, M = design["horizons"]["N"], design["horizons"]["M"]
+    if N < M:
+        found.append(
+            {
+                "code": "horizon-shorter-than-control",
+                "message": f"N = {N} < M = {M}: the entries of the sequence past step N act on no predicted "
+                "output, so only R chooses them; give N >= M",
+            }
+        )
+    limits = scenario.constraints
+    if limits is not None:
+        n, m = scenario.plant.n_states, scenario.plant.n_inputs
+        ref = scenario.reference
+        rows = (
+            [(float(t), xs, us) for t, xs, us in zip(ref.times, ref.x_s, ref.u_s, strict=True)]
+            if ref is not None
+            else [(0.0, np.zeros(n), np.zeros(m))]
+        )
+        tol = 1e-9
+        for t, xs, us in rows:
+            bad = [i for i in range(m) if not limits.u_min[i] - tol <= us[i] <= limits.u_max[i] + tol]
+            for box in getattr(limits, "bounds", ()):
+                if isinstance(box, StateBox):  # x_s must lie in it
+                    lo, hi = box.limits(n)
+                    bad_x = [i for i in range(n) if not lo[i] - tol <= xs[i] <= hi[i] + tol]
+                    if bad_x:
+                        found.append(
+                            {
+                                "code": "limits-cannot-hold-steady-state",
+                                "message": f"the steady state from t = {t:g} s has x_s = "
+                                f"{[round(float(v), 6) for v in xs]} outside the state bounds at "
+                                f"x{bad_x[0] + 1}: the loop cannot settle there",
+                            }
+                        )
+            if bad:
+                found.append(
+                    {
+                        "code": "limits-cannot-hold-steady-state",
+                        "message": f"the steady state from t = {t:g} s needs u_s = "
+                        f"{[round(float(v), 6) for v in us]}, outside [u_min, u_max] at u{bad[0] + 1}: the "
+                        "actuator cannot hold it; widen the limits or change the reference",
+                    }
+                )
+    return found

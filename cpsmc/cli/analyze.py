@@ -111,8 +111,9 @@ def run(args: argparse.Namespace) -> int:
     )
     done = write_analysis(scenario, out, options)
     summary = done["summary"]
+    of = "" if summary["analysed"] == "the law" else f" ({summary['analysed']}: simulate runs them)"
     line = (
-        f"{summary['controller']}: spectral radius {summary['spectral_radius']:.6g} "
+        f"{summary['controller']}{of}: spectral radius {summary['spectral_radius']:.6g} "
         f"({'mean-square stable' if summary['mean_square_stable'] else 'NOT mean-square stable'}), "
         f"{summary['reachable_spectral_radius']:.6g} on the states reached from the start "
         f"({'stable' if summary['reachable_mean_square_stable'] else 'NOT stable'}), "

@@ -8,6 +8,9 @@ from pathlib import Path
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
+#: The exit status of a well-formed scenario whose design has findings (2: not well-formed).
+FINDINGS_STATUS = 1
+
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
@@ -17,7 +20,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         description="Validate a scenario and print its design: the sliding poles and their radius, "
         "the reaching law and its band, the gains' norms, the invariance residual of every "
         "applied delay for the given N and M (exact), the mean-square spectral radii under the "
-        "channel (in and outside the boundary layer) and the QP's size. Nothing is run or written.",
+        "channel (in and outside the boundary layer) and the QP's size. Nothing is run or written. "
+        "Exit status: 0 the file is well-formed and no finding was made; 1 it is well-formed but "
+        "the design is not sound (findings, listed first: an unstable sliding motion, a mean-square "
+        "radius >= 1 in either phase, N < M, limits that cannot hold the steady state); 2 the file "
+        "is not a valid scenario.",
     )
     check.add_argument("scenario", help="TOML scenario file")
     check.add_argument("--json", action="store_true", help="print the design as JSON on stdout")
@@ -37,13 +44,20 @@ def run(args: argparse.Namespace) -> int:
     scenario = parse_scenario(data, source=str(path), need_channel=False, folder=path.parent)
     design = design_summary(scenario)
     design["defaults"] = defaults_used(data)
+    status = FINDINGS_STATUS if design["findings"] else 0
     if args.json:
         print(json.dumps(design, indent=2))
-        return 0
+        return status
     plant, reaching = design["plant"], design["reaching"]
     poles = ", ".join(f"{re:.4g}{im:+.4g}j" if im else f"{re:.4g}" for re, im in design["sliding_poles"])
+    findings = design["findings"]
     lines = [
-        f"{args.scenario}: valid; n = {plant['n']}, m = {plant['m']}, T = {plant['T']:g} s",
+        f"{args.scenario}: well-formed, but the design is NOT sound ({len(findings)} "
+        f"finding{'s' if len(findings) > 1 else ''}):"
+        if findings
+        else f"{args.scenario}: well-formed; no finding on the design",
+        *(f"  {f['code']}: {f['message']}" for f in findings),
+        f"n = {plant['n']}, m = {plant['m']}, T = {plant['T']:g} s",
         f"sliding poles (z-plane): {poles or 'none (n = m)'}; largest |z| {design['sliding_pole_radius']:.4g}",
         f"reaching law: {reaching['law']}, q = {reaching['q']:g}, eps = {reaching['eps']:g}, "
         f"1 - qT = {reaching['1 - qT']:.4g}, band {reaching['band']:.4g}",
@@ -88,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
             )
         )
     print("\n".join(lines))
-    return 0
+    return status
 
 
 def _short(values: list[float]) -> str:

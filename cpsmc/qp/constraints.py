@@ -156,18 +156,19 @@ class StateBox(PredictionConstraint):
         object.__setattr__(self, "x_max", hi)
         _check_soft_flag(self.soft)
 
-    def _vectors(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+    def limits(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(x_min, x_max)`` as ``(n,)`` vectors (infinite where a side is unbounded)."""
         lo = _expand(self.x_min, n, "x_min", -np.inf)
         hi = _expand(self.x_max, n, "x_max", np.inf)
         return lo, hi
 
     def rows(self, model: PredictionModel) -> RowBlock:
         n = model.plant.n_states
-        lo, hi = self._vectors(n)
+        lo, hi = self.limits(n)
         return _box_rows(model, np.eye(n), lo, hi, self.soft)
 
     def bounds_on(self, n_states: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
-        lo, hi = self._vectors(n_states)
+        lo, hi = self.limits(n_states)
         return np.eye(n_states), lo, hi, [f"x[{i + 1}]" for i in range(n_states)]
 
 
