@@ -34,7 +34,19 @@ nav:
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
   - Gallery: generated/gallery
-  - API reference: api.md
+  - API reference:
+      - api/index.md
+      - Model: api/model.md
+      - Network: api/network.md
+      - QP: api/qp.md
+      - Control: api/control.md
+      - Simulation: api/sim.md
+      - Input and output: api/io.md
+      - Analysis: api/analysis.md
+      - Generated C: api/codegen.md
+      - The real loop: api/realloop.md
+      - Studies and campaigns: api/studies.md
+      - Errors: api/errors.md
 plugins:
   - search
   - gallery:
@@ -47,6 +59,9 @@ plugins:
         python:
           options:
             docstring_style: numpy
+            scoped_crossrefs: true
+            extensions:
+              - docs/hooks/sphinx_roles.py:SphinxRoles
             show_source: false
             show_root_heading: true
             members_order: source

@@ -116,7 +116,18 @@ def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_p
         cwd=root,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    assert (tmp_path / "site" / "api" / "index.html").read_text().count("PSMCLaw") > 0
+    assert (tmp_path / "site" / "api" / "model" / "index.html").read_text().count("PSMCLaw") > 0
+    # the docstrings' Sphinx roles are links: none is left as text, none half-converted
+    links = 0
+    for page in (tmp_path / "site" / "api").rglob("index.html"):
+        html = page.read_text()
+        text = re.sub(r"<[^>]+>", "", html)
+        assert not re.search(r":(mod|class|func|meth|data|attr|exc|obj):`", text), page
+        assert not re.search(r"\]\[cpsmc[\w.]*\]", text), page  # a reference Markdown did not read
+        links += html.count('class="autorefs autorefs-internal"')
+    assert links > 400  # about 560 when written
+    sim = (tmp_path / "site" / "api" / "sim" / "index.html").read_text()
+    assert 'id="cpsmc.sim.simulate.simulate"' in sim  # the loop's entry point is documented
     # the gallery ran: every example has its page with its own printed numbers and figure
     gallery = tmp_path / "site" / "generated" / "gallery"
     for script in sorted((root / "docs" / "examples").glob("plot_*.py")):
@@ -127,7 +138,9 @@ def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_p
     shutil.copytree(root / "docs", broken / "docs")
     shutil.copy(root / "mkdocs.yml", broken / "mkdocs.yml")
     page = broken / "docs" / "security.md"
-    page.write_text(page.read_text() + "\nSee [nowhere](no-such-page.md).\n")
+    page.write_text(
+        page.read_text() + "\nSee [nowhere](no-such-page.md) and [`this`][cpsmc.no_such_object].\n"
+    )
     failed = subprocess.run(
         [*build, "-f", str(broken / "mkdocs.yml"), "-d", str(tmp_path / "site2")],
         capture_output=True,
@@ -137,3 +150,30 @@ def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_p
         cwd=broken,  # the gallery's folders are relative to the configuration's
     )
     assert failed.returncode != 0 and "no-such-page.md" in failed.stderr
+    assert "Could not find cross-reference target 'cpsmc.no_such_object'" in failed.stderr
+
+
+def test_the_api_pages_turn_sphinx_roles_into_cross_references():
+    """The Griffe extension of the API pages: a role becomes a link to where the pages
+    show its target (the subpackage's export), an undocumented attribute links to what
+    documents it, a name outside cpsmc is code, a bare name is resolved in scope."""
+    import importlib.util
+    from pathlib import Path
+
+    griffe = pytest.importorskip("griffe")
+    path = Path(__file__).parents[1] / "docs" / "hooks" / "sphinx_roles.py"
+    spec = importlib.util.spec_from_file_location("sphinx_roles", path)
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
+    pkg = griffe.load("cpsmc")
+    exported = hook._exports(pkg)
+    scenario = pkg["io.scenario"]
+    convert = lambda text, obj=scenario: hook.convert(text, obj, pkg, exported)  # noqa: E731
+    assert convert(":func:`~cpsmc.io.scenario.load_scenario`") == "[`load_scenario`][cpsmc.io.load_scenario]"
+    assert convert(":class:`cpsmc.model.law.PSMCLaw`") == "[`cpsmc.model.law.PSMCLaw`][cpsmc.model.PSMCLaw]"
+    assert convert(":func:`scipy.signal.place_poles`") == "`scipy.signal.place_poles`"
+    # a dataclass field has no entry of its own: its class documents it
+    assert convert(":attr:`~cpsmc.sim.records.LoopOptions.u_prev0`") == "[`u_prev0`][cpsmc.sim.LoopOptions]"
+    # a bare name, as Python finds it from the docstring's module (an import of it here)
+    assert convert(":class:`Scenario`") == "[`Scenario`][cpsmc.io.Scenario]"
+    assert convert("no role") == "no role"

@@ -11,7 +11,7 @@ their spectral radius is an eigenvalue with a positive semidefinite eigenvector
   positive functional on the cone); it stops when the error the last steps' rate
   extrapolates to is below the tolerance.
 
-The operators are given as a function on flat vectors (:func:`radius`). Every result is a
+The operators are given as a function on flat vectors (:meth:`cpsmc.analysis.mjls.MarkovJumpSystem.radius` gives them). Every result is a
 :class:`SpectralRadius` that says which method gave it, whether it converged, the last
 growth ratios and the residual ``||L v - rho v|| / ||L v||`` at the returned vector.
 """

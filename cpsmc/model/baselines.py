@@ -5,8 +5,8 @@ engine (the step loop, the batched and compiled engines, the real loop, the QP a
 mean-square analysis) run them unchanged.
 
 - **Packetized predictive control** (PPC; Quevedo, Nesic and others): the sequence of
-  ``M`` inputs that minimizes the finite-horizon cost ``sum_{p=1}^{N} x(k+p)' Q_x x(k+p)
-  + sum_{j=0}^{M-1} u(k+j)' R_u u(k+j)`` of the model's predictions (inputs after ``M``
+  ``M`` inputs that minimizes the finite-horizon cost
+  ``sum_{p=1}^{N} x(k+p)' Q_x x(k+p) + sum_{j=0}^{M-1} u(k+j)' R_u u(k+j)`` of the model's predictions (inputs after ``M``
   zero, as PSMC's ``Psi``), buffered at the actuator. With input or rate limits it is the
   QP of that cost under the limits (:class:`~cpsmc.qp.constrained.ConstrainedLaw`
   solves it, centred on this closed form with this Hessian): PSMC's nearest relative,

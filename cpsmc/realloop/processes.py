@@ -170,7 +170,7 @@ class NodeGroup:
             thread.join()
 
     def results(self) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
-        """What each node streamed (:meth:`_Stream.collect`) and what each said on stderr."""
+        """What each node streamed (collected from its stdout) and what each said on stderr."""
         results = {name: stream.collect() for name, stream in self.streams.items()}
         errors = {name: stream.stderr_text() for name, stream in self.streams.items() if stream.stderr_text()}
         return results, errors

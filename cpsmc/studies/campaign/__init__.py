@@ -1,6 +1,6 @@
-"""Monte Carlo campaigns: the spec (:mod:`.spec`), one chunk of runs (:mod:`.chunks`),
-where chunks run (:mod:`.executors`), the run into a folder (:mod:`.runner`), the
-checksummed Parquet store (:mod:`.data`) and the report (:mod:`.report`)."""
+"""Monte Carlo campaigns: the spec (:mod:`~cpsmc.studies.campaign.spec`), one chunk of runs (:mod:`~cpsmc.studies.campaign.chunks`),
+where chunks run (:mod:`~cpsmc.studies.campaign.executors`), the run into a folder (:mod:`~cpsmc.studies.campaign.runner`), the
+checksummed Parquet store (:mod:`~cpsmc.studies.campaign.data`) and the report (:mod:`~cpsmc.studies.campaign.report`)."""
 
 from __future__ import annotations
 

@@ -10,8 +10,8 @@ per point, one grandchild per run; the same for every controller and backend, so
 meet the same delay realizations). The seed is recorded in each row, and the point's
 scenario is written to ``points/``, so any run replays exactly with ``cpsmc simulate
 POINT.toml --seed SEED``. Work is split into chunks of runs, each a pure function of
-the spec and its index (:mod:`.chunks`); :mod:`.runner` runs them through
-:mod:`.executors` and stores them with :mod:`.data`.
+the spec and its index (:mod:`~cpsmc.studies.campaign.chunks`); :mod:`~cpsmc.studies.campaign.runner` runs them through
+:mod:`~cpsmc.studies.campaign.executors` and stores them with :mod:`~cpsmc.studies.campaign.data`.
 """
 
 from __future__ import annotations
