@@ -578,7 +578,9 @@ def test_check_separates_a_well_formed_file_from_a_sound_design(tmp_path, capsys
     status, out = check(unstable)
     assert status == 1
     assert out.splitlines()[0].endswith("well-formed, but the design is NOT sound (3 findings):")
-    assert out.splitlines()[1].startswith("  sliding-motion-unstable: the largest sliding pole has |z| = 1.2 >= 1")
+    assert out.splitlines()[1].startswith(
+        "  sliding-motion-unstable: the largest sliding pole has |z| = 1.2 >= 1"
+    )
     status, out = check(unstable, "--json")
     design = json.loads(out)
     codes = [f["code"] for f in design["findings"]]
@@ -591,7 +593,9 @@ def test_check_separates_a_well_formed_file_from_a_sound_design(tmp_path, capsys
 
     short = base.replace("N = 12", "N = 6").replace("R = 0.0 ", "R = 0.01")
     status, out = check(short, "--json")
-    assert status == 1 and [f["code"] for f in json.loads(out)["findings"]] == ["horizon-shorter-than-control"]
+    assert status == 1 and [f["code"] for f in json.loads(out)["findings"]] == [
+        "horizon-shorter-than-control"
+    ]
 
     limited = base.replace("# [constraints]", "[constraints]").replace("# u_min = -50.0", "u_min = 1.0")
     limited = limited.replace("# u_max = 50.0", "u_max = 50.0")

@@ -25,8 +25,8 @@ from ..sim.batch import simulate_batch
 from ..sim.records import LoopOptions
 from .figures import MonteCarloMoment, plot_second_moment
 from .loop import MeanSquareAnalysis, analyze, layer_scale
-from .summary import LAW, LAW_WITHOUT_LIMITS
 from .mjls import MarkovJumpSystem
+from .summary import LAW, LAW_WITHOUT_LIMITS
 
 if TYPE_CHECKING:
     from .certificate import Certificate

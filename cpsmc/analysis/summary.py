@@ -153,7 +153,10 @@ def design_findings(scenario: Scenario, design: dict[str, Any]) -> list[dict[str
             }
         )
     ms = design.get("mean_square", {})
-    for phase, key in (("boundary layer", "spectral_radius"), ("reaching phase", "reaching_phase_spectral_radius")):
+    for phase, key in (
+        ("boundary layer", "spectral_radius"),
+        ("reaching phase", "reaching_phase_spectral_radius"),
+    ):
         if key in ms and not ms[key] < 1.0:
             found.append(
                 {

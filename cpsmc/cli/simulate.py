@@ -146,7 +146,8 @@ def run(args: argparse.Namespace) -> int:
             plot_run(
                 result,
                 out / f"trajectory.{args.format}",
-                title=f"{result.controller} on {Path(args.scenario).name}, " + _what_ran(args, links, seed_used),
+                title=f"{result.controller} on {Path(args.scenario).name}, "
+                + _what_ran(args, links, seed_used),
                 names=scenario.signal_names,
                 log=args.log,
                 limits=scenario.constraints,

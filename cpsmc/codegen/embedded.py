@@ -174,7 +174,9 @@ def write_embedded(
     import osqp
 
     out.mkdir(parents=True, exist_ok=True)
-    written = generate(replace(controller, constraints=None, solver=None), prefix=prefix).write(out, readme=False)
+    written = generate(replace(controller, constraints=None, solver=None), prefix=prefix).write(
+        out, readme=False
+    )
     header, source = _glue(controller, planner, prefix)
     written += [
         atomic_write_text(out / f"{prefix}_qp.h", header),
