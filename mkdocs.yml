@@ -5,23 +5,43 @@ site_dir: site
 strict: true
 theme:
   name: material
+  features:
+    - navigation.tabs
+    - navigation.indexes
+    - content.code.copy
 nav:
-  - Overview: README.md
-  - Model: model.md
-  - Scenario files: scenario.md
-  - Command line: cli.md
-  - Output files: outputs.md
-  - Reproduction of the paper: reproduction.md
-  - Constrained actuators: constrained.md
-  - Nonlinear plants: nonlinear.md
-  - References and setpoints: reference.md
-  - Mean-square analysis: analysis.md
-  - NCS baselines: baselines.md
-  - The real loop: real-loop.md
-  - Real networks (ns-3): network.md
-  - Security: security.md
-  - Generated C: codegen.md
-  - Campaigns: campaigns.md
+  - Home: README.md
+  - Guide:
+      - Model: model.md
+      - Reproduction of the paper: reproduction.md
+      - Constrained actuators: constrained.md
+      - Nonlinear plants: nonlinear.md
+      - References and setpoints: reference.md
+      - Mean-square analysis: analysis.md
+      - NCS baselines: baselines.md
+      - The real loop: real-loop.md
+      - Real networks (ns-3): network.md
+      - Security: security.md
+      - Generated C: codegen.md
+      - Campaigns: campaigns.md
+  - Reference:
+      - Scenario files: scenario.md
+      - Command line: cli.md
+      - Output files: outputs.md
+      - Architecture: architecture.md
+      - API reference:
+          - api/index.md
+          - Model: api/model.md
+          - Network: api/network.md
+          - QP: api/qp.md
+          - Control: api/control.md
+          - Simulation: api/sim.md
+          - Input and output: api/io.md
+          - Analysis: api/analysis.md
+          - Generated C: api/codegen.md
+          - The real loop: api/realloop.md
+          - Studies and campaigns: api/studies.md
+          - Errors: api/errors.md
   - Studies:
       - Paper claims: studies/paper-claims.md
       - Delay bounds: studies/delay-bounds.md
@@ -31,22 +51,8 @@ nav:
       - Mean-square stability map: studies/mean-square.md
       - Markov validity: studies/markov-validity.md
       - NCS baselines: studies/baselines.md
-  - Benchmarks: benchmarks.md
-  - Architecture: architecture.md
   - Gallery: generated/gallery
-  - API reference:
-      - api/index.md
-      - Model: api/model.md
-      - Network: api/network.md
-      - QP: api/qp.md
-      - Control: api/control.md
-      - Simulation: api/sim.md
-      - Input and output: api/io.md
-      - Analysis: api/analysis.md
-      - Generated C: api/codegen.md
-      - The real loop: api/realloop.md
-      - Studies and campaigns: api/studies.md
-      - Errors: api/errors.md
+  - Benchmarks: benchmarks.md
 plugins:
   - search
   - gallery:

@@ -91,6 +91,28 @@ def test_every_repository_path_in_the_docs_exists():
     assert not missing, missing
 
 
+def _screenshots_of(site, out):
+    """benchmarks/site_screenshots.py on the built site, where Chromium is installed:
+    every page it looks at is in the site and gives a picture."""
+    import importlib.util
+    import struct
+
+    path = Path(__file__).parents[1] / "benchmarks" / "site_screenshots.py"
+    spec = importlib.util.spec_from_file_location("site_screenshots", path)
+    shots = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(shots)
+    for _, page, _ in shots.PAGES:
+        assert (site / page).is_file(), page  # the script's pages exist, Chromium or not
+    if shots.chromium() is None:
+        return
+    assert shots.main(["--site", str(site), "--out", str(out), "--only", "home", "api-sim", "network"]) == 0
+    for name in ("home", "api-sim", "network"):
+        data = (out / f"{name}.png").read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n"
+        width, height = struct.unpack(">II", data[16:24])
+        assert width == 1300 and height > 1000, name
+
+
 @pytest.mark.slow
 def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_path):
     """mkdocs build --strict (the API reference from the docstrings included) passes with
@@ -128,6 +150,7 @@ def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_p
     assert links > 400  # about 560 when written
     sim = (tmp_path / "site" / "api" / "sim" / "index.html").read_text()
     assert 'id="cpsmc.sim.simulate.simulate"' in sim  # the loop's entry point is documented
+    _screenshots_of(tmp_path / "site", tmp_path / "shots")
     # the gallery ran: every example has its page with its own printed numbers and figure
     gallery = tmp_path / "site" / "generated" / "gallery"
     for script in sorted((root / "docs" / "examples").glob("plot_*.py")):
