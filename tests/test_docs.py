@@ -150,6 +150,9 @@ def test_the_documentation_site_builds_strictly_and_a_broken_link_fails_it(tmp_p
     assert links > 400  # about 560 when written
     sim = (tmp_path / "site" / "api" / "sim" / "index.html").read_text()
     assert 'id="cpsmc.sim.simulate.simulate"' in sim  # the loop's entry point is documented
+    # no page shows an escaped pipe: inside a table's code span a pipe is written as is
+    for page in (tmp_path / "site").rglob("*.html"):
+        assert "\\|" not in re.sub(r"<[^>]+>", "", page.read_text(encoding="utf-8")), page
     _screenshots_of(tmp_path / "site", tmp_path / "shots")
     # the gallery ran: every example has its page with its own printed numbers and figure
     gallery = tmp_path / "site" / "generated" / "gallery"
@@ -200,3 +203,65 @@ def test_the_api_pages_turn_sphinx_roles_into_cross_references():
     # a bare name, as Python finds it from the docstring's module (an import of it here)
     assert convert(":class:`Scenario`") == "[`Scenario`][cpsmc.io.Scenario]"
     assert convert("no role") == "no role"
+
+
+def _commands():
+    """(command path, its parser) for every command of ``cpsmc`` that takes arguments."""
+    import argparse
+
+    from cpsmc.cli.main import build_parser
+
+    def walk(parser, path):
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if path and not subs:
+            yield path, parser
+        for sub in subs:
+            for name, child in sub.choices.items():
+                yield from walk(child, [*path, name])
+
+    return list(walk(build_parser(), []))
+
+
+def _flags(parser):
+    return {o for a in parser._actions for o in a.option_strings if o.startswith("--") and o != "--help"}
+
+
+def test_the_command_line_page_documents_every_option_of_every_command():
+    """docs/cli.md against the parsers (what --help prints): every command has its section,
+    every option is in it (or in the table of shared options, which names exactly the
+    commands that take each), every choice of an option is written, and no section
+    documents an option its command does not have."""
+    text = (Path(__file__).parents[1] / "docs" / "cli.md").read_text()
+    sections = {}
+    for part in re.split(r"^## ", text, flags=re.M)[1:]:
+        head = re.match(r"`cpsmc ([a-z-]+(?: [a-z][a-z-]*)?)", part)
+        if head:
+            sections[head.group(1)] = sections.get(head.group(1), "") + part
+    table = text[text.index("<!-- common-options -->") :].split("\n\n")[0]
+    shared, previous = {}, None
+    for row in table.splitlines()[3:]:
+        option, commands, _ = (cell.strip() for cell in row.strip("|").split(" | ", 2))
+        flag = re.match(r"`(--[a-z-]+)", option).group(1)
+        named = previous if commands == "the same" else set(re.findall(r"`([a-z][a-z -]*)`", commands))
+        shared[flag], previous = (named, option), named
+    commands = _commands()
+    for flag, (named, _) in shared.items():
+        takes = {" ".join(path) for path, parser in commands if flag in _flags(parser)}
+        assert named == takes, f"{flag}: the table names {sorted(named)}, the parsers {sorted(takes)}"
+    for path, parser in commands:
+        name = " ".join(path)
+        section = sections.get(name) or sections.get(path[0])
+        assert section is not None, f"docs/cli.md has no section for cpsmc {name}"
+        documented = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", section)) - {"--help"}
+        own = _flags(parser) - set(shared)
+        assert own <= documented, f"cpsmc {name}: {sorted(own - documented)} not in docs/cli.md"
+        assert documented <= _flags(parser), (
+            f"cpsmc {name}: docs/cli.md has {sorted(documented - _flags(parser))}"
+        )
+        for action in parser._actions:
+            if action.choices and action.option_strings and action.option_strings[-1] != "--help":
+                where = section + shared.get(action.option_strings[-1], (set(), ""))[1]
+                for choice in action.choices:
+                    assert str(choice) in where, (
+                        f"cpsmc {name} {action.option_strings[-1]}: {choice!r} not written"
+                    )
