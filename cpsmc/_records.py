@@ -12,10 +12,9 @@ import dataclasses
 import json
 import math
 import re
+import sys
 from collections.abc import Callable
 from typing import Any
-
-import numpy as np
 
 __all__ = [
     "Record",
@@ -82,11 +81,12 @@ def jsonable(value: Any) -> Any:
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
+    np = sys.modules.get("numpy")  # a value holds numpy objects only once numpy is imported
+    if np is not None and isinstance(value, np.ndarray):
         return jsonable(value.tolist())
-    if isinstance(value, (np.integer,)):
+    if np is not None and isinstance(value, np.integer):
         return int(value)
-    if isinstance(value, (float, np.floating)):
+    if isinstance(value, float) or (np is not None and isinstance(value, np.floating)):
         return None if not math.isfinite(float(value)) else float(value)
     return value
 

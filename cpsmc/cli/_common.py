@@ -7,11 +7,14 @@ import re
 import sys
 from pathlib import Path
 
-import numpy as np
+from typing import TYPE_CHECKING
 
-from .._validation import read_text
 from ..errors import CPSMCError, TraceError
-from ..sim.records import SolverSummary
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..sim.records import SolverSummary
 
 __all__ = ["read_delays", "solver_warning", "grid", "format_option", "campaign_options"]
 
@@ -21,6 +24,10 @@ _INTEGER = re.compile(r"[+-]?[0-9]+")
 def read_delays(path: str, option: str = "--delays") -> np.ndarray:
     """One integer per line, digits only (blank lines and ``#`` comments ignored);
     ``option`` names the argument in error messages."""
+    import numpy as np
+
+    from .._validation import read_text
+
     lines = read_text(Path(path), f"{option}: delay file", TraceError).splitlines()
     values = []
     for number, line in enumerate(lines, start=1):
@@ -54,6 +61,8 @@ def solver_warning(solver: SolverSummary | None) -> str | None:
 
 def grid(text: str, name: str) -> list[float]:
     """``start:stop:count`` (``count`` evenly spaced values) or a comma-separated list."""
+    import numpy as np
+
     try:
         if ":" in text:
             start, stop, count = text.split(":")
@@ -89,7 +98,7 @@ def emit(args: argparse.Namespace, line: str, summary_file: Path) -> None:
 
 def format_option(p: argparse.ArgumentParser) -> None:
     """``--format`` of every command that draws."""
-    from ..io.plotting import FORMATS
+    from ..io.choices import FORMATS
 
     p.add_argument(
         "--format",

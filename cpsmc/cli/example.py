@@ -15,9 +15,9 @@ __all__: list[str] = []  # a command module: add_parser and run, the protocol of
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
-    from ..studies.examples import EXAMPLES
+    from ..studies.catalog import EXAMPLES
 
-    examples = "\n".join(f"  {name:17} {line}" for name, (_, line) in EXAMPLES.items())
+    examples = "\n".join(f"  {name:17} {line}" for name, line in EXAMPLES.items())
     example = sub.add_parser(
         "example",
         help="run a worked example beyond the paper (" + ", ".join(EXAMPLES) + ")",

@@ -13,7 +13,7 @@ __all__: list[str] = []  # a command module: add_parser and run, the protocol of
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the command to ``sub`` (see :mod:`cpsmc.cli`)."""
-    from ..io.starter import STARTERS
+    from ..io.choices import STARTERS
 
     init = sub.add_parser(
         "init",

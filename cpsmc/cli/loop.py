@@ -6,11 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .._validation import parse_toml, read_bytes, read_text
 from ..errors import CPSMCError, ProblemError
 from ..io.run_folder import check_out_dir
-from ..network.channel import check_lumped_trace
-from ..sim.metrics import format_time
 from ._common import emit, json_option, read_delays
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
@@ -64,8 +61,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 def run(args: argparse.Namespace) -> int:
     """Run the command on the parsed ``args``; the exit status (see :mod:`cpsmc.cli`)."""
+    from .._validation import parse_toml, read_bytes, read_text
     from ..io.scenario import load_scenario
+    from ..network.channel import check_lumped_trace
     from ..realloop import LoopInterrupted, LoopSettings, run_loop
+    from ..sim.metrics import format_time
 
     if args.delays is not None and args.steps is not None:
         raise CPSMCError("--delays fixes the run's length: it goes without --steps")

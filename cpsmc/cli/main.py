@@ -10,16 +10,15 @@ finished chunks, says how to resume, and exits with ``128 + signal``.
 from __future__ import annotations
 
 import argparse
-import logging
+import contextlib
 import os
 import re
 import signal
 import sys
 import warnings
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
-from .._version import __version__
 from ..errors import CPSMCError, CPSMCWarning
 from . import (
     analyze,
@@ -61,8 +60,48 @@ COMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _Version(argparse.Action):
+    """``--version``: the installed version, read only when asked (importlib.metadata is
+    slow to import)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any, **kwargs: Any) -> None:
+        from .._version import __version__
+
+        print(f"cpsmc {__version__}")  # on stdout, as argparse's version action prints
+        parser.exit()
+
+
+class _OnlyCommand:
+    """The subparsers of ``cpsmc``, with the options of one command only: every command
+    keeps its name and one-line help (what ``cpsmc --help`` lists), but only the command
+    being run gets its options, since building them all is most of the time ``--help``
+    takes. ``command=None`` builds every command in full."""
+
+    def __init__(self, sub: argparse._SubParsersAction[argparse.ArgumentParser], command: str | None) -> None:
+        self._sub, self._command = sub, command
+
+    def add_parser(self, name: str, **kwargs: Any) -> Any:
+        if self._command is None or name == self._command:
+            return self._sub.add_parser(name, **kwargs)
+        self._sub.add_parser(name, help=kwargs.get("help"))
+        return _Ignored()
+
+
+class _Ignored:
+    """Takes every call a command's ``add_parser`` makes on a parser that is not built."""
+
+    def __getattr__(self, name: str) -> Any:
+        return lambda *args, **kwargs: self
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and tests).
+
+    Parameters
+    ----------
+    command : str, optional
+        Build only this command's options (the others keep their name and help, and
+        ``cpsmc --help`` prints the same); every command's by default.
 
     Returns
     -------
@@ -74,10 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Predictive sliding-mode control of networked systems "
         "with delay and packet dropout (Zhang et al., IEEE Access 2019).",
     )
-    parser.add_argument("--version", action="version", version=f"cpsmc {__version__}")
+    parser.add_argument("--version", action=_Version, nargs=0, help="show the installed version and exit")
     sub = parser.add_subparsers(dest="command", required=True)
-    for command in COMMANDS:
-        command.add_parser(sub)
+    only = cast("argparse._SubParsersAction[argparse.ArgumentParser]", _OnlyCommand(sub, command))
+    for module in COMMANDS:
+        module.add_parser(only)
     return parser
 
 
@@ -146,8 +186,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv : sequence of str, optional
         The arguments (``sys.argv[1:]`` by default).
     """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = argv[0] if argv and not argv[0].startswith("-") else ""  # "": no command's options
+    args = build_parser(command).parse_args(argv)
+    import logging  # after the parse: not for --help
+
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
-    args = build_parser().parse_args(argv)
     for name in ("steps", "seed", "seeds", "workers", "runs"):
         value = getattr(args, name, None)
         minimum = 1 if name in ("steps", "workers") else 2 if name == "runs" else 0
@@ -157,11 +201,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         from .._process import sigterm_raises
         from .._progress import quiet
-        from ..io.plotting import figure_dpi
 
+        dpi = getattr(args, "dpi", None)
+        if dpi is None:  # the plotting module (numpy, the loop) only for a command given --dpi
+            resolution: contextlib.AbstractContextManager[None] = contextlib.nullcontext()
+        else:
+            from ..io.plotting import figure_dpi
+
+            resolution = figure_dpi(dpi)
         with (
             warnings.catch_warnings(),
-            figure_dpi(getattr(args, "dpi", None)),
+            resolution,
             quiet(getattr(args, "quiet", False)),
             sigterm_raises(),  # clean-up runs on SIGTERM as on Ctrl-C: no orphan, no scratch left
         ):

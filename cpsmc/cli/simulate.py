@@ -7,11 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..errors import CPSMCError, TraceError
 from ..io.run_folder import RunFolder
-from ..sim.metrics import format_time
 from ._common import emit, format_option, json_option, read_delays, solver_warning
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
@@ -76,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io.scenario import load_scenario, resolve_seed
     from ..io.summaries import RunSummary
     from ..network.channel import DelayTrace
+    from ..sim.metrics import format_time
 
     folder = RunFolder(args.out, "--out")  # checked before any work
     out = folder.path
@@ -252,6 +250,8 @@ def _link_counts(trace: Any, compose: str, bounds: tuple[int, int] | None) -> di
     lost or is late), their share and longest run, and, with the scenario's bounds, the
     dropout steps of the chain model (delays above tau_max; isolated losses are not), and
     the steps the actuator ran on an older sequence."""
+
+    import numpy as np
 
     def held(delays: Any) -> Any:
         return np.diff(delays) == 1

@@ -8,7 +8,21 @@ controllers and runs them).
 
 from __future__ import annotations
 
-from .run_folder import RunFolder
-from .scenario import Scenario, load_scenario, paper_scenario_path, parse_scenario
+from typing import TYPE_CHECKING
+
+import lazy_loader as _lazy
+
+if TYPE_CHECKING:
+    from .run_folder import RunFolder
+    from .scenario import Scenario, load_scenario, paper_scenario_path, parse_scenario
+
+# imported on first use: the command line reads cpsmc.io.formats and the starters alone
+__getattr__, __dir__, _ = _lazy.attach(
+    __name__,
+    submod_attrs={
+        "run_folder": ["RunFolder"],
+        "scenario": ["Scenario", "load_scenario", "paper_scenario_path", "parse_scenario"],
+    },
+)
 
 __all__ = ["RunFolder", "Scenario", "load_scenario", "paper_scenario_path", "parse_scenario"]

@@ -19,6 +19,7 @@ import numpy as np
 from ..errors import ProblemError
 from ..network.channel import Network
 from ..sim.simulate import SimulationResult
+from .choices import FORMATS
 from .names import SignalNames
 
 __all__ = [
@@ -36,9 +37,6 @@ __all__ = [
     "FORMATS",
     "PAPER_FIGURES",
 ]
-
-#: Figure formats (the path's suffix): PNG, or vector PDF and SVG.
-FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
 
 
 def check_format(value: str) -> str:

@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CPSMCError
-from .output import write_json
 
 __all__ = ["RunFolder", "check_out_dir", "SUMMARY"]
 
@@ -149,6 +148,8 @@ class RunFolder:
             The summary's path.
         """
         self.start()
+        from .output import write_json  # numpy: only when a summary is written
+
         path = write_json(self.path / SUMMARY, summary)
         self.written.append(path)
         return path

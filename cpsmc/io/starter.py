@@ -6,15 +6,11 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from ..errors import ProblemError
+from .choices import STARTERS
 from .schema import TABLES, Key
 
 __all__ = ["STARTERS", "starter_scenario"]
-
-#: The plants a starter can be written for.
-STARTERS = ("paper", "double-integrator", "quadruple-tank")
 
 
 def _paper() -> dict[str, Any]:
@@ -27,6 +23,8 @@ def _paper() -> dict[str, Any]:
 
 
 def _matrix(value: Any, indent: int = 5) -> str:
+    import numpy as np  # not at import: the command line's parser reads STARTERS
+
     rows = np.atleast_2d(np.asarray(value, dtype=float))
     body = (",\n" + " " * indent).join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in rows)
     return f"[{body}]"
@@ -37,10 +35,14 @@ def _names(prefix: str, count: int) -> str:
 
 
 def _vector(value: Any) -> str:
+    import numpy as np
+
     return "[" + ", ".join(repr(float(v)) for v in np.asarray(value, dtype=float).ravel()) + "]"
 
 
 def _plant(name: str) -> dict[str, Any]:
+    import numpy as np
+
     if name == "paper":
         plant = _paper()["plant"]
         return {
@@ -96,6 +98,8 @@ def _plant(name: str) -> dict[str, Any]:
 def _starter_values(plant: str) -> tuple[dict[str, Any], dict[str, dict[str, tuple[str, bool]]]]:
     """The plant's description and, per table, the value text of each key the starter
     writes and whether it is set (True) or shown commented out at an example (False)."""
+    import numpy as np
+
     p = _plant(plant)
     n, m = np.shape(p["B"])
     channel = _paper()["channel"]  # the paper's two chains (Sec. IV) for every starter

@@ -36,6 +36,7 @@ from ..qp.constraints import ConstraintSet, StateBox, bound_violations
 from ..qp.problem import InputConstraints
 from ..sim.records import LoopOptions
 from ..sim.simulate import SimulationResult, simulate
+from . import catalog
 
 __all__ = ["EXAMPLES", "quadruple_tank_example", "QuadrupleTankSummary"]
 
@@ -329,8 +330,5 @@ def _follow_schedule(
 
 #: name -> (runner, one line)
 EXAMPLES: dict[str, tuple[Callable[..., dict[str, Any]], str]] = {
-    "quadruple-tank": (
-        quadruple_tank_example,
-        "PSMC on the nonlinear quadruple-tank process with level bounds, hard and soft",
-    ),
+    "quadruple-tank": (quadruple_tank_example, catalog.EXAMPLES["quadruple-tank"]),
 }
