@@ -6,7 +6,6 @@ import argparse
 import re
 import sys
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from ..errors import CPSMCError, TraceError
