@@ -605,3 +605,53 @@ def test_check_separates_a_well_formed_file_from_a_sound_design(tmp_path, capsys
     assert "u_s = [0.0], outside [u_min, u_max] at u1" in findings[0]["message"]
     status, out = check(limited.replace("u_min = 1.0", "u_min = -1.0"), "--json")
     assert status == 0 and json.loads(out)["mean_square"]["of"] == "the law without its limits"
+
+
+def test_a_step_without_a_count_says_when_it_starts_and_ends(monkeypatch, tmp_path):
+    """working(): one line at the start and one with the duration on a log; a ticking
+    line on a terminal; nothing within quiet(). A build says it only when it compiles."""
+    import io
+
+    from cpsmc import _progress
+    from cpsmc._progress import quiet, working
+    from cpsmc.codegen.build import build_library, cache_key
+
+    log = io.StringIO()
+    monkeypatch.setattr("sys.stderr", log)
+    with working("compiling X"):
+        pass
+    lines = log.getvalue().splitlines()
+    assert lines[0] == "cpsmc: compiling X ..." and re.fullmatch(
+        r"cpsmc: compiling X: done in \d+\.\d s", lines[1]
+    )
+    with quiet(), working("hidden"):
+        pass
+    assert "hidden" not in log.getvalue()
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    terminal = Terminal()
+    monkeypatch.setattr("sys.stderr", terminal)
+    monkeypatch.setattr(_progress, "TICK", 0.01)
+    with working("ticking"):
+        import time
+
+        time.sleep(0.05)
+    assert "cpsmc: ticking ... 00:00" in terminal.getvalue() and "ticking: done in" in terminal.getvalue()
+
+    monkeypatch.setenv("CPSMC_CACHE", str(tmp_path / "cache"))
+    log = io.StringIO()
+    monkeypatch.setattr("sys.stderr", log)
+
+    def sources(folder):
+        (folder / "one.c").write_text("int one(void) { return 1; }\n")
+        return [str(folder / "one.c")]
+
+    key = cache_key("a test library", str(tmp_path))
+    first = build_library("libone.so", key, sources, ["-shared", "-fPIC"], what="a test library")
+    assert f"cpsmc: compiling a test library (first use, cached in {first.parent}) ..." in log.getvalue()
+    said = log.getvalue()
+    assert build_library("libone.so", key, sources, ["-shared", "-fPIC"], what="a test library") == first
+    assert log.getvalue() == said  # cached: nothing compiled, nothing said

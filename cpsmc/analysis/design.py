@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .._progress import progress
 from .._records import Record
 from .._validation import check_memory, positive_int
 from ..errors import CPSMCWarning, ProblemError
@@ -208,9 +209,9 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
     candidates: list[dict[str, Any]] = []
     radii = [0.1, 0.3, 0.5, 0.7, 0.85, 0.95]
     horizons = list(range(M, M + 7))
-    for N in horizons:
-        for radius in radii:
-            candidates.append(_candidate(base, radius, N, steps))
+    grid = [(N, radius) for N in horizons for radius in radii]
+    for N, radius in progress(grid, what="design: the grid of N and pole radii"):
+        candidates.append(_candidate(base, radius, N, steps))
 
     def admissible(c: dict[str, Any]) -> bool:
         return math.isfinite(c["cost"]) and c["rho"] <= limit and c["reaching"] <= limit
@@ -236,7 +237,7 @@ def design(scenario: Scenario, margin: float = 0.1, steps: int | None = None) ->
     high = radii[index + 1] if index + 1 < len(radii) else (1.0 + best["pole_radius"]) / 2
     ratio = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = low, high
-    for _ in range(12):
+    for _ in progress(range(12), what="design: refining the pole radius"):
         left, right = b - ratio * (b - a), a + ratio * (b - a)
         cl, cr = (
             _candidate(base, left, best["N"], steps),
@@ -348,7 +349,7 @@ def tradeoffs(chosen: Design, path: Any, steps: int | None = None) -> tuple[Any,
     assert network is not None
     steps = scenario.steps if steps is None else int(steps)
     rows = []
-    for scale in (0.5, 1.0, 1.5, 2.0):
+    for scale in progress((0.5, 1.0, 1.5, 2.0), what="design: sensitivity to the dropouts"):
         links = [
             DelayChain(
                 c.tau_max, c.rho_max, np.array(scale_dropouts(c.P.tolist(), c.tau_max, scale)), name=c.name

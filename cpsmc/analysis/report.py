@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._progress import progress
+from .._progress import progress, working
 from .._records import OMIT_EMPTY, Record
 from .._validation import check_memory, check_run_memory, positive_int
 from ..control.compensator import Compensation
@@ -245,15 +245,16 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
     check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=runs, parameter="runs")
     if errors is not None or robust_plants:  # measured before the analysis and the runs
         _check_robust_memory(controller, scenario, errors)
-    result = analyze(
-        controller,
-        scenario.network,
-        scenario.x0,
-        steps,
-        plant=scenario.true_plant,
-        disturbance=scenario.disturbance,
-        weights=scenario.analysis_weights,
-    )
+    with working("exact mean-square analysis (moments, radii of both phases, cost)"):
+        result = analyze(
+            controller,
+            scenario.network,
+            scenario.x0,
+            steps,
+            plant=scenario.true_plant,
+            disturbance=scenario.disturbance,
+            weights=scenario.analysis_weights,
+        )
     law = controller.law
     x_s = np.zeros(scenario.plant.n_states)
     if controller.reference is not None:  # the runs follow the analysed row only
@@ -297,11 +298,13 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
 
         # the loop the moments were computed on: with error feedback under a mismatch, E(k) is in it
         system = loop_system(controller, scenario.network, scenario.true_plant)
-        proof = certify(system, radius=result.spectral_radius)
+        with working("certificate: coupled Lyapunov matrices"):
+            proof = certify(system, radius=result.spectral_radius)
         proof.write(out / "certificate.npz")
     robust: dict[str, Any] | None = None
     if errors is not None or robust_plants:
-        robust = _robust_certificate(controller, scenario, errors, out)
+        with working("robust certificate over the plants (both phases)"):
+            robust = _robust_certificate(controller, scenario, errors, out)
     over_posterior: dict[str, Any] | None = None
     if fits is not None:
         from .posterior import posterior_radii
@@ -324,7 +327,8 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
 
         assert scenario.network is not None
         try:  # none found is an answer too: said, with the rest kept
-            proof_links = certify_links(controller, fits, scenario.network.compose, scenario.true_plant)
+            with working("robust certificate over the chains' credible set"):
+                proof_links = certify_links(controller, fits, scenario.network.compose, scenario.true_plant)
         except ProblemError as exc:
             over_box = {"certified": False, "why": str(exc)}
         else:

@@ -105,14 +105,21 @@ def format_option(p: argparse.ArgumentParser) -> None:
         default="png",
         help="figure format (default: %(default)s; pdf and svg are vector figures)",
     )
-    p.add_argument(
-        "--quiet", action="store_true", help="no progress bar (there is none when stderr is not a terminal)"
-    )
+    quiet_option(p)
     p.add_argument(
         "--dpi",
         type=int,
         default=None,
         help="resolution of PNG figures, dots per inch (default 120; 30 to 1200)",
+    )
+
+
+def quiet_option(p: argparse.ArgumentParser) -> None:
+    """``--quiet`` of every command that shows progress."""
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress and no 'compiling' lines (no bar either when stderr is not a terminal)",
     )
 
 

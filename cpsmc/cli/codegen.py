@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..errors import CPSMCError
 from ..io.run_folder import check_out_dir
+from ._common import quiet_option
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
@@ -42,6 +43,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="the real loop's nodes instead: the C program of cpsmc loop --nodes c (c_node.c with "
         "the generated loop and the plant's constants; closed form only)",
     )
+    quiet_option(codegen)
     codegen.set_defaults(run=run)
 
 

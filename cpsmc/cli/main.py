@@ -212,7 +212,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         with (
             warnings.catch_warnings(),
             resolution,
-            quiet(getattr(args, "quiet", False)),
+            # --quiet, or --json into a pipe (a program reads it): no progress
+            quiet(
+                getattr(args, "quiet", False) or (getattr(args, "json", False) and not sys.stdout.isatty())
+            ),
             sigterm_raises(),  # clean-up runs on SIGTERM as on Ctrl-C: no orphan, no scratch left
         ):
             warnings.showwarning = _show_warning

@@ -12,7 +12,7 @@ from ..io.run_folder import check_out_dir
 
 if TYPE_CHECKING:
     from ..realloop.ns3 import NetworkRun
-from ._common import emit, json_option
+from ._common import emit, json_option, quiet_option
 
 __all__: list[str] = []  # a command module: add_parser and run, the protocol of cpsmc.cli
 
@@ -34,6 +34,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     network.add_argument("--seed", type=int, help="the run's seed (default: the NETSPEC's seed)")
     network.add_argument("--out", required=True, help="output folder")
     json_option(network, "summary.json")
+    quiet_option(network)
     network.set_defaults(run=run)
 
 

@@ -18,6 +18,7 @@ import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from .._progress import working
 from ..errors import BackendNotFound, ProblemError
 
 __all__ = [
@@ -177,12 +178,13 @@ def build_library(
     with tempfile.TemporaryDirectory(dir=folder) as scratch:
         work = Path(scratch)
         arguments = list(write_sources(work))
-        done = subprocess.run(
-            [cc, *flags, "-o", str(work / "output"), *arguments, "-lm"],
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-        )
+        with working(f"compiling {what} (first use, cached in {folder})"):
+            done = subprocess.run(
+                [cc, *flags, "-o", str(work / "output"), *arguments, "-lm"],
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+            )
         if done.returncode != 0:
             raise ProblemError(f"{cc} could not build {what}:\n{done.stderr.strip()[:2000]}")
         os.replace(work / "output", library)

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from .._files import atomic_write_text
+from .._progress import progress, quiet
 from ..io.output import versions, write_json, write_table
 from ..io.scenario import Scenario, load_scenario, paper_scenario_path, parse_scenario
 from ..network.channel import ChainEstimate, DelayTrace, Network, fit_segments
@@ -140,7 +141,9 @@ def network_traces(scenario: Scenario, spec: NetSpec, runs: int, steps: int, see
     seed : int
         The first seed; the draws use ``SeedSequence(seed)``.
     """
-    networks = [simulate_network(scenario, spec.with_seed(seed + r), steps) for r in range(runs)]
+    runs_bar = progress(range(runs), what=f"{spec.kind}: ns-3 runs")
+    with quiet():  # each run's own lines: the bar counts them
+        networks = [simulate_network(scenario, spec.with_seed(seed + r), steps) for r in runs_bar]
     bounds, fits, per_link = {}, {}, {}
     for link in ("ca", "sc"):
         tau_max = max(run.bounds[link][0] for run in networks)

@@ -14,6 +14,7 @@ import numpy as np
 
 from ..._files import atomic_write_text
 from ..._process import NS3_SCRATCH, die_with_parent, scratch_folder
+from ..._progress import working
 from ..._records import Record
 from ..._validation import check_memory, format_duration, positive_int
 from ...errors import ProblemError
@@ -186,14 +187,15 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
         (work / "config.txt").write_text("".join(f"{key} {value}\n" for key, value in config.items()))
         start = time.perf_counter()
         try:
-            done = subprocess.run(
-                [str(program), str(work / "config.txt"), str(work / "packets.txt")],
-                capture_output=True,
-                text=True,
-                timeout=wait,
-                env={**os.environ, "NS_LOG": ""},
-                preexec_fn=die_with_parent(),
-            )
+            with working(f"ns-3: {steps} periods of the loop's traffic over {spec.kind}"):
+                done = subprocess.run(
+                    [str(program), str(work / "config.txt"), str(work / "packets.txt")],
+                    capture_output=True,
+                    text=True,
+                    timeout=wait,
+                    env={**os.environ, "NS_LOG": ""},
+                    preexec_fn=die_with_parent(),
+                )
         except subprocess.TimeoutExpired:
             raise ProblemError(
                 f"ns-3 ran past {wait:.0f} s on {spec.kind}; "

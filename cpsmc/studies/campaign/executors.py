@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._progress import shown
 from ...errors import BackendNotFound
 from .chunks import run_chunk
 from .data import (
@@ -88,7 +89,8 @@ class Progress:
         self.start = time.perf_counter()
         self.last = 0.0
         self.bar = None
-        if getattr(self.stream, "isatty", lambda: False)():
+        self.silent = not shown()  # --quiet: neither a bar nor lines
+        if not self.silent and getattr(self.stream, "isatty", lambda: False)():
             from tqdm import tqdm
 
             # tqdm's rate is (n - initial) / elapsed: the chunks found on disk do not count
@@ -96,6 +98,8 @@ class Progress:
 
     def step(self) -> None:
         self.done += 1
+        if self.silent:
+            return
         if self.bar is not None:
             self.bar.update(1)
             return
