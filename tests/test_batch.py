@@ -161,3 +161,86 @@ def test_every_engine_refuses_a_plant_with_another_sampling_time(engine):
         else:
             simulate_batch(scenario.controller(), scenario.x0, seeds=[1, 2], network=scenario.network, steps=40,
                            engine=engine, options=options)  # fmt: skip
+
+
+def test_the_batch_metrics_equal_the_per_run_metrics_exactly():
+    """batch_metrics is compute_metrics of every run at once: the same floats, bit for
+    bit, on runs that settle, that never reach the band, that diverge (NaN), with and
+    without a delay-free reference."""
+    from cpsmc.sim.metrics import batch_metrics, compute_metrics
+
+    rng = np.random.default_rng(7)
+    runs, steps, n, m = 40, 120, 3, 2
+    decay = np.exp(-np.linspace(0.0, 1.0, steps + 1)[None, :] * rng.uniform(0.5, 8, runs)[:, None])
+    x = rng.normal(size=(runs, steps + 1, n)) * decay[..., None]
+    s = rng.normal(size=(runs, steps + 1, m)) * decay[..., None] ** 2
+    u = rng.normal(size=(runs, steps, m))
+    u_free = u + 1e-3 * rng.normal(size=u.shape)
+    x[3, 60:] = np.nan  # diverged
+    s[3, 60:] = np.nan
+    s[5] = 1.0  # never in the band
+    x[6, -1] = 10.0  # leaves the tolerance at the last step
+    for free in (None, u_free):
+        batch = batch_metrics(x, u, s, 0.01, 0.05, 0.01, free)
+        for r in range(runs):
+            single = compute_metrics(x[r], u[r], s[r], 0.01, 0.05, 0.01, None if free is None else free[r])
+            assert batch[r].to_dict() == pytest.approx(single.to_dict(), rel=0, abs=0, nan_ok=True), r
+    assert (
+        np.isnan(batch[3].settling_time)
+        and np.isnan(batch[5].reach_time)
+        and np.isnan(batch[6].settling_time)
+    )
+
+
+def test_the_compiled_batch_gives_the_same_numbers_on_any_number_of_threads(tmp_path, monkeypatch):
+    """The runs are split over threads, each writing its own rows: 1, 2 and 3 threads
+    (uneven slices) give identical arrays, with the links drawn in C and on given traces."""
+    pytest.importorskip("cpsmc.codegen.build").compiler()
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.codegen.c_loop import generate
+    from cpsmc.codegen.compiled import RUNS_PER_THREAD, build, run_threads
+
+    monkeypatch.setenv("CPSMC_CACHE", str(tmp_path))
+    scenario = load_scenario(paper_scenario_path())
+    controller = scenario.controller()
+    runs = 3 * RUNS_PER_THREAD + 5
+    X0 = np.ascontiguousarray(np.broadcast_to(scenario.x0, (runs, 3)))
+    sampled = build(generate(controller, network=scenario.network), 3, 2)
+    keys = np.arange(runs, dtype=np.uint64) * 7919
+    one = sampled.run_sampled(X0, keys, 120, threads=1)
+    for threads in (2, 3):
+        other = sampled.run_sampled(X0, keys, 120, threads=threads)
+        for a, b in zip(one[:3], other[:3], strict=True):
+            np.testing.assert_array_equal(a, b)
+        for a, b in zip(one[3], other[3], strict=True):
+            np.testing.assert_array_equal(a, b)
+    plain = build(generate(controller), 3, 2)
+    applied = one[3][1]
+    base = plain.run(X0, applied, threads=1)
+    for a, b in zip(base, plain.run(X0, applied, threads=3), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert run_threads(8, RUNS_PER_THREAD - 1) == 1 and run_threads(2, 10 * RUNS_PER_THREAD) == 2
+    monkeypatch.setenv("CPSMC_THREADS", "1")
+    assert run_threads(None, 10 * RUNS_PER_THREAD) == 1
+    monkeypatch.setenv("CPSMC_THREADS", "two")
+    with pytest.raises(ProblemError, match="CPSMC_THREADS = 'two' but must be an integer >= 1"):
+        run_threads(None, 100)
+    with pytest.raises(ProblemError, match="threads = 0 but must be an integer >= 1"):
+        run_threads(0, 100)
+
+
+def test_the_keys_of_the_c_sampling_are_the_seed_sequences_first_words():
+    """cpsmc._seeds.first_words is SeedSequence(seed).generate_state(1, uint64) of each
+    seed, for one-word integers done all at once, and for the rest by numpy itself."""
+    from cpsmc._seeds import first_words
+
+    rng = np.random.default_rng(11)
+    seeds = [0, 1, 2**32 - 1, 2**32, 2**64 + 3, np.int64(5), *rng.integers(0, 2**32, 3000).tolist()]
+    seeds += np.random.SeedSequence(4).spawn(3)
+    expected = [
+        (s if isinstance(s, np.random.SeedSequence) else np.random.SeedSequence(s)).generate_state(
+            1, np.uint64
+        )[0]
+        for s in seeds
+    ]
+    np.testing.assert_array_equal(first_words(seeds), np.array(expected, dtype=np.uint64))

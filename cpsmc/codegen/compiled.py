@@ -13,7 +13,7 @@ from ..errors import ProblemError
 from .build import build_library, cache_key, compiler
 from .c_loop import GeneratedCode
 
-__all__ = ["CompiledLoop", "build", "FLAGS"]
+__all__ = ["CompiledLoop", "build", "FLAGS", "run_threads", "RUNS_PER_THREAD"]
 
 #: Flags of the engine's build: no -ffast-math, which would reorder the arithmetic.
 FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -85,12 +85,14 @@ class CompiledLoop:
         u_min: np.ndarray | None = None,
         u_max: np.ndarray | None = None,
         equilibria: tuple[np.ndarray, np.ndarray] | None = None,
+        threads: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``runs`` closed loops on applied-delay traces ``delays`` ``(R, steps)`` from
         ``x0`` ``(R, n)``: returns ``x`` ``(R, steps + 1, n)``, ``u`` ``(R, steps, m)``
         and the events ``(R, 5)`` (hold_last, zero_input, sequences_used, diverged_at,
         clipped). ``equilibria`` ``(x_s, u_s)``, ``(steps, n)`` and ``(steps, m)``: the
-        steady state of the reference in force at each stamp (the origin when None)."""
+        steady state of the reference in force at each stamp (the origin when None).
+        ``threads``: see :func:`run_threads` (the runs are split, the numbers are not)."""
         runs, steps = delays.shape
         n, m = self.n, self.m
         x0 = np.ascontiguousarray(x0, dtype=np.float64)
@@ -106,21 +108,26 @@ class CompiledLoop:
             raise ProblemError(f"w has shape {w_c.shape} but must be ({runs}, {steps}, {n})")
         bounds = _limits(u_min, u_max)
         about = _equilibria(equilibria, steps, n, m)
-        code = self._batch(
-            runs,
-            steps,
-            pointer(x0),
-            d.ctypes.data_as(ctypes.POINTER(ctypes.c_int32)),
-            pointer(w_c),
-            pointer(bounds[0]),
-            pointer(bounds[1]),
-            pointer(about[0]),
-            pointer(about[1]),
-            pointer(x),
-            pointer(u),
-            events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
-        )
-        _check_code(code)
+
+        def part(a: int, b: int) -> int:
+            return int(
+                self._batch(
+                    b - a,
+                    steps,
+                    pointer(x0[a:b]),
+                    d[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_int32)),
+                    pointer(None if w_c is None else w_c[a:b]),
+                    pointer(bounds[0]),
+                    pointer(bounds[1]),
+                    pointer(about[0]),
+                    pointer(about[1]),
+                    pointer(x[a:b]),
+                    pointer(u[a:b]),
+                    events[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+                )
+            )
+
+        _check_code(_in_threads(part, runs, threads))
         return x, u, events
 
     def run_sampled(
@@ -131,12 +138,14 @@ class CompiledLoop:
         u_min: np.ndarray | None = None,
         u_max: np.ndarray | None = None,
         equilibria: tuple[np.ndarray, np.ndarray] | None = None,
+        threads: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
         """``runs`` closed loops whose links the C draws (``{prefix}_batch_sampled``; the
         code must be generated with the network): ``seeds`` ``(R,)`` uint64, one per run.
         Returns ``x``, ``u``, the events ``(R, 7)`` (those of :meth:`run`, then the C-A and
         S-C dropouts) and the delays ``(lumped, applied, tau_ca, tau_sc)``, each ``(R,
-        steps)`` int64."""
+        steps)`` int64. Each run draws from its own seed, so splitting the runs over
+        ``threads`` changes no number."""
         if self._sampled is None:
             raise ProblemError("this loop was generated without a network: no sampled batch")
         runs, n, m = len(seeds), self.n, self.m
@@ -151,22 +160,87 @@ class CompiledLoop:
         about = _equilibria(equilibria, steps, n, m)
         pointer = _double_pointer
         bounds = _limits(u_min, u_max)
-        code = self._sampled(
-            runs,
-            steps,
-            pointer(x0),
-            keys.ctypes.data_as(ctypes.POINTER(ctypes.c_uint64)),
-            pointer(bounds[0]),
-            pointer(bounds[1]),
-            pointer(about[0]),
-            pointer(about[1]),
-            pointer(x),
-            pointer(u),
-            *[d.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)) for d in delays],
-            events.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
-        )
-        _check_code(code)
+        sampled = self._sampled
+
+        def part(a: int, b: int) -> int:
+            return int(
+                sampled(
+                    b - a,
+                    steps,
+                    pointer(x0[a:b]),
+                    keys[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_uint64)),
+                    pointer(bounds[0]),
+                    pointer(bounds[1]),
+                    pointer(about[0]),
+                    pointer(about[1]),
+                    pointer(x[a:b]),
+                    pointer(u[a:b]),
+                    *[d[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_int64)) for d in delays],
+                    events[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+                )
+            )
+
+        _check_code(_in_threads(part, runs, threads))
         return x, u, events, tuple(delays)
+
+
+#: Fewest runs a thread of the compiled batch takes (fewer: fewer threads).
+RUNS_PER_THREAD = 32
+
+
+def run_threads(threads: int | None, runs: int) -> int:
+    """How many threads the compiled batch splits ``runs`` over: ``threads``, else
+    ``$CPSMC_THREADS``, else the processors this process may use; at most one per
+    :data:`RUNS_PER_THREAD` runs. The runs are independent and each writes its own rows,
+    so the numbers do not depend on it.
+
+    Parameters
+    ----------
+    threads : int, optional
+        Threads asked for (>= 1).
+    runs : int
+        Runs in the batch.
+    """
+    import os
+
+    if threads is None:
+        text = os.environ.get("CPSMC_THREADS", "")
+        if text:
+            if not text.isdigit() or int(text) < 1:
+                raise ProblemError(f"CPSMC_THREADS = {text!r} but must be an integer >= 1")
+            threads = int(text)
+        else:
+            threads = (
+                len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+            )
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ProblemError(f"threads = {threads!r} but must be an integer >= 1", parameter="threads")
+    return max(1, min(threads, runs // RUNS_PER_THREAD))
+
+
+def _in_threads(part: Any, runs: int, threads: int | None) -> int:
+    """``part(a, b)`` on consecutive slices of the runs, in threads (ctypes releases the
+    GIL during the call); the first non-zero return code, or 0."""
+    count = run_threads(threads, runs)
+    if count == 1:
+        return int(part(0, runs))
+    import threading
+
+    edges = [runs * i // count for i in range(count + 1)]
+    codes = [0] * count
+
+    def work(i: int) -> None:
+        codes[i] = part(edges[i], edges[i + 1])
+
+    workers = [threading.Thread(target=work, args=(i,)) for i in range(1, count)]
+    for worker in workers:
+        worker.start()
+    try:
+        work(0)  # this thread takes the first slice
+    finally:
+        for worker in workers:
+            worker.join()
+    return next((code for code in codes if code), 0)
 
 
 def _limits(u_min: np.ndarray | None, u_max: np.ndarray | None) -> list[np.ndarray | None]:

@@ -15,12 +15,14 @@ run through :func:`~cpsmc.sim.simulate.simulate` (one solver workspace per run).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
 
+from .._seeds import first_words
 from .._typing import ArrayLike, FloatArray, Seed
 from .._validation import check_run_memory
 from ..control.compensator import Compensator
@@ -32,7 +34,7 @@ from ..model.reference import Reference
 from ..network.channel import DelayTrace, Network
 from ..qp.problem import InputConstraints
 from . import inputs
-from .metrics import Metrics, compute_metrics
+from .metrics import Metrics, batch_metrics, compute_metrics
 from .records import DEFAULT_X_TOLERANCE, Events, LoopOptions
 from .simulate import SimulationResult, Trajectory
 from .tracking import tracking_metrics
@@ -305,21 +307,19 @@ def simulate_batch(
         x, u, events = loop(controller, plant, X0, data, w, actuator, u_prev0)
     u_free = None
     if options.delay_free_reference:
-        free = _Traces(
-            np.zeros_like(data.lumped), np.zeros_like(data.applied), np.ones_like(data.lumped, bool)
-        )
-        u_free = loop(controller, plant, X0, free, w, actuator, u_prev0)[1]
+        # without a disturbance, runs from one x0 share one delay-free loop: run it once
+        shared = w is None and bool(np.all(X0 == X0[:1]))
+        rows = 1 if shared else runs
+        zeros = np.zeros((rows, steps), dtype=np.int64)
+        free = _Traces(zeros, zeros.copy(), np.ones((rows, steps), dtype=bool))
+        u_free = loop(controller, plant, X0[:rows], free, w, actuator, u_prev0)[1]
+        if shared:
+            u_free = np.repeat(u_free, runs, axis=0)
     fields, deviation = inputs.trajectory_fields(controller, plant, x, u, data, events, u_free)
     s, T = fields["s"], plant.T
     per_run = []
-    if metrics:
-        eta = law.reaching.eta
-        for r in range(runs):  # the same per-run function as simulate: identical numbers
-            per_run.append(
-                compute_metrics(
-                    deviation[r], u[r], s[r], T, eta, x_tolerance, None if u_free is None else u_free[r]
-                )
-            )
+    if metrics:  # every run at once, equal to compute_metrics run by run (tested)
+        per_run = batch_metrics(deviation, u, s, T, law.reaching.eta, x_tolerance, u_free)
     return BatchResult(
         **fields,
         metrics=per_run,
@@ -339,12 +339,10 @@ def _compiled_loop(
     u_prev0: np.ndarray,
 ) -> tuple[FloatArray, FloatArray, Events]:
     """:func:`_loop` in generated C (the same events, the same NaN after a divergence)."""
-    from ..codegen.c_loop import generate
-    from ..codegen.compiled import build
 
     disturbed = w is not None and bool(np.any(w))
     _check_compiled_feedback(controller, plant, disturbed)
-    compiled = build(generate(controller, plant), plant.n_states, plant.n_inputs)
+    compiled = _compiled(controller, plant, None)
     bounds = _bounds(actuator, plant.n_inputs)
     x, u, counts = compiled.run(
         X0,
@@ -369,28 +367,38 @@ def _sampled_loop(
     u_prev0: np.ndarray,
 ) -> tuple[FloatArray, FloatArray, Events, _Traces]:
     """The links drawn and the loops run in generated C (``sampling="c"``)."""
-    from ..codegen.c_loop import generate
-    from ..codegen.compiled import build
 
     _check_compiled_feedback(controller, plant, disturbed=False)
-    keys = np.empty(len(seeds), dtype=np.uint64)
     for r, seed in enumerate(seeds):
         if isinstance(seed, (np.random.Generator, np.random.BitGenerator)):
             raise ProblemError(
                 f"seeds[{r}] is a {type(seed).__name__}; sampling='c' takes integers or SeedSequences",
                 parameter="seeds",
             )
-        sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        keys[r] = sequence.generate_state(1, np.uint64)[0]
-    compiled = build(generate(controller, plant, network=network), plant.n_states, plant.n_inputs)
+    keys = first_words(seeds)  # SeedSequence(seed).generate_state(1, uint64), all at once
+    compiled = _compiled(controller, plant, network)
     x, u, counts, delays = compiled.run_sampled(
-        X0, keys, steps, *_bounds(actuator, plant.n_inputs), equilibria=controller.equilibria(steps)
+        X0,
+        keys,
+        steps,
+        *_bounds(actuator, plant.n_inputs),
+        equilibria=controller.equilibria(steps),
     )
     lumped, applied, ca, sc = delays
     events = _compiled_events(counts, u, u_prev0, actuator)
     # the C engine has no error feedback, so which state packets arrived is not needed
     traces = _Traces(lumped, applied, np.ones_like(lumped, dtype=bool), ca, sc, counts[:, 5], counts[:, 6])
     return x, u, events, traces
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(controller: Controller, plant: Plant, network: Network | None) -> Any:
+    """The compiled loop of ``controller`` on ``plant`` (drawing ``network``'s links when
+    given): generated once per these objects (they are immutable), built once per code."""
+    from ..codegen.c_loop import generate
+    from ..codegen.compiled import build
+
+    return build(generate(controller, plant, network=network), plant.n_states, plant.n_inputs)
 
 
 def _compiled_events(

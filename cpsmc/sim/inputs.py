@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -223,6 +223,8 @@ def seed_list(seeds: Sequence[Seed]) -> list[Any]:
     seeds = list(seeds)
     if not seeds:
         raise ProblemError("seeds is empty; give at least one seed", parameter="seeds")
+    if all(type(seed) is int for seed in seeds) and min(cast(list[int], seeds)) >= 0:
+        return seeds  # the common case, checked at once
     for i, seed in enumerate(seeds):
         check_rng(seed, f"seeds[{i}]")
     return seeds

@@ -16,6 +16,7 @@ from .._records import Record
 __all__ = [
     "Metrics",
     "compute_metrics",
+    "batch_metrics",
     "stays_below_from",
     "format_time",
     "wilson_interval",
@@ -156,6 +157,78 @@ def compute_metrics(
             final_x_norm=float(x_norm[-1]),
             delay_invariance=invariance,
         )
+
+
+def _first_from_which(inside: np.ndarray) -> np.ndarray:
+    """Per row of ``inside`` ``(R, K)``: the first index from which it is True to the end,
+    or -1 when the last is False (:func:`stays_below_from`, row by row)."""
+    K = inside.shape[1]
+    outside = ~inside
+    # the last outside index per row: K - 1 - (index of the first True in the reversed row)
+    last_out = np.where(outside.any(axis=1), K - 1 - np.argmax(outside[:, ::-1], axis=1), -1)
+    return np.where(inside[:, -1], last_out + 1, -1)
+
+
+def _norm_inf(magnitudes: np.ndarray) -> np.ndarray:
+    """The largest entry along the last (short) axis, NaN if any is NaN: the columns'
+    elementwise maximum, many times faster than a reduction over an axis of 2 or 3."""
+    out = magnitudes[..., 0].copy()
+    for i in range(1, magnitudes.shape[-1]):
+        np.maximum(out, magnitudes[..., i], out=out)
+    return out
+
+
+def batch_metrics(
+    x: np.ndarray,
+    u: np.ndarray,
+    s: np.ndarray,
+    T: float,
+    eta: float,
+    x_tolerance: float,
+    u_delay_free: np.ndarray | None = None,
+) -> list[Metrics]:
+    """:func:`compute_metrics` of every run of a batch at once, equal to it run by run
+    (every sum is a row's own reduction, in the order the per-run function adds).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        ``(R, steps + 1, n)`` states.
+    u : numpy.ndarray
+        ``(R, steps, m)`` applied inputs.
+    s : numpy.ndarray
+        ``(R, steps + 1, m)`` sliding vectors.
+    T, eta, x_tolerance : float
+        As :func:`compute_metrics`.
+    u_delay_free : numpy.ndarray, optional
+        ``(R, steps, m)`` inputs of the same runs without delay.
+    """
+    runs = x.shape[0]
+    abs_x = np.abs(x)
+    s_norm, x_norm = _norm_inf(np.abs(s)), _norm_inf(abs_x)
+    reach = _first_from_which(s_norm <= eta)
+    settle = _first_from_which(x_norm <= x_tolerance)
+    K = s_norm.shape[1]
+    tail = s_norm[:, -max(1, K // 4) :]
+    iae = T * np.sum(abs_x.reshape(runs, -1), axis=1)
+    tv = np.sum(np.abs(np.diff(u, axis=1)).reshape(runs, -1), axis=1)
+    # the band from the reach time on: the rest of the row masked out of the maximum
+    after = np.arange(K)[None, :] >= np.where(reach < 0, K, reach)[:, None]
+    with np.errstate(invalid="ignore"):
+        band = np.max(np.where(after, s_norm, -np.inf), axis=1)
+        invariance = (
+            np.max(np.abs(u - u_delay_free).reshape(runs, -1), axis=1)
+            if u_delay_free is not None
+            else np.full(runs, np.nan)
+        )
+    max_u = np.max(np.abs(u).reshape(runs, -1), axis=1) if u.size else np.zeros(runs)
+    nan = np.nan
+    reach_t = np.where(reach < 0, nan, reach * T)  # the same product as reach * T per run
+    settle_t = np.where(settle < 0, nan, settle * T)
+    band = np.where(reach < 0, nan, band)
+    columns = (reach_t, settle_t, iae, tv, band, np.max(tail, axis=1), max_u, x_norm[:, -1], invariance)
+    # Python floats from each column at once (indexing numpy scalars run by run is the slow part)
+    return [Metrics(*row) for row in zip(*(column.tolist() for column in columns), strict=True)]
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:

@@ -52,6 +52,7 @@ def _worker_init(parent: int, spec: CampaignSpec) -> None:
     is gone (a SIGKILLed parent cannot stop its workers itself)."""
     global _WORKER_SPEC
     _WORKER_SPEC = spec
+    os.environ["CPSMC_THREADS"] = "1"  # the workers share the processors: no threads of their own
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
