@@ -689,3 +689,23 @@ def test_cpsmc_analyze_writes_the_robust_certificate_or_says_why_not(tmp_path, c
     assert (
         robust["polytope"]["kind"] == "plants" and robust["polytope"]["vertices"] == 3 and robust["certified"]
     )
+
+
+def test_the_monte_carlo_moment_says_above_or_below_and_stops_at_the_precision_floor(tmp_path):
+    """MonteCarloMoment: where the mean departs from the exact curve it says on which
+    side, and steps where either curve is below FLOOR (a double's full precision) are
+    not compared."""
+    from cpsmc.analysis.figures import FLOOR, MonteCarloMoment
+
+    exact = 10.0 ** -np.arange(0.0, 400.0, 10.0)  # reaches the floor at 1e-300
+    above = np.tile(exact * np.where(np.arange(exact.size) < 5, 1.0, 1e3), (4, 1))
+    moment = MonteCarloMoment.of(exact, above, seed=0, x0_scale=1.0)
+    assert moment.departs_at_step == 5 and moment.departs_above is True
+    assert moment.comparable_until_step == int(np.flatnonzero(exact <= FLOOR)[0]) - 1
+    assert moment.max_log10_gap == pytest.approx(3.0)
+    below = MonteCarloMoment.of(exact, above * 1e-6, seed=0, x0_scale=1.0)
+    assert below.departs_at_step == 0 and below.departs_above is False
+    agree = MonteCarloMoment.of(exact[:5], np.tile(exact[:5], (3, 1)), seed=0, x0_scale=1.0)
+    assert (
+        agree.departs_at_step is None and agree.departs_above is None and agree.comparable_until_step is None
+    )

@@ -4,6 +4,8 @@ results (matplotlib is imported only when one is drawn)."""
 
 from __future__ import annotations
 
+import math
+import textwrap
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +26,14 @@ __all__ = [
     "plot_stability_map",
     "plot_reaching_phase",
     "plot_cost_curves",
+    "FLOOR",
 ]
+
+
+#: The smallest value a double holds to its full 53 bits (``tiny / eps``, about 1e-292):
+#: below it ``|x|^2`` loses precision into the subnormal numbers, so neither curve of the
+#: second moment is drawn or compared there.
+FLOOR = float(np.finfo(float).tiny / np.finfo(float).eps)
 
 
 @dataclass(frozen=True)
@@ -48,7 +57,13 @@ class MonteCarloMoment(Record):
     departs_at_step : int or None
         The first step at which the mean is off the exact curve by more than a factor 10.
     max_log10_gap : float or None
-        The largest gap, in orders of magnitude, over the steps where both are positive.
+        The largest gap, in orders of magnitude, over the steps where both are comparable.
+    departs_above : bool or None
+        Whether the mean lies above the exact curve where it departs (None: it does not).
+    comparable_until_step : int or None
+        The last step at which both curves are above :data:`FLOOR`, the smallest value a
+        double holds to full precision; past it they are not compared (None: every step
+        is comparable).
     """
 
     runs: int
@@ -58,6 +73,8 @@ class MonteCarloMoment(Record):
     ci95_half_width: np.ndarray
     departs_at_step: int | None
     max_log10_gap: float | None
+    departs_above: bool | None
+    comparable_until_step: int | None
 
     @classmethod
     def of(cls, exact: np.ndarray, squares: np.ndarray, seed: int, x0_scale: float) -> MonteCarloMoment:
@@ -65,10 +82,11 @@ class MonteCarloMoment(Record):
         runs = squares.shape[0]
         mean = np.nanmean(squares, axis=0)
         half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
-        both = (exact > 0) & (mean > 0) & np.isfinite(mean)
+        both = (exact > FLOOR) & (mean > FLOOR) & np.isfinite(mean)
         gap = np.full(exact.shape, np.nan)
         gap[both] = np.log10(mean[both] / exact[both])
         off = np.flatnonzero(np.abs(np.nan_to_num(gap)) > 1.0)
+        lost = np.flatnonzero(~both)
         return cls(
             runs=runs,
             seed=seed,
@@ -77,6 +95,8 @@ class MonteCarloMoment(Record):
             ci95_half_width=half,
             departs_at_step=int(off[0]) if off.size else None,
             max_log10_gap=float(np.nanmax(np.abs(gap))) if both.any() else None,
+            departs_above=bool(gap[off[0]] > 0) if off.size else None,
+            comparable_until_step=int(lost[0]) - 1 if lost.size else None,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -109,41 +129,77 @@ def plot_second_moment(
     exact, mean, half = analysis.second_moment, monte_carlo.mean, monte_carlo.ci95_half_width
     t = T * np.arange(exact.size)
     fig, ax = plt.subplots(figsize=(8, 4))
+
+    def shown(values: np.ndarray) -> np.ndarray:  # a log axis, clipped at the precision floor
+        return np.where(values > FLOOR, values, np.nan)
+
     lower = mean - half
     # on a log axis a band that reaches 0 has no lower edge: there only its top is drawn
     ax.fill_between(
         t,
-        np.where(lower > 0, lower, np.nan),
-        mean + half,
-        where=lower > 0,
+        shown(lower),
+        shown(mean + half),
+        where=lower > FLOOR,
         color="C1",
         alpha=0.3,
         label="Monte Carlo, 95% band",
     )
-    ax.plot(t, mean + half, color="C1", lw=0.6, ls="--", label="top of the 95% band")
-    ax.plot(t, np.where(mean > 0, mean, np.nan), color="C1", lw=1.0, label="Monte Carlo mean")
-    ax.plot(t, np.where(exact > 0, exact, np.nan), color="C0", lw=1.8, label="exact")
+    ax.plot(t, shown(mean + half), color="C1", lw=0.6, ls="--", label="top of the 95% band")
+    ax.plot(t, shown(mean), color="C1", lw=1.0, label="Monte Carlo mean")
+    ax.plot(t, shown(exact), color="C0", lw=1.8, label="exact")
     ax.set_yscale("log")
+    _decade_ticks(ax, [shown(exact), shown(mean), shown(mean + half)])
     ax.set_xlabel("t (s)")
     ax.set_ylabel("E|x(k)|^2")
+    notes = []
     if monte_carlo.departs_at_step is not None:
         k = monte_carlo.departs_at_step
         ax.axvline(k * T, color="0.4", lw=0.8, ls=":")
-        ax.text(
-            0.99,
-            0.02,
-            f"Monte Carlo within a factor 10 of the exact curve up to step {k - 1}; beyond, up to "
-            f"1e{monte_carlo.max_log10_gap:.0f} off: the mean is carried by rare long-delay paths\n"
-            "that a finite sample does not draw (the gap shrinks as the runs grow; docs/analysis.md)",
-            transform=ax.transAxes,
-            ha="right",
-            va="bottom",
-            fontsize=7,
+        where = "above" if monte_carlo.departs_above else "below"
+        why = (
+            "the sample holds long-delay paths more often than they occur"
+            if monte_carlo.departs_above
+            else "a finite sample does not draw the rare long-delay paths that carry the mean"
+        )
+        notes.append(
+            f"Monte Carlo within a factor 10 of the exact curve up to step {k - 1}; from there {where} it, "
+            f"by a factor up to 1e{monte_carlo.max_log10_gap:.0f}: {why} (docs/analysis.md)"
+        )
+    if monte_carlo.comparable_until_step is not None:
+        k = monte_carlo.comparable_until_step
+        ax.axvline((k + 1) * T, color="0.6", lw=0.8, ls="-.")
+        notes.append(
+            f"after step {k} a curve is below {FLOOR:.0e}, where a double loses precision: not drawn, not compared"
         )
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=8)
-    fig.tight_layout()
+    # the notes as a caption under the axes, wrapped to the figure's width
+    caption = "\n".join(textwrap.fill(note, 150) for note in notes)
+    lines = caption.count("\n") + 1 if caption else 0
+    fig.set_size_inches(8, 4 + 0.16 * lines)
+    bottom = 0.16 * lines / (4 + 0.16 * lines)
+    if caption:
+        fig.text(0.01, 0.01, caption, ha="left", va="bottom", fontsize=7)
+    fig.tight_layout(rect=(0, bottom + 0.01 if caption else 0, 1, 1))
     return save_figure(fig, path)
+
+
+def _decade_ticks(ax: Any, curves: Sequence[np.ndarray]) -> None:
+    """Major ticks of a log axis at whole decades, a round number of decades apart
+    (1, 2, 5, 10, 20, 50 or 100) so that there are at most 8, over the curves' range."""
+    from matplotlib.ticker import FixedLocator, LogFormatterSciNotation, NullLocator
+
+    values = np.concatenate([c[np.isfinite(c) & (c > 0)] for c in curves] or [np.ones(1)])
+    if values.size == 0:
+        return
+    low, high = math.floor(np.log10(values.min())), math.ceil(np.log10(values.max()))
+    step = next((s for s in (1, 2, 5, 10, 20, 50, 100) if (high - low) / s <= 8), 100)
+    first = math.floor(low / step) * step
+    ax.set_ylim(10.0**first, 10.0 ** max(high, first + 1))
+    ax.yaxis.set_major_locator(FixedLocator([10.0**e for e in range(first, high + step, step)]))
+    ax.yaxis.set_major_formatter(LogFormatterSciNotation())
+    if step > 1:
+        ax.yaxis.set_minor_locator(NullLocator())
 
 
 def plot_stability_map(
