@@ -709,3 +709,32 @@ def test_the_monte_carlo_moment_says_above_or_below_and_stops_at_the_precision_f
     assert (
         agree.departs_at_step is None and agree.departs_above is None and agree.comparable_until_step is None
     )
+
+
+def test_the_tradeoffs_figure_labels_every_panel_and_flattens_rounding(tmp_path, monkeypatch):
+    """plot_cost_curves: costs that differ only by rounding are one flat line said to be
+    equal (no zigzag of 1e-14), a range within a decade is on a linear axis, and every
+    panel has tick labels."""
+    from cpsmc.analysis import figures
+
+    drawn = {}
+
+    def keep(fig, path):
+        drawn["fig"] = fig
+        return path
+
+    monkeypatch.setattr(figures, "save_figure", keep)
+    panels = [
+        ([(0.1, 1000.0), (0.5, 10.0), (0.9, 1.0)], "radius", 0.9),  # three decades: log
+        ([(9, 275.4), (10, 275.4 * (1 + 3e-15)), (11, 275.4 * (1 - 2e-15))], "N", 10),  # rounding
+        ([(0.5, 168.91), (1.0, 168.94), (2.0, 169.01)], "dropouts", 1.0),  # within a decade
+    ]
+    figures.plot_cost_curves(panels, tmp_path / "t.png")
+    fig = drawn["fig"]
+    fig.canvas.draw()
+    log, flat, linear = fig.axes
+    assert log.get_yscale() == "log" and flat.get_yscale() == "linear" and linear.get_yscale() == "linear"
+    assert any("the same cost, 275.4, at every point" in t.get_text() for t in flat.texts)
+    assert np.ptp(flat.lines[-1].get_ydata()) == 0.0  # one flat line, not the rounding noise
+    for ax in fig.axes:
+        assert [t.get_text() for t in ax.get_yticklabels() if t.get_text()], ax.get_xlabel()

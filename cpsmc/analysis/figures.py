@@ -324,16 +324,38 @@ def plot_cost_curves(
     title : str
         Figure title.
     """
+    from matplotlib.ticker import ScalarFormatter
+
     plt = pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6), squeeze=False)
     for ax, (points, label, chosen) in zip(axes[0], panels, strict=True):
-        if points:
-            ax.plot(*zip(*points, strict=True), "o-", ms=3)
         ax.axvline(chosen, color="C3", lw=0.8, ls=":")
         ax.set_xlabel(label)
         ax.set_ylabel("exact expected cost")
-        ax.set_yscale("log")
         ax.grid(True, which="both", lw=0.3)
+        costs = np.array([cost for _, cost in points], dtype=float)
+        finite = costs[np.isfinite(costs)]
+        if not finite.size:
+            continue
+        xs = [x for x, _ in points]
+        if finite.max() - finite.min() <= EQUAL_COSTS * abs(finite.max()):
+            # differences at the rounding level are no trade-off: one flat line, said so
+            value = float(np.median(finite))
+            ax.plot(xs, np.full(len(xs), value), "o-", ms=3)
+            ax.set_ylim(value * 0.99, value * 1.01)
+            ax.text(0.5, 0.9, f"the same cost, {value:.6g}, at every point\n(equal to rounding)",
+                    transform=ax.transAxes, ha="center", va="top", fontsize=7)  # fmt: skip
+        else:
+            ax.plot(xs, costs, "o-", ms=3)
+            if finite.min() > 0 and finite.max() / finite.min() > 10:  # a log axis across decades
+                ax.set_yscale("log")
+        formatter = ScalarFormatter(useOffset=False)
+        if ax.get_yscale() == "linear":
+            ax.yaxis.set_major_formatter(formatter)  # every panel labelled, no offset
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+#: Relative spread of a panel's costs at or below which they are the same cost (rounding).
+EQUAL_COSTS = 1e-9
