@@ -29,7 +29,7 @@ import numpy as np
 from cpsmc import Controller, load_scenario, paper_scenario_path
 from cpsmc.codegen.build import compiler
 from cpsmc.codegen.c_loop import generate
-from cpsmc.codegen.compiled import build
+from cpsmc.codegen.compiled import build, run_threads
 from cpsmc.codegen.embedded import build_inputs, write_embedded
 from cpsmc.network.channel import DelayTrace
 from cpsmc.sim import LoopOptions
@@ -140,6 +140,53 @@ def qp_timings(cc: str, controller: Controller, pairs: list, solver: str, repeat
     }
 
 
+def render_table(r: dict) -> str:
+    """The Markdown table of a run's results (docs/bench/codegen.md and the block
+    ``<!-- bench: codegen -->`` of docs/codegen.md; a test renders the committed JSON and
+    compares)."""
+    run_steps = 1000 * 300
+    t = r["targets"]
+    yes = lambda met: "yes" if met else "**no**"  # noqa: E731
+    rows = [
+        "| what | Python (baseline) | C | speed-up | target | met? |",
+        "|---|---|---|---|---|---|",
+        f"| sequence of law (23), per call | {r['py_sequence_ns'] / 1e3:.2f} us | {r['c_sequence_ns']:.0f} ns | "
+        f"{r['py_sequence_ns'] / r['c_sequence_ns']:.0f}x | <= 200 ns | {yes(r['c_sequence_ns'] <= 200)} |",
+        f"| closed loop on a delay trace, per step | {r['py_simulate_ns_per_step'] / 1e3:.2f} us | "
+        f"{r['c_simulate_ns_per_step']:.0f} ns | {r['py_simulate_ns_per_step'] / r['c_simulate_ns_per_step']:.0f}x "
+        f"| <= 150 ns | {yes(r['c_simulate_ns_per_step'] <= 150)} |",
+        f"| batch 1000 x 300, the loop alone, {r['threads']} threads | numpy {r['numpy_engine_loop_s']:.3f} s "
+        f"({run_steps / r['numpy_engine_loop_s'] / 1e6:.2f} M run-steps/s) | {r['c_engine_loop_s'] * 1e3:.1f} ms "
+        f"({run_steps / r['c_engine_loop_s'] / 1e6:.1f} M run-steps/s; one thread "
+        f"{r['c_engine_loop_1thread_s'] * 1e3:.1f} ms) | {r['numpy_engine_loop_s'] / r['c_engine_loop_s']:.0f}x | | |",
+        f"| batch 1000 x 300, whole call, links drawn in numpy | numpy {r['numpy_batch_s']:.3f} s | "
+        f"{r['c_batch_s'] * 1e3:.1f} ms | {r['numpy_batch_s'] / r['c_batch_s']:.1f}x | | |",
+        f"| batch 1000 x 300, whole call, links drawn in C (`sampling='c'`) | numpy {r['numpy_batch_s']:.3f} s | "
+        f"{r['c_sampled_batch_s'] * 1e3:.1f} ms ({r['c_sampled_run_steps_per_s'] / 1e6:.1f} M run-steps/s) | "
+        f"{r['c_sampled_ratio_to_numpy']:.1f}x | >= 8x numpy, >= 20 M run-steps/s | "
+        f"{yes(t['met_ratio'])}, {yes(t['met_run_steps'])} |",
+        f"| the same with the metrics and the delay-free reference (the defaults) | numpy "
+        f"{r['numpy_batch_full_s']:.3f} s | {r['c_sampled_batch_full_s'] * 1e3:.1f} ms | "
+        f"{r['c_sampled_full_ratio_to_numpy']:.1f}x | >= 8x numpy | {yes(t['met_full_ratio'])} |",
+        f"| the same, the C call alone | | {r['c_sampled_call_s'] * 1e3:.1f} ms (one thread "
+        f"{r['c_sampled_call_1thread_s'] * 1e3:.1f} ms), {r['c_sampled_call_s'] / r['c_engine_loop_s']:.2f}x the "
+        "loop alone | | | |",
+    ]
+    for name in ("constrained", "state-bounded"):
+        for solver in ("active-set", "osqp"):
+            key = f"{name}_{solver}"
+            bound = "median <= 10 us, worst <= 50 us" if solver == "active-set" else ""
+            met = yes(r[f"{key}_median_us"] <= 10 and r[f"{key}_worst_us"] <= 50) if bound else ""
+            rows.append(
+                f"| constrained step ({name}), {solver} | DAQP in Python {r[f'{name}_daqp_step_us']:.1f} us | "
+                f"median {r[f'{key}_median_us']:.1f} us, p99 {r[f'{key}_p99_us']:.1f} us, worst "
+                f"{r[f'{key}_worst_us']:.1f} us, worst step (median of the passes) {r[f'{key}_worst_step_us']:.1f} us "
+                f"(iterations median {r[f'{key}_iterations_median']:.0f}, max {r[f'{key}_iterations_max']:.0f}) | "
+                f"{r[f'{name}_daqp_step_us'] / r[f'{key}_median_us']:.1f}x (median) | {bound} | {met} |"
+            )
+    return "\n".join(rows) + "\n"
+
+
 def median_seconds(function, repeats: int, inner: int) -> float:
     out = []
     for _ in range(repeats):
@@ -220,60 +267,69 @@ def main() -> None:
     )
 
     seeds = list(range(1000))
-    batch = {}
-    for engine in ("numpy", "c"):
-        simulate_batch(
-            controller,
-            scenario.x0,
-            seeds=seeds[:10],
-            network=scenario.network,
-            steps=300,
-            metrics=False,
-            engine=engine,
-            options=LoopOptions(delay_free_reference=False),
-        )  # build, caches
-        batch[engine] = median_seconds(
-            lambda engine=engine: simulate_batch(
-                controller,
-                scenario.x0,
-                seeds=seeds,
-                network=scenario.network,
-                steps=300,
-                metrics=False,
-                engine=engine,
-                options=LoopOptions(delay_free_reference=False),
-            ),
-            args.repeats,
-            1,
-        )
-    # the engines alone, on the same sampled traces (the sampling of the links is shared)
-    data, _ = _sample(scenario.network, 300, seeds, None, 3)
-    compiled = build(generate(controller), 3, 2)
     X0 = np.ascontiguousarray(np.broadcast_to(scenario.x0, (1000, 3)))
-    results["c_engine_loop_s"] = median_seconds(lambda: compiled.run(X0, data.applied), args.repeats, 1)
-    results["numpy_engine_loop_s"] = median_seconds(
-        lambda: _loop(controller, scenario.plant, X0, data, None, None, np.zeros(2)), args.repeats, 1
-    )
-    results["numpy_batch_s"], results["c_batch_s"] = batch["numpy"], batch["c"]
 
-    results["c_sampled_batch_s"] = median_seconds(
-        lambda: simulate_batch(
+    def batch_call(engine: str, sampling: str = "numpy", full: bool = False):
+        return lambda: simulate_batch(
             controller,
             scenario.x0,
             seeds=seeds,
             network=scenario.network,
             steps=300,
-            metrics=False,
-            engine="c",
-            sampling="c",
-            options=LoopOptions(delay_free_reference=False),
-        ),
-        args.repeats,
-        1,
+            metrics=full,
+            engine=engine,
+            sampling=sampling,
+            options=LoopOptions(delay_free_reference=full),
+        )
+
+    # the whole calls measured in rounds, each round timing every variant once, so that a
+    # slower stretch of the shared machine falls on all of them alike (same-run ratios)
+    variants = {
+        "numpy_batch_s": batch_call("numpy"),
+        "c_batch_s": batch_call("c"),
+        "c_sampled_batch_s": batch_call("c", "c"),
+        "numpy_batch_full_s": batch_call("numpy", full=True),
+        "c_sampled_batch_full_s": batch_call("c", "c", full=True),
+    }
+    for call in variants.values():
+        call()  # build, caches
+    rounds: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(max(args.repeats, 5)):
+        for name, call in variants.items():
+            start = time.perf_counter()
+            call()
+            rounds[name].append(time.perf_counter() - start)
+    results.update({name: float(np.median(times)) for name, times in rounds.items()})
+    # the engines alone, on the same sampled traces (the sampling of the links is shared)
+    data, _ = _sample(scenario.network, 300, seeds, None, 3)
+    compiled = build(generate(controller), 3, 2)
+    results["threads"] = run_threads(None, 1000)
+    results["c_engine_loop_s"] = median_seconds(lambda: compiled.run(X0, data.applied), args.repeats, 1)
+    results["c_engine_loop_1thread_s"] = median_seconds(
+        lambda: compiled.run(X0, data.applied, threads=1), args.repeats, 1
+    )
+    results["numpy_engine_loop_s"] = median_seconds(
+        lambda: _loop(controller, scenario.plant, X0, data, None, None, np.zeros(2)), args.repeats, 1
     )
     sampled = build(generate(controller, network=scenario.network), 3, 2)
     keys = np.arange(1000, dtype=np.uint64)
     results["c_sampled_call_s"] = median_seconds(lambda: sampled.run_sampled(X0, keys, 300), args.repeats, 1)
+    results["c_sampled_call_1thread_s"] = median_seconds(
+        lambda: sampled.run_sampled(X0, keys, 300, threads=1), args.repeats, 1
+    )
+    run_steps = 1000 * 300
+    results["c_sampled_run_steps_per_s"] = run_steps / results["c_sampled_batch_s"]
+    results["c_sampled_ratio_to_numpy"] = results["numpy_batch_s"] / results["c_sampled_batch_s"]
+    results["c_sampled_full_ratio_to_numpy"] = (
+        results["numpy_batch_full_s"] / results["c_sampled_batch_full_s"]
+    )
+    results["targets"] = {
+        "c_sampled_ratio_to_numpy": 8.0,
+        "c_sampled_run_steps_per_s": 20e6,
+        "met_ratio": results["c_sampled_ratio_to_numpy"] >= 8.0,
+        "met_full_ratio": results["c_sampled_full_ratio_to_numpy"] >= 8.0,
+        "met_run_steps": results["c_sampled_run_steps_per_s"] >= 20e6,
+    }
 
     examples = {
         "constrained": load_scenario(paper_scenario_path(constrained=True)),
@@ -296,45 +352,22 @@ def main() -> None:
             timing = qp_timings(cc, qp_controller, pairs, solver, args.repeats)
             results.update({f"{name}_{solver}_{key}": value for key, value in timing.items()})
     print(json.dumps(results, indent=1))
-    r = results
-    run_steps = 1000 * 300
+    table = render_table(results)
     lines = [
         "# Generated C against Python, same run",
         "",
         f"`python benchmarks/bench_codegen.py --repeats {args.repeats}`; medians; C compiled at `-O2` "
         "(SSE2, no `-march`), timed by a harness looping in C.",
         "",
-        "| what | Python (baseline) | C | speed-up | target |",
-        "|---|---|---|---|---|",
-        f"| sequence of law (23), per call | {r['py_sequence_ns'] / 1e3:.2f} us | {r['c_sequence_ns']:.0f} ns | "
-        f"{r['py_sequence_ns'] / r['c_sequence_ns']:.0f}x | <= 200 ns |",
-        f"| closed loop on a delay trace, per step | {r['py_simulate_ns_per_step'] / 1e3:.2f} us | "
-        f"{r['c_simulate_ns_per_step']:.0f} ns | {r['py_simulate_ns_per_step'] / r['c_simulate_ns_per_step']:.0f}x "
-        "| <= 150 ns |",
-        f"| batch 1000 x 300, whole call (sampling included) | numpy {r['numpy_batch_s']:.3f} s | "
-        f"{r['c_batch_s']:.3f} s | {r['numpy_batch_s'] / r['c_batch_s']:.1f}x | |",
-        f"| batch 1000 x 300, the loop alone | numpy {r['numpy_engine_loop_s']:.3f} s "
-        f"({run_steps / r['numpy_engine_loop_s'] / 1e6:.2f} M run-steps/s) | {r['c_engine_loop_s'] * 1e3:.1f} ms "
-        f"({run_steps / r['c_engine_loop_s'] / 1e6:.1f} M run-steps/s) | "
-        f"{r['numpy_engine_loop_s'] / r['c_engine_loop_s']:.0f}x | C <= 15 ms, numpy <= 0.15 s |",
-        f"| batch 1000 x 300, links drawn in C (`sampling='c'`), whole call | | "
-        f"{r['c_sampled_batch_s'] * 1e3:.1f} ms ({run_steps / r['c_sampled_batch_s'] / 1e6:.1f} M run-steps/s) | "
-        f"{r['numpy_batch_s'] / r['c_sampled_batch_s']:.1f}x | >= 20 M run-steps/s |",
-        f"| the same, the C call alone | | {r['c_sampled_call_s'] * 1e3:.1f} ms, "
-        f"{r['c_sampled_call_s'] / r['c_engine_loop_s']:.2f}x the loop alone | | <= 1.5x the loop |",
-        *[
-            f"| constrained step ({name}), {solver} | DAQP in Python {r[f'{name}_daqp_step_us']:.1f} us | "
-            f"median {r[f'{name}_{solver}_median_us']:.1f} us, p99 {r[f'{name}_{solver}_p99_us']:.1f} us, "
-            f"worst {r[f'{name}_{solver}_worst_us']:.1f} us, worst step (median of the passes) "
-            f"{r[f'{name}_{solver}_worst_step_us']:.1f} us (iterations median "
-            f"{r[f'{name}_{solver}_iterations_median']:.0f}, max {r[f'{name}_{solver}_iterations_max']:.0f}) | "
-            f"{r[f'{name}_daqp_step_us'] / r[f'{name}_{solver}_median_us']:.1f}x (median) | "
-            + ("median <= 10 us, worst <= 50 us |" if solver == "active-set" else "|")
-            for name in ("constrained", "state-bounded")
-            for solver in ("active-set", "osqp")
-        ],
-        "",
+        table,
     ]
+    page = Path(__file__).resolve().parents[1] / "docs" / "codegen.md"
+    if Path(args.out).resolve() == page.parent / "bench":  # the committed run: its table in the page too
+        from cpsmc._records import regenerate_blocks
+
+        page.write_text(
+            regenerate_blocks(page.read_text(encoding="utf-8"), "bench", lambda _: table), encoding="utf-8"
+        )
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "codegen.md").write_text("\n".join(lines), encoding="utf-8")
     (Path(args.out) / "codegen.json").write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")

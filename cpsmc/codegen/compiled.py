@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .._threads import RUNS_PER_THREAD, over_runs, run_threads
 from ..errors import ProblemError
 from .build import build_library, cache_key, compiler
 from .c_loop import GeneratedCode
@@ -92,7 +93,8 @@ class CompiledLoop:
         and the events ``(R, 5)`` (hold_last, zero_input, sequences_used, diverged_at,
         clipped). ``equilibria`` ``(x_s, u_s)``, ``(steps, n)`` and ``(steps, m)``: the
         steady state of the reference in force at each stamp (the origin when None).
-        ``threads``: see :func:`run_threads` (the runs are split, the numbers are not)."""
+        ``threads``: see :func:`~cpsmc._threads.run_threads` (the runs are split, the
+        numbers are not)."""
         runs, steps = delays.shape
         n, m = self.n, self.m
         x0 = np.ascontiguousarray(x0, dtype=np.float64)
@@ -184,63 +186,10 @@ class CompiledLoop:
         return x, u, events, tuple(delays)
 
 
-#: Fewest runs a thread of the compiled batch takes (fewer: fewer threads).
-RUNS_PER_THREAD = 32
-
-
-def run_threads(threads: int | None, runs: int) -> int:
-    """How many threads the compiled batch splits ``runs`` over: ``threads``, else
-    ``$CPSMC_THREADS``, else the processors this process may use; at most one per
-    :data:`RUNS_PER_THREAD` runs. The runs are independent and each writes its own rows,
-    so the numbers do not depend on it.
-
-    Parameters
-    ----------
-    threads : int, optional
-        Threads asked for (>= 1).
-    runs : int
-        Runs in the batch.
-    """
-    import os
-
-    if threads is None:
-        text = os.environ.get("CPSMC_THREADS", "")
-        if text:
-            if not text.isdigit() or int(text) < 1:
-                raise ProblemError(f"CPSMC_THREADS = {text!r} but must be an integer >= 1")
-            threads = int(text)
-        else:
-            threads = (
-                len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-            )
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ProblemError(f"threads = {threads!r} but must be an integer >= 1", parameter="threads")
-    return max(1, min(threads, runs // RUNS_PER_THREAD))
-
-
 def _in_threads(part: Any, runs: int, threads: int | None) -> int:
     """``part(a, b)`` on consecutive slices of the runs, in threads (ctypes releases the
     GIL during the call); the first non-zero return code, or 0."""
-    count = run_threads(threads, runs)
-    if count == 1:
-        return int(part(0, runs))
-    import threading
-
-    edges = [runs * i // count for i in range(count + 1)]
-    codes = [0] * count
-
-    def work(i: int) -> None:
-        codes[i] = part(edges[i], edges[i + 1])
-
-    workers = [threading.Thread(target=work, args=(i,)) for i in range(1, count)]
-    for worker in workers:
-        worker.start()
-    try:
-        work(0)  # this thread takes the first slice
-    finally:
-        for worker in workers:
-            worker.join()
-    return next((code for code in codes if code), 0)
+    return next((code for code in over_runs(part, runs, threads) if code), 0)
 
 
 def _limits(u_min: np.ndarray | None, u_max: np.ndarray | None) -> list[np.ndarray | None]:

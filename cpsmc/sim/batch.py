@@ -23,6 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .._seeds import first_words
+from .._threads import over_runs
 from .._typing import ArrayLike, FloatArray, Seed
 from .._validation import check_run_memory
 from ..control.compensator import Compensator
@@ -318,8 +319,15 @@ def simulate_batch(
     fields, deviation = inputs.trajectory_fields(controller, plant, x, u, data, events, u_free)
     s, T = fields["s"], plant.T
     per_run = []
-    if metrics:  # every run at once, equal to compute_metrics run by run (tested)
-        per_run = batch_metrics(deviation, u, s, T, law.reaching.eta, x_tolerance, u_free)
+    if metrics:  # every run at once, equal to compute_metrics run by run (tested), in threads
+        eta = law.reaching.eta
+        parts = over_runs(
+            lambda a, b: batch_metrics(
+                deviation[a:b], u[a:b], s[a:b], T, eta, x_tolerance, None if u_free is None else u_free[a:b]
+            ),
+            runs,
+        )
+        per_run = [metric for part in parts for metric in part]
     return BatchResult(
         **fields,
         metrics=per_run,

@@ -18,6 +18,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from .._threads import over_runs
 from .._typing import ArrayLike, FloatArray, IntArray, Seed
 from .._validation import as_vector, check_finite, check_rng, positive_float, positive_int
 from ..control.controller import Controller
@@ -307,7 +308,12 @@ def trajectory_fields(
     """
     deviation, r = about_reference(controller, x)
     # one contraction per run, in the same order for one run and for a batch
-    s = np.einsum("ij,kj->ki" if x.ndim == 2 else "ij,rkj->rki", controller.law.prediction.C, deviation)
+    C = controller.law.prediction.C
+    if x.ndim == 2:
+        s = np.einsum("ij,kj->ki", C, deviation)
+    else:  # a batch: slices of runs in threads (einsum releases the GIL), the same numbers
+        s = np.empty((*deviation.shape[:2], C.shape[0]))
+        over_runs(lambda a, b: np.einsum("ij,rkj->rki", C, deviation[a:b], out=s[a:b]), x.shape[0])
     lumped: IntArray = delays.lumped
     applied: IntArray = delays.applied
     batch = applied.ndim > 1

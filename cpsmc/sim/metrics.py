@@ -227,8 +227,12 @@ def batch_metrics(
     settle_t = np.where(settle < 0, nan, settle * T)
     band = np.where(reach < 0, nan, band)
     columns = (reach_t, settle_t, iae, tv, band, np.max(tail, axis=1), max_u, x_norm[:, -1], invariance)
-    # Python floats from each column at once (indexing numpy scalars run by run is the slow part)
-    return [Metrics(*row) for row in zip(*(column.tolist() for column in columns), strict=True)]
+    # Python floats from each column at once (indexing numpy scalars run by run is the slow
+    # part); a NaN is numpy's one nan object, as compute_metrics gives, so records compare equal
+    return [
+        Metrics(*(nan if value != value else value for value in row))
+        for row in zip(*(column.tolist() for column in columns), strict=True)
+    ]
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
