@@ -219,3 +219,18 @@ def test_the_rule_that_compares():
     assert agrees("9.2e-29", 9.21e-29) and not agrees("9.2e-29", 9.3e-29)
     assert agrees("195", 194.6) and not agrees("195", 194.4)
     assert math.isfinite(float("1.2e6")) and agrees("1.2e6", 1.23e6)
+
+
+def test_the_generated_c_speed_table_is_the_committed_runs():
+    """The table in docs/codegen.md is benchmarks/bench_codegen.py's rendering of the
+    committed docs/bench/codegen.json (the script writes both; a hand edit fails here)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_codegen", ROOT / "benchmarks" / "bench_codegen.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    results = json.loads((DOCS / "bench" / "codegen.json").read_text(encoding="utf-8"))
+    page = (DOCS / "codegen.md").read_text(encoding="utf-8")
+    block = re.search(r"<!-- bench: codegen -->\n(.*?)<!-- /bench -->", page, re.S)
+    assert block and block.group(1) == bench.render_table(results)
+    assert bench.render_table(results) in (DOCS / "bench" / "codegen.md").read_text(encoding="utf-8")
