@@ -220,9 +220,10 @@ def simulate_batch(
         ``"numpy"``: the runs advance together, one numpy step at a time (bit for bit
         the per-run loop). ``"c"``: the loop's generated C (:mod:`cpsmc.codegen`),
         compiled once with the system compiler and cached, runs each whole closed loop
-        in C; equal to the numpy engine to rounding (1e-12 relative). It has no error
-        feedback: ``H != 0`` with a plant that differs from the model, or with a
-        disturbance, is refused.
+        in C; equal to the numpy engine to rounding (1e-12 relative). The runs are split
+        over the processors' threads (``$CPSMC_THREADS`` to choose how many; the numbers
+        do not depend on it). It has no error feedback: ``H != 0`` with a plant that
+        differs from the model, or with a disturbance, is refused.
     options : LoopOptions, optional
         The simulated plant (linear), the disturbance (a :class:`~cpsmc.Disturbance`
         drawn per run with ``seeds``, or a given ``(R, steps, n)`` array with
