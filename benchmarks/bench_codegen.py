@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from cpsmc import Controller, load_scenario, paper_scenario_path
+from cpsmc._threads import run_threads
 from cpsmc.codegen.build import compiler
 from cpsmc.codegen.c_loop import generate
-from cpsmc.codegen.compiled import build, run_threads
+from cpsmc.codegen.compiled import build
 from cpsmc.codegen.embedded import build_inputs, write_embedded
 from cpsmc.network.channel import DelayTrace
 from cpsmc.sim import LoopOptions

@@ -197,8 +197,9 @@ def test_the_compiled_batch_gives_the_same_numbers_on_any_number_of_threads(tmp_
     (uneven slices) give identical arrays, with the links drawn in C and on given traces."""
     pytest.importorskip("cpsmc.codegen.build").compiler()
     from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc._threads import RUNS_PER_THREAD, run_threads
     from cpsmc.codegen.c_loop import generate
-    from cpsmc.codegen.compiled import RUNS_PER_THREAD, build, run_threads
+    from cpsmc.codegen.compiled import build
 
     monkeypatch.setenv("CPSMC_CACHE", str(tmp_path))
     scenario = load_scenario(paper_scenario_path())

@@ -13,7 +13,18 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "cpsmc"
 
 #: Private helpers every layer may import (they import nothing above them).
-PRIVATE = {"errors", "_validation", "_files", "_version", "_typing", "_progress", "_process", "_records"}
+PRIVATE = {
+    "errors",
+    "_validation",
+    "_files",
+    "_version",
+    "_typing",
+    "_progress",
+    "_process",
+    "_records",
+    "_threads",
+    "_seeds",
+}
 
 #: Each subpackage, bottom up, with the subpackages it may import (besides itself).
 LAYERS: dict[str, set[str]] = {

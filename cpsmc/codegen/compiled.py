@@ -9,12 +9,12 @@ from typing import Any
 
 import numpy as np
 
-from .._threads import RUNS_PER_THREAD, over_runs, run_threads
+from .._threads import over_runs
 from ..errors import ProblemError
 from .build import build_library, cache_key, compiler
 from .c_loop import GeneratedCode
 
-__all__ = ["CompiledLoop", "build", "FLAGS", "run_threads", "RUNS_PER_THREAD"]
+__all__ = ["CompiledLoop", "build", "FLAGS"]
 
 #: Flags of the engine's build: no -ffast-math, which would reorder the arithmetic.
 FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror", "-pedantic")
