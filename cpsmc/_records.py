@@ -14,6 +14,7 @@ import math
 import re
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 __all__ = [
@@ -150,13 +151,19 @@ def _markdown(text: str) -> str:
 def generated_blocks(tag: str) -> re.Pattern[str]:
     """The pattern of a page's generated blocks ``<!-- TAG: NAME -->`` .. ``<!-- /TAG -->``
     (group ``name``)."""
-    return re.compile(rf"(<!-- {tag}: (?P<name>[\w.]+) -->\n)(?P<body>.*?)(<!-- /{tag} -->)", re.S)
+    return re.compile(rf"(<!-- {tag}: (?P<name>[\w./-]+) -->\n)(?P<body>.*?)(<!-- /{tag} -->)", re.S)
 
 
 def regenerate_blocks(text: str, tag: str, render: Callable[[str], str]) -> str:
     """``text`` with the body of every ``<!-- TAG: NAME -->`` block replaced by
     ``render(NAME)``."""
     return generated_blocks(tag).sub(lambda m: m.group(1) + render(m.group("name")) + m.group(4), text)
+
+
+def update_file_blocks(text: str, folder: Path) -> str:
+    """``text`` with every ``<!-- file: PATH -->`` block holding the file ``folder/PATH``
+    (a table a command wrote, shown in a page as written)."""
+    return regenerate_blocks(text, "file", lambda name: (folder / name).read_text(encoding="utf-8"))
 
 
 def update_record_blocks(text: str) -> str:

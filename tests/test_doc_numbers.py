@@ -234,3 +234,17 @@ def test_the_generated_c_speed_table_is_the_committed_runs():
     block = re.search(r"<!-- bench: codegen -->\n(.*?)<!-- /bench -->", page, re.S)
     assert block and block.group(1) == bench.render_table(results)
     assert bench.render_table(results) in (DOCS / "bench" / "codegen.md").read_text(encoding="utf-8")
+
+
+def test_every_table_a_page_shows_from_a_file_is_the_files():
+    """A ``<!-- file: PATH -->`` block of a page holds that committed output as written
+    (refresh: ``cpsmc._records.update_file_blocks``); docs/reproduction.md's tables are."""
+    from cpsmc._records import generated_blocks, update_file_blocks
+
+    pages = [p for p in sorted(DOCS.rglob("*.md")) if "<!-- file: " in p.read_text(encoding="utf-8")]
+    assert DOCS / "reproduction.md" in pages
+    for page in pages:
+        text = page.read_text(encoding="utf-8")
+        for block in generated_blocks("file").finditer(text):
+            assert (page.parent / block.group("name")).is_file(), block.group("name")
+        assert update_file_blocks(text, page.parent) == text, page
