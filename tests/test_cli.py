@@ -605,6 +605,13 @@ def test_check_separates_a_well_formed_file_from_a_sound_design(tmp_path, capsys
     assert "u_s = [0.0], outside [u_min, u_max] at u1" in findings[0]["message"]
     status, out = check(limited.replace("u_min = 1.0", "u_min = -1.0"), "--json")
     assert status == 0 and json.loads(out)["mean_square"]["of"] == "the law without its limits"
+    boxed = limited.replace("u_min = 1.0", "u_min = -1.0").replace(
+        "# x_max = [inf, inf]", "x_max = [-0.5, inf]"
+    )
+    status, out = check(boxed, "--json")
+    findings = json.loads(out)["findings"]
+    assert status == 1 and [f["code"] for f in findings] == ["limits-cannot-hold-steady-state"]
+    assert "outside the state bounds at x1" in findings[0]["message"]
 
 
 def test_a_step_without_a_count_says_when_it_starts_and_ends(monkeypatch, tmp_path):
