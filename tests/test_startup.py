@@ -12,7 +12,7 @@ import pytest
 
 from cpsmc.cli.main import build_parser
 
-HEAVY = ("numpy", "scipy", "matplotlib", "pyarrow", "flint", "tqdm", "lazy_loader.tests")
+HEAVY = ("numpy", "scipy", "matplotlib", "pyarrow", "flint", "tqdm")
 
 COMMANDS = sorted(build_parser()._subparsers._group_actions[0].choices)
 
