@@ -26,7 +26,7 @@ from ..sim.records import LoopOptions
 from .figures import MonteCarloMoment, plot_second_moment
 from .loop import MeanSquareAnalysis, analyze, layer_scale
 from .mjls import MarkovJumpSystem
-from .summary import LAW, LAW_WITHOUT_LIMITS
+from .summary import without_limits
 
 if TYPE_CHECKING:
     from .certificate import Certificate
@@ -237,10 +237,7 @@ def write_analysis(scenario: Scenario, out: Path, options: AnalysisOptions | Non
         controller = baselines[baseline]
     else:
         controller = scenario.controller(kind)
-    analysed = LAW
-    if controller.constraints is not None:  # as `cpsmc check` does, and said in both
-        controller = replace(controller, constraints=None, solver=None)
-        analysed = LAW_WITHOUT_LIMITS
+    controller, analysed = without_limits(controller)  # as `cpsmc check` does, and said in both
     steps = scenario.steps if steps is None else steps
     check_run_memory(steps, scenario.plant.n_states, scenario.plant.n_inputs, runs=runs, parameter="runs")
     if errors is not None or robust_plants:  # measured before the analysis and the runs

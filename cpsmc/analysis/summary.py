@@ -8,13 +8,14 @@ from typing import Any
 
 import numpy as np
 
+from ..control.controller import Controller
 from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
 from ..qp.constraints import StateBox
 from .invariance import invariance_residuals
 from .loop import analyze
 
-__all__ = ["design_summary", "design_findings", "FINDINGS", "LAW", "LAW_WITHOUT_LIMITS"]
+__all__ = ["design_summary", "design_findings", "without_limits", "FINDINGS", "LAW", "LAW_WITHOUT_LIMITS"]
 
 #: The findings of :func:`design_findings`: what makes a well-formed scenario's design unsound.
 FINDINGS = {
@@ -27,6 +28,15 @@ FINDINGS = {
 #: What an analysis is of (``of`` in ``cpsmc check --json``, ``analysed`` in analysis.json).
 LAW = "the law"
 LAW_WITHOUT_LIMITS = "the law without its limits"
+
+
+def without_limits(controller: Controller) -> tuple[Controller, str]:
+    """The controller the mean-square analysis takes, and what it is of: the law itself
+    (:data:`LAW`), or for a controller with limits or a QP the law without them
+    (:data:`LAW_WITHOUT_LIMITS`: under a QP the loop is not a linear jump system)."""
+    if controller.constraints is None:
+        return controller, LAW
+    return replace(controller, constraints=None, solver=None), LAW_WITHOUT_LIMITS
 
 
 def design_summary(scenario: Scenario) -> dict[str, Any]:
@@ -79,9 +89,7 @@ def design_summary(scenario: Scenario) -> dict[str, Any]:
                 for t, r, xs, us in zip(ref.times, ref.values, ref.x_s, ref.u_s, strict=True)
             ],
         }
-    unconstrained = (
-        replace(controller, constraints=None, solver=None) if controller.constraints else controller
-    )
+    unconstrained, analysed = without_limits(controller)
     if scenario.network is not None:
         bound = scenario.network.bound
         delays = list(range(min(bound, 10_000) + 1))
@@ -109,7 +117,7 @@ def design_summary(scenario: Scenario) -> dict[str, Any]:
                     else None,
                 )
             out["mean_square"] = {
-                "of": LAW_WITHOUT_LIMITS if controller.constraints is not None else LAW,
+                "of": analysed,
                 "spectral_radius": result.spectral_radius,
                 "reachable_spectral_radius": result.reachable_spectral_radius,
                 "reaching_phase_spectral_radius": result.reaching_phase["spectral_radius"],

@@ -104,32 +104,14 @@ class CompiledLoop:
         x = np.empty((runs, steps + 1, n))
         u = np.full((runs, steps, m), np.nan)
         events = np.zeros((runs, 5), dtype=np.int64)
-        pointer = _double_pointer
         w_c = None if w is None else np.ascontiguousarray(w, dtype=np.float64)
         if w_c is not None and w_c.shape != (runs, steps, n):
             raise ProblemError(f"w has shape {w_c.shape} but must be ({runs}, {steps}, {n})")
         bounds = _limits(u_min, u_max)
         about = _equilibria(equilibria, steps, n, m)
 
-        def part(a: int, b: int) -> int:
-            return int(
-                self._batch(
-                    b - a,
-                    steps,
-                    pointer(x0[a:b]),
-                    d[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_int32)),
-                    pointer(None if w_c is None else w_c[a:b]),
-                    pointer(bounds[0]),
-                    pointer(bounds[1]),
-                    pointer(about[0]),
-                    pointer(about[1]),
-                    pointer(x[a:b]),
-                    pointer(u[a:b]),
-                    events[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
-                )
-            )
-
-        _check_code(_in_threads(part, runs, threads))
+        shared = [_Shared(a) for a in (*bounds, *about)]  # the limits and steady states
+        _check_code(_in_threads(self._batch, runs, steps, [x0, d, w_c, *shared, x, u, events], threads))
         return x, u, events
 
     def run_sampled(
@@ -160,35 +142,37 @@ class CompiledLoop:
         events = np.zeros((runs, 7), dtype=np.int64)
         delays = [np.empty((runs, steps), dtype=np.int64) for _ in range(4)]
         about = _equilibria(equilibria, steps, n, m)
-        pointer = _double_pointer
         bounds = _limits(u_min, u_max)
-        sampled = self._sampled
-
-        def part(a: int, b: int) -> int:
-            return int(
-                sampled(
-                    b - a,
-                    steps,
-                    pointer(x0[a:b]),
-                    keys[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_uint64)),
-                    pointer(bounds[0]),
-                    pointer(bounds[1]),
-                    pointer(about[0]),
-                    pointer(about[1]),
-                    pointer(x[a:b]),
-                    pointer(u[a:b]),
-                    *[d[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_int64)) for d in delays],
-                    events[a:b].ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
-                )
-            )
-
-        _check_code(_in_threads(part, runs, threads))
+        shared = [_Shared(a) for a in (*bounds, *about)]
+        arguments = [x0, keys, *shared, x, u, *delays, events]
+        _check_code(_in_threads(self._sampled, runs, steps, arguments, threads))
         return x, u, events, tuple(delays)
 
 
-def _in_threads(part: Any, runs: int, threads: int | None) -> int:
-    """``part(a, b)`` on consecutive slices of the runs, in threads (ctypes releases the
-    GIL during the call); the first non-zero return code, or 0."""
+class _Shared:
+    """An argument of a batch entry point that every slice of the runs shares (not cut)."""
+
+    def __init__(self, array: np.ndarray | None) -> None:
+        self.array = array
+
+
+def _in_threads(function: Any, runs: int, steps: int, arguments: list[Any], threads: int | None) -> int:
+    """``function(b - a, steps, *arguments)`` on consecutive slices ``[a, b)`` of the runs,
+    in threads (ctypes releases the GIL during the call): each array has one row per run
+    and is cut to the slice, a :class:`_Shared` one is passed whole; each goes as a pointer
+    to its dtype (None as NULL). The first non-zero return code, or 0."""
+
+    def pointer(array: np.ndarray | None) -> Any:
+        if array is None:
+            return None
+        return array.ctypes.data_as(ctypes.POINTER(np.ctypeslib.as_ctypes_type(array.dtype)))
+
+    def part(a: int, b: int) -> int:
+        cut = [
+            arg.array if isinstance(arg, _Shared) else None if arg is None else arg[a:b] for arg in arguments
+        ]
+        return int(function(b - a, steps, *map(pointer, cut)))
+
     return next((code for code in over_runs(part, runs, threads) if code), 0)
 
 
@@ -201,11 +185,6 @@ def _check_code(code: int) -> None:
     """Raise for a return code of the batch entry points other than ``PSMC_OK``."""
     if code != 0:
         raise ProblemError(f"the compiled loop rejected its input: {_TRACE_ERRORS.get(code, code)}")
-
-
-def _double_pointer(array: np.ndarray | None) -> Any:
-    """A ``double *`` to a contiguous float64 array, or NULL for None."""
-    return None if array is None else array.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
 def _equilibria(
