@@ -33,7 +33,13 @@ LAW_WITHOUT_LIMITS = "the law without its limits"
 def without_limits(controller: Controller) -> tuple[Controller, str]:
     """The controller the mean-square analysis takes, and what it is of: the law itself
     (:data:`LAW`), or for a controller with limits or a QP the law without them
-    (:data:`LAW_WITHOUT_LIMITS`: under a QP the loop is not a linear jump system)."""
+    (:data:`LAW_WITHOUT_LIMITS`: under a QP the loop is not a linear jump system).
+
+    Parameters
+    ----------
+    controller : Controller
+        The scenario's controller.
+    """
     if controller.constraints is None:
         return controller, LAW
     return replace(controller, constraints=None, solver=None), LAW_WITHOUT_LIMITS
