@@ -509,36 +509,6 @@ def test_a_lyapunov_certificate_proves_what_the_radius_says(law, network, tmp_pa
         certify(unstable.system)
 
 
-@pytest.mark.slow
-def test_design_is_certified_and_not_above_a_finer_grid(tmp_path, capsys):
-    """cpsmc design on a double integrator: both radii within the margin, the certificate
-    verified, design.toml runs, and no admissible point of a finer grid around it costs less."""
-    import json
-
-    from cpsmc import load_scenario
-    from cpsmc.analysis.design import _candidate, design
-    from cpsmc.cli.main import main
-
-    path = tmp_path / "di.toml"
-    assert main(["init", str(path), "--plant", "double-integrator"]) == 0
-    scenario = load_scenario(path)
-    chosen = design(scenario, margin=0.1, steps=40)
-    assert chosen.spectral_radius <= 0.9 and chosen.reaching_radius <= 0.9 and chosen.verified
-    assert chosen.certificate_margin >= 0.1  # the proven decay is at most the gamma = 1 - margin asked
-    grid = [
-        _candidate(scenario.with_overrides(M=chosen.M), r, N, 40)
-        for N in (chosen.M, chosen.M + 1)
-        for r in np.linspace(0.80, 0.96, 9)
-    ]
-    admissible = [c["cost"] for c in grid if c["rho"] <= 0.9 and c["reaching"] <= 0.9]
-    assert admissible and chosen.cost <= min(admissible) * (1 + 1e-9)
-    out = tmp_path / "out"
-    assert main(["design", str(path), "--steps", "40", "--out", str(out), "--json"]) == 0
-    recorded = json.loads(capsys.readouterr().out)
-    assert recorded["certificate"]["verified"] and (out / "tradeoffs.png").exists()
-    assert main(["simulate", str(out / "design.toml"), "--out", str(tmp_path / "sim")]) == 0
-
-
 def _decay_of(system, P):
     """The decay ``P`` proves for ``system``, computed here apart from the package: the
     largest eigenvalue of ``L^-1 F' E F L^-T`` (``P_i = L L'``) over the modes."""

@@ -843,7 +843,7 @@ def test_the_time_estimate_grows_with_what_ns3_simulates():
 
 
 def test_design_says_why_no_candidate_was_analysed(tmp_path, capsys):
-    """design --steps 1e9 names the memory its analyses would need, before the search (it
+    """design --steps 1e9 names the memory its runs would need, before the search (it
     said "no candidate has both spectral radii <= 0.9", hiding that none was analysed)."""
     from cpsmc.cli.main import main
 
@@ -852,4 +852,4 @@ def test_design_says_why_no_candidate_was_analysed(tmp_path, capsys):
     capsys.readouterr()
     assert main(["design", str(path), "--steps", "1000000000", "--out", str(tmp_path / "d")]) == 2
     err = capsys.readouterr().err
-    assert "the expected cost over steps = 1000000000 would take about" in err and "use fewer steps" in err
+    assert "4096 runs of steps = 1000000000 would take about" in err and "use fewer steps or runs" in err

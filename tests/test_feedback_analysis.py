@@ -107,7 +107,10 @@ def test_the_sum_composition_is_refused_with_the_reason():
 
 @pytest.mark.slow
 def test_design_chooses_the_error_feedback_gain_under_a_declared_mismatch(tmp_path):
-    from cpsmc.analysis.design import design
+    """Under a mismatch with the "timestamp" composition H is one of the searched
+    parameters (every gain of the space tried on the grid, the choice among them, its
+    scenario carrying it); under "sum" E(k) is not analysed, so H = 0 throughout."""
+    from cpsmc.analysis.design import DesignSpace, design
     from cpsmc.cli.main import main
     from cpsmc.io.scenario import load_scenario, parse_scenario
 
@@ -118,14 +121,15 @@ def test_design_chooses_the_error_feedback_gain_under_a_declared_mismatch(tmp_pa
     data["channel"] = {"compose": "timestamp", "ca": chain, "sc": dict(chain)}
     data["plant"]["A_true"] = data["plant"]["A"]
     data["plant"]["B_true"] = (np.array(data["plant"]["B"]) * 0.8).tolist()
-    chosen = design(parse_scenario(data), margin=0.1, steps=40)
-    tried = [c for c in chosen.candidates if "H" in c]
-    assert sorted(c["H"] for c in tried) == [0.5, 1.0]  # E(k) analysed at the chosen point
+    space = DesignSpace(extra_horizons=1, grid=4, local_evaluations=20, starts=1)
+    chosen = design(parse_scenario(data), margin=0.1, steps=40, runs=16, space=space)
+    assert {c["H"] for c in chosen.candidates if c["stage"] == "grid"} == {0.0, 0.5, 1.0}
     assert chosen.H in (0.0, 0.5, 1.0) and float(np.max(chosen.scenario.H)) == chosen.H
-    assert all(chosen.cost <= c["cost"] for c in tried if c["admissible"]) and chosen.verified
+    admissible = [c for c in chosen.candidates if c["admissible"] and c["stage"] == "grid"]
+    assert chosen.verified and all(chosen.cost <= c["objective"]["value"] * (1 + 0.05) for c in admissible)
     data["channel"]["compose"] = "sum"  # not analysed there: no error feedback is chosen
-    plain = design(parse_scenario(data), margin=0.1, steps=40)
-    assert plain.H == 0.0 and not [c for c in plain.candidates if "H" in c]
+    plain = design(parse_scenario(data), margin=0.1, steps=40, runs=16, space=space)
+    assert plain.H == 0.0 and {c["H"] for c in plain.candidates} == {0.0}
 
 
 @pytest.mark.slow

@@ -310,19 +310,25 @@ def plot_reaching_phase(
 
 
 def plot_cost_curves(
-    panels: Sequence[tuple[Sequence[tuple[float, float]], str, float]], path: Path, title: str = ""
+    panels: Sequence[tuple[Sequence[tuple[float, ...]], str, float]],
+    path: Path,
+    title: str = "",
+    ylabel: str = "exact expected cost",
 ) -> Path:
-    """Side-by-side panels of a cost against a parameter, on a log axis, each with its
-    chosen value dotted (``cpsmc design``'s trade-offs).
+    """Side-by-side panels of a cost against a parameter, each with its chosen value
+    dotted (``cpsmc design``'s trade-offs).
 
     Parameters
     ----------
     panels : sequence of (points, x label, chosen x)
-        ``points`` are ``(x, cost)`` pairs.
+        ``points`` are ``(x, cost)`` pairs, or ``(x, cost, half-width)`` triples drawn
+        with their intervals.
     path : pathlib.Path
         The figure file.
     title : str
         Figure title.
+    ylabel : str
+        What the cost is.
     """
     from matplotlib.ticker import ScalarFormatter
 
@@ -331,13 +337,14 @@ def plot_cost_curves(
     for ax, (points, label, chosen) in zip(axes[0], panels, strict=True):
         ax.axvline(chosen, color="C3", lw=0.8, ls=":")
         ax.set_xlabel(label)
-        ax.set_ylabel("exact expected cost")
+        ax.set_ylabel(ylabel)
         ax.grid(True, which="both", lw=0.3)
-        costs = np.array([cost for _, cost in points], dtype=float)
+        costs = np.array([point[1] for point in points], dtype=float)
+        halves = np.array([point[2] if len(point) > 2 else 0.0 for point in points], dtype=float)
         finite = costs[np.isfinite(costs)]
         if not finite.size:
             continue
-        xs = [x for x, _ in points]
+        xs = [point[0] for point in points]
         if finite.max() - finite.min() <= EQUAL_COSTS * abs(finite.max()):
             # differences at the rounding level are no trade-off: one flat line, said so
             value = float(np.median(finite))
@@ -347,6 +354,8 @@ def plot_cost_curves(
                     transform=ax.transAxes, ha="center", va="top", fontsize=7)  # fmt: skip
         else:
             ax.plot(xs, costs, "o-", ms=3)
+            if np.any(halves > 0):
+                ax.errorbar(xs, costs, yerr=halves, fmt="none", ecolor="C0", elinewidth=0.8, capsize=2)
             if finite.min() > 0 and finite.max() / finite.min() > 10:  # a log axis across decades
                 ax.set_yscale("log")
         formatter = ScalarFormatter(useOffset=False)

@@ -69,11 +69,27 @@ def run_study(args: argparse.Namespace) -> int:
     from ..studies.campaign.spec import load_spec
     from ..studies.specs import PROGRAM_STUDIES, study_path
 
+    if args.name == "tuned-baselines":
+        return _run_tuned_baselines(args)
     if args.name in PROGRAM_STUDIES:
         return _run_markov_validity(args)
     if args.runs is not None or args.steps is not None:
         raise CPSMCError(f"--runs and --steps belong to markov-validity; {args.name} sets them in its spec")
     return _run(load_spec(study_path(args.name)), args, f"cpsmc study {args.name}")
+
+
+def _run_tuned_baselines(args: argparse.Namespace) -> int:
+    from .._validation import positive_int
+    from ..studies.tuned_baselines import run_tuned_baselines
+
+    if args.dask or args.workers > 1 or args.resume or args.steps is not None:
+        raise CPSMCError("tuned-baselines runs in this process: it takes --out, --runs and --format only")
+    out = check_out_dir(Path(args.out), "--out")
+    runs = positive_int(200 if args.runs is None else args.runs, "--runs", minimum=2)
+    summary = run_tuned_baselines(out, runs=runs, say=lambda line: print(line, file=sys.stderr, flush=True))
+    print((out / "winners.md").read_text(), end="")
+    print(f"results in {out} ({len(summary['conditions'])} conditions)")
+    return 0
 
 
 def _run_markov_validity(args: argparse.Namespace) -> int:

@@ -1,18 +1,23 @@
 """Does the Markov model hold? The closed loop on raw ns-3 traces beside the same loop on
 traces drawn from the chains fitted to them (``cpsmc study markov-validity``).
 
-For each shipped network, ``runs`` ns-3 runs (seeds 0 .. runs - 1) of ``steps`` steps
-give raw per-link traces, with one ``tau_max`` per link for all runs (the largest of the
-runs' choices) and ``rho_max`` the longest dropout run; both links' chains are fitted to
-the pooled traces (:func:`~cpsmc.network.channel.fit_segments`), and ``runs`` traces of
-the same length are drawn from them. The same loops (PSMC, #1 and #2; the closed form
-on the paper's scenario and the QP of its constrained scenario) run on both sets. Per
-metric the study reports each set's estimate with its 95 % interval and a two-sample
-test (Fisher's exact test for the probability of not settling, Mann-Whitney's U for
-IAE, TV(u) and the settling time, a run that never settles ranking last); per link the
-total-variation distance between the delay distributions and between the dropout
-run-length distributions, and the autocorrelations of the traces up to lag
-``LAGS``. A network is written as soon as it is done (``NAME.json``), so an interrupted
+For each shipped network, ``runs`` ns-3 runs (seeds ``seed .. seed + runs - 1``) of
+``steps`` steps give the traces the chains are fitted on, with one ``tau_max`` per link
+for all runs (the largest of the runs' choices) and ``rho_max`` the longest dropout run
+(:func:`~cpsmc.network.channel.fit_segments`, the runs' counts pooled); ``runs`` other
+ns-3 runs (the next seeds) give the raw traces the loops are compared on, so the chains
+are never judged on the traces they were fitted to; ``runs`` traces of the same length
+are drawn from the chains. The same loops (PSMC, #1 and #2; the closed form on the
+paper's scenario and the QP of its constrained scenario) run on the held-out raw traces
+and on the drawn ones. Per metric the study reports each set's estimate with its 95 %
+interval, a two-sample test of difference (Fisher's exact test for the probability of
+not settling, Mann-Whitney's U for IAE, TV(u) and the settling time, a run that never
+settles ranking last) and a test of equivalence within the practical margin of
+:data:`MARGINS` (:mod:`cpsmc.studies.equivalence`); per link the total-variation distance
+between the delay distributions and between the dropout run-length distributions, the
+autocorrelations of the traces up to lag ``LAGS``, and the likelihood-ratio test of a
+first-order chain against a second-order one on all the link's raw traces
+(:func:`~cpsmc.network.order.markov_order_test`). A network is written as soon as it is done (``NAME.json``), so an interrupted
 study resumes where it stopped.
 """
 
@@ -31,15 +36,18 @@ from .._progress import progress, quiet
 from ..io.output import versions, write_json, write_table
 from ..io.scenario import Scenario, load_scenario, paper_scenario_path, parse_scenario
 from ..network.channel import ChainEstimate, DelayTrace, Network, fit_segments
+from ..network.order import markov_order_test
 from ..realloop.ns3.run import simulate_network
 from ..realloop.ns3.spec import NetSpec, parse_netspec
 from ..realloop.ns3.trace import equivalent_delays, longest_run
 from ..sim.metrics import Z95, wilson_interval
+from .equivalence import median_equivalence, median_interval, proportion_equivalence
 
 __all__ = [
     "NETWORKS",
     "PERIODS",
     "LAGS",
+    "MARGINS",
     "NetworkTraces",
     "network_traces",
     "compare_network",
@@ -77,6 +85,11 @@ PERIODS: dict[str, float] = {"lrwpan-2": 0.05, "lrwpan-10": 0.05}
 #: Autocorrelation lags compared.
 LAGS = 20
 
+#: The practical margins of the equivalence tests: relative on the medians of IAE, TV(u)
+#: and the settling time (0.1: the chain's median within 10 % of the network's), absolute
+#: on the probability of not settling.
+MARGINS: dict[str, float] = {"p_not_settling": 0.1, "iae_x": 0.1, "tv_u": 0.1, "settling_time": 0.1}
+
 CONTROLLERS = ("PSMC", "#1", "#2")
 SOLVERS = ("closed form", "QP")
 METRICS = ("p_not_settling", "iae_x", "tv_u", "settling_time")
@@ -89,7 +102,9 @@ class NetworkTraces:
     Attributes
     ----------
     raw : list of (numpy.ndarray, numpy.ndarray)
-        Per ns-3 run, ``(tau_ca, tau_sc)``.
+        Per held-out ns-3 run, ``(tau_ca, tau_sc)``: the traces the loops are compared on.
+    fitted_on : list of (numpy.ndarray, numpy.ndarray)
+        Per ns-3 run the chains were fitted to, the same.
     drawn : list of (numpy.ndarray, numpy.ndarray)
         Per draw, the same from the fitted chains.
     bounds : dict
@@ -101,6 +116,7 @@ class NetworkTraces:
     """
 
     raw: list[tuple[np.ndarray, np.ndarray]]
+    fitted_on: list[tuple[np.ndarray, np.ndarray]]
     drawn: list[tuple[np.ndarray, np.ndarray]]
     bounds: dict[str, tuple[int, int]]
     fits: dict[str, ChainEstimate]
@@ -126,7 +142,8 @@ def network_scenario(name: str, scenario: Scenario) -> Scenario:
 
 
 def network_traces(scenario: Scenario, spec: NetSpec, runs: int, steps: int, seed: int = 0) -> NetworkTraces:
-    """Raw traces of ``runs`` ns-3 runs, the chains fitted to them, and as many drawn.
+    """Traces of ``2 runs`` ns-3 runs: the first ``runs`` to fit the chains on, the next
+    ``runs`` held out to compare with; and ``runs`` traces drawn from the chains.
 
     Parameters
     ----------
@@ -135,25 +152,32 @@ def network_traces(scenario: Scenario, spec: NetSpec, runs: int, steps: int, see
     spec : NetSpec
         The network.
     runs : int
-        ns-3 runs (seeds ``seed .. seed + runs - 1``) and draws.
+        ns-3 runs of each set (seeds ``seed .. seed + 2 runs - 1``), and draws.
     steps : int
         Steps of each.
     seed : int
         The first seed; the draws use ``SeedSequence(seed)``.
     """
-    runs_bar = progress(range(runs), what=f"{spec.kind}: ns-3 runs")
+    runs_bar = progress(range(2 * runs), what=f"{spec.kind}: ns-3 runs")
     with quiet():  # each run's own lines: the bar counts them
         networks = [simulate_network(scenario, spec.with_seed(seed + r), steps) for r in runs_bar]
-    bounds, fits, per_link = {}, {}, {}
+    fitting, held_out = networks[:runs], networks[runs:]
+    bounds, fits, per_link, kept = {}, {}, {}, {}
     for link in ("ca", "sc"):
-        tau_max = max(run.bounds[link][0] for run in networks)
-        traces = [
-            equivalent_delays(run.packets[link]["step"], run.packets[link]["delay_periods"], steps, tau_max)
-            for run in networks
-        ]
-        rho_max = max(longest_run(trace, tau_max) for trace in traces)
-        fits[link], _ = fit_segments(traces, tau_max, rho_max)  # the runs' counts pooled
-        bounds[link], per_link[link] = (tau_max, rho_max), traces
+        tau_max = max(run.bounds[link][0] for run in fitting)
+
+        def traces(group: list[Any], tau_max: int = tau_max, link: str = link) -> list[np.ndarray]:
+            return [
+                equivalent_delays(
+                    run.packets[link]["step"], run.packets[link]["delay_periods"], steps, tau_max
+                )
+                for run in group
+            ]
+
+        fitted, compared = traces(fitting), traces(held_out)
+        rho_max = max(longest_run(trace, tau_max) for trace in fitted)
+        fits[link], _ = fit_segments(fitted, tau_max, rho_max)  # the runs' counts pooled
+        bounds[link], per_link[link], kept[link] = (tau_max, rho_max), compared, fitted
     fitted_network = Network(ca=fits["ca"].chain, sc=fits["sc"].chain, compose="timestamp")
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(runs)]
     drawn = []
@@ -162,7 +186,8 @@ def network_traces(scenario: Scenario, spec: NetSpec, runs: int, steps: int, see
         assert sampled.ca is not None and sampled.sc is not None
         drawn.append((sampled.ca, sampled.sc))
     raw = list(zip(per_link["ca"], per_link["sc"], strict=True))
-    return NetworkTraces(raw, drawn, bounds, fits, sum(run.ns3_seconds for run in networks))
+    fitted_on = list(zip(kept["ca"], kept["sc"], strict=True))
+    return NetworkTraces(raw, fitted_on, drawn, bounds, fits, sum(run.ns3_seconds for run in networks))
 
 
 def _loops(
@@ -186,17 +211,6 @@ def _loops(
     return out
 
 
-def _median_interval(values: np.ndarray) -> tuple[float, float, float]:
-    """The median and its distribution-free 95 % interval (order statistics)."""
-    from scipy.stats import binom
-
-    ordered = np.sort(values)
-    n = ordered.size
-    low = int(binom.ppf(0.025, n, 0.5))
-    high = min(n - 1, int(binom.ppf(0.975, n, 0.5)))
-    return float(np.median(ordered)), float(ordered[max(low - 1, 0)]), float(ordered[high])
-
-
 def _compare(raw: dict[str, np.ndarray], drawn: dict[str, np.ndarray]) -> dict[str, Any]:
     from scipy.stats import fisher_exact, mannwhitneyu
 
@@ -213,19 +227,23 @@ def _compare(raw: dict[str, np.ndarray], drawn: dict[str, np.ndarray]) -> dict[s
     ]
     entry["p_value"] = float(fisher_exact(table)[1])
     entry["test"] = "Fisher's exact test"
+    entry["equivalence"] = proportion_equivalence(
+        int(stuck["raw"].sum()), n, int(stuck["chain"].sum()), n, MARGINS["p_not_settling"]
+    )
     out["p_not_settling"] = entry
     for metric in ("iae_x", "tv_u", "settling_time"):
         a = np.where(np.isfinite(raw[metric]), raw[metric], np.inf)
         b = np.where(np.isfinite(drawn[metric]), drawn[metric], np.inf)
         entry = {}
         for name, values in (("raw", a), ("chain", b)):
-            median, low, high = _median_interval(values)
+            median, low, high = median_interval(values)
             entry[name] = {"estimate": median, "interval": [low, high], "statistic": "median"}
         if np.all(a == a[0]) and np.all(b == a[0]):
             entry["p_value"] = 1.0  # the same value throughout: nothing to tell apart
         else:
             entry["p_value"] = float(mannwhitneyu(a, b, alternative="two-sided").pvalue)
         entry["test"] = "Mann-Whitney U"
+        entry["equivalence"] = median_equivalence(a, b, MARGINS[metric], rng=0)
         out[metric] = entry
     return out
 
@@ -275,6 +293,7 @@ def _trace_statistics(data: NetworkTraces) -> dict[str, Any]:
         longest = max([*runs_raw, *runs_chain, 0]) + 1
         r_raw, r_chain = _distribution(runs_raw, longest), _distribution(runs_chain, longest)
         a_raw, a_chain = _autocorrelation(raw, LAGS), _autocorrelation(drawn, LAGS)
+        order = markov_order_test(raw + [pair[index] for pair in data.fitted_on])
         out[link] = {
             "tau_max": tau_max,
             "rho_max": rho_max,
@@ -291,6 +310,7 @@ def _trace_statistics(data: NetworkTraces) -> dict[str, Any]:
             else 0.0,
             "autocorrelation": {"raw": a_raw.tolist(), "chain": a_chain.tolist()},
             "autocorrelation_max_gap": float(np.max(np.abs(a_raw - a_chain))),
+            "markov_order": order.to_dict(),
         }
     return out
 
@@ -323,6 +343,7 @@ def compare_network(
         "runs": runs,
         "steps": steps,
         "seed": seed,
+        "held_out": True,  # the loops compared on ns-3 runs the chains were not fitted to
         "ns3_seconds": data.ns3_seconds,
         "links": _trace_statistics(data),
         "loops": {loop: _compare(raw[loop], drawn[loop]) for loop in raw},
@@ -388,11 +409,28 @@ def _rejected(result: dict[str, Any], alpha: float = 0.05) -> list[str]:
     return rejected
 
 
+def _not_equivalent(result: dict[str, Any]) -> list[str]:
+    """The loops' metrics not shown equivalent within their margins."""
+    return [
+        f"{metric} of {loop}"
+        for loop, metrics in result["loops"].items()
+        for metric, entry in metrics.items()
+        if not entry["equivalence"]["equivalent"]
+    ]
+
+
 def _verdict(result: dict[str, Any]) -> str:
-    """Where the chain and the network part: the loops' metrics the tests tell apart."""
-    rejected = _rejected(result)
+    """``equivalent`` when every loop's metric is shown equivalent within its margin;
+    ``different`` when a test of difference rejects (Holm) a metric that is not;
+    ``undecided`` otherwise (the runs show neither)."""
+    open_ = _not_equivalent(result)
     total = sum(len(metrics) for metrics in result["loops"].values())
-    return "holds" if not rejected else f"fails on {len(rejected)} of {total} ({', '.join(rejected[:3])}..)"
+    if not open_:
+        return f"equivalent (all {total} within their margins)"
+    differing = [name for name in _rejected(result) if name in open_]
+    if differing:
+        return f"different on {len(differing)} of {total} ({', '.join(differing[:3])})"
+    return f"undecided on {len(open_)} of {total} (neither equivalent nor told apart, e.g. {open_[0]})"
 
 
 def run_markov_validity(
@@ -438,7 +476,7 @@ def run_markov_validity(
         path = out / f"{name}.json"
         if resume and path.exists():
             kept = json.loads(path.read_text())
-            if (kept["runs"], kept["steps"], kept["seed"]) == (runs, steps, seed):
+            if (kept["runs"], kept["steps"], kept["seed"], kept.get("held_out")) == (runs, steps, seed, True):
                 results[name] = kept
                 continue
         todo.append(name)
@@ -477,6 +515,8 @@ def run_markov_validity(
                         entry["chain"]["estimate"],
                         *entry["chain"]["interval"],
                         entry["p_value"],
+                        *entry["equivalence"]["interval"],
+                        entry["equivalence"]["equivalent"],
                     ]
                 )
     header = [
@@ -490,6 +530,9 @@ def run_markov_validity(
         "chain_low",
         "chain_high",
         "p_value",
+        "equivalence_low",
+        "equivalence_high",
+        "equivalent",
     ]
     write_table(out, "markov_validity", header, rows)
 
@@ -507,6 +550,9 @@ def run_markov_validity(
             stats["autocorrelation"]["raw"][0],
             stats["autocorrelation"]["chain"][0],
             stats["autocorrelation_max_gap"],
+            stats["markov_order"]["statistic"],
+            stats["markov_order"]["df"],
+            stats["markov_order"]["p_value"],
         ]
 
     links = [link_row(name, link) for name in networks for link in ("sc", "ca")]
@@ -514,7 +560,7 @@ def run_markov_validity(
         out,
         "traces",
         ["network", "link", "tau_max", "rho_max", "mean_raw", "mean_chain", "delay_tv", "run_tv", "acf1_raw",
-         "acf1_chain", "acf_max_gap"],
+         "acf1_chain", "acf_max_gap", "order_statistic", "order_df", "order_p"],
         links,
     )  # fmt: skip
     summary = {
@@ -524,7 +570,15 @@ def run_markov_validity(
         "z95": Z95,
         "verdicts": {name: _verdict(results[name]) for name in networks},
         "rejected": {name: _rejected(results[name]) for name in networks},
+        "not_equivalent": {name: _not_equivalent(results[name]) for name in networks},
         "test_correction": "Holm over each network's tests, level 0.05",
+        "equivalence": {
+            "test": "two one-sided tests at level 0.05 each (the 90 % interval inside the margin)",
+            "margins": MARGINS,
+            "medians": "log ratio chain / raw, percentile bootstrap of 4000 resamples",
+            "proportion": "difference chain - raw, Newcombe's hybrid score interval",
+        },
+        "fitted_on": "the first runs seeds; the loops compared on the next runs seeds (held out)",
         "versions": versions(("ns3", "scipy")),
     }
     write_json(out / "markov_validity.json", summary)

@@ -1,0 +1,438 @@
+"""When does PSMC win? PSMC and the NCS baselines, each tuned for the same cost, compared
+on that cost and on the loop's metrics over what a perfect model hides
+(``cpsmc study tuned-baselines``).
+
+Every controller is tuned by a design step for one cost, the expected cost of the loop
+that runs, ``J = E sum_k x' Q_x x + u' R_u u`` over :data:`STEPS` steps with
+:data:`WEIGHTS` (:mod:`cpsmc.analysis.objective`, on the nominal plant and channels):
+
+- ``PSMC (paper)``: the paper's example as published (no tuning);
+- ``PSMC (designed)``: :func:`~cpsmc.analysis.design.design` (poles, ``q``, ``eps``,
+  ``N``; margin 0.1);
+- ``PSMC (designed, H = 0)``: the same without error feedback, so that it uses exactly
+  the information the baselines use (the newest state and the applied input);
+- ``PPC (tuned)``, ``NPC (tuned)``: their input weight ``R_u = w I`` (``Q_x = I``) of least
+  ``J`` over :data:`BASELINE_WEIGHTS`, among those whose loop's mean-square radius is at
+  most ``0.9`` (the margin PSMC's design has).
+
+Then all of them run under each of :data:`CONDITIONS` (the designer knew none of them)
+on the same ``runs`` realizations of the links and the disturbance (common random
+numbers), with the closed forms (the actuator clips under input limits). Per condition
+and controller: ``J`` with its 95 % interval, the medians of the settling time, IAE,
+TV(u) and peak |u| with their order-statistic intervals, and P(not settling) with its
+Wilson interval. Per condition and metric: the winner, the runner-up, and the 95 %
+interval of their paired difference (a bootstrap over the common runs); the win is
+*clear* when it excludes 0.
+
+Not modelled here: unmodelled actuator dynamics (the simulator has no actuator state)
+and rate limits (the closed forms clip the input only).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._progress import progress, working
+from ..io.output import versions, write_json, write_table
+from ..io.scenario import Scenario, load_scenario, paper_scenario_path
+from ..network.channel import DelayChain, Network
+from ..network.constructors import scale_dropouts
+from ..qp.problem import InputConstraints
+from ..sim.metrics import wilson_interval
+from .equivalence import median_interval
+
+__all__ = ["CONDITIONS", "CONTROLLERS", "METRICS", "run_tuned_baselines", "tune"]
+
+#: The horizon of the cost and of the runs (steps of 10 ms).
+STEPS = 300
+#: ``(Q_x, R_u)`` scalars of the cost every controller is tuned for.
+WEIGHTS = (1.0, 1e-4)
+#: The input weights the baselines' tuning tries.
+BASELINE_WEIGHTS = tuple(10.0**e for e in range(-8, 1))
+#: The controllers, in the tables' order.
+CONTROLLERS = ("PSMC (paper)", "PSMC (designed)", "PSMC (designed, H = 0)", "PPC (tuned)", "NPC (tuned)")
+#: The metrics compared: name -> what it is (every one is better lower).
+METRICS: dict[str, str] = {
+    "cost": "J, the cost the controllers are tuned for (mean)",
+    "settling_time": "settling time, s (median; a run that never settles counts as the horizon)",
+    "iae_x": "IAE of x (median)",
+    "tv_u": "TV(u) (median)",
+    "max_abs_u": "peak |u| (median)",
+    "p_not_settling": "P(not settling)",
+}
+
+#: The conditions: name -> what changes from the nominal loop (the designer knew none).
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "nominal": {},
+    "mismatch 10 %": {"mismatch": 0.1},
+    "mismatch 20 %": {"mismatch": 0.2},
+    "mismatch 30 %": {"mismatch": 0.3},
+    "matched constant disturbance": {"disturbance": "matched-constant"},
+    "unmatched constant disturbance": {"disturbance": "unmatched-constant"},
+    "random disturbance": {"disturbance": "random"},
+    "sinusoidal disturbance": {"disturbance": "sinusoidal"},
+    "input limits |u| <= 20": {"u_max": 20.0},
+    "lossier channels (dropouts x3)": {"dropout_scale": 3.0},
+}
+#: The disturbances' sizes: a matched input offset ``d`` (``w = B d``), an unmatched
+#: vector's norm, a random one's standard deviation, the sinusoid's frequency (Hz).
+DISTURBANCE = {"matched": 0.5, "unmatched": 0.002, "random": 0.002, "frequency": 2.0}
+
+
+def _base(steps: int) -> Scenario:
+    """The paper's example with the study's cost weights."""
+    scenario = load_scenario(paper_scenario_path()).with_overrides(steps=steps)
+    n, m = scenario.plant.n_states, scenario.plant.n_inputs
+    return scenario.with_overrides(analysis_weights=(WEIGHTS[0] * np.eye(n), WEIGHTS[1] * np.eye(m)))
+
+
+def tune(base: Scenario, *, runs: int = 64, seed: int = 0) -> dict[str, Any]:
+    """Tune every controller of :data:`CONTROLLERS` for ``J`` on ``base``.
+
+    Parameters
+    ----------
+    base : Scenario
+        The nominal loop with its ``[analysis]`` weights.
+    runs : int
+        Common runs of the Monte Carlo objective.
+    seed : int
+        Their root seed.
+
+    Returns
+    -------
+    dict
+        ``controllers`` (name -> :class:`~cpsmc.control.controller.Controller`) and
+        ``record`` (what was tuned, with each objective and radius), plain data.
+    """
+    from ..analysis.design import _system, design
+    from ..analysis.loop import loop_system
+    from ..analysis.objective import CommonRuns, estimate
+
+    common = CommonRuns(seed, runs, base.steps)
+    weights = base.analysis_weights
+    assert weights is not None and base.network is not None
+    with working("tuned-baselines: designing PSMC"):
+        designed = design(base, margin=0.1, runs=runs, seed=seed)
+    scenario = designed.scenario
+    plain = scenario.with_overrides(H=0.0)
+    controllers = {
+        "PSMC (paper)": base.controller(),
+        "PSMC (designed)": scenario.controller(),
+        "PSMC (designed, H = 0)": plain.controller(),
+    }
+    record: dict[str, Any] = {
+        "PSMC (paper)": {
+            "objective": estimate(base, common, weights).to_dict(),
+            "spectral_radius": float(_system(base).spectral_radius()),
+        },
+        "PSMC (designed)": {
+            **{k: designed.to_dict()[k] for k in ("pole_radius", "sliding_poles", "q", "eps", "N", "M", "H")},
+            "objective": designed.to_dict()["objective"],
+            "spectral_radius": designed.spectral_radius,
+            "reaching_radius": designed.reaching_radius,
+        },
+        "PSMC (designed, H = 0)": {"objective": estimate(plain, common, weights).to_dict()},
+    }
+    for label in ("PPC", "NPC"):
+        tried: list[dict[str, Any]] = []
+        for w in progress(BASELINE_WEIGHTS, what=f"tuned-baselines: {label}'s input weight"):
+            trial = base.with_overrides(
+                analysis_weights=(np.eye(base.plant.n_states), w * np.eye(base.plant.n_inputs))
+            )
+            controller = trial.baseline_controllers()[label]
+            radius = float(loop_system(controller, base.network, None, "layer").spectral_radius())
+            value = _objective(controller, base, common, weights) if radius <= 0.9 else math.inf
+            tried.append({"R_u": w, "spectral_radius": radius, "objective": value, "controller": controller})
+        best = min(tried, key=lambda t: t["objective"])
+        controllers[f"{label} (tuned)"] = best["controller"]
+        record[f"{label} (tuned)"] = {
+            "R_u": best["R_u"],
+            "objective": best["objective"],
+            "spectral_radius": best["spectral_radius"],
+            "tried": [{k: v for k, v in t.items() if k != "controller"} for t in tried],
+        }
+    return {"controllers": controllers, "record": record, "design": designed}
+
+
+def _objective(controller: Any, base: Scenario, common: Any, weights: tuple[np.ndarray, np.ndarray]) -> float:
+    """``J`` of another controller on ``base``'s loop and the common runs (its mean): the
+    links drawn from the runs' seeds as :class:`~cpsmc.analysis.objective.CommonRuns` draws
+    them for PSMC."""
+    assert base.network is not None
+    x, u = _runs(controller, base, _traces(base.network, base.steps, common.seeds), None, None, None)
+    return float(np.mean(_costs(x, u, weights)))
+
+
+def _traces(network: Network, steps: int, seeds: list[Any]) -> list[Any]:
+    return [network.sample(steps, np.random.default_rng(seed)) for seed in seeds]
+
+
+def _runs(
+    controller: Any,
+    base: Scenario,
+    traces: list[Any],
+    plant: Any,
+    disturbance: np.ndarray | None,
+    limits: InputConstraints | None,
+    metrics: bool = False,
+) -> Any:
+    """The closed loops of ``controller`` on the given link realizations."""
+    from ..sim.batch import simulate_batch
+    from ..sim.records import LoopOptions
+
+    result = simulate_batch(
+        controller,
+        base.x0,
+        traces=traces,
+        metrics=metrics,
+        options=LoopOptions(
+            plant=plant, disturbance=disturbance, actuator=limits, delay_free_reference=False,
+            x_tolerance=base.x_tolerance,
+        ),
+    )  # fmt: skip
+    return result if metrics else (result.x, result.u)
+
+
+def _costs(x: np.ndarray, u: np.ndarray, weights: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    Q, R = weights
+    steps = u.shape[1]
+    with np.errstate(all="ignore"):
+        cost = np.einsum("rki,ij,rkj->r", x[:, :steps], Q, x[:, :steps]) + np.einsum("rki,ij,rkj->r", u, R, u)
+    return np.where(np.isfinite(cost), cost, np.inf)
+
+
+def _condition(base: Scenario, spec: dict[str, Any], runs: int, seed: int) -> dict[str, Any]:
+    """What a condition changes: the simulated plant, the channels, the disturbance array
+    and the actuator's limits."""
+    from ..model.plant import Plant
+
+    n, m, steps = base.plant.n_states, base.plant.n_inputs, base.steps
+    assert base.network is not None
+    plant, network, w, limits = None, base.network, None, None
+    if "mismatch" in spec:  # independent relative errors of every entry, one fixed draw
+        rng = np.random.default_rng([seed, 1])
+        delta = spec["mismatch"]
+        A = base.plant.A * (1.0 + delta * rng.uniform(-1.0, 1.0, base.plant.A.shape))
+        B = base.plant.B * (1.0 + delta * rng.uniform(-1.0, 1.0, base.plant.B.shape))
+        plant = Plant(A, B, base.plant.T)
+    if "dropout_scale" in spec:
+        links = [
+            DelayChain(c.tau_max, c.rho_max, np.array(scale_dropouts(c.P.tolist(), c.tau_max, spec["dropout_scale"])), name=c.name)
+            for c in (network.ca, network.sc)
+        ]  # fmt: skip
+        network = Network(links[0], links[1], network.compose)
+    if "u_max" in spec:
+        limits = InputConstraints(m, u_min=-spec["u_max"], u_max=spec["u_max"])
+    kind = spec.get("disturbance")
+    if kind is not None:
+        B = base.plant.B
+        k = np.arange(steps)
+        if kind == "matched-constant":
+            w = np.broadcast_to(B @ np.full(m, DISTURBANCE["matched"]), (runs, steps, n)).copy()
+        elif kind == "unmatched-constant":
+            basis = np.linalg.svd(B)[0][:, m:]  # directions the input cannot act on
+            w = np.broadcast_to(DISTURBANCE["unmatched"] * basis[:, 0], (runs, steps, n)).copy()
+        elif kind == "random":
+            w = DISTURBANCE["random"] * np.random.default_rng([seed, 2]).standard_normal((runs, steps, n))
+        else:  # sinusoidal, matched
+            wave = np.sin(2.0 * np.pi * DISTURBANCE["frequency"] * k * base.plant.T)
+            w = np.broadcast_to(
+                wave[:, None] * (B @ np.full(m, DISTURBANCE["matched"]))[None, :], (runs, steps, n)
+            ).copy()
+    return {"plant": plant, "network": network, "disturbance": w, "limits": limits}
+
+
+def _per_run(result: Any, weights: tuple[np.ndarray, np.ndarray], horizon: float) -> dict[str, np.ndarray]:
+    """Each run's value of each metric (a run that never settles: the horizon)."""
+    settling = np.array([m.settling_time for m in result.metrics], dtype=float)
+    return {
+        "cost": _costs(result.x, result.u, weights),
+        "settling_time": np.where(np.isfinite(settling), settling, horizon),
+        "iae_x": np.array([m.iae_x for m in result.metrics], dtype=float),
+        "tv_u": np.array([m.tv_u for m in result.metrics], dtype=float),
+        "max_abs_u": np.array([m.max_abs_u for m in result.metrics], dtype=float),
+        "p_not_settling": (~np.isfinite(settling)).astype(float),
+    }
+
+
+def _summary(values: dict[str, np.ndarray]) -> dict[str, list[float]]:
+    """Per metric ``[estimate, low, high]`` (95 %)."""
+    out: dict[str, list[float]] = {}
+    cost = values["cost"]
+    if np.all(np.isfinite(cost)):
+        half = 1.959963984540054 * float(np.std(cost, ddof=1)) / math.sqrt(cost.size)
+        out["cost"] = [float(cost.mean()), float(cost.mean()) - half, float(cost.mean()) + half]
+    else:
+        out["cost"] = [math.inf, math.inf, math.inf]
+    for metric in ("settling_time", "iae_x", "tv_u", "max_abs_u"):
+        out[metric] = list(median_interval(values[metric]))
+    k, n = int(values["p_not_settling"].sum()), values["p_not_settling"].size
+    out["p_not_settling"] = [k / n, *wilson_interval(k, n)]
+    return out
+
+
+def _statistic(metric: str, values: np.ndarray, axis: int = -1) -> np.ndarray:
+    if metric in ("cost", "p_not_settling"):
+        return np.mean(values, axis=axis)
+    return np.median(values, axis=axis)
+
+
+def _winner(
+    metric: str, per_controller: dict[str, np.ndarray], rng: np.random.Generator, resamples: int = 2000
+) -> dict[str, Any]:
+    """The best controller on ``metric``, the runner-up, and the 95 % bootstrap interval
+    of their paired difference (the same runs resampled for both)."""
+    estimates = {name: float(_statistic(metric, v)) for name, v in per_controller.items()}
+    ranked = sorted(estimates, key=lambda name: (estimates[name], CONTROLLERS.index(name)))
+    first, second = ranked[0], ranked[1]
+    a, b = per_controller[first], per_controller[second]
+    index = rng.integers(0, a.size, size=(resamples, a.size))
+    with np.errstate(all="ignore"):
+        difference = _statistic(metric, a[index]) - _statistic(metric, b[index])
+        low, high = (float(v) for v in np.quantile(difference, [0.025, 0.975]))
+    return {
+        "winner": first,
+        "estimate": estimates[first],
+        "runner_up": second,
+        "runner_up_estimate": estimates[second],
+        "difference": estimates[first] - estimates[second],
+        "low": low,
+        "high": high,
+        "clear": bool(high < 0.0),
+    }
+
+
+def run_tuned_baselines(
+    out: Path, *, runs: int = 200, seed: int = 2019, tuning_runs: int = 64, say: Callable[[str], None] = print
+) -> dict[str, Any]:
+    """Run the study into ``out``: ``tuning.json`` first (the tuned controllers), then per
+    condition ``CONDITION.json`` as it finishes, then ``results.csv``, ``winners.csv`` and
+    ``winners.md``, ``summary.json`` and ``winners.png``.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The folder.
+    runs : int
+        Runs per condition (the same realizations for every controller).
+    seed : int
+        Root seed of the runs.
+    tuning_runs : int
+        Common runs of the tuning's objective.
+    say : callable
+        Receives a line as each condition finishes.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    base = _base(STEPS)
+    weights = base.analysis_weights
+    assert weights is not None
+    tuned = tune(base, runs=tuning_runs, seed=0)
+    write_json(out / "tuning.json", {"weights": {"Q_x": WEIGHTS[0], "R_u": WEIGHTS[1]}, "steps": STEPS,
+                                     "controllers": tuned["record"], "versions": versions()})  # fmt: skip
+    seeds = [np.random.SeedSequence(seed, spawn_key=(i,)) for i in range(runs)]
+    horizon = STEPS * base.plant.T
+    rows, winners, results = [], [], {}
+    rng = np.random.default_rng(seed)
+    for name, spec in progress(CONDITIONS.items(), total=len(CONDITIONS), what="tuned-baselines: conditions"):
+        change = _condition(base, spec, runs, seed)
+        traces = _traces(change["network"], STEPS, seeds)  # the same runs for every controller
+        per: dict[str, dict[str, np.ndarray]] = {}
+        for label, controller in tuned["controllers"].items():
+            result = _runs(controller, base, traces, change["plant"], change["disturbance"], change["limits"],
+                           metrics=True)  # fmt: skip
+            per[label] = _per_run(result, weights, horizon)
+        summary = {label: _summary(values) for label, values in per.items()}
+        results[name] = summary
+        for label in CONTROLLERS:
+            for metric, (estimate, low, high) in summary[label].items():
+                rows.append([name, label, metric, estimate, low, high])
+        for metric in METRICS:
+            entry = _winner(metric, {label: per[label][metric] for label in CONTROLLERS}, rng)
+            winners.append({"condition": name, "metric": metric, **entry})
+        write_json(out / f"{_slug(name)}.json", {"condition": name, "change": spec, "results": summary})
+        say(
+            f"{name}: cost won by {next(w['winner'] for w in winners if w['condition'] == name and w['metric'] == 'cost')}"
+        )
+    write_table(out, "results", ["condition", "controller", "metric", "estimate", "low", "high"], rows)
+    header = ["condition", "metric", "winner", "estimate", "runner_up", "runner_up_estimate", "difference", "low", "high", "clear"]  # fmt: skip
+    write_table(out, "winners", header, [[w[k] for k in header] for w in winners])
+    (out / "winners.md").write_text(_map(winners), encoding="utf-8")
+    counts = _counts(winners)
+    summary_record = {
+        "runs": runs,
+        "seed": seed,
+        "steps": STEPS,
+        "conditions": CONDITIONS,
+        "disturbance": DISTURBANCE,
+        "metrics": METRICS,
+        "wins": counts,
+        "versions": versions(),
+    }
+    write_json(out / "summary.json", summary_record)
+    _plot(winners, out / "winners.png")
+    return summary_record
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() else "-" for c in name.lower()).strip("-").replace("--", "-")
+
+
+def _counts(winners: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Per controller: the clear wins and all wins, over every condition and metric."""
+    out = {label: {"clear": 0, "all": 0} for label in CONTROLLERS}
+    for w in winners:
+        out[w["winner"]]["all"] += 1
+        out[w["winner"]]["clear"] += int(w["clear"])
+    return out
+
+
+def _format(value: float) -> str:
+    return "inf" if not math.isfinite(value) else f"{value:.4g}"
+
+
+def _map(winners: list[dict[str, Any]]) -> str:
+    """The map as a Markdown table: a row per condition, a column per metric, the winner
+    with its value and, when the win is not clear, a question mark."""
+    lines = [
+        "| condition | " + " | ".join(METRICS) + " |",
+        "|---|" + "---|" * len(METRICS),
+    ]
+    for condition in CONDITIONS:
+        cells = []
+        for metric in METRICS:
+            w = next(w for w in winners if w["condition"] == condition and w["metric"] == metric)
+            mark = "" if w["clear"] else " ?"
+            cells.append(
+                f"{w['winner']}{mark} {_format(w['estimate'])} (next: {w['runner_up']} {_format(w['runner_up_estimate'])})"
+            )
+        lines.append(f"| {condition} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(winners: list[dict[str, Any]], path: Path) -> Path:
+    from matplotlib.colors import ListedColormap
+
+    from ..io.plotting import pyplot, save_figure
+
+    plt = pyplot()
+    grid = np.array([[CONTROLLERS.index(next(w["winner"] for w in winners if w["condition"] == c and w["metric"] == m))
+                      for m in METRICS] for c in CONDITIONS])  # fmt: skip
+    clear = np.array([[next(w["clear"] for w in winners if w["condition"] == c and w["metric"] == m) for m in METRICS]
+                      for c in CONDITIONS])  # fmt: skip
+    fig, ax = plt.subplots(figsize=(9, 5.2))
+    colours = ListedColormap(["#4c72b0", "#55a868", "#8172b2", "#c44e52", "#dd8452"])
+    ax.imshow(grid, cmap=colours, vmin=-0.5, vmax=len(CONTROLLERS) - 0.5, aspect="auto", alpha=0.85)
+    for i in range(grid.shape[0]):
+        for j in range(grid.shape[1]):
+            ax.text(j, i, CONTROLLERS[grid[i, j]].replace(" (", "\n(") + ("" if clear[i, j] else "\n(not clear)"),
+                    ha="center", va="center", fontsize=6)  # fmt: skip
+    ax.set_xticks(range(len(METRICS)), list(METRICS), fontsize=7)
+    ax.set_yticks(range(len(CONDITIONS)), list(CONDITIONS), fontsize=7)
+    ax.set_title("the winner of each metric under each condition (95 % paired interval)", fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)

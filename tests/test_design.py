@@ -1,0 +1,185 @@
+"""cpsmc design: its objective is the expected cost of the loop that runs (checked against
+the per-run simulator), its search is global (checked against a fine grid), and its
+record says what it chose against what, and why the rest was rejected."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cpsmc import load_scenario
+from cpsmc.analysis.design import DesignSpace, best_on_grid, design
+from cpsmc.analysis.objective import CommonRuns, CostEstimate, estimate, exact_applies, paired_difference
+from cpsmc.cli.main import main
+from cpsmc.errors import ProblemError
+from cpsmc.io.scenario import parse_scenario
+from cpsmc.sim.records import LoopOptions
+from cpsmc.sim.simulate import simulate
+
+WEIGHTS = (np.eye(2), np.zeros((1, 1)))
+
+
+@pytest.fixture(scope="module")
+def integrator(tmp_path_factory):
+    """The double integrator of ``cpsmc init`` with the paper's channels."""
+    path = tmp_path_factory.mktemp("di") / "di.toml"
+    assert main(["init", str(path), "--plant", "double-integrator"]) == 0
+    return load_scenario(path)
+
+
+def _cost_by_simulate(scenario, seed, steps, trace=None):
+    """One run's cost from the per-run loop, summed here."""
+    run = simulate(
+        scenario.controller(),
+        scenario.x0,
+        network=None if trace is not None else scenario.network,
+        trace=trace,
+        steps=None if trace is not None else steps,
+        rng=seed,
+        options=LoopOptions(plant=scenario.true_plant, delay_free_reference=False),
+    )
+    return float(np.sum(run.x[:steps] ** 2))
+
+
+def test_the_exact_objective_is_every_run_of_the_real_loop(integrator):
+    """With N = M and a perfect model the loop is deterministic: the exact objective (one
+    delay-free run) equals the cost of every random run of the per-run simulator."""
+    scenario = integrator.with_overrides(N=9, M=9)
+    assert exact_applies(scenario) and not exact_applies(scenario.with_overrides(N=10))
+    common = CommonRuns(3, 6, 60)
+    exact = estimate(scenario, common, WEIGHTS)
+    assert exact.exact and exact.half_width == 0.0 and exact.runs == 1
+    for seed in common.seeds:
+        assert _cost_by_simulate(scenario, seed, 60) == pytest.approx(exact.mean, rel=1e-12)
+
+
+def test_the_monte_carlo_objective_is_the_mean_of_the_per_run_loop(integrator):
+    """N > M: the estimate is the mean over the common runs of the per-run simulator's costs
+    (same seeds, same draws), with the normal 95 % interval of that mean."""
+    scenario = integrator.with_overrides(N=12, M=9)
+    common = CommonRuns(5, 12, 60)
+    result = estimate(scenario, common, WEIGHTS)
+    costs = np.array([_cost_by_simulate(scenario, seed, 60) for seed in common.seeds])
+    assert not result.exact and result.runs == 12
+    np.testing.assert_allclose(result.per_run, costs, rtol=1e-12)
+    assert result.mean == pytest.approx(costs.mean(), rel=1e-12)
+    assert result.half_width == pytest.approx(1.959963984540054 * costs.std(ddof=1) / math.sqrt(12), rel=1e-9)
+
+
+def test_common_runs_make_the_comparison_sharper_than_either_cost(integrator):
+    """Two nearby candidates on the same runs: the paired difference's interval is far
+    narrower than either estimate's (on independent runs it would be about their sum)."""
+    common = CommonRuns(0, 64, 60)
+    a = estimate(integrator.with_overrides(N=12, M=9, q=8.0), common, WEIGHTS)
+    b = estimate(integrator.with_overrides(N=12, M=9, q=9.0), common, WEIGHTS)
+    mean, half = paired_difference(a, b)
+    assert mean < 0 and half < 0.2 * (a.half_width + b.half_width)
+    other = estimate(integrator.with_overrides(N=12, M=9, q=9.0), CommonRuns(1, 64, 60), WEIGHTS)
+    assert paired_difference(a, other)[1] > 2 * half  # other runs: the noise comes back
+    with pytest.raises(ProblemError, match="compare them on the same common runs"):
+        paired_difference(a, estimate(integrator.with_overrides(N=12, M=9), common.first(8), WEIGHTS))
+
+
+def test_more_common_runs_keep_the_first_ones():
+    assert [s.spawn_key for s in CommonRuns(0, 4, 10).first(2).seeds] == [(0,), (1,)]
+    with pytest.raises(ProblemError, match=r"seed = -1 but must be an integer >= 0"):
+        CommonRuns(-1, 4, 10)
+
+
+def test_a_diverging_loop_has_an_infinite_objective(integrator):
+    """A plant whose input acts the other way: every run leaves the floats; the objective
+    is inf and counts them."""
+    from cpsmc import Plant
+
+    flipped = Plant(integrator.plant.A, -integrator.plant.B, integrator.plant.T)
+    unstable = integrator.with_overrides(true_plant=flipped, H=0.0, N=12, M=9)
+    result = estimate(unstable, CommonRuns(0, 4, 3000), WEIGHTS)
+    assert result.mean == math.inf and result.diverged == 4
+
+
+def test_bad_arguments_are_refused_before_any_work(integrator):
+    for kwargs, message in (
+        ({"margin": 1.5}, r"margin = 1.5 but must lie in \(0, 1\)"),
+        ({"runs": 1}, r"runs = 1 but must be at least 2"),
+        ({"runs": 64, "max_runs": 10}, r"max_runs = 10 but must be at least runs = 64"),
+        ({"violation": 2.0}, r"violation = 2.0 but must lie in \[0, 1\]"),
+        ({"space": {"grid": 3}}, r"space is a dict; give a DesignSpace"),
+    ):
+        with pytest.raises(ProblemError, match=message):
+            design(integrator, **kwargs)
+    with pytest.raises(ProblemError, match=r"qT = \(0.5, 0.2\) but must be \(low, high\)"):
+        DesignSpace(qT=(0.5, 0.2))
+    with pytest.raises(ProblemError, match=r"grid = 1 but must be an integer in 2 .. 50"):
+        DesignSpace(grid=1)
+    tracking = integrator.to_dict() | {"reference": {"value": [1.0, 0.0]}}
+    with pytest.raises(ProblemError, match="remove the \\[reference\\] table"):
+        design(parse_scenario(tracking))
+
+
+def _boundary_corners():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_design.py"
+    spec = importlib.util.spec_from_file_location("bench_design", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.boundary_corners
+
+
+@pytest.mark.slow
+def test_the_design_is_within_half_a_percent_of_a_fine_grid(integrator, tmp_path):
+    """The joint search (a coarse grid, then local searches) against a fine grid of every
+    parameter on the same objective and common runs (no admissible point of it costs 0.5 %
+    less), and against the constrained optimum found apart by bisection on the radius
+    bounds for every N (the corners of benchmarks/bench_design.py). Both radii are within
+    the margin, the certificate holds, and the record names the runner-up, the comparison
+    and the rejected regions."""
+    chosen = design(integrator, margin=0.1, steps=60)
+    assert chosen.spectral_radius <= 0.9 and chosen.reaching_radius <= 0.9 and chosen.verified
+    fine = best_on_grid(integrator, margin=0.1, steps=60, space=DesignSpace(grid=8, horizon_step=1))
+    assert chosen.cost <= 1.005 * fine["objective"].mean, (chosen.cost, fine)
+    corner = min(_boundary_corners()(integrator, steps=60), key=lambda c: c["cost"])
+    assert chosen.cost <= 1.005 * corner["cost"], (chosen.cost, corner)
+    record = chosen.to_dict()
+    assert record["objective"]["interval"][0] <= chosen.cost <= record["objective"]["interval"][1]
+    runner = record["runner_up"]
+    assert runner and runner["objective"]["value"] >= chosen.cost
+    low, high = runner["difference_interval"]
+    assert record["distinguishable"] == (high < 0)
+    reasons = {region["reason"]: region for region in record["rejected"]}
+    layer = reasons["layer radius above 1 - margin"]
+    assert layer["radii"]["spectral_radius"][0] > 0.9  # rejected for the reason it names
+    assert layer["alone"]["pole_radius"][0][0] == pytest.approx(0.05)  # small poles: the delays
+    assert reasons["reaching-phase radius above 1 - margin"]["radii"]["reaching_radius"][0] > 0.9
+    assert all(c["verdict"] == "admissible" for c in record["candidates"] if c["admissible"])
+
+
+@pytest.mark.slow
+def test_cpsmc_design_writes_a_scenario_that_runs_and_a_record(tmp_path, capsys):
+    path = tmp_path / "di.toml"
+    assert main(["init", str(path), "--plant", "double-integrator"]) == 0
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert main(["design", str(path), "--steps", "40", "--runs", "16", "--out", str(out), "--json"]) == 0
+    captured = capsys.readouterr()
+    recorded = json.loads(captured.out)
+    assert recorded["certificate"]["verified"] and (out / "tradeoffs.png").exists()
+    assert recorded["search_runs"] == 16 and len(recorded["dropout_tradeoff"]) == 4
+    assert json.loads((out / "design.json").read_text())["objective"] == recorded["objective"]
+    assert main(["simulate", str(out / "design.toml"), "--out", str(tmp_path / "sim")]) == 0
+
+
+def test_the_estimate_record_has_its_interval():
+    estimate_ = CostEstimate(10.0, 0.5, 64, False)
+    assert estimate_.to_dict() == {
+        "value": 10.0,
+        "interval": [9.5, 10.5],
+        "runs": 64,
+        "exact": False,
+        "diverged": 0,
+        "violating": 0,
+    }
