@@ -51,6 +51,7 @@ nav:
       - Mean-square stability map: studies/mean-square.md
       - Markov validity: studies/markov-validity.md
       - NCS baselines: studies/baselines.md
+      - When does PSMC win?: studies/tuned-baselines.md
   - Gallery: generated/gallery
   - Benchmarks: benchmarks.md
 plugins:

@@ -183,3 +183,117 @@ def test_the_estimate_record_has_its_interval():
         "diverged": 0,
         "violating": 0,
     }
+
+
+@pytest.mark.slow
+def test_with_limits_the_input_weight_is_searched_and_the_loop_runs_through_the_qp(integrator):
+    """With [constraints] the QP's input weight is one of the searched parameters, the
+    objective runs the QP loop (one workspace per run, as simulate runs it), and a state
+    bound the runs leave too often rejects a candidate, with that reason."""
+    data = integrator.to_dict()
+    data["constraints"] = {"u_min": -30.0, "u_max": 30.0, "x_min": [-2.0, -5.0], "x_max": [2.0, 5.0]}
+    scenario = parse_scenario(data)
+    space = DesignSpace(
+        pole_radius=(0.86, 0.94),
+        qT=(0.06, 0.2),
+        grid=2,
+        extra_horizons=0,
+        local_evaluations=4,
+        starts=1,
+        input_weights=(0.0, 0.01),
+    )
+    chosen = design(scenario, margin=0.1, steps=30, runs=4, max_runs=4, violation=0.5, space=space)
+    grid = [c for c in chosen.candidates if c["stage"] == "grid"]
+    assert {c["input_weight"] for c in grid} == {0.0, 0.01} and chosen.input_weight in (0.0, 0.01)
+    assert chosen.scenario.constraints is not None
+    assert float(np.max(chosen.scenario.R)) == chosen.input_weight
+    for c in chosen.candidates:
+        if c["objective"] is not None and c["verdict"] == "admissible":
+            assert c["objective"]["violating"] <= 0.5 * c["objective"]["runs"]
+    # the objective of the choice, again, from the per-run simulator with its QP
+    common = CommonRuns(0, 4, 30)
+    weights = (np.eye(2), np.zeros((1, 1)))
+    again = estimate(chosen.scenario, common, weights)
+    by_hand = []
+    for seed in common.seeds:
+        run = simulate(chosen.scenario.controller(), chosen.scenario.x0, network=chosen.scenario.network,
+                       steps=30, rng=seed, options=LoopOptions(delay_free_reference=False))  # fmt: skip
+        by_hand.append(float(np.sum(run.x[:30] ** 2)))
+    assert again.mean == pytest.approx(np.mean(by_hand), rel=1e-12)
+    data["constraints"] |= {"x_min": [-2.0, -0.05], "x_max": [2.0, 0.05]}  # a speed no run keeps
+    with pytest.raises(ProblemError, match=r"\d+ runs left a state or output bound"):
+        design(parse_scenario(data), margin=0.1, steps=30, runs=4, max_runs=4, violation=0.0, space=space)
+
+
+def test_the_tuned_baselines_conditions_are_what_they_say():
+    """The study's disturbances: the matched one acts through B, the unmatched one where
+    B cannot act (B' w = 0), the sinusoid at its frequency; a mismatch changes every
+    nonzero entry within its level; the lossier channels enter dropouts more often."""
+    from cpsmc.studies import tuned_baselines as tb
+
+    base = tb._base(120)
+    B = base.plant.B
+    matched = tb._condition(base, {"disturbance": "matched-constant"}, 3, 0)["disturbance"]
+    np.testing.assert_allclose(matched[0, 0], B @ np.full(2, tb.DISTURBANCE["matched"]))
+    unmatched = tb._condition(base, {"disturbance": "unmatched-constant"}, 3, 0)["disturbance"]
+    assert np.linalg.norm(unmatched[0, 0]) == pytest.approx(tb.DISTURBANCE["unmatched"])
+    np.testing.assert_allclose(B.T @ unmatched[0, 0], 0.0, atol=1e-15)
+    wave = tb._condition(base, {"disturbance": "sinusoidal"}, 3, 0)["disturbance"]
+    period = round(1.0 / (tb.DISTURBANCE["frequency"] * base.plant.T))
+    np.testing.assert_allclose(wave[0, period], wave[0, 0], atol=1e-12)
+    plant = tb._condition(base, {"mismatch": 0.3}, 3, 0)["plant"]
+    ratio = plant.A[base.plant.A != 0] / base.plant.A[base.plant.A != 0]
+    assert np.all(np.abs(ratio - 1.0) <= 0.3) and np.any(np.abs(ratio - 1.0) > 0.05)
+    lossy = tb._condition(base, {"dropout_scale": 3.0}, 3, 0)["network"]
+    assert lossy.ca.P[0, 3:].sum() >= base.network.ca.P[0, 3:].sum()
+
+
+def test_a_win_is_clear_only_beyond_noise_and_the_practical_margin():
+    from cpsmc.studies.tuned_baselines import CONTROLLERS, _winner
+
+    rng = np.random.default_rng(0)
+    base = rng.normal(10.0, 1.0, 200)
+    values = {name: base + 1.0 + i for i, name in enumerate(CONTROLLERS)}
+    values["NPC (tuned)"] = base  # better on every run by 1: clear
+    won = _winner("cost", values, np.random.default_rng(1))
+    assert won["winner"] == "NPC (tuned)" and won["runner_up"] == "PSMC (paper)" and won["clear"]
+    assert won["high"] < 0 and won["difference"] == pytest.approx(-1.0)
+    values["PSMC (paper)"] = base * (1 + 1e-5)  # better by 1e-5 relative: no win worth the name
+    assert not _winner("cost", values, np.random.default_rng(1))["clear"]
+    values["PSMC (paper)"] = base + rng.normal(0.0, 1.0, 200)  # the same mean, noisy: not clear
+    assert not _winner("cost", values, np.random.default_rng(1))["clear"]
+
+
+@pytest.mark.slow
+def test_the_tuned_baselines_study_tunes_every_controller_and_writes_its_map(tmp_path):
+    """A small run: every controller tuned (the baselines' weight of least cost among the
+    admissible ones), every condition and metric with a winner, the files written."""
+    import csv
+
+    from cpsmc.studies import tuned_baselines as tb
+
+    space = DesignSpace(extra_horizons=0, grid=3, local_evaluations=6, starts=1)
+    lines = []
+    tb.run_tuned_baselines(
+        tmp_path,
+        runs=8,
+        tuning_runs=8,
+        space=space,
+        conditions=("nominal", "mismatch 20 %"),
+        say=lines.append,
+    )
+    tuning = json.loads((tmp_path / "tuning.json").read_text())["controllers"]
+    assert set(tuning) == set(tb.CONTROLLERS) and len(lines) == 2
+    for label in ("PPC (tuned)", "NPC (tuned)"):
+        tried = [t for t in tuning[label]["tried"] if t["spectral_radius"] <= 0.9]
+        assert tuning[label]["objective"] == min(t["objective"] for t in tried)
+    with (tmp_path / "winners.csv").open() as handle:
+        winners = list(csv.DictReader(handle))
+    assert {(w["condition"], w["metric"]) for w in winners} == {
+        (c, m) for c in ("nominal", "mismatch 20 %") for m in tb.METRICS
+    }
+    assert (tmp_path / "winners.png").exists() and "| mismatch 20 % |" in (
+        tmp_path / "winners.md"
+    ).read_text()
+    with pytest.raises(ProblemError, match="'windy' is not a condition"):
+        tb.run_tuned_baselines(tmp_path, conditions=("windy",))

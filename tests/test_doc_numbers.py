@@ -184,8 +184,11 @@ def test_every_command_of_the_registry_names_a_script_or_command_that_exists():
 
 
 def _prose(text: str) -> str:
-    """The text without code blocks, inline code, HTML comments, links' targets and tables
-    written by commands (a table row is prose too: its numbers must be marked)."""
+    """The text without code blocks, inline code, HTML comments, links' targets and the
+    ``<!-- file: PATH -->`` blocks (a committed output shown as written, compared with its
+    file by :func:`test_every_table_a_page_shows_from_a_file_is_the_files`). A table row typed in the page is
+    prose: its numbers must be marked."""
+    text = re.sub(r"<!-- file: .*?<!-- /file -->", "", text, flags=re.S)
     text = re.sub(r"^```.*?^```", "", text, flags=re.S | re.M)
     text = re.sub(r"`[^`]*`", "", text)  # inline code, also when it wraps a line
     text = re.sub(r"<!--.*?-->", "", text, flags=re.S)

@@ -111,3 +111,20 @@ def test_the_proportion_interval_is_newcombes_and_decides_equivalence():
     assert not proportion_equivalence(0, 20, 8, 20, 0.1)["equivalent"]
     with pytest.raises(ProblemError, match="must be > 0"):
         proportion_equivalence(1, 2, 1, 2, 0.0)
+
+
+def test_a_network_verdict_says_equivalent_different_or_undecided():
+    """Equivalent when every metric is within its margin; different when a test of
+    difference rejects (Holm) a metric that is not; undecided otherwise."""
+    from cpsmc.studies.markov_validity import _verdict
+
+    def result(entries):
+        return {"loops": {"PSMC, closed form": entries}}
+
+    same = {"equivalence": {"equivalent": True}, "p_value": 0.5}
+    apart = {"equivalence": {"equivalent": False}, "p_value": 1e-6}
+    open_ = {"equivalence": {"equivalent": False}, "p_value": 0.3}
+    tiny = {"equivalence": {"equivalent": True}, "p_value": 1e-6}  # told apart, yet within the margin
+    assert _verdict(result({"iae_x": same, "tv_u": tiny})).startswith("equivalent (all 2")
+    assert _verdict(result({"iae_x": same, "tv_u": apart})).startswith("different on 1 of 2 (tv_u of PSMC")
+    assert _verdict(result({"iae_x": same, "tv_u": open_})).startswith("undecided on 1 of 2")

@@ -415,7 +415,18 @@ def test_the_markov_validity_study_writes_each_network_and_resumes(tmp_path):
             )
             assert low - 1e-12 <= estimate <= high + 1e-12
             assert 0.0 <= entry["p_value"] <= 1.0
+            equivalence = entry["equivalence"]
+            low, high = equivalence["interval"]
+            assert low <= high and equivalence["equivalent"] == (
+                -math.log1p(equivalence["margin"]) < low and high < math.log1p(equivalence["margin"])
+                if "log_ratio" in equivalence
+                else -equivalence["margin"] < low and high < equivalence["margin"]
+            )
+    assert result["held_out"] is True  # compared on ns-3 runs the chains were not fitted to
+    assert summary["verdicts"]["ethernet-light"].split()[0] in ("equivalent", "different", "undecided")
     link = result["links"]["sc"]
+    order = link["markov_order"]
+    assert order["df"] >= 0 and 0.0 <= order["p_value"] <= 1.0 and order["transitions"] == 2 * 3 * (120 - 2)
     assert math.isclose(sum(link["delay_distribution"]["raw"]), 1.0)
     assert 0.0 <= link["delay_tv_distance"] <= 1.0 and len(link["autocorrelation"]["raw"]) == 20
     assert result["T"] == 0.01 and json.loads((tmp_path / "lrwpan-2.json").read_text())["T"] == 0.05

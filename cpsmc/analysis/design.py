@@ -33,6 +33,7 @@ is certified (:func:`~cpsmc.analysis.certificate.certify` at ``gamma = 1 - margi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -48,6 +49,7 @@ from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
 from ..model.sliding import design_surface
 from .certificate import certify
+from .figures import EQUAL_COSTS
 from .loop import loop_system
 from .objective import CommonRuns, CostEstimate, estimate, paired_difference
 
@@ -165,10 +167,12 @@ class Design(Record):
     objective : CostEstimate or None
         The objective at the chosen design on the final runs.
     runner_up : dict
-        The runner-up's parameters and objective, and the paired difference (chosen
-        minus runner-up) with its 95 % interval.
+        The runner-up's parameters and objective, the paired difference (chosen minus
+        runner-up) with its 95 % interval, and ``equal_to_rounding`` (the two costs
+        differ by at most 1e-9 of the cost: the same loop to rounding).
     distinguishable : bool
-        The difference's interval excludes 0 (False: a tie at ``runs`` runs, reported).
+        The difference's interval excludes 0 and the two are not equal to rounding
+        (False: a tie at ``runs`` runs, reported).
     runs : int
         Common runs behind the final comparison.
     rejected : list of dict
@@ -182,6 +186,8 @@ class Design(Record):
         Common runs of the search's estimates.
     seed : int
         Root seed of the common runs.
+    space : DesignSpace or None
+        Where the search ran (``design.json``: its bounds).
     """
 
     scenario: Scenario
@@ -208,6 +214,7 @@ class Design(Record):
     violation: float = 0.05
     search_runs: int = 64
     seed: int = 0
+    space: DesignSpace | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """What ``design.json`` records."""
@@ -229,6 +236,7 @@ class Design(Record):
             "violation": self.violation,
             "search_runs": self.search_runs,
             "seed": self.seed,
+            "space": None if self.space is None else dataclasses.asdict(self.space),
             "certificate": {"margin": self.certificate_margin, "verified": self.verified},
             "runner_up": self.runner_up,
             "distinguishable": self.distinguishable,
@@ -497,7 +505,7 @@ def design(
     start = time.perf_counter()
     ranked = sorted((c for c in search.candidates if c["verdict"] == "admissible"), key=search.value)
     chosen = ranked[0]
-    runner = next((c for c in ranked[1:] if not _same_cell(c, chosen, space, search.T)), None)
+    runner = next((c for c in ranked[1:] if not _same_cell(c, chosen, space)), None)
     final, chosen, runner, difference = _compare(search, chosen, runner, runs, max_runs)
     timing["comparison"] = {"seconds": time.perf_counter() - start, "runs": final}
     designed: Scenario = chosen["scenario"]
@@ -508,12 +516,14 @@ def design(
     distinguishable = False
     if runner is not None:
         low, high = difference[0] - difference[1], difference[0] + difference[1]
-        distinguishable = bool(high < 0.0)
+        rounding = abs(difference[0]) <= EQUAL_COSTS * abs(objective.mean)
+        distinguishable = bool(high < 0.0) and not rounding
         runner_up = {
             **_parameters(runner),
             "objective": runner["final"].to_dict(),
             "difference": difference[0],
             "difference_interval": [low, high],
+            "equal_to_rounding": rounding,
         }
     return Design(
         scenario=designed,
@@ -540,6 +550,7 @@ def design(
         violation=float(violation),
         search_runs=runs,
         seed=int(seed),
+        space=space,
     )
 
 
@@ -699,7 +710,7 @@ def _at(z: np.ndarray, N: int, h: float, w: float | None) -> _Point:
     return _Point(float(z[0]), float(math.exp(z[1])), float(math.exp(z[2])), N, h, w)
 
 
-def _same_cell(a: dict[str, Any], b: dict[str, Any], space: DesignSpace, T: float) -> bool:
+def _same_cell(a: dict[str, Any], b: dict[str, Any], space: DesignSpace) -> bool:
     """Whether two candidates lie in one cell of the coarse grid (the same ``N, H, w`` and
     within one grid step in each continuous parameter): the runner-up is outside it."""
     if (a["N"], a["H"], a["input_weight"]) != (b["N"], b["H"], b["input_weight"]):
@@ -735,6 +746,8 @@ def _compare(
         if mean > 0:  # the runner-up is better on these runs
             chosen, runner = runner, chosen
             mean = -mean
+        if abs(mean) <= EQUAL_COSTS * abs(chosen["final"].mean):  # equal to rounding: a tie, more runs or not
+            return count, chosen, runner, (mean, half)
         settled = (chosen["final"].exact and runner["final"].exact) or mean + half < 0.0
         if settled or count >= max_runs:
             return count, chosen, runner, (mean, half)
@@ -845,7 +858,8 @@ def tradeoffs(
 ) -> tuple[Any, list[dict[str, Any]]]:
     """The figure of the trade-offs around a design: the objective (on the design's common
     runs, with 95 % intervals) against the pole radius, ``q``, ``eps`` and ``N``, each
-    with the others at the choice (admissible points only), and against the dropout rate
+    with the others at the choice (the points a radius or the runs reject drawn apart, as
+    open markers: the optimum often lies on those bounds), and against the dropout rate
     (both links' dropout entries scaled by 0.5 .. 2).
 
     Parameters
@@ -880,23 +894,25 @@ def tradeoffs(
     search = _Search(scenario, common, weights, 1.0 - chosen.margin, chosen.violation, False)
     T = scenario.plant.T
     here = _Point(chosen.pole_radius, chosen.q * T, chosen.eps * T, chosen.N, chosen.H, chosen.input_weight)
-    space = DesignSpace()
+    space = chosen.space or DesignSpace()
+    (r_low, r_high), (q_low, q_high), (e_low, e_high) = space.pole_radius, space.qT, space.epsT
     sections = {
-        "r": np.unique(np.r_[np.linspace(max(0.05, here.r - 0.1), min(0.98, here.r + 0.05), points), here.r]),
-        "qT": np.unique(np.r_[np.geomspace(max(here.qT / 4, space.qT[0]), min(here.qT * 4, space.qT[1]), points), here.qT]),
-        "epsT": np.unique(np.r_[np.geomspace(max(here.epsT / 8, 1e-6), min(here.epsT * 8, 0.9), points), here.epsT]),
-        "N": np.arange(chosen.M, chosen.M + 7),
+        "r": np.unique(np.r_[np.linspace(max(r_low, here.r - 0.1), min(r_high, here.r + 0.05), points), here.r]),
+        "qT": np.unique(np.r_[np.geomspace(max(here.qT / 4, q_low), min(here.qT * 4, q_high), points), here.qT]),
+        "epsT": np.unique(np.r_[np.geomspace(max(here.epsT / 8, e_low), min(here.epsT * 8, e_high), points), here.epsT]),
+        "N": np.arange(chosen.M, chosen.M + space.extra_horizons + 1),
     }  # fmt: skip
-    curves: dict[str, list[tuple[float, float, float]]] = {}
+    curves: dict[str, list[tuple[float, float, float, bool]]] = {}
     with working("design: the trade-offs around the choice"):
         for name, values in sections.items():
             rows = []
             for value in values:
                 p = _Point(**{**here.__dict__, name: int(value) if name == "N" else float(value)})
                 entry = search.evaluate(p, "tradeoff")
-                if entry["verdict"] == "admissible":
-                    x = value / T if name in ("qT", "epsT") else value
-                    rows.append((float(x), entry["objective"].mean, entry["objective"].half_width))
+                # the cost of every point, the rejected ones too (drawn apart: the constraints bite here)
+                result = entry["objective"] or estimate(search.scenario(p), common, weights)
+                x = value / T if name in ("qT", "epsT") else value
+                rows.append((float(x), result.mean, result.half_width, entry["verdict"] == "admissible"))
             curves[name] = rows
         dropouts: list[dict[str, Any]] = []
         for scale in progress((0.5, 1.0, 1.5, 2.0), what="design: sensitivity to the dropouts"):
@@ -919,13 +935,13 @@ def tradeoffs(
                     "spectral_radius": float(_system(trial).spectral_radius()),
                 }
             )
-    panels = [
+    panels: list[tuple[Any, str, float]] = [
         (curves["r"], f"sliding pole radius (N = {chosen.N})", chosen.pole_radius),
         (curves["qT"], "q (1/s)", chosen.q),
         (curves["epsT"], "eps", chosen.eps),
         (curves["N"], "N", chosen.N),
         (
-            [(r["scale"], r["cost"], r["half_width"]) for r in dropouts],
+            [(r["scale"], r["cost"], r["half_width"], True) for r in dropouts],
             "dropout entry probabilities, times",
             1.0,
         ),

@@ -310,7 +310,7 @@ def plot_reaching_phase(
 
 
 def plot_cost_curves(
-    panels: Sequence[tuple[Sequence[tuple[float, ...]], str, float]],
+    panels: Sequence[tuple[Sequence[tuple[Any, ...]], str, float]],
     path: Path,
     title: str = "",
     ylabel: str = "exact expected cost",
@@ -322,7 +322,8 @@ def plot_cost_curves(
     ----------
     panels : sequence of (points, x label, chosen x)
         ``points`` are ``(x, cost)`` pairs, or ``(x, cost, half-width)`` triples drawn
-        with their intervals.
+        with their intervals, or ``(x, cost, half-width, admissible)``: a point that is
+        not admissible is drawn as an open grey marker and left out of the line.
     path : pathlib.Path
         The figure file.
     title : str
@@ -339,13 +340,19 @@ def plot_cost_curves(
         ax.set_xlabel(label)
         ax.set_ylabel(ylabel)
         ax.grid(True, which="both", lw=0.3)
-        costs = np.array([point[1] for point in points], dtype=float)
-        halves = np.array([point[2] if len(point) > 2 else 0.0 for point in points], dtype=float)
-        finite = costs[np.isfinite(costs)]
+        kept = [p for p in points if len(p) < 4 or p[3]]
+        rejected = [p for p in points if len(p) >= 4 and not p[3] and math.isfinite(p[1])]
+        costs = np.array([p[1] for p in kept], dtype=float)
+        halves = np.array([p[2] if len(p) > 2 else 0.0 for p in kept], dtype=float)
+        finite = np.r_[costs[np.isfinite(costs)], [p[1] for p in rejected]]
         if not finite.size:
             continue
-        xs = [point[0] for point in points]
-        if finite.max() - finite.min() <= EQUAL_COSTS * abs(finite.max()):
+        xs = [p[0] for p in kept]
+        if rejected:
+            ax.plot([p[0] for p in rejected], [p[1] for p in rejected], "o", mfc="none", color="0.5", ms=4,
+                    label="rejected (a radius or the runs)")  # fmt: skip
+            ax.legend(fontsize=6, loc="best")
+        if len(finite) > 1 and finite.max() - finite.min() <= EQUAL_COSTS * abs(finite.max()):
             # differences at the rounding level are no trade-off: one flat line, said so
             value = float(np.median(finite))
             ax.plot(xs, np.full(len(xs), value), "o-", ms=3)

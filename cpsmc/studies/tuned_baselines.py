@@ -22,7 +22,7 @@ and controller: ``J`` with its 95 % interval, the medians of the settling time, 
 TV(u) and peak |u| with their order-statistic intervals, and P(not settling) with its
 Wilson interval. Per condition and metric: the winner, the runner-up, and the 95 %
 interval of their paired difference (a bootstrap over the common runs); the win is
-*clear* when it excludes 0.
+*clear* when it excludes 0 and the two differ by more than :data:`PRACTICAL` (0.1 %).
 
 Not modelled here: unmodelled actuator dynamics (the simulator has no actuator state)
 and rate limits (the closed forms clip the input only).
@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from .._progress import progress, working
+from ..errors import ProblemError
 from ..io.output import versions, write_json, write_table
 from ..io.scenario import Scenario, load_scenario, paper_scenario_path
 from ..network.channel import DelayChain, Network
@@ -52,6 +53,8 @@ __all__ = ["CONDITIONS", "CONTROLLERS", "METRICS", "run_tuned_baselines", "tune"
 STEPS = 300
 #: ``(Q_x, R_u)`` scalars of the cost every controller is tuned for.
 WEIGHTS = (1.0, 1e-4)
+#: The relative difference below which a win is no win (PPC and NPC differ by less).
+PRACTICAL = 1e-3
 #: The input weights the baselines' tuning tries.
 BASELINE_WEIGHTS = tuple(10.0**e for e in range(-8, 1))
 #: The controllers, in the tables' order.
@@ -76,7 +79,7 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "unmatched constant disturbance": {"disturbance": "unmatched-constant"},
     "random disturbance": {"disturbance": "random"},
     "sinusoidal disturbance": {"disturbance": "sinusoidal"},
-    "input limits |u| <= 20": {"u_max": 20.0},
+    "input limits abs(u) <= 20": {"u_max": 20.0},
     "lossier channels (dropouts x3)": {"dropout_scale": 3.0},
 }
 #: The disturbances' sizes: a matched input offset ``d`` (``w = B d``), an unmatched
@@ -91,7 +94,7 @@ def _base(steps: int) -> Scenario:
     return scenario.with_overrides(analysis_weights=(WEIGHTS[0] * np.eye(n), WEIGHTS[1] * np.eye(m)))
 
 
-def tune(base: Scenario, *, runs: int = 64, seed: int = 0) -> dict[str, Any]:
+def tune(base: Scenario, *, runs: int = 64, seed: int = 0, space: Any = None) -> dict[str, Any]:
     """Tune every controller of :data:`CONTROLLERS` for ``J`` on ``base``.
 
     Parameters
@@ -102,6 +105,8 @@ def tune(base: Scenario, *, runs: int = 64, seed: int = 0) -> dict[str, Any]:
         Common runs of the Monte Carlo objective.
     seed : int
         Their root seed.
+    space : DesignSpace, optional
+        Where PSMC's design searches (its default space by default).
 
     Returns
     -------
@@ -117,7 +122,7 @@ def tune(base: Scenario, *, runs: int = 64, seed: int = 0) -> dict[str, Any]:
     weights = base.analysis_weights
     assert weights is not None and base.network is not None
     with working("tuned-baselines: designing PSMC"):
-        designed = design(base, margin=0.1, runs=runs, seed=seed)
+        designed = design(base, margin=0.1, runs=runs, seed=seed, space=space)
     scenario = designed.scenario
     plain = scenario.with_overrides(H=0.0)
     controllers = {
@@ -286,7 +291,8 @@ def _winner(
     metric: str, per_controller: dict[str, np.ndarray], rng: np.random.Generator, resamples: int = 2000
 ) -> dict[str, Any]:
     """The best controller on ``metric``, the runner-up, and the 95 % bootstrap interval
-    of their paired difference (the same runs resampled for both)."""
+    of their paired difference (the same runs resampled for both); the win is clear when
+    that interval excludes 0 and the two differ by more than :data:`PRACTICAL`."""
     estimates = {name: float(_statistic(metric, v)) for name, v in per_controller.items()}
     ranked = sorted(estimates, key=lambda name: (estimates[name], CONTROLLERS.index(name)))
     first, second = ranked[0], ranked[1]
@@ -295,20 +301,29 @@ def _winner(
     with np.errstate(all="ignore"):
         difference = _statistic(metric, a[index]) - _statistic(metric, b[index])
         low, high = (float(v) for v in np.quantile(difference, [0.025, 0.975]))
+    difference_ = estimates[first] - estimates[second]
+    small = abs(difference_) <= PRACTICAL * max(abs(estimates[first]), abs(estimates[second]))
     return {
         "winner": first,
         "estimate": estimates[first],
         "runner_up": second,
         "runner_up_estimate": estimates[second],
-        "difference": estimates[first] - estimates[second],
+        "difference": difference_,
         "low": low,
         "high": high,
-        "clear": bool(high < 0.0),
+        "clear": bool(high < 0.0) and not small,  # within 0.1 %: no win worth the name
     }
 
 
 def run_tuned_baselines(
-    out: Path, *, runs: int = 200, seed: int = 2019, tuning_runs: int = 64, say: Callable[[str], None] = print
+    out: Path,
+    *,
+    runs: int = 200,
+    seed: int = 2019,
+    tuning_runs: int = 64,
+    space: Any = None,
+    conditions: tuple[str, ...] = tuple(CONDITIONS),
+    say: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run the study into ``out``: ``tuning.json`` first (the tuned controllers), then per
     condition ``CONDITION.json`` as it finishes, then ``results.csv``, ``winners.csv`` and
@@ -324,21 +339,29 @@ def run_tuned_baselines(
         Root seed of the runs.
     tuning_runs : int
         Common runs of the tuning's objective.
+    space : DesignSpace, optional
+        Where PSMC's design searches.
+    conditions : tuple of str
+        Which of :data:`CONDITIONS`.
     say : callable
         Receives a line as each condition finishes.
     """
+    unknown = sorted(set(conditions) - set(CONDITIONS))
+    if unknown:
+        raise ProblemError(f"{unknown[0]!r} is not a condition; conditions: {', '.join(CONDITIONS)}")
     out.mkdir(parents=True, exist_ok=True)
     base = _base(STEPS)
     weights = base.analysis_weights
     assert weights is not None
-    tuned = tune(base, runs=tuning_runs, seed=0)
+    tuned = tune(base, runs=tuning_runs, seed=0, space=space)
     write_json(out / "tuning.json", {"weights": {"Q_x": WEIGHTS[0], "R_u": WEIGHTS[1]}, "steps": STEPS,
                                      "controllers": tuned["record"], "versions": versions()})  # fmt: skip
     seeds = [np.random.SeedSequence(seed, spawn_key=(i,)) for i in range(runs)]
     horizon = STEPS * base.plant.T
     rows, winners, results = [], [], {}
     rng = np.random.default_rng(seed)
-    for name, spec in progress(CONDITIONS.items(), total=len(CONDITIONS), what="tuned-baselines: conditions"):
+    chosen = {name: CONDITIONS[name] for name in conditions}
+    for name, spec in progress(chosen.items(), total=len(chosen), what="tuned-baselines: conditions"):
         change = _condition(base, spec, runs, seed)
         traces = _traces(change["network"], STEPS, seeds)  # the same runs for every controller
         per: dict[str, dict[str, np.ndarray]] = {}
@@ -361,20 +384,20 @@ def run_tuned_baselines(
     write_table(out, "results", ["condition", "controller", "metric", "estimate", "low", "high"], rows)
     header = ["condition", "metric", "winner", "estimate", "runner_up", "runner_up_estimate", "difference", "low", "high", "clear"]  # fmt: skip
     write_table(out, "winners", header, [[w[k] for k in header] for w in winners])
-    (out / "winners.md").write_text(_map(winners), encoding="utf-8")
+    (out / "winners.md").write_text(_map(winners, tuple(chosen)), encoding="utf-8")
     counts = _counts(winners)
     summary_record = {
         "runs": runs,
         "seed": seed,
         "steps": STEPS,
-        "conditions": CONDITIONS,
+        "conditions": chosen,
         "disturbance": DISTURBANCE,
         "metrics": METRICS,
         "wins": counts,
         "versions": versions(),
     }
     write_json(out / "summary.json", summary_record)
-    _plot(winners, out / "winners.png")
+    _plot(winners, tuple(chosen), out / "winners.png")
     return summary_record
 
 
@@ -395,44 +418,51 @@ def _format(value: float) -> str:
     return "inf" if not math.isfinite(value) else f"{value:.4g}"
 
 
-def _map(winners: list[dict[str, Any]]) -> str:
-    """The map as a Markdown table: a row per condition, a column per metric, the winner
-    with its value and, when the win is not clear, a question mark."""
+def _map(winners: list[dict[str, Any]], conditions: tuple[str, ...]) -> str:
+    """The map as a Markdown table: a row per condition, a column per metric; a clear win
+    is the winner with its value and the runner-up's, a win that is not clear is written
+    ``A ≈ B`` (the two best, not told apart)."""
     lines = [
         "| condition | " + " | ".join(METRICS) + " |",
         "|---|" + "---|" * len(METRICS),
     ]
-    for condition in CONDITIONS:
+    for condition in conditions:
         cells = []
         for metric in METRICS:
             w = next(w for w in winners if w["condition"] == condition and w["metric"] == metric)
-            mark = "" if w["clear"] else " ?"
-            cells.append(
-                f"{w['winner']}{mark} {_format(w['estimate'])} (next: {w['runner_up']} {_format(w['runner_up_estimate'])})"
-            )
+            if w["clear"]:
+                cells.append(
+                    f"**{w['winner']}** {_format(w['estimate'])} (next: {w['runner_up']} {_format(w['runner_up_estimate'])})"
+                )
+            else:
+                cells.append(f"{w['winner']} ≈ {w['runner_up']} {_format(w['estimate'])}")
         lines.append(f"| {condition} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def _plot(winners: list[dict[str, Any]], path: Path) -> Path:
+def _plot(winners: list[dict[str, Any]], conditions: tuple[str, ...], path: Path) -> Path:
     from matplotlib.colors import ListedColormap
 
     from ..io.plotting import pyplot, save_figure
 
     plt = pyplot()
     grid = np.array([[CONTROLLERS.index(next(w["winner"] for w in winners if w["condition"] == c and w["metric"] == m))
-                      for m in METRICS] for c in CONDITIONS])  # fmt: skip
+                      for m in METRICS] for c in conditions])  # fmt: skip
     clear = np.array([[next(w["clear"] for w in winners if w["condition"] == c and w["metric"] == m) for m in METRICS]
-                      for c in CONDITIONS])  # fmt: skip
+                      for c in conditions])  # fmt: skip
     fig, ax = plt.subplots(figsize=(9, 5.2))
-    colours = ListedColormap(["#4c72b0", "#55a868", "#8172b2", "#c44e52", "#dd8452"])
-    ax.imshow(grid, cmap=colours, vmin=-0.5, vmax=len(CONTROLLERS) - 0.5, aspect="auto", alpha=0.85)
-    for i in range(grid.shape[0]):
-        for j in range(grid.shape[1]):
-            ax.text(j, i, CONTROLLERS[grid[i, j]].replace(" (", "\n(") + ("" if clear[i, j] else "\n(not clear)"),
-                    ha="center", va="center", fontsize=6)  # fmt: skip
+    colours = ListedColormap(["#4c72b0", "#55a868", "#8172b2", "#c44e52", "#dd8452", "#dddddd"])
+    shown = np.where(clear, grid, len(CONTROLLERS))  # a win that is not clear: grey
+    ax.imshow(shown, cmap=colours, vmin=-0.5, vmax=len(CONTROLLERS) + 0.5, aspect="auto", alpha=0.85)
+    for i, condition in enumerate(conditions):
+        for j, metric in enumerate(METRICS):
+            w = next(w for w in winners if w["condition"] == condition and w["metric"] == metric)
+            text = w["winner"].replace(" (", "\n(") if clear[i, j] else f"{w['winner']}\n≈ {w['runner_up']}"
+            ax.text(j, i, text, ha="center", va="center", fontsize=5.5)
     ax.set_xticks(range(len(METRICS)), list(METRICS), fontsize=7)
-    ax.set_yticks(range(len(CONDITIONS)), list(CONDITIONS), fontsize=7)
-    ax.set_title("the winner of each metric under each condition (95 % paired interval)", fontsize=9)
+    ax.set_yticks(range(len(conditions)), list(conditions), fontsize=7)
+    ax.set_title(
+        "the clear winner of each metric under each condition (grey: the two best not told apart)", fontsize=9
+    )
     fig.tight_layout()
     return save_figure(fig, path)
