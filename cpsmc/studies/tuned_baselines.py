@@ -24,8 +24,10 @@ Wilson interval. Per condition and metric: the winner, the runner-up, and the 95
 interval of their paired difference (a bootstrap over the common runs); the win is
 *clear* when it excludes 0 and the two differ by more than :data:`PRACTICAL` (0.1 %).
 
-Not modelled here: unmodelled actuator dynamics (the simulator has no actuator state)
-and rate limits (the closed forms clip the input only).
+Under "input limits" the closed forms run and the actuator clips; under "input and rate
+limits, QP" every controller is the QP of its own cost under both limits (OSQP), as
+:class:`~cpsmc.qp.constrained.ConstrainedLaw` solves it. Not modelled here: unmodelled
+actuator dynamics (the simulator has no actuator state).
 """
 
 from __future__ import annotations
@@ -78,12 +80,15 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "matched constant disturbance": {"disturbance": "matched-constant"},
     "unmatched constant disturbance": {"disturbance": "unmatched-constant"},
     "random disturbance": {"disturbance": "random"},
+    "matched random disturbance": {"disturbance": "matched-random"},
     "sinusoidal disturbance": {"disturbance": "sinusoidal"},
     "input limits abs(u) <= 20": {"u_max": 20.0},
+    "input and rate limits, QP": {"u_max": 20.0, "du_max": 5.0, "qp": True, "runs": 50},
     "lossier channels (dropouts x3)": {"dropout_scale": 3.0},
 }
-#: The disturbances' sizes: a matched input offset ``d`` (``w = B d``), an unmatched
-#: vector's norm, a random one's standard deviation, the sinusoid's frequency (Hz).
+#: The disturbances' sizes: a matched input offset ``d`` (``w = B d``; the standard
+#: deviation of a matched random one), an unmatched vector's norm, a random one's standard
+#: deviation on every state, the sinusoid's frequency (Hz).
 DISTURBANCE = {"matched": 0.5, "unmatched": 0.002, "random": 0.002, "frequency": 2.0}
 
 
@@ -203,6 +208,31 @@ def _runs(
     return result if metrics else (result.x, result.u)
 
 
+def _qp_runs(controller: Any, base: Scenario, traces: list[Any], limits: InputConstraints) -> Any:
+    """The loops of ``controller`` as the QP of its cost under ``limits`` (input and rate),
+    solved at every step with OSQP, one workspace per run (the actuator clips too)."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from ..qp.constrained import SolverConfig
+    from ..sim.records import LoopOptions
+    from ..sim.simulate import simulate
+
+    constrained = replace(controller, constraints=limits, solver=SolverConfig("osqp"))
+    runs = [
+        simulate(
+            constrained,
+            base.x0,
+            trace=trace,
+            options=LoopOptions(delay_free_reference=False, x_tolerance=base.x_tolerance),
+        )  # fmt: skip
+        for trace in traces
+    ]
+    return SimpleNamespace(
+        x=np.stack([r.x for r in runs]), u=np.stack([r.u for r in runs]), metrics=[r.metrics for r in runs]
+    )
+
+
 def _costs(x: np.ndarray, u: np.ndarray, weights: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     Q, R = weights
     steps = u.shape[1]
@@ -232,7 +262,8 @@ def _condition(base: Scenario, spec: dict[str, Any], runs: int, seed: int) -> di
         ]  # fmt: skip
         network = Network(links[0], links[1], network.compose)
     if "u_max" in spec:
-        limits = InputConstraints(m, u_min=-spec["u_max"], u_max=spec["u_max"])
+        rate = spec.get("du_max", math.inf)
+        limits = InputConstraints(m, u_min=-spec["u_max"], u_max=spec["u_max"], du_min=-rate, du_max=rate)
     kind = spec.get("disturbance")
     if kind is not None:
         B = base.plant.B
@@ -244,6 +275,9 @@ def _condition(base: Scenario, spec: dict[str, Any], runs: int, seed: int) -> di
             w = np.broadcast_to(DISTURBANCE["unmatched"] * basis[:, 0], (runs, steps, n)).copy()
         elif kind == "random":
             w = DISTURBANCE["random"] * np.random.default_rng([seed, 2]).standard_normal((runs, steps, n))
+        elif kind == "matched-random":  # w = B d(k), d(k) Gaussian of the matched size
+            d = DISTURBANCE["matched"] * np.random.default_rng([seed, 3]).standard_normal((runs, steps, m))
+            w = np.einsum("ij,rkj->rki", B, d)
         else:  # sinusoidal, matched
             wave = np.sin(2.0 * np.pi * DISTURBANCE["frequency"] * k * base.plant.T)
             w = np.broadcast_to(
@@ -366,8 +400,11 @@ def run_tuned_baselines(
         traces = _traces(change["network"], STEPS, seeds)  # the same runs for every controller
         per: dict[str, dict[str, np.ndarray]] = {}
         for label, controller in tuned["controllers"].items():
-            result = _runs(controller, base, traces, change["plant"], change["disturbance"], change["limits"],
-                           metrics=True)  # fmt: skip
+            if spec.get("qp"):  # a QP per step and run: the first runs only (the same for all)
+                result = _qp_runs(controller, base, traces[: spec["runs"]], change["limits"])
+            else:
+                result = _runs(controller, base, traces, change["plant"], change["disturbance"], change["limits"],
+                               metrics=True)  # fmt: skip
             per[label] = _per_run(result, weights, horizon)
         summary = {label: _summary(values) for label, values in per.items()}
         results[name] = summary
