@@ -571,6 +571,10 @@ def run_markov_validity(
         "verdicts": {name: _verdict(results[name]) for name in networks},
         "rejected": {name: _rejected(results[name]) for name in networks},
         "not_equivalent": {name: _not_equivalent(results[name]) for name in networks},
+        "equivalent_metrics": {
+            name: sum(len(m) for m in results[name]["loops"].values()) - len(_not_equivalent(results[name]))
+            for name in networks
+        },
         "test_correction": "Holm over each network's tests, level 0.05",
         "equivalence": {
             "test": "two one-sided tests at level 0.05 each (the 90 % interval inside the margin)",
@@ -583,7 +587,29 @@ def run_markov_validity(
     }
     write_json(out / "markov_validity.json", summary)
     atomic_write_text(out / "README.md", _readme(summary, results, networks))
+    atomic_write_text(out / "verdicts.md", _verdicts_table(summary, results, networks))
     return summary
+
+
+def _verdicts_table(
+    summary: dict[str, Any], results: dict[str, dict[str, Any]], networks: tuple[str, ...]
+) -> str:
+    """Per network: the verdict, how many of the loops' metrics are shown equivalent, and
+    per link the order test's p-value and the delay distributions' distance."""
+    lines = [
+        "| network | verdict | metrics shown equivalent | first order, p (S-C / C-A) | delay TV (S-C / C-A) |",
+        "|---|---|---|---|---|",
+    ]
+    for name in networks:
+        links = results[name]["links"]
+        total = sum(len(m) for m in results[name]["loops"].values())
+        order = " / ".join(f"{links[link]['markov_order']['p_value']:.2g}" for link in ("sc", "ca"))
+        tv = " / ".join(f"{links[link]['delay_tv_distance']:.3f}" for link in ("sc", "ca"))
+        lines.append(
+            f"| {name} | {summary['verdicts'][name].split(' (')[0]} | {summary['equivalent_metrics'][name]} of {total} "
+            f"| {order} | {tv} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def _readme(summary: dict[str, Any], results: dict[str, dict[str, Any]], networks: tuple[str, ...]) -> str:
