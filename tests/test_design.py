@@ -49,6 +49,8 @@ def test_the_exact_objective_is_every_run_of_the_real_loop(integrator):
     delay-free run) equals the cost of every random run of the per-run simulator."""
     scenario = integrator.with_overrides(N=9, M=9)
     assert exact_applies(scenario) and not exact_applies(scenario.with_overrides(N=10))
+    short = scenario.with_overrides(N=5, M=5)  # delays past M - 1: the last entry is held
+    assert not exact_applies(short) and estimate(short, CommonRuns(3, 6, 60), WEIGHTS).half_width > 0
     common = CommonRuns(3, 6, 60)
     exact = estimate(scenario, common, WEIGHTS)
     assert exact.exact and exact.half_width == 0.0 and exact.runs == 1

@@ -126,7 +126,7 @@ class CostEstimate(Record):
         return (self.mean - self.half_width, self.mean + self.half_width)
 
     def to_dict(self) -> dict[str, Any]:
-        """``value``, ``interval``, ``runs``, ``exact`` and ``diverged`` for JSON."""
+        """``value``, ``interval``, ``runs``, ``exact``, ``diverged`` and ``violating`` for JSON."""
         return {
             "value": self.mean,
             "interval": list(self.interval),
@@ -139,8 +139,9 @@ class CostEstimate(Record):
 
 def exact_applies(scenario: Scenario) -> bool:
     """Whether the loop of ``scenario`` is deterministic: every applied input equals the
-    delay-free loop's (closed form with the compensator, ``N = M``, the model is the
-    plant, no disturbance, no limits, no reference).
+    delay-free loop's (closed form with the compensator, ``N = M`` with ``M`` above the
+    largest lumped delay, the model is the plant, no disturbance, no limits, no
+    reference).
 
     Parameters
     ----------
@@ -150,6 +151,8 @@ def exact_applies(scenario: Scenario) -> bool:
     return (
         scenario.kind == "psmc"
         and scenario.N == scenario.M
+        and scenario.network is not None
+        and scenario.network.bound + 1 <= scenario.M  # an entry for every delay: no hold of the last
         and scenario.true_plant is None
         and scenario.disturbance is None
         and scenario.constraints is None
