@@ -416,7 +416,9 @@ def test_the_markov_validity_study_writes_each_network_and_resumes(tmp_path):
             assert low - 1e-12 <= estimate <= high + 1e-12
             assert 0.0 <= entry["p_value"] <= 1.0
             equivalence = entry["equivalence"]
+            # a ratio with a median that never settles: an infinite end (null in JSON)
             low, high = equivalence["interval"]
+            low, high = -math.inf if low is None else low, math.inf if high is None else high
             assert low <= high and equivalence["equivalent"] == (
                 -math.log1p(equivalence["margin"]) < low and high < math.log1p(equivalence["margin"])
                 if "log_ratio" in equivalence
