@@ -54,6 +54,8 @@ nav:
       - When does PSMC win?: studies/tuned-baselines.md
   - Gallery: generated/gallery
   - Benchmarks: benchmarks.md
+exclude_docs: |
+  studies/*/README.md
 plugins:
   - search
   - gallery:
