@@ -879,8 +879,7 @@ def tradeoffs(
         The figure, and the dropout rows (``scale``, ``cost``, ``half_width``,
         ``spectral_radius``).
     """
-    from ..network.channel import DelayChain, Network
-    from ..network.constructors import scale_dropouts
+    from ..network.constructors import scaled_network
     from .figures import plot_cost_curves
 
     scenario = chosen.scenario
@@ -916,16 +915,7 @@ def tradeoffs(
             curves[name] = rows
         dropouts: list[dict[str, Any]] = []
         for scale in progress((0.5, 1.0, 1.5, 2.0), what="design: sensitivity to the dropouts"):
-            links = [
-                DelayChain(
-                    c.tau_max,
-                    c.rho_max,
-                    np.array(scale_dropouts(c.P.tolist(), c.tau_max, scale)),
-                    name=c.name,
-                )
-                for c in (network.ca, network.sc)
-            ]
-            trial = scenario.with_overrides(network=Network(links[0], links[1], network.compose))
+            trial = scenario.with_overrides(network=scaled_network(network, scale))
             result = estimate(trial, common, weights)
             dropouts.append(
                 {

@@ -182,7 +182,7 @@ def loop_costs(
     numpy.ndarray
         ``(runs,)`` costs (``(1,)`` with ``delay_free``).
     """
-    return _stage_costs(*loop_runs(scenario, common, delay_free), weights)
+    return stage_costs(*loop_runs(scenario, common, delay_free), weights)
 
 
 def loop_runs(
@@ -250,7 +250,16 @@ def loop_runs(
     return x, u
 
 
-def _stage_costs(x: np.ndarray, u: np.ndarray, weights: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+def stage_costs(x: np.ndarray, u: np.ndarray, weights: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Each run's ``sum_{k<steps} x' Q_x x + u' R_u u`` (inf where it is not finite).
+
+    Parameters
+    ----------
+    x, u : numpy.ndarray
+        ``(runs, steps + 1, n)`` states and ``(runs, steps, m)`` inputs.
+    weights : (numpy.ndarray, numpy.ndarray)
+        ``(Q_x, R_u)``.
+    """
     Q_x, R_u = weights
     steps = u.shape[1]
     xs = x[:, :steps]
@@ -283,7 +292,7 @@ def estimate(scenario: Scenario, common: CommonRuns, weights: tuple[np.ndarray, 
             value, 0.0, 1, True, int(not math.isfinite(value)), 0, np.full(common.runs, value)
         )
     x, u = loop_runs(scenario, common)
-    costs = _stage_costs(x, u, weights)
+    costs = stage_costs(x, u, weights)
     violating = _violating(x, scenario)
     diverged = int(np.sum(~np.isfinite(costs)))
     if diverged:

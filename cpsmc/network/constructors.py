@@ -6,9 +6,11 @@ an admissible chain (:class:`~cpsmc.network.DelayChain` checks it).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-__all__ = ["lossy_link", "scale_dropouts"]
+__all__ = ["lossy_link", "scale_dropouts", "scaled_network"]
 
 
 def lossy_link(tau_max: int, rho_max: int, p_arrive: float) -> list[list[float]]:
@@ -55,3 +57,25 @@ def scale_dropouts(P: list[list[float]], tau_max: int, factor: float) -> list[li
             M[i, others] *= (1.0 - new) / rest if rest > 0 else 0.0
             M[i, i + 1] = new
     return M.tolist()
+
+
+def scaled_network(network: Any, factor: float) -> Any:
+    """``network`` with both links' dropout entries scaled by ``factor``
+    (:func:`scale_dropouts` on each link; bounds, names and composition kept).
+
+    Parameters
+    ----------
+    network : Network
+        The two links.
+    factor : float
+        As for :func:`scale_dropouts`.
+    """
+    from .channel import DelayChain, Network  # channel is the heavier module: on use only
+
+    links = [
+        DelayChain(
+            c.tau_max, c.rho_max, np.array(scale_dropouts(c.P.tolist(), c.tau_max, factor)), name=c.name
+        )
+        for c in (network.ca, network.sc)
+    ]
+    return Network(links[0], links[1], network.compose)

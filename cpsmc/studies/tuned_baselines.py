@@ -40,11 +40,12 @@ from typing import Any
 import numpy as np
 
 from .._progress import progress, working
+from ..analysis.objective import stage_costs
 from ..errors import ProblemError
 from ..io.output import versions, write_json, write_table
 from ..io.scenario import Scenario, load_scenario, paper_scenario_path
-from ..network.channel import DelayChain, Network
-from ..network.constructors import scale_dropouts
+from ..network.channel import Network
+from ..network.constructors import scaled_network
 from ..qp.problem import InputConstraints
 from ..sim.metrics import wilson_interval
 from .equivalence import median_interval
@@ -175,7 +176,7 @@ def _objective(controller: Any, base: Scenario, common: Any, weights: tuple[np.n
     them for PSMC."""
     assert base.network is not None
     x, u = _runs(controller, base, _traces(base.network, base.steps, common.seeds), None, None, None)
-    return float(np.mean(_costs(x, u, weights)))
+    return float(np.mean(stage_costs(x, u, weights)))
 
 
 def _traces(network: Network, steps: int, seeds: list[Any]) -> list[Any]:
@@ -233,14 +234,6 @@ def _qp_runs(controller: Any, base: Scenario, traces: list[Any], limits: InputCo
     )
 
 
-def _costs(x: np.ndarray, u: np.ndarray, weights: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    Q, R = weights
-    steps = u.shape[1]
-    with np.errstate(all="ignore"):
-        cost = np.einsum("rki,ij,rkj->r", x[:, :steps], Q, x[:, :steps]) + np.einsum("rki,ij,rkj->r", u, R, u)
-    return np.where(np.isfinite(cost), cost, np.inf)
-
-
 def _condition(base: Scenario, spec: dict[str, Any], runs: int, seed: int) -> dict[str, Any]:
     """What a condition changes: the simulated plant, the channels, the disturbance array
     and the actuator's limits."""
@@ -256,11 +249,7 @@ def _condition(base: Scenario, spec: dict[str, Any], runs: int, seed: int) -> di
         B = base.plant.B * (1.0 + delta * rng.uniform(-1.0, 1.0, base.plant.B.shape))
         plant = Plant(A, B, base.plant.T)
     if "dropout_scale" in spec:
-        links = [
-            DelayChain(c.tau_max, c.rho_max, np.array(scale_dropouts(c.P.tolist(), c.tau_max, spec["dropout_scale"])), name=c.name)
-            for c in (network.ca, network.sc)
-        ]  # fmt: skip
-        network = Network(links[0], links[1], network.compose)
+        network = scaled_network(network, spec["dropout_scale"])
     if "u_max" in spec:
         rate = spec.get("du_max", math.inf)
         limits = InputConstraints(m, u_min=-spec["u_max"], u_max=spec["u_max"], du_min=-rate, du_max=rate)
@@ -290,7 +279,7 @@ def _per_run(result: Any, weights: tuple[np.ndarray, np.ndarray], horizon: float
     """Each run's value of each metric (a run that never settles: the horizon)."""
     settling = np.array([m.settling_time for m in result.metrics], dtype=float)
     return {
-        "cost": _costs(result.x, result.u, weights),
+        "cost": stage_costs(result.x, result.u, weights),
         "settling_time": np.where(np.isfinite(settling), settling, horizon),
         "iae_x": np.array([m.iae_x for m in result.metrics], dtype=float),
         "tv_u": np.array([m.tv_u for m in result.metrics], dtype=float),
