@@ -395,7 +395,7 @@ def test_check_lists_the_keys_a_file_leaves_to_their_defaults(tmp_path, capsys):
     assert main(["check", "--json", str(path)]) == 0
     defaults = json.loads(capsys.readouterr().out)["defaults"]
     assert defaults["reaching"] == {"law": '"chattering-free"'}
-    assert defaults["plant"] == {"continuous": "false"}
+    assert defaults["plant"] == {"continuous": "false", "input_latency": "0.0"}  # not latency_in_model
 
 
 def test_the_paper_starter_is_the_paper_example():

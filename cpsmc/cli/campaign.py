@@ -40,7 +40,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     study.add_argument("name", metavar="NAME", help="one of: " + ", ".join(every))
     campaign_options(study, out_required=True)
-    study.add_argument("--runs", type=int, help="markov-validity: ns-3 runs per network (default 20)")
+    study.add_argument(
+        "--runs",
+        type=int,
+        help="markov-validity: ns-3 runs per network (default 20); "
+        "tuned-baselines, input-latency: common runs (default 200)",
+    )
     study.add_argument("--steps", type=int, help="markov-validity: steps of each run (default 500)")
     study.set_defaults(run=run_study)
 
@@ -71,6 +76,8 @@ def run_study(args: argparse.Namespace) -> int:
 
     if args.name == "tuned-baselines":
         return _run_tuned_baselines(args)
+    if args.name == "input-latency":
+        return _run_input_latency(args)
     if args.name in PROGRAM_STUDIES:
         return _run_markov_validity(args)
     if args.runs is not None or args.steps is not None:
@@ -89,6 +96,20 @@ def _run_tuned_baselines(args: argparse.Namespace) -> int:
     summary = run_tuned_baselines(out, runs=runs, say=lambda line: print(line, file=sys.stderr, flush=True))
     print((out / "winners.md").read_text(), end="")
     print(f"results in {out} ({len(summary['conditions'])} conditions)")
+    return 0
+
+
+def _run_input_latency(args: argparse.Namespace) -> int:
+    from .._validation import positive_int
+    from ..studies.input_latency import RUNS, run_input_latency
+
+    if args.dask or args.workers > 1 or args.resume or args.steps is not None:
+        raise CPSMCError("input-latency runs in this process: it takes --out, --runs and --format only")
+    out = check_out_dir(Path(args.out), "--out")
+    runs = positive_int(RUNS if args.runs is None else args.runs, "--runs", minimum=2)
+    summary = run_input_latency(out, runs=runs, say=lambda line: print(line, file=sys.stderr, flush=True))
+    print((out / "results.md").read_text(), end="")
+    print(f"results in {out} ({len(summary['loops'])} latencies and gains)")
     return 0
 
 

@@ -44,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import ScenarioError
     from ..io.scenario import load_scenario
     from ..realloop.ns3 import find_ns3, load_netspec, simulate_network, write_network
+    from ..realloop.ns3.run import unmodelled_latency
 
     out = check_out_dir(Path(args.out), "--out")
     scenario = load_scenario(args.scenario, need_channel=False)
@@ -53,6 +54,14 @@ def run(args: argparse.Namespace) -> int:
     steps = None if args.steps is None else positive_int(args.steps, "--steps", minimum=2)
     find_ns3()
     run = simulate_network(scenario, spec, steps)
+    latency = unmodelled_latency(scenario, spec)
+    if latency > 0:
+        print(
+            f"cpsmc: note: the actuator reads at {latency * 1e3:g} ms into each period while the scenario's "
+            f"plant takes u(k) from kT; [plant] input_latency = {latency:g} (with continuous = true) models "
+            "it (docs/scenario.md)",
+            file=sys.stderr,
+        )
     written = write_network(run, out, scenario_source=str(args.scenario))
     sc, ca = (_link_line(run, link) for link in ("sc", "ca"))
     emit(

@@ -48,6 +48,7 @@ from .._validation import (
 from ..control.compensator import Compensation
 from ..control.controller import COMPENSATIONS, PAPER_CONTROLLERS, Controller
 from ..errors import ProblemError, ScenarioError
+from ..model.latency import InputLatency, held_input_model, held_input_surface, latency_plant
 from ..model.law import PSMCLaw
 from ..model.plant import Disturbance, Plant
 from ..model.prediction import PredictionModel
@@ -155,6 +156,10 @@ class Scenario:
         Names and units of the states and inputs.
     reference : Reference, optional
         The setpoint or schedule the loop tracks (``[reference]``), on ``plant``.
+    latency : InputLatency, optional
+        The input latency ``plant`` (and ``true_plant``) were built with
+        (``[plant] input_latency``): their state is ``z = [x; u(k-1)]``
+        (:mod:`cpsmc.model.latency`); None without.
     source : str
         Where it came from (error messages name it).
     """
@@ -184,6 +189,7 @@ class Scenario:
     analysis_plants: tuple[Plant, ...] = ()
     names: SignalNames | None = None
     reference: Reference | None = None
+    latency: InputLatency | None = None
     source: str = "<scenario>"
     _law: PSMCLaw = field(init=False, repr=False)
 
@@ -349,6 +355,7 @@ class Scenario:
             ("constraints", self.constraints, InputConstraints),
             ("solver", self.solver, SolverConfig),
             ("reference", self.reference, Reference),
+            ("latency", self.latency, InputLatency),
         ):
             if value is not None and not isinstance(value, kind):
                 raise ScenarioError(
@@ -381,6 +388,11 @@ class Scenario:
             and np.array_equal(self.reference.plant.B, self.plant.B)
         ):
             raise ScenarioError(f"{where}: [reference] was built on another plant; rebuild it on plant")
+        if self.latency is not None and self.latency.n_states + m != n:
+            raise ScenarioError(
+                f"{where}: latency is of a plant of {self.latency.n_states} + {m} states but the plant "
+                f"has {n}"
+            )
         if self.u_prev0 is not None:
             with _context(where, "constraints", "u_prev0"):
                 object.__setattr__(self, "u_prev0", as_vector(self.u_prev0, "u_prev0", m))
@@ -626,16 +638,20 @@ def parse_scenario(
         if required and name not in data:
             raise ScenarioError(f"{source}: missing table [{name}]")
 
-    plant, x0, true_plant, disturbance = _parse_plant(source, data["plant"])
+    plant, x0, true_plant, disturbance, latency = _parse_plant(source, data["plant"])
     labelled = any(
         key in data["plant"] for key in ("state_names", "state_units", "input_names", "input_units")
     )
     names = None
+    n_x = plant.n_states if latency is None else latency.n_states  # the states of x
     if labelled:
         with _context(source, "plant"):
-            names = SignalNames.from_table(data["plant"], plant.n_states, plant.n_inputs)
+            names = SignalNames.from_table(data["plant"], n_x, plant.n_inputs)
+    if latency is not None:
+        _refuse_with_latency(source, data)
+        names = _held_input_names(names or SignalNames.default(n_x, plant.n_inputs))
     T = plant.T
-    surface = _parse_surface(source, data["surface"], plant)
+    surface = _parse_surface(source, data["surface"], plant, latency)
     reaching = _check_keys(source, "reaching", data["reaching"])
     law = reaching.get("law", default("reaching", "law"))
     _check_choice(source, "reaching", "law", law, tuple(REACHING_LAWS))
@@ -655,8 +671,14 @@ def parse_scenario(
     constraints, u_prev0 = (None, None)
     if "constraints" in data:
         constraints, u_prev0 = _parse_constraints(source, data["constraints"], plant)
+        if latency is not None:  # the input held before k = 0 is u_prev0
+            x0 = np.concatenate([x0[: latency.n_states], u_prev0])
     solver = _parse_solver(source, data["solver"], constraints) if "solver" in data else None
-    weights, vertices = _parse_analysis(source, data["analysis"], plant) if "analysis" in data else (None, ())
+    weights, vertices = (
+        _parse_analysis(source, data["analysis"], plant, n_x) if "analysis" in data else (None, ())
+    )
+    if latency is not None and weights is None:  # the default Q_x = I weighs x, not the held input
+        weights, _ = _parse_analysis(source, {}, plant, n_x)
     reference = None
     if "reference" in data:
         reference = _parse_reference(source, data["reference"], plant, Path(folder or "."))
@@ -687,7 +709,35 @@ def parse_scenario(
         analysis_plants=vertices,
         names=names,
         reference=reference,
+        latency=latency,
         source=source,
+    )
+
+
+def _refuse_with_latency(source: str, data: dict[str, Any]) -> None:
+    """The tables an input latency does not combine with yet: they give rows over ``x``
+    where the plant's state is ``z = [x; u(k-1)]``."""
+    given = ["[reference]"] if "reference" in data else []
+    given += [f"[analysis] {key}" for key in ("plants",) if key in data.get("analysis", {})]
+    given += [
+        f"[constraints] {key}"
+        for key in ("x_min", "x_max", "y_C", "y_min", "y_max")
+        if key in data.get("constraints", {})
+    ]
+    if given:
+        raise ScenarioError(
+            f"{source}: {given[0]} is not supported with [plant] input_latency yet: remove one of them "
+            "(input limits u_min, u_max, du_min, du_max are)"
+        )
+
+
+def _held_input_names(names: SignalNames) -> SignalNames:
+    """The names of ``z = [x; u(k-1)]``: the held inputs are ``u1(k-1)`` .. in the inputs' units."""
+    return SignalNames(
+        names.states + tuple(f"{u}(k-1)" for u in names.inputs),
+        names.state_units + names.input_units,
+        names.inputs,
+        names.input_units,
     )
 
 
@@ -750,14 +800,18 @@ def _reference_file(source: str, name: Any, folder: Path) -> np.ndarray:
     return np.array(rows)
 
 
-def _parse_plant(source: str, plant_data: Any) -> tuple[Plant, np.ndarray, Plant | None, Disturbance | None]:
-    """``[plant]``: the model, ``x0``, the simulated plant and the disturbance."""
+def _parse_plant(
+    source: str, plant_data: Any
+) -> tuple[Plant, np.ndarray, Plant | None, Disturbance | None, InputLatency | None]:
+    """``[plant]``: the model, ``x0``, the simulated plant, the disturbance and the input
+    latency (the plant of ``z = [x; u(k-1)]``, :mod:`cpsmc.model.latency`)."""
     plant_data = _check_keys(source, "plant", plant_data)
     with _context(source, "plant", "T"):
         T = positive_float(plant_data["T"], "T")
     continuous = plant_data.get("continuous", default("plant", "continuous"))
     if not isinstance(continuous, bool):
         raise ScenarioError(f"{source}: [plant] continuous must be true or false; got {continuous!r}")
+    timing = _parse_latency(source, plant_data, T, continuous)
     make = Plant.from_continuous if continuous else Plant
     with _context(source, "plant", "A, B"):
         plant = make(plant_data["A"], plant_data["B"], T)
@@ -776,23 +830,87 @@ def _parse_plant(source: str, plant_data: Any) -> tuple[Plant, np.ndarray, Plant
             disturbance = Disturbance(dist.get("kind", default("plant.disturbance", "kind")), dist["scale"])
             if disturbance.scale.size not in (1, plant.n_states):
                 raise ProblemError(f"scale has {disturbance.scale.size} entries but n = {plant.n_states}")
+    if timing is None:
+        return plant, x0, true_plant, disturbance, None
+    latency = InputLatency(timing[0], timing[1], plant.n_states)
 
-    return plant, x0, true_plant, disturbance
+    # the plant of z = [x; u(k-1)]: the simulated one always has the latency; the model
+    # has it too, or is the zero-order-hold plant on z (the law that ignores it)
+    n, m = plant.n_states, plant.n_inputs
+    with _context(source, "plant", "input_latency"):
+        delayed = latency_plant(
+            plant_data.get("A_true", plant_data["A"]),
+            plant_data.get("B_true", plant_data["B"]),
+            T,
+            latency.seconds,
+        )
+        if latency.in_model:
+            model = latency_plant(plant_data["A"], plant_data["B"], T, latency.seconds)
+        else:
+            model = held_input_model(plant)
+    simulated = None if latency.in_model and true_plant is None else delayed
+    if disturbance is not None:  # w(k) acts on x, never on the held input
+        scale = np.broadcast_to(disturbance.scale, (n,))
+        disturbance = Disturbance(disturbance.kind, np.concatenate([scale, np.zeros(m)]))
+    return model, np.concatenate([x0, np.zeros(m)]), simulated, disturbance, latency
 
 
-def _parse_surface(source: str, surface_data: Any, plant: Plant) -> SlidingSurface:
-    """``[surface]``: ``C`` given, or designed from z-plane poles."""
+def _parse_latency(
+    source: str, plant_data: dict[str, Any], T: float, continuous: bool
+) -> tuple[float, bool] | None:
+    """``[plant] input_latency`` and ``latency_in_model``; None at zero latency."""
+    seconds = plant_data.get("input_latency", default("plant", "input_latency"))
+    in_model = plant_data.get("latency_in_model", default("plant", "latency_in_model"))
+    if not isinstance(in_model, bool):
+        raise ScenarioError(f"{source}: [plant] latency_in_model must be true or false; got {in_model!r}")
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds < T:
+        raise ScenarioError(
+            f"{source}: [plant] input_latency = {seconds!r} but must be a number of seconds in [0, T) = "
+            f"[0, {T}): the input of step k acts from kT + input_latency"
+        )
+    if seconds == 0:
+        if "latency_in_model" in plant_data:
+            raise ScenarioError(f"{source}: [plant] latency_in_model needs input_latency > 0")
+        return None
+    if not continuous:
+        raise ScenarioError(
+            f"{source}: [plant] input_latency needs the continuous-time plant (continuous = true, A and B "
+            "of dx/dt = A x + B u): a discrete A and B do not say what the plant does within a period"
+        )
+    return float(seconds), in_model
+
+
+def _parse_surface(
+    source: str, surface_data: Any, plant: Plant, latency: InputLatency | None = None
+) -> SlidingSurface:
+    """``[surface]``: ``C`` given, or designed from z-plane poles.
+
+    With an input latency the plant's state is ``z = [x; u(k-1)]``: a ``C`` of ``n``
+    columns is ``[C, 0]``, and ``n - m`` poles are those of ``x``'s sliding motion, the
+    held input's ``m`` more placed at 0 when the model has the latency (the law that
+    ignores it uses the surface of the zero-order-hold plant, ``[C, 0]``).
+    """
     surface_data = _check_keys(source, "surface", surface_data)
     if ("C" in surface_data) == ("poles" in surface_data):
         raise ScenarioError(f"{source}: [surface] needs exactly one of C or poles")
     with _context(source, "surface", "C" if "C" in surface_data else "poles"):
-        surface = (
-            SlidingSurface(surface_data["C"], plant)
-            if "C" in surface_data
-            else design_surface(plant, surface_data["poles"])
-        )
-
-    return surface
+        if latency is None:
+            return (
+                SlidingSurface(surface_data["C"], plant)
+                if "C" in surface_data
+                else design_surface(plant, surface_data["poles"])
+            )
+        n, m = latency.n_states, plant.n_inputs
+        if "C" in surface_data:
+            C = as_matrix(float_array(surface_data["C"], "C", "a matrix of numbers"), "C", (m, None))
+            return SlidingSurface(held_input_surface(C, m) if C.shape[1] == n else C, plant)
+        poles = np.atleast_1d(np.asarray(surface_data["poles"]))
+        if not latency.in_model:
+            zoh = Plant(plant.A[:n, :n], plant.B[:n], plant.T)
+            return SlidingSurface(held_input_surface(design_surface(zoh, poles).C, m), plant)
+        if poles.shape == (n - m,):
+            poles = np.concatenate([poles, np.zeros(m)])
+        return design_surface(plant, poles)
 
 
 def _parse_channel(source: str, channel: Any) -> Network:
@@ -859,16 +977,20 @@ def _parse_constraints(source: str, table: Any, plant: Plant) -> tuple[InputCons
 
 
 def _parse_analysis(
-    source: str, table: Any, plant: Plant
+    source: str, table: Any, plant: Plant, n_x: int | None = None
 ) -> tuple[tuple[np.ndarray, np.ndarray] | None, tuple[Plant, ...]]:
     """``[analysis]``: the weights ``Q_x`` (``n x n``) and ``R_u`` (``m x m``) of the expected
     cost, each a number (that times the identity) or a matrix; identity and zero by default
     (None when the table only lists plants); and ``[[analysis.plants]]``, the vertices of a
-    polytope of plants, each with ``A`` (``n x n``) and ``B`` (``n x m``)."""
+    polytope of plants, each with ``A`` (``n x n``) and ``B`` (``n x m``).
+
+    With an input latency (``n_x`` states of ``x`` in a plant of ``n_x + m``) ``Q_x`` weighs
+    ``x`` and is padded with zeros for the held input."""
     table = _check_keys(source, "analysis", table)
     n, m = plant.n_states, plant.n_inputs
+    n_x = n if n_x is None else n_x
     out = []
-    for key, size in (("Q_x", n), ("R_u", m)):
+    for key, size in (("Q_x", n_x), ("R_u", m)):
         with _context(source, "analysis", key):
             value = table.get(key, default("analysis", key))
             array = float_array(value, key, "a number or a square matrix of numbers")
@@ -879,6 +1001,8 @@ def _parse_analysis(
                 or np.linalg.eigvalsh((matrix + matrix.T) / 2).min() < -1e-12
             ):
                 raise ProblemError(f"{key} must be symmetric positive semidefinite", parameter=key)
+        if size < n and key == "Q_x":
+            matrix = np.pad(matrix, (0, n - size))
         out.append(matrix)
     vertices = []
     entries = table.get("plants", [])

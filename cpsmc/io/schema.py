@@ -156,6 +156,11 @@ TABLES: tuple[Table, ...] = (
                 default_doc="the model's"),
             Key("continuous", "boolean", "true: A and B (and A_true, B_true) are continuous-time, discretized "
                 "by zero-order hold with T", default=False),
+            Key("input_latency", "number", "the actuator applies u(k) at kT + input_latency: the plant "
+                "becomes the exact sampled plant of z = [x; u(k-1)] (needs continuous = true)",
+                range="0 <= value < T", unit="s", default=0.0),
+            Key("latency_in_model", "boolean", "true: the controller predicts with the latency; false: "
+                "with the zero-order-hold plant, the simulated plant keeping it", default=True),
             Key("disturbance", "table", "additive w(k) on the simulated plant: "
                 '{ kind = "gaussian" (std), "uniform" (bound) or "constant" (the value), scale = 1 or n numbers }'),
             Key("state_names", "strings", "what the states are called (figures, CSV headers)", shape="n",
@@ -344,6 +349,10 @@ def default(table_name: str, key: str) -> Any:
     return dict(value) if isinstance(value, dict) else value
 
 
+#: Keys whose default means something only beside another key of their table.
+_ONLY_WITH = {("plant", "latency_in_model"): "input_latency"}
+
+
 def defaults_used(data: dict[str, Any]) -> dict[str, dict[str, str]]:
     """Per table a file holds, the optional keys it leaves out that have a value by default,
     with that value as TOML text (``cpsmc check`` lists them).
@@ -363,7 +372,10 @@ def defaults_used(data: dict[str, Any]) -> dict[str, dict[str, str]]:
         left = {
             key.name: key.default_text()
             for key in declared.keys
-            if not key.required and key.name not in holder and key.default is not ABSENT
+            if not key.required
+            and key.name not in holder
+            and key.default is not ABSENT
+            and _ONLY_WITH.get((declared.name, key.name), key.name) in {key.name, *holder}
         }
         if left:
             used[declared.name] = left

@@ -116,6 +116,8 @@ def _starter_values(plant: str) -> tuple[dict[str, Any], dict[str, dict[str, tup
             "x0": (_vector(p["x0"]), True),
             "T": (repr(p["T"]), True),
             "continuous": ("false", False),
+            "input_latency": ("0.007", False),
+            "latency_in_model": ("true", False),
             "A_true": ("...", False),
             "B_true": ("...", False),
             "disturbance": ('{ kind = "gaussian", scale = 1e-3 }', False),

@@ -30,6 +30,10 @@ class Plant:
         ``(n, m)`` input matrix.
     T : float
         Sampling time in seconds (used for the reaching law and the time axis).
+    held_inputs : int
+        How many of the last states are the input held from the step before (a plant
+        sampled with an input latency, :mod:`cpsmc.model.latency`): the metrics (settling,
+        IAE) are taken on the first ``n - held_inputs`` states, ``x``. 0 by default.
 
     Raises
     ------
@@ -40,6 +44,7 @@ class Plant:
     A: np.ndarray
     B: np.ndarray
     T: float
+    held_inputs: int = 0
 
     def __post_init__(self) -> None:
         A = as_matrix(self.A, "A")
@@ -56,6 +61,12 @@ class Plant:
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "B", B)
         object.__setattr__(self, "T", positive_float(self.T, "T"))
+        held = self.held_inputs
+        if isinstance(held, bool) or not isinstance(held, (int, np.integer)) or not 0 <= held < n:
+            raise ProblemError(
+                f"held_inputs = {held!r} but must be an integer in [0, n) = [0, {n})", parameter="held_inputs"
+            )
+        object.__setattr__(self, "held_inputs", int(held))
 
     @property
     def n_states(self) -> int:
@@ -66,6 +77,11 @@ class Plant:
     def n_inputs(self) -> int:
         """Input dimension ``m``."""
         return self.B.shape[1]
+
+    @property
+    def x_states(self) -> int:
+        """The states the metrics are taken on: ``n`` less the held inputs."""
+        return self.n_states - self.held_inputs
 
     @classmethod
     def from_continuous(cls, A: ArrayLike, B: ArrayLike, T: float) -> Plant:

@@ -192,7 +192,13 @@ def write_run(
     deviation, r = about_reference(controller, x)
     s = np.einsum("ij,kj->ki", model.C, deviation)
     metrics = compute_metrics(
-        deviation, u, s, scenario.plant.T, controller.law.reaching.eta, scenario.x_tolerance, None
+        deviation[:, : scenario.plant.x_states],
+        u,
+        s,
+        scenario.plant.T,
+        controller.law.reaching.eta,
+        scenario.x_tolerance,
+        None,
     )
     finite = np.isfinite(x).all(axis=1)
     events = Events(

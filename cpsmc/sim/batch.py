@@ -65,12 +65,15 @@ class BatchResult(Trajectory):
     reference : Reference or None
         The controller's reference (``s`` and the metrics are then about its steady
         state, as for one run).
+    x_states : int or None
+        The states the metrics are taken on (the plant's less its held inputs); None: all.
     """
 
     metrics: list[Metrics] = field(default_factory=list, repr=False)
     eta: float = np.nan
     x_tolerance: float = DEFAULT_X_TOLERANCE
     reference: Reference | None = field(default=None, repr=False)
+    x_states: int | None = None
 
     @property
     def runs(self) -> int:
@@ -82,6 +85,7 @@ class BatchResult(Trajectory):
         deviation = self.x[r]
         if self.reference is not None:
             deviation = deviation - self.reference.per_step(self.x.shape[1])[1]
+        deviation = deviation[:, : self.x_states]  # the metrics' states (no held input)
         return SimulationResult(
             controller=self.controller,
             t=self.t,
@@ -335,6 +339,7 @@ def simulate_batch(
         eta=law.reaching.eta,
         x_tolerance=x_tolerance,
         reference=controller.reference,
+        x_states=deviation.shape[-1],
     )
 
 

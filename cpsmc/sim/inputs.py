@@ -304,7 +304,8 @@ def trajectory_fields(
         Keyword arguments of the result's constructor (``controller``, ``t``, ``x``,
         ``u``, ``s``, the delays, ``events``, ``u_delay_free``, ``r``).
     deviation : numpy.ndarray
-        ``x - x_s(k)`` (``x`` without a reference).
+        ``x - x_s(k)`` (``x`` without a reference), of the states the metrics are taken
+        on (:attr:`Plant.x_states <cpsmc.model.plant.Plant.x_states>`: not a held input).
     """
     deviation, r = about_reference(controller, x)
     # one contraction per run, in the same order for one run and for a batch
@@ -339,4 +340,5 @@ def trajectory_fields(
         u_delay_free=u_delay_free,
         r=r,
     )
-    return fields, deviation
+    held = getattr(plant, "held_inputs", 0)  # a nonlinear plant holds none
+    return fields, deviation[..., : deviation.shape[-1] - held] if held else deviation

@@ -173,6 +173,7 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
         raise ProblemError(
             f"the scenario's T = {scenario.plant.T} s is below 1 us; ns-3 times the loop in ns"
         )
+    _check_latency(scenario, spec)
     find_ns3()  # before any work: say what to install
     _check_memory(spec, steps)
     _check_time(spec, steps, scenario.plant.T)
@@ -206,6 +207,28 @@ def simulate_network(scenario: Scenario, spec: NetSpec, steps: int | None = None
             raise ProblemError(f"ns-3 failed on the {spec.kind} network:\n{done.stderr.strip()[-2000:]}")
         origin, table = _read_output(work / "packets.txt")
     return _derive(spec, steps, period_ns, origin, table, ns3_seconds, compile_seconds)
+
+
+def _check_latency(scenario: Scenario, spec: NetSpec) -> None:
+    """A scenario that models its input latency (``[plant] input_latency``) must be run with
+    the actuator reading at that latency: the two are one instant of the loop."""
+    if scenario.latency is None:
+        return
+    T = scenario.plant.T
+    read_s = spec.top["phase_a"] * T
+    if abs(read_s - scenario.latency.seconds) > 1e-9:
+        raise ProblemError(
+            f"the scenario's actuator applies its input at input_latency = {scenario.latency.seconds:g} s "
+            f"but the NETSPEC's actuator reads at phase_a = {spec.top['phase_a']:g} ({read_s:g} s): set "
+            f"phase_a = {scenario.latency.seconds / T:g} in the NETSPEC, or input_latency = {read_s:g} in "
+            "the scenario's [plant]"
+        )
+
+
+def unmodelled_latency(scenario: Scenario, spec: NetSpec) -> float:
+    """Seconds between ``kT`` and the actuator's reading that the scenario's plant does not
+    model (0 when it has ``[plant] input_latency``, :func:`_check_latency`)."""
+    return 0.0 if scenario.latency is not None else spec.top["phase_a"] * scenario.plant.T
 
 
 def _check_memory(spec: NetSpec, steps: int) -> None:

@@ -26,6 +26,8 @@ STUDIES: dict[str, str] = {
 PROGRAM_STUDIES: dict[str, str] = {
     "markov-validity": "the loop on raw ns-3 traces against the loop on traces drawn from the chains fitted "
     "to them, over Ethernet, Wi-Fi and 802.15.4 networks",
+    "input-latency": "what ignoring the actuator's latency within the period costs (the input applied at "
+    "kT + tau), modelled exactly against ignored, with and without error feedback",
     "tuned-baselines": "when does PSMC win? PSMC, PPC and NPC each tuned for the same cost, under mismatch, "
     "disturbances, input limits and lossier channels",
 }
