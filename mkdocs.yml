@@ -52,6 +52,7 @@ nav:
       - Markov validity: studies/markov-validity.md
       - NCS baselines: studies/baselines.md
       - When does PSMC win?: studies/tuned-baselines.md
+      - Input latency: studies/input-latency.md
   - Gallery: generated/gallery
   - Benchmarks: benchmarks.md
 exclude_docs: |

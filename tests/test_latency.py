@@ -205,3 +205,16 @@ def test_the_study_measures_the_cost_of_ignoring_the_latency(tmp_path):
     assert late["ignored"]["spectral_radius"] > late["modelled"]["spectral_radius"]
     assert late["cost_of_ignoring"][1] > 0  # ignoring it costs, on these runs
     assert (tmp_path / "results.csv").read_text().count("\n") == 5 and (tmp_path / "cost.png").stat().st_size
+
+
+def test_a_scenario_with_a_latency_writes_itself_as_the_sampled_plant_and_reads_back_the_same():
+    scenario = parse_scenario(_scenario(input_latency=0.007))
+    again = parse_scenario(scenario.to_dict())  # a discrete plant of z, its held input declared
+    assert again.plant.held_inputs == 1 and again.latency is None
+    np.testing.assert_array_equal(again.plant.A, scenario.plant.A)
+    np.testing.assert_array_equal(again.surface.C, scenario.surface.C)
+    first, second = scenario.simulate(rng=4), again.simulate(rng=4)
+    np.testing.assert_array_equal(first.x, second.x)
+    assert first.metrics == second.metrics  # of x, both times
+    with pytest.raises(ScenarioError, match="held_inputs is for a discrete plant"):
+        parse_scenario(_scenario(input_latency=0.007, held_inputs=1))

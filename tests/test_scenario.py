@@ -395,7 +395,8 @@ def test_check_lists_the_keys_a_file_leaves_to_their_defaults(tmp_path, capsys):
     assert main(["check", "--json", str(path)]) == 0
     defaults = json.loads(capsys.readouterr().out)["defaults"]
     assert defaults["reaching"] == {"law": '"chattering-free"'}
-    assert defaults["plant"] == {"continuous": "false", "input_latency": "0.0"}  # not latency_in_model
+    # not latency_in_model, which means nothing without a latency
+    assert defaults["plant"] == {"continuous": "false", "input_latency": "0.0", "held_inputs": "0"}
 
 
 def test_the_paper_starter_is_the_paper_example():

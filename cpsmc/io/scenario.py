@@ -440,6 +440,8 @@ class Scenario:
             "x0": matrix(self.x0),
             "T": self.plant.T,
         }
+        if self.plant.held_inputs:  # a plant with its input latency, written as it is sampled
+            plant["held_inputs"] = self.plant.held_inputs
         if self.true_plant is not None:
             plant["A_true"] = matrix(self.true_plant.A)
             plant["B_true"] = matrix(self.true_plant.B)
@@ -812,7 +814,18 @@ def _parse_plant(
     if not isinstance(continuous, bool):
         raise ScenarioError(f"{source}: [plant] continuous must be true or false; got {continuous!r}")
     timing = _parse_latency(source, plant_data, T, continuous)
-    make = Plant.from_continuous if continuous else Plant
+    held = plant_data.get("held_inputs", default("plant", "held_inputs"))
+    if held and (continuous or timing is not None):
+        raise ScenarioError(
+            f"{source}: [plant] held_inputs is for a discrete plant that already has its held inputs; "
+            "with continuous = true give input_latency instead"
+        )
+
+    def make(A: Any, B: Any, T: float) -> Plant:
+        if continuous:
+            return Plant.from_continuous(A, B, T)
+        return Plant(A, B, T, held_inputs=held)
+
     with _context(source, "plant", "A, B"):
         plant = make(plant_data["A"], plant_data["B"], T)
     with _context(source, "plant", "x0"):

@@ -161,6 +161,9 @@ TABLES: tuple[Table, ...] = (
                 range="0 <= value < T", unit="s", default=0.0),
             Key("latency_in_model", "boolean", "true: the controller predicts with the latency; false: "
                 "with the zero-order-hold plant, the simulated plant keeping it", default=True),
+            Key("held_inputs", "integer", "how many of the last states are the input held from the step "
+                "before (a plant written with its input latency); the metrics leave them out",
+                range="0 <= value < n", default=0),
             Key("disturbance", "table", "additive w(k) on the simulated plant: "
                 '{ kind = "gaussian" (std), "uniform" (bound) or "constant" (the value), scale = 1 or n numbers }'),
             Key("state_names", "strings", "what the states are called (figures, CSV headers)", shape="n",

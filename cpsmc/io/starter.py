@@ -118,6 +118,7 @@ def _starter_values(plant: str) -> tuple[dict[str, Any], dict[str, dict[str, tup
             "continuous": ("false", False),
             "input_latency": ("0.007", False),
             "latency_in_model": ("true", False),
+            "held_inputs": ("0", False),
             "A_true": ("...", False),
             "B_true": ("...", False),
             "disturbance": ('{ kind = "gaussian", scale = 1e-3 }', False),
