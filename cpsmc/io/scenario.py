@@ -719,12 +719,17 @@ def parse_scenario(
 def _refuse_with_latency(source: str, data: dict[str, Any]) -> None:
     """The tables an input latency does not combine with yet: they give rows over ``x``
     where the plant's state is ``z = [x; u(k-1)]``."""
+
+    def table(name: str) -> dict[str, Any]:
+        value = data.get(name)
+        return value if isinstance(value, dict) else {}  # a malformed table: its own check says so
+
     given = ["[reference]"] if "reference" in data else []
-    given += [f"[analysis] {key}" for key in ("plants",) if key in data.get("analysis", {})]
+    given += [f"[analysis] {key}" for key in ("plants",) if key in table("analysis")]
     given += [
         f"[constraints] {key}"
         for key in ("x_min", "x_max", "y_C", "y_min", "y_max")
-        if key in data.get("constraints", {})
+        if key in table("constraints")
     ]
     if given:
         raise ScenarioError(
