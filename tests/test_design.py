@@ -250,6 +250,60 @@ def test_the_tuned_baselines_conditions_are_what_they_say():
     assert lossy.ca.P[0, 3:].sum() >= base.network.ca.P[0, 3:].sum()
 
 
+def test_under_an_actuator_lag_every_controller_computes_what_it_computes_from_x():
+    """The study's controllers written on z = [x; a] (the actuator's states they do not
+    model) give the inputs they give from x, PSMC and the baselines alike; a vanishing lag
+    gives the nominal loop back."""
+    from cpsmc.studies import tuned_baselines as tb
+
+    base = tb._base(60)
+    rng = np.random.default_rng(4)
+    for label in ("PSMC", "PPC", "NPC"):
+        scenario = (
+            base if label == "PSMC" else base.with_overrides(analysis_weights=(np.eye(3), 1e-4 * np.eye(2)))
+        )
+        plain = scenario.controller() if label == "PSMC" else scenario.baseline_controllers()[label]
+        on_z = tb._on_actuator_state(scenario, label)
+        for _ in range(3):
+            z = rng.normal(size=5)
+            expected = plain.law.sequence(z[:3])
+            np.testing.assert_allclose(
+                on_z.law.sequence(z), expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max()
+            )
+    traces = tb._traces(base.network, 60, [np.random.SeedSequence(1, spawn_key=(i,)) for i in range(3)])
+    nominal = tb._runs(base.controller(), base, traces, None, None, None, metrics=True)
+    plant = tb._condition(base, {"actuator_tau": 1e-12}, 3, 0)["plant"]
+    start = np.concatenate([base.x0, np.zeros(2)])
+    lagged = tb._runs(
+        tb._on_actuator_state(base, "PSMC"), base, traces, plant, None, None, metrics=True, x0=start
+    )
+    np.testing.assert_allclose(lagged.x[:, :, :3], nominal.x, rtol=1e-6, atol=1e-9)
+    assert lagged.metrics[0].iae_x == pytest.approx(nominal.metrics[0].iae_x, rel=1e-6)  # of x only
+
+
+def test_the_actuator_lag_is_the_sampled_first_order_actuator():
+    from scipy.integrate import quad
+
+    from cpsmc.model.actuator_lag import actuator_lag_plant, lag_coefficients
+    from cpsmc.model.plant import Plant
+
+    T, tau = 0.01, 0.03
+    alpha, beta = lag_coefficients(T, tau)
+    a0, u = 0.4, -1.3
+
+    def output(t):  # da/dt = (u - a) / tau from a0
+        return u + (a0 - u) * np.exp(-t / tau)
+
+    assert alpha * a0 + (1 - alpha) * u == pytest.approx(output(T), rel=1e-14)
+    assert beta * a0 + (1 - beta) * u == pytest.approx(quad(output, 0, T)[0] / T, rel=1e-12)
+    plant = Plant([[1.0, 0.01], [0.0, 1.0]], [[5e-5], [0.01]], T)
+    lagged = actuator_lag_plant(plant, tau)
+    z = np.array([0.3, -0.2, a0])
+    z_next = lagged.A @ z + lagged.B @ [u]
+    np.testing.assert_allclose(z_next[:2], plant.A @ z[:2] + plant.B[:, 0] * (quad(output, 0, T)[0] / T))
+    assert z_next[2] == pytest.approx(output(T)) and lagged.held_inputs == 1
+
+
 def test_a_win_is_clear_only_beyond_noise_and_the_practical_margin():
     from cpsmc.studies.tuned_baselines import CONTROLLERS, _winner
 
@@ -281,18 +335,18 @@ def test_the_tuned_baselines_study_tunes_every_controller_and_writes_its_map(tmp
         runs=8,
         tuning_runs=8,
         space=space,
-        conditions=("nominal", "mismatch 20 %"),
+        conditions=("nominal", "mismatch 20 %", "actuator lag 30 ms"),
         say=lines.append,
     )
     tuning = json.loads((tmp_path / "tuning.json").read_text())["controllers"]
-    assert set(tuning) == set(tb.CONTROLLERS) and len(lines) == 2
+    assert set(tuning) == set(tb.CONTROLLERS) and len(lines) == 3
     for label in ("PPC (tuned)", "NPC (tuned)"):
         tried = [t for t in tuning[label]["tried"] if t["spectral_radius"] <= 0.9]
         assert tuning[label]["objective"] == min(t["objective"] for t in tried)
     with (tmp_path / "winners.csv").open() as handle:
         winners = list(csv.DictReader(handle))
     assert {(w["condition"], w["metric"]) for w in winners} == {
-        (c, m) for c in ("nominal", "mismatch 20 %") for m in tb.METRICS
+        (c, m) for c in ("nominal", "mismatch 20 %", "actuator lag 30 ms") for m in tb.METRICS
     }
     assert (tmp_path / "winners.png").exists() and "| mismatch 20 % |" in (
         tmp_path / "winners.md"

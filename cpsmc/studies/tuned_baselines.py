@@ -26,8 +26,11 @@ interval of their paired difference (a bootstrap over the common runs); the win 
 
 Under "input limits" the closed forms run and the actuator clips; under "input and rate
 limits, QP" every controller is the QP of its own cost under both limits (OSQP), as
-:class:`~cpsmc.qp.constrained.ConstrainedLaw` solves it. Not modelled here: unmodelled
-actuator dynamics (the simulator has no actuator state).
+:class:`~cpsmc.qp.constrained.ConstrainedLaw` solves it. Under "actuator lag" the input
+reaches the plant through a first-order actuator of that time constant that no controller
+models (:mod:`cpsmc.model.actuator_lag`): the simulated plant has the actuator's states,
+and every controller runs on them unchanged (written on the larger state, it computes
+what it computes from ``x``).
 """
 
 from __future__ import annotations
@@ -86,6 +89,8 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "input limits abs(u) <= 20": {"u_max": 20.0},
     "input and rate limits, QP": {"u_max": 20.0, "du_max": 5.0, "qp": True, "runs": 50},
     "lossier channels (dropouts x3)": {"dropout_scale": 3.0},
+    "actuator lag 10 ms": {"actuator_tau": 0.01},
+    "actuator lag 30 ms": {"actuator_tau": 0.03},
 }
 #: The disturbances' sizes: a matched input offset ``d`` (``w = B d``; the standard
 #: deviation of a matched random one), an unmatched vector's norm, a random one's standard
@@ -136,6 +141,12 @@ def tune(base: Scenario, *, runs: int = 64, seed: int = 0, space: Any = None) ->
         "PSMC (designed)": scenario.controller(),
         "PSMC (designed, H = 0)": plain.controller(),
     }
+    # each controller's scenario and law, to rebuild it on another state (the actuator lag)
+    sources: dict[str, tuple[Scenario, str]] = {
+        "PSMC (paper)": (base, "PSMC"),
+        "PSMC (designed)": (scenario, "PSMC"),
+        "PSMC (designed, H = 0)": (plain, "PSMC"),
+    }
     record: dict[str, Any] = {
         "PSMC (paper)": {
             "objective": estimate(base, common, weights).to_dict(),
@@ -161,13 +172,40 @@ def tune(base: Scenario, *, runs: int = 64, seed: int = 0, space: Any = None) ->
             tried.append({"R_u": w, "spectral_radius": radius, "objective": value, "controller": controller})
         best = min(tried, key=lambda t: t["objective"])
         controllers[f"{label} (tuned)"] = best["controller"]
+        sources[f"{label} (tuned)"] = (
+            base.with_overrides(
+                analysis_weights=(np.eye(base.plant.n_states), best["R_u"] * np.eye(base.plant.n_inputs))
+            ),
+            label,
+        )
         record[f"{label} (tuned)"] = {
             "R_u": best["R_u"],
             "objective": best["objective"],
             "spectral_radius": best["spectral_radius"],
             "tried": [{k: v for k, v in t.items() if k != "controller"} for t in tried],
         }
-    return {"controllers": controllers, "record": record, "design": designed}
+    return {"controllers": controllers, "record": record, "design": designed, "sources": sources}
+
+
+def _on_actuator_state(scenario: Scenario, law: str) -> Any:
+    """The controller of ``scenario`` (``law``: ``"PSMC"``, ``"PPC"`` or ``"NPC"``) written on
+    ``z = [x; a]``, the actuator's states it does not model: its model is
+    :func:`~cpsmc.model.latency.held_input_model`, its surface ``[C, 0]`` and its weights
+    zero on ``a``, so that it computes from ``z`` what it computes from ``x``."""
+    from ..model.latency import held_input_model, held_input_surface
+    from ..model.sliding import SlidingSurface
+
+    m = scenario.plant.n_inputs
+    model = held_input_model(scenario.plant)
+    assert scenario.analysis_weights is not None
+    Q_x, R_u = scenario.analysis_weights
+    on_z = scenario.with_overrides(
+        plant=model,
+        x0=np.concatenate([scenario.x0, np.zeros(m)]),
+        surface=SlidingSurface(held_input_surface(scenario.surface.C, m), model),
+        analysis_weights=(np.pad(Q_x, (0, m)), R_u),
+    )
+    return on_z.controller() if law == "PSMC" else on_z.baseline_controllers()[law]
 
 
 def _objective(controller: Any, base: Scenario, common: Any, weights: tuple[np.ndarray, np.ndarray]) -> float:
@@ -191,14 +229,16 @@ def _runs(
     disturbance: np.ndarray | None,
     limits: InputConstraints | None,
     metrics: bool = False,
+    x0: np.ndarray | None = None,
 ) -> Any:
-    """The closed loops of ``controller`` on the given link realizations."""
+    """The closed loops of ``controller`` on the given link realizations (from ``x0``,
+    ``base``'s by default)."""
     from ..sim.batch import simulate_batch
     from ..sim.records import LoopOptions
 
     result = simulate_batch(
         controller,
-        base.x0,
+        base.x0 if x0 is None else x0,
         traces=traces,
         metrics=metrics,
         options=LoopOptions(
@@ -248,6 +288,10 @@ def _condition(base: Scenario, spec: dict[str, Any], runs: int, seed: int) -> di
         A = base.plant.A * (1.0 + delta * rng.uniform(-1.0, 1.0, base.plant.A.shape))
         B = base.plant.B * (1.0 + delta * rng.uniform(-1.0, 1.0, base.plant.B.shape))
         plant = Plant(A, B, base.plant.T)
+    if "actuator_tau" in spec:  # the plant of z = [x; a]: every controller runs on z
+        from ..model.actuator_lag import actuator_lag_plant
+
+        plant = actuator_lag_plant(base.plant, spec["actuator_tau"])
     if "dropout_scale" in spec:
         network = scaled_network(network, spec["dropout_scale"])
     if "u_max" in spec:
@@ -279,7 +323,9 @@ def _per_run(result: Any, weights: tuple[np.ndarray, np.ndarray], horizon: float
     """Each run's value of each metric (a run that never settles: the horizon)."""
     settling = np.array([m.settling_time for m in result.metrics], dtype=float)
     return {
-        "cost": stage_costs(result.x, result.u, weights),
+        "cost": stage_costs(
+            result.x[..., : weights[0].shape[0]], result.u, weights
+        ),  # x, not an actuator state
         "settling_time": np.where(np.isfinite(settling), settling, horizon),
         "iae_x": np.array([m.iae_x for m in result.metrics], dtype=float),
         "tv_u": np.array([m.tv_u for m in result.metrics], dtype=float),
@@ -391,6 +437,10 @@ def run_tuned_baselines(
         for label, controller in tuned["controllers"].items():
             if spec.get("qp"):  # a QP per step and run: the first runs only (the same for all)
                 result = _qp_runs(controller, base, traces[: spec["runs"]], change["limits"])
+            elif "actuator_tau" in spec:
+                on_z = _on_actuator_state(*tuned["sources"][label])
+                start = np.concatenate([base.x0, np.zeros(base.plant.n_inputs)])
+                result = _runs(on_z, base, traces, change["plant"], None, None, metrics=True, x0=start)
             else:
                 result = _runs(controller, base, traces, change["plant"], change["disturbance"], change["limits"],
                                metrics=True)  # fmt: skip
