@@ -240,6 +240,10 @@ def test_the_tuned_baselines_conditions_are_what_they_say():
     unmatched = tb._condition(base, {"disturbance": "unmatched-constant"}, 3, 0)["disturbance"]
     assert np.linalg.norm(unmatched[0, 0]) == pytest.approx(tb.DISTURBANCE["unmatched"])
     np.testing.assert_allclose(B.T @ unmatched[0, 0], 0.0, atol=1e-15)
+    for kind in ("unmatched-random", "unmatched-sinusoidal"):  # where B cannot act, varying in time
+        w = tb._condition(base, {"disturbance": kind}, 3, 0)["disturbance"]
+        np.testing.assert_allclose(np.einsum("ij,rki->rkj", B, w), 0.0, atol=1e-15)
+        assert np.ptp(w[0, :, 0]) > tb.DISTURBANCE["unmatched"]  # not a constant
     wave = tb._condition(base, {"disturbance": "sinusoidal"}, 3, 0)["disturbance"]
     period = round(1.0 / (tb.DISTURBANCE["frequency"] * base.plant.T))
     np.testing.assert_allclose(wave[0, period], wave[0, 0], atol=1e-12)

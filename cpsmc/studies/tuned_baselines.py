@@ -91,6 +91,8 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "lossier channels (dropouts x3)": {"dropout_scale": 3.0},
     "actuator lag 10 ms": {"actuator_tau": 0.01},
     "actuator lag 30 ms": {"actuator_tau": 0.03},
+    "unmatched random disturbance": {"disturbance": "unmatched-random"},
+    "unmatched sinusoidal disturbance": {"disturbance": "unmatched-sinusoidal"},
 }
 #: The disturbances' sizes: a matched input offset ``d`` (``w = B d``; the standard
 #: deviation of a matched random one), an unmatched vector's norm, a random one's standard
@@ -303,9 +305,17 @@ def _condition(base: Scenario, spec: dict[str, Any], runs: int, seed: int) -> di
         k = np.arange(steps)
         if kind == "matched-constant":
             w = np.broadcast_to(B @ np.full(m, DISTURBANCE["matched"]), (runs, steps, n)).copy()
-        elif kind == "unmatched-constant":
-            basis = np.linalg.svd(B)[0][:, m:]  # directions the input cannot act on
-            w = np.broadcast_to(DISTURBANCE["unmatched"] * basis[:, 0], (runs, steps, n)).copy()
+        elif kind.startswith("unmatched"):
+            unmatched = DISTURBANCE["unmatched"] * np.linalg.svd(B)[0][:, m]  # a direction B cannot act on
+            if kind == "unmatched-constant":
+                size = np.ones((runs, steps))
+            elif kind == "unmatched-random":  # Gaussian, of the unmatched size as standard deviation
+                size = np.random.default_rng([seed, 4]).standard_normal((runs, steps))
+            else:  # unmatched-sinusoidal
+                size = np.broadcast_to(
+                    np.sin(2.0 * np.pi * DISTURBANCE["frequency"] * k * base.plant.T), (runs, steps)
+                )
+            w = size[:, :, None] * unmatched
         elif kind == "random":
             w = DISTURBANCE["random"] * np.random.default_rng([seed, 2]).standard_normal((runs, steps, n))
         elif kind == "matched-random":  # w = B d(k), d(k) Gaussian of the matched size
