@@ -4,7 +4,8 @@ Holds the linear plant and its disturbance (1), the nonlinear plant, the sliding
 surface (10), the reaching laws and their reference trajectory (11)-(15), the prediction
 model ``Phi``, ``Psi`` and the error feedback (16)-(20), the closed-form law (23), and
 the setpoints and schedules the law can regulate about (:mod:`cpsmc.model.reference`),
-and the plant sampled with an input latency within the period (:mod:`cpsmc.model.latency`).
+the plant sampled with an input latency within the period (:mod:`cpsmc.model.latency`), and
+a plant driven through a first-order actuator (:mod:`cpsmc.model.actuator_lag`).
 
 May import: the private helpers (``cpsmc._validation``) and ``cpsmc.errors`` only. It is
 the bottom layer beside :mod:`cpsmc.network`.
