@@ -45,8 +45,9 @@ def boundary_corners(scenario, margin=0.1, steps=60, runs=64, seed=0):
     import numpy as np
     from scipy.optimize import minimize_scalar
 
-    from cpsmc.analysis.design import _system, _weights
+    from cpsmc.analysis.design import _weights
     from cpsmc.analysis.objective import CommonRuns, estimate
+    from cpsmc.analysis.summary import scenario_system
     from cpsmc.model.sliding import design_surface
 
     limit, T = 1.0 - margin, scenario.plant.T
@@ -70,7 +71,7 @@ def boundary_corners(scenario, margin=0.1, steps=60, runs=64, seed=0):
 
     def corner(N):
         def layer_ok(r):
-            return _system(at(r, N), "layer").spectral_radius() <= limit
+            return scenario_system(at(r, N), "layer").spectral_radius() <= limit
 
         scan = np.linspace(0.80, 0.98, 19)
         top = max(i for i, r in enumerate(scan) if layer_ok(r))
@@ -81,7 +82,7 @@ def boundary_corners(scenario, margin=0.1, steps=60, runs=64, seed=0):
         )
 
         def reaching_ok(lq):
-            return _system(at(r, N, qT=math.exp(lq)), "reaching").spectral_radius() <= limit
+            return scenario_system(at(r, N, qT=math.exp(lq)), "reaching").spectral_radius() <= limit
 
         logs = np.log(np.geomspace(0.005, 0.9, 30))
         first = next(i for i, lq in enumerate(logs) if reaching_ok(lq))

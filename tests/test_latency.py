@@ -3,6 +3,9 @@ exact, and the scenario, the simulator, the analysis and ``network`` use it."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import tomllib
@@ -205,6 +208,23 @@ def test_the_study_measures_the_cost_of_ignoring_the_latency(tmp_path):
     assert late["ignored"]["spectral_radius"] > late["modelled"]["spectral_radius"]
     assert late["cost_of_ignoring"][1] > 0  # ignoring it costs, on these runs
     assert (tmp_path / "results.csv").read_text().count("\n") == 5 and (tmp_path / "cost.png").stat().st_size
+
+
+def test_the_study_draws_in_the_format_asked_and_refuses_options_it_does_not_take(tmp_path):
+    run_input_latency(tmp_path, runs=3, fractions=(0.5,), gains=(0.0,), steps=20, fmt="svg")
+    assert (tmp_path / "cost.svg").read_text().lstrip().startswith("<?xml")
+    with pytest.raises(ProblemError, match="format 'jpg' is not one of"):
+        run_input_latency(tmp_path / "never", runs=3, fmt="jpg")
+    assert not (tmp_path / "never").exists()  # refused before any work
+    for extra in (["--workers", "2"], ["--steps", "10"], ["--resume"]):
+        done = subprocess.run(
+            [sys.executable, "-m", "cpsmc", "study", "input-latency", "--out", str(tmp_path / "cli"), *extra],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode != 0
+        assert "input-latency runs in this process: it takes --out, --runs, --format" in done.stderr
 
 
 def test_a_scenario_with_a_latency_writes_itself_as_the_sampled_plant_and_reads_back_the_same():

@@ -50,8 +50,8 @@ from ..io.scenario import Scenario
 from ..model.sliding import design_surface
 from .certificate import certify
 from .figures import EQUAL_COSTS
-from .loop import loop_system
 from .objective import CommonRuns, CostEstimate, estimate, paired_difference
+from .summary import scenario_system
 
 __all__ = ["Design", "DesignSpace", "design", "best_on_grid", "tradeoffs"]
 
@@ -251,16 +251,6 @@ def _poles(radius: float, count: int) -> list[float]:
     return [radius * (1.0 - 0.1 * i) for i in range(count)]
 
 
-def _system(scenario: Scenario, phase: str = "layer") -> Any:
-    """The scenario's loop (without its limits) as a jump system
-    (:func:`~cpsmc.analysis.loop.loop_system`)."""
-    from .summary import without_limits
-
-    assert scenario.network is not None
-    controller, _ = without_limits(scenario.controller())
-    return loop_system(controller, scenario.network, scenario.true_plant, phase)
-
-
 @dataclass(frozen=True)
 class _Point:
     """One candidate's parameters: the continuous ``(r, qT, epsT)`` and the discrete
@@ -311,7 +301,7 @@ class _Search:
 
     def _radius(self, key: tuple[Any, ...], scenario: Scenario, phase: str) -> float:
         if key not in self._radii:
-            self._radii[key] = float(_system(scenario, phase).spectral_radius())
+            self._radii[key] = float(scenario_system(scenario, phase).spectral_radius())
         return self._radii[key]
 
     def evaluate(self, p: _Point, stage: str, above: float | None = None) -> dict[str, Any]:
@@ -510,7 +500,7 @@ def design(
     timing["comparison"] = {"seconds": time.perf_counter() - start, "runs": final}
     designed: Scenario = chosen["scenario"]
     with working("design: certifying the choice"):
-        proof = certify(_system(designed), gamma=limit, radius=chosen["spectral_radius"])
+        proof = certify(scenario_system(designed), gamma=limit, radius=chosen["spectral_radius"])
     objective: CostEstimate = chosen["final"]
     runner_up: dict[str, Any] = {}
     distinguishable = False
@@ -922,7 +912,7 @@ def tradeoffs(
                     "scale": scale,
                     "cost": result.mean,
                     "half_width": result.half_width,
-                    "spectral_radius": float(_system(trial).spectral_radius()),
+                    "spectral_radius": float(scenario_system(trial).spectral_radius()),
                 }
             )
     panels: list[tuple[Any, str, float]] = [

@@ -15,6 +15,7 @@ import numpy as np
 
 from .._records import Record
 from ..io.plotting import pyplot, save_figure
+from ..sim.metrics import Z95
 from .loop import MeanSquareAnalysis
 
 if TYPE_CHECKING:
@@ -81,7 +82,7 @@ class MonteCarloMoment(Record):
         """The mean, band and agreement of ``squares`` (``(runs, K + 1)``) with ``exact``."""
         runs = squares.shape[0]
         mean = np.nanmean(squares, axis=0)
-        half = 1.959963984540054 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
+        half = Z95 * np.nanstd(squares, axis=0, ddof=1) / np.sqrt(runs)
         both = (exact > FLOOR) & (mean > FLOOR) & np.isfinite(mean)
         gap = np.full(exact.shape, np.nan)
         gap[both] = np.log10(mean[both] / exact[both])

@@ -33,6 +33,7 @@ from .._validation import positive_int
 from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
 from ..network.channel import DelayTrace
+from ..sim.metrics import Z95
 
 __all__ = [
     "CommonRuns",
@@ -43,9 +44,6 @@ __all__ = [
     "estimate",
     "paired_difference",
 ]
-
-#: The two-sided 95 % normal quantile of the intervals.
-Z95 = 1.959963984540054
 
 
 @dataclass(frozen=True, eq=False)

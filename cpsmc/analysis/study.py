@@ -36,6 +36,7 @@ from ..model.reaching import make_reaching_law
 from ..network.channel import DelayChain, Network
 from ..network.constructors import lossy_link
 from ..sim.batch import simulate_batch
+from ..sim.metrics import Z95
 from ..sim.records import LoopOptions
 from ..sim.simulate import simulate
 from .loop import analyze, layer_scale
@@ -263,11 +264,7 @@ def monte_carlo_growth(
         ratio = np.sum(batch.x[:, -1] ** 2, axis=1) / np.sum((x0 * scale) ** 2)
     ratio = np.where(np.isfinite(ratio), ratio, np.inf)
     mean = float(np.mean(ratio))
-    half = (
-        float(1.959963984540054 * np.std(ratio, ddof=1) / np.sqrt(runs))
-        if np.all(np.isfinite(ratio))
-        else np.inf
-    )
+    half = float(Z95 * np.std(ratio, ddof=1) / np.sqrt(runs)) if np.all(np.isfinite(ratio)) else np.inf
     root = 1.0 / steps
     return {
         "growth_per_step": mean**root,

@@ -13,9 +13,18 @@ from ..errors import CPSMCWarning, ProblemError
 from ..io.scenario import Scenario
 from ..qp.constraints import StateBox
 from .invariance import invariance_residuals
-from .loop import analyze
+from .loop import analyze, loop_system
+from .mjls import MarkovJumpSystem
 
-__all__ = ["design_summary", "design_findings", "without_limits", "FINDINGS", "LAW", "LAW_WITHOUT_LIMITS"]
+__all__ = [
+    "design_summary",
+    "design_findings",
+    "without_limits",
+    "scenario_system",
+    "FINDINGS",
+    "LAW",
+    "LAW_WITHOUT_LIMITS",
+]
 
 #: The findings of :func:`design_findings`: what makes a well-formed scenario's design unsound.
 FINDINGS = {
@@ -43,6 +52,23 @@ def without_limits(controller: Controller) -> tuple[Controller, str]:
     if controller.constraints is None:
         return controller, LAW
     return replace(controller, constraints=None, solver=None), LAW_WITHOUT_LIMITS
+
+
+def scenario_system(scenario: Scenario, phase: str = "layer") -> MarkovJumpSystem:
+    """The scenario's loop, without its limits (:func:`without_limits`), as the jump system
+    of the mean-square analysis (:func:`~cpsmc.analysis.loop.loop_system`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        With a ``[channel]``.
+    phase : {"layer", "reaching"}
+        Inside the boundary layer, or in the reaching phase.
+    """
+    if scenario.network is None:
+        raise ProblemError("the scenario has no [channel]: its loop has no jump system", parameter="scenario")
+    controller, _ = without_limits(scenario.controller())
+    return loop_system(controller, scenario.network, scenario.true_plant, phase)
 
 
 def design_summary(scenario: Scenario) -> dict[str, Any]:

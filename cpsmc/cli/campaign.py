@@ -90,10 +90,14 @@ def _run_tuned_baselines(args: argparse.Namespace) -> int:
     from ..studies.tuned_baselines import run_tuned_baselines
 
     if args.dask or args.workers > 1 or args.resume or args.steps is not None:
-        raise CPSMCError("tuned-baselines runs in this process: it takes --out, --runs and --format only")
+        raise CPSMCError(
+            "tuned-baselines runs in this process: it takes --out, --runs, --format, --dpi and --quiet only"
+        )
     out = check_out_dir(Path(args.out), "--out")
     runs = positive_int(200 if args.runs is None else args.runs, "--runs", minimum=2)
-    summary = run_tuned_baselines(out, runs=runs, say=lambda line: print(line, file=sys.stderr, flush=True))
+    summary = run_tuned_baselines(
+        out, runs=runs, fmt=args.format, say=lambda line: print(line, file=sys.stderr, flush=True)
+    )
     print((out / "winners.md").read_text(), end="")
     print(f"results in {out} ({len(summary['conditions'])} conditions)")
     return 0
@@ -104,10 +108,14 @@ def _run_input_latency(args: argparse.Namespace) -> int:
     from ..studies.input_latency import RUNS, run_input_latency
 
     if args.dask or args.workers > 1 or args.resume or args.steps is not None:
-        raise CPSMCError("input-latency runs in this process: it takes --out, --runs and --format only")
+        raise CPSMCError(
+            "input-latency runs in this process: it takes --out, --runs, --format, --dpi and --quiet only"
+        )
     out = check_out_dir(Path(args.out), "--out")
     runs = positive_int(RUNS if args.runs is None else args.runs, "--runs", minimum=2)
-    summary = run_input_latency(out, runs=runs, say=lambda line: print(line, file=sys.stderr, flush=True))
+    summary = run_input_latency(
+        out, runs=runs, fmt=args.format, say=lambda line: print(line, file=sys.stderr, flush=True)
+    )
     print((out / "results.md").read_text(), end="")
     print(f"results in {out} ({len(summary['loops'])} latencies and gains)")
     return 0

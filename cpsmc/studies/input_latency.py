@@ -30,7 +30,6 @@ from the data the paper gives, which is why this study uses another plant.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -41,8 +40,10 @@ import tomllib
 from .._progress import progress
 from ..analysis.objective import CommonRuns
 from ..io.output import versions, write_json, write_table
+from ..io.plotting import check_format
 from ..io.scenario import Scenario, parse_scenario
 from ..io.starter import starter_scenario
+from .run_metrics import mean_interval, metric_intervals, per_run_metrics
 
 __all__ = ["FRACTIONS", "RUNS", "STEPS", "latency_scenario", "run_input_latency"]
 
@@ -112,14 +113,13 @@ def latency_scenario(fraction: float, in_model: bool, H: float = 1.0, steps: int
 
 def _loop(scenario: Scenario, common: CommonRuns) -> dict[str, Any]:
     """One loop's radii, cost and metrics on the common runs."""
-    from ..analysis.design import _system
+    from ..analysis.summary import scenario_system
     from ..sim.batch import simulate_batch
     from ..sim.records import LoopOptions
-    from .tuned_baselines import _per_run, _summary
 
     assert scenario.network is not None and scenario.analysis_weights is not None
-    radius = float(_system(scenario).spectral_radius())
-    reaching = float(_system(scenario, "reaching").spectral_radius())
+    radius = float(scenario_system(scenario).spectral_radius())
+    reaching = float(scenario_system(scenario, "reaching").spectral_radius())
     with np.errstate(all="ignore"):
         result = simulate_batch(
             scenario.controller(),
@@ -129,24 +129,14 @@ def _loop(scenario: Scenario, common: CommonRuns) -> dict[str, Any]:
             steps=common.steps,
             options=LoopOptions(plant=scenario.true_plant, delay_free_reference=False),
         )
-    values = _per_run(result, scenario.analysis_weights, common.steps * scenario.plant.T)
+    values = per_run_metrics(result, scenario.analysis_weights, common.steps * scenario.plant.T)
     return {
         "spectral_radius": radius,
         "reaching_radius": reaching,
         "per_run": values,
-        "summary": _summary(values),
+        "summary": metric_intervals(values),
         "diverged": int(np.sum(~np.isfinite(values["cost"]))),
     }
-
-
-def _paired(ignored: np.ndarray, modelled: np.ndarray) -> list[float]:
-    """``[mean, low, high]`` of ``J(ignored) - J(modelled)`` over the common runs (95 %)."""
-    difference = ignored - modelled
-    if not np.all(np.isfinite(difference)):
-        return [math.inf, math.inf, math.inf]
-    mean = float(np.mean(difference))
-    half = 1.959963984540054 * float(np.std(difference, ddof=1)) / math.sqrt(difference.size)
-    return [mean, mean - half, mean + half]
 
 
 def run_input_latency(
@@ -157,10 +147,11 @@ def run_input_latency(
     gains: tuple[float, ...] = GAINS,
     steps: int = STEPS,
     seed: int = 0,
+    fmt: str = "png",
     say: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run the study and write ``results.csv`` / ``.md`` (one row per loop, as they come),
-    ``summary.json`` and ``cost.png`` into ``out``.
+    ``summary.json`` and ``cost.{fmt}`` into ``out``.
 
     Parameters
     ----------
@@ -176,6 +167,8 @@ def run_input_latency(
         Steps of a run.
     seed : int
         Root seed of the common runs.
+    fmt : str
+        The figure's format (png, pdf or svg).
     say : callable, optional
         Receives a line per loop.
 
@@ -184,12 +177,14 @@ def run_input_latency(
     dict
         The summary.
     """
+    check_format(fmt)
     out.mkdir(parents=True, exist_ok=True)
     common = CommonRuns(seed, runs, steps)
     rows: list[list[Any]] = []
     loops: list[dict[str, Any]] = []
     cases = [(f, H) for H in gains for f in fractions]
-    T = latency_scenario(0.0, True, steps=steps).plant.T
+    base = latency_scenario(0.0, True, steps=steps)
+    T = base.plant.T
     for fraction, H in progress(cases, what="input-latency: latencies and gains"):
         per_law = {}
         for in_model in (True, False):
@@ -222,11 +217,11 @@ def run_input_latency(
                     }
                     for label in ("modelled", "ignored")
                 },
-                "cost_of_ignoring": _paired(ignored["per_run"]["cost"], modelled["per_run"]["cost"]),
+                "cost_of_ignoring": mean_interval(ignored["per_run"]["cost"] - modelled["per_run"]["cost"]),
             }
         )
     summary = {
-        "plant": {"A_c": A_C, "B_c": B_C, "T": 0.01, "x0": [1.0, 0.0]},
+        "plant": {"A_c": A_C, "B_c": B_C, "T": T, "x0": base.x0.tolist()},
         "weights": {"Q_x": WEIGHTS[0], "R_u": WEIGHTS[1]},
         "runs": runs,
         "steps": steps,
@@ -236,7 +231,7 @@ def run_input_latency(
         "versions": versions(()),
     }
     write_json(out / "summary.json", summary)
-    _figure(out / "cost.png", loops)
+    _figure(out / f"cost.{fmt}", loops)
     return summary
 
 

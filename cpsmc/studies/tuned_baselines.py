@@ -46,12 +46,12 @@ from .._progress import progress, working
 from ..analysis.objective import stage_costs
 from ..errors import ProblemError
 from ..io.output import versions, write_json, write_table
+from ..io.plotting import check_format
 from ..io.scenario import Scenario, load_scenario, paper_scenario_path
 from ..network.channel import Network
 from ..network.constructors import scaled_network
 from ..qp.problem import InputConstraints
-from ..sim.metrics import wilson_interval
-from .equivalence import median_interval
+from .run_metrics import metric_intervals, per_run_metrics
 
 __all__ = ["CONDITIONS", "CONTROLLERS", "METRICS", "run_tuned_baselines", "tune"]
 
@@ -127,9 +127,10 @@ def tune(base: Scenario, *, runs: int = 64, seed: int = 0, space: Any = None) ->
         ``controllers`` (name -> :class:`~cpsmc.control.controller.Controller`) and
         ``record`` (what was tuned, with each objective and radius), plain data.
     """
-    from ..analysis.design import _system, design
+    from ..analysis.design import design
     from ..analysis.loop import loop_system
     from ..analysis.objective import CommonRuns, estimate
+    from ..analysis.summary import scenario_system
 
     common = CommonRuns(seed, runs, base.steps)
     weights = base.analysis_weights
@@ -152,7 +153,7 @@ def tune(base: Scenario, *, runs: int = 64, seed: int = 0, space: Any = None) ->
     record: dict[str, Any] = {
         "PSMC (paper)": {
             "objective": estimate(base, common, weights).to_dict(),
-            "spectral_radius": float(_system(base).spectral_radius()),
+            "spectral_radius": float(scenario_system(base).spectral_radius()),
         },
         "PSMC (designed)": {
             **{k: designed.to_dict()[k] for k in ("pole_radius", "sliding_poles", "q", "eps", "N", "M", "H")},
@@ -329,37 +330,6 @@ def _condition(base: Scenario, spec: dict[str, Any], runs: int, seed: int) -> di
     return {"plant": plant, "network": network, "disturbance": w, "limits": limits}
 
 
-def _per_run(result: Any, weights: tuple[np.ndarray, np.ndarray], horizon: float) -> dict[str, np.ndarray]:
-    """Each run's value of each metric (a run that never settles: the horizon)."""
-    settling = np.array([m.settling_time for m in result.metrics], dtype=float)
-    return {
-        "cost": stage_costs(
-            result.x[..., : weights[0].shape[0]], result.u, weights
-        ),  # x, not an actuator state
-        "settling_time": np.where(np.isfinite(settling), settling, horizon),
-        "iae_x": np.array([m.iae_x for m in result.metrics], dtype=float),
-        "tv_u": np.array([m.tv_u for m in result.metrics], dtype=float),
-        "max_abs_u": np.array([m.max_abs_u for m in result.metrics], dtype=float),
-        "p_not_settling": (~np.isfinite(settling)).astype(float),
-    }
-
-
-def _summary(values: dict[str, np.ndarray]) -> dict[str, list[float]]:
-    """Per metric ``[estimate, low, high]`` (95 %)."""
-    out: dict[str, list[float]] = {}
-    cost = values["cost"]
-    if np.all(np.isfinite(cost)):
-        half = 1.959963984540054 * float(np.std(cost, ddof=1)) / math.sqrt(cost.size)
-        out["cost"] = [float(cost.mean()), float(cost.mean()) - half, float(cost.mean()) + half]
-    else:
-        out["cost"] = [math.inf, math.inf, math.inf]
-    for metric in ("settling_time", "iae_x", "tv_u", "max_abs_u"):
-        out[metric] = list(median_interval(values[metric]))
-    k, n = int(values["p_not_settling"].sum()), values["p_not_settling"].size
-    out["p_not_settling"] = [k / n, *wilson_interval(k, n)]
-    return out
-
-
 def _statistic(metric: str, values: np.ndarray, axis: int = -1) -> np.ndarray:
     if metric in ("cost", "p_not_settling"):
         return np.mean(values, axis=axis)
@@ -402,11 +372,12 @@ def run_tuned_baselines(
     tuning_runs: int = 64,
     space: Any = None,
     conditions: tuple[str, ...] = tuple(CONDITIONS),
+    fmt: str = "png",
     say: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run the study into ``out``: ``tuning.json`` first (the tuned controllers), then per
     condition ``CONDITION.json`` as it finishes, then ``results.csv``, ``winners.csv`` and
-    ``winners.md``, ``summary.json`` and ``winners.png``.
+    ``winners.md``, ``summary.json`` and ``winners.{fmt}``.
 
     Parameters
     ----------
@@ -422,12 +393,15 @@ def run_tuned_baselines(
         Where PSMC's design searches.
     conditions : tuple of str
         Which of :data:`CONDITIONS`.
+    fmt : str
+        The figure's format (png, pdf or svg).
     say : callable
         Receives a line as each condition finishes.
     """
     unknown = sorted(set(conditions) - set(CONDITIONS))
     if unknown:
         raise ProblemError(f"{unknown[0]!r} is not a condition; conditions: {', '.join(CONDITIONS)}")
+    check_format(fmt)
     out.mkdir(parents=True, exist_ok=True)
     base = _base(STEPS)
     weights = base.analysis_weights
@@ -454,8 +428,8 @@ def run_tuned_baselines(
             else:
                 result = _runs(controller, base, traces, change["plant"], change["disturbance"], change["limits"],
                                metrics=True)  # fmt: skip
-            per[label] = _per_run(result, weights, horizon)
-        summary = {label: _summary(values) for label, values in per.items()}
+            per[label] = per_run_metrics(result, weights, horizon)
+        summary = {label: metric_intervals(values) for label, values in per.items()}
         results[name] = summary
         for label in CONTROLLERS:
             for metric, (estimate, low, high) in summary[label].items():
@@ -483,7 +457,7 @@ def run_tuned_baselines(
         "versions": versions(),
     }
     write_json(out / "summary.json", summary_record)
-    _plot(winners, tuple(chosen), out / "winners.png")
+    _plot(winners, tuple(chosen), out / f"winners.{fmt}")
     return summary_record
 
 

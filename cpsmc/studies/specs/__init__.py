@@ -29,7 +29,7 @@ PROGRAM_STUDIES: dict[str, str] = {
     "input-latency": "what ignoring the actuator's latency within the period costs (the input applied at "
     "kT + tau), modelled exactly against ignored, with and without error feedback",
     "tuned-baselines": "when does PSMC win? PSMC, PPC and NPC each tuned for the same cost, under mismatch, "
-    "disturbances, input limits and lossier channels",
+    "disturbances, actuator lag, input limits and lossier channels",
 }
 
 
