@@ -38,8 +38,15 @@ DOCS = ROOT / "docs"
 COVERED = sorted(
     [
         DOCS / "analysis.md",
+        DOCS / "architecture.md",
         DOCS / "baselines.md",
+        DOCS / "campaigns.md",
+        DOCS / "cli.md",
+        DOCS / "model.md",
         DOCS / "network.md",
+        DOCS / "outputs.md",
+        DOCS / "reference.md",
+        DOCS / "reproduction.md",
         *sorted((DOCS / "studies").glob("*.md")),
     ]
 )
@@ -251,3 +258,49 @@ def test_every_table_a_page_shows_from_a_file_is_the_files():
         for block in generated_blocks("file").finditer(text):
             assert (page.parent / block.group("name")).is_file(), block.group("name")
         assert update_file_blocks(text, page.parent) == text, page
+
+
+def _close(committed: object, now: object, path: str = "") -> list[str]:
+    """Where two JSON values differ beyond rounding (relative 1e-9; another BLAS may
+    reorder a sum)."""
+    if isinstance(committed, dict) and isinstance(now, dict):
+        if committed.keys() != now.keys():
+            return [f"{path}: keys {sorted(committed)} != {sorted(now)}"]
+        return [d for key in committed for d in _close(committed[key], now[key], f"{path}/{key}")]
+    if isinstance(committed, list) and isinstance(now, list):
+        if len(committed) != len(now):
+            return [f"{path}: {len(committed)} entries != {len(now)}"]
+        return [
+            d
+            for i, (a, b) in enumerate(zip(committed, now, strict=True))
+            for d in _close(a, b, f"{path}/{i}")
+        ]
+    if isinstance(committed, float) or isinstance(now, float):
+        ok = math.isclose(float(committed), float(now), rel_tol=1e-9, abs_tol=1e-300)  # type: ignore[arg-type]
+        return [] if ok else [f"{path}: committed {committed!r}, now {now!r}"]
+    return [] if committed == now else [f"{path}: committed {committed!r}, now {now!r}"]
+
+
+def test_the_outputs_that_take_seconds_are_what_their_commands_write_now():
+    """docs/reference/offset.json and docs/analysis/check.json rerun here (seconds each):
+    a change of the code that moves a number the pages quote fails, not only a hand edit."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("offset_numbers", ROOT / "benchmarks" / "offset_numbers.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    committed = json.loads((DOCS / "reference" / "offset.json").read_text(encoding="utf-8"))
+    committed.pop("versions")
+    assert not _close(committed, script.offsets())
+
+    check = subprocess.run(
+        [sys.executable, "-m", "cpsmc", "check", "cpsmc/model/systems/paper_example.toml", "--json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
+    committed = json.loads((DOCS / "analysis" / "check.json").read_text(encoding="utf-8"))
+    assert not _close(committed, json.loads(check.stdout))
