@@ -44,6 +44,7 @@ COVERED = sorted(
         DOCS / "cli.md",
         DOCS / "model.md",
         DOCS / "network.md",
+        DOCS / "nonlinear.md",
         DOCS / "outputs.md",
         DOCS / "reference.md",
         DOCS / "reproduction.md",
