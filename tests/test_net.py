@@ -208,9 +208,14 @@ def test_a_flood_and_forged_datagrams_change_nothing(trace_run):
         "delivered_ns",
         "delay_samples",
         "outcome",
+        "late",
     }
-    dropped = [row for row in table if row["outcome"] == "dropped"]
-    assert all(row["delivered_ns"] is None and row["delay_samples"] is None for row in dropped)
+    dropped = [row for row in table if row["outcome"] != "delivered"]
+    assert all(
+        row["delivered_ns"] is None and row["delay_samples"] is None and row["late"] is None
+        for row in dropped
+    )
+    assert all(isinstance(row["late"], bool) for row in table if row["outcome"] == "delivered")
     # every rejected datagram is a row, or counted as omitted from the log
     for node, counts in rejected.items():
         rows = sum(1 for row in table if row["node"] == node and row["outcome"] in counts)
@@ -521,12 +526,23 @@ def test_killed_nodes_leave_the_steps_they_completed(scenario, tmp_path):
     # every step it ran is written, unless the first sequence came after step 0 on a loaded
     # machine (a lumped trace cannot say "no sequence yet": delays.txt is then empty)
     assert written.size > 0 or summary["events"]["zero_input"] > 0
-    if summary["deadline_misses"] == 0:
+    # once the actuator is dead the plant and the sc relay miss every later step (no input
+    # comes): the delays it applied are the trace's when nothing on the way to it was late
+    # before, the relays' datagrams of those steps and the controller's and its own steps
+    relayed = pq.read_table(tmp_path / "actuator" / "packets.parquet").to_pylist()
+    before = [row for row in relayed if row["link"] in ("sc", "ca") and row["seq"] < 60]
+    misses = summary["deadline_misses_per_node"]
+    on_time = (
+        misses["controller"] == misses["actuator"] == 0
+        and len(before) == 120
+        and all(row["outcome"] == "delivered" and row["late"] is False for row in before)
+    )
+    if on_time:
         np.testing.assert_array_equal(written, delays[: written.size])
     assert not _node_processes()
     skip_unless_checked(
         summary,
-        plant_replayed and summary["deadline_misses"] == 0,
+        plant_replayed and on_time,
         "the plant's replay and the actuator's delays",
     )
 

@@ -279,7 +279,15 @@ class _Stream:
             if event == "step":
                 steps.append(record)
             elif event == "packet":
-                packets.append({**record, "delivered_ns": None, "delay_samples": None, "outcome": "dropped"})
+                packets.append(
+                    {
+                        **record,
+                        "delivered_ns": None,
+                        "delay_samples": None,
+                        "outcome": "dropped",
+                        "late": None,
+                    }
+                )
             elif event == "delivered" and 0 <= record["index"] < len(packets):
                 row = packets[record["index"]]
                 row.update(delivered_ns=record["delivered_ns"], delay_samples=record["delay_samples"])
@@ -291,7 +299,7 @@ class _Stream:
         counts = (end or (steps[-1] if steps else {})).get("rejected", {})
         results: dict[str, Any] = {
             "steps": steps,
-            "packets": [{k: v for k, v in row.items() if k not in ("index", "late")} for row in packets],
+            "packets": [{k: v for k, v in row.items() if k != "index"} for row in packets],
             "late": sum(bool(row.get("late")) for row in packets),
             "rejected": counts,
             "rejected_rows": rejected_rows,

@@ -372,6 +372,7 @@ def _write_packets(path: Path, rows: list[dict[str, Any]]) -> Path:
             ("delivered_ns", pa.int64()),
             ("delay_samples", pa.int64()),
             ("outcome", pa.string()),
+            ("late", pa.bool_()),  # delivered after the receiver read the planned step
         ]
     )
     table = pa.Table.from_pylist(
