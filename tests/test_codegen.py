@@ -13,13 +13,9 @@ import pytest
 from cpsmc import (
     Controller,
     DelayChain,
-    Disturbance,
     Network,
     Plant,
-    PredictionModel,
-    PSMCLaw,
     design_surface,
-    make_reaching_law,
     paper_controllers,
 )
 from cpsmc.codegen.build import compiler
@@ -34,6 +30,7 @@ from cpsmc.sim.batch import simulate_batch
 from cpsmc.sim.simulate import simulate
 
 from .conftest import DELTA, PI, X0, A, B, make_law
+from .reference.codegen_cases import engine_cases, engine_run
 
 RTOL = 1e-12
 
@@ -43,37 +40,7 @@ def private_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("CPSMC_CACHE", str(tmp_path_factory.getbasetemp() / "cpsmc-cache"))
 
 
-def _controllers():
-    """(name, controller, simulated plant): the paper, a SISO and a 4-state plant, both
-    reaching laws, both compensations, a mismatched plant without error feedback."""
-    out = []
-    paper = Plant(A, B, 0.01)
-    for law_name in ("chattering-free", "classic"):
-        law = make_law(design_surface(paper, [0.6]), law=law_name)
-        for name, controller in paper_controllers(law).items():
-            if name != "#2":
-                out.append((f"paper {law_name} {name}", controller, None))
-    siso = Plant([[1.0, 0.01], [0.0, 0.99]], [[0.0], [0.01]], 0.01)
-    for law_name in ("chattering-free", "classic"):
-        reaching = make_reaching_law(law_name, 5.0, 0.3, 0.01)
-        law = PSMCLaw(PredictionModel(design_surface(siso, [0.7]), 8, 5), reaching, R=1e-4)
-        out.append((f"siso {law_name}", Controller(law, "psmc", "siso"), None))
-    rng = np.random.default_rng(4)
-    A4 = np.eye(4) + 0.01 * rng.standard_normal((4, 4))
-    B4 = 0.1 * rng.standard_normal((4, 2))  # gains of order 1e2 (docs: larger gains, larger rounding)
-    four = Plant(A4, B4, 0.01)
-    law = PSMCLaw(
-        PredictionModel(design_surface(four, [0.5, 0.6]), 10, 6),
-        make_reaching_law("chattering-free", 6.0, 0.4, 0.01),
-        H=0.0,
-    )
-    out.append(
-        ("4-state, mismatched plant", Controller(law, "psmc", "four"), Plant(A4 * 1.02, B4 * 0.97, 0.01))
-    )
-    return out
-
-
-CASES = _controllers()
+CASES = engine_cases()
 
 
 def harsh_trace(rng, steps, bound):
@@ -234,16 +201,8 @@ def test_the_actuator_equals_the_compensator_on_random_packet_orders(mode):
 
 @pytest.mark.parametrize("name, controller, plant", CASES, ids=[c[0] for c in CASES])
 def test_the_compiled_engine_equals_the_numpy_engine(name, controller, plant):
-    n, m = controller.law.prediction.plant.n_states, controller.law.prediction.m
-    network = Network(DelayChain(2, 2, PI), DelayChain(2, 2, DELTA))
-    x0 = X0 if n == 3 else np.linspace(1.0, -1.0, n)
-    saturation = InputConstraints(m, u_min=-5.0, u_max=5.0, du_min=-1.0, du_max=1.0)
-    # the saturated mismatched 4-state loop amplifies rounding differences to 2e-10
-    # (measured; docs/codegen.md): it runs without saturation here
-    loop = LoopOptions(
-        plant=plant, disturbance=Disturbance("gaussian", 1e-3), actuator=saturation if plant is None else None
-    )
-    options = dict(seeds=list(range(40)), network=network, steps=200, options=loop)
+    options = engine_run(controller, plant)
+    x0, loop = options.pop("x0"), options["options"]
     if controller.law.uses_error_feedback:
         with pytest.raises(
             ProblemError, match="engine='c': \\[controller\\] H: the generated code has no error"
@@ -328,6 +287,8 @@ def test_the_embedded_qp_matches_daqp(scenario_file, solver):
     run = scenario.simulate(controller, rng=1)
     planner = controller.planner()
     embedded = build_embedded(controller, solver=solver)
+    # the library is the solver asked for (OSQP's generated code exports osqp_solve)
+    assert hasattr(embedded.library, "osqp_solve") == (solver == "osqp")
     qp = planner.qp
     cap = ITERATION_FACTOR * (qp.n_variables + qp.A.shape[0]) if solver == "active-set" else 4000
     worst, statuses, most = 0.0, set(), 0

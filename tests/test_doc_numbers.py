@@ -42,6 +42,7 @@ COVERED = sorted(
         DOCS / "baselines.md",
         DOCS / "campaigns.md",
         DOCS / "cli.md",
+        DOCS / "codegen.md",
         DOCS / "model.md",
         DOCS / "network.md",
         DOCS / "nonlinear.md",
@@ -197,6 +198,8 @@ def _prose(text: str) -> str:
     file by :func:`test_every_table_a_page_shows_from_a_file_is_the_files`). A table row typed in the page is
     prose: its numbers must be marked."""
     text = re.sub(r"<!-- file: .*?<!-- /file -->", "", text, flags=re.S)
+    # a benchmark's rendering of its committed JSON (tested equal to it below)
+    text = re.sub(r"<!-- bench: .*?<!-- /bench -->", "", text, flags=re.S)
     text = re.sub(r"^```.*?^```", "", text, flags=re.S | re.M)
     text = re.sub(r"`[^`]*`", "", text)  # inline code, also when it wraps a line
     text = re.sub(r"<!--.*?-->", "", text, flags=re.S)

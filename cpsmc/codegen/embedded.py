@@ -9,16 +9,14 @@ option. What follows is about the OSQP variant.
 
 Why OSQP with these settings: it is the QP solver with a maintained C code generator
 (``osqp >= 1.0``), and its generated workspace is static (no heap). The paper's
-constrained QP is ill-conditioned (Hessian condition number 1.5e5), and OSQP's
-polishing, which makes its desktop answers exact, does not exist in embedded code.
-Without adaptive ``rho`` (absent in OSQP's embedded mode 1) it does not converge on
-that problem within 20 000 iterations. So the code is generated in embedded mode 2
-("matrices"), where ``rho`` adapts every 100 iterations (every 25 it converged worse:
-5.6e-6 from DAQP, hitting the cap), with ``eps_abs = eps_rel = 1e-12`` and a fixed cap
-of 4000 iterations. Each solve starts from the last solution shifted by one step (as
-the desktop backend), which halves the worst case. Measured on the paper's constrained
-example (tests/test_codegen.py), this gives at most 1.4e-7 from DAQP in at most 1550
-iterations (median 25), and 2.3e-7 in at most 2600 with the hard bound ``x3 <= 4``.
+constrained QP is ill-conditioned, and OSQP's polishing, which makes its desktop
+answers exact, does not exist in embedded code. Without adaptive ``rho`` (absent in
+OSQP's embedded mode 1) many steps of that problem stop at 20 000 iterations. So the
+code is generated in embedded mode 2 ("matrices"), where ``rho`` adapts every 100
+iterations, with ``eps_abs = eps_rel = 1e-12`` and a fixed cap of 4000 iterations; each
+solve starts from the last solution shifted by one step (as the desktop backend). What
+these settings give against DAQP, and what the alternatives give, is measured by
+``benchmarks/codegen_accuracy.py`` (docs/codegen.md, "Why these settings").
 
 The step plans with ``E = 0`` (exact for a perfect model without disturbance; the
 error feedback of (18)-(20) is not generated). The glue (``{prefix}_qp.c``) has no heap and uses only standard headers besides OSQP's.
@@ -322,7 +320,7 @@ def build_embedded(controller: Controller, prefix: str = "psmc", solver: str = "
             controller.law.stacked_gain,
         )
     )
-    key = "embedded-" + cache_key(
+    key = "embedded-osqp-" + cache_key(  # "osqp": a key once built with the active-set sources is not reused
         data,
         repr(
             (
@@ -337,7 +335,7 @@ def build_embedded(controller: Controller, prefix: str = "psmc", solver: str = "
     )
 
     def sources(work: Path) -> list[str]:
-        write_embedded(controller, work, prefix)
+        write_embedded(controller, work, prefix, "osqp")
         files, includes = build_inputs(work, prefix)
         return [*includes, *files]
 
