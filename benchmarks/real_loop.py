@@ -216,29 +216,36 @@ def measure(scenario, seeds: int) -> dict:
     return report
 
 
-def write(out: Path, report: dict) -> None:
-    (out / "results.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+#: Who runs in C, as the tables say it.
+IN_C = {"python": "none", "c": "controller, actuator", "all-c": "all"}
+
+
+def _misses(total: int, per: dict) -> str:
+    return (
+        f"{total} ({per.get('plant')}, {per.get('sc')}, {per.get('controller')}, {per.get('ca')}, "
+        f"{per.get('actuator')})"
+    )
+
+
+def timing_table(report: dict) -> str:
+    """The timing of the Python loop at each period (results.md, docs/real-loop.md)."""
     lines = [
-        "# The real loop on this machine",
-        "",
-        "`python benchmarks/real_loop.py`",
-        "",
         "| period | steps | deadline misses (plant, S-C, controller, C-A, actuator) | jitter p50 / p99 / max "
         "(us): plant, controller, actuator |",
         "|---|---|---|---|",
     ]
     for name, t in report["timing"].items():
-        per = t["per_node"]
         jitter = "; ".join(
             f"{node} {v['jitter']['p50_us']:.0f} / {v['jitter']['p99_us']:.0f} / {v['jitter']['max_us']:.0f}"
             for node, v in t["timing"].items()
         )
-        lines.append(
-            f"| {name} | {t['steps']} | {t['deadline_misses']} ({per.get('plant')}, {per.get('sc')}, "
-            f"{per.get('controller')}, {per.get('ca')}, {per.get('actuator')}) | {jitter} |"
-        )
-    lines += [
-        "",
+        lines.append(f"| {name} | {t['steps']} | {_misses(t['deadline_misses'], t['per_node'])} | {jitter} |")
+    return "\n".join(lines) + "\n"
+
+
+def validation_table(report: dict) -> str:
+    """Real loop against simulation, per seed."""
+    lines = [
         "| seed | deadline misses | settling (s) real / sim | IAE real / sim | TV(u) real / sim | "
         "max abs x gap to sim (timestamp) | to replay |",
         "|---|---|---|---|---|---|---|",
@@ -251,8 +258,12 @@ def write(out: Path, report: dict) -> None:
             f" | {r['iae_x']:.4f} / {s['iae_x']:.4f} | {r['tv_u']:.1f} / {s['tv_u']:.1f} | "
             f"{row['max_x_gap_to_simulation']:.1e} | {gap} |"
         )
-    lines += [
-        "",
+    return "\n".join(lines) + "\n"
+
+
+def fit_table(report: dict) -> str:
+    """The chains fitted from the run's packets against the configured ones."""
+    lines = [
         "| link | stationary distribution, configured | fitted from packets.parquet (6000 steps) | TV |",
         "|---|---|---|---|",
     ]
@@ -261,36 +272,42 @@ def write(out: Path, report: dict) -> None:
             f"| {name} | {', '.join(f'{v:.4f}' for v in f['stationary_configured'])} | "
             f"{', '.join(f'{v:.4f}' for v in f['stationary_fitted'])} | {f['tv']:.4f} |"
         )
-    lines += [
-        "",
+    return "\n".join(lines) + "\n"
+
+
+def floods_table(report: dict) -> str:
+    """The floods at 10 ms per node program."""
+    lines = [
         "| nodes in C | flood at 10 ms, 300 steps, signed | datagrams sent | counted by the nodes | deadline misses "
         "(plant, S-C, controller, C-A, actuator) | inputs missing | replayable |",
         "|---|---|---|---|---|---|---|",
     ]
     for row in report.get("floods", []):
-        per = row["per_node"]
-        which = {"python": "none", "c": "controller, actuator", "all-c": "all"}[row.get("nodes", "python")]
         lines.append(
-            f"| {which} | {row['flood']} | {row['sent']} | {row['counted']} | {row['deadline_misses']} ({per['plant']}, "
-            f"{per['sc']}, {per['controller']}, {per['ca']}, {per['actuator']}) | {row['inputs_missing']} | "
-            f"{row['replayable']} |"
+            f"| {IN_C[row.get('nodes', 'python')]} | {row['flood']} | {row['sent']} | {row['counted']} | "
+            f"{_misses(row['deadline_misses'], row['per_node'])} | {row['inputs_missing']} | {row['replayable']} |"
         )
-    lines += [
-        "",
+    return "\n".join(lines) + "\n"
+
+
+def nodes_table(report: dict) -> str:
+    """The same run with each set of nodes in C (results.md, and the block
+    ``<!-- bench: real-loop-nodes -->`` of docs/real-loop.md; a test renders the committed
+    JSON and compares)."""
+    lines = [
         "| period | steps | nodes in C | deadline misses (plant, S-C, controller, C-A, actuator) "
         "| jitter p50 / p99 / max (us): controller; actuator | compute p50 (us): controller; actuator "
         "| replayable | max abs x gap, C to Python nodes |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for row in report.get("nodes", []):
-        per, j, c = row["per_node"], row["jitter"], row["compute"]
+        j, c = row["jitter"], row["compute"]
         gap = row.get("max_x_gap_to_python_nodes")
-        which = {"python": "none", "c": "controller, actuator", "all-c": "all"}[row["nodes"]]
+        which = IN_C[row["nodes"]]
         if row.get("realtime"):
             which += ", SCHED_FIFO" + ("" if row.get("realtime_granted") else " (not granted)")
         lines.append(
-            f"| {row['period_us']:g} us | {row['steps']} | {which} | {row['deadline_misses']} "
-            f"({per['plant']}, {per['sc']}, {per['controller']}, {per['ca']}, {per['actuator']}) | "
+            f"| {row['period_us']:g} us | {row['steps']} | {which} | {_misses(row['deadline_misses'], row['per_node'])} | "
             + "; ".join(
                 f"{j[n]['p50_us']:.0f} / {j[n]['p99_us']:.0f} / {j[n]['max_us']:.0f}"
                 for n in ("controller", "actuator")
@@ -299,7 +316,35 @@ def write(out: Path, report: dict) -> None:
             + "; ".join(f"{c[n]['p50_us']:.1f}" for n in ("controller", "actuator"))
             + f" | {row['replayable']} | {'' if gap is None else f'{gap:.1e}'} |"
         )
-    (out / "results.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return "\n".join(lines) + "\n"
+
+
+#: The page's generated blocks, by name.
+PAGE_TABLES = {
+    "real-loop-timing": timing_table,
+    "real-loop-validation": validation_table,
+    "real-loop-fit": fit_table,
+    "real-loop-nodes": nodes_table,
+}
+
+
+def write(out: Path, report: dict) -> None:
+    """``results.json`` and ``results.md``; for the committed run (``docs/real-loop``) also
+    the tables of docs/real-loop.md."""
+    (out / "results.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+    tables = [timing_table, validation_table, fit_table, floods_table, nodes_table]
+    text = "# The real loop on this machine\n\n`python benchmarks/real_loop.py`\n\n" + "\n".join(
+        table(report) for table in tables
+    )
+    (out / "results.md").write_text(text, encoding="utf-8")
+    page = Path(__file__).resolve().parents[1] / "docs" / "real-loop.md"
+    if out.resolve() == page.with_suffix(""):
+        from cpsmc._records import regenerate_blocks
+
+        rendered = regenerate_blocks(
+            page.read_text(encoding="utf-8"), "bench", lambda name: PAGE_TABLES[name](report)
+        )
+        page.write_text(rendered, encoding="utf-8")
 
 
 if __name__ == "__main__":

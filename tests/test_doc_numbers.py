@@ -47,6 +47,7 @@ COVERED = sorted(
         DOCS / "network.md",
         DOCS / "nonlinear.md",
         DOCS / "outputs.md",
+        DOCS / "real-loop.md",
         DOCS / "reference.md",
         DOCS / "reproduction.md",
         *sorted((DOCS / "studies").glob("*.md")),
@@ -248,6 +249,27 @@ def test_the_generated_c_speed_table_is_the_committed_runs():
     block = re.search(r"<!-- bench: codegen -->\n(.*?)<!-- /bench -->", page, re.S)
     assert block and block.group(1) == bench.render_table(results)
     assert bench.render_table(results) in (DOCS / "bench" / "codegen.md").read_text(encoding="utf-8")
+
+
+def test_the_real_loop_tables_are_the_committed_runs():
+    """docs/real-loop.md's tables are benchmarks/real_loop.py's renderings of the committed
+    docs/real-loop/results.json (the script writes both; a hand edit fails here), and
+    results.md is the same rendering."""
+    import importlib.util
+
+    from cpsmc._records import generated_blocks
+
+    spec = importlib.util.spec_from_file_location("real_loop", ROOT / "benchmarks" / "real_loop.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    report = json.loads((DOCS / "real-loop" / "results.json").read_text(encoding="utf-8"))
+    page = (DOCS / "real-loop.md").read_text(encoding="utf-8")
+    blocks = {m.group("name"): m.group("body") for m in generated_blocks("bench").finditer(page)}
+    assert set(blocks) == set(bench.PAGE_TABLES)
+    results = (DOCS / "real-loop" / "results.md").read_text(encoding="utf-8")
+    for name, render in bench.PAGE_TABLES.items():
+        assert blocks[name] == render(report), name
+        assert render(report) in results, name
 
 
 def test_every_table_a_page_shows_from_a_file_is_the_files():
