@@ -43,6 +43,7 @@ COVERED = sorted(
         DOCS / "campaigns.md",
         DOCS / "cli.md",
         DOCS / "codegen.md",
+        DOCS / "constrained.md",
         DOCS / "model.md",
         DOCS / "network.md",
         DOCS / "nonlinear.md",
