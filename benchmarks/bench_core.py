@@ -4,7 +4,7 @@ Medians over repeated timings, with ratios to a baseline measured in the same ru
 bare matrix-vector product ``K @ v`` that law (23) cannot avoid. Run from the repository
 root:
 
-    python benchmarks/bench_core.py [--repeats 2000] [--out benchmarks/results/core.json]
+    python benchmarks/bench_core.py [--repeats 2000] [--out docs/bench/core.json]
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def timings(function, repeats: int, inner: int = 1) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=2000)
-    parser.add_argument("--out", default="benchmarks/results/core.json")
+    parser.add_argument("--out", default="docs/bench/core.json")
     args = parser.parse_args()
 
     scenario = cpsmc.load_scenario(cpsmc.paper_scenario_path())
@@ -50,7 +50,9 @@ def main() -> None:
         "baseline: K @ v (numpy matvec, 18x24)": (lambda: gain @ vector, args.repeats, 100),
         "law.sequence(x): reference (15) + law (23)": (lambda: law.sequence(x0), args.repeats, 20),
         "simulate 300 steps, PSMC, no delay-free rerun": (
-            lambda: cpsmc.sim.simulate(controllers["PSMC"], x0, trace=trace, delay_free_reference=False),
+            lambda: cpsmc.sim.simulate(
+                controllers["PSMC"], x0, trace=trace, options=cpsmc.LoopOptions(delay_free_reference=False)
+            ),
             max(20, args.repeats // 100),
             1,
         ),

@@ -40,6 +40,7 @@ COVERED = sorted(
         DOCS / "analysis.md",
         DOCS / "architecture.md",
         DOCS / "baselines.md",
+        DOCS / "benchmarks.md",
         DOCS / "campaigns.md",
         DOCS / "cli.md",
         DOCS / "codegen.md",
@@ -271,6 +272,27 @@ def test_the_real_loop_tables_are_the_committed_runs():
     for name, render in bench.PAGE_TABLES.items():
         assert blocks[name] == render(report), name
         assert render(report) in results, name
+
+
+def test_the_benchmark_tables_are_the_committed_runs():
+    """docs/benchmarks.md's tables are benchmarks/bench_tables.py's renderings of the
+    committed outputs, and docs/bench/results_summary.json is its summary of
+    results.json (a hand edit of either fails here)."""
+    import importlib.util
+
+    from cpsmc._records import generated_blocks
+
+    spec = importlib.util.spec_from_file_location("bench_tables", ROOT / "benchmarks" / "bench_tables.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    page = (DOCS / "benchmarks.md").read_text(encoding="utf-8")
+    blocks = {m.group("name"): m.group("body") for m in generated_blocks("bench").finditer(page)}
+    assert set(blocks) == set(bench.TABLES)
+    for name in bench.TABLES:
+        assert blocks[name] == bench.render(name), name
+    results = json.loads((DOCS / "bench" / "results.json").read_text(encoding="utf-8"))
+    committed = json.loads((DOCS / "bench" / "results_summary.json").read_text(encoding="utf-8"))
+    assert not _close(committed, json.loads(json.dumps(bench.summary(results))))
 
 
 def test_every_table_a_page_shows_from_a_file_is_the_files():
