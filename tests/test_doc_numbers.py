@@ -34,27 +34,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
-#: The pages whose every measured number must be marked.
-COVERED = sorted(
-    [
-        DOCS / "analysis.md",
-        DOCS / "architecture.md",
-        DOCS / "baselines.md",
-        DOCS / "benchmarks.md",
-        DOCS / "campaigns.md",
-        DOCS / "cli.md",
-        DOCS / "codegen.md",
-        DOCS / "constrained.md",
-        DOCS / "model.md",
-        DOCS / "network.md",
-        DOCS / "nonlinear.md",
-        DOCS / "outputs.md",
-        DOCS / "real-loop.md",
-        DOCS / "reference.md",
-        DOCS / "reproduction.md",
-        *sorted((DOCS / "studies").glob("*.md")),
-    ]
-)
+#: The pages whose every measured number must be marked: every hand-written page (the
+#: top level, the study pages and the API pages); the folders below hold the committed
+#: outputs the pages quote, as their commands write them.
+COVERED = sorted([*DOCS.glob("*.md"), *(DOCS / "studies").glob("*.md"), *(DOCS / "api").glob("*.md")])
 NUMBER = r"[-+]?(?:\d+\.\d+|\d+)(?:[eE][-+]?\d+)?"
 MARKER = re.compile(rf"({NUMBER})(\s?%)?<!--@\s+(\S+)\s+(.+?)\s*-->")
 INPUTS = re.compile(r"<!--\s*inputs:(.*?)-->", re.S)
