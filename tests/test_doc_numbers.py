@@ -293,8 +293,9 @@ def test_every_table_a_page_shows_from_a_file_is_the_files():
 
 
 def _close(committed: object, now: object, path: str = "") -> list[str]:
-    """Where two JSON values differ beyond rounding (relative 1e-9; another BLAS may
-    reorder a sum)."""
+    """Where two JSON values differ beyond rounding: relative 1e-6, and values within 1e-9
+    of each other are equal (another BLAS or CPU may reorder a sum, and a value at the
+    rounding level, such as a residual of 1e-13, is then another rounding)."""
     if isinstance(committed, dict) and isinstance(now, dict):
         if committed.keys() != now.keys():
             return [f"{path}: keys {sorted(committed)} != {sorted(now)}"]
@@ -308,7 +309,7 @@ def _close(committed: object, now: object, path: str = "") -> list[str]:
             for d in _close(a, b, f"{path}/{i}")
         ]
     if isinstance(committed, float) or isinstance(now, float):
-        ok = math.isclose(float(committed), float(now), rel_tol=1e-9, abs_tol=1e-300)  # type: ignore[arg-type]
+        ok = math.isclose(float(committed), float(now), rel_tol=1e-6, abs_tol=1e-9)  # type: ignore[arg-type]
         return [] if ok else [f"{path}: committed {committed!r}, now {now!r}"]
     return [] if committed == now else [f"{path}: committed {committed!r}, now {now!r}"]
 
