@@ -172,19 +172,52 @@ def test_bad_latency_keys_are_refused_with_the_fix(plant, match):
         parse_scenario(data)
 
 
-@pytest.mark.parametrize(
-    "table, content",
-    [
-        ("reference", {"value": [1.0]}),
-        ("constraints", {"x_min": [-2.0, -2.0]}),
-        ("analysis", {"plants": [{"A": [[1.0, 0.0], [0.0, 1.0]], "B": [[0.0], [1.0]]}]}),
-    ],
-)
-def test_what_does_not_combine_with_a_latency_yet_is_refused_by_name(table, content):
+def test_what_does_not_combine_with_a_latency_yet_is_refused_by_name():
     data = _scenario(input_latency=0.007)
-    data[table] = content
-    with pytest.raises(ScenarioError, match=r"is not supported with \[plant\] input_latency yet"):
+    data["analysis"] = {"plants": [{"A": [[1.0, 0.0], [0.0, 1.0]], "B": [[0.0], [1.0]]}]}
+    with pytest.raises(
+        ScenarioError, match=r"\[analysis\] plants is not supported with \[plant\] input_latency yet"
+    ):
         parse_scenario(data)
+
+
+@pytest.mark.parametrize("in_model", [True, False])
+def test_a_reference_over_x_is_tracked_on_the_plant_with_the_latency(in_model):
+    data = _scenario(input_latency=0.007, latency_in_model=in_model)
+    data["reference"] = {"value": [0.5], "C_r": [[1.0, 0.0]]}  # the position, a C_r over x
+    data["simulation"]["steps"] = 400
+    scenario = parse_scenario(data)
+    np.testing.assert_array_equal(scenario.reference.C_r, [[1.0, 0.0, 0.0]])  # the held input is not tracked
+    result = scenario.simulate(rng=1)
+    # the steady state of z = [x; u(k-1)]: the position at 0.5, at rest, holding u = 0 (the
+    # zero-order-hold steady state is the same, so the law that ignores the latency gets
+    # there too, more slowly)
+    np.testing.assert_allclose(result.x[-1], [0.5, 0.0, 0.0], atol=1e-9 if in_model else 1e-4)
+    assert np.isfinite(result.metrics.settling_time)
+    again = parse_scenario(scenario.to_dict())  # written as the sampled plant and C_r over z
+    np.testing.assert_array_equal(again.simulate(rng=1).x, result.x)
+    # without C_r every state of x is tracked, not the held input
+    data["reference"] = {"value": [0.5, 0.0]}
+    np.testing.assert_array_equal(parse_scenario(data).reference.C_r, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def test_state_bounds_over_x_bound_x_and_leave_the_held_input_to_the_input_limits():
+    data = _scenario(input_latency=0.007)
+    data["constraints"] = {"u_min": [-20.0], "u_max": [20.0], "x_min": [-2.0, -0.8]}
+    data["solver"] = {"backend": "osqp"}
+    scenario = parse_scenario(data)
+    box = scenario.constraints.bounds[0]
+    np.testing.assert_array_equal(box.x_min, [-2.0, -0.8, -np.inf])
+    free = _scenario(input_latency=0.007)
+    free["constraints"] = {"u_min": [-20.0], "u_max": [20.0]}
+    free["solver"] = {"backend": "osqp"}
+    unbounded = parse_scenario(free).simulate(rng=1).x[:, 1].min()
+    bounded = scenario.simulate(rng=1).x[:, 1].min()
+    assert unbounded < -0.9 and bounded >= -0.8 - 1e-3  # the bound acts (within the delay's slip)
+    # an output bound over x: y_C of n columns
+    data["constraints"] = {"u_min": [-20.0], "u_max": [20.0], "y_C": [[0.0, 1.0]], "y_min": [-0.8]}
+    output = parse_scenario(data).constraints.bounds[0]
+    np.testing.assert_array_equal(output.C, [[0.0, 1.0, 0.0]])
 
 
 def test_network_refuses_an_actuator_that_reads_at_another_instant():

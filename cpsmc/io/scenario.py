@@ -672,7 +672,9 @@ def parse_scenario(
     steps, seed, x_tolerance = _parse_simulation(source, data.get("simulation", {}))
     constraints, u_prev0 = (None, None)
     if "constraints" in data:
-        constraints, u_prev0 = _parse_constraints(source, data["constraints"], plant)
+        constraints, u_prev0 = _parse_constraints(
+            source, data["constraints"], plant, None if latency is None else latency.n_states
+        )
         if latency is not None:  # the input held before k = 0 is u_prev0
             x0 = np.concatenate([x0[: latency.n_states], u_prev0])
     solver = _parse_solver(source, data["solver"], constraints) if "solver" in data else None
@@ -683,7 +685,13 @@ def parse_scenario(
         weights, _ = _parse_analysis(source, {}, plant, n_x)
     reference = None
     if "reference" in data:
-        reference = _parse_reference(source, data["reference"], plant, Path(folder or "."))
+        reference = _parse_reference(
+            source,
+            data["reference"],
+            plant,
+            Path(folder or "."),
+            None if latency is None else latency.n_states,
+        )
 
     return Scenario(
         plant=plant,
@@ -717,25 +725,26 @@ def parse_scenario(
 
 
 def _refuse_with_latency(source: str, data: dict[str, Any]) -> None:
-    """The tables an input latency does not combine with yet: they give rows over ``x``
-    where the plant's state is ``z = [x; u(k-1)]``."""
-
-    def table(name: str) -> dict[str, Any]:
-        value = data.get(name)
-        return value if isinstance(value, dict) else {}  # a malformed table: its own check says so
-
-    given = ["[reference]"] if "reference" in data else []
-    given += [f"[analysis] {key}" for key in ("plants",) if key in table("analysis")]
-    given += [
-        f"[constraints] {key}"
-        for key in ("x_min", "x_max", "y_C", "y_min", "y_max")
-        if key in table("constraints")
-    ]
-    if given:
+    """The table an input latency does not combine with yet: ``[[analysis.plants]]`` gives
+    discrete vertices, which do not say what a plant does within a period."""
+    analysis = data.get("analysis")
+    if isinstance(analysis, dict) and "plants" in analysis:  # a malformed table: its own check says so
         raise ScenarioError(
-            f"{source}: {given[0]} is not supported with [plant] input_latency yet: remove one of them "
-            "(input limits u_min, u_max, du_min, du_max are)"
+            f"{source}: [analysis] plants is not supported with [plant] input_latency yet: remove one of "
+            "them (discrete vertices do not say what a plant does within a period)"
         )
+
+
+def _held_input_columns(matrix: Any, n_x: int, m: int) -> Any:
+    """A matrix over ``x`` (``n_x`` columns) written over ``z = [x; u(k-1)]``: zeros for the
+    held input; anything else is left for its own check."""
+    try:
+        array = np.asarray(matrix, dtype=float)
+    except (TypeError, ValueError):
+        return matrix
+    if array.ndim == 2 and array.shape[1] == n_x:
+        return np.hstack([array, np.zeros((array.shape[0], m))])
+    return matrix
 
 
 def _held_input_names(names: SignalNames) -> SignalNames:
@@ -748,9 +757,14 @@ def _held_input_names(names: SignalNames) -> SignalNames:
     )
 
 
-def _parse_reference(source: str, table: Any, plant: Plant, folder: Path) -> Reference:
+def _parse_reference(
+    source: str, table: Any, plant: Plant, folder: Path, n_x: int | None = None
+) -> Reference:
     """``[reference]``: ``C_r`` and one of ``value`` (a setpoint), ``schedule`` (rows of
-    time in seconds then the values) or ``file`` (the same rows as CSV)."""
+    time in seconds then the values) or ``file`` (the same rows as CSV).
+
+    With an input latency (``n_x`` states of ``x`` in a plant of ``z = [x; u(k-1)]``) a
+    ``C_r`` of ``n_x`` columns, or the default (every state of ``x``), is over ``x``."""
     table = _check_keys(source, "reference", table)
     given = [key for key in ("value", "schedule", "file") if key in table]
     if len(given) != 1:
@@ -774,8 +788,14 @@ def _parse_reference(source: str, table: Any, plant: Plant, folder: Path) -> Ref
                 f"of two numbers; got shape {rows.shape}"
             )
         times, values = rows[:, 0], rows[:, 1:]
+    C_r = table.get("C_r")
+    if n_x is not None:
+        m = plant.n_states - n_x
+        C_r = (
+            np.hstack([np.eye(n_x), np.zeros((n_x, m))]) if C_r is None else _held_input_columns(C_r, n_x, m)
+        )
     with _context(source, "reference", key):
-        return Reference(plant, values, times, table.get("C_r"))
+        return Reference(plant, values, times, C_r)
 
 
 def _reference_file(source: str, name: Any, folder: Path) -> np.ndarray:
@@ -961,10 +981,18 @@ def _parse_simulation(source: str, simulation: Any) -> tuple[int, int | None, fl
     return steps, seed, x_tolerance
 
 
-def _parse_constraints(source: str, table: Any, plant: Plant) -> tuple[InputConstraints, np.ndarray]:
-    """``[constraints]``: the limits (and the bounds on the prediction) and ``u_prev0``."""
+def _parse_constraints(
+    source: str, table: Any, plant: Plant, n_x: int | None = None
+) -> tuple[InputConstraints, np.ndarray]:
+    """``[constraints]``: the limits (and the bounds on the prediction) and ``u_prev0``.
+
+    With an input latency (``n_x`` states of ``x``) bounds of ``n_x`` entries (``y_C`` of
+    ``n_x`` columns) are on ``x``: the held input is unbounded by them (the input limits
+    bound it)."""
     table = _check_keys(source, "constraints", table)
     constraints: InputConstraints
+    if n_x is not None:
+        table = _bounds_over_x(table, n_x, plant.n_states - n_x)
     bounds = _prediction_bounds(source, table, plant.n_states)
     with _context(source, "constraints"):
         limits = (
@@ -1053,6 +1081,19 @@ def _parse_solver(source: str, table: Any, constraints: InputConstraints | None)
             check_strict_convexity(solver.backend, constraints.has_soft, constraints.soft_l2)
 
     return solver
+
+
+def _bounds_over_x(table: dict[str, Any], n_x: int, m: int) -> dict[str, Any]:
+    """``[constraints]`` with the state bounds of ``n_x`` entries and ``y_C`` of ``n_x``
+    columns written over ``z = [x; u(k-1)]`` (the held input: no bound, zero columns)."""
+    out = dict(table)
+    for key, fill in (("x_min", -np.inf), ("x_max", np.inf)):
+        value = table.get(key)
+        if isinstance(value, list) and len(value) == n_x:  # else its own check says what is wrong
+            out[key] = [*value, *([fill] * m)]
+    if "y_C" in table:
+        out["y_C"] = _held_input_columns(table["y_C"], n_x, m)
+    return out
 
 
 def _prediction_bounds(source: str, table: dict[str, Any], n: int) -> tuple[StateBox | OutputBox, ...]:
