@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test suite's cases
-from tests.reference.codegen_cases import engine_cases, engine_run  # noqa: E402
+from tests.reference.codegen_cases import daqp_run, engine_cases, engine_run  # noqa: E402
 
 #: The OSQP settings the shipped ones were chosen over, each with what it changes.
 OSQP_ALTERNATIVES: dict[str, tuple[str, dict[str, Any]]] = {
@@ -85,19 +85,9 @@ def _against_daqp(scenario_name: str, solver: str, changes: dict[str, Any] | Non
     """The generated step on every state and previous input of a DAQP run (as
     tests/test_codegen.py checks it): the largest difference from DAQP's sequence, the
     iterations and the statuses."""
-    from cpsmc import load_scenario, paper_scenario_path
     from cpsmc.codegen.embedded import build_embedded
-    from cpsmc.studies import study_path
 
-    path = (
-        paper_scenario_path(constrained=True)
-        if scenario_name == "paper-constrained"
-        else study_path("state-bounds").with_name("state-bounds-scenario.toml")
-    )
-    scenario = load_scenario(path).with_backend("daqp")
-    controller = scenario.controller()
-    run = scenario.simulate(controller, rng=1)
-    planner = controller.planner()
+    controller, run, planner = daqp_run(scenario_name)
     with _osqp_settings(changes or {}):
         embedded = build_embedded(controller, solver=solver)
     worst, iterations, statuses = 0.0, [], Counter()

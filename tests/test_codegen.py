@@ -30,7 +30,7 @@ from cpsmc.sim.batch import simulate_batch
 from cpsmc.sim.simulate import simulate
 
 from .conftest import DELTA, PI, X0, A, B, make_law
-from .reference.codegen_cases import engine_cases, engine_run
+from .reference.codegen_cases import daqp_run, engine_cases, engine_run
 
 RTOL = 1e-12
 
@@ -271,21 +271,11 @@ def test_the_embedded_qp_matches_daqp(scenario_file, solver):
     cpsmc's glue) on the states and previous inputs of a DAQP run of the constrained
     example (and with the hard state bound x3 <= 4): the active-set step is exact, OSQP's
     within its tolerance."""
-    from cpsmc import load_scenario, paper_scenario_path
     from cpsmc.codegen.active_set import ITERATION_FACTOR
     from cpsmc.codegen.embedded import build_embedded
     from cpsmc.qp.problem import Status
-    from cpsmc.studies import study_path
 
-    path = (
-        paper_scenario_path(constrained=True)
-        if scenario_file == "paper-constrained"
-        else study_path("state-bounds").with_name("state-bounds-scenario.toml")
-    )
-    scenario = load_scenario(path).with_backend("daqp")
-    controller = scenario.controller()
-    run = scenario.simulate(controller, rng=1)
-    planner = controller.planner()
+    controller, run, planner = daqp_run(scenario_file)
     embedded = build_embedded(controller, solver=solver)
     # the library is the solver asked for (OSQP's generated code exports osqp_solve)
     assert hasattr(embedded.library, "osqp_solve") == (solver == "osqp")

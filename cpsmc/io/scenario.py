@@ -882,10 +882,12 @@ def _parse_plant(
             T,
             latency.seconds,
         )
-        if latency.in_model:
-            model = latency_plant(plant_data["A"], plant_data["B"], T, latency.seconds)
-        else:
+        if not latency.in_model:
             model = held_input_model(plant)
+        elif true_plant is None:  # the model is the simulated plant: sampled once
+            model = delayed
+        else:
+            model = latency_plant(plant_data["A"], plant_data["B"], T, latency.seconds)
     simulated = None if latency.in_model and true_plant is None else delayed
     if disturbance is not None:  # w(k) acts on x, never on the held input
         scale = np.broadcast_to(disturbance.scale, (n,))

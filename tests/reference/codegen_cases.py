@@ -1,6 +1,6 @@
-"""The loops the compiled engine is held to the numpy engine on, shared by
-tests/test_codegen.py and benchmarks/codegen_accuracy.py (which measures what the test
-bounds)."""
+"""The loops the compiled engine is held to the numpy engine on, and the DAQP runs the
+generated constrained steps are held to, shared by tests/test_codegen.py and
+benchmarks/codegen_accuracy.py (which measures what the test bounds)."""
 
 from __future__ import annotations
 
@@ -71,3 +71,20 @@ def engine_run(controller: Controller, plant: Plant | None, saturate: bool | Non
         plant=plant, disturbance=Disturbance("gaussian", 1e-3), actuator=saturation if saturate else None
     )
     return {"x0": x0, "seeds": list(range(40)), "network": network, "steps": 200, "options": loop}
+
+
+def daqp_run(scenario_file: str) -> tuple[Controller, Any, Any]:
+    """``(controller, run, planner)``: the constrained example (``"paper-constrained"``) or
+    the state-bounds study's scenario (``"state-bounds"``, the hard bound ``x3 <= 4``) with
+    DAQP, one run of it (seed 1) and its planner, whose solves are the reference."""
+    from cpsmc import load_scenario, paper_scenario_path
+    from cpsmc.studies import study_path
+
+    path = (
+        paper_scenario_path(constrained=True)
+        if scenario_file == "paper-constrained"
+        else study_path("state-bounds").with_name("state-bounds-scenario.toml")
+    )
+    scenario = load_scenario(path).with_backend("daqp")
+    controller = scenario.controller()
+    return controller, scenario.simulate(controller, rng=1), controller.planner()
